@@ -1,0 +1,1 @@
+"""Synthetic fractured-cliff field site: generator, renderer, ground truth."""

@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>rock_tracking</name>
+  <version>0.1.0</version>
+  <description>Online RockAR: camera/IMU ingest, edge tracker, VIO fallback, overlay renderer, record/replay, the rockar launcher and CLI.</description>
+  <maintainer email="dev@rockar.invalid">RockAR developers</maintainer>
+  <license>GPL-2.0-or-later</license>
+
+  <depend>rock_msgs_py</depend>
+  <depend>rock_susceptibility</depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,38 @@
+"""ament_python package rock_tracking (see package.xml)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "rock_tracking"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
+    ],
+    package_data={PACKAGE: ["data/*", "data/**/*"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="RockAR developers",
+    maintainer_email="dev@rockar.invalid",
+    description="Online RockAR: camera/IMU ingest, edge tracker, VIO fallback, overlay renderer, record/replay, the rockar launcher and CLI.",
+    license="GPL-2.0-or-later",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "rockar = rock_tracking.cli:main",
+            "camera_imu_ingest = rock_tracking.nodes.ingest:main",
+            "edge_tracker = rock_tracking.nodes.edge_tracker:main",
+            "vio_fallback = rock_tracking.nodes.vio_fallback:main",
+            "overlay_renderer = rock_tracking.nodes.overlay_renderer:main",
+            "bag_recorder = rock_tracking.nodes.recorder:main",
+            "bag_player = rock_tracking.nodes.player:main",
+            "topic_monitor = rock_tracking.nodes.topic_monitor:main",
+        ],
+    },
+)
