@@ -1,0 +1,44 @@
+"""The process environment the ROS 2 wheels need (DESIGN.md §2).
+
+``apply()`` is called by ``rockar`` before anything else and by the test
+fixtures; the launcher passes the same environment to every node process.
+
+- ``AMENT_PREFIX_PATH`` gets ``sys.prefix`` (the venv), where the wheels put
+  ``share/<pkg>/msg/*.msg`` and the ament resource index.
+- ``FASTRTPS_DEFAULT_PROFILES_FILE`` points at the shipped Fast DDS profile
+  (32 MiB shared-memory segments + UDPv4), unless the user set one: the default
+  transports drop most best-effort images.
+- ``RMW_IMPLEMENTATION`` is ``rmw_fastrtps_cpp``, the only one in the wheels.
+- ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST``: the field default
+  keeps all DDS traffic on the tablet; remote viewing is an explicit opt-in
+  (set it to ``SUBNET`` or use ``ROS_STATIC_PEERS``).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import MutableMapping
+from pathlib import Path
+
+PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile.xml"
+
+
+def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, str]:
+    """Return a copy of ``base`` (default ``os.environ``) with the ROS settings added."""
+    env = dict(os.environ if base is None else base)
+    prefix = sys.prefix
+    parts = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if prefix not in parts:
+        parts.insert(0, prefix)
+    env["AMENT_PREFIX_PATH"] = os.pathsep.join(parts)
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(PROFILE_FILE))
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def apply() -> None:
+    """Update ``os.environ`` in place with :func:`ros_environment`."""
+    os.environ.update(ros_environment())
