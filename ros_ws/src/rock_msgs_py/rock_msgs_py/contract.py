@@ -94,7 +94,7 @@ class QosSpec:
     durability: str
     depth: int
 
-    def with_depth(self, depth: int) -> "QosSpec":
+    def with_depth(self, depth: int) -> QosSpec:
         return QosSpec(self.reliability, self.durability, depth)
 
 

@@ -42,3 +42,24 @@ def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, s
 def apply() -> None:
     """Update ``os.environ`` in place with :func:`ros_environment`."""
     os.environ.update(ros_environment())
+
+
+def clean_shm(timeout_s: float = 20.0) -> bool:
+    """Remove Fast DDS shared-memory segments of dead processes (``fastdds shm clean``).
+
+    A process killed with SIGKILL leaves its segments in ``/dev/shm``; segments
+    still locked by a live participant are kept. Returns False when the tool is
+    missing or fails.
+    """
+    import subprocess
+
+    tool = Path(sys.prefix) / "bin" / "fastdds"
+    if not tool.exists():
+        return False
+    try:
+        res = subprocess.run(
+            [str(tool), "shm", "clean"], capture_output=True, timeout=timeout_s, env=ros_environment(), check=False
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return res.returncode == 0

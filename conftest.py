@@ -1,0 +1,194 @@
+"""Shared pytest fixtures for every RockAR test (package tests and tests/).
+
+- ``--runslow`` (or ``ROCKAR_SLOW=1``) also runs tests marked ``slow``.
+- ``ros_domain``: a ``ROS_DOMAIN_ID`` of this test alone (100–230).
+- ``ros_env``: the environment for node subprocesses: the ROS settings of
+  :mod:`rock_msgs_py.rosenv`, the test's domain, discovery on localhost only.
+- ``ros_probe``: an in-process rclpy node on the test's domain, spun in a
+  thread, with helpers to subscribe and to *wait for a condition* (tests wait
+  for discovery instead of sleeping).
+- ``spawn``: start node processes that are always stopped (SIGINT, then
+  SIGKILL) at the end of the test.
+- Tests marked ``graph`` check that no Fast DDS shared-memory segment created
+  during the test is left in ``/dev/shm`` (after ``fastdds shm clean``, which
+  removes only segments no live process holds).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import zlib
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parent
+SHARED = REPO.parent / "shared"
+
+sys.path.insert(0, str(REPO))  # `tests.support` importable from package tests too
+
+from rock_msgs_py import rosenv  # noqa: E402
+
+rosenv.apply()
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--runslow", action="store_true", default=False, help="also run tests marked slow")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--runslow") or os.environ.get("ROCKAR_SLOW") == "1":
+        return
+    skip = pytest.mark.skip(reason="slow: run with --runslow or ROCKAR_SLOW=1")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture
+def ros_domain(request: pytest.FixtureRequest) -> int:
+    """A domain id derived from the test id and the pid: distinct per test, stable per run."""
+    return 100 + zlib.crc32(f"{request.node.nodeid}:{os.getpid()}".encode()) % 131
+
+
+@pytest.fixture
+def ros_env(ros_domain: int) -> dict[str, str]:
+    env = rosenv.ros_environment()
+    env["ROS_DOMAIN_ID"] = str(ros_domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    return env
+
+
+def wait_until(predicate: Callable[[], Any], timeout: float = 20.0, period: float = 0.02) -> Any:
+    """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(period)
+    pytest.fail(f"condition not met within {timeout} s: {getattr(predicate, '__name__', predicate)}")
+
+
+class RosProbe:
+    """An rclpy node in the test process, on the test's domain, spun in a background thread."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node(f"probe_{os.getpid()}", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.received: dict[str, list[Any]] = {}
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # context shut down under us
+                break
+
+    def subscribe(self, topic: str, msg_type: Any, qos: Any = None, raw: bool = False) -> list[Any]:
+        """Record every message on ``topic``; returns the (live) list of received messages."""
+        from rclpy.qos import qos_profile_sensor_data
+
+        box: list[Any] = self.received.setdefault(topic, [])
+
+        def cb(msg: Any) -> None:
+            with self._lock:
+                box.append(msg)
+
+        self.node.create_subscription(msg_type, topic, cb, qos or qos_profile_sensor_data, raw=raw)
+        return box
+
+    def wait_for(self, predicate: Callable[[], Any], timeout: float = 20.0) -> Any:
+        return wait_until(predicate, timeout)
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)
+
+
+@pytest.fixture
+def ros_probe(ros_domain: int) -> Iterator[RosProbe]:
+    probe = RosProbe(ros_domain)
+    try:
+        yield probe
+    finally:
+        probe.close()
+
+
+def stop_process(proc: subprocess.Popen[Any], timeout: float = 10.0) -> int | None:
+    """SIGINT, then SIGKILL after ``timeout``; returns the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+    return proc.returncode
+
+
+@pytest.fixture
+def spawn(ros_env: dict[str, str]) -> Iterator[Callable[..., subprocess.Popen[str]]]:
+    """``spawn(cmd, **popen_kwargs)`` starts a process in the test's ROS environment; stopped at teardown."""
+    procs: list[subprocess.Popen[str]] = []
+
+    def _spawn(cmd: list[str], **kwargs: Any) -> subprocess.Popen[str]:
+        kwargs.setdefault("env", ros_env)
+        kwargs.setdefault("stdout", subprocess.PIPE)
+        kwargs.setdefault("stderr", subprocess.STDOUT)
+        kwargs.setdefault("text", True)
+        proc = subprocess.Popen(cmd, **kwargs)
+        procs.append(proc)
+        return proc
+
+    yield _spawn
+    for proc in procs:
+        stop_process(proc)
+
+
+def _shm_segments() -> set[str]:
+    shm = Path("/dev/shm")
+    return {p.name for p in shm.iterdir() if "fastrtps" in p.name or "fastdds" in p.name} if shm.is_dir() else set()
+
+
+@pytest.fixture(autouse=True)
+def _no_shm_leftovers(request: pytest.FixtureRequest) -> Iterator[None]:
+    if "graph" not in request.keywords:
+        yield
+        return
+    before = _shm_segments()
+    yield
+    # segments of participants that ended normally disappear shortly after they close
+    deadline = time.monotonic() + 5.0
+    leaked = _shm_segments() - before
+    while leaked and time.monotonic() < deadline:
+        time.sleep(0.1)
+        leaked = _shm_segments() - before
+    if leaked:  # port segments outlive their participants; remove the unused ones like the launcher does
+        rosenv.clean_shm()
+        leaked = _shm_segments() - before
+    # Port segments (fastrtps_portNNNN) stay mapped by the Fast DDS library of the *test* process
+    # (the probe) until it exits, so only participant segments are checked here.
+    leaked = {s for s in leaked if "_port" not in s}
+    if leaked and os.environ.get("ROCKAR_SHARED_MACHINE") != "1":
+        pytest.fail(f"Fast DDS shared-memory segments left in /dev/shm: {sorted(leaked)}")

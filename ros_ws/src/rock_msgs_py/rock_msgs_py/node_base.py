@@ -1,0 +1,220 @@
+"""The one way RockAR nodes are written: parameters, diagnostics, throttled logs, main().
+
+Every node subclasses :class:`RockNode` and ends its module with::
+
+    def main(args=None):
+        return run_node(MyNode, args)
+
+:func:`run_node` is the Jazzy skeleton from CONVENTIONS.md: init, spin, exit
+cleanly on SIGINT / SIGTERM (``KeyboardInterrupt`` / ``ExternalShutdownException``),
+always destroy the node and ``try_shutdown`` the context.
+
+Parameters are declared with :meth:`RockNode.declare`, which builds the
+``ParameterDescriptor`` (description with units, numeric ranges, read-only
+start-up values, allowed choices) and registers validation for runtime
+changes: a rejected ``ros2 param set`` gets the reason back.
+
+Diagnostics: :meth:`RockNode.count` increments a named counter and
+:meth:`RockNode.set_status` sets a key/value; both are published once a second
+as a ``diagnostic_msgs/DiagnosticArray`` on ``diagnostics`` (one status named
+after the node).  :meth:`RockNode.problem` logs a bad-input problem at most
+once per ``period`` seconds *per key*, counts it, and marks the status WARN.
+
+This module imports rclpy: it is for nodes only, never for algorithm modules.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from rock_msgs_py import contract
+from rock_msgs_py.contract import QosSpec
+
+Validator = Callable[[Any], str | None]
+
+
+def to_qos(spec: QosSpec) -> QoSProfile:
+    """The ``rclpy`` QoS profile for a contract :class:`~rock_msgs_py.contract.QosSpec`."""
+    reliability = {
+        "reliable": ReliabilityPolicy.RELIABLE,
+        "best_effort": ReliabilityPolicy.BEST_EFFORT,
+    }[spec.reliability]
+    durability = {
+        "volatile": DurabilityPolicy.VOLATILE,
+        "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
+    }[spec.durability]
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=reliability, durability=durability
+    )
+
+
+class RockNode(Node):
+    """Base node: declared + validated parameters, counters, status, throttled problem logs."""
+
+    #: seconds between diagnostics messages
+    DIAGNOSTICS_PERIOD_S = 1.0
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self._validators: dict[str, list[Validator]] = {}
+        self._read_only: set[str] = set()
+        self._counters: dict[str, int] = {}
+        self._status: dict[str, str] = {}
+        self._level = DiagnosticStatus.OK
+        self._message = "ok"
+        self._last_problem: dict[str, float] = {}
+        self._diag_pub = self.create_publisher(DiagnosticArray, contract.TOPIC_DIAGNOSTICS, 10)
+        self._diag_timer = self.create_timer(self.DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # --- parameters ------------------------------------------------------------------
+    def declare(
+        self,
+        name: str,
+        default: Any,
+        description: str,
+        *,
+        read_only: bool = False,
+        range: tuple[float, float] | None = None,  # noqa: A002 - mirrors the ROS descriptor field
+        step: float = 0.0,
+        choices: Sequence[str] | None = None,
+        validator: Validator | None = None,
+    ) -> Any:
+        """Declare parameter ``name`` and return its value (from the params file or ``default``).
+
+        ``range`` becomes a ``floating_point_range`` / ``integer_range`` on the
+        descriptor (inclusive); ``choices`` restricts a string parameter;
+        ``validator(value) -> reason | None`` adds a custom check. Values from the
+        params file are validated too: an invalid start-up value raises
+        ``ValueError`` naming the parameter, value and the allowed range.
+        """
+        desc = ParameterDescriptor(description=description, read_only=read_only)
+        checks: list[Validator] = []
+        if range is not None:
+            lo, hi = range
+            if isinstance(default, bool) or not isinstance(default, (int, float)):
+                raise TypeError(f"parameter {name!r}: range given for a non-numeric default {default!r}")
+            if isinstance(default, int):
+                desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step))]
+            else:
+                desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=step)]
+            checks.append(lambda v, lo=lo, hi=hi: None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]")
+        if choices is not None:
+            allowed = list(choices)
+            desc.additional_constraints = "one of: " + ", ".join(allowed)
+            checks.append(lambda v, allowed=allowed: None if v in allowed else f"{v!r} is not one of {allowed}")
+        if validator is not None:
+            checks.append(validator)
+        self._validators[name] = checks
+        if read_only:
+            self._read_only.add(name)
+        value = self.declare_parameter(name, default, desc).value
+        for check in checks:
+            reason = check(value)
+            if reason:
+                raise ValueError(f"{self.get_name()}: parameter {name!r} = {value!r} is invalid: {reason}")
+        return value
+
+    def param(self, name: str) -> Any:
+        """Current value of a declared parameter."""
+        return self.get_parameter(name).value
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            for check in self._validators.get(p.name, []):
+                reason = check(p.value)
+                if reason:
+                    return SetParametersResult(successful=False, reason=f"{p.name}: {reason}")
+        return SetParametersResult(successful=True)
+
+    # --- diagnostics -------------------------------------------------------------------
+    def count(self, key: str, n: int = 1) -> None:
+        """Add ``n`` to diagnostics counter ``key`` (e.g. ``frames_in``, ``bad_encoding``)."""
+        self._counters[key] = self._counters.get(key, 0) + n
+
+    def counter(self, key: str) -> int:
+        return self._counters.get(key, 0)
+
+    def set_status(self, key: str, value: Any) -> None:
+        """Set a diagnostics key/value (stringified), e.g. ``state = TRACKING``."""
+        self._status[key] = value if isinstance(value, str) else repr(value) if isinstance(value, float) else str(value)
+
+    def set_level(self, level: int, message: str) -> None:
+        """Set the diagnostics level (``DiagnosticStatus.OK / WARN / ERROR / STALE``) and message."""
+        self._level = level
+        self._message = message
+
+    def problem(self, key: str, message: str, period: float = 5.0, level: int = DiagnosticStatus.WARN) -> None:
+        """Report a bad-input problem: counted every time, logged at most once per ``period`` s per key."""
+        self.count(key)
+        now = time.monotonic()
+        if now - self._last_problem.get(key, -1e9) >= period:
+            self._last_problem[key] = now
+            self.get_logger().warning(f"{message} [{key}: {self._counters[key]} so far]")
+        if level > self._level:
+            self._level = level
+            self._message = message
+
+    def warn_throttled(self, message: str, period: float = 5.0) -> None:
+        """A warning logged at most once per ``period`` seconds (rclpy throttling)."""
+        self.get_logger().warning(message, throttle_duration_sec=period)
+
+    def diagnostics_message(self) -> DiagnosticArray:
+        """The current diagnostics as a ``DiagnosticArray`` (one status for this node)."""
+        status = DiagnosticStatus(
+            level=self._level,
+            name=self.get_fully_qualified_name(),
+            message=self._message,
+            hardware_id=os.uname().nodename,
+        )
+        status.values = [KeyValue(key=k, value=v) for k, v in self._status.items()]
+        status.values += [KeyValue(key=k, value=str(v)) for k, v in sorted(self._counters.items())]
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        return arr
+
+    def publish_diagnostics(self) -> None:
+        self._diag_pub.publish(self.diagnostics_message())
+
+
+def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, **kwargs: Any) -> int:
+    """Jazzy main() skeleton: init, build the node, spin, shut down cleanly. Returns the exit code.
+
+    rclpy's default signal handlers turn SIGINT and SIGTERM into a context
+    shutdown, which ends ``spin`` with ``ExternalShutdownException``. A node whose constructor
+    raises (bad parameter, missing file) logs the reason and exits 2 without
+    leaving the ROS context alive.
+    """
+    rclpy.init(args=list(args) if args is not None else None)
+    node = None
+    code = 0
+    try:
+        node = node_cls(**kwargs)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # a start-up error: say what and exit non-zero
+        from rock_msgs_py.errors import RockARError
+
+        if node is None and isinstance(exc, (RockARError, ValueError, FileNotFoundError)):
+            print(f"[{getattr(node_cls, '__name__', 'node')}] start-up failed: {exc}", file=sys.stderr)
+            code = 2
+        else:
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,428 @@
+"""``rockar launch graph.yaml``: start each node of a graph file as its own OS process.
+
+The ROS 2 ``launch`` packages are not installable here (DESIGN.md §2), so this
+is the project's launcher. A graph file::
+
+    graph: demo                      # a name for logs
+    ros_domain_id: 42                # optional; else $ROS_DOMAIN_ID; else 0
+    discovery_range: LOCALHOST       # optional; else $ROS_AUTOMATIC_DISCOVERY_RANGE; else LOCALHOST
+    namespace: /rockar               # optional, applied to every node
+    restart:                         # default policy for every node
+      policy: on-failure             # never | on-failure | always
+      max_restarts: 5                # within window_s; then the node stays down
+      window_s: 60
+      backoff_s: 0.5                 # doubles after each restart up to backoff_max_s
+      backoff_max_s: 8
+    stop_timeout_s: 10               # SIGINT, then SIGTERM, then SIGKILL
+    nodes:
+      - name: edge_tracker           # node name (--ros-args -r __node:=NAME)
+        package: rock_tracking       # the console script `executable` of this package ...
+        executable: edge_tracker
+        # module: some.module        # ... or a Python module run with `python -m`
+        params_file: pkg://rock_tracking/config/edge_tracker.yaml   # or a path relative to this file
+        parameters: {debug_image: true}   # inline overrides (written to a temporary params file)
+        remap: {camera/image_raw: /tablet/camera/image_raw}
+        namespace: /rockar          # overrides the graph's
+        args: []                     # extra command-line arguments (before --ros-args)
+        env: {}                      # extra environment
+        required: false              # true: when it exits, the whole graph stops (e.g. the player)
+        restart: {policy: never}     # overrides the graph's
+
+Every problem in the file (bad YAML, unknown key, unknown package or
+executable, missing params file) is a :class:`GraphError` before anything
+starts. Each node's output is streamed prefixed with its name. On SIGINT or
+SIGTERM every child gets SIGINT (then SIGTERM, then SIGKILL after the stop
+timeout) and the launcher exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata as md
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
+
+from rock_msgs_py import rosenv
+from rock_msgs_py.errors import ConfigError
+
+GRAPH_KEYS = {"graph", "ros_domain_id", "discovery_range", "namespace", "restart", "stop_timeout_s", "nodes"}
+NODE_KEYS = {
+    "name", "package", "executable", "module", "params_file", "parameters", "remap",
+    "namespace", "args", "env", "required", "restart",
+}  # fmt: skip
+RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s"}
+POLICIES = ("never", "on-failure", "always")
+DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
+
+
+class GraphError(ConfigError):
+    """A graph file cannot be launched; the message names the file, the entry and the fix."""
+
+
+@dataclass
+class RestartPolicy:
+    policy: str = "on-failure"
+    max_restarts: int = 5
+    window_s: float = 60.0
+    backoff_s: float = 0.5
+    backoff_max_s: float = 8.0
+
+
+@dataclass
+class NodeSpec:
+    name: str
+    command: list[str]
+    env: dict[str, str]
+    required: bool
+    restart: RestartPolicy
+    params_files: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Graph:
+    name: str
+    path: Path
+    nodes: list[NodeSpec]
+    env: dict[str, str]
+    stop_timeout_s: float
+
+
+def _restart_policy(raw: Any, base: RestartPolicy, where: str) -> RestartPolicy:
+    if raw is None:
+        return base
+    if not isinstance(raw, dict):
+        raise GraphError(f"{where}: 'restart' must be a mapping with keys {sorted(RESTART_KEYS)}")
+    unknown = set(raw) - RESTART_KEYS
+    if unknown:
+        raise GraphError(f"{where}: unknown restart key(s) {sorted(unknown)}; allowed: {sorted(RESTART_KEYS)}")
+    merged = RestartPolicy(**{**base.__dict__, **raw})
+    if merged.policy not in POLICIES:
+        raise GraphError(f"{where}: restart policy {merged.policy!r} is not one of {POLICIES}")
+    return merged
+
+
+def resolve_executable(package: str, executable: str, where: str) -> list[str]:
+    """Command that runs console script ``executable`` of ``package`` with this interpreter."""
+    try:
+        dist = md.distribution(package)
+    except md.PackageNotFoundError:
+        raise GraphError(
+            f"{where}: package {package!r} is not installed in {sys.prefix} (run ./rockar to bootstrap, "
+            "or check the spelling)"
+        ) from None
+    names = []
+    for ep in dist.entry_points:
+        if ep.group != "console_scripts":
+            continue
+        names.append(ep.name)
+        if ep.name == executable:
+            module, _, func = ep.value.partition(":")
+            code = f"import sys; from {module} import {func} as _m; sys.exit(_m())"
+            return [sys.executable, "-c", code]
+    raise GraphError(f"{where}: package {package!r} has no executable {executable!r}; it has: {sorted(names)}")
+
+
+def _resolve_path(value: str, base: Path, where: str) -> Path:
+    if value.startswith("pkg://"):
+        package, _, rel = value[len("pkg://") :].partition("/")
+        try:
+            import importlib
+
+            mod = importlib.import_module(package)
+        except ImportError:
+            raise GraphError(f"{where}: {value}: package {package!r} is not importable") from None
+        # config/ lives next to the Python package in the source tree (editable install) ...
+        pkg_dir = Path(mod.__file__ or "").resolve().parent
+        candidates = [pkg_dir.parent / rel, Path(sys.prefix) / "share" / package / rel]
+        for cand in candidates:
+            if cand.is_file():
+                return cand
+        raise GraphError(f"{where}: {value} not found (looked in {', '.join(map(str, candidates))})")
+    path = (base / value).resolve() if not Path(value).is_absolute() else Path(value)
+    if not path.is_file():
+        raise GraphError(f"{where}: params file {path} does not exist; fix the path (relative to the graph file)")
+    return path
+
+
+def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = None) -> Graph:
+    """Parse and check a graph file; raises :class:`GraphError` naming the problem."""
+    gpath = Path(path)
+    environ = dict(os.environ if environ is None else environ)
+    if not gpath.is_file():
+        raise GraphError(f"graph file {gpath} does not exist")
+    try:
+        raw = yaml.safe_load(gpath.read_text())
+    except yaml.YAMLError as exc:
+        raise GraphError(f"{gpath}: not valid YAML: {exc}") from None
+    if not isinstance(raw, dict) or not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
+        raise GraphError(f"{gpath}: a graph file is a mapping with a non-empty 'nodes' list")
+    unknown = set(raw) - GRAPH_KEYS
+    if unknown:
+        raise GraphError(f"{gpath}: unknown key(s) {sorted(unknown)}; allowed: {sorted(GRAPH_KEYS)}")
+
+    env = rosenv.ros_environment(environ)
+    domain = raw.get("ros_domain_id", environ.get("ROS_DOMAIN_ID", "0"))
+    try:
+        domain_i = int(domain)
+    except (TypeError, ValueError):
+        raise GraphError(f"{gpath}: ros_domain_id {domain!r} is not an integer 0–232") from None
+    if not 0 <= domain_i <= 232:
+        raise GraphError(f"{gpath}: ros_domain_id {domain_i} is outside 0–232")
+    env["ROS_DOMAIN_ID"] = str(domain_i)
+    rng = str(raw.get("discovery_range", environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")))
+    if rng not in DISCOVERY_RANGES:
+        raise GraphError(f"{gpath}: discovery_range {rng!r} is not one of {DISCOVERY_RANGES}")
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = rng
+
+    base_restart = _restart_policy(raw.get("restart"), RestartPolicy(), f"{gpath}")
+    graph_ns = raw.get("namespace")
+    nodes: list[NodeSpec] = []
+    seen: set[str] = set()
+    for i, entry in enumerate(raw["nodes"]):
+        where = f"{gpath}: nodes[{i}]"
+        if not isinstance(entry, dict):
+            raise GraphError(f"{where}: each node is a mapping")
+        unknown = set(entry) - NODE_KEYS
+        if unknown:
+            raise GraphError(f"{where}: unknown key(s) {sorted(unknown)}; allowed: {sorted(NODE_KEYS)}")
+        name = entry.get("name")
+        if not name or not str(name).replace("_", "").isalnum():
+            raise GraphError(f"{where}: 'name' {name!r} must be a ROS node name (letters, digits, _)")
+        if name in seen:
+            raise GraphError(f"{where}: duplicate node name {name!r}")
+        seen.add(name)
+        where = f"{gpath}: node {name!r}"
+        if "module" in entry:
+            command = [sys.executable, "-m", str(entry["module"])]
+        elif "package" in entry and "executable" in entry:
+            command = resolve_executable(str(entry["package"]), str(entry["executable"]), where)
+        else:
+            raise GraphError(f"{where}: give 'package' + 'executable', or 'module'")
+        command += [str(a) for a in entry.get("args", [])]
+        ros_args = ["--ros-args", "-r", f"__node:={name}"]
+        ns = entry.get("namespace", graph_ns)
+        if ns:
+            ros_args += ["-r", f"__ns:={ns if str(ns).startswith('/') else '/' + str(ns)}"]
+        params_files: list[str] = []
+        if entry.get("params_file"):
+            pf = _resolve_path(str(entry["params_file"]), gpath.parent, where)
+            _check_params_file(pf, where)
+            params_files.append(str(pf))
+        if entry.get("parameters"):
+            if not isinstance(entry["parameters"], dict):
+                raise GraphError(f"{where}: 'parameters' must be a mapping name: value")
+            fd, tmp = tempfile.mkstemp(prefix=f"rockar_{name}_", suffix=".yaml")
+            with os.fdopen(fd, "w") as fh:
+                yaml.safe_dump({"/**": {"ros__parameters": entry["parameters"]}}, fh)
+            params_files.append(tmp)
+        for pf in params_files:
+            ros_args += ["--params-file", pf]
+        remap = entry.get("remap") or {}
+        if not isinstance(remap, dict):
+            raise GraphError(f"{where}: 'remap' must be a mapping from: to")
+        for src, dst in remap.items():
+            ros_args += ["-r", f"{src}:={dst}"]
+        node_env = dict(env)
+        node_env.update({str(k): str(v) for k, v in (entry.get("env") or {}).items()})
+        nodes.append(
+            NodeSpec(
+                name=str(name),
+                command=command + ros_args,
+                env=node_env,
+                required=bool(entry.get("required", False)),
+                restart=_restart_policy(entry.get("restart"), base_restart, where),
+                params_files=params_files,
+            )
+        )
+    return Graph(
+        name=str(raw.get("graph", gpath.stem)),
+        path=gpath,
+        nodes=nodes,
+        env=env,
+        stop_timeout_s=float(raw.get("stop_timeout_s", 10.0)),
+    )
+
+
+def _check_params_file(path: Path, where: str) -> None:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise GraphError(f"{where}: params file {path} is not valid YAML: {exc}") from None
+    ok = isinstance(data, dict) and all(
+        isinstance(v, dict) and isinstance(v.get("ros__parameters", {}), dict) for v in data.values()
+    )
+    if not ok:
+        raise GraphError(f"{where}: params file {path} must map node names to {{ros__parameters: {{...}}}}")
+
+
+class _Child:
+    """One running node process and its restart bookkeeping."""
+
+    def __init__(self, spec: NodeSpec, out: TextIO) -> None:
+        self.spec = spec
+        self.out = out
+        self.proc: subprocess.Popen[str] | None = None
+        self.restarts: list[float] = []
+        self.backoff = spec.restart.backoff_s
+        self.next_start = 0.0
+        self.given_up = False
+        self.finished = False
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(
+            self.spec.command,
+            env=self.spec.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            start_new_session=True,  # signals come from the launcher only, in order
+        )
+        threading.Thread(target=self._pump, args=(self.proc,), daemon=True).start()
+        self.out.write(f"[launch] started {self.spec.name} (pid {self.proc.pid})\n")
+        self.out.flush()
+
+    def _pump(self, proc: subprocess.Popen[str]) -> None:
+        assert proc.stdout is not None  # set by Popen(stdout=PIPE)
+        for line in proc.stdout:
+            self.out.write(f"[{self.spec.name}] {line}")
+            self.out.flush()
+
+    def should_restart(self, code: int, now: float) -> bool:
+        pol = self.spec.restart
+        if pol.policy == "never" or (pol.policy == "on-failure" and code == 0):
+            return False
+        self.restarts = [t for t in self.restarts if now - t < pol.window_s]
+        return len(self.restarts) < pol.max_restarts
+
+
+class Launcher:
+    """Runs a :class:`Graph` until a signal, a required node's exit, or every node has ended."""
+
+    def __init__(self, graph: Graph, out: TextIO | None = None) -> None:
+        self.graph = graph
+        self.out = out or sys.stdout
+        self.children = [_Child(spec, self.out) for spec in graph.nodes]
+        self._stop = threading.Event()
+
+    def log(self, msg: str) -> None:
+        self.out.write(f"[launch] {msg}\n")
+        self.out.flush()
+
+    def request_stop(self, *_: Any) -> None:
+        self._stop.set()
+
+    def pids(self) -> dict[str, int]:
+        return {c.spec.name: c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None}
+
+    def run(self) -> int:
+        """Start everything and supervise. Returns 0 on a requested stop or normal end."""
+        self.log(
+            f"graph {self.graph.name}: {len(self.children)} node(s), ROS_DOMAIN_ID={self.graph.env['ROS_DOMAIN_ID']}, "
+            f"discovery {self.graph.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+        )
+        for child in self.children:
+            child.start()
+        code = 0
+        while not self._stop.wait(0.1):
+            now = time.monotonic()
+            for child in self.children:
+                if child.given_up or child.finished:
+                    continue
+                if child.next_start:  # waiting out the back-off
+                    if now >= child.next_start:
+                        child.next_start = 0.0
+                        child.restarts.append(now)
+                        child.start()
+                    continue
+                ret = child.proc.poll() if child.proc is not None else 0
+                if ret is None:
+                    continue
+                if ret < 0:  # killed by a signal: its Fast DDS segments are orphaned
+                    rosenv.clean_shm()
+                if child.spec.required:
+                    self.log(f"{child.spec.name} exited with code {ret}; it is required: stopping the graph")
+                    code = ret
+                    self._stop.set()
+                    break
+                if child.should_restart(ret, now):
+                    child.next_start = now + child.backoff
+                    self.log(f"{child.spec.name} exited with code {ret}; restarting in {child.backoff:.1f} s")
+                    child.backoff = min(child.backoff * 2, child.spec.restart.backoff_max_s)
+                elif child.spec.restart.policy == "never" or ret == 0:
+                    self.log(f"{child.spec.name} exited with code {ret}")
+                    child.finished = True
+                else:
+                    self.log(f"{child.spec.name} exited with code {ret}; restart limit reached, leaving it down")
+                    child.given_up = True
+            if all(c.given_up or c.finished for c in self.children):
+                self.log("every node has ended")
+                break
+        self.stop_all()
+        return code
+
+    def stop_all(self) -> None:
+        """SIGINT every running child, then SIGTERM, then SIGKILL after the stop timeout."""
+        running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+        for sig, wait_s in ((signal.SIGINT, self.graph.stop_timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            for c in running:
+                if c.proc is not None and c.proc.poll() is None:
+                    try:
+                        c.proc.send_signal(sig)
+                    except ProcessLookupError:
+                        pass
+            deadline = time.monotonic() + wait_s
+            for c in running:
+                if c.proc is None:
+                    continue
+                try:
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+            running = [c for c in running if c.proc is not None and c.proc.poll() is None]
+            if not running:
+                break
+            self.log(f"still running after {sig.name}: {[c.spec.name for c in running]}")
+        rosenv.clean_shm()  # segments of killed nodes, and port segments nobody uses any more
+        for c in self.children:
+            for pf in c.spec.params_files:
+                if Path(pf).name.startswith("rockar_") and Path(pf).parent == Path(tempfile.gettempdir()):
+                    Path(pf).unlink(missing_ok=True)
+        self.log("all nodes stopped")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("graph", nargs="?", help="graph YAML (default: the demo graph on the committed sample data)")
+    parser.add_argument("--check", action="store_true", help="only validate the graph file and print the commands")
+
+
+def default_graph() -> Path:
+    return Path(__file__).resolve().parent.parent / "config" / "graph_demo.yaml"
+
+
+def run(args: argparse.Namespace) -> int:
+    path = Path(args.graph) if args.graph else default_graph()
+    try:
+        graph = load_graph(path)
+    except GraphError as exc:
+        print(f"rockar launch: {exc}", file=sys.stderr)
+        return 2
+    if args.check:
+        for node in graph.nodes:
+            print(f"{node.name}: {' '.join(node.command)}")
+        return 0
+    launcher = Launcher(graph)
+    signal.signal(signal.SIGINT, launcher.request_stop)
+    signal.signal(signal.SIGTERM, launcher.request_stop)
+    return launcher.run()

@@ -1,0 +1,88 @@
+"""``topic_monitor``: counts messages, rate and header-stamp latency on chosen topics.
+
+A diagnostics tool for the graph (and the system bench): it subscribes *raw*
+(CDR bytes, no deserialisation) to each topic in ``topics``, discovers its type
+from the graph, and reports per topic ``<topic>.count``, ``<topic>.hz`` and,
+for messages that start with a ``std_msgs/Header``, ``<topic>.latency_ms``
+(receive time minus header stamp, p50 over the last window) on ``diagnostics``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import struct
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+from rclpy.qos import qos_profile_sensor_data
+
+from rock_msgs_py.node_base import RockNode, run_node
+
+
+def header_stamp_ns(cdr: bytes) -> int | None:
+    """Header stamp [ns] read from the CDR bytes of a message whose first field is a std_msgs/Header."""
+    if len(cdr) < 12:
+        return None
+    little = cdr[1] & 1 == 1  # encapsulation id 0x0001 = CDR_LE, 0x0000 = CDR_BE
+    sec, nsec = struct.unpack_from("<iI" if little else ">iI", cdr, 4)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def message_class(type_name: str) -> Any:
+    """``sensor_msgs/msg/Image`` → the rosidl Python class."""
+    pkg, _, name = type_name.replace("/msg/", "/").partition("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+class TopicMonitor(RockNode):
+    def __init__(self) -> None:
+        super().__init__("topic_monitor")
+        self.topics: list[str] = list(
+            self.declare("topics", ["camera/image_raw"], "topics to monitor (relative names are namespaced)")
+        )
+        self.window = int(self.declare("window", 100, "messages kept per topic for rate/latency", range=(2, 10000)))
+        self.subs: dict[str, Any] = {}
+        self.arrivals: dict[str, deque[float]] = {}
+        self.latency: dict[str, deque[float]] = {}
+        self.has_header: dict[str, bool] = {}
+        self.create_timer(0.5, self._discover)
+
+    def _discover(self) -> None:
+        known = dict(self.get_topic_names_and_types())
+        for topic in self.topics:
+            full = self.resolve_topic_name(topic)
+            if full in self.subs or full not in known:
+                continue
+            type_name = known[full][0]
+            cls = message_class(type_name)
+            self.has_header[full] = next(iter(cls.get_fields_and_field_types()), "") == "header"
+            self.arrivals[full] = deque(maxlen=self.window)
+            self.latency[full] = deque(maxlen=self.window)
+            self.subs[full] = self.create_subscription(
+                cls, full, lambda data, t=full: self._on_msg(t, data), qos_profile_sensor_data, raw=True
+            )
+            self.set_status(f"{full}.type", type_name)
+
+    def _on_msg(self, topic: str, data: bytes) -> None:
+        now_ns = time.time_ns()
+        self.count(f"{topic}.count")
+        self.arrivals[topic].append(now_ns * 1e-9)
+        if self.has_header[topic]:
+            stamp = header_stamp_ns(data)
+            if stamp:
+                self.latency[topic].append((now_ns - stamp) * 1e-6)
+        arr = self.arrivals[topic]
+        if len(arr) >= 2:
+            self.set_status(f"{topic}.hz", f"{(len(arr) - 1) / max(arr[-1] - arr[0], 1e-9):.2f}")
+        if self.latency[topic]:
+            self.set_status(f"{topic}.latency_ms", f"{float(np.median(self.latency[topic])):.2f}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(TopicMonitor, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

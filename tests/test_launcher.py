@@ -1,0 +1,187 @@
+"""rockar launch: graph-file validation, two real node processes, restart, clean shutdown."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import stop_process, wait_until
+from rock_tracking.launcher import GraphError, load_graph
+
+ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
+
+
+def write_graph(tmp_path: Path, graph: dict) -> Path:
+    path = tmp_path / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    return path
+
+
+TWO_NODES = {
+    "graph": "two_nodes",
+    "restart": {"policy": "always", "backoff_s": 0.2, "max_restarts": 3},
+    "stop_timeout_s": 10,
+    "nodes": [
+        {"name": "talker", "module": "tests.support.talker", "parameters": {"rate_hz": 20.0}},
+        {
+            "name": "monitor",
+            "package": "rock_tracking",
+            "executable": "topic_monitor",
+            "parameters": {"topics": ["camera/image_raw"]},
+        },
+    ],
+}
+
+
+@pytest.mark.parametrize(
+    ("graph", "match"),
+    [
+        ("nodes: [", "not valid YAML"),
+        ({"nodes": []}, "non-empty 'nodes'"),
+        ({"nodes": [{"name": "a", "package": "rock_tracking", "executable": "nope"}]}, "has no executable 'nope'"),
+        ({"nodes": [{"name": "a", "package": "no_such_pkg", "executable": "x"}]}, "not installed"),
+        ({"nodes": [{"name": "a", "module": "m", "params_file": "missing.yaml"}]}, "missing.yaml does not exist"),
+        ({"nodes": [{"name": "a", "module": "m", "colour": 1}]}, r"unknown key\(s\) \['colour'\]"),
+        ({"nodes": [{"name": "a", "module": "m"}, {"name": "a", "module": "m"}]}, "duplicate node name"),
+        ({"nodes": [{"name": "a", "module": "m", "restart": {"policy": "sometimes"}}]}, "restart policy"),
+        ({"ros_domain_id": 999, "nodes": [{"name": "a", "module": "m"}]}, "outside 0–232"),
+    ],
+)
+def test_bad_graph_files_are_rejected_before_start(tmp_path: Path, graph: object, match: str) -> None:
+    path = tmp_path / "graph.yaml"
+    path.write_text(graph if isinstance(graph, str) else yaml.safe_dump(graph))
+    with pytest.raises(GraphError, match=match):
+        load_graph(path)
+
+
+def test_graph_commands_carry_params_remaps_and_namespace(tmp_path: Path) -> None:
+    params = tmp_path / "p.yaml"
+    params.write_text(yaml.safe_dump({"talker": {"ros__parameters": {"rate_hz": 5.0}}}))
+    graph = load_graph(
+        write_graph(
+            tmp_path,
+            {
+                "ros_domain_id": 77,
+                "namespace": "tablet",
+                "nodes": [
+                    {
+                        "name": "talker",
+                        "module": "tests.support.talker",
+                        "params_file": "p.yaml",
+                        "remap": {"camera/image_raw": "cam/image"},
+                    }
+                ],
+            },
+        ),
+        environ={"ROS_DOMAIN_ID": "5"},
+    )
+    (node,) = graph.nodes
+    assert node.env["ROS_DOMAIN_ID"] == "77"  # the file wins over the environment
+    assert node.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    cmd = " ".join(node.command)
+    assert "__node:=talker" in cmd and "__ns:=/tablet" in cmd and "camera/image_raw:=cam/image" in cmd
+    assert f"--params-file {params.resolve()}" in cmd
+    assert node.env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_profile.xml")
+
+
+class LaunchRun:
+    """``rockar launch`` as a subprocess with its output collected line by line."""
+
+    def __init__(self, graph: Path, env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(
+            [*ROCKAR, "launch", str(graph)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        self.lines: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    def pids(self, name: str) -> list[int]:
+        return [int(m.group(1)) for ln in list(self.lines) if (m := re.search(rf"started {name} \(pid (\d+)\)", ln))]
+
+
+def monitor_count(probe_msgs: list) -> int:
+    """Latest ``/camera/image_raw.count`` the monitor node reported in its diagnostics."""
+    for arr in reversed(probe_msgs):
+        for status in arr.status:
+            if status.name.endswith("monitor"):
+                for kv in status.values:
+                    if kv.key == "/camera/image_raw.count":
+                        return int(kv.value)
+    return 0
+
+
+@pytest.mark.graph
+def test_two_node_graph_runs_restarts_and_stops_cleanly(tmp_path: Path, ros_env: dict, ros_probe) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diags = ros_probe.subscribe("/diagnostics", DiagnosticArray, qos=10)
+    run = LaunchRun(write_graph(tmp_path, TWO_NODES), ros_env)
+    try:
+        # a message crosses from the talker process to the monitor process
+        wait_until(lambda: monitor_count(diags) >= 5, timeout=30)
+        (talker_pid,) = wait_until(lambda: run.pids("talker"), timeout=5)
+        monitor_pids = run.pids("monitor")
+        assert talker_pid not in monitor_pids  # separate processes
+
+        # kill the talker: the launcher restarts it and messages flow again
+        import os
+
+        os.kill(talker_pid, signal.SIGKILL)
+        wait_until(lambda: len(run.pids("talker")) == 2, timeout=15)
+        assert run.pids("talker")[1] != talker_pid
+        before = monitor_count(diags)
+        wait_until(lambda: monitor_count(diags) >= before + 5, timeout=30)
+        assert run.pids("monitor") == monitor_pids  # the other node was left alone
+
+        # SIGINT: every child stops, the launcher exits 0
+        run.proc.send_signal(signal.SIGINT)
+        assert run.proc.wait(timeout=30) == 0
+        assert any("all nodes stopped" in ln for ln in run.lines)
+        for pid in run.pids("talker")[1:] + monitor_pids:
+            with pytest.raises(ProcessLookupError):
+                os.kill(pid, 0)
+    finally:
+        stop_process(run.proc)
+
+
+@pytest.mark.graph
+def test_required_node_exit_stops_the_graph(tmp_path: Path, ros_env: dict) -> None:
+    graph = {
+        "restart": {"policy": "never"},
+        "nodes": [
+            {"name": "talker", "module": "tests.support.talker", "parameters": {"exit_after": 5}, "required": True},
+            {"name": "monitor", "package": "rock_tracking", "executable": "topic_monitor"},
+        ],
+    }
+    run = LaunchRun(write_graph(tmp_path, graph), ros_env)
+    try:
+        assert run.proc.wait(timeout=60) == 0
+        assert any("it is required: stopping the graph" in ln for ln in run.lines)
+    finally:
+        stop_process(run.proc)
+
+
+@pytest.mark.graph
+def test_crashing_node_gives_up_after_the_restart_limit(tmp_path: Path, ros_env: dict) -> None:
+    graph = {
+        "restart": {"policy": "on-failure", "max_restarts": 2, "backoff_s": 0.1},
+        "nodes": [{"name": "talker", "module": "tests.support.talker", "parameters": {"exit_after": 1, "exit_code": 3}}],
+    }
+    run = LaunchRun(write_graph(tmp_path, graph), ros_env)
+    try:
+        assert run.proc.wait(timeout=60) == 0
+        assert len(run.pids("talker")) == 3  # first start + 2 restarts
+        assert any("restart limit reached" in ln for ln in run.lines)
+    finally:
+        stop_process(run.proc)
