@@ -1,0 +1,58 @@
+"""``rockar test``: lint (ruff), type checks (mypy) on the pure modules, then the test suite (pytest).
+
+This is the README's test command and what CI runs. Extra arguments go to
+pytest (``rockar test -- -k launcher``); ``--runslow`` includes tests marked slow.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[4]
+
+#: Pure modules (no rclpy) that must type-check.
+MYPY_TARGETS = [
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/contract.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/errors.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/rosenv.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/camera.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/pose.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/image.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/pointcloud.py",
+    "ros_ws/src/rock_susceptibility/rock_susceptibility/orientation.py",
+    "ros_ws/src/rock_tracking/rock_tracking/launcher.py",
+]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-lint", action="store_true", help="skip ruff and mypy")
+    parser.add_argument("--runslow", action="store_true", help="also run tests marked slow")
+    parser.add_argument("pytest_args", nargs=argparse.REMAINDER, help="arguments passed to pytest (after --)")
+
+
+def _step(name: str, cmd: list[str]) -> int:
+    print(f"\n== {name}: {' '.join(cmd)}", flush=True)
+    t0 = time.monotonic()
+    code = subprocess.call(cmd, cwd=REPO)
+    print(f"== {name}: {'ok' if code == 0 else f'FAILED (exit {code})'} in {time.monotonic() - t0:.1f} s", flush=True)
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    py = sys.executable
+    if not args.no_lint:
+        if _step("ruff", [py, "-m", "ruff", "check", "."]):
+            return 1
+        targets = [t for t in MYPY_TARGETS if (REPO / t).exists()]
+        if _step("mypy", [py, "-m", "mypy", "--no-error-summary", *targets]):
+            return 1
+    extra = [a for a in args.pytest_args if a != "--"]
+    cmd = [py, "-m", "pytest", "-p", "no:dash", *(["--runslow"] if args.runslow else []), *extra]
+    code = _step("pytest", cmd)
+    if code == 5:
+        print("pytest collected no tests: that is a failure here", file=sys.stderr)
+    return code
