@@ -7,7 +7,9 @@ fixtures; the launcher passes the same environment to every node process.
   ``share/<pkg>/msg/*.msg`` and the ament resource index.
 - ``FASTRTPS_DEFAULT_PROFILES_FILE`` points at the shipped Fast DDS profile
   (32 MiB shared-memory segments + UDPv4), unless the user set one: the default
-  transports drop most best-effort images.
+  transports drop most best-effort images. The field profile binds UDP to the
+  loopback interface; the remote profile (UDP on every interface) is used only
+  when remote viewing is asked for (:func:`remote_requested`).
 - ``RMW_IMPLEMENTATION`` is ``rmw_fastrtps_cpp``, the only one in the wheels.
 - ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST``: the field default
   keeps all DDS traffic on the tablet; remote viewing is an explicit opt-in
@@ -22,6 +24,20 @@ from collections.abc import MutableMapping
 from pathlib import Path
 
 PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile.xml"
+REMOTE_PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile_remote.xml"
+
+
+def remote_requested(env: MutableMapping[str, str]) -> bool:
+    """True when the user opted in to DDS traffic beyond this machine.
+
+    ``ROCKAR_REMOTE=1``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` or a non-empty
+    ``ROS_STATIC_PEERS``.
+    """
+    return (
+        env.get("ROCKAR_REMOTE") == "1"
+        or env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() == "SUBNET"
+        or bool(env.get("ROS_STATIC_PEERS", "").strip())
+    )
 
 
 def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, str]:
@@ -32,9 +48,12 @@ def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, s
     if prefix not in parts:
         parts.insert(0, prefix)
     env["AMENT_PREFIX_PATH"] = os.pathsep.join(parts)
-    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(PROFILE_FILE))
+    remote = remote_requested(env)
+    ours = {str(PROFILE_FILE), str(REMOTE_PROFILE_FILE)}
+    if env.get("FASTRTPS_DEFAULT_PROFILES_FILE", str(PROFILE_FILE)) in ours:  # the user's own profile wins
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(REMOTE_PROFILE_FILE if remote else PROFILE_FILE)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET" if remote else "LOCALHOST")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 

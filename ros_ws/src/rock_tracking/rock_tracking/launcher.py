@@ -170,7 +170,6 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
     if unknown:
         raise GraphError(f"{gpath}: unknown key(s) {sorted(unknown)}; allowed: {sorted(GRAPH_KEYS)}")
 
-    env = rosenv.ros_environment(environ)
     domain = raw.get("ros_domain_id", environ.get("ROS_DOMAIN_ID", "0"))
     try:
         domain_i = int(domain)
@@ -178,11 +177,12 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         raise GraphError(f"{gpath}: ros_domain_id {domain!r} is not an integer 0–232") from None
     if not 0 <= domain_i <= 232:
         raise GraphError(f"{gpath}: ros_domain_id {domain_i} is outside 0–232")
-    env["ROS_DOMAIN_ID"] = str(domain_i)
     rng = str(raw.get("discovery_range", environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")))
     if rng not in DISCOVERY_RANGES:
         raise GraphError(f"{gpath}: discovery_range {rng!r} is not one of {DISCOVERY_RANGES}")
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = rng
+    # the Fast DDS profile follows the discovery range (loopback-only unless remote is asked for)
+    env = rosenv.ros_environment({**environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": rng})
+    env["ROS_DOMAIN_ID"] = str(domain_i)
 
     base_restart = _restart_policy(raw.get("restart"), RestartPolicy(), f"{gpath}")
     graph_ns = raw.get("namespace")
