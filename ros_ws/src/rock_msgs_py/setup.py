@@ -20,7 +20,9 @@ setup(
     zip_safe=True,
     maintainer="RockAR developers",
     maintainer_email="dev@rockar.invalid",
-    description="Shared RockAR interface: numpy conversions for standard ROS 2 messages, camera model, pose helpers, topic/frame/QoS contract.",
+    description=(
+        "Shared RockAR interface: numpy conversions for standard ROS 2 messages, camera model, pose helpers, topic/frame/QoS contract."
+    ),
     license="GPL-2.0-or-later",
     tests_require=["pytest"],
     entry_points={

@@ -20,7 +20,9 @@ setup(
     zip_safe=True,
     maintainer="RockAR developers",
     maintainer_email="dev@rockar.invalid",
-    description="Offline rock slope analysis: discontinuities, kinematic rockfall susceptibility, tracking template; the map server node.",
+    description=(
+        "Offline rock slope analysis: discontinuities, kinematic rockfall susceptibility, tracking template; the map server node."
+    ),
     license="GPL-2.0-or-later",
     tests_require=["pytest"],
     entry_points={

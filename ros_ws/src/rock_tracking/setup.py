@@ -20,7 +20,9 @@ setup(
     zip_safe=True,
     maintainer="RockAR developers",
     maintainer_email="dev@rockar.invalid",
-    description="Online RockAR: camera/IMU ingest, edge tracker, VIO fallback, overlay renderer, record/replay, the rockar launcher and CLI.",
+    description=(
+        "Online RockAR: camera/IMU ingest, edge tracker, VIO fallback, overlay renderer, record/replay, the rockar launcher and CLI."
+    ),
     license="GPL-2.0-or-later",
     tests_require=["pytest"],
     entry_points={
