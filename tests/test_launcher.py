@@ -176,7 +176,9 @@ def test_required_node_exit_stops_the_graph(tmp_path: Path, ros_env: dict) -> No
 def test_crashing_node_gives_up_after_the_restart_limit(tmp_path: Path, ros_env: dict) -> None:
     graph = {
         "restart": {"policy": "on-failure", "max_restarts": 2, "backoff_s": 0.1},
-        "nodes": [{"name": "talker", "module": "tests.support.talker", "parameters": {"exit_after": 1, "exit_code": 3}}],
+        "nodes": [
+            {"name": "talker", "module": "tests.support.talker", "parameters": {"exit_after": 1, "exit_code": 3}}
+        ],
     }
     run = LaunchRun(write_graph(tmp_path, graph), ros_env)
     try:

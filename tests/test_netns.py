@@ -66,7 +66,21 @@ def in_ns(ns: str, args: list[str]) -> list[str]:
     memory as well as UDP, so each emulated host mounts its own tmpfs there.
     """
     script = 'mount -t tmpfs -o size=256m rockar_shm /dev/shm && exec "$@"'
-    return ["ip", "netns", "exec", ns, "unshare", "--mount", "--propagation", "private", "sh", "-c", script, "sh", *args]
+    return [
+        "ip",
+        "netns",
+        "exec",
+        ns,
+        "unshare",
+        "--mount",
+        "--propagation",
+        "private",
+        "sh",
+        "-c",
+        script,
+        "sh",
+        *args,
+    ]
 
 
 def run_probe(ns: str, env: dict[str, str], seconds: float, topic: str | None) -> dict:
@@ -107,7 +121,9 @@ class Tablet:
 def env_for(base: dict[str, str], **extra: str) -> dict[str, str]:
     from rock_msgs_py import rosenv
 
-    env = {k: v for k, v in base.items() if k not in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    env = {
+        k: v for k, v in base.items() if k not in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+    }
     env.update(extra)
     return rosenv.ros_environment(env)
 

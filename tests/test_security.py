@@ -27,7 +27,11 @@ def test_field_default_is_loopback_only_and_remote_is_opt_in() -> None:
     assert field["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     profile = Path(str(field["FASTRTPS_DEFAULT_PROFILES_FILE"])).read_text()
     assert "<address>127.0.0.1</address>" in profile
-    for opt_in in ({"ROCKAR_REMOTE": "1"}, {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}, {"ROS_STATIC_PEERS": "10.0.0.7"}):
+    for opt_in in (
+        {"ROCKAR_REMOTE": "1"},
+        {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"},
+        {"ROS_STATIC_PEERS": "10.0.0.7"},
+    ):
         env = rosenv.ros_environment(opt_in)
         assert env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_profile_remote.xml")
         assert "interfaceWhiteList" not in Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).read_text()

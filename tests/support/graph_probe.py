@@ -25,7 +25,9 @@ def main() -> int:
     node = rclpy.create_node("graph_probe")
     received = [0]
     if topic:
-        node.create_subscription(Image, topic, lambda _m: received.__setitem__(0, received[0] + 1), qos_profile_sensor_data)
+        node.create_subscription(
+            Image, topic, lambda _m: received.__setitem__(0, received[0] + 1), qos_profile_sensor_data
+        )
     seen: set[str] = set()
     publishers = 0
     deadline = time.monotonic() + seconds

@@ -55,9 +55,7 @@ def to_qos(spec: QosSpec) -> QoSProfile:
         "volatile": DurabilityPolicy.VOLATILE,
         "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
     }[spec.durability]
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=reliability, durability=durability
-    )
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=reliability, durability=durability)
 
 
 class RockNode(Node):

@@ -157,7 +157,7 @@ def pointcloud2_to_structured(msg: PointCloud2, copy: bool = False, topic: str =
             "the message is truncated or its header is wrong"
         )
     if h * w == 0:
-        out = np.zeros((h, w) if h > 1 else (w,), dtype=dt)
+        out = np.zeros((h, w) if h > 1 else (w * h,), dtype=dt)  # height 0: no points, whatever the width
     else:
         out = np.ndarray((h, w), dtype=dt, buffer=buf, strides=(rs, ps))
         if h == 1:
