@@ -215,9 +215,9 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
             ros_args += ["-r", f"__ns:={ns if str(ns).startswith('/') else '/' + str(ns)}"]
         params_files: list[str] = []
         if entry.get("params_file"):
-            pf = _resolve_path(str(entry["params_file"]), gpath.parent, where)
-            _check_params_file(pf, where)
-            params_files.append(str(pf))
+            resolved = _resolve_path(str(entry["params_file"]), gpath.parent, where)
+            _check_params_file(resolved, where)
+            params_files.append(str(resolved))
         if entry.get("parameters"):
             if not isinstance(entry["parameters"], dict):
                 raise GraphError(f"{where}: 'parameters' must be a mapping name: value")
