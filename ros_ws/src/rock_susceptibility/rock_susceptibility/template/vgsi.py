@@ -1,0 +1,387 @@
+"""VGSI: visual-geometric synthetic images along a horizontal camera path (paper §2.4, figure 11).
+
+At each camera position the textured mesh is rendered, Canny edges are detected,
+and the dominant structural planes are drawn coloured by joint set (their mesh
+faces, see :func:`rock_susceptibility.template.planes.assign_faces`, so occlusion
+is exact).  The synthetic image is the Canny edges over the planes.
+
+Scores per position, following the paper's three criteria for *visually prominent
+edges*:
+
+1. ``c1`` — coincidence: the share of Canny edge pixels that lie within
+   ``support_px`` of a sharp boundary of a dominant plane (the rest is clutter from
+   small planes, rough surface, texture and shadows).
+2. ``c2`` — detectability: the share of the boundary length of non-grazing dominant
+   planes (view angle ≤ ``max_view_angle_deg``) that has Canny support within
+   ``support_px``.
+3. ``c3`` — extractability: the share of plane boundary length that is geometrically
+   sharp — a crease (normal change ≥ ``crease_deg``) or a depth jump ≥
+   ``laplace_mm`` — so it is a contour of the plane's patch, not a blunt rounded edge.
+
+A dominant plane is *prominent* in a view when it covers ≥ ``min_plane_frac`` of the
+image, is seen at ≤ ``max_view_angle_deg``, ≥ ``min_support`` of its boundary is both
+supported and sharp, and that supported sharp boundary is at least ``min_boundary_frac``
+of (W + H) long (a long trace, not a fragment cut by the image frame).  The position score is
+``c1 × Σ_prominent sqrt(L_p / (W + H))`` with ``L_p`` a plane's supported sharp boundary
+length [px]: it grows with the number and size of sharply bounded planes, the square
+root favouring many planes over one long outline (the paper prefers views with many
+prominent planes, figure 11a, over one dominant plane, 11c), and falls with clutter
+(``c1``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from rock_susceptibility.template.planes import StructuralPlane
+from rock_susceptibility.template.views import MeshView, ViewRender
+
+__all__ = [
+    "PlaneScore",
+    "VgsiParams",
+    "VgsiResult",
+    "ViewScore",
+    "analyse_view",
+    "compose_synthetic",
+    "set_colour",
+    "sweep",
+]
+
+_OFFSETS = [(-2, 0), (2, 0), (0, -2), (0, 2), (-2, -2), (2, 2), (-2, 2), (2, -2)]
+
+
+@dataclass
+class VgsiParams:
+    """Knobs of the VGSI scoring (pixel values refer to the full-resolution design camera)."""
+
+    render_scale: float = 0.5
+    canny_low: int = 40
+    canny_high: int = 110
+    blur_px: int = 3
+    support_px: float = 2.0
+    crease_deg: float = 20.0
+    laplace_mm: float = 12.0
+    max_view_angle_deg: float = 75.0
+    min_plane_frac: float = 0.003
+    min_support: float = 0.5
+    min_boundary_frac: float = 0.2
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> VgsiParams:
+        d = dict(d or {})
+        known = {k: d[k] for k in cls.__dataclass_fields__ if k in d}
+        return cls(**known)
+
+
+@dataclass
+class PlaneScore:
+    """One dominant plane in one view; lengths in pixels of the rendered (scaled) image."""
+
+    plane_id: int
+    set_id: str
+    pixels: int
+    view_angle_deg: float
+    boundary_px: int
+    supported_frac: float
+    sharp_frac: float
+    good_px: int  # supported and sharp boundary pixels
+    prominent: bool
+    anchor: tuple[int, int]  # (u, v) label position in the scaled image
+
+
+@dataclass
+class ViewScore:
+    """Scores of one camera position (see the module docstring)."""
+
+    position_m: float
+    T_slope_camera: NDArray[np.float64]
+    c1: float
+    c2: float
+    c3: float
+    score: float
+    n_dominant: int
+    n_prominent: int
+    canny_px: int
+    planes: list[PlaneScore] = field(default_factory=list)
+    shading: str = ""
+    render_s: float = 0.0
+
+    @property
+    def prominent_ids(self) -> list[int]:
+        return [p.plane_id for p in self.planes if p.prominent]
+
+
+@dataclass
+class VgsiResult:
+    """The sweep: a :class:`ViewScore` per position, the chosen index and the per-view images for the report."""
+
+    views: list[ViewScore]
+    best: int
+    images: list[dict[str, NDArray]] = field(default_factory=list)
+
+    @property
+    def chosen(self) -> ViewScore:
+        return self.views[self.best]
+
+    def numbering(self) -> dict[int, int]:
+        """Plane id -> the number shown in the synthetic images (1..N over planes prominent anywhere)."""
+        ids = sorted({pid for v in self.views for pid in v.prominent_ids})
+        return {pid: i + 1 for i, pid in enumerate(ids)}
+
+
+_SET_COLOURS = [
+    (230, 25, 75),
+    (60, 180, 75),
+    (0, 130, 200),
+    (245, 130, 48),
+    (145, 30, 180),
+    (70, 240, 240),
+    (240, 50, 230),
+    (210, 245, 60),
+]
+
+
+def set_colour(set_index: int) -> tuple[int, int, int]:
+    """RGB colour of joint set J<set_index> (J1 red, J2 green, J3 blue, J4 orange, J5 purple, J6 cyan...)."""
+    return _SET_COLOURS[(max(int(set_index), 1) - 1) % len(_SET_COLOURS)]
+
+
+def _shift(a: NDArray, dy: int, dx: int, fill: Any) -> NDArray:
+    out = np.empty_like(a)
+    out[...] = fill
+    h, w = a.shape[:2]
+    ys, yd = (slice(0, h - dy), slice(dy, h)) if dy >= 0 else (slice(-dy, h), slice(0, h + dy))
+    xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
+    out[yd, xd] = a[ys, xs]
+    return out
+
+
+def sharpness_map(depth: NDArray, normal_img: NDArray, crease_deg: float, laplace_m: float) -> NDArray[np.bool_]:
+    """Pixels (H, W) within 2 px of a crease or a depth discontinuity (the paper's two thresholds).
+
+    Crease: the face normal changes by ≥ ``crease_deg`` to a pixel 2 px away.  Depth discontinuity:
+    the discrete Laplacian of z-depth along a direction, ``|z(x+o) + z(x-o) - 2 z(x)|`` with ``|o|`` = 2 px,
+    is ≥ ``laplace_m`` [m] (a tilted plane has zero Laplacian however oblique), or one side has no surface.
+    """
+    cos_c = np.cos(np.radians(crease_deg))
+    finite = np.isfinite(depth)
+    d = np.where(finite, depth, 0.0).astype(np.float64)
+    has_n = np.linalg.norm(normal_img, axis=2) > 0
+    sharp = np.zeros(depth.shape, dtype=bool)
+    for dy, dx in _OFFSETS:
+        nn = _shift(normal_img, dy, dx, 0.0)
+        dots = np.einsum("hwk,hwk->hw", normal_img, nn)
+        sharp |= (dots < cos_c) & has_n & finite & (np.linalg.norm(nn, axis=2) > 0)
+    inside = np.ones(depth.shape, dtype=bool)
+    for dy, dx in _OFFSETS[::2]:  # one of each opposite pair
+        fp, fm = _shift(finite, dy, dx, False), _shift(finite, -dy, -dx, False)
+        ip, im = _shift(inside, dy, dx, False), _shift(inside, -dy, -dx, False)
+        dp, dm = _shift(d, dy, dx, 0.0), _shift(d, -dy, -dx, 0.0)
+        lap = np.abs(dp + dm - 2.0 * d)
+        sharp |= finite & fp & fm & (lap >= laplace_m)
+        sharp |= finite & ((ip & ~fp) | (im & ~fm))  # a silhouette against the sky
+    return sharp
+
+
+def analyse_view(
+    view: ViewRender,
+    face_plane: NDArray[np.int64],
+    face_normals: NDArray[np.float64],
+    planes: dict[int, StructuralPlane],
+    K: NDArray,
+    T_slope_camera: NDArray,
+    params: VgsiParams,
+    position_m: float = 0.0,
+) -> tuple[ViewScore, dict[str, NDArray]]:
+    """Score one rendered view (``K`` is the intrinsics of the rendered image)."""
+    h, w = view.face_id.shape
+    scale = params.render_scale
+    gray = cv2.cvtColor(view.rgb, cv2.COLOR_RGB2GRAY)
+    if params.blur_px > 1:
+        k = int(params.blur_px) | 1
+        gray = cv2.GaussianBlur(gray, (k, k), 0)
+    edges = cv2.Canny(gray, params.canny_low, params.canny_high) > 0
+    fid = view.face_id
+    hit = fid >= 0
+    label = np.full(fid.shape, -2, dtype=np.int64)
+    label[hit] = face_plane[fid[hit]]
+    normal_img = np.zeros((h, w, 3))
+    normal_img[hit] = face_normals[fid[hit]]
+    sharp = sharpness_map(view.depth, normal_img, params.crease_deg, params.laplace_mm / 1000.0)
+    sup_px = max(1.0, params.support_px * scale)
+    dist_to_edge = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 3)
+    supported = dist_to_edge <= sup_px
+    # boundary pixels: label differs from a 4-neighbour
+    diff = np.zeros(label.shape, dtype=bool)
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        diff |= _shift(label, dy, dx, -99) != label
+    diff[0, :] = diff[-1, :] = diff[:, 0] = diff[:, -1] = False  # image frame is not a boundary
+    min_px = max(20, int(params.min_plane_frac * h * w))
+    cam_c = T_slope_camera[:3, 3]
+    cos_graze = np.cos(np.radians(params.max_view_angle_deg))
+    plane_scores: list[PlaneScore] = []
+    ids, counts = np.unique(label[label >= 0], return_counts=True)
+    good_boundary = np.zeros(label.shape, dtype=bool)  # sharp boundary pixels of dominant planes
+    total_b = total_sup = total_sharp = 0
+    total_b_ng = total_sup_ng = 0
+    for pid, cnt in zip(ids.tolist(), counts.tolist()):
+        if cnt < min_px or pid not in planes:
+            continue
+        pl = planes[pid]
+        mask = label == pid
+        bnd = mask & diff
+        nb = int(bnd.sum())
+        # view angle from the camera to the visible part of the plane
+        vv, uu = np.nonzero(mask)
+        sel = np.linspace(0, len(vv) - 1, min(len(vv), 200)).astype(int)
+        zz = view.depth[vv[sel], uu[sel]]
+        pts_c = np.stack([(uu[sel] - K[0, 2]) / K[0, 0] * zz, (vv[sel] - K[1, 2]) / K[1, 1] * zz, zz], axis=1)
+        pts_s = pts_c @ T_slope_camera[:3, :3].T + T_slope_camera[:3, 3]
+        ray = pts_s.mean(axis=0) - cam_c
+        cosv = abs(float(ray @ pl.normal)) / max(float(np.linalg.norm(ray)), 1e-9)
+        view_angle = float(np.degrees(np.arccos(np.clip(cosv, 0.0, 1.0))))
+        sup_b = bnd & supported
+        sharp_b = bnd & sharp
+        good = sup_b & sharp
+        good_boundary |= sharp_b
+        nsup, nsharp, ngood = int(sup_b.sum()), int(sharp_b.sum()), int(good.sum())
+        total_b += nb
+        total_sup += nsup
+        total_sharp += nsharp
+        if cosv >= cos_graze:
+            total_b_ng += nb
+            total_sup_ng += nsup
+        dt = cv2.distanceTransform(np.pad(mask, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        ay, ax = np.unravel_index(int(np.argmax(dt)), dt.shape)
+        prominent = bool(
+            cosv >= cos_graze
+            and nb > 0
+            and ngood / nb >= params.min_support
+            and ngood >= params.min_boundary_frac * (w + h)
+        )
+        plane_scores.append(
+            PlaneScore(
+                plane_id=int(pid),
+                set_id=pl.set_id,
+                pixels=int(cnt),
+                view_angle_deg=view_angle,
+                boundary_px=nb,
+                supported_frac=nsup / nb if nb else 0.0,
+                sharp_frac=nsharp / nb if nb else 0.0,
+                good_px=ngood,
+                prominent=prominent,
+                anchor=(int(ax), int(ay)),
+            )
+        )
+    near_boundary = cv2.dilate(good_boundary.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=int(round(sup_px)))
+    n_edges = int(edges.sum())
+    c1 = float((edges & (near_boundary > 0)).sum() / n_edges) if n_edges else 0.0
+    c2 = total_sup_ng / total_b_ng if total_b_ng else 0.0
+    c3 = total_sharp / total_b if total_b else 0.0
+    # concave in each plane's share: n planes with boundary L/n each score sqrt(n) times one plane with L
+    score = c1 * sum(np.sqrt(p.good_px / float(w + h)) for p in plane_scores if p.prominent)
+    vs = ViewScore(
+        position_m=float(position_m),
+        T_slope_camera=np.asarray(T_slope_camera, dtype=np.float64),
+        c1=c1,
+        c2=float(c2),
+        c3=float(c3),
+        score=float(score),
+        n_dominant=len(plane_scores),
+        n_prominent=sum(p.prominent for p in plane_scores),
+        canny_px=n_edges,
+        planes=plane_scores,
+        shading=view.shading,
+    )
+    return vs, {"rgb": view.rgb, "edges": edges, "label": label}
+
+
+def compose_synthetic(
+    images: dict[str, NDArray],
+    vs: ViewScore,
+    planes: dict[int, StructuralPlane],
+    numbering: dict[int, int],
+) -> NDArray[np.uint8]:
+    """Figure-11-like panel (RGB uint8): Canny (top left), planes by set (top right), synthetic image (bottom)."""
+    edges, label = images["edges"], images["label"]
+    h, w = label.shape
+    plane_img = np.full((h, w, 3), 255, dtype=np.uint8)
+    plane_img[label == -1] = (215, 215, 215)
+    plane_img[label == -2] = (245, 245, 255)
+    for pid in np.unique(label[label >= 0]).tolist():
+        pl = planes.get(pid)
+        if pl is not None:
+            plane_img[label == pid] = set_colour(pl.set_index)
+    canny_img = np.full((h, w, 3), 255, dtype=np.uint8)
+    canny_img[edges] = 0
+    synth = plane_img.copy()
+    synth[edges] = 0
+    for ps in vs.planes:
+        if ps.prominent and ps.plane_id in numbering:
+            txt = str(numbering[ps.plane_id])
+            org = (max(0, ps.anchor[0] - 6 * len(txt)), min(h - 2, ps.anchor[1] + 6))
+            cv2.putText(synth, txt, org, cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 3, cv2.LINE_AA)
+            cv2.putText(synth, txt, org, cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    sets = sorted({planes[p].set_index for p in np.unique(label[label >= 0]).tolist() if p in planes})
+    for i, si in enumerate(sets):  # legend: joint set colours
+        y0 = h - 14 * (len(sets) - i) - 4
+        cv2.rectangle(synth, (6, y0), (16, y0 + 10), set_colour(si), -1)
+        cv2.putText(synth, f"J{si}", (20, y0 + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    top = np.concatenate([cv2.resize(canny_img, (w // 2, h // 2)), cv2.resize(plane_img, (w - w // 2, h // 2))], axis=1)
+    out = np.concatenate([top, synth], axis=0)
+    cv2.putText(
+        out,
+        f"{vs.position_m:+.1f} m  score {vs.score:.3f}  prominent {vs.n_prominent}",
+        (6, h // 2 + 18),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.5,
+        (20, 20, 20),
+        1,
+        cv2.LINE_AA,
+    )
+    return out
+
+
+def sweep(
+    mesh_view: MeshView,
+    face_plane: NDArray[np.int64],
+    planes: dict[int, StructuralPlane],
+    K: NDArray,
+    width: int,
+    height: int,
+    positions: NDArray,
+    poses: list[NDArray],
+    params: VgsiParams,
+    keep_images: bool = True,
+    progress: bool = True,
+    sun_dir: Any = None,
+) -> VgsiResult:
+    """Render and score every position; the best is the highest score (ties: nearest the midpoint)."""
+    import time
+
+    s = params.render_scale
+    Ks = np.asarray(K, dtype=np.float64).copy()
+    Ks[:2] *= s
+    Ks[0, 2] = (K[0, 2] + 0.5) * s - 0.5
+    Ks[1, 2] = (K[1, 2] + 0.5) * s - 0.5
+    ws, hs = max(16, int(round(width * s))), max(16, int(round(height * s)))
+    views: list[ViewScore] = []
+    images: list[dict[str, NDArray]] = []
+    kw = {} if sun_dir is None else {"sun_dir": sun_dir}
+    for pos, T in tqdm(list(zip(positions, poses)), desc="VGSI", unit="pos", disable=not progress, leave=False):
+        t0 = time.perf_counter()
+        r = mesh_view.render(Ks, ws, hs, T, **kw)
+        vs, img = analyse_view(r, face_plane, mesh_view.normals, planes, Ks, T, params, float(pos))
+        vs.render_s = time.perf_counter() - t0
+        views.append(vs)
+        if keep_images:
+            images.append(img)
+    scores = np.array([v.score for v in views])
+    order = np.lexsort((np.abs(np.asarray(positions, dtype=float)), -scores))
+    return VgsiResult(views=views, best=int(order[0]), images=images)

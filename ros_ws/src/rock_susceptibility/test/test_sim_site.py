@@ -1,0 +1,466 @@
+"""Tests of the synthetic fractured-cliff generator (rock_susceptibility.sim.site)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from rock_msgs_py.errors import FormatVersionError
+from rock_susceptibility.orientation import (
+    angle_diff_deg,
+    intersection_trend_plunge,
+    normal_to_dip_dipdir,
+)
+from rock_susceptibility.sim.kinematics_gt import facet_margins
+from rock_susceptibility.sim.site import (
+    FORMAT_VERSION,
+    GT_FILE,
+    SiteError,
+    default_spec,
+    generate_site,
+    load_site,
+)
+
+
+def small_spec(seed: int = 0, n_sets: int = 4, **kw):
+    """A 9 x 7 m site at 5 cm spacing: every feature of the full site, generated in ~2 s."""
+    args = dict(width_m=9.0, height_m=7.0, texel_m=0.02, point_spacing_m=0.05)
+    args.update(kw)
+    return default_spec(seed, n_sets=n_sets, **args)
+
+
+@pytest.fixture(scope="module")
+def site():
+    return generate_site(small_spec(1))
+
+
+# --------------------------------------------------------------------------- determinism, io
+
+
+def test_same_seed_gives_identical_site(site):
+    again = generate_site(small_spec(1))
+    for name in (
+        "vertices",
+        "faces",
+        "face_facet",
+        "uv",
+        "texture",
+        "cloud_xyz",
+        "cloud_rgb",
+        "cloud_normal",
+        "cloud_facet",
+    ):
+        a, b = getattr(site, name), getattr(again, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        assert np.array_equal(a, b), name
+    assert json.dumps(site.ground_truth) == json.dumps(again.ground_truth)
+
+
+def test_other_seed_gives_other_site(site):
+    other = generate_site(small_spec(2, make_cloud=False))
+    assert other.vertices.shape != site.vertices.shape or not np.allclose(other.vertices, site.vertices)
+    assert other.ground_truth["joint_sets"] != site.ground_truth["joint_sets"]
+
+
+def test_save_load_round_trip(site, tmp_path):
+    site.save(tmp_path)
+    for f in ("site.obj", "site.mtl", "site_texture.png", "cloud.ply", GT_FILE):
+        assert (tmp_path / f).is_file(), f
+    back = load_site(tmp_path)
+    for name in (
+        "vertices",
+        "faces",
+        "face_facet",
+        "uv",
+        "texture",
+        "cloud_xyz",
+        "cloud_rgb",
+        "cloud_normal",
+        "cloud_facet",
+    ):
+        a, b = getattr(site, name), getattr(back, name)
+        assert a.shape == b.shape, name
+        assert np.array_equal(a, b), name
+    assert back.ground_truth == json.loads(json.dumps(site.ground_truth))
+    assert len(back.facets) == len(site.facets)
+    assert np.allclose(back.facet_normals, site.facet_normals)
+    assert np.array_equal(back.T_slope_camera_init, site.T_slope_camera_init)
+    assert np.array_equal(back.tir_corners, site.tir_corners)
+    s0, p0, _ = site.edge_segments()
+    s1, p1, _ = back.edge_segments()
+    assert np.array_equal(p0, p1) and np.allclose(s0, s1)
+    # the MTL references the texture; the PLY header names the fields downstream readers expect
+    assert "map_Kd site_texture.png" in (tmp_path / "site.mtl").read_text()
+    header = (tmp_path / "cloud.ply").read_bytes()[:600].decode("ascii", "replace")
+    for prop in ("float x", "uchar red", "float nx", "int facet_id", "binary_little_endian"):
+        assert prop in header
+
+
+def test_version_errors(site, tmp_path):
+    site.save(tmp_path)
+    gt = json.loads((tmp_path / GT_FILE).read_text())
+    gt["format_version"] = FORMAT_VERSION + 41
+    (tmp_path / GT_FILE).write_text(json.dumps(gt))
+    with pytest.raises(FormatVersionError, match="format_version"):
+        load_site(tmp_path)
+    del gt["format_version"]
+    (tmp_path / GT_FILE).write_text(json.dumps(gt))
+    with pytest.raises(FormatVersionError, match="missing format_version"):
+        load_site(tmp_path)
+    with pytest.raises(SiteError, match="missing"):
+        load_site(tmp_path / "nowhere")
+
+
+def test_default_spec_validation():
+    with pytest.raises(SiteError, match="n_sets"):
+        default_spec(0, n_sets=7)
+    with pytest.raises(SiteError, match="unknown"):
+        default_spec(0, no_such_field=1)
+    with pytest.raises(SiteError, match="point_spacing_m"):
+        generate_site(default_spec(0, point_spacing_m=0.0))
+
+
+# --------------------------------------------------------------------------- mesh and facets
+
+
+def test_mesh_is_conforming_and_labels_exact(site):
+    V, F = site.vertices, site.faces
+    tri = V[F]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(n, axis=1)
+    assert (area2 > 0).all()
+    n /= area2[:, None]
+    fn = site.face_normals
+    # outward winding and the exact facet plane
+    big = area2 > 1e-6
+    assert np.all(np.einsum("ij,ij->i", n[big], fn[big]) > 1 - 1e-6)
+    pts = np.array([f.point for f in site.facets])[site.face_facet]
+    off = np.einsum("fkj,fj->fk", tri - pts[:, None, :], fn)
+    assert np.abs(off).max() < 1e-6
+    # every edge is used by two triangles except on the outer rectangle (no T-junctions, no cracks)
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    uniq, cnt = np.unique(e, axis=0, return_counts=True)
+    assert cnt.max() == 2
+    border = uniq[cnt == 1]
+    uvw = site.frame.to_face(V)
+    du0, dv0, du1, dv1 = site.ground_truth["main_face"]["domain_uv"]
+    on_edge = (
+        (np.abs(uvw[:, 0] - du0) < 1e-6)
+        | (np.abs(uvw[:, 0] - du1) < 1e-6)
+        | (np.abs(uvw[:, 1] - dv0) < 1e-6)
+        | (np.abs(uvw[:, 1] - dv1) < 1e-6)
+    )
+    assert on_edge[border].all()
+
+
+def test_facets_are_consistent(site):
+    areas = np.bincount(
+        site.face_facet,
+        0.5
+        * np.linalg.norm(
+            np.cross(*(site.vertices[site.faces][:, [1, 2]] - site.vertices[site.faces][:, [0]]).transpose(1, 0, 2)),
+            axis=1,
+        ),
+        len(site.facets),
+    )
+    for f in site.facets:
+        assert abs(np.linalg.norm(f.normal) - 1) < 1e-9
+        dip, dd = normal_to_dip_dipdir(f.normal)
+        assert abs(dip - f.dip_deg) < 1e-9 and angle_diff_deg(dd, f.dip_direction_deg) < 1e-9
+        assert f.overhang == (f.normal[2] < 0)
+        assert abs(areas[f.id] - f.area_m2) < 1e-9 * max(1.0, f.area_m2)
+        if len(f.polygon):
+            assert np.abs((f.polygon - f.point) @ f.normal).max() < 1e-6
+    # the surface faces the observer (south): every outward normal has a component towards -y
+    assert (site.facet_normals @ site.frame.e_w > 0.1).all()
+
+
+def test_cloud_matches_facets(site):
+    spec = site.spec
+    n_f = site.facet_normals[site.cloud_facet]
+    assert np.allclose(site.cloud_normal, n_f, atol=1e-6)
+    pts = np.array([f.point for f in site.facets])[site.cloud_facet]
+    dist = np.einsum("ij,ij->i", site.cloud_xyz - pts, n_f)
+    rough = max([js.roughness_m for js in spec.joint_sets] + [spec.main_face_roughness_m])
+    assert np.abs(dist).max() < 6 * (spec.noise_m + rough)
+    assert 0.3 * spec.noise_m < np.std(dist) < 3 * (spec.noise_m + rough)
+    # even spacing: nearest-neighbour distance close to the design spacing
+    d, _ = cKDTree(site.cloud_xyz).query(site.cloud_xyz, k=2)
+    med = np.median(d[:, 1])
+    assert 0.5 * spec.point_spacing_m < med < 1.1 * spec.point_spacing_m
+    # holes: about hole_fraction of the surface has no points
+    expected = sum(f.area_m2 for f in site.facets) / spec.point_spacing_m**2
+    assert 0.85 * expected < len(site.cloud_xyz) < 1.02 * expected
+    # colours come from the texture: not constant, rock-like (no saturated colours)
+    rgb = site.cloud_rgb.astype(float)
+    assert rgb.std(axis=0).min() > 5
+    assert np.abs(rgb[:, 0] - rgb[:, 2]).mean() < 40
+
+
+def test_cloud_normals_agree_with_local_plane_fits(site):
+    """PCA normals of the cloud (what DSE will compute) agree with the true facet normals."""
+    xyz, lab = site.cloud_xyz, site.cloud_facet
+    big = [f.id for f in site.facets if f.area_m2 > 1.0]
+    assert len(big) >= 5
+    for fid in big[:12]:
+        p = xyz[lab == fid]
+        c = p - p.mean(axis=0)
+        w, v = np.linalg.eigh(c.T @ c)
+        n = v[:, 0]
+        ang = math.degrees(math.acos(min(1.0, abs(float(n @ site.facets[fid].normal)))))
+        assert ang < 2.0, (fid, ang)
+
+
+def test_overhangs_present(site):
+    ov = [f for f in site.facets if f.overhang]
+    assert len(ov) >= 5
+    assert all(f.normal[2] < 0 for f in ov)
+    assert sum(f.area_m2 for f in ov) > 1.0
+    mask = site.overhang_mask
+    assert 0 < mask.sum() < len(mask)
+    assert (site.cloud_normal[mask, 2] < 0).all() and (site.cloud_normal[~mask, 2] >= 0).all()
+    assert sorted(site.ground_truth["overhang_facet_ids"]) == sorted(f.id for f in ov)
+
+
+def test_subvertical_set_normals_on_both_sides(site):
+    sub = [i for i, js in enumerate(site.joint_sets) if 80 <= js.dip_deg <= 88]
+    assert sub, "a sub-vertical set must exist"
+    k = sub[0]
+    fac = [f for f in site.facets if f.set_id == k and f.area_m2 > 0.05]
+    up = [f for f in fac if f.normal[2] > 0]
+    down = [f for f in fac if f.normal[2] < 0]
+    assert len(up) >= 2 and len(down) >= 2
+    # both kinds are close to the set's mean plane (as axes, i.e. ignoring the normal's sign)
+    mean = site.joint_sets[k]
+    for f in fac:
+        dip, dd = normal_to_dip_dipdir(f.normal)
+        # distance between the planes, as axes
+        from rock_susceptibility.orientation import dip_dipdir_to_normal
+
+        ang = math.degrees(
+            math.acos(
+                min(
+                    1.0,
+                    abs(
+                        float(
+                            dip_dipdir_to_normal(dip, dd) @ dip_dipdir_to_normal(mean.dip_deg, mean.dip_direction_deg)
+                        )
+                    ),
+                )
+            )
+        )
+        assert ang < 90 - mean.dip_deg + 8
+    assert site.ground_truth["joint_sets"][k]["subvertical"]
+
+
+def test_regions_and_dominant_planes(site):
+    gt = site.ground_truth
+    regions = {r["name"]: r for r in gt["regions"]}
+    assert set(regions) == {"prominent", "clutter", "single_plane"}
+    assert {r["kind"] for r in gt["regions"]} == {"prominent", "clutter", "single_plane"}
+
+    def facets_in(name):
+        lo, hi = (np.array(x) for x in regions[name]["bbox"])
+        return [f for f in site.facets if np.all(f.point >= lo) and np.all(f.point <= hi)]
+
+    dominant_area = 1500 * 0.03**2  # the paper's 1500 points at 3 cm spacing
+    prom = facets_in("prominent")
+    assert sum(f.area_m2 >= dominant_area for f in prom) >= 1  # the small site's region is only 2.7 m wide
+    single = facets_in("single_plane")
+    areas = sorted((f.area_m2 for f in single), reverse=True)
+    u0, v0, u1, v1 = regions["single_plane"]["uv_rect"]
+    assert areas[0] > 0.35 * (u1 - u0) * (v1 - v0) / math.sin(math.radians(site.spec.main_face_dip_deg)) * 0.9
+    clutter = facets_in("clutter")
+    # many more (and smaller) facets in the clutter region than in the prominent one
+    assert len(clutter) > 2 * len(prom)
+    assert np.median([f.area_m2 for f in clutter]) < np.median([f.area_m2 for f in prom])
+    # TIR: a rectangle on the main face at the observer's altitude, facing the init camera
+    c = np.array(gt["tir"]["corners"])
+    assert c.shape == (4, 3) and c[:, 2].min() < 1.0 and c[:, 2].max() < 6.0
+    T = np.array(gt["init_pose"]["T_slope_camera"])
+    assert np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-12)
+    z_axis = T[:3, 2]
+    assert abs(z_axis[2]) < 1e-9 and z_axis[1] > 0.99  # level, looking north
+    assert T[1, 3] < c[:, 1].min() - 3
+
+
+# --------------------------------------------------------------------------- failure zones
+
+
+def _oracle(normal, sets, t=20.0):
+    """Plain restatement of the paper's table (eqs. 3–11), independent of kinematics_gt."""
+    dip, dd = (float(x) for x in normal_to_dip_dipdir(normal))
+    over = normal[2] < 0
+    planar, topp, wedge = set(), set(), set()
+    for i, (bi, ai) in enumerate(sets):
+        if over:
+            if angle_diff_deg(dd, ai + 180) < t:
+                planar.add(i)
+            if angle_diff_deg(dd, ai) < t:
+                topp.add(i)
+        else:
+            if angle_diff_deg(dd, ai) < t and bi < dip:
+                planar.add(i)
+            if angle_diff_deg(dd, ai + 180) < t and 90 - bi < dip:
+                topp.add(i)
+    for i in range(len(sets)):
+        for j in range(i + 1, len(sets)):
+            tr, pl = (float(x) for x in intersection_trend_plunge(sets[i][0], sets[i][1], sets[j][0], sets[j][1]))
+            if over:
+                ok = angle_diff_deg(dd, tr + 180) < t
+            else:
+                ok = angle_diff_deg(dd, tr) < t and pl < dip
+            if ok:
+                wedge.add((i, j))
+    return planar, wedge, topp
+
+
+def test_failure_zones_match_oracle_and_are_nonempty(site):
+    gt = site.ground_truth
+    fz = gt["failure_zones"]
+    sets = [(js["dip_deg"], js["dip_direction_deg"]) for js in gt["joint_sets"]]
+    P = {z["facet_id"]: set(z["set_ids"]) for z in fz["planar"]}
+    Tt = {z["facet_id"]: set(z["set_ids"]) for z in fz["toppling"]}
+    Wd = {z["facet_id"]: {tuple(p) for p in z["set_pairs"]} for z in fz["wedge"]}
+    for f in site.facets:
+        p, w, t = _oracle(f.normal, sets)
+        assert P.get(f.id, set()) == p, f.id
+        assert Tt.get(f.id, set()) == t, f.id
+        assert Wd.get(f.id, set()) == w, f.id
+    n = len(site.facets)
+    amb = set(fz["ambiguous_facet_ids"])
+    for mech in ("planar", "wedge", "toppling"):
+        ids = {z["facet_id"] for z in fz[mech]}
+        clear_pos = ids - set(fz["ambiguous"][mech])
+        assert len(clear_pos) >= 3, mech
+        assert len(ids) < n, mech  # not everything is feasible
+        assert set(fz["ambiguous"][mech]) <= amb
+    # designed faces are clearly feasible for their mechanism
+    des = fz["designed"]
+    assert {d["mechanism"] for d in des} == {"planar", "wedge", "toppling"}
+    for d in des:
+        ids = {z["facet_id"] for z in fz[d["mechanism"]]}
+        assert d["facet_id"] in ids
+
+
+def test_ambiguity_marks_near_boundary_facets(site):
+    gt = site.ground_truth
+    fz = gt["failure_zones"]
+    sets = [(js["dip_deg"], js["dip_direction_deg"]) for js in gt["joint_sets"]]
+    for f in site.facets[:200]:
+        m = facet_margins(tuple(f.normal), sets)
+        for mech in ("planar", "wedge", "toppling"):
+            if abs(m[mech].margin) < gt["failure_zones"]["ambiguity_deg"]:
+                assert f.id in fz["ambiguous"][mech]
+            if f.id not in fz["ambiguous"][mech]:
+                # perturbing the normal by 2.5 degrees never changes a clear facet's outcome
+                rng = np.random.default_rng(f.id)
+                for _ in range(4):
+                    ax = np.cross(f.normal, rng.normal(size=3))
+                    ax /= np.linalg.norm(ax)
+                    a = math.radians(2.5)
+                    nn = f.normal * math.cos(a) + np.cross(ax, f.normal) * math.sin(a)
+                    m2 = facet_margins(tuple(nn), sets)
+                    assert (m2[mech].margin > 0) == (m[mech].margin > 0)
+
+
+def test_hand_worked_kinematics():
+    """Blocks one can draw: a south-facing 75° face with simple sets."""
+    south75 = (0.0, -math.sin(math.radians(75)), math.cos(math.radians(75)))
+    sets = [(45.0, 180.0), (70.0, 0.0), (60.0, 130.0), (60.0, 230.0)]
+    m = facet_margins(south75, sets)
+    assert m["planar"].feasible_items == [(0,)]  # 45° out-dipping joint daylights in a 75° face
+    assert m["toppling"].feasible_items == [(1,)]  # 70° into-slope joint: 90-70=20 < 75
+    assert (2, 3) in m["wedge"].feasible_items  # the symmetric pair's axis plunges south
+    # an overhang facing south-down: the south-dipping joint slides out, the north-dipping one topples
+    over = (0.0, -0.5, -math.sqrt(0.75))
+    mo = facet_margins(over, sets)
+    assert (0,) in mo["planar"].feasible_items and (1,) in mo["toppling"].feasible_items
+    # wrap-around at 0/360: a face dipping 355° with a set dipping 10° towards 5°
+    n = np.array(
+        [
+            math.sin(math.radians(80)) * math.sin(math.radians(355)),
+            math.sin(math.radians(80)) * math.cos(math.radians(355)),
+            math.cos(math.radians(80)),
+        ]
+    )
+    assert facet_margins(tuple(n), [(30.0, 5.0)])["planar"].feasible_items == [(0,)]
+
+
+@pytest.mark.parametrize("n_sets", [3, 5, 6])
+def test_other_set_counts_generate(n_sets):
+    s = generate_site(small_spec(4, n_sets=n_sets, make_cloud=False, width_m=8.0, height_m=6.5, texel_m=0.04))
+    assert len(s.joint_sets) == n_sets
+    fz = s.ground_truth["failure_zones"]
+    for mech in ("planar", "wedge", "toppling"):
+        assert len(fz[mech]) > 0, (n_sets, mech)
+    assert any(f.overhang for f in s.facets)
+    assert {f.set_id for f in s.facets} >= set(range(n_sets)) - {5}  # gentle bedding may be hidden
+
+
+def test_edge_segments_lie_on_both_planes(site):
+    segs, pairs, normals = site.edge_segments()
+    assert len(segs) > 50
+    pts = np.array([f.point for f in site.facets])
+    for k in (0, 1):
+        ok = pairs[:, k] >= 0
+        f = pairs[ok, k]
+        for end in (0, 1):
+            d = np.einsum("ij,ij->i", segs[ok, end] - pts[f], site.facet_normals[f])
+            assert np.abs(d).max() < 1e-6
+    assert np.isnan(normals[pairs[:, 1] < 0, 1]).all()
+    assert np.allclose(normals[pairs[:, 1] >= 0, 1], site.facet_normals[pairs[pairs[:, 1] >= 0, 1]])
+    lengths = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
+    assert (lengths > 0).all()
+    # sharp edges of dominant planes exist (what the tracker locks on)
+    cosang = np.einsum("ij,ij->i", normals[:, 0], np.nan_to_num(normals[:, 1]))
+    assert ((cosang < math.cos(math.radians(30))) & (lengths > 0.8) & (pairs[:, 1] >= 0)).sum() >= 10
+
+
+@pytest.mark.parametrize("seed", [10, 11, 12])
+def test_design_invariants_hold_across_seeds(seed):
+    """The designed features do not depend on a lucky seed."""
+    s = generate_site(small_spec(seed, make_cloud=False, texel_m=0.04))
+    fz = s.ground_truth["failure_zones"]
+    assert {d["mechanism"] for d in fz["designed"]} == {"planar", "wedge", "toppling"}
+    for mech in ("planar", "wedge", "toppling"):
+        assert len({z["facet_id"] for z in fz[mech]} - set(fz["ambiguous"][mech])) >= 2
+    k = next(i for i, js in enumerate(s.joint_sets) if js.dip_deg >= 80)
+    nz = np.array([f.normal[2] for f in s.facets if f.set_id == k and f.area_m2 > 0.05])
+    assert (nz > 0).sum() >= 2 and (nz < 0).sum() >= 2
+    reg = {r["name"]: r for r in s.ground_truth["regions"]}
+    lo, hi = (np.array(x) for x in reg["prominent"]["bbox"])
+    assert sum(1 for f in s.facets if f.area_m2 >= 1.35 and np.all(f.point >= lo) and np.all(f.point <= hi)) >= 1
+    assert any(f.overhang and f.area_m2 > 0.3 for f in s.facets)
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_full_size_layout(seed):
+    """The committed-size cliff (20 x 18 m): dominant planes in front of the init pose, VGSI regions."""
+    s = generate_site(default_spec(seed, make_cloud=False, texel_m=0.05))
+    reg = {r["name"]: r for r in s.ground_truth["regions"]}
+
+    def facets_in(name):
+        lo, hi = (np.array(x) for x in reg[name]["bbox"])
+        return [f for f in s.facets if np.all(f.point >= lo) and np.all(f.point <= hi)]
+
+    prom, clutter, single = facets_in("prominent"), facets_in("clutter"), facets_in("single_plane")
+    assert sum(f.area_m2 >= 1500 * 0.03**2 for f in prom) >= 4
+    assert max(f.area_m2 for f in single) > 6.0
+    assert len(clutter) > 3 * len(prom)
+    # the dominant planes are in view of the predefined camera pose
+    T = s.T_slope_camera_init
+    Tinv = np.linalg.inv(T)
+    K = s.camera_K
+    in_view = 0
+    for f in prom:
+        if f.area_m2 < 1.35:
+            continue
+        pc = Tinv[:3, :3] @ f.point + Tinv[:3, 3]
+        u, v = K[0, 0] * pc[0] / pc[2] + K[0, 2], K[1, 1] * pc[1] / pc[2] + K[1, 2]
+        in_view += int(pc[2] > 0 and 0 <= u < 640 and 0 <= v < 480)
+    assert in_view >= 4

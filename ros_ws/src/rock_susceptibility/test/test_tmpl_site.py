@@ -1,0 +1,94 @@
+"""The issue's checks on the synthetic site (``sim.site``, seed 0): VGSI ranking of the site's regions,
+Pro-SP edges on the true facet intersection lines, image gradient support from the chosen pose."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from rock_susceptibility.bench_template import edge_distances, weighted_median
+from rock_susceptibility.template.geometry import sample_segments
+from rock_susceptibility.template.pipeline import build
+from rock_susceptibility.template.planes import planes_from_site
+from rock_susceptibility.template.views import MeshView, project_points
+
+site_mod = pytest.importorskip("rock_susceptibility.sim.site")
+
+
+@pytest.fixture(scope="module")
+def site():
+    return site_mod.generate_site(site_mod.default_spec(0))
+
+
+@pytest.fixture(scope="module")
+def built(site):
+    regions = {r["kind"]: r for r in site.ground_truth["regions"]}
+    centre_x = float(np.mean(site.tir_corners[:, 0]))
+    offsets = {k: 0.5 * (r["bbox"][0][0] + r["bbox"][1][0]) - centre_x for k, r in regions.items()}
+    span = max(abs(v) for v in offsets.values())
+    w, h = site.camera_size
+    cfg = {
+        "camera": {"width": int(w), "height": int(h), "K": np.asarray(site.camera_K).tolist()},
+        "tir": {"corners": np.asarray(site.tir_corners).tolist(), "observer_distance_m": 6.0},
+        "vgsi": {"positions": 3, "path_length_m": 2 * span},
+        "report": {"enabled": False},
+    }
+    planes = planes_from_site(site)
+    res = build(site.vertices, site.faces, planes, cfg, "pro_sp", texture=site.texture, uv=site.uv, progress=False)
+    return res, offsets
+
+
+def test_vgsi_ranks_prominent_region_first(built):
+    res, offsets = built
+    # the camera path runs along +x (the observer's right) through the TIR centre
+    assert np.allclose(res.tir.right, [1, 0, 0], atol=1e-6)
+    score = {}
+    for kind, off in offsets.items():
+        v = min(res.vgsi.views, key=lambda vs: abs(vs.position_m - off))
+        assert abs(v.position_m - off) < 1e-6
+        score[kind] = v.score
+    assert score["prominent"] > 1.5 * score["clutter"]
+    assert score["prominent"] > 1.5 * score["single_plane"]
+    assert abs(res.vgsi.chosen.position_m - offsets["prominent"]) < 1e-6
+
+
+def test_prosp_edges_on_ground_truth_lines(site, built):
+    res, _ = built
+    t = res.template
+    assert len(set(t.plane_ids.tolist())) >= 3 and len(t) >= 20
+    gt, _, _ = site.edge_segments()
+    d, w = edge_distances(t.segments, np.asarray(gt, dtype=np.float64))
+    assert weighted_median(d, w) <= 0.02
+    # and nearly all of the length, not just the median, is on them
+    assert np.average(d <= 0.05, weights=w) >= 0.9
+
+
+def _sobel_support(t, rgb, depth, K, T, radius_px=2, thr=12.0):
+    """Independent oracle: Sobel gradient magnitude above ``thr`` [grey levels/px] within ``radius_px``."""
+    g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float64)
+    g = cv2.GaussianBlur(g, (3, 3), 0)
+    mag = np.hypot(cv2.Sobel(g, cv2.CV_64F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_64F, 0, 1, ksize=3)) / 8.0
+    strong = cv2.dilate((mag >= thr).astype(np.uint8), np.ones((2 * radius_px + 1,) * 2, np.uint8)) > 0
+    pts, wl = sample_segments(t.segments, 0.01)
+    uv, z = project_points(pts, T, K)
+    h, w = depth.shape
+    ui, vi = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    ok = (z > 0) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    ui, vi = np.clip(ui, 0, w - 1), np.clip(vi, 0, h - 1)
+    near = np.zeros(len(z), bool)
+    for dy in (-2, 0, 2):
+        for dx in (-2, 0, 2):
+            near |= z <= depth[np.clip(vi + dy, 0, h - 1), np.clip(ui + dx, 0, w - 1)] + 0.05 + 0.01 * z
+    vis = ok & near
+    return float((wl * (vis & strong[vi, ui])).sum() / (wl * vis).sum()), float((wl * vis).sum())
+
+
+def test_prosp_edges_have_gradient_support_from_chosen_pose(site, built):
+    res, _ = built
+    t = res.template
+    mv = MeshView(site.vertices, site.faces, texture=site.texture, uv=site.uv)
+    r = mv.render(t.K, t.camera["width"], t.camera["height"], t.T_slope_camera_init)
+    frac, vis_len = _sobel_support(t, r.rgb, r.depth, t.K, t.T_slope_camera_init)
+    assert vis_len >= 0.8 * t.total_length
+    assert frac >= 0.8
