@@ -15,6 +15,7 @@ import numba
 import numpy as np
 
 KIND_SKY, KIND_MESH, KIND_GROUND = 0, 1, 2
+GROUND_TEXEL_M = 0.02  # must equal render.GROUND_TEXEL_M
 
 
 @numba.njit(cache=True, nogil=True)
@@ -123,8 +124,8 @@ def radiance_pass(
             out[i, 1] = alb[0, 1] * e
             out[i, 2] = alb[0, 2] * e
         elif k == KIND_GROUND:
-            gx = P[i, 0] / 0.04
-            gy = P[i, 1] / 0.04
+            gx = P[i, 0] / GROUND_TEXEL_M
+            gy = P[i, 1] / GROUND_TEXEL_M
             x0f = math.floor(gx)
             y0f = math.floor(gy)
             fx = gx - x0f

@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 
 E_NOON_LUX = 6650.0
 DEFAULT_SUN_DIR = (0.45, -0.55, 0.70)  # towards the sun: from the south-east, ~45° up
+GROUND_TEXEL_M = 0.02  # texel of the procedural gravel ground [m] (keep in sync with _shade.py)
 
 
 class RenderError(ConfigError):
@@ -143,16 +144,20 @@ class SiteRenderer:
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self.face_normals = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)).astype(np.float32)
         self._ray_cache: dict[bytes, NDArray[np.float32]] = {}
-        # gravel ground: a 1024^2 tile of 4 cm texels (41 m period), three octaves plus pebble grain
+        # gravel ground: a 1024^2 tile of 2 cm texels (20 m period): three octaves, pebbles and grain
         grng = np.random.default_rng(12345)
         g = np.zeros((1024, 1024), np.float32)
-        for cells, amp in ((16, 0.35), (64, 0.3), (256, 0.2)):
+        for cells, amp in ((16, 0.3), (64, 0.25), (256, 0.2)):
             base = grng.uniform(0, 1, (cells, cells)).astype(np.float32)
             base = np.concatenate([base, base[:, :1]], axis=1)
             base = np.concatenate([base, base[:1, :]], axis=0)  # periodic
             up = cv2.resize(base, (1024 + 1024 // cells, 1024 + 1024 // cells), interpolation=cv2.INTER_LINEAR)
             g += amp * up[:1024, :1024]
-        g += 0.15 * grng.uniform(0, 1, (1024, 1024)).astype(np.float32)
+        peb = np.pad(grng.uniform(0, 1, (1024, 1024)).astype(np.float32), 8, mode="wrap")
+        peb = cv2.GaussianBlur(peb, (0, 0), 1.2)[8:-8, 8:-8]  # periodic blur
+        peb = (peb - peb.mean()) / (peb.std() + 1e-6)
+        g += 0.12 * np.clip(peb, -2.5, 2.5)
+        g += 0.1 * grng.uniform(0, 1, (1024, 1024)).astype(np.float32)
         self._ground_tex = np.clip(g, 0, 1)
 
     @classmethod
@@ -437,8 +442,8 @@ class SiteRenderer:
         rows = max(1, -(-n // cols))
         mx = np.zeros(rows * cols, np.float32)
         my = np.zeros(rows * cols, np.float32)
-        mx[:n] = Pg[:, 0] / 0.04
-        my[:n] = Pg[:, 1] / 0.04
+        mx[:n] = Pg[:, 0] / GROUND_TEXEL_M
+        my[:n] = Pg[:, 1] / GROUND_TEXEL_M
         g = cv2.remap(
             self._ground_tex,
             mx.reshape(rows, cols),

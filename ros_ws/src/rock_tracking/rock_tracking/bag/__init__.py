@@ -1,0 +1,48 @@
+"""rosbag2-compatible MCAP record / replay (issue 3 §3).
+
+Public API::
+
+    with BagWriter(directory, split_size_mb=None, split_duration_s=None, compression=None | "zstd") as w:
+        w.add_topic("camera/image_raw", "sensor_msgs/msg/Image", QOS_SENSOR)
+        w.write("camera/image_raw", cdr_bytes, log_time_ns)
+
+    bag = open_bag(path)              # directory with metadata.yaml, or a bare .mcap file
+    bag.topics                        # {"/camera/image_raw": ("sensor_msgs/msg/Image", 300), ...}
+    for m in bag.messages(["camera/image_raw"]):   # BagMessage(topic, msgtype, log_time_ns, data)
+        msg = decode(m)               # the rclpy message object
+    for stamp_ns, rgb, info in read_camera_frames(path): ...
+
+Topic names are stored absolute (``/camera/image_raw``) like rosbag2;
+functions taking topic names accept relative ones too.  Everything raises
+:class:`BagError` (a :class:`rock_msgs_py.errors.RockARError`) naming the file
+and the problem.
+"""
+
+from __future__ import annotations
+
+from .errors import BagError
+from .frames import read_camera_frames, stamp_ns
+from .msgdef import message_definition, qos_from_yaml, qos_to_yaml
+from .reader import BagMessage, BagReader, TopicInfo, decode, message_class, open_bag
+from .repair import RepairReport, repair_bag, scan_file
+from .writer import BagWriter, topic_key
+
+__all__ = [
+    "BagError",
+    "BagMessage",
+    "BagReader",
+    "BagWriter",
+    "RepairReport",
+    "TopicInfo",
+    "decode",
+    "message_class",
+    "message_definition",
+    "open_bag",
+    "qos_from_yaml",
+    "qos_to_yaml",
+    "read_camera_frames",
+    "repair_bag",
+    "scan_file",
+    "stamp_ns",
+    "topic_key",
+]

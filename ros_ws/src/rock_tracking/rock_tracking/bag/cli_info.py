@@ -1,0 +1,73 @@
+"""``rockar bag info BAG``: topics, types, counts, QoS, duration, size and files of a bag."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from datetime import UTC, datetime
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", help="bag directory or .mcap file")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument(
+        "--truncated", action="store_true", help="also summarise a bag cut short (reads its completed chunks)"
+    )
+
+
+def summary(bag) -> dict:
+    """A plain-dict summary of an open :class:`~rock_tracking.bag.reader.BagReader`."""
+    return {
+        "path": str(bag.path),
+        "files": [{"path": f.name, "bytes": f.stat().st_size} for f in bag.files],
+        "size_bytes": bag.size_bytes,
+        "start_ns": bag.start_ns,
+        "end_ns": bag.end_ns,
+        "duration_s": bag.duration_ns / 1e9,
+        "message_count": bag.message_count,
+        "truncated": bag.truncated,
+        "topics": [
+            {
+                "name": t.name,
+                "type": t.msgtype,
+                "count": t.count,
+                "qos": None if t.qos is None else f"{t.qos.reliability}/{t.qos.durability}/depth {t.qos.depth}",
+            }
+            for t in sorted(bag.topic_info.values(), key=lambda t: t.name)
+        ],
+    }
+
+
+def _fmt_time(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9, tz=UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3] + " UTC"
+
+
+def run(args: argparse.Namespace) -> int:
+    from rock_tracking.bag.errors import BagError
+    from rock_tracking.bag.reader import open_bag
+
+    try:
+        bag = open_bag(args.bag, allow_truncated=args.truncated)
+    except BagError as exc:
+        print(f"rockar bag info: {exc}", file=sys.stderr)
+        return 2
+    s = summary(bag)
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"bag:       {s['path']}{'  (TRUNCATED: run rockar bag repair)' if s['truncated'] else ''}")
+    print(f"files:     {len(s['files'])}  ({s['size_bytes'] / 1e6:.1f} MB)")
+    for f in s["files"]:
+        print(f"           {f['path']}  {f['bytes'] / 1e6:.1f} MB")
+    if s["message_count"]:
+        print(f"start:     {_fmt_time(s['start_ns'])}")
+        print(f"end:       {_fmt_time(s['end_ns'])}")
+    print(f"duration:  {s['duration_s']:.3f} s")
+    print(f"messages:  {s['message_count']}")
+    width = max([len(t["name"]) for t in s["topics"]] + [5])
+    print("topics:")
+    for t in s["topics"]:
+        rate = t["count"] / s["duration_s"] if s["duration_s"] > 0 else 0.0
+        print(f"  {t['name']:<{width}}  {t['type']:<34} {t['count']:>8} msgs  {rate:7.1f} Hz  {t['qos'] or '-'}")
+    return 0

@@ -1,0 +1,214 @@
+"""The player's core: which message goes out when (no rclpy).
+
+Bag time ``t`` [ns, log time] maps to the monotonic clock as
+``wall = wall_start + (t - bag_start - start_offset) / rate``.
+:func:`sleep_until` sleeps to about 1.5 ms before the target and spin-waits
+the rest, which keeps the inter-message interval error well under 2 ms on a
+loaded machine (plain ``time.sleep`` overshoots by up to a scheduler tick).
+
+:class:`Prefetcher` reads (and optionally transforms, e.g. JPEG-decodes)
+messages in a background thread into a bounded queue so the timing loop only
+waits and publishes.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+from .errors import BagError
+from .reader import BagMessage, BagReader
+
+_FAILED = object()
+SPIN_WINDOW_S = 0.0015
+#: with a real-time scheduling policy the wake-up latency is ~0.1 ms: spin less
+SPIN_WINDOW_RT_S = 0.0003
+
+
+def sleep_until(target_monotonic: float, stop: threading.Event | None = None, spin_s: float = SPIN_WINDOW_S) -> bool:
+    """Wait until ``time.monotonic() >= target_monotonic`` [s]; False if ``stop`` was set meanwhile.
+
+    Sleeps until ``spin_s`` before the target, then spin-waits (yielding the GIL).
+    """
+    while True:
+        remaining = target_monotonic - time.monotonic()
+        if remaining <= 0:
+            return True
+        if stop is not None and stop.is_set():
+            return False
+        if remaining > spin_s:
+            # never sleep more than 0.1 s at a time so a stop request is seen quickly
+            time.sleep(min(remaining - spin_s, 0.1))
+        elif remaining > 0.0002:
+            time.sleep(0)
+
+
+def set_process_realtime(priority: int) -> str | None:
+    """SCHED_FIFO ``priority`` for every thread of this process that exists now (DDS threads included)
+    and, by inheritance, for threads started later; None on success, else the reason it failed."""
+    import os
+
+    if priority <= 0:
+        return None
+    why = set_thread_realtime(priority)
+    if why is not None:
+        return why
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError as exc:
+        return f"cannot list threads: {exc}"
+    param = os.sched_param(priority)
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+        except OSError:
+            continue  # a thread that just ended
+    return None
+
+
+def set_thread_realtime(priority: int) -> str | None:
+    """Give the calling thread SCHED_FIFO ``priority`` (1-99); None on success, else the reason it failed.
+
+    Linux applies ``sched_setscheduler(0, ...)`` to the calling thread only, so
+    the player's timing thread gets it and its prefetch thread does not.
+    """
+    import os
+
+    if priority <= 0:
+        return None
+    if not hasattr(os, "sched_setscheduler"):
+        return "this platform has no sched_setscheduler"
+    try:
+        lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(lo, min(hi, priority))))
+    except OSError as exc:
+        return f"{exc.strerror} (needs root or CAP_SYS_NICE / an rtprio limit)"
+    return None
+
+
+@dataclass(frozen=True)
+class PlayOptions:
+    """How to replay: ``rate`` (2 = twice as fast), ``start_offset_s`` [s into the bag], ``loop``,
+    ``topics`` (absolute or relative names; None = all), ``remap`` {from: to} topic names."""
+
+    rate: float = 1.0
+    start_offset_s: float = 0.0
+    loop: bool = False
+    topics: tuple[str, ...] | None = None
+    remap: tuple[tuple[str, str], ...] = ()
+
+    def validate(self, where: str) -> None:
+        if not (self.rate > 0):
+            raise BagError(f"{where}: rate must be > 0, got {self.rate}")
+        if self.start_offset_s < 0:
+            raise BagError(f"{where}: start offset must be >= 0 s, got {self.start_offset_s}")
+
+
+def parse_remaps(items: Iterable[str]) -> tuple[tuple[str, str], ...]:
+    """``["a:=b", ...]`` -> ``(("/a", "/b"), ...)`` (names made absolute)."""
+    from .writer import topic_key
+
+    out = []
+    for item in items:
+        if not item:
+            continue
+        if ":=" not in item:
+            raise BagError(f"remapping {item!r} is not of the form FROM:=TO")
+        a, b = item.split(":=", 1)
+        out.append((topic_key(a), topic_key(b)))
+    return tuple(out)
+
+
+def bag_messages_from(bag: BagReader, options: PlayOptions) -> Iterator[BagMessage]:
+    """The messages to play in one pass: selected topics, from ``start_offset_s`` on."""
+    start = bag.start_ns + int(options.start_offset_s * 1e9)
+    for m in bag.messages(options.topics):
+        if m.log_time_ns >= start:
+            yield m
+
+
+class Prefetcher:
+    """Read messages (through ``transform``) ahead of the timing loop, in a thread.
+
+    ``transform(message) -> list of items`` lets the caller attach extra work
+    (decoding a CompressedImage into an Image) off the timing path.
+    ``on_start()`` runs first in the thread (e.g. :func:`set_thread_realtime`: a
+    prefetch thread preempted while it holds the GIL would stall a real-time
+    timing thread).
+    Iterate to get the items; ``None`` marks the end of one pass.
+    """
+
+    def __init__(
+        self,
+        source: Callable[[], Iterator[BagMessage]],
+        transform: Callable[[BagMessage], Any],
+        *,
+        depth: int = 64,
+        passes: int | None = 1,
+        on_start: Callable[[], Any] | None = None,
+    ) -> None:
+        self._on_start = on_start
+        self._source = source
+        self._transform = transform
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._passes = passes
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="bag-prefetch", daemon=True)
+        self._thread.start()
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        done = 0
+        if self._on_start is not None:
+            self._on_start()
+        try:
+            while not self._stop.is_set() and (self._passes is None or done < self._passes):
+                for m in self._source():
+                    if not self._put(self._transform(m)):
+                        return
+                done += 1
+                if not self._put(None):
+                    return
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            self.error = exc
+            self._put(_FAILED)
+            return
+        self._put(StopIteration)
+
+    def get(self, timeout: float = 0.1) -> Any:
+        """The next item, ``None`` at the end of a pass, ``StopIteration`` when all passes are done."""
+        while True:
+            try:
+                item = self._queue.get(timeout=timeout)
+                if item is _FAILED:
+                    raise self.error if self.error is not None else RuntimeError("prefetch failed")
+                return item
+            except queue.Empty:
+                if self._stop.is_set():
+                    return StopIteration
+                continue
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def interval_errors_ms(recorded_ns: list[int], actual_ns: list[int], rate: float = 1.0) -> list[float]:
+    """|actual − recorded/rate| of consecutive inter-message intervals [ms] (pairs by index)."""
+    n = min(len(recorded_ns), len(actual_ns))
+    return [
+        abs((actual_ns[i] - actual_ns[i - 1]) - (recorded_ns[i] - recorded_ns[i - 1]) / rate) / 1e6 for i in range(1, n)
+    ]

@@ -1,0 +1,319 @@
+"""``bag_player``: replay a rosbag2 MCAP bag with its recorded timing and QoS.
+
+The recorded CDR bytes are published as they are (``publisher.publish(bytes)``)
+with the QoS the bag recorded (``offered_qos_profiles``; contract defaults when
+absent).  ``decode_compressed`` also republishes every
+``.../compressed`` ``sensor_msgs/CompressedImage`` topic decoded as a
+``sensor_msgs/Image`` on the topic without ``/compressed`` (``rgb8``), decoded
+ahead of time in the prefetch thread.  ``clock`` publishes
+``rosgraph_msgs/Clock`` on ``/clock`` (bag time, ``clock_rate_hz``) for nodes
+running with ``use_sim_time``.
+
+Timing runs in a dedicated thread (:mod:`rock_tracking.bag.playback`): sleep
+to just before each message's target time, then spin-wait.  At the end the
+player waits for reliable messages to be acknowledged, lingers ``linger_s``
+and exits 0 (or starts again with ``loop``).
+
+Parameters (defaults in ``config/bag_player.yaml``): ``bag``, ``rate``,
+``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``,
+``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
+``realtime_priority``, ``max_lateness_ms``, ``linger_s``.
+Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import Any
+
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.playback import (
+    SPIN_WINDOW_RT_S,
+    SPIN_WINDOW_S,
+    PlayOptions,
+    Prefetcher,
+    bag_messages_from,
+    parse_remaps,
+    set_process_realtime,
+    set_thread_realtime,
+    sleep_until,
+)
+from rock_tracking.bag.reader import BagMessage, message_class, open_bag
+from rock_tracking.nodes.recorder import default_qos
+
+COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
+
+
+class BagPlayer(RockNode):
+    """Replay a bag."""
+
+    #: set to 1 when playback fails after start-up (read by :func:`main`)
+    exit_code = 0
+
+    def __init__(self) -> None:
+        super().__init__("bag_player")
+        path = self.declare("bag", "", "bag directory (with metadata.yaml) or .mcap file to play", read_only=True)
+        rate = self.declare(
+            "rate", 1.0, "playback speed factor (2.0 = twice as fast)", range=(0.01, 100.0), read_only=True
+        )
+        offset = self.declare(
+            "start_offset_s", 0.0, "start this far into the bag [s]", range=(0.0, 1e9), read_only=True
+        )
+        loop = self.declare("loop", False, "start again at the end", read_only=True)
+        topics = self.declare("topics", [""], "topics to play (absolute or relative); [''] = all", read_only=True)
+        remap = self.declare("remap", [""], "topic remappings FROM:=TO applied to published names", read_only=True)
+        self.decode_compressed = self.declare(
+            "decode_compressed",
+            True,
+            "also publish .../compressed images decoded on the topic without /compressed",
+            read_only=True,
+        )
+        self.publish_clock = self.declare(
+            "clock", False, "publish /clock (bag time) for use_sim_time nodes", read_only=True
+        )
+        self.clock_rate = self.declare(
+            "clock_rate_hz", 100.0, "/clock publish rate [Hz]", range=(1.0, 1000.0), read_only=True
+        )
+        self.wait_for_subs = self.declare(
+            "wait_for_subscribers",
+            0,
+            "wait until the played topics have this many matched subscriptions in total",
+            range=(0, 10000),
+            read_only=True,
+        )
+        self.wait_timeout = self.declare(
+            "wait_timeout_s", 30.0, "give up waiting for subscribers after [s]", range=(0.0, 1e6), read_only=True
+        )
+        self.rt_priority = self.declare(
+            "realtime_priority",
+            0,
+            "SCHED_FIFO priority of the timing thread for precise replay on a loaded "
+            "machine (0 = normal scheduling; needs root / CAP_SYS_NICE)",
+            range=(0, 99),
+            read_only=True,
+        )
+        self.max_late_ms = self.declare(
+            "max_lateness_ms",
+            20.0,
+            "when a message goes out later than this (the process was stalled), shift "
+            "the rest of the schedule by the delay so later intervals stay as recorded instead of bursting to "
+            "catch up (0 = always catch up)",
+            range=(0.0, 1e6),
+            read_only=True,
+        )
+        self.linger = self.declare(
+            "linger_s", 0.5, "stay up this long after the last message [s]", range=(0.0, 3600.0), read_only=True
+        )
+        if not path:
+            raise BagError("bag_player: parameter 'bag' is empty; give the bag to play (bag:=PATH)")
+        self.bag = open_bag(path)
+        wanted = tuple(t for t in topics if t) or None
+        self.options = PlayOptions(
+            rate=float(rate), start_offset_s=float(offset), loop=bool(loop), topics=wanted, remap=parse_remaps(remap)
+        )
+        self.options.validate(str(self.bag.path))
+        remaps = dict(self.options.remap)
+        selected = self.bag.resolve_topics(wanted)
+        if selected is not None:
+            unknown = sorted(selected - set(self.bag.topic_info))
+            if unknown:
+                raise BagError(
+                    f"{self.bag.path}: topics {unknown} are not in the bag; it has {sorted(self.bag.topics)}"
+                )
+        self._pubs: dict[str, Any] = {}
+        self._decoded: dict[str, tuple[str, Any]] = {}  # compressed topic -> (image topic, publisher)
+        self._reliable: list[Any] = []
+        for name, info in self.bag.topic_info.items():
+            if selected is not None and name not in selected:
+                continue
+            spec = info.qos or default_qos(name)
+            out_name = remaps.get(name, name)
+            self._pubs[name] = self.create_publisher(message_class(info.msgtype), out_name, to_qos(spec))
+            if spec.reliability == "reliable":
+                self._reliable.append(self._pubs[name])
+            if self.decode_compressed and info.msgtype == COMPRESSED_TYPE and name.endswith("/compressed"):
+                image_topic = name[: -len("/compressed")]
+                if image_topic in self.bag.topic_info:
+                    continue  # the bag has the raw images too
+                from sensor_msgs.msg import Image
+
+                out = remaps.get(image_topic, image_topic)
+                self._decoded[name] = (out, self.create_publisher(Image, out, to_qos(spec)))
+        self._clock_pub = None
+        if self.publish_clock:
+            from rosgraph_msgs.msg import Clock
+
+            self._clock_pub = self.create_publisher(
+                Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+            )
+        self._rt_error: str | None = None
+        if self.rt_priority:
+            # Every thread: the executor thread preempted while it holds the GIL would stall the timing
+            # thread (priority inversion), and Fast DDS's delivery threads carry the data out.
+            self._rt_error = set_process_realtime(self.rt_priority)
+        self._stop_event = threading.Event()
+        self._late_max_ms = 0.0
+        self._passes = 0
+        self._published = 0
+        self.set_status("bag", str(self.bag.path))
+        self.create_timer(1.0, self._update_status)
+        self._thread = threading.Thread(target=self._play, name="bag-player", daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f"playing {self.bag.path} ({len(self._pubs)} topics, {self.bag.duration_ns / 1e9:.1f} s) at rate {rate}"
+        )
+
+    # ----------------------------------------------------------------- thread
+    def _transform(self, m: BagMessage) -> tuple[BagMessage, list[tuple[Any, bytes]]]:
+        extra: list[tuple[Any, bytes]] = []
+        dec = self._decoded.get(m.topic)
+        if dec is not None:
+            try:
+                extra.append((dec[1], _decode_compressed(m.data)))
+            except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the replay
+                self.problem("decode_failed", f"cannot decode {m.topic} at {m.log_time_ns} ns: {exc}")
+        return m, extra
+
+    def _wait_for_subscribers(self) -> None:
+        if not self.wait_for_subs:
+            return
+        deadline = time.monotonic() + self.wait_timeout
+        pubs = list(self._pubs.values()) + [p for _, p in self._decoded.values()]
+        while not self._stop_event.is_set():
+            n = sum(p.get_subscription_count() for p in pubs)
+            if n >= self.wait_for_subs:
+                return
+            if time.monotonic() >= deadline:
+                self.get_logger().warning(f"only {n} of {self.wait_for_subs} subscribers after {self.wait_timeout} s")
+                return
+            time.sleep(0.02)
+
+    def _play(self) -> None:
+        try:
+            self._spin_s = SPIN_WINDOW_S
+            if self.rt_priority:
+                why = self._rt_error or set_thread_realtime(self.rt_priority)
+                if why is None:
+                    self._spin_s = SPIN_WINDOW_RT_S
+                    self.set_status("scheduling", f"SCHED_FIFO {self.rt_priority}")
+                else:
+                    self.get_logger().warning(f"realtime_priority {self.rt_priority} not applied: {why}")
+            self._wait_for_subscribers()
+            self._run_passes()
+            if not self._stop_event.is_set():
+                for pub in self._reliable:
+                    pub.wait_for_all_acked(Duration(seconds=2.0))
+                self._stop_event.wait(self.linger)
+        except Exception as exc:  # noqa: BLE001 - report and end the node
+            self.get_logger().error(f"playback failed: {exc}")
+            BagPlayer.exit_code = 1
+        finally:
+            if not self._stop_event.is_set():
+                self.get_logger().info(f"done: {self._published} messages in {self._passes} pass(es)")
+                self.context.try_shutdown()
+
+    def _run_passes(self) -> None:
+        opts = self.options
+        prefetch = Prefetcher(
+            lambda: bag_messages_from(self.bag, opts),
+            self._transform,
+            passes=None if opts.loop else 1,
+            on_start=(lambda: set_thread_realtime(self.rt_priority)) if self._spin_s == SPIN_WINDOW_RT_S else None,
+        )
+        try:
+            bag_t0 = self.bag.start_ns + int(opts.start_offset_s * 1e9)
+            clock_period_ns = int(1e9 / self.clock_rate)
+            while not self._stop_event.is_set():
+                wall_start = None
+                next_clock = bag_t0
+                while not self._stop_event.is_set():
+                    item = prefetch.get()
+                    if item is None or item is StopIteration:
+                        break
+                    m, extra = item
+                    if wall_start is None:
+                        wall_start = time.monotonic() + 0.01
+                    if self._clock_pub is not None:
+                        while next_clock <= m.log_time_ns:
+                            if not sleep_until(
+                                wall_start + (next_clock - bag_t0) / 1e9 / opts.rate, self._stop_event, self._spin_s
+                            ):
+                                return
+                            self._publish_clock(next_clock)
+                            next_clock += clock_period_ns
+                    target = wall_start + (m.log_time_ns - bag_t0) / 1e9 / opts.rate
+                    if not sleep_until(target, self._stop_event, self._spin_s):
+                        return
+                    late = (time.monotonic() - target) * 1e3
+                    self._late_max_ms = max(self._late_max_ms, late)
+                    if self.max_late_ms and late > self.max_late_ms:
+                        wall_start += late / 1e3  # keep the recorded intervals after a stall
+                        self.count("schedule_shifts")
+                    self._pubs[m.topic].publish(m.data)
+                    for pub, data in extra:
+                        pub.publish(data)
+                    self._published += 1
+                if item is StopIteration or item is None and not opts.loop:
+                    self._passes += 1
+                    return
+                self._passes += 1
+        finally:
+            prefetch.stop()
+
+    def _publish_clock(self, t_ns: int) -> None:
+        from rosgraph_msgs.msg import Clock
+
+        if self._clock_pub is None:
+            return
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
+        self._clock_pub.publish(msg)
+
+    def _update_status(self) -> None:
+        self.set_status("published", str(self._published))
+        self.set_status("late_max_ms", f"{self._late_max_ms:.2f}")
+        self.set_status("passes", str(self._passes))
+
+    def destroy_node(self) -> None:
+        self._stop_event.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=3.0)
+        super().destroy_node()
+
+
+def _decode_compressed(data: bytes) -> bytes:
+    """CDR of a CompressedImage -> CDR of the decoded ``sensor_msgs/Image`` (rgb8, same header)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import CompressedImage
+
+    from rock_msgs_py.image import array_to_image, compressed_encoding, compressed_to_array
+
+    msg = deserialize_message(data, CompressedImage)
+    arr = compressed_to_array(msg)
+    enc = compressed_encoding(msg)
+    if not enc:  # what compressed_to_array returns by default
+        depth = "16" if arr.dtype.itemsize == 2 else "8"
+        channels = 1 if arr.ndim == 2 else arr.shape[2]
+        enc = {1: "mono", 3: "rgb", 4: "rgba"}[channels] + depth
+    img = array_to_image(arr, enc)
+    img.header = msg.header
+    return serialize_message(img)
+
+
+def main(args: list[str] | None = None) -> int:
+    # The timing thread must get the GIL back quickly from the prefetch thread when its
+    # sleep ends: CPython's default switch interval (5 ms) would show up as replay jitter.
+    sys.setswitchinterval(0.0002)
+    BagPlayer.exit_code = 0
+    code = run_node(BagPlayer, args)
+    return code or BagPlayer.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,248 @@
+"""``bag_recorder``: record topics from raw subscriptions into a rosbag2 MCAP bag.
+
+Subscriptions are raw (``raw=True``: the callback gets the CDR bytes), so the
+recorder never deserializes; a background thread writes
+(:class:`rock_tracking.bag.recording.ThreadedRecorder`).  Topics are
+discovered every ``discovery_period_s`` with ``get_topic_names_and_types``.
+
+QoS per topic: the recorder looks at the publishers' offered QoS
+(``get_publishers_info_by_topic``) and subscribes so that it matches all of
+them (best effort if any publisher is best effort; transient local if every
+publisher is transient local, so latched maps and templates are recorded even
+when they were published before the recorder started).  Without publisher
+info it uses the contract defaults: sensor QoS for ``camera/*`` / ``imu/*``,
+latched for ``rock/map/*`` and ``rock/template/*``.  The offered QoS is
+stored in the bag for the player.
+
+Parameters (defaults in ``config/bag_recorder.yaml``): ``output``, ``topics``,
+``all``, ``exclude_regex``, ``discovery_period_s``, ``split_size_mb``,
+``split_duration_s``, ``compression``, ``chunk_interval_s``, ``max_queue_mb``, ``max_duration_s``,
+``max_messages``.  Diagnostics: ``messages_per_s``, ``mb_per_s``,
+``received``, ``written``, ``dropped``, per-topic counts ``count:/topic``.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, QosSpec
+from rock_msgs_py.node_base import RockNode, run_node
+from rock_tracking.bag.reader import message_class
+from rock_tracking.bag.recording import ThreadedRecorder
+from rock_tracking.bag.writer import topic_key
+
+#: subscriber history depth for best-effort / reliable volatile topics [messages]
+SUB_DEPTH_SENSOR = 200
+SUB_DEPTH_RELIABLE = 1000
+
+
+def default_qos(topic: str) -> QosSpec:
+    """Contract default QoS of a topic name (absolute or relative)."""
+    t = topic.lstrip("/")
+    parts = t.split("/")
+    if "camera" in parts or "imu" in parts or t.startswith(("camera/", "imu/")):
+        return QOS_SENSOR
+    if t.startswith(("rock/map/", "rock/template/")) or "/rock/map/" in topic or "/rock/template/" in topic:
+        return QOS_LATCHED
+    return QOS_RELIABLE
+
+
+def offered_qos(infos: list) -> QosSpec | None:
+    """One QoS that matches every publisher in ``infos`` (rclpy ``TopicEndpointInfo``), or None if none."""
+    if not infos:
+        return None
+    best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos)
+    latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+    depth = max((int(i.qos_profile.depth) for i in infos), default=0) or 10
+    return QosSpec("best_effort" if best_effort else "reliable", "transient_local" if latched else "volatile", depth)
+
+
+def subscription_qos(spec: QosSpec) -> QoSProfile:
+    """The recorder's subscription QoS for an offered profile: deep keep-last history."""
+    reliable = spec.reliability == "reliable"
+    depth = max(spec.depth, SUB_DEPTH_RELIABLE if reliable else SUB_DEPTH_SENSOR)
+    if spec.durability == "transient_local":
+        depth = max(spec.depth, 10)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL
+        if spec.durability == "transient_local"
+        else DurabilityPolicy.VOLATILE,
+    )
+
+
+class BagRecorder(RockNode):
+    """Record chosen (or all) topics to a rosbag2 MCAP bag."""
+
+    def __init__(self) -> None:
+        super().__init__("bag_recorder")
+        output = self.declare("output", "", "bag directory to create (empty: rockar_<date>_<time>)", read_only=True)
+        topics = self.declare(
+            "topics",
+            [""],
+            "topics to record (relative names resolve in the node namespace); [''] = none",
+            read_only=True,
+        )
+        self.record_all = self.declare("all", False, "record every topic discovered (minus exclude_regex)")
+        exclude = self.declare(
+            "exclude_regex",
+            "^/(rosout|parameter_events)$",
+            "topics (absolute names) matching this regex are not recorded with all:=true",
+            validator=_regex_ok,
+        )
+        self.discovery_period = self.declare(
+            "discovery_period_s", 0.5, "how often to look for new topics [s]", range=(0.05, 60.0), read_only=True
+        )
+        split_size = self.declare(
+            "split_size_mb",
+            0.0,
+            "start a new .mcap file at this size [MB] (0 = never)",
+            range=(0.0, 1e6),
+            read_only=True,
+        )
+        split_duration = self.declare(
+            "split_duration_s", 0.0, "start a new .mcap file after [s] (0 = never)", range=(0.0, 1e7), read_only=True
+        )
+        compression = self.declare(
+            "compression", "none", "MCAP chunk compression", choices=["none", "zstd"], read_only=True
+        )
+        chunk_interval = self.declare(
+            "chunk_interval_s",
+            1.0,
+            "close an MCAP chunk after this long: what a crash can lose [s]",
+            range=(0.01, 3600.0),
+            read_only=True,
+        )
+        max_queue_mb = self.declare(
+            "max_queue_mb", 1024.0, "memory bound of the write queue [MB]", range=(1.0, 65536.0), read_only=True
+        )
+        self.max_duration = self.declare(
+            "max_duration_s", 0.0, "stop after this long [s] (0 = until signalled)", range=(0.0, 1e9)
+        )
+        self.max_messages = self.declare(
+            "max_messages", 0, "stop after this many messages (0 = no limit)", range=(0, 2**62)
+        )
+        if not output:
+            output = time.strftime("rockar_%Y_%m_%d-%H_%M_%S")
+        self.exclude = re.compile(exclude) if exclude else None
+        self.wanted = {self._absolute(t) for t in topics if t}
+        if not self.wanted and not self.record_all:
+            raise ValueError("bag_recorder: no topics given; set topics:=[...] or all:=true")
+        self.core = ThreadedRecorder(
+            output,
+            max_queue_mb=max_queue_mb,
+            split_size_mb=split_size or None,
+            split_duration_s=split_duration or None,
+            compression="zstd" if compression == "zstd" else None,
+            chunk_interval_s=chunk_interval,
+        )
+        self.set_status("output", str(self.core.directory))
+        self._subs: dict[str, object] = {}
+        self._failed: set[str] = set()
+        self._t0 = time.monotonic()
+        self._stopping = False
+        self._discover()
+        self.create_timer(self.discovery_period, self._discover)
+        self.create_timer(1.0, self._update_status)
+        self.get_logger().info(
+            f"recording {'all topics' if self.record_all else sorted(self.wanted)} to {self.core.directory}"
+        )
+
+    def _absolute(self, topic: str) -> str:
+        try:
+            return self.resolve_topic_name(topic)
+        except Exception:  # noqa: BLE001 - older rclpy without resolve_topic_name
+            return topic_key(topic)
+
+    def _discover(self) -> None:
+        for name, types in self.get_topic_names_and_types():
+            if name in self._subs or name in self._failed or not types:
+                continue
+            if name not in self.wanted:
+                if not self.record_all or (self.exclude is not None and self.exclude.search(name)):
+                    continue
+            infos = self.get_publishers_info_by_topic(name)
+            infos = [i for i in infos if i.node_name != self.get_name() or i.node_namespace != self.get_namespace()]
+            if not infos:
+                continue  # wait for a publisher so its QoS can be matched
+            spec = offered_qos(infos) or default_qos(name)
+            msgtype = types[0]
+            try:
+                cls = message_class(msgtype)
+            except Exception as exc:  # noqa: BLE001
+                self._failed.add(name)
+                self.problem("unknown_type", f"cannot record {name}: {exc}")
+                continue
+            self.core.add_topic(name, msgtype, spec)
+            self._subs[name] = self.create_subscription(
+                cls, name, self._callback_for(name), subscription_qos(spec), raw=True
+            )
+            self.get_logger().info(f"recording {name} [{msgtype}] {spec.reliability}/{spec.durability}")
+
+    def _callback_for(self, name: str):
+        clock = self.get_clock()
+        submit = self.core.submit
+
+        def callback(data: bytes) -> None:
+            if not submit(name, data, clock.now().nanoseconds):
+                self.problem("dropped", f"write queue full ({self.core.max_queue_bytes / 1e6:.0f} MB); dropping {name}")
+            if self.max_messages and self.core.stats.received >= self.max_messages:
+                self._stop("max_messages reached")
+
+        return callback
+
+    def _stop(self, why: str) -> None:
+        if not self._stopping:
+            self._stopping = True
+            self.get_logger().info(f"stopping: {why}")
+            self.context.try_shutdown()
+
+    def _update_status(self) -> None:
+        s = self.core.stats
+        mps, mbs = self.core.rates()
+        self.set_status("messages_per_s", f"{mps:.1f}")
+        self.set_status("mb_per_s", f"{mbs:.2f}")
+        self.set_status("received", str(s.received))
+        self.set_status("written", str(s.written))
+        self.set_status("dropped", str(s.dropped))
+        self.set_status("queued_mb", f"{s.queued_bytes / 1e6:.1f}")
+        self.set_status("write_errors", str(s.errors))
+        for topic, n in s.per_topic.items():
+            self.set_status(f"count:{topic}", str(n))
+        if s.errors:
+            self.problem("write_error", f"bag write failed: {s.last_error}", period=10.0)
+        if self.max_duration and time.monotonic() - self._t0 >= self.max_duration:
+            self._stop("max_duration_s reached")
+
+    def destroy_node(self) -> None:
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self.core.close()
+        s = self.core.stats
+        self.get_logger().info(
+            f"bag {self.core.directory} closed: {s.written} messages written, {s.dropped} dropped, "
+            f"{s.bytes_written / 1e6:.1f} MB"
+        )
+        super().destroy_node()
+
+
+def _regex_ok(value: str) -> str | None:
+    try:
+        re.compile(value)
+    except re.error as exc:
+        return f"not a valid regular expression: {exc}"
+    return None
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(BagRecorder, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
