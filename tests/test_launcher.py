@@ -91,6 +91,16 @@ def test_graph_commands_carry_params_remaps_and_namespace(tmp_path: Path) -> Non
     assert node.env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_profile.xml")
 
 
+def test_inline_parameters_expand_home_and_variables(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("HOME", "/home/geo")
+    monkeypatch.setenv("ROCK_T", "site")
+    entry = {"name": "a", "module": "m", "parameters": {"p": "~/x/$ROCK_T", "l": ["$ROCK_T"], "n": 3}}
+    graph = load_graph(write_graph(tmp_path, {"nodes": [entry]}))
+    (pf,) = graph.nodes[0].params_files
+    values = yaml.safe_load(Path(pf).read_text())["/**"]["ros__parameters"]
+    assert values == {"p": "/home/geo/x/site", "l": ["site"], "n": 3}
+
+
 class LaunchRun:
     """``rockar launch`` as a subprocess with its output collected line by line."""
 

@@ -20,7 +20,8 @@ is the project's launcher. A graph file::
         executable: edge_tracker
         # module: some.module        # ... or a Python module run with `python -m`
         params_file: pkg://rock_tracking/config/edge_tracker.yaml   # or a path relative to this file
-        parameters: {debug_image: true}   # inline overrides (written to a temporary params file)
+        parameters: {debug_image: true}   # inline overrides (written to a temporary params file);
+                                          # ~ and $VARS in string values are expanded
         remap: {camera/image_raw: /tablet/camera/image_raw}
         namespace: /rockar          # overrides the graph's
         args: []                     # extra command-line arguments (before --ros-args)
@@ -221,9 +222,10 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         if entry.get("parameters"):
             if not isinstance(entry["parameters"], dict):
                 raise GraphError(f"{where}: 'parameters' must be a mapping name: value")
+            values = {k: _expand(v) for k, v in entry["parameters"].items()}
             fd, tmp = tempfile.mkstemp(prefix=f"rockar_{name}_", suffix=".yaml")
             with os.fdopen(fd, "w") as fh:
-                yaml.safe_dump({"/**": {"ros__parameters": entry["parameters"]}}, fh)
+                yaml.safe_dump({"/**": {"ros__parameters": values}}, fh)
             params_files.append(tmp)
         for pf in params_files:
             ros_args += ["--params-file", pf]
@@ -251,6 +253,15 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         env=env,
         stop_timeout_s=float(raw.get("stop_timeout_s", 10.0)),
     )
+
+
+def _expand(value: Any) -> Any:
+    """``~`` and ``$VARS`` expanded in string parameter values (lists too); other values unchanged."""
+    if isinstance(value, str):
+        return os.path.expandvars(os.path.expanduser(value))
+    if isinstance(value, list):
+        return [_expand(v) for v in value]
+    return value
 
 
 def _check_params_file(path: Path, where: str) -> None:
