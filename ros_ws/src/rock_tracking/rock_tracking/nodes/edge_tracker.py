@@ -1,0 +1,212 @@
+"""``edge_tracker``: model-based edge tracking of the rock target (paper §2.3; issue 7).
+
+Subscribes (relative names, remappable; rock_msgs_py.contract):
+
+- ``camera/image_raw`` (sensor_msgs/Image, mono8 / rgb8 / bgr8 / mono16, sensor QoS)
+- ``camera/camera_info`` (sensor_msgs/CameraInfo; the intrinsics the tracker uses)
+- ``rock/vio/predicted_pose`` (PoseWithCovarianceStamped, T_slope_camera): re-acquisition prior
+
+Publishes:
+
+- ``rock/edge/pose`` (PoseWithCovarianceStamped, frame ``slope``, T_slope_camera, stamped with
+  the image stamp) — only while the state is TRACKING
+- ``rock/edge/status`` (DiagnosticArray, every processed frame: state, inlier ratio, sites, iterations, ms)
+- ``rock/edge/debug_image`` (Image bgr8, at most ``debug_rate_hz``; sites coloured by state + guide view)
+
+Frames are handed to one worker thread through a one-slot mailbox: a frame that arrives
+while the previous is still being tracked replaces the waiting one (``frames_dropped``),
+so nothing queues without bound.  All maths is in :mod:`rock_tracking.tracker`.
+Parameters: ``config/edge_tracker.yaml``; every field of
+:class:`~rock_tracking.tracker.TrackerConfig` is a parameter of the same name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from sensor_msgs.msg import CameraInfo, Image
+
+from rock_msgs_py import contract as C
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.errors import RockARError
+from rock_msgs_py.image import array_to_image, image_to_array
+from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.pose import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
+from rock_tracking.tracker import PARAMETER_DOCS, EdgeTracker, TrackerConfig, TrackerState, load_tracker_model
+
+_LEVEL = {TrackerState.TRACKING: DiagnosticStatus.OK, TrackerState.WAITING_FOR_INIT: DiagnosticStatus.WARN,
+          TrackerState.LOST: DiagnosticStatus.WARN}  # fmt: skip
+
+
+class EdgeTrackerNode(RockNode):
+    """Thin wrapper: parameters -> TrackerConfig, messages -> arrays, TrackResult -> messages."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("edge_tracker", **kwargs)
+        self.template_path = self.declare("template_path", "", "template.json (or its directory) to track",
+                                          read_only=True)  # fmt: skip
+        self.debug_image = self.declare("debug_image", True, "publish rock/edge/debug_image")
+        self.debug_rate_hz = self.declare("debug_rate_hz", 5.0, "max rate of the debug image [Hz]", range=(0.1, 60.0))
+        self.prediction_max_age_s = self.declare(
+            "prediction_max_age_s",
+            0.5,
+            "ignore predicted poses older than this vs the image stamp [s]",
+            range=(0.0, 10.0),
+        )
+        defaults = dataclasses.asdict(TrackerConfig())
+        values: dict[str, Any] = {}
+        for name, (doc, rng) in PARAMETER_DOCS.items():
+            kw: dict[str, Any] = {}
+            if isinstance(rng, tuple) and rng and isinstance(rng[0], str):
+                kw["choices"] = rng
+            elif isinstance(rng, tuple):
+                kw["range"] = rng if isinstance(defaults[name], float) else (int(rng[0]), int(rng[1]))
+            values[name] = self.declare(name, defaults[name], doc, **kw)
+        self.config = TrackerConfig.from_dict(values, source="edge_tracker parameters")
+        if not self.template_path:
+            raise RockARError("edge_tracker: parameter template_path is empty; set it to a template.json")
+        self.model = load_tracker_model(self.template_path)
+        self.tracker: EdgeTracker | None = None
+        self._camera_key: tuple | None = None
+        self._predicted: tuple[int, np.ndarray] | None = None
+        self._lock = threading.Condition()
+        self._mailbox: Image | None = None
+        self._stop = False
+        self._last_debug = 0.0
+        self._last_state: TrackerState | None = None
+        if hasattr(self, "add_post_set_parameters_callback"):
+            self.add_post_set_parameters_callback(self._on_params_changed)
+        sensor = to_qos(C.QOS_SENSOR)
+        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, to_qos(C.QOS_RELIABLE))
+        self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_EDGE_STATUS, to_qos(C.QOS_RELIABLE))
+        self.pub_debug = self.create_publisher(Image, C.TOPIC_EDGE_DEBUG, sensor)
+        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
+        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted,
+                                 to_qos(C.QOS_RELIABLE))  # fmt: skip
+        self.create_subscription(Image, C.TOPIC_IMAGE, self._on_image, sensor)
+        self._worker = threading.Thread(target=self._work, name="edge_tracker_worker", daemon=True)
+        self._worker.start()
+        self.set_status("state", "NO_CAMERA_INFO")
+        self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
+
+    # --- callbacks (cheap: no maths here) ---------------------------------------------------------
+    def _on_params_changed(self, params: list[Any]) -> None:
+        changed = {p.name: p.value for p in params if p.name in PARAMETER_DOCS}
+        if changed:
+            try:
+                cfg = dataclasses.replace(self.config, **changed)
+            except RockARError as exc:  # e.g. init_inlier_ratio < tracking_inlier_ratio: keep the old config
+                self.problem("bad_parameter", f"parameter change {changed} rejected: {exc}")
+                return
+            self.config = cfg
+            if self.tracker is not None:
+                self.tracker.config = cfg
+
+    def _on_info(self, msg: CameraInfo) -> None:
+        key = (msg.width, msg.height, tuple(msg.k), tuple(msg.d))
+        if key == self._camera_key:
+            return
+        try:
+            cam = PinholeCamera.from_camera_info(msg)
+        except RockARError as exc:
+            self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
+            return
+        with self._lock:
+            if self.tracker is None:
+                self.tracker = EdgeTracker(self.model, cam, self.config)
+            else:
+                self.tracker.set_camera(cam)
+            self._camera_key = key
+        self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
+
+    def _on_predicted(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            T, _ = pose_cov_stamped_to_matrix(msg)
+        except RockARError as exc:
+            self.problem("bad_predicted_pose", f"{C.TOPIC_PREDICTED_POSE}: {exc}")
+            return
+        self._predicted = (stamp_to_ns(msg.header.stamp), T)
+
+    def _on_image(self, msg: Image) -> None:
+        self.count("frames_in")
+        with self._lock:
+            if self._mailbox is not None:
+                self.count("frames_dropped")  # the worker is busy: keep only the newest frame
+            self._mailbox = msg
+            self._lock.notify()
+
+    # --- worker -------------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._mailbox is None and not self._stop:
+                    self._lock.wait(timeout=0.5)
+                if self._stop:
+                    return
+                msg, self._mailbox = self._mailbox, None
+                tracker = self.tracker
+            if tracker is None:
+                self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
+                continue
+            try:
+                self._track(tracker, msg)
+            except RockARError as exc:
+                self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
+            except Exception as exc:  # keep the node alive; the reason is logged and counted
+                self.problem("tracker_error", f"edge tracker failed on a frame: {exc!r}")
+
+    def _track(self, tracker: EdgeTracker, msg: Image) -> None:
+        img = image_to_array(msg, topic=C.TOPIC_IMAGE)
+        if msg.encoding.lower().startswith("bgr"):
+            img = img[:, :, 2::-1] if img.ndim == 3 else img
+        stamp = stamp_to_ns(msg.header.stamp)
+        pred = None
+        if self._predicted is not None and abs(stamp - self._predicted[0]) <= self.prediction_max_age_s * 1e9:
+            pred = self._predicted[1]
+        res = tracker.process(img, stamp, pred)
+        self.count("frames_tracked" if res.state == TrackerState.TRACKING else "frames_not_tracking")
+        if res.state == TrackerState.TRACKING:
+            cov = np.nan_to_num(res.covariance, nan=1e6)
+            self.pub_pose.publish(matrix_to_pose_cov_stamped(res.T_slope_camera, cov, msg.header.stamp, C.FRAME_SLOPE))
+        st = DiagnosticStatus(level=_LEVEL[res.state], name=f"{self.get_fully_qualified_name()}/tracking",
+                              message=res.reason or res.state.value, hardware_id=msg.header.frame_id)  # fmt: skip
+        kv = {"state": res.state.value, "inlier_ratio": f"{res.inlier_ratio:.4f}", "sites": res.n_sites,
+              "sites_ok": res.n_ok, "iterations": res.iterations, "ms": f"{res.ms:.2f}",
+              "residual_px": f"{res.residual_px:.3f}", **{f"sites_{k}": v for k, v in res.counts.items()}}  # fmt: skip
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = msg.header.stamp
+        self.pub_status.publish(arr)
+        self.set_status("state", res.state.value)
+        self.set_status("inlier_ratio", f"{res.inlier_ratio:.3f}")
+        self.set_status("ms", f"{res.ms:.1f}")
+        if res.state != self._last_state:
+            self.get_logger().info(f"state {res.state.value}: {res.reason or 'start'}")
+            self._last_state = res.state
+        now = time.monotonic()
+        if self.debug_image and now - self._last_debug >= 1.0 / self.debug_rate_hz:
+            self._last_debug = now
+            self.pub_debug.publish(array_to_image(tracker.draw_debug(img, res), "bgr8", msg.header.stamp,
+                                                  msg.header.frame_id))  # fmt: skip
+
+    def destroy_node(self) -> None:
+        with self._lock:
+            self._stop = True
+            self._lock.notify()
+        if self._worker.is_alive():
+            self._worker.join(timeout=2.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(EdgeTrackerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,25 @@
+"""Model-based edge tracker core (paper §2.3; ViSP mbt-like split), no rclpy.
+
+- :mod:`.projection`: template edges -> visible sites (back-face culling, occlusion, clipping)
+- :mod:`.moving_edges`: 1-D oriented-gradient search along site normals, site states
+- :mod:`.robust`: point-to-line residuals, se(3) Jacobians, IRLS Tukey Gauss–Newton
+- :mod:`.tracker`: coarse-to-fine loop, inlier ratio, WAITING_FOR_INIT / TRACKING / LOST
+"""
+
+from rock_tracking.tracker.config import PARAMETER_DOCS, TrackerConfig
+from rock_tracking.tracker.moving_edges import SiteState
+from rock_tracking.tracker.projection import TemplateError, TrackerModel, load_tracker_model
+from rock_tracking.tracker.tracker import EdgeTracker, TrackerState, TrackResult, pose_delta
+
+__all__ = [
+    "PARAMETER_DOCS",
+    "EdgeTracker",
+    "SiteState",
+    "TemplateError",
+    "TrackResult",
+    "TrackerConfig",
+    "TrackerModel",
+    "TrackerState",
+    "load_tracker_model",
+    "pose_delta",
+]

@@ -1,0 +1,334 @@
+"""Robust pose from matched sites: point-to-projected-line residuals, se(3) Jacobians, IRLS Tukey.
+
+Residual of site i (paper eq. 1, ViSP's point-to-line feature): the signed distance [px]
+of its matched image point ``x_i`` to the projected model line through ``a = pi(P_i)``
+and ``b = pi(Q_i)`` (``P_i``, ``Q_i`` two points on the 3-D edge, ``pi`` the distorted
+projection):  ``r_i = n_hat . (x_i - a)``, ``n_hat = perp(b - a) / |b - a|``.
+
+Pose parametrisation (paper eq. 2): the tracker estimates ``T_camera_slope`` (ViSP's
+cMo) and updates it **left-multiplicatively in the camera frame**:
+``T_camera_slope <- se3_exp(xi) @ T_camera_slope``, ``xi = (v [m], w [rad])``, so
+``d P_c / d xi = [I, -hat(P_c)]``.  Minimisation is Gauss–Newton with a small
+Levenberg–Marquardt damping and iteratively re-weighted Tukey weights
+(``C = 4.6851 sigma``, ``sigma = 1.4826 MAD``, as ViSP's vpRobust).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.camera import PinholeCamera
+
+F64 = NDArray[np.float64]
+
+TUKEY_C = 4.6851
+MAD_TO_SIGMA = 1.4826
+
+
+def se3_exp_fast(xi: F64) -> F64:
+    """``rock_msgs_py.pose.se3_exp`` without input validation (inner loop; tested against it)."""
+    v, w = xi[:3], xi[3:]
+    th2 = float(w @ w)
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    K2 = K @ K
+    if th2 < 1e-10:
+        a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        th = np.sqrt(th2)
+        a, b, c = np.sin(th) / th, (1.0 - np.cos(th)) / th2, (th - np.sin(th)) / (th2 * th)
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + a * K + b * K2
+    T[:3, 3] = (np.eye(3) + b * K + c * K2) @ v
+    return T
+
+
+def tukey_weights(r: F64, sigma_min: float = 0.0) -> tuple[F64, float]:
+    """Tukey biweight of residuals ``r`` with the scale from the median absolute deviation.
+
+    ``sigma = max(1.4826 * median(|r - median(r)|), sigma_min)``, ``C = 4.6851 sigma``,
+    ``w = (1 - (r / C)^2)^2`` for ``|r| < C`` and 0 beyond.  Returns (w, sigma).
+    """
+    if r.size == 0:
+        return np.zeros(0), float(sigma_min)
+    med = np.median(r)
+    sigma = max(MAD_TO_SIGMA * float(np.median(np.abs(r - med))), float(sigma_min))
+    if sigma <= 0:
+        return np.ones_like(r), 0.0
+    u = r / (TUKEY_C * sigma)
+    w = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
+    return w, sigma
+
+
+def line_residuals(
+    camera: PinholeCamera, T_camera_slope: F64, P: F64, Q: F64, x: F64, jacobian: bool = True
+) -> tuple[F64, F64 | None]:
+    """Signed point-to-projected-line distances ``r`` (N,) [px] and ``J = dr/dxi`` (N, 6).
+
+    ``P``, ``Q`` (N, 3): two points per site on the 3-D edge (slope frame [m]); ``x``
+    (N, 2): matched image points [px].  ``xi`` is the left increment of
+    ``T_camera_slope`` (see the module docstring).
+    """
+    R, t = T_camera_slope[:3, :3], T_camera_slope[:3, 3]
+    n = P.shape[0]
+    Pc = P @ R.T + t
+    Qc = Q @ R.T + t
+    if jacobian:
+        uv, Jp = camera.project_with_jacobian(np.concatenate([Pc, Qc]))
+        Ja, Jb = Jp[:n], Jp[n:]
+    else:
+        uv = camera.project(np.concatenate([Pc, Qc]))
+    a, b = uv[:n], uv[n:]
+    e = b - a
+    L = np.maximum(np.linalg.norm(e, axis=1), 1e-9)
+    q = x - a
+    r = (e[:, 0] * q[:, 1] - e[:, 1] * q[:, 0]) / L
+    if not jacobian:
+        return r, None
+    nh = np.stack([-e[:, 1], e[:, 0]], axis=1) / L[:, None]
+    ge = np.stack([q[:, 1], -q[:, 0]], axis=1) / L[:, None] - (r / L**2)[:, None] * e
+    dra = -nh - ge
+    drb = ge
+    ga = np.einsum("ni,nij->nj", dra, Ja)  # dr / dPc   (N, 3)
+    gb = np.einsum("ni,nij->nj", drb, Jb)  # dr / dQc
+    J = np.empty((n, 6))
+    J[:, :3] = ga + gb
+    J[:, 3:] = np.cross(Pc, ga) + np.cross(Qc, gb)
+    return r, J
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _line_residuals_nb(R, t, P, Q, x, cam):  # pragma: no cover - compiled
+    """Fused kernel of :func:`line_residuals` (same maths, one loop over sites).
+
+    ``cam`` = (fx, skew, cx, fy, cy, k1, k2, p1, p2, k3).
+    """
+    n = P.shape[0]
+    r = np.empty(n)
+    J = np.empty((n, 6))
+    fx, sk, cx, fy, cy, k1, k2, p1, p2, k3 = (
+        cam[0],
+        cam[1],
+        cam[2],
+        cam[3],
+        cam[4],
+        cam[5],
+        cam[6],
+        cam[7],
+        cam[8],
+        cam[9],
+    )
+    pc = np.empty((2, 3))
+    uv = np.empty((2, 2))
+    Jp = np.empty((2, 2, 3))
+    for i in range(n):
+        for s in range(2):
+            src = P if s == 0 else Q
+            X = R[0, 0] * src[i, 0] + R[0, 1] * src[i, 1] + R[0, 2] * src[i, 2] + t[0]
+            Y = R[1, 0] * src[i, 0] + R[1, 1] * src[i, 1] + R[1, 2] * src[i, 2] + t[1]
+            Z = R[2, 0] * src[i, 0] + R[2, 1] * src[i, 1] + R[2, 2] * src[i, 2] + t[2]
+            pc[s, 0], pc[s, 1], pc[s, 2] = X, Y, Z
+            iz = 1.0 / Z
+            xn, yn = X * iz, Y * iz
+            x2, y2, xy = xn * xn, yn * yn, xn * yn
+            r2 = x2 + y2
+            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = xn * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+            yd = yn * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+            uv[s, 0] = fx * xd + sk * yd + cx
+            uv[s, 1] = fy * yd + cy
+            dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+            d00 = rad + 2.0 * x2 * dr + 2.0 * p1 * yn + 6.0 * p2 * xn
+            d01 = 2.0 * xy * dr + 2.0 * p1 * xn + 2.0 * p2 * yn
+            d11 = rad + 2.0 * y2 * dr + 6.0 * p1 * yn + 2.0 * p2 * xn
+            d10 = d01
+            # A = [[fx, sk], [0, fy]] @ Jd
+            a00 = fx * d00 + sk * d10
+            a01 = fx * d01 + sk * d11
+            a10 = fy * d10
+            a11 = fy * d11
+            # times d(xn, yn)/d(X, Y, Z) = [[iz, 0, -xn iz], [0, iz, -yn iz]]
+            Jp[s, 0, 0] = a00 * iz
+            Jp[s, 0, 1] = a01 * iz
+            Jp[s, 0, 2] = -(a00 * xn + a01 * yn) * iz
+            Jp[s, 1, 0] = a10 * iz
+            Jp[s, 1, 1] = a11 * iz
+            Jp[s, 1, 2] = -(a10 * xn + a11 * yn) * iz
+        ex, ey = uv[1, 0] - uv[0, 0], uv[1, 1] - uv[0, 1]
+        L = max(np.sqrt(ex * ex + ey * ey), 1e-9)
+        qx, qy = x[i, 0] - uv[0, 0], x[i, 1] - uv[0, 1]
+        ri = (ex * qy - ey * qx) / L
+        r[i] = ri
+        gex = qy / L - ri * ex / (L * L)
+        gey = -qx / L - ri * ey / (L * L)
+        dax, day = ey / L - gex, -ex / L - gey  # -n_hat - g_e
+        ga0 = dax * Jp[0, 0, 0] + day * Jp[0, 1, 0]
+        ga1 = dax * Jp[0, 0, 1] + day * Jp[0, 1, 1]
+        ga2 = dax * Jp[0, 0, 2] + day * Jp[0, 1, 2]
+        gb0 = gex * Jp[1, 0, 0] + gey * Jp[1, 1, 0]
+        gb1 = gex * Jp[1, 0, 1] + gey * Jp[1, 1, 1]
+        gb2 = gex * Jp[1, 0, 2] + gey * Jp[1, 1, 2]
+        J[i, 0] = ga0 + gb0
+        J[i, 1] = ga1 + gb1
+        J[i, 2] = ga2 + gb2
+        J[i, 3] = pc[0, 1] * ga2 - pc[0, 2] * ga1 + pc[1, 1] * gb2 - pc[1, 2] * gb1
+        J[i, 4] = pc[0, 2] * ga0 - pc[0, 0] * ga2 + pc[1, 2] * gb0 - pc[1, 0] * gb2
+        J[i, 5] = pc[0, 0] * ga1 - pc[0, 1] * ga0 + pc[1, 0] * gb1 - pc[1, 1] * gb0
+    return r, J
+
+
+@numba.njit(cache=True, nogil=True)
+def _tukey_nb(r, sigma_min):  # pragma: no cover - compiled
+    n = r.shape[0]
+    med = np.median(r)
+    dev = np.empty(n)
+    for i in range(n):
+        dev[i] = abs(r[i] - med)
+    sigma = max(MAD_TO_SIGMA * np.median(dev), sigma_min)
+    w = np.zeros(n)
+    if sigma <= 0:
+        w[:] = 1.0
+        return w, 0.0
+    c = TUKEY_C * sigma
+    for i in range(n):
+        u = r[i] / c
+        if abs(u) < 1.0:
+            w[i] = (1.0 - u * u) ** 2
+    return w, sigma
+
+
+@numba.njit(cache=True, nogil=True)
+def _exp_nb(xi):  # pragma: no cover - compiled
+    v0, v1, v2, w0, w1, w2 = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
+    th2 = w0 * w0 + w1 * w1 + w2 * w2
+    K = np.array([[0.0, -w2, w1], [w2, 0.0, -w0], [-w1, w0, 0.0]])
+    K2 = K @ K
+    if th2 < 1e-10:
+        a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        th = np.sqrt(th2)
+        a, b, c = np.sin(th) / th, (1.0 - np.cos(th)) / th2, (th - np.sin(th)) / (th2 * th)
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + a * K + b * K2
+    V = np.eye(3) + b * K + c * K2
+    v = np.array([v0, v1, v2])
+    T[:3, 3] = V @ v
+    return T
+
+
+@numba.njit(cache=True, nogil=True)
+def _irls_nb(T0, P, Q, x, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step):  # pragma: no cover
+    """The Gauss–Newton / IRLS loop of :func:`fit_pose`, compiled. Returns (T, iterations, ok)."""
+    T = T0.copy()
+    it = 0
+    ok = True
+    for it in range(1, max_iterations + 1):  # noqa: B007 - the count is returned
+        r, J = _line_residuals_nb(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), P, Q, x, cam)
+        w, sigma = _tukey_nb(r, sigma_min)
+        nnz = 0
+        for i in range(w.shape[0]):
+            if w[i] > 0:
+                nnz += 1
+        if nnz < 6:
+            ok = False
+            break
+        Jw = J * w.reshape(-1, 1)
+        H = J.T @ Jw
+        g = Jw.T @ r
+        A = H.copy()
+        for k in range(6):
+            A[k, k] += lm_lambda * H[k, k]
+        if abs(np.linalg.det(A)) < 1e-300:
+            ok = False
+            break
+        xi = -np.linalg.solve(A, g)
+        if not np.all(np.isfinite(xi)):
+            ok = False
+            break
+        nrm = np.sqrt(np.sum(xi * xi))
+        if nrm > max_step:
+            xi = xi * (max_step / nrm)
+        T = _exp_nb(xi) @ T
+        if np.max(np.abs(J @ xi)) < stop_px:
+            break
+    return T, it, ok
+
+
+def camera_vector(camera: PinholeCamera) -> F64:
+    """(fx, skew, cx, fy, cy, k1, k2, p1, p2, k3) for the compiled kernel."""
+    K, D = camera.K, camera.D
+    return np.array([K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2], D[0], D[1], D[2], D[3], D[4]], dtype=np.float64)
+
+
+def line_residuals_fast(camera: PinholeCamera | F64, T_camera_slope: F64, P: F64, Q: F64, x: F64) -> tuple[F64, F64]:
+    """Compiled (numba) :func:`line_residuals` with the Jacobian; ``camera`` may be a :func:`camera_vector`.
+
+    Sites must be in front of the camera (the tracker only keeps such sites).
+    """
+    cv = camera if isinstance(camera, np.ndarray) else camera_vector(camera)
+    T = np.ascontiguousarray(T_camera_slope, dtype=np.float64)
+    return _line_residuals_nb(
+        np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), np.ascontiguousarray(P, dtype=np.float64),
+        np.ascontiguousarray(Q, dtype=np.float64), np.ascontiguousarray(x, dtype=np.float64), cv,
+    )  # fmt: skip
+
+
+@dataclass
+class FitResult:
+    """Result of :func:`fit_pose`: refined ``T_camera_slope``, final residuals [px] and
+    Tukey weights per site, ``sigma`` [px], iterations, the (6, 6) covariance of ``xi``
+    [m, rad] (camera frame, left increment) and whether the normal equations were solvable."""
+
+    T_camera_slope: F64
+    residuals: F64
+    weights: F64
+    sigma: float
+    iterations: int
+    covariance: F64
+    ok: bool
+
+
+def fit_pose(
+    camera: PinholeCamera,
+    T_camera_slope: F64,
+    P: F64,
+    Q: F64,
+    x: F64,
+    max_iterations: int = 30,
+    sigma_min_px: float = 0.3,
+    lm_lambda: float = 1e-3,
+    stop_px: float = 0.01,
+    max_step: float = 0.5,
+) -> FitResult:
+    """IRLS Gauss–Newton / LM over se(3) minimising Tukey-weighted point-to-line distances.
+
+    ``max_step`` bounds |xi| per iteration (metres/radians, a trust region).  Stops when
+    the increment moves no site by more than ``stop_px`` [px] (first order, ``|J xi|``).
+    The loop runs compiled (numba); :func:`fit_pose_reference` is the plain-Python oracle.
+    """
+    T = np.array(T_camera_slope, dtype=np.float64)
+    n = P.shape[0]
+    cv = camera_vector(camera)
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    Q = np.ascontiguousarray(Q, dtype=np.float64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if n < 6:
+        return FitResult(T, np.zeros(n), np.zeros(n), float("nan"), 0, np.full((6, 6), np.nan), False)
+    T, it, ok = _irls_nb(T, P, Q, x, cv, int(max_iterations), float(sigma_min_px), float(lm_lambda), float(stop_px),
+                         float(max_step))  # fmt: skip
+    r, J = line_residuals_fast(cv, T, P, Q, x)
+    w, sigma = tukey_weights(r, sigma_min_px)
+    Jw = J * w[:, None]
+    H = J.T @ Jw
+    sw = float(w.sum())
+    dof = max(sw - 6.0, 1.0)
+    s2 = float((w * r * r).sum()) / dof
+    try:
+        cov = s2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        cov = np.full((6, 6), np.nan)
+        ok = False
+    return FitResult(T, r, w, sigma, it, np.asarray(cov, dtype=np.float64), ok)

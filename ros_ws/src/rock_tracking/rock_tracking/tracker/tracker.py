@@ -1,0 +1,380 @@
+"""The edge tracker: coarse-to-fine moving edges + robust pose, inlier ratio, init / tracking / lost states.
+
+``EdgeTracker(template, camera, config).process(gray, stamp_ns, predicted_T_slope_camera)``
+returns a :class:`TrackResult` per frame.  Inside, the pose is ``T_camera_slope``
+(left increments in the camera frame, see :mod:`.robust`); results carry
+``T_slope_camera`` (maps camera_optical into slope) and its covariance.
+
+Inlier ratio (paper §3.1): the share of the projected, visible model-edge sites (in the
+image and not occluded) that are matched to an image edge and kept by the robust fit
+at full resolution.
+
+States (paper §2.3 and fig. 9): WAITING_FOR_INIT projects the template at its predefined
+initial pose and lets the estimate converge from there; when the inlier ratio stays
+``>= init_inlier_ratio`` for ``init_frames`` frames the tracker is TRACKING; it is LOST
+when the ratio stays below ``tracking_inlier_ratio`` for ``lost_frames`` frames or the
+pose jumps implausibly.  LOST re-acquires like WAITING_FOR_INIT, anchored at the
+predicted pose (VIO) when given, else the last tracked pose, then the initial pose.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.errors import ConfigError, ConversionError
+from rock_msgs_py.pose import invert, so3_log
+from rock_tracking.tracker.config import TrackerConfig
+from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, search_edges
+from rock_tracking.tracker.projection import (
+    OcclusionTester,
+    TrackerModel,
+    as_camera,
+    project_edges,
+    sample_sites,
+)
+from rock_tracking.tracker.robust import fit_pose
+
+F64 = NDArray[np.float64]
+
+
+class TrackerState(StrEnum):
+    """Tracker state published on rock/edge/status."""
+
+    WAITING_FOR_INIT = "WAITING_FOR_INIT"
+    TRACKING = "TRACKING"
+    LOST = "LOST"
+
+
+@dataclass
+class TrackResult:
+    """One frame's outcome.
+
+    ``T_slope_camera`` (4, 4): the estimate (only trustworthy when ``state`` is
+    TRACKING); ``covariance`` (6, 6): of (x, y, z, rot x, rot y, rot z) of
+    ``T_slope_camera`` in the slope frame [m², rad²], ROS PoseWithCovariance order;
+    ``inlier_ratio`` in [0, 1]; ``n_sites`` visible sites (the ratio's denominator),
+    ``n_ok`` inliers; ``iterations`` Gauss–Newton iterations over all levels; ``ms`` core
+    time; ``site_states`` (N,) :class:`SiteState` codes and ``site_uv`` (N, 2) [px] of the
+    full-resolution sites; ``reason`` a short text for the state change (or "").
+    """
+
+    state: TrackerState
+    T_slope_camera: F64
+    covariance: F64
+    inlier_ratio: float
+    n_sites: int
+    n_ok: int
+    iterations: int
+    ms: float
+    site_states: NDArray[np.int8]
+    site_uv: F64
+    stamp_ns: int = 0
+    reason: str = ""
+    residual_px: float = float("nan")
+    counts: dict[str, int] = field(default_factory=dict)
+    cpu_ms: float = float("nan")  #: CPU time of this thread for the frame (insensitive to other processes)
+
+
+def pose_delta(T_a: F64, T_b: F64) -> tuple[float, float]:
+    """(translation [m], rotation [deg]) between two poses of the same kind (e.g. T_slope_camera)."""
+    D = invert(T_a) @ T_b
+    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), float(np.rad2deg(np.linalg.norm(so3_log(D[:3, :3]))))
+
+
+def to_gray(image: NDArray[Any], source: str = "image") -> NDArray[np.uint8]:
+    """(H, W) uint8 grey from mono8 / mono16 / float / RGB / RGBA arrays; ConversionError otherwise."""
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        a = (
+            cv2.cvtColor(np.ascontiguousarray(a[:, :, :3]), cv2.COLOR_RGB2GRAY)
+            if a.dtype == np.uint8
+            else (a[:, :, :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32))
+        )
+    if a.ndim != 2 or a.size == 0:
+        raise ConversionError(f"{source}: expected a grey (H, W) or colour (H, W, 3) image, got shape {a.shape}")
+    if a.dtype == np.uint8:
+        return a
+    if a.dtype == np.uint16:
+        return (a >> 8).astype(np.uint8)
+    if np.issubdtype(a.dtype, np.floating):
+        scale = 255.0 if float(np.nanmax(a)) <= 1.0 else 1.0
+        return np.clip(np.nan_to_num(a) * scale, 0, 255).astype(np.uint8)
+    raise ConversionError(f"{source}: unsupported image dtype {a.dtype}; send mono8 / rgb8 / bgr8 / mono16")
+
+
+def _cov_to_slope(cov_xi: F64, T_slope_camera: F64) -> F64:
+    """Covariance of the camera-frame left increment of T_camera_slope -> (position, rotation) in slope.
+
+    T_camera_slope <- exp(xi) T_camera_slope  is  T_slope_camera <- T_slope_camera exp(-xi):
+    the position moves by -R v and the rotation by -R w (R = rotation of T_slope_camera).
+    """
+    R = T_slope_camera[:3, :3]
+    M = np.zeros((6, 6))
+    M[:3, :3] = R
+    M[3:, 3:] = R
+    return M @ cov_xi @ M.T
+
+
+class EdgeTracker:
+    """Model-based edge tracker for one template (see the module docstring).
+
+    ``template``: an ``EdgeTemplate``, a template dict or a :class:`TrackerModel`;
+    ``camera``: a :class:`PinholeCamera` (or None to use the template's camera);
+    ``config``: :class:`TrackerConfig` (defaults if None).
+    """
+
+    def __init__(self, template: Any, camera: PinholeCamera | dict[str, Any] | None = None,
+                 config: TrackerConfig | None = None) -> None:  # fmt: skip
+        self.model = TrackerModel.from_template(template)
+        self.config = config or TrackerConfig()
+        cam = camera if camera is not None else self.model.camera
+        if cam is None:
+            raise ConfigError(f"{self.model.source}: no camera given and the template has none; pass camera_info")
+        self.set_camera(as_camera(cam))
+        self._occ: OcclusionTester | None = None
+        if self.config.use_occlusion and self.model.patch_faces is not None:
+            self._occ = OcclusionTester(self.model.patch_vertices, self.model.patch_faces)  # type: ignore[arg-type]
+        self.T_cs_init = invert(self.model.T_slope_camera_init)
+        self.reset()
+
+    # --- state -------------------------------------------------------------------------------------
+    def set_camera(self, camera: PinholeCamera) -> None:
+        """Use new intrinsics (e.g. from camera_info); pyramid cameras are rebuilt lazily."""
+        self.camera = camera
+        self._cams: dict[int, PinholeCamera] = {0: camera}
+
+    def _cam(self, level: int) -> PinholeCamera:
+        if level not in self._cams:
+            self._cams[level] = self.camera.scaled(0.5**level)
+        return self._cams[level]
+
+    def _levels(self, wanted: int) -> int:
+        """Pyramid levels actually used: at most ``wanted``, coarsest level >= min_level_width_px wide."""
+        n = 1
+        while n < wanted and self.camera.width * 0.5**n >= self.config.min_level_width_px:
+            n += 1
+        return n
+
+    def reset(self, T_slope_camera: F64 | None = None) -> None:
+        """Back to WAITING_FOR_INIT at the predefined pose (or at ``T_slope_camera``)."""
+        self.state = TrackerState.WAITING_FOR_INIT
+        self._anchor = self.T_cs_init.copy() if T_slope_camera is None else invert(T_slope_camera)
+        self._cand = self._anchor.copy()
+        self._good = 0
+        self._bad = 0
+        self._since_reset = 0
+        self._prev: F64 | None = None
+        self._prev2: F64 | None = None
+        self.frames = 0
+
+    # --- one frame --------------------------------------------------------------------------------
+    def _measure(self, levels: list[Any], T_start: F64, stages: list[tuple[int, int]]) -> tuple[
+        F64, F64, float, int, int, int, NDArray[np.int8], F64, float, bool
+    ]:  # fmt: skip
+        """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio."""
+        cfg = self.config
+        T = T_start.copy()
+        iters = 0
+        cov = np.full((6, 6), np.nan)
+        states = np.zeros(0, np.int8)
+        uv = np.zeros((0, 2))
+        ratio, n_vis, n_ok, resid, fit_ok = 0.0, 0, 0, float("nan"), False
+        for si, (lev, search_range) in enumerate(stages):
+            cam = self._cam(lev)
+            step = max(cfg.sample_step_px * 0.5**lev, 3.0)  # full-resolution spacing, at least 3 level px
+            sites = sample_sites(self.model, cam, T, step, search_range + 2.0, cfg.max_sites_per_edge, self._occ)
+            sr = search_edges(levels[lev], sites.uv, sites.normal, sites.state, search_range,
+                              self._contrast, cfg.normal_threshold_deg, cfg.peak_nearest_ratio,
+                              cfg.line_pair_px, cfg.line_pair_ratio)  # fmt: skip
+            m = np.flatnonzero(sr.state == SiteState.OK)
+            if m.size >= max(12, cfg.min_sites // 2):
+                fit = fit_pose(cam, T, sites.P[m], sites.Q[m], sr.x[m], cfg.max_iterations, cfg.sigma_min_px)
+            else:
+                fit = fit_pose(cam, T, sites.P[:0], sites.Q[:0], sr.x[:0])  # not enough sites: ok=False
+            iters += fit.iterations
+            if fit.ok:
+                # trust region in pixels: the fit may not move the model further than the search could see
+                R0, t0, R1, t1 = T[:3, :3], T[:3, 3], fit.T_camera_slope[:3, :3], fit.T_camera_slope[:3, 3]
+                Pm = sites.P[m]
+                disp = np.linalg.norm(cam.project(Pm @ R1.T + t1) - cam.project(Pm @ R0.T + t0), axis=1)
+                if not np.isfinite(np.median(disp)) or np.median(disp) > 1.5 * search_range + 1.0:
+                    fit.ok = False
+            if fit.ok:
+                T = fit.T_camera_slope
+            if si == len(stages) - 1:
+                states = sr.state.copy()
+                uv = sites.uv
+                if fit.ok:
+                    bad = (fit.weights < cfg.outlier_weight) | (np.abs(fit.residuals) > cfg.inlier_max_px)
+                    states[m[bad]] = SiteState.OUTLIER
+                    cov = fit.covariance
+                    good = ~bad
+                    resid = float(np.sqrt(np.mean(fit.residuals[good] ** 2))) if np.any(good) else float("nan")
+                else:
+                    states[m] = SiteState.OUTLIER
+                n_vis = int(np.count_nonzero(states <= SiteState.OUTLIER))
+                n_ok = int(np.count_nonzero(states == SiteState.OK))
+                ratio = n_ok / n_vis if n_vis >= cfg.min_sites else 0.0
+                fit_ok = fit.ok
+        return T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok
+
+    def process(self, gray_image: NDArray[Any], stamp_ns: int = 0,
+                predicted_T_slope_camera: F64 | None = None) -> TrackResult:  # fmt: skip
+        """Track one frame (grey or colour, the camera's size) and update the state machine.
+
+        ``predicted_T_slope_camera``: an external prediction (VIO) used to re-acquire when
+        not TRACKING.
+        """
+        t0 = time.perf_counter()
+        c0 = time.thread_time()
+        cfg = self.config
+        gray = to_gray(gray_image)
+        if gray.shape != (self.camera.height, self.camera.width):
+            raise ConfigError(
+                f"image is {gray.shape[1]}x{gray.shape[0]} but the camera model is "
+                f"{self.camera.width}x{self.camera.height}; send matching camera_info or rescale"
+            )
+        pred = None
+        if predicted_T_slope_camera is not None:
+            P = np.asarray(predicted_T_slope_camera, dtype=np.float64)
+            if P.shape == (4, 4) and np.all(np.isfinite(P)):
+                pred = invert(P)
+        tracking = self.state == TrackerState.TRACKING and self._prev is not None
+        if tracking and self._prev is not None:
+            start = self._prev
+            if cfg.motion_model == "constant_velocity" and self._prev2 is not None:
+                start = (self._prev @ invert(self._prev2)) @ self._prev
+            n_levels = self._levels(cfg.pyramid_levels)
+            stages = [(lev, cfg.search_range_px) for lev in range(n_levels - 1, -1, -1)]
+            stages += [(0, cfg.refine_range_px)] * cfg.refine_passes
+        else:
+            if pred is not None:
+                pd = pose_delta(invert(pred), invert(self._anchor))
+                if pd[0] > 1e-6 or pd[1] > 1e-6:  # a new prediction re-anchors
+                    self._anchor = pred
+                    self._cand = pred.copy()
+            start = self._cand
+            n_levels = self._levels(cfg.init_pyramid_levels)
+            stages = [(lev, cfg.init_search_range_px) for lev in range(n_levels - 1, -1, -1)]
+            stages.append((0, cfg.search_range_px))  # verify at full resolution with the tracking range
+            stages += [(0, cfg.refine_range_px)] * cfg.refine_passes
+        levels = build_pyramid(gray, n_levels, cfg.blur_sigma_px)
+        self._contrast = cfg.contrast_threshold
+        if cfg.contrast_reference_std > 0:
+            std = float(cv2.meanStdDev(levels[min(1, n_levels - 1)].gray)[1][0, 0])
+            self._contrast = max(cfg.contrast_floor, cfg.contrast_threshold * std / cfg.contrast_reference_std)
+        T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok = self._measure(levels, start, stages)
+        reason = ""
+        T_sc = invert(T)
+        if tracking:
+            dt, dr = pose_delta(invert(start), T_sc)
+            if dt > cfg.max_jump_m or dr > cfg.max_jump_deg:
+                reason = f"pose jump {dt:.2f} m / {dr:.1f} deg"
+                T_sc = invert(start)  # the implausible estimate is not reported
+                self._lose(reason)
+            elif ratio < cfg.tracking_inlier_ratio or not fit_ok:
+                self._bad += 1
+                self._prev2, self._prev = None, T  # keep following, but no velocity
+                if self._bad >= cfg.lost_frames:
+                    reason = f"inlier ratio {ratio:.2f} < {cfg.tracking_inlier_ratio} for {self._bad} frames"
+                    self._lose(reason)
+            else:
+                self._bad = 0
+                self._prev2, self._prev = self._prev, T
+        else:
+            self._since_reset += 1
+            dt, dr = pose_delta(invert(self._anchor), T_sc)
+            if fit_ok and dt <= cfg.init_max_deviation_m and dr <= cfg.init_max_deviation_deg:
+                self._cand = T
+            else:
+                self._cand = self._anchor.copy()
+                self._good = 0
+            if fit_ok and ratio >= cfg.init_inlier_ratio:
+                self._good += 1
+            else:
+                self._good = 0
+            if self._good >= cfg.init_frames:
+                reason = f"initialised: inlier ratio >= {cfg.init_inlier_ratio} for {self._good} frames"
+                self.state = TrackerState.TRACKING
+                self._prev, self._prev2, self._bad = T, None, 0
+            elif self._since_reset >= cfg.reset_after_frames:
+                # give up on this estimate: back to the predefined pose
+                self._anchor = self.T_cs_init.copy()
+                self._cand = self._anchor.copy()
+                self._since_reset = 0
+                self._good = 0
+        self.frames += 1
+        counts = {s.name.lower(): int(np.count_nonzero(states == s)) for s in SiteState}
+        ms = (time.perf_counter() - t0) * 1e3
+        cpu_ms = (time.thread_time() - c0) * 1e3
+        cov_s = _cov_to_slope(cov, T_sc) if np.all(np.isfinite(cov)) else np.full((6, 6), np.nan)
+        return TrackResult(
+            state=self.state, T_slope_camera=T_sc, covariance=cov_s, inlier_ratio=float(ratio), n_sites=n_vis,
+            n_ok=n_ok, iterations=iters, ms=ms, site_states=states, site_uv=uv, stamp_ns=int(stamp_ns),
+            reason=reason, residual_px=resid, counts=counts, cpu_ms=cpu_ms,
+        )  # fmt: skip
+
+    def _lose(self, reason: str) -> None:
+        self.state = TrackerState.LOST
+        last = self._prev if self._prev is not None else self.T_cs_init
+        self._anchor = last.copy()
+        self._cand = last.copy()
+        self._good = 0
+        self._bad = 0
+        self._since_reset = 0
+        self._prev = self._prev2 = None
+
+    # --- debug view -----------------------------------------------------------------------------
+    def guide_text(self, result: TrackResult) -> list[str]:
+        """How to move the camera to reach the predefined initial pose (from the current estimate)."""
+        T_est = result.T_slope_camera
+        T_init = self.model.T_slope_camera_init
+        c_init_in_cam = invert(T_est) @ np.append(T_init[:3, 3], 1.0)
+        d = c_init_in_cam[:3]
+        lines = ["align the cyan outline with the rock edges"]
+        moves = []
+        for val, pos, neg in ((d[0], "right", "left"), (d[1], "down", "up"), (d[2], "forward", "back")):
+            if abs(val) > 0.1:
+                moves.append(f"move {pos if val > 0 else neg} {abs(val):.1f} m")
+        w = so3_log(T_est[:3, :3].T @ T_init[:3, :3])
+        for val, pos, neg in ((w[1], "pan right", "pan left"), (w[0], "tilt down", "tilt up")):
+            if abs(np.rad2deg(val)) > 2.0:
+                moves.append(f"{pos if val > 0 else neg} {abs(np.rad2deg(val)):.0f} deg")
+        return lines + (moves or ["hold still"])
+
+    def draw_debug(self, image: NDArray[Any], result: TrackResult) -> NDArray[np.uint8]:
+        """BGR debug image: sites coloured by state, the projected model, state text and (not tracking) the guide."""
+        img = np.asarray(image)
+        if img.ndim == 2:
+            out = cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_GRAY2BGR)
+        else:
+            out = np.ascontiguousarray(img[:, :, :3][:, :, ::-1]).astype(np.uint8)
+        T_cs = invert(result.T_slope_camera)
+        if result.state != TrackerState.TRACKING:
+            for pl in project_edges(self.model, self.camera, self.T_cs_init):
+                cv2.polylines(out, [np.round(pl).astype(np.int32)], False, (255, 255, 0), 1, cv2.LINE_AA)
+        for pl in project_edges(self.model, self.camera, T_cs):
+            cv2.polylines(out, [np.round(pl).astype(np.int32)], False, (0, 200, 0), 1, cv2.LINE_AA)
+        colours = {SiteState.OK: (0, 255, 0), SiteState.NO_CONTRAST: (0, 0, 255), SiteState.THRESHOLD: (0, 165, 255),
+                   SiteState.OUTLIER: (255, 0, 255), SiteState.OCCLUDED: (128, 128, 128)}  # fmt: skip
+        for s, col in colours.items():
+            for u, v in result.site_uv[result.site_states == s]:
+                cv2.circle(out, (int(round(u)), int(round(v))), 2, col, -1)
+        text = [f"{result.state.value}  inliers {result.inlier_ratio:.2f} ({result.n_ok}/{result.n_sites})  "
+                f"{result.ms:.1f} ms"]  # fmt: skip
+        if result.state != TrackerState.TRACKING:
+            text += self.guide_text(result)
+        for i, line in enumerate(text):
+            cv2.putText(out, line, (8, 18 + 16 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
+            cv2.putText(out, line, (8, 18 + 16 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        return np.asarray(out, dtype=np.uint8)
