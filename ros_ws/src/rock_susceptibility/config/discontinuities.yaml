@@ -1,0 +1,48 @@
+# Defaults of `rockar prepare discontinuities` (rock_susceptibility.discontinuities.DiscontinuityConfig).
+# DSE method (Riquelme et al. 2014; paper §2.2); numbers from ../shared/DESIGN.md §4 unless noted.
+# Every key is optional; unknown keys are an error. Lengths in metres, angles in degrees.
+discontinuities:
+  # --- input ---
+  subsample_m: 0.02            # even-spacing subsample before analysis [m] (paper §2.4: subsampled to one minimal point distance so point
+                               # counts measure area, and k = 30 neighbours span a fixed scale); null = off
+  subsample_method: min_distance  # min_distance (greedy, CloudCompare "spatial") | voxel
+  subsample_only_denser: true  # subsample only clouds whose median point spacing is below subsample_m
+  # --- (i) local planes ---
+  k: 30                        # neighbours of the k-NN PCA per point (DSE 30)
+  eta_max: 0.2                 # coplanarity tolerance, eta = l3/(l1+l2+l3) <= eta_max (DSE 0.2)
+  outward_hint: null           # [x, y, z] pointing out of the rock (e.g. towards the survey viewpoint); null = smallest principal axis with z >= 0
+  coarse_radius_m: null        # radius of the large-scale surface that signs the normals outward [m]; null = max(1 m, 8 % of the bbox diagonal)
+  # --- (ii) stereonet and sets ---
+  kde_kappa: 400.0             # axial Fisher kernel concentration on the sphere (bandwidth ~ 1/sqrt(kappa) rad = 2.9 deg); wraps across the primitive circle
+  kde_grid_points: 12000       # nodes of the lower-hemisphere evaluation grid (~1.2 deg; DSE uses a 64x64 planar grid)
+  min_separation_deg: 15.0     # joint sets at least this far apart. DSE uses 30; real and synthetic sets 20-30 deg apart (a sub-vertical set
+                               # and an into-slope set) would merge at 30, and the spherical KDE resolves 15 deg at this bandwidth
+  max_sets: 10                 # at most this many sets (DSE 10)
+  min_share: 0.005             # automatic mode: drop sets holding less than this fraction of the (flattest half of the) coplanar points
+  cone_deg: 30.0               # a point joins the nearest set within this angle, else none (DSE 30)
+  refine_cone_deg: 10.0        # cone of the mean-shift refinement of each density mode
+  orientation_eta_quantile: 0.5  # set detection and mean orientations use the flattest half of the coplanar points (lowest eta)
+  mixture_kappa: 200.0         # set means: EM of an axial von Mises-Fisher mixture (fixed kappa) + uniform background, started at the modes
+  slope_face: true             # report the pole cluster of the main slope face (mode within slope_face_max_deg of the cloud's
+                               # outward principal axis) apart from the joint sets (DSE users often list it as J1)
+  slope_face_max_deg: 8.0
+  slope_exclusion_deg: 5.0     # modes this close to the slope face are part of it
+  n_sets: null                 # semi-automatic: keep exactly the n strongest peaks
+  seeds: null                  # semi-automatic: [[dip, dip_direction], ...] approximate set orientations, refined by mean shift
+  # --- (iii) structural planes ---
+  dbscan_eps_m: null           # DBSCAN radius [m]; null = mean + dbscan_eps_n_std * std of the dbscan_eps_k-th neighbour distance (DSE)
+  dbscan_eps_k: 4
+  dbscan_eps_n_std: 2.0
+  dbscan_min_pts: 4            # DSE minPts
+  dbscan_normal_scale: 3.0     # scale of the along-normal coordinate in DBSCAN (1 = plain 3-D like DSE; 3 splits parallel steps of one set)
+  min_cluster_points: 10       # clusters smaller than this are noise
+  merge_k: 2.0                 # merge co-planar clusters when |Di - Dj| / (si + sj) <= merge_k (DSE 2)
+  merge_gap_m: null            # also require the clusters to come within this in-plane distance [m] ...
+  merge_gap_eps: 6.0           # ... or within this multiple of the DBSCAN eps (used when merge_gap_m is null); both null = DSE
+                               # (co-planar anywhere: on rough clouds distant facets merge into one "plane")
+  # --- dominant planes and statistics ---
+  dominant_min_points: 1500    # dominant structural plane: at least this many points (paper §2.4 / DESIGN §4)
+  dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only
+  spacing_min_points: 100      # planes used for spacing statistics need this many points
+  spacing_mode: full           # spacing_m reports: full (median gap, planes fully persistent) | nonpersistent (overlapping planes only)
+  seed: 0                      # seed of every random subsample (plots, eps statistics)

@@ -1,0 +1,17 @@
+# `rockar prepare all` on the committed synthetic site (bags/site/, see bags/README.md).
+# Relative paths are relative to this file.  Sections: the discontinuity stage's parameters
+# (config/discontinuities.yaml, DiscontinuityConfig), overrides of config/susceptibility.yaml,
+# and extra arguments for `rockar prepare template`.
+format_version: 1
+cloud: ../../../../bags/site/cloud.ply
+mesh: ../../../../bags/site/site.obj
+discontinuities:
+  k: 30
+  eta_max: 0.2
+susceptibility:
+  kinematics:
+    tolerance_deg: 20.0     # paper: t = 20°
+  figures: true
+template:
+  kind: pro_sp              # pro_sp | center | all
+  args: []                  # further `rockar prepare template` options

@@ -1,0 +1,99 @@
+"""``rockar prepare discontinuities CLOUD [--config YAML] --out DIR``: joint sets and structural planes (paper §2.2).
+
+Reads a PLY / LAS / LAZ / XYZ cloud, runs the DSE pipeline
+(:func:`rock_susceptibility.discontinuities.run_pipeline`) and writes ``joint_sets.json``,
+``segmented_cloud.ply``, ``stereonet.png``, ``segmented_3d.png`` and ``report.md`` to DIR.  Defaults are in
+``config/discontinuities.yaml``; command-line options override the YAML.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rock_msgs_py.errors import RockARError
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "discontinuities.yaml"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("cloud", help="point cloud: .ply, .las, .laz, .xyz, .txt, .csv")
+    parser.add_argument("--config", metavar="YAML", help=f"parameters (default {DEFAULT_CONFIG.name} in the package)")
+    parser.add_argument("--out", metavar="DIR", required=True, help="output directory")
+    parser.add_argument("--columns", help="text clouds: comma-separated column names, e.g. x,y,z,red,green,blue")
+    parser.add_argument("--subsample", type=float, metavar="M", help="minimum point distance [m] (overrides YAML)")
+    parser.add_argument("--n-sets", type=int, help="semi-automatic: exactly this many sets")
+    parser.add_argument(
+        "--seed-set",
+        action="append",
+        metavar="DIP/DIPDIR",
+        help="semi-automatic: approximate set orientation, e.g. 80/120 (repeat per set)",
+    )
+    parser.add_argument("--equal-angle", action="store_true", help="equal-angle stereonet instead of equal-area")
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def load_config(path: str | None):  # -> DiscontinuityConfig
+    from .discontinuities.pipeline import DiscontinuityConfig
+
+    if path:
+        return DiscontinuityConfig.from_yaml(path)
+    if DEFAULT_CONFIG.is_file():
+        return DiscontinuityConfig.from_yaml(DEFAULT_CONFIG)
+    return DiscontinuityConfig()
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from rock_msgs_py.errors import ConfigError
+
+    from .cloud_io import read_cloud
+    from .discontinuities.outputs import summary_table, write_outputs
+    from .discontinuities.pipeline import STAGES, run_pipeline
+
+    try:
+        cfg = load_config(args.config)
+        if args.subsample is not None:
+            cfg.subsample_m = args.subsample
+        if args.n_sets is not None:
+            cfg.n_sets = args.n_sets
+        if args.seed_set:
+            seeds = []
+            for s in args.seed_set:
+                try:
+                    dip, dd = (float(v) for v in s.split("/"))
+                except ValueError as exc:
+                    raise ConfigError(f"--seed-set {s!r}: expected DIP/DIPDIR in degrees, e.g. 80/120") from exc
+                seeds.append([dip, dd])
+            cfg.seeds = seeds
+        cfg.validate("command line")
+        names = ["read"] + list(STAGES) + ["outputs"]
+        with tqdm(total=len(names), desc="read", unit="stage", file=sys.stderr) as bar:
+            columns = [c.strip() for c in args.columns.split(",")] if args.columns else None
+            cloud = read_cloud(args.cloud, columns=columns)
+            bar.update(1)
+
+            def progress(stage: str) -> None:
+                i = names.index(stage)
+                bar.set_description(names[i + 1] if i + 1 < len(names) else stage)
+                bar.update(1)
+
+            bar.set_description(names[1])
+            result = run_pipeline(cloud, cfg, progress=progress)
+            paths = write_outputs(result, args.out, figures=not args.no_figures, equal_angle=args.equal_angle)
+            bar.update(1)
+    except RockARError as exc:
+        print(f"rockar prepare discontinuities: {exc}", file=sys.stderr)
+        return 1
+    print(
+        f"\n{len(result.cloud)} points, {int(result.local.coplanar.sum())} coplanar, "
+        f"{len(result.joint_sets)} joint sets, {len(result.planes)} planes "
+        f"({sum(p.dominant for p in result.planes)} dominant)\n"
+    )
+    print(summary_table(result))
+    print()
+    for name, p in paths.items():
+        print(f"  {name:<16} {p}")
+    return 0

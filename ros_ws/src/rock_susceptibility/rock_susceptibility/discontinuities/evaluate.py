@@ -1,0 +1,69 @@
+"""Accuracy of a discontinuity result against known joint sets (synthetic sites, tests, bench)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from ..orientation import angle_diff_deg, dip_dipdir_to_normal
+from .kde import axial_angle_deg
+
+
+@dataclass
+class SetMatch:
+    """Matching of detected sets to true sets (Hungarian assignment on the axial angle).
+
+    Attributes:
+        pairs: list of (true index, detected index) matched within ``max_angle_deg``.
+        angle_deg / dip_err_deg / dipdir_err_deg: per pair errors [deg].
+        missed: true set indices without a match; invented: detected indices without a match.
+    """
+
+    pairs: list[tuple[int, int]]
+    angle_deg: NDArray[np.float64]
+    dip_err_deg: NDArray[np.float64]
+    dipdir_err_deg: NDArray[np.float64]
+    missed: list[int]
+    invented: list[int]
+
+    @property
+    def max_angle_deg(self) -> float:
+        return float(self.angle_deg.max()) if len(self.angle_deg) else float("nan")
+
+
+def match_sets(
+    detected: list[tuple[float, float]], truth: list[tuple[float, float]], max_angle_deg: float = 15.0
+) -> SetMatch:
+    """Match detected (dip, dip direction) [deg] to true ones; pairs further apart than max_angle_deg don't count.
+
+    The dip-direction error of a set steeper than 88° is taken sign-blind (a sub-vertical plane at 89°/010
+    and one at 89°/190 are 2° apart), i.e. as the axial angle's horizontal part.
+    """
+    if not detected or not truth:
+        return SetMatch([], np.zeros(0), np.zeros(0), np.zeros(0), list(range(len(truth))), list(range(len(detected))))
+    nd = dip_dipdir_to_normal(*np.array(detected, dtype=np.float64).T)
+    nt = dip_dipdir_to_normal(*np.array(truth, dtype=np.float64).T)
+    cost = axial_angle_deg(nt[:, None, :], nd[None, :, :])
+    ti, di = linear_sum_assignment(cost)
+    pairs = [(int(t), int(d)) for t, d in zip(ti, di) if cost[t, d] <= max_angle_deg]
+    ang, dip_e, dd_e = [], [], []
+    for t, d in pairs:
+        ang.append(cost[t, d])
+        dip_e.append(abs(detected[d][0] - truth[t][0]))
+        e = float(angle_diff_deg(detected[d][1], truth[t][1]))
+        if truth[t][0] > 88.0 or detected[d][0] > 88.0:
+            e = min(e, 180.0 - e)
+        dd_e.append(e)
+    matched_t = {t for t, _ in pairs}
+    matched_d = {d for _, d in pairs}
+    return SetMatch(
+        pairs,
+        np.array(ang),
+        np.array(dip_e),
+        np.array(dd_e),
+        [i for i in range(len(truth)) if i not in matched_t],
+        [i for i in range(len(detected)) if i not in matched_d],
+    )

@@ -1,0 +1,292 @@
+"""Files of ``rockar prepare discontinuities --out DIR`` and the reader of ``joint_sets.json``.
+
+``joint_sets.json`` (format_version 1; coordinates in the local slope frame, file coordinate = local +
+``origin``)::
+
+    {
+      "format_version": 1,
+      "origin": [x, y, z],                      # georeferenced offset [m]
+      "frame": "slope",                         # x east, y north, z up
+      "input_path": "...", "input_sha256": "...", "n_points": N,
+      "joint_sets": [{"id": "J1", "dip_deg", "dip_direction_deg", "normal": [nx, ny, nz] (upward),
+                      "fisher_k", "share", "points", "spacing_m", "spacing_full_m", "spacing_full_median_m",
+                      "spacing_nonpersistent_m", "persistence_m", "persistence_dip_m", "persistence_strike_m",
+                      "planes", "dominant_planes", "peak_density_mud", "color": [r, g, b]}, ...],
+      "planes": [{"id": "P1", "set_id": "J1", "dip_deg", "dip_direction_deg", "centroid": [x, y, z],
+                  "normal": [nx, ny, nz] (outward), "points", "area_m2", "extent_dip_m", "extent_strike_m",
+                  "offset_m", "rms_m", "dominant": bool}, ...],
+      "slope_face": {"dip_deg", "dip_direction_deg", "normal", "share"} | null,  # main slope face, not a joint set
+      "params": {...},                          # DiscontinuityConfig used
+      "timings_s": {...}
+    }
+
+``segmented_cloud.ply``: binary PLY with x y z (float32, local), red green blue (colour of the set; grey =
+none), set_id / plane_id (int32, -1 = none; set_id 0 ↔ "J1", plane_id 0 ↔ "P1"), nx ny nz (outward
+normal), dip, dip_direction (float32 [deg]), eta (coplanarity), slope_face (uchar, 1 = point of the
+slope-face pole cluster); the origin is in a ``comment origin``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.errors import FormatVersionError, RockARError
+
+from ..cloud_io import write_ply
+from .pipeline import DiscontinuityResult
+
+FORMAT_VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+NONE_COLOUR = (160, 160, 160)
+
+
+class JointSetsError(RockARError, ValueError):
+    """``joint_sets.json`` is malformed (missing keys, wrong types)."""
+
+
+def set_colours(n: int) -> NDArray[np.uint8]:
+    """(n, 3) uint8 distinct colours for sets J1…Jn (matplotlib tab10, then tab20)."""
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+    return np.array([np.round(np.array(cmap(i % cmap.N)[:3]) * 255) for i in range(n)], dtype=np.uint8).reshape(n, 3)
+
+
+def _f(x: float) -> float | None:
+    return None if x is None or (isinstance(x, float) and (math.isnan(x) or math.isinf(x))) else float(x)
+
+
+def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
+    """The ``joint_sets.json`` content of a result."""
+    cols = set_colours(len(result.joint_sets))
+    sets = []
+    for i, s in enumerate(result.joint_sets):
+        sets.append(
+            {
+                "id": s.id,
+                "dip_deg": round(s.dip_deg, 4),
+                "dip_direction_deg": round(s.dip_direction_deg, 4),
+                "normal": [round(float(v), 6) for v in s.axis],
+                "fisher_k": _f(s.fisher_k),
+                "share": round(s.share, 6),
+                "points": s.points,
+                "spacing_m": _f(s.spacing_m),
+                "spacing_full_m": _f(s.spacing_full_m),
+                "spacing_full_median_m": _f(s.spacing_full_median_m),
+                "spacing_nonpersistent_m": _f(s.spacing_nonpersistent_m),
+                "persistence_m": _f(s.persistence_m),
+                "persistence_dip_m": _f(s.persistence_dip_m),
+                "persistence_strike_m": _f(s.persistence_strike_m),
+                "planes": s.planes,
+                "dominant_planes": s.dominant_planes,
+                "peak_density_mud": _f(s.peak_density_mud),
+                "color": [int(c) for c in cols[i]],
+            }
+        )
+    planes = []
+    for i, p in enumerate(result.planes):
+        planes.append(
+            {
+                "id": f"P{i + 1}",
+                "set_id": f"J{p.set_index + 1}",
+                "dip_deg": round(p.dip_deg, 4),
+                "dip_direction_deg": round(p.dip_direction_deg, 4),
+                "centroid": [round(float(v), 5) for v in p.centroid],
+                "normal": [round(float(v), 6) for v in p.normal],
+                "points": p.points,
+                "area_m2": round(p.area_m2, 5),
+                "extent_dip_m": round(p.extent_dip_m, 4),
+                "extent_strike_m": round(p.extent_strike_m, 4),
+                "offset_m": round(p.d_m, 5),
+                "rms_m": round(p.sigma_m, 6),
+                "dominant": bool(p.dominant),
+            }
+        )
+    face = None
+    if result.detection.slope_face is not None:
+        from ..orientation import normal_to_dip_dipdir
+
+        fd, fa = normal_to_dip_dipdir(result.detection.slope_face)
+        mask = result.slope_face_mask
+        face = {
+            "dip_deg": round(float(fd), 4),
+            "dip_direction_deg": round(float(fa), 4),
+            "normal": [round(float(v), 6) for v in result.detection.slope_face],
+            "share": round(float(mask.mean()) if mask is not None and len(mask) else 0.0, 6),
+        }
+    return {
+        "format_version": FORMAT_VERSION,
+        "origin": [float(v) for v in result.origin],
+        "frame": "slope",
+        "input_path": result.cloud.path,
+        "input_sha256": result.cloud.sha256,
+        "n_points": len(result.cloud),
+        "joint_sets": sets,
+        "planes": planes,
+        "slope_face": face,
+        "params": result.config.to_dict(),
+        "eps_m": {k: _f(v) for k, v in result.eps_m.items()},
+        "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
+    }
+
+
+def write_segmented_cloud(result: DiscontinuityResult, path: str | Path) -> None:
+    """``segmented_cloud.ply`` (see the module docstring for the fields)."""
+    cols = set_colours(len(result.joint_sets))
+    rgb = np.tile(np.array(NONE_COLOUR, dtype=np.uint8), (len(result.cloud), 1))
+    lab = result.set_labels
+    has = lab >= 0
+    if len(cols):
+        rgb[has] = cols[lab[has]]
+    write_ply(
+        path,
+        result.cloud.xyz,
+        rgb,
+        result.local.normal,
+        fields={
+            "set_id": lab.astype(np.int32),
+            "plane_id": result.plane_labels.astype(np.int32),
+            "dip": result.local.dip_deg.astype(np.float32),
+            "dip_direction": result.local.dip_direction_deg.astype(np.float32),
+            "eta": result.local.eta.astype(np.float32),
+            "slope_face": (
+                result.slope_face_mask.astype(np.uint8)
+                if result.slope_face_mask is not None
+                else np.zeros(len(result.cloud), np.uint8)
+            ),
+        },
+        origin=result.origin,
+        comments=["rock_susceptibility discontinuities segmented cloud format_version 1"],
+    )
+
+
+def write_report(result: DiscontinuityResult, path: str | Path) -> str:
+    """``report.md``: the set table, the dominant planes and the timings; returns the text."""
+    lines = [
+        "# Discontinuity analysis",
+        "",
+        f"- input: `{result.cloud.path or '(in memory)'}` (sha256 `{result.cloud.sha256 or '-'}`)",
+        f"- points: {len(result.cloud)}, coplanar: {int(result.local.coplanar.sum())}"
+        f" (η ≤ {result.config.eta_max}), assigned to a set: {int((result.set_labels >= 0).sum())}",
+        f"- origin (subtracted): {[round(float(v), 3) for v in result.origin]}",
+        f"- planes: {len(result.planes)}, dominant (≥ {result.config.dominant_min_points} points"
+        + (f" or ≥ {result.config.dominant_min_area_m2} m²" if result.config.dominant_min_area_m2 else "")
+        + f"): {sum(p.dominant for p in result.planes)}",
+        "",
+        summary_table(result),
+        "",
+        "## Dominant planes",
+        "",
+        "| id | set | dip [°] | dip dir [°] | points | area [m²] | extent dip [m] | extent strike [m] |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for i, p in enumerate(result.planes):
+        if p.dominant:
+            lines.append(
+                f"| P{i + 1} | J{p.set_index + 1} | {p.dip_deg:.1f} | {p.dip_direction_deg:.1f} | {p.points} | "
+                f"{p.area_m2:.2f} | {p.extent_dip_m:.2f} | {p.extent_strike_m:.2f} |"
+            )
+    lines += ["", "## Timings [s]", ""] + [f"- {k}: {v:.2f}" for k, v in result.timings_s.items()]
+    text = "\n".join(lines) + "\n"
+    Path(path).write_text(text)
+    return text
+
+
+def summary_table(result: DiscontinuityResult) -> str:
+    """Markdown table of the joint sets."""
+    rows = [
+        "| set | dip [°] | dip dir [°] | Fisher K | share [%] | spacing [m] | non-pers. spacing [m] | "
+        "persistence [m] | planes | dominant |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+
+    def fm(x: float, nd: int = 2) -> str:
+        return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+    for s in result.joint_sets:
+        rows.append(
+            f"| {s.id} | {s.dip_deg:.1f} | {s.dip_direction_deg:.1f} | {fm(s.fisher_k, 0)} | {100 * s.share:.1f} | "
+            f"{fm(s.spacing_m)} | {fm(s.spacing_nonpersistent_m)} | {fm(s.persistence_m)} | {s.planes} | "
+            f"{s.dominant_planes} |"
+        )
+    return "\n".join(rows)
+
+
+def write_outputs(
+    result: DiscontinuityResult, out_dir: str | Path, *, figures: bool = True, equal_angle: bool = False
+) -> dict[str, Path]:
+    """Write joint_sets.json, segmented_cloud.ply, stereonet.png, segmented_3d.png and report.md to ``out_dir``.
+
+    Returns:
+        {name: path} of the files written.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "joint_sets": out / "joint_sets.json",
+        "segmented_cloud": out / "segmented_cloud.ply",
+        "report": out / "report.md",
+    }
+    paths["joint_sets"].write_text(json.dumps(result_to_dict(result), indent=1, allow_nan=False) + "\n")
+    write_segmented_cloud(result, paths["segmented_cloud"])
+    if figures:
+        from .plots import plot_segmented_3d, plot_stereonet
+
+        paths["stereonet"] = out / "stereonet.png"
+        paths["segmented_3d"] = out / "segmented_3d.png"
+        plot_stereonet(result, paths["stereonet"], equal_angle=equal_angle)
+        plot_segmented_3d(result, paths["segmented_3d"])
+    write_report(result, paths["report"])
+    return paths
+
+
+_SET_KEYS = ("id", "dip_deg", "dip_direction_deg", "fisher_k", "share", "spacing_m", "persistence_m")
+_PLANE_KEYS = ("id", "set_id", "dip_deg", "dip_direction_deg", "centroid", "normal", "points", "area_m2")
+
+
+def load_joint_sets(path: str | Path) -> dict[str, Any]:
+    """Read and check ``joint_sets.json``.
+
+    Returns:
+        The parsed mapping (``origin`` as a list of 3 floats; missing optional numbers are None).
+
+    Raises:
+        FormatVersionError: ``format_version`` missing or not in :data:`SUPPORTED_VERSIONS`.
+        JointSetsError: unreadable JSON or missing required keys.
+    """
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise JointSetsError(f"{p}: cannot read joint sets JSON ({exc})") from exc
+    if not isinstance(data, dict):
+        raise JointSetsError(f"{p}: expected a JSON object, got {type(data).__name__}")
+    if "format_version" not in data:
+        raise FormatVersionError(f"{p}: no format_version; regenerate with 'rockar prepare discontinuities'")
+    if data["format_version"] not in SUPPORTED_VERSIONS:
+        raise FormatVersionError(
+            f"{p}: format_version {data['format_version']!r} is not supported (supported: {SUPPORTED_VERSIONS})"
+        )
+    for key in ("origin", "joint_sets", "planes"):
+        if key not in data:
+            raise JointSetsError(f"{p}: missing key {key!r}")
+    if not (isinstance(data["origin"], list) and len(data["origin"]) == 3):
+        raise JointSetsError(f"{p}: origin must be [x, y, z], got {data['origin']!r}")
+    for i, s in enumerate(data["joint_sets"]):
+        missing = [k for k in _SET_KEYS if k not in s]
+        if missing:
+            raise JointSetsError(f"{p}: joint_sets[{i}] lacks {missing}")
+    ids = {s["id"] for s in data["joint_sets"]}
+    for i, pl in enumerate(data["planes"]):
+        missing = [k for k in _PLANE_KEYS if k not in pl]
+        if missing:
+            raise JointSetsError(f"{p}: planes[{i}] lacks {missing}")
+        if pl["set_id"] not in ids:
+            raise JointSetsError(f"{p}: planes[{i}] refers to unknown set {pl['set_id']!r}")
+    return data

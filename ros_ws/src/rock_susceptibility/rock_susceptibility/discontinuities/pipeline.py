@@ -1,0 +1,352 @@
+"""The DSE pipeline (paper §2.2): local planes → sets on the stereonet → DBSCAN planes → set statistics.
+
+``run_pipeline(cloud, config)`` is pure (no file output); :mod:`.outputs` writes the results.
+Defaults follow Riquelme et al. (2014) as listed in DESIGN.md §4 and are documented, with units, in
+``config/discontinuities.yaml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from rock_msgs_py.errors import ConfigError
+
+from ..cloud_io import PointCloudData, subsample_indices
+from .local_planes import LocalPlanes, global_outward, local_planes
+from .planes import Plane, cluster_set_planes, spacing_full, spacing_nonpersistent
+from .sets import SetDetection, assign_to_sets, detect_sets, fisher_k, fit_axial_mixture, set_orientation
+
+STAGES = ("subsample", "local_planes", "sets", "planes", "statistics")
+
+
+@dataclass
+class DiscontinuityConfig:
+    """Parameters of the pipeline (see ``config/discontinuities.yaml`` for the documented defaults)."""
+
+    # input
+    subsample_m: float | None = 0.02
+    subsample_method: str = "min_distance"
+    subsample_only_denser: bool = True
+    # (i) local planes
+    k: int = 30
+    eta_max: float = 0.2
+    outward_hint: list[float] | None = None
+    coarse_radius_m: float | None = None
+    # (ii) sets
+    kde_kappa: float = 400.0
+    kde_grid_points: int = 12000
+    min_separation_deg: float = 15.0
+    max_sets: int = 10
+    min_share: float = 0.005
+    cone_deg: float = 30.0
+    refine_cone_deg: float = 10.0
+    orientation_eta_quantile: float = 0.5
+    mixture_kappa: float = 200.0
+    slope_face: bool = True
+    slope_face_max_deg: float = 8.0
+    slope_exclusion_deg: float = 5.0
+    n_sets: int | None = None
+    seeds: list[list[float]] | None = None
+    # (iii) planes
+    dbscan_eps_m: float | None = None
+    dbscan_eps_k: int = 4
+    dbscan_eps_n_std: float = 2.0
+    dbscan_min_pts: int = 4
+    dbscan_normal_scale: float = 3.0
+    min_cluster_points: int = 10
+    merge_k: float = 2.0
+    merge_gap_m: float | None = None
+    merge_gap_eps: float | None = 6.0
+    # dominant planes / statistics
+    dominant_min_points: int = 1500
+    dominant_min_area_m2: float | None = None
+    spacing_min_points: int = 100
+    spacing_mode: str = "full"
+    seed: int = 0
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, source: str = "config") -> DiscontinuityConfig:
+        """Config from a mapping; unknown keys and bad values raise :class:`ConfigError` naming ``source``."""
+        d = dict(d or {})
+        if "discontinuities" in d and isinstance(d["discontinuities"], dict):
+            d = dict(d["discontinuities"])
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"{source}: unknown discontinuity parameter(s) {unknown}; known: {sorted(names)}")
+        cfg = cls(**d)
+        cfg.validate(source)
+        return cfg
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> DiscontinuityConfig:
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"{path}: cannot read YAML config ({exc})") from exc
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a mapping of parameters, got {type(data).__name__}")
+        return cls.from_dict(data, str(path))
+
+    def validate(self, source: str = "config") -> None:
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError(f"{source}: {name}={getattr(self, name)!r} {why}")
+
+        if self.k < 3:
+            raise bad("k", "must be ≥ 3")
+        if not 0 < self.eta_max <= 1 / 3 + 1e-9:
+            raise bad("eta_max", "must be in (0, 1/3]")
+        if self.kde_kappa <= 0:
+            raise bad("kde_kappa", "must be > 0")
+        if not 0 < self.cone_deg <= 90:
+            raise bad("cone_deg", "must be in (0, 90]")
+        if not 0 <= self.min_share < 1:
+            raise bad("min_share", "must be in [0, 1)")
+        if self.max_sets < 1:
+            raise bad("max_sets", "must be ≥ 1")
+        if self.n_sets is not None and self.n_sets < 1:
+            raise bad("n_sets", "must be ≥ 1 or null")
+        if self.dbscan_eps_m is not None and self.dbscan_eps_m <= 0:
+            raise bad("dbscan_eps_m", "must be > 0 or null (auto)")
+        if self.dbscan_min_pts < 1:
+            raise bad("dbscan_min_pts", "must be ≥ 1")
+        if self.spacing_mode not in ("full", "nonpersistent"):
+            raise bad("spacing_mode", "must be 'full' or 'nonpersistent'")
+        if self.subsample_m is not None and self.subsample_m <= 0:
+            raise bad("subsample_m", "must be > 0 or null")
+        if self.seeds is not None:
+            for s in self.seeds:
+                if len(s) != 2:
+                    raise bad("seeds", "must be a list of [dip_deg, dip_direction_deg] pairs")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class JointSet:
+    """Statistics of one joint set (J1…)."""
+
+    id: str
+    axis: NDArray[np.float64]
+    dip_deg: float
+    dip_direction_deg: float
+    fisher_k: float
+    share: float
+    points: int
+    spacing_m: float
+    spacing_full_m: float
+    spacing_full_median_m: float
+    spacing_nonpersistent_m: float
+    persistence_m: float
+    persistence_dip_m: float
+    persistence_strike_m: float
+    planes: int
+    dominant_planes: int
+    peak_density_mud: float
+
+
+@dataclass
+class DiscontinuityResult:
+    """Everything the pipeline computed (slope frame, metres; ``origin`` is the georeferenced offset)."""
+
+    cloud: PointCloudData
+    local: LocalPlanes
+    set_labels: NDArray[np.int32]
+    plane_labels: NDArray[np.int32]
+    joint_sets: list[JointSet]
+    planes: list[Plane]
+    detection: SetDetection
+    config: DiscontinuityConfig
+    slope_face_mask: NDArray[np.bool_] | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+    eps_m: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def origin(self) -> NDArray[np.float64]:
+        return self.cloud.origin
+
+
+Progress = Callable[[str], None]
+
+
+def estimate_spacing(xyz: NDArray, seed: int = 0, sample: int = 5_000) -> float:
+    """Median nearest-neighbour spacing [m] of a cloud, from a seeded random sample of query points."""
+    from scipy.spatial import cKDTree
+
+    n = len(xyz)
+    if n < 3:
+        return float("inf")
+    q = xyz if n <= sample else xyz[np.random.default_rng(seed).choice(n, sample, replace=False)]
+    d, _ = cKDTree(xyz, balanced_tree=False, compact_nodes=False).query(q, k=2, workers=2)
+    return float(np.median(d[:, 1]))
+
+
+def run_pipeline(
+    cloud: PointCloudData, config: DiscontinuityConfig | None = None, progress: Progress | None = None
+) -> DiscontinuityResult:
+    """Run the DSE pipeline on a cloud.
+
+    Args:
+        cloud: input cloud (local coordinates, metres).
+        config: parameters (defaults if None).
+        progress: optional callback called with the name of each finished stage (for progress bars).
+
+    Returns:
+        :class:`DiscontinuityResult`; set ids are J1… by decreasing share, plane ids P1… by decreasing size.
+    """
+    cfg = config or DiscontinuityConfig()
+    cfg.validate()
+    timings: dict[str, float] = {}
+    tick = time.perf_counter()
+
+    def done(stage: str) -> None:
+        nonlocal tick
+        now = time.perf_counter()
+        timings[stage] = now - tick
+        tick = now
+        if progress is not None:
+            progress(stage)
+
+    if len(cloud) < cfg.k + 1:
+        raise ConfigError(f"{cloud.path or 'cloud'}: {len(cloud)} points, need more than k={cfg.k}")
+    if cfg.subsample_m and (not cfg.subsample_only_denser or estimate_spacing(cloud.xyz, cfg.seed) < cfg.subsample_m):
+        cloud = cloud.select(subsample_indices(cloud.xyz, cfg.subsample_m, cfg.subsample_method))
+    done("subsample")
+
+    hint = None if cfg.outward_hint is None else np.asarray(cfg.outward_hint, dtype=np.float64)
+    lp = local_planes(cloud.xyz, cfg.k, cfg.eta_max, hint, coarse_radius=cfg.coarse_radius_m)
+    done("local_planes")
+
+    cop = np.flatnonzero(lp.coplanar)
+    ncop = lp.normal[cop]
+    # orientation statistics from the flattest part of the coplanar points (edges and rough spots have the
+    # largest η and the most biased normals)
+    best = cop[lp.eta[cop] <= np.quantile(lp.eta[cop], cfg.orientation_eta_quantile)] if len(cop) else cop
+    det = detect_sets(
+        lp.normal[best],
+        kappa=cfg.kde_kappa,
+        grid_points=cfg.kde_grid_points,
+        min_separation_deg=cfg.min_separation_deg,
+        max_sets=cfg.max_sets,
+        min_share=cfg.min_share,
+        cone_deg=cfg.cone_deg,
+        n_sets=cfg.n_sets,
+        seeds=[(float(a), float(b)) for a, b in cfg.seeds] if cfg.seeds else None,
+        refine_cone_deg=cfg.refine_cone_deg,
+        slope_axis=global_outward(cloud.xyz, hint) if cfg.slope_face else None,
+        slope_face_max_deg=cfg.slope_face_max_deg,
+        slope_exclusion_deg=cfg.slope_exclusion_deg,
+    )
+    # set axes: EM of an axial vMF mixture (sets + slope face + uniform background) started at the modes
+    init = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
+    mix = (
+        fit_axial_mixture(lp.normal[best], init, kappa_init=cfg.mixture_kappa, fixed_kappa=True, seed=cfg.seed)
+        if len(init)
+        else None
+    )
+    if mix is not None:
+        det.axes = mix.axes[: len(det.axes)]
+        if det.slope_face is not None:
+            det.slope_face = mix.axes[len(det.axes)]
+    competitors = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
+    lab_cop = assign_to_sets(ncop, competitors, cfg.cone_deg)
+    slope_mask = np.zeros(len(cloud), dtype=bool)
+    slope_mask[cop] = lab_cop == len(det.axes)
+    lab_cop[lab_cop == len(det.axes)] = -1
+    set_labels = np.full(len(cloud), -1, dtype=np.int32)
+    set_labels[cop] = lab_cop
+    done("sets")
+
+    planes: list[Plane] = []
+    eps_used: dict[str, float] = {}
+    for s in range(len(det.axes)):
+        idx = np.flatnonzero(set_labels == s)
+        if len(idx) == 0:
+            continue
+        axis = det.axes[s]
+        pl, eps = cluster_set_planes(
+            cloud.xyz[idx],
+            lp.normal[idx].astype(np.float64),
+            idx,
+            axis,
+            s,
+            eps=cfg.dbscan_eps_m,
+            eps_k=cfg.dbscan_eps_k,
+            eps_n_std=cfg.dbscan_eps_n_std,
+            min_pts=cfg.dbscan_min_pts,
+            normal_scale=cfg.dbscan_normal_scale,
+            min_cluster_points=cfg.min_cluster_points,
+            merge_k=cfg.merge_k,
+            merge_gap_m=cfg.merge_gap_m,
+            merge_gap_eps=cfg.merge_gap_eps,
+        )
+        eps_used[f"J{s + 1}"] = eps
+        planes.extend(pl)
+    planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
+    plane_labels = np.full(len(cloud), -1, dtype=np.int32)
+    for i, p in enumerate(planes):
+        p.dominant = p.points >= cfg.dominant_min_points or (
+            cfg.dominant_min_area_m2 is not None and p.area_m2 >= cfg.dominant_min_area_m2
+        )
+        plane_labels[p.point_index] = i
+    done("planes")
+
+    sets: list[JointSet] = []
+    n_total = len(cloud)
+    for s in range(len(det.axes)):
+        idx = np.flatnonzero(set_labels == s)
+        nrm = lp.normal[idx].astype(np.float64)
+        axis = det.axes[s]
+        dip, dd = set_orientation(axis)
+        spl = [p for p in planes if p.set_index == s]
+        big = [p for p in spl if p.points >= cfg.spacing_min_points]
+        sp_mean, sp_med = spacing_full(big)
+        np_mean, _ = spacing_nonpersistent(big)
+        ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
+        es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
+        pers = float(np.mean(np.maximum(ed, es))) if len(spl) else float("nan")
+        sets.append(
+            JointSet(
+                id=f"J{s + 1}",
+                axis=axis,
+                dip_deg=dip,
+                dip_direction_deg=dd,
+                fisher_k=fisher_k(nrm, axis) if len(idx) > 1 else float("nan"),
+                share=float(len(idx) / n_total),
+                points=int(len(idx)),
+                spacing_m=sp_med if cfg.spacing_mode == "full" else np_mean,
+                spacing_full_m=sp_mean,
+                spacing_full_median_m=sp_med,
+                spacing_nonpersistent_m=np_mean,
+                persistence_m=pers,
+                persistence_dip_m=float(ed.mean()) if len(ed) else float("nan"),
+                persistence_strike_m=float(es.mean()) if len(es) else float("nan"),
+                planes=len(spl),
+                dominant_planes=sum(p.dominant for p in spl),
+                peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
+            )
+        )
+    done("statistics")
+    return DiscontinuityResult(
+        cloud=cloud,
+        local=lp,
+        set_labels=set_labels,
+        plane_labels=plane_labels,
+        joint_sets=sets,
+        planes=planes,
+        detection=det,
+        config=cfg,
+        slope_face_mask=slope_mask,
+        timings_s=timings,
+        eps_m=eps_used,
+    )

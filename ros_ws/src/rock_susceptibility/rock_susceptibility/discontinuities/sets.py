@@ -1,0 +1,313 @@
+"""Joint-set detection from pole density peaks, assignment of points to sets, and Fisher statistics.
+
+Sets are represented by a unit **axis** (the upward plane normal ``n_up``, n_z ≥ 0; sign-free in all
+comparisons).  The **slope face** — the pole cluster of the main slope surface itself (DSE users often
+list it as J1, "the main slope direction", paper §2.2) — is recognised as the density mode nearest the
+cloud's large-scale outward direction and reported apart from the joint sets, because it is not a
+discontinuity set (kinematic tests must not use it as one).  Automatic mode takes density peaks
+≥ ``min_separation_deg`` apart (up to ``max_sets``) and keeps those whose share of the coplanar points is
+at least ``min_share``; semi-automatic mode takes the ``n_sets`` strongest peaks or refines user-given
+approximate orientations ``seeds`` (dip, dip direction).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.errors import ConfigError
+
+from ..orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
+from .kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere, find_peaks
+
+
+@dataclass
+class SetDetection:
+    """Result of the stereonet analysis.
+
+    Attributes:
+        axes: (S, 3) unit upward normals of the sets, ordered J1… by decreasing share.
+        peak_density: (S,) KDE density at each set's axis [MUD].
+        binned: the binned poles (for plotting the density).
+        slope_face: (3,) upward normal of the slope-face mode, or None.
+    """
+
+    axes: NDArray[np.float64]
+    peak_density: NDArray[np.float64]
+    binned: BinnedPoles
+    slope_face: NDArray[np.float64] | None = None
+
+
+def _up(v: NDArray) -> NDArray:
+    v = np.asarray(v, dtype=np.float64)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.where(v[..., 2:3] < 0, -v, v)
+
+
+def assign_to_sets(normals: NDArray, axes: NDArray, cone_deg: float = 30.0, chunk: int = 1_000_000) -> NDArray:
+    """Index of the nearest set axis (axial angle) for each normal, or -1 when none lies within ``cone_deg``.
+
+    Args:
+        normals: (N, 3) unit normals (either sign).
+        axes: (S, 3) unit set axes.
+        cone_deg: assignment cone half-angle [deg] (DSE default 30°).
+
+    Returns:
+        (N,) int32 set index (-1 = none).
+    """
+    n = np.asarray(normals)
+    out = np.full(len(n), -1, dtype=np.int32)
+    if len(axes) == 0 or len(n) == 0:
+        return out
+    a = np.asarray(axes, dtype=np.float32)
+    cmin = np.cos(np.radians(cone_deg))
+    for s in range(0, len(n), chunk):
+        d = np.abs(n[s : s + chunk].astype(np.float32) @ a.T)
+        best = np.argmax(d, axis=1)
+        ok = d[np.arange(len(best)), best] >= cmin
+        out[s : s + chunk] = np.where(ok, best, -1)
+    return out
+
+
+def axial_mean(normals: NDArray) -> NDArray:
+    """Principal axis (upward) of the scatter matrix of axial unit vectors (N, 3)."""
+    v = np.asarray(normals, dtype=np.float64)
+    t = v.T @ v
+    _, e = np.linalg.eigh(t)
+    return _up(e[:, -1])
+
+
+def fisher_k(normals: NDArray, axis: NDArray) -> float:
+    """Fisher concentration K = (N − 1) / (N − R) of normals (N, 3), each signed towards ``axis``."""
+    v = np.asarray(normals, dtype=np.float64)
+    n = len(v)
+    if n < 2:
+        return float("nan")
+    s = np.sign(v @ axis)
+    s[s == 0] = 1
+    r = float(np.linalg.norm((v * s[:, None]).sum(axis=0)))
+    return float((n - 1) / max(n - r, 1e-12))
+
+
+def detect_sets(
+    normals: NDArray,
+    *,
+    kappa: float = 400.0,
+    grid_points: int = 12000,
+    min_separation_deg: float = 15.0,
+    max_sets: int = 10,
+    min_share: float = 0.005,
+    cone_deg: float = 30.0,
+    n_sets: int | None = None,
+    seeds: list[tuple[float, float]] | None = None,
+    refine_cone_deg: float = 10.0,
+    slope_axis: NDArray | None = None,
+    slope_face_max_deg: float = 8.0,
+    slope_exclusion_deg: float = 5.0,
+) -> SetDetection:
+    """Principal orientations of the joint sets from the coplanar points' normals.
+
+    Steps: axial KDE on a hemisphere grid → every local maximum → axial mean shift of each (cone
+    ``refine_cone_deg``) → optional **slope face** (the mode nearest ``slope_axis`` if within
+    ``slope_face_max_deg``; it is reported apart, not as a joint set, and modes within
+    ``slope_exclusion_deg`` of it are dropped) → non-maximum suppression at ``min_separation_deg`` → at most
+    ``max_sets`` → drop sets with a share below ``min_share``.
+
+    Args:
+        normals: (N, 3) unit normals of the coplanar points (either sign).
+        kappa: axial Fisher kernel concentration (bandwidth ≈ 1/√κ rad; 200 → 4°).
+        grid_points: nodes of the lower-hemisphere evaluation grid.
+        min_separation_deg: minimum angle between two joint sets (DSE uses 30°; see the YAML for why 15°).
+        max_sets: at most this many sets (DSE 10).
+        min_share: automatic mode — drop sets with fewer than this fraction of the coplanar points.
+        cone_deg: assignment cone used for the shares [deg].
+        n_sets: semi-automatic — keep exactly the n strongest peaks (no share filter).
+        seeds: semi-automatic — approximate (dip, dip direction) [deg] of each set, refined by mean shift.
+        refine_cone_deg: cone of the mean-shift refinement [deg].
+        slope_axis: large-scale outward direction of the slope (None = no slope-face separation).
+    """
+    v = np.asarray(normals, dtype=np.float64)
+    if len(v) == 0:
+        raise ConfigError("detect_sets: no coplanar points; raise eta_max or check the cloud")
+    binned = BinnedPoles(v)
+    if seeds:
+        start = [dip_dipdir_to_normal(d, a) for d, a in seeds]
+        axes = [_up(binned.mean_shift(s, kappa, refine_cone_deg)) for s in start]
+        axes_arr = np.array(axes)
+        dens = binned.density(axes_arr, kappa)
+        return SetDetection(axes_arr, dens, binned)
+    grid = fibonacci_hemisphere(grid_points)
+    dens_grid = binned.density(grid, kappa)
+    limit = n_sets if n_sets is not None else max_sets
+    if limit < 1:
+        raise ConfigError(f"detect_sets: n_sets/max_sets must be ≥ 1, got {limit}")
+    peaks = find_peaks(grid, dens_grid, 0.0, max_peaks=10 * max(limit, 10), neighbour_deg=3.0)
+    modes: list[NDArray] = []
+    for p in peaks:  # strongest first; mean shift, drop duplicates that converge to the same mode
+        m = _up(binned.mean_shift(grid[p], kappa, refine_cone_deg))
+        if all(axial_angle_deg(m, o) >= 3.0 for o in modes):
+            modes.append(m)
+    mode_arr = np.array(modes).reshape(-1, 3)
+    mode_dens = binned.density(mode_arr, kappa) if len(mode_arr) else np.zeros(0)
+    order = np.argsort(-mode_dens, kind="stable")
+    mode_arr, mode_dens = mode_arr[order], mode_dens[order]
+    face = None
+    if slope_axis is not None and len(mode_arr):
+        ang = axial_angle_deg(mode_arr, np.asarray(slope_axis, dtype=np.float64)[None, :])
+        best = int(np.argmin(ang))
+        if ang[best] <= slope_face_max_deg:
+            face = mode_arr[best]
+            keep_m = axial_angle_deg(mode_arr, face[None, :]) > slope_exclusion_deg
+            mode_arr, mode_dens = mode_arr[keep_m], mode_dens[keep_m]
+    chosen: list[int] = []
+    for i in range(len(mode_arr)):
+        if all(axial_angle_deg(mode_arr[i], mode_arr[j]) >= min_separation_deg for j in chosen):
+            chosen.append(i)
+        if len(chosen) >= limit:
+            break
+    axes_arr = mode_arr[chosen].reshape(-1, 3)
+    competitors = np.zeros((0, 3)) if face is None else face[None, :]
+
+    def shares(ax: NDArray) -> NDArray:
+        lab = assign_to_sets(v, np.vstack([ax, competitors]), cone_deg)
+        return np.bincount(lab[lab >= 0], minlength=len(ax) + len(competitors))[: len(ax)] / len(v)
+
+    if n_sets is None:
+        # iteratively drop the weakest set below min_share (its points may move to a neighbour)
+        while len(axes_arr):
+            sh = shares(axes_arr)
+            worst = int(np.argmin(sh))
+            if sh[worst] >= min_share:
+                break
+            axes_arr = np.delete(axes_arr, worst, axis=0)
+    if len(axes_arr):
+        axes_arr = axes_arr[np.argsort(-shares(axes_arr), kind="stable")]
+    dens = binned.density(axes_arr, kappa) if len(axes_arr) else np.zeros(0)
+    return SetDetection(axes_arr, dens, binned, face)
+
+
+def trimmed_axial_mean(normals: NDArray, start: NDArray, cone_deg: float = 10.0, iters: int = 5) -> NDArray:
+    """Axial mean of the normals within ``cone_deg`` of the current estimate, iterated from ``start``.
+
+    A robust set orientation: the tails that a neighbouring set or the slope face push into the
+    assignment cone do not bias it.
+    """
+    v = np.asarray(normals, dtype=np.float64)
+    a = _up(np.asarray(start, dtype=np.float64))
+    cmin = np.cos(np.radians(cone_deg))
+    for _ in range(iters):
+        sel = np.abs(v @ a) >= cmin
+        if sel.sum() < 3:
+            break
+        new = axial_mean(v[sel])
+        if axial_angle_deg(new, a) < 1e-4:
+            a = new
+            break
+        a = new
+    return a
+
+
+def refine_set_axes(normals: NDArray, labels: NDArray, n_sets: int) -> NDArray:
+    """Axial mean orientation (S, 3) of the points assigned to each set (NaN rows for empty sets)."""
+    out = np.full((n_sets, 3), np.nan)
+    for s in range(n_sets):
+        sel = labels == s
+        if sel.any():
+            out[s] = axial_mean(normals[sel])
+    return out
+
+
+def set_orientation(axis: NDArray) -> tuple[float, float]:
+    """(dip, dip direction) [deg] of a set axis."""
+    d, a = normal_to_dip_dipdir(axis)
+    return float(d), float(a)
+
+
+@dataclass
+class MixtureFit:
+    """Axial von Mises–Fisher mixture (+ uniform background) fitted to the normals.
+
+    Attributes:
+        axes: (C, 3) unit upward mean axes of the components (the joint sets, then the slope face if any).
+        kappa: (C,) concentrations.
+        weights: (C + 1,) mixing weights, the last one for the uniform background.
+        iterations: EM iterations run.
+    """
+
+    axes: NDArray[np.float64]
+    kappa: NDArray[np.float64]
+    weights: NDArray[np.float64]
+    iterations: int
+
+
+def _log_axial_vmf(t: NDArray, kappa: float) -> NDArray:
+    """log density of an axial vMF at |x·μ| = t (both lobes, normalised on the sphere)."""
+    k = max(float(kappa), 1e-6)
+    log_norm = np.log(k) - np.log(2.0 * np.pi) - np.log1p(-np.exp(-2.0 * k))
+    return log_norm + k * (t - 1.0) + np.log(0.5 * (1.0 + np.exp(-2.0 * k * t)))
+
+
+def fit_axial_mixture(
+    normals: NDArray,
+    axes_init: NDArray,
+    *,
+    kappa_init: float = 100.0,
+    iters: int = 20,
+    max_points: int = 50_000,
+    seed: int = 0,
+    tol_deg: float = 1e-3,
+    fixed_kappa: bool = False,
+) -> MixtureFit:
+    """EM fit of C axial von Mises–Fisher components plus a uniform background to axial normals.
+
+    Each point's responsibility is shared between all components, so a set's mean is not pulled by the
+    tail of a neighbouring set or of the slope face (unlike a cone mean), and scattered normals (edges,
+    rough non-joint surfaces) fall to the background.
+
+    Args:
+        normals: (N, 3) unit normals (either sign).
+        axes_init: (C, 3) initial axes (e.g. the density modes).
+        max_points: a seeded random subsample of at most this many normals is used.
+        fixed_kappa: keep every component's κ at ``kappa_init`` (components cannot widen to swallow a
+            broad neighbouring cluster; only the means and weights move).
+    """
+    v = np.asarray(normals, dtype=np.float64)
+    if len(v) > max_points:
+        v = v[np.random.default_rng(seed).choice(len(v), max_points, replace=False)]
+    axes = _up(np.asarray(axes_init, dtype=np.float64).reshape(-1, 3))
+    c = len(axes)
+    if c == 0 or len(v) == 0:
+        return MixtureFit(axes, np.zeros(0), np.ones(1), 0)
+    kappa = np.full(c, float(kappa_init))
+    w = np.full(c + 1, 1.0 / (c + 1))
+    log_bg = -np.log(4.0 * np.pi)
+    it = 0
+    for it in range(1, iters + 1):  # noqa: B007  (reported)
+        t = np.abs(v @ axes.T)  # (N, C)
+        logp = np.empty((len(v), c + 1))
+        for j in range(c):
+            logp[:, j] = np.log(w[j] + 1e-300) + _log_axial_vmf(t[:, j], kappa[j])
+        logp[:, c] = np.log(w[c] + 1e-300) + log_bg
+        logp -= logp.max(axis=1, keepdims=True)
+        r = np.exp(logp)
+        r /= r.sum(axis=1, keepdims=True)
+        w = r.mean(axis=0)
+        new_axes = axes.copy()
+        for j in range(c):
+            rj = r[:, j]
+            if rj.sum() < 3:
+                continue
+            scatter = (v * rj[:, None]).T @ v
+            _, e = np.linalg.eigh(scatter)
+            new_axes[j] = _up(e[:, -1])
+            rbar = float(np.sum(rj * np.abs(v @ new_axes[j])) / rj.sum())
+            rbar = min(max(rbar, 1e-6), 1 - 1e-9)
+            if not fixed_kappa:
+                kappa[j] = rbar * (3.0 - rbar * rbar) / (1.0 - rbar * rbar)  # Banerjee et al. 2005
+        moved = float(np.max(axial_angle_deg(new_axes, axes)))
+        axes = new_axes
+        if moved < tol_deg:
+            break
+    return MixtureFit(axes, kappa, w, it)

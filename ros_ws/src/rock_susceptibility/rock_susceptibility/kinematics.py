@@ -1,0 +1,369 @@
+"""Vectorised kinematic rockfall tests per point of a cliff cloud (paper §2.5, equations 3–11).
+
+Frames and units: slope frame (x east, y north, z up), angles in degrees,
+azimuths clockwise from north.  Orientation conventions are those of
+:mod:`rock_susceptibility.orientation` (dip β ∈ [0, 90], dip direction α ∈ [0, 360),
+trend / plunge of lines, plunge ≥ 0 downwards).
+
+Overhang convention (written once, used everywhere)
+---------------------------------------------------
+Every point P has a unit **outward** surface normal ``n`` (pointing out of the
+rock, into the air).  ``dz = n_z`` is its vertical component:
+
+- ``dz > 0`` (and ``dz == 0``, an exactly vertical face) — a **normal** slope;
+  ``n`` is already the plane's upward normal.
+- ``dz < 0`` — an **overhang**: the face looks down.  Before α_p, β_p are
+  computed the normal is **flipped to the upward sense**, ``n_up = -n``
+  (:func:`~rock_susceptibility.orientation.normal_to_dip_dipdir`).  Hence for an
+  overhang α_p points **into** the rock (opposite to the azimuth F the face
+  looks towards, α_p = F + 180°) and β_p is the dip of the face plane measured
+  on the upward normal (β_p = 180° − the overhang's slope angle measured through
+  the rock).  For a normal slope α_p = F.
+
+With this flip the paper's rows read physically (F: azimuth the face looks towards):
+
+- **planar**, set i — normal slope (eqs. 3, 4): ``|α_p − α_i| < t`` and ``β_i < β_p``: the set
+  dips out of the face, less steeply than the face, so it daylights.  Overhang (eq. 5):
+  ``|α_p − (α_i + 180°)| < t`` ⇔ F ≈ α_i: the set dips out of the face; under an overhang any
+  dip daylights.
+- **wedge**, pair ij — normal (eqs. 6, 7): ``|α_p − α_ij| < t`` and ``β_ij < β_p``.  Overhang
+  (eq. 8): ``|α_p − (α_ij + 180°)| < t`` ⇔ the wedge axis plunges out of the face.
+- **toppling**, set i — normal (eqs. 9, 10): ``|α_p − (α_i + 180°)| < t`` and ``90° − β_i < β_p``:
+  the set dips into the face, steeply enough.  Overhang (eq. 11): ``|α_p − α_i| < t`` ⇔
+  F ≈ α_i + 180°: the set dips into the face.
+
+``|a − b|`` is the smallest difference on the circle
+(:func:`~rock_susceptibility.orientation.angle_diff_deg`), so ``α − t < α_p < α + t``
+is evaluated with the wrap-around at 0°/360°; all inequalities are strict, as in
+the paper.  A horizontal surface has α_p = 0 by convention (the dip direction is
+undefined there); for a horizontal *ceiling* the overhang rows therefore depend
+on that convention — such points are rare on cliffs and are reported as they
+fall.
+
+Options that default to the paper's behaviour (:class:`KinematicParams`):
+
+- ``tolerance_deg`` t (20°), with per-mechanism overrides — the *lateral
+  limits* of the classical Markland test;
+- ``friction_deg`` φ (``None`` = no friction test, the paper): when set, planar
+  sliding also needs β_i > φ and wedge sliding β_ij > φ (normal and overhanging
+  slopes: the sliding plane / line must be steeper than φ whatever the face),
+  and normal-slope toppling becomes Goodman–Bray's (90° − β_i) + φ < β_p; the
+  overhang toppling row is unchanged.
+
+Normals: the analysis takes any outward normals; :func:`segment_normals` optionally refines
+per-point k-NN normals to facet scale (plane fit of planar segments) — see docs/susceptibility.md.
+
+Wedges use the intersection line of sets i and j
+(:func:`~rock_susceptibility.orientation.intersection_trend_plunge`); pairs of
+(nearly) parallel sets (angle between the planes < ``min_wedge_angle_deg``,
+default 5°, as the synthetic-site ground truth) have no meaningful axis and are
+never feasible.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from itertools import combinations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rock_msgs_py.errors import ConfigError
+from rock_susceptibility.orientation import (
+    angle_diff_deg,
+    dip_dipdir_to_normal,
+    intersection_trend_plunge,
+    normal_to_dip_dipdir,
+    trend_plunge_to_vector,
+    wrap360,
+)
+
+#: Spacing [m] used when a joint set has none (hand-written lists); documented in docs/susceptibility.md.
+DEFAULT_SPACING_M = 1.0
+#: Persistence [m] used when a joint set has none.
+DEFAULT_PERSISTENCE_M = 3.0
+
+MECHANISMS = ("planar", "wedge", "toppling")
+
+
+@dataclass(frozen=True)
+class JointSet:
+    """Mean orientation of one joint set; dip / dip direction [deg], spacing and persistence [m]."""
+
+    id: str
+    dip_deg: float
+    dip_direction_deg: float
+    spacing_m: float = DEFAULT_SPACING_M
+    persistence_m: float = DEFAULT_PERSISTENCE_M
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.dip_deg <= 90.0) or not np.isfinite(self.dip_deg):
+            raise ConfigError(f"joint set {self.id}: dip_deg={self.dip_deg} must be in [0, 90]")
+        if not np.isfinite(self.dip_direction_deg):
+            raise ConfigError(f"joint set {self.id}: dip_direction_deg={self.dip_direction_deg} is not finite")
+        if not (self.spacing_m > 0) or not np.isfinite(self.spacing_m):
+            raise ConfigError(f"joint set {self.id}: spacing_m={self.spacing_m} must be a positive length [m]")
+        if not (self.persistence_m > 0) or not np.isfinite(self.persistence_m):
+            raise ConfigError(f"joint set {self.id}: persistence_m={self.persistence_m} must be a positive length [m]")
+
+
+@dataclass(frozen=True)
+class KinematicParams:
+    """Parameters of the kinematic tests; the defaults are the paper's (t = 20°, no friction)."""
+
+    tolerance_deg: float = 20.0
+    planar_tolerance_deg: float | None = None
+    wedge_tolerance_deg: float | None = None
+    toppling_tolerance_deg: float | None = None
+    friction_deg: float | None = None
+    min_wedge_angle_deg: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("tolerance_deg", "planar_tolerance_deg", "wedge_tolerance_deg", "toppling_tolerance_deg"):
+            v = getattr(self, name)
+            if v is not None and not (0.0 < v <= 180.0):
+                raise ConfigError(f"kinematics: {name}={v} must be in (0, 180] degrees")
+        if self.friction_deg is not None and not (0.0 <= self.friction_deg < 90.0):
+            raise ConfigError(f"kinematics: friction_deg={self.friction_deg} must be in [0, 90) degrees or null")
+
+    def tolerance(self, mechanism: str) -> float:
+        """Dip-direction tolerance t [deg] of ``mechanism`` (its override or ``tolerance_deg``)."""
+        v = getattr(self, f"{mechanism}_tolerance_deg")
+        return float(self.tolerance_deg if v is None else v)
+
+
+@dataclass(frozen=True)
+class SetGeometry:
+    """Per-set and per-pair quantities the tests and the index need (all [deg] unless noted)."""
+
+    sets: tuple[JointSet, ...]
+    dip: NDArray[np.float64]  # (S,)
+    dipdir: NDArray[np.float64]  # (S,)
+    pairs: NDArray[np.int64]  # (P, 2) indices into sets, i < j
+    pair_trend: NDArray[np.float64]  # (P,) α_ij
+    pair_plunge: NDArray[np.float64]  # (P,) β_ij
+    pair_angle: NDArray[np.float64]  # (P,) angle between the two planes, [0, 90]
+    pair_valid: NDArray[np.bool_]  # (P,) False for (nearly) parallel sets
+    dip_vectors: NDArray[np.float64] = field(repr=False)  # (S, 3) unit down-dip lines
+    poles: NDArray[np.float64] = field(repr=False)  # (S, 3) unit downward normals
+    axis_vectors: NDArray[np.float64] = field(repr=False)  # (P, 3) unit downward wedge axes
+
+    @property
+    def pair_ids(self) -> list[str]:
+        return [f"{self.sets[i].id}+{self.sets[j].id}" for i, j in self.pairs]
+
+
+def set_geometry(sets: list[JointSet] | tuple[JointSet, ...], params: KinematicParams | None = None) -> SetGeometry:
+    """Precompute the set / pair geometry (intersection lines via the lead's orientation module)."""
+    params = params or KinematicParams()
+    sets = tuple(sets)
+    if not sets:
+        raise ConfigError("kinematics: the joint-set list is empty; give at least one set (dip_deg, dip_direction_deg)")
+    dip = np.array([s.dip_deg for s in sets], dtype=np.float64)
+    dd = wrap360([s.dip_direction_deg for s in sets])
+    pairs = np.array(list(combinations(range(len(sets)), 2)), dtype=np.int64).reshape(-1, 2)
+    n_up = dip_dipdir_to_normal(dip, dd)
+    if len(pairs):
+        cosang = np.abs(np.einsum("pk,pk->p", n_up[pairs[:, 0]], n_up[pairs[:, 1]]))
+        angle = np.degrees(np.arccos(np.clip(cosang, 0.0, 1.0)))
+        valid = angle >= params.min_wedge_angle_deg
+        with np.errstate(invalid="ignore", divide="ignore"):
+            trend, plunge = intersection_trend_plunge(
+                dip[pairs[:, 0]], dd[pairs[:, 0]], dip[pairs[:, 1]], dd[pairs[:, 1]]
+            )
+        trend = np.where(valid, trend, 0.0)
+        plunge = np.where(valid, plunge, 0.0)
+    else:
+        angle = trend = plunge = np.zeros(0)
+        valid = np.zeros(0, dtype=bool)
+    return SetGeometry(
+        sets=sets,
+        dip=dip,
+        dipdir=dd,
+        pairs=pairs,
+        pair_trend=np.asarray(trend, dtype=np.float64),
+        pair_plunge=np.asarray(plunge, dtype=np.float64),
+        pair_angle=np.asarray(angle, dtype=np.float64),
+        pair_valid=np.asarray(valid, dtype=bool),
+        dip_vectors=trend_plunge_to_vector(dd, dip).reshape(-1, 3),
+        poles=(-n_up).reshape(-1, 3),
+        axis_vectors=trend_plunge_to_vector(trend, plunge).reshape(-1, 3),
+    )
+
+
+def slope_orientation(
+    normals_out: ArrayLike,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+    """β_p, α_p [deg] and the overhang flag (dz < 0) of outward surface normals (N, 3) (module convention)."""
+    n = np.asarray(normals_out, dtype=np.float64).reshape(-1, 3)
+    dip, dd = normal_to_dip_dipdir(n)
+    return dip, dd, n[:, 2] < 0
+
+
+def set_dipdir_diff(slope_dipdir: ArrayLike, geom: SetGeometry) -> NDArray[np.float64]:
+    """|α_p − α_i| on the circle, (N, S) [deg] in [0, 180]; |α_p − (α_i + 180°)| is 180° minus it."""
+    return angle_diff_deg(np.asarray(slope_dipdir, dtype=np.float64)[:, None], geom.dipdir[None, :])
+
+
+def pair_trend_diff(slope_dipdir: ArrayLike, geom: SetGeometry) -> NDArray[np.float64]:
+    """|α_p − α_ij| on the circle, (N, P) [deg] in [0, 180]."""
+    return angle_diff_deg(np.asarray(slope_dipdir, dtype=np.float64)[:, None], geom.pair_trend[None, :])
+
+
+def planar_feasible(
+    slope_dip: ArrayLike,
+    slope_dipdir: ArrayLike,
+    overhang: ArrayLike,
+    geom: SetGeometry,
+    params: KinematicParams | None = None,
+    diff: NDArray[np.float64] | None = None,
+) -> NDArray[np.bool_]:
+    """Planar sliding feasible, (N, S) bool: equations 3–4 (normal) and 5 (overhang).
+
+    ``diff``: optional precomputed :func:`set_dipdir_diff` (N, S) (shared with toppling).
+    """
+    params = params or KinematicParams()
+    bp = np.asarray(slope_dip, dtype=np.float64)[:, None]
+    oh = np.asarray(overhang, dtype=bool)[:, None]
+    d = set_dipdir_diff(slope_dipdir, geom) if diff is None else diff
+    t = params.tolerance("planar")
+    normal = (d < t) & (geom.dip[None, :] < bp)
+    over = (180.0 - d) < t  # |α_p − (α_i + 180°)| = 180° − |α_p − α_i|
+    ok = np.where(oh, over, normal)
+    if params.friction_deg is not None:
+        ok &= (geom.dip > params.friction_deg)[None, :]
+    return ok
+
+
+def wedge_feasible(
+    slope_dip: ArrayLike,
+    slope_dipdir: ArrayLike,
+    overhang: ArrayLike,
+    geom: SetGeometry,
+    params: KinematicParams | None = None,
+    diff: NDArray[np.float64] | None = None,
+) -> NDArray[np.bool_]:
+    """Wedge sliding feasible, (N, P) bool over set pairs: equations 6–7 (normal) and 8 (overhang).
+
+    ``diff``: optional precomputed :func:`pair_trend_diff` (N, P).
+    """
+    params = params or KinematicParams()
+    bp = np.asarray(slope_dip, dtype=np.float64)[:, None]
+    oh = np.asarray(overhang, dtype=bool)[:, None]
+    d = pair_trend_diff(slope_dipdir, geom) if diff is None else diff
+    t = params.tolerance("wedge")
+    normal = (d < t) & (geom.pair_plunge[None, :] < bp)
+    over = (180.0 - d) < t
+    ok = np.where(oh, over, normal) & geom.pair_valid[None, :]
+    if params.friction_deg is not None:
+        ok &= (geom.pair_plunge > params.friction_deg)[None, :]
+    return ok
+
+
+def toppling_feasible(
+    slope_dip: ArrayLike,
+    slope_dipdir: ArrayLike,
+    overhang: ArrayLike,
+    geom: SetGeometry,
+    params: KinematicParams | None = None,
+    diff: NDArray[np.float64] | None = None,
+) -> NDArray[np.bool_]:
+    """Toppling feasible, (N, S) bool: equations 9–10 (normal) and 11 (overhang).
+
+    ``diff``: optional precomputed :func:`set_dipdir_diff` (N, S) (shared with planar).
+    """
+    params = params or KinematicParams()
+    bp = np.asarray(slope_dip, dtype=np.float64)[:, None]
+    oh = np.asarray(overhang, dtype=bool)[:, None]
+    d = set_dipdir_diff(slope_dipdir, geom) if diff is None else diff
+    t = params.tolerance("toppling")
+    phi = 0.0 if params.friction_deg is None else params.friction_deg
+    normal = ((180.0 - d) < t) & ((90.0 - geom.dip[None, :]) + phi < bp)
+    over = d < t
+    return np.where(oh, over, normal)
+
+
+def segment_normals(
+    xyz: ArrayLike,
+    normals: ArrayLike,
+    eta: ArrayLike,
+    *,
+    k: int = 30,
+    graph_k: int = 10,
+    max_angle_deg: float = 5.0,
+    plane_tol_m: float = 0.01,
+    min_points: int = 20,
+    max_planarity: float = 0.003,
+    max_rms_m: float | None = 0.02,
+    workers: int = 2,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Facet-scale outward normals: per-point k-NN normals replaced by the plane fit of their planar segment.
+
+    Optional refinement (``normals.mode: segment``; the paper's per-point normals are ``local``).
+    Steps: (1) edge-aware re-pick — each point takes the normal of the least curved (min η) of its
+    ``k`` neighbours whose plane passes within ``plane_tol_m`` of it, so points next to an edge use a
+    neighbourhood on their own side; (2) segments = connected components of the ``graph_k``-NN graph
+    keeping edges whose normals differ by < ``max_angle_deg``; (3) every segment with ≥ ``min_points``
+    points that is planar (λ3 / Σλ ≤ ``max_planarity`` of its point covariance, and RMS distance to
+    its plane ≤ ``max_rms_m`` [m], about twice a joint's roughness: bumpier segments are several
+    facets chained together) gets its PCA plane normal, signed like its members' mean normal.
+    Other points keep the re-picked normal.
+
+    ``xyz`` (N, 3) [m], ``normals`` (N, 3) outward unit, ``eta`` (N,) coplanarity of the k-NN fits.
+    Returns the normals (N, 3) and the segment label per point (−1 = kept its own normal).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(xyz, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    e = np.asarray(eta, dtype=np.float64)
+    npts = len(p)
+    if npts < max(k, graph_k) + 1:
+        return n.copy(), np.full(npts, -1, dtype=np.int64)
+    tree = cKDTree(p)
+    n2 = np.empty_like(n)
+    rows_a, rows_b = [], []
+    step = 65536
+    for a in range(0, npts, step):
+        b = min(a + step, npts)
+        _, nb = tree.query(p[a:b], k=k, workers=workers)
+        off = np.abs(np.einsum("nkc,nkc->nk", p[a:b, None, :] - p[nb], n[nb]))
+        cand = np.where(off < plane_tol_m, e[nb], np.inf)
+        j = nb[np.arange(b - a), np.argmin(cand, axis=1)]
+        sgn = np.sign(np.einsum("nc,nc->n", n[j], n[a:b]))
+        n2[a:b] = n[j] * np.where(sgn == 0, 1.0, sgn)[:, None]
+        rows_a.append(np.repeat(np.arange(a, b), graph_k - 1))
+        rows_b.append(nb[:, 1:graph_k].ravel())
+    ia, ib = np.concatenate(rows_a), np.concatenate(rows_b)
+    keep = np.einsum("nc,nc->n", n2[ia], n2[ib]) > np.cos(np.radians(max_angle_deg))
+    graph = coo_matrix((np.ones(int(keep.sum())), (ia[keep], ib[keep])), shape=(npts, npts))
+    _, lab = connected_components(graph, directed=False)
+    cnt = np.bincount(lab)
+    big = cnt >= min_points
+    # per-segment covariance from sums (vectorised over segments)
+    nseg = len(cnt)
+    s1 = np.zeros((nseg, 3))
+    np.add.at(s1, lab, p)
+    mean = s1 / cnt[:, None]
+    q = p - mean[lab]
+    cov = np.zeros((nseg, 3, 3))
+    np.add.at(cov, lab, q[:, :, None] * q[:, None, :])
+    w, v = np.linalg.eigh(cov[big])
+    planar = w[:, 0] / np.maximum(w.sum(axis=1), 1e-300) <= max_planarity
+    if max_rms_m is not None:
+        planar &= np.sqrt(np.maximum(w[:, 0], 0.0) / cnt[big]) <= max_rms_m
+    seg_normal = np.full((nseg, 3), np.nan)
+    segn = v[:, :, 0]
+    msum = np.zeros((nseg, 3))
+    np.add.at(msum, lab, n2)
+    sgn = np.sign(np.einsum("nc,nc->n", segn, msum[big]))
+    seg_normal[np.flatnonzero(big)] = segn * np.where(sgn == 0, 1.0, sgn)[:, None]
+    ok_seg = np.zeros(nseg, dtype=bool)
+    ok_seg[np.flatnonzero(big)[planar]] = True
+    use = ok_seg[lab]
+    out = n2.copy()
+    out[use] = seg_normal[lab[use]]
+    labels = np.where(use, lab, -1).astype(np.int64)
+    return out, labels

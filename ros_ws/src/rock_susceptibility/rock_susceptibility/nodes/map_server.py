@@ -1,0 +1,130 @@
+"""``susceptibility_map_server``: publishes a prepared susceptibility directory as latched map layers.
+
+Loads the directory written by ``rockar prepare susceptibility`` (layout in
+:mod:`rock_susceptibility.kin_outputs`) once at start-up and publishes, latched
+(``QOS_LATCHED``: reliable, transient local, depth 1), in the ``slope`` frame:
+
+- ``rock/map/joint_sets`` — PointCloud2 x, y, z, rgb, set_id (float32 index into ``joint_sets``)
+- ``rock/map/planar``, ``rock/map/wedge``, ``rock/map/toppling`` — x, y, z, rgb, susceptibility
+- ``rock/template/edges`` — visualization_msgs/Marker LINE_LIST of the edge template, when a
+  template file is found (parameter ``template``, else ``DIR/template.json`` or ``DIR/../template/``).
+
+Parameters (config/susceptibility_map_server.yaml): ``directory`` (required), ``voxel_size_m``
+(0 = full resolution), ``layers``, ``template``, ``frame_id``, ``edge_width_m``.
+A missing or wrong-version directory ends the node at start-up with exit code 2 and a message
+naming the path and the fix (``run_node``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rock_msgs_py import contract
+from rock_msgs_py.errors import ConfigError
+from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.pointcloud import map_cloud_to_msg
+from rock_susceptibility.kin_outputs import LAYER_FIELD, load_layers
+
+NODE_NAME = "susceptibility_map_server"
+
+
+def find_template(directory: Path, explicit: str) -> Path | None:
+    """The template file to publish: ``explicit`` if given (must exist), else the usual places, else None."""
+    if explicit:
+        p = Path(explicit)
+        p = p / "template.json" if p.is_dir() else p
+        if not p.is_file():
+            raise ConfigError(f"{NODE_NAME}: template {p} not found; fix the 'template' parameter or leave it empty")
+        return p
+    for cand in (directory / "template.json", directory.parent / "template" / "template.json"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+class MapServerNode(RockNode):
+    """Thin node: parameters → :func:`load_layers` → ``map_cloud_to_msg`` → latched publishers."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        directory = self.declare(
+            "directory", "", "prepared susceptibility directory (holds susceptibility.json)", read_only=True
+        )
+        voxel = self.declare(
+            "voxel_size_m",
+            0.0,
+            "voxel size for downsampling the layers [m]; 0 = all points",
+            read_only=True,
+            range=(0.0, 100.0),
+        )
+        layers = self.declare(
+            "layers",
+            list(LAYER_FIELD),
+            "layers to publish (joint_sets, planar, wedge, toppling)",
+            read_only=True,
+            validator=lambda v: None if set(v) <= set(LAYER_FIELD) else f"unknown layer in {list(v)}",
+        )
+        template = self.declare(
+            "template",
+            "",
+            "template.json (or its directory) for rock/template/edges; empty = look next to the directory",
+            read_only=True,
+        )
+        frame_id = self.declare("frame_id", contract.FRAME_SLOPE, "frame of the published layers", read_only=True)
+        width = self.declare("edge_width_m", 0.05, "line width of the template edge marker [m]", range=(0.001, 10.0))
+        if not directory:
+            raise ConfigError(
+                f"{NODE_NAME}: parameter 'directory' is empty; set it to the output of "
+                "`rockar prepare susceptibility --out DIR` (ros2 run ... --ros-args -p directory:=DIR)"
+            )
+        data, summary = load_layers(directory, list(layers), float(voxel))
+        qos = to_qos(contract.QOS_LATCHED)
+        self._pubs = {}
+        stamp = self.get_clock().now().to_msg()
+        for layer, arrays in data.items():
+            field = LAYER_FIELD[layer]
+            msg = map_cloud_to_msg(arrays["xyz"], arrays["rgb"], frame_id, stamp, **{field: arrays[field]})
+            pub = self.create_publisher(type(msg), contract.MAP_LAYERS[layer], qos)
+            pub.publish(msg)
+            self._pubs[layer] = pub
+            self.set_status(f"{layer}_points", len(arrays["xyz"]))
+            self.count("layers_published")
+        tpath = find_template(Path(directory), template)
+        if tpath is not None:
+            self._publish_template(tpath, frame_id, float(width), stamp, qos)
+        self.set_status("directory", str(directory))
+        self.set_status("template", str(tpath) if tpath else "none")
+        shown = ", ".join(f"{k} ({len(v['xyz'])} pts)" for k, v in data.items())
+        self.get_logger().info(
+            f"published {shown} from {directory}" + (f"; template edges from {tpath}" if tpath else "; no template")
+        )
+
+    def _publish_template(self, path: Path, frame_id: str, width: float, stamp, qos) -> None:
+        from geometry_msgs.msg import Point
+        from visualization_msgs.msg import Marker
+
+        from rock_susceptibility.template.model import load_template, template_line_list
+
+        pts = template_line_list(load_template(path))
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.header.stamp = stamp
+        m.ns = "template"
+        m.id = 0
+        m.type = Marker.LINE_LIST
+        m.action = Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = width
+        m.color.r, m.color.g, m.color.b, m.color.a = 0.0, 1.0, 1.0, 1.0
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in pts]
+        self._template_pub = self.create_publisher(Marker, contract.TOPIC_TEMPLATE_EDGES, qos)
+        self._template_pub.publish(m)
+        self.set_status("template_segments", len(pts) // 2)
+
+
+def main(args=None) -> int:
+    return run_node(MapServerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,150 @@
+"""End-to-end DSE pipeline on synthetic patch clouds and on the real qCompass LAZ: outputs, CLI, formats."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rock_msgs_py.errors import ConfigError, FormatVersionError
+from rock_susceptibility.cloud_io import PointCloudData, read_cloud, write_ply
+from rock_susceptibility.discontinuities import DiscontinuityConfig, load_joint_sets, run_pipeline, write_outputs
+from rock_susceptibility.discontinuities.outputs import JointSetsError
+from rock_susceptibility.discontinuities.synth import patch_cloud
+from rock_susceptibility.orientation import angle_diff_deg
+
+REPO = Path(__file__).resolve().parents[4]
+REAL_LAZ = REPO.parent / "shared" / "data" / "real" / "qcompass-example" / "example_data.laz"
+SETS = [(80.0, 120.0, 1.0), (35.0, 300.0, 0.8), (89.0, 30.0, 1.2), (60.0, 210.0, 0.9)]
+
+
+@pytest.fixture(scope="module")
+def patch_result():
+    pc = patch_cloud(SETS, planes_per_set=5, seed=11)
+    cloud = PointCloudData(pc.xyz, origin=np.array([244398.0, 6010935.0, 18.0]))
+    return pc, run_pipeline(cloud, DiscontinuityConfig(dominant_min_points=800))
+
+
+def test_sets_orientation_spacing_and_planes(patch_result) -> None:
+    pc, r = patch_result
+    assert len(r.joint_sets) == len(SETS)
+    found = [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets]
+    for dip, dd, spacing in SETS:
+        err = [abs(d - dip) + angle_diff_deg(a, dd) for d, a in found]
+        j = int(np.argmin(err))
+        s = r.joint_sets[j]
+        assert abs(s.dip_deg - dip) <= 2.0
+        assert angle_diff_deg(s.dip_direction_deg, dd) <= 2.0 or dip > 88.5  # dd of a ~vertical plane may flip
+        assert s.spacing_m == pytest.approx(spacing, rel=0.15)
+        assert s.planes == 5
+    true_dom = int((pc.plane_points >= 800).sum())
+    assert sum(p.dominant for p in r.planes) == true_dom
+    # every point of a true plane in one detected plane (purity of the segmentation)
+    for pid in range(len(pc.plane_points)):
+        labels = r.plane_labels[pc.plane_id == pid]
+        top = np.bincount(labels[labels >= 0]).max()
+        assert top / len(labels) > 0.95  # patches of different sets intersect: points near the crossing lines
+    assert set(r.timings_s) == {"subsample", "local_planes", "sets", "planes", "statistics"}
+
+
+def test_outputs_written_and_read_back(patch_result, tmp_path: Path) -> None:
+    _, r = patch_result
+    paths = write_outputs(r, tmp_path / "out")
+    for key in ("joint_sets", "segmented_cloud", "stereonet", "segmented_3d", "report"):
+        assert paths[key].is_file() and paths[key].stat().st_size > 0
+    data = load_joint_sets(paths["joint_sets"])
+    assert data["format_version"] == 1
+    assert data["origin"] == [244398.0, 6010935.0, 18.0]
+    assert [s["id"] for s in data["joint_sets"]] == [f"J{i + 1}" for i in range(len(r.joint_sets))]
+    for key in ("dip_deg", "dip_direction_deg", "fisher_k", "share", "spacing_m", "persistence_m"):
+        assert all(isinstance(s[key], float) for s in data["joint_sets"])
+    plane = data["planes"][0]
+    for key in ("id", "set_id", "centroid", "normal", "points", "area_m2", "extent_dip_m", "extent_strike_m"):
+        assert key in plane
+    assert plane["set_id"].startswith("J") and data["params"]["k"] == 30
+    seg = read_cloud(paths["segmented_cloud"])
+    np.testing.assert_array_equal(seg.origin, r.origin)
+    np.testing.assert_array_equal(seg.fields["set_id"], r.set_labels)
+    np.testing.assert_array_equal(seg.fields["plane_id"], r.plane_labels)
+    np.testing.assert_allclose(seg.xyz, r.cloud.xyz, atol=1e-5)
+    # one colour per set
+    for s in range(len(r.joint_sets)):
+        assert len(np.unique(seg.rgb[seg.fields["set_id"] == s], axis=0)) == 1
+    assert "| J1 |" in paths["report"].read_text()
+
+
+def test_load_joint_sets_rejects_bad_versions(tmp_path: Path) -> None:
+    p = tmp_path / "j.json"
+    p.write_text(json.dumps({"origin": [0, 0, 0], "joint_sets": [], "planes": []}))
+    with pytest.raises(FormatVersionError, match="no format_version"):
+        load_joint_sets(p)
+    p.write_text(json.dumps({"format_version": 99, "origin": [0, 0, 0], "joint_sets": [], "planes": []}))
+    with pytest.raises(FormatVersionError, match="99"):
+        load_joint_sets(p)
+    p.write_text(json.dumps({"format_version": 1, "origin": [0, 0, 0], "joint_sets": [{"id": "J1"}], "planes": []}))
+    with pytest.raises(JointSetsError, match="lacks"):
+        load_joint_sets(p)
+    p.write_text("{not json")
+    with pytest.raises(JointSetsError, match="j.json"):
+        load_joint_sets(p)
+
+
+def test_deterministic() -> None:
+    pc = patch_cloud(SETS[:2], planes_per_set=3, seed=12)
+    a = run_pipeline(PointCloudData(pc.xyz))
+    b = run_pipeline(PointCloudData(pc.xyz))
+    np.testing.assert_array_equal(a.set_labels, b.set_labels)
+    np.testing.assert_array_equal(a.plane_labels, b.plane_labels)
+    assert [s.dip_deg for s in a.joint_sets] == [s.dip_deg for s in b.joint_sets]
+
+
+def test_config_validation(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="unknown"):
+        DiscontinuityConfig.from_dict({"kk": 3}, "x.yaml")
+    with pytest.raises(ConfigError, match="cone_deg"):
+        DiscontinuityConfig.from_dict({"cone_deg": 120})
+    y = tmp_path / "c.yaml"
+    y.write_text("discontinuities:\n  k: 20\n  n_sets: 2\n")
+    cfg = DiscontinuityConfig.from_yaml(y)
+    assert cfg.k == 20 and cfg.n_sets == 2
+    packaged = REPO / "ros_ws" / "src" / "rock_susceptibility" / "config" / "discontinuities.yaml"
+    assert DiscontinuityConfig.from_yaml(packaged) == DiscontinuityConfig()  # documented defaults = code defaults
+
+
+def test_cli_semi_automatic(tmp_path: Path, capsys) -> None:
+    from rock_susceptibility import cli_discontinuities as cli
+
+    pc = patch_cloud(SETS[:3], planes_per_set=3, seed=13)
+    src = tmp_path / "c.ply"
+    write_ply(src, pc.xyz)
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    args = parser.parse_args([str(src), "--out", str(tmp_path / "o"), "--n-sets", "2", "--no-figures"])
+    assert cli.run(args) == 0
+    data = load_joint_sets(tmp_path / "o" / "joint_sets.json")
+    assert len(data["joint_sets"]) == 2
+    assert data["input_sha256"] and "| J2 |" in capsys.readouterr().out
+    bad = parser.parse_args([str(tmp_path / "missing.ply"), "--out", str(tmp_path / "o2")])
+    assert cli.run(bad) == 1
+
+
+@pytest.mark.skipif(not REAL_LAZ.is_file(), reason=f"real-data sample not found at {REAL_LAZ} (../shared missing)")
+def test_real_qcompass_laz_smoke(tmp_path: Path) -> None:
+    """Robustness on a real SfM outcrop (no published joint orientations: plausibility only)."""
+    cloud = read_cloud(REAL_LAZ, subsample=0.03)
+    assert 30_000 < len(cloud) < 268_035
+    assert cloud.origin[0] == 244398.0 and cloud.origin[1] == 6010935.0
+    r = run_pipeline(cloud, DiscontinuityConfig(dominant_min_points=300))
+    assert 1 <= len(r.joint_sets) <= 10
+    assert all(0 <= s.dip_deg <= 90 and s.share > 0.01 for s in r.joint_sets)
+    assert (r.set_labels >= 0).mean() > 0.3
+    assert len(r.planes) > 0
+    paths = write_outputs(r, tmp_path / "real")
+    data = load_joint_sets(paths["joint_sets"])
+    assert data["input_sha256"] == "ec0a8547c840d754203263be459becd39f00f1d6e3a892e659bf90a760f00969"
+    assert all(p.is_file() for p in paths.values())
+    # the outcrop is a gently inclined surface: normals point up (outward) for nearly all points
+    assert (r.local.normal[:, 2] > 0).mean() > 0.95

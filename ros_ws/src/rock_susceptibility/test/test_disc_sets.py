@@ -1,0 +1,128 @@
+"""Joint sets (DSE step ii): axial spherical KDE, peaks, assignment (vs a per-point oracle), Fisher K."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import vonmises_fisher
+
+from rock_msgs_py.errors import ConfigError
+from rock_susceptibility.discontinuities.kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere
+from rock_susceptibility.discontinuities.sets import assign_to_sets, detect_sets, fisher_k
+from rock_susceptibility.orientation import angle_diff_deg, dip_dipdir_to_normal, normal_to_dip_dipdir
+
+
+def _set_normals(dip: float, dd: float, kappa: float, n: int, seed: int) -> np.ndarray:
+    mu = dip_dipdir_to_normal(dip, dd)
+    v = vonmises_fisher(mu, kappa).rvs(n, random_state=np.random.default_rng(seed))
+    flip = np.random.default_rng(seed + 1).random(n) < 0.5  # PCA normals have arbitrary sign
+    v[flip] *= -1
+    return v
+
+
+def _reference_assign(normals: np.ndarray, axes: np.ndarray, cone: float) -> np.ndarray:
+    """Slow per-point oracle: angle to each set axis (sign-blind), nearest within the cone else -1."""
+    out = np.full(len(normals), -1)
+    for i, n in enumerate(normals):
+        best, best_ang = -1, 1e9
+        for s, a in enumerate(axes):
+            c = abs(float(np.dot(n, a))) / (np.linalg.norm(n) * np.linalg.norm(a))
+            ang = np.degrees(np.arccos(min(1.0, c)))
+            if ang < best_ang:
+                best, best_ang = s, ang
+        out[i] = best if best_ang <= cone else -1
+    return out
+
+
+def test_assignment_matches_oracle() -> None:
+    rng = np.random.default_rng(0)
+    normals = rng.normal(size=(3000, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    axes = dip_dipdir_to_normal(np.array([20, 70, 88]), np.array([10, 130, 250]))
+    fast = assign_to_sets(normals, axes, 30.0)
+    ref = _reference_assign(normals, axes, 30.0)
+    # float32 inside the fast version: allow disagreement only within 1e-3° of a decision boundary
+    diff = np.flatnonzero(fast != ref)
+    for i in diff:
+        ang = np.sort(axial_angle_deg(normals[i], axes))
+        assert abs(ang[0] - 30.0) < 1e-3 or abs(ang[1] - ang[0]) < 1e-3
+    assert len(diff) <= 3
+    assert (fast == -1).any() and (fast >= 0).any()
+
+
+def test_kde_is_axial_and_normalised() -> None:
+    normals = _set_normals(60, 100, 80, 5000, 1)
+    b = BinnedPoles(normals)
+    grid = fibonacci_hemisphere(3000)
+    d = b.density(grid, 100.0)
+    np.testing.assert_allclose(b.density(-grid, 100.0), d, rtol=1e-12)  # ±x identical
+    # mean over the hemisphere of the density in multiples of uniform ≈ 1 (integrates to 1)
+    assert np.mean(d) == pytest.approx(1.0, rel=0.02)
+    b2 = BinnedPoles(-normals)
+    np.testing.assert_allclose(b2.density(grid, 100.0), d, rtol=1e-12)
+
+
+def test_subvertical_set_crossing_primitive_circle_is_one_set() -> None:
+    # dip 88 ± ~3°: about a third of the poles are on the "other side" of the net
+    normals = _set_normals(88, 40, 300, 8000, 2)
+    dips, _ = normal_to_dip_dipdir(normals)
+    assert (dips > 90 - 1e-9).sum() == 0 and (np.abs(normals[:, 2]) < np.cos(np.radians(88))).mean() > 0.2
+    det = detect_sets(normals)
+    assert len(det.axes) == 1
+    dip, dd = normal_to_dip_dipdir(det.axes[0])
+    assert abs(dip - 88) < 1.0 and angle_diff_deg(dd, 40) < 1.0
+
+
+def test_planar_kde_would_split_it() -> None:
+    """Control: folding poles to the lower hemisphere and using a planar (x, y) KDE gives two peaks."""
+    from scipy.stats import gaussian_kde
+
+    normals = _set_normals(88, 40, 300, 4000, 3)
+    p = np.where(normals[:, 2:] > 0, -normals, normals)
+    # equal-area (Lambert) projection of the lower-hemisphere poles
+    r = np.sqrt(2 / (1 - p[:, 2]))
+    xy = p[:, :2] * r[:, None] * np.sqrt(0.5)
+    kde = gaussian_kde(xy.T)
+    t = np.radians(40.0)
+    line = np.outer(np.linspace(-1, 1, 201), [np.sin(t), np.cos(t)])
+    dens = kde(line.T)
+    peaks = [
+        i for i in range(1, 200) if dens[i] > dens[i - 1] and dens[i] >= dens[i + 1] and dens[i] > 0.1 * dens.max()
+    ]
+    assert len(peaks) == 2  # DSE's planar KDE splits the set; ours (previous test) does not
+
+
+def test_three_sets_automatic_semi_automatic_and_min_share() -> None:
+    parts = [
+        _set_normals(30, 200, 150, 6000, 4),
+        _set_normals(75, 80, 150, 4000, 5),
+        _set_normals(89, 330, 150, 3000, 6),
+        _set_normals(50, 0, 150, 100, 7),  # < 1 % of points: not a set
+    ]
+    normals = np.concatenate(parts)
+    det = detect_sets(normals, min_share=0.03)
+    assert len(det.axes) == 3
+    truth = dip_dipdir_to_normal(np.array([30, 75, 89]), np.array([200, 80, 330]))
+    for a, t in zip(det.axes, truth):  # ordered by share: J1 = largest set
+        assert axial_angle_deg(a, t) < 1.0
+    two = detect_sets(normals, n_sets=2)
+    assert len(two.axes) == 2 and axial_angle_deg(two.axes[0], truth[0]) < 1.0
+    seeded = detect_sets(normals, seeds=[(80, 75), (40, 190)])  # rough guesses, 5-10° off
+    assert axial_angle_deg(seeded.axes[0], truth[1]) < 1.0
+    assert axial_angle_deg(seeded.axes[1], truth[0]) < 1.0
+    with pytest.raises(ConfigError, match="no coplanar"):
+        detect_sets(np.zeros((0, 3)))
+
+
+def test_fisher_k_estimate() -> None:
+    for kappa in (20.0, 100.0, 500.0):
+        normals = _set_normals(45, 90, kappa, 20000, int(kappa))
+        k = fisher_k(normals, dip_dipdir_to_normal(45, 90))
+        assert k == pytest.approx(kappa, rel=0.05)
+
+
+def test_detection_is_deterministic() -> None:
+    normals = np.concatenate([_set_normals(30, 200, 100, 3000, 8), _set_normals(80, 20, 100, 3000, 9)])
+    a = detect_sets(normals)
+    b = detect_sets(normals)
+    np.testing.assert_array_equal(a.axes, b.axes)

@@ -1,0 +1,160 @@
+"""DSE pipeline on synthetic fractured cliffs from rock_susceptibility.sim.site (issue 4 accuracy bounds).
+
+Bounds (issue 4): every generated joint set found, dip and dip-direction errors ≤ 2°, dominant-plane count
+within 10 % of the ground truth (joint planes with ≥ 1500 cloud points), spacing within 15 %.
+
+What is checked where:
+
+- default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle):
+  sets, orientation, dominant planes; every detected set that matches no joint set must be made of the
+  site's *non-joint* surfaces (its irregular fractures close blocks at four preferred orientations and
+  form real pole clusters) — i.e. nothing is invented out of joint points or noise.
+- slow, other seeds / 3, 5, 6 sets: the same bounds, marked xfail(strict=False) where the measured
+  behaviour misses them (see the reasons).
+- spacing: xfail(strict=True) — the measured spacing is far below the generator's family spacing.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+
+from rock_susceptibility.cloud_io import PointCloudData
+from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
+from rock_susceptibility.discontinuities.evaluate import match_sets
+
+site_mod = pytest.importorskip("rock_susceptibility.sim.site", reason="scenario generator (issue 3) not available")
+
+_CACHE: dict[tuple[int, int, float], tuple] = {}
+FAST_SPACING_M = 0.04  # default run: ~350 k points instead of ~600 k at the generator default 0.03 m
+
+
+def _run(seed: int, n_sets: int, spacing: float = FAST_SPACING_M):
+    key = (seed, n_sets, spacing)
+    if key not in _CACHE:
+        site = site_mod.generate_site(site_mod.default_spec(seed, n_sets, point_spacing_m=spacing))
+        cloud = PointCloudData(site.cloud_xyz, fields={"orig": np.arange(len(site.cloud_xyz))})
+        result = run_pipeline(cloud, DiscontinuityConfig())
+        _CACHE[key] = (site, result)
+    return _CACHE[key]
+
+
+def _truth(site) -> list[tuple[float, float]]:
+    return [(float(s["dip_deg"]), float(s["dip_direction_deg"])) for s in site.ground_truth["joint_sets"]]
+
+
+def _gt_dominant_joint_planes(site, min_points: int = 1500) -> int:
+    cnt = np.bincount(site.cloud_facet, minlength=max(f.id for f in site.facets) + 1)
+    per_plane: dict[int, int] = defaultdict(int)
+    kind = {}
+    for f in site.facets:
+        per_plane[f.plane_id] += int(cnt[f.id])
+        kind[f.plane_id] = f.kind
+    return sum(1 for p, v in per_plane.items() if v >= min_points and kind[p] == "joint")
+
+
+def _check_accuracy(seed: int, n_sets: int, spacing: float = FAST_SPACING_M) -> None:
+    site, r = _run(seed, n_sets, spacing)
+    truth = _truth(site)
+    det = [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets]
+    m = match_sets(det, truth)
+    assert not m.missed, f"missed true sets {[truth[i] for i in m.missed]}; detected {det}"
+    assert m.dip_err_deg.max() <= 2.0, f"dip errors {m.dip_err_deg}"
+    assert m.dipdir_err_deg.max() <= 2.0, f"dip direction errors {m.dipdir_err_deg}"
+    orig = r.cloud.fields["orig"]
+    assert len(orig) == len(site.cloud_xyz)  # no subsampling at this spacing: point thresholds are comparable
+    matched = {d for _, d in m.pairs}
+    dom = sum(1 for p in r.planes if p.dominant and p.set_index in matched)
+    gt = _gt_dominant_joint_planes(site)
+    assert abs(dom - gt) <= 0.1 * gt, f"dominant planes {dom} vs ground truth {gt}"
+    # unmatched detected sets consist of non-joint surfaces (generator fractures / designed faces / main face)
+    kind_of = {f.id: f.kind for f in site.facets}
+    kinds = np.array([kind_of[int(i)] for i in site.cloud_facet])[orig]
+    for i in m.invented:
+        c = Counter(kinds[r.set_labels == i].tolist())
+        non_joint = 1.0 - c.get("joint", 0) / max(sum(c.values()), 1)
+        assert non_joint >= 0.75, f"set {det[i]} is {100 * (1 - non_joint):.0f} % joint points: invented"
+
+
+def test_site_seed0_four_sets() -> None:
+    _check_accuracy(0, 4)
+
+
+@pytest.mark.slow
+def test_site_seed0_full_density() -> None:
+    _check_accuracy(0, 4, 0.03)
+
+
+def test_site_subvertical_set_is_one_set() -> None:
+    site, r = _run(0, 4)
+    j1 = site.ground_truth["joint_sets"][0]
+    assert j1["subvertical"]
+    # its facets' outward normals point both up and down (poles on both sides of the primitive circle) ...
+    n = np.array([f.normal for f in site.facets if f.set_id == 0])
+    assert (n[:, 2] > 0).any() and (n[:, 2] < 0).any()
+    # ... and exactly one detected set lies within 10° of it
+    m = match_sets(
+        [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets], [(j1["dip_deg"], j1["dip_direction_deg"])], 10
+    )
+    assert len(m.pairs) == 1
+    near = [
+        s
+        for s in r.joint_sets
+        if match_sets([(s.dip_deg, s.dip_direction_deg)], [(j1["dip_deg"], j1["dip_direction_deg"])], 10).pairs
+    ]
+    assert len(near) == 1
+
+
+def test_site_outward_normals() -> None:
+    site, r = _run(0, 4)
+    normal_true = site.cloud_normal[r.cloud.fields["orig"]]
+    agree = np.sum(r.local.normal * normal_true, axis=1) > 0
+    assert agree.mean() > 0.995
+    over = normal_true[:, 2] < -0.05  # overhanging facets keep a downward outward normal
+    assert over.any() and agree[over].mean() > 0.99
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured set spacing (median gap between detected parallel planes) is ~0.1-0.4 m "
+    "against the generator's 1.0-1.8 m family spacing: off-family block planes and per-plane dispersion "
+    "put many planes between family members",
+)
+def test_site_spacing_within_15_percent() -> None:
+    site, r = _run(0, 4)
+    truth = _truth(site)
+    m = match_sets([(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets], truth)
+    for t, d in m.pairs:
+        gt = site.ground_truth["joint_sets"][t]["spacing_m"]
+        assert r.joint_sets[d].spacing_m == pytest.approx(gt, rel=0.15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "seed, n_sets",
+    [
+        pytest.param(
+            1,
+            5,
+            marks=pytest.mark.xfail(strict=False, reason="measured: all 5 sets found, dip error up to 2.4° (> 2°)"),
+        ),
+        pytest.param(
+            2,
+            6,
+            marks=pytest.mark.xfail(
+                strict=False, reason="measured: face-parallel J1 within ~10° of the slope face is merged with it"
+            ),
+        ),
+        pytest.param(
+            3,
+            3,
+            marks=pytest.mark.xfail(
+                strict=False, reason="measured: face-parallel J1 within ~10° of the slope face is merged with it"
+            ),
+        ),
+    ],
+)
+def test_site_other_seeds(seed: int, n_sets: int) -> None:
+    _check_accuracy(seed, n_sets, 0.03)

@@ -1,0 +1,365 @@
+"""``overlay_renderer``: the AR view (paper §2.6, figs. 18–19) — map layers drawn on the live image.
+
+Subscribes (relative names, :mod:`rock_msgs_py.contract`):
+
+- ``camera/image_raw`` (sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8, mono8, mono16) and
+  ``camera/camera_info`` (sensor QoS);
+- ``rock/camera_pose`` (PoseWithCovarianceStamped, ``T_slope_camera``, stamped like its image) and
+  ``rock/camera_pose/status`` (DiagnosticArray: ``source`` EDGE/VIO/NONE, ``inlier_ratio``,
+  ``since_lock_s``), reliable;
+- the latched map layers ``rock/map/{joint_sets,planar,wedge,toppling}`` (PointCloud2 with
+  ``set_id`` / ``susceptibility``) and ``rock/template/edges`` (Marker LINE_LIST), TRANSIENT_LOCAL.
+
+Publishes ``rock/overlay/image`` (rgb8, the input image's header) and its JPEG
+``rock/overlay/image/compressed``.  Each overlay is drawn on the frame whose stamp equals the
+pose's stamp (:class:`rock_tracking.overlay.StampMatcher`); frames the tracker skipped are
+dropped, frames whose pose never comes are published plain with a banner.
+
+Bad input — no camera_info yet, an unsupported encoding, an empty or malformed layer, a NaN
+pose — is counted and reported in ``diagnostics`` (:meth:`RockNode.problem`) and the node keeps
+publishing the plain image with a warning banner.  Parameters (defaults and units in
+``config/overlay_renderer.yaml``); the drawing ones can be changed while running
+(``ros2 param set /overlay_renderer layers "['joint_sets', 'template_edges']"``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from visualization_msgs.msg import Marker
+
+from rock_msgs_py import contract as C
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.errors import RockARError
+from rock_msgs_py.image import array_to_compressed, array_to_image, image_to_array
+from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.pointcloud import msg_to_map_cloud
+from rock_msgs_py.pose import stamp_to_ns
+from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
+from rock_tracking.overlay.config import LAYER_NAMES, OCCLUSION_SOURCES
+from rock_tracking.overlay.status import draw_banner, draw_status_line
+
+NODE_NAME = "overlay_renderer"
+LAYER_FIELD = {
+    "joint_sets": "set_id",
+    "planar": "susceptibility",
+    "wedge": "susceptibility",
+    "toppling": "susceptibility",
+}
+
+#: runtime-changeable drawing parameters: name -> (description, declare() extras); defaults from OverlayConfig
+DRAW_PARAMS: dict[str, tuple[str, dict[str, Any]]] = {
+    "layers": (f"layers drawn, in order (any of {', '.join(LAYER_NAMES)})", {}),
+    "alpha": ("map opacity over the image, 0..1", {"range": (0.0, 1.0)}),
+    "point_size_m": (
+        "splat diameter on the rock [m]; 0 = auto_size_factor x the layer's point spacing",
+        {"range": (0.0, 100.0)},
+    ),
+    "auto_size_factor": ("splat diameter / median point spacing when point_size_m is 0", {"range": (0.1, 20.0)}),
+    "min_point_px": ("smallest splat diameter [px]", {"range": (0.5, 256.0)}),
+    "max_point_px": ("largest splat diameter [px]", {"range": (0.5, 256.0)}),
+    "lod_px": (
+        "draw a uniform share of a layer's points where they are denser than this on the image [px]; 0 = off",
+        {"range": (0.0, 64.0)},
+    ),
+    "threshold": ("susceptibility below this is not drawn (still occludes) [index]", {}),
+    "value_min": ("susceptibility at the bottom of the colour map [index]", {}),
+    "value_max": ("susceptibility at the top of the colour map [index]", {}),
+    "colormap": ("matplotlib colour map of the susceptibility layers (turbo, viridis, inferno, RdYlGn_r, ...)", {}),
+    "occlusion": ("what hides map points: all loaded layers, the drawn ones, or none", {"choices": OCCLUSION_SOURCES}),
+    "occlusion_rel": ("relative depth slack of the occlusion test", {"range": (0.0, 1.0)}),
+    "occlusion_abs_m": ("absolute depth slack of the occlusion test [m]", {"range": (0.0, 100.0)}),
+    "edge_width_px": ("template edge line width [px]", {"range": (1, 32)}),
+    "edge_step_m": ("template edges are tested for occlusion in pieces of this length [m]", {"range": (0.001, 100.0)}),
+    "legend": ("draw the legend (colour bar, layer names, J1..Jn)", {}),
+    "status_line": ("draw the pose status line", {}),
+    "max_position_std_m": (
+        "hide the map when the pose position std exceeds this [m]; 0 = off",
+        {"range": (0.0, 1000.0)},
+    ),
+    "near_m": ("nearest depth drawn [m]", {"range": (0.001, 1000.0)}),
+    "far_m": ("farthest depth drawn [m]", {"range": (0.01, 100000.0)}),
+}
+SUPPORTED_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16")
+
+
+def to_rgb8(msg: Image, topic: str) -> np.ndarray:
+    """Image message -> (H, W, 3) uint8 RGB; ConversionError / OverlayError for what cannot be shown."""
+    enc = msg.encoding
+    if enc not in SUPPORTED_ENCODINGS:
+        raise OverlayError(
+            f"{topic}: image encoding {enc!r} is not supported; publish one of {', '.join(SUPPORTED_ENCODINGS)}"
+        )
+    a = image_to_array(msg, topic=topic)
+    if enc == "rgb8":
+        return np.ascontiguousarray(a)
+    if enc == "bgr8":
+        return cv2.cvtColor(a, cv2.COLOR_BGR2RGB)
+    if enc == "rgba8":
+        return cv2.cvtColor(a, cv2.COLOR_RGBA2RGB)
+    if enc == "bgra8":
+        return cv2.cvtColor(a, cv2.COLOR_BGRA2RGB)
+    if enc == "mono16":
+        a = (a >> 8).astype(np.uint8)
+    return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_GRAY2RGB)
+
+
+class OverlayRendererNode(RockNode):
+    """Thin node: messages -> arrays -> :class:`OverlayRenderer` -> overlay images."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        base = dataclasses.asdict(OverlayConfig())
+        self._values: dict[str, Any] = dict(base)
+        for name, (desc, extra) in DRAW_PARAMS.items():
+            default = base[name]
+            value = self.declare(name, default, desc, validator=lambda v, n=name: self._check(n, v), **extra)
+            self._values[name] = list(value) if isinstance(default, list) else value
+        self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
+        self.jpeg_quality = self.declare("jpeg_quality", 80, "JPEG quality of the compressed overlay", range=(1, 100))
+        self.publish_compressed = self.declare("publish_compressed", True, "also publish the JPEG overlay")
+        max_wait = self.declare(
+            "max_wait_s",
+            0.5,
+            "longest a frame waits for its pose before it is shown plain [s]",
+            read_only=True,
+            range=(0.0, 10.0),
+        )
+        reorder = self.declare(
+            "reorder_wait_s",
+            0.1,
+            "wait for an older frame's pose once a newer frame is matched [s]",
+            read_only=True,
+            range=(0.0, 10.0),
+        )
+        max_frames = self.declare(
+            "max_frames", 30, "frames buffered while waiting for poses", read_only=True, range=(1, 1000)
+        )
+        self.matcher: StampMatcher[tuple[Any, np.ndarray | None, str, tuple[int, int]]] = StampMatcher(
+            max_frames=int(max_frames), max_wait_ns=int(max_wait * 1e9), reorder_wait_ns=int(reorder * 1e9)
+        )
+        self.add_post_set_parameters_callback(self._on_params_set)
+        self.camera: PinholeCamera | None = None
+        self.renderer: OverlayRenderer | None = None
+        self._pending_layers: dict[str, tuple[Any, ...]] = {}
+        self.pose_status = PoseStatus(source="UNKNOWN")  # until rock/camera_pose/status arrives
+        self._status_by_stamp: dict[int, PoseStatus] = {}
+        sensor, reliable, latched = to_qos(C.QOS_SENSOR), to_qos(C.QOS_RELIABLE), to_qos(C.QOS_LATCHED)
+        self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, sensor)
+        self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, sensor)
+        self.create_subscription(Image, C.TOPIC_IMAGE, self.on_image, sensor)
+        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self.on_camera_info, sensor)
+        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
+        self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)
+        for layer, topic in C.MAP_LAYERS.items():
+            # functools.partial, not a lambda with a default argument: rclpy passes MessageInfo to
+            # callbacks that take two parameters
+            self.create_subscription(PointCloud2, topic, functools.partial(self.on_layer, layer), latched)
+        self.create_subscription(Marker, C.TOPIC_TEMPLATE_EDGES, self.on_edges, latched)
+        self.create_timer(0.05, self.flush)
+        self.set_status("layers", ",".join(self.config.layers))
+
+    # --- parameters -----------------------------------------------------------------
+    def _check(self, name: str, value: Any) -> str | None:
+        try:
+            OverlayConfig.from_dict({**self._values, name: value}, source=f"{NODE_NAME} parameter {name}")
+        except OverlayError as exc:
+            return str(exc)
+        return None
+
+    def _on_params_set(self, params: list[Parameter]) -> None:
+        changed = False
+        for p in params:
+            if p.name in DRAW_PARAMS:
+                self._values[p.name] = list(p.value) if isinstance(self._values[p.name], list) else p.value
+                changed = True
+            elif p.name == "jpeg_quality":
+                self.jpeg_quality = int(p.value)
+            elif p.name == "publish_compressed":
+                self.publish_compressed = bool(p.value)
+        if changed:
+            self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
+            if self.renderer is not None:
+                self.renderer.set_config(self.config)
+            self.set_status("layers", ",".join(self.config.layers))
+
+    # --- inputs ------------------------------------------------------------------------
+    def on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            cam = PinholeCamera.from_camera_info(msg)
+        except RockARError as exc:
+            self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
+            return
+        if self.camera is not None and cam == self.camera:
+            return
+        self.camera = cam
+        if self.renderer is None:
+            self.renderer = OverlayRenderer(cam, self.config)
+            for args in self._pending_layers.values():
+                self._apply_layer(*args)
+            self._pending_layers.clear()
+        else:
+            self.renderer.set_camera(cam)
+        self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
+
+    def on_image(self, msg: Image) -> None:
+        self.count("frames_in")
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            rgb: np.ndarray | None = to_rgb8(msg, C.TOPIC_IMAGE)
+            note = ""
+        except RockARError as exc:
+            self.problem("bad_encoding", str(exc))
+            rgb, note = None, f"unsupported image encoding {msg.encoding!r}"
+        self.matcher.add_frame(stamp, (msg.header, rgb, note, (int(msg.height), int(msg.width))), time.monotonic_ns())
+        self.flush()
+
+    def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        from rock_msgs_py.pose import pose_to_matrix
+
+        self.count("poses_in")
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            T: np.ndarray | None = pose_to_matrix(msg.pose.pose)
+        except (RockARError, ValueError) as exc:
+            self.problem("nan_pose", f"{C.TOPIC_CAMERA_POSE}: pose at {stamp} ns is unusable ({exc}); map hidden")
+            T = None
+        if T is not None and not np.all(np.isfinite(T)):
+            self.problem("nan_pose", f"{C.TOPIC_CAMERA_POSE}: pose at {stamp} ns has NaN / inf; map hidden")
+        cov = np.asarray(msg.pose.covariance, np.float64)
+        self.matcher.add_pose(stamp, (T, position_std(cov) if cov.size == 36 else math.nan))
+        self.flush()
+
+    def on_pose_status(self, msg: DiagnosticArray) -> None:
+        if not msg.status:
+            return
+        values = {kv.key: kv.value for kv in msg.status[0].values}
+        st = PoseStatus.from_key_values(values)
+        self.pose_status = st
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._status_by_stamp[stamp] = st
+        while len(self._status_by_stamp) > 64:
+            del self._status_by_stamp[min(self._status_by_stamp)]
+        self.set_status("pose_source", st.source)
+
+    def on_layer(self, name: str, msg: PointCloud2) -> None:
+        topic = C.MAP_LAYERS[name]
+        try:
+            cloud = msg_to_map_cloud(msg, topic=topic)
+        except RockARError as exc:
+            self.problem("bad_layer", f"{topic}: {exc}")
+            return
+        field = LAYER_FIELD[name]
+        if field not in cloud:
+            self.problem("bad_layer", f"{topic}: no '{field}' field (fields: {sorted(cloud)}); re-run the map server")
+            return
+        xyz, values = cloud["xyz"], cloud[field]
+        ok = np.isfinite(xyz).all(axis=1)
+        if not ok.all():
+            self.problem("nan_points", f"{topic}: dropped {int((~ok).sum())} NaN points")
+            xyz, values = xyz[ok], values[ok]
+        if len(xyz) == 0:
+            self.problem("empty_layer", f"{topic}: layer {name} is empty; nothing of it will be drawn")
+        self.set_status(f"{name}_points", len(xyz))
+        self._apply_layer(name, xyz, values)
+
+    def on_edges(self, msg: Marker) -> None:
+        if msg.type != Marker.LINE_LIST:
+            self.problem("bad_layer", f"{C.TOPIC_TEMPLATE_EDGES}: marker type {msg.type} is not LINE_LIST (5)")
+            return
+        pts = np.array([[p.x, p.y, p.z] for p in msg.points], np.float64).reshape(-1, 3)
+        if len(pts) % 2:
+            self.problem("bad_layer", f"{C.TOPIC_TEMPLATE_EDGES}: LINE_LIST has an odd number of points ({len(pts)})")
+            return
+        if len(pts) == 0:
+            self.problem("empty_layer", f"{C.TOPIC_TEMPLATE_EDGES}: template edges are empty")
+        self.set_status("template_edges", len(pts) // 2)
+        self._apply_layer("template_edges", pts, None)
+
+    def _apply_layer(self, name: str, xyz: np.ndarray, values: np.ndarray | None) -> None:
+        if self.renderer is None:
+            self._pending_layers[name] = (name, xyz, values)  # until camera_info arrives
+            return
+        try:
+            if name == "template_edges":
+                self.renderer.set_layer(name, xyz.reshape(-1, 2, 3))
+            else:
+                self.renderer.set_layer(name, xyz, values=values)
+        except RockARError as exc:
+            self.problem("bad_layer", f"layer {name}: {exc}")
+
+    # --- output ----------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Draw and publish every frame the stamp matcher releases."""
+        for m in self.matcher.pop_ready(time.monotonic_ns()):
+            if m.reason == "skipped":
+                self.count("frames_skipped")
+                continue
+            header, rgb, note, (h, w) = m.frame
+            pose = m.pose
+            self._publish(header, rgb, note, (h, w), pose, m.stamp_ns, m.reason)
+        for k, v in self.matcher.counts.items():
+            self._counters[f"match_{k}"] = v
+
+    def _publish(
+        self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int], pose: Any, stamp: int, reason: str
+    ) -> None:
+        if rgb is None:
+            out = np.full((max(hw[0], 48), max(hw[1], 64), 3), 60, np.uint8)
+            draw_banner(out, "CANNOT SHOW IMAGE", note)
+        elif self.renderer is None or self.camera is None:
+            self.problem("missing_camera_info", f"no {C.TOPIC_CAMERA_INFO} received yet; publishing the plain image")
+            out = rgb.copy()
+            draw_banner(out, "NO CAMERA_INFO", f"waiting for {C.TOPIC_CAMERA_INFO}: map hidden")
+        elif (rgb.shape[1], rgb.shape[0]) != (self.camera.width, self.camera.height):
+            self.problem(
+                "size_mismatch",
+                f"{C.TOPIC_IMAGE}: image {rgb.shape[1]}x{rgb.shape[0]} != camera_info "
+                f"{self.camera.width}x{self.camera.height}; map hidden",
+            )
+            out = rgb.copy()
+            draw_banner(out, "IMAGE / CAMERA_INFO SIZE MISMATCH", "map hidden")
+        else:
+            T, std = pose if pose is not None else (None, math.nan)
+            st = self._status_by_stamp.get(stamp, self.pose_status)
+            st = dataclasses.replace(st, position_std_m=std)
+            if pose is None:
+                self.problem("no_pose", f"no {C.TOPIC_CAMERA_POSE} for frame {stamp} ns within the wait ({reason})")
+            out = self.renderer.render(rgb, T, st)
+            info = self.renderer.info
+            for w in info.warnings:
+                self.problem("layer_missing" if "received" in w else "empty_layer", w, period=30.0)
+            self.set_status("render_ms", round(info.ms, 2))
+            if info.drawn:
+                self.count("overlays_drawn")
+        msg = array_to_image(out, "rgb8", stamp=stamp)
+        msg.header.frame_id = header.frame_id
+        self.pub.publish(msg)
+        if self.publish_compressed and self.pub_jpeg.get_subscription_count() > 0:  # JPEG only for viewers
+            jm = array_to_compressed(
+                out, "jpeg", int(self.jpeg_quality), encoding="rgb8", stamp=stamp, frame_id=header.frame_id
+            )
+            self.pub_jpeg.publish(jm)
+        self.count("frames_out")
+
+
+# status line helper kept importable for tools that annotate plain frames
+__all__ = ["OverlayRendererNode", "draw_status_line", "main", "to_rgb8"]
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(OverlayRendererNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,193 @@
+"""Colour maps and the legend drawn on the overlay: colour bar with the index range, layer names, J1..Jn.
+
+Colours come from matplotlib (the same maps as the offline figures of
+``rock_susceptibility.kin_outputs``); joint sets use its categorical palette
+:func:`rock_susceptibility.kin_outputs.set_colors` so J1..Jn look the same in the AR view and
+in the reports.  The legend is rendered once per change into a small RGBA patch (OpenCV text)
+and alpha-composited onto every frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rock_tracking.overlay.config import OverlayError
+
+U8 = NDArray[np.uint8]
+
+LAYER_TITLES = {
+    "joint_sets": "joint sets",
+    "planar": "planar sliding",
+    "wedge": "wedge sliding",
+    "toppling": "toppling",
+    "template_edges": "template edges",
+}
+EDGE_RGB = (0, 255, 255)
+
+
+@lru_cache(maxsize=32)
+def colormap_lut(name: str) -> U8:
+    """(256, 3) uint8 RGB table of matplotlib colour map ``name``."""
+    import matplotlib
+
+    try:
+        cm = matplotlib.colormaps[name]
+    except KeyError as exc:
+        raise OverlayError(f"colour map {name!r} is unknown; use a matplotlib name such as turbo or viridis") from exc
+    lut = np.round(cm(np.linspace(0.0, 1.0, 256))[:, :3] * 255.0).astype(np.uint8)
+    lut.setflags(write=False)
+    return lut
+
+
+def scalar_colors(values: ArrayLike, cmap: str, vmin: float, vmax: float, threshold: float) -> tuple[U8, U8]:
+    """Colours ``(N, 3)`` uint8 of ``values`` over [vmin, vmax] and weights ``(N,)`` (255 drawn, 0 hidden).
+
+    Values below ``threshold`` or NaN get weight 0: not drawn, but their points still occlude.
+    """
+    v = np.asarray(values, dtype=np.float32).reshape(-1)
+    with np.errstate(invalid="ignore"):
+        q = np.clip((v - vmin) * (255.0 / (vmax - vmin)), 0.0, 255.0)
+        q = np.nan_to_num(q, nan=0.0)
+        weight = np.where(np.isfinite(v) & (v >= threshold), 255, 0).astype(np.uint8)
+    return colormap_lut(cmap)[np.round(q).astype(np.intp)], weight
+
+
+def joint_set_colors(n: int) -> U8:
+    """(n, 3) uint8 colours of joint sets J1..Jn (the palette of the offline figures)."""
+    from rock_susceptibility.kin_outputs import set_colors
+
+    return np.asarray(set_colors(max(int(n), 1)), np.uint8)[: max(int(n), 0)]
+
+
+def categorical_colors(ids: ArrayLike, n_sets: int | None = None) -> tuple[U8, U8, int]:
+    """Colours and weights of integer set ids (float input rounded); id < 0 or NaN = no set (weight 0).
+
+    Returns ``(rgb (N, 3), weight (N,), n_sets)``.
+    """
+    a = np.asarray(ids, dtype=np.float64).reshape(-1)
+    ok = np.isfinite(a) & (a >= 0)
+    idx = np.where(ok, np.round(np.nan_to_num(a, nan=-1.0)), -1).astype(np.int64)
+    n = int(n_sets) if n_sets is not None else (int(idx.max()) + 1 if idx.size and idx.max() >= 0 else 0)
+    pal = joint_set_colors(max(n, 1))
+    rgb = np.zeros((a.size, 3), np.uint8)
+    keep = ok & (idx < n)
+    rgb[keep] = pal[idx[keep]]
+    return rgb, np.where(keep, 255, 0).astype(np.uint8), n
+
+
+@dataclass(frozen=True)
+class LegendEntry:
+    """One legend block: ``kind`` ``bar`` (colour bar over [vmin, vmax], threshold tick), ``sets`` (J1..Jn
+    swatches) or ``line`` (a coloured line)."""
+
+    kind: str
+    title: str
+    cmap: str = ""
+    vmin: float = 0.0
+    vmax: float = 1.0
+    threshold: float = float("nan")
+    labels: tuple[str, ...] = ()
+    colors: tuple[tuple[int, int, int], ...] = ()
+
+
+def _text(img: U8, text: str, org: tuple[int, int], scale: float, color: tuple[int, ...], thick: int = 1) -> None:
+    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, color, thick, cv2.LINE_AA)
+
+
+@lru_cache(maxsize=16)
+def legend_patch(entries: tuple[LegendEntry, ...], image_height: int) -> U8:
+    """The legend as an (h, w, 4) RGBA patch for an image ``image_height`` px tall (cached)."""
+    s = max(image_height / 480.0, 0.5)
+    fs = 0.42 * s
+    line = int(round(16 * s))
+    pad = int(round(6 * s))
+    width = int(round(132 * s))
+    blocks: list[U8] = []
+    for e in entries:
+        if e.kind == "bar":
+            bar_h, bar_w = int(round(110 * s)), int(round(14 * s))
+            h = pad + line + bar_h + pad
+            b = np.zeros((h, width, 4), np.uint8)
+            _text(b, e.title, (pad, pad + line - int(4 * s)), fs, (255, 255, 255, 255))
+            lut = colormap_lut(e.cmap)
+            ramp = lut[np.linspace(255, 0, bar_h).round().astype(int)]  # top = vmax
+            y0, x0 = pad + line, pad
+            b[y0 : y0 + bar_h, x0 : x0 + bar_w, :3] = ramp[:, None, :]
+            b[y0 : y0 + bar_h, x0 : x0 + bar_w, 3] = 255
+            tx = x0 + bar_w + int(4 * s)
+            for val, yy in ((e.vmax, y0 + int(8 * s)), ((e.vmin + e.vmax) / 2, y0 + bar_h // 2), (e.vmin, y0 + bar_h)):
+                _text(b, f"{val:.2f}", (tx, yy), fs * 0.9, (255, 255, 255, 255))
+            if np.isfinite(e.threshold) and e.vmin < e.threshold < e.vmax:
+                ty = int(round(y0 + (e.vmax - e.threshold) / (e.vmax - e.vmin) * (bar_h - 1)))
+                cv2.line(b, (x0 - 2, ty), (x0 + bar_w + 2, ty), (255, 255, 255, 255), 1)
+                _text(b, f"min {e.threshold:.2f}", (tx + int(34 * s), ty + int(4 * s)), fs * 0.8, (200, 200, 200, 255))
+            blocks.append(b)
+        elif e.kind == "sets":
+            rows = len(e.labels)
+            h = pad + line * (rows + 1) + pad
+            b = np.zeros((h, width, 4), np.uint8)
+            _text(b, e.title, (pad, pad + line - int(4 * s)), fs, (255, 255, 255, 255))
+            for k, (lab, col) in enumerate(zip(e.labels, e.colors)):
+                y = pad + line * (k + 1)
+                sw = int(round(11 * s))
+                b[y + 2 : y + 2 + sw, pad : pad + sw, :3] = col
+                b[y + 2 : y + 2 + sw, pad : pad + sw, 3] = 255
+                _text(b, lab, (pad + sw + int(5 * s), y + sw), fs, (255, 255, 255, 255))
+            blocks.append(b)
+        elif e.kind == "line":
+            h = pad + line + pad
+            b = np.zeros((h, width, 4), np.uint8)
+            yl = pad + line // 2
+            col = e.colors[0] if e.colors else EDGE_RGB
+            cv2.line(b, (pad, yl), (pad + int(16 * s), yl), (*col, 255), max(1, int(2 * s)))
+            _text(b, e.title, (pad + int(22 * s), yl + int(4 * s)), fs, (255, 255, 255, 255))
+            blocks.append(b)
+        else:
+            raise OverlayError(f"legend entry kind {e.kind!r} is unknown; use bar, sets or line")
+    if not blocks:
+        return np.zeros((0, width, 4), np.uint8)
+    patch = np.concatenate(blocks, axis=0)
+    bg = patch[..., 3] == 0
+    patch[bg] = (0, 0, 0, 140)  # translucent dark background keeps the text legible on bright rock
+    return patch
+
+
+@lru_cache(maxsize=16)
+def _premultiplied(
+    entries: tuple[LegendEntry, ...], image_height: int
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    patch = legend_patch(entries, image_height)
+    a = patch[..., 3:4].astype(np.float32) * np.float32(1.0 / 255.0)
+    return (patch[..., :3].astype(np.float32) * a + np.float32(0.5)), (np.float32(1.0) - a)
+
+
+def composite(img: U8, patch: U8, x: int, y: int) -> None:
+    """Alpha-composite RGBA ``patch`` onto RGB ``img`` at (x, y) (clipped to the image), in place."""
+    a = patch[..., 3:4].astype(np.float32) * np.float32(1.0 / 255.0)
+    _composite_premult(img, patch[..., :3].astype(np.float32) * a + np.float32(0.5), np.float32(1.0) - a, x, y)
+
+
+def _composite_premult(img: U8, pre: NDArray[np.float32], inv_a: NDArray[np.float32], x: int, y: int) -> None:
+    H, W = img.shape[:2]
+    h, w = pre.shape[:2]
+    x0, y0 = max(x, 0), max(y, 0)
+    x1, y1 = min(x + w, W), min(y + h, H)
+    if x1 <= x0 or y1 <= y0:
+        return
+    roi = img[y0:y1, x0:x1]
+    sl = (slice(y0 - y, y1 - y), slice(x0 - x, x1 - x))
+    roi[...] = (roi * inv_a[sl] + pre[sl]).astype(np.uint8)
+
+
+def draw_legend(img: U8, entries: tuple[LegendEntry, ...]) -> None:
+    """Draw the legend in the top-right corner of ``img`` (RGB, in place)."""
+    if not entries:
+        return
+    pre, inv_a = _premultiplied(entries, int(img.shape[0]))
+    margin = max(int(round(6 * img.shape[0] / 480.0)), 2)
+    _composite_premult(img, pre, inv_a, img.shape[1] - pre.shape[1] - margin, margin)

@@ -1,0 +1,526 @@
+"""The AR overlay core (paper §2.6, figs. 18–19): map layers projected onto the live camera image.
+
+:class:`OverlayRenderer` holds the map layers (susceptibility clouds, the joint-set cloud, the
+template edges) in the ``slope`` frame and draws them on one camera image for the pose
+``T_slope_camera`` of *that* image (maps camera_optical coordinates into the slope frame):
+
+1. frustum culling of the chunked point index (:mod:`rock_tracking.overlay.splat`);
+2. occlusion: the loaded point layers (and an optional extra occluder cloud or depth map) are
+   splatted into an occluder depth buffer, so points behind nearer rock are not drawn even when
+   that rock is not part of the drawn layer (e.g. infeasible rock in front of a planar-feasible
+   zone); with one layer and nothing else this pre-pass is skipped (its own z-buffer suffices);
+3. per drawn layer, z-buffer splatting with a splat of ``point_size_m * fx / Z`` pixels,
+   colours from the colour map (susceptibility below ``threshold`` is not drawn but occludes)
+   or the joint-set palette, alpha blending over the image;
+4. template edges cut into short pieces, each drawn when it is not behind the occluder depth;
+5. the legend (colour bar with the index range, layer names, J1..Jn), the status line, and an
+   amber warning strip when an enabled layer has not been received or is empty.
+
+When the pose is not trustworthy (:func:`rock_tracking.overlay.status.pose_problem`) no map is
+drawn, only a banner saying why.  Pure numpy / numba / OpenCV: no rclpy.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.pose import invert
+from rock_tracking.overlay.config import LAYER_NAMES, OverlayConfig, OverlayError
+from rock_tracking.overlay.legend import (
+    EDGE_RGB,
+    LAYER_TITLES,
+    LegendEntry,
+    categorical_colors,
+    draw_legend,
+    scalar_colors,
+)
+from rock_tracking.overlay.splat import (
+    ChunkIndex,
+    blend,
+    blend_weights,
+    build_index,
+    chunk_spacing,
+    splat,
+    visible_chunks,
+)
+from rock_tracking.overlay.status import PoseStatus, draw_banner, draw_status_line, draw_warning, pose_problem
+
+U8 = NDArray[np.uint8]
+F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
+
+KINDS = ("scalar", "sets", "rgb", "lines")
+DEFAULT_KIND = {"joint_sets": "sets", "planar": "scalar", "wedge": "scalar", "toppling": "scalar"}
+
+
+def estimate_spacing(index: ChunkIndex) -> float:
+    """Median over the chunks of their point spacing [m] (:func:`~rock_tracking.overlay.splat.chunk_spacing`)."""
+    sp = index.spacing if index.spacing is not None else chunk_spacing(index)
+    return float(np.median(sp)) if sp.size else 0.05
+
+
+@dataclass
+class Layer:
+    """One map layer, points sorted by the chunk index (``values`` / ``rgb_in`` in the same order)."""
+
+    name: str
+    kind: str
+    index: ChunkIndex | None = None
+    values: F32 | None = None
+    rgb_in: U8 | None = None
+    spacing_m: float = 0.05
+    labels: tuple[str, ...] = ()
+    pieces: tuple[F64, F64, F64] | None = None  # lines: piece start, end, middle (K, 3)
+    piece_step_m: float = 0.0
+    segments: F64 | None = None
+    _color_key: tuple[Any, ...] | None = None
+    rgb: U8 | None = None
+    weight: U8 | None = None
+    a256: NDArray[np.uint16] | None = None
+
+    @property
+    def n_points(self) -> int:
+        if self.kind == "lines":
+            return 0 if self.segments is None else int(self.segments.shape[0])
+        return 0 if self.index is None else self.index.n_points
+
+
+@dataclass
+class RenderInfo:
+    """What the last :meth:`OverlayRenderer.render` did (for diagnostics and tests)."""
+
+    drawn: bool = False
+    problem: str = ""
+    warnings: list[str] = field(default_factory=list)
+    visible_chunks: dict[str, int] = field(default_factory=dict)
+    points_in_view: dict[str, int] = field(default_factory=dict)
+    pixels_drawn: dict[str, int] = field(default_factory=dict)
+    edges_drawn: int = 0
+    ms: float = 0.0
+
+
+class OverlayRenderer:
+    """Draws map layers on camera images (see the module docstring).
+
+    Args:
+        camera: the calibrated camera of the images (size, K, plumb_bob D).
+        config: how to draw; may be replaced between frames with :meth:`set_config`.
+    """
+
+    def __init__(self, camera: PinholeCamera, config: OverlayConfig | None = None) -> None:
+        self.config = config or OverlayConfig()
+        self.layers: dict[str, Layer] = {}
+        self.occluder: Layer | None = None
+        self._merged: tuple[tuple[Any, ...], Layer] | None = None  # union of the occluding layers (cache)
+        self._version = 0  # bumped by every layer change
+        self.info = RenderInfo()
+        self.set_camera(camera)
+
+    # --- setup ----------------------------------------------------------------------
+    def set_camera(self, camera: PinholeCamera) -> None:
+        """Use ``camera`` from now on (images must be camera.width x camera.height)."""
+        if not isinstance(camera, PinholeCamera):
+            raise OverlayError(f"camera must be a rock_msgs_py.camera.PinholeCamera, got {type(camera).__name__}")
+        self.camera = camera
+        W, H = camera.width, camera.height
+        self._zbuf = np.empty((H, W), np.float32)
+        self._zocc = np.empty((H, W), np.float32)
+        self._ibuf = np.empty((H, W), np.int32)
+        self._scratch = np.empty((H, W), np.int32)
+        self._bounds_core = self._normalised_bounds(camera)
+        self._bounds = self._bounds_with_margin()
+
+    def set_config(self, config: OverlayConfig) -> None:
+        """Replace the drawing configuration (validated)."""
+        config.validate()
+        self.config = config
+        self._bounds = self._bounds_with_margin()
+
+    @staticmethod
+    def _normalised_bounds(camera: PinholeCamera) -> F64:
+        """(xmin, xmax, ymin, ymax) of the undistorted normalised coordinates of the image border."""
+        W, H = camera.width, camera.height
+        n = 64
+        us, vs = np.linspace(-0.5, W - 0.5, n), np.linspace(-0.5, H - 0.5, n)
+        border = np.concatenate(
+            [
+                np.stack([us, np.full(n, -0.5)], 1),
+                np.stack([us, np.full(n, H - 0.5)], 1),
+                np.stack([np.full(n, -0.5), vs], 1),
+                np.stack([np.full(n, W - 0.5), vs], 1),
+            ]
+        )
+        xy = camera.undistort_points(border)
+        ok = np.isfinite(xy).all(axis=1)
+        if not ok.any():
+            raise OverlayError("camera: the distortion model does not invert at the image border; check D")
+        xy = xy[ok]
+        return np.array([xy[:, 0].min(), xy[:, 0].max(), xy[:, 1].min(), xy[:, 1].max()], np.float64)
+
+    def _bounds_with_margin(self) -> F64:
+        # splats of points just outside the field still reach into the image
+        mx = (0.5 * self.config.max_point_px + 1.0) / self.camera.fx
+        my = (0.5 * self.config.max_point_px + 1.0) / self.camera.fy
+        b = self._bounds_core
+        return np.array([b[0] - mx, b[1] + mx, b[2] - my, b[3] + my], np.float64)
+
+    def set_layer(
+        self,
+        name: str,
+        xyz: ArrayLike,
+        values: ArrayLike | None = None,
+        rgb: ArrayLike | None = None,
+        kind: str | None = None,
+        labels: list[str] | tuple[str, ...] | None = None,
+    ) -> Layer:
+        """Load (or replace) map layer ``name``.
+
+        Args:
+            name: one of :data:`~rock_tracking.overlay.config.LAYER_NAMES`.
+            xyz: (N, 3) points [m, slope frame]; for ``template_edges`` (M, 2, 3) segments or a
+                LINE_LIST (2M, 3).
+            values: (N,) susceptibility index (``scalar``) or joint-set index 0.. (``sets``, -1 = none).
+            rgb: (N, 3) uint8 colours (``rgb`` kind).
+            kind: ``scalar`` / ``sets`` / ``rgb`` / ``lines``; default by name.
+            labels: joint-set names (default J1..Jn).
+        """
+        if name not in LAYER_NAMES:
+            raise OverlayError(f"unknown layer {name!r}; known: {list(LAYER_NAMES)}")
+        kind = kind or ("lines" if name == "template_edges" else DEFAULT_KIND.get(name, "scalar"))
+        if kind not in KINDS:
+            raise OverlayError(f"layer {name}: kind {kind!r} is unknown; use one of {list(KINDS)}")
+        if kind == "lines":
+            layer = self._lines_layer(name, xyz)
+        else:
+            index = build_index(np.asarray(xyz, dtype=np.float32).reshape(-1, 3), name=f"layer {name}")
+            n = index.n_points
+            layer = Layer(name=name, kind=kind, index=index)
+            if kind in ("scalar", "sets"):
+                if values is None:
+                    raise OverlayError(f"layer {name}: kind {kind} needs values (susceptibility or set ids)")
+                v = np.asarray(values, dtype=np.float32).reshape(-1)
+                if v.shape[0] != n:
+                    raise OverlayError(f"layer {name}: {v.shape[0]} values for {n} points")
+                layer.values = v[index.order]
+            if kind == "rgb" or rgb is not None:
+                if rgb is None:
+                    raise OverlayError(f"layer {name}: kind rgb needs rgb colours")
+                c = np.asarray(rgb, dtype=np.uint8).reshape(-1, 3)
+                if c.shape[0] != n:
+                    raise OverlayError(f"layer {name}: {c.shape[0]} colours for {n} points")
+                layer.rgb_in = np.ascontiguousarray(c[index.order])
+            layer.spacing_m = estimate_spacing(index)
+            if kind == "sets":
+                vals = layer.values if layer.values is not None else np.zeros(0, np.float32)
+                n_sets = int(np.nanmax(vals)) + 1 if n and np.isfinite(vals).any() else 0
+                n_sets = max(n_sets, len(labels or ()))
+                layer.labels = tuple(labels) if labels else tuple(f"J{k + 1}" for k in range(max(n_sets, 0)))
+        self.layers[name] = layer
+        self._version += 1
+        return layer
+
+    def _lines_layer(self, name: str, xyz: ArrayLike) -> Layer:
+        S = np.asarray(xyz, dtype=np.float64)
+        if S.ndim == 2 and S.shape[1] == 3 and S.shape[0] % 2 == 0:
+            S = S.reshape(-1, 2, 3)
+        if S.ndim != 3 or S.shape[1:] != (2, 3):
+            raise OverlayError(f"layer {name}: segments must be (M, 2, 3) or a LINE_LIST (2M, 3), got {S.shape}")
+        if not np.all(np.isfinite(S)):
+            raise OverlayError(f"layer {name}: segments contain NaN / inf")
+        layer = Layer(name=name, kind="lines", segments=S)
+        self._cut_pieces(layer)
+        return layer
+
+    def _cut_pieces(self, layer: Layer) -> None:
+        S = layer.segments
+        assert S is not None  # noqa: S101 - internal invariant, set by _lines_layer
+        step = self.config.edge_step_m
+        length = np.linalg.norm(S[:, 1] - S[:, 0], axis=1)
+        n = np.maximum(np.ceil(length / step).astype(np.int64), 1)
+        seg = np.repeat(np.arange(len(S)), n)
+        k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+        t0 = (k / n[seg])[:, None]
+        t1 = ((k + 1) / n[seg])[:, None]
+        A = S[seg, 0] + t0 * (S[seg, 1] - S[seg, 0])
+        B = S[seg, 0] + t1 * (S[seg, 1] - S[seg, 0])
+        layer.pieces = (A, B, 0.5 * (A + B))
+        layer.piece_step_m = step
+
+    def set_occluder(self, xyz: ArrayLike | None) -> None:
+        """An extra cloud [m, slope] that hides map points behind it (e.g. the full SfM cloud); None = none."""
+        self._version += 1
+        if xyz is None:
+            self.occluder = None
+            return
+        index = build_index(np.asarray(xyz, dtype=np.float32).reshape(-1, 3), name="occluder")
+        self.occluder = Layer(name="occluder", kind="rgb", index=index, spacing_m=estimate_spacing(index))
+
+    def remove_layer(self, name: str) -> None:
+        """Forget layer ``name`` (no error if it is not loaded)."""
+        self.layers.pop(name, None)
+        self._version += 1
+
+    # --- colours ----------------------------------------------------------------------
+    def _colors(self, layer: Layer) -> tuple[U8, NDArray[np.uint16]]:
+        """Per-point colours and blend factors (cached until the colour settings change)."""
+        cfg = self.config
+        key = (cfg.colormap, cfg.value_min, cfg.value_max, cfg.threshold, cfg.alpha)
+        if layer._color_key != key or layer.rgb is None or layer.a256 is None:
+            n = layer.n_points
+            values = layer.values if layer.values is not None else np.zeros(n, np.float32)
+            if layer.kind == "scalar":
+                layer.rgb, layer.weight = scalar_colors(
+                    values, cfg.colormap, cfg.value_min, cfg.value_max, cfg.threshold
+                )
+            elif layer.kind == "sets":
+                layer.rgb, layer.weight, _ = categorical_colors(values, len(layer.labels))
+            else:
+                layer.rgb = layer.rgb_in if layer.rgb_in is not None else np.full((n, 3), 255, np.uint8)
+                layer.weight = np.full(n, 255, np.uint8)
+            layer.a256 = blend_weights(layer.weight, cfg.alpha)
+            layer._color_key = key
+        return layer.rgb, layer.a256
+
+    def size_m(self, layer: Layer) -> float:
+        """Typical splat diameter [m] of ``layer`` (automatic sizes follow each chunk's own spacing)."""
+        cfg = self.config
+        return cfg.point_size_m if cfg.point_size_m > 0 else cfg.auto_size_factor * layer.spacing_m
+
+    # --- rendering ----------------------------------------------------------------------
+    def _splat_into(
+        self, layer: Layer, T_cs: F64, zbuf: F32, ibuf: NDArray[np.int32], occ: F32 | None
+    ) -> tuple[int, int]:
+        cfg = self.config
+        assert layer.index is not None  # noqa: S101 - point layers always have an index
+        vis = visible_chunks(layer.index, T_cs, self._bounds, cfg.near_m, cfg.far_m)
+        n_in = splat(
+            layer.index,
+            vis,
+            T_cs,
+            self.camera.K,
+            self.camera.D,
+            self._bounds,
+            cfg.near_m,
+            cfg.far_m,
+            cfg.point_size_m,
+            cfg.auto_size_factor,
+            cfg.min_point_px,
+            cfg.max_point_px,
+            zbuf,
+            ibuf,
+            occ,
+            cfg.occlusion_rel,
+            cfg.occlusion_abs_m,
+            cfg.lod_px,
+        )
+        return int(vis[0].size), n_in
+
+    def occluder_depth(self, T_slope_camera: ArrayLike, depth: F32 | None = None) -> F32 | None:
+        """The occluder z-depth buffer (H, W) [m] (inf = free) for this pose, or None if there is none."""
+        cfg = self.config
+        T_cs = invert(np.asarray(T_slope_camera, dtype=np.float64))
+        drawn_pts = [self.layers[n] for n in cfg.layers if n in self.layers and self.layers[n].kind != "lines"]
+        if cfg.occlusion == "none":
+            occs: list[Layer] = []
+        elif cfg.occlusion == "drawn":
+            occs = list(drawn_pts)
+        else:
+            occs = [ly for ly in self.layers.values() if ly.kind != "lines"]
+        if self.occluder is not None and cfg.occlusion != "none":
+            occs.append(self.occluder)
+        occs = [ly for ly in occs if ly.n_points]
+        if depth is None and (not occs or (len(occs) == 1 and len(drawn_pts) == 1 and occs[0] is drawn_pts[0])):
+            return None  # a single layer occludes itself through its own z-buffer
+        if len(occs) > 1:
+            occs = [self._merged_occluder(occs)]
+        zocc = self._zocc
+        zocc.fill(np.inf)
+        for ly in occs:
+            self._splat_into(ly, T_cs, zocc, self._scratch, None)
+        if depth is not None:
+            d = np.asarray(depth, dtype=np.float32)
+            if d.shape != zocc.shape:
+                raise OverlayError(f"depth map is {d.shape}, the camera is {zocc.shape}; render it at the camera size")
+            np.minimum(zocc, np.where(np.isfinite(d) & (d > 0), d, np.inf), out=zocc)
+        return zocc
+
+    def _merged_occluder(self, layers: list[Layer]) -> Layer:
+        """One occluder cloud for several layers: their union thinned to one point per voxel of half the
+        smallest spacing (the map layers share most points: one depth pass instead of one per layer).
+        Cached until a layer changes."""
+        key = (self._version, *(ly.name for ly in layers))
+        if self._merged is not None and self._merged[0] == key:
+            return self._merged[1]
+        P = np.concatenate([ly.index.points for ly in layers if ly.index is not None])
+        h = 0.5 * min(ly.spacing_m for ly in layers)
+        ijk = np.floor((P - P.min(axis=0)) / h).astype(np.int64)
+        dims = ijk.max(axis=0) + 1
+        _, keep = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_index=True)
+        index = build_index(P[np.sort(keep)], name="merged occluder")
+        merged = Layer(name="occluder", kind="rgb", index=index, spacing_m=estimate_spacing(index))
+        self._merged = (key, merged)
+        return merged
+
+    def splat_layer(
+        self, name: str, T_slope_camera: ArrayLike, depth: F32 | None = None
+    ) -> tuple[F32, NDArray[np.int64]]:
+        """Z-buffer ``(H, W)`` [m] and the winning point per pixel ``(H, W)`` as an index into the points given
+        to :meth:`set_layer` (-1 = none), with the occlusion of :meth:`render`.  For tests and tools."""
+        layer = self._layer(name)
+        T = np.asarray(T_slope_camera, dtype=np.float64)
+        occ = self.occluder_depth(T, depth)
+        zbuf = np.full(self._zbuf.shape, np.inf, np.float32)
+        ibuf = np.full(self._ibuf.shape, -1, np.int32)
+        self._splat_into(layer, invert(T), zbuf, ibuf, occ)
+        assert layer.index is not None  # noqa: S101
+        out = np.where(ibuf >= 0, layer.index.order[np.maximum(ibuf, 0)], -1)
+        return zbuf, out
+
+    def project_layer(self, name: str, T_slope_camera: ArrayLike) -> F64:
+        """Sub-pixel image positions ``(N, 2)`` [px] of a point layer's points (original order; NaN behind)."""
+        layer = self._layer(name)
+        assert layer.index is not None  # noqa: S101
+        uv = self.camera.project_world(layer.index.points, invert(np.asarray(T_slope_camera, dtype=np.float64)))
+        out = np.empty_like(uv)
+        out[layer.index.order] = uv
+        return out
+
+    def _layer(self, name: str) -> Layer:
+        if name not in self.layers or self.layers[name].kind == "lines":
+            raise OverlayError(f"point layer {name!r} is not loaded; loaded: {sorted(self.layers)}")
+        return self.layers[name]
+
+    def render(
+        self,
+        image: U8,
+        T_slope_camera: ArrayLike | None,
+        status: PoseStatus | None = None,
+        depth: F32 | None = None,
+    ) -> U8:
+        """The overlay of the enabled layers on ``image`` (H, W, 3) uint8 RGB for pose ``T_slope_camera``.
+
+        ``T_slope_camera`` (4x4, camera_optical -> slope) must be the pose computed for this very image
+        (see :class:`~rock_tracking.overlay.stamps.StampMatcher`); None = no pose.  ``status``: pose
+        source etc. (default: EDGE, numbers unknown).  ``depth``: optional (H, W) z-depth [m] of the
+        scene that also occludes map points.  Returns a new RGB image; :attr:`info` says what was drawn.
+        """
+        t0 = time.perf_counter()
+        cfg = self.config
+        img = np.asarray(image)
+        W, H = self.camera.width, self.camera.height
+        if img.dtype != np.uint8 or img.shape != (H, W, 3):
+            raise OverlayError(
+                f"overlay image must be ({H}, {W}, 3) uint8 RGB for the {W}x{H} camera, got {img.shape} {img.dtype}"
+            )
+        out = img.copy()
+        st = status if status is not None else PoseStatus(source="EDGE")
+        info = RenderInfo()
+        self.info = info
+        info.problem = pose_problem(
+            None if T_slope_camera is None else np.asarray(T_slope_camera), st, cfg.max_position_std_m
+        )
+        for name in cfg.layers:
+            if name not in self.layers:
+                info.warnings.append(f"layer {name} is enabled but has not been received")
+            elif self.layers[name].n_points == 0:
+                info.warnings.append(f"layer {name} is empty")
+        if info.problem:
+            draw_banner(out, "MAP HIDDEN - POSE NOT TRUSTED", info.problem)
+            if info.warnings:
+                draw_warning(out, "; ".join(info.warnings))
+            if cfg.status_line:
+                draw_status_line(out, st)
+            info.ms = (time.perf_counter() - t0) * 1e3
+            return out
+        T = np.asarray(T_slope_camera, dtype=np.float64)
+        T_cs = invert(T)
+        occ = self.occluder_depth(T, depth)
+        drawn_z: F32 | None = None
+        for name in cfg.layers:
+            layer = self.layers.get(name)
+            if layer is None or layer.n_points == 0 or layer.kind == "lines":
+                continue
+            self._zbuf.fill(np.inf)
+            self._ibuf.fill(-1)
+            nvis, n_in = self._splat_into(layer, T_cs, self._zbuf, self._ibuf, occ)
+            rgb, a256 = self._colors(layer)
+            info.visible_chunks[name] = nvis
+            info.points_in_view[name] = n_in
+            info.pixels_drawn[name] = blend(out, self._ibuf, rgb, a256)
+            if occ is None:
+                drawn_z = self._zbuf if drawn_z is None else np.minimum(drawn_z, self._zbuf)
+        edges = self.layers.get("template_edges")
+        if "template_edges" in cfg.layers and edges is not None and edges.n_points:
+            info.edges_drawn = self._draw_edges(out, edges, T_cs, occ if occ is not None else drawn_z)
+        if cfg.legend:
+            draw_legend(out, self.legend_entries())
+        if info.warnings:
+            draw_warning(out, "; ".join(info.warnings))
+        if cfg.status_line:
+            draw_status_line(out, st)
+        info.drawn = True
+        info.ms = (time.perf_counter() - t0) * 1e3
+        return out
+
+    def _draw_edges(self, out: U8, layer: Layer, T_cs: F64, zdepth: F32 | None) -> int:
+        cfg = self.config
+        if layer.piece_step_m != cfg.edge_step_m:
+            self._cut_pieces(layer)
+        assert layer.pieces is not None  # noqa: S101
+        A, B, M = layer.pieces
+        R, t = T_cs[:3, :3], T_cs[:3, 3]
+        Ac, Bc, Mc = A @ R.T + t, B @ R.T + t, M @ R.T + t
+        b = self._bounds
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ok = (Ac[:, 2] > cfg.near_m) & (Bc[:, 2] > cfg.near_m)
+            for P in (Ac, Bc):
+                x, y = P[:, 0] / P[:, 2], P[:, 1] / P[:, 2]
+                ok &= (x >= b[0]) & (x <= b[1]) & (y >= b[2]) & (y <= b[3])
+        if not ok.any():
+            return 0
+        ua, ub, um = self.camera.project(Ac[ok]), self.camera.project(Bc[ok]), self.camera.project(Mc[ok])
+        if zdepth is not None:
+            W, H = self.camera.width, self.camera.height
+            iu = np.clip(np.round(um[:, 0]).astype(np.int64), 0, W - 1)
+            iv = np.clip(np.round(um[:, 1]).astype(np.int64), 0, H - 1)
+            # an edge lies on the boundary of its faces: allow twice the occlusion slack
+            zo = zdepth[iv, iu]
+            vis = Mc[ok, 2] <= zo * (1.0 + 2 * cfg.occlusion_rel) + 2 * cfg.occlusion_abs_m
+            ua, ub = ua[vis], ub[vis]
+        if not len(ua):
+            return 0
+        shift = 4
+        pts = np.round(np.stack([ua, ub], axis=1) * (1 << shift)).astype(np.int32)
+        cv2.polylines(out, list(pts), False, EDGE_RGB, int(cfg.edge_width_px), cv2.LINE_AA, shift)
+        return int(len(pts))
+
+    def legend_entries(self) -> tuple[LegendEntry, ...]:
+        """Legend blocks of the enabled, loaded layers (one colour bar shared by susceptibility layers)."""
+        cfg = self.config
+        entries: list[LegendEntry] = []
+        scalar = [n for n in cfg.layers if n in self.layers and self.layers[n].kind == "scalar"]
+        if scalar:
+            title = " + ".join(LAYER_TITLES.get(n, n) for n in scalar)
+            entries.append(LegendEntry("bar", title, cfg.colormap, cfg.value_min, cfg.value_max, cfg.threshold))
+        for n in cfg.layers:
+            ly = self.layers.get(n)
+            if ly is None:
+                continue
+            if ly.kind == "sets":
+                _, _, k = categorical_colors(np.arange(len(ly.labels)), len(ly.labels))
+                pal, _, _ = categorical_colors(np.arange(k), k)
+                entries.append(
+                    LegendEntry(
+                        "sets", LAYER_TITLES.get(n, n), labels=ly.labels, colors=tuple(map(tuple, pal.tolist()))
+                    )
+                )
+            elif ly.kind == "lines":
+                entries.append(LegendEntry("line", LAYER_TITLES.get(n, n), colors=(EDGE_RGB,)))
+        return tuple(entries)

@@ -1,0 +1,374 @@
+"""Chunked spatial index, frustum culling and z-buffer splatting (numba, one core).
+
+The map cloud is sorted into chunks (cells of a regular grid in the slope frame); each chunk
+keeps its axis-aligned bounding box.  Per frame, :func:`visible_chunks` tests every box
+against the camera frustum (planes through the camera centre and the normalised image
+bounds) so the splatting cost grows with the visible points, not with the map size.
+
+:func:`splat` projects the points of the visible chunks with the plumb_bob model of
+:class:`rock_msgs_py.camera.PinholeCamera` (the same formula, fused with the pose) and
+rasterises each as a square of side ``size_m * fx / Z`` pixels (clamped), keeping per
+pixel the nearest fragment (z-buffer).  Fragments are depth sprites: a fragment at pixel
+distance ``d`` from the splat centre has depth ``Z + rw * d^2 / r^2`` (``r`` the splat radius
+[px], ``rw`` the same in metres), so where splats of one surface overlap the nearest centre
+wins, while rock nearer by more than a splat radius still hides what is behind it.  An
+optional occluder depth map rejects fragments lying behind nearer rock.  Far, dense chunks
+draw a uniform share of their points with wider splats (level of detail, ``lod_px``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_tracking.overlay.config import OverlayError
+
+F32 = NDArray[np.float32]
+I64 = NDArray[np.int64]
+
+
+@dataclass
+class ChunkIndex:
+    """Points sorted by grid cell: ``points`` (N, 3) float32 [m, slope], ``order`` (N,) the original index
+    of each sorted point, chunk ``start`` / ``end`` (C,) ranges into ``points``, ``lo`` / ``hi`` (C, 3) boxes."""
+
+    points: F32
+    order: I64
+    start: I64
+    end: I64
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+    cell_m: float
+    spacing: NDArray[np.float64] | None = None  # (C,) typical point spacing per chunk [m] (chunk_spacing)
+    origin: NDArray[np.float64] | None = None  # corner of grid cell (0, 0, 0) [m]
+
+    @property
+    def n_points(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def n_chunks(self) -> int:
+        return int(self.start.shape[0])
+
+
+def build_index(
+    xyz: NDArray[np.floating], points_per_chunk: int = 2048, name: str = "layer", seed: int = 0
+) -> ChunkIndex:
+    """Sort ``xyz`` (N, 3) [m] into grid chunks of about ``points_per_chunk`` points (for a surface cloud).
+
+    Inside a chunk the points are in a random order (seeded), so the first ``m`` of a chunk are a
+    uniform subsample: far chunks draw only a prefix (:func:`splat`, ``lod_px``).
+
+    The cell size is ``extent / sqrt(N / points_per_chunk)`` (a surface fills ~ (extent/cell)^2 cells).
+    Non-finite rows raise :class:`OverlayError` naming ``name``.
+    """
+    P = np.ascontiguousarray(np.asarray(xyz, dtype=np.float32))
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise OverlayError(f"{name}: points must have shape (N, 3), got {P.shape}")
+    n = P.shape[0]
+    if n == 0:
+        z = np.zeros(0, np.int64)
+        return ChunkIndex(P, z, z, z, np.zeros((0, 3)), np.zeros((0, 3)), 1.0)
+    if not np.all(np.isfinite(P)):
+        bad = int(np.count_nonzero(~np.isfinite(P).all(axis=1)))
+        raise OverlayError(f"{name}: {bad} of {n} points are NaN / inf; drop them before set_layer")
+    pmin = P.min(axis=0).astype(np.float64)
+    extent = float((P.max(axis=0) - pmin).max())
+    cell = max(extent / max(np.sqrt(n / max(points_per_chunk, 1)), 1.0), 1e-3)
+    ijk = np.floor((P - pmin) / cell).astype(np.int64)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    # random order inside each chunk: any prefix of a chunk is a uniform subsample (level of detail)
+    shuffle = np.random.default_rng(seed).random(n)
+    order = np.lexsort((shuffle, key))
+    ks = key[order]
+    Ps = np.ascontiguousarray(P[order])
+    bounds = np.flatnonzero(np.diff(ks)) + 1
+    start = np.concatenate([[0], bounds]).astype(np.int64)
+    end = np.concatenate([bounds, [n]]).astype(np.int64)
+    lo = np.minimum.reduceat(Ps, start, axis=0).astype(np.float64)
+    hi = np.maximum.reduceat(Ps, start, axis=0).astype(np.float64)
+    return ChunkIndex(Ps, order.astype(np.int64), start, end, lo, hi, cell, origin=pmin)
+
+
+def chunk_spacing(index: ChunkIndex, samples: int = 24) -> NDArray[np.float64]:
+    """Typical point spacing [m] of every chunk: the median distance to the 4th nearest neighbour of up to
+    ``samples`` of its points (a random subset: chunks are shuffled).
+
+    On a grid the 4th neighbour is one grid step away; the nearest one would underestimate a jittered
+    grid by ~30 % and leave gaps between splats.  Per chunk, so clouds of varying density (SfM) get
+    splats and a level of detail that fit them locally.  One small KD-tree per chunk: a sample's
+    neighbours are exact when they lie closer than the walls of its grid cell, so only such samples
+    count (all of them if none qualifies, an overestimate).  Chunks with fewer than 5 points take the
+    median of the others.  Also stored as ``index.spacing``.
+    """
+    from scipy.spatial import cKDTree
+
+    C = index.n_chunks
+    med = np.full(C, np.nan)
+    for c in range(C):
+        P = index.points[index.start[c] : index.end[c]]
+        if len(P) < 5:
+            continue
+        Q = P[:samples].astype(np.float64)
+        d, _ = cKDTree(P).query(Q, k=5)
+        d4 = d[:, 4]
+        if index.origin is not None:
+            cell_lo = index.origin + np.floor((Q[0] - index.origin) / index.cell_m) * index.cell_m
+            wall = np.minimum(Q - cell_lo, cell_lo + index.cell_m - Q).min(axis=1)
+            exact = d4 < wall
+            if np.count_nonzero(exact) >= 3:
+                d4 = d4[exact]
+        d4 = d4[np.isfinite(d4) & (d4 > 0)]
+        if d4.size:
+            med[c] = float(np.median(d4))
+    fallback = float(np.nanmedian(med)) if np.isfinite(med).any() else 0.05
+    index.spacing = np.where(np.isfinite(med), med, fallback)
+    return index.spacing
+
+
+@numba.njit(cache=True, nogil=True)
+def _visible_chunks(lo, hi, R, t, bounds, near, far, out, zmin):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """Indices of chunks whose box is not entirely outside one frustum plane (and the nearest corner depth of
+    each, at least ``near``); returns the count."""
+    xmin, xmax, ymin, ymax = bounds[0], bounds[1], bounds[2], bounds[3]
+    m = 0
+    for c in range(lo.shape[0]):
+        # counts of corners outside each of the 6 planes
+        o_near = 0
+        o_far = 0
+        o_l = 0
+        o_r = 0
+        o_t = 0
+        o_b = 0
+        zc = np.inf
+        for k in range(8):
+            px = hi[c, 0] if (k & 1) else lo[c, 0]
+            py = hi[c, 1] if (k & 2) else lo[c, 1]
+            pz = hi[c, 2] if (k & 4) else lo[c, 2]
+            X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+            Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+            Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+            zc = min(zc, Z)
+            if Z < near:
+                o_near += 1
+            if Z > far:
+                o_far += 1
+            if X < xmin * Z:
+                o_l += 1
+            if X > xmax * Z:
+                o_r += 1
+            if Y < ymin * Z:
+                o_t += 1
+            if Y > ymax * Z:
+                o_b += 1
+        if o_near == 8 or o_far == 8 or o_l == 8 or o_r == 8 or o_t == 8 or o_b == 8:
+            continue
+        out[m] = c
+        zmin[m] = max(zc, near)
+        m += 1
+    return m
+
+
+@numba.njit(cache=True, nogil=True)
+def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    P, start, end, vis, zmin, spacing, lod_px, R, t, K, D, bounds, near, far, size_m, size_factor, min_r, max_r,
+    occ, occ_rel, occ_abs, use_occ, zbuf, ibuf,
+):  # fmt: skip
+    """Z-buffer splatting of the points of chunks ``vis``; returns the number of points projected in view."""
+    H, W = zbuf.shape
+    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    xmin, xmax, ymin, ymax = bounds[0], bounds[1], bounds[2], bounds[3]
+    n_in = 0
+    for j in range(vis.shape[0]):
+        c = vis[j]
+        n_c = end[c] - start[c]
+        half = 0.5 * (size_m if size_m > 0.0 else size_factor * spacing[c]) * fx
+        if lod_px > 0.0:
+            # level of detail: where the points are denser than one per lod_px pixels, draw a prefix
+            # (a uniform subsample) with proportionally larger splats
+            s_px = spacing[c] * fx / zmin[j]
+            f = (s_px / lod_px) ** 2
+            m_c = int(np.ceil(f * n_c))
+            if f < 0.5 and m_c < n_c:  # only where it at least halves the work (wider splats cost too)
+                n_c = m_c
+                # the subsample is a random (Poisson-like) set ~lod_px apart on the image: squares of side
+                # 2.5 lod_px leave a share exp(-2.5^2) = 0.2 % of the pixels uncovered
+                half = max(half / np.sqrt(f), 0.5 * 2.5 * lod_px * zmin[j])
+        for i in range(start[c], start[c] + n_c):
+            px, py, pz = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
+            Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+            if not (Z > near and Z < far):
+                continue
+            X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+            Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+            x = X / Z
+            y = Y / Z
+            if x < xmin or x > xmax or y < ymin or y > ymax:
+                continue  # outside the calibrated field: distortion could fold it into the image
+            x2, y2, xy = x * x, y * y, x * y
+            r2 = x2 + y2
+            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+            yd = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+            u = fx * xd + s * yd + cx
+            v = fy * yd + cy
+            r = half / Z
+            if r < min_r:
+                r = min_r
+            elif r > max_r:
+                r = max_r
+            u0 = int(np.ceil(u - r))
+            u1 = int(np.floor(u + r))
+            v0 = int(np.ceil(v - r))
+            v1 = int(np.floor(v + r))
+            if u1 < 0 or v1 < 0 or u0 >= W or v0 >= H:
+                continue
+            n_in += 1
+            if u0 < 0:
+                u0 = 0
+            if v0 < 0:
+                v0 = 0
+            if u1 >= W:
+                u1 = W - 1
+            if v1 >= H:
+                v1 = H - 1
+            # depth sprite: the fragment depth grows by the splat's world radius towards its rim, so on one
+            # surface the point whose centre is nearest a pixel wins it (no bleeding across facet borders)
+            k = Z / (fx * r)
+            for vv in range(v0, v1 + 1):
+                dv2 = (vv - v) * (vv - v)
+                for uu in range(u0, u1 + 1):
+                    if use_occ and Z > occ[vv, uu] * (1.0 + occ_rel) + occ_abs:
+                        continue
+                    zf = np.float32(Z + ((uu - u) * (uu - u) + dv2) * k)
+                    if zf < zbuf[vv, uu]:
+                        zbuf[vv, uu] = zf
+                        ibuf[vv, uu] = i
+    return n_in
+
+
+@numba.njit(cache=True, nogil=True)
+def _blend_kernel(out, ibuf, rgb, a256):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """out = ((256 - a) out + a rgb[i] + 128) >> 8 where ibuf = i >= 0, a = a256[i] (0..256); returns pixels drawn."""
+    H, W = ibuf.shape
+    n = 0
+    for v in range(H):
+        for u in range(W):
+            i = ibuf[v, u]
+            if i < 0:
+                continue
+            a = np.int32(a256[i])
+            if a <= 0:
+                continue
+            n += 1
+            b = 256 - a
+            for ch in range(3):
+                out[v, u, ch] = np.uint8((b * np.int32(out[v, u, ch]) + a * np.int32(rgb[i, ch]) + 128) >> 8)
+    return n
+
+
+def visible_chunks(
+    index: ChunkIndex,
+    T_camera_slope: NDArray[np.float64],
+    bounds: NDArray[np.float64],
+    near: float,
+    far: float,
+) -> tuple[I64, NDArray[np.float64]]:
+    """Chunk ids whose bounding box meets the frustum ``bounds`` = (xmin, xmax, ymin, ymax) normalised [-],
+    and the depth [m] of each one's nearest box corner (at least ``near``)."""
+    out = np.empty(index.n_chunks, np.int64)
+    zmin = np.empty(index.n_chunks, np.float64)
+    m = _visible_chunks(
+        index.lo,
+        index.hi,
+        np.ascontiguousarray(T_camera_slope[:3, :3]),
+        np.ascontiguousarray(T_camera_slope[:3, 3]),
+        bounds,
+        float(near),
+        float(far),
+        out,
+        zmin,
+    )
+    return out[:m], zmin[:m]
+
+
+def splat(
+    index: ChunkIndex,
+    vis: tuple[I64, NDArray[np.float64]] | I64,
+    T_camera_slope: NDArray[np.float64],
+    K: NDArray[np.float64],
+    D: NDArray[np.float64],
+    bounds: NDArray[np.float64],
+    near: float,
+    far: float,
+    size_m: float,
+    size_factor: float,
+    min_px: float,
+    max_px: float,
+    zbuf: F32,
+    ibuf: NDArray[np.int32],
+    occluder: F32 | None = None,
+    occ_rel: float = 0.0,
+    occ_abs: float = 0.0,
+    lod_px: float = 0.0,
+) -> int:
+    """Splat the points of chunks ``vis`` into ``zbuf`` (sprite z-depth [m], inf = empty) and ``ibuf`` (sorted index).
+
+    ``size_m``: splat diameter on the surface [m], or 0: ``size_factor`` x the chunk's point spacing
+    (``index.spacing``, :func:`chunk_spacing`); ``min_px`` / ``max_px`` clamp the diameter [px].
+    ``occluder``: (H, W) z-depth [m] of nearer rock (inf = none) or None.  ``vis``: the output of
+    :func:`visible_chunks` (or bare chunk ids: no level of detail).  ``lod_px`` > 0: a chunk whose
+    point spacing [m] projects to less than ``lod_px / sqrt(2)`` pixels at its nearest corner
+    draws only the share ``(spacing_px / lod_px)^2`` of its points (a random subset ~``lod_px``
+    apart), with splats at least ``2.5 lod_px`` wide.  Returns the number of points that fell into the image.
+    """
+    occ = occluder if occluder is not None else np.empty((1, 1), np.float32)
+    spacing = index.spacing if index.spacing is not None else chunk_spacing(index)
+    if isinstance(vis, tuple):
+        ids, zmin = vis
+    else:
+        ids, zmin, lod_px = np.asarray(vis, np.int64), np.full(len(vis), near, np.float64), 0.0
+    return int(
+        _splat_kernel(
+            index.points,
+            index.start,
+            index.end,
+            ids,
+            zmin,
+            spacing,
+            float(lod_px),
+            np.ascontiguousarray(T_camera_slope[:3, :3]),
+            np.ascontiguousarray(T_camera_slope[:3, 3]),
+            K,
+            D,
+            bounds,
+            float(near),
+            float(far),
+            float(size_m),
+            float(size_factor),
+            0.5 * float(min_px),
+            0.5 * float(max_px),
+            occ,
+            float(occ_rel),
+            float(occ_abs),
+            occluder is not None,
+            zbuf,
+            ibuf,
+        )
+    )
+
+
+def blend_weights(weight: NDArray[np.uint8], alpha: float) -> NDArray[np.uint16]:
+    """Per-point blend factors 0..256 = round(alpha * weight / 255 * 256) for :func:`blend`."""
+    return np.round(weight.astype(np.float32) * (float(alpha) * 256.0 / 255.0)).astype(np.uint16)
+
+
+def blend(out: NDArray[np.uint8], ibuf: NDArray[np.int32], rgb: NDArray[np.uint8], a256: NDArray[np.uint16]) -> int:
+    """Alpha-blend point colours ``rgb`` (N, 3) with per-point factors ``a256`` (:func:`blend_weights`) into
+    ``out`` (H, W, 3) where ``ibuf`` >= 0, in place; returns the number of pixels changed."""
+    return int(_blend_kernel(out, ibuf, rgb, a256))

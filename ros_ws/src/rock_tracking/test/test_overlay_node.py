@@ -1,0 +1,194 @@
+"""overlay_renderer node, in process: callbacks fed directly (no discovery), publications captured.
+
+Checks the node's contract: stamp-matched overlays, bad input (no camera_info, unsupported encoding,
+empty layer, NaN pose) counted in diagnostics with the plain image + banner still published, and
+runtime parameter changes validated.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from rock_msgs_py import rosenv
+
+rosenv.apply()
+
+import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import Image  # noqa: E402
+
+from rock_msgs_py.camera import PinholeCamera  # noqa: E402
+from rock_msgs_py.image import array_to_image, compressed_to_array, image_to_array  # noqa: E402
+from rock_msgs_py.pointcloud import map_cloud_to_msg  # noqa: E402
+from rock_msgs_py.pose import matrix_to_pose_cov_stamped, ns_to_stamp  # noqa: E402
+
+W, H = 160, 120
+CAM = PinholeCamera(W, H, [[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]])
+STAMP = 1_000_000_000
+
+
+@pytest.fixture
+def node():
+    os.environ["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 80)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    rclpy.init()
+    from rock_tracking.nodes.overlay_renderer import OverlayRendererNode
+
+    n = OverlayRendererNode(
+        parameter_overrides=[
+            Parameter("max_wait_s", value=0.0),
+            Parameter("layers", value=["planar"]),
+            Parameter("threshold", value=0.0),
+        ]
+    )
+    n.published = []
+    n.published_jpeg = []
+    n.pub.publish = n.published.append
+    n.pub_jpeg.publish = n.published_jpeg.append
+    n.pub_jpeg.get_subscription_count = lambda: 1  # a viewer is connected
+    try:
+        yield n
+    finally:
+        n.destroy_node()
+        rclpy.try_shutdown()
+
+
+def image_msg(stamp: int, value: int = 90, encoding: str = "rgb8") -> Image:
+    return array_to_image(np.full((H, W, 3), value, np.uint8), encoding, stamp=stamp, frame_id="camera_optical")
+
+
+def plane_layer() -> object:
+    """A 3 x 2 m wall of points 5 m in front of the camera (slope frame = camera frame)."""
+    u, v = np.meshgrid(np.linspace(-1.5, 1.5, 150), np.linspace(-1.0, 1.0, 100))
+    xyz = np.column_stack([u.ravel(), v.ravel(), np.full(u.size, 5.0)]).astype(np.float32)
+    return map_cloud_to_msg(xyz, None, "slope", STAMP, susceptibility=np.linspace(0, 1, len(xyz), dtype=np.float32))
+
+
+def status_msg(stamp: int, source: str) -> DiagnosticArray:
+    d = DiagnosticArray()
+    d.header.stamp = ns_to_stamp(stamp)
+    d.status = [
+        DiagnosticStatus(
+            name="pose",
+            values=[KeyValue(key="source", value=source), KeyValue(key="inlier_ratio", value="0.8"),
+                    KeyValue(key="since_lock_s", value="2.0")],
+        )
+    ]  # fmt: skip
+    return d
+
+
+def pose_msg(stamp: int, T: np.ndarray) -> object:
+    return matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-4, stamp, "slope")
+
+
+def counters(n) -> dict[str, str]:
+    return {kv.key: kv.value for kv in n.diagnostics_message().status[0].values}
+
+
+def test_missing_camera_info_publishes_plain_image_with_banner(node) -> None:
+    node.on_image(image_msg(STAMP))
+    node.flush()
+    assert len(node.published) == 1
+    out = image_to_array(node.published[0])
+    assert node.published[0].header.stamp == ns_to_stamp(STAMP)
+    assert not np.all(out == 90)  # banner drawn
+    assert np.all(out[:20] == 90)  # otherwise the plain image
+    assert int(counters(node)["missing_camera_info"]) >= 1
+    assert node.diagnostics_message().status[0].level == DiagnosticStatus.WARN
+    jpeg = compressed_to_array(node.published_jpeg[0])
+    assert jpeg.shape == (H, W, 3)
+
+
+def test_stamp_matched_overlay_and_nan_pose(node) -> None:
+    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_layer("planar", plane_layer())
+    node.on_pose_status(status_msg(STAMP, "EDGE"))
+    # two frames, poses arrive late and out of order (no timeouts in this test)
+    node.matcher.max_wait_ns = 10**12
+    node.matcher.reorder_wait_ns = 10**12
+    node.on_image(image_msg(STAMP, 90))
+    node.on_image(image_msg(STAMP + 33_000_000, 91))
+    assert node.published == []
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    bad = PoseWithCovarianceStamped()
+    bad.header.stamp = ns_to_stamp(STAMP + 33_000_000)
+    bad.pose.pose.position.x = float("nan")
+    bad.pose.pose.orientation.w = 1.0
+    node.on_pose(bad)  # the newer frame's pose first, and it is NaN
+    assert node.published == []  # frame 1 waits for frame 0's pose (order kept)
+    node.on_pose(pose_msg(STAMP, np.eye(4)))
+    assert [m.header.stamp for m in node.published] == [ns_to_stamp(STAMP), ns_to_stamp(STAMP + 33_000_000)]
+    good, hidden = (image_to_array(m) for m in node.published)
+    centre = (slice(70, 85), slice(60, 100))  # the wall covers rows 30..89; the banner rows 36..68
+    assert np.all(np.any(good[centre] != 90, axis=2))  # the map is drawn
+    assert np.all(hidden[centre] == 91)  # NaN pose: no map (the banner is lower down)
+    c = counters(node)
+    assert int(c["nan_pose"]) >= 1 and int(c["overlays_drawn"]) == 1 and int(c["match_matched"]) == 2
+
+
+def test_unsupported_encoding_and_empty_layer_are_reported(node) -> None:
+    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_layer("planar", map_cloud_to_msg(np.zeros((0, 3), np.float32), None, "slope", STAMP,
+                                             susceptibility=np.zeros(0, np.float32)))  # fmt: skip
+    msg = array_to_image(np.zeros((H, W), np.float32), "32FC1", stamp=STAMP)
+    node.on_image(msg)
+    node.on_pose(pose_msg(STAMP, np.eye(4)))
+    node.on_image(image_msg(STAMP + 1))
+    node.on_pose(pose_msg(STAMP + 1, np.eye(4)))
+    assert len(node.published) == 2
+    assert node.published[0].encoding == "rgb8"  # a grey frame with the banner instead of nothing
+    plain = image_to_array(node.published[1])
+    assert not np.all(plain[:6] == 90)  # the warning strip about the empty layer
+    assert np.all(plain[72:105, :60] == 90)  # otherwise the plain image (banner: rows 36..68)
+    c = counters(node)
+    assert int(c["bad_encoding"]) >= 1
+    assert int(c["empty_layer"]) >= 1
+
+
+def test_runtime_parameters_are_validated_and_applied(node) -> None:
+    node.on_camera_info(CAM.to_camera_info(STAMP))
+    res = node.set_parameters([Parameter("alpha", value=0.9), Parameter("layers", value=["joint_sets", "planar"])])
+    assert all(r.successful for r in res)
+    assert node.config.alpha == 0.9 and node.renderer.config.layers == ["joint_sets", "planar"]
+    for name, value in (("alpha", 2.0), ("layers", ["bogus"]), ("colormap", "no_such_map"), ("max_point_px", 0.6)):
+        (r,) = node.set_parameters([Parameter(name, value=value)])
+        assert not r.successful and r.reason, (name, value)
+    assert node.config.alpha == 0.9
+
+
+def test_yaml_defaults_match_the_declared_parameters(node) -> None:
+    """config/overlay_renderer.yaml documents every parameter with the node's default value."""
+    from pathlib import Path
+
+    import yaml
+
+    path = Path(__file__).resolve().parents[1] / "config" / "overlay_renderer.yaml"
+    params = yaml.safe_load(path.read_text())["overlay_renderer"]["ros__parameters"]
+    ros_own = {"use_sim_time", "start_type_description_service"}
+    declared = {name: p.value for name, p in node._parameters.items() if name not in ros_own}
+    declared.update({"max_wait_s": 0.5, "layers": ["planar"], "threshold": 0.05})  # the fixture overrides these
+    assert set(params) == set(declared)
+    for name, value in params.items():
+        assert declared[name] == value, name
+
+
+def test_image_encodings_are_converted_to_rgb() -> None:
+    from rock_tracking.nodes.overlay_renderer import to_rgb8
+    from rock_tracking.overlay import OverlayError
+
+    rgb = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(to_rgb8(array_to_image(rgb, "rgb8"), "t"), rgb)
+    np.testing.assert_array_equal(to_rgb8(array_to_image(rgb[..., ::-1].copy(), "bgr8"), "t"), rgb)
+    rgba = np.dstack([rgb, np.full((H, W), 7, np.uint8)])
+    np.testing.assert_array_equal(to_rgb8(array_to_image(rgba, "rgba8"), "t"), rgb)
+    mono = rgb[..., 0].copy()
+    np.testing.assert_array_equal(to_rgb8(array_to_image(mono, "mono8"), "t"), np.dstack([mono] * 3))
+    m16 = mono.astype(np.uint16) << 8
+    np.testing.assert_array_equal(to_rgb8(array_to_image(m16, "mono16"), "t"), np.dstack([mono] * 3))
+    with pytest.raises(OverlayError, match="not supported"):
+        to_rgb8(array_to_image(np.zeros((H, W), np.float32), "32FC1"), "camera/image_raw")
