@@ -14,4 +14,5 @@ susceptibility:
   figures: true
 template:
   kind: pro_sp              # pro_sp | center | all
-  args: []                  # further `rockar prepare template` options
+  # the site's camera, and its predefined initial pose (where the recorded sessions start)
+  args: [--camera, ../../../../bags/site/camera.yaml, --init-pose, ../../../../bags/site/ground_truth.json]

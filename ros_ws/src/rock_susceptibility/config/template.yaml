@@ -51,6 +51,8 @@ vgsi:
   min_support: 0.5       # share of supported, sharp boundary for a prominent plane
   min_boundary_frac: 0.2   # ... and that boundary at least this share of (width + height) long
   sun_dir: null          # direction towards the sun (slope frame); null = renderer default
+  init_pose: null        # a predefined initial pose (4x4 T_slope_camera): score only that view instead of the
+                         # path (`rockar prepare template --init-pose FILE` sets it from a file)
 
 # Pro-SP contour extraction.
 prosp:

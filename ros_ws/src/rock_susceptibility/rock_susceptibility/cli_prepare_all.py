@@ -185,10 +185,15 @@ def run_chain(
         unknown = set(t_cfg) - {"kind", "config", "args"}
         if unknown:
             raise ConfigError(f"prepare config: template: unknown key(s) {sorted(unknown)}; known: kind, config, args")
-        extra = [str(a) for a in t_cfg.get("args", [])]
+        # arguments naming files are relative to the config file, like its other paths
+        extra = []
+        for a in t_cfg.get("args", []):
+            a = str(a)
+            cand = base / a
+            extra.append(str(cand.resolve()) if not a.startswith("-") and cand.exists() else a)
         if t_cfg.get("kind"):
             extra = ["--kind", str(t_cfg["kind"]), *extra]
-        inputs = [*mesh_inputs(mesh), joint_sets]
+        inputs = [*mesh_inputs(mesh), joint_sets, *[Path(a) for a in extra if Path(a).is_file()]]
         segmented = d_dir / "segmented_cloud.ply"
         if segmented.is_file():
             extra = ["--segmented", str(segmented), *extra]

@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from rock_msgs_py.errors import RockARError
+from rock_msgs_py.errors import ConfigError, RockARError
 from rock_susceptibility.template.model import EdgeTemplate
 from rock_susceptibility.template.pipeline import build_template, build_template_full
 
@@ -41,20 +41,59 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--camera", default=None, help="design camera YAML (the tablet's calibration); overrides the config"
     )
+    parser.add_argument(
+        "--init-pose",
+        default=None,
+        metavar="FILE",
+        help="predefined initial camera pose instead of the VGSI path: a site ground_truth.json (init_pose), "
+        "a template.json (T_slope_camera_init) or a text file with a 4x4 T_slope_camera",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def read_init_pose(path: str | Path) -> list[list[float]]:
+    """A 4x4 ``T_slope_camera`` from a site ground truth, a template file or a plain matrix file."""
+    import json
+
+    import numpy as np
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"--init-pose {p}: file not found")
+    text = p.read_text()
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError:
+        doc = None
+    if isinstance(doc, dict):
+        T = (doc.get("init_pose") or {}).get("T_slope_camera", doc.get("T_slope_camera_init"))
+        if T is None:
+            raise ConfigError(f"--init-pose {p}: no init_pose.T_slope_camera or T_slope_camera_init in this JSON")
+        arr = np.asarray(T, dtype=float)
+    else:
+        try:
+            arr = np.loadtxt(p, dtype=float)
+        except ValueError as exc:
+            raise ConfigError(f"--init-pose {p}: not JSON and not a numeric matrix ({exc})") from None
+    if arr.shape != (4, 4):
+        raise ConfigError(f"--init-pose {p}: expected a 4x4 matrix, got shape {arr.shape}")
+    return arr.tolist()
 
 
 def run(args: argparse.Namespace) -> int:
     config: str | dict = args.config or str(default_config_path())
-    if getattr(args, "camera", None):
+    if getattr(args, "camera", None) or getattr(args, "init_pose", None):
         from rock_susceptibility.template.pipeline import load_config
 
         try:
             cfg = load_config(config)
+            if getattr(args, "camera", None):
+                cfg["camera_yaml"] = args.camera
+            if getattr(args, "init_pose", None):
+                cfg["vgsi"]["init_pose"] = read_init_pose(args.init_pose)
         except RockARError as exc:
             print(f"rockar prepare template: {exc}", file=sys.stderr)
             return 1
-        cfg["camera_yaml"] = args.camera
         config = cfg
     segmented = args.segmented
     if segmented is None:

@@ -122,3 +122,27 @@ def test_joint_sets_version_error(tmp_path):
     (tmp_path / "js.json").write_text(json.dumps({"planes": []}))
     with pytest.raises(FormatVersionError, match="version"):
         load_planes(tmp_path / "js.json")
+
+
+def test_read_init_pose_accepts_ground_truth_template_and_matrix(tmp_path) -> None:
+    import json
+
+    import numpy as np
+    import pytest
+
+    from rock_msgs_py.errors import ConfigError
+    from rock_susceptibility.cli_template import read_init_pose
+
+    T = np.eye(4)
+    T[:3, 3] = [1.0, -6.0, 1.7]
+    (tmp_path / "gt.json").write_text(json.dumps({"init_pose": {"T_slope_camera": T.tolist()}}))
+    (tmp_path / "t.json").write_text(json.dumps({"T_slope_camera_init": T.tolist()}))
+    np.savetxt(tmp_path / "m.txt", T)
+    for name in ("gt.json", "t.json", "m.txt"):
+        np.testing.assert_allclose(read_init_pose(tmp_path / name), T)
+    (tmp_path / "bad.json").write_text(json.dumps({"other": 1}))
+    with pytest.raises(ConfigError, match="init_pose"):
+        read_init_pose(tmp_path / "bad.json")
+    np.savetxt(tmp_path / "3x3.txt", np.eye(3))
+    with pytest.raises(ConfigError, match="4x4"):
+        read_init_pose(tmp_path / "3x3.txt")

@@ -185,9 +185,16 @@ def build(
     v, f = weld_vertices(v, f)
     topo = MeshTopology.from_mesh(v, f)
     tir = tir_from_config(cfg["tir"], v, f)
-    positions, poses = camera_path(
-        tir, int(cfg["vgsi"]["positions"]), cfg["vgsi"].get("path_length_m"), cfg["vgsi"].get("step_m")
-    )
+    if cfg["vgsi"].get("init_pose") is not None:
+        # a predefined initial pose (where the geologist stands): VGSI scores that one view
+        T_given = np.asarray(cfg["vgsi"]["init_pose"], dtype=np.float64)
+        if T_given.shape != (4, 4) or not np.isfinite(T_given).all():
+            raise ConfigError(f"vgsi.init_pose must be a finite 4x4 T_slope_camera, got shape {T_given.shape}")
+        positions, poses = np.zeros(1), [T_given]
+    else:
+        positions, poses = camera_path(
+            tir, int(cfg["vgsi"]["positions"]), cfg["vgsi"].get("path_length_m"), cfg["vgsi"].get("step_m")
+        )
     dom_cfg = cfg["dominant"]
     dominant = select_dominant(planes, dom_cfg.get("min_points"), dom_cfg.get("min_area_m2"))
     a = cfg["assign"]
