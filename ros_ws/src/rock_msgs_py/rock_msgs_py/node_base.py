@@ -206,7 +206,9 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
     except Exception as exc:  # a start-up error: say what and exit non-zero
         from rock_msgs_py.errors import RockARError
 
-        if node is None and isinstance(exc, (RockARError, ValueError, FileNotFoundError)):
+        if node is None and not rclpy.ok():
+            pass  # SIGINT / SIGTERM arrived while the node was being built: a normal stop
+        elif node is None and isinstance(exc, (RockARError, ValueError, FileNotFoundError)):
             print(f"[{getattr(node_cls, '__name__', 'node')}] start-up failed: {exc}", file=sys.stderr)
             code = 2
         else:

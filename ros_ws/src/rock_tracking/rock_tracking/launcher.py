@@ -128,7 +128,13 @@ def resolve_executable(package: str, executable: str, where: str) -> list[str]:
         names.append(ep.name)
         if ep.name == executable:
             module, _, func = ep.value.partition(":")
-            code = f"import sys; from {module} import {func} as _m; sys.exit(_m())"
+            # a stop request during the (slow) imports ends the process quietly
+            code = (
+                "import sys\ntry:\n"
+                f"    from {module} import {func} as _m\n"
+                "except KeyboardInterrupt:\n    sys.exit(0)\n"
+                "sys.exit(_m())"
+            )
             return [sys.executable, "-c", code]
     raise GraphError(f"{where}: package {package!r} has no executable {executable!r}; it has: {sorted(names)}")
 
