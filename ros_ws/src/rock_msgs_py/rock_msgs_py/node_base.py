@@ -34,6 +34,7 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -208,7 +209,7 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
 
         if node is None and not rclpy.ok():
             pass  # SIGINT / SIGTERM arrived while the node was being built: a normal stop
-        elif node is None and isinstance(exc, (RockARError, ValueError, FileNotFoundError)):
+        elif node is None and isinstance(exc, (RockARError, ValueError, FileNotFoundError, ParameterException)):
             print(f"[{getattr(node_cls, '__name__', 'node')}] start-up failed: {exc}", file=sys.stderr)
             code = 2
         else:

@@ -9,6 +9,7 @@ edge_tracker:
     template_path: ""              # template.json (or its directory) from `rockar prepare template`; read-only
     debug_image: true              # publish rock/edge/debug_image (sites coloured by state, guide view)
     debug_rate_hz: 5.0             # max debug image rate [Hz]
+    queue_frames: 0                # frames kept while busy: 0 = only the newest (live); N = track every frame (replay)
     prediction_max_age_s: 0.5      # ignore rock/vio/predicted_pose older than this vs the image stamp [s]
     # --- moving edges (paper eq. 1: sites x_i searched along the normal of L(q)) ---
     sample_step_px: 10.0           # site spacing along projected edges [px at each pyramid level; coarse levels >= 3 px]

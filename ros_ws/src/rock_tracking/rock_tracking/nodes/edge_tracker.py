@@ -13,9 +13,12 @@ Publishes:
 - ``rock/edge/status`` (DiagnosticArray, every processed frame: state, inlier ratio, sites, iterations, ms)
 - ``rock/edge/debug_image`` (Image bgr8, at most ``debug_rate_hz``; sites coloured by state + guide view)
 
-Frames are handed to one worker thread through a one-slot mailbox: a frame that arrives
-while the previous is still being tracked replaces the waiting one (``frames_dropped``),
-so nothing queues without bound.  All maths is in :mod:`rock_tracking.tracker`.
+Frames are handed to one worker thread through a bounded queue. Live (``queue_frames: 0``,
+the default) it holds one frame: a frame that arrives while the previous is still being
+tracked replaces the waiting one (``frames_dropped``). For replay, ``queue_frames: N`` keeps up
+to N frames and tracks every one in order, so the same bag gives the same poses whatever the
+machine's timing (the oldest is dropped, and counted, only if N are waiting). Nothing queues
+without bound.  All maths is in :mod:`rock_tracking.tracker`.
 Parameters: ``config/edge_tracker.yaml``; every field of
 :class:`~rock_tracking.tracker.TrackerConfig` is a parameter of the same name.
 """
@@ -25,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -53,6 +57,13 @@ class EdgeTrackerNode(RockNode):
                                           read_only=True)  # fmt: skip
         self.debug_image = self.declare("debug_image", True, "publish rock/edge/debug_image")
         self.debug_rate_hz = self.declare("debug_rate_hz", 5.0, "max rate of the debug image [Hz]", range=(0.1, 60.0))
+        self.queue_frames = self.declare(
+            "queue_frames",
+            0,
+            "frames kept while the worker is busy: 0 = only the newest (live); N = track every frame in order (replay)",
+            range=(0, 1000),
+            read_only=True,
+        )
         self.prediction_max_age_s = self.declare(
             "prediction_max_age_s",
             0.5,
@@ -76,13 +87,14 @@ class EdgeTrackerNode(RockNode):
         self._camera_key: tuple | None = None
         self._predicted: tuple[int, np.ndarray] | None = None
         self._lock = threading.Condition()
-        self._mailbox: Image | None = None
+        self._queue: deque[Image] = deque()
         self._stop = False
         self._last_debug = 0.0
         self._last_state: TrackerState | None = None
         if hasattr(self, "add_post_set_parameters_callback"):
             self.add_post_set_parameters_callback(self._on_params_changed)
         sensor = to_qos(C.QOS_SENSOR)
+        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, to_qos(C.QOS_RELIABLE))
         self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_EDGE_STATUS, to_qos(C.QOS_RELIABLE))
         self.pub_debug = self.create_publisher(Image, C.TOPIC_EDGE_DEBUG, sensor)
@@ -94,6 +106,18 @@ class EdgeTrackerNode(RockNode):
         self._worker.start()
         self.set_status("state", "NO_CAMERA_INFO")
         self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
+
+    def _warm_up(self) -> None:
+        """Run the tracker once on a blank frame of the template's camera (loads the compiled kernels)."""
+        t0 = time.perf_counter()
+        try:
+            probe = EdgeTracker(self.model, None, self.config)
+            cam = probe.camera
+            probe.process(np.zeros((cam.height, cam.width), np.uint8), 0)
+        except Exception as exc:  # a warm-up failure only costs speed on the first frames
+            self.get_logger().warning(f"warm-up skipped: {exc!r}")
+            return
+        self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
     # --- callbacks (cheap: no maths here) ---------------------------------------------------------
     def _on_params_changed(self, params: list[Any]) -> None:
@@ -136,21 +160,29 @@ class EdgeTrackerNode(RockNode):
     def _on_image(self, msg: Image) -> None:
         self.count("frames_in")
         with self._lock:
-            if self._mailbox is not None:
+            if self.queue_frames == 0 and self._queue:
+                self._queue.clear()
                 self.count("frames_dropped")  # the worker is busy: keep only the newest frame
-            self._mailbox = msg
+            elif self.queue_frames and len(self._queue) >= self.queue_frames:
+                self._queue.popleft()
+                self.count("frames_dropped")
+            self._queue.append(msg)
             self._lock.notify()
 
     # --- worker -------------------------------------------------------------------------------------
     def _work(self) -> None:
         while True:
             with self._lock:
-                while self._mailbox is None and not self._stop:
+                while not self._queue and not self._stop:
                     self._lock.wait(timeout=0.5)
                 if self._stop:
                     return
-                msg, self._mailbox = self._mailbox, None
                 tracker = self.tracker
+                if tracker is None and self.queue_frames:
+                    # replay: frames wait for the calibration instead of being skipped (same input, same poses)
+                    self._lock.wait(timeout=0.05)
+                    continue
+                msg = self._queue.popleft()
             if tracker is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue

@@ -157,6 +157,7 @@ class OverlayRendererNode(RockNode):
         sensor, reliable, latched = to_qos(C.QOS_SENSOR), to_qos(C.QOS_RELIABLE), to_qos(C.QOS_LATCHED)
         self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, sensor)
         self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, sensor)
+        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
         self.create_subscription(Image, C.TOPIC_IMAGE, self.on_image, sensor)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self.on_camera_info, sensor)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
@@ -194,6 +195,22 @@ class OverlayRendererNode(RockNode):
             self.set_status("layers", ",".join(self.config.layers))
 
     # --- inputs ------------------------------------------------------------------------
+    def _warm_up(self) -> None:
+        """Render one small synthetic frame (loads the compiled splatting kernels and the JPEG encoder)."""
+        t0 = time.perf_counter()
+        try:
+            cam = PinholeCamera(160, 120, [[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]], np.zeros(5))
+            renderer = OverlayRenderer(cam, self.config)
+            rng = np.random.default_rng(0)
+            xyz = rng.uniform([-1.0, -1.0, 4.0], [1.0, 1.0, 6.0], (2000, 3))
+            renderer.set_layer("planar", xyz, values=rng.uniform(0.0, 1.0, 2000))
+            out = renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
+            array_to_compressed(out, "jpeg", 80, encoding="rgb8")
+        except Exception as exc:  # a warm-up failure only costs speed on the first frames
+            self.get_logger().warning(f"warm-up skipped: {exc!r}")
+            return
+        self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
+
     def on_camera_info(self, msg: CameraInfo) -> None:
         try:
             cam = PinholeCamera.from_camera_info(msg)
@@ -229,11 +246,15 @@ class OverlayRendererNode(RockNode):
 
         self.count("poses_in")
         stamp = stamp_to_ns(msg.header.stamp)
-        try:
-            T: np.ndarray | None = pose_to_matrix(msg.pose.pose)
-        except (RockARError, ValueError) as exc:
-            self.problem("nan_pose", f"{C.TOPIC_CAMERA_POSE}: pose at {stamp} ns is unusable ({exc}); map hidden")
-            T = None
+        T: np.ndarray | None
+        if not self._frame_ok(C.TOPIC_CAMERA_POSE, msg.header.frame_id):
+            T = None  # no transforms between frames here: a pose in another frame cannot be drawn
+        else:
+            try:
+                T = pose_to_matrix(msg.pose.pose)
+            except (RockARError, ValueError) as exc:
+                self.problem("nan_pose", f"{C.TOPIC_CAMERA_POSE}: pose at {stamp} ns is unusable ({exc}); map hidden")
+                T = None
         if T is not None and not np.all(np.isfinite(T)):
             self.problem("nan_pose", f"{C.TOPIC_CAMERA_POSE}: pose at {stamp} ns has NaN / inf; map hidden")
         cov = np.asarray(msg.pose.covariance, np.float64)
@@ -252,8 +273,20 @@ class OverlayRendererNode(RockNode):
             del self._status_by_stamp[min(self._status_by_stamp)]
         self.set_status("pose_source", st.source)
 
+    def _frame_ok(self, topic: str, frame_id: str) -> bool:
+        """Maps, template edges and poses must be in the slope frame (DESIGN.md §3)."""
+        if frame_id in (C.FRAME_SLOPE, ""):
+            return True
+        self.problem(
+            "wrong_frame_id",
+            f"{topic}: frame_id {frame_id!r}, expected {C.FRAME_SLOPE!r}; ignored (publish it in {C.FRAME_SLOPE!r})",
+        )
+        return False
+
     def on_layer(self, name: str, msg: PointCloud2) -> None:
         topic = C.MAP_LAYERS[name]
+        if not self._frame_ok(topic, msg.header.frame_id):
+            return
         try:
             cloud = msg_to_map_cloud(msg, topic=topic)
         except RockARError as exc:
@@ -274,6 +307,8 @@ class OverlayRendererNode(RockNode):
         self._apply_layer(name, xyz, values)
 
     def on_edges(self, msg: Marker) -> None:
+        if not self._frame_ok(C.TOPIC_TEMPLATE_EDGES, msg.header.frame_id):
+            return
         if msg.type != Marker.LINE_LIST:
             self.problem("bad_layer", f"{C.TOPIC_TEMPLATE_EDGES}: marker type {msg.type} is not LINE_LIST (5)")
             return
@@ -302,10 +337,11 @@ class OverlayRendererNode(RockNode):
     def flush(self) -> None:
         """Draw and publish every frame the stamp matcher releases."""
         for m in self.matcher.pop_ready(time.monotonic_ns()):
-            if m.reason == "skipped":
-                self.count("frames_skipped")
-                continue
             header, rgb, note, (h, w) = m.frame
+            if m.reason == "skipped":
+                # the pose pipeline skipped this frame (busy): publish it plain, never with another frame's pose
+                self.count("frames_skipped")
+                note = "no pose for this frame (tracker busy)"
             pose = m.pose
             self._publish(header, rgb, note, (h, w), pose, m.stamp_ns, m.reason)
         for k, v in self.matcher.counts.items():
@@ -333,7 +369,7 @@ class OverlayRendererNode(RockNode):
             T, std = pose if pose is not None else (None, math.nan)
             st = self._status_by_stamp.get(stamp, self.pose_status)
             st = dataclasses.replace(st, position_std_m=std)
-            if pose is None:
+            if pose is None and reason != "skipped":
                 self.problem("no_pose", f"no {C.TOPIC_CAMERA_POSE} for frame {stamp} ns within the wait ({reason})")
             out = self.renderer.render(rgb, T, st)
             info = self.renderer.info

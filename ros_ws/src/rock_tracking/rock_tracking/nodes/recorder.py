@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 import time
+from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -129,6 +130,7 @@ class BagRecorder(RockNode):
         )
         if not output:
             output = time.strftime("rockar_%Y_%m_%d-%H_%M_%S")
+        output = self._fresh_directory(output)
         self.exclude = re.compile(exclude) if exclude else None
         self.wanted = {self._absolute(t) for t in topics if t}
         if not self.wanted and not self.record_all:
@@ -152,6 +154,23 @@ class BagRecorder(RockNode):
         self.get_logger().info(
             f"recording {'all topics' if self.record_all else sorted(self.wanted)} to {self.core.directory}"
         )
+
+    def _fresh_directory(self, output: str) -> str:
+        """``output``, or ``output_1``, ``output_2``… when a bag is already there.
+
+        A recorder restarted after a crash (same parameters) must keep recording instead of
+        failing on the previous bag, which stays as it was (``rockar bag repair`` reads it).
+        """
+        path = Path(output)
+        if not path.exists() or (path.is_dir() and not any(path.iterdir())):
+            return output
+        n = 1
+        while Path(f"{output}_{n}").exists():
+            n += 1
+        fresh = f"{output}_{n}"
+        self.get_logger().warning(f"{output} already holds a bag (a previous run or a crash): recording to {fresh}")
+        self.count("output_renamed")
+        return fresh
 
     def _absolute(self, topic: str) -> str:
         try:

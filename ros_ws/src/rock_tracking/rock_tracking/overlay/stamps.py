@@ -44,13 +44,16 @@ class StampMatcher(Generic[F]):
     ``max_frames``: frames kept waiting for their pose; ``max_wait_ns``: how long (in stamp time
     and in wall time) a frame may wait [ns]; ``reorder_wait_ns``: how long an unmatched frame
     waits once a newer frame is matched (poses out of order) [ns]; ``tolerance_ns``: stamps closer
-    than this are the same (0 = identical; keep it far below the frame period).
+    than this are the same (0 = identical; keep it far below the frame period);
+    ``clock_jump_ns``: a frame this much older than the last one published means the clock
+    was stepped back (NTP, a GPS time fix), not a late frame: the matcher starts afresh.
     """
 
     max_frames: int = 30
     max_wait_ns: int = 500_000_000
     reorder_wait_ns: int = 100_000_000
     tolerance_ns: int = 0
+    clock_jump_ns: int = 1_000_000_000
     frames: OrderedDict[int, tuple[F, int]] = field(default_factory=OrderedDict)
     poses: dict[int, Any] = field(default_factory=dict)
     emitted_upto_ns: int = -1
@@ -65,6 +68,7 @@ class StampMatcher(Generic[F]):
             "early_poses": 0,
             "duplicate_frames": 0,
             "stale_frames": 0,
+            "clock_jumps": 0,
         }
     )
 
@@ -95,6 +99,13 @@ class StampMatcher(Generic[F]):
     def add_frame(self, stamp_ns: int, frame: F, now_ns: int) -> None:
         """A new camera frame with header stamp ``stamp_ns``; ``now_ns`` is a monotonic wall clock [ns]."""
         stamp_ns = int(stamp_ns)
+        if self.emitted_upto_ns - stamp_ns > self.clock_jump_ns:
+            self.counts["clock_jumps"] += 1  # the clock went back: forget the old timeline
+            self.frames.clear()
+            # keep poses of the new timeline (they may arrive before their frame)
+            self.poses = {s: p for s, p in self.poses.items() if s <= stamp_ns + self.clock_jump_ns}
+            self.emitted_upto_ns = -1
+            self.newest_frame_ns = -1
         if stamp_ns <= self.emitted_upto_ns:
             self.counts["stale_frames"] += 1  # older than what was already published: keep order
             return
@@ -110,7 +121,8 @@ class StampMatcher(Generic[F]):
     def add_pose(self, stamp_ns: int, pose: Any) -> None:
         """A pose computed for the frame with header stamp ``stamp_ns`` (may be late / out of order)."""
         stamp_ns = int(stamp_ns)
-        if self._find_frame(stamp_ns) is None and stamp_ns <= self.emitted_upto_ns:
+        behind = self.emitted_upto_ns - stamp_ns
+        if self._find_frame(stamp_ns) is None and 0 <= behind <= self.clock_jump_ns:
             self.counts["late_poses"] += 1
             return
         if self._find_frame(stamp_ns) is None:

@@ -1,0 +1,89 @@
+rosbag2_bagfile_information:
+  version: 9
+  storage_identifier: mcap
+  duration:
+    nanoseconds: 13012000000
+  starting_time:
+    nanoseconds_since_epoch: 1780300800000000000
+  message_count: 3774
+  topics_with_message_count:
+  - topic_metadata:
+      name: /camera/image_raw/compressed
+      type: sensor_msgs/msg/CompressedImage
+      serialization_format: cdr
+      offered_qos_profiles: "- history: keep_last\n  depth: 5\n  reliability: best_effort\n\
+        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
+        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  avoid_ros_namespace_conventions: false"
+      type_description_hash: RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a
+    message_count: 391
+  - topic_metadata:
+      name: /camera/camera_info
+      type: sensor_msgs/msg/CameraInfo
+      serialization_format: cdr
+      offered_qos_profiles: "- history: keep_last\n  depth: 5\n  reliability: best_effort\n\
+        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
+        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  avoid_ros_namespace_conventions: false"
+      type_description_hash: RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
+    message_count: 391
+  - topic_metadata:
+      name: /imu/data_raw
+      type: sensor_msgs/msg/Imu
+      serialization_format: cdr
+      offered_qos_profiles: "- history: keep_last\n  depth: 50\n  reliability: best_effort\n\
+        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
+        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  avoid_ros_namespace_conventions: false"
+      type_description_hash: RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
+    message_count: 2601
+  - topic_metadata:
+      name: /rock/ground_truth/camera_pose
+      type: geometry_msgs/msg/PoseStamped
+      serialization_format: cdr
+      offered_qos_profiles: "- history: keep_last\n  depth: 10\n  reliability: reliable\n\
+        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
+        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
+        \  avoid_ros_namespace_conventions: false"
+      type_description_hash: RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
+    message_count: 391
+  compression_format: ''
+  compression_mode: ''
+  relative_file_paths:
+  - look_away_0.mcap
+  files:
+  - path: look_away_0.mcap
+    starting_time:
+      nanoseconds_since_epoch: 1780300800000000000
+    duration:
+      nanoseconds: 13012000000
+    message_count: 3774
+  custom_data:
+    rockar.session: '{"T_slope_camera_init": [[1.0, 0.0, -1.2246467991473532e-16,
+      7.347880794884119e-16], [1.2246467991473532e-16, -0.0, 1.0, -5.356921938165305],
+      [-0.0, -1.0, -0.0, 1.7], [0.0, 0.0, 0.0, 1.0]], "camera": {"D": [0.0, 0.0, 0.0,
+      0.0, 0.0], "K": [[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]],
+      "frames": 391, "height": 480, "rate_hz": 30.0, "width": 640}, "camera_time_offset_s":
+      0.012, "exposure_s": 0.004, "format_version": 1, "generator": "rockar sim session",
+      "illuminance_lux": 6650.0, "imu": {"T_camera_imu": [[0.999984388422625, 0.004370901982208807,
+      0.00348111000839207, -0.045], [0.004355671175013709, -0.9999809614910061, 0.004370901982208807,
+      0.02], [0.003500148517385944, -0.004355671175013709, -0.999984388422625, 0.004],
+      [0.0, 0.0, 0.0, 1.0]], "gravity_m_s2": 9.81, "noise": {"accel_bias_init": 0.03,
+      "accel_bias_random_walk": 0.0003, "accel_noise_density": 0.002, "gyro_bias_init":
+      0.003, "gyro_bias_random_walk": 2e-05, "gyro_noise_density": 0.00017}, "rate_hz":
+      200.0}, "scenario": "look_away", "seconds": 13.0, "seed": 2, "site_dir": "bags/site",
+      "start_time_ns": 1780300800000000000, "timeline": {"duration_s": 13.0, "end_offset_from_init":
+      {"deg": 2.852, "m": 0.1411}, "init_hold_max_deviation": {"deg": 0.158, "m":
+      0.0044}, "peak_angular_rate_deg_s": 142.5, "peak_speed_m_s": 0.618, "phases":
+      [{"label": "init", "t0": 0.0, "t1": 1.5}, {"label": "track", "t0": 1.5, "t1":
+      2.8}, {"label": "turn_away", "t0": 2.8, "t1": 4.3}, {"label": "away", "t0":
+      4.3, "t1": 9.1}, {"label": "turn_back", "t0": 9.1, "t1": 10.6}, {"label": "track",
+      "t0": 10.6, "t1": 13.0}], "target_in_view": [[0.0, 3.367], [10.067, 13.033]],
+      "target_out_of_view": [[3.6, 9.867]], "target_partly_in_view": [[3.367, 3.6],
+      [9.867, 10.067]], "target_visible_fraction_min_in_track": 0.857}, "timeshift_cam_imu_s":
+      -0.012}'
+  ros_distro: jazzy

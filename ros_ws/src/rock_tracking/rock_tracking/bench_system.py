@@ -1,0 +1,146 @@
+"""``rockar bench system``: the full graph on replay — latency, dropped frames, CPU and memory.
+
+The demo graph (:func:`rock_tracking.demo.build_graph`: player, edge tracker,
+VIO fallback, map server, overlay renderer, topic monitor, recorder — each its
+own process) replays a committed session in a loop for ``--seconds``. Measured:
+
+- end-to-end latency per frame: the recorder's receive time of the overlay
+  minus its receive time of the camera frame with the same stamp (p50, p95,
+  max) — and per stage (camera → edge pose, camera → camera pose);
+- frames dropped: camera frames published by the player that never produced
+  an overlay (in the middle of the run: the first and last second are left
+  out, when nodes start and stop);
+- CPU per process (% of one core, averaged over the run) and peak RSS, sampled
+  with psutil once a second.
+
+Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``,
+``rss_total_mb`` (+ per-stage and per-node details). Aims on this 2-core
+machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0 at 30 Hz 640x480.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rock_msgs_py import benchutil
+from rock_msgs_py import contract as C
+
+AIMS = {"e2e_p95_ms": "≤ 60", "frames_dropped": "= 0"}
+
+
+def _stage_latency(bag: Path, topic: str) -> np.ndarray:
+    """Receive time of ``topic`` minus receive time of the camera frame with the same stamp [ms]."""
+    from rock_msgs_py.pose import stamp_to_ns
+    from rock_tracking.bag import decode, open_bag
+
+    reader = open_bag(bag)
+    cams: dict[int, int] = {}
+    outs: dict[int, int] = {}
+    cam_topic = "/" + C.TOPIC_IMAGE_COMPRESSED
+    for m in reader.messages([cam_topic, "/" + topic]):
+        stamp = stamp_to_ns(decode(m).header.stamp)
+        (cams if m.topic == cam_topic else outs).setdefault(stamp, m.log_time_ns)
+    return np.array([(t - cams[s]) * 1e-6 for s, t in outs.items() if s in cams])
+
+
+class _Sampler:
+    """CPU % and RSS of the graph's node processes, once a second."""
+
+    def __init__(self, launcher: Any) -> None:
+        self.launcher = launcher
+        self.cpu: dict[str, list[float]] = {}
+        self.rss: dict[str, float] = {}
+        self.stop = threading.Event()
+        self.procs: dict[int, Any] = {}
+
+    def run(self) -> None:
+        import psutil
+
+        while not self.stop.wait(1.0):
+            for name, pid in self.launcher.pids().items():
+                try:
+                    proc = self.procs.get(pid)
+                    if proc is None:
+                        proc = self.procs[pid] = psutil.Process(pid)
+                        proc.cpu_percent(None)
+                        continue
+                    self.cpu.setdefault(name, []).append(proc.cpu_percent(None))
+                    self.rss[name] = max(self.rss.get(name, 0.0), proc.memory_info().rss / 2**20)
+                except psutil.Error:
+                    continue
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from rock_tracking.demo import BAGS
+
+    benchutil.add_json_argument(parser)
+    parser.add_argument("--bag", default=str(BAGS / "front"), help="session replayed in a loop (default bags/front)")
+    parser.add_argument("--seconds", type=float, default=60.0, help="run time [s]")
+    parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
+    parser.add_argument("--domain", type=int, default=78)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+    from rock_tracking.demo import REPO, build_graph
+    from rock_tracking.launcher import Launcher, load_graph
+    from rock_tracking.session_report import analyse_session
+
+    prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
+    cfg, base = load_prepare_config(None)
+    run_chain(cfg, base, prepared, log=lambda s: None)
+    work = Path(tempfile.mkdtemp(prefix="rockar_bench_system_"))
+    session_bag = work / "session_bag"
+    graph = build_graph(Path(args.bag).resolve(), prepared, session_bag, args.domain, 1.0)
+    for node in graph["nodes"]:
+        if node["name"] == "bag_player":
+            node["parameters"]["loop"] = True
+            node["required"] = False
+    graph_file = work / "graph.yaml"
+    graph_file.write_text(yaml.safe_dump(graph))
+    log = (work / "launch.log").open("w")
+    launcher = Launcher(load_graph(graph_file), out=log)
+    sampler = _Sampler(launcher)
+    threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=sampler.run, daemon=True)]
+    for th in threads:
+        th.start()
+    print(f"running the full graph for {args.seconds:.0f} s on {args.bag} (logs: {work / 'launch.log'})", flush=True)
+    time.sleep(args.seconds)
+    sampler.stop.set()
+    launcher.request_stop()
+    threads[0].join(timeout=60)
+    log.close()
+
+    an = analyse_session(session_bag)
+    lat = an.latency_ms
+    # dropped: camera frames (middle of the run) without an overlay
+    edge_lat = _stage_latency(session_bag, C.TOPIC_EDGE_POSE)
+    pose_lat = _stage_latency(session_bag, C.TOPIC_CAMERA_POSE)
+    dropped = max(0, an.camera_frames - an.overlay_frames)
+    cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
+    results: dict[str, Any] = {
+        "e2e_p50_ms": benchutil.percentile(lat, 50),
+        "e2e_p95_ms": benchutil.percentile(lat, 95),
+        "e2e_max_ms": float(np.max(lat)) if lat.size else float("nan"),
+        "frames_dropped": int(dropped),
+        "cpu_total_pct": float(sum(cpu.values())),
+        "rss_total_mb": float(sum(sampler.rss.values())),
+        "camera_frames": an.camera_frames,
+        "overlay_frames": an.overlay_frames,
+        "edge_pose_p95_ms": benchutil.percentile(edge_lat, 95),
+        "camera_pose_p95_ms": benchutil.percentile(pose_lat, 95),
+        "cpu_pct_per_node": cpu,
+        "rss_mb_per_node": sampler.rss,
+        "seconds": args.seconds,
+        "bag": str(args.bag),
+    }
+    benchutil.report(results, args.json, "rockar bench system", AIMS)
+    return 0

@@ -1,0 +1,297 @@
+"""``rockar demo``: the whole field session on the committed sample data, with a report.
+
+1. **prepare** — ``rockar prepare all`` on the committed synthetic site
+   (``bags/site``): discontinuities, susceptibility maps, tracking template.
+   Cached: a second run with unchanged inputs takes seconds.
+2. **session** — the full graph, each node its own process, launched with
+   :mod:`rock_tracking.launcher`: ``bag_player`` replays a committed session
+   (camera JPEGs republished decoded, IMU, camera_info, ground truth),
+   ``edge_tracker``, ``vio_fallback``, ``susceptibility_map_server``,
+   ``overlay_renderer``, ``topic_monitor`` and ``bag_recorder``, which records
+   everything the graph publishes to a new bag. The player is *required*: when
+   the replay ends the graph stops.
+3. **report** — :mod:`rock_tracking.session_report` on the new bag: pose source
+   and inlier-ratio timeline, pose error against ground truth, end-to-end
+   latency, plus the stereonet and susceptibility figures of step 1 and the
+   AR overlay video (MP4) made from the recorded overlay frames.
+
+Outputs go to ``--out`` (default ``runs/demo``): ``prepared/``, ``graph.yaml``,
+``session_bag/``, ``launch.log``, ``report/report.html`` (and ``.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata as md
+import io
+import shutil
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rock_msgs_py import contract as C
+
+REPO = Path(__file__).resolve().parents[4]
+BAGS = REPO / "bags"
+
+#: topics the recorder keeps (the camera only compressed, to keep the session bag small)
+RECORD_TOPICS = [
+    C.TOPIC_IMAGE_COMPRESSED,
+    C.TOPIC_CAMERA_INFO,
+    C.TOPIC_IMU,
+    C.TOPIC_GT_POSE,
+    C.TOPIC_EDGE_POSE,
+    C.TOPIC_EDGE_STATUS,
+    C.TOPIC_PREDICTED_POSE,
+    C.TOPIC_CAMERA_POSE,
+    C.TOPIC_CAMERA_POSE_STATUS,
+    C.TOPIC_VIO_ODOM,
+    C.TOPIC_OVERLAY_COMPRESSED,
+    C.TOPIC_MAP_PLANAR,
+    C.TOPIC_TEMPLATE_EDGES,
+    C.TOPIC_DIAGNOSTICS,
+]
+
+
+def has_executable(package: str, name: str) -> bool:
+    try:
+        eps = md.distribution(package).entry_points
+    except md.PackageNotFoundError:
+        return False
+    for ep in eps:
+        if ep.group == "console_scripts" and ep.name == name:
+            module = ep.value.partition(":")[0]
+            try:
+                __import__(module)
+            except ModuleNotFoundError:
+                return False
+            return True
+    return False
+
+
+def build_graph(
+    bag: Path, prepared: Path, session_bag: Path, domain: int, rate: float, record_raw_camera: bool = False
+) -> dict[str, Any]:
+    """The demo graph as a graph-file mapping (see :mod:`rock_tracking.launcher`)."""
+    template = prepared / "template" / "template.json"
+    nodes: list[dict[str, Any]] = [
+        {
+            "name": "bag_recorder",
+            "package": "rock_tracking",
+            "executable": "bag_recorder",
+            "parameters": {
+                "output": str(session_bag),
+                "topics": RECORD_TOPICS + ([C.TOPIC_IMAGE, C.TOPIC_OVERLAY] if record_raw_camera else []),
+            },
+            "restart": {"policy": "never"},
+        },
+        {
+            "name": "map_server",
+            "package": "rock_susceptibility",
+            "executable": "susceptibility_map_server",
+            "parameters": {"directory": str(prepared / "susceptibility"), "template": str(template)},
+        },
+        {
+            "name": "edge_tracker",
+            "package": "rock_tracking",
+            "executable": "edge_tracker",
+            "params_file": "pkg://rock_tracking/config/edge_tracker.yaml",
+            "parameters": {"template_path": str(template)},
+        },
+        {
+            "name": "overlay_renderer",
+            "package": "rock_tracking",
+            "executable": "overlay_renderer",
+            "params_file": "pkg://rock_tracking/config/overlay_renderer.yaml",
+        },
+        {
+            "name": "topic_monitor",
+            "package": "rock_tracking",
+            "executable": "topic_monitor",
+            "parameters": {"topics": [C.TOPIC_IMAGE, C.TOPIC_CAMERA_POSE, C.TOPIC_OVERLAY]},
+        },
+    ]
+    vio = has_executable("rock_tracking", "vio_fallback")
+    if vio:
+        nodes.insert(
+            3,
+            {
+                "name": "vio_fallback",
+                "package": "rock_tracking",
+                "executable": "vio_fallback",
+                "params_file": "pkg://rock_tracking/config/vio_fallback.yaml",
+            },
+        )
+    # The player starts once every consumer has subscribed (the tracker and the overlay subscribe only after
+    # warming up their kernels), and ends the session when the bag ends. Subscriptions it waits for:
+    # camera/image_raw (tracker, overlay, monitor, vio), .../compressed (recorder), camera_info (tracker,
+    # overlay, vio, recorder), imu (vio, recorder), ground truth (recorder).
+    expected = 9 + (3 if vio else 0)
+    nodes.append(
+        {
+            "name": "bag_player",
+            "package": "rock_tracking",
+            "executable": "bag_player",
+            "parameters": {
+                "bag": str(bag),
+                "rate": rate,
+                "wait_for_subscribers": expected,
+                "wait_timeout_s": 120.0,
+                "linger_s": 3.0,
+            },
+            "required": True,
+            "restart": {"policy": "never"},
+        }
+    )
+    return {
+        "graph": "rockar_demo",
+        "ros_domain_id": domain,
+        "discovery_range": "LOCALHOST",
+        "restart": {"policy": "on-failure", "max_restarts": 3, "backoff_s": 0.5},
+        "stop_timeout_s": 15,
+        "nodes": nodes,
+    }
+
+
+def video_from_bag(bag: Path, out: Path, topic: str = C.TOPIC_OVERLAY_COMPRESSED, fps: float = 30.0) -> int:
+    """Write the recorded overlay frames of ``bag`` to an MP4; returns the number of frames."""
+    import cv2
+
+    from rock_msgs_py.image import compressed_to_array
+    from rock_tracking.bag import decode, open_bag
+
+    writer = None
+    n = 0
+    for m in open_bag(bag).messages([topic]):
+        rgb = compressed_to_array(decode(m), encoding="rgb8")
+        if writer is None:
+            h, w = rgb.shape[:2]
+            writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+        writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        n += 1
+    if writer is not None:
+        writer.release()
+    return n
+
+
+class _Tee(io.TextIOBase):
+    """Launcher output to a log file, with a one-line live progress on the terminal."""
+
+    def __init__(self, path: Path, verbose: bool) -> None:
+        self.file = path.open("w")
+        self.verbose = verbose
+        self.lines = 0
+
+    def write(self, s: str) -> int:
+        self.file.write(s)
+        self.lines += s.count("\n")
+        if self.verbose:
+            sys.stdout.write(s)
+        return len(s)
+
+    def flush(self) -> None:
+        self.file.flush()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default=str(REPO / "runs" / "demo"), help="output directory (default runs/demo)")
+    parser.add_argument("--bag", default=str(BAGS / "look_away"), help="session bag to replay (default bags/look_away)")
+    parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
+    parser.add_argument("--domain", type=int, default=77, help="ROS_DOMAIN_ID of the demo graph")
+    parser.add_argument("--force", action="store_true", help="re-run the offline preparation")
+    parser.add_argument("--verbose", action="store_true", help="stream every node's log to the terminal")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rock_tracking.launcher import GraphError, Launcher, load_graph
+    from rock_tracking.session_report import analyse_session, write_report
+
+    out = Path(args.out).resolve()
+    bag = Path(args.bag).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.monotonic()
+
+    def step(i: int, text: str) -> None:
+        print(f"[{i}/4] {text}  ({time.monotonic() - t_start:.0f} s)", flush=True)
+
+    if not bag.exists():
+        print(f"rockar demo: session bag {bag} not found (see bags/README.md to generate it)", file=sys.stderr)
+        return 2
+
+    step(1, "prepare the site: discontinuities → susceptibility → template")
+    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+
+    cfg, base = load_prepare_config(None)
+    prepared = out / "prepared"
+    status = run_chain(cfg, base, prepared, force=args.force)
+    for stage, st in status.items():
+        print(f"      {stage:16s} {st}")
+    if not (prepared / "template" / "template.json").is_file():
+        print("rockar demo: the template stage produced no template.json; see the messages above", file=sys.stderr)
+        return 1
+
+    step(2, f"field session: replay {bag.name} through the graph (each node its own process)")
+    session_bag = out / "session_bag"
+    if session_bag.exists():
+        shutil.rmtree(session_bag)
+    graph_file = out / "graph.yaml"
+    graph_file.write_text(yaml.safe_dump(build_graph(bag, prepared, session_bag, args.domain, args.rate)))
+    try:
+        graph = load_graph(graph_file)
+    except GraphError as exc:
+        print(f"rockar demo: {exc}", file=sys.stderr)
+        return 2
+    log = _Tee(out / "launch.log", args.verbose)
+    launcher = Launcher(graph, out=log)  # type: ignore[arg-type]
+    previous = {s: signal.signal(s, launcher.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    result: dict[str, int] = {}
+    th = threading.Thread(target=lambda: result.__setitem__("code", launcher.run()), daemon=True)
+    th.start()
+    while th.is_alive():
+        th.join(timeout=2.0)
+        if not args.verbose:
+            print(f"\r      running: {time.monotonic() - t_start:5.0f} s, {log.lines} log lines", end="", flush=True)
+    print()
+    for s, h in previous.items():
+        signal.signal(s, h)
+    log.flush()
+    if result.get("code", 1) != 0:
+        print(f"rockar demo: the graph ended with code {result.get('code')}; see {out / 'launch.log'}", file=sys.stderr)
+        return 1
+
+    step(3, "analyse the recorded session")
+    analysis = analyse_session(session_bag)
+    video = out / "report" / "overlay.mp4"
+    video.parent.mkdir(parents=True, exist_ok=True)
+    frames = video_from_bag(session_bag, video)
+
+    step(4, "write the report")
+    extra: dict[str, Path] = {}
+    for name, rel in [
+        ("stereonet (joint sets)", "discontinuities/stereonet.png"),
+        ("segmented cloud", "discontinuities/segmented_3d.png"),
+    ]:
+        if (prepared / rel).is_file():
+            extra[name] = prepared / rel
+    for png in sorted((prepared / "susceptibility").glob("*.png")):
+        extra[f"susceptibility: {png.stem}"] = png
+    report = write_report(
+        analysis,
+        out / "report",
+        extra_figures=extra,
+        video=video if frames else None,
+        notes=[f"{frames} overlay frames in the video", f"graph: {graph_file}", f"node logs: {out / 'launch.log'}"],
+    )
+    summ = analysis.summary()
+    lat = summ["e2e_latency_ms"]
+    print(
+        f"      camera frames {summ['camera_frames']}, overlay frames {summ['overlay_frames']}, "
+        f"pose error median {summ['pose_error_trans_m']['median']} m, latency p95 {lat['p95']} ms"
+    )
+    print(f"done in {time.monotonic() - t_start:.0f} s: {report.with_suffix('.html')}")
+    return 0

@@ -1,0 +1,229 @@
+"""``camera_imu_ingest``: camera + IMU into the graph (issue 3 §2).
+
+Publishes (relative names, remappable; rock_msgs_py.contract):
+
+- ``camera/image_raw`` (sensor_msgs/Image, rgb8, frame ``camera_optical``, sensor QoS)
+- ``camera/camera_info`` (same stamp, from the calibration YAML)
+- ``imu/data_raw`` (sensor_msgs/Imu, frame ``imu``, no orientation, QoS_IMU)
+- ``rock/ground_truth/camera_pose`` (geometry_msgs/PoseStamped, ``slope``, ``T_slope_camera``;
+  synthetic runs only, stamped like its image)
+
+Sources (``camera.source``, ``imu.source``) are the pure classes of
+:mod:`rock_tracking.ingest`; each runs in its own thread (a V4L2 read blocks
+until the driver delivers a frame).  Live frames are stamped with the node
+clock at capture, made strictly increasing by
+:class:`~rock_tracking.ingest.camera.MonotonicStamper`; synthetic ones carry
+the session stamps moved onto the node clock.  Parameters: see
+``config/camera_imu_ingest.yaml`` (defaults) and
+:class:`rock_tracking.ingest.config.IngestConfig`.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import CameraInfo, Image, Imu
+
+from rock_msgs_py import contract as C
+from rock_msgs_py.image import array_to_image
+from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.pose import matrix_to_pose_stamped, ns_to_stamp
+from rock_tracking.ingest.camera import CameraFrame, MonotonicStamper
+from rock_tracking.ingest.config import CAMERA_SOURCES, IMU_SOURCES, IngestConfig, build_sources
+from rock_tracking.ingest.iio import ImuSample
+
+#: (parameter, default, description, extra declare() kwargs) — the IngestConfig field is the name with '.' → '_'.
+PARAMS: list[tuple[str, Any, str, dict[str, Any]]] = [
+    ("camera.source", "v4l2", "camera source", {"choices": CAMERA_SOURCES}),
+    ("camera.device", "/dev/video0", "V4L2 device path or index", {}),
+    ("camera.width", 640, "requested image width [px]", {"range": (16, 8192)}),
+    ("camera.height", 480, "requested image height [px]", {"range": (16, 8192)}),
+    ("camera.fps", 30.0, "frame rate [Hz] (video/folder: pacing; 0 = file rate)", {"range": (0.0, 240.0)}),
+    ("camera.fourcc", "MJPG", "V4L2 pixel format ('MJPG', 'YUYV'; '' = driver default)", {}),
+    ("camera.exposure", -1.0, "manual exposure in driver units (V4L2: 100 us); < 0 = auto", {}),
+    ("camera.reconnect_interval_s", 1.0, "re-open period while the camera is unplugged [s]", {"range": (0.05, 60.0)}),
+    ("camera.path", "", "video file or image folder", {}),
+    ("camera.loop", False, "restart a video / folder / synthetic session at its end", {}),
+    ("camera.calibration_yaml", "", "camera_calibration_parsers YAML ('' = packaged 640x480 / site camera)", {}),
+    ("imu.source", "iio", "IMU source", {"choices": IMU_SOURCES}),
+    ("imu.iio_root", "/sys/bus/iio/devices", "IIO sysfs devices directory", {}),
+    ("imu.accel_device", "", "IIO accelerometer device name or iio:deviceN ('' = auto)", {}),
+    ("imu.gyro_device", "", "IIO gyroscope device name or iio:deviceN ('' = auto)", {}),
+    ("imu.rate_hz", 200.0, "IIO polling rate [Hz]", {"range": (1.0, 2000.0)}),
+    ("synthetic.site_dir", "", "site directory from `rockar sim site`", {}),
+    ("synthetic.scenario", "front", "scenario preset (front, look_away, low_light)", {}),
+    ("synthetic.seconds", 0.0, "session duration [s] (0 = scenario default)", {"range": (0.0, 3600.0)}),
+    ("synthetic.seed", 0, "trajectory / noise seed", {"range": (0, 2**31 - 1)}),
+    ("synthetic.lux", 0.0, "illuminance [lux] (0 = scenario default)", {"range": (0.0, 200000.0)}),
+    ("synthetic.rate", 1.0, "playback speed factor (< 1 if rendering cannot keep up)", {"range": (0.01, 10.0)}),
+    ("synthetic.loop", False, "restart the synthetic session at its end", {}),
+]
+
+
+class CameraImuIngest(RockNode):
+    """Reads the configured camera and IMU sources in threads and publishes them."""
+
+    def __init__(self) -> None:
+        super().__init__("camera_imu_ingest")
+        values = {name: self.declare(name, default, desc, read_only=True, **kw) for name, default, desc, kw in PARAMS}
+        self.camera_frame = self.declare("camera.frame_id", C.FRAME_CAMERA, "image frame id", read_only=True)
+        self.imu_frame = self.declare("imu.frame_id", C.FRAME_IMU, "IMU frame id", read_only=True)
+        self.publish_gt = self.declare(
+            "publish_ground_truth", True, "publish rock/ground_truth/camera_pose (synthetic)"
+        )
+        cfg = IngestConfig(**{k.replace(".", "_"): v for k, v in values.items()})
+        src = build_sources(cfg, self.get_clock().now().nanoseconds)
+        self.sources = src
+        self.camera = src.camera
+        self.imu = src.imu
+        self.calib = src.calibration
+        self.info_template: CameraInfo | None = (
+            self.calib.to_camera_info(None, self.camera_frame) if self.calib else None
+        )
+        self.pub_image = self.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_SENSOR))
+        self.pub_info = self.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_SENSOR))
+        self.pub_imu = self.create_publisher(Imu, C.TOPIC_IMU, to_qos(C.QOS_IMU))
+        self.pub_gt = self.create_publisher(PoseStamped, C.TOPIC_GT_POSE, to_qos(C.QOS_RELIABLE))
+        self.cam_stamper = MonotonicStamper()
+        self.imu_stamper = MonotonicStamper()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.set_status("camera.source", f"{cfg.camera_source} ({getattr(self.camera, 'name', '-')})")
+        self.set_status("imu.source", f"{cfg.imu_source} ({getattr(self.imu, 'name', '-')})")
+        self.set_status("calibration", src.calibration_source or "-")
+        if self.camera is not None:
+            self._threads.append(threading.Thread(target=self._camera_loop, name="camera", daemon=True))
+        if self.imu is not None:
+            self._threads.append(threading.Thread(target=self._imu_loop, name="imu", daemon=True))
+        for th in self._threads:
+            th.start()
+        self.create_timer(1.0, self._update_status)
+        self.get_logger().info(
+            f"camera {cfg.camera_source} ({getattr(self.camera, 'name', '-')}), "
+            f"calibration {src.calibration_source or '-'}; "
+            f"imu {cfg.imu_source} ({getattr(self.imu, 'name', '-')})"
+        )
+
+    # ---------------------------------------------------------------- camera
+    def _camera_loop(self) -> None:
+        cam = self.camera
+        paced = not hasattr(cam, "connected") and not hasattr(cam, "next_due_s")
+        period = 1.0 / cam.fps if getattr(cam, "fps", 0) else 1.0 / 30.0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if hasattr(cam, "next_due_s"):  # synthetic: wait until its next frame is due
+                wait = cam.next_due_s()
+                if wait > 0 and self._stop.wait(min(wait, 0.1)):
+                    break
+            elif paced:  # file / folder: pace at fps
+                wait = next_t - time.monotonic()
+                if wait > 0 and self._stop.wait(wait):
+                    break
+                next_t = max(next_t + period, time.monotonic() - period)
+            try:
+                frame = cam.read()
+            except Exception as exc:  # a broken file must not kill the node
+                self.problem("camera_errors", f"camera {cam.name}: {exc}")
+                frame = None
+            if frame is None:
+                if cam.finished:
+                    self.set_status("camera.state", "finished")
+                    self.get_logger().info(f"camera {cam.name}: end of input")
+                    return
+                if hasattr(cam, "connected") and not cam.connected:
+                    self.set_status("camera.state", "disconnected")
+                    self.problem("camera_disconnected", f"camera {cam.name} unavailable, retrying: {cam.last_error}")
+                    self._stop.wait(0.05)
+                continue
+            self._publish_frame(frame)
+
+    def _publish_frame(self, frame: CameraFrame) -> None:
+        now = self.get_clock().now().nanoseconds
+        stamp = self.cam_stamper.stamp(frame.stamp_ns if frame.stamp_ns is not None else now)
+        h, w = frame.image.shape[:2]
+        msg = array_to_image(np.ascontiguousarray(frame.image), "rgb8", stamp=stamp, frame_id=self.camera_frame)
+        self.pub_image.publish(msg)
+        self.count("frames_out")
+        self.set_status("camera.state", "streaming")
+        if self.info_template is not None and self.calib is not None:
+            if (w, h) == (self.calib.width, self.calib.height):
+                self.info_template.header.stamp = ns_to_stamp(stamp)
+                self.pub_info.publish(self.info_template)
+            else:
+                self.problem(
+                    "calibration_size_mismatch",
+                    f"frame {w}x{h} from {self.camera.name} does not match calibration "
+                    f"{self.sources.calibration_source} ({self.calib.width}x{self.calib.height}); "
+                    "camera_info not published - set camera.calibration_yaml",
+                )
+        if frame.T_slope_camera is not None and self.publish_gt:
+            self.pub_gt.publish(matrix_to_pose_stamped(frame.T_slope_camera, stamp, C.FRAME_SLOPE))
+            self.count("ground_truth_out")
+
+    # ---------------------------------------------------------------- IMU
+    def _imu_msg(self, s: ImuSample, stamp: int) -> Imu:
+        msg = Imu()
+        msg.header.stamp = ns_to_stamp(stamp)
+        msg.header.frame_id = self.imu_frame
+        msg.orientation_covariance[0] = -1.0  # no orientation (REP 145)
+        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (float(v) for v in s.gyro)
+        msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (float(v) for v in s.accel)
+        return msg
+
+    def _imu_loop(self) -> None:
+        imu = self.imu
+        if hasattr(imu, "read_due"):  # synthetic: publish what is due, 100 wakeups / s
+            while not self._stop.wait(0.01):
+                for s in imu.read_due():
+                    self.pub_imu.publish(self._imu_msg(s, self.imu_stamper.stamp(s.stamp_ns)))
+                    self.count("imu_out")
+                if imu.finished:
+                    return
+            return
+        period = 1.0 / imu.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            wait = next_t - time.monotonic()
+            if wait > 0 and self._stop.wait(wait):
+                break
+            next_t += period
+            if next_t < time.monotonic() - 10 * period:  # fell far behind (machine suspended): resync
+                self.count("imu_overruns")
+                next_t = time.monotonic() + period
+            s = imu.read()
+            if s is None:
+                self.problem("imu_unavailable", f"IMU {imu.name}: {imu.last_error}; retrying")
+                continue
+            stamp = self.imu_stamper.stamp(self.get_clock().now().nanoseconds)
+            self.pub_imu.publish(self._imu_msg(s, stamp))
+            self.count("imu_out")
+
+    # ---------------------------------------------------------------- housekeeping
+    def _update_status(self) -> None:
+        cam = self.camera
+        if cam is not None:
+            for key in ("connects", "disconnects", "skipped"):
+                if hasattr(cam, key):
+                    self.set_status(f"camera.{key}", getattr(cam, key))
+        self.set_status("stamp_corrections", self.cam_stamper.corrections + self.imu_stamper.corrections)
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        for th in self._threads:
+            th.join(timeout=2.0)
+        for s in (self.camera, self.imu):
+            if s is not None:
+                s.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(CameraImuIngest, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

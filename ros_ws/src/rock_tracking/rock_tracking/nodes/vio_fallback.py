@@ -1,0 +1,262 @@
+"""``vio_fallback``: VIO fallback and pose arbiter (paper §2.3 fig. 9; issue 8).
+
+Subscribes (relative names; rock_msgs_py.contract):
+
+- ``camera/image_raw`` (sensor_msgs/Image), ``camera/camera_info`` (intrinsics), sensor QoS
+- ``imu/data_raw`` (sensor_msgs/Imu, IMU frame, 200 Hz), IMU QoS
+- ``rock/edge/pose`` (PoseWithCovarianceStamped, T_slope_camera) and ``rock/edge/status``
+  (DiagnosticArray with ``state``) from the edge tracker
+
+Publishes:
+
+- ``rock/camera_pose`` (PoseWithCovarianceStamped, ``slope``, stamped with the image): the
+  authoritative pose, every frame that has one (also while NONE, with its covariance: the
+  status says it is not trustworthy)
+- ``rock/camera_pose/status`` (DiagnosticArray): ``source`` EDGE / VIO / NONE,
+  ``time_since_edge_s`` (= ``since_lock_s``), ``jump_m`` / ``jump_deg`` of the last re-lock,
+  ``flags`` (IMU_DROPOUT, FRAME_DROP, DARK, LOW_TEXTURE, FAST_MOTION, NO_PNP, ...), 1-σ, ms
+- ``rock/vio/odom`` (nav_msgs/Odometry, ``odom`` → ``camera_optical``): continuous, never jumps
+- ``rock/vio/predicted_pose`` (PoseWithCovarianceStamped): while the source is VIO, the
+  IMU-propagated pose of each new frame, published *before* waiting for the tracker so it can
+  re-acquire from it (hand-back); nothing while NONE, so the tracker falls back to its own
+  re-initialisation
+
+A worker thread takes frames from a one-slot mailbox (newest wins, ``frames_dropped``);
+IMU samples go through a queue.  For each frame the worker waits up to ``edge_wait_s``
+for the edge tracker's status of the same stamp (else the edge is treated as not tracking
+for this frame).  All maths is in :mod:`rock_tracking.vio`; parameters:
+``config/vio_fallback.yaml`` (every :class:`~rock_tracking.vio.VioConfig` field).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from collections import OrderedDict, deque
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import CameraInfo, Image, Imu
+
+from rock_msgs_py import contract as C
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.errors import RockARError
+from rock_msgs_py.image import image_to_array
+from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
+from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
+
+_LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
+          C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR}  # fmt: skip
+
+
+class VioFallbackNode(RockNode):
+    """Thin wrapper: parameters -> VioConfig, messages -> arrays, FallbackOutput -> messages."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("vio_fallback", **kwargs)
+        self.edge_wait_s = self.declare("edge_wait_s", 0.08, "wait this long for the edge status of a frame [s]",
+                                        range=(0.0, 1.0))  # fmt: skip
+        defaults = dataclasses.asdict(VioConfig())
+        values: dict[str, Any] = {}
+        for name, (doc, rng) in PARAMETER_DOCS.items():
+            kw: dict[str, Any] = {"read_only": name == "T_camera_imu"}
+            if rng is not None:
+                kw["range"] = rng if isinstance(defaults[name], float) else (int(rng[0]), int(rng[1]))
+            values[name] = self.declare(name, defaults[name], doc, **kw)
+        values["T_camera_imu"] = [float(v) for v in values["T_camera_imu"]]
+        self.config = VioConfig.from_dict(values, source="vio_fallback parameters")
+        self.core: VioFallback | None = None
+        self._camera_key: tuple | None = None
+        self._lock = threading.Condition()
+        self._mailbox: Image | None = None
+        self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
+        self._edge_state: OrderedDict[int, str] = OrderedDict()
+        self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._stop = False
+        reliable = to_qos(C.QOS_RELIABLE)
+        sensor = to_qos(C.QOS_SENSOR)
+        self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, reliable)
+        self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, reliable)
+        self.pub_odom = self.create_publisher(Odometry, C.TOPIC_VIO_ODOM, reliable)
+        self.pub_pred = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, reliable)
+        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
+        self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
+        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
+        self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
+        self.create_subscription(Image, C.TOPIC_IMAGE, self._on_image, sensor)
+        self._worker = threading.Thread(target=self._work, name="vio_fallback_worker", daemon=True)
+        self._worker.start()
+        self.set_status("source", C.POSE_SOURCE_NONE)
+        self.set_status("state", "NO_CAMERA_INFO")
+
+    # --- callbacks (cheap) ------------------------------------------------------------------------
+    def _on_info(self, msg: CameraInfo) -> None:
+        key = (msg.width, msg.height, tuple(msg.k), tuple(msg.d))
+        if key == self._camera_key:
+            return
+        try:
+            cam = PinholeCamera.from_camera_info(msg)
+        except RockARError as exc:
+            self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
+            return
+        with self._lock:
+            self.core = VioFallback(cam, self.config)  # new intrinsics: start over (re-anchors at the next lock)
+            self._camera_key = key
+        self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
+
+    def _on_imu(self, msg: Imu) -> None:
+        w, a = msg.angular_velocity, msg.linear_acceleration
+        g = np.array([w.x, w.y, w.z], dtype=np.float64)
+        acc = np.array([a.x, a.y, a.z], dtype=np.float64)
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(acc))):
+            self.problem("bad_imu", f"{C.TOPIC_IMU}: non-finite sample dropped (gyro {g}, accel {acc})")
+            return
+        self._imu.append((stamp_to_ns(msg.header.stamp), g, acc))
+
+    def _on_edge_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            T, cov = pose_cov_stamped_to_matrix(msg)
+        except RockARError as exc:
+            self.problem("bad_edge_pose", f"{C.TOPIC_EDGE_POSE}: {exc}; ignored")
+            return
+        with self._lock:
+            self._edge_pose[stamp_to_ns(msg.header.stamp)] = (T, cov)
+            while len(self._edge_pose) > 60:
+                self._edge_pose.popitem(last=False)
+
+    def _on_edge_status(self, msg: DiagnosticArray) -> None:
+        state = None
+        for st in msg.status:
+            for kv in st.values:
+                if kv.key == "state":
+                    state = kv.value
+        if state is None:
+            self.problem("bad_edge_status", f"{C.TOPIC_EDGE_STATUS}: no 'state' key; ignored")
+            return
+        with self._lock:
+            self._edge_state[stamp_to_ns(msg.header.stamp)] = state
+            while len(self._edge_state) > 60:
+                self._edge_state.popitem(last=False)
+            self._lock.notify_all()
+
+    def _on_image(self, msg: Image) -> None:
+        self.count("frames_in")
+        with self._lock:
+            if self._mailbox is not None:
+                self.count("frames_dropped")
+            self._mailbox = msg
+            self._lock.notify_all()
+
+    # --- worker -------------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._mailbox is None and not self._stop:
+                    self._lock.wait(timeout=0.5)
+                if self._stop:
+                    return
+                msg, self._mailbox = self._mailbox, None
+                core = self.core
+            if core is None:
+                self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
+                continue
+            try:
+                self._frame(core, msg)
+            except RockARError as exc:
+                self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
+            except Exception as exc:  # keep the node alive; counted and logged
+                self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
+
+    def _frame(self, core: VioFallback, msg: Image) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        while self._imu:
+            t, g, a = self._imu.popleft()
+            if not core.add_imu(t, g, a):
+                self.count("imu_rejected")
+        pred = core.predict(stamp)
+        if pred is not None and core.arbiter.source == C.POSE_SOURCE_VIO:
+            self.pub_pred.publish(matrix_to_pose_cov_stamped(pred[0], pred[1], msg.header.stamp, C.FRAME_SLOPE))
+        img = image_to_array(msg, topic=C.TOPIC_IMAGE)
+        if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
+            img = img[:, :, 2::-1]
+        deadline = time.monotonic() + self.edge_wait_s
+        with self._lock:
+            # wait only while an edge tracker is talking and has not reached this frame yet
+            while (self._edge_state and stamp not in self._edge_state and max(self._edge_state) < stamp
+                   and time.monotonic() < deadline and not self._stop):  # fmt: skip
+                self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
+            state = self._edge_state.get(stamp)
+            pose = self._edge_pose.get(stamp)
+        if state is None:
+            self.count("edge_status_missing")
+            edge = None
+        elif state == "TRACKING" and pose is not None:
+            edge = EdgeObservation(state, pose[0], pose[1])
+        else:
+            edge = EdgeObservation("LOST" if state == "TRACKING" else state)
+        out = core.process(img, stamp, edge)
+        self._publish(out, msg)
+
+    def _publish(self, out: FallbackOutput, msg: Image) -> None:
+        p = out.pose
+        if p.source != C.POSE_SOURCE_NONE or out.odom is not None:
+            cov = np.nan_to_num(p.covariance, nan=1e6, posinf=1e6)
+            self.pub_pose.publish(matrix_to_pose_cov_stamped(p.T_slope_camera, cov, msg.header.stamp, C.FRAME_SLOPE))
+        if out.odom is not None:
+            ocov = np.nan_to_num(out.odom_covariance, nan=1e6, posinf=1e6)
+            self.pub_odom.publish(matrix_to_odometry(out.odom, msg.header.stamp, C.FRAME_ODOM, C.FRAME_CAMERA, ocov))
+        sp = float(np.sqrt(max(np.max(np.diag(p.covariance)[:3]), 0.0)))
+        sr = float(np.rad2deg(np.sqrt(max(np.max(np.diag(p.covariance)[3:]), 0.0))))
+        arb = self.core.arbiter if self.core is not None else None
+        kv = {
+            "source": p.source,
+            "time_since_edge_s": f"{p.time_since_edge_s:.3f}",
+            "since_lock_s": f"{p.time_since_edge_s:.3f}",
+            "relock": str(p.relock).lower(),
+            "jump_m": f"{arb.last_jump_m if arb else float('nan'):.4f}",
+            "jump_deg": f"{arb.last_jump_deg if arb else float('nan'):.3f}",
+            "flags": ",".join(p.flags),
+            "sigma_position_m": f"{sp:.4f}",
+            "sigma_rotation_deg": f"{sr:.3f}",
+            "landmarks_in_view": out.stats.landmarks_in_view,
+            "pnp_inliers": out.stats.pnp_inliers,
+            "features": out.stats.features,
+            "vio_ms": f"{out.ms:.2f}",
+            "reason": p.reason,
+        }
+        st = DiagnosticStatus(level=_LEVEL.get(p.source, DiagnosticStatus.WARN),
+                              name=f"{self.get_fully_qualified_name()}/pose", message=p.reason,
+                              hardware_id=msg.header.frame_id)  # fmt: skip
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = msg.header.stamp
+        self.pub_status.publish(arr)
+        self.count(f"frames_{p.source.lower()}")
+        for f in p.flags:
+            self.count(f"flag_{f.lower()}")
+        if p.relock:
+            self.get_logger().info(f"edge re-lock: correction {p.jump_m:.3f} m / {p.jump_deg:.2f} deg")
+        self.set_status("source", p.source)
+        self.set_status("since_lock_s", f"{p.time_since_edge_s:.2f}")
+        self.set_status("vio_ms", f"{out.ms:.1f}")
+
+    def destroy_node(self) -> None:
+        with self._lock:
+            self._stop = True
+            self._lock.notify_all()
+        if self._worker.is_alive():
+            self._worker.join(timeout=2.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(VioFallbackNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

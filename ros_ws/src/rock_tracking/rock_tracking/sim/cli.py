@@ -1,0 +1,127 @@
+"""``rockar sim``: write a synthetic fractured-cliff site and recorded field sessions.
+
+::
+
+    rockar sim site --seed 7 --out bags/site [--set cloud_spacing=0.045]
+    rockar sim session --site bags/site --scenario look_away --seconds 13.5 --out /tmp/la \\
+        [--compressed] [--quality 85] [--lux 150] [--seed 3]
+
+``site`` writes the mesh, the point cloud and ``ground_truth.json`` with
+``Site.save`` plus ``camera.yaml`` (the site camera in the
+camera_calibration_parsers layout).  ``session`` renders a scenario
+trajectory at 30 Hz and writes a rosbag2 MCAP directory (see
+:mod:`rock_tracking.sim.session`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rock_msgs_py.errors import ConfigError, RockARError
+
+from .trajectory import SCENARIOS
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="sim_cmd", metavar="{site,session}")
+    sub.required = True
+    ps = sub.add_parser("site", help="generate a synthetic site (mesh + cloud + ground truth)")
+    ps.add_argument("--seed", type=int, default=0, help="site generator seed")
+    ps.add_argument("--out", required=True, help="output directory (created)")
+    ps.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a SiteSpec field (JSON value), e.g. --set cloud_spacing=0.045; repeatable",
+    )
+    pe = sub.add_parser("session", help="render a field session along a scenario trajectory into a bag")
+    pe.add_argument("--site", required=True, help="site directory written by `rockar sim site`")
+    pe.add_argument("--scenario", choices=sorted(SCENARIOS), default="front", help="trajectory preset")
+    pe.add_argument("--seconds", type=float, default=None, help="duration [s] (default: the scenario's)")
+    pe.add_argument("--out", required=True, help="output bag directory (must not exist)")
+    pe.add_argument("--compressed", action="store_true", help="store JPEG CompressedImage instead of raw rgb8")
+    pe.add_argument("--quality", type=int, default=85, help="JPEG quality 1-100 (with --compressed)")
+    pe.add_argument("--lux", type=float, default=None, help="illuminance [lux] (default: the scenario's)")
+    pe.add_argument("--seed", type=int, default=0, help="trajectory / IMU / render-noise seed")
+    pe.add_argument("--no-blur", action="store_true", help="disable motion blur")
+    pe.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def run_site(args: argparse.Namespace) -> int:
+    from rock_msgs_py.camera import PinholeCamera
+    from rock_susceptibility.sim.site import default_spec, generate_site
+
+    spec = default_spec(args.seed)
+    overrides: dict[str, Any] = {}
+    names = {f.name for f in dataclasses.fields(spec)} if dataclasses.is_dataclass(spec) else set()
+    for item in args.set:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE")
+        key, val = item.split("=", 1)
+        if key not in names:
+            raise ConfigError(f"--set {key}: SiteSpec has no field {key!r}; fields: {', '.join(sorted(names))}")
+        overrides[key] = _parse_value(val)
+    if overrides:
+        spec = dataclasses.replace(spec, **overrides)
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    site = generate_site(spec)
+    site.save(out)
+    w, h = (int(v) for v in site.camera_size)
+    cam_yaml = out / "camera.yaml"
+    if not cam_yaml.exists():
+        PinholeCamera(w, h, site.camera_K, camera_name="rockar_sim").to_yaml(cam_yaml)
+    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    print(f"site seed {args.seed} -> {out} ({size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def run_session(args: argparse.Namespace) -> int:
+    from .session import SessionConfig, SyntheticSession, write_session_bag
+
+    cfg = SessionConfig(
+        scenario=args.scenario,
+        seconds=args.seconds,
+        seed=args.seed,
+        lux=args.lux,
+        motion_blur=not args.no_blur,
+    )
+    if not 1 <= args.quality <= 100:
+        raise ConfigError(f"--quality must be in 1..100, got {args.quality}")
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"{out} exists and is not empty; choose a new --out")
+    t0 = time.perf_counter()
+    session = SyntheticSession.from_site_dir(args.site, cfg)
+    summary = write_session_bag(
+        session, out, compressed=args.compressed, jpeg_quality=args.quality, progress=not args.quiet
+    )
+    dt = time.perf_counter() - t0
+    counts = ", ".join(f"{k}: {v}" for k, v in summary["counts"].items())
+    print(f"{out}: {summary['seconds']:.2f} s, {summary['bag_bytes'] / 1e6:.2f} MB, {counts} ({dt:.1f} s)")
+    print(json.dumps(summary["timeline"], indent=1))
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.sim_cmd == "site":
+            return run_site(args)
+        return run_session(args)
+    except RockARError as exc:
+        print(f"rockar sim {args.sim_cmd}: {exc}", file=sys.stderr)
+        return 2

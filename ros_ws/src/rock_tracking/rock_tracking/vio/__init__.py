@@ -1,0 +1,30 @@
+"""VIO fallback and pose arbitration (paper §2.3 fig. 9, conclusion 3; issue 8), no rclpy.
+
+- :mod:`.imu`: IMU buffer, gyro integration between frames, gyro-bias estimation from edge poses
+- :mod:`.frontend`: gyro-aided KLT feature tracking
+- :mod:`.landmarks`: landmark map in the slope frame (triangulated from edge or VIO poses)
+- :mod:`.pnp`: PnP RANSAC + LM refinement with covariance
+- :mod:`.filter`: small error-state EKF (rotation, position, velocity)
+- :mod:`.estimator`: the VIO tying them together
+- :mod:`.arbiter`: EDGE / VIO / NONE pose arbitration, re-lock jumps
+- :mod:`.pipeline`: :class:`VioFallback` = VIO + arbiter (used by the node and ``rockar eval vio``)
+"""
+
+from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
+from rock_tracking.vio.config import PARAMETER_DOCS, VioConfig
+from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
+from rock_tracking.vio.pipeline import FallbackOutput, VioFallback
+
+__all__ = [
+    "PARAMETER_DOCS",
+    "ArbiterOutput",
+    "EdgeObservation",
+    "FallbackOutput",
+    "FrameStats",
+    "PoseArbiter",
+    "VioConfig",
+    "VioEstimate",
+    "VioFallback",
+    "VisualInertialOdometry",
+    "pose_is_valid",
+]

@@ -1,0 +1,227 @@
+"""The visual-inertial odometry: gyro prediction, KLT, landmarks in ``slope``, PnP, EKF.
+
+Per camera frame (stamp on the image clock; exposure time = stamp − ``camera_time_offset_s``
+on the IMU clock):
+
+1. :meth:`VisualInertialOdometry.predict` integrates the gyro (bias-corrected) from the
+   previous frame to this exposure time and propagates the filter: the predicted pose
+   (handed to the edge tracker for re-acquisition) and the rotation that guides KLT.
+2. :meth:`VisualInertialOdometry.track` runs the KLT front end on the frame.
+3. Either :meth:`anchor` (edge tracker locked: EKF update with the edge pose, then the pose
+   is fused, so velocity and gyro / accelerometer biases are learnt, landmarks are triangulated from the
+   metric edge poses) or :meth:`visual_update` (edge not locked: PnP RANSAC against the
+   landmarks, EKF update, new landmarks triangulated from the VIO's own poses).
+
+Degraded input is flagged on the estimate: IMU_DROPOUT, FRAME_DROP, DARK, LOW_TEXTURE,
+FAST_MOTION, NO_PNP; each one leaves the covariance growing (no measurement) or inflates it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.pose import so3_log
+from rock_tracking.vio.arbiter import VioEstimate
+from rock_tracking.vio.config import VioConfig
+from rock_tracking.vio.filter import PoseFilter
+from rock_tracking.vio.frontend import FrameFeatures, KltFrontEnd
+from rock_tracking.vio.imu import ImuBuffer
+from rock_tracking.vio.landmarks import LandmarkMap
+from rock_tracking.vio.pnp import PnpResult, solve_pnp
+
+__all__ = ["FrameStats", "VisualInertialOdometry"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class FrameStats:
+    """What happened on one frame (for diagnostics and the evaluation)."""
+
+    features: int = 0
+    tracked: int = 0
+    landmarks_in_view: int = 0
+    pnp_inliers: int = 0
+    pnp_rms_px: float = float("nan")
+    new_landmarks: int = 0
+    flags: list[str] = field(default_factory=list)
+    ms: float = 0.0
+
+
+class VisualInertialOdometry:
+    """Short-horizon monocular VIO anchored on edge-tracked poses (see the module docstring)."""
+
+    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None) -> None:
+        self.config = cfg = config or VioConfig()
+        self.camera = camera
+        T_ci = cfg.T_camera_imu_matrix
+        self.imu = ImuBuffer(T_ci[:3, :3])
+        self.front = KltFrontEnd(camera, max_features=cfg.max_features, min_features=cfg.min_features,
+                                 quality=cfg.feature_quality, min_distance_px=cfg.feature_min_distance_px,
+                                 window_px=cfg.klt_window_px, levels=cfg.klt_levels, fb_max_px=cfg.fb_max_px,
+                                 scale=cfg.process_scale)  # fmt: skip
+        f = 0.5 * (camera.fx + camera.fy)
+        self.map = LandmarkMap(cfg.min_parallax_deg, cfg.max_landmarks, cfg.pixel_sigma_px / f)
+        self.filter = PoseFilter(T_ci, gravity=cfg.gravity, use_accelerometer=cfg.use_accelerometer,
+                                 accel_noise_density=cfg.accel_noise_density,
+                                 accel_bias_random_walk=cfg.accel_bias_random_walk,
+                                 accel_bias_sigma=cfg.accel_bias_init_sigma,
+                                 gyro_noise_density=cfg.gyro_noise_density,
+                                 gyro_bias_random_walk=cfg.gyro_bias_random_walk,
+                                 gyro_bias_sigma=cfg.gyro_bias_init_sigma,
+                                 velocity_random_walk=cfg.velocity_random_walk,
+                                 damping_s=cfg.velocity_damping_s,
+                                 accel_velocity_decay_s=cfg.accel_velocity_decay_s)  # fmt: skip
+        self.K_ideal = np.array(camera.K, dtype=np.float64)
+        self._t_ns: int | None = None  # filter time (IMU clock, exposure of the last frame)
+        self._stamp_ns: int | None = None  # image stamp of the last predicted frame
+        self._R_step: F64 | None = None
+        self._rate_cam = np.zeros(3)
+        self._feats: FrameFeatures | None = None
+        self.stats = FrameStats()
+        self.frames = 0
+        cv2.setRNGSeed(int(cfg.seed))
+
+    # --- inputs ---------------------------------------------------------------------------------
+    def add_imu(self, stamp_ns: int, gyro: F64, accel: F64) -> bool:
+        """One IMU sample (IMU frame: gyro [rad/s], accel [m/s²]); False if rejected (NaN, out of order)."""
+        return self.imu.add(int(stamp_ns), gyro, accel)
+
+    def exposure_ns(self, stamp_ns: int) -> int:
+        """IMU-clock exposure time of an image stamp [ns]."""
+        return int(stamp_ns) - int(round(self.config.camera_time_offset_s * 1e9))
+
+    @property
+    def initialised(self) -> bool:
+        return self.filter.initialised
+
+    # --- step 1: prediction -----------------------------------------------------------------------
+    def predict(self, stamp_ns: int) -> tuple[F64, F64]:
+        """Propagate to the exposure of the frame stamped ``stamp_ns``; (T_slope_camera, cov 6x6)."""
+        cfg = self.config
+        t1 = self.exposure_ns(stamp_ns)
+        self.stats = FrameStats()
+        flags = self.stats.flags
+        if self._t_ns is None or t1 <= self._t_ns:
+            self._R_step = None
+            if self._t_ns is None:
+                self._t_ns = t1
+            self._stamp_ns = int(stamp_ns)
+            return self.filter.T, self.filter.pose_covariance
+        dt = (t1 - self._t_ns) * 1e-9
+        if dt > cfg.frame_gap_factor / cfg.camera_rate_hz:
+            flags.append("FRAME_DROP")
+        iv = self.imu.integrate(self._t_ns, t1, self.filter.bg, fallback_rate_cam=self._rate_cam)
+        extra_rot = 0.0
+        dropout = iv.extrapolated or iv.max_gap_s > cfg.imu_gap_s
+        if dropout:
+            flags.append("IMU_DROPOUT")
+            gap = max(iv.max_gap_s, dt if iv.n_samples == 0 else 0.0)
+            extra_rot += (0.5 * gap) ** 2  # unknown angular acceleration over the gap (0.5 rad/s per s held)
+        if iv.max_rate > cfg.fast_motion_rad_s:
+            flags.append("FAST_MOTION")
+            extra_rot += (0.002 * iv.max_rate * dt) ** 2  # scale-factor / timing error at high rates
+        self._rate_cam = so3_rate(iv.R_c0_c1, dt)
+        self._R_step = iv.R_c0_c1
+        if self.filter.initialised:
+            f = self.filter
+            if iv.n_samples == 0 or len(iv.dts) == 0:
+                # no IMU at all: hold the last rate, constant velocity, no accelerometer
+                use_acc, f.use_acc = f.use_acc, False
+                w = self.imu.R_ci.T @ self._rate_cam + f.bg
+                f.propagate(np.array([dt]), w[None, :], np.zeros((1, 3)))
+                f.use_acc = use_acc
+            else:
+                f.propagate(iv.dts, iv.gyro_mid + f.bg, iv.accel_mid)  # gyro_mid had bg removed
+            if extra_rot > 0 or dropout:
+                f.inflate(extra_rot, (0.5 * iv.max_gap_s * dt) ** 2 if dropout else 0.0)
+        self._t_ns = t1
+        self._stamp_ns = int(stamp_ns)
+        return self.filter.T, self.filter.pose_covariance
+
+    # --- step 2: front end -----------------------------------------------------------------------
+    def track(self, gray: NDArray[np.uint8]) -> FrameFeatures:
+        """KLT on the frame (grey uint8, the camera's size), guided by the predicted rotation."""
+        cfg = self.config
+        if "FRAME_DROP" in self.stats.flags and self._R_step is None:
+            self.front.reset()
+        feats = self.front.process(gray, self._R_step)
+        self._feats = feats
+        self.stats.features = len(feats.ids)
+        self.stats.tracked = feats.n_tracked
+        if feats.mean < cfg.dark_mean_threshold:
+            self.stats.flags.append("DARK")
+        if feats.n_tracked < cfg.low_texture_features and self.frames > 0:
+            self.stats.flags.append("LOW_TEXTURE")
+        self.frames += 1
+        return feats
+
+    # --- step 3a: edge-locked ----------------------------------------------------------------------
+    def anchor(self, T_slope_camera: F64, cov6: F64, *, metric: bool = True) -> None:
+        """Fuse an edge-tracked pose (EKF update; the first one initialises the filter) and triangulate
+        landmarks from it.  The filter is *not* forced onto the edge pose: that would corrupt the
+        bias estimates; the pipeline keeps the output continuous with an offset instead."""
+        T = np.asarray(T_slope_camera, dtype=np.float64)
+        if self.filter.initialised:
+            self.filter.update(T, cov6)  # pose, velocity and both biases learn from the edge pose
+        else:
+            self.filter.set_pose(T, cov6)
+        if self._feats is not None:
+            sig = float(np.sqrt(np.max(np.diag(cov6)[:3])))
+            self.stats.new_landmarks = self.map.observe(self._feats.ids, self._feats.xy, T, sig, from_edge=metric)
+
+    # --- step 3b: visual update --------------------------------------------------------------------
+    def visual_update(self) -> PnpResult | None:
+        """PnP against the landmarks in view, EKF update, landmark triangulation from the VIO pose."""
+        cfg = self.config
+        feats = self._feats
+        if feats is None or not self.filter.initialised:
+            return None
+        has, X, sig = self.map.lookup(feats.ids)
+        self.stats.landmarks_in_view = int(has.sum())
+        res: PnpResult | None = None
+        if has.sum() >= cfg.pnp_min_landmarks and "DARK" not in self.stats.flags:
+            res = solve_pnp(X[has], feats.xy[has], self.K_ideal, self.filter.T,
+                            reprojection_px=cfg.pnp_reprojection_px, iterations=cfg.pnp_iterations,
+                            pixel_sigma_px=cfg.pixel_sigma_px, min_points=cfg.pnp_min_landmarks)  # fmt: skip
+        if res is not None and res.ok:
+            self.stats.pnp_inliers = int(res.inliers.sum())
+            self.stats.pnp_rms_px = res.rms_px
+            C = res.covariance.copy()
+            s_lm = sig[has][res.inliers]
+            depth = np.linalg.norm(X[has][res.inliers] - self.filter.p, axis=1)
+            # landmark errors are shared by all inliers: they do not average out
+            lm2 = float(np.median(s_lm) ** 2) if s_lm.size else 0.0
+            rot_lm2 = float(np.median((s_lm / np.maximum(depth, 0.5)) ** 2)) if s_lm.size else 0.0
+            C[:3, :3] += np.eye(3) * (lm2 + cfg.position_meas_floor_m**2)
+            C[3:, 3:] += np.eye(3) * (rot_lm2 + np.deg2rad(cfg.rotation_meas_floor_deg) ** 2)
+            # gate: reject a PnP pose wildly inconsistent with the prediction (Mahalanobis, 6 dof)
+            d2 = self.filter.mahalanobis2(res.T_slope_camera, C)
+            if np.isfinite(d2) and d2 < 40.0:
+                self.filter.update(res.T_slope_camera, C)
+            else:
+                self.stats.flags.append("PNP_REJECTED")
+                res = None
+        else:
+            self.stats.flags.append("NO_PNP")
+            res = None
+        sp = float(np.sqrt(np.max(np.diag(self.filter.pose_covariance)[:3])))
+        if sp < 0.25:
+            self.stats.new_landmarks = self.map.observe(feats.ids, feats.xy, self.filter.T, sp, from_edge=False,
+                                                        allow_new=sp < 0.1)  # fmt: skip
+        return res
+
+    def estimate(self, ok: bool = True) -> VioEstimate:
+        """The current pose estimate with the frame's flags."""
+        return VioEstimate(self.filter.T, self.filter.pose_covariance, ok and self.filter.initialised,
+                           list(self.stats.flags))  # fmt: skip
+
+
+def so3_rate(R: F64, dt: float) -> F64:
+    """Mean angular rate [rad/s] of a rotation over dt [s]."""
+    return so3_log(R) / dt if dt > 0 else np.zeros(3)

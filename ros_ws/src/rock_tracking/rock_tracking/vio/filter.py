@@ -1,0 +1,198 @@
+"""A small error-state EKF fusing the IMU (gyro + accelerometer) with pose measurements (PnP or edge).
+
+The state is the *IMU body* in the slope frame: ``R`` = R_slope_imu, ``p`` its position [m],
+``v`` its velocity [m/s], the accelerometer bias ``ba`` [m/s²] and the gyro bias ``bg``
+[rad/s] (IMU frame).  Error state (15): ``δθ`` left rotation increment in the slope frame
+[rad] (``R = exp(δθ) R̂``), ``δp``, ``δv``, ``δba``, ``δbg``.  While the edge tracker is
+locked its poses make both biases observable; out of view they are held.  Camera poses in
+and out go through the extrinsic ``T_camera_imu`` (``T_slope_camera = T_slope_imu ·
+T_imu_camera``), so the lever arm is exact.
+
+Propagation per IMU sample (``ω`` gyro minus ``bg``, ``f`` specific force):
+``R ← R·exp(ω dt)``, ``a = R (f − ba) + g``, ``p ← p + v dt + ½ a dt²``, ``v ← v + a dt``.
+With ``use_accelerometer=False`` the position follows a damped constant-velocity model
+instead (``v ← v·exp(−dt/τ)``).  Pose covariances in and out are 6x6 in ROS
+PoseWithCovariance order (position, rotation) of the *camera*.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.pose import hat, invert, so3_exp, so3_log
+
+__all__ = ["PoseFilter"]
+
+F64 = NDArray[np.float64]
+_ROS = [3, 4, 5, 0, 1, 2]  # (position, rotation) <-> (rotation, position)
+
+
+class PoseFilter:
+    """See the module docstring.
+
+    ``T_camera_imu`` (4,4); ``gravity`` [m/s²]; ``accel_noise_density`` [m/s²/√Hz];
+    ``accel_bias_random_walk`` [m/s³/√Hz]; ``accel_bias_sigma`` prior [m/s²];
+    ``velocity_random_walk`` [m/s²/√Hz] extra process noise on the velocity;
+    ``damping_s`` τ of the constant-velocity model (no accelerometer) [s];
+    ``accel_velocity_decay_s`` with the accelerometer, the velocity also decays with this τ [s]
+    (0 = off): a hand-held device does not keep drifting, and it bounds the quadratic growth
+    of an accelerometer-bias error into a linear one.
+    """
+
+    def __init__(self, T_camera_imu: F64 | None = None, *, gravity: float = 9.81, use_accelerometer: bool = True,
+                 accel_noise_density: float = 2e-3, accel_bias_random_walk: float = 3e-4,
+                 accel_bias_sigma: float = 0.05, gyro_noise_density: float = 1.7e-4,
+                 gyro_bias_random_walk: float = 2e-5, gyro_bias_sigma: float = 3e-3,
+                 velocity_random_walk: float = 0.02, damping_s: float = 1.0,
+                 accel_velocity_decay_s: float = 0.0) -> None:  # fmt: skip
+        self.T_ci = np.eye(4) if T_camera_imu is None else np.asarray(T_camera_imu, dtype=np.float64)
+        self.T_ic = invert(self.T_ci)
+        self.g = np.array([0.0, 0.0, -float(gravity)])
+        self.use_acc = bool(use_accelerometer)
+        self.na = float(accel_noise_density)
+        self.nba = float(accel_bias_random_walk)
+        self.ba_sigma = float(accel_bias_sigma)
+        self.ng = float(gyro_noise_density)
+        self.nbg = float(gyro_bias_random_walk)
+        self.bg_sigma = float(gyro_bias_sigma)
+        self.qv = float(velocity_random_walk)
+        self.tau = float(damping_s)
+        self.tau_acc = float(accel_velocity_decay_s)
+        self.R = np.eye(3)
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.ba = np.zeros(3)
+        self.bg = np.zeros(3)
+        self.P = np.eye(15) * 1e6
+        self.initialised = False
+
+    # --- camera <-> body -------------------------------------------------------------------------
+    @property
+    def T(self) -> F64:
+        """Current ``T_slope_camera`` (4,4)."""
+        T_si = np.eye(4)
+        T_si[:3, :3] = self.R
+        T_si[:3, 3] = self.p
+        return T_si @ self.T_ic
+
+    def _body_from_camera(self, T_sc: F64) -> F64:
+        return np.asarray(T_sc, dtype=np.float64) @ self.T_ci
+
+    def _cam_jac(self) -> F64:
+        """d(camera position, camera rotation) / d(δθ, δp) for the left slope-frame increments."""
+        lever = self.R @ self.T_ic[:3, 3]  # camera origin minus IMU origin, slope frame
+        J = np.zeros((6, 6))
+        J[:3, :3] = -hat(lever)  # δp_cam = δp − [lever]× δθ
+        J[:3, 3:] = np.eye(3)
+        J[3:, :3] = np.eye(3)
+        return J
+
+    @property
+    def pose_covariance(self) -> F64:
+        """6x6 covariance of the camera (position, rotation) in the slope frame (ROS order)."""
+        J = self._cam_jac()
+        return J @ self.P[:6, :6] @ J.T
+
+    def _meas_cov_body(self, cov6: F64) -> F64:
+        """A camera pose covariance (ROS order) -> (δθ, δp) of the body."""
+        Jinv = np.linalg.inv(self._cam_jac())
+        return Jinv @ np.asarray(cov6, dtype=np.float64) @ Jinv.T
+
+    # --- anchoring ------------------------------------------------------------------------------
+    def set_pose(self, T_slope_camera: F64, cov6: F64, velocity_sigma: float = 0.3) -> None:
+        """Hard re-anchor at a camera pose with covariance ``cov6`` (ROS order); velocity and bias are kept
+        (with their covariance) after the first anchoring; cross-covariances with the pose are dropped."""
+        T_si = self._body_from_camera(T_slope_camera)
+        self.R = T_si[:3, :3].copy()
+        self.p = T_si[:3, 3].copy()
+        if self.initialised:
+            Pvb = self.P[6:, 6:].copy()
+        else:
+            Pvb = np.diag([velocity_sigma**2] * 3 + [self.ba_sigma**2] * 3 + [self.bg_sigma**2] * 3)
+        self.P = np.zeros((15, 15))
+        self.P[:6, :6] = self._meas_cov_body(cov6)
+        self.P[6:, 6:] = Pvb
+        self.initialised = True
+
+    def snap(self, T_slope_camera: F64) -> None:
+        """Move the mean to a camera pose exactly, keeping the covariance (after an update with it)."""
+        T_si = self._body_from_camera(T_slope_camera)
+        self.R = T_si[:3, :3].copy()
+        self.p = T_si[:3, 3].copy()
+
+    # --- propagation ------------------------------------------------------------------------------
+    def propagate(self, dts: F64, gyro: F64, accel: F64) -> None:
+        """Advance through IMU steps: ``dts`` (M,) [s], raw ``gyro`` (M,3) [rad/s] and ``accel`` (M,3)
+        [m/s²] (IMU frame, mid-point values of each step); the filter's biases are subtracted."""
+        for dt, w_raw, f in zip(np.asarray(dts), np.asarray(gyro), np.asarray(accel), strict=True):
+            if dt <= 0:
+                continue
+            w = w_raw - self.bg
+            F = np.eye(15)
+            Q = np.zeros((15, 15))
+            Q[:3, :3] = np.eye(3) * self.ng**2 * dt
+            F[:3, 12:15] = -self.R * dt
+            Q[12:15, 12:15] = np.eye(3) * self.nbg**2 * dt
+            if self.use_acc:
+                a_s = self.R @ (f - self.ba)
+                a = a_s + self.g
+                F[6:9, :3] = -hat(a_s) * dt
+                F[6:9, 9:12] = -self.R * dt
+                F[3:6, 6:9] = np.eye(3) * dt
+                self.p = self.p + self.v * dt + 0.5 * a * dt * dt
+                self.v = self.v + a * dt
+                if self.tau_acc > 0:  # hand-held motion is mean-reverting: bounds the drift of a bias error
+                    k = float(np.exp(-dt / self.tau_acc))
+                    self.v = self.v * k
+                    F[6:9, :] *= k
+                Q[6:9, 6:9] = np.eye(3) * (self.na**2 + self.qv**2) * dt
+                Q[9:12, 9:12] = np.eye(3) * self.nba**2 * dt
+            else:
+                decay = float(np.exp(-dt / self.tau))
+                F[3:6, 6:9] = np.eye(3) * dt
+                F[6:9, 6:9] = np.eye(3) * decay
+                self.p = self.p + self.v * dt
+                self.v = self.v * decay
+                Q[6:9, 6:9] = np.eye(3) * self.qv**2 * dt
+            self.R = self.R @ so3_exp(w * dt)
+            self.P = F @ self.P @ F.T + Q
+        self.P = 0.5 * (self.P + self.P.T)
+
+    # --- update -----------------------------------------------------------------------------------
+    def update(self, T_meas: F64, cov6: F64) -> F64:
+        """EKF update with a camera pose measurement (4,4) and covariance (ROS order).
+
+        Returns the innovation (δθ [rad], δp [m]) of the body pose."""
+        T_si = self._body_from_camera(T_meas)
+        z = np.concatenate([so3_log(T_si[:3, :3] @ self.R.T), T_si[:3, 3] - self.p])
+        H = np.zeros((6, 15))
+        H[:, :6] = np.eye(6)
+        Rm = self._meas_cov_body(cov6)
+        S = self.P[:6, :6] + Rm
+        K = self.P[:, :6] @ np.linalg.inv(S)
+        dx = K @ z
+        self.R = so3_exp(dx[:3]) @ self.R
+        self.p = self.p + dx[3:6]
+        self.v = self.v + dx[6:9]
+        self.ba = self.ba + dx[9:12]
+        self.bg = self.bg + dx[12:15]
+        IKH = np.eye(15) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T  # Joseph form
+        self.P = 0.5 * (self.P + self.P.T)
+        return z
+
+    def mahalanobis2(self, T_meas: F64, cov6: F64) -> float:
+        """Squared Mahalanobis distance of a camera pose measurement from the prediction (6 dof)."""
+        T_si = self._body_from_camera(T_meas)
+        z = np.concatenate([so3_log(T_si[:3, :3] @ self.R.T), T_si[:3, 3] - self.p])
+        S = self.P[:6, :6] + self._meas_cov_body(cov6)
+        try:
+            return float(z @ np.linalg.solve(S, z))
+        except np.linalg.LinAlgError:
+            return float("inf")
+
+    def inflate(self, rot_var: float, pos_var: float) -> None:
+        """Add extra uncertainty (degraded input) [rad²], [m²]."""
+        self.P[:3, :3] += np.eye(3) * rot_var
+        self.P[3:6, 3:6] += np.eye(3) * pos_var

@@ -1,0 +1,211 @@
+"""IMU buffer, gyro integration between frames and gyro-bias estimation from edge-tracked poses.
+
+Frames: the gyro measures the body rate in the ``imu`` frame [rad/s]; rotations are
+returned for the *camera* frame: ``R_c0_c1`` maps camera coordinates at t1 into the
+camera frame at t0, so ``R_slope_camera(t1) = R_slope_camera(t0) · R_c0_c1``.
+With ``R_ci`` the rotation of ``T_camera_imu``, a body-frame rotation ``R_i0_i1``
+becomes ``R_c0_c1 = R_ci · R_i0_i1 · R_ciᵀ``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.errors import ConversionError
+from rock_msgs_py.pose import so3_exp, so3_log
+
+__all__ = ["GyroBiasEstimator", "ImuBuffer", "ImuInterval"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class ImuInterval:
+    """Gyro integration over [t0, t1]: ``R_c0_c1`` (3,3), the longest gap between samples [s],
+    the peak rate [rad/s], the number of samples used and whether it had to extrapolate."""
+
+    R_c0_c1: F64
+    max_gap_s: float
+    max_rate: float
+    n_samples: int
+    extrapolated: bool
+    dts: F64 = field(default_factory=lambda: np.zeros(0))
+    gyro_mid: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    accel_mid: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+class ImuBuffer:
+    """Time-ordered gyro / accelerometer samples (IMU frame) with integration between stamps.
+
+    ``R_camera_imu``: rotation of the extrinsic; ``horizon_s``: samples older than this
+    behind the newest are dropped [s].
+    """
+
+    def __init__(self, R_camera_imu: F64, horizon_s: float = 30.0) -> None:
+        self.R_ci = np.asarray(R_camera_imu, dtype=np.float64)
+        self.horizon_ns = int(horizon_s * 1e9)
+        self._t: deque[int] = deque()
+        self._g: deque[F64] = deque()
+        self._a: deque[F64] = deque()
+        self.rejected = 0
+        self._cache: tuple[int, NDArray[np.int64], F64, F64] | None = None
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def add(self, stamp_ns: int, gyro: F64, accel: F64) -> bool:
+        """Append one sample (gyro [rad/s], accel [m/s²], IMU frame). Non-finite or out-of-order
+        samples are rejected (counted in :attr:`rejected`) and False is returned."""
+        g = np.asarray(gyro, dtype=np.float64).reshape(-1)
+        a = np.asarray(accel, dtype=np.float64).reshape(-1)
+        if g.shape != (3,) or a.shape != (3,):
+            raise ConversionError(f"imu/data_raw: gyro and accel must be 3-vectors, got {g.shape} and {a.shape}")
+        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(a))) or (self._t and stamp_ns <= self._t[-1]):
+            self.rejected += 1
+            return False
+        self._t.append(int(stamp_ns))
+        self._g.append(g)
+        self._a.append(a)
+        while self._t and self._t[-1] - self._t[0] > self.horizon_ns:
+            self._t.popleft()
+            self._g.popleft()
+            self._a.popleft()
+        self._cache = None
+        return True
+
+    @property
+    def last_stamp_ns(self) -> int | None:
+        return self._t[-1] if self._t else None
+
+    def _arrays(self) -> tuple[NDArray[np.int64], F64, F64]:
+        if self._cache is None or self._cache[0] != len(self._t):
+            self._cache = (len(self._t), np.fromiter(self._t, np.int64, len(self._t)), np.array(self._g),
+                           np.array(self._a))  # fmt: skip
+        return self._cache[1], self._cache[2], self._cache[3]
+
+    def integrate(self, t0_ns: int, t1_ns: int, bias: F64, fallback_rate_cam: F64 | None = None) -> ImuInterval:
+        """Camera-frame rotation ``R_c0_c1`` from the gyro (minus ``bias``, IMU frame [rad/s]) over [t0, t1].
+
+        Samples are linearly interpolated at the interval ends (trapezoidal rule inside).
+        Where samples are missing at the end, the last rate (or ``fallback_rate_cam``,
+        camera frame [rad/s], when there are none) is held: ``extrapolated`` is then True.
+        """
+        b = np.asarray(bias, dtype=np.float64)
+        if t1_ns <= t0_ns:
+            return ImuInterval(np.eye(3), 0.0, 0.0, 0, False)
+        t, g, acc = self._arrays()
+        if len(t) == 0 or t[-1] <= t0_ns or t[0] >= t1_ns:
+            w = np.zeros(3) if fallback_rate_cam is None else np.asarray(fallback_rate_cam, dtype=np.float64)
+            return ImuInterval(so3_exp(w * (t1_ns - t0_ns) * 1e-9), (t1_ns - t0_ns) * 1e-9, float(np.linalg.norm(w)),
+                               0, True)  # fmt: skip
+        i0 = int(np.searchsorted(t, t0_ns, side="right"))
+        i1 = int(np.searchsorted(t, t1_ns, side="left"))
+        ts = [t0_ns]
+        gs = [self._interp(t, g, t0_ns)]
+        acs = [self._interp(t, acc, t0_ns)]
+        ts += t[i0:i1].tolist()
+        gs += list(g[i0:i1])
+        acs += list(acc[i0:i1])
+        extrap = t[-1] < t1_ns
+        ts.append(t1_ns)
+        gs.append(self._interp(t, g, t1_ns))
+        acs.append(self._interp(t, acc, t1_ns))
+        tt = np.asarray(ts, dtype=np.float64) * 1e-9
+        gg = np.asarray(gs) - b
+        aa = np.asarray(acs)
+        dt = np.diff(tt)
+        g_mid = 0.5 * (gg[1:] + gg[:-1])
+        a_mid = 0.5 * (aa[1:] + aa[:-1])
+        steps = g_mid * dt[:, None]
+        R = np.eye(3)
+        for s in steps:
+            R = R @ so3_exp(s)
+        R_c = self.R_ci @ R @ self.R_ci.T
+        inner = np.concatenate([[t0_ns], t[i0:i1], [min(t1_ns, int(t[-1])) if not extrap else int(t[-1])]])
+        gaps = np.diff(inner.astype(np.float64)) * 1e-9
+        max_gap = float(gaps.max()) if gaps.size else 0.0
+        if extrap:
+            max_gap = max(max_gap, (t1_ns - int(t[-1])) * 1e-9)
+        rate = float(np.max(np.linalg.norm(gg, axis=1)))
+        return ImuInterval(R_c, max_gap, rate, int(i1 - i0), bool(extrap), dt, g_mid, a_mid)
+
+    @staticmethod
+    def _interp(t: NDArray[np.int64], g: F64, tq: int) -> F64:
+        """Gyro at time tq by linear interpolation (held constant outside the samples)."""
+        if tq <= t[0]:
+            return g[0].copy()
+        if tq >= t[-1]:
+            return g[-1].copy()
+        j = int(np.searchsorted(t, tq))
+        a = (tq - t[j - 1]) / (t[j] - t[j - 1])
+        return (1 - a) * g[j - 1] + a * g[j]
+
+
+class GyroBiasEstimator:
+    """Gyro bias (IMU frame [rad/s]) from edge-tracked rotations: a 3-state Kalman filter.
+
+    While the edge tracker is locked, the rotation between two edge poses ``window_s``
+    apart is compared with the gyro integration over the same interval; the
+    residual ``log(R_gyroᵀ R_edge) ≈ -J_b δb`` (J_b by finite differences of the
+    integration) updates the bias.  ``init_sigma`` [rad/s] is the prior,
+    ``random_walk`` [rad/s²/√Hz] its process noise, ``rot_sigma_rad`` the 1-σ of
+    one edge rotation [rad].
+    """
+
+    def __init__(self, init_sigma: float, random_walk: float, window_s: float, rot_sigma_rad: float = 2e-3) -> None:
+        self.bias = np.zeros(3)
+        self.P = np.eye(3) * init_sigma**2
+        self.random_walk = random_walk
+        self.window_ns = int(window_s * 1e9)
+        self.rot_sigma = rot_sigma_rad
+        self._hist: deque[tuple[int, F64]] = deque()
+        self._last_t: int | None = None
+        self.updates = 0
+
+    def predict(self, stamp_ns: int) -> None:
+        """Grow the bias covariance by the random walk up to ``stamp_ns``."""
+        if self._last_t is not None and stamp_ns > self._last_t:
+            self.P += np.eye(3) * self.random_walk**2 * (stamp_ns - self._last_t) * 1e-9
+        self._last_t = stamp_ns if self._last_t is None else max(self._last_t, stamp_ns)
+
+    def reset_history(self) -> None:
+        """Forget the edge rotations (call when the edge tracker loses lock)."""
+        self._hist.clear()
+
+    def add_edge_rotation(self, stamp_imu_ns: int, R_slope_camera: F64, imu: ImuBuffer) -> bool:
+        """Feed one edge-tracked rotation (at IMU time); update when the window is long enough."""
+        self.predict(stamp_imu_ns)
+        self._hist.append((int(stamp_imu_ns), np.asarray(R_slope_camera, dtype=np.float64)))
+        while len(self._hist) > 2 and self._hist[-1][0] - self._hist[1][0] >= self.window_ns:
+            self._hist.popleft()
+        t0, R0 = self._hist[0]
+        t1, R1 = self._hist[-1]
+        if t1 - t0 < self.window_ns:
+            return False
+        iv = imu.integrate(t0, t1, self.bias)
+        if iv.extrapolated or iv.max_gap_s > 0.05:
+            return False
+        R_edge = R0.T @ R1
+        r = so3_log(iv.R_c0_c1.T @ R_edge)
+        eps = 1e-4
+        J = np.empty((3, 3))
+        for k in range(3):
+            db = np.zeros(3)
+            db[k] = eps
+            Rk = imu.integrate(t0, t1, self.bias + db).R_c0_c1
+            J[:, k] = (so3_log(iv.R_c0_c1.T @ Rk)) / eps
+        # r ≈ J δb  (the bias correction that explains the residual)
+        Rm = np.eye(3) * 2.0 * self.rot_sigma**2
+        S = J @ self.P @ J.T + Rm
+        K = self.P @ J.T @ np.linalg.inv(S)
+        self.bias = self.bias + K @ r
+        self.P = (np.eye(3) - K @ J) @ self.P
+        self.P = 0.5 * (self.P + self.P.T)
+        self.updates += 1
+        # the next update uses a fresh (independent) interval
+        self._hist = deque([self._hist[-1]])
+        return True

@@ -1,0 +1,201 @@
+"""``VioFallback``: the VIO and the pose arbiter wired together (what the node and the evaluation run).
+
+Per frame::
+
+    fb.add_imu(stamp_ns, gyro, accel)            # every IMU sample, in stamp order
+    T_pred, cov_pred = fb.predict(stamp_ns)      # before the edge tracker sees the frame
+    edge = EdgeObservation(state, T, cov)         # the tracker's result (re-acquired from T_pred)
+    out = fb.process(gray, stamp_ns, edge)        # -> FallbackOutput
+
+``FallbackOutput.pose`` is the authoritative ``rock/camera_pose``; ``odom`` is the continuous
+``T_odom_camera`` for ``rock/vio/odom``: the VIO filter's own estimate, with the re-lock
+correction absorbed into ``T_odom_slope`` so it never jumps; ``predicted`` is the pose for
+``rock/vio/predicted_pose`` (None while the edge tracker is locked).
+
+No jump at the loss: the VIO filter fuses the edge poses (it is never forced onto them, which
+would corrupt its bias estimates, and it smooths the tracker's frame-to-frame noise), so on the
+last EDGE frame it differs from the edge pose by about the tracker's noise.  The output is
+``T_vio · D`` with the camera-frame offset ``D = T_vio⁻¹ · T_edge`` of the last EDGE frame,
+which then decays to identity with time constant ``offset_decay_s``: the pose continues from
+the last edge pose without a jump and glides onto the (better) filtered estimate.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.contract import POSE_SOURCE_NONE, POSE_SOURCE_VIO
+from rock_msgs_py.pose import invert, so3_exp, so3_log
+from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
+from rock_tracking.vio.config import VioConfig
+from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
+
+__all__ = ["FallbackOutput", "VioFallback"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class FallbackOutput:
+    """One frame: the arbitrated ``pose``; ``odom`` T_odom_camera (4,4) with ``odom_covariance``;
+    ``predicted`` (T, cov) for the edge tracker or None; ``stats`` of the VIO; ``ms`` core time
+    [ms] (wall) and ``cpu_ms`` (this thread's CPU time); ``vio``: the VIO's own estimate of the
+    frame, before any re-anchoring (what the re-lock jump is measured against)."""
+
+    pose: ArbiterOutput
+    vio: VioEstimate
+    odom: F64 | None
+    odom_covariance: F64
+    predicted: tuple[F64, F64] | None
+    stats: FrameStats
+    ms: float
+    cpu_ms: float
+
+
+def _rotate_cov(cov6: F64, R: F64) -> F64:
+    """A (position, rotation) covariance expressed in a frame rotated by ``R``."""
+    M = np.zeros((6, 6))
+    M[:3, :3] = R
+    M[3:, 3:] = R
+    return M @ cov6 @ M.T
+
+
+def _mahalanobis2(T_a: F64, T_b: F64, cov6: F64) -> float:
+    """Squared Mahalanobis distance between two poses with a (position, rotation) covariance (ROS order)."""
+    from rock_msgs_py.pose import so3_log
+
+    z = np.concatenate([T_a[:3, 3] - T_b[:3, 3], so3_log(T_a[:3, :3] @ T_b[:3, :3].T)])
+    try:
+        return float(z @ np.linalg.solve(cov6, z))
+    except np.linalg.LinAlgError:
+        return float("inf")
+
+
+def _gray(image: NDArray[np.generic]) -> NDArray[np.uint8]:
+    from rock_tracking.tracker.tracker import to_gray
+
+    return to_gray(image)
+
+
+class VioFallback:
+    """VIO + arbiter (see the module docstring). ``camera``: the intrinsics of the frames."""
+
+    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None) -> None:
+        self.config = cfg = config or VioConfig()
+        self.camera = camera
+        self.vio = VisualInertialOdometry(camera, cfg)
+        floor = (cfg.edge_position_sigma_m,) * 3 + (float(np.deg2rad(cfg.edge_rotation_sigma_deg)),) * 3
+        self.arbiter = PoseArbiter(cfg.none_after_s, cfg.max_position_sigma_m, cfg.max_rotation_sigma_deg, floor)
+        self._edge_rejects = 0
+        self.edge_rejected = 0
+        self.T_odom_slope: F64 | None = None
+        self.D = np.eye(4)  # output = VIO pose · D (camera-frame offset), decays to I while not EDGE
+        self._last_ns: int | None = None
+        self._predicted_for: int | None = None
+        self._pred: tuple[F64, F64] | None = None
+        self._pred_ms = 0.0
+        self._pred_cpu = 0.0
+
+    def add_imu(self, stamp_ns: int, gyro: F64, accel: F64) -> bool:
+        """One IMU sample (see :meth:`VisualInertialOdometry.add_imu`)."""
+        return self.vio.add_imu(stamp_ns, gyro, accel)
+
+    def predict(self, stamp_ns: int) -> tuple[F64, F64] | None:
+        """IMU-only prediction for the frame stamped ``stamp_ns``: (T_slope_camera, cov), or None before the
+        first lock and while the source is NONE (an untrustworthy prediction would keep the edge tracker
+        from falling back to its own re-initialisation at the predefined pose)."""
+        t0, c0 = time.perf_counter(), time.thread_time()
+        T, C = self.vio.predict(stamp_ns)
+        self._predicted_for = int(stamp_ns)
+        usable = self.vio.initialised and self.arbiter.source != POSE_SOURCE_NONE
+        self._pred = (T @ self._decayed(stamp_ns), C) if usable else None
+        self._pred_ms = (time.perf_counter() - t0) * 1e3
+        self._pred_cpu = (time.thread_time() - c0) * 1e3
+        return self._pred
+
+    def _decayed(self, stamp_ns: int) -> F64:
+        """The output offset D decayed from the last frame to ``stamp_ns`` (identity after a long time)."""
+        if self._last_ns is None:
+            return self.D
+        dt = max(0.0, (int(stamp_ns) - self._last_ns) * 1e-9)
+        f = float(np.exp(-dt / self.config.offset_decay_s))
+        D = np.eye(4)
+        D[:3, :3] = so3_exp(f * so3_log(self.D[:3, :3]))
+        D[:3, 3] = f * self.D[:3, 3]
+        return D
+
+    def process(self, gray: NDArray[np.generic], stamp_ns: int, edge: EdgeObservation | None) -> FallbackOutput:
+        """Front end, measurement update and arbitration for one frame (see the module docstring)."""
+        if self._predicted_for != int(stamp_ns):
+            self.predict(stamp_ns)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        self._predicted_for = None
+        vio = self.vio
+        img = _gray(gray)
+        vio.track(img)
+        edge_locked = edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)
+        inconsistent = False
+        if edge_locked and edge is not None and vio.initialised:
+            # an edge pose the VIO cannot explain (tracker locked onto the wrong edges, e.g. as the target
+            # leaves the view) is not used, unless the tracker insists for edge_reject_max_frames frames
+            C_edge = self.arbiter.edge_covariance(edge.covariance)
+            T_pred = vio.filter.T @ self.D
+            C_pred = vio.filter.pose_covariance
+            d2 = _mahalanobis2(edge.T_slope_camera, T_pred, C_pred + C_edge)  # type: ignore[arg-type]
+            if d2 > self.config.edge_gate_chi2 and self._edge_rejects < self.config.edge_reject_max_frames:
+                inconsistent = True
+                self._edge_rejects += 1
+                self.edge_rejected += 1
+                edge = EdgeObservation("LOST", None, None, edge.inlier_ratio)
+                edge_locked = False
+            else:
+                self._edge_rejects = 0
+        else:
+            self._edge_rejects = 0
+        if not edge_locked:
+            vio.visual_update()
+        raw = vio.estimate()
+        if inconsistent:
+            raw.flags.append("EDGE_INCONSISTENT")
+        T_before = raw.T_slope_camera.copy()
+        # what the arbiter sees: the VIO continued from the last edge pose
+        self.D = self._decayed(stamp_ns)
+        self._last_ns = int(stamp_ns)
+        est = VioEstimate(T_before @ self.D, raw.covariance, raw.ok, raw.flags)
+        out = self.arbiter.update(int(stamp_ns), edge, est)
+        if out.reanchor:
+            was_init = vio.initialised
+            C_fuse = out.covariance.copy()
+            if self.config.edge_tilt_sigma_deg > 0 and not out.relock and was_init:
+                # the tracker's tilt errors are systematic: let gravity (accelerometer) define the tilt
+                s2 = float(np.deg2rad(self.config.edge_tilt_sigma_deg)) ** 2
+                C_fuse[3, 3] = max(C_fuse[3, 3], s2)
+                C_fuse[4, 4] = max(C_fuse[4, 4], s2)
+            vio.anchor(out.T_slope_camera, C_fuse)
+            T_after = vio.filter.T
+            if out.relock:
+                vio.map.drop_non_metric()
+            if self.T_odom_slope is None or not was_init:
+                self.T_odom_slope = invert(T_after)  # odom starts at the first anchored pose
+            elif out.relock:
+                # absorb the re-lock correction: T_odom_camera stays continuous
+                self.T_odom_slope = self.T_odom_slope @ T_before @ invert(T_after)
+            self.D = invert(T_after) @ out.T_slope_camera
+        odom = None
+        odom_cov = vio.filter.pose_covariance
+        if self.T_odom_slope is not None and vio.initialised:
+            odom = self.T_odom_slope @ vio.filter.T
+            odom_cov = _rotate_cov(odom_cov, self.T_odom_slope[:3, :3])
+        predicted = None if out.source != POSE_SOURCE_VIO or not vio.initialised else (
+            vio.filter.T @ self.D, vio.filter.pose_covariance)  # fmt: skip
+        stats = vio.stats
+        stats.flags = out.flags
+        ms = (time.perf_counter() - t0) * 1e3 + self._pred_ms
+        cpu = (time.thread_time() - c0) * 1e3 + self._pred_cpu
+        stats.ms = ms
+        return FallbackOutput(out, est, odom, odom_cov, predicted, stats, ms, cpu)

@@ -1,0 +1,142 @@
+"""Camera pose from 2-D/3-D correspondences: prior-gated or RANSAC inliers + Levenberg–Marquardt refinement.
+
+With a prior (the gyro-propagated pose) the inliers are chosen by their reprojection error at
+the prior (gate ``4 × reprojection_px``) and refined with ``cv2.solvePnPRefineLM``; without one,
+or when too few pass, ``cv2.solvePnPRansac`` (SQPnP) picks them.  (OpenCV 5's RANSAC with
+``useExtrinsicGuess`` was seen returning a pose far from both the guess and the inliers, so its
+pose is always re-checked by reprojection here.)
+
+Inputs are undistorted normalised image coordinates (so the PnP runs with an ideal
+camera ``K`` and no distortion) and landmarks in the ``slope`` frame; the result is
+``T_slope_camera`` with a 6x6 covariance of (position [m], rotation [rad]) in the slope
+frame (ROS PoseWithCovariance order) from the Gauss–Newton normal matrix of the inliers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_msgs_py.pose import invert, so3_exp, so3_log
+
+__all__ = ["PnpResult", "solve_pnp"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class PnpResult:
+    """``ok``; ``T_slope_camera`` (4,4); ``covariance`` (6,6) (position, rotation) in slope;
+    ``inliers`` (N,) bool over the input; ``rms_px`` inlier reprojection RMS [px]."""
+
+    ok: bool
+    T_slope_camera: F64
+    covariance: F64
+    inliers: NDArray[np.bool_]
+    rms_px: float
+
+
+def _failed(n: int, T: F64) -> PnpResult:
+    return PnpResult(False, T, np.full((6, 6), np.nan), np.zeros(n, bool), float("nan"))
+
+
+def _to_slope_cov(rvec: F64, tvec: F64, cov_rt: F64) -> F64:
+    """Propagate a (rvec, tvec) covariance of T_camera_slope to (position, rotation) of T_slope_camera."""
+
+    def f(x: F64) -> F64:
+        R = cv2.Rodrigues(x[:3])[0]
+        p = -R.T @ x[3:]
+        return np.concatenate([p, so3_log(R.T)])
+
+    x0 = np.concatenate([rvec, tvec])
+    y0 = f(x0)
+    J = np.empty((6, 6))
+    eps = 1e-6
+    R0t = cv2.Rodrigues(rvec)[0].T
+    for k in range(6):
+        dx = np.zeros(6)
+        dx[k] = eps
+        y = f(x0 + dx)
+        dy = y - y0
+        # rotation difference as a slope-frame (left) increment
+        dy[3:] = so3_log(so3_exp(y[3:]) @ R0t.T)
+        J[:, k] = dy / eps
+    return J @ cov_rt @ J.T
+
+
+def solve_pnp(points_slope: F64, xy: F64, K: F64, T_prior: F64 | None = None, *, reprojection_px: float = 2.5,
+              iterations: int = 60, pixel_sigma_px: float = 1.0, min_points: int = 12) -> PnpResult:  # fmt: skip
+    """``T_slope_camera`` from landmarks ``points_slope`` (N,3) [m] seen at ``xy`` (N,2) (normalised).
+
+    ``K``: the camera matrix used to express the RANSAC threshold ``reprojection_px`` [px];
+    ``T_prior``: an initial ``T_slope_camera`` (gyro prediction) for the iterative solver.
+    Fails (``ok=False``) with fewer than ``min_points`` inliers or non-finite input.
+    """
+    P = np.ascontiguousarray(points_slope, dtype=np.float64).reshape(-1, 3)
+    Q = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
+    n = len(P)
+    T0 = np.eye(4) if T_prior is None else np.asarray(T_prior, dtype=np.float64)
+    finite = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Q), axis=1)
+    if n < min_points or finite.sum() < min_points:
+        return _failed(n, T0)
+    px = Q @ K[:2, :2].T + K[:2, 2]
+    Kf = np.asarray(K, dtype=np.float64)
+    obj = P[finite]
+    img = px[finite]
+    use_guess = T_prior is not None and np.all(np.isfinite(T0))
+
+    def errors(rv: Any, tv: Any) -> F64:
+        proj, _ = cv2.projectPoints(obj, rv, tv, Kf, None)
+        e = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+        depth = obj @ cv2.Rodrigues(rv)[0][2] + float(np.ravel(tv)[2])
+        return np.where(depth > 0.1, e, np.inf)
+
+    rvec = tvec = None
+    keep = np.zeros(len(obj), bool)
+    if use_guess:
+        # the gyro-propagated prior is usually good: select inliers at it with a loose gate, refine
+        T_cs0 = invert(T0)
+        rv0 = cv2.Rodrigues(T_cs0[:3, :3])[0].reshape(3, 1)
+        tv0 = T_cs0[:3, 3].reshape(3, 1).copy()
+        e0 = errors(rv0, tv0)
+        loose = e0 < 4.0 * reprojection_px
+        if loose.sum() >= min_points:
+            rvec, tvec = cv2.solvePnPRefineLM(obj[loose], img[loose], Kf, None, rv0.copy(), tv0.copy())
+            keep = errors(rvec, tvec) < reprojection_px
+    if keep.sum() < min_points:
+        # no usable prior: RANSAC (OpenCV's own pose is re-checked below, never trusted as is)
+        try:
+            ok, rv1, tv1, inl = cv2.solvePnPRansac(obj, img, Kf, None, iterationsCount=int(iterations),
+                                                   reprojectionError=float(reprojection_px), confidence=0.999,
+                                                   flags=cv2.SOLVEPNP_SQPNP)  # fmt: skip
+        except cv2.error:
+            return _failed(n, T0)
+        if not ok or inl is None or len(inl) < min_points:
+            return _failed(n, T0)
+        idx = inl.ravel()
+        rvec, tvec = cv2.solvePnPRefineLM(obj[idx], img[idx], Kf, None, rv1, tv1)
+        keep = errors(rvec, tvec) < reprojection_px
+    if keep.sum() < min_points or rvec is None or tvec is None:
+        return _failed(n, T0)
+    rvec, tvec = cv2.solvePnPRefineLM(obj[keep], img[keep], Kf, None, rvec, tvec)
+    proj, jac = cv2.projectPoints(obj[keep], rvec, tvec, Kf, None)
+    res = proj.reshape(-1, 2) - img[keep]
+    rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+    J = jac[:, :6]
+    H = J.T @ J
+    if not np.all(np.isfinite(H)) or np.linalg.cond(H) > 1e12:
+        return _failed(n, T0)
+    sigma2 = max(pixel_sigma_px, rms / np.sqrt(2.0)) ** 2
+    cov_rt = sigma2 * np.linalg.inv(H)
+    rv, tv = rvec.ravel(), tvec.ravel()
+    T_cs = np.eye(4)
+    T_cs[:3, :3] = cv2.Rodrigues(rv)[0]
+    T_cs[:3, 3] = tv
+    cov = _to_slope_cov(np.asarray(rv, np.float64), np.asarray(tv, np.float64), cov_rt)
+    inliers = np.zeros(n, bool)
+    inliers[np.flatnonzero(finite)[keep]] = True
+    return PnpResult(True, invert(T_cs), 0.5 * (cov + cov.T), inliers, rms)

@@ -1,0 +1,134 @@
+"""vio_fallback as its own process: IMU + frames + scripted edge tracker in -> camera_pose, status, odom,
+predicted pose out (EDGE while the script says TRACKING, then VIO with the hand-back).
+
+Unique ROS_DOMAIN_ID, localhost discovery; waits for matching (no fixed sleeps); the child is
+always stopped (SIGINT, SIGKILL if it hangs).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rock_msgs_py import rosenv
+
+pytestmark = pytest.mark.graph
+
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "vio_fallback.yaml"
+
+
+@pytest.fixture
+def ros_domain(monkeypatch):  # noqa: ANN001, ANN201
+    rosenv.apply()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(100 + (os.getpid() * 13 + int(time.time()) + 57) % 131))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return dict(os.environ)
+
+
+def _stop(proc: subprocess.Popen) -> tuple[str, str]:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.communicate()
+
+
+def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import CameraInfo, Image, Imu
+
+    from rock_msgs_py import contract as C
+    from rock_msgs_py.camera import PinholeCamera
+    from rock_msgs_py.image import array_to_image
+    from rock_msgs_py.node_base import to_qos
+    from rock_msgs_py.pose import matrix_to_pose_cov_stamped, ns_to_stamp, pose_cov_stamped_to_matrix, stamp_to_ns
+    from rock_tracking.vio import VioConfig
+
+    cam = PinholeCamera(160, 120, np.array([[130.0, 0, 79.5], [0, 130.0, 59.5], [0, 0, 1]]))
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
+    T[:3, 3] = [0.0, -6.0, 1.7]
+    R_si = T[:3, :3] @ VioConfig().T_camera_imu_matrix[:3, :3]
+    f_rest = R_si.T @ np.array([0.0, 0.0, 9.81])  # specific force at rest, IMU frame
+    img = (np.random.default_rng(0).random((120, 160)) * 255).astype(np.uint8)
+    cmd = [sys.executable, "-m", "rock_tracking.nodes.vio_fallback", "--ros-args", "--params-file", str(CONFIG)]
+    proc = subprocess.Popen(cmd, env=ros_domain, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("vio_fallback_test_probe", context=ctx)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    got: dict[str, list] = {"pose": [], "status": [], "odom": [], "pred": []}
+    rel = to_qos(C.QOS_RELIABLE)
+    try:
+        node.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, got["pose"].append, rel)
+        node.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, got["status"].append, rel)
+        node.create_subscription(Odometry, C.TOPIC_VIO_ODOM, got["odom"].append, rel)
+        node.create_subscription(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, got["pred"].append, rel)
+        pub_img = node.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_SENSOR))
+        pub_info = node.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_SENSOR))
+        pub_imu = node.create_publisher(Imu, C.TOPIC_IMU, to_qos(C.QOS_IMU))
+        pub_edge = node.create_publisher(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, rel)
+        pub_est = node.create_publisher(DiagnosticArray, C.TOPIC_EDGE_STATUS, rel)
+        pubs = [pub_img, pub_info, pub_imu, pub_edge, pub_est]
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in pubs):
+            assert proc.poll() is None, _stop(proc)
+            ex.spin_once(timeout_sec=0.1)
+        t_imu = 0
+        n_frames = 40  # TRACKING for 20 frames, then LOST
+        for k in range(n_frames):
+            stamp = 1_000_000_000 + k * 33_333_333 + 12_000_000
+            while t_imu <= stamp:
+                m = Imu()
+                m.header.stamp = ns_to_stamp(t_imu)
+                m.header.frame_id = C.FRAME_IMU
+                m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in f_rest)
+                pub_imu.publish(m)
+                t_imu += 5_000_000
+            pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
+            pub_img.publish(array_to_image(img, "mono8", stamp, C.FRAME_CAMERA))
+            state = "TRACKING" if k < 20 else "LOST"
+            if state == "TRACKING":
+                pub_edge.publish(matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-6, stamp, C.FRAME_SLOPE))
+            st = DiagnosticStatus(name="edge", values=[KeyValue(key="state", value=state)])
+            arr = DiagnosticArray(status=[st])
+            arr.header.stamp = ns_to_stamp(stamp)
+            pub_est.publish(arr)
+            t_next = time.monotonic() + 0.06
+            while time.monotonic() < t_next:
+                ex.spin_once(timeout_sec=0.01)
+        t_end = time.monotonic() + 10
+        while time.monotonic() < t_end and len(got["status"]) < n_frames - 2:
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        out, err = _stop(proc)
+    assert proc.returncode == 0, err
+    kvs = [{v.key: v.value for v in s.status[0].values} for s in got["status"]]
+    srcs = [kv["source"] for kv in kvs]
+    assert "EDGE" in srcs and "VIO" in srcs, srcs
+    assert srcs.index("VIO") > srcs.index("EDGE")
+    for m in got["pose"]:
+        assert m.header.frame_id == C.FRAME_SLOPE
+        Tm, cov = pose_cov_stamped_to_matrix(m)
+        assert np.linalg.norm(Tm[:3, 3] - T[:3, 3]) < 0.05, [
+            (k["source"], k["flags"], k["sigma_position_m"]) for k in kvs
+        ]
+    assert got["odom"] and got["odom"][0].header.frame_id == C.FRAME_ODOM
+    assert got["pred"], "no predicted pose while the edge tracker was LOST"
+    assert all(stamp_to_ns(p.header.stamp) >= 1_000_000_000 + 20 * 33_333_333 for p in got["pred"])

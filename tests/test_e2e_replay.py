@@ -1,0 +1,160 @@
+"""End-to-end: the committed look-away session through the full graph, each node its own process.
+
+The demo graph (:func:`rock_tracking.demo.build_graph`) replays ``bags/look_away``
+(timeline in ``bags/README.md``: init possible 0–1.5 s, target out of view
+3.6–9.9 s, back from 10.1 s) at half speed, so a 2-core CI machine keeps up;
+the recorder writes everything to a new bag, which the assertions read:
+
+- the edge tracker initialises, and the pose source goes EDGE → VIO → EDGE;
+- while the source is EDGE the pose error stays within the tracker's bounds;
+- an overlay image is published for every camera frame;
+- the recorder captured every message the player published (per topic);
+- replaying the same bag twice through the edge tracker gives the same poses.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REPO
+
+BAG = REPO / "bags" / "look_away"
+pytestmark = [
+    pytest.mark.graph,
+    pytest.mark.skipif(not (BAG / "metadata.yaml").is_file(), reason="bags/look_away is not committed"),
+]
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``rockar prepare all`` on the committed site (discontinuities, susceptibility, template)."""
+    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+
+    out = tmp_path_factory.mktemp("prepared")
+    cfg, base = load_prepare_config(None)
+    status = run_chain(cfg, base, out, log=lambda s: None)
+    assert status["template"] == "ran", status
+    return out
+
+
+def run_graph(graph: dict, tmp: Path, env: dict[str, str], timeout: float = 240.0) -> str:
+    path = tmp / "graph.yaml"
+    path.write_text(yaml.safe_dump(graph))
+    res = subprocess.run(
+        [sys.executable, "-m", "rock_tracking.cli", "launch", str(path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+    assert res.returncode == 0, res.stdout[-4000:]
+    return res.stdout
+
+
+def source_runs(sources: list[str]) -> list[str]:
+    """Collapse a per-pose source sequence into runs: EDGE EDGE VIO VIO EDGE → EDGE VIO EDGE."""
+    runs: list[str] = []
+    for s in sources:
+        if not runs or runs[-1] != s:
+            runs.append(s)
+    return runs
+
+
+def test_look_away_session_through_the_full_graph(prepared: Path, tmp_path: Path, ros_env: dict, ros_domain: int):
+    from rock_tracking.bag import open_bag
+    from rock_tracking.demo import build_graph
+    from rock_tracking.session_report import analyse_session
+
+    session = tmp_path / "session_bag"
+    graph = build_graph(BAG, prepared, session, ros_domain, rate=0.5)
+    log = run_graph(graph, tmp_path, ros_env)
+    an = analyse_session(session)
+
+    # the tracker initialised and the arbiter went EDGE -> VIO -> EDGE (NONE may appear in between)
+    runs = [s for s in source_runs(an.pose_source) if s != "NONE"]
+    assert "EDGE" in runs, (runs, log[-3000:])
+    first = runs.index("EDGE")
+    assert "VIO" in runs[first:], runs
+    assert "EDGE" in runs[runs.index("VIO", first) :], runs
+
+    # pose error while edge-tracked: within the tracker's bounds (median ≤ 0.5 % of ~6 m, rotation ≤ 0.5°)
+    edge = np.array([s == "EDGE" for s in an.err_source])
+    assert edge.sum() >= 60
+    assert np.median(an.err_trans_m[edge]) <= 0.05
+    assert np.median(an.err_rot_deg[edge]) <= 0.5
+
+    # an overlay for every camera frame
+    assert an.camera_frames == open_bag(BAG).topics["/camera/image_raw/compressed"][1]
+    assert an.overlay_frames == an.camera_frames
+
+    # the recorder kept every message the player published (topics recorded from the source bag)
+    source = open_bag(BAG).topics
+    recorded = open_bag(session).topics
+    for topic in (
+        "/camera/image_raw/compressed",
+        "/camera/camera_info",
+        "/imu/data_raw",
+        "/rock/ground_truth/camera_pose",
+    ):
+        assert recorded[topic][1] == source[topic][1], topic
+
+
+def test_replaying_the_same_bag_gives_the_same_poses(prepared: Path, tmp_path: Path, ros_env: dict, ros_domain: int):
+    """The edge tracker alone, fed by the player at a fixed (slow) rate, twice: identical poses."""
+    from rock_msgs_py.pose import pose_cov_stamped_to_matrix, stamp_to_ns
+    from rock_tracking.bag import decode, open_bag
+
+    template = prepared / "template" / "template.json"
+    poses = []
+    for run in range(2):
+        out = tmp_path / f"run{run}"
+        graph = {
+            "ros_domain_id": ros_domain,
+            "nodes": [
+                {
+                    "name": "bag_recorder",
+                    "package": "rock_tracking",
+                    "executable": "bag_recorder",
+                    "parameters": {"output": str(out), "topics": ["rock/edge/pose"]},
+                },
+                {
+                    "name": "edge_tracker",
+                    "package": "rock_tracking",
+                    "executable": "edge_tracker",
+                    "params_file": "pkg://rock_tracking/config/edge_tracker.yaml",
+                    # every frame tracked in order (a replay), not the newest only (live)
+                    "parameters": {"template_path": str(template), "debug_image": False, "queue_frames": 300},
+                },
+                {
+                    "name": "bag_player",
+                    "package": "rock_tracking",
+                    "executable": "bag_player",
+                    "parameters": {
+                        "bag": str(BAG),
+                        "rate": 0.5,
+                        "topics": ["camera/image_raw/compressed", "camera/camera_info"],
+                        "wait_for_subscribers": 2,
+                        "linger_s": 3.0,
+                    },
+                    "required": True,
+                },
+            ],
+        }
+        run_graph(graph, tmp_path, ros_env)
+        got = {}
+        for m in open_bag(out).messages(["rock/edge/pose"]):
+            msg = decode(m)
+            got[stamp_to_ns(msg.header.stamp)] = pose_cov_stamped_to_matrix(msg)[0]
+        poses.append(got)
+    assert len(poses[0]) >= 60
+    common = sorted(set(poses[0]) & set(poses[1]))
+    assert len(common) >= 0.95 * max(len(poses[0]), len(poses[1]))
+    diff = max(float(np.abs(poses[0][s][:3, 3] - poses[1][s][:3, 3]).max()) for s in common)
+    assert diff <= 1e-6
