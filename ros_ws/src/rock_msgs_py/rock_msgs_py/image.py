@@ -95,8 +95,11 @@ def encoding_info(encoding: str) -> tuple[np.dtype[Any], int]:
     )
 
 
-def _buffer(data: Any) -> NDArray[np.uint8]:
-    """A flat uint8 view of message data (array.array, bytes, bytearray, memoryview, ndarray or list)."""
+def byte_view(data: Any, what: str = "image") -> NDArray[np.uint8]:
+    """A flat uint8 view of message data (array.array, bytes, bytearray, memoryview, ndarray or list).
+
+    ``what`` names the message kind in the error (``image``, ``PointCloud2``).
+    """
     if isinstance(data, np.ndarray):
         return np.ascontiguousarray(data).reshape(-1).view(np.uint8)
     if isinstance(data, (list, tuple)):
@@ -104,7 +107,7 @@ def _buffer(data: Any) -> NDArray[np.uint8]:
     try:
         return np.frombuffer(data, dtype=np.uint8)
     except TypeError as exc:
-        raise ConversionError(f"image data of type {type(data).__name__} is not a byte buffer") from exc
+        raise ConversionError(f"{what} data of type {type(data).__name__} is not a byte buffer") from exc
 
 
 def image_to_array(msg: Image, copy: bool = False, topic: str = "") -> NDArray[Any]:
@@ -123,7 +126,7 @@ def image_to_array(msg: Image, copy: bool = False, topic: str = "") -> NDArray[A
             f"{where}image step {step} B < width * bytes per pixel = {w} * {ch * dtype.itemsize} = {row} B "
             f"({msg.encoding}); the publisher must set step >= {row}"
         )
-    buf = _buffer(msg.data)
+    buf = byte_view(msg.data)
     if buf.size != step * h:
         raise ConversionError(
             f"{where}image data has {buf.size} B but step * height = {step} * {h} = {step * h} B "
@@ -268,7 +271,7 @@ def compressed_to_array(msg: CompressedImage, encoding: str | None = None, topic
     ``mono16`` for grey images.
     """
     where = f"{topic}: " if topic else ""
-    raw = _buffer(msg.data)
+    raw = byte_view(msg.data)
     if raw.size == 0:
         raise ConversionError(f"{where}CompressedImage has no data (format {msg.format!r})")
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)

@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from sensor_msgs.msg import PointCloud2, PointField
 
 from rock_msgs_py.errors import ConversionError
+from rock_msgs_py.image import byte_view
 from rock_msgs_py.pose import as_stamp
 
 __all__ = [
@@ -121,17 +122,6 @@ def fields_from_dtype(dtype: np.dtype) -> list[PointField]:
     return out
 
 
-def _buffer(data: Any) -> NDArray[np.uint8]:
-    if isinstance(data, np.ndarray):
-        return np.ascontiguousarray(data).reshape(-1).view(np.uint8)
-    if isinstance(data, (list, tuple)):
-        return np.asarray(data, dtype=np.uint8)
-    try:
-        return np.frombuffer(data, dtype=np.uint8)
-    except TypeError as exc:
-        raise ConversionError(f"PointCloud2 data of type {type(data).__name__} is not a byte buffer") from exc
-
-
 def pointcloud2_to_structured(msg: PointCloud2, copy: bool = False, topic: str = "") -> NDArray[Any]:
     """``PointCloud2`` -> structured ndarray ``(height, width)`` if organised, else ``(width,)``.
 
@@ -150,7 +140,7 @@ def pointcloud2_to_structured(msg: PointCloud2, copy: bool = False, topic: str =
             f"{where}PointCloud2 row_step {rs} B < width * point_step = {w} * {ps} = {w * ps} B; "
             "the publisher must set row_step = width * point_step"
         )
-    buf = _buffer(msg.data)
+    buf = byte_view(msg.data, "PointCloud2")
     if buf.size != rs * h:
         raise ConversionError(
             f"{where}PointCloud2 data has {buf.size} B but row_step * height = {rs} * {h} = {rs * h} B; "
