@@ -5,6 +5,7 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 venv="$root/.venv"
 stamp="$venv/.rockar-bootstrap"
+PIP_PIN="pip==26.3"
 say() { printf '[bootstrap] %s\n' "$*" >&2; }
 
 want=$(cat "$root/requirements.lock" "$root"/ros_ws/src/*/setup.py "$root"/scripts/bootstrap.sh | sha256sum | cut -d' ' -f1)
@@ -41,10 +42,20 @@ if [ ! -x "$venv/bin/python" ]; then
   say "creating $venv with $py"
   "$py" -m venv "$venv" || { say "'$py -m venv' failed: on Debian install python3-venv"; exit 1; }
 fi
+# pip >= 21.3 installs the editable packages by PEP 660, which puts the console scripts in .venv/bin
+# (older pips run `setup.py develop`, which follows setup.cfg's colcon script_dir instead).
+say "pinning pip ($PIP_PIN)"
+"$venv/bin/python" -m pip install -q --disable-pip-version-check "$PIP_PIN"
 say "installing pinned dependencies (requirements.lock)"
 "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$root/requirements.lock"
 say "installing the workspace packages (editable)"
 "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
   -e "$root/ros_ws/src/rock_msgs_py" -e "$root/ros_ws/src/rock_susceptibility" -e "$root/ros_ws/src/rock_tracking"
+for exe in rockar edge_tracker susceptibility_map_server; do
+  if [ ! -x "$venv/bin/$exe" ]; then
+    say "the workspace install did not create $venv/bin/$exe; see the pip output above"
+    exit 1
+  fi
+done
 echo "$want" > "$stamp"
 say "ready: $venv"
