@@ -16,6 +16,7 @@ from conftest import stop_process, wait_until
 from rock_tracking.launcher import GraphError, load_graph
 
 ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
+REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def write_graph(tmp_path: Path, graph: dict) -> Path:
@@ -99,6 +100,14 @@ def test_inline_parameters_expand_home_and_variables(tmp_path: Path, monkeypatch
     (pf,) = graph.nodes[0].params_files
     values = yaml.safe_load(Path(pf).read_text())["/**"]["ros__parameters"]
     assert values == {"p": "/home/geo/x/site", "l": ["site"], "n": 3}
+
+
+def test_shipped_tablet_graph_is_valid() -> None:
+    graph = load_graph(REPO_ROOT / "ros_ws" / "src" / "rock_tracking" / "config" / "graph_tablet.yaml")
+    names = {n.name for n in graph.nodes}
+    assert {"camera_imu_ingest", "edge_tracker", "vio_fallback", "overlay_renderer", "bag_recorder"} <= names
+    assert graph.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"  # the field default keeps traffic local
+    assert all(n.params_files for n in graph.nodes)
 
 
 class LaunchRun:

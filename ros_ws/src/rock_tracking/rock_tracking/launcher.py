@@ -420,16 +420,15 @@ class Launcher:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("graph", nargs="?", help="graph YAML (default: the demo graph on the committed sample data)")
+    parser.add_argument(
+        "graph",
+        help="graph YAML (e.g. ros_ws/src/rock_tracking/config/graph_tablet.yaml; `rockar demo` writes its own)",
+    )
     parser.add_argument("--check", action="store_true", help="only validate the graph file and print the commands")
 
 
-def default_graph() -> Path:
-    return Path(__file__).resolve().parent.parent / "config" / "graph_demo.yaml"
-
-
 def run(args: argparse.Namespace) -> int:
-    path = Path(args.graph) if args.graph else default_graph()
+    path = Path(args.graph)
     try:
         graph = load_graph(path)
     except GraphError as exc:
