@@ -158,7 +158,9 @@ class OverlayRendererNode(RockNode):
         self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, sensor)
         self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, sensor)
         self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
-        self.create_subscription(Image, C.TOPIC_IMAGE, self.on_image, sensor)
+        # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
+        # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
+        self.create_subscription(Image, C.TOPIC_IMAGE, self.on_image, to_qos(C.QOS_SENSOR.with_depth(30)))
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self.on_camera_info, sensor)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)

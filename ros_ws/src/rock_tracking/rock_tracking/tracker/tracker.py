@@ -14,7 +14,8 @@ initial pose and lets the estimate converge from there; when the inlier ratio st
 ``>= init_inlier_ratio`` for ``init_frames`` frames the tracker is TRACKING; it is LOST
 when the ratio stays below ``tracking_inlier_ratio`` for ``lost_frames`` frames or the
 pose jumps implausibly.  LOST re-acquires like WAITING_FOR_INIT, anchored at the
-predicted pose (VIO) when given, else the last tracked pose, then the initial pose.
+predicted pose (VIO) when given — alternating with the predefined initial pose while no
+candidate is promising — else the last tracked pose, then the initial pose.
 """
 
 from __future__ import annotations
@@ -258,11 +259,17 @@ class EdgeTracker:
             stages = [(lev, cfg.search_range_px) for lev in range(n_levels - 1, -1, -1)]
             stages += [(0, cfg.refine_range_px)] * cfg.refine_passes
         else:
-            if pred is not None:
-                pd = pose_delta(invert(pred), invert(self._anchor))
-                if pd[0] > 1e-6 or pd[1] > 1e-6:  # a new prediction re-anchors
-                    self._anchor = pred
-                    self._cand = pred.copy()
+            if pred is not None and self._good == 0:
+                if self._since_reset % 2 == 1:
+                    # every other attempt starts from the predefined pose, so a drifted prediction
+                    # (VIO after a long look-away) cannot keep the tracker from re-locking there
+                    self._anchor = self.T_cs_init.copy()
+                    self._cand = self._anchor.copy()
+                else:
+                    pd = pose_delta(invert(pred), invert(self._anchor))
+                    if pd[0] > 1e-6 or pd[1] > 1e-6:  # a new prediction re-anchors
+                        self._anchor = pred
+                        self._cand = pred.copy()
             start = self._cand
             n_levels = self._levels(cfg.init_pyramid_levels)
             stages = [(lev, cfg.init_search_range_px) for lev in range(n_levels - 1, -1, -1)]
