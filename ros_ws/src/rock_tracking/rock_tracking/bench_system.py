@@ -42,13 +42,16 @@ def _stage_latency(bag: Path, topic: str) -> np.ndarray:
     from rock_tracking.bag import decode, open_bag
 
     reader = open_bag(bag)
-    cams: dict[int, int] = {}
-    outs: dict[int, int] = {}
+    cams: dict[int, int] = {}  # stamp -> receive time of the latest camera frame with that stamp
+    lat: list[float] = []
     cam_topic = "/" + C.TOPIC_IMAGE_COMPRESSED
-    for m in reader.messages([cam_topic, "/" + topic]):
+    for m in reader.messages([cam_topic, "/" + topic]):  # in receive order
         stamp = stamp_to_ns(decode(m).header.stamp)
-        (cams if m.topic == cam_topic else outs).setdefault(stamp, m.log_time_ns)
-    return np.array([(t - cams[s]) * 1e-6 for s, t in outs.items() if s in cams])
+        if m.topic == cam_topic:
+            cams[stamp] = m.log_time_ns
+        elif stamp in cams:
+            lat.append((m.log_time_ns - cams[stamp]) * 1e-6)
+    return np.array(lat)
 
 
 class _Sampler:

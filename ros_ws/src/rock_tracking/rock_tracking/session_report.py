@@ -125,8 +125,9 @@ def analyse_session(bag_path: str | Path) -> SessionAnalysis:
     ]
     wanted = [t for t in wanted if t in topics]
 
-    cam_log: dict[int, int] = {}  # image stamp -> recorder receive time of the camera frame
-    overlay_log: dict[str, dict[int, int]] = {t: {} for t in overlay_topics}
+    # image stamp -> recorder receive times of the camera frame (several when a bag is replayed in a loop)
+    cam_log: dict[int, list[int]] = {}
+    overlay_log: dict[str, list[tuple[int, int]]] = {t: [] for t in overlay_topics}
     poses: list[tuple[int, np.ndarray]] = []
     gt: dict[int, np.ndarray] = {}
     status: list[tuple[int, str]] = []
@@ -136,9 +137,9 @@ def analyse_session(bag_path: str | Path) -> SessionAnalysis:
             msg = decode(m)
             stamp = stamp_to_ns(msg.header.stamp)
             if m.topic in cam_topics:
-                cam_log.setdefault(stamp, m.log_time_ns)
+                cam_log.setdefault(stamp, []).append(m.log_time_ns)
             else:
-                overlay_log[m.topic].setdefault(stamp, m.log_time_ns)
+                overlay_log[m.topic].append((stamp, m.log_time_ns))
         elif m.topic == abs_name(C.TOPIC_CAMERA_POSE):
             msg = decode(m)
             try:
@@ -161,16 +162,20 @@ def analyse_session(bag_path: str | Path) -> SessionAnalysis:
             edge.append((m.log_time_ns, ratio, values.get("state", "")))
 
     t0 = min(cam_log) if cam_log else (poses[0][0] if poses else 0)
-    log0 = min(cam_log.values()) if cam_log else 0
+    log0 = min(min(v) for v in cam_log.values()) if cam_log else 0
     an = SessionAnalysis(
-        bag=str(bag_path), counts=counts, duration_s=reader.duration_ns * 1e-9, t0_ns=t0, camera_frames=len(cam_log)
+        bag=str(bag_path),
+        counts=counts,
+        duration_s=reader.duration_ns * 1e-9,
+        t0_ns=t0,
+        camera_frames=sum(len(v) for v in cam_log.values()),
     )
     # pose source per pose: the latest status received before the pose (on the recorder clock)
     status.sort()
     st_times = np.array([s[0] for s in status], dtype=np.int64)
     src_for_pose: list[str] = []
     for stamp, _ in poses:
-        log_t = cam_log.get(stamp, log0 + (stamp - t0))
+        log_t = cam_log[stamp][0] if stamp in cam_log else log0 + (stamp - t0)
         i = int(np.searchsorted(st_times, log_t, side="right")) - 1 if st_times.size else -1
         src_for_pose.append(status[i][1] if i >= 0 else (status[0][1] if status else C.POSE_SOURCE_NONE))
     an.pose_t = np.array([(s - t0) * 1e-9 for s, _ in poses])
@@ -192,7 +197,12 @@ def analyse_session(bag_path: str | Path) -> SessionAnalysis:
     # overlay latency: prefer the raw overlay topic, else the compressed one
     for topic in (abs_name(C.TOPIC_OVERLAY), abs_name(C.TOPIC_OVERLAY_COMPRESSED)):
         if overlay_log.get(topic):
-            lat = [(lt - cam_log[s]) * 1e-6 for s, lt in overlay_log[topic].items() if s in cam_log]
+            # the latest camera frame with that stamp received before the overlay
+            lat = []
+            for s, lt in overlay_log[topic]:
+                before = [c for c in cam_log.get(s, []) if c <= lt]
+                if before:
+                    lat.append((lt - max(before)) * 1e-6)
             an.latency_ms = np.array(lat)
             an.overlay_frames = len(overlay_log[topic])
             break
