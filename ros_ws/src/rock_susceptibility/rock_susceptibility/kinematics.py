@@ -210,6 +210,31 @@ def pair_trend_diff(slope_dipdir: ArrayLike, geom: SetGeometry) -> NDArray[np.fl
     return angle_diff_deg(np.asarray(slope_dipdir, dtype=np.float64)[:, None], geom.pair_trend[None, :])
 
 
+def _sliding(
+    slope_dip: ArrayLike,
+    overhang: ArrayLike,
+    diff: NDArray[np.float64],
+    tol_deg: float,
+    axis_plunge: NDArray[np.float64],
+    friction_deg: float | None,
+) -> NDArray[np.bool_]:
+    """Sliding along an axis (a set's dip line, or a wedge's intersection line), (N, K) bool.
+
+    Normal slope: the axis azimuth is within ``tol_deg`` of α_p (``diff`` = |α_p − α_axis|) and the
+    axis plunges less steeply than the slope (it daylights). Overhang: the slope faces the opposite
+    way, |α_p − (α_axis + 180°)| = 180° − ``diff`` < ``tol_deg``. An optional friction angle must be
+    exceeded by the axis plunge.
+    """
+    bp = np.asarray(slope_dip, dtype=np.float64)[:, None]
+    oh = np.asarray(overhang, dtype=bool)[:, None]
+    normal = (diff < tol_deg) & (axis_plunge[None, :] < bp)
+    over = (180.0 - diff) < tol_deg
+    ok = np.where(oh, over, normal)
+    if friction_deg is not None:
+        ok &= (axis_plunge > friction_deg)[None, :]
+    return ok
+
+
 def planar_feasible(
     slope_dip: ArrayLike,
     slope_dipdir: ArrayLike,
@@ -223,16 +248,8 @@ def planar_feasible(
     ``diff``: optional precomputed :func:`set_dipdir_diff` (N, S) (shared with toppling).
     """
     params = params or KinematicParams()
-    bp = np.asarray(slope_dip, dtype=np.float64)[:, None]
-    oh = np.asarray(overhang, dtype=bool)[:, None]
     d = set_dipdir_diff(slope_dipdir, geom) if diff is None else diff
-    t = params.tolerance("planar")
-    normal = (d < t) & (geom.dip[None, :] < bp)
-    over = (180.0 - d) < t  # |α_p − (α_i + 180°)| = 180° − |α_p − α_i|
-    ok = np.where(oh, over, normal)
-    if params.friction_deg is not None:
-        ok &= (geom.dip > params.friction_deg)[None, :]
-    return ok
+    return _sliding(slope_dip, overhang, d, params.tolerance("planar"), geom.dip, params.friction_deg)
 
 
 def wedge_feasible(
@@ -248,16 +265,9 @@ def wedge_feasible(
     ``diff``: optional precomputed :func:`pair_trend_diff` (N, P).
     """
     params = params or KinematicParams()
-    bp = np.asarray(slope_dip, dtype=np.float64)[:, None]
-    oh = np.asarray(overhang, dtype=bool)[:, None]
     d = pair_trend_diff(slope_dipdir, geom) if diff is None else diff
-    t = params.tolerance("wedge")
-    normal = (d < t) & (geom.pair_plunge[None, :] < bp)
-    over = (180.0 - d) < t
-    ok = np.where(oh, over, normal) & geom.pair_valid[None, :]
-    if params.friction_deg is not None:
-        ok &= (geom.pair_plunge > params.friction_deg)[None, :]
-    return ok
+    ok = _sliding(slope_dip, overhang, d, params.tolerance("wedge"), geom.pair_plunge, params.friction_deg)
+    return ok & geom.pair_valid[None, :]
 
 
 def toppling_feasible(
