@@ -160,4 +160,5 @@ def test_clock_jump_backwards_keeps_stamps_increasing(tmp_path: Path, ros_env: d
         steps = [b - a for a, b in zip(stamps, stamps[1:])]
         assert min(steps) > 0, "stamps must stay strictly increasing across the clock jump"
         assert 1 in steps, "after the jump the stamper should have corrected stamps (+1 ns)"
+        assert stamps[0] > 1_000_000 * 10**9, "nothing stamped before /clock arrived (ROS time 0)"
         assert stamps[-1] > 1_000_000 * 10**9  # sim time, not wall time

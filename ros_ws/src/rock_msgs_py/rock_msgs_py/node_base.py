@@ -138,6 +138,11 @@ class RockNode(Node):
                     return SetParametersResult(successful=False, reason=f"{p.name}: {reason}")
         return SetParametersResult(successful=True)
 
+    def shutting_down(self) -> bool:
+        """True once the ROS context is shut down (SIGINT / SIGTERM): worker threads then
+        stop quietly instead of reporting the failed publish that races the shutdown."""
+        return not self.context.ok()
+
     # --- diagnostics -------------------------------------------------------------------
     def count(self, key: str, n: int = 1) -> None:
         """Add ``n`` to diagnostics counter ``key`` (e.g. ``frames_in``, ``bad_encoding``)."""

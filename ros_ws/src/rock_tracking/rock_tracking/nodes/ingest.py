@@ -25,6 +25,7 @@ import time
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
@@ -96,9 +97,9 @@ class CameraImuIngest(RockNode):
         self.set_status("imu.source", f"{cfg.imu_source} ({getattr(self.imu, 'name', '-')})")
         self.set_status("calibration", src.calibration_source or "-")
         if self.camera is not None:
-            self._threads.append(threading.Thread(target=self._camera_loop, name="camera", daemon=True))
+            self._threads.append(self._worker(self._camera_loop, "camera"))
         if self.imu is not None:
-            self._threads.append(threading.Thread(target=self._imu_loop, name="imu", daemon=True))
+            self._threads.append(self._worker(self._imu_loop, "imu"))
         for th in self._threads:
             th.start()
         self.create_timer(1.0, self._update_status)
@@ -107,6 +108,19 @@ class CameraImuIngest(RockNode):
             f"calibration {src.calibration_source or '-'}; "
             f"imu {cfg.imu_source} ({getattr(self.imu, 'name', '-')})"
         )
+
+    def _worker(self, loop: Any, name: str) -> threading.Thread:
+        def run() -> None:
+            try:
+                loop()
+            except Exception as exc:  # noqa: BLE001 - a publish that races SIGINT is a normal stop
+                if not self.shutting_down():
+                    self.problem(
+                        f"{name}_thread_failed", f"{name} thread stopped: {exc!r}", level=DiagnosticStatus.ERROR
+                    )
+                    self.set_status(f"{name}.state", f"failed: {exc}")
+
+        return threading.Thread(target=run, name=name, daemon=True)
 
     # ---------------------------------------------------------------- camera
     def _camera_loop(self) -> None:
@@ -141,9 +155,23 @@ class CameraImuIngest(RockNode):
                 continue
             self._publish_frame(frame)
 
-    def _publish_frame(self, frame: CameraFrame) -> None:
+    def _clock_ns(self) -> int | None:
+        """ROS time now [ns], or None while ``use_sim_time`` is set and no ``/clock`` came yet
+        (ROS time reads 0 then; stamps of 0 would sort before the whole session)."""
         now = self.get_clock().now().nanoseconds
-        stamp = self.cam_stamper.stamp(frame.stamp_ns if frame.stamp_ns is not None else now)
+        if now == 0:
+            self.problem("waiting_for_clock", "use_sim_time is set but no /clock message yet: dropping samples")
+            return None
+        return now
+
+    def _publish_frame(self, frame: CameraFrame) -> None:
+        if frame.stamp_ns is not None:
+            stamp = self.cam_stamper.stamp(frame.stamp_ns)
+        else:
+            now = self._clock_ns()
+            if now is None:
+                return
+            stamp = self.cam_stamper.stamp(now)
         h, w = frame.image.shape[:2]
         msg = array_to_image(np.ascontiguousarray(frame.image), "rgb8", stamp=stamp, frame_id=self.camera_frame)
         self.pub_image.publish(msg)
@@ -198,8 +226,10 @@ class CameraImuIngest(RockNode):
             if s is None:
                 self.problem("imu_unavailable", f"IMU {imu.name}: {imu.last_error}; retrying")
                 continue
-            stamp = self.imu_stamper.stamp(self.get_clock().now().nanoseconds)
-            self.pub_imu.publish(self._imu_msg(s, stamp))
+            now = self._clock_ns()
+            if now is None:
+                continue
+            self.pub_imu.publish(self._imu_msg(s, self.imu_stamper.stamp(now)))
             self.count("imu_out")
 
     # ---------------------------------------------------------------- housekeeping

@@ -211,10 +211,12 @@ class BagPlayer(RockNode):
                     pub.wait_for_all_acked(Duration(seconds=2.0))
                 self._stop_event.wait(self.linger)
         except Exception as exc:  # noqa: BLE001 - report and end the node
+            if self._stop_event.is_set() or self.shutting_down():
+                return  # a publish raced SIGINT / SIGTERM: a normal stop, not a failure
             self.get_logger().error(f"playback failed: {exc}")
             BagPlayer.exit_code = 1
         finally:
-            if not self._stop_event.is_set():
+            if not self._stop_event.is_set() and not self.shutting_down():
                 self.get_logger().info(f"done: {self._published} messages in {self._passes} pass(es)")
                 self.context.try_shutdown()
 
