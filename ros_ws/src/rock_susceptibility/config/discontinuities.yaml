@@ -45,4 +45,10 @@ discontinuities:
   dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only
   spacing_min_points: 100      # planes used for spacing statistics need this many points
   spacing_mode: full           # spacing_m reports: full (median gap, planes fully persistent) | nonpersistent (overlapping planes only)
+  spacing_coplanar_m: 0.05     # gaps along the set axis below this are one plane split by DBSCAN, not a spacing [m]
+  # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
+  # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
+  set_min_effective_planes: 4.0    # (sum n)^2 / sum n^2 over its planes' point counts: one or two big facets are a surface; 0 = off
+  set_plane_cone_deg: 10.0         # a plane "agrees" with the set when its own normal is this close to the set axis [deg]
+  set_min_concentrated_share: 0.85 # share of plane points (planes >= spacing_min_points) on agreeing planes; 0 = off
   seed: 0                      # seed of every random subsample (plots, eps statistics)

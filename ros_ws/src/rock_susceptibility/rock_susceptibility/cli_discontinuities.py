@@ -94,6 +94,16 @@ def run(args: argparse.Namespace) -> int:
     )
     print(summary_table(result))
     print()
+    if result.rejected_sets:
+        print(
+            f"{len(result.rejected_sets)} pole density peak(s) not taken as joint sets (see rejected_sets in "
+            "joint_sets.json; lower set_min_effective_planes / set_min_concentrated_share to keep them):"
+        )
+        for x in result.rejected_sets:
+            print(
+                f"  {x['dip_deg']:5.1f} / {x['dip_direction_deg']:5.1f}  share {100 * x['share']:4.1f} %  {x['reason']}"
+            )
+        print()
     for name, p in paths.items():
         print(f"  {name:<16} {p}")
     return 0

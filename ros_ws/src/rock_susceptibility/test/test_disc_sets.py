@@ -8,7 +8,7 @@ from scipy.stats import vonmises_fisher
 
 from rock_msgs_py.errors import ConfigError
 from rock_susceptibility.discontinuities.kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere
-from rock_susceptibility.discontinuities.sets import assign_to_sets, detect_sets, fisher_k
+from rock_susceptibility.discontinuities.sets import assign_to_sets, detect_sets, fisher_k, set_support
 from rock_susceptibility.orientation import angle_diff_deg, dip_dipdir_to_normal, normal_to_dip_dipdir
 
 
@@ -126,3 +126,43 @@ def test_detection_is_deterministic() -> None:
     a = detect_sets(normals)
     b = detect_sets(normals)
     np.testing.assert_array_equal(a.axes, b.axes)
+
+
+def _tilted(axis: np.ndarray, deg: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Unit vectors at ``deg`` from ``axis`` in random azimuths."""
+    ref = np.cross(axis, rng.normal(size=(len(deg), 3)))
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    t = np.radians(deg)[:, None]
+    return np.cos(t) * axis[None, :] + np.sin(t) * ref
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_set_support_family_of_parallel_planes_is_a_set(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(60.0, 130.0)
+    pts = rng.integers(300, 3000, size=15).astype(float)
+    normals = _tilted(axis, np.abs(rng.normal(0.0, 3.0, 15)), rng)
+    normals[::2] *= -1  # plane normals are outward: either sign
+    sup = set_support(pts, normals, axis)
+    assert sup.accepted, sup.reason
+    assert sup.effective_planes > 5 and sup.concentrated_share > 0.95
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_set_support_rejects_one_facet_and_broad_scatter(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(80.0, 235.0)
+    # one big facet (a side wing, a crest) with a few crumbs around it: a surface, not a set
+    pts = np.r_[20000.0, rng.integers(20, 300, size=6)]
+    one = set_support(pts, _tilted(axis, np.abs(rng.normal(0.0, 2.0, 7)), rng), axis)
+    assert not one.accepted and one.effective_planes < 2 and "effective planes" in one.reason
+    # many planes, each oriented on its own over ±25° (block-closing fractures): a density peak, not a set
+    pts = rng.integers(300, 3000, size=40).astype(float)
+    broad = set_support(pts, _tilted(axis, rng.uniform(0.0, 25.0, 40), rng), axis)
+    assert not broad.accepted and broad.effective_planes > 20 and "within 10°" in broad.reason
+    # thresholds at 0 disable both tests
+    assert set_support(
+        pts, _tilted(axis, rng.uniform(0.0, 25.0, 40), rng), axis, min_effective_planes=0, min_concentrated_share=0
+    ).accepted
+    with pytest.raises(ValueError, match="3 point counts but 2 normals"):
+        set_support(np.ones(3), np.ones((2, 3)), axis)

@@ -1,22 +1,25 @@
 """DSE pipeline on synthetic fractured cliffs from rock_susceptibility.sim.site (issue 4 accuracy bounds).
 
-Bounds (issue 4): every generated joint set found, dip and dip-direction errors ≤ 2°, dominant-plane count
-within 10 % of the ground truth (joint planes with ≥ 1500 cloud points), spacing within 15 %.
+Bounds (issue 4): every generated joint set found and none invented, dip and dip-direction errors ≤ 2°,
+dominant-plane count within 10 % of the ground truth (joint planes with ≥ 1500 cloud points), spacing
+within 15 %.
 
-What is checked where:
+The site's non-joint surfaces make real pole clusters: the receding side wings and the crest (a few big
+facets each) and the block-closing fractures (one per block, oriented individually over ±20° about four
+preferred directions).  The pipeline's set validation (``set_support``: effective number of planes and
+concentration of the plane normals) must reject them; "invented" is any detected set that matches no
+generated set.
 
-- default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle):
-  sets, orientation, dominant planes; every detected set that matches no joint set must be made of the
-  site's *non-joint* surfaces (its irregular fractures close blocks at four preferred orientations and
-  form real pole clusters) — i.e. nothing is invented out of joint points or noise.
-- slow, other seeds / 3, 5, 6 sets: the same bounds, marked xfail(strict=False) where the measured
-  behaviour misses them (see the reasons).
-- spacing: xfail(strict=True) — the measured spacing is far below the generator's family spacing.
+- default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle).
+- slow, seeds 1-6 / 3-6 sets at the generator's 3 cm spacing: the same bounds, xfail(strict=False) where
+  the measured behaviour misses them (see the reasons).
+- spacing: xfail(strict=True) — see the reason: the generator's ``spacing_m`` is not realised by its
+  geometry.
 """
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
+from collections import defaultdict
 
 import numpy as np
 import pytest
@@ -69,13 +72,7 @@ def _check_accuracy(seed: int, n_sets: int, spacing: float = FAST_SPACING_M) -> 
     dom = sum(1 for p in r.planes if p.dominant and p.set_index in matched)
     gt = _gt_dominant_joint_planes(site)
     assert abs(dom - gt) <= 0.1 * gt, f"dominant planes {dom} vs ground truth {gt}"
-    # unmatched detected sets consist of non-joint surfaces (generator fractures / designed faces / main face)
-    kind_of = {f.id: f.kind for f in site.facets}
-    kinds = np.array([kind_of[int(i)] for i in site.cloud_facet])[orig]
-    for i in m.invented:
-        c = Counter(kinds[r.set_labels == i].tolist())
-        non_joint = 1.0 - c.get("joint", 0) / max(sum(c.values()), 1)
-        assert non_joint >= 0.75, f"set {det[i]} is {100 * (1 - non_joint):.0f} % joint points: invented"
+    assert not m.invented, f"invented sets {[det[i] for i in m.invented]} (truth {truth})"
 
 
 def test_site_seed0_four_sets() -> None:
@@ -118,9 +115,10 @@ def test_site_outward_normals() -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured set spacing (median gap between detected parallel planes) is ~0.1-0.4 m "
-    "against the generator's 1.0-1.8 m family spacing: off-family block planes and per-plane dispersion "
-    "put many planes between family members",
+    reason="the generator's spacing_m (1.0-1.8 m) is the pitch of a family grid that its planes rarely use: "
+    "a block plane snaps to the grid only when it lies >= 0.75 spacing from the block centre, and < 5 % of the "
+    "ground-truth joint planes with >= 100 points lie on the grid. The median gap between successive "
+    "ground-truth planes of one set (same estimator, exact facets) is 0.05-0.34 m; measured 0.13-0.52 m",
 )
 def test_site_spacing_within_15_percent() -> None:
     site, r = _run(0, 4)
@@ -138,13 +136,17 @@ def test_site_spacing_within_15_percent() -> None:
         pytest.param(
             1,
             5,
-            marks=pytest.mark.xfail(strict=False, reason="measured: all 5 sets found, dip error up to 2.4° (> 2°)"),
+            marks=pytest.mark.xfail(
+                strict=False, reason="measured: all 5 sets found, none invented; sub-vertical J1 dip error 2.4° (> 2°)"
+            ),
         ),
         pytest.param(
             2,
             6,
             marks=pytest.mark.xfail(
-                strict=False, reason="measured: face-parallel J1 within ~10° of the slope face is merged with it"
+                strict=False,
+                reason="measured: face-parallel J1 (12° from the slope face, a third of its planes 77-79° dip) "
+                "merges with the slope face, and J2 is then rejected (49 % of its plane points within 10°)",
             ),
         ),
         pytest.param(
@@ -152,6 +154,23 @@ def test_site_spacing_within_15_percent() -> None:
             3,
             marks=pytest.mark.xfail(
                 strict=False, reason="measured: face-parallel J1 within ~10° of the slope face is merged with it"
+            ),
+        ),
+        pytest.param(4, 4),
+        pytest.param(
+            5,
+            5,
+            marks=pytest.mark.xfail(
+                strict=False, reason="measured at 4 cm: all sets found, none invented; J1 dip error 2.4° (> 2°)"
+            ),
+        ),
+        pytest.param(
+            6,
+            6,
+            marks=pytest.mark.xfail(
+                strict=False,
+                reason="measured at 4 cm: gentle J6 (share 2.8 %) rejected: block-top fractures in its cone "
+                "leave 57 % of its plane points within 10°",
             ),
         ),
     ],

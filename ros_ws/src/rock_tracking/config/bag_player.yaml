@@ -13,5 +13,6 @@ bag_player:
     wait_for_subscribers: 0         # wait for this many matched subscriptions (all played topics together)
     wait_timeout_s: 30.0            # start anyway after waiting this long [s]
     realtime_priority: 0            # SCHED_FIFO priority of the timing thread (0 = normal; needs root / CAP_SYS_NICE)
+    spin_window_ms: 1.5             # spin-wait before each message for precise intervals (CPU per message); 0 = sleep
     max_lateness_ms: 20.0           # later than this (process stalled): shift the rest of the schedule; 0 = catch up
     linger_s: 0.5                   # stay up after the last message [s] (lets late reliable deliveries finish)

@@ -7,6 +7,9 @@
 vio_fallback:
   ros__parameters:
     edge_wait_s: 0.08  # wait this long for the edge tracker's status of a frame [s]
+    site_mesh_path: ""  # site mesh in the slope frame (e.g. the prepared site.obj) for ray-cast landmarks; "" = none
+    site_ground: false  # with a mesh: add the flat ground z = site_ground_z (synthetic sites: their mesh has no ground) [-]
+    site_ground_z: 0.0  # height of that ground in the slope frame (0 = foot of the cliff in RockAR's sites) [m]
     T_camera_imu: [0.999984388422625, 0.004370901982208807, 0.00348111000839207, -0.045, 0.004355671175013709, -0.9999809614910061, 0.004370901982208807, 0.02, 0.003500148517385944, -0.004355671175013709, -0.999984388422625, 0.004, 0.0, 0.0, 0.0, 1.0]  # IMU -> camera_optical extrinsic, row-major 4x4 [m]
     camera_time_offset_s: 0.012  # image stamp minus exposure time on the IMU clock [s]
     imu_gap_s: 0.05  # an IMU gap longer than this is a dropout: constant-rate prediction, inflated noise [s]
@@ -37,6 +40,7 @@ vio_fallback:
     pnp_reprojection_px: 2.5  # PnP RANSAC inlier threshold [px, full resolution]
     pnp_iterations: 60  # PnP RANSAC iterations [-]
     pixel_sigma_px: 1.0  # feature position 1-sigma [px, full resolution]
+    cast_max_sigma_m: 0.1  # with a site mesh: ray cast new features from the VIO pose while its position 1-sigma is below this [m]
     velocity_random_walk: 0.02  # extra velocity process noise (unmodelled motion) [m/s^2/sqrt(Hz)]
     velocity_damping_s: 1.0  # without the accelerometer, velocity decays with this time constant [s]
     accel_velocity_decay_s: 0.0  # with the accelerometer, velocity also decays with this time constant, 0 = off [s]

@@ -8,6 +8,11 @@ truth + noise).  Drift / re-lock figures are medians over the seeds at ``--scale
 (default 0.5: rendering is the slow part); the per-frame time is measured separately on 640x480
 frames (tracking, loss and the first seconds out of view), single-threaded OpenCV.
 
+``--geometry mesh`` (default) gives the VIO the site model it would have in the field: the
+site mesh plus the flat ground at its foot (the renderer's ground, z = 0), so KLT features are
+ray cast into absolute landmarks (:mod:`rock_tracking.vio.geometry`); ``none`` is the
+triangulation-only VIO.
+
 Keys (exactly the issue's): ``vio_ms_median``, ``vio_ms_p95``, ``drift_10s_pct``,
 ``drift_10s_deg``, ``relock_s``, ``relock_jump_m``.
 """
@@ -39,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timing-seconds", type=float, default=6.0, help="640x480 frames timed [s of session]")
     parser.add_argument("--edge", choices=("tracker", "oracle"), default="tracker", help="edge side of the runs")
     parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
+    parser.add_argument("--geometry", choices=("mesh", "none"), default="mesh",
+                        help="site model for ray-cast landmarks: the site mesh + its ground, or none")  # fmt: skip
 
 
 def _site(seed: int) -> tuple[Any, Any, Any]:
@@ -81,7 +88,7 @@ def _session(site: Any, ren: Any, seed: int, seconds: float, scale: float, T_ini
                             tir_corners=np.asarray(site.tir_corners))  # fmt: skip
 
 
-def _run(sess: Any, frames: list[Any], tpl: Any, edge_kind: str, seed: int) -> list[Any]:
+def _run(sess: Any, frames: list[Any], tpl: Any, edge_kind: str, seed: int, geometry: Any = None) -> list[Any]:
     from rock_tracking.tracker import EdgeTracker
     from rock_tracking.vio.config import VioConfig
     from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, replay
@@ -93,7 +100,7 @@ def _run(sess: Any, frames: list[Any], tpl: Any, edge_kind: str, seed: int) -> l
     edge: Any = (
         TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if edge_kind == "tracker" else OracleEdgeSource(seed=seed)
     )
-    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, edge, cfg)
+    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, edge, cfg, geometry=geometry)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,17 +113,22 @@ def run(args: argparse.Namespace) -> int:
     seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
     site, ren, tpl = _site(args.site_seed)
     T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
+    geometry = None
+    if args.geometry == "mesh":
+        from rock_tracking.vio.geometry import SiteGeometry
+
+        geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
     per_seed = []
     for seed in seeds:
         sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
         frames = render_session(sess, progress=True, desc=f"render seed {seed}")
-        s = summarise(_run(sess, frames, tpl, args.edge, seed))
+        s = summarise(_run(sess, frames, tpl, args.edge, seed, geometry))
         s.pop("segments", None)
         print(f"seed {seed}: " + ", ".join(f"{k}={v:.4g}" for k, v in s.items() if isinstance(v, float)))
         per_seed.append(s)
     sess = _session(site, ren, seeds[0], args.seconds, 1.0, T_init)
     frames = render_session(sess, until_s=args.timing_seconds, progress=True, desc="render 640x480")
-    recs = _run(sess, frames, tpl, args.edge, seeds[0])
+    recs = _run(sess, frames, tpl, args.edge, seeds[0], geometry)
     ms = np.array([r.cpu_ms for r in recs[1:]])
 
     def med(key: str) -> float | None:
@@ -131,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         "relock_s": med("relock_s"),
         "relock_jump_m": med("jump_m"),
     }
-    extra = {"edge": args.edge, "seeds": seeds, "scale": args.scale, "per_seed": per_seed}
+    extra = {"edge": args.edge, "geometry": args.geometry, "seeds": seeds, "scale": args.scale, "per_seed": per_seed}
     print("details:", {k: v for k, v in extra.items() if k != "per_seed"})
     benchutil.report(results, args.json, "rockar bench vio", AIMS)
     return 0

@@ -38,6 +38,8 @@ from rock_msgs_py import contract as C
 
 REPO = Path(__file__).resolve().parents[4]
 BAGS = REPO / "bags"
+#: the mesh of the committed synthetic site (bags/site), which the sample sessions were rendered from
+SITE_MESH = BAGS / "site" / "site.obj"
 
 #: topics the recorder keeps (the camera only compressed, to keep the session bag small)
 RECORD_TOPICS = [
@@ -75,9 +77,18 @@ def has_executable(package: str, name: str) -> bool:
 
 
 def build_graph(
-    bag: Path, prepared: Path, session_bag: Path, domain: int, rate: float, record_raw_camera: bool = False
+    bag: Path,
+    prepared: Path,
+    session_bag: Path,
+    domain: int,
+    rate: float,
+    record_raw_camera: bool = False,
+    site_mesh: Path | None = SITE_MESH,
 ) -> dict[str, Any]:
-    """The demo graph as a graph-file mapping (see :mod:`rock_tracking.launcher`)."""
+    """The demo graph as a graph-file mapping (see :mod:`rock_tracking.launcher`).
+
+    ``site_mesh``: the survey mesh the VIO ray casts its landmarks onto (default: the committed
+    synthetic site the sample bags were rendered from; None = triangulated landmarks only)."""
     template = prepared / "template" / "template.json"
     nodes: list[dict[str, Any]] = [
         {
@@ -113,24 +124,29 @@ def build_graph(
             "name": "topic_monitor",
             "package": "rock_tracking",
             "executable": "topic_monitor",
-            "parameters": {"topics": [C.TOPIC_IMAGE, C.TOPIC_CAMERA_POSE, C.TOPIC_OVERLAY]},
+            # camera_info has the frame rate and stamps of the camera without its 1 MB frames; the compressed
+            # overlay is what the recorder takes anyway (a raw subscriber would make the renderer serialise
+            # every raw overlay frame)
+            "parameters": {"topics": [C.TOPIC_CAMERA_INFO, C.TOPIC_CAMERA_POSE, C.TOPIC_OVERLAY_COMPRESSED]},
         },
     ]
     vio = has_executable("rock_tracking", "vio_fallback")
     if vio:
-        nodes.insert(
-            3,
-            {
-                "name": "vio_fallback",
-                "package": "rock_tracking",
-                "executable": "vio_fallback",
-                "params_file": "pkg://rock_tracking/config/vio_fallback.yaml",
-            },
-        )
+        vio_node: dict[str, Any] = {
+            "name": "vio_fallback",
+            "package": "rock_tracking",
+            "executable": "vio_fallback",
+            "params_file": "pkg://rock_tracking/config/vio_fallback.yaml",
+        }
+        if site_mesh is not None:
+            # absolute landmarks ray cast onto the site model; the synthetic site's mesh ends at the foot of
+            # the cliff and its renderer draws flat ground at z = 0 there, which a look-away view mostly sees
+            vio_node["parameters"] = {"site_mesh_path": str(site_mesh), "site_ground": True, "site_ground_z": 0.0}
+        nodes.insert(3, vio_node)
     # The player starts once every consumer has subscribed (the tracker and the overlay subscribe only after
     # warming up their kernels), and ends the session when the bag ends. Subscriptions it waits for:
-    # camera/image_raw (tracker, overlay, monitor, vio), .../compressed (recorder), camera_info (tracker,
-    # overlay, vio, recorder), imu (vio, recorder), ground truth (recorder).
+    # camera/image_raw (tracker, overlay, vio), .../compressed (recorder), camera_info (tracker,
+    # overlay, vio, recorder, monitor), imu (vio, recorder), ground truth (recorder).
     expected = 9 + (3 if vio else 0)
     nodes.append(
         {
@@ -143,6 +159,9 @@ def build_graph(
                 "wait_for_subscribers": expected,
                 "wait_timeout_s": 120.0,
                 "linger_s": 3.0,
+                # in a full graph on two cores the CPU a spin-wait burns per message (~300 messages/s) costs
+                # more latency elsewhere than the sub-millisecond interval precision gains
+                "spin_window_ms": 0.2,
             },
             "required": True,
             "restart": {"policy": "never"},

@@ -298,7 +298,9 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
     assert [d for _, d in got_imu] == imu_bytes
     # recorded intervals are kept: compare received vs recorded gaps (robust statistics; no absolute speed)
     errs = interval_errors_ms(times, [t for t, _ in got_imu])
-    assert np.median(errs) < 3.0, (np.median(errs), np.percentile(errs, 95))
+    # (precision is the bench's play_interval_p95_ms; here: the schedule is followed, not burst through,
+    # which would make the typical error the mean recorded gap, ~9 ms, even on a heavily loaded machine)
+    assert np.median(errs) < 6.0, (np.median(errs), np.percentile(errs, 95))
     # speed: the typical received/recorded interval ratio is 1 (stalls of this shared VM are outliers)
     ratio = np.diff([t for t, _ in got_imu]) / np.diff(times)
     assert 0.8 < np.median(ratio) < 1.25

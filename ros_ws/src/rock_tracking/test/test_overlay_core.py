@@ -207,6 +207,37 @@ def test_points_on_hidden_facets_are_not_drawn() -> None:
     assert behind(z_all, idx_all) <= 0.005 * np.count_nonzero(idx_all >= 0)
 
 
+def test_occluders_that_the_drawn_layer_covers_cost_no_second_depth_pass(site) -> None:
+    """The map layers share most points: with one drawn layer, only occluder points away from it are
+    splatted in the separate depth pass, and the image equals the one made with every occluder."""
+    from rock_tracking.overlay.synthetic import sample_surface
+
+    cam = site_camera(site, 0.5)
+    T = oblique_pose(site)
+    xyz, _ = sample_surface(site, 60_000, seed=3)
+    # the planar layer has values on part of the surface (feasible zones are whole facets, here the left 70 %)
+    feasible = xyz[:, 0] < np.quantile(xyz[:, 0], 0.7)
+    frame = np.zeros((cam.height, cam.width, 3), np.uint8)
+    images = {}
+    for occ_layers in ("same", "superset"):
+        r = OverlayRenderer(cam, OverlayConfig(layers=["planar"], threshold=0.0, occlusion="all"))
+        r.set_layer("planar", xyz[feasible], values=np.ones(int(feasible.sum())))
+        r.set_layer(
+            "joint_sets",
+            xyz[feasible] if occ_layers == "same" else xyz,
+            values=np.zeros(int(feasible.sum()) if occ_layers == "same" else len(xyz)),
+        )
+        images[occ_layers] = r.render(frame, T)
+        residual = r._merged[1].n_points if r._merged is not None else 0
+        if occ_layers == "same":
+            assert r.occluder_depth(T) is None  # nothing to add to the planar layer's own z-buffer
+        else:
+            assert 0.8 * (~feasible).sum() < residual <= (~feasible).sum()  # ~ the 30 % without a value
+    # the extra occluders of the superset hide some planar points behind them, never more than a few %
+    drawn = {k: np.count_nonzero(v[: cam.height - 12].any(axis=2)) for k, v in images.items()}
+    assert 0.9 * drawn["same"] <= drawn["superset"] <= drawn["same"]
+
+
 def test_level_of_detail_draws_fewer_points_and_keeps_the_surface_closed(site) -> None:
     from rock_tracking.overlay.synthetic import sample_surface
 

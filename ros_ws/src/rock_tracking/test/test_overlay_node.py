@@ -49,7 +49,8 @@ def node():
     n.published_jpeg = []
     n.pub.publish = n.published.append
     n.pub_jpeg.publish = n.published_jpeg.append
-    n.pub_jpeg.get_subscription_count = lambda: 1  # a viewer is connected
+    n.pub.get_subscription_count = lambda: 1  # a viewer is connected to each
+    n.pub_jpeg.get_subscription_count = lambda: 1
     try:
         yield n
     finally:
@@ -101,6 +102,19 @@ def test_missing_camera_info_publishes_plain_image_with_banner(node) -> None:
     assert node.diagnostics_message().status[0].level == DiagnosticStatus.WARN
     jpeg = compressed_to_array(node.published_jpeg[0])
     assert jpeg.shape == (H, W, 3)
+
+
+def test_nothing_is_encoded_or_serialised_without_a_subscriber(node) -> None:
+    node.pub.get_subscription_count = lambda: 0
+    node.pub_jpeg.get_subscription_count = lambda: 0
+    node.on_image(image_msg(STAMP))
+    node.flush()
+    assert node.published == [] and node.published_jpeg == []
+    assert int(counters(node)["frames_out"]) == 1  # the frame was still handled
+    node.pub_jpeg.get_subscription_count = lambda: 1  # a recorder of the JPEG only
+    node.on_image(image_msg(STAMP + 33_000_000))
+    node.flush()
+    assert node.published == [] and len(node.published_jpeg) == 1
 
 
 def test_stamp_matched_overlay_and_nan_pose(node) -> None:

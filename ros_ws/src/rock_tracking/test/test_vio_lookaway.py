@@ -9,6 +9,7 @@ import pytest
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.pose import so3_log
 from rock_tracking.vio import VioConfig
+from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import segment_metrics, summarise
 from rock_tracking.vio.replay import OracleEdgeSource, render_session, replay
 
@@ -30,17 +31,28 @@ def session_frames():
     sess = SyntheticSession(render, cam, np.asarray(site.T_slope_camera_init),
                             SessionConfig(scenario="look_away", seconds=12.5, seed=3),
                             tir_corners=np.asarray(site.tir_corners))  # fmt: skip
-    return sess, render_session(sess)
+    geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
+    return sess, render_session(sess), geometry
 
 
-def _run(sess, frames):  # noqa: ANN001, ANN202
+def _run(sess, frames, geometry=None):  # noqa: ANN001, ANN202
     imu = sess.imu()
     cfg = VioConfig(process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0)
-    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=3), cfg)
+    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=3), cfg,
+                  geometry=geometry)  # fmt: skip
+
+
+def _errors(recs):  # noqa: ANN001, ANN202
+    """Position [m] / rotation [deg] errors of the VIO pose on the non-EDGE frames after the first lock."""
+    first = next(i for i, r in enumerate(recs) if r.source == "EDGE")
+    after = [r for r in recs[first + 1 :] if r.source != "EDGE"]
+    pos = np.array([np.linalg.norm(r.T_vio[:3, 3] - r.T_gt[:3, 3]) for r in after])
+    rot = np.array([np.rad2deg(np.linalg.norm(so3_log(r.T_gt[:3, :3].T @ r.T_vio[:3, :3]))) for r in after])
+    return pos, rot
 
 
 def test_look_away_drift_bounded_relock_reported_and_deterministic(session_frames) -> None:  # noqa: ANN001
-    sess, frames = session_frames
+    sess, frames, _ = session_frames
     assert sum(1 for f in frames if not f.in_view) > 90  # > 3 s with the target out of view
     recs = _run(sess, frames)
     segs = segment_metrics(recs)
@@ -64,3 +76,23 @@ def test_look_away_drift_bounded_relock_reported_and_deterministic(session_frame
     # determinism: the same input twice gives identical poses
     again = _run(sess, frames)
     assert all(np.array_equal(a.T_out, b.T_out) and a.source == b.source for a, b in zip(recs, again, strict=True))
+
+
+def test_ray_cast_landmarks_beat_triangulation_out_of_view(session_frames) -> None:  # noqa: ANN001
+    """With the site model the out-of-view pose is held by PnP on absolute (ray-cast) landmarks: the error
+    at the re-lock is well below the triangulation-only run's and the re-lock jump is small; still no NaN."""
+    sess, frames, geometry = session_frames
+    recs = _run(sess, frames, geometry)
+    base = _run(sess, frames)
+    pos, rot = _errors(recs)
+    pos0, _ = _errors(base)
+    seg = segment_metrics(recs)[0]
+    assert seg["relocked"] and seg["sources"]["VIO"] >= 150
+    assert pos[-1] < 0.6 * pos0[-1] and max(pos) < max(pos0)  # measured: 0.04 m vs 0.11 m at the re-lock
+    assert max(pos) < 0.2 and max(rot) < 1.0
+    assert seg["jump_m"] < 0.1 and seg["jump_m"] == pytest.approx(pos[-1], abs=0.05)
+    # most out-of-view frames had a PnP on cast landmarks
+    vio = [r for r in recs if r.source == "VIO"]
+    assert sum(1 for r in vio if r.pnp_inliers >= 12) > 0.8 * len(vio)
+    s = summarise(recs)
+    assert s["nan_poses"] == 0 and s["covariance_ok"]

@@ -130,6 +130,7 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
         "joint_sets": sets,
         "planes": planes,
         "slope_face": face,
+        "rejected_sets": list(result.rejected_sets),
         "params": result.config.to_dict(),
         "eps_m": {k: _f(v) for k, v in result.eps_m.items()},
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},

@@ -23,14 +23,41 @@ from rock_msgs_py.errors import ConfigError
 from ..cloud_io import PointCloudData, subsample_indices
 from .local_planes import LocalPlanes, global_outward, local_planes
 from .planes import Plane, cluster_set_planes, spacing_full, spacing_nonpersistent
-from .sets import SetDetection, assign_to_sets, detect_sets, fisher_k, fit_axial_mixture, set_orientation
+from .sets import (
+    SetDetection,
+    SetSupport,
+    assign_to_sets,
+    detect_sets,
+    fisher_k,
+    fit_axial_mixture,
+    set_orientation,
+    set_support,
+)
 
 STAGES = ("subsample", "local_planes", "sets", "planes", "statistics")
 
 
 @dataclass
 class DiscontinuityConfig:
-    """Parameters of the pipeline (see ``config/discontinuities.yaml`` for the documented defaults)."""
+    """Parameters of the pipeline (see ``config/discontinuities.yaml`` for the documented defaults).
+
+    Set validation (automatic mode only; skipped when ``n_sets`` or ``seeds`` is given), see
+    :func:`.sets.set_support`: a density peak becomes a joint set only if its structural planes show
+
+    - ``set_min_effective_planes`` (4.0): effective number of planes (Σn)²/Σn² at least this — a peak held by
+      one or two facets (a side wing, the crest, one big fracture) is a surface, not a set; 0 disables;
+    - ``set_min_concentrated_share`` (0.85): at least this share of the points of its planes with
+      ≥ ``spacing_min_points`` points on planes whose own normal is within ``set_plane_cone_deg`` (10°) of the
+      set axis — a broad scatter of individually oriented planes is not a set of sub-parallel joints;
+      0 disables.
+
+    Rejected peaks stay competitors in the assignment (their points are unassigned, not given to a
+    neighbouring set) and are reported in ``DiscontinuityResult.rejected_sets``.
+
+    Spacing: ``spacing_coplanar_m`` (0.05 m) — planes of one set whose offsets along the set axis differ by
+    less than this are one physical plane split by DBSCAN (holes, roughness) and are taken together before
+    the gaps are measured.
+    """
 
     # input
     subsample_m: float | None = 0.02
@@ -71,6 +98,11 @@ class DiscontinuityConfig:
     dominant_min_area_m2: float | None = None
     spacing_min_points: int = 100
     spacing_mode: str = "full"
+    spacing_coplanar_m: float = 0.05
+    # set validation (automatic mode): a density peak is a joint set only with structural support
+    set_min_effective_planes: float = 4.0
+    set_plane_cone_deg: float = 10.0
+    set_min_concentrated_share: float = 0.85
     seed: int = 0
 
     @classmethod
@@ -119,6 +151,14 @@ class DiscontinuityConfig:
             raise bad("dbscan_eps_m", "must be > 0 or null (auto)")
         if self.dbscan_min_pts < 1:
             raise bad("dbscan_min_pts", "must be ≥ 1")
+        if self.set_min_effective_planes < 0:
+            raise bad("set_min_effective_planes", "must be ≥ 0 (0 = no repetition test)")
+        if not 0 < self.set_plane_cone_deg <= 90:
+            raise bad("set_plane_cone_deg", "must be in (0, 90]")
+        if not 0 <= self.set_min_concentrated_share <= 1:
+            raise bad("set_min_concentrated_share", "must be in [0, 1] (0 = no concentration test)")
+        if self.spacing_coplanar_m < 0:
+            raise bad("spacing_coplanar_m", "must be ≥ 0")
         if self.spacing_mode not in ("full", "nonpersistent"):
             raise bad("spacing_mode", "must be 'full' or 'nonpersistent'")
         if self.subsample_m is not None and self.subsample_m <= 0:
@@ -170,6 +210,7 @@ class DiscontinuityResult:
     slope_face_mask: NDArray[np.bool_] | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
     eps_m: dict[str, float] = field(default_factory=dict)
+    rejected_sets: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def origin(self) -> NDArray[np.float64]:
@@ -189,6 +230,18 @@ def estimate_spacing(xyz: NDArray, seed: int = 0, sample: int = 5_000) -> float:
     q = xyz if n <= sample else xyz[np.random.default_rng(seed).choice(n, sample, replace=False)]
     d, _ = cKDTree(xyz, balanced_tree=False, compact_nodes=False).query(q, k=2, workers=2)
     return float(np.median(d[:, 1]))
+
+
+def _rejected_entry(axis: NDArray, sup: SetSupport, points: int, n_total: int) -> dict[str, Any]:
+    dip, dd = set_orientation(axis)
+    return {
+        "dip_deg": round(dip, 3),
+        "dip_direction_deg": round(dd, 3),
+        "share": round(points / max(n_total, 1), 6),
+        "effective_planes": round(sup.effective_planes, 3),
+        "concentrated_share": round(sup.concentrated_share, 4),
+        "reason": sup.reason,
+    }
 
 
 def run_pipeline(
@@ -268,7 +321,7 @@ def run_pipeline(
     done("sets")
 
     planes: list[Plane] = []
-    eps_used: dict[str, float] = {}
+    eps_used: dict[int, float] = {}
     for s in range(len(det.axes)):
         idx = np.flatnonzero(set_labels == s)
         if len(idx) == 0:
@@ -290,8 +343,37 @@ def run_pipeline(
             merge_gap_m=cfg.merge_gap_m,
             merge_gap_eps=cfg.merge_gap_eps,
         )
-        eps_used[f"J{s + 1}"] = eps
+        eps_used[s] = eps
         planes.extend(pl)
+    rejected: list[dict[str, Any]] = []
+    if cfg.n_sets is None and not cfg.seeds:
+        keep: list[int] = []
+        for s in range(len(det.axes)):
+            spl = [p for p in planes if p.set_index == s]
+            sup = set_support(
+                np.array([p.points for p in spl], dtype=np.float64),
+                np.array([p.normal for p in spl], dtype=np.float64).reshape(-1, 3),
+                det.axes[s],
+                min_effective_planes=cfg.set_min_effective_planes,
+                plane_cone_deg=cfg.set_plane_cone_deg,
+                min_concentrated_share=cfg.set_min_concentrated_share,
+                min_plane_points=cfg.spacing_min_points,
+            )
+            if sup.accepted:
+                keep.append(s)
+            else:
+                rejected.append(_rejected_entry(det.axes[s], sup, int(np.sum(set_labels == s)), len(cloud)))
+        if len(keep) < len(det.axes):
+            remap = np.full(len(det.axes) + 1, -1, dtype=np.int32)  # last slot: label -1 stays -1
+            remap[keep] = np.arange(len(keep), dtype=np.int32)
+            set_labels = remap[set_labels]
+            planes = [p for p in planes if remap[p.set_index] >= 0]
+            for p in planes:
+                p.set_index = int(remap[p.set_index])
+            eps_used = {int(remap[k]): v for k, v in eps_used.items() if remap[k] >= 0}
+            det.axes = det.axes[keep]
+            det.peak_density = det.peak_density[keep] if len(det.peak_density) else det.peak_density
+    eps_named = {f"J{k + 1}": v for k, v in sorted(eps_used.items())}
     planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
     plane_labels = np.full(len(cloud), -1, dtype=np.int32)
     for i, p in enumerate(planes):
@@ -310,8 +392,8 @@ def run_pipeline(
         dip, dd = set_orientation(axis)
         spl = [p for p in planes if p.set_index == s]
         big = [p for p in spl if p.points >= cfg.spacing_min_points]
-        sp_mean, sp_med = spacing_full(big)
-        np_mean, _ = spacing_nonpersistent(big)
+        sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
+        np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
         ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
         es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
         pers = float(np.mean(np.maximum(ed, es))) if len(spl) else float("nan")
@@ -348,5 +430,6 @@ def run_pipeline(
         config=cfg,
         slope_face_mask=slope_mask,
         timings_s=timings,
-        eps_m=eps_used,
+        eps_m=eps_named,
+        rejected_sets=rejected,
     )

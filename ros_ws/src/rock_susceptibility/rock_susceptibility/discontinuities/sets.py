@@ -311,3 +311,71 @@ def fit_axial_mixture(
         if moved < tol_deg:
             break
     return MixtureFit(axes, kappa, w, it)
+
+
+@dataclass
+class SetSupport:
+    """Structural support of a candidate joint set, from its DBSCAN planes (see :func:`set_support`).
+
+    Attributes:
+        effective_planes: effective number of planes (Σn)² / Σn² over the set's planes (point counts n):
+            a candidate carried by one facet scores ≈ 1, by m equal planes m.
+        concentrated_share: share of the points of the set's planes with ≥ ``min_plane_points`` points whose
+            own plane normal lies within ``plane_cone_deg`` of the set axis.
+        accepted: both figures pass their thresholds.
+        reason: why a candidate was rejected ("" when accepted).
+    """
+
+    effective_planes: float
+    concentrated_share: float
+    accepted: bool
+    reason: str = ""
+
+
+def set_support(
+    plane_points: NDArray,
+    plane_normals: NDArray,
+    axis: NDArray,
+    *,
+    min_effective_planes: float = 4.0,
+    plane_cone_deg: float = 10.0,
+    min_concentrated_share: float = 0.8,
+    min_plane_points: int = 100,
+) -> SetSupport:
+    """Is a density peak a joint set?  A set is a *family of several sub-parallel planes*.
+
+    Two tests on the structural planes found for the candidate (not on its points, whose normals carry
+    roughness and edge noise):
+
+    - **repetition** — the effective number of planes (inverse Simpson index of the planes' point
+      counts) is at least ``min_effective_planes``.  A peak made by one or two large facets (a side wing,
+      a crest, a single big fracture) is a surface, not a set, however many points it has.
+    - **concentration** — at least ``min_concentrated_share`` of the points of its planes with
+      ≥ ``min_plane_points`` points lie on planes whose own normal is within ``plane_cone_deg`` of the set
+      axis.  A broad scatter of individually oriented planes (block-closing fractures spread over tens of
+      degrees) makes a density maximum but not a set of sub-parallel discontinuities.
+
+    Args:
+        plane_points: (P,) point count of each plane of the candidate.
+        plane_normals: (P, 3) unit normals of those planes (either sign).
+        axis: (3,) the candidate's axis.
+    """
+    n = np.asarray(plane_points, dtype=np.float64).reshape(-1)
+    nv = np.asarray(plane_normals, dtype=np.float64).reshape(-1, 3)
+    if len(n) != len(nv):
+        raise ValueError(f"set_support: {len(n)} point counts but {len(nv)} normals")
+    eff = float(n.sum() ** 2 / np.sum(n * n)) if len(n) and n.sum() > 0 else 0.0
+    big = n >= min_plane_points
+    if big.any():
+        ang = axial_angle_deg(nv[big], np.asarray(axis, dtype=np.float64)[None, :])
+        conc = float(n[big][ang <= plane_cone_deg].sum() / n[big].sum())
+    else:
+        conc = 0.0
+    reasons = []
+    if eff < min_effective_planes:
+        reasons.append(f"{eff:.1f} effective planes < {min_effective_planes:g}")
+    if conc < min_concentrated_share:
+        reasons.append(
+            f"{100 * conc:.0f} % of plane points within {plane_cone_deg:g}° < {100 * min_concentrated_share:.0f} %"
+        )
+    return SetSupport(eff, conc, not reasons, "; ".join(reasons))

@@ -222,7 +222,11 @@ class EdgeTrackerNode(RockNode):
             self.get_logger().info(f"state {res.state.value}: {res.reason or 'start'}")
             self._last_state = res.state
         now = time.monotonic()
-        if self.debug_image and now - self._last_debug >= 1.0 / self.debug_rate_hz:
+        if (
+            self.debug_image
+            and now - self._last_debug >= 1.0 / self.debug_rate_hz
+            and self.pub_debug.get_subscription_count() > 0  # drawing and sending 1 MB only for a viewer
+        ):
             self._last_debug = now
             self.pub_debug.publish(array_to_image(tracker.draw_debug(img, res), "bgr8", msg.header.stamp,
                                                   msg.header.frame_id))  # fmt: skip

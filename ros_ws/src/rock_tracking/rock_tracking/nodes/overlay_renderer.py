@@ -11,9 +11,11 @@ Subscribes (relative names, :mod:`rock_msgs_py.contract`):
   ``set_id`` / ``susceptibility``) and ``rock/template/edges`` (Marker LINE_LIST), TRANSIENT_LOCAL.
 
 Publishes ``rock/overlay/image`` (rgb8, the input image's header) and its JPEG
-``rock/overlay/image/compressed``.  Each overlay is drawn on the frame whose stamp equals the
-pose's stamp (:class:`rock_tracking.overlay.StampMatcher`); frames the tracker skipped are
-dropped, frames whose pose never comes are published plain with a banner.
+``rock/overlay/image/compressed``, each only while it has a subscriber (encoding and
+serialising a frame costs several ms: nobody listening, nothing spent).  Each overlay is drawn
+on the frame whose stamp equals the pose's stamp (:class:`rock_tracking.overlay.StampMatcher`);
+frames the tracker skipped are dropped, frames whose pose never comes are published plain with
+a banner.
 
 Bad input — no camera_info yet, an unsupported encoding, an empty or malformed layer, a NaN
 pose — is counted and reported in ``diagnostics`` (:meth:`RockNode.problem`) and the node keeps
@@ -380,9 +382,10 @@ class OverlayRendererNode(RockNode):
             self.set_status("render_ms", round(info.ms, 2))
             if info.drawn:
                 self.count("overlays_drawn")
-        msg = array_to_image(out, "rgb8", stamp=stamp)
-        msg.header.frame_id = header.frame_id
-        self.pub.publish(msg)
+        if self.pub.get_subscription_count() > 0:  # serialising 1 MB per frame only for someone who listens
+            msg = array_to_image(out, "rgb8", stamp=stamp)
+            msg.header.frame_id = header.frame_id
+            self.pub.publish(msg)
         if self.publish_compressed and self.pub_jpeg.get_subscription_count() > 0:  # JPEG only for viewers
             jm = array_to_compressed(
                 out, "jpeg", int(self.jpeg_quality), encoding="rgb8", stamp=stamp, frame_id=header.frame_id

@@ -107,6 +107,14 @@ class BagPlayer(RockNode):
             range=(0.0, 1e6),
             read_only=True,
         )
+        self.spin_window_s = 1e-3 * self.declare(
+            "spin_window_ms",
+            SPIN_WINDOW_S * 1e3,
+            "spin-wait this long before each message instead of sleeping, for precise intervals; costs up to "
+            "this much CPU per message (lower it in a busy graph; 0 = sleep only) [ms]",
+            range=(0.0, 20.0),
+            read_only=True,
+        )
         self.linger = self.declare(
             "linger_s", 0.5, "stay up this long after the last message [s]", range=(0.0, 3600.0), read_only=True
         )
@@ -158,6 +166,7 @@ class BagPlayer(RockNode):
             # thread (priority inversion), and Fast DDS's delivery threads carry the data out.
             self._rt_error = set_process_realtime(self.rt_priority)
         self._stop_event = threading.Event()
+        self._realtime = False
         self._late_max_ms = 0.0
         self._passes = 0
         self._published = 0
@@ -196,11 +205,12 @@ class BagPlayer(RockNode):
 
     def _play(self) -> None:
         try:
-            self._spin_s = SPIN_WINDOW_S
+            self._spin_s = self.spin_window_s
             if self.rt_priority:
                 why = self._rt_error or set_thread_realtime(self.rt_priority)
                 if why is None:
-                    self._spin_s = SPIN_WINDOW_RT_S
+                    self._spin_s = min(SPIN_WINDOW_RT_S, self.spin_window_s)
+                    self._realtime = True
                     self.set_status("scheduling", f"SCHED_FIFO {self.rt_priority}")
                 else:
                     self.get_logger().warning(f"realtime_priority {self.rt_priority} not applied: {why}")
@@ -226,7 +236,7 @@ class BagPlayer(RockNode):
             lambda: bag_messages_from(self.bag, opts),
             self._transform,
             passes=None if opts.loop else 1,
-            on_start=(lambda: set_thread_realtime(self.rt_priority)) if self._spin_s == SPIN_WINDOW_RT_S else None,
+            on_start=(lambda: set_thread_realtime(self.rt_priority)) if self._realtime else None,
         )
         try:
             bag_t0 = self.bag.start_ns + int(opts.start_offset_s * 1e9)

@@ -16,9 +16,12 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 
 from rock_msgs_py.node_base import RockNode, run_node
+
+#: history depth of each monitored topic [messages]
+QUEUE_DEPTH = 50
 
 
 def header_stamp_ns(cdr: bytes) -> int | None:
@@ -48,6 +51,7 @@ class TopicMonitor(RockNode):
         self.latency: dict[str, deque[float]] = {}
         self.has_header: dict[str, bool] = {}
         self.create_timer(0.5, self._discover)
+        self.create_timer(0.5, self._summarise)
 
     def _discover(self) -> None:
         known = dict(self.get_topic_names_and_types())
@@ -60,8 +64,14 @@ class TopicMonitor(RockNode):
             self.has_header[full] = next(iter(cls.get_fields_and_field_types()), "") == "header"
             self.arrivals[full] = deque(maxlen=self.window)
             self.latency[full] = deque(maxlen=self.window)
+            # best effort (matches every publisher) with a deep history: a busy moment must not lose counts
+            qos = QoSProfile(
+                depth=QUEUE_DEPTH,
+                reliability=qos_profile_sensor_data.reliability,
+                durability=qos_profile_sensor_data.durability,
+            )
             self.subs[full] = self.create_subscription(
-                cls, full, lambda data, t=full: self._on_msg(t, data), qos_profile_sensor_data, raw=True
+                cls, full, lambda data, t=full: self._on_msg(t, data), qos, raw=True
             )
             self.set_status(f"{full}.type", type_name)
 
@@ -73,11 +83,13 @@ class TopicMonitor(RockNode):
             stamp = header_stamp_ns(data)
             if stamp:
                 self.latency[topic].append((now_ns - stamp) * 1e-6)
-        arr = self.arrivals[topic]
-        if len(arr) >= 2:
-            self.set_status(f"{topic}.hz", f"{(len(arr) - 1) / max(arr[-1] - arr[0], 1e-9):.2f}")
-        if self.latency[topic]:
-            self.set_status(f"{topic}.latency_ms", f"{float(np.median(self.latency[topic])):.2f}")
+
+    def _summarise(self) -> None:
+        for topic, arr in self.arrivals.items():
+            if len(arr) >= 2:
+                self.set_status(f"{topic}.hz", f"{(len(arr) - 1) / max(arr[-1] - arr[0], 1e-9):.2f}")
+            if self.latency[topic]:
+                self.set_status(f"{topic}.latency_ms", f"{float(np.median(self.latency[topic])):.2f}")
 
 
 def main(args: list[str] | None = None) -> int:

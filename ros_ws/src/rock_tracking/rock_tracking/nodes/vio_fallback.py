@@ -25,7 +25,10 @@ A worker thread takes frames from a one-slot mailbox (newest wins, ``frames_drop
 IMU samples go through a queue.  For each frame the worker waits up to ``edge_wait_s``
 for the edge tracker's status of the same stamp (else the edge is treated as not tracking
 for this frame).  All maths is in :mod:`rock_tracking.vio`; parameters:
-``config/vio_fallback.yaml`` (every :class:`~rock_tracking.vio.VioConfig` field).
+``config/vio_fallback.yaml`` (every :class:`~rock_tracking.vio.VioConfig` field), plus
+``site_mesh_path`` (the site mesh in the ``slope`` frame, e.g. the prepared ``site.obj``; empty =
+triangulated landmarks only) and ``site_ground`` / ``site_ground_z`` (add the flat ground at that height, slope frame):
+with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.vio.geometry`).
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ from rock_msgs_py.image import image_to_array
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
+from rock_tracking.vio.geometry import SiteGeometry
 
 _LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
           C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR}  # fmt: skip
@@ -70,6 +74,18 @@ class VioFallbackNode(RockNode):
             values[name] = self.declare(name, defaults[name], doc, **kw)
         values["T_camera_imu"] = [float(v) for v in values["T_camera_imu"]]
         self.config = VioConfig.from_dict(values, source="vio_fallback parameters")
+        mesh_path = str(self.declare("site_mesh_path", "", "site mesh (slope frame) for ray-cast landmarks; '' = none",
+                                     read_only=True))  # fmt: skip
+        ground = bool(self.declare("site_ground", False, "add the flat ground z = site_ground_z to the mesh "
+                                   "(synthetic sites, whose mesh ends at the foot of the cliff)",
+                                   read_only=True))  # fmt: skip
+        ground_z = float(self.declare("site_ground_z", 0.0, "height of the flat ground in the slope frame [m]",
+                                      read_only=True, range=(-1000.0, 1000.0)))  # fmt: skip
+        self.geometry: SiteGeometry | None = None
+        if mesh_path:
+            # a ConfigError names the file
+            self.geometry = SiteGeometry.from_file(mesh_path, ground_z if ground else None)
+            self.set_status("site_mesh", f"{self.geometry.n_faces} faces {mesh_path}")
         self.core: VioFallback | None = None
         self._camera_key: tuple | None = None
         self._lock = threading.Condition()
@@ -105,7 +121,9 @@ class VioFallbackNode(RockNode):
             self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
             return
         with self._lock:
-            self.core = VioFallback(cam, self.config)  # new intrinsics: start over (re-anchors at the next lock)
+            self.core = VioFallback(
+                cam, self.config, self.geometry
+            )  # new intrinsics: start over (re-anchors at the next lock)
             self._camera_key = key
         self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
 

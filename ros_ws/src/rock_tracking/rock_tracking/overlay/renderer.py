@@ -336,10 +336,16 @@ class OverlayRenderer:
         if self.occluder is not None and cfg.occlusion != "none":
             occs.append(self.occluder)
         occs = [ly for ly in occs if ly.n_points]
-        if depth is None and (not occs or (len(occs) == 1 and len(drawn_pts) == 1 and occs[0] is drawn_pts[0])):
-            return None  # a single layer occludes itself through its own z-buffer
-        if len(occs) > 1:
+        # With one drawn layer, its own z-buffer already hides what lies behind its points: only occluder
+        # points away from it (e.g. where a susceptibility layer has no value) need the separate depth pass.
+        own = drawn_pts[0] if len(drawn_pts) == 1 and drawn_pts[0].n_points else None
+        if own is not None and occs:
+            occs = [self._merged_occluder(occs, minus=own)]
+        elif len(occs) > 1:
             occs = [self._merged_occluder(occs)]
+        occs = [ly for ly in occs if ly.n_points and ly is not own]
+        if depth is None and not occs:
+            return None  # the drawn layer occludes itself through its own z-buffer
         zocc = self._zocc
         zocc.fill(np.inf)
         for ly in occs:
@@ -351,11 +357,12 @@ class OverlayRenderer:
             np.minimum(zocc, np.where(np.isfinite(d) & (d > 0), d, np.inf), out=zocc)
         return zocc
 
-    def _merged_occluder(self, layers: list[Layer]) -> Layer:
+    def _merged_occluder(self, layers: list[Layer], minus: Layer | None = None) -> Layer:
         """One occluder cloud for several layers: their union thinned to one point per voxel of half the
         smallest spacing (the map layers share most points: one depth pass instead of one per layer).
-        Cached until a layer changes."""
-        key = (self._version, *(ly.name for ly in layers))
+        ``minus``: leave out the points within one spacing of this layer's points (the drawn layer, which
+        hides what is behind it through its own z-buffer). Cached until a layer changes."""
+        key = (self._version, *(ly.name for ly in layers), minus.name if minus is not None else None)
         if self._merged is not None and self._merged[0] == key:
             return self._merged[1]
         P = np.concatenate([ly.index.points for ly in layers if ly.index is not None])
@@ -363,8 +370,17 @@ class OverlayRenderer:
         ijk = np.floor((P - P.min(axis=0)) / h).astype(np.int64)
         dims = ijk.max(axis=0) + 1
         _, keep = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_index=True)
-        index = build_index(P[np.sort(keep)], name="merged occluder")
-        merged = Layer(name="occluder", kind="rgb", index=index, spacing_m=estimate_spacing(index))
+        P = P[np.sort(keep)]
+        if minus is not None and minus.index is not None and len(P):
+            from scipy.spatial import cKDTree
+
+            d, _ = cKDTree(minus.index.points).query(P, k=1, distance_upper_bound=minus.spacing_m)
+            P = P[~np.isfinite(d)]
+        if len(P):
+            index = build_index(P, name="merged occluder")
+            merged = Layer(name="occluder", kind="rgb", index=index, spacing_m=estimate_spacing(index))
+        else:
+            merged = Layer(name="occluder", kind="rgb")
         self._merged = (key, merged)
         return merged
 

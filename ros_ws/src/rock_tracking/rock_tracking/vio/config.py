@@ -61,6 +61,7 @@ class VioConfig:
     pnp_reprojection_px: float = 2.5
     pnp_iterations: int = 60
     pixel_sigma_px: float = 1.0
+    cast_max_sigma_m: float = 0.1
     # --- filter
     velocity_random_walk: float = 0.02
     velocity_damping_s: float = 1.0
@@ -157,6 +158,10 @@ PARAMETER_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "pnp_reprojection_px": ("PnP RANSAC inlier threshold [px, full resolution]", (0.2, 50.0)),
     "pnp_iterations": ("PnP RANSAC iterations [-]", (10, 10000)),
     "pixel_sigma_px": ("feature position 1-sigma [px, full resolution]", (0.05, 20.0)),
+    "cast_max_sigma_m": (
+        "with a site mesh: ray cast new features from the VIO pose while its position 1-sigma is below this [m]",
+        (0.0, 10.0),
+    ),
     "velocity_random_walk": ("extra velocity process noise (unmodelled motion) [m/s^2/sqrt(Hz)]", (0.0, 100.0)),
     "velocity_damping_s": ("without the accelerometer, velocity decays with this time constant [s]", (0.01, 100.0)),
     "accel_velocity_decay_s": (

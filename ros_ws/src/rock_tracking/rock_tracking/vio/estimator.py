@@ -30,6 +30,7 @@ from rock_tracking.vio.arbiter import VioEstimate
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.filter import PoseFilter
 from rock_tracking.vio.frontend import FrameFeatures, KltFrontEnd
+from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.imu import ImuBuffer
 from rock_tracking.vio.landmarks import LandmarkMap
 from rock_tracking.vio.pnp import PnpResult, solve_pnp
@@ -56,9 +57,13 @@ class FrameStats:
 class VisualInertialOdometry:
     """Short-horizon monocular VIO anchored on edge-tracked poses (see the module docstring)."""
 
-    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None) -> None:
+    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None,
+                 geometry: SiteGeometry | None = None) -> None:  # fmt: skip
+        """``geometry``: the site model to ray cast features onto (absolute landmarks); None = triangulation only."""
         self.config = cfg = config or VioConfig()
         self.camera = camera
+        self.geometry = geometry
+        self._pix_rad = cfg.pixel_sigma_px / (0.5 * (camera.fx + camera.fy))
         T_ci = cfg.T_camera_imu_matrix
         self.imu = ImuBuffer(T_ci[:3, :3])
         self.front = KltFrontEnd(camera, max_features=cfg.max_features, min_features=cfg.min_features,
@@ -174,6 +179,25 @@ class VisualInertialOdometry:
         if self._feats is not None:
             sig = float(np.sqrt(np.max(np.diag(cov6)[:3])))
             self.stats.new_landmarks = self.map.observe(self._feats.ids, self._feats.xy, T, sig, from_edge=metric)
+            if self.geometry is not None:
+                rot = float(np.sqrt(np.max(np.diag(cov6)[3:])))
+                self.stats.new_landmarks += self._cast(self._feats, T, sig, rot, from_edge=metric, only_new=False)
+
+    def _cast(self, feats: FrameFeatures, T: F64, pos_sigma: float, rot_sigma: float, *, from_edge: bool,
+              only_new: bool) -> int:  # fmt: skip
+        """Ray cast the features onto the site model from pose ``T``; absolute landmarks with a 1-σ from the
+        pose (position [m], rotation [rad]) and the pixel noise at the hit's depth and incidence."""
+        assert self.geometry is not None
+        ids, xy = feats.ids, feats.xy
+        if only_new and len(ids):
+            new = ~self.map.absolute_mask(ids)
+            ids, xy = ids[new], xy[new]
+        if len(ids) == 0:
+            return 0
+        X, depth, cos = self.geometry.points(T, xy)
+        with np.errstate(invalid="ignore"):
+            sig = np.sqrt(pos_sigma**2 + (depth * rot_sigma) ** 2 + (depth * self._pix_rad / np.maximum(cos, 0.1)) ** 2)
+        return self.map.set_absolute(ids, X, sig, from_edge)
 
     # --- step 3b: visual update --------------------------------------------------------------------
     def visual_update(self) -> PnpResult | None:
@@ -183,6 +207,9 @@ class VisualInertialOdometry:
         if feats is None or not self.filter.initialised:
             return None
         has, X, sig = self.map.lookup(feats.ids)
+        absolute = self.map.absolute_mask(feats.ids) if self.geometry is not None else np.zeros(len(has), bool)
+        if absolute.sum() >= cfg.pnp_min_landmarks:
+            has = absolute  # ray-cast points only: triangulated ones from drifting VIO poses are far weaker
         self.stats.landmarks_in_view = int(has.sum())
         res: PnpResult | None = None
         if has.sum() >= cfg.pnp_min_landmarks and "DARK" not in self.stats.flags:
@@ -204,13 +231,21 @@ class VisualInertialOdometry:
             d2 = self.filter.mahalanobis2(res.T_slope_camera, C)
             if np.isfinite(d2) and d2 < 40.0:
                 self.filter.update(res.T_slope_camera, C)
+                if self.geometry is not None:
+                    idx = np.flatnonzero(has)  # the rows fed to the PnP (res.inliers is over them)
+                    a = absolute[idx]
+                    self.map.strike(feats.ids[idx[a]], ~res.inliers[a])
             else:
                 self.stats.flags.append("PNP_REJECTED")
                 res = None
         else:
             self.stats.flags.append("NO_PNP")
             res = None
-        sp = float(np.sqrt(np.max(np.diag(self.filter.pose_covariance)[:3])))
+        cov = self.filter.pose_covariance
+        sp = float(np.sqrt(np.max(np.diag(cov)[:3])))
+        if self.geometry is not None and sp < cfg.cast_max_sigma_m:
+            sr = float(np.sqrt(np.max(np.diag(cov)[3:])))
+            self.stats.new_landmarks += self._cast(feats, self.filter.T, sp, sr, from_edge=False, only_new=True)
         if sp < 0.25:
             self.stats.new_landmarks = self.map.observe(feats.ids, feats.xy, self.filter.T, sp, from_edge=False,
                                                         allow_new=sp < 0.1)  # fmt: skip

@@ -9,6 +9,10 @@ While the edge tracker gives metric poses the landmarks carry its scale; while
 the target is out of view new landmarks are triangulated from the VIO's own poses
 and inherit their uncertainty (``sigma_m``).  A landmark seen with a larger
 parallax from an edge-tracked pose is re-triangulated.
+
+With a known site model (:mod:`.geometry`) a track can instead get an *absolute* point,
+ray cast onto the mesh from a trustworthy pose (:meth:`LandmarkMap.set_absolute`): it is
+never re-triangulated; repeated casts from edge-tracked poses are averaged.
 """
 
 from __future__ import annotations
@@ -54,6 +58,13 @@ class _Store:
     parallax: F64
     last_seen: NDArray[np.int64]
     from_edge: NDArray[np.bool_]
+    absolute: NDArray[np.bool_]
+    n_cast: NDArray[np.int64]
+    strikes: NDArray[np.int64]
+
+
+_FIELDS = ("anchor_c", "anchor_d", "anchor_sigma", "X", "sigma", "parallax", "last_seen", "from_edge", "absolute",
+           "n_cast", "strikes")  # fmt: skip
 
 
 class LandmarkMap:
@@ -66,7 +77,8 @@ class LandmarkMap:
         self._row: dict[int, int] = {}
         n = 0
         self._s = _Store(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.full((n, 3), np.nan), np.full(n, np.inf),
-                         np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool))  # fmt: skip
+                         np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool), np.zeros(n, bool),
+                         np.zeros(n, np.int64), np.zeros(n, np.int64))  # fmt: skip
         self.frame = 0
 
     def __len__(self) -> int:
@@ -83,6 +95,8 @@ class LandmarkMap:
         self._s.X[bad] = np.nan
         self._s.sigma[bad] = np.inf
         self._s.parallax[bad] = 0.0
+        self._s.absolute[bad] = False
+        self._s.n_cast[bad] = 0
         return int(bad.sum())
 
     def _rows(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -102,6 +116,9 @@ class LandmarkMap:
             s.parallax = np.concatenate([s.parallax, np.zeros(m)])
             s.last_seen = np.concatenate([s.last_seen, np.zeros(m, np.int64)])
             s.from_edge = np.concatenate([s.from_edge, np.zeros(m, bool)])
+            s.absolute = np.concatenate([s.absolute, np.zeros(m, bool)])
+            s.n_cast = np.concatenate([s.n_cast, np.zeros(m, np.int64)])
+            s.strikes = np.concatenate([s.strikes, np.zeros(m, np.int64)])
         return np.array([self._row[int(i)] for i in ids], dtype=np.int64)
 
     def lookup(self, ids: NDArray[np.int64]) -> tuple[NDArray[np.bool_], F64, F64]:
@@ -141,7 +158,7 @@ class LandmarkMap:
         has = np.isfinite(s.anchor_c[rows, 0]) & ~no_anchor
         cosang = np.einsum("ij,ij->i", s.anchor_d[rows], d)
         par = np.arccos(np.clip(cosang, -1.0, 1.0))
-        tri = has & (cosang < self.min_cos)
+        tri = has & (cosang < self.min_cos) & ~s.absolute[rows]
         # only (re-)triangulate when the parallax grew clearly, or the point is new
         fresh = ~np.isfinite(s.X[rows, 0])
         better = from_edge & (par > 1.5 * s.parallax[rows])
@@ -163,6 +180,68 @@ class LandmarkMap:
         self._prune()
         return n_new
 
+    def absolute_mask(self, ids: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """(N,) True where the track has an absolute (ray-cast) point."""
+        out = np.zeros(len(ids), bool)
+        for k, i in enumerate(ids):
+            r = self._row.get(int(i))
+            out[k] = r is not None and bool(self._s.absolute[r]) and np.isfinite(self._s.X[r, 0])
+        return out
+
+    def set_absolute(self, ids: NDArray[np.int64], X: F64, sigma_m: F64, from_edge: bool) -> int:
+        """Give tracks ``ids`` the ray-cast points ``X`` (N,3) [m, slope] with 1-σ ``sigma_m`` (N,) [m].
+
+        Rows with NaN are skipped.  A track that already has an absolute point from an
+        edge-tracked pose averages a new edge cast into it (running mean; σ is the smallest
+        cast σ, since successive edge-pose errors are correlated); VIO casts never overwrite a point.
+        A triangulated point is replaced.  Returns the number of tracks that got a first point.
+        """
+        ids = np.asarray(ids, dtype=np.int64)
+        X = np.asarray(X, dtype=np.float64).reshape(-1, 3)
+        sig = np.asarray(sigma_m, dtype=np.float64).reshape(-1)
+        ok = np.all(np.isfinite(X), axis=1) & np.isfinite(sig)
+        if not np.any(ok):
+            return 0
+        ids, X, sig = ids[ok], X[ok], sig[ok]
+        rows = self._rows(ids)
+        s = self._s
+        had = s.absolute[rows] & np.isfinite(s.X[rows, 0])
+        new = ~had
+        r = rows[new]
+        s.X[r] = X[new]
+        s.sigma[r] = sig[new]
+        s.absolute[r] = True
+        s.from_edge[r] = from_edge
+        s.n_cast[r] = 1
+        s.strikes[r] = 0
+        s.last_seen[r] = self.frame
+        if from_edge:
+            upd = had & s.from_edge[rows]
+            r = rows[upd]
+            n = s.n_cast[r].astype(np.float64)
+            s.X[r] = (s.X[r] * n[:, None] + X[upd]) / (n[:, None] + 1.0)
+            s.sigma[r] = np.minimum(s.sigma[r], sig[upd])  # edge-pose errors are correlated over frames
+            s.n_cast[r] += 1
+        self._prune()
+        return int(new.sum())
+
+    def strike(self, ids: NDArray[np.int64], outlier: NDArray[np.bool_], max_strikes: int = 3) -> int:
+        """Count PnP outliers per absolute landmark (inliers reset the count); a landmark that is an
+        outlier ``max_strikes`` times in a row is forgotten (a silhouette corner, a wrong cast).
+        Returns the number forgotten."""
+        rows = self._rows(np.asarray(ids, dtype=np.int64))
+        s = self._s
+        out = np.asarray(outlier, bool)
+        s.strikes[rows[~out]] = 0
+        s.strikes[rows[out]] += 1
+        bad = rows[s.strikes[rows] >= max_strikes]
+        s.X[bad] = np.nan
+        s.sigma[bad] = np.inf
+        s.absolute[bad] = False
+        s.n_cast[bad] = 0
+        s.strikes[bad] = 0
+        return len(bad)
+
     def _prune(self) -> None:
         """Keep at most ``max_landmarks`` rows (least recently seen go first)."""
         n = len(self._s.anchor_c)
@@ -174,5 +253,5 @@ class LandmarkMap:
         inv = {r: k for k, r in enumerate(keep.tolist())}
         self._row = {i: inv[r] for i, r in self._row.items() if r in inv}
         s = self._s
-        for name in ("anchor_c", "anchor_d", "anchor_sigma", "X", "sigma", "parallax", "last_seen", "from_edge"):
+        for name in _FIELDS:
             setattr(s, name, getattr(s, name)[keep])

@@ -34,6 +34,7 @@ from rock_msgs_py.pose import invert, so3_exp, so3_log
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
+from rock_tracking.vio.geometry import SiteGeometry
 
 __all__ = ["FallbackOutput", "VioFallback"]
 
@@ -85,10 +86,12 @@ def _gray(image: NDArray[np.generic]) -> NDArray[np.uint8]:
 class VioFallback:
     """VIO + arbiter (see the module docstring). ``camera``: the intrinsics of the frames."""
 
-    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None) -> None:
+    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None,
+                 geometry: SiteGeometry | None = None) -> None:  # fmt: skip
+        """``geometry``: the site model for ray-cast (absolute) landmarks, or None (triangulation only)."""
         self.config = cfg = config or VioConfig()
         self.camera = camera
-        self.vio = VisualInertialOdometry(camera, cfg)
+        self.vio = VisualInertialOdometry(camera, cfg, geometry)
         floor = (cfg.edge_position_sigma_m,) * 3 + (float(np.deg2rad(cfg.edge_rotation_sigma_deg)),) * 3
         self.arbiter = PoseArbiter(cfg.none_after_s, cfg.max_position_sigma_m, cfg.max_rotation_sigma_deg, floor)
         self._edge_rejects = 0

@@ -152,14 +152,15 @@ def add_imu_noise(stamps_ns: NDArray[np.int64], gyro: F64, accel: F64, noise: di
 def replay(camera: PinholeCamera, frames: Iterable[ReplayFrame], imu_stamps_ns: NDArray[np.int64], gyro: F64,
            accel: F64, edge: EdgeSource, config: VioConfig | None = None,
            on_frame: Callable[[FrameRecord], None] | None = None,
-           imu_mask: NDArray[np.bool_] | None = None) -> list[FrameRecord]:  # fmt: skip
+           imu_mask: NDArray[np.bool_] | None = None, geometry: Any = None) -> list[FrameRecord]:  # fmt: skip
     """Feed IMU samples (up to each frame's stamp) and frames through a fresh :class:`VioFallback`.
 
-    ``imu_mask``: keep only these IMU samples (simulated dropouts).
+    ``imu_mask``: keep only these IMU samples (simulated dropouts); ``geometry``: a
+    :class:`~rock_tracking.vio.geometry.SiteGeometry` for ray-cast landmarks (None = triangulation only).
     """
     from rock_tracking.tracker.tracker import to_gray
 
-    fb = VioFallback(camera, config)
+    fb = VioFallback(camera, config, geometry)
     stamps = np.asarray(imu_stamps_ns, dtype=np.int64)
     keep = np.ones(len(stamps), bool) if imu_mask is None else np.asarray(imu_mask, bool)
     k = 0
