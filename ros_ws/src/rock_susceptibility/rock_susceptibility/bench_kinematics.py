@@ -8,9 +8,13 @@ case (input normals included).  The machine is shared: wall times follow its loa
 times are printed and written to ``PATH.detail.json`` with the per-site scores.
 ``min_precision`` / ``min_recall`` — the smallest
 precision / recall of the feasible region over the three mechanisms and the
-synthetic sites (seeds ``--seeds``), per point of the site cloud, with the
-normals estimated by ``local_planes`` (k = 30), against the generator's designed
-failure zones (:func:`site_scores`).
+synthetic sites (seeds ``--seeds``, default 0–3), per point of the site cloud, with the
+normals estimated by ``local_planes`` (k = 30) and refined to facet scale by
+``segment_normals`` (``--mode segment``, the default; ``local`` skips the refinement),
+against the generator's designed failure zones (:func:`site_scores`).
+``min_overhang_agreement`` / ``min_overhang_agreement_unambiguous`` — the smallest per-point
+agreement of the overhang flag with the generator's mask over the sites, all points / leaving
+out the facets the generator marks as overhang-ambiguous (``overhang_ambiguous_facet_ids``).
 
 The timing clouds are unit normals drawn from a cliff-like distribution (seeded);
 the work per point does not depend on the values.
@@ -144,8 +148,16 @@ def site_scores(
     :func:`~rock_susceptibility.kinematics.segment_normals` (``mode="segment"``), with the site's
     designed joint sets; truth: the point's facet is in the generator's ``failure_zones``.  Points on
     facets the generator lists as ambiguous for that mechanism (within ``ambiguity_deg`` of a decision
-    boundary) are left out.  ``per_point`` scores every point; ``facet_vote`` gives each facet the
-    majority of its points' predictions first (the ground truth is per facet).
+    boundary) are left out.  ``precision`` / ``recall`` score every other point; ``*_facet_vote`` gives
+    each facet the majority of its points' predictions first (the ground truth is per facet);
+    ``*_interior`` keeps only points whose ``k`` nearest neighbours all lie on their own facet (the
+    rest are within a neighbourhood radius of a facet edge, where a k-NN normal blends two facets).
+
+    Overhang: ``agreement`` — per point, against the generator's mask (``site.overhang_mask``);
+    ``agreement_unambiguous`` — the same leaving out the facets the generator lists in
+    ``overhang_ambiguous_facet_ids`` (outward normal within ``ambiguity_deg`` of horizontal, where it says
+    the flag may flip), the overhang counterpart of the mechanisms' ambiguity rule;
+    ``agreement_facet_vote`` — per-facet majority first.
     """
     from rock_susceptibility.discontinuities.local_planes import local_planes
     from rock_susceptibility.kinematics import segment_normals
@@ -156,32 +168,47 @@ def site_scores(
         normals, _ = segment_normals(site.cloud_xyz, normals, lp.eta, k=k)
     elif mode != "local":
         raise ValueError(f"mode must be 'local' or 'segment', got {mode!r}")
+    from scipy.spatial import cKDTree
+
     res = analyse(normals, set_geometry(site_sets(site), params), params)
     truth = site_truth(site)
+    facet = np.asarray(site.cloud_facet)
+    _, nb = cKDTree(site.cloud_xyz).query(site.cloud_xyz, k=k, workers=2)
+    interior = (facet[nb] == facet[:, None]).all(axis=1)
+    oh_amb = np.zeros(len(site.facets), dtype=bool)
+    oh_amb[list(site.ground_truth.get("overhang_ambiguous_facet_ids", []))] = True
+    oh_keep = ~oh_amb[facet]
+    oh_ok = res.overhang == truth["overhang"]
     out: dict[str, dict[str, float]] = {
         "overhang": {
-            "agreement": float(np.mean(res.overhang == truth["overhang"])),
-            "agreement_facet_vote": float(np.mean(facet_vote(res.overhang, site.cloud_facet) == truth["overhang"])),
+            "agreement": float(np.mean(oh_ok)),
+            "agreement_unambiguous": float(np.mean(oh_ok[oh_keep])),
+            "agreement_facet_vote": float(np.mean(facet_vote(res.overhang, facet) == truth["overhang"])),
+            "ambiguous_share": float(1.0 - oh_keep.mean()),
         }
     }
     for m in MECHANISMS:
         pred = res.mechanisms[m].feasible
         keep = ~truth[m + "_ambiguous"]
         p, r = precision_recall(pred, truth[m], keep)
-        pv, rv = precision_recall(facet_vote(pred, site.cloud_facet), truth[m], keep)
+        pv, rv = precision_recall(facet_vote(pred, facet), truth[m], keep)
+        pi, ri = precision_recall(pred, truth[m], keep & interior)
         out[m] = {
             "precision": p,
             "recall": r,
             "precision_facet_vote": pv,
             "recall_facet_vote": rv,
+            "precision_interior": pi,
+            "recall_interior": ri,
             "truth_share": float(truth[m].mean()),
         }
+    out["points"] = {"n": float(len(facet)), "interior_share": float(interior.mean())}
     return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     benchutil.add_json_argument(parser)
-    parser.add_argument("--seeds", default="0,1,2", help="synthetic-site seeds for precision / recall")
+    parser.add_argument("--seeds", default="0,1,2,3", help="synthetic-site seeds for precision / recall")
     parser.add_argument("--mode", choices=("segment", "local"), default="segment", help="normals for the site scores")
     parser.add_argument("--sizes", default="1000000,5000000", help="point counts to time (first two are reported)")
 
@@ -204,6 +231,12 @@ def run(args: argparse.Namespace) -> int:
         "peak_rss_5m_mb": timings[sizes[1]]["peak_rss_mb"] if len(sizes) > 1 else None,
         "min_precision": min(s[m]["precision"] for s in scores.values() for m in MECHANISMS) if scores else None,
         "min_recall": min(s[m]["recall"] for s in scores.values() for m in MECHANISMS) if scores else None,
+        "min_overhang_agreement": min(s["overhang"]["agreement"] for s in scores.values()) if scores else None,
+        "min_overhang_agreement_unambiguous": (
+            min(s["overhang"]["agreement_unambiguous"] for s in scores.values()) if scores else None
+        ),
+        "seeds": sorted(scores),
+        "normals_mode": args.mode,
     }
     benchutil.report(
         results,
@@ -215,6 +248,8 @@ def run(args: argparse.Namespace) -> int:
             "peak_rss_5m_mb": "bounded (chunked)",
             "min_precision": "≥ 0.9",
             "min_recall": "≥ 0.9",
+            "min_overhang_agreement": "≥ 0.98",
+            "min_overhang_agreement_unambiguous": "≥ 0.98",
         },
     )
     detail = {"timings": {str(k): v for k, v in timings.items()}, "sites": {str(k): v for k, v in scores.items()}}

@@ -51,7 +51,7 @@ Options that default to the paper's behaviour (:class:`KinematicParams`):
   overhang toppling row is unchanged.
 
 Normals: the analysis takes any outward normals; :func:`segment_normals` optionally refines
-per-point k-NN normals to facet scale (plane fit of planar segments) — see docs/susceptibility.md.
+per-point k-NN normals to facet scale (plane-constrained region growing) — see docs/METHOD.md (kinematics).
 
 Wedges use the intersection line of sets i and j
 (:func:`~rock_susceptibility.orientation.intersection_trend_plunge`); pairs of
@@ -64,6 +64,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import combinations
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -293,6 +294,128 @@ def toppling_feasible(
     return np.where(oh, over, normal)
 
 
+def _grow_regions_py(
+    p: NDArray[np.float64],
+    n: NDArray[np.float64],
+    order: NDArray[np.int64],
+    graph: NDArray[np.int64],
+    tol_m: float,
+    cos_min: float,
+    refit_growth: float,
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """Plane-constrained region growing over a k-NN graph (see :func:`segment_normals`, step 2).
+
+    Seeds are taken in ``order``; a region grows breadth-first to graph neighbours that lie within
+    ``tol_m`` of its current plane and whose normal is within acos(``cos_min``) of the plane normal;
+    the plane (PCA of the members, from their sums Σp and Σppᵀ, signed like the previous one) is
+    refitted whenever the region has grown by ``refit_growth`` and once at the end.  Returns the
+    region per point and each region's normal, centroid and size.  Compiled with numba on first use
+    (:func:`_grow_regions`), so importing this module does not load numba.
+    """
+    npts = p.shape[0]
+    kk = graph.shape[1]
+    lab = np.full(npts, -1, np.int64)
+    queue = np.empty(npts, np.int64)
+    planes = np.zeros((npts, 3))
+    cents = np.zeros((npts, 3))
+    counts = np.zeros(npts, np.int64)
+    r = 0
+    for s in order:
+        if lab[s] >= 0:
+            continue
+        lab[s] = r
+        queue[0] = s
+        qlen = 1
+        head = 0
+        s1 = p[s].copy()
+        s2 = np.outer(p[s], p[s])
+        cnt = 1
+        nr = n[s].copy()
+        c = p[s].copy()
+        nxt = 30
+        done = False
+        while not done:
+            refit = False
+            if head < qlen:
+                i = queue[head]
+                head += 1
+                for m in range(kk):
+                    j = graph[i, m]
+                    if lab[j] >= 0:
+                        continue
+                    d = (p[j, 0] - c[0]) * nr[0] + (p[j, 1] - c[1]) * nr[1] + (p[j, 2] - c[2]) * nr[2]
+                    if abs(d) >= tol_m:
+                        continue
+                    if abs(n[j, 0] * nr[0] + n[j, 1] * nr[1] + n[j, 2] * nr[2]) < cos_min:
+                        continue
+                    lab[j] = r
+                    queue[qlen] = j
+                    qlen += 1
+                    s1 += p[j]
+                    s2 += np.outer(p[j], p[j])
+                    cnt += 1
+                    if cnt >= nxt:
+                        nxt = int(cnt * refit_growth) + 1
+                        refit = True
+                        break
+            else:
+                done = True
+                refit = cnt >= 3
+            if refit:
+                c = s1 / cnt
+                _, v = np.linalg.eigh(s2 / cnt - np.outer(c, c))
+                nn = v[:, 0].copy()
+                if nn[0] * nr[0] + nn[1] * nr[1] + nn[2] * nr[2] < 0:
+                    nn = -nn
+                nr = nn
+                if not done:
+                    head -= 1  # finish scanning that point's neighbours against the new plane
+        planes[r] = nr
+        cents[r] = c
+        counts[r] = cnt
+        r += 1
+    return lab, planes[:r], cents[:r], counts[:r]
+
+
+_GROW_JIT: Any = None
+
+
+def _grow_regions(*args: Any) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+    """:func:`_grow_regions_py` compiled with numba (cached on disk), compiled on the first call."""
+    global _GROW_JIT
+    if _GROW_JIT is None:
+        import numba
+
+        _GROW_JIT = numba.njit(cache=True)(_grow_regions_py)
+    return _GROW_JIT(*args)  # type: ignore[no-any-return]
+
+
+def _best_region(
+    p: NDArray[np.float64],
+    score_normals: NDArray[np.float64],
+    cand: NDArray[np.int64],
+    planes: NDArray[np.float64],
+    cents: NDArray[np.float64],
+    tol_m: float,
+    by: str,
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Per point (rows of ``cand``, candidate region ids, −1 = none): the candidate whose plane passes within
+    ``tol_m`` of the point and fits it best — ``by="angle"``: smallest angle to ``score_normals``;
+    ``by="distance"``: smallest point-to-plane distance.  Returns (region, found)."""
+    valid = cand >= 0
+    cc = np.where(valid, cand, 0)
+    dist = np.abs(np.einsum("nkc,nkc->nk", p[:, None, :] - cents[cc], planes[cc]))
+    ok = valid & (dist < tol_m)
+    if by == "angle":
+        score = np.where(ok, np.abs(np.einsum("nc,nkc->nk", score_normals, planes[cc])), -1.0)
+        best = np.argmax(score, axis=1)
+    else:
+        score = np.where(ok, dist, np.inf)
+        best = np.argmin(score, axis=1)
+    rows = np.arange(len(cand))
+    return cand[rows, best], ok[rows, best]
+
+
 def segment_normals(
     xyz: ArrayLike,
     normals: ArrayLike,
@@ -300,41 +423,60 @@ def segment_normals(
     *,
     k: int = 30,
     graph_k: int = 10,
-    max_angle_deg: float = 5.0,
+    max_angle_deg: float = 12.0,
     plane_tol_m: float = 0.01,
-    min_points: int = 20,
-    max_planarity: float = 0.003,
-    max_rms_m: float | None = 0.02,
+    grow_tol_m: float = 0.03,
+    min_points: int = 50,
+    reassign_iters: int = 2,
+    refit_growth: float = 1.2,
     workers: int = 2,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Facet-scale outward normals: per-point k-NN normals replaced by the plane fit of their planar segment.
+    """Facet-scale outward normals: per-point k-NN normals replaced by the plane of their planar region.
 
-    Optional refinement (``normals.mode: segment``; the paper's per-point normals are ``local``).
-    Steps: (1) edge-aware re-pick — each point takes the normal of the least curved (min η) of its
-    ``k`` neighbours whose plane passes within ``plane_tol_m`` of it, so points next to an edge use a
-    neighbourhood on their own side; (2) segments = connected components of the ``graph_k``-NN graph
-    keeping edges whose normals differ by < ``max_angle_deg``; (3) every segment with ≥ ``min_points``
-    points that is planar (λ3 / Σλ ≤ ``max_planarity`` of its point covariance, and RMS distance to
-    its plane ≤ ``max_rms_m`` [m], about twice a joint's roughness: bumpier segments are several
-    facets chained together) gets its PCA plane normal, signed like its members' mean normal.
-    Other points keep the re-picked normal.
+    Optional refinement (``normals.mode: segment``; the paper's per-point normals are ``local``).  The
+    kinematic ground truth of a cliff is a property of its facets, while a k-NN normal on a rough joint
+    scatters by several degrees and, within a neighbourhood radius of an edge, blends the two facets.
+    Steps:
 
-    ``xyz`` (N, 3) [m], ``normals`` (N, 3) outward unit, ``eta`` (N,) coplanarity of the k-NN fits.
-    Returns the normals (N, 3) and the segment label per point (−1 = kept its own normal).
+    1. **edge-aware re-pick** — each point takes the normal of the least curved (min η) of its ``k``
+       neighbours whose plane passes within ``plane_tol_m`` [m] of it, so points next to an edge use a
+       neighbourhood on their own side;
+    2. **plane-constrained region growing** over the ``graph_k``-NN graph, seeds in order of increasing η:
+       a region takes a neighbour when the point lies within ``grow_tol_m`` [m] of the region's current
+       plane (≈ 3σ of joint roughness plus noise) *and* its re-picked normal is within ``max_angle_deg`` of
+       the plane normal; the plane is refitted by PCA each time the region grows by ``refit_growth``.
+       Testing against the region's plane, not neighbour-to-neighbour normal differences, stops a
+       region from creeping across a gentle edge through a chain of small normal changes;
+    3. regions with fewer than ``min_points`` points are dissolved; their points (and any left over)
+       join the neighbouring region whose plane passes closest to them, if within ``grow_tol_m``;
+    4. **boundary re-assignment** (``reassign_iters`` rounds): every point moves to the region, among
+       those of its ``k`` neighbours with a plane within ``grow_tol_m`` of it, whose normal is closest
+       to the point's own k-NN normal — growth is greedy, so the first region to reach an edge also
+       takes the strip of the other facet that lies within ``grow_tol_m`` of its plane; the k-NN normal
+       of a point in that strip leans towards the facet it belongs to.
+
+    Every labelled point gets its region's plane normal, signed like its own normal; points in no
+    region keep the re-picked normal.  ``xyz`` (N, 3) [m], ``normals`` (N, 3) outward unit, ``eta`` (N,)
+    coplanarity of the k-NN fits.  Returns the normals (N, 3) and the region label per point (−1 = kept
+    its own normal).  Deterministic (stable seed order, breadth-first growth).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
-    p = np.asarray(xyz, dtype=np.float64)
+    p = np.ascontiguousarray(xyz, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
     e = np.asarray(eta, dtype=np.float64)
     npts = len(p)
-    if npts < max(k, graph_k) + 1:
+    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape or e.shape != (npts,):
+        raise ConfigError(
+            f"segment_normals: xyz {p.shape}, normals {n.shape} and eta {e.shape} must be (N, 3), (N, 3), (N,)"
+        )
+    if not (2 <= graph_k <= k):
+        raise ConfigError(f"segment_normals: graph_k={graph_k} must be in [2, k={k}]")
+    if npts < max(k, min_points) + 1:
         return n.copy(), np.full(npts, -1, dtype=np.int64)
     tree = cKDTree(p)
     n2 = np.empty_like(n)
-    rows_a, rows_b = [], []
+    nb_all = np.empty((npts, k), dtype=np.int64)
     step = 65536
     for a in range(0, npts, step):
         b = min(a + step, npts)
@@ -344,36 +486,28 @@ def segment_normals(
         j = nb[np.arange(b - a), np.argmin(cand, axis=1)]
         sgn = np.sign(np.einsum("nc,nc->n", n[j], n[a:b]))
         n2[a:b] = n[j] * np.where(sgn == 0, 1.0, sgn)[:, None]
-        rows_a.append(np.repeat(np.arange(a, b), graph_k - 1))
-        rows_b.append(nb[:, 1:graph_k].ravel())
-    ia, ib = np.concatenate(rows_a), np.concatenate(rows_b)
-    keep = np.einsum("nc,nc->n", n2[ia], n2[ib]) > np.cos(np.radians(max_angle_deg))
-    graph = coo_matrix((np.ones(int(keep.sum())), (ia[keep], ib[keep])), shape=(npts, npts))
-    _, lab = connected_components(graph, directed=False)
-    cnt = np.bincount(lab)
-    big = cnt >= min_points
-    # per-segment covariance from sums (vectorised over segments)
-    nseg = len(cnt)
-    s1 = np.zeros((nseg, 3))
-    np.add.at(s1, lab, p)
-    mean = s1 / cnt[:, None]
-    q = p - mean[lab]
-    cov = np.zeros((nseg, 3, 3))
-    np.add.at(cov, lab, q[:, :, None] * q[:, None, :])
-    w, v = np.linalg.eigh(cov[big])
-    planar = w[:, 0] / np.maximum(w.sum(axis=1), 1e-300) <= max_planarity
-    if max_rms_m is not None:
-        planar &= np.sqrt(np.maximum(w[:, 0], 0.0) / cnt[big]) <= max_rms_m
-    seg_normal = np.full((nseg, 3), np.nan)
-    segn = v[:, :, 0]
-    msum = np.zeros((nseg, 3))
-    np.add.at(msum, lab, n2)
-    sgn = np.sign(np.einsum("nc,nc->n", segn, msum[big]))
-    seg_normal[np.flatnonzero(big)] = segn * np.where(sgn == 0, 1.0, sgn)[:, None]
-    ok_seg = np.zeros(nseg, dtype=bool)
-    ok_seg[np.flatnonzero(big)[planar]] = True
-    use = ok_seg[lab]
+        nb_all[a:b] = nb
+    order = np.argsort(e, kind="stable").astype(np.int64)
+    graph = np.ascontiguousarray(nb_all[:, 1:graph_k])
+    lab, planes, cents, counts = _grow_regions(
+        p, n2, order, graph, float(grow_tol_m), float(np.cos(np.radians(max_angle_deg))), float(refit_growth)
+    )
+    lab = np.where(counts[lab] >= min_points, lab, -1)
+    un = np.flatnonzero(lab < 0)
+    for a in range(0, len(un), step):
+        idx = un[a : a + step]
+        reg, ok = _best_region(p[idx], n[idx], lab[nb_all[idx]], planes, cents, grow_tol_m, "distance")
+        lab[idx[ok]] = reg[ok]
+    for _ in range(reassign_iters):
+        new = lab.copy()
+        for a in range(0, npts, step):
+            b = min(a + step, npts)
+            reg, ok = _best_region(p[a:b], n[a:b], lab[nb_all[a:b]], planes, cents, grow_tol_m, "angle")
+            new[a:b] = np.where(ok, reg, lab[a:b])
+        lab = new
     out = n2.copy()
-    out[use] = seg_normal[lab[use]]
-    labels = np.where(use, lab, -1).astype(np.int64)
-    return out, labels
+    use = lab >= 0
+    pn = planes[lab[use]]
+    sgn = np.sign(np.einsum("nc,nc->n", pn, n2[use]))
+    out[use] = pn * np.where(sgn == 0, 1.0, sgn)[:, None]
+    return out, lab.astype(np.int64)

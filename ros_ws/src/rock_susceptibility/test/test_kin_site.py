@@ -4,9 +4,10 @@
    ground truth *exactly* (every point, every set / pair, overhang mask): the conventions agree.
 2. With normals estimated from the cloud (local_planes k = 30, refined to facet scale by
    segment_normals — the default), precision and recall of the feasible region per point, leaving
-   out facets the generator lists as ambiguous, are ≥ 0.9, and the overhang flag agrees with the
-   generator's mask.  The 0.98 agreement of the issue is reached when each ground-truth facet takes
-   the majority of its points (the truth is per facet); per point it is ~0.97-0.98 (docs/susceptibility.md).
+   out facets the generator lists as ambiguous, are ≥ 0.9 for every mechanism, and the per-point
+   overhang flag agrees with the generator's mask on ≥ 98 % of the points — all points, and the points
+   off the facets the generator itself lists as overhang-ambiguous (docs/METHOD.md, kinematics).
+   Seed 0 runs by default, seeds 1–3 with ``--runslow``.
 """
 
 from __future__ import annotations
@@ -54,37 +55,24 @@ def test_exact_normals_reproduce_the_ground_truth(site0):
     check_exact(site0)
 
 
-def test_estimated_normals_precision_recall_and_overhangs(site0):
-    s = site_scores(site0, mode="segment")
+def check_estimated(site) -> None:
+    s = site_scores(site, mode="segment")
     for m in MECHANISMS:
         assert s[m]["precision"] >= 0.9 and s[m]["recall"] >= 0.9, (m, s[m])
+    assert s["overhang"]["agreement"] >= 0.98, s["overhang"]
+    assert s["overhang"]["agreement_unambiguous"] >= 0.98, s["overhang"]
     assert s["overhang"]["agreement_facet_vote"] >= 0.98, s["overhang"]
-    assert s["overhang"]["agreement"] >= 0.96, s["overhang"]
+
+
+def test_estimated_normals_precision_recall_and_overhangs(site0):
+    check_estimated(site0)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "seed",
-    [
-        1,
-        pytest.param(
-            2,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="seed 2: the only wedge zone covers 2.6 % of the cliff and J2 facets lie 3–5° outside the "
-                "J2+J4 wedge's lateral limit, just beyond the generator's 3° ambiguity band; 2–4° normal error "
-                "turns them feasible (per-point wedge precision ~0.5-0.6)",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("seed", [1, 2, 3])
 def test_more_seeds(seed):
     from rock_susceptibility.sim.site import default_spec, generate_site
 
     site = generate_site(default_spec(seed))
     check_exact(site)
-    s = site_scores(site, mode="segment")
-    assert s["overhang"]["agreement_facet_vote"] >= 0.98, s["overhang"]
-    for m in MECHANISMS:
-        assert s[m]["recall"] >= 0.9, (m, s[m])
-        assert s[m]["precision"] >= 0.9, (m, s[m])
+    check_estimated(site)

@@ -40,5 +40,6 @@ overlay_renderer:
     publish_compressed: true
     # --- stamp matching (read-only: set at start-up) -------------------------------------
     max_wait_s: 0.5           # longest a frame waits for its pose; then it is published plain with a banner [s]
-    reorder_wait_s: 0.1       # once a newer frame is matched, an older one waits this long for its pose [s]
+    reorder_wait_s: 0.03      # once a newer frame is matched, an older one waits this long for its pose [s]
+                              # (it holds back every newer frame meanwhile: keep it about one frame period)
     max_frames: 30            # frames buffered while waiting for poses

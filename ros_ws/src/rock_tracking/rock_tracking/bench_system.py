@@ -15,7 +15,8 @@ own process) replays a committed session in a loop for ``--seconds``. Measured:
 
 Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``,
 ``rss_total_mb`` (+ per-stage and per-node details). Aims on this 2-core
-machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0 at 30 Hz 640x480.
+machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0 at 30 Hz 640x480 and at 15 Hz 1280x720
+(``--size 1280x720 --fps 15`` renders such a session of the committed site first).
 """
 
 from __future__ import annotations
@@ -54,6 +55,20 @@ def _stage_latency(bag: Path, topic: str) -> np.ndarray:
     return np.array(lat)
 
 
+def _camera_of(bag: Path) -> str:
+    """``"640x480@30Hz"`` from the bag's camera_info (size) and its message count over its duration (rate)."""
+    from rock_tracking.bag import decode, open_bag
+
+    reader = open_bag(bag)
+    topic = "/" + C.TOPIC_CAMERA_INFO
+    info = next((decode(m) for m in reader.messages([topic])), None)
+    if info is None:
+        return "unknown"
+    n = reader.topic_info[topic].count
+    rate = (n - 1) / (reader.duration_ns / 1e9) if n > 1 and reader.duration_ns > 0 else float("nan")
+    return f"{info.width}x{info.height}@{rate:.0f}Hz"
+
+
 class _Sampler:
     """CPU % and RSS of the graph's node processes, once a second."""
 
@@ -81,14 +96,38 @@ class _Sampler:
                     continue
 
 
+def _render_session(size: tuple[int, int], fps: float, seconds: float, out: Path) -> Path:
+    """A ``front`` session of the committed site at another camera size / rate (JPEG frames, like bags/)."""
+    from rock_tracking.demo import BAGS
+    from rock_tracking.sim.session import SessionConfig, SyntheticSession, write_session_bag
+
+    cfg = SessionConfig(scenario="front", seconds=seconds, seed=1, camera_rate_hz=fps)
+    session = SyntheticSession.from_site_dir(BAGS / "site", cfg, size=size)
+    print(f"rendering a {seconds:.0f} s session at {size[0]}x{size[1]} @ {fps:g} Hz ({session.n_frames} frames)")
+    write_session_bag(session, out, compressed=True, jpeg_quality=70, progress=True)
+    return out
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from rock_tracking.demo import BAGS
+    from rock_tracking.sim.cli import parse_size
 
     benchutil.add_json_argument(parser)
     parser.add_argument("--bag", default=str(BAGS / "front"), help="session replayed in a loop (default bags/front)")
     parser.add_argument("--seconds", type=float, default=60.0, help="run time [s]")
     parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
     parser.add_argument("--domain", type=int, default=78)
+    parser.add_argument(
+        "--size",
+        type=parse_size,
+        default=None,
+        metavar="WxH",
+        help="render a session of this camera size from bags/site first (e.g. 1280x720) instead of --bag",
+    )
+    parser.add_argument("--fps", type=float, default=30.0, help="camera rate of the rendered session (with --size)")
+    parser.add_argument(
+        "--render-seconds", type=float, default=12.0, help="length of the rendered session, replayed in a loop [s]"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,7 +141,10 @@ def run(args: argparse.Namespace) -> int:
     run_chain(cfg, base, prepared, log=lambda s: None)
     work = Path(tempfile.mkdtemp(prefix="rockar_bench_system_"))
     session_bag = work / "session_bag"
-    graph = build_graph(Path(args.bag).resolve(), prepared, session_bag, args.domain, 1.0)
+    bag = Path(args.bag).resolve()
+    if args.size is not None:
+        bag = _render_session(args.size, args.fps, args.render_seconds, work / "input_bag")
+    graph = build_graph(bag, prepared, session_bag, args.domain, 1.0)
     for node in graph["nodes"]:
         if node["name"] == "bag_player":
             node["parameters"]["loop"] = True
@@ -115,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=sampler.run, daemon=True)]
     for th in threads:
         th.start()
-    print(f"running the full graph for {args.seconds:.0f} s on {args.bag} (logs: {work / 'launch.log'})", flush=True)
+    print(f"running the full graph for {args.seconds:.0f} s on {bag} (logs: {work / 'launch.log'})", flush=True)
     time.sleep(args.seconds)
     sampler.stop.set()
     launcher.request_stop()
@@ -143,7 +185,8 @@ def run(args: argparse.Namespace) -> int:
         "cpu_pct_per_node": cpu,
         "rss_mb_per_node": sampler.rss,
         "seconds": args.seconds,
-        "bag": str(args.bag),
+        "bag": str(bag),
+        "camera": _camera_of(bag),
     }
     benchutil.report(results, args.json, "rockar bench system", AIMS)
     return 0

@@ -157,3 +157,27 @@ def test_target_is_the_init_view_patch_and_stays_in_view_in_front() -> None:
     assert ses.target_visible_fraction(np.array([0.0]))[0] == 1.0
     tl = ses.timeline()
     assert tl["target_out_of_view"] == [] and tl["target_visible_fraction_min_in_track"] > 0.5
+
+
+def test_other_camera_size_and_rate_keep_the_view() -> None:
+    """`rockar sim session --size 1280x720 --fps 15`: intrinsics scale with the width, the image stays
+    centred, and a world point seen at the site camera's centre is at the new camera's centre."""
+    from rock_tracking.sim.cli import parse_size
+    from rock_tracking.sim.session import resized_intrinsics
+
+    K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+    K2 = resized_intrinsics(K, (640, 480), (1280, 720))
+    np.testing.assert_allclose(K2, [[1050.0, 0, 639.5], [0, 1050.0, 359.5], [0, 0, 1]])
+    off = np.array([[400.0, 0, 170.0], [0, 410.0, 130.0], [0, 0, 1]])  # principal point 10 px off the centre
+    K3 = resized_intrinsics(off, (320, 240), (640, 360))
+    assert K3[0, 2] - 319.5 == pytest.approx(2 * (170.0 - 159.5)) and K3[1, 1] == 820.0
+    with pytest.raises(ConfigError):
+        resized_intrinsics(K, (640, 480), (0, 720))
+    assert parse_size("1280x720") == (1280, 720)
+    import argparse
+
+    for bad in ("1280", "axb", "4x4"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_size(bad)
+    s = make(seconds=3.0, camera_rate_hz=15.0)
+    assert s.n_frames == 46 and np.allclose(np.diff(s.frame_times), 1 / 15)

@@ -139,8 +139,9 @@ class OverlayRendererNode(RockNode):
         )
         reorder = self.declare(
             "reorder_wait_s",
-            0.1,
-            "wait for an older frame's pose once a newer frame is matched [s]",
+            0.03,
+            "wait for an older frame's pose once a newer frame is matched [s] (poses come in stamp order from "
+            "one publisher: a gap means the pose pipeline skipped that frame; this only absorbs reordering)",
             read_only=True,
             range=(0.0, 10.0),
         )

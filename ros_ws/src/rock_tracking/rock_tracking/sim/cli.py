@@ -28,6 +28,17 @@ from rock_msgs_py.errors import ConfigError, RockARError
 from .trajectory import SCENARIOS
 
 
+def parse_size(text: str) -> tuple[int, int]:
+    """``"1280x720"`` -> (1280, 720); argparse reports the error."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"image size {text!r} is not WIDTHxHEIGHT, e.g. 1280x720") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise argparse.ArgumentTypeError(f"image size {text!r} is outside 16..8192 px")
+    return w, h
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="sim_cmd", metavar="{site,session}")
     sub.required = True
@@ -51,6 +62,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     pe.add_argument("--lux", type=float, default=None, help="illuminance [lux] (default: the scenario's)")
     pe.add_argument("--seed", type=int, default=0, help="trajectory / IMU / render-noise seed")
     pe.add_argument("--no-blur", action="store_true", help="disable motion blur")
+    pe.add_argument("--fps", type=float, default=30.0, help="camera frame rate [Hz]")
+    pe.add_argument(
+        "--size",
+        type=parse_size,
+        default=None,
+        metavar="WxH",
+        help="camera image size, e.g. 1280x720 (default: the site camera's; intrinsics scale with the width)",
+    )
     pe.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -99,6 +118,7 @@ def run_session(args: argparse.Namespace) -> int:
         seed=args.seed,
         lux=args.lux,
         motion_blur=not args.no_blur,
+        camera_rate_hz=args.fps,
     )
     if not 1 <= args.quality <= 100:
         raise ConfigError(f"--quality must be in 1..100, got {args.quality}")
@@ -106,7 +126,7 @@ def run_session(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"{out} exists and is not empty; choose a new --out")
     t0 = time.perf_counter()
-    session = SyntheticSession.from_site_dir(args.site, cfg)
+    session = SyntheticSession.from_site_dir(args.site, cfg, size=args.size)
     summary = write_session_bag(
         session, out, compressed=args.compressed, jpeg_quality=args.quality, progress=not args.quiet
     )

@@ -57,6 +57,7 @@ __all__ = [
     "SyntheticFrame",
     "SyntheticSession",
     "exposure_time_s",
+    "resized_intrinsics",
     "write_session_bag",
 ]
 
@@ -66,6 +67,21 @@ F64 = NDArray[np.float64]
 SESSION_FORMAT_VERSION = 1
 #: Default start of the session clock: 2026-06-01T08:00:00Z [ns since the Unix epoch].
 DEFAULT_START_NS = 1_780_300_800_000_000_000
+
+
+def resized_intrinsics(K: F64, size: tuple[int, int], new_size: tuple[int, int]) -> F64:
+    """Camera matrix for ``new_size`` (width, height) [px] of a camera with ``K`` at ``size``: focal
+    lengths scale by the width ratio (same horizontal field of view, square pixels stay square) and
+    the principal point keeps its offset from the image centre, scaled likewise."""
+    (w, h), (nw, nh) = size, new_size
+    if min(w, h, nw, nh) <= 0:
+        raise ConfigError(f"image sizes must be positive, got {size} -> {new_size}")
+    f = nw / w
+    out = np.array(K, dtype=np.float64)
+    out[0, 0], out[1, 1], out[0, 1] = K[0, 0] * f, K[1, 1] * f, K[0, 1] * f
+    out[0, 2] = (nw - 1) / 2 + (K[0, 2] - (w - 1) / 2) * f
+    out[1, 2] = (nh - 1) / 2 + (K[1, 2] - (h - 1) / 2) * f
+    return out
 
 
 class RenderFn(Protocol):
@@ -163,8 +179,14 @@ class SyntheticSession:
 
     # -- construction from a site directory
     @classmethod
-    def from_site_dir(cls, site_dir: str | Path, config: SessionConfig) -> SyntheticSession:
-        """Load a site written by ``rockar sim site`` and build its renderer."""
+    def from_site_dir(
+        cls, site_dir: str | Path, config: SessionConfig, size: tuple[int, int] | None = None
+    ) -> SyntheticSession:
+        """Load a site written by ``rockar sim site`` and build its renderer.
+
+        ``size``: (width, height) [px] of another camera than the site's: its intrinsics scale by
+        width / site width (square pixels, same horizontal field of view) and the image is centred
+        (another aspect ratio crops or extends it vertically)."""
         site_dir = Path(site_dir)
         if not site_dir.is_dir():
             raise ConfigError(
@@ -177,7 +199,10 @@ class SyntheticSession:
         renderer = SiteRenderer.from_site(site)
         w, h = (int(v) for v in site.camera_size)
         D = np.asarray(getattr(site, "camera_D", np.zeros(5)), dtype=np.float64)
-        camera = PinholeCamera(w, h, np.asarray(site.camera_K, dtype=np.float64), D, camera_name="rockar_sim")
+        K = np.asarray(site.camera_K, dtype=np.float64)
+        if size is not None and tuple(size) != (w, h):
+            K, (w, h) = resized_intrinsics(K, (w, h), size), (int(size[0]), int(size[1]))
+        camera = PinholeCamera(w, h, K, D, camera_name="rockar_sim")
 
         def render(K: F64, width: int, height: int, T_slope_camera: F64, **kw: Any) -> NDArray[np.uint8]:
             return renderer.render(K, width, height, T_slope_camera, **kw).rgb
