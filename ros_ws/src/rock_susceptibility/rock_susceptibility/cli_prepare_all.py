@@ -11,7 +11,7 @@ Stages, each into its own sub-directory of DIR:
    module is not part of the build, or when there is no mesh).
 
 Caching: a stage is skipped (printed ``cached``) when the SHA-256 of its input files, its config
-section and the stage format are unchanged since the last successful run (``DIR/<stage>/.stage_hash``)
+section, the stage's code and the stage format are unchanged since the last successful run (``DIR/<stage>/.stage_hash``)
 and its main output still exists.  ``--force`` re-runs everything.
 
 Config (``config/prepare_site.yaml`` is the default, for the committed synthetic site)::
@@ -53,10 +53,36 @@ def file_digest(path: str | Path) -> str:
     return h.hexdigest()
 
 
+#: the code each stage runs (globs relative to this package): a change re-runs the stage and the ones after it
+STAGE_CODE = {
+    "discontinuities": ("discontinuities/*.py", "cloud_io.py", "orientation.py", "cli_discontinuities.py"),
+    "susceptibility": (
+        "kinematics.py",
+        "susceptibility.py",
+        "kin_outputs.py",
+        "orientation.py",
+        "cli_susceptibility.py",
+    ),
+    "template": ("template/*.py", "cli_template.py"),
+}
+
+
+def code_digest(stage: str) -> str:
+    """SHA-256 over the source files of ``stage`` (:data:`STAGE_CODE`), so updated code is not served stale."""
+    pkg = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for pattern in STAGE_CODE.get(stage, ()):
+        for f in sorted(pkg.glob(pattern)):
+            h.update(f.relative_to(pkg).as_posix().encode())
+            h.update(file_digest(f).encode())
+    return h.hexdigest()
+
+
 def stage_hash(stage: str, inputs: list[Path], config: Any) -> str:
-    """Hash of a stage's identity: its name, format, input file contents and config section."""
+    """Hash of a stage's identity: its name, format, code, input file contents and config section."""
     h = hashlib.sha256()
     h.update(f"{stage}:{STAGE_FORMAT}".encode())
+    h.update(code_digest(stage).encode())
     for p in inputs:
         h.update(p.name.encode())
         h.update(file_digest(p).encode())

@@ -218,6 +218,16 @@ def test_prepare_all_chains_and_caches(tmp_path, capsys):
     s3 = cli_prepare_all.run_chain(cfg, base, out, log=lambda _m: None)
     assert s3["discontinuities"] == "cached" and s3["susceptibility"] == "ran"
     assert read_summary(out / "susceptibility")["params"]["kinematics"]["tolerance_deg"] == 25.0
+    # updated code of a stage is not served from the cache
+    real = cli_prepare_all.code_digest
+    cli_prepare_all.code_digest = lambda stage: real(stage) + ("x" if stage == "susceptibility" else "")
+    try:
+        s4 = cli_prepare_all.run_chain(cfg, base, out, log=lambda _m: None)
+    finally:
+        cli_prepare_all.code_digest = real
+    assert s4["discontinuities"] == "cached" and s4["susceptibility"] == "ran"
+    assert len(cli_prepare_all.code_digest("discontinuities")) == 64
+    assert cli_prepare_all.code_digest("discontinuities") != cli_prepare_all.code_digest("template")
     bad = tmp_path / "bad.yaml"
     bad.write_text("format_version: 3\n")
     with pytest.raises(FormatVersionError):
