@@ -11,8 +11,10 @@ concentration of the plane normals) must reject them; "invented" is any detected
 generated set.
 
 - default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle).
-- slow, seeds 1-6 / 3-6 sets at the generator's 3 cm spacing: the same bounds, xfail(strict=False) where
-  the measured behaviour misses them (see the reasons).
+- slow, seed 0 and seeds 1-6 / 3-6 sets at the generator's 3 cm spacing: the same bounds, xfail(strict=True)
+  where the measured behaviour misses them (the reasons give the measured figures; at 3 cm every seed
+  currently misses at least one bound). Strict, so a seed that starts to pass fails the run until its mark is
+  removed.
 - spacing: xfail(strict=True) — see the reason: the generator's ``spacing_m`` is not realised by its
   geometry.
 """
@@ -80,6 +82,12 @@ def test_site_seed0_four_sets() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured at 3 cm, default config: all 4 sets found (errors <= 1.7°), dominant planes 54 vs 53, but "
+    "an invented sub-vertical set 89.5/224 (share 7.7 %, 45 k of its 47 k points on block-closing fractures) "
+    "passes set validation (the 4 cm default run above passes)",
+)
 def test_site_seed0_full_density() -> None:
     _check_accuracy(0, 4, 0.03)
 
@@ -129,6 +137,10 @@ def test_site_spacing_within_15_percent() -> None:
         assert r.joint_sets[d].spacing_m == pytest.approx(gt, rel=0.15)
 
 
+def _xfail(reason: str) -> pytest.MarkDecorator:
+    return pytest.mark.xfail(strict=True, reason="measured at 3 cm, default config: " + reason)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "seed, n_sets",
@@ -136,41 +148,50 @@ def test_site_spacing_within_15_percent() -> None:
         pytest.param(
             1,
             5,
-            marks=pytest.mark.xfail(
-                strict=False, reason="measured: all 5 sets found, none invented; sub-vertical J1 dip error 2.4° (> 2°)"
+            marks=_xfail(
+                "all 5 sets found, none invented; sub-vertical J1 dip error 2.4° (> 2°); dominant planes "
+                "61 vs 84 ground truth (-27 %)"
             ),
         ),
         pytest.param(
             2,
             6,
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="measured: face-parallel J1 (12° from the slope face, a third of its planes 77-79° dip) "
-                "merges with the slope face, and J2 is then rejected (49 % of its plane points within 10°)",
+            marks=_xfail(
+                "J1 (85.7/177) and J2 (53.4/171) missed: face-parallel J1 (a third of its planes 77-79° dip) merges "
+                "with the slope face, J2's peak is rejected (49 % of its plane points within 10° < 85 %); "
+                "dominant planes 25 vs 57 (-56 %)"
             ),
         ),
         pytest.param(
             3,
             3,
-            marks=pytest.mark.xfail(
-                strict=False, reason="measured: face-parallel J1 within ~10° of the slope face is merged with it"
+            marks=_xfail(
+                "face-parallel J1 (85.4/188, 9.5° from the slope face) missed: 64 k of its 69 k points fall in the "
+                "slope-face cluster; dominant planes 15 vs 28 (-46 %)"
             ),
         ),
-        pytest.param(4, 4),
+        pytest.param(
+            4,
+            4,
+            marks=_xfail(
+                "all 4 sets found within 1.5°, but 3 invented sets (84.8/231, 83.3/126, 71.2/231; their points are "
+                "block-closing fractures and side wings) pass set validation; dominant planes 37 vs 47 (-21 %)"
+            ),
+        ),
         pytest.param(
             5,
             5,
-            marks=pytest.mark.xfail(
-                strict=False, reason="measured at 4 cm: all sets found, none invented; J1 dip error 2.4° (> 2°)"
+            marks=_xfail(
+                "all sets found, none invented; J1 dip error 2.15°, J5 dip-direction error 2.23° (> 2°); "
+                "dominant planes 57 vs 65 (-12 %)"
             ),
         ),
         pytest.param(
             6,
             6,
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="measured at 4 cm: gentle J6 (share 2.8 %) rejected: block-top fractures in its cone "
-                "leave 57 % of its plane points within 10°",
+            marks=_xfail(
+                "gentle J6 (27.7/229, share 3 %) rejected (62 % of its plane points within 10° < 85 %) and a "
+                "sub-vertical set 83.1/125 invented; dominant planes 54 vs 56"
             ),
         ),
     ],

@@ -117,6 +117,26 @@ def test_nothing_is_encoded_or_serialised_without_a_subscriber(node) -> None:
     assert node.published == [] and len(node.published_jpeg) == 1
 
 
+def test_frames_the_pose_pipeline_calls_none_are_shown_at_once(node) -> None:
+    """Source NONE comes as a status without a camera_pose: the frame is published right away with
+    the map hidden, not held for max_wait_s (which would hold every newer frame behind it too)."""
+    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_layer("planar", plane_layer())
+    node.matcher.max_wait_ns = 10**12  # nothing may come out by timing out
+    node.on_image(image_msg(STAMP, 90))
+    node.on_image(image_msg(STAMP + 33_000_000, 91))
+    assert node.published == []
+    node.on_pose_status(status_msg(STAMP, "NONE"))
+    assert [m.header.stamp for m in node.published] == [ns_to_stamp(STAMP)]
+    out = image_to_array(node.published[0])
+    assert np.any(out != 90)  # the "pose not trusted" banner, no map
+    assert not np.any(np.all(out[70:85, 60:100] != 90, axis=2))  # the wall is not drawn
+    node.on_pose_status(status_msg(STAMP + 33_000_000, "EDGE"))  # a status without NONE releases nothing
+    assert len(node.published) == 1
+    node.on_pose(pose_msg(STAMP + 33_000_000, np.eye(4)))
+    assert len(node.published) == 2 and int(counters(node).get("no_pose", 0)) == 0
+
+
 def test_stamp_matched_overlay_and_nan_pose(node) -> None:
     node.on_camera_info(CAM.to_camera_info(STAMP))
     node.on_layer("planar", plane_layer())

@@ -277,6 +277,11 @@ class OverlayRendererNode(RockNode):
         while len(self._status_by_stamp) > 64:
             del self._status_by_stamp[min(self._status_by_stamp)]
         self.set_status("pose_source", st.source)
+        if st.source == C.POSE_SOURCE_NONE:
+            # the pose pipeline processed this frame and has no pose for it (no camera_pose follows): show it
+            # now with "pose not trusted" instead of holding it, and every newer frame, until max_wait_s
+            self.matcher.add_pose(stamp, (None, math.nan))
+            self.flush()
 
     def _frame_ok(self, topic: str, frame_id: str) -> bool:
         """Maps, template edges and poses must be in the slope frame (DESIGN.md §3)."""

@@ -70,7 +70,7 @@ def position_std(cov6: NDArray[np.float64] | None) -> float:
 def pose_problem(T: NDArray[np.float64] | None, status: PoseStatus, max_position_std_m: float = 0.0) -> str:
     """Why this pose must not be drawn ('' = trustworthy)."""
     if T is None:
-        return "no pose for this frame"
+        return "pose source NONE (tracking lost)" if status.source == POSE_SOURCE_NONE else "no pose for this frame"
     T = np.asarray(T, dtype=np.float64)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         return "pose is NaN / not a 4x4 transform"
