@@ -238,6 +238,31 @@ def test_occluders_that_the_drawn_layer_covers_cost_no_second_depth_pass(site) -
     assert 0.9 * drawn["same"] <= drawn["superset"] <= drawn["same"]
 
 
+def test_background_occluder_build_never_stalls_a_frame(site) -> None:
+    """In the live node the merged occluder is built in a thread after a layer change; frames drawn
+    meanwhile use the drawn layer's own occlusion, and once it is built the result is the same as a
+    renderer that builds it on the spot."""
+    from rock_tracking.overlay.synthetic import sample_surface
+
+    cam = site_camera(site, 0.5)
+    T = oblique_pose(site)
+    xyz, _ = sample_surface(site, 60_000, seed=4)
+    part = xyz[:, 0] < np.quantile(xyz[:, 0], 0.6)
+    frame = np.zeros((cam.height, cam.width, 3), np.uint8)
+    out = {}
+    for bg in (False, True):
+        r = OverlayRenderer(cam, OverlayConfig(layers=["planar"], threshold=0.0), background_occluder=bg)
+        r.set_layer("planar", xyz[part], values=np.ones(int(part.sum())))
+        r.set_layer("joint_sets", xyz, values=np.zeros(len(xyz)))
+        first = r.occluder_depth(T)
+        if bg:
+            assert first is None  # not built yet: nothing waits for it
+            assert r._building is not None
+            r._building.join(timeout=60)
+        out[bg] = r.render(frame, T)
+    np.testing.assert_array_equal(out[True], out[False])
+
+
 def test_level_of_detail_draws_fewer_points_and_keeps_the_surface_closed(site) -> None:
     from rock_tracking.overlay.synthetic import sample_surface
 

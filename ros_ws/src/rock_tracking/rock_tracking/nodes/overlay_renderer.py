@@ -226,7 +226,8 @@ class OverlayRendererNode(RockNode):
             return
         self.camera = cam
         if self.renderer is None:
-            self.renderer = OverlayRenderer(cam, self.config)
+            # the merged occluder is built in the background: a new map layer never stalls the live view
+            self.renderer = OverlayRenderer(cam, self.config, background_occluder=True)
             for args in self._pending_layers.values():
                 self._apply_layer(*args)
             self._pending_layers.clear()

@@ -22,6 +22,7 @@ drawn, only a banner saying why.  Pure numpy / numba / OpenCV: no rclpy.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -114,11 +115,18 @@ class OverlayRenderer:
         config: how to draw; may be replaced between frames with :meth:`set_config`.
     """
 
-    def __init__(self, camera: PinholeCamera, config: OverlayConfig | None = None) -> None:
+    def __init__(
+        self, camera: PinholeCamera, config: OverlayConfig | None = None, *, background_occluder: bool = False
+    ) -> None:
+        """``background_occluder``: build the merged occluder cloud (after a layer change; a few hundred ms
+        for million-point maps) in a thread and draw without it meanwhile, instead of stalling a frame
+        (the live node); False builds it on the spot (tools, tests: every frame fully occluded)."""
         self.config = config or OverlayConfig()
         self.layers: dict[str, Layer] = {}
         self.occluder: Layer | None = None
         self._merged: tuple[tuple[Any, ...], Layer] | None = None  # union of the occluding layers (cache)
+        self.background_occluder = background_occluder
+        self._building: threading.Thread | None = None
         self._version = 0  # bumped by every layer change
         self.info = RenderInfo()
         self.set_camera(camera)
@@ -340,9 +348,9 @@ class OverlayRenderer:
         # points away from it (e.g. where a susceptibility layer has no value) need the separate depth pass.
         own = drawn_pts[0] if len(drawn_pts) == 1 and drawn_pts[0].n_points else None
         if own is not None and occs:
-            occs = [self._merged_occluder(occs, minus=own)]
+            occs = self._occluders_ready(occs, own)
         elif len(occs) > 1:
-            occs = [self._merged_occluder(occs)]
+            occs = self._occluders_ready(occs, None)
         occs = [ly for ly in occs if ly.n_points and ly is not own]
         if depth is None and not occs:
             return None  # the drawn layer occludes itself through its own z-buffer
@@ -357,12 +365,28 @@ class OverlayRenderer:
             np.minimum(zocc, np.where(np.isfinite(d) & (d > 0), d, np.inf), out=zocc)
         return zocc
 
+    def _occluders_ready(self, layers: list[Layer], minus: Layer | None) -> list[Layer]:
+        """[the merged occluder] when it is built for the current layers; with ``background_occluder`` and
+        while it is being built: [] (the drawn layer still hides what is behind its own points)."""
+        key = self._merged_key(layers, minus)
+        if not self.background_occluder or (self._merged is not None and self._merged[0] == key):
+            return [self._merged_occluder(layers, minus)]
+        if self._building is None or not self._building.is_alive():
+            self._building = threading.Thread(
+                target=self._merged_occluder, args=(list(layers), minus), name="occluder-build", daemon=True
+            )
+            self._building.start()
+        return []
+
+    def _merged_key(self, layers: list[Layer], minus: Layer | None) -> tuple[Any, ...]:
+        return (self._version, *(ly.name for ly in layers), minus.name if minus is not None else None)
+
     def _merged_occluder(self, layers: list[Layer], minus: Layer | None = None) -> Layer:
         """One occluder cloud for several layers: their union thinned to one point per voxel of half the
         smallest spacing (the map layers share most points: one depth pass instead of one per layer).
         ``minus``: leave out the points within one spacing of this layer's points (the drawn layer, which
         hides what is behind it through its own z-buffer). Cached until a layer changes."""
-        key = (self._version, *(ly.name for ly in layers), minus.name if minus is not None else None)
+        key = self._merged_key(layers, minus)
         if self._merged is not None and self._merged[0] == key:
             return self._merged[1]
         P = np.concatenate([ly.index.points for ly in layers if ly.index is not None])
