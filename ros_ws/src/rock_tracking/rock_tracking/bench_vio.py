@@ -14,7 +14,10 @@ ray cast into absolute landmarks (:mod:`rock_tracking.vio.geometry`); ``none`` i
 triangulation-only VIO.
 
 Keys (exactly the issue's): ``vio_ms_median``, ``vio_ms_p95``, ``drift_10s_pct``,
-``drift_10s_deg``, ``relock_s``, ``relock_jump_m``.
+``drift_10s_deg``, ``relock_s``, ``relock_jump_m``; plus, on the EDGE frames of the 640x480 run
+(wall time, ms): ``edge_pose_ms_median`` until the arbitrated pose is known (it is published then,
+the KLT front end follows), ``edge_frame_ms_median`` for the whole frame, and
+``edge_pose_earlier_ms_median`` / ``_p95``: how much earlier the pose is out than after the whole frame.
 """
 
 from __future__ import annotations
@@ -130,6 +133,9 @@ def run(args: argparse.Namespace) -> int:
     frames = render_session(sess, until_s=args.timing_seconds, progress=True, desc="render 640x480")
     recs = _run(sess, frames, tpl, args.edge, seeds[0], geometry)
     ms = np.array([r.cpu_ms for r in recs[1:]])
+    edge = [r for r in recs[1:] if r.source == "EDGE"]
+    pose_ms = np.array([r.pose_ms for r in edge])
+    frame_ms = np.array([r.ms for r in edge])
 
     def med(key: str) -> float | None:
         v = [p[key] for p in per_seed if p.get(key) is not None]
@@ -142,6 +148,10 @@ def run(args: argparse.Namespace) -> int:
         "drift_10s_deg": med("drift_10s_deg"),
         "relock_s": med("relock_s"),
         "relock_jump_m": med("jump_m"),
+        "edge_pose_ms_median": float(np.median(pose_ms)) if len(edge) else None,
+        "edge_frame_ms_median": float(np.median(frame_ms)) if len(edge) else None,
+        "edge_pose_earlier_ms_median": float(np.median(frame_ms - pose_ms)) if len(edge) else None,
+        "edge_pose_earlier_ms_p95": float(np.percentile(frame_ms - pose_ms, 95)) if len(edge) else None,
     }
     extra = {"edge": args.edge, "geometry": args.geometry, "seeds": seeds, "scale": args.scale, "per_seed": per_seed}
     print("details:", {k: v for k, v in extra.items() if k != "per_seed"})

@@ -24,7 +24,15 @@ Publishes:
 A worker thread takes frames from a one-slot mailbox (newest wins, ``frames_dropped``);
 IMU samples go through a queue.  For each frame the worker waits up to ``edge_wait_s``
 for the edge tracker's status of the same stamp (else the edge is treated as not tracking
-for this frame).  All maths is in :mod:`rock_tracking.vio`; parameters:
+for this frame).  In EDGE mode (edge TRACKING and its pose passes the consistency gate) the pose,
+its status and the odometry are published as soon as the edge observation is known, *before* the
+KLT front end runs on the frame (:meth:`VioFallback.begin`; the front end and the landmarks follow
+in :meth:`VioFallback.finish`): the overlay, which waits for the pose, does not wait for the KLT.
+That status reports the last complete frame's ``features`` / ``landmarks_in_view``
+(``frontend=after_publish``) and lacks the front end's DARK / LOW_TEXTURE flags of this frame
+(they are still counted); its ``pose_ms`` and ``vio_ms`` are the core time until the pose was known.
+In VIO / NONE mode the visual update needs the frame's features: everything is published after it.
+All maths is in :mod:`rock_tracking.vio`; parameters:
 ``config/vio_fallback.yaml`` (every :class:`~rock_tracking.vio.VioConfig` field), plus
 ``site_mesh_path`` (the site mesh in the ``slope`` frame, e.g. the prepared ``site.obj``; empty =
 triangulated landmarks only) and ``site_ground`` / ``site_ground_z`` (add the flat ground at that height, slope frame):
@@ -52,6 +60,7 @@ from rock_msgs_py.image import image_to_array
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
+from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
 
 _LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
@@ -94,6 +103,7 @@ class VioFallbackNode(RockNode):
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._stop = False
+        self._last_stats = FrameStats()  # front-end counts of the last complete frame (for early statuses)
         reliable = to_qos(C.QOS_RELIABLE)
         sensor = to_qos(C.QOS_SENSOR)
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, reliable)
@@ -217,11 +227,26 @@ class VioFallbackNode(RockNode):
             edge = EdgeObservation(state, pose[0], pose[1])
         else:
             edge = EdgeObservation("LOST" if state == "TRACKING" else state)
-        out = core.process(img, stamp, edge)
-        self._publish(out, msg)
+        early = core.begin(stamp, edge)
+        if early is None:  # VIO / NONE: the visual update on this frame's features comes first
+            self._publish(core, core.finish(img), msg)
+            return
+        # EDGE mode: the pose does not depend on this frame's KLT: publish it now (the overlay waits for
+        # it), then run the front end for the landmarks
+        self._publish(core, early, msg)
+        n_flags = len(early.pose.flags)
+        out = core.finish(img)
+        self._last_stats = out.stats
+        for f in out.pose.flags[n_flags:]:  # front-end flags (DARK, LOW_TEXTURE) found after publishing
+            self.count(f"flag_{f.lower()}")
+        self.set_status("vio_ms", f"{out.ms:.1f}")
 
-    def _publish(self, out: FallbackOutput, msg: Image) -> None:
+    def _publish(self, core: VioFallback, out: FallbackOutput, msg: Image) -> None:
         p = out.pose
+        # the early EDGE-mode output has no front-end counts yet: report the last complete frame's
+        stats = out.stats if out.frontend_done else self._last_stats
+        if out.frontend_done:
+            self._last_stats = out.stats
         if p.source != C.POSE_SOURCE_NONE or out.odom is not None:
             cov = np.nan_to_num(p.covariance, nan=1e6, posinf=1e6)
             self.pub_pose.publish(matrix_to_pose_cov_stamped(p.T_slope_camera, cov, msg.header.stamp, C.FRAME_SLOPE))
@@ -230,21 +255,23 @@ class VioFallbackNode(RockNode):
             self.pub_odom.publish(matrix_to_odometry(out.odom, msg.header.stamp, C.FRAME_ODOM, C.FRAME_CAMERA, ocov))
         sp = float(np.sqrt(max(np.max(np.diag(p.covariance)[:3]), 0.0)))
         sr = float(np.rad2deg(np.sqrt(max(np.max(np.diag(p.covariance)[3:]), 0.0))))
-        arb = self.core.arbiter if self.core is not None else None
+        arb = core.arbiter
         kv = {
             "source": p.source,
             "time_since_edge_s": f"{p.time_since_edge_s:.3f}",
             "since_lock_s": f"{p.time_since_edge_s:.3f}",
             "relock": str(p.relock).lower(),
-            "jump_m": f"{arb.last_jump_m if arb else float('nan'):.4f}",
-            "jump_deg": f"{arb.last_jump_deg if arb else float('nan'):.3f}",
+            "jump_m": f"{arb.last_jump_m:.4f}",
+            "jump_deg": f"{arb.last_jump_deg:.3f}",
             "flags": ",".join(p.flags),
             "sigma_position_m": f"{sp:.4f}",
             "sigma_rotation_deg": f"{sr:.3f}",
-            "landmarks_in_view": out.stats.landmarks_in_view,
-            "pnp_inliers": out.stats.pnp_inliers,
-            "features": out.stats.features,
+            "landmarks_in_view": stats.landmarks_in_view,
+            "pnp_inliers": stats.pnp_inliers,
+            "features": stats.features,
             "vio_ms": f"{out.ms:.2f}",
+            "pose_ms": f"{out.pose_ms:.2f}",
+            "frontend": "done" if out.frontend_done else "after_publish",
             "reason": p.reason,
         }
         st = DiagnosticStatus(level=_LEVEL.get(p.source, DiagnosticStatus.WARN),
@@ -262,6 +289,7 @@ class VioFallbackNode(RockNode):
         self.set_status("source", p.source)
         self.set_status("since_lock_s", f"{p.time_since_edge_s:.2f}")
         self.set_status("vio_ms", f"{out.ms:.1f}")
+        self.set_status("pose_ms", f"{out.pose_ms:.1f}")
 
     def destroy_node(self) -> None:
         with self._lock:

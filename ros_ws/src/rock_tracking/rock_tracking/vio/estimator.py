@@ -171,11 +171,23 @@ class VisualInertialOdometry:
         """Fuse an edge-tracked pose (EKF update; the first one initialises the filter) and triangulate
         landmarks from it.  The filter is *not* forced onto the edge pose: that would corrupt the
         bias estimates; the pipeline keeps the output continuous with an offset instead."""
+        self.fuse_edge(T_slope_camera, cov6)
+        self.add_landmarks(T_slope_camera, cov6, metric=metric)
+
+    def fuse_edge(self, T_slope_camera: F64, cov6: F64) -> None:
+        """The filter half of :meth:`anchor` (needs no features): EKF update with the edge pose (6x6
+        covariance, position [m²] then rotation [rad²]); the first one initialises the filter."""
         T = np.asarray(T_slope_camera, dtype=np.float64)
         if self.filter.initialised:
             self.filter.update(T, cov6)  # pose, velocity and both biases learn from the edge pose
         else:
             self.filter.set_pose(T, cov6)
+
+    def add_landmarks(self, T_slope_camera: F64, cov6: F64, *, metric: bool = True) -> None:
+        """The landmark half of :meth:`anchor`: triangulate / ray cast this frame's features (after
+        :meth:`track`) from the edge pose ``T_slope_camera`` with its covariance ``cov6``; ``metric``:
+        the pose is an edge (metric) pose."""
+        T = np.asarray(T_slope_camera, dtype=np.float64)
         if self._feats is not None:
             sig = float(np.sqrt(np.max(np.diag(cov6)[:3])))
             self.stats.new_landmarks = self.map.observe(self._feats.ids, self._feats.xy, T, sig, from_edge=metric)

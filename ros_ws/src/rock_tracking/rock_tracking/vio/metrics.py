@@ -115,6 +115,9 @@ def summarise(records: list[FrameRecord]) -> dict[str, Any]:
         "vio_ms_median": float(np.median(ms)) if len(ms) else None,
         "vio_ms_p95": float(np.percentile(ms, 95)) if len(ms) else None,
         "vio_cpu_ms_median": float(np.median(cpu)) if len(cpu) else None,
+        # EDGE frames: core time until the pose is known (published), and how much earlier than the whole frame
+        "edge_pose_ms_median": _med([r.pose_ms for r in records if r.source == "EDGE"]),
+        "edge_pose_earlier_ms_median": _med([r.ms - r.pose_ms for r in records if r.source == "EDGE"]),
         "nan_poses": int(nan_pose),
         "covariance_ok": bool(all(s["covariance_finite"] and s["covariance_bounded"] for s in segs)),
     }

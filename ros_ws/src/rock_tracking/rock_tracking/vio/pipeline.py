@@ -7,6 +7,16 @@ Per frame::
     edge = EdgeObservation(state, T, cov)         # the tracker's result (re-acquired from T_pred)
     out = fb.process(gray, stamp_ns, edge)        # -> FallbackOutput
 
+or, to publish the pose before the KLT front end runs when the edge pose decides it (EDGE mode)::
+
+    early = fb.begin(stamp_ns, edge)              # FallbackOutput (EDGE) or None (needs the visual update)
+    if early is not None: publish(early)          # pose / odom final; front-end stats not yet filled
+    out = fb.finish(gray)                         # KLT, ray casting, landmarks (+ visual update, arbitration)
+
+``process(..., front_end_first=True)`` runs the KLT before the arbitration instead; the results are
+the same (the EDGE-mode pose, the gate and the EKF update with the edge pose use no features; the
+landmark work from the edge pose is deferred until the features exist, in the same order).
+
 ``FallbackOutput.pose`` is the authoritative ``rock/camera_pose``; ``odom`` is the continuous
 ``T_odom_camera`` for ``rock/vio/odom``: the VIO filter's own estimate, with the re-lock
 correction absorbed into ``T_odom_slope`` so it never jumps; ``predicted`` is the pose for
@@ -46,7 +56,10 @@ class FallbackOutput:
     """One frame: the arbitrated ``pose``; ``odom`` T_odom_camera (4,4) with ``odom_covariance``;
     ``predicted`` (T, cov) for the edge tracker or None; ``stats`` of the VIO; ``ms`` core time
     [ms] (wall) and ``cpu_ms`` (this thread's CPU time); ``vio``: the VIO's own estimate of the
-    frame, before any re-anchoring (what the re-lock jump is measured against)."""
+    frame, before any re-anchoring (what the re-lock jump is measured against); ``pose_ms``: core
+    time [ms] until ``pose`` was known (less than ``ms`` in EDGE mode, where the front end runs after
+    the arbitration); ``frontend_done``: False for the early output of :meth:`VioFallback.begin`
+    (``stats`` not filled yet, flags of the front end still missing)."""
 
     pose: ArbiterOutput
     vio: VioEstimate
@@ -56,6 +69,24 @@ class FallbackOutput:
     stats: FrameStats
     ms: float
     cpu_ms: float
+    pose_ms: float = 0.0
+    frontend_done: bool = False
+
+
+@dataclass
+class _Pending:
+    """A frame between :meth:`VioFallback.begin` and :meth:`VioFallback.finish`: the (gated) edge
+    observation, the output if it is already known (EDGE mode), the landmark work left for the front end
+    (edge pose, fused covariance, re-lock) and the time spent so far [ms]."""
+
+    stamp_ns: int
+    edge: EdgeObservation | None
+    inconsistent: bool
+    out: FallbackOutput | None = None
+    anchor: tuple[F64, F64, bool] | None = None
+    n_flags: int = 0
+    ms: float = 0.0
+    cpu_ms: float = 0.0
 
 
 def _rotate_cov(cov6: F64, R: F64) -> F64:
@@ -103,6 +134,8 @@ class VioFallback:
         self._pred: tuple[F64, F64] | None = None
         self._pred_ms = 0.0
         self._pred_cpu = 0.0
+        self._pending: _Pending | None = None
+        self._tracked_for: int | None = None  # stamp of the frame the front end has run on
 
     def add_imu(self, stamp_ns: int, gyro: F64, accel: F64) -> bool:
         """One IMU sample (see :meth:`VisualInertialOdometry.add_imu`)."""
@@ -132,15 +165,37 @@ class VioFallback:
         D[:3, 3] = f * self.D[:3, 3]
         return D
 
-    def process(self, gray: NDArray[np.generic], stamp_ns: int, edge: EdgeObservation | None) -> FallbackOutput:
-        """Front end, measurement update and arbitration for one frame (see the module docstring)."""
+    # --- per frame: arbitration first when the edge pose decides, front end afterwards ----------------------
+    def process(self, gray: NDArray[np.generic], stamp_ns: int, edge: EdgeObservation | None, *,
+                front_end_first: bool = False) -> FallbackOutput:  # fmt: skip
+        """The whole frame: :meth:`begin` then :meth:`finish` (see the module docstring).
+
+        ``front_end_first``: run the KLT front end before the arbitration, as a single-step pipeline
+        would; the result is the same, only the pose is known later in EDGE mode (kept as the reference
+        order for the equivalence test)."""
+        if front_end_first:
+            if self._predicted_for != int(stamp_ns):
+                self.predict(stamp_ns)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            self._track(gray, int(stamp_ns))
+            self._pred_ms += (time.perf_counter() - t0) * 1e3  # counted like the prediction: before begin()
+            self._pred_cpu += (time.thread_time() - c0) * 1e3
+        self.begin(stamp_ns, edge)
+        return self.finish(gray)
+
+    def begin(self, stamp_ns: int, edge: EdgeObservation | None) -> FallbackOutput | None:
+        """Everything that needs only the edge observation: the consistency gate and, when the edge pose
+        is used (EDGE mode), the arbitration, the filter update with the edge pose and the odometry.
+
+        Returns the frame's output then (``pose`` and ``odom`` final, ``frontend_done`` False: publish it
+        at once) and leaves the front end (KLT, ray casting, landmark bookkeeping) to :meth:`finish`;
+        returns None when the frame needs the visual update first (edge not locked or rejected by the
+        gate: VIO / NONE).  Call :meth:`finish` with the frame's image in both cases."""
         if self._predicted_for != int(stamp_ns):
             self.predict(stamp_ns)
         t0, c0 = time.perf_counter(), time.thread_time()
         self._predicted_for = None
         vio = self.vio
-        img = _gray(gray)
-        vio.track(img)
         edge_locked = edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)
         inconsistent = False
         if edge_locked and edge is not None and vio.initialised:
@@ -160,17 +215,75 @@ class VioFallback:
                 self._edge_rejects = 0
         else:
             self._edge_rejects = 0
-        if not edge_locked:
+        pend = self._pending = _Pending(int(stamp_ns), edge, inconsistent)
+        if edge_locked:
+            pend.out = self._arbitrate(pend)
+        pend.ms = (time.perf_counter() - t0) * 1e3 + self._pred_ms
+        pend.cpu_ms = (time.thread_time() - c0) * 1e3 + self._pred_cpu
+        if pend.out is None:
+            return None
+        pend.out.ms = pend.out.pose_ms = pend.ms
+        pend.out.cpu_ms = pend.cpu_ms
+        return pend.out
+
+    def finish(self, gray: NDArray[np.generic]) -> FallbackOutput:
+        """The rest of the frame after :meth:`begin`: the front end, then either the landmark bookkeeping
+        for the edge pose (EDGE mode) or the visual update and the arbitration (VIO / NONE)."""
+        pend = self._pending
+        if pend is None:
+            raise RuntimeError("VioFallback.finish() called without begin() for this frame: call begin() first")
+        self._pending = None
+        t0, c0 = time.perf_counter(), time.thread_time()
+        vio = self.vio
+        if self._tracked_for != pend.stamp_ns:
+            self._track(gray, pend.stamp_ns)
+        if pend.out is None:  # VIO / NONE: the visual update needs this frame's features
             vio.visual_update()
+            out = self._arbitrate(pend)
+        else:
+            out = pend.out
+            # the front end's flags (DARK, LOW_TEXTURE) where the front-end-first order has them
+            new = vio.stats.flags[pend.n_flags :]
+            if new:
+                out.vio.flags[pend.n_flags : pend.n_flags] = new
+                out.pose.flags[pend.n_flags : pend.n_flags] = new
+            if pend.anchor is not None:
+                T_edge, C_fuse, relock = pend.anchor
+                vio.add_landmarks(T_edge, C_fuse)
+                if relock:
+                    vio.map.drop_non_metric()
+        out.ms = pend.ms + (time.perf_counter() - t0) * 1e3
+        out.cpu_ms = pend.cpu_ms + (time.thread_time() - c0) * 1e3
+        if pend.out is None:
+            out.pose_ms = out.ms
+        self._tracked_for = None
+        out.frontend_done = True
+        out.stats = vio.stats
+        out.stats.flags = out.pose.flags
+        out.stats.ms = out.ms
+        return out
+
+    def _track(self, gray: NDArray[np.generic], stamp_ns: int) -> None:
+        """The KLT front end on the frame stamped ``stamp_ns`` (once per frame)."""
+        self.vio.track(_gray(gray))
+        self._tracked_for = int(stamp_ns)
+
+    def _arbitrate(self, pend: _Pending) -> FallbackOutput:
+        """Arbitration, the filter update with the edge pose (re-anchoring) and the odometry of one frame.
+        The landmarks from the edge pose need the frame's features: added now if the front end already ran,
+        else recorded in ``pend.anchor`` for :meth:`finish`."""
+        vio = self.vio
+        stamp_ns = pend.stamp_ns
+        pend.n_flags = len(vio.stats.flags)
         raw = vio.estimate()
-        if inconsistent:
+        if pend.inconsistent:
             raw.flags.append("EDGE_INCONSISTENT")
         T_before = raw.T_slope_camera.copy()
         # what the arbiter sees: the VIO continued from the last edge pose
         self.D = self._decayed(stamp_ns)
         self._last_ns = int(stamp_ns)
         est = VioEstimate(T_before @ self.D, raw.covariance, raw.ok, raw.flags)
-        out = self.arbiter.update(int(stamp_ns), edge, est)
+        out = self.arbiter.update(int(stamp_ns), pend.edge, est)
         if out.reanchor:
             was_init = vio.initialised
             C_fuse = out.covariance.copy()
@@ -179,10 +292,14 @@ class VioFallback:
                 s2 = float(np.deg2rad(self.config.edge_tilt_sigma_deg)) ** 2
                 C_fuse[3, 3] = max(C_fuse[3, 3], s2)
                 C_fuse[4, 4] = max(C_fuse[4, 4], s2)
-            vio.anchor(out.T_slope_camera, C_fuse)
+            vio.fuse_edge(out.T_slope_camera, C_fuse)
             T_after = vio.filter.T
-            if out.relock:
-                vio.map.drop_non_metric()
+            if self._tracked_for == stamp_ns:  # the front end already ran on this frame
+                vio.add_landmarks(out.T_slope_camera, C_fuse)
+                if out.relock:
+                    vio.map.drop_non_metric()
+            else:
+                pend.anchor = (out.T_slope_camera, C_fuse, bool(out.relock))
             if self.T_odom_slope is None or not was_init:
                 self.T_odom_slope = invert(T_after)  # odom starts at the first anchored pose
             elif out.relock:
@@ -196,9 +313,4 @@ class VioFallback:
             odom_cov = _rotate_cov(odom_cov, self.T_odom_slope[:3, :3])
         predicted = None if out.source != POSE_SOURCE_VIO or not vio.initialised else (
             vio.filter.T @ self.D, vio.filter.pose_covariance)  # fmt: skip
-        stats = vio.stats
-        stats.flags = out.flags
-        ms = (time.perf_counter() - t0) * 1e3 + self._pred_ms
-        cpu = (time.thread_time() - c0) * 1e3 + self._pred_cpu
-        stats.ms = ms
-        return FallbackOutput(out, est, odom, odom_cov, predicted, stats, ms, cpu)
+        return FallbackOutput(out, est, odom, odom_cov, predicted, vio.stats, 0.0, 0.0)

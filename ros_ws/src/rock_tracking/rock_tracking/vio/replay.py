@@ -71,6 +71,7 @@ class FrameRecord:
     pnp_inliers: int = 0
     odom: F64 | None = None
     edge_ms: float = float("nan")
+    pose_ms: float = float("nan")
 
 
 class EdgeSource(Protocol):
@@ -152,11 +153,13 @@ def add_imu_noise(stamps_ns: NDArray[np.int64], gyro: F64, accel: F64, noise: di
 def replay(camera: PinholeCamera, frames: Iterable[ReplayFrame], imu_stamps_ns: NDArray[np.int64], gyro: F64,
            accel: F64, edge: EdgeSource, config: VioConfig | None = None,
            on_frame: Callable[[FrameRecord], None] | None = None,
-           imu_mask: NDArray[np.bool_] | None = None, geometry: Any = None) -> list[FrameRecord]:  # fmt: skip
+           imu_mask: NDArray[np.bool_] | None = None, geometry: Any = None,
+           front_end_first: bool = False) -> list[FrameRecord]:  # fmt: skip
     """Feed IMU samples (up to each frame's stamp) and frames through a fresh :class:`VioFallback`.
 
     ``imu_mask``: keep only these IMU samples (simulated dropouts); ``geometry``: a
-    :class:`~rock_tracking.vio.geometry.SiteGeometry` for ray-cast landmarks (None = triangulation only).
+    :class:`~rock_tracking.vio.geometry.SiteGeometry` for ray-cast landmarks (None = triangulation only);
+    ``front_end_first``: the reference order of :meth:`VioFallback.process` (KLT before the arbitration).
     """
     from rock_tracking.tracker.tracker import to_gray
 
@@ -173,14 +176,14 @@ def replay(camera: PinholeCamera, frames: Iterable[ReplayFrame], imu_stamps_ns: 
         gray = to_gray(fr.image)
         pred = fb.predict(fr.stamp_ns)
         obs = edge(fr, gray, None if pred is None else pred[0])
-        res = fb.process(gray, fr.stamp_ns, obs)
+        res = fb.process(gray, fr.stamp_ns, obs, front_end_first=front_end_first)
         p = res.pose
         rec = FrameRecord(fr.stamp_ns, p.source, p.T_slope_camera.copy(), p.covariance.copy(),
                           res.vio.T_slope_camera, res.vio.covariance, fr.T_gt, fr.in_view, obs.state, p.relock,
                           p.jump_m, p.jump_deg,
                           list(res.stats.flags), res.ms, res.cpu_ms, res.stats.landmarks_in_view,
                           res.stats.pnp_inliers, None if res.odom is None else res.odom.copy(),
-                          getattr(edge, "last_ms", float("nan")))  # fmt: skip
+                          getattr(edge, "last_ms", float("nan")), res.pose_ms)  # fmt: skip
         out.append(rec)
         if on_frame is not None:
             on_frame(rec)

@@ -1,0 +1,139 @@
+"""EDGE-mode early publishing: :meth:`VioFallback.begin` gives the arbitrated pose before the KLT front end
+runs, :meth:`VioFallback.finish` does the front end afterwards, and the results are those of the
+front-end-first order (same poses, odometry, covariances, flags) on a seeded look-away replay with the
+site mesh (ray-cast landmarks), including dark frames while the edge tracker is locked."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_tracking.vio import VioConfig, VioFallback
+from rock_tracking.vio.arbiter import EdgeObservation
+from rock_tracking.vio.geometry import SiteGeometry
+from rock_tracking.vio.replay import OracleEdgeSource, ReplayFrame, render_session, replay
+
+DARK_FRAMES = range(40, 44)  # the target is in view (EDGE): the front end flags DARK after the pose is out
+
+
+@pytest.fixture(scope="module")
+def session():  # noqa: ANN201
+    from rock_susceptibility.sim.render import SiteRenderer
+    from rock_susceptibility.sim.site import default_spec, generate_site
+    from rock_tracking.sim.session import SessionConfig, SyntheticSession
+
+    site = generate_site(default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.1, texel_m=0.02,
+                                      make_cloud=False))  # fmt: skip
+    ren = SiteRenderer.from_site(site)
+    cam = PinholeCamera(640, 480, np.asarray(site.camera_K, dtype=np.float64), np.zeros(5)).scaled(0.25)
+
+    def render(K, width, height, T, **kw):  # noqa: ANN001, ANN003, ANN202 - RenderFn
+        return ren.render(K, width, height, T, **kw).rgb
+
+    sess = SyntheticSession(render, cam, np.asarray(site.T_slope_camera_init),
+                            SessionConfig(scenario="look_away", seconds=12.5, seed=5),
+                            tir_corners=np.asarray(site.tir_corners))  # fmt: skip
+    frames = render_session(sess)
+    for i in DARK_FRAMES:
+        f = frames[i]
+        frames[i] = ReplayFrame(f.stamp_ns, (f.image // 12).astype(f.image.dtype), f.T_gt, f.in_view)
+    geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
+    return sess, frames, geometry
+
+
+def _cfg() -> VioConfig:
+    return VioConfig(process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0)
+
+
+def _replay(sess, frames, geometry, front_end_first: bool):  # noqa: ANN001, ANN202
+    imu = sess.imu()
+    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=5), _cfg(),
+                  geometry=geometry, front_end_first=front_end_first)  # fmt: skip
+
+
+def test_edge_first_order_gives_the_front_end_first_results(session) -> None:  # noqa: ANN001
+    sess, frames, geometry = session
+    ref = _replay(sess, frames, geometry, front_end_first=True)
+    new = _replay(sess, frames, geometry, front_end_first=False)
+    srcs = [r.source for r in ref]
+    assert srcs.count("EDGE") > 100 and srcs.count("VIO") > 100 and any(r.relock for r in ref)
+    assert all("DARK" in ref[i].flags and ref[i].source == "EDGE" for i in DARK_FRAMES)
+    assert sum(1 for r in ref if r.pnp_inliers > 0) > 100  # the VIO path used the cast landmarks
+    for a, b in zip(ref, new, strict=True):
+        assert (a.source, a.relock, a.flags, a.edge_state) == (b.source, b.relock, b.flags, b.edge_state)
+        assert (a.landmarks_in_view, a.pnp_inliers) == (b.landmarks_in_view, b.pnp_inliers)
+        np.testing.assert_allclose(b.T_out, a.T_out, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.T_vio, a.T_vio, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.cov_out, a.cov_out, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(b.cov_vio, a.cov_vio, rtol=1e-9, atol=1e-15)
+        assert (a.odom is None) == (b.odom is None)
+        if a.odom is not None:
+            np.testing.assert_allclose(b.odom, a.odom, rtol=0, atol=1e-9)
+        if np.isfinite(a.jump_m):
+            assert b.jump_m == pytest.approx(a.jump_m, abs=1e-9)
+    # the odometry never jumps, also across the re-lock
+    odo = np.array([r.odom[:3, 3] for r in new if r.odom is not None])
+    assert np.max(np.linalg.norm(np.diff(odo, axis=0), axis=1)) < 0.05
+
+
+def test_begin_publishes_edge_pose_before_the_front_end(session) -> None:  # noqa: ANN001
+    """EDGE: begin() returns the final pose and odometry with the KLT not yet run; VIO: begin() returns None."""
+    sess, frames, geometry = session
+    imu = sess.imu()
+    stamps, k = sess.imu_stamps_ns(), 0
+    fb = VioFallback(sess.camera, _cfg(), geometry)
+    oracle = OracleEdgeSource(seed=5)
+    seen = {"EDGE": 0, "VIO": 0}
+    for fr in frames[:200]:
+        while k < len(stamps) and stamps[k] <= fr.stamp_ns:
+            fb.add_imu(int(stamps[k]), imu.gyro[k], imu.accel[k])
+            k += 1
+        pred = fb.predict(fr.stamp_ns)
+        obs = oracle(fr, fr.image, None if pred is None else pred[0])
+        n_klt = fb.vio.frames
+        early = fb.begin(fr.stamp_ns, obs)
+        assert fb.vio.frames == n_klt  # begin() never runs the front end
+        locked = obs.state == "TRACKING"
+        assert (early is not None) == locked  # the oracle's poses always pass the consistency gate
+        T_early = None if early is None else early.pose.T_slope_camera.copy()
+        odom_early = None if early is None or early.odom is None else early.odom.copy()
+        if early is not None:
+            assert early.pose.source == "EDGE" and not early.frontend_done
+            assert early.pose_ms <= early.ms + 1e-12
+        out = fb.finish(fr.image)
+        assert fb.vio.frames == n_klt + 1 and out.frontend_done
+        seen[out.pose.source] = seen.get(out.pose.source, 0) + 1
+        if early is not None:
+            assert out is early and np.array_equal(out.pose.T_slope_camera, T_early)
+            assert odom_early is not None and out.odom is not None and np.array_equal(out.odom, odom_early)
+            assert out.stats.features > 0
+    assert seen["EDGE"] > 50 and seen["VIO"] > 20
+    with pytest.raises(RuntimeError, match="begin"):
+        fb.finish(frames[0].image)
+
+
+def test_inconsistent_edge_pose_waits_for_the_visual_update(session) -> None:  # noqa: ANN001
+    """An edge pose the gate rejects is not an early EDGE pose: begin() returns None, the VIO decides."""
+    sess, frames, geometry = session
+    imu = sess.imu()
+    stamps, k = sess.imu_stamps_ns(), 0
+    fb = VioFallback(sess.camera, _cfg(), geometry)
+    oracle = OracleEdgeSource(seed=5)
+    out = None
+    for i, fr in enumerate(frames[:40]):
+        while k < len(stamps) and stamps[k] <= fr.stamp_ns:
+            fb.add_imu(int(stamps[k]), imu.gyro[k], imu.accel[k])
+            k += 1
+        pred = fb.predict(fr.stamp_ns)
+        obs = oracle(fr, fr.image, None if pred is None else pred[0])
+        if i == 39:
+            assert obs.state == "TRACKING" and obs.T_slope_camera is not None
+            T = obs.T_slope_camera.copy()
+            T[:3, 3] += [0.5, 0.0, 0.0]  # 0.5 m off: the tracker locked onto the wrong edges
+            obs = EdgeObservation("TRACKING", T, obs.covariance)
+            assert fb.begin(fr.stamp_ns, obs) is None
+            out = fb.finish(fr.image)
+        else:
+            out = fb.process(fr.image, fr.stamp_ns, obs)
+    assert out is not None and "EDGE_INCONSISTENT" in out.pose.flags and out.pose.source == "VIO"
