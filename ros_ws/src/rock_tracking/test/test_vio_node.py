@@ -87,32 +87,48 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
         while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in pubs):
             assert proc.poll() is None, _stop(proc)
             ex.spin_once(timeout_sec=0.1)
-        t_imu = 0
         n_frames = 40  # TRACKING for 20 frames, then LOST
-        for k in range(n_frames):
-            stamp = 1_000_000_000 + k * 33_333_333 + 12_000_000
-            while t_imu <= stamp:
-                m = Imu()
-                m.header.stamp = ns_to_stamp(t_imu)
-                m.header.frame_id = C.FRAME_IMU
-                m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in f_rest)
-                pub_imu.publish(m)
-                t_imu += 5_000_000
-            pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
-            pub_img.publish(array_to_image(img, "mono8", stamp, C.FRAME_CAMERA))
-            state = "TRACKING" if k < 20 else "LOST"
-            if state == "TRACKING":
-                pub_edge.publish(matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-6, stamp, C.FRAME_SLOPE))
-            st = DiagnosticStatus(name="edge", values=[KeyValue(key="state", value=state)])
-            arr = DiagnosticArray(status=[st])
-            arr.header.stamp = ns_to_stamp(stamp)
-            pub_est.publish(arr)
-            t_next = time.monotonic() + 0.06
-            while time.monotonic() < t_next:
-                ex.spin_once(timeout_sec=0.01)
-        t_end = time.monotonic() + 10
-        while time.monotonic() < t_end and len(got["status"]) < n_frames - 2:
-            ex.spin_once(timeout_sec=0.05)
+
+        def feed(frames: range, t0: int, tracking: int) -> None:
+            """Frames k (stamps t0 + k / 30 s) with IMU up to each; the edge tracker tracks the first ones."""
+            t_imu = t0 - 50_000_000
+            for k in frames:
+                stamp = t0 + k * 33_333_333 + 12_000_000
+                while t_imu <= stamp:
+                    m = Imu()
+                    m.header.stamp = ns_to_stamp(t_imu)
+                    m.header.frame_id = C.FRAME_IMU
+                    a = m.linear_acceleration
+                    a.x, a.y, a.z = (float(v) for v in f_rest)
+                    pub_imu.publish(m)
+                    t_imu += 5_000_000
+                pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
+                pub_img.publish(array_to_image(img, "mono8", stamp, C.FRAME_CAMERA))
+                t_next = time.monotonic() + 0.03  # the edge tracker answers some ms after the frame
+                while time.monotonic() < t_next:
+                    ex.spin_once(timeout_sec=0.01)
+                state = "TRACKING" if k < tracking else "LOST"
+                if state == "TRACKING":
+                    pub_edge.publish(matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-6, stamp, C.FRAME_SLOPE))
+                st = DiagnosticStatus(name="edge", values=[KeyValue(key="state", value=state)])
+                arr = DiagnosticArray(status=[st])
+                arr.header.stamp = ns_to_stamp(stamp)
+                pub_est.publish(arr)
+                t_next = time.monotonic() + 0.03
+                while time.monotonic() < t_next:
+                    ex.spin_once(timeout_sec=0.01)
+
+        def wait_status(n: int) -> None:
+            t_end = time.monotonic() + 10
+            while time.monotonic() < t_end and len(got["status"]) < n:
+                ex.spin_once(timeout_sec=0.05)
+
+        feed(range(n_frames), 1_000_000_000, tracking=20)
+        wait_status(n_frames - 2)
+        n_first = len(got["status"])
+        # the clock steps back 1.3 s (stamps of the old timeline are not reused), tracked from the first frame on
+        feed(range(12), 1_005_000_000, tracking=12)
+        wait_status(n_first + 10)
     finally:
         ex.shutdown()
         node.destroy_node()
@@ -120,6 +136,10 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
         out, err = _stop(proc)
     assert proc.returncode == 0, err
     kvs = [{v.key: v.value for v in s.status[0].values} for s in got["status"]]
+    # after the clock jump the VIO starts over and follows the edge tracker again (not VIO on a stale filter)
+    assert [kv["source"] for kv in kvs[n_first:]][-5:] == ["EDGE"] * 5, kvs[n_first:]
+    assert "clock_jumps" in err or "went back" in err
+    kvs = kvs[:n_first]
     srcs = [kv["source"] for kv in kvs]
     assert "EDGE" in srcs and "VIO" in srcs, srcs
     assert srcs.index("VIO") > srcs.index("EDGE")
@@ -131,4 +151,5 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
         ]
     assert got["odom"] and got["odom"][0].header.frame_id == C.FRAME_ODOM
     assert got["pred"], "no predicted pose while the edge tracker was LOST"
-    assert all(stamp_to_ns(p.header.stamp) >= 1_000_000_000 + 20 * 33_333_333 for p in got["pred"])
+    first = [p for p in got["pred"] if stamp_to_ns(p.header.stamp) > 1_005_000_000 + 12 * 33_333_333 + 12_000_000]
+    assert all(stamp_to_ns(p.header.stamp) >= 1_000_000_000 + 20 * 33_333_333 for p in first)

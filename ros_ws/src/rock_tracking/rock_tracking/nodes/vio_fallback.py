@@ -63,6 +63,12 @@ from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, V
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
 
+#: image stamps this much older than the previous frame's mean the clock went back: the VIO starts over [ns]
+CLOCK_JUMP_NS = 1_000_000_000
+#: after a clock jump, edge results and IMU samples stamped this far before / after the new frame are kept [ns]
+NEW_TIMELINE_BEFORE_NS = 500_000_000
+NEW_TIMELINE_AFTER_NS = 200_000_000
+
 _LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
           C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR}  # fmt: skip
 
@@ -100,6 +106,7 @@ class VioFallbackNode(RockNode):
         self._lock = threading.Condition()
         self._mailbox: Image | None = None
         self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
+        self._last_frame_ns: int | None = None
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._stop = False
@@ -193,12 +200,35 @@ class VioFallbackNode(RockNode):
             if core is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
+            stamp = stamp_to_ns(msg.header.stamp)
+            if self._last_frame_ns is not None and stamp < self._last_frame_ns - CLOCK_JUMP_NS:
+                core = self._restart_after_clock_jump(stamp)
+            self._last_frame_ns = stamp
             try:
                 self._frame(core, msg)
             except RockARError as exc:
                 self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
             except Exception as exc:  # keep the node alive; counted and logged
                 self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
+
+    def _restart_after_clock_jump(self, stamp: int) -> VioFallback:
+        """The image stamps went back by more than CLOCK_JUMP_NS (a bag replayed in a loop, a clock step): the
+        filter, the IMU buffer and the edge observations belong to the old timeline. Start over; the next
+        edge lock anchors the new one."""
+        assert self._last_frame_ns is not None and self.core is not None  # noqa: S101 - called with a core
+        back_s = (self._last_frame_ns - stamp) * 1e-9
+        self.problem("clock_jumps", f"{C.TOPIC_IMAGE}: stamps went back {back_s:.1f} s; VIO restarted", period=1.0)
+        with self._lock:
+            self.core = VioFallback(self.core.camera, self.config, self.geometry)
+            # keep what belongs to the new timeline: edge results for frames around this one, IMU up to it
+            lo, hi = stamp - NEW_TIMELINE_BEFORE_NS, stamp + NEW_TIMELINE_AFTER_NS
+            for book in (self._edge_state, self._edge_pose):
+                for k in [k for k in book if not lo <= k <= hi]:
+                    del book[k]
+            keep = [s for s in self._imu if lo <= s[0] <= hi]
+            self._imu.clear()
+            self._imu.extend(keep)
+            return self.core
 
     def _frame(self, core: VioFallback, msg: Image) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
