@@ -226,3 +226,26 @@ def test_image_encodings_are_converted_to_rgb() -> None:
     np.testing.assert_array_equal(to_rgb8(array_to_image(m16, "mono16"), "t"), np.dstack([mono] * 3))
     with pytest.raises(OverlayError, match="not supported"):
         to_rgb8(array_to_image(np.zeros((H, W), np.float32), "32FC1"), "camera/image_raw")
+
+
+def test_camera_frames_are_taken_once_the_enabled_layers_are_indexed(node) -> None:
+    """Layers are indexed on arrival (before camera_info); frames are subscribed only then, so the first
+    frames do not queue behind the indexing; without the layers the node subscribes after layer_wait_s."""
+    node._subscribe_images_when_ready()
+    assert node._image_sub is None  # 'planar' is enabled and has not come
+    node.on_layer("planar", plane_layer())
+    assert "planar" in node.renderer.layers  # indexed without camera_info
+    node._subscribe_images_when_ready()
+    assert node._image_sub is not None
+    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_pose_status(status_msg(STAMP, "EDGE"))
+    node.matcher.max_wait_ns = 10**12  # (the fixture times frames out at once)
+    node.on_image(image_msg(STAMP))
+    node.on_pose(pose_msg(STAMP, np.eye(4)))
+    assert len(node.published) == 1 and int(counters(node)["overlays_drawn"]) == 1
+
+
+def test_without_layers_frames_are_taken_after_the_wait(node) -> None:
+    node.layer_wait_s = 0.0
+    node._subscribe_images_when_ready()
+    assert node._image_sub is not None

@@ -63,7 +63,9 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
     R_si = T[:3, :3] @ VioConfig().T_camera_imu_matrix[:3, :3]
     f_rest = R_si.T @ np.array([0.0, 0.0, 9.81])  # specific force at rest, IMU frame
     img = (np.random.default_rng(0).random((120, 160)) * 255).astype(np.uint8)
-    cmd = [sys.executable, "-m", "rock_tracking.nodes.vio_fallback", "--ros-args", "--params-file", str(CONFIG)]
+    # a generous edge wait: on a loaded machine the scripted edge results must still count as in time
+    cmd = [sys.executable, "-m", "rock_tracking.nodes.vio_fallback", "--ros-args", "--params-file", str(CONFIG),
+           "-p", "edge_wait_s:=0.3"]  # fmt: skip
     proc = subprocess.Popen(cmd, env=ros_domain, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -104,7 +106,7 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
                     t_imu += 5_000_000
                 pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
                 pub_img.publish(array_to_image(img, "mono8", stamp, C.FRAME_CAMERA))
-                t_next = time.monotonic() + 0.03  # the edge tracker answers some ms after the frame
+                t_next = time.monotonic() + 0.01  # the edge tracker answers some ms after the frame
                 while time.monotonic() < t_next:
                     ex.spin_once(timeout_sec=0.01)
                 state = "TRACKING" if k < tracking else "LOST"
@@ -114,7 +116,7 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
                 arr = DiagnosticArray(status=[st])
                 arr.header.stamp = ns_to_stamp(stamp)
                 pub_est.publish(arr)
-                t_next = time.monotonic() + 0.03
+                t_next = time.monotonic() + 0.05
                 while time.monotonic() < t_next:
                     ex.spin_once(timeout_sec=0.01)
 

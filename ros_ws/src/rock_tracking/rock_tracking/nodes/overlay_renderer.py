@@ -52,6 +52,8 @@ from rock_tracking.overlay.config import LAYER_NAMES, OCCLUSION_SOURCES
 from rock_tracking.overlay.status import draw_banner, draw_status_line
 
 NODE_NAME = "overlay_renderer"
+#: the renderer's camera until camera_info arrives (layers are indexed meanwhile; nothing is drawn with it)
+_PLACEHOLDER_CAMERA = PinholeCamera(64, 48, [[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]], np.zeros(5))
 LAYER_FIELD = {
     "joint_sets": "set_id",
     "planar": "susceptibility",
@@ -152,18 +154,29 @@ class OverlayRendererNode(RockNode):
             max_frames=int(max_frames), max_wait_ns=int(max_wait * 1e9), reorder_wait_ns=int(reorder * 1e9)
         )
         self.add_post_set_parameters_callback(self._on_params_set)
+        self.layer_wait_s = self.declare(
+            "layer_wait_s",
+            5.0,
+            "at start-up, wait this long for the enabled map layers before taking camera frames (indexing a "
+            "layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late) [s]",
+            read_only=True,
+            range=(0.0, 600.0),
+        )
         self.camera: PinholeCamera | None = None
-        self.renderer: OverlayRenderer | None = None
-        self._pending_layers: dict[str, tuple[Any, ...]] = {}
+        # the renderer exists from the start so layers are indexed on arrival; its camera is a placeholder
+        # until camera_info comes (nothing is drawn before); the merged occluder is built in the background:
+        # a new map layer never stalls the live view
+        self.renderer = OverlayRenderer(_PLACEHOLDER_CAMERA, self.config, background_occluder=True)
+        self._layers_in: set[str] = set()
         self.pose_status = PoseStatus(source="UNKNOWN")  # until rock/camera_pose/status arrives
         self._status_by_stamp: dict[int, PoseStatus] = {}
         sensor, reliable, latched = to_qos(C.QOS_SENSOR), to_qos(C.QOS_RELIABLE), to_qos(C.QOS_LATCHED)
         self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, sensor)
         self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, sensor)
         self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
-        # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
-        # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
-        self.create_subscription(Image, C.TOPIC_IMAGE, self.on_image, to_qos(C.QOS_SENSOR.with_depth(30)))
+        self._image_sub: Any = None
+        self._t_start = time.monotonic()
+        self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self.on_camera_info, sensor)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)
@@ -195,8 +208,7 @@ class OverlayRendererNode(RockNode):
                 self.publish_compressed = bool(p.value)
         if changed:
             self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
-            if self.renderer is not None:
-                self.renderer.set_config(self.config)
+            self.renderer.set_config(self.config)
             self.set_status("layers", ",".join(self.config.layers))
 
     # --- inputs ------------------------------------------------------------------------
@@ -216,6 +228,24 @@ class OverlayRendererNode(RockNode):
             return
         self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
+    def _subscribe_images_when_ready(self) -> None:
+        """Take camera frames once the enabled map layers are indexed, or after layer_wait_s without them (the
+        plain image is shown then, with a warning naming the missing layers)."""
+        waited = time.monotonic() - self._t_start
+        missing = [n for n in self.config.layers if n not in self._layers_in]
+        if missing and waited < self.layer_wait_s:
+            return
+        self._wait_timer.cancel()
+        self.destroy_timer(self._wait_timer)
+        if missing:
+            self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
+        # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
+        # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
+        self._image_sub = self.create_subscription(
+            Image, C.TOPIC_IMAGE, self.on_image, to_qos(C.QOS_SENSOR.with_depth(30))
+        )
+        self.set_status("layers_wait_s", round(waited, 2))
+
     def on_camera_info(self, msg: CameraInfo) -> None:
         try:
             cam = PinholeCamera.from_camera_info(msg)
@@ -225,14 +255,7 @@ class OverlayRendererNode(RockNode):
         if self.camera is not None and cam == self.camera:
             return
         self.camera = cam
-        if self.renderer is None:
-            # the merged occluder is built in the background: a new map layer never stalls the live view
-            self.renderer = OverlayRenderer(cam, self.config, background_occluder=True)
-            for args in self._pending_layers.values():
-                self._apply_layer(*args)
-            self._pending_layers.clear()
-        else:
-            self.renderer.set_camera(cam)
+        self.renderer.set_camera(cam)
         self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
 
     def on_image(self, msg: Image) -> None:
@@ -333,9 +356,6 @@ class OverlayRendererNode(RockNode):
         self._apply_layer("template_edges", pts, None)
 
     def _apply_layer(self, name: str, xyz: np.ndarray, values: np.ndarray | None) -> None:
-        if self.renderer is None:
-            self._pending_layers[name] = (name, xyz, values)  # until camera_info arrives
-            return
         try:
             if name == "template_edges":
                 self.renderer.set_layer(name, xyz.reshape(-1, 2, 3))
@@ -343,6 +363,7 @@ class OverlayRendererNode(RockNode):
                 self.renderer.set_layer(name, xyz, values=values)
         except RockARError as exc:
             self.problem("bad_layer", f"layer {name}: {exc}")
+        self._layers_in.add(name)  # received (an empty or bad layer too: waiting longer would not help)
 
     # --- output ----------------------------------------------------------------------------
     def flush(self) -> None:
@@ -364,7 +385,7 @@ class OverlayRendererNode(RockNode):
         if rgb is None:
             out = np.full((max(hw[0], 48), max(hw[1], 64), 3), 60, np.uint8)
             draw_banner(out, "CANNOT SHOW IMAGE", note)
-        elif self.renderer is None or self.camera is None:
+        elif self.camera is None:
             self.problem("missing_camera_info", f"no {C.TOPIC_CAMERA_INFO} received yet; publishing the plain image")
             out = rgb.copy()
             draw_banner(out, "NO CAMERA_INFO", f"waiting for {C.TOPIC_CAMERA_INFO}: map hidden")

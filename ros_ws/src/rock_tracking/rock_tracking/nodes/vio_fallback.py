@@ -117,6 +117,7 @@ class VioFallbackNode(RockNode):
         self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, reliable)
         self.pub_odom = self.create_publisher(Odometry, C.TOPIC_VIO_ODOM, reliable)
         self.pub_pred = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, reliable)
+        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
         self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
@@ -126,6 +127,29 @@ class VioFallbackNode(RockNode):
         self._worker.start()
         self.set_status("source", C.POSE_SOURCE_NONE)
         self.set_status("state", "NO_CAMERA_INFO")
+
+    def _warm_up(self) -> None:
+        """A few synthetic frames through the whole core (KLT, landmarks, PnP, filter, ray casting): lazy
+        initialisation in OpenCV, Open3D and numba (hundreds of ms) is paid here, not on the first real frames."""
+        t0 = time.perf_counter()
+        try:
+            import cv2
+
+            cam = PinholeCamera(160, 120, np.array([[130.0, 0.0, 79.5], [0.0, 130.0, 59.5], [0.0, 0.0, 1.0]]))
+            core = VioFallback(cam, self.config, self.geometry)
+            rng = np.random.default_rng(0)
+            texture = cv2.GaussianBlur((rng.random((120, 200)) * 255).astype(np.uint8), (5, 5), 1.5)
+            T, accel = np.eye(4), np.array([0.0, 0.0, 9.81])
+            for k in range(6):
+                stamp = 1_000_000_000 + k * 33_333_333
+                for j in range(6, 0, -1):
+                    core.add_imu(stamp - j * 5_000_000, np.zeros(3), accel)
+                edge = EdgeObservation("TRACKING", T, np.eye(6) * 1e-6) if k < 3 else EdgeObservation("LOST")
+                core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
+        except Exception as exc:  # a warm-up failure only costs speed on the first frames
+            self.get_logger().warning(f"warm-up skipped: {exc!r}")
+            return
+        self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
     # --- callbacks (cheap) ------------------------------------------------------------------------
     def _on_info(self, msg: CameraInfo) -> None:
@@ -163,6 +187,7 @@ class VioFallbackNode(RockNode):
             self._edge_pose[stamp_to_ns(msg.header.stamp)] = (T, cov)
             while len(self._edge_pose) > 60:
                 self._edge_pose.popitem(last=False)
+            self._lock.notify_all()
 
     def _on_edge_status(self, msg: DiagnosticArray) -> None:
         state = None
@@ -246,6 +271,10 @@ class VioFallbackNode(RockNode):
         with self._lock:
             # wait only while an edge tracker is talking and has not reached this frame yet
             while (self._edge_state and stamp not in self._edge_state and max(self._edge_state) < stamp
+                   and time.monotonic() < deadline and not self._stop):  # fmt: skip
+                self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
+            # the pose and the status of a frame travel on two topics: TRACKING may come first
+            while (self._edge_state.get(stamp) == "TRACKING" and stamp not in self._edge_pose
                    and time.monotonic() < deadline and not self._stop):  # fmt: skip
                 self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
             state = self._edge_state.get(stamp)
