@@ -137,3 +137,43 @@ def test_inconsistent_edge_pose_waits_for_the_visual_update(session) -> None:  #
         else:
             out = fb.process(fr.image, fr.stamp_ns, obs)
     assert out is not None and "EDGE_INCONSISTENT" in out.pose.flags and out.pose.source == "VIO"
+
+
+def test_pose_only_frames_when_the_node_falls_behind(session) -> None:  # noqa: ANN001
+    """Every third frame gets no front end (the node was busy): in EDGE mode it still gets its arbitrated
+    pose (that of a full pass up to the same point), in VIO mode none; the VIO keeps running across the gaps
+    and still hands back and re-locks."""
+    sess, frames, geometry = session
+    imu = sess.imu()
+    stamps, k = sess.imu_stamps_ns(), 0
+    fb = VioFallback(sess.camera, _cfg(), geometry)
+    oracle = OracleEdgeSource(seed=5)
+    got = {"pose_only": 0, "dropped": 0}
+    srcs = []
+    for i, fr in enumerate(frames):
+        while k < len(stamps) and stamps[k] <= fr.stamp_ns:
+            fb.add_imu(int(stamps[k]), imu.gyro[k], imu.accel[k])
+            k += 1
+        pred = fb.predict(fr.stamp_ns)
+        obs = oracle(fr, fr.image, None if pred is None else pred[0])
+        if i % 3 == 2 and i > 10:
+            n_klt = fb.vio.frames
+            out = fb.pose_only(fr.stamp_ns, obs)
+            assert fb.vio.frames == n_klt  # no front end
+            if out is None:
+                assert obs.state != "TRACKING" or fb.arbiter.source != "EDGE" or not fb.vio.initialised
+                got["dropped"] += 1
+                continue
+            got["pose_only"] += 1
+            assert out.frontend_done and out.pose.source == "EDGE"
+            assert np.all(np.isfinite(out.pose.T_slope_camera))
+            assert np.linalg.norm(out.pose.T_slope_camera[:3, 3] - fr.T_gt[:3, 3]) < 0.1
+            srcs.append("EDGE")
+            continue
+        out = fb.process(fr.image, fr.stamp_ns, obs)
+        srcs.append(out.pose.source)
+        if out.pose.source == "VIO":
+            assert np.linalg.norm(out.pose.T_slope_camera[:3, 3] - fr.T_gt[:3, 3]) < 0.5
+    assert got["pose_only"] > 30 and got["dropped"] > 30
+    first_vio = srcs.index("VIO")
+    assert "EDGE" in srcs[:first_vio] and "EDGE" in srcs[first_vio:]  # EDGE -> VIO -> EDGE across the gaps

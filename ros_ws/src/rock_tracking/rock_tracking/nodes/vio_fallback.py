@@ -106,6 +106,7 @@ class VioFallbackNode(RockNode):
         self._lock = threading.Condition()
         self._mailbox: Image | None = None
         self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
+        self._behind: deque[Image] = deque(maxlen=3)  # frames pushed out of the mailbox: pose only
         self._last_frame_ns: int | None = None
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
@@ -208,7 +209,10 @@ class VioFallbackNode(RockNode):
         self.count("frames_in")
         with self._lock:
             if self._mailbox is not None:
-                self.count("frames_dropped")
+                # the worker is behind: the older frame gets its pose only (EDGE mode), no front end
+                if len(self._behind) == self._behind.maxlen:
+                    self.count("frames_dropped")
+                self._behind.append(self._mailbox)
             self._mailbox = msg
             self._lock.notify_all()
 
@@ -221,6 +225,8 @@ class VioFallbackNode(RockNode):
                 if self._stop:
                     return
                 msg, self._mailbox = self._mailbox, None
+                behind = list(self._behind)
+                self._behind.clear()
                 core = self.core
             if core is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
@@ -230,6 +236,9 @@ class VioFallbackNode(RockNode):
                 core = self._restart_after_clock_jump(stamp)
             self._last_frame_ns = stamp
             try:
+                for old in behind:
+                    if stamp_to_ns(old.header.stamp) < stamp:
+                        self._pose_only(core, old)
                 self._frame(core, msg)
             except RockARError as exc:
                 self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
@@ -255,18 +264,9 @@ class VioFallbackNode(RockNode):
             self._imu.extend(keep)
             return self.core
 
-    def _frame(self, core: VioFallback, msg: Image) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        while self._imu:
-            t, g, a = self._imu.popleft()
-            if not core.add_imu(t, g, a):
-                self.count("imu_rejected")
-        pred = core.predict(stamp)
-        if pred is not None and core.arbiter.source == C.POSE_SOURCE_VIO:
-            self.pub_pred.publish(matrix_to_pose_cov_stamped(pred[0], pred[1], msg.header.stamp, C.FRAME_SLOPE))
-        img = image_to_array(msg, topic=C.TOPIC_IMAGE)
-        if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
-            img = img[:, :, 2::-1]
+    def _edge_observation(self, stamp: int) -> EdgeObservation | None:
+        """The edge tracker's result for the frame stamped ``stamp``, waiting up to edge_wait_s while the
+        tracker has not reached this frame yet; None if it never came."""
         deadline = time.monotonic() + self.edge_wait_s
         with self._lock:
             # wait only while an edge tracker is talking and has not reached this frame yet
@@ -281,11 +281,39 @@ class VioFallbackNode(RockNode):
             pose = self._edge_pose.get(stamp)
         if state is None:
             self.count("edge_status_missing")
-            edge = None
-        elif state == "TRACKING" and pose is not None:
-            edge = EdgeObservation(state, pose[0], pose[1])
-        else:
-            edge = EdgeObservation("LOST" if state == "TRACKING" else state)
+            return None
+        if state == "TRACKING" and pose is not None:
+            return EdgeObservation(state, pose[0], pose[1])
+        return EdgeObservation("LOST" if state == "TRACKING" else state)
+
+    def _feed_imu(self, core: VioFallback, upto_ns: int | None = None) -> None:
+        """Queued IMU samples into the core (all, or those stamped up to ``upto_ns``)."""
+        while self._imu and (upto_ns is None or self._imu[0][0] <= upto_ns):
+            t, g, a = self._imu.popleft()
+            if not core.add_imu(t, g, a):
+                self.count("imu_rejected")
+
+    def _pose_only(self, core: VioFallback, msg: Image) -> None:
+        """A frame the worker fell behind on: its EDGE-mode pose without the front end, or dropped."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._feed_imu(core, stamp)
+        out = core.pose_only(stamp, self._edge_observation(stamp))
+        if out is None:
+            self.count("frames_dropped")
+            return
+        self.count("frames_pose_only")
+        self._publish(core, out, msg)
+
+    def _frame(self, core: VioFallback, msg: Image) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._feed_imu(core)
+        pred = core.predict(stamp)
+        if pred is not None and core.arbiter.source == C.POSE_SOURCE_VIO:
+            self.pub_pred.publish(matrix_to_pose_cov_stamped(pred[0], pred[1], msg.header.stamp, C.FRAME_SLOPE))
+        img = image_to_array(msg, topic=C.TOPIC_IMAGE)
+        if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
+            img = img[:, :, 2::-1]
+        edge = self._edge_observation(stamp)
         early = core.begin(stamp, edge)
         if early is None:  # VIO / NONE: the visual update on this frame's features comes first
             self._publish(core, core.finish(img), msg)

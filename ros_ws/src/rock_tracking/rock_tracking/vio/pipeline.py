@@ -226,6 +226,22 @@ class VioFallback:
         pend.out.cpu_ms = pend.cpu_ms
         return pend.out
 
+    def pose_only(self, stamp_ns: int, edge: EdgeObservation | None) -> FallbackOutput | None:
+        """A frame that gets no front end (the node is behind): in EDGE mode its arbitrated pose, from
+        :meth:`begin`, with the filter updated by the edge pose; the features simply skip this frame (KLT
+        tracks across the gap like across a dropped frame). None when the frame would need the visual
+        update (VIO / NONE): its pose is dropped then."""
+        if not (edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)):
+            return None
+        if not self.vio.initialised:
+            return None
+        out = self.begin(stamp_ns, edge)
+        pend, self._pending = self._pending, None
+        if out is None or pend is None:
+            return None
+        out.frontend_done = True  # nothing more will come for this frame
+        return out
+
     def finish(self, gray: NDArray[np.generic]) -> FallbackOutput:
         """The rest of the frame after :meth:`begin`: the front end, then either the landmark bookkeeping
         for the edge pose (EDGE mode) or the visual update and the arbitration (VIO / NONE)."""
