@@ -67,6 +67,26 @@ def ros_env(ros_domain: int) -> dict[str, str]:
     return env
 
 
+@pytest.fixture
+def ros_process_env(ros_env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    """:func:`ros_env` applied to this test process as well (for rclpy probes created in the test itself);
+    returns the environment for the node processes it starts."""
+    for key, value in ros_env.items():
+        monkeypatch.setenv(key, value)
+    return dict(os.environ)
+
+
+def stop_with_output(proc: subprocess.Popen[str], timeout: float = 20.0) -> tuple[str, str]:
+    """SIGINT (SIGKILL after ``timeout``) a child started with stdout / stderr pipes; its (stdout, stderr)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.communicate()
+
+
 def wait_until(predicate: Callable[[], Any], timeout: float = 20.0, period: float = 0.02) -> Any:
     """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout`` s."""
     deadline = time.monotonic() + timeout

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -191,6 +192,30 @@ class RockNode(Node):
 
     def publish_diagnostics(self) -> None:
         self._diag_pub.publish(self.diagnostics_message())
+
+
+class WorkerThread:
+    """A node's worker thread for heavy per-frame work, outside the executor.
+
+    ``cond`` guards what the node hands to the worker (the worker waits on it); ``stop_requested``
+    turns True in :meth:`stop` (the worker's loop checks it under ``cond`` and returns), which the
+    node calls from ``destroy_node``."""
+
+    def __init__(self, target: Callable[[], None], name: str) -> None:
+        self.cond = threading.Condition()
+        self.stop_requested = False
+        self._thread = threading.Thread(target=target, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Ask the worker to end, wake it, and wait up to ``timeout`` [s] for it."""
+        with self.cond:
+            self.stop_requested = True
+            self.cond.notify_all()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=timeout)
 
 
 def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, **kwargs: Any) -> int:

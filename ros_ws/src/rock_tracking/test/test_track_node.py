@@ -7,8 +7,6 @@ sleeps); the child is always stopped (SIGINT, SIGKILL if it hangs).
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -17,27 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rock_msgs_py import rosenv
+from conftest import stop_with_output
 
 pytestmark = pytest.mark.graph
-
-
-@pytest.fixture
-def ros_domain(monkeypatch):
-    rosenv.apply()
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(100 + (os.getpid() * 17 + int(time.time()) + 91) % 131))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return dict(os.environ)
-
-
-def _stop(proc: subprocess.Popen) -> tuple[str, str]:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.communicate()
 
 
 def _write_template(path: Path, sc, camera) -> None:
@@ -56,7 +36,7 @@ def _write_template(path: Path, sc, camera) -> None:
     path.write_text(json.dumps(doc))
 
 
-def test_node_tracks_published_frames(ros_domain, tmp_path: Path) -> None:
+def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -78,7 +58,7 @@ def test_node_tracks_published_frames(ros_domain, tmp_path: Path) -> None:
     frames = [ren.render(cam, sc.T_slope_camera_init, rng=rng) for _ in range(3)]
     cmd = [sys.executable, "-m", "rock_tracking.nodes.edge_tracker", "--ros-args", "-p", f"template_path:={tpl}",
            "-p", "debug_rate_hz:=30.0"]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=ros_domain, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=ros_process_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("edge_tracker_test_probe", context=ctx)
@@ -95,12 +75,12 @@ def test_node_tracks_published_frames(ros_domain, tmp_path: Path) -> None:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and (pub_img.get_subscription_count() == 0
                                                 or pub_info.get_subscription_count() == 0):  # fmt: skip
-            assert proc.poll() is None, _stop(proc)
+            assert proc.poll() is None, stop_with_output(proc)
             ex.spin_once(timeout_sec=0.1)
         k = 0
         sent: list[int] = []
         while time.monotonic() < deadline and len(got["pose"]) < 5:
-            assert proc.poll() is None, _stop(proc)
+            assert proc.poll() is None, stop_with_output(proc)
             stamp = 1_000_000_000 + k * 33_333_333
             pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
             pub_img.publish(array_to_image(frames[k % 3], "mono8", stamp, C.FRAME_CAMERA))
@@ -114,7 +94,7 @@ def test_node_tracks_published_frames(ros_domain, tmp_path: Path) -> None:
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        out, err = _stop(proc)
+        out, err = stop_with_output(proc)
     assert proc.returncode == 0, err
     for m in got["pose"]:
         assert m.header.frame_id == C.FRAME_SLOPE
@@ -128,12 +108,12 @@ def test_node_tracks_published_frames(ros_domain, tmp_path: Path) -> None:
     assert got["debug"] and got["debug"][0].encoding == "bgr8" and got["debug"][0].width == 320
 
 
-def test_node_exits_2_without_template(ros_domain) -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "rock_tracking.nodes.edge_tracker"], env=ros_domain,
+def test_node_exits_2_without_template(ros_process_env) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "rock_tracking.nodes.edge_tracker"], env=ros_process_env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
     try:
         proc.wait(timeout=60)
     finally:
-        out, err = _stop(proc)
+        out, err = stop_with_output(proc)
     assert proc.returncode == 2, err
     assert "template_path" in err

@@ -7,8 +7,6 @@ always stopped (SIGINT, SIGKILL if it hangs).
 
 from __future__ import annotations
 
-import os
-import signal
 import subprocess
 import sys
 import time
@@ -17,32 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rock_msgs_py import rosenv
+from conftest import stop_with_output
 
 pytestmark = pytest.mark.graph
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "vio_fallback.yaml"
 
 
-@pytest.fixture
-def ros_domain(monkeypatch):  # noqa: ANN001, ANN201
-    rosenv.apply()
-    monkeypatch.setenv("ROS_DOMAIN_ID", str(100 + (os.getpid() * 13 + int(time.time()) + 57) % 131))
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return dict(os.environ)
-
-
-def _stop(proc: subprocess.Popen) -> tuple[str, str]:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            return proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.communicate()
-
-
-def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
+def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN001
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -66,7 +46,7 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
     # a generous edge wait: on a loaded machine the scripted edge results must still count as in time
     cmd = [sys.executable, "-m", "rock_tracking.nodes.vio_fallback", "--ros-args", "--params-file", str(CONFIG),
            "-p", "edge_wait_s:=0.3"]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=ros_domain, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=ros_process_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = rclpy.create_node("vio_fallback_test_probe", context=ctx)
@@ -87,7 +67,7 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
         pubs = [pub_img, pub_info, pub_imu, pub_edge, pub_est]
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in pubs):
-            assert proc.poll() is None, _stop(proc)
+            assert proc.poll() is None, stop_with_output(proc)
             ex.spin_once(timeout_sec=0.1)
         n_frames = 40  # TRACKING for 20 frames, then LOST
 
@@ -135,7 +115,7 @@ def test_node_arbitrates_and_hands_back(ros_domain) -> None:  # noqa: ANN001
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        out, err = _stop(proc)
+        out, err = stop_with_output(proc)
     assert proc.returncode == 0, err
     kvs = [{v.key: v.value for v in s.status[0].values} for s in got["status"]]
     # after the clock jump the VIO starts over and follows the edge tracker again (not VIO on a stale filter)

@@ -26,7 +26,6 @@ Parameters: ``config/edge_tracker.yaml``; every field of
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 from collections import deque
 from typing import Any
@@ -40,7 +39,7 @@ from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import RockARError
 from rock_msgs_py.image import array_to_image, image_to_array
-from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_tracking.tracker import PARAMETER_DOCS, EdgeTracker, TrackerConfig, TrackerState, load_tracker_model
 
@@ -86,9 +85,9 @@ class EdgeTrackerNode(RockNode):
         self.tracker: EdgeTracker | None = None
         self._camera_key: tuple | None = None
         self._predicted: tuple[int, np.ndarray] | None = None
-        self._lock = threading.Condition()
+        self._worker = WorkerThread(self._work, "edge_tracker_worker")
+        self._lock = self._worker.cond
         self._queue: deque[Image] = deque()
-        self._stop = False
         self._last_debug = 0.0
         self._last_state: TrackerState | None = None
         if hasattr(self, "add_post_set_parameters_callback"):
@@ -102,7 +101,6 @@ class EdgeTrackerNode(RockNode):
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted,
                                  to_qos(C.QOS_RELIABLE))  # fmt: skip
         self.create_subscription(Image, C.TOPIC_IMAGE, self._on_image, sensor)
-        self._worker = threading.Thread(target=self._work, name="edge_tracker_worker", daemon=True)
         self._worker.start()
         self.set_status("state", "NO_CAMERA_INFO")
         self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
@@ -173,9 +171,9 @@ class EdgeTrackerNode(RockNode):
     def _work(self) -> None:
         while True:
             with self._lock:
-                while not self._queue and not self._stop:
+                while not self._queue and not self._worker.stop_requested:
                     self._lock.wait(timeout=0.5)
-                if self._stop:
+                if self._worker.stop_requested:
                     return
                 tracker = self.tracker
                 if tracker is None and self.queue_frames:
@@ -232,11 +230,7 @@ class EdgeTrackerNode(RockNode):
                                                   msg.header.frame_id))  # fmt: skip
 
     def destroy_node(self) -> None:
-        with self._lock:
-            self._stop = True
-            self._lock.notify()
-        if self._worker.is_alive():
-            self._worker.join(timeout=2.0)
+        self._worker.stop()
         super().destroy_node()
 
 

@@ -42,7 +42,6 @@ with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 from collections import OrderedDict, deque
 from typing import Any
@@ -57,7 +56,7 @@ from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import RockARError
 from rock_msgs_py.image import image_to_array
-from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.estimator import FrameStats
@@ -103,14 +102,14 @@ class VioFallbackNode(RockNode):
             self.set_status("site_mesh", f"{self.geometry.n_faces} faces {mesh_path}")
         self.core: VioFallback | None = None
         self._camera_key: tuple | None = None
-        self._lock = threading.Condition()
+        self._worker = WorkerThread(self._work, "vio_fallback_worker")
+        self._lock = self._worker.cond
         self._mailbox: Image | None = None
         self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
         self._behind: deque[Image] = deque(maxlen=3)  # frames pushed out of the mailbox: pose only
         self._last_frame_ns: int | None = None
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
-        self._stop = False
         self._last_stats = FrameStats()  # front-end counts of the last complete frame (for early statuses)
         reliable = to_qos(C.QOS_RELIABLE)
         sensor = to_qos(C.QOS_SENSOR)
@@ -124,7 +123,6 @@ class VioFallbackNode(RockNode):
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
         self.create_subscription(Image, C.TOPIC_IMAGE, self._on_image, sensor)
-        self._worker = threading.Thread(target=self._work, name="vio_fallback_worker", daemon=True)
         self._worker.start()
         self.set_status("source", C.POSE_SOURCE_NONE)
         self.set_status("state", "NO_CAMERA_INFO")
@@ -220,9 +218,9 @@ class VioFallbackNode(RockNode):
     def _work(self) -> None:
         while True:
             with self._lock:
-                while self._mailbox is None and not self._stop:
+                while self._mailbox is None and not self._worker.stop_requested:
                     self._lock.wait(timeout=0.5)
-                if self._stop:
+                if self._worker.stop_requested:
                     return
                 msg, self._mailbox = self._mailbox, None
                 behind = list(self._behind)
@@ -271,11 +269,11 @@ class VioFallbackNode(RockNode):
         with self._lock:
             # wait only while an edge tracker is talking and has not reached this frame yet
             while (self._edge_state and stamp not in self._edge_state and max(self._edge_state) < stamp
-                   and time.monotonic() < deadline and not self._stop):  # fmt: skip
+                   and time.monotonic() < deadline and not self._worker.stop_requested):  # fmt: skip
                 self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
             # the pose and the status of a frame travel on two topics: TRACKING may come first
             while (self._edge_state.get(stamp) == "TRACKING" and stamp not in self._edge_pose
-                   and time.monotonic() < deadline and not self._stop):  # fmt: skip
+                   and time.monotonic() < deadline and not self._worker.stop_requested):  # fmt: skip
                 self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
             state = self._edge_state.get(stamp)
             pose = self._edge_pose.get(stamp)
@@ -379,11 +377,7 @@ class VioFallbackNode(RockNode):
         self.set_status("pose_ms", f"{out.pose_ms:.1f}")
 
     def destroy_node(self) -> None:
-        with self._lock:
-            self._stop = True
-            self._lock.notify_all()
-        if self._worker.is_alive():
-            self._worker.join(timeout=2.0)
+        self._worker.stop()
         super().destroy_node()
 
 
