@@ -100,6 +100,12 @@ class QosSpec:
 
 #: Camera and IMU streams (rclpy's qos_profile_sensor_data: best effort, volatile).
 QOS_SENSOR = QosSpec("best_effort", "volatile", 5)
+#: Image streams a node publishes (camera frames, overlays): reliable, keep-last.  A reliable publisher
+#: matches best-effort subscribers too (the trackers take the latest frame, never waiting for repairs),
+#: while a recorder or viewer that asks for reliable gets lost samples repaired from the writer's history
+#: (depth 30 = 1 s at 30 Hz) instead of missing them when it falls behind for a moment.  Keep-last
+#: never blocks the publisher.
+QOS_STREAM = QosSpec("reliable", "volatile", 30)
 #: IMU at 200 Hz wants a deeper queue than images.
 QOS_IMU = QosSpec("best_effort", "volatile", 50)
 #: Maps, templates, calibration-like data: latched for late subscribers.

@@ -6,8 +6,9 @@ Every node subclasses :class:`RockNode` and ends its module with::
         return run_node(MyNode, args)
 
 :func:`run_node` is the Jazzy skeleton from CONVENTIONS.md: init, spin, exit
-cleanly on SIGINT / SIGTERM (``KeyboardInterrupt`` / ``ExternalShutdownException``),
-always destroy the node and ``try_shutdown`` the context.
+cleanly on SIGINT / SIGTERM (``ExternalShutdownException``), always destroy the
+node and ``try_shutdown`` the context.  It spins on rclpy's EventsExecutor
+unless ``ROCKAR_EXECUTOR=single``.
 
 Parameters are declared with :meth:`RockNode.declare`, which builds the
 ``ParameterDescriptor`` (description with units, numeric ranges, read-only
@@ -218,27 +219,59 @@ class WorkerThread:
             self._thread.join(timeout=timeout)
 
 
+#: environment variable choosing the executor of :func:`run_node`: ``events`` (default) or ``single``
+EXECUTOR_ENV = "ROCKAR_EXECUTOR"
+EXECUTORS = ("events", "single")
+
+
+def executor_kind() -> str:
+    """The executor :func:`run_node` uses (``$ROCKAR_EXECUTOR``; a bad value is an error naming the choices)."""
+    kind = os.environ.get(EXECUTOR_ENV, "events").strip().lower() or "events"
+    if kind not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_ENV}={kind!r} is not an executor; use one of {list(EXECUTORS)}")
+    return kind
+
+
+def _spin_events(node: Node) -> None:
+    """Spin ``node`` on rclpy's EventsExecutor until the context shuts down."""
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    while node.context.ok():
+        executor.spin_once(timeout_sec=0.2)
+
+
 def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, **kwargs: Any) -> int:
     """Jazzy main() skeleton: init, build the node, spin, shut down cleanly. Returns the exit code.
 
-    rclpy's default signal handlers turn SIGINT and SIGTERM into a context
-    shutdown, which ends ``spin`` with ``ExternalShutdownException``. A node whose constructor
-    raises (bad parameter, missing file) logs the reason and exits 2 without
-    leaving the ROS context alive.
+    SIGINT and SIGTERM turn into a context shutdown, which ends the spin with
+    ``ExternalShutdownException``. A node whose constructor raises (bad parameter,
+    missing file) logs the reason and exits 2 without leaving the ROS context alive.
+
+    Executor (``$ROCKAR_EXECUTOR``): ``events`` (default) is rclpy's EventsExecutor,
+    about 3x less CPU per callback than the wait-set executor (the recorder and
+    the VIO take 200 IMU messages a second).  It spins in 0.2 s slices: its C++
+    ``spin`` never returns to Python, so the shutdown rclpy's signal handlers
+    start would never end it.  ``single`` is rclpy's ``SingleThreadedExecutor``.
     """
+    kind = executor_kind()
     rclpy.init(args=list(args) if args is not None else None)
     node = None
     code = 0
     try:
         node = node_cls(**kwargs)
-        rclpy.spin(node)
+        if kind == "events":
+            _spin_events(node)
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # a start-up error: say what and exit non-zero
         from rock_msgs_py.errors import RockARError
 
-        if node is None and not rclpy.ok():
-            pass  # SIGINT / SIGTERM arrived while the node was being built: a normal stop
+        if not rclpy.ok():
+            pass  # SIGINT / SIGTERM arrived while the node was being built, or a callback raced the shutdown
         elif node is None and isinstance(exc, (RockARError, ValueError, FileNotFoundError, ParameterException)):
             print(f"[{getattr(node_cls, '__name__', 'node')}] start-up failed: {exc}", file=sys.stderr)
             code = 2

@@ -7,6 +7,7 @@ bag_player:
     loop: false                     # start again at the end
     topics: [""]                    # topics to play ([""] = all)
     remap: [""]                     # FROM:=TO renames of published topics
+    reliable_streams: true          # publish best-effort recorded topics reliable keep-last (matches the same subscribers; recorders lose nothing)
     decode_compressed: true         # also publish .../compressed images decoded on the topic without /compressed
     clock: false                    # publish /clock (bag time) for nodes with use_sim_time
     clock_rate_hz: 100.0            # /clock rate [Hz]

@@ -85,8 +85,10 @@ class CameraImuIngest(RockNode):
         self.info_template: CameraInfo | None = (
             self.calib.to_camera_info(None, self.camera_frame) if self.calib else None
         )
-        self.pub_image = self.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_SENSOR))
-        self.pub_info = self.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_SENSOR))
+        # reliable keep-last (QOS_STREAM): the trackers' best-effort subscriptions match it, and the recorder
+        # gets every frame repaired instead of losing one when it falls behind for a moment
+        self.pub_image = self.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_STREAM))
+        self.pub_info = self.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_STREAM))
         self.pub_imu = self.create_publisher(Imu, C.TOPIC_IMU, to_qos(C.QOS_IMU))
         self.pub_gt = self.create_publisher(PoseStamped, C.TOPIC_GT_POSE, to_qos(C.QOS_RELIABLE))
         self.cam_stamper = MonotonicStamper()

@@ -171,8 +171,9 @@ class OverlayRendererNode(RockNode):
         self.pose_status = PoseStatus(source="UNKNOWN")  # until rock/camera_pose/status arrives
         self._status_by_stamp: dict[int, PoseStatus] = {}
         sensor, reliable, latched = to_qos(C.QOS_SENSOR), to_qos(C.QOS_RELIABLE), to_qos(C.QOS_LATCHED)
-        self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, sensor)
-        self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, sensor)
+        stream = to_qos(C.QOS_STREAM)  # reliable keep-last: matches best-effort viewers, recorders lose nothing
+        self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, stream)
+        self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, stream)
         self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
         self._image_sub: Any = None
         self._t_start = time.monotonic()

@@ -2,7 +2,9 @@
 
 The recorded CDR bytes are published as they are (``publisher.publish(bytes)``)
 with the QoS the bag recorded (``offered_qos_profiles``; contract defaults when
-absent).  ``decode_compressed`` also republishes every
+absent) — best-effort streams upgraded to reliable keep-last unless
+``reliable_streams`` is false (a reliable publisher matches best-effort and
+reliable subscribers alike; a recorder of the replay then loses nothing).  ``decode_compressed`` also republishes every
 ``.../compressed`` ``sensor_msgs/CompressedImage`` topic decoded as a
 ``sensor_msgs/Image`` on the topic without ``/compressed`` (``rgb8``), decoded
 ahead of time in the prefetch thread.  ``clock`` publishes
@@ -16,7 +18,7 @@ and exits 0 (or starts again with ``loop``).
 
 Parameters (defaults in ``config/bag_player.yaml``): ``bag``, ``rate``,
 ``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``,
-``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
+``reliable_streams``, ``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
 ``realtime_priority``, ``max_lateness_ms``, ``linger_s``.
 Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``.
 """
@@ -31,6 +33,7 @@ from typing import Any
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from rock_msgs_py.contract import QOS_STREAM, QosSpec
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.playback import (
@@ -68,6 +71,14 @@ class BagPlayer(RockNode):
         loop = self.declare("loop", False, "start again at the end", read_only=True)
         topics = self.declare("topics", [""], "topics to play (absolute or relative); [''] = all", read_only=True)
         remap = self.declare("remap", [""], "topic remappings FROM:=TO applied to published names", read_only=True)
+        reliable_streams = self.declare(
+            "reliable_streams",
+            True,
+            "publish topics recorded best effort as reliable keep-last (depth >= 30): every subscriber the "
+            "recorded QoS matches still matches, and a recorder or viewer asking for reliable gets lost samples "
+            "repaired (false = publish exactly the recorded QoS)",
+            read_only=True,
+        )
         self.decode_compressed = self.declare(
             "decode_compressed",
             True,
@@ -141,6 +152,8 @@ class BagPlayer(RockNode):
             if selected is not None and name not in selected:
                 continue
             spec = info.qos or default_qos(name)
+            if reliable_streams and spec.reliability == "best_effort":
+                spec = QosSpec("reliable", spec.durability, max(spec.depth, QOS_STREAM.depth))
             out_name = remaps.get(name, name)
             self._pubs[name] = self.create_publisher(message_class(info.msgtype), out_name, to_qos(spec))
             if spec.reliability == "reliable":
