@@ -106,8 +106,10 @@ QOS_SENSOR = QosSpec("best_effort", "volatile", 5)
 #: (depth 30 = 1 s at 30 Hz) instead of missing them when it falls behind for a moment.  Keep-last
 #: never blocks the publisher.
 QOS_STREAM = QosSpec("reliable", "volatile", 30)
-#: IMU at 200 Hz wants a deeper queue than images.
+#: IMU at 200 Hz wants a deeper queue than images (subscriptions).
 QOS_IMU = QosSpec("best_effort", "volatile", 50)
+#: ... and publishing it: reliable keep-last like :data:`QOS_STREAM` (1/4 s at 200 Hz).
+QOS_IMU_STREAM = QosSpec("reliable", "volatile", 50)
 #: Maps, templates, calibration-like data: latched for late subscribers.
 QOS_LATCHED = QosSpec("reliable", "transient_local", 1)
 #: Poses and status: reliable, small queue.

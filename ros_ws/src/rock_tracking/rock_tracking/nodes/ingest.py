@@ -89,7 +89,7 @@ class CameraImuIngest(RockNode):
         # gets every frame repaired instead of losing one when it falls behind for a moment
         self.pub_image = self.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_STREAM))
         self.pub_info = self.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_STREAM))
-        self.pub_imu = self.create_publisher(Imu, C.TOPIC_IMU, to_qos(C.QOS_IMU))
+        self.pub_imu = self.create_publisher(Imu, C.TOPIC_IMU, to_qos(C.QOS_IMU_STREAM))
         self.pub_gt = self.create_publisher(PoseStamped, C.TOPIC_GT_POSE, to_qos(C.QOS_RELIABLE))
         self.cam_stamper = MonotonicStamper()
         self.imu_stamper = MonotonicStamper()
