@@ -7,9 +7,11 @@ own process) replays a committed session in a loop for ``--seconds``. Measured:
 - end-to-end latency per frame: the recorder's receive time of the overlay
   minus its receive time of the camera frame with the same stamp (p50, p95,
   max) — and per stage (camera → edge pose, camera → camera pose);
-- frames dropped: camera frames published by the player that never produced
-  an overlay (in the middle of the run: the first and last second are left
-  out, when nodes start and stop);
+- frames dropped: camera frames recorded that never produced an overlay (in
+  the middle of the run: the first second after the first overlay and the
+  last second are left out, when nodes start and stop); per node, the
+  diagnostics counters (``frames_per_node``: frames in / out, dropped by a
+  busy tracker, overlays shown without a pose);
 - CPU per process (% of one core, averaged over the run) and peak RSS, sampled
   with psutil once a second.
 
@@ -53,6 +55,56 @@ def _stage_latency(bag: Path, topic: str) -> np.ndarray:
         elif stamp in cams:
             lat.append((m.log_time_ns - cams[stamp]) * 1e-6)
     return np.array(lat)
+
+
+def _dropped_frames(bag: Path, margin_s: float = 1.0, match_s: float = 2.0) -> int:
+    """Camera frames without an overlay of the same stamp within ``match_s`` after them.
+
+    Only frames received between ``margin_s`` after the first overlay and ``margin_s`` before the
+    last camera frame count: before, the renderer is still starting; after, the graph is stopping.
+    A looped bag repeats stamps, so each overlay answers at most one camera frame."""
+    from rock_msgs_py.pose import stamp_to_ns
+    from rock_tracking.bag import decode, open_bag
+
+    cam_topic, ovl_topic = "/" + C.TOPIC_IMAGE_COMPRESSED, "/" + C.TOPIC_OVERLAY_COMPRESSED
+    cams: list[tuple[int, int]] = []
+    overlays: dict[int, list[int]] = {}
+    for m in open_bag(bag).messages([cam_topic, ovl_topic]):
+        stamp = stamp_to_ns(decode(m).header.stamp)
+        if m.topic == cam_topic:
+            cams.append((stamp, m.log_time_ns))
+        else:
+            overlays.setdefault(stamp, []).append(m.log_time_ns)
+    if not cams or not overlays:
+        return len(cams)
+    lo = min(min(v) for v in overlays.values()) + int(margin_s * 1e9)
+    hi = max(t for _, t in cams) - int(margin_s * 1e9)
+    dropped = 0
+    for stamp, t in cams:
+        if not lo <= t <= hi:
+            continue
+        times = overlays.get(stamp, [])
+        hit = next((i for i, to in enumerate(times) if t <= to <= t + int(match_s * 1e9)), None)
+        if hit is None:
+            dropped += 1
+        else:
+            times.pop(hit)
+    return dropped
+
+
+def _node_counters(
+    bag: Path, keys: tuple[str, ...] = ("frames_in", "frames_out", "frames_dropped", "frames_skipped")
+) -> dict[str, dict[str, int]]:
+    """The last diagnostics counters ``keys`` of every node recorded in ``bag``."""
+    from rock_tracking.bag import decode, open_bag
+
+    last: dict[str, dict[str, int]] = {}
+    for m in open_bag(bag).messages(["/" + C.TOPIC_DIAGNOSTICS]):
+        for status in decode(m).status:
+            values = {kv.key: kv.value for kv in status.values if kv.key in keys}
+            if values:
+                last[status.name.lstrip("/")] = {k: int(v) for k, v in values.items() if v.lstrip("-").isdigit()}
+    return last
 
 
 def _camera_of(bag: Path) -> str:
@@ -166,10 +218,9 @@ def run(args: argparse.Namespace) -> int:
 
     an = analyse_session(session_bag)
     lat = an.latency_ms
-    # dropped: camera frames (middle of the run) without an overlay
     edge_lat = _stage_latency(session_bag, C.TOPIC_EDGE_POSE)
     pose_lat = _stage_latency(session_bag, C.TOPIC_CAMERA_POSE)
-    dropped = max(0, an.camera_frames - an.overlay_frames)
+    dropped = _dropped_frames(session_bag)
     cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
     results: dict[str, Any] = {
         "e2e_p50_ms": benchutil.percentile(lat, 50),
@@ -182,6 +233,9 @@ def run(args: argparse.Namespace) -> int:
         "overlay_frames": an.overlay_frames,
         "edge_pose_p95_ms": benchutil.percentile(edge_lat, 95),
         "camera_pose_p95_ms": benchutil.percentile(pose_lat, 95),
+        # per node, whole run: frames_in / frames_out, frames_dropped (a tracker's worker busy: the newest
+        # frame replaced the waiting one), frames_skipped (the overlay shown without a pose for that frame)
+        "frames_per_node": _node_counters(session_bag),
         "cpu_pct_per_node": cpu,
         "rss_mb_per_node": sampler.rss,
         "seconds": args.seconds,

@@ -1,0 +1,46 @@
+"""``rockar bench system``'s frame accounting (issue 10 §3) on a hand-made session bag: a camera frame
+without an overlay of its stamp is dropped, start-up and shut-down margins are left out, and a looped
+bag's repeated stamps are matched one overlay per frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import CompressedImage
+
+from rock_msgs_py import contract as C
+from rock_tracking.bag import BagWriter
+from rock_tracking.bench_system import _dropped_frames
+
+S = 1_000_000_000
+
+
+def _jpeg(stamp_ns: int) -> bytes:
+    msg = CompressedImage(format="jpeg", data=b"\xff\xd8")
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, S)
+    return serialize_message(msg)
+
+
+def _bag(path: Path, frames: list[tuple[int, int]], overlays: list[tuple[int, int]]) -> Path:
+    """frames / overlays: (stamp, receive time) [ns]."""
+    cam, ovl = "/" + C.TOPIC_IMAGE_COMPRESSED, "/" + C.TOPIC_OVERLAY_COMPRESSED
+    with BagWriter(path) as w:
+        w.add_topic(cam, "sensor_msgs/msg/CompressedImage")
+        w.add_topic(ovl, "sensor_msgs/msg/CompressedImage")
+        events = [(t, cam, s) for s, t in frames] + [(t, ovl, s) for s, t in overlays]
+        for t, topic, s in sorted(events):
+            w.write(topic, _jpeg(s), t)
+    return path
+
+
+def test_dropped_frames_counts_the_middle_and_matches_loops(tmp_path: Path) -> None:
+    period = S // 25
+    # 10 s at 25 Hz; the stamps repeat after 5 s (a bag replayed in a loop)
+    frames = [((i % 125) * period + 7 * S, 100 * S + i * period) for i in range(250)]
+    lost = {5, 60, 61, 200, 245}  # 5: before the first overlay, 245: in the last second; neither counts
+    overlays = [(s, t + 30_000_000) for i, (s, t) in enumerate(frames) if i >= 10 and i not in lost]
+    assert _dropped_frames(_bag(tmp_path / "b", frames, overlays)) == 3
+    # the first pass's overlays cannot stand in for the second pass's frames (125..224 are in the window)
+    overlays = [(s, t + 30_000_000) for i, (s, t) in enumerate(frames) if 10 <= i < 125]
+    assert _dropped_frames(_bag(tmp_path / "c", frames, overlays)) == 100
