@@ -22,7 +22,9 @@ fixtures; the launcher passes the same environment to every node process.
 from __future__ import annotations
 
 import os
+import re
 import sys
+import time
 from collections.abc import MutableMapping
 from pathlib import Path
 
@@ -69,22 +71,93 @@ def apply() -> None:
     os.environ.update(ros_environment())
 
 
-def clean_shm(timeout_s: float = 20.0) -> bool:
-    """Remove Fast DDS shared-memory segments of dead processes (``fastdds shm clean``).
+SHM_DIR = Path("/dev/shm")
+_SEGMENT_RE = re.compile(r"^fastrtps_[0-9a-z]{16}$")
+_PORT_RE = re.compile(r"^fastrtps_port(\d+)$")
+_PORT_MUTEX_RE = re.compile(r"^sem\.fastrtps_port(\d+)_mutex$")
 
-    A process killed with SIGKILL leaves its segments in ``/dev/shm``; segments
-    still locked by a live participant are kept. Returns False when the tool is
-    missing or fails.
+
+def _files_in_use(proc_dir: Path, shm_dir: Path) -> set[str]:
+    """Names of the files in ``shm_dir`` that some process maps or holds open (``/proc/*/maps``, ``/proc/*/fd``)."""
+    used: set[str] = set()
+    prefix = str(shm_dir).rstrip("/") + "/"
+    for pid_dir in proc_dir.iterdir():
+        if not pid_dir.name.isdigit():
+            continue
+        try:
+            for line in (pid_dir / "maps").read_text().splitlines():
+                i = line.find(prefix)
+                if i >= 0:
+                    used.add(line[i + len(prefix) :].split(" ")[0])
+        except OSError:  # the process ended, or is not ours to read
+            pass
+        try:
+            for fd in (pid_dir / "fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith(prefix):
+                    used.add(target[len(prefix) :].split(" ")[0])
+        except OSError:
+            pass
+    return used
+
+
+def orphan_shm_files(
+    shm_dir: Path = SHM_DIR, proc_dir: Path = Path("/proc"), min_age_s: float = 30.0, now: float | None = None
+) -> list[Path]:
+    """Fast DDS files in ``shm_dir`` that ``fastdds shm clean`` never removes, because it only looks at
+    segments and ports that still have their lock file: a segment (``fastrtps_<16 hex>``) or port
+    (``fastrtps_port<N>``) without its ``_el`` / ``_sl`` lock file, and a port's named mutex
+    (``sem.fastrtps_port<N>_mutex``) whose port is gone.  A file some process still maps or holds open,
+    or one younger than ``min_age_s`` [s] (a participant may be creating it), is never listed."""
+    try:
+        names = {p.name for p in shm_dir.iterdir()}
+    except OSError:
+        return []
+    now = time.time() if now is None else now
+
+    def unlocked(name: str) -> bool:
+        return f"{name}_el" not in names and f"{name}_sl" not in names
+
+    candidates = {n for n in names if (_SEGMENT_RE.match(n) or _PORT_RE.match(n)) and unlocked(n)}
+    ports_left = {m.group(1) for n in names - candidates if (m := _PORT_RE.match(n))}
+    candidates |= {n for n in names if (m := _PORT_MUTEX_RE.match(n)) and m.group(1) not in ports_left}
+    if not candidates:
+        return []
+    used = _files_in_use(proc_dir, shm_dir)
+    out = []
+    for name in sorted(candidates - used):
+        try:
+            if now - (shm_dir / name).stat().st_mtime >= min_age_s:
+                out.append(shm_dir / name)
+        except OSError:
+            continue
+    return out
+
+
+def clean_shm(timeout_s: float = 20.0, min_age_s: float = 30.0) -> bool:
+    """Remove Fast DDS shared-memory files of dead processes.
+
+    ``fastdds shm clean`` removes segments and ports whose lock file no live
+    participant holds; :func:`orphan_shm_files` adds what it misses (files
+    without a lock file, mutexes of removed ports), which piled up in
+    ``/dev/shm`` after killed runs (hundreds of files, 35 MB per segment).
+    Files still in use are kept. Returns False when the tool is missing or fails.
     """
     import subprocess
 
     tool = Path(sys.prefix) / "bin" / "fastdds"
-    if not tool.exists():
-        return False
-    try:
-        res = subprocess.run(
-            [str(tool), "shm", "clean"], capture_output=True, timeout=timeout_s, env=ros_environment(), check=False
-        )
-    except (OSError, subprocess.TimeoutExpired):
-        return False
-    return res.returncode == 0
+    ok = tool.exists()
+    if ok:
+        try:
+            res = subprocess.run(
+                [str(tool), "shm", "clean"], capture_output=True, timeout=timeout_s, env=ros_environment(), check=False
+            )
+            ok = res.returncode == 0
+        except (OSError, subprocess.TimeoutExpired):
+            ok = False
+    for path in orphan_shm_files(min_age_s=min_age_s):
+        try:
+            path.unlink()
+        except OSError:
+            pass
+    return ok
