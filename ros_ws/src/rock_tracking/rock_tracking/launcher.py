@@ -349,6 +349,7 @@ class Launcher:
             f"graph {self.graph.name}: {len(self.children)} node(s), ROS_DOMAIN_ID={self.graph.env['ROS_DOMAIN_ID']}, "
             f"discovery {self.graph.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
         )
+        rosenv.clean_shm()  # what earlier killed runs left in /dev/shm (files in use are kept)
         for child in self.children:
             child.start()
         code = 0
