@@ -27,6 +27,11 @@ discontinuities:
                                # outward principal axis) apart from the joint sets (DSE users often list it as J1)
   slope_face_max_deg: 8.0
   slope_exclusion_deg: 5.0     # modes this close to the slope face are part of it
+  slope_face_shoulder_deg: 0.0 # look this far [deg] from the face for a face-parallel set that makes only a shoulder on the face's pole
+                               # cluster (density excess over its mirror image about the large-scale face direction = mode of the coarse
+                               # normals); 0 = off. Off by default: on the synthetic 3 cm sites (25) it finds the J1 of seeds 2 and 3, but
+                               # 2.6-3.5 deg too steep, and adds a slope-face "set" (68-70 deg dip) on seeds 2 and 5
+  slope_face_shoulder_excess: 0.5  # a shoulder node counts when its excess over the mirror image is >= this share of its density
   n_sets: null                 # semi-automatic: keep exactly the n strongest peaks
   seeds: null                  # semi-automatic: [[dip, dip_direction], ...] approximate set orientations, refined by mean shift
   # --- (iii) structural planes ---
@@ -50,5 +55,16 @@ discontinuities:
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
   set_min_effective_planes: 4.0    # (sum n)^2 / sum n^2 over its planes' point counts: one or two big facets are a surface; 0 = off
   set_plane_cone_deg: 10.0         # a plane "agrees" with the set when its own normal is this close to the set axis [deg]
-  set_min_concentrated_share: 0.85 # share of plane points (planes >= spacing_min_points) on agreeing planes; 0 = off
+  # parallel family: of its planes (>= spacing_min_points points, normal within set_parallel_window_deg of the axis) the largest
+  # group mutually parallel within set_parallel_cone_deg of one of them must hold >= set_min_parallel_planes planes, >= set_min_parallel_share
+  # of them by number and >= set_min_parallel_point_share of their points (block-closing fractures, each oriented on its own, fail;
+  # chosen on synthetic sites seeds 0-3 at 3 and 4 cm, where the feasible range was 0.33-0.37 / 0.20-0.36, checked on seeds 4-6)
+  set_parallel_cone_deg: 5.0
+  set_parallel_window_deg: 20.0
+  set_min_parallel_planes: 5       # distinct planes in the group (offsets along the normal > spacing_coplanar_m apart: the pieces of
+                                   # one surface, e.g. a crest, count once); 0 = no minimum
+  set_min_parallel_share: 0.35     # 0 = off
+  set_min_parallel_point_share: 0.28  # 0 = off
+  set_min_concentrated_share: 0.0  # share of plane points (planes >= spacing_min_points) on agreeing planes; 0 = off (the former
+                                   # criterion at 0.85: passed fracture scatters whose peak sits on their biggest planes)
   seed: 0                      # seed of every random subsample (plots, eps statistics)

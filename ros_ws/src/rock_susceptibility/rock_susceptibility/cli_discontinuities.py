@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     if result.rejected_sets:
         print(
             f"{len(result.rejected_sets)} pole density peak(s) not taken as joint sets (see rejected_sets in "
-            "joint_sets.json; lower set_min_effective_planes / set_min_concentrated_share to keep them):"
+            "joint_sets.json; lower set_min_effective_planes / set_min_parallel_share to keep them):"
         )
         for x in result.rejected_sets:
             print(

@@ -145,7 +145,7 @@ def load_joint_set_list(path: str | Path, select: list[str] | None = None) -> tu
         hint = (
             f"; the discontinuity stage rejected {len(rejected)} pole peak(s) as joint sets (rejected_sets: "
             + "; ".join(str(r.get("reason", "?")) for r in rejected[:3])
-            + ") - lower set_min_effective_planes / set_min_concentrated_share, give n_sets or seeds, "
+            + ") - lower set_min_effective_planes / set_min_parallel_share, give n_sets or seeds, "
             "or write the sets as a YAML list"
             if rejected
             else ""

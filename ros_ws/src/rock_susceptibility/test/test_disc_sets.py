@@ -8,7 +8,13 @@ from scipy.stats import vonmises_fisher
 
 from rock_msgs_py.errors import ConfigError
 from rock_susceptibility.discontinuities.kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere
-from rock_susceptibility.discontinuities.sets import assign_to_sets, detect_sets, fisher_k, set_support
+from rock_susceptibility.discontinuities.sets import (
+    assign_to_sets,
+    detect_sets,
+    fisher_k,
+    parallel_group,
+    set_support,
+)
 from rock_susceptibility.orientation import angle_diff_deg, dip_dipdir_to_normal, normal_to_dip_dipdir
 
 
@@ -145,7 +151,8 @@ def test_set_support_family_of_parallel_planes_is_a_set(seed: int) -> None:
     normals[::2] *= -1  # plane normals are outward: either sign
     sup = set_support(pts, normals, axis)
     assert sup.accepted, sup.reason
-    assert sup.effective_planes > 5 and sup.concentrated_share > 0.95
+    assert sup.effective_planes > 5 and sup.parallel_planes >= 12 and sup.parallel_share > 0.8
+    assert sup.parallel_point_share > 0.8
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -156,13 +163,86 @@ def test_set_support_rejects_one_facet_and_broad_scatter(seed: int) -> None:
     pts = np.r_[20000.0, rng.integers(20, 300, size=6)]
     one = set_support(pts, _tilted(axis, np.abs(rng.normal(0.0, 2.0, 7)), rng), axis)
     assert not one.accepted and one.effective_planes < 2 and "effective planes" in one.reason
-    # many planes, each oriented on its own over ±25° (block-closing fractures): a density peak, not a set
+    # many planes, each oriented on its own, evenly over a 25° cap (block-closing fractures): a density peak,
+    # not a set
     pts = rng.integers(300, 3000, size=40).astype(float)
-    broad = set_support(pts, _tilted(axis, rng.uniform(0.0, 25.0, 40), rng), axis)
-    assert not broad.accepted and broad.effective_planes > 20 and "within 10°" in broad.reason
-    # thresholds at 0 disable both tests
+    broad = set_support(pts, _tilted(axis, 25.0 * np.sqrt(rng.uniform(size=40)), rng), axis)
+    assert not broad.accepted and broad.effective_planes > 20 and "parallel family" in broad.reason
+    # thresholds at 0 disable the tests
     assert set_support(
-        pts, _tilted(axis, rng.uniform(0.0, 25.0, 40), rng), axis, min_effective_planes=0, min_concentrated_share=0
+        pts,
+        _tilted(axis, rng.uniform(0.0, 25.0, 40), rng),
+        axis,
+        min_effective_planes=0,
+        min_parallel_planes=0,
+        min_parallel_share=0,
+        min_parallel_point_share=0,
     ).accepted
     with pytest.raises(ValueError, match="3 point counts but 2 normals"):
         set_support(np.ones(3), np.ones((2, 3)), axis)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_set_support_rejects_scatter_peaked_on_its_biggest_planes(seed: int) -> None:
+    """A scatter of individually oriented planes (area-uniform over a 20° disc) whose biggest planes sit at
+    the density peak: counted by plane, few are mutually parallel, so it is no set; the point-weighted
+    concentration test alone cannot tell it from a set once the big planes dominate."""
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(80.0, 235.0)
+    tilt = 20.0 * np.sqrt(rng.uniform(size=40))
+    pts = np.where(tilt < 4.0, 8000.0, rng.integers(300, 1500, size=40).astype(float))
+    sup = set_support(pts, _tilted(axis, tilt, rng), axis)
+    assert sup.effective_planes > 4  # passes the repetition test ...
+    assert not sup.accepted and sup.parallel_share < 0.3  # ... but not the parallel-family test
+
+
+def test_parallel_group_counts_planes_of_either_sign() -> None:
+    axis = dip_dipdir_to_normal(70.0, 10.0)
+    rng = np.random.default_rng(5)
+    group = _tilted(axis, np.full(6, 1.0), rng)  # pairwise <= 2° apart
+    group[::2] *= -1
+    lone = _tilted(axis, np.array([30.0]), rng)
+    mask = parallel_group(np.vstack([group, lone]), np.full(7, 100.0), 5.0)
+    np.testing.assert_array_equal(mask, [True] * 6 + [False])
+    # equally many planes in two groups: the one with more points wins
+    other = _tilted(dip_dipdir_to_normal(20.0, 200.0), np.full(6, 1.0), rng)
+    pts = np.r_[np.full(6, 100.0), np.full(6, 300.0)]
+    np.testing.assert_array_equal(parallel_group(np.vstack([group, other]), pts, 5.0), [False] * 6 + [True] * 6)
+    assert parallel_group(np.zeros((0, 3)), np.zeros(0), 5.0).shape == (0,)
+    with pytest.raises(ValueError, match="2 point counts but 1 normals"):
+        parallel_group(lone, np.ones(2), 5.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_set_support_parallel_crumbs_beside_big_planes_are_no_set(seed: int) -> None:
+    """Ten small parallel planes beside a few big planes oriented each on its own (12-20° from the group):
+    the group holds enough planes by number, but not the points."""
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(85.0, 225.0)
+    crumbs = _tilted(axis, np.abs(rng.normal(0.0, 1.0, 10)), rng)
+    big = _tilted(axis, rng.uniform(12.0, 19.0, 8), rng)
+    pts = np.r_[rng.integers(100, 300, size=10), rng.integers(2000, 8000, size=8)].astype(float)
+    sup = set_support(pts, np.vstack([crumbs, big]), axis)
+    assert sup.parallel_planes >= 10 and sup.parallel_share > 0.5
+    assert not sup.accepted and "of its plane points" in sup.reason
+
+
+def _cluster(axis: np.ndarray, sigma_deg: float, n: int, rng: np.random.Generator) -> np.ndarray:
+    return _tilted(axis, np.abs(rng.normal(0.0, sigma_deg, n)), rng)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_face_shoulder_finds_face_parallel_set_merged_with_the_face(seed: int) -> None:
+    """A set 9° from a broad slope-face cluster has no density mode of its own; the shoulder search finds it
+    from the asymmetric excess about the face axis, and adds nothing to a symmetric face cluster."""
+    rng = np.random.default_rng(seed)
+    face = dip_dipdir_to_normal(75.0, 180.0)
+    j1 = dip_dipdir_to_normal(84.0, 181.0)
+    other = _cluster(dip_dipdir_to_normal(40.0, 90.0), 3.0, 5000, rng)
+    normals = np.vstack([_cluster(face, 6.0, 20000, rng), _cluster(j1, 2.5, 2500, rng), other])
+    plain = detect_sets(normals, slope_axis=face)
+    assert np.all(axial_angle_deg(plain.axes, j1[None, :]) > 5.0)  # merged with the face
+    found = detect_sets(normals, slope_axis=face, face_shoulder_deg=25.0, face_axis=face)
+    assert np.min(axial_angle_deg(found.axes, j1[None, :])) < 2.0
+    symmetric = np.vstack([_cluster(face, 6.0, 20000, rng), other])
+    assert len(detect_sets(symmetric, slope_axis=face, face_shoulder_deg=25.0, face_axis=face).axes) == 1

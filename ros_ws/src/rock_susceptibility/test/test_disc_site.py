@@ -7,14 +7,15 @@ within 15 %.
 The site's non-joint surfaces make real pole clusters: the receding side wings and the crest (a few big
 facets each) and the block-closing fractures (one per block, oriented individually over ±20° about four
 preferred directions).  The pipeline's set validation (``set_support``: effective number of planes and
-concentration of the plane normals) must reject them; "invented" is any detected set that matches no
-generated set.
+the parallel-family test on the plane normals) must reject them; "invented" is any detected set that
+matches no generated set.
 
 - default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle).
 - slow, seed 0 and seeds 1-6 / 3-6 sets at the generator's 3 cm spacing: the same bounds, xfail(strict=True)
-  where the measured behaviour misses them (the reasons give the measured figures; at 3 cm every seed
-  currently misses at least one bound). Strict, so a seed that starts to pass fails the run until its mark is
-  removed.
+  where the measured behaviour misses them (the reasons give the measured figures). At 3 cm seeds 0 and 6
+  pass; no seed invents a set; seeds 1-5 miss another bound. Strict, so a seed that starts to pass fails the
+  run until its mark is removed.
+- the parallel-family thresholds were chosen on seeds 0-3 (3 and 4 cm) and checked on seeds 4-6.
 - spacing: xfail(strict=True) — see the reason: the generator's ``spacing_m`` is not realised by its
   geometry.
 """
@@ -82,14 +83,26 @@ def test_site_seed0_four_sets() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured at 3 cm, default config: all 4 sets found (errors <= 1.7°), dominant planes 54 vs 53, but "
-    "an invented sub-vertical set 89.5/224 (share 7.7 %, 45 k of its 47 k points on block-closing fractures) "
-    "passes set validation (the 4 cm default run above passes)",
-)
 def test_site_seed0_full_density() -> None:
     _check_accuracy(0, 4, 0.03)
+
+
+def test_site_fracture_peaks_rejected_as_no_parallel_family() -> None:
+    """The block-closing fractures (one per block, each oriented on its own) make pole peaks with several
+    effective planes; the parallel-family test, not the repetition test, rejects at least one of them."""
+    site, r = _run(0, 4)
+    truth = _truth(site)
+    assert r.rejected_sets
+    by_family = []
+    for x in r.rejected_sets:
+        assert x["reason"] and {"parallel_planes", "parallel_share", "parallel_point_share"} <= set(x)
+        if "effective planes" not in x["reason"]:
+            assert "parallel family" in x["reason"]
+            by_family.append(x)
+    assert by_family
+    # none of them is a generated set
+    m = match_sets([(x["dip_deg"], x["dip_direction_deg"]) for x in by_family], truth, 10)
+    assert not m.pairs
 
 
 def test_site_subvertical_set_is_one_set() -> None:
@@ -149,33 +162,34 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             1,
             5,
             marks=_xfail(
-                "all 5 sets found, none invented; sub-vertical J1 dip error 2.4° (> 2°); dominant planes "
-                "61 vs 84 ground truth (-27 %)"
+                "all 5 sets found, none invented; sub-vertical J1 dip error 2.42° (> 2°; its planes tilted "
+                "towards the face fall in the slope-face cluster); dominant planes 61 vs 84 ground truth (-27 %)"
             ),
         ),
         pytest.param(
             2,
             6,
             marks=_xfail(
-                "J1 (85.7/177) and J2 (53.4/171) missed: face-parallel J1 (a third of its planes 77-79° dip) merges "
-                "with the slope face, J2's peak is rejected (49 % of its plane points within 10° < 85 %); "
-                "dominant planes 25 vs 57 (-56 %)"
+                "J1 (85.7/176.6) missed: the face-parallel J1 (11° from the face, a third of its planes 77-79° dip) "
+                "merges with the slope-face cluster (127 k of its points there); J5 dip-direction error 2.51°; "
+                "none invented; dominant planes 36 vs 57 (-37 %)"
             ),
         ),
         pytest.param(
             3,
             3,
             marks=_xfail(
-                "face-parallel J1 (85.4/188, 9.5° from the slope face) missed: 64 k of its 69 k points fall in the "
-                "slope-face cluster; dominant planes 15 vs 28 (-46 %)"
+                "face-parallel J1 (85.4/187.6, 12.8° from the face) missed: 64 k of its points fall in the "
+                "slope-face cluster; none invented; dominant planes 15 vs 28 (-46 %)"
             ),
         ),
         pytest.param(
             4,
             4,
             marks=_xfail(
-                "all 4 sets found within 1.5°, but 3 invented sets (84.8/231, 83.3/126, 71.2/231; their points are "
-                "block-closing fractures and side wings) pass set validation; dominant planes 37 vs 47 (-21 %)"
+                "all 4 sets found within 1.5°, none invented (the fracture peaks 84.8/231, 83.3/126, 71.2/231 are "
+                "rejected); dominant planes 37 vs 47 (-21 %: J1 planes merged by DBSCAN / co-planar merge, and "
+                "J1 planes tilted towards the face lost to the slope-face cluster)"
             ),
         ),
         pytest.param(
@@ -186,14 +200,7 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
                 "dominant planes 57 vs 65 (-12 %)"
             ),
         ),
-        pytest.param(
-            6,
-            6,
-            marks=_xfail(
-                "gentle J6 (27.7/229, share 3 %) rejected (62 % of its plane points within 10° < 85 %) and a "
-                "sub-vertical set 83.1/125 invented; dominant planes 54 vs 56"
-            ),
-        ),
+        pytest.param(6, 6),
     ],
 )
 def test_site_other_seeds(seed: int, n_sets: int) -> None:

@@ -201,8 +201,8 @@ def test_prepare_all_chains_and_caches(tmp_path, capsys):
     cfg_path = tmp_path / "prep.yaml"
     cfg_path.write_text(
         "format_version: 1\ncloud: cloud.ply\n"
-        # three planes per set is below the default set support (set_min_effective_planes 4): switched off here
-        "discontinuities: {dominant_min_points: 50, set_min_effective_planes: 0}\n"
+        # three planes per set: below the default set support (min effective planes 4, parallel planes 5): off
+        "discontinuities: {dominant_min_points: 50, set_min_effective_planes: 0, set_min_parallel_planes: 0}\n"
         "susceptibility: {figures: false}\n"
     )
     cfg, base = cli_prepare_all.load_prepare_config(cfg_path)

@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 from rock_msgs_py.errors import ConfigError
 
 from ..cloud_io import PointCloudData, subsample_indices
-from .local_planes import LocalPlanes, global_outward, local_planes
+from .kde import BinnedPoles
+from .local_planes import LocalPlanes, coarse_normal_field, global_outward, local_planes
 from .planes import Plane, cluster_set_planes, spacing_full, spacing_nonpersistent
 from .sets import (
     SetDetection,
@@ -46,13 +47,26 @@ class DiscontinuityConfig:
 
     - ``set_min_effective_planes`` (4.0): effective number of planes (Σn)²/Σn² at least this — a peak held by
       one or two facets (a side wing, the crest, one big fracture) is a surface, not a set; 0 disables;
-    - ``set_min_concentrated_share`` (0.85): at least this share of the points of its planes with
-      ≥ ``spacing_min_points`` points on planes whose own normal is within ``set_plane_cone_deg`` (10°) of the
-      set axis — a broad scatter of individually oriented planes is not a set of sub-parallel joints;
-      0 disables.
+    - parallel family: of its planes with ≥ ``spacing_min_points`` points and a normal within
+      ``set_parallel_window_deg`` (20°) of the axis, the largest group mutually parallel within
+      ``set_parallel_cone_deg`` (5°) of one of them holds at least ``set_min_parallel_planes`` (5) distinct planes
+      (offsets more than ``spacing_coplanar_m`` apart),
+      ``set_min_parallel_share`` (0.35) of them by number and ``set_min_parallel_point_share`` (0.28) of their
+      points — planes oriented each on its own (block-closing fractures) pile up into density peaks too, but
+      few of them are parallel, or the parallel ones are crumbs; a threshold of 0 disables its test;
+    - ``set_min_concentrated_share`` (0 = off): at least this share of the points of those planes on planes
+      whose own normal is within ``set_plane_cone_deg`` (10°) of the set axis (the earlier criterion; it
+      passes scatters whose density peak sits on their biggest planes and rejects true sets that share their
+      cone with slope-face pieces).
 
     Rejected peaks stay competitors in the assignment (their points are unassigned, not given to a
     neighbouring set) and are reported in ``DiscontinuityResult.rejected_sets``.
+
+    Face-parallel sets: ``slope_face_shoulder_deg`` (0 = off) looks for sets hidden in the slope face's pole
+    cluster (an asymmetric excess of the density about the large-scale face direction, see
+    :func:`.sets.face_shoulder_modes`) up to this angle from the face; off by default because on the synthetic
+    sites it finds the face-parallel J1 of seeds 2 and 3 but 2.6-3.5° off in dip, and it adds a slope-face
+    "set" on seeds 2 and 5 (measured figures in ``test/test_disc_site.py``).
 
     Spacing: ``spacing_coplanar_m`` (0.05 m) — planes of one set whose offsets along the set axis differ by
     less than this are one physical plane split by DBSCAN (holes, roughness) and are taken together before
@@ -81,6 +95,8 @@ class DiscontinuityConfig:
     slope_face: bool = True
     slope_face_max_deg: float = 8.0
     slope_exclusion_deg: float = 5.0
+    slope_face_shoulder_deg: float = 0.0
+    slope_face_shoulder_excess: float = 0.5
     n_sets: int | None = None
     seeds: list[list[float]] | None = None
     # (iii) planes
@@ -102,7 +118,12 @@ class DiscontinuityConfig:
     # set validation (automatic mode): a density peak is a joint set only with structural support
     set_min_effective_planes: float = 4.0
     set_plane_cone_deg: float = 10.0
-    set_min_concentrated_share: float = 0.85
+    set_min_concentrated_share: float = 0.0
+    set_parallel_cone_deg: float = 5.0
+    set_parallel_window_deg: float = 20.0
+    set_min_parallel_planes: int = 5
+    set_min_parallel_share: float = 0.35
+    set_min_parallel_point_share: float = 0.28
     seed: int = 0
 
     @classmethod
@@ -151,12 +172,26 @@ class DiscontinuityConfig:
             raise bad("dbscan_eps_m", "must be > 0 or null (auto)")
         if self.dbscan_min_pts < 1:
             raise bad("dbscan_min_pts", "must be ≥ 1")
+        if not 0 <= self.slope_face_shoulder_deg <= 45:
+            raise bad("slope_face_shoulder_deg", "must be in [0, 45] (0 = no search for face-parallel sets)")
+        if not 0 < self.slope_face_shoulder_excess <= 1:
+            raise bad("slope_face_shoulder_excess", "must be in (0, 1]")
         if self.set_min_effective_planes < 0:
             raise bad("set_min_effective_planes", "must be ≥ 0 (0 = no repetition test)")
         if not 0 < self.set_plane_cone_deg <= 90:
             raise bad("set_plane_cone_deg", "must be in (0, 90]")
         if not 0 <= self.set_min_concentrated_share <= 1:
             raise bad("set_min_concentrated_share", "must be in [0, 1] (0 = no concentration test)")
+        if not 0 < self.set_parallel_cone_deg <= 90:
+            raise bad("set_parallel_cone_deg", "must be in (0, 90]")
+        if not 0 < self.set_parallel_window_deg <= 90:
+            raise bad("set_parallel_window_deg", "must be in (0, 90]")
+        if self.set_min_parallel_planes < 0:
+            raise bad("set_min_parallel_planes", "must be ≥ 0 (0 = no minimum group size)")
+        if not 0 <= self.set_min_parallel_share <= 1:
+            raise bad("set_min_parallel_share", "must be in [0, 1] (0 = no share-by-number test)")
+        if not 0 <= self.set_min_parallel_point_share <= 1:
+            raise bad("set_min_parallel_point_share", "must be in [0, 1] (0 = no share-by-points test)")
         if self.spacing_coplanar_m < 0:
             raise bad("spacing_coplanar_m", "must be ≥ 0")
         if self.spacing_mode not in ("full", "nonpersistent"):
@@ -232,6 +267,22 @@ def estimate_spacing(xyz: NDArray, seed: int = 0, sample: int = 5_000) -> float:
     return float(np.median(d[:, 1]))
 
 
+def large_scale_face_axis(xyz: NDArray, outward: NDArray, coarse_radius_m: float | None, kappa: float) -> NDArray:
+    """Direction of the main slope face from the large-scale surface alone: the density mode (mean shift from
+    ``outward``) of the coarse surface normals (:func:`.local_planes.coarse_normal_field`, radius as in
+    :func:`.local_planes.local_planes`), which joints and block faces a few decimetres across do not tilt.
+
+    Args:
+        xyz: (N, 3) cloud [m]; ``outward`` (3,) the global outward direction; ``kappa`` the KDE concentration.
+    """
+    pts = np.asarray(xyz, dtype=np.float64)
+    if coarse_radius_m is None:
+        coarse_radius_m = max(1.0, 0.08 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))))
+    coarse, _ = coarse_normal_field(pts, outward, float(coarse_radius_m))
+    step = max(1, len(coarse) // 200_000)
+    return BinnedPoles(coarse[::step]).mean_shift(np.asarray(outward, dtype=np.float64), kappa, 10.0)
+
+
 def _rejected_entry(axis: NDArray, sup: SetSupport, points: int, n_total: int) -> dict[str, Any]:
     dip, dd = set_orientation(axis)
     return {
@@ -240,6 +291,9 @@ def _rejected_entry(axis: NDArray, sup: SetSupport, points: int, n_total: int) -
         "share": round(points / max(n_total, 1), 6),
         "effective_planes": round(sup.effective_planes, 3),
         "concentrated_share": round(sup.concentrated_share, 4),
+        "parallel_planes": sup.parallel_planes,
+        "parallel_share": round(sup.parallel_share, 4),
+        "parallel_point_share": round(sup.parallel_point_share, 4),
         "reason": sup.reason,
     }
 
@@ -285,6 +339,12 @@ def run_pipeline(
     # orientation statistics from the flattest part of the coplanar points (edges and rough spots have the
     # largest η and the most biased normals)
     best = cop[lp.eta[cop] <= np.quantile(lp.eta[cop], cfg.orientation_eta_quantile)] if len(cop) else cop
+    slope_axis = global_outward(cloud.xyz, hint) if cfg.slope_face else None
+    face_axis = (
+        large_scale_face_axis(cloud.xyz, slope_axis, cfg.coarse_radius_m, cfg.kde_kappa)
+        if slope_axis is not None and cfg.slope_face_shoulder_deg > 0
+        else None
+    )
     det = detect_sets(
         lp.normal[best],
         kappa=cfg.kde_kappa,
@@ -296,9 +356,12 @@ def run_pipeline(
         n_sets=cfg.n_sets,
         seeds=[(float(a), float(b)) for a, b in cfg.seeds] if cfg.seeds else None,
         refine_cone_deg=cfg.refine_cone_deg,
-        slope_axis=global_outward(cloud.xyz, hint) if cfg.slope_face else None,
+        slope_axis=slope_axis,
         slope_face_max_deg=cfg.slope_face_max_deg,
         slope_exclusion_deg=cfg.slope_exclusion_deg,
+        face_shoulder_deg=cfg.slope_face_shoulder_deg,
+        face_shoulder_min_excess=cfg.slope_face_shoulder_excess,
+        face_axis=face_axis,
     )
     # set axes: EM of an axial vMF mixture (sets + slope face + uniform background) started at the modes
     init = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
@@ -358,6 +421,13 @@ def run_pipeline(
                 plane_cone_deg=cfg.set_plane_cone_deg,
                 min_concentrated_share=cfg.set_min_concentrated_share,
                 min_plane_points=cfg.spacing_min_points,
+                parallel_cone_deg=cfg.set_parallel_cone_deg,
+                parallel_window_deg=cfg.set_parallel_window_deg,
+                min_parallel_planes=cfg.set_min_parallel_planes,
+                min_parallel_share=cfg.set_min_parallel_share,
+                min_parallel_point_share=cfg.set_min_parallel_point_share,
+                plane_centroids=np.array([p.centroid for p in spl], dtype=np.float64).reshape(-1, 3),
+                coplanar_m=cfg.spacing_coplanar_m,
             )
             if sup.accepted:
                 keep.append(s)

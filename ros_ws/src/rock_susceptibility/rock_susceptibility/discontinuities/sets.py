@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from rock_msgs_py.errors import ConfigError
 
@@ -106,13 +107,17 @@ def detect_sets(
     slope_axis: NDArray | None = None,
     slope_face_max_deg: float = 8.0,
     slope_exclusion_deg: float = 5.0,
+    face_shoulder_deg: float = 0.0,
+    face_shoulder_min_excess: float = 0.5,
+    face_axis: NDArray | None = None,
 ) -> SetDetection:
     """Principal orientations of the joint sets from the coplanar points' normals.
 
     Steps: axial KDE on a hemisphere grid → every local maximum → axial mean shift of each (cone
     ``refine_cone_deg``) → optional **slope face** (the mode nearest ``slope_axis`` if within
     ``slope_face_max_deg``; it is reported apart, not as a joint set, and modes within
-    ``slope_exclusion_deg`` of it are dropped) → non-maximum suppression at ``min_separation_deg`` → at most
+    ``slope_exclusion_deg`` of it are dropped; with ``face_shoulder_deg`` > 0 face-parallel sets hidden in its
+    pole cluster are added, :func:`face_shoulder_modes`) → non-maximum suppression at ``min_separation_deg`` → at most
     ``max_sets`` → drop sets with a share below ``min_share``.
 
     Args:
@@ -127,6 +132,13 @@ def detect_sets(
         seeds: semi-automatic — approximate (dip, dip direction) [deg] of each set, refined by mean shift.
         refine_cone_deg: cone of the mean-shift refinement [deg].
         slope_axis: large-scale outward direction of the slope (None = no slope-face separation).
+        face_shoulder_deg: look for a face-parallel set hidden in the slope face's pole cluster up to this
+            angle from the face mode [deg] (0 = off), see :func:`face_shoulder_modes`.
+        face_shoulder_min_excess: a shoulder node counts when the density's excess over its mirror image is
+            at least this fraction of the density there.
+        face_axis: large-scale direction of the slope face (e.g. the mode of the coarse surface normals), used
+            with ``face_shoulder_deg``: it replaces the face mode (which a merged face-parallel set pulls
+            towards itself) as the reported face and as the mirror axis.
     """
     v = np.asarray(normals, dtype=np.float64)
     if len(v) == 0:
@@ -161,6 +173,16 @@ def detect_sets(
             face = mode_arr[best]
             keep_m = axial_angle_deg(mode_arr, face[None, :]) > slope_exclusion_deg
             mode_arr, mode_dens = mode_arr[keep_m], mode_dens[keep_m]
+            if face_shoulder_deg > 0:
+                mirror_axis = face if face_axis is None else _up(np.asarray(face_axis, dtype=np.float64))
+                extra = face_shoulder_modes(
+                    grid, dens_grid, mirror_axis, slope_face_max_deg, face_shoulder_deg, face_shoulder_min_excess
+                )
+                if len(extra):
+                    mode_arr = np.vstack([mode_arr, extra])
+                    mode_dens = np.r_[mode_dens, binned.density(extra, kappa)]
+                    order = np.argsort(-mode_dens, kind="stable")
+                    mode_arr, mode_dens = mode_arr[order], mode_dens[order]
     chosen: list[int] = []
     for i in range(len(mode_arr)):
         if all(axial_angle_deg(mode_arr[i], mode_arr[j]) >= min_separation_deg for j in chosen):
@@ -186,6 +208,56 @@ def detect_sets(
         axes_arr = axes_arr[np.argsort(-shares(axes_arr), kind="stable")]
     dens = binned.density(axes_arr, kappa) if len(axes_arr) else np.zeros(0)
     return SetDetection(axes_arr, dens, binned, face)
+
+
+def face_shoulder_modes(
+    grid: NDArray,
+    dens: NDArray,
+    face: NDArray,
+    min_deg: float,
+    max_deg: float,
+    min_excess: float = 0.5,
+) -> NDArray[np.float64]:
+    """Candidate axes of face-parallel sets that make only a shoulder on the slope face's pole cluster.
+
+    The poles of the slope surface itself (roughness, relief) scatter about the face mode roughly
+    symmetrically; a joint set a few degrees off the face (a sub-vertical set sub-parallel to a steep face)
+    merges with that cluster into one density maximum and has no mode of its own.  It shows as an
+    *asymmetric excess*: the density at x minus the density at x mirrored through the face axis,
+    r(x) = f(x) − f(2(a·x)a − x).  The local maxima of r at ``min_deg``–``max_deg`` from the face whose excess
+    is at least ``min_excess`` of f(x) (and 1 % of the density at the face, to ignore the far tails) are
+    returned (strongest first); like every candidate they still have to pass the set validation on their
+    planes.
+
+    Args:
+        grid: (G, 3) hemisphere nodes; ``dens`` (G,) the density there.
+        face: (3,) axis of the slope-face mode.
+        min_deg / max_deg: ring about the face that is searched [deg].
+        min_excess: minimum r(x) / f(x) of a candidate.
+
+    Returns:
+        (C, 3) unit axes (C may be 0).
+    """
+    g = np.asarray(grid, dtype=np.float64)
+    d = np.asarray(dens, dtype=np.float64)
+    a = _up(np.asarray(face, dtype=np.float64))
+    ang = axial_angle_deg(g, a[None, :])
+    ring = np.flatnonzero((ang > min_deg) & (ang <= max_deg))
+    if len(ring) == 0:
+        return np.zeros((0, 3))
+    x = g[ring]
+    sgn = np.sign(x @ a)
+    sgn[sgn == 0] = 1.0
+    x = x * sgn[:, None]  # on the face's side of the sphere
+    mirror = 2.0 * (x @ a)[:, None] * a[None, :] - x
+    tree = cKDTree(np.vstack([g, -g]))
+    _, near = tree.query(mirror, k=1)
+    resid = d[ring] - d[np.asarray(near) % len(g)]
+    full = np.zeros(len(g))
+    floor = 0.01 * float(d[np.argmax(np.abs(g @ a))])  # ignore the far tails: 1 % of the density at the face
+    full[ring] = np.where((resid >= min_excess * d[ring]) & (resid >= floor), resid, 0.0)
+    peaks = find_peaks(g, full, 0.0, max_peaks=5, neighbour_deg=3.0)
+    return g[peaks].reshape(-1, 3) if peaks else np.zeros((0, 3))
 
 
 def trimmed_axial_mean(normals: NDArray, start: NDArray, cone_deg: float = 10.0, iters: int = 5) -> NDArray:
@@ -322,14 +394,55 @@ class SetSupport:
             a candidate carried by one facet scores ≈ 1, by m equal planes m.
         concentrated_share: share of the points of the set's planes with ≥ ``min_plane_points`` points whose
             own plane normal lies within ``plane_cone_deg`` of the set axis.
-        accepted: both figures pass their thresholds.
+        accepted: every enabled test passes.
         reason: why a candidate was rejected ("" when accepted).
+        parallel_planes: number of distinct planes (offsets along the normal more than ``coplanar_m`` apart)
+            in the candidate's largest group of mutually parallel planes (see :func:`parallel_group`).
+        parallel_share: that group's share of the candidate's planes (by number).
+        parallel_point_share: that group's share of the points of those planes.
     """
 
     effective_planes: float
     concentrated_share: float
     accepted: bool
     reason: str = ""
+    parallel_planes: int = 0
+    parallel_share: float = float("nan")
+    parallel_point_share: float = float("nan")
+
+
+def distinct_offsets(centroids: NDArray, normal: NDArray, coplanar_m: float) -> int:
+    """Number of distinct planes along ``normal``: plane centroids (P, 3) whose offsets n·c differ by at
+    most ``coplanar_m`` [m] from the previous one (sorted) are pieces of one plane (0 when P = 0)."""
+    c = np.asarray(centroids, dtype=np.float64).reshape(-1, 3)
+    if len(c) == 0:
+        return 0
+    d = np.sort(c @ (np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)))
+    return 1 + int(np.sum(np.diff(d) > coplanar_m))
+
+
+def parallel_group(normals: NDArray, points: NDArray, cone_deg: float) -> NDArray[np.bool_]:
+    """Largest group of sub-parallel planes: the planes within ``cone_deg`` of the plane that has most of them.
+
+    Args:
+        normals: (P, 3) unit plane normals (either sign).
+        points: (P,) point count of each plane (breaks ties between equally populated groups).
+        cone_deg: half-angle of the group [deg].
+
+    Returns:
+        (P,) bool mask of the group (all False when P = 0).
+    """
+    v = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(points, dtype=np.float64).reshape(-1)
+    if len(v) != len(n):
+        raise ValueError(f"parallel_group: {len(n)} point counts but {len(v)} normals")
+    if len(v) == 0:
+        return np.zeros(0, dtype=bool)
+    close = np.abs(v @ v.T) >= np.cos(np.radians(cone_deg))
+    cnt = close.sum(axis=1)
+    pts = close.astype(np.float64) @ n
+    best = int(np.lexsort((-pts, -cnt))[0])  # most planes, then most points
+    return close[best]
 
 
 def set_support(
@@ -339,43 +452,84 @@ def set_support(
     *,
     min_effective_planes: float = 4.0,
     plane_cone_deg: float = 10.0,
-    min_concentrated_share: float = 0.8,
+    min_concentrated_share: float = 0.0,
     min_plane_points: int = 100,
+    parallel_cone_deg: float = 5.0,
+    parallel_window_deg: float = 20.0,
+    min_parallel_planes: int = 5,
+    min_parallel_share: float = 0.35,
+    min_parallel_point_share: float = 0.28,
+    plane_centroids: NDArray | None = None,
+    coplanar_m: float = 0.05,
 ) -> SetSupport:
     """Is a density peak a joint set?  A set is a *family of several sub-parallel planes*.
 
-    Two tests on the structural planes found for the candidate (not on its points, whose normals carry
-    roughness and edge noise):
+    Tests on the structural planes found for the candidate (not on its points, whose normals carry
+    roughness and edge noise); a threshold of 0 disables its test:
 
     - **repetition** — the effective number of planes (inverse Simpson index of the planes' point
       counts) is at least ``min_effective_planes``.  A peak made by one or two large facets (a side wing,
       a crest, a single big fracture) is a surface, not a set, however many points it has.
-    - **concentration** — at least ``min_concentrated_share`` of the points of its planes with
-      ≥ ``min_plane_points`` points lie on planes whose own normal is within ``plane_cone_deg`` of the set
-      axis.  A broad scatter of individually oriented planes (block-closing fractures spread over tens of
-      degrees) makes a density maximum but not a set of sub-parallel discontinuities.
+    - **parallel family** — take the candidate's planes with ≥ ``min_plane_points`` points and a normal
+      within ``parallel_window_deg`` of the axis, and their largest group of mutually parallel planes (all
+      within ``parallel_cone_deg`` of one of them, :func:`parallel_group`).  The group must hold at least
+      ``min_parallel_planes`` distinct planes (offsets along the normal more than ``coplanar_m`` apart: the
+      co-planar pieces of one surface, such as a crest, count once), ``min_parallel_share`` of the planes by
+      number and
+      ``min_parallel_point_share`` of their points.  The planes of a joint set repeat one orientation (a
+      few degrees of dispersion); planes oriented each on its own (block-closing fractures scattered over
+      tens of degrees) pile up into a density maximum too, but few of them are parallel, or the parallel
+      ones are crumbs beside big planes oriented otherwise.  The group is centred on a plane, not on the
+      axis, so a sub-vertical set whose planes fall on both sides of the vertical still counts its main
+      group.
+    - **concentration** (off by default) — at least ``min_concentrated_share`` of the points of its planes
+      with ≥ ``min_plane_points`` points lie on planes whose own normal is within ``plane_cone_deg`` of the
+      set axis.  It passes a scatter whose density peak sits on its biggest planes, and rejects true sets
+      that share their cone with pieces of the slope face.
 
     Args:
         plane_points: (P,) point count of each plane of the candidate.
         plane_normals: (P, 3) unit normals of those planes (either sign).
         axis: (3,) the candidate's axis.
+        plane_centroids: (P, 3) plane centroids [m] for the distinct-plane count; None counts every plane of
+            the group as distinct.
+        coplanar_m: offset tolerance of the distinct-plane count [m].
     """
     n = np.asarray(plane_points, dtype=np.float64).reshape(-1)
     nv = np.asarray(plane_normals, dtype=np.float64).reshape(-1, 3)
     if len(n) != len(nv):
         raise ValueError(f"set_support: {len(n)} point counts but {len(nv)} normals")
+    ax = np.asarray(axis, dtype=np.float64)
     eff = float(n.sum() ** 2 / np.sum(n * n)) if len(n) and n.sum() > 0 else 0.0
     big = n >= min_plane_points
-    if big.any():
-        ang = axial_angle_deg(nv[big], np.asarray(axis, dtype=np.float64)[None, :])
-        conc = float(n[big][ang <= plane_cone_deg].sum() / n[big].sum())
+    ang = axial_angle_deg(nv, ax[None, :]) if len(nv) else np.zeros(0)
+    conc = float(n[big & (ang <= plane_cone_deg)].sum() / n[big].sum()) if big.any() else 0.0
+    win = big & (ang <= parallel_window_deg)
+    grp = parallel_group(nv[win], n[win], parallel_cone_deg)
+    if plane_centroids is None or not grp.any():
+        g = int(grp.sum())
     else:
-        conc = 0.0
+        cen = np.asarray(plane_centroids, dtype=np.float64).reshape(-1, 3)
+        if len(cen) != len(n):
+            raise ValueError(f"set_support: {len(n)} point counts but {len(cen)} centroids")
+        ref = nv[win][grp][int(np.argmax(n[win][grp]))]
+        g = distinct_offsets(cen[win][grp], ref, coplanar_m)
+    par = int(grp.sum()) / int(win.sum()) if win.any() else 0.0
+    par_pts = float(n[win][grp].sum() / n[win].sum()) if win.any() else 0.0
     reasons = []
     if eff < min_effective_planes:
         reasons.append(f"{eff:.1f} effective planes < {min_effective_planes:g}")
-    if conc < min_concentrated_share:
+    family = f"parallel family (within {parallel_cone_deg:g}°)"
+    if g < min_parallel_planes:
+        reasons.append(f"{family} of {g} distinct planes < {min_parallel_planes}")
+    if min_parallel_share > 0 and par < min_parallel_share:
+        reasons.append(f"{family} holds {100 * par:.0f} % of its planes < {100 * min_parallel_share:.0f} %")
+    if min_parallel_point_share > 0 and par_pts < min_parallel_point_share:
+        reasons.append(
+            f"{family} holds {100 * par_pts:.0f} % of its plane points < {100 * min_parallel_point_share:.0f} %"
+        )
+    if min_concentrated_share > 0 and conc < min_concentrated_share:
         reasons.append(
             f"{100 * conc:.0f} % of plane points within {plane_cone_deg:g}° < {100 * min_concentrated_share:.0f} %"
         )
-    return SetSupport(eff, conc, not reasons, "; ".join(reasons))
+    return SetSupport(eff, conc, not reasons, "; ".join(reasons), g, par, par_pts)
