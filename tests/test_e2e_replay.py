@@ -147,7 +147,12 @@ def test_replaying_the_same_bag_gives_the_same_poses(prepared: Path, tmp_path: P
                     "executable": "edge_tracker",
                     "params_file": "pkg://rock_tracking/config/edge_tracker.yaml",
                     # every frame tracked in order (a replay), not the newest only (live)
-                    "parameters": {"template_path": str(template), "debug_image": False, "queue_frames": 300},
+                    "parameters": {
+                        "template_path": str(template),
+                        "debug_image": False,
+                        "queue_frames": 300,
+                        "reliable_input": True,  # a busy moment must not lose a frame of the replay
+                    },
                 },
                 {
                     "name": "bag_player",

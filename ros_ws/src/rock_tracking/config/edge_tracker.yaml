@@ -10,6 +10,7 @@ edge_tracker:
     debug_image: true              # publish rock/edge/debug_image (sites coloured by state, guide view)
     debug_rate_hz: 5.0             # max debug image rate [Hz]
     queue_frames: 0                # frames kept while busy: 0 = only the newest (live); N = track every frame (replay)
+    reliable_input: false          # camera subscription reliable (with queue_frames: a replay tracks every frame); needs a reliable publisher
     prediction_max_age_s: 0.5      # ignore rock/vio/predicted_pose older than this vs the image stamp [s]
     # --- moving edges (paper eq. 1: sites x_i searched along the normal of L(q)) ---
     sample_step_px: 10.0           # site spacing along projected edges [px at each pyramid level; coarse levels >= 3 px]

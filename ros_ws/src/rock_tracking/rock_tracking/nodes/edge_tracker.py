@@ -17,8 +17,9 @@ Frames are handed to one worker thread through a bounded queue. Live (``queue_fr
 the default) it holds one frame: a frame that arrives while the previous is still being
 tracked replaces the waiting one (``frames_dropped``). For replay, ``queue_frames: N`` keeps up
 to N frames and tracks every one in order, so the same bag gives the same poses whatever the
-machine's timing (the oldest is dropped, and counted, only if N are waiting). Nothing queues
-without bound.  All maths is in :mod:`rock_tracking.tracker`.
+machine's timing (the oldest is dropped, and counted, only if N are waiting); with
+``reliable_input`` the camera subscription is reliable too, so a busy moment loses no frame
+between the player and the node. Nothing queues without bound.  All maths is in :mod:`rock_tracking.tracker`.
 Parameters: ``config/edge_tracker.yaml``; every field of
 :class:`~rock_tracking.tracker.TrackerConfig` is a parameter of the same name.
 """
@@ -63,6 +64,14 @@ class EdgeTrackerNode(RockNode):
             range=(0, 1000),
             read_only=True,
         )
+        self.reliable_input = self.declare(
+            "reliable_input",
+            False,
+            "subscribe to the camera reliable (depth max(queue_frames, 10)): with queue_frames, a replay tracks "
+            "every frame even when the machine is busy; needs a reliable publisher (rockar play's default, "
+            "camera_imu_ingest), a best-effort camera driver would not match",
+            read_only=True,
+        )
         self.prediction_max_age_s = self.declare(
             "prediction_max_age_s",
             0.5,
@@ -97,10 +106,11 @@ class EdgeTrackerNode(RockNode):
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, to_qos(C.QOS_RELIABLE))
         self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_EDGE_STATUS, to_qos(C.QOS_RELIABLE))
         self.pub_debug = self.create_publisher(Image, C.TOPIC_EDGE_DEBUG, sensor)
-        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
+        camera = to_qos(C.QOS_STREAM.with_depth(max(self.queue_frames, 10))) if self.reliable_input else sensor
+        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, camera)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted,
                                  to_qos(C.QOS_RELIABLE))  # fmt: skip
-        self.create_subscription(Image, C.TOPIC_IMAGE, self._on_image, sensor)
+        self.create_subscription(Image, C.TOPIC_IMAGE, self._on_image, camera)
         self._worker.start()
         self.set_status("state", "NO_CAMERA_INFO")
         self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
