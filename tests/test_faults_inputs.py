@@ -519,6 +519,8 @@ def test_raw_nodes_record_and_replay_undecodable_messages_verbatim(tmp_path: Pat
     sent = [good[0], junk[0], good[1], junk[1], good[2], junk[2], good[3], good[4]]
     # the recorder subscribes once it sees a publisher; the monitor once it sees the topic
     wait_until(lambda: rec.poll() is None and mon.poll() is None and pub.get_subscription_count() >= 2, timeout=40)
+    # best effort: the monitor drops what arrives before its side has matched the publisher too
+    wait_until(lambda: diag_values(diags, "topic_monitor").get("/fault/image.publishers") == "1", timeout=20)
     for data in sent:
         pub.publish(data)
         time.sleep(0.02)

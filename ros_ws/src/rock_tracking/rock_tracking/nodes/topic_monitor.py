@@ -2,7 +2,8 @@
 
 A diagnostics tool for the graph (and the system bench): it subscribes *raw*
 (CDR bytes, no deserialisation) to each topic in ``topics``, discovers its type
-from the graph, and reports per topic ``<topic>.count``, ``<topic>.hz`` and,
+from the graph, and reports per topic ``<topic>.count``, ``<topic>.hz``,
+``<topic>.publishers`` (publishers matched by its subscription) and,
 for messages that start with a ``std_msgs/Header``, ``<topic>.latency_ms``
 (receive time minus header stamp, p50 over the last window) on ``diagnostics``.
 """
@@ -85,6 +86,8 @@ class TopicMonitor(RockNode):
                 self.latency[topic].append((now_ns - stamp) * 1e-6)
 
     def _summarise(self) -> None:
+        for topic, sub in self.subs.items():
+            self.set_status(f"{topic}.publishers", sub.get_publisher_count())  # matched on this side
         for topic, arr in self.arrivals.items():
             if len(arr) >= 2:
                 self.set_status(f"{topic}.hz", f"{(len(arr) - 1) / max(arr[-1] - arr[0], 1e-9):.2f}")
