@@ -51,6 +51,9 @@ class VioConfig:
     klt_levels: int = 3
     fb_max_px: float = 1.0
     process_scale: float = 0.5
+    process_width_px: int = 320
+    klt_reference: bool = True
+    klt_reference_max_px: float = 3.0
     dark_mean_threshold: float = 20.0
     low_texture_features: int = 25
     fast_motion_rad_s: float = 2.0
@@ -74,6 +77,9 @@ class VioConfig:
     edge_tilt_sigma_deg: float = 0.0
     edge_gate_chi2: float = 22.5
     edge_reject_max_frames: int = 15
+    relock_max_sigma_m: float = 0.025
+    loss_rollback_frames: int = 2
+    relock_max_sigma_deg: float = 0.25
     offset_decay_s: float = 0.5
     none_after_s: float = 12.0
     max_position_sigma_m: float = 0.5
@@ -88,8 +94,8 @@ class VioConfig:
             _, rng = PARAMETER_DOCS[f.name]
             v = getattr(self, f.name)
             if rng is None:
-                if f.name == "use_accelerometer" and not isinstance(v, bool):
-                    raise ConfigError(f"{source}: use_accelerometer must be true or false, got {v!r}")
+                if isinstance(f.default, bool) and not isinstance(v, bool):
+                    raise ConfigError(f"{source}: {f.name} must be true or false, got {v!r}")
                 continue
             lo, hi = rng
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or not lo <= v <= hi:
@@ -148,7 +154,19 @@ PARAMETER_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "klt_window_px": ("KLT window size [px, processing resolution]", (5, 61)),
     "klt_levels": ("KLT pyramid levels [-]", (0, 6)),
     "fb_max_px": ("forward-backward KLT consistency limit [px, processing resolution]", (0.05, 10.0)),
-    "process_scale": ("front end runs on the image scaled by this [-]", (0.2, 1.0)),
+    "process_scale": ("front end runs on the image scaled by this, when process_width_px is 0 [-]", (0.2, 1.0)),
+    "process_width_px": (
+        "front end runs on the image scaled to this width (never enlarged; 0 = use process_scale) [px]",
+        (0, 8192),
+    ),
+    "klt_reference": (
+        "refine each KLT track against the frame it was detected in (no frame-to-frame drift) [-]",
+        None,
+    ),
+    "klt_reference_max_px": (
+        "largest correction of that refinement; beyond it the chained position is kept [px, full resolution]",
+        (0.1, 20.0),
+    ),
     "dark_mean_threshold": ("mean grey below this flags a DARK frame [grey levels]", (0.0, 255.0)),
     "low_texture_features": ("fewer tracked features than this flags LOW_TEXTURE [-]", (0, 2000)),
     "fast_motion_rad_s": ("gyro rate above this flags FAST_MOTION [rad/s]", (0.1, 50.0)),
@@ -181,6 +199,18 @@ PARAMETER_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "edge_reject_max_frames": (
         "after this many rejected edge frames in a row the edge pose is accepted [-]",
         (0, 10000),
+    ),
+    "loss_rollback_frames": (
+        "at a loss the VIO undoes the last this many edge-pose updates (the target leaving the view), 0 = off [-]",
+        (0, 30),
+    ),
+    "relock_max_sigma_m": (
+        "a re-lock needs the edge tracker's own position 1-sigma below this (else the pose is not used) [m]",
+        (1e-4, 100.0),
+    ),
+    "relock_max_sigma_deg": (
+        "a re-lock needs the edge tracker's own rotation 1-sigma below this (else the pose is not used) [deg]",
+        (1e-3, 180.0),
     ),
     "offset_decay_s": (
         "after a loss the output glides from the last edge pose onto the VIO estimate [s]",

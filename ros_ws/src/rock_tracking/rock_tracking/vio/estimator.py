@@ -18,6 +18,7 @@ FAST_MOTION, NO_PNP; each one leaves the covariance growing (no measurement) or 
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import cv2
@@ -66,10 +67,14 @@ class VisualInertialOdometry:
         self._pix_rad = cfg.pixel_sigma_px / (0.5 * (camera.fx + camera.fy))
         T_ci = cfg.T_camera_imu_matrix
         self.imu = ImuBuffer(T_ci[:3, :3])
+        # the front end's image scale: a fixed processing width (the same KLT whatever the input size) or a factor
+        self.process_scale = (min(1.0, cfg.process_width_px / float(camera.width)) if cfg.process_width_px > 0
+                              else cfg.process_scale)  # fmt: skip
         self.front = KltFrontEnd(camera, max_features=cfg.max_features, min_features=cfg.min_features,
                                  quality=cfg.feature_quality, min_distance_px=cfg.feature_min_distance_px,
                                  window_px=cfg.klt_window_px, levels=cfg.klt_levels, fb_max_px=cfg.fb_max_px,
-                                 scale=cfg.process_scale)  # fmt: skip
+                                 scale=self.process_scale, reference=cfg.klt_reference,
+                                 reference_max_px=cfg.klt_reference_max_px)  # fmt: skip
         f = 0.5 * (camera.fx + camera.fy)
         self.map = LandmarkMap(cfg.min_parallax_deg, cfg.max_landmarks, cfg.pixel_sigma_px / f)
         self.filter = PoseFilter(T_ci, gravity=cfg.gravity, use_accelerometer=cfg.use_accelerometer,
@@ -90,6 +95,8 @@ class VisualInertialOdometry:
         self._feats: FrameFeatures | None = None
         self.stats = FrameStats()
         self.frames = 0
+        # filter states just before the last edge-pose updates (for :meth:`rollback_edge`)
+        self._snaps: deque[tuple[int, tuple[F64, ...]]] = deque(maxlen=max(1, cfg.loss_rollback_frames))
         cv2.setRNGSeed(int(cfg.seed))
 
     # --- inputs ---------------------------------------------------------------------------------
@@ -179,9 +186,32 @@ class VisualInertialOdometry:
         covariance, position [m²] then rotation [rad²]); the first one initialises the filter."""
         T = np.asarray(T_slope_camera, dtype=np.float64)
         if self.filter.initialised:
+            if self.config.loss_rollback_frames > 0 and self._t_ns is not None:
+                f = self.filter
+                self._snaps.append((self._t_ns, (f.R.copy(), f.p.copy(), f.v.copy(), f.ba.copy(), f.bg.copy(),
+                                                 f.P.copy())))  # fmt: skip
             self.filter.update(T, cov6)  # pose, velocity and both biases learn from the edge pose
         else:
             self.filter.set_pose(T, cov6)
+
+    def rollback_edge(self) -> bool:
+        """Undo the last ``loss_rollback_frames`` edge-pose updates (called on the first frame after a loss):
+        back to the filter state before them, then the IMU forward to the current frame.  As the target
+        leaves the view the edge tracker's last poses degrade (fewer, then wrong edges) while they still
+        pass the gate; the VIO should not carry their error out of view.  False if there is nothing to undo."""
+        if not self._snaps or self._t_ns is None:
+            return False
+        t0, (R, p, v, ba, bg, P) = self._snaps[0]
+        self._snaps.clear()
+        if t0 > self._t_ns:
+            return False
+        f = self.filter
+        f.R, f.p, f.v, f.ba, f.bg, f.P = R.copy(), p.copy(), v.copy(), ba.copy(), bg.copy(), P.copy()
+        if self._t_ns > t0:
+            iv = self.imu.integrate(t0, self._t_ns, f.bg, fallback_rate_cam=self._rate_cam)
+            if iv.n_samples > 0 and len(iv.dts):
+                f.propagate(iv.dts, iv.gyro_mid + f.bg, iv.accel_mid)
+        return True
 
     def add_landmarks(self, T_slope_camera: F64, cov6: F64, *, metric: bool = True) -> None:
         """The landmark half of :meth:`anchor`: triangulate / ray cast this frame's features (after

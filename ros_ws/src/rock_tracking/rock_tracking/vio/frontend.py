@@ -5,6 +5,15 @@ is in *full-resolution* pixels of the input image.  Each feature has a persisten
 integer id (for the landmark map).  The gyro rotation between frames predicts where
 each feature moves (the infinite homography ``K R_c1_c0 K⁻¹``), which keeps KLT
 locked through fast pans.
+
+Frame-to-frame KLT chaining lets a track slide by a fraction of a pixel per frame, which adds up
+to pixels over seconds (and to centimetres of pose drift out of view).  With ``reference=True``
+each track also keeps the frame it was detected in (its *reference*, at the input's full resolution)
+and its position there; after the frame-to-frame step the position is re-estimated by KLT from
+that reference patch, at full resolution, starting at the chained position.  The result replaces the chained one when
+it lies within ``reference_max_px`` of it (a larger disagreement means the patch changed too
+much: the chained position is kept).  The position then no longer accumulates the per-frame
+error; a track stays tied to where it was first seen.
 """
 
 from __future__ import annotations
@@ -42,7 +51,11 @@ class KltFrontEnd:
 
     def __init__(self, camera: PinholeCamera, *, max_features: int = 160, min_features: int = 90,
                  quality: float = 0.005, min_distance_px: float = 14.0, window_px: int = 21, levels: int = 3,
-                 fb_max_px: float = 1.0, scale: float = 0.5) -> None:  # fmt: skip
+                 fb_max_px: float = 1.0, scale: float = 0.5, reference: bool = True,
+                 reference_max_px: float = 2.0, reference_levels: int = 1) -> None:  # fmt: skip
+        """``reference``: refine each track against the frame it was detected in (module docstring);
+        ``reference_max_px``: largest accepted correction of that refinement [px, full resolution];
+        ``reference_levels``: pyramid levels of the refinement (the chained position is a close guess)."""
         self.camera = camera
         self.max_features = int(max_features)
         self.min_features = int(min_features)
@@ -56,6 +69,14 @@ class KltFrontEnd:
         self._pts: NDArray[np.float32] = np.zeros((0, 2), np.float32)  # processing-resolution px
         self._ids: NDArray[np.int64] = np.zeros(0, np.int64)
         self._next_id = 0
+        self.reference = bool(reference)
+        self.reference_max = float(reference_max_px)
+        self.reference_levels = int(reference_levels)
+        self._ref_of: NDArray[np.int64] = np.zeros(0, np.int64)  # reference frame number of each track
+        self._ref_pts: NDArray[np.float32] = np.zeros((0, 2), np.float32)  # its position there (full-res px)
+        self._refs: dict[int, NDArray[np.uint8]] = {}  # frame number -> its full-resolution image
+        self._frame = 0
+        self.n_refined = 0  # tracks refined against their reference on the last frame
         self._crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
 
     def reset(self) -> None:
@@ -63,6 +84,28 @@ class KltFrontEnd:
         self._prev = None
         self._pts = np.zeros((0, 2), np.float32)
         self._ids = np.zeros(0, np.int64)
+        self._ref_of = np.zeros(0, np.int64)
+        self._ref_pts = np.zeros((0, 2), np.float32)
+        self._refs = {}
+
+    def _refine(self, gray: NDArray[np.uint8]) -> int:
+        """Re-estimate the tracked positions from their reference frames at the input's full resolution
+        (see the module docstring); returns how many were replaced."""
+        n = 0
+        h, w = gray.shape
+        for ref, img in self._refs.items():
+            sel = np.flatnonzero(self._ref_of == ref)
+            if len(sel) == 0 or ref == self._frame:
+                continue
+            guess = self._to_full(self._pts[sel]).astype(np.float32)
+            p, st, _ = cv2.calcOpticalFlowPyrLK(img, gray, self._ref_pts[sel], guess.copy(), winSize=self.win,
+                                                maxLevel=self.reference_levels, criteria=self._crit,
+                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW)  # fmt: skip
+            ok = (st.ravel() == 1) & (np.linalg.norm(p - guess, axis=1) < self.reference_max)
+            ok &= (p[:, 0] >= 1) & (p[:, 0] < w - 1) & (p[:, 1] >= 1) & (p[:, 1] < h - 1)
+            self._pts[sel[ok]] = self._to_small(p[ok].astype(np.float64))
+            n += int(ok.sum())
+        return n
 
     def _small(self, gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
         if self.scale == 1.0:
@@ -113,10 +156,16 @@ class KltFrontEnd:
             keep &= (nxt[:, 0] >= 1) & (nxt[:, 0] < w - 1) & (nxt[:, 1] >= 1) & (nxt[:, 1] < h - 1)
             self._pts = nxt[keep].astype(np.float32)
             self._ids = self._ids[keep]
+            self._ref_of = self._ref_of[keep]
+            self._ref_pts = self._ref_pts[keep]
             n_tracked = int(keep.sum())
         else:
             self._pts = np.zeros((0, 2), np.float32)
             self._ids = np.zeros(0, np.int64)
+            self._ref_of = np.zeros(0, np.int64)
+            self._ref_pts = np.zeros((0, 2), np.float32)
+        self._frame += 1
+        self.n_refined = self._refine(gray) if self.reference and len(self._pts) else 0
         n_new = 0
         if len(self._pts) < self.min_features:
             mask = np.full(small.shape, 255, np.uint8)
@@ -128,11 +177,18 @@ class KltFrontEnd:
                                           minDistance=max(1.0, self.min_distance * self.scale), mask=mask,
                                           blockSize=5)  # fmt: skip
             if new is not None and len(new):
-                new = new.reshape(-1, 2).astype(np.float32)
-                n_new = len(new)
-                self._pts = np.concatenate([self._pts, new])
+                new_pts: NDArray[np.float32] = new.reshape(-1, 2).astype(np.float32)
+                n_new = len(new_pts)
+                self._pts = np.concatenate([self._pts, new_pts])
                 self._ids = np.concatenate([self._ids, np.arange(self._next_id, self._next_id + n_new)])
                 self._next_id += n_new
+                self._ref_of = np.concatenate([self._ref_of, np.full(n_new, self._frame, np.int64)])
+                self._ref_pts = np.concatenate([self._ref_pts, self._to_full(new_pts).astype(np.float32)])
+        if self.reference:
+            live = set(np.unique(self._ref_of).tolist())
+            self._refs = {k: v for k, v in self._refs.items() if k in live}
+            if self._frame in live:
+                self._refs[self._frame] = np.array(gray, dtype=np.uint8, copy=True)  # the caller may reuse its buffer
         self._prev = small
         px = self._to_full(self._pts)
         xy = self.camera.undistort_points(px) if len(px) else np.zeros((0, 2))

@@ -27,7 +27,13 @@ would corrupt its bias estimates, and it smooths the tracker's frame-to-frame no
 last EDGE frame it differs from the edge pose by about the tracker's noise.  The output is
 ``T_vio · D`` with the camera-frame offset ``D = T_vio⁻¹ · T_edge`` of the last EDGE frame,
 which then decays to identity with time constant ``offset_decay_s``: the pose continues from
-the last edge pose without a jump and glides onto the (better) filtered estimate.
+the last edge pose without a jump and glides onto the (better) filtered estimate.  On that first
+frame the filter also undoes its last ``loss_rollback_frames`` edge updates (the tracker's poses
+degrade as the target leaves the view) and ``D`` is re-expressed so the output is unchanged.
+
+Re-lock: an edge pose whose own 1-σ exceeds ``relock_max_sigma_m`` / ``relock_max_sigma_deg`` is
+not used to re-lock (flagged EDGE_INCONSISTENT): the tracker's false locks on the wrong edges as
+the target comes back carry such covariances, and re-anchoring on one would drag the VIO with it.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.contract import POSE_SOURCE_NONE, POSE_SOURCE_VIO
+from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO
 from rock_msgs_py.pose import invert, so3_exp, so3_log
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
 from rock_tracking.vio.config import VioConfig
@@ -198,6 +204,14 @@ class VioFallback:
         vio = self.vio
         edge_locked = edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)
         inconsistent = False
+        if edge_locked and edge is not None and vio.initialised and self.arbiter.source != POSE_SOURCE_EDGE:
+            # a re-lock on a pose the tracker itself calls uncertain (a false lock on the wrong edges as the
+            # target comes back) would re-anchor the VIO on it: wait for a confident lock
+            if not self._confident(edge.covariance):
+                inconsistent = True
+                self.edge_rejected += 1
+                edge = EdgeObservation("LOST", None, None, edge.inlier_ratio)
+                edge_locked = False
         if edge_locked and edge is not None and vio.initialised:
             # an edge pose the VIO cannot explain (tracker locked onto the wrong edges, e.g. as the target
             # leaves the view) is not used, unless the tracker insists for edge_reject_max_frames frames
@@ -225,6 +239,17 @@ class VioFallback:
         pend.out.ms = pend.out.pose_ms = pend.ms
         pend.out.cpu_ms = pend.cpu_ms
         return pend.out
+
+    def _confident(self, cov: F64 | None) -> bool:
+        """The edge tracker's own covariance (NaN / missing: unknown, accepted) is within the re-lock limits."""
+        if cov is None:
+            return True
+        C = np.asarray(cov, dtype=np.float64)
+        if C.shape != (6, 6) or not np.all(np.isfinite(C)):
+            return True
+        d = np.sqrt(np.maximum(np.diag(C), 0.0))
+        cfg = self.config
+        return bool(np.max(d[:3]) <= cfg.relock_max_sigma_m and np.max(d[3:]) <= np.deg2rad(cfg.relock_max_sigma_deg))
 
     def pose_only(self, stamp_ns: int, edge: EdgeObservation | None) -> FallbackOutput | None:
         """A frame that gets no front end (the node is behind): in EDGE mode its arbitrated pose, from
@@ -254,6 +279,8 @@ class VioFallback:
         if self._tracked_for != pend.stamp_ns:
             self._track(gray, pend.stamp_ns)
         if pend.out is None:  # VIO / NONE: the visual update needs this frame's features
+            if self.arbiter.source == POSE_SOURCE_EDGE and vio.initialised:
+                self._rollback(pend.stamp_ns)
             vio.visual_update()
             out = self._arbitrate(pend)
         else:
@@ -278,6 +305,17 @@ class VioFallback:
         out.stats.flags = out.pose.flags
         out.stats.ms = out.ms
         return out
+
+    def _rollback(self, stamp_ns: int) -> None:
+        """First frame after a loss: undo the last edge updates in the VIO (:meth:`~.estimator.
+        VisualInertialOdometry.rollback_edge`) with the output offset ``D`` re-expressed, so the output
+        still continues from the last edge pose (no jump) and glides onto the rolled-back estimate."""
+        vio = self.vio
+        D = self._decayed(stamp_ns)
+        T_old = vio.filter.T
+        if vio.rollback_edge():
+            self.D = invert(vio.filter.T) @ T_old @ D
+            self._last_ns = int(stamp_ns)
 
     def _track(self, gray: NDArray[np.generic], stamp_ns: int) -> None:
         """The KLT front end on the frame stamped ``stamp_ns`` (once per frame)."""

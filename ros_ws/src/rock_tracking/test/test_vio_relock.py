@@ -1,0 +1,122 @@
+"""Hand-overs (issue 8).  At a re-lock, an edge pose the tracker itself calls uncertain (a false lock as
+the target comes back into view) does not re-anchor the VIO; the next confident lock does.  At a loss,
+the last edge poses (degraded as the target leaves the view) are undone in the VIO without a jump."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_tracking.sim.imu import ImuModel, synthesize_imu
+from rock_tracking.sim.trajectory import make_trajectory
+from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
+
+CAM = PinholeCamera(160, 120, np.array([[130.0, 0, 79.5], [0, 130.0, 59.5], [0, 0, 1]]), np.zeros(5))
+LOST = (2.0, 3.0)  # edge tracker LOST [s]
+FALSE = (3.0, 3.2)  # then a false lock: 0.3 m off, with the tracker's own 1-sigma of 0.1 m / 1 deg [s]
+
+
+def _run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, FallbackOutput]]:
+    T0 = np.eye(4)
+    T0[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
+    T0[:3, 3] = [0, -6, 1.7]
+    tr = make_trajectory("front", T0, seed=seed, seconds=4.0)
+    d = synthesize_imu(tr, ImuModel(), seed=seed)
+    off = cfg.camera_time_offset_s
+    fb = VioFallback(CAM, cfg)
+    img = (np.random.default_rng(seed).random((120, 160)) * 255).astype(np.uint8)
+    wrong_cov = np.diag([0.1**2] * 3 + [np.deg2rad(1.0) ** 2] * 3)
+    k = 0
+    outs = []
+    for i in range(int(4.0 * 30)):
+        t = i / 30.0
+        stamp = int(round((t + off) * 1e9))
+        while k < len(d.t) and d.t[k] * 1e9 <= stamp:
+            fb.add_imu(int(round(d.t[k] * 1e9)), d.gyro[k], d.accel[k])
+            k += 1
+        T = tr.pose(t)[0]
+        fb.predict(stamp)
+        if LOST[0] <= t < LOST[1]:
+            edge = EdgeObservation("LOST")
+        elif FALSE[0] <= t < FALSE[1]:
+            T_bad = T.copy()
+            T_bad[:3, 3] += [0.3, 0.0, 0.0]
+            edge = EdgeObservation("TRACKING", T_bad, wrong_cov, 0.7)
+        else:
+            edge = EdgeObservation("TRACKING", T, np.eye(6) * 1e-6, 0.95)
+        outs.append((t, T, fb.process(img, stamp, edge)))
+    return outs
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_uncertain_relock_is_not_taken(seed: int) -> None:
+    outs = _run(VioConfig(none_after_s=5.0), seed)
+    false = [(T, o) for t, T, o in outs if FALSE[0] <= t < FALSE[1]]
+    assert false and all(o.pose.source == "VIO" for _, o in false)
+    assert all("EDGE_INCONSISTENT" in o.pose.flags for _, o in false)
+    # the output stays with the VIO (error of its drift, not the false lock's 0.3 m)
+    assert max(np.linalg.norm(o.pose.T_slope_camera[:3, 3] - T[:3, 3]) for T, o in false) < 0.15
+    relock = [(t, o.pose) for t, _, o in outs if o.pose.relock]
+    assert len(relock) == 1 and relock[0][0] == pytest.approx(FALSE[1], abs=1.5 / 30.0)
+    assert relock[0][1].jump_m < 0.15
+    assert all(o.pose.source == "EDGE" for t, _, o in outs if t >= FALSE[1])
+
+
+def test_relock_limits_off_take_the_false_lock() -> None:
+    """The same script with the limits lifted re-anchors on the false pose (what the limits prevent)."""
+    outs = _run(VioConfig(none_after_s=5.0, relock_max_sigma_m=100.0, relock_max_sigma_deg=180.0), 0)
+    false = [(T, o) for t, T, o in outs if FALSE[0] <= t < FALSE[1]]
+    assert any(o.pose.source == "EDGE" for _, o in false)
+    assert max(np.linalg.norm(o.pose.T_slope_camera[:3, 3] - T[:3, 3]) for T, o in false) > 0.25
+
+
+BAD_TAIL = 2  # the last edge frames before the loss are off by 8 cm (but pass the gate)
+
+
+def _loss_run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, FallbackOutput]]:
+    T0 = np.eye(4)
+    T0[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
+    T0[:3, 3] = [0, -6, 1.7]
+    tr = make_trajectory("front", T0, seed=seed, seconds=3.0)
+    d = synthesize_imu(tr, ImuModel(), seed=seed)
+    off = cfg.camera_time_offset_s
+    fb = VioFallback(CAM, cfg)
+    img = (np.random.default_rng(seed).random((120, 160)) * 255).astype(np.uint8)
+    i_loss = 60
+    k = 0
+    outs = []
+    for i in range(90):
+        t = i / 30.0
+        stamp = int(round((t + off) * 1e9))
+        while k < len(d.t) and d.t[k] * 1e9 <= stamp:
+            fb.add_imu(int(round(d.t[k] * 1e9)), d.gyro[k], d.accel[k])
+            k += 1
+        T = tr.pose(t)[0]
+        fb.predict(stamp)
+        if i >= i_loss:
+            edge = EdgeObservation("LOST")
+        else:
+            T_e = T.copy()
+            if i >= i_loss - BAD_TAIL:
+                T_e[:3, 3] += [0.08, 0.0, 0.0]
+            edge = EdgeObservation("TRACKING", T_e, np.eye(6) * 1e-6, 0.95)
+        outs.append((t, T, fb.process(img, stamp, edge)))
+    return outs
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_loss_undoes_the_last_edge_poses_without_a_jump(seed: int) -> None:
+    on = _loss_run(VioConfig(loss_rollback_frames=BAD_TAIL), seed)
+    off = _loss_run(VioConfig(loss_rollback_frames=0), seed)
+    for outs in (on, off):
+        assert outs[59][2].pose.source == "EDGE" and outs[60][2].pose.source == "VIO"
+    # no jump at the loss: the first VIO pose continues from the last (bad) edge pose, as without the rollback
+    a, b = on[60][2].pose.T_slope_camera, off[60][2].pose.T_slope_camera
+    assert np.linalg.norm(a[:3, 3] - b[:3, 3]) < 0.01
+    # 0.5 s later (the output offset has decayed) the rolled-back VIO is closer to the truth
+    err_on = [np.linalg.norm(o.pose.T_slope_camera[:3, 3] - T[:3, 3]) for t, T, o in on if t >= 2.5]
+    err_off = [np.linalg.norm(o.pose.T_slope_camera[:3, 3] - T[:3, 3]) for t, T, o in off if t >= 2.5]
+    assert np.median(err_on) < 0.6 * np.median(err_off), (np.median(err_on), np.median(err_off))
+    for _, _, o in on:
+        assert np.all(np.isfinite(o.pose.covariance)) and np.all(np.isfinite(o.pose.T_slope_camera))
