@@ -117,3 +117,31 @@ def test_node_exits_2_without_template(ros_process_env) -> None:
         out, err = stop_with_output(proc)
     assert proc.returncode == 2, err
     assert "template_path" in err
+
+
+_WARM_UP_PROBE = """
+import sys
+import numpy as np
+from rock_msgs_py.camera import PinholeCamera
+from rock_tracking.nodes.edge_tracker import _template_sketch
+from rock_tracking.tracker import EdgeTracker, robust
+from rock_tracking.tracker.synthetic import block_scene, edge_contrast
+
+cam = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
+sc = block_scene(0)
+trk = EdgeTracker(sc.template(cam, kind="PRO_SP", edges=edge_contrast(sc) >= 15.0), cam)
+frame = _template_sketch(trk.model, cam) if sys.argv[1] == "sketch" else np.zeros((240, 320), np.uint8)
+for i in range(4):
+    trk.process(frame, i)
+print(len(robust._irls_nb.signatures))
+"""
+
+
+@pytest.mark.parametrize("frame, compiles_irls", [("sketch", True), ("blank", False)])
+def test_warm_up_sketch_reaches_the_irls_kernel(frame: str, compiles_irls: bool, tmp_path: Path, ros_env) -> None:
+    """The node's warm-up frame must run the robust pose update, so its numba kernel is compiled (or loaded)
+    before the first camera frame; a blank frame, the former warm-up, never reaches it."""
+    env = {**ros_env, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    out = subprocess.run([sys.executable, "-c", _WARM_UP_PROBE, frame], env=env, capture_output=True, text=True,
+                         timeout=600, check=True)  # fmt: skip
+    assert (int(out.stdout.strip().splitlines()[-1]) > 0) is compiles_irls, out.stdout + out.stderr

@@ -116,12 +116,15 @@ class EdgeTrackerNode(RockNode):
         self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
 
     def _warm_up(self) -> None:
-        """Run the tracker once on a blank frame of the template's camera (loads the compiled kernels)."""
+        """Track a few sketches of the template at its initial pose before subscribing: compiles (or loads)
+        every numba kernel of the tracking path — edge search, IRLS — here instead of on the first camera
+        frame, where a first compilation on a busy machine took longer than a whole demo session."""
         t0 = time.perf_counter()
         try:
             probe = EdgeTracker(self.model, None, self.config)
-            cam = probe.camera
-            probe.process(np.zeros((cam.height, cam.width), np.uint8), 0)
+            sketch = _template_sketch(self.model, probe.camera)
+            for i in range(4):
+                probe.process(sketch, i)
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return
@@ -242,6 +245,20 @@ class EdgeTrackerNode(RockNode):
     def destroy_node(self) -> None:
         self._worker.stop()
         super().destroy_node()
+
+
+def _template_sketch(model: Any, camera: PinholeCamera) -> np.ndarray:
+    """A grey frame with the template's edges drawn dark at its predefined initial pose (warm-up input)."""
+    import cv2
+
+    img = np.full((camera.height, camera.width), 150, np.uint8)
+    T_cs = np.linalg.inv(model.T_slope_camera_init)
+    seg = np.asarray(model.segments, np.float64).reshape(-1, 3)
+    uv = camera.project(seg @ T_cs[:3, :3].T + T_cs[:3, 3]).reshape(-1, 2, 2)
+    for a, b in uv:
+        if np.all(np.isfinite(a)) and np.all(np.isfinite(b)):
+            cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 40, 3, cv2.LINE_AA)
+    return cv2.GaussianBlur(img, (5, 5), 1.0)
 
 
 def main(args: list[str] | None = None) -> int:
