@@ -106,6 +106,15 @@ def test_config_validation(tmp_path: Path) -> None:
         DiscontinuityConfig.from_dict({"kk": 3}, "x.yaml")
     with pytest.raises(ConfigError, match="cone_deg"):
         DiscontinuityConfig.from_dict({"cone_deg": 120})
+    for key, bad in (
+        ("merge_rms_ratio", 0.5),
+        ("split_rms_ratio", 0.9),
+        ("absorb_iterations", -1),
+        ("absorb_rms_k", 0),
+    ):
+        with pytest.raises(ConfigError, match=key):
+            DiscontinuityConfig.from_dict({key: bad}, "x.yaml")
+    DiscontinuityConfig.from_dict({"merge_rms_ratio": None, "split_rms_ratio": 0, "absorb_iterations": 0})  # = DSE
     y = tmp_path / "c.yaml"
     y.write_text("discontinuities:\n  k: 20\n  n_sets: 2\n")
     cfg = DiscontinuityConfig.from_yaml(y)

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rock_susceptibility.discontinuities.kde import axial_angle_deg
 from rock_susceptibility.discontinuities.planes import (
+    absorb_border_points,
     cluster_set_planes,
     dbscan,
     kth_neighbour_eps,
@@ -13,6 +15,7 @@ from rock_susceptibility.discontinuities.planes import (
     set_frame,
     spacing_full,
     spacing_nonpersistent,
+    split_nonplanar,
 )
 from rock_susceptibility.discontinuities.synth import patch_cloud
 from rock_susceptibility.orientation import dip_dipdir_to_normal
@@ -114,3 +117,100 @@ def test_spacing_on_patch_cloud() -> None:
     assert mean == pytest.approx(0.9, rel=0.02) and median == pytest.approx(0.9, rel=0.02)
     npm, _ = spacing_nonpersistent(planes)
     assert npm >= mean - 1e-9  # non-persistent gaps skip planes that do not overlap
+
+
+def _tilted_patch(rng, rot, normal_w, u0, u1, v0, v1, w0, spacing=0.03, noise=0.004):
+    """Points on a plane through (u0, v0, w0) (set frame ``rot``) whose normal in that frame is ``normal_w``."""
+    nu = int((u1 - u0) / spacing)
+    nv = int((v1 - v0) / spacing)
+    uu, vv = np.meshgrid(u0 + spacing * (np.arange(nu) + 0.5), v0 + spacing * (np.arange(nv) + 0.5))
+    uu = uu.ravel() + rng.uniform(-0.3, 0.3, uu.size) * spacing
+    vv = vv.ravel() + rng.uniform(-0.3, 0.3, vv.size) * spacing
+    a, b, c = normal_w
+    ww = w0 - (a * (uu - u0) + b * (vv - v0)) / c + rng.normal(0, noise, uu.size)
+    loc = np.c_[uu, vv, ww]
+    return loc @ rot, np.tile(np.asarray(normal_w) @ rot, (len(loc), 1))
+
+
+def _tilt(deg: float) -> np.ndarray:
+    t = np.radians(deg)
+    return np.array([np.sin(t), 0.0, np.cos(t)])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_split_separates_a_crease_dbscan_chains(seed: int) -> None:
+    """Two faces of one set meeting at an 8° crease are one DBSCAN cluster; the split makes them two planes
+    with their own orientations, and flat patches are not split."""
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(70, 20)
+    rot = set_frame(axis)
+    a_xyz, a_n = _tilted_patch(rng, rot, _tilt(-4.0), 0.0, 1.5, 0.0, 1.5, 0.0)
+    # the second face starts where the first ends (continuous surface, crease along u = 1.5)
+    b_xyz, b_n = _tilted_patch(rng, rot, _tilt(4.0), 1.5, 3.0, 0.0, 1.5, 1.5 * np.tan(np.radians(-4.0)) * -1)
+    flats = [_tilted_patch(rng, rot, _tilt(0.0), 0.0, 1.0, 3.0 + 1.5 * k, 4.0 + 1.5 * k, 0.0) for k in range(3)]
+    xyz = np.concatenate([a_xyz, b_xyz] + [f[0] for f in flats])
+    nrm = np.concatenate([a_n, b_n] + [f[1] for f in flats])
+    idx = np.arange(len(xyz))
+    dse, _ = cluster_set_planes(xyz, nrm, idx, axis, 0, normal_scale=3.0, merge_gap_eps=6.0)
+    assert len(dse) == 4  # the crease pair is one cluster
+    split, _ = cluster_set_planes(
+        xyz, nrm, idx, axis, 0, normal_scale=3.0, merge_gap_eps=6.0, split_rms_ratio=2.0, merge_rms_ratio=1.5
+    )
+    assert len(split) == 5
+    big = [p for p in split if p.points > 2000]
+    assert len(big) == 2
+    truth = [_tilt(-4.0) @ rot, _tilt(4.0) @ rot]
+    for p in big:
+        assert min(axial_angle_deg(p.normal, t) for t in truth) < 1.0
+        assert 0.85 * len(a_xyz) <= p.points <= 1.15 * len(a_xyz)
+    # a flat patch stays whole
+    f_loc = flats[0][0] @ rot.T
+    lab = split_nonplanar(f_loc, flats[0][1] @ rot.T, max_rms=0.002, eps=0.06)
+    assert set(np.unique(lab)) == {0}
+
+
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_own_plane_merge_keeps_tilted_neighbours_apart(seed: int) -> None:
+    """Two faces 6° apart and 10 cm apart in the plane pass the set-axis co-planar test (their spread along
+    the axis is large); the own-plane test keeps them apart but still joins two pieces of one plane."""
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(60, 200)
+    rot = set_frame(axis)
+    a = _tilted_patch(rng, rot, _tilt(-3.0), 0.0, 1.5, 0.0, 1.5, 0.0)
+    b = _tilted_patch(rng, rot, _tilt(3.0), 1.6, 3.1, 0.0, 1.5, 0.0)
+    c = _tilted_patch(rng, rot, _tilt(0.0), 0.0, 1.5, 2.0, 3.5, 0.5)  # one plane in two pieces 10 cm apart
+    d = _tilted_patch(rng, rot, _tilt(0.0), 1.6, 3.1, 2.0, 3.5, 0.5)
+    xyz = np.concatenate([a[0], b[0], c[0], d[0]])
+    nrm = np.concatenate([a[1], b[1], c[1], d[1]])
+    idx = np.arange(len(xyz))
+    dse, _ = cluster_set_planes(xyz, nrm, idx, axis, 0, normal_scale=3.0, merge_gap_eps=6.0)
+    own, _ = cluster_set_planes(xyz, nrm, idx, axis, 0, normal_scale=3.0, merge_gap_eps=6.0, merge_rms_ratio=1.5)
+    assert len(dse) == 2  # set-axis test: both pairs merge
+    assert len(own) == 3  # own-plane test: the tilted pair stays apart, the pieces of one plane merge
+    assert max(p.points for p in own) >= 0.98 * (len(c[0]) + len(d[0]))
+
+
+@pytest.mark.parametrize("seed", [6, 7])
+def test_absorb_border_points_completes_plane_only(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(50, 90)
+    rot = set_frame(axis)
+    xyz, nrm = _tilted_patch(rng, rot, _tilt(0.0), 0.0, 2.0, 0.0, 2.0, 0.0)
+    loc = xyz @ rot.T
+    border = (loc[:, 0] < 0.1) | (loc[:, 0] > 1.9)
+    # an off-plane band 3 cm in front of the border (another surface) must not be taken
+    off, off_n = _tilted_patch(rng, rot, _tilt(0.0), -0.1, 0.0, 0.0, 2.0, 0.03)
+    all_xyz = np.concatenate([xyz, off])
+    all_n = np.concatenate([nrm, off_n])
+    inner = np.flatnonzero(~border)
+    planes, eps = cluster_set_planes(all_xyz[inner], all_n[inner], inner, axis, 0)
+    assert len(planes) == 1
+    free = np.zeros(len(all_xyz), dtype=bool)
+    free[np.flatnonzero(border)] = True
+    free[len(xyz) :] = True
+    n_in = planes[0].points
+    got = absorb_border_points(all_xyz, all_n, planes, free, axis[None, :], eps, rms_k=2.5, iterations=6)
+    assert got >= 0.95 * border.sum()
+    assert planes[0].points == n_in + got
+    assert not np.isin(np.arange(len(xyz), len(all_xyz)), planes[0].point_index).any()
+    assert not free[planes[0].point_index].any()

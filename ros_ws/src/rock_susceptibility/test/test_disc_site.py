@@ -12,10 +12,14 @@ matches no generated set.
 
 - default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle).
 - slow, seed 0 and seeds 1-6 / 3-6 sets at the generator's 3 cm spacing: the same bounds, xfail(strict=True)
-  where the measured behaviour misses them (the reasons give the measured figures). At 3 cm seeds 0 and 6
-  pass; no seed invents a set; seeds 1-5 miss another bound. Strict, so a seed that starts to pass fails the
-  run until its mark is removed.
+  where the measured behaviour misses them (the reasons give the measured figures). At 3 cm seeds 0, 4 and 6
+  pass; no seed invents a set; seeds 1, 2, 3 and 5 miss another bound. Strict, so a seed that starts to pass
+  fails the run until its mark is removed.
 - the parallel-family thresholds were chosen on seeds 0-3 (3 and 4 cm) and checked on seeds 4-6.
+- the plane split / own-plane merge / border completion (``split_rms_ratio``, ``merge_rms_ratio``,
+  ``absorb_iterations``) raised the dominant-plane counts at 3 cm from 54/61/36/15/37/57/57 to
+  54/67/36/19/43/62/57 (seeds 0-6; ground truth 53/84/57/28/47/65/56) without changing any set orientation;
+  the remaining shortfall is J1 planes inside the slope-face pole cluster.
 - spacing: xfail(strict=True) — see the reason: the generator's ``spacing_m`` is not realised by its
   geometry.
 """
@@ -139,7 +143,8 @@ def test_site_outward_normals() -> None:
     reason="the generator's spacing_m (1.0-1.8 m) is the pitch of a family grid that its planes rarely use: "
     "a block plane snaps to the grid only when it lies >= 0.75 spacing from the block centre, and < 5 % of the "
     "ground-truth joint planes with >= 100 points lie on the grid. The median gap between successive "
-    "ground-truth planes of one set (same estimator, exact facets) is 0.05-0.34 m; measured 0.13-0.52 m",
+    "ground-truth planes of one set (same estimator, exact facets) is 0.05-0.34 m; measured 0.11-0.47 m "
+    "(0.13-0.52 m without the plane split / own-plane merge)",
 )
 def test_site_spacing_within_15_percent() -> None:
     site, r = _run(0, 4)
@@ -162,8 +167,9 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             1,
             5,
             marks=_xfail(
-                "all 5 sets found, none invented; sub-vertical J1 dip error 2.42° (> 2°; its planes tilted "
-                "towards the face fall in the slope-face cluster); dominant planes 61 vs 84 ground truth (-27 %)"
+                "all 5 sets found, none invented; sub-vertical J1 dip error 2.42° (> 2°; 89.3/359.2 vs 86.8/179.3: "
+                "its planes tilted towards the face, 80-82° dip, fall in the slope-face cluster, 40 k points); "
+                "dominant planes 67 vs 84 ground truth (-20 %; 13 of the 17 missing ones are those J1 planes)"
             ),
         ),
         pytest.param(
@@ -172,7 +178,7 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             marks=_xfail(
                 "J1 (85.7/176.6) missed: the face-parallel J1 (11° from the face, a third of its planes 77-79° dip) "
                 "merges with the slope-face cluster (127 k of its points there); J5 dip-direction error 2.51°; "
-                "none invented; dominant planes 36 vs 57 (-37 %)"
+                "none invented; dominant planes 36 vs 57 (-37 %, 27 of the missing ones are J1 planes in the face)"
             ),
         ),
         pytest.param(
@@ -180,24 +186,17 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             3,
             marks=_xfail(
                 "face-parallel J1 (85.4/187.6, 12.8° from the face) missed: 64 k of its points fall in the "
-                "slope-face cluster; none invented; dominant planes 15 vs 28 (-46 %)"
+                "slope-face cluster; none invented; dominant planes 19 vs 28 (-32 %)"
             ),
         ),
-        pytest.param(
-            4,
-            4,
-            marks=_xfail(
-                "all 4 sets found within 1.5°, none invented (the fracture peaks 84.8/231, 83.3/126, 71.2/231 are "
-                "rejected); dominant planes 37 vs 47 (-21 %: J1 planes merged by DBSCAN / co-planar merge, and "
-                "J1 planes tilted towards the face lost to the slope-face cluster)"
-            ),
-        ),
+        pytest.param(4, 4),
         pytest.param(
             5,
             5,
             marks=_xfail(
-                "all sets found, none invented; J1 dip error 2.15°, J5 dip-direction error 2.23° (> 2°); "
-                "dominant planes 57 vs 65 (-12 %)"
+                "all sets found, none invented, dominant planes 62 vs 65 (-5 %); J1 dip error 2.15° "
+                "(88.4 vs 86.2: its face-tilted planes in the slope-face cluster) and J5 dip-direction error "
+                "2.23° (> 2°)"
             ),
         ),
         pytest.param(6, 6),

@@ -23,7 +23,7 @@ from rock_msgs_py.errors import ConfigError
 from ..cloud_io import PointCloudData, subsample_indices
 from .kde import BinnedPoles
 from .local_planes import LocalPlanes, coarse_normal_field, global_outward, local_planes
-from .planes import Plane, cluster_set_planes, spacing_full, spacing_nonpersistent
+from .planes import Plane, absorb_border_points, cluster_set_planes, spacing_full, spacing_nonpersistent
 from .sets import (
     SetDetection,
     SetSupport,
@@ -68,6 +68,23 @@ class DiscontinuityConfig:
     sites it finds the face-parallel J1 of seeds 2 and 3 but 2.6-3.5° off in dip, and it adds a slope-face
     "set" on seeds 2 and 5 (measured figures in ``test/test_disc_site.py``).
 
+    Structural planes (beyond DSE; measured figures in ``test/test_disc_site.py``):
+
+    - ``split_rms_ratio`` (2.0): a DBSCAN cluster of ≥ ``spacing_min_points`` points whose rms about its own
+      plane exceeds this multiple of the set's median cluster rms is split into planar pieces
+      (:func:`.planes.split_nonplanar`) — DBSCAN chains adjacent block faces of one set a few degrees apart;
+    - ``merge_rms_ratio`` (1.5): co-planar clusters (set-axis test) merge only if their union fits one plane
+      with an rms at most this multiple of their pooled own-plane rms;
+    - ``absorb_iterations`` (1) / ``absorb_rms_k`` (2.5): border completion
+      (:func:`.planes.absorb_border_points`): points on no plane and outside the slope-face cluster within
+      one DBSCAN eps of a plane join it when within ``absorb_rms_k`` × its rms of its plane (the k-NN
+      neighbourhoods of border points reach across the edge, so planes lose a border band); the absorbed
+      points also join the plane's set (its points, share and Fisher K include them).
+
+    In automatic mode the set validation judges the planes without the split and own-plane merge (its
+    thresholds were chosen on those; the split cuts fracture scatters into more parallel pieces), and the
+    accepted sets are clustered again with them.  0 (or null) turns each of the three off (DSE planes).
+
     Spacing: ``spacing_coplanar_m`` (0.05 m) — planes of one set whose offsets along the set axis differ by
     less than this are one physical plane split by DBSCAN (holes, roughness) and are taken together before
     the gaps are measured.
@@ -109,6 +126,10 @@ class DiscontinuityConfig:
     merge_k: float = 2.0
     merge_gap_m: float | None = None
     merge_gap_eps: float | None = 6.0
+    merge_rms_ratio: float | None = 1.5
+    split_rms_ratio: float | None = 2.0
+    absorb_iterations: int = 1
+    absorb_rms_k: float = 2.5
     # dominant planes / statistics
     dominant_min_points: int = 1500
     dominant_min_area_m2: float | None = None
@@ -192,6 +213,16 @@ class DiscontinuityConfig:
             raise bad("set_min_parallel_share", "must be in [0, 1] (0 = no share-by-number test)")
         if not 0 <= self.set_min_parallel_point_share <= 1:
             raise bad("set_min_parallel_point_share", "must be in [0, 1] (0 = no share-by-points test)")
+        if self.merge_rms_ratio is not None and not (self.merge_rms_ratio == 0 or self.merge_rms_ratio >= 1):
+            raise bad(
+                "merge_rms_ratio", "must be >= 1 (union rms / pooled rms), or 0 / null for the set-axis test only"
+            )
+        if self.split_rms_ratio is not None and not (self.split_rms_ratio == 0 or self.split_rms_ratio >= 1):
+            raise bad("split_rms_ratio", "must be >= 1 (cluster rms / median cluster rms), or 0 / null for no split")
+        if self.absorb_iterations < 0:
+            raise bad("absorb_iterations", "must be >= 0 (0 = no border completion)")
+        if self.absorb_rms_k <= 0:
+            raise bad("absorb_rms_k", "must be > 0 (multiple of a plane's rms residual)")
         if self.spacing_coplanar_m < 0:
             raise bad("spacing_coplanar_m", "must be ≥ 0")
         if self.spacing_mode not in ("full", "nonpersistent"):
@@ -383,18 +414,21 @@ def run_pipeline(
     set_labels[cop] = lab_cop
     done("sets")
 
-    planes: list[Plane] = []
-    eps_used: dict[int, float] = {}
-    for s in range(len(det.axes)):
+    refine = bool(cfg.merge_rms_ratio) or bool(cfg.split_rms_ratio)
+    validate = cfg.n_sets is None and not cfg.seeds
+
+    dbscan_cache: dict[int, dict[str, Any]] = {}  # per set: eps and DBSCAN labels, reused by the re-clustering
+
+    def cluster(s: int, own_planes: bool) -> tuple[list[Plane], float]:
+        """Structural planes of set ``s``; ``own_planes`` adds the split / own-plane merge tests."""
         idx = np.flatnonzero(set_labels == s)
         if len(idx) == 0:
-            continue
-        axis = det.axes[s]
-        pl, eps = cluster_set_planes(
+            return [], float("nan")
+        return cluster_set_planes(
             cloud.xyz[idx],
             lp.normal[idx].astype(np.float64),
             idx,
-            axis,
+            det.axes[s],
             s,
             eps=cfg.dbscan_eps_m,
             eps_k=cfg.dbscan_eps_k,
@@ -405,11 +439,23 @@ def run_pipeline(
             merge_k=cfg.merge_k,
             merge_gap_m=cfg.merge_gap_m,
             merge_gap_eps=cfg.merge_gap_eps,
+            merge_rms_ratio=cfg.merge_rms_ratio if own_planes else None,
+            split_rms_ratio=cfg.split_rms_ratio if own_planes else None,
+            split_min_points=cfg.spacing_min_points,
+            cache=dbscan_cache.setdefault(s, {}),
         )
-        eps_used[s] = eps
+
+    # set validation judges the DSE planes (set-axis merge only; its thresholds were chosen on them): the
+    # split / own-plane merge also cuts fracture scatters into more, more parallel pieces
+    planes: list[Plane] = []
+    eps_used: dict[int, float] = {}
+    for s in range(len(det.axes)):
+        pl, eps = cluster(s, own_planes=not validate)
+        if np.any(set_labels == s):
+            eps_used[s] = eps
         planes.extend(pl)
     rejected: list[dict[str, Any]] = []
-    if cfg.n_sets is None and not cfg.seeds:
+    if validate:
         keep: list[int] = []
         for s in range(len(det.axes)):
             spl = [p for p in planes if p.set_index == s]
@@ -441,8 +487,34 @@ def run_pipeline(
             for p in planes:
                 p.set_index = int(remap[p.set_index])
             eps_used = {int(remap[k]): v for k, v in eps_used.items() if remap[k] >= 0}
+            dbscan_cache = {int(remap[k]): v for k, v in dbscan_cache.items() if remap[k] >= 0}
             det.axes = det.axes[keep]
             det.peak_density = det.peak_density[keep] if len(det.peak_density) else det.peak_density
+    if validate and refine:
+        planes = []
+        for s in range(len(det.axes)):
+            planes.extend(cluster(s, own_planes=True)[0])
+    if cfg.absorb_iterations > 0 and planes:
+        # border completion: points on no plane and outside the slope-face cluster (the face meets the
+        # face-parallel planes at a few degrees; taking its points would grow them into the face)
+        free = ~slope_mask
+        for p in planes:
+            free[p.point_index] = False
+        finite_eps = [v for v in eps_used.values() if np.isfinite(v)]
+        if finite_eps:
+            radius = float(np.median(finite_eps))
+            absorb_border_points(
+                cloud.xyz,
+                lp.normal.astype(np.float64),
+                planes,
+                free,
+                det.axes,
+                radius,
+                rms_k=cfg.absorb_rms_k,
+                iterations=cfg.absorb_iterations,
+            )
+            for p in planes:
+                set_labels[p.point_index] = p.set_index
     eps_named = {f"J{k + 1}": v for k, v in sorted(eps_used.items())}
     planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
     plane_labels = np.full(len(cloud), -1, dtype=np.int32)

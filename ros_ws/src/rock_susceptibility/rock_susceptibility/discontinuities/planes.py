@@ -16,11 +16,21 @@ merge when |Di − Dj| / (σi + σj) ≤ ``merge_k`` (2); ``merge_gap_m`` (or ``
 requires the two clusters to come within that in-plane distance — without it (DSE behaviour) distant
 facets that happen to be co-planar within the roughness become one "plane", which inflates areas and
 undercounts planes on rough clouds.
+
+``merge_rms_ratio`` adds a test on the clusters' own planes (not the set axis): a candidate pair merges only
+when the plane fitted to the union of the two clusters (total least squares, from their summed moments)
+has an rms residual at most ``merge_rms_ratio`` times the pooled rms of the two clusters about their own
+planes.  The set-axis test alone accepts planes of one set that are a few degrees apart (their spread
+along the set axis σ grows with their extent), so adjacent block faces of one set became one "plane";
+two pieces of one plane pass (their union is as flat as they are), two planes tilted or offset against
+each other fail.  Pairs are merged greedily, best-fitting first, and every merge re-tests the union of
+the groups formed so far (no chaining of tolerances).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -111,6 +121,157 @@ def set_frame(axis: NDArray) -> NDArray:
     return np.stack([u, v, w])
 
 
+def _cluster_moments(local: NDArray, lab: NDArray, good: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Per cluster in ``good``: point count (K,), coordinate sums (K, 3) and second moments (K, 3, 3)."""
+    nlab = int(lab.max()) + 1
+    m = lab >= 0
+    lab_m = lab[m]
+    pts = local[m]
+    cnt = np.bincount(lab_m, minlength=nlab)[good].astype(np.float64)
+    s1 = np.stack([np.bincount(lab_m, weights=pts[:, a], minlength=nlab)[good] for a in range(3)], axis=1)
+    s2 = np.empty((len(good), 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            v = np.bincount(lab_m, weights=pts[:, a] * pts[:, b], minlength=nlab)[good]
+            s2[:, a, b] = v
+            s2[:, b, a] = v
+    return cnt, s1, s2
+
+
+def _plane_rms(cnt: NDArray, s1: NDArray, s2: NDArray) -> NDArray:
+    """rms distance [m] of point groups to their own total-least-squares plane, from their moments."""
+    c = np.asarray(cnt, dtype=np.float64)
+    mean = s1 / c[..., None]
+    cov = s2 / c[..., None, None] - mean[..., :, None] * mean[..., None, :]
+    lam = np.linalg.eigvalsh(cov)[..., 0]
+    return np.sqrt(np.maximum(lam, 0.0))
+
+
+def _greedy_coplanar_merge(pairs: NDArray, cnt: NDArray, s1: NDArray, s2: NDArray, max_ratio: float) -> NDArray:
+    """Merge candidate ``pairs`` of clusters whose union stays flat (see module doc, ``merge_rms_ratio``).
+
+    Pairs are visited by increasing union/pooled rms ratio; each merge joins the current groups only when
+    the union of those groups passes the test again.  Returns the group label of every cluster (K,).
+    """
+    k = len(cnt)
+    parent = np.arange(k)
+    if len(pairs) == 0:
+        return parent
+    i, j = pairs[:, 0], pairs[:, 1]
+    own = _plane_rms(cnt, s1, s2)
+    pooled = np.sqrt((cnt[i] * own[i] ** 2 + cnt[j] * own[j] ** 2) / (cnt[i] + cnt[j]))
+    union = _plane_rms(cnt[i] + cnt[j], s1[i] + s1[j], s2[i] + s2[j])
+    ratio = union / np.maximum(pooled, 1e-12)
+    g_cnt, g_s1, g_s2 = cnt.copy(), s1.copy(), s2.copy()
+    g_own = own.copy()
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = int(parent[x])
+        return x
+
+    for q in np.argsort(ratio, kind="stable"):
+        if ratio[q] > max_ratio:
+            break
+        a, b = root(int(i[q])), root(int(j[q]))
+        if a == b:
+            continue
+        n = g_cnt[a] + g_cnt[b]
+        u1, u2 = g_s1[a] + g_s1[b], g_s2[a] + g_s2[b]
+        u_rms = float(_plane_rms(np.array([n]), u1[None], u2[None])[0])
+        p_rms = np.sqrt((g_cnt[a] * g_own[a] ** 2 + g_cnt[b] * g_own[b] ** 2) / n)
+        if u_rms > max_ratio * max(p_rms, 1e-12):
+            continue
+        if g_cnt[a] < g_cnt[b]:
+            a, b = b, a
+        parent[b] = a
+        g_cnt[a], g_s1[a], g_s2[a] = n, u1, u2
+        g_own[a] = u_rms
+    return np.array([root(x) for x in range(k)])
+
+
+def _fit_plane(pts: NDArray) -> tuple[NDArray, NDArray, float]:
+    """(centroid, unit normal, rms distance [m]) of the total-least-squares plane of ``pts`` (M, 3)."""
+    c = pts.mean(axis=0)
+    q = pts - c
+    lam, vec = np.linalg.eigh(q.T @ q / len(q))
+    return c, vec[:, 0], float(np.sqrt(max(lam[0], 0.0)))
+
+
+def split_nonplanar(
+    pts: NDArray,
+    normals: NDArray,
+    max_rms: float,
+    eps: float,
+    *,
+    min_pts: int = 4,
+    min_cluster_points: int = 10,
+    normal_scale: float = 1.0,
+    max_depth: int = 4,
+    gain: float = 0.7,
+) -> NDArray[np.int32]:
+    """Split one DBSCAN cluster that is not one plane into planar pieces (labels (M,), -1 = dropped).
+
+    A cluster whose rms distance to its own plane exceeds ``max_rms`` [m] is bisected: the points are
+    divided by their local normals (sign of the deviation along the main axis of the normals' scatter in
+    the tangent plane), then re-assigned to the nearer of the two fitted planes (10 rounds, "2-planes
+    k-means"); each half is split again into its DBSCAN-connected parts (``eps``, ``min_pts``; parts
+    smaller than ``min_cluster_points`` are dropped) and the parts are bisected again while they are too
+    rough, at most ``max_depth`` levels.  A bisection is kept only when the point-weighted rms of the two
+    halves is below ``gain`` times the rms of the cluster (else the cluster stays whole: one curved surface).
+
+    Args:
+        pts: (M, 3) points in the set frame [m] (unscaled); ``normals`` their (M, 3) local normals.
+        normal_scale: scale of the third coordinate for the connectivity DBSCAN (as in clustering).
+    """
+    labels = np.zeros(len(pts), dtype=np.int32)
+    pts = np.asarray(pts, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    todo = [(np.arange(len(pts)), 0)]
+    out: list[NDArray] = []
+    while todo:
+        idx, depth = todo.pop()
+        c, n, rms = _fit_plane(pts[idx])
+        if rms <= max_rms or depth >= max_depth or len(idx) < 2 * min_cluster_points:
+            out.append(idx)
+            continue
+        v = nrm[idx] * np.where(nrm[idx] @ n < 0, -1.0, 1.0)[:, None]
+        dev = v - np.outer(v @ n, n)
+        dev -= dev.mean(axis=0)
+        _, _, vt = np.linalg.svd(dev[: min(len(dev), 50_000)], full_matrices=False)
+        side = dev @ vt[0] > 0
+        ok = True
+        for _ in range(10):
+            if side.sum() < min_cluster_points or (~side).sum() < min_cluster_points:
+                ok = False
+                break
+            ca, na, _ = _fit_plane(pts[idx[side]])
+            cb, nb, _ = _fit_plane(pts[idx[~side]])
+            new = np.abs((pts[idx] - ca) @ na) < np.abs((pts[idx] - cb) @ nb)
+            if np.array_equal(new, side):
+                break
+            side = new
+        if not ok or side.sum() < min_cluster_points or (~side).sum() < min_cluster_points:
+            out.append(idx)
+            continue
+        ra, rb = _fit_plane(pts[idx[side]])[2], _fit_plane(pts[idx[~side]])[2]
+        if (side.sum() * ra**2 + (~side).sum() * rb**2) / len(idx) > (gain * rms) ** 2:
+            out.append(idx)
+            continue
+        for half in (idx[side], idx[~side]):
+            sub = dbscan(pts[half] * np.array([1.0, 1.0, normal_scale]), eps, min_pts)
+            for lab_k in range(int(sub.max()) + 1 if (sub >= 0).any() else 0):
+                part = half[sub == lab_k]
+                if len(part) >= min_cluster_points:
+                    todo.append((part, depth + 1))
+    labels[:] = -1
+    out.sort(key=lambda a: int(a.min()))
+    for k, idx in enumerate(out):
+        labels[idx] = k
+    return labels
+
+
 def _union_find_merge(n: int, pairs: NDArray) -> NDArray:
     if len(pairs) == 0:
         return np.arange(n)
@@ -176,6 +337,140 @@ def plane_geometry(xyz: NDArray, outward: NDArray | None) -> tuple[NDArray, NDAr
     return c, n, area, float(np.ptp(a)), float(np.ptp(b)), rms
 
 
+def _split_clusters(
+    local: NDArray,
+    local_normals: NDArray,
+    lab: NDArray,
+    nlab: int,
+    ratio: float,
+    min_points: int,
+    eps: float,
+    min_pts: int,
+    min_cluster_points: int,
+    normal_scale: float,
+) -> NDArray[np.int32]:
+    """Relabel ``lab`` with the clusters that are not one plane split (see ``split_rms_ratio``)."""
+    counts = np.bincount(lab[lab >= 0], minlength=nlab)
+    big = np.flatnonzero(counts >= max(min_points, 2 * min_cluster_points))
+    if len(big) == 0:
+        return lab
+    cnt, s1, s2 = _cluster_moments(local, lab, big)
+    rms = _plane_rms(cnt, s1, s2)
+    max_rms = ratio * float(np.median(rms))
+    out = lab.copy()
+    nxt = nlab
+    order = np.argsort(lab, kind="stable")
+    starts = np.searchsorted(lab[order], big)
+    for ci, st, r in zip(big, starts, rms):
+        if r <= max_rms:
+            continue
+        members = order[st : st + counts[ci]]
+        sub = split_nonplanar(
+            local[members],
+            local_normals[members],
+            max_rms,
+            eps,
+            min_pts=min_pts,
+            min_cluster_points=min_cluster_points,
+            normal_scale=normal_scale,
+        )
+        if sub.max() <= 0:
+            out[members[sub < 0]] = -1
+            continue
+        out[members] = np.where(sub == 0, ci, np.where(sub > 0, nxt + sub - 1, -1))
+        nxt += int(sub.max())
+    return out
+
+
+def make_plane(xyz: NDArray, normals: NDArray, point_index: NDArray, rot: NDArray, set_index: int) -> Plane:
+    """A :class:`Plane` from its points (M, 3) [m], their outward normals, cloud indices and the set frame."""
+    c, n, area, ext_dip, ext_strike, _ = plane_geometry(xyz, normals)
+    dip, dd = normal_to_dip_dipdir(n)
+    loc = xyz @ rot.T
+    return Plane(
+        set_index=set_index,
+        point_index=np.asarray(point_index).astype(np.int64),
+        centroid=c,
+        normal=n,
+        dip_deg=float(dip),
+        dip_direction_deg=float(dd),
+        area_m2=area,
+        extent_dip_m=ext_dip,
+        extent_strike_m=ext_strike,
+        d_m=float(loc[:, 2].mean()),
+        sigma_m=float(loc[:, 2].std()),
+        uv_box=(float(loc[:, 0].min()), float(loc[:, 0].max()), float(loc[:, 1].min()), float(loc[:, 1].max())),
+    )
+
+
+def absorb_border_points(
+    xyz: NDArray,
+    normals: NDArray,
+    planes: list[Plane],
+    free: NDArray[np.bool_],
+    axes: NDArray,
+    radius_m: float,
+    rms_k: float = 2.5,
+    iterations: int = 3,
+) -> int:
+    """Complete structural planes with the free points along their borders (in place).
+
+    The k-NN neighbourhood of a point near a plane's edge reaches across the edge, so those points have a
+    large η (not coplanar) or a blended normal and drop out of the plane: every plane loses a border band
+    about one neighbourhood wide, its point count (and so the dominant-plane count) is biased low.  In each
+    of ``iterations`` rounds every ``free`` point within ``radius_m`` of a plane point joins that plane when
+    its distance to the plane's own fitted plane is at most ``rms_k`` times the plane's rms residual.
+
+    Args:
+        xyz: (N, 3) cloud [m]; ``normals`` (N, 3) local normals; ``free`` (N,) points that may be taken
+            (not on any plane); ``axes`` (S, 3) set axes (frames of the planes' offsets).
+    Returns:
+        number of points absorbed; ``planes`` are rebuilt with their new members and ``free`` is updated.
+    """
+    if not planes or radius_m <= 0 or iterations <= 0:
+        return 0
+    owner = np.full(len(xyz), -1, dtype=np.int64)
+    for i, p in enumerate(planes):
+        owner[p.point_index] = i
+    geom = []
+    for p in planes:
+        q = xyz[p.point_index] - p.centroid
+        geom.append((p.centroid, p.normal, float(np.sqrt(np.mean((q @ p.normal) ** 2)))))
+    cen = np.array([g[0] for g in geom])
+    nrm = np.array([g[1] for g in geom])
+    tol = rms_k * np.array([g[2] for g in geom])
+    total = 0
+    added: list[list[NDArray]] = [[] for _ in planes]
+    for _ in range(iterations):
+        cand = np.flatnonzero(free)
+        taken = np.flatnonzero(owner >= 0)
+        if len(cand) == 0 or len(taken) == 0:
+            break
+        tree = cKDTree(xyz[taken])
+        d, j = tree.query(xyz[cand], k=1, distance_upper_bound=radius_m, workers=2)
+        near = np.isfinite(d)
+        cand, pl = cand[near], owner[taken[j[near]]]
+        dist = np.abs(np.einsum("ij,ij->i", xyz[cand] - cen[pl], nrm[pl]))
+        ok = dist <= tol[pl]
+        if not ok.any():
+            break
+        cand, pl = cand[ok], pl[ok]
+        owner[cand] = pl
+        free[cand] = False
+        total += len(cand)
+        order = np.argsort(pl, kind="stable")
+        bounds = np.searchsorted(pl[order], np.arange(len(planes) + 1))
+        for i in range(len(planes)):
+            if bounds[i + 1] > bounds[i]:
+                added[i].append(cand[order[bounds[i] : bounds[i + 1]]])
+    for i, p in enumerate(planes):
+        if not added[i]:
+            continue
+        idx = np.concatenate([p.point_index, *added[i]])
+        planes[i] = make_plane(xyz[idx], normals[idx], idx, set_frame(axes[p.set_index]), p.set_index)
+    return total
+
+
 def cluster_set_planes(
     xyz: NDArray,
     normals: NDArray,
@@ -192,6 +487,10 @@ def cluster_set_planes(
     merge_k: float = 2.0,
     merge_gap_m: float | None = None,
     merge_gap_eps: float | None = None,
+    merge_rms_ratio: float | None = None,
+    split_rms_ratio: float | None = None,
+    split_min_points: int = 100,
+    cache: dict[str, Any] | None = None,
 ) -> tuple[list[Plane], float]:
     """Structural planes of one set: DBSCAN → co-planar merge → plane geometry.
 
@@ -203,6 +502,14 @@ def cluster_set_planes(
         min_cluster_points: clusters smaller than this are dropped (noise).
         merge_gap_m / merge_gap_eps: co-planar clusters merge only when some of their points are within this
             in-plane distance [m] (or this multiple of eps); both None = DSE (co-planar anywhere).
+        merge_rms_ratio: also require the union of two clusters to fit one plane with an rms residual at
+            most this multiple of their pooled own-plane rms (module doc); None or 0 = set-axis test only (DSE).
+        split_rms_ratio: before the merge, clusters of at least ``split_min_points`` points whose rms about
+            their own plane exceeds this multiple of the median rms of those clusters are split into planar
+            pieces (:func:`split_nonplanar`: DBSCAN chains adjacent block faces of one set, a few degrees
+            apart, into one cluster); None or 0 = off.
+        cache: a dict kept between calls on the same points, axis and DBSCAN settings: the first call
+            stores eps and the DBSCAN labels in it, later calls reuse them (only the merge / split differ).
 
     Returns:
         (planes, eps used).
@@ -211,15 +518,35 @@ def cluster_set_planes(
         return [], float("nan")
     rot = set_frame(axis)
     local = xyz @ rot.T
-    if eps is None:
-        eps = kth_neighbour_eps(local, eps_k, eps_n_std)
-    scaled = local * np.array([1.0, 1.0, normal_scale])
+    if cache is not None and "lab" in cache and len(cache["lab"]) == len(xyz):
+        eps, lab = float(cache["eps"]), cache["lab"]
+    else:
+        if eps is None:
+            eps = kth_neighbour_eps(local, eps_k, eps_n_std)
+        lab = dbscan(local * np.array([1.0, 1.0, normal_scale]), float(eps), min_pts)
+        if cache is not None:
+            cache["eps"], cache["lab"] = float(eps), lab
     if merge_gap_m is None and merge_gap_eps is not None:
         merge_gap_m = float(merge_gap_eps) * float(eps)
-    lab = dbscan(scaled, float(eps), min_pts)
     nlab = int(lab.max()) + 1 if (lab >= 0).any() else 0
     if nlab == 0:
         return [], float(eps)
+    if split_rms_ratio:
+        lab = _split_clusters(
+            local,
+            normals @ rot.T,
+            lab,
+            nlab,
+            float(split_rms_ratio),
+            split_min_points,
+            float(eps),
+            min_pts,
+            min_cluster_points,
+            normal_scale,
+        )
+        nlab = int(lab.max()) + 1 if (lab >= 0).any() else 0
+        if nlab == 0:
+            return [], float(eps)
     counts = np.bincount(lab[lab >= 0], minlength=nlab)
     good = np.flatnonzero(counts >= min_cluster_points)
     if len(good) == 0:
@@ -246,19 +573,31 @@ def cluster_set_planes(
     pairs_arr = np.array(pairs, dtype=np.int64).reshape(-1, 2)
     if merge_gap_m is not None and len(pairs_arr):
         trees = {}
+        order_c = np.argsort(lab, kind="stable")
+        lab_sorted = lab[order_c]
+        c_start = np.searchsorted(lab_sorted, good)
+        c_end = np.searchsorted(lab_sorted, good, side="right")
+
+        def _members(ci: int) -> NDArray:
+            return order_c[c_start[ci] : c_end[ci]]
 
         def _tree(ci: int) -> cKDTree:
             if ci not in trees:
-                trees[ci] = cKDTree(local[lab == good[ci], :2])
+                trees[ci] = cKDTree(local[_members(ci), :2])
             return trees[ci]
 
         keep_pairs = []
         for i, j in pairs_arr:
-            d, _ = _tree(int(i)).query(local[lab == good[j], :2], k=1, distance_upper_bound=merge_gap_m)
+            d, _ = _tree(int(i)).query(local[_members(int(j)), :2], k=1, distance_upper_bound=merge_gap_m)
             if np.isfinite(d).any():
                 keep_pairs.append((i, j))
         pairs_arr = np.array(keep_pairs, dtype=np.int64).reshape(-1, 2)
-    comp = _union_find_merge(len(good), pairs_arr)
+    if merge_rms_ratio:
+        cnt_g, s1_g, s2_g = _cluster_moments(local, lab, good)
+        comp = _greedy_coplanar_merge(pairs_arr, cnt_g, s1_g, s2_g, float(merge_rms_ratio))
+        comp = np.unique(comp, return_inverse=True)[1]
+    else:
+        comp = _union_find_merge(len(good), pairs_arr)
     cluster_to_plane = np.full(nlab, -1, dtype=np.int64)
     cluster_to_plane[good] = comp
     plane_lab = np.where(lab >= 0, cluster_to_plane[np.maximum(lab, 0)], -1)
@@ -271,26 +610,7 @@ def cluster_set_planes(
         if e <= s:
             continue
         members = order_p[s:e]
-        pts = xyz[members]
-        c, n, area, ext_dip, ext_strike, _ = plane_geometry(pts, normals[members])
-        dip, dd = normal_to_dip_dipdir(n)
-        loc = local[members]
-        planes.append(
-            Plane(
-                set_index=set_index,
-                point_index=np.asarray(point_index)[members].astype(np.int64),
-                centroid=c,
-                normal=n,
-                dip_deg=float(dip),
-                dip_direction_deg=float(dd),
-                area_m2=area,
-                extent_dip_m=ext_dip,
-                extent_strike_m=ext_strike,
-                d_m=float(loc[:, 2].mean()),
-                sigma_m=float(loc[:, 2].std()),
-                uv_box=(float(loc[:, 0].min()), float(loc[:, 0].max()), float(loc[:, 1].min()), float(loc[:, 1].max())),
-            )
-        )
+        planes.append(make_plane(xyz[members], normals[members], np.asarray(point_index)[members], rot, set_index))
     planes.sort(key=lambda p: (-p.points, p.d_m))
     return planes, float(eps)
 
