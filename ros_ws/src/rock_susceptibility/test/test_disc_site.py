@@ -167,7 +167,8 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             1,
             5,
             marks=_xfail(
-                "all 5 sets found, none invented; sub-vertical J1 dip error 2.42° (> 2°; 89.3/359.2 vs 86.8/179.3: "
+                "all 5 sets found, none invented; sub-vertical J1 dip error 3.9° "
+                "(> 2°; 89.3/359.2 = 90.7/179.2 vs 86.8/179.3: "
                 "its planes tilted towards the face, 80-82° dip, fall in the slope-face cluster, 40 k points); "
                 "dominant planes 67 vs 84 ground truth (-20 %; 13 of the 17 missing ones are those J1 planes)"
             ),

@@ -39,8 +39,10 @@ def match_sets(
 ) -> SetMatch:
     """Match detected (dip, dip direction) [deg] to true ones; pairs further apart than max_angle_deg don't count.
 
-    The dip-direction error of a set steeper than 88° is taken sign-blind (a sub-vertical plane at 89°/010
-    and one at 89°/190 are 2° apart), i.e. as the axial angle's horizontal part.
+    A sub-vertical plane has two descriptions: 89°/010 is 91°/190. When the dip directions of a pair differ
+    by more than 90°, the detected plane is compared in the description past the vertical (180° - dip,
+    dip direction + 180°), so 89°/010 against 89°/190 is 2° of dip and 0° of dip direction, and 89.3°/359
+    against 86.8°/179 is 3.9° of dip (not 2.5°).
     """
     if not detected or not truth:
         return SetMatch([], np.zeros(0), np.zeros(0), np.zeros(0), list(range(len(truth))), list(range(len(detected))))
@@ -52,11 +54,11 @@ def match_sets(
     ang, dip_e, dd_e = [], [], []
     for t, d in pairs:
         ang.append(cost[t, d])
-        dip_e.append(abs(detected[d][0] - truth[t][0]))
-        e = float(angle_diff_deg(detected[d][1], truth[t][1]))
-        if truth[t][0] > 88.0 or detected[d][0] > 88.0:
-            e = min(e, 180.0 - e)
-        dd_e.append(e)
+        dip_d, dd_d = float(detected[d][0]), float(detected[d][1])
+        if float(angle_diff_deg(dd_d, truth[t][1])) > 90.0:  # the same plane, described past the vertical
+            dip_d, dd_d = 180.0 - dip_d, (dd_d + 180.0) % 360.0
+        dip_e.append(abs(dip_d - truth[t][0]))
+        dd_e.append(float(angle_diff_deg(dd_d, truth[t][1])))
     matched_t = {t for t, _ in pairs}
     matched_d = {d for _, d in pairs}
     return SetMatch(
