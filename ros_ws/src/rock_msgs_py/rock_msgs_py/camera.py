@@ -399,11 +399,15 @@ class PinholeCamera:
 
     # --- pyramids ---------------------------------------------------------------------
     def scaled(self, factor: float) -> PinholeCamera:
-        """The same camera for an image resized by ``factor`` (0.5 = one ``cv2.pyrDown`` level).
+        """The same camera for an image resized by ``factor`` (area / bilinear resize, binning, rendering).
 
-        Pixel centres are kept consistent: ``c' = (c + 0.5) * factor - 0.5``; focal lengths
-        and skew scale by ``factor``; size is ``floor(size * factor + 0.5)`` (what pyrDown
-        gives for odd sizes); D is unchanged (it acts on normalised coordinates).
+        Pixel centres are kept consistent for a resize that maps the image *area* (``cv2.resize``,
+        sensor binning, rendering at the new size): ``c' = (c + 0.5) * factor - 0.5``; focal
+        lengths and skew scale by ``factor``; size is ``floor(size * factor + 0.5)`` (what pyrDown
+        gives for odd sizes); D is unchanged (it acts on normalised coordinates).  A
+        ``cv2.pyrDown`` level is *not* this: pyrDown centres output pixel ``i`` on input pixel
+        ``2 i``, so its principal point is ``c * factor`` (0.25 px apart from the formula above at
+        0.5); see ``rock_tracking.tracker.moving_edges.pyramid_camera``.
         """
         f = float(factor)
         if not np.isfinite(f) or f <= 0:

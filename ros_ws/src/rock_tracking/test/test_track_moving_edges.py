@@ -155,3 +155,37 @@ def test_thin_dark_line_is_located_at_its_centre(center: float) -> None:
     a = search_edges(lev, uv + [0.5, 0.0], nrm, np.zeros(9, np.int8), 5, 5.0, 30.0)
     b = search_edges(lev, uv + [0.5, 0.0], nrm, np.zeros(9, np.int8), 5, 5.0, 30.0, line_pair_px=3.0)
     np.testing.assert_array_equal(a.offset, b.offset)
+
+
+@pytest.mark.parametrize("level", [1, 2, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pyramid_camera_matches_pyrdown_pixel_centres(level: int, seed: int) -> None:
+    """A point's pixel in the level camera lands where build_pyramid's level shows its full-res pixel.
+
+    The image is a ramp I = u (then I = v): each pyramid level samples the full-resolution
+    coordinate it came from, so interpolating it at the level camera's projection of a 3-D
+    point must give the point's full-resolution u (v).
+    """
+    from rock_msgs_py.camera import PinholeCamera
+    from rock_tracking.tracker.moving_edges import pyramid_camera
+
+    rng = np.random.default_rng(seed)
+    w, h = 640, 480
+    cam = PinholeCamera(w, h, np.array([[525.0, 0.0, 319.5 + rng.uniform(-5, 5)],
+                                        [0.0, 525.0, 239.5 + rng.uniform(-5, 5)], [0.0, 0.0, 1.0]]))  # fmt: skip
+    lc = pyramid_camera(cam, level)
+    P = np.column_stack([rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.3, 0.3, 50), rng.uniform(2.0, 8.0, 50)])
+    uv0, uvl = cam.project(P), lc.project(P)
+    for axis in (0, 1):
+        ramp = np.broadcast_to(np.arange(w if axis == 0 else h, dtype=np.float32)[None if axis == 0 else slice(None)]
+                               .reshape((1, w) if axis == 0 else (h, 1)), (h, w)).copy()  # fmt: skip
+        img = ramp
+        for _ in range(level):
+            img = cv2.pyrDown(img)
+        assert img.shape == (lc.height, lc.width)
+        got = cv2.remap(img, uvl[:, 0].astype(np.float32)[None], uvl[:, 1].astype(np.float32)[None],
+                        cv2.INTER_LINEAR)[0]  # fmt: skip
+        np.testing.assert_allclose(got, uv0[:, axis], atol=2e-3)
+    assert pyramid_camera(cam, 0) is cam
+    with pytest.raises(ValueError, match="level"):
+        pyramid_camera(cam, -1)

@@ -21,6 +21,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from rock_msgs_py.camera import PinholeCamera
+
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 
@@ -70,6 +72,34 @@ def build_pyramid(gray: NDArray[np.uint8], levels: int, blur_sigma: float = 0.0)
         gy = cv2.Sobel(src, cv2.CV_16S, 0, 1, ksize=3)
         out.append(GradientLevel(gray=img, gx=gx, gy=gy, scale=scale))
     return out
+
+
+def pyramid_camera(camera: PinholeCamera, level: int) -> PinholeCamera:
+    """The camera of pyramid ``level`` of :func:`build_pyramid` (0 = ``camera`` itself).
+
+    ``cv2.pyrDown`` centres output pixel ``i`` on input pixel ``2 i`` (its 5-tap kernel is
+    symmetric about it), so with pixel centres at integer coordinates the principal point
+    scales as ``c' = c * 0.5**level`` — not ``(c + 0.5) * f - 0.5``, which is the
+    convention of an area / bilinear resize (:meth:`PinholeCamera.scaled`) and would put the
+    level's model 0.25 px (level 1) to 0.44 px (level 3) off the image.  Focal lengths and
+    skew scale by ``0.5**level``; the size is pyrDown's ``(n + 1) // 2`` per level.
+    """
+    if level < 0:
+        raise ValueError(f"pyramid level must be >= 0, got {level}")
+    if level == 0:
+        return camera
+    f = 0.5**level
+    cam = camera.scaled(f)
+    cam.K[0, 2] = camera.K[0, 2] * f
+    cam.K[1, 2] = camera.K[1, 2] * f
+    if cam.P is not None and camera.P is not None:
+        cam.P[0, 2] = camera.P[0, 2] * f
+        cam.P[1, 2] = camera.P[1, 2] * f
+    w, h = camera.width, camera.height
+    for _ in range(level):
+        w, h = (w + 1) // 2, (h + 1) // 2
+    cam.width, cam.height = max(1, w), max(1, h)
+    return cam
 
 
 def _subpixel(resp: F32, idx: NDArray[np.intp], rows: NDArray[np.intp]) -> F32:

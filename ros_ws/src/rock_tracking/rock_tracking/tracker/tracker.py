@@ -33,7 +33,7 @@ from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError, ConversionError
 from rock_msgs_py.pose import invert, so3_log
 from rock_tracking.tracker.config import TrackerConfig
-from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, search_edges
+from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, pyramid_camera, search_edges
 from rock_tracking.tracker.projection import (
     OcclusionTester,
     TrackerModel,
@@ -156,7 +156,7 @@ class EdgeTracker:
 
     def _cam(self, level: int) -> PinholeCamera:
         if level not in self._cams:
-            self._cams[level] = self.camera.scaled(0.5**level)
+            self._cams[level] = pyramid_camera(self.camera, level)
         return self._cams[level]
 
     def _levels(self, wanted: int) -> int:
