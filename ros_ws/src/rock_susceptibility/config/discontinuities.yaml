@@ -45,16 +45,18 @@ discontinuities:
   merge_gap_m: null            # also require the clusters to come within this in-plane distance [m] ...
   merge_gap_eps: 6.0           # ... or within this multiple of the DBSCAN eps (used when merge_gap_m is null); both null = DSE
                                # (co-planar anywhere: on rough clouds distant facets merge into one "plane")
-  merge_rms_ratio: 1.5         # ... and only when their union fits one plane with an rms <= this x their pooled own-plane rms
+  merge_rms_ratio: null        # ... and only when their union fits one plane with an rms <= this x their pooled own-plane rms
                                # (the set-axis test merges adjacent planes of one set a few degrees apart); 0/null = off (DSE)
-  split_rms_ratio: 2.0         # split DBSCAN clusters (>= spacing_min_points points) whose rms about their own plane exceeds this x
+  split_rms_ratio: null        # split DBSCAN clusters (>= spacing_min_points points) whose rms about their own plane exceeds this x
                                # the set's median cluster rms into planar pieces (2-planes k-means + DBSCAN); 0/null = off (DSE)
-  absorb_iterations: 1         # border completion: rounds in which points on no plane (and not on the slope face) within one DBSCAN
+  absorb_iterations: 0         # border completion: rounds in which points on no plane (and not on the slope face) within one DBSCAN
                                # eps of a plane join it ... (planes lose a border band whose k-NN neighbourhoods cross the edge); 0 = off
   absorb_rms_k: 2.5            # ... when within this x the plane's rms residual of its fitted plane
                                # (split / own-plane merge / border completion: on the synthetic 3 cm sites (25) dominant planes
                                # 37 -> 43 vs 47 (seed 4), 61 -> 67 vs 84 (seed 1), 57 -> 62 vs 65 (seed 5); set validation judges
-                               # the planes without split / own-plane merge)
+                               # the planes without split / own-plane merge). Off by default: with 2.0 / 1.5 / 1 the committed
+                               # demo site (bags/site) keeps 7 dominant planes instead of 9 and its tracking template 10 edges
+                               # instead of 51, and the edge tracker no longer holds the demo session
   # --- dominant planes and statistics ---
   dominant_min_points: 1500    # dominant structural plane: at least this many points (paper §2.4 / DESIGN §4)
   dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only

@@ -12,14 +12,15 @@ matches no generated set.
 
 - default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle).
 - slow, seed 0 and seeds 1-6 / 3-6 sets at the generator's 3 cm spacing: the same bounds, xfail(strict=True)
-  where the measured behaviour misses them (the reasons give the measured figures). At 3 cm seeds 0, 4 and 6
-  pass; no seed invents a set; seeds 1, 2, 3 and 5 miss another bound. Strict, so a seed that starts to pass
-  fails the run until its mark is removed.
+  where the measured behaviour misses them (the reasons give the measured figures). At 3 cm seeds 0 and 6
+  pass; no seed invents a set; seeds 1-5 miss another bound. Strict, so a seed that starts to pass fails the
+  run until its mark is removed.
 - the parallel-family thresholds were chosen on seeds 0-3 (3 and 4 cm) and checked on seeds 4-6.
 - the plane split / own-plane merge / border completion (``split_rms_ratio``, ``merge_rms_ratio``,
-  ``absorb_iterations``) raised the dominant-plane counts at 3 cm from 54/61/36/15/37/57/57 to
-  54/67/36/19/43/62/57 (seeds 0-6; ground truth 53/84/57/28/47/65/56) without changing any set orientation;
-  the remaining shortfall is J1 planes inside the slope-face pole cluster.
+  ``absorb_iterations``; off by default, see discontinuities.yaml) raise the dominant-plane counts at 3 cm
+  from 54/61/36/15/37/57/57 to 54/67/36/19/43/62/57 (seeds 0-6; ground truth 53/84/57/28/47/65/56) without
+  changing any set orientation, and seed 4 then meets every bound (slow test below); the remaining
+  shortfall is J1 planes inside the slope-face pole cluster.
 - spacing: xfail(strict=True) — see the reason: the generator's ``spacing_m`` is not realised by its
   geometry.
 """
@@ -66,7 +67,10 @@ def _gt_dominant_joint_planes(site, min_points: int = 1500) -> int:
 
 
 def _check_accuracy(seed: int, n_sets: int, spacing: float = FAST_SPACING_M) -> None:
-    site, r = _run(seed, n_sets, spacing)
+    _check_result(*_run(seed, n_sets, spacing))
+
+
+def _check_result(site, r) -> None:
     truth = _truth(site)
     det = [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets]
     m = match_sets(det, truth)
@@ -143,8 +147,7 @@ def test_site_outward_normals() -> None:
     reason="the generator's spacing_m (1.0-1.8 m) is the pitch of a family grid that its planes rarely use: "
     "a block plane snaps to the grid only when it lies >= 0.75 spacing from the block centre, and < 5 % of the "
     "ground-truth joint planes with >= 100 points lie on the grid. The median gap between successive "
-    "ground-truth planes of one set (same estimator, exact facets) is 0.05-0.34 m; measured 0.11-0.47 m "
-    "(0.13-0.52 m without the plane split / own-plane merge)",
+    "ground-truth planes of one set (same estimator, exact facets) is 0.05-0.34 m; measured 0.13-0.52 m",
 )
 def test_site_spacing_within_15_percent() -> None:
     site, r = _run(0, 4)
@@ -169,8 +172,8 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             marks=_xfail(
                 "all 5 sets found, none invented; sub-vertical J1 dip error 3.9° "
                 "(> 2°; 89.3/359.2 = 90.7/179.2 vs 86.8/179.3: "
-                "its planes tilted towards the face, 80-82° dip, fall in the slope-face cluster, 40 k points); "
-                "dominant planes 67 vs 84 ground truth (-20 %; 13 of the 17 missing ones are those J1 planes)"
+                "its planes tilted towards the face fall in the slope-face cluster); dominant planes 61 vs 84 "
+                "ground truth (-27 %)"
             ),
         ),
         pytest.param(
@@ -187,17 +190,24 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             3,
             marks=_xfail(
                 "face-parallel J1 (85.4/187.6, 12.8° from the face) missed: 64 k of its points fall in the "
-                "slope-face cluster; none invented; dominant planes 19 vs 28 (-32 %)"
+                "slope-face cluster; none invented; dominant planes 15 vs 28 (-46 %)"
             ),
         ),
-        pytest.param(4, 4),
+        pytest.param(
+            4,
+            4,
+            marks=_xfail(
+                "all 4 sets found within 1.5°, none invented (the fracture peaks 84.8/231, 83.3/126, 71.2/231 are "
+                "rejected); dominant planes 37 vs 47 (-21 %: J1 planes merged by DBSCAN / co-planar merge, and "
+                "J1 planes tilted towards the face lost to the slope-face cluster)"
+            ),
+        ),
         pytest.param(
             5,
             5,
             marks=_xfail(
-                "all sets found, none invented, dominant planes 62 vs 65 (-5 %); J1 dip error 2.15° "
-                "(88.4 vs 86.2: its face-tilted planes in the slope-face cluster) and J5 dip-direction error "
-                "2.23° (> 2°)"
+                "all sets found, none invented; J1 dip error 2.15°, J5 dip-direction error 2.23° (> 2°); "
+                "dominant planes 57 vs 65 (-12 %)"
             ),
         ),
         pytest.param(6, 6),
@@ -205,3 +215,13 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
 )
 def test_site_other_seeds(seed: int, n_sets: int) -> None:
     _check_accuracy(seed, n_sets, 0.03)
+
+
+@pytest.mark.slow
+def test_site_seed4_with_plane_refinement() -> None:
+    """The optional plane split / own-plane merge / border completion (off by default) at the settings the
+    config suggests: seed 4 at 3 cm then meets every bound (dominant planes 43 vs 47; 37 without)."""
+    site = site_mod.generate_site(site_mod.default_spec(4, 4, point_spacing_m=0.03))
+    cloud = PointCloudData(site.cloud_xyz, fields={"orig": np.arange(len(site.cloud_xyz))})
+    cfg = DiscontinuityConfig(split_rms_ratio=2.0, merge_rms_ratio=1.5, absorb_iterations=1)
+    _check_result(site, run_pipeline(cloud, cfg))

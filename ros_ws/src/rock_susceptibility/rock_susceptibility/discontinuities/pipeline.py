@@ -68,14 +68,16 @@ class DiscontinuityConfig:
     sites it finds the face-parallel J1 of seeds 2 and 3 but 2.6-3.5° off in dip, and it adds a slope-face
     "set" on seeds 2 and 5 (measured figures in ``test/test_disc_site.py``).
 
-    Structural planes (beyond DSE; measured figures in ``test/test_disc_site.py``):
+    Structural planes (beyond DSE, off by default; measured figures in ``test/test_disc_site.py``; the
+    suggested settings are split 2.0, merge 1.5, absorb 1: they raise the synthetic sites' dominant-plane
+    counts but cut the committed demo site's from 9 to 7 and its tracking template from 51 to 10 edges):
 
-    - ``split_rms_ratio`` (2.0): a DBSCAN cluster of ≥ ``spacing_min_points`` points whose rms about its own
+    - ``split_rms_ratio``: a DBSCAN cluster of ≥ ``spacing_min_points`` points whose rms about its own
       plane exceeds this multiple of the set's median cluster rms is split into planar pieces
       (:func:`.planes.split_nonplanar`) — DBSCAN chains adjacent block faces of one set a few degrees apart;
-    - ``merge_rms_ratio`` (1.5): co-planar clusters (set-axis test) merge only if their union fits one plane
+    - ``merge_rms_ratio``: co-planar clusters (set-axis test) merge only if their union fits one plane
       with an rms at most this multiple of their pooled own-plane rms;
-    - ``absorb_iterations`` (1) / ``absorb_rms_k`` (2.5): border completion
+    - ``absorb_iterations`` / ``absorb_rms_k`` (2.5): border completion
       (:func:`.planes.absorb_border_points`): points on no plane and outside the slope-face cluster within
       one DBSCAN eps of a plane join it when within ``absorb_rms_k`` × its rms of its plane (the k-NN
       neighbourhoods of border points reach across the edge, so planes lose a border band); the absorbed
@@ -126,9 +128,9 @@ class DiscontinuityConfig:
     merge_k: float = 2.0
     merge_gap_m: float | None = None
     merge_gap_eps: float | None = 6.0
-    merge_rms_ratio: float | None = 1.5
-    split_rms_ratio: float | None = 2.0
-    absorb_iterations: int = 1
+    merge_rms_ratio: float | None = None
+    split_rms_ratio: float | None = None
+    absorb_iterations: int = 0
     absorb_rms_k: float = 2.5
     # dominant planes / statistics
     dominant_min_points: int = 1500
