@@ -17,19 +17,20 @@ LOST = (2.0, 3.0)  # edge tracker LOST [s]
 FALSE = (3.0, 3.2)  # then a false lock: 0.3 m off, with the tracker's own 1-sigma of 0.1 m / 1 deg [s]
 
 
-def _run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, FallbackOutput]]:
+def _scripted(cfg: VioConfig, seed: int, seconds: float, edge_at) -> list[tuple[float, np.ndarray, FallbackOutput]]:
+    """The VIO on a textured random frame along a seeded front trajectory; ``edge_at(i, t, T_true)`` gives
+    each frame's edge observation."""
     T0 = np.eye(4)
     T0[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
     T0[:3, 3] = [0, -6, 1.7]
-    tr = make_trajectory("front", T0, seed=seed, seconds=4.0)
+    tr = make_trajectory("front", T0, seed=seed, seconds=seconds)
     d = synthesize_imu(tr, ImuModel(), seed=seed)
     off = cfg.camera_time_offset_s
     fb = VioFallback(CAM, cfg)
     img = (np.random.default_rng(seed).random((120, 160)) * 255).astype(np.uint8)
-    wrong_cov = np.diag([0.1**2] * 3 + [np.deg2rad(1.0) ** 2] * 3)
     k = 0
     outs = []
-    for i in range(int(4.0 * 30)):
+    for i in range(int(round(seconds * 30))):
         t = i / 30.0
         stamp = int(round((t + off) * 1e9))
         while k < len(d.t) and d.t[k] * 1e9 <= stamp:
@@ -37,16 +38,23 @@ def _run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, FallbackOut
             k += 1
         T = tr.pose(t)[0]
         fb.predict(stamp)
+        outs.append((t, T, fb.process(img, stamp, edge_at(i, t, T))))
+    return outs
+
+
+def _run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, FallbackOutput]]:
+    wrong_cov = np.diag([0.1**2] * 3 + [np.deg2rad(1.0) ** 2] * 3)
+
+    def edge_at(i: int, t: float, T: np.ndarray) -> EdgeObservation:
         if LOST[0] <= t < LOST[1]:
-            edge = EdgeObservation("LOST")
-        elif FALSE[0] <= t < FALSE[1]:
+            return EdgeObservation("LOST")
+        if FALSE[0] <= t < FALSE[1]:
             T_bad = T.copy()
             T_bad[:3, 3] += [0.3, 0.0, 0.0]
-            edge = EdgeObservation("TRACKING", T_bad, wrong_cov, 0.7)
-        else:
-            edge = EdgeObservation("TRACKING", T, np.eye(6) * 1e-6, 0.95)
-        outs.append((t, T, fb.process(img, stamp, edge)))
-    return outs
+            return EdgeObservation("TRACKING", T_bad, wrong_cov, 0.7)
+        return EdgeObservation("TRACKING", T, np.eye(6) * 1e-6, 0.95)
+
+    return _scripted(cfg, seed, 4.0, edge_at)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -75,34 +83,17 @@ BAD_TAIL = 2  # the last edge frames before the loss are off by 8 cm (but pass t
 
 
 def _loss_run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, FallbackOutput]]:
-    T0 = np.eye(4)
-    T0[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
-    T0[:3, 3] = [0, -6, 1.7]
-    tr = make_trajectory("front", T0, seed=seed, seconds=3.0)
-    d = synthesize_imu(tr, ImuModel(), seed=seed)
-    off = cfg.camera_time_offset_s
-    fb = VioFallback(CAM, cfg)
-    img = (np.random.default_rng(seed).random((120, 160)) * 255).astype(np.uint8)
     i_loss = 60
-    k = 0
-    outs = []
-    for i in range(90):
-        t = i / 30.0
-        stamp = int(round((t + off) * 1e9))
-        while k < len(d.t) and d.t[k] * 1e9 <= stamp:
-            fb.add_imu(int(round(d.t[k] * 1e9)), d.gyro[k], d.accel[k])
-            k += 1
-        T = tr.pose(t)[0]
-        fb.predict(stamp)
+
+    def edge_at(i: int, t: float, T: np.ndarray) -> EdgeObservation:
         if i >= i_loss:
-            edge = EdgeObservation("LOST")
-        else:
-            T_e = T.copy()
-            if i >= i_loss - BAD_TAIL:
-                T_e[:3, 3] += [0.08, 0.0, 0.0]
-            edge = EdgeObservation("TRACKING", T_e, np.eye(6) * 1e-6, 0.95)
-        outs.append((t, T, fb.process(img, stamp, edge)))
-    return outs
+            return EdgeObservation("LOST")
+        T_e = T.copy()
+        if i >= i_loss - BAD_TAIL:
+            T_e[:3, 3] += [0.08, 0.0, 0.0]
+        return EdgeObservation("TRACKING", T_e, np.eye(6) * 1e-6, 0.95)
+
+    return _scripted(cfg, seed, 3.0, edge_at)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
