@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import Delaunay, cKDTree
@@ -1023,9 +1024,7 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
     labels = np.full((TH, TW), -1, np.int32)
     px = (hm.uv[:, 0] - tex_u0) / texel - 0.5
     py = (tex_v1 - hm.uv[:, 1]) / texel - 0.5
-    pts16 = np.round(np.stack([px, py], axis=1) * 16).astype(np.int32)
-    for fi in range(len(faces)):
-        cv2.fillConvexPoly(labels, pts16[faces[fi]], int(face_facet[fi]), lineType=cv2.LINE_8, shift=4)
+    _raster_labels(labels, np.stack([px, py], axis=1), np.asarray(faces, np.int64), np.asarray(face_facet, np.int32))
     labels = _fill_unlabelled(labels)
     facet_set = np.array([f.set_id for f in facets], np.int32)
     texture = make_rock_texture(
@@ -1145,6 +1144,33 @@ def init_pose(
     T[:3, 0], T[:3, 1], T[:3, 2] = x_c, y_c, z_c
     T[:3, 3] = [tir_center[0] + distance_m * h[0], tir_center[1] + distance_m * h[1], height_m]
     return T
+
+
+@numba.njit(cache=True, nogil=True)
+def _raster_labels(labels, uv, faces, face_label):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """Label every texel whose centre (integer coordinates of ``uv``) lies in a triangle with its face's label.
+
+    Centre sampling puts a boundary between two faces exactly where the mesh edge is; a conservative fill
+    (``cv2.fillConvexPoly``) gave the later face the texels the edge only touches, moving the joint traces
+    drawn along facet boundaries by up to a texel."""
+    H, W = labels.shape
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, bx, by, cx, cy = uv[a, 0], uv[a, 1], uv[b, 0], uv[b, 1], uv[c, 0], uv[c, 1]
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0.0:
+            continue
+        x0 = max(int(np.ceil(min(ax, bx, cx))), 0)
+        x1 = min(int(np.floor(max(ax, bx, cx))), W - 1)
+        y0 = max(int(np.ceil(min(ay, by, cy))), 0)
+        y1 = min(int(np.floor(max(ay, by, cy))), H - 1)
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                w0 = ((bx - x) * (cy - y) - (by - y) * (cx - x)) / area
+                w1 = ((cx - x) * (ay - y) - (cy - y) * (ax - x)) / area
+                w2 = 1.0 - w0 - w1
+                if w0 >= 0.0 and w1 >= 0.0 and w2 >= 0.0:
+                    labels[y, x] = face_label[f]
 
 
 def _fill_unlabelled(labels: NDArray[np.int32]) -> NDArray[np.int32]:

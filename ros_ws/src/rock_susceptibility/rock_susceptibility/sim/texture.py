@@ -118,7 +118,10 @@ def make_rock_texture(
             sharp = np.einsum("ij,ij->i", fn[ca], fn[cb]) < cos_min
             keep = sharp | (pa < 0) | (pb < 0)
             diff[iy[~keep], ix[~keep]] = False
+        # both texels of a differing pair: the trace is then centred on the boundary between them, not
+        # half a texel to one side of it
         boundary[sl_a] |= diff.astype(np.uint8)
+        boundary[sl_b] |= diff.astype(np.uint8)
     dist = cv2.distanceTransform((1 - boundary).astype(np.uint8), cv2.DIST_L2, 3)
     width_px = 0.018 * per_m * (1.0 + 0.6 * value_noise((h, w), 0.3 * per_m, rng))
     trace = np.exp(-dist / np.maximum(width_px, 0.5))
