@@ -5,34 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from vio_support import small_look_away
 
-from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.pose import so3_log
 from rock_tracking.vio import VioConfig
-from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import segment_metrics, summarise
-from rock_tracking.vio.replay import OracleEdgeSource, render_session, replay
+from rock_tracking.vio.replay import OracleEdgeSource, replay
 
 
 @pytest.fixture(scope="module")
-def session_frames():
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import default_spec, generate_site
-    from rock_tracking.sim.session import SessionConfig, SyntheticSession
-
-    site = generate_site(default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.1, texel_m=0.02,
-                                      make_cloud=False))  # fmt: skip
-    ren = SiteRenderer.from_site(site)
-    cam = PinholeCamera(640, 480, np.asarray(site.camera_K, dtype=np.float64), np.zeros(5)).scaled(0.25)
-
-    def render(K, width, height, T, **kw):  # noqa: ANN001, ANN003, ANN202 - RenderFn
-        return ren.render(K, width, height, T, **kw).rgb
-
-    sess = SyntheticSession(render, cam, np.asarray(site.T_slope_camera_init),
-                            SessionConfig(scenario="look_away", seconds=12.5, seed=3),
-                            tir_corners=np.asarray(site.tir_corners))  # fmt: skip
-    geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
-    return sess, render_session(sess), geometry
+def session_frames():  # noqa: ANN201
+    return small_look_away(3)
 
 
 def _run(sess, frames, geometry=None):  # noqa: ANN001, ANN202
