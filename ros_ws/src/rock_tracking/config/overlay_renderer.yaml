@@ -22,6 +22,8 @@ overlay_renderer:
     min_point_px: 1.0         # clamp of the splat diameter on the image [px]
     max_point_px: 24.0
     lod_px: 1.5               # where points are denser than this on the image, draw a uniform share [px]; 0 = all
+    map_max_width_px: 640     # splat the map on a raster at most this wide, upsampled to the image [px]; the
+                              # splat sizes above are raster pixels; 0 = the camera's size (4x the work at 1280x720)
     # --- occlusion -------------------------------------------------------------------
     occlusion: all            # all = every received layer hides what is behind it (a depth pass over all of them
                               # each frame: with several multi-million-point layers prefer `drawn`); drawn = only

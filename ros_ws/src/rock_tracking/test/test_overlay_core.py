@@ -281,6 +281,46 @@ def test_level_of_detail_draws_fewer_points_and_keeps_the_surface_closed(site) -
     assert np.mean(cov[1.5][cov[0.0]]) > 0.97  # the same pixels are covered
 
 
+def test_large_cameras_splat_the_map_on_a_smaller_raster_and_look_the_same(site) -> None:
+    """map_max_width_px: a 1280x960 view splats on a 640x480 raster (a quarter of the fragments) and the
+    upsampled map covers the same pixels, with the same colours, as the full-size splat."""
+    cam = site_camera(site, 2.0)
+    T = oblique_pose(site, 20.0, 1.0)
+    img = np.full((cam.height, cam.width, 3), 90, np.uint8)
+    outs, rasters = {}, {}
+    for mw in (0, 640):
+        r = _renderer(cam, site, layers=("joint_sets", "planar", "template_edges"), map_max_width_px=mw)
+        r.set_layer("template_edges", site.edge_segments()[0])
+        outs[mw] = r.render(img, T, PoseStatus("EDGE", 0.8, 2.0))
+        rasters[mw] = r.splat_layer("planar", T)[1].shape
+        edges = r.info.edges_drawn
+        assert edges > 0 and r.info.pixels_drawn["planar"] > 0
+    assert rasters == {0: (cam.height, cam.width), 640: (cam.height // 2, cam.width // 2)}
+    assert outs[640].shape == img.shape
+    body = slice(40, cam.height - 40)  # leave out the legend / status strips (drawn alike)
+    a, b = (outs[mw][body].astype(np.int16) for mw in (0, 640))
+    drawn_a, drawn_b = (np.abs(x - 90).sum(axis=2) > 0 for x in (a, b))
+    iou = np.count_nonzero(drawn_a & drawn_b) / np.count_nonzero(drawn_a | drawn_b)
+    assert iou > 0.99
+    both = drawn_a & drawn_b
+    assert np.median(np.abs(a - b).max(axis=2)[both]) <= 2  # the same colours where both draw
+    # differences only along set borders (0.9 %; the raster one row off gives 2.3 %)
+    assert np.mean(np.abs(a - b).max(axis=2)[both] > 40) < 0.015
+
+
+def test_map_raster_follows_config_changes(site) -> None:
+    cam = site_camera(site, 2.0)
+    r = _renderer(cam, site, layers=("planar",))
+    T = oblique_pose(site, 20.0, 1.0)
+    assert r.splat_layer("planar", T)[0].shape == (480, 640)
+    r.set_config(r.config.replace(map_max_width_px=320))
+    assert r.map_camera.width == 320 and r.splat_layer("planar", T)[0].shape == (240, 320)
+    r.set_config(r.config.replace(map_max_width_px=0))
+    assert r.map_camera is r.camera
+    with pytest.raises(OverlayError, match="map_max_width_px"):
+        OverlayConfig(map_max_width_px=8)
+
+
 def test_variable_density_gets_local_splat_sizes() -> None:
     from rock_tracking.overlay.splat import build_index, chunk_spacing
 

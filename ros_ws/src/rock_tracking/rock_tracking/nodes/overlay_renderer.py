@@ -93,6 +93,10 @@ DRAW_PARAMS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "near_m": ("nearest depth drawn [m]", {"range": (0.001, 1000.0)}),
     "far_m": ("farthest depth drawn [m]", {"range": (0.01, 100000.0)}),
+    "map_max_width_px": (
+        "map layers are splatted on a raster at most this wide and upsampled to the image [px]; 0 = image size",
+        {"range": (0, 16384)},
+    ),
 }
 SUPPORTED_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16")
 

@@ -58,6 +58,12 @@ class OverlayConfig:
         max_position_std_m: the pose is not trusted when its position standard deviation (from the
             covariance) exceeds this [m]; 0 = do not check.
         near_m / far_m: depth range drawn [m].
+        map_max_width_px: the map layers are splatted on a raster at most this wide (the camera
+            scaled down, same field of view) and drawn on the full-size image by nearest-neighbour
+            upsampling; the splat pixel sizes (``min_point_px``, ``max_point_px``, ``lod_px``) are
+            pixels of that raster.  Splatting costs grow with the raster area (4x from 640x480 to
+            1280x720), while the map's own detail (its point spacing, 2-5 cm) rarely needs more
+            than ~640 px across a tablet view.  0 = always the camera's own size.
     """
 
     layers: list[str] = field(default_factory=lambda: ["planar"])
@@ -81,6 +87,7 @@ class OverlayConfig:
     max_position_std_m: float = 0.0
     near_m: float = 0.1
     far_m: float = 1000.0
+    map_max_width_px: int = 640
 
     def __post_init__(self) -> None:
         self.validate()
@@ -124,6 +131,8 @@ class OverlayConfig:
             raise bad("edge_step_m", "use a value in [0.001, 100] m")
         if not 0.0 <= self.max_position_std_m <= 1000.0:
             raise bad("max_position_std_m", "use 0 (off) or a limit in m")
+        if not (int(self.map_max_width_px) == 0 or 32 <= int(self.map_max_width_px) <= 16384):
+            raise bad("map_max_width_px", "use 0 (the camera's size) or a raster width in [32, 16384] px")
         if not 0.0 < self.near_m < self.far_m:
             raise bad("near_m", f"need 0 < near_m < far_m = {self.far_m}")
 

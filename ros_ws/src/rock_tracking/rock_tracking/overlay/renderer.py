@@ -49,6 +49,7 @@ from rock_tracking.overlay.splat import (
     build_index,
     chunk_spacing,
     splat,
+    upsample_map,
     visible_chunks,
 )
 from rock_tracking.overlay.status import PoseStatus, draw_banner, draw_status_line, draw_warning, pose_problem
@@ -137,18 +138,30 @@ class OverlayRenderer:
         if not isinstance(camera, PinholeCamera):
             raise OverlayError(f"camera must be a rock_msgs_py.camera.PinholeCamera, got {type(camera).__name__}")
         self.camera = camera
-        W, H = camera.width, camera.height
+        self._bounds_core = self._normalised_bounds(camera)
+        self._setup_raster()
+
+    def _setup_raster(self) -> None:
+        """The map raster (:attr:`map_camera`, at most ``map_max_width_px`` wide), its buffers and the
+        nearest-neighbour maps from image pixels to raster pixels."""
+        camera, mw = self.camera, int(self.config.map_max_width_px)
+        self.map_camera = camera.scaled(mw / camera.width) if 0 < mw < camera.width else camera
+        W, H = self.map_camera.width, self.map_camera.height
         self._zbuf = np.empty((H, W), np.float32)
         self._zocc = np.empty((H, W), np.float32)
         self._ibuf = np.empty((H, W), np.int32)
         self._scratch = np.empty((H, W), np.int32)
-        self._bounds_core = self._normalised_bounds(camera)
+        self._rows = upsample_map(camera.height, H)
+        self._cols = upsample_map(camera.width, W)
         self._bounds = self._bounds_with_margin()
 
     def set_config(self, config: OverlayConfig) -> None:
         """Replace the drawing configuration (validated)."""
         config.validate()
+        resize = int(config.map_max_width_px) != int(self.config.map_max_width_px)
         self.config = config
+        if resize:
+            self._setup_raster()
         self._bounds = self._bounds_with_margin()
 
     @staticmethod
@@ -174,8 +187,8 @@ class OverlayRenderer:
 
     def _bounds_with_margin(self) -> F64:
         # splats of points just outside the field still reach into the image
-        mx = (0.5 * self.config.max_point_px + 1.0) / self.camera.fx
-        my = (0.5 * self.config.max_point_px + 1.0) / self.camera.fy
+        mx = (0.5 * self.config.max_point_px + 1.0) / self.map_camera.fx
+        my = (0.5 * self.config.max_point_px + 1.0) / self.map_camera.fy
         b = self._bounds_core
         return np.array([b[0] - mx, b[1] + mx, b[2] - my, b[3] + my], np.float64)
 
@@ -312,8 +325,8 @@ class OverlayRenderer:
             layer.index,
             vis,
             T_cs,
-            self.camera.K,
-            self.camera.D,
+            self.map_camera.K,
+            self.map_camera.D,
             self._bounds,
             cfg.near_m,
             cfg.far_m,
@@ -331,7 +344,8 @@ class OverlayRenderer:
         return int(vis[0].size), n_in
 
     def occluder_depth(self, T_slope_camera: ArrayLike, depth: F32 | None = None) -> F32 | None:
-        """The occluder z-depth buffer (H, W) [m] (inf = free) for this pose, or None if there is none."""
+        """The occluder z-depth buffer [m] (inf = free) on the map raster (:attr:`map_camera`) for this pose, or
+        None if there is none.  ``depth``: an extra z-depth map at the camera's or the raster's size."""
         cfg = self.config
         T_cs = invert(np.asarray(T_slope_camera, dtype=np.float64))
         drawn_pts = [self.layers[n] for n in cfg.layers if n in self.layers and self.layers[n].kind != "lines"]
@@ -360,10 +374,20 @@ class OverlayRenderer:
             self._splat_into(ly, T_cs, zocc, self._scratch, None)
         if depth is not None:
             d = np.asarray(depth, dtype=np.float32)
+            full = (self.camera.height, self.camera.width)
+            if d.shape == full and d.shape != zocc.shape:
+                d = d[self._rows_down()][:, self._cols_down()]
             if d.shape != zocc.shape:
-                raise OverlayError(f"depth map is {d.shape}, the camera is {zocc.shape}; render it at the camera size")
+                raise OverlayError(f"depth map is {d.shape}, the camera is {full}; render it at the camera size")
             np.minimum(zocc, np.where(np.isfinite(d) & (d > 0), d, np.inf), out=zocc)
         return zocc
+
+    def _rows_down(self) -> NDArray[np.int64]:
+        """Image row sampled for each map-raster row (its pixel centre), for resampling full-size inputs."""
+        return upsample_map(self.map_camera.height, self.camera.height)
+
+    def _cols_down(self) -> NDArray[np.int64]:
+        return upsample_map(self.map_camera.width, self.camera.width)
 
     def _occluders_ready(self, layers: list[Layer], minus: Layer | None) -> list[Layer]:
         """[the merged occluder] when it is built for the current layers; with ``background_occluder`` and
@@ -411,8 +435,10 @@ class OverlayRenderer:
     def splat_layer(
         self, name: str, T_slope_camera: ArrayLike, depth: F32 | None = None
     ) -> tuple[F32, NDArray[np.int64]]:
-        """Z-buffer ``(H, W)`` [m] and the winning point per pixel ``(H, W)`` as an index into the points given
-        to :meth:`set_layer` (-1 = none), with the occlusion of :meth:`render`.  For tests and tools."""
+        """Z-buffer ``(h, w)`` [m] and the winning point per pixel ``(h, w)`` as an index into the points given
+        to :meth:`set_layer` (-1 = none), with the occlusion of :meth:`render`, on the map raster
+        (:attr:`map_camera`: the camera's size unless it is wider than ``map_max_width_px``).  For tests
+        and tools."""
         layer = self._layer(name)
         T = np.asarray(T_slope_camera, dtype=np.float64)
         occ = self.occluder_depth(T, depth)
@@ -493,7 +519,7 @@ class OverlayRenderer:
             rgb, a256 = self._colors(layer)
             info.visible_chunks[name] = nvis
             info.points_in_view[name] = n_in
-            info.pixels_drawn[name] = blend(out, self._ibuf, rgb, a256)
+            info.pixels_drawn[name] = blend(out, self._ibuf, rgb, a256, self._rows, self._cols)
             if occ is None:
                 drawn_z = self._zbuf if drawn_z is None else np.minimum(drawn_z, self._zbuf)
         edges = self.layers.get("template_edges")
@@ -526,10 +552,11 @@ class OverlayRenderer:
         if not ok.any():
             return 0
         ua, ub, um = self.camera.project(Ac[ok]), self.camera.project(Bc[ok]), self.camera.project(Mc[ok])
-        if zdepth is not None:
-            W, H = self.camera.width, self.camera.height
-            iu = np.clip(np.round(um[:, 0]).astype(np.int64), 0, W - 1)
-            iv = np.clip(np.round(um[:, 1]).astype(np.int64), 0, H - 1)
+        if zdepth is not None:  # on the map raster: image pixel centres scaled by the raster's factor
+            H, W = zdepth.shape
+            sx, sy = W / self.camera.width, H / self.camera.height
+            iu = np.clip(np.floor((um[:, 0] + 0.5) * sx).astype(np.int64), 0, W - 1)
+            iv = np.clip(np.floor((um[:, 1] + 0.5) * sy).astype(np.int64), 0, H - 1)
             # an edge lies on the boundary of its faces: allow twice the occlusion slack
             zo = zdepth[iv, iu]
             vis = Mc[ok, 2] <= zo * (1.0 + 2 * cfg.occlusion_rel) + 2 * cfg.occlusion_abs_m

@@ -253,13 +253,15 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
 
 
 @numba.njit(cache=True, nogil=True)
-def _blend_kernel(out, ibuf, rgb, a256):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    """out = ((256 - a) out + a rgb[i] + 128) >> 8 where ibuf = i >= 0, a = a256[i] (0..256); returns pixels drawn."""
-    H, W = ibuf.shape
+def _blend_kernel(out, ibuf, rgb, a256, rows, cols):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """out[v, u] = ((256 - a) out + a rgb[i] + 128) >> 8 where i = ibuf[rows[v], cols[u]] >= 0, a = a256[i]
+    (0..256); returns the pixels drawn.  ``rows`` / ``cols`` map output pixels to ``ibuf`` pixels."""
+    H, W = out.shape[0], out.shape[1]
     n = 0
     for v in range(H):
+        rv = rows[v]
         for u in range(W):
-            i = ibuf[v, u]
+            i = ibuf[rv, cols[u]]
             if i < 0:
                 continue
             a = np.int32(a256[i])
@@ -270,6 +272,14 @@ def _blend_kernel(out, ibuf, rgb, a256):  # type: ignore[no-untyped-def]  # prag
             for ch in range(3):
                 out[v, u, ch] = np.uint8((b * np.int32(out[v, u, ch]) + a * np.int32(rgb[i, ch]) + 128) >> 8)
     return n
+
+
+def upsample_map(n_out: int, n_in: int) -> I64:
+    """Nearest-neighbour index map from ``n_out`` output pixels to ``n_in`` raster pixels along one axis:
+    output pixel ``k`` takes the raster pixel whose area contains its centre, ``floor((k + 0.5) n_in / n_out)``
+    (the pixel-centre convention of :meth:`rock_msgs_py.camera.PinholeCamera.scaled`)."""
+    k = np.floor((np.arange(n_out) + 0.5) * (n_in / n_out)).astype(np.int64)
+    return np.clip(k, 0, n_in - 1)
 
 
 def visible_chunks(
@@ -368,7 +378,25 @@ def blend_weights(weight: NDArray[np.uint8], alpha: float) -> NDArray[np.uint16]
     return np.round(weight.astype(np.float32) * (float(alpha) * 256.0 / 255.0)).astype(np.uint16)
 
 
-def blend(out: NDArray[np.uint8], ibuf: NDArray[np.int32], rgb: NDArray[np.uint8], a256: NDArray[np.uint16]) -> int:
+def blend(
+    out: NDArray[np.uint8],
+    ibuf: NDArray[np.int32],
+    rgb: NDArray[np.uint8],
+    a256: NDArray[np.uint16],
+    rows: I64 | None = None,
+    cols: I64 | None = None,
+) -> int:
     """Alpha-blend point colours ``rgb`` (N, 3) with per-point factors ``a256`` (:func:`blend_weights`) into
-    ``out`` (H, W, 3) where ``ibuf`` >= 0, in place; returns the number of pixels changed."""
-    return int(_blend_kernel(out, ibuf, rgb, a256))
+    ``out`` (H, W, 3) where ``ibuf`` >= 0, in place; returns the number of pixels changed.
+
+    ``ibuf`` may be a smaller raster than ``out``: ``rows`` (H,) / ``cols`` (W,) give the ``ibuf`` row /
+    column of every output row / column (:func:`upsample_map`); None = the same size."""
+    H, W = out.shape[:2]
+    rows = np.arange(H, dtype=np.int64) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
+    cols = np.arange(W, dtype=np.int64) if cols is None else np.ascontiguousarray(cols, dtype=np.int64)
+    fits = rows.shape == (H,) and cols.shape == (W,)
+    if not fits or rows.max(initial=0) >= ibuf.shape[0] or cols.max(initial=0) >= ibuf.shape[1]:
+        raise OverlayError(
+            f"blend: index maps {rows.shape} / {cols.shape} do not fit output {out.shape[:2]} and raster {ibuf.shape}"
+        )
+    return int(_blend_kernel(out, ibuf, rgb, a256, rows, cols))
