@@ -34,6 +34,7 @@ vio_fallback:
     process_width_px: 320  # front end runs on the image scaled to this width (never enlarged; 0 = use process_scale) [px]
     klt_reference: true  # refine each KLT track against the frame it was detected in (no frame-to-frame drift) [-]
     klt_reference_max_px: 3.0  # largest correction of that refinement; beyond it the chained position is kept [px, full resolution]
+    klt_reference_width_px: 640  # the refinement runs on the image scaled to at most this width (0 = full size; cost grows with the area) [px]
     dark_mean_threshold: 20.0  # mean grey below this flags a DARK frame [grey levels]
     low_texture_features: 25  # fewer tracked features than this flags LOW_TEXTURE [-]
     fast_motion_rad_s: 2.0  # gyro rate above this flags FAST_MOTION [rad/s]

@@ -54,6 +54,7 @@ class VioConfig:
     process_width_px: int = 320
     klt_reference: bool = True
     klt_reference_max_px: float = 3.0
+    klt_reference_width_px: int = 640
     dark_mean_threshold: float = 20.0
     low_texture_features: int = 25
     fast_motion_rad_s: float = 2.0
@@ -166,6 +167,10 @@ PARAMETER_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "klt_reference_max_px": (
         "largest correction of that refinement; beyond it the chained position is kept [px, full resolution]",
         (0.1, 20.0),
+    ),
+    "klt_reference_width_px": (
+        "the refinement runs on the image scaled to at most this width (never enlarged; 0 = full size) [px]",
+        (0, 8192),
     ),
     "dark_mean_threshold": ("mean grey below this flags a DARK frame [grey levels]", (0.0, 255.0)),
     "low_texture_features": ("fewer tracked features than this flags LOW_TEXTURE [-]", (0, 2000)),

@@ -74,7 +74,9 @@ class VisualInertialOdometry:
                                  quality=cfg.feature_quality, min_distance_px=cfg.feature_min_distance_px,
                                  window_px=cfg.klt_window_px, levels=cfg.klt_levels, fb_max_px=cfg.fb_max_px,
                                  scale=self.process_scale, reference=cfg.klt_reference,
-                                 reference_max_px=cfg.klt_reference_max_px)  # fmt: skip
+                                 reference_max_px=cfg.klt_reference_max_px,
+                                 reference_scale=(min(1.0, cfg.klt_reference_width_px / float(camera.width))
+                                                  if cfg.klt_reference_width_px > 0 else 1.0))  # fmt: skip
         f = 0.5 * (camera.fx + camera.fy)
         self.map = LandmarkMap(cfg.min_parallax_deg, cfg.max_landmarks, cfg.pixel_sigma_px / f)
         self.filter = PoseFilter(T_ci, gravity=cfg.gravity, use_accelerometer=cfg.use_accelerometer,

@@ -8,9 +8,10 @@ locked through fast pans.
 
 Frame-to-frame KLT chaining lets a track slide by a fraction of a pixel per frame, which adds up
 to pixels over seconds (and to centimetres of pose drift out of view).  With ``reference=True``
-each track also keeps the frame it was detected in (its *reference*, at the input's full resolution)
-and its position there; after the frame-to-frame step the position is re-estimated by KLT from
-that reference patch, at full resolution, starting at the chained position.  The result replaces the chained one when
+each track also keeps the frame it was detected in (its *reference*, at the input's full resolution,
+or scaled down to ``reference_scale`` for large images) and its position there; after the
+frame-to-frame step the position is re-estimated by KLT from that reference patch, at that
+resolution, starting at the chained position.  The result replaces the chained one when
 it lies within ``reference_max_px`` of it (a larger disagreement means the patch changed too
 much: the chained position is kept).  The position then no longer accumulates the per-frame
 error; a track stays tied to where it was first seen.
@@ -52,10 +53,13 @@ class KltFrontEnd:
     def __init__(self, camera: PinholeCamera, *, max_features: int = 160, min_features: int = 90,
                  quality: float = 0.005, min_distance_px: float = 14.0, window_px: int = 21, levels: int = 3,
                  fb_max_px: float = 1.0, scale: float = 0.5, reference: bool = True,
-                 reference_max_px: float = 2.0, reference_levels: int = 1) -> None:  # fmt: skip
+                 reference_max_px: float = 2.0, reference_levels: int = 1,
+                 reference_scale: float = 1.0) -> None:  # fmt: skip
         """``reference``: refine each track against the frame it was detected in (module docstring);
         ``reference_max_px``: largest accepted correction of that refinement [px, full resolution];
-        ``reference_levels``: pyramid levels of the refinement (the chained position is a close guess)."""
+        ``reference_levels``: pyramid levels of the refinement (the chained position is a close guess);
+        ``reference_scale``: image scale of the refinement (1 = full resolution; OpenCV's KLT computes the
+        derivatives of the whole reference image on every call, so its cost grows with the image area)."""
         self.camera = camera
         self.max_features = int(max_features)
         self.min_features = int(min_features)
@@ -72,9 +76,12 @@ class KltFrontEnd:
         self.reference = bool(reference)
         self.reference_max = float(reference_max_px)
         self.reference_levels = int(reference_levels)
+        if not 0.0 < float(reference_scale) <= 1.0:
+            raise ValueError(f"reference_scale must be in (0, 1], got {reference_scale}")
+        self.reference_scale = float(reference_scale)
         self._ref_of: NDArray[np.int64] = np.zeros(0, np.int64)  # reference frame number of each track
         self._ref_pts: NDArray[np.float32] = np.zeros((0, 2), np.float32)  # its position there (full-res px)
-        self._refs: dict[int, NDArray[np.uint8]] = {}  # frame number -> its full-resolution image
+        self._refs: dict[int, NDArray[np.uint8]] = {}  # frame number -> its image at reference_scale
         self._frame = 0
         self.n_refined = 0  # tracks refined against their reference on the last frame
         self._crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
@@ -89,23 +96,36 @@ class KltFrontEnd:
         self._refs = {}
 
     def _refine(self, gray: NDArray[np.uint8]) -> int:
-        """Re-estimate the tracked positions from their reference frames at the input's full resolution
-        (see the module docstring); returns how many were replaced."""
+        """Re-estimate the tracked positions from their reference frames at ``reference_scale`` (see the
+        module docstring); returns how many were replaced."""
         n = 0
         h, w = gray.shape
+        img_r = self._ref_image(gray)
+        s = self.reference_scale
         for ref, img in self._refs.items():
             sel = np.flatnonzero(self._ref_of == ref)
             if len(sel) == 0 or ref == self._frame:
                 continue
-            guess = self._to_full(self._pts[sel]).astype(np.float32)
-            p, st, _ = cv2.calcOpticalFlowPyrLK(img, gray, self._ref_pts[sel], guess.copy(), winSize=self.win,
-                                                maxLevel=self.reference_levels, criteria=self._crit,
-                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW)  # fmt: skip
+            guess = self._to_full(self._pts[sel])
+            g_r = ((guess + 0.5) * s - 0.5).astype(np.float32)
+            r_r = ((self._ref_pts[sel].astype(np.float64) + 0.5) * s - 0.5).astype(np.float32)
+            p_r, st, _ = cv2.calcOpticalFlowPyrLK(img, img_r, r_r, g_r.copy(), winSize=self.win,
+                                                  maxLevel=self.reference_levels, criteria=self._crit,
+                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)  # fmt: skip
+            p = (p_r.astype(np.float64) + 0.5) / s - 0.5
             ok = (st.ravel() == 1) & (np.linalg.norm(p - guess, axis=1) < self.reference_max)
             ok &= (p[:, 0] >= 1) & (p[:, 0] < w - 1) & (p[:, 1] >= 1) & (p[:, 1] < h - 1)
-            self._pts[sel[ok]] = self._to_small(p[ok].astype(np.float64))
+            self._pts[sel[ok]] = self._to_small(p[ok])
             n += int(ok.sum())
         return n
+
+    def _ref_image(self, gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """``gray`` at ``reference_scale`` (area resize; the input itself at 1)."""
+        if self.reference_scale == 1.0:
+            return gray
+        h, w = gray.shape
+        size = (max(1, int(round(w * self.reference_scale))), max(1, int(round(h * self.reference_scale))))
+        return np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
 
     def _small(self, gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
         if self.scale == 1.0:
@@ -188,7 +208,8 @@ class KltFrontEnd:
             live = set(np.unique(self._ref_of).tolist())
             self._refs = {k: v for k, v in self._refs.items() if k in live}
             if self._frame in live:
-                self._refs[self._frame] = np.array(gray, dtype=np.uint8, copy=True)  # the caller may reuse its buffer
+                # a copy: the caller may reuse its buffer
+                self._refs[self._frame] = np.array(self._ref_image(gray), dtype=np.uint8, copy=True)
         self._prev = small
         px = self._to_full(self._pts)
         xy = self.camera.undistort_points(px) if len(px) else np.zeros((0, 2))
