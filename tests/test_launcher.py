@@ -53,6 +53,8 @@ TWO_NODES = {
         ({"nodes": [{"name": "a", "module": "m"}, {"name": "a", "module": "m"}]}, "duplicate node name"),
         ({"nodes": [{"name": "a", "module": "m", "restart": {"policy": "sometimes"}}]}, "restart policy"),
         ({"ros_domain_id": 999, "nodes": [{"name": "a", "module": "m"}]}, "outside 0–232"),
+        ({"nodes": [{"name": "a", "module": "m", "nice": 25}]}, r"'nice' = 25 must be an integer 0..19"),
+        ({"nodes": [{"name": "a", "module": "m", "nice": "low"}]}, r"'nice' = 'low' must be an integer"),
     ],
 )
 def test_bad_graph_files_are_rejected_before_start(tmp_path: Path, graph: object, match: str) -> None:
@@ -90,6 +92,17 @@ def test_graph_commands_carry_params_remaps_and_namespace(tmp_path: Path) -> Non
     assert "__node:=talker" in cmd and "__ns:=/tablet" in cmd and "camera/image_raw:=cam/image" in cmd
     assert f"--params-file {params.resolve()}" in cmd
     assert node.env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_profile.xml")
+
+
+def test_nice_lowers_the_node_priority(tmp_path: Path) -> None:
+    g = load_graph(
+        write_graph(tmp_path, {"nodes": [{"name": "rec", "module": "m", "nice": 5}, {"name": "b", "module": "m"}]})
+    )
+    rec, b = g.nodes
+    assert Path(rec.command[0]).name == "nice" and rec.command[1:3] == ["-n", "5"] and rec.command[3:5] == b.command[:2]
+    # the command really runs at that niceness (nice(1) prints it when run without a command)
+    out = subprocess.run([rec.command[0], "-n", "5", rec.command[0]], capture_output=True, text=True, check=True)
+    assert int(out.stdout) == 5 + int(subprocess.run([rec.command[0]], capture_output=True, text=True).stdout)
 
 
 def test_inline_parameters_expand_home_and_variables(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -37,6 +37,7 @@ nodes:
       directory: ~/rockar/site/susceptibility                   # EDIT
       template: ~/rockar/site/template/template.json            # EDIT
       voxel_size_m: 0.05
+    nice: 5                            # off the camera -> overlay path: lower CPU priority
   - name: edge_tracker
     package: rock_tracking
     executable: edge_tracker
@@ -60,3 +61,4 @@ nodes:
       all: true                        # everything the graph publishes; nothing recorded is lost
       split_duration_s: 300.0
     restart: {policy: always}
+    nice: 5                            # reliable queues: it catches up while the tracker waits for a frame

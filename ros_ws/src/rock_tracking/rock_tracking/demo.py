@@ -60,6 +60,12 @@ RECORD_TOPICS = [
 ]
 
 
+#: CPU niceness of the nodes off the camera -> pose -> overlay path (recorder, map server, monitor): on a
+#: busy 2-core tablet the scheduler then gives the tracker, the VIO and the renderer the cores first; the
+#: recorder has reliable queues and catches up when they wait for the next frame
+NICE_OFF_PATH = 5
+
+
 def has_executable(package: str, name: str) -> bool:
     try:
         eps = md.distribution(package).entry_points
@@ -100,12 +106,14 @@ def build_graph(
                 "topics": RECORD_TOPICS + ([C.TOPIC_IMAGE, C.TOPIC_OVERLAY] if record_raw_camera else []),
             },
             "restart": {"policy": "never"},
+            "nice": NICE_OFF_PATH,
         },
         {
             "name": "map_server",
             "package": "rock_susceptibility",
             "executable": "susceptibility_map_server",
             "parameters": {"directory": str(prepared / "susceptibility"), "template": str(template)},
+            "nice": NICE_OFF_PATH,
         },
         {
             "name": "edge_tracker",
@@ -128,6 +136,7 @@ def build_graph(
             # overlay is what the recorder takes anyway (a raw subscriber would make the renderer serialise
             # every raw overlay frame)
             "parameters": {"topics": [C.TOPIC_CAMERA_INFO, C.TOPIC_CAMERA_POSE, C.TOPIC_OVERLAY_COMPRESSED]},
+            "nice": NICE_OFF_PATH,
         },
     ]
     vio = has_executable("rock_tracking", "vio_fallback")

@@ -27,6 +27,8 @@ is the project's launcher. A graph file::
         args: []                     # extra command-line arguments (before --ros-args)
         env: {}                      # extra environment
         required: false              # true: when it exits, the whole graph stops (e.g. the player)
+        nice: 0                      # 0..19: lower CPU priority (e.g. the recorder: it has queues and
+                                     # is not on the camera -> overlay path); applied with nice(1)
         restart: {policy: never}     # overrides the graph's
 
 Every problem in the file (bad YAML, unknown key, unknown package or
@@ -41,6 +43,7 @@ from __future__ import annotations
 import argparse
 import importlib.metadata as md
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -59,7 +62,7 @@ from rock_msgs_py.errors import ConfigError
 GRAPH_KEYS = {"graph", "ros_domain_id", "discovery_range", "namespace", "restart", "stop_timeout_s", "nodes"}
 NODE_KEYS = {
     "name", "package", "executable", "module", "params_file", "parameters", "remap",
-    "namespace", "args", "env", "required", "restart",
+    "namespace", "args", "env", "required", "restart", "nice",
 }  # fmt: skip
 RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s"}
 POLICIES = ("never", "on-failure", "always")
@@ -216,6 +219,14 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         else:
             raise GraphError(f"{where}: give 'package' + 'executable', or 'module'")
         command += [str(a) for a in entry.get("args", [])]
+        nice = entry.get("nice", 0)
+        if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+            raise GraphError(f"{where}: 'nice' = {nice!r} must be an integer 0..19 (0 = normal priority)")
+        if nice:
+            nice_exe = shutil.which("nice")
+            if nice_exe is None:
+                raise GraphError(f"{where}: 'nice' needs the nice(1) command, which is not on PATH; remove 'nice'")
+            command = [nice_exe, "-n", str(nice), *command]
         ros_args = ["--ros-args", "-r", f"__node:={name}"]
         ns = entry.get("namespace", graph_ns)
         if ns:
