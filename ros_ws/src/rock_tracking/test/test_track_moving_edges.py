@@ -149,6 +149,15 @@ def test_thin_dark_line_is_located_at_its_centre(center: float) -> None:
     assert np.all(paired.state == SiteState.OK)
     assert np.median(np.abs(paired.offset - center)) < 0.2
     assert np.median(np.abs(plain.offset - center)) > 0.6  # the single-peak rule lands on a flank
+    dark = search_edges(lev, uv, nrm, np.zeros(9, np.int8), 5, 5.0, 30.0, line_pair_px=3.0, line_pair_dark_only=True)
+    np.testing.assert_array_equal(dark.offset, paired.offset)  # a dark line pairs in the dark-only mode too
+    # a bright line (a narrow lit ridge between two edges) pairs only when any polarity may
+    bright = build_pyramid((300 - img.astype(np.int32)).clip(0, 255).astype(np.uint8), 1, 0.0)[0]
+    any_pol = search_edges(bright, uv, nrm, np.zeros(9, np.int8), 5, 5.0, 30.0, line_pair_px=3.0)
+    dark_only = search_edges(bright, uv, nrm, np.zeros(9, np.int8), 5, 5.0, 30.0, line_pair_px=3.0,
+                             line_pair_dark_only=True)  # fmt: skip
+    assert np.median(np.abs(any_pol.offset - center)) < 0.2
+    assert np.median(np.abs(dark_only.offset - center)) > 0.6
     # a plain step edge has no opposite-polarity partner: pairing leaves it alone
     step = _edge_image(0.0, 0.7)
     lev = build_pyramid(step, 1, 0.0)[0]

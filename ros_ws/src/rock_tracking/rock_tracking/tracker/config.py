@@ -50,6 +50,10 @@ PARAMETER_DOCS: dict[str, tuple[str, Any]] = {
         (0.0, 10.0),
     ),
     "line_pair_ratio": ("the paired peak must be at least this fraction of the strongest", (0.0, 1.0)),
+    "line_pair_polarity": (
+        "which thin lines pair: dark (joint traces; a bright ridge between two edges is left alone) or any",
+        ("dark", "any"),
+    ),
     "blur_sigma_px": (
         "Gaussian smoothing of the full-resolution image before differentiation [px] (0 = off)",
         (0.0, 5.0),
@@ -97,8 +101,9 @@ class TrackerConfig:
     contrast_floor: float = 1.0
     normal_threshold_deg: float = 20.0
     peak_nearest_ratio: float = 1.0
-    line_pair_px: float = 3.0
+    line_pair_px: float = 6.0
     line_pair_ratio: float = 0.5
+    line_pair_polarity: str = "dark"
     blur_sigma_px: float = 0.0
     refine_passes: int = 0
     refine_range_px: int = 3

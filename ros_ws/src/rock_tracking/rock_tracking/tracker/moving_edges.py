@@ -137,6 +137,7 @@ def search_edges(
     nearest_ratio: float = 1.0,
     line_pair_px: float = 0.0,
     line_pair_ratio: float = 0.5,
+    line_pair_dark_only: bool = False,
 ) -> SearchResult:
     """Search ±``search_range`` px along ``normal`` from ``uv`` for every site whose state is OK.
 
@@ -146,7 +147,9 @@ def search_edges(
     least that fraction of the strongest response, the one nearest the predicted edge
     (1 = always the strongest, ViSP's rule).  ``line_pair_px`` > 0: when an opposite-polarity
     candidate at least ``line_pair_ratio`` as strong lies 2..``line_pair_px`` px from the
-    chosen one, the site is a thin line and its position is the midpoint of the pair.
+    chosen one, the site is a thin line and its position is the midpoint of the pair;
+    ``line_pair_dark_only``: only a dark line (falling, then rising grey level along the search
+    line) pairs, not a bright one.
     """
     n = uv.shape[0]
     x = uv.astype(np.float64).copy()
@@ -195,6 +198,10 @@ def search_edges(
         sb = np.sign(signed[rows, best])
         dk = np.abs(k[None, :] - k[best][:, None])
         opp = valid & (np.sign(signed) == -sb[:, None]) & (dk >= 1.5) & (dk <= line_pair_px)
+        if line_pair_dark_only:
+            # a dark line: the grey level falls into it, then rises out of it along the search direction
+            # (a bright ridge between two edges, e.g. a narrow lit face, is not a trace)
+            opp &= np.sign(k[None, :] - k[best][:, None]) == -sb[:, None]
         j = np.argmax(np.where(opp, resp, -1.0), axis=1)
         paired = found & opp[rows, j] & (resp[rows, j] >= line_pair_ratio * r0)
         off = np.where(paired, 0.5 * (off + k[j] + _subpixel(resp, j, rows)), off)

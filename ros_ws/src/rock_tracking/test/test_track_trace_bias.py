@@ -1,0 +1,73 @@
+"""Edge tracker on the synthetic site's traced texture: no systematic pose offset (issues 7, 8).
+
+Joint traces are dark bands centred on the rock edges. Across such a band the grey level falls on
+one face and rises on the other, so a moving-edge site sees two opposite-polarity gradient peaks;
+the stronger one lies on the brighter face. Taking it alone pulls every edge towards its lit face
+(the upper one, with the sun above), which the pose fit absorbs as a camera placed ~1 cm too low
+at 640x480 and ~5 cm at 1280x960. ``line_pair_px`` takes the midpoint of such pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.pose import so3_exp
+from rock_tracking.tracker import EdgeTracker, TrackerConfig, TrackerState
+
+
+@pytest.fixture(scope="module")
+def site_scene():
+    from rock_susceptibility.sim.render import SiteRenderer
+    from rock_susceptibility.sim.site import default_spec, generate_site
+    from rock_susceptibility.template.pipeline import build
+    from rock_susceptibility.template.planes import planes_from_site
+
+    site = generate_site(default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.05, texel_m=0.015))
+    w, h = site.camera_size
+    cfg = {
+        "camera": {"width": int(w), "height": int(h), "K": np.asarray(site.camera_K).tolist()},
+        "tir": {
+            "corners": np.asarray(site.tir_corners).tolist(),
+            "observer_distance_m": float(site.spec.camera_distance_m),
+        },
+        "vgsi": {"positions": 7},
+        "report": {"enabled": False},
+    }
+    tpl = build(site.vertices, site.faces, planes_from_site(site), cfg, "pro_sp", texture=site.texture, uv=site.uv,
+                progress=False).template  # fmt: skip
+    cam = PinholeCamera(int(w), int(h), np.asarray(site.camera_K, float), np.zeros(5))
+    return SiteRenderer.from_site(site), tpl, cam
+
+
+def _mean_camera_error(site_scene, scale: float, config: TrackerConfig | None) -> np.ndarray:
+    """Mean position error [m] in the camera frame (x right, y down, z forward) over 4 static views."""
+    ren, tpl, cam0 = site_scene
+    cam = cam0 if scale == 1.0 else cam0.scaled(scale)
+    T0 = np.asarray(tpl.T_slope_camera_init, float)
+    rng = np.random.default_rng(0)
+    errs = []
+    for _ in range(4):
+        T = T0.copy()
+        T[:3, :3] = T0[:3, :3] @ so3_exp(rng.normal(0, 0.03, 3))
+        T[:3, 3] = T0[:3, 3] + rng.normal(0, 0.3, 3)
+        img = ren.render(cam.K, cam.width, cam.height, T, noise=False).rgb
+        trk = EdgeTracker(tpl, cam, config) if config is not None else EdgeTracker(tpl, cam)
+        for k in range(8):
+            res = trk.process(img, k, T if k == 0 else None)
+        assert res.state == TrackerState.TRACKING
+        errs.append(T[:3, :3].T @ (res.T_slope_camera[:3, 3] - T[:3, 3]))
+    return np.mean(errs, axis=0)
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.0])
+def test_traced_edges_give_no_vertical_offset(site_scene, scale: float) -> None:
+    e = _mean_camera_error(site_scene, scale, None)
+    assert np.all(np.abs(e) < 0.006), f"mean camera-frame error {np.round(e * 100, 2)} cm at {scale}x 640x480"
+
+
+def test_without_line_pairs_the_lit_faces_pull_the_pose(site_scene) -> None:
+    """The mechanism: with the pairing off, the error is centimetres, mostly along the image vertical."""
+    e = _mean_camera_error(site_scene, 1.0, TrackerConfig(line_pair_px=0.0))
+    assert e[1] > 0.03 and abs(e[1]) > abs(e[0])
