@@ -61,4 +61,3 @@ nodes:
       all: true                        # everything the graph publishes; nothing recorded is lost
       split_duration_s: 300.0
     restart: {policy: always}
-    nice: 5                            # reliable queues: it catches up while the tracker waits for a frame

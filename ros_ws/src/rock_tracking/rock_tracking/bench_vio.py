@@ -41,7 +41,7 @@ AIMS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     benchutil.add_json_argument(parser)
-    parser.add_argument("--seeds", default="0,1,2", help="session seeds, comma-separated")
+    parser.add_argument("--seeds", default="0,1,2,3,4", help="session seeds, comma-separated")
     parser.add_argument("--seconds", type=float, default=24.0, help="look-away session length [s] (24: ~10 s away)")
     parser.add_argument("--scale", type=float, default=1.0, help="image scale of the drift runs (1 = 640x480)")
     parser.add_argument("--timing-seconds", type=float, default=6.0, help="640x480 frames timed [s of session]")

@@ -27,8 +27,8 @@ is the project's launcher. A graph file::
         args: []                     # extra command-line arguments (before --ros-args)
         env: {}                      # extra environment
         required: false              # true: when it exits, the whole graph stops (e.g. the player)
-        nice: 0                      # 0..19: lower CPU priority (e.g. the recorder: it has queues and
-                                     # is not on the camera -> overlay path); applied with nice(1)
+        nice: 0                      # 0..19: lower CPU priority for nodes off the camera -> overlay
+                                     # path (map server, monitor); applied with nice(1)
         restart: {policy: never}     # overrides the graph's
 
 Every problem in the file (bad YAML, unknown key, unknown package or
