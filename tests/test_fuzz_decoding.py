@@ -19,7 +19,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, Poi
 
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConversionError, RockARError
-from rock_msgs_py.image import compressed_to_array, image_to_array
+from rock_msgs_py.image import array_to_cdr, cdr_to_image, compressed_to_array, image_to_array
 from rock_msgs_py.pointcloud import msg_to_map_cloud, pointcloud2_to_structured
 from rock_msgs_py.pose import pose_cov_stamped_to_matrix
 
@@ -50,6 +50,33 @@ def test_image_decoding_never_crashes(encoding, width, height, step_extra, big, 
         assert str(exc)  # a message that says what is wrong
         return
     assert arr.shape[:2] == (height, width)
+
+
+@FUZZ
+@given(
+    width=st.integers(0, 12),
+    height=st.integers(0, 12),
+    frame_id=st.text(max_size=9),
+    cut=st.integers(0, 400),
+    flips=st.lists(st.tuples(st.integers(0, 80), st.integers(0, 255)), max_size=4),
+    raw=st.binary(max_size=64),
+)
+def test_serialized_image_decoding_never_crashes(width, height, frame_id, cut, flips, raw) -> None:
+    """Raw (CDR) image subscriptions: truncated, corrupted or random bytes give ConversionError or an array
+    that fits its header."""
+    good = array_to_cdr(np.zeros((height, width, 3), np.uint8), "rgb8", stamp=5, frame_id=frame_id)
+    bad = bytearray(good[: len(good) - min(cut, len(good))] if cut % 3 else good)
+    for pos, val in flips:
+        if pos < len(bad):
+            bad[pos] = val
+    for data in (bytes(bad), raw, b"\x00\x01\x00\x00" + raw):
+        try:
+            arr = image_to_array(cdr_to_image(data, topic="camera/image_raw"), topic="camera/image_raw")
+        except ConversionError as exc:
+            assert str(exc)
+            continue
+        view = cdr_to_image(data)
+        assert arr.shape[:2] == (view.height, view.width)
 
 
 @FUZZ
@@ -105,13 +132,15 @@ def test_pose_decoding_rejects_non_finite_or_degenerate(values) -> None:
     p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = values[3:]
     finite = all(math.isfinite(v) for v in values)
     qn = math.sqrt(sum(v * v for v in values[3:])) if finite else 0.0
-    sane = finite and 1e-3 < qn < 1e6 and all(abs(v) < 1e6 for v in values[:3])
+    # the contract: a unit quaternion, to within 1 % (then normalised); positions are not range-checked here
+    sane = finite and abs(qn - 1.0) < 0.009 and all(abs(v) < 1e6 for v in values[:3])
     try:
         T, cov = pose_cov_stamped_to_matrix(msg)
     except ConversionError as exc:
         assert not sane, f"a valid pose was rejected: {exc}"
         return
     assert finite  # NaN / inf never gets through
+    assert abs(qn - 1.0) <= 0.011, f"a quaternion of norm {qn} was taken"
     assert np.isfinite(T).all()
     np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
 

@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import array
 import re
+import struct
 import sys
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -40,14 +42,18 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from numpy.typing import NDArray
 from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Header
 
 from rock_msgs_py.errors import ConversionError
 from rock_msgs_py.pose import as_stamp
 
 __all__ = [
     "ENCODINGS",
+    "ImageView",
+    "array_to_cdr",
     "array_to_compressed",
     "array_to_image",
+    "cdr_to_image",
     "compressed_encoding",
     "compressed_to_array",
     "encoding_info",
@@ -184,6 +190,114 @@ def array_to_image(arr: NDArray[Any], encoding: str, stamp: Time | int | None = 
     msg.is_bigendian = int(_HOST_BIG and dtype.itemsize > 1)
     msg.step = w * ch * dtype.itemsize
     return msg
+
+
+# --- serialized (CDR) images: subscriptions with raw=True, publishers given bytes --------------
+# rclpy converts a message's uint8[] into a Python array on every take and copies it again on every
+# publish (1-2 ms per 1280x720 frame each way).  A raw subscription gets the serialized bytes; the
+# layout of sensor_msgs/Image in CDR (XCDR1, what rmw_fastrtps writes) is fixed, so the pixels are a
+# slice of those bytes and no copy is needed.  Offsets are aligned relative to the payload, which
+# follows a 4-byte encapsulation header (0x00 0x01 = little endian, 0x00 0x00 = big endian).
+_CDR_LE = b"\x00\x01\x00\x00"
+
+
+@dataclass
+class ImageView:
+    """The fields of a ``sensor_msgs/Image`` read from its CDR bytes; ``data`` is a zero-copy memoryview.
+
+    Duck-types the message for :func:`image_to_array` and for code reading ``header.stamp`` /
+    ``header.frame_id``, ``height``, ``width``, ``encoding``, ``is_bigendian``, ``step``."""
+
+    header: Header
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: memoryview
+
+
+def cdr_to_image(buf: bytes | bytearray | memoryview, topic: str = "") -> ImageView:
+    """Serialized ``sensor_msgs/Image`` -> :class:`ImageView`; :class:`ConversionError` for truncated or
+    malformed bytes (names ``topic``)."""
+    where = f"{topic}: " if topic else ""
+    mv = memoryview(buf).cast("B")
+    n = len(mv)
+    if n < 4 or mv[0] != 0 or mv[1] not in (0, 1):
+        raise ConversionError(f"{where}serialized image: {n} B without a CDR header; is this a sensor_msgs/Image?")
+    end = "<" if mv[1] == 1 else ">"
+    u32 = struct.Struct(end + "I")
+    pos = 0  # relative to the payload (after the 4-byte header)
+
+    def need(k: int, what: str) -> None:
+        if 4 + pos + k > n:
+            raise ConversionError(f"{where}serialized image truncated at {what}: needs {4 + pos + k} B, has {n} B")
+
+    def uint() -> int:
+        nonlocal pos
+        pos += -pos % 4
+        need(4, "a length or size field")
+        v = u32.unpack_from(mv, 4 + pos)[0]
+        pos += 4
+        return int(v)
+
+    def string(what: str) -> str:
+        nonlocal pos
+        k = uint()
+        need(k, what)
+        raw = bytes(mv[4 + pos : 4 + pos + k])
+        pos += k
+        if k == 0 or raw[-1] != 0:
+            raise ConversionError(f"{where}serialized image: {what} is not a NUL-terminated string")
+        try:
+            return raw[:-1].decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConversionError(f"{where}serialized image: {what} is not UTF-8 ({exc})") from None
+
+    sec = struct.unpack_from(end + "i", mv, 4)[0] if n >= 8 else None
+    if sec is None:
+        raise ConversionError(f"{where}serialized image truncated in the header stamp ({n} B)")
+    pos = 4
+    nanosec = uint()
+    frame_id = string("header.frame_id")
+    height, width = uint(), uint()
+    encoding = string("encoding")
+    need(1, "is_bigendian")
+    big = int(mv[4 + pos])
+    pos += 1
+    step = uint()
+    size = uint()
+    need(size, "data")
+    data = mv[4 + pos : 4 + pos + size]
+    header = Header(frame_id=frame_id)
+    header.stamp.sec, header.stamp.nanosec = int(sec), nanosec
+    return ImageView(header, height, width, encoding, big, step, data)
+
+
+def array_to_cdr(arr: NDArray[Any], encoding: str, stamp: Time | int | None = None, frame_id: str = "") -> bytes:
+    """ndarray -> the serialized ``sensor_msgs/Image`` (little-endian CDR) that :func:`array_to_image` +
+    ``rclpy.serialization.serialize_message`` give, for ``Publisher.publish(bytes)``: one copy of the pixels."""
+    a = np.asarray(arr)
+    dtype, ch = _check_array(a, encoding)
+    if a.dtype.byteorder not in ("=", "|") and a.dtype.itemsize > 1 and (a.dtype.byteorder == ">") != _HOST_BIG:
+        a = a.astype(dtype)
+    if _HOST_BIG and dtype.itemsize > 1:
+        a = a.astype(dtype.newbyteorder("<"))  # little-endian CDR carries little-endian pixels here
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)
+    st = as_stamp(stamp)
+    h, w = int(a.shape[0]), int(a.shape[1])
+    fid = frame_id.encode("utf-8") + b"\x00"
+    enc = encoding.encode("ascii") + b"\x00"
+    head = bytearray(struct.pack("<iII", int(st.sec), int(st.nanosec), len(fid)))
+    head += fid
+    head += b"\x00" * (-len(head) % 4)
+    head += struct.pack("<III", h, w, len(enc))
+    head += enc
+    head += b"\x00"  # is_bigendian: the pixels are little endian
+    head += b"\x00" * (-len(head) % 4)
+    head += struct.pack("<II", w * ch * dtype.itemsize, a.nbytes)
+    return b"".join((_CDR_LE, head, a.reshape(-1).view(np.uint8).data if a.size else b""))
 
 
 # --- CompressedImage (image_transport "compressed" conventions) -------------------------

@@ -173,6 +173,28 @@ class RockNode(Node):
             self._level = level
             self._message = message
 
+    def create_image_subscription(
+        self, topic: str, callback: Callable[[Any], None], qos: QoSProfile, bad_key: str = "bad_image"
+    ) -> Any:
+        """Subscribe to a ``sensor_msgs/Image`` topic without rclpy's message conversion: the callback gets
+        an :class:`rock_msgs_py.image.ImageView` whose pixels are a zero-copy slice of the received bytes
+        (rclpy would copy a 1280x720 frame twice more, 1-2 ms each).  Bytes that are no Image are counted
+        under ``bad_key`` and reported in diagnostics; the callback is not called for them."""
+        from sensor_msgs.msg import Image
+
+        from rock_msgs_py.errors import ConversionError
+        from rock_msgs_py.image import cdr_to_image
+
+        def on_raw(data: bytes) -> None:
+            try:
+                view = cdr_to_image(data, topic=topic)
+            except ConversionError as exc:
+                self.problem(bad_key, str(exc))
+                return
+            callback(view)
+
+        return self.create_subscription(Image, topic, on_raw, qos, raw=True)
+
     def warn_throttled(self, message: str, period: float = 5.0) -> None:
         """A warning logged at most once per ``period`` seconds (rclpy throttling)."""
         self.get_logger().warning(message, throttle_duration_sec=period)

@@ -215,3 +215,59 @@ def test_cdr_serialisation_round_trip() -> None:
 
     back_c = deserialize_message(serialize_message(comp), CompressedImage)
     np.testing.assert_array_equal(compressed_to_array(back_c), compressed_to_array(comp))
+
+
+# --- serialized images (raw subscriptions / publishing bytes) -----------------------------------
+@pytest.mark.parametrize(
+    ("shape", "encoding", "dtype", "frame_id"),
+    [
+        ((3, 5, 3), "rgb8", np.uint8, "camera_optical"),
+        ((4, 7), "mono8", np.uint8, ""),
+        ((2, 3), "mono16", np.uint16, "c"),
+        ((2, 2, 4), "bgra8", np.uint8, "ab"),
+        ((3, 1), "32FC1", np.float32, "abc"),
+        ((0, 0, 3), "rgb8", np.uint8, "x" * 17),
+        ((720, 1280, 3), "rgb8", np.uint8, "camera_optical"),
+    ],
+)
+def test_cdr_images_match_rclpy_serialization_both_ways(shape, encoding, dtype, frame_id) -> None:
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from rock_msgs_py.image import array_to_cdr, cdr_to_image
+
+    rng = np.random.default_rng(len(frame_id))
+    a = (rng.random(shape) * 200).astype(dtype)
+    stamp = 1_700_000_123_456_789_012
+    ours = array_to_cdr(a, encoding, stamp=stamp, frame_id=frame_id)
+    ref = serialize_message(array_to_image(a, encoding, stamp=stamp, frame_id=frame_id))
+    # equal up to the alignment padding, which rclpy leaves uninitialised
+    back = deserialize_message(ours, Image)
+    assert (back.height, back.width, back.encoding, back.step, back.header.frame_id) == (
+        shape[0], shape[1], encoding, (shape[1] * a.itemsize * (shape[2] if len(shape) == 3 else 1)), frame_id
+    )  # fmt: skip
+    assert (back.header.stamp.sec, back.header.stamp.nanosec) == divmod(stamp, 10**9)
+    np.testing.assert_array_equal(image_to_array(back), a)
+    assert len(ours) == len(ref)
+    view = cdr_to_image(ref)
+    assert (view.height, view.width, view.encoding, view.step, view.is_bigendian) == (
+        back.height, back.width, back.encoding, back.step, back.is_bigendian
+    )  # fmt: skip
+    assert view.header.frame_id == frame_id
+    assert (view.header.stamp.sec, view.header.stamp.nanosec) == divmod(stamp, 10**9)
+    np.testing.assert_array_equal(image_to_array(view), a)
+    if a.size:
+        assert np.shares_memory(image_to_array(view), np.frombuffer(ref, np.uint8))  # zero copy
+
+
+def test_cdr_image_errors_name_the_topic_and_the_problem() -> None:
+    from rock_msgs_py.image import array_to_cdr, cdr_to_image
+
+    good = array_to_cdr(np.zeros((4, 4, 3), np.uint8), "rgb8", frame_id="cam")
+    with pytest.raises(ConversionError, match=r"/cam/image: serialized image truncated at data"):
+        cdr_to_image(good[:-1], topic="/cam/image")
+    with pytest.raises(ConversionError, match="without a CDR header"):
+        cdr_to_image(b"\x07\x07", topic="/cam/image")
+    lying = bytearray(good)
+    lying[20:24] = (5).to_bytes(4, "little")  # height 5 for 4 rows of data
+    with pytest.raises(ConversionError, match="truncated or its header is wrong"):
+        image_to_array(cdr_to_image(bytes(lying)), topic="/cam/image")

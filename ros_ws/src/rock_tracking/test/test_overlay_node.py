@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
 from rock_msgs_py.camera import PinholeCamera  # noqa: E402
-from rock_msgs_py.image import array_to_image, compressed_to_array, image_to_array  # noqa: E402
+from rock_msgs_py.image import array_to_image, cdr_to_image, compressed_to_array, image_to_array  # noqa: E402
 from rock_msgs_py.pointcloud import map_cloud_to_msg  # noqa: E402
 from rock_msgs_py.pose import matrix_to_pose_cov_stamped, ns_to_stamp  # noqa: E402
 
@@ -47,7 +47,7 @@ def node():
     )
     n.published = []
     n.published_jpeg = []
-    n.pub.publish = n.published.append
+    n.pub.publish = lambda m: n.published.append(cdr_to_image(m))  # the node publishes serialized bytes
     n.pub_jpeg.publish = n.published_jpeg.append
     n.pub.get_subscription_count = lambda: 1  # a viewer is connected to each
     n.pub_jpeg.get_subscription_count = lambda: 1

@@ -24,13 +24,12 @@ import threading
 import time
 from typing import Any
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
 from rock_msgs_py import contract as C
-from rock_msgs_py.image import array_to_image
+from rock_msgs_py.image import array_to_cdr
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_pose_stamped, ns_to_stamp
 from rock_tracking.ingest.camera import CameraFrame, MonotonicStamper
@@ -175,8 +174,8 @@ class CameraImuIngest(RockNode):
                 return
             stamp = self.cam_stamper.stamp(now)
         h, w = frame.image.shape[:2]
-        msg = array_to_image(np.ascontiguousarray(frame.image), "rgb8", stamp=stamp, frame_id=self.camera_frame)
-        self.pub_image.publish(msg)
+        # serialized here in one copy (rclpy's message conversion would copy the pixels twice more)
+        self.pub_image.publish(array_to_cdr(frame.image, "rgb8", stamp=stamp, frame_id=self.camera_frame))
         self.count("frames_out")
         self.set_status("camera.state", "streaming")
         if self.info_template is not None and self.calib is not None:

@@ -43,7 +43,7 @@ from visualization_msgs.msg import Marker
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import RockARError
-from rock_msgs_py.image import array_to_compressed, array_to_image, image_to_array
+from rock_msgs_py.image import array_to_cdr, array_to_compressed, image_to_array
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose import stamp_to_ns
@@ -246,8 +246,8 @@ class OverlayRendererNode(RockNode):
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
         # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
         # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
-        self._image_sub = self.create_subscription(
-            Image, C.TOPIC_IMAGE, self.on_image, to_qos(C.QOS_SENSOR.with_depth(30))
+        self._image_sub = self.create_image_subscription(
+            C.TOPIC_IMAGE, self.on_image, to_qos(C.QOS_SENSOR.with_depth(30))
         )
         self.set_status("layers_wait_s", round(waited, 2))
 
@@ -416,9 +416,7 @@ class OverlayRendererNode(RockNode):
             if info.drawn:
                 self.count("overlays_drawn")
         if self.pub.get_subscription_count() > 0:  # serialising 1 MB per frame only for someone who listens
-            msg = array_to_image(out, "rgb8", stamp=stamp)
-            msg.header.frame_id = header.frame_id
-            self.pub.publish(msg)
+            self.pub.publish(array_to_cdr(out, "rgb8", stamp=stamp, frame_id=header.frame_id))
         if self.publish_compressed and self.pub_jpeg.get_subscription_count() > 0:  # JPEG only for viewers
             jm = array_to_compressed(
                 out, "jpeg", int(self.jpeg_quality), encoding="rgb8", stamp=stamp, frame_id=header.frame_id

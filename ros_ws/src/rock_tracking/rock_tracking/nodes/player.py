@@ -314,10 +314,10 @@ class BagPlayer(RockNode):
 
 def _decode_compressed(data: bytes) -> bytes:
     """CDR of a CompressedImage -> CDR of the decoded ``sensor_msgs/Image`` (rgb8, same header)."""
-    from rclpy.serialization import deserialize_message, serialize_message
+    from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import CompressedImage
 
-    from rock_msgs_py.image import array_to_image, compressed_encoding, compressed_to_array
+    from rock_msgs_py.image import array_to_cdr, compressed_encoding, compressed_to_array
 
     msg = deserialize_message(data, CompressedImage)
     arr = compressed_to_array(msg)
@@ -326,9 +326,7 @@ def _decode_compressed(data: bytes) -> bytes:
         depth = "16" if arr.dtype.itemsize == 2 else "8"
         channels = 1 if arr.ndim == 2 else arr.shape[2]
         enc = {1: "mono", 3: "rgb", 4: "rgba"}[channels] + depth
-    img = array_to_image(arr, enc)
-    img.header = msg.header
-    return serialize_message(img)
+    return array_to_cdr(arr, enc, stamp=msg.header.stamp, frame_id=msg.header.frame_id)
 
 
 def main(args: list[str] | None = None) -> int:

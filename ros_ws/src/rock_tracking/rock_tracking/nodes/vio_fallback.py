@@ -122,7 +122,7 @@ class VioFallbackNode(RockNode):
         self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
-        self.create_subscription(Image, C.TOPIC_IMAGE, self._on_image, sensor)
+        self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
         self._worker.start()
         self.set_status("source", C.POSE_SOURCE_NONE)
         self.set_status("state", "NO_CAMERA_INFO")
