@@ -39,6 +39,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import simplejpeg
 from builtin_interfaces.msg import Time
 from numpy.typing import NDArray
 from sensor_msgs.msg import CompressedImage, Image
@@ -302,6 +303,8 @@ def array_to_cdr(arr: NDArray[Any], encoding: str, stamp: Time | int | None = No
 
 # --- CompressedImage (image_transport "compressed" conventions) -------------------------
 _FMT = {"jpeg": (".jpg", "jpeg"), "jpg": (".jpg", "jpeg"), "png": (".png", "png")}
+#: encodings simplejpeg takes directly: encoding -> (its colorspace, the format string's coded encoding)
+_SIMPLEJPEG_IN = {"rgb8": ("RGB", "bgr8"), "bgr8": ("BGR", "bgr8"), "mono8": ("GRAY", "mono8")}
 
 
 def _to_bgr(a: NDArray[Any], encoding: str) -> tuple[NDArray[Any], str]:
@@ -341,6 +344,14 @@ def array_to_compressed(
     ext, name = _FMT[key]
     if not 1 <= int(quality) <= 100:
         raise ConversionError(f"JPEG quality must be in 1..100, got {quality}")
+    if name == "jpeg" and a.dtype == np.uint8 and encoding in _SIMPLEJPEG_IN:
+        # libjpeg-turbo through simplejpeg: straight from RGB / BGR / grey, about half cv2's time (no
+        # colour conversion first); the format string stays image_transport's
+        colorspace, coded = _SIMPLEJPEG_IN[encoding]
+        src = np.ascontiguousarray(a if a.ndim == 3 else a[:, :, None])
+        data = array.array("B")
+        data.frombytes(simplejpeg.encode_jpeg(src, quality=int(quality), colorspace=colorspace, colorsubsampling="420"))
+        return _compressed_msg(data, stamp, frame_id, f"{encoding}; jpeg compressed {coded}")
     bgr, coded = _to_bgr(a, encoding)
     if name == "jpeg":
         if bgr.dtype != np.uint8:
@@ -356,12 +367,38 @@ def array_to_compressed(
         raise ConversionError(f"cv2.imencode({ext}) failed for a {a.shape} {a.dtype} image")
     data = array.array("B")
     data.frombytes(buf.data)
+    return _compressed_msg(data, stamp, frame_id, f"{encoding}; {name} compressed {coded}")
+
+
+def _compressed_msg(data: array.array[int], stamp: Time | int | None, frame_id: str, fmt: str) -> CompressedImage:
     msg = CompressedImage(check_fields=True)
-    msg.data = data
+    msg.data = data  # with check_fields=True the setter stores an array.array as is
     msg.header.stamp = as_stamp(stamp)
     msg.header.frame_id = frame_id
-    msg.format = f"{encoding}; {name} compressed {coded}"
+    msg.format = fmt
     return msg
+
+
+def _decode_jpeg_fast(raw: NDArray[np.uint8], target: str, where: str) -> NDArray[Any] | None:
+    """A baseline 8-bit JPEG decoded straight into ``target`` (rgb8 / bgr8 / mono8, or "" = rgb8 for colour,
+    mono8 for grey) with simplejpeg; None when another path must decode it (not a JPEG, other targets)."""
+    if raw.size < 4 or raw[0] != 0xFF or raw[1] != 0xD8:
+        return None
+    data = raw.tobytes()
+    try:
+        _, _, space, _ = simplejpeg.decode_jpeg_header(data)
+    except ValueError:
+        return None  # let OpenCV try (and name the problem)
+    grey = space == "Gray"
+    target = target or ("mono8" if grey else "rgb8")
+    colorspace = {"rgb8": "RGB", "bgr8": "BGR", "mono8": "GRAY"}.get(target)
+    if colorspace is None:
+        return None
+    try:
+        img = simplejpeg.decode_jpeg(data, colorspace=colorspace)
+    except Exception as exc:  # noqa: BLE001 - whatever the C decoder reports about a corrupt stream
+        raise ConversionError(f"{where}cannot decode the JPEG CompressedImage of {raw.size} B: {exc}") from None
+    return img[:, :, 0] if colorspace == "GRAY" else img
 
 
 def compressed_encoding(msg: CompressedImage) -> str:
@@ -388,6 +425,9 @@ def compressed_to_array(msg: CompressedImage, encoding: str | None = None, topic
     raw = byte_view(msg.data)
     if raw.size == 0:
         raise ConversionError(f"{where}CompressedImage has no data (format {msg.format!r})")
+    fast = _decode_jpeg_fast(raw, encoding or compressed_encoding(msg), where)
+    if fast is not None:
+        return fast
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ConversionError(f"{where}cannot decode CompressedImage of {raw.size} B, format {msg.format!r}")

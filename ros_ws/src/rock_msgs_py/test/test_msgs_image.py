@@ -5,6 +5,7 @@ from __future__ import annotations
 import array
 import struct
 
+import cv2
 import numpy as np
 import pytest
 from sensor_msgs.msg import Image
@@ -271,3 +272,20 @@ def test_cdr_image_errors_name_the_topic_and_the_problem() -> None:
     lying[20:24] = (5).to_bytes(4, "little")  # height 5 for 4 rows of data
     with pytest.raises(ConversionError, match="truncated or its header is wrong"):
         image_to_array(cdr_to_image(bytes(lying)), topic="/cam/image")
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "mono8"])
+def test_jpeg_fast_path_matches_opencv(encoding: str) -> None:
+    """simplejpeg encodes and decodes the 8-bit JPEGs: OpenCV reads the same pixels, channel order kept."""
+    rng = np.random.default_rng(3)
+    a = cv2.GaussianBlur(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), (0, 0), 2.0)
+    a[10:20, 10:20] = (250, 10, 10)  # red in rgb8 / blue in bgr8
+    x = a if encoding != "mono8" else np.ascontiguousarray(a[:, :, 0])
+    msg = array_to_compressed(x, "jpeg", 95, encoding=encoding)
+    assert msg.format == f"{encoding}; jpeg compressed {'mono8' if encoding == 'mono8' else 'bgr8'}"
+    ours = compressed_to_array(msg)
+    cv = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
+    if encoding == "rgb8":
+        cv = cv2.cvtColor(cv, cv2.COLOR_BGR2RGB)
+    np.testing.assert_array_equal(ours, cv)
+    assert np.abs(ours.astype(int) - x.astype(int)).mean() < 3.0

@@ -19,26 +19,13 @@ from rock_tracking.tracker import EdgeTracker, TrackerConfig, TrackerState
 
 @pytest.fixture(scope="module")
 def site_scene():
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import default_spec, generate_site
-    from rock_susceptibility.template.pipeline import build
-    from rock_susceptibility.template.planes import planes_from_site
+    """The VIO bench's site (seed 7) with its Pro-SP template (ground-truth facets)."""
+    from rock_tracking.bench_vio import _site
 
-    site = generate_site(default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.05, texel_m=0.015))
+    site, ren, tpl = _site(7)
     w, h = site.camera_size
-    cfg = {
-        "camera": {"width": int(w), "height": int(h), "K": np.asarray(site.camera_K).tolist()},
-        "tir": {
-            "corners": np.asarray(site.tir_corners).tolist(),
-            "observer_distance_m": float(site.spec.camera_distance_m),
-        },
-        "vgsi": {"positions": 7},
-        "report": {"enabled": False},
-    }
-    tpl = build(site.vertices, site.faces, planes_from_site(site), cfg, "pro_sp", texture=site.texture, uv=site.uv,
-                progress=False).template  # fmt: skip
     cam = PinholeCamera(int(w), int(h), np.asarray(site.camera_K, float), np.zeros(5))
-    return SiteRenderer.from_site(site), tpl, cam
+    return ren, tpl, cam
 
 
 def _mean_camera_error(site_scene, scale: float, config: TrackerConfig | None) -> np.ndarray:
