@@ -111,6 +111,12 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
         # the clock steps back 1.3 s (stamps of the old timeline are not reused), tracked from the first frame on
         feed(range(12), 1_005_000_000, tracking=12)
         wait_status(n_first + 10)
+        # the EDGE-mode front end runs in its own thread at frontend_nice (5 in the shipped config)
+        nices = [
+            int(Path(t, "stat").read_text().rsplit(")", 1)[1].split()[16])
+            for t in Path(f"/proc/{proc.pid}/task").iterdir()
+        ]
+        assert nices.count(5) == 1 and nices.count(0) >= 2, nices
     finally:
         ex.shutdown()
         node.destroy_node()

@@ -42,6 +42,9 @@ with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.
 from __future__ import annotations
 
 import dataclasses
+import os
+import queue
+import threading
 import time
 from collections import OrderedDict, deque
 from typing import Any
@@ -79,6 +82,10 @@ class VioFallbackNode(RockNode):
         super().__init__("vio_fallback", **kwargs)
         self.edge_wait_s = self.declare("edge_wait_s", 0.08, "wait this long for the edge status of a frame [s]",
                                         range=(0.0, 1.0))  # fmt: skip
+        self.frontend_nice = int(self.declare(
+            "frontend_nice", 5, "in EDGE mode the front end (KLT, ray casts) runs after the pose is out, in a "
+            "thread this much nicer (0 = in the worker itself): the tracker and the renderer get the CPU first",
+            range=(0, 19), read_only=True))  # fmt: skip
         defaults = dataclasses.asdict(VioConfig())
         values: dict[str, Any] = {}
         for name, (doc, rng) in PARAMETER_DOCS.items():
@@ -111,6 +118,15 @@ class VioFallbackNode(RockNode):
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._last_stats = FrameStats()  # front-end counts of the last complete frame (for early statuses)
+        # the EDGE-mode front end of frame N runs in its own (lower-priority) thread; frame N + 1 starts
+        # only once it is done (the core is sequential), so results are those of the single-thread order
+        self._front_jobs: queue.Queue[tuple[VioFallback, np.ndarray, int] | None] = queue.Queue()
+        self._front_idle = threading.Event()
+        self._front_idle.set()
+        self._front: threading.Thread | None = None
+        if self.frontend_nice > 0:
+            self._front = threading.Thread(target=self._front_work, name="vio_fallback_frontend", daemon=True)
+            self._front.start()
         reliable = to_qos(C.QOS_RELIABLE)
         sensor = to_qos(C.QOS_SENSOR)
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, reliable)
@@ -230,6 +246,7 @@ class VioFallbackNode(RockNode):
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
             stamp = stamp_to_ns(msg.header.stamp)
+            self._front_idle.wait()  # the previous frame's front end first
             if self._last_frame_ns is not None and stamp < self._last_frame_ns - CLOCK_JUMP_NS:
                 core = self._restart_after_clock_jump(stamp)
             self._last_frame_ns = stamp
@@ -320,11 +337,39 @@ class VioFallbackNode(RockNode):
         # it), then run the front end for the landmarks
         self._publish(core, early, msg)
         n_flags = len(early.pose.flags)
+        if self._front is not None:
+            self._front_idle.clear()
+            self._front_jobs.put((core, img, n_flags))
+        else:
+            self._finish(core, img, n_flags)
+
+    def _finish(self, core: VioFallback, img: np.ndarray, n_flags: int) -> None:
+        """The EDGE-mode rest of a frame after its pose went out: front end and landmark bookkeeping."""
         out = core.finish(img)
         self._last_stats = out.stats
         for f in out.pose.flags[n_flags:]:  # front-end flags (DARK, LOW_TEXTURE) found after publishing
             self.count(f"flag_{f.lower()}")
         self.set_status("vio_ms", f"{out.ms:.1f}")
+
+    def _front_work(self) -> None:
+        try:  # Linux: a thread's nice value is its own; raising it needs no privilege
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.frontend_nice)
+        except (AttributeError, OSError) as exc:
+            self.get_logger().warning(
+                f"frontend_nice {self.frontend_nice} not applied ({exc}); running at normal priority"
+            )
+        while True:
+            job = self._front_jobs.get()
+            if job is None:
+                return
+            try:
+                self._finish(*job)
+            except RockARError as exc:
+                self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
+            except Exception as exc:  # keep the node alive; counted and logged
+                self.problem("vio_error", f"VIO front end failed on a frame: {exc!r}")
+            finally:
+                self._front_idle.set()
 
     def _publish(self, core: VioFallback, out: FallbackOutput, msg: Image) -> None:
         p = out.pose
@@ -378,6 +423,9 @@ class VioFallbackNode(RockNode):
 
     def destroy_node(self) -> None:
         self._worker.stop()
+        if self._front is not None:
+            self._front_jobs.put(None)
+            self._front.join(timeout=2.0)
         super().destroy_node()
 
 
