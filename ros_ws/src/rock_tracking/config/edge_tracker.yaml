@@ -24,7 +24,7 @@ edge_tracker:
     contrast_floor: 1.0            # lowest effective contrast threshold [grey levels / px]
     normal_threshold_deg: 20.0     # max angle between gradient and projected edge normal [deg] ("Normal threshold")
     peak_nearest_ratio: 1.0        # 1 = strongest candidate (ViSP); < 1: nearest among those >= ratio x strongest
-    line_pair_px: 6.0              # opposite-polarity peaks <= this apart form a thin line (joint trace): use the midpoint [px]
+    line_pair_px: 6.0              # opposite-polarity peaks <= this apart form a thin line (joint trace): use the midpoint [px, full res; halved per pyramid level]
     line_pair_ratio: 0.5           # the weaker peak of a line pair must be >= this fraction of the stronger
     line_pair_polarity: dark       # dark: only dark lines (joint traces) pair; any: bright ridges too
     blur_sigma_px: 0.0             # Gaussian pre-smoothing of the full-resolution image [px] (0 = off)

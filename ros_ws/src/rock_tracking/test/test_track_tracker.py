@@ -202,3 +202,21 @@ def test_state_machine_init_loss_jump_and_reanchoring() -> None:
         trk2.process(img, i)
     np.testing.assert_allclose(invert(f2.starts[2]), sc.T_slope_camera_init, atol=1e-12)
     assert not np.allclose(invert(f2.starts[1]), sc.T_slope_camera_init)  # it had moved before the reset
+
+
+def test_line_pair_window_is_in_full_resolution_pixels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The joint-trace pairing window halves with each pyramid level (a trace is half as wide there)."""
+    import rock_tracking.tracker.tracker as tracker_mod
+
+    seen: dict[int, set[float]] = {}
+    real = tracker_mod.search_edges
+
+    def spy(level, *args, **kwargs):  # noqa: ANN001, ANN202
+        seen.setdefault(level.gray.shape[1], set()).add(float(args[7]))  # line_pair_px
+        return real(level, *args, **kwargs)
+
+    monkeypatch.setattr(tracker_mod, "search_edges", spy)
+    sc, ren, tpl = _setup(0)
+    trk = EdgeTracker(tpl, CAM, TrackerConfig(line_pair_px=6.0, init_pyramid_levels=3, min_level_width_px=40))
+    trk.process(ren.render(CAM, sc.T_slope_camera_init, rng=np.random.default_rng(0)), stamp_ns=0)
+    assert seen == {320: {6.0}, 160: {3.0}, 80: {1.5}}

@@ -46,7 +46,7 @@ PARAMETER_DOCS: dict[str, tuple[str, Any]] = {
     ),
     "line_pair_px": (
         "max distance of an opposite-polarity gradient peak that makes a thin line: the site "
-        "goes to the pair's midpoint [px] (0 = off)",
+        "goes to the pair's midpoint [px at full resolution; halved per pyramid level] (0 = off)",
         (0.0, 10.0),
     ),
     "line_pair_ratio": ("the paired peak must be at least this fraction of the strongest", (0.0, 1.0)),

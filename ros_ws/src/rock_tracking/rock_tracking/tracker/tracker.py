@@ -196,7 +196,7 @@ class EdgeTracker:
             sites = sample_sites(self.model, cam, T, step, search_range + 2.0, cfg.max_sites_per_edge, self._occ)
             sr = search_edges(levels[lev], sites.uv, sites.normal, sites.state, search_range,
                               self._contrast, cfg.normal_threshold_deg, cfg.peak_nearest_ratio,
-                              cfg.line_pair_px, cfg.line_pair_ratio,
+                              cfg.line_pair_px * 0.5**lev, cfg.line_pair_ratio,
                               cfg.line_pair_polarity == "dark")  # fmt: skip
             m = np.flatnonzero(sr.state == SiteState.OK)
             if m.size >= max(12, cfg.min_sites // 2):
