@@ -255,9 +255,8 @@ def cdr_to_image(buf: bytes | bytearray | memoryview, topic: str = "") -> ImageV
         except UnicodeDecodeError as exc:
             raise ConversionError(f"{where}serialized image: {what} is not UTF-8 ({exc})") from None
 
-    sec = struct.unpack_from(end + "i", mv, 4)[0] if n >= 8 else None
-    if sec is None:
-        raise ConversionError(f"{where}serialized image truncated in the header stamp ({n} B)")
+    need(4, "header.stamp")
+    sec = struct.unpack_from(end + "i", mv, 4)[0]
     pos = 4
     nanosec = uint()
     frame_id = string("header.frame_id")
@@ -391,9 +390,9 @@ def _decode_jpeg_fast(raw: NDArray[np.uint8], target: str, where: str) -> NDArra
         return None  # let OpenCV try (and name the problem)
     grey = space == "Gray"
     target = target or ("mono8" if grey else "rgb8")
-    colorspace = {"rgb8": "RGB", "bgr8": "BGR", "mono8": "GRAY"}.get(target)
-    if colorspace is None:
+    if target not in _SIMPLEJPEG_IN:
         return None
+    colorspace = _SIMPLEJPEG_IN[target][0]
     try:
         img = simplejpeg.decode_jpeg(data, colorspace=colorspace)
     except Exception as exc:  # noqa: BLE001 - whatever the C decoder reports about a corrupt stream

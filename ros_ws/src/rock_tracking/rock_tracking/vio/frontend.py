@@ -47,6 +47,15 @@ class FrameFeatures:
     texture: float
 
 
+def _area_scaled(gray: NDArray[np.uint8], scale: float) -> NDArray[np.uint8]:
+    """``gray`` resized by ``scale`` (area interpolation; the input itself at 1)."""
+    if scale == 1.0:
+        return gray
+    h, w = gray.shape
+    size = (max(1, int(round(w * scale))), max(1, int(round(h * scale))))
+    return np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
+
+
 class KltFrontEnd:
     """Tracks up to ``max_features`` corners from frame to frame (see the module docstring)."""
 
@@ -95,12 +104,12 @@ class KltFrontEnd:
         self._ref_pts = np.zeros((0, 2), np.float32)
         self._refs = {}
 
-    def _refine(self, gray: NDArray[np.uint8]) -> int:
-        """Re-estimate the tracked positions from their reference frames at ``reference_scale`` (see the
-        module docstring); returns how many were replaced."""
+    def _refine(self, img_r: NDArray[np.uint8], full_shape: tuple[int, ...]) -> int:
+        """Re-estimate the tracked positions from their reference frames (see the module docstring);
+        ``img_r`` is this frame at ``reference_scale``, ``full_shape`` its input's (h, w).  Returns how many
+        were replaced."""
         n = 0
-        h, w = gray.shape
-        img_r = self._ref_image(gray)
+        h, w = full_shape[:2]
         s = self.reference_scale
         for ref, img in self._refs.items():
             sel = np.flatnonzero(self._ref_of == ref)
@@ -118,21 +127,6 @@ class KltFrontEnd:
             self._pts[sel[ok]] = self._to_small(p[ok])
             n += int(ok.sum())
         return n
-
-    def _ref_image(self, gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """``gray`` at ``reference_scale`` (area resize; the input itself at 1)."""
-        if self.reference_scale == 1.0:
-            return gray
-        h, w = gray.shape
-        size = (max(1, int(round(w * self.reference_scale))), max(1, int(round(h * self.reference_scale))))
-        return np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
-
-    def _small(self, gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        if self.scale == 1.0:
-            return gray
-        h, w = gray.shape
-        size = (int(round(w * self.scale)), int(round(h * self.scale)))
-        return np.asarray(cv2.resize(gray, size, interpolation=cv2.INTER_AREA), dtype=np.uint8)
 
     def _to_full(self, pts: NDArray[np.float32]) -> F64:
         """Processing-resolution pixels -> full-resolution pixels (pixel centres kept consistent)."""
@@ -159,7 +153,8 @@ class KltFrontEnd:
 
         ``R_c0_c1``: gyro rotation from the previous frame to this one (camera frame), or None.
         """
-        small = self._small(gray)
+        small = _area_scaled(gray, self.scale)
+        ref_img = _area_scaled(gray, self.reference_scale) if self.reference else None
         mean, std = (float(v[0, 0]) for v in cv2.meanStdDev(small))
         n_tracked = 0
         if self._prev is not None and len(self._pts):
@@ -185,7 +180,7 @@ class KltFrontEnd:
             self._ref_of = np.zeros(0, np.int64)
             self._ref_pts = np.zeros((0, 2), np.float32)
         self._frame += 1
-        self.n_refined = self._refine(gray) if self.reference and len(self._pts) else 0
+        self.n_refined = self._refine(ref_img, gray.shape) if ref_img is not None and len(self._pts) else 0
         n_new = 0
         if len(self._pts) < self.min_features:
             mask = np.full(small.shape, 255, np.uint8)
@@ -204,12 +199,12 @@ class KltFrontEnd:
                 self._next_id += n_new
                 self._ref_of = np.concatenate([self._ref_of, np.full(n_new, self._frame, np.int64)])
                 self._ref_pts = np.concatenate([self._ref_pts, self._to_full(new_pts).astype(np.float32)])
-        if self.reference:
+        if ref_img is not None:
             live = set(np.unique(self._ref_of).tolist())
             self._refs = {k: v for k, v in self._refs.items() if k in live}
             if self._frame in live:
                 # a copy: the caller may reuse its buffer
-                self._refs[self._frame] = np.array(self._ref_image(gray), dtype=np.uint8, copy=True)
+                self._refs[self._frame] = np.array(ref_img, dtype=np.uint8, copy=True)
         self._prev = small
         px = self._to_full(self._pts)
         xy = self.camera.undistort_points(px) if len(px) else np.zeros((0, 2))
