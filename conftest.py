@@ -87,6 +87,18 @@ def stop_with_output(proc: subprocess.Popen[str], timeout: float = 20.0) -> tupl
     return proc.communicate()
 
 
+def thread_nices(pid: int) -> list[int]:
+    """The nice value of every thread of process ``pid`` (field 19 of ``/proc/PID/task/TID/stat``; a thread
+    that ends while it is read is left out)."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out.append(int((task / "stat").read_text().rsplit(")", 1)[1].split()[16]))
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
 def wait_until(predicate: Callable[[], Any], timeout: float = 20.0, period: float = 0.02) -> Any:
     """Poll ``predicate`` until it returns something truthy; fail the test after ``timeout`` s."""
     deadline = time.monotonic() + timeout

@@ -217,6 +217,21 @@ class RockNode(Node):
         self._diag_pub.publish(self.diagnostics_message())
 
 
+def set_thread_nice(nice: int) -> str | None:
+    """Make the calling thread ``nice`` (0..19) nicer; None on success, else the reason it failed.
+
+    Linux keeps a nice value per thread (``setpriority`` on the thread id), so a node can run work off
+    its camera -> pose -> overlay path (a front end, a decoder) behind the path; raising the value needs
+    no privilege.  0 leaves the thread as it is."""
+    if nice <= 0:
+        return None
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(nice))
+    except (AttributeError, OSError) as exc:
+        return str(exc)
+    return None
+
+
 class WorkerThread:
     """A node's worker thread for heavy per-frame work, outside the executor.
 

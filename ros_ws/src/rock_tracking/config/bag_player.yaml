@@ -16,4 +16,5 @@ bag_player:
     realtime_priority: 0            # SCHED_FIFO priority of the timing thread (0 = normal; needs root / CAP_SYS_NICE)
     spin_window_ms: 1.5             # spin-wait before each message for precise intervals (CPU per message); 0 = sleep
     max_lateness_ms: 20.0           # later than this (process stalled): shift the rest of the schedule; 0 = catch up
+    prefetch_nice: 10               # read-ahead / JPEG-decode thread this much nicer (0..19; 0 = normal): the graph gets the CPU first
     linger_s: 0.5                   # stay up after the last message [s] (lets late reliable deliveries finish)

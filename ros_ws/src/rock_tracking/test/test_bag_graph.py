@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import thread_nices
 from rock_msgs_py import rosenv
 
 rosenv.apply()
@@ -287,8 +288,14 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
             tmp_path,
             ns=ns,
         )
+        seen_nices: set[int] = set()
+
+        def ended() -> bool:  # also: the nice values of the player's threads while it plays
+            seen_nices.update(thread_nices(proc.pid))
+            return proc.poll() is not None
+
         try:
-            spin_until(ex, lambda: proc.poll() is not None, 60.0, step=0.0005)
+            spin_until(ex, ended, 60.0, step=0.0005)
             spin_until(ex, lambda: False, 0.2, step=0.001)
             assert node.count_publishers(f"{ns}/rock/extra") == 0
         finally:
@@ -309,6 +316,8 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
     for msg in got_img:
         np.testing.assert_array_equal(image_to_array(msg), frames[int(msg.header.frame_id)])
         assert msg.encoding == "rgb8"
+    # the read-ahead / decode thread ran at prefetch_nice (10 in the shipped config), the rest at 0
+    assert {0, 10} <= seen_nices, seen_nices
     # /clock (a global name: keep the ticks in this bag's time range) runs through bag time
     ours = [c for c in got_clock if times[0] <= c <= times[-1]]
     assert len(ours) >= 10 and ours == sorted(ours)

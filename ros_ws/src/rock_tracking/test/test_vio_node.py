@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import stop_with_output
+from conftest import stop_with_output, thread_nices
 
 pytestmark = pytest.mark.graph
 
@@ -112,10 +112,7 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
         feed(range(12), 1_005_000_000, tracking=12)
         wait_status(n_first + 10)
         # the EDGE-mode front end runs in its own thread at frontend_nice (5 in the shipped config)
-        nices = [
-            int(Path(t, "stat").read_text().rsplit(")", 1)[1].split()[16])
-            for t in Path(f"/proc/{proc.pid}/task").iterdir()
-        ]
+        nices = thread_nices(proc.pid)
         assert nices.count(5) == 1 and nices.count(0) >= 2, nices
     finally:
         ex.shutdown()

@@ -34,7 +34,7 @@ from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from rock_msgs_py.contract import QOS_STREAM, QosSpec
-from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.node_base import RockNode, run_node, set_thread_nice, to_qos
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.playback import (
     SPIN_WINDOW_RT_S,
@@ -107,6 +107,15 @@ class BagPlayer(RockNode):
             "SCHED_FIFO priority of the timing thread for precise replay on a loaded "
             "machine (0 = normal scheduling; needs root / CAP_SYS_NICE)",
             range=(0, 99),
+            read_only=True,
+        )
+        self.prefetch_nice = self.declare(
+            "prefetch_nice",
+            10,
+            "the thread that reads and JPEG-decodes ahead of the timing thread runs this much nicer (0..19; "
+            "0 = normal): the decoding has a queue of slack, the trackers and the renderer get the CPU first "
+            "(ignored with realtime_priority, where the prefetch thread gets the timing thread's priority)",
+            range=(0, 19),
             read_only=True,
         )
         self.max_late_ms = self.declare(
@@ -243,13 +252,20 @@ class BagPlayer(RockNode):
                 self.get_logger().info(f"done: {self._published} messages in {self._passes} pass(es)")
                 self.context.try_shutdown()
 
+    def _prefetch_start(self) -> None:
+        why = set_thread_nice(self.prefetch_nice)
+        if why is not None:
+            self.get_logger().warning(
+                f"prefetch_nice {self.prefetch_nice} not applied ({why}); decoding at normal priority"
+            )
+
     def _run_passes(self) -> None:
         opts = self.options
         prefetch = Prefetcher(
             lambda: bag_messages_from(self.bag, opts),
             self._transform,
             passes=None if opts.loop else 1,
-            on_start=(lambda: set_thread_realtime(self.rt_priority)) if self._realtime else None,
+            on_start=(lambda: set_thread_realtime(self.rt_priority)) if self._realtime else self._prefetch_start,
         )
         try:
             bag_t0 = self.bag.start_ns + int(opts.start_offset_s * 1e9)

@@ -42,7 +42,6 @@ with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.
 from __future__ import annotations
 
 import dataclasses
-import os
 import queue
 import threading
 import time
@@ -59,7 +58,7 @@ from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import RockARError
 from rock_msgs_py.image import image_to_array
-from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
+from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_nice, to_qos
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.estimator import FrameStats
@@ -352,11 +351,10 @@ class VioFallbackNode(RockNode):
         self.set_status("vio_ms", f"{out.ms:.1f}")
 
     def _front_work(self) -> None:
-        try:  # Linux: a thread's nice value is its own; raising it needs no privilege
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.frontend_nice)
-        except (AttributeError, OSError) as exc:
+        why = set_thread_nice(self.frontend_nice)
+        if why is not None:
             self.get_logger().warning(
-                f"frontend_nice {self.frontend_nice} not applied ({exc}); running at normal priority"
+                f"frontend_nice {self.frontend_nice} not applied ({why}); running at normal priority"
             )
         while True:
             job = self._front_jobs.get()
