@@ -23,6 +23,14 @@ matches no generated set.
   shortfall is J1 planes inside the slope-face pole cluster.
 - spacing: xfail(strict=True) — see the reason: the generator's ``spacing_m`` is not realised by its
   geometry.
+- where the J1 shortfall comes from (default config, 3 cm; each ground-truth J1 plane with >= 1500 points
+  traced to the detected plane holding most of its points): the generator tilts a third of J1's planes
+  away from the vertical by 7-9.5 deg, to 77-81 deg dip, i.e. 2-6 deg from the slope face, whose own
+  facets scatter as far; their points go to the slope-face cluster (seed 1: 13 of 35 planes, seed 5: 7 of
+  20, seed 4: 2 of 22; seeds 2 and 3: the face mode itself is pulled to 80 / 77 deg and all 27 / 13 go).
+  J1's set axis is then the mean of the other two thirds, 2-4 deg too steep (seeds 1, 5).  Of the J1
+  planes that are assigned to J1, DBSCAN chains the fronts of adjacent blocks (a few degrees apart, a
+  continuous fold) into one cluster: seed 1's 20 such planes end up in 13 detected planes, seed 4's 19 in 14.
 """
 
 from __future__ import annotations
