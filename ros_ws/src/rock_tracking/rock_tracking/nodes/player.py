@@ -7,7 +7,8 @@ absent) — best-effort streams upgraded to reliable keep-last unless
 reliable subscribers alike; a recorder of the replay then loses nothing).  ``decode_compressed`` also republishes every
 ``.../compressed`` ``sensor_msgs/CompressedImage`` topic decoded as a
 ``sensor_msgs/Image`` on the topic without ``/compressed`` (``rgb8``), decoded
-ahead of time in the prefetch thread.  ``clock`` publishes
+ahead of time in the prefetch thread (at ``prefetch_nice``: behind the graph's
+camera -> pose -> overlay path, which needs the CPU now).  ``clock`` publishes
 ``rosgraph_msgs/Clock`` on ``/clock`` (bag time, ``clock_rate_hz``) for nodes
 running with ``use_sim_time``.
 
@@ -19,7 +20,7 @@ and exits 0 (or starts again with ``loop``).
 Parameters (defaults in ``config/bag_player.yaml``): ``bag``, ``rate``,
 ``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``,
 ``reliable_streams``, ``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
-``realtime_priority``, ``max_lateness_ms``, ``linger_s``.
+``realtime_priority``, ``prefetch_nice``, ``max_lateness_ms``, ``linger_s``.
 Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``.
 """
 
