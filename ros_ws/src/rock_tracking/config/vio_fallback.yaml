@@ -8,6 +8,7 @@ vio_fallback:
   ros__parameters:
     edge_wait_s: 0.08  # wait this long for the edge tracker's status of a frame [s]
     frontend_nice: 5  # EDGE mode: the front end runs after the pose is out, in a thread this much nicer (0 = same thread) [-]
+    edge_frontend_max_hz: 15.0  # EDGE mode: the front end runs on at most this many frames per second, the others get their pose only (0 = every frame) [Hz]
     site_mesh_path: ""  # site mesh in the slope frame (e.g. the prepared site.obj) for ray-cast landmarks; "" = none
     site_ground: false  # with a mesh: add the flat ground z = site_ground_z (synthetic sites: their mesh has no ground) [-]
     site_ground_z: 0.0  # height of that ground in the slope frame (0 = foot of the cliff in RockAR's sites) [m]

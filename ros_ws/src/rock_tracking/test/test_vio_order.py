@@ -160,3 +160,53 @@ def test_pose_only_frames_when_the_node_falls_behind(session) -> None:  # noqa: 
     assert got["pose_only"] > 30 and got["dropped"] > 30
     first_vio = srcs.index("VIO")
     assert "EDGE" in srcs[:first_vio] and "EDGE" in srcs[first_vio:]  # EDGE -> VIO -> EDGE across the gaps
+
+
+def _run_edge_front_end_every(session, every: int) -> tuple[list[str], list[float]]:  # noqa: ANN001
+    """The node's EDGE-mode rate limit on the core: while EDGE holds, the front end runs on one locked frame
+    in ``every`` (:meth:`VioFallback.skip_front_end` on the others; never on the first after a VIO one).
+    Returns the sources and the VIO-mode position errors [m]."""
+    sess, frames, geometry = session
+    imu = sess.imu()
+    stamps, k = sess.imu_stamps_ns(), 0
+    fb = VioFallback(sess.camera, _cfg(), geometry)
+    oracle = OracleEdgeSource(seed=5)
+    srcs, errs, since = [], [], 0
+    for fr in frames:
+        while k < len(stamps) and stamps[k] <= fr.stamp_ns:
+            fb.add_imu(int(stamps[k]), imu.gyro[k], imu.accel[k])
+            k += 1
+        pred = fb.predict(fr.stamp_ns)
+        obs = oracle(fr, fr.image, None if pred is None else pred[0])
+        was_edge = fb.arbiter.source == "EDGE"
+        early = fb.begin(fr.stamp_ns, obs)
+        if early is not None and was_edge and since < every - 1:
+            n_klt = fb.vio.frames
+            fb.skip_front_end()
+            assert fb.vio.frames == n_klt and early.frontend_done
+            since += 1
+            out = early
+        else:
+            out = fb.finish(fr.image)
+            since = 0
+        srcs.append(out.pose.source)
+        if out.pose.source == "VIO":
+            errs.append(float(np.linalg.norm(out.pose.T_slope_camera[:3, 3] - fr.T_gt[:3, 3])))
+    return srcs, errs
+
+
+def test_edge_mode_front_end_at_half_rate_keeps_the_fallback(session) -> None:  # noqa: ANN001
+    """vio_fallback's ``edge_frontend_max_hz``: with the front end on every other locked frame the VIO still
+    takes over at the loss, stays as close to the truth as with every frame, and hands back (EDGE -> VIO ->
+    EDGE); skip_front_end() is refused when begin() gave no EDGE pose."""
+    full_src, full_err = _run_edge_front_end_every(session, 1)
+    half_src, half_err = _run_edge_front_end_every(session, 2)
+    for srcs in (full_src, half_src):
+        first_vio = srcs.index("VIO")
+        assert "EDGE" in srcs[:first_vio] and "EDGE" in srcs[first_vio:]
+    assert len(half_err) > 50
+    assert np.median(half_err) <= 1.5 * np.median(full_err) + 0.02, (np.median(half_err), np.median(full_err))
+    assert max(half_err) < 0.5
+    sess, _, geometry = session
+    with pytest.raises(RuntimeError, match="begin"):
+        VioFallback(sess.camera, _cfg(), geometry).skip_front_end()

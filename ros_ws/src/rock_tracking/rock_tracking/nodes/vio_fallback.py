@@ -32,6 +32,9 @@ That status reports the last complete frame's ``features`` / ``landmarks_in_view
 (``frontend=after_publish``) and lacks the front end's DARK / LOW_TEXTURE flags of this frame
 (they are still counted); its ``pose_ms`` and ``vio_ms`` are the core time until the pose was known.
 In VIO / NONE mode the visual update needs the frame's features: everything is published after it.
+While the lock holds, the front end runs on at most ``edge_frontend_max_hz`` frames per second (the
+others: ``frontend=skipped``, counted in ``frontend_skipped``); the frame after a VIO / NONE one always
+gets it.
 All maths is in :mod:`rock_tracking.vio`; parameters:
 ``config/vio_fallback.yaml`` (every :class:`~rock_tracking.vio.VioConfig` field), plus
 ``site_mesh_path`` (the site mesh in the ``slope`` frame, e.g. the prepared ``site.obj``; empty =
@@ -85,6 +88,11 @@ class VioFallbackNode(RockNode):
             "frontend_nice", 5, "in EDGE mode the front end (KLT, ray casts) runs after the pose is out, in a "
             "thread this much nicer (0 = in the worker itself): the tracker and the renderer get the CPU first",
             range=(0, 19), read_only=True))  # fmt: skip
+        self.edge_frontend_max_hz = self.declare(
+            "edge_frontend_max_hz", 15.0, "while the edge tracker holds the lock (EDGE mode), run the front end "
+            "(KLT, landmarks) on at most this many frames per second; the other frames get their pose only and "
+            "the features track across them (0 = every frame) [Hz]", range=(0.0, 1000.0), read_only=True)  # fmt: skip
+        self._last_front_ns: int | None = None  # stamp of the last frame the front end ran on
         defaults = dataclasses.asdict(VioConfig())
         values: dict[str, Any] = {}
         for name, (doc, rng) in PARAMETER_DOCS.items():
@@ -266,6 +274,7 @@ class VioFallbackNode(RockNode):
         assert self._last_frame_ns is not None and self.core is not None  # noqa: S101 - called with a core
         back_s = (self._last_frame_ns - stamp) * 1e-9
         self.problem("clock_jumps", f"{C.TOPIC_IMAGE}: stamps went back {back_s:.1f} s; VIO restarted", period=1.0)
+        self._last_front_ns = None
         with self._lock:
             self.core = VioFallback(self.core.camera, self.config, self.geometry)
             # keep what belongs to the new timeline: edge results for frames around this one, IMU up to it
@@ -328,12 +337,22 @@ class VioFallbackNode(RockNode):
         if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
             img = img[:, :, 2::-1]
         edge = self._edge_observation(stamp)
+        was_edge = core.arbiter.source == C.POSE_SOURCE_EDGE
         early = core.begin(stamp, edge)
         if early is None:  # VIO / NONE: the visual update on this frame's features comes first
+            self._last_front_ns = stamp
             self._publish(core, core.finish(img), msg)
             return
         # EDGE mode: the pose does not depend on this frame's KLT: publish it now (the overlay waits for
-        # it), then run the front end for the landmarks
+        # it), then run the front end for the landmarks, unless it ran less than 1 / edge_frontend_max_hz
+        # ago (not on a re-lock: the frame after a VIO / NONE one always gets it)
+        hz = float(self.edge_frontend_max_hz)
+        if hz > 0 and was_edge and self._last_front_ns is not None and stamp - self._last_front_ns < 0.9e9 / hz:
+            core.skip_front_end()
+            self.count("frontend_skipped")
+            self._publish(core, early, msg, frontend="skipped")
+            return
+        self._last_front_ns = stamp
         self._publish(core, early, msg)
         n_flags = len(early.pose.flags)
         if self._front is not None:
@@ -369,7 +388,7 @@ class VioFallbackNode(RockNode):
             finally:
                 self._front_idle.set()
 
-    def _publish(self, core: VioFallback, out: FallbackOutput, msg: Image) -> None:
+    def _publish(self, core: VioFallback, out: FallbackOutput, msg: Image, frontend: str | None = None) -> None:
         p = out.pose
         # the early EDGE-mode output has no front-end counts yet: report the last complete frame's
         stats = out.stats if out.frontend_done else self._last_stats
@@ -399,7 +418,7 @@ class VioFallbackNode(RockNode):
             "features": stats.features,
             "vio_ms": f"{out.ms:.2f}",
             "pose_ms": f"{out.pose_ms:.2f}",
-            "frontend": "done" if out.frontend_done else "after_publish",
+            "frontend": frontend or ("done" if out.frontend_done else "after_publish"),
             "reason": p.reason,
         }
         st = DiagnosticStatus(level=_LEVEL.get(p.source, DiagnosticStatus.WARN),

@@ -261,11 +261,23 @@ class VioFallback:
         if not self.vio.initialised:
             return None
         out = self.begin(stamp_ns, edge)
-        pend, self._pending = self._pending, None
-        if out is None or pend is None:
+        if out is None:
+            self._pending = None
             return None
-        out.frontend_done = True  # nothing more will come for this frame
+        self.skip_front_end()
         return out
+
+    def skip_front_end(self) -> None:
+        """End an EDGE-mode frame after :meth:`begin` returned its pose, without the front end (a node that
+        is behind, or one that runs the front end at a lower rate while the edge tracker holds the lock):
+        the filter already has the edge pose; no landmarks come from this frame, and the features skip it
+        (KLT tracks across the gap like across a dropped frame).  Raises when the last :meth:`begin` gave
+        no pose (VIO / NONE: that frame needs :meth:`finish`)."""
+        pend = self._pending
+        if pend is None or pend.out is None:
+            raise RuntimeError("VioFallback.skip_front_end(): only after begin() returned an EDGE-mode pose")
+        self._pending = None
+        pend.out.frontend_done = True  # nothing more will come for this frame
 
     def finish(self, gray: NDArray[np.generic]) -> FallbackOutput:
         """The rest of the frame after :meth:`begin`: the front end, then either the landmark bookkeeping
