@@ -13,6 +13,7 @@ bag_player:
     clock_rate_hz: 100.0            # /clock rate [Hz]
     wait_for_subscribers: 0         # wait for this many matched subscriptions (all played topics together)
     wait_timeout_s: 30.0            # start anyway after waiting this long [s]
+    start_delay_s: 0.0              # after that wait, this long before the first message (best-effort subscribers finish matching) [s]
     realtime_priority: 0            # SCHED_FIFO priority of the timing thread (0 = normal; needs root / CAP_SYS_NICE)
     spin_window_ms: 1.5             # spin-wait before each message for precise intervals (CPU per message); 0 = sleep
     max_lateness_ms: 20.0           # later than this (process stalled): shift the rest of the schedule; 0 = catch up

@@ -166,6 +166,9 @@ def build_graph(
                 "rate": rate,
                 "wait_for_subscribers": expected,
                 "wait_timeout_s": 120.0,
+                # the best-effort image subscribers (tracker, VIO, overlay) finish matching a little after the
+                # player counted them: without this the overlay missed the first one or two frames
+                "start_delay_s": 0.5,
                 "linger_s": 3.0,
                 # in a full graph on two cores the CPU a spin-wait burns per message (~300 messages/s) costs
                 # more latency elsewhere than the sub-millisecond interval precision gains

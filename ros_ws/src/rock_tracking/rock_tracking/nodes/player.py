@@ -20,7 +20,7 @@ and exits 0 (or starts again with ``loop``).
 Parameters (defaults in ``config/bag_player.yaml``): ``bag``, ``rate``,
 ``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``,
 ``reliable_streams``, ``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
-``realtime_priority``, ``prefetch_nice``, ``max_lateness_ms``, ``linger_s``.
+``start_delay_s``, ``realtime_priority``, ``prefetch_nice``, ``max_lateness_ms``, ``linger_s``.
 Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``.
 """
 
@@ -97,6 +97,15 @@ class BagPlayer(RockNode):
             0,
             "wait until the played topics have this many matched subscriptions in total",
             range=(0, 10000),
+            read_only=True,
+        )
+        self.start_delay = self.declare(
+            "start_delay_s",
+            0.0,
+            "after the wait for subscribers, wait this long before the first message: a best-effort subscriber "
+            "can complete its side of the match some ms after the player counted it, and would miss the first "
+            "messages (like ros2 bag play --delay) [s]",
+            range=(0.0, 60.0),
             read_only=True,
         )
         self.wait_timeout = self.declare(
@@ -220,6 +229,8 @@ class BagPlayer(RockNode):
         while not self._stop_event.is_set():
             n = sum(p.get_subscription_count() for p in pubs)
             if n >= self.wait_for_subs:
+                per_topic = {p.topic_name: p.get_subscription_count() for p in pubs}
+                self.get_logger().info(f"{n} subscriptions (wanted {self.wait_for_subs}): {per_topic}")
                 return
             if time.monotonic() >= deadline:
                 self.get_logger().warning(f"only {n} of {self.wait_for_subs} subscribers after {self.wait_timeout} s")
@@ -238,6 +249,8 @@ class BagPlayer(RockNode):
                 else:
                     self.get_logger().warning(f"realtime_priority {self.rt_priority} not applied: {why}")
             self._wait_for_subscribers()
+            if self.start_delay > 0:
+                self._stop_event.wait(self.start_delay)
             self._run_passes()
             if not self._stop_event.is_set():
                 for pub in self._reliable:
