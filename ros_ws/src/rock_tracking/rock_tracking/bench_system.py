@@ -16,9 +16,11 @@ own process) replays a committed session in a loop for ``--seconds``. Measured:
   with psutil once a second.
 
 Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``,
-``rss_total_mb`` (+ per-stage and per-node details). Aims on this 2-core
-machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0 at 30 Hz 640x480 and at 15 Hz 1280x720
-(``--size 1280x720 --fps 15`` renders such a session of the committed site first).
+``rss_total_mb`` (+ per-stage and per-node details, and ``e2e_p95_ms_per_10s``: the p95 in
+consecutive 10 s windows, which shows whether the tail is spread over the run or comes in slow
+spells of the machine). Aims on this 2-core machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0
+at 30 Hz 640x480 and at 15 Hz 1280x720 (``--size 1280x720 --fps 15`` renders such a session of the
+committed site first).
 """
 
 from __future__ import annotations
@@ -39,22 +41,44 @@ from rock_msgs_py import contract as C
 AIMS = {"e2e_p95_ms": "≤ 60", "frames_dropped": "= 0"}
 
 
-def _stage_latency(bag: Path, topic: str) -> np.ndarray:
-    """Receive time of ``topic`` minus receive time of the camera frame with the same stamp [ms]."""
+def _stage_latency_series(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per message of ``topic``: the receive time of the camera frame with the same stamp [s since the
+    first such frame] and the latency, ``topic``'s receive time minus that frame's [ms]."""
     from rock_msgs_py.pose import stamp_to_ns
     from rock_tracking.bag import decode, open_bag
 
     reader = open_bag(bag)
     cams: dict[int, int] = {}  # stamp -> receive time of the latest camera frame with that stamp
-    lat: list[float] = []
+    rows: list[tuple[int, float]] = []
     cam_topic = "/" + C.TOPIC_IMAGE_COMPRESSED
     for m in reader.messages([cam_topic, "/" + topic]):  # in receive order
         stamp = stamp_to_ns(decode(m).header.stamp)
         if m.topic == cam_topic:
             cams[stamp] = m.log_time_ns
         elif stamp in cams:
-            lat.append((m.log_time_ns - cams[stamp]) * 1e-6)
-    return np.array(lat)
+            rows.append((cams[stamp], (m.log_time_ns - cams[stamp]) * 1e-6))
+    if not rows:
+        return np.zeros(0), np.zeros(0)
+    t = np.array([r[0] for r in rows], dtype=np.float64)
+    return (t - t.min()) * 1e-9, np.array([r[1] for r in rows])
+
+
+def _stage_latency(bag: Path, topic: str) -> np.ndarray:
+    """Receive time of ``topic`` minus receive time of the camera frame with the same stamp [ms]."""
+    return _stage_latency_series(bag, topic)[1]
+
+
+def window_p95(t_s: np.ndarray, lat_ms: np.ndarray, window_s: float = 10.0, min_frames: int = 20) -> list[float]:
+    """p95 of ``lat_ms`` in consecutive windows of ``window_s`` of ``t_s`` [s] (windows with fewer than
+    ``min_frames`` frames are left out): shows whether a run's tail is spread evenly or comes in spells."""
+    out: list[float] = []
+    if len(t_s) == 0:
+        return out
+    for lo in np.arange(0.0, float(t_s.max()) + 1e-9, window_s):
+        sel = (t_s >= lo) & (t_s < lo + window_s)
+        if int(sel.sum()) >= min_frames:
+            out.append(round(float(np.percentile(lat_ms[sel], 95)), 1))
+    return out
 
 
 def _dropped_frames(bag: Path, margin_s: float = 1.0, match_s: float = 2.0) -> int:
@@ -231,6 +255,8 @@ def run(args: argparse.Namespace) -> int:
         "rss_total_mb": float(sum(sampler.rss.values())),
         "camera_frames": an.camera_frames,
         "overlay_frames": an.overlay_frames,
+        # the same latency in 10 s windows: on a shared machine a run's tail comes in slow spells
+        "e2e_p95_ms_per_10s": window_p95(*_stage_latency_series(session_bag, C.TOPIC_OVERLAY_COMPRESSED)),
         "edge_pose_p95_ms": benchutil.percentile(edge_lat, 95),
         "camera_pose_p95_ms": benchutil.percentile(pose_lat, 95),
         # per node, whole run: frames_in / frames_out, frames_dropped (a tracker's worker busy: the newest

@@ -1,6 +1,6 @@
 """``rockar bench system``'s frame accounting (issue 10 §3) on a hand-made session bag: a camera frame
 without an overlay of its stamp is dropped, start-up and shut-down margins are left out, and a looped
-bag's repeated stamps are matched one overlay per frame."""
+bag's repeated stamps are matched one overlay per frame; the latency in 10 s windows shows a slow spell."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from sensor_msgs.msg import CompressedImage
 
 from rock_msgs_py import contract as C
 from rock_tracking.bag import BagWriter
-from rock_tracking.bench_system import _dropped_frames
+from rock_tracking.bench_system import _dropped_frames, _stage_latency_series, window_p95
 
 S = 1_000_000_000
 
@@ -44,3 +44,16 @@ def test_dropped_frames_counts_the_middle_and_matches_loops(tmp_path: Path) -> N
     # the first pass's overlays cannot stand in for the second pass's frames (125..224 are in the window)
     overlays = [(s, t + 30_000_000) for i, (s, t) in enumerate(frames) if 10 <= i < 125]
     assert _dropped_frames(_bag(tmp_path / "c", frames, overlays)) == 100
+
+
+def test_latency_per_window_shows_a_slow_spell(tmp_path: Path) -> None:
+    period = S // 25
+    frames = [(i * period + 7 * S, 100 * S + i * period) for i in range(750)]  # 30 s at 25 Hz
+    # 20 ms everywhere, 80 ms during 12-18 s of the run (a slow spell of the machine)
+    lat = [80_000_000 if 12 * S <= i * period < 18 * S else 20_000_000 for i in range(750)]
+    overlays = [(s, t + d) for (s, t), d in zip(frames, lat)]
+    t, ms = _stage_latency_series(_bag(tmp_path / "w", frames, overlays), C.TOPIC_OVERLAY_COMPRESSED)
+    assert len(t) == 750 and t[0] == 0.0 and abs(t[-1] - 749 * 0.04) < 1e-6
+    assert sorted(set(ms.round(3))) == [20.0, 80.0]
+    assert window_p95(t, ms) == [20.0, 80.0, 20.0]  # windows 0-10, 10-20, 20-30 s
+    assert window_p95(t[:10], ms[:10]) == []  # too few frames for a window
