@@ -52,8 +52,6 @@ nodes:
     package: rock_tracking
     executable: overlay_renderer
     params_file: pkg://rock_tracking/config/overlay_renderer.yaml
-    parameters:
-      reliable_input: true             # camera_imu_ingest publishes reliable: every frame gets its overlay
   - name: bag_recorder
     package: rock_tracking
     executable: bag_recorder

@@ -45,5 +45,4 @@ overlay_renderer:
     reorder_wait_s: 0.03      # once a newer frame is matched, an older one waits this long for its pose [s]
                               # (it holds back every newer frame meanwhile: keep it about one frame period)
     max_frames: 30            # frames buffered while waiting for poses
-    reliable_input: false     # camera subscription reliable (every frame an overlay on a busy machine); needs a reliable publisher (rockar play, camera_imu_ingest)
     layer_wait_s: 5.0         # at start-up, wait this long for the enabled layers before taking camera frames [s]

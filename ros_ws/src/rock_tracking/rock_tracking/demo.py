@@ -126,8 +126,6 @@ def build_graph(
             "package": "rock_tracking",
             "executable": "overlay_renderer",
             "params_file": "pkg://rock_tracking/config/overlay_renderer.yaml",
-            # the player publishes reliable: a frame missed in a busy moment is resent, every frame an overlay
-            "parameters": {"reliable_input": True},
         },
         {
             "name": "topic_monitor",

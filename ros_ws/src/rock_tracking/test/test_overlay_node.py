@@ -249,25 +249,3 @@ def test_without_layers_frames_are_taken_after_the_wait(node) -> None:
     node.layer_wait_s = 0.0
     node._subscribe_images_when_ready()
     assert node._image_sub is not None
-
-
-def test_reliable_input_subscribes_the_camera_reliable(node) -> None:
-    """Default: the camera is taken best effort (matches any camera driver); with reliable_input the
-    subscription is reliable keep-last 30, so a frame the DDS layer missed in a busy moment is resent."""
-    from rclpy.qos import ReliabilityPolicy
-
-    from rock_tracking.nodes.overlay_renderer import OverlayRendererNode
-
-    node.layer_wait_s = 0.0
-    node._subscribe_images_when_ready()
-    assert node._image_sub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-    rel = OverlayRendererNode(
-        parameter_overrides=[Parameter("reliable_input", value=True), Parameter("layers", value=["planar"])]
-    )
-    try:
-        rel.layer_wait_s = 0.0
-        rel._subscribe_images_when_ready()
-        qos = rel._image_sub.qos_profile
-        assert qos.reliability == ReliabilityPolicy.RELIABLE and qos.depth == 30
-    finally:
-        rel.destroy_node()

@@ -154,14 +154,6 @@ class OverlayRendererNode(RockNode):
         max_frames = self.declare(
             "max_frames", 30, "frames buffered while waiting for poses", read_only=True, range=(1, 1000)
         )
-        self.reliable_input = self.declare(
-            "reliable_input",
-            False,
-            "subscribe to the camera reliable (keep-last 30): a frame the DDS layer misses while the machine is "
-            "busy is resent, so every frame gets its overlay; needs a reliable publisher (rockar play's default, "
-            "camera_imu_ingest), a best-effort camera driver would not match",
-            read_only=True,
-        )
         self.matcher: StampMatcher[tuple[Any, np.ndarray | None, str, tuple[int, int]]] = StampMatcher(
             max_frames=int(max_frames), max_wait_ns=int(max_wait * 1e9), reorder_wait_ns=int(reorder * 1e9)
         )
@@ -254,8 +246,9 @@ class OverlayRendererNode(RockNode):
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
         # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
         # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
-        qos = C.QOS_STREAM if self.reliable_input else C.QOS_SENSOR
-        self._image_sub = self.create_image_subscription(C.TOPIC_IMAGE, self.on_image, to_qos(qos.with_depth(30)))
+        self._image_sub = self.create_image_subscription(
+            C.TOPIC_IMAGE, self.on_image, to_qos(C.QOS_SENSOR.with_depth(30))
+        )
         self.set_status("layers_wait_s", round(waited, 2))
 
     def on_camera_info(self, msg: CameraInfo) -> None:
