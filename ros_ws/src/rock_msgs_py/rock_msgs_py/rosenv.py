@@ -101,6 +101,14 @@ def _files_in_use(proc_dir: Path, shm_dir: Path) -> set[str]:
     return used
 
 
+def shm_names(shm_dir: Path = SHM_DIR) -> set[str]:
+    """Names of the files in ``shm_dir`` now (empty when it cannot be read)."""
+    try:
+        return {p.name for p in shm_dir.iterdir()}
+    except OSError:
+        return set()
+
+
 def orphan_shm_files(
     shm_dir: Path = SHM_DIR, proc_dir: Path = Path("/proc"), min_age_s: float = 30.0, now: float | None = None
 ) -> list[Path]:
@@ -109,10 +117,7 @@ def orphan_shm_files(
     (``fastrtps_port<N>``) without its ``_el`` / ``_sl`` lock file, and a port's named mutex
     (``sem.fastrtps_port<N>_mutex``) whose port is gone.  A file some process still maps or holds open,
     or one younger than ``min_age_s`` [s] (a participant may be creating it), is never listed."""
-    try:
-        names = {p.name for p in shm_dir.iterdir()}
-    except OSError:
-        return []
+    names = shm_names(shm_dir)
     now = time.time() if now is None else now
 
     def unlocked(name: str) -> bool:
@@ -132,6 +137,23 @@ def orphan_shm_files(
         except OSError:
             continue
     return out
+
+
+def remove_orphans_since(before: set[str], shm_dir: Path = SHM_DIR, proc_dir: Path = Path("/proc")) -> list[Path]:
+    """Remove the Fast DDS orphans (:func:`orphan_shm_files`, any age) that were not in ``shm_dir`` when
+    ``before`` was taken: what a finished run of one's own left behind (a process maps its port files until
+    it exits, so it cannot remove them itself).  Files in use and files that were there before stay.
+    Returns the removed paths."""
+    removed = []
+    for path in orphan_shm_files(shm_dir, proc_dir, min_age_s=0.0):
+        if path.name in before:
+            continue
+        try:
+            path.unlink()
+            removed.append(path)
+        except OSError:
+            continue
+    return removed
 
 
 def clean_shm(timeout_s: float = 20.0, min_age_s: float = 30.0) -> bool:

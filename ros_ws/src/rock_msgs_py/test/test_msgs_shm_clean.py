@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from rock_msgs_py.rosenv import orphan_shm_files
+from rock_msgs_py.rosenv import orphan_shm_files, remove_orphans_since, shm_names
 
 SEG_A, SEG_B, SEG_C = "fastrtps_0123456789abcdef", "fastrtps_1111111111111111", "fastrtps_2222222222222222"
 
@@ -53,3 +53,16 @@ def test_orphans_are_listed_and_files_in_use_are_not(tmp_path: Path) -> None:
 
 def test_missing_directory_lists_nothing(tmp_path: Path) -> None:
     assert orphan_shm_files(tmp_path / "none", tmp_path) == []
+
+
+def test_a_run_removes_only_the_orphans_it_left(tmp_path: Path) -> None:
+    """``rockar test`` after pytest: the orphans created during the run go (whatever their age), the ones
+    that were there before and everything in use stay."""
+    shm, proc = _tree(tmp_path)
+    before = shm_names(shm) - {"fastrtps_port7411", "sem.fastrtps_port7411_mutex", "fastrtps_port7419"}
+    removed = {p.name for p in remove_orphans_since(before, shm, proc)}
+    assert removed == {"fastrtps_port7411", "sem.fastrtps_port7411_mutex", "fastrtps_port7419"}
+    left = shm_names(shm)
+    assert SEG_A in left and "sem.fastrtps_port7417_mutex" in left  # orphans from before the run
+    assert {SEG_B, SEG_C, "sem.fastrtps_port7415_mutex", "fastrtps_port7413"} <= left  # locked / in use
+    assert shm_names(tmp_path / "none") == set()

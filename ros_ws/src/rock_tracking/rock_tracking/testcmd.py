@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+from rock_msgs_py import rosenv
+
 REPO = Path(__file__).resolve().parents[4]
 
 #: Pure modules (no rclpy) that must type-check.
@@ -52,7 +54,12 @@ def run(args: argparse.Namespace) -> int:
             return 1
     extra = [a for a in args.pytest_args if a != "--"]
     cmd = [py, "-m", "pytest", "-p", "no:dash", *(["--runslow"] if args.runslow else []), *extra]
+    shm_before = rosenv.shm_names()
     code = _step("pytest", cmd)
+    # the test process maps the Fast DDS port files of its probes until it exits: remove those it left
+    left = rosenv.remove_orphans_since(shm_before)
+    if left:
+        print(f"removed {len(left)} unused Fast DDS file(s) the test run left in /dev/shm", flush=True)
     if code == 5:
         print("pytest collected no tests: that is a failure here", file=sys.stderr)
     return code
