@@ -199,8 +199,7 @@ def spawn(ros_env: dict[str, str]) -> Iterator[Callable[..., subprocess.Popen[st
 
 
 def _shm_segments() -> set[str]:
-    shm = Path("/dev/shm")
-    return {p.name for p in shm.iterdir() if "fastrtps" in p.name or "fastdds" in p.name} if shm.is_dir() else set()
+    return {n for n in rosenv.shm_names() if "fastrtps" in n or "fastdds" in n}
 
 
 @pytest.fixture(autouse=True)
