@@ -32,14 +32,14 @@ CALIBRATION_SPACING_M = 0.06  # a quick generation at this spacing calibrates th
 def _generate(seed: int, n_sets: int, target: int, out: str) -> dict[str, Any]:
     import numpy as np
 
-    from rock_susceptibility.sim.site import default_spec, generate_site
+    from rock_susceptibility.sim.site import default_spec, generate_site, realised_set_orientations
 
     n0 = len(generate_site(default_spec(seed, n_sets, point_spacing_m=CALIBRATION_SPACING_M)).cloud_xyz)
     spacing = CALIBRATION_SPACING_M * (n0 / target) ** 0.5
     t0 = time.perf_counter()
     site = generate_site(default_spec(seed, n_sets, point_spacing_m=spacing))
     np.save(Path(out) / "xyz.npy", site.cloud_xyz)
-    truth = [(float(s["dip_deg"]), float(s["dip_direction_deg"])) for s in site.ground_truth["joint_sets"]]
+    truth = realised_set_orientations(site.ground_truth)
     (Path(out) / "truth.json").write_text(json.dumps(truth))
     return {"points": int(len(site.cloud_xyz)), "spacing_m": spacing, "generate_s": time.perf_counter() - t0}
 

@@ -61,7 +61,9 @@ def _run(seed: int, n_sets: int, spacing: float = FAST_SPACING_M):
 
 
 def _truth(site) -> list[tuple[float, float]]:
-    return [(float(s["dip_deg"]), float(s["dip_direction_deg"])) for s in site.ground_truth["joint_sets"]]
+    """The sets as realised in the site's facets (not the designed means: the sampling of a set's planes
+    moves its mean by 0.1-1.8°, see ``sim.site._realised_orientation``)."""
+    return site_mod.realised_set_orientations(site.ground_truth)
 
 
 def _gt_dominant_joint_planes(site, min_points: int = 1500) -> int:
@@ -178,8 +180,8 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             1,
             5,
             marks=_xfail(
-                "all 5 sets found, none invented; sub-vertical J1 dip error 3.9° "
-                "(> 2°; 89.3/359.2 = 90.7/179.2 vs 86.8/179.3: "
+                "all 5 sets found, none invented; sub-vertical J1 dip error 3.15° "
+                "(> 2°; 89.3/359.2 = 90.7/179.2 vs realised 87.6/179.3: "
                 "its planes tilted towards the face fall in the slope-face cluster); dominant planes 61 vs 84 "
                 "ground truth (-27 %)"
             ),
@@ -189,7 +191,7 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             6,
             marks=_xfail(
                 "J1 (85.7/176.6) missed: the face-parallel J1 (11° from the face, a third of its planes 77-79° dip) "
-                "merges with the slope-face cluster (127 k of its points there); J5 dip-direction error 2.51°; "
+                "merges with the slope-face cluster (127 k of its points there); the other sets within 1.3°; "
                 "none invented; dominant planes 36 vs 57 (-37 %, 27 of the missing ones are J1 planes in the face)"
             ),
         ),
@@ -214,7 +216,7 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
             5,
             5,
             marks=_xfail(
-                "all sets found, none invented; J1 dip error 2.15°, J5 dip-direction error 2.23° (> 2°); "
+                "all sets found, none invented; J5 dip-direction error 2.01° (> 2°; J1 1.64°); "
                 "dominant planes 57 vs 65 (-12 %)"
             ),
         ),

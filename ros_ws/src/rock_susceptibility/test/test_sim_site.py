@@ -12,6 +12,7 @@ from scipy.spatial import cKDTree
 from rock_msgs_py.errors import FormatVersionError
 from rock_susceptibility.orientation import (
     angle_diff_deg,
+    dip_dipdir_to_normal,
     intersection_trend_plunge,
     normal_to_dip_dipdir,
 )
@@ -23,6 +24,7 @@ from rock_susceptibility.sim.site import (
     default_spec,
     generate_site,
     load_site,
+    realised_set_orientations,
 )
 
 
@@ -255,6 +257,42 @@ def test_subvertical_set_normals_on_both_sides(site):
         )
         assert ang < 90 - mean.dip_deg + 8
     assert site.ground_truth["joint_sets"][k]["subvertical"]
+
+
+def test_realised_set_orientations(site):
+    """The ground truth's realised set means: the point-weighted axial mean of each set's facets — one axis
+    for the sub-vertical set whose normals point both up and down (a plain mean of the normals would tip
+    towards the horizontal), near the designed mean but not equal to it."""
+    gt = site.ground_truth
+    real = realised_set_orientations(gt)
+    counts = np.bincount(site.cloud_facet, minlength=max(f.id for f in site.facets) + 1)
+    for k, (js, (dip, dd)) in enumerate(zip(gt["joint_sets"], real)):
+        fs = [f for f in site.facets if f.set_id == k and f.kind == "joint"]
+        assert js["realised"]["facets"] == len(fs) and js["realised"]["points"] == sum(counts[f.id] for f in fs)
+        axis = dip_dipdir_to_normal(dip, dd)
+        ang = math.degrees(
+            math.acos(min(1.0, abs(float(axis @ dip_dipdir_to_normal(js["dip_deg"], js["dip_direction_deg"])))))
+        )
+        # sampling of a few dozen planes; the sub-vertical set's planes tilted away from the vertical face up
+        # and are seen best, so its realised mean dips less (on this small site 81.8° against 86.8°)
+        assert ang < (90.0 - js["dip_deg"] + 5.0 if js["subvertical"] else 3.0), (k, ang)
+        # it is the axis the facets' normals scatter least about (point-weighted)
+        w = counts[[f.id for f in fs]].astype(float)
+        n = np.array([f.normal for f in fs])
+
+        def spread(a, w=w, n=n):
+            return float(np.sum(w * (1.0 - (n @ a) ** 2)))
+
+        rng = np.random.default_rng(k)
+        for _ in range(20):
+            other = axis + rng.normal(0.0, 0.02, 3)
+            assert spread(axis) <= spread(other / np.linalg.norm(other)) + 1e-9
+    j1 = gt["joint_sets"][0]
+    assert j1["subvertical"] and real[0][0] > 80.0
+    assert real != [(js["dip_deg"], js["dip_direction_deg"]) for js in gt["joint_sets"]]
+    # ground truth written before the field existed: the designed means
+    old = {"joint_sets": [{k: v for k, v in js.items() if k != "realised"} for js in gt["joint_sets"]]}
+    assert realised_set_orientations(old) == [(js["dip_deg"], js["dip_direction_deg"]) for js in gt["joint_sets"]]
 
 
 def test_regions_and_dominant_planes(site):

@@ -1208,6 +1208,39 @@ def _holes(
     return keep
 
 
+def _realised_orientation(site: Site, k: int) -> dict[str, float | int]:
+    """Mean orientation of set k as generated: the principal axis of its joint facets' normals (axial, so
+    planes on both sides of the vertical count as one orientation), each facet weighted by its cloud points
+    (by its area when the site has no cloud).  It differs from the designed mean by the sampling of the set's
+    finite number of planes and by what the cloud sees of them (occluded and overhanging facets get fewer
+    points): 0.1-1.8 deg between the two axes on seeds 0-6 at 3 cm.  This is the orientation a method can
+    recover from the cloud."""
+    fs = [f for f in site.facets if f.set_id == k and f.kind == "joint"]
+    if not fs:
+        return {"dip_deg": float("nan"), "dip_direction_deg": float("nan"), "facets": 0, "points": 0}
+    w = np.zeros(len(fs))
+    if len(site.cloud_facet):
+        counts = np.bincount(site.cloud_facet, minlength=max(f.id for f in site.facets) + 1)
+        w = counts[[f.id for f in fs]].astype(np.float64)
+    if w.sum() <= 0:
+        w = np.array([f.area_m2 for f in fs])
+    n = np.array([f.normal for f in fs], np.float64)
+    T = (n * w[:, None]).T @ n
+    axis = np.linalg.eigh(T)[1][:, -1]
+    dip, dd = normal_to_dip_dipdir(axis)
+    return {"dip_deg": float(dip), "dip_direction_deg": float(dd), "facets": len(fs), "points": int(w.sum())}
+
+
+def realised_set_orientations(ground_truth: dict[str, Any]) -> list[tuple[float, float]]:
+    """(dip, dip direction) [deg] per joint set as realised in the site (``realised``; ground truth written
+    before it existed: the designed means)."""
+    out = []
+    for js in ground_truth["joint_sets"]:
+        r = js.get("realised") or js
+        out.append((float(r["dip_deg"]), float(r["dip_direction_deg"])))
+    return out
+
+
 def _ground_truth(
     site: Site,
     b: _Builder,
@@ -1279,6 +1312,7 @@ def _ground_truth(
                 "roughness_m": float(s.roughness_m),
                 "dispersion_deg": float(s.dispersion_deg),
                 "subvertical": bool(s.dip_deg >= 80.0),
+                "realised": _realised_orientation(site, i),
             }
             for i, s in enumerate(spec.joint_sets)
         ],
