@@ -38,6 +38,7 @@ FRAME_ODOM = "odom"
 # --- sensor topics (standard names, remappable) ------------------------------
 TOPIC_IMAGE = "camera/image_raw"  # sensor_msgs/Image
 TOPIC_IMAGE_COMPRESSED = "camera/image_raw/compressed"  # sensor_msgs/CompressedImage
+TOPIC_IMAGE_MONO = "camera/image_mono"  # sensor_msgs/Image mono8 (image_proc's name), from the bag player
 TOPIC_CAMERA_INFO = "camera/camera_info"  # sensor_msgs/CameraInfo
 TOPIC_IMU = "imu/data_raw"  # sensor_msgs/Imu
 

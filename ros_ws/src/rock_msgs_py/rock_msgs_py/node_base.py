@@ -185,9 +185,11 @@ class RockNode(Node):
         from rock_msgs_py.errors import ConversionError
         from rock_msgs_py.image import cdr_to_image
 
+        name = self.resolve_topic_name(topic)  # after remapping: the errors name the topic really received
+
         def on_raw(data: bytes) -> None:
             try:
-                view = cdr_to_image(data, topic=topic)
+                view = cdr_to_image(data, topic=name)
             except ConversionError as exc:
                 self.problem(bad_key, str(exc))
                 return

@@ -9,6 +9,8 @@ bag_player:
     remap: [""]                     # FROM:=TO renames of published topics
     reliable_streams: true          # publish best-effort recorded topics reliable keep-last (matches the same subscribers; recorders lose nothing)
     decode_compressed: true         # also publish .../compressed images decoded on the topic without /compressed
+    decode_mono: false              # with decode_compressed, also publish them as mono8 on image_mono in the same namespace
+                                    # (camera/image_mono) for nodes that use grey only (the demo graph: tracker and VIO)
     clock: false                    # publish /clock (bag time) for nodes with use_sim_time
     clock_rate_hz: 100.0            # /clock rate [Hz]
     wait_for_subscribers: 0         # wait for this many matched subscriptions (all played topics together)

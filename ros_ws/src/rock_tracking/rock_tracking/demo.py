@@ -82,6 +82,12 @@ def has_executable(package: str, name: str) -> bool:
     return False
 
 
+#: the edge tracker and the VIO use grey frames only: in the replay graph they take the player's mono8
+#: ``camera/image_mono`` (``decode_mono``), not the rgb8 frames (at 1280x720 receiving a frame costs each
+#: subscriber about 2.75 ms of CPU for rgb8)
+MONO_REMAP = {C.TOPIC_IMAGE: C.TOPIC_IMAGE_MONO}
+
+
 def build_graph(
     bag: Path,
     prepared: Path,
@@ -120,6 +126,7 @@ def build_graph(
             "executable": "edge_tracker",
             "params_file": "pkg://rock_tracking/config/edge_tracker.yaml",
             "parameters": {"template_path": str(template)},
+            "remap": MONO_REMAP,
         },
         {
             "name": "overlay_renderer",
@@ -145,6 +152,7 @@ def build_graph(
             "package": "rock_tracking",
             "executable": "vio_fallback",
             "params_file": "pkg://rock_tracking/config/vio_fallback.yaml",
+            "remap": MONO_REMAP,
         }
         if site_mesh is not None:
             # absolute landmarks ray cast onto the site model; the synthetic site's mesh ends at the foot of
@@ -153,7 +161,7 @@ def build_graph(
         nodes.insert(3, vio_node)
     # The player starts once every consumer has subscribed (the tracker and the overlay subscribe only after
     # warming up their kernels), and ends the session when the bag ends. Subscriptions it waits for:
-    # camera/image_raw (tracker, overlay, vio), .../compressed (recorder), camera_info (tracker,
+    # camera/image_raw (overlay), camera/image_mono (tracker, vio), .../compressed (recorder), camera_info (tracker,
     # overlay, vio, recorder, monitor), imu (vio, recorder), ground truth (recorder).
     expected = 9 + (3 if vio else 0)
     nodes.append(
@@ -165,6 +173,8 @@ def build_graph(
                 "bag": str(bag),
                 "rate": rate,
                 "wait_for_subscribers": expected,
+                # grey frames for the tracker and the VIO (MONO_REMAP): they receive a third of the bytes
+                "decode_mono": True,
                 "wait_timeout_s": 120.0,
                 # the best-effort image subscribers (tracker, VIO, overlay) finish matching a little after the
                 # player counted them: without this the overlay missed the first one or two frames

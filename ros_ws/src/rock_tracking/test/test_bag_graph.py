@@ -12,6 +12,7 @@ import subprocess
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -259,6 +260,7 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
 
     got_imu: list[tuple[int, bytes]] = []
     got_img: list = []
+    got_mono: list = []
     got_comp: list = []
     got_clock: list[int] = []
     env = graph_env(domain)
@@ -268,6 +270,7 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
             Imu, "imu/replayed", lambda b: got_imu.append((time.monotonic_ns(), bytes(b))), qos, raw=True
         )
         node.create_subscription(Image, "camera/image_raw", got_img.append, to_qos(QOS_SENSOR.with_depth(20)))
+        node.create_subscription(Image, "camera/image_mono", got_mono.append, to_qos(QOS_SENSOR.with_depth(20)))
         node.create_subscription(
             CompressedImage, "camera/image_raw/compressed", got_comp.append, to_qos(QOS_SENSOR.with_depth(20))
         )
@@ -282,7 +285,8 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
                 "remap": [f"{ns}/imu/data_raw:={ns}/imu/replayed"],
                 "clock": True,
                 "clock_rate_hz": 50.0,
-                "wait_for_subscribers": 3,
+                "decode_mono": True,
+                "wait_for_subscribers": 4,
             },
             env,
             tmp_path,
@@ -316,6 +320,13 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
     for msg in got_img:
         np.testing.assert_array_equal(image_to_array(msg), frames[int(msg.header.frame_id)])
         assert msg.encoding == "rgb8"
+    # ... and as mono8 on image_mono next to it (decode_mono), the luma cv2 computes from the same frame
+    assert len(got_mono) == 4
+    for msg in got_mono:
+        assert msg.encoding == "mono8"
+        np.testing.assert_array_equal(
+            image_to_array(msg), cv2.cvtColor(frames[int(msg.header.frame_id)], cv2.COLOR_RGB2GRAY)
+        )
     # the read-ahead / decode thread ran at prefetch_nice (10 in the shipped config), the rest at 0
     assert {0, 10} <= seen_nices, seen_nices
     # /clock (a global name: keep the ticks in this bag's time range) runs through bag time

@@ -110,6 +110,7 @@ class EdgeTrackerNode(RockNode):
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, camera)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted,
                                  to_qos(C.QOS_RELIABLE))  # fmt: skip
+        self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # remapped: camera/image_mono in replay
         self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
         self._worker.start()
         self.set_status("state", "NO_CAMERA_INFO")
@@ -200,12 +201,12 @@ class EdgeTrackerNode(RockNode):
             try:
                 self._track(tracker, msg)
             except RockARError as exc:
-                self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
+                self.problem("bad_image", f"{self._image_topic}: {exc}")
             except Exception as exc:  # keep the node alive; the reason is logged and counted
                 self.problem("tracker_error", f"edge tracker failed on a frame: {exc!r}")
 
     def _track(self, tracker: EdgeTracker, msg: Image) -> None:
-        img = image_to_array(msg, topic=C.TOPIC_IMAGE)
+        img = image_to_array(msg, topic=self._image_topic)
         if msg.encoding.lower().startswith("bgr"):
             img = img[:, :, 2::-1] if img.ndim == 3 else img
         stamp = stamp_to_ns(msg.header.stamp)

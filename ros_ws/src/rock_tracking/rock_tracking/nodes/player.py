@@ -8,7 +8,10 @@ reliable subscribers alike; a recorder of the replay then loses nothing).  ``dec
 ``.../compressed`` ``sensor_msgs/CompressedImage`` topic decoded as a
 ``sensor_msgs/Image`` on the topic without ``/compressed`` (``rgb8``), decoded
 ahead of time in the prefetch thread (at ``prefetch_nice``: behind the graph's
-camera -> pose -> overlay path, which needs the CPU now).  ``clock`` publishes
+camera -> pose -> overlay path, which needs the CPU now); with ``decode_mono``
+also as ``mono8`` on ``image_mono`` in the same namespace (``camera/image_mono``,
+image_proc's name), for the nodes that use grey only: a third of the bytes to
+receive, and no colour conversion in each of them.  ``clock`` publishes
 ``rosgraph_msgs/Clock`` on ``/clock`` (bag time, ``clock_rate_hz``) for nodes
 running with ``use_sim_time``.
 
@@ -18,7 +21,7 @@ player waits for reliable messages to be acknowledged, lingers ``linger_s``
 and exits 0 (or starts again with ``loop``).
 
 Parameters (defaults in ``config/bag_player.yaml``): ``bag``, ``rate``,
-``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``,
+``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``, ``decode_mono``,
 ``reliable_streams``, ``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
 ``start_delay_s``, ``realtime_priority``, ``prefetch_nice``, ``max_lateness_ms``, ``linger_s``.
 Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``.
@@ -84,6 +87,13 @@ class BagPlayer(RockNode):
             "decode_compressed",
             True,
             "also publish .../compressed images decoded on the topic without /compressed",
+            read_only=True,
+        )
+        self.decode_mono = self.declare(
+            "decode_mono",
+            False,
+            "with decode_compressed, also publish each decoded image as mono8 on image_mono in its namespace "
+            "(camera/image_raw/compressed -> camera/image_mono) for nodes that use grey only",
             read_only=True,
         )
         self.publish_clock = self.declare(
@@ -165,7 +175,8 @@ class BagPlayer(RockNode):
                     f"{self.bag.path}: topics {unknown} are not in the bag; it has {sorted(self.bag.topics)}"
                 )
         self._pubs: dict[str, Any] = {}
-        self._decoded: dict[str, tuple[str, Any]] = {}  # compressed topic -> (image topic, publisher)
+        # compressed topic -> (image topic, its publisher, the image_mono publisher or None)
+        self._decoded: dict[str, tuple[str, Any, Any]] = {}
         self._reliable: list[Any] = []
         for name, info in self.bag.topic_info.items():
             if selected is not None and name not in selected:
@@ -184,7 +195,11 @@ class BagPlayer(RockNode):
                 from sensor_msgs.msg import Image
 
                 out = remaps.get(image_topic, image_topic)
-                self._decoded[name] = (out, self.create_publisher(Image, out, to_qos(spec)))
+                mono = None
+                if self.decode_mono:
+                    mono_topic = mono_topic_of(image_topic)
+                    mono = self.create_publisher(Image, remaps.get(mono_topic, mono_topic), to_qos(spec))
+                self._decoded[name] = (out, self.create_publisher(Image, out, to_qos(spec)), mono)
         self._clock_pub = None
         if self.publish_clock:
             from rosgraph_msgs.msg import Clock
@@ -216,7 +231,7 @@ class BagPlayer(RockNode):
         dec = self._decoded.get(m.topic)
         if dec is not None:
             try:
-                extra.append((dec[1], _decode_compressed(m.data)))
+                extra.extend(zip((dec[1], dec[2]), _decode_compressed(m.data, mono=dec[2] is not None)))
             except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the replay
                 self.problem("decode_failed", f"cannot decode {m.topic} at {m.log_time_ns} ns: {exc}")
         return m, extra
@@ -225,7 +240,7 @@ class BagPlayer(RockNode):
         if not self.wait_for_subs:
             return
         deadline = time.monotonic() + self.wait_timeout
-        pubs = list(self._pubs.values()) + [p for _, p in self._decoded.values()]
+        pubs = list(self._pubs.values()) + [p for _, *dec in self._decoded.values() for p in dec if p is not None]
         while not self._stop_event.is_set():
             n = sum(p.get_subscription_count() for p in pubs)
             if n >= self.wait_for_subs:
@@ -342,8 +357,16 @@ class BagPlayer(RockNode):
         super().destroy_node()
 
 
-def _decode_compressed(data: bytes) -> bytes:
-    """CDR of a CompressedImage -> CDR of the decoded ``sensor_msgs/Image`` (rgb8, same header)."""
+def mono_topic_of(image_topic: str) -> str:
+    """``image_mono`` in the namespace of ``image_topic`` (``camera/image_raw`` -> ``camera/image_mono``)."""
+    ns, _, _ = image_topic.rpartition("/")
+    return f"{ns}/image_mono" if ns else "image_mono"
+
+
+def _decode_compressed(data: bytes, mono: bool = False) -> list[bytes]:
+    """CDR of a CompressedImage -> [CDR of the decoded ``sensor_msgs/Image`` (rgb8, same header)] and, with
+    ``mono``, the CDR of its mono8 version (ITU-R 601 luma, as cv2's RGB2GRAY) after it."""
+    import cv2
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import CompressedImage
 
@@ -356,7 +379,18 @@ def _decode_compressed(data: bytes) -> bytes:
         depth = "16" if arr.dtype.itemsize == 2 else "8"
         channels = 1 if arr.ndim == 2 else arr.shape[2]
         enc = {1: "mono", 3: "rgb", 4: "rgba"}[channels] + depth
-    return array_to_cdr(arr, enc, stamp=msg.header.stamp, frame_id=msg.header.frame_id)
+    out = [array_to_cdr(arr, enc, stamp=msg.header.stamp, frame_id=msg.header.frame_id)]
+    if mono:
+        if arr.ndim == 2:
+            grey = arr if arr.dtype.itemsize == 1 else (arr >> 8).astype("uint8")
+        else:
+            code = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY, "rgba8": cv2.COLOR_RGBA2GRAY,
+                    "bgra8": cv2.COLOR_BGRA2GRAY}.get(enc)  # fmt: skip
+            if code is None:
+                raise ValueError(f"no mono8 conversion for encoding {enc!r}")
+            grey = cv2.cvtColor(arr, code)
+        out.append(array_to_cdr(grey, "mono8", stamp=msg.header.stamp, frame_id=msg.header.frame_id))
+    return out
 
 
 def main(args: list[str] | None = None) -> int:

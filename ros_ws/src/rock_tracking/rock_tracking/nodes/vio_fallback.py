@@ -145,6 +145,7 @@ class VioFallbackNode(RockNode):
         self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
+        self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # remapped: camera/image_mono in replay
         self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
         self._worker.start()
         self.set_status("source", C.POSE_SOURCE_NONE)
@@ -263,7 +264,7 @@ class VioFallbackNode(RockNode):
                         self._pose_only(core, old)
                 self._frame(core, msg)
             except RockARError as exc:
-                self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
+                self.problem("bad_image", f"{self._image_topic}: {exc}")
             except Exception as exc:  # keep the node alive; counted and logged
                 self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
 
@@ -273,7 +274,7 @@ class VioFallbackNode(RockNode):
         edge lock anchors the new one."""
         assert self._last_frame_ns is not None and self.core is not None  # noqa: S101 - called with a core
         back_s = (self._last_frame_ns - stamp) * 1e-9
-        self.problem("clock_jumps", f"{C.TOPIC_IMAGE}: stamps went back {back_s:.1f} s; VIO restarted", period=1.0)
+        self.problem("clock_jumps", f"{self._image_topic}: stamps went back {back_s:.1f} s; VIO restarted", period=1.0)
         self._last_front_ns = None
         with self._lock:
             self.core = VioFallback(self.core.camera, self.config, self.geometry)
@@ -333,7 +334,7 @@ class VioFallbackNode(RockNode):
         pred = core.predict(stamp)
         if pred is not None and core.arbiter.source == C.POSE_SOURCE_VIO:
             self.pub_pred.publish(matrix_to_pose_cov_stamped(pred[0], pred[1], msg.header.stamp, C.FRAME_SLOPE))
-        img = image_to_array(msg, topic=C.TOPIC_IMAGE)
+        img = image_to_array(msg, topic=self._image_topic)
         if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
             img = img[:, :, 2::-1]
         edge = self._edge_observation(stamp)
@@ -382,7 +383,7 @@ class VioFallbackNode(RockNode):
             try:
                 self._finish(*job)
             except RockARError as exc:
-                self.problem("bad_image", f"{C.TOPIC_IMAGE}: {exc}")
+                self.problem("bad_image", f"{self._image_topic}: {exc}")
             except Exception as exc:  # keep the node alive; counted and logged
                 self.problem("vio_error", f"VIO front end failed on a frame: {exc!r}")
             finally:
