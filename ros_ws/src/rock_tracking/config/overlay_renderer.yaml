@@ -45,4 +45,6 @@ overlay_renderer:
     reorder_wait_s: 0.03      # once a newer frame is matched, an older one waits this long for its pose [s]
                               # (it holds back every newer frame meanwhile: keep it about one frame period)
     max_frames: 30            # frames buffered while waiting for poses
+    image_transport: raw      # camera frames from camera/image_raw (raw) or camera/image_raw/compressed (compressed:
+                              # decoded here; the replay graph's choice, its bag holds JPEG frames)
     layer_wait_s: 5.0         # at start-up, wait this long for the enabled layers before taking camera frames [s]

@@ -133,6 +133,9 @@ def build_graph(
             "package": "rock_tracking",
             "executable": "overlay_renderer",
             "params_file": "pkg://rock_tracking/config/overlay_renderer.yaml",
+            # the bag's JPEG frames, decoded in the renderer: cheaper than receiving rgb8 (1280x720: ~4.7 ms
+            # against ~7 ms), and the player then publishes no rgb8 frames at all
+            "parameters": {"image_transport": "compressed"},
         },
         {
             "name": "topic_monitor",
@@ -161,7 +164,7 @@ def build_graph(
         nodes.insert(3, vio_node)
     # The player starts once every consumer has subscribed (the tracker and the overlay subscribe only after
     # warming up their kernels), and ends the session when the bag ends. Subscriptions it waits for:
-    # camera/image_raw (overlay), camera/image_mono (tracker, vio), .../compressed (recorder), camera_info (tracker,
+    # camera/image_mono (tracker, vio), .../compressed (recorder, overlay), camera_info (tracker,
     # overlay, vio, recorder, monitor), imu (vio, recorder), ground truth (recorder).
     expected = 9 + (3 if vio else 0)
     nodes.append(
@@ -173,8 +176,10 @@ def build_graph(
                 "bag": str(bag),
                 "rate": rate,
                 "wait_for_subscribers": expected,
-                # grey frames for the tracker and the VIO (MONO_REMAP): they receive a third of the bytes
+                # grey frames for the tracker and the VIO (MONO_REMAP): they receive a third of the bytes;
+                # rgb8 frames only for a recorder of the raw camera (the renderer decodes the JPEGs itself)
                 "decode_mono": True,
+                "decode_compressed": record_raw_camera,
                 "wait_timeout_s": 120.0,
                 # the best-effort image subscribers (tracker, VIO, overlay) finish matching a little after the
                 # player counted them: without this the overlay missed the first one or two frames

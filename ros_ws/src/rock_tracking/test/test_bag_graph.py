@@ -334,6 +334,46 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
     assert len(ours) >= 10 and ours == sorted(ours)
 
 
+def test_player_mono_only(tmp_path: Path, domain: int, ns: str) -> None:
+    """decode_mono without decode_compressed (the replay graph): the JPEGs go out decoded straight to grey on
+    camera/image_mono, and no rgb8 camera/image_raw publisher exists."""
+    from sensor_msgs.msg import Image
+
+    rng = np.random.default_rng(3)
+    frames = [cv2.GaussianBlur(rng.integers(0, 256, (48, 64, 3), dtype=np.uint8), (5, 5), 0) for _ in range(3)]
+    bag_dir = tmp_path / "mono"
+    with BagWriter(bag_dir) as w:
+        w.add_topic(f"{ns}/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage", QOS_SENSOR)
+        for i, f in enumerate(frames):
+            c = array_to_compressed(f, fmt="jpeg", encoding="rgb8", quality=95)
+            c.header.frame_id = str(i)
+            w.write(f"{ns}/camera/image_raw/compressed", serialize_message(c), T0 + i * 50_000_000)
+    got: list = []
+    with ros_node("bag_test_mono", domain, ns) as (node, ex):
+        node.create_subscription(Image, "camera/image_mono", got.append, to_qos(QOS_SENSOR.with_depth(20)))
+        proc = start_node(
+            "rock_tracking.nodes.player",
+            {"bag": str(bag_dir), "decode_compressed": False, "decode_mono": True, "wait_for_subscribers": 1,
+             "linger_s": 1.0},
+            graph_env(domain),
+            tmp_path,
+            ns=ns,
+        )  # fmt: skip
+        try:
+            spin_until(ex, lambda: len(got) == 3, 60.0)
+            assert node.count_publishers(f"{ns}/camera/image_raw") == 0
+            assert node.count_publishers(f"{ns}/camera/image_mono") == 1
+        finally:
+            rc = stop(proc)
+    assert rc == 0, log_of(proc)
+    for msg in got:
+        assert msg.encoding == "mono8"
+        grey = image_to_array(msg)
+        # the JPEG's own luma: within a few grey levels of the luma of the colour decode
+        assert grey.shape == (48, 64)
+        assert np.abs(grey.astype(int) - cv2.cvtColor(frames[int(msg.header.frame_id)], cv2.COLOR_RGB2GRAY)).mean() < 4
+
+
 def test_player_exits_2_on_bad_bag(tmp_path: Path, domain: int, ns: str) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")

@@ -165,6 +165,37 @@ def test_stamp_matched_overlay_and_nan_pose(node) -> None:
     assert int(c["nan_pose"]) >= 1 and int(c["overlays_drawn"]) == 1 and int(c["match_matched"]) == 2
 
 
+def test_compressed_frames_are_decoded_and_bad_ones_reported(node) -> None:
+    """image_transport compressed (the replay graph): the JPEG / PNG frames are decoded to rgb8 and drawn on
+    like raw ones; an undecodable one is published plain at the camera's size with a banner and counted."""
+    from sensor_msgs.msg import CompressedImage
+
+    from rock_msgs_py.image import array_to_compressed
+
+    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_layer("planar", plane_layer())
+    node.on_pose_status(status_msg(STAMP, "EDGE"))
+    node.matcher.max_wait_ns = 10**12
+    c = array_to_compressed(np.full((H, W, 3), 90, np.uint8), fmt="png", encoding="rgb8")
+    c.header.stamp = ns_to_stamp(STAMP)
+    node.on_compressed("/camera/image_raw/compressed", c)
+    node.on_pose(pose_msg(STAMP, np.eye(4)))
+    assert len(node.published) == 1
+    out = image_to_array(node.published[0])
+    assert out.shape == (H, W, 3) and np.mean(np.all(out == 90, axis=2)) > 0.3  # the decoded frame ...
+    assert np.all(np.any(out[70:85, 60:100] != 90, axis=2))  # ... with the map drawn on it
+    bad = CompressedImage(format="jpeg", data=b"not a jpeg")
+    bad.header.stamp = ns_to_stamp(STAMP + 33_000_000)
+    node.on_compressed("/camera/image_raw/compressed", bad)
+    node.on_pose(pose_msg(STAMP + 33_000_000, np.eye(4)))
+    assert len(node.published) == 2
+    plain = image_to_array(node.published[1])
+    assert plain.shape == (H, W, 3) and np.any(plain != plain[0, 0])  # the banner on a grey frame
+    c = counters(node)
+    assert int(c["bad_image"]) == 1 and int(c["frames_in"]) == 2 and int(c["overlays_drawn"]) == 1
+    assert "/camera/image_raw/compressed" in node.diagnostics_message().status[0].message
+
+
 def test_unsupported_encoding_and_empty_layer_are_reported(node) -> None:
     node.on_camera_info(CAM.to_camera_info(STAMP))
     node.on_layer("planar", map_cloud_to_msg(np.zeros((0, 3), np.float32), None, "slope", STAMP,

@@ -2,7 +2,10 @@
 
 Subscribes (relative names, :mod:`rock_msgs_py.contract`):
 
-- ``camera/image_raw`` (sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8, mono8, mono16) and
+- ``camera/image_raw`` (sensor_msgs/Image: rgb8, bgr8, rgba8, bgra8, mono8, mono16) — or, with
+  ``image_transport: compressed`` (image_transport's name), ``camera/image_raw/compressed``
+  (sensor_msgs/CompressedImage, JPEG / PNG), decoded here: a replayed bag holds the JPEG frames, and a
+  1280x720 JPEG decodes in ~4.7 ms where receiving the rgb8 frame costs ~7 ms — and
   ``camera/camera_info`` (sensor QoS);
 - ``rock/camera_pose`` (PoseWithCovarianceStamped, ``T_slope_camera``, stamped like its image) and
   ``rock/camera_pose/status`` (DiagnosticArray: ``source`` EDGE/VIO/NONE, ``inlier_ratio``,
@@ -43,7 +46,7 @@ from visualization_msgs.msg import Marker
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import RockARError
-from rock_msgs_py.image import array_to_cdr, array_to_compressed, image_to_array
+from rock_msgs_py.image import array_to_cdr, array_to_compressed, compressed_to_array, image_to_array
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose import stamp_to_ns
@@ -158,6 +161,14 @@ class OverlayRendererNode(RockNode):
             max_frames=int(max_frames), max_wait_ns=int(max_wait * 1e9), reorder_wait_ns=int(reorder * 1e9)
         )
         self.add_post_set_parameters_callback(self._on_params_set)
+        self.image_transport = self.declare(
+            "image_transport",
+            "raw",
+            "camera frames from camera/image_raw (raw, sensor_msgs/Image) or camera/image_raw/compressed "
+            "(compressed, sensor_msgs/CompressedImage, decoded by the node)",
+            read_only=True,
+            choices=("raw", "compressed"),
+        )
         self.layer_wait_s = self.declare(
             "layer_wait_s",
             5.0,
@@ -246,9 +257,14 @@ class OverlayRendererNode(RockNode):
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
         # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
         # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
-        self._image_sub = self.create_image_subscription(
-            C.TOPIC_IMAGE, self.on_image, to_qos(C.QOS_SENSOR.with_depth(30))
-        )
+        qos = to_qos(C.QOS_SENSOR.with_depth(30))
+        if self.image_transport == "compressed":
+            topic = self.resolve_topic_name(C.TOPIC_IMAGE_COMPRESSED)
+            self._image_sub = self.create_subscription(
+                CompressedImage, C.TOPIC_IMAGE_COMPRESSED, functools.partial(self.on_compressed, topic), qos
+            )
+        else:
+            self._image_sub = self.create_image_subscription(C.TOPIC_IMAGE, self.on_image, qos)
         self.set_status("layers_wait_s", round(waited, 2))
 
     def on_camera_info(self, msg: CameraInfo) -> None:
@@ -273,6 +289,22 @@ class OverlayRendererNode(RockNode):
             self.problem("bad_encoding", str(exc))
             rgb, note = None, f"unsupported image encoding {msg.encoding!r}"
         self.matcher.add_frame(stamp, (msg.header, rgb, note, (int(msg.height), int(msg.width))), time.monotonic_ns())
+        self.flush()
+
+    def on_compressed(self, topic: str, msg: CompressedImage) -> None:
+        """A compressed camera frame (``image_transport: compressed``): decoded to rgb8, then as ``on_image``."""
+        self.count("frames_in")
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            rgb: np.ndarray | None = compressed_to_array(msg, encoding="rgb8", topic=topic)
+            note = ""
+            hw = rgb.shape[:2]
+        except (RockARError, cv2.error, ValueError) as exc:
+            self.problem("bad_image", f"{topic}: {exc}" if topic not in str(exc) else str(exc))
+            cam = self.camera
+            rgb, note = None, f"cannot decode the compressed frame ({msg.format!r})"
+            hw = (cam.height, cam.width) if cam is not None else (48, 64)
+        self.matcher.add_frame(stamp, (msg.header, rgb, note, (int(hw[0]), int(hw[1]))), time.monotonic_ns())
         self.flush()
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
