@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import re
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 from pathlib import Path
 
@@ -17,6 +19,16 @@ from rock_tracking.launcher import GraphError, load_graph
 
 ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _private_tempdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The inline params files of the graphs loaded here go to this test's own directory (graphs that are
+    only loaded, not run, are discarded by the tests that check it; nothing reaches the shared /tmp)."""
+    d = tmp_path / "tempdir"
+    d.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(d))
+    return d
 
 
 def write_graph(tmp_path: Path, graph: dict) -> Path:
@@ -62,6 +74,26 @@ def test_bad_graph_files_are_rejected_before_start(tmp_path: Path, graph: object
     path.write_text(graph if isinstance(graph, str) else yaml.safe_dump(graph))
     with pytest.raises(GraphError, match=match):
         load_graph(path)
+
+
+def test_inline_params_files_are_removed(tmp_path: Path, _private_tempdir: Path) -> None:
+    """The temporary params files of inline parameters: removed when a later node makes the graph invalid,
+    by Graph.discard, and after ``rockar launch --check``."""
+    node = {"name": "a", "module": "m", "parameters": {"x": 1}}
+    bad = write_graph(tmp_path, {"nodes": [node, {"name": "b", "module": "m", "nice": 25}]})
+    with pytest.raises(GraphError, match="'nice' = 25"):
+        load_graph(bad)
+    assert list(_private_tempdir.iterdir()) == []
+    graph = load_graph(write_graph(tmp_path, {"nodes": [node, {**node, "name": "b"}]}))
+    files = [pf for n in graph.nodes for pf in n.params_files]
+    assert len(files) == 2 and all(Path(f).exists() for f in files)
+    graph.discard()
+    assert list(_private_tempdir.iterdir()) == []
+    from rock_tracking import launcher
+
+    args = argparse.Namespace(graph=str(write_graph(tmp_path, {"nodes": [node]})), check=True)
+    assert launcher.run(args) == 0
+    assert list(_private_tempdir.iterdir()) == []
 
 
 def test_graph_commands_carry_params_remaps_and_namespace(tmp_path: Path) -> None:

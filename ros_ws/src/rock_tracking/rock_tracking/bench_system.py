@@ -26,6 +26,7 @@ committed site first).
 from __future__ import annotations
 
 import argparse
+import shutil
 import tempfile
 import threading
 import time
@@ -204,6 +205,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--render-seconds", type=float, default=12.0, help="length of the rendered session, replayed in a loop [s]"
     )
+    parser.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep the work directory (session bag, rendered input bag, graph and launch log; ~130 MB) for "
+        "inspection; by default it is removed at the end",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -269,4 +276,8 @@ def run(args: argparse.Namespace) -> int:
         "camera": _camera_of(bag),
     }
     benchutil.report(results, args.json, "rockar bench system", AIMS)
+    if args.keep:
+        print(f"work directory kept: {work}", flush=True)
+    else:
+        shutil.rmtree(work, ignore_errors=True)
     return 0

@@ -100,6 +100,22 @@ class Graph:
     env: dict[str, str]
     stop_timeout_s: float
 
+    def discard(self) -> None:
+        """Remove the temporary params files of the nodes' inline ``parameters`` (a graph that is not run,
+        e.g. ``rockar launch --check``; :meth:`Launcher.run` removes them when the graph stops)."""
+        _remove_inline_params([pf for n in self.nodes for pf in n.params_files])
+
+
+_INLINE_PREFIX = "rockar_"
+
+
+def _remove_inline_params(files: list[str]) -> None:
+    """Unlink the params files :func:`load_graph` wrote for inline parameters (only those: named
+    ``rockar_*`` in the temporary directory; a node's own params_file is never touched)."""
+    for pf in files:
+        if Path(pf).name.startswith(_INLINE_PREFIX) and Path(pf).parent == Path(tempfile.gettempdir()):
+            Path(pf).unlink(missing_ok=True)
+
 
 def _restart_policy(raw: Any, base: RestartPolicy, where: str) -> RestartPolicy:
     if raw is None:
@@ -197,6 +213,32 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
     base_restart = _restart_policy(raw.get("restart"), RestartPolicy(), f"{gpath}")
     graph_ns = raw.get("namespace")
     nodes: list[NodeSpec] = []
+    written: list[str] = []  # inline params files, removed again if the graph turns out invalid
+    try:
+        _load_nodes(raw, gpath, graph_ns, env, base_restart, nodes, written)
+    except GraphError:
+        _remove_inline_params(written)
+        raise
+    return Graph(
+        name=str(raw.get("graph", gpath.stem)),
+        path=gpath,
+        nodes=nodes,
+        env=env,
+        stop_timeout_s=float(raw.get("stop_timeout_s", 10.0)),
+    )
+
+
+def _load_nodes(
+    raw: dict[str, Any],
+    gpath: Path,
+    graph_ns: Any,
+    env: dict[str, str],
+    base_restart: RestartPolicy,
+    nodes: list[NodeSpec],
+    written: list[str],
+) -> None:
+    """The ``nodes`` of a graph file, appended to ``nodes``; inline params files written are listed in
+    ``written``."""
     seen: set[str] = set()
     for i, entry in enumerate(raw["nodes"]):
         where = f"{gpath}: nodes[{i}]"
@@ -240,7 +282,8 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
             if not isinstance(entry["parameters"], dict):
                 raise GraphError(f"{where}: 'parameters' must be a mapping name: value")
             values = {k: _expand(v) for k, v in entry["parameters"].items()}
-            fd, tmp = tempfile.mkstemp(prefix=f"rockar_{name}_", suffix=".yaml")
+            fd, tmp = tempfile.mkstemp(prefix=f"{_INLINE_PREFIX}{name}_", suffix=".yaml")
+            written.append(tmp)
             with os.fdopen(fd, "w") as fh:
                 yaml.safe_dump({"/**": {"ros__parameters": values}}, fh)
             params_files.append(tmp)
@@ -263,13 +306,6 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
                 params_files=params_files,
             )
         )
-    return Graph(
-        name=str(raw.get("graph", gpath.stem)),
-        path=gpath,
-        nodes=nodes,
-        env=env,
-        stop_timeout_s=float(raw.get("stop_timeout_s", 10.0)),
-    )
 
 
 def _expand(value: Any) -> Any:
@@ -424,10 +460,7 @@ class Launcher:
                 break
             self.log(f"still running after {sig.name}: {[c.spec.name for c in running]}")
         rosenv.clean_shm()  # segments of killed nodes, and port segments nobody uses any more
-        for c in self.children:
-            for pf in c.spec.params_files:
-                if Path(pf).name.startswith("rockar_") and Path(pf).parent == Path(tempfile.gettempdir()):
-                    Path(pf).unlink(missing_ok=True)
+        _remove_inline_params([pf for c in self.children for pf in c.spec.params_files])
         self.log("all nodes stopped")
 
 
@@ -449,6 +482,7 @@ def run(args: argparse.Namespace) -> int:
     if args.check:
         for node in graph.nodes:
             print(f"{node.name}: {' '.join(node.command)}")
+        graph.discard()
         return 0
     launcher = Launcher(graph)
     signal.signal(signal.SIGINT, launcher.request_stop)
