@@ -83,8 +83,8 @@ def has_executable(package: str, name: str) -> bool:
 
 
 #: the edge tracker and the VIO use grey frames only: in the replay graph they take the player's mono8
-#: ``camera/image_mono`` (``decode_mono``), not the rgb8 frames (at 1280x720 receiving a frame costs each
-#: subscriber about 2.75 ms of CPU for rgb8)
+#: ``camera/image_mono`` (``decode_mono``), not the rgb8 frames (at 1280x720 receiving a frame costs a
+#: subscriber 7.3 ms of CPU in rgb8, 3.4-4.0 ms in mono8)
 MONO_REMAP = {C.TOPIC_IMAGE: C.TOPIC_IMAGE_MONO}
 
 

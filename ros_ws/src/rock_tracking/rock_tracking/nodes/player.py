@@ -176,8 +176,8 @@ class BagPlayer(RockNode):
                     f"{self.bag.path}: topics {unknown} are not in the bag; it has {sorted(self.bag.topics)}"
                 )
         self._pubs: dict[str, Any] = {}
-        # compressed topic -> (image topic, its publisher, the image_mono publisher or None)
-        self._decoded: dict[str, tuple[str, Any, Any]] = {}
+        # compressed topic -> (publisher of the decoded image or None, of its image_mono or None)
+        self._decoded: dict[str, tuple[Any, Any]] = {}
         self._reliable: list[Any] = []
         for name, info in self.bag.topic_info.items():
             if selected is not None and name not in selected:
@@ -199,7 +199,6 @@ class BagPlayer(RockNode):
                 out = remaps.get(image_topic, image_topic)
                 mono_topic = mono_topic_of(image_topic)
                 self._decoded[name] = (
-                    out,
                     self.create_publisher(Image, out, to_qos(spec)) if self.decode_compressed else None,
                     self.create_publisher(Image, remaps.get(mono_topic, mono_topic), to_qos(spec))
                     if self.decode_mono
@@ -236,8 +235,8 @@ class BagPlayer(RockNode):
         dec = self._decoded.get(m.topic)
         if dec is not None:
             try:
-                pubs = [p for p in dec[1:] if p is not None]
-                extra.extend(zip(pubs, _decode_compressed(m.data, rgb=dec[1] is not None, mono=dec[2] is not None)))
+                pubs = [p for p in dec if p is not None]
+                extra.extend(zip(pubs, _decode_compressed(m.data, rgb=dec[0] is not None, mono=dec[1] is not None)))
             except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the replay
                 self.problem("decode_failed", f"cannot decode {m.topic} at {m.log_time_ns} ns: {exc}")
         return m, extra
@@ -246,7 +245,7 @@ class BagPlayer(RockNode):
         if not self.wait_for_subs:
             return
         deadline = time.monotonic() + self.wait_timeout
-        pubs = list(self._pubs.values()) + [p for _, *dec in self._decoded.values() for p in dec if p is not None]
+        pubs = list(self._pubs.values()) + [p for dec in self._decoded.values() for p in dec if p is not None]
         while not self._stop_event.is_set():
             n = sum(p.get_subscription_count() for p in pubs)
             if n >= self.wait_for_subs:
@@ -371,34 +370,26 @@ def mono_topic_of(image_topic: str) -> str:
 
 def _decode_compressed(data: bytes, rgb: bool = True, mono: bool = False) -> list[bytes]:
     """CDR of a CompressedImage -> the CDR of the decoded ``sensor_msgs/Image`` (``rgb``: in its own encoding,
-    rgb8 for colour JPEGs) and / or (``mono``) of its mono8 version (ITU-R 601 luma, as cv2's RGB2GRAY; a
-    colour JPEG without ``rgb`` is decoded straight to grey: 2.0 ms against 4.7 ms at 1280x720), same header."""
-    import cv2
+    rgb8 for colour JPEGs) and / or (``mono``) of its mono8 version, same header.  The grey frame is always
+    decoded as such (a JPEG's own luma: 2.0 ms against 4.7 ms for colour at 1280x720), so it is the same
+    whether the colour frame is published too or not."""
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import CompressedImage
 
     from rock_msgs_py.image import array_to_cdr, compressed_encoding, compressed_to_array
 
     msg = deserialize_message(data, CompressedImage)
-    if mono and not rgb:
-        grey = compressed_to_array(msg, encoding="mono8")
-        return [array_to_cdr(grey, "mono8", stamp=msg.header.stamp, frame_id=msg.header.frame_id)]
-    arr = compressed_to_array(msg)
-    enc = compressed_encoding(msg)
-    if not enc:  # what compressed_to_array returns by default
-        depth = "16" if arr.dtype.itemsize == 2 else "8"
-        channels = 1 if arr.ndim == 2 else arr.shape[2]
-        enc = {1: "mono", 3: "rgb", 4: "rgba"}[channels] + depth
-    out = [array_to_cdr(arr, enc, stamp=msg.header.stamp, frame_id=msg.header.frame_id)] if rgb else []
+    out = []
+    if rgb:
+        arr = compressed_to_array(msg)
+        enc = compressed_encoding(msg)
+        if not enc:  # what compressed_to_array returns by default
+            depth = "16" if arr.dtype.itemsize == 2 else "8"
+            channels = 1 if arr.ndim == 2 else arr.shape[2]
+            enc = {1: "mono", 3: "rgb", 4: "rgba"}[channels] + depth
+        out.append(array_to_cdr(arr, enc, stamp=msg.header.stamp, frame_id=msg.header.frame_id))
     if mono:
-        if arr.ndim == 2:
-            grey = arr if arr.dtype.itemsize == 1 else (arr >> 8).astype("uint8")
-        else:
-            code = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY, "rgba8": cv2.COLOR_RGBA2GRAY,
-                    "bgra8": cv2.COLOR_BGRA2GRAY}.get(enc)  # fmt: skip
-            if code is None:
-                raise ValueError(f"no mono8 conversion for encoding {enc!r}")
-            grey = cv2.cvtColor(arr, code)
+        grey = compressed_to_array(msg, encoding="mono8")
         out.append(array_to_cdr(grey, "mono8", stamp=msg.header.stamp, frame_id=msg.header.frame_id))
     return out
 
