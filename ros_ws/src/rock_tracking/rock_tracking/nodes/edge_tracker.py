@@ -110,8 +110,8 @@ class EdgeTrackerNode(RockNode):
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, camera)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted,
                                  to_qos(C.QOS_RELIABLE))  # fmt: skip
-        self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # remapped: camera/image_mono in replay
-        self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
+        sub = self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
+        self._image_topic = sub.topic_name  # after remapping (camera/image_mono in the replay graph)
         self._worker.start()
         self.set_status("state", "NO_CAMERA_INFO")
         self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")

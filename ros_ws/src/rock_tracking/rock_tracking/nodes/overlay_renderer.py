@@ -281,31 +281,32 @@ class OverlayRendererNode(RockNode):
 
     def on_image(self, msg: Image) -> None:
         self.count("frames_in")
-        stamp = stamp_to_ns(msg.header.stamp)
         try:
             rgb: np.ndarray | None = to_rgb8(msg, C.TOPIC_IMAGE)
             note = ""
         except RockARError as exc:
             self.problem("bad_encoding", str(exc))
             rgb, note = None, f"unsupported image encoding {msg.encoding!r}"
-        self.matcher.add_frame(stamp, (msg.header, rgb, note, (int(msg.height), int(msg.width))), time.monotonic_ns())
+        self._take_frame(msg.header, rgb, note, (int(msg.height), int(msg.width)))
+
+    def _take_frame(self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int]) -> None:
+        """A camera frame (rgb8, or None with the reason in ``note``) into the stamp matcher."""
+        self.matcher.add_frame(stamp_to_ns(header.stamp), (header, rgb, note, hw), time.monotonic_ns())
         self.flush()
 
     def on_compressed(self, topic: str, msg: CompressedImage) -> None:
         """A compressed camera frame (``image_transport: compressed``): decoded to rgb8, then as ``on_image``."""
         self.count("frames_in")
-        stamp = stamp_to_ns(msg.header.stamp)
         try:
             rgb: np.ndarray | None = compressed_to_array(msg, encoding="rgb8", topic=topic)
             note = ""
             hw = rgb.shape[:2]
-        except (RockARError, cv2.error, ValueError) as exc:
-            self.problem("bad_image", f"{topic}: {exc}" if topic not in str(exc) else str(exc))
+        except (RockARError, cv2.error, ValueError) as exc:  # compressed_to_array's own errors name the topic
+            self.problem("bad_image", str(exc) if isinstance(exc, RockARError) else f"{topic}: {exc}")
             cam = self.camera
             rgb, note = None, f"cannot decode the compressed frame ({msg.format!r})"
             hw = (cam.height, cam.width) if cam is not None else (48, 64)
-        self.matcher.add_frame(stamp, (msg.header, rgb, note, (int(hw[0]), int(hw[1]))), time.monotonic_ns())
-        self.flush()
+        self._take_frame(msg.header, rgb, note, (int(hw[0]), int(hw[1])))
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         from rock_msgs_py.pose import pose_to_matrix

@@ -145,8 +145,8 @@ class VioFallbackNode(RockNode):
         self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
-        self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # remapped: camera/image_mono in replay
-        self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
+        sub = self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
+        self._image_topic = sub.topic_name  # after remapping (camera/image_mono in the replay graph)
         self._worker.start()
         self.set_status("source", C.POSE_SOURCE_NONE)
         self.set_status("state", "NO_CAMERA_INFO")
