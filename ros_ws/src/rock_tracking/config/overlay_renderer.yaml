@@ -24,6 +24,11 @@ overlay_renderer:
     lod_px: 1.5               # where points are denser than this on the image, draw a uniform share [px]; 0 = all
     map_max_width_px: 640     # splat the map on a raster at most this wide, upsampled to the image [px]; the
                               # splat sizes above are raster pixels; 0 = the camera's size (4x the work at 1280x720)
+    adaptive_detail: true     # dynamic resolution: while overlays cost more than render_budget of the camera period
+                              # (a busy CPU), the raster is half as wide (a quarter of the splatting); full again
+                              # once they cost less than 0.45 x the budget at half (held >= 30 frames)
+    render_budget: 0.5        # share of the camera frame period one overlay may cost (decode, draw, encode, publish;
+                              # wall time) before adaptive_detail halves the raster (read-only)
     # --- occlusion -------------------------------------------------------------------
     occlusion: all            # all = every received layer hides what is behind it (a depth pass over all of them
                               # each frame: with several multi-million-point layers prefer `drawn`); drawn = only

@@ -118,7 +118,8 @@ def _dropped_frames(bag: Path, margin_s: float = 1.0, match_s: float = 2.0) -> i
 
 
 def _node_counters(
-    bag: Path, keys: tuple[str, ...] = ("frames_in", "frames_out", "frames_dropped", "frames_skipped")
+    bag: Path,
+    keys: tuple[str, ...] = ("frames_in", "frames_out", "frames_dropped", "frames_skipped", "frames_low_detail"),
 ) -> dict[str, dict[str, int]]:
     """The last diagnostics counters ``keys`` of every node recorded in ``bag``."""
     from rock_tracking.bag import decode, open_bag
@@ -267,7 +268,8 @@ def run(args: argparse.Namespace) -> int:
         "edge_pose_p95_ms": benchutil.percentile(edge_lat, 95),
         "camera_pose_p95_ms": benchutil.percentile(pose_lat, 95),
         # per node, whole run: frames_in / frames_out, frames_dropped (a tracker's worker busy: the newest
-        # frame replaced the waiting one), frames_skipped (the overlay shown without a pose for that frame)
+        # frame replaced the waiting one), frames_skipped (the overlay shown without a pose for that frame),
+        # frames_low_detail (overlays whose map was splatted at half resolution: the renderer over its budget)
         "frames_per_node": _node_counters(session_bag),
         "cpu_pct_per_node": cpu,
         "rss_mb_per_node": sampler.rss,

@@ -321,6 +321,31 @@ def test_map_raster_follows_config_changes(site) -> None:
         OverlayConfig(map_max_width_px=8)
 
 
+def test_detail_halves_the_raster_and_full_detail_comes_back_unchanged(site) -> None:
+    """set_detail(0.5) (the node's dynamic resolution): the map is splatted on a raster half as wide, covers the
+    same pixels of the full-size image; back at 1.0 the overlay is bit for bit the one of a fresh renderer."""
+    cam = site_camera(site, 1.0)
+    T = oblique_pose(site, 20.0, 1.0)
+    img = np.full((cam.height, cam.width, 3), 90, np.uint8)
+    r = _renderer(cam, site, layers=("planar",))
+    full = r.render(img, T, PoseStatus("EDGE", 0.8, 2.0))
+    assert r.info.raster_px == (cam.width, cam.height)
+    r.set_detail(0.5)
+    half = r.render(img, T, PoseStatus("EDGE", 0.8, 2.0))
+    assert r.info.raster_px == (cam.width // 2, cam.height // 2) and half.shape == img.shape
+    body = slice(40, cam.height - 40)  # without the legend / status strips
+    drawn_full, drawn_half = (np.abs(x[body].astype(np.int16) - 90).sum(axis=2) > 0 for x in (full, half))
+    iou = np.count_nonzero(drawn_full & drawn_half) / np.count_nonzero(drawn_full | drawn_half)
+    assert iou > 0.97
+    raster = r.map_camera
+    r.set_detail(1.0)
+    assert np.array_equal(r.render(img, T, PoseStatus("EDGE", 0.8, 2.0)), full)
+    r.set_detail(0.5)
+    assert r.map_camera is raster  # the half-size raster is kept, not built again
+    with pytest.raises(OverlayError, match="detail"):
+        r.set_detail(0.0)
+
+
 def test_variable_density_gets_local_splat_sizes() -> None:
     from rock_tracking.overlay.splat import build_index, chunk_spacing
 

@@ -280,3 +280,35 @@ def test_without_layers_frames_are_taken_after_the_wait(node) -> None:
     node.layer_wait_s = 0.0
     node._subscribe_images_when_ready()
     assert node._image_sub is not None
+
+
+def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
+    """adaptive_detail: frames that cost more than render_budget of the camera period switch the renderer to a
+    raster half as wide (counted, in diagnostics); with adaptive_detail off it stays at full size."""
+    from rock_tracking.overlay.detail import DetailController
+
+    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_layer("planar", plane_layer())
+    node.on_pose_status(status_msg(STAMP, "EDGE"))
+    node.matcher.max_wait_ns = 10**12  # every frame waits for its pose
+    node.detail = DetailController(budget=0.5, settle_frames=3)
+
+    def run(frames: int, start: int, extra_ms: float) -> None:
+        for k in range(frames):
+            stamp = start + k * 33_333_333
+            node._busy_ms = extra_ms  # as if decoding this frame had taken that long (a starved CPU)
+            node.on_image(image_msg(stamp))
+            node.on_pose(pose_msg(stamp, np.eye(4)))
+
+    run(8, STAMP, 0.0)  # 3 warm-up frames, then 5 cheap ones
+    assert node.renderer.detail == 1.0 and counters(node)["map_detail"] == "1.0"
+    run(5, STAMP + 8 * 33_333_333, 40.0)  # 40 ms per frame of a 33 ms period
+    assert node.renderer.detail == 0.5 and node.renderer.info.raster_px == (W // 2, H // 2)  # the last frame
+    c = counters(node)
+    assert c["map_detail"] == "0.5" and int(c["detail_switches"]) == 1 and int(c["frames_low_detail"]) >= 1
+    out = image_to_array(node.published[-1])
+    assert out.shape == (H, W, 3) and np.all(np.any(out[70:85, 60:100] != 90, axis=2))  # the map is still drawn
+    node.set_parameters([Parameter("adaptive_detail", value=False)])
+    assert node.renderer.detail == 1.0
+    run(10, STAMP + 13 * 33_333_333, 40.0)
+    assert node.renderer.detail == 1.0 and int(counters(node)["detail_switches"]) == 1

@@ -18,7 +18,10 @@ Publishes ``rock/overlay/image`` (rgb8, the input image's header) and its JPEG
 serialising a frame costs several ms: nobody listening, nothing spent).  Each overlay is drawn
 on the frame whose stamp equals the pose's stamp (:class:`rock_tracking.overlay.StampMatcher`);
 frames the tracker skipped are dropped, frames whose pose never comes are published plain with
-a banner.
+a banner.  Dynamic resolution (``adaptive_detail``, :mod:`rock_tracking.overlay.detail`): while
+the overlays cost more wall time than ``render_budget`` of the camera period (a busy CPU), the map
+is splatted on a raster half as wide, so the view keeps up instead of falling behind; diagnostics
+``map_detail``, ``frames_low_detail``, ``detail_switches``.
 
 Bad input — no camera_info yet, an unsupported encoding, an empty or malformed layer, a NaN
 pose — is counted and reported in ``diagnostics`` (:meth:`RockNode.problem`) and the node keeps
@@ -52,6 +55,7 @@ from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose import stamp_to_ns
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
 from rock_tracking.overlay.config import LAYER_NAMES, OCCLUSION_SOURCES
+from rock_tracking.overlay.detail import DetailController
 from rock_tracking.overlay.status import draw_banner, draw_status_line
 
 NODE_NAME = "overlay_renderer"
@@ -138,6 +142,22 @@ class OverlayRendererNode(RockNode):
             self._values[name] = list(value) if isinstance(default, list) else value
         self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
         self.jpeg_quality = self.declare("jpeg_quality", 80, "JPEG quality of the compressed overlay", range=(1, 100))
+        self.adaptive_detail = self.declare(
+            "adaptive_detail",
+            True,
+            "dynamic resolution: while a frame costs the node more than render_budget of the camera period (a "
+            "busy CPU), splat the map on a raster half as wide, so the overlay keeps up instead of falling behind",
+        )
+        budget = self.declare(
+            "render_budget",
+            0.5,
+            "share of the camera frame period one overlay may cost (decode, draw, encode, publish; wall time) "
+            "before adaptive_detail halves the map raster",
+            read_only=True,
+            range=(0.05, 1.0),
+        )
+        self.detail = DetailController(budget=float(budget))
+        self._busy_ms = 0.0  # wall time spent on the frame being assembled (decoding), added to its drawing
         self.publish_compressed = self.declare("publish_compressed", True, "also publish the JPEG overlay")
         max_wait = self.declare(
             "max_wait_s",
@@ -203,6 +223,7 @@ class OverlayRendererNode(RockNode):
         self.create_subscription(Marker, C.TOPIC_TEMPLATE_EDGES, self.on_edges, latched)
         self.create_timer(0.05, self.flush)
         self.set_status("layers", ",".join(self.config.layers))
+        self.set_status("map_detail", 1.0)
 
     # --- parameters -----------------------------------------------------------------
     def _check(self, name: str, value: Any) -> str | None:
@@ -222,6 +243,10 @@ class OverlayRendererNode(RockNode):
                 self.jpeg_quality = int(p.value)
             elif p.name == "publish_compressed":
                 self.publish_compressed = bool(p.value)
+            elif p.name == "adaptive_detail":
+                self.adaptive_detail = bool(p.value)
+                if not self.adaptive_detail:
+                    self.renderer.set_detail(1.0)
         if changed:
             self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
             self.renderer.set_config(self.config)
@@ -281,12 +306,14 @@ class OverlayRendererNode(RockNode):
 
     def on_image(self, msg: Image) -> None:
         self.count("frames_in")
+        t0 = time.perf_counter()
         try:
             rgb: np.ndarray | None = to_rgb8(msg, C.TOPIC_IMAGE)
             note = ""
         except RockARError as exc:
             self.problem("bad_encoding", str(exc))
             rgb, note = None, f"unsupported image encoding {msg.encoding!r}"
+        self._busy_ms += (time.perf_counter() - t0) * 1e3
         self._take_frame(msg.header, rgb, note, (int(msg.height), int(msg.width)))
 
     def _take_frame(self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int]) -> None:
@@ -297,6 +324,7 @@ class OverlayRendererNode(RockNode):
     def on_compressed(self, topic: str, msg: CompressedImage) -> None:
         """A compressed camera frame (``image_transport: compressed``): decoded to rgb8, then as ``on_image``."""
         self.count("frames_in")
+        t0 = time.perf_counter()
         try:
             rgb: np.ndarray | None = compressed_to_array(msg, encoding="rgb8", topic=topic)
             note = ""
@@ -306,6 +334,7 @@ class OverlayRendererNode(RockNode):
             cam = self.camera
             rgb, note = None, f"cannot decode the compressed frame ({msg.format!r})"
             hw = (cam.height, cam.width) if cam is not None else (48, 64)
+        self._busy_ms += (time.perf_counter() - t0) * 1e3
         self._take_frame(msg.header, rgb, note, (int(hw[0]), int(hw[1])))
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -418,6 +447,34 @@ class OverlayRendererNode(RockNode):
             self._counters[f"match_{k}"] = v
 
     def _publish(
+        self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int], pose: Any, stamp: int, reason: str
+    ) -> None:
+        t0 = time.perf_counter()
+        self._draw_and_publish(header, rgb, note, hw, pose, stamp, reason)
+        cost = self._busy_ms + (time.perf_counter() - t0) * 1e3
+        self._busy_ms = 0.0
+        self._adapt_detail(stamp, cost)
+
+    def _adapt_detail(self, stamp: int, cost_ms: float) -> None:
+        """Dynamic resolution (:class:`~rock_tracking.overlay.detail.DetailController`): the map raster scale
+        for the next frame from what the frames cost."""
+        if self.renderer.detail < 1.0:
+            self.count("frames_low_detail")
+        if not self.adaptive_detail:
+            return
+        ctl = self.detail
+        detail = ctl.update(stamp, cost_ms)
+        if detail != self.renderer.detail:
+            self.renderer.set_detail(detail)
+            self.count("detail_switches")
+            self.set_status("map_detail", detail)
+            how = "halved" if detail < 1.0 else "back to full size"
+            self.get_logger().info(
+                f"map raster {how}: overlays cost {ctl.last_cost_ms:.1f} ms on average, the frame period is "
+                f"{ctl.period_ms or 0.0:.1f} ms (render_budget {ctl.budget})"
+            )
+
+    def _draw_and_publish(
         self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int], pose: Any, stamp: int, reason: str
     ) -> None:
         if rgb is None:

@@ -95,6 +95,19 @@ class Layer:
 
 
 @dataclass
+class _Raster:
+    """The map raster of one width: its camera, z / occluder / index / scratch buffers, image-to-raster maps."""
+
+    map_camera: PinholeCamera
+    zbuf: F32
+    zocc: F32
+    ibuf: NDArray[np.int32]
+    scratch: NDArray[np.int32]
+    rows: NDArray[np.int64]
+    cols: NDArray[np.int64]
+
+
+@dataclass
 class RenderInfo:
     """What the last :meth:`OverlayRenderer.render` did (for diagnostics and tests)."""
 
@@ -105,6 +118,7 @@ class RenderInfo:
     points_in_view: dict[str, int] = field(default_factory=dict)
     pixels_drawn: dict[str, int] = field(default_factory=dict)
     edges_drawn: int = 0
+    raster_px: tuple[int, int] = (0, 0)  # width, height of the map raster used
     ms: float = 0.0
 
 
@@ -130,6 +144,8 @@ class OverlayRenderer:
         self._building: threading.Thread | None = None
         self._version = 0  # bumped by every layer change
         self.info = RenderInfo()
+        self.detail = 1.0  # raster scale (set_detail)
+        self._rasters: dict[int, _Raster] = {}
         self.set_camera(camera)
 
     # --- setup ----------------------------------------------------------------------
@@ -139,21 +155,45 @@ class OverlayRenderer:
             raise OverlayError(f"camera must be a rock_msgs_py.camera.PinholeCamera, got {type(camera).__name__}")
         self.camera = camera
         self._bounds_core = self._normalised_bounds(camera)
+        self._rasters.clear()
         self._setup_raster()
 
     def _setup_raster(self) -> None:
-        """The map raster (:attr:`map_camera`, at most ``map_max_width_px`` wide), its buffers and the
-        nearest-neighbour maps from image pixels to raster pixels."""
+        """The map raster (:attr:`map_camera`: at most ``map_max_width_px`` wide, times :attr:`detail`), its
+        buffers and the nearest-neighbour maps from image pixels to raster pixels.  Rasters are kept per
+        width, so changing :attr:`detail` back and forth allocates nothing."""
         camera, mw = self.camera, int(self.config.map_max_width_px)
-        self.map_camera = camera.scaled(mw / camera.width) if 0 < mw < camera.width else camera
-        W, H = self.map_camera.width, self.map_camera.height
-        self._zbuf = np.empty((H, W), np.float32)
-        self._zocc = np.empty((H, W), np.float32)
-        self._ibuf = np.empty((H, W), np.int32)
-        self._scratch = np.empty((H, W), np.int32)
-        self._rows = upsample_map(camera.height, H)
-        self._cols = upsample_map(camera.width, W)
+        base = min(mw, camera.width) if mw > 0 else camera.width
+        width = min(max(int(round(base * self.detail)), 32), camera.width)
+        raster = self._rasters.get(width)
+        if raster is None:
+            map_camera = camera.scaled(width / camera.width) if width < camera.width else camera
+            W, H = map_camera.width, map_camera.height
+            raster = _Raster(
+                map_camera,
+                np.empty((H, W), np.float32),
+                np.empty((H, W), np.float32),
+                np.empty((H, W), np.int32),
+                np.empty((H, W), np.int32),
+                upsample_map(camera.height, H),
+                upsample_map(camera.width, W),
+            )
+            self._rasters[width] = raster
+        self.map_camera = raster.map_camera
+        self._zbuf, self._zocc, self._ibuf, self._scratch = raster.zbuf, raster.zocc, raster.ibuf, raster.scratch
+        self._rows, self._cols = raster.rows, raster.cols
         self._bounds = self._bounds_with_margin()
+
+    def set_detail(self, detail: float) -> None:
+        """Splat the map on a raster ``detail`` (0 < detail <= 1) times as wide as the configured one: 0.5
+        quarters the splatting work (the live node's dynamic resolution when the CPU is short; splat
+        sizes in raster pixels scale with it, so the map looks the same, only coarser)."""
+        detail = float(detail)
+        if not 0.0 < detail <= 1.0:
+            raise OverlayError(f"detail = {detail!r} is invalid; use a raster scale in (0, 1]")
+        if detail != self.detail:
+            self.detail = detail
+            self._setup_raster()
 
     def set_config(self, config: OverlayConfig) -> None:
         """Replace the drawing configuration (validated)."""
@@ -161,6 +201,7 @@ class OverlayRenderer:
         resize = int(config.map_max_width_px) != int(self.config.map_max_width_px)
         self.config = config
         if resize:
+            self._rasters.clear()
             self._setup_raster()
         self._bounds = self._bounds_with_margin()
 
@@ -532,6 +573,7 @@ class OverlayRenderer:
         if cfg.status_line:
             draw_status_line(out, st)
         info.drawn = True
+        info.raster_px = (self.map_camera.width, self.map_camera.height)
         info.ms = (time.perf_counter() - t0) * 1e3
         return out
 

@@ -1,0 +1,75 @@
+"""Dynamic resolution of the map raster (rock_tracking.overlay.detail.DetailController)."""
+
+from __future__ import annotations
+
+import pytest
+
+from rock_tracking.overlay.config import OverlayError
+from rock_tracking.overlay.detail import DetailController
+
+PERIOD_NS = 33_333_333  # 30 Hz
+
+
+def feed(ctl: DetailController, costs: list[float], start: int = 0, period_ns: int = PERIOD_NS) -> list[float]:
+    """The scale chosen after each frame of ``costs`` [ms]."""
+    return [ctl.update(start + k * period_ns, c) for k, c in enumerate(costs)]
+
+
+def test_a_renderer_within_budget_keeps_full_detail() -> None:
+    ctl = DetailController(budget=0.5)
+    assert set(feed(ctl, [12.0] * 200)) == {1.0}  # 12 ms of a 33 ms period: under the 16.7 ms budget
+    assert ctl.switches == 0 and ctl.frames_low == 0
+    assert ctl.period_ms == pytest.approx(33.33, abs=0.01)
+
+
+def test_over_budget_halves_the_raster_and_holds_it() -> None:
+    ctl = DetailController(budget=0.5, hold_frames=30, settle_frames=5, warm_up_frames=0)
+    out = feed(ctl, [25.0] * 5)
+    assert out[-1] == 0.5  # the first decision after settle_frames
+    assert ctl.switches == 1 and ctl.last_cost_ms == pytest.approx(25.0)
+    # cheap frames now, but low detail is held for hold_frames before full detail is tried again
+    out = feed(ctl, [2.0] * 40, start=5 * PERIOD_NS)
+    assert out[:29] == [0.5] * 29 and out[-1] == 1.0
+    assert ctl.switches == 2 and ctl.frames_low == 30
+
+
+def test_no_flapping_between_the_levels() -> None:
+    """Half detail costing 10 ms is above 0.45 x the 16.7 ms budget: full detail (about twice that) would not
+    fit, so the controller stays at half; at 6 ms it returns."""
+    ctl = DetailController(budget=0.5)
+    feed(ctl, [22.0] * 10)
+    assert ctl.detail == 0.5
+    feed(ctl, [10.0] * 300, start=10 * PERIOD_NS)
+    assert ctl.detail == 0.5 and ctl.switches == 1
+    feed(ctl, [6.0] * 40, start=310 * PERIOD_NS)
+    assert ctl.detail == 1.0 and ctl.switches == 2
+
+
+def test_a_single_slow_frame_switches_only_when_it_costs_more_than_two_periods() -> None:
+    """With smoothing 0.2 one frame raises the average by a fifth of its excess: after 8 ms frames, a 60 ms one
+    (the renderer falls two frames behind) takes the average to 18.4 ms, over the 16.7 ms budget; a 40 ms one
+    to 14.4 ms, under it."""
+    for spike, switched in ((60.0, True), (40.0, False)):
+        ctl = DetailController(budget=0.5, smoothing=0.2)
+        costs = [8.0] * 50
+        costs[25] = spike
+        assert (0.5 in feed(ctl, costs)) is switched, spike
+
+
+def test_the_period_follows_the_stamps_and_ignores_gaps_and_jumps() -> None:
+    ctl = DetailController()
+    feed(ctl, [5.0] * 20, period_ns=66_666_667)  # 15 Hz
+    assert ctl.period_ms == pytest.approx(66.67, abs=0.01)
+    ctl.update(10**12, 5.0)  # a gap of minutes (or a replayed bag starting over): not a period
+    ctl.update(10, 5.0)  # back in time
+    assert ctl.period_ms == pytest.approx(66.67, abs=0.01)
+    # at 15 Hz 25 ms is within budget (33 ms), at 30 Hz it is not
+    assert set(feed(ctl, [25.0] * 50, start=2 * 10**12, period_ns=66_666_667)) == {1.0}
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"budget": 0.0}, {"budget": 1.5}, {"low_detail": 1.0}, {"recover": 1.0}, {"hold_frames": 0}]
+)
+def test_bad_settings_are_refused(kwargs) -> None:
+    with pytest.raises(OverlayError):
+        DetailController(**kwargs)
