@@ -48,6 +48,34 @@ def test_order_is_kept_while_an_older_pose_is_still_coming() -> None:
     assert [(x.frame, x.pose) for x in m.pop_ready(now_ns=PERIOD + 20 * MS)] == [(0, "p0"), (1, "p1")]
 
 
+def test_frames_waiting_at_a_clock_jump_keep_their_poses_and_their_order() -> None:
+    """A bag replayed in a loop (or a clock stepped back): the last frames of the old timeline are still waiting
+    for their poses when the first frame of the new one arrives. They get them, and leave first; a frame of
+    the old timeline whose pose never comes leaves without it once newer frames are matched."""
+    m: StampMatcher[str] = StampMatcher(max_frames=10, max_wait_ns=500 * MS, reorder_wait_ns=30 * MS)
+    t_end = 6_000 * MS  # the old timeline's last stamps
+    m.add_frame(t_end - 2 * PERIOD, "old0", now_ns=0)
+    m.add_pose(t_end - 2 * PERIOD, "p-old0")
+    assert [x.frame for x in m.pop_ready(now_ns=1 * MS)] == ["old0"]
+    m.add_frame(t_end - PERIOD, "old1", now_ns=100 * MS)
+    m.add_frame(t_end, "old2", now_ns=110 * MS)
+    m.add_frame(0, "new0", now_ns=115 * MS)  # 6 s back: a new timeline
+    m.add_frame(PERIOD, "new1", now_ns=120 * MS)
+    assert m.counts["clock_jumps"] == 1 and m.pop_ready(now_ns=121 * MS) == []
+    m.add_pose(0, "p-new0")  # the new timeline's first pose comes first: the old frames still go first
+    m.add_pose(t_end, "p-old2")
+    assert m.pop_ready(now_ns=125 * MS) == []  # old1 may still get its pose (30 ms reorder wait)
+    ready = m.pop_ready(now_ns=131 * MS)
+    assert [(x.frame, x.pose, x.reason) for x in ready] == [
+        ("old1", None, "skipped"),  # its pose never came; newer frames are matched
+        ("old2", "p-old2", "matched"),
+        ("new0", "p-new0", "matched"),
+    ]
+    m.add_pose(PERIOD, "p-new1")
+    assert [(x.frame, x.pose) for x in m.pop_ready(now_ns=140 * MS)] == [("new1", "p-new1")]
+    assert m.counts["late_poses"] == 0 and m.counts["early_poses"] == 0
+
+
 def test_frames_the_tracker_skipped_are_released_without_a_pose() -> None:
     m: StampMatcher[int] = StampMatcher(max_frames=10, max_wait_ns=500 * MS, reorder_wait_ns=100 * MS)
     m.add_frame(0, 0, now_ns=0)

@@ -14,6 +14,11 @@ keeps a short buffer of frames; a frame leaves the buffer, in stamp order, when
 
 A pose is never attached to another frame.  Poses for frames already gone are counted
 (``late_poses``); poses that arrive before their frame wait in a pose buffer of the same length.
+
+A frame much older than the last one published (``clock_jump_ns``: a clock stepped back, a bag
+replayed in a loop) starts a new timeline.  The frames of the old one still waiting for their
+poses are not lost: they leave first, by the same rules (their poses are usually on the way), and
+the new timeline's frames follow.
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ class StampMatcher(Generic[F]):
     tolerance_ns: int = 0
     clock_jump_ns: int = 1_000_000_000
     frames: OrderedDict[int, tuple[F, int]] = field(default_factory=OrderedDict)
+    previous: OrderedDict[int, tuple[F, int]] = field(default_factory=OrderedDict)  # before a clock jump
     poses: dict[int, Any] = field(default_factory=dict)
     emitted_upto_ns: int = -1
     newest_frame_ns: int = -1
@@ -79,10 +85,10 @@ class StampMatcher(Generic[F]):
             raise OverlayError("StampMatcher: max_wait_ns, reorder_wait_ns and tolerance_ns must be >= 0")
 
     def _find_frame(self, stamp_ns: int) -> int | None:
-        if stamp_ns in self.frames:
+        if stamp_ns in self.frames or stamp_ns in self.previous:
             return stamp_ns
         if self.tolerance_ns:
-            for s in self.frames:
+            for s in (*self.previous, *self.frames):
                 if abs(s - stamp_ns) <= self.tolerance_ns:
                     return s
         return None
@@ -100,10 +106,10 @@ class StampMatcher(Generic[F]):
         """A new camera frame with header stamp ``stamp_ns``; ``now_ns`` is a monotonic wall clock [ns]."""
         stamp_ns = int(stamp_ns)
         if self.emitted_upto_ns - stamp_ns > self.clock_jump_ns:
-            self.counts["clock_jumps"] += 1  # the clock went back: forget the old timeline
+            # the clock went back: a new timeline; the old one's waiting frames leave first (pop_ready)
+            self.counts["clock_jumps"] += 1
+            self.previous.update(self.frames)
             self.frames.clear()
-            # keep poses of the new timeline (they may arrive before their frame)
-            self.poses = {s: p for s, p in self.poses.items() if s <= stamp_ns + self.clock_jump_ns}
             self.emitted_upto_ns = -1
             self.newest_frame_ns = -1
         if stamp_ns <= self.emitted_upto_ns:
@@ -132,9 +138,32 @@ class StampMatcher(Generic[F]):
         while len(self.poses) > 4 * self.max_frames:
             del self.poses[min(self.poses)]
 
+    def _pop_previous(self, now_ns: int, out: list[Matched[F]]) -> bool:
+        """Release the frames of the timeline before a clock jump that are ready; True when none is left."""
+        while self.previous:
+            stamp, (frame, arrived) = next(iter(self.previous.items()))
+            key = self._find_pose(stamp)
+            if key is not None:
+                reason = "matched"
+            elif int(now_ns) - arrived > self.max_wait_ns:
+                reason = "timeout"
+            elif int(now_ns) - arrived >= self.reorder_wait_ns and any(
+                self._find_pose(s) is not None for s in (*self.previous, *self.frames) if s != stamp
+            ):
+                reason = "skipped"
+            else:
+                return False
+            del self.previous[stamp]
+            pose = self.poses.pop(key) if key is not None else None
+            self.counts[reason] += 1
+            out.append(Matched(stamp, frame, pose, reason))
+        return True
+
     def pop_ready(self, now_ns: int) -> list[Matched[F]]:
         """Frames ready to draw, oldest first (see module docstring)."""
         out: list[Matched[F]] = []
+        if not self._pop_previous(now_ns, out):
+            return out  # the new timeline's frames wait behind the old one's
         while self.frames:
             stamp, (frame, arrived) = next(iter(self.frames.items()))
             key = self._find_pose(stamp)
