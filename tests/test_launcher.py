@@ -153,6 +153,10 @@ def test_shipped_tablet_graph_is_valid() -> None:
     assert {"camera_imu_ingest", "edge_tracker", "vio_fallback", "overlay_renderer", "bag_recorder"} <= names
     assert graph.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"  # the field default keeps traffic local
     assert all(n.params_files for n in graph.nodes)
+    # the tracker and the VIO take the ingest node's grey frames (publish_mono), which the recorder leaves out
+    mono = {n.name for n in graph.nodes if "camera/image_raw:=camera/image_mono" in n.command}
+    assert mono == {"edge_tracker", "vio_fallback"}
+    graph.discard()
 
 
 class LaunchRun:

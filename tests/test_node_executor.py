@@ -31,8 +31,10 @@ def test_node_spins_and_stops_on_signal(kind: str, stop: signal.Signals, ros_env
     from sensor_msgs.msg import Image
 
     images = ros_probe.subscribe("/camera/image_raw", Image)
+    # each callback busy for 15 of its 20 ms: the signal lands inside one, which must still end normally
     proc = spawn(
-        [sys.executable, str(TALKER), "--ros-args", "-p", "rate_hz:=50.0"], env={**ros_env, EXECUTOR_ENV: kind}
+        [sys.executable, str(TALKER), "--ros-args", "-p", "rate_hz:=50.0", "-p", "busy_ms:=15.0"],
+        env={**ros_env, EXECUTOR_ENV: kind},
     )
     # the timer publishes and the node's own parameter services / diagnostics run alongside
     wait_until(lambda: len(images) >= 10, timeout=30)
@@ -40,5 +42,6 @@ def test_node_spins_and_stops_on_signal(kind: str, stop: signal.Signals, ros_env
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out
     assert "Traceback" not in out, out
+    assert "FATAL" not in out and "Exception in" not in out, out  # no KeyboardInterrupt inside a callback
     counters = [int(m.header.frame_id) for m in images]
     assert counters == sorted(counters)

@@ -2,12 +2,14 @@
 
 Used by the launcher and graph tests as a small real publisher. Parameters:
 ``rate_hz``, ``width``, ``height``, ``topic``, ``exit_after`` (messages; 0 = never),
-``exit_code`` (when it exits by itself).
+``exit_code`` (when it exits by itself), ``busy_ms`` (CPU time each publish takes: a signal then
+lands inside a callback).
 """
 
 from __future__ import annotations
 
 import sys
+import time
 
 from sensor_msgs.msg import Image
 
@@ -24,11 +26,15 @@ class Talker(RockNode):
         topic = self.declare("topic", "camera/image_raw", "topic to publish on", read_only=True)
         self.exit_after = self.declare("exit_after", 0, "exit after this many messages (0 = never)", range=(0, 10**9))
         self.exit_code = self.declare("exit_code", 0, "exit code when exiting by itself", range=(0, 255))
+        self.busy_ms = self.declare("busy_ms", 0.0, "CPU time spent in each timer callback [ms]", range=(0.0, 1000.0))
         self.pub = self.create_publisher(Image, topic, to_qos(QOS_SENSOR))
         self.n = 0
         self.create_timer(1.0 / rate, self._tick)
 
     def _tick(self) -> None:
+        end = time.perf_counter() + self.busy_ms * 1e-3
+        while time.perf_counter() < end:  # Python bytecode running: where a signal's handler would run
+            pass
         msg = Image(height=self.height, width=self.width, encoding="mono8", step=self.width)
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.header.frame_id = str(self.n)

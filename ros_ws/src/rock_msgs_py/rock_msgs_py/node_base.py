@@ -6,8 +6,8 @@ Every node subclasses :class:`RockNode` and ends its module with::
         return run_node(MyNode, args)
 
 :func:`run_node` is the Jazzy skeleton from CONVENTIONS.md: init, spin, exit
-cleanly on SIGINT / SIGTERM (``ExternalShutdownException``), always destroy the
-node and ``try_shutdown`` the context.  It spins on rclpy's EventsExecutor
+cleanly on SIGINT / SIGTERM (between callbacks, never inside one), always destroy
+the node and ``try_shutdown`` the context.  It spins on rclpy's EventsExecutor
 unless ``ROCKAR_EXECUTOR=single``.
 
 Parameters are declared with :meth:`RockNode.declare`, which builds the
@@ -27,6 +27,7 @@ This module imports rclpy: it is for nodes only, never for algorithm modules.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import threading
 import time
@@ -41,6 +42,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from rock_msgs_py import contract
 from rock_msgs_py.contract import QosSpec
@@ -271,39 +273,63 @@ def executor_kind() -> str:
     return kind
 
 
-def _spin_events(node: Node) -> None:
-    """Spin ``node`` on rclpy's EventsExecutor until the context shuts down."""
-    from rclpy.experimental import EventsExecutor
+def _spin(node: Node, kind: str, stop: threading.Event) -> None:
+    """Spin ``node`` in 0.2 s slices until ``stop`` is set (SIGINT / SIGTERM) or its context shuts down."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
 
-    executor = EventsExecutor(context=node.context)
+        executor: Any = EventsExecutor(context=node.context)
+    else:
+        from rclpy.executors import SingleThreadedExecutor
+
+        executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
-    while node.context.ok():
+    while node.context.ok() and not stop.is_set():
         executor.spin_once(timeout_sec=0.2)
+
+
+def _stop_on_signals(stop: threading.Event) -> None:
+    """SIGINT / SIGTERM set ``stop``; the spin loop ends after the running callback, the node is destroyed
+    and the context shut down.  rclpy's own handlers would shut the context down, and Python's raise
+    KeyboardInterrupt, in the middle of a callback (logged as FATAL, publishers already invalid).  A
+    second signal stops at once."""
+
+    def on_signal(signum: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
 
 
 def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, **kwargs: Any) -> int:
     """Jazzy main() skeleton: init, build the node, spin, shut down cleanly. Returns the exit code.
 
-    SIGINT and SIGTERM turn into a context shutdown, which ends the spin with
-    ``ExternalShutdownException``. A node whose constructor raises (bad parameter,
-    missing file) logs the reason and exits 2 without leaving the ROS context alive.
+    SIGINT and SIGTERM end the spin between callbacks (:func:`_stop_on_signals`); the
+    node is destroyed (workers stopped, files closed), then the context shut down. A
+    node whose constructor raises (bad parameter, missing file) logs the reason and
+    exits 2 without leaving the ROS context alive.
 
     Executor (``$ROCKAR_EXECUTOR``): ``events`` (default) is rclpy's EventsExecutor,
     about 3x less CPU per callback than the wait-set executor (the recorder and
-    the VIO take 200 IMU messages a second).  It spins in 0.2 s slices: its C++
-    ``spin`` never returns to Python, so the shutdown rclpy's signal handlers
-    start would never end it.  ``single`` is rclpy's ``SingleThreadedExecutor``.
+    the VIO take 200 IMU messages a second); ``single`` is rclpy's
+    ``SingleThreadedExecutor``.  Both spin in 0.2 s slices: the EventsExecutor's C++
+    ``spin`` never returns to Python, so it would never see the stop.
     """
     kind = executor_kind()
-    rclpy.init(args=list(args) if args is not None else None)
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        _stop_on_signals(stop)
+        options = SignalHandlerOptions.NO
+    else:  # signal handlers can only be installed from the main thread (in-process tests): rclpy's
+        options = None
+    rclpy.init(args=list(args) if args is not None else None, signal_handler_options=options)
     node = None
     code = 0
     try:
         node = node_cls(**kwargs)
-        if kind == "events":
-            _spin_events(node)
-        else:
-            rclpy.spin(node)
+        _spin(node, kind, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # a start-up error: say what and exit non-zero

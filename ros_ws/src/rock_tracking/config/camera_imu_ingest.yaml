@@ -31,3 +31,5 @@ camera_imu_ingest:
       rate: 1.0                    # playback speed; lower it if rendering cannot keep up (frames are skipped, not delayed)
       loop: false
     publish_ground_truth: true     # synthetic sources: rock/ground_truth/camera_pose
+    publish_mono: true             # camera/image_mono (mono8 luma, same stamp) while it has a subscriber: the tracker
+                                   # and the VIO need grey frames only (graph_tablet.yaml remaps them to it)

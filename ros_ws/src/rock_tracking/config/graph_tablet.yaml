@@ -44,10 +44,12 @@ nodes:
     params_file: pkg://rock_tracking/config/edge_tracker.yaml
     parameters:
       template_path: ~/rockar/site/template/template.json       # EDIT
+    remap: {camera/image_raw: camera/image_mono}  # grey frames from the ingest node (publish_mono)
   - name: vio_fallback
     package: rock_tracking
     executable: vio_fallback
     params_file: pkg://rock_tracking/config/vio_fallback.yaml
+    remap: {camera/image_raw: camera/image_mono}
   - name: overlay_renderer
     package: rock_tracking
     executable: overlay_renderer
@@ -59,5 +61,6 @@ nodes:
     parameters:
       output: ""                       # '' = rockar_<date>_<time> in the working directory
       all: true                        # everything the graph publishes; nothing recorded is lost
+      exclude_regex: "^/(rosout|parameter_events|camera/image_mono)$"  # the grey frames are the rgb8 ones' luma
       split_duration_s: 300.0
     restart: {policy: always}

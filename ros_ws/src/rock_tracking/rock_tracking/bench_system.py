@@ -18,7 +18,8 @@ own process) replays a committed session in a loop for ``--seconds``. Measured:
 Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``,
 ``rss_total_mb`` (+ per-stage and per-node details, and ``e2e_p95_ms_per_10s``: the p95 in
 consecutive 10 s windows, which shows whether the tail is spread over the run or comes in slow
-spells of the machine). Aims on this 2-core machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0
+spells of the machine; ``machine_probe``: how steady the machine itself was just before the run,
+:func:`machine_probe`). Aims on this 2-core machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0
 at 30 Hz 640x480 and at 15 Hz 1280x720 (``--size 1280x720 --fps 15`` renders such a session of the
 committed site first).
 """
@@ -186,6 +187,37 @@ def _render_session(size: tuple[int, int], fps: float, seconds: float, out: Path
     return out
 
 
+def machine_probe(seconds: float = 4.0, unit_ms: float = 2.0) -> dict[str, float]:
+    """How steady this machine is right now, before the graph runs: a fixed unit of CPU work (about
+    ``unit_ms``) repeated for ``seconds`` on one thread of an otherwise idle graph.  Its median, p99
+    and slowest wall times [ms] and the share of units taking more than twice the median: on a shared
+    VM a run's latency tail follows the machine's stalls, which this puts next to the results."""
+    a = np.random.default_rng(0).random(4096)
+    n = 1
+    while True:  # size the unit
+        t0 = time.perf_counter()
+        for _ in range(n):
+            np.sin(a).sum()
+        if (time.perf_counter() - t0) * 1e3 >= unit_ms or n > 1 << 20:
+            break
+        n *= 2
+    times = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            np.sin(a).sum()
+        times.append((time.perf_counter() - t0) * 1e3)
+    t = np.array(times)
+    med = float(np.median(t))
+    return {
+        "unit_ms_median": med,
+        "unit_ms_p99": float(np.percentile(t, 99)),
+        "unit_ms_max": float(t.max()),
+        "stalled_share": float(np.mean(t > 2.0 * med)),
+    }
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from rock_tracking.demo import BAGS
     from rock_tracking.sim.cli import parse_size
@@ -223,6 +255,12 @@ def run(args: argparse.Namespace) -> int:
     prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
     cfg, base = load_prepare_config(None)
     run_chain(cfg, base, prepared, log=lambda s: None)
+    probe = machine_probe()
+    print(
+        f"machine probe: {probe['unit_ms_median']:.2f} ms units, p99 {probe['unit_ms_p99']:.2f} ms, "
+        f"{100 * probe['stalled_share']:.1f} % stalled (> 2x the median)",
+        flush=True,
+    )
     work = Path(tempfile.mkdtemp(prefix="rockar_bench_system_"))
     session_bag = work / "session_bag"
     bag = Path(args.bag).resolve()
@@ -276,6 +314,8 @@ def run(args: argparse.Namespace) -> int:
         "seconds": args.seconds,
         "bag": str(bag),
         "camera": _camera_of(bag),
+        # the machine's own steadiness just before the run (machine_probe)
+        "machine_probe": probe,
     }
     benchutil.report(results, args.json, "rockar bench system", AIMS)
     if args.keep:

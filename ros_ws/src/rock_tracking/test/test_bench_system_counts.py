@@ -11,7 +11,7 @@ from sensor_msgs.msg import CompressedImage
 
 from rock_msgs_py import contract as C
 from rock_tracking.bag import BagWriter
-from rock_tracking.bench_system import _dropped_frames, _stage_latency_series, window_p95
+from rock_tracking.bench_system import _dropped_frames, _stage_latency_series, machine_probe, window_p95
 
 S = 1_000_000_000
 
@@ -57,3 +57,10 @@ def test_latency_per_window_shows_a_slow_spell(tmp_path: Path) -> None:
     assert sorted(set(ms.round(3))) == [20.0, 80.0]
     assert window_p95(t, ms) == [20.0, 80.0, 20.0]  # windows 0-10, 10-20, 20-30 s
     assert window_p95(t[:10], ms[:10]) == []  # too few frames for a window
+
+
+def test_machine_probe_times_a_fixed_unit_of_work() -> None:
+    p = machine_probe(seconds=0.3, unit_ms=1.0)
+    assert set(p) == {"unit_ms_median", "unit_ms_p99", "unit_ms_max", "stalled_share"}
+    assert 0.5 <= p["unit_ms_median"] <= p["unit_ms_p99"] <= p["unit_ms_max"]  # the unit is sized to >= 1 ms
+    assert 0.0 <= p["stalled_share"] <= 1.0

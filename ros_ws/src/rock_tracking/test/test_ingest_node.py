@@ -48,6 +48,7 @@ def test_ingest_node_publishes_folder_images_and_iio(spawn, ros_probe, tmp_path:
 
     got = {
         "img": ros_probe.subscribe(C.TOPIC_IMAGE, Image, to_qos(C.QOS_SENSOR)),
+        "mono": ros_probe.subscribe(C.TOPIC_IMAGE_MONO, Image, to_qos(C.QOS_SENSOR)),
         "info": ros_probe.subscribe(C.TOPIC_CAMERA_INFO, CameraInfo, to_qos(C.QOS_SENSOR)),
         "imu": ros_probe.subscribe(C.TOPIC_IMU, Imu, to_qos(C.QOS_IMU)),
     }
@@ -66,7 +67,7 @@ def test_ingest_node_publishes_folder_images_and_iio(spawn, ros_probe, tmp_path:
 
     def enough() -> bool:
         assert proc.poll() is None, proc.communicate()
-        return len(got["img"]) >= 8 and len(got["info"]) >= 8 and len(got["imu"]) >= 30
+        return len(got["img"]) >= 8 and len(got["mono"]) >= 8 and len(got["info"]) >= 8 and len(got["imu"]) >= 30
 
     ros_probe.wait_for(enough, timeout=60)
     proc.send_signal(signal.SIGINT)  # clean exit on SIGINT (the spawn fixture SIGKILLs only if it hangs)
@@ -78,6 +79,12 @@ def test_ingest_node_publishes_folder_images_and_iio(spawn, ros_probe, tmp_path:
     assert {int(np.frombuffer(bytes(m.data), np.uint8)[0]) for m in imgs} <= {40, 80, 120}
     st = [stamp_to_ns(m.header.stamp) for m in imgs]
     assert np.all(np.diff(st) > 0)
+    # the grey frames: mono8, same stamps, the luma of the colour frame (grey input: the same value)
+    rgb_by_stamp = {stamp_to_ns(m.header.stamp): int(np.frombuffer(bytes(m.data), np.uint8)[0]) for m in imgs}
+    mono = got["mono"]
+    assert all(m.encoding == "mono8" and (m.width, m.height, m.step) == (64, 48, 64) for m in mono)
+    same = [(rgb_by_stamp[s], m) for m in mono if (s := stamp_to_ns(m.header.stamp)) in rgb_by_stamp]
+    assert len(same) >= 5 and all(np.all(np.frombuffer(bytes(m.data), np.uint8) == v) for v, m in same)
     info_st = {stamp_to_ns(m.header.stamp) for m in got["info"]}
     assert len(set(st) & info_st) >= 5  # camera_info carries its image's stamp
     assert got["info"][0].width == 64 and np.allclose(np.asarray(got["info"][0].k)[[0, 2]], [50.0, 32.0])

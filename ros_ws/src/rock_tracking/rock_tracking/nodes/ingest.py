@@ -3,6 +3,9 @@
 Publishes (relative names, remappable; rock_msgs_py.contract):
 
 - ``camera/image_raw`` (sensor_msgs/Image, rgb8, frame ``camera_optical``, sensor QoS)
+- ``camera/image_mono`` (mono8, the same frame's luma, same stamp; ``publish_mono``, and only while
+  someone subscribes): the edge tracker and the VIO use grey frames only, and receiving a frame in
+  mono8 costs a subscriber about half the CPU of rgb8 (the tablet graph remaps them to it)
 - ``camera/camera_info`` (same stamp, from the calibration YAML)
 - ``imu/data_raw`` (sensor_msgs/Imu, frame ``imu``, no orientation, QoS_IMU)
 - ``rock/ground_truth/camera_pose`` (geometry_msgs/PoseStamped, ``slope``, ``T_slope_camera``;
@@ -24,6 +27,7 @@ import threading
 import time
 from typing import Any
 
+import cv2
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, Imu
@@ -75,6 +79,12 @@ class CameraImuIngest(RockNode):
         self.publish_gt = self.declare(
             "publish_ground_truth", True, "publish rock/ground_truth/camera_pose (synthetic)"
         )
+        self.publish_mono = self.declare(
+            "publish_mono",
+            True,
+            "also publish camera/image_mono (mono8 luma of each frame) while it has a subscriber",
+            read_only=True,
+        )
         cfg = IngestConfig(**{k.replace(".", "_"): v for k, v in values.items()})
         src = build_sources(cfg, self.get_clock().now().nanoseconds)
         self.sources = src
@@ -87,6 +97,7 @@ class CameraImuIngest(RockNode):
         # reliable keep-last (QOS_STREAM): the trackers' best-effort subscriptions match it, and the recorder
         # gets every frame repaired instead of losing one when it falls behind for a moment
         self.pub_image = self.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_STREAM))
+        self.pub_mono = self.create_publisher(Image, C.TOPIC_IMAGE_MONO, to_qos(C.QOS_STREAM))
         self.pub_info = self.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_STREAM))
         self.pub_imu = self.create_publisher(Imu, C.TOPIC_IMU, to_qos(C.QOS_IMU_STREAM))
         self.pub_gt = self.create_publisher(PoseStamped, C.TOPIC_GT_POSE, to_qos(C.QOS_RELIABLE))
@@ -176,6 +187,9 @@ class CameraImuIngest(RockNode):
         h, w = frame.image.shape[:2]
         # serialized here in one copy (rclpy's message conversion would copy the pixels twice more)
         self.pub_image.publish(array_to_cdr(frame.image, "rgb8", stamp=stamp, frame_id=self.camera_frame))
+        if self.publish_mono and self.pub_mono.get_subscription_count() > 0:
+            grey = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)  # BT.601 luma, as a JPEG's Y channel
+            self.pub_mono.publish(array_to_cdr(grey, "mono8", stamp=stamp, frame_id=self.camera_frame))
         self.count("frames_out")
         self.set_status("camera.state", "streaming")
         if self.info_template is not None and self.calib is not None:
