@@ -322,7 +322,7 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
     if threading.current_thread() is threading.main_thread():
         _stop_on_signals(stop)
         options = SignalHandlerOptions.NO
-    else:  # signal handlers can only be installed from the main thread (in-process tests): rclpy's
+    else:  # only the main thread may install signal handlers (a node run in a test's thread): rclpy's own
         options = None
     rclpy.init(args=list(args) if args is not None else None, signal_handler_options=options)
     node = None

@@ -309,6 +309,6 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
     out = image_to_array(node.published[-1])
     assert out.shape == (H, W, 3) and np.all(np.any(out[70:85, 60:100] != 90, axis=2))  # the map is still drawn
     node.set_parameters([Parameter("adaptive_detail", value=False)])
-    assert node.renderer.detail == 1.0
+    assert node.renderer.detail == 1.0 and counters(node)["map_detail"] == "1.0"
     run(10, STAMP + 13 * 33_333_333, 40.0)
     assert node.renderer.detail == 1.0 and int(counters(node)["detail_switches"]) == 1

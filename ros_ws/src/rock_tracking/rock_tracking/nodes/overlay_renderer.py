@@ -245,8 +245,10 @@ class OverlayRendererNode(RockNode):
                 self.publish_compressed = bool(p.value)
             elif p.name == "adaptive_detail":
                 self.adaptive_detail = bool(p.value)
-                if not self.adaptive_detail:
+                if not self.adaptive_detail:  # full detail from now on; a later re-enable starts afresh
                     self.renderer.set_detail(1.0)
+                    self.detail = DetailController(budget=self.detail.budget)
+                    self.set_status("map_detail", 1.0)
         if changed:
             self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
             self.renderer.set_config(self.config)
