@@ -18,7 +18,7 @@ def feed(ctl: DetailController, costs: list[float], start: int = 0, period_ns: i
 def test_a_renderer_within_budget_keeps_full_detail() -> None:
     ctl = DetailController(budget=0.5)
     assert set(feed(ctl, [12.0] * 200)) == {1.0}  # 12 ms of a 33 ms period: under the 16.7 ms budget
-    assert ctl.switches == 0 and ctl.frames_low == 0
+    assert ctl.switches == 0
     assert ctl.period_ms == pytest.approx(33.33, abs=0.01)
 
 
@@ -29,8 +29,8 @@ def test_over_budget_halves_the_raster_and_holds_it() -> None:
     assert ctl.switches == 1 and ctl.last_cost_ms == pytest.approx(25.0)
     # cheap frames now, but low detail is held for hold_frames before full detail is tried again
     out = feed(ctl, [2.0] * 40, start=5 * PERIOD_NS)
-    assert out[:29] == [0.5] * 29 and out[-1] == 1.0
-    assert ctl.switches == 2 and ctl.frames_low == 30
+    assert out[:29] == [0.5] * 29 and out[29:] == [1.0] * 11
+    assert ctl.switches == 2
 
 
 def test_no_flapping_between_the_levels() -> None:

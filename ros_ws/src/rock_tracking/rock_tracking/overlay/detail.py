@@ -58,7 +58,6 @@ class DetailController:
     period_ms: float | None = None
     switches: int = 0
     last_cost_ms: float = 0.0
-    frames_low: int = 0
     _held: int = 0
     _seen: int = 0
     _last_stamp: int | None = None
@@ -88,8 +87,6 @@ class DetailController:
         if self._seen <= self.warm_up_frames:
             return self.detail
         self.cost_ms = self._average(self.cost_ms, max(float(cost_ms), 0.0))
-        if self.detail < 1.0:
-            self.frames_low += 1
         self._held += 1
         if self.period_ms is None or self._held < (self.hold_frames if self.detail < 1.0 else self.settle_frames):
             return self.detail
