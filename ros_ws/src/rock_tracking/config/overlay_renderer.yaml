@@ -26,7 +26,8 @@ overlay_renderer:
                               # splat sizes above are raster pixels; 0 = the camera's size (4x the work at 1280x720)
     adaptive_detail: true     # dynamic resolution: while overlays cost more than render_budget of the camera period
                               # (a busy CPU), the raster is half as wide (a quarter of the splatting); full again
-                              # once they cost less than 0.45 x the budget at half (held >= 30 frames)
+                              # once they cost less than 0.45 x the budget at half (held >= 30 frames, twice as
+                              # long after each try at full size that did not fit, up to 900)
     render_budget: 0.5        # share of the camera frame period one overlay may cost (decode, draw, encode, publish;
                               # wall time) before adaptive_detail halves the raster (read-only)
     # --- occlusion -------------------------------------------------------------------

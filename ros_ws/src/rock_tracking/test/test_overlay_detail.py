@@ -73,3 +73,28 @@ def test_the_period_follows_the_stamps_and_ignores_gaps_and_jumps() -> None:
 def test_bad_settings_are_refused(kwargs) -> None:
     with pytest.raises(OverlayError):
         DetailController(**kwargs)
+
+
+def test_full_detail_that_does_not_fit_again_is_tried_less_and_less_often() -> None:
+    """Half detail costs 7 ms (under 0.45 x the 16.7 ms budget), full detail 18 ms (over it): without a backoff
+    the resolution would flip every 36 frames. Each failed try doubles the hold at half detail."""
+    ctl = DetailController(budget=0.5, hold_frames=30, max_hold_frames=120, warm_up_frames=0)
+    k, holds, low_run = 0, [], 0
+    for _ in range(1200):
+        cost = 18.0 if ctl.detail == 1.0 else 7.0
+        detail = ctl.update(k * PERIOD_NS, cost)
+        k += 1
+        if detail < 1.0:
+            low_run += 1
+        elif low_run:
+            holds.append(low_run)
+            low_run = 0
+    assert holds[:4] == [30, 60, 120, 120]  # then it stays at the longest hold
+    # a full-detail stretch that lasts (the machine got quieter) resets the hold
+    ctl = DetailController(budget=0.5, hold_frames=30, max_hold_frames=120, warm_up_frames=0)
+    feed(ctl, [18.0] * 10 + [7.0] * 30)  # down, hold 30, up
+    assert ctl.detail == 1.0
+    feed(ctl, [18.0] * 10, start=40 * PERIOD_NS)  # a failed try: the next hold is 60
+    assert ctl.detail == 0.5 and ctl._hold == 60
+    feed(ctl, [7.0] * 60 + [10.0] * 300 + [18.0] * 10, start=50 * PERIOD_NS)  # full lasts 300 frames, then over
+    assert ctl.detail == 0.5 and ctl._hold == 30

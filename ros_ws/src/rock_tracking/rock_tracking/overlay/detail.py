@@ -18,7 +18,11 @@ the stamp interval (the camera period) and switches:
 
 After every switch the average restarts (it measured the other level); a low level is kept for at
 least ``hold_frames`` frames, full detail for ``settle_frames`` (enough for a fresh average: a
-renderer over budget at full detail falls further behind with every frame).  Pure Python, no rclpy.
+renderer over budget at full detail falls further behind with every frame).  When full detail,
+tried again, is over budget within ``4 x`` the hold, the next hold at low detail is twice as long
+(up to ``max_hold_frames``): a machine where half detail just fits and full detail just does not
+would otherwise flip the resolution every second or two.  A full-detail stretch that lasts resets
+the hold.  Pure Python, no rclpy.
 """
 
 from __future__ import annotations
@@ -39,7 +43,9 @@ class DetailController:
         budget: share of the camera period one frame may cost the renderer (0..1].
         low_detail: raster scale while over budget (0..1).
         recover: back to full detail below ``recover`` x ``budget`` x period (0..1).
-        hold_frames: frames low detail is kept before full detail is tried again.
+        hold_frames: frames low detail is kept before full detail is tried again (doubled after each
+            failed try, up to ``max_hold_frames``).
+        max_hold_frames: the longest hold.
         settle_frames: frames full detail is kept (after a switch and at the start) before a decision.
         warm_up_frames: the first frames' costs are not counted (a new camera size's first frame allocates
             its rasters, the first JPEG encodes set up the encoder).
@@ -50,6 +56,7 @@ class DetailController:
     low_detail: float = 0.5
     recover: float = 0.45
     hold_frames: int = 30
+    max_hold_frames: int = 900
     settle_frames: int = 5
     warm_up_frames: int = 3
     smoothing: float = 0.2
@@ -59,6 +66,8 @@ class DetailController:
     switches: int = 0
     last_cost_ms: float = 0.0
     _held: int = 0
+    _hold: int = 0  # the current hold at low detail (hold_frames, doubled after failed tries)
+    _tried: bool = False  # full detail came back after a hold
     _seen: int = 0
     _last_stamp: int | None = None
 
@@ -68,10 +77,12 @@ class DetailController:
         if not 0.0 < self.low_detail < 1.0:
             raise OverlayError(f"low detail = {self.low_detail!r} is invalid; use a raster scale in (0, 1)")
         frames_ok = min(self.hold_frames, self.settle_frames) >= 1 and self.warm_up_frames >= 0
+        frames_ok = frames_ok and self.max_hold_frames >= self.hold_frames
+        self._hold = self.hold_frames
         if not 0.0 < self.recover < 1.0 or not 0.0 < self.smoothing <= 1.0 or not frames_ok:
             raise OverlayError(
                 "detail controller: need 0 < recover < 1, 0 < smoothing <= 1, hold_frames >= 1, settle_frames >= 1, "
-                "warm_up_frames >= 0"
+                "warm_up_frames >= 0, max_hold_frames >= hold_frames"
             )
 
     def _average(self, old: float | None, new: float) -> float:
@@ -88,13 +99,17 @@ class DetailController:
             return self.detail
         self.cost_ms = self._average(self.cost_ms, max(float(cost_ms), 0.0))
         self._held += 1
-        if self.period_ms is None or self._held < (self.hold_frames if self.detail < 1.0 else self.settle_frames):
+        if self.period_ms is None or self._held < (self._hold if self.detail < 1.0 else self.settle_frames):
             return self.detail
         limit = self.budget * self.period_ms
         if self.detail == 1.0 and self.cost_ms > limit:
+            if self._tried:  # full detail was tried again and did not fit: wait longer next time, unless it lasted
+                failed = self._held < 4 * self._hold
+                self._hold = min(2 * self._hold, self.max_hold_frames) if failed else self.hold_frames
             self._switch(self.low_detail)
         elif self.detail < 1.0 and self.cost_ms < self.recover * limit:
             self._switch(1.0)
+            self._tried = True
         return self.detail
 
     def _switch(self, detail: float) -> None:
