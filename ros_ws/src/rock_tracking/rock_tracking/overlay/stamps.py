@@ -153,11 +153,17 @@ class StampMatcher(Generic[F]):
                 reason = "skipped"
             else:
                 return False
-            del self.previous[stamp]
-            pose = self.poses.pop(key) if key is not None else None
-            self.counts[reason] += 1
-            out.append(Matched(stamp, frame, pose, reason))
+            out.append(self._release(self.previous, stamp, frame, key, reason))
         return True
+
+    def _release(
+        self, buffer: OrderedDict[int, tuple[F, int]], stamp: int, frame: F, key: int | None, reason: str
+    ) -> Matched[F]:
+        """Take frame ``stamp`` out of ``buffer`` with its pose (``key``; None = none), counted under ``reason``."""
+        del buffer[stamp]
+        pose = self.poses.pop(key) if key is not None else None
+        self.counts[reason] += 1
+        return Matched(stamp, frame, pose, reason)
 
     def pop_ready(self, now_ns: int) -> list[Matched[F]]:
         """Frames ready to draw, oldest first (see module docstring)."""
@@ -179,11 +185,8 @@ class StampMatcher(Generic[F]):
                 reason = "skipped"
             else:
                 break
-            del self.frames[stamp]
-            pose = self.poses.pop(key) if key is not None else None
-            self.counts[reason] += 1
             self.emitted_upto_ns = stamp
-            out.append(Matched(stamp, frame, pose, reason))
+            out.append(self._release(self.frames, stamp, frame, key, reason))
         # forget poses for frames that can no longer come
         for s in [s for s in self.poses if s <= self.emitted_upto_ns]:
             del self.poses[s]
