@@ -16,7 +16,9 @@ discontinuities:
   kde_kappa: 400.0             # axial Fisher kernel concentration on the sphere (bandwidth ~ 1/sqrt(kappa) rad = 2.9 deg); wraps across the primitive circle
   kde_grid_points: 12000       # nodes of the lower-hemisphere evaluation grid (~1.2 deg; DSE uses a 64x64 planar grid)
   min_separation_deg: 15.0     # joint sets at least this far apart. DSE uses 30; real and synthetic sets 20-30 deg apart (a sub-vertical set
-                               # and an into-slope set) would merge at 30, and the spherical KDE resolves 15 deg at this bandwidth
+                               # and an into-slope set) would merge at 30, and the spherical KDE resolves 15 deg at this bandwidth.
+                               # Automatic mode keeps it after the mixture fit too: two set axes the fit left closer are one set
+                               # (the two halves of a sub-vertical set across the primitive circle), axis = both halves' mean
   max_sets: 10                 # at most this many sets (DSE 10)
   min_share: 0.005             # automatic mode: drop sets holding less than this fraction of the (flattest half of the) coplanar points
   cone_deg: 30.0               # a point joins the nearest set within this angle, else none (DSE 30)

@@ -14,5 +14,6 @@ susceptibility:
   figures: true
 template:
   kind: pro_sp              # pro_sp | center | all
+  config: template_site.yaml  # this site's dominance threshold (its cloud is 5 cm: see the file)
   # the site's camera, and its predefined initial pose (where the recorded sessions start)
   args: [--camera, ../../../../bags/site/camera.yaml, --init-pose, ../../../../bags/site/ground_truth.json]

@@ -12,6 +12,7 @@ from rock_susceptibility.discontinuities.sets import (
     assign_to_sets,
     detect_sets,
     fisher_k,
+    merge_close_sets,
     parallel_group,
     set_support,
 )
@@ -77,6 +78,28 @@ def test_subvertical_set_crossing_primitive_circle_is_one_set() -> None:
     assert len(det.axes) == 1
     dip, dd = normal_to_dip_dipdir(det.axes[0])
     assert abs(dip - 88) < 1.0 and angle_diff_deg(dd, 40) < 1.0
+
+
+def test_close_axes_after_the_fit_become_one_set_with_the_mean_of_both() -> None:
+    """A sub-vertical set whose planes are tilted both ways across the vertical (three modes: 93°, 85°, 78°)
+    left as two axes 11° apart (one on each side of the primitive circle): merged, axis at the set's mean."""
+    parts = [_set_normals(87.0, 350.0, 2000, 3000, 10), _set_normals(85.0, 170.0, 2000, 3000, 11),
+             _set_normals(78.0, 170.0, 2000, 3000, 12)]  # fmt: skip
+    other = _set_normals(45.0, 90.0, 400, 3000, 13)
+    face = dip_dipdir_to_normal(70.0, 170.0)
+    normals = np.vstack([*parts, other])
+    two_halves = np.array([dip_dipdir_to_normal(87.0, 350.0), dip_dipdir_to_normal(81.5, 170.0)])
+    axes = np.vstack([two_halves, dip_dipdir_to_normal(45.0, 90.0)])
+    assert axial_angle_deg(axes[0], axes[1]) < 15.0
+    out, groups = merge_close_sets(normals, axes, 15.0, face[None, :], 30.0)
+    assert groups == [[0, 1], [2]]
+    dip, dd = normal_to_dip_dipdir(out[0])
+    # the three modes' mean (93 + 85 + 78) / 3 = 85.3° towards 170°
+    assert abs(dip - 85.3) < 1.0 and angle_diff_deg(dd, 170.0) < 1.0
+    assert axial_angle_deg(out[1], axes[2]) == pytest.approx(0.0, abs=1e-9)  # untouched
+    # axes at least the separation apart, and the competitor (the slope face 11° from the set), stay apart
+    kept, groups = merge_close_sets(normals, np.vstack([axes[1:]]), 15.0, face[None, :], 30.0)
+    assert groups == [[0], [1]] and np.allclose(kept, axes[1:])
 
 
 def test_planar_kde_would_split_it() -> None:

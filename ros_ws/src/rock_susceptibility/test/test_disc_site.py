@@ -36,17 +36,19 @@ matches no generated set.
 from __future__ import annotations
 
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rock_susceptibility.cloud_io import PointCloudData
+from rock_susceptibility.cloud_io import PointCloudData, read_cloud
 from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
 from rock_susceptibility.discontinuities.evaluate import match_sets
 
 site_mod = pytest.importorskip("rock_susceptibility.sim.site", reason="scenario generator (issue 3) not available")
 
 _CACHE: dict[tuple[int, int, float], tuple] = {}
+COMMITTED_SITE = Path(__file__).resolve().parents[4] / "bags" / "site"
 FAST_SPACING_M = 0.04  # default run: ~350 k points instead of ~600 k at the generator default 0.03 m
 
 
@@ -62,7 +64,7 @@ def _run(seed: int, n_sets: int, spacing: float = FAST_SPACING_M):
 
 def _truth(site) -> list[tuple[float, float]]:
     """The sets as realised in the site's facets (not the designed means: the sampling of a set's planes
-    moves its mean by 0.1-1.8°, see ``sim.site._realised_orientation``)."""
+    moves its mean by 0.1-1.8°, see ``sim.site.realised_orientation``)."""
     return site_mod.realised_set_orientations(site.ground_truth)
 
 
@@ -150,6 +152,21 @@ def test_site_outward_normals() -> None:
     assert agree.mean() > 0.995
     over = normal_true[:, 2] < -0.05  # overhanging facets keep a downward outward normal
     assert over.any() and agree[over].mean() > 0.99
+
+
+def test_committed_site_sets_and_its_subvertical_set_is_not_split() -> None:
+    """The sample site of the demo (bags/site: 15 m x 12 m, 5 cm cloud, seed 7). Its sub-vertical J1 (85°)
+    has planes tilted 8-9° across the vertical and as far towards the face, so its poles make two density
+    peaks, one on each side of the primitive circle, which the mixture fit leaves 13° apart. Without the
+    separation enforced after the fit they were two sets: 86.8/350.7 (invented) and 79.9/171.9 (4.7° off)."""
+    site = site_mod.load_site(COMMITTED_SITE)
+    truth = [site_mod.realised_orientation(site, k) for k in range(len(site.ground_truth["joint_sets"]))]
+    truth_dd = [(t["dip_deg"], t["dip_direction_deg"]) for t in truth]
+    r = run_pipeline(read_cloud(COMMITTED_SITE / "cloud.ply"), DiscontinuityConfig())
+    det = [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets]
+    m = match_sets(det, truth_dd)
+    assert not m.missed and not m.invented, f"detected {det}, truth {truth_dd}"
+    assert m.dip_err_deg.max() <= 2.0 and m.dipdir_err_deg.max() <= 2.0, (m.dip_err_deg, m.dipdir_err_deg)
 
 
 @pytest.mark.xfail(

@@ -31,6 +31,7 @@ from .sets import (
     detect_sets,
     fisher_k,
     fit_axial_mixture,
+    merge_close_sets,
     set_orientation,
     set_support,
 )
@@ -407,6 +408,14 @@ def run_pipeline(
         det.axes = mix.axes[: len(det.axes)]
         if det.slope_face is not None:
             det.slope_face = mix.axes[len(det.axes)]
+    if cfg.n_sets is None and not cfg.seeds and len(det.axes) > 1:
+        # the fit may pull two peaks closer than the separation they were picked at: one set, not two
+        det.axes, groups = merge_close_sets(
+            lp.normal[best], det.axes, cfg.min_separation_deg,
+            None if det.slope_face is None else det.slope_face[None, :], cfg.cone_deg,
+        )  # fmt: skip
+        if len(det.peak_density) and len(groups) < len(det.peak_density):
+            det.peak_density = det.binned.density(det.axes, cfg.kde_kappa)
     competitors = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
     lab_cop = assign_to_sets(ncop, competitors, cfg.cone_deg)
     slope_mask = np.zeros(len(cloud), dtype=bool)

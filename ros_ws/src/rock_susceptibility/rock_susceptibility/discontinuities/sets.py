@@ -80,6 +80,45 @@ def axial_mean(normals: NDArray) -> NDArray:
     return _up(e[:, -1])
 
 
+def merge_close_sets(
+    normals: NDArray, axes: NDArray, min_separation_deg: float, competitors: NDArray | None = None, cone_deg: float = 30.0
+) -> tuple[NDArray[np.float64], list[list[int]]]:
+    """Enforce the minimum separation between set axes after they were refined (mixture fit).
+
+    Density peaks are ``min_separation_deg`` apart when they are picked, but the mixture fit can pull two of
+    them closer: a broad set (a sub-vertical one whose planes scatter across the vertical, so its poles
+    lie on both sides of the primitive circle) makes two peaks that end up as two halves of one set.  While
+    the closest pair of axes is nearer than ``min_separation_deg``, it becomes one set whose axis is the
+    axial mean (principal axis) of the normals either of them holds (nearest axis within ``cone_deg``,
+    ``competitors``, e.g. the slope face, taking theirs).
+
+    Args:
+        normals: (N, 3) unit normals (either sign), e.g. the flattest coplanar points.
+        axes: (S, 3) set axes; ``competitors`` (C, 3) other axes that hold points but are never merged.
+
+    Returns:
+        (axes (S', 3), groups): ``groups[i]`` lists the input sets merged into output set i (input order kept).
+    """
+    out = [np.asarray(a, dtype=np.float64) for a in axes]
+    groups = [[i] for i in range(len(out))]
+    comp = np.zeros((0, 3)) if competitors is None else np.asarray(competitors, dtype=np.float64).reshape(-1, 3)
+    v = np.asarray(normals, dtype=np.float64)
+    while len(out) > 1:
+        arr = np.array(out)
+        ang = axial_angle_deg(arr[:, None, :], arr[None, :, :])
+        ang[np.diag_indices(len(out))] = np.inf
+        i, j = np.unravel_index(int(np.argmin(ang)), ang.shape)
+        if ang[i, j] >= min_separation_deg:
+            break
+        i, j = min(i, j), max(i, j)
+        lab = assign_to_sets(v, np.vstack([arr, comp]), cone_deg)
+        members = v[(lab == i) | (lab == j)]
+        out[i] = axial_mean(members) if len(members) else _up(arr[i] + np.sign(arr[i] @ arr[j]) * arr[j])
+        groups[i] = sorted(groups[i] + groups[j])
+        del out[j], groups[j]
+    return np.array(out).reshape(-1, 3), groups
+
+
 def fisher_k(normals: NDArray, axis: NDArray) -> float:
     """Fisher concentration K = (N − 1) / (N − R) of normals (N, 3), each signed towards ``axis``."""
     v = np.asarray(normals, dtype=np.float64)

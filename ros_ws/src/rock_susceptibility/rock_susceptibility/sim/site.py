@@ -1208,7 +1208,7 @@ def _holes(
     return keep
 
 
-def _realised_orientation(site: Site, k: int) -> dict[str, float | int]:
+def realised_orientation(site: Site, k: int) -> dict[str, float | int]:
     """Mean orientation of set k as generated: the principal axis of its joint facets' normals (axial, so
     planes on both sides of the vertical count as one orientation), each facet weighted by its cloud points
     (by its area when the site has no cloud).  It differs from the designed mean by the sampling of the set's
@@ -1312,7 +1312,7 @@ def _ground_truth(
                 "roughness_m": float(s.roughness_m),
                 "dispersion_deg": float(s.dispersion_deg),
                 "subvertical": bool(s.dip_deg >= 80.0),
-                "realised": _realised_orientation(site, i),
+                "realised": realised_orientation(site, i),
             }
             for i, s in enumerate(spec.joint_sets)
         ],
