@@ -81,7 +81,11 @@ def axial_mean(normals: NDArray) -> NDArray:
 
 
 def merge_close_sets(
-    normals: NDArray, axes: NDArray, min_separation_deg: float, competitors: NDArray | None = None, cone_deg: float = 30.0
+    normals: NDArray,
+    axes: NDArray,
+    min_separation_deg: float,
+    competitors: NDArray | None = None,
+    cone_deg: float = 30.0,
 ) -> tuple[NDArray[np.float64], list[list[int]]]:
     """Enforce the minimum separation between set axes after they were refined (mixture fit).
 
