@@ -149,6 +149,7 @@ def test_real_qcompass_laz_smoke(tmp_path: Path) -> None:
     r = run_pipeline(cloud, DiscontinuityConfig(dominant_min_points=300))
     assert 1 <= len(r.joint_sets) <= 10
     assert all(0 <= s.dip_deg <= 90 and s.share > 0.01 for s in r.joint_sets)
+    assert [s.share for s in r.joint_sets] == sorted((s.share for s in r.joint_sets), reverse=True)  # J1 most
     # the outcrop's large surfaces make pole peaks that the set validation rejects (one to four effective
     # planes): the points lie on density peaks all the same — assigned to sets or held by rejected peaks
     assert (r.set_labels >= 0).mean() > 0.1

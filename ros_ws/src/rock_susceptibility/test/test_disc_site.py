@@ -167,6 +167,9 @@ def test_committed_site_sets_and_its_subvertical_set_is_not_split() -> None:
     m = match_sets(det, truth_dd)
     assert not m.missed and not m.invented, f"detected {det}, truth {truth_dd}"
     assert m.dip_err_deg.max() <= 2.0 and m.dipdir_err_deg.max() <= 2.0, (m.dip_err_deg, m.dipdir_err_deg)
+    shares = [s.share for s in r.joint_sets]
+    assert shares == sorted(shares, reverse=True)  # J1… by decreasing share, also after the merge
+    assert sorted({p.set_index for p in r.planes}) == list(range(len(r.joint_sets)))
 
 
 @pytest.mark.xfail(

@@ -332,6 +332,31 @@ def _rejected_entry(axis: NDArray, sup: SetSupport, points: int, n_total: int) -
     }
 
 
+def _renumber_sets(
+    keep: list[int],
+    det: SetDetection,
+    set_labels: NDArray[np.int32],
+    planes: list[Plane],
+    eps_used: dict[int, float],
+    dbscan_cache: dict[int, dict[str, Any]],
+) -> tuple[NDArray[np.int32], list[Plane], dict[int, float], dict[int, dict[str, Any]]]:
+    """Sets ``keep[0], keep[1], …`` become sets 0, 1, …; the others are dropped (their points get label -1,
+    their planes go). Updates ``det`` in place and returns the renumbered labels, planes and per-set books."""
+    remap = np.full(len(det.axes) + 1, -1, dtype=np.int32)  # last slot: label -1 stays -1
+    remap[keep] = np.arange(len(keep), dtype=np.int32)
+    planes = [p for p in planes if remap[p.set_index] >= 0]
+    for p in planes:
+        p.set_index = int(remap[p.set_index])
+    det.axes = det.axes[keep]
+    det.peak_density = det.peak_density[keep] if len(det.peak_density) else det.peak_density
+    return (
+        remap[set_labels],
+        planes,
+        {int(remap[k]): v for k, v in eps_used.items() if remap[k] >= 0},
+        {int(remap[k]): v for k, v in dbscan_cache.items() if remap[k] >= 0},
+    )
+
+
 def run_pipeline(
     cloud: PointCloudData, config: DiscontinuityConfig | None = None, progress: Progress | None = None
 ) -> DiscontinuityResult:
@@ -410,11 +435,12 @@ def run_pipeline(
             det.slope_face = mix.axes[len(det.axes)]
     if cfg.n_sets is None and not cfg.seeds and len(det.axes) > 1:
         # the fit may pull two peaks closer than the separation they were picked at: one set, not two
+        n_fitted = len(det.axes)
         det.axes, groups = merge_close_sets(
             lp.normal[best], det.axes, cfg.min_separation_deg,
             None if det.slope_face is None else det.slope_face[None, :], cfg.cone_deg,
         )  # fmt: skip
-        if len(det.peak_density) and len(groups) < len(det.peak_density):
+        if len(groups) < n_fitted:  # (the sets are put in order of share at the end)
             det.peak_density = det.binned.density(det.axes, cfg.kde_kappa)
     competitors = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
     lab_cop = assign_to_sets(ncop, competitors, cfg.cone_deg)
@@ -491,16 +517,9 @@ def run_pipeline(
             else:
                 rejected.append(_rejected_entry(det.axes[s], sup, int(np.sum(set_labels == s)), len(cloud)))
         if len(keep) < len(det.axes):
-            remap = np.full(len(det.axes) + 1, -1, dtype=np.int32)  # last slot: label -1 stays -1
-            remap[keep] = np.arange(len(keep), dtype=np.int32)
-            set_labels = remap[set_labels]
-            planes = [p for p in planes if remap[p.set_index] >= 0]
-            for p in planes:
-                p.set_index = int(remap[p.set_index])
-            eps_used = {int(remap[k]): v for k, v in eps_used.items() if remap[k] >= 0}
-            dbscan_cache = {int(remap[k]): v for k, v in dbscan_cache.items() if remap[k] >= 0}
-            det.axes = det.axes[keep]
-            det.peak_density = det.peak_density[keep] if len(det.peak_density) else det.peak_density
+            set_labels, planes, eps_used, dbscan_cache = _renumber_sets(
+                keep, det, set_labels, planes, eps_used, dbscan_cache
+            )
     if validate and refine:
         planes = []
         for s in range(len(det.axes)):
@@ -526,6 +545,12 @@ def run_pipeline(
             )
             for p in planes:
                 set_labels[p.point_index] = p.set_index
+    held = np.bincount(set_labels[set_labels >= 0], minlength=len(det.axes))
+    by_share = [int(k) for k in np.argsort(-held, kind="stable")]
+    if by_share != list(range(len(det.axes))):  # J1… by decreasing share of the points
+        set_labels, planes, eps_used, dbscan_cache = _renumber_sets(
+            by_share, det, set_labels, planes, eps_used, dbscan_cache
+        )
     eps_named = {f"J{k + 1}": v for k, v in sorted(eps_used.items())}
     planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
     plane_labels = np.full(len(cloud), -1, dtype=np.int32)
