@@ -71,6 +71,17 @@ def recorded_stamps(bag: Path) -> tuple[list[int], set[int]]:
     return sorted(cam), ovl
 
 
+def recorded_statuses(bag: Path) -> list[dict[str, str]]:
+    """The key/values of every recorded rock/camera_pose/status, in order."""
+    from rock_msgs_py import contract as C
+    from rock_tracking.bag import decode, open_bag
+
+    return [
+        {kv.key: kv.value for kv in decode(m).status[0].values}
+        for m in open_bag(bag).messages(["/" + C.TOPIC_CAMERA_POSE_STATUS])
+    ]
+
+
 def source_runs(sources: list[str]) -> list[str]:
     """Collapse a per-pose source sequence into runs: EDGE EDGE VIO VIO EDGE → EDGE VIO EDGE."""
     runs: list[str] = []
@@ -96,6 +107,9 @@ def test_look_away_session_through_the_full_graph(prepared: Path, tmp_path: Path
     first = runs.index("EDGE")
     assert "VIO" in runs[first:], runs
     assert "EDGE" in runs[runs.index("VIO", first) :], runs
+    # the arbiter's status passes on the tracker's inlier ratio (the overlay's status line shows it)
+    edge_ratios = [float(kv["inlier_ratio"]) for kv in recorded_statuses(session) if kv["source"] == "EDGE"]
+    assert edge_ratios and all(0.0 < r <= 1.0 for r in edge_ratios), edge_ratios[:20]
 
     # pose error while edge-tracked: within the tracker's bounds (median ≤ 0.5 % of ~6 m, rotation ≤ 0.5°)
     edge = np.array([s == "EDGE" for s in an.err_source])

@@ -70,6 +70,7 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
             assert proc.poll() is None, stop_with_output(proc)
             ex.spin_once(timeout_sec=0.1)
         n_frames = 40  # TRACKING for 20 frames, then LOST
+        sent_inliers: dict[int, float] = {}  # the edge tracker's inlier ratio per frame stamp
 
         def feed(frames: range, t0: int, tracking: int) -> None:
             """Frames k (stamps t0 + k / 30 s) with IMU up to each; the edge tracker tracks the first ones."""
@@ -92,7 +93,9 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
                 state = "TRACKING" if k < tracking else "LOST"
                 if state == "TRACKING":
                     pub_edge.publish(matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-6, stamp, C.FRAME_SLOPE))
-                st = DiagnosticStatus(name="edge", values=[KeyValue(key="state", value=state)])
+                sent_inliers[stamp] = ratio = round(0.9 - k / 100, 4)
+                values = [KeyValue(key="state", value=state), KeyValue(key="inlier_ratio", value=str(ratio))]
+                st = DiagnosticStatus(name="edge", values=values)
                 arr = DiagnosticArray(status=[st])
                 arr.header.stamp = ns_to_stamp(stamp)
                 pub_est.publish(arr)
@@ -121,6 +124,12 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
         out, err = stop_with_output(proc)
     assert proc.returncode == 0, err
     kvs = [{v.key: v.value for v in s.status[0].values} for s in got["status"]]
+    # the status carries the edge tracker's inlier ratio of its own frame (the overlay's status line shows
+    # it): always for an EDGE frame, NaN only when that frame's edge status was not in
+    stamps = [stamp_to_ns(s.header.stamp) for s in got["status"]]
+    ratios = [(float(kv["inlier_ratio"]), sent_inliers[t], kv["source"]) for kv, t in zip(kvs, stamps)]
+    assert all(r == sent for r, sent, src in ratios if src == "EDGE"), ratios
+    assert all(r == sent for r, sent, _ in ratios if not np.isnan(r)), ratios
     # after the clock jump the VIO starts over and follows the edge tracker again (not VIO on a stale filter)
     assert [kv["source"] for kv in kvs[n_first:]][-5:] == ["EDGE"] * 5, kvs[n_first:]
     assert "clock_jumps" in err or "went back" in err

@@ -13,6 +13,7 @@ Publishes:
   authoritative pose, every frame that has one (also while NONE, with its covariance: the
   status says it is not trustworthy)
 - ``rock/camera_pose/status`` (DiagnosticArray): ``source`` EDGE / VIO / NONE,
+  ``inlier_ratio`` (the edge tracker's, for this frame; NaN when it sent none),
   ``time_since_edge_s`` (= ``since_lock_s``), ``jump_m`` / ``jump_deg`` of the last re-lock,
   ``flags`` (IMU_DROPOUT, FRAME_DROP, DARK, LOW_TEXTURE, FAST_MOTION, NO_PNP, ...), 1-σ, ms
 - ``rock/vio/odom`` (nav_msgs/Odometry, ``odom`` → ``camera_optical``): continuous, never jumps
@@ -124,6 +125,7 @@ class VioFallbackNode(RockNode):
         self._last_frame_ns: int | None = None
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._edge_inliers: OrderedDict[int, float] = OrderedDict()  # the tracker's inlier ratio per frame
         self._last_stats = FrameStats()  # front-end counts of the last complete frame (for early statuses)
         # the EDGE-mode front end of frame N runs in its own (lower-priority) thread; frame N + 1 starts
         # only once it is done (the core is sequential), so results are those of the single-thread order
@@ -214,17 +216,28 @@ class VioFallbackNode(RockNode):
 
     def _on_edge_status(self, msg: DiagnosticArray) -> None:
         state = None
+        inliers = float("nan")
         for st in msg.status:
             for kv in st.values:
                 if kv.key == "state":
                     state = kv.value
+                elif kv.key == "inlier_ratio":
+                    try:
+                        inliers = float(kv.value)
+                    except ValueError:
+                        self.problem(
+                            "bad_edge_status", f"{C.TOPIC_EDGE_STATUS}: inlier_ratio {kv.value!r} is no number"
+                        )
         if state is None:
             self.problem("bad_edge_status", f"{C.TOPIC_EDGE_STATUS}: no 'state' key; ignored")
             return
+        stamp = stamp_to_ns(msg.header.stamp)
         with self._lock:
-            self._edge_state[stamp_to_ns(msg.header.stamp)] = state
-            while len(self._edge_state) > 60:
-                self._edge_state.popitem(last=False)
+            self._edge_state[stamp] = state
+            self._edge_inliers[stamp] = inliers
+            for book in (self._edge_state, self._edge_inliers):
+                while len(book) > 60:
+                    book.popitem(last=False)
             self._lock.notify_all()
 
     def _on_image(self, msg: Image) -> None:
@@ -280,7 +293,7 @@ class VioFallbackNode(RockNode):
             self.core = VioFallback(self.core.camera, self.config, self.geometry)
             # keep what belongs to the new timeline: edge results for frames around this one, IMU up to it
             lo, hi = stamp - NEW_TIMELINE_BEFORE_NS, stamp + NEW_TIMELINE_AFTER_NS
-            for book in (self._edge_state, self._edge_pose):
+            for book in (self._edge_state, self._edge_pose, self._edge_inliers):
                 for k in [k for k in book if not lo <= k <= hi]:
                     del book[k]
             keep = [s for s in self._imu if lo <= s[0] <= hi]
@@ -303,12 +316,13 @@ class VioFallbackNode(RockNode):
                 self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
             state = self._edge_state.get(stamp)
             pose = self._edge_pose.get(stamp)
+            inliers = self._edge_inliers.get(stamp, float("nan"))
         if state is None:
             self.count("edge_status_missing")
             return None
         if state == "TRACKING" and pose is not None:
-            return EdgeObservation(state, pose[0], pose[1])
-        return EdgeObservation("LOST" if state == "TRACKING" else state)
+            return EdgeObservation(state, pose[0], pose[1], inliers)
+        return EdgeObservation("LOST" if state == "TRACKING" else state, inlier_ratio=inliers)
 
     def _feed_imu(self, core: VioFallback, upto_ns: int | None = None) -> None:
         """Queued IMU samples into the core (all, or those stamped up to ``upto_ns``)."""
@@ -404,8 +418,11 @@ class VioFallbackNode(RockNode):
         sp = float(np.sqrt(max(np.max(np.diag(p.covariance)[:3]), 0.0)))
         sr = float(np.rad2deg(np.sqrt(max(np.max(np.diag(p.covariance)[3:]), 0.0))))
         arb = core.arbiter
+        with self._lock:
+            inliers = self._edge_inliers.get(stamp_to_ns(msg.header.stamp), float("nan"))
         kv = {
             "source": p.source,
+            "inlier_ratio": f"{inliers:.4f}",
             "time_since_edge_s": f"{p.time_since_edge_s:.3f}",
             "since_lock_s": f"{p.time_since_edge_s:.3f}",
             "relock": str(p.relock).lower(),
