@@ -386,7 +386,8 @@ def test_edge_tracker_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
     st.t = base - 100 * 10**9
     good_until_status()  # after the jump back too
     assert proc.poll() is None
-    kv = {v.key: v.value for v in status[-1].status[0].values}
+    processed = [s for s in status if s.status[0].values[0].value != C.EDGE_STATE_SKIPPED]
+    kv = {v.key: v.value for v in processed[-1].status[0].values}
     assert kv["state"] in ("TRACKING", "WAITING_FOR_INIT", "LOST") and int(kv["sites"]) >= 0
 
 

@@ -135,6 +135,10 @@ def main() -> int:
             sources = [s["values"].get("source") for s in got[topic]["statuses"]]
             if "EDGE" in sources:
                 return
+        if topic == "rock/edge/status" and topic in got:
+            # likewise a TRACKING one (a busy tracker also reports the frames it dropped, state SKIPPED)
+            if got[topic]["statuses"][0]["values"].get("state") == "TRACKING":
+                return
         got[topic] = summarise(topic, msg)
 
     subs = [

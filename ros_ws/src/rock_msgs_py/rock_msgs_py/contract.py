@@ -48,6 +48,9 @@ TOPIC_GT_POSE = "rock/ground_truth/camera_pose"  # geometry_msgs/PoseStamped, T_
 # --- edge tracker --------------------------------------------------------------
 TOPIC_EDGE_POSE = "rock/edge/pose"  # geometry_msgs/PoseWithCovarianceStamped, T_slope_camera
 TOPIC_EDGE_STATUS = "rock/edge/status"  # diagnostic_msgs/DiagnosticArray
+#: rock/edge/status "state" of a frame the busy tracker dropped unprocessed (besides its own states
+#: WAITING_FOR_INIT / TRACKING / LOST): the pose pipeline need not wait for its result
+EDGE_STATE_SKIPPED = "SKIPPED"
 TOPIC_EDGE_DEBUG = "rock/edge/debug_image"  # sensor_msgs/Image (rate-limited)
 
 # --- VIO fallback / pose arbiter ------------------------------------------------

@@ -159,7 +159,8 @@ def analyse_session(bag_path: str | Path) -> SessionAnalysis:
                 ratio = float(values.get("inlier_ratio", "nan"))
             except ValueError:
                 ratio = float("nan")
-            edge.append((m.log_time_ns, ratio, values.get("state", "")))
+            if values.get("state") != C.EDGE_STATE_SKIPPED:  # a frame the busy tracker dropped: no result
+                edge.append((m.log_time_ns, ratio, values.get("state", "")))
 
     t0 = min(cam_log) if cam_log else (poses[0][0] if poses else 0)
     log0 = min(min(v) for v in cam_log.values()) if cam_log else 0

@@ -90,6 +90,15 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
             while time.monotonic() < t_next:
                 ex.spin_once(timeout_sec=0.01)
         assert len(got["pose"]) >= 5, ({k: len(v) for k, v in got.items()}, k)
+        # a burst far faster than the tracker: it tracks the newest frame and reports the ones it dropped
+        burst = [1_000_000_000 + (k + i) * 33_333_333 for i in range(8)]
+        for stamp in burst:
+            pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
+            pub_img.publish(array_to_image(frames[0], "mono8", stamp, C.FRAME_CAMERA))
+        sent += burst
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and burst[-1] not in {stamp_to_ns(m.header.stamp) for m in got["status"]}:
+            ex.spin_once(timeout_sec=0.05)
     finally:
         ex.shutdown()
         node.destroy_node()
@@ -102,8 +111,18 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
         T, cov = pose_cov_stamped_to_matrix(m)
         assert np.linalg.norm(T[:3, 3] - sc.T_slope_camera_init[:3, 3]) < 0.05
         assert np.all(np.linalg.eigvalsh(cov) > 0)
-    kv = {v.key: v.value for v in got["status"][-1].status[0].values}
+    states = [(stamp_to_ns(m.header.stamp), m.status[0].values[0].value) for m in got["status"]]
+    processed = [m for m in got["status"] if m.status[0].values[0].value != C.EDGE_STATE_SKIPPED]
+    kv = {v.key: v.value for v in processed[-1].status[0].values}
     assert kv["state"] == "TRACKING" and float(kv["inlier_ratio"]) >= 0.5 and int(kv["sites"]) > 20
+    # one status per frame, in stamp order; frames dropped unprocessed say SKIPPED (the VIO need not wait
+    # for them) and have no pose; the burst's newest frame is tracked
+    stamps = [t for t, _ in states]
+    assert stamps == sorted(set(stamps)) and set(stamps) <= set(sent), states
+    skipped = {t for t, state in states if state == C.EDGE_STATE_SKIPPED}
+    assert skipped and skipped < set(burst[:-1]) | set(sent[: -len(burst)]), states
+    assert not skipped & {stamp_to_ns(m.header.stamp) for m in got["pose"]}
+    assert dict(states)[burst[-1]] == "TRACKING", states
     assert {s.status[0].values[0].value for s in got["status"]} >= {"TRACKING"}
     assert got["debug"] and got["debug"][0].encoding == "bgr8" and got["debug"][0].width == 320
 

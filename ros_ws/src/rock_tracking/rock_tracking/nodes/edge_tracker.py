@@ -10,7 +10,9 @@ Publishes:
 
 - ``rock/edge/pose`` (PoseWithCovarianceStamped, frame ``slope``, T_slope_camera, stamped with
   the image stamp) — only while the state is TRACKING
-- ``rock/edge/status`` (DiagnosticArray, every processed frame: state, inlier ratio, sites, iterations, ms)
+- ``rock/edge/status`` (DiagnosticArray, every processed frame: state, inlier ratio, sites, iterations, ms;
+  and for every frame dropped unprocessed, state ``SKIPPED``, sent when the worker takes the next frame,
+  so the VIO does not wait for a result that will not come)
 - ``rock/edge/debug_image`` (Image bgr8, at most ``debug_rate_hz``; sites coloured by state + guide view)
 
 Frames are handed to one worker thread through a bounded queue. Live (``queue_frames: 0``,
@@ -97,6 +99,7 @@ class EdgeTrackerNode(RockNode):
         self._worker = WorkerThread(self._work, "edge_tracker_worker")
         self._lock = self._worker.cond
         self._queue: deque[Image] = deque()
+        self._skipped: list[Any] = []  # headers of frames dropped unprocessed, until the worker reports them
         self._last_debug = 0.0
         self._last_state: TrackerState | None = None
         if hasattr(self, "add_post_set_parameters_callback"):
@@ -173,13 +176,24 @@ class EdgeTrackerNode(RockNode):
         self.count("frames_in")
         with self._lock:
             if self.queue_frames == 0 and self._queue:
+                self._skipped.extend(m.header for m in self._queue)
                 self._queue.clear()
                 self.count("frames_dropped")  # the worker is busy: keep only the newest frame
             elif self.queue_frames and len(self._queue) >= self.queue_frames:
-                self._queue.popleft()
+                self._skipped.append(self._queue.popleft().header)
                 self.count("frames_dropped")
             self._queue.append(msg)
             self._lock.notify()
+
+    def _publish_skipped(self, headers: list[Any]) -> None:
+        """Status ``SKIPPED`` for frames dropped unprocessed (from the worker thread, like every status)."""
+        for h in headers:
+            st = DiagnosticStatus(level=DiagnosticStatus.WARN, name=f"{self.get_fully_qualified_name()}/tracking",
+                                  message="frame dropped: the tracker was busy", hardware_id=h.frame_id)  # fmt: skip
+            st.values = [KeyValue(key="state", value=C.EDGE_STATE_SKIPPED)]
+            arr = DiagnosticArray(status=[st])
+            arr.header.stamp = h.stamp
+            self.pub_status.publish(arr)
 
     # --- worker -------------------------------------------------------------------------------------
     def _work(self) -> None:
@@ -195,6 +209,9 @@ class EdgeTrackerNode(RockNode):
                     self._lock.wait(timeout=0.05)
                     continue
                 msg = self._queue.popleft()
+                skipped, self._skipped = self._skipped, []
+            if skipped:
+                self._publish_skipped(skipped)
             if tracker is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue

@@ -320,6 +320,8 @@ class VioFallbackNode(RockNode):
         if state is None:
             self.count("edge_status_missing")
             return None
+        if state == C.EDGE_STATE_SKIPPED:
+            self.count("edge_frames_skipped")  # the tracker dropped it unprocessed: not tracked, no waiting
         if state == "TRACKING" and pose is not None:
             return EdgeObservation(state, pose[0], pose[1], inliers)
         return EdgeObservation("LOST" if state == "TRACKING" else state, inlier_ratio=inliers)
