@@ -225,9 +225,8 @@ class VioFallbackNode(RockNode):
                     try:
                         inliers = float(kv.value)
                     except ValueError:
-                        self.problem(
-                            "bad_edge_status", f"{C.TOPIC_EDGE_STATUS}: inlier_ratio {kv.value!r} is no number"
-                        )
+                        why = f"{C.TOPIC_EDGE_STATUS}: inlier_ratio {kv.value!r} is not a number; shown as unknown"
+                        self.problem("bad_edge_status", why)
         if state is None:
             self.problem("bad_edge_status", f"{C.TOPIC_EDGE_STATUS}: no 'state' key; ignored")
             return
