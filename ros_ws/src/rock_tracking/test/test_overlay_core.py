@@ -263,6 +263,28 @@ def test_background_occluder_build_never_stalls_a_frame(site) -> None:
     np.testing.assert_array_equal(out[True], out[False])
 
 
+def test_the_occluder_can_be_built_before_the_first_frame(site) -> None:
+    """prepare_occluder (the node calls it at start-up, before it takes camera frames) builds the merged
+    occluder the first frame would otherwise start; that frame then has it and starts no build."""
+    from rock_tracking.overlay.synthetic import sample_surface
+
+    cam = site_camera(site, 0.5)
+    T = oblique_pose(site)
+    xyz, _ = sample_surface(site, 60_000, seed=4)
+    part = xyz[:, 0] < np.quantile(xyz[:, 0], 0.6)
+    r = OverlayRenderer(cam, OverlayConfig(layers=["planar"], threshold=0.0), background_occluder=True)
+    r.set_layer("planar", xyz[part], values=np.ones(int(part.sum())))
+    r.set_layer("joint_sets", xyz, values=np.zeros(len(xyz)))
+    assert r._merged is None
+    r.prepare_occluder()
+    assert r._building is not None  # started in the background
+    r._building.join(timeout=60)
+    assert r.prepare_occluder() and r._merged is not None
+    building = r._building
+    assert r.occluder_depth(T) is not None  # the first frame has it
+    assert r._building is building  # and started nothing
+
+
 def test_level_of_detail_draws_fewer_points_and_keeps_the_surface_closed(site) -> None:
     from rock_tracking.overlay.synthetic import sample_surface
 

@@ -260,14 +260,21 @@ def test_image_encodings_are_converted_to_rgb() -> None:
 
 
 def test_camera_frames_are_taken_once_the_enabled_layers_are_indexed(node) -> None:
-    """Layers are indexed on arrival (before camera_info); frames are subscribed only then, so the first
-    frames do not queue behind the indexing; without the layers the node subscribes after layer_wait_s."""
+    """Layers are indexed on arrival (before camera_info) and their merged occluder is built; frames are
+    subscribed only then, so the first frames do not queue behind that work; without the layers the node
+    subscribes after layer_wait_s."""
     node._subscribe_images_when_ready()
     assert node._image_sub is None  # 'planar' is enabled and has not come
     node.on_layer("planar", plane_layer())
     assert "planar" in node.renderer.layers  # indexed without camera_info
-    node._subscribe_images_when_ready()
-    assert node._image_sub is not None
+    node._subscribe_images_when_ready()  # starts the occluder build
+    building = node.renderer._building
+    assert building is not None
+    if building.is_alive():
+        assert node._image_sub is None  # not while the build runs
+        building.join(timeout=60)
+        node._subscribe_images_when_ready()
+    assert node._image_sub is not None and node.renderer._merged is not None
     node.on_camera_info(CAM.to_camera_info(STAMP))
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12  # (the fixture times frames out at once)

@@ -192,8 +192,8 @@ class OverlayRendererNode(RockNode):
         self.layer_wait_s = self.declare(
             "layer_wait_s",
             5.0,
-            "at start-up, wait this long for the enabled map layers before taking camera frames (indexing a "
-            "layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late) [s]",
+            "at start-up, wait this long for the enabled map layers and their merged occluder before taking camera "
+            "frames (indexing a layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late) [s]",
             read_only=True,
             range=(0.0, 600.0),
         )
@@ -272,12 +272,14 @@ class OverlayRendererNode(RockNode):
         self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
     def _subscribe_images_when_ready(self) -> None:
-        """Take camera frames once the enabled map layers are indexed, or after layer_wait_s without them (the
-        plain image is shown then, with a warning naming the missing layers)."""
+        """Take camera frames once the enabled map layers are indexed and their merged occluder is built, or
+        after layer_wait_s (without the missing layers, the plain image is shown, with a warning naming them)."""
         waited = time.monotonic() - self._t_start
         missing = [n for n in self.config.layers if n not in self._layers_in]
         if missing and waited < self.layer_wait_s:
             return
+        if not missing and not self.renderer.prepare_occluder() and waited < self.layer_wait_s:
+            return  # the merged occluder is being built: the first frames would wait for the CPU it takes
         self._wait_timer.cancel()
         self.destroy_timer(self._wait_timer)
         if missing:

@@ -384,11 +384,10 @@ class OverlayRenderer:
         )
         return int(vis[0].size), n_in
 
-    def occluder_depth(self, T_slope_camera: ArrayLike, depth: F32 | None = None) -> F32 | None:
-        """The occluder z-depth buffer [m] (inf = free) on the map raster (:attr:`map_camera`) for this pose, or
-        None if there is none.  ``depth``: an extra z-depth map at the camera's or the raster's size."""
+    def _depth_pass_layers(self) -> list[Layer]:
+        """The point layers of the separate occluder depth pass for the current layers and configuration (the
+        merged occluder when it is ready; with ``background_occluder`` its build is started if need be)."""
         cfg = self.config
-        T_cs = invert(np.asarray(T_slope_camera, dtype=np.float64))
         drawn_pts = [self.layers[n] for n in cfg.layers if n in self.layers and self.layers[n].kind != "lines"]
         if cfg.occlusion == "none":
             occs: list[Layer] = []
@@ -406,7 +405,19 @@ class OverlayRenderer:
             occs = self._occluders_ready(occs, own)
         elif len(occs) > 1:
             occs = self._occluders_ready(occs, None)
-        occs = [ly for ly in occs if ly.n_points and ly is not own]
+        return [ly for ly in occs if ly.n_points and ly is not own]
+
+    def prepare_occluder(self) -> bool:
+        """Build (or, with ``background_occluder``, start building) the merged occluder for the current layers
+        and configuration now rather than at the first frame; True when no build is left running."""
+        self._depth_pass_layers()
+        return self._building is None or not self._building.is_alive()
+
+    def occluder_depth(self, T_slope_camera: ArrayLike, depth: F32 | None = None) -> F32 | None:
+        """The occluder z-depth buffer [m] (inf = free) on the map raster (:attr:`map_camera`) for this pose, or
+        None if there is none.  ``depth``: an extra z-depth map at the camera's or the raster's size."""
+        T_cs = invert(np.asarray(T_slope_camera, dtype=np.float64))
+        occs = self._depth_pass_layers()
         if depth is None and not occs:
             return None  # the drawn layer occludes itself through its own z-buffer
         zocc = self._zocc
