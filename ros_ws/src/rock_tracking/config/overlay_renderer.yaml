@@ -53,4 +53,5 @@ overlay_renderer:
     max_frames: 30            # frames buffered while waiting for poses
     image_transport: raw      # camera frames from camera/image_raw (raw) or camera/image_raw/compressed (compressed:
                               # decoded here; the replay graph's choice, its bag holds JPEG frames)
-    layer_wait_s: 5.0         # at start-up, wait this long for the enabled layers (and their merged occluder) before taking camera frames [s]
+    layer_wait_s: 5.0         # at start-up, wait this long for the enabled layers and their merged occluder
+                              # before taking camera frames [s]
