@@ -46,6 +46,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from rock_msgs_py import contract
 from rock_msgs_py.contract import QosSpec
+from rock_msgs_py.threads import set_native_name
 
 Validator = Callable[[Any], str | None]
 
@@ -241,12 +242,17 @@ class WorkerThread:
 
     ``cond`` guards what the node hands to the worker (the worker waits on it); ``stop_requested``
     turns True in :meth:`stop` (the worker's loop checks it under ``cond`` and returns), which the
-    node calls from ``destroy_node``."""
+    node calls from ``destroy_node``.  ``name`` is also its OS thread name (``top -H``; 15 bytes)."""
 
     def __init__(self, target: Callable[[], None], name: str) -> None:
         self.cond = threading.Condition()
         self.stop_requested = False
-        self._thread = threading.Thread(target=target, name=name, daemon=True)
+        self._target = target
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def _run(self) -> None:
+        set_native_name()
+        self._target()
 
     def start(self) -> None:
         self._thread.start()

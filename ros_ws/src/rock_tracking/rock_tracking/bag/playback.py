@@ -20,6 +20,8 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
+from rock_msgs_py.threads import set_native_name
+
 from .errors import BagError
 from .reader import BagMessage, BagReader
 
@@ -171,6 +173,7 @@ class Prefetcher:
         return False
 
     def _run(self) -> None:
+        set_native_name()
         done = 0
         if self._on_start is not None:
             self._on_start()

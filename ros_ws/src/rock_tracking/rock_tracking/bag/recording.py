@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rock_msgs_py.contract import QosSpec
+from rock_msgs_py.threads import set_native_name
 
 from .writer import BagWriter, topic_key
 
@@ -115,6 +116,7 @@ class ThreadedRecorder:
 
     # -------------------------------------------------------------- writer thread
     def _run(self) -> None:
+        set_native_name()
         try:
             poll = max(0.05, min(0.5, self.writer.chunk_interval_s / 2))
             while True:

@@ -96,7 +96,7 @@ class EdgeTrackerNode(RockNode):
         self.tracker: EdgeTracker | None = None
         self._camera_key: tuple | None = None
         self._predicted: tuple[int, np.ndarray] | None = None
-        self._worker = WorkerThread(self._work, "edge_tracker_worker")
+        self._worker = WorkerThread(self._work, "tracker_worker")
         self._lock = self._worker.cond
         self._queue: deque[Image] = deque()
         self._skipped: list[Any] = []  # headers of frames dropped unprocessed, until the worker reports them

@@ -36,6 +36,7 @@ from rock_msgs_py import contract as C
 from rock_msgs_py.image import array_to_cdr
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_pose_stamped, ns_to_stamp
+from rock_msgs_py.threads import set_native_name
 from rock_tracking.ingest.camera import CameraFrame, MonotonicStamper
 from rock_tracking.ingest.config import CAMERA_SOURCES, IMU_SOURCES, IngestConfig, build_sources
 from rock_tracking.ingest.iio import ImuSample
@@ -123,6 +124,7 @@ class CameraImuIngest(RockNode):
 
     def _worker(self, loop: Any, name: str) -> threading.Thread:
         def run() -> None:
+            set_native_name()
             try:
                 loop()
             except Exception as exc:  # noqa: BLE001 - a publish that races SIGINT is a normal stop

@@ -39,6 +39,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from rock_msgs_py.contract import QOS_STREAM, QosSpec
 from rock_msgs_py.node_base import RockNode, run_node, set_thread_nice, to_qos
+from rock_msgs_py.threads import set_native_name
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.playback import (
     SPIN_WINDOW_RT_S,
@@ -258,6 +259,7 @@ class BagPlayer(RockNode):
             time.sleep(0.02)
 
     def _play(self) -> None:
+        set_native_name()
         try:
             self._spin_s = self.spin_window_s
             if self.rt_priority:

@@ -64,6 +64,7 @@ from rock_msgs_py.errors import RockARError
 from rock_msgs_py.image import image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_nice, to_qos
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
+from rock_msgs_py.threads import set_native_name
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
@@ -117,7 +118,7 @@ class VioFallbackNode(RockNode):
             self.set_status("site_mesh", f"{self.geometry.n_faces} faces {mesh_path}")
         self.core: VioFallback | None = None
         self._camera_key: tuple | None = None
-        self._worker = WorkerThread(self._work, "vio_fallback_worker")
+        self._worker = WorkerThread(self._work, "vio_worker")
         self._lock = self._worker.cond
         self._mailbox: Image | None = None
         self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
@@ -134,7 +135,7 @@ class VioFallbackNode(RockNode):
         self._front_idle.set()
         self._front: threading.Thread | None = None
         if self.frontend_nice > 0:
-            self._front = threading.Thread(target=self._front_work, name="vio_fallback_frontend", daemon=True)
+            self._front = threading.Thread(target=self._front_work, name="vio_frontend", daemon=True)
             self._front.start()
         reliable = to_qos(C.QOS_RELIABLE)
         sensor = to_qos(C.QOS_SENSOR)
@@ -386,6 +387,7 @@ class VioFallbackNode(RockNode):
         self.set_status("vio_ms", f"{out.ms:.1f}")
 
     def _front_work(self) -> None:
+        set_native_name()
         why = set_thread_nice(self.frontend_nice)
         if why is not None:
             self.get_logger().warning(

@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.pose import invert
+from rock_msgs_py.threads import set_native_name
 from rock_tracking.overlay.config import LAYER_NAMES, OverlayConfig, OverlayError
 from rock_tracking.overlay.legend import (
     EDGE_RGB,
@@ -449,10 +450,14 @@ class OverlayRenderer:
             return [self._merged_occluder(layers, minus)]
         if self._building is None or not self._building.is_alive():
             self._building = threading.Thread(
-                target=self._merged_occluder, args=(list(layers), minus), name="occluder-build", daemon=True
+                target=self._build_occluder, args=(list(layers), minus), name="occluder-build", daemon=True
             )
             self._building.start()
         return []
+
+    def _build_occluder(self, layers: list[Layer], minus: Layer | None) -> None:
+        set_native_name()
+        self._merged_occluder(layers, minus)
 
     def _merged_key(self, layers: list[Layer], minus: Layer | None) -> tuple[Any, ...]:
         return (self._version, *(ly.name for ly in layers), minus.name if minus is not None else None)
