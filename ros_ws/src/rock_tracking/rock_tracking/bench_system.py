@@ -27,6 +27,7 @@ committed site first).
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
 import tempfile
 import threading
@@ -194,11 +195,14 @@ def machine_probe(seconds: float = 4.0, unit_ms: float = 2.0) -> dict[str, float
     VM a run's latency tail follows the machine's stalls, which this puts next to the results."""
     a = np.random.default_rng(0).random(4096)
     n = 1
-    while True:  # size the unit
-        t0 = time.perf_counter()
-        for _ in range(n):
-            np.sin(a).sum()
-        if (time.perf_counter() - t0) * 1e3 >= unit_ms or n > 1 << 20:
+    while True:  # size the unit: the fastest of three tries, so a stall meanwhile does not size it too small
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                np.sin(a).sum()
+            best = min(best, (time.perf_counter() - t0) * 1e3)
+        if best >= unit_ms or n > 1 << 20:
             break
         n *= 2
     times = []
