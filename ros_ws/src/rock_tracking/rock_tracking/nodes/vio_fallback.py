@@ -337,12 +337,13 @@ class VioFallbackNode(RockNode):
         """A frame the worker fell behind on: its EDGE-mode pose without the front end, or dropped."""
         stamp = stamp_to_ns(msg.header.stamp)
         self._feed_imu(core, stamp)
-        out = core.pose_only(stamp, self._edge_observation(stamp))
+        edge = self._edge_observation(stamp)
+        out = core.pose_only(stamp, edge)
         if out is None:
             self.count("frames_dropped")
             return
         self.count("frames_pose_only")
-        self._publish(core, out, msg)
+        self._publish(core, out, msg, edge)
 
     def _frame(self, core: VioFallback, msg: Image) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -358,7 +359,7 @@ class VioFallbackNode(RockNode):
         early = core.begin(stamp, edge)
         if early is None:  # VIO / NONE: the visual update on this frame's features comes first
             self._last_front_ns = stamp
-            self._publish(core, core.finish(img), msg)
+            self._publish(core, core.finish(img), msg, edge)
             return
         # EDGE mode: the pose does not depend on this frame's KLT: publish it now (the overlay waits for
         # it), then run the front end for the landmarks, unless it ran less than 1 / edge_frontend_max_hz
@@ -367,10 +368,10 @@ class VioFallbackNode(RockNode):
         if hz > 0 and was_edge and self._last_front_ns is not None and stamp - self._last_front_ns < 0.9e9 / hz:
             core.skip_front_end()
             self.count("frontend_skipped")
-            self._publish(core, early, msg, frontend="skipped")
+            self._publish(core, early, msg, edge, frontend="skipped")
             return
         self._last_front_ns = stamp
-        self._publish(core, early, msg)
+        self._publish(core, early, msg, edge)
         n_flags = len(early.pose.flags)
         if self._front is not None:
             self._front_idle.clear()
@@ -406,7 +407,11 @@ class VioFallbackNode(RockNode):
             finally:
                 self._front_idle.set()
 
-    def _publish(self, core: VioFallback, out: FallbackOutput, msg: Image, frontend: str | None = None) -> None:
+    def _publish(
+        self, core: VioFallback, out: FallbackOutput, msg: Image, edge: EdgeObservation | None,
+        frontend: str | None = None,
+    ) -> None:  # fmt: skip
+        """The frame's pose, odometry and status; ``edge`` is the tracker's result for it (its inlier ratio)."""
         p = out.pose
         # the early EDGE-mode output has no front-end counts yet: report the last complete frame's
         stats = out.stats if out.frontend_done else self._last_stats
@@ -421,8 +426,7 @@ class VioFallbackNode(RockNode):
         sp = float(np.sqrt(max(np.max(np.diag(p.covariance)[:3]), 0.0)))
         sr = float(np.rad2deg(np.sqrt(max(np.max(np.diag(p.covariance)[3:]), 0.0))))
         arb = core.arbiter
-        with self._lock:
-            inliers = self._edge_inliers.get(stamp_to_ns(msg.header.stamp), float("nan"))
+        inliers = edge.inlier_ratio if edge is not None else float("nan")
         kv = {
             "source": p.source,
             "inlier_ratio": f"{inliers:.4f}",
