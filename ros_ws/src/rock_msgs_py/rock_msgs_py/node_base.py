@@ -26,6 +26,7 @@ This module imports rclpy: it is for nodes only, never for algorithm modules.
 
 from __future__ import annotations
 
+import inspect
 import os
 import signal
 import sys
@@ -269,6 +270,32 @@ class WorkerThread:
 #: environment variable choosing the executor of :func:`run_node`: ``events`` (default) or ``single``
 EXECUTOR_ENV = "ROCKAR_EXECUTOR"
 EXECUTORS = ("events", "single")
+
+
+class WithMessageInfo:
+    """A subscription callback ``fn(msg, info)`` that receives rmw's MessageInfo (``source_timestamp``,
+    ``received_timestamp`` [ns, system time], sequence numbers) under either executor.
+
+    rclpy calls a callback that takes two arguments with (message, info), but Jazzy's EventsExecutor
+    (rclpy 7.1, ``events_executor.cpp``) passes the (message, info) tuple as one argument instead; this
+    wrapper has the two-parameter signature rclpy looks for and unpacks either form.
+    """
+
+    __signature__ = inspect.Signature(
+        [
+            inspect.Parameter("msg", inspect.Parameter.POSITIONAL_ONLY),
+            inspect.Parameter("info", inspect.Parameter.POSITIONAL_ONLY),
+        ]
+    )
+
+    def __init__(self, fn: Callable[[Any, dict[str, Any]], None]) -> None:
+        self.fn = fn
+
+    def __call__(self, *args: Any) -> None:
+        if len(args) == 1:  # EventsExecutor: one (message, info) tuple
+            (args,) = args
+        msg, info = args
+        self.fn(msg, info)
 
 
 def executor_kind() -> str:

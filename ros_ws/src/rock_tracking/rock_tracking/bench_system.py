@@ -4,9 +4,11 @@ The demo graph (:func:`rock_tracking.demo.build_graph`: player, edge tracker,
 VIO fallback, map server, overlay renderer, topic monitor, recorder — each its
 own process) replays a committed session in a loop for ``--seconds``. Measured:
 
-- end-to-end latency per frame: the recorder's receive time of the overlay
-  minus its receive time of the camera frame with the same stamp (p50, p95,
-  max) — and per stage (camera → edge pose, camera → camera pose);
+- end-to-end latency per frame: the bag's log time of the overlay minus its
+  log time of the camera frame with the same stamp (p50, p95, max) — log
+  times are the recorder's DDS reception times, taken by the middleware
+  before the recorder's callback runs — and per stage (camera → edge pose,
+  camera → camera pose);
 - frames dropped: camera frames recorded that never produced an overlay (in
   the middle of the run: the first second after the first overlay and the
   last second are left out, when nodes start and stop); per node, the

@@ -60,9 +60,9 @@ RECORD_TOPICS = [
 ]
 
 
-#: CPU niceness of the nodes off the camera -> pose -> overlay path (map server, monitor): on a busy 2-core
-#: tablet the scheduler then gives the tracker, the VIO and the renderer the cores first.  Not the recorder:
-#: a bag's log times are its receive times, which a starved recorder would skew
+#: CPU niceness of the nodes off the camera -> pose -> overlay path (recorder, map server, monitor): on a busy
+#: 2-core tablet the scheduler then gives the tracker, the VIO and the renderer the cores first.  The recorder
+#: can wait: a bag's log times are the middleware's reception times, taken before its callback runs
 NICE_OFF_PATH = 5
 
 
@@ -112,6 +112,7 @@ def build_graph(
                 "topics": RECORD_TOPICS + ([C.TOPIC_IMAGE, C.TOPIC_OVERLAY] if record_raw_camera else []),
             },
             "restart": {"policy": "never"},
+            "nice": NICE_OFF_PATH,
         },
         {
             "name": "map_server",

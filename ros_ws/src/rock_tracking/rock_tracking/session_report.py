@@ -9,9 +9,9 @@ Figures of merit:
 - pose source over time (EDGE / VIO / NONE) and the edge tracker's inlier ratio;
 - pose error against ground truth (translation [m] and rotation [deg]) per frame,
   matched by stamp;
-- end-to-end latency: for every overlay frame, the recorder's receive time of the
-  overlay minus its receive time of the camera frame with the same stamp (both
-  measured on the recorder's clock, so they compare);
+- end-to-end latency: for every overlay frame, the bag's log time of the overlay
+  minus its log time of the camera frame with the same stamp (both the
+  recorder's DDS reception times on one clock, so they compare);
 - message counts per topic.
 
 Pure module (no rclpy): it reads bags through :mod:`rock_tracking.bag`.

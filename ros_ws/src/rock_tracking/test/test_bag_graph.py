@@ -152,6 +152,7 @@ def test_recorder_records_every_message_and_latched(tmp_path: Path, domain: int,
             n_img = (n_imu + 6) // 7  # one image every 7th IMU sample (~29 Hz)
             rng = np.random.default_rng(11)
             t_next = time.monotonic()
+            t_first = time.time_ns()
             for i in range(n_imu):  # 200 Hz IMU, 30 Hz images
                 imu_pub.publish(_imu(i))
                 if i % 7 == 0 and i // 7 < n_img:
@@ -171,14 +172,20 @@ def test_recorder_records_every_message_and_latched(tmp_path: Path, domain: int,
                 30.0,
             )
             assert diag.latest("dropped") == 0
+            t_last = time.time_ns()
         finally:
             rc = stop(proc, signal.SIGINT)
     assert rc == 0, log_of(proc)
     bag = open_bag(bag_dir)
     total = bag.message_count
     assert bag.topics[f"{ns}/rock/map/planar"] == ("sensor_msgs/msg/PointCloud2", 1)
-    ids = [deserialize_message(m.data, Imu).header.frame_id for m in bag.messages(["imu/data_raw"])]
+    imu_msgs = [m for m in bag.messages(["imu/data_raw"])]
+    ids = [deserialize_message(m.data, Imu).header.frame_id for m in imu_msgs]
     assert [i for i in ids if i != "warmup"] == [str(i) for i in range(n_imu)]
+    # log time = DDS reception, publish time = the publisher's send time (system clock), as rosbag2 records them
+    sent = [m for m, i in zip(imu_msgs, ids, strict=True) if i != "warmup"]
+    assert all(t_first <= m.publish_time_ns <= m.log_time_ns <= t_last for m in sent)
+    assert sum(m.publish_time_ns < m.log_time_ns for m in sent) >= 0.9 * len(sent)  # not one stamp copied
     img_ids = [deserialize_message(m.data, Image).header.frame_id for m in bag.messages(["camera/image_raw"])]
     assert [i for i in img_ids if i != "warmup"] == [str(i) for i in range(n_img)]
     assert bag.topic_info[f"{ns}/imu/data_raw"].qos.reliability == "best_effort"

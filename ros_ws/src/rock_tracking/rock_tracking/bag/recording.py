@@ -74,8 +74,9 @@ class ThreadedRecorder:
     def has_topic(self, name: str) -> bool:
         return topic_key(name) in self._topics
 
-    def submit(self, name: str, data: bytes, log_time_ns: int) -> bool:
-        """Queue one message; False (and counted as dropped) when the queue is full or closed."""
+    def submit(self, name: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> bool:
+        """Queue one message received at ``log_time_ns`` and sent at ``publish_time_ns`` (None = the log time);
+        False (and counted as dropped) when the queue is full or closed."""
         key = topic_key(name)
         n = len(data)
         with self._lock:
@@ -86,7 +87,7 @@ class ThreadedRecorder:
                 return False
             self.stats.queued_bytes += n
             self.stats.per_topic[key] = self.stats.per_topic.get(key, 0) + 1
-        self._queue.put(("msg", key, data, log_time_ns))
+        self._queue.put(("msg", key, data, log_time_ns, publish_time_ns))
         return True
 
     def close(self, timeout: float | None = None) -> None:
@@ -133,8 +134,8 @@ class ThreadedRecorder:
                         _, key, msgtype, qos = item
                         self.writer.add_topic(key, msgtype, qos)
                     else:
-                        _, key, data, t = item
-                        self.writer.write(key, data, t)
+                        _, key, data, t, t_pub = item
+                        self.writer.write(key, data, t, t_pub)
                         with self._lock:
                             self.stats.written += 1
                             self.stats.bytes_written += len(data)

@@ -2,7 +2,11 @@
 
 Subscriptions are raw (``raw=True``: the callback gets the CDR bytes), so the
 recorder never deserializes; a background thread writes
-(:class:`rock_tracking.bag.recording.ThreadedRecorder`).  Topics are
+(:class:`rock_tracking.bag.recording.ThreadedRecorder`).  Each message's log time
+is its DDS reception time and its publish time the publisher's send time (the
+middleware's ``received_timestamp`` / ``source_timestamp``, as rosbag2 records
+them), not the time the recorder's callback ran: a recorder waiting for a CPU
+does not skew the bag's timing.  Topics are
 discovered every ``discovery_period_s`` with ``get_topic_names_and_types``.
 
 QoS per topic: the recorder looks at the publishers' offered QoS
@@ -30,7 +34,7 @@ from pathlib import Path
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, QosSpec
-from rock_msgs_py.node_base import RockNode, run_node
+from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node
 from rock_tracking.bag.reader import message_class
 from rock_tracking.bag.recording import ThreadedRecorder
 from rock_tracking.bag.writer import topic_key
@@ -206,14 +210,25 @@ class BagRecorder(RockNode):
     def _callback_for(self, name: str):
         clock = self.get_clock()
         submit = self.core.submit
+        # Log time = when DDS received the message (the middleware's reception timestamp, taken in its own
+        # thread), publish time = when the publisher sent it, as rosbag2 records them (ros2/rosbag2#1531):
+        # the time this callback runs adds the recorder's own wait for a CPU, which on a busy machine is
+        # ms to tens of ms and would skew every latency read from the bag.  Both are system time; with
+        # use_sim_time the bag keeps the node's (simulated) clock instead.
+        middleware_time = not self.get_parameter("use_sim_time").value
 
-        def callback(data: bytes) -> None:
-            if not submit(name, data, clock.now().nanoseconds):
+        def callback(data: bytes, info: dict) -> None:
+            recv = int(info.get("received_timestamp") or 0) if middleware_time else 0
+            if recv > 0:
+                ok = submit(name, data, recv, int(info.get("source_timestamp") or 0) or recv)
+            else:  # an rmw without reception timestamps, or simulated time
+                ok = submit(name, data, clock.now().nanoseconds)
+            if not ok:
                 self.problem("dropped", f"write queue full ({self.core.max_queue_bytes / 1e6:.0f} MB); dropping {name}")
             if self.max_messages and self.core.stats.received >= self.max_messages:
                 self._stop("max_messages reached")
 
-        return callback
+        return WithMessageInfo(callback)
 
     def _stop(self, why: str) -> None:
         if not self._stopping:
