@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import importlib.metadata as md
 import io
+import math
 import shutil
 import signal
 import sys
@@ -64,6 +65,15 @@ RECORD_TOPICS = [
 #: 2-core tablet the scheduler then gives the tracker, the VIO and the renderer the cores first.  The recorder
 #: can wait: a bag's log times are the middleware's reception times, taken before its callback runs
 NICE_OFF_PATH = 5
+
+
+def _figure(value: Any, scale: float, unit: str) -> str:
+    """``value * scale`` with one decimal and its unit, or "-" when the report has no such figure."""
+    try:
+        v = float(value) * scale
+    except (TypeError, ValueError):
+        return "-"
+    return f"{v:.1f} {unit}" if math.isfinite(v) else "-"
 
 
 def has_executable(package: str, name: str) -> bool:
@@ -337,7 +347,8 @@ def run(args: argparse.Namespace) -> int:
     lat = summ["e2e_latency_ms"]
     print(
         f"      camera frames {summ['camera_frames']}, overlay frames {summ['overlay_frames']}, "
-        f"pose error median {summ['pose_error_trans_m']['median']} m, latency p95 {lat['p95']} ms"
+        f"pose error median {_figure(summ['pose_error_trans_m']['median'], 100.0, 'cm')}, "
+        f"latency p95 {_figure(lat['p95'], 1.0, 'ms')}"
     )
     print(f"done in {time.monotonic() - t_start:.0f} s: {report.with_suffix('.html')}")
     return 0
