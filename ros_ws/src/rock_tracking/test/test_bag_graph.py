@@ -179,7 +179,7 @@ def test_recorder_records_every_message_and_latched(tmp_path: Path, domain: int,
     bag = open_bag(bag_dir)
     total = bag.message_count
     assert bag.topics[f"{ns}/rock/map/planar"] == ("sensor_msgs/msg/PointCloud2", 1)
-    imu_msgs = [m for m in bag.messages(["imu/data_raw"])]
+    imu_msgs = list(bag.messages(["imu/data_raw"]))
     ids = [deserialize_message(m.data, Imu).header.frame_id for m in imu_msgs]
     assert [i for i in ids if i != "warmup"] == [str(i) for i in range(n_imu)]
     # log time = DDS reception, publish time = the publisher's send time (system clock), as rosbag2 records them
