@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from conftest import REPO, wait_until
-from rock_msgs_py.node_base import EXECUTOR_ENV, WithMessageInfo, executor_kind
+from rock_msgs_py.node_base import EXECUTOR_ENV, WithMessageInfo, executor_kind, make_executor
 
 TALKER = REPO / "tests" / "support" / "talker.py"
 
@@ -72,14 +72,7 @@ def test_with_message_info_gets_middleware_timestamps(kind: str, ros_process_env
     rclpy.init(context=ctx, domain_id=ros_domain)
     try:
         node = rclpy.create_node("info_probe", context=ctx)
-        if kind == "events":
-            from rclpy.experimental import EventsExecutor
-
-            ex: Any = EventsExecutor(context=ctx)
-        else:
-            from rclpy.executors import SingleThreadedExecutor
-
-            ex = SingleThreadedExecutor(context=ctx)
+        ex = make_executor(kind, ctx)
         ex.add_node(node)
         got: list[tuple[bytes, dict]] = []
         node.create_subscription(String, "info_test", WithMessageInfo(lambda m, i: got.append((m, i))), 10, raw=True)

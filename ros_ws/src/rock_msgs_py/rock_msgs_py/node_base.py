@@ -306,16 +306,20 @@ def executor_kind() -> str:
     return kind
 
 
-def _spin(node: Node, kind: str, stop: threading.Event) -> None:
-    """Spin ``node`` in 0.2 s slices until ``stop`` is set (SIGINT / SIGTERM) or its context shuts down."""
+def make_executor(kind: str, context: Any) -> Any:
+    """The rclpy executor of ``kind`` (one of :data:`EXECUTORS`) on ``context``."""
     if kind == "events":
         from rclpy.experimental import EventsExecutor
 
-        executor: Any = EventsExecutor(context=node.context)
-    else:
-        from rclpy.executors import SingleThreadedExecutor
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
 
-        executor = SingleThreadedExecutor(context=node.context)
+    return SingleThreadedExecutor(context=context)
+
+
+def _spin(node: Node, kind: str, stop: threading.Event) -> None:
+    """Spin ``node`` in 0.2 s slices until ``stop`` is set (SIGINT / SIGTERM) or its context shuts down."""
+    executor = make_executor(kind, node.context)
     executor.add_node(node)
     while node.context.ok() and not stop.is_set():
         executor.spin_once(timeout_sec=0.2)
