@@ -21,8 +21,8 @@ matches no generated set.
   from 54/61/36/15/37/57/57 to 54/67/36/19/43/62/57 (seeds 0-6; ground truth 53/84/57/28/47/65/56) without
   changing any set orientation, and seed 4 then meets every bound (slow test below); the remaining
   shortfall is J1 planes inside the slope-face pole cluster.
-- spacing: xfail(strict=True) — see the reason: the generator's ``spacing_m`` is not realised by its
-  geometry.
+- spacing: measured against the spacing the site realises (its ground-truth planes, same estimator), because
+  the generator's ``spacing_m`` is not realised by its geometry; xfail(strict=True), figures in the reason.
 - where the J1 shortfall comes from (default config, 3 cm; each ground-truth J1 plane with >= 1500 points
   traced to the detected plane holding most of its points): the generator tilts a third of J1's planes
   away from the vertical by 7-9.5 deg, to 77-81 deg dip, i.e. 2-6 deg from the slope face, whose own
@@ -31,12 +31,19 @@ matches no generated set.
   J1's set axis is then the mean of the other two thirds, 2-4 deg too steep (seeds 1, 5).  Of the J1
   planes that are assigned to J1, DBSCAN chains the fronts of adjacent blocks (a few degrees apart, a
   continuous fold) into one cluster: seed 1's 20 such planes end up in 13 detected planes, seed 4's 19 in 14.
+- the J1 orientation bound is out of reach of any method that works on the poles (DSE's included) on seeds
+  1, 2, 3 and 5: by the exact facet normals (no noise), 12-27 % of J1's points lie nearer the slope-face axis
+  than J1's own axis (seeds 0, 4 and 6: 0 %), the face axis is 12-15 deg from J1 there (17-18 deg on seeds
+  0 and 6) and 90 % of the face's points scatter 10-17 deg about it; the axial vMF mixture started at the
+  true set axes (face component at the large-scale face axis, κ 50-200) still ends 2.5-3.9 deg from J1's
+  realised axis on seeds 1-3 (measured 2026-12-22).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -44,6 +51,7 @@ import pytest
 from rock_susceptibility.cloud_io import PointCloudData, read_cloud
 from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
 from rock_susceptibility.discontinuities.evaluate import match_sets
+from rock_susceptibility.discontinuities.planes import spacing_full
 
 site_mod = pytest.importorskip("rock_susceptibility.sim.site", reason="scenario generator (issue 3) not available")
 
@@ -172,20 +180,42 @@ def test_committed_site_sets_and_its_subvertical_set_is_not_split() -> None:
     assert sorted({p.set_index for p in r.planes}) == list(range(len(r.joint_sets)))
 
 
+def _realised_spacing(site, set_index: int, axis, min_points: int, coplanar_m: float) -> float:
+    """The set's spacing as the site realises it, by the pipeline's own estimator (``spacing_full``, median):
+    the ground-truth planes of the set with at least ``min_points`` cloud points, each at the mean offset of
+    its points along ``axis``."""
+    fac_plane = np.array([f.plane_id for f in site.facets])
+    fac_set = np.array([f.set_id if f.kind == "joint" else -1 for f in site.facets])
+    sel = fac_set[site.cloud_facet] == set_index
+    _, inv, cnt = np.unique(fac_plane[site.cloud_facet[sel]], return_inverse=True, return_counts=True)
+    offsets = np.bincount(inv, site.cloud_xyz[sel] @ np.asarray(axis, np.float64)) / cnt
+    planes = [SimpleNamespace(d_m=float(d)) for d in offsets[cnt >= min_points]]
+    return spacing_full(planes, coplanar_m)[1]
+
+
 @pytest.mark.xfail(
     strict=True,
-    reason="the generator's spacing_m (1.0-1.8 m) is the pitch of a family grid that its planes rarely use: "
-    "a block plane snaps to the grid only when it lies >= 0.75 spacing from the block centre, and < 5 % of the "
-    "ground-truth joint planes with >= 100 points lie on the grid. The median gap between successive "
-    "ground-truth planes of one set (same estimator, exact facets) is 0.05-0.34 m; measured 0.13-0.52 m",
+    reason="the generator's spacing_m (1.0-2.4 m) is the pitch of a family grid that < 5 % of its joint planes "
+    "lie on (a block plane snaps to it only >= 0.75 spacing from the block centre), so the test measures against "
+    "the realised spacing (same estimator on the ground-truth planes, 0.11-0.74 m at 3 cm). Seed 0 at 4 cm: J1 "
+    "+20 %, J4 +37 % (J2 -3 %, J3 +7 %). At 3 cm on seeds 0-6, 19 of the 31 matched sets are within 15 %, the "
+    "others -37 % to +54 %: the planes lie at random offsets, and the median gap of ~50 of them moves when a "
+    "few planes are merged, split or missed",
 )
 def test_site_spacing_within_15_percent() -> None:
     site, r = _run(0, 4)
+    cfg = DiscontinuityConfig()
     truth = _truth(site)
     m = match_sets([(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets], truth)
+    assert len(m.pairs) == len(truth)
+    errors = {}
     for t, d in m.pairs:
-        gt = site.ground_truth["joint_sets"][t]["spacing_m"]
-        assert r.joint_sets[d].spacing_m == pytest.approx(gt, rel=0.15)
+        js = r.joint_sets[d]
+        real = _realised_spacing(site, t, js.axis, cfg.spacing_min_points, cfg.spacing_coplanar_m)
+        errors[js.id] = (js.spacing_m / real - 1.0, site.ground_truth["joint_sets"][t]["spacing_m"])
+    assert all(abs(e) <= 0.15 for e, _ in errors.values()), {
+        k: (f"{e:+.0%}", f"nominal {n:.2f} m") for k, (e, n) in errors.items()
+    }
 
 
 def _xfail(reason: str) -> pytest.MarkDecorator:
