@@ -23,6 +23,9 @@ matches no generated set.
   shortfall is J1 planes inside the slope-face pole cluster.
 - spacing: measured against the spacing the site realises (its ground-truth planes, same estimator), because
   the generator's ``spacing_m`` is not realised by its geometry; xfail(strict=True), figures in the reason.
+  The mean gap (``spacing_full_m``, ISRM's mean spacing) against the realised mean does better: 28 of the 31
+  sets at 3 cm within 15 % (-19 % to +21 %), against 19 for the reported median (-37 % to +54 %); ``spacing_m``
+  stays the median, because this was measured after the fact and the susceptibility maps use it.
 - where the J1 shortfall comes from (default config, 3 cm; each ground-truth J1 plane with >= 1500 points
   traced to the detected plane holding most of its points): the generator tilts a third of J1's planes
   away from the vertical by 7-9.5 deg, to 77-81 deg dip, i.e. 2-6 deg from the slope face, whose own
