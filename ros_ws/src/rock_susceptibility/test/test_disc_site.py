@@ -34,7 +34,7 @@ matches no generated set.
   J1's set axis is then the mean of the other two thirds, 2-4 deg too steep (seeds 1, 5).  Of the J1
   planes that are assigned to J1, DBSCAN chains the fronts of adjacent blocks (a few degrees apart, a
   continuous fold) into one cluster: seed 1's 20 such planes end up in 13 detected planes, seed 4's 19 in 14.
-- the J1 orientation bound is out of reach of any method that works on the poles (DSE's included) on seeds
+- why the J1 orientation bound is out of reach by orientation (DSE's method or ours) on seeds
   1, 2, 3 and 5: by the exact facet normals (no noise), 12-27 % of J1's points lie nearer the slope-face axis
   than J1's own axis (seeds 0, 4 and 6: 0 %), the face axis is 12-15 deg from J1 there (17-18 deg on seeds
   0 and 6) and 90 % of the face's points scatter 10-17 deg about it; the axial vMF mixture started at the
@@ -198,7 +198,7 @@ def _realised_spacing(site, set_index: int, axis, min_points: int, coplanar_m: f
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the generator's spacing_m (1.0-2.4 m) is the pitch of a family grid that < 5 % of its joint planes "
+    reason="the generator's spacing_m (0.95-3.0 m) is the pitch of a family grid that < 5 % of its joint planes "
     "lie on (a block plane snaps to it only >= 0.75 spacing from the block centre), so the test measures against "
     "the realised spacing (same estimator on the ground-truth planes, 0.11-0.74 m at 3 cm). Seed 0 at 4 cm: J1 "
     "+20 %, J4 +37 % (J2 -3 %, J3 +7 %). At 3 cm on seeds 0-6, 19 of the 31 matched sets are within 15 %, the "
