@@ -39,7 +39,6 @@ from rock_tracking.bag import (  # noqa: E402
     read_camera_frames,
     repair_bag,
     scan_file,
-    zstd_compat,  # noqa: E402
 )
 
 T0 = 1_700_000_000_000_000_000  # log time origin [ns]
@@ -155,7 +154,6 @@ def test_rosbags_and_mcap_ros2_read_identical_bytes(tmp_path: Path, compression:
         assert reader.message_count == len(expected)
     assert got2 == expected
 
-    zstd_compat.install()  # mcap reads zstd chunks through the backports.zstd adapter
     decoded = []
     for f in sorted(bag_dir.glob("*.mcap")):
         with open(f, "rb") as fh:

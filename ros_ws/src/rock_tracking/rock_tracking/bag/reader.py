@@ -30,7 +30,6 @@ from mcap.records import Channel, Schema
 
 from rock_msgs_py.contract import QosSpec
 
-from . import zstd_compat
 from .errors import BagError
 from .msgdef import qos_from_yaml, split_msgtype
 from .writer import topic_key
@@ -110,7 +109,6 @@ def _check_channel(path: Path, channel: Channel, schemas: dict[int, Schema]) -> 
 
 def inspect_file(path: Path) -> _FileInfo:
     """Validate one complete ``.mcap`` file and read its summary (raises :class:`BagError`)."""
-    zstd_compat.install()
     try:
         size = path.stat().st_size
         with open(path, "rb") as f:

@@ -23,7 +23,6 @@ from mcap.records import Channel, Chunk, Footer, Header, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from . import zstd_compat
 from .errors import BagError
 from .msgdef import qos_from_yaml  # noqa: F401  (re-exported for info/repair users)
 from .reader import MCAP_MAGIC, BagMessage, _FileInfo, _split_index, inspect_file
@@ -80,7 +79,6 @@ class ScanResult:
 
 def _records(path: Path, stop_at: int | None = None, result: ScanResult | None = None) -> Iterator[object]:
     """Records of ``path`` in order, chunks broken up (CRC-checked); stops quietly at the first bad record."""
-    zstd_compat.install()
     with open(path, "rb") as f:
         reader = StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=1 << 31)
         if f.read(8) != MCAP_MAGIC:
@@ -185,8 +183,6 @@ class RepairReport:
 def rewrite_file(scan: ScanResult, out_path: Path) -> None:
     """Write the recovered content of ``scan`` as a complete MCAP file at ``out_path``."""
     compression = CompressionType.ZSTD if scan.compression == "zstd" else CompressionType.NONE
-    if compression is CompressionType.ZSTD:
-        zstd_compat.install()
     with open(out_path, "wb") as f:
         w = Writer(f, compression=compression)
         w.start(profile="ros2", library=LIBRARY)

@@ -34,7 +34,6 @@ from mcap.writer import CompressionType, Writer
 
 from rock_msgs_py.contract import QosSpec
 
-from . import zstd_compat
 from .errors import BagError
 from .msgdef import message_definition, normalize_msgtype, qos_to_yaml, type_hash
 
@@ -105,8 +104,6 @@ class BagWriter:
         if chunk_size <= 0:
             raise BagError(f"{self.directory}: chunk_size must be > 0, got {chunk_size}")
         self.compression = "zstd" if compression == "zstd" else ""
-        if self.compression:
-            zstd_compat.install()
         self.split_size_bytes = int(split_size_mb * 1e6) if split_size_mb else None
         self.split_duration_ns = int(split_duration_s * 1e9) if split_duration_s else None
         self.chunk_size = int(chunk_size)
