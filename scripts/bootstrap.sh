@@ -8,7 +8,9 @@ stamp="$venv/.rockar-bootstrap"
 PIP_PIN="pip==26.3"
 say() { printf '[bootstrap] %s\n' "$*" >&2; }
 
-want=$(cat "$root/requirements.lock" "$root"/ros_ws/src/*/setup.py "$root"/scripts/bootstrap.sh | sha256sum | cut -d' ' -f1)
+want=$(cat "$root/requirements.lock" "$root"/ros_ws/src/*/setup.py "$root"/scripts/bootstrap.sh \
+  "$root"/scripts/build_tf2_msgs.sh "$root"/scripts/tf2_msgs_build.lock "$root"/ros_ws/src/tf2_msgs/*.* \
+  "$root"/ros_ws/src/tf2_msgs/*/* | sha256sum | cut -d' ' -f1)
 if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
@@ -57,5 +59,13 @@ for exe in rockar edge_tracker susceptibility_map_server; do
     exit 1
   fi
 done
+# --- TF: the tf2_msgs interface package (issue 26; docs/tf.md) ------------------------------------------
+# tf2_msgs is not on PyPI: build ros_ws/src/tf2_msgs (the exact Jazzy definitions) with colcon and the
+# PyPI rosidl generators into the venv.  Cached (skips when its inputs are unchanged and it imports) and
+# never fatal: without a compiler, or when the build fails, it says so and RockAR runs with TF in the
+# recordings only (written with rosbags' typestore).  ROCKAR_SKIP_TF2_MSGS=1 skips it.
+if [ -z "${ROCKAR_SKIP_TF2_MSGS:-}" ]; then
+  "$root/scripts/build_tf2_msgs.sh" --prefix "$venv"
+fi
 echo "$want" > "$stamp"
 say "ready: $venv"

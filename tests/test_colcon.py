@@ -20,7 +20,8 @@ def test_colcon_build_installs_all_three_packages(tmp_path: Path) -> None:
     env = dict(os.environ, PATH=f"{Path(sys.prefix) / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}")
     res = subprocess.run(
         [str(colcon), "--log-base", str(tmp_path / "log"), "build", "--base-paths", str(REPO / "ros_ws" / "src"),
-         "--build-base", str(tmp_path / "build"), "--install-base", str(tmp_path / "install")],
+         "--build-base", str(tmp_path / "build"), "--install-base", str(tmp_path / "install"),
+         "--packages-skip", "tf2_msgs"],  # the bootstrap builds the interface package (tests/test_tf2_msgs.py)
         capture_output=True, text=True, env=env, timeout=300, check=False,
     )  # fmt: skip
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
