@@ -337,14 +337,27 @@ class BagWriter:
         tmp.replace(self.directory / "metadata.yaml")
 
 
+def offered_qos_list(qos: str | list | None) -> list[dict[str, Any]]:
+    """``offered_qos_profiles`` as metadata v9 stores it in ``metadata.yaml``: a YAML *sequence* of QoS
+    mappings (rosbag2 Jazzy's reader rejects the string form at v9).  Takes the channel-metadata string
+    (what the MCAP channels carry), an already parsed list, or ``None`` / ``""`` (no profile: ``[]``)."""
+    if not qos:
+        return []
+    items = yaml.safe_load(qos) if isinstance(qos, str) else qos
+    if not isinstance(items, list) or not all(isinstance(i, dict) for i in items):
+        raise BagError(f"offered_qos_profiles {qos!r} is not a list of QoS mappings")
+    return [dict(i) for i in items]
+
+
 def build_metadata(
     files: list[tuple[str, int | None, int | None, int]],
-    topics: list[tuple[str, str, str, str, int]],
+    topics: list[tuple[str, str, str | list | None, str, int]],
     *,
     custom_data: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """rosbag2 v9 ``rosbag2_bagfile_information`` from per-file (path, start, end, count) and
-    per-topic (name, msgtype, offered_qos_yaml, type_hash, count) rows; times in ns since epoch."""
+    per-topic (name, msgtype, offered_qos (YAML string or list), type_hash, count) rows; times in ns since
+    epoch.  The layout and key order are those of rosbag2 Jazzy's ``YAML::convert<BagMetadata>::encode``."""
     starts = [s for _, s, _, n in files if s is not None and n > 0]
     ends = [e for _, _, e, n in files if e is not None and n > 0]
     start = min(starts) if starts else 0
@@ -361,7 +374,7 @@ def build_metadata(
                     "name": name,
                     "type": msgtype,
                     "serialization_format": "cdr",
-                    "offered_qos_profiles": qos_yaml,
+                    "offered_qos_profiles": offered_qos_list(qos_yaml),
                     "type_description_hash": thash,
                 },
                 "message_count": int(count),
