@@ -11,44 +11,88 @@ rosbag2_bagfile_information:
       name: /camera/image_raw/compressed
       type: sensor_msgs/msg/CompressedImage
       serialization_format: cdr
-      offered_qos_profiles: "- history: keep_last\n  depth: 5\n  reliability: best_effort\n\
-        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
-        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  avoid_ros_namespace_conventions: false"
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 5
+        reliability: best_effort
+        durability: volatile
+        deadline:
+          sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 9223372036
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a
     message_count: 181
   - topic_metadata:
       name: /camera/camera_info
       type: sensor_msgs/msg/CameraInfo
       serialization_format: cdr
-      offered_qos_profiles: "- history: keep_last\n  depth: 5\n  reliability: best_effort\n\
-        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
-        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  avoid_ros_namespace_conventions: false"
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 5
+        reliability: best_effort
+        durability: volatile
+        deadline:
+          sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 9223372036
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275
     message_count: 181
   - topic_metadata:
       name: /imu/data_raw
       type: sensor_msgs/msg/Imu
       serialization_format: cdr
-      offered_qos_profiles: "- history: keep_last\n  depth: 50\n  reliability: best_effort\n\
-        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
-        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  avoid_ros_namespace_conventions: false"
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 50
+        reliability: best_effort
+        durability: volatile
+        deadline:
+          sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 9223372036
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
     message_count: 1201
   - topic_metadata:
       name: /rock/ground_truth/camera_pose
       type: geometry_msgs/msg/PoseStamped
       serialization_format: cdr
-      offered_qos_profiles: "- history: keep_last\n  depth: 10\n  reliability: reliable\n\
-        \  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n\
-        \  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n\
-        \  avoid_ros_namespace_conventions: false"
+      offered_qos_profiles:
+      - history: keep_last
+        depth: 10
+        reliability: reliable
+        durability: volatile
+        deadline:
+          sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 9223372036
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8
     message_count: 181
   compression_format: ''
