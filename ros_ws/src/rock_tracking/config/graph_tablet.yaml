@@ -54,6 +54,13 @@ nodes:
     package: rock_tracking
     executable: overlay_renderer
     params_file: pkg://rock_tracking/config/overlay_renderer.yaml
+  - name: foxglove_bridge            # the live graph in the Foxglove app: ws://127.0.0.1:8765 (docs/foxglove.md)
+    package: rock_tracking
+    executable: foxglove_bridge
+    params_file: pkg://rock_tracking/config/foxglove_bridge.yaml
+    parameters:
+      origin_file: ~/rockar/site/template/template.json         # EDIT (the survey -> slope transform)
+    nice: 5                            # a viewer: off the camera -> overlay path
   - name: bag_recorder
     package: rock_tracking
     executable: bag_recorder
