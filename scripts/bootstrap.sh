@@ -40,6 +40,18 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   fi
 fi
 
+# --- browser tests (issue 26 part 5; issue 22 adds the same): Debian's chromium, driven by Playwright for
+# Python with executable_path=/usr/bin/chromium.  Never `playwright install` (it downloads a browser build).
+if [ ! -x /usr/bin/chromium ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    say "installing chromium chromium-driver (the report-video and browser tests)"
+    (apt-get install -y -qq chromium chromium-driver >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq chromium chromium-driver >/dev/null; }) \
+      || say "could not install chromium: the browser tests will skip (and fail under CI=true)"
+  else
+    say "no /usr/bin/chromium: the browser tests will skip; run 'sudo apt-get install chromium chromium-driver'"
+  fi
+fi
+
 if [ ! -x "$venv/bin/python" ]; then
   say "creating $venv with $py"
   "$py" -m venv "$venv" || { say "'$py -m venv' failed: on Debian install python3-venv"; exit 1; }

@@ -54,6 +54,8 @@ RECORD_TOPICS = [
     C.TOPIC_CAMERA_POSE,
     C.TOPIC_CAMERA_POSE_STATUS,
     C.TOPIC_VIO_ODOM,
+    C.TOPIC_TF,
+    C.TOPIC_TF_STATIC,
     C.TOPIC_OVERLAY_COMPRESSED,
     C.TOPIC_MAP_PLANAR,
     C.TOPIC_TEMPLATE_EDGES,
@@ -173,6 +175,18 @@ def build_graph(
             # the cliff and its renderer draws flat ground at z = 0 there, which a look-away view mostly sees
             vio_node["parameters"] = {"site_mesh_path": str(site_mesh), "site_ground": True, "site_ground_z": 0.0}
         nodes.insert(3, vio_node)
+    if has_executable("rock_tracking", "tf_publisher"):
+        # /tf and /tf_static (docs/tf.md): the camera pose and the static frames, from the VIO's calibration
+        nodes.append(
+            {
+                "name": "tf_publisher",
+                "package": "rock_tracking",
+                "executable": "tf_publisher",
+                "params_file": "pkg://rock_tracking/config/tf_publisher.yaml",
+                "parameters": {"template_path": str(template), "calibration_node": "vio_fallback" if vio else ""},
+                "nice": NICE_OFF_PATH,
+            }
+        )
     # The player starts once every consumer has subscribed (the tracker and the overlay subscribe only after
     # warming up their kernels), and ends the session when the bag ends. Subscriptions it waits for:
     # camera/image_mono (tracker, vio), .../compressed (recorder, overlay), camera_info (tracker,
@@ -215,11 +229,11 @@ def build_graph(
 
 
 def video_from_bag(bag: Path, out: Path, topic: str = C.TOPIC_OVERLAY_COMPRESSED, fps: float = 30.0) -> int:
-    """Write the recorded overlay frames of ``bag`` to an MP4; returns the number of frames."""
-    import cv2
-
+    """Write the recorded overlay frames of ``bag`` to an H.264 MP4 (:mod:`rock_tracking.video`); returns
+    the number of frames."""
     from rock_msgs_py.image import compressed_to_array
     from rock_tracking.bag import decode, open_bag
+    from rock_tracking.video import VideoWriter
 
     writer = None
     n = 0
@@ -227,11 +241,11 @@ def video_from_bag(bag: Path, out: Path, topic: str = C.TOPIC_OVERLAY_COMPRESSED
         rgb = compressed_to_array(decode(m), encoding="rgb8")
         if writer is None:
             h, w = rgb.shape[:2]
-            writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-        writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            writer = VideoWriter(out, fps, (w, h))
+        writer.write(rgb)
         n += 1
     if writer is not None:
-        writer.release()
+        writer.close()
     return n
 
 

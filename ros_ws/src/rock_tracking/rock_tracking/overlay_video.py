@@ -184,43 +184,13 @@ def registration_error_px(camera: Any, xyz: np.ndarray, T_a: np.ndarray, T_b: np
     return np.linalg.norm(ua[ok] - ub[ok], axis=1)
 
 
-class _Writer:
-    """cv2.VideoWriter (mp4v), else imageio-ffmpeg."""
-
-    def __init__(self, path: Path, fps: float, size: tuple[int, int]) -> None:
-        import cv2
-
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fourcc = cv2.VideoWriter.fourcc(*"mp4v")
-        self.cv: Any = cv2.VideoWriter(str(path), fourcc, fps, size)
-        self.io: Any = None
-        if not self.cv.isOpened():
-            import imageio.v2 as imageio
-
-            self.cv = None
-            self.io = imageio.get_writer(str(path), fps=fps, codec="libx264", macro_block_size=1)
-
-    def write(self, rgb: np.ndarray) -> None:
-        import cv2
-
-        if self.cv is not None:
-            self.cv.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        else:
-            self.io.append_data(rgb)
-
-    def close(self) -> None:
-        if self.cv is not None:
-            self.cv.release()
-        else:
-            self.io.close()
-
-
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from rock_msgs_py.camera import PinholeCamera
     from rock_tracking.bag import open_bag, read_camera_frames
     from rock_tracking.overlay import OverlayRenderer, PoseStatus
+    from rock_tracking.video import VideoWriter
 
     try:
         bag = open_bag(args.bag)
@@ -233,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(f"poses: {pose_label}; maps: {map_source}; layers drawn: {', '.join(cfg.layers)}")
     renderer: OverlayRenderer | None = None
-    writer: _Writer | None = None
+    writer: VideoWriter | None = None
     stamps: list[int] = []
     n_drawn = n_plain = 0
     reg: list[np.ndarray] = []
@@ -269,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
         if probe is not None and T is not None and stamp in gt and "tracked" in pose_label and np.all(np.isfinite(T)):
             reg.append(registration_error_px(renderer.camera, probe, T, gt[stamp]))
         if writer is None:
-            writer = _Writer(Path(args.out), fps, (out.shape[1], out.shape[0]))
+            writer = VideoWriter(Path(args.out), fps, (out.shape[1], out.shape[0]))
         writer.write(out)
         stamps.append(stamp)
     if writer is None:

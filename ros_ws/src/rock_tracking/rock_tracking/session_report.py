@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import html
 import json
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ import numpy as np
 from rock_msgs_py import contract as C
 from rock_msgs_py.pose import pose_cov_stamped_to_matrix, pose_stamped_to_matrix, stamp_to_ns
 from rock_tracking.bag import decode, open_bag
+from rock_tracking.video import webm_copy
 
 SOURCES = (C.POSE_SOURCE_EDGE, C.POSE_SOURCE_VIO, C.POSE_SOURCE_NONE)
 
@@ -280,16 +282,42 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _bring_in(path: Path, out: Path, sub: str) -> Path:
+    """``path`` inside ``out`` as it is, else a copy in ``out/sub`` (named after its parent folder and
+    file, so ``a/x.png`` and ``b/x.png`` do not collide)."""
+    path = Path(path)
+    if path.resolve().is_relative_to(out.resolve()):
+        return out / path.resolve().relative_to(out.resolve())
+    dst = out / sub / (f"{path.parent.name}_{path.name}" if sub else path.name)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(path, dst)
+    return dst
+
+
 def write_report(
     an: SessionAnalysis,
     out_dir: str | Path,
     extra_figures: dict[str, Path] | None = None,
     video: Path | None = None,
     notes: list[str] | None = None,
+    webm: bool = True,
 ) -> Path:
-    """Write ``report.md``, ``report.html`` and ``summary.json`` (plus the figures) into ``out_dir``."""
+    """Write ``report.md``, ``report.html`` and ``summary.json`` (plus the figures) into ``out_dir``.
+
+    The folder is self-contained: figures and the video from elsewhere are copied into it and linked by
+    relative paths, so a copied or zipped report keeps them.  ``video``: an H.264 MP4
+    (:class:`rock_tracking.video.VideoWriter`); with ``webm`` a VP9 WebM copy is added as the ``<video>``'s
+    second source, for browsers built without H.264.
+    """
     out = Path(out_dir)
     figs = plot_session(an, out / "figures")
+    extra_figures = {name: _bring_in(path, out, "figures") for name, path in (extra_figures or {}).items()}
+    sources: list[tuple[Path, str]] = []
+    if video is not None:
+        video = _bring_in(video, out, "")
+        sources.append((video, 'video/mp4; codecs="avc1.640028"'))
+        if webm:
+            sources.append((webm_copy(video), 'video/webm; codecs="vp9"'))
     summ = an.summary()
     (out / "summary.json").write_text(json.dumps(summ, indent=2) + "\n")
     rows = [
@@ -313,12 +341,11 @@ def write_report(
     if notes:
         md += ["", *[f"- {n}" for n in notes]]
     if video:
-        md += ["", f"Overlay video: [{video.name}]({video.relative_to(out) if video.is_relative_to(out) else video})"]
+        md += ["", "Overlay video: " + ", ".join(f"[{p.name}]({p.relative_to(out).as_posix()})" for p, _ in sources)]
     md += ["", "## Messages per topic", "", "| topic | messages |", "|---|---|"]
     md += [f"| `{t}` | {n} |" for t, n in sorted(an.counts.items())]
     for name, path in all_figs.items():
-        rel = path.relative_to(out) if path.is_relative_to(out) else path
-        md += ["", f"## {name}", "", f"![{name}]({rel})"]
+        md += ["", f"## {name}", "", f"![{name}]({path.relative_to(out).as_posix()})"]
     (out / "report.md").write_text("\n".join(md) + "\n")
 
     h = ["<!doctype html><meta charset='utf-8'><title>RockAR session report</title>",
@@ -329,11 +356,12 @@ def write_report(
     h.append("</table>")
     if notes:
         h.append("<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>")
-    if video:
-        rel = video.relative_to(out) if video.is_relative_to(out) else video
-        h.append(f"<h2>Overlay video</h2><video controls width='640' src='{html.escape(str(rel))}'></video>")
+    if sources:
+        tags = "".join(
+            f"<source src='{html.escape(p.relative_to(out).as_posix())}' type='{html.escape(t)}'>" for p, t in sources
+        )
+        h.append(f"<h2>Overlay video</h2><video controls muted playsinline preload='auto' width='640'>{tags}</video>")
     for name, path in all_figs.items():
-        rel = path.relative_to(out) if path.is_relative_to(out) else path
-        h.append(f"<h2>{html.escape(name)}</h2><img src='{html.escape(str(rel))}'>")
+        h.append(f"<h2>{html.escape(name)}</h2><img src='{html.escape(path.relative_to(out).as_posix())}'>")
     (out / "report.html").write_text("\n".join(h) + "\n")
     return out / "report.md"
