@@ -52,6 +52,7 @@ setup(
             "bag_recorder = rock_tracking.nodes.recorder:main",
             "bag_player = rock_tracking.nodes.player:main",
             "topic_monitor = rock_tracking.nodes.topic_monitor:main",
+            "tf_publisher = rock_tracking.nodes.tf_publisher:main",
             "foxglove_bridge = rock_tracking.nodes.foxglove_bridge:main",
         ],
     },

@@ -20,6 +20,12 @@ Frames (REP 103 / REP 145):
     +9.81 on the up axis at rest).
 ``odom``
     The VIO frame: continuous, drifts, never jumps.
+``survey``
+    The georeferenced survey frame (e.g. UTM metres, x east, y north, z up): ``slope`` is ``survey``
+    translated by the ``origin`` subtracted on load, so ``T_survey_slope`` is a pure translation.
+
+TF (REP 105 style tree, published by ``tf_publisher``): ``survey -> slope`` and ``camera_optical -> imu``
+on ``/tf_static``, ``slope -> camera_optical`` (the camera pose) on ``/tf``.
 
 Transforms are named by their frames: ``T_slope_camera`` maps camera
 coordinates into the slope frame (it *is* the camera pose in the slope frame).
@@ -34,6 +40,7 @@ FRAME_SLOPE = "slope"
 FRAME_CAMERA = "camera_optical"
 FRAME_IMU = "imu"
 FRAME_ODOM = "odom"
+FRAME_SURVEY = "survey"
 
 # --- sensor topics (standard names, remappable) ------------------------------
 TOPIC_IMAGE = "camera/image_raw"  # sensor_msgs/Image
@@ -75,6 +82,10 @@ TOPIC_TEMPLATE_EDGES = "rock/template/edges"  # visualization_msgs/Marker LINE_L
 # --- overlay ------------------------------------------------------------------------
 TOPIC_OVERLAY = "rock/overlay/image"  # sensor_msgs/Image
 TOPIC_OVERLAY_COMPRESSED = "rock/overlay/image/compressed"  # sensor_msgs/CompressedImage (JPEG)
+
+# --- TF (tf2's absolute names: namespaces and remappings of a graph do not move them) -----------
+TOPIC_TF = "/tf"  # tf2_msgs/TFMessage: slope -> camera_optical
+TOPIC_TF_STATIC = "/tf_static"  # tf2_msgs/TFMessage, latched: survey -> slope, camera_optical -> imu
 
 # --- diagnostics -------------------------------------------------------------------
 TOPIC_DIAGNOSTICS = "diagnostics"  # diagnostic_msgs/DiagnosticArray, one per node
@@ -118,3 +129,8 @@ QOS_IMU_STREAM = QosSpec("reliable", "volatile", 50)
 QOS_LATCHED = QosSpec("reliable", "transient_local", 1)
 #: Poses and status: reliable, small queue.
 QOS_RELIABLE = QosSpec("reliable", "volatile", 10)
+#: /tf as tf2_ros' TransformBroadcaster offers it (reliable, volatile, depth 100).
+QOS_TF = QosSpec("reliable", "volatile", 100)
+#: /tf_static as tf2_ros' StaticTransformBroadcaster offers it (reliable, transient local, depth 1: one
+#: TFMessage with every static transform).
+QOS_TF_STATIC = QosSpec("reliable", "transient_local", 1)

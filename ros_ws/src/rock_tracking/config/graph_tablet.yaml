@@ -54,6 +54,13 @@ nodes:
     package: rock_tracking
     executable: overlay_renderer
     params_file: pkg://rock_tracking/config/overlay_renderer.yaml
+  - name: tf_publisher                 # /tf, /tf_static (docs/tf.md); T_camera_imu from vio_fallback
+    package: rock_tracking
+    executable: tf_publisher
+    params_file: pkg://rock_tracking/config/tf_publisher.yaml
+    parameters:
+      template_path: ~/rockar/site/template/template.json       # EDIT (its origin: survey -> slope)
+    nice: 5
   - name: foxglove_bridge            # the live graph in the Foxglove app: ws://127.0.0.1:8765 (docs/foxglove.md)
     package: rock_tracking
     executable: foxglove_bridge

@@ -125,6 +125,27 @@ def parse_remaps(items: Iterable[str]) -> tuple[tuple[str, str], ...]:
     return tuple(out)
 
 
+def split_playable(
+    topic_types: dict[str, str], load: Callable[[str], Any], where: str
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """Split a bag's topics ``{name: msgtype}`` into those whose message type ``load(msgtype)`` can load
+    (``{name: class}``) and those it cannot (``{name: "msgtype (reason)"}``), so a bag with a type this
+    machine lacks (``tf2_msgs`` without the workspace build) still plays the rest.
+
+    Raises :class:`BagError` naming ``where`` when no topic at all can be loaded.
+    """
+    playable: dict[str, Any] = {}
+    skipped: dict[str, str] = {}
+    for name, msgtype in topic_types.items():
+        try:
+            playable[name] = load(msgtype)
+        except BagError as exc:
+            skipped[name] = f"{msgtype} ({exc})"
+    if topic_types and not playable:
+        raise BagError(f"{where}: none of the topics has a loadable message type: {skipped}")
+    return playable, skipped
+
+
 def bag_messages_from(bag: BagReader, options: PlayOptions) -> Iterator[BagMessage]:
     """The messages to play in one pass: selected topics, from ``start_offset_s`` on."""
     start = bag.start_ns + int(options.start_offset_s * 1e9)

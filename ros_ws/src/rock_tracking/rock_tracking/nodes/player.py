@@ -24,11 +24,16 @@ Parameters (defaults in ``config/bag_player.yaml``): ``bag``, ``rate``,
 ``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``, ``decode_mono``,
 ``reliable_streams``, ``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
 ``start_delay_s``, ``realtime_priority``, ``prefetch_nice``, ``max_lateness_ms``, ``linger_s``.
-Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``.
+Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``, ``skipped_topics``.
+
+Topics whose message type cannot be imported here (a third-party bag's ``/tf`` where ``tf2_msgs`` was not
+built, a vendor type) are left out with one warning naming them and their types, and the rest plays
+(:func:`rock_tracking.bag.playback.split_playable`); only a bag with no loadable topic at all is an error.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
@@ -51,6 +56,7 @@ from rock_tracking.bag.playback import (
     set_process_realtime,
     set_thread_realtime,
     sleep_until,
+    split_playable,
 )
 from rock_tracking.bag.reader import BagMessage, message_class, open_bag
 from rock_tracking.nodes.recorder import default_qos
@@ -180,14 +186,26 @@ class BagPlayer(RockNode):
         # compressed topic -> (publisher of the decoded image or None, of its image_mono or None)
         self._decoded: dict[str, tuple[Any, Any]] = {}
         self._reliable: list[Any] = []
+        wanted_types = {
+            name: info.msgtype for name, info in self.bag.topic_info.items() if selected is None or name in selected
+        }
+        classes, self.skipped = split_playable(wanted_types, message_class, str(self.bag.path))
+        if self.skipped:
+            # a third-party bag with /tf but no tf2_msgs here, say: play the rest, say what is left out
+            self.get_logger().warning(
+                f"{self.bag.path}: skipping {len(self.skipped)} topic(s) whose message type cannot be loaded "
+                f"here: {self.skipped}; playing the other {len(classes)}"
+            )
+            self.set_status("skipped_topics", ", ".join(f"{k}: {v.split(' ')[0]}" for k, v in self.skipped.items()))
+            self.options = dataclasses.replace(self.options, topics=tuple(sorted(classes)))
         for name, info in self.bag.topic_info.items():
-            if selected is not None and name not in selected:
+            if name not in classes:
                 continue
             spec = info.qos or default_qos(name)
             if reliable_streams and spec.reliability == "best_effort":
                 spec = QosSpec("reliable", spec.durability, max(spec.depth, QOS_STREAM.depth))
             out_name = remaps.get(name, name)
-            self._pubs[name] = self.create_publisher(message_class(info.msgtype), out_name, to_qos(spec))
+            self._pubs[name] = self.create_publisher(classes[name], out_name, to_qos(spec))
             if spec.reliability == "reliable":
                 self._reliable.append(self._pubs[name])
             decode = self.decode_compressed or self.decode_mono

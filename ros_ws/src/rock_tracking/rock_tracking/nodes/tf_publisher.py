@@ -1,0 +1,184 @@
+"""``tf_publisher``: the RockAR TF tree on ``/tf`` and ``/tf_static`` (docs/tf.md).
+
+- ``/tf``: ``slope -> camera_optical`` for every ``rock/camera_pose`` (stamp, frame and values copied,
+  so TF and the pose topic agree exactly);
+- ``/tf_static`` (latched, one message with every static transform, as tf2_ros does):
+  ``survey -> slope`` (the georeference origin: ``origin`` of ``template_path``, else the ``origin``
+  parameter) and ``camera_optical -> imu`` (``T_camera_imu`` read from the parameters of
+  ``calibration_node`` — the VIO, which owns the calibration — or this node's own ``T_camera_imu`` when
+  ``calibration_node`` is ``''``).
+
+The transforms themselves are built by :mod:`rock_tracking.tf_frames` (no rclpy).  Without a built
+``tf2_msgs`` (no compiler at bootstrap) the node stays up, publishes nothing, and says so once and in its
+diagnostics (``tf: unavailable``); recordings then get TF from the poses (docs/tf.md, "Fallback").
+
+Parameters (defaults in ``config/tf_publisher.yaml``): ``template_path``, ``origin``, ``calibration_node``,
+``T_camera_imu``, ``calibration_retry_s``.  Diagnostics: ``published``, ``bad_pose``, ``survey_origin``,
+``camera_imu``, ``tf``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
+from rcl_interfaces.srv import GetParameters
+
+from rock_msgs_py import contract as C
+from rock_msgs_py.errors import ConfigError
+from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_tracking import tf_frames
+from rock_tracking.vio.config import VioConfig
+
+
+def _tf_message_class() -> tuple[Any, str | None]:
+    """``tf2_msgs.msg.TFMessage``, or (None, why) when the workspace build of tf2_msgs is missing."""
+    try:
+        from tf2_msgs.msg import TFMessage
+
+        return TFMessage, None
+    except ImportError as exc:
+        return None, str(exc)
+
+
+def to_transform_stamped(tr: tf_frames.FrameTransform, stamp: Any) -> TransformStamped:
+    """A ``geometry_msgs/TransformStamped`` of ``tr`` stamped ``stamp`` (builtin_interfaces/Time)."""
+    msg = TransformStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = tr.parent
+    msg.child_frame_id = tr.child
+    t, q = msg.transform.translation, msg.transform.rotation
+    t.x, t.y, t.z = tr.translation
+    q.x, q.y, q.z, q.w = tr.rotation
+    return msg
+
+
+class TfPublisher(RockNode):
+    """Thin node: parameters -> static transforms, camera poses -> /tf."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("tf_publisher", **kwargs)
+        template = str(
+            self.declare(
+                "template_path",
+                "",
+                "template.json whose 'origin' is the georeference "
+                "origin (survey -> slope); '' = use the origin parameter",
+                read_only=True,
+            )
+        )
+        origin = self.declare(
+            "origin",
+            [0.0, 0.0, 0.0],
+            "georeference origin subtracted on load, survey -> slope (used when template_path is '') [m]",
+            read_only=True,
+        )
+        self.calibration_node = str(
+            self.declare(
+                "calibration_node",
+                "vio_fallback",
+                "node whose T_camera_imu parameter is the camera / IMU mounting "
+                "(camera_optical -> imu); '' = this node's T_camera_imu",
+                read_only=True,
+            )
+        )
+        own_T = self.declare(
+            "T_camera_imu",
+            list(VioConfig().T_camera_imu),
+            "IMU -> camera_optical extrinsic, row-major 4x4, used when calibration_node is '' [m]",
+            read_only=True,
+        )
+        retry = float(
+            self.declare(
+                "calibration_retry_s",
+                0.5,
+                "ask calibration_node again this often until it answers [s]",
+                range=(0.05, 60.0),
+                read_only=True,
+            )
+        )
+        if template:
+            self.survey = tf_frames.survey_to_slope(tf_frames.origin_from_template(template))
+            self.set_status("survey_origin", f"{list(self.survey.translation)} from {template}")
+        else:
+            self.survey = tf_frames.survey_to_slope(origin)
+            self.set_status("survey_origin", f"{list(self.survey.translation)} (parameter origin)")
+        self.camera_imu: tf_frames.FrameTransform | None = None
+        if not self.calibration_node:
+            self.camera_imu = tf_frames.camera_to_imu(own_T)
+            self.set_status("camera_imu", "parameter T_camera_imu")
+        self.set_status("published", "0")
+        self.TFMessage, why = _tf_message_class()
+        self._tf_pub = self._static_pub = None
+        if self.TFMessage is None:
+            self.set_status("tf", f"unavailable: tf2_msgs cannot be imported ({why}); see docs/tf.md")
+            self.get_logger().error(
+                f"tf2_msgs is not installed ({why}): no /tf or /tf_static from this node. Re-run the bootstrap "
+                "on a machine with cmake, gcc/g++ and the Python headers (docs/tf.md); recordings still get TF "
+                "from the poses."
+            )
+            return
+        self.set_status("tf", "ok")
+        self._tf_pub = self.create_publisher(self.TFMessage, C.TOPIC_TF, to_qos(C.QOS_TF))
+        self._static_pub = self.create_publisher(self.TFMessage, C.TOPIC_TF_STATIC, to_qos(C.QOS_TF_STATIC))
+        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, to_qos(C.QOS_RELIABLE))
+        self._publish_static()
+        self._pending: Any = None
+        if self.calibration_node:
+            self.set_status("camera_imu", f"waiting for {self.calibration_node}")
+            self._param_client = self.create_client(GetParameters, f"{self.calibration_node}/get_parameters")
+            self._retry = self.create_timer(retry, self._ask_calibration)
+
+    # ------------------------------------------------------------------ static
+    def _publish_static(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        transforms = [self.survey] + ([self.camera_imu] if self.camera_imu is not None else [])
+        assert self._static_pub is not None
+        self._static_pub.publish(self.TFMessage(transforms=[to_transform_stamped(t, stamp) for t in transforms]))
+
+    def _ask_calibration(self) -> None:
+        if self.camera_imu is not None:
+            self._retry.cancel()
+            return
+        if self._pending is not None or not self._param_client.service_is_ready():
+            return
+        self._pending = self._param_client.call_async(GetParameters.Request(names=["T_camera_imu"]))
+        self._pending.add_done_callback(self._on_calibration)
+
+    def _on_calibration(self, future: Any) -> None:
+        self._pending = None
+        try:
+            values = future.result().values
+            T = list(values[0].double_array_value) if values else []
+            self.camera_imu = tf_frames.camera_to_imu(T)
+        except (ConfigError, IndexError, AttributeError, TypeError) as exc:
+            self.problem("bad_calibration", f"{self.calibration_node}: T_camera_imu unusable ({exc}); asking again")
+            return
+        except Exception as exc:  # noqa: BLE001 - a failed service call: ask again
+            self.problem("calibration_call", f"{self.calibration_node}/get_parameters failed: {exc}")
+            return
+        self.set_status("camera_imu", f"from {self.calibration_node}")
+        self.get_logger().info(f"camera_optical -> imu from {self.calibration_node}'s T_camera_imu")
+        self._publish_static()
+
+    # ------------------------------------------------------------------- poses
+    def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        tr = tf_frames.pose_transform(msg.header.frame_id, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
+        if tr is None:
+            self.problem(
+                "bad_pose", f"{C.TOPIC_CAMERA_POSE}: non-finite or non-unit pose at {msg.header.stamp}; no /tf for it"
+            )
+            return
+        assert self._tf_pub is not None
+        self._tf_pub.publish(self.TFMessage(transforms=[to_transform_stamped(tr, msg.header.stamp)]))
+        self.count("published")
+        self.set_status("published", str(self.counter("published")))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(TfPublisher, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
