@@ -58,6 +58,7 @@ import yaml
 
 from rock_msgs_py import rosenv
 from rock_msgs_py.errors import ConfigError
+from rock_tracking import launch_yaml
 
 GRAPH_KEYS = {"graph", "ros_domain_id", "discovery_range", "namespace", "restart", "stop_timeout_s", "nodes"}
 NODE_KEYS = {
@@ -180,8 +181,11 @@ def _resolve_path(value: str, base: Path, where: str) -> Path:
     return path
 
 
-def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = None) -> Graph:
-    """Parse and check a graph file; raises :class:`GraphError` naming the problem."""
+def load_graph(
+    path: str | os.PathLike[str], environ: dict[str, str] | None = None, launch_args: list[str] | None = None
+) -> Graph:
+    """Parse and check a graph file — or a ros2 launch YAML file of the subset :mod:`rock_tracking.launch_yaml`
+    accepts (``launch_args``: its ``NAME:=VALUE`` arguments); raises :class:`GraphError` naming the problem."""
     gpath = Path(path)
     environ = dict(os.environ if environ is None else environ)
     if not gpath.is_file():
@@ -190,6 +194,13 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         raw = yaml.safe_load(gpath.read_text())
     except yaml.YAMLError as exc:
         raise GraphError(f"{gpath}: not valid YAML: {exc}") from None
+    if launch_yaml.is_launch_file(raw):  # a ros2 launch YAML file: translated to a graph mapping
+        try:
+            raw = launch_yaml.to_graph(raw, gpath, launch_yaml.parse_launch_args(launch_args, str(gpath)))
+        except launch_yaml.LaunchYamlError as exc:
+            raise GraphError(str(exc)) from None
+    elif launch_args:
+        raise GraphError(f"{gpath}: NAME:=VALUE arguments {launch_args} apply to ros2 launch YAML files only")
     if not isinstance(raw, dict) or not isinstance(raw.get("nodes"), list) or not raw["nodes"]:
         raise GraphError(f"{gpath}: a graph file is a mapping with a non-empty 'nodes' list")
     unknown = set(raw) - GRAPH_KEYS
@@ -470,12 +481,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="graph YAML (e.g. ros_ws/src/rock_tracking/config/graph_tablet.yaml; `rockar demo` writes its own)",
     )
     parser.add_argument("--check", action="store_true", help="only validate the graph file and print the commands")
+    parser.add_argument(
+        "launch_args", nargs="*", metavar="NAME:=VALUE", help="arguments of a ros2 launch YAML file (docs/launch.md)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     path = Path(args.graph)
     try:
-        graph = load_graph(path)
+        graph = load_graph(path, launch_args=getattr(args, "launch_args", None))
     except GraphError as exc:
         print(f"rockar launch: {exc}", file=sys.stderr)
         return 2
