@@ -113,13 +113,19 @@ def prepare_susceptibility(
     origin: np.ndarray | None = None,
     source: dict[str, Any] | None = None,
     progress: bool = True,
+    rgb: np.ndarray | None = None,
+    plane_id: np.ndarray | None = None,
+    source_cloud: str | Path | None = None,
 ) -> dict[str, Any]:
     """Run the analysis on a cloud and write the prepared directory; returns the summary dict.
 
     ``xyz`` (N, 3) local slope-frame coordinates [m]; ``normals``: outward unit
     normals (N, 3) to use as they are (default: estimated with ``local_planes``,
     signed by ``outward_hint`` — (3,) or (N, 3), e.g. the file's normals — when given);
-    ``origin`` the georeferenced offset; ``source`` goes into the JSON as is.
+    ``origin`` the georeferenced offset; ``source`` goes into the JSON as is.  ``rgb`` (N, 3) uint8 the
+    survey's colours, ``plane_id`` (N,) the structural plane of each point (-1 none) and ``source_cloud``
+    the survey LAS/LAZ (its CRS) go into the geoscience exports ``susceptibility.laz`` and
+    ``susceptibility_survey.ply`` (every point, survey coordinates, :mod:`rock_susceptibility.geo_export`).
     """
     from tqdm import tqdm
 
@@ -201,6 +207,18 @@ def prepare_susceptibility(
         origin=origin,
     )
     files["joint_sets"] = LAYER_FILES["joint_sets"]
+    files.update(
+        write_exports(
+            out,
+            xyz,
+            origin,
+            res,
+            set_id,
+            rgb=rgb if rgb is not None else orient_rgb,
+            plane_id=plane_id,
+            source_cloud=source_cloud,
+        )
+    )
     steps.update()
     figures: dict[str, str] = {}
     if cfg["figures"]:
@@ -275,6 +293,64 @@ def prepare_susceptibility(
     steps.update()
     steps.close()
     return summary
+
+
+def write_exports(
+    out: Path,
+    xyz: np.ndarray,
+    origin: np.ndarray,
+    res: Any,
+    set_id: np.ndarray,
+    *,
+    rgb: np.ndarray,
+    plane_id: np.ndarray | None,
+    source_cloud: str | Path | None,
+) -> dict[str, str]:
+    """``susceptibility.laz`` and ``susceptibility_survey.ply``: every point in survey coordinates with
+    ``set_id``, ``plane_id``, ``dip`` / ``dip_direction`` of the local slope [deg], ``overhang`` and
+    ``susceptibility_<mechanism>`` (the index where the mechanism is feasible, 0 elsewhere)."""
+    from rock_susceptibility.geo_export import write_las, write_survey_ply
+
+    n = len(xyz)
+    fields: dict[str, np.ndarray] = {
+        "set_id": set_id.astype(np.int32),
+        "plane_id": (np.full(n, -1, np.int32) if plane_id is None else np.asarray(plane_id, np.int32)),
+        "dip": res.slope_dip.astype(np.float32),
+        "dip_direction": res.slope_dipdir.astype(np.float32),
+        "overhang": res.overhang.astype(np.uint8),
+    }
+    for m in MECHANISMS:
+        r = res.mechanisms[m]
+        fields[f"susceptibility_{m}"] = np.where(r.feasible, r.index, 0.0).astype(np.float32)
+    units = {"dip": "deg", "dip_direction": "deg", "set_id": "0 = J1, -1 none", "plane_id": "0 = P1, -1 none"}
+    units |= {f"susceptibility_{m}": f"{m} index 0..1 (0 infeasible)" for m in MECHANISMS}
+    write_las(out / "susceptibility.laz", xyz, origin, rgb=rgb, fields=fields, source=source_cloud, descriptions=units)
+    write_survey_ply(out / "susceptibility_survey.ply", xyz, origin, rgb=rgb, fields=fields)
+    return {"export_laz": "susceptibility.laz", "export_ply": "susceptibility_survey.ply"}
+
+
+def plane_ids_from_segmented(
+    xyz: np.ndarray, origin: np.ndarray, segmented: str | Path, max_dist_m: float = 0.05
+) -> np.ndarray | None:
+    """The ``plane_id`` of each point from the discontinuity stage's ``segmented_cloud.ply``: that of the
+    nearest segmented point within ``max_dist_m`` [m] (the stage analyses a subsample), else -1.  ``None``
+    when the file does not exist."""
+    from scipy.spatial import cKDTree
+
+    from rock_susceptibility.cloud_io import read_cloud
+
+    p = Path(segmented)
+    if not p.is_file():
+        return None
+    seg = read_cloud(p)
+    if "plane_id" not in seg.fields:
+        raise ConfigError(f"{p}: has no plane_id field; is it the discontinuity stage's segmented_cloud.ply?")
+    local = seg.xyz + (seg.origin - np.asarray(origin, dtype=np.float64))  # into this cloud's local frame
+    dist, idx = cKDTree(local).query(xyz, k=1, distance_upper_bound=max_dist_m, workers=2)
+    out = np.full(len(xyz), -1, np.int32)
+    ok = np.isfinite(dist)
+    out[ok] = np.asarray(seg.fields["plane_id"])[idx[ok]]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -361,6 +437,11 @@ def run_from_files(
         origin=cloud.origin,
         source=source,
         progress=progress,
+        rgb=cloud.rgb,
+        plane_id=plane_ids_from_segmented(
+            cloud.xyz, cloud.origin, Path(joint_sets_path).with_name("segmented_cloud.ply")
+        ),
+        source_cloud=cloud_path,
     )
 
 

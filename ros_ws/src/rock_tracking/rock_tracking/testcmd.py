@@ -28,6 +28,9 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_msgs_py/rock_msgs_py/threads.py",
     "ros_ws/src/rock_susceptibility/rock_susceptibility/orientation.py",
     "ros_ws/src/rock_tracking/rock_tracking/launcher.py",
+    "ros_ws/src/rock_susceptibility/rock_susceptibility/geo_export.py",
+    "ros_ws/src/rock_tracking/rock_tracking/video.py",
+    "ros_ws/src/rock_tracking/rock_tracking/foxglove",
 ]
 
 

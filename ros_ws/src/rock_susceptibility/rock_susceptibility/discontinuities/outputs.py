@@ -24,6 +24,10 @@
 none), set_id / plane_id (int32, -1 = none; set_id 0 ↔ "J1", plane_id 0 ↔ "P1"), nx ny nz (outward
 normal), dip, dip_direction (float32 [deg]), eta (coplanarity), slope_face (uchar, 1 = point of the
 slope-face pole cluster); the origin is in a ``comment origin``.
+
+For geoscience tools (:func:`write_geo_outputs`, ``docs/outputs.md``): ``joint_sets.csv`` and ``planes.csv``
+(Dips / Excel), ``segmented_cloud.laz`` (LAS 1.4, survey coordinates, the input's CRS, the fields above as
+extra bytes) and ``segmented_cloud_survey.ply`` (double survey coordinates, for CloudCompare).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from numpy.typing import NDArray
 from rock_msgs_py.errors import FormatVersionError, RockARError
 
 from ..cloud_io import write_ply
+from ..geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply
 from .pipeline import DiscontinuityResult
 
 FORMAT_VERSION = 1
@@ -137,34 +142,73 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
     }
 
 
-def write_segmented_cloud(result: DiscontinuityResult, path: str | Path) -> None:
-    """``segmented_cloud.ply`` (see the module docstring for the fields)."""
+def _segmented_fields(result: DiscontinuityResult) -> tuple[NDArray[np.uint8], dict[str, NDArray[Any]]]:
+    """Per-point colours and fields of the segmented cloud (see the module docstring)."""
     cols = set_colours(len(result.joint_sets))
     rgb = np.tile(np.array(NONE_COLOUR, dtype=np.uint8), (len(result.cloud), 1))
     lab = result.set_labels
     has = lab >= 0
     if len(cols):
         rgb[has] = cols[lab[has]]
+    fields = {
+        "set_id": lab.astype(np.int32),
+        "plane_id": result.plane_labels.astype(np.int32),
+        "dip": result.local.dip_deg.astype(np.float32),
+        "dip_direction": result.local.dip_direction_deg.astype(np.float32),
+        "eta": result.local.eta.astype(np.float32),
+        "slope_face": (
+            result.slope_face_mask.astype(np.uint8)
+            if result.slope_face_mask is not None
+            else np.zeros(len(result.cloud), np.uint8)
+        ),
+    }
+    return rgb, fields
+
+
+def write_segmented_cloud(result: DiscontinuityResult, path: str | Path) -> None:
+    """``segmented_cloud.ply`` (see the module docstring for the fields)."""
+    rgb, fields = _segmented_fields(result)
     write_ply(
         path,
         result.cloud.xyz,
         rgb,
         result.local.normal,
-        fields={
-            "set_id": lab.astype(np.int32),
-            "plane_id": result.plane_labels.astype(np.int32),
-            "dip": result.local.dip_deg.astype(np.float32),
-            "dip_direction": result.local.dip_direction_deg.astype(np.float32),
-            "eta": result.local.eta.astype(np.float32),
-            "slope_face": (
-                result.slope_face_mask.astype(np.uint8)
-                if result.slope_face_mask is not None
-                else np.zeros(len(result.cloud), np.uint8)
-            ),
-        },
+        fields=fields,
         origin=result.origin,
         comments=["rock_susceptibility discontinuities segmented cloud format_version 1"],
     )
+
+
+def write_geo_outputs(result: DiscontinuityResult, out_dir: str | Path, data: dict[str, Any]) -> dict[str, Path]:
+    """The files geoscientists open (:mod:`rock_susceptibility.geo_export`): ``joint_sets.csv``,
+    ``planes.csv``, ``segmented_cloud.laz`` (survey coordinates, the input's CRS) and
+    ``segmented_cloud_survey.ply`` (double survey coordinates); ``data`` is the joint_sets.json content."""
+    out = Path(out_dir)
+    rgb, fields = _segmented_fields(result)
+    units = {
+        "dip": "deg",
+        "dip_direction": "deg",
+        "eta": "coplanarity l3/(l1+l2+l3)",
+        "set_id": "0 = J1, -1 none",
+        "plane_id": "0 = P1, -1 none",
+        "slope_face": "1 = slope-face pole cluster",
+    }
+    return {
+        "sets_csv": write_sets_csv(out / "joint_sets.csv", data["joint_sets"]),
+        "planes_csv": write_planes_csv(out / "planes.csv", data["planes"], result.origin),
+        "segmented_laz": write_las(
+            out / "segmented_cloud.laz",
+            result.cloud.xyz,
+            result.origin,
+            rgb=rgb,
+            fields=fields,
+            source=result.cloud.path or None,
+            descriptions=units,
+        ),
+        "segmented_survey_ply": write_survey_ply(
+            out / "segmented_cloud_survey.ply", result.cloud.xyz, result.origin, rgb=rgb, fields=fields
+        ),
+    }
 
 
 def write_report(result: DiscontinuityResult, path: str | Path) -> str:
@@ -222,7 +266,8 @@ def summary_table(result: DiscontinuityResult) -> str:
 def write_outputs(
     result: DiscontinuityResult, out_dir: str | Path, *, figures: bool = True, equal_angle: bool = False
 ) -> dict[str, Path]:
-    """Write joint_sets.json, segmented_cloud.ply, stereonet.png, segmented_3d.png and report.md to ``out_dir``.
+    """Write joint_sets.json, segmented_cloud.ply, stereonet.png, segmented_3d.png and report.md to ``out_dir``,
+    and the geoscience exports of :func:`write_geo_outputs` (CSV, LAZ, survey-coordinate PLY).
 
     Returns:
         {name: path} of the files written.
@@ -234,8 +279,10 @@ def write_outputs(
         "segmented_cloud": out / "segmented_cloud.ply",
         "report": out / "report.md",
     }
-    paths["joint_sets"].write_text(json.dumps(result_to_dict(result), indent=1, allow_nan=False) + "\n")
+    data = result_to_dict(result)
+    paths["joint_sets"].write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
     write_segmented_cloud(result, paths["segmented_cloud"])
+    paths.update(write_geo_outputs(result, out, data))
     if figures:
         from .plots import plot_segmented_3d, plot_stereonet
 
