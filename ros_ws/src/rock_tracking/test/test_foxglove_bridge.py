@@ -272,6 +272,18 @@ def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
     pub_map = node.create_publisher(PointCloud2, C.TOPIC_MAP_PLANAR, to_qos(C.QOS_LATCHED))
     pub_map.publish(map_cloud_to_msg(cloud["xyz"], cloud["rgb"], susceptibility=sus))
     pub_pose = node.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, to_qos(C.QOS_RELIABLE))
+    tf_static = None
+    try:  # the workspace-built tf2_msgs: the bridge forwards /tf_static too (camera_optical -> imu)
+        from geometry_msgs.msg import TransformStamped
+        from tf2_msgs.msg import TFMessage
+
+        tf_static = node.create_publisher(TFMessage, C.TOPIC_TF_STATIC, to_qos(C.QOS_TF_STATIC))
+        imu = TransformStamped(child_frame_id=C.FRAME_IMU)
+        imu.header.frame_id = C.FRAME_CAMERA
+        imu.transform.translation.x, imu.transform.rotation.w = 0.025, 1.0
+        tf_static.publish(TFMessage(transforms=[imu]))
+    except ImportError:
+        pass
     client = _connect(port, proc)
     try:
         topics = ["/rock/camera_pose", "/tf", "/tf_static", "/rock/map/planar", "/diagnostics"]
@@ -282,12 +294,27 @@ def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
         while not all(client.messages.get(t) for t in topics) and time.monotonic() < end:
             pub_pose.publish(matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-4, T0, C.FRAME_SLOPE))
             client.pump(0.1)
+            static_frames = (
+                [
+                    (t.parent_frame_id, t.child_frame_id)
+                    for t in client.decode("/tf_static", client.messages["/tf_static"][-1][1]).transforms
+                ]
+                if client.messages.get("/tf_static")
+                else []
+            )
+            if tf_static is not None and len(static_frames) < 2:
+                client.messages.pop("/tf", None)  # keep waiting for the forwarded static transform
         assert all(client.messages.get(t) for t in topics), {t: len(client.messages.get(t, [])) for t in topics}
+        if tf_static is not None:
+            assert sorted(static_frames) == [("camera_optical", "imu"), ("survey", "slope")]
         got = _unpack_cloud(client.decode("/rock/map/planar", client.messages["/rock/map/planar"][-1][1]))
         np.testing.assert_array_equal(got["susceptibility"], sus)
         np.testing.assert_array_equal(np.stack([got["red"], got["green"], got["blue"]], 1), cloud["rgb"])
-        st = client.decode("/tf_static", client.messages["/tf_static"][-1][1]).transforms[0]
-        assert (st.parent_frame_id, st.child_frame_id) == ("survey", "slope")
+        (st,) = [
+            t
+            for t in client.decode("/tf_static", client.messages["/tf_static"][-1][1]).transforms
+            if (t.parent_frame_id, t.child_frame_id) == ("survey", "slope")
+        ]
         assert [st.translation.x, st.translation.y, st.translation.z] == origin
         tf = client.decode("/tf", client.messages["/tf"][-1][1]).transforms[0]
         assert client.messages["/tf"][-1][0] == T0

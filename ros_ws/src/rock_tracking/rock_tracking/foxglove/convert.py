@@ -31,7 +31,7 @@ from foxglove.messages import (
 from numpy.typing import ArrayLike, NDArray
 
 from rock_msgs_py.errors import ConversionError
-from rock_msgs_py.pose import check_rigid, matrix_to_quat
+from rock_msgs_py.pose import check_rigid, matrix_to_quat, quat_to_matrix
 
 _NUMERIC = {
     np.dtype(np.uint8): PackedElementFieldNumericType.Uint8,
@@ -81,6 +81,20 @@ def frame_transform(T_parent_child: ArrayLike, stamp_ns: int, parent: str, child
 def frame_transforms(transforms: list[tuple[str, str, NDArray[np.float64]]], stamp_ns: int) -> FrameTransforms:
     """``[(parent, child, T_parent_child), ...]`` -> one ``FrameTransforms`` message stamped ``stamp_ns``."""
     return FrameTransforms(transforms=[frame_transform(T, stamp_ns, p, c) for p, c, T in transforms])
+
+
+def check_rigid_from_parts(translation: ArrayLike, quat_xyzw: ArrayLike) -> NDArray[np.float64]:
+    """``T`` from a translation [m] and a unit quaternion (x, y, z, w); ``ConversionError`` if not finite / unit."""
+    t = np.asarray(translation, dtype=np.float64).reshape(-1)
+    q = np.asarray(quat_xyzw, dtype=np.float64).reshape(-1)
+    if t.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
+        raise ConversionError(f"transform must be 3 + 4 finite numbers, got {translation!r} {quat_xyzw!r}")
+    if abs(np.linalg.norm(q) - 1.0) > 1e-3:
+        raise ConversionError(f"rotation quaternion {q.tolist()} is not unit length (|q| = {np.linalg.norm(q):.4f})")
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(q / np.linalg.norm(q))
+    T[:3, 3] = t
+    return T
 
 
 def survey_transform(origin: ArrayLike) -> NDArray[np.float64]:

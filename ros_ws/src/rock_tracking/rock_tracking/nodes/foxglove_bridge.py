@@ -46,7 +46,6 @@ from rock_tracking.foxglove import FoxgloveBridge, TokenRelay, plan_binding
 from rock_tracking.foxglove import convert as fc
 
 NODE_NAME = "foxglove_bridge"
-FRAME_SURVEY = getattr(C, "FRAME_SURVEY", "survey")
 DIAGNOSTIC_TOPICS = (C.TOPIC_DIAGNOSTICS, C.TOPIC_EDGE_STATUS, C.TOPIC_CAMERA_POSE_STATUS)
 DIAGNOSTIC_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 
@@ -117,18 +116,27 @@ class FoxgloveBridgeNode(RockNode):
             self.get_logger().info(f"foxglove_bridge on ws://127.0.0.1:{self.bridge.port} (loopback only)")
             self.set_status("access", f"loopback 127.0.0.1:{self.bridge.port}")
         self._last_camera = -1e9
-        self.t_topic = self.resolve_topic_name("/tf")
+        self.t_topic = self.resolve_topic_name(C.TOPIC_TF)
         self.pose_topic = self.resolve_topic_name(C.TOPIC_CAMERA_POSE)
         self.image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)
         self.overlay_topic = self.resolve_topic_name(C.TOPIC_OVERLAY_COMPRESSED)
         for topic, kind in [(self.pose_topic, "pose"), (self.t_topic, "tf"), (self.image_topic, "image")]:
             self.bridge.advertise(topic, kind)
         self.bridge.advertise(self.overlay_topic, "image")
+        self.static_topic = self.resolve_topic_name(C.TOPIC_TF_STATIC)
+        self._static: dict[tuple[str, str], np.ndarray] = {}  # (parent, child) -> T_parent_child
         origin = read_origin(str(origin_file))
         if origin is not None:
-            static = fc.frame_transforms([(FRAME_SURVEY, C.FRAME_SLOPE, fc.survey_transform(origin))], 0)
-            self.bridge.log("/tf_static", "tf", static, time.time_ns(), latched=True)
+            self._static[(C.FRAME_SURVEY, C.FRAME_SLOPE)] = fc.survey_transform(origin)
             self.set_status("survey_origin", " ".join(f"{v:.3f}" for v in origin))
+            self._log_static()
+        try:  # the workspace-built tf2_msgs (docs/tf.md): forward /tf_static (e.g. camera_optical -> imu)
+            from tf2_msgs.msg import TFMessage
+
+            self.create_subscription(TFMessage, C.TOPIC_TF_STATIC, self.on_tf_static, to_qos(C.QOS_TF_STATIC))
+            self.set_status("tf_static_in", "subscribed")
+        except ImportError as exc:
+            self.set_status("tf_static_in", f"tf2_msgs unavailable ({exc}); survey -> slope only")
         sensor, reliable, latched = to_qos(C.QOS_SENSOR), to_qos(C.QOS_RELIABLE), to_qos(C.QOS_LATCHED)
         self.create_image_subscription(C.TOPIC_IMAGE, self.on_image, sensor)
         self.create_subscription(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, self.on_overlay, sensor)
@@ -223,6 +231,23 @@ class FoxgloveBridgeNode(RockNode):
             return
         self.bridge.log(topic, "scene", scene, stamp, latched=True)
         self.set_status("template_edges", len(pts) // 2)
+
+    def on_tf_static(self, msg: Any) -> None:
+        for t in msg.transforms:
+            q, p = t.transform.rotation, t.transform.translation
+            try:
+                T = fc.check_rigid_from_parts([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
+            except RockARError as exc:
+                self.problem("bad_tf_static", f"{self.static_topic}: {t.header.frame_id} -> {t.child_frame_id}: {exc}")
+                continue
+            self._static[(t.header.frame_id, t.child_frame_id)] = T
+        self._log_static()
+
+    def _log_static(self) -> None:
+        """All static transforms in one latched FrameTransforms on /tf_static."""
+        static = fc.frame_transforms([(p, c, T) for (p, c), T in sorted(self._static.items())], 0)
+        self.bridge.log(self.static_topic, "tf", static, time.time_ns(), latched=True)
+        self.set_status("static_transforms", len(self._static))
 
     def on_diagnostics(self, topic: str, data: bytes) -> None:
         self.bridge.log_cdr(topic, DIAGNOSTIC_TYPE, self._diag_def, data, time.time_ns())
