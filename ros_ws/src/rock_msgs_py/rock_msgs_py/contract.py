@@ -48,6 +48,7 @@ TOPIC_IMAGE_COMPRESSED = "camera/image_raw/compressed"  # sensor_msgs/Compressed
 TOPIC_IMAGE_MONO = "camera/image_mono"  # sensor_msgs/Image mono8 (image_proc's name), from the bag player
 TOPIC_CAMERA_INFO = "camera/camera_info"  # sensor_msgs/CameraInfo
 TOPIC_IMU = "imu/data_raw"  # sensor_msgs/Imu
+SERVICE_SET_CAMERA_INFO = "camera/set_camera_info"  # sensor_msgs/srv/SetCameraInfo (camera_info_manager's)
 
 # --- ground truth (synthetic sessions only) ----------------------------------
 TOPIC_GT_POSE = "rock/ground_truth/camera_pose"  # geometry_msgs/PoseStamped, T_slope_camera

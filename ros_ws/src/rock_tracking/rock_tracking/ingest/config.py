@@ -16,6 +16,7 @@ from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError
 
 from .camera import ImageFolderSource, V4l2CameraSource, VideoFileSource
+from .camera_info_url import resolve_camera_info_url
 from .iio import DEFAULT_IIO_ROOT, IioImuSource
 
 __all__ = [
@@ -44,7 +45,9 @@ class IngestConfig:
     sources: pacing, 0 = the file's rate); camera_fourcc ('' = driver default);
     camera_exposure: manual exposure in driver units, < 0 = auto;
     camera_path: video file or image folder; camera_loop; camera_calibration_yaml
-    ('' = the site camera for synthetic runs, else :data:`DEFAULT_CALIBRATION`);
+    ('' = the site camera for synthetic runs, else :data:`DEFAULT_CALIBRATION`); camera_info_url
+    (``file://`` / ``package://``, usb_cam's parameter: takes precedence over camera_calibration_yaml; a
+    missing file means "not calibrated yet": no camera_info until ``set_camera_info`` writes it);
     imu_source: one of :data:`IMU_SOURCES`; imu_iio_root; imu_accel_device /
     imu_gyro_device (IIO name or iio:deviceN, '' = auto); imu_rate_hz [Hz];
     synthetic_*: site directory, scenario, duration [s] (0 = default), seed,
@@ -62,6 +65,7 @@ class IngestConfig:
     camera_path: str = ""
     camera_loop: bool = False
     camera_calibration_yaml: str = ""
+    camera_info_url: str = ""
     imu_source: str = "iio"
     imu_iio_root: str = DEFAULT_IIO_ROOT
     imu_accel_device: str = ""
@@ -149,7 +153,14 @@ def build_sources(cfg: IngestConfig, base_ns: int) -> Sources:
 
     calib: PinholeCamera | None = None
     calib_src = ""
-    if camera is not None:
+    if camera is not None and cfg.camera_info_url:
+        path = resolve_camera_info_url(cfg.camera_info_url)
+        if path.is_file():
+            calib, calib_src = PinholeCamera.from_yaml(path), cfg.camera_info_url
+            check_calibration(calib, camera.width, camera.height, calib_src, camera.name)
+        else:
+            calib_src = f"none: {cfg.camera_info_url} ({path}) does not exist yet; set_camera_info writes it"
+    elif camera is not None:
         if cfg.camera_calibration_yaml:
             calib_src = cfg.camera_calibration_yaml
             calib = PinholeCamera.from_yaml(calib_src)

@@ -6,7 +6,11 @@ Publishes (relative names, remappable; rock_msgs_py.contract):
 - ``camera/image_mono`` (mono8, the same frame's luma, same stamp; ``publish_mono``, and only while
   someone subscribes): the edge tracker and the VIO use grey frames only, and receiving a frame in
   mono8 costs a subscriber about half the CPU of rgb8 (the tablet graph remaps them to it)
-- ``camera/camera_info`` (same stamp, from the calibration YAML)
+- ``camera/camera_info`` (same stamp, from the calibration YAML or ``camera_info_url``)
+
+Service ``camera/set_camera_info`` (sensor_msgs/srv/SetCameraInfo, as usb_cam / camera_info_manager
+offer it): saves the calibration to ``camera_info_url`` (``file://`` / ``package://``; else
+``camera.calibration_yaml``) and publishes it from the next frame on.
 - ``imu/data_raw`` (sensor_msgs/Imu, frame ``imu``, no orientation, QoS_IMU)
 - ``rock/ground_truth/camera_pose`` (geometry_msgs/PoseStamped, ``slope``, ``T_slope_camera``;
   synthetic runs only, stamped like its image)
@@ -25,19 +29,24 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import cv2
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, Imu
+from sensor_msgs.srv import SetCameraInfo
 
 from rock_msgs_py import contract as C
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.errors import ConfigError, ConversionError
 from rock_msgs_py.image import array_to_cdr
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_pose_stamped, ns_to_stamp
 from rock_msgs_py.threads import set_native_name
 from rock_tracking.ingest.camera import CameraFrame, MonotonicStamper
+from rock_tracking.ingest.camera_info_url import resolve_camera_info_url, save_calibration
 from rock_tracking.ingest.config import CAMERA_SOURCES, IMU_SOURCES, IngestConfig, build_sources
 from rock_tracking.ingest.iio import ImuSample
 
@@ -54,6 +63,13 @@ PARAMS: list[tuple[str, Any, str, dict[str, Any]]] = [
     ("camera.path", "", "video file or image folder", {}),
     ("camera.loop", False, "restart a video / folder / synthetic session at its end", {}),
     ("camera.calibration_yaml", "", "camera_calibration_parsers YAML ('' = packaged 640x480 / site camera)", {}),
+    (
+        "camera_info_url",
+        "",
+        "calibration URL like usb_cam's (file:///path.yaml, package://pkg/path.yaml; "
+        "'' = camera.calibration_yaml); set_camera_info writes it",
+        {},
+    ),
     ("imu.source", "iio", "IMU source", {"choices": IMU_SOURCES}),
     ("imu.iio_root", "/sys/bus/iio/devices", "IIO sysfs devices directory", {}),
     ("imu.accel_device", "", "IIO accelerometer device name or iio:deviceN ('' = auto)", {}),
@@ -102,6 +118,9 @@ class CameraImuIngest(RockNode):
         self.pub_info = self.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_STREAM))
         self.pub_imu = self.create_publisher(Imu, C.TOPIC_IMU, to_qos(C.QOS_IMU_STREAM))
         self.pub_gt = self.create_publisher(PoseStamped, C.TOPIC_GT_POSE, to_qos(C.QOS_RELIABLE))
+        # camera_info_manager's service, in the camera's namespace as camera_calibration expects it
+        self.camera_info_url = str(values["camera_info_url"] or "")
+        self.create_service(SetCameraInfo, C.SERVICE_SET_CAMERA_INFO, self.on_set_camera_info)
         self.cam_stamper = MonotonicStamper()
         self.imu_stamper = MonotonicStamper()
         self._stop = threading.Event()
@@ -208,6 +227,37 @@ class CameraImuIngest(RockNode):
         if frame.T_slope_camera is not None and self.publish_gt:
             self.pub_gt.publish(matrix_to_pose_stamped(frame.T_slope_camera, stamp, C.FRAME_SLOPE))
             self.count("ground_truth_out")
+
+    def on_set_camera_info(self, request: Any, response: Any) -> Any:
+        """``set_camera_info`` (sensor_msgs/srv/SetCameraInfo): check the calibration, write it to
+        ``camera_info_url`` (else ``camera.calibration_yaml``) as camera_calibration_parsers YAML and publish
+        it from the next frame on, like camera_info_manager."""
+        target = self.camera_info_url or str(self.get_parameter("camera.calibration_yaml").value or "")
+        try:
+            if not target:
+                raise ConfigError("no camera_info_url (or camera.calibration_yaml) to save the calibration to")
+            cam = PinholeCamera.from_camera_info(request.camera_info)
+            current = self.calib
+            size = (current.width, current.height) if current is not None else None
+            if size is None and getattr(self.camera, "width", None):
+                size = (int(self.camera.width), int(self.camera.height))
+            if size is not None and (cam.width, cam.height) != size:
+                raise ConfigError(
+                    f"calibration is {cam.width}x{cam.height} but the camera delivers {size[0]}x{size[1]}"
+                )
+            cam.camera_name = getattr(current, "camera_name", None) or "camera"
+            path = resolve_camera_info_url(target) if "://" in target else Path(target).expanduser()
+            save_calibration(cam, path)
+        except (ConfigError, ConversionError, OSError, ValueError) as exc:
+            self.problem("set_camera_info_rejected", f"set_camera_info: {exc}")
+            response.success, response.status_message = False, str(exc)
+            return response
+        info = cam.to_camera_info(None, self.camera_frame)
+        self.calib, self.info_template = cam, info
+        self.set_status("calibration", f"{target} (set_camera_info)")
+        self.get_logger().info(f"set_camera_info: calibration saved to {path}")
+        response.success, response.status_message = True, f"saved to {path}"
+        return response
 
     # ---------------------------------------------------------------- IMU
     def _imu_msg(self, s: ImuSample, stamp: int) -> Imu:
