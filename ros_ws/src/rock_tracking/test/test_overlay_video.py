@@ -87,6 +87,10 @@ def test_video_with_tracked_pose_reports_registration(tmp_path, capsys) -> None:
     med = float(text.split("registration error")[1].split("median ")[1].split(" px")[0])
     assert abs(med - 0.3) < 0.05
     assert count_frames(tmp_path / "out.mp4") == N
+    from rock_tracking.video import moov_before_mdat, video_codec
+
+    # H.264 yuv420p with the index first: plays in browsers (issue 26), unlike OpenCV's mp4v
+    assert video_codec(tmp_path / "out.mp4") == ("h264", "yuv420p") and moov_before_mdat(tmp_path / "out.mp4")
 
 
 def test_video_falls_back_to_ground_truth_and_errors_without_maps(tmp_path, capsys) -> None:
