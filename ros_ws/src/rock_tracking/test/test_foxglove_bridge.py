@@ -244,9 +244,10 @@ def _connect(port: int, proc: subprocess.Popen[str], timeout: float = 30.0) -> F
 def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
     """The node in its own process: pose, /tf, /tf_static, a latched map layer and diagnostics reach a client."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
-    from sensor_msgs.msg import PointCloud2
+    from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
     from rock_msgs_py import contract as C
+    from rock_msgs_py.image import array_to_compressed, array_to_image
     from rock_msgs_py.node_base import to_qos
     from rock_msgs_py.pointcloud import map_cloud_to_msg
     from rock_msgs_py.pose import matrix_to_pose_cov_stamped
@@ -272,6 +273,10 @@ def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
     pub_map = node.create_publisher(PointCloud2, C.TOPIC_MAP_PLANAR, to_qos(C.QOS_LATCHED))
     pub_map.publish(map_cloud_to_msg(cloud["xyz"], cloud["rgb"], susceptibility=sus))
     pub_pose = node.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, to_qos(C.QOS_RELIABLE))
+    pub_img = node.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_STREAM))
+    pub_overlay = node.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, to_qos(C.QOS_STREAM))
+    frame = np.zeros((48, 64, 3), np.uint8)
+    frame[:, :32] = (200, 30, 30)
     tf_static = None
     try:  # the workspace-built tf2_msgs: the bridge forwards /tf_static too (camera_optical -> imu)
         from geometry_msgs.msg import TransformStamped
@@ -286,13 +291,23 @@ def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
         pass
     client = _connect(port, proc)
     try:
-        topics = ["/rock/camera_pose", "/tf", "/tf_static", "/rock/map/planar", "/diagnostics"]
+        topics = [
+            "/rock/camera_pose",
+            "/tf",
+            "/tf_static",
+            "/rock/map/planar",
+            "/diagnostics",
+            "/camera/image_raw",
+            "/rock/overlay/image/compressed",
+        ]
         client.wait_channels(topics, timeout=30)
         client.subscribe(topics)
         T = se3_exp(np.array([0.1, 0.2, -0.3, 4.0, 5.0, 6.0]))
         end = time.monotonic() + 30
         while not all(client.messages.get(t) for t in topics) and time.monotonic() < end:
             pub_pose.publish(matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-4, T0, C.FRAME_SLOPE))
+            pub_img.publish(array_to_image(frame, "rgb8", T0, C.FRAME_CAMERA))
+            pub_overlay.publish(array_to_compressed(frame, "jpeg", 90, "rgb8", T0, C.FRAME_CAMERA))
             client.pump(0.1)
             static_frames = (
                 [
@@ -319,6 +334,14 @@ def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
         tf = client.decode("/tf", client.messages["/tf"][-1][1]).transforms[0]
         assert client.messages["/tf"][-1][0] == T0
         np.testing.assert_allclose([tf.translation.x, tf.translation.y, tf.translation.z], T[:3, 3], atol=1e-12)
+        # camera frames JPEG-encoded by the bridge, overlay JPEGs passed on: both decode to the frame drawn
+        import cv2
+
+        for topic in ("/camera/image_raw", "/rock/overlay/image/compressed"):
+            img = client.decode(topic, client.messages[topic][-1][1])
+            assert img.format == "jpeg" and img.frame_id == C.FRAME_CAMERA
+            rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            assert rgb.shape == frame.shape and np.abs(rgb.astype(int) - frame).mean() < 4
     finally:
         client.close()
     assert stop_process(proc) == 0
