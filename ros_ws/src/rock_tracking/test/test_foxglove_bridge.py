@@ -181,6 +181,15 @@ def test_conversions_reject_bad_input() -> None:
         fc.survey_transform([1.0, np.inf, 0.0])
 
 
+def test_port_in_use_is_a_clear_error() -> None:
+    first = FoxgloveBridge(port=0)
+    try:
+        with pytest.raises(ConfigError, match=f"127.0.0.1:{first.port}.*port parameter"):
+            FoxgloveBridge(port=first.port)
+    finally:
+        first.stop()
+
+
 def test_loopback_unless_the_remote_switch(tmp_path: Path) -> None:
     b = plan_binding({}, 8765, "0.0.0.0", str(tmp_path / "token"))
     assert (b.sdk_host, b.sdk_port, b.remote, b.token) == ("127.0.0.1", 8765, False, "")

@@ -30,6 +30,8 @@ from foxglove.channels import (
 )
 from foxglove.websocket import ServerListener
 
+from rock_msgs_py.errors import ConfigError
+
 SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk 0.30 speaks this (the successor of foxglove.websocket.v1)
 CHANNEL_KINDS: dict[str, Any] = {
     "image": CompressedImageChannel,
@@ -61,14 +63,20 @@ class FoxgloveBridge(ServerListener):
         self._topic_of: dict[int, str] = {}
         self._latched: dict[str, tuple[Any, int]] = {}  # topic -> (message, log time [ns])
         self._resend: set[str] = set()
-        self.server = foxglove.start_server(
-            name=name,
-            host=host,
-            port=port,
-            context=self.context,
-            server_listener=self,
-            message_backlog_size=message_backlog_size,
-        )
+        try:
+            self.server = foxglove.start_server(
+                name=name,
+                host=host,
+                port=port,
+                context=self.context,
+                server_listener=self,
+                message_backlog_size=message_backlog_size,
+            )
+        except RuntimeError as exc:  # the SDK's FoxgloveError, e.g. the port is taken
+            raise ConfigError(
+                f"foxglove_bridge: cannot listen on {host}:{port}: {exc}; stop what uses the port or set the "
+                "port parameter"
+            ) from exc
         self.host = host
 
     @property
