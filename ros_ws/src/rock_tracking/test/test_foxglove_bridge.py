@@ -9,6 +9,7 @@ is at the end.
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 import subprocess
 import sys
@@ -351,6 +352,54 @@ def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
             assert img.format == "jpeg" and img.frame_id == C.FRAME_CAMERA
             rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             assert rgb.shape == frame.shape and np.abs(rgb.astype(int) - frame).mean() < 4
+    finally:
+        client.close()
+    assert stop_process(proc) == 0
+
+
+@pytest.mark.graph
+def test_node_remote_switch_needs_the_token(spawn, ros_env, tmp_path: Path) -> None:
+    """ROCKAR_REMOTE=1: the node listens through the token relay (bound to loopback here) and refuses others."""
+    from rock_msgs_py import rosenv
+
+    profile = tmp_path / "profile.xml"  # the loopback DDS profile as the user's own: no UDP beyond loopback
+    shutil.copy(rosenv.PROFILE_FILE, profile)
+    token = "remote-token-0123456789abcdef"
+    env = {
+        **ros_env,
+        "ROCKAR_REMOTE": "1",
+        "ROCKAR_FOXGLOVE_TOKEN": token,
+        "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile),
+    }
+    port = _free_port()
+    proc = spawn(
+        [
+            sys.executable,
+            "-m",
+            "rock_tracking.nodes.foxglove_bridge",
+            "--ros-args",
+            "-p",
+            f"port:={port}",
+            "-p",
+            "remote_bind:=127.0.0.1",
+        ],
+        env=env,
+    )
+    end = time.monotonic() + 30
+    while True:  # until the relay listens: then a token-less upgrade is refused with 401
+        try:
+            FoxgloveClient(f"ws://127.0.0.1:{port}/")
+            raise AssertionError("the relay accepted a connection without the token")
+        except InvalidStatus as err:
+            assert err.response.status_code == 401
+            break
+        except OSError:
+            assert proc.poll() is None and time.monotonic() < end, "the node did not start listening"
+            time.sleep(0.1)
+    client = FoxgloveClient(f"ws://127.0.0.1:{port}/?token={token}")
+    try:
+        client.wait_channels(["/rock/camera_pose", "/tf"], timeout=20)
+        assert client.server_info is not None and client.server_info["name"] == "rockar"
     finally:
         client.close()
     assert stop_process(proc) == 0
