@@ -182,6 +182,19 @@ def test_conversions_reject_bad_input() -> None:
         fc.survey_transform([1.0, np.inf, 0.0])
 
 
+def test_read_origin(tmp_path: Path) -> None:
+    from rock_tracking.nodes.foxglove_bridge import read_origin
+
+    assert read_origin("") is None
+    (tmp_path / "susceptibility.json").write_text(json.dumps({"origin": [1.5, 2.25, -3.0]}))
+    assert read_origin(str(tmp_path)).tolist() == [1.5, 2.25, -3.0]  # a directory: its output JSON
+    (tmp_path / "x.json").write_text("{}")
+    with pytest.raises(ConfigError, match="no 'origin'"):
+        read_origin(str(tmp_path / "x.json"))
+    with pytest.raises(ConfigError, match="cannot read"):
+        read_origin(str(tmp_path / "missing.json"))
+
+
 def test_port_in_use_is_a_clear_error() -> None:
     first = FoxgloveBridge(port=0)
     try:

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import CompressedImage, PointCloud2
 from visualization_msgs.msg import Marker
@@ -91,10 +92,10 @@ class FoxgloveBridgeNode(RockNode):
             "remote token file (created with a random token when missing, mode 0600); $ROCKAR_FOXGLOVE_TOKEN wins",
             read_only=True,
         )
-        self.camera_max_hz = self.declare(
+        self.declare(
             "camera_max_hz", 10.0, "camera frames JPEG-encoded for Foxglove at most this often [Hz]", range=(0.1, 120.0)
         )
-        self.jpeg_quality = self.declare("jpeg_quality", 75, "JPEG quality of the camera frames", range=(1, 100))
+        self.declare("jpeg_quality", 75, "JPEG quality of the camera frames", range=(1, 100))
         origin_file = self.declare(
             "origin_file",
             "",
@@ -102,6 +103,7 @@ class FoxgloveBridgeNode(RockNode):
             "survey's coordinates (/tf_static survey -> slope); '' = no survey frame",
             read_only=True,
         )
+        origin = read_origin(str(origin_file))  # before any socket opens: a bad file fails the start cleanly
         binding = plan_binding(os.environ, int(port), str(remote_bind), str(token_file))
         self.bridge = FoxgloveBridge(host=binding.sdk_host, port=binding.sdk_port, name="rockar")
         self.relay: TokenRelay | None = None
@@ -125,7 +127,6 @@ class FoxgloveBridgeNode(RockNode):
         self.bridge.advertise(self.overlay_topic, "image")
         self.static_topic = self.resolve_topic_name(C.TOPIC_TF_STATIC)
         self._static: dict[tuple[str, str], np.ndarray] = {}  # (parent, child) -> T_parent_child
-        origin = read_origin(str(origin_file))
         if origin is not None:
             self._static[(C.FRAME_SURVEY, C.FRAME_SLOPE)] = fc.survey_transform(origin)
             self.set_status("survey_origin", " ".join(f"{v:.3f}" for v in origin))
@@ -145,8 +146,6 @@ class FoxgloveBridgeNode(RockNode):
             self.create_subscription(PointCloud2, topic, functools.partial(self.on_layer, layer), latched)
         self.create_subscription(Marker, C.TOPIC_TEMPLATE_EDGES, self.on_edges, latched)
         self._diag_def = message_definition(DIAGNOSTIC_TYPE)
-        from diagnostic_msgs.msg import DiagnosticArray
-
         for topic in DIAGNOSTIC_TOPICS:
             name = self.resolve_topic_name(topic)
             self.create_subscription(
