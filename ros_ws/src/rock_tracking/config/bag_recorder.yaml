@@ -13,3 +13,4 @@ bag_recorder:
     max_queue_mb: 1024.0            # memory bound of the write queue [MB]; beyond it messages are dropped (counted)
     max_duration_s: 0.0             # stop by itself after [s]; 0 = run until SIGINT / SIGTERM
     max_messages: 0                 # stop by itself after this many messages; 0 = no limit
+    tf_fallback_source: tf_publisher # without a built tf2_msgs: /tf from rock/camera_pose, /tf_static from this node's parameters ("" = never; docs/tf.md)

@@ -30,6 +30,7 @@ camera_imu_ingest:
       lux: 0.0                     # [lux]; 0 = the scenario's (6650, low_light 150)
       rate: 1.0                    # playback speed; lower it if rendering cannot keep up (frames are skipped, not delayed)
       loop: false
+    camera_info_url: ""            # usb_cam's calibration URL (file:///path.yaml, package://pkg/path.yaml); '' = camera.calibration_yaml; camera/set_camera_info writes it
     publish_ground_truth: true     # synthetic sources: rock/ground_truth/camera_pose
     publish_mono: true             # camera/image_mono (mono8 luma, same stamp) while it has a subscriber: the tracker
                                    # and the VIO need grey frames only (graph_tablet.yaml remaps them to it)

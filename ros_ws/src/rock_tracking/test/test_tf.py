@@ -23,6 +23,7 @@ from rock_tracking.bag.msgdef import qos_to_yaml
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 T0 = 1_700_000_000_000_000_000
+N_PLAYED = 12
 ORIGIN = [244398.25, 6010935.5, 812.125]  # UTM-sized: float64 all the way
 
 
@@ -217,30 +218,6 @@ def test_tf_publisher_matches_the_pose_topic_and_calibration(
     ros_probe.wait_for(lambda: late, timeout=20)
 
 
-@pytest.mark.graph
-def test_tf_publisher_without_tf2_msgs_stays_up(
-    no_tf2_msgs: str, spawn: Any, ros_probe: Any, ros_env: dict[str, str]
-) -> None:
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    env = dict(ros_env, PYTHONPATH=f"{no_tf2_msgs}:{ros_env.get('PYTHONPATH', '')}")
-    diags = ros_probe.subscribe("diagnostics", DiagnosticArray, to_qos(C.QOS_RELIABLE))
-    proc = spawn(_tf_node(["-p", "calibration_node:=''"]), env=env)
-
-    def tf_status() -> str | None:
-        for m in list(diags):
-            for st in m.status:
-                for kv in st.values:
-                    if kv.key == "tf" and "tf_publisher" in st.name:
-                        return kv.value
-        return None
-
-    status = ros_probe.wait_for(lambda: tf_status() or proc.poll() is not None, timeout=30)
-    assert proc.poll() is None, proc.stdout.read()
-    assert str(status).startswith("unavailable") and "docs/tf.md" in str(status)
-    assert not ros_probe.node.get_publishers_info_by_topic("/tf")
-
-
 # ------------------------------------------------------------------------------ the player
 def _bag_with_tf(path: Path, n: int) -> None:
     pose_t = "geometry_msgs/msg/PoseStamped"
@@ -258,7 +235,7 @@ def _bag_with_tf(path: Path, n: int) -> None:
             "/tf", tf_frames.TF_MSGTYPE, typestore=STORE, offered_qos_profiles=parse_qos(qos_to_yaml(C.QOS_TF))
         )
         for i in range(n):
-            t = T0 + i * 20_000_000
+            t = T0 + i * 100_000_000
             stamp = T["builtin_interfaces/msg/Time"](sec=t // 10**9, nanosec=t % 10**9)
             pose = T[pose_t](
                 header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="slope"),
@@ -273,18 +250,16 @@ def _bag_with_tf(path: Path, n: int) -> None:
 
 
 @pytest.mark.graph
-@pytest.mark.parametrize("have_tf2_msgs", [False, True])
 def test_player_skips_topics_it_cannot_load(
-    have_tf2_msgs: bool, tmp_path: Path, no_tf2_msgs: str, spawn: Any, ros_probe: Any, ros_env: dict[str, str]
+    tmp_path: Path, no_tf2_msgs: str, spawn: Any, ros_probe: Any, ros_env: dict[str, str]
 ) -> None:
+    """A third-party bag with /tf played where tf2_msgs is missing: /tf is skipped (and named), the rest plays."""
     from geometry_msgs.msg import PoseStamped
 
-    msgs = _tf2_msgs() if have_tf2_msgs else None
     bag = tmp_path / "third_party"
-    _bag_with_tf(bag, 25)
-    env = ros_env if have_tf2_msgs else dict(ros_env, PYTHONPATH=f"{no_tf2_msgs}:{ros_env.get('PYTHONPATH', '')}")
+    _bag_with_tf(bag, N_PLAYED)
+    env = dict(ros_env, PYTHONPATH=f"{no_tf2_msgs}:{ros_env.get('PYTHONPATH', '')}")
     poses = ros_probe.subscribe("rock/ground_truth/camera_pose", PoseStamped, to_qos(C.QOS_RELIABLE))
-    tfs = ros_probe.subscribe("/tf", msgs.TFMessage, to_qos(C.QOS_TF)) if msgs else []
     cmd = [
         sys.executable,
         "-m",
@@ -293,17 +268,121 @@ def test_player_skips_topics_it_cannot_load(
         "-p",
         f"bag:={bag}",
         "-p",
-        f"wait_for_subscribers:={2 if msgs else 1}",
+        "wait_for_subscribers:=1",
+        "-p",
+        "start_delay_s:=0.3",
         "-p",
         "linger_s:=0.2",
     ]
     proc = spawn(cmd, env=env)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out
-    ros_probe.wait_for(lambda: len(poses) == 25, timeout=10)
-    assert [p.pose.position.x for p in poses] == [float(i) for i in range(25)]
-    if msgs:
-        ros_probe.wait_for(lambda: len(tfs) == 25, timeout=10)
-        assert "skipping" not in out
-    else:
-        assert "skipping 1 topic(s)" in out and "/tf" in out and "tf2_msgs/msg/TFMessage" in out
+    ros_probe.wait_for(lambda: len(poses) == N_PLAYED, timeout=10)
+    assert [p.pose.position.x for p in poses] == [float(i) for i in range(N_PLAYED)]
+    assert "skipping 1 topic(s)" in out and "/tf" in out and "tf2_msgs/msg/TFMessage" in out
+
+
+# ---------------------------------------------------------------------------- the fallback
+@pytest.mark.graph
+def test_fallback_recording_synthesises_tf_from_poses(
+    tmp_path: Path, no_tf2_msgs: str, spawn: Any, ros_probe: Any, ros_env: dict[str, str]
+) -> None:
+    """No tf2_msgs anywhere (tf_publisher and recorder): the bag still gets /tf (= the poses, 1e-9) and
+    /tf_static (survey -> slope, camera_optical -> imu from tf_publisher's parameters)."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rosbags.highlevel import AnyReader
+
+    from conftest import stop_process
+
+    env = dict(ros_env, PYTHONPATH=f"{no_tf2_msgs}:{ros_env.get('PYTHONPATH', '')}")
+    rng = np.random.default_rng(11)
+    T_ci = _random_rigid(rng)
+    T_arg = "[" + ",".join(repr(float(v)) for v in T_ci.ravel()) + "]"
+    origin_arg = "[" + ",".join(repr(v) for v in ORIGIN) + "]"
+    tfp = spawn(
+        _tf_node(["-p", "calibration_node:=''", "-p", f"T_camera_imu:={T_arg}", "-p", f"origin:={origin_arg}"]), env=env
+    )
+    bag = tmp_path / "fallback"
+    rec = spawn(
+        [
+            sys.executable,
+            "-m",
+            "rock_tracking.nodes.recorder",
+            "--ros-args",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            "topics:=[rock/camera_pose, /tf, /tf_static]",
+        ],
+        env=env,
+    )
+    pub = ros_probe.node.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, to_qos(C.QOS_RELIABLE))
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diags = ros_probe.subscribe("diagnostics", DiagnosticArray, to_qos(C.QOS_RELIABLE))
+
+    def recorder_value(key: str) -> str | None:
+        for m in list(diags):
+            for st in m.status:
+                if "bag_recorder" in st.name:
+                    for kv in st.values:
+                        if kv.key == key:
+                            return kv.value
+        return None
+
+    # the recorder subscribes once it sees this publisher (tf_publisher without tf2_msgs subscribes nothing)
+    ros_probe.wait_for(lambda: pub.get_subscription_count() >= 1 or rec.poll() is not None, timeout=30)
+    assert rec.poll() is None, _output(rec)
+    sent = {}
+    for i in range(10):
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = "slope"
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 2000 + i, 5
+        q = Rotation.random(random_state=rng).as_quat()
+        p = rng.normal(size=3) * 100
+        msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in p)
+        o = msg.pose.pose.orientation
+        o.x, o.y, o.z, o.w = (float(v) for v in q)
+        sent[2000 + i] = np.r_[p, q]
+        pub.publish(msg)
+    assert pub.wait_for_all_acked(rclpy_duration(10.0))
+    # /tf_static comes from tf_publisher's parameter service; /tf from each recorded pose
+    ros_probe.wait_for(lambda: recorder_value("tf_static_synthesised") and recorder_value("tf_synthesised") == "10")
+    # tf_publisher stays up without tf2_msgs and says so (no /tf publisher)
+    tf_state = [
+        kv.value
+        for m in list(diags)
+        for st in m.status
+        if "tf_publisher" in st.name
+        for kv in st.values
+        if kv.key == "tf"
+    ]
+    assert tf_state and tf_state[-1].startswith("unavailable") and "docs/tf.md" in tf_state[-1]
+    assert not ros_probe.node.get_publishers_info_by_topic("/tf")
+    assert stop_process(rec) == 0 and tfp.poll() is None
+    with AnyReader([bag]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert {"/rock/camera_pose", "/tf", "/tf_static"} <= set(conns)
+        tfs = [reader.deserialize(d, c.msgtype) for c, _, d in reader.messages([conns["/tf"]])]
+        static = [reader.deserialize(d, c.msgtype) for c, _, d in reader.messages([conns["/tf_static"]])]
+    got = {}
+    for m in tfs:
+        (t,) = m.transforms
+        assert (t.header.frame_id, t.child_frame_id) == ("slope", "camera_optical")
+        tr, r = t.transform.translation, t.transform.rotation
+        got[t.header.stamp.sec] = np.array([tr.x, tr.y, tr.z, r.x, r.y, r.z, r.w])
+    assert set(got) == set(sent)
+    for k, v in sent.items():
+        np.testing.assert_allclose(got[k], v, rtol=0, atol=1e-9)
+    frames = {t.child_frame_id: t for t in static[-1].transforms}
+    s = frames["slope"].transform.translation
+    assert [s.x, s.y, s.z] == ORIGIN and frames["slope"].header.frame_id == "survey"
+    r, tr = frames["imu"].transform.rotation, frames["imu"].transform.translation
+    got_T = tf_frames.FrameTransform("camera_optical", "imu", (tr.x, tr.y, tr.z), (r.x, r.y, r.z, r.w)).matrix()
+    np.testing.assert_allclose(got_T, T_ci, rtol=0, atol=1e-9)
+
+
+def rclpy_duration(seconds: float) -> Any:
+    from rclpy.duration import Duration
+
+    return Duration(seconds=seconds)

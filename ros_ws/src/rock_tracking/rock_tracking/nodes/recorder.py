@@ -21,8 +21,13 @@ stored in the bag for the player.
 Parameters (defaults in ``config/bag_recorder.yaml``): ``output``, ``topics``,
 ``all``, ``exclude_regex``, ``discovery_period_s``, ``split_size_mb``,
 ``split_duration_s``, ``compression``, ``chunk_interval_s``, ``max_queue_mb``, ``max_duration_s``,
-``max_messages``.  Diagnostics: ``messages_per_s``, ``mb_per_s``,
-``received``, ``written``, ``dropped``, per-topic counts ``count:/topic``.
+``max_messages``, ``tf_fallback_source``.
+
+Without a built ``tf2_msgs`` (docs/tf.md, "Fallback"), ``/tf`` and ``/tf_static`` are synthesised into the
+bag (:mod:`rock_tracking.nodes.tf_fallback`) when they would be recorded: /tf from each recorded
+``rock/camera_pose``, /tf_static from the parameters of ``tf_fallback_source``.
+
+Diagnostics: ``messages_per_s``, ``mb_per_s``, ``received``, ``written``, ``dropped``, per-topic counts ``count:/topic``.
 """
 
 from __future__ import annotations
@@ -33,11 +38,13 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from rock_msgs_py import contract as C
 from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, QosSpec
 from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node
 from rock_tracking.bag.reader import message_class
 from rock_tracking.bag.recording import ThreadedRecorder
 from rock_tracking.bag.writer import topic_key
+from rock_tracking.nodes.tf_fallback import TfRecordingFallback, tf2_msgs_missing
 
 #: subscriber history depth for best-effort / reliable volatile topics [messages]
 SUB_DEPTH_SENSOR = 200
@@ -148,6 +155,19 @@ class BagRecorder(RockNode):
             chunk_interval_s=chunk_interval,
         )
         self.set_status("output", str(self.core.directory))
+        tf_source = str(
+            self.declare(
+                "tf_fallback_source",
+                "tf_publisher",
+                "without a built tf2_msgs: synthesise /tf from rock/camera_pose "
+                "and /tf_static from this tf_publisher node's parameters into the bag ('' = never; docs/tf.md)",
+                read_only=True,
+            )
+        )
+        self._pose_topic = self._absolute(C.TOPIC_CAMERA_POSE)
+        self.tf_fallback: TfRecordingFallback | None = None
+        if tf_source and tf2_msgs_missing():
+            self.tf_fallback = TfRecordingFallback(self, self.core, tf_source, self._records)
         self._subs: dict[str, object] = {}
         self._failed: set[str] = set()
         self._t0 = time.monotonic()
@@ -181,6 +201,12 @@ class BagRecorder(RockNode):
             return self.resolve_topic_name(topic)
         except Exception:  # noqa: BLE001 - older rclpy without resolve_topic_name
             return topic_key(topic)
+
+    def _records(self, name: str) -> bool:
+        """Whether topic ``name`` (absolute) is recorded: listed, or all minus the excluded."""
+        if name in self.wanted:
+            return True
+        return bool(self.record_all) and not (self.exclude is not None and self.exclude.search(name))
 
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
@@ -216,6 +242,7 @@ class BagRecorder(RockNode):
         # ms to tens of ms and would skew every latency read from the bag.  Both are system time; with
         # use_sim_time the bag keeps the node's (simulated) clock instead.
         middleware_time = not self.get_parameter("use_sim_time").value
+        tf_hook = self.tf_fallback.on_pose if self.tf_fallback is not None and name == self._pose_topic else None
 
         def callback(data: bytes, info: dict) -> None:
             recv = int(info.get("received_timestamp") or 0) if middleware_time else 0
@@ -225,6 +252,8 @@ class BagRecorder(RockNode):
                 ok = submit(name, data, clock.now().nanoseconds)
             if not ok:
                 self.problem("dropped", f"write queue full ({self.core.max_queue_bytes / 1e6:.0f} MB); dropping {name}")
+            elif tf_hook is not None:
+                tf_hook(data, recv if recv > 0 else clock.now().nanoseconds)
             if self.max_messages and self.core.stats.received >= self.max_messages:
                 self._stop("max_messages reached")
 
