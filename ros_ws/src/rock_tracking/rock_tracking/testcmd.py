@@ -31,6 +31,9 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_susceptibility/rock_susceptibility/geo_export.py",
     "ros_ws/src/rock_tracking/rock_tracking/video.py",
     "ros_ws/src/rock_tracking/rock_tracking/foxglove",
+    "ros_ws/src/rock_tracking/rock_tracking/tf_frames.py",
+    "ros_ws/src/rock_tracking/rock_tracking/launch_yaml.py",
+    "ros_ws/src/rock_tracking/rock_tracking/ingest/camera_info_url.py",
 ]
 
 
