@@ -80,14 +80,27 @@ say "installing the rosidl generators and ament_cmake (scripts/tf2_msgs_build.lo
 build_base="$root/ros_ws/build"
 log="$root/ros_ws/log/tf2_msgs-build.log"
 mkdir -p "$build_base" "$(dirname "$log")"
+build() {
+  env AMENT_PREFIX_PATH="$prefix" CMAKE_PREFIX_PATH="$prefix" \
+    "$prefix/bin/colcon" --log-base "$root/ros_ws/log" build \
+    --base-paths "$pkg" --build-base "$build_base" --install-base "$prefix" --merge-install \
+    --event-handlers console_direct+ \
+    --cmake-args -DPython3_EXECUTABLE="$py" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release >"$log" 2>&1
+}
 say "building with colcon (a first build takes about a minute; log $log)"
-if ! env AMENT_PREFIX_PATH="$prefix" CMAKE_PREFIX_PATH="$prefix" \
-  "$prefix/bin/colcon" --log-base "$root/ros_ws/log" build \
-  --base-paths "$pkg" --build-base "$build_base" --install-base "$prefix" --merge-install \
-  --event-handlers console_direct+ \
-  --cmake-args -DPython3_EXECUTABLE="$py" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release >"$log" 2>&1; then
-  tail -n 20 "$log" >&2 || true
-  fallback "the colcon build failed (see $log)"
+if ! build; then
+  # a cached build directory from another prefix / interpreter / checkout: start it afresh once
+  if [ -d "$build_base/tf2_msgs" ]; then
+    say "the cached build failed; rebuilding from a clean build directory"
+    rm -rf "$build_base/tf2_msgs"
+    build && built=1 || built=0
+  else
+    built=0
+  fi
+  if [ "$built" = 0 ]; then
+    tail -n 20 "$log" >&2 || true
+    fallback "the colcon build failed (see $log)"
+  fi
 fi
 works || fallback "built, but 'from tf2_msgs.msg import TFMessage' fails in $py"
 echo "$want" > "$stamp"
