@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Build the workspace's tf2_msgs interface package (ros_ws/src/tf2_msgs) into a prefix, by default the venv.
 #
-#   scripts/build_tf2_msgs.sh [--prefix DIR] [--python PY]
+#   scripts/build_tf2_msgs.sh [--prefix DIR] [--python PY] [--check]
+#
+# --check: only say whether the installed build is up to date (exit 0) or not (exit 1); builds nothing.
 #
 # tf2_msgs is not on PyPI; its Jazzy definitions are in ros_ws/src/tf2_msgs and the rosidl generators,
 # ament_cmake and the typesupports are (scripts/tf2_msgs_build.lock).  colcon builds it like any ament_cmake
@@ -20,11 +22,13 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 prefix="$root/.venv"
 py=""
+check=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --prefix) prefix="$2"; shift 2 ;;
     --python) py="$2"; shift 2 ;;
-    *) echo "usage: $0 [--prefix DIR] [--python PY]" >&2; exit 2 ;;
+    --check) check=1; shift ;;
+    *) echo "usage: $0 [--prefix DIR] [--python PY] [--check]" >&2; exit 2 ;;
   esac
 done
 [ -n "$py" ] || py="$prefix/bin/python"
@@ -51,6 +55,10 @@ stamp="$prefix/share/tf2_msgs/rockar-build.sha256"
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && works; then
   say "up to date"
   exit 0
+fi
+if [ "$check" = 1 ]; then
+  say "not built, or its inputs changed since (run the bootstrap)"
+  exit 1
 fi
 
 # --- tools: cmake, make, C and C++ compilers, the Python headers -----------------------------------------

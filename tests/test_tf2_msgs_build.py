@@ -60,6 +60,10 @@ def test_up_to_date_build_is_skipped() -> None:
     if not stamp.is_file():
         pytest.skip("the bootstrap did not build tf2_msgs on this machine (see .venv/share/rockar/tf2_msgs.status)")
     res = subprocess.run(
-        ["bash", str(SCRIPT), "--prefix", sys.prefix], capture_output=True, text=True, timeout=60, check=False
+        ["bash", str(SCRIPT), "--prefix", sys.prefix, "--check"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
     )
     assert res.returncode == 0 and "up to date" in res.stderr, res.stderr
