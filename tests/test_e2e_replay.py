@@ -135,6 +135,12 @@ def test_look_away_session_through_the_full_graph(prepared: Path, tmp_path: Path
         "/rock/ground_truth/camera_pose",
     ):
         assert recorded[topic][1] == source[topic][1], topic
+    # TF recorded with the rest: live from tf_publisher (or synthesised by the recorder without tf2_msgs)
+    assert recorded["/tf_static"][1] >= 1
+    assert recorded["/tf"][1] >= 0.9 * recorded["/rock/camera_pose"][1], (
+        recorded["/tf"],
+        recorded["/rock/camera_pose"],
+    )
 
 
 def test_replaying_the_same_bag_gives_the_same_poses(prepared: Path, tmp_path: Path, ros_env: dict, ros_domain: int):
