@@ -27,7 +27,8 @@ Without a built ``tf2_msgs`` (docs/tf.md, "Fallback"), ``/tf`` and ``/tf_static`
 bag (:mod:`rock_tracking.nodes.tf_fallback`) when they would be recorded: /tf from each recorded
 ``rock/camera_pose``, /tf_static from the parameters of ``tf_fallback_source``.
 
-Diagnostics: ``messages_per_s``, ``mb_per_s``, ``received``, ``written``, ``dropped``, per-topic counts ``count:/topic``.
+Diagnostics: ``messages_per_s``, ``mb_per_s``, ``received``, ``written``, ``dropped``, per-topic counts
+``count:/topic``; ``tf_synthesised`` / ``tf_static_synthesised`` in the fallback.
 """
 
 from __future__ import annotations
