@@ -11,7 +11,7 @@
 # LD_LIBRARY_PATH, <prefix>/lib/python3.X/site-packages is the venv's, and <prefix>/share/ament_index is where
 # AMENT_PREFIX_PATH (= sys.prefix) looks.
 #
-# Idempotent and cached: the build directory (ros_ws/build/tf2_msgs) is kept, and a stamp of every input
+# Idempotent and cached: the build directory (ros_ws/build/tf2_msgs_<prefix hash>/) is kept, and a stamp of every input
 # (<prefix>/share/tf2_msgs/rockar-build.sha256) skips the build when nothing changed and the import works.
 #
 # Never fails the bootstrap: without cmake / a C and C++ compiler / make / the Python headers (and no root to
@@ -85,7 +85,8 @@ say "installing the rosidl generators and ament_cmake (scripts/tf2_msgs_build.lo
   || fallback "pip could not install scripts/tf2_msgs_build.lock"
 
 # --- colcon build, merged into the prefix -----------------------------------------------------------------
-build_base="$root/ros_ws/build"
+# one cached build directory per install prefix (CMake's cache names the prefix and the interpreter)
+build_base="$root/ros_ws/build/tf2_msgs_$(printf '%s' "$prefix" | sha256sum | cut -c1-12)"
 log="$root/ros_ws/log/tf2_msgs-build.log"
 mkdir -p "$build_base" "$(dirname "$log")"
 build() {
