@@ -1,0 +1,160 @@
+"""Tap to query (:mod:`rock_tracking.view.query`) against the ground truth of the committed site ``bags/site``.
+
+The site is prepared once (``tests/support/prepared_site.py``, pytest's cache).  Detected ids are matched to
+ground-truth ids first: sets by orientation (Hungarian on the axial angle, ``match_sets``), planes by overlap
+(each analysed point's ground-truth plane is the one of its nearest mesh facet; Hungarian on the point counts).
+The ground truth of a pixel is the facet the site renderer shows there (``RenderResult.face_id``), an
+independent ray caster; pixels within 3 px of another facet are left out (the boundary is not a fair test).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.ndimage import maximum_filter, minimum_filter
+from scipy.optimize import linear_sum_assignment
+
+from conftest import REPO
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.errors import ConfigError, RockARError
+
+SITE = REPO / "bags" / "site"
+pytestmark = pytest.mark.skipif(not (SITE / "ground_truth.json").is_file(), reason="bags/site is not committed")
+
+
+@pytest.fixture(scope="module")
+def prepared(tmp_path_factory):
+    from tests.support.prepared_site import prepared_committed_site
+
+    return prepared_committed_site(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def sq(prepared):
+    from rock_tracking.view.query import SiteQuery
+
+    return SiteQuery.load(prepared)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    gt = json.loads((SITE / "ground_truth.json").read_text())
+    face_facet = np.load(SITE / "mesh_labels.npz")["face_facet"]
+    return gt, face_facet
+
+
+def gt_plane_key(facet: dict) -> tuple[int, int] | None:
+    return (int(facet["set_id"]), int(facet["plane_id"])) if facet["set_id"] >= 0 else None
+
+
+@pytest.fixture(scope="module")
+def id_maps(sq, truth):
+    """{gt set index: detected set id}, {gt (set, plane): detected plane index}."""
+    import open3d as o3d
+
+    from rock_susceptibility.discontinuities.evaluate import match_sets
+    from rock_susceptibility.sim.site import load_site
+
+    gt, face_facet = truth
+    sets = match_sets(sq.set_orientations, [(s["dip_deg"], s["dip_direction_deg"]) for s in gt["joint_sets"]])
+    set_map = {t: sq.set_names[d] for t, d in sets.pairs}
+    # planes by overlap: ground-truth plane of each analysed point = the facet of its nearest mesh face
+    site = load_site(SITE)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(site.vertices, np.float32)), o3d.core.Tensor(np.asarray(site.faces, np.uint32))
+    )
+    prim = scene.compute_closest_points(o3d.core.Tensor(sq.xyz.astype(np.float32)))["primitive_ids"].numpy()
+    keys = [gt_plane_key(gt["facets"][int(face_facet[f])]) for f in prim]
+    gt_keys = sorted({k for k in keys if k is not None})
+    det = sorted({int(p) for p in sq.plane_index if p >= 0})
+    gi, di = {k: i for i, k in enumerate(gt_keys)}, {p: i for i, p in enumerate(det)}
+    counts = np.zeros((len(gt_keys), len(det)))
+    for k, p in zip(keys, sq.plane_index):
+        if k is not None and p >= 0:
+            counts[gi[k], di[int(p)]] += 1
+    r, c = linear_sum_assignment(-counts)
+    plane_map = {gt_keys[i]: det[j] for i, j in zip(r, c) if counts[i, j] > 0}
+    return set_map, plane_map
+
+
+def test_tapped_pixels_give_the_matched_set_and_plane_and_the_distance(sq, truth, id_maps):
+    from rock_susceptibility.sim.render import SiteRenderer
+    from rock_susceptibility.sim.site import load_site
+
+    gt, face_facet = truth
+    set_map, plane_map = id_maps
+    assert len(set_map) == len(gt["joint_sets"])  # every set found (seed 7 at 5 cm: all four)
+    cam = PinholeCamera.from_yaml(SITE / "camera.yaml")
+    T = np.asarray(gt["init_pose"]["T_slope_camera"], np.float64)
+    # a camera 1.5 m to the side, turned 8° (yaw about the slope's z): not the template's pose
+    c, s = math.cos(math.radians(8)), math.sin(math.radians(8))
+    T2 = T.copy()
+    T2[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ T[:3, :3]
+    T2[:3, 3] += [1.5, 0.3, 0.2]
+    renderer = SiteRenderer.from_site(load_site(SITE))
+    rng = np.random.default_rng(3)
+    for pose in (T, T2):
+        res = renderer.render(cam.K, cam.width, cam.height, pose, dist=cam.D, noise=False)
+        facet = np.where(res.face_id >= 0, face_facet[np.maximum(res.face_id, 0)], -1)
+        interior = (maximum_filter(facet, 7) == facet) & (minimum_filter(facet, 7) == facet) & (facet >= 0)
+        in_set = interior & (np.array([f["set_id"] for f in gt["facets"]])[np.maximum(facet, 0)] >= 0)
+        vs, us = np.nonzero(in_set)
+        pick = rng.choice(len(us), 300, replace=False)
+        uv = np.column_stack([us[pick], vs[pick]]).astype(np.float64)
+        answers = sq.query_pixels(pose, cam, uv)
+        n_set = n_plane = n_answered = n_planes_asked = 0
+        for (u, v), a in zip(uv, answers):
+            assert a is not None  # every pixel sees the rock here
+            f = gt["facets"][int(facet[int(v), int(u)])]
+            # distance along the ray = z-depth x |ray| / z of the ray (the renderer gives z-depth)
+            xy = cam.undistort_points([[u, v]])[0]
+            assert a.distance_m == pytest.approx(res.depth[int(v), int(u)] * math.hypot(1.0, *xy), abs=0.02)
+            if a.set_id is None:
+                continue
+            n_answered += 1
+            n_set += a.set_id == set_map.get(int(f["set_id"]))
+            key = gt_plane_key(f)
+            if key in plane_map:
+                n_planes_asked += 1
+                n_plane += a.plane_id == sq.planes[plane_map[key]]["id"]
+        assert n_answered >= 0.8 * len(uv), n_answered  # analysed points near most hits
+        assert n_set >= 0.95 * n_answered, (n_set, n_answered)
+        assert n_planes_asked >= 0.5 * n_answered
+        assert n_plane >= 0.9 * n_planes_asked, (n_plane, n_planes_asked)
+
+
+def test_answer_fields_and_misses(sq, truth):
+    gt, _ = truth
+    cam = PinholeCamera.from_yaml(SITE / "camera.yaml")
+    T = np.asarray(gt["init_pose"]["T_slope_camera"], np.float64)
+    a = sq.query(T, cam, cam.cx, cam.cy)
+    assert a is not None
+    d = a.to_dict()
+    json.dumps(d)  # serialisable
+    assert set(d["susceptibility"]) == {"planar", "wedge", "toppling"}
+    assert all(v is None or 0.0 <= v <= 1.0 for v in d["susceptibility"].values())
+    assert a.label().endswith(tuple("0123456789")) or "·" in a.label()
+    # the camera centre + distance x unit ray lands on the point
+    assert np.linalg.norm(a.point - T[:3, 3]) == pytest.approx(a.distance_m, rel=1e-6)
+    # outside the image, or looking away from the cliff: no answer
+    assert sq.query(T, cam, -5.0, 10.0) is None
+    assert sq.query(T, cam, cam.width + 1.0, 10.0) is None
+    T_away = T.copy()
+    T_away[:3, :3] = T[:3, :3] @ np.diag([-1.0, 1.0, -1.0])  # turned 180° about the camera's y axis
+    assert sq.query(T_away, cam, cam.cx, cam.cy) is None
+    with pytest.raises(RockARError, match="NaN"):
+        sq.query(np.full((4, 4), np.nan), cam, 1.0, 1.0)
+
+
+def test_load_names_what_is_missing(tmp_path):
+    from rock_tracking.view.query import SiteQuery
+
+    with pytest.raises(ConfigError, match="prepare all"):
+        SiteQuery.load(tmp_path / "nothing")
+    (tmp_path / "discontinuities").mkdir()
+    with pytest.raises(ConfigError, match="joint_sets.json is missing"):
+        SiteQuery.load(tmp_path)

@@ -1,0 +1,32 @@
+"""The committed synthetic site (``bags/site``) prepared once: ``rockar prepare all`` into a kept directory.
+
+``prepared_committed_site(tmp_path_factory)`` runs :func:`rock_susceptibility.cli_prepare_all.run_chain` with
+the default config (``config/prepare_site.yaml``, the committed site) into ``rockar-prepared-site/`` next to
+pytest's numbered base directories (``/tmp/pytest-of-USER/``; the project runs without the cache provider),
+so it outlives a session.
+The chain caches each stage by the hash of its inputs, config and code, so a later session (or another test
+module of the same session) reuses it in well under a second, and a change to the code re-runs what it must.
+About 35 s the first time on the 2-core machine.  Used by the field view tests (issue 22).
+"""
+
+from __future__ import annotations
+
+import fcntl
+from pathlib import Path
+
+import pytest
+
+
+def prepared_committed_site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The prepared directory of ``bags/site`` (stages discontinuities, susceptibility, template)."""
+    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+
+    out = tmp_path_factory.getbasetemp().parent / "rockar-prepared-site"
+    out.mkdir(parents=True, exist_ok=True)
+    cfg, base = load_prepare_config(None)
+    # one writer at a time: parallel sessions (xdist, two worktrees' runs) would interleave stage outputs
+    with open(out / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        status = run_chain(cfg, base, out, log=lambda s: None)
+    assert status["template"] in ("ran", "cached"), status
+    return out
