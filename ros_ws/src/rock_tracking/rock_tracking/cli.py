@@ -63,6 +63,12 @@ COMMANDS: Tree = {
         "overlay": ("rock_tracking.bench_overlay", "overlay rendering time for 1 M / 5 M point layers"),
         "system": ("rock_tracking.bench_system", "the full graph on replay: latency, drops, CPU, RSS"),
     },
+    "notes": {
+        "export": (
+            "rock_tracking.view.cli_notes",
+            "field notes as GeoJSON (WGS84, with the survey CRS) or CSV (slope frame)",
+        ),
+    },
     "demo": ("rock_tracking.demo", "the whole field session on the committed sample data, with a report"),
     "security": ("rock_tracking.security", "DDS security status and keystore tools"),
     "test": ("rock_tracking.testcmd", "run lint, type checks and the test suite"),
