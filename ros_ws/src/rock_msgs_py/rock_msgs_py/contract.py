@@ -76,6 +76,15 @@ TOPIC_TEMPLATE_EDGES = "rock/template/edges"  # visualization_msgs/Marker LINE_L
 TOPIC_OVERLAY = "rock/overlay/image"  # sensor_msgs/Image
 TOPIC_OVERLAY_COMPRESSED = "rock/overlay/image/compressed"  # sensor_msgs/CompressedImage (JPEG)
 
+# --- field view (issue 22) ---------------------------------------------------------
+TOPIC_VIEW_QUERY = "rock/view/query"  # geometry_msgs/PointStamped in slope: the tapped point (reliable)
+TOPIC_VIEW_NOTES = "rock/view/notes"  # visualization_msgs/MarkerArray in slope: the field notes (latched)
+
+# --- services (std_srvs, so any ROS 2 tool can call them) ---------------------------
+SRV_RECORDER_RECORD = "rock/recorder/record"  # std_srvs/SetBool: true = start a new bag, false = stop writing
+SRV_TRACKER_REINIT = "rock/tracker/reinit"  # std_srvs/Trigger: the edge tracker back to WAITING_FOR_INIT
+SRV_OVERLAY_SNAPSHOT = "rock/overlay/snapshot"  # std_srvs/Trigger: PNG of the current overlay + JSON sidecar
+
 # --- diagnostics -------------------------------------------------------------------
 TOPIC_DIAGNOSTICS = "diagnostics"  # diagnostic_msgs/DiagnosticArray, one per node
 

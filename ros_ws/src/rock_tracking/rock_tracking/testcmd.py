@@ -28,6 +28,11 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_msgs_py/rock_msgs_py/threads.py",
     "ros_ws/src/rock_susceptibility/rock_susceptibility/orientation.py",
     "ros_ws/src/rock_tracking/rock_tracking/launcher.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/view_msgs.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/query.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/notes.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/guide.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/cli_notes.py",
 ]
 
 
