@@ -43,6 +43,13 @@ overlay_renderer:
     edge_step_m: 0.1          # edges are tested for occlusion in pieces of this length [m]
     # --- trust -------------------------------------------------------------------------
     max_position_std_m: 0.0   # hide the map when the pose's position std (covariance) exceeds this [m]; 0 = off
+    # --- field view (issue 22): drawn on each frame with that frame's own pose -------------
+    guide.enabled: true       # guide ghost: the template's edges at its initial pose, while the pose source is not EDGE
+    guide.hint: true          # while the source is VIO, the way back in words: "move 2.0 m left, turn 10° right"
+    guide.template: ""        # template.json (or its directory) of the ghost and the initial pose; "" = no ghost
+                              # (read-only)
+    view.max_queries: 3       # tapped points of rock/view/query kept anchored on the rock, with their labels
+    snapshot.directory: snapshots  # rock/overlay/snapshot writes overlay_<stamp>.png + .json here (relative: the cwd)
     # --- output -------------------------------------------------------------------------
     jpeg_quality: 80          # rock/overlay/image/compressed, 1..100
     publish_compressed: true

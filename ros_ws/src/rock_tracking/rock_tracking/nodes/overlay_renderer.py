@@ -23,6 +23,14 @@ the overlays cost more wall time than ``render_budget`` of the camera period (a 
 is splatted on a raster half as wide, so the view keeps up instead of falling behind; diagnostics
 ``map_detail``, ``frames_low_detail``, ``detail_switches``.
 
+Field view (issue 22; :mod:`rock_tracking.overlay.annotations`), drawn on each stamp-matched frame with
+that frame's own pose: the guide ghost (the template's edges at its initial pose, ``guide.template``) while
+the pose source is not EDGE, with the hint "move 2.0 m left, turn 10° right" while it is VIO; the last
+``view.max_queries`` tapped points of ``rock/view/query`` (geometry_msgs/PointStamped, slope), labelled from
+the map layers; the field notes of the latched ``rock/view/notes`` (visualization_msgs/MarkerArray).
+Service ``rock/overlay/snapshot`` (std_srvs/Trigger): the last overlay as PNG plus a JSON sidecar (stamp,
+pose, pose source, layers) in ``snapshot.directory``; the response's ``message`` is the PNG's path.
+
 Bad input — no camera_info yet, an unsupported encoding, an empty or malformed layer, a NaN
 pose — is counted and reported in ``diagnostics`` (:meth:`RockNode.problem`) and the node keeps
 publishing the plain image with a warning banner.  Parameters (defaults and units in
@@ -34,17 +42,20 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
-from visualization_msgs.msg import Marker
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
@@ -53,10 +64,14 @@ from rock_msgs_py.image import array_to_cdr, array_to_compressed, compressed_to_
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose import stamp_to_ns
+from rock_msgs_py.view_msgs import marker_array_to_notes, point_from_msg
+from rock_susceptibility.template.model import load_template
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
+from rock_tracking.overlay.annotations import Anchor, GuideGhost, PointLabeler, draw_anchors, draw_hint
 from rock_tracking.overlay.config import LAYER_NAMES, OCCLUSION_SOURCES
 from rock_tracking.overlay.detail import DetailController
-from rock_tracking.overlay.status import draw_banner, draw_status_line
+from rock_tracking.overlay.status import draw_banner, draw_status_line, pose_problem
+from rock_tracking.view.guide import guide_hint
 
 NODE_NAME = "overlay_renderer"
 #: the renderer's camera until camera_info arrives (layers are indexed meanwhile; nothing is drawn with it)
@@ -224,6 +239,7 @@ class OverlayRendererNode(RockNode):
         self.create_timer(0.05, self.flush)
         self.set_status("layers", ",".join(self.config.layers))
         self.set_status("map_detail", 1.0)
+        self._init_view_features()
 
     # --- parameters -----------------------------------------------------------------
     def _check(self, name: str, value: Any) -> str | None:
@@ -435,6 +451,7 @@ class OverlayRendererNode(RockNode):
         except RockARError as exc:
             self.problem("bad_layer", f"layer {name}: {exc}")
         self._layers_in.add(name)  # received (an empty or bad layer too: waiting longer would not help)
+        self._labeler.set_layer(name, xyz, values)  # labels of tapped points (field view)
 
     # --- output ----------------------------------------------------------------------------
     def flush(self) -> None:
@@ -503,6 +520,7 @@ class OverlayRendererNode(RockNode):
             if pose is None and reason != "skipped":
                 self.problem("no_pose", f"no {C.TOPIC_CAMERA_POSE} for frame {stamp} ns within the wait ({reason})")
             out = self.renderer.render(rgb, T, st)
+            self._draw_view(out, T, st, stamp, header.frame_id)
             info = self.renderer.info
             for w in info.warnings:
                 self.problem("layer_missing" if "received" in w else "empty_layer", w, period=30.0)
@@ -517,6 +535,139 @@ class OverlayRendererNode(RockNode):
             )
             self.pub_jpeg.publish(jm)
         self.count("frames_out")
+
+    # --- field view (issue 22): guide ghost, anchored answers, notes, snapshots ------------------------------
+    def _init_view_features(self) -> None:
+        """Parameters, subscriptions and the snapshot service of the field view's drawings."""
+        self.guide_enabled = self.declare(
+            "guide.enabled",
+            True,
+            "draw the guide ghost (template edges at the initial pose) while the pose source is not EDGE",
+        )
+        self.guide_hint_enabled = self.declare(
+            "guide.hint", True, "while the pose source is VIO, say the way to the initial pose ('move 2.0 m left')"
+        )
+        tpl = self.declare(
+            "guide.template",
+            "",
+            "template.json (or its directory) whose edges and T_slope_camera_init make the guide ghost; '' = none",
+            read_only=True,
+        )
+        self.max_queries = self.declare(
+            "view.max_queries", 3, "tapped points (rock/view/query) kept anchored on the rock", range=(0, 50)
+        )
+        self.snapshot_dir = self.declare(
+            "snapshot.directory", "snapshots", "where rock/overlay/snapshot writes PNG + JSON (relative: the cwd)"
+        )
+        self._ghost: GuideGhost | None = None
+        self._T_init: np.ndarray | None = None
+        if tpl:
+            try:
+                t = load_template(tpl)
+            except (RockARError, OSError) as exc:
+                self.problem("guide_template", f"guide.template {tpl}: {exc}; no guide ghost", period=1e9)
+            else:
+                self._ghost = GuideGhost(t.segments, t.T_slope_camera_init)
+                self._T_init = np.asarray(t.T_slope_camera_init, np.float64)
+                self.set_status("guide_edges", len(t.segments))
+        self._labeler = getattr(self, "_labeler", PointLabeler())
+        self._queries: list[Anchor] = []
+        self._notes: list[Anchor] = []
+        self._last_frame: tuple[np.ndarray, int, str, np.ndarray | None, PoseStatus] | None = None
+        self.create_subscription(PointStamped, C.TOPIC_VIEW_QUERY, self._on_view_query, to_qos(C.QOS_RELIABLE))
+        self.create_subscription(MarkerArray, C.TOPIC_VIEW_NOTES, self._on_view_notes, to_qos(C.QOS_LATCHED))
+        self.create_service(Trigger, C.SRV_OVERLAY_SNAPSHOT, self._on_snapshot)
+        self.add_post_set_parameters_callback(self._on_view_params)
+
+    def _on_view_params(self, params: list[Parameter]) -> None:
+        """The field view's runtime parameters (validated by their descriptors before this runs)."""
+        for p in params:
+            if p.name == "guide.enabled":
+                self.guide_enabled = bool(p.value)
+            elif p.name == "guide.hint":
+                self.guide_hint_enabled = bool(p.value)
+            elif p.name == "view.max_queries":
+                self.max_queries = int(p.value)
+                self._queries = self._queries[-self.max_queries :] if self.max_queries else []
+            elif p.name == "snapshot.directory":
+                self.snapshot_dir = str(p.value)
+
+    def _on_view_query(self, msg: PointStamped) -> None:
+        try:
+            p = point_from_msg(msg, C.TOPIC_VIEW_QUERY)
+        except RockARError as exc:
+            self.problem("bad_query", str(exc))
+            return
+        self.count("queries_in")
+        self._queries = [*self._queries, Anchor(p, self._labeler.label(p), "query")][-max(int(self.max_queries), 0) :]
+        if not self.max_queries:
+            self._queries = []
+
+    def _on_view_notes(self, msg: MarkerArray) -> None:
+        try:
+            notes = marker_array_to_notes(msg, C.TOPIC_VIEW_NOTES)
+        except RockARError as exc:
+            self.problem("bad_notes", str(exc))
+            return
+        self._notes = [Anchor(p, label, "note") for _i, p, label in notes]
+        self.set_status("notes", len(self._notes))
+
+    def _draw_view(self, out: np.ndarray, T: np.ndarray | None, st: PoseStatus, stamp: int, frame_id: str) -> None:
+        """The field view's drawings on this frame, with this frame's pose ``T`` (None: no pose)."""
+        cam = self.camera
+        if cam is not None and self.guide_enabled and self._ghost is not None and st.source != C.POSE_SOURCE_EDGE:
+            self._ghost.draw(out, cam)
+            self.count("guide_frames")
+            if (
+                self.guide_hint_enabled
+                and st.source == C.POSE_SOURCE_VIO
+                and T is not None
+                and self._T_init is not None
+            ):
+                if np.all(np.isfinite(T)):
+                    draw_hint(out, guide_hint(T, self._T_init))
+        anchors = [*self._notes, *self._queries]
+        if cam is not None and anchors and T is not None and not pose_problem(T, st, self.config.max_position_std_m):
+            draw_anchors(out, cam, T, anchors)
+        self._last_frame = (out, stamp, frame_id, None if T is None else np.array(T, np.float64), st)
+
+    def _on_snapshot(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """``rock/overlay/snapshot``: the last overlay as PNG + JSON sidecar in ``snapshot.directory``."""
+        last = self._last_frame
+        if last is None:
+            response.success, response.message = False, "no overlay frame drawn yet (no camera frame with camera_info)"
+            return response
+        img, stamp, frame_id, T, st = last
+        d = Path(str(self.snapshot_dir)).expanduser()
+        png = d / f"overlay_{stamp}.png"
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            if not cv2.imwrite(str(png), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                raise OSError(f"cv2.imwrite could not write {png}")
+            sidecar = {
+                "format_version": 1,
+                "kind": "rockar_overlay_snapshot",
+                "image": png.name,
+                "stamp_ns": int(stamp),
+                "stamp": {"sec": int(stamp // 10**9), "nanosec": int(stamp % 10**9)},
+                "frame_id": frame_id,
+                "width": int(img.shape[1]),
+                "height": int(img.shape[0]),
+                "T_slope_camera": None if T is None else T.tolist(),
+                "pose_frame": C.FRAME_SLOPE,
+                "pose_source": st.source,
+                "inlier_ratio": None if math.isnan(st.inlier_ratio) else st.inlier_ratio,
+                "layers": list(self.config.layers),
+                "alpha": self.config.alpha,
+            }
+            png.with_suffix(".json").write_text(json.dumps(sidecar, indent=1))
+        except OSError as exc:
+            self.problem("snapshot", f"{C.SRV_OVERLAY_SNAPSHOT}: {exc}")
+            response.success, response.message = False, f"cannot write the snapshot: {exc}"
+            return response
+        self.count("snapshots")
+        response.success, response.message = True, str(png.resolve())
+        return response
 
 
 # status line helper kept importable for tools that annotate plain frames
