@@ -68,10 +68,10 @@ def _segments_to_pixels(
     P = A[:, None, :] + (B - A)[:, None, :] * s[None, :, None]  # (M, pieces+1, 3)
     Pc = P.reshape(-1, 3) @ T_cs[:3, :3].T + T_cs[:3, 3]
     front = Pc[:, 2] > near_m
-    uv = np.full((len(Pc), 2), np.nan)
+    flat = np.full((len(Pc), 2), np.nan)
     if front.any():
-        uv[front] = camera.project(Pc[front])
-    uv = uv.reshape(len(segments), pieces + 1, 2)
+        flat[front] = camera.project(Pc[front])
+    uv = flat.reshape(len(segments), pieces + 1, 2)
     ok = np.isfinite(uv).all(axis=2)
     lim = 4.0 * max(camera.width, camera.height)  # keep OpenCV's fixed-point coordinates in range
     ok &= (np.abs(uv) < lim).all(axis=2)
