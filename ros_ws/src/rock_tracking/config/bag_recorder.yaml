@@ -13,3 +13,4 @@ bag_recorder:
     max_queue_mb: 1024.0            # memory bound of the write queue [MB]; beyond it messages are dropped (counted)
     max_duration_s: 0.0             # stop by itself after [s]; 0 = run until SIGINT / SIGTERM
     max_messages: 0                 # stop by itself after this many messages; 0 = no limit
+    record_at_start: true           # write a bag from start-up; false = wait for the rock/recorder/record service (SetBool)

@@ -15,6 +15,10 @@ Publishes:
   so the VIO does not wait for a result that will not come)
 - ``rock/edge/debug_image`` (Image bgr8, at most ``debug_rate_hz``; sites coloured by state + guide view)
 
+Service ``rock/tracker/reinit`` (``std_srvs/Trigger``, :data:`rock_msgs_py.contract.SRV_TRACKER_REINIT`): the
+tracker goes back to WAITING_FOR_INIT at the template's predefined pose (the geologist lines the edges up
+again); the response's ``message`` says the state it left.
+
 Frames are handed to one worker thread through a bounded queue. Live (``queue_frames: 0``,
 the default) it holds one frame: a frame that arrives while the previous is still being
 tracked replaces the waiting one (``frames_dropped``). For replay, ``queue_frames: N`` keeps up
@@ -29,6 +33,7 @@ Parameters: ``config/edge_tracker.yaml``; every field of
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections import deque
 from typing import Any
@@ -37,6 +42,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import CameraInfo, Image
+from std_srvs.srv import Trigger
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
@@ -97,6 +103,7 @@ class EdgeTrackerNode(RockNode):
         self._camera_key: tuple | None = None
         self._predicted: tuple[int, np.ndarray] | None = None
         self._worker = WorkerThread(self._work, "tracker_worker")
+        self._track_lock = threading.Lock()
         self._lock = self._worker.cond
         self._queue: deque[Image] = deque()
         self._skipped: list[Any] = []  # headers of frames dropped unprocessed, until the worker reports them
@@ -115,6 +122,7 @@ class EdgeTrackerNode(RockNode):
                                  to_qos(C.QOS_RELIABLE))  # fmt: skip
         sub = self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
         self._image_topic = sub.topic_name  # after remapping (camera/image_mono in the replay graph)
+        self.create_service(Trigger, C.SRV_TRACKER_REINIT, self._on_reinit)
         self._worker.start()
         self.set_status("state", "NO_CAMERA_INFO")
         self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
@@ -163,6 +171,24 @@ class EdgeTrackerNode(RockNode):
                 self.tracker.set_camera(cam)
             self._camera_key = key
         self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
+
+    def _on_reinit(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """``rock/tracker/reinit``: back to WAITING_FOR_INIT, between two frames (after the one being tracked)."""
+        self.count("reinit")
+        with self._track_lock, self._lock:
+            tracker = self.tracker
+            if tracker is None:
+                response.success = True
+                response.message = f"waiting for init already (no {C.TOPIC_CAMERA_INFO} yet)"
+                return response
+            before = tracker.state.value
+            tracker.reset()
+            self._predicted = None  # a prediction from before the re-init must not seed the search
+        self.set_status("state", TrackerState.WAITING_FOR_INIT.value)
+        self.get_logger().info(f"re-initialisation requested ({C.SRV_TRACKER_REINIT}): {before} -> WAITING_FOR_INIT")
+        response.success = True
+        response.message = f"edge tracker back to WAITING_FOR_INIT (was {before})"
+        return response
 
     def _on_predicted(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -216,7 +242,8 @@ class EdgeTrackerNode(RockNode):
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
             try:
-                self._track(tracker, msg)
+                with self._track_lock:  # a re-init (service thread) waits for the frame being tracked
+                    self._track(tracker, msg)
             except RockARError as exc:
                 self.problem("bad_image", f"{self._image_topic}: {exc}")
             except Exception as exc:  # keep the node alive; the reason is logged and counted

@@ -21,19 +21,30 @@ stored in the bag for the player.
 Parameters (defaults in ``config/bag_recorder.yaml``): ``output``, ``topics``,
 ``all``, ``exclude_regex``, ``discovery_period_s``, ``split_size_mb``,
 ``split_duration_s``, ``compression``, ``chunk_interval_s``, ``max_queue_mb``, ``max_duration_s``,
-``max_messages``.  Diagnostics: ``messages_per_s``, ``mb_per_s``,
-``received``, ``written``, ``dropped``, per-topic counts ``count:/topic``.
+``max_messages``, ``record_at_start``.  Diagnostics: ``messages_per_s``, ``mb_per_s``,
+``received``, ``written``, ``dropped``, per-topic counts ``count:/topic``; ``recording`` (true / false),
+``bag`` (the bag directory being written, or the last one), ``bag_size_bytes`` (its files on disk),
+``free_disk_bytes`` (on the bag's file system).
+
+Service ``rock/recorder/record`` (``std_srvs/SetBool``, :data:`rock_msgs_py.contract.SRV_RECORDER_RECORD`):
+``data: true`` starts writing a *new* bag (``output``, then ``output_1``, ``output_2``…, or a new
+``rockar_<date>-<time>``), ``false`` finishes the current one (metadata, summaries); the response's
+``message`` names the bag.  Topics stay subscribed in between (nothing is written); the latched ones are
+subscribed afresh for each new bag, so every bag holds the maps, the template and the field notes.
 """
 
 from __future__ import annotations
 
 import re
+import shutil
 import time
 from pathlib import Path
+from typing import Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import SetBool
 
-from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, QosSpec
+from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, SRV_RECORDER_RECORD, QosSpec
 from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node
 from rock_tracking.bag.reader import message_class
 from rock_tracking.bag.recording import ThreadedRecorder
@@ -132,22 +143,30 @@ class BagRecorder(RockNode):
         self.max_messages = self.declare(
             "max_messages", 0, "stop after this many messages (0 = no limit)", range=(0, 2**62)
         )
-        if not output:
-            output = time.strftime("rockar_%Y_%m_%d-%H_%M_%S")
-        output = self._fresh_directory(output)
+        record_at_start = self.declare(
+            "record_at_start",
+            True,
+            "write a bag from start-up; false = wait for a call of the rock/recorder/record service",
+            read_only=True,
+        )
         self.exclude = re.compile(exclude) if exclude else None
         self.wanted = {self._absolute(t) for t in topics if t}
         if not self.wanted and not self.record_all:
             raise ValueError("bag_recorder: no topics given; set topics:=[...] or all:=true")
-        self.core = ThreadedRecorder(
-            output,
-            max_queue_mb=max_queue_mb,
-            split_size_mb=split_size or None,
-            split_duration_s=split_duration or None,
-            compression="zstd" if compression == "zstd" else None,
-            chunk_interval_s=chunk_interval,
-        )
-        self.set_status("output", str(self.core.directory))
+        self._output = output
+        self._writer_opts: dict[str, Any] = {
+            "max_queue_mb": max_queue_mb,
+            "split_size_mb": split_size or None,
+            "split_duration_s": split_duration or None,
+            "compression": "zstd" if compression == "zstd" else None,
+            "chunk_interval_s": chunk_interval,
+        }
+        self.core: ThreadedRecorder | None = None
+        self._last_bag: Path | None = None
+        self._topic_specs: dict[str, tuple[str, Any, QosSpec]] = {}  # name -> (msgtype, class, spec)
+        if record_at_start:
+            self._start_bag()
+        self.create_service(SetBool, SRV_RECORDER_RECORD, self._on_record)
         self._subs: dict[str, object] = {}
         self._failed: set[str] = set()
         self._t0 = time.monotonic()
@@ -155,9 +174,8 @@ class BagRecorder(RockNode):
         self._discover()
         self.create_timer(self.discovery_period, self._discover)
         self.create_timer(1.0, self._update_status)
-        self.get_logger().info(
-            f"recording {'all topics' if self.record_all else sorted(self.wanted)} to {self.core.directory}"
-        )
+        where = self.core.directory if self.core is not None else f"nothing until {SRV_RECORDER_RECORD} is called"
+        self.get_logger().info(f"recording {'all topics' if self.record_all else sorted(self.wanted)} to {where}")
 
     def _fresh_directory(self, output: str) -> str:
         """``output``, or ``output_1``, ``output_2``… when a bag is already there.
@@ -201,7 +219,9 @@ class BagRecorder(RockNode):
                 self._failed.add(name)
                 self.problem("unknown_type", f"cannot record {name}: {exc}")
                 continue
-            self.core.add_topic(name, msgtype, spec)
+            self._topic_specs[name] = (msgtype, cls, spec)
+            if self.core is not None:
+                self.core.add_topic(name, msgtype, spec)
             self._subs[name] = self.create_subscription(
                 cls, name, self._callback_for(name), subscription_qos(spec), raw=True
             )
@@ -209,7 +229,6 @@ class BagRecorder(RockNode):
 
     def _callback_for(self, name: str):
         clock = self.get_clock()
-        submit = self.core.submit
         # Log time = when DDS received the message (the middleware's reception timestamp, taken in its own
         # thread), publish time = when the publisher sent it, as rosbag2 records them (ros2/rosbag2#1531):
         # the time this callback runs adds the recorder's own wait for a CPU, which on a busy machine is
@@ -218,14 +237,18 @@ class BagRecorder(RockNode):
         middleware_time = not self.get_parameter("use_sim_time").value
 
         def callback(data: bytes, info: dict) -> None:
+            core = self.core
+            if core is None:  # not recording (rock/recorder/record false)
+                return
+            submit = core.submit
             recv = int(info.get("received_timestamp") or 0) if middleware_time else 0
             if recv > 0:
                 ok = submit(name, data, recv, int(info.get("source_timestamp") or 0) or recv)
             else:  # an rmw without reception timestamps, or simulated time
                 ok = submit(name, data, clock.now().nanoseconds)
             if not ok:
-                self.problem("dropped", f"write queue full ({self.core.max_queue_bytes / 1e6:.0f} MB); dropping {name}")
-            if self.max_messages and self.core.stats.received >= self.max_messages:
+                self.problem("dropped", f"write queue full ({core.max_queue_bytes / 1e6:.0f} MB); dropping {name}")
+            if self.max_messages and core.stats.received >= self.max_messages:
                 self._stop("max_messages reached")
 
         return WithMessageInfo(callback)
@@ -237,6 +260,9 @@ class BagRecorder(RockNode):
             self.context.try_shutdown()
 
     def _update_status(self) -> None:
+        self._update_bag_status()
+        if self.core is None:
+            return
         s = self.core.stats
         mps, mbs = self.core.rates()
         self.set_status("messages_per_s", f"{mps:.1f}")
@@ -253,16 +279,84 @@ class BagRecorder(RockNode):
         if self.max_duration and time.monotonic() - self._t0 >= self.max_duration:
             self._stop("max_duration_s reached")
 
+    # --- rock/recorder/record (issue 22) ----------------------------------------------------
+    def _start_bag(self) -> Path:
+        """Open a new bag (a fresh directory) and declare every topic already subscribed."""
+        output = self._output or time.strftime("rockar_%Y_%m_%d-%H_%M_%S")
+        core = ThreadedRecorder(self._fresh_directory(output), **self._writer_opts)
+        for name, (msgtype, _cls, spec) in self._topic_specs.items():
+            core.add_topic(name, msgtype, spec)
+        self.core = core
+        self._last_bag = Path(core.directory)
+        self.set_status("output", str(core.directory))
+        self.set_status("recording", "true")
+        self._update_bag_status()
+        return self._last_bag
+
+    def _stop_bag(self) -> Path | None:
+        """Finish the bag being written (everything queued is written first)."""
+        core, self.core = self.core, None
+        if core is None:
+            return None
+        core.close()
+        s = core.stats
+        self.get_logger().info(
+            f"bag {core.directory} closed: {s.written} messages written, {s.dropped} dropped, "
+            f"{s.bytes_written / 1e6:.1f} MB"
+        )
+        self.set_status("recording", "false")
+        self._update_bag_status()
+        return Path(core.directory)
+
+    def _resubscribe_latched(self) -> None:
+        """Subscribe the latched topics afresh, so the new bag gets their (last) message again."""
+        for name, (_msgtype, cls, spec) in self._topic_specs.items():
+            if spec.durability == "transient_local" and name in self._subs:
+                self.destroy_subscription(self._subs[name])
+                self._subs[name] = self.create_subscription(
+                    cls, name, self._callback_for(name), subscription_qos(spec), raw=True
+                )
+
+    def _on_record(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        try:
+            if request.data:
+                if self.core is not None:
+                    response.success, response.message = True, f"already recording to {self.core.directory}"
+                else:
+                    bag = self._start_bag()
+                    self._resubscribe_latched()
+                    response.success, response.message = True, f"recording to {bag}"
+            else:
+                bag = self._stop_bag()
+                response.success = True
+                response.message = f"stopped; bag {bag} closed" if bag else "was not recording"
+        except Exception as exc:  # a full disk or a read-only directory must not end the node
+            self.problem("record_service", f"{SRV_RECORDER_RECORD}: {exc}")
+            response.success, response.message = False, f"cannot {'start' if request.data else 'stop'}: {exc}"
+        return response
+
+    def _update_bag_status(self) -> None:
+        """Diagnostics of the bag: ``bag``, ``bag_size_bytes``, ``free_disk_bytes``, ``recording``."""
+        bag = self._last_bag
+        self.set_status("recording", "true" if self.core is not None else "false")
+        if bag is None:
+            self.set_status("bag", "")
+            return
+        self.set_status("bag", str(bag))
+        try:
+            size = sum(f.stat().st_size for f in bag.iterdir() if f.is_file()) if bag.is_dir() else 0
+            free = shutil.disk_usage(bag if bag.exists() else bag.parent).free
+        except OSError as exc:
+            self.problem("disk_status", f"cannot read the size of {bag}: {exc}", period=30.0)
+            return
+        self.set_status("bag_size_bytes", str(size))
+        self.set_status("free_disk_bytes", str(free))
+
     def destroy_node(self) -> None:
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs.clear()
-        self.core.close()
-        s = self.core.stats
-        self.get_logger().info(
-            f"bag {self.core.directory} closed: {s.written} messages written, {s.dropped} dropped, "
-            f"{s.bytes_written / 1e6:.1f} MB"
-        )
+        self._stop_bag()
         super().destroy_node()
 
 
