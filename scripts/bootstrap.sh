@@ -38,6 +38,18 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   fi
 fi
 
+# Field view (issue 22): its browser tests drive Debian's chromium through Playwright's system-executable
+# mode (never `playwright install`, which downloads a browser of its own); `rockar view` opens it in app mode.
+if [ ! -x /usr/bin/chromium ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    say "installing chromium + chromium-driver (the field view's browser and its tests)"
+    (apt-get install -y -qq chromium chromium-driver >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq chromium chromium-driver >/dev/null; }) \
+      || say "could not install chromium: the browser tests will be skipped (sudo apt-get install chromium chromium-driver)"
+  else
+    say "no /usr/bin/chromium: the field view's browser tests will be skipped; run 'sudo apt-get install chromium chromium-driver'"
+  fi
+fi
+
 if [ ! -x "$venv/bin/python" ]; then
   say "creating $venv with $py"
   "$py" -m venv "$venv" || { say "'$py -m venv' failed: on Debian install python3-venv"; exit 1; }

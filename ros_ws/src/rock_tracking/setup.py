@@ -15,7 +15,7 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
         ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
     ],
-    package_data={PACKAGE: ["data/*", "data/**/*"]},
+    package_data={PACKAGE: ["data/*", "data/**/*", "view/static/*"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="RockAR developers",
@@ -35,6 +35,7 @@ setup(
             "bag_recorder = rock_tracking.nodes.recorder:main",
             "bag_player = rock_tracking.nodes.player:main",
             "topic_monitor = rock_tracking.nodes.topic_monitor:main",
+            "field_view = rock_tracking.nodes.field_view:main",
         ],
     },
 )

@@ -1,0 +1,325 @@
+// RockAR field view page: one WebSocket to the field_view node; offline (no network fetch but its own server).
+// Frames: binary [u32 LE header length][JSON header][JPEG]; the newest frame is decoded, older ones dropped.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+const S = {
+  ws: null, id: 1, pending: new Map(), decoding: false, next: null, frame: null, mode: "query",
+  opacity: 0.6, guideOn: true, recording: false, lastRecordState: null, noteTag: "", tags: [],
+  // measurements read by the tests and the bench (window.rockarView)
+  frames: 0, decodedTimes: [], latencies: [], log: [], queries: [], lastStatus: null, errors: new Map(),
+};
+window.rockarView = S;
+
+function nowMs() { return performance.timeOrigin + performance.now(); }
+
+function connect() {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  const ws = new WebSocket(`${proto}//${location.host}/ws`);
+  ws.binaryType = "arraybuffer";
+  S.ws = ws;
+  ws.onopen = () => { setLink(true); };
+  ws.onclose = () => { setLink(false); setTimeout(connect, 1000); };
+  ws.onmessage = (ev) => {
+    if (typeof ev.data === "string") onText(ev.data);
+    else onFrame(ev.data);
+  };
+}
+
+function setLink(up) {
+  $("link").textContent = up ? "connected" : "not connected to the tablet's RockAR";
+  if (up) clearError("link"); else setError("link", "The view lost its connection to RockAR; retrying…");
+}
+
+function send(msg) {
+  if (!S.ws || S.ws.readyState !== WebSocket.OPEN) {
+    showResult("Not connected: the command was not sent.");
+    return null;
+  }
+  msg.id = S.id++;
+  S.pending.set(msg.id, { type: msg.type, t0: performance.now() });
+  S.ws.send(JSON.stringify(msg));
+  return msg.id;
+}
+
+// --- frames ----------------------------------------------------------------------------------
+function onFrame(buf) {
+  S.next = buf;  // newest wins: a frame that arrives while one is decoding replaces the waiting one
+  if (!S.decoding) decodeNext();
+}
+
+async function decodeNext() {
+  const buf = S.next;
+  S.next = null;
+  if (!buf) return;
+  S.decoding = true;
+  try {
+    const n = new DataView(buf).getUint32(0, true);
+    const meta = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+    const bmp = await createImageBitmap(new Blob([new Uint8Array(buf, 4 + n)], { type: "image/jpeg" }));
+    const t = nowMs();
+    draw(bmp);
+    S.frame = { meta, w: bmp.width, h: bmp.height };
+    bmp.close();
+    S.frames += 1;
+    S.decodedTimes.push(t);
+    while (S.decodedTimes.length && t - S.decodedTimes[0] > 2000) S.decodedTimes.shift();
+    if (meta.cam_pub_ms) {
+      const lat = t - meta.cam_pub_ms;
+      S.latencies.push(lat);
+      if (S.latencies.length > 30) S.latencies.shift();
+    }
+    S.log.push([meta.stamp_ns, t, meta.cam_pub_ms || null]);
+    if (S.log.length > 20000) S.log.splice(0, 10000);
+    $("waiting").hidden = true;
+  } catch (e) {
+    setError("decode", "A frame could not be shown (" + e + ").");
+  }
+  S.decoding = false;
+  if (S.next) decodeNext();
+}
+
+function draw(bmp) {
+  const c = $("view");
+  const dpr = window.devicePixelRatio || 1;
+  const W = Math.round(c.clientWidth * dpr), H = Math.round(c.clientHeight * dpr);
+  if (c.width !== W || c.height !== H) { c.width = W; c.height = H; }
+  const ctx = c.getContext("2d");
+  const s = Math.min(W / bmp.width, H / bmp.height);  // letterbox: the whole image, aspect kept
+  const w = bmp.width * s, h = bmp.height * s;
+  const x = (W - w) / 2, y = (H - h) / 2;
+  ctx.fillStyle = "#000";
+  ctx.fillRect(0, 0, W, H);
+  ctx.drawImage(bmp, x, y, w, h);
+  S.box = { x: x / dpr, y: y / dpr, w: w / dpr, h: h / dpr };
+}
+
+function updateRates() {
+  const n = S.decodedTimes.length;
+  const fps = n > 1 ? (1000 * (n - 1)) / (S.decodedTimes[n - 1] - S.decodedTimes[0]) : 0;
+  $("fps").textContent = n > 1 && nowMs() - S.decodedTimes[n - 1] < 2000 ? fps.toFixed(1) : "0";
+  if (S.latencies.length) {
+    const sorted = [...S.latencies].sort((a, b) => a - b);
+    $("latency").textContent = sorted[Math.floor(sorted.length / 2)].toFixed(0) + " ms";
+  }
+  if (S.frame && nowMs() - S.decodedTimes[n - 1] > 3000) setError("frames", "No AR frames for 3 s: is the camera connected?");
+  else clearError("frames");
+}
+
+// --- messages from the node ------------------------------------------------------------------
+function onText(text) {
+  let m;
+  try { m = JSON.parse(text); } catch (e) { return; }
+  if (m.id !== undefined && m.id !== null && S.pending.has(m.id)) {
+    const p = S.pending.get(m.id);
+    S.pending.delete(m.id);
+    m.roundtrip_ms = performance.now() - p.t0;
+  }
+  switch (m.type) {
+    case "status": onStatus(m); break;
+    case "legend": onLegend(m); break;
+    case "hello": onHello(m); break;
+    case "notes": $("notes-count").textContent = `${m.count} note(s) on this site`; break;
+    case "reply": onReply(m); break;
+    case "error":
+      showResult("Refused: " + m.reason);
+      if (m.what === "query" || m.what === "note_add") showAnswer(null, m.reason);
+      break;
+  }
+}
+
+function onHello(m) {
+  S.tags = m.note_tags || [];
+  const box = $("note-tags");
+  box.textContent = "";
+  for (const tag of S.tags) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.textContent = tag;
+    b.setAttribute("aria-pressed", "false");
+    b.onclick = () => {
+      S.noteTag = S.noteTag === tag ? "" : tag;
+      for (const x of box.children) x.setAttribute("aria-pressed", String(x.textContent === S.noteTag));
+    };
+    box.appendChild(b);
+  }
+}
+
+function fmt(v, digits, unit) {
+  return v === null || v === undefined || Number.isNaN(v) ? "–" : Number(v).toFixed(digits) + (unit || "");
+}
+
+function onStatus(m) {
+  S.lastStatus = m;
+  const src = (m.source || "NONE").toUpperCase();
+  const badge = $("source");
+  badge.textContent = src;
+  badge.className = "badge " + (src === "EDGE" ? "edge" : src === "VIO" ? "vio" : "none");
+  $("inliers").textContent = fmt(m.inlier_ratio, 2);
+  $("since-lock").textContent = m.since_lock_s === null || m.since_lock_s === undefined ? "never" : fmt(m.since_lock_s, 1, " s");
+  $("sigma").textContent = m.sigma_m === null || m.sigma_m === undefined ? "–" : fmt(100 * m.sigma_m, 1, " cm");
+  const locked = src === "EDGE";
+  $("guide").hidden = locked || !S.guideOn;
+  $("guide-hint").textContent = m.guide_hint || "";
+  if (m.layer) markLayer(m.layer);
+  if (typeof m.opacity === "number" && document.activeElement !== $("opacity")) setOpacityUi(m.opacity);
+  if (typeof m.guide_enabled === "boolean") setGuideUi(m.guide_enabled);
+  const rec = m.recorder;
+  if (rec) {
+    S.recording = !!rec.recording;
+    const b = $("record");
+    b.textContent = S.recording ? "Stop recording" : "Record";
+    b.setAttribute("aria-pressed", String(S.recording));
+    $("record-info").textContent = rec.text || "recorder: unknown";
+  }
+  // plain-words problems from the graph (camera disconnected, template not found, …)
+  const now = new Set();
+  for (const e of m.errors || []) { now.add("g:" + e); setError("g:" + e, e); }
+  for (const k of [...S.errors.keys()]) if (k.startsWith("g:") && !now.has(k)) clearError(k);
+}
+
+function onLegend(m) {
+  $("legend-title").textContent = m.title || "Legend";
+  const bar = $("colorbar");
+  bar.textContent = "";
+  for (const c of m.colors || []) {
+    const s = document.createElement("span");
+    s.style.background = c;
+    bar.appendChild(s);
+  }
+  $("legend-min").textContent = m.min_label || "";
+  $("legend-max").textContent = m.max_label || "";
+  $("legend-units").textContent = m.units || "";
+  $("legend").hidden = !(m.colors && m.colors.length);
+}
+
+function onReply(m) {
+  switch (m.what) {
+    case "query":
+      S.queries.push({ ms: m.roundtrip_ms, result: m.result || null });
+      showAnswer(m.result, m.result ? null : "Nothing of the site model at that point.");
+      break;
+    case "note_add": showResult(`Note saved (${m.note_id}).`); $("note-text").value = ""; break;
+    case "record": showResult(m.message || (m.on ? "Recording." : "Recording stopped.")); break;
+    case "reinit": showResult(m.message || "Tracker re-initialising."); break;
+    case "snapshot": showResult(m.message || "Snapshot saved."); break;
+    case "set_layer": markLayer(m.layer); break;
+    case "set_guide": setGuideUi(m.on); break;
+  }
+}
+
+function showResult(text) { $("action-result").textContent = text; }
+
+function showAnswer(r, problem) {
+  const box = $("answer");
+  box.textContent = "";
+  if (!r) {
+    box.textContent = problem || "No answer.";
+  } else {
+    const rows = [
+      ["joint set", r.set_id || "none"],
+      ["plane", r.plane_id || "none"],
+      ["dip / dip dir.", `${fmt(r.dip_deg, 0, "°")} / ${fmt(r.dip_direction_deg, 0, "°")}`],
+      ["distance", fmt(r.distance_m, 1, " m")],
+    ];
+    for (const [k, v] of Object.entries(r.susceptibility || {})) rows.push([k + " susceptibility", fmt(v, 2)]);
+    const t = document.createElement("table");
+    for (const [k, v] of rows) {
+      const tr = t.insertRow();
+      tr.insertCell().textContent = k;
+      const td = tr.insertCell();
+      td.textContent = v;
+      td.dataset.key = k;
+    }
+    box.appendChild(t);
+  }
+  box.hidden = false;
+}
+
+const errorsShown = () => S.errors;
+function setError(key, text) {
+  if (S.errors.get(key) === text) return;
+  S.errors.set(key, text);
+  renderErrors();
+}
+function clearError(key) { if (S.errors.delete(key)) renderErrors(); }
+function renderErrors() {
+  const ul = $("errors");
+  ul.textContent = "";
+  for (const t of errorsShown().values()) {
+    const li = document.createElement("li");
+    li.textContent = t;
+    ul.appendChild(li);
+  }
+}
+
+// --- controls --------------------------------------------------------------------------------
+function markLayer(layer) {
+  for (const b of $("layers").children) {
+    const on = b.dataset.layer === layer;
+    b.classList.toggle("on", on);
+    b.setAttribute("aria-pressed", String(on));
+  }
+}
+function setOpacityUi(v) {
+  S.opacity = v;
+  $("opacity").value = String(Math.round(v * 100));
+  $("opacity-value").textContent = Math.round(v * 100) + " %";
+}
+function setGuideUi(on) {
+  S.guideOn = on;
+  const b = $("guide-toggle");
+  b.textContent = on ? "Guide on" : "Guide off";
+  b.setAttribute("aria-pressed", String(on));
+  const src = S.lastStatus ? (S.lastStatus.source || "NONE").toUpperCase() : "NONE";
+  $("guide").hidden = !on || src === "EDGE";
+}
+function sendOpacity(v) {
+  v = Math.min(1, Math.max(0, Math.round(v * 100) / 100));
+  setOpacityUi(v);
+  send({ type: "set_opacity", value: v });
+}
+function setMode(mode) {
+  S.mode = mode;
+  $("mode-query").setAttribute("aria-pressed", String(mode === "query"));
+  $("mode-query").classList.toggle("on", mode === "query");
+  $("mode-note").setAttribute("aria-pressed", String(mode === "note"));
+  $("mode-note").classList.toggle("on", mode === "note");
+  $("note-editor").hidden = mode !== "note";
+}
+
+function onTap(ev) {
+  if (!S.frame || !S.box) return;
+  const r = $("view").getBoundingClientRect();
+  const x = ev.clientX - r.left - S.box.x, y = ev.clientY - r.top - S.box.y;
+  if (x < 0 || y < 0 || x > S.box.w || y > S.box.h) return;  // on the letterbox bars
+  const u = x / S.box.w, v = y / S.box.h;
+  const stamp_ns = String(S.frame.meta.stamp_ns);
+  if (S.mode === "note") {
+    const text = $("note-text").value.trim();
+    if (!text && !S.noteTag) { showResult("Type a note or choose a tag first."); return; }
+    send({ type: "note_add", u, v, stamp_ns, text, tag: S.noteTag });
+  } else {
+    send({ type: "query", u, v, stamp_ns });
+  }
+}
+
+function init() {
+  for (const b of $("layers").children) b.onclick = () => { markLayer(b.dataset.layer); send({ type: "set_layer", layer: b.dataset.layer }); };
+  $("opacity").onchange = () => sendOpacity(Number($("opacity").value) / 100);
+  $("opacity").oninput = () => { $("opacity-value").textContent = $("opacity").value + " %"; };
+  $("opacity-down").onclick = () => sendOpacity(S.opacity - 0.1);
+  $("opacity-up").onclick = () => sendOpacity(S.opacity + 0.1);
+  $("guide-toggle").onclick = () => send({ type: "set_guide", on: !S.guideOn });
+  $("mode-query").onclick = () => setMode("query");
+  $("mode-note").onclick = () => setMode("note");
+  $("record").onclick = () => send({ type: "record", on: !S.recording });
+  $("reinit").onclick = () => send({ type: "reinit" });
+  $("snapshot").onclick = () => send({ type: "snapshot" });
+  $("view").addEventListener("pointerup", onTap);
+  $("answer").onclick = () => { $("answer").hidden = true; };
+  setInterval(updateRates, 500);
+  connect();
+}
+
+document.addEventListener("DOMContentLoaded", init);
