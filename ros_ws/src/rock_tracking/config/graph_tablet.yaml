@@ -54,6 +54,8 @@ nodes:
     package: rock_tracking
     executable: overlay_renderer
     params_file: pkg://rock_tracking/config/overlay_renderer.yaml
+    parameters:
+      guide.template: ~/rockar/site/template/template.json      # EDIT (the guide ghost at the initial pose)
   - name: bag_recorder
     package: rock_tracking
     executable: bag_recorder

@@ -563,7 +563,7 @@ class OverlayRendererNode(RockNode):
         self._T_init: np.ndarray | None = None
         if tpl:
             try:
-                t = load_template(tpl)
+                t = load_template(Path(str(tpl)).expanduser())
             except (RockARError, OSError) as exc:
                 self.problem("guide_template", f"guide.template {tpl}: {exc}; no guide ghost", period=1e9)
             else:
