@@ -164,7 +164,7 @@ def load_tracker_model(path: str | Path) -> TrackerModel:
     try:
         from rock_susceptibility.template.model import load_template  # type: ignore[import-not-found]
     except ImportError:
-        load_template = None
+        load_template = None  # type: ignore[assignment]
     if load_template is not None:
         return TrackerModel.from_template(load_template(p), source=str(p))
     if p.is_dir():

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -161,8 +162,8 @@ class SiteQuery:
         dip: ArrayLike,
         dip_dir: ArrayLike,
         set_names: list[str],
-        planes: dict[int, dict[str, Any]],
-        layers: dict[str, tuple[ArrayLike, ArrayLike]],
+        planes: Mapping[int, Mapping[str, Any]],
+        layers: Mapping[str, tuple[ArrayLike, ArrayLike]],
         origin: ArrayLike = (0.0, 0.0, 0.0),
         *,
         max_gap_m: float = 0.15,
