@@ -177,3 +177,24 @@ def test_query_and_note_are_drawn_with_each_frames_pose_and_snapshot(node, tmp_p
     bad = point_stamped(P, frame_id="odom")
     node._on_view_query(bad)
     assert int(node._counters["bad_query"]) == 1
+
+
+def test_tapped_points_are_labelled_off_the_executor_thread(node):
+    import time
+
+    from rock_msgs_py.pointcloud import map_cloud_to_msg
+
+    T0 = node.scene.T_slope_camera_init
+    P = (T0 @ [0.0, 0.0, 5.0, 1.0])[:3]
+    xyz = (P + np.random.default_rng(0).uniform(-0.5, 0.5, (2000, 3))).astype(np.float32)
+    node.on_layer("planar", map_cloud_to_msg(xyz, None, "slope", STAMP, susceptibility=np.full(2000, 0.75, np.float32)))
+    node._on_view_query(point_stamped(P))
+    assert node._queries[-1].label in ("…", "planar 0.75")  # the pin is there at once
+    deadline = time.monotonic() + 20.0
+    while node._queries[-1].label == "…" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert node._queries[-1].label == "planar 0.75"
+    node._on_view_query(point_stamped(P + [0.1, 0.0, 0.0]))  # trees built: labelled at once
+    assert node._queries[-1].label == "planar 0.75"
+    node.set_parameters([Parameter("view.max_queries", value=1)])
+    assert len(node._queries) == 1

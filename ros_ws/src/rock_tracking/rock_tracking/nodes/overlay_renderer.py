@@ -44,6 +44,7 @@ import dataclasses
 import functools
 import json
 import math
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -572,6 +573,7 @@ class OverlayRendererNode(RockNode):
                 self.set_status("guide_edges", len(t.segments))
         self._labeler = getattr(self, "_labeler", PointLabeler())
         self._queries: list[Anchor] = []
+        self._labelling = False
         self._notes: list[Anchor] = []
         self._last_frame: tuple[np.ndarray, int, str, np.ndarray | None, PoseStatus] | None = None
         self.create_subscription(PointStamped, C.TOPIC_VIEW_QUERY, self._on_view_query, to_qos(C.QOS_RELIABLE))
@@ -599,9 +601,25 @@ class OverlayRendererNode(RockNode):
             self.problem("bad_query", str(exc))
             return
         self.count("queries_in")
-        self._queries = [*self._queries, Anchor(p, self._labeler.label(p), "query")][-max(int(self.max_queries), 0) :]
         if not self.max_queries:
-            self._queries = []
+            return
+        # labels come from k-d trees of the map layers: built once, off the executor thread (a big map takes
+        # seconds), the pin shows at once with "…" until then
+        label = self._labeler.label(p) if self._labeler.ready() else "…"
+        self._queries = [*self._queries, Anchor(p, label, "query")][-int(self.max_queries) :]
+        if label == "…" and not self._labelling:
+            self._labelling = True
+            threading.Thread(target=self._label_queries, name="query_labels", daemon=True).start()
+
+    def _label_queries(self) -> None:
+        """Build the labeller's trees, then label the pins that wait for it (a new list: atomic for the reader)."""
+        try:
+            self._labeler.prepare()
+            self._queries = [Anchor(a.point, self._labeler.label(a.point), a.kind) for a in self._queries]
+        except Exception as exc:  # a label is a nicety: never lose the node over it
+            self.problem("query_label", f"cannot label tapped points from the map layers: {exc!r}")
+        finally:
+            self._labelling = False
 
     def _on_view_notes(self, msg: MarkerArray) -> None:
         try:

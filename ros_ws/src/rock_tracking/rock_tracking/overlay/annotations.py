@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -188,29 +189,47 @@ class PointLabeler:
     """Short labels of slope-frame points from the map layers (see the module docstring).
 
     ``set_layer(name, xyz, values)`` with ``name`` "joint_sets" (0-based set index, -1 none) or a mechanism
-    (susceptibility index); the trees are built when a label is first asked for.  ``max_gap_m``: layer
-    points farther than this from the point are not used [m].
+    (susceptibility index); the k-d trees are built by :meth:`prepare` (or when a label is first asked for).
+    ``max_gap_m``: layer points farther than this from the point are not used [m].  A tree is kept with the
+    arrays it was built from, so a layer replaced while another thread prepares is never mixed up.
     """
 
     def __init__(self, max_gap_m: float = 0.3) -> None:
         self.max_gap_m = float(max_gap_m)
-        self._data: dict[str, tuple[F64, F64]] = {}
-        self._trees: dict[str, cKDTree] = {}
+        self._data: dict[str, tuple[NDArray[Any], NDArray[Any]]] = {}
+        self._trees: dict[str, tuple[tuple[NDArray[Any], NDArray[Any]], cKDTree]] = {}
 
     def set_layer(self, name: str, xyz: ArrayLike, values: ArrayLike | None) -> None:
         if values is None:
             return
-        p = np.asarray(xyz, np.float64).reshape(-1, 3)
-        self._data[name] = (p, np.asarray(values, np.float64).reshape(len(p)))
-        self._trees.pop(name, None)
+        p = np.asarray(xyz).reshape(-1, 3)  # the caller's arrays, not copies (maps may hold millions of points)
+        self._data[name] = (p, np.asarray(values).reshape(len(p)))
+
+    def _tree(self, name: str) -> tuple[tuple[NDArray[Any], NDArray[Any]], cKDTree] | None:
+        data = self._data.get(name)
+        if data is None or not len(data[0]):
+            return None
+        entry = self._trees.get(name)
+        if entry is None or entry[0] is not data:
+            entry = self._trees[name] = (data, cKDTree(data[0]))
+        return entry
+
+    def ready(self) -> bool:
+        """Every layer's tree is built (labels cost microseconds from here)."""
+        return all(name in self._trees and self._trees[name][0] is d for name, d in list(self._data.items()))
+
+    def prepare(self) -> None:
+        """Build the missing trees (~0.5 s per million points; the node runs this off its executor thread)."""
+        for name in list(self._data):
+            self._tree(name)
 
     def _nearest(self, name: str, point: F64) -> float | None:
-        if name not in self._data or not len(self._data[name][0]):
+        entry = self._tree(name)
+        if entry is None:
             return None
-        if name not in self._trees:
-            self._trees[name] = cKDTree(self._data[name][0])
-        d, i = self._trees[name].query(point, k=1, distance_upper_bound=self.max_gap_m)
-        return float(self._data[name][1][int(i)]) if np.isfinite(d) else None
+        (_xyz, values), tree = entry
+        d, i = tree.query(point, k=1, distance_upper_bound=self.max_gap_m)
+        return float(values[int(i)]) if np.isfinite(d) else None
 
     def label(self, point: ArrayLike) -> str:
         """``"J2 · planar 0.62"`` (the set, then the largest susceptibility), or the height when nothing is near."""
