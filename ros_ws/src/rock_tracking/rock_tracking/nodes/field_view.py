@@ -58,6 +58,7 @@ from rock_msgs_py.pose import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
 from rock_tracking.view.notes import NOTES_FILE, PRESET_TAGS, NoteError, NoteStore
 from rock_tracking.view.protocol import LAYER_CHOICES, Control, ControlError, cdr_to_compressed
+from rock_tracking.view.query import SiteQuery
 from rock_tracking.view.server import ServerConfig, ViewServer, new_token
 
 NODE_NAME = "field_view"
@@ -155,8 +156,10 @@ class FieldViewNode(RockNode):
         self._opacity = 0.6
         self._guide_enabled = True
         self._errors_local: dict[str, str] = {}
-        self._query: Any = None  # SiteQuery, loaded on first use (a few seconds)
+        self._query: SiteQuery | None = None  # loaded in the background at start-up (a few seconds)
         self._query_error: str | None = None
+        self._query_lock = threading.Lock()
+        threading.Thread(target=self._load_site_query, name="view_site", daemon=True).start()
         self._T_init: np.ndarray | None = None
         self._load_init_pose()
 
@@ -242,17 +245,22 @@ class FieldViewNode(RockNode):
         if server is not None:
             server.publish({"type": "notes", "count": len(notes)})
 
-    def _site_query(self) -> Any:
-        if self._query is None and self._query_error is None:
+    def _load_site_query(self) -> None:
+        """Load the site model for tap queries (a few seconds: a background thread at start-up)."""
+        with self._query_lock:
+            if self._query is not None or self._query_error is not None:
+                return
             if not self.prepared_dir:
                 self._query_error = "tap queries need the prepared site: set the field_view parameter prepared_dir"
-            else:
-                try:
-                    from rock_tracking.view.query import SiteQuery
+                return
+            try:
+                self._query = SiteQuery.load(Path(self.prepared_dir).expanduser())
+            except (RockARError, OSError, ValueError) as exc:
+                self._query_error = f"site model not loaded: {exc}"
+                self._errors_local["query"] = self._query_error
 
-                    self._query = SiteQuery.load(Path(self.prepared_dir).expanduser())
-                except (RockARError, OSError, ValueError) as exc:
-                    self._query_error = f"site model not loaded: {exc}"
+    def _site_query(self) -> SiteQuery:
+        self._load_site_query()  # waits for the start-up load when it is still running
         if self._query is None:
             raise ControlError(self._query_error or "site model not loaded")
         return self._query

@@ -7,7 +7,7 @@ const S = {
   ws: null, id: 1, pending: new Map(), decoding: false, next: null, frame: null, mode: "query",
   opacity: 0.6, guideOn: true, recording: false, lastRecordState: null, noteTag: "", tags: [],
   // measurements read by the tests and the bench (window.rockarView)
-  frames: 0, decodedTimes: [], latencies: [], log: [], queries: [], lastStatus: null, errors: new Map(),
+  frames: 0, decodedTimes: [], latencies: [], log: [], queries: [], replies: [], lastStatus: null, errors: new Map(),
 };
 window.rockarView = S;
 
@@ -194,6 +194,8 @@ function onLegend(m) {
 }
 
 function onReply(m) {
+  S.replies.push({ what: m.what, ms: m.ms, roundtrip_ms: m.roundtrip_ms });
+  if (S.replies.length > 200) S.replies.shift();
   switch (m.what) {
     case "query":
       S.queries.push({ ms: m.roundtrip_ms, result: m.result || null });
