@@ -62,6 +62,7 @@ COMMANDS: Tree = {
         "vio": ("rock_tracking.bench_vio", "VIO fallback time per frame and drift"),
         "overlay": ("rock_tracking.bench_overlay", "overlay rendering time for 1 M / 5 M point layers"),
         "system": ("rock_tracking.bench_system", "the full graph on replay: latency, drops, CPU, RSS"),
+        "view": ("rock_tracking.bench_view", "the field view in headless Chromium on replay: fps, latency, CPU"),
     },
     "notes": {
         "export": (
@@ -69,6 +70,7 @@ COMMANDS: Tree = {
             "field notes as GeoJSON (WGS84, with the survey CRS) or CSV (slope frame)",
         ),
     },
+    "view": ("rock_tracking.view.cli_view", "open the field view (the tablet's AR screen) or print its URL"),
     "demo": ("rock_tracking.demo", "the whole field session on the committed sample data, with a report"),
     "security": ("rock_tracking.security", "DDS security status and keystore tools"),
     "test": ("rock_tracking.testcmd", "run lint, type checks and the test suite"),
