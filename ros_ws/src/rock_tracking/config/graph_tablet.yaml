@@ -56,6 +56,13 @@ nodes:
     params_file: pkg://rock_tracking/config/overlay_renderer.yaml
     parameters:
       guide.template: ~/rockar/site/template/template.json      # EDIT (the guide ghost at the initial pose)
+  - name: field_view                   # the tablet's AR screen: `rockar view` opens it (127.0.0.1 only unless
+    package: rock_tracking             # the remote switch is on; then a token, see docs/FIELD_VIEW.md)
+    executable: field_view
+    params_file: pkg://rock_tracking/config/field_view.yaml
+    parameters:
+      prepared_dir: ~/rockar/site                               # EDIT: tap queries, legend, field notes
+    nice: 5                            # off the camera -> overlay path
   - name: bag_recorder
     package: rock_tracking
     executable: bag_recorder
