@@ -146,7 +146,7 @@ def build_graph(
             "params_file": "pkg://rock_tracking/config/overlay_renderer.yaml",
             # the bag's JPEG frames, decoded in the renderer: cheaper than receiving rgb8 (1280x720: ~4.7 ms
             # against ~7 ms), and the player then publishes no rgb8 frames at all
-            "parameters": {"image_transport": "compressed"},
+            "parameters": {"image_transport": "compressed", "guide.template": str(template)},  # guide ghost
         },
         {
             "name": "topic_monitor",
@@ -214,6 +214,77 @@ def build_graph(
     }
 
 
+def view_node(prepared: Path, state_dir: Path, port: int = 0) -> dict[str, Any]:
+    """The ``field_view`` node of a replay graph (the tablet's AR screen; ``rockar view --state-dir`` opens it).
+
+    ``port`` 0 = any free port (its URL is in ``state_dir/view.json``); notes go to ``state_dir/notes.json``
+    so a demo never writes into the prepared site."""
+    return {
+        "name": "field_view",
+        "package": "rock_tracking",
+        "executable": "field_view",
+        "params_file": "pkg://rock_tracking/config/field_view.yaml",
+        "parameters": {
+            "prepared_dir": str(prepared),
+            "state_dir": str(state_dir),
+            "notes_path": str(state_dir / "notes.json"),
+            "port": int(port),
+        },
+        "nice": NICE_OFF_PATH,
+    }
+
+
+def view_screenshot(state_dir: Path, out: Path, stop: threading.Event, after_s: float = 3.0) -> str:
+    """Open the running view in headless chromium and save a PNG of it once frames flow (+ ``after_s``).
+
+    Returns what happened in words (the report says it); never raises."""
+    import json
+
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        return "no screenshot of the field view: playwright is not installed"
+    if not Path("/usr/bin/chromium").is_file():
+        return "no screenshot of the field view: no /usr/bin/chromium (sudo apt-get install chromium)"
+    deadline = time.monotonic() + 120.0
+    url = None
+    while url is None and time.monotonic() < deadline and not stop.is_set():
+        try:
+            url = json.loads((state_dir / "view.json").read_text())["url"]
+        except (OSError, ValueError, KeyError):
+            time.sleep(0.2)
+    if url is None:
+        return "no screenshot of the field view: it did not start"
+    import tempfile
+
+    profile = tempfile.mkdtemp(prefix="rockar_demo_chromium_")
+    try:
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(
+                profile,
+                executable_path="/usr/bin/chromium",
+                headless=True,
+                args=["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--no-first-run"],
+                viewport={"width": 1280, "height": 800},
+            )
+            page = ctx.new_page()
+            page.goto(url)
+            page.wait_for_function("() => window.rockarView && window.rockarView.frames > 0", timeout=120000)
+            # a moment with the tracker locked (EDGE) when there is one, else after_s
+            t_end = time.monotonic() + 20.0
+            time.sleep(after_s)
+            while time.monotonic() < t_end and page.text_content("#source") != "EDGE" and not stop.is_set():
+                time.sleep(0.2)
+            page.screenshot(path=str(out))
+            frames = page.evaluate("() => window.rockarView.frames")
+            ctx.close()
+    except Exception as exc:  # a screenshot is a nice-to-have: the demo's report goes on without it
+        return f"no screenshot of the field view: {exc}"
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+    return f"field view screenshot after {frames} frames in headless chromium: {out.name}"
+
+
 def video_from_bag(bag: Path, out: Path, topic: str = C.TOPIC_OVERLAY_COMPRESSED, fps: float = 30.0) -> int:
     """Write the recorded overlay frames of ``bag`` to an MP4; returns the number of frames."""
     import cv2
@@ -261,6 +332,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--domain", type=int, default=77, help="ROS_DOMAIN_ID of the demo graph")
     parser.add_argument("--force", action="store_true", help="re-run the offline preparation")
     parser.add_argument("--verbose", action="store_true", help="stream every node's log to the terminal")
+    parser.add_argument(
+        "--view",
+        action="store_true",
+        help="also run the field view (the tablet's AR screen; open it with `rockar view --state-dir OUT/view`); "
+        "the report gets a screenshot of it",
+    )
+    parser.add_argument("--view-port", type=int, default=8470, help="TCP port of the field view (with --view)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -296,7 +374,13 @@ def run(args: argparse.Namespace) -> int:
     if session_bag.exists():
         shutil.rmtree(session_bag)
     graph_file = out / "graph.yaml"
-    graph_file.write_text(yaml.safe_dump(build_graph(bag, prepared, session_bag, args.domain, args.rate)))
+    graph_dict = build_graph(bag, prepared, session_bag, args.domain, args.rate)
+    view_state = out / "view"
+    if args.view:
+        (view_state / "view.json").unlink(missing_ok=True)
+        graph_dict["nodes"].insert(-1, view_node(prepared, view_state, args.view_port))
+        print(f"      field view: `rockar view --state-dir {view_state}` (http://127.0.0.1:{args.view_port}/)")
+    graph_file.write_text(yaml.safe_dump(graph_dict))
     try:
         graph = load_graph(graph_file)
     except GraphError as exc:
@@ -308,11 +392,25 @@ def run(args: argparse.Namespace) -> int:
     result: dict[str, int] = {}
     th = threading.Thread(target=lambda: result.__setitem__("code", launcher.run()), daemon=True)
     th.start()
+    shot_note: list[str] = []
+    shot_file = out / "report" / "field_view.png"
+    shot_file.parent.mkdir(parents=True, exist_ok=True)
+    shot_file.unlink(missing_ok=True)
+    ended = threading.Event()
+    shooter = None
+    if args.view:
+        shooter = threading.Thread(
+            target=lambda: shot_note.append(view_screenshot(view_state, shot_file, ended)), daemon=True
+        )
+        shooter.start()
     while th.is_alive():
         th.join(timeout=2.0)
         if not args.verbose:
             print(f"\r      running: {time.monotonic() - t_start:5.0f} s, {log.lines} log lines", end="", flush=True)
     print()
+    ended.set()
+    if shooter is not None:
+        shooter.join(timeout=30)
     for s, h in previous.items():
         signal.signal(s, h)
     log.flush()
@@ -336,12 +434,15 @@ def run(args: argparse.Namespace) -> int:
             extra[name] = prepared / rel
     for png in sorted((prepared / "susceptibility").glob("*.png")):
         extra[f"susceptibility: {png.stem}"] = png
+    if shot_file.is_file():
+        extra["field view (the tablet's screen, headless chromium)"] = shot_file
     report = write_report(
         analysis,
         out / "report",
         extra_figures=extra,
         video=video if frames else None,
-        notes=[f"{frames} overlay frames in the video", f"graph: {graph_file}", f"node logs: {out / 'launch.log'}"],
+        notes=[f"{frames} overlay frames in the video", f"graph: {graph_file}", f"node logs: {out / 'launch.log'}"]
+        + shot_note,
     )
     summ = analysis.summary()
     lat = summ["e2e_latency_ms"]

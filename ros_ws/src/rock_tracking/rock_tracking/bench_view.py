@@ -1,0 +1,193 @@
+"""``rockar bench view``: the replay graph plus the field view, with headless Chromium as the client.
+
+The graph of ``rockar bench system`` (:func:`rock_tracking.demo.build_graph`, the player looping a
+committed 30 Hz 640x480 session) plus the ``field_view`` node (:func:`rock_tracking.demo.view_node`); a
+headless Debian chromium (Playwright, system executable) opens the view and, after a warm-up, the page's
+own measurements are read for ``--seconds``:
+
+- ``view_fps``: frames decoded in the page per second;
+- ``view_latency_p95_ms``: from the camera frame's publication by the player (the DDS source timestamp of
+  its ``camera/camera_info``, same stamp as the image, carried in each frame's header) to the frame
+  decoded in the page (``performance.timeOrigin + performance.now()``), both on this machine's clock;
+- ``view_cpu_pct``: the ``field_view`` process's CPU, % of one core (psutil, once a second, as in
+  ``rockar bench system``);
+- ``query_ms_p95``: taps on the view at random image points (seeded) → the answer on screen (the page's
+  send → reply-handled time).
+
+Aims: ``view_fps`` ≥ 29, ``view_latency_p95_ms`` ≤ 60, ``view_cpu_pct`` ≤ 10, ``query_ms_p95`` ≤ 100.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rock_msgs_py import benchutil
+
+AIMS = {"view_fps": "≥ 29", "view_latency_p95_ms": "≤ 60", "view_cpu_pct": "≤ 10", "query_ms_p95": "≤ 100"}
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from rock_tracking.demo import BAGS
+
+    benchutil.add_json_argument(parser)
+    parser.add_argument("--bag", default=str(BAGS / "front"), help="session replayed in a loop (default bags/front)")
+    parser.add_argument("--seconds", type=float, default=30.0, help="measured time [s] (after the warm-up)")
+    parser.add_argument("--warmup", type=float, default=8.0, help="time after the first frame before measuring [s]")
+    parser.add_argument("--taps", type=int, default=30, help="tap queries sent during the run")
+    parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
+    parser.add_argument("--domain", type=int, default=79)
+
+
+def _wait_url(state: Path, launcher: Any, timeout: float = 120.0) -> str:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pid = launcher.pids().get("field_view")
+        try:
+            info = json.loads((state / "view.json").read_text())
+            if pid is not None and info.get("pid") == pid:
+                return str(info["url"])
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"the field view did not start within {timeout:.0f} s (see the launch log)")
+
+
+def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str, Any]:
+    """Open ``url`` in headless chromium; the page's frame, latency and query figures over ``seconds``."""
+    from playwright.sync_api import sync_playwright
+
+    profile = Path(tempfile.mkdtemp(prefix="rockar_bench_view_chromium_"))
+    rng = np.random.default_rng(0)
+    try:
+        with sync_playwright() as pw:
+            ctx = pw.chromium.launch_persistent_context(
+                str(profile),
+                executable_path=CHROMIUM,
+                headless=True,
+                args=CHROMIUM_ARGS,
+                viewport={"width": 1280, "height": 800},
+            )
+            page = ctx.new_page()
+            page.goto(url)
+            page.wait_for_function("() => window.rockarView && window.rockarView.frames > 0", timeout=180000)
+            time.sleep(warmup)
+            t0 = page.evaluate("() => performance.timeOrigin + performance.now()")
+            q0 = page.evaluate("() => window.rockarView.queries.length")
+            end = time.monotonic() + seconds
+            period = seconds / max(taps, 1)
+            next_tap = time.monotonic() + 0.5 * period
+            while time.monotonic() < end:
+                if taps and time.monotonic() >= next_tap:
+                    box = page.evaluate(
+                        "() => { const r = document.getElementById('view').getBoundingClientRect();"
+                        " const b = window.rockarView.box; return {x: r.left + b.x, y: r.top + b.y, w: b.w, h: b.h}; }"
+                    )
+                    u, v = rng.uniform(0.2, 0.8, 2)
+                    page.mouse.click(box["x"] + u * box["w"], box["y"] + v * box["h"])
+                    next_tap += period
+                time.sleep(0.05)
+            t1 = page.evaluate("() => performance.timeOrigin + performance.now()")
+            log = page.evaluate("() => window.rockarView.log")
+            queries = page.evaluate(f"() => window.rockarView.queries.slice({q0})")
+            answered = page.evaluate("() => window.rockarView.replies.filter((r) => r.what === 'query').length")
+            ctx.close()
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+    rows = [r for r in log if t0 <= r[1] <= t1]
+    lat = np.array([r[1] - r[2] for r in rows if r[2] is not None], np.float64)
+    q_ms = np.array([q["ms"] for q in queries if q.get("ms") is not None], np.float64)
+    return {
+        "view_fps": len(rows) / ((t1 - t0) / 1e3),
+        "view_latency_p50_ms": benchutil.percentile(lat, 50),
+        "view_latency_p95_ms": benchutil.percentile(lat, 95),
+        "query_ms_p50": benchutil.percentile(q_ms, 50),
+        "query_ms_p95": benchutil.percentile(q_ms, 95),
+        "frames_displayed": len(rows),
+        "frames_with_camera_time": int(lat.size),
+        "queries_answered": int(q_ms.size),
+        "queries_with_a_hit": int(sum(1 for q in queries if q.get("result"))),
+        "query_replies": int(answered),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+    from rock_tracking.bench_system import _camera_of, _Sampler, machine_probe
+    from rock_tracking.demo import REPO, build_graph, view_node
+    from rock_tracking.launcher import Launcher, load_graph
+
+    if not Path(CHROMIUM).is_file():
+        print(f"rockar bench view: needs {CHROMIUM} (sudo apt-get install chromium)")
+        return 2
+    prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
+    cfg, base = load_prepare_config(None)
+    run_chain(cfg, base, prepared, log=lambda s: None)
+    probe = machine_probe()
+    print(
+        f"machine probe: {probe['unit_ms_median']:.2f} ms units, p99 {probe['unit_ms_p99']:.2f} ms, "
+        f"{100 * probe['stalled_share']:.1f} % stalled (> 2x the median)",
+        flush=True,
+    )
+    work = Path(tempfile.mkdtemp(prefix="rockar_bench_view_"))
+    state = work / "view_state"
+    bag = Path(args.bag).resolve()
+    graph = build_graph(bag, prepared, work / "session_bag", args.domain, 1.0)
+    for node in graph["nodes"]:
+        if node["name"] == "bag_player":
+            node["parameters"]["loop"] = True
+            node["required"] = False
+    graph["nodes"].append(view_node(prepared, state))
+    graph_file = work / "graph.yaml"
+    graph_file.write_text(yaml.safe_dump(graph))
+    log = (work / "launch.log").open("w")
+    launcher = Launcher(load_graph(graph_file), out=log)
+    sampler = _Sampler(launcher)
+    threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=sampler.run, daemon=True)]
+    for th in threads:
+        th.start()
+    try:
+        url = _wait_url(state, launcher)
+        print(f"field view at {url}; measuring {args.seconds:.0f} s after a {args.warmup:.0f} s warm-up", flush=True)
+        sampler.cpu.clear()
+        page = measure_page(url, args.seconds, args.warmup, args.taps)
+    finally:
+        sampler.stop.set()
+        launcher.request_stop()
+        threads[0].join(timeout=60)
+        log.close()
+    cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
+    results: dict[str, Any] = {
+        "view_fps": page["view_fps"],
+        "view_latency_p95_ms": page["view_latency_p95_ms"],
+        "view_cpu_pct": cpu.get("field_view", float("nan")),
+        "query_ms_p95": page["query_ms_p95"],
+        **{k: v for k, v in page.items() if k not in ("view_fps", "view_latency_p95_ms", "query_ms_p95")},
+        "cpu_pct_per_node": cpu,
+        "seconds": args.seconds,
+        "bag": str(bag),
+        "camera": _camera_of(bag),
+        "machine_probe": probe,
+    }
+    benchutil.report(results, args.json, "rockar bench view", AIMS)
+    shutil.rmtree(work, ignore_errors=True)
+    return 0

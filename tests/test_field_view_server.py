@@ -1,0 +1,201 @@
+"""The field view's server and wire protocol without ROS or a browser (fast): control-message validation, the
+CompressedImage CDR reader against rclpy's serializer, and the aiohttp server's security and back-pressure."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import time
+from typing import Any
+
+import aiohttp
+import pytest
+
+from rock_msgs_py.errors import ConversionError
+from rock_tracking.view.protocol import (
+    ControlError,
+    cdr_to_compressed,
+    pack_frame,
+    parse_control,
+    unpack_frame,
+)
+from rock_tracking.view.server import COOKIE, ServerConfig, ViewServer, new_token
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("nope", "not JSON"),
+        ("[]", "JSON object"),
+        ('{"x": 1}', "no 'type'"),
+        ('{"type": "fly"}', "unknown message type 'fly'"),
+        ('{"type": "set_layer", "layer": "lava"}', "not one of joint_sets"),
+        ('{"type": "set_opacity", "value": 1.5}', r"outside \[0.0, 1.0\]"),
+        ('{"type": "set_opacity", "value": NaN}', "must be a number"),
+        ('{"type": "set_opacity", "value": true}', "must be a number"),
+        ('{"type": "query", "u": 0.5, "v": 0.5, "stamp_ns": 12}', "decimal string"),
+        ('{"type": "query", "u": 0.5, "v": 0.5}', "stamp_ns"),
+        ('{"type": "record", "on": 1}', "true or false"),
+        ('{"type": "ping", "id": -3}', "'id'"),
+        ('{"type": "note_add", "u": 0.1, "v": 0.1, "stamp_ns": "5"}', "text or choose a tag"),
+        ('{"type": "note_add", "u": 0.1, "v": 0.1, "stamp_ns": "5", "tag": "gold"}', "'tag' = 'gold'"),
+        ('{"type": "note_add", "u": 0.1, "v": 0.1, "stamp_ns": "5", "text": "a\\u0000b"}', "control characters"),
+    ],
+)
+def test_malformed_control_messages_are_refused_with_the_reason(text: str, match: str) -> None:
+    with pytest.raises(ControlError, match=match):
+        parse_control(text)
+
+
+def test_valid_control_messages() -> None:
+    c = parse_control('{"type": "query", "id": 4, "u": 0.25, "v": 1, "stamp_ns": "1780300800012000000"}')
+    assert (c.type, c.id, c.fields) == ("query", 4, {"u": 0.25, "v": 1.0, "stamp_ns": 1780300800012000000})
+    n = parse_control('{"type": "note_add", "u": 0, "v": 0, "stamp_ns": "1", "text": " open joint ", "tag": ""}')
+    assert n.fields["text"] == "open joint" and n.fields["tag"] == ""
+    assert parse_control('{"type": "set_layer", "layer": "none"}').fields == {"layer": "none"}
+    with pytest.raises(ControlError, match="at most 100"):
+        parse_control("{" + " " * 200 + "}", max_chars=100)
+
+
+def test_compressed_image_cdr_matches_rclpy() -> None:
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CompressedImage
+
+    for frame_id, fmt, data in (
+        ("camera_optical", "rgb8; jpeg compressed bgr8", bytes(range(256)) * 3),
+        ("", "jpeg", b""),
+    ):
+        for n in range(0, 4):  # alignment of the data length after strings of every length mod 4
+            msg = CompressedImage(format=fmt + " " * n, data=data)
+            msg.header.frame_id = frame_id + "x" * n
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 1780300800, 12_000_000 + n
+            view = cdr_to_compressed(serialize_message(msg))
+            assert view.stamp_ns == 1780300800_012_000_000 + n
+            assert (view.frame_id, view.format, bytes(view.data)) == (msg.header.frame_id, msg.format, data)
+    msg = CompressedImage(format="jpeg", data=b"\xff\xd8" * 50)
+    raw = serialize_message(msg)
+    for cut in (3, 11, 20, len(raw) - 1):
+        with pytest.raises(ConversionError, match="topic_x"):
+            cdr_to_compressed(raw[:cut], topic="topic_x")
+
+
+def test_frame_packing_round_trip() -> None:
+    meta = {"stamp_ns": "1780300800012000000", "cam_pub_ms": 1.5e12}
+    got_meta, jpeg = unpack_frame(pack_frame(meta, memoryview(b"\xff\xd8jpeg\xff\xd9")))
+    assert got_meta == meta and jpeg == b"\xff\xd8jpeg\xff\xd9"
+
+
+# --- the server ---------------------------------------------------------------------------------------------
+
+
+def _serve(token: str | None = None, on_control: Any = None, **kw: Any) -> ViewServer:
+    srv = ViewServer(ServerConfig(port=0, token=token, **kw), on_control or (lambda c: {"echo": c.fields}))
+    srv.start()
+    return srv
+
+
+async def _get(url: str, **kw: Any) -> tuple[int, str, dict[str, str]]:
+    async with aiohttp.ClientSession() as s, s.get(url, allow_redirects=False, **kw) as r:
+        return r.status, await r.text(), dict(r.headers)
+
+
+def test_local_mode_serves_only_localhost_names() -> None:
+    srv = _serve()
+    try:
+        base = f"http://127.0.0.1:{srv.port}"
+        status, body, headers = asyncio.run(_get(base + "/"))
+        assert status == 200 and "RockAR field view" in body
+        assert "default-src 'none'" in headers["Content-Security-Policy"]
+        assert asyncio.run(_get(base + "/static/app.js"))[0] == 200
+        assert asyncio.run(_get(base + "/static/../server.py"))[0] == 404
+        # a page on another name that resolves to 127.0.0.1 (DNS rebinding) is refused
+        assert asyncio.run(_get(base + "/", headers={"Host": "evil.example:80"}))[0] == 403
+    finally:
+        srv.stop()
+
+
+def test_token_mode_needs_the_token_everywhere() -> None:
+    token = new_token()
+    srv = _serve(token=token)
+    try:
+        base = f"http://127.0.0.1:{srv.port}"
+        for path in ("/", "/static/app.js", "/ws", "/?token=" + token[:-1] + "A"):
+            status, body, _ = asyncio.run(_get(base + path))
+            assert status == 403 and "token" in body, path
+        status, _, headers = asyncio.run(_get(base + "/?token=" + token))
+        assert status == 302 and headers["Location"] == "/" and "HttpOnly" in headers["Set-Cookie"]
+        assert asyncio.run(_get(base + "/", headers={"Authorization": f"Bearer {token}"}))[0] == 200
+        assert asyncio.run(_get(base + "/", cookies={COOKIE: token}))[0] == 200
+        assert srv.stats.forbidden == 4
+    finally:
+        srv.stop()
+
+
+async def _ws_session(url: str, sends: list[Any], want: int, origin: str | None = None) -> list[dict[str, Any]]:
+    headers = {"Origin": origin} if origin else {}
+    out: list[dict[str, Any]] = []
+    async with aiohttp.ClientSession() as s, s.ws_connect(url, headers=headers) as ws:
+        for m in sends:
+            await (ws.send_bytes(m) if isinstance(m, bytes) else ws.send_str(m))
+        while len(out) < want:
+            msg = await asyncio.wait_for(ws.receive(), 10)
+            if msg.type == aiohttp.WSMsgType.TEXT:
+                d = json.loads(msg.data)
+                if d["type"] in ("reply", "error"):
+                    out.append(d)
+    return out
+
+
+def test_websocket_origin_and_control_errors() -> None:
+    def handler(c: Any) -> dict[str, Any]:
+        if c.type == "reinit":
+            raise RuntimeError("tracker exploded")
+        return {"got": c.type}
+
+    srv = _serve(on_control=handler)
+    try:
+        url = f"http://127.0.0.1:{srv.port}/ws"
+        with pytest.raises(aiohttp.WSServerHandshakeError):
+            asyncio.run(_ws_session(url, [], 0, origin="http://evil.example"))
+        sends = [
+            "x",
+            '{"type": "set_opacity", "value": 3}',
+            b"\x00\x01",
+            '{"type": "reinit", "id": 2}',
+            '{"type": "snapshot", "id": 3}',
+        ]
+        got = asyncio.run(_ws_session(url, sends, 5, origin=f"http://127.0.0.1:{srv.port}"))
+        errors = [m for m in got if m["type"] == "error"]
+        assert len(errors) == 4
+        assert any("tracker exploded" in m["reason"] and m["id"] == 2 for m in errors)  # a handler failure, worded
+        assert any(m["type"] == "reply" and m["id"] == 3 and m["got"] == "snapshot" for m in got)
+    finally:
+        srv.stop()
+
+
+def test_a_stalled_client_keeps_one_frame_and_never_blocks_the_publisher() -> None:
+    srv = _serve()
+    try:
+        s = socket.create_connection(("127.0.0.1", srv.port))
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        s.sendall(
+            f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1:{srv.port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n".encode()
+        )
+        assert b" 101 " in s.recv(1024)
+        deadline = time.monotonic() + 5
+        while srv.n_clients < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        frame = b"\xff" * 200_000
+        t0 = time.perf_counter()
+        for i in range(300):  # 60 MB offered to a client that reads nothing
+            srv.publish_frame({"stamp_ns": str(i)}, frame)
+        assert time.perf_counter() - t0 < 2.0  # publishing never waits for the client
+        time.sleep(0.5)
+        # the socket buffers hold a few frames; every other one was replaced in the client's one-frame slot
+        assert srv.stats.frames_dropped >= 250, srv.stats
+        assert srv.stats.frames_sent <= 40, srv.stats
+        s.close()
+    finally:
+        srv.stop()
