@@ -193,9 +193,9 @@ def test_a_stalled_client_keeps_one_frame_and_never_blocks_the_publisher() -> No
             srv.publish_frame({"stamp_ns": str(i)}, frame)
         assert time.perf_counter() - t0 < 2.0  # publishing never waits for the client
         time.sleep(0.5)
-        # the socket buffers hold a few frames; every other one was replaced in the client's one-frame slot
+        # no ack from it: after max_inflight frames every new one replaced the last in its one-frame slot
         assert srv.stats.frames_dropped >= 250, srv.stats
-        assert srv.stats.frames_sent <= 40, srv.stats
+        assert srv.stats.frames_sent <= srv.config.max_inflight, srv.stats  # it acknowledged none
         s.close()
     finally:
         srv.stop()

@@ -115,6 +115,10 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
         shutil.rmtree(profile, ignore_errors=True)
     rows = [r for r in log if t0 <= r[1] <= t1]
     lat = np.array([r[1] - r[2] for r in rows if r[2] is not None], np.float64)
+    # the view's own share: the renderer's publication of the overlay -> decoded in the page
+    own = np.array([r[1] - r[3] for r in rows if r[3] is not None], np.float64)
+    seqs = [r[4] for r in rows if r[4] is not None]
+    received = (max(seqs) - min(seqs) + 1) if seqs else 0
     q_ms = np.array([q["ms"] for q in queries if q.get("ms") is not None], np.float64)
     return {
         "view_fps": len(rows) / ((t1 - t0) / 1e3),
@@ -122,6 +126,9 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
         "view_latency_p95_ms": benchutil.percentile(lat, 95),
         "query_ms_p50": benchutil.percentile(q_ms, 50),
         "query_ms_p95": benchutil.percentile(q_ms, 95),
+        "view_only_latency_p50_ms": benchutil.percentile(own, 50),
+        "view_only_latency_p95_ms": benchutil.percentile(own, 95),
+        "overlay_fps_received": received / ((t1 - t0) / 1e3),
         "frames_displayed": len(rows),
         "frames_with_camera_time": int(lat.size),
         "queries_answered": int(q_ms.size),

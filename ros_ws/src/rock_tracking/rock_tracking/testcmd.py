@@ -33,6 +33,8 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_tracking/rock_tracking/view/notes.py",
     "ros_ws/src/rock_tracking/rock_tracking/view/guide.py",
     "ros_ws/src/rock_tracking/rock_tracking/view/cli_notes.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/server.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/protocol.py",
     "ros_ws/src/rock_tracking/rock_tracking/overlay/annotations.py",
 ]
 

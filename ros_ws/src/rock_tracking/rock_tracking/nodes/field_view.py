@@ -175,7 +175,9 @@ class FieldViewNode(RockNode):
         self.snapshot_client = self.create_client(Trigger, str(snap_srv))
 
         sensor = to_qos(C.QOS_SENSOR.with_depth(2))
-        self.create_subscription(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, self.on_overlay, sensor, raw=True)
+        self.create_subscription(
+            CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, WithMessageInfo(self.on_overlay), sensor, raw=True
+        )
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)
@@ -266,7 +268,7 @@ class FieldViewNode(RockNode):
         return self._query
 
     # --- inputs (executor thread) -----------------------------------------------------------------
-    def on_overlay(self, data: bytes) -> None:
+    def on_overlay(self, data: bytes, info: dict[str, Any]) -> None:
         self.count("frames_in")
         try:
             view = cdr_to_compressed(data, topic=C.TOPIC_OVERLAY_COMPRESSED)
@@ -277,7 +279,11 @@ class FieldViewNode(RockNode):
             self.problem("bad_frame", f"{C.TOPIC_OVERLAY_COMPRESSED}: format {view.format!r} is not JPEG; not shown")
             return
         self._last_frame_mono = time.monotonic()
-        meta: dict[str, Any] = {"stamp_ns": str(view.stamp_ns)}
+        # seq: frames received (the page sees which it missed); ovl_pub_ms: the renderer's publication [wall ms]
+        meta: dict[str, Any] = {"stamp_ns": str(view.stamp_ns), "seq": self.counter("frames_in")}
+        src = int(info.get("source_timestamp") or 0)
+        if src > 0:
+            meta["ovl_pub_ms"] = src / 1e6
         pub = self._cam_pub.get(view.stamp_ns)
         if pub is not None:
             meta["cam_pub_ms"] = pub

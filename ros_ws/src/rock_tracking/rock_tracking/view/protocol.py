@@ -6,10 +6,11 @@ Server → page:
   the header, then the JPEG bytes exactly as the overlay renderer published them (:func:`pack_frame`);
 - **text** messages are JSON objects with a ``type``: ``status``, ``reply`` (to a control message with
   its ``id``), ``error`` (a message that could not be understood, with the ``reason``), ``query``,
-  ``notes``, ``hello``.
+  ``notes``, ``hello``, ``legend``.
 
 Page → server: text JSON control messages (:func:`parse_control`), each with a ``type`` and an optional
-integer ``id`` echoed in the reply.  Every field is checked (type, range, length); a message that fails
+integer ``id`` echoed in the reply; ``{"type": "ack"}`` after each frame the page decoded or dropped (flow
+control: the server sends the next frame only then).  Every field is checked (type, range, length); a message that fails
 gets a :class:`ControlError` naming the field, the value and what is allowed.  Binary messages from the
 page are refused.
 """
@@ -91,7 +92,7 @@ def _tap(msg: dict[str, Any]) -> dict[str, Any]:
 
 
 def _fields(kind: str, msg: dict[str, Any]) -> dict[str, Any]:
-    if kind == "ping":
+    if kind in ("ping", "ack"):
         return {}
     if kind == "set_layer":
         layer = msg.get("layer")
@@ -126,6 +127,7 @@ def _fields(kind: str, msg: dict[str, Any]) -> dict[str, Any]:
 CONTROL_TYPES = frozenset(
     (
         "ping",
+        "ack",
         "set_layer",
         "set_opacity",
         "set_guide",

@@ -4,8 +4,9 @@
 network) and one WebSocket per page at ``/ws``:
 
 - frames: :meth:`ViewServer.publish_frame` (any thread) hands over the newest JPEG; every client has a
-  one-frame slot, so a slow or stalled client gets the newest frame and the older ones are dropped
-  (counted) — memory stays one frame per client whatever the client does;
+  one-frame slot and at most ``max_inflight`` frames unacknowledged (the page acks each frame it has
+  decoded), so a slow or stalled client gets the newest frame and the older ones are dropped (counted),
+  never queued in socket buffers — memory stays one frame per client whatever the client does;
 - state: :meth:`ViewServer.publish` sends a JSON object to every client, newest per ``type`` (a client
   that lags gets the latest status, not a backlog);
 - control: the page's text messages are validated (:func:`rock_tracking.view.protocol.parse_control`);
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import functools
 import json
 import secrets
 import threading
@@ -67,7 +69,10 @@ class ServerConfig:
     host: interface to bind (127.0.0.1 unless remote); port: TCP port (0 = any free port);
     token: access token every request must carry (None = none needed: local mode only);
     max_request_bytes: largest request body [B]; max_ws_message_bytes: largest page message [B];
-    max_clients: pages connected at once; control_threads: control messages handled at once."""
+    max_clients: pages connected at once; control_threads: control messages handled at once;
+    max_inflight: frames sent to a page before it acknowledges one (``{"type": "ack"}`` per frame it decoded
+    or dropped): the socket buffers never fill with old frames, so a slow page shows the newest one late by
+    at most this many frames."""
 
     host: str = "127.0.0.1"
     port: int = 8470
@@ -79,6 +84,7 @@ class ServerConfig:
     control_threads: int = 4
     max_pending_controls: int = 16
     send_timeout_s: float = 10.0
+    max_inflight: int = 2
 
 
 @dataclass
@@ -103,6 +109,7 @@ class _Client:
     state: dict[str, str] = field(default_factory=dict)  # newest JSON text per message type
     replies: collections.deque[str] = field(default_factory=lambda: collections.deque(maxlen=64))
     pending: int = 0
+    inflight: int = 0  # frames sent and not yet acknowledged by the page
 
 
 class ViewServer:
@@ -133,6 +140,12 @@ class ViewServer:
         self._pool = ThreadPoolExecutor(max_workers=config.control_threads, thread_name_prefix="view_ctl")
         self.port = config.port
         self._latest_state: dict[str, str] = {}
+        # what the node thread hands to the loop: one frame slot and the newest state per type, so a starved loop
+        # never queues callbacks holding frames (memory stays bounded whatever the load)
+        self._handoff = threading.Lock()
+        self._next_frame: bytes | None = None
+        self._next_state: dict[str, str] = {}
+        self._scheduled = False
         self._static = {name: (config.static_dir / name).read_bytes() for name in STATIC_FILES}
 
     # --- lifecycle -------------------------------------------------------------------
@@ -195,7 +208,14 @@ class ViewServer:
         if loop is None or not self._clients:
             return
         data = pack_frame(meta, jpeg)
-        loop.call_soon_threadsafe(self._set_frame, data)
+        with self._handoff:
+            if self._next_frame is not None:
+                self.stats.frames_dropped += 1  # the loop had not taken the previous one yet
+            self._next_frame = data
+            if self._scheduled:
+                return
+            self._scheduled = True
+        loop.call_soon_threadsafe(self._take)
 
     def publish(self, message: dict[str, Any]) -> None:
         """Send a JSON state message to every client; the newest per ``type`` wins for a lagging client."""
@@ -203,12 +223,28 @@ class ViewServer:
         kind = str(message.get("type", ""))
         self._latest_state[kind] = text  # plain dict assignment: atomic under the GIL
         loop = self._loop
-        if loop is not None and self._clients:
-            loop.call_soon_threadsafe(self._set_state, kind, text)
+        if loop is None or not self._clients:
+            return
+        with self._handoff:
+            self._next_state[kind] = text
+            if self._scheduled:
+                return
+            self._scheduled = True
+        loop.call_soon_threadsafe(self._take)
 
     @property
     def n_clients(self) -> int:
         return len(self._clients)
+
+    def _take(self) -> None:
+        with self._handoff:
+            frame, self._next_frame = self._next_frame, None
+            state, self._next_state = self._next_state, {}
+            self._scheduled = False
+        for kind, text in state.items():
+            self._set_state(kind, text)
+        if frame is not None:
+            self._set_frame(frame)
 
     def _set_frame(self, data: bytes) -> None:
         for c in self._clients:
@@ -322,6 +358,10 @@ class ViewServer:
             self._error_to(client, ctl.id, "too many requests at once; wait for the answers")
             return
         self.stats.controls += 1
+        if ctl.type == "ack":  # the page decoded (or dropped) a frame: it may have the next one
+            client.inflight = max(0, client.inflight - 1)
+            client.wake.set()
+            return
         if ctl.type == "ping":
             client.replies.append(json.dumps({"type": "reply", "id": ctl.id, "ok": True, "what": "ping"}))
             client.wake.set()
@@ -329,7 +369,7 @@ class ViewServer:
         client.pending += 1
         loop = asyncio.get_running_loop()
         fut = loop.run_in_executor(self._pool, self._handle, ctl)
-        fut.add_done_callback(lambda f, c=client: self._answered(c, f.result()))
+        fut.add_done_callback(functools.partial(self._answered, client))
 
     def _handle(self, ctl: Control) -> str:
         t0 = time.perf_counter()
@@ -344,8 +384,9 @@ class ViewServer:
         out["ms"] = round((time.perf_counter() - t0) * 1e3, 2)
         return json.dumps(out, separators=(",", ":"), default=str)
 
-    def _answered(self, client: _Client, text: str) -> None:
+    def _answered(self, client: _Client, fut: asyncio.Future[str]) -> None:
         client.pending -= 1
+        text = fut.result()  # _handle never raises: its failures are error replies
         if json.loads(text).get("type") == "error":
             self.stats.bad_controls += 1
         client.replies.append(text)
@@ -364,8 +405,9 @@ class ViewServer:
                     state, client.state = client.state, {}
                     for text in state.values():
                         await asyncio.wait_for(ws.send_str(text), timeout)
-                frame, client.frame = client.frame, None
-                if frame is not None:
+                if client.frame is not None and client.inflight < self.config.max_inflight:
+                    frame, client.frame = client.frame, None
+                    client.inflight += 1
                     await asyncio.wait_for(ws.send_bytes(frame), timeout)
                     self.stats.frames_sent += 1
         except (TimeoutError, ConnectionError, RuntimeError):

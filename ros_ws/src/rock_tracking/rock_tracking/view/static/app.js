@@ -43,8 +43,13 @@ function send(msg) {
 }
 
 // --- frames ----------------------------------------------------------------------------------
+function ack() {
+  if (S.ws && S.ws.readyState === WebSocket.OPEN) S.ws.send('{"type":"ack"}');
+}
+
 function onFrame(buf) {
-  S.next = buf;  // newest wins: a frame that arrives while one is decoding replaces the waiting one
+  if (S.next) ack();  // newest wins: a frame that arrives while one is decoding replaces the waiting one
+  S.next = buf;
   if (!S.decoding) decodeNext();
 }
 
@@ -69,13 +74,14 @@ async function decodeNext() {
       S.latencies.push(lat);
       if (S.latencies.length > 30) S.latencies.shift();
     }
-    S.log.push([meta.stamp_ns, t, meta.cam_pub_ms || null]);
+    S.log.push([meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null]);
     if (S.log.length > 20000) S.log.splice(0, 10000);
     $("waiting").hidden = true;
   } catch (e) {
     setError("decode", "A frame could not be shown (" + e + ").");
   }
   S.decoding = false;
+  ack();  // flow control: the server sends the next frame only after this
   if (S.next) decodeNext();
 }
 
