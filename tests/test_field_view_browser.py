@@ -12,6 +12,7 @@ in the message); with ``CI=true`` that is a failure.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -233,41 +234,45 @@ def test_layer_switch_changes_the_displayed_pixels_within_300_ms(view: Any, brow
     page.close()
 
 
-def _truth_maps(prepared: Path, site: dict[str, Any]) -> tuple[Any, dict[int, str], dict[tuple[int, int], str]]:
-    """The site query, {gt set index: detected set}, {gt (set, plane): detected plane}: sets matched by
-    orientation, planes by overlap (each analysed point's ground-truth plane is its nearest mesh facet's)."""
-    import open3d as o3d
-    from scipy.optimize import linear_sum_assignment
-
+def _set_map(sq: Any, gt: dict[str, Any]) -> dict[int, str]:
+    """{ground-truth set index: detected set name}, matched by orientation (Hungarian on the axial angle)."""
     from rock_susceptibility.discontinuities.evaluate import match_sets
-    from rock_susceptibility.sim.site import load_site
-    from rock_tracking.view.query import SiteQuery
 
-    gt = site["gt"]
-    sq = SiteQuery.load(prepared)
     sets = match_sets(sq.set_orientations, [(s["dip_deg"], s["dip_direction_deg"]) for s in gt["joint_sets"]])
-    set_map = {t: sq.set_names[d] for t, d in sets.pairs}
-    face_facet = np.load(SITE / "mesh_labels.npz")["face_facet"]
+    return {t: sq.set_names[d] for t, d in sets.pairs}
+
+
+@functools.lru_cache(maxsize=1)
+def _site_scene() -> tuple[Any, np.ndarray]:
+    """The committed site's mesh as an Open3D ray-casting scene, and each mesh face's facet."""
+    import open3d as o3d
+
+    from rock_susceptibility.sim.site import load_site
+
     s = load_site(SITE)
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(s.vertices, np.float32)), o3d.core.Tensor(np.asarray(s.faces, np.uint32))
-    )
-    prim = scene.compute_closest_points(o3d.core.Tensor(sq.xyz.astype(np.float32)))["primitive_ids"].numpy()
-    keys = []
+    tensor = o3d.core.Tensor
+    scene.add_triangles(tensor(np.asarray(s.vertices, np.float32)), tensor(np.asarray(s.faces, np.uint32)))
+    return scene, np.load(SITE / "mesh_labels.npz")["face_facet"]
+
+
+def _plane_truth(sq: Any, gt: dict[str, Any], plane_id: str) -> tuple[int, int] | None:
+    """The ground-truth plane (set, plane) that most of the detected plane's analysed points lie on (each
+    point's is the facet of its nearest mesh face): the detected plane matched by overlap."""
+    import open3d as o3d
+
+    idx = next(i for i, p in sq.planes.items() if str(p["id"]) == plane_id)
+    pts = sq.xyz[sq.plane_index == idx].astype(np.float32)
+    scene, face_facet = _site_scene()
+    prim = scene.compute_closest_points(o3d.core.Tensor(pts))["primitive_ids"].numpy()
+    keys: dict[tuple[int, int], int] = {}
     for f in prim:
         facet = gt["facets"][int(face_facet[f])]
-        keys.append((int(facet["set_id"]), int(facet["plane_id"])) if facet["set_id"] >= 0 else None)
-    gt_keys = sorted({k for k in keys if k is not None})
-    det = sorted({int(p) for p in sq.plane_index if p >= 0})
-    gi, di = {k: i for i, k in enumerate(gt_keys)}, {p: i for i, p in enumerate(det)}
-    counts = np.zeros((len(gt_keys), len(det)))
-    for k, p in zip(keys, sq.plane_index, strict=True):
-        if k is not None and p >= 0:
-            counts[gi[k], di[int(p)]] += 1
-    r, c = linear_sum_assignment(-counts)
-    plane_map = {gt_keys[i]: str(sq.planes[det[j]]["id"]) for i, j in zip(r, c, strict=True) if counts[i, j] > 0}
-    return sq, set_map, plane_map
+        if facet["set_id"] >= 0:
+            k = (int(facet["set_id"]), int(facet["plane_id"]))
+            keys[k] = keys.get(k, 0) + 1
+    best = max(keys.items(), key=lambda kv: kv[1], default=None)
+    return best[0] if best is not None and best[1] >= 0.5 * len(pts) else None
 
 
 def test_tap_answers_the_set_and_plane_of_the_ground_truth(view: Any, browser: Any, prepared: Path, site: dict) -> None:
@@ -277,7 +282,10 @@ def test_tap_answers_the_set_and_plane_of_the_ground_truth(view: Any, browser: A
     from rock_susceptibility.sim.site import load_site
 
     gt, cam, T = site["gt"], site["camera"], site["T"]
-    sq, set_map, plane_map = _truth_maps(prepared, site)
+    from rock_tracking.view.query import SiteQuery
+
+    sq = SiteQuery.load(prepared)
+    set_map = _set_map(sq, gt)
     face_facet = np.load(SITE / "mesh_labels.npz")["face_facet"]
     res = SiteRenderer.from_site(load_site(SITE)).render(cam.K, cam.width, cam.height, T, dist=cam.D, noise=False)
     facet = np.where(res.face_id >= 0, face_facet[np.maximum(res.face_id, 0)], -1)
@@ -304,10 +312,9 @@ def test_tap_answers_the_set_and_plane_of_the_ground_truth(view: Any, browser: A
         assert got["distance_m"] == pytest.approx(direct.distance_m, abs=1e-6)
         f = gt["facets"][int(facet[v, u])]
         n_set += got["set_id"] == set_map.get(int(f["set_id"]))
-        key = (int(f["set_id"]), int(f["plane_id"]))
-        if key in plane_map:
+        if got["plane_id"] is not None:
             n_plane_asked += 1
-            n_plane += got["plane_id"] == plane_map[key]
+            n_plane += _plane_truth(sq, gt, got["plane_id"]) == (int(f["set_id"]), int(f["plane_id"]))
         # shown on screen in plain words
         assert page.text_content("#answer td[data-key='joint set']") == (got["set_id"] or "none")
     # the detection is not perfect (the core's own test allows 5 % of sets, 10 % of planes amiss): one miss each

@@ -14,6 +14,11 @@ own measurements are read for ``--seconds``:
 - ``query_ms_p95``: taps on the view at random image points (seeded) → the answer on screen (the page's
   send → reply-handled time).
 
+Details: ``view_only_latency_p95_ms`` (the renderer's publication of the overlay → decoded in the page: the
+view's own share of the latency), ``overlay_fps_received`` (overlay frames the node received per second:
+what the graph upstream delivered), the CPU of every node.  The machine is shared: ``machine_probe`` (as in
+``rockar bench system``) says how steady it was.
+
 Aims: ``view_fps`` ≥ 29, ``view_latency_p95_ms`` ≤ 60, ``view_cpu_pct`` ≤ 10, ``query_ms_p95`` ≤ 100.
 """
 

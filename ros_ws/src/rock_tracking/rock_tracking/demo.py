@@ -275,6 +275,18 @@ def view_screenshot(state_dir: Path, out: Path, stop: threading.Event, after_s: 
             time.sleep(after_s)
             while time.monotonic() < t_end and page.text_content("#source") != "EDGE" and not stop.is_set():
                 time.sleep(0.2)
+            # one tap query at the middle of the image: the answer card, and the renderer anchors it on the rock
+            n0 = page.evaluate("() => window.rockarView.queries.length")
+            box = page.evaluate(
+                "() => { const r = document.getElementById('view').getBoundingClientRect();"
+                " const b = window.rockarView.box; return {x: r.left + b.x, y: r.top + b.y, w: b.w, h: b.h}; }"
+            )
+            page.mouse.click(box["x"] + 0.5 * box["w"], box["y"] + 0.6 * box["h"])
+            try:
+                page.wait_for_function(f"() => window.rockarView.queries.length > {n0}", timeout=10000)
+                time.sleep(1.0)  # the anchored answer on the next frames
+            except Exception:  # noqa: BLE001 - no answer: the screenshot shows the view without one
+                pass
             page.screenshot(path=str(out))
             frames = page.evaluate("() => window.rockarView.frames")
             ctx.close()
@@ -379,7 +391,8 @@ def run(args: argparse.Namespace) -> int:
     if args.view:
         (view_state / "view.json").unlink(missing_ok=True)
         graph_dict["nodes"].insert(-1, view_node(prepared, view_state, args.view_port))
-        print(f"      field view: `rockar view --state-dir {view_state}` (http://127.0.0.1:{args.view_port}/)")
+        where = f"http://127.0.0.1:{args.view_port}/" if args.view_port else "its URL"
+        print(f"      field view: `rockar view --state-dir {view_state}` ({where})")
     graph_file.write_text(yaml.safe_dump(graph_dict))
     try:
         graph = load_graph(graph_file)

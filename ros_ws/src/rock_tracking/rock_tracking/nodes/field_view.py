@@ -64,8 +64,8 @@ from rock_tracking.view.server import ServerConfig, ViewServer, new_token
 NODE_NAME = "field_view"
 #: how many stamps of poses / camera publication times are kept for stamp matching (4 s at 30 Hz)
 _KEEP_STAMPS = 120
-#: a node's warning stays on screen this long after its last report [s]
-_ERROR_TTL_S = 5.0
+#: a node's warning stays on screen this long after it appeared or changed [s]
+_ERROR_TTL_S = 8.0
 LEGEND_UNITS = "susceptibility index"
 
 
@@ -352,8 +352,15 @@ class FieldViewNode(RockNode):
             values = {k.key: k.value for k in st.values}
             if "recording" in values or name.endswith("recorder"):
                 self._recorder = {"node": name, **values}
+            # a node's diagnostics keep the last problem's message (RockNode.problem): show it while it is new
+            # (it appeared or changed within _ERROR_TTL_S), an ERROR as long as the node reports it
+            text = f"{name}: {st.message}"
             if st.level >= DiagnosticStatus.WARN and st.message and st.message != "ok":
-                self._node_errors[name] = (now, f"{name}: {st.message}")
+                seen = self._node_errors.get(name)
+                if seen is None or seen[1] != text:
+                    self._node_errors[name] = (now, text)
+                elif st.level >= DiagnosticStatus.ERROR:
+                    self._node_errors[name] = (now, text)
             else:
                 self._node_errors.pop(name, None)
 
@@ -405,11 +412,7 @@ class FieldViewNode(RockNode):
     def _errors(self) -> list[str]:
         now = time.monotonic()
         out = list(self._errors_local.values())
-        for name, (t, text) in list(self._node_errors.items()):
-            if now - t > _ERROR_TTL_S:
-                del self._node_errors[name]
-            else:
-                out.append(text)
+        out += [text for t, text in self._node_errors.values() if now - t <= _ERROR_TTL_S]
         if self._last_cam_mono and now - self._last_cam_mono > self.frame_timeout:
             out.append(f"camera disconnected: no {C.TOPIC_CAMERA_INFO} for {now - self._last_cam_mono:.0f} s")
         if self._last_frame_mono and now - self._last_frame_mono > self.frame_timeout:
