@@ -33,14 +33,11 @@ pytestmark = [
 
 @pytest.fixture(scope="module")
 def prepared(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``rockar prepare all`` on the committed site (discontinuities, susceptibility, template)."""
-    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+    """``rockar prepare all`` on the committed site (discontinuities, susceptibility, template), shared with the
+    field view tests and kept between sessions (``tests/support/prepared_site.py``; read-only here)."""
+    from tests.support.prepared_site import prepared_committed_site
 
-    out = tmp_path_factory.mktemp("prepared")
-    cfg, base = load_prepare_config(None)
-    status = run_chain(cfg, base, out, log=lambda s: None)
-    assert status["template"] == "ran", status
-    return out
+    return prepared_committed_site(tmp_path_factory)
 
 
 def run_graph(graph: dict, tmp: Path, env: dict[str, str], timeout: float = 240.0) -> str:

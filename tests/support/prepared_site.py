@@ -6,7 +6,8 @@ pytest's numbered base directories (``/tmp/pytest-of-USER/``; the project runs w
 so it outlives a session.
 The chain caches each stage by the hash of its inputs, config and code, so a later session (or another test
 module of the same session) reuses it in well under a second, and a change to the code re-runs what it must.
-About 35 s the first time on the 2-core machine.  Used by the field view tests (issue 22).
+About 35 s the first time on the 2-core machine.  Used by the field view tests (issue 22) and the end-to-end
+replay.  Treat the directory as read-only: a test that writes (field notes) gives its own path.
 """
 
 from __future__ import annotations
