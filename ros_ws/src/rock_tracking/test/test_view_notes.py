@@ -19,11 +19,13 @@ ORIGIN = np.array([499990.123456789, 4982940.987654321, 512.25])
 CRS = "EPSG:32633"
 
 
-def make_site(tmp_path, crs: str | None = CRS):
+def make_site(tmp_path, crs: str | None = CRS, cloud: str = ""):
     d = tmp_path / "site"
     (d / "discontinuities").mkdir(parents=True)
     (d / "discontinuities" / "joint_sets.json").write_text(
-        json.dumps({"format_version": 1, "origin": ORIGIN.tolist(), "joint_sets": [], "planes": []})
+        json.dumps(
+            {"format_version": 1, "origin": ORIGIN.tolist(), "joint_sets": [], "planes": [], "input_path": cloud}
+        )
     )
     if crs:
         (d / "georef.json").write_text(json.dumps({"format_version": 1, "crs": crs}))
@@ -118,3 +120,22 @@ def test_bad_notes_and_files_are_refused_with_the_reason(tmp_path):
     s.add([0, 0, 0], "x")
     with pytest.raises(NoteError, match="not known to PROJ"):
         s.to_geojson()
+
+
+def test_the_crs_of_a_las_survey_is_found_without_georef(tmp_path):
+    import laspy
+    import pyproj
+
+    las_path = tmp_path / "survey.las"
+    h = laspy.LasHeader(point_format=3, version="1.4")
+    h.offsets, h.scales = [499000.0, 4982000.0, 0.0], [0.001] * 3
+    h.add_crs(pyproj.CRS(CRS))
+    las = laspy.LasData(h)
+    las.x, las.y, las.z = np.array([499990.0]), np.array([4982941.0]), np.array([512.0])
+    las.write(str(las_path))
+    site = make_site(tmp_path, crs=None, cloud=str(las_path))
+    assert site_georef(site) == (pytest.approx(ORIGIN), CRS)
+    (site / "georef.json").write_text(json.dumps({"format_version": 1, "crs": "EPSG:32632"}))
+    assert site_georef(site)[1] == "EPSG:32632"  # the site's own statement wins
+    ply = make_site(tmp_path / "p", crs=None, cloud=str(tmp_path / "cloud.ply"))
+    assert site_georef(ply)[1] is None

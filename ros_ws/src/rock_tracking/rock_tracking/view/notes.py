@@ -17,8 +17,9 @@ site shows the notes again), rewritten atomically on every change::
 coordinates, e.g. UTM), written for readers that do not add the origin themselves.  The origin comes from
 the prepared site (``discontinuities/joint_sets.json``, whose coordinates are the cloud's minus that
 origin, :mod:`rock_susceptibility.cloud_io`); the CRS from the site's ``georef.json``
-(``{"format_version": 1, "crs": "EPSG:..."}`` next to the prepared stages: RockAR's clouds carry no CRS
-of their own), or is given (``rockar notes export --crs``).
+(``{"format_version": 1, "crs": "EPSG:..."}`` next to the prepared stages), else from the surveyed cloud
+itself when it is a LAS / LAZ file with a CRS record (laspy ``parse_crs``; PLY / XYZ clouds carry none),
+or is given (``rockar notes export --crs``).
 
 Export: :meth:`NoteStore.to_geojson` (WGS84 longitude / latitude through pyproj; needs the CRS) and
 :meth:`NoteStore.write_csv` (the slope frame, plus the survey coordinates).  Pure: no rclpy; the
@@ -124,11 +125,14 @@ def site_georef(site_dir: str | Path) -> tuple[NDArray[np.float64], str | None]:
     """
     d = Path(site_dir)
     origin = np.zeros(3)
+    cloud = ""
     js = d / "discontinuities" / "joint_sets.json"
     if js.is_file():
         from rock_susceptibility.discontinuities.outputs import load_joint_sets
 
-        origin = np.asarray(load_joint_sets(js)["origin"], np.float64)
+        doc = load_joint_sets(js)
+        origin = np.asarray(doc["origin"], np.float64)
+        cloud = str(doc.get("input_path") or "")
     crs: str | None = None
     g = d / GEOREF_FILE
     if g.is_file():
@@ -141,7 +145,28 @@ def site_georef(site_dir: str | Path) -> tuple[NDArray[np.float64], str | None]:
         crs = doc.get("crs") or None
         if crs is not None and not isinstance(crs, str):
             raise ConfigError(f"{g}: crs must be a string like 'EPSG:32633', got {crs!r}")
+    elif cloud:
+        crs = las_crs(cloud)
     return origin, crs
+
+
+def las_crs(path: str | Path) -> str | None:
+    """The CRS of a LAS / LAZ cloud (``"EPSG:32633"``, or PROJ's text when it has no EPSG code); None for
+    another format, a missing file or a file without a CRS record."""
+    p = Path(path)
+    if p.suffix.lower() not in (".las", ".laz") or not p.is_file():
+        return None
+    import laspy
+
+    try:
+        with laspy.open(str(p)) as f:
+            crs = f.header.parse_crs()
+    except Exception:  # an unreadable CRS record means "unknown", as for a cloud without one
+        return None
+    if crs is None:
+        return None
+    epsg = crs.to_epsg()
+    return f"EPSG:{epsg}" if epsg else str(crs.to_string())
 
 
 def _utc_now() -> str:
