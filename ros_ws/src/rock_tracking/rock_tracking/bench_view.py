@@ -15,7 +15,8 @@ own measurements are read for ``--seconds``:
   send → reply-handled time).
 
 Details: ``view_only_latency_p95_ms`` (the renderer's publication of the overlay → decoded in the page: the
-view's own share of the latency), ``overlay_fps_received`` (overlay frames the node received per second:
+view's own share of the latency), ``page_decode_ms_p50`` / ``_p95`` (in the page: the WebSocket message
+received → the frame decoded and drawn), ``overlay_fps_received`` (overlay frames the node received per second:
 what the graph upstream delivered), the CPU of every node.  The machine is shared: ``machine_probe`` (as in
 ``rockar bench system``) says how steady it was.
 
@@ -123,6 +124,7 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
     # the view's own share: the renderer's publication of the overlay -> decoded in the page
     own = np.array([r[1] - r[3] for r in rows if r[3] is not None], np.float64)
     seqs = [r[4] for r in rows if r[4] is not None]
+    decode = np.array([r[5] for r in rows if len(r) > 5 and r[5] is not None], np.float64)
     received = (max(seqs) - min(seqs) + 1) if seqs else 0
     q_ms = np.array([q["ms"] for q in queries if q.get("ms") is not None], np.float64)
     return {
@@ -134,6 +136,9 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
         "view_only_latency_p50_ms": benchutil.percentile(own, 50),
         "view_only_latency_p95_ms": benchutil.percentile(own, 95),
         "overlay_fps_received": received / ((t1 - t0) / 1e3),
+        # in the page: the WebSocket message received -> the frame decoded and drawn (chromium's own share)
+        "page_decode_ms_p50": benchutil.percentile(decode, 50),
+        "page_decode_ms_p95": benchutil.percentile(decode, 95),
         "frames_displayed": len(rows),
         "frames_with_camera_time": int(lat.size),
         "queries_answered": int(q_ms.size),

@@ -48,6 +48,7 @@ function ack() {
 }
 
 function onFrame(buf) {
+  S.recvAt = nowMs();
   if (S.next) ack();  // newest wins: a frame that arrives while one is decoding replaces the waiting one
   S.next = buf;
   if (!S.decoding) decodeNext();
@@ -55,6 +56,7 @@ function onFrame(buf) {
 
 async function decodeNext() {
   const buf = S.next;
+  const recv = S.recvAt;
   S.next = null;
   if (!buf) return;
   S.decoding = true;
@@ -74,7 +76,7 @@ async function decodeNext() {
       S.latencies.push(lat);
       if (S.latencies.length > 30) S.latencies.shift();
     }
-    S.log.push([meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null]);
+    S.log.push([meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null, t - recv]);
     if (S.log.length > 20000) S.log.splice(0, 10000);
     $("waiting").hidden = true;
   } catch (e) {
@@ -86,18 +88,15 @@ async function decodeNext() {
 }
 
 function draw(bmp) {
+  // the canvas keeps the frame's own size and CSS letterboxes it (object-fit: contain): no scaling pass on
+  // the page's main thread, the compositor scales
   const c = $("view");
-  const dpr = window.devicePixelRatio || 1;
-  const W = Math.round(c.clientWidth * dpr), H = Math.round(c.clientHeight * dpr);
-  if (c.width !== W || c.height !== H) { c.width = W; c.height = H; }
-  const ctx = c.getContext("2d");
-  const s = Math.min(W / bmp.width, H / bmp.height);  // letterbox: the whole image, aspect kept
+  if (c.width !== bmp.width || c.height !== bmp.height) { c.width = bmp.width; c.height = bmp.height; }
+  c.getContext("2d").drawImage(bmp, 0, 0);
+  const W = c.clientWidth, H = c.clientHeight;
+  const s = Math.min(W / bmp.width, H / bmp.height);
   const w = bmp.width * s, h = bmp.height * s;
-  const x = (W - w) / 2, y = (H - h) / 2;
-  ctx.fillStyle = "#000";
-  ctx.fillRect(0, 0, W, H);
-  ctx.drawImage(bmp, x, y, w, h);
-  S.box = { x: x / dpr, y: y / dpr, w: w / dpr, h: h / dpr };
+  S.box = { x: (W - w) / 2, y: (H - h) / 2, w, h };  // where the image is on screen [CSS px]
 }
 
 function updateRates() {
