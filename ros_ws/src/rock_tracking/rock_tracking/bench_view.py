@@ -16,8 +16,7 @@ own measurements are read for ``--seconds``:
 
 Details: ``view_only_latency_p95_ms`` (the renderer's publication of the overlay → decoded in the page: the
 view's own share of the latency), ``page_decode_ms_p50`` / ``_p95`` (in the page: the WebSocket message
-received → the frame decoded and drawn), ``overlay_fps_received`` (overlay frames the node received per second:
-what the graph upstream delivered), the CPU of every node.  The machine is shared: ``machine_probe`` (as in
+received → the frame decoded and drawn), the CPU of every node.  The machine is shared: ``machine_probe`` (as in
 ``rockar bench system``) says how steady it was.
 
 Aims: ``view_fps`` ≥ 29, ``view_latency_p95_ms`` ≤ 60, ``view_cpu_pct`` ≤ 10, ``query_ms_p95`` ≤ 100.
@@ -123,9 +122,7 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
     lat = np.array([r[1] - r[2] for r in rows if r[2] is not None], np.float64)
     # the view's own share: the renderer's publication of the overlay -> decoded in the page
     own = np.array([r[1] - r[3] for r in rows if r[3] is not None], np.float64)
-    seqs = [r[4] for r in rows if r[4] is not None]
     decode = np.array([r[5] for r in rows if len(r) > 5 and r[5] is not None], np.float64)
-    received = (max(seqs) - min(seqs) + 1) if seqs else 0
     q_ms = np.array([q["ms"] for q in queries if q.get("ms") is not None], np.float64)
     return {
         "view_fps": len(rows) / ((t1 - t0) / 1e3),
@@ -135,7 +132,6 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
         "query_ms_p95": benchutil.percentile(q_ms, 95),
         "view_only_latency_p50_ms": benchutil.percentile(own, 50),
         "view_only_latency_p95_ms": benchutil.percentile(own, 95),
-        "overlay_fps_received": received / ((t1 - t0) / 1e3),
         # in the page: the WebSocket message received -> the frame decoded and drawn (chromium's own share)
         "page_decode_ms_p50": benchutil.percentile(decode, 50),
         "page_decode_ms_p95": benchutil.percentile(decode, 95),
