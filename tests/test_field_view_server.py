@@ -199,3 +199,25 @@ def test_a_stalled_client_keeps_one_frame_and_never_blocks_the_publisher() -> No
         s.close()
     finally:
         srv.stop()
+
+
+def test_rockar_view_prints_the_url_and_in_remote_mode_the_token(tmp_path: Any, capsys: Any) -> None:
+    import argparse
+    import os
+
+    from rock_tracking.view import cli_view
+
+    args = argparse.Namespace(state_dir=str(tmp_path), print_only=True, kiosk=False)
+    assert cli_view.run(args) == 2  # nothing running
+    assert "not running" in capsys.readouterr().err
+    (tmp_path / "view.json").write_text(json.dumps({"url": "http://127.0.0.1:8470/", "remote": False, "pid": 1 << 22}))
+    assert cli_view.run(args) == 2  # its process has ended
+    assert "has ended" in capsys.readouterr().err
+    info = {"url": "http://10.0.0.5:8470/", "remote": True, "pid": os.getpid(), "token_file": str(tmp_path / "tok")}
+    (tmp_path / "view.json").write_text(json.dumps(info))
+    (tmp_path / "tok").write_text("s3cret-token\n")
+    assert cli_view.run(args) == 0
+    out = capsys.readouterr().out
+    assert "http://10.0.0.5:8470/" in out and "s3cret-token" in out
+    opener = tmp_path / "open_view.html"  # the browser gets the token from a private file, not its command line
+    assert opener.stat().st_mode & 0o777 == 0o600 and "token=s3cret-token" in opener.read_text()
