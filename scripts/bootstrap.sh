@@ -40,7 +40,7 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   fi
 fi
 
-# --- browser tests (issue 26 part 5; issue 22 adds the same): Debian's chromium, driven by Playwright for
+# --- browser tests (the field view, the report video): Debian's chromium, driven by Playwright for
 # Python with executable_path=/usr/bin/chromium.  Never `playwright install` (it downloads a browser build).
 if [ ! -x /usr/bin/chromium ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then

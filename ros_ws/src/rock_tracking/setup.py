@@ -15,7 +15,6 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
         ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
     ],
-    package_data={PACKAGE: ["data/*", "data/**/*"]},
     install_requires=[
         "setuptools",
         "numpy>=2.1,<3",
@@ -33,7 +32,10 @@ setup(
         "rosbags>=0.10,<0.12",
         "foxglove-sdk>=0.30,<0.31",
         "websockets>=14,<18",
+        "aiohttp>=3.10,<4",
+        "pyproj>=3.6,<4",
     ],
+    package_data={PACKAGE: ["data/*", "data/**/*", "view/static/*"]},
     zip_safe=True,
     maintainer="RockAR developers",
     maintainer_email="dev@rockar.invalid",
@@ -54,6 +56,7 @@ setup(
             "topic_monitor = rock_tracking.nodes.topic_monitor:main",
             "tf_publisher = rock_tracking.nodes.tf_publisher:main",
             "foxglove_bridge = rock_tracking.nodes.foxglove_bridge:main",
+            "field_view = rock_tracking.nodes.field_view:main",
         ],
     },
 )

@@ -87,6 +87,14 @@ TOPIC_OVERLAY_COMPRESSED = "rock/overlay/image/compressed"  # sensor_msgs/Compre
 # --- TF (tf2's absolute names: namespaces and remappings of a graph do not move them) -----------
 TOPIC_TF = "/tf"  # tf2_msgs/TFMessage: slope -> camera_optical
 TOPIC_TF_STATIC = "/tf_static"  # tf2_msgs/TFMessage, latched: survey -> slope, camera_optical -> imu
+# --- field view (issue 22) ---------------------------------------------------------
+TOPIC_VIEW_QUERY = "rock/view/query"  # geometry_msgs/PointStamped in slope: the tapped point (reliable)
+TOPIC_VIEW_NOTES = "rock/view/notes"  # visualization_msgs/MarkerArray in slope: the field notes (latched)
+
+# --- services (std_srvs, so any ROS 2 tool can call them) ---------------------------
+SRV_RECORDER_RECORD = "rock/recorder/record"  # std_srvs/SetBool: true = start a new bag, false = stop writing
+SRV_TRACKER_REINIT = "rock/tracker/reinit"  # std_srvs/Trigger: the edge tracker back to WAITING_FOR_INIT
+SRV_OVERLAY_SNAPSHOT = "rock/overlay/snapshot"  # std_srvs/Trigger: PNG of the current overlay + JSON sidecar
 
 # --- diagnostics -------------------------------------------------------------------
 TOPIC_DIAGNOSTICS = "diagnostics"  # diagnostic_msgs/DiagnosticArray, one per node

@@ -14,3 +14,4 @@ bag_recorder:
     max_duration_s: 0.0             # stop by itself after [s]; 0 = run until SIGINT / SIGTERM
     max_messages: 0                 # stop by itself after this many messages; 0 = no limit
     tf_fallback_source: tf_publisher # without a built tf2_msgs: /tf from rock/camera_pose, /tf_static from this node's parameters ("" = never; docs/tf.md)
+    record_at_start: true           # write a bag from start-up; false = wait for the rock/recorder/record service (SetBool)

@@ -54,6 +54,15 @@ nodes:
     package: rock_tracking
     executable: overlay_renderer
     params_file: pkg://rock_tracking/config/overlay_renderer.yaml
+    parameters:
+      guide.template: ~/rockar/site/template/template.json      # EDIT (the guide ghost at the initial pose)
+  - name: field_view                   # the tablet's AR screen: `rockar view` opens it (127.0.0.1 only unless
+    package: rock_tracking             # the remote switch is on; then a token, see docs/FIELD_VIEW.md)
+    executable: field_view
+    params_file: pkg://rock_tracking/config/field_view.yaml
+    parameters:
+      prepared_dir: ~/rockar/site                               # EDIT: tap queries, legend, field notes
+    nice: 5                            # off the camera -> overlay path
   - name: tf_publisher                 # /tf, /tf_static (docs/tf.md); T_camera_imu from vio_fallback
     package: rock_tracking
     executable: tf_publisher

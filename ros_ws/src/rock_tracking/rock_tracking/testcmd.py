@@ -34,6 +34,14 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_tracking/rock_tracking/tf_frames.py",
     "ros_ws/src/rock_tracking/rock_tracking/launch_yaml.py",
     "ros_ws/src/rock_tracking/rock_tracking/ingest/camera_info_url.py",
+    "ros_ws/src/rock_msgs_py/rock_msgs_py/view_msgs.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/query.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/notes.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/guide.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/cli_notes.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/server.py",
+    "ros_ws/src/rock_tracking/rock_tracking/view/protocol.py",
+    "ros_ws/src/rock_tracking/rock_tracking/overlay/annotations.py",
 ]
 
 

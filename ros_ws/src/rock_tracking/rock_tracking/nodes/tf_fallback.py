@@ -80,7 +80,8 @@ class ParameterFetch:
 
 
 class TfRecordingFallback:
-    """Synthesise /tf and /tf_static into a recording (``core``: the recorder's ThreadedRecorder).
+    """Synthesise /tf and /tf_static into a recording (``core``: the recorder's ThreadedRecorder, or None
+    while it records nothing; :meth:`set_core` follows the recorder to each new bag).
 
     ``source_node``: the tf_publisher whose parameters give the static transforms; ``want(topic)`` says
     whether the recorder records a topic (absolute name).
@@ -120,7 +121,15 @@ class TfRecordingFallback:
             return
         self._write_static()
 
+    def set_core(self, core: Any) -> None:
+        """The recorder's bag changed (``None``: not recording); a new bag gets the static transforms again."""
+        self.core = core
+        if core is not None and (self.survey is not None or self.camera_imu is not None):
+            self._write_static()
+
     def _write_static(self) -> None:
+        if self.core is None:
+            return
         now = self.node.get_clock().now().nanoseconds
         items = [(now, t) for t in (self.survey, self.camera_imu) if t is not None]
         if not self.core.has_topic(C.TOPIC_TF_STATIC):
@@ -131,7 +140,7 @@ class TfRecordingFallback:
     # ------------------------------------------------------------------- poses
     def on_pose(self, data: bytes, log_time_ns: int) -> None:
         """A recorded ``rock/camera_pose`` (CDR) -> one /tf message at the same log time."""
-        if not self.want_tf:
+        if not self.want_tf or self.core is None:
             return
         try:
             msg = deserialize_message(data, PoseWithCovarianceStamped)
