@@ -2,8 +2,11 @@
 # Every core parameter mirrors rock_tracking.vio.VioConfig (same name, same default); ranges are
 # enforced at start-up and on `ros2 param set`.  Keep the fallback short-horizon (DESIGN.md section 4):
 # the source turns NONE none_after_s after the last edge lock or when the VIO 1-sigma exceeds the limits.
-# T_camera_imu, camera_time_offset_s and the IMU densities are calibration values: the defaults are the
-# simulator's tablet (rock_tracking.sim.imu); set yours from Kalibr.
+# T_camera_imu, camera_time_offset_s and the IMU noise densities are calibration values: they come from the
+# tablet's calibration file (calibration_file, written by rockar calibrate camera-imu / imu-noise, see
+# docs/CALIBRATION.md).  Without one the VIO runs on the nominal mounting rear_camera_imu_as_screen with no
+# time offset and says so (start-up warning, "calibration" in its status).  The simulator's tablet is
+# config/calibration_sim.yaml (demo and sim replays only).
 vio_fallback:
   ros__parameters:
     edge_wait_s: 0.08  # wait this long for the edge tracker's status of a frame [s]
@@ -12,17 +15,19 @@ vio_fallback:
     site_mesh_path: ""  # site mesh in the slope frame (e.g. the prepared site.obj) for ray-cast landmarks; "" = none
     site_ground: false  # with a mesh: add the flat ground z = site_ground_z (synthetic sites: their mesh has no ground) [-]
     site_ground_z: 0.0  # height of that ground in the slope frame (0 = foot of the cliff in RockAR's sites) [m]
-    T_camera_imu: [0.999984388422625, 0.004370901982208807, 0.00348111000839207, -0.045, 0.004355671175013709, -0.9999809614910061, 0.004370901982208807, 0.02, 0.003500148517385944, -0.004355671175013709, -0.999984388422625, 0.004, 0.0, 0.0, 0.0, 1.0]  # IMU -> camera_optical extrinsic, row-major 4x4 [m]
-    camera_time_offset_s: 0.012  # image stamp minus exposure time on the IMU clock [s]
+    calibration_file: ""  # camera-IMU calibration file (rockar calibrate camera-imu; pkg:// allowed); overrides the calibration values below; "" = none
+    T_camera_imu: [1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0]  # IMU -> camera_optical, row-major 4x4: the nominal mounting rear_camera_imu_as_screen [m]
+    camera_time_offset_s: 0.0  # image stamp minus exposure time on the IMU clock (0 = unknown) [s]
+    calibrated: false  # true only with a calibration (calibration_file sets it) [-]
     imu_gap_s: 0.05  # an IMU gap longer than this is a dropout: constant-rate prediction, inflated noise [s]
     frame_gap_factor: 1.8  # a frame interval above this x the nominal one is a frame drop [-]
     camera_rate_hz: 30.0  # nominal camera rate [Hz]
-    gyro_noise_density: 0.00017  # gyro white noise density [rad/s/sqrt(Hz)]
+    gyro_noise_density: 0.00018  # gyro white noise density: consumer-MEMS datasheet class x1.5 (rockar calibrate imu-noise) [rad/s/sqrt(Hz)]
     gyro_bias_random_walk: 2e-05  # gyro bias random walk [rad/s^2/sqrt(Hz)]
     gyro_bias_init_sigma: 0.003  # prior 1-sigma of the gyro bias [rad/s]
     use_accelerometer: true  # integrate the accelerometer (else a damped constant-velocity model) [-]
     gravity: 9.81  # gravity magnitude [m/s^2]
-    accel_noise_density: 0.002  # accelerometer white noise density [m/s^2/sqrt(Hz)]
+    accel_noise_density: 0.0027  # accelerometer white noise density: datasheet class x1.5 (rockar calibrate imu-noise) [m/s^2/sqrt(Hz)]
     accel_bias_random_walk: 0.0003  # accelerometer bias random walk [m/s^3/sqrt(Hz)]
     accel_bias_init_sigma: 0.05  # prior 1-sigma of the accelerometer bias [m/s^2]
     max_features: 160  # KLT features kept [-]

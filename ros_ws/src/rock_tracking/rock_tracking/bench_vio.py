@@ -92,14 +92,16 @@ def _session(site: Any, ren: Any, seed: int, seconds: float, scale: float, T_ini
 
 
 def _run(sess: Any, frames: list[Any], tpl: Any, edge_kind: str, seed: int, geometry: Any = None) -> list[Any]:
+    from rock_tracking.sim.imu import sim_calibration
     from rock_tracking.tracker import EdgeTracker
     from rock_tracking.vio.config import VioConfig
     from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, replay
 
     imu = sess.imu()
-    cfg = VioConfig(T_camera_imu=[float(v) for v in np.asarray(sess.config.imu.T_camera_imu).ravel()],
-                    camera_time_offset_s=sess.config.camera_time_offset_s, camera_rate_hz=sess.config.camera_rate_hz,
-                    none_after_s=15.0)  # fmt: skip
+    # the simulated tablet's calibration, given explicitly (it is no production default)
+    cfg = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0).with_calibration(
+        sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
+    )
     edge: Any = (
         TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if edge_kind == "tracker" else OracleEdgeSource(seed=seed)
     )

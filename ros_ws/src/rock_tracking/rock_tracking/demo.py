@@ -167,11 +167,13 @@ def build_graph(
             "executable": "vio_fallback",
             "params_file": "pkg://rock_tracking/config/vio_fallback.yaml",
             "remap": MONO_REMAP,
+            # the sample data is the simulator's tablet: its calibration is given explicitly
+            "parameters": {"calibration_file": "pkg://rock_tracking/config/calibration_sim.yaml"},
         }
         if site_mesh is not None:
             # absolute landmarks ray cast onto the site model; the synthetic site's mesh ends at the foot of
             # the cliff and its renderer draws flat ground at z = 0 there, which a look-away view mostly sees
-            vio_node["parameters"] = {"site_mesh_path": str(site_mesh), "site_ground": True, "site_ground_z": 0.0}
+            vio_node["parameters"].update({"site_mesh_path": str(site_mesh), "site_ground": True, "site_ground_z": 0.0})
         nodes.insert(3, vio_node)
     # The player starts once every consumer has subscribed (the tracker and the overlay subscribe only after
     # warming up their kernels), and ends the session when the bag ends. Subscriptions it waits for:

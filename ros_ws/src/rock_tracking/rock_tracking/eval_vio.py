@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError
+from rock_tracking.vio.calibration import CameraImuCalibration
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.metrics import summarise
 from rock_tracking.vio.replay import (
@@ -125,10 +126,15 @@ def config_for(meta: dict[str, Any], base: VioConfig | None = None) -> VioConfig
 
     cfg = dataclasses.replace(base or VioConfig())
     imu = meta.get("imu") or {}
-    if "T_camera_imu" in imu:
-        cfg.T_camera_imu = [float(v) for v in np.asarray(imu["T_camera_imu"]).ravel()]
-    if "camera_time_offset_s" in meta:
-        cfg.camera_time_offset_s = float(meta["camera_time_offset_s"])
+    if "T_camera_imu" in imu and "camera_time_offset_s" in meta:
+        # a simulated session records its tablet's calibration: the VIO gets it explicitly
+        noise = imu.get("noise") or {}
+        keys = ("gyro_noise_density", "accel_noise_density", "gyro_bias_random_walk", "accel_bias_random_walk")
+        densities = {k: float(noise[k]) for k in keys if float(noise.get(k) or 0.0) > 0.0}
+        cal = CameraImuCalibration(T_camera_imu=np.asarray(imu["T_camera_imu"], dtype=np.float64),
+                                   camera_time_offset_s=float(meta["camera_time_offset_s"]), **densities,
+                                   source="session.json")  # fmt: skip
+        cfg = cfg.with_calibration(cal)
     if "gravity_m_s2" in imu:
         cfg.gravity = float(imu["gravity_m_s2"])
     cam = meta.get("camera") or {}

@@ -9,9 +9,12 @@ import pytest
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError
 from rock_msgs_py.pose import se3_exp, so3_exp
-from rock_tracking.sim.imu import ImuModel, synthesize_imu
+from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
 from rock_tracking.sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, PoseArbiter, VioConfig, VioEstimate, VioFallback
+
+#: the simulated tablet's camera-IMU calibration, given explicitly (no production default)
+SIM_CALIBRATION = sim_calibration()
 
 MS = 1_000_000
 T_A = se3_exp([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
@@ -118,7 +121,7 @@ def _script(cfg: VioConfig, lost: tuple[float, float], drop_imu: tuple[float, fl
 
 
 def test_no_jump_at_loss_covariance_grows_and_relock_reported() -> None:
-    cfg = VioConfig(none_after_s=1.5)
+    cfg = VioConfig(none_after_s=1.5).with_calibration(SIM_CALIBRATION)
     outs = _script(cfg, (2.0, 4.0))
     i_loss = next(i for i, (t, _, _) in enumerate(outs) if t >= 2.0)
     last_edge = outs[i_loss - 1][2].pose
@@ -146,7 +149,7 @@ def test_no_jump_at_loss_covariance_grows_and_relock_reported() -> None:
 
 
 def test_imu_dropout_flagged_and_inflates_covariance() -> None:
-    cfg = VioConfig()
+    cfg = VioConfig().with_calibration(SIM_CALIBRATION)
     a = _script(cfg, (2.0, 3.0))
     b = _script(cfg, (2.0, 3.0), drop_imu=(2.3, 2.6))
     flags = [f for t, _, o in b if 2.3 <= t < 2.7 for f in o.pose.flags]

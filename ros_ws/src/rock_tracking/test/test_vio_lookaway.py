@@ -8,9 +8,13 @@ import pytest
 from vio_support import small_look_away
 
 from rock_msgs_py.pose import so3_log
+from rock_tracking.sim.imu import sim_calibration
 from rock_tracking.vio import VioConfig
 from rock_tracking.vio.metrics import segment_metrics, summarise
 from rock_tracking.vio.replay import OracleEdgeSource, replay
+
+#: the simulated tablet's camera-IMU calibration, given explicitly (no production default)
+SIM_CALIBRATION = sim_calibration()
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +24,9 @@ def session_frames():  # noqa: ANN201
 
 def _run(sess, frames, geometry=None):  # noqa: ANN001, ANN202
     imu = sess.imu()
-    cfg = VioConfig(process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0)
+    cfg = VioConfig(
+        process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0
+    ).with_calibration(SIM_CALIBRATION)
     return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=3), cfg,
                   geometry=geometry)  # fmt: skip
 

@@ -9,9 +9,13 @@ import numpy as np
 import pytest
 from vio_support import small_look_away
 
+from rock_tracking.sim.imu import sim_calibration
 from rock_tracking.vio import VioConfig, VioFallback
 from rock_tracking.vio.arbiter import EdgeObservation
 from rock_tracking.vio.replay import OracleEdgeSource, ReplayFrame, replay
+
+#: the simulated tablet's camera-IMU calibration, given explicitly (no production default)
+SIM_CALIBRATION = sim_calibration()
 
 DARK_FRAMES = range(40, 44)  # the target is in view (EDGE): the front end flags DARK after the pose is out
 
@@ -26,7 +30,9 @@ def session():  # noqa: ANN201
 
 
 def _cfg() -> VioConfig:
-    return VioConfig(process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0)
+    return VioConfig(
+        process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0
+    ).with_calibration(SIM_CALIBRATION)
 
 
 def _replay(sess, frames, geometry, front_end_first: bool):  # noqa: ANN001, ANN202

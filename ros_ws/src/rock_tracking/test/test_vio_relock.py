@@ -8,9 +8,12 @@ import numpy as np
 import pytest
 
 from rock_msgs_py.camera import PinholeCamera
-from rock_tracking.sim.imu import ImuModel, synthesize_imu
+from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
 from rock_tracking.sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
+
+#: the simulated tablet's camera-IMU calibration, given explicitly (no production default)
+SIM_CALIBRATION = sim_calibration()
 
 CAM = PinholeCamera(160, 120, np.array([[130.0, 0, 79.5], [0, 130.0, 59.5], [0, 0, 1]]), np.zeros(5))
 LOST = (2.0, 3.0)  # edge tracker LOST [s]
@@ -59,7 +62,7 @@ def _run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, FallbackOut
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_uncertain_relock_is_not_taken(seed: int) -> None:
-    outs = _run(VioConfig(none_after_s=5.0), seed)
+    outs = _run(VioConfig(none_after_s=5.0).with_calibration(SIM_CALIBRATION), seed)
     false = [(T, o) for t, T, o in outs if FALSE[0] <= t < FALSE[1]]
     assert false and all(o.pose.source == "VIO" for _, o in false)
     assert all("EDGE_INCONSISTENT" in o.pose.flags for _, o in false)
@@ -73,7 +76,8 @@ def test_uncertain_relock_is_not_taken(seed: int) -> None:
 
 def test_relock_limits_off_take_the_false_lock() -> None:
     """The same script with the limits lifted re-anchors on the false pose (what the limits prevent)."""
-    outs = _run(VioConfig(none_after_s=5.0, relock_max_sigma_m=100.0, relock_max_sigma_deg=180.0), 0)
+    cfg = VioConfig(none_after_s=5.0, relock_max_sigma_m=100.0, relock_max_sigma_deg=180.0)
+    outs = _run(cfg.with_calibration(SIM_CALIBRATION), 0)
     false = [(T, o) for t, T, o in outs if FALSE[0] <= t < FALSE[1]]
     assert any(o.pose.source == "EDGE" for _, o in false)
     assert max(np.linalg.norm(o.pose.T_slope_camera[:3, 3] - T[:3, 3]) for T, o in false) > 0.25
@@ -98,8 +102,8 @@ def _loss_run(cfg: VioConfig, seed: int) -> list[tuple[float, np.ndarray, Fallba
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_loss_undoes_the_last_edge_poses_without_a_jump(seed: int) -> None:
-    on = _loss_run(VioConfig(loss_rollback_frames=BAD_TAIL), seed)
-    off = _loss_run(VioConfig(loss_rollback_frames=0), seed)
+    on = _loss_run(VioConfig(loss_rollback_frames=BAD_TAIL).with_calibration(SIM_CALIBRATION), seed)
+    off = _loss_run(VioConfig(loss_rollback_frames=0).with_calibration(SIM_CALIBRATION), seed)
     for outs in (on, off):
         assert outs[59][2].pose.source == "EDGE" and outs[60][2].pose.source == "VIO"
     # no jump at the loss: the first VIO pose continues from the last (bad) edge pose, as without the rollback

@@ -38,7 +38,9 @@ others: ``frontend=skipped``, counted in ``frontend_skipped``); the frame after 
 gets it.
 All maths is in :mod:`rock_tracking.vio`; parameters:
 ``config/vio_fallback.yaml`` (every :class:`~rock_tracking.vio.VioConfig` field), plus
-``site_mesh_path`` (the site mesh in the ``slope`` frame, e.g. the prepared ``site.obj``; empty =
+``calibration_file`` (the tablet's camera–IMU calibration, :mod:`rock_tracking.vio.calibration`; empty = the
+nominal mounting ``T_camera_imu`` with no time offset: a start-up warning and ``calibration=uncalibrated: ...``
+in every status), ``site_mesh_path`` (the site mesh in the ``slope`` frame, e.g. the prepared ``site.obj``; empty =
 triangulated landmarks only) and ``site_ground`` / ``site_ground_z`` (add the flat ground at that height, slope frame):
 with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.vio.geometry`).
 """
@@ -66,6 +68,7 @@ from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_msgs_py.threads import set_native_name
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
+from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
 
@@ -98,12 +101,27 @@ class VioFallbackNode(RockNode):
         defaults = dataclasses.asdict(VioConfig())
         values: dict[str, Any] = {}
         for name, (doc, rng) in PARAMETER_DOCS.items():
-            kw: dict[str, Any] = {"read_only": name == "T_camera_imu"}
+            kw: dict[str, Any] = {"read_only": name in ("T_camera_imu", "calibrated")}
             if rng is not None:
                 kw["range"] = rng if isinstance(defaults[name], float) else (int(rng[0]), int(rng[1]))
             values[name] = self.declare(name, defaults[name], doc, **kw)
         values["T_camera_imu"] = [float(v) for v in values["T_camera_imu"]]
         self.config = VioConfig.from_dict(values, source="vio_fallback parameters")
+        calib_file = str(self.declare(
+            "calibration_file", "", "camera-IMU calibration file (rockar calibrate camera-imu; pkg:// allowed): "
+            "overrides T_camera_imu, camera_time_offset_s and the IMU noise densities; '' = none (nominal "
+            "mounting T_camera_imu, offset camera_time_offset_s)", read_only=True))  # fmt: skip
+        if calib_file:
+            # a ConfigError names the file, the key and the fix
+            self.config = self.config.with_calibration(load_calibration(calib_file))
+        self._calibration = self.config.calibration_label + (f" ({calib_file})" if calib_file else "")
+        if not self.config.calibrated:
+            self.get_logger().warning(
+                f"no camera-IMU calibration: running on the nominal mounting "
+                f"{describe_mounting(self.config.T_camera_imu)} with a time offset of "
+                f"{self.config.camera_time_offset_s * 1e3:.1f} ms; run rockar calibrate camera-imu and set "
+                "calibration_file (docs/CALIBRATION.md)")  # fmt: skip
+        self.set_status("calibration", self._calibration)
         mesh_path = str(self.declare("site_mesh_path", "", "site mesh (slope frame) for ray-cast landmarks; '' = none",
                                      read_only=True))  # fmt: skip
         ground = bool(self.declare("site_ground", False, "add the flat ground z = site_ground_z to the mesh "
@@ -445,6 +463,7 @@ class VioFallbackNode(RockNode):
             "pose_ms": f"{out.pose_ms:.2f}",
             "frontend": frontend or ("done" if out.frontend_done else "after_publish"),
             "reason": p.reason,
+            "calibration": self._calibration,
         }
         st = DiagnosticStatus(level=_LEVEL.get(p.source, DiagnosticStatus.WARN),
                               name=f"{self.get_fully_qualified_name()}/pose", message=p.reason,

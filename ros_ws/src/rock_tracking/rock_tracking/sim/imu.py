@@ -51,6 +51,7 @@ from scipy.spatial.transform import Rotation
 
 from rock_msgs_py.errors import ConfigError
 from rock_tracking.sim.trajectory import HandheldTrajectory
+from rock_tracking.vio.calibration import CameraImuCalibration
 
 __all__ = [
     "DEFAULT_CAMERA_TIME_OFFSET_S",
@@ -60,6 +61,7 @@ __all__ = [
     "ImuModel",
     "ImuNoise",
     "integrate_gyro",
+    "sim_calibration",
     "synthesize_imu",
 ]
 
@@ -198,3 +200,23 @@ def integrate_gyro(t: ArrayLike, gyro: ArrayLike, R0: ArrayLike) -> F64:
     for i in range(1, len(tt)):
         R[i] = R[i - 1] @ steps[i - 1]
     return R
+
+
+def sim_calibration(model: ImuModel | None = None, camera_time_offset_s: float = DEFAULT_CAMERA_TIME_OFFSET_S
+                    ) -> CameraImuCalibration:  # fmt: skip
+    """The simulated tablet's camera–IMU calibration (what its VIO must be given *explicitly*).
+
+    ``config/calibration_sim.yaml`` holds the same values for the sim graphs (demo, replays).
+    """
+    model = model or ImuModel()
+    nz = model.noise
+    return CameraImuCalibration(
+        T_camera_imu=np.asarray(model.T_camera_imu, dtype=np.float64).copy(),
+        camera_time_offset_s=float(camera_time_offset_s),
+        gyro_noise_density=nz.gyro_noise_density or None,
+        accel_noise_density=nz.accel_noise_density or None,
+        gyro_bias_random_walk=nz.gyro_bias_random_walk or None,
+        accel_bias_random_walk=nz.accel_bias_random_walk or None,
+        estimated={"rotation": True, "time_offset": True, "lever_arm": True, "noise": True},
+        source="simulator (rock_tracking.sim.imu)",
+    )

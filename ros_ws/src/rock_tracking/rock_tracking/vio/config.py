@@ -13,33 +13,38 @@ from typing import Any
 import numpy as np
 
 from rock_msgs_py.errors import ConfigError
+from rock_tracking.vio.calibration import (
+    DEFAULT_MOUNTING,
+    CameraImuCalibration,
+    describe_mounting,
+    nominal_T_camera_imu,
+)
 
 __all__ = ["PARAMETER_DOCS", "VioConfig"]
 
 
 def _default_T_camera_imu() -> list[float]:
-    # The simulator's tablet extrinsic (rock_tracking.sim.imu.DEFAULT_T_CAMERA_IMU), row-major 4x4.
-    from rock_tracking.sim.imu import DEFAULT_T_CAMERA_IMU
-
-    return [float(v) for v in np.asarray(DEFAULT_T_CAMERA_IMU).ravel()]
+    # No calibration: the named nominal mounting (rock_tracking.vio.calibration.NOMINAL_MOUNTINGS), row-major 4x4.
+    return [float(v) for v in nominal_T_camera_imu(DEFAULT_MOUNTING).ravel()]
 
 
 @dataclass
 class VioConfig:
     """VIO + arbiter settings (see :data:`PARAMETER_DOCS` for the meaning and range of each)."""
 
-    # --- sensors
+    # --- sensors (calibration values: a calibration file overrides them, see with_calibration)
     T_camera_imu: list[float] = field(default_factory=_default_T_camera_imu)
-    camera_time_offset_s: float = 0.012
+    camera_time_offset_s: float = 0.0
+    calibrated: bool = False
     imu_gap_s: float = 0.05
     frame_gap_factor: float = 1.8
     camera_rate_hz: float = 30.0
-    gyro_noise_density: float = 1.7e-4
+    gyro_noise_density: float = 1.8e-4
     gyro_bias_random_walk: float = 2.0e-5
     gyro_bias_init_sigma: float = 3.0e-3
     use_accelerometer: bool = True
     gravity: float = 9.81
-    accel_noise_density: float = 2.0e-3
+    accel_noise_density: float = 2.7e-3
     accel_bias_random_walk: float = 3.0e-4
     accel_bias_init_sigma: float = 0.05
     # --- front end
@@ -118,6 +123,27 @@ class VioConfig:
         """``T_camera_imu`` as a 4x4 array (IMU coords -> camera_optical)."""
         return np.asarray(self.T_camera_imu, dtype=np.float64).reshape(4, 4)
 
+    @property
+    def calibration_label(self) -> str:
+        """``calibrated`` or ``uncalibrated: nominal mounting PRESET`` (for diagnostics and warnings)."""
+        if self.calibrated:
+            return "calibrated"
+        return f"uncalibrated: nominal mounting {describe_mounting(self.T_camera_imu)}"
+
+    def with_calibration(self, cal: CameraImuCalibration) -> VioConfig:
+        """A copy with the calibration's values (those it gives) and ``calibrated`` set."""
+        out = dataclasses.replace(self)
+        if cal.T_camera_imu is not None:
+            out.T_camera_imu = [float(v) for v in np.asarray(cal.T_camera_imu).ravel()]
+        if cal.camera_time_offset_s is not None:
+            out.camera_time_offset_s = float(cal.camera_time_offset_s)
+        for key in ("gyro_noise_density", "accel_noise_density", "gyro_bias_random_walk", "accel_bias_random_walk"):
+            if getattr(cal, key) is not None:
+                setattr(out, key, float(getattr(cal, key)))
+        out.calibrated = True
+        out.validate(f"calibration {cal.source or '(in memory)'}")
+        return out
+
     @classmethod
     def from_dict(cls, values: dict[str, Any], source: str = "VioConfig") -> VioConfig:
         """Build from a dict (unknown keys raise ConfigError naming them)."""
@@ -132,20 +158,40 @@ class VioConfig:
 
 #: name -> (description with units, (min, max) or None)
 PARAMETER_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
-    "T_camera_imu": ("IMU -> camera_optical extrinsic, row-major 4x4 [m]", None),
-    "camera_time_offset_s": ("image stamp minus exposure time on the IMU clock [s]", (-0.5, 0.5)),
+    "T_camera_imu": (
+        "IMU -> camera_optical extrinsic, row-major 4x4; default the nominal mounting rear_camera_imu_as_screen"
+        " (calibration value: calibration_file overrides it) [m]",
+        None,
+    ),
+    "camera_time_offset_s": (
+        "image stamp minus exposure time on the IMU clock (calibration value; 0 = unknown) [s]",
+        (-0.5, 0.5),
+    ),
+    "calibrated": (
+        "T_camera_imu / camera_time_offset_s come from a calibration (set by calibration_file); false = the"
+        " nominal mounting, reported in diagnostics and warned at start-up [-]",
+        None,
+    ),
     "imu_gap_s": (
         "an IMU gap longer than this is a dropout: constant-rate prediction, inflated noise [s]",
         (0.005, 1.0),
     ),
     "frame_gap_factor": ("a frame interval above this x the nominal one is a frame drop [-]", (1.1, 10.0)),
     "camera_rate_hz": ("nominal camera rate [Hz]", (1.0, 240.0)),
-    "gyro_noise_density": ("gyro white noise density [rad/s/sqrt(Hz)]", (0.0, 0.1)),
+    "gyro_noise_density": (
+        "gyro white noise density; default consumer-MEMS datasheet class x1.5 (rockar calibrate imu-noise)"
+        " [rad/s/sqrt(Hz)]",
+        (0.0, 0.1),
+    ),
     "gyro_bias_random_walk": ("gyro bias random walk [rad/s^2/sqrt(Hz)]", (0.0, 0.1)),
     "gyro_bias_init_sigma": ("prior 1-sigma of the gyro bias [rad/s]", (1e-6, 1.0)),
     "use_accelerometer": ("integrate the accelerometer (else a damped constant-velocity model) [-]", None),
     "gravity": ("gravity magnitude [m/s^2]", (9.7, 9.9)),
-    "accel_noise_density": ("accelerometer white noise density [m/s^2/sqrt(Hz)]", (0.0, 1.0)),
+    "accel_noise_density": (
+        "accelerometer white noise density; default consumer-MEMS datasheet class x1.5"
+        " (rockar calibrate imu-noise) [m/s^2/sqrt(Hz)]",
+        (0.0, 1.0),
+    ),
     "accel_bias_random_walk": ("accelerometer bias random walk [m/s^3/sqrt(Hz)]", (0.0, 1.0)),
     "accel_bias_init_sigma": ("prior 1-sigma of the accelerometer bias [m/s^2]", (1e-5, 5.0)),
     "max_features": ("KLT features kept [-]", (10, 2000)),
