@@ -51,6 +51,12 @@ COMMANDS: Tree = {
         "tracker": ("rock_tracking.eval_tracker", "run the edge tracker on a bag against ground truth"),
         "vio": ("rock_tracking.eval_vio", "evaluate the VIO fallback on look-away bags"),
     },
+    "calibrate": {
+        "camera": ("rock_tracking.calib.cli_camera", "camera intrinsics (plumb_bob) from ChArUco / checkerboard views"),
+        "board": ("rock_tracking.calib.cli_board", "print the calibration board as a PDF at its true size"),
+        "camera-imu": ("rock_tracking.calib.cli_camera_imu", "camera-IMU rotation, time offset, lever arm from a bag"),
+        "imu-noise": ("rock_tracking.calib.cli_imu_noise", "IMU noise densities (Allan variance) from a static bag"),
+    },
     "overlay-video": ("rock_tracking.overlay_video", "render a recorded session's AR overlay to MP4"),
     "bench": {
         "msgs": ("rock_msgs_py.bench_msgs", "message conversions and DDS image transport"),
@@ -62,6 +68,7 @@ COMMANDS: Tree = {
         "vio": ("rock_tracking.bench_vio", "VIO fallback time per frame and drift"),
         "overlay": ("rock_tracking.bench_overlay", "overlay rendering time for 1 M / 5 M point layers"),
         "system": ("rock_tracking.bench_system", "the full graph on replay: latency, drops, CPU, RSS"),
+        "calibration": ("rock_tracking.calib.bench", "calibration accuracy on synthetic data with known truth"),
     },
     "demo": ("rock_tracking.demo", "the whole field session on the committed sample data, with a report"),
     "security": ("rock_tracking.security", "DDS security status and keystore tools"),

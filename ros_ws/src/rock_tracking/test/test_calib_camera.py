@@ -8,7 +8,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from calib_support import TRUE_D, TRUE_K, BoardRenderer, board_poses
 
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError
@@ -22,6 +21,7 @@ from rock_tracking.calib.camera import (
     output_camera,
     write_board_pdf,
 )
+from rock_tracking.calib.synthetic import TRUE_D, TRUE_K, BoardRenderer, board_poses
 from rock_tracking.cli import main as rockar
 
 SPEC = BoardSpec()

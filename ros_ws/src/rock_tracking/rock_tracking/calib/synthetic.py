@@ -1,7 +1,17 @@
-"""Synthetic calibration data for the issue 24 tests: a ChArUco board seen through a known plumb_bob camera
-(rendered here by inverse mapping, with blur and noise: no site renderer), and a known-calibration IMU."""
+"""Synthetic calibration recordings with a known truth (issue 24 tests and ``rockar bench calibration``).
+
+- :class:`BoardRenderer`: a calibration board seen through a known plumb_bob camera, rendered by inverse
+  mapping (pixel -> undistorted ray -> board plane -> board texture, 2 x 2 supersampled), with blur and noise:
+  no site renderer;
+- :func:`board_poses`: board poses spread over the image and tilted;
+- :func:`calibration_recording`: a 30-60 s hand-waved tablet motion (``rock_tracking.sim.trajectory``), its IMU
+  (``rock_tracking.sim.imu.synthesize_imu``) through a known extrinsic, and the camera poses stamped
+  with a known time offset (with tracker-like noise).
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -9,6 +19,8 @@ from scipy.spatial.transform import Rotation
 
 from rock_msgs_py.camera import PinholeCamera
 from rock_tracking.calib.camera import BoardSpec, board_image
+from rock_tracking.sim.imu import ImuData, ImuModel, ImuNoise, synthesize_imu
+from rock_tracking.sim.trajectory import HandheldTrajectory, Keyframe, trajectory_from_keyframes
 
 #: the camera the board video is rendered through (plumb_bob, 640x480)
 TRUE_K = np.array([[521.3, 0.0, 324.6], [0.0, 518.9, 236.2], [0.0, 0.0, 1.0]])
@@ -73,3 +85,47 @@ def board_poses(spec: BoardSpec, n: int, seed: int, K: np.ndarray = TRUE_K,
         t = c - R @ centre_b
         out.append((R, t))
     return out
+
+
+def excited_trajectory(seconds: float, seed: int, *, amplitude_deg: float = 30.0, offset_m: float = 0.12,
+                       hold_s: tuple[float, float] = (0.5, 0.9)) -> HandheldTrajectory:  # fmt: skip
+    """A tablet waved in front of a target: keyframes every ``hold_s`` seconds with pan / tilt / roll up to
+    ``amplitude_deg`` and offsets up to ``offset_m`` (the motion ``rockar calibrate camera-imu`` asks for)."""
+    rng = np.random.default_rng([seed, 24])
+    T0 = np.eye(4)
+    T0[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)  # looking north, level
+    T0[:3, 3] = [0.0, -4.0, 1.5]
+    keys, t = [Keyframe(0.0)], 0.0
+    while t < seconds:
+        t = min(seconds, t + rng.uniform(*hold_s))
+        keys.append(Keyframe(t, tuple(rng.uniform(-offset_m, offset_m, 3)), *rng.uniform(-1, 1, 3) * amplitude_deg))
+    return trajectory_from_keyframes(T0, keys, seed=seed)
+
+
+@dataclass
+class CalibrationRecording:
+    """A synthetic recording: pose image stamps (N,) [s], T_world_camera (N,4,4), the IMU, and the truth."""
+
+    pose_stamps_s: np.ndarray
+    T_world_camera: np.ndarray
+    imu: ImuData
+    T_camera_imu: np.ndarray
+    time_offset_s: float
+
+
+def calibration_recording(T_camera_imu: np.ndarray, time_offset_s: float, *, seconds: float = 40.0, seed: int = 0,
+                          rate_hz: float = 30.0, pose_noise_deg: float = 0.02, pose_noise_m: float = 0.001,
+                          noise: ImuNoise | None = None, trajectory: HandheldTrajectory | None = None
+                          ) -> CalibrationRecording:  # fmt: skip
+    """Poses at ``rate_hz`` (exposure times k / rate, stamped ``+ time_offset_s``) with tracker-like noise, and
+    the 200 Hz IMU through ``T_camera_imu`` (tablet-grade noise, seeded)."""
+    traj = trajectory or excited_trajectory(seconds, seed)
+    imu = synthesize_imu(traj, ImuModel(T_camera_imu=np.asarray(T_camera_imu, float), noise=noise or ImuNoise()),
+                         seed=seed)  # fmt: skip
+    rng = np.random.default_rng([seed, 25])
+    t = np.arange(0.3, traj.duration - 0.3, 1.0 / rate_hz)
+    T = traj.pose(t).copy()
+    dR = Rotation.from_rotvec(rng.normal(0, np.deg2rad(pose_noise_deg), (len(t), 3))).as_matrix()
+    T[:, :3, :3] = T[:, :3, :3] @ dR
+    T[:, :3, 3] += rng.normal(0, pose_noise_m, (len(t), 3))
+    return CalibrationRecording(t + time_offset_s, T, imu, np.asarray(T_camera_imu, float), float(time_offset_s))
