@@ -4,7 +4,8 @@
 #   rockar launch ros_ws/src/rock_tracking/config/graph_tablet.yaml  # in the field
 #
 # Edit the paths marked EDIT before fieldwork:
-#   - camera.calibration_yaml: your camera's calibration (camera_calibration_parsers YAML, same resolution);
+#   - camera.calibration_yaml: your camera's calibration (rockar calibrate camera; same resolution);
+#   - calibration_file (vio_fallback): the camera-IMU calibration (rockar calibrate camera-imu, docs/CALIBRATION.md);
 #   - template_path / directory: the outputs of `rockar prepare all`.
 # The field default keeps all DDS traffic on the tablet (LOCALHOST). To view or record from a laptop,
 # see the README section "Networking and security" (explicit opt-in; no DDS Security in this build).
@@ -49,6 +50,8 @@ nodes:
     package: rock_tracking
     executable: vio_fallback
     params_file: pkg://rock_tracking/config/vio_fallback.yaml
+    parameters:
+      calibration_file: ""    # EDIT: ~/rockar/tablet_calibration.yaml (docs/CALIBRATION.md); "" = nominal mounting, warned
     remap: {camera/image_raw: camera/image_mono}
   - name: overlay_renderer
     package: rock_tracking
