@@ -8,11 +8,12 @@
   worst over ``--imu-seeds``; also the lever-arm error and the Allan noise-density error;
 - ``vio_drift_10s_pct_uncalibrated_start``: the VIO fallback's 10 s look-away drift (as ``rockar bench vio``,
   :mod:`rock_tracking.vio.metrics`) started with no calibration (production defaults: the nominal mounting,
-  zero time offset, nominal noise densities) on the simulator's tablet, median over ``--seeds``; with
-  ``vio_drift_10s_pct_calibrated`` (the sim calibration given) on the same frames, and the same from no
-  calibration on a tablet whose IMU is turned 5 deg with a +40 ms offset and a 10 cm lever arm
-  (``..._uncalibrated_start_5deg_40ms``).  No online refinement of the extrinsic exists yet (issue 24 §3 is not
-  built): these figures are the VIO running on the nominal mounting as it is.
+  zero time offset, nominal noise densities) on the simulator's tablet *with online refinement* of the
+  camera–IMU rotation and time offset (``online_calibration``), median over ``--seeds``; on the same frames:
+  ``..._no_refinement`` (the nominal mounting as it is), ``vio_drift_10s_pct_calibrated`` (the sim calibration
+  given, refinement off, as ``rockar bench vio``) and ``..._calibrated_online``; and from no calibration on a
+  tablet whose IMU is turned 5 deg with a +40 ms offset and a 10 cm lever arm (``..._5deg_40ms``, with and
+  without refinement).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ AIMS = {
     "cam_pp_err_px": "<= 1 px",
     "imu_rot_err_deg": "<= 0.3 deg",
     "imu_dt_err_ms": "<= 1 ms",
-    "vio_drift_10s_pct_uncalibrated_start": "<= 2.5 % (with online refinement: not built)",
+    "vio_drift_10s_pct_uncalibrated_start": "<= 2.5 % (online refinement from no calibration)",
 }
 
 
@@ -120,7 +121,7 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
     site, ren, tpl = _site(args.site_seed)
     T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
     geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
-    runs: dict[str, list[float]] = {"calibrated": [], "uncalibrated": [], "uncalibrated_5deg_40ms": []}
+    runs: dict[str, list[float]] = {}
     N = nominal_T_camera_imu()
     T5 = N.copy()
     T5[:3, :3] = Rotation.from_rotvec(np.deg2rad(5.0) * np.array([0.6, -0.48, 0.64])).as_matrix() @ N[:3, :3]
@@ -128,7 +129,9 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
     for seed in seeds:
         sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
         frames = render_session(sess, progress=True, desc=f"render seed {seed}")
-        base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0)
+        base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0, online_calibration=False)
+        online = dataclasses.replace(base, online_calibration=True)
+        sim_cal = sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
         imu = sess.imu()
         stamps = sess.imu_stamps_ns()
         # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
@@ -136,29 +139,35 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
                               t1=sess.traj.duration, seed=seed)  # fmt: skip
         shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
         cases = {
-            "calibrated": (base.with_calibration(sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)),
-                           stamps, imu),
-            "uncalibrated": (base, stamps, imu),
-            "uncalibrated_5deg_40ms": (base, stamps - shift, imu5),
-        }  # fmt: skip
+            "calibrated": (base.with_calibration(sim_cal), stamps, imu),
+            "calibrated_online": (online.with_calibration(sim_cal), stamps, imu),
+            "uncalibrated": (online, stamps, imu),
+            "uncalibrated_no_refinement": (base, stamps, imu),
+            "uncalibrated_5deg_40ms": (online, stamps - shift, imu5),
+            "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
+        }
         for name, (cfg, st, data) in cases.items():
             edge: Any = (TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if args.edge == "tracker"
                          else OracleEdgeSource(seed=seed))  # fmt: skip
             s = summarise(replay(sess.camera, frames, st, data.gyro, data.accel, edge, cfg, geometry=geometry))
-            runs[name].append(float("nan") if s.get("drift_10s_pct") is None else float(s["drift_10s_pct"]))
+            drift = s.get("drift_10s_pct")
+            runs.setdefault(name, []).append(float("nan") if drift is None else float(drift))
             print(f"vio seed {seed} {name}: drift_10s_pct {runs[name][-1]:.3f}")
 
     def med(v: list[float]) -> float | None:
         f = [x for x in v if np.isfinite(x)]
         return float(np.median(f)) if f else None
 
-    return {
+    out: dict[str, Any] = {
         "vio_drift_10s_pct_uncalibrated_start": med(runs["uncalibrated"]),
-        "vio_drift_10s_pct_calibrated": med(runs["calibrated"]),
-        "vio_drift_10s_pct_uncalibrated_start_5deg_40ms": med(runs["uncalibrated_5deg_40ms"]),
-        "vio_drift_10s_pct_uncalibrated_start_max": max(runs["uncalibrated"]) if runs["uncalibrated"] else None,
-        "vio_online_refinement": False,
+        "vio_drift_10s_pct_uncalibrated_start_max": max(runs["uncalibrated"]),
     }
+    for name, v in runs.items():
+        if name != "uncalibrated":
+            key = name.replace("uncalibrated", "uncalibrated_start")
+            out[f"vio_drift_10s_pct_{key}"] = med(v)
+    out["vio_per_seed"] = runs
+    return out
 
 
 def run(args: argparse.Namespace) -> int:

@@ -115,6 +115,10 @@ class VioFallbackNode(RockNode):
             # a ConfigError names the file, the key and the fix
             self.config = self.config.with_calibration(load_calibration(calib_file))
         self._calibration = self.config.calibration_label + (f" ({calib_file})" if calib_file else "")
+        if self.config.online_calibration:
+            c = self.config
+            wide = f" from wide priors ({c.online_rotation_sigma_deg:g} deg, {c.online_time_offset_sigma_s * 1e3:g} ms)"
+            self._calibration += ", refined online" + ("" if c.calibrated else wide)
         if not self.config.calibrated:
             self.get_logger().warning(
                 f"no camera-IMU calibration: running on the nominal mounting "
@@ -465,6 +469,8 @@ class VioFallbackNode(RockNode):
             "reason": p.reason,
             "calibration": self._calibration,
         }
+        # online refinement (online_calibration): the filter's extrinsic rotation change and time offset
+        kv.update({k: f"{v:.3f}" for k, v in core.vio.calibration_state().items()})
         st = DiagnosticStatus(level=_LEVEL.get(p.source, DiagnosticStatus.WARN),
                               name=f"{self.get_fully_qualified_name()}/pose", message=p.reason,
                               hardware_id=msg.header.frame_id)  # fmt: skip

@@ -36,7 +36,11 @@ from rock_tracking.vio.imu import ImuBuffer
 from rock_tracking.vio.landmarks import LandmarkMap
 from rock_tracking.vio.pnp import PnpResult, solve_pnp
 
-__all__ = ["FrameStats", "VisualInertialOdometry"]
+__all__ = ["CALIBRATED_OFFSET_SIGMA_S", "CALIBRATED_ROTATION_SIGMA_DEG", "FrameStats", "VisualInertialOdometry"]
+
+#: online calibration priors when the configuration comes from a calibration file (1-sigma)
+CALIBRATED_ROTATION_SIGMA_DEG = 0.5
+CALIBRATED_OFFSET_SIGMA_S = 0.002
 
 F64 = NDArray[np.float64]
 
@@ -88,7 +92,12 @@ class VisualInertialOdometry:
                                  gyro_bias_sigma=cfg.gyro_bias_init_sigma,
                                  velocity_random_walk=cfg.velocity_random_walk,
                                  damping_s=cfg.velocity_damping_s,
-                                 accel_velocity_decay_s=cfg.accel_velocity_decay_s)  # fmt: skip
+                                 accel_velocity_decay_s=cfg.accel_velocity_decay_s,
+                                 calibrate=cfg.online_calibration, time_offset=cfg.camera_time_offset_s,
+                                 rotation_prior_sigma=np.deg2rad(CALIBRATED_ROTATION_SIGMA_DEG if cfg.calibrated
+                                                                 else cfg.online_rotation_sigma_deg),
+                                 offset_prior_sigma=(CALIBRATED_OFFSET_SIGMA_S if cfg.calibrated
+                                                     else cfg.online_time_offset_sigma_s))  # fmt: skip
         self.K_ideal = np.array(camera.K, dtype=np.float64)
         self._t_ns: int | None = None  # filter time (IMU clock, exposure of the last frame)
         self._stamp_ns: int | None = None  # image stamp of the last predicted frame
@@ -108,7 +117,7 @@ class VisualInertialOdometry:
 
     def exposure_ns(self, stamp_ns: int) -> int:
         """IMU-clock exposure time of an image stamp [ns]."""
-        return int(stamp_ns) - int(round(self.config.camera_time_offset_s * 1e9))
+        return int(stamp_ns) - int(round(self.filter.time_offset * 1e9))
 
     @property
     def initialised(self) -> bool:
@@ -191,8 +200,9 @@ class VisualInertialOdometry:
             if self.config.loss_rollback_frames > 0 and self._t_ns is not None:
                 f = self.filter
                 self._snaps.append((self._t_ns, (f.R.copy(), f.p.copy(), f.v.copy(), f.ba.copy(), f.bg.copy(),
-                                                 f.P.copy())))  # fmt: skip
-            self.filter.update(T, cov6)  # pose, velocity and both biases learn from the edge pose
+                                                 f.P.copy(), f.T_ci.copy(), np.array([f.time_offset]))))  # fmt: skip
+            self.filter.update(T, cov6)  # pose, velocity, both biases (and the online calibration) learn
+            self.imu.R_ci = self.filter.T_ci[:3, :3].copy()
         else:
             self.filter.set_pose(T, cov6)
 
@@ -203,12 +213,14 @@ class VisualInertialOdometry:
         pass the gate; the VIO should not carry their error out of view.  False if there is nothing to undo."""
         if not self._snaps or self._t_ns is None:
             return False
-        t0, (R, p, v, ba, bg, P) = self._snaps[0]
+        t0, (R, p, v, ba, bg, P, T_ci, off) = self._snaps[0]
         self._snaps.clear()
         if t0 > self._t_ns:
             return False
         f = self.filter
         f.R, f.p, f.v, f.ba, f.bg, f.P = R.copy(), p.copy(), v.copy(), ba.copy(), bg.copy(), P.copy()
+        f.set_extrinsic(T_ci[:3, :3], float(off[0]))
+        self.imu.R_ci = f.T_ci[:3, :3].copy()
         if self._t_ns > t0:
             iv = self.imu.integrate(t0, self._t_ns, f.bg, fallback_rate_cam=self._rate_cam)
             if iv.n_samples > 0 and len(iv.dts):
@@ -274,7 +286,8 @@ class VisualInertialOdometry:
             # gate: reject a PnP pose wildly inconsistent with the prediction (Mahalanobis, 6 dof)
             d2 = self.filter.mahalanobis2(res.T_slope_camera, C)
             if np.isfinite(d2) and d2 < 40.0:
-                self.filter.update(res.T_slope_camera, C)
+                # PnP against the VIO's own landmarks: the online calibration is considered, not refined
+                self.filter.update(res.T_slope_camera, C, refine_calibration=False)
                 if self.geometry is not None:
                     idx = np.flatnonzero(has)  # the rows fed to the PnP (res.inliers is over them)
                     a = absolute[idx]
@@ -294,6 +307,20 @@ class VisualInertialOdometry:
             self.stats.new_landmarks = self.map.observe(feats.ids, feats.xy, self.filter.T, sp, from_edge=False,
                                                         allow_new=sp < 0.1)  # fmt: skip
         return res
+
+    def calibration_state(self) -> dict[str, float]:
+        """The online calibration: rotation change from the configured extrinsic [deg], time offset [ms] and
+        their 1-sigma (empty when online calibration is off)."""
+        f = self.filter
+        if not f.calibrate:
+            return {}
+        R0 = self.config.T_camera_imu_matrix[:3, :3]
+        return {
+            "calib_rotation_change_deg": float(np.rad2deg(np.linalg.norm(so3_log(f.T_ci[:3, :3] @ R0.T)))),
+            "calib_rotation_sigma_deg": float(np.rad2deg(np.sqrt(np.max(np.diag(f.P)[15:18])))),
+            "calib_time_offset_ms": f.time_offset * 1e3,
+            "calib_time_offset_sigma_ms": float(np.sqrt(f.P[18, 18])) * 1e3,
+        }
 
     def estimate(self, ok: bool = True) -> VioEstimate:
         """The current pose estimate with the frame's flags."""

@@ -8,6 +8,13 @@ locked its poses make both biases observable; out of view they are held.  Camera
 and out go through the extrinsic ``T_camera_imu`` (``T_slope_camera = T_slope_imu ·
 T_imu_camera``), so the lever arm is exact.
 
+Online calibration (``calibrate=True``, OpenVINS-style): four more error states, the camera–IMU rotation
+``δφ`` (``R_ci = exp(δφ) R̂_ci``, camera frame) [rad] and the time offset ``δd`` (image stamp minus exposure)
+[s], with priors ``rotation_prior_sigma`` / ``offset_prior_sigma``.  A camera pose measured at the stamped
+exposure time then reads ``z_rot = δθ − R_sc δφ − ω δd``, ``z_pos = δp − v δd`` (ω, v: the body's rate and
+velocity in the slope frame); the lever arm stays fixed.  :attr:`time_offset` is the offset to use for the
+next exposure (the filter starts at ``time_offset``).
+
 Propagation per IMU sample (``ω`` gyro minus ``bg``, ``f`` specific force):
 ``R ← R·exp(ω dt)``, ``a = R (f − ba) + g``, ``p ← p + v dt + ½ a dt²``, ``v ← v + a dt``.
 With ``use_accelerometer=False`` the position follows a damped constant-velocity model
@@ -45,9 +52,15 @@ class PoseFilter:
                  accel_bias_sigma: float = 0.05, gyro_noise_density: float = 1.7e-4,
                  gyro_bias_random_walk: float = 2e-5, gyro_bias_sigma: float = 3e-3,
                  velocity_random_walk: float = 0.02, damping_s: float = 1.0,
-                 accel_velocity_decay_s: float = 0.0) -> None:  # fmt: skip
-        self.T_ci = np.eye(4) if T_camera_imu is None else np.asarray(T_camera_imu, dtype=np.float64)
+                 accel_velocity_decay_s: float = 0.0, calibrate: bool = False, time_offset: float = 0.0,
+                 rotation_prior_sigma: float = 0.0, offset_prior_sigma: float = 0.0) -> None:  # fmt: skip
+        self.T_ci = np.eye(4) if T_camera_imu is None else np.asarray(T_camera_imu, dtype=np.float64).copy()
         self.T_ic = invert(self.T_ci)
+        self.calibrate = bool(calibrate)
+        self.n = 19 if self.calibrate else 15
+        self.time_offset = float(time_offset)
+        self._calib_prior = np.diag([float(rotation_prior_sigma) ** 2] * 3 + [float(offset_prior_sigma) ** 2])
+        self.omega_s = np.zeros(3)  # body angular rate in the slope frame at the last IMU step [rad/s]
         self.g = np.array([0.0, 0.0, -float(gravity)])
         self.use_acc = bool(use_accelerometer)
         self.na = float(accel_noise_density)
@@ -64,7 +77,9 @@ class PoseFilter:
         self.v = np.zeros(3)
         self.ba = np.zeros(3)
         self.bg = np.zeros(3)
-        self.P = np.eye(15) * 1e6
+        self.P = np.eye(self.n) * 1e6
+        if self.calibrate:
+            self.P[15:, 15:] = self._calib_prior
         self.initialised = False
 
     # --- camera <-> body -------------------------------------------------------------------------
@@ -107,12 +122,22 @@ class PoseFilter:
         self.R = T_si[:3, :3].copy()
         self.p = T_si[:3, 3].copy()
         if self.initialised:
-            Pvb = self.P[6:, 6:].copy()
+            Pvb = self.P[6:15, 6:15].copy()
+            Pc = self.P[15:, 15:].copy()
         else:
             Pvb = np.diag([velocity_sigma**2] * 3 + [self.ba_sigma**2] * 3 + [self.bg_sigma**2] * 3)
-        self.P = np.zeros((15, 15))
+            Pc = self._calib_prior.copy()
+        self.P = np.zeros((self.n, self.n))
         self.P[:6, :6] = self._meas_cov_body(cov6)
-        self.P[6:, 6:] = Pvb
+        self.P[6:15, 6:15] = Pvb
+        if self.calibrate:
+            # the body rotation taken from the camera carries the extrinsic's error: δθ = R_sc δφ (+ noise)
+            Rsc = np.asarray(T_slope_camera, dtype=np.float64)[:3, :3]
+            Pff = Pc[:3, :3]
+            self.P[15:, 15:] = Pc
+            self.P[:3, :3] += Rsc @ Pff @ Rsc.T
+            self.P[:3, 15:18] = Rsc @ Pff
+            self.P[15:18, :3] = (Rsc @ Pff).T
         self.initialised = True
 
     def snap(self, T_slope_camera: F64) -> None:
@@ -129,8 +154,8 @@ class PoseFilter:
             if dt <= 0:
                 continue
             w = w_raw - self.bg
-            F = np.eye(15)
-            Q = np.zeros((15, 15))
+            F = np.eye(self.n)
+            Q = np.zeros((self.n, self.n))
             Q[:3, :3] = np.eye(3) * self.ng**2 * dt
             F[:3, 12:15] = -self.R * dt
             Q[12:15, 12:15] = np.eye(3) * self.nbg**2 * dt
@@ -156,28 +181,34 @@ class PoseFilter:
                 self.v = self.v * decay
                 Q[6:9, 6:9] = np.eye(3) * self.qv**2 * dt
             self.R = self.R @ so3_exp(w * dt)
+            self.omega_s = self.R @ w
             self.P = F @ self.P @ F.T + Q
         self.P = 0.5 * (self.P + self.P.T)
 
     # --- update -----------------------------------------------------------------------------------
-    def update(self, T_meas: F64, cov6: F64) -> F64:
+    def update(self, T_meas: F64, cov6: F64, refine_calibration: bool = True) -> F64:
         """EKF update with a camera pose measurement (4,4) and covariance (ROS order).
 
+        ``refine_calibration=False``: the calibration states are only *considered* (Schmidt update: their
+        uncertainty enters, their estimate is not moved), for measurements that depend on the VIO's own map.
         Returns the innovation (δθ [rad], δp [m]) of the body pose."""
         T_si = self._body_from_camera(T_meas)
         z = np.concatenate([so3_log(T_si[:3, :3] @ self.R.T), T_si[:3, 3] - self.p])
-        H = np.zeros((6, 15))
-        H[:, :6] = np.eye(6)
+        H = self._H(T_meas)
         Rm = self._meas_cov_body(cov6)
-        S = self.P[:6, :6] + Rm
-        K = self.P[:, :6] @ np.linalg.inv(S)
+        S = H @ self.P @ H.T + Rm
+        K = self.P @ H.T @ np.linalg.inv(S)
+        if self.calibrate and not refine_calibration:
+            K[15:] = 0.0
         dx = K @ z
         self.R = so3_exp(dx[:3]) @ self.R
         self.p = self.p + dx[3:6]
         self.v = self.v + dx[6:9]
         self.ba = self.ba + dx[9:12]
         self.bg = self.bg + dx[12:15]
-        IKH = np.eye(15) - K @ H
+        if self.calibrate:
+            self.set_extrinsic(so3_exp(dx[15:18]) @ self.T_ci[:3, :3], self.time_offset + float(dx[18]))
+        IKH = np.eye(self.n) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T  # Joseph form
         self.P = 0.5 * (self.P + self.P.T)
         return z
@@ -186,11 +217,29 @@ class PoseFilter:
         """Squared Mahalanobis distance of a camera pose measurement from the prediction (6 dof)."""
         T_si = self._body_from_camera(T_meas)
         z = np.concatenate([so3_log(T_si[:3, :3] @ self.R.T), T_si[:3, 3] - self.p])
-        S = self.P[:6, :6] + self._meas_cov_body(cov6)
+        H = self._H(T_meas)
+        S = H @ self.P @ H.T + self._meas_cov_body(cov6)
         try:
             return float(z @ np.linalg.solve(S, z))
         except np.linalg.LinAlgError:
             return float("inf")
+
+    def _H(self, T_meas: F64) -> F64:
+        """Measurement Jacobian (6, n) of the body pose read from a camera pose (see the module docstring)."""
+        H = np.zeros((6, self.n))
+        H[:, :6] = np.eye(6)
+        if self.calibrate:
+            H[:3, 15:18] = -np.asarray(T_meas, dtype=np.float64)[:3, :3]
+            H[:3, 18] = -self.omega_s
+            H[3:6, 18] = -self.v
+        return H
+
+    def set_extrinsic(self, R_camera_imu: F64, time_offset: float) -> None:
+        """Set the camera–IMU rotation (the lever arm is kept) and the time offset [s]."""
+        U, _, Vt = np.linalg.svd(np.asarray(R_camera_imu, dtype=np.float64))
+        self.T_ci[:3, :3] = U @ Vt
+        self.T_ic = invert(self.T_ci)
+        self.time_offset = float(time_offset)
 
     def inflate(self, rot_var: float, pos_var: float) -> None:
         """Add extra uncertainty (degraded input) [rad²], [m²]."""

@@ -1,0 +1,75 @@
+"""Issue 24 §3: the VIO refines the camera–IMU rotation and time offset online from the edge poses
+(``online_calibration``), starting from the nominal mounting with wide priors or from a calibration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.pose import so3_log
+from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
+from rock_tracking.sim.trajectory import make_trajectory
+from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback
+from rock_tracking.vio.calibration import nominal_T_camera_imu
+
+CAM = PinholeCamera(160, 120, np.array([[130.0, 0, 79.5], [0, 130.0, 59.5], [0, 0, 1]]), np.zeros(5))
+NOMINAL = nominal_T_camera_imu()
+
+
+def _tracked(cfg: VioConfig, T_true: np.ndarray, offset_s: float, seed: int, seconds: float = 7.0) -> VioFallback:
+    """``seconds`` of exact edge poses on a look-around motion, the IMU through ``T_true`` with ``offset_s``."""
+    T0 = np.eye(4)
+    T0[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
+    T0[:3, 3] = [0, -6, 1.7]
+    tr = make_trajectory("look_away", T0, seed=seed, seconds=13.0)
+    d = synthesize_imu(tr, ImuModel(T_camera_imu=T_true), seed=seed)
+    fb = VioFallback(CAM, cfg)
+    img = (np.random.default_rng(seed).random((120, 160)) * 255).astype(np.uint8)
+    k = 0
+    for i in range(int(seconds * 30)):
+        t = i / 30.0
+        stamp = int(round((t + offset_s) * 1e9))
+        while k < len(d.t) and d.t[k] * 1e9 <= stamp:
+            fb.add_imu(int(round(d.t[k] * 1e9)), d.gyro[k], d.accel[k])
+            k += 1
+        fb.predict(stamp)
+        fb.process(img, stamp, EdgeObservation("TRACKING", tr.pose(t)[0], np.eye(6) * 1e-6))
+    return fb
+
+
+def _turned(deg: float, seed: int) -> np.ndarray:
+    axis = np.random.default_rng([seed, 3]).normal(size=3)
+    T = NOMINAL.copy()
+    T[:3, :3] = Rotation.from_rotvec(np.deg2rad(deg) * axis / np.linalg.norm(axis)).as_matrix() @ NOMINAL[:3, :3]
+    T[:3, 3] = [-0.045, 0.02, 0.004]
+    return T
+
+
+# positive offsets (stamps later than the exposure, the usual latency): with a negative one the exposure is after
+# the stamp and the IMU up to it has not arrived when the frame is processed (the filter extrapolates)
+@pytest.mark.parametrize(("deg", "offset_s", "seed"), [(5.0, 0.040, 0), (4.0, 0.020, 3)])
+def test_online_refinement_from_the_nominal_mounting(deg: float, offset_s: float, seed: int) -> None:
+    T_true = _turned(deg, seed)
+    cfg = VioConfig(online_calibration=True)
+    assert not cfg.calibrated
+    fb = _tracked(cfg, T_true, offset_s, seed)
+    R_est = fb.vio.filter.T_ci[:3, :3]
+    assert np.rad2deg(np.linalg.norm(so3_log(R_est @ T_true[:3, :3].T))) < 0.5
+    st = fb.vio.calibration_state()
+    assert abs(st["calib_time_offset_ms"] - offset_s * 1e3) < 2.0
+    assert st["calib_rotation_change_deg"] == pytest.approx(deg, abs=0.5)
+    assert 0 < st["calib_time_offset_sigma_ms"] < 25.0  # learnt: half the prior's 50 ms or less
+    # without the refinement the extrinsic and the offset stay the nominal ones
+    off = _tracked(VioConfig(online_calibration=False), T_true, offset_s, seed, seconds=1.0)
+    assert np.array_equal(off.vio.filter.T_ci, NOMINAL) and off.vio.filter.time_offset == 0.0
+    assert off.vio.calibration_state() == {}
+
+
+def test_online_refinement_keeps_a_good_calibration() -> None:
+    cal = sim_calibration()
+    cfg = VioConfig(online_calibration=True).with_calibration(cal)
+    fb = _tracked(cfg, cal.T_camera_imu, 0.012, 2, seconds=4.0)
+    st = fb.vio.calibration_state()
+    assert st["calib_rotation_change_deg"] < 0.2 and abs(st["calib_time_offset_ms"] - 12.0) < 1.0
