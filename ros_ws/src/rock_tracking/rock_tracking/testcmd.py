@@ -28,6 +28,10 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_msgs_py/rock_msgs_py/threads.py",
     "ros_ws/src/rock_susceptibility/rock_susceptibility/orientation.py",
     "ros_ws/src/rock_tracking/rock_tracking/launcher.py",
+    "ros_ws/src/rock_tracking/rock_tracking/vio/calibration.py",
+    "ros_ws/src/rock_tracking/rock_tracking/calib/camera.py",
+    "ros_ws/src/rock_tracking/rock_tracking/calib/camera_imu.py",
+    "ros_ws/src/rock_tracking/rock_tracking/calib/imu_noise.py",
 ]
 
 
