@@ -61,6 +61,8 @@ def test_online_refinement_from_the_nominal_mounting(deg: float, offset_s: float
     assert abs(st["calib_time_offset_ms"] - offset_s * 1e3) < 2.0
     assert st["calib_rotation_change_deg"] == pytest.approx(deg, abs=0.5)
     assert 0 < st["calib_time_offset_sigma_ms"] < 25.0  # learnt: half the prior's 50 ms or less
+    # the lever arm (4.9 cm from the nominal mounting's none) is learnt too, if less well in 7 s
+    assert np.linalg.norm(fb.vio.filter.T_ci[:3, 3] - T_true[:3, 3]) < 0.6 * np.linalg.norm(T_true[:3, 3])
     # without the refinement the extrinsic and the offset stay the nominal ones
     off = _tracked(VioConfig(online_calibration=False), T_true, offset_s, seed, seconds=1.0)
     assert np.array_equal(off.vio.filter.T_ci, NOMINAL) and off.vio.filter.time_offset == 0.0

@@ -39,6 +39,7 @@ class VioConfig:
     online_calibration: bool = False
     online_rotation_sigma_deg: float = 10.0
     online_time_offset_sigma_s: float = 0.05
+    online_lever_arm_sigma_m: float = 0.08
     imu_gap_s: float = 0.05
     frame_gap_factor: float = 1.8
     camera_rate_hz: float = 30.0
@@ -182,8 +183,9 @@ PARAMETER_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "frame_gap_factor": ("a frame interval above this x the nominal one is a frame drop [-]", (1.1, 10.0)),
     "camera_rate_hz": ("nominal camera rate [Hz]", (1.0, 240.0)),
     "online_calibration": (
-        "refine the camera-IMU rotation and time offset in the filter from the edge poses (OpenVINS-style"
-        " states); priors: the online_* sigmas without a calibration, 0.5 deg / 2 ms with one [-]",
+        "refine the camera-IMU rotation, time offset and lever arm in the filter from the edge poses"
+        " (OpenVINS-style states); priors: the online_* sigmas without a calibration, 0.5 deg / 2 ms / 5 mm"
+        " with one [-]",
         None,
     ),
     "online_rotation_sigma_deg": (
@@ -193,6 +195,11 @@ PARAMETER_DOCS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "online_time_offset_sigma_s": (
         "online calibration without a calibration: prior 1-sigma of the time offset [s]",
         (0.0001, 0.2),
+    ),
+    "online_lever_arm_sigma_m": (
+        "online calibration without a calibration: prior 1-sigma of the lever arm (IMU origin in the camera"
+        " frame; the nominal mounting has none) [m]",
+        (0.001, 0.5),
     ),
     "gyro_noise_density": (
         "gyro white noise density; default consumer-MEMS datasheet class x1.5 (rockar calibrate imu-noise)"

@@ -36,11 +36,18 @@ from rock_tracking.vio.imu import ImuBuffer
 from rock_tracking.vio.landmarks import LandmarkMap
 from rock_tracking.vio.pnp import PnpResult, solve_pnp
 
-__all__ = ["CALIBRATED_OFFSET_SIGMA_S", "CALIBRATED_ROTATION_SIGMA_DEG", "FrameStats", "VisualInertialOdometry"]
+__all__ = [
+    "CALIBRATED_LEVER_SIGMA_M",
+    "CALIBRATED_OFFSET_SIGMA_S",
+    "CALIBRATED_ROTATION_SIGMA_DEG",
+    "FrameStats",
+    "VisualInertialOdometry",
+]
 
 #: online calibration priors when the configuration comes from a calibration file (1-sigma)
 CALIBRATED_ROTATION_SIGMA_DEG = 0.5
 CALIBRATED_OFFSET_SIGMA_S = 0.002
+CALIBRATED_LEVER_SIGMA_M = 0.005
 
 F64 = NDArray[np.float64]
 
@@ -97,7 +104,9 @@ class VisualInertialOdometry:
                                  rotation_prior_sigma=np.deg2rad(CALIBRATED_ROTATION_SIGMA_DEG if cfg.calibrated
                                                                  else cfg.online_rotation_sigma_deg),
                                  offset_prior_sigma=(CALIBRATED_OFFSET_SIGMA_S if cfg.calibrated
-                                                     else cfg.online_time_offset_sigma_s))  # fmt: skip
+                                                     else cfg.online_time_offset_sigma_s),
+                                 lever_prior_sigma=(CALIBRATED_LEVER_SIGMA_M if cfg.calibrated
+                                                    else cfg.online_lever_arm_sigma_m))  # fmt: skip
         self.K_ideal = np.array(camera.K, dtype=np.float64)
         self._t_ns: int | None = None  # filter time (IMU clock, exposure of the last frame)
         self._stamp_ns: int | None = None  # image stamp of the last predicted frame
@@ -219,7 +228,7 @@ class VisualInertialOdometry:
             return False
         f = self.filter
         f.R, f.p, f.v, f.ba, f.bg, f.P = R.copy(), p.copy(), v.copy(), ba.copy(), bg.copy(), P.copy()
-        f.set_extrinsic(T_ci[:3, :3], float(off[0]))
+        f.set_extrinsic(T_ci[:3, :3], float(off[0]), T_ci[:3, 3])
         self.imu.R_ci = f.T_ci[:3, :3].copy()
         if self._t_ns > t0:
             iv = self.imu.integrate(t0, self._t_ns, f.bg, fallback_rate_cam=self._rate_cam)
@@ -320,6 +329,9 @@ class VisualInertialOdometry:
             "calib_rotation_sigma_deg": float(np.rad2deg(np.sqrt(np.max(np.diag(f.P)[15:18])))),
             "calib_time_offset_ms": f.time_offset * 1e3,
             "calib_time_offset_sigma_ms": float(np.sqrt(f.P[18, 18])) * 1e3,
+            "calib_lever_arm_change_cm": float(np.linalg.norm(f.T_ci[:3, 3] - self.config.T_camera_imu_matrix[:3, 3]))
+            * 100,
+            "calib_lever_arm_sigma_cm": float(np.sqrt(np.max(np.diag(f.P)[19:22]))) * 100,
         }
 
     def estimate(self, ok: bool = True) -> VioEstimate:

@@ -8,11 +8,12 @@ locked its poses make both biases observable; out of view they are held.  Camera
 and out go through the extrinsic ``T_camera_imu`` (``T_slope_camera = T_slope_imu ·
 T_imu_camera``), so the lever arm is exact.
 
-Online calibration (``calibrate=True``, OpenVINS-style): four more error states, the camera–IMU rotation
-``δφ`` (``R_ci = exp(δφ) R̂_ci``, camera frame) [rad] and the time offset ``δd`` (image stamp minus exposure)
-[s], with priors ``rotation_prior_sigma`` / ``offset_prior_sigma``.  A camera pose measured at the stamped
-exposure time then reads ``z_rot = δθ − R_sc δφ − ω δd``, ``z_pos = δp − v δd`` (ω, v: the body's rate and
-velocity in the slope frame); the lever arm stays fixed.  :attr:`time_offset` is the offset to use for the
+Online calibration (``calibrate=True``, OpenVINS-style): seven more error states, the camera–IMU rotation
+``δφ`` (``R_ci = exp(δφ) R̂_ci``, camera frame) [rad], the time offset ``δd`` (image stamp minus exposure)
+[s] and the lever arm ``δt`` (``t_ci``, the IMU origin in the camera frame) [m], with priors
+``rotation_prior_sigma`` / ``offset_prior_sigma`` / ``lever_prior_sigma``.  A camera pose measured at the
+stamped exposure time then reads ``z_rot = δθ − R_sc δφ − ω δd``, ``z_pos = δp − R_sc δt − v δd`` (ω, v: the
+body's rate and velocity in the slope frame).  :attr:`time_offset` is the offset to use for the
 next exposure (the filter starts at ``time_offset``).
 
 Propagation per IMU sample (``ω`` gyro minus ``bg``, ``f`` specific force):
@@ -53,13 +54,15 @@ class PoseFilter:
                  gyro_bias_random_walk: float = 2e-5, gyro_bias_sigma: float = 3e-3,
                  velocity_random_walk: float = 0.02, damping_s: float = 1.0,
                  accel_velocity_decay_s: float = 0.0, calibrate: bool = False, time_offset: float = 0.0,
-                 rotation_prior_sigma: float = 0.0, offset_prior_sigma: float = 0.0) -> None:  # fmt: skip
+                 rotation_prior_sigma: float = 0.0, offset_prior_sigma: float = 0.0,
+                 lever_prior_sigma: float = 0.0) -> None:  # fmt: skip
         self.T_ci = np.eye(4) if T_camera_imu is None else np.asarray(T_camera_imu, dtype=np.float64).copy()
         self.T_ic = invert(self.T_ci)
         self.calibrate = bool(calibrate)
-        self.n = 19 if self.calibrate else 15
+        self.n = 22 if self.calibrate else 15
         self.time_offset = float(time_offset)
-        self._calib_prior = np.diag([float(rotation_prior_sigma) ** 2] * 3 + [float(offset_prior_sigma) ** 2])
+        self._calib_prior = np.diag([float(rotation_prior_sigma) ** 2] * 3 + [float(offset_prior_sigma) ** 2]
+                                    + [float(lever_prior_sigma) ** 2] * 3)  # fmt: skip
         self.omega_s = np.zeros(3)  # body angular rate in the slope frame at the last IMU step [rad/s]
         self.g = np.array([0.0, 0.0, -float(gravity)])
         self.use_acc = bool(use_accelerometer)
@@ -133,11 +136,15 @@ class PoseFilter:
         if self.calibrate:
             # the body rotation taken from the camera carries the extrinsic's error: δθ = R_sc δφ (+ noise)
             Rsc = np.asarray(T_slope_camera, dtype=np.float64)[:3, :3]
-            Pff = Pc[:3, :3]
+            Pff, Ptt = Pc[:3, :3], Pc[4:7, 4:7]
             self.P[15:, 15:] = Pc
             self.P[:3, :3] += Rsc @ Pff @ Rsc.T
             self.P[:3, 15:18] = Rsc @ Pff
             self.P[15:18, :3] = (Rsc @ Pff).T
+            # and the body position the lever arm's: δp = R_sc δt
+            self.P[3:6, 3:6] += Rsc @ Ptt @ Rsc.T
+            self.P[3:6, 19:22] = Rsc @ Ptt
+            self.P[19:22, 3:6] = (Rsc @ Ptt).T
         self.initialised = True
 
     def snap(self, T_slope_camera: F64) -> None:
@@ -207,7 +214,8 @@ class PoseFilter:
         self.ba = self.ba + dx[9:12]
         self.bg = self.bg + dx[12:15]
         if self.calibrate:
-            self.set_extrinsic(so3_exp(dx[15:18]) @ self.T_ci[:3, :3], self.time_offset + float(dx[18]))
+            self.set_extrinsic(so3_exp(dx[15:18]) @ self.T_ci[:3, :3], self.time_offset + float(dx[18]),
+                               self.T_ci[:3, 3] + dx[19:22])  # fmt: skip
         IKH = np.eye(self.n) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T  # Joseph form
         self.P = 0.5 * (self.P + self.P.T)
@@ -229,15 +237,19 @@ class PoseFilter:
         H = np.zeros((6, self.n))
         H[:, :6] = np.eye(6)
         if self.calibrate:
-            H[:3, 15:18] = -np.asarray(T_meas, dtype=np.float64)[:3, :3]
+            Rsc = np.asarray(T_meas, dtype=np.float64)[:3, :3]
+            H[:3, 15:18] = -Rsc
             H[:3, 18] = -self.omega_s
             H[3:6, 18] = -self.v
+            H[3:6, 19:22] = -Rsc
         return H
 
-    def set_extrinsic(self, R_camera_imu: F64, time_offset: float) -> None:
-        """Set the camera–IMU rotation (the lever arm is kept) and the time offset [s]."""
+    def set_extrinsic(self, R_camera_imu: F64, time_offset: float, lever_arm: F64 | None = None) -> None:
+        """Set the camera–IMU rotation, the time offset [s] and the lever arm ``t_ci`` [m] (None = kept)."""
         U, _, Vt = np.linalg.svd(np.asarray(R_camera_imu, dtype=np.float64))
         self.T_ci[:3, :3] = U @ Vt
+        if lever_arm is not None:
+            self.T_ci[:3, 3] = np.asarray(lever_arm, dtype=np.float64)
         self.T_ic = invert(self.T_ci)
         self.time_offset = float(time_offset)
 
