@@ -43,6 +43,9 @@ OFFSET_SIGMA_MAX_S = 0.0005
 LEVER_SIGMA_MAX_M = 0.007
 #: the rate spread (smallest singular value of the centred visual rates) below which one axis is unexcited
 MIN_RATE_SPREAD_RAD_S = 0.05
+#: the lever arm needs this much rotational acceleration per metre of lever on its least-excited axis
+#: (smallest singular value of the lever-arm design, RMS) [m/s^2 per m]: below it the fit follows noise
+MIN_LEVER_EXCITATION = 1.5
 
 
 @dataclass
@@ -246,10 +249,11 @@ def estimate_camera_imu(
     d_use = d_est if observed["time_offset"] else float(prior_time_offset_s)
     # --- 5. lever arm and accelerometer bias
     lever, ba, sig_lev, acc_rms, lever_exc = _lever_arm(s, T, segs, ti, g_imu, a_imu, R_use, d_use, bg_est, gravity)
-    if lever is None or not sig_lev <= LEVER_SIGMA_MAX_M:
+    if lever is None or not (sig_lev <= LEVER_SIGMA_MAX_M and lever_exc >= MIN_LEVER_EXCITATION):
         observed["lever_arm"] = False
-        warnings.append(f"lever arm not observed (1-sigma {sig_lev * 100:.1f} cm): needs fast rotations "
-                        f"(peak {float(np.max(mag_v)):.2f} rad/s) while tracked; kept the prior "
+        warnings.append(f"lever arm not observed (1-sigma {sig_lev * 100:.1f} cm, excitation {lever_exc:.2f} < "
+                        f"{MIN_LEVER_EXCITATION} m/s^2 per m): needs fast turns about all axes (peak "
+                        f"{float(np.max(mag_v)):.2f} rad/s) while tracked; kept the prior "
                         f"{np.array2string(T0[:3, 3] * 100, precision=1)} cm")  # fmt: skip
         lever = T0[:3, 3].copy()
     T_out = np.eye(4)
@@ -274,7 +278,7 @@ def _lever_arm(s: F64, T: F64, segs: list[tuple[int, int]], ti: F64, g_imu: F64,
     alpha_imu = np.gradient(savgol_filter(w_cam_imu, 9, 2, axis=0), ti, axis=0)
     cum_w, cum_al = _cumulative(ti, w_cam_imu), _cumulative(ti, alpha_imu)
     g_w = np.array([0.0, 0.0, -gravity])
-    rows_A, rows_y = [], []
+    rows_A, rows_y, wins = [], [], []
     for a, b in segs:
         n = b - a
         if n < 15:
@@ -302,6 +306,7 @@ def _lever_arm(s: F64, T: F64, segs: list[tuple[int, int]], ti: F64, g_imu: F64,
         sl = slice(edge, n - edge)
         A = np.concatenate([Ms[sl], np.broadcast_to(np.eye(3), (n - 2 * edge, 3, 3))], axis=2).reshape(-1, 6)
         rows_A.append(A)
+        wins.append(win)
         rows_y.append(y[sl].reshape(-1))
     if not rows_A:
         return None, np.zeros(3), float("inf"), float("nan"), 0.0
@@ -314,7 +319,8 @@ def _lever_arm(s: F64, T: F64, segs: list[tuple[int, int]], ti: F64, g_imu: F64,
     ok = np.abs(r) <= max(4 * mad, 1e-6)
     x, *_ = np.linalg.lstsq(A[ok], y[ok], rcond=None)
     r = y[ok] - A[ok] @ x
-    sig2 = float(np.sum(r**2) / max(1, ok.sum() - 6))
+    # the smoothing correlates neighbouring residuals: about one independent sample per window
+    sig2 = float(np.sum(r**2) / max(1, ok.sum() - 6)) * float(np.median(wins))
     AtA = A[ok].T @ A[ok]
     try:
         cov = np.linalg.inv(AtA) * sig2
