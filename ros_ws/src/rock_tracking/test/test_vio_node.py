@@ -133,6 +133,9 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
     # after the clock jump the VIO starts over and follows the edge tracker again (not VIO on a stale filter)
     assert [kv["source"] for kv in kvs[n_first:]][-5:] == ["EDGE"] * 5, kvs[n_first:]
     assert "clock_jumps" in err or "went back" in err
+    # no calibration_file: the nominal mounting, warned at start-up and reported in every status (issue 24)
+    assert "no camera-IMU calibration: running on the nominal mounting rear_camera_imu_as_screen" in err
+    assert all(kv["calibration"] == "uncalibrated: nominal mounting rear_camera_imu_as_screen" for kv in kvs)
     kvs = kvs[:n_first]
     srcs = [kv["source"] for kv in kvs]
     assert "EDGE" in srcs and "VIO" in srcs, srcs
