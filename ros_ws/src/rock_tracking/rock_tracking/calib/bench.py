@@ -9,7 +9,7 @@
 - ``vio_drift_10s_pct_uncalibrated_start``: the VIO fallback's 10 s look-away drift (as ``rockar bench vio``,
   :mod:`rock_tracking.vio.metrics`) started with no calibration (production defaults: the nominal mounting,
   zero time offset, nominal noise densities) on the simulator's tablet *with online refinement* of the
-  camera–IMU rotation and time offset (``online_calibration``), median over ``--seeds``; on the same frames:
+  camera–IMU rotation, time offset and lever arm (``online_calibration``), median over ``--seeds``; on the same frames:
   ``..._no_refinement`` (the nominal mounting as it is), ``vio_drift_10s_pct_calibrated`` (the sim calibration
   given, refinement off, as ``rockar bench vio``) and ``..._calibrated_online``; and from no calibration on a
   tablet whose IMU is turned 5 deg with a +40 ms offset and a 10 cm lever arm (``..._5deg_40ms``, with and
