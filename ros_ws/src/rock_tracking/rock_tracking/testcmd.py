@@ -42,6 +42,10 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_tracking/rock_tracking/view/server.py",
     "ros_ws/src/rock_tracking/rock_tracking/view/protocol.py",
     "ros_ws/src/rock_tracking/rock_tracking/overlay/annotations.py",
+    "ros_ws/src/rock_tracking/rock_tracking/vio/calibration.py",
+    "ros_ws/src/rock_tracking/rock_tracking/calib/camera.py",
+    "ros_ws/src/rock_tracking/rock_tracking/calib/camera_imu.py",
+    "ros_ws/src/rock_tracking/rock_tracking/calib/imu_noise.py",
 ]
 
 
