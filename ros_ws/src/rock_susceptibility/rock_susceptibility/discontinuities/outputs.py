@@ -150,7 +150,7 @@ def _segmented_fields(result: DiscontinuityResult) -> tuple[NDArray[np.uint8], d
     has = lab >= 0
     if len(cols):
         rgb[has] = cols[lab[has]]
-    fields = {
+    fields: dict[str, NDArray[Any]] = {
         "set_id": lab.astype(np.int32),
         "plane_id": result.plane_labels.astype(np.int32),
         "dip": result.local.dip_deg.astype(np.float32),
