@@ -28,6 +28,7 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_msgs_py/rock_msgs_py/threads.py",
     "ros_ws/src/rock_susceptibility/rock_susceptibility/orientation.py",
     "ros_ws/src/rock_tracking/rock_tracking/launcher.py",
+    "ros_ws/src/rock_tracking/rock_tracking/bag/mcapscan.py",
 ]
 
 

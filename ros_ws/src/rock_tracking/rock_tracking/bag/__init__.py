@@ -22,9 +22,10 @@ from __future__ import annotations
 
 from .errors import BagError
 from .frames import read_camera_frames, stamp_ns
+from .mcapscan import scan_file
 from .msgdef import message_definition, qos_from_yaml, qos_to_yaml
 from .reader import BagMessage, BagReader, TopicInfo, decode, message_class, open_bag
-from .repair import RepairReport, repair_bag, scan_file
+from .repair import RepairReport, repair_bag
 from .writer import BagWriter, topic_key
 
 __all__ = [

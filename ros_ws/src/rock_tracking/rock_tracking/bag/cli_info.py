@@ -12,7 +12,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="bag directory or .mcap file")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
-        "--truncated", action="store_true", help="also summarise a bag cut short (reads its completed chunks)"
+        "--truncated", action="store_true", help="also summarise a bag cut short or corrupt (reads its intact chunks)"
+    )
+    parser.add_argument(
+        "--verify",
+        action="store_true",
+        help="read every chunk and check its CRC; exit 2 naming what is unreadable (offsets, chunks, messages)",
     )
 
 
@@ -48,11 +53,13 @@ def run(args: argparse.Namespace) -> int:
     from rock_tracking.bag.reader import open_bag
 
     try:
-        bag = open_bag(args.bag, allow_truncated=args.truncated)
+        bag = open_bag(args.bag, allow_truncated=args.truncated, verify=args.verify)
     except BagError as exc:
         print(f"rockar bag info: {exc}", file=sys.stderr)
         return 2
     s = summary(bag)
+    if args.verify:
+        s["verified"] = {f.name: bag.scan(f).healthy for f in bag.files}
     if args.json:
         print(json.dumps(s, indent=2))
         return 0
@@ -70,4 +77,11 @@ def run(args: argparse.Namespace) -> int:
     for t in s["topics"]:
         rate = t["count"] / s["duration_s"] if s["duration_s"] > 0 else 0.0
         print(f"  {t['name']:<{width}}  {t['type']:<34} {t['count']:>8} msgs  {rate:7.1f} Hz  {t['qos'] or '-'}")
+    if args.verify:
+        for f in bag.files:
+            scan = bag.scan(f)
+            state = "every chunk intact (CRC checked)" if scan.healthy else "DAMAGED"
+            print(f"verify:    {f.name}: {scan.chunks} chunks, {scan.message_count} messages, {state}")
+            for r in scan.lost:
+                print(f"           lost {r.describe()}")
     return 0

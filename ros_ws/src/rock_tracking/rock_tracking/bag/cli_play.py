@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     from rock_tracking.bag.reader import open_bag
 
     try:
-        open_bag(args.bag)  # fail early with a clear message
+        open_bag(args.bag, verify=True)  # fail early with a clear message: also every chunk's CRC
     except BagError as exc:
         print(f"rockar play: {exc}", file=sys.stderr)
         return 2

@@ -9,7 +9,12 @@ recorded CDR bytes in log-time order across split files.
 A bag cut short (recorder killed, power loss) has no summary in its last file
 and often no up-to-date ``metadata.yaml``: ``open_bag`` says so and points to
 ``rockar bag repair``; ``open_bag(path, allow_truncated=True)`` instead reads
-what the completed chunks hold.
+what the intact chunks hold.
+
+Every chunk read is CRC checked: a corrupt chunk met while reading raises
+:class:`BagError` instead of yielding damaged data. ``open_bag(path, verify=True)``
+reads every chunk up front (:func:`rock_tracking.bag.mcapscan.scan_file`) and
+refuses a bag with any unreadable stretch, saying where and what was lost.
 """
 
 from __future__ import annotations
@@ -32,10 +37,10 @@ from rock_msgs_py.contract import QosSpec
 
 from . import zstd_compat
 from .errors import BagError
+from .mcapscan import MCAP_MAGIC, FileInfo, ScanResult, scan_file, split_index
 from .msgdef import qos_from_yaml, split_msgtype
 from .writer import topic_key
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 KNOWN_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl")
 
 
@@ -61,23 +66,16 @@ class TopicInfo:
     offered_qos_profiles: str
 
 
-@dataclass
-class _FileInfo:
-    path: Path
-    channels: dict[int, Channel]
-    schemas: dict[int, Schema]
-    counts: dict[int, int]
-    start_ns: int
-    end_ns: int
-    message_count: int
-    truncated: bool = False
-
-
 def _channel_qos_yaml(channel: Channel) -> str:
     return str(channel.metadata.get("offered_qos_profiles", "") or "")
 
 
 def _check_head(path: Path, head: bytes) -> None:
+    if len(head) == 0:
+        raise BagError(
+            f"{path}: empty file (0 bytes): nothing was ever written to it (the recorder stopped before its "
+            "first chunk); it holds no messages and cannot be repaired: delete it"
+        )
     if len(head) < 8:
         raise BagError(f"{path}: not an MCAP file (only {len(head)} bytes; an MCAP file starts with 8 magic bytes)")
     if head[:8] != MCAP_MAGIC:
@@ -108,7 +106,7 @@ def _check_channel(path: Path, channel: Channel, schemas: dict[int, Schema]) -> 
         ) from None
 
 
-def inspect_file(path: Path) -> _FileInfo:
+def inspect_file(path: Path) -> FileInfo:
     """Validate one complete ``.mcap`` file and read its summary (raises :class:`BagError`)."""
     zstd_compat.install()
     try:
@@ -140,7 +138,7 @@ def inspect_file(path: Path) -> _FileInfo:
         _check_channel(path, channel, summary.schemas)
     stats = summary.statistics
     counts = dict(stats.channel_message_counts) if stats is not None else {}
-    return _FileInfo(
+    return FileInfo(
         path=path,
         channels=dict(summary.channels),
         schemas=dict(summary.schemas),
@@ -161,7 +159,7 @@ def bag_files(path: str | os.PathLike[str]) -> tuple[Path, list[Path], dict[str,
             return bag_files(p.parent)
         return p, [p], None
     meta_path = p / "metadata.yaml"
-    mcaps = sorted(p.glob("*.mcap"), key=_split_index)
+    mcaps = sorted(p.glob("*.mcap"), key=split_index)
     if not meta_path.is_file():
         if mcaps:
             raise BagError(
@@ -200,27 +198,27 @@ def bag_files(path: str | os.PathLike[str]) -> tuple[Path, list[Path], dict[str,
     return p, files, info
 
 
-def _split_index(path: Path) -> tuple[int, str]:
-    stem = path.stem
-    tail = stem.rsplit("_", 1)[-1]
-    return (int(tail), stem) if tail.isdigit() else (1 << 30, stem)
-
-
 class BagReader:
     """A validated bag.  Use :func:`open_bag`."""
 
-    def __init__(self, path: str | os.PathLike[str], *, allow_truncated: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, allow_truncated: bool = False, verify: bool = False) -> None:
         self.path, self.files, self.metadata = bag_files(path) if not allow_truncated else _lenient_files(path)
-        self._infos: list[_FileInfo] = []
+        self._infos: list[FileInfo] = []
+        self._scans: dict[Path, ScanResult] = {}
         for f in self.files:
             try:
                 self._infos.append(inspect_file(f))
             except BagError:
                 if not allow_truncated:
                     raise
-                from .repair import scan_file
-
-                self._infos.append(scan_file(f).as_file_info())
+                scan = self._scans[f] = scan_file(f)
+                self._infos.append(scan.as_file_info())
+        if verify:
+            for f in self.files:
+                scan = self._scans.get(f) or scan_file(f)
+                self._scans[f] = scan
+                if not scan.healthy and not allow_truncated:
+                    raise BagError(verify_message(scan))
         topics: dict[str, TopicInfo] = {}
         for info in self._infos:
             for cid, channel in info.channels.items():
@@ -298,20 +296,24 @@ class BagReader:
         else:
             yield from heapq.merge(*iters, key=lambda m: m.log_time_ns)
 
-    def _file_messages(self, info: _FileInfo, wanted: set[str] | None) -> Iterator[BagMessage]:
-        if info.truncated:
-            from .repair import scan_file
+    def scan(self, path: Path) -> ScanResult:
+        """The chunk-by-chunk CRC-checked read of one of the bag's files (cached)."""
+        if path not in self._scans:
+            self._scans[path] = scan_file(path)
+        return self._scans[path]
 
-            for m in scan_file(info.path).messages():
-                if wanted is None or m.topic in wanted:
-                    yield m
+    def _file_messages(self, info: FileInfo, wanted: set[str] | None) -> Iterator[BagMessage]:
+        if info.truncated:
+            for schema, channel, m in self.scan(info.path).messages():
+                if wanted is None or channel.topic in wanted:
+                    yield BagMessage(channel.topic, schema.name if schema else "", m.log_time, m.data, m.publish_time)
             return
         names = None if wanted is None else [c.topic for c in info.channels.values() if c.topic in wanted]
         if names is not None and not names:
             return
         try:
             with open(info.path, "rb") as f:
-                reader = SeekingReader(f)
+                reader = SeekingReader(f, validate_crcs=True)
                 for schema, channel, message in reader.iter_messages(topics=names, log_time_order=True):
                     yield BagMessage(
                         channel.topic,
@@ -321,27 +323,46 @@ class BagReader:
                         message.publish_time,
                     )
         except (McapError, OSError, ValueError, EOFError) as exc:
-            raise BagError(f"{info.path}: corrupt MCAP data while reading ({type(exc).__name__}: {exc})") from exc
+            raise BagError(
+                f"{info.path}: corrupt MCAP data while reading ({type(exc).__name__}: {exc}); "
+                f"`rockar bag info --verify {self.path}` says where, `rockar bag repair {self.path}` recovers the "
+                "intact chunks"
+            ) from exc
 
 
 def _lenient_files(path: str | os.PathLike[str]) -> tuple[Path, list[Path], dict[str, Any] | None]:
     p = Path(path)
     if p.is_dir():
-        mcaps = sorted(p.glob("*.mcap"), key=_split_index)
+        mcaps = sorted(p.glob("*.mcap"), key=split_index)
         if not mcaps:
             raise BagError(f"{p}: no .mcap files in this directory")
         return p, mcaps, None
     return bag_files(p)
 
 
-def open_bag(path: str | os.PathLike[str], *, allow_truncated: bool = False) -> BagReader:
+def open_bag(path: str | os.PathLike[str], *, allow_truncated: bool = False, verify: bool = False) -> BagReader:
     """Open a rosbag2 MCAP bag (directory with ``metadata.yaml``, or a bare ``.mcap`` file).
 
     Raises :class:`BagError` for a missing path, a file that is not MCAP, a profile
     other than ``ros2``, a truncated file (unless ``allow_truncated``), or a
-    schema / message encoding other than ``ros2msg`` / ``cdr``.
+    schema / message encoding other than ``ros2msg`` / ``cdr``; with ``verify``, also for any chunk that
+    fails its CRC or cannot be read (every chunk is read once).
     """
-    return BagReader(path, allow_truncated=allow_truncated)
+    return BagReader(path, allow_truncated=allow_truncated, verify=verify)
+
+
+def verify_message(scan: ScanResult) -> str:
+    """A one-paragraph error for a file that did not read back intact: what, where, and the fix."""
+    lost = scan.lost_messages
+    head = f"{scan.path}: {len(scan.lost)} unreadable stretch(es), {scan.lost_bytes} bytes"
+    head += f", {lost} messages lost" if lost is not None else ", an unknown number of messages lost"
+    head += f" ({scan.message_count} messages in {scan.chunks} intact chunks read back)"
+    if scan.orphans:
+        head += f"; {scan.orphans} messages of intact chunks have no channel record left"
+    if not scan.complete and not scan.lost:
+        head += "; no footer (the recording was cut short)"
+    regions = "; ".join(r.describe() for r in scan.lost[:5]) + (" …" if len(scan.lost) > 5 else "")
+    return f"{head}: {regions}; run `rockar bag repair` on the bag to keep the intact chunks"
 
 
 def message_class(msgtype: str) -> type:

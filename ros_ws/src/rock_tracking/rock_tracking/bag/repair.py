@@ -1,166 +1,46 @@
-"""Recover bags cut short (recorder SIGKILL-ed, power loss, full disk).
+"""Recover damaged bags: cut short (recorder SIGKILL-ed, power loss, full disk) or corrupted on disk.
 
-An MCAP file written by :class:`~rock_tracking.bag.writer.BagWriter` is a
-sequence of records: header, then chunks (each holding schemas, channels and
-messages) with their message indexes, then — only when closed cleanly — the
-summary and footer.  :func:`scan_file` reads the records in order and stops at
-the first incomplete or corrupt one (CRC checked), so everything up to the last
-completed chunk is recovered.  :func:`repair_bag` rewrites such files with a
-full summary and rebuilds ``metadata.yaml`` from all files of the bag, and
-reports what was lost.
+:func:`repair_bag` reads every ``.mcap`` file of a bag chunk by chunk with CRC checks
+(:func:`rock_tracking.bag.mcapscan.scan_file`): a file that reads back intact is left alone; any
+other is rewritten with every intact chunk — before *and after* a corrupt stretch — and a full
+summary, and ``metadata.yaml`` is rebuilt from all files. The report says, per file, what was lost,
+why and where (byte offsets, chunk numbers, message counts, log-time range). The originals are kept
+as ``<name>.mcap.broken`` unless ``in_place`` is asked for; a repair never drops a chunk that read
+back intact.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Chunk, Footer, Header, Message, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from . import zstd_compat
 from .errors import BagError
-from .msgdef import qos_from_yaml  # noqa: F401  (re-exported for info/repair users)
-from .reader import MCAP_MAGIC, BagMessage, _FileInfo, _split_index, inspect_file
+from .mcapscan import LostRegion, ScanResult, scan_file, split_index
+from .reader import bag_files, inspect_file, open_bag
 from .writer import LIBRARY, build_metadata
 
-
-@dataclass
-class ScanResult:
-    """What the readable prefix of one ``.mcap`` file holds."""
-
-    path: Path
-    profile: str = ""
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    counts: dict[int, int] = field(default_factory=dict)
-    start_ns: int | None = None
-    end_ns: int | None = None
-    message_count: int = 0
-    chunks: int = 0
-    compression: str = ""
-    complete: bool = False  # a footer was reached
-    good_bytes: int = 0  # offset just after the last record read completely
-    size: int = 0
-    error: str = ""
-
-    @property
-    def lost_bytes(self) -> int:
-        return max(0, self.size - self.good_bytes) if not self.complete else 0
-
-    def messages(self) -> Iterator[BagMessage]:
-        """The recovered messages in file order (log-time order within a recorder's file)."""
-        for record in _records(self.path, stop_at=self.good_bytes):
-            if isinstance(record, Message):
-                channel = self.channels.get(record.channel_id)
-                if channel is None:
-                    continue
-                schema = self.schemas.get(channel.schema_id)
-                yield BagMessage(
-                    channel.topic, schema.name if schema else "", record.log_time, record.data, record.publish_time
-                )
-
-    def as_file_info(self) -> _FileInfo:
-        return _FileInfo(
-            path=self.path,
-            channels=dict(self.channels),
-            schemas=dict(self.schemas),
-            counts=dict(self.counts),
-            start_ns=self.start_ns or 0,
-            end_ns=self.end_ns or 0,
-            message_count=self.message_count,
-            truncated=not self.complete,
-        )
-
-
-def _records(path: Path, stop_at: int | None = None, result: ScanResult | None = None) -> Iterator[object]:
-    """Records of ``path`` in order, chunks broken up (CRC-checked); stops quietly at the first bad record."""
-    zstd_compat.install()
-    with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=True, emit_chunks=True, record_size_limit=1 << 31)
-        if f.read(8) != MCAP_MAGIC:
-            if result is not None:
-                result.error = "not an MCAP file (bad magic)"
-            return
-        it = reader.records
-        while True:
-            if stop_at is not None and f.tell() >= stop_at:
-                return
-            try:
-                record = next(it)
-            except StopIteration:
-                return
-            except (McapError, EOFError, ValueError, KeyError, IndexError, OSError, MemoryError) as exc:
-                if result is not None:
-                    result.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                return
-            if isinstance(record, Chunk):
-                try:
-                    inner = list(breakup_chunk(record, validate_crc=True))
-                except (McapError, EOFError, ValueError, KeyError, IndexError, OSError) as exc:
-                    if result is not None:
-                        result.error = f"corrupt chunk ({type(exc).__name__}: {exc})"
-                    return
-                if result is not None:
-                    result.chunks += 1
-                    result.compression = record.compression or result.compression
-                yield from inner
-            else:
-                yield record
-            if result is not None:
-                result.good_bytes = f.tell()
-            if isinstance(record, Footer):
-                if result is not None:
-                    result.complete = True
-                return
-
-
-def scan_file(path: str | os.PathLike[str]) -> ScanResult:
-    """Read the readable prefix of one ``.mcap`` file (never raises for truncation; BagError if not MCAP)."""
-    p = Path(path)
-    result = ScanResult(path=p, size=p.stat().st_size)
-    with open(p, "rb") as f:
-        head = f.read(8)
-    if head != MCAP_MAGIC:
-        if result.size == 0:
-            result.error = "empty file"
-            return result
-        raise BagError(f"{p}: not an MCAP file (starts with {head!r}); nothing to repair")
-    for record in _records(p, result=result):
-        if isinstance(record, Header):
-            result.profile = record.profile
-        elif isinstance(record, Schema):
-            result.schemas[record.id] = record
-        elif isinstance(record, Channel):
-            result.channels[record.id] = record
-        elif isinstance(record, Message):
-            if record.channel_id not in result.channels:
-                continue
-            result.counts[record.channel_id] = result.counts.get(record.channel_id, 0) + 1
-            result.message_count += 1
-            t = record.log_time
-            result.start_ns = t if result.start_ns is None else min(result.start_ns, t)
-            result.end_ns = t if result.end_ns is None else max(result.end_ns, t)
-    if result.good_bytes == 0 and result.size >= 8:
-        result.good_bytes = 8
-    if result.profile and result.profile != "ros2":
-        raise BagError(f"{p}: MCAP profile is {result.profile!r}, not 'ros2'; not a rosbag2 recording")
-    return result
+__all__ = ["FileRepair", "RepairReport", "ScanResult", "repair_bag", "rewrite_file", "scan_file", "verify_readable"]
 
 
 @dataclass
 class FileRepair:
+    """What the repair did to one file: ``ok`` (read back intact), ``repaired`` (rewritten) or ``empty``
+    (nothing readable: moved aside, or removed with ``in_place``)."""
+
     path: str
     status: str  # "ok" | "repaired" | "empty"
     messages: int
     lost_bytes: int
     error: str = ""
     last_log_time_ns: int | None = None
+    lost: list[LostRegion] = field(default_factory=list)
+    lost_messages: int | None = 0
+    kept_as: str = ""  # where the original went ("" = not kept or untouched)
 
 
 @dataclass
@@ -180,6 +60,12 @@ class RepairReport:
     @property
     def lost_bytes(self) -> int:
         return sum(f.lost_bytes for f in self.files)
+
+    @property
+    def lost_messages(self) -> int | None:
+        """Messages known lost over all files (None when some file cannot say)."""
+        counts = [f.lost_messages for f in self.files]
+        return None if any(c is None for c in counts) else sum(c or 0 for c in counts)
 
 
 def rewrite_file(scan: ScanResult, out_path: Path) -> None:
@@ -201,8 +87,8 @@ def rewrite_file(scan: ScanResult, out_path: Path) -> None:
                 schema_id=schema_map.get(c.schema_id, 0),
                 metadata=dict(c.metadata),
             )
-        for record in _records(scan.path, stop_at=scan.good_bytes):
-            if isinstance(record, Message) and record.channel_id in chan_map:
+        for _schema, _channel, record in scan.messages():
+            if record.channel_id in chan_map:
                 w.add_message(
                     channel_id=chan_map[record.channel_id],
                     log_time=record.log_time,
@@ -253,18 +139,33 @@ def write_metadata_for(directory: Path, files: list[Path]) -> None:
     tmp.replace(directory / "metadata.yaml")
 
 
-def repair_bag(path: str | os.PathLike[str], *, backup: bool = False, progress: bool = False) -> RepairReport:
-    """Make the bag at ``path`` readable again: rewrite truncated ``.mcap`` files, rebuild ``metadata.yaml``.
+def _aside(f: Path) -> Path:
+    """A free name for the original of ``f``: ``<name>.broken``, else ``<name>.broken.1``, ``.2``…"""
+    cand = f.with_name(f.name + ".broken")
+    n = 1
+    while cand.exists():
+        cand = f.with_name(f"{f.name}.broken.{n}")
+        n += 1
+    return cand
 
-    Complete files are left untouched.  ``backup`` keeps each original broken
-    file as ``<name>.mcap.broken``.  Empty files (killed before the first
-    chunk) are removed from the bag (kept as ``.broken`` with ``backup``).
+
+def repair_bag(
+    path: str | os.PathLike[str], *, in_place: bool = False, progress: bool = False, backup: bool | None = None
+) -> RepairReport:
+    """Make the bag at ``path`` readable again: rewrite damaged ``.mcap`` files, rebuild ``metadata.yaml``.
+
+    Files that read back intact (every chunk's CRC right, a complete summary) are left untouched. The
+    original of every rewritten or emptied file is kept as ``<name>.mcap.broken`` unless ``in_place``
+    (``backup=False`` is the old spelling of ``in_place=True``). Raises :class:`BagError` when nothing
+    at all can be recovered (an empty file, no readable chunk), with the reason.
     """
+    if backup is not None:
+        in_place = not backup
     p = Path(path)
     if not p.exists():
-        raise BagError(f"{p}: no such bag")
+        raise BagError(f"{p}: no such bag (expected a rosbag2 directory or an .mcap file)")
     directory = p if p.is_dir() else None
-    files = sorted(p.glob("*.mcap"), key=_split_index) if directory else [p]
+    files = sorted(p.glob("*.mcap"), key=split_index) if directory else [p]
     if not files:
         raise BagError(f"{p}: no .mcap files to repair")
     results: list[FileRepair] = []
@@ -275,27 +176,53 @@ def repair_bag(path: str | os.PathLike[str], *, backup: bool = False, progress: 
 
         iterator = tqdm(files, desc="repair", unit="file")
     for f in iterator:
-        try:
-            info = inspect_file(f)
-            results.append(FileRepair(f.name, "ok", info.message_count, 0, "", info.end_ns or None))
-            kept.append(f)
-            continue
-        except BagError as exc:
-            reason = str(exc)
         scan = scan_file(f)
-        if scan.message_count == 0 and not scan.channels:
-            results.append(FileRepair(f.name, "empty", 0, scan.size, scan.error or reason))
-            if backup:
-                f.replace(f.with_name(f.name + ".broken"))
+        if scan.healthy:
+            try:
+                info = inspect_file(f)
+            except BagError:
+                pass
             else:
+                results.append(FileRepair(f.name, "ok", info.message_count, 0, "", info.end_ns or None))
+                kept.append(f)
+                continue
+        if scan.message_count == 0:
+            why = scan.error or "no intact chunk"
+            if directory is None or len(files) == 1:
+                raise BagError(
+                    f"{f}: nothing can be recovered ({why}; {scan.size} bytes, no intact chunk with messages); "
+                    "the original is left as it was" + (": it is empty, delete it" if scan.size == 0 else "")
+                )
+            aside = ""
+            if in_place:
                 f.unlink()
+            else:
+                aside = str(_aside(f))
+                f.replace(aside)
+            results.append(
+                FileRepair(f.name, "empty", 0, scan.size, why, None, scan.lost, scan.lost_messages, Path(aside).name)
+            )
             continue
         tmp = f.with_name(f.name + ".repair.tmp")
         rewrite_file(scan, tmp)
-        if backup:
-            f.replace(f.with_name(f.name + ".broken"))
+        aside = ""
+        if not in_place:
+            aside = str(_aside(f))
+            os.link(f, aside)
         tmp.replace(f)
-        results.append(FileRepair(f.name, "repaired", scan.message_count, scan.lost_bytes, scan.error, scan.end_ns))
+        results.append(
+            FileRepair(
+                f.name,
+                "repaired",
+                scan.message_count,
+                scan.lost_bytes,
+                scan.error,
+                scan.end_ns,
+                scan.lost,
+                scan.lost_messages,
+                Path(aside).name if aside else "",
+            )
+        )
         kept.append(f)
     wrote = False
     if directory is not None:
@@ -304,8 +231,6 @@ def repair_bag(path: str | os.PathLike[str], *, backup: bool = False, progress: 
         needs_meta = any(r.status != "ok" for r in results) or not (p / "metadata.yaml").is_file()
         if not needs_meta:
             try:
-                from .reader import bag_files
-
                 bag_files(p)
             except BagError:
                 needs_meta = True
@@ -317,12 +242,10 @@ def repair_bag(path: str | os.PathLike[str], *, backup: bool = False, progress: 
 
 def verify_readable(path: str | os.PathLike[str]) -> int:
     """Message count of a repaired bag, reading every message (raises BagError if still unreadable)."""
-    from .reader import open_bag
-
     bag = open_bag(path)
     n = 0
     for f in bag.files:
         with open(f, "rb") as fh:
-            for _ in SeekingReader(fh).iter_messages():
+            for _ in SeekingReader(fh, validate_crcs=True).iter_messages():
                 n += 1
     return n
