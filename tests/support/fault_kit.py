@@ -10,6 +10,7 @@
   map server, recorder, monitor, player).
 - :class:`LaunchRun`: ``rockar launch`` as a subprocess, its output collected, node PIDs parsed.
 - :func:`raw_cdr`: the CDR bytes of a message (for ``publisher.publish(bytes)``).
+- :func:`rss_mb`: the resident memory of a process [MB] (``/proc/PID/status`` VmRSS).
 """
 
 from __future__ import annotations
@@ -63,6 +64,17 @@ def diag_count(msgs: list[Any], node: str, key: str) -> int:
         return int(v)
     except ValueError:
         return 0
+
+
+def rss_mb(pid: int | str = "self") -> float:
+    """Resident memory of process ``pid`` (default: this one) [MB]; NaN when it has ended."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
 
 
 def raw_cdr(msg: Any) -> bytes:

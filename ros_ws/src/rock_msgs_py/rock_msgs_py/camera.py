@@ -44,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from sensor_msgs.msg import CameraInfo
 
 from rock_msgs_py.errors import ConfigError, ConversionError
+from rock_msgs_py.image import check_image_size
 from rock_msgs_py.pose import as_stamp
 
 __all__ = ["PinholeCamera", "SUPPORTED_MODELS", "camera_info_from_yaml"]
@@ -448,6 +449,7 @@ class PinholeCamera:
     @classmethod
     def from_camera_info(cls, msg: CameraInfo) -> PinholeCamera:
         """``sensor_msgs/CameraInfo`` -> camera.  Binning / ROI other than full-frame raise ConversionError."""
+        check_image_size(msg.width, msg.height, what="CameraInfo")  # a size no buffer may be made for
         bx, by = int(msg.binning_x), int(msg.binning_y)
         if bx > 1 or by > 1:
             raise ConversionError(f"CameraInfo binning {bx}x{by} is not supported; publish full-resolution info")

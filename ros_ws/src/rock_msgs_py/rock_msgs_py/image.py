@@ -26,6 +26,10 @@ assigning a plain ``bytes`` to their ``data`` later is validated element by elem
 
 Errors: unknown encoding, ``step`` < ``width * bpp``, ``len(data) != step * height``,
 a dtype / channel count that does not fit the encoding -> :class:`ConversionError`.
+
+Bounds: an image (raw, or a compressed one's header) wider or higher than :data:`MAX_IMAGE_SIDE` or
+with more than :data:`MAX_IMAGE_PIXELS` pixels is rejected before anything of its size is allocated
+(:func:`check_image_size`): a header can claim any size, a decoder would allocate what it claims.
 """
 
 from __future__ import annotations
@@ -59,7 +63,15 @@ __all__ = [
     "compressed_to_array",
     "encoding_info",
     "image_to_array",
+    "check_image_size",
+    "MAX_IMAGE_PIXELS",
+    "MAX_IMAGE_SIDE",
 ]
+
+#: largest image width or height taken from a message [px] (8K sensors are 7680 wide)
+MAX_IMAGE_SIDE = 8192
+#: largest image taken from a message [px] (40 MP: 120 MB as rgb8)
+MAX_IMAGE_PIXELS = 40_000_000
 
 _HOST_BIG = sys.byteorder == "big"
 
@@ -102,6 +114,18 @@ def encoding_info(encoding: str) -> tuple[np.dtype[Any], int]:
     )
 
 
+def check_image_size(width: int, height: int, where: str = "", what: str = "image") -> None:
+    """ConversionError when ``width`` x ``height`` [px] is beyond :data:`MAX_IMAGE_SIDE` /
+    :data:`MAX_IMAGE_PIXELS` (or negative): such a size is a corrupt or hostile header, and nothing of
+    that size may be allocated for it.  ``where`` (e.g. ``"camera/image_raw: "``) prefixes the message."""
+    w, h = int(width), int(height)
+    if w < 0 or h < 0 or w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
+        raise ConversionError(
+            f"{where}{what} claims {w}x{h} px, beyond the limit of {MAX_IMAGE_SIDE} px a side and "
+            f"{MAX_IMAGE_PIXELS // 1_000_000} MP: rejected (a corrupt header, or resize the camera output)"
+        )
+
+
 def byte_view(data: Any, what: str = "image") -> NDArray[np.uint8]:
     """A flat uint8 view of message data (array.array, bytes, bytearray, memoryview, ndarray or list).
 
@@ -127,6 +151,7 @@ def image_to_array(msg: Image, copy: bool = False, topic: str = "") -> NDArray[A
     where = f"{topic}: " if topic else ""
     dtype, ch = encoding_info(msg.encoding)
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    check_image_size(w, h, where)
     row = w * ch * dtype.itemsize
     if step < row:
         raise ConversionError(
@@ -385,9 +410,10 @@ def _decode_jpeg_fast(raw: NDArray[np.uint8], target: str, where: str) -> NDArra
         return None
     data = raw.tobytes()
     try:
-        _, _, space, _ = simplejpeg.decode_jpeg_header(data)
+        height, width, space, _ = simplejpeg.decode_jpeg_header(data)
     except ValueError:
         return None  # let OpenCV try (and name the problem)
+    check_image_size(width, height, where, "JPEG CompressedImage")
     grey = space == "Gray"
     target = target or ("mono8" if grey else "rgb8")
     if target not in _SIMPLEJPEG_IN:
@@ -427,6 +453,9 @@ def compressed_to_array(msg: CompressedImage, encoding: str | None = None, topic
     fast = _decode_jpeg_fast(raw, encoding or compressed_encoding(msg), where)
     if fast is not None:
         return fast
+    if raw.size >= 24 and raw[:8].tobytes() == b"\x89PNG\r\n\x1a\n":  # IHDR: width, height (big-endian)
+        pw, ph = struct.unpack(">II", raw[16:24].tobytes())
+        check_image_size(pw, ph, where, "PNG CompressedImage")
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ConversionError(f"{where}cannot decode CompressedImage of {raw.size} B, format {msg.format!r}")

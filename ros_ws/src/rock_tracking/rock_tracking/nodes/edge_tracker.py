@@ -215,12 +215,17 @@ class EdgeTrackerNode(RockNode):
             if tracker is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
-            try:
-                self._track(tracker, msg)
-            except RockARError as exc:
-                self.problem("bad_image", f"{self._image_topic}: {exc}")
-            except Exception as exc:  # keep the node alive; the reason is logged and counted
-                self.problem("tracker_error", f"edge tracker failed on a frame: {exc!r}")
+            self.handle_frame(tracker, msg)
+
+    def handle_frame(self, tracker: EdgeTracker, msg: Image) -> None:
+        """One camera frame through the tracker; whatever it holds is counted (``bad_image``,
+        ``tracker_error``), never raised: the worker lives on."""
+        try:
+            self._track(tracker, msg)
+        except RockARError as exc:
+            self.problem("bad_image", f"{self._image_topic}: {exc}")
+        except Exception as exc:  # keep the node alive; the reason is logged and counted
+            self.problem("tracker_error", f"edge tracker failed on a frame: {exc!r}")
 
     def _track(self, tracker: EdgeTracker, msg: Image) -> None:
         img = image_to_array(msg, topic=self._image_topic)

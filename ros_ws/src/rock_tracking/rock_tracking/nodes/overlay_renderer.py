@@ -23,10 +23,11 @@ the overlays cost more wall time than ``render_budget`` of the camera period (a 
 is splatted on a raster half as wide, so the view keeps up instead of falling behind; diagnostics
 ``map_detail``, ``frames_low_detail``, ``detail_switches``.
 
-Bad input — no camera_info yet, an unsupported encoding, an empty or malformed layer, a NaN
-pose — is counted and reported in ``diagnostics`` (:meth:`RockNode.problem`) and the node keeps
-publishing the plain image with a warning banner.  Parameters (defaults and units in
-``config/overlay_renderer.yaml``); the drawing ones can be changed while running
+Bad input — no camera_info yet, an unsupported encoding, an empty (0x0) image or one whose header
+claims an impossible size (``bad_image_size``; the grey stand-in frame is never larger than the message),
+an empty or malformed layer, a NaN pose — is counted and reported in ``diagnostics``
+(:meth:`RockNode.problem`) and the node keeps publishing the plain image with a warning banner.
+Parameters (defaults and units in ``config/overlay_renderer.yaml``); the drawing ones can be changed while running
 (``ros2 param set /overlay_renderer layers "['joint_sets', 'template_edges']"``).
 """
 
@@ -49,7 +50,14 @@ from visualization_msgs.msg import Marker
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import RockARError
-from rock_msgs_py.image import array_to_cdr, array_to_compressed, compressed_to_array, image_to_array
+from rock_msgs_py.image import (
+    MAX_IMAGE_SIDE,
+    array_to_cdr,
+    array_to_compressed,
+    check_image_size,
+    compressed_to_array,
+    image_to_array,
+)
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose import stamp_to_ns
@@ -311,14 +319,38 @@ class OverlayRendererNode(RockNode):
     def on_image(self, msg: Image) -> None:
         self.count("frames_in")
         t0 = time.perf_counter()
+        h, w = int(msg.height), int(msg.width)
+        rgb: np.ndarray | None = None
         try:
-            rgb: np.ndarray | None = to_rgb8(msg, C.TOPIC_IMAGE)
-            note = ""
+            check_image_size(w, h, f"{C.TOPIC_IMAGE}: ")
         except RockARError as exc:
-            self.problem("bad_encoding", str(exc))
-            rgb, note = None, f"unsupported image encoding {msg.encoding!r}"
+            self.problem("bad_image_size", str(exc))
+            note = f"impossible image size {w}x{h}"
+        else:
+            if h == 0 or w == 0:
+                self.problem("bad_image_size", f"{C.TOPIC_IMAGE}: empty image {w}x{h}; the camera sent no pixels")
+                note = f"empty image {w}x{h}"
+            else:
+                try:
+                    rgb = to_rgb8(msg, C.TOPIC_IMAGE)
+                    note = ""
+                except RockARError as exc:
+                    self.problem("bad_encoding", str(exc))
+                    note = f"unsupported image encoding {msg.encoding!r}"
         self._busy_ms += (time.perf_counter() - t0) * 1e3
-        self._take_frame(msg.header, rgb, note, (int(msg.height), int(msg.width)))
+        hw = (h, w) if rgb is not None else self._placeholder_size(h, w, len(msg.data))
+        self._take_frame(msg.header, rgb, note, hw)
+
+    def _placeholder_size(self, height: int, width: int, nbytes: int) -> tuple[int, int]:
+        """Size (h, w) [px] of the grey frame shown for an image that cannot be shown: the camera's once
+        camera_info came; else the header's size if the message holds at least a byte per claimed pixel
+        (never more than it really holds, however large the header claims to be); else 64x48."""
+        cam = self.camera
+        if cam is not None:
+            return cam.height, cam.width
+        if 0 < height * width <= nbytes and height <= MAX_IMAGE_SIDE and width <= MAX_IMAGE_SIDE:
+            return height, width
+        return 48, 64
 
     def _take_frame(self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int]) -> None:
         """A camera frame (rgb8, or None with the reason in ``note``) into the stamp matcher."""
@@ -335,9 +367,8 @@ class OverlayRendererNode(RockNode):
             hw = rgb.shape[:2]
         except (RockARError, cv2.error, ValueError) as exc:  # compressed_to_array's own errors name the topic
             self.problem("bad_image", str(exc) if isinstance(exc, RockARError) else f"{topic}: {exc}")
-            cam = self.camera
             rgb, note = None, f"cannot decode the compressed frame ({msg.format!r})"
-            hw = (cam.height, cam.width) if cam is not None else (48, 64)
+            hw = self._placeholder_size(0, 0, 0)
         self._busy_ms += (time.perf_counter() - t0) * 1e3
         self._take_frame(msg.header, rgb, note, (int(hw[0]), int(hw[1])))
 
@@ -481,7 +512,7 @@ class OverlayRendererNode(RockNode):
     def _draw_and_publish(
         self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int], pose: Any, stamp: int, reason: str
     ) -> None:
-        if rgb is None:
+        if rgb is None or rgb.size == 0:
             out = np.full((max(hw[0], 48), max(hw[1], 64), 3), 60, np.uint8)
             draw_banner(out, "CANNOT SHOW IMAGE", note)
         elif self.camera is None:

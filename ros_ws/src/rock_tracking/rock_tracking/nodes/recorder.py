@@ -30,6 +30,7 @@ from __future__ import annotations
 import re
 import time
 from pathlib import Path
+from typing import Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -84,8 +85,8 @@ def subscription_qos(spec: QosSpec) -> QoSProfile:
 class BagRecorder(RockNode):
     """Record chosen (or all) topics to a rosbag2 MCAP bag."""
 
-    def __init__(self) -> None:
-        super().__init__("bag_recorder")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("bag_recorder", **kwargs)
         output = self.declare("output", "", "bag directory to create (empty: rockar_<date>_<time>)", read_only=True)
         topics = self.declare(
             "topics",

@@ -41,8 +41,8 @@ def message_class(type_name: str) -> Any:
 
 
 class TopicMonitor(RockNode):
-    def __init__(self) -> None:
-        super().__init__("topic_monitor")
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("topic_monitor", **kwargs)
         self.topics: list[str] = list(
             self.declare("topics", ["camera/image_raw"], "topics to monitor (relative names are namespaced)")
         )

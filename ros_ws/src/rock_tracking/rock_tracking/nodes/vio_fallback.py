@@ -266,20 +266,25 @@ class VioFallbackNode(RockNode):
             if core is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
-            stamp = stamp_to_ns(msg.header.stamp)
-            self._front_idle.wait()  # the previous frame's front end first
-            if self._last_frame_ns is not None and stamp < self._last_frame_ns - CLOCK_JUMP_NS:
-                core = self._restart_after_clock_jump(stamp)
-            self._last_frame_ns = stamp
-            try:
-                for old in behind:
-                    if stamp_to_ns(old.header.stamp) < stamp:
-                        self._pose_only(core, old)
-                self._frame(core, msg)
-            except RockARError as exc:
-                self.problem("bad_image", f"{self._image_topic}: {exc}")
-            except Exception as exc:  # keep the node alive; counted and logged
-                self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
+            self.handle_frame(core, msg, behind)
+
+    def handle_frame(self, core: VioFallback, msg: Image, behind: list[Image] | tuple[()] = ()) -> None:
+        """One camera frame (and the older ones the worker fell behind on) through the VIO core; whatever
+        the frame holds is counted (``bad_image``, ``vio_error``), never raised: the worker lives on."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._front_idle.wait()  # the previous frame's front end first
+        if self._last_frame_ns is not None and stamp < self._last_frame_ns - CLOCK_JUMP_NS:
+            core = self._restart_after_clock_jump(stamp)
+        self._last_frame_ns = stamp
+        try:
+            for old in behind:
+                if stamp_to_ns(old.header.stamp) < stamp:
+                    self._pose_only(core, old)
+            self._frame(core, msg)
+        except RockARError as exc:
+            self.problem("bad_image", f"{self._image_topic}: {exc}")
+        except Exception as exc:  # keep the node alive; counted and logged
+            self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
 
     def _restart_after_clock_jump(self, stamp: int) -> VioFallback:
         """The image stamps went back by more than CLOCK_JUMP_NS (a bag replayed in a loop, a clock step): the

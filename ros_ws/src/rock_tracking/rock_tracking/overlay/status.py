@@ -124,8 +124,11 @@ def draw_status_line(img: U8, status: PoseStatus) -> None:
 
 
 def draw_banner(img: U8, title: str, detail: str = "") -> None:
-    """A red translucent band across the top third with ``title`` (large) and ``detail`` (small)."""
+    """A red translucent band across the top third with ``title`` (large) and ``detail`` (small); an
+    empty image (no pixels) is left as it is."""
     H, W = img.shape[:2]
+    if H == 0 or W == 0:
+        return
     s = max(H / 480.0, 0.5)
     h = int(round(64 * s))
     y0 = int(round(H * 0.3))
@@ -141,8 +144,11 @@ def draw_banner(img: U8, title: str, detail: str = "") -> None:
 
 
 def draw_warning(img: U8, text: str) -> None:
-    """An amber strip along the top with ``text`` (e.g. a layer that is enabled but empty)."""
+    """An amber strip along the top with ``text`` (e.g. a layer that is enabled but empty); an empty image is
+    left as it is."""
     H, W = img.shape[:2]
+    if H == 0 or W == 0:
+        return
     s = max(H / 480.0, 0.5)
     h = int(round(18 * s))
     roi = img[:h]
