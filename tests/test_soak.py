@@ -1,0 +1,51 @@
+"""Issue 25 §7: the soak bench in two minutes — the look-away recording looped through the whole graph, the
+recorder SIGKILL-ed once half-way and one other node (seeded choice) at 90 s, malformed bursts every 30 s.
+
+Behaviour asserted, not speed: every killed node publishes again, the recorder's bags hold every message
+it had reported received (after repair), overlays keep coming, and the JSON has the issue's keys.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.graph
+
+KEYS = (
+    "soak_minutes",
+    "kills",
+    "recovered",
+    "recovery_s_max",
+    "overlay_gap_max_s",
+    "rss_growth_mb_per_h",
+    "recorded_lost",
+    "recorder_gap_s",
+)
+
+
+def test_two_minute_soak_recovers_every_kill_and_loses_no_recorded_message(
+    tmp_path: Path, ros_env: dict, ros_domain: int
+) -> None:
+    out = tmp_path / "soak.json"
+    cmd = [sys.executable, "-m", "rock_tracking.cli", "bench", "soak", "--minutes", "2", "--kill-every", "90"]
+    cmd += ["--burst-every", "30", "--seed", "3", "--domain", str(ros_domain), "--json", str(out)]
+    cmd += ["--prepared", str(tmp_path / "prepared")]
+    proc = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=480, check=False)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    res = json.loads(out.read_text())
+    assert all(k in res for k in KEYS)
+    assert res["kills"] == 2 and [k["node"] for k in res["kill_log"]].count("bag_recorder") == 1
+    assert res["recovered"] == res["kills"], res["kill_log"]
+    assert math.isfinite(res["recovery_s_max"]) and math.isfinite(res["recorder_gap_s"])
+    assert res["recorded_lost"] == 0
+    assert len(res["bags"]) == 2 and all(b["messages"] > 0 for b in res["bags"])
+    assert res["malformed_sent"] > 0 and res["overlay_frames"] > 0
+    # overlays came back after each kill (a gap is bounded by the recovery timeout, not the run)
+    assert res["overlay_gap_max_s"] < 60.0
+    assert res["soak_minutes"] >= 1.9
