@@ -47,8 +47,7 @@ def load_config(path: str | None):  # -> DiscontinuityConfig
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from rock_msgs_py.errors import ConfigError
-
+    from .cli_checks import check_out_dir, check_positive, parse_orientation
     from .cloud_io import read_cloud
     from .discontinuities.outputs import summary_table, write_outputs
     from .discontinuities.pipeline import STAGES, run_pipeline
@@ -59,16 +58,11 @@ def run(args: argparse.Namespace) -> int:
             cfg.subsample_m = args.subsample
         if args.n_sets is not None:
             cfg.n_sets = args.n_sets
+        check_positive(args.subsample, "--subsample")
         if args.seed_set:
-            seeds = []
-            for s in args.seed_set:
-                try:
-                    dip, dd = (float(v) for v in s.split("/"))
-                except ValueError as exc:
-                    raise ConfigError(f"--seed-set {s!r}: expected DIP/DIPDIR in degrees, e.g. 80/120") from exc
-                seeds.append([dip, dd])
-            cfg.seeds = seeds
+            cfg.seeds = [parse_orientation(s) for s in args.seed_set]
         cfg.validate("command line")
+        check_out_dir(args.out)
         names = ["read"] + list(STAGES) + ["outputs"]
         with tqdm(total=len(names), desc="read", unit="stage", file=sys.stderr) as bar:
             columns = [c.strip() for c in args.columns.split(",")] if args.columns else None
@@ -86,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
             bar.update(1)
     except RockARError as exc:
         print(f"rockar prepare discontinuities: {exc}", file=sys.stderr)
-        return 1
+        return 2
     print(
         f"\n{len(result.cloud)} points, {int(result.local.coplanar.sum())} coplanar, "
         f"{len(result.joint_sets)} joint sets, {len(result.planes)} planes "

@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from rock_msgs_py.errors import ConfigError, FormatVersionError, RockARError
+from rock_susceptibility.cli_checks import check_out_dir
 
 CONFIG_FORMAT_VERSION = 1
 STAGE_FORMAT = 1  # bump to invalidate every cache when a stage's outputs change meaning
@@ -155,7 +156,7 @@ def run_chain(
             "bags/site/cloud.ply; create it with `rockar sim site`)"
         )
     status: dict[str, str] = {}
-    out.mkdir(parents=True, exist_ok=True)
+    check_out_dir(out)
 
     # 1. discontinuities
     d_dir = out / "discontinuities"

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from rock_msgs_py.errors import ConfigError, RockARError
+from rock_susceptibility.cli_checks import check_out_dir
 from rock_susceptibility.kin_outputs import (
     FORMAT_VERSION,
     GREEN,
@@ -327,11 +328,12 @@ def run_from_files(
     cloud_path: str | Path, joint_sets_path: str | Path, out_dir: str | Path, cfg: dict[str, Any], progress: bool = True
 ) -> dict[str, Any]:
     """Read the cloud and the joint-set list, run :func:`prepare_susceptibility`."""
-    from rock_susceptibility.cloud_io import read_cloud
+    from rock_susceptibility.cloud_io import read_cloud, require_surface
 
     params_from_config(cfg)  # validate before the slow reading
     sets, info = load_joint_set_list(joint_sets_path, cfg.get("sets"))
     cloud = read_cloud(cloud_path)
+    require_surface(cloud)
     normals = None
     hint = None if cloud.normals is None else np.asarray(cloud.normals, dtype=np.float64)
     if cfg["normals"].get("use_file_normals"):
@@ -367,6 +369,7 @@ def run_from_files(
 def run(args: argparse.Namespace) -> int:
     try:
         cfg = config_from_args(args)
+        check_out_dir(args.out)
         summary = run_from_files(args.cloud, args.joint_sets, args.out, cfg)
     except (RockARError, FileNotFoundError) as exc:
         print(f"rockar prepare susceptibility: {exc}", file=sys.stderr)

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from rock_msgs_py.errors import ConfigError, RockARError
+from rock_susceptibility.cli_checks import check_out_dir
 from rock_susceptibility.template.model import EdgeTemplate
 from rock_susceptibility.template.pipeline import build_template, build_template_full
 
@@ -93,19 +94,20 @@ def run(args: argparse.Namespace) -> int:
                 cfg["vgsi"]["init_pose"] = read_init_pose(args.init_pose)
         except RockARError as exc:
             print(f"rockar prepare template: {exc}", file=sys.stderr)
-            return 1
+            return 2
         config = cfg
     segmented = args.segmented
     if segmented is None:
         guess = Path(args.joint_sets).with_name("segmented_cloud.ply")
         segmented = str(guess) if guess.exists() else None
     try:
+        check_out_dir(args.out)
         res = build_template_full(
             args.mesh, args.joint_sets, segmented, config, args.out, args.kind, progress=not args.no_progress
         )
     except RockARError as exc:
         print(f"rockar prepare template: {exc}", file=sys.stderr)
-        return 1
+        return 2
     t: EdgeTemplate = res.template
     ch = res.vgsi.chosen
     print(

@@ -37,6 +37,7 @@ distance) return indices; ``read_cloud(subsample=...)`` applies either.
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 import warnings
 from dataclasses import dataclass, field
@@ -402,6 +403,12 @@ def _read_text(path: str, columns: Any) -> tuple[NDArray, NDArray | None, NDArra
             f"{path}: cannot parse text cloud ({exc}); every row needs the same numeric columns"
         ) from exc
     if data.size == 0:
+        texty = [ln.strip() for ln in head if ln.strip() and not ln.strip().startswith(("#", "//"))]
+        if texty:
+            raise CloudIOError(
+                f"{path}: not a point cloud: no numeric rows ({len(texty)} line(s) of text, the first "
+                f"{texty[0][:40]!r}); a text cloud holds rows of numbers: x y z [r g b] [nx ny nz]"
+            )
         raise CloudIOError(f"{path}: the cloud is empty (0 points)")
     ncol = data.shape[1]
     if columns is None:
@@ -466,8 +473,10 @@ def read_cloud(
     """
     p = Path(path)
     spath = str(p)
+    if p.is_dir():
+        raise CloudIOError(f"{spath}: is a directory, not a cloud file; give the .ply / .las / .laz / .xyz file in it")
     if not p.is_file():
-        raise CloudIOError(f"{spath}: no such file")
+        raise CloudIOError(f"{spath}: no such file; check the path")
     if p.stat().st_size == 0:
         raise CloudIOError(f"{spath}: the file is empty (0 bytes)")
     suffix = p.suffix.lower()
@@ -505,6 +514,33 @@ def read_cloud(
         idx = subsample_indices(cloud.xyz, size, method=method)
         cloud = cloud.select(idx)
     return cloud
+
+
+def require_surface(cloud: PointCloudData, min_points: int = 4, sample: int = 100_000) -> None:
+    """Raise :class:`CloudIOError` (naming the file) when ``cloud`` cannot describe a surface.
+
+    Degenerate: fewer than ``min_points`` points, every point at one position, or all points on one line
+    (their RMS distance from the best-fit line below 1e-6 of their extent; principal axes of up to
+    ``sample`` points drawn with a fixed seed)."""
+    name = cloud.path or "the cloud"
+    n = len(cloud)
+    if n < min_points:
+        raise CloudIOError(f"{name}: only {n} point(s); a slope needs at least {min_points} points not on one line")
+    xyz = cloud.xyz
+    if n > sample:
+        xyz = xyz[np.random.default_rng(0).choice(n, sample, replace=False)]
+    centred = xyz - xyz.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False) / math.sqrt(len(centred))
+    if s[0] == 0.0:
+        raise CloudIOError(
+            f"{name}: all {n} points are at one position {np.round(xyz[0] + cloud.origin, 3).tolist()}; "
+            "a degenerate cloud, not a slope: check the export (columns, units, subsampling)"
+        )
+    if math.hypot(s[1], s[2]) <= 1e-6 * s[0]:
+        raise CloudIOError(
+            f"{name}: all {n} points lie on one line (spread {s[0]:.3g} m along it, {math.hypot(s[1], s[2]):.2g} m "
+            "across); a degenerate cloud, not a slope: check the export (columns, units)"
+        )
 
 
 def write_ply(
@@ -592,8 +628,10 @@ def read_mesh(path: str | Path, *, origin: Any = "auto") -> MeshData:
 
     p = Path(path)
     spath = str(p)
+    if p.is_dir():
+        raise CloudIOError(f"{spath}: is a directory, not a cloud file; give the .ply / .las / .laz / .xyz file in it")
     if not p.is_file():
-        raise CloudIOError(f"{spath}: no such file")
+        raise CloudIOError(f"{spath}: no such file; check the path")
     if p.stat().st_size == 0:
         raise CloudIOError(f"{spath}: the file is empty (0 bytes)")
     stored = _stored_origin(_ply_header_comments(spath)) if p.suffix.lower() == ".ply" else None

@@ -137,7 +137,7 @@ def test_cli_semi_automatic(tmp_path: Path, capsys) -> None:
     assert len(data["joint_sets"]) == 2
     assert data["input_sha256"] and "| J2 |" in capsys.readouterr().out
     bad = parser.parse_args([str(tmp_path / "missing.ply"), "--out", str(tmp_path / "o2")])
-    assert cli.run(bad) == 1
+    assert cli.run(bad) == 2
 
 
 @pytest.mark.skipif(not REAL_LAZ.is_file(), reason=f"real-data sample not found at {REAL_LAZ} (../shared missing)")

@@ -99,11 +99,11 @@ def test_prepare_template_from_files(tmp_path):
     t2 = load_template(tmp_path / "out2")
     assert t2.camera["width"] == 800 and t2.camera["K"][0][0] == 640.0
     args.camera = None
-    # a bad config: exit code 1 and a message (no traceback)
+    # a bad config: exit code 2 and a message (no traceback)
     args.kind = "pro_sp"
     args.config = str(tmp_path / "bad.yaml")
     (tmp_path / "bad.yaml").write_text("format_version: 1\nbogus: 3\n")
-    assert cli_template.run(args) == 1
+    assert cli_template.run(args) == 2
 
 
 def test_config_errors(tmp_path):

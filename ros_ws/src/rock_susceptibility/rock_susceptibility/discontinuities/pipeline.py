@@ -8,6 +8,7 @@ Defaults follow Riquelme et al. (2014) as listed in DESIGN.md §4 and are docume
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ from numpy.typing import NDArray
 
 from rock_msgs_py.errors import ConfigError
 
-from ..cloud_io import PointCloudData, subsample_indices
+from ..cloud_io import PointCloudData, require_surface, subsample_indices
 from .kde import BinnedPoles
 from .local_planes import LocalPlanes, coarse_normal_field, global_outward, local_planes
 from .planes import Plane, absorb_border_points, cluster_set_planes, spacing_full, spacing_nonpersistent
@@ -230,12 +231,14 @@ class DiscontinuityConfig:
             raise bad("spacing_coplanar_m", "must be ≥ 0")
         if self.spacing_mode not in ("full", "nonpersistent"):
             raise bad("spacing_mode", "must be 'full' or 'nonpersistent'")
-        if self.subsample_m is not None and self.subsample_m <= 0:
-            raise bad("subsample_m", "must be > 0 or null")
+        if self.subsample_m is not None and not (math.isfinite(self.subsample_m) and self.subsample_m > 0):
+            raise bad("subsample_m", "must be a finite number > 0 or null")
         if self.seeds is not None:
             for s in self.seeds:
                 if len(s) != 2:
                     raise bad("seeds", "must be a list of [dip_deg, dip_direction_deg] pairs")
+                if not (0 <= s[0] <= 90 and 0 <= s[1] <= 360):
+                    raise bad("seeds", f"has {s[0]:g}/{s[1]:g}: dip must be within 0-90 and dip direction 0-360 deg")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -385,6 +388,7 @@ def run_pipeline(
 
     if len(cloud) < cfg.k + 1:
         raise ConfigError(f"{cloud.path or 'cloud'}: {len(cloud)} points, need more than k={cfg.k}")
+    require_surface(cloud)  # collinear or single-position clouds: an error, not an invented slope face
     if cfg.subsample_m and (not cfg.subsample_only_denser or estimate_spacing(cloud.xyz, cfg.seed) < cfg.subsample_m):
         cloud = cloud.select(subsample_indices(cloud.xyz, cfg.subsample_m, cfg.subsample_method))
     done("subsample")
