@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import signal
 import subprocess
@@ -67,6 +68,35 @@ TWO_NODES = {
         ({"ros_domain_id": 999, "nodes": [{"name": "a", "module": "m"}]}, "outside 0–232"),
         ({"nodes": [{"name": "a", "module": "m", "nice": 25}]}, r"'nice' = 25 must be an integer 0..19"),
         ({"nodes": [{"name": "a", "module": "m", "nice": "low"}]}, r"'nice' = 'low' must be an integer"),
+        # every setting type- and range-checked (issue 25): the key, the value and an example of a fix
+        (
+            {"restart": {"max_restarts": "five"}, "nodes": [{"name": "a", "module": "m"}]},
+            r"restart.max_restarts = 'five' must be an integer >= 0 .*e\.g\. max_restarts: 5",
+        ),
+        ({"restart": {"max_restarts": 2.5}, "nodes": [{"name": "a", "module": "m"}]}, "max_restarts = 2.5"),
+        ({"restart": {"max_restarts": True}, "nodes": [{"name": "a", "module": "m"}]}, "max_restarts = True"),
+        (
+            {"restart": {"backoff_s": float("nan")}, "nodes": [{"name": "a", "module": "m"}]},
+            r"restart.backoff_s = nan must be a number >= 0 .*e\.g\. backoff_s: 0.5",
+        ),
+        ({"restart": {"backoff_s": -1}, "nodes": [{"name": "a", "module": "m"}]}, "backoff_s = -1"),
+        (
+            {"restart": {"backoff_s": 4, "backoff_max_s": 1}, "nodes": [{"name": "a", "module": "m"}]},
+            "backoff_max_s = 1 is below backoff_s = 4",
+        ),
+        ({"restart": {"window_s": 0}, "nodes": [{"name": "a", "module": "m"}]}, r"window_s = 0 must be a number > 0"),
+        ({"nodes": [{"name": "a", "module": "m", "restart": {"backoff_max_s": "8s"}}]}, "backoff_max_s = '8s'"),
+        ({"stop_timeout_s": -1, "nodes": [{"name": "a", "module": "m"}]}, r"stop_timeout_s = -1 must be a number > 0"),
+        ({"stop_timeout_s": float("nan"), "nodes": [{"name": "a", "module": "m"}]}, "stop_timeout_s = nan"),
+        ({"stop_timeout_s": "10", "nodes": [{"name": "a", "module": "m"}]}, "stop_timeout_s = '10'"),
+        ({"ros_domain_id": 4.5, "nodes": [{"name": "a", "module": "m"}]}, "ros_domain_id 4.5 is not an integer"),
+        ({"ros_domain_id": True, "nodes": [{"name": "a", "module": "m"}]}, "ros_domain_id True is not an integer"),
+        ({"namespace": 5, "nodes": [{"name": "a", "module": "m"}]}, "namespace = 5 must be a string"),
+        ({"nodes": [{"name": "a", "module": "m", "required": "yes"}]}, "required = 'yes' must be true or false"),
+        ({"nodes": [{"name": "a", "module": "m", "args": "--x"}]}, "args = '--x' must be a list"),
+        ({"nodes": [{"name": "a", "module": "m", "env": ["A=1"]}]}, "env = .* must be a mapping"),
+        ({"nodes": [{"name": "a", "module": "m", "remap": {"a": 5}}]}, "remap = .* must be a mapping"),
+        ({"nodes": [{"name": "a", "module": 5}]}, "module = 5 must be a string"),
     ],
 )
 def test_bad_graph_files_are_rejected_before_start(tmp_path: Path, graph: object, match: str) -> None:
@@ -203,8 +233,6 @@ def test_two_node_graph_runs_restarts_and_stops_cleanly(tmp_path: Path, ros_env:
         assert talker_pid not in monitor_pids  # separate processes
 
         # kill the talker: the launcher restarts it and messages flow again
-        import os
-
         os.kill(talker_pid, signal.SIGKILL)
         wait_until(lambda: len(run.pids("talker")) == 2, timeout=15)
         assert run.pids("talker")[1] != talker_pid
@@ -242,6 +270,8 @@ def test_required_node_exit_stops_the_graph(tmp_path: Path, ros_env: dict) -> No
 
 @pytest.mark.graph
 def test_crashing_node_gives_up_after_the_restart_limit(tmp_path: Path, ros_env: dict) -> None:
+    """The launcher's exit status tells the truth: a node that gave up makes it exit 1, naming the node, its
+    exit code and its last output line (it exited 0 before issue 25)."""
     graph = {
         "restart": {"policy": "on-failure", "max_restarts": 2, "backoff_s": 0.1},
         "nodes": [
@@ -250,8 +280,100 @@ def test_crashing_node_gives_up_after_the_restart_limit(tmp_path: Path, ros_env:
     }
     run = LaunchRun(write_graph(tmp_path, graph), ros_env)
     try:
-        assert run.proc.wait(timeout=60) == 0
+        assert run.proc.wait(timeout=60) == 1
         assert len(run.pids("talker")) == 3  # first start + 2 restarts
         assert any("restart limit reached" in ln for ln in run.lines)
+        (failed,) = [ln for ln in run.lines if "FAILED: node talker" in ln]
+        assert "gave up after 2 restart(s)" in failed and "exit code 3" in failed
+        assert "; last output: " in failed  # the node's last words
     finally:
         stop_process(run.proc)
+
+
+def test_check_names_the_file_the_key_the_value_and_the_fix(tmp_path: Path, capsys) -> None:
+    from rock_tracking import launcher
+
+    path = write_graph(tmp_path, {"restart": {"max_restarts": "five"}, "nodes": [{"name": "a", "module": "m"}]})
+    assert launcher.run(argparse.Namespace(graph=str(path), check=True)) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "max_restarts = 'five'" in err and "e.g. max_restarts: 5" in err
+
+
+def test_graph_that_cannot_start_exits_non_zero_naming_each_node(tmp_path: Path, ros_env: dict) -> None:
+    """Every node fails at start (a missing module, a missing executable): exit 1 and each node named with
+    why; before issue 25 the launcher said nothing of it and exited 0."""
+    graph = {
+        "restart": {"policy": "on-failure", "max_restarts": 1, "backoff_s": 0.0},
+        "nodes": [{"name": "ghost", "module": "no_such_module_25"},
+                  {"name": "nonode", "module": "tests.support.sleeper", "args": [0, 4]}],
+    }  # fmt: skip
+    run = LaunchRun(write_graph(tmp_path, graph), ros_env)
+    try:
+        assert run.proc.wait(timeout=60) == 1
+        text = "".join(run.lines)
+        ghost = r"FAILED: node ghost: gave up .*exit code 1; last output: .*No module named no_such_module_25"
+        assert re.search(ghost, text), text
+        assert re.search(r"FAILED: node nonode: gave up .*exit code 4", text), text
+        assert "2 of 2 node(s) failed (ghost, nonode)" in text
+    finally:
+        stop_process(run.proc)
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is no zombie."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def _sleeper_pids(run: LaunchRun, n: int) -> list[tuple[int, int]]:
+    """(node pid, grandchild pid) of the ``n`` sleeper nodes, once all have reported them."""
+    found = [tuple(map(int, m.groups())) for ln in list(run.lines)
+             if (m := re.search(r"sleeper pid (\d+) grandchild pid (\d+)", ln))]  # fmt: skip
+    return found if len(found) >= n else []
+
+
+SLEEPERS = {"restart": {"policy": "never"}, "stop_timeout_s": 5,
+            "nodes": [{"name": "s1", "module": "tests.support.sleeper"},
+                      {"name": "s2", "module": "tests.support.sleeper", "nice": 3}]}  # fmt: skip
+
+
+def test_supervisor_killed_by_sigkill_leaves_no_node_running(tmp_path: Path, ros_env: dict) -> None:
+    run = LaunchRun(write_graph(tmp_path, SLEEPERS), ros_env)
+    try:
+        pids = wait_until(lambda: _sleeper_pids(run, 2), timeout=30)
+        nodes = [p for p, _ in pids]
+        assert all(_alive(p) for p in nodes)
+        run.proc.kill()  # SIGKILL: no handler runs in the launcher
+        run.proc.wait(timeout=10)
+        wait_until(lambda: not any(_alive(p) for p in nodes), timeout=10)
+    finally:
+        stop_process(run.proc)
+        for _, g in _sleeper_pids(run, 2):  # the nodes' own children are theirs to end (and orphaned here)
+            if _alive(g):
+                os.kill(g, signal.SIGKILL)
+
+
+def test_stop_and_crash_kill_the_whole_process_group(tmp_path: Path, ros_env: dict) -> None:
+    """What a node started (here a ``sleep``) goes with it: when the node crashes and leaves it behind, and when
+    the graph is stopped."""
+    graph = {**SLEEPERS, "nodes": [*SLEEPERS["nodes"], {"name": "crash", "module": "tests.support.sleeper",
+                                                         "args": [0.5, 3]}]}  # fmt: skip
+    run = LaunchRun(write_graph(tmp_path, graph), ros_env)
+    try:
+        pids = wait_until(lambda: _sleeper_pids(run, 3), timeout=30)
+        wait_until(lambda: any("crash exited with code 3" in ln for ln in run.lines), timeout=20)
+        crash_child = [g for p, g in pids if p == run.pids("crash")[0]]
+        wait_until(lambda: not _alive(crash_child[0]), timeout=10)
+        assert all(_alive(g) for p, g in pids if g not in crash_child)
+        run.proc.send_signal(signal.SIGINT)
+        assert run.proc.wait(timeout=30) == 1  # the crashed node (policy never) is reported
+        assert not [pid for pair in pids for pid in pair if _alive(pid)]
+        assert any("FAILED: node crash: ended (exit code 3" in ln for ln in run.lines)
+    finally:
+        stop_process(run.proc)
+        for pair in _sleeper_pids(run, 3):
+            for pid in pair:
+                if _alive(pid):
+                    os.kill(pid, signal.SIGKILL)

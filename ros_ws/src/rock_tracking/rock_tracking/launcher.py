@@ -31,17 +31,31 @@ is the project's launcher. A graph file::
                                      # path (map server, monitor); applied with nice(1)
         restart: {policy: never}     # overrides the graph's
 
-Every problem in the file (bad YAML, unknown key, unknown package or
-executable, missing params file) is a :class:`GraphError` before anything
-starts. Each node's output is streamed prefixed with its name. On SIGINT or
-SIGTERM every child gets SIGINT (then SIGTERM, then SIGKILL after the stop
-timeout) and the launcher exits 0.
+Every problem in the file (bad YAML, unknown key, a value of the wrong type or
+out of its range, unknown package or executable, missing params file) is a
+:class:`GraphError` naming the file, the key, the value and the fix, before
+anything starts (``--check`` runs the same checks). Each node's output is
+streamed prefixed with its name. On SIGINT or SIGTERM every child's process
+group gets SIGINT (then SIGTERM, then SIGKILL after the stop timeout).
+
+Exit status: 0 after a requested stop or when every node ended normally; the
+exit code of a ``required`` node that ended; 1 when a node gave up (restart
+limit reached, or a failed exit under ``policy: never``) or could not be
+started, each named with its exit code and its last output line; 2 for a graph
+file that cannot be launched.
+
+Orphans: each node runs in its own session (process group), which is killed
+as a whole; a node also gets SIGTERM from the kernel when the launcher dies,
+even by SIGKILL (``PR_SET_PDEATHSIG``), so no node outlives its supervisor.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
+import ctypes
 import importlib.metadata as md
+import math
 import os
 import shutil
 import signal
@@ -117,7 +131,30 @@ def _remove_inline_params(files: list[str]) -> None:
             Path(pf).unlink(missing_ok=True)
 
 
+def _number(
+    value: Any, key: str, where: str, lo: float, hi: float, *, integer: bool = False, above: bool = False, fix: str = ""
+) -> float:
+    """``value`` of ``key`` checked to be a finite number (an integer with ``integer``) within [lo, hi]
+    ((lo, hi] with ``above``); a :class:`GraphError` naming the key, the value and the fix otherwise."""
+    kind = "an integer" if integer else "a number"
+    rng = f"{'>' if above else '>='} {lo:g} and <= {hi:g}"
+    ok = not isinstance(value, bool) and isinstance(value, int if integer else (int, float))
+    if ok:
+        v = float(value)
+        ok = math.isfinite(v) and (v > lo if above else v >= lo) and v <= hi
+    if not ok:
+        raise GraphError(f"{where}: {key} = {value!r} must be {kind} {rng}{'; ' + fix if fix else ''}")
+    return value
+
+
+def _text(value: Any, key: str, where: str) -> str:
+    if not isinstance(value, str):
+        raise GraphError(f"{where}: {key} = {value!r} must be a string (quote it in YAML)")
+    return value
+
+
 def _restart_policy(raw: Any, base: RestartPolicy, where: str) -> RestartPolicy:
+    """The restart policy ``raw`` (a mapping; None = ``base``) over ``base``, every value type- and range-checked."""
     if raw is None:
         return base
     if not isinstance(raw, dict):
@@ -128,6 +165,19 @@ def _restart_policy(raw: Any, base: RestartPolicy, where: str) -> RestartPolicy:
     merged = RestartPolicy(**{**base.__dict__, **raw})
     if merged.policy not in POLICIES:
         raise GraphError(f"{where}: restart policy {merged.policy!r} is not one of {POLICIES}")
+    _number(merged.max_restarts, "restart.max_restarts", where, 0, 10_000, integer=True,
+            fix="e.g. max_restarts: 5 (restarts allowed within window_s; 0 = never restart)")  # fmt: skip
+    _number(merged.window_s, "restart.window_s", where, 0, 1e7, above=True, fix="e.g. window_s: 60 [s]")
+    _number(merged.backoff_s, "restart.backoff_s", where, 0, 3600, fix="e.g. backoff_s: 0.5 [s] (0 = at once)")
+    _number(merged.backoff_max_s, "restart.backoff_max_s", where, 0, 3600, fix="e.g. backoff_max_s: 8 [s]")
+    if merged.backoff_max_s < merged.backoff_s:
+        raise GraphError(
+            f"{where}: restart.backoff_max_s = {merged.backoff_max_s!r} is below backoff_s = {merged.backoff_s!r}; "
+            "make it at least backoff_s"
+        )
+    merged.max_restarts = int(merged.max_restarts)
+    for name in ("window_s", "backoff_s", "backoff_max_s"):
+        setattr(merged, name, float(getattr(merged, name)))
     return merged
 
 
@@ -197,15 +247,22 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         raise GraphError(f"{gpath}: unknown key(s) {sorted(unknown)}; allowed: {sorted(GRAPH_KEYS)}")
 
     domain = raw.get("ros_domain_id", environ.get("ROS_DOMAIN_ID", "0"))
-    try:
-        domain_i = int(domain)
-    except (TypeError, ValueError):
-        raise GraphError(f"{gpath}: ros_domain_id {domain!r} is not an integer 0–232") from None
+    if isinstance(domain, str) and domain.strip().isdigit():  # from the environment
+        domain = int(domain)
+    if isinstance(domain, bool) or not isinstance(domain, int):
+        raise GraphError(f"{gpath}: ros_domain_id {domain!r} is not an integer 0–232; e.g. ros_domain_id: 42")
+    domain_i = domain
     if not 0 <= domain_i <= 232:
         raise GraphError(f"{gpath}: ros_domain_id {domain_i} is outside 0–232")
-    rng = str(raw.get("discovery_range", environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")))
+    rng = raw.get("discovery_range", environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"))
     if rng not in DISCOVERY_RANGES:
         raise GraphError(f"{gpath}: discovery_range {rng!r} is not one of {DISCOVERY_RANGES}")
+    if "graph" in raw:
+        _text(raw["graph"], "graph", str(gpath))
+    if raw.get("namespace") is not None:
+        _text(raw["namespace"], "namespace", str(gpath))
+    stop_timeout = _number(raw.get("stop_timeout_s", 10.0), "stop_timeout_s", str(gpath), 0, 3600, above=True,
+                           fix="e.g. stop_timeout_s: 10 [s] (how long a node may take to stop on SIGINT)")  # fmt: skip
     # the Fast DDS profile follows the discovery range (loopback-only unless remote is asked for)
     env = rosenv.ros_environment({**environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": rng})
     env["ROS_DOMAIN_ID"] = str(domain_i)
@@ -224,7 +281,7 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         path=gpath,
         nodes=nodes,
         env=env,
-        stop_timeout_s=float(raw.get("stop_timeout_s", 10.0)),
+        stop_timeout_s=float(stop_timeout),
     )
 
 
@@ -254,13 +311,23 @@ def _load_nodes(
             raise GraphError(f"{where}: duplicate node name {name!r}")
         seen.add(name)
         where = f"{gpath}: node {name!r}"
+        for key in ("module", "package", "executable", "params_file", "namespace"):
+            if entry.get(key) is not None:
+                _text(entry[key], key, where)
         if "module" in entry:
             command = [sys.executable, "-m", str(entry["module"])]
         elif "package" in entry and "executable" in entry:
             command = resolve_executable(str(entry["package"]), str(entry["executable"]), where)
         else:
             raise GraphError(f"{where}: give 'package' + 'executable', or 'module'")
-        command += [str(a) for a in entry.get("args", [])]
+        args = entry.get("args", [])
+        if not isinstance(args, list) or any(isinstance(a, (dict, list)) or a is None for a in args):
+            raise GraphError(f"{where}: args = {args!r} must be a list of strings / numbers, e.g. args: ['--flag']")
+        if not isinstance(entry.get("required", False), bool):
+            raise GraphError(f"{where}: required = {entry['required']!r} must be true or false")
+        if not isinstance(entry.get("env") or {}, dict):
+            raise GraphError(f"{where}: env = {entry['env']!r} must be a mapping NAME: value")
+        command += [str(a) for a in args]
         nice = entry.get("nice", 0)
         if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
             raise GraphError(f"{where}: 'nice' = {nice!r} must be an integer 0..19 (0 = normal priority)")
@@ -290,8 +357,8 @@ def _load_nodes(
         for pf in params_files:
             ros_args += ["--params-file", pf]
         remap = entry.get("remap") or {}
-        if not isinstance(remap, dict):
-            raise GraphError(f"{where}: 'remap' must be a mapping from: to")
+        if not isinstance(remap, dict) or not all(isinstance(v, str) for kv in remap.items() for v in kv):
+            raise GraphError(f"{where}: remap = {remap!r} must be a mapping from: to (topic names)")
         for src, dst in remap.items():
             ros_args += ["-r", f"{src}:={dst}"]
         node_env = dict(env)
@@ -329,6 +396,27 @@ def _check_params_file(path: Path, where: str) -> None:
         raise GraphError(f"{where}: params file {path} must map node names to {{ros__parameters: {{...}}}}")
 
 
+_PR_SET_PDEATHSIG = 1
+try:
+    _prctl: Any = ctypes.CDLL(None, use_errno=True).prctl  # resolved before any fork
+except (OSError, AttributeError):  # not Linux: no parent-death signal (the process groups still are killed)
+    _prctl = None
+
+
+def _die_with_parent(parent: int) -> Any:
+    """A ``preexec_fn`` for a node: the kernel sends it SIGTERM when the launcher (pid ``parent``) dies, however
+    it dies (SIGKILL too), so no node outlives its supervisor.  Runs in the child between fork and exec: only a
+    prctl(2) call and getppid, nothing that takes a lock."""
+
+    def preexec() -> None:
+        if _prctl is not None:
+            _prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        if os.getppid() != parent:  # the launcher died before the signal was armed
+            os._exit(1)
+
+    return preexec
+
+
 class _Child:
     """One running node process and its restart bookkeeping."""
 
@@ -341,18 +429,30 @@ class _Child:
         self.next_start = 0.0
         self.given_up = False
         self.finished = False
+        self.failure = ""  # why the node is down for good ('' = it is not, or it ended normally)
+        self.start_error = ""  # why the last start failed (the command could not be run)
+        self.last_lines: collections.deque[str] = collections.deque(maxlen=5)
 
     def start(self) -> None:
-        self.proc = subprocess.Popen(
-            self.spec.command,
-            env=self.spec.env,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            text=True,
-            bufsize=1,
-            start_new_session=True,  # signals come from the launcher only, in order
-        )
+        self.start_error = ""
+        try:
+            self.proc = subprocess.Popen(
+                self.spec.command,
+                env=self.spec.env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                text=True,
+                bufsize=1,
+                start_new_session=True,  # its own process group: signals come from the launcher only, in order
+                preexec_fn=_die_with_parent(os.getpid()),
+            )
+        except OSError as exc:  # e.g. the interpreter or nice(1) vanished: the node is down, the launcher is not
+            self.proc = None
+            self.start_error = f"cannot start {self.spec.command[0]}: {exc}"
+            self.out.write(f"[launch] {self.spec.name}: {self.start_error}\n")
+            self.out.flush()
+            return
         threading.Thread(target=self._pump, args=(self.proc,), daemon=True).start()
         self.out.write(f"[launch] started {self.spec.name} (pid {self.proc.pid})\n")
         self.out.flush()
@@ -360,8 +460,33 @@ class _Child:
     def _pump(self, proc: subprocess.Popen[str]) -> None:
         assert proc.stdout is not None  # set by Popen(stdout=PIPE)
         for line in proc.stdout:
+            if line.strip():
+                self.last_lines.append(line.strip())
             self.out.write(f"[{self.spec.name}] {line}")
             self.out.flush()
+
+    def poll(self) -> int | None:
+        """The exit code of the node (127 when it could not be started), None while it runs."""
+        if self.proc is None:
+            return 127 if self.start_error else 0
+        return self.proc.poll()
+
+    def reason(self, code: int) -> str:
+        """Why the node ended: its exit code (or signal) and its last line of output."""
+        if self.start_error:
+            return self.start_error
+        how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+        last = self.last_lines[-1] if self.last_lines else "(no output)"
+        return f"{how}; last output: {last}"
+
+    def signal_group(self, sig: signal.Signals) -> None:
+        """Send ``sig`` to the node's whole process group (the node and anything it started)."""
+        if self.proc is None:
+            return
+        try:
+            os.killpg(self.proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
 
     def should_restart(self, code: int, now: float) -> bool:
         pol = self.spec.restart
@@ -391,12 +516,27 @@ class Launcher:
         return {c.spec.name: c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None}
 
     def run(self) -> int:
-        """Start everything and supervise. Returns 0 on a requested stop or normal end."""
+        """Start everything and supervise; the exit status (module docstring). The nodes are stopped however
+        this ends, an unexpected error in the supervisor too."""
         self.log(
             f"graph {self.graph.name}: {len(self.children)} node(s), ROS_DOMAIN_ID={self.graph.env['ROS_DOMAIN_ID']}, "
             f"discovery {self.graph.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
         )
         rosenv.clean_shm()  # what earlier killed runs left in /dev/shm (files in use are kept)
+        try:
+            code = self._supervise()
+        finally:
+            self.stop_all()
+        failed = [c for c in self.children if c.failure]
+        for c in failed:
+            self.log(f"FAILED: node {c.spec.name}: {c.failure}")
+        if failed and code == 0:
+            names = ", ".join(c.spec.name for c in failed)
+            self.log(f"exit status 1: {len(failed)} of {len(self.children)} node(s) failed ({names})")
+            return 1
+        return code
+
+    def _supervise(self) -> int:
         for child in self.children:
             child.start()
         code = 0
@@ -411,42 +551,50 @@ class Launcher:
                         child.restarts.append(now)
                         child.start()
                     continue
-                ret = child.proc.poll() if child.proc is not None else 0
+                ret = child.poll()
                 if ret is None:
                     continue
+                child.signal_group(signal.SIGKILL)  # whatever the node started and left behind
                 if ret < 0:  # killed by a signal: its Fast DDS segments are orphaned
                     rosenv.clean_shm()
                 if child.spec.required:
                     self.log(f"{child.spec.name} exited with code {ret}; it is required: stopping the graph")
-                    code = ret
+                    if ret != 0:
+                        child.failure = f"required node ended: {child.reason(ret)}"
+                    code = ret if ret > 0 else 1 if ret else 0
                     self._stop.set()
                     break
                 if child.should_restart(ret, now):
                     child.next_start = now + child.backoff
                     self.log(f"{child.spec.name} exited with code {ret}; restarting in {child.backoff:.1f} s")
                     child.backoff = min(child.backoff * 2, child.spec.restart.backoff_max_s)
-                elif child.spec.restart.policy == "never" or ret == 0:
+                elif ret == 0:
                     self.log(f"{child.spec.name} exited with code {ret}")
                     child.finished = True
+                elif child.spec.restart.policy == "never":
+                    child.failure = f"ended ({child.reason(ret)}); restart policy never"
+                    self.log(f"{child.spec.name} exited with code {ret}; restart policy never: leaving it down")
+                    child.finished = True
                 else:
+                    n = len(child.restarts)
+                    child.failure = f"gave up after {n} restart(s) within {child.spec.restart.window_s:g} s: " + (
+                        child.reason(ret)
+                    )
                     self.log(f"{child.spec.name} exited with code {ret}; restart limit reached, leaving it down")
                     child.given_up = True
             if all(c.given_up or c.finished for c in self.children):
                 self.log("every node has ended")
                 break
-        self.stop_all()
         return code
 
     def stop_all(self) -> None:
-        """SIGINT every running child, then SIGTERM, then SIGKILL after the stop timeout."""
+        """SIGINT every running child's process group, then SIGTERM, then SIGKILL after the stop timeout."""
         running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+        stopped = list(running)
         for sig, wait_s in ((signal.SIGINT, self.graph.stop_timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
             for c in running:
                 if c.proc is not None and c.proc.poll() is None:
-                    try:
-                        c.proc.send_signal(sig)
-                    except ProcessLookupError:
-                        pass
+                    c.signal_group(sig)
             deadline = time.monotonic() + wait_s
             for c in running:
                 if c.proc is None:
@@ -459,6 +607,8 @@ class Launcher:
             if not running:
                 break
             self.log(f"still running after {sig.name}: {[c.spec.name for c in running]}")
+        for c in stopped:  # what the nodes started and left behind
+            c.signal_group(signal.SIGKILL)
         rosenv.clean_shm()  # segments of killed nodes, and port segments nobody uses any more
         _remove_inline_params([pf for c in self.children for pf in c.spec.params_files])
         self.log("all nodes stopped")
