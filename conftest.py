@@ -10,8 +10,12 @@
 - ``spawn``: start node processes that are always stopped (SIGINT, then
   SIGKILL) at the end of the test.
 - Tests marked ``graph`` check that no Fast DDS shared-memory segment created
-  during the test is left in ``/dev/shm`` (after ``fastdds shm clean``, which
-  removes only segments no live process holds).
+  by the test's own participants is left in ``/dev/shm`` (after ``fastdds shm
+  clean``, which removes only segments no live process holds).  Fast DDS names
+  segments at random, so :class:`ShmOwners` samples which files the test
+  process and the processes it started (its process tree) map or hold open
+  while the test runs; segments of any other ROS 2 program on the machine
+  (another graph, another test run, in any domain) are not the test's business.
 """
 
 from __future__ import annotations
@@ -202,24 +206,72 @@ def _shm_segments() -> set[str]:
     return {n for n in rosenv.shm_names() if "fastrtps" in n or "fastdds" in n}
 
 
+class ShmOwners:
+    """The Fast DDS files in ``/dev/shm`` that the process tree of ``root`` (default: this test process and
+    every process it started, the launcher's nodes included) mapped or held open at some point, sampled every
+    ``period`` s in a background thread from :meth:`start` to :meth:`stop`.  A participant maps its segment
+    for its whole life, so a node living longer than ``period`` is seen."""
+
+    def __init__(self, root: int | None = None, period: float = 0.25) -> None:
+        self.root = os.getpid() if root is None else root
+        self.period = period
+        self.names: set[str] = set()
+        self.pids: set[int] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="shm_owners", daemon=True)
+
+    def sample(self) -> None:
+        tree = rosenv.process_tree(self.root)
+        self.pids |= tree
+        self.names |= {rosenv.shm_owner_name(n) for n in rosenv.shm_files_of(tree)}
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            self.sample()
+
+    def start(self) -> ShmOwners:
+        self.sample()
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.sample()
+
+    def own(self, names: set[str]) -> set[str]:
+        """Those of ``names`` that belong to a segment or port one of the sampled processes used."""
+        return {n for n in names if rosenv.shm_owner_name(n) in self.names}
+
+
+def own_shm_leftovers(before: set[str], owners: ShmOwners, wait_s: float = 5.0) -> set[str]:
+    """Participant segments (and their lock files) made by ``owners``' processes since ``before`` that are still
+    in ``/dev/shm``, after waiting ``wait_s`` s for closing participants and removing the unused ones."""
+    # segments of participants that ended normally disappear shortly after they close
+    deadline = time.monotonic() + wait_s
+    leaked = owners.own(_shm_segments() - before)
+    while leaked and time.monotonic() < deadline:
+        time.sleep(0.1)
+        leaked = owners.own(_shm_segments() - before)
+    if leaked:  # port segments outlive their participants; remove the unused ones like the launcher does
+        rosenv.clean_shm()
+        leaked = owners.own(_shm_segments() - before)
+    # Port segments (fastrtps_portNNNN) stay mapped by the Fast DDS library of the *test* process
+    # (the probe) until it exits, so only participant segments are checked here.
+    return {s for s in leaked if "_port" not in s}
+
+
 @pytest.fixture(autouse=True)
 def _no_shm_leftovers(request: pytest.FixtureRequest) -> Iterator[None]:
     if "graph" not in request.keywords:
         yield
         return
     before = _shm_segments()
-    yield
-    # segments of participants that ended normally disappear shortly after they close
-    deadline = time.monotonic() + 5.0
-    leaked = _shm_segments() - before
-    while leaked and time.monotonic() < deadline:
-        time.sleep(0.1)
-        leaked = _shm_segments() - before
-    if leaked:  # port segments outlive their participants; remove the unused ones like the launcher does
-        rosenv.clean_shm()
-        leaked = _shm_segments() - before
-    # Port segments (fastrtps_portNNNN) stay mapped by the Fast DDS library of the *test* process
-    # (the probe) until it exits, so only participant segments are checked here.
-    leaked = {s for s in leaked if "_port" not in s}
+    owners = ShmOwners().start()
+    try:
+        yield
+    finally:
+        owners.stop()
+    leaked = own_shm_leftovers(before, owners)
     if leaked and os.environ.get("ROCKAR_SHARED_MACHINE") != "1":
-        pytest.fail(f"Fast DDS shared-memory segments left in /dev/shm: {sorted(leaked)}")
+        pytest.fail(f"Fast DDS shared-memory segments of this test's participants left in /dev/shm: {sorted(leaked)}")

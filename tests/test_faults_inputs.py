@@ -279,7 +279,10 @@ def test_overlay_takes_a_real_cloud_of_two_million_points(overlay) -> None:
         pubs["pose"].publish(pose_msg(stamps[-1], (0.0, 0.0, 0.0)))
 
     pump(pub, lambda: _out_stamps(out) & set(stamps), proc, timeout=40, period=0.5)
-    assert diag_count(diags, "overlay_renderer", "overlays_drawn") >= 1 or proc.poll() is None
+    # the map was drawn on a frame (not only the plain image published): the counter comes with the next
+    # diagnostics report (once a second)
+    wait_until(lambda: diag_count(diags, "overlay_renderer", "overlays_drawn") >= 1, timeout=10)
+    assert proc.poll() is None
 
 
 def test_overlay_recovers_after_a_clock_jump_backwards(overlay) -> None:

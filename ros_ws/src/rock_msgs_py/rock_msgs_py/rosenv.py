@@ -25,7 +25,7 @@ import os
 import re
 import sys
 import time
-from collections.abc import MutableMapping
+from collections.abc import Iterable, MutableMapping
 from pathlib import Path
 
 PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile.xml"
@@ -77,11 +77,13 @@ _PORT_RE = re.compile(r"^fastrtps_port(\d+)$")
 _PORT_MUTEX_RE = re.compile(r"^sem\.fastrtps_port(\d+)_mutex$")
 
 
-def _files_in_use(proc_dir: Path, shm_dir: Path) -> set[str]:
-    """Names of the files in ``shm_dir`` that some process maps or holds open (``/proc/*/maps``, ``/proc/*/fd``)."""
+def _files_in_use(proc_dir: Path, shm_dir: Path, pids: Iterable[int] | None = None) -> set[str]:
+    """Names of the files in ``shm_dir`` that some process (of ``pids``; None = any) maps or holds open
+    (``/proc/PID/maps``, ``/proc/PID/fd``)."""
     used: set[str] = set()
     prefix = str(shm_dir).rstrip("/") + "/"
-    for pid_dir in proc_dir.iterdir():
+    dirs = proc_dir.iterdir() if pids is None else (proc_dir / str(p) for p in pids)
+    for pid_dir in dirs:
         if not pid_dir.name.isdigit():
             continue
         try:
@@ -99,6 +101,44 @@ def _files_in_use(proc_dir: Path, shm_dir: Path) -> set[str]:
         except OSError:
             pass
     return used
+
+
+def shm_files_of(pids: Iterable[int], shm_dir: Path = SHM_DIR, proc_dir: Path = Path("/proc")) -> set[str]:
+    """Names of the files in ``shm_dir`` that the processes ``pids`` map or hold open now: which Fast DDS
+    segments, ports and lock files are theirs (Fast DDS names a segment ``fastrtps_<16 hex>`` at random, so
+    only its users tell whose it is)."""
+    return _files_in_use(proc_dir, shm_dir, pids)
+
+
+def process_tree(root: int, proc_dir: Path = Path("/proc")) -> set[int]:
+    """``root`` and every live process descended from it (by parent pid, ``/proc/PID/stat``)."""
+    children: dict[int, list[int]] = {}
+    for pid_dir in proc_dir.iterdir():
+        if not pid_dir.name.isdigit():
+            continue
+        try:
+            ppid = int((pid_dir / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(pid_dir.name))
+    tree, todo = {root}, [root]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in tree:
+                tree.add(child)
+                todo.append(child)
+    return tree
+
+
+def shm_owner_name(name: str) -> str:
+    """The segment or port a Fast DDS file belongs to: ``fastrtps_X`` for ``fastrtps_X_el`` / ``_sl`` and
+    ``fastrtps_portN`` for ``sem.fastrtps_portN_mutex``; the name itself otherwise."""
+    if m := _PORT_MUTEX_RE.match(name):
+        return f"fastrtps_port{m.group(1)}"
+    for suffix in ("_el", "_sl"):
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name
 
 
 def shm_names(shm_dir: Path = SHM_DIR) -> set[str]:
@@ -139,13 +179,15 @@ def orphan_shm_files(
     return out
 
 
-def remove_orphans_since(before: set[str], shm_dir: Path = SHM_DIR, proc_dir: Path = Path("/proc")) -> list[Path]:
-    """Remove the Fast DDS orphans (:func:`orphan_shm_files`, any age) that were not in ``shm_dir`` when
-    ``before`` was taken: what a finished run of one's own left behind (a process maps its port files until
-    it exits, so it cannot remove them itself).  Files in use and files that were there before stay.
-    Returns the removed paths."""
+def remove_orphans_since(
+    before: set[str], shm_dir: Path = SHM_DIR, proc_dir: Path = Path("/proc"), min_age_s: float = 0.0
+) -> list[Path]:
+    """Remove the Fast DDS orphans (:func:`orphan_shm_files`) that were not in ``shm_dir`` when ``before``
+    was taken: what a finished run of one's own left behind (a process maps its port files until it exits,
+    so it cannot remove them itself).  Files in use, files that were there before and files younger than
+    ``min_age_s`` [s] stay.  Returns the removed paths."""
     removed = []
-    for path in orphan_shm_files(shm_dir, proc_dir, min_age_s=0.0):
+    for path in orphan_shm_files(shm_dir, proc_dir, min_age_s=min_age_s):
         if path.name in before:
             continue
         try:

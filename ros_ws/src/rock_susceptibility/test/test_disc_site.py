@@ -55,8 +55,7 @@ from rock_susceptibility.cloud_io import PointCloudData, read_cloud
 from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
 from rock_susceptibility.discontinuities.evaluate import match_sets
 from rock_susceptibility.discontinuities.planes import spacing_full
-
-site_mod = pytest.importorskip("rock_susceptibility.sim.site", reason="scenario generator (issue 3) not available")
+from rock_susceptibility.sim import site as site_mod
 
 _CACHE: dict[tuple[int, int, float], tuple] = {}
 COMMITTED_SITE = Path(__file__).resolve().parents[4] / "bags" / "site"

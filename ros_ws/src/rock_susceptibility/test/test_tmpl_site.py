@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 
 from rock_susceptibility.bench_template import edge_distances, weighted_median
+from rock_susceptibility.sim import site as site_mod
 from rock_susceptibility.template.geometry import sample_segments
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import planes_from_site
 from rock_susceptibility.template.views import MeshView, project_points
-
-site_mod = pytest.importorskip("rock_susceptibility.sim.site")
 
 
 @pytest.fixture(scope="module")

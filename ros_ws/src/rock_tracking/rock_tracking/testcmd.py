@@ -59,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
     shm_before = rosenv.shm_names()
     code = _step("pytest", cmd)
     # the test process maps the Fast DDS port files of its probes until it exits: remove those it left
-    left = rosenv.remove_orphans_since(shm_before)
+    # (not the files of the last seconds: another ROS 2 program on this machine may be creating them)
+    left = rosenv.remove_orphans_since(shm_before, min_age_s=5.0)
     if left:
         print(f"removed {len(left)} unused Fast DDS file(s) the test run left in /dev/shm", flush=True)
     if code == 5:

@@ -30,7 +30,6 @@ def test_session_errors_name_the_fix(tmp_path: Path, capsys: pytest.CaptureFixtu
 @pytest.mark.slow
 def test_site_and_session_end_to_end(tmp_path: Path) -> None:
     """A small site, a 3 s session: ground truth is the pose the frame was rendered at."""
-    pytest.importorskip("rock_susceptibility.sim.render")
     from rock_msgs_py import contract as C
     from rock_msgs_py.image import compressed_to_array
     from rock_msgs_py.pose import pose_stamped_to_matrix, stamp_to_ns
