@@ -28,6 +28,8 @@ import cv2
 import numpy as np
 import yaml
 
+from rock_tracking.bench_fuzz import block_frames, rss_mb, small_camera, write_block_template  # noqa: F401 - re-exported
+
 ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
 
 
@@ -66,17 +68,6 @@ def diag_count(msgs: list[Any], node: str, key: str) -> int:
         return 0
 
 
-def rss_mb(pid: int | str = "self") -> float:
-    """Resident memory of process ``pid`` (default: this one) [MB]; NaN when it has ended."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
-
-
 def raw_cdr(msg: Any) -> bytes:
     from rclpy.serialization import serialize_message
 
@@ -84,42 +75,6 @@ def raw_cdr(msg: Any) -> bytes:
 
 
 # --- cameras, templates, scenes ----------------------------------------------------------------
-def small_camera(width: int = 160, height: int = 120) -> Any:
-    """A distortion-free pinhole camera, intrinsics in pixels (fx = fy = 0.95 * width)."""
-    from rock_msgs_py.camera import PinholeCamera
-
-    f = 0.95 * width  # ~55° horizontal field of view
-    K = np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
-    return PinholeCamera(width, height, K)
-
-
-def write_block_template(path: Path, camera: Any, seed: int = 0) -> tuple[Any, Path]:
-    """The block scene of ``seed`` and its edge template (template.json, format_version 1) at ``path``."""
-    from rock_susceptibility.template.model import camera_dict, from_segments, save_template
-    from rock_tracking.tracker.synthetic import block_scene
-
-    sc = block_scene(seed)
-    t = from_segments(
-        sc.segments,
-        sc.face_normals,
-        kind="PRO_SP",
-        plane_ids=sc.edge_block,
-        T_slope_camera_init=sc.T_slope_camera_init,
-        camera=camera_dict(camera.K, camera.width, camera.height, camera.D),
-        patches={"vertices": sc.vertices, "faces": sc.faces},
-    )
-    return sc, save_template(t, path)
-
-
-def block_frames(scene: Any, camera: Any, n: int = 3, seed: int = 0) -> list[np.ndarray]:
-    """``n`` grey (H, W) uint8 renderings of ``scene`` at its initial pose (seeded noise)."""
-    from rock_tracking.tracker.synthetic import BlockRenderer
-
-    ren = BlockRenderer(scene)
-    rng = np.random.default_rng(seed)
-    return [ren.render(camera, scene.T_slope_camera_init, rng=rng) for _ in range(n)]
-
-
 def make_cliff(seed: int = 0, n: int = 800) -> tuple[np.ndarray, np.ndarray]:
     """Two 6 m x 6 m patches facing east (a 70° slope and a 110° overhang) with exact normals [m]."""
     rng = np.random.default_rng(seed)

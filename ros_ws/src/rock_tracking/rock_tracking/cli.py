@@ -63,6 +63,7 @@ COMMANDS: Tree = {
         "overlay": ("rock_tracking.bench_overlay", "overlay rendering time for 1 M / 5 M point layers"),
         "system": ("rock_tracking.bench_system", "the full graph on replay: latency, drops, CPU, RSS"),
         "soak": ("rock_tracking.bench_soak", "the full graph for N minutes with nodes killed: recovery, RSS, bag loss"),
+        "fuzz": ("rock_tracking.bench_fuzz", "malformed messages over DDS into every subscribing node: crash, RSS"),
     },
     "demo": ("rock_tracking.demo", "the whole field session on the committed sample data, with a report"),
     "security": ("rock_tracking.security", "DDS security status and keystore tools"),
