@@ -1,6 +1,6 @@
 """Two hosts on one machine: the tablet and a viewer in their own network namespaces, joined by veth.
 
-With the field defaults (discovery LOCALHOST, UDP bound to loopback) the viewer
+With the field defaults (discovery among loopback peers, UDP bound to loopback) the viewer
 sees none of the tablet's topics; with the documented opt-in (SUBNET discovery,
 or ROS_STATIC_PEERS) it discovers them and receives data. Each emulated host has
 its own network namespace and its own /dev/shm. The namespaces and
@@ -130,10 +130,19 @@ def env_for(base: dict[str, str], **extra: str) -> dict[str, str]:
 
 def test_field_default_exposes_nothing_to_another_host(two_hosts, ros_env, tmp_path: Path) -> None:
     ns_a, _, ns_b, _ = two_hosts
+    from rock_msgs_py import rosenv
+    from rock_tracking.security import exposure, graph_pids
+
     env = env_for(ros_env)  # the field default
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert not rosenv.network_mode(env).remote
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"  # the loopback profile alone decides
     tablet = Tablet(ns_a, env, tmp_path)
     try:
+        # the tablet's participants, read from the kernel's tables of their own namespace: not one socket
+        # beyond loopback (no send socket on 0.0.0.0 or the veth address either)
+        wait_until(lambda: len(graph_pids(int(env["ROS_DOMAIN_ID"]))) >= 2, timeout=60)
+        exposed = exposure(graph_pids(int(env["ROS_DOMAIN_ID"])))
+        assert exposed["exposed_sockets"] == 0, exposed
         # same-host control: a probe on the tablet does receive the talker (so it is really up)
         assert tablet.local_probe()["received"] >= 5
         remote = run_probe(ns_b, env, 6, "/camera/image_raw")

@@ -45,7 +45,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from rock_msgs_py import contract
+from rock_msgs_py import contract, rosenv
 from rock_msgs_py.contract import QosSpec
 from rock_msgs_py.threads import set_native_name
 
@@ -361,6 +361,10 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
         options = SignalHandlerOptions.NO
     else:  # only the main thread may install signal handlers (a node run in a test's thread): rclpy's own
         options = None
+    # the profile and discovery range of rosenv.network_mode also for a node started from its console script
+    # (not only under rockar / the launcher): Fast DDS reads them from the environment when rclpy creates the
+    # node's participant, so os.environ must hold them before that
+    rosenv.apply()
     rclpy.init(args=list(args) if args is not None else None, signal_handler_options=options)
     node = None
     code = 0

@@ -1,7 +1,9 @@
 """The process environment the ROS 2 wheels need (DESIGN.md §2).
 
-``apply()`` is called by ``rockar`` before anything else and by the test
-fixtures; the launcher passes the same environment to every node process.
+``apply()`` is called by ``rockar`` before anything else, by every node's
+``run_node`` before ``rclpy.init`` (so a node started from its console script
+gets the same profile) and by the test fixtures; the launcher passes the same
+environment to every node process.
 
 - ``AMENT_PREFIX_PATH`` gets ``sys.prefix`` (the venv), where the wheels put
   ``share/<pkg>/msg/*.msg`` and the ament resource index.
@@ -14,9 +16,11 @@ fixtures; the launcher passes the same environment to every node process.
 - ``GLIBC_TUNABLES`` raises malloc's mmap threshold so frame-sized buffers are
   reused instead of mapped and unmapped per message (measured: 4x faster CDR
   serialisation of a 640x480 image, half the DDS p95 latency).
-- ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST``: the field default
-  keeps all DDS traffic on the tablet; remote viewing is an explicit opt-in
-  (set it to ``SUBNET`` or use ``ROS_STATIC_PEERS``).
+- :func:`network_mode` decides, in one place, field (the default: every socket
+  on loopback) or remote viewing (an explicit opt-in: ``ROCKAR_REMOTE=1``,
+  ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` or ``ROS_STATIC_PEERS``); the profile
+  and the ``ROS_AUTOMATIC_DISCOVERY_RANGE`` handed to rmw follow it
+  (:func:`ros_environment`), and the launcher logs :meth:`NetworkMode.describe`.
 """
 
 from __future__ import annotations
@@ -25,40 +29,89 @@ import os
 import re
 import sys
 import time
-from collections.abc import Iterable, MutableMapping
+from collections.abc import Iterable, Mapping, MutableMapping
+from dataclasses import dataclass
 from pathlib import Path
 
 PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile.xml"
 REMOTE_PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile_remote.xml"
 
 
-def remote_requested(env: MutableMapping[str, str]) -> bool:
-    """True when the user opted in to DDS traffic beyond this machine.
+RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+PROFILE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
-    ``ROCKAR_REMOTE=1``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` or a non-empty
-    ``ROS_STATIC_PEERS``.
-    """
-    return (
-        env.get("ROCKAR_REMOTE") == "1"
-        or env.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() == "SUBNET"
-        or bool(env.get("ROS_STATIC_PEERS", "").strip())
-    )
+
+@dataclass(frozen=True)
+class NetworkMode:
+    """The one decision on how far the graph's DDS traffic reaches (:func:`network_mode`).
+
+    ``remote``: UDP on every interface (remote viewing, an explicit opt-in); ``reason``: the setting that
+    decided it; ``own_profile``: a user's own Fast DDS profile is in force (RockAR does not replace it,
+    so the field confinement is then rmw's ``LOCALHOST`` discovery range only)."""
+
+    remote: bool
+    reason: str
+    own_profile: bool = False
+
+    def describe(self) -> str:
+        """One line for logs: the mode and why."""
+        if self.remote:
+            return f"remote viewing (UDP on every interface; opted in by {self.reason})"
+        if self.own_profile:
+            return f"field, with your own Fast DDS profile ({self.reason})"
+        why = "" if self.reason == "field default" else f"; {self.reason}"
+        return f"field (loopback only: UDP bound to 127.0.0.1, discovery among local participants{why})"
+
+
+def network_mode(env: Mapping[str, str]) -> NetworkMode:
+    """Field or remote, decided in one place for the CLI, the launcher and every node.
+
+    Remote viewing is opted in by ``ROCKAR_REMOTE=1``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` or a
+    non-empty ``ROS_STATIC_PEERS``; any of them wins over a graph file's ``discovery_range: LOCALHOST``
+    (and the launcher's log says so). ``ROCKAR_REMOTE=0`` is the field default, stated explicitly."""
+    own = env.get(PROFILE, "") not in ("", str(PROFILE_FILE), str(REMOTE_PROFILE_FILE))
+    flag = env.get("ROCKAR_REMOTE", "").strip()
+    if flag.lower() in ("1", "true", "yes", "on"):
+        return NetworkMode(True, f"ROCKAR_REMOTE={flag}", own)
+    if env.get(RANGE, "").upper() == "SUBNET":
+        return NetworkMode(True, f"{RANGE}=SUBNET", own)
+    peers = env.get("ROS_STATIC_PEERS", "").strip()
+    if peers:
+        return NetworkMode(True, f"ROS_STATIC_PEERS={peers}", own)
+    if own:
+        return NetworkMode(False, f"{PROFILE}={env.get(PROFILE)}", own)
+    return NetworkMode(False, f"ROCKAR_REMOTE={flag} is not 1: field default" if flag else "field default", own)
+
+
+def remote_requested(env: Mapping[str, str]) -> bool:
+    """True when the user opted in to DDS traffic beyond this machine (:func:`network_mode`)."""
+    return network_mode(env).remote
 
 
 def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, str]:
-    """Return a copy of ``base`` (default ``os.environ``) with the ROS settings added."""
+    """Return a copy of ``base`` (default ``os.environ``) with the ROS settings added.
+
+    The discovery range handed to rmw follows :func:`network_mode`: remote -> ``SUBNET``; field with the
+    shipped profile -> ``SYSTEM_DEFAULT``, so the profile alone decides (loopback peers and locators:
+    rmw's own ``LOCALHOST`` handling adds a default UDP locator for which Fast DDS opens two send
+    sockets on ``0.0.0.0`` and the host's address); field with a user's own profile -> ``LOCALHOST``.
+    ``OFF`` stays ``OFF``."""
     env = dict(os.environ if base is None else base)
     prefix = sys.prefix
     parts = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     if prefix not in parts:
         parts.insert(0, prefix)
     env["AMENT_PREFIX_PATH"] = os.pathsep.join(parts)
-    remote = remote_requested(env)
-    ours = {str(PROFILE_FILE), str(REMOTE_PROFILE_FILE)}
-    if env.get("FASTRTPS_DEFAULT_PROFILES_FILE", str(PROFILE_FILE)) in ours:  # the user's own profile wins
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(REMOTE_PROFILE_FILE if remote else PROFILE_FILE)
+    mode = network_mode(env)
+    if not mode.own_profile:  # the user's own profile wins
+        env[PROFILE] = str(REMOTE_PROFILE_FILE if mode.remote else PROFILE_FILE)
+    rng = env.get(RANGE, "").upper()
+    if mode.remote:
+        if rng in ("", "LOCALHOST", "SYSTEM_DEFAULT"):
+            env[RANGE] = "SUBNET"
+    elif rng != "OFF":
+        env[RANGE] = "LOCALHOST" if mode.own_profile else "SYSTEM_DEFAULT"
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET" if remote else "LOCALHOST")
     env.setdefault("PYTHONUNBUFFERED", "1")
     # glibc maps every ~1 MB frame buffer afresh by default (serialising a 640x480 image then takes
     # 0.8 ms instead of 0.17 ms, and DDS p95 latency doubles); keep such buffers on the heap.

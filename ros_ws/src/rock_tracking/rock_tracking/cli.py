@@ -66,7 +66,7 @@ COMMANDS: Tree = {
         "fuzz": ("rock_tracking.bench_fuzz", "malformed messages over DDS into every subscribing node: crash, RSS"),
     },
     "demo": ("rock_tracking.demo", "the whole field session on the committed sample data, with a report"),
-    "security": ("rock_tracking.security", "DDS security status and keystore tools"),
+    "security": ("rock_tracking.security", "DDS exposure: the effective Fast DDS profile and a graph's real sockets"),
     "test": ("rock_tracking.testcmd", "run lint, type checks and the test suite"),
 }
 

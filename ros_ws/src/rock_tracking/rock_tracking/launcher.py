@@ -263,7 +263,8 @@ def load_graph(path: str | os.PathLike[str], environ: dict[str, str] | None = No
         _text(raw["namespace"], "namespace", str(gpath))
     stop_timeout = _number(raw.get("stop_timeout_s", 10.0), "stop_timeout_s", str(gpath), 0, 3600, above=True,
                            fix="e.g. stop_timeout_s: 10 [s] (how long a node may take to stop on SIGINT)")  # fmt: skip
-    # the Fast DDS profile follows the discovery range (loopback-only unless remote is asked for)
+    # the Fast DDS profile and rmw's discovery range follow rosenv.network_mode (loopback-only unless remote
+    # viewing is opted in; an opt-in in the environment wins over the graph's LOCALHOST, and the log says so)
     env = rosenv.ros_environment({**environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": rng})
     env["ROS_DOMAIN_ID"] = str(domain_i)
 
@@ -520,7 +521,7 @@ class Launcher:
         this ends, an unexpected error in the supervisor too."""
         self.log(
             f"graph {self.graph.name}: {len(self.children)} node(s), ROS_DOMAIN_ID={self.graph.env['ROS_DOMAIN_ID']}, "
-            f"discovery {self.graph.env['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+            f"network: {rosenv.network_mode(self.graph.env).describe()}"
         )
         rosenv.clean_shm()  # what earlier killed runs left in /dev/shm (files in use are kept)
         try:

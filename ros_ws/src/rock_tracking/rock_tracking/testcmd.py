@@ -29,6 +29,8 @@ MYPY_TARGETS = [
     "ros_ws/src/rock_susceptibility/rock_susceptibility/orientation.py",
     "ros_ws/src/rock_tracking/rock_tracking/launcher.py",
     "ros_ws/src/rock_tracking/rock_tracking/bag/mcapscan.py",
+    "ros_ws/src/rock_tracking/rock_tracking/security.py",
+    "ros_ws/src/rock_susceptibility/rock_susceptibility/cli_checks.py",
 ]
 
 
