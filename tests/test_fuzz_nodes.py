@@ -451,7 +451,47 @@ def test_vio_fallback_after_the_fuzz_still_reports_poses(vio: Any) -> None:
     deliver(vio, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
     deliver(vio, C.TOPIC_IMAGE, raw_cdr(array_to_image(vio.frames[0], "mono8", T0 + 3 * 10**9, C.FRAME_CAMERA)))
     _drain_vio(vio)
-    assert len(vio.status) == 1 and vio.status[0].status[0].values[0].key == "source"
+    assert len(vio.status) == 1, " ".join(f"{k}={v}" for k, v in sorted(vio._counters.items()))
+    assert vio.status[0].status[0].values[0].key == "source"
+
+
+def test_vio_fallback_restarts_a_core_no_frame_gets_through(vio: Any) -> None:
+    """A core left in a state every frame fails on (NaN in the filter: integrated impossible IMU samples did
+    this before they were rejected) is replaced after FAILED_FRAMES_RESTART frames; the next frame is
+    processed instead of the VIO staying down for good."""
+    from rock_msgs_py.errors import ConversionError
+    from rock_tracking.nodes.vio_fallback import FAILED_FRAMES_RESTART
+
+    broken = vio.core
+
+    def fail(*_: Any) -> None:
+        raise ConversionError("rotation matrix contains NaN or inf")
+
+    broken.predict = fail
+    restarts = vio.counter("vio_restarts")
+    for k in range(FAILED_FRAMES_RESTART):
+        deliver(vio, C.TOPIC_IMAGE, raw_cdr(array_to_image(vio.frames[0], "mono8", T0 + (5 + k) * 10**9, "cam")))
+        _drain_vio(vio)
+    assert vio.core is not broken and vio.counter("vio_restarts") == restarts + 1
+    vio.status.clear()
+    deliver(vio, C.TOPIC_IMAGE, raw_cdr(array_to_image(vio.frames[0], "mono8", T0 + 9 * 10**9, "cam")))
+    _drain_vio(vio)
+    assert len(vio.status) == 1
+
+
+def test_impossible_imu_samples_are_rejected_and_counted(vio: Any) -> None:
+    from sensor_msgs.msg import Imu
+
+    before = vio.counter("bad_imu")
+    for gyro, accel in [((6.7e16, 0.0, 0.0), (0.0, 0.0, 9.81)), ((0.0, 0.0, 0.0), (0.0, 4.7e16, 9.81))]:
+        m = Imu()
+        m.header.stamp = ns_to_stamp(T0 + 10 * 10**9)
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = gyro
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = accel
+        n = len(vio._imu)
+        deliver(vio, C.TOPIC_IMU, m)
+        assert len(vio._imu) == n
+    assert vio.counter("bad_imu") == before + 2
 
 
 # --- raw nodes: bag_recorder, topic_monitor ----------------------------------------------------------

@@ -68,12 +68,15 @@ from rock_msgs_py.threads import set_native_name
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
+from rock_tracking.vio.imu import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, imu_sample_ok
 
 #: image stamps this much older than the previous frame's mean the clock went back: the VIO starts over [ns]
 CLOCK_JUMP_NS = 1_000_000_000
 #: after a clock jump, edge results and IMU samples stamped this far before / after the new frame are kept [ns]
 NEW_TIMELINE_BEFORE_NS = 500_000_000
 NEW_TIMELINE_AFTER_NS = 200_000_000
+#: this many frames in a row failing in the core (not one bad image: a broken state) restart the VIO
+FAILED_FRAMES_RESTART = 3
 
 _LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
           C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR}  # fmt: skip
@@ -124,6 +127,7 @@ class VioFallbackNode(RockNode):
         self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
         self._behind: deque[Image] = deque(maxlen=3)  # frames pushed out of the mailbox: pose only
         self._last_frame_ns: int | None = None
+        self._failed_frames = 0  # frames in a row the core failed on (FAILED_FRAMES_RESTART restarts it)
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._edge_inliers: OrderedDict[int, float] = OrderedDict()  # the tracker's inlier ratio per frame
@@ -200,6 +204,13 @@ class VioFallbackNode(RockNode):
         acc = np.array([a.x, a.y, a.z], dtype=np.float64)
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(acc))):
             self.problem("bad_imu", f"{C.TOPIC_IMU}: non-finite sample dropped (gyro {g}, accel {acc})")
+            return
+        if not imu_sample_ok(g, acc):
+            self.problem(
+                "bad_imu",
+                f"{C.TOPIC_IMU}: impossible sample dropped (gyro {g} rad/s, accel {acc} m/s²; limits "
+                f"{MAX_GYRO_RAD_S:g} rad/s, {MAX_ACCEL_M_S2:g} m/s²): a corrupt message or a wrong unit",
+            )
             return
         self._imu.append((stamp_to_ns(msg.header.stamp), g, acc))
 
@@ -281,10 +292,23 @@ class VioFallbackNode(RockNode):
                 if stamp_to_ns(old.header.stamp) < stamp:
                     self._pose_only(core, old)
             self._frame(core, msg)
+            self._failed_frames = 0
+            return
         except RockARError as exc:
             self.problem("bad_image", f"{self._image_topic}: {exc}")
+            why = str(exc)
         except Exception as exc:  # keep the node alive; counted and logged
             self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
+            why = repr(exc)
+        self._failed_frames += 1
+        if self._failed_frames >= FAILED_FRAMES_RESTART:
+            # a state no frame gets through any more (e.g. NaN left in the filter): start over, as after a
+            # clock jump; the next edge lock anchors the new core
+            self.problem("vio_restarts", f"{FAILED_FRAMES_RESTART} frames in a row failed (last: {why}); VIO restarted",
+                         period=1.0)  # fmt: skip
+            self._failed_frames = 0
+            with self._lock:
+                self.core = VioFallback(core.camera, self.config, self.geometry)
 
     def _restart_after_clock_jump(self, stamp: int) -> VioFallback:
         """The image stamps went back by more than CLOCK_JUMP_NS (a bag replayed in a loop, a clock step): the

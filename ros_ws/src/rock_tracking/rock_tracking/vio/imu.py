@@ -18,9 +18,21 @@ from numpy.typing import NDArray
 from rock_msgs_py.errors import ConversionError
 from rock_msgs_py.pose import so3_exp, so3_log
 
-__all__ = ["GyroBiasEstimator", "ImuBuffer", "ImuInterval"]
+__all__ = ["MAX_ACCEL_M_S2", "MAX_GYRO_RAD_S", "GyroBiasEstimator", "ImuBuffer", "ImuInterval", "imu_sample_ok"]
 
 F64 = NDArray[np.float64]
+
+#: largest angular rate taken from an IMU sample [rad/s] (MEMS gyros saturate at ~35 rad/s, 2000 °/s)
+MAX_GYRO_RAD_S = 100.0
+#: largest acceleration taken from an IMU sample [m/s²] (~100 g; MEMS accelerometers saturate at 16 g)
+MAX_ACCEL_M_S2 = 1000.0
+
+
+def imu_sample_ok(gyro: F64, accel: F64) -> bool:
+    """A sample a real IMU can report: finite, |gyro| <= MAX_GYRO_RAD_S, |accel| <= MAX_ACCEL_M_S2 (per axis).
+    A larger value is a corrupt message; integrated, it would leave NaN in the filter for good."""
+    g, a = np.asarray(gyro, dtype=np.float64), np.asarray(accel, dtype=np.float64)
+    return bool(np.all(np.abs(g) <= MAX_GYRO_RAD_S) and np.all(np.abs(a) <= MAX_ACCEL_M_S2))
 
 
 @dataclass
@@ -58,13 +70,14 @@ class ImuBuffer:
         return len(self._t)
 
     def add(self, stamp_ns: int, gyro: F64, accel: F64) -> bool:
-        """Append one sample (gyro [rad/s], accel [m/s²], IMU frame). Non-finite or out-of-order
-        samples are rejected (counted in :attr:`rejected`) and False is returned."""
+        """Append one sample (gyro [rad/s], accel [m/s²], IMU frame). Non-finite, impossible
+        (:func:`imu_sample_ok`) or out-of-order samples are rejected (counted in :attr:`rejected`) and False
+        is returned."""
         g = np.asarray(gyro, dtype=np.float64).reshape(-1)
         a = np.asarray(accel, dtype=np.float64).reshape(-1)
         if g.shape != (3,) or a.shape != (3,):
             raise ConversionError(f"imu/data_raw: gyro and accel must be 3-vectors, got {g.shape} and {a.shape}")
-        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(a))) or (self._t and stamp_ns <= self._t[-1]):
+        if not imu_sample_ok(g, a) or (self._t and stamp_ns <= self._t[-1]):
             self.rejected += 1
             return False
         self._t.append(int(stamp_ns))
