@@ -494,6 +494,19 @@ def test_impossible_imu_samples_are_rejected_and_counted(vio: Any) -> None:
     assert vio.counter("bad_imu") == before + 2
 
 
+@pytest.mark.parametrize("which", ["tracker", "vio"])
+def test_an_empty_image_is_a_counted_bad_image_for_the_pose_nodes(which: str, request: pytest.FixtureRequest) -> None:
+    node = request.getfixturevalue(which)
+    drain = _drain_tracker if which == "tracker" else _drain_vio
+    deliver(node, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+    errors = {k: node.counter(k) for k in ("bad_image", "tracker_error", "vio_error")}
+    msg = Image(width=0, height=0, encoding="mono8", step=0)
+    msg.header.stamp = ns_to_stamp(T0 + 20 * 10**9)
+    deliver(node, C.TOPIC_IMAGE, raw_cdr(msg))
+    drain(node)
+    assert {k: node.counter(k) - v for k, v in errors.items()} == {"bad_image": 1, "tracker_error": 0, "vio_error": 0}
+
+
 # --- raw nodes: bag_recorder, topic_monitor ----------------------------------------------------------
 @FUZZ
 @given(blobs=st.lists(st.one_of(st.binary(max_size=300), image_cdr()), min_size=1, max_size=8))

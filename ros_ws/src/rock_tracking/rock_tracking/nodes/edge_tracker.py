@@ -40,7 +40,7 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import RockARError
+from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import array_to_image, image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
@@ -229,6 +229,8 @@ class EdgeTrackerNode(RockNode):
 
     def _track(self, tracker: EdgeTracker, msg: Image) -> None:
         img = image_to_array(msg, topic=self._image_topic)
+        if img.size == 0:
+            raise ConversionError(f"{self._image_topic}: empty image {msg.width}x{msg.height}: no pixels to track")
         if msg.encoding.lower().startswith("bgr"):
             img = img[:, :, 2::-1] if img.ndim == 3 else img
         stamp = stamp_to_ns(msg.header.stamp)

@@ -60,7 +60,7 @@ from sensor_msgs.msg import CameraInfo, Image, Imu
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import RockARError
+from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_nice, to_qos
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
@@ -381,6 +381,8 @@ class VioFallbackNode(RockNode):
         if pred is not None and core.arbiter.source == C.POSE_SOURCE_VIO:
             self.pub_pred.publish(matrix_to_pose_cov_stamped(pred[0], pred[1], msg.header.stamp, C.FRAME_SLOPE))
         img = image_to_array(msg, topic=self._image_topic)
+        if img.size == 0:
+            raise ConversionError(f"{self._image_topic}: empty image {msg.width}x{msg.height}: no pixels to track")
         if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
             img = img[:, :, 2::-1]
         edge = self._edge_observation(stamp)
