@@ -120,8 +120,12 @@ class _RssSeries:
             for name, pid in self.launcher.pids().items():
                 try:
                     proc = procs.get(pid) or procs.setdefault(pid, psutil.Process(pid))
+                    if proc.status() == psutil.STATUS_ZOMBIE:
+                        continue  # killed, not yet reaped: its RSS reads 0
                     rss = proc.memory_info().rss / 2**20
                 except psutil.Error:
+                    continue
+                if rss <= 0:
                     continue
                 self.series.setdefault(name, {}).setdefault(pid, []).append((time.monotonic(), rss))
 
@@ -141,6 +145,18 @@ def rss_slopes(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s
         t = np.array([p[0] for p in pts])
         r = np.array([p[1] for p in pts])
         out[name] = float(np.polyfit((t - t[0]) / 3600.0, r, 1)[0])
+    return out
+
+
+def rss_spans(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s: float) -> dict[str, list[float]]:
+    """Per node, [RSS at the first sample after ``warmup_s``, RSS at the last sample, minutes between] [MB, min]
+    of its longest-lived process (the samples :func:`rss_slopes` fits)."""
+    out: dict[str, list[float]] = {}
+    for name, per_pid in series.items():
+        best = max(per_pid.values(), key=lambda s: s[-1][0] - s[0][0] if s else 0.0)
+        pts = [(t, r) for t, r in best if best and t - best[0][0] >= warmup_s]
+        if pts:
+            out[name] = [round(pts[0][1], 1), round(pts[-1][1], 1), round((pts[-1][0] - pts[0][0]) / 60.0, 1)]
     return out
 
 
@@ -249,7 +265,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backoff", type=float, default=0.5, help="the launcher's first restart back-off [s]")
     parser.add_argument("--seed", type=int, default=0, help="seed of the node choice and the malformed bytes")
     parser.add_argument("--recovery-timeout", type=float, default=60.0, help="a killed node not back by then [s]")
-    parser.add_argument("--rss-warmup", type=float, default=60.0, help="RSS samples before this are left out [s]")
+    parser.add_argument(
+        "--rss-warmup", type=float, default=120.0, help="RSS samples of a process's first S seconds are left out [s]"
+    )
     parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
     parser.add_argument("--domain", type=int, default=79)
     parser.add_argument("--start-timeout", type=float, default=180.0, help="wait this long for the first overlay")
@@ -424,7 +442,8 @@ def run(args: argparse.Namespace) -> int:
             for k in kills
         ],
         "rss_growth_mb_per_h_per_node": slopes,
-        "rss_mb_last_per_node": {n: max(s, key=len)[-1][1] for n, ps in rss.series.items() if (s := list(ps.values()))},
+        # per node, its longest-lived process: RSS when the slope's samples start (after the warm-up) and at the end
+        "rss_mb_span_per_node": rss_spans(rss.series, args.rss_warmup),
         "malformed_sent": sent,
         "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
         "overlay_frames": len(probe.overlays),
