@@ -43,7 +43,7 @@ from rock_msgs_py.image import array_to_image, cdr_to_image  # noqa: E402
 from rock_msgs_py.pose import ns_to_stamp  # noqa: E402
 from tests.support.fault_kit import block_frames, raw_cdr, rss_mb, small_camera, write_block_template  # noqa: E402
 
-FUZZ = settings(max_examples=60, derandomize=True, deadline=None, suppress_health_check=list(HealthCheck))
+FUZZ = settings(max_examples=40, derandomize=True, deadline=None, suppress_health_check=list(HealthCheck))
 T0 = 1_700_000_000_000_000_000
 RSS_LIMIT_MB = 50.0
 

@@ -434,14 +434,22 @@ NODES = ("overlay_renderer", "edge_tracker", "vio_fallback", "bag_recorder", "to
 
 
 def run_fuzz(env: dict[str, str], messages: int, nodes: tuple[str, ...] = NODES, seed: int = 0,
-             workdir: Path | None = None) -> dict[str, Any]:  # fmt: skip
+             workdir: Path | None = None, verbose: bool = False) -> dict[str, Any]:  # fmt: skip
     """Start ``nodes``, fuzz each with ``messages`` malformed messages over DDS, then good input; the results."""
     with tempfile.TemporaryDirectory(prefix="rockar_fuzz_") as tmp:
         run = FuzzRun(Path(workdir or tmp), env, list(nodes), seed)
+        t0 = time.monotonic()
         try:
             run.start()
+            if verbose:
+                print(f"fuzz: {len(run.targets)} node(s) up in {time.monotonic() - t0:.0f} s", flush=True)
             run.burst(messages)
-            return run.finish()
+            if verbose:
+                print(f"fuzz: {messages} malformed messages a node sent by {time.monotonic() - t0:.0f} s", flush=True)
+            res = run.finish()
+            if verbose:
+                print(f"fuzz: good input checked by {time.monotonic() - t0:.0f} s", flush=True)
+            return res
         finally:
             run.close()
 
@@ -464,7 +472,7 @@ def run(args: argparse.Namespace) -> int:
     env["ROS_DOMAIN_ID"] = str(150 + zlib.crc32(str(os.getpid()).encode()) % 80)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     t0 = time.monotonic()
-    results = run_fuzz(env, int(args.messages), nodes, int(args.seed))
+    results = run_fuzz(env, int(args.messages), nodes, int(args.seed), verbose=True)
     results["seconds"] = round(time.monotonic() - t0, 1)
     benchutil.report(results, args.json, "malformed messages over DDS into every subscribing node", AIMS)
     return 0 if results["crashed"] == 0 and results["good_after_all"] else 1
