@@ -16,6 +16,7 @@ import pytest
 import yaml
 
 from conftest import stop_process, wait_until
+from rock_msgs_py import rosenv
 from rock_tracking.launcher import GraphError, load_graph
 
 ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
@@ -149,7 +150,7 @@ def test_graph_commands_carry_params_remaps_and_namespace(tmp_path: Path) -> Non
     )
     (node,) = graph.nodes
     assert node.env["ROS_DOMAIN_ID"] == "77"  # the file wins over the environment
-    assert node.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert not rosenv.network_mode(node.env).remote  # the field default: loopback only (rosenv.network_mode)
     cmd = " ".join(node.command)
     assert "__node:=talker" in cmd and "__ns:=/tablet" in cmd and "camera/image_raw:=cam/image" in cmd
     assert f"--params-file {params.resolve()}" in cmd
@@ -181,7 +182,8 @@ def test_shipped_tablet_graph_is_valid() -> None:
     graph = load_graph(REPO_ROOT / "ros_ws" / "src" / "rock_tracking" / "config" / "graph_tablet.yaml")
     names = {n.name for n in graph.nodes}
     assert {"camera_imu_ingest", "edge_tracker", "vio_fallback", "overlay_renderer", "bag_recorder"} <= names
-    assert graph.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"  # the field default keeps traffic local
+    assert not rosenv.network_mode(graph.env).remote  # the field default keeps traffic local
+    assert graph.env["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(rosenv.PROFILE_FILE)
     assert all(n.params_files for n in graph.nodes)
     # the tracker and the VIO take the ingest node's grey frames (publish_mono), which the recorder leaves out
     mono = {n.name for n in graph.nodes if "camera/image_raw:=camera/image_mono" in n.command}
