@@ -433,6 +433,7 @@ class _Child:
         self.failure = ""  # why the node is down for good ('' = it is not, or it ended normally)
         self.start_error = ""  # why the last start failed (the command could not be run)
         self.last_lines: collections.deque[str] = collections.deque(maxlen=5)
+        self._pump_thread: threading.Thread | None = None
 
     def start(self) -> None:
         self.start_error = ""
@@ -454,7 +455,8 @@ class _Child:
             self.out.write(f"[launch] {self.spec.name}: {self.start_error}\n")
             self.out.flush()
             return
-        threading.Thread(target=self._pump, args=(self.proc,), daemon=True).start()
+        self._pump_thread = threading.Thread(target=self._pump, args=(self.proc,), daemon=True)
+        self._pump_thread.start()
         self.out.write(f"[launch] started {self.spec.name} (pid {self.proc.pid})\n")
         self.out.flush()
 
@@ -476,7 +478,14 @@ class _Child:
         """Why the node ended: its exit code (or signal) and its last line of output."""
         if self.start_error:
             return self.start_error
-        how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+        if self._pump_thread is not None:  # the node's last lines may still be in the pipe
+            self._pump_thread.join(timeout=2.0)
+        how = f"exit code {code}"
+        if code < 0:
+            try:
+                how = f"killed by {signal.Signals(-code).name}"
+            except ValueError:  # a real-time signal without a name
+                how = f"killed by signal {-code}"
         last = self.last_lines[-1] if self.last_lines else "(no output)"
         return f"{how}; last output: {last}"
 
