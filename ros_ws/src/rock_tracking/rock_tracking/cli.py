@@ -70,6 +70,8 @@ COMMANDS: Tree = {
         "system": ("rock_tracking.bench_system", "the full graph on replay: latency, drops, CPU, RSS"),
         "view": ("rock_tracking.bench_view", "the field view in headless Chromium on replay: fps, latency, CPU"),
         "calibration": ("rock_tracking.calib.bench", "calibration accuracy on synthetic data with known truth"),
+        "soak": ("rock_tracking.bench_soak", "the full graph for N minutes with nodes killed: recovery, RSS, bag loss"),
+        "fuzz": ("rock_tracking.bench_fuzz", "malformed messages over DDS into every subscribing node: crash, RSS"),
     },
     "notes": {
         "export": (
@@ -79,7 +81,7 @@ COMMANDS: Tree = {
     },
     "view": ("rock_tracking.view.cli_view", "open the field view (the tablet's AR screen) or print its URL"),
     "demo": ("rock_tracking.demo", "the whole field session on the committed sample data, with a report"),
-    "security": ("rock_tracking.security", "DDS security status and keystore tools"),
+    "security": ("rock_tracking.security", "DDS exposure: the effective Fast DDS profile and a graph's real sockets"),
     "test": ("rock_tracking.testcmd", "run lint, type checks and the test suite"),
 }
 

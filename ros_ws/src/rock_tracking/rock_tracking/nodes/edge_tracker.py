@@ -46,7 +46,7 @@ from std_srvs.srv import Trigger
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import RockARError
+from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import array_to_image, image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
@@ -241,16 +241,23 @@ class EdgeTrackerNode(RockNode):
             if tracker is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
-            try:
-                with self._track_lock:  # a re-init (service thread) waits for the frame being tracked
-                    self._track(tracker, msg)
-            except RockARError as exc:
-                self.problem("bad_image", f"{self._image_topic}: {exc}")
-            except Exception as exc:  # keep the node alive; the reason is logged and counted
-                self.problem("tracker_error", f"edge tracker failed on a frame: {exc!r}")
+            self.handle_frame(tracker, msg)
+
+    def handle_frame(self, tracker: EdgeTracker, msg: Image) -> None:
+        """One camera frame through the tracker; whatever it holds is counted (``bad_image``,
+        ``tracker_error``), never raised: the worker lives on."""
+        try:
+            with self._track_lock:  # a re-init (service thread) waits for the frame being tracked
+                self._track(tracker, msg)
+        except RockARError as exc:
+            self.problem("bad_image", f"{self._image_topic}: {exc}")
+        except Exception as exc:  # keep the node alive; the reason is logged and counted
+            self.problem("tracker_error", f"edge tracker failed on a frame: {exc!r}")
 
     def _track(self, tracker: EdgeTracker, msg: Image) -> None:
         img = image_to_array(msg, topic=self._image_topic)
+        if img.size == 0:
+            raise ConversionError(f"{self._image_topic}: empty image {msg.width}x{msg.height}: no pixels to track")
         if msg.encoding.lower().startswith("bgr"):
             img = img[:, :, 2::-1] if img.ndim == 3 else img
         stamp = stamp_to_ns(msg.header.stamp)

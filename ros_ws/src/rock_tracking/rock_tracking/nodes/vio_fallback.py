@@ -62,7 +62,7 @@ from sensor_msgs.msg import CameraInfo, Image, Imu
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import RockARError
+from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_nice, to_qos
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
@@ -71,12 +71,15 @@ from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, V
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
+from rock_tracking.vio.imu import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, imu_sample_ok
 
 #: image stamps this much older than the previous frame's mean the clock went back: the VIO starts over [ns]
 CLOCK_JUMP_NS = 1_000_000_000
 #: after a clock jump, edge results and IMU samples stamped this far before / after the new frame are kept [ns]
 NEW_TIMELINE_BEFORE_NS = 500_000_000
 NEW_TIMELINE_AFTER_NS = 200_000_000
+#: this many frames in a row failing in the core (not one bad image: a broken state) restart the VIO
+FAILED_FRAMES_RESTART = 3
 
 _LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
           C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR}  # fmt: skip
@@ -146,6 +149,7 @@ class VioFallbackNode(RockNode):
         self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
         self._behind: deque[Image] = deque(maxlen=3)  # frames pushed out of the mailbox: pose only
         self._last_frame_ns: int | None = None
+        self._failed_frames = 0  # frames in a row the core failed on (FAILED_FRAMES_RESTART restarts it)
         self._edge_state: OrderedDict[int, str] = OrderedDict()
         self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._edge_inliers: OrderedDict[int, float] = OrderedDict()  # the tracker's inlier ratio per frame
@@ -223,6 +227,13 @@ class VioFallbackNode(RockNode):
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(acc))):
             self.problem("bad_imu", f"{C.TOPIC_IMU}: non-finite sample dropped (gyro {g}, accel {acc})")
             return
+        if not imu_sample_ok(g, acc):
+            self.problem(
+                "bad_imu",
+                f"{C.TOPIC_IMU}: impossible sample dropped (gyro {g} rad/s, accel {acc} m/s²; limits "
+                f"{MAX_GYRO_RAD_S:g} rad/s, {MAX_ACCEL_M_S2:g} m/s²): a corrupt message or a wrong unit",
+            )
+            return
         self._imu.append((stamp_to_ns(msg.header.stamp), g, acc))
 
     def _on_edge_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -288,20 +299,38 @@ class VioFallbackNode(RockNode):
             if core is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
-            stamp = stamp_to_ns(msg.header.stamp)
-            self._front_idle.wait()  # the previous frame's front end first
-            if self._last_frame_ns is not None and stamp < self._last_frame_ns - CLOCK_JUMP_NS:
-                core = self._restart_after_clock_jump(stamp)
-            self._last_frame_ns = stamp
-            try:
-                for old in behind:
-                    if stamp_to_ns(old.header.stamp) < stamp:
-                        self._pose_only(core, old)
-                self._frame(core, msg)
-            except RockARError as exc:
-                self.problem("bad_image", f"{self._image_topic}: {exc}")
-            except Exception as exc:  # keep the node alive; counted and logged
-                self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
+            self.handle_frame(core, msg, behind)
+
+    def handle_frame(self, core: VioFallback, msg: Image, behind: list[Image] | tuple[()] = ()) -> None:
+        """One camera frame (and the older ones the worker fell behind on) through the VIO core; whatever
+        the frame holds is counted (``bad_image``, ``vio_error``), never raised: the worker lives on."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._front_idle.wait()  # the previous frame's front end first
+        if self._last_frame_ns is not None and stamp < self._last_frame_ns - CLOCK_JUMP_NS:
+            core = self._restart_after_clock_jump(stamp)
+        self._last_frame_ns = stamp
+        try:
+            for old in behind:
+                if stamp_to_ns(old.header.stamp) < stamp:
+                    self._pose_only(core, old)
+            self._frame(core, msg)
+            self._failed_frames = 0
+            return
+        except RockARError as exc:
+            self.problem("bad_image", f"{self._image_topic}: {exc}")
+            why = str(exc)
+        except Exception as exc:  # keep the node alive; counted and logged
+            self.problem("vio_error", f"VIO failed on a frame: {exc!r}")
+            why = repr(exc)
+        self._failed_frames += 1
+        if self._failed_frames >= FAILED_FRAMES_RESTART:
+            # a state no frame gets through any more (e.g. NaN left in the filter): start over, as after a
+            # clock jump; the next edge lock anchors the new core
+            self.problem("vio_restarts", f"{FAILED_FRAMES_RESTART} frames in a row failed (last: {why}); VIO restarted",
+                         period=1.0)  # fmt: skip
+            self._failed_frames = 0
+            with self._lock:
+                self.core = VioFallback(core.camera, self.config, self.geometry)
 
     def _restart_after_clock_jump(self, stamp: int) -> VioFallback:
         """The image stamps went back by more than CLOCK_JUMP_NS (a bag replayed in a loop, a clock step): the
@@ -374,6 +403,8 @@ class VioFallbackNode(RockNode):
         if pred is not None and core.arbiter.source == C.POSE_SOURCE_VIO:
             self.pub_pred.publish(matrix_to_pose_cov_stamped(pred[0], pred[1], msg.header.stamp, C.FRAME_SLOPE))
         img = image_to_array(msg, topic=self._image_topic)
+        if img.size == 0:
+            raise ConversionError(f"{self._image_topic}: empty image {msg.width}x{msg.height}: no pixels to track")
         if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
             img = img[:, :, 2::-1]
         edge = self._edge_observation(stamp)
