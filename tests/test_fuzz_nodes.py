@@ -531,6 +531,7 @@ def raw_nodes(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterato
     mon.topic = "/fuzz/image"
     mon.arrivals[mon.topic], mon.latency[mon.topic] = deque(maxlen=100), deque(maxlen=100)
     mon.has_header[mon.topic] = True
+    core = rec.core  # destroy_node closes the bag and clears rec.core
     try:
         yield rec, cb, mon
     finally:
@@ -539,4 +540,4 @@ def raw_nodes(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterato
         from rock_tracking.bag import open_bag
 
         with open_bag(out) as b:  # every byte string was recorded as it came
-            assert sum(1 for _ in b.messages()) == rec.core.stats.received
+            assert sum(1 for _ in b.messages()) == core.stats.received

@@ -40,6 +40,9 @@ DEPS: dict[str, tuple[str, str | None]] = {
     "rosbags": ("python3-rosbags-pip", "rosbags"),
     "foxglove": ("foxglove-sdk", "foxglove-sdk"),
     "websockets": ("python3-websockets", "websockets"),
+    "aiohttp": ("python3-aiohttp", "aiohttp"),
+    "pyproj": ("python3-pyproj", "pyproj"),
+    "playwright": ("playwright", "playwright"),  # the demo's view screenshot and `bench view` (no rosdep key)
     "PIL": ("python3-pil", "pillow"),
 }
 #: runtime dependencies that are loaded without an import statement of their own

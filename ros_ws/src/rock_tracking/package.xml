@@ -38,6 +38,10 @@
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>foxglove-sdk</exec_depend>
   <exec_depend>python3-websockets</exec_depend>
+  <exec_depend>python3-aiohttp</exec_depend>
+  <exec_depend>python3-pyproj</exec_depend>
+  <exec_depend>laspy</exec_depend>
+  <exec_depend>playwright</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -34,6 +34,8 @@ setup(
         "websockets>=14,<18",
         "aiohttp>=3.10,<4",
         "pyproj>=3.6,<4",
+        "laspy>=2.5,<3",
+        "playwright>=1.49,<2",
     ],
     package_data={PACKAGE: ["data/*", "data/**/*", "view/static/*"]},
     zip_safe=True,

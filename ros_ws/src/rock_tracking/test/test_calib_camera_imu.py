@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from rock_msgs_py import contract as C
 from rock_msgs_py.pose import matrix_to_pose_cov_stamped, matrix_to_pose_stamped
 from rock_tracking.calib.camera_imu import estimate_camera_imu
-from rock_tracking.calib.imu_noise import allan_noise
+from rock_tracking.calib.imu_noise import allan_noise, overlapping_adev
 from rock_tracking.calib.synthetic import calibration_recording, excited_trajectory
 from rock_tracking.cli import main as rockar
 from rock_tracking.sim.imu import ImuModel, ImuNoise, synthesize_imu
@@ -126,6 +126,21 @@ def _static(seconds: float, seed: int):  # noqa: ANN202
     traj = trajectory_from_keyframes(np.eye(4), [Keyframe(0.0), Keyframe(seconds)], sway_deg=0.0, sway_m=0.0,
                                      tremor_deg=0.0, tremor_m=0.0)  # fmt: skip
     return synthesize_imu(traj, ImuModel(), seed=seed)
+
+
+def test_overlapping_adev_matches_the_definition_term_by_term() -> None:
+    """The vectorised estimator against a plain loop over the IEEE 1554 sum (an oracle)."""
+    rng = np.random.default_rng(3)
+    y, rate = rng.normal(0.0, 0.02, 400), 100.0
+    taus, devs = overlapping_adev(y, rate, np.array([0.01, 0.03, 0.05, 0.05, 1.0]))
+    assert list(np.round(taus * rate)) == [1, 3, 5, 100]  # whole samples, duplicates dropped
+    x = [0.0]
+    for v in y:
+        x.append(x[-1] + v / rate)
+    for tau, dev in zip(taus, devs, strict=True):
+        m, n = round(tau * rate), len(x)
+        acc = sum((x[i + 2 * m] - 2 * x[i + m] + x[i]) ** 2 for i in range(n - 2 * m))
+        assert dev == pytest.approx((acc / (2 * tau**2 * (n - 2 * m))) ** 0.5, rel=1e-9)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

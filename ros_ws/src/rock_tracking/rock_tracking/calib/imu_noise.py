@@ -1,4 +1,4 @@
-"""IMU noise densities from a static recording: overlapping Allan deviation (``allantools``), issue 24 §2.
+"""IMU noise densities from a static recording: overlapping Allan deviation, issue 24 §2.
 
 For a rate signal (gyro [rad/s] or accelerometer [m/s^2]) the Allan deviation is ``N / sqrt(tau)`` where white
 noise dominates (slope -1/2: ``N`` is the noise density, Kalibr / OpenVINS ``*_noise_density``) and
@@ -81,17 +81,33 @@ def _fit(taus: F64, adev: F64) -> tuple[float, float, float]:
     return N, K, float(np.min(s) / 0.664)
 
 
-def _axes(x: F64, rate: float) -> AllanAxis:
-    import allantools
+def overlapping_adev(y: F64, rate: float, taus: F64) -> tuple[F64, F64]:
+    """Overlapping Allan deviation of a rate signal ``y`` sampled at ``rate`` [Hz] at the averaging times
+    ``taus`` [s] (rounded to whole samples, duplicates dropped): (taus used, deviations).
 
+    IEEE Std 952 / 1554 estimator on the integrated signal ``x``:
+    ``sigma^2(tau) = sum_i (x[i+2m] - 2 x[i+m] + x[i])^2 / (2 tau^2 (N - 2m))`` with ``m = tau * rate``.
+    (``allantools.oadev`` computes the same; it is not a dependency because it pulls in a documentation
+    toolchain, numpydoc and Sphinx, that breaks setuptools' command discovery.)
+    """
+    x = np.concatenate([[0.0], np.cumsum(np.asarray(y, dtype=np.float64))]) / rate
+    n = len(x)
+    ms = np.unique(np.clip(np.round(np.asarray(taus, dtype=np.float64) * rate), 1, None).astype(np.int64))
+    ms = ms[2 * ms < n]
+    devs = np.empty(len(ms))
+    for k, m in enumerate(ms):
+        d = x[2 * m :] - 2.0 * x[m : n - m] + x[: n - 2 * m]
+        devs[k] = np.sqrt(np.sum(d * d) / (2.0 * (m / rate) ** 2 * (n - 2 * m)))
+    return ms / rate, devs
+
+
+def _axes(x: F64, rate: float) -> AllanAxis:
     n = len(x)
     taus = np.logspace(np.log10(2.0 / rate), np.log10(n / rate / 5.0), 40)
     devs, fits = [], []
     t_out: F64 = taus
     for j in range(3):
-        t_out, ad, _, _ = allantools.oadev(np.asarray(x[:, j], dtype=np.float64), rate=rate, data_type="freq",
-                                           taus=taus)  # fmt: skip
-        t_out = np.asarray(t_out, dtype=np.float64)
+        t_out, ad = overlapping_adev(np.asarray(x[:, j], dtype=np.float64), rate, taus)
         devs.append(np.asarray(ad, dtype=np.float64))
         fits.append(_fit(t_out, devs[-1]))
     f = np.asarray(fits)
