@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 Poly = list[tuple[float, float]]
 HalfPlane = tuple[float, float, float]  # a*u + b*v + c >= 0 (normalised so that (a, b) is unit or zero)
@@ -193,6 +193,21 @@ def subtract_convex(pieces: list[Poly], q: Sequence[HalfPlane]) -> list[Poly]:
 # --------------------------------------------------------------------------- arrangement
 
 
+def _hull_halfplanes(polys: list[Poly]) -> list[HalfPlane]:
+    """Half-planes (inside >= 0) of the convex hull of the vertices of ``polys`` (the footprint of a cell)."""
+    pts = np.array([p for poly in polys for p in poly], dtype=np.float64)
+    try:
+        hull = ConvexHull(pts)
+    except QhullError:  # degenerate footprint (collinear): no usable hull, the block competes unclipped
+        return []
+    ring = [tuple(map(float, pts[i])) for i in hull.vertices]  # CCW
+    out = []
+    for i in range(len(ring)):
+        (x0, y0), (x1, y1) = ring[i], ring[(i + 1) % len(ring)]
+        out.append(_hp(-(y1 - y0), x1 - x0, (y1 - y0) * x0 - (x1 - x0) * y0))
+    return out
+
+
 @dataclass
 class Arrangement:
     """Result of :func:`build_arrangement`: convex pieces of the height field, each on one plane."""
@@ -208,6 +223,7 @@ def build_arrangement(
     tin_plane: NDArray[np.int64],
     blocks: list[list[int]],
     domain: tuple[float, float, float, float],
+    block_floors: list[list[int]] | None = None,
 ) -> Arrangement:
     """Exact regions of ``f = max(TIN, max_B min_{k in B} L_k)`` over the rectangular ``domain``.
 
@@ -218,6 +234,8 @@ def build_arrangement(
         tin_plane: (K,) plane index of each TIN triangle.
         blocks: per block, the plane indices that bound it (its height is their minimum).
         domain: (u_min, v_min, u_max, v_max) [m].
+        block_floors: optional, per block, the plane indices that bound it from below (a convex cell of a
+            fracture network): the block then exists only where its top is above every floor plane.
 
     Ties between owners go to the later owner (blocks after the TIN, later blocks first),
     so identical planes shared by two blocks do not produce overlapping pieces.
@@ -249,16 +267,20 @@ def build_arrangement(
     # candidate pieces: (owner, plane, polygon); owner 0 = TIN, owner b + 1 = block b
     cand: list[tuple[int, int, Poly]] = [(0, int(tin_plane[k]), t) for k, t in enumerate(tin_tris)]
     block_bbox: list[tuple[float, float, float, float] | None] = []
+    block_hull: list[list[HalfPlane]] = []
     for b, planes in enumerate(blocks):
         cells = []
+        floors = block_floors[b] if block_floors is not None else []
         for k in planes:
             ak, bk, ck = abc[k]
             poly = list(rect)
-            for j in planes:
+            for j in [*planes, *floors]:
                 if j == k:
                     continue
                 aj, bj, cj = abc[j]
-                poly = clip(poly, _hp(aj - ak, bj - bk, cj - ck))
+                # upper planes: L_j >= L_k (k is the minimum); floors: L_k >= L_f (the top is above the floor)
+                h = _hp(aj - ak, bj - bk, cj - ck) if j in planes else _hp(ak - aj, bk - bj, ck - cj)
+                poly = clip(poly, h)
                 if len(poly) < 3:
                     break
             if len(poly) >= 3:
@@ -272,6 +294,7 @@ def build_arrangement(
             )
         else:
             block_bbox.append(None)
+        block_hull.append(_hull_halfplanes([p for _, p in cells]) if floors and cells else [])
         cand.extend((b + 1, k, poly) for k, poly in cells)
 
     pieces: list[Poly] = []
@@ -312,6 +335,7 @@ def build_arrangement(
                 q.append(h)
             if empty:
                 continue
+            q.extend(block_hull[ob])  # a cell with floors competes only over its footprint
             if not q:
                 parts = []
                 break

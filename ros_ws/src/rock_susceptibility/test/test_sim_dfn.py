@@ -1,0 +1,129 @@
+"""The fracture-network (DFN) site generator (issue 23 §1): realised spacing, joint-face labels, formats."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rock_susceptibility.orientation import dip_dipdir_to_normal
+from rock_susceptibility.sim.dfn import (
+    default_dfn_spec,
+    generate_dfn_site,
+    generate_planes,
+    point_mechanisms,
+    realised_spacing,
+)
+from rock_susceptibility.sim.geometry import FaceFrame
+from rock_susceptibility.sim.render import SiteRenderer
+from rock_susceptibility.sim.site import SiteError
+from rock_susceptibility.sim.site_io import load_site
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_configured_mean_spacing_is_realised_on_scanlines(seed: int) -> None:
+    """Within ±10 % on every set with >= 30 planes on each scanline (the issue's criterion)."""
+    spec = default_dfn_spec(seed)
+    for s in spec.joint_sets:
+        s.spacing_m *= 0.25  # enough planes along every set normal in a small volume
+    fr = FaceFrame.from_outward_normal(dip_dipdir_to_normal(spec.face_dip_deg, spec.face_dip_direction_deg))
+    planes = generate_planes(spec, fr, np.array([[-6.0, 0.0, -4.0], [6.0, 10.0, 3.0]]))
+    checked = 0
+    for k, s in enumerate(spec.joint_sets):
+        r = realised_spacing(planes, k, fr)
+        assert len(r["scanlines"]) == 5
+        if r["planes_per_scanline_min"] < 30:
+            continue
+        checked += 1
+        assert abs(r["mean_spacing_m"] / s.spacing_m - 1.0) <= 0.10, (k, r["mean_spacing_m"], s.spacing_m)
+    assert checked >= 2, "the test volume must give at least two sets with 30 planes per scanline"
+
+
+def test_exponential_and_lognormal_shapes_differ() -> None:
+    """Same mean, different shape: the exponential's median is well below its mean, the log-normal's less so."""
+    spec = default_dfn_spec(0)
+    for s in spec.joint_sets:
+        s.spacing_m = 0.3
+    spec.joint_sets[0].spacing_distribution = "exponential"
+    spec.joint_sets[1].spacing_distribution = "lognormal"
+    spec.joint_sets[1].spacing_cv = 0.3
+    fr = FaceFrame.from_outward_normal(dip_dipdir_to_normal(75.0, 180.0))
+    planes = generate_planes(spec, fr, np.array([[-10.0, 0.0, -8.0], [10.0, 12.0, 6.0]]))
+    r_exp = realised_spacing(planes, 0, fr)
+    r_log = realised_spacing(planes, 1, fr)
+    # theory: exponential (shifted 5 cm) ~0.72, log-normal cv 0.3 ~0.96; plane scatter widens both a little
+    assert r_exp["median_spacing_m"] / r_exp["mean_spacing_m"] < 0.8
+    assert r_log["median_spacing_m"] / r_log["mean_spacing_m"] > 0.82
+
+
+@pytest.fixture(scope="module")
+def sites() -> dict:
+    out = {}
+    for seed in (0, 3):
+        for fs in (None, 0):
+            spec = default_dfn_spec(seed, face_set=fs, width_m=6.0, height_m=5.0)
+            for s in spec.joint_sets:
+                s.spacing_m *= 0.6
+            out[seed, fs] = generate_dfn_site(spec)
+    return out
+
+
+def test_exposed_faces_are_joint_faces_on_their_planes(sites: dict) -> None:
+    for site in sites.values():
+        planes = site.ground_truth["dfn"]["planes"]
+        total = sum(f.area_m2 for f in site.facets)
+        joint_area = 0.0
+        for f in site.facets:
+            if f.set_id < 0:
+                assert f.kind in ("talus", "residue", "step")
+                continue
+            assert f.kind == "joint"
+            pl = planes[f.plane_id]
+            assert pl["set_id"] == f.set_id
+            np.testing.assert_allclose(f.normal, pl["normal"], atol=1e-12)
+            tri = np.flatnonzero(site.face_facet == f.id)
+            v = site.vertices[site.faces[tri]].reshape(-1, 3)
+            assert np.abs(v @ np.asarray(pl["normal"]) - pl["offset"]).max() < 1e-6
+            joint_area += f.area_m2
+        dfn = site.ground_truth["dfn"]
+        assert dfn["gap_area_fraction"] < 0.01  # no surface behind a missed cell worth speaking of
+        assert dfn["step_area_fraction"] < 0.01  # walls closing steps left by cells thinner than the grid
+        assert joint_area / total > 0.8  # the rest is the talus apron
+        assert any(f.overhang for f in site.facets)
+
+
+def test_face_set_forms_most_of_the_face(sites: dict) -> None:
+    """With ``face_set=0`` the envelope is parallel to J1, which then holds the largest exposed area (about
+    half of the site, the talus included), more than on the same seed with an oblique face."""
+    for seed in (0, 3):
+        fracs = [s["exposed_area_fraction"] for s in sites[seed, 0].ground_truth["dfn"]["sets"]]
+        fracs_oblique = [s["exposed_area_fraction"] for s in sites[seed, None].ground_truth["dfn"]["sets"]]
+        assert int(np.argmax(fracs)) == 0
+        assert fracs[0] > 0.4
+        assert fracs[0] > fracs_oblique[0] + 0.1
+
+
+def test_ground_truth_records_realised_quantities_and_loads(sites: dict, tmp_path: Path) -> None:
+    site = sites[0, None]
+    for s in site.ground_truth["dfn"]["sets"]:
+        assert s["spacing"]["mean_spacing_m"] > 0 and s["spacing"]["median_spacing_m"] > 0
+        assert 0.0 <= s["persistence_probability"] <= 0.98
+        if s["exposed_facets"]:
+            assert s["trace_length_m"]["mean"] > 0
+    bits = point_mechanisms(site)
+    assert bits.shape == (len(site.cloud_xyz),) and bits.max() <= 7
+    site.save(tmp_path / "s")
+    back = load_site(tmp_path / "s")
+    assert len(back.faces) == len(site.faces)
+    assert back.ground_truth["dfn"]["counts"] == site.ground_truth["dfn"]["counts"]
+    r = SiteRenderer.from_site(back)
+    K = back.camera_K.copy()
+    K[:2] *= 0.25
+    res = r.render(K, 160, 120, back.T_slope_camera_init, noise=False)
+    assert np.isfinite(res.depth[40:80, 40:120]).mean() > 0.95
+
+
+def test_rounded_edges_not_silently_ignored() -> None:
+    with pytest.raises(SiteError, match="weathering_radius_m"):
+        generate_dfn_site(default_dfn_spec(0, weathering_radius_m=0.02))
