@@ -36,7 +36,10 @@ COMMANDS: Tree = {
         "template": ("rock_susceptibility.cli_template", "VGSI search and Pro-SP / CENTER / ALL template (paper §2.4)"),
         "all": ("rock_susceptibility.cli_prepare_all", "discontinuities → susceptibility → template from one config"),
     },
-    "sim": ("rock_tracking.sim.cli", "generate a synthetic fractured-cliff site and recorded field sessions"),
+    "sim": (
+        "rock_tracking.sim.cli",
+        "synthetic sites (site, dfn), UAV surveys of them (survey) and recorded field sessions (session)",
+    ),
     "record": ("rock_tracking.bag.cli_record", "record topics to a rosbag2-compatible MCAP bag"),
     "play": ("rock_tracking.bag.cli_play", "replay a bag with its recorded timing and QoS"),
     "bag": {

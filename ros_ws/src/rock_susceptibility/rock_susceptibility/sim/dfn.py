@@ -139,9 +139,12 @@ class DfnSpec:
     make_cloud: bool = True
 
 
-def default_dfn_spec(seed: int = 0, face_set: int | None = None, **overrides: Any) -> DfnSpec:
-    """Four sets drawn per ``seed`` in designed ranges (as :func:`~.site.default_spec`): J1 sub-vertical
-    and face-parallel, J2 out-dipping, J3 into the slope (overhanging undersides), J4 oblique (wedges)."""
+def default_dfn_spec(seed: int = 0, face_set: int | None = None, n_sets: int = 4, **overrides: Any) -> DfnSpec:
+    """Sets drawn per ``seed`` in designed ranges (as :func:`~.site.default_spec`): J1 sub-vertical and
+    face-parallel, J2 out-dipping, J3 into the slope (overhanging undersides), J4 oblique (wedges) and,
+    with ``n_sets=5``, J5 a gentle bedding dipping into the slope (its planes form roofs)."""
+    if n_sets not in (4, 5):
+        raise SiteError(f"default_dfn_spec: n_sets must be 4 or 5, got {n_sets}")
     rng = np.random.default_rng([int(seed), 177])
     u = rng.uniform
     sets = [
@@ -150,6 +153,9 @@ def default_dfn_spec(seed: int = 0, face_set: int | None = None, **overrides: An
         DfnSetSpec(u(60, 72), float(np.mod(u(-12, 12), 360)), u(0.8, 1.2), persistence_m=u(2.0, 3.5)),
         DfnSetSpec(u(55, 70), u(115, 135), u(0.9, 1.4), persistence_m=u(2.0, 3.5), spacing_distribution="exponential"),
     ]
+    j5 = DfnSetSpec(u(18, 28), float(np.mod(u(-15, 15), 360)), u(0.9, 1.3), persistence_m=u(2.5, 4.0))
+    if n_sets == 5:
+        sets.append(j5)
     spec = DfnSpec(seed=int(seed), joint_sets=sets, face_set=face_set)
     for k, v in overrides.items():
         if not hasattr(spec, k):

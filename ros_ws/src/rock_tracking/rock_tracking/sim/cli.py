@@ -5,6 +5,11 @@
     rockar sim site --seed 7 --out bags/site [--set cloud_spacing=0.045]
     rockar sim session --site bags/site --scenario look_away --seconds 13.5 --out /tmp/la \\
         [--compressed] [--quality 85] [--lux 150] [--seed 3]
+    rockar sim dfn --seed 0 --out /tmp/truth [--face-set 0] [--set width_m=8]
+    rockar sim survey --truth /tmp/truth --out /tmp/survey [--seed 1] [--set translation_m=0.05]
+
+``dfn`` writes a fracture-network site (:mod:`rock_susceptibility.sim.dfn`) in the same layout;
+``survey`` writes the UAV-survey products of a true site (:mod:`rock_susceptibility.sim.survey`).
 
 ``site`` writes the mesh, the point cloud and ``ground_truth.json`` with
 ``Site.save`` plus ``camera.yaml`` (the site camera in the
@@ -40,7 +45,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="sim_cmd", metavar="{site,session}")
+    sub = parser.add_subparsers(dest="sim_cmd", metavar="{site,session,dfn,survey}")
     sub.required = True
     ps = sub.add_parser("site", help="generate a synthetic site (mesh + cloud + ground truth)")
     ps.add_argument("--seed", type=int, default=0, help="site generator seed")
@@ -71,6 +76,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="camera image size, e.g. 1280x720 (default: the site camera's; intrinsics scale with the width)",
     )
     pe.add_argument("--quiet", action="store_true", help="no progress bar")
+    pd = sub.add_parser("dfn", help="generate a fracture-network (DFN) site: joint faces cut by an erosion envelope")
+    pd.add_argument("--seed", type=int, default=0, help="generator seed")
+    pd.add_argument("--out", required=True, help="output directory (created)")
+    pd.add_argument("--face-set", type=int, default=None, help="index of the set the face is parallel to")
+    pd.add_argument("--sets", type=int, default=4, choices=(4, 5), help="number of default joint sets")
+    pd.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a DfnSpec field")
+    pv = sub.add_parser("survey", help="simulate the UAV survey (cloud, mesh, georeferencing error) of a true site")
+    pv.add_argument("--truth", required=True, help="true site directory (`rockar sim site` or `rockar sim dfn`)")
+    pv.add_argument("--out", required=True, help="output directory (created)")
+    pv.add_argument("--seed", type=int, default=0, help="error-model seed")
+    pv.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="override a SurveyErrorModel field"
+    )
 
 
 def _parse_value(text: str) -> Any:
@@ -137,10 +155,60 @@ def run_session(args: argparse.Namespace) -> int:
     return 0
 
 
+def _overrides(obj: Any, items: list[str], what: str) -> Any:
+    names = {f.name for f in dataclasses.fields(obj)}
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE")
+        key, val = item.split("=", 1)
+        if key not in names:
+            raise ConfigError(f"--set {key}: {what} has no field {key!r}; fields: {', '.join(sorted(names))}")
+        out[key] = _parse_value(val)
+    return dataclasses.replace(obj, **out) if out else obj
+
+
+def run_dfn(args: argparse.Namespace) -> int:
+    from rock_msgs_py.camera import PinholeCamera
+    from rock_susceptibility.sim.dfn import default_dfn_spec, generate_dfn_site
+
+    spec = _overrides(default_dfn_spec(args.seed, face_set=args.face_set, n_sets=args.sets), args.set, "DfnSpec")
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    site = generate_dfn_site(spec)
+    site.save(out)
+    w, h = (int(v) for v in site.camera_size)
+    PinholeCamera(w, h, site.camera_K, camera_name="rockar_sim").to_yaml(out / "camera.yaml")
+    fr = ", ".join(f"{s['id']} {s['exposed_area_fraction']:.2f}" for s in site.ground_truth["dfn"]["sets"])
+    dt = time.perf_counter() - t0
+    print(f"dfn seed {args.seed} -> {out}: {len(site.facets)} facets, exposed area {fr} ({dt:.1f} s)")
+    return 0
+
+
+def run_survey(args: argparse.Namespace) -> int:
+    from rock_susceptibility.sim.survey import SurveyErrorModel
+    from rock_susceptibility.sim.survey import run_survey as _run
+
+    model = _overrides(SurveyErrorModel(seed=args.seed), args.set, "SurveyErrorModel")
+    t0 = time.perf_counter()
+    meta = _run(args.truth, args.out, model)
+    r = meta["realised"]
+    print(
+        f"survey of {args.truth} -> {args.out}: {r['points']} points, noise RMS {r['noise_rms_m'] * 100:.2f} cm, "
+        f"{r['mesh_triangles']} triangles, georef |t| {meta['georef']['translation_m'] * 100:.1f} cm "
+        f"({time.perf_counter() - t0:.1f} s)"
+    )
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         if args.sim_cmd == "site":
             return run_site(args)
+        if args.sim_cmd == "dfn":
+            return run_dfn(args)
+        if args.sim_cmd == "survey":
+            return run_survey(args)
         return run_session(args)
     except RockARError as exc:
         print(f"rockar sim {args.sim_cmd}: {exc}", file=sys.stderr)
