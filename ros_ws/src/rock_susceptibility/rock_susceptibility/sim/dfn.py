@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from types import SimpleNamespace
 from typing import Any
 
@@ -109,6 +109,9 @@ class DfnSpec:
 
     ``face_set``: index of the set the envelope is parallel to (that set forms most of the face), or
     None (the envelope has the ``face_dip_deg`` / ``face_dip_direction_deg`` orientation).
+    ``max_block_m3``: largest block that absent joint faces may join cells into (larger ones keep the
+    face: without a bound the blocks percolate into one at high persistence and the excavation removes
+    all or nothing).
     """
 
     seed: int = 0
@@ -119,6 +122,7 @@ class DfnSpec:
     face_dip_direction_deg: float = 180.0
     face_set: int | None = None
     model_depth_m: float = 1.5
+    max_block_m3: float = 3.0
     envelope_relief_m: float = 0.3
     erosion_m: float = 0.2
     overhang_m: float = 0.5
@@ -153,7 +157,7 @@ def default_dfn_spec(seed: int = 0, face_set: int | None = None, n_sets: int = 4
         DfnSetSpec(u(60, 72), float(np.mod(u(-12, 12), 360)), u(0.8, 1.2), persistence_m=u(2.0, 3.5)),
         DfnSetSpec(u(55, 70), u(115, 135), u(0.9, 1.4), persistence_m=u(2.0, 3.5), spacing_distribution="exponential"),
     ]
-    j5 = DfnSetSpec(u(18, 28), float(np.mod(u(-15, 15), 360)), u(0.9, 1.3), persistence_m=u(2.5, 4.0))
+    j5 = DfnSetSpec(u(24, 32), float(np.mod(u(-15, 15), 360)), u(0.9, 1.3), persistence_m=u(2.5, 4.0))
     if n_sets == 5:
         sets.append(j5)
     spec = DfnSpec(seed=int(seed), joint_sets=sets, face_set=face_set)
@@ -419,11 +423,12 @@ def _bounding_planes(
     cen: NDArray[np.float64],
     h: float,
     box: NDArray[np.float64],
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
     """The planes that bound each convex cell (exact: facets of its half-space intersection).
 
     Candidates are the planes nearer to the cell's sample centroid than its sampled radius + 2 grid steps;
-    the box of the modelled volume closes the cells cut by it.  Returns (cell, plane) pairs.
+    the box of the modelled volume closes the cells cut by it.  Returns (cell, plane) pairs and, per cell,
+    whether the box's outer face (w max) bounds it (a cell reaching beyond the modelled volume).
     """
     nC = len(cell_bits)
     d2 = np.linalg.norm(pts - cen[cell_of], axis=1)
@@ -441,6 +446,7 @@ def _bounding_planes(
     box_h = np.array(rows)
     out_c: list[int] = []
     out_p: list[int] = []
+    beyond = np.zeros(nC, bool)
     for c in range(nC):
         cand = np.flatnonzero(np.abs(sd[c]) < rad[c])
         sgn = np.where(cell_bits[c, cand], -1.0, 1.0)  # bit True: n.x > d  ->  -n.x + d <= 0
@@ -450,17 +456,42 @@ def _bounding_planes(
         except (QhullError, ValueError):
             continue  # degenerate (sliver) cell: it bounds nothing the mesh would show
         V = hs.intersections
-        act = (np.abs(V @ H[: len(cand), :3].T + H[: len(cand), 3]) < 1e-7).sum(axis=0) >= 3
+        act_all = (np.abs(V @ H[:, :3].T + H[:, 3]) < 1e-7).sum(axis=0) >= 3
+        act = act_all[: len(cand)]
+        beyond[c] = bool(act_all[-1])  # the last box row: e_w . x <= w max
         for p in cand[act].tolist():
             out_c.append(c)
             out_p.append(p)
-    return np.array(out_c, np.int64), np.array(out_p, np.int64)
+    return np.array(out_c, np.int64), np.array(out_p, np.int64), beyond
 
 
-def generate_dfn_site(spec: DfnSpec | None = None) -> Site:
-    """Build the DFN site described by ``spec`` (deterministic: same spec -> identical arrays)."""
+def generate_dfn_site(spec: DfnSpec | None = None, max_gap_fraction: float = 0.01) -> Site:
+    """Build the DFN site described by ``spec`` (deterministic: same spec -> identical arrays).
+
+    If more than ``max_gap_fraction`` of the surface shows the back of the modelled volume (blocks that
+    fell, resting on cells that reach beyond the sampled slab), the volume is modelled twice as deep and
+    built again (twice at most; ``ground_truth["dfn"]["model_depth_used_m"]`` says which depth was used);
+    raises SiteError if it still does.
+    """
     spec = spec if spec is not None else default_dfn_spec(0)
     _validate(spec)
+    depth = spec.model_depth_m
+    for _ in range(3):
+        site = _generate(replace(spec, model_depth_m=depth))
+        d = site.ground_truth["dfn"]
+        if d["gap_area_fraction"] <= max_gap_fraction:
+            d["spec"]["model_depth_m"] = spec.model_depth_m
+            d["model_depth_used_m"] = depth
+            return site
+        depth *= 2.0
+    raise SiteError(
+        f"generate_dfn_site: seed {spec.seed}: {d['gap_area_fraction']:.1%} of the surface shows the back of the "
+        f"modelled volume even at model_depth_m={depth / 2:g}; raise DfnSpec.model_depth_m or erosion_m, or "
+        "choose another seed"
+    )
+
+
+def _generate(spec: DfnSpec) -> Site:
     sets = spec.joint_sets
     if spec.face_set is not None:
         fs = sets[spec.face_set]
@@ -487,12 +518,13 @@ def generate_dfn_site(spec: DfnSpec | None = None) -> Site:
     # ---- cells on a 3-D sample grid (face coords), identified by their side of every plane
     us = np.arange(u0 + h / 2, u1, h)
     vs = np.arange(v0 + h / 2, v1, h)
-    ws = np.arange(-spec.model_depth_m, out_margin, h)
+    # one slab for every column (not one that follows the envelope: a cell cut off by a lower slab top
+    # next to a bulge would be taken for an outside cell and drop the rock above it)
+    ws = np.arange(e_min - spec.model_depth_m, e_max + out_margin, h)
     UU, VV = np.meshgrid(us, vs, indexing="ij")
-    E = env(UU, VV)
     keys_l, sum_l = [], []
     for dw in ws:
-        uvw = np.column_stack([UU.ravel(), VV.ravel(), (E + dw).ravel()])
+        uvw = np.column_stack([UU.ravel(), VV.ravel(), np.full(UU.size, dw)])
         X = fr.to_slope(uvw)
         sd = X @ planes.normal.T - planes.offset  # (n, P) signed distance [m]
         keys_l.append(np.packbits(sd > 0, axis=1))
@@ -506,13 +538,16 @@ def generate_dfn_site(spec: DfnSpec | None = None) -> Site:
     cell_bits = np.unpackbits(packed[first], axis=1)[:, :P].astype(bool)  # (nC, P): True = outer side
     cnt = np.bincount(cell_of, minlength=nC).astype(np.float64)
     cen = np.stack([np.bincount(cell_of, pts[:, i], nC) for i in range(3)], axis=1) / cnt[:, None]
-    near_c, near_p = _bounding_planes(planes, fr, cell_bits, cell_of, pts, cen, h, box)
+    near_c, near_p, beyond = _bounding_planes(planes, fr, cell_bits, cell_of, pts, cen, h, box)
     key_index = {bytes(packed[first[c]]): c for c in range(nC)}
 
     # ---- neighbours across near planes, persistence merges
     p_present = np.array([persistence_probability(spec, k) for k in range(len(sets))])
+    if spec.face_set is not None:  # the cliff formed along this set: its joints are (almost) fully persistent
+        p_present[spec.face_set] = 0.98
     neigh = np.full(len(near_c), -1, np.int64)
     ds = DisjointSet(range(nC))
+    vol = {c: float(cnt[c]) * h**3 for c in range(nC)}  # block volume per root [m^3], from the samples
     n_faces = np.zeros(len(sets), np.int64)
     n_absent = np.zeros(len(sets), np.int64)
     for idx, (c, p) in enumerate(zip(near_c.tolist(), near_p.tolist())):
@@ -527,8 +562,13 @@ def generate_dfn_site(spec: DfnSpec | None = None) -> Site:
             k = int(planes.set_id[p])
             n_faces[k] += 1
             if _hash_uniform(int(spec.seed), p, bytes(np.packbits(bits))) >= p_present[k]:
-                n_absent[k] += 1
-                ds.merge(c, nb)
+                ra, rb = ds[c], ds[nb]
+                if ra == rb:
+                    n_absent[k] += 1
+                elif vol[ra] + vol[rb] <= spec.max_block_m3:  # a larger block would hold the face
+                    n_absent[k] += 1
+                    ds.merge(ra, rb)
+                    vol[ds[ra]] = vol[ra] + vol[rb]
     group = np.array([ds[c] for c in range(nC)], np.int64)
     _, group = np.unique(group, return_inverse=True)
     nG = int(group.max()) + 1
@@ -537,25 +577,35 @@ def generate_dfn_site(spec: DfnSpec | None = None) -> Site:
     g_noise = np.array([_hash_uniform(int(spec.seed), 53, g) for g in range(nG)]) * 2.0 - 1.0
     # erosion depth per block: its centroid must lie below the envelope by a random margin
     g_kept = gcen[:, 2] + spec.erosion_m * g_noise < env(gcen[:, 0], gcen[:, 1])
-    kept = g_kept[group]
     # a cell reaching the top of the sampled slab extends beyond what was sampled (its centroid and upper
-    # planes are unknown): it is removed, as a broken rock bridge would be
+    # planes are unknown): its block is removed
     top = np.zeros(nC, bool)
     top[cell_of[(len(ws) - 1) * UU.size :]] = True
-    kept &= ~top
-    # no block floats over a void (the height field cannot hold the cavity, and an unsupported block
-    # falls): a block with a removed cell across one of its cells' floors is removed, iterated to closure
+    top |= beyond
+    # no cavity behind a kept block (a height field over the face cannot hold one): the removed block
+    # behind a kept cell's floor is kept as well (the cavity is filled with rock), iterated to closure.
+    # Blocks reaching the top of the sampled slab (extent unknown) stay removed, and a block resting on
+    # one of them is removed too (it falls); each block changes at most twice, so this ends.
+    locked = np.zeros(nG, bool)
+    locked[np.unique(group[top])] = True
+    g_kept &= ~locked
+    kept = g_kept[group]
     is_floor = cell_bits[near_c, near_p]
     fl_c, fl_nb = near_c[is_floor & (neigh >= 0)], neigh[is_floor & (neigh >= 0)]
-    n_fallen = 0
-    for _ in range(200):
-        fall = kept[fl_c] & ~kept[fl_nb]
-        if not fall.any():
+    n_fallen = n_filled = 0
+    for _ in range(4 * nG + 1):
+        bad = kept[fl_c] & ~kept[fl_nb]
+        if not bad.any():
             break
-        gs = np.unique(group[fl_c[fall]])
-        n_fallen += len(gs)
-        g_kept[gs] = False
-        kept = g_kept[group] & ~top
+        on_locked = bad & locked[group[fl_nb]]
+        fall = np.unique(group[fl_c[on_locked]])
+        fill = np.setdiff1d(np.unique(group[fl_nb[bad & ~on_locked]]), fall)
+        n_filled += len(fill)
+        n_fallen += len(fall)
+        locked[fall] = True
+        g_kept[fall] = False
+        g_kept[fill] = True
+        kept = g_kept[group]
 
     # ---- exposed cells -> blocks (upper planes, floors)
     upper_open = np.zeros(nC, bool)
