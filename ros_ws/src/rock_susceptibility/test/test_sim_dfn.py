@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 import pytest
 
 from rock_susceptibility.orientation import dip_dipdir_to_normal
@@ -125,9 +127,49 @@ def test_ground_truth_records_realised_quantities_and_loads(sites: dict, tmp_pat
     assert np.isfinite(res.depth[40:80, 40:120]).mean() > 0.95
 
 
-def test_rounded_edges_not_silently_ignored() -> None:
+def test_weathered_edges_are_rounded_into_the_rock() -> None:
+    r = 0.04
+    spec = default_dfn_spec(1, width_m=4.0, height_m=3.5, weathering_radius_m=r, make_cloud=False)
+    for s in spec.joint_sets:
+        s.spacing_m *= 0.6
+    sharp = generate_dfn_site(replace(spec, weathering_radius_m=0.0))
+    site = generate_dfn_site(spec)
+    dfn = site.ground_truth["dfn"]
+    moved = np.zeros(len(site.faces), bool)
+    moved[dfn["weathered_face_ids"]] = True
+    assert 0.01 < dfn["weathered_area_fraction"] < 0.3
+    assert dfn["weathered_folded_area_fraction"] < 0.005
+    planes = dfn["planes"]
+    for f in site.facets:  # the rest stays exactly on its plane
+        if f.set_id < 0:
+            continue
+        tri = np.flatnonzero((site.face_facet == f.id) & ~moved)
+        v = site.vertices[site.faces[tri]].reshape(-1, 3)
+        if len(v):
+            assert np.abs(v @ np.asarray(planes[f.plane_id]["normal"]) - planes[f.plane_id]["offset"]).max() < 1e-6
+    # the rounded surface lies inside the sharp one, by at most a fillet's depth
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(sharp.vertices.astype(np.float32)), o3d.core.Tensor(sharp.faces.astype(np.uint32))
+    )
+    vm = np.unique(site.faces[moved])
+    pts = site.vertices[vm]
+    d = scene.compute_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy()
+    assert d.max() < 1.5 * r and np.quantile(d, 0.9) > 5e-4  # (the vertices of moved triangles: not all moved)
+    w_round = site.frame.to_face(pts)[:, 2]
+    hit = scene.cast_rays(
+        o3d.core.Tensor(
+            np.column_stack([pts + 0.5 * site.frame.e_w, np.tile(-site.frame.e_w, (len(pts), 1))]).astype(np.float32)
+        )
+    )["t_hit"].numpy()
+    ok = np.isfinite(hit)
+    w_sharp = w_round[ok] + 0.5 - hit[ok]
+    assert np.mean(w_round[ok] <= w_sharp + 1e-6) > 0.97
+
+
+def test_weathering_radius_is_bounded() -> None:
     with pytest.raises(SiteError, match="weathering_radius_m"):
-        generate_dfn_site(default_dfn_spec(0, weathering_radius_m=0.02))
+        generate_dfn_site(default_dfn_spec(0, weathering_radius_m=0.2))
 
 
 def test_a_site_that_shows_its_back_is_rebuilt_deeper_then_refused() -> None:

@@ -27,7 +27,13 @@ that :class:`~rock_susceptibility.sim.render.SiteRenderer` and ``site_io`` read)
 records what the geometry realises (``ground_truth["dfn"]``): per set the mean / median spacing on
 scanlines along its normal, the exposed trace lengths, the exposed area; per face its set and plane; the
 kinematic mechanisms per facet from the exact facet normals (:mod:`.kinematics_gt`), per point via
-:func:`point_mechanisms`.  Not modelled yet: rounded (weathered) edges — ``weathering_radius_m`` must be 0.
+:func:`point_mechanisms`.
+
+Weathering (``weathering_radius_m``, 0–5 cm): every piece is split into bands along its edges and every
+convex crease is filleted with a circular arc (:func:`_round_convex_edges`); the moved triangles are listed
+in ``ground_truth["dfn"]["weathered_face_ids"]`` (they keep their facet label but no longer lie on its
+plane).  Fillets are not blended where three faces meet: a small area folds there
+(``weathered_folded_area_fraction``, about 0.1 %).
 """
 
 from __future__ import annotations
@@ -39,18 +45,23 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
+import open3d as o3d
 from numpy.typing import NDArray
 from scipy.cluster.hierarchy import DisjointSet
-from scipy.spatial import Delaunay, HalfspaceIntersection, QhullError
+from scipy.spatial import Delaunay, HalfspaceIntersection, QhullError, cKDTree
 from scipy.stats import vonmises_fisher
 
 from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 from rock_susceptibility.sim.geometry import (
+    Arrangement,
     FaceFrame,
     boundary_loop,
     build_arrangement,
+    clip,
     conforming_mesh,
     face_components,
+    poly_area,
+    subtract_convex,
 )
 from rock_susceptibility.sim.site import (
     Facet,
@@ -175,10 +186,8 @@ def _validate(spec: DfnSpec) -> None:
         raise SiteError(f"DfnSpec: width_m/height_m must exceed 1 m, got {spec.width_m} x {spec.height_m}")
     if spec.face_set is not None and not 0 <= spec.face_set < len(spec.joint_sets):
         raise SiteError(f"DfnSpec.face_set={spec.face_set} is not a set index (0..{len(spec.joint_sets) - 1})")
-    if spec.weathering_radius_m != 0.0:
-        raise SiteError(
-            f"DfnSpec.weathering_radius_m={spec.weathering_radius_m}: rounded edges are not implemented yet; use 0"
-        )
+    if not 0.0 <= spec.weathering_radius_m <= 0.05:
+        raise SiteError(f"DfnSpec.weathering_radius_m={spec.weathering_radius_m} outside [0, 0.05] m (0-5 cm)")
     if not 0.02 <= spec.sample_step_m <= 0.3:
         raise SiteError(f"DfnSpec.sample_step_m={spec.sample_step_m} outside [0.02, 0.3] m")
     for i, s in enumerate(spec.joint_sets):
@@ -368,6 +377,121 @@ class _Envelope:
 
 
 # --------------------------------------------------------------------------- generation
+
+
+def _band_pieces(arr: Arrangement, abc: NDArray[np.float64], radius: float) -> Arrangement:
+    """Split every piece into an inner part and bands along its edges (at 0.3, 0.6, 1 and 1.5 x
+    ``radius`` [m] from the edge, measured in the piece's plane), so that rounding has vertices to move."""
+    pieces: list[list[tuple[float, float]]] = []
+    plane: list[int] = []
+    for poly, k in zip(arr.pieces, arr.piece_plane):
+        a, b = float(abc[k, 0]), float(abc[k, 1])
+        n = len(poly)
+        rings = [poly]
+        for frac in (0.3, 0.6, 1.0, 1.5):
+            hs = []
+            for i in range(n):
+                (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % n]
+                ex, ey = x1 - x0, y1 - y0
+                L = math.hypot(ex, ey)
+                if L < 1e-12:
+                    continue
+                nx, ny = -ey / L, ex / L  # inward normal of a CCW ring
+                d = frac * radius / math.sqrt(1.0 + (a * nx + b * ny) ** 2)  # in-plane distance -> (u, v)
+                hs.append((nx, ny, -(nx * x0 + ny * y0) - d))
+            inner = rings[-1]
+            for h in hs:
+                inner = clip(inner, h)
+                if len(inner) < 3:
+                    break
+            band = subtract_convex([rings[-1]], hs) if len(inner) >= 3 else [rings[-1]]
+            for q in band:
+                if len(q) >= 3 and poly_area(q) > 1e-12:
+                    pieces.append(q)
+                    plane.append(k)
+            if len(inner) < 3 or poly_area(inner) <= 1e-12:
+                rings = []
+                break
+            rings.append(inner)
+        if rings:
+            pieces.append(rings[-1])
+            plane.append(k)
+    return Arrangement(pieces, plane)
+
+
+def _round_convex_edges(
+    V: NDArray[np.float64],
+    faces: NDArray[np.int32],
+    face_plane: NDArray[np.int32],
+    normals: NDArray[np.float64],
+    r: float,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Fillet every convex crease with a circular arc of radius ``r`` [m] (a 2-D section across the edge).
+
+    A vertex at in-plane distance ``s`` from a crease whose normals differ by ``phi`` moves into the rock
+    along its plane's normal by ``r - sqrt(r^2 - (t - s)^2)`` when ``s < t = r tan(phi / 2)``; a vertex on
+    the crease moves along the bisector by ``r (1 / cos(phi / 2) - 1)``.  Returns the new vertices and the
+    triangles that moved (weathered, no longer on their plane).
+    """
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    f = np.tile(np.arange(len(faces)), 3)
+    key = np.minimum(e[:, 0], e[:, 1]).astype(np.int64) * len(V) + np.maximum(e[:, 0], e[:, 1])
+    order = np.argsort(key, kind="stable")
+    ks, fs, es = key[order], f[order], e[order]
+    pair = np.flatnonzero(ks[1:] == ks[:-1])
+    fa, fb = fs[pair], fs[pair + 1]
+    diff = face_plane[fa] != face_plane[fb]
+    fa, fb, ed = fa[diff], fb[diff], es[pair[diff]]
+    na, nb = normals[face_plane[fa]], normals[face_plane[fb]]
+    cb = V[faces[fb]].mean(axis=1)
+    convex = np.einsum("ij,ij->i", na, cb - V[ed[:, 0]]) < -1e-9
+    cosphi = np.clip(np.einsum("ij,ij->i", na, nb), -1, 1)
+    phi = np.arccos(cosphi)
+    keep = convex & (phi > math.radians(5.0))
+    if not keep.any():
+        return V, np.zeros(len(faces), bool)
+    p0, p1, na, nb, phi = V[ed[keep, 0]], V[ed[keep, 1]], na[keep], nb[keep], phi[keep]
+    pla, plb = face_plane[fa[keep]], face_plane[fb[keep]]
+    # dense samples along the crease segments
+    seg_len = np.linalg.norm(p1 - p0, axis=1)
+    nsamp = np.maximum(2, np.ceil(seg_len / (0.25 * r)).astype(int))
+    sid = np.repeat(np.arange(len(p0)), nsamp)
+    tt = np.concatenate([np.linspace(0, 1, n) for n in nsamp])
+    S = p0[sid] + tt[:, None] * (p1 - p0)[sid]
+    tree = cKDTree(S)
+    dvert = np.zeros((len(V), 3))
+    moved = np.zeros(len(V), bool)
+    vplane = np.full(len(V), -1, np.int64)
+    vplane[faces.ravel()] = np.repeat(face_plane, 3)
+    # the fillet of a sharp edge would reach beyond the bands (1.5 r): its radius shrinks to fit them
+    r_e = r * np.minimum(1.0, 1.4 / np.maximum(np.tan(0.5 * phi), 1e-9))
+    t_max = r_e * np.tan(0.5 * phi)
+    cand = tree.query_ball_point(V, float(t_max.max()) + 1e-9)
+    for vi, idx in enumerate(cand):
+        if not idx:
+            continue
+        best = 0.0
+        for j in {int(sid[i]) for i in idx}:
+            a, b = p0[j], p1[j]
+            ab = b - a
+            tpar = float(np.clip((V[vi] - a) @ ab / max(float(ab @ ab), 1e-30), 0.0, 1.0))
+            s = float(np.linalg.norm(V[vi] - (a + tpar * ab)))
+            t = float(t_max[j])
+            if s >= t or (s >= 1e-9 and vplane[vi] not in (pla[j], plb[j])):
+                continue  # beyond the fillet, or on a third face near the crease's end
+            if s < 1e-9:  # on the crease: along the bisector
+                bis = -(na[j] + nb[j])
+                depth = float(r_e[j]) * (1.0 / math.cos(0.5 * float(phi[j])) - 1.0)
+                vec = depth * bis / max(float(np.linalg.norm(bis)), 1e-12)
+            else:
+                n = normals[vplane[vi]]
+                rj = float(r_e[j])
+                vec = -(rj - math.sqrt(max(rj * rj - (t - s) ** 2, 0.0))) * n
+            if float(np.linalg.norm(vec)) > best:
+                best = float(np.linalg.norm(vec))
+                dvert[vi] = vec
+                moved[vi] = best > 0
+    return V + dvert, moved[faces].any(axis=1)
 
 
 def _split_steps(
@@ -665,6 +789,8 @@ def _generate(spec: DfnSpec) -> Site:
         pl_kind.append("talus" if max(talus[a] - back[a], talus[b] - back[b], talus[c] - back[c]) > 0 else "residue")
     abc_a = np.array(abc, np.float64)
     arr = build_arrangement(abc_a, tpts, tri, tin_plane, blocks, (u0, v0, u1, v1), block_floors=floors)
+    if spec.weathering_radius_m > 0:
+        arr = _band_pieces(arr, abc_a, spec.weathering_radius_m)
     hm = conforming_mesh(arr, abc_a)
     STEP = len(abc)  # pseudo-plane of the step walls
     mesh_uv, mesh_w, faces, face_plane = _split_steps(hm.uv, hm.faces, hm.face_plane, abc_a, STEP)
@@ -674,6 +800,11 @@ def _generate(spec: DfnSpec) -> Site:
     comp = face_components(faces, face_plane)
     vertices = fr.to_slope(np.column_stack([mesh_uv, mesh_w]))
     face_facet = comp.astype(np.int32)
+    rounded = np.zeros(len(faces), bool)
+    if spec.weathering_radius_m > 0:
+        vertices, rounded = _round_convex_edges(
+            vertices, faces, face_plane, np.asarray(pl_normal), spec.weathering_radius_m
+        )
     n_fac = int(face_facet.max()) + 1
 
     # ---- facets
@@ -751,6 +882,11 @@ def _generate(spec: DfnSpec) -> Site:
                 lam = s.jrc_wavelength_m
                 field_k = _smooth_field(cxyz[sel], np.random.default_rng([int(spec.seed), 46, k]), (lam, 0.4 * lam))
                 disp[sel] += s.jrc_amplitude_m * field_k
+        if rounded.any():  # samples on the weathered edges: onto the rounded surface
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
+            cxyz = scene.compute_closest_points(o3d.core.Tensor(cxyz.astype(np.float32)))["points"].numpy()
+            cxyz = cxyz.astype(np.float64)
         cloud_xyz = (cxyz + disp[:, None] * cn).astype(np.float32).astype(np.float64)
         cloud_rgb, cloud_facet, cloud_normal = crgb, cfac.astype(np.int32), cn.astype(np.float32)
     else:
@@ -827,7 +963,13 @@ def _generate(spec: DfnSpec) -> Site:
     dims = SimpleNamespace(u0=u0, v0=v0, u1=u1, v1=v1, du0=u0, du1=u1, dv1=v1)
     gt = _ground_truth(site, dims, [], [], {}, (u0, v1, TW, TH))  # type: ignore[arg-type]
     gt["generator"] = "dfn"
-    gt["dfn"] = _dfn_truth(spec, planes, fr, facets, p_present, n_faces, n_absent, nC, nG, len(blocks))
+    gt["dfn"] = _dfn_truth(
+        spec, planes, fr, facets, p_present, n_faces, n_absent, nC, nG, len(blocks), float(tri_area[rounded].sum())
+    )
+    gt["dfn"]["weathered_face_ids"] = np.flatnonzero(rounded).tolist()
+    fnr = cr / np.maximum(np.linalg.norm(cr, axis=1, keepdims=True), 1e-30)
+    folded = np.einsum("ij,ij->i", fnr, np.array([f.normal for f in facets])[face_facet]) < 0
+    gt["dfn"]["weathered_folded_area_fraction"] = float(tri_area[folded].sum() / max(float(tri_area.sum()), 1e-30))
     site.ground_truth = gt
     return site
 
@@ -843,6 +985,7 @@ def _dfn_truth(
     n_cells: int,
     n_blocks: int,
     n_exposed: int,
+    weathered_area: float = 0.0,
 ) -> dict[str, Any]:
     """What the geometry realises: per set spacing on scanlines, exposed traces and area; planes; counts."""
     total = sum(f.area_m2 for f in facets) or 1.0
@@ -884,6 +1027,7 @@ def _dfn_truth(
         "talus_area_fraction": float(sum(f.area_m2 for f in facets if f.kind == "talus") / total),
         "gap_area_fraction": float(sum(f.area_m2 for f in facets if f.kind == "residue") / total),
         "step_area_fraction": float(sum(f.area_m2 for f in facets if f.kind == "step") / total),
+        "weathered_area_fraction": float(weathered_area / total),
         "planes": [
             {"id": i, "set_id": int(planes.set_id[i]), "normal": planes.normal[i].tolist(), "offset": float(o)}
             for i, o in enumerate(planes.offset)
