@@ -318,7 +318,8 @@ class ViewServer:
         if len(self._clients) >= self.config.max_clients:
             self.stats.rejected_clients += 1
             return web.Response(status=503, text=f"too many viewers (at most {self.config.max_clients})")
-        ws = web.WebSocketResponse(max_msg_size=self.config.max_ws_message_bytes, heartbeat=10.0)
+        # compress=False: frames are JPEG already; permessage-deflate (which browsers offer) only burns CPU
+        ws = web.WebSocketResponse(max_msg_size=self.config.max_ws_message_bytes, heartbeat=10.0, compress=False)
         await ws.prepare(request)
         client = _Client(ws)
         client.state.update(self._latest_state)
