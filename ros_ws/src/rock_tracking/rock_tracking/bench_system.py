@@ -252,6 +252,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def reported_machine_probe() -> dict[str, float]:
+    """:func:`machine_probe`, printed in one line (how steady the machine was just before a bench run)."""
+    probe = machine_probe()
+    print(
+        f"machine probe: {probe['unit_ms_median']:.2f} ms units, p99 {probe['unit_ms_p99']:.2f} ms, "
+        f"{100 * probe['stalled_share']:.1f} % stalled (> 2x the median)",
+        flush=True,
+    )
+    return probe
+
+
 def run(args: argparse.Namespace) -> int:
     from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
     from rock_tracking.demo import REPO, build_graph
@@ -261,12 +272,7 @@ def run(args: argparse.Namespace) -> int:
     prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
     cfg, base = load_prepare_config(None)
     run_chain(cfg, base, prepared, log=lambda s: None)
-    probe = machine_probe()
-    print(
-        f"machine probe: {probe['unit_ms_median']:.2f} ms units, p99 {probe['unit_ms_p99']:.2f} ms, "
-        f"{100 * probe['stalled_share']:.1f} % stalled (> 2x the median)",
-        flush=True,
-    )
+    probe = reported_machine_probe()
     work = Path(tempfile.mkdtemp(prefix="rockar_bench_system_"))
     session_bag = work / "session_bag"
     bag = Path(args.bag).resolve()

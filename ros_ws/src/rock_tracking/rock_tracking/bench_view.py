@@ -145,7 +145,7 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
 
 def run(args: argparse.Namespace) -> int:
     from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
-    from rock_tracking.bench_system import _camera_of, _Sampler, machine_probe
+    from rock_tracking.bench_system import _camera_of, _Sampler, reported_machine_probe
     from rock_tracking.demo import REPO, build_graph, view_node
     from rock_tracking.launcher import Launcher, load_graph
 
@@ -155,12 +155,7 @@ def run(args: argparse.Namespace) -> int:
     prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
     cfg, base = load_prepare_config(None)
     run_chain(cfg, base, prepared, log=lambda s: None)
-    probe = machine_probe()
-    print(
-        f"machine probe: {probe['unit_ms_median']:.2f} ms units, p99 {probe['unit_ms_p99']:.2f} ms, "
-        f"{100 * probe['stalled_share']:.1f} % stalled (> 2x the median)",
-        flush=True,
-    )
+    probe = reported_machine_probe()
     work = Path(tempfile.mkdtemp(prefix="rockar_bench_view_"))
     state = work / "view_state"
     bag = Path(args.bag).resolve()
