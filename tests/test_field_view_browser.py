@@ -453,12 +453,14 @@ def test_malformed_websocket_messages_get_an_error_and_the_node_keeps_serving(vi
     assert all(isinstance(m["reason"], str) and m["reason"] for m in errors)
     assert any("outside [0.0, 1.0]" in m["reason"] for m in errors)
     assert any(m.get("id") == 7 and m["type"] == "reply" for m in replies)
-    # a message over the size limit (4096 B) closes that socket (1009, message too big), nothing else
+    # a message over the size limit (4096 B) closes that socket (1009, message too big), nothing else.
+    # Only just over it: the server must have read the whole frame before it closes, or the kernel resets
+    # the connection over the unread rest and the page sees 1006 (frames are not deflated, see server.py).
     code = page.evaluate(
         """async () => { const ws = new WebSocket(`ws://${location.host}/ws`);
           await new Promise((r) => { ws.onopen = r; });
           const closed = new Promise((r) => { ws.onclose = (ev) => r(ev.code); });
-          ws.send('x'.repeat(100000)); return await closed; }"""
+          ws.send('x'.repeat(6000)); return await closed; }"""
     )
     assert code == 1009
     n0 = page.evaluate("() => window.rockarView.frames")

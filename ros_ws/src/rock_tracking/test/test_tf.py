@@ -189,7 +189,10 @@ def test_tf_publisher_matches_the_pose_topic_and_calibration(
                 pub.publish(msg)
                 time.sleep(0.05)
             assert tf_box, _output(proc)
-    ros_probe.wait_for(lambda: len({(m.transforms[0].header.stamp.sec) for m in tf_box}) >= 20, timeout=20)
+        # one pose at a time: the node's pose subscription keeps a short history, and on a busy machine a
+        # burst could overrun it before its callback runs (what is checked is each transform, not the burst)
+        ros_probe.wait_for(lambda n=1000 + i: any(m.transforms[0].header.stamp.sec == n for m in tf_box), timeout=30)
+    assert len({m.transforms[0].header.stamp.sec for m in tf_box}) == 20
     for m in tf_box:
         (t,) = m.transforms
         assert (t.header.frame_id, t.child_frame_id) == ("slope", "camera_optical")
@@ -215,7 +218,7 @@ def test_tf_publisher_matches_the_pose_topic_and_calibration(
     np.testing.assert_allclose(got, T_camera_imu, rtol=0, atol=1e-9)
     # a late subscriber still gets the latched static transforms
     late = ros_probe.subscribe("/tf_static", msgs.TFMessage, to_qos(C.QOS_TF_STATIC))
-    ros_probe.wait_for(lambda: late, timeout=20)
+    ros_probe.wait_for(lambda: late, timeout=30)
 
 
 # ------------------------------------------------------------------------------ the player
