@@ -29,11 +29,13 @@ committed site first).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import shutil
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -178,6 +180,32 @@ class _Sampler:
                     continue
 
 
+@contextlib.contextmanager
+def looped_graph(graph: dict[str, Any], work: Path) -> Iterator[_Sampler]:
+    """Run ``graph`` (from :func:`rock_tracking.demo.build_graph`) with its bag player looping, logs in
+    ``work/launch.log``; yields the CPU / RSS sampler of its nodes and stops everything on exit."""
+    from rock_tracking.launcher import Launcher, load_graph
+
+    for node in graph["nodes"]:
+        if node["name"] == "bag_player":
+            node["parameters"]["loop"] = True
+            node["required"] = False
+    graph_file = work / "graph.yaml"
+    graph_file.write_text(yaml.safe_dump(graph))
+    with (work / "launch.log").open("w") as log:
+        launcher = Launcher(load_graph(graph_file), out=log)
+        sampler = _Sampler(launcher)
+        runner = threading.Thread(target=launcher.run, daemon=True)
+        runner.start()
+        threading.Thread(target=sampler.run, daemon=True).start()
+        try:
+            yield sampler
+        finally:
+            sampler.stop.set()
+            launcher.request_stop()
+            runner.join(timeout=60)
+
+
 def _render_session(size: tuple[int, int], fps: float, seconds: float, out: Path) -> Path:
     """A ``front`` session of the committed site at another camera size / rate (JPEG frames, like bags/)."""
     from rock_tracking.demo import BAGS
@@ -266,7 +294,6 @@ def reported_machine_probe() -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
     from rock_tracking.demo import REPO, build_graph
-    from rock_tracking.launcher import Launcher, load_graph
     from rock_tracking.session_report import analyse_session
 
     prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
@@ -279,24 +306,9 @@ def run(args: argparse.Namespace) -> int:
     if args.size is not None:
         bag = _render_session(args.size, args.fps, args.render_seconds, work / "input_bag")
     graph = build_graph(bag, prepared, session_bag, args.domain, 1.0)
-    for node in graph["nodes"]:
-        if node["name"] == "bag_player":
-            node["parameters"]["loop"] = True
-            node["required"] = False
-    graph_file = work / "graph.yaml"
-    graph_file.write_text(yaml.safe_dump(graph))
-    log = (work / "launch.log").open("w")
-    launcher = Launcher(load_graph(graph_file), out=log)
-    sampler = _Sampler(launcher)
-    threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=sampler.run, daemon=True)]
-    for th in threads:
-        th.start()
-    print(f"running the full graph for {args.seconds:.0f} s on {bag} (logs: {work / 'launch.log'})", flush=True)
-    time.sleep(args.seconds)
-    sampler.stop.set()
-    launcher.request_stop()
-    threads[0].join(timeout=60)
-    log.close()
+    with looped_graph(graph, work) as sampler:
+        print(f"running the full graph for {args.seconds:.0f} s on {bag} (logs: {work / 'launch.log'})", flush=True)
+        time.sleep(args.seconds)
 
     an = analyse_session(session_bag)
     lat = an.latency_ms

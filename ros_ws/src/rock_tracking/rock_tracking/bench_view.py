@@ -28,13 +28,11 @@ import argparse
 import json
 import shutil
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from rock_msgs_py import benchutil
 
@@ -145,9 +143,8 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
 
 def run(args: argparse.Namespace) -> int:
     from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
-    from rock_tracking.bench_system import _camera_of, _Sampler, reported_machine_probe
+    from rock_tracking.bench_system import _camera_of, looped_graph, reported_machine_probe
     from rock_tracking.demo import REPO, build_graph, view_node
-    from rock_tracking.launcher import Launcher, load_graph
 
     if not Path(CHROMIUM).is_file():
         print(f"rockar bench view: needs {CHROMIUM} (sudo apt-get install chromium)")
@@ -160,29 +157,12 @@ def run(args: argparse.Namespace) -> int:
     state = work / "view_state"
     bag = Path(args.bag).resolve()
     graph = build_graph(bag, prepared, work / "session_bag", args.domain, 1.0)
-    for node in graph["nodes"]:
-        if node["name"] == "bag_player":
-            node["parameters"]["loop"] = True
-            node["required"] = False
     graph["nodes"].append(view_node(prepared, state))
-    graph_file = work / "graph.yaml"
-    graph_file.write_text(yaml.safe_dump(graph))
-    log = (work / "launch.log").open("w")
-    launcher = Launcher(load_graph(graph_file), out=log)
-    sampler = _Sampler(launcher)
-    threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=sampler.run, daemon=True)]
-    for th in threads:
-        th.start()
-    try:
-        url = _wait_url(state, launcher)
+    with looped_graph(graph, work) as sampler:
+        url = _wait_url(state, sampler.launcher)
         print(f"field view at {url}; measuring {args.seconds:.0f} s after a {args.warmup:.0f} s warm-up", flush=True)
         sampler.cpu.clear()
         page = measure_page(url, args.seconds, args.warmup, args.taps)
-    finally:
-        sampler.stop.set()
-        launcher.request_stop()
-        threads[0].join(timeout=60)
-        log.close()
     cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
     results: dict[str, Any] = {
         "view_fps": page["view_fps"],
