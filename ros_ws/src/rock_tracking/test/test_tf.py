@@ -351,15 +351,19 @@ def test_fallback_recording_synthesises_tf_from_poses(
     assert pub.wait_for_all_acked(rclpy_duration(10.0))
     # /tf_static comes from tf_publisher's parameter service; /tf from each recorded pose
     ros_probe.wait_for(lambda: recorder_value("tf_static_synthesised") and recorder_value("tf_synthesised") == "10")
-    # tf_publisher stays up without tf2_msgs and says so (no /tf publisher)
-    tf_state = [
-        kv.value
-        for m in list(diags)
-        for st in m.status
-        if "tf_publisher" in st.name
-        for kv in st.values
-        if kv.key == "tf"
-    ]
+
+    # tf_publisher stays up without tf2_msgs and says so (no /tf publisher); its 1 Hz diagnostics are waited for
+    def tf_states() -> list[str]:
+        return [
+            kv.value
+            for m in list(diags)
+            for st in m.status
+            if "tf_publisher" in st.name
+            for kv in st.values
+            if kv.key == "tf"
+        ]
+
+    tf_state = ros_probe.wait_for(tf_states, timeout=20)
     assert tf_state and tf_state[-1].startswith("unavailable") and "docs/tf.md" in tf_state[-1]
     assert not ros_probe.node.get_publishers_info_by_topic("/tf")
     assert stop_process(rec) == 0 and tfp.poll() is None
