@@ -75,6 +75,7 @@ COMMANDS: Tree = {
         "calibration": ("rock_tracking.calib.bench", "calibration accuracy on synthetic data with known truth"),
         "soak": ("rock_tracking.bench_soak", "the full graph for N minutes with nodes killed: recovery, RSS, bag loss"),
         "fuzz": ("rock_tracking.bench_fuzz", "malformed messages over DDS into every subscribing node: crash, RSS"),
+        "table": ("rock_tracking.bench_table", "regenerate docs/bench/*.md and the index from the bench JSONs"),
     },
     "notes": {
         "export": (
