@@ -15,15 +15,14 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.reader import SeekingReader
 from mcap.writer import CompressionType, Writer
 
 from .errors import BagError
 from .mcapscan import LostRegion, ScanResult, scan_file, split_index
-from .reader import bag_files, inspect_file, open_bag
+from .reader import bag_files, inspect_file
 from .writer import LIBRARY, build_metadata
 
-__all__ = ["FileRepair", "RepairReport", "ScanResult", "repair_bag", "rewrite_file", "scan_file", "verify_readable"]
+__all__ = ["FileRepair", "RepairReport", "ScanResult", "repair_bag", "rewrite_file", "scan_file"]
 
 
 @dataclass
@@ -236,13 +235,3 @@ def repair_bag(
             wrote = True
     return RepairReport(str(p), results, wrote)
 
-
-def verify_readable(path: str | os.PathLike[str]) -> int:
-    """Message count of a repaired bag, reading every message (raises BagError if still unreadable)."""
-    bag = open_bag(path)
-    n = 0
-    for f in bag.files:
-        with open(f, "rb") as fh:
-            for _ in SeekingReader(fh, validate_crcs=True).iter_messages():
-                n += 1
-    return n
