@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -84,3 +85,13 @@ def test_report_updates_a_generated_index_and_spares_hand_written_files(tmp_path
     index = (tmp_path / benchutil.INDEX).read_text()
     assert "| [a](a.md) |" in index and "1 of 1" in index and "| [hand](hand.md) |" in index
     assert (tmp_path / "hand.md").read_text() == "# written by hand\n"
+
+
+@pytest.mark.parametrize(
+    "doc", ["README.md", "docs/PERFORMANCE.md", "docs/METHOD.md", "docs/bench/HISTORY.md", "docs/validation/*.md"]
+)
+def test_relative_links_resolve(doc: str) -> None:
+    root = BENCH_DIR.parents[1]
+    for page in sorted(root.glob(doc)):
+        for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", page.read_text()):
+            assert (page.parent / target).exists(), f"{page.relative_to(root)} links to missing {target}"
