@@ -1,11 +1,8 @@
-"""Issue 10 §4: malformed input on every subscribed topic of a node (separate process) — no crash,
-the problem counted in the node's ``diagnostics``, and the node keeps doing its job on good input.
+"""Issue 10 §4: malformed input on every subscribed topic of a node running as its own process.
 
-Each test starts one node as its own process on the test's ROS domain, feeds it good input until
-it works, then each kind of bad input (typed messages that deserialise but lie — wrong encoding,
-truncated data, step / size mismatch, NaN / inf poses, empty / 50 M-point-claimed / NaN clouds —
-and raw CDR bytes that do not deserialise at all), re-publishing until the node's counter moves
-(best-effort topics may drop a message), and finally good input again.
+Good input until the node works, then each kind of bad input (typed messages that lie, raw CDR that does
+not deserialise), re-published until the node's diagnostics counter moves, then good input again: no
+crash, the problem counted, the job still done.
 """
 
 from __future__ import annotations

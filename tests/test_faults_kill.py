@@ -1,12 +1,8 @@
 """Issue 10 §4: SIGKILL each node of a running graph under ``rockar launch``.
 
-The graph (every node its own process): ``camera_imu_ingest`` (a looping folder of 160x120
-renderings of the tracker's block scene + a fake IIO IMU), ``edge_tracker``, ``vio_fallback``,
-``overlay_renderer``, ``susceptibility_map_server``, ``bag_recorder``, ``topic_monitor`` and a
-looping ``bag_player``.  Each node in turn is killed with SIGKILL; the launcher must start it again
-(a new PID in its output) and that node's output must flow again.  The killed recorder's bag must
-stay readable (``allow_truncated``, then ``repair_bag``).  After SIGINT to the launcher no process
-of the graph is left and (``graph`` marker) no Fast DDS segment in ``/dev/shm``.
+The launcher must start each killed node again (a new PID) and its output must flow again; the killed
+recorder's bag stays readable after repair. After SIGINT to the launcher no process of the graph and
+(``graph`` marker) no Fast DDS segment is left.
 """
 
 from __future__ import annotations

@@ -1,13 +1,8 @@
-"""The field view in a real browser: Debian's chromium (Playwright, system executable) against a running
-``field_view`` node.
+"""The field view in Debian's chromium (Playwright) against a running ``field_view`` node.
 
-The node is fed by :class:`tests.support.view_feed.ViewFeed` (in this process, 30 Hz): camera_info, a fixed
-camera pose (the committed site's predefined init pose), the pose status and JPEG "overlay" frames whose
-colour block shows the layer the feed's ``layers`` parameter holds — the feed stands in for the overlay
-renderer's parameter interface, so a layer switch on the page goes page → node → SetParameters → feed →
-frame → page.  The tap test uses the committed site (``bags/site``) prepared once
-(``tests/support/prepared_site.py``) and its ground truth.  Skipped without chromium (how to install it is
-in the message); with ``CI=true`` that is a failure.
+:class:`tests.support.view_feed.ViewFeed` stands in for the camera, the pose and the overlay renderer
+(including its ``layers`` parameter), so a layer switch goes page → node → SetParameters → feed → page.
+The tap test uses the prepared committed site. Skipped without chromium, except under ``CI=true``.
 """
 
 from __future__ import annotations

@@ -1,17 +1,9 @@
-"""Hypothesis fuzz of every subscribed callback of every node, in process, through the whole callback path.
+"""Hypothesis fuzz of every node's subscribed callbacks, in process, through the whole callback path.
 
-`tests/test_fuzz_decoding.py` checks the decoders alone; a crash after decoding (a 0x0 image in the
-overlay's banner, a placeholder frame sized by a lying header) slips past it.  Here each node is built
-in this process (no DDS traffic: its subscription callbacks are called directly, the way the executor
-calls them, raw CDR bytes for raw subscriptions, messages for typed ones) and fed hostile input: headers
-that lie about the size, 0x0 and 100000x100000 images, truncated and random CDR, NaN / inf poses and IMU
-samples, clouds claiming millions of points, odd markers.  The worker's per-frame path (tracking, VIO)
-runs in this thread, after the callback, exactly as the worker thread would run it.
-
-Checks, per node: no exception ever escapes a callback or the per-frame path (the node would die, or its
-worker thread would), the problems are counted in diagnostics, the resident memory does not grow by more
-than 50 MB over the run, and a good frame afterwards is still processed.  Budgets are bounded
-(``max_examples``) and derandomised, so the run is deterministic and takes seconds.
+Each node is built here and its callbacks are called directly (raw CDR for raw subscriptions), then the
+worker's per-frame path runs in this thread. Per node: no exception escapes, the problems are counted in
+diagnostics, RSS grows < 50 MB, and a good frame afterwards is processed. Budgets are bounded and
+derandomised. The decoders alone: test_fuzz_decoding.py.
 """
 
 from __future__ import annotations

@@ -1,10 +1,7 @@
-"""A minimal Foxglove WebSocket protocol client for the tests.
+"""A minimal Foxglove WebSocket client for the tests (subprotocol ``foxglove.sdk.v1``).
 
-The subprotocol is ``foxglove.sdk.v1``: foxglove-sdk 0.30's server accepts only that name (it answers HTTP
-400 to ``foxglove.websocket.v1``); the framing is the ws-protocol's.  The client speaks it as the Foxglove
-app does: read ``serverInfo`` and ``advertise``, send ``subscribe``,
-receive binary ``messageData`` frames (opcode 0x01, subscription id u32, log time u64, payload), and
-decodes protobuf payloads with the schema the server advertised (a base64 ``FileDescriptorSet``).
+foxglove-sdk 0.30's server accepts only that name. Like the Foxglove app, it reads ``serverInfo`` and
+``advertise``, subscribes, and decodes binary ``messageData`` frames with the advertised protobuf schema.
 """
 
 from __future__ import annotations

@@ -1,11 +1,8 @@
 """Videos browsers play and a report folder that travels (issue 26 part 5).
 
-- :class:`rock_tracking.video.VideoWriter` writes H.264 / yuv420p with the ``moov`` box first (+faststart),
-  checked with the ``ffmpeg -i`` output of imageio-ffmpeg's binary and by walking the MP4 boxes;
-- the demo's ``video_from_bag`` on a committed bag, then ``write_report``: the folder is self-contained
-  (copied elsewhere, its figures and videos still load) and headless Debian Chromium plays its video
-  (``readyState >= 2``, ``currentTime`` advancing).  Without ``/usr/bin/chromium`` that test is skipped
-  with the install command — except under ``CI=true``, where it fails.
+H.264 / yuv420p with ``moov`` first (checked with ffmpeg and by walking the MP4 boxes); the demo's report
+folder is self-contained and headless Chromium plays its video (skipped without chromium, except under
+``CI=true``).
 """
 
 from __future__ import annotations

@@ -1,10 +1,7 @@
 """Tap to query (:mod:`rock_tracking.view.query`) against the ground truth of the committed site ``bags/site``.
 
-The site is prepared once and kept (``tests/support/prepared_site.py``).  Detected ids are matched to
-ground-truth ids first: sets by orientation (Hungarian on the axial angle, ``match_sets``), planes by overlap
-(each analysed point's ground-truth plane is the one of its nearest mesh facet; Hungarian on the point counts).
-The ground truth of a pixel is the facet the site renderer shows there (``RenderResult.face_id``), an
-independent ray caster; pixels within 3 px of another facet are left out (the boundary is not a fair test).
+Detected sets and planes are matched to ground-truth ids first (Hungarian); a pixel's truth is the facet the
+site renderer shows there, pixels within 3 px of another facet left out.
 """
 
 from __future__ import annotations

@@ -1,13 +1,8 @@
 """The field view's std_srvs services, called from a plain rclpy client (issue 22, controls item 7).
 
-One graph: bag_recorder (``record_at_start: false``), edge_tracker and overlay_renderer, each its own process.
-
-- ``rock/recorder/record`` (SetBool): start a bag, stop it, start a second one; the latched field notes
-  (``rock/view/notes``, published once before either bag) are in both; the recorder's diagnostics name the
-  bag, its size and the free disk;
-- ``rock/tracker/reinit`` (Trigger) answers and the tracker keeps running;
-- ``rock/overlay/snapshot`` (Trigger) refuses with a reason while no frame was drawn (its output is tested
-  in test_view_overlay.py).
+One graph (bag_recorder with ``record_at_start: false``, edge_tracker, overlay_renderer): the recorder's
+SetBool starts and stops bags that both hold the latched notes, the tracker's re-init Trigger answers, and
+the snapshot Trigger refuses while no frame was drawn (its output: test_view_overlay.py).
 """
 
 from __future__ import annotations
