@@ -35,15 +35,28 @@ import signal
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import psutil
+import rclpy
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.utilities import try_shutdown
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
 
 from rock_msgs_py import benchutil
 from rock_msgs_py import contract as C
+from rock_msgs_py.node_base import to_qos
+from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+from rock_tracking.bag import BagError, open_bag, repair_bag
+from rock_tracking.demo import BAGS, REPO, build_graph
+from rock_tracking.launcher import Launcher, load_graph
 
 AIMS = {
     "soak_minutes": "≥ 30",
@@ -106,16 +119,14 @@ class Probe:
 class _RssSeries:
     """RSS of every node process every ``period`` s: ``{name: {pid: [(t, MB), ...]}}``."""
 
-    def __init__(self, launcher: Any, period: float = 2.0) -> None:
+    def __init__(self, launcher: Launcher, period: float = 2.0) -> None:
         self.launcher = launcher
         self.period = period
         self.series: dict[str, dict[int, list[tuple[float, float]]]] = {}
         self.stop = threading.Event()
 
     def run(self) -> None:
-        import psutil
-
-        procs: dict[int, Any] = {}
+        procs: dict[int, psutil.Process] = {}
         while not self.stop.wait(self.period):
             for name, pid in self.launcher.pids().items():
                 try:
@@ -160,20 +171,15 @@ def rss_spans(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s:
     return out
 
 
-def _saw(probe: Probe, name: str) -> Any:
+def _saw(probe: Probe, name: str) -> Callable[[object], None]:
     """A subscription callback noting an output of node ``name``."""
     return lambda _msg: probe.saw(name)
 
 
-def _probe_node(probe: Probe, nodes: list[str], rng: np.random.Generator) -> tuple[Any, Any, Any]:
+def _probe_node(
+    probe: Probe, nodes: list[str], rng: np.random.Generator
+) -> tuple[Node, SingleThreadedExecutor, Callable[[], int]]:
     """The bench's rclpy node: subscriptions to every node's output and the malformed-burst publishers."""
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
-
-    from rock_msgs_py.node_base import to_qos
-
     rclpy.init(args=[])
     node = rclpy.create_node("soak_probe")
     sensor, latched, reliable = to_qos(C.QOS_SENSOR), to_qos(C.QOS_LATCHED), to_qos(C.QOS_RELIABLE)
@@ -189,7 +195,7 @@ def _probe_node(probe: Probe, nodes: list[str], rng: np.random.Generator) -> tup
             qos = latched if topic == C.TOPIC_MAP_PLANAR else sensor
             node.create_subscription(types[topic], topic, _saw(probe, name), qos)
 
-    def on_diag(msg: Any) -> None:
+    def on_diag(msg: DiagnosticArray) -> None:
         for st in msg.status:
             name = st.name.lstrip("/").split("/")[-1]
             if name in nodes:
@@ -243,8 +249,6 @@ def _bag_dirs(session_bag: Path) -> list[Path]:
 
 def _bag_messages(bag: Path) -> tuple[int, int]:
     """Repair ``bag`` (originals kept) and return (messages it holds, first log time [ns])."""
-    from rock_tracking.bag import BagError, open_bag, repair_bag
-
     try:
         repair_bag(bag)
         reader = open_bag(bag)
@@ -255,8 +259,6 @@ def _bag_messages(bag: Path) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from rock_tracking.demo import BAGS
-
     benchutil.add_json_argument(parser)
     parser.add_argument("--minutes", type=float, default=30.0, help="soak time after the first overlay [min]")
     parser.add_argument("--bag", default=str(BAGS / "look_away"), help="recording replayed in a loop")
@@ -277,8 +279,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def soak_graph(bag: Path, prepared: Path, session_bag: Path, domain: int, backoff: float) -> dict[str, Any]:
     """:func:`rock_tracking.demo.build_graph` with the player looping and every node (recorder included)
     restarted on failure: many restarts allowed, first back-off ``backoff`` s."""
-    from rock_tracking.demo import build_graph
-
     graph = build_graph(bag, prepared, session_bag, domain, 1.0)
     graph["restart"] = {"policy": "on-failure", "max_restarts": 100, "window_s": 60, "backoff_s": backoff}
     for node in graph["nodes"]:
@@ -290,115 +290,105 @@ def soak_graph(bag: Path, prepared: Path, session_bag: Path, domain: int, backof
 
 
 def _chunk_interval_s() -> float:
-    from rock_tracking.demo import REPO
-
     cfg = yaml.safe_load((REPO / "ros_ws/src/rock_tracking/config/bag_recorder.yaml").read_text())
     return float(cfg["bag_recorder"]["ros__parameters"]["chunk_interval_s"])
 
 
-def run(args: argparse.Namespace) -> int:
-    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
-    from rock_tracking.demo import REPO
-    from rock_tracking.launcher import Launcher, load_graph
+@dataclass
+class _SoakRun:
+    """What the kill loop leaves for the results: its kills, bursts and time span (monotonic [s])."""
 
-    if not (math.isfinite(args.minutes) and args.minutes > 0):
-        print(f"rockar bench soak: --minutes {args.minutes} must be a positive number", flush=True)
-        return 2
-    prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
-    cfg, base = load_prepare_config(None)
-    run_chain(cfg, base, prepared, log=lambda s: None)
-    rng = np.random.default_rng(args.seed)
-    work = Path(tempfile.mkdtemp(prefix="rockar_bench_soak_"))
-    session_bag = work / "session_bag"
-    graph = soak_graph(Path(args.bag).resolve(), prepared, session_bag, args.domain, args.backoff)
-    graph_file = work / "graph.yaml"
-    graph_file.write_text(yaml.safe_dump(graph))
-    os.environ["ROS_DOMAIN_ID"] = str(args.domain)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    names = [n["name"] for n in graph["nodes"]]
-    victims = [n for n in names if n != RECORDER]
-    probe = Probe()
-    node, ex, burst = _probe_node(probe, names, rng)
-    spin = threading.Thread(target=ex.spin, daemon=True)
-    spin.start()
-    log = (work / "launch.log").open("w")
-    launcher = Launcher(load_graph(graph_file), out=log)
-    rss = _RssSeries(launcher)
-    threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=rss.run, daemon=True)]
-    for th in threads:
-        th.start()
-    print(f"soak: {args.minutes:g} min of {args.bag} through {names} (logs: {work / 'launch.log'})", flush=True)
-    deadline = time.monotonic() + args.start_timeout
-    while not probe.overlays and time.monotonic() < deadline:
-        time.sleep(0.2)
-    kills: list[Kill] = []
-    sent = 0
+    kills: list[Kill] = field(default_factory=list)
+    sent: int = 0
     recorder_kill: Kill | None = None
-    if not probe.overlays:
-        print(f"soak: no overlay within {args.start_timeout:.0f} s; see {work / 'launch.log'}", flush=True)
-        t_start = t_end = time.monotonic()
-    else:
-        t_start = time.monotonic()
-        t_end = t_start + 60.0 * args.minutes
-        schedule = [
-            t_start + k * args.kill_every for k in range(1, 10**6) if k * args.kill_every < t_end - t_start - 20
-        ]
-        t_rec = t_start + 0.5 * (t_end - t_start)
-        if any(abs(t - t_rec) < 15 for t in schedule):
-            t_rec += min(0.5 * args.kill_every, 15.0)
-        events = sorted([(t, "node") for t in schedule] + [(t_rec, "recorder")])
-        next_burst = t_start + args.burst_every
-        pending: list[Kill] = []
-        while time.monotonic() < t_end:
-            now = time.monotonic()
-            if events and now >= events[0][0]:
-                _, kind = events.pop(0)
-                victim = RECORDER if kind == "recorder" else str(rng.choice(victims))
-                pid = launcher.pids().get(victim)
-                if pid is not None:
-                    try:
-                        os.kill(pid, signal.SIGKILL)
-                        k = Kill(victim, time.monotonic(), time.time(), pid)
-                        kills.append(k)
-                        pending.append(k)
-                        recorder_kill = k if victim == RECORDER else recorder_kill
-                        print(f"soak: {now - t_start:7.1f} s  SIGKILL {victim} (pid {pid})", flush=True)
-                    except ProcessLookupError:
-                        pass
-            if now >= next_burst:
-                sent += burst()
-                next_burst += args.burst_every
-            for k in list(pending):
-                if not k.new_pid:
-                    new = launcher.pids().get(k.node)
-                    if new is not None and new != k.pid:
-                        k.new_pid, k.t_started = new, time.monotonic()
-                if k.new_pid:
-                    t = probe.output_after(k.node, k.t_started)
-                    if t:
-                        k.t_recovered = t
-                        pending.remove(k)
-                        print(f"soak: {k.node} back after {k.recovery_s:.2f} s", flush=True)
-                if k in pending and time.monotonic() - k.t_kill > args.recovery_timeout:
-                    pending.remove(k)
-                    print(f"soak: {k.node} not back after {args.recovery_timeout:.0f} s", flush=True)
-            time.sleep(0.05)
-        t_end = time.monotonic()
-    rss.stop.set()
-    launcher.request_stop()
-    threads[0].join(timeout=90)
-    log.close()
-    ex.shutdown()
-    node.destroy_node()
-    import rclpy
+    t_start: float = 0.0
+    t_end: float = 0.0
 
-    rclpy.try_shutdown()
 
-    # recorded_lost: per recorder process, what its diagnostics said it had received against its bag
-    chunk_s = _chunk_interval_s()
-    bags = _bag_dirs(session_bag)
-    counts = [_bag_messages(b) for b in bags]
-    received = list(probe.recorder_received)
+def _kill_events(t_start: float, t_end: float, kill_every: float) -> list[tuple[float, str]]:
+    """Times of the node kills (every ``kill_every`` s, none in the last 20 s) and the recorder's, half-way."""
+    schedule = [t_start + k * kill_every for k in range(1, 10**6) if k * kill_every < t_end - t_start - 20]
+    t_rec = t_start + 0.5 * (t_end - t_start)
+    if any(abs(t - t_rec) < 15 for t in schedule):
+        t_rec += min(0.5 * kill_every, 15.0)
+    return sorted([(t, "node") for t in schedule] + [(t_rec, "recorder")])
+
+
+def _kill(launcher: Launcher, victim: str, t_start: float) -> Kill | None:
+    """SIGKILL the running process of ``victim`` (None if it has none right now)."""
+    pid = launcher.pids().get(victim)
+    if pid is None:
+        return None
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        return None
+    print(f"soak: {time.monotonic() - t_start:7.1f} s  SIGKILL {victim} (pid {pid})", flush=True)
+    return Kill(victim, time.monotonic(), time.time(), pid)
+
+
+def _check_recovery(pending: list[Kill], launcher: Launcher, probe: Probe, timeout_s: float) -> None:
+    """Note the new process and first output of each pending kill; drop those back or past ``timeout_s``."""
+    for k in list(pending):
+        if not k.new_pid:
+            new = launcher.pids().get(k.node)
+            if new is not None and new != k.pid:
+                k.new_pid, k.t_started = new, time.monotonic()
+        if k.new_pid:
+            t = probe.output_after(k.node, k.t_started)
+            if t:
+                k.t_recovered = t
+                pending.remove(k)
+                print(f"soak: {k.node} back after {k.recovery_s:.2f} s", flush=True)
+        if k in pending and time.monotonic() - k.t_kill > timeout_s:
+            pending.remove(k)
+            print(f"soak: {k.node} not back after {timeout_s:.0f} s", flush=True)
+
+
+def _kill_loop(
+    args: argparse.Namespace,
+    launcher: Launcher,
+    probe: Probe,
+    burst: Callable[[], int],
+    victims: list[str],
+    rng: np.random.Generator,
+) -> _SoakRun:
+    """Run the soak: kills on schedule, malformed bursts, recovery watched, until ``--minutes`` are over."""
+    out = _SoakRun(t_start=time.monotonic())
+    out.t_end = out.t_start + 60.0 * args.minutes
+    events = _kill_events(out.t_start, out.t_end, args.kill_every)
+    next_burst = out.t_start + args.burst_every
+    pending: list[Kill] = []
+    while time.monotonic() < out.t_end:
+        now = time.monotonic()
+        if events and now >= events[0][0]:
+            _, kind = events.pop(0)
+            victim = RECORDER if kind == "recorder" else str(rng.choice(victims))
+            k = _kill(launcher, victim, out.t_start)
+            if k is not None:
+                out.kills.append(k)
+                pending.append(k)
+                out.recorder_kill = k if victim == RECORDER else out.recorder_kill
+        if now >= next_burst:
+            out.sent += burst()
+            next_burst += args.burst_every
+        _check_recovery(pending, launcher, probe, args.recovery_timeout)
+        time.sleep(0.05)
+    out.t_end = time.monotonic()
+    return out
+
+
+def recorded_loss(
+    received: list[tuple[float, int]], counts: list[tuple[int, int]], recorder_kill: Kill | None, chunk_s: float
+) -> tuple[int, int, float]:
+    """(``recorded_lost``, ``recorded_lost_open_chunk``, ``recorder_gap_s``) from the recorder's reports.
+
+    Args:
+        received: (monotonic time [s], ``received`` counter) of every recorder diagnostics report.
+        counts: (messages held, first log time [ns]) of each bag of the run, in order.
+        recorder_kill: the recorder's kill, if there was one.
+        chunk_s: the recorder's chunk interval [s].
+    """
     lost = lost_open = 0
     gap = math.nan
     if recorder_kill is not None and counts:
@@ -415,11 +405,23 @@ def run(args: argparse.Namespace) -> int:
     elif counts:
         final = received[-1][1] if received else 0
         lost = lost_open = max(0, final - sum(c for c, _ in counts))
+    return int(lost), int(lost_open), gap
+
+
+def _results(
+    args: argparse.Namespace, soak: _SoakRun, probe: Probe, rss: _RssSeries, session_bag: Path
+) -> dict[str, object]:
+    """The bench's keys (module docstring) from what the run saw."""
+    chunk_s = _chunk_interval_s()
+    bags = _bag_dirs(session_bag)
+    counts = [_bag_messages(b) for b in bags]
+    lost, lost_open, gap = recorded_loss(list(probe.recorder_received), counts, soak.recorder_kill, chunk_s)
+    t_start, t_end, kills = soak.t_start, soak.t_end, soak.kills
     ovl = [t for t in probe.overlays if t >= t_start] or [t_start]
     gaps = np.diff([*ovl, t_end]) if probe.overlays else np.array([t_end - t_start])
     slopes = rss_slopes(rss.series, args.rss_warmup)
     recovered = [k for k in kills if k.t_recovered]
-    results: dict[str, Any] = {
+    return {
         "soak_minutes": (t_end - t_start) / 60.0,
         "kills": len(kills),
         "recovered": len(recovered),
@@ -428,9 +430,9 @@ def run(args: argparse.Namespace) -> int:
         else math.inf,
         "overlay_gap_max_s": float(gaps.max()) if gaps.size else math.nan,
         "rss_growth_mb_per_h": max(slopes.values()) if slopes else math.nan,
-        "recorded_lost": int(lost),
+        "recorded_lost": lost,
         "recorder_gap_s": gap,
-        "recorded_lost_open_chunk": int(lost_open),
+        "recorded_lost_open_chunk": lost_open,
         "kill_log": [
             {
                 "node": k.node,
@@ -444,7 +446,7 @@ def run(args: argparse.Namespace) -> int:
         "rss_growth_mb_per_h_per_node": slopes,
         # per node, its longest-lived process: RSS when the slope's samples start (after the warm-up) and at the end
         "rss_mb_span_per_node": rss_spans(rss.series, args.rss_warmup),
-        "malformed_sent": sent,
+        "malformed_sent": soak.sent,
         "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
         "overlay_frames": len(probe.overlays),
         "first_restart_backoff_s": args.backoff,
@@ -453,7 +455,53 @@ def run(args: argparse.Namespace) -> int:
         "bag": str(args.bag),
         "machine": "2 cores shared with other jobs running at the same time",
     }
-    benchutil.report(results, args.json, "rockar bench soak", AIMS)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Prepare the site, run the soak graph with kills and bursts, and report the keys."""
+    if not (math.isfinite(args.minutes) and args.minutes > 0):
+        print(f"rockar bench soak: --minutes {args.minutes} must be a positive number", flush=True)
+        return 2
+    prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
+    cfg, base = load_prepare_config(None)
+    run_chain(cfg, base, prepared, log=lambda s: None)
+    rng = np.random.default_rng(args.seed)
+    work = Path(tempfile.mkdtemp(prefix="rockar_bench_soak_"))
+    session_bag = work / "session_bag"
+    graph = soak_graph(Path(args.bag).resolve(), prepared, session_bag, args.domain, args.backoff)
+    graph_file = work / "graph.yaml"
+    graph_file.write_text(yaml.safe_dump(graph))
+    os.environ["ROS_DOMAIN_ID"] = str(args.domain)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    names = [n["name"] for n in graph["nodes"]]
+    probe = Probe()
+    node, ex, burst = _probe_node(probe, names, rng)
+    spin = threading.Thread(target=ex.spin, daemon=True)
+    spin.start()
+    log = (work / "launch.log").open("w")
+    launcher = Launcher(load_graph(graph_file), out=log)
+    rss = _RssSeries(launcher)
+    threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=rss.run, daemon=True)]
+    for th in threads:
+        th.start()
+    print(f"soak: {args.minutes:g} min of {args.bag} through {names} (logs: {work / 'launch.log'})", flush=True)
+    deadline = time.monotonic() + args.start_timeout
+    while not probe.overlays and time.monotonic() < deadline:
+        time.sleep(0.2)
+    if probe.overlays:
+        soak = _kill_loop(args, launcher, probe, burst, [n for n in names if n != RECORDER], rng)
+    else:
+        print(f"soak: no overlay within {args.start_timeout:.0f} s; see {work / 'launch.log'}", flush=True)
+        soak = _SoakRun(t_start=time.monotonic())
+        soak.t_end = soak.t_start
+    rss.stop.set()
+    launcher.request_stop()
+    threads[0].join(timeout=90)
+    log.close()
+    ex.shutdown()
+    node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+    try_shutdown()
+    benchutil.report(_results(args, soak, probe, rss, session_bag), args.json, "rockar bench soak", AIMS)
     if args.keep:
         print(f"work directory kept: {work}", flush=True)
     else:

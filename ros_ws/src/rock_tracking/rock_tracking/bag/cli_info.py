@@ -6,6 +6,10 @@ import argparse
 import json
 import sys
 from datetime import UTC, datetime
+from typing import Any
+
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.reader import BagReader, open_bag
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def summary(bag) -> dict:
+def summary(bag: BagReader) -> dict[str, Any]:
     """A plain-dict summary of an open :class:`~rock_tracking.bag.reader.BagReader`."""
     return {
         "path": str(bag.path),
@@ -49,9 +53,6 @@ def _fmt_time(ns: int) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_tracking.bag.errors import BagError
-    from rock_tracking.bag.reader import open_bag
-
     try:
         bag = open_bag(args.bag, allow_truncated=args.truncated, verify=args.verify)
     except BagError as exc:

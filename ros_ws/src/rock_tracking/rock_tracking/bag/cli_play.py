@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.reader import open_bag
+from rock_tracking.nodes.player import main
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="bag directory (with metadata.yaml) or .mcap file")
@@ -79,14 +83,10 @@ def ros_arguments(args: argparse.Namespace) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_tracking.bag.errors import BagError
-    from rock_tracking.bag.reader import open_bag
-
     try:
         open_bag(args.bag, verify=True)  # fail early with a clear message: also every chunk's CRC
     except BagError as exc:
         print(f"rockar play: {exc}", file=sys.stderr)
         return 2
-    from rock_tracking.nodes.player import main
 
     return main(["rockar_play", *ros_arguments(args)])

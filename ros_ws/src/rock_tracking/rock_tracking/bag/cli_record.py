@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from rock_tracking.nodes.recorder import main
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("topics", nargs="*", help="topics to record (relative names resolve in the namespace)")
@@ -57,6 +59,5 @@ def run(args: argparse.Namespace) -> int:
     if not args.topics and not args.all:
         print("rockar record: give topics to record or --all")
         return 2
-    from rock_tracking.nodes.recorder import main
 
     return main(["rockar_record", *ros_arguments(args)])

@@ -9,6 +9,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.reader import open_bag
+from rock_tracking.bag.repair import repair_bag
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", help="bag directory or .mcap file")
@@ -24,10 +28,6 @@ def _fmt_lost(n: int | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_tracking.bag.errors import BagError
-    from rock_tracking.bag.reader import open_bag
-    from rock_tracking.bag.repair import repair_bag
-
     try:
         report = repair_bag(args.bag, in_place=args.in_place, progress=sys.stderr.isatty())
         bag = open_bag(args.bag, verify=True)

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from rock_msgs_py import image as image_conv
 from rock_msgs_py.contract import TOPIC_CAMERA_INFO, TOPIC_IMAGE, TOPIC_IMAGE_COMPRESSED
 
 from .errors import BagError
@@ -25,8 +26,6 @@ def stamp_ns(header: Any) -> int:
 
 
 def _to_array(msg: Any, compressed: bool) -> np.ndarray:
-    from rock_msgs_py import image as image_conv
-
     if compressed:
         return image_conv.compressed_to_array(msg)
     return image_conv.image_to_array(msg)

@@ -205,7 +205,7 @@ def _plausible_chunk(mm: mmap.mmap | bytes, pos: int, size: int) -> int:
         return 0
     if comp == b"" and usize != rlen:
         return 0
-    return end
+    return int(end)
 
 
 def _next_chunk(mm: mmap.mmap | bytes, pos: int, size: int) -> tuple[int, int, list[object]] | None:

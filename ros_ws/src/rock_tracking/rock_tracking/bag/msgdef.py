@@ -22,6 +22,9 @@ import sys
 from pathlib import Path
 
 import yaml
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+from rosbags.typesys import Stores, get_typestore
+from rosidl_adapter.parser import parse_message_string
 
 from rock_msgs_py.contract import QosSpec
 
@@ -52,13 +55,8 @@ def normalize_msgtype(msgtype: str) -> str:
 def _share_dirs(pkg: str) -> list[Path]:
     dirs: list[Path] = []
     try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        try:
-            dirs.append(Path(get_package_share_directory(pkg)))
-        except (PackageNotFoundError, LookupError, ValueError):
-            pass
-    except ImportError:  # pragma: no cover - the wheels ship ament_index_python
+        dirs.append(Path(get_package_share_directory(pkg)))
+    except (PackageNotFoundError, LookupError, ValueError):
         pass
     for prefix in [*os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep), sys.prefix]:
         if prefix:
@@ -78,8 +76,6 @@ def _msg_file_text(pkg: str, name: str) -> str | None:
 
 
 def _nested_types(pkg: str, name: str, text: str) -> list[tuple[str, str]]:
-    from rosidl_adapter.parser import parse_message_string
-
     spec = parse_message_string(pkg, name, text)
     out: list[tuple[str, str]] = []
     for field in spec.fields:
@@ -92,8 +88,6 @@ def _nested_types(pkg: str, name: str, text: str) -> list[tuple[str, str]]:
 
 def _typestore_msgdef(msgtype: str) -> str | None:
     try:
-        from rosbags.typesys import Stores, get_typestore
-
         store = get_typestore(Stores.ROS2_JAZZY)
         text, _ = store.generate_msgdef(normalize_msgtype(msgtype), ros_version=2)
         return text
@@ -150,14 +144,12 @@ def type_hash(msgtype: str) -> str:
             except (OSError, ValueError):
                 return ""
     try:
-        from rosbags.typesys import Stores, get_typestore
-
         return str(get_typestore(Stores.ROS2_JAZZY).hash_rihs01(full))
     except Exception:  # noqa: BLE001
         return ""
 
 
-def qos_to_dicts(qos: QosSpec | None) -> list[dict]:
+def qos_to_dicts(qos: QosSpec | None) -> list[dict[str, object]]:
     """One offered QoS profile as rosbag2 (metadata v9) writes it; ``[]`` for ``None``."""
     if qos is None:
         return []
@@ -186,7 +178,7 @@ _RELIABILITY = {0: "system_default", 1: "reliable", 2: "best_effort", 3: "unknow
 _DURABILITY = {0: "system_default", 1: "transient_local", 2: "volatile", 3: "unknown", 4: "best_available"}
 
 
-def qos_from_yaml(text: str | list | None) -> QosSpec | None:
+def qos_from_yaml(text: str | list[dict[str, object]] | None) -> QosSpec | None:
     """The first offered profile of an ``offered_qos_profiles`` entry as a :class:`QosSpec`, or ``None``.
 
     Accepts the v9 string form (``reliability: best_effort``) and the older

@@ -13,6 +13,7 @@ waits and publishes.
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -24,6 +25,7 @@ from rock_msgs_py.threads import set_native_name
 
 from .errors import BagError
 from .reader import BagMessage, BagReader
+from .writer import topic_key
 
 _FAILED = object()
 SPIN_WINDOW_S = 0.0015
@@ -52,8 +54,6 @@ def sleep_until(target_monotonic: float, stop: threading.Event | None = None, sp
 def set_process_realtime(priority: int) -> str | None:
     """SCHED_FIFO ``priority`` for every thread of this process that exists now (DDS threads included)
     and, by inheritance, for threads started later; None on success, else the reason it failed."""
-    import os
-
     if priority <= 0:
         return None
     why = set_thread_realtime(priority)
@@ -78,8 +78,6 @@ def set_thread_realtime(priority: int) -> str | None:
     Linux applies ``sched_setscheduler(0, ...)`` to the calling thread only, so
     the player's timing thread gets it and its prefetch thread does not.
     """
-    import os
-
     if priority <= 0:
         return None
     if not hasattr(os, "sched_setscheduler"):
@@ -112,8 +110,6 @@ class PlayOptions:
 
 def parse_remaps(items: Iterable[str]) -> tuple[tuple[str, str], ...]:
     """``["a:=b", ...]`` -> ``(("/a", "/b"), ...)`` (names made absolute)."""
-    from .writer import topic_key
-
     out = []
     for item in items:
         if not item:

@@ -32,6 +32,7 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Schema
+from rclpy.serialization import deserialize_message
 
 from rock_msgs_py.contract import QosSpec
 
@@ -368,7 +369,8 @@ def message_class(msgtype: str) -> type:
     pkg, name = split_msgtype(msgtype)
     try:
         module = importlib.import_module(f"{pkg}.msg")
-        return getattr(module, name)
+        cls: type = getattr(module, name)
+        return cls
     except (ImportError, AttributeError) as exc:
         raise BagError(
             f"unknown message type {msgtype!r}: cannot import {pkg}.msg.{name} ({exc}); "
@@ -378,8 +380,6 @@ def message_class(msgtype: str) -> type:
 
 def decode(message: BagMessage) -> Any:
     """The rclpy message object of a :class:`BagMessage` (``rclpy.serialization.deserialize_message``)."""
-    from rclpy.serialization import deserialize_message
-
     cls = message_class(message.msgtype)
     try:
         return deserialize_message(message.data, cls)

@@ -15,7 +15,9 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
 from mcap.writer import CompressionType, Writer
+from tqdm import tqdm
 
 from .errors import BagError
 from .mcapscan import LostRegion, ScanResult, scan_file, split_index
@@ -92,7 +94,7 @@ def rewrite_file(scan: ScanResult, out_path: Path) -> None:
                     publish_time=record.publish_time,
                     sequence=record.sequence,
                 )
-        w.finish()
+        w.finish()  # type: ignore[no-untyped-call]  # mcap's Writer.finish is unannotated
         f.flush()
         os.fsync(f.fileno())
 
@@ -117,8 +119,6 @@ def _summary_rows(path: Path) -> tuple[tuple[str, int | None, int | None, int], 
 
 def write_metadata_for(directory: Path, files: list[Path]) -> None:
     """(Re)build ``directory/metadata.yaml`` from the summaries of complete ``files``."""
-    import yaml
-
     file_rows = []
     topics: dict[str, tuple[str, str, str, int]] = {}
     for f in files:
@@ -168,8 +168,6 @@ def repair_bag(
     kept: list[Path] = []
     iterator = files
     if progress:
-        from tqdm import tqdm
-
         iterator = tqdm(files, desc="repair", unit="file")
     for f in iterator:
         scan = scan_file(f)
@@ -234,4 +232,3 @@ def repair_bag(
             write_metadata_for(p, kept)
             wrote = True
     return RepairReport(str(p), results, wrote)
-

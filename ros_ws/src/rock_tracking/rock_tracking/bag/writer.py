@@ -234,7 +234,7 @@ class BagWriter:
         """Close the open chunk now and hand it to the OS (what a crash can lose is then nothing)."""
         if self._writer is None:
             return
-        self._writer.flush()  # finishes the open chunk and flushes the stream
+        self._writer.flush()  # type: ignore[no-untyped-call]  # mcap's Writer.flush is unannotated
         self._pending_bytes = 0
 
     def close(self) -> None:
@@ -295,7 +295,7 @@ class BagWriter:
         if self._writer is None:
             return
         self._writer.add_metadata("rosbag2", {"serialized_metadata": self._metadata_text(for_file=True)})
-        self._writer.finish()
+        self._writer.finish()  # type: ignore[no-untyped-call]  # mcap's Writer.finish is unannotated
         self._stream.flush()
         os.fsync(self._stream.fileno())
         self._stream.close()
@@ -328,8 +328,8 @@ class BagWriter:
     def _metadata_text(self, for_file: bool = False) -> str:
         info = self.metadata()
         if for_file:
-            return yaml.safe_dump(info, sort_keys=False).strip()
-        return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+            return str(yaml.safe_dump(info, sort_keys=False)).strip()
+        return str(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
 
     def _write_metadata(self) -> None:
         tmp = self.directory / "metadata.yaml.tmp"
@@ -337,7 +337,7 @@ class BagWriter:
         tmp.replace(self.directory / "metadata.yaml")
 
 
-def offered_qos_list(qos: str | list | None) -> list[dict[str, Any]]:
+def offered_qos_list(qos: str | list[dict[str, Any]] | None) -> list[dict[str, Any]]:
     """``offered_qos_profiles`` as metadata v9 stores it in ``metadata.yaml``: a YAML *sequence* of QoS
     mappings (rosbag2 Jazzy's reader rejects the string form at v9).  Takes the channel-metadata string
     (what the MCAP channels carry), an already parsed list, or ``None`` / ``""`` (no profile: ``[]``)."""
@@ -351,7 +351,7 @@ def offered_qos_list(qos: str | list | None) -> list[dict[str, Any]]:
 
 def build_metadata(
     files: list[tuple[str, int | None, int | None, int]],
-    topics: list[tuple[str, str, str | list | None, str, int]],
+    topics: list[tuple[str, str, str | list[dict[str, Any]] | None, str, int]],
     *,
     custom_data: dict[str, str] | None = None,
 ) -> dict[str, Any]:
