@@ -22,10 +22,24 @@ import argparse
 import dataclasses
 from typing import Any
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from rock_msgs_py import benchutil
+from rock_tracking.bench_vio import _session, _site
+from rock_tracking.calib.camera import BoardDetector, BoardSpec, ViewCollector, calibrate_views
+from rock_tracking.calib.camera_imu import estimate_camera_imu
+from rock_tracking.calib.imu_noise import allan_noise
+from rock_tracking.calib.synthetic import TRUE_K, BoardRenderer, board_poses, calibration_recording
+from rock_tracking.sim.imu import ImuModel, ImuNoise, sim_calibration, synthesize_imu
+from rock_tracking.sim.trajectory import Keyframe, trajectory_from_keyframes
+from rock_tracking.tracker import EdgeTracker
+from rock_tracking.vio.calibration import nominal_T_camera_imu
+from rock_tracking.vio.config import VioConfig
+from rock_tracking.vio.geometry import SiteGeometry
+from rock_tracking.vio.metrics import summarise
+from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, render_session, replay
 
 AIMS = {
     "cam_fx_err_pct": "<= 0.3 %",
@@ -49,9 +63,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _camera(seeds: list[int]) -> dict[str, Any]:
-    from rock_tracking.calib.camera import BoardDetector, BoardSpec, ViewCollector, calibrate_views
-    from rock_tracking.calib.synthetic import TRUE_K, BoardRenderer, board_poses
-
     spec = BoardSpec()
     ren, det = BoardRenderer(spec), BoardDetector(spec)
     fx, pp, rms = [], [], []
@@ -70,13 +81,6 @@ def _camera(seeds: list[int]) -> dict[str, Any]:
 
 
 def _camera_imu(seeds: list[int]) -> dict[str, Any]:
-    from rock_tracking.calib.camera_imu import estimate_camera_imu
-    from rock_tracking.calib.imu_noise import allan_noise
-    from rock_tracking.calib.synthetic import calibration_recording
-    from rock_tracking.sim.imu import ImuModel, ImuNoise, synthesize_imu
-    from rock_tracking.sim.trajectory import Keyframe, trajectory_from_keyframes
-    from rock_tracking.vio.calibration import nominal_T_camera_imu
-
     N = nominal_T_camera_imu()
     rot, dt, lev, bg = [], [], [], []
     for seed in seeds:
@@ -86,38 +90,43 @@ def _camera_imu(seeds: list[int]) -> dict[str, Any]:
             T[:3, :3] = Rotation.from_rotvec(np.deg2rad(deg) * axis / np.linalg.norm(axis)).as_matrix() @ N[:3, :3]
             T[:3, 3] = [-0.06, 0.065, 0.045]
             rec = calibration_recording(T, off, seconds=40.0, seed=100 * seed + j)
-            r = estimate_camera_imu(rec.pose_stamps_s, rec.T_world_camera, rec.imu.t, rec.imu.gyro, rec.imu.accel,
-                                    prior_T_camera_imu=N)  # fmt: skip
+            r = estimate_camera_imu(
+                rec.pose_stamps_s, rec.T_world_camera, rec.imu.t, rec.imu.gyro, rec.imu.accel, prior_T_camera_imu=N
+            )
             rot.append(float(np.rad2deg(Rotation.from_matrix(r.T_camera_imu[:3, :3] @ T[:3, :3].T).magnitude())))
             dt.append(abs(r.time_offset_s - off) * 1e3)
             lev.append(float(np.linalg.norm(r.T_camera_imu[:3, 3] - T[:3, 3])) * 100)
             b = rec.imu.gyro_bias.mean(axis=0)
             bg.append(float(np.max(np.abs(r.gyro_bias - b))))
-            print(f"camera-imu seed {seed} {deg:g} deg {off * 1e3:+.0f} ms: rot {rot[-1]:.3f} deg, dt {dt[-1]:.3f} "
-                  f"ms, lever {lev[-1]:.2f} cm, gyro bias {bg[-1]:.5f} rad/s")  # fmt: skip
+            print(
+                f"camera-imu seed {seed} {deg:g} deg {off * 1e3:+.0f} ms: rot {rot[-1]:.3f} deg, dt {dt[-1]:.3f} "
+                f"ms, lever {lev[-1]:.2f} cm, gyro bias {bg[-1]:.5f} rad/s"
+            )
     nd = []
     for seed in seeds:
-        traj = trajectory_from_keyframes(np.eye(4), [Keyframe(0.0), Keyframe(120.0)], sway_deg=0.0, sway_m=0.0,
-                                         tremor_deg=0.0, tremor_m=0.0)  # fmt: skip
+        traj = trajectory_from_keyframes(
+            np.eye(4), [Keyframe(0.0), Keyframe(120.0)], sway_deg=0.0, sway_m=0.0, tremor_deg=0.0, tremor_m=0.0
+        )
         d = synthesize_imu(traj, ImuModel(), seed=seed)
         a = allan_noise(d.t, d.gyro, d.accel)
         nz = ImuNoise()
-        nd.append(100 * max(abs(a.gyro.noise_density / nz.gyro_noise_density - 1),
-                            abs(a.accel.noise_density / nz.accel_noise_density - 1)))  # fmt: skip
-    return {"imu_rot_err_deg": max(rot), "imu_dt_err_ms": max(dt), "imu_lever_err_cm": max(lev),
-            "imu_gyro_bias_err_rad_s": max(bg), "imu_noise_density_err_pct": max(nd)}  # fmt: skip
+        nd.append(
+            100
+            * max(
+                abs(a.gyro.noise_density / nz.gyro_noise_density - 1),
+                abs(a.accel.noise_density / nz.accel_noise_density - 1),
+            )
+        )
+    return {
+        "imu_rot_err_deg": max(rot),
+        "imu_dt_err_ms": max(dt),
+        "imu_lever_err_cm": max(lev),
+        "imu_gyro_bias_err_rad_s": max(bg),
+        "imu_noise_density_err_pct": max(nd),
+    }
 
 
 def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
-    from rock_tracking.bench_vio import _session, _site
-    from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
-    from rock_tracking.tracker import EdgeTracker
-    from rock_tracking.vio.calibration import nominal_T_camera_imu
-    from rock_tracking.vio.config import VioConfig
-    from rock_tracking.vio.geometry import SiteGeometry
-    from rock_tracking.vio.metrics import summarise
-    from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, render_session, replay
-
     site, ren, tpl = _site(args.site_seed)
     T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
     geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
@@ -135,8 +144,9 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
         imu = sess.imu()
         stamps = sess.imu_stamps_ns()
         # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
-        imu5 = synthesize_imu(sess.traj, dataclasses.replace(ImuModel(), T_camera_imu=T5), t0=0.0,
-                              t1=sess.traj.duration, seed=seed)  # fmt: skip
+        imu5 = synthesize_imu(
+            sess.traj, dataclasses.replace(ImuModel(), T_camera_imu=T5), t0=0.0, t1=sess.traj.duration, seed=seed
+        )
         shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
         cases = {
             "calibrated": (base.with_calibration(sim_cal), stamps, imu),
@@ -147,8 +157,11 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
             "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
         }
         for name, (cfg, st, data) in cases.items():
-            edge: Any = (TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if args.edge == "tracker"
-                         else OracleEdgeSource(seed=seed))  # fmt: skip
+            edge: Any = (
+                TrackerEdgeSource(EdgeTracker(tpl, sess.camera))
+                if args.edge == "tracker"
+                else OracleEdgeSource(seed=seed)
+            )
             s = summarise(replay(sess.camera, frames, st, data.gyro, data.accel, edge, cfg, geometry=geometry))
             drift = s.get("drift_10s_pct")
             runs.setdefault(name, []).append(float("nan") if drift is None else float(drift))
@@ -171,8 +184,6 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
-
     cv2.setNumThreads(1)
 
     def seeds(text: str) -> list[int]:

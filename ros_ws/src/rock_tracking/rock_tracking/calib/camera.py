@@ -101,8 +101,10 @@ class BoardSpec:
     def describe(self) -> str:
         w, h = self.size_m
         extra = f", markers {self.marker_m * 1e3:.1f} mm, DICT_{self.dictionary}" if self.kind == "charuco" else ""
-        return (f"{self.kind} {self.squares_x} x {self.squares_y} squares of {self.square_m * 1e3:.1f} mm"
-                f"{extra} ({w * 1e3:.0f} x {h * 1e3:.0f} mm)")  # fmt: skip
+        return (
+            f"{self.kind} {self.squares_x} x {self.squares_y} squares of {self.square_m * 1e3:.1f} mm"
+            f"{extra} ({w * 1e3:.0f} x {h * 1e3:.0f} mm)"
+        )
 
 
 def board_image(spec: BoardSpec, px_per_square: int = 100, margin_px: int = 0) -> NDArray[np.uint8]:
@@ -134,16 +136,23 @@ def write_board_pdf(spec: BoardSpec, path: str | Path, paper: str = "A4") -> Pat
     pw, ph = sizes_mm[paper]
     bw, bh = (v * 1e3 for v in spec.size_m)
     if bw > pw - 20 or bh > ph - 25:
-        raise ConfigError(f"board {bw:.0f} x {bh:.0f} mm does not fit on {paper} ({pw:.0f} x {ph:.0f} mm) with "
-                          "margins; use smaller squares, fewer squares or --paper A3")  # fmt: skip
+        raise ConfigError(
+            f"board {bw:.0f} x {bh:.0f} mm does not fit on {paper} ({pw:.0f} x {ph:.0f} mm) with "
+            "margins; use smaller squares, fewer squares or --paper A3"
+        )
     img = board_image(spec, px_per_square=120)
     fig = plt.figure(figsize=(pw / 25.4, ph / 25.4))
     x0, y0 = (pw - bw) / 2, (ph - bh) / 2 + 4
     ax = fig.add_axes((x0 / pw, y0 / ph, bw / pw, bh / ph))
     ax.imshow(img, cmap="gray", vmin=0, vmax=255, interpolation="nearest", aspect="auto")
     ax.set_axis_off()
-    fig.text(0.5, 6 / ph, f"RockAR calibration board: {spec.describe()}. Print at 100 % and check one square.",
-             ha="center", fontsize=8)  # fmt: skip
+    fig.text(
+        0.5,
+        6 / ph,
+        f"RockAR calibration board: {spec.describe()}. Print at 100 % and check one square.",
+        ha="center",
+        fontsize=8,
+    )
     out = Path(path)
     fig.savefig(out, format="pdf")
     plt.close(fig)
@@ -303,9 +312,13 @@ class ViewCollector:
         if len(self.views) < self.min_views:
             out.append(f"{self.min_views - len(self.views)} more views")
         if self.cells_covered < self.min_cells:
-            empty = [f"{'left centre right far-right'.split()[c] if GRID[0] == 4 else c}-"
-                     f"{'top middle bottom'.split()[r] if GRID[1] == 3 else r}"
-                     for r in range(GRID[1]) for c in range(GRID[0]) if self.cells[r, c] == 0]  # fmt: skip
+            empty = [
+                f"{'left centre right far-right'.split()[c] if GRID[0] == 4 else c}-"
+                f"{'top middle bottom'.split()[r] if GRID[1] == 3 else r}"
+                for r in range(GRID[1])
+                for c in range(GRID[0])
+                if self.cells[r, c] == 0
+            ]
             out.append(f"corners in {self.min_cells - self.cells_covered} more image cells (empty: {', '.join(empty)})")
         if self.tilts_covered < self.min_tilts:
             todo = [t for t, n in self.tilts.items() if n == 0]
@@ -317,9 +330,11 @@ class ViewCollector:
         grid = "/".join("".join("#" if self.cells[r, c] else "." for c in range(GRID[0])) for r in range(GRID[1]))
         tilts = " ".join(f"{t}{'+' if n else '-'}" for t, n in self.tilts.items())
         miss = self.missing()
-        return (f"frames {self.frames} board {self.detected} views {len(self.views)}/{self.min_views} "
-                f"cells [{grid}] {self.cells_covered}/{self.min_cells} tilts {tilts}"
-                f" | {'ready' if not miss else 'need ' + '; '.join(miss)}")  # fmt: skip
+        return (
+            f"frames {self.frames} board {self.detected} views {len(self.views)}/{self.min_views} "
+            f"cells [{grid}] {self.cells_covered}/{self.min_cells} tilts {tilts}"
+            f" | {'ready' if not miss else 'need ' + '; '.join(miss)}"
+        )
 
 
 @dataclass
@@ -353,8 +368,7 @@ def _solve(views: list[Detection], size: tuple[int, int], flags: int) -> tuple[f
     img = [v.image_points.astype(np.float32).reshape(-1, 1, 2) for v in views]
     crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-9)
     K0, D0 = np.eye(3), np.zeros(5)
-    rms, K, D, _, _, _, _, per_view = cv2.calibrateCameraExtended(obj, img, size, K0, D0, flags=flags,
-                                                                  criteria=crit)  # fmt: skip
+    rms, K, D, _, _, _, _, per_view = cv2.calibrateCameraExtended(obj, img, size, K0, D0, flags=flags, criteria=crit)
     return (
         float(rms),
         np.asarray(K, np.float64),
@@ -363,19 +377,24 @@ def _solve(views: list[Detection], size: tuple[int, int], flags: int) -> tuple[f
     )
 
 
-def calibrate_views(collector: ViewCollector, *, max_rms_px: float = 1.0, fix_k3: bool = True,
-                    camera_name: str = "camera") -> CameraCalibration:  # fmt: skip
+def calibrate_views(
+    collector: ViewCollector, *, max_rms_px: float = 1.0, fix_k3: bool = True, camera_name: str = "camera"
+) -> CameraCalibration:
     """plumb_bob calibration of the collected views (see the module docstring); CalibrationRefused says why."""
     n_seen = collector.detected
     if n_seen == 0:
-        raise CalibrationRefused(f"the board was never seen in {collector.frames} frames: check that the board "
-                                 "settings (kind, squares, dictionary) match the printed board, the focus and the "
-                                 "light")  # fmt: skip
+        raise CalibrationRefused(
+            f"the board was never seen in {collector.frames} frames: check that the board "
+            "settings (kind, squares, dictionary) match the printed board, the focus and the "
+            "light"
+        )
     miss = collector.missing()
     if miss:
-        raise CalibrationRefused(f"not enough views to calibrate ({len(collector.views)} kept of {n_seen} frames "
-                                 f"with the board): need {'; '.join(miss)}. Move the board over the whole image "
-                                 "and tilt it by 20-40 deg left, right, up and down")  # fmt: skip
+        raise CalibrationRefused(
+            f"not enough views to calibrate ({len(collector.views)} kept of {n_seen} frames "
+            f"with the board): need {'; '.join(miss)}. Move the board over the whole image "
+            "and tilt it by 20-40 deg left, right, up and down"
+        )
     size = (collector.width, collector.height)
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     views = list(collector.views)
@@ -387,14 +406,18 @@ def calibrate_views(collector: ViewCollector, *, max_rms_px: float = 1.0, fix_k3
     if bad:
         keep = [i for i in idx if i not in bad]
         if len(keep) < collector.min_views:
-            raise CalibrationRefused(f"{len(bad)} of {len(views)} views have a reprojection error over 3x the median "
-                                     f"({med:.2f} px); {len(keep)} remain, {collector.min_views} needed: record "
-                                     "sharper views (less motion blur, board flat)")  # fmt: skip
+            raise CalibrationRefused(
+                f"{len(bad)} of {len(views)} views have a reprojection error over 3x the median "
+                f"({med:.2f} px); {len(keep)} remain, {collector.min_views} needed: record "
+                "sharper views (less motion blur, board flat)"
+            )
         idx = keep
         rms, K, D, per = _solve([views[i] for i in idx], size, flags)
     if not np.isfinite(rms) or rms > max_rms_px:
-        raise CalibrationRefused(f"reprojection RMS {rms:.3f} px > {max_rms_px} px: the board is not flat, the "
-                                 "square size is wrong, or the views are blurred; re-record")  # fmt: skip
+        raise CalibrationRefused(
+            f"reprojection RMS {rms:.3f} px > {max_rms_px} px: the board is not flat, the "
+            "square size is wrong, or the views are blurred; re-record"
+        )
     D5 = np.zeros(5)
     D5[: min(5, D.size)] = D[:5]
     cam = PinholeCamera(size[0], size[1], K, D5, camera_name=camera_name)
@@ -407,12 +430,16 @@ def output_camera(cam: PinholeCamera, width: int, height: int) -> tuple[PinholeC
     if (width, height) == (cam.width, cam.height):
         return cam, f"calibration at {width}x{height} (the resolution used)"
     if abs(width / height - cam.width / cam.height) > 0.005 * cam.width / cam.height:
-        raise CalibrationRefused(f"output {width}x{height} has another aspect ratio than the calibration "
-                                 f"{cam.width}x{cam.height}: the sensor crop is unknown; calibrate at "
-                                 f"{width}x{height}")  # fmt: skip
+        raise CalibrationRefused(
+            f"output {width}x{height} has another aspect ratio than the calibration "
+            f"{cam.width}x{cam.height}: the sensor crop is unknown; calibrate at "
+            f"{width}x{height}"
+        )
     f = width / cam.width
     out = cam.scaled(f)
     if (out.width, out.height) != (width, height):
-        raise CalibrationRefused(f"scaling {cam.width}x{cam.height} by {f:.4f} gives {out.width}x{out.height}, "
-                                 f"not {width}x{height}; calibrate at {width}x{height}")  # fmt: skip
+        raise CalibrationRefused(
+            f"scaling {cam.width}x{cam.height} by {f:.4f} gives {out.width}x{out.height}, "
+            f"not {width}x{height}; calibrate at {width}x{height}"
+        )
     return out, f"calibrated at {cam.width}x{cam.height}, SCALED by {f:.4f} to {width}x{height} (same aspect ratio)"

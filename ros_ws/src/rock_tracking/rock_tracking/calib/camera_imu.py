@@ -21,11 +21,12 @@ Each quantity is *observed* when its 1-sigma is below a bound (the motion excite
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
@@ -78,9 +79,13 @@ class CameraImuResult:
         }
         if self.warnings:
             extra["warnings"] = list(self.warnings)
-        return CameraImuCalibration(T_camera_imu=self.T_camera_imu, camera_time_offset_s=self.time_offset_s,
-                                    estimated={k: bool(v) for k, v in self.observed.items()}, source=source,
-                                    extra=extra)  # fmt: skip
+        return CameraImuCalibration(
+            T_camera_imu=self.T_camera_imu,
+            camera_time_offset_s=self.time_offset_s,
+            estimated={k: bool(v) for k, v in self.observed.items()},
+            source=source,
+            extra=extra,
+        )
 
     def report(self) -> str:
         T = self.T_camera_imu
@@ -129,8 +134,14 @@ def _kabsch(A: F64, B: F64) -> F64:
 def _skew(v: F64) -> F64:
     """(K,3) -> (K,3,3) cross-product matrices."""
     z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], -1), np.stack([v[:, 2], z, -v[:, 0]], -1),
-                     np.stack([-v[:, 1], v[:, 0], z], -1)], 1)  # fmt: skip
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], -1),
+            np.stack([v[:, 2], z, -v[:, 0]], -1),
+            np.stack([-v[:, 1], v[:, 0], z], -1),
+        ],
+        1,
+    )
 
 
 def _segments(stamps: F64, gap_factor: float = 2.5) -> list[tuple[int, int]]:
@@ -142,35 +153,28 @@ def _segments(stamps: F64, gap_factor: float = 2.5) -> list[tuple[int, int]]:
     return [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b - a >= 2]
 
 
-def estimate_camera_imu(
-    pose_stamps_s: Any,
-    T_world_camera: Any,
-    imu_t_s: Any,
-    gyro: Any,
-    accel: Any,
-    *,
-    prior_T_camera_imu: Any,
-    prior_time_offset_s: float = 0.0,
-    max_offset_s: float = 0.1,
-    gravity: float = 9.81,
-) -> CameraImuResult:
-    """Estimate the camera–IMU calibration (see the module docstring).
-
-    pose_stamps_s (N,) image stamps [s]; T_world_camera (N,4,4), world z up; imu_t_s (M,) [s];
-    gyro (M,3) [rad/s], accel (M,3) [m/s^2] in the IMU frame; prior_T_camera_imu (4,4): the mounting kept
-    for what the motion does not observe; max_offset_s: the offset search range [s].
-    """
+def _prepared_inputs(
+    pose_stamps_s: ArrayLike,
+    T_world_camera: ArrayLike,
+    imu_t_s: ArrayLike,
+    gyro: ArrayLike,
+    accel: ArrayLike,
+    max_offset_s: float,
+) -> tuple[F64, F64, F64, F64, F64]:
+    """(pose stamps, poses, IMU times, gyro, accel) checked, sorted, IMU duplicates dropped, poses cropped to
+    the IMU span less the offset search range; times relative to the first IMU sample [s]."""
     s = np.asarray(pose_stamps_s, dtype=np.float64)
     T = np.asarray(T_world_camera, dtype=np.float64)
     ti = np.asarray(imu_t_s, dtype=np.float64)
     g_imu = np.asarray(gyro, dtype=np.float64)
     a_imu = np.asarray(accel, dtype=np.float64)
-    T0 = np.asarray(prior_T_camera_imu, dtype=np.float64).reshape(4, 4)
     if len(ti) < 200 or g_imu.shape != (len(ti), 3) or a_imu.shape != (len(ti), 3):
         raise ConfigError(f"camera-imu: need >= 200 IMU samples with (N,3) gyro and accel, got {len(ti)}")
     if len(s) < 60 or T.shape != (len(s), 4, 4):
-        raise ConfigError(f"camera-imu: need >= 60 camera poses (N,4,4), got {len(s)}; record 30-60 s with "
-                          "the board or the rock tracked")  # fmt: skip
+        raise ConfigError(
+            f"camera-imu: need >= 60 camera poses (N,4,4), got {len(s)}; record 30-60 s with "
+            "the board or the rock tracked"
+        )
     t_ref = float(np.min(ti))  # times relative to the first IMU sample: sub-microsecond steps stay resolvable
     ti, s = ti - t_ref, s - t_ref
     oi, op = np.argsort(ti, kind="stable"), np.argsort(s, kind="stable")
@@ -181,22 +185,16 @@ def estimate_camera_imu(
     inside = (s >= lo + max_offset_s) & (s <= hi - max_offset_s)
     s, T = s[inside], T[inside]
     if len(s) < 60:
-        raise ConfigError(f"camera-imu: only {len(s)} poses fall inside the IMU recording "
-                          f"[{ti[0]:.2f}, {ti[-1]:.2f}] s; are the pose and IMU stamps on the same clock?")  # fmt: skip
-    segs = _segments(s)
-    pairs = np.array([k for a, b in segs for k in range(a, b - 1)], dtype=np.int64)
-    R = T[:, :3, :3]
-    dR = np.einsum("kji,kjl->kil", R[pairs], R[pairs + 1])
-    ds = s[pairs + 1] - s[pairs]
-    w_vis = Rotation.from_matrix(dR).as_rotvec() / ds[:, None]
-    a0, b0 = s[pairs], s[pairs + 1]
-    cum_g = _cumulative(ti, g_imu)
+        raise ConfigError(
+            f"camera-imu: only {len(s)} poses fall inside the IMU recording "
+            f"[{ti[0]:.2f}, {ti[-1]:.2f}] s; are the pose and IMU stamps on the same clock?"
+        )
+    return s, T, ti, g_imu, a_imu
 
-    def gyro_mean(d: float) -> F64:
-        return _interval_mean(ti, cum_g, a0 - d, b0 - d)
 
-    # --- 3. coarse offset from the rate magnitudes
-    mag_v = np.linalg.norm(w_vis, axis=1)
+def _coarse_offset(mag_v: F64, gyro_mean: Callable[[float], F64], max_offset_s: float) -> float:
+    """Step 3: the lag [s] maximising the correlation of the visual and gyro rate magnitudes (1 ms steps,
+    parabolic peak)."""
     lags = np.arange(-max_offset_s, max_offset_s + 1e-9, 0.001)
     corr = np.empty(len(lags))
     for j, d in enumerate(lags):
@@ -209,19 +207,34 @@ def estimate_camera_imu(
         den = c0 - 2 * c1 + c2
         if den < 0:
             d0 += 0.001 * 0.5 * (c0 - c2) / den
-    # --- 4. rotation (Kabsch on centred rates) and joint refinement with offset and gyro bias
+    return d0
+
+
+@dataclass
+class _RotationFit:
+    """Step 4's result: rotation camera←IMU, offset [s], gyro bias [rad/s], residuals, 1-sigmas [deg, s]."""
+
+    R: F64
+    offset_s: float
+    gyro_bias: F64
+    residuals: F64
+    sigma_rotation_deg: float
+    sigma_offset_s: float
+
+
+def _rotation_fit(w_vis: F64, gyro_mean: Callable[[float], F64], d0: float) -> _RotationFit:
+    """Step 4: Kabsch on the centred rates, then robust joint refinement of rotation, offset and gyro bias."""
     gm = gyro_mean(d0)
     R_ci = _kabsch(w_vis - w_vis.mean(0), gm - gm.mean(0))
     b_g = gm.mean(0) - R_ci.T @ w_vis.mean(0)
 
     def resid(x: F64) -> F64:
         Rx = Rotation.from_rotvec(x[:3]).as_matrix() @ R_ci
-        return (w_vis - (gyro_mean(float(x[3])) - x[4:7]) @ Rx.T).ravel()
+        out: F64 = (w_vis - (gyro_mean(float(x[3])) - x[4:7]) @ Rx.T).ravel()
+        return out
 
     x0 = np.concatenate([np.zeros(3), [d0], b_g])
     sol = least_squares(resid, x0, loss="soft_l1", f_scale=0.05, x_scale=[0.01, 0.01, 0.01, 0.001, 0.001, 0.001, 0.001])
-    R_est = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ R_ci
-    d_est, bg_est = float(sol.x[3]), sol.x[4:7].copy()
     res = resid(sol.x)
     dof = max(1, res.size - 7)
     sig2 = float(np.sum(res**2) / dof)
@@ -229,32 +242,83 @@ def estimate_camera_imu(
         cov = np.linalg.inv(sol.jac.T @ sol.jac) * sig2
     except np.linalg.LinAlgError:
         cov = np.full((7, 7), np.inf)
-    sig_rot = float(np.rad2deg(np.sqrt(np.max(np.diag(cov)[:3]))))
-    sig_off = float(np.sqrt(cov[3, 3]))
+    return _RotationFit(
+        R=Rotation.from_rotvec(sol.x[:3]).as_matrix() @ R_ci,
+        offset_s=float(sol.x[3]),
+        gyro_bias=sol.x[4:7].copy(),
+        residuals=res,
+        sigma_rotation_deg=float(np.rad2deg(np.sqrt(np.max(np.diag(cov)[:3])))),
+        sigma_offset_s=float(np.sqrt(cov[3, 3])),
+    )
+
+
+def estimate_camera_imu(
+    pose_stamps_s: ArrayLike,
+    T_world_camera: ArrayLike,
+    imu_t_s: ArrayLike,
+    gyro: ArrayLike,
+    accel: ArrayLike,
+    *,
+    prior_T_camera_imu: ArrayLike,
+    prior_time_offset_s: float = 0.0,
+    max_offset_s: float = 0.1,
+    gravity: float = 9.81,
+) -> CameraImuResult:
+    """Estimate the camera–IMU calibration (see the module docstring).
+
+    pose_stamps_s (N,) image stamps [s]; T_world_camera (N,4,4), world z up; imu_t_s (M,) [s];
+    gyro (M,3) [rad/s], accel (M,3) [m/s^2] in the IMU frame; prior_T_camera_imu (4,4): the mounting kept
+    for what the motion does not observe; max_offset_s: the offset search range [s].
+    """
+    s, T, ti, g_imu, a_imu = _prepared_inputs(pose_stamps_s, T_world_camera, imu_t_s, gyro, accel, max_offset_s)
+    T0 = np.asarray(prior_T_camera_imu, dtype=np.float64).reshape(4, 4)
+    # --- 1. visual body rates over consecutive pose pairs (not across a tracking gap)
+    segs = _segments(s)
+    pairs = np.array([k for a, b in segs for k in range(a, b - 1)], dtype=np.int64)
+    R = T[:, :3, :3]
+    dR = np.einsum("kji,kjl->kil", R[pairs], R[pairs + 1])
+    ds = s[pairs + 1] - s[pairs]
+    w_vis = Rotation.from_matrix(dR).as_rotvec() / ds[:, None]
+    a0, b0 = s[pairs], s[pairs + 1]
+    cum_g = _cumulative(ti, g_imu)
+
+    # --- 2. the gyro's mean rate over the same intervals, shifted by d
+    def gyro_mean(d: float) -> F64:
+        return _interval_mean(ti, cum_g, a0 - d, b0 - d)
+
+    mag_v = np.linalg.norm(w_vis, axis=1)
+    fit = _rotation_fit(w_vis, gyro_mean, _coarse_offset(mag_v, gyro_mean, max_offset_s))
+    sig_rot, sig_off, d_est = fit.sigma_rotation_deg, fit.sigma_offset_s, fit.offset_s
     spread = np.linalg.svd(w_vis - w_vis.mean(0), compute_uv=False) / np.sqrt(len(w_vis))
     warnings: list[str] = []
     observed = {"rotation": True, "time_offset": True, "lever_arm": True}
-    R_prior = T0[:3, :3]
     if not (sig_rot <= ROTATION_SIGMA_MAX_DEG and spread.min() >= MIN_RATE_SPREAD_RAD_S):
         observed["rotation"] = False
-        warnings.append(f"rotation not observed (1-sigma {sig_rot:.3f} deg, least-excited axis "
-                        f"{spread.min():.3f} rad/s): rotate the tablet about all three axes; kept the prior "
-                        "rotation")  # fmt: skip
+        warnings.append(
+            f"rotation not observed (1-sigma {sig_rot:.3f} deg, least-excited axis "
+            f"{spread.min():.3f} rad/s): rotate the tablet about all three axes; kept the prior rotation"
+        )
     if not sig_off <= OFFSET_SIGMA_MAX_S or abs(d_est) >= max_offset_s - 0.002:
         observed["time_offset"] = False
-        warnings.append(f"time offset not observed (estimate {d_est * 1e3:+.1f} ms, 1-sigma {sig_off * 1e3:.2f} ms, "
-                        f"search +-{max_offset_s * 1e3:.0f} ms): move faster, with stops and starts; kept "
-                        f"{prior_time_offset_s * 1e3:+.1f} ms")  # fmt: skip
-    R_use = R_est if observed["rotation"] else R_prior
+        warnings.append(
+            f"time offset not observed (estimate {d_est * 1e3:+.1f} ms, 1-sigma {sig_off * 1e3:.2f} ms, "
+            f"search +-{max_offset_s * 1e3:.0f} ms): move faster, with stops and starts; kept "
+            f"{prior_time_offset_s * 1e3:+.1f} ms"
+        )
+    R_use = fit.R if observed["rotation"] else T0[:3, :3]
     d_use = d_est if observed["time_offset"] else float(prior_time_offset_s)
     # --- 5. lever arm and accelerometer bias
-    lever, ba, sig_lev, acc_rms, lever_exc = _lever_arm(s, T, segs, ti, g_imu, a_imu, R_use, d_use, bg_est, gravity)
+    lever, ba, sig_lev, acc_rms, lever_exc = _lever_arm(
+        s, T, segs, ti, g_imu, a_imu, R_use, d_use, fit.gyro_bias, gravity
+    )
     if lever is None or not (sig_lev <= LEVER_SIGMA_MAX_M and lever_exc >= MIN_LEVER_EXCITATION):
         observed["lever_arm"] = False
-        warnings.append(f"lever arm not observed (1-sigma {sig_lev * 100:.1f} cm, excitation {lever_exc:.2f} < "
-                        f"{MIN_LEVER_EXCITATION} m/s^2 per m): needs fast turns about all axes (peak "
-                        f"{float(np.max(mag_v)):.2f} rad/s) while tracked; kept the prior "
-                        f"{np.array2string(T0[:3, 3] * 100, precision=1)} cm")  # fmt: skip
+        warnings.append(
+            f"lever arm not observed (1-sigma {sig_lev * 100:.1f} cm, excitation {lever_exc:.2f} < "
+            f"{MIN_LEVER_EXCITATION} m/s^2 per m): needs fast turns about all axes (peak "
+            f"{float(np.max(mag_v)):.2f} rad/s) while tracked; kept the prior "
+            f"{np.array2string(T0[:3, 3] * 100, precision=1)} cm"
+        )
         lever = T0[:3, 3].copy()
     T_out = np.eye(4)
     T_out[:3, :3] = R_use
@@ -266,12 +330,24 @@ def estimate_camera_imu(
         "peak_rate_rad_s": float(np.max(mag_v)),
         "lever_excitation_m_s2_per_m": float(lever_exc),
     }
-    return CameraImuResult(T_out, d_use, bg_est, ba, sig_rot, sig_off, sig_lev,
-                           float(np.sqrt(np.mean(res**2))), acc_rms, observed, excitation, warnings)  # fmt: skip
+    gyro_rms = float(np.sqrt(np.mean(fit.residuals**2)))
+    return CameraImuResult(
+        T_out, d_use, fit.gyro_bias, ba, sig_rot, sig_off, sig_lev, gyro_rms, acc_rms, observed, excitation, warnings
+    )
 
 
-def _lever_arm(s: F64, T: F64, segs: list[tuple[int, int]], ti: F64, g_imu: F64, a_imu: F64, R_ci: F64, d: float,
-               b_g: F64, gravity: float) -> tuple[F64 | None, F64, float, float, float]:  # fmt: skip
+def _lever_arm(
+    s: F64,
+    T: F64,
+    segs: list[tuple[int, int]],
+    ti: F64,
+    g_imu: F64,
+    a_imu: F64,
+    R_ci: F64,
+    d: float,
+    b_g: F64,
+    gravity: float,
+) -> tuple[F64 | None, F64, float, float, float]:
     """(lever arm or None, accel bias, lever 1-sigma [m], accel residual RMS, lever excitation) by linear LS."""
     cum_a = _cumulative(ti, a_imu)
     w_cam_imu = (g_imu - b_g) @ R_ci.T  # camera-frame rates at the IMU rate

@@ -25,6 +25,8 @@ def run(args: argparse.Namespace) -> int:
     except RockARError as exc:
         print(f"rockar calibrate board: {exc}", file=sys.stderr)
         return 2
-    print(f"wrote {args.out}: {spec.describe()}; print at 100 % (actual size) and check one square with a ruler; "
-          "calibrate with the same --board/--squares/--square-mm/--marker-mm/--dictionary")  # fmt: skip
+    print(
+        f"wrote {args.out}: {spec.describe()}; print at 100 % (actual size) and check one square with a ruler; "
+        "calibrate with the same --board/--squares/--square-mm/--marker-mm/--dictionary"
+    )
     return 0

@@ -7,7 +7,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TextIO
 
 from rock_msgs_py.errors import ConfigError, RockARError
 from rock_tracking.calib.camera import (
@@ -18,6 +18,7 @@ from rock_tracking.calib.camera import (
     calibrate_views,
     output_camera,
 )
+from rock_tracking.ingest.camera import CameraSource, ImageFolderSource, V4l2CameraSource, VideoFileSource
 
 
 def add_board_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,10 +55,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--k3", action="store_true", help="also estimate k3 (wide-angle lenses)")
 
 
-def open_source(source: str, width: int, height: int) -> Any:
+def open_source(source: str, width: int, height: int) -> CameraSource:
     """Image folder, video file or V4L2 device (rock_tracking.ingest.camera sources)."""
-    from rock_tracking.ingest.camera import ImageFolderSource, V4l2CameraSource, VideoFileSource
-
     path = Path(source)
     if path.is_dir():
         return ImageFolderSource(path)
@@ -68,8 +67,17 @@ def open_source(source: str, width: int, height: int) -> Any:
     raise ConfigError(f"{source}: no such image folder, video file or /dev/video device")
 
 
-def collect(src: Any, spec: BoardSpec, *, min_views: int, max_views: int, every: int = 1, max_frames: int = 0,
-            live: bool = False, out: Any = None) -> ViewCollector:  # fmt: skip
+def collect(
+    src: CameraSource,
+    spec: BoardSpec,
+    *,
+    min_views: int,
+    max_views: int,
+    every: int = 1,
+    max_frames: int = 0,
+    live: bool = False,
+    out: TextIO | None = None,
+) -> ViewCollector:
     """Detect the board on the frames of ``src``, keeping views and printing the coverage summary."""
     out = sys.stderr if out is None else out
     det = BoardDetector(spec)
@@ -83,8 +91,10 @@ def collect(src: Any, spec: BoardSpec, *, min_views: int, max_views: int, every:
                 if not live or src.finished:
                     break
                 if time.monotonic() - idle_since > 10.0:
-                    raise ConfigError(f"{getattr(src, 'name', 'camera')}: no frames for 10 s "
-                                      f"({getattr(src, 'last_error', '') or 'device unavailable'})")  # fmt: skip
+                    raise ConfigError(
+                        f"{getattr(src, 'name', 'camera')}: no frames for 10 s "
+                        f"({getattr(src, 'last_error', '') or 'device unavailable'})"
+                    )
                 time.sleep(0.02)
                 continue
             idle_since = time.monotonic()
@@ -95,8 +105,10 @@ def collect(src: Any, spec: BoardSpec, *, min_views: int, max_views: int, every:
             if col is None:
                 col = ViewCollector(w, h, min_views=min_views, max_views=max_views)
             elif (w, h) != (col.width, col.height):
-                raise ConfigError(f"{frame.source}: image {w}x{h} differs from the first ({col.width}x{col.height}); "
-                                  "calibrate one resolution at a time")  # fmt: skip
+                raise ConfigError(
+                    f"{frame.source}: image {w}x{h} differs from the first ({col.width}x{col.height}); "
+                    "calibrate one resolution at a time"
+                )
             col.add(det(frame.image))
             now = time.monotonic()
             if now - last_print > (0.5 if tty else 5.0):
@@ -120,8 +132,15 @@ def run(args: argparse.Namespace) -> int:
         src = open_source(str(args.source), args.width, args.height)
         live = not Path(str(args.source)).exists() or str(args.source).startswith("/dev/")
         print(f"board: {spec.describe()}", file=sys.stderr)
-        col = collect(src, spec, min_views=args.min_views, max_views=args.max_views, every=args.every,
-                      max_frames=args.max_frames, live=live)  # fmt: skip
+        col = collect(
+            src,
+            spec,
+            min_views=args.min_views,
+            max_views=args.max_views,
+            every=args.every,
+            max_frames=args.max_frames,
+            live=live,
+        )
         res = calibrate_views(col, max_rms_px=args.max_rms_px, fix_k3=not args.k3, camera_name=args.camera_name)
         print(res.report())
         cam, note = res.camera, f"calibration at {res.camera.width}x{res.camera.height} (the resolution used)"

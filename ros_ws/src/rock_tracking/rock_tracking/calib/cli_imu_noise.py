@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from rock_msgs_py.errors import ConfigError, RockARError
+from rock_tracking.bag import open_bag
 from rock_tracking.calib.cli_camera_imu import read_imu
 from rock_tracking.calib.imu_noise import allan_noise, plot_allan
 from rock_tracking.vio.calibration import CameraImuCalibration, load_calibration
@@ -17,14 +18,16 @@ from rock_tracking.vio.calibration import CameraImuCalibration, load_calibration
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("bag", type=Path, help="rosbag2 directory or .mcap with imu/data_raw, the tablet lying still")
-    p.add_argument("--out", required=True, type=Path,
-                   help="calibration file: created, or its noise keys updated (the other keys are kept)")  # fmt: skip
+    p.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="calibration file: created, or its noise keys updated (the other keys are kept)",
+    )
     p.add_argument("--plot", type=Path, default=None, help="Allan deviation plot PNG (default: next to --out)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_tracking.bag import open_bag
-
     try:
         if not args.bag.exists():
             raise ConfigError(f"{args.bag}: no such bag")

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from rock_msgs_py.errors import ConfigError
 
@@ -115,7 +114,7 @@ def _axes(x: F64, rate: float) -> AllanAxis:
     return AllanAxis(t_out, np.vstack(devs), float(np.mean(f[:, 0])), K, float(np.mean(f[:, 2])))
 
 
-def allan_noise(t_s: Any, gyro: Any, accel: Any, *, max_rate_rad_s: float = 0.05) -> AllanResult:
+def allan_noise(t_s: ArrayLike, gyro: ArrayLike, accel: ArrayLike, *, max_rate_rad_s: float = 0.05) -> AllanResult:
     """Allan-variance noise model of a static recording: t_s (N,) [s], gyro (N,3) [rad/s], accel (N,3) [m/s^2].
 
     ConfigError when the recording is too short (< 60 s) or clearly not static.
@@ -131,21 +130,27 @@ def allan_noise(t_s: Any, gyro: Any, accel: Any, *, max_rate_rad_s: float = 0.05
     rate = 1.0 / float(np.median(dt))
     seconds = float(t[-1] - t[0])
     if seconds < 60.0:
-        raise ConfigError(f"imu-noise: the recording is {seconds:.0f} s; record >= 60 s (better 20 min or more for "
-                          "the bias random walk) with the tablet lying still")  # fmt: skip
+        raise ConfigError(
+            f"imu-noise: the recording is {seconds:.0f} s; record >= 60 s (better 20 min or more for "
+            "the bias random walk) with the tablet lying still"
+        )
     warnings = []
     gaps = int(np.count_nonzero(dt > 2.5 / rate))
     if gaps:
         warnings.append(f"{gaps} gaps in the IMU stream: the Allan deviation treats it as uniformly sampled")
     moving = float(np.mean(np.linalg.norm(g - np.median(g, axis=0), axis=1) > max_rate_rad_s))
     if moving > 0.01:
-        raise ConfigError(f"imu-noise: the tablet moved ({moving:.0%} of the samples turn faster than "
-                          f"{max_rate_rad_s} rad/s): lay it still on a table for the whole recording")  # fmt: skip
+        raise ConfigError(
+            f"imu-noise: the tablet moved ({moving:.0%} of the samples turn faster than "
+            f"{max_rate_rad_s} rad/s): lay it still on a table for the whole recording"
+        )
     res = AllanResult(_axes(g, rate), _axes(a, rate), rate, seconds, warnings)
     for name, ax in (("gyro", res.gyro), ("accel", res.accel)):
         if not np.isfinite(ax.random_walk):
-            res.warnings.append(f"{name} bias random walk not observed ({seconds:.0f} s recording; the +1/2 slope "
-                                "needs ~20 min or more): keeping the VIO's value")  # fmt: skip
+            res.warnings.append(
+                f"{name} bias random walk not observed ({seconds:.0f} s recording; the +1/2 slope "
+                "needs ~20 min or more): keeping the VIO's value"
+            )
     return res
 
 
@@ -161,8 +166,9 @@ def plot_allan(res: AllanResult, path: str | Path) -> Path:
         for j, c in enumerate("xyz"):
             ax.loglog(a.taus, a.adev[j], label=f"{c}")
         if np.isfinite(a.noise_density):
-            ax.loglog(a.taus, a.noise_density / np.sqrt(a.taus), "k--", lw=1,
-                      label=f"N = {a.noise_density:.3g} {unit}/√Hz")  # fmt: skip
+            ax.loglog(
+                a.taus, a.noise_density / np.sqrt(a.taus), "k--", lw=1, label=f"N = {a.noise_density:.3g} {unit}/√Hz"
+            )
         if np.isfinite(a.random_walk):
             ax.loglog(a.taus, a.random_walk * np.sqrt(a.taus / 3.0), "k:", lw=1, label=f"K = {a.random_walk:.3g}")
         ax.set_xlabel("τ [s]")

@@ -12,9 +12,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from rock_msgs_py.camera import PinholeCamera
@@ -33,8 +35,9 @@ class BoardRenderer:
     """Renders ``spec`` at pose (R_camera_board, t) [m] through (K, D): pixel -> undistorted ray -> board plane
     -> board texture (bilinear), then a Gaussian blur and sensor noise."""
 
-    def __init__(self, spec: BoardSpec, K: np.ndarray = TRUE_K, D: np.ndarray = TRUE_D,
-                 size: tuple[int, int] = SIZE) -> None:  # fmt: skip
+    def __init__(
+        self, spec: BoardSpec, K: np.ndarray = TRUE_K, D: np.ndarray = TRUE_D, size: tuple[int, int] = SIZE
+    ) -> None:
         self.spec, self.size = spec, size
         self.margin = PX_PER_SQUARE // 2
         self.texture = board_image(spec, PX_PER_SQUARE, self.margin).astype(np.float32)
@@ -42,14 +45,17 @@ class BoardRenderer:
         uv = np.stack(np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)), -1).reshape(-1, 2)
         cam = PinholeCamera(w, h, K, D)
         # 2 x 2 supersampling (pixel area integration): rays through the four quarter-pixel offsets
-        self.rays = [np.column_stack([cam.undistort_points(uv + off), np.ones(len(uv))])
-                     for off in ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))]  # fmt: skip
+        self.rays = [
+            np.column_stack([cam.undistort_points(uv + off), np.ones(len(uv))])
+            for off in ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))
+        ]
 
-    def render(self, R: np.ndarray, t: np.ndarray, rng: np.random.Generator, blur_sigma: float = 0.8,
-               noise_sigma: float = 2.0) -> np.ndarray:  # fmt: skip
+    def render(
+        self, R: np.ndarray, t: np.ndarray, rng: np.random.Generator, blur_sigma: float = 0.8, noise_sigma: float = 2.0
+    ) -> np.ndarray:
         n = R[:, 2]
         scale = PX_PER_SQUARE / self.spec.square_m
-        img = np.zeros((self.size[1], self.size[0]), np.float32)
+        img: NDArray[np.floating[Any]] = np.zeros((self.size[1], self.size[0]), np.float32)
         for rays in self.rays:
             s = (n @ t) / (rays @ n)
             Xb = (rays * s[:, None] - t) @ R  # R^T (Xc - t), board frame [m]
@@ -59,13 +65,14 @@ class BoardRenderer:
             sub[(s <= 0).reshape(sub.shape)] = 120.0
             img += 0.25 * sub
         if blur_sigma > 0:
-            img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
-        img = img + rng.normal(0.0, noise_sigma, img.shape)
-        return np.clip(img, 0, 255).astype(np.uint8)
+            img = np.asarray(cv2.GaussianBlur(img, (0, 0), blur_sigma), dtype=np.float32)
+        noisy = img + rng.normal(0.0, noise_sigma, img.shape)
+        return np.clip(noisy, 0, 255).astype(np.uint8)
 
 
-def board_poses(spec: BoardSpec, n: int, seed: int, K: np.ndarray = TRUE_K,
-                size: tuple[int, int] = SIZE) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+def board_poses(
+    spec: BoardSpec, n: int, seed: int, K: np.ndarray = TRUE_K, size: tuple[int, int] = SIZE
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """``n`` board poses spread over the image and tilted up to 40 deg (seeded)."""
     rng = np.random.default_rng(seed)
     bw, bh = spec.size_m
@@ -73,8 +80,8 @@ def board_poses(spec: BoardSpec, n: int, seed: int, K: np.ndarray = TRUE_K,
     tilts = [(0, 0), (30, 0), (-30, 0), (0, 30), (0, -30), (25, 25), (-25, 25), (25, -25), (-25, -25)]
     out = []
     for k in range(n):
-        ax, ay = tilts[k % len(tilts)]
-        ax, ay = ax + rng.uniform(-8, 8), ay + rng.uniform(-8, 8)
+        tilt_x, tilt_y = tilts[k % len(tilts)]
+        ax, ay = tilt_x + rng.uniform(-8, 8), tilt_y + rng.uniform(-8, 8)
         R = Rotation.from_euler("xyz", [ax, ay, rng.uniform(-15, 15)], degrees=True).as_matrix()
         dist = rng.uniform(0.32, 0.5)
         # board centre aimed at a pixel spread over the image (a 3 x 3 pattern plus jitter)
@@ -87,8 +94,14 @@ def board_poses(spec: BoardSpec, n: int, seed: int, K: np.ndarray = TRUE_K,
     return out
 
 
-def excited_trajectory(seconds: float, seed: int, *, amplitude_deg: float = 30.0, offset_m: float = 0.12,
-                       hold_s: tuple[float, float] = (0.5, 0.9)) -> HandheldTrajectory:  # fmt: skip
+def excited_trajectory(
+    seconds: float,
+    seed: int,
+    *,
+    amplitude_deg: float = 30.0,
+    offset_m: float = 0.12,
+    hold_s: tuple[float, float] = (0.5, 0.9),
+) -> HandheldTrajectory:
     """A tablet waved in front of a target: keyframes every ``hold_s`` seconds with pan / tilt / roll up to
     ``amplitude_deg`` and offsets up to ``offset_m`` (the motion ``rockar calibrate camera-imu`` asks for)."""
     rng = np.random.default_rng([seed, 24])
@@ -113,15 +126,24 @@ class CalibrationRecording:
     time_offset_s: float
 
 
-def calibration_recording(T_camera_imu: np.ndarray, time_offset_s: float, *, seconds: float = 40.0, seed: int = 0,
-                          rate_hz: float = 30.0, pose_noise_deg: float = 0.02, pose_noise_m: float = 0.001,
-                          noise: ImuNoise | None = None, trajectory: HandheldTrajectory | None = None
-                          ) -> CalibrationRecording:  # fmt: skip
+def calibration_recording(
+    T_camera_imu: np.ndarray,
+    time_offset_s: float,
+    *,
+    seconds: float = 40.0,
+    seed: int = 0,
+    rate_hz: float = 30.0,
+    pose_noise_deg: float = 0.02,
+    pose_noise_m: float = 0.001,
+    noise: ImuNoise | None = None,
+    trajectory: HandheldTrajectory | None = None,
+) -> CalibrationRecording:
     """Poses at ``rate_hz`` (exposure times k / rate, stamped ``+ time_offset_s``) with tracker-like noise, and
     the 200 Hz IMU through ``T_camera_imu`` (tablet-grade noise, seeded)."""
     traj = trajectory or excited_trajectory(seconds, seed)
-    imu = synthesize_imu(traj, ImuModel(T_camera_imu=np.asarray(T_camera_imu, float), noise=noise or ImuNoise()),
-                         seed=seed)  # fmt: skip
+    imu = synthesize_imu(
+        traj, ImuModel(T_camera_imu=np.asarray(T_camera_imu, float), noise=noise or ImuNoise()), seed=seed
+    )
     rng = np.random.default_rng([seed, 25])
     t = np.arange(0.3, traj.duration - 0.3, 1.0 / rate_hz)
     T = traj.pose(t).copy()
