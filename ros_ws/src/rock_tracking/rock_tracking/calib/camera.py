@@ -125,6 +125,7 @@ def write_board_pdf(spec: BoardSpec, path: str | Path, paper: str = "A4") -> Pat
 
     Print at 100 % ("actual size") and measure a square: the calibration takes ``square_m`` as printed.
     """
+    # Imported here: matplotlib with pyplot takes about 1.4 s to import (measured), and only this function plots.
     import matplotlib
 
     matplotlib.use("Agg")

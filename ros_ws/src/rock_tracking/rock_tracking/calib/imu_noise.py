@@ -156,6 +156,7 @@ def allan_noise(t_s: ArrayLike, gyro: ArrayLike, accel: ArrayLike, *, max_rate_r
 
 def plot_allan(res: AllanResult, path: str | Path) -> Path:
     """Log-log Allan deviation per axis with the fitted white-noise and random-walk lines (PNG)."""
+    # Imported here: matplotlib with pyplot takes about 1.4 s to import (measured), and only this function plots.
     import matplotlib
 
     matplotlib.use("Agg")

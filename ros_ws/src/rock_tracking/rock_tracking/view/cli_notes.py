@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from rock_msgs_py.errors import RockARError
+from rock_tracking.view.notes import NOTES_FILE, NoteStore
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,8 +37,6 @@ def choose_format(out: Path, fmt: str | None, crs: str | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_tracking.view.notes import NOTES_FILE, NoteStore
-
     src = Path(args.source).expanduser()
     try:
         if src.is_dir():

@@ -18,6 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from rock_tracking.nodes.field_view import state_dir_default, write_private
+
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome")
 #: nothing of the browser reaches the network on its own (updates, sync, first-run pages)
 CHROMIUM_FLAGS = [
@@ -57,8 +59,6 @@ def find_chromium() -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_tracking.nodes.field_view import state_dir_default, write_private
-
     state = Path(args.state_dir).expanduser() if args.state_dir else state_dir_default()
     info_file = state / "view.json"
     try:

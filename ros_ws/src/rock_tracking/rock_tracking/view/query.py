@@ -171,6 +171,8 @@ class SiteQuery:
         max_range_m: float = 500.0,
         set_orientations: list[tuple[float, float]] | None = None,
     ) -> None:
+        # Imported on use: SiteGeometry loads Open3D (1.1-1.9 s, measured); the field view serves its page
+        # before the site is loaded in the background.
         from rock_tracking.vio.geometry import SiteGeometry
 
         if not (max_gap_m > 0 and k >= 1 and max_range_m > 0):
@@ -204,6 +206,7 @@ class SiteQuery:
     def load(cls, site_dir: str | Path, mesh: str | Path | None = None, **kwargs: Any) -> SiteQuery:
         """A query over ``rockar prepare all --out site_dir``; ``mesh``: the site mesh (default: the one the
         template stage used, ``template/template.json`` ``params.source.mesh``). kwargs as for the class."""
+        # Imported on use, like SiteGeometry: these readers take about 0.9-1.2 s to import (measured).
         from rock_susceptibility.cloud_io import read_cloud, read_mesh
         from rock_susceptibility.discontinuities.outputs import load_joint_sets
         from rock_susceptibility.kin_outputs import load_layers
@@ -303,8 +306,9 @@ class SiteQuery:
             if np.isfinite(dm):
                 susceptibility[mech] = float(self.layers[mech][1][int(im)])
         if not ok.any():
-            return QueryResult(float(uv[0]), float(uv[1]), X, t, None, None, None, None, None, susceptibility,
-                               math.inf, self.origin)  # fmt: skip
+            return QueryResult(
+                float(uv[0]), float(uv[1]), X, t, None, None, None, None, None, susceptibility, math.inf, self.origin
+            )
         d, i = dist[ok], idx[ok]
         w = 1.0 / (d + 0.25 * self.max_gap_m)
         set_idx = _vote(self.set_index[i], w)
