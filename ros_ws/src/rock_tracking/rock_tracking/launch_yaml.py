@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
 from rock_msgs_py.errors import ConfigError
 
@@ -52,7 +53,7 @@ class LaunchYamlError(ConfigError):
     """A ros2 launch YAML file outside the supported subset, or with a bad entry (message names both)."""
 
 
-def is_launch_file(raw: Any) -> bool:
+def is_launch_file(raw: object) -> bool:
     """True for a parsed ros2 launch YAML document (a mapping with the single key ``launch``)."""
     return isinstance(raw, dict) and "launch" in raw
 
@@ -72,13 +73,8 @@ def find_pkg_share(package: str, where: str) -> Path:
     """The share directory of ``package``: the ament index (AMENT_PREFIX_PATH), else, for RockAR's editable
     ament_python packages, their source directory (it holds package.xml and config/ as share/ would)."""
     try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        try:
-            return Path(get_package_share_directory(package))
-        except (PackageNotFoundError, LookupError, ValueError):
-            pass
-    except ImportError:  # pragma: no cover - the wheels ship ament_index_python
+        return Path(get_package_share_directory(package))
+    except (PackageNotFoundError, LookupError, ValueError):
         pass
     try:
         mod = importlib.import_module(package)

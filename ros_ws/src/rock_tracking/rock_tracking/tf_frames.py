@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
 from rock_msgs_py import contract as C
@@ -110,8 +111,6 @@ def pose_transform(
 def tf_message_cdr(transforms: list[tuple[int, FrameTransform]]) -> bytes:
     """A ``tf2_msgs/msg/TFMessage`` as CDR bytes from (stamp [ns], transform) pairs, serialized with rosbags'
     Jazzy typestore: how recordings get /tf and /tf_static where ``tf2_msgs`` is not built."""
-    from rosbags.typesys import Stores, get_typestore
-
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     items: list[Any] = []

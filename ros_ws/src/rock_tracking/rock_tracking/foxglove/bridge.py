@@ -28,11 +28,12 @@ from foxglove.channels import (
     PoseInFrameChannel,
     SceneUpdateChannel,
 )
-from foxglove.websocket import ServerListener
+from foxglove.websocket import ChannelView, Client, ServerListener
 
 from rock_msgs_py.errors import ConfigError
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk 0.30 speaks this (the successor of foxglove.websocket.v1)
+# Any: each SDK channel class has its own message type; a topic's kind picks the class at run time.
 CHANNEL_KINDS: dict[str, Any] = {
     "image": CompressedImageChannel,
     "pose": PoseInFrameChannel,
@@ -85,14 +86,14 @@ class FoxgloveBridge(ServerListener):
         return int(self.server.port)
 
     # --- SDK listener callbacks (SDK threads) --------------------------------------------
-    def on_subscribe(self, client: Any, channel: Any) -> None:
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
         with self._lock:
             self._subscribers.setdefault(int(channel.id), set()).add(int(client.id))
             topic = self._topic_of.get(int(channel.id))
             if topic in self._latched:
                 self._resend.add(topic)
 
-    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+    def on_unsubscribe(self, client: Client, channel: ChannelView) -> None:
         with self._lock:
             self._subscribers.get(int(channel.id), set()).discard(int(client.id))
 
