@@ -27,10 +27,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.pose import pose_cov_stamped_to_matrix, pose_stamped_to_matrix, stamp_to_ns
-from rock_tracking.bag import decode, open_bag
+from rock_tracking.bag import BagReader, decode, open_bag
 from rock_tracking.video import webm_copy
 
 SOURCES = (C.POSE_SOURCE_EDGE, C.POSE_SOURCE_VIO, C.POSE_SOURCE_NONE)
@@ -106,90 +107,124 @@ class SessionAnalysis:
         }
 
 
-def analyse_session(bag_path: str | Path) -> SessionAnalysis:
-    """Read a recorded session bag and compute the report's series."""
-    reader = open_bag(bag_path)
+def _abs(topic: str) -> str:
+    return "/" + topic.lstrip("/")
+
+
+CAMERA_TOPICS = {_abs(C.TOPIC_IMAGE), _abs(C.TOPIC_IMAGE_COMPRESSED)}
+OVERLAY_TOPICS = {_abs(C.TOPIC_OVERLAY), _abs(C.TOPIC_OVERLAY_COMPRESSED)}
+
+
+@dataclass
+class _SessionMessages:
+    """The report's inputs read from a bag (times in ns: stamps, or the recorder's log times)."""
+
+    #: image stamp -> recorder receive times of the camera frame (several when a bag is replayed in a loop)
+    cam_log: dict[int, list[int]] = field(default_factory=dict)
+    #: overlay topic -> (image stamp, log time) of each overlay frame
+    overlay_log: dict[str, list[tuple[int, int]]] = field(default_factory=lambda: {t: [] for t in OVERLAY_TOPICS})
+    poses: list[tuple[int, NDArray[np.float64]]] = field(default_factory=list)
+    gt: dict[int, NDArray[np.float64]] = field(default_factory=dict)
+    #: (log time, pose source) of each pose status
+    status: list[tuple[int, str]] = field(default_factory=list)
+    #: (log time, inlier ratio, state) of each edge tracker result
+    edge: list[tuple[int, float, str]] = field(default_factory=list)
+
+
+def _read_session(reader: BagReader) -> _SessionMessages:
+    """One pass over the topics the report uses."""
     topics = reader.topics
-    counts = {name: n for name, (_, n) in topics.items()}
-
-    def abs_name(t: str) -> str:
-        return "/" + t.lstrip("/")
-
-    cam_topics = {abs_name(C.TOPIC_IMAGE), abs_name(C.TOPIC_IMAGE_COMPRESSED)}
-    overlay_topics = {abs_name(C.TOPIC_OVERLAY), abs_name(C.TOPIC_OVERLAY_COMPRESSED)}
     wanted = [
-        *cam_topics,
-        *overlay_topics,
-        abs_name(C.TOPIC_CAMERA_POSE),
-        abs_name(C.TOPIC_CAMERA_POSE_STATUS),
-        abs_name(C.TOPIC_EDGE_STATUS),
-        abs_name(C.TOPIC_GT_POSE),
+        *CAMERA_TOPICS,
+        *OVERLAY_TOPICS,
+        _abs(C.TOPIC_CAMERA_POSE),
+        _abs(C.TOPIC_CAMERA_POSE_STATUS),
+        _abs(C.TOPIC_EDGE_STATUS),
+        _abs(C.TOPIC_GT_POSE),
     ]
-    wanted = [t for t in wanted if t in topics]
-
-    # image stamp -> recorder receive times of the camera frame (several when a bag is replayed in a loop)
-    cam_log: dict[int, list[int]] = {}
-    overlay_log: dict[str, list[tuple[int, int]]] = {t: [] for t in overlay_topics}
-    poses: list[tuple[int, np.ndarray]] = []
-    gt: dict[int, np.ndarray] = {}
-    status: list[tuple[int, str]] = []
-    edge: list[tuple[int, float, str]] = []
-    for m in reader.messages(wanted):
-        if m.topic in cam_topics or m.topic in overlay_topics:
+    out = _SessionMessages()
+    for m in reader.messages([t for t in wanted if t in topics]):
+        if m.topic in CAMERA_TOPICS or m.topic in OVERLAY_TOPICS:
             msg = decode(m)
             stamp = stamp_to_ns(msg.header.stamp)
-            if m.topic in cam_topics:
-                cam_log.setdefault(stamp, []).append(m.log_time_ns)
+            if m.topic in CAMERA_TOPICS:
+                out.cam_log.setdefault(stamp, []).append(m.log_time_ns)
             else:
-                overlay_log[m.topic].append((stamp, m.log_time_ns))
-        elif m.topic == abs_name(C.TOPIC_CAMERA_POSE):
+                out.overlay_log[m.topic].append((stamp, m.log_time_ns))
+        elif m.topic == _abs(C.TOPIC_CAMERA_POSE):
             msg = decode(m)
             try:
                 T, _ = pose_cov_stamped_to_matrix(msg)
             except Exception:  # a NaN pose is a finding of the report, not a crash
                 continue
-            poses.append((stamp_to_ns(msg.header.stamp), T))
-        elif m.topic == abs_name(C.TOPIC_GT_POSE):
+            out.poses.append((stamp_to_ns(msg.header.stamp), T))
+        elif m.topic == _abs(C.TOPIC_GT_POSE):
             msg = decode(m)
-            gt[stamp_to_ns(msg.header.stamp)] = pose_stamped_to_matrix(msg)
-        elif m.topic == abs_name(C.TOPIC_CAMERA_POSE_STATUS):
+            out.gt[stamp_to_ns(msg.header.stamp)] = pose_stamped_to_matrix(msg)
+        elif m.topic == _abs(C.TOPIC_CAMERA_POSE_STATUS):
             values = _status_values(decode(m))
-            status.append((m.log_time_ns, values.get("source", C.POSE_SOURCE_NONE)))
-        elif m.topic == abs_name(C.TOPIC_EDGE_STATUS):
+            out.status.append((m.log_time_ns, values.get("source", C.POSE_SOURCE_NONE)))
+        elif m.topic == _abs(C.TOPIC_EDGE_STATUS):
             values = _status_values(decode(m))
             try:
                 ratio = float(values.get("inlier_ratio", "nan"))
             except ValueError:
                 ratio = float("nan")
             if values.get("state") != C.EDGE_STATE_SKIPPED:  # a frame the busy tracker dropped: no result
-                edge.append((m.log_time_ns, ratio, values.get("state", "")))
+                out.edge.append((m.log_time_ns, ratio, values.get("state", "")))
+    return out
 
+
+def _pose_sources(ms: _SessionMessages, t0: int, log0: int) -> list[str]:
+    """Per pose, the source of the latest status received before it (on the recorder clock)."""
+    status = sorted(ms.status)
+    st_times = np.array([s[0] for s in status], dtype=np.int64)
+    out: list[str] = []
+    for stamp, _ in ms.poses:
+        log_t = ms.cam_log[stamp][0] if stamp in ms.cam_log else log0 + (stamp - t0)
+        i = int(np.searchsorted(st_times, log_t, side="right")) - 1 if st_times.size else -1
+        out.append(status[i][1] if i >= 0 else (status[0][1] if status else C.POSE_SOURCE_NONE))
+    return out
+
+
+def _overlay_latency(ms: _SessionMessages) -> tuple[NDArray[np.float64], int]:
+    """(latency [ms] per overlay frame with a camera frame, overlay frames) of the raw overlay topic, else
+    the compressed one: overlay log time minus that of the latest camera frame with its stamp before it."""
+    for topic in (_abs(C.TOPIC_OVERLAY), _abs(C.TOPIC_OVERLAY_COMPRESSED)):
+        if ms.overlay_log.get(topic):
+            lat = []
+            for s, lt in ms.overlay_log[topic]:
+                before = [c for c in ms.cam_log.get(s, []) if c <= lt]
+                if before:
+                    lat.append((lt - max(before)) * 1e-6)
+            return np.array(lat), len(ms.overlay_log[topic])
+    return np.zeros(0), 0
+
+
+def analyse_session(bag_path: str | Path) -> SessionAnalysis:
+    """Read a recorded session bag and compute the report's series."""
+    reader = open_bag(bag_path)
+    ms = _read_session(reader)
+    cam_log, poses, gt = ms.cam_log, ms.poses, ms.gt
     t0 = min(cam_log) if cam_log else (poses[0][0] if poses else 0)
     log0 = min(min(v) for v in cam_log.values()) if cam_log else 0
     an = SessionAnalysis(
         bag=str(bag_path),
-        counts=counts,
+        counts={name: n for name, (_, n) in reader.topics.items()},
         duration_s=reader.duration_ns * 1e-9,
         t0_ns=t0,
         camera_frames=sum(len(v) for v in cam_log.values()),
     )
-    # pose source per pose: the latest status received before the pose (on the recorder clock)
-    status.sort()
-    st_times = np.array([s[0] for s in status], dtype=np.int64)
-    src_for_pose: list[str] = []
-    for stamp, _ in poses:
-        log_t = cam_log[stamp][0] if stamp in cam_log else log0 + (stamp - t0)
-        i = int(np.searchsorted(st_times, log_t, side="right")) - 1 if st_times.size else -1
-        src_for_pose.append(status[i][1] if i >= 0 else (status[0][1] if status else C.POSE_SOURCE_NONE))
+    src_for_pose = _pose_sources(ms, t0, log0)
     an.pose_t = np.array([(s - t0) * 1e-9 for s, _ in poses])
     an.pose_source = src_for_pose
-    if edge:
-        an.edge_t = np.array([(t - log0) * 1e-9 for t, _, _ in edge])
-        an.edge_inlier = np.array([r for _, r, _ in edge])
-        an.edge_state = [s for _, _, s in edge]
+    if ms.edge:
+        an.edge_t = np.array([(t - log0) * 1e-9 for t, _, _ in ms.edge])
+        an.edge_inlier = np.array([r for _, r, _ in ms.edge])
+        an.edge_state = [s for _, _, s in ms.edge]
     errs = [
         (s, np.linalg.norm(T[:3, 3] - gt[s][:3, 3]), rotation_error_deg(T[:3, :3], gt[s][:3, :3]), src)
-        for (s, T), src in zip(poses, src_for_pose)
+        for (s, T), src in zip(poses, src_for_pose, strict=True)
         if s in gt and src != C.POSE_SOURCE_NONE
     ]
     if errs:
@@ -197,23 +232,15 @@ def analyse_session(bag_path: str | Path) -> SessionAnalysis:
         an.err_trans_m = np.array([e[1] for e in errs])
         an.err_rot_deg = np.array([e[2] for e in errs])
         an.err_source = [e[3] for e in errs]
-    # overlay latency: prefer the raw overlay topic, else the compressed one
-    for topic in (abs_name(C.TOPIC_OVERLAY), abs_name(C.TOPIC_OVERLAY_COMPRESSED)):
-        if overlay_log.get(topic):
-            # the latest camera frame with that stamp received before the overlay
-            lat = []
-            for s, lt in overlay_log[topic]:
-                before = [c for c in cam_log.get(s, []) if c <= lt]
-                if before:
-                    lat.append((lt - max(before)) * 1e-6)
-            an.latency_ms = np.array(lat)
-            an.overlay_frames = len(overlay_log[topic])
-            break
+    latency, overlay_frames = _overlay_latency(ms)
+    if overlay_frames:
+        an.latency_ms, an.overlay_frames = latency, overlay_frames
     return an
 
 
 def plot_session(an: SessionAnalysis, out_dir: Path) -> list[Path]:
     """The report's figures as PNGs in ``out_dir``; returns their paths."""
+    # Imported here: matplotlib with pyplot takes about 1.4 s to import (measured), and only this function plots.
     import matplotlib
 
     matplotlib.use("Agg")
@@ -327,13 +354,20 @@ def write_report(
         ("poses published", summ["poses"]),
         ("pose source share EDGE / VIO / NONE", " / ".join(f"{summ['pose_source_share'][s]:.2f}" for s in SOURCES)),
         ("edge inlier ratio, mean", summ["edge_inlier_ratio_mean"]),
-        ("pose error translation median / p95 [m]", f"{_fmt(summ['pose_error_trans_m']['median'])} / "
-         f"{_fmt(summ['pose_error_trans_m']['p95'])}"),
-        ("pose error rotation median / p95 [deg]", f"{_fmt(summ['pose_error_rot_deg']['median'])} / "
-         f"{_fmt(summ['pose_error_rot_deg']['p95'])}"),
-        ("end-to-end latency p50 / p95 / max [ms]", f"{_fmt(summ['e2e_latency_ms']['median'])} / "
-         f"{_fmt(summ['e2e_latency_ms']['p95'])} / {_fmt(summ['e2e_latency_ms']['max'])}"),
-    ]  # fmt: skip
+        (
+            "pose error translation median / p95 [m]",
+            f"{_fmt(summ['pose_error_trans_m']['median'])} / {_fmt(summ['pose_error_trans_m']['p95'])}",
+        ),
+        (
+            "pose error rotation median / p95 [deg]",
+            f"{_fmt(summ['pose_error_rot_deg']['median'])} / {_fmt(summ['pose_error_rot_deg']['p95'])}",
+        ),
+        (
+            "end-to-end latency p50 / p95 / max [ms]",
+            f"{_fmt(summ['e2e_latency_ms']['median'])} / "
+            f"{_fmt(summ['e2e_latency_ms']['p95'])} / {_fmt(summ['e2e_latency_ms']['max'])}",
+        ),
+    ]
     all_figs: dict[str, Path] = {p.stem.replace("_", " "): p for p in figs}
     all_figs.update(extra_figures or {})
     md = ["# RockAR field session report", "", f"Bag: `{an.bag}`", "", "| figure | value |", "|---|---|"]
@@ -348,10 +382,13 @@ def write_report(
         md += ["", f"## {name}", "", f"![{name}]({path.relative_to(out).as_posix()})"]
     (out / "report.md").write_text("\n".join(md) + "\n")
 
-    h = ["<!doctype html><meta charset='utf-8'><title>RockAR session report</title>",
-         "<style>body{font-family:sans-serif;max-width:1000px;margin:2em auto}td,th{padding:2px 8px}"
-         "table{border-collapse:collapse}tr:nth-child(even){background:#f2f2f2}img{max-width:100%}</style>",
-         "<h1>RockAR field session report</h1>", f"<p>Bag: <code>{html.escape(an.bag)}</code></p><table>"]  # fmt: skip
+    h = [
+        "<!doctype html><meta charset='utf-8'><title>RockAR session report</title>",
+        "<style>body{font-family:sans-serif;max-width:1000px;margin:2em auto}td,th{padding:2px 8px}"
+        "table{border-collapse:collapse}tr:nth-child(even){background:#f2f2f2}img{max-width:100%}</style>",
+        "<h1>RockAR field session report</h1>",
+        f"<p>Bag: <code>{html.escape(an.bag)}</code></p><table>",
+    ]
     h += [f"<tr><td>{html.escape(k)}</td><td>{html.escape(_fmt(v))}</td></tr>" for k, v in rows]
     h.append("</table>")
     if notes:
