@@ -24,10 +24,12 @@ from __future__ import annotations
 import argparse
 import importlib.metadata as md
 import io
+import json
 import math
 import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -36,6 +38,12 @@ from typing import Any
 import yaml
 
 from rock_msgs_py import contract as C
+from rock_msgs_py.image import compressed_to_array
+from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+from rock_tracking.bag import decode, open_bag
+from rock_tracking.launcher import Graph, GraphError, Launcher, load_graph
+from rock_tracking.session_report import analyse_session, write_report
+from rock_tracking.video import VideoWriter
 
 REPO = Path(__file__).resolve().parents[4]
 BAGS = REPO / "bags"
@@ -114,7 +122,26 @@ def build_graph(
     ``site_mesh``: the survey mesh the VIO ray casts its landmarks onto (default: the committed
     synthetic site the sample bags were rendered from; None = triangulated landmarks only)."""
     template = prepared / "template" / "template.json"
-    nodes: list[dict[str, Any]] = [
+    nodes = _core_nodes(prepared, template, session_bag, record_raw_camera)
+    vio = has_executable("rock_tracking", "vio_fallback")
+    if vio:
+        nodes.insert(3, _vio_node(site_mesh))
+    if has_executable("rock_tracking", "tf_publisher"):
+        nodes.append(_tf_node(template, vio))
+    nodes.append(_player_node(bag, rate, vio, record_raw_camera))
+    return {
+        "graph": "rockar_demo",
+        "ros_domain_id": domain,
+        "discovery_range": "LOCALHOST",
+        "restart": {"policy": "on-failure", "max_restarts": 3, "backoff_s": 0.5},
+        "stop_timeout_s": 15,
+        "nodes": nodes,
+    }
+
+
+def _core_nodes(prepared: Path, template: Path, session_bag: Path, record_raw_camera: bool) -> list[dict[str, Any]]:
+    """Recorder, map server, edge tracker, overlay renderer and topic monitor."""
+    return [
         {
             "name": "bag_recorder",
             "package": "rock_tracking",
@@ -161,72 +188,68 @@ def build_graph(
             "nice": NICE_OFF_PATH,
         },
     ]
-    vio = has_executable("rock_tracking", "vio_fallback")
-    if vio:
-        vio_node: dict[str, Any] = {
-            "name": "vio_fallback",
-            "package": "rock_tracking",
-            "executable": "vio_fallback",
-            "params_file": "pkg://rock_tracking/config/vio_fallback.yaml",
-            "remap": MONO_REMAP,
-            # the sample data is the simulator's tablet: its calibration is given explicitly
-            "parameters": {"calibration_file": "pkg://rock_tracking/config/calibration_sim.yaml"},
-        }
-        if site_mesh is not None:
-            # absolute landmarks ray cast onto the site model; the synthetic site's mesh ends at the foot of
-            # the cliff and its renderer draws flat ground at z = 0 there, which a look-away view mostly sees
-            vio_node["parameters"].update({"site_mesh_path": str(site_mesh), "site_ground": True, "site_ground_z": 0.0})
-        nodes.insert(3, vio_node)
-    if has_executable("rock_tracking", "tf_publisher"):
-        # /tf and /tf_static (docs/tf.md): the camera pose and the static frames, from the VIO's calibration
-        nodes.append(
-            {
-                "name": "tf_publisher",
-                "package": "rock_tracking",
-                "executable": "tf_publisher",
-                "params_file": "pkg://rock_tracking/config/tf_publisher.yaml",
-                "parameters": {"template_path": str(template), "calibration_node": "vio_fallback" if vio else ""},
-                "nice": NICE_OFF_PATH,
-            }
-        )
+
+
+def _vio_node(site_mesh: Path | None) -> dict[str, Any]:
+    """The VIO fallback, ray casting onto ``site_mesh`` when given."""
+    vio_node: dict[str, Any] = {
+        "name": "vio_fallback",
+        "package": "rock_tracking",
+        "executable": "vio_fallback",
+        "params_file": "pkg://rock_tracking/config/vio_fallback.yaml",
+        "remap": MONO_REMAP,
+        # the sample data is the simulator's tablet: its calibration is given explicitly
+        "parameters": {"calibration_file": "pkg://rock_tracking/config/calibration_sim.yaml"},
+    }
+    if site_mesh is not None:
+        # absolute landmarks ray cast onto the site model; the synthetic site's mesh ends at the foot of
+        # the cliff and its renderer draws flat ground at z = 0 there, which a look-away view mostly sees
+        vio_node["parameters"].update({"site_mesh_path": str(site_mesh), "site_ground": True, "site_ground_z": 0.0})
+    return vio_node
+
+
+def _tf_node(template: Path, vio: bool) -> dict[str, Any]:
+    """/tf and /tf_static (docs/tf.md): the camera pose and the static frames, from the VIO's calibration."""
+    return {
+        "name": "tf_publisher",
+        "package": "rock_tracking",
+        "executable": "tf_publisher",
+        "params_file": "pkg://rock_tracking/config/tf_publisher.yaml",
+        "parameters": {"template_path": str(template), "calibration_node": "vio_fallback" if vio else ""},
+        "nice": NICE_OFF_PATH,
+    }
+
+
+def _player_node(bag: Path, rate: float, vio: bool, record_raw_camera: bool) -> dict[str, Any]:
+    """The bag player, started once every consumer has subscribed."""
     # The player starts once every consumer has subscribed (the tracker and the overlay subscribe only after
     # warming up their kernels), and ends the session when the bag ends. Subscriptions it waits for:
     # camera/image_mono (tracker, vio), .../compressed (recorder, overlay), camera_info (tracker,
     # overlay, vio, recorder, monitor), imu (vio, recorder), ground truth (recorder).
     expected = 9 + (3 if vio else 0)
-    nodes.append(
-        {
-            "name": "bag_player",
-            "package": "rock_tracking",
-            "executable": "bag_player",
-            "parameters": {
-                "bag": str(bag),
-                "rate": rate,
-                "wait_for_subscribers": expected,
-                # grey frames for the tracker and the VIO (MONO_REMAP): they receive a third of the bytes;
-                # rgb8 frames only for a recorder of the raw camera (the renderer decodes the JPEGs itself)
-                "decode_mono": True,
-                "decode_compressed": record_raw_camera,
-                "wait_timeout_s": 120.0,
-                # the best-effort image subscribers (tracker, VIO, overlay) finish matching a little after the
-                # player counted them: without this the overlay missed the first one or two frames
-                "start_delay_s": 0.5,
-                "linger_s": 3.0,
-                # in a full graph on two cores the CPU a spin-wait burns per message (~300 messages/s) costs
-                # more latency elsewhere than the sub-millisecond interval precision gains
-                "spin_window_ms": 0.2,
-            },
-            "required": True,
-            "restart": {"policy": "never"},
-        }
-    )
     return {
-        "graph": "rockar_demo",
-        "ros_domain_id": domain,
-        "discovery_range": "LOCALHOST",
-        "restart": {"policy": "on-failure", "max_restarts": 3, "backoff_s": 0.5},
-        "stop_timeout_s": 15,
-        "nodes": nodes,
+        "name": "bag_player",
+        "package": "rock_tracking",
+        "executable": "bag_player",
+        "parameters": {
+            "bag": str(bag),
+            "rate": rate,
+            "wait_for_subscribers": expected,
+            # grey frames for the tracker and the VIO (MONO_REMAP): they receive a third of the bytes;
+            # rgb8 frames only for a recorder of the raw camera (the renderer decodes the JPEGs itself)
+            "decode_mono": True,
+            "decode_compressed": record_raw_camera,
+            "wait_timeout_s": 120.0,
+            # the best-effort image subscribers (tracker, VIO, overlay) finish matching a little after the
+            # player counted them: without this the overlay missed the first one or two frames
+            "start_delay_s": 0.5,
+            "linger_s": 3.0,
+            # in a full graph on two cores the CPU a spin-wait burns per message (~300 messages/s) costs
+            # more latency elsewhere than the sub-millisecond interval precision gains
+            "spin_window_ms": 0.2,
+        },
+        "required": True,
+        "restart": {"policy": "never"},
     }
 
 
@@ -254,9 +277,7 @@ def view_screenshot(state_dir: Path, out: Path, stop: threading.Event, after_s: 
     """Open the running view in headless chromium and save a PNG of it once frames flow (+ ``after_s``).
 
     Returns what happened in words (the report says it); never raises."""
-    import json
-
-    try:
+    try:  # optional, and about 0.26 s to import (measured): only the --view screenshot needs it
         from playwright.sync_api import sync_playwright
     except ImportError:
         return "no screenshot of the field view: playwright is not installed"
@@ -271,7 +292,6 @@ def view_screenshot(state_dir: Path, out: Path, stop: threading.Event, after_s: 
             time.sleep(0.2)
     if url is None:
         return "no screenshot of the field view: it did not start"
-    import tempfile
 
     profile = tempfile.mkdtemp(prefix="rockar_demo_chromium_")
     try:
@@ -316,10 +336,6 @@ def view_screenshot(state_dir: Path, out: Path, stop: threading.Event, after_s: 
 def video_from_bag(bag: Path, out: Path, topic: str = C.TOPIC_OVERLAY_COMPRESSED, fps: float = 30.0) -> int:
     """Write the recorded overlay frames of ``bag`` to an H.264 MP4 (:mod:`rock_tracking.video`); returns
     the number of frames."""
-    from rock_msgs_py.image import compressed_to_array
-    from rock_tracking.bag import decode, open_bag
-    from rock_tracking.video import VideoWriter
-
     writer = None
     n = 0
     for m in open_bag(bag).messages([topic]):
@@ -369,52 +385,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view-port", type=int, default=8470, help="TCP port of the field view (with --view)")
 
 
-def run(args: argparse.Namespace) -> int:
-    from rock_tracking.launcher import GraphError, Launcher, load_graph
-    from rock_tracking.session_report import analyse_session, write_report
-
-    out = Path(args.out).resolve()
-    bag = Path(args.bag).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    t_start = time.monotonic()
-
-    def step(i: int, text: str) -> None:
-        print(f"[{i}/4] {text}  ({time.monotonic() - t_start:.0f} s)", flush=True)
-
-    if not bag.exists():
-        print(f"rockar demo: session bag {bag} not found (see bags/README.md to generate it)", file=sys.stderr)
-        return 2
-
-    step(1, "prepare the site: discontinuities → susceptibility → template")
-    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
-
+def _prepare(out: Path, force: bool) -> Path | None:
+    """Step 1: the prepared site under ``out`` (None, with the reason printed, without a template)."""
     cfg, base = load_prepare_config(None)
     prepared = out / "prepared"
-    status = run_chain(cfg, base, prepared, force=args.force)
+    status = run_chain(cfg, base, prepared, force=force)
     for stage, st in status.items():
         print(f"      {stage:16s} {st}")
     if not (prepared / "template" / "template.json").is_file():
         print("rockar demo: the template stage produced no template.json; see the messages above", file=sys.stderr)
-        return 1
+        return None
+    return prepared
 
-    step(2, f"field session: replay {bag.name} through the graph (each node its own process)")
-    session_bag = out / "session_bag"
-    if session_bag.exists():
-        shutil.rmtree(session_bag)
+
+def _graph_file(args: argparse.Namespace, out: Path, bag: Path, prepared: Path, session_bag: Path) -> Path:
+    """The session graph (plus the field view with ``--view``) written to ``out/graph.yaml``."""
     graph_file = out / "graph.yaml"
     graph_dict = build_graph(bag, prepared, session_bag, args.domain, args.rate)
-    view_state = out / "view"
     if args.view:
+        view_state = out / "view"
         (view_state / "view.json").unlink(missing_ok=True)
         graph_dict["nodes"].insert(-1, view_node(prepared, view_state, args.view_port))
         where = f"http://127.0.0.1:{args.view_port}/" if args.view_port else "its URL"
         print(f"      field view: `rockar view --state-dir {view_state}` ({where})")
     graph_file.write_text(yaml.safe_dump(graph_dict))
-    try:
-        graph = load_graph(graph_file)
-    except GraphError as exc:
-        print(f"rockar demo: {exc}", file=sys.stderr)
-        return 2
+    return graph_file
+
+
+def _run_graph(
+    args: argparse.Namespace, out: Path, graph: Graph, shot_file: Path, t_start: float
+) -> tuple[int, list[str]]:
+    """Step 2: run the graph to its end (the player ends it), with the view's screenshot taken meanwhile.
+
+    Returns the launcher's exit code and the screenshot's note (empty without ``--view``).
+    """
     log = _Tee(out / "launch.log", args.verbose)
     launcher = Launcher(graph, out=log)  # type: ignore[arg-type]
     previous = {s: signal.signal(s, launcher.request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -422,14 +426,11 @@ def run(args: argparse.Namespace) -> int:
     th = threading.Thread(target=lambda: result.__setitem__("code", launcher.run()), daemon=True)
     th.start()
     shot_note: list[str] = []
-    shot_file = out / "report" / "field_view.png"
-    shot_file.parent.mkdir(parents=True, exist_ok=True)
-    shot_file.unlink(missing_ok=True)
     ended = threading.Event()
     shooter = None
     if args.view:
         shooter = threading.Thread(
-            target=lambda: shot_note.append(view_screenshot(view_state, shot_file, ended)), daemon=True
+            target=lambda: shot_note.append(view_screenshot(out / "view", shot_file, ended)), daemon=True
         )
         shooter.start()
     while th.is_alive():
@@ -443,17 +444,11 @@ def run(args: argparse.Namespace) -> int:
     for s, h in previous.items():
         signal.signal(s, h)
     log.flush()
-    if result.get("code", 1) != 0:
-        print(f"rockar demo: the graph ended with code {result.get('code')}; see {out / 'launch.log'}", file=sys.stderr)
-        return 1
+    return result.get("code", 1), shot_note
 
-    step(3, "analyse the recorded session")
-    analysis = analyse_session(session_bag)
-    video = out / "report" / "overlay.mp4"
-    video.parent.mkdir(parents=True, exist_ok=True)
-    frames = video_from_bag(session_bag, video)
 
-    step(4, "write the report")
+def _extra_figures(prepared: Path, shot_file: Path) -> dict[str, Path]:
+    """The preparation's figures and the field view's screenshot, for the report."""
     extra: dict[str, Path] = {}
     for name, rel in [
         ("stereonet (joint sets)", "discontinuities/stereonet.png"),
@@ -465,10 +460,57 @@ def run(args: argparse.Namespace) -> int:
         extra[f"susceptibility: {png.stem}"] = png
     if shot_file.is_file():
         extra["field view (the tablet's screen, headless chromium)"] = shot_file
+    return extra
+
+
+def run(args: argparse.Namespace) -> int:
+    """Prepare the site, replay the session through the graph, analyse it and write the report."""
+    out = Path(args.out).resolve()
+    bag = Path(args.bag).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.monotonic()
+
+    def step(i: int, text: str) -> None:
+        print(f"[{i}/4] {text}  ({time.monotonic() - t_start:.0f} s)", flush=True)
+
+    if not bag.exists():
+        print(f"rockar demo: session bag {bag} not found (see bags/README.md to generate it)", file=sys.stderr)
+        return 2
+
+    step(1, "prepare the site: discontinuities → susceptibility → template")
+    prepared = _prepare(out, args.force)
+    if prepared is None:
+        return 1
+
+    step(2, f"field session: replay {bag.name} through the graph (each node its own process)")
+    session_bag = out / "session_bag"
+    if session_bag.exists():
+        shutil.rmtree(session_bag)
+    graph_file = _graph_file(args, out, bag, prepared, session_bag)
+    try:
+        graph = load_graph(graph_file)
+    except GraphError as exc:
+        print(f"rockar demo: {exc}", file=sys.stderr)
+        return 2
+    shot_file = out / "report" / "field_view.png"
+    shot_file.parent.mkdir(parents=True, exist_ok=True)
+    shot_file.unlink(missing_ok=True)
+    code, shot_note = _run_graph(args, out, graph, shot_file, t_start)
+    if code != 0:
+        print(f"rockar demo: the graph ended with code {code}; see {out / 'launch.log'}", file=sys.stderr)
+        return 1
+
+    step(3, "analyse the recorded session")
+    analysis = analyse_session(session_bag)
+    video = out / "report" / "overlay.mp4"
+    video.parent.mkdir(parents=True, exist_ok=True)
+    frames = video_from_bag(session_bag, video)
+
+    step(4, "write the report")
     report = write_report(
         analysis,
         out / "report",
-        extra_figures=extra,
+        extra_figures=_extra_figures(prepared, shot_file),
         video=video if frames else None,
         notes=[f"{frames} overlay frames in the video", f"graph: {graph_file}", f"node logs: {out / 'launch.log'}"]
         + shot_note,
