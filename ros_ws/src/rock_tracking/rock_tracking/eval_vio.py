@@ -18,16 +18,21 @@ re-lock time is then a model, marked ``"edge": "oracle"`` in the output.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
+from rock_msgs_py.errors import ConfigError, FormatVersionError
+from rock_msgs_py.pose import pose_stamped_to_matrix
+from rock_tracking.bag import decode, open_bag, read_camera_frames, stamp_ns
+from rock_tracking.tracker import EdgeTracker, load_tracker_model
 from rock_tracking.vio.calibration import CameraImuCalibration
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.metrics import summarise
@@ -48,8 +53,15 @@ F64 = NDArray[np.float64]
 class BagSession:
     """Everything a run needs from a bag: camera, frames, IMU arrays, metadata."""
 
-    def __init__(self, camera: PinholeCamera, frames: list[ReplayFrame], imu_stamps_ns: NDArray[np.int64], gyro: F64,
-                 accel: F64, meta: dict[str, Any]) -> None:  # fmt: skip
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        frames: list[ReplayFrame],
+        imu_stamps_ns: NDArray[np.int64],
+        gyro: F64,
+        accel: F64,
+        meta: dict[str, Any],
+    ) -> None:
         self.camera = camera
         self.frames = frames
         self.imu_stamps_ns = imu_stamps_ns
@@ -68,10 +80,6 @@ def _in_view(meta: dict[str, Any], stamp_ns: int) -> bool | None:
 
 def load_bag_session(path: str | Path, max_frames: int | None = None, progress: bool = True) -> BagSession:
     """Read frames (with ground truth), IMU and ``session.json`` (if present) from a bag directory."""
-    from tqdm import tqdm
-
-    from rock_tracking.bag import decode, open_bag, read_camera_frames, stamp_ns
-
     path = Path(path)
     if not path.exists():
         raise ConfigError(
@@ -82,15 +90,12 @@ def load_bag_session(path: str | Path, max_frames: int | None = None, progress: 
     if sj.exists():
         meta = json.loads(sj.read_text())
         if meta.get("format_version") != 1:
-            from rock_msgs_py.errors import FormatVersionError
-
             raise FormatVersionError(f"{sj}: format_version {meta.get('format_version')!r} unknown (expected 1)")
     bag = open_bag(path)
     gt: dict[int, F64] = {}
     imu_t: list[int] = []
     gyro: list[list[float]] = []
     accel: list[list[float]] = []
-    from rock_msgs_py.pose import pose_stamped_to_matrix
 
     for m in bag.messages([C.TOPIC_IMU, C.TOPIC_GT_POSE]):
         msg = decode(m)
@@ -116,24 +121,29 @@ def load_bag_session(path: str | Path, max_frames: int | None = None, progress: 
             break
     if camera is None:
         raise ConfigError(f"{path}: no camera frames")
-    return BagSession(camera, frames, np.asarray(imu_t, np.int64)[order], np.asarray(gyro)[order],
-                      np.asarray(accel)[order], meta)  # fmt: skip
+    return BagSession(
+        camera, frames, np.asarray(imu_t, np.int64)[order], np.asarray(gyro)[order], np.asarray(accel)[order], meta
+    )
 
 
 def config_for(meta: dict[str, Any], base: VioConfig | None = None) -> VioConfig:
     """The VIO configuration with the session's extrinsic, time offset and IMU noise (when recorded)."""
-    import dataclasses
-
     cfg = dataclasses.replace(base or VioConfig())
     imu = meta.get("imu") or {}
     if "T_camera_imu" in imu and "camera_time_offset_s" in meta:
         # a simulated session records its tablet's calibration: the VIO gets it explicitly
         noise = imu.get("noise") or {}
         keys = ("gyro_noise_density", "accel_noise_density", "gyro_bias_random_walk", "accel_bias_random_walk")
-        densities = {k: float(noise[k]) for k in keys if float(noise.get(k) or 0.0) > 0.0}
-        cal = CameraImuCalibration(T_camera_imu=np.asarray(imu["T_camera_imu"], dtype=np.float64),
-                                   camera_time_offset_s=float(meta["camera_time_offset_s"]), **densities,
-                                   source="session.json")  # fmt: skip
+        densities = {k: float(noise[k]) if float(noise.get(k) or 0.0) > 0.0 else None for k in keys}
+        cal = CameraImuCalibration(
+            T_camera_imu=np.asarray(imu["T_camera_imu"], dtype=np.float64),
+            camera_time_offset_s=float(meta["camera_time_offset_s"]),
+            gyro_noise_density=densities["gyro_noise_density"],
+            accel_noise_density=densities["accel_noise_density"],
+            gyro_bias_random_walk=densities["gyro_bias_random_walk"],
+            accel_bias_random_walk=densities["accel_bias_random_walk"],
+            source="session.json",
+        )
         cfg = cfg.with_calibration(cal)
     if "gravity_m_s2" in imu:
         cfg.gravity = float(imu["gravity_m_s2"])
@@ -144,17 +154,20 @@ def config_for(meta: dict[str, Any], base: VioConfig | None = None) -> VioConfig
     return cfg
 
 
-def evaluate(session: BagSession, *, template: Any = None, noise_factors: tuple[float, ...] = (1.0, 2.0, 4.0),
-             config: VioConfig | None = None, seed: int = 0, progress: bool = True) -> dict[str, Any]:  # fmt: skip
+def evaluate(
+    session: BagSession,
+    *,
+    template: Any = None,
+    noise_factors: tuple[float, ...] = (1.0, 2.0, 4.0),
+    config: VioConfig | None = None,
+    seed: int = 0,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Run the fallback once per IMU noise factor; the summary of each (see :mod:`rock_tracking.vio.metrics`)."""
-    from tqdm import tqdm
-
     cfg = config_for(session.meta, config)
     noise = (session.meta.get("imu") or {}).get("noise")
     results: dict[str, Any] = {"edge": "tracker" if template is not None else "oracle", "runs": {}}
     for fac in noise_factors:
-        import dataclasses
-
         run_cfg = dataclasses.replace(cfg)
         g, a = session.gyro, session.accel
         if fac > 1.0:
@@ -168,8 +181,6 @@ def evaluate(session: BagSession, *, template: Any = None, noise_factors: tuple[
             run_cfg.accel_bias_random_walk *= fac
             run_cfg.accel_bias_init_sigma *= fac
         if template is not None:
-            from rock_tracking.tracker import EdgeTracker
-
             edge: Any = TrackerEdgeSource(EdgeTracker(template, session.camera))
         else:
             edge = OracleEdgeSource(seed=seed)
@@ -206,16 +217,23 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--noise factors must be >= 1, got {args.noise!r}")
     tpl = None
     if args.template:
-        from rock_tracking.tracker import load_tracker_model
-
         tpl = load_tracker_model(args.template)
     sess = load_bag_session(args.bag, args.max_frames)
     res = evaluate(sess, template=tpl, noise_factors=factors, seed=args.seed)
     res["bag"] = str(args.bag)
     for name, s in res["runs"].items():
         print(f"IMU noise {name}: frames {s['frames']} sources {s['sources']} segments {len(s['segments'])}")
-        for k in ("drift_5s_pct", "drift_5s_deg", "drift_10s_pct", "drift_10s_deg", "relock_s", "jump_m",
-                  "vio_ms_median", "nan_poses", "covariance_ok"):  # fmt: skip
+        for k in (
+            "drift_5s_pct",
+            "drift_5s_deg",
+            "drift_10s_pct",
+            "drift_10s_deg",
+            "relock_s",
+            "jump_m",
+            "vio_ms_median",
+            "nan_poses",
+            "covariance_ok",
+        ):
             v = s[k]
             print(f"  {k:16s} {v if v is None or isinstance(v, (bool, int)) else f'{v:.4g}'}")
     if res["edge"] == "oracle":

@@ -20,13 +20,27 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
+from numpy.typing import NDArray
+from tqdm import tqdm
 
 from rock_msgs_py import contract as C
+from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError, RockARError
+from rock_msgs_py.pointcloud import msg_to_map_cloud
+from rock_msgs_py.pose import invert, pose_cov_stamped_to_matrix, pose_stamped_to_matrix, stamp_to_ns
+from rock_susceptibility.kin_outputs import load_layers
+from rock_susceptibility.sim.site import load_site
+from rock_susceptibility.template.model import load_template, template_line_list
+from rock_tracking.bag import BagReader, decode, open_bag, read_camera_frames, topic_key
+from rock_tracking.overlay import OverlayConfig, OverlayRenderer, PoseStatus, position_std
+from rock_tracking.overlay.synthetic import site_layers
+from rock_tracking.video import VideoWriter
 
 LAYER_FIELD = {
     "joint_sets": "set_id",
@@ -58,21 +72,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pose", choices=("auto", "tracked", "gt"), default="auto", help="which pose to draw with")
 
 
-def _messages(bag: Any, topic: str) -> list[Any]:
-    from rock_tracking.bag import decode, topic_key
-
+def _messages(bag: BagReader, topic: str) -> list[Any]:
     key = topic_key(topic)
     if bag.topics.get(key, ("", 0))[1] == 0:
         return []
     return [decode(m) for m in bag.messages([key])]
 
 
-def load_config(path: str | None) -> Any:
+def load_config(path: str | None) -> OverlayConfig:
     """OverlayConfig from a node parameter YAML (``overlay_renderer: ros__parameters: {...}``) or defaults."""
-    import yaml
-
-    from rock_tracking.overlay import OverlayConfig
-
     if not path:
         return OverlayConfig()
     try:
@@ -80,26 +88,21 @@ def load_config(path: str | None) -> Any:
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: cannot read overlay parameters: {exc}") from exc
     params = doc.get("overlay_renderer", doc).get("ros__parameters", doc.get("overlay_renderer", doc))
-    from dataclasses import fields
 
     names = {f.name for f in fields(OverlayConfig)}
     return OverlayConfig.from_dict({k: v for k, v in params.items() if k in names}, source=str(path))
 
 
-def map_layers(args: argparse.Namespace, bag: Any) -> tuple[dict[str, tuple[np.ndarray, np.ndarray | None]], str]:
+def map_layers(args: argparse.Namespace, bag: BagReader) -> tuple[dict[str, tuple[np.ndarray, np.ndarray | None]], str]:
     """``{layer: (xyz or segments, values)}`` and a description of where they came from."""
     layers: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
     source = ""
     if args.maps:
-        from rock_susceptibility.kin_outputs import load_layers
-
         data, _ = load_layers(args.maps, [n for n in args.layers if n in LAYER_FIELD] or None)
         for name, arr in data.items():
             layers[name] = (arr["xyz"], arr[LAYER_FIELD[name]])
         source = f"maps {args.maps}"
     else:
-        from rock_msgs_py.pointcloud import msg_to_map_cloud
-
         for name, topic in C.MAP_LAYERS.items():
             msgs = _messages(bag, topic)
             if msgs:
@@ -112,17 +115,12 @@ def map_layers(args: argparse.Namespace, bag: Any) -> tuple[dict[str, tuple[np.n
             layers["template_edges"] = (pts, None)
         source = "map topics recorded in the bag" if layers else ""
         if not layers and args.site:
-            from rock_susceptibility.sim.site import load_site
-            from rock_tracking.overlay.synthetic import site_layers
-
             site = load_site(args.site)
             for name, arr in site_layers(site).items():
                 layers[name] = (arr["xyz"], arr["values"])
             layers["template_edges"] = (site.edge_segments()[0], None)
             source = f"synthetic site {args.site} (stand-in susceptibility)"
     if args.template:
-        from rock_susceptibility.template.model import load_template, template_line_list
-
         layers["template_edges"] = (
             np.asarray(template_line_list(load_template(args.template))).reshape(-1, 2, 3),
             None,
@@ -136,11 +134,8 @@ def map_layers(args: argparse.Namespace, bag: Any) -> tuple[dict[str, tuple[np.n
     return layers, source
 
 
-def read_poses(bag: Any, which: str) -> tuple[dict[int, tuple[np.ndarray, float]], dict[int, np.ndarray], str]:
+def read_poses(bag: BagReader, which: str) -> tuple[dict[int, tuple[np.ndarray, float]], dict[int, np.ndarray], str]:
     """Tracked or ground-truth poses by stamp [ns] -> (T_slope_camera, position std [m]); GT by stamp; label."""
-    from rock_msgs_py.pose import pose_cov_stamped_to_matrix, pose_stamped_to_matrix, stamp_to_ns
-    from rock_tracking.overlay import position_std
-
     gt = {stamp_to_ns(m.header.stamp): pose_stamped_to_matrix(m) for m in _messages(bag, C.TOPIC_GT_POSE)}
     tracked: dict[int, tuple[np.ndarray, float]] = {}
     for m in _messages(bag, C.TOPIC_CAMERA_POSE):
@@ -161,10 +156,7 @@ def read_poses(bag: Any, which: str) -> tuple[dict[int, tuple[np.ndarray, float]
     return {s: (T, math.nan) for s, T in gt.items()}, gt, f"ground-truth pose ({C.TOPIC_GT_POSE})"
 
 
-def read_statuses(bag: Any) -> dict[int, Any]:
-    from rock_msgs_py.pose import stamp_to_ns
-    from rock_tracking.overlay import PoseStatus
-
+def read_statuses(bag: BagReader) -> dict[int, PoseStatus]:
     out = {}
     for m in _messages(bag, C.TOPIC_CAMERA_POSE_STATUS):
         if m.status:
@@ -174,24 +166,18 @@ def read_statuses(bag: Any) -> dict[int, Any]:
     return out
 
 
-def registration_error_px(camera: Any, xyz: np.ndarray, T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
+def registration_error_px(
+    camera: PinholeCamera, xyz: NDArray[np.float64], T_a: NDArray[np.float64], T_b: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Image distance [px] of the points ``xyz`` [m, slope] between poses ``T_a`` and ``T_b`` (in-image points)."""
-    from rock_msgs_py.pose import invert
-
     ua = camera.project_world(xyz, invert(T_a))
     ub = camera.project_world(xyz, invert(T_b))
     ok = camera.in_image(ua) & camera.in_image(ub)
-    return np.linalg.norm(ua[ok] - ub[ok], axis=1)
+    dist: NDArray[np.float64] = np.linalg.norm(ua[ok] - ub[ok], axis=1)
+    return dist
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from rock_msgs_py.camera import PinholeCamera
-    from rock_tracking.bag import open_bag, read_camera_frames
-    from rock_tracking.overlay import OverlayRenderer, PoseStatus
-    from rock_tracking.video import VideoWriter
-
     try:
         bag = open_bag(args.bag)
         cfg = load_config(args.config).replace(layers=list(args.layers))
@@ -256,10 +242,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _rate(bag: Any) -> float:
+def _rate(bag: BagReader) -> float:
     """Camera rate [Hz] from the frame stamps (30 if unknown)."""
-    from rock_tracking.bag import read_camera_frames
-
     s = []
     for stamp, _, _ in read_camera_frames(bag):
         s.append(stamp)
