@@ -34,10 +34,27 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
+from rclpy.utilities import try_shutdown
+from sensor_msgs.msg import Image, Imu
+from tqdm import tqdm
+
+from rock_msgs_py import benchutil, rosenv
+from rock_msgs_py.contract import QOS_IMU, QOS_SENSOR
+from rock_msgs_py.node_base import to_qos
+from rock_susceptibility.sim.render import SiteRenderer
+from rock_susceptibility.sim.site import default_spec, generate_site
+from rock_tracking.bag import open_bag
+from rock_tracking.bag.playback import set_process_realtime, sleep_until
 
 AIMS = {
     "render_640_ms": "<= 300",
@@ -51,8 +68,6 @@ ID_WIDTH = 10  # fixed-width decimal sequence number in header.frame_id
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from rock_msgs_py import benchutil
-
     benchutil.add_json_argument(parser)
     parser.add_argument("--duration", type=float, default=20.0, help="recording length [s]")
     parser.add_argument("--frames", type=int, default=20, help="frames for render_640_ms")
@@ -70,9 +85,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # ----------------------------------------------------------------------------- render
 def bench_render(frames: int) -> float:
     """Median ms per 640x480 frame of the synthetic renderer."""
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import default_spec, generate_site
-
     site = generate_site(default_spec(0))
     renderer = SiteRenderer.from_site(site)
     K = np.array(site.camera_K, dtype=np.float64)
@@ -85,7 +97,6 @@ def bench_render(frames: int) -> float:
     T = np.array(site.T_slope_camera_init, dtype=np.float64)
     renderer.render(K, 640, 480, T, rng=rng)  # warm-up (BVH build, caches)
     times = []
-    from tqdm import tqdm
 
     for _ in tqdm(range(frames), desc="render 640x480", unit="frame", leave=False):
         t0 = time.perf_counter()
@@ -97,8 +108,6 @@ def bench_render(frames: int) -> float:
 # ----------------------------------------------------------------------------- CDR templates
 def _template(msg: Any) -> tuple[bytearray, int]:
     """Serialize ``msg`` (header.frame_id = ID_WIDTH zeros); returns the bytes and the id offset."""
-    from rclpy.serialization import serialize_message
-
     msg.header.frame_id = "0" * ID_WIDTH
     data = bytearray(serialize_message(msg))
     # CDR: 4-byte encapsulation, stamp (int32 sec, uint32 nanosec), frame_id (uint32 length incl. NUL, chars)
@@ -125,16 +134,7 @@ def seq_of(cdr: bytes) -> int | None:
 # ----------------------------------------------------------------------------- publisher process
 def publisher_main(duration: float) -> int:
     """Child process: warm up until the recorder sees both topics, publish for ``duration`` s, print counts."""
-    from rock_msgs_py import rosenv
-
     rosenv.apply()
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import Image, Imu
-
-    from rock_msgs_py.contract import QOS_IMU, QOS_SENSOR
-    from rock_msgs_py.node_base import to_qos
-    from rock_tracking.bag.playback import sleep_until
 
     rclpy.init()
     node = rclpy.create_node("bench_sensor_publisher")
@@ -204,22 +204,20 @@ def publisher_main(duration: float) -> int:
         if len(ci) >= 2 and len(cm) >= 2 and ci[-1] == ci[-2] and cm[-1] == cm[-2] and ci[-1] >= n_img // 2:
             break
     print(json.dumps({"published_image": n_img, "published_imu": n_imu}), flush=True)
-    node.destroy_node()
-    rclpy.try_shutdown()
+    node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+    try_shutdown()
     return 0
 
 
 # ----------------------------------------------------------------------------- helpers
 def _env(domain: int) -> dict[str, str]:
-    from rock_msgs_py import rosenv
-
     env = rosenv.ros_environment()
     env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     return env
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
+def _stop(proc: subprocess.Popen[Any], timeout: float = 30.0) -> int:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -232,8 +230,6 @@ def _stop(proc: subprocess.Popen, timeout: float = 30.0) -> int:
 
 def bench_record(duration: float, bag_dir: Path, domain: int) -> dict[str, float]:
     """Publisher process → recorder process; published vs recorded counts and MB/s."""
-    from rock_tracking.bag import open_bag
-
     env = _env(domain)
     rec = subprocess.Popen(
         [
@@ -294,18 +290,7 @@ def bench_record(duration: float, bag_dir: Path, domain: int) -> dict[str, float
 
 def bench_play(bag_dir: Path, domain: int, realtime_priority: int = 0) -> dict[str, Any]:
     """Replay ``bag_dir`` in a player process; p95 interval error of DDS receive times here."""
-    from rock_msgs_py import rosenv
-
     rosenv.apply()
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import Image, Imu
-
-    from rock_msgs_py.contract import QOS_IMU, QOS_SENSOR
-    from rock_msgs_py.node_base import to_qos
-    from rock_tracking.bag import open_bag
-    from rock_tracking.bag.playback import set_process_realtime
 
     bag = open_bag(bag_dir)
     recorded: dict[str, list[tuple[int, int]]] = {}
@@ -327,7 +312,7 @@ def bench_play(bag_dir: Path, domain: int, realtime_priority: int = 0) -> dict[s
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
 
-    def cb_for(topic: str):
+    def cb_for(topic: str) -> Callable[[bytes, Any], None]:
         box = received[topic]
         box_sent = sent[topic]
 
@@ -339,10 +324,10 @@ def bench_play(bag_dir: Path, domain: int, realtime_priority: int = 0) -> dict[s
 
         return cb
 
-    node.create_subscription(
-        Image, IMAGE_TOPIC, cb_for("/" + IMAGE_TOPIC), to_qos(QOS_SENSOR.with_depth(100)), raw=True
-    )
-    node.create_subscription(Imu, IMU_TOPIC, cb_for("/" + IMU_TOPIC), to_qos(QOS_IMU.with_depth(500)), raw=True)
+    # rclpy passes the MessageInfo to a two-argument callback; its annotation knows one argument only
+    image_cb, imu_cb = cb_for("/" + IMAGE_TOPIC), cb_for("/" + IMU_TOPIC)
+    node.create_subscription(Image, IMAGE_TOPIC, image_cb, to_qos(QOS_SENSOR.with_depth(100)), raw=True)  # type: ignore[arg-type]
+    node.create_subscription(Imu, IMU_TOPIC, imu_cb, to_qos(QOS_IMU.with_depth(500)), raw=True)  # type: ignore[arg-type]
     player = subprocess.Popen(
         [
             sys.executable,
@@ -371,10 +356,27 @@ def bench_play(bag_dir: Path, domain: int, realtime_priority: int = 0) -> dict[s
     finally:
         rc = _stop(player)
         ex.shutdown()
-        node.destroy_node()
+        node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
         ctx.try_shutdown()
     if rc != 0:
         raise RuntimeError(f"player exited {rc}: {player.stderr.read()[-2000:] if player.stderr else ''}")
+    return {
+        **_interval_errors(recorded, received, sent),
+        "realtime": "off" if not realtime_priority else ("SCHED_FIFO" if rt_failed is None else rt_failed),
+    }
+
+
+def _interval_errors(
+    recorded: dict[str, list[tuple[int, int]]], received: dict[str, dict[int, int]], sent: dict[str, dict[int, int]]
+) -> dict[str, Any]:
+    """p95 / median of |received interval - recorded interval| [ms] over consecutive messages, per topic and
+    over all; per topic also with the publisher's source stamps.
+
+    Args:
+        recorded: per topic, (sequence number, log time [ns]) as the bag holds them.
+        received: per topic, sequence number -> DDS reception time [ns] at the probe.
+        sent: per topic, sequence number -> DDS source time [ns].
+    """
     errs: list[float] = []
     per_topic: dict[str, float] = {}
     n_rx = n_rec = 0
@@ -403,14 +405,11 @@ def bench_play(bag_dir: Path, domain: int, realtime_priority: int = 0) -> dict[s
         "play_interval_p95_ms": float(np.percentile(errs, 95)) if errs else float("nan"),
         "play_interval_median_ms": float(np.median(errs)) if errs else float("nan"),
         "play_received": n_rx,
-        "realtime": "off" if not realtime_priority else ("SCHED_FIFO" if rt_failed is None else rt_failed),
         "play_recorded": n_rec,
     }
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_msgs_py import benchutil
-
     results: dict[str, Any] = {}
     if not args.skip_render:
         results["render_640_ms"] = bench_render(args.frames)
