@@ -25,10 +25,32 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+import cv2
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from rock_msgs_py import benchutil
 from rock_msgs_py.camera import PinholeCamera
+from rock_susceptibility.sim.render import SiteRenderer
+from rock_susceptibility.sim.site import Site, default_spec, generate_site
+from rock_susceptibility.template.model import EdgeTemplate
+from rock_susceptibility.template.pipeline import build
+from rock_susceptibility.template.planes import planes_from_site
+from rock_tracking.sim.imu import sim_calibration
+from rock_tracking.sim.session import SessionConfig, SyntheticSession
+from rock_tracking.tracker import EdgeTracker
+from rock_tracking.vio.config import VioConfig
+from rock_tracking.vio.geometry import SiteGeometry
+from rock_tracking.vio.metrics import summarise
+from rock_tracking.vio.replay import (
+    EdgeSource,
+    FrameRecord,
+    OracleEdgeSource,
+    ReplayFrame,
+    TrackerEdgeSource,
+    render_session,
+    replay,
+)
 
 AIMS = {
     "vio_ms_median": "<= 15 ms (one core)",
@@ -47,16 +69,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timing-seconds", type=float, default=6.0, help="640x480 frames timed [s of session]")
     parser.add_argument("--edge", choices=("tracker", "oracle"), default="tracker", help="edge side of the runs")
     parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
-    parser.add_argument("--geometry", choices=("mesh", "none"), default="mesh",
-                        help="site model for ray-cast landmarks: the site mesh + its ground, or none")  # fmt: skip
+    parser.add_argument(
+        "--geometry",
+        choices=("mesh", "none"),
+        default="mesh",
+        help="site model for ray-cast landmarks: the site mesh + its ground, or none",
+    )
 
 
-def _site(seed: int) -> tuple[Any, Any, Any]:
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import default_spec, generate_site
-    from rock_susceptibility.template.pipeline import build
-    from rock_susceptibility.template.planes import planes_from_site
-
+def _site(seed: int) -> tuple[Site, SiteRenderer, EdgeTemplate]:
     site = generate_site(default_spec(seed, width_m=15.0, height_m=12.0, point_spacing_m=0.05, texel_m=0.015))
     w, h = site.camera_size
     cfg = {
@@ -68,60 +89,65 @@ def _site(seed: int) -> tuple[Any, Any, Any]:
         "vgsi": {"positions": 7},
         "report": {"enabled": False},
     }
-    tpl = build(site.vertices, site.faces, planes_from_site(site), cfg, "pro_sp", texture=site.texture, uv=site.uv,
-                progress=False).template  # fmt: skip
+    tpl = build(
+        site.vertices,
+        site.faces,
+        planes_from_site(site),
+        cfg,
+        "pro_sp",
+        texture=site.texture,
+        uv=site.uv,
+        progress=False,
+    ).template
     return site, SiteRenderer.from_site(site), tpl
 
 
-def _session(site: Any, ren: Any, seed: int, seconds: float, scale: float, T_init: Any) -> Any:
+def _session(
+    site: Site, ren: SiteRenderer, seed: int, seconds: float, scale: float, T_init: ArrayLike
+) -> SyntheticSession:
     """A look-away session starting at ``T_init`` (the template's predefined pose) at ``scale`` x 640x480."""
-    from rock_tracking.sim.session import SessionConfig, SyntheticSession
-
     D = np.asarray(getattr(site, "camera_D", np.zeros(5)), dtype=np.float64)
     w, h = (int(v) for v in site.camera_size)
     cam = PinholeCamera(w, h, np.asarray(site.camera_K, dtype=np.float64), D)
     if scale != 1.0:
         cam = cam.scaled(scale)
 
-    def render(K: Any, width: int, height: int, T_slope_camera: Any, **kw: Any) -> Any:
-        return ren.render(K, width, height, T_slope_camera, **kw).rgb
+    def render(K: ArrayLike, width: int, height: int, T_slope_camera: ArrayLike, **kw: Any) -> NDArray[np.uint8]:
+        rgb: NDArray[np.uint8] = ren.render(K, width, height, T_slope_camera, **kw).rgb
+        return rgb
 
     cfg = SessionConfig(scenario="look_away", seconds=seconds, seed=seed)
-    return SyntheticSession(render, cam, np.asarray(T_init, dtype=np.float64), cfg,
-                            tir_corners=np.asarray(site.tir_corners))  # fmt: skip
+    return SyntheticSession(
+        render, cam, np.asarray(T_init, dtype=np.float64), cfg, tir_corners=np.asarray(site.tir_corners)
+    )
 
 
-def _run(sess: Any, frames: list[Any], tpl: Any, edge_kind: str, seed: int, geometry: Any = None) -> list[Any]:
-    from rock_tracking.sim.imu import sim_calibration
-    from rock_tracking.tracker import EdgeTracker
-    from rock_tracking.vio.config import VioConfig
-    from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, replay
-
+def _run(
+    sess: SyntheticSession,
+    frames: list[ReplayFrame],
+    tpl: EdgeTemplate,
+    edge_kind: str,
+    seed: int,
+    geometry: SiteGeometry | None = None,
+) -> list[FrameRecord]:
     imu = sess.imu()
     # the simulated tablet's calibration, given explicitly (it is no production default)
     cfg = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0).with_calibration(
         sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
     )
-    edge: Any = (
+    edge: EdgeSource = (
         TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if edge_kind == "tracker" else OracleEdgeSource(seed=seed)
     )
     return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, edge, cfg, geometry=geometry)
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
-
-    from rock_tracking.vio.metrics import summarise
-    from rock_tracking.vio.replay import render_session
-
     cv2.setNumThreads(1)
     seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
     site, ren, tpl = _site(args.site_seed)
     T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
     geometry = None
     if args.geometry == "mesh":
-        from rock_tracking.vio.geometry import SiteGeometry
-
         geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
     per_seed = []
     for seed in seeds:
