@@ -33,8 +33,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from playwright.sync_api import sync_playwright
 
 from rock_msgs_py import benchutil
+from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+from rock_tracking.bench_system import _camera_of, looped_graph, reported_machine_probe
+from rock_tracking.demo import BAGS, REPO, build_graph, view_node
+from rock_tracking.launcher import Launcher
 
 AIMS = {"view_fps": "≥ 29", "view_latency_p95_ms": "≤ 60", "view_cpu_pct": "≤ 10", "query_ms_p95": "≤ 100"}
 CHROMIUM = "/usr/bin/chromium"
@@ -50,8 +55,6 @@ CHROMIUM_ARGS = [
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from rock_tracking.demo import BAGS
-
     benchutil.add_json_argument(parser)
     parser.add_argument("--bag", default=str(BAGS / "front"), help="session replayed in a loop (default bags/front)")
     parser.add_argument("--seconds", type=float, default=30.0, help="measured time [s] (after the warm-up)")
@@ -61,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--domain", type=int, default=79)
 
 
-def _wait_url(state: Path, launcher: Any, timeout: float = 120.0) -> str:
+def _wait_url(state: Path, launcher: Launcher, timeout: float = 120.0) -> str:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         pid = launcher.pids().get("field_view")
@@ -77,8 +80,6 @@ def _wait_url(state: Path, launcher: Any, timeout: float = 120.0) -> str:
 
 def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str, Any]:
     """Open ``url`` in headless chromium; the page's frame, latency and query figures over ``seconds``."""
-    from playwright.sync_api import sync_playwright
-
     profile = Path(tempfile.mkdtemp(prefix="rockar_bench_view_chromium_"))
     rng = np.random.default_rng(0)
     try:
@@ -142,10 +143,6 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
-    from rock_tracking.bench_system import _camera_of, looped_graph, reported_machine_probe
-    from rock_tracking.demo import REPO, build_graph, view_node
-
     if not Path(CHROMIUM).is_file():
         print(f"rockar bench view: needs {CHROMIUM} (sudo apt-get install chromium)")
         return 2
