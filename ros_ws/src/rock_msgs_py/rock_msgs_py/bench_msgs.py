@@ -24,6 +24,8 @@ cloud times the median of 5 runs.
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import json
 import os
 import queue
@@ -38,10 +40,18 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import rclpy
+from numpy.typing import NDArray
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.publisher import Publisher
+from rclpy.utilities import try_shutdown
+from sensor_msgs.msg import Image
 
 from rock_msgs_py import benchutil, rosenv
-from rock_msgs_py.contract import QOS_SENSOR, QosSpec
+from rock_msgs_py.contract import QOS_SENSOR
 from rock_msgs_py.image import array_to_image, image_to_array
+from rock_msgs_py.node_base import to_qos
 from rock_msgs_py.pointcloud import map_cloud_to_msg, msg_to_map_cloud
 
 AIMS = {
@@ -135,17 +145,6 @@ def measure_cloud(n: int, rng: np.random.Generator, repeat: int = 5) -> dict[str
 
 
 # --- DDS ----------------------------------------------------------------------------------
-def _qos(spec: QosSpec) -> Any:
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=spec.depth,
-        reliability=ReliabilityPolicy.BEST_EFFORT if spec.reliability == "best_effort" else ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE if spec.durability == "volatile" else DurabilityPolicy.TRANSIENT_LOCAL,
-    )
-
-
 def subscriber_main(argv: list[str]) -> int:
     """Child process: subscribe, print READY once matched, collect latencies, print one JSON line.
 
@@ -153,9 +152,6 @@ def subscriber_main(argv: list[str]) -> int:
     2 s after the last frame, or at the timeout.
     """
     topic, expected, timeout_s = argv[0], int(argv[1]), float(argv[2])
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-    from sensor_msgs.msg import Image
 
     rclpy.init()
     node = rclpy.create_node("rockar_bench_msgs_sub")
@@ -171,7 +167,7 @@ def subscriber_main(argv: list[str]) -> int:
         seqs.add(msg.header.frame_id)
         last[0] = time.monotonic()
 
-    sub = node.create_subscription(Image, topic, cb, _qos(QOS_SENSOR))
+    sub = node.create_subscription(Image, topic, cb, to_qos(QOS_SENSOR))
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     t_end = time.monotonic() + timeout_s
@@ -191,16 +187,13 @@ def subscriber_main(argv: list[str]) -> int:
     finally:
         print(json.dumps({"received": len(lat_ms), "unique": len(seqs), "latency_ms": lat_ms}), flush=True)
         executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        try_shutdown()
     return 0
 
 
 def tune_malloc_in_process() -> bool:
     """Apply :data:`MALLOC_TUNABLES` to the running process via ``mallopt`` (glibc only)."""
-    import ctypes
-    import ctypes.util
-
     name = ctypes.util.find_library("c")
     if not name:
         return False
@@ -234,6 +227,54 @@ def _stop_child(child: subprocess.Popen[str]) -> None:
     child.wait()
 
 
+def _matched(pub: Publisher, lines: queue.Queue[str], timeout_s: float) -> bool:
+    """Wait for both sides to match (the child's READY and the publisher's count) instead of sleeping."""
+    deadline = time.monotonic() + timeout_s
+    child_ready = False
+    while time.monotonic() < deadline and not (child_ready and pub.get_subscription_count() >= 1):
+        try:
+            line = lines.get(timeout=0.05)
+        except queue.Empty:
+            continue
+        if line == "READY":
+            child_ready = True
+        elif line == "":
+            break
+    return child_ready and pub.get_subscription_count() >= 1
+
+
+def _publish_frames(pub: Publisher, frames: list[NDArray[np.uint8]], n: int, rate_hz: float) -> int:
+    """Publish ``n`` rgb8 frames at ``rate_hz``, each stamped when sent; returns the ticks more than half a
+    period late."""
+    t0 = time.perf_counter()
+    late = 0
+    for i in range(n):
+        target = t0 + i / rate_hz
+        delay = target - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -0.5 / rate_hz:
+            late += 1
+        msg = array_to_image(frames[i % len(frames)], "rgb8", stamp=time.time_ns(), frame_id=str(i))
+        pub.publish(msg)
+    return late
+
+
+def _result_line(lines: queue.Queue[str]) -> str:
+    """The child's JSON result line ('' if it printed none before its EOF or 5 s of silence)."""
+    result_line = ""
+    while True:
+        try:
+            line = lines.get(timeout=5.0)
+        except queue.Empty:
+            break
+        if line.startswith("{"):
+            result_line = line
+        if line == "":
+            break
+    return result_line
+
+
 def measure_dds(
     width: int, height: int, rate_hz: float, duration_s: float, rng: np.random.Generator, tune_malloc: bool = True
 ) -> dict[str, Any]:
@@ -255,10 +296,6 @@ def measure_dds(
     saved = {k: os.environ.get(k) for k in settings}
     os.environ.update(settings)
 
-    import rclpy
-    from rclpy.context import Context
-    from sensor_msgs.msg import Image
-
     frames = [rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8) for _ in range(4)]
     err_file = tempfile.TemporaryFile(mode="w+")
     child = subprocess.Popen(
@@ -275,46 +312,16 @@ def measure_dds(
     node = rclpy.create_node("rockar_bench_msgs_pub", context=ctx)
     result_line = ""
     try:
-        pub = node.create_publisher(Image, topic, _qos(QOS_SENSOR))
-        # wait for both sides to match instead of sleeping
-        deadline = time.monotonic() + 30.0
-        child_ready = False
-        while time.monotonic() < deadline and not (child_ready and pub.get_subscription_count() >= 1):
-            try:
-                line = lines.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            if line == "READY":
-                child_ready = True
-            elif line == "":
-                break
-        if not (child_ready and pub.get_subscription_count() >= 1):
+        pub = node.create_publisher(Image, topic, to_qos(QOS_SENSOR))
+        if not _matched(pub, lines, 30.0):
             err_file.seek(0)
             raise RuntimeError(f"DDS subscriber did not match within 30 s (domain {domain}): {err_file.read()[-2000:]}")
-        t0 = time.perf_counter()
-        late = 0
-        for i in range(n):
-            target = t0 + i / rate_hz
-            delay = target - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -0.5 / rate_hz:
-                late += 1
-            msg = array_to_image(frames[i % len(frames)], "rgb8", stamp=time.time_ns(), frame_id=str(i))
-            pub.publish(msg)
+        late = _publish_frames(pub, frames, n, rate_hz)
         child.wait(timeout=30.0)
-        while True:
-            try:
-                line = lines.get(timeout=5.0)
-            except queue.Empty:
-                break
-            if line.startswith("{"):
-                result_line = line
-            if line == "":
-                break
+        result_line = _result_line(lines)
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        try_shutdown(context=ctx)
         _stop_child(child)
         rosenv.clean_shm()  # only segments no live process holds
         for k, v in saved.items():
