@@ -35,9 +35,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, PoseWithCovarianceStamped
+from numpy.typing import NDArray
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
+from rclpy.utilities import try_shutdown
+from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2, PointField
+from visualization_msgs.msg import Marker
 
 from rock_msgs_py import benchutil, rosenv
 from rock_msgs_py import contract as C
+from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.image import array_to_cdr
+from rock_msgs_py.node_base import to_qos
+from rock_msgs_py.pose import ns_to_stamp, stamp_to_ns
+from rock_susceptibility.template.model import camera_dict, from_segments, save_template
+from rock_tracking.tracker.synthetic import BlockRenderer, BlockScene, block_scene
 
 AIMS = {"crashed": "= 0", "good_after_all": "true", "rss_growth_mb_max": "< 50 (10 000 messages a node)"}
 T0 = 1_700_000_000_000_000_000  # first stamp [ns]
@@ -45,20 +61,15 @@ PERIOD = 33_333_333  # [ns]
 
 
 # --- the scene the tracker and the VIO are fed -----------------------------------------------------------
-def small_camera(width: int = 160, height: int = 120) -> Any:
+def small_camera(width: int = 160, height: int = 120) -> PinholeCamera:
     """A distortion-free pinhole camera, intrinsics in pixels (fx = fy = 0.95 * width)."""
-    from rock_msgs_py.camera import PinholeCamera
-
     f = 0.95 * width  # ~55° horizontal field of view
     K = np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
     return PinholeCamera(width, height, K)
 
 
-def write_block_template(path: Path, camera: Any, seed: int = 0) -> tuple[Any, Path]:
+def write_block_template(path: Path, camera: PinholeCamera, seed: int = 0) -> tuple[BlockScene, Path]:
     """The block scene of ``seed`` and its edge template (template.json, format_version 1) at ``path``."""
-    from rock_susceptibility.template.model import camera_dict, from_segments, save_template
-    from rock_tracking.tracker.synthetic import block_scene
-
     sc = block_scene(seed)
     t = from_segments(
         sc.segments,
@@ -72,10 +83,8 @@ def write_block_template(path: Path, camera: Any, seed: int = 0) -> tuple[Any, P
     return sc, save_template(t, path)
 
 
-def block_frames(scene: Any, camera: Any, n: int = 3, seed: int = 0) -> list[np.ndarray]:
+def block_frames(scene: BlockScene, camera: PinholeCamera, n: int = 3, seed: int = 0) -> list[NDArray[np.uint8]]:
     """``n`` grey (H, W) uint8 renderings of ``scene`` at its initial pose (seeded noise)."""
-    from rock_tracking.tracker.synthetic import BlockRenderer
-
     ren = BlockRenderer(scene)
     rng = np.random.default_rng(seed)
     return [ren.render(camera, scene.T_slope_camera_init, rng=rng) for _ in range(n)]
@@ -83,25 +92,16 @@ def block_frames(scene: Any, camera: Any, n: int = 3, seed: int = 0) -> list[np.
 
 # --- malformed messages ------------------------------------------------------------------------------------
 def _cdr(msg: Any) -> bytes:
-    from rclpy.serialization import serialize_message
-
     return bytes(serialize_message(msg))
 
 
 def _stamp(msg: Any, ns: int) -> Any:
-    from rock_msgs_py.pose import ns_to_stamp
-
     msg.header.stamp = ns_to_stamp(ns)
     return msg
 
 
 def _hostile(kind: str, rng: np.random.Generator, stamp: int) -> Any:
     """A message of ``kind`` that deserialises but lies (size, values, layout)."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from geometry_msgs.msg import Point, PoseWithCovarianceStamped
-    from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2, PointField
-    from visualization_msgs.msg import Marker
-
     bad = [math.nan, math.inf, -math.inf, 1e300, 0.0]
     if kind == "image":
         w, h, n = [(0, 0, 0), (100_000, 100_000, 1000), (0, 5, 0), (64, 48, 10), (2**31 - 1, 2, 64)][rng.integers(5)]
@@ -121,13 +121,20 @@ def _hostile(kind: str, rng: np.random.Generator, stamp: int) -> Any:
         m.header.frame_id = str(rng.choice(["slope", "odom", ""]))
         return _stamp(m, stamp)
     if kind == "diagnostics":
-        values = [KeyValue(key=str(rng.choice(["state", "source", "inlier_ratio", ""])), value=str(rng.choice(
-            ["TRACKING", "NONE", "nan", "x", ""]))) for _ in range(int(rng.integers(0, 3)))]  # fmt: skip
+        values = [
+            KeyValue(
+                key=str(rng.choice(["state", "source", "inlier_ratio", ""])),
+                value=str(rng.choice(["TRACKING", "NONE", "nan", "x", ""])),
+            )
+            for _ in range(int(rng.integers(0, 3)))
+        ]
         return _stamp(DiagnosticArray(status=[DiagnosticStatus(name="x", values=values)]), stamp)
     if kind == "cloud":
         msg = PointCloud2(height=1, width=int(rng.choice([50_000_000, 0, 3])), point_step=16, row_step=16 * 3)
-        msg.fields = [PointField(name=k, offset=int(rng.integers(0, 40)), datatype=int(rng.integers(0, 9)), count=1)
-                      for k in ("x", "y", "z", "susceptibility")]  # fmt: skip
+        msg.fields = [
+            PointField(name=k, offset=int(rng.integers(0, 40)), datatype=int(rng.integers(0, 9)), count=1)
+            for k in ("x", "y", "z", "susceptibility")
+        ]
         msg.data = array.array("B", bytes(int(rng.integers(0, 64))))
         msg.header.frame_id = "slope"
         return msg
@@ -192,8 +199,13 @@ def rss_mb(pid: int | str = "self") -> float:
 def _command(module: str, params: dict[str, Any]) -> list[str]:
     cmd = [sys.executable, "-m", module, "--ros-args"]
     for k, v in params.items():
-        text = ("true" if v else "false") if isinstance(v, bool) else "[" + ", ".join(f'"{x}"' for x in v) + "]" \
-            if isinstance(v, list) else str(v)  # fmt: skip
+        text = (
+            ("true" if v else "false")
+            if isinstance(v, bool)
+            else "[" + ", ".join(f'"{x}"' for x in v) + "]"
+            if isinstance(v, list)
+            else str(v)
+        )
         cmd += ["-p", f"{k}:={text}"]
     return cmd
 
@@ -202,15 +214,6 @@ class FuzzRun:
     """The nodes, a probe node in this process that publishes to them and listens to their outputs."""
 
     def __init__(self, workdir: Path, env: dict[str, str], nodes: list[str], seed: int = 0) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import PoseWithCovarianceStamped
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
-        from visualization_msgs.msg import Marker
-
-        from rock_msgs_py.node_base import to_qos
-
         self.env = env
         self.rng = np.random.default_rng(seed)
         self.cam = small_camera()
@@ -220,27 +223,50 @@ class FuzzRun:
         imu_qos = to_qos(C.QOS_IMU)
         cam_in = {C.TOPIC_IMAGE: (Image, "image", sensor), C.TOPIC_CAMERA_INFO: (CameraInfo, "camera_info", sensor)}
         all_targets = [
-            Target("overlay_renderer", "rock_tracking.nodes.overlay_renderer",
-                   {"max_wait_s": 0.2, "publish_compressed": False, "layer_wait_s": 0.0},
-                   {**cam_in, C.TOPIC_CAMERA_POSE: (PoseWithCovarianceStamped, "pose", reliable),
+            Target(
+                "overlay_renderer",
+                "rock_tracking.nodes.overlay_renderer",
+                {"max_wait_s": 0.2, "publish_compressed": False, "layer_wait_s": 0.0},
+                {
+                    **cam_in,
+                    C.TOPIC_CAMERA_POSE: (PoseWithCovarianceStamped, "pose", reliable),
                     C.TOPIC_CAMERA_POSE_STATUS: (DiagnosticArray, "diagnostics", reliable),
                     C.TOPIC_MAP_PLANAR: (PointCloud2, "cloud", latched),
-                    C.TOPIC_TEMPLATE_EDGES: (Marker, "marker", latched)}),
-            Target("edge_tracker", "rock_tracking.nodes.edge_tracker",
-                   {"template_path": str(tpl), "debug_image": False},
-                   {**cam_in, C.TOPIC_PREDICTED_POSE: (PoseWithCovarianceStamped, "pose", reliable)}),
-            Target("vio_fallback", "rock_tracking.nodes.vio_fallback", {"edge_wait_s": 0.01},
-                   {**cam_in, C.TOPIC_IMU: (Imu, "imu", imu_qos),
+                    C.TOPIC_TEMPLATE_EDGES: (Marker, "marker", latched),
+                },
+            ),
+            Target(
+                "edge_tracker",
+                "rock_tracking.nodes.edge_tracker",
+                {"template_path": str(tpl), "debug_image": False},
+                {**cam_in, C.TOPIC_PREDICTED_POSE: (PoseWithCovarianceStamped, "pose", reliable)},
+            ),
+            Target(
+                "vio_fallback",
+                "rock_tracking.nodes.vio_fallback",
+                {"edge_wait_s": 0.01},
+                {
+                    **cam_in,
+                    C.TOPIC_IMU: (Imu, "imu", imu_qos),
                     C.TOPIC_EDGE_POSE: (PoseWithCovarianceStamped, "pose", reliable),
-                    C.TOPIC_EDGE_STATUS: (DiagnosticArray, "diagnostics", reliable)}),
-            Target("bag_recorder", "rock_tracking.nodes.recorder",
-                   {"output": str(workdir / "bag"), "topics": ["/fuzz/raw"]},
-                   {"/fuzz/raw": (Image, "image", reliable)}),
-            Target("topic_monitor", "rock_tracking.nodes.topic_monitor", {"topics": ["/fuzz/raw_mon"]},
-                   {"/fuzz/raw_mon": (Image, "image", reliable)}),
-        ]  # fmt: skip
+                    C.TOPIC_EDGE_STATUS: (DiagnosticArray, "diagnostics", reliable),
+                },
+            ),
+            Target(
+                "bag_recorder",
+                "rock_tracking.nodes.recorder",
+                {"output": str(workdir / "bag"), "topics": ["/fuzz/raw"]},
+                {"/fuzz/raw": (Image, "image", reliable)},
+            ),
+            Target(
+                "topic_monitor",
+                "rock_tracking.nodes.topic_monitor",
+                {"topics": ["/fuzz/raw_mon"]},
+                {"/fuzz/raw_mon": (Image, "image", reliable)},
+            ),
+        ]
         self.targets = [t for t in all_targets if t.name in nodes]
-        self.context = rclpy.Context()
+        self.context = Context()
         rclpy.init(context=self.context, domain_id=int(env["ROS_DOMAIN_ID"]))
         self.node = rclpy.create_node(f"fuzz_probe_{os.getpid()}", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -256,7 +282,6 @@ class FuzzRun:
         def stamps(key: str, status: str = "") -> Callable[[Any], None]:
             """Record the stamps of ``key``'s output; a status topic is also fuzzed here (it is another node's
             input), so only statuses named ``*status`` (the node's own) count."""
-            from rock_msgs_py.pose import stamp_to_ns
 
             def cb(m: Any) -> None:
                 if not status or any(st.name.endswith(status) for st in m.status):
@@ -265,10 +290,12 @@ class FuzzRun:
             return cb
 
         self.node.create_subscription(Image, C.TOPIC_OVERLAY, stamps("overlay"), sensor)
-        self.node.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, stamps("edge", "edge_tracker/tracking"),
-                                      reliable)  # fmt: skip
-        self.node.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, stamps("vio", "vio_fallback/pose"),
-                                      reliable)  # fmt: skip
+        self.node.create_subscription(
+            DiagnosticArray, C.TOPIC_EDGE_STATUS, stamps("edge", "edge_tracker/tracking"), reliable
+        )
+        self.node.create_subscription(
+            DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, stamps("vio", "vio_fallback/pose"), reliable
+        )
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self.stamp = T0
 
@@ -281,7 +308,7 @@ class FuzzRun:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.02, max(0.0, end - time.monotonic())))
 
-    def wait(self, cond: Callable[[], bool], timeout: float, work: Callable[[], None] | None = None) -> bool:
+    def wait(self, cond: Callable[[], bool], timeout: float, work: Callable[[], object] | None = None) -> bool:
         """Spin (calling ``work`` every 0.15 s) until ``cond()``; False after ``timeout`` [s] or when a node died."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -297,12 +324,6 @@ class FuzzRun:
     # --- good input and its evidence -------------------------------------------------------------------------
     def good_input(self) -> int:
         """One good camera frame (+ camera_info, IMU, edge status) on every input topic; its stamp."""
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-        from sensor_msgs.msg import Imu
-
-        from rock_msgs_py.image import array_to_cdr
-        from rock_msgs_py.pose import ns_to_stamp
-
         self.stamp += PERIOD
         s = self.stamp
         frame = self.frames[(s // PERIOD) % 2]
@@ -344,8 +365,9 @@ class FuzzRun:
     # --- the run ---------------------------------------------------------------------------------------------------
     def start(self, timeout: float = 90.0) -> None:
         for t in self.targets:
-            t.proc = subprocess.Popen(_command(t.module, t.params), env=self.env, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.DEVNULL)  # fmt: skip
+            t.proc = subprocess.Popen(
+                _command(t.module, t.params), env=self.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            )
         topics = [topic for t in self.targets for topic in t.inputs]
         self.wait(lambda: all(self.pubs[x].get_subscription_count() > 0 for x in topics), timeout)
         self.wait_good(timeout)  # up and warm
@@ -416,10 +438,8 @@ class FuzzRun:
                 t.proc.kill()
                 t.proc.wait(timeout=5)
         self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        import rclpy
-
-        rclpy.try_shutdown(context=self.context)
+        self.node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        try_shutdown(context=self.context)
 
 
 _PROBLEM_PREFIXES = ("bad_", "nan_", "wrong_", "empty_", "size_", "no_", "tracker_error", "vio_error")
@@ -433,8 +453,14 @@ def _problems(diag: dict[str, str]) -> int:
 NODES = ("overlay_renderer", "edge_tracker", "vio_fallback", "bag_recorder", "topic_monitor")
 
 
-def run_fuzz(env: dict[str, str], messages: int, nodes: tuple[str, ...] = NODES, seed: int = 0,
-             workdir: Path | None = None, verbose: bool = False) -> dict[str, Any]:  # fmt: skip
+def run_fuzz(
+    env: dict[str, str],
+    messages: int,
+    nodes: tuple[str, ...] = NODES,
+    seed: int = 0,
+    workdir: Path | None = None,
+    verbose: bool = False,
+) -> dict[str, Any]:
     """Start ``nodes``, fuzz each with ``messages`` malformed messages over DDS, then good input; the results."""
     with tempfile.TemporaryDirectory(prefix="rockar_fuzz_") as tmp:
         run = FuzzRun(Path(workdir or tmp), env, list(nodes), seed)
@@ -465,8 +491,10 @@ def run(args: argparse.Namespace) -> int:
     nodes = tuple(n.strip() for n in str(args.nodes).split(",") if n.strip())
     unknown = set(nodes) - set(NODES)
     if unknown or args.messages < 1:
-        print(f"rockar bench fuzz: unknown node(s) {sorted(unknown)} (choose from {NODES}) or --messages < 1",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"rockar bench fuzz: unknown node(s) {sorted(unknown)} (choose from {NODES}) or --messages < 1",
+            file=sys.stderr,
+        )
         return 2
     env = rosenv.ros_environment()
     env["ROS_DOMAIN_ID"] = str(150 + zlib.crc32(str(os.getpid()).encode()) % 80)
