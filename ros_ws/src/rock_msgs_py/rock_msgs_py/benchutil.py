@@ -11,11 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import operator
 import os
 import platform
 import re
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -48,14 +49,20 @@ _AIM = re.compile(
     r"^(?:aim\s+)?(?P<op><=|>=|≤|≥|<|>|=)\s*(?:(?P<factor>\d+(?:\.\d+)?)x\s+)?"
     r"(?P<rhs>-?\d+(?:\.\d+)?(?:e-?\d+)?|[A-Za-z_]\w*)(?P<rest>.*)$"
 )
-_OPS = {
-    "<=": lambda a, b: a <= b,
-    "≤": lambda a, b: a <= b,
-    "<": lambda a, b: a < b,
-    ">=": lambda a, b: a >= b,
-    "≥": lambda a, b: a >= b,
-    ">": lambda a, b: a > b,
-    "=": lambda a, b: math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12),
+
+
+def _equal(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+
+
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    "<=": operator.le,
+    "≤": operator.le,
+    "<": operator.lt,
+    ">=": operator.ge,
+    "≥": operator.ge,
+    ">": operator.gt,
+    "=": _equal,
 }
 _LIST_SHOWN = 12
 
