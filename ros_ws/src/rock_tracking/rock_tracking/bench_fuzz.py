@@ -299,7 +299,7 @@ class FuzzRun:
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self.stamp = T0
 
-    def _on_diag(self, arr: Any) -> None:
+    def _on_diag(self, arr: DiagnosticArray) -> None:
         for st in arr.status:
             self.diags[st.name.rsplit("/", 1)[-1]] = {kv.key: kv.value for kv in st.values}
 

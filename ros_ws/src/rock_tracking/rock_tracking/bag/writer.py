@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, BinaryIO
 
 import yaml
 from mcap.writer import CompressionType, Writer
@@ -113,7 +113,7 @@ class BagWriter:
         self._topics: dict[str, _Topic] = {}
         self._files: list[_FileStats] = []
         self._writer: Writer | None = None
-        self._stream: Any = None
+        self._stream: BinaryIO | None = None
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._pending_bytes = 0
@@ -192,7 +192,7 @@ class BagWriter:
         if log_time_ns < 0:
             raise BagError(f"{self.directory}: negative log time {log_time_ns} ns on {key}")
         self._maybe_split(log_time_ns)
-        assert self._writer is not None
+        assert self._writer is not None and self._stream is not None
         stats = self._files[-1]
         if self._pending_bytes == 0:
             self._chunk_opened = time.monotonic()
@@ -292,7 +292,7 @@ class BagWriter:
         )
 
     def _close_file(self) -> None:
-        if self._writer is None:
+        if self._writer is None or self._stream is None:
             return
         self._writer.add_metadata("rosbag2", {"serialized_metadata": self._metadata_text(for_file=True)})
         self._writer.finish()  # type: ignore[no-untyped-call]  # mcap's Writer.finish is unannotated

@@ -39,7 +39,7 @@ from rock_tracking.vio.calibration import nominal_T_camera_imu
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import summarise
-from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, render_session, replay
+from rock_tracking.vio.replay import EdgeSource, OracleEdgeSource, TrackerEdgeSource, render_session, replay
 
 AIMS = {
     "cam_fx_err_pct": "<= 0.3 %",
@@ -157,7 +157,7 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
             "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
         }
         for name, (cfg, st, data) in cases.items():
-            edge: Any = (
+            edge: EdgeSource = (
                 TrackerEdgeSource(EdgeTracker(tpl, sess.camera))
                 if args.edge == "tracker"
                 else OracleEdgeSource(seed=seed)
