@@ -67,7 +67,9 @@ def test_aim_met(aim: str, value: object, met: bool | None) -> None:
 
 def test_report_writes_json_and_table_but_no_index_where_there_was_none(tmp_path: Path) -> None:
     out = tmp_path / "demo.json"
-    benchutil.report({"latency_p95_ms": 70.0, "runs": [1, 2]}, str(out), "rockar bench demo", {"latency_p95_ms": "≤ 60"})
+    benchutil.report(
+        {"latency_p95_ms": 70.0, "runs": [1, 2]}, str(out), "rockar bench demo", {"latency_p95_ms": "≤ 60"}
+    )
     data = json.loads(out.read_text())
     assert data["latency_p95_ms"] == 70.0
     assert data["_meta"]["aims"] == {"latency_p95_ms": "≤ 60"}

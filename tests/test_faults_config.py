@@ -84,7 +84,7 @@ def _cases(tmp: Path) -> dict[str, tuple[list[str], list[str]]]:
                 "camera.calibration_yaml": str(calib),
                 "imu.source": "none",
             },
-        ),  # fmt: skip
+        ),
         [str(calib), "320x240", "160x120", "camera.calibration_yaml"],
     )
     missing_calib = tmp / "missing_calib.yaml"
@@ -97,7 +97,7 @@ def _cases(tmp: Path) -> dict[str, tuple[list[str], list[str]]]:
                 "camera.calibration_yaml": str(missing_calib),
                 "imu.source": "none",
             },
-        ),  # fmt: skip
+        ),
         [str(missing_calib)],
     )
     cases["ingest_iio_root_missing"] = (
@@ -180,9 +180,9 @@ XFAIL: dict[str, str] = {}
 
 
 @pytest.mark.parametrize(
-    "case", [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=XFAIL[c])) if c in XFAIL else c
-             for c in CASE_NAMES]
-)  # fmt: skip
+    "case",
+    [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=XFAIL[c])) if c in XFAIL else c for c in CASE_NAMES],
+)
 def test_bad_start_up_input_exits_nonzero_naming_file_and_fix(results: dict, case: str) -> None:
     code, text, needles = results[case]
     assert code is not None, f"{case}: the node hung instead of exiting; output:\n{text}"

@@ -37,11 +37,17 @@ def test_camera_unplug_replug_and_imu_dropout(tmp_path: Path, ros_env: dict, ros
     dev = fake_iio_tree(iio_root)
     env = {**ros_env, "ROCKAR_FAKE_CAMERA_PLUG": str(plug)}
     params = {
-        "camera.source": "v4l2", "camera.device": "/dev/video42", "camera.width": cam.width,
-        "camera.height": cam.height, "camera.fps": 20.0, "camera.reconnect_interval_s": 0.1,
-        "camera.calibration_yaml": str(calib), "imu.source": "iio", "imu.iio_root": str(iio_root),
+        "camera.source": "v4l2",
+        "camera.device": "/dev/video42",
+        "camera.width": cam.width,
+        "camera.height": cam.height,
+        "camera.fps": 20.0,
+        "camera.reconnect_interval_s": 0.1,
+        "camera.calibration_yaml": str(calib),
+        "imu.source": "iio",
+        "imu.iio_root": str(iio_root),
         "imu.rate_hz": 50.0,
-    }  # fmt: skip
+    }
     cmd = [sys.executable, "-m", "tests.support.fake_camera_ingest", "--ros-args"]
     for k, v in params.items():
         cmd += ["-p", f"{k}:={v}"]
@@ -121,11 +127,17 @@ def test_clock_jump_backwards_keeps_stamps_increasing(tmp_path: Path, ros_env: d
     plug.touch()
     fake_iio_tree(tmp_path / "iio")
     params = {
-        "use_sim_time": "true", "camera.source": "v4l2", "camera.device": "/dev/video42",
-        "camera.width": cam.width, "camera.height": cam.height, "camera.fps": 20.0,
-        "camera.calibration_yaml": str(calib), "imu.source": "iio", "imu.iio_root": str(tmp_path / "iio"),
+        "use_sim_time": "true",
+        "camera.source": "v4l2",
+        "camera.device": "/dev/video42",
+        "camera.width": cam.width,
+        "camera.height": cam.height,
+        "camera.fps": 20.0,
+        "camera.calibration_yaml": str(calib),
+        "imu.source": "iio",
+        "imu.iio_root": str(tmp_path / "iio"),
         "imu.rate_hz": 50.0,
-    }  # fmt: skip
+    }
     cmd = [sys.executable, "-m", "tests.support.fake_camera_ingest", "--ros-args"]
     for k, v in params.items():
         cmd += ["-p", f"{k}:={v}"]

@@ -71,8 +71,7 @@ def pose_msg(stamp: int, position: tuple[float, float, float], quat=(0.0, 0.0, 0
     m.header.stamp = ns_to_stamp(stamp)
     m.header.frame_id = frame
     m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z = position
-    (m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z,
-     m.pose.pose.orientation.w) = quat  # fmt: skip
+    (m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z, m.pose.pose.orientation.w) = quat
     m.pose.covariance = [0.01 if i % 7 == 0 else 0.0 for i in range(36)]
     return m
 
@@ -203,13 +202,19 @@ def test_overlay_survives_malformed_input_on_every_topic(overlay, ros_probe) -> 
     pump(lambda: pubs["info"].publish(bad_info), lambda: count("bad_camera_info") >= 1, proc)
 
     # --- rock/camera_pose: NaN position, inf position, zero quaternion (all for real frames)
-    bad_poses = [((math.nan, 0.0, 0.0), (0, 0, 0, 1.0)), ((0.0, math.inf, 0.0), (0, 0, 0, 1.0)),
-                 ((0.0, 0.0, 0.0), (0, 0, 0, 0.0))]  # fmt: skip
+    bad_poses = [
+        ((math.nan, 0.0, 0.0), (0, 0, 0, 1.0)),
+        ((0.0, math.inf, 0.0), (0, 0, 0, 1.0)),
+        ((0.0, 0.0, 0.0), (0, 0, 0, 0.0)),
+    ]
     for i, (pos, quat) in enumerate(bad_poses):
         s = st.next()
         _good_frame(pubs, cam, s)
-        pump(lambda s=s, pos=pos, quat=quat: pubs["pose"].publish(pose_msg(s, pos, quat)),
-             lambda i=i: count("nan_pose") >= i + 1, proc)  # fmt: skip
+        pump(
+            lambda s=s, pos=pos, quat=quat: pubs["pose"].publish(pose_msg(s, pos, quat)),
+            lambda i=i: count("nan_pose") >= i + 1,
+            proc,
+        )
     # pose status with no statuses, and with garbage values
     pubs["status"].publish(DiagnosticArray())
     junk = DiagnosticArray(status=[DiagnosticStatus(name="arbiter", values=[KeyValue(key="inlier_ratio", value="x")])])
@@ -219,8 +224,10 @@ def test_overlay_survives_malformed_input_on_every_topic(overlay, ros_probe) -> 
     empty = map_cloud_to_msg(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), susceptibility=np.zeros(0))
     pump(lambda: pubs["planar"].publish(empty), lambda: count("empty_layer") >= 1, proc)
     huge = PointCloud2(height=1, width=50_000_000, point_step=16, row_step=16 * 50_000_000, is_dense=True)
-    huge.fields = [PointField(name=k, offset=4 * i, datatype=PointField.FLOAT32, count=1)
-                   for i, k in enumerate(["x", "y", "z", "susceptibility"])]  # fmt: skip
+    huge.fields = [
+        PointField(name=k, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+        for i, k in enumerate(["x", "y", "z", "susceptibility"])
+    ]
     huge.data = array.array("B", bytes(16))
     pump(lambda: pubs["planar"].publish(huge), lambda: count("bad_layer") >= 1, proc)
     nan_xyz = np.array([[0.0, 0.0, 5.0], [np.nan, 0.0, 5.0], [0.0, np.inf, 5.0]])
@@ -360,15 +367,19 @@ def test_edge_tracker_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
         (4, lambda s: image(2 * w, 2 * h, "mono8", s, bytes(4 * w * h), 2 * w)),  # != camera_info size
     ]
     for n_expected, make in cases:
-        pump(lambda make=make: p_img.publish(make(st.next())),
-             lambda n=n_expected: count("bad_image") + count("tracker_error") >= n, proc)  # fmt: skip
+        pump(
+            lambda make=make: p_img.publish(make(st.next())),
+            lambda n=n_expected: count("bad_image") + count("tracker_error") >= n,
+            proc,
+        )
 
     bad_info = cam.to_camera_info(st.t, C.FRAME_CAMERA)
     bad_info.k = [0.0] * 9
     pump(lambda: p_info.publish(bad_info), lambda: count("bad_camera_info") >= 1, proc)
     for i, pos in enumerate([(math.nan, 0.0, 0.0), (0.0, 0.0, -math.inf)]):
-        pump(lambda pos=pos: p_pred.publish(pose_msg(st.t, pos)), lambda i=i: count("bad_predicted_pose") >= i + 1,
-             proc)  # fmt: skip
+        pump(
+            lambda pos=pos: p_pred.publish(pose_msg(st.t, pos)), lambda i=i: count("bad_predicted_pose") >= i + 1, proc
+        )
 
     # raw CDR that does not deserialise
     cdr = raw_cdr(array_to_image(frames[0], "mono8", st.next(), C.FRAME_CAMERA))
@@ -456,13 +467,18 @@ def test_vio_fallback_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
 
     good_until_status()
     w, h = cam.width, cam.height
-    for i, make in enumerate([
-        lambda s: image(w, h, "yuv422_yuy2", s, bytes(w * h * 2), w * 2),
-        lambda s: image(w, h, "mono8", s, bytes(w * h // 2), w),  # truncated
-        lambda s: image(2 * w, 2 * h, "mono8", s, bytes(4 * w * h), 2 * w),  # != camera_info size
-    ]):  # fmt: skip
-        pump(lambda make=make: p_img.publish(make(st.next())),
-             lambda i=i: count("bad_image") + count("vio_error") >= i + 1, proc)  # fmt: skip
+    for i, make in enumerate(
+        [
+            lambda s: image(w, h, "yuv422_yuy2", s, bytes(w * h * 2), w * 2),
+            lambda s: image(w, h, "mono8", s, bytes(w * h // 2), w),  # truncated
+            lambda s: image(2 * w, 2 * h, "mono8", s, bytes(4 * w * h), 2 * w),  # != camera_info size
+        ]
+    ):
+        pump(
+            lambda make=make: p_img.publish(make(st.next())),
+            lambda i=i: count("bad_image") + count("vio_error") >= i + 1,
+            proc,
+        )
     bad_info = cam.to_camera_info(st.t, C.FRAME_CAMERA)
     bad_info.k = [0.0] * 9
     pump(lambda: p_info.publish(bad_info), lambda: count("bad_camera_info") >= 1, proc)
@@ -546,8 +562,12 @@ def test_raw_nodes_record_and_replay_undecodable_messages_verbatim(tmp_path: Pat
     assert play.wait(timeout=30) == 0
     # only the decodable messages reach a typed subscriber; the rest are dropped there, silently
     assert [bytes(m.data) for m in typed] == [bytes([i]) * 24 for i in range(len(good))]
-    play2 = spawn(node_cmd("rock_tracking.nodes.player", {"bag": str(bag), "wait_for_subscribers": 1,
-                                                          "remap": [f"/fault/image:={topic}_raw"]}))  # fmt: skip
+    play2 = spawn(
+        node_cmd(
+            "rock_tracking.nodes.player",
+            {"bag": str(bag), "wait_for_subscribers": 1, "remap": [f"/fault/image:={topic}_raw"]},
+        )
+    )
     wait_until(lambda: len(raw) >= len(sent) or play2.poll() is not None, timeout=30)
     assert play2.wait(timeout=30) == 0
     assert [bytes(r) for r in raw] == padded  # a raw subscriber gets the replay verbatim

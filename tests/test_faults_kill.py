@@ -30,8 +30,9 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_sigkill_each_node_restarts_and_the_graph_recovers(tmp_path: Path, ros_env: dict, ros_domain: int,
-                                                           ros_probe) -> None:  # fmt: skip
+def test_sigkill_each_node_restarts_and_the_graph_recovers(
+    tmp_path: Path, ros_env: dict, ros_domain: int, ros_probe
+) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import Image, PointCloud2
     from std_msgs.msg import String
@@ -46,9 +47,7 @@ def test_sigkill_each_node_restarts_and_the_graph_recovers(tmp_path: Path, ros_e
         "edge_tracker": ros_probe.subscribe(C.TOPIC_EDGE_STATUS, DiagnosticArray, qos=reliable),
         "vio_fallback": ros_probe.subscribe(C.TOPIC_CAMERA_POSE_STATUS, DiagnosticArray, qos=reliable),
         "overlay_renderer": ros_probe.subscribe(C.TOPIC_OVERLAY, Image),
-        "susceptibility_map_server": ros_probe.subscribe(
-            C.TOPIC_MAP_PLANAR, PointCloud2, qos=to_qos(C.QOS_LATCHED)
-        ),  # fmt: skip
+        "susceptibility_map_server": ros_probe.subscribe(C.TOPIC_MAP_PLANAR, PointCloud2, qos=to_qos(C.QOS_LATCHED)),
         "bag_player": ros_probe.subscribe("/replay/chatter", String, qos=reliable),
     }
     diags = ros_probe.subscribe("/diagnostics", DiagnosticArray, qos=100)
@@ -75,8 +74,13 @@ def test_sigkill_each_node_restarts_and_the_graph_recovers(tmp_path: Path, ros_e
         first_pids = {name: run.pids(name)[0] for name in boxes}
         assert len(set(first_pids.values())) == len(boxes)  # separate processes
         recorder_bag = tmp_path / diag_values(diags, "bag_recorder")["output"]  # relative to the cwd
-        wait_until(lambda: any(s.status and s.status[0].values and s.status[0].values[0].value == "TRACKING"
-                               for s in list(boxes["edge_tracker"])), timeout=30)  # fmt: skip
+        wait_until(
+            lambda: any(
+                s.status and s.status[0].values and s.status[0].values[0].value == "TRACKING"
+                for s in list(boxes["edge_tracker"])
+            ),
+            timeout=30,
+        )
 
         killed: set[str] = set()
         for name in boxes:
@@ -86,16 +90,18 @@ def test_sigkill_each_node_restarts_and_the_graph_recovers(tmp_path: Path, ros_e
                 diags.clear()  # forget the killed process's reports
                 boxes[name].clear()
             n0 = len(boxes[name])
-            wait_until(lambda name=name, n0=n0: flowing(name, n0, 1 if name == "susceptibility_map_server" else 2),
-                       timeout=60)  # fmt: skip
+            wait_until(
+                lambda name=name, n0=n0: flowing(name, n0, 1 if name == "susceptibility_map_server" else 2), timeout=60
+            )
             # only the killed nodes were restarted: every other node kept its process
             killed.add(name)
             for other in boxes:
                 assert len(run.pids(other)) == (2 if other in killed else 1), (other, run.text()[-3000:])
         # the restarted tracker re-initialises
         n0 = len(boxes["edge_tracker"])
-        wait_until(lambda: any(s.status[0].values[0].value == "TRACKING" for s in list(boxes["edge_tracker"])[n0:]),
-                   timeout=30)  # fmt: skip
+        wait_until(
+            lambda: any(s.status[0].values[0].value == "TRACKING" for s in list(boxes["edge_tracker"])[n0:]), timeout=30
+        )
         all_pids = [pid for name in boxes for pid in run.pids(name)]
         assert all(len(run.pids(name)) == 2 for name in boxes), run.text()
 
@@ -118,8 +124,11 @@ def test_sigkill_each_node_restarts_and_the_graph_recovers(tmp_path: Path, ros_e
         assert sum(1 for _ in bag.messages()) >= n_truncated
         assert "/camera/image_raw" in bag.topics
     # the restarted recorder wrote a second, complete bag
-    bags = [p for p in tmp_path.iterdir() if p.is_dir() and (p / "metadata.yaml").is_file() and p != recorder_bag
-            and p.name.startswith("rockar_")]  # fmt: skip
+    bags = [
+        p
+        for p in tmp_path.iterdir()
+        if p.is_dir() and (p / "metadata.yaml").is_file() and p != recorder_bag and p.name.startswith("rockar_")
+    ]
     assert bags, sorted(p.name for p in tmp_path.iterdir())
     with open_bag(bags[0]) as bag:
         assert bag.topics.get("/camera/image_raw", ("", 0))[1] > 0
@@ -134,8 +143,9 @@ def _of_this_graph(p: Any, domain: int, tmp: Path) -> bool:
     return env.get("ROS_DOMAIN_ID") == str(domain) and ("rock_" in cmd or str(tmp) in cmd) and p.pid != os.getpid()
 
 
-def test_recorder_with_a_fixed_output_keeps_recording_after_sigkill(tmp_path: Path, ros_env: dict,
-                                                                    ros_domain: int) -> None:  # fmt: skip
+def test_recorder_with_a_fixed_output_keeps_recording_after_sigkill(
+    tmp_path: Path, ros_env: dict, ros_domain: int
+) -> None:
     """A graph file names the bag (``output: session``): after a crash the restarted recorder must record
     again (to a new bag or a new split) instead of failing on the existing directory."""
     out = tmp_path / "session"
@@ -144,10 +154,14 @@ def test_recorder_with_a_fixed_output_keeps_recording_after_sigkill(tmp_path: Pa
         "restart": {"policy": "always", "backoff_s": 0.2, "max_restarts": 2},
         "nodes": [
             {"name": "talker", "module": "tests.support.talker", "parameters": {"rate_hz": 20.0}},
-            {"name": "bag_recorder", "package": "rock_tracking", "executable": "bag_recorder",
-             "parameters": {"output": str(out), "topics": ["camera/image_raw"], "chunk_interval_s": 0.2}},
+            {
+                "name": "bag_recorder",
+                "package": "rock_tracking",
+                "executable": "bag_recorder",
+                "parameters": {"output": str(out), "topics": ["camera/image_raw"], "chunk_interval_s": 0.2},
+            },
         ],
-    }  # fmt: skip
+    }
     path = tmp_path / "graph.yaml"
     path.write_text(yaml.safe_dump(graph))
     run = LaunchRun(path, ros_env, cwd=tmp_path)

@@ -96,8 +96,15 @@ def test_pointcloud_decoding_never_crashes(names, datatype, offsets, count, poin
         PointField(name=nm, offset=max(0, off), datatype=datatype, count=count) for nm, off in zip(names, offsets)
     ]
     n = max(0, point_step * width * height + size_delta)
-    msg = PointCloud2(height=height, width=width, fields=fields, is_bigendian=big, point_step=point_step,
-                      row_step=point_step * width, is_dense=False)  # fmt: skip
+    msg = PointCloud2(
+        height=height,
+        width=width,
+        fields=fields,
+        is_bigendian=big,
+        point_step=point_step,
+        row_step=point_step * width,
+        is_dense=False,
+    )
     msg.data = bytes(n)
     for decode in (pointcloud2_to_structured, msg_to_map_cloud):
         try:

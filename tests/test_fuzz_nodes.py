@@ -101,8 +101,9 @@ def poses(draw: Any) -> PoseWithCovarianceStamped:
 @st.composite
 def diagnostic_arrays(draw: Any) -> DiagnosticArray:
     keys = st.sampled_from(["source", "state", "inlier_ratio", "since_lock_s", "x", ""])
-    vals = st.one_of(st.sampled_from(["EDGE", "VIO", "NONE", "TRACKING", "LOST", "SKIPPED", "nan", "inf"]),
-                     st.text(max_size=8))  # fmt: skip
+    vals = st.one_of(
+        st.sampled_from(["EDGE", "VIO", "NONE", "TRACKING", "LOST", "SKIPPED", "nan", "inf"]), st.text(max_size=8)
+    )
     statuses = []
     for _ in range(draw(st.integers(0, 2))):
         values = [KeyValue(key=draw(keys), value=draw(vals)) for _ in range(draw(st.integers(0, 4)))]
@@ -115,13 +116,23 @@ def diagnostic_arrays(draw: Any) -> DiagnosticArray:
 @st.composite
 def clouds(draw: Any) -> PointCloud2:
     names = draw(st.lists(st.sampled_from(["x", "y", "z", "rgb", "susceptibility", "set_id"]), max_size=6))
-    fields = [PointField(name=nm, offset=draw(st.integers(0, 40)), datatype=draw(st.integers(0, 9)),
-                         count=draw(st.integers(0, 2))) for nm in names]  # fmt: skip
+    fields = [
+        PointField(
+            name=nm, offset=draw(st.integers(0, 40)), datatype=draw(st.integers(0, 9)), count=draw(st.integers(0, 2))
+        )
+        for nm in names
+    ]
     width = draw(st.one_of(st.integers(0, 30), st.sampled_from([50_000_000, 2**32 - 1])))
     point_step = draw(st.integers(0, 48))
-    msg = PointCloud2(height=draw(st.integers(0, 2)), width=width, fields=fields, point_step=point_step,
-                      row_step=(point_step * width) % 2**32, is_dense=draw(st.booleans()),
-                      is_bigendian=draw(st.booleans()))  # fmt: skip
+    msg = PointCloud2(
+        height=draw(st.integers(0, 2)),
+        width=width,
+        fields=fields,
+        point_step=point_step,
+        row_step=(point_step * width) % 2**32,
+        is_dense=draw(st.booleans()),
+        is_bigendian=draw(st.booleans()),
+    )
     msg.header.frame_id = draw(st.sampled_from(["slope", "", "map"]))
     msg.data = array.array("B", draw(st.binary(max_size=600)))
     return msg
@@ -219,8 +230,11 @@ CAM = small_camera()
 def overlay(context: Any) -> Iterator[Any]:
     from rock_tracking.nodes.overlay_renderer import OverlayRendererNode
 
-    params = [Parameter("max_wait_s", value=0.0), Parameter("layer_wait_s", value=0.0),
-              Parameter("layers", value=["planar", "template_edges"])]  # fmt: skip
+    params = [
+        Parameter("max_wait_s", value=0.0),
+        Parameter("layer_wait_s", value=0.0),
+        Parameter("layers", value=["planar", "template_edges"]),
+    ]
     n = OverlayRendererNode(context=context, parameter_overrides=params)
     n._subscribe_images_when_ready()  # layer_wait_s 0: subscribes to the camera now (no timer runs here)
     n.published = []
@@ -237,8 +251,11 @@ def overlay(context: Any) -> Iterator[Any]:
 
 def _good_overlay_frame(node: Any, stamp: int) -> None:
     deliver(node, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(stamp, C.FRAME_CAMERA))
-    deliver(node, C.TOPIC_IMAGE, raw_cdr(array_to_image(np.full((CAM.height, CAM.width, 3), 90, np.uint8), "rgb8",
-                                                         stamp, C.FRAME_CAMERA)))  # fmt: skip
+    deliver(
+        node,
+        C.TOPIC_IMAGE,
+        raw_cdr(array_to_image(np.full((CAM.height, CAM.width, 3), 90, np.uint8), "rgb8", stamp, C.FRAME_CAMERA)),
+    )
     node.flush()
 
 
@@ -290,8 +307,11 @@ def test_overlay_compressed_path_survives_any_input(context: Any) -> None:
     """``image_transport: compressed``: random bytes, cut JPEG / PNG, and headers claiming 60000x60000 px."""
     from rock_tracking.nodes.overlay_renderer import OverlayRendererNode
 
-    params = [Parameter("max_wait_s", value=0.0), Parameter("layer_wait_s", value=0.0),
-              Parameter("image_transport", value="compressed")]  # fmt: skip
+    params = [
+        Parameter("max_wait_s", value=0.0),
+        Parameter("layer_wait_s", value=0.0),
+        Parameter("image_transport", value="compressed"),
+    ]
     n = OverlayRendererNode(context=context, parameter_overrides=params)
     try:
         n._subscribe_images_when_ready()
@@ -339,8 +359,10 @@ def tracker(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[
     from rock_tracking.nodes.edge_tracker import EdgeTrackerNode
 
     scene, tpl = write_block_template(tmp_path_factory.mktemp("tpl") / "template.json", CAM)
-    n = EdgeTrackerNode(context=context, parameter_overrides=[Parameter("template_path", value=str(tpl)),
-                                                              Parameter("debug_image", value=False)])  # fmt: skip
+    n = EdgeTrackerNode(
+        context=context,
+        parameter_overrides=[Parameter("template_path", value=str(tpl)), Parameter("debug_image", value=False)],
+    )
     n._worker.stop()  # the per-frame path runs in this thread (drain), not concurrently
     n.frames = block_frames(scene, CAM, 1)
     n.status = []
@@ -394,8 +416,9 @@ def vio(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]
     from rock_tracking.nodes.vio_fallback import VioFallbackNode
 
     scene, _ = write_block_template(tmp_path_factory.mktemp("tpl") / "template.json", CAM)
-    n = VioFallbackNode(context=context, parameter_overrides=[Parameter("edge_wait_s", value=0.0),
-                                                              Parameter("frontend_nice", value=0)])  # fmt: skip
+    n = VioFallbackNode(
+        context=context, parameter_overrides=[Parameter("edge_wait_s", value=0.0), Parameter("frontend_nice", value=0)]
+    )
     n._worker.stop()
     n.frames = block_frames(scene, CAM, 1)
     n.status = []
@@ -515,8 +538,10 @@ def raw_nodes(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterato
     from rock_tracking.nodes.topic_monitor import TopicMonitor
 
     out = tmp_path_factory.mktemp("bag") / "bag"
-    rec = BagRecorder(context=context, parameter_overrides=[Parameter("output", value=str(out)),
-                                                            Parameter("topics", value=["/fuzz/image"])])  # fmt: skip
+    rec = BagRecorder(
+        context=context,
+        parameter_overrides=[Parameter("output", value=str(out)), Parameter("topics", value=["/fuzz/image"])],
+    )
     rec.core.add_topic("/fuzz/image", "sensor_msgs/msg/Image", C.QOS_RELIABLE)
     cb = rec._callback_for("/fuzz/image")
     mon = TopicMonitor(context=context)

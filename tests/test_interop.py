@@ -25,8 +25,9 @@ from tests.support.fault_kit import LaunchRun, build_graph
 pytestmark = pytest.mark.graph
 
 
-def test_plain_subscriber_decodes_pose_odom_status_maps_and_overlay(tmp_path: Path, ros_env: dict,
-                                                                    ros_domain: int) -> None:  # fmt: skip
+def test_plain_subscriber_decodes_pose_odom_status_maps_and_overlay(
+    tmp_path: Path, ros_env: dict, ros_domain: int
+) -> None:
     from rock_susceptibility.kin_outputs import load_layers
     from rock_susceptibility.template.model import load_template
 
@@ -34,9 +35,11 @@ def test_plain_subscriber_decodes_pose_odom_status_maps_and_overlay(tmp_path: Pa
         tmp_path,
         ros_domain,
         exclude=("bag_recorder", "topic_monitor", "bag_player"),
-        params={"susceptibility_map_server": {"layers": ["planar", "joint_sets"]},
-                "overlay_renderer": {"publish_compressed": True}},
-    )  # fmt: skip
+        params={
+            "susceptibility_map_server": {"layers": ["planar", "joint_sets"]},
+            "overlay_renderer": {"publish_compressed": True},
+        },
+    )
     run = LaunchRun(graph, ros_env, cwd=tmp_path)
     env = {k: v for k, v in ros_env.items() if k != "PYTHONPATH"}
     try:
@@ -58,10 +61,20 @@ def test_plain_subscriber_decodes_pose_odom_status_maps_and_overlay(tmp_path: Pa
     got = summary["received"]
     assert summary["rock_modules"] == [], "the plain subscriber must not import RockAR code"
     missing = sorted(
-        {"rock/camera_pose", "rock/vio/odom", "rock/camera_pose/status", "rock/edge/status", "rock/edge/pose",
-         "rock/map/planar", "rock/map/joint_sets", "rock/template/edges", "rock/overlay/image",
-         "rock/overlay/image/compressed"} - set(got)
-    )  # fmt: skip
+        {
+            "rock/camera_pose",
+            "rock/vio/odom",
+            "rock/camera_pose/status",
+            "rock/edge/status",
+            "rock/edge/pose",
+            "rock/map/planar",
+            "rock/map/joint_sets",
+            "rock/template/edges",
+            "rock/overlay/image",
+            "rock/overlay/image/compressed",
+        }
+        - set(got)
+    )
     assert not missing, (missing, summary["counts"], run.text()[-3000:])
 
     # poses: slope frame, unit quaternion, a finite symmetric covariance

@@ -101,8 +101,14 @@ class Tablet:
             f"{py} -m tests.support.graph_probe 25 /camera/image_raw > {self.local_out}.part && "
             f"mv {self.local_out}.part {self.local_out}; wait"
         )
-        self.proc = subprocess.Popen(in_ns(ns, ["sh", "-c", script]), env=env, cwd=REPO, start_new_session=True,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+        self.proc = subprocess.Popen(
+            in_ns(ns, ["sh", "-c", script]),
+            env=env,
+            cwd=REPO,
+            start_new_session=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
 
     def local_probe(self) -> dict:
         wait_until(self.local_out.exists, timeout=60)

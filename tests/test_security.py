@@ -103,8 +103,13 @@ def test_no_keystore_tools_are_advertised() -> None:
     from rock_tracking.cli import COMMANDS
 
     assert "keystore" not in str(COMMANDS["security"])
-    res = subprocess.run([sys.executable, "-m", "rock_tracking.cli", "security", "--help"], capture_output=True,
-                         text=True, timeout=60, check=True)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-m", "rock_tracking.cli", "security", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     assert "keystore" not in res.stdout.lower()
 
 

@@ -28,17 +28,28 @@ def _start_foreign_talker(env: dict[str, str]) -> int:
     """A talker that is not this test's child: started through a shell that exits at once, so it is
     re-parented (to init or a subreaper) and outside this test's process tree, like any other program."""
     out = subprocess.run(
-        ["sh", "-c", f'"{sys.executable}" -m tests.support.talker --ros-args -p rate_hz:=50.0 '
-         ">/dev/null 2>&1 </dev/null & echo $!"],
-        env=env, capture_output=True, text=True, check=True, timeout=10,
-    )  # fmt: skip
+        [
+            "sh",
+            "-c",
+            f'"{sys.executable}" -m tests.support.talker --ros-args -p rate_hz:=50.0 '
+            ">/dev/null 2>&1 </dev/null & echo $!",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=10,
+    )
     return int(out.stdout.strip())
 
 
 def _segments_of(pid: int) -> set[str]:
     """The Fast DDS participant segments process ``pid`` maps now (not its ports)."""
-    return {n for n in map(rosenv.shm_owner_name, rosenv.shm_files_of([pid])) if n.startswith("fastrtps_")
-            and "_port" not in n}  # fmt: skip
+    return {
+        n
+        for n in map(rosenv.shm_owner_name, rosenv.shm_files_of([pid]))
+        if n.startswith("fastrtps_") and "_port" not in n
+    }
 
 
 @pytest.fixture(scope="module")

@@ -360,12 +360,17 @@ def test_player_mono_only(tmp_path: Path, domain: int, ns: str) -> None:
         node.create_subscription(Image, "camera/image_mono", got.append, to_qos(QOS_SENSOR.with_depth(20)))
         proc = start_node(
             "rock_tracking.nodes.player",
-            {"bag": str(bag_dir), "decode_compressed": False, "decode_mono": True, "wait_for_subscribers": 1,
-             "linger_s": 1.0},
+            {
+                "bag": str(bag_dir),
+                "decode_compressed": False,
+                "decode_mono": True,
+                "wait_for_subscribers": 1,
+                "linger_s": 1.0,
+            },
             graph_env(domain),
             tmp_path,
             ns=ns,
-        )  # fmt: skip
+        )
         try:
             spin_until(ex, lambda: len(got) == 3, 60.0)
             assert node.count_publishers(f"{ns}/camera/image_raw") == 0

@@ -41,8 +41,9 @@ def board_video(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_calibrates_the_rendered_board_video_within_bounds(board_video: Path, tmp_path: Path,
-                                                           capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_calibrates_the_rendered_board_video_within_bounds(
+    board_video: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "camera.yaml"
     assert rockar(["calibrate", "camera", str(board_video), "--out", str(out)]) == 0
     cam = PinholeCamera.from_yaml(out)
@@ -58,8 +59,12 @@ def test_calibrates_the_rendered_board_video_within_bounds(board_video: Path, tm
     assert "SCALED" in capsys.readouterr().out
     cam2 = PinholeCamera.from_yaml(big)
     assert (cam2.width, cam2.height) == (1280, 960) and cam2.fx == pytest.approx(2 * cam.fx)
-    assert rockar(["calibrate", "camera", str(board_video), "--out", str(tmp_path / "x.yaml"),
-                   "--output-size", "1280x720"]) == 3  # fmt: skip
+    assert (
+        rockar(
+            ["calibrate", "camera", str(board_video), "--out", str(tmp_path / "x.yaml"), "--output-size", "1280x720"]
+        )
+        == 3
+    )
     assert "another aspect ratio" in capsys.readouterr().err
     assert not (tmp_path / "x.yaml").exists()
 

@@ -42,8 +42,9 @@ def _rot_err_deg(A: np.ndarray, B: np.ndarray) -> float:
 def test_recovers_rotation_offset_lever_arm_and_gyro_bias(deg: float, offset_s: float, seed: int) -> None:
     T_true = _true_T(deg, seed)
     rec = calibration_recording(T_true, offset_s, seconds=40.0, seed=seed)
-    res = estimate_camera_imu(rec.pose_stamps_s, rec.T_world_camera, rec.imu.t, rec.imu.gyro, rec.imu.accel,
-                              prior_T_camera_imu=NOMINAL)  # fmt: skip
+    res = estimate_camera_imu(
+        rec.pose_stamps_s, rec.T_world_camera, rec.imu.t, rec.imu.gyro, rec.imu.accel, prior_T_camera_imu=NOMINAL
+    )
     assert res.observed == {"rotation": True, "time_offset": True, "lever_arm": True}, res.warnings
     assert _rot_err_deg(res.T_camera_imu, T_true) <= 0.3
     assert abs(res.time_offset_s - offset_s) <= 0.001
@@ -58,8 +59,15 @@ def test_unexcited_motion_keeps_the_prior_and_warns() -> None:
     T_true = _true_T(3.0, 4)
     traj = excited_trajectory(40.0, 4, amplitude_deg=1.0, offset_m=0.02, hold_s=(2.0, 3.0))
     rec = calibration_recording(T_true, 0.01, seed=4, trajectory=traj, pose_noise_deg=0.05, pose_noise_m=0.002)
-    res = estimate_camera_imu(rec.pose_stamps_s, rec.T_world_camera, rec.imu.t, rec.imu.gyro, rec.imu.accel,
-                              prior_T_camera_imu=NOMINAL, prior_time_offset_s=0.0)  # fmt: skip
+    res = estimate_camera_imu(
+        rec.pose_stamps_s,
+        rec.T_world_camera,
+        rec.imu.t,
+        rec.imu.gyro,
+        rec.imu.accel,
+        prior_T_camera_imu=NOMINAL,
+        prior_time_offset_s=0.0,
+    )
     assert not res.observed["lever_arm"]
     assert np.array_equal(res.T_camera_imu[:3, 3], NOMINAL[:3, 3])
     assert any("lever arm not observed" in w for w in res.warnings)
@@ -94,8 +102,11 @@ def _write_bag(path: Path, rec, imu: bool = True, edge: bool = True) -> None:  #
             if edge and 300 <= k < 330:
                 continue  # a tracking gap
             s = base + int(round(t * 1e9))
-            msg = (matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-6, s, "slope") if edge
-                   else matrix_to_pose_stamped(T, s, "slope"))  # fmt: skip
+            msg = (
+                matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-6, s, "slope")
+                if edge
+                else matrix_to_pose_stamped(T, s, "slope")
+            )
             w.write(C.TOPIC_EDGE_POSE if edge else C.TOPIC_GT_POSE, serialize_message(msg), s)
 
 
@@ -123,8 +134,9 @@ def test_cli_writes_a_calibration_the_vio_takes_and_refuses_a_bag_without_imu(
 
 
 def _static(seconds: float, seed: int):  # noqa: ANN202
-    traj = trajectory_from_keyframes(np.eye(4), [Keyframe(0.0), Keyframe(seconds)], sway_deg=0.0, sway_m=0.0,
-                                     tremor_deg=0.0, tremor_m=0.0)  # fmt: skip
+    traj = trajectory_from_keyframes(
+        np.eye(4), [Keyframe(0.0), Keyframe(seconds)], sway_deg=0.0, sway_m=0.0, tremor_deg=0.0, tremor_m=0.0
+    )
     return synthesize_imu(traj, ImuModel(), seed=seed)
 
 
@@ -153,8 +165,9 @@ def test_allan_noise_densities_within_25_percent(seed: int) -> None:
     assert any("random walk not observed" in w for w in res.warnings)  # 2 min cannot show it
 
 
-def test_imu_noise_cli_updates_the_calibration_file_and_plots(tmp_path: Path,
-                                                              capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_imu_noise_cli_updates_the_calibration_file_and_plots(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     d = _static(70.0, 3)
 
     class Rec:
