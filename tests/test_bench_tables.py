@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 from pathlib import Path
@@ -97,3 +98,18 @@ def test_relative_links_resolve(doc: str) -> None:
     for page in sorted(root.glob(doc)):
         for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", page.read_text()):
             assert (page.parent / target).exists(), f"{page.relative_to(root)} links to missing {target}"
+
+
+def test_bench_table_fills_the_aims_of_a_json_written_without_them(tmp_path: Path) -> None:
+    from rock_msgs_py import bench_msgs
+    from rock_tracking import bench_table
+
+    data = {"dds_640_p95_ms": 12.0, "_meta": {"bench": "rockar bench msgs", "date": "2026-12-12T05:50:28+0000"}}
+    (tmp_path / "msgs.json").write_text(json.dumps(data))
+    (tmp_path / benchutil.INDEX).write_text(benchutil.GENERATED + "\n")
+    args = argparse.Namespace(dir=tmp_path, check=True)
+    assert bench_table.run(args) == 1  # aims missing, table missing
+    assert bench_table.run(argparse.Namespace(dir=tmp_path, check=False)) == 0
+    assert json.loads((tmp_path / "msgs.json").read_text())["_meta"]["aims"] == bench_msgs.AIMS
+    assert "| `dds_640_p95_ms` | 12 | ms | <= 10 | **missed** |" in (tmp_path / "msgs.md").read_text()
+    assert bench_table.run(args) == 0
