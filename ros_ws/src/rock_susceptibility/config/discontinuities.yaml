@@ -29,11 +29,6 @@ discontinuities:
                                # outward principal axis) apart from the joint sets (DSE users often list it as J1)
   slope_face_max_deg: 8.0
   slope_exclusion_deg: 5.0     # modes this close to the slope face are part of it
-  slope_face_shoulder_deg: 0.0 # look this far [deg] from the face for a face-parallel set that makes only a shoulder on the face's pole
-                               # cluster (density excess over its mirror image about the large-scale face direction = mode of the coarse
-                               # normals); 0 = off. Off by default: on the synthetic 3 cm sites (25) it finds the J1 of seeds 2 and 3, but
-                               # 2.6-3.5 deg too steep, and adds a slope-face "set" (68-70 deg dip) on seeds 2 and 5
-  slope_face_shoulder_excess: 0.5  # a shoulder node counts when its excess over the mirror image is >= this share of its density
   n_sets: null                 # semi-automatic: keep exactly the n strongest peaks
   seeds: null                  # semi-automatic: [[dip, dip_direction], ...] approximate set orientations, refined by mean shift
   # --- (iii) structural planes ---
@@ -47,18 +42,6 @@ discontinuities:
   merge_gap_m: null            # also require the clusters to come within this in-plane distance [m] ...
   merge_gap_eps: 6.0           # ... or within this multiple of the DBSCAN eps (used when merge_gap_m is null); both null = DSE
                                # (co-planar anywhere: on rough clouds distant facets merge into one "plane")
-  merge_rms_ratio: null        # ... and only when their union fits one plane with an rms <= this x their pooled own-plane rms
-                               # (the set-axis test merges adjacent planes of one set a few degrees apart); 0/null = off (DSE)
-  split_rms_ratio: null        # split DBSCAN clusters (>= spacing_min_points points) whose rms about their own plane exceeds this x
-                               # the set's median cluster rms into planar pieces (2-planes k-means + DBSCAN); 0/null = off (DSE)
-  absorb_iterations: 0         # border completion: rounds in which points on no plane (and not on the slope face) within one DBSCAN
-                               # eps of a plane join it ... (planes lose a border band whose k-NN neighbourhoods cross the edge); 0 = off
-  absorb_rms_k: 2.5            # ... when within this x the plane's rms residual of its fitted plane
-                               # (split / own-plane merge / border completion: on the synthetic 3 cm sites (25) dominant planes
-                               # 37 -> 43 vs 47 (seed 4), 61 -> 67 vs 84 (seed 1), 57 -> 62 vs 65 (seed 5); set validation judges
-                               # the planes without split / own-plane merge). Off by default: with 2.0 / 1.5 / 1 the committed
-                               # demo site (bags/site) keeps 7 dominant planes instead of 9 and its tracking template 10 edges
-                               # instead of 51, and the edge tracker no longer holds the demo session
   # --- dominant planes and statistics ---
   dominant_min_points: 1500    # dominant structural plane: at least this many points (paper §2.4 / DESIGN §4)
   dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only
@@ -68,7 +51,6 @@ discontinuities:
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
   set_min_effective_planes: 4.0    # (sum n)^2 / sum n^2 over its planes' point counts: one or two big facets are a surface; 0 = off
-  set_plane_cone_deg: 10.0         # a plane "agrees" with the set when its own normal is this close to the set axis [deg]
   # parallel family: of its planes (>= spacing_min_points points, normal within set_parallel_window_deg of the axis) the largest
   # group mutually parallel within set_parallel_cone_deg of one of them must hold >= set_min_parallel_planes planes, >= set_min_parallel_share
   # of them by number and >= set_min_parallel_point_share of their points (block-closing fractures, each oriented on its own, fail;
@@ -79,6 +61,23 @@ discontinuities:
                                    # one surface, e.g. a crest, count once); 0 = no minimum
   set_min_parallel_share: 0.35     # 0 = off
   set_min_parallel_point_share: 0.28  # 0 = off
-  set_min_concentrated_share: 0.0  # share of plane points (planes >= spacing_min_points) on agreeing planes; 0 = off (the former
-                                   # criterion at 0.85: passed fracture scatters whose peak sits on their biggest planes)
   seed: 0                      # seed of every random subsample (plots, eps statistics)
+  # --- experimental: off-by-default methods beyond DSE, measured on the synthetic sites (figures below) ---
+  experimental:
+    slope_face_shoulder_deg: 0.0 # look this far [deg] from the face for a face-parallel set that makes only a shoulder on the face's pole
+                                 # cluster (density excess over its mirror image about the large-scale face direction = mode of the coarse
+                                 # normals); 0 = off. Off by default: on the synthetic 3 cm sites (25) it finds the J1 of seeds 2 and 3, but
+                                 # 2.6-3.5 deg too steep, and adds a slope-face "set" (68-70 deg dip) on seeds 2 and 5
+    slope_face_shoulder_excess: 0.5  # a shoulder node counts when its excess over the mirror image is >= this share of its density
+    merge_rms_ratio: null        # co-planar clusters merge only when their union fits one plane with an rms <= this x their pooled own-plane rms
+                                 # (the set-axis test merges adjacent planes of one set a few degrees apart); 0/null = off (DSE)
+    split_rms_ratio: null        # split DBSCAN clusters (>= spacing_min_points points) whose rms about their own plane exceeds this x
+                                 # the set's median cluster rms into planar pieces (2-planes k-means + DBSCAN); 0/null = off (DSE)
+    absorb_iterations: 0         # border completion: rounds in which points on no plane (and not on the slope face) within one DBSCAN
+                                 # eps of a plane join it ... (planes lose a border band whose k-NN neighbourhoods cross the edge); 0 = off
+    absorb_rms_k: 2.5            # ... when within this x the plane's rms residual of its fitted plane
+                                 # (split / own-plane merge / border completion: on the synthetic 3 cm sites (25) dominant planes
+                                 # 37 -> 43 vs 47 (seed 4), 61 -> 67 vs 84 (seed 1), 57 -> 62 vs 65 (seed 5); set validation judges
+                                 # the planes without split / own-plane merge). Off by default: with 2.0 / 1.5 / 1 the committed
+                                 # demo site (bags/site) keeps 7 dominant planes instead of 9 and its tracking template 10 edges
+                                 # instead of 51, and the edge tracker no longer holds the demo session

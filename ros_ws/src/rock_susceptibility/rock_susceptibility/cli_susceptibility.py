@@ -18,13 +18,22 @@ import json
 import sys
 import time
 import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+from tqdm import tqdm
 
 from rock_msgs_py.errors import ConfigError, RockARError
 from rock_susceptibility.cli_checks import check_out_dir
+from rock_susceptibility.cloud_io import read_cloud, require_surface, write_ply
+from rock_susceptibility.discontinuities.local_planes import local_planes
+from rock_susceptibility.geo_export import write_las, write_survey_ply
 from rock_susceptibility.kin_outputs import (
     FORMAT_VERSION,
     GREEN,
@@ -40,8 +49,15 @@ from rock_susceptibility.kin_outputs import (
     summary_stats,
     view_axes,
 )
-from rock_susceptibility.kinematics import MECHANISMS, JointSet, KinematicParams, set_geometry
-from rock_susceptibility.susceptibility import FACTORS, SusceptibilityParams, analyse
+from rock_susceptibility.kinematics import (
+    MECHANISMS,
+    JointSet,
+    KinematicParams,
+    SetGeometry,
+    segment_normals,
+    set_geometry,
+)
+from rock_susceptibility.susceptibility import FACTORS, KinematicResult, SusceptibilityParams, analyse
 
 DEFAULTS: dict[str, Any] = {
     "normals": {"k": 30, "eta_max": 0.2, "mode": "segment", "use_file_normals": False},
@@ -87,8 +103,6 @@ def load_config(path: str | Path | None) -> dict[str, Any]:
     """The defaults merged with a YAML file (its optional ``susceptibility_stage`` or top-level keys)."""
     if path is None:
         return copy.deepcopy(DEFAULTS)
-    import yaml
-
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: config file not found")
@@ -128,10 +142,6 @@ def prepare_susceptibility(
     the survey LAS/LAZ (its CRS) go into the geoscience exports ``susceptibility.laz`` and
     ``susceptibility_survey.ply`` (every point, survey coordinates, :mod:`rock_susceptibility.geo_export`).
     """
-    from tqdm import tqdm
-
-    from rock_susceptibility.cloud_io import write_ply
-
     cfg = cfg or copy.deepcopy(DEFAULTS)
     kp, sp = params_from_config(cfg)
     xyz = np.asarray(xyz, dtype=np.float64)
@@ -141,24 +151,7 @@ def prepare_susceptibility(
     t0 = time.perf_counter()
     steps = tqdm(total=6, desc="susceptibility", unit="step", disable=not progress)
     if normals is None:
-        from rock_susceptibility.discontinuities.local_planes import local_planes
-
-        steps.set_postfix_str("normals")
-        lp = local_planes(
-            xyz,
-            k=int(cfg["normals"]["k"]),
-            eta_max=float(cfg["normals"]["eta_max"]),
-            outward_hint=outward_hint,
-        )
-        normals = np.asarray(lp.normal, dtype=np.float64)
-        mode = cfg["normals"]["mode"]
-        if mode == "segment":
-            from rock_susceptibility.kinematics import segment_normals
-
-            steps.set_postfix_str("segment normals")
-            normals, _ = segment_normals(xyz, normals, lp.eta, k=int(cfg["normals"]["k"]))
-        elif mode != "local":
-            raise ConfigError(f"normals.mode={mode!r} must be 'segment' or 'local'")
+        normals = estimate_normals(xyz, cfg["normals"], outward_hint, steps.set_postfix_str)
     normals = np.asarray(normals, dtype=np.float64)
     normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     steps.update()
@@ -170,52 +163,16 @@ def prepare_susceptibility(
     res = analyse(normals, geom, kp, sp, point_area_m2=area, chunk=int(cfg["chunk"]), progress=False)
     steps.update()
     steps.set_postfix_str("clouds")
-    files: dict[str, str] = {}
-    oh = res.overhang
-    orient_rgb = np.where(oh[:, None], np.array(RED, np.uint8), np.array(GREEN, np.uint8)).astype(np.uint8)
-    write_ply(
-        out / LAYER_FILES["orientation"],
-        xyz,
-        rgb=orient_rgb,
-        normals=normals.astype(np.float32),
-        fields={
-            "dip_deg": res.slope_dip.astype(np.float32),
-            "dip_direction_deg": res.slope_dipdir.astype(np.float32),
-            "overhang": oh.astype(np.uint8),
-        },
-        origin=origin,
-    )
-    files["orientation"] = LAYER_FILES["orientation"]
-    for m in MECHANISMS:
-        r = res.mechanisms[m]
-        sel = r.feasible
-        fields: dict[str, np.ndarray] = {
-            "susceptibility": r.index[sel].astype(np.float32),
-            "dominant": r.dominant[sel].astype(np.int32),
-        }
-        if len(r.combo_ids) <= 32:
-            fields["combo_mask"] = r.bits[sel].astype(np.uint32)
-        write_ply(out / LAYER_FILES[m], xyz[sel], rgb=colormap_rgb(r.index[sel]), fields=fields, origin=origin)
-        files[m] = LAYER_FILES[m]
-    set_id = assign_sets(normals, geom, float(cfg["set_cone_deg"]))
-    assigned = set_id >= 0
-    colors = set_colors(len(sets))
-    write_ply(
-        out / LAYER_FILES["joint_sets"],
-        xyz[assigned],
-        rgb=colors[set_id[assigned]],
-        fields={"set_id": set_id[assigned].astype(np.int32)},
-        origin=origin,
-    )
-    files["joint_sets"] = LAYER_FILES["joint_sets"]
+    layers = write_layers(out, xyz, normals, res, geom, len(sets), float(cfg["set_cone_deg"]), origin)
+    files = layers.files
     files.update(
         write_exports(
             out,
             xyz,
             origin,
             res,
-            set_id,
-            rgb=rgb if rgb is not None else orient_rgb,
+            layers.set_id,
+            rgb=rgb if rgb is not None else layers.orient_rgb,
             plane_id=plane_id,
             source_cloud=source_cloud,
         )
@@ -224,39 +181,7 @@ def prepare_susceptibility(
     figures: dict[str, str] = {}
     if cfg["figures"]:
         steps.set_postfix_str("figures")
-        axes = view_axes(normals)
-        for m in MECHANISMS:
-            r = res.mechanisms[m]
-            f = f"figures/{m}.png"
-            share = 100.0 * r.feasible_area_m2 / max(res.total_area_m2, 1e-12)
-            save_map_figure(
-                out / f,
-                xyz,
-                axes,
-                f"{m} susceptibility ({share:.1f} % of the cliff area feasible)",
-                xyz=xyz[r.feasible],
-                values=r.index[r.feasible],
-            )
-            figures[m] = f
-        save_map_figure(
-            out / "figures/joint_sets.png",
-            xyz,
-            axes,
-            "joint sets",
-            xyz=xyz[assigned],
-            rgb=colors[set_id[assigned]],
-            labels=[s.id for s in sets],
-        )
-        figures["joint_sets"] = "figures/joint_sets.png"
-        save_map_figure(
-            out / "figures/orientation.png",
-            xyz,
-            axes,
-            f"normal (green) and overhanging (red) slope, {100 * oh.mean():.1f} % overhang",
-            xyz=xyz,
-            rgb=orient_rgb,
-        )
-        figures["orientation"] = "figures/orientation.png"
+        figures = write_figures(out, xyz, normals, res, layers, [s.id for s in sets])
     steps.update()
     summary = {
         "format_version": FORMAT_VERSION,
@@ -287,13 +212,149 @@ def prepare_susceptibility(
         "params": cfg,
         "files": files,
         "figures": figures,
-        "stats": summary_stats(res, geom) | {"n_joint_set_points": int(assigned.sum())},
+        "stats": summary_stats(res, geom) | {"n_joint_set_points": int(layers.assigned.sum())},
         "seconds": round(time.perf_counter() - t0, 3),
     }
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     steps.update()
     steps.close()
     return summary
+
+
+def estimate_normals(
+    xyz: NDArray[np.float64],
+    normals_cfg: dict[str, Any],
+    outward_hint: NDArray[np.float64] | None,
+    status: Callable[[str], object],
+) -> NDArray[np.float64]:
+    """Outward normals by ``local_planes``, optionally smoothed per segment (``normals.mode``)."""
+    status("normals")
+    lp = local_planes(xyz, k=int(normals_cfg["k"]), eta_max=float(normals_cfg["eta_max"]), outward_hint=outward_hint)
+    normals = np.asarray(lp.normal, dtype=np.float64)
+    mode = normals_cfg["mode"]
+    if mode == "segment":
+        status("segment normals")
+        normals, _ = segment_normals(xyz, normals, lp.eta, k=int(normals_cfg["k"]))
+    elif mode != "local":
+        raise ConfigError(f"normals.mode={mode!r} must be 'segment' or 'local'")
+    return normals
+
+
+@dataclass
+class Layers:
+    """What :func:`write_layers` wrote and computed.
+
+    Attributes:
+        files: layer name -> file name in the prepared directory.
+        orient_rgb: (N, 3) green (normal) / red (overhanging) per point.
+        set_id: (N,) joint set per point (-1 none); ``assigned`` = set_id >= 0.
+        colors: (S, 3) set colours.
+    """
+
+    files: dict[str, str]
+    orient_rgb: NDArray[np.uint8]
+    set_id: NDArray[np.int64]
+    assigned: NDArray[np.bool_]
+    colors: NDArray[np.uint8]
+
+
+def write_layers(
+    out: Path,
+    xyz: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    res: KinematicResult,
+    geom: SetGeometry,
+    n_sets: int,
+    set_cone_deg: float,
+    origin: NDArray[np.float64],
+) -> Layers:
+    """The layer clouds the map server serves: orientation, one per mechanism, joint sets."""
+    files: dict[str, str] = {}
+    oh = res.overhang
+    orient_rgb = np.where(oh[:, None], np.array(RED, np.uint8), np.array(GREEN, np.uint8)).astype(np.uint8)
+    write_ply(
+        out / LAYER_FILES["orientation"],
+        xyz,
+        rgb=orient_rgb,
+        normals=normals.astype(np.float32),
+        fields={
+            "dip_deg": res.slope_dip.astype(np.float32),
+            "dip_direction_deg": res.slope_dipdir.astype(np.float32),
+            "overhang": oh.astype(np.uint8),
+        },
+        origin=origin,
+    )
+    files["orientation"] = LAYER_FILES["orientation"]
+    for m in MECHANISMS:
+        r = res.mechanisms[m]
+        sel = r.feasible
+        fields: dict[str, NDArray[Any]] = {
+            "susceptibility": r.index[sel].astype(np.float32),
+            "dominant": r.dominant[sel].astype(np.int32),
+        }
+        if len(r.combo_ids) <= 32:
+            fields["combo_mask"] = r.bits[sel].astype(np.uint32)
+        write_ply(out / LAYER_FILES[m], xyz[sel], rgb=colormap_rgb(r.index[sel]), fields=fields, origin=origin)
+        files[m] = LAYER_FILES[m]
+    set_id = assign_sets(normals, geom, set_cone_deg)
+    assigned = set_id >= 0
+    colors = set_colors(n_sets)
+    write_ply(
+        out / LAYER_FILES["joint_sets"],
+        xyz[assigned],
+        rgb=colors[set_id[assigned]],
+        fields={"set_id": set_id[assigned].astype(np.int32)},
+        origin=origin,
+    )
+    files["joint_sets"] = LAYER_FILES["joint_sets"]
+    return Layers(files, orient_rgb, set_id, assigned, colors)
+
+
+def write_figures(
+    out: Path,
+    xyz: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    res: KinematicResult,
+    layers: Layers,
+    set_ids: list[str],
+) -> dict[str, str]:
+    """Map figures (one per mechanism, joint sets, orientation); returns name -> path in ``out``."""
+    figures: dict[str, str] = {}
+    axes = view_axes(normals)
+    for m in MECHANISMS:
+        r = res.mechanisms[m]
+        f = f"figures/{m}.png"
+        share = 100.0 * r.feasible_area_m2 / max(res.total_area_m2, 1e-12)
+        save_map_figure(
+            out / f,
+            xyz,
+            axes,
+            f"{m} susceptibility ({share:.1f} % of the cliff area feasible)",
+            xyz=xyz[r.feasible],
+            values=r.index[r.feasible],
+        )
+        figures[m] = f
+    save_map_figure(
+        out / "figures/joint_sets.png",
+        xyz,
+        axes,
+        "joint sets",
+        xyz=xyz[layers.assigned],
+        rgb=layers.colors[layers.set_id[layers.assigned]],
+        labels=set_ids,
+    )
+    figures["joint_sets"] = "figures/joint_sets.png"
+    oh = res.overhang
+    save_map_figure(
+        out / "figures/orientation.png",
+        xyz,
+        axes,
+        f"normal (green) and overhanging (red) slope, {100 * oh.mean():.1f} % overhang",
+        xyz=xyz,
+        rgb=layers.orient_rgb,
+    )
+    figures["orientation"] = "figures/orientation.png"
+    return figures
 
 
 def write_exports(
@@ -310,8 +371,6 @@ def write_exports(
     """``susceptibility.laz`` and ``susceptibility_survey.ply``: every point in survey coordinates with
     ``set_id``, ``plane_id``, ``dip`` / ``dip_direction`` of the local slope [deg], ``overhang`` and
     ``susceptibility_<mechanism>`` (the index where the mechanism is feasible, 0 elsewhere)."""
-    from rock_susceptibility.geo_export import write_las, write_survey_ply
-
     n = len(xyz)
     fields: dict[str, np.ndarray] = {
         "set_id": set_id.astype(np.int32),
@@ -336,10 +395,6 @@ def plane_ids_from_segmented(
     """The ``plane_id`` of each point from the discontinuity stage's ``segmented_cloud.ply``: that of the
     nearest segmented point within ``max_dist_m`` [m] (the stage analyses a subsample), else -1.  ``None``
     when the file does not exist."""
-    from scipy.spatial import cKDTree
-
-    from rock_susceptibility.cloud_io import read_cloud
-
     p = Path(segmented)
     if not p.is_file():
         return None
@@ -404,8 +459,6 @@ def run_from_files(
     cloud_path: str | Path, joint_sets_path: str | Path, out_dir: str | Path, cfg: dict[str, Any], progress: bool = True
 ) -> dict[str, Any]:
     """Read the cloud and the joint-set list, run :func:`prepare_susceptibility`."""
-    from rock_susceptibility.cloud_io import read_cloud, require_surface
-
     params_from_config(cfg)  # validate before the slow reading
     sets, info = load_joint_set_list(joint_sets_path, cfg.get("sets"))
     cloud = read_cloud(cloud_path)

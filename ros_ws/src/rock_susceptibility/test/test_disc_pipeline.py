@@ -113,8 +113,11 @@ def test_config_validation(tmp_path: Path) -> None:
         ("absorb_rms_k", 0),
     ):
         with pytest.raises(ConfigError, match=key):
-            DiscontinuityConfig.from_dict({key: bad}, "x.yaml")
-    DiscontinuityConfig.from_dict({"merge_rms_ratio": None, "split_rms_ratio": 0, "absorb_iterations": 0})  # = DSE
+            DiscontinuityConfig.from_dict({"experimental": {key: bad}}, "x.yaml")
+    with pytest.raises(ConfigError, match="unknown experimental"):
+        DiscontinuityConfig.from_dict({"experimental": {"split": 2}}, "x.yaml")
+    dse = {"merge_rms_ratio": None, "split_rms_ratio": 0, "absorb_iterations": 0}
+    DiscontinuityConfig.from_dict({"experimental": dse})  # = DSE
     y = tmp_path / "c.yaml"
     y.write_text("discontinuities:\n  k: 20\n  n_sets: 2\n")
     cfg = DiscontinuityConfig.from_yaml(y)

@@ -54,6 +54,7 @@ import pytest
 from rock_susceptibility.cloud_io import PointCloudData, read_cloud
 from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
 from rock_susceptibility.discontinuities.evaluate import match_sets
+from rock_susceptibility.discontinuities.pipeline import ExperimentalConfig
 from rock_susceptibility.discontinuities.planes import spacing_full
 from rock_susceptibility.sim import site as site_mod
 
@@ -285,5 +286,7 @@ def test_site_seed4_with_plane_refinement() -> None:
     config suggests: seed 4 at 3 cm then meets every bound (dominant planes 43 vs 47; 37 without)."""
     site = site_mod.generate_site(site_mod.default_spec(4, 4, point_spacing_m=0.03))
     cloud = PointCloudData(site.cloud_xyz, fields={"orig": np.arange(len(site.cloud_xyz))})
-    cfg = DiscontinuityConfig(split_rms_ratio=2.0, merge_rms_ratio=1.5, absorb_iterations=1)
+    cfg = DiscontinuityConfig(
+        experimental=ExperimentalConfig(split_rms_ratio=2.0, merge_rms_ratio=1.5, absorb_iterations=1)
+    )
     _check_result(site, run_pipeline(cloud, cfg))

@@ -44,26 +44,20 @@ from rock_msgs_py.errors import FormatVersionError, RockARError
 
 from ..cloud_io import write_ply
 from ..geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply
+from ..orientation import normal_to_dip_dipdir
+from .colours import NONE_COLOUR, set_colours
 from .pipeline import DiscontinuityResult
+from .plots import plot_segmented_3d, plot_stereonet
 
 FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
-NONE_COLOUR = (160, 160, 160)
 
 
 class JointSetsError(RockARError, ValueError):
     """``joint_sets.json`` is malformed (missing keys, wrong types)."""
 
 
-def set_colours(n: int) -> NDArray[np.uint8]:
-    """(n, 3) uint8 distinct colours for sets J1…Jn (matplotlib tab10, then tab20)."""
-    import matplotlib
-
-    cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
-    return np.array([np.round(np.array(cmap(i % cmap.N)[:3]) * 255) for i in range(n)], dtype=np.uint8).reshape(n, 3)
-
-
-def _f(x: float) -> float | None:
+def _f(x: float | None) -> float | None:
     return None if x is None or (isinstance(x, float) and (math.isnan(x) or math.isinf(x))) else float(x)
 
 
@@ -115,8 +109,6 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
         )
     face = None
     if result.detection.slope_face is not None:
-        from ..orientation import normal_to_dip_dipdir
-
         fd, fa = normal_to_dip_dipdir(result.detection.slope_face)
         mask = result.slope_face_mask
         face = {
@@ -284,8 +276,6 @@ def write_outputs(
     write_segmented_cloud(result, paths["segmented_cloud"])
     paths.update(write_geo_outputs(result, out, data))
     if figures:
-        from .plots import plot_segmented_3d, plot_stereonet
-
         paths["stereonet"] = out / "stereonet.png"
         paths["segmented_3d"] = out / "segmented_3d.png"
         plot_stereonet(result, paths["stereonet"], equal_angle=equal_angle)

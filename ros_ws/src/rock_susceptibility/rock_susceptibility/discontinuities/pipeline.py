@@ -1,8 +1,9 @@
-"""The DSE pipeline (paper §2.2): local planes → sets on the stereonet → DBSCAN planes → set statistics.
+"""The DSE pipeline (paper §2.2) as named stages: subsample → local planes → sets → planes → statistics.
 
-``run_pipeline(cloud, config)`` is pure (no file output); :mod:`.outputs` writes the results.
-Defaults follow Riquelme et al. (2014) as listed in DESIGN.md §4 and are documented, with units, in
-``config/discontinuities.yaml``.
+``run_pipeline(cloud, config)`` is pure (no file output) and runs the stages in order; each stage is a
+function of the previous stages' results and can be run and tested on its own. :mod:`.outputs` writes the
+results. Defaults follow Riquelme et al. (2014) as listed in DESIGN.md §4 and are documented, with units,
+in ``config/discontinuities.yaml``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 import yaml
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from rock_msgs_py.errors import ConfigError
 
@@ -39,59 +41,78 @@ from .sets import (
 
 STAGES = ("subsample", "local_planes", "sets", "planes", "statistics")
 
+Vec = NDArray[np.float64]
+
+
+@dataclass
+class ExperimentalConfig:
+    """Off-by-default methods beyond DSE, measured on the synthetic sites (figures in ``discontinuities.yaml``).
+
+    Each is off at its default; YAML key ``experimental``.
+
+    Attributes:
+        slope_face_shoulder_deg: search this far [deg] from the slope face for a face-parallel set that makes
+            only a shoulder on the face's pole cluster (:func:`.sets.face_shoulder_modes`); 0 = off.
+        slope_face_shoulder_excess: a shoulder node counts when its excess over its mirror image is at least
+            this share of its density.
+        split_rms_ratio: split a DBSCAN cluster whose own-plane rms exceeds this multiple of the set's median
+            cluster rms (:func:`.planes.split_nonplanar`); 0 / None = off.
+        merge_rms_ratio: co-planar clusters merge only if their union's rms is at most this multiple of their
+            pooled own-plane rms; 0 / None = off.
+        absorb_iterations: rounds of border completion (:func:`.planes.absorb_border_points`); 0 = off.
+        absorb_rms_k: border points join a plane within this multiple of its rms residual.
+    """
+
+    slope_face_shoulder_deg: float = 0.0
+    slope_face_shoulder_excess: float = 0.5
+    split_rms_ratio: float | None = None
+    merge_rms_ratio: float | None = None
+    absorb_iterations: int = 0
+    absorb_rms_k: float = 2.5
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, source: str = "config") -> ExperimentalConfig:
+        """Experimental group from a mapping; unknown keys raise :class:`ConfigError` naming ``source``."""
+        if d is not None and not isinstance(d, dict):
+            raise ConfigError(f"{source}: experimental must be a mapping, got {type(d).__name__}")
+        d = dict(d or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"{source}: unknown experimental parameter(s) {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+    def validate(self, source: str = "config") -> None:
+        """Raise :class:`ConfigError` naming ``source`` and the key for an out-of-range value."""
+
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError(f"{source}: experimental.{name}={getattr(self, name)!r} {why}")
+
+        if not 0 <= self.slope_face_shoulder_deg <= 45:
+            raise bad("slope_face_shoulder_deg", "must be in [0, 45] (0 = no search for face-parallel sets)")
+        if not 0 < self.slope_face_shoulder_excess <= 1:
+            raise bad("slope_face_shoulder_excess", "must be in (0, 1]")
+        if self.merge_rms_ratio is not None and not (self.merge_rms_ratio == 0 or self.merge_rms_ratio >= 1):
+            raise bad(
+                "merge_rms_ratio", "must be >= 1 (union rms / pooled rms), or 0 / null for the set-axis test only"
+            )
+        if self.split_rms_ratio is not None and not (self.split_rms_ratio == 0 or self.split_rms_ratio >= 1):
+            raise bad("split_rms_ratio", "must be >= 1 (cluster rms / median cluster rms), or 0 / null for no split")
+        if self.absorb_iterations < 0:
+            raise bad("absorb_iterations", "must be >= 0 (0 = no border completion)")
+        if self.absorb_rms_k <= 0:
+            raise bad("absorb_rms_k", "must be > 0 (multiple of a plane's rms residual)")
+
 
 @dataclass
 class DiscontinuityConfig:
-    """Parameters of the pipeline (see ``config/discontinuities.yaml`` for the documented defaults).
+    """Parameters of the pipeline; ``config/discontinuities.yaml`` documents each one with its unit.
 
-    Set validation (automatic mode only; skipped when ``n_sets`` or ``seeds`` is given), see
-    :func:`.sets.set_support`: a density peak becomes a joint set only if its structural planes show
-
-    - ``set_min_effective_planes`` (4.0): effective number of planes (Σn)²/Σn² at least this — a peak held by
-      one or two facets (a side wing, the crest, one big fracture) is a surface, not a set; 0 disables;
-    - parallel family: of its planes with ≥ ``spacing_min_points`` points and a normal within
-      ``set_parallel_window_deg`` (20°) of the axis, the largest group mutually parallel within
-      ``set_parallel_cone_deg`` (5°) of one of them holds at least ``set_min_parallel_planes`` (5) distinct planes
-      (offsets more than ``spacing_coplanar_m`` apart),
-      ``set_min_parallel_share`` (0.35) of them by number and ``set_min_parallel_point_share`` (0.28) of their
-      points — planes oriented each on its own (block-closing fractures) pile up into density peaks too, but
-      few of them are parallel, or the parallel ones are crumbs; a threshold of 0 disables its test;
-    - ``set_min_concentrated_share`` (0 = off): at least this share of the points of those planes on planes
-      whose own normal is within ``set_plane_cone_deg`` (10°) of the set axis (the earlier criterion; it
-      passes scatters whose density peak sits on their biggest planes and rejects true sets that share their
-      cone with slope-face pieces).
-
-    Rejected peaks stay competitors in the assignment (their points are unassigned, not given to a
-    neighbouring set) and are reported in ``DiscontinuityResult.rejected_sets``.
-
-    Face-parallel sets: ``slope_face_shoulder_deg`` (0 = off) looks for sets hidden in the slope face's pole
-    cluster (an asymmetric excess of the density about the large-scale face direction, see
-    :func:`.sets.face_shoulder_modes`) up to this angle from the face; off by default because on the synthetic
-    sites it finds the face-parallel J1 of seeds 2 and 3 but 2.6-3.5° off in dip, and it adds a slope-face
-    "set" on seeds 2 and 5 (measured figures in ``test/test_disc_site.py``).
-
-    Structural planes (beyond DSE, off by default; measured figures in ``test/test_disc_site.py``; the
-    suggested settings are split 2.0, merge 1.5, absorb 1: they raise the synthetic sites' dominant-plane
-    counts but cut the committed demo site's from 9 to 7 and its tracking template from 51 to 10 edges):
-
-    - ``split_rms_ratio``: a DBSCAN cluster of ≥ ``spacing_min_points`` points whose rms about its own
-      plane exceeds this multiple of the set's median cluster rms is split into planar pieces
-      (:func:`.planes.split_nonplanar`) — DBSCAN chains adjacent block faces of one set a few degrees apart;
-    - ``merge_rms_ratio``: co-planar clusters (set-axis test) merge only if their union fits one plane
-      with an rms at most this multiple of their pooled own-plane rms;
-    - ``absorb_iterations`` / ``absorb_rms_k`` (2.5): border completion
-      (:func:`.planes.absorb_border_points`): points on no plane and outside the slope-face cluster within
-      one DBSCAN eps of a plane join it when within ``absorb_rms_k`` × its rms of its plane (the k-NN
-      neighbourhoods of border points reach across the edge, so planes lose a border band); the absorbed
-      points also join the plane's set (its points, share and Fisher K include them).
-
-    In automatic mode the set validation judges the planes without the split and own-plane merge (its
-    thresholds were chosen on those; the split cuts fracture scatters into more parallel pieces), and the
-    accepted sets are clustered again with them.  0 (or null) turns each of the three off (DSE planes).
-
-    Spacing: ``spacing_coplanar_m`` (0.05 m) — planes of one set whose offsets along the set axis differ by
-    less than this are one physical plane split by DBSCAN (holes, roughness) and are taken together before
-    the gaps are measured.
+    Set validation (automatic mode only; skipped when ``n_sets`` or ``seeds`` is given) accepts a density
+    peak as a joint set only when its structural planes show repetition (``set_min_effective_planes``) and
+    a parallel family (``set_parallel_*``, ``set_min_parallel_*``), see :func:`.sets.set_support`. Rejected
+    peaks stay competitors in the assignment and are reported in ``DiscontinuityResult.rejected_sets``.
+    Methods beyond DSE that are off by default sit in ``experimental`` (:class:`ExperimentalConfig`).
     """
 
     # input
@@ -116,8 +137,6 @@ class DiscontinuityConfig:
     slope_face: bool = True
     slope_face_max_deg: float = 8.0
     slope_exclusion_deg: float = 5.0
-    slope_face_shoulder_deg: float = 0.0
-    slope_face_shoulder_excess: float = 0.5
     n_sets: int | None = None
     seeds: list[list[float]] | None = None
     # (iii) planes
@@ -130,10 +149,6 @@ class DiscontinuityConfig:
     merge_k: float = 2.0
     merge_gap_m: float | None = None
     merge_gap_eps: float | None = 6.0
-    merge_rms_ratio: float | None = None
-    split_rms_ratio: float | None = None
-    absorb_iterations: int = 0
-    absorb_rms_k: float = 2.5
     # dominant planes / statistics
     dominant_min_points: int = 1500
     dominant_min_area_m2: float | None = None
@@ -142,14 +157,13 @@ class DiscontinuityConfig:
     spacing_coplanar_m: float = 0.05
     # set validation (automatic mode): a density peak is a joint set only with structural support
     set_min_effective_planes: float = 4.0
-    set_plane_cone_deg: float = 10.0
-    set_min_concentrated_share: float = 0.0
     set_parallel_cone_deg: float = 5.0
     set_parallel_window_deg: float = 20.0
     set_min_parallel_planes: int = 5
     set_min_parallel_share: float = 0.35
     set_min_parallel_point_share: float = 0.28
     seed: int = 0
+    experimental: ExperimentalConfig = field(default_factory=ExperimentalConfig)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None, source: str = "config") -> DiscontinuityConfig:
@@ -161,12 +175,15 @@ class DiscontinuityConfig:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ConfigError(f"{source}: unknown discontinuity parameter(s) {unknown}; known: {sorted(names)}")
+        if "experimental" in d:
+            d["experimental"] = ExperimentalConfig.from_dict(d["experimental"], source)
         cfg = cls(**d)
         cfg.validate(source)
         return cfg
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> DiscontinuityConfig:
+        """Config from a YAML file (optionally under a ``discontinuities:`` key)."""
         try:
             data = yaml.safe_load(Path(path).read_text()) or {}
         except (OSError, yaml.YAMLError) as exc:
@@ -176,80 +193,72 @@ class DiscontinuityConfig:
         return cls.from_dict(data, str(path))
 
     def validate(self, source: str = "config") -> None:
+        """Raise :class:`ConfigError` naming ``source`` and the key for an out-of-range value."""
+
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError(f"{source}: {name}={getattr(self, name)!r} {why}")
 
-        if self.k < 3:
-            raise bad("k", "must be ≥ 3")
-        if not 0 < self.eta_max <= 1 / 3 + 1e-9:
-            raise bad("eta_max", "must be in (0, 1/3]")
-        if self.kde_kappa <= 0:
-            raise bad("kde_kappa", "must be > 0")
-        if not 0 < self.cone_deg <= 90:
-            raise bad("cone_deg", "must be in (0, 90]")
-        if not 0 <= self.min_share < 1:
-            raise bad("min_share", "must be in [0, 1)")
-        if self.max_sets < 1:
-            raise bad("max_sets", "must be ≥ 1")
-        if self.n_sets is not None and self.n_sets < 1:
-            raise bad("n_sets", "must be ≥ 1 or null")
-        if self.dbscan_eps_m is not None and self.dbscan_eps_m <= 0:
-            raise bad("dbscan_eps_m", "must be > 0 or null (auto)")
-        if self.dbscan_min_pts < 1:
-            raise bad("dbscan_min_pts", "must be ≥ 1")
-        if not 0 <= self.slope_face_shoulder_deg <= 45:
-            raise bad("slope_face_shoulder_deg", "must be in [0, 45] (0 = no search for face-parallel sets)")
-        if not 0 < self.slope_face_shoulder_excess <= 1:
-            raise bad("slope_face_shoulder_excess", "must be in (0, 1]")
-        if self.set_min_effective_planes < 0:
-            raise bad("set_min_effective_planes", "must be ≥ 0 (0 = no repetition test)")
-        if not 0 < self.set_plane_cone_deg <= 90:
-            raise bad("set_plane_cone_deg", "must be in (0, 90]")
-        if not 0 <= self.set_min_concentrated_share <= 1:
-            raise bad("set_min_concentrated_share", "must be in [0, 1] (0 = no concentration test)")
-        if not 0 < self.set_parallel_cone_deg <= 90:
-            raise bad("set_parallel_cone_deg", "must be in (0, 90]")
-        if not 0 < self.set_parallel_window_deg <= 90:
-            raise bad("set_parallel_window_deg", "must be in (0, 90]")
-        if self.set_min_parallel_planes < 0:
-            raise bad("set_min_parallel_planes", "must be ≥ 0 (0 = no minimum group size)")
-        if not 0 <= self.set_min_parallel_share <= 1:
-            raise bad("set_min_parallel_share", "must be in [0, 1] (0 = no share-by-number test)")
-        if not 0 <= self.set_min_parallel_point_share <= 1:
-            raise bad("set_min_parallel_point_share", "must be in [0, 1] (0 = no share-by-points test)")
-        if self.merge_rms_ratio is not None and not (self.merge_rms_ratio == 0 or self.merge_rms_ratio >= 1):
-            raise bad(
-                "merge_rms_ratio", "must be >= 1 (union rms / pooled rms), or 0 / null for the set-axis test only"
-            )
-        if self.split_rms_ratio is not None and not (self.split_rms_ratio == 0 or self.split_rms_ratio >= 1):
-            raise bad("split_rms_ratio", "must be >= 1 (cluster rms / median cluster rms), or 0 / null for no split")
-        if self.absorb_iterations < 0:
-            raise bad("absorb_iterations", "must be >= 0 (0 = no border completion)")
-        if self.absorb_rms_k <= 0:
-            raise bad("absorb_rms_k", "must be > 0 (multiple of a plane's rms residual)")
-        if self.spacing_coplanar_m < 0:
-            raise bad("spacing_coplanar_m", "must be ≥ 0")
-        if self.spacing_mode not in ("full", "nonpersistent"):
-            raise bad("spacing_mode", "must be 'full' or 'nonpersistent'")
-        if self.subsample_m is not None and not (math.isfinite(self.subsample_m) and self.subsample_m > 0):
-            raise bad("subsample_m", "must be a finite number > 0 or null")
-        if self.seeds is not None:
-            for s in self.seeds:
-                if len(s) != 2:
-                    raise bad("seeds", "must be a list of [dip_deg, dip_direction_deg] pairs")
-                if not (0 <= s[0] <= 90 and 0 <= s[1] <= 360):
-                    raise bad("seeds", f"has {s[0]:g}/{s[1]:g}: dip must be within 0-90 and dip direction 0-360 deg")
+        checks: list[tuple[str, bool, str]] = [
+            ("k", self.k < 3, "must be ≥ 3"),
+            ("eta_max", not 0 < self.eta_max <= 1 / 3 + 1e-9, "must be in (0, 1/3]"),
+            ("kde_kappa", self.kde_kappa <= 0, "must be > 0"),
+            ("cone_deg", not 0 < self.cone_deg <= 90, "must be in (0, 90]"),
+            ("min_share", not 0 <= self.min_share < 1, "must be in [0, 1)"),
+            ("max_sets", self.max_sets < 1, "must be ≥ 1"),
+            ("n_sets", self.n_sets is not None and self.n_sets < 1, "must be ≥ 1 or null"),
+            ("dbscan_eps_m", self.dbscan_eps_m is not None and self.dbscan_eps_m <= 0, "must be > 0 or null (auto)"),
+            ("dbscan_min_pts", self.dbscan_min_pts < 1, "must be ≥ 1"),
+            (
+                "set_min_effective_planes",
+                self.set_min_effective_planes < 0,
+                "must be ≥ 0 (0 = no repetition test)",
+            ),
+            ("set_parallel_cone_deg", not 0 < self.set_parallel_cone_deg <= 90, "must be in (0, 90]"),
+            ("set_parallel_window_deg", not 0 < self.set_parallel_window_deg <= 90, "must be in (0, 90]"),
+            (
+                "set_min_parallel_planes",
+                self.set_min_parallel_planes < 0,
+                "must be ≥ 0 (0 = no minimum group size)",
+            ),
+            (
+                "set_min_parallel_share",
+                not 0 <= self.set_min_parallel_share <= 1,
+                "must be in [0, 1] (0 = no share-by-number test)",
+            ),
+            (
+                "set_min_parallel_point_share",
+                not 0 <= self.set_min_parallel_point_share <= 1,
+                "must be in [0, 1] (0 = no share-by-points test)",
+            ),
+            ("spacing_coplanar_m", self.spacing_coplanar_m < 0, "must be ≥ 0"),
+            ("spacing_mode", self.spacing_mode not in ("full", "nonpersistent"), "must be 'full' or 'nonpersistent'"),
+            (
+                "subsample_m",
+                self.subsample_m is not None and not (math.isfinite(self.subsample_m) and self.subsample_m > 0),
+                "must be a finite number > 0 or null",
+            ),
+        ]
+        for name, failed, why in checks:
+            if failed:
+                raise bad(name, why)
+        self.experimental.validate(source)
+        for s in self.seeds or []:
+            if len(s) != 2:
+                raise bad("seeds", "must be a list of [dip_deg, dip_direction_deg] pairs")
+            if not (0 <= s[0] <= 90 and 0 <= s[1] <= 360):
+                raise bad("seeds", f"has {s[0]:g}/{s[1]:g}: dip must be within 0-90 and dip direction 0-360 deg")
 
     def to_dict(self) -> dict[str, Any]:
+        """All parameters as a JSON-ready mapping (``experimental`` nested)."""
         return dataclasses.asdict(self)
 
 
 @dataclass
 class JointSet:
-    """Statistics of one joint set (J1…)."""
+    """Statistics of one joint set (J1…); lengths [m], angles [deg]."""
 
     id: str
-    axis: NDArray[np.float64]
+    axis: Vec
     dip_deg: float
     dip_direction_deg: float
     fisher_k: float
@@ -265,6 +274,40 @@ class JointSet:
     planes: int
     dominant_planes: int
     peak_density_mud: float
+
+
+@dataclass
+class SetStage:
+    """Result of the sets stage.
+
+    Attributes:
+        detection: set axes, peak densities, binned poles and slope-face axis.
+        set_labels: (N,) set index per point, -1 = none.
+        slope_face_mask: (N,) points of the slope-face pole cluster.
+    """
+
+    detection: SetDetection
+    set_labels: NDArray[np.int32]
+    slope_face_mask: NDArray[np.bool_]
+
+
+@dataclass
+class PlaneStage:
+    """Result of the planes stage (sets validated, renumbered J1… by decreasing share).
+
+    Attributes:
+        set_labels: (N,) set index per point after validation and border completion, -1 = none.
+        plane_labels: (N,) index into ``planes`` per point, -1 = none.
+        planes: structural planes, P1… by decreasing size, ``dominant`` set.
+        eps_m: DBSCAN radius [m] per set id ("J1"…).
+        rejected_sets: density peaks the set validation rejected, with their figures.
+    """
+
+    set_labels: NDArray[np.int32]
+    plane_labels: NDArray[np.int32]
+    planes: list[Plane]
+    eps_m: dict[str, float]
+    rejected_sets: list[dict[str, Any]]
 
 
 @dataclass
@@ -285,17 +328,16 @@ class DiscontinuityResult:
     rejected_sets: list[dict[str, Any]] = field(default_factory=list)
 
     @property
-    def origin(self) -> NDArray[np.float64]:
+    def origin(self) -> Vec:
+        """Georeferenced offset [m]: file coordinate = local + origin."""
         return self.cloud.origin
 
 
 Progress = Callable[[str], None]
 
 
-def estimate_spacing(xyz: NDArray, seed: int = 0, sample: int = 5_000) -> float:
+def estimate_spacing(xyz: NDArray[np.floating[Any]], seed: int = 0, sample: int = 5_000) -> float:
     """Median nearest-neighbour spacing [m] of a cloud, from a seeded random sample of query points."""
-    from scipy.spatial import cKDTree
-
     n = len(xyz)
     if n < 3:
         return float("inf")
@@ -304,23 +346,31 @@ def estimate_spacing(xyz: NDArray, seed: int = 0, sample: int = 5_000) -> float:
     return float(np.median(d[:, 1]))
 
 
-def large_scale_face_axis(xyz: NDArray, outward: NDArray, coarse_radius_m: float | None, kappa: float) -> NDArray:
-    """Direction of the main slope face from the large-scale surface alone: the density mode (mean shift from
-    ``outward``) of the coarse surface normals (:func:`.local_planes.coarse_normal_field`, radius as in
-    :func:`.local_planes.local_planes`), which joints and block faces a few decimetres across do not tilt.
+def large_scale_face_axis(
+    xyz: NDArray[np.floating[Any]], outward: Vec, coarse_radius_m: float | None, kappa: float
+) -> Vec:
+    """Main slope-face direction: the density mode (mean shift from ``outward``) of the coarse surface normals.
+
+    Joints and block faces a few decimetres across do not tilt the coarse normals
+    (:func:`.local_planes.coarse_normal_field`, radius as in :func:`.local_planes.local_planes`).
 
     Args:
-        xyz: (N, 3) cloud [m]; ``outward`` (3,) the global outward direction; ``kappa`` the KDE concentration.
+        xyz: (N, 3) cloud [m].
+        outward: (3,) global outward direction.
+        coarse_radius_m: radius of the coarse surface [m]; None = max(1 m, 8 % of the bbox diagonal).
+        kappa: KDE concentration.
     """
     pts = np.asarray(xyz, dtype=np.float64)
     if coarse_radius_m is None:
         coarse_radius_m = max(1.0, 0.08 * float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0))))
     coarse, _ = coarse_normal_field(pts, outward, float(coarse_radius_m))
     step = max(1, len(coarse) // 200_000)
-    return BinnedPoles(coarse[::step]).mean_shift(np.asarray(outward, dtype=np.float64), kappa, 10.0)
+    return np.asarray(
+        BinnedPoles(coarse[::step]).mean_shift(np.asarray(outward, dtype=np.float64), kappa, 10.0), dtype=np.float64
+    )
 
 
-def _rejected_entry(axis: NDArray, sup: SetSupport, points: int, n_total: int) -> dict[str, Any]:
+def _rejected_entry(axis: Vec, sup: SetSupport, points: int, n_total: int) -> dict[str, Any]:
     dip, dd = set_orientation(axis)
     return {
         "dip_deg": round(dip, 3),
@@ -335,77 +385,63 @@ def _rejected_entry(axis: NDArray, sup: SetSupport, points: int, n_total: int) -
     }
 
 
-def _renumber_sets(
-    keep: list[int],
-    det: SetDetection,
-    set_labels: NDArray[np.int32],
-    planes: list[Plane],
-    eps_used: dict[int, float],
-    dbscan_cache: dict[int, dict[str, Any]],
-) -> tuple[NDArray[np.int32], list[Plane], dict[int, float], dict[int, dict[str, Any]]]:
-    """Sets ``keep[0], keep[1], …`` become sets 0, 1, …; the others are dropped (their points get label -1,
-    their planes go). Updates ``det`` in place and returns the renumbered labels, planes and per-set books."""
-    remap = np.full(len(det.axes) + 1, -1, dtype=np.int32)  # last slot: label -1 stays -1
-    remap[keep] = np.arange(len(keep), dtype=np.int32)
-    planes = [p for p in planes if remap[p.set_index] >= 0]
-    for p in planes:
-        p.set_index = int(remap[p.set_index])
-    det.axes = det.axes[keep]
-    det.peak_density = det.peak_density[keep] if len(det.peak_density) else det.peak_density
-    return (
-        remap[set_labels],
-        planes,
-        {int(remap[k]): v for k, v in eps_used.items() if remap[k] >= 0},
-        {int(remap[k]): v for k, v in dbscan_cache.items() if remap[k] >= 0},
-    )
+# --- stage 1: subsample -------------------------------------------------------------------------------------
 
 
-def run_pipeline(
-    cloud: PointCloudData, config: DiscontinuityConfig | None = None, progress: Progress | None = None
-) -> DiscontinuityResult:
-    """Run the DSE pipeline on a cloud.
-
-    Args:
-        cloud: input cloud (local coordinates, metres).
-        config: parameters (defaults if None).
-        progress: optional callback called with the name of each finished stage (for progress bars).
-
-    Returns:
-        :class:`DiscontinuityResult`; set ids are J1… by decreasing share, plane ids P1… by decreasing size.
-    """
-    cfg = config or DiscontinuityConfig()
-    cfg.validate()
-    timings: dict[str, float] = {}
-    tick = time.perf_counter()
-
-    def done(stage: str) -> None:
-        nonlocal tick
-        now = time.perf_counter()
-        timings[stage] = now - tick
-        tick = now
-        if progress is not None:
-            progress(stage)
-
+def subsample_stage(cloud: PointCloudData, cfg: DiscontinuityConfig) -> PointCloudData:
+    """Check the cloud describes a surface and subsample it to ``cfg.subsample_m`` (when denser)."""
     if len(cloud) < cfg.k + 1:
         raise ConfigError(f"{cloud.path or 'cloud'}: {len(cloud)} points, need more than k={cfg.k}")
     require_surface(cloud)  # collinear or single-position clouds: an error, not an invented slope face
     if cfg.subsample_m and (not cfg.subsample_only_denser or estimate_spacing(cloud.xyz, cfg.seed) < cfg.subsample_m):
         cloud = cloud.select(subsample_indices(cloud.xyz, cfg.subsample_m, cfg.subsample_method))
-    done("subsample")
+    return cloud
 
-    hint = None if cfg.outward_hint is None else np.asarray(cfg.outward_hint, dtype=np.float64)
-    lp = local_planes(cloud.xyz, cfg.k, cfg.eta_max, hint, coarse_radius=cfg.coarse_radius_m)
-    done("local_planes")
 
+# --- stage 2: local planes ----------------------------------------------------------------------------------
+
+
+def _outward_hint(cfg: DiscontinuityConfig) -> Vec | None:
+    return None if cfg.outward_hint is None else np.asarray(cfg.outward_hint, dtype=np.float64)
+
+
+def local_planes_stage(cloud: PointCloudData, cfg: DiscontinuityConfig) -> LocalPlanes:
+    """Per-point k-NN PCA normals, coplanarity and outward signs (DSE step i)."""
+    return local_planes(cloud.xyz, cfg.k, cfg.eta_max, _outward_hint(cfg), coarse_radius=cfg.coarse_radius_m)
+
+
+# --- stage 3: sets ------------------------------------------------------------------------------------------
+
+
+def _fit_set_axes(det: SetDetection, normals: NDArray[np.floating[Any]], cfg: DiscontinuityConfig) -> None:
+    """Refine ``det`` in place: axial vMF mixture fit from the modes, then the minimum separation again."""
+    # set axes: EM of an axial vMF mixture (sets + slope face + uniform background) started at the modes
+    init = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
+    if len(init):
+        mix = fit_axial_mixture(normals, init, kappa_init=cfg.mixture_kappa, fixed_kappa=True, seed=cfg.seed)
+        det.axes = mix.axes[: len(det.axes)]
+        if det.slope_face is not None:
+            det.slope_face = mix.axes[len(det.axes)]
+    if cfg.n_sets is None and not cfg.seeds and len(det.axes) > 1:
+        # the fit may pull two peaks closer than the separation they were picked at: one set, not two
+        n_fitted = len(det.axes)
+        face = None if det.slope_face is None else det.slope_face[None, :]
+        det.axes, groups = merge_close_sets(normals, det.axes, cfg.min_separation_deg, face, cfg.cone_deg)
+        if len(groups) < n_fitted:  # (the sets are put in order of share at the end)
+            det.peak_density = det.binned.density(det.axes, cfg.kde_kappa)
+
+
+def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig) -> SetStage:
+    """Joint sets from the poles of the coplanar points, and each point's set (DSE step ii)."""
     cop = np.flatnonzero(lp.coplanar)
-    ncop = lp.normal[cop]
     # orientation statistics from the flattest part of the coplanar points (edges and rough spots have the
     # largest η and the most biased normals)
     best = cop[lp.eta[cop] <= np.quantile(lp.eta[cop], cfg.orientation_eta_quantile)] if len(cop) else cop
-    slope_axis = global_outward(cloud.xyz, hint) if cfg.slope_face else None
+    slope_axis = global_outward(cloud.xyz, _outward_hint(cfg)) if cfg.slope_face else None
+    exp = cfg.experimental
     face_axis = (
         large_scale_face_axis(cloud.xyz, slope_axis, cfg.coarse_radius_m, cfg.kde_kappa)
-        if slope_axis is not None and cfg.slope_face_shoulder_deg > 0
+        if slope_axis is not None and exp.slope_face_shoulder_deg > 0
         else None
     )
     det = detect_sets(
@@ -422,196 +458,288 @@ def run_pipeline(
         slope_axis=slope_axis,
         slope_face_max_deg=cfg.slope_face_max_deg,
         slope_exclusion_deg=cfg.slope_exclusion_deg,
-        face_shoulder_deg=cfg.slope_face_shoulder_deg,
-        face_shoulder_min_excess=cfg.slope_face_shoulder_excess,
+        face_shoulder_deg=exp.slope_face_shoulder_deg,
+        face_shoulder_min_excess=exp.slope_face_shoulder_excess,
         face_axis=face_axis,
     )
-    # set axes: EM of an axial vMF mixture (sets + slope face + uniform background) started at the modes
-    init = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
-    mix = (
-        fit_axial_mixture(lp.normal[best], init, kappa_init=cfg.mixture_kappa, fixed_kappa=True, seed=cfg.seed)
-        if len(init)
-        else None
-    )
-    if mix is not None:
-        det.axes = mix.axes[: len(det.axes)]
-        if det.slope_face is not None:
-            det.slope_face = mix.axes[len(det.axes)]
-    if cfg.n_sets is None and not cfg.seeds and len(det.axes) > 1:
-        # the fit may pull two peaks closer than the separation they were picked at: one set, not two
-        n_fitted = len(det.axes)
-        det.axes, groups = merge_close_sets(
-            lp.normal[best], det.axes, cfg.min_separation_deg,
-            None if det.slope_face is None else det.slope_face[None, :], cfg.cone_deg,
-        )  # fmt: skip
-        if len(groups) < n_fitted:  # (the sets are put in order of share at the end)
-            det.peak_density = det.binned.density(det.axes, cfg.kde_kappa)
+    _fit_set_axes(det, lp.normal[best], cfg)
     competitors = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
-    lab_cop = assign_to_sets(ncop, competitors, cfg.cone_deg)
+    lab_cop = assign_to_sets(lp.normal[cop], competitors, cfg.cone_deg)
     slope_mask = np.zeros(len(cloud), dtype=bool)
     slope_mask[cop] = lab_cop == len(det.axes)
     lab_cop[lab_cop == len(det.axes)] = -1
     set_labels = np.full(len(cloud), -1, dtype=np.int32)
     set_labels[cop] = lab_cop
-    done("sets")
+    return SetStage(det, set_labels, slope_mask)
 
-    refine = bool(cfg.merge_rms_ratio) or bool(cfg.split_rms_ratio)
-    validate = cfg.n_sets is None and not cfg.seeds
 
-    dbscan_cache: dict[int, dict[str, Any]] = {}  # per set: eps and DBSCAN labels, reused by the re-clustering
+# --- stage 4: planes ----------------------------------------------------------------------------------------
 
-    def cluster(s: int, own_planes: bool) -> tuple[list[Plane], float]:
-        """Structural planes of set ``s``; ``own_planes`` adds the split / own-plane merge tests."""
-        idx = np.flatnonzero(set_labels == s)
-        if len(idx) == 0:
-            return [], float("nan")
-        return cluster_set_planes(
-            cloud.xyz[idx],
-            lp.normal[idx].astype(np.float64),
-            idx,
-            det.axes[s],
-            s,
-            eps=cfg.dbscan_eps_m,
-            eps_k=cfg.dbscan_eps_k,
-            eps_n_std=cfg.dbscan_eps_n_std,
-            min_pts=cfg.dbscan_min_pts,
-            normal_scale=cfg.dbscan_normal_scale,
-            min_cluster_points=cfg.min_cluster_points,
-            merge_k=cfg.merge_k,
-            merge_gap_m=cfg.merge_gap_m,
-            merge_gap_eps=cfg.merge_gap_eps,
-            merge_rms_ratio=cfg.merge_rms_ratio if own_planes else None,
-            split_rms_ratio=cfg.split_rms_ratio if own_planes else None,
-            split_min_points=cfg.spacing_min_points,
-            cache=dbscan_cache.setdefault(s, {}),
-        )
 
-    # set validation judges the DSE planes (set-axis merge only; its thresholds were chosen on them): the
-    # split / own-plane merge also cuts fracture scatters into more, more parallel pieces
-    planes: list[Plane] = []
-    eps_used: dict[int, float] = {}
-    for s in range(len(det.axes)):
-        pl, eps = cluster(s, own_planes=not validate)
-        if np.any(set_labels == s):
-            eps_used[s] = eps
-        planes.extend(pl)
-    rejected: list[dict[str, Any]] = []
-    if validate:
-        keep: list[int] = []
-        for s in range(len(det.axes)):
-            spl = [p for p in planes if p.set_index == s]
-            sup = set_support(
-                np.array([p.points for p in spl], dtype=np.float64),
-                np.array([p.normal for p in spl], dtype=np.float64).reshape(-1, 3),
-                det.axes[s],
-                min_effective_planes=cfg.set_min_effective_planes,
-                plane_cone_deg=cfg.set_plane_cone_deg,
-                min_concentrated_share=cfg.set_min_concentrated_share,
-                min_plane_points=cfg.spacing_min_points,
-                parallel_cone_deg=cfg.set_parallel_cone_deg,
-                parallel_window_deg=cfg.set_parallel_window_deg,
-                min_parallel_planes=cfg.set_min_parallel_planes,
-                min_parallel_share=cfg.set_min_parallel_share,
-                min_parallel_point_share=cfg.set_min_parallel_point_share,
-                plane_centroids=np.array([p.centroid for p in spl], dtype=np.float64).reshape(-1, 3),
-                coplanar_m=cfg.spacing_coplanar_m,
-            )
-            if sup.accepted:
-                keep.append(s)
-            else:
-                rejected.append(_rejected_entry(det.axes[s], sup, int(np.sum(set_labels == s)), len(cloud)))
-        if len(keep) < len(det.axes):
-            set_labels, planes, eps_used, dbscan_cache = _renumber_sets(
-                keep, det, set_labels, planes, eps_used, dbscan_cache
-            )
-    if validate and refine:
-        planes = []
-        for s in range(len(det.axes)):
-            planes.extend(cluster(s, own_planes=True)[0])
-    if cfg.absorb_iterations > 0 and planes:
-        # border completion: points on no plane and outside the slope-face cluster (the face meets the
-        # face-parallel planes at a few degrees; taking its points would grow them into the face)
-        free = ~slope_mask
+@dataclass
+class _PlaneBooks:
+    """Working state of the planes stage; every list / dict is keyed by the current set index."""
+
+    det: SetDetection
+    set_labels: NDArray[np.int32]
+    planes: list[Plane] = field(default_factory=list)
+    eps_used: dict[int, float] = field(default_factory=dict)
+    dbscan_cache: dict[int, dict[str, Any]] = field(default_factory=dict)  # eps and labels, reused on re-clustering
+
+    def renumber(self, keep: list[int]) -> None:
+        """Sets ``keep[0], keep[1], …`` become sets 0, 1, …; the others go (points -1, planes dropped).
+
+        Updates ``det`` in place too.
+        """
+        det = self.det
+        remap = np.full(len(det.axes) + 1, -1, dtype=np.int32)  # last slot: label -1 stays -1
+        remap[keep] = np.arange(len(keep), dtype=np.int32)
+        planes = [p for p in self.planes if remap[p.set_index] >= 0]
         for p in planes:
-            free[p.point_index] = False
-        finite_eps = [v for v in eps_used.values() if np.isfinite(v)]
-        if finite_eps:
-            radius = float(np.median(finite_eps))
-            absorb_border_points(
-                cloud.xyz,
-                lp.normal.astype(np.float64),
-                planes,
-                free,
-                det.axes,
-                radius,
-                rms_k=cfg.absorb_rms_k,
-                iterations=cfg.absorb_iterations,
-            )
-            for p in planes:
-                set_labels[p.point_index] = p.set_index
-    held = np.bincount(set_labels[set_labels >= 0], minlength=len(det.axes))
-    by_share = [int(k) for k in np.argsort(-held, kind="stable")]
-    if by_share != list(range(len(det.axes))):  # J1… by decreasing share of the points
-        set_labels, planes, eps_used, dbscan_cache = _renumber_sets(
-            by_share, det, set_labels, planes, eps_used, dbscan_cache
-        )
-    eps_named = {f"J{k + 1}": v for k, v in sorted(eps_used.items())}
-    planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
-    plane_labels = np.full(len(cloud), -1, dtype=np.int32)
-    for i, p in enumerate(planes):
+            p.set_index = int(remap[p.set_index])
+        det.axes = det.axes[keep]
+        det.peak_density = det.peak_density[keep] if len(det.peak_density) else det.peak_density
+        self.set_labels = remap[self.set_labels]
+        self.planes = planes
+        self.eps_used = {int(remap[k]): v for k, v in self.eps_used.items() if remap[k] >= 0}
+        self.dbscan_cache = {int(remap[k]): v for k, v in self.dbscan_cache.items() if remap[k] >= 0}
+
+
+def _cluster_set(
+    books: _PlaneBooks, cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig, s: int, own_planes: bool
+) -> tuple[list[Plane], float]:
+    """Structural planes of set ``s`` and the DBSCAN eps [m]; ``own_planes`` adds the experimental split /
+    own-plane merge tests."""
+    idx = np.flatnonzero(books.set_labels == s)
+    if len(idx) == 0:
+        return [], float("nan")
+    exp = cfg.experimental
+    return cluster_set_planes(
+        cloud.xyz[idx],
+        lp.normal[idx].astype(np.float64),
+        idx,
+        books.det.axes[s],
+        s,
+        eps=cfg.dbscan_eps_m,
+        eps_k=cfg.dbscan_eps_k,
+        eps_n_std=cfg.dbscan_eps_n_std,
+        min_pts=cfg.dbscan_min_pts,
+        normal_scale=cfg.dbscan_normal_scale,
+        min_cluster_points=cfg.min_cluster_points,
+        merge_k=cfg.merge_k,
+        merge_gap_m=cfg.merge_gap_m,
+        merge_gap_eps=cfg.merge_gap_eps,
+        merge_rms_ratio=exp.merge_rms_ratio if own_planes else None,
+        split_rms_ratio=exp.split_rms_ratio if own_planes else None,
+        split_min_points=cfg.spacing_min_points,
+        cache=books.dbscan_cache.setdefault(s, {}),
+    )
+
+
+def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport:
+    spl = [p for p in books.planes if p.set_index == s]
+    return set_support(
+        np.array([p.points for p in spl], dtype=np.float64),
+        np.array([p.normal for p in spl], dtype=np.float64).reshape(-1, 3),
+        books.det.axes[s],
+        min_effective_planes=cfg.set_min_effective_planes,
+        min_plane_points=cfg.spacing_min_points,
+        parallel_cone_deg=cfg.set_parallel_cone_deg,
+        parallel_window_deg=cfg.set_parallel_window_deg,
+        min_parallel_planes=cfg.set_min_parallel_planes,
+        min_parallel_share=cfg.set_min_parallel_share,
+        min_parallel_point_share=cfg.set_min_parallel_point_share,
+        plane_centroids=np.array([p.centroid for p in spl], dtype=np.float64).reshape(-1, 3),
+        coplanar_m=cfg.spacing_coplanar_m,
+    )
+
+
+def _validate_sets(books: _PlaneBooks, cfg: DiscontinuityConfig, n_total: int) -> list[dict[str, Any]]:
+    """Drop the density peaks without structural support (:func:`.sets.set_support`); returns their entries."""
+    keep: list[int] = []
+    rejected: list[dict[str, Any]] = []
+    for s in range(len(books.det.axes)):
+        sup = _support(books, s, cfg)
+        if sup.accepted:
+            keep.append(s)
+        else:
+            rejected.append(_rejected_entry(books.det.axes[s], sup, int(np.sum(books.set_labels == s)), n_total))
+    if len(keep) < len(books.det.axes):
+        books.renumber(keep)
+    return rejected
+
+
+def _absorb_borders(
+    books: _PlaneBooks, cloud: PointCloudData, lp: LocalPlanes, slope_mask: NDArray[np.bool_], cfg: DiscontinuityConfig
+) -> None:
+    """Experimental border completion: free points near a plane join it, and its set."""
+    # points on no plane and outside the slope-face cluster (the face meets the face-parallel planes at a
+    # few degrees; taking its points would grow them into the face)
+    free = ~slope_mask
+    for p in books.planes:
+        free[p.point_index] = False
+    finite_eps = [v for v in books.eps_used.values() if np.isfinite(v)]
+    if not finite_eps:
+        return
+    absorb_border_points(
+        cloud.xyz,
+        lp.normal.astype(np.float64),
+        books.planes,
+        free,
+        books.det.axes,
+        float(np.median(finite_eps)),
+        rms_k=cfg.experimental.absorb_rms_k,
+        iterations=cfg.experimental.absorb_iterations,
+    )
+    for p in books.planes:
+        books.set_labels[p.point_index] = p.set_index
+
+
+def _label_planes(books: _PlaneBooks, n_points: int, cfg: DiscontinuityConfig) -> NDArray[np.int32]:
+    """Sort the planes P1… by decreasing size, mark the dominant ones; returns the per-point plane index."""
+    books.planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
+    plane_labels = np.full(n_points, -1, dtype=np.int32)
+    for i, p in enumerate(books.planes):
         p.dominant = p.points >= cfg.dominant_min_points or (
             cfg.dominant_min_area_m2 is not None and p.area_m2 >= cfg.dominant_min_area_m2
         )
         plane_labels[p.point_index] = i
-    done("planes")
+    return plane_labels
 
-    sets: list[JointSet] = []
-    n_total = len(cloud)
-    for s in range(len(det.axes)):
-        idx = np.flatnonzero(set_labels == s)
-        nrm = lp.normal[idx].astype(np.float64)
-        axis = det.axes[s]
-        dip, dd = set_orientation(axis)
-        spl = [p for p in planes if p.set_index == s]
-        big = [p for p in spl if p.points >= cfg.spacing_min_points]
-        sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
-        np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
-        ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
-        es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
-        pers = float(np.mean(np.maximum(ed, es))) if len(spl) else float("nan")
-        sets.append(
-            JointSet(
-                id=f"J{s + 1}",
-                axis=axis,
-                dip_deg=dip,
-                dip_direction_deg=dd,
-                fisher_k=fisher_k(nrm, axis) if len(idx) > 1 else float("nan"),
-                share=float(len(idx) / n_total),
-                points=int(len(idx)),
-                spacing_m=sp_med if cfg.spacing_mode == "full" else np_mean,
-                spacing_full_m=sp_mean,
-                spacing_full_median_m=sp_med,
-                spacing_nonpersistent_m=np_mean,
-                persistence_m=pers,
-                persistence_dip_m=float(ed.mean()) if len(ed) else float("nan"),
-                persistence_strike_m=float(es.mean()) if len(es) else float("nan"),
-                planes=len(spl),
-                dominant_planes=sum(p.dominant for p in spl),
-                peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
-            )
-        )
-    done("statistics")
+
+def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: DiscontinuityConfig) -> PlaneStage:
+    """Structural planes per set (DBSCAN, co-planar merge), set validation, and the sets in order of share.
+
+    Updates ``sets.detection`` in place (rejected sets dropped, J1… by decreasing share).
+    """
+    exp = cfg.experimental
+    refine = bool(exp.merge_rms_ratio) or bool(exp.split_rms_ratio)
+    validate = cfg.n_sets is None and not cfg.seeds
+    books = _PlaneBooks(sets.detection, sets.set_labels.copy())
+    # set validation judges the DSE planes (set-axis merge only; its thresholds were chosen on them): the
+    # split / own-plane merge also cuts fracture scatters into more, more parallel pieces
+    for s in range(len(books.det.axes)):
+        pl, eps = _cluster_set(books, cloud, lp, cfg, s, own_planes=not validate)
+        if np.any(books.set_labels == s):
+            books.eps_used[s] = eps
+        books.planes.extend(pl)
+    rejected = _validate_sets(books, cfg, len(cloud)) if validate else []
+    if validate and refine:
+        books.planes = []
+        for s in range(len(books.det.axes)):
+            books.planes.extend(_cluster_set(books, cloud, lp, cfg, s, own_planes=True)[0])
+    if exp.absorb_iterations > 0 and books.planes:
+        _absorb_borders(books, cloud, lp, sets.slope_face_mask, cfg)
+    held = np.bincount(books.set_labels[books.set_labels >= 0], minlength=len(books.det.axes))
+    by_share = [int(k) for k in np.argsort(-held, kind="stable")]
+    if by_share != list(range(len(books.det.axes))):  # J1… by decreasing share of the points
+        books.renumber(by_share)
+    eps_named = {f"J{k + 1}": v for k, v in sorted(books.eps_used.items())}
+    plane_labels = _label_planes(books, len(cloud), cfg)
+    return PlaneStage(books.set_labels, plane_labels, books.planes, eps_named, rejected)
+
+
+# --- stage 5: statistics ------------------------------------------------------------------------------------
+
+
+def joint_set_statistics(
+    s: int, lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig
+) -> JointSet:
+    """Orientation, Fisher K, share, spacing and persistence of set ``s``."""
+    idx = np.flatnonzero(planes.set_labels == s)
+    nrm = lp.normal[idx].astype(np.float64)
+    axis = det.axes[s]
+    dip, dd = set_orientation(axis)
+    spl = [p for p in planes.planes if p.set_index == s]
+    big = [p for p in spl if p.points >= cfg.spacing_min_points]
+    sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
+    np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
+    ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
+    es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
+    return JointSet(
+        id=f"J{s + 1}",
+        axis=axis,
+        dip_deg=dip,
+        dip_direction_deg=dd,
+        fisher_k=fisher_k(nrm, axis) if len(idx) > 1 else float("nan"),
+        share=float(len(idx) / len(planes.set_labels)),
+        points=int(len(idx)),
+        spacing_m=sp_med if cfg.spacing_mode == "full" else np_mean,
+        spacing_full_m=sp_mean,
+        spacing_full_median_m=sp_med,
+        spacing_nonpersistent_m=np_mean,
+        persistence_m=float(np.mean(np.maximum(ed, es))) if len(spl) else float("nan"),
+        persistence_dip_m=float(ed.mean()) if len(ed) else float("nan"),
+        persistence_strike_m=float(es.mean()) if len(es) else float("nan"),
+        planes=len(spl),
+        dominant_planes=sum(p.dominant for p in spl),
+        peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
+    )
+
+
+def statistics_stage(
+    lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig
+) -> list[JointSet]:
+    """Statistics of every set, J1… (see :func:`joint_set_statistics`)."""
+    return [joint_set_statistics(s, lp, det, planes, cfg) for s in range(len(det.axes))]
+
+
+# --- the whole pipeline -------------------------------------------------------------------------------------
+
+
+class _Clock:
+    """Per-stage wall times [s], reported to an optional progress callback."""
+
+    def __init__(self, progress: Progress | None) -> None:
+        self.timings: dict[str, float] = {}
+        self._tick = time.perf_counter()
+        self._progress = progress
+
+    def done(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = now - self._tick
+        self._tick = now
+        if self._progress is not None:
+            self._progress(stage)
+
+
+def run_pipeline(
+    cloud: PointCloudData, config: DiscontinuityConfig | None = None, progress: Progress | None = None
+) -> DiscontinuityResult:
+    """Run the DSE pipeline on a cloud (the stages of :data:`STAGES`, in order).
+
+    Args:
+        cloud: input cloud (local coordinates, metres).
+        config: parameters (defaults if None).
+        progress: optional callback called with the name of each finished stage (for progress bars).
+
+    Returns:
+        :class:`DiscontinuityResult`; set ids are J1… by decreasing share, plane ids P1… by decreasing size.
+    """
+    cfg = config or DiscontinuityConfig()
+    cfg.validate()
+    clock = _Clock(progress)
+    cloud = subsample_stage(cloud, cfg)
+    clock.done("subsample")
+    lp = local_planes_stage(cloud, cfg)
+    clock.done("local_planes")
+    sets = sets_stage(cloud, lp, cfg)
+    clock.done("sets")
+    planes = planes_stage(cloud, lp, sets, cfg)
+    clock.done("planes")
+    joint_sets = statistics_stage(lp, sets.detection, planes, cfg)
+    clock.done("statistics")
     return DiscontinuityResult(
         cloud=cloud,
         local=lp,
-        set_labels=set_labels,
-        plane_labels=plane_labels,
-        joint_sets=sets,
-        planes=planes,
-        detection=det,
+        set_labels=planes.set_labels,
+        plane_labels=planes.plane_labels,
+        joint_sets=joint_sets,
+        planes=planes.planes,
+        detection=sets.detection,
         config=cfg,
-        slope_face_mask=slope_mask,
-        timings_s=timings,
-        eps_m=eps_named,
-        rejected_sets=rejected,
+        slope_face_mask=sets.slope_face_mask,
+        timings_s=clock.timings,
+        eps_m=planes.eps_m,
+        rejected_sets=planes.rejected_sets,
     )

@@ -42,6 +42,8 @@ from ..orientation import normal_to_dip_dipdir
 
 CHUNK = 200_000
 
+Vec = NDArray[np.float64]
+
 
 def kth_neighbour_eps(xyz: NDArray, k: int = 4, n_std: float = 2.0, sample: int = 200_000, seed: int = 0) -> float:
     """DSE's DBSCAN eps [m]: mean + n_std·std of the distance to the k-th nearest neighbour (self excluded)."""
@@ -518,14 +520,7 @@ def cluster_set_planes(
         return [], float("nan")
     rot = set_frame(axis)
     local = xyz @ rot.T
-    if cache is not None and "lab" in cache and len(cache["lab"]) == len(xyz):
-        eps, lab = float(cache["eps"]), cache["lab"]
-    else:
-        if eps is None:
-            eps = kth_neighbour_eps(local, eps_k, eps_n_std)
-        lab = dbscan(local * np.array([1.0, 1.0, normal_scale]), float(eps), min_pts)
-        if cache is not None:
-            cache["eps"], cache["lab"] = float(eps), lab
+    eps, lab = _dbscan_cached(local, eps, eps_k, eps_n_std, min_pts, normal_scale, cache)
     if merge_gap_m is None and merge_gap_eps is not None:
         merge_gap_m = float(merge_gap_eps) * float(eps)
     nlab = int(lab.max()) + 1 if (lab >= 0).any() else 0
@@ -551,47 +546,9 @@ def cluster_set_planes(
     good = np.flatnonzero(counts >= min_cluster_points)
     if len(good) == 0:
         return [], float(eps)
-    sel = np.isin(lab, good)
-    lab_s = lab[sel]
-    w = local[sel, 2]
-    cnt = np.bincount(lab_s, minlength=nlab)[good].astype(np.float64)
-    dm = np.bincount(lab_s, weights=w, minlength=nlab)[good] / cnt
-    d2 = np.bincount(lab_s, weights=w * w, minlength=nlab)[good] / cnt
-    sig = np.sqrt(np.maximum(d2 - dm * dm, 0.0))
-    # co-planar merge: sort by D, compare all pairs within a window of plausible |ΔD|
-    order = np.argsort(dm)
-    pairs = []
-    smax = float(sig.max()) if len(sig) else 0.0
-    for a_i in range(len(order)):
-        i = order[a_i]
-        for b_i in range(a_i + 1, len(order)):
-            j = order[b_i]
-            if dm[j] - dm[i] > merge_k * (sig[i] + smax):
-                break
-            if abs(dm[j] - dm[i]) <= merge_k * (sig[i] + sig[j]):
-                pairs.append((i, j))
-    pairs_arr = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    pairs_arr = _coplanar_pairs(local[:, 2], lab, good, nlab, merge_k)
     if merge_gap_m is not None and len(pairs_arr):
-        trees = {}
-        order_c = np.argsort(lab, kind="stable")
-        lab_sorted = lab[order_c]
-        c_start = np.searchsorted(lab_sorted, good)
-        c_end = np.searchsorted(lab_sorted, good, side="right")
-
-        def _members(ci: int) -> NDArray:
-            return order_c[c_start[ci] : c_end[ci]]
-
-        def _tree(ci: int) -> cKDTree:
-            if ci not in trees:
-                trees[ci] = cKDTree(local[_members(ci), :2])
-            return trees[ci]
-
-        keep_pairs = []
-        for i, j in pairs_arr:
-            d, _ = _tree(int(i)).query(local[_members(int(j)), :2], k=1, distance_upper_bound=merge_gap_m)
-            if np.isfinite(d).any():
-                keep_pairs.append((i, j))
-        pairs_arr = np.array(keep_pairs, dtype=np.int64).reshape(-1, 2)
+        pairs_arr = _pairs_within_gap(local, lab, good, pairs_arr, merge_gap_m)
     if merge_rms_ratio:
         cnt_g, s1_g, s2_g = _cluster_moments(local, lab, good)
         comp = _greedy_coplanar_merge(pairs_arr, cnt_g, s1_g, s2_g, float(merge_rms_ratio))
@@ -613,6 +570,78 @@ def cluster_set_planes(
         planes.append(make_plane(xyz[members], normals[members], np.asarray(point_index)[members], rot, set_index))
     planes.sort(key=lambda p: (-p.points, p.d_m))
     return planes, float(eps)
+
+
+def _dbscan_cached(
+    local: Vec,
+    eps: float | None,
+    eps_k: int,
+    eps_n_std: float,
+    min_pts: int,
+    normal_scale: float,
+    cache: dict[str, Any] | None,
+) -> tuple[float, NDArray[np.int32]]:
+    """DBSCAN eps [m] and labels of the set-frame points, from ``cache`` when it holds them."""
+    if cache is not None and "lab" in cache and len(cache["lab"]) == len(local):
+        return float(cache["eps"]), cache["lab"]
+    if eps is None:
+        eps = kth_neighbour_eps(local, eps_k, eps_n_std)
+    lab = dbscan(local * np.array([1.0, 1.0, normal_scale]), float(eps), min_pts)
+    if cache is not None:
+        cache["eps"], cache["lab"] = float(eps), lab
+    return float(eps), lab
+
+
+def _coplanar_pairs(
+    w_all: Vec, lab: NDArray[np.int32], good: NDArray[np.int64], nlab: int, merge_k: float
+) -> NDArray[np.int64]:
+    """DSE's co-planar pairs (indices into ``good``): |Di − Dj| ≤ merge_k (σi + σj) along the set axis."""
+    sel = np.isin(lab, good)
+    lab_s = lab[sel]
+    w = w_all[sel]
+    cnt = np.bincount(lab_s, minlength=nlab)[good].astype(np.float64)
+    dm = np.bincount(lab_s, weights=w, minlength=nlab)[good] / cnt
+    d2 = np.bincount(lab_s, weights=w * w, minlength=nlab)[good] / cnt
+    sig = np.sqrt(np.maximum(d2 - dm * dm, 0.0))
+    # sort by D, compare all pairs within a window of plausible |ΔD|
+    order = np.argsort(dm)
+    pairs = []
+    smax = float(sig.max()) if len(sig) else 0.0
+    for a_i in range(len(order)):
+        i = order[a_i]
+        for b_i in range(a_i + 1, len(order)):
+            j = order[b_i]
+            if dm[j] - dm[i] > merge_k * (sig[i] + smax):
+                break
+            if abs(dm[j] - dm[i]) <= merge_k * (sig[i] + sig[j]):
+                pairs.append((i, j))
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def _pairs_within_gap(
+    local: Vec, lab: NDArray[np.int32], good: NDArray[np.int64], pairs: NDArray[np.int64], gap_m: float
+) -> NDArray[np.int64]:
+    """The pairs whose clusters come within ``gap_m`` [m] of each other in the plane (u, v)."""
+    trees: dict[int, cKDTree] = {}
+    order_c = np.argsort(lab, kind="stable")
+    lab_sorted = lab[order_c]
+    c_start = np.searchsorted(lab_sorted, good)
+    c_end = np.searchsorted(lab_sorted, good, side="right")
+
+    def members(ci: int) -> NDArray[np.int64]:
+        return order_c[c_start[ci] : c_end[ci]]
+
+    def tree(ci: int) -> cKDTree:
+        if ci not in trees:
+            trees[ci] = cKDTree(local[members(ci), :2])
+        return trees[ci]
+
+    keep_pairs = []
+    for i, j in pairs:
+        d, _ = tree(int(i)).query(local[members(int(j)), :2], k=1, distance_upper_bound=gap_m)
+        if np.isfinite(d).any():
+            keep_pairs.append((i, j))
+    return np.array(keep_pairs, dtype=np.int64).reshape(-1, 2)
 
 
 def spacing_full(planes: list[Plane], min_gap_m: float = 0.0) -> tuple[float, float]:

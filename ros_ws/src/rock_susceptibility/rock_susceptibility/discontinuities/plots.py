@@ -8,6 +8,7 @@ density), the mean great circle and pole of every set, labelled J1…Jn.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -16,13 +17,19 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
 
-from ..orientation import trend_plunge_to_vector  # noqa: E402
-from .outputs import NONE_COLOUR, set_colours  # noqa: E402
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", PendingDeprecationWarning)  # mplstereonet overrides Axes.cla
+    import mplstereonet  # noqa: E402, F401  (registers the projections)
+from mplstereonet import stereonet_math as smath  # noqa: E402
+
+from ..orientation import normal_to_dip_dipdir, trend_plunge_to_vector  # noqa: E402
+from .colours import NONE_COLOUR, set_colours  # noqa: E402
 from .pipeline import DiscontinuityResult  # noqa: E402
 
 
-def _strike_dip(dip: np.ndarray, dd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _strike_dip(dip: NDArray[Any], dd: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[Any]]:
     return np.mod(np.asarray(dd) - 90.0, 360.0), np.asarray(dip)
 
 
@@ -30,13 +37,6 @@ def plot_stereonet(
     result: DiscontinuityResult, path: str | Path, *, equal_angle: bool = False, max_poles: int = 4000, seed: int = 0
 ) -> None:
     """Write the stereonet PNG of ``result`` to ``path``."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", PendingDeprecationWarning)  # mplstereonet overrides Axes.cla
-        import mplstereonet  # noqa: F401  (registers the projections)
-    from mplstereonet import stereonet_math as smath
-
     proj = "equal_angle_stereonet" if equal_angle else "equal_area_stereonet"
     fig = plt.figure(figsize=(7.5, 7.5), dpi=110)
     ax: Any = fig.add_subplot(111, projection=proj)
@@ -72,8 +72,6 @@ def plot_stereonet(
             bbox={"boxstyle": "round,pad=0.15", "fc": cols[i], "ec": "k", "lw": 0.5},
         )
     if result.detection.slope_face is not None:
-        from ..orientation import normal_to_dip_dipdir
-
         fd, fa = normal_to_dip_dipdir(result.detection.slope_face)
         st, dp = _strike_dip(np.array([fd]), np.array([fa]))
         ax.pole(st, dp, marker="s", color="w", markeredgecolor="k", markersize=7)

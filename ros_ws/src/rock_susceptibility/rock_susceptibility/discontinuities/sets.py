@@ -23,6 +23,8 @@ from rock_msgs_py.errors import ConfigError
 from ..orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 from .kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere, find_peaks
 
+Vec = NDArray[np.float64]
+
 
 @dataclass
 class SetDetection:
@@ -189,17 +191,49 @@ def detect_sets(
     binned = BinnedPoles(v)
     if seeds:
         start = [dip_dipdir_to_normal(d, a) for d, a in seeds]
-        axes = [_up(binned.mean_shift(s, kappa, refine_cone_deg)) for s in start]
-        axes_arr = np.array(axes)
-        dens = binned.density(axes_arr, kappa)
-        return SetDetection(axes_arr, dens, binned)
+        axes_arr = np.array([_up(binned.mean_shift(s, kappa, refine_cone_deg)) for s in start])
+        return SetDetection(axes_arr, binned.density(axes_arr, kappa), binned)
     grid = fibonacci_hemisphere(grid_points)
     dens_grid = binned.density(grid, kappa)
     limit = n_sets if n_sets is not None else max_sets
     if limit < 1:
         raise ConfigError(f"detect_sets: n_sets/max_sets must be ≥ 1, got {limit}")
+    mode_arr, mode_dens = _density_modes(binned, grid, dens_grid, kappa, refine_cone_deg, limit)
+    face = None
+    if slope_axis is not None and len(mode_arr):
+        face, mode_arr, mode_dens = _separate_slope_face(
+            mode_arr, mode_dens, np.asarray(slope_axis, dtype=np.float64), slope_face_max_deg, slope_exclusion_deg
+        )
+        if face is not None and face_shoulder_deg > 0:
+            mirror_axis = face if face_axis is None else _up(np.asarray(face_axis, dtype=np.float64))
+            extra = face_shoulder_modes(
+                grid, dens_grid, mirror_axis, slope_face_max_deg, face_shoulder_deg, face_shoulder_min_excess
+            )
+            if len(extra):
+                mode_arr = np.vstack([mode_arr, extra])
+                mode_dens = np.r_[mode_dens, binned.density(extra, kappa)]
+                order = np.argsort(-mode_dens, kind="stable")
+                mode_arr, mode_dens = mode_arr[order], mode_dens[order]
+    chosen: list[int] = []
+    for i in range(len(mode_arr)):  # non-maximum suppression, strongest first
+        if all(axial_angle_deg(mode_arr[i], mode_arr[j]) >= min_separation_deg for j in chosen):
+            chosen.append(i)
+        if len(chosen) >= limit:
+            break
+    competitors = np.zeros((0, 3)) if face is None else face[None, :]
+    axes_arr = _by_share(
+        v, mode_arr[chosen].reshape(-1, 3), competitors, cone_deg, min_share if n_sets is None else None
+    )
+    dens = binned.density(axes_arr, kappa) if len(axes_arr) else np.zeros(0)
+    return SetDetection(axes_arr, dens, binned, face)
+
+
+def _density_modes(
+    binned: BinnedPoles, grid: Vec, dens_grid: Vec, kappa: float, refine_cone_deg: float, limit: int
+) -> tuple[Vec, Vec]:
+    """Distinct density modes (mean shift from every grid maximum), strongest first, and their densities."""
     peaks = find_peaks(grid, dens_grid, 0.0, max_peaks=10 * max(limit, 10), neighbour_deg=3.0)
-    modes: list[NDArray] = []
+    modes: list[Vec] = []
     for p in peaks:  # strongest first; mean shift, drop duplicates that converge to the same mode
         m = _up(binned.mean_shift(grid[p], kappa, refine_cone_deg))
         if all(axial_angle_deg(m, o) >= 3.0 for o in modes):
@@ -207,50 +241,42 @@ def detect_sets(
     mode_arr = np.array(modes).reshape(-1, 3)
     mode_dens = binned.density(mode_arr, kappa) if len(mode_arr) else np.zeros(0)
     order = np.argsort(-mode_dens, kind="stable")
-    mode_arr, mode_dens = mode_arr[order], mode_dens[order]
-    face = None
-    if slope_axis is not None and len(mode_arr):
-        ang = axial_angle_deg(mode_arr, np.asarray(slope_axis, dtype=np.float64)[None, :])
-        best = int(np.argmin(ang))
-        if ang[best] <= slope_face_max_deg:
-            face = mode_arr[best]
-            keep_m = axial_angle_deg(mode_arr, face[None, :]) > slope_exclusion_deg
-            mode_arr, mode_dens = mode_arr[keep_m], mode_dens[keep_m]
-            if face_shoulder_deg > 0:
-                mirror_axis = face if face_axis is None else _up(np.asarray(face_axis, dtype=np.float64))
-                extra = face_shoulder_modes(
-                    grid, dens_grid, mirror_axis, slope_face_max_deg, face_shoulder_deg, face_shoulder_min_excess
-                )
-                if len(extra):
-                    mode_arr = np.vstack([mode_arr, extra])
-                    mode_dens = np.r_[mode_dens, binned.density(extra, kappa)]
-                    order = np.argsort(-mode_dens, kind="stable")
-                    mode_arr, mode_dens = mode_arr[order], mode_dens[order]
-    chosen: list[int] = []
-    for i in range(len(mode_arr)):
-        if all(axial_angle_deg(mode_arr[i], mode_arr[j]) >= min_separation_deg for j in chosen):
-            chosen.append(i)
-        if len(chosen) >= limit:
-            break
-    axes_arr = mode_arr[chosen].reshape(-1, 3)
-    competitors = np.zeros((0, 3)) if face is None else face[None, :]
+    return mode_arr[order], mode_dens[order]
 
-    def shares(ax: NDArray) -> NDArray:
+
+def _separate_slope_face(
+    mode_arr: Vec, mode_dens: Vec, slope_axis: Vec, max_deg: float, exclusion_deg: float
+) -> tuple[Vec | None, Vec, Vec]:
+    """The mode nearest ``slope_axis`` is the slope face if within ``max_deg``; modes within
+    ``exclusion_deg`` of it are dropped. Returns (face or None, modes, densities)."""
+    ang = axial_angle_deg(mode_arr, slope_axis[None, :])
+    best = int(np.argmin(ang))
+    if ang[best] > max_deg:
+        return None, mode_arr, mode_dens
+    face = mode_arr[best]
+    keep_m = axial_angle_deg(mode_arr, face[None, :]) > exclusion_deg
+    return face, mode_arr[keep_m], mode_dens[keep_m]
+
+
+def _by_share(v: Vec, axes: Vec, competitors: Vec, cone_deg: float, min_share: float | None) -> Vec:
+    """Set axes in order of decreasing share; with ``min_share``, the weakest set below it is dropped
+    repeatedly (its points may move to a neighbour)."""
+
+    def shares(ax: Vec) -> Vec:
         lab = assign_to_sets(v, np.vstack([ax, competitors]), cone_deg)
-        return np.bincount(lab[lab >= 0], minlength=len(ax) + len(competitors))[: len(ax)] / len(v)
+        counts = np.bincount(lab[lab >= 0], minlength=len(ax) + len(competitors))[: len(ax)]
+        return np.asarray(counts / len(v), dtype=np.float64)
 
-    if n_sets is None:
-        # iteratively drop the weakest set below min_share (its points may move to a neighbour)
-        while len(axes_arr):
-            sh = shares(axes_arr)
+    if min_share is not None:
+        while len(axes):
+            sh = shares(axes)
             worst = int(np.argmin(sh))
             if sh[worst] >= min_share:
                 break
-            axes_arr = np.delete(axes_arr, worst, axis=0)
-    if len(axes_arr):
-        axes_arr = axes_arr[np.argsort(-shares(axes_arr), kind="stable")]
-    dens = binned.density(axes_arr, kappa) if len(axes_arr) else np.zeros(0)
-    return SetDetection(axes_arr, dens, binned, face)
+            axes = np.delete(axes, worst, axis=0)
+    if len(axes):
+        axes = axes[np.argsort(-shares(axes), kind="stable")]
+    return axes
 
 
 def face_shoulder_modes(
@@ -301,37 +327,6 @@ def face_shoulder_modes(
     full[ring] = np.where((resid >= min_excess * d[ring]) & (resid >= floor), resid, 0.0)
     peaks = find_peaks(g, full, 0.0, max_peaks=5, neighbour_deg=3.0)
     return g[peaks].reshape(-1, 3) if peaks else np.zeros((0, 3))
-
-
-def trimmed_axial_mean(normals: NDArray, start: NDArray, cone_deg: float = 10.0, iters: int = 5) -> NDArray:
-    """Axial mean of the normals within ``cone_deg`` of the current estimate, iterated from ``start``.
-
-    A robust set orientation: the tails that a neighbouring set or the slope face push into the
-    assignment cone do not bias it.
-    """
-    v = np.asarray(normals, dtype=np.float64)
-    a = _up(np.asarray(start, dtype=np.float64))
-    cmin = np.cos(np.radians(cone_deg))
-    for _ in range(iters):
-        sel = np.abs(v @ a) >= cmin
-        if sel.sum() < 3:
-            break
-        new = axial_mean(v[sel])
-        if axial_angle_deg(new, a) < 1e-4:
-            a = new
-            break
-        a = new
-    return a
-
-
-def refine_set_axes(normals: NDArray, labels: NDArray, n_sets: int) -> NDArray:
-    """Axial mean orientation (S, 3) of the points assigned to each set (NaN rows for empty sets)."""
-    out = np.full((n_sets, 3), np.nan)
-    for s in range(n_sets):
-        sel = labels == s
-        if sel.any():
-            out[s] = axial_mean(normals[sel])
-    return out
 
 
 def set_orientation(axis: NDArray) -> tuple[float, float]:
@@ -495,7 +490,6 @@ def set_support(
     *,
     min_effective_planes: float = 4.0,
     plane_cone_deg: float = 10.0,
-    min_concentrated_share: float = 0.0,
     min_plane_points: int = 100,
     parallel_cone_deg: float = 5.0,
     parallel_window_deg: float = 20.0,
@@ -525,10 +519,9 @@ def set_support(
       ones are crumbs beside big planes oriented otherwise.  The group is centred on a plane, not on the
       axis, so a sub-vertical set whose planes fall on both sides of the vertical still counts its main
       group.
-    - **concentration** (off by default) — at least ``min_concentrated_share`` of the points of its planes
-      with ≥ ``min_plane_points`` points lie on planes whose own normal is within ``plane_cone_deg`` of the
-      set axis.  It passes a scatter whose density peak sits on its biggest planes, and rejects true sets
-      that share their cone with pieces of the slope face.
+
+    The share of plane points on planes within ``plane_cone_deg`` of the axis is reported
+    (``concentrated_share``), not tested.
 
     Args:
         plane_points: (P,) point count of each plane of the candidate.
@@ -570,9 +563,5 @@ def set_support(
     if min_parallel_point_share > 0 and par_pts < min_parallel_point_share:
         reasons.append(
             f"{family} holds {100 * par_pts:.0f} % of its plane points < {100 * min_parallel_point_share:.0f} %"
-        )
-    if min_concentrated_share > 0 and conc < min_concentrated_share:
-        reasons.append(
-            f"{100 * conc:.0f} % of plane points within {plane_cone_deg:g}° < {100 * min_concentrated_share:.0f} %"
         )
     return SetSupport(eff, conc, not reasons, "; ".join(reasons), g, par, par_pts)

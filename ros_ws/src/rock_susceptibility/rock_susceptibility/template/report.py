@@ -3,21 +3,18 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_susceptibility.template.geometry import sample_segments
-from rock_susceptibility.template.vgsi import compose_synthetic, set_colour
+from rock_susceptibility.template.model import EdgeTemplate
+from rock_susceptibility.template.result import BuildResult
+from rock_susceptibility.template.vgsi import compose_synthetic, segment_gradient_support, set_colour
 from rock_susceptibility.template.views import MeshView, project_points
 
-if TYPE_CHECKING:
-    from rock_susceptibility.template.model import EdgeTemplate
-    from rock_susceptibility.template.pipeline import BuildResult
-
-__all__ = ["draw_template", "edge_gradient_support", "segment_gradient_support", "write_report"]
+__all__ = ["draw_template", "edge_gradient_support", "write_report"]
 
 
 def _png(path: Path, rgb: NDArray) -> None:
@@ -44,53 +41,6 @@ def draw_template(
         p0, p1 = tuple(int(round(x)) for x in seg[0]), tuple(int(round(x)) for x in seg[1])
         cv2.line(out, p0, p1, c, 2, cv2.LINE_AA)
     return out
-
-
-def segment_gradient_support(
-    segments: NDArray,
-    rgb: NDArray,
-    depth: NDArray,
-    K: NDArray,
-    T_slope_camera: NDArray,
-    radius_px: float = 2.0,
-    canny: tuple[int, int] = (40, 110),
-    blur_px: int = 3,
-    depth_tol_m: float = 0.05,
-    step_m: float = 0.01,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Per segment (M,): visible length [m] and the part of it with a Canny edge within ``radius_px`` [m].
-
-    Samples every ``step_m`` along each segment; a sample is visible when in front of the camera, inside
-    the image and not behind the rendered surface (``depth`` z-depth within ``depth_tol_m`` + 1 %).
-    """
-    h, w = depth.shape
-    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-    if blur_px > 1:
-        gray = cv2.GaussianBlur(gray, (int(blur_px) | 1,) * 2, 0)
-    edges = cv2.Canny(gray, canny[0], canny[1]) > 0
-    dist = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 5)
-    segs = np.asarray(segments, dtype=np.float64)
-    m = len(segs)
-    if m == 0:
-        return np.zeros(0), np.zeros(0)
-    lengths = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
-    counts = np.maximum(1, np.ceil(lengths / step_m).astype(np.int64))
-    owner = np.repeat(np.arange(m), counts)
-    pts, wlen = sample_segments(segs, step_m)
-    uv, z = project_points(pts, T_slope_camera, K)
-    ok = (z > 0.05) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
-    ui = np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)
-    vi = np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1)
-    near = np.zeros(len(pts), dtype=bool)  # an edge pixel may show either side: test a small window
-    for dy in (-2, 0, 2):
-        for dx in (-2, 0, 2):
-            d = depth[np.clip(vi + dy, 0, h - 1), np.clip(ui + dx, 0, w - 1)]
-            near |= z <= d + depth_tol_m + 0.01 * z
-    vis = ok & near
-    sup = vis & (dist[vi, ui] <= radius_px)
-    vis_len = np.bincount(owner, weights=wlen * vis, minlength=m)
-    sup_len = np.bincount(owner, weights=wlen * sup, minlength=m)
-    return vis_len.astype(np.float64), sup_len.astype(np.float64)
 
 
 def edge_gradient_support(

@@ -39,8 +39,9 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from rock_susceptibility.template.geometry import sample_segments
 from rock_susceptibility.template.planes import StructuralPlane
-from rock_susceptibility.template.views import MeshView, ViewRender
+from rock_susceptibility.template.views import MeshView, ViewRender, project_points
 
 __all__ = [
     "PlaneScore",
@@ -300,6 +301,53 @@ def analyse_view(
         shading=view.shading,
     )
     return vs, {"rgb": view.rgb, "edges": edges, "label": label}
+
+
+def segment_gradient_support(
+    segments: NDArray,
+    rgb: NDArray,
+    depth: NDArray,
+    K: NDArray,
+    T_slope_camera: NDArray,
+    radius_px: float = 2.0,
+    canny: tuple[int, int] = (40, 110),
+    blur_px: int = 3,
+    depth_tol_m: float = 0.05,
+    step_m: float = 0.01,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per segment (M,): visible length [m] and the part of it with a Canny edge within ``radius_px`` [m].
+
+    Samples every ``step_m`` along each segment; a sample is visible when in front of the camera, inside
+    the image and not behind the rendered surface (``depth`` z-depth within ``depth_tol_m`` + 1 %).
+    """
+    h, w = depth.shape
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    if blur_px > 1:
+        gray = cv2.GaussianBlur(gray, (int(blur_px) | 1,) * 2, 0)
+    edges = cv2.Canny(gray, canny[0], canny[1]) > 0
+    dist = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 5)
+    segs = np.asarray(segments, dtype=np.float64)
+    m = len(segs)
+    if m == 0:
+        return np.zeros(0), np.zeros(0)
+    lengths = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
+    counts = np.maximum(1, np.ceil(lengths / step_m).astype(np.int64))
+    owner = np.repeat(np.arange(m), counts)
+    pts, wlen = sample_segments(segs, step_m)
+    uv, z = project_points(pts, T_slope_camera, K)
+    ok = (z > 0.05) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    ui = np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)
+    vi = np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1)
+    near = np.zeros(len(pts), dtype=bool)  # an edge pixel may show either side: test a small window
+    for dy in (-2, 0, 2):
+        for dx in (-2, 0, 2):
+            d = depth[np.clip(vi + dy, 0, h - 1), np.clip(ui + dx, 0, w - 1)]
+            near |= z <= d + depth_tol_m + 0.01 * z
+    vis = ok & near
+    sup = vis & (dist[vi, ui] <= radius_px)
+    vis_len = np.bincount(owner, weights=wlen * vis, minlength=m)
+    sup_len = np.bincount(owner, weights=wlen * sup, minlength=m)
+    return vis_len.astype(np.float64), sup_len.astype(np.float64)
 
 
 def compose_synthetic(
