@@ -12,6 +12,7 @@ kinematics:
   wedge_tolerance_deg: null
   toppling_tolerance_deg: null
   friction_deg: null       # null = the paper (no friction test); e.g. 30 adds β > φ and Goodman–Bray toppling
+  min_sliding_plunge_deg: 5.0  # without friction_deg: planar needs set dip, wedge needs axis plunge >= this [deg] (issue 29)
 susceptibility:
   spacing_ref_m: 1.0       # F_S = s_ref / (s_ref + spacing)
   persistence_ref_m: 3.0   # F_P = persistence / (persistence + p_ref)

@@ -30,6 +30,7 @@ CALIBRATION_SPACING_M = 0.06  # a quick generation at this spacing calibrates th
 
 
 def _generate(seed: int, n_sets: int, target: int, out: str) -> dict[str, Any]:
+    # imports in the spawned child (see _in_child): its peak RSS counts only what this stage loads
     import numpy as np
 
     from rock_susceptibility.sim.site import default_spec, generate_site, realised_set_orientations
@@ -45,6 +46,7 @@ def _generate(seed: int, n_sets: int, target: int, out: str) -> dict[str, Any]:
 
 
 def _analyse(out: str) -> dict[str, Any]:
+    # imports in the spawned child (see _in_child): its peak RSS counts only what the pipeline loads
     import resource
 
     import numpy as np
@@ -78,7 +80,8 @@ def _analyse(out: str) -> dict[str, Any]:
 def _in_child(fn: Any, *args: Any) -> dict[str, Any]:
     """Run ``fn(*args)`` in a fresh spawned process (its own peak RSS, no memory carried over)."""
     with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
-        return pool.submit(fn, *args).result()
+        out: dict[str, Any] = pool.submit(fn, *args).result()
+        return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

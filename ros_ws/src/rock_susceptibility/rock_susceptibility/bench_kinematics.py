@@ -28,12 +28,14 @@ import multiprocessing as mp
 import resource
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rock_msgs_py import benchutil
-from rock_susceptibility.kinematics import MECHANISMS, JointSet, KinematicParams, set_geometry
+from rock_susceptibility.kinematics import MECHANISMS, JointSet, KinematicParams, segment_normals, set_geometry
 from rock_susceptibility.susceptibility import analyse
 
 BENCH_SETS = [
@@ -89,7 +91,7 @@ def time_in_fresh_process(n: int, seed: int = 0) -> dict[str, float]:
     p = ctx.Process(target=_child, args=(n, seed, q))
     p.start()
     try:
-        out = q.get(timeout=1800)
+        out: dict[str, float] = q.get(timeout=1800)
     finally:
         p.join(timeout=60)
         if p.is_alive():
@@ -129,13 +131,13 @@ def precision_recall(pred: np.ndarray, truth: np.ndarray, keep: np.ndarray) -> t
     return (tp / (tp + fp) if tp + fp else float("nan"), tp / (tp + fn) if tp + fn else float("nan"))
 
 
-def facet_vote(pred: np.ndarray, facet: np.ndarray) -> np.ndarray:
+def facet_vote(pred: NDArray[np.bool_], facet: NDArray[np.int64]) -> NDArray[np.bool_]:
     """Per point: True where most points of its (ground-truth) facet are predicted True."""
     nf = int(facet.max()) + 1 if len(facet) else 0
     share = np.bincount(facet, weights=pred.astype(float), minlength=nf) / np.maximum(
         np.bincount(facet, minlength=nf), 1
     )
-    return share[facet] > 0.5
+    return np.asarray(share[facet] > 0.5, dtype=np.bool_)
 
 
 def site_scores(
@@ -159,8 +161,11 @@ def site_scores(
     the flag may flip), the overhang counterpart of the mechanisms' ambiguity rule;
     ``agreement_facet_vote`` — per-facet majority first.
     """
+    # not at module top: the timing children (time_in_fresh_process) import this module, and their peak RSS
+    # is to count the analysis alone, not numba / scipy / the simulator
+    from scipy.spatial import cKDTree
+
     from rock_susceptibility.discontinuities.local_planes import local_planes
-    from rock_susceptibility.kinematics import segment_normals
 
     lp = local_planes(site.cloud_xyz, k=k, eta_max=0.2)
     normals = np.asarray(lp.normal, dtype=np.float64)
@@ -168,8 +173,6 @@ def site_scores(
         normals, _ = segment_normals(site.cloud_xyz, normals, lp.eta, k=k)
     elif mode != "local":
         raise ValueError(f"mode must be 'local' or 'segment', got {mode!r}")
-    from scipy.spatial import cKDTree
-
     res = analyse(normals, set_geometry(site_sets(site), params), params)
     truth = site_truth(site)
     facet = np.asarray(site.cloud_facet)
@@ -222,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
     scores = {}
     for seed in [int(s) for s in args.seeds.split(",") if s.strip()]:
         print(f"synthetic site seed {seed} ...", file=sys.stderr, flush=True)
-        from rock_susceptibility.sim.site import default_spec, generate_site
+        from rock_susceptibility.sim.site import default_spec, generate_site  # see site_scores
 
         scores[seed] = site_scores(generate_site(default_spec(seed)), mode=args.mode)
     results: dict[str, Any] = {
@@ -255,8 +258,6 @@ def run(args: argparse.Namespace) -> int:
     detail = {"timings": {str(k): v for k, v in timings.items()}, "sites": {str(k): v for k, v in scores.items()}}
     print(json.dumps(detail, indent=1))
     if args.json:
-        from pathlib import Path
-
         side = Path(args.json).with_suffix(".detail.json")
         side.write_text(json.dumps(benchutil._plain(detail), indent=1) + "\n")
         print(f"wrote {side} (per-site scores incl. facet-vote figures, CPU times)")

@@ -17,6 +17,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from rock_msgs_py import benchutil
+from rock_susceptibility.sim.site import default_spec, generate_site, load_site
+from rock_susceptibility.template.geometry import point_segment_distance, sample_segments
+from rock_susceptibility.template.pipeline import build
+from rock_susceptibility.template.planes import load_planes, planes_from_site
 
 KEYS = ("vgsi_s_per_position", "template_total_s", "prosp_planes", "prosp_edges", "edge_gt_median_m")
 
@@ -30,8 +34,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def edge_distances(segments: np.ndarray, gt_segments: np.ndarray, step: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     """Distance [m] of points sampled along ``segments`` to the nearest of ``gt_segments``, and their weights."""
-    from rock_susceptibility.template.geometry import point_segment_distance, sample_segments
-
     pts, w = sample_segments(segments, step)
     if len(pts) == 0 or len(gt_segments) == 0:
         return np.zeros(0), np.zeros(0)
@@ -67,10 +69,6 @@ def _find_site_dir(arg: str | None) -> Path | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rock_susceptibility.sim.site import default_spec, generate_site, load_site
-    from rock_susceptibility.template.pipeline import build
-    from rock_susceptibility.template.planes import load_planes, planes_from_site
-
     site_dir = _find_site_dir(args.site)
     if site_dir is not None:
         site = load_site(site_dir)

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from rock_msgs_py.errors import RockARError
 from rock_susceptibility.template.cao import write_cao
@@ -27,8 +28,6 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(f"wrote {path} ({len(t)} segments)")
     if args.pose_out:
-        from scipy.spatial.transform import Rotation
-
         cMo = np.linalg.inv(t.T_slope_camera_init)
         tu = Rotation.from_matrix(cMo[:3, :3]).as_rotvec()
         with open(args.pose_out, "w") as fh:

@@ -25,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
+        # lazy: rock_msgs_py.camera loads ROS message packages, which need rosenv applied first
         from rock_msgs_py import rosenv
 
         rosenv.apply()

@@ -12,7 +12,14 @@ import argparse
 import sys
 from pathlib import Path
 
+from tqdm import tqdm
+
 from rock_msgs_py.errors import RockARError
+
+from .cli_checks import check_out_dir, check_positive, parse_orientation
+from .cloud_io import read_cloud
+from .discontinuities.outputs import summary_table, write_outputs
+from .discontinuities.pipeline import STAGES, DiscontinuityConfig, run_pipeline
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "discontinuities.yaml"
 
@@ -34,9 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
-def load_config(path: str | None):  # -> DiscontinuityConfig
-    from .discontinuities.pipeline import DiscontinuityConfig
-
+def load_config(path: str | None) -> DiscontinuityConfig:
+    """The config file ``path``, else the packaged defaults file, else the code defaults."""
     if path:
         return DiscontinuityConfig.from_yaml(path)
     if DEFAULT_CONFIG.is_file():
@@ -45,12 +51,6 @@ def load_config(path: str | None):  # -> DiscontinuityConfig
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from .cli_checks import check_out_dir, check_positive, parse_orientation
-    from .cloud_io import read_cloud
-    from .discontinuities.outputs import summary_table, write_outputs
-    from .discontinuities.pipeline import STAGES, run_pipeline
 
     try:
         cfg = load_config(args.config)

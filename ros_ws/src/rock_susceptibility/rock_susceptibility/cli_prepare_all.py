@@ -35,8 +35,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import yaml
+from tqdm import tqdm
+
 from rock_msgs_py.errors import ConfigError, FormatVersionError, RockARError
 from rock_susceptibility.cli_checks import check_out_dir
+from rock_susceptibility.cli_susceptibility import load_config as load_susc_defaults
+from rock_susceptibility.cli_susceptibility import merge_config, run_from_files
+from rock_susceptibility.cloud_io import read_cloud
+from rock_susceptibility.discontinuities.outputs import write_outputs
+from rock_susceptibility.discontinuities.pipeline import STAGES as D_STAGES
+from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig, run_pipeline
 
 CONFIG_FORMAT_VERSION = 1
 STAGE_FORMAT = 1  # bump to invalidate every cache when a stage's outputs change meaning
@@ -102,8 +111,6 @@ def mark_done(stage_dir: Path, digest: str) -> None:
 
 def load_prepare_config(path: str | Path | None) -> tuple[dict[str, Any], Path]:
     """The prepare-all config and the directory its relative paths are relative to."""
-    import yaml
-
     p = Path(path) if path else DEFAULT_CONFIG
     if not p.is_file():
         raise ConfigError(f"{p}: prepare config not found; pass --config YAML (see config/prepare_site.yaml)")
@@ -145,9 +152,6 @@ def run_chain(
     log: Callable[[str], None] = print,
 ) -> dict[str, str]:
     """Run the stages; returns {stage: "ran" | "cached" | "skipped: reason"}."""
-    from rock_susceptibility.cli_susceptibility import load_config as load_susc_defaults
-    from rock_susceptibility.cli_susceptibility import merge_config, run_from_files
-
     cloud = cloud or _resolve(cfg.get("cloud"), base)
     mesh = mesh or _resolve(cfg.get("mesh"), base)
     if cloud is None or not cloud.is_file():
@@ -165,13 +169,6 @@ def run_chain(
     if not force and is_cached(d_dir, digest, "joint_sets.json"):
         status["discontinuities"] = "cached"
     else:
-        from tqdm import tqdm
-
-        from rock_susceptibility.cloud_io import read_cloud
-        from rock_susceptibility.discontinuities.outputs import write_outputs
-        from rock_susceptibility.discontinuities.pipeline import STAGES as D_STAGES
-        from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig, run_pipeline
-
         dc = DiscontinuityConfig.from_dict(d_cfg, "prepare config: discontinuities")
         with tqdm(total=len(D_STAGES), desc="discontinuities", unit="stage", file=sys.stderr) as bar:
             result = run_pipeline(read_cloud(cloud), dc, progress=lambda _s: bar.update(1))

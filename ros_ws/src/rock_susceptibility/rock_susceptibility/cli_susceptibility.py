@@ -67,6 +67,7 @@ DEFAULTS: dict[str, Any] = {
         "wedge_tolerance_deg": None,
         "toppling_tolerance_deg": None,
         "friction_deg": None,
+        "min_sliding_plunge_deg": 5.0,
     },
     "susceptibility": {
         "spacing_ref_m": 1.0,
@@ -183,7 +184,27 @@ def prepare_susceptibility(
         steps.set_postfix_str("figures")
         figures = write_figures(out, xyz, normals, res, layers, [s.id for s in sets])
     steps.update()
-    summary = {
+    summary = summary_dict(origin, source, sets, geom, cfg, files, figures, res, layers)
+    summary["seconds"] = round(time.perf_counter() - t0, 3)
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    steps.update()
+    steps.close()
+    return summary
+
+
+def summary_dict(
+    origin: NDArray[np.float64],
+    source: dict[str, Any] | None,
+    sets: list[JointSet],
+    geom: SetGeometry,
+    cfg: dict[str, Any],
+    files: dict[str, str],
+    figures: dict[str, str],
+    res: KinematicResult,
+    layers: Layers,
+) -> dict[str, Any]:
+    """The ``summary.json`` content (without ``seconds``)."""
+    return {
         "format_version": FORMAT_VERSION,
         "kind": "rockar_susceptibility",
         "origin": origin.tolist(),
@@ -213,12 +234,7 @@ def prepare_susceptibility(
         "files": files,
         "figures": figures,
         "stats": summary_stats(res, geom) | {"n_joint_set_points": int(layers.assigned.sum())},
-        "seconds": round(time.perf_counter() - t0, 3),
     }
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
-    steps.update()
-    steps.close()
-    return summary
 
 
 def estimate_normals(
@@ -253,7 +269,7 @@ class Layers:
 
     files: dict[str, str]
     orient_rgb: NDArray[np.uint8]
-    set_id: NDArray[np.int64]
+    set_id: NDArray[np.int32]
     assigned: NDArray[np.bool_]
     colors: NDArray[np.uint8]
 
@@ -261,7 +277,7 @@ class Layers:
 def write_layers(
     out: Path,
     xyz: NDArray[np.float64],
-    normals: NDArray[np.float64],
+    normals: NDArray[np.floating[Any]],
     res: KinematicResult,
     geom: SetGeometry,
     n_sets: int,
@@ -313,7 +329,7 @@ def write_layers(
 def write_figures(
     out: Path,
     xyz: NDArray[np.float64],
-    normals: NDArray[np.float64],
+    normals: NDArray[np.floating[Any]],
     res: KinematicResult,
     layers: Layers,
     set_ids: list[str],

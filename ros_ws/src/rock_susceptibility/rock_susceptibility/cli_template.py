@@ -8,13 +8,17 @@ segmented cloud from ``rockar prepare discontinuities``; writes ``template.json`
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from rock_msgs_py.errors import ConfigError, RockARError
 from rock_susceptibility.cli_checks import check_out_dir
 from rock_susceptibility.template.model import EdgeTemplate
-from rock_susceptibility.template.pipeline import build_template, build_template_full
+from rock_susceptibility.template.pipeline import build_template, build_template_full, load_config
 
 __all__ = ["add_arguments", "build_template", "default_config_path", "run"]
 
@@ -25,6 +29,7 @@ def default_config_path() -> Path:
     if here.exists():
         return here
     try:
+        # lazy: ament_index_python is only needed (and only present) in an installed ROS workspace
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory("rock_susceptibility")) / "config" / "template.yaml"
@@ -54,10 +59,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def read_init_pose(path: str | Path) -> list[list[float]]:
     """A 4x4 ``T_slope_camera`` from a site ground truth, a template file or a plain matrix file."""
-    import json
-
-    import numpy as np
-
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"--init-pose {p}: file not found")
@@ -78,14 +79,12 @@ def read_init_pose(path: str | Path) -> list[list[float]]:
             raise ConfigError(f"--init-pose {p}: not JSON and not a numeric matrix ({exc})") from None
     if arr.shape != (4, 4):
         raise ConfigError(f"--init-pose {p}: expected a 4x4 matrix, got shape {arr.shape}")
-    return arr.tolist()
+    return [[float(x) for x in row] for row in arr]
 
 
 def run(args: argparse.Namespace) -> int:
-    config: str | dict = args.config or str(default_config_path())
+    config: str | dict[str, Any] = args.config or str(default_config_path())
     if getattr(args, "camera", None) or getattr(args, "init_pose", None):
-        from rock_susceptibility.template.pipeline import load_config
-
         try:
             cfg = load_config(config)
             if getattr(args, "camera", None):

@@ -140,7 +140,13 @@ def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
     return h.hexdigest()
 
 
-def _resolve_origin(xyz_file: NDArray[np.float64], origin: Any, path: str, stored: NDArray | None) -> NDArray:
+_Parsed = tuple[NDArray[np.float64], NDArray[np.uint8] | None, NDArray[np.float32] | None, dict[str, NDArray[Any]]]
+"""xyz (N, 3) in file coordinates, colours, normals and the other per-point fields of a cloud file."""
+
+
+def _resolve_origin(
+    xyz_file: NDArray[np.float64], origin: Any, path: str, stored: NDArray[np.float64] | None
+) -> NDArray[np.float64]:
     """Origin (3,) float64 for ``xyz_file`` according to the policy described in the module docstring."""
     if isinstance(origin, str):
         policy = origin.lower()
@@ -148,12 +154,12 @@ def _resolve_origin(xyz_file: NDArray[np.float64], origin: Any, path: str, store
             if stored is not None:
                 return np.zeros(3)  # file already local; caller adds the stored origin
             if xyz_file.size and float(np.max(np.abs(xyz_file))) > GEOREF_THRESHOLD_M:
-                return np.floor(xyz_file.min(axis=0))
+                return np.asarray(np.floor(xyz_file.min(axis=0)), dtype=np.float64)
             return np.zeros(3)
         if policy == "min":
-            return np.floor(xyz_file.min(axis=0))
+            return np.asarray(np.floor(xyz_file.min(axis=0)), dtype=np.float64)
         if policy == "mean":
-            return xyz_file.mean(axis=0)
+            return np.asarray(xyz_file.mean(axis=0), dtype=np.float64)
         if policy == "none":
             return np.zeros(3)
         raise CloudIOError(f"{path}: unknown origin policy {origin!r}; use 'auto', 'min', 'mean', 'none' or (3,) array")
@@ -163,7 +169,7 @@ def _resolve_origin(xyz_file: NDArray[np.float64], origin: Any, path: str, store
     return arr
 
 
-def _check_xyz(xyz: NDArray, path: str) -> None:
+def _check_xyz(xyz: NDArray[np.float64], path: str) -> None:
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise CloudIOError(f"{path}: coordinates must be (N, 3), got shape {xyz.shape}")
     if xyz.shape[0] == 0:
@@ -177,7 +183,7 @@ def _check_xyz(xyz: NDArray, path: str) -> None:
         )
 
 
-def _to_uint8_rgb(rgb: NDArray, path: str) -> NDArray[np.uint8]:
+def _to_uint8_rgb(rgb: NDArray[Any], path: str) -> NDArray[np.uint8]:
     rgb = np.asarray(rgb)
     if rgb.dtype == np.uint8:
         return np.ascontiguousarray(rgb)
@@ -187,7 +193,7 @@ def _to_uint8_rgb(rgb: NDArray, path: str) -> NDArray[np.uint8]:
             raise CloudIOError(f"{path}: colour values contain NaN/inf")
         mx = float(rgb.max()) if rgb.size else 0.0
         scale = 255.0 if mx <= 1.0 else (255.0 / 65535.0 if mx > 255.0 else 1.0)
-        return np.clip(np.rint(rgb * scale), 0, 255).astype(np.uint8)
+        return np.asarray(np.clip(np.rint(rgb * scale), 0, 255), dtype=np.uint8)
     mx = int(rgb.max()) if rgb.size else 0
     if mx > 255:  # 16-bit colours (LAS)
         return (rgb.astype(np.uint32) >> 8).astype(np.uint8)
@@ -239,7 +245,7 @@ def _ply_header_comments(path: str) -> list[str]:
     raise CloudIOError(f"{path}: PLY header too long (no 'end_header' in 10000 lines)")
 
 
-def _stored_origin(comments: list[str]) -> NDArray | None:
+def _stored_origin(comments: list[str]) -> NDArray[np.float64] | None:
     for c in comments:
         m = re.match(r"origin\s+(\S+)\s+(\S+)\s+(\S+)", c)
         if m:
@@ -252,8 +258,9 @@ def _stored_origin(comments: list[str]) -> NDArray | None:
     return None
 
 
-def _read_ply_vertex_props(path: str) -> dict[str, NDArray]:
+def _read_ply_vertex_props(path: str) -> dict[str, NDArray[np.float64]]:
     """All vertex properties of a PLY (ASCII or binary) as {name: (N,) array}, via ``trimesh.exchange.ply``."""
+    # lazy (measured): trimesh takes 0.9 s to import; only mesh files need it
     from trimesh.exchange import ply as tply
 
     try:
@@ -280,7 +287,7 @@ def _read_ply_vertex_props(path: str) -> dict[str, NDArray]:
     return props
 
 
-def _cloud_from_props(props: dict[str, NDArray], path: str) -> tuple[NDArray, NDArray | None, NDArray | None, dict]:
+def _cloud_from_props(props: dict[str, NDArray[Any]], path: str) -> _Parsed:
     lower = {k.lower(): k for k in props}
     if not all(n in lower for n in _XYZ_NAMES):
         raise CloudIOError(f"{path}: vertex properties {sorted(props)} lack x, y, z")
@@ -327,7 +334,8 @@ _LAS_STANDARD = {
 }
 
 
-def _read_las(path: str) -> tuple[NDArray, NDArray | None, NDArray | None, dict]:
+def _read_las(path: str) -> _Parsed:
+    # lazy (measured): laspy takes 0.2 s to import; only LAS/LAZ files need it
     import laspy
 
     try:
@@ -348,7 +356,7 @@ def _read_las(path: str) -> tuple[NDArray, NDArray | None, NDArray | None, dict]
         if all(n in low for n in names):
             normals = np.stack([np.asarray(las[low[n]]) for n in names], axis=1).astype(np.float32)
             break
-    fields: dict[str, NDArray] = {}
+    fields: dict[str, NDArray[Any]] = {}
     for name in ("intensity", "classification", "gps_time", "point_source_id", "user_data"):
         if name in dims:
             fields[name] = np.asarray(las[name])
@@ -365,7 +373,7 @@ def _read_las(path: str) -> tuple[NDArray, NDArray | None, NDArray | None, dict]
 # XYZ / TXT
 
 
-def _read_text(path: str, columns: Any) -> tuple[NDArray, NDArray | None, NDArray | None, dict]:
+def _read_text(path: str, columns: Any) -> _Parsed:
     with open(path, encoding="utf-8", errors="replace") as f:
         head = [f.readline() for _ in range(50)]
     header_names: list[str] | None = None
@@ -545,11 +553,11 @@ def require_surface(cloud: PointCloudData, min_points: int = 4, sample: int = 10
 
 def write_ply(
     path: str | Path,
-    xyz: NDArray,
-    rgb: NDArray | None = None,
-    normals: NDArray | None = None,
-    fields: dict[str, NDArray] | None = None,
-    origin: NDArray | None = None,
+    xyz: NDArray[np.float64],
+    rgb: NDArray[np.uint8] | None = None,
+    normals: NDArray[np.floating[Any]] | None = None,
+    fields: dict[str, NDArray[Any]] | None = None,
+    origin: NDArray[np.float64] | None = None,
     *,
     xyz_dtype: str = "f4",
     comments: list[str] | None = None,
@@ -570,7 +578,7 @@ def write_ply(
     if xyz.ndim != 2 or xyz.shape[1] != 3:
         raise CloudIOError(f"{path}: xyz must be (N, 3), got {xyz.shape}")
     n = xyz.shape[0]
-    cols: list[tuple[str, NDArray]] = [(c, xyz[:, i].astype(xyz_dtype)) for i, c in enumerate(_XYZ_NAMES)]
+    cols: list[tuple[str, NDArray[Any]]] = [(c, xyz[:, i].astype(xyz_dtype)) for i, c in enumerate(_XYZ_NAMES)]
     if rgb is not None:
         rgb = np.asarray(rgb)
         if rgb.shape != (n, 3):
@@ -624,6 +632,7 @@ def read_mesh(path: str | Path, *, origin: Any = "auto") -> MeshData:
     Returns:
         :class:`MeshData`; ``texture`` (H, W, 3) uint8 when the material has an image, ``uv`` per vertex.
     """
+    # lazy (measured): trimesh takes 0.9 s to import; only mesh files need it
     import trimesh
 
     p = Path(path)
@@ -670,7 +679,7 @@ def read_mesh(path: str | Path, *, origin: Any = "auto") -> MeshData:
 # subsampling
 
 
-def voxel_subsample(xyz: NDArray, voxel_m: float) -> NDArray[np.int64]:
+def voxel_subsample(xyz: NDArray[np.float64], voxel_m: float) -> NDArray[np.int64]:
     """Indices (sorted) of one point per occupied voxel of size ``voxel_m`` [m], the one nearest the voxel centroid."""
     if not voxel_m > 0:
         raise CloudIOError(f"voxel size must be > 0 m, got {voxel_m}")
@@ -692,7 +701,15 @@ def voxel_subsample(xyz: NDArray, voxel_m: float) -> NDArray[np.int64]:
 
 
 @numba.njit(cache=True)
-def _greedy_min_dist(xyz: NDArray, cell: NDArray, order: NDArray, ukeys: NDArray, starts: NDArray, d: float):
+def _greedy_min_dist(
+    xyz: NDArray[np.float64],
+    cell: NDArray[np.int64],
+    order: NDArray[np.int64],
+    ukeys: NDArray[np.int64],
+    starts: NDArray[np.int64],
+    d: float,
+) -> NDArray[np.bool_]:
+    """Greedy minimum-distance selection over the sorted grid cells (numba kernel of the subsample)."""
     n = xyz.shape[0]
     keep = np.zeros(n, dtype=np.bool_)
     d2 = d * d
@@ -728,7 +745,7 @@ def _greedy_min_dist(xyz: NDArray, cell: NDArray, order: NDArray, ukeys: NDArray
     return keep
 
 
-def min_distance_subsample(xyz: NDArray, min_distance_m: float) -> NDArray[np.int64]:
+def min_distance_subsample(xyz: NDArray[np.float64], min_distance_m: float) -> NDArray[np.int64]:
     """Indices (sorted) of a greedy subset where no two kept points are closer than ``min_distance_m`` [m].
 
     Points are visited in cell order (a grid of cell size = the distance), each kept unless a kept point lies
@@ -751,7 +768,7 @@ def min_distance_subsample(xyz: NDArray, min_distance_m: float) -> NDArray[np.in
     return np.flatnonzero(keep).astype(np.int64)
 
 
-def subsample_indices(xyz: NDArray, size_m: float, method: str = "min_distance") -> NDArray[np.int64]:
+def subsample_indices(xyz: NDArray[np.float64], size_m: float, method: str = "min_distance") -> NDArray[np.int64]:
     """Dispatch to :func:`voxel_subsample` (``method="voxel"``) or :func:`min_distance_subsample`."""
     if method == "voxel":
         return voxel_subsample(xyz, size_m)

@@ -51,6 +51,7 @@ def survey_xyz(xyz_local: ArrayLike, origin: ArrayLike) -> NDArray[np.float64]:
 def _source_header(path: str | Path | None) -> Any:
     if path is None or Path(path).suffix.lower() not in (".las", ".laz"):
         return None
+    # lazy (measured): laspy takes 0.2 s to import; every reader of joint_sets.json imports this module
     import laspy
 
     try:
@@ -87,6 +88,7 @@ def write_las(
         source: the survey's own LAS/LAZ, whose scales, offsets, VLRs and EVLRs (CRS) are carried over.
         descriptions: extra-dimension descriptions {name: text (<= 32 characters)}, e.g. units.
     """
+    # lazy (measured): laspy takes 0.2 s to import; every reader of joint_sets.json imports this module
     import laspy
 
     out = Path(path)

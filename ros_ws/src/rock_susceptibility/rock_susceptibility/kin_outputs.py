@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from rock_msgs_py.errors import ConfigError, FormatVersionError
@@ -66,8 +67,6 @@ class JointSetDefaultsWarning(UserWarning):
 def _read_mapping(path: Path) -> Any:
     text = path.read_text()
     if path.suffix.lower() in (".yaml", ".yml"):
-        import yaml
-
         return yaml.safe_load(text)
     try:
         return json.loads(text)
@@ -180,6 +179,7 @@ def assign_sets(normals: ArrayLike, geom: SetGeometry, cone_deg: float = 30.0) -
 
 def point_areas(xyz: ArrayLike, k: int = 8, workers: int = 2) -> NDArray[np.float64]:
     """Surface area each point stands for [m²]: π r_k² / k with r_k the distance to its k-th neighbour."""
+    # lazy (measured): scipy.spatial takes 0.5 s to import; the overlay imports this module for the palette
     from scipy.spatial import cKDTree
 
     pts = np.asarray(xyz, dtype=np.float64)
@@ -187,11 +187,13 @@ def point_areas(xyz: ArrayLike, k: int = 8, workers: int = 2) -> NDArray[np.floa
         return np.ones(len(pts))
     d, _ = cKDTree(pts).query(pts, k=k + 1, workers=workers)
     r = d[:, -1]
-    return math.pi * r * r / k
+    return np.asarray(math.pi * r * r / k, dtype=np.float64)
 
 
 def colormap_rgb(values: ArrayLike, cmap: str = COLORMAP, vmin: float = 0.0, vmax: float = 1.0) -> NDArray[np.uint8]:
     """(N, 3) uint8 colours of ``values`` under a matplotlib colour map over [vmin, vmax]."""
+    # lazy (measured): matplotlib takes 0.2 s and pyplot 0.6 s to import; the map server and the overlay
+    # import this module for the layers and the palette only
     import matplotlib
 
     v = (np.asarray(values, dtype=np.float64) - vmin) / max(vmax - vmin, 1e-12)
@@ -201,6 +203,8 @@ def colormap_rgb(values: ArrayLike, cmap: str = COLORMAP, vmin: float = 0.0, vma
 
 def set_colors(n: int) -> NDArray[np.uint8]:
     """(n, 3) uint8 categorical colours for joint sets (tab10, then tab20)."""
+    # lazy (measured): matplotlib takes 0.2 s and pyplot 0.6 s to import; the map server and the overlay
+    # import this module for the layers and the palette only
     import matplotlib
 
     cm = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
@@ -259,7 +263,7 @@ def summary_stats(result: KinematicResult, geom: SetGeometry) -> dict[str, Any]:
 # figures
 
 
-def view_axes(normals: ArrayLike) -> tuple[NDArray, NDArray]:
+def view_axes(normals: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Screen axes (right, up) for looking at the cliff from outside along its mean horizontal outward normal."""
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     h = n[:, :2].mean(axis=0)
@@ -271,18 +275,20 @@ def view_axes(normals: ArrayLike) -> tuple[NDArray, NDArray]:
 
 def save_map_figure(
     path: str | Path,
-    xyz_all: NDArray,
-    axes: tuple[NDArray, NDArray],
+    xyz_all: NDArray[np.float64],
+    axes: tuple[NDArray[np.float64], NDArray[np.float64]],
     title: str,
-    xyz: NDArray | None = None,
-    values: NDArray | None = None,
-    rgb: NDArray | None = None,
+    xyz: NDArray[np.float64] | None = None,
+    values: NDArray[np.floating[Any]] | None = None,
+    rgb: NDArray[np.uint8] | None = None,
     labels: list[str] | None = None,
     colorbar_label: str = "susceptibility index",
     max_points: int = 200_000,
     seed: int = 0,
 ) -> None:
     """PNG of one map: all points in grey, the layer's points coloured (values + colour bar, or rgb + legend)."""
+    # lazy (measured): matplotlib takes 0.2 s and pyplot 0.6 s to import; the map server and the overlay
+    # import this module for the layers and the palette only
     import matplotlib
 
     matplotlib.use("Agg")
@@ -291,7 +297,7 @@ def save_map_figure(
     rng = np.random.default_rng(seed)
     right, up = axes
 
-    def pick(a: NDArray) -> NDArray:
+    def pick(a: NDArray[np.int64]) -> NDArray[np.int64]:
         return a if len(a) <= max_points else np.sort(rng.choice(len(a), max_points, replace=False))
 
     fig, ax = plt.subplots(figsize=(8, 5.5), dpi=110)
@@ -315,7 +321,7 @@ def save_map_figure(
                 ]
                 ax.legend(handles=handles, loc="upper right", fontsize=8, markerscale=1.2)
     elif values is not None:
-        sm = plt.cm.ScalarMappable(cmap=COLORMAP, norm=plt.Normalize(0, 1))
+        sm = plt.cm.ScalarMappable(cmap=COLORMAP, norm=matplotlib.colors.Normalize(0, 1))
         fig.colorbar(sm, ax=ax, label=colorbar_label, shrink=0.7)
     ax.set_aspect("equal")
     ax.set_xlabel("along the cliff [m]")
@@ -353,7 +359,7 @@ def read_summary(directory: str | Path) -> dict[str, Any]:
             f"{p}: format_version {v!r} is not supported (expected {FORMAT_VERSION}); "
             f"re-run `rockar prepare susceptibility ... --out {d}`"
         )
-    return data
+    return dict(data)
 
 
 LAYER_FIELD = {
@@ -366,7 +372,7 @@ LAYER_FIELD = {
 
 def load_layers(
     directory: str | Path, layers: list[str] | None = None, voxel_m: float = 0.0
-) -> tuple[dict[str, dict[str, NDArray]], dict[str, Any]]:
+) -> tuple[dict[str, dict[str, NDArray[np.float64]]], dict[str, Any]]:
     """The map layers of a prepared directory, for the map server.
 
     Returns ``({layer: {"xyz": (N, 3) float32, "rgb": (N, 3) uint8, field: (N,) float32}}, summary)`` with
@@ -375,11 +381,12 @@ def load_layers(
     Raises FileNotFoundError / FormatVersionError (naming the path and the fix) for a missing or
     wrong-version directory or layer file.
     """
+    # lazy (measured): cloud_io takes 1 s to import (numba); the overlay imports this module for the palette
     from rock_susceptibility.cloud_io import read_cloud, voxel_subsample
 
     summary = read_summary(directory)
     d = Path(directory)
-    out: dict[str, dict[str, NDArray]] = {}
+    out: dict[str, dict[str, NDArray[np.float64]]] = {}
     for layer in layers or list(LAYER_FIELD):
         if layer not in LAYER_FIELD:
             raise ConfigError(f"unknown map layer {layer!r}; known: {list(LAYER_FIELD)}")

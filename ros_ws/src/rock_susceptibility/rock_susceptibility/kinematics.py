@@ -48,7 +48,11 @@ Options that default to the paper's behaviour (:class:`KinematicParams`):
   sliding also needs β_i > φ and wedge sliding β_ij > φ (normal and overhanging
   slopes: the sliding plane / line must be steeper than φ whatever the face),
   and normal-slope toppling becomes Goodman–Bray's (90° − β_i) + φ < β_p; the
-  overhang toppling row is unchanged.
+  overhang toppling row is unchanged;
+- ``min_sliding_plunge_deg`` (5°), used only without a friction angle: planar sliding needs
+  β_i ≥ it and wedge sliding β_ij ≥ it. A horizontal set (dip 0) or a horizontal wedge axis
+  (plunge 0) has an arbitrary dip direction / trend and cannot slide; without this floor it was
+  flagged wherever that arbitrary azimuth happened to face out of the slope (issue 29 §5).
 
 Normals: the analysis takes any outward normals; :func:`segment_normals` optionally refines
 per-point k-NN normals to facet scale (plane-constrained region growing) — see docs/METHOD.md (kinematics).
@@ -118,6 +122,7 @@ class KinematicParams:
     toppling_tolerance_deg: float | None = None
     friction_deg: float | None = None
     min_wedge_angle_deg: float = 5.0
+    min_sliding_plunge_deg: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("tolerance_deg", "planar_tolerance_deg", "wedge_tolerance_deg", "toppling_tolerance_deg"):
@@ -126,6 +131,10 @@ class KinematicParams:
                 raise ConfigError(f"kinematics: {name}={v} must be in (0, 180] degrees")
         if self.friction_deg is not None and not (0.0 <= self.friction_deg < 90.0):
             raise ConfigError(f"kinematics: friction_deg={self.friction_deg} must be in [0, 90) degrees or null")
+        if not 0.0 <= self.min_sliding_plunge_deg < 90.0:
+            raise ConfigError(
+                f"kinematics: min_sliding_plunge_deg={self.min_sliding_plunge_deg} must be in [0, 90) degrees"
+            )
 
     def tolerance(self, mechanism: str) -> float:
         """Dip-direction tolerance t [deg] of ``mechanism`` (its override or ``tolerance_deg``)."""
@@ -218,13 +227,14 @@ def _sliding(
     tol_deg: float,
     axis_plunge: NDArray[np.float64],
     friction_deg: float | None,
+    min_plunge_deg: float = 0.0,
 ) -> NDArray[np.bool_]:
     """Sliding along an axis (a set's dip line, or a wedge's intersection line), (N, K) bool.
 
     Normal slope: the axis azimuth is within ``tol_deg`` of α_p (``diff`` = |α_p − α_axis|) and the
     axis plunges less steeply than the slope (it daylights). Overhang: the slope faces the opposite
     way, |α_p − (α_axis + 180°)| = 180° − ``diff`` < ``tol_deg``. An optional friction angle must be
-    exceeded by the axis plunge.
+    exceeded by the axis plunge; without one the plunge must be at least ``min_plunge_deg``.
     """
     bp = np.asarray(slope_dip, dtype=np.float64)[:, None]
     oh = np.asarray(overhang, dtype=bool)[:, None]
@@ -233,6 +243,8 @@ def _sliding(
     ok = np.where(oh, over, normal)
     if friction_deg is not None:
         ok &= (axis_plunge > friction_deg)[None, :]
+    else:
+        ok &= (axis_plunge >= min_plunge_deg)[None, :]
     return ok
 
 
@@ -250,7 +262,9 @@ def planar_feasible(
     """
     params = params or KinematicParams()
     d = set_dipdir_diff(slope_dipdir, geom) if diff is None else diff
-    return _sliding(slope_dip, overhang, d, params.tolerance("planar"), geom.dip, params.friction_deg)
+    return _sliding(
+        slope_dip, overhang, d, params.tolerance("planar"), geom.dip, params.friction_deg, params.min_sliding_plunge_deg
+    )
 
 
 def wedge_feasible(
@@ -267,7 +281,15 @@ def wedge_feasible(
     """
     params = params or KinematicParams()
     d = pair_trend_diff(slope_dipdir, geom) if diff is None else diff
-    ok = _sliding(slope_dip, overhang, d, params.tolerance("wedge"), geom.pair_plunge, params.friction_deg)
+    ok = _sliding(
+        slope_dip,
+        overhang,
+        d,
+        params.tolerance("wedge"),
+        geom.pair_plunge,
+        params.friction_deg,
+        params.min_sliding_plunge_deg,
+    )
     return ok & geom.pair_valid[None, :]
 
 
@@ -384,6 +406,7 @@ def _grow_regions(*args: Any) -> tuple[NDArray[np.int64], NDArray[np.float64], N
     """:func:`_grow_regions_py` compiled with numba (cached on disk), compiled on the first call."""
     global _GROW_JIT
     if _GROW_JIT is None:
+        # lazy (measured): numba takes 0.6 s to import; the map server and overlay import this module
         import numba
 
         _GROW_JIT = numba.njit(cache=True)(_grow_regions_py)
@@ -460,6 +483,7 @@ def segment_normals(
     coplanarity of the k-NN fits.  Returns the normals (N, 3) and the region label per point (−1 = kept
     its own normal).  Deterministic (stable seed order, breadth-first growth).
     """
+    # lazy (measured): scipy.spatial takes 0.5 s to import; the map server and overlay import this module
     from scipy.spatial import cKDTree
 
     p = np.ascontiguousarray(xyz, dtype=np.float64)

@@ -57,9 +57,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from tqdm import tqdm
 
 from rock_msgs_py.errors import ConfigError
 from rock_susceptibility.kinematics import (
@@ -126,7 +128,9 @@ def persistence_factor(persistence_m: ArrayLike, ref_m: float) -> NDArray[np.flo
     return p / (p + ref_m)
 
 
-def combo_constants(mechanism: str, geom: SetGeometry, sp: SusceptibilityParams) -> tuple[NDArray, NDArray, float]:
+def combo_constants(
+    mechanism: str, geom: SetGeometry, sp: SusceptibilityParams
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """Per set / pair: the point-independent part of the index, release lines (K, 3), incidence exponent.
 
     ``s_k(P) = const_k · F_I(P)^exponent``.
@@ -166,8 +170,8 @@ def combine(s: NDArray[np.float64], feasible: NDArray[np.bool_], mode: str) -> N
     if sf.shape[1] == 0:
         return np.zeros(sf.shape[0])
     if mode == "max":
-        return sf.max(axis=1)
-    return 1.0 - np.prod(1.0 - sf, axis=1)
+        return np.asarray(sf.max(axis=1), dtype=np.float64)
+    return np.asarray(1.0 - np.prod(1.0 - sf, axis=1), dtype=np.float64)
 
 
 def pack_bits(flags: NDArray[np.bool_]) -> NDArray[np.uint64]:
@@ -211,6 +215,53 @@ _FEASIBLE: dict[str, Callable[..., NDArray[np.bool_]]] = {
     "wedge": wedge_feasible,
     "toppling": toppling_feasible,
 }
+
+
+def _unit_normals(n: NDArray[Any], a: int, b: int) -> NDArray[np.float64]:
+    """Points ``a``…``b - 1`` of the normals, normalised; :class:`ConfigError` for zero or non-finite ones."""
+    nc = np.asarray(n[a:b], dtype=np.float64)
+    norm = np.linalg.norm(nc, axis=1)
+    if not np.all(np.isfinite(norm)) or np.any(norm < 1e-12):
+        bad = int(np.count_nonzero(~np.isfinite(norm) | (norm < 1e-12)))
+        raise ConfigError(
+            f"kinematics: {bad} normals in points {a}–{b - 1} are zero or not finite; clean the cloud's normals"
+        )
+    return np.asarray(nc / norm[:, None], dtype=np.float64)
+
+
+def _score_chunk(
+    r: MechanismResult,
+    a: int,
+    b: int,
+    feas: NDArray[np.bool_],
+    nc: NDArray[np.float64],
+    consts: tuple[NDArray[np.float64], NDArray[np.float64], float],
+    mode: str,
+    area: NDArray[np.float64] | None,
+) -> None:
+    """Write one chunk's feasibility, index, dominant combination, bits, counts and areas into ``r``.
+
+    ``area`` is None for unit areas (the areas are then the counts, filled in by :func:`analyse`).
+    """
+    const, lines, expo = consts
+    anyf = feas.any(axis=1)
+    rows = np.flatnonzero(anyf)
+    r.feasible[a:b] = anyf
+    if rows.size:  # the index only where something is feasible
+        f = feas[rows]
+        inc = np.clip(nc[rows] @ lines.T, 0.0, 1.0)
+        s = np.zeros_like(inc)
+        np.power(inc, expo, out=s, where=f)
+        s *= const[None, :]
+        r.index[a + rows] = combine(s, f, mode)
+        r.dominant[a + rows] = np.argmax(np.where(f, s, -1.0), axis=1)
+    r.bits[a:b] = pack_bits(feas)
+    r.count += np.count_nonzero(feas, axis=0)
+    if area is None:
+        r.feasible_area_m2 += float(rows.size)
+    else:
+        r.area_m2 += area @ feas
+        r.feasible_area_m2 += float(area[anyf].sum())
 
 
 def analyse(
@@ -264,47 +315,20 @@ def analyse(
     consts = {m: combo_constants(m, geom, sparams) for m in MECHANISMS}
     starts = range(0, npts, max(1, int(chunk)))
     if progress:
-        from tqdm import tqdm
-
         starts = tqdm(starts, desc="kinematics", unit="chunk")
     for a in starts:
         b = min(a + int(chunk), npts)
-        nc = np.asarray(n[a:b], dtype=np.float64)
-        norm = np.linalg.norm(nc, axis=1)
-        if not np.all(np.isfinite(norm)) or np.any(norm < 1e-12):
-            bad = int(np.count_nonzero(~np.isfinite(norm) | (norm < 1e-12)))
-            raise ConfigError(
-                f"kinematics: {bad} normals in points {a}–{b - 1} are zero or not finite; clean the cloud's normals"
-            )
-        nc = nc / norm[:, None]
+        nc = _unit_normals(n, a, b)
         cdip, cdd, coh = slope_orientation(nc)
         dip[a:b], dd[a:b], oh[a:b] = cdip, cdd, coh
         diffs = {"planar": set_dipdir_diff(cdd, geom), "wedge": pair_trend_diff(cdd, geom)}
         diffs["toppling"] = diffs["planar"]
         for m in MECHANISMS:
-            r = res[m]
             if ncombo[m] == 0:
                 continue
             feas = _FEASIBLE[m](cdip, cdd, coh, geom, kparams, diff=diffs[m])
-            const, lines, expo = consts[m]
-            anyf = feas.any(axis=1)
-            rows = np.flatnonzero(anyf)
-            r.feasible[a:b] = anyf
-            if rows.size:  # the index only where something is feasible
-                f = feas[rows]
-                inc = np.clip(nc[rows] @ lines.T, 0.0, 1.0)
-                s = np.zeros_like(inc)
-                np.power(inc, expo, out=s, where=f)
-                s *= const[None, :]
-                r.index[a + rows] = combine(s, f, sparams.combine)
-                r.dominant[a + rows] = np.argmax(np.where(f, s, -1.0), axis=1)
-            r.bits[a:b] = pack_bits(feas)
-            r.count += np.count_nonzero(feas, axis=0)
-            if point_area_m2 is None:  # unit areas: the areas are the counts
-                r.feasible_area_m2 += float(rows.size)
-            else:
-                r.area_m2 += area[a:b] @ feas
-                r.feasible_area_m2 += float(area[a:b][anyf].sum())
+            chunk_area = None if point_area_m2 is None else area[a:b]
+            _score_chunk(res[m], a, b, feas, nc, consts[m], sparams.combine, chunk_area)
     if point_area_m2 is None:
         for r in res.values():
             r.area_m2 = r.count.astype(np.float64)

@@ -1,45 +1,8 @@
-"""DSE pipeline on synthetic fractured cliffs from rock_susceptibility.sim.site (issue 4 accuracy bounds).
+"""DSE pipeline on synthetic fractured cliffs (rock_susceptibility.sim.site): the issue-4 accuracy bounds.
 
-Bounds (issue 4): every generated joint set found and none invented, dip and dip-direction errors ≤ 2°,
-dominant-plane count within 10 % of the ground truth (joint planes with ≥ 1500 cloud points), spacing
-within 15 %.
-
-The site's non-joint surfaces make real pole clusters: the receding side wings and the crest (a few big
-facets each) and the block-closing fractures (one per block, oriented individually over ±20° about four
-preferred directions).  The pipeline's set validation (``set_support``: effective number of planes and
-the parallel-family test on the plane normals) must reject them; "invented" is any detected set that
-matches no generated set.
-
-- default run, seed 0 (4 sets incl. the sub-vertical J1 whose planes cross the primitive circle).
-- slow, seed 0 and seeds 1-6 / 3-6 sets at the generator's 3 cm spacing: the same bounds, xfail(strict=True)
-  where the measured behaviour misses them (the reasons give the measured figures). At 3 cm seeds 0 and 6
-  pass; no seed invents a set; seeds 1-5 miss another bound. Strict, so a seed that starts to pass fails the
-  run until its mark is removed.
-- the parallel-family thresholds were chosen on seeds 0-3 (3 and 4 cm) and checked on seeds 4-6.
-- the plane split / own-plane merge / border completion (``split_rms_ratio``, ``merge_rms_ratio``,
-  ``absorb_iterations``; off by default, see discontinuities.yaml) raise the dominant-plane counts at 3 cm
-  from 54/61/36/15/37/57/57 to 54/67/36/19/43/62/57 (seeds 0-6; ground truth 53/84/57/28/47/65/56) without
-  changing any set orientation, and seed 4 then meets every bound (slow test below); the remaining
-  shortfall is J1 planes inside the slope-face pole cluster.
-- spacing: measured against the spacing the site realises (its ground-truth planes, same estimator), because
-  the generator's ``spacing_m`` is not realised by its geometry; xfail(strict=True), figures in the reason.
-  The mean gap (``spacing_full_m``, ISRM's mean spacing) against the realised mean does better: 28 of the 31
-  sets at 3 cm within 15 % (-19 % to +21 %), against 19 for the reported median (-37 % to +54 %); ``spacing_m``
-  stays the median, because this was measured after the fact and the susceptibility maps use it.
-- where the J1 shortfall comes from (default config, 3 cm; each ground-truth J1 plane with >= 1500 points
-  traced to the detected plane holding most of its points): the generator tilts a third of J1's planes
-  away from the vertical by 7-9.5 deg, to 77-81 deg dip, i.e. 2-6 deg from the slope face, whose own
-  facets scatter as far; their points go to the slope-face cluster (seed 1: 13 of 35 planes, seed 5: 7 of
-  20, seed 4: 2 of 22; seeds 2 and 3: the face mode itself is pulled to 80 / 77 deg and all 27 / 13 go).
-  J1's set axis is then the mean of the other two thirds, 2-4 deg too steep (seeds 1, 5).  Of the J1
-  planes that are assigned to J1, DBSCAN chains the fronts of adjacent blocks (a few degrees apart, a
-  continuous fold) into one cluster: seed 1's 20 such planes end up in 13 detected planes, seed 4's 19 in 14.
-- why the J1 orientation bound is out of reach by orientation (DSE's method or ours) on seeds
-  1, 2, 3 and 5: by the exact facet normals (no noise), 12-27 % of J1's points lie nearer the slope-face axis
-  than J1's own axis (seeds 0, 4 and 6: 0 %), the face axis is 12-15 deg from J1 there (17-18 deg on seeds
-  0 and 6) and 90 % of the face's points scatter 10-17 deg about it; the axial vMF mixture started at the
-  true set axes (face component at the large-scale face axis, κ 50-200) still ends 2.5-3.9 deg from J1's
-  realised axis on seeds 1-3 (measured 2026-12-22).
+Bounds: every generated set found and none invented, dip and dip-direction errors ≤ 2°, dominant-plane count
+within 10 % of the truth (joint planes with ≥ 1500 points), spacing within 15 % of the realised spacing.
+Strict xfails mark the seeds that miss a bound; the measured figures are in docs/validation/discontinuities.md.
 """
 
 from __future__ import annotations
@@ -166,10 +129,8 @@ def test_site_outward_normals() -> None:
 
 
 def test_committed_site_sets_and_its_subvertical_set_is_not_split() -> None:
-    """The sample site of the demo (bags/site: 15 m x 12 m, 5 cm cloud, seed 7). Its sub-vertical J1 (85°)
-    has planes tilted 8-9° across the vertical and as far towards the face, so its poles make two density
-    peaks, one on each side of the primitive circle, which the mixture fit leaves 13° apart. Without the
-    separation enforced after the fit they were two sets: 86.8/350.7 (invented) and 79.9/171.9 (4.7° off)."""
+    """The demo's site (bags/site): its sub-vertical J1 makes two density peaks across the primitive circle,
+    which must end as one set (the separation is enforced again after the mixture fit)."""
     site = site_mod.load_site(COMMITTED_SITE)
     truth = [site_mod.realised_orientation(site, k) for k in range(len(site.ground_truth["joint_sets"]))]
     truth_dd = [(t["dip_deg"], t["dip_direction_deg"]) for t in truth]
@@ -198,12 +159,7 @@ def _realised_spacing(site, set_index: int, axis, min_points: int, coplanar_m: f
 
 @pytest.mark.xfail(
     strict=True,
-    reason="the generator's spacing_m (0.95-3.0 m) is the pitch of a family grid that < 5 % of its joint planes "
-    "lie on (a block plane snaps to it only >= 0.75 spacing from the block centre), so the test measures against "
-    "the realised spacing (same estimator on the ground-truth planes, 0.11-0.74 m at 3 cm). Seed 0 at 4 cm: J1 "
-    "+20 %, J4 +37 % (J2 -3 %, J3 +7 %). At 3 cm on seeds 0-6, 19 of the 31 matched sets are within 15 %, the "
-    "others -37 % to +54 %: the planes lie at random offsets, and the median gap of ~50 of them moves when a "
-    "few planes are merged, split or missed",
+    reason="median spacing -37 % to +54 % of the realised one on 12 of 31 sets (seed 0 at 4 cm: J1 +20 %, J4 +37 %)",
 )
 def test_site_spacing_within_15_percent() -> None:
     site, r = _run(0, 4)
@@ -232,46 +188,27 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
         pytest.param(
             1,
             5,
-            marks=_xfail(
-                "all 5 sets found, none invented; sub-vertical J1 dip error 3.15° "
-                "(> 2°; 89.3/359.2 = 90.7/179.2 vs realised 87.6/179.3: "
-                "its planes tilted towards the face fall in the slope-face cluster); dominant planes 61 vs 84 "
-                "ground truth (-27 %)"
-            ),
+            marks=_xfail("sub-vertical J1 dip error 3.15°; dominant planes 61 vs 84"),
         ),
         pytest.param(
             2,
             6,
-            marks=_xfail(
-                "J1 (85.7/176.6) missed: the face-parallel J1 (11° from the face, a third of its planes 77-79° dip) "
-                "merges with the slope-face cluster (127 k of its points there); the other sets within 1.3°; "
-                "none invented; dominant planes 36 vs 57 (-37 %, 27 of the missing ones are J1 planes in the face)"
-            ),
+            marks=_xfail("face-parallel J1 missed (merged with the slope face); dominant planes 36 vs 57"),
         ),
         pytest.param(
             3,
             3,
-            marks=_xfail(
-                "face-parallel J1 (85.4/187.6, 12.8° from the face) missed: 64 k of its points fall in the "
-                "slope-face cluster; none invented; dominant planes 15 vs 28 (-46 %)"
-            ),
+            marks=_xfail("face-parallel J1 missed (merged with the slope face); dominant planes 15 vs 28"),
         ),
         pytest.param(
             4,
             4,
-            marks=_xfail(
-                "all 4 sets found within 1.5°, none invented (the fracture peaks 84.8/231, 83.3/126, 71.2/231 are "
-                "rejected); dominant planes 37 vs 47 (-21 %: J1 planes merged by DBSCAN / co-planar merge, and "
-                "J1 planes tilted towards the face lost to the slope-face cluster)"
-            ),
+            marks=_xfail("dominant planes 37 vs 47"),
         ),
         pytest.param(
             5,
             5,
-            marks=_xfail(
-                "all sets found, none invented; J5 dip-direction error 2.01° (> 2°; J1 1.64°); "
-                "dominant planes 57 vs 65 (-12 %)"
-            ),
+            marks=_xfail("J5 dip-direction error 2.01°"),
         ),
         pytest.param(6, 6),
     ],
@@ -282,8 +219,7 @@ def test_site_other_seeds(seed: int, n_sets: int) -> None:
 
 @pytest.mark.slow
 def test_site_seed4_with_plane_refinement() -> None:
-    """The optional plane split / own-plane merge / border completion (off by default) at the settings the
-    config suggests: seed 4 at 3 cm then meets every bound (dominant planes 43 vs 47; 37 without)."""
+    """The experimental plane split / own-plane merge / border completion: seed 4 at 3 cm meets every bound."""
     site = site_mod.generate_site(site_mod.default_spec(4, 4, point_spacing_m=0.03))
     cloud = PointCloudData(site.cloud_xyz, fields={"orig": np.arange(len(site.cloud_xyz))})
     cfg = DiscontinuityConfig(

@@ -192,6 +192,25 @@ def test_friction_and_lateral_limits_options():
     assert p.tolist() == [True]
 
 
+def test_horizontal_sliding_plane_and_wedge_axis_are_not_flagged():
+    """Issue 29 §5: a horizontal set (dip 0) or wedge axis (plunge 0) has an arbitrary azimuth and cannot slide."""
+    flat = [JointSet("H", 0.0, 0.0), JointSet("G", 4.0, 0.0), JointSet("S", 5.0, 0.0)]
+    north = face_normal(0, 70)  # faces the flat set's conventional dip direction
+    assert flags(north, flat, KinematicParams(min_sliding_plunge_deg=0.0))[0].tolist() == [True, True, True]
+    assert flags(north, flat)[0].tolist() == [False, False, True]  # default minimum 5°
+    assert flags(face_normal(0, 110), flat)[0].tolist() == [False, False, True]  # overhang row too
+    assert flags(north, flat, KinematicParams(friction_deg=3.0))[0].tolist() == [False, True, True]  # φ instead
+    # two sets 60/090 and 60/270: their intersection line is horizontal
+    pair = [JointSet("J1", 60.0, 90.0), JointSet("J2", 60.0, 270.0)]
+    g = set_geometry(pair)
+    assert g.pair_plunge[0] == pytest.approx(0.0, abs=1e-6)
+    face = face_normal(float(g.pair_trend[0]), 70)  # faces the arbitrary trend
+    assert flags(face, pair, KinematicParams(min_sliding_plunge_deg=0.0))[1].tolist() == [True]
+    assert flags(face, pair)[1].tolist() == [False]
+    with pytest.raises(ConfigError, match="min_sliding_plunge_deg"):
+        KinematicParams(min_sliding_plunge_deg=-1.0)
+
+
 def test_parallel_sets_have_no_wedge_and_bad_input_raises():
     g = set_geometry([JointSet("A", 50, 90), JointSet("B", 50, 90), JointSet("C", 54, 90), JointSet("D", 56, 90)])
     assert g.pair_valid.tolist() == [False, False, True, False, True, False]  # 4° apart: no wedge; 6°: wedge
@@ -282,6 +301,8 @@ def ref_analyse(normals, sets, kp: KinematicParams, sp: SusceptibilityParams):
                         ok = ref_diff(dd, trend) < t and plunge < dip
                     if kp.friction_deg is not None:
                         ok = ok and plunge > kp.friction_deg
+                    else:
+                        ok = ok and plunge >= kp.min_sliding_plunge_deg
                     line = ref_line(trend, plunge)
                     fs = math.sqrt(
                         (sp.spacing_ref_m / (sp.spacing_ref_m + s1.spacing_m))
@@ -301,6 +322,8 @@ def ref_analyse(normals, sets, kp: KinematicParams, sp: SusceptibilityParams):
                         ok = ref_diff(dd, a + 180.0) < t if oh else (ref_diff(dd, a) < t and b < dip)
                         if kp.friction_deg is not None:
                             ok = ok and b > kp.friction_deg
+                        else:
+                            ok = ok and b >= kp.min_sliding_plunge_deg
                         line = ref_line(a, b)
                     else:
                         phi = kp.friction_deg or 0.0

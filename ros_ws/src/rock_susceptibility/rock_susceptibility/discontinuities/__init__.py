@@ -7,8 +7,10 @@ runs them all, :func:`write_outputs` writes ``joint_sets.json``, ``segmented_clo
 report; :func:`load_joint_sets` reads the JSON back (format_version 1).
 """
 
+from rock_msgs_py.errors import FormatVersionError
+
 from .local_planes import LocalPlanes, local_planes
-from .outputs import FormatVersionError, JointSetsError, load_joint_sets, write_outputs
+from .outputs import JointSetsError, load_joint_sets, write_outputs
 from .pipeline import DiscontinuityConfig, DiscontinuityResult, JointSet, run_pipeline
 from .planes import Plane, cluster_set_planes, dbscan
 from .sets import assign_to_sets, detect_sets

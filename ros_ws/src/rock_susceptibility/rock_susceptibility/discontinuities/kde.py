@@ -16,6 +16,8 @@ cells), the kernel is summed over the bins, and peaks are refined on the binned 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -31,14 +33,16 @@ def fibonacci_hemisphere(n: int) -> NDArray[np.float64]:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-def to_lower(v: NDArray) -> NDArray:
+def to_lower(v: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
     """Axial vectors folded to the lower hemisphere (z ≤ 0)."""
     v = np.asarray(v, dtype=np.float64)
     return np.where(v[..., 2:3] > 0, -v, v)
 
 
 @numba.njit(parallel=True, cache=True)
-def _kernel_sum(x: NDArray, c: NDArray, w: NDArray, kappa: float, cut: float) -> NDArray:
+def _kernel_sum(
+    x: NDArray[np.float64], c: NDArray[np.float64], w: NDArray[np.float64], kappa: float, cut: float
+) -> NDArray[np.float64]:
     out = np.zeros(x.shape[0])
     for i in numba.prange(x.shape[0]):
         acc = 0.0
@@ -54,20 +58,22 @@ def _kernel_sum(x: NDArray, c: NDArray, w: NDArray, kappa: float, cut: float) ->
 class BinnedPoles:
     """Poles (axial unit vectors) counted on a Fibonacci hemisphere grid of ``n_bins`` cells."""
 
-    def __init__(self, poles: NDArray, n_bins: int = 20000, weights: NDArray | None = None) -> None:
+    def __init__(
+        self, poles: NDArray[np.floating[Any]], n_bins: int = 20000, weights: NDArray[np.floating[Any]] | None = None
+    ) -> None:
         grid = fibonacci_hemisphere(n_bins)
         p = to_lower(poles)
         tree = cKDTree(np.vstack([grid, -grid]))
         _, idx = tree.query(p, k=1, workers=2)
-        idx = np.asarray(idx) % n_bins
+        bins = np.asarray(idx) % n_bins
         w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64)
-        counts = np.bincount(idx, weights=w, minlength=n_bins)
+        counts = np.bincount(bins, weights=w, minlength=n_bins)
         keep = counts > 0
-        self.centres: NDArray = grid[keep]
-        self.counts: NDArray = counts[keep]
+        self.centres: NDArray[np.float64] = grid[keep]
+        self.counts: NDArray[np.float64] = np.asarray(counts[keep], dtype=np.float64)
         self.total: float = float(counts.sum())
 
-    def density(self, x: NDArray, kappa: float) -> NDArray[np.float64]:
+    def density(self, x: NDArray[np.float64], kappa: float) -> NDArray[np.float64]:
         """Axial Fisher-kernel density at unit vectors ``x`` (M, 3) in multiples of uniform density (MUD).
 
         Bins where the kernel is below e^-30 of its peak are skipped (relative error < 1e-12).
@@ -78,9 +84,11 @@ class BinnedPoles:
             return np.zeros(len(x))
         cut = max(-1.0, 1.0 - 30.0 / kappa)
         out = _kernel_sum(x, np.ascontiguousarray(self.centres), np.ascontiguousarray(self.counts), float(kappa), cut)
-        return out * norm
+        return np.asarray(out * norm, dtype=np.float64)
 
-    def mean_shift(self, axis: NDArray, kappa: float, cone_deg: float, iters: int = 20) -> NDArray:
+    def mean_shift(
+        self, axis: NDArray[np.float64], kappa: float, cone_deg: float, iters: int = 20
+    ) -> NDArray[np.float64]:
         """Axial mean shift from ``axis`` using kernel-weighted bins within ``cone_deg``; returns a unit axis."""
         a = np.asarray(axis, dtype=np.float64)
         a = a / np.linalg.norm(a)
@@ -105,14 +113,18 @@ class BinnedPoles:
         return a
 
 
-def axial_angle_deg(a: NDArray, b: NDArray) -> NDArray[np.float64]:
+def axial_angle_deg(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Angle [deg] in [0, 90] between axes ``a`` (…, 3) and ``b`` (…, 3), sign-blind."""
     d = np.abs(np.sum(np.asarray(a, dtype=np.float64) * np.asarray(b, dtype=np.float64), axis=-1))
-    return np.degrees(np.arccos(np.clip(d, 0.0, 1.0)))
+    return np.asarray(np.degrees(np.arccos(np.clip(d, 0.0, 1.0))), dtype=np.float64)
 
 
 def find_peaks(
-    grid: NDArray, dens: NDArray, min_separation_deg: float = 30.0, max_peaks: int = 10, neighbour_deg: float = 4.0
+    grid: NDArray[np.float64],
+    dens: NDArray[np.float64],
+    min_separation_deg: float = 30.0,
+    max_peaks: int = 10,
+    neighbour_deg: float = 4.0,
 ) -> list[int]:
     """Indices of local density maxima on a hemisphere ``grid``, strongest first, ≥ ``min_separation_deg`` apart.
 

@@ -66,7 +66,9 @@ class LocalPlanes:
 
 
 @numba.njit(parallel=True, cache=True)
-def _pca_normals(xyz: NDArray, nbr: NDArray, offset: NDArray) -> tuple[NDArray, NDArray]:
+def _pca_normals(
+    xyz: NDArray[np.float64], nbr: NDArray[np.int64], offset: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Normal (smallest-eigenvalue eigenvector) and η of each neighbourhood row of ``nbr``."""
     n, k = nbr.shape
     normals = np.empty((n, 3), dtype=np.float64)
@@ -107,7 +109,9 @@ def _pca_normals(xyz: NDArray, nbr: NDArray, offset: NDArray) -> tuple[NDArray, 
     return normals, eta
 
 
-def pca_normals(xyz: NDArray, k: int, *, workers: int = 2, chunk: int = CHUNK) -> tuple[NDArray, NDArray]:
+def pca_normals(
+    xyz: NDArray[np.float64], k: int, *, workers: int = 2, chunk: int = CHUNK
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Unsigned PCA normals (N, 3) float64 and coplanarity η (N,) of the k nearest neighbours (+ the point)."""
     xyz = np.ascontiguousarray(xyz, dtype=np.float64)
     n = len(xyz)
@@ -123,7 +127,9 @@ def pca_normals(xyz: NDArray, k: int, *, workers: int = 2, chunk: int = CHUNK) -
     return normals, eta
 
 
-def global_outward(xyz: NDArray, hint: NDArray | None = None, rng_seed: int = 0) -> NDArray:
+def global_outward(
+    xyz: NDArray[np.float64], hint: NDArray[np.float64] | None = None, rng_seed: int = 0
+) -> NDArray[np.float64]:
     """Global outward direction (3,): ``hint`` normalised, else the cloud's smallest principal axis with z ≥ 0."""
     if hint is not None:
         return hint / np.linalg.norm(hint)
@@ -135,7 +141,9 @@ def global_outward(xyz: NDArray, hint: NDArray | None = None, rng_seed: int = 0)
     return -g if g[2] < 0 else g
 
 
-def coarse_normal_field(xyz: NDArray, g: NDArray, coarse_radius: float) -> tuple[NDArray, NDArray]:
+def coarse_normal_field(
+    xyz: NDArray[np.float64], g: NDArray[np.float64], coarse_radius: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Large-scale outward normals: per point, the normal of its voxel's centroid neighbourhood (signed by ``g``).
 
     Returns:

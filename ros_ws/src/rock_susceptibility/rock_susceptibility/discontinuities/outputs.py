@@ -47,7 +47,6 @@ from ..geo_export import write_las, write_planes_csv, write_sets_csv, write_surv
 from ..orientation import normal_to_dip_dipdir
 from .colours import NONE_COLOUR, set_colours
 from .pipeline import DiscontinuityResult
-from .plots import plot_segmented_3d, plot_stereonet
 
 FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
@@ -276,6 +275,10 @@ def write_outputs(
     write_segmented_cloud(result, paths["segmented_cloud"])
     paths.update(write_geo_outputs(result, out, data))
     if figures:
+        # lazy: pyplot + mplstereonet take ~1.4 s to import (measured, loaded 2-core machine), which every
+        # reader of joint_sets.json (load_joint_sets: the field view's query and notes) would pay
+        from .plots import plot_segmented_3d, plot_stereonet
+
         paths["stereonet"] = out / "stereonet.png"
         paths["segmented_3d"] = out / "segmented_3d.png"
         plot_stereonet(result, paths["stereonet"], equal_angle=equal_angle)

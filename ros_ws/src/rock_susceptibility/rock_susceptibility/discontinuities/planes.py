@@ -43,9 +43,13 @@ from ..orientation import normal_to_dip_dipdir
 CHUNK = 200_000
 
 Vec = NDArray[np.float64]
+Labels = NDArray[np.signedinteger[Any]]
+"""Integer labels or indices (int32 from DBSCAN, int64 from numpy index functions)."""
 
 
-def kth_neighbour_eps(xyz: NDArray, k: int = 4, n_std: float = 2.0, sample: int = 200_000, seed: int = 0) -> float:
+def kth_neighbour_eps(
+    xyz: NDArray[np.float64], k: int = 4, n_std: float = 2.0, sample: int = 200_000, seed: int = 0
+) -> float:
     """DSE's DBSCAN eps [m]: mean + n_std·std of the distance to the k-th nearest neighbour (self excluded)."""
     pts = np.asarray(xyz, dtype=np.float64)
     if len(pts) <= k:
@@ -59,7 +63,7 @@ def kth_neighbour_eps(xyz: NDArray, k: int = 4, n_std: float = 2.0, sample: int 
     return float(dk.mean() + n_std * dk.std())
 
 
-def dbscan(xyz: NDArray, eps: float, min_pts: int = 4, max_neighbours: int = 16) -> NDArray[np.int32]:
+def dbscan(xyz: NDArray[np.float64], eps: float, min_pts: int = 4, max_neighbours: int = 16) -> NDArray[np.int32]:
     """DBSCAN labels (N,) int32, -1 = noise; clusters numbered 0… by decreasing size (ties: first point)."""
     pts = np.ascontiguousarray(xyz, dtype=np.float64)
     n = len(pts)
@@ -111,7 +115,7 @@ def dbscan(xyz: NDArray, eps: float, min_pts: int = 4, max_neighbours: int = 16)
     return labels
 
 
-def set_frame(axis: NDArray) -> NDArray:
+def set_frame(axis: NDArray[np.float64]) -> NDArray[np.float64]:
     """Rotation (3, 3) whose rows are (u, v, w): w = set axis, u = strike (horizontal), v = w × u (up-dip)."""
     w = np.asarray(axis, dtype=np.float64)
     w = w / np.linalg.norm(w)
@@ -123,7 +127,9 @@ def set_frame(axis: NDArray) -> NDArray:
     return np.stack([u, v, w])
 
 
-def _cluster_moments(local: NDArray, lab: NDArray, good: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+def _cluster_moments(
+    local: NDArray[np.float64], lab: Labels, good: Labels
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per cluster in ``good``: point count (K,), coordinate sums (K, 3) and second moments (K, 3, 3)."""
     nlab = int(lab.max()) + 1
     m = lab >= 0
@@ -137,19 +143,25 @@ def _cluster_moments(local: NDArray, lab: NDArray, good: NDArray) -> tuple[NDArr
             v = np.bincount(lab_m, weights=pts[:, a] * pts[:, b], minlength=nlab)[good]
             s2[:, a, b] = v
             s2[:, b, a] = v
-    return cnt, s1, s2
+    return cnt, np.asarray(s1, dtype=np.float64), s2
 
 
-def _plane_rms(cnt: NDArray, s1: NDArray, s2: NDArray) -> NDArray:
+def _plane_rms(cnt: NDArray[np.float64], s1: NDArray[np.float64], s2: NDArray[np.float64]) -> NDArray[np.float64]:
     """rms distance [m] of point groups to their own total-least-squares plane, from their moments."""
     c = np.asarray(cnt, dtype=np.float64)
     mean = s1 / c[..., None]
     cov = s2 / c[..., None, None] - mean[..., :, None] * mean[..., None, :]
     lam = np.linalg.eigvalsh(cov)[..., 0]
-    return np.sqrt(np.maximum(lam, 0.0))
+    return np.asarray(np.sqrt(np.maximum(lam, 0.0)), dtype=np.float64)
 
 
-def _greedy_coplanar_merge(pairs: NDArray, cnt: NDArray, s1: NDArray, s2: NDArray, max_ratio: float) -> NDArray:
+def _greedy_coplanar_merge(
+    pairs: NDArray[np.int64],
+    cnt: NDArray[np.float64],
+    s1: NDArray[np.float64],
+    s2: NDArray[np.float64],
+    max_ratio: float,
+) -> Labels:
     """Merge candidate ``pairs`` of clusters whose union stays flat (see module doc, ``merge_rms_ratio``).
 
     Pairs are visited by increasing union/pooled rms ratio; each merge joins the current groups only when
@@ -193,7 +205,7 @@ def _greedy_coplanar_merge(pairs: NDArray, cnt: NDArray, s1: NDArray, s2: NDArra
     return np.array([root(x) for x in range(k)])
 
 
-def _fit_plane(pts: NDArray) -> tuple[NDArray, NDArray, float]:
+def _fit_plane(pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """(centroid, unit normal, rms distance [m]) of the total-least-squares plane of ``pts`` (M, 3)."""
     c = pts.mean(axis=0)
     q = pts - c
@@ -202,8 +214,8 @@ def _fit_plane(pts: NDArray) -> tuple[NDArray, NDArray, float]:
 
 
 def split_nonplanar(
-    pts: NDArray,
-    normals: NDArray,
+    pts: NDArray[np.float64],
+    normals: NDArray[np.floating[Any]],
     max_rms: float,
     eps: float,
     *,
@@ -231,7 +243,7 @@ def split_nonplanar(
     pts = np.asarray(pts, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     todo = [(np.arange(len(pts)), 0)]
-    out: list[NDArray] = []
+    out: list[Labels] = []
     while todo:
         idx, depth = todo.pop()
         c, n, rms = _fit_plane(pts[idx])
@@ -274,12 +286,12 @@ def split_nonplanar(
     return labels
 
 
-def _union_find_merge(n: int, pairs: NDArray) -> NDArray:
+def _union_find_merge(n: int, pairs: NDArray[np.int64]) -> Labels:
     if len(pairs) == 0:
         return np.arange(n)
     g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, comp = connected_components(g, directed=False)
-    return comp
+    return np.asarray(comp)
 
 
 @dataclass
@@ -294,7 +306,7 @@ class Plane:
     set_index: int
     point_index: NDArray[np.int64]
     centroid: NDArray[np.float64]
-    normal: NDArray[np.float64]
+    normal: NDArray[np.floating[Any]]
     dip_deg: float
     dip_direction_deg: float
     area_m2: float
@@ -310,7 +322,9 @@ class Plane:
         return int(len(self.point_index))
 
 
-def plane_geometry(xyz: NDArray, outward: NDArray | None) -> tuple[NDArray, NDArray, float, float, float, float]:
+def plane_geometry(
+    xyz: NDArray[np.float64], outward: NDArray[np.floating[Any]] | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float, float, float]:
     """(centroid, unit normal, area [m²] of the in-plane convex hull, extent along dip, along strike, rms [m])."""
     c = xyz.mean(axis=0)
     q = xyz - c
@@ -340,9 +354,9 @@ def plane_geometry(xyz: NDArray, outward: NDArray | None) -> tuple[NDArray, NDAr
 
 
 def _split_clusters(
-    local: NDArray,
-    local_normals: NDArray,
-    lab: NDArray,
+    local: NDArray[np.float64],
+    local_normals: NDArray[np.floating[Any]],
+    lab: Labels,
     nlab: int,
     ratio: float,
     min_points: int,
@@ -350,7 +364,7 @@ def _split_clusters(
     min_pts: int,
     min_cluster_points: int,
     normal_scale: float,
-) -> NDArray[np.int32]:
+) -> Labels:
     """Relabel ``lab`` with the clusters that are not one plane split (see ``split_rms_ratio``)."""
     counts = np.bincount(lab[lab >= 0], minlength=nlab)
     big = np.flatnonzero(counts >= max(min_points, 2 * min_cluster_points))
@@ -384,7 +398,13 @@ def _split_clusters(
     return out
 
 
-def make_plane(xyz: NDArray, normals: NDArray, point_index: NDArray, rot: NDArray, set_index: int) -> Plane:
+def make_plane(
+    xyz: NDArray[np.float64],
+    normals: NDArray[np.floating[Any]],
+    point_index: NDArray[np.int64],
+    rot: NDArray[np.float64],
+    set_index: int,
+) -> Plane:
     """A :class:`Plane` from its points (M, 3) [m], their outward normals, cloud indices and the set frame."""
     c, n, area, ext_dip, ext_strike, _ = plane_geometry(xyz, normals)
     dip, dd = normal_to_dip_dipdir(n)
@@ -406,11 +426,11 @@ def make_plane(xyz: NDArray, normals: NDArray, point_index: NDArray, rot: NDArra
 
 
 def absorb_border_points(
-    xyz: NDArray,
-    normals: NDArray,
+    xyz: NDArray[np.float64],
+    normals: NDArray[np.floating[Any]],
     planes: list[Plane],
     free: NDArray[np.bool_],
-    axes: NDArray,
+    axes: NDArray[np.float64],
     radius_m: float,
     rms_k: float = 2.5,
     iterations: int = 3,
@@ -442,7 +462,7 @@ def absorb_border_points(
     nrm = np.array([g[1] for g in geom])
     tol = rms_k * np.array([g[2] for g in geom])
     total = 0
-    added: list[list[NDArray]] = [[] for _ in planes]
+    added: list[list[NDArray[np.float64]]] = [[] for _ in planes]
     for _ in range(iterations):
         cand = np.flatnonzero(free)
         taken = np.flatnonzero(owner >= 0)
@@ -474,10 +494,10 @@ def absorb_border_points(
 
 
 def cluster_set_planes(
-    xyz: NDArray,
-    normals: NDArray,
-    point_index: NDArray,
-    axis: NDArray,
+    xyz: NDArray[np.float64],
+    normals: NDArray[np.floating[Any]],
+    point_index: NDArray[np.int64],
+    axis: NDArray[np.float64],
     set_index: int,
     *,
     eps: float | None = None,

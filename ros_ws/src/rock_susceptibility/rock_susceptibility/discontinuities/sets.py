@@ -13,6 +13,7 @@ approximate orientations ``seeds`` (dip, dip direction).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,13 +44,15 @@ class SetDetection:
     slope_face: NDArray[np.float64] | None = None
 
 
-def _up(v: NDArray) -> NDArray:
+def _up(v: NDArray[np.float64]) -> NDArray[np.float64]:
     v = np.asarray(v, dtype=np.float64)
     v = v / np.linalg.norm(v, axis=-1, keepdims=True)
     return np.where(v[..., 2:3] < 0, -v, v)
 
 
-def assign_to_sets(normals: NDArray, axes: NDArray, cone_deg: float = 30.0, chunk: int = 1_000_000) -> NDArray:
+def assign_to_sets(
+    normals: NDArray[np.floating[Any]], axes: NDArray[np.float64], cone_deg: float = 30.0, chunk: int = 1_000_000
+) -> NDArray[np.int32]:
     """Index of the nearest set axis (axial angle) for each normal, or -1 when none lies within ``cone_deg``.
 
     Args:
@@ -74,7 +77,7 @@ def assign_to_sets(normals: NDArray, axes: NDArray, cone_deg: float = 30.0, chun
     return out
 
 
-def axial_mean(normals: NDArray) -> NDArray:
+def axial_mean(normals: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
     """Principal axis (upward) of the scatter matrix of axial unit vectors (N, 3)."""
     v = np.asarray(normals, dtype=np.float64)
     t = v.T @ v
@@ -83,10 +86,10 @@ def axial_mean(normals: NDArray) -> NDArray:
 
 
 def merge_close_sets(
-    normals: NDArray,
-    axes: NDArray,
+    normals: NDArray[np.floating[Any]],
+    axes: NDArray[np.float64],
     min_separation_deg: float,
-    competitors: NDArray | None = None,
+    competitors: NDArray[np.float64] | None = None,
     cone_deg: float = 30.0,
 ) -> tuple[NDArray[np.float64], list[list[int]]]:
     """Enforce the minimum separation between set axes after they were refined (mixture fit).
@@ -125,7 +128,7 @@ def merge_close_sets(
     return np.array(out).reshape(-1, 3), groups
 
 
-def fisher_k(normals: NDArray, axis: NDArray) -> float:
+def fisher_k(normals: NDArray[np.floating[Any]], axis: NDArray[np.float64]) -> float:
     """Fisher concentration K = (N − 1) / (N − R) of normals (N, 3), each signed towards ``axis``."""
     v = np.asarray(normals, dtype=np.float64)
     n = len(v)
@@ -138,7 +141,7 @@ def fisher_k(normals: NDArray, axis: NDArray) -> float:
 
 
 def detect_sets(
-    normals: NDArray,
+    normals: NDArray[np.floating[Any]],
     *,
     kappa: float = 400.0,
     grid_points: int = 12000,
@@ -149,12 +152,12 @@ def detect_sets(
     n_sets: int | None = None,
     seeds: list[tuple[float, float]] | None = None,
     refine_cone_deg: float = 10.0,
-    slope_axis: NDArray | None = None,
+    slope_axis: NDArray[np.float64] | None = None,
     slope_face_max_deg: float = 8.0,
     slope_exclusion_deg: float = 5.0,
     face_shoulder_deg: float = 0.0,
     face_shoulder_min_excess: float = 0.5,
-    face_axis: NDArray | None = None,
+    face_axis: NDArray[np.float64] | None = None,
 ) -> SetDetection:
     """Principal orientations of the joint sets from the coplanar points' normals.
 
@@ -280,9 +283,9 @@ def _by_share(v: Vec, axes: Vec, competitors: Vec, cone_deg: float, min_share: f
 
 
 def face_shoulder_modes(
-    grid: NDArray,
-    dens: NDArray,
-    face: NDArray,
+    grid: NDArray[np.float64],
+    dens: NDArray[np.float64],
+    face: NDArray[np.float64],
     min_deg: float,
     max_deg: float,
     min_excess: float = 0.5,
@@ -329,7 +332,7 @@ def face_shoulder_modes(
     return g[peaks].reshape(-1, 3) if peaks else np.zeros((0, 3))
 
 
-def set_orientation(axis: NDArray) -> tuple[float, float]:
+def set_orientation(axis: NDArray[np.float64]) -> tuple[float, float]:
     """(dip, dip direction) [deg] of a set axis."""
     d, a = normal_to_dip_dipdir(axis)
     return float(d), float(a)
@@ -348,20 +351,20 @@ class MixtureFit:
 
     axes: NDArray[np.float64]
     kappa: NDArray[np.float64]
-    weights: NDArray[np.float64]
+    weights: NDArray[np.floating[Any]]
     iterations: int
 
 
-def _log_axial_vmf(t: NDArray, kappa: float) -> NDArray:
+def _log_axial_vmf(t: NDArray[np.float64], kappa: float) -> NDArray[np.float64]:
     """log density of an axial vMF at |x·μ| = t (both lobes, normalised on the sphere)."""
     k = max(float(kappa), 1e-6)
     log_norm = np.log(k) - np.log(2.0 * np.pi) - np.log1p(-np.exp(-2.0 * k))
-    return log_norm + k * (t - 1.0) + np.log(0.5 * (1.0 + np.exp(-2.0 * k * t)))
+    return np.asarray(log_norm + k * (t - 1.0) + np.log(0.5 * (1.0 + np.exp(-2.0 * k * t))), dtype=np.float64)
 
 
 def fit_axial_mixture(
-    normals: NDArray,
-    axes_init: NDArray,
+    normals: NDArray[np.floating[Any]],
+    axes_init: NDArray[np.float64],
     *,
     kappa_init: float = 100.0,
     iters: int = 20,
@@ -449,7 +452,7 @@ class SetSupport:
     parallel_point_share: float = float("nan")
 
 
-def distinct_offsets(centroids: NDArray, normal: NDArray, coplanar_m: float) -> int:
+def distinct_offsets(centroids: NDArray[np.float64], normal: NDArray[np.floating[Any]], coplanar_m: float) -> int:
     """Number of distinct planes along ``normal``: plane centroids (P, 3) whose offsets n·c differ by at
     most ``coplanar_m`` [m] from the previous one (sorted) are pieces of one plane (0 when P = 0)."""
     c = np.asarray(centroids, dtype=np.float64).reshape(-1, 3)
@@ -459,7 +462,9 @@ def distinct_offsets(centroids: NDArray, normal: NDArray, coplanar_m: float) -> 
     return 1 + int(np.sum(np.diff(d) > coplanar_m))
 
 
-def parallel_group(normals: NDArray, points: NDArray, cone_deg: float) -> NDArray[np.bool_]:
+def parallel_group(
+    normals: NDArray[np.floating[Any]], points: NDArray[np.float64], cone_deg: float
+) -> NDArray[np.bool_]:
     """Largest group of sub-parallel planes: the planes within ``cone_deg`` of the plane that has most of them.
 
     Args:
@@ -480,13 +485,13 @@ def parallel_group(normals: NDArray, points: NDArray, cone_deg: float) -> NDArra
     cnt = close.sum(axis=1)
     pts = close.astype(np.float64) @ n
     best = int(np.lexsort((-pts, -cnt))[0])  # most planes, then most points
-    return close[best]
+    return np.asarray(close[best], dtype=np.bool_)
 
 
 def set_support(
-    plane_points: NDArray,
-    plane_normals: NDArray,
-    axis: NDArray,
+    plane_points: NDArray[np.float64],
+    plane_normals: NDArray[np.float64],
+    axis: NDArray[np.float64],
     *,
     min_effective_planes: float = 4.0,
     plane_cone_deg: float = 10.0,
@@ -496,7 +501,7 @@ def set_support(
     min_parallel_planes: int = 5,
     min_parallel_share: float = 0.35,
     min_parallel_point_share: float = 0.28,
-    plane_centroids: NDArray | None = None,
+    plane_centroids: NDArray[np.float64] | None = None,
     coplanar_m: float = 0.05,
 ) -> SetSupport:
     """Is a density peak a joint set?  A set is a *family of several sub-parallel planes*.

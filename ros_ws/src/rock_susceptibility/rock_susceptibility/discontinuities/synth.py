@@ -22,7 +22,7 @@ class PatchCloud:
     xyz: NDArray[np.float64]
     set_id: NDArray[np.int32]  # true set index per point (0…)
     plane_id: NDArray[np.int32]  # true plane index per point
-    sets: list[dict]  # dip_deg, dip_direction_deg, spacing_m
+    sets: list[dict[str, float]]  # dip_deg, dip_direction_deg, spacing_m
     plane_set: NDArray[np.int32]  # set of each true plane
     plane_points: NDArray[np.int64]
 

@@ -76,16 +76,21 @@ def _dd(alpha_p: float, beta_p: float, target: float, t: float) -> float:
     return math.degrees(math.asin(math.sin(math.radians(beta_p)) * math.sin(math.radians(m))))
 
 
+MIN_SLIDING_PLUNGE_DEG = 5.0  # as kinematics.KinematicParams.min_sliding_plunge_deg: flatter cannot slide
+
+
 def _planar(alpha_p: float, beta_p: float, overhang: bool, a_i: float, b_i: float, t: float) -> float:
+    floor = b_i - MIN_SLIDING_PLUNGE_DEG
     if overhang:
-        return _dd(alpha_p, beta_p, a_i + 180.0, t)  # eq. 5
-    return min(_dd(alpha_p, beta_p, a_i, t), beta_p - b_i)  # eqs. 3, 4
+        return min(_dd(alpha_p, beta_p, a_i + 180.0, t), floor)  # eq. 5
+    return min(_dd(alpha_p, beta_p, a_i, t), beta_p - b_i, floor)  # eqs. 3, 4
 
 
 def _wedge(alpha_p: float, beta_p: float, overhang: bool, a_ij: float, b_ij: float, t: float) -> float:
+    floor = b_ij - MIN_SLIDING_PLUNGE_DEG
     if overhang:
-        return _dd(alpha_p, beta_p, a_ij + 180.0, t)  # eq. 8
-    return min(_dd(alpha_p, beta_p, a_ij, t), beta_p - b_ij)  # eqs. 6, 7
+        return min(_dd(alpha_p, beta_p, a_ij + 180.0, t), floor)  # eq. 8
+    return min(_dd(alpha_p, beta_p, a_ij, t), beta_p - b_ij, floor)  # eqs. 6, 7
 
 
 def _toppling(alpha_p: float, beta_p: float, overhang: bool, a_i: float, b_i: float, t: float) -> float:

@@ -48,7 +48,7 @@ class BaselineParams:
         return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
 
 
-def _sample_depth(depth: NDArray, uv: NDArray) -> NDArray[np.float64]:
+def _sample_depth(depth: NDArray[np.floating[Any]], uv: NDArray[np.float64]) -> NDArray[np.float64]:
     h, w = depth.shape
     u = np.clip(np.rint(uv[:, 0]).astype(np.int64), 0, w - 1)
     v = np.clip(np.rint(uv[:, 1]).astype(np.int64), 0, h - 1)
@@ -56,14 +56,14 @@ def _sample_depth(depth: NDArray, uv: NDArray) -> NDArray[np.float64]:
 
 
 def extract_baseline(
-    vertices: NDArray,
-    faces: NDArray,
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
     topo: MeshTopology,
-    K: NDArray,
+    K: NDArray[np.float64],
     width: int,
     height: int,
-    T_slope_camera: NDArray,
-    depth: NDArray,
+    T_slope_camera: NDArray[np.float64],
+    depth: NDArray[np.floating[Any]],
     kind: str,
     params: BaselineParams,
 ) -> EdgeSet:

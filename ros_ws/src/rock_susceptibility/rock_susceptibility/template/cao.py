@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from rock_msgs_py.errors import FormatVersionError
 from rock_susceptibility.template.geometry import chain_edges
 from rock_susceptibility.template.model import EdgeTemplate, TemplateError, from_segments
 
@@ -149,31 +150,10 @@ def _ints(tokens: list[str], n: int, src: str, line_no: int, what: str) -> list[
         raise TemplateError(f"{src}: line {line_no}: {what}: expected {n} integers, got {tokens[:n]}") from exc
 
 
-def read_cao(
-    path: str | Path, _T: NDArray | None = None, _stack: tuple[str, ...] = (), _model: CaoModel | None = None
-) -> CaoModel:
-    """Parse a .cao file (V1, or V2 whose points carry two extra image coordinates) with its includes."""
-    p = Path(path).resolve()
-    src = str(path)
-    T = np.eye(4) if _T is None else _T
-    model = CaoModel() if _model is None else _model
-    try:
-        text = p.read_text()
-    except FileNotFoundError as exc:
-        raise TemplateError(f"{src}: .cao file not found") from exc
-    except UnicodeDecodeError as exc:
-        raise TemplateError(f"{src}: not a text .cao file ({exc})") from exc
-    rd = _Lines(text, src)
-    head = rd.next("the version header V1")
-    m = re.match(r"^V(\d+)", head)
-    if not m:
-        raise TemplateError(f"{src}: first line must be the format version 'V1', got {head!r}")
-    version = int(m.group(1))
-    if version not in (0, 1, 2):
-        from rock_msgs_py.errors import FormatVersionError
-
-        raise FormatVersionError(f"{src}: .cao format version V{version} is not supported (V1 expected)")
-    # includes
+def _read_includes(
+    rd: _Lines, p: Path, src: str, T: NDArray[np.float64], stack: tuple[str, ...], model: CaoModel
+) -> None:
+    """The ``load("part.cao", t=[...], tu=[...])`` lines at the top of a file, read into ``model``."""
     while True:
         s = rd.peek()
         if s is None or not s.lower().startswith("load"):
@@ -198,11 +178,14 @@ def read_cao(
         if um:
             tu = _parse_vec3(um.group(1), True, src)
         key = str(inc_path.resolve())
-        if key in _stack + (str(p),):
-            warnings.warn(f"{src}: cyclic load() of {inc_path} ignored", stacklevel=2)
+        if key in stack + (str(p),):
+            warnings.warn(f"{src}: cyclic load() of {inc_path} ignored", stacklevel=3)
             continue
-        read_cao(inc_path, T @ thetau_to_matrix(t, tu), _stack + (str(p),), model)
-    base = len(model.points)
+        read_cao(inc_path, T @ thetau_to_matrix(t, tu), stack + (str(p),), model)
+
+
+def _read_points(rd: _Lines, src: str, T: NDArray[np.float64], model: CaoModel) -> int:
+    """The point list (transformed by ``T`` into the model frame); returns its length."""
     n_pts = rd.count("points")
     R, tt = T[:3, :3], T[:3, 3]
     for _ in range(n_pts):
@@ -215,6 +198,37 @@ def read_cao(
         if len(xyz) != 3 or not np.all(np.isfinite(xyz)):
             raise TemplateError(f"{src}: line {rd.i}: point: expected 3 finite numbers, got {s!r}")
         model.points.append(R @ xyz + tt)
+    return n_pts
+
+
+def read_cao(
+    path: str | Path,
+    _T: NDArray[np.float64] | None = None,
+    _stack: tuple[str, ...] = (),
+    _model: CaoModel | None = None,
+) -> CaoModel:
+    """Parse a .cao file (V1, or V2 whose points carry two extra image coordinates) with its includes."""
+    p = Path(path).resolve()
+    src = str(path)
+    T = np.eye(4) if _T is None else _T
+    model = CaoModel() if _model is None else _model
+    try:
+        text = p.read_text()
+    except FileNotFoundError as exc:
+        raise TemplateError(f"{src}: .cao file not found") from exc
+    except UnicodeDecodeError as exc:
+        raise TemplateError(f"{src}: not a text .cao file ({exc})") from exc
+    rd = _Lines(text, src)
+    head = rd.next("the version header V1")
+    m = re.match(r"^V(\d+)", head)
+    if not m:
+        raise TemplateError(f"{src}: first line must be the format version 'V1', got {head!r}")
+    version = int(m.group(1))
+    if version not in (0, 1, 2):
+        raise FormatVersionError(f"{src}: .cao format version V{version} is not supported (V1 expected)")
+    _read_includes(rd, p, src, T, _stack, model)
+    base = len(model.points)
+    n_pts = _read_points(rd, src, T, model)
     n_local = n_pts
 
     def check(idx: list[int], what: str) -> list[int]:
@@ -283,7 +297,7 @@ def read_cao(
     return model
 
 
-def _newell(pts: NDArray) -> NDArray[np.float64]:
+def _newell(pts: NDArray[np.float64]) -> NDArray[np.float64]:
     n = np.zeros(3)
     for a, b in zip(pts, np.roll(pts, -1, axis=0)):
         n += np.array([(a[1] - b[1]) * (a[2] + b[2]), (a[2] - b[2]) * (a[0] + b[0]), (a[0] - b[0]) * (a[1] + b[1])])
@@ -296,7 +310,9 @@ def _plane_from_name(name: str) -> int:
     return int(m.group(1)) if m else -1
 
 
-def cao_to_segments(model: CaoModel) -> tuple[NDArray, NDArray, NDArray, dict[str, NDArray]]:
+def cao_to_segments(
+    model: CaoModel,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64], dict[str, NDArray[Any]]]:
     """Segments (M,2,3), face normals (M,2,3), plane ids (M,) and the triangulated faces of a parsed model."""
     xyz = model.xyz
     # merge coincident points (includes may repeat them)
@@ -306,7 +322,7 @@ def cao_to_segments(model: CaoModel) -> tuple[NDArray, NDArray, NDArray, dict[st
     edges: dict[tuple[int, int], dict[str, Any]] = {}
     tris: list[list[int]] = []
 
-    def add(i: int, j: int, normal: NDArray | None, pid: int) -> None:
+    def add(i: int, j: int, normal: NDArray[np.floating[Any]] | None, pid: int) -> None:
         a, b = int(inv[i]), int(inv[j])
         if a == b:
             return
@@ -342,7 +358,7 @@ def cao_to_segments(model: CaoModel) -> tuple[NDArray, NDArray, NDArray, dict[st
 
 def import_cao(
     path: str | Path,
-    cMo: NDArray | None = None,
+    cMo: NDArray[np.float64] | None = None,
     camera: dict[str, Any] | None = None,
     origin: ArrayLike | None = None,
 ) -> EdgeTemplate:
@@ -366,13 +382,13 @@ def import_cao(
             "n_faces": len(model.faces),
             "n_lines": len(model.lines),
         },
-        patches=dict(patches) if len(patches["faces"]) else None,  # type: ignore[arg-type]
+        patches=dict(patches) if len(patches["faces"]) else None,
     )
 
 
 def _closed_loops(
     t: EdgeTemplate, tol: float = 1e-7
-) -> tuple[NDArray, NDArray, list[tuple[list[int], int]], list[tuple[int, int, int]]]:
+) -> tuple[NDArray[np.float64], NDArray[np.int64], list[tuple[list[int], int]], list[tuple[int, int, int]]]:
     """Unique points, per-segment point ids, closed same-plane loops (point ids, plane id) and leftover lines."""
     pts = t.segments.reshape(-1, 3)
     key = np.round(pts / tol).astype(np.int64)

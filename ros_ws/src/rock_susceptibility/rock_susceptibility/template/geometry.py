@@ -8,6 +8,7 @@ right-hand rule).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,7 +25,7 @@ __all__ = [
 ]
 
 
-def face_normals(vertices: NDArray, faces: NDArray) -> NDArray[np.float64]:
+def face_normals(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
     """Unit outward normals (F, 3) of triangles (right-hand rule); degenerate faces get (0, 0, 0)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
@@ -34,7 +35,7 @@ def face_normals(vertices: NDArray, faces: NDArray) -> NDArray[np.float64]:
 
 
 def weld_vertices(
-    vertices: NDArray, faces: NDArray, tol: float = 1e-6
+    vertices: NDArray[np.float64], faces: NDArray[np.int64], tol: float = 1e-6
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Merge vertices closer than ``tol`` [m] (grid rounding); faces keep their order.
 
@@ -59,10 +60,10 @@ class MeshTopology:
     edges: NDArray[np.int64]
     edge_faces: NDArray[np.int64]
     face_edges: NDArray[np.int64]
-    normals: NDArray[np.float64]
+    normals: NDArray[np.floating[Any]]
 
     @classmethod
-    def from_mesh(cls, vertices: NDArray, faces: NDArray) -> MeshTopology:
+    def from_mesh(cls, vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> MeshTopology:
         f = np.asarray(faces, dtype=np.int64)
         nf = len(f)
         half = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)
@@ -195,16 +196,16 @@ def point_segment_distance(points: ArrayLike, a: ArrayLike, b: ArrayLike) -> NDA
     t = np.einsum("...i,...i->...", p - a, ab) / np.where(denom > 0, denom, 1.0)
     t = np.clip(np.where(denom > 0, t, 0.0), 0.0, 1.0)
     proj = a + t[..., None] * ab
-    return np.linalg.norm(p - proj, axis=-1)
+    return np.asarray(np.linalg.norm(p - proj, axis=-1), dtype=np.float64)
 
 
-def polyline_to_segments(points: NDArray) -> NDArray[np.float64]:
+def polyline_to_segments(points: NDArray[np.float64]) -> NDArray[np.float64]:
     """Consecutive point pairs (N-1, 2, D) of a polyline (N, D)."""
     p = np.asarray(points, dtype=np.float64)
     return np.stack([p[:-1], p[1:]], axis=1)
 
 
-def sample_segments(segments: NDArray, step: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def sample_segments(segments: NDArray[np.float64], step: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Points along segments (M, 2, D) about every ``step`` [m] and the length each point stands for."""
     s = np.asarray(segments, dtype=np.float64)
     if len(s) == 0:

@@ -114,7 +114,7 @@ class EdgeTemplate:
     camera: dict[str, Any] = field(default_factory=_default_camera)
     origin: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     params: dict[str, Any] = field(default_factory=dict)
-    patches: dict[str, NDArray] | None = None
+    patches: dict[str, NDArray[Any]] | None = None
 
     def __post_init__(self) -> None:
         self.kind = str(self.kind).upper()
@@ -176,6 +176,7 @@ class EdgeTemplate:
 
     def pinhole_camera(self) -> Any:
         """The design camera as ``rock_msgs_py.camera.PinholeCamera``."""
+        # lazy: rock_msgs_py.camera loads ROS message packages, which the template format does not need
         from rock_msgs_py.camera import PinholeCamera
 
         c = self.camera
@@ -184,7 +185,7 @@ class EdgeTemplate:
 
 def edge_lengths(t: EdgeTemplate) -> NDArray[np.float64]:
     """Length of every segment (M,) [m]."""
-    return np.linalg.norm(t.segments[:, 1] - t.segments[:, 0], axis=1)
+    return np.asarray(np.linalg.norm(t.segments[:, 1] - t.segments[:, 0], axis=1), dtype=np.float64)
 
 
 def template_line_list(t: EdgeTemplate) -> NDArray[np.float64]:
@@ -255,7 +256,7 @@ def _resolve(path: str | Path) -> Path:
     return p / TEMPLATE_FILENAME if p.is_dir() else p
 
 
-def _nan_to_none(a: NDArray) -> list:
+def _nan_to_none(a: NDArray[np.float64]) -> list[Any]:
     return [[[None if not math.isfinite(v) else float(v) for v in side] for side in seg] for seg in a.tolist()]
 
 
@@ -304,7 +305,7 @@ def save_template(t: EdgeTemplate, path: str | Path) -> Path:
     return p
 
 
-def _array(doc: dict, key: str, p: Path, dtype: Any) -> NDArray:
+def _array(doc: dict[str, Any], key: str, p: Path, dtype: Any) -> NDArray[Any]:
     if key not in doc:
         raise TemplateError(f"{p}: template lacks the field {key!r}; rebuild it with `rockar prepare template`")
     try:

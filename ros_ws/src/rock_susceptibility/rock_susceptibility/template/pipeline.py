@@ -85,7 +85,7 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
-def _merge(base: dict, over: dict) -> dict:
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(base)
     for k, v in (over or {}).items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
@@ -95,7 +95,7 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def load_config(config: str | Path | dict | None) -> dict[str, Any]:
+def load_config(config: str | Path | dict[str, Any] | None) -> dict[str, Any]:
     """template.yaml (format_version 1) merged over :data:`DEFAULTS`; a dict is merged the same way."""
     if config is None:
         return copy.deepcopy(DEFAULTS)

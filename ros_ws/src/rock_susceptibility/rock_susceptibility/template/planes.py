@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from rock_msgs_py.errors import FormatVersionError
+from rock_susceptibility.cloud_io import read_cloud
 from rock_susceptibility.template.model import TemplateError
 
 __all__ = [
@@ -44,7 +45,7 @@ class StructuralPlane:
     id: int
     set_id: str
     centroid: NDArray[np.float64]
-    normal: NDArray[np.float64]
+    normal: NDArray[np.floating[Any]]
     points: int = 0
     area_m2: float = 0.0
     dominant: bool | None = None
@@ -60,7 +61,7 @@ class StructuralPlane:
 def load_planes(
     joint_sets_path: str | Path,
     segmented_cloud: str | Path | None = None,
-    mesh_origin: NDArray | None = None,
+    mesh_origin: NDArray[np.float64] | None = None,
 ) -> list[StructuralPlane]:
     """Planes from ``joint_sets.json`` (format_version 1), with cluster points from the segmented cloud if given.
 
@@ -102,8 +103,6 @@ def load_planes(
             )
         )
     if segmented_cloud is not None:
-        from rock_susceptibility.cloud_io import read_cloud
-
         cloud = read_cloud(segmented_cloud)
         if "plane_id" not in cloud.fields:
             raise TemplateError(
@@ -208,9 +207,9 @@ def select_dominant(
 
 
 def assign_faces(
-    vertices: NDArray,
-    faces: NDArray,
-    normals: NDArray,
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    normals: NDArray[np.floating[Any]],
     planes: list[StructuralPlane],
     dist_tol: float = 0.05,
     angle_tol_deg: float = 20.0,
@@ -266,9 +265,9 @@ def assign_faces(
 def grow_patches(
     face_plane: NDArray[np.int64],
     edge_faces: NDArray[np.int64],
-    vertices: NDArray,
-    faces: NDArray,
-    normals: NDArray,
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    normals: NDArray[np.floating[Any]],
     planes: list[StructuralPlane],
     max_dist_m: float = 0.4,
     smooth_deg: float = 10.0,

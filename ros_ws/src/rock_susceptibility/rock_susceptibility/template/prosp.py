@@ -64,12 +64,12 @@ class EdgeSet:
 
 
 def faces_in_view(
-    vertices: NDArray,
-    faces: NDArray,
-    K: NDArray,
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    K: NDArray[np.float64],
     width: int,
     height: int,
-    T_slope_camera: NDArray,
+    T_slope_camera: NDArray[np.float64],
     margin_px: float = 0.0,
 ) -> NDArray[np.bool_]:
     """(F,) True for faces whose centroid projects inside the image (in front of the camera)."""
@@ -90,7 +90,13 @@ def _majority(flags: NDArray[np.bool_], window: int, closed: bool) -> NDArray[np
     return avg > 0.5
 
 
-def _snap(points: NDArray, n_p: NDArray, d_p: float, n_o: NDArray, c_o: NDArray) -> NDArray:
+def _snap(
+    points: NDArray[np.float64],
+    n_p: NDArray[np.floating[Any]],
+    d_p: float,
+    n_o: NDArray[np.float64],
+    c_o: NDArray[np.float64],
+) -> NDArray[np.float64]:
     """Project points (N, 3) onto the line of planes (n_p, d_p) and (n_o (N, 3), through c_o (N, 3))."""
     d_o = np.einsum("ij,ij->i", n_o, c_o)
     out = points.copy()
@@ -105,14 +111,14 @@ def _snap(points: NDArray, n_p: NDArray, d_p: float, n_o: NDArray, c_o: NDArray)
 
 
 def patch_contours(
-    vertices: NDArray,
-    faces: NDArray,
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
     topo: MeshTopology,
     in_patch: NDArray[np.bool_],
     same_plane: NDArray[np.bool_],
     plane: StructuralPlane,
     params: ContourParams,
-) -> tuple[list[NDArray], list[NDArray]]:
+) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
     """Sharp contour polylines of one patch: per polyline the 3-D points (N, 3) and outside normals (N-1, 3)."""
     bnd, io = topo.patch_boundary(in_patch)
     if len(bnd) == 0:
@@ -126,8 +132,8 @@ def patch_contours(
     edge_vs = topo.edges[bnd]
     # chain all boundary edges of the patch so that the majority filter runs along the contour
     key = {tuple(e): i for i, e in enumerate(edge_vs.tolist())}
-    polylines: list[NDArray] = []
-    normals_out: list[NDArray] = []
+    polylines: list[NDArray[np.float64]] = []
+    normals_out: list[NDArray[np.float64]] = []
     d_p = float(plane.normal @ plane.centroid)
     cent = vertices[faces].mean(axis=1)
     for path in chain_edges(edge_vs):
@@ -180,16 +186,16 @@ def patch_contours(
 
 
 def extract_prosp(
-    vertices: NDArray,
-    faces: NDArray,
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
     topo: MeshTopology,
     face_plane: NDArray[np.int64],
     planes: dict[int, StructuralPlane],
     prominent_ids: list[int],
-    K: NDArray,
+    K: NDArray[np.float64],
     width: int,
     height: int,
-    T_slope_camera: NDArray,
+    T_slope_camera: NDArray[np.float64],
     params: ContourParams,
 ) -> EdgeSet:
     """Pro-SP edges of the prominent planes in the chosen view."""

@@ -17,13 +17,17 @@ from rock_susceptibility.template.views import MeshView, project_points
 __all__ = ["draw_template", "edge_gradient_support", "write_report"]
 
 
-def _png(path: Path, rgb: NDArray) -> None:
+def _png(path: Path, rgb: NDArray[np.uint8]) -> None:
     cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
 
 
 def draw_template(
-    rgb: NDArray, t: EdgeTemplate, K: NDArray, T_slope_camera: NDArray, colour_by_plane: bool = True
-) -> NDArray:
+    rgb: NDArray[np.uint8],
+    t: EdgeTemplate,
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
+    colour_by_plane: bool = True,
+) -> NDArray[np.uint8]:
     """The template's segments projected (no distortion) over an RGB image of size matching ``K``."""
     out = rgb.copy()
     if len(t) == 0:
@@ -45,10 +49,10 @@ def draw_template(
 
 def edge_gradient_support(
     t: EdgeTemplate,
-    rgb: NDArray,
-    depth: NDArray,
-    K: NDArray,
-    T_slope_camera: NDArray,
+    rgb: NDArray[np.uint8],
+    depth: NDArray[np.floating[Any]],
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
     radius_px: float = 2.0,
     canny: tuple[int, int] = (40, 110),
     blur_px: int = 3,
@@ -65,7 +69,7 @@ def edge_gradient_support(
     return (float(sup.sum()) / total if total > 0 else 0.0), total
 
 
-def _fmt_pose(T: NDArray) -> str:
+def _fmt_pose(T: NDArray[np.float64]) -> str:
     rows = ["    " + "  ".join(f"{x:+9.4f}" for x in r) for r in T]
     return "\n".join(rows)
 

@@ -32,7 +32,7 @@ class TIR:
     its ``center``, and the observer's level camera facing it (``T_slope_camera`` at path position 0.0 m)."""
 
     corners: NDArray[np.float64]
-    normal: NDArray[np.float64]
+    normal: NDArray[np.floating[Any]]
     center: NDArray[np.float64]
     T_slope_camera: NDArray[np.float64]
     distance_m: float
@@ -73,7 +73,9 @@ def main_slope_plane(vertices: ArrayLike, faces: ArrayLike) -> tuple[NDArray[np.
     return c, n
 
 
-def _observer_pose(center: NDArray, normal: NDArray, distance: float) -> NDArray[np.float64]:
+def _observer_pose(
+    center: NDArray[np.float64], normal: NDArray[np.floating[Any]], distance: float
+) -> NDArray[np.float64]:
     nh = normal.copy()
     nh[2] = 0.0
     if np.linalg.norm(nh) < 1e-6:

@@ -31,8 +31,9 @@ prominent planes, figure 11a, over one dominant plane, 11c), and falls with clut
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
@@ -55,6 +56,8 @@ __all__ = [
 ]
 
 _OFFSETS = [(-2, 0), (2, 0), (0, -2), (0, 2), (-2, -2), (2, 2), (-2, 2), (2, -2)]
+
+ScalarT = TypeVar("ScalarT", bound=np.generic)
 
 
 @dataclass
@@ -124,7 +127,7 @@ class VgsiResult:
 
     views: list[ViewScore]
     best: int
-    images: list[dict[str, NDArray]] = field(default_factory=list)
+    images: list[dict[str, NDArray[np.float64]]] = field(default_factory=list)
 
     @property
     def chosen(self) -> ViewScore:
@@ -153,7 +156,7 @@ def set_colour(set_index: int) -> tuple[int, int, int]:
     return _SET_COLOURS[(max(int(set_index), 1) - 1) % len(_SET_COLOURS)]
 
 
-def _shift(a: NDArray, dy: int, dx: int, fill: Any) -> NDArray:
+def _shift(a: NDArray[ScalarT], dy: int, dx: int, fill: Any) -> NDArray[ScalarT]:
     out = np.empty_like(a)
     out[...] = fill
     h, w = a.shape[:2]
@@ -163,7 +166,9 @@ def _shift(a: NDArray, dy: int, dx: int, fill: Any) -> NDArray:
     return out
 
 
-def sharpness_map(depth: NDArray, normal_img: NDArray, crease_deg: float, laplace_m: float) -> NDArray[np.bool_]:
+def sharpness_map(
+    depth: NDArray[np.floating[Any]], normal_img: NDArray[np.floating[Any]], crease_deg: float, laplace_m: float
+) -> NDArray[np.bool_]:
     """Pixels (H, W) within 2 px of a crease or a depth discontinuity (the paper's two thresholds).
 
     Crease: the face normal changes by ≥ ``crease_deg`` to a pixel 2 px away.  Depth discontinuity:
@@ -190,19 +195,15 @@ def sharpness_map(depth: NDArray, normal_img: NDArray, crease_deg: float, laplac
     return sharp
 
 
-def analyse_view(
+def _view_maps(
     view: ViewRender,
     face_plane: NDArray[np.int64],
     face_normals: NDArray[np.float64],
-    planes: dict[int, StructuralPlane],
-    K: NDArray,
-    T_slope_camera: NDArray,
     params: VgsiParams,
-    position_m: float = 0.0,
-) -> tuple[ViewScore, dict[str, NDArray]]:
-    """Score one rendered view (``K`` is the intrinsics of the rendered image)."""
+    sup_px: float,
+) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per pixel (H, W): Canny edges, plane label (-2 sky, -1 no plane), sharp, edge-supported, plane boundary."""
     h, w = view.face_id.shape
-    scale = params.render_scale
     gray = cv2.cvtColor(view.rgb, cv2.COLOR_RGB2GRAY)
     if params.blur_px > 1:
         k = int(params.blur_px) | 1
@@ -215,7 +216,6 @@ def analyse_view(
     normal_img = np.zeros((h, w, 3))
     normal_img[hit] = face_normals[fid[hit]]
     sharp = sharpness_map(view.depth, normal_img, params.crease_deg, params.laplace_mm / 1000.0)
-    sup_px = max(1.0, params.support_px * scale)
     dist_to_edge = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 3)
     supported = dist_to_edge <= sup_px
     # boundary pixels: label differs from a 4-neighbour
@@ -223,8 +223,41 @@ def analyse_view(
     for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
         diff |= _shift(label, dy, dx, -99) != label
     diff[0, :] = diff[-1, :] = diff[:, 0] = diff[:, -1] = False  # image frame is not a boundary
+    return edges, label, sharp, supported, diff
+
+
+def _view_cosine(
+    mask: NDArray[np.bool_],
+    depth: NDArray[np.floating[Any]],
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
+    normal: NDArray[np.floating[Any]],
+) -> float:
+    """|cos| of the angle between the plane normal and the ray to the plane's visible pixels (≤ 200 sampled)."""
+    vv, uu = np.nonzero(mask)
+    sel = np.linspace(0, len(vv) - 1, min(len(vv), 200)).astype(int)
+    zz = depth[vv[sel], uu[sel]]
+    pts_c = np.stack([(uu[sel] - K[0, 2]) / K[0, 0] * zz, (vv[sel] - K[1, 2]) / K[1, 1] * zz, zz], axis=1)
+    pts_s = pts_c @ T_slope_camera[:3, :3].T + T_slope_camera[:3, 3]
+    ray = pts_s.mean(axis=0) - T_slope_camera[:3, 3]
+    return abs(float(ray @ normal)) / max(float(np.linalg.norm(ray)), 1e-9)
+
+
+def analyse_view(
+    view: ViewRender,
+    face_plane: NDArray[np.int64],
+    face_normals: NDArray[np.float64],
+    planes: dict[int, StructuralPlane],
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
+    params: VgsiParams,
+    position_m: float = 0.0,
+) -> tuple[ViewScore, dict[str, NDArray[Any]]]:
+    """Score one rendered view (``K`` is the intrinsics of the rendered image)."""
+    h, w = view.face_id.shape
+    sup_px = max(1.0, params.support_px * params.render_scale)
+    edges, label, sharp, supported, diff = _view_maps(view, face_plane, face_normals, params, sup_px)
     min_px = max(20, int(params.min_plane_frac * h * w))
-    cam_c = T_slope_camera[:3, 3]
     cos_graze = np.cos(np.radians(params.max_view_angle_deg))
     plane_scores: list[PlaneScore] = []
     ids, counts = np.unique(label[label >= 0], return_counts=True)
@@ -238,14 +271,7 @@ def analyse_view(
         mask = label == pid
         bnd = mask & diff
         nb = int(bnd.sum())
-        # view angle from the camera to the visible part of the plane
-        vv, uu = np.nonzero(mask)
-        sel = np.linspace(0, len(vv) - 1, min(len(vv), 200)).astype(int)
-        zz = view.depth[vv[sel], uu[sel]]
-        pts_c = np.stack([(uu[sel] - K[0, 2]) / K[0, 0] * zz, (vv[sel] - K[1, 2]) / K[1, 1] * zz, zz], axis=1)
-        pts_s = pts_c @ T_slope_camera[:3, :3].T + T_slope_camera[:3, 3]
-        ray = pts_s.mean(axis=0) - cam_c
-        cosv = abs(float(ray @ pl.normal)) / max(float(np.linalg.norm(ray)), 1e-9)
+        cosv = _view_cosine(mask, view.depth, K, T_slope_camera, pl.normal)
         view_angle = float(np.degrees(np.arccos(np.clip(cosv, 0.0, 1.0))))
         sup_b = bnd & supported
         sharp_b = bnd & sharp
@@ -304,11 +330,11 @@ def analyse_view(
 
 
 def segment_gradient_support(
-    segments: NDArray,
-    rgb: NDArray,
-    depth: NDArray,
-    K: NDArray,
-    T_slope_camera: NDArray,
+    segments: NDArray[np.float64],
+    rgb: NDArray[np.uint8],
+    depth: NDArray[np.floating[Any]],
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
     radius_px: float = 2.0,
     canny: tuple[int, int] = (40, 110),
     blur_px: int = 3,
@@ -351,7 +377,7 @@ def segment_gradient_support(
 
 
 def compose_synthetic(
-    images: dict[str, NDArray],
+    images: dict[str, NDArray[np.float64]],
     vs: ViewScore,
     planes: dict[int, StructuralPlane],
     numbering: dict[int, int],
@@ -400,19 +426,17 @@ def sweep(
     mesh_view: MeshView,
     face_plane: NDArray[np.int64],
     planes: dict[int, StructuralPlane],
-    K: NDArray,
+    K: NDArray[np.float64],
     width: int,
     height: int,
-    positions: NDArray,
-    poses: list[NDArray],
+    positions: NDArray[np.float64],
+    poses: list[NDArray[np.float64]],
     params: VgsiParams,
     keep_images: bool = True,
     progress: bool = True,
     sun_dir: Any = None,
 ) -> VgsiResult:
     """Render and score every position; the best is the highest score (ties: nearest the midpoint)."""
-    import time
-
     s = params.render_scale
     Ks = np.asarray(K, dtype=np.float64).copy()
     Ks[:2] *= s
@@ -420,7 +444,7 @@ def sweep(
     Ks[1, 2] = (K[1, 2] + 0.5) * s - 0.5
     ws, hs = max(16, int(round(width * s))), max(16, int(round(height * s)))
     views: list[ViewScore] = []
-    images: list[dict[str, NDArray]] = []
+    images: list[dict[str, NDArray[np.float64]]] = []
     kw = {} if sun_dir is None else {"sun_dir": sun_dir}
     for pos, T in tqdm(list(zip(positions, poses)), desc="VGSI", unit="pos", disable=not progress, leave=False):
         t0 = time.perf_counter()

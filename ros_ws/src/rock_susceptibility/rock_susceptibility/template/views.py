@@ -47,7 +47,7 @@ def horizontal_pose(position: ArrayLike, forward: ArrayLike) -> NDArray[np.float
 
 
 def project_points(
-    points_slope: ArrayLike, T_slope_camera: NDArray, K: NDArray
+    points_slope: ArrayLike, T_slope_camera: NDArray[np.float64], K: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Pinhole projection (no distortion) of slope-frame points (N, 3): pixels (N, 2) and z-depth (N,) [m]."""
     p = np.asarray(points_slope, dtype=np.float64).reshape(-1, 3)
@@ -82,9 +82,9 @@ class MeshView:
         self,
         vertices: ArrayLike,
         faces: ArrayLike,
-        texture: NDArray | None = None,
-        uv: NDArray | None = None,
-        vertex_colors: NDArray | None = None,
+        texture: NDArray[np.uint8] | None = None,
+        uv: NDArray[np.float64] | None = None,
+        vertex_colors: NDArray[np.uint8] | None = None,
         prefer_site_renderer: bool = True,
     ) -> None:
         self.vertices = np.asarray(vertices, dtype=np.float64)
@@ -101,13 +101,15 @@ class MeshView:
             self.texture, self.uv = None, None
         self.vertex_colors = vertex_colors if vertex_colors is not None and np.size(vertex_colors) > 0 else None
         self.normals = face_normals(self.vertices, self.faces)
-        self._scene = None
+        self._scene: Any = None
         self._site_renderer = None
         self.colour_source = (
             "texture" if self.texture is not None else "vertex colours" if self.vertex_colors is not None else "flat"
         )
         if prefer_site_renderer and self.colour_source != "flat":
             try:
+                # lazy: the simulator's renderer is optional here (the ImportError below falls back); issue 27
+                # moves the renderer out of the simulator
                 from rock_susceptibility.sim.render import SiteRenderer
 
                 uv_corners = None
@@ -124,21 +126,24 @@ class MeshView:
                 self._site_renderer = None
 
     # -- geometry ray cast -------------------------------------------------------
-    def _raycast_scene(self):
+    def _raycast_scene(self) -> Any:  # an open3d RaycastingScene (open3d is untyped)
         if self._scene is None:
+            # lazy (measured): open3d takes 1.6 s to import; only ray casting needs it
             import open3d as o3d
 
             scene = o3d.t.geometry.RaycastingScene()
             scene.add_triangles(
-                o3d.core.Tensor(self.vertices.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32))
+                o3d.core.Tensor(self.vertices.astype(np.float32)),  # type: ignore[call-overload]
+                o3d.core.Tensor(self.faces.astype(np.uint32)),  # type: ignore[call-overload]
             )
             self._scene = scene
         return self._scene
 
     def raycast(
-        self, K: NDArray, width: int, height: int, T_slope_camera: NDArray
+        self, K: NDArray[np.float64], width: int, height: int, T_slope_camera: NDArray[np.float64]
     ) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.float32]]:
         """Z-depth (H, W) [m], face id (H, W) and barycentric (u, v) (H, W, 2) by ray casting (no distortion)."""
+        # lazy (measured): open3d takes 1.6 s to import; only ray casting needs it
         import open3d as o3d
 
         u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
@@ -157,7 +162,7 @@ class MeshView:
         fid = np.where(miss, -1, fid).astype(np.int32)
         return depth, fid, bary
 
-    def _colour(self, fid: NDArray, bary: NDArray) -> NDArray[np.float64]:
+    def _colour(self, fid: NDArray[np.signedinteger[Any]], bary: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
         hit = fid >= 0
         out = np.full(fid.shape + (3,), 0.55)
         f = fid[hit]
@@ -180,10 +185,10 @@ class MeshView:
 
     def render(
         self,
-        K: NDArray,
+        K: NDArray[np.float64],
         width: int,
         height: int,
-        T_slope_camera: NDArray,
+        T_slope_camera: NDArray[np.float64],
         sun_dir: ArrayLike | None = None,
         rng: np.random.Generator | None = None,
     ) -> ViewRender:
