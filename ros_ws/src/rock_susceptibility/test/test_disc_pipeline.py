@@ -12,6 +12,7 @@ import pytest
 from rock_msgs_py.errors import ConfigError, FormatVersionError
 from rock_susceptibility.cloud_io import PointCloudData, read_cloud, write_ply
 from rock_susceptibility.discontinuities import DiscontinuityConfig, load_joint_sets, run_pipeline, write_outputs
+from rock_susceptibility.discontinuities import pipeline as stages
 from rock_susceptibility.discontinuities.outputs import JointSetsError
 from rock_susceptibility.discontinuities.synth import patch_cloud
 from rock_susceptibility.orientation import angle_diff_deg
@@ -99,6 +100,32 @@ def test_deterministic() -> None:
     np.testing.assert_array_equal(a.set_labels, b.set_labels)
     np.testing.assert_array_equal(a.plane_labels, b.plane_labels)
     assert [s.dip_deg for s in a.joint_sets] == [s.dip_deg for s in b.joint_sets]
+
+
+def test_stages_run_one_by_one_give_the_pipeline_result() -> None:
+    pc = patch_cloud(SETS[:2], planes_per_set=5, seed=14)
+    cfg = DiscontinuityConfig(dominant_min_points=300)
+    whole = run_pipeline(PointCloudData(pc.xyz), cfg)
+    cloud = stages.subsample_stage(PointCloudData(pc.xyz), cfg)
+    lp = stages.local_planes_stage(cloud, cfg)
+    sets = stages.sets_stage(cloud, lp, cfg)
+    assert sets.set_labels.shape == (len(cloud),) and sets.slope_face_mask.dtype == bool
+    planes = stages.planes_stage(cloud, lp, sets, cfg)
+    joint_sets = stages.statistics_stage(lp, sets.detection, planes, cfg)
+    np.testing.assert_array_equal(planes.set_labels, whole.set_labels)
+    np.testing.assert_array_equal(planes.plane_labels, whole.plane_labels)
+    assert len(joint_sets) == len(whole.joint_sets) == 2
+    for a, b in zip(joint_sets, whole.joint_sets):
+        np.testing.assert_array_equal(a.axis, b.axis)
+        assert (a.id, a.points, a.planes, a.fisher_k, a.spacing_m) == (
+            b.id,
+            b.points,
+            b.planes,
+            b.fisher_k,
+            b.spacing_m,
+        )
+    assert [p.points for p in planes.planes] == [p.points for p in whole.planes]
+    assert planes.eps_m == whole.eps_m and planes.rejected_sets == whole.rejected_sets
 
 
 def test_config_validation(tmp_path: Path) -> None:
