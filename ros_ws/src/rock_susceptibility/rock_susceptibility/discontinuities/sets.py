@@ -13,6 +13,7 @@ approximate orientations ``seeds`` (dip, dip direction).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +23,8 @@ from rock_msgs_py.errors import ConfigError
 
 from ..orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 from .kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere, find_peaks
+
+Vec = NDArray[np.float64]
 
 
 @dataclass
@@ -41,13 +44,15 @@ class SetDetection:
     slope_face: NDArray[np.float64] | None = None
 
 
-def _up(v: NDArray) -> NDArray:
+def _up(v: NDArray[np.float64]) -> NDArray[np.float64]:
     v = np.asarray(v, dtype=np.float64)
     v = v / np.linalg.norm(v, axis=-1, keepdims=True)
     return np.where(v[..., 2:3] < 0, -v, v)
 
 
-def assign_to_sets(normals: NDArray, axes: NDArray, cone_deg: float = 30.0, chunk: int = 1_000_000) -> NDArray:
+def assign_to_sets(
+    normals: NDArray[np.floating[Any]], axes: NDArray[np.float64], cone_deg: float = 30.0, chunk: int = 1_000_000
+) -> NDArray[np.int32]:
     """Index of the nearest set axis (axial angle) for each normal, or -1 when none lies within ``cone_deg``.
 
     Args:
@@ -72,7 +77,7 @@ def assign_to_sets(normals: NDArray, axes: NDArray, cone_deg: float = 30.0, chun
     return out
 
 
-def axial_mean(normals: NDArray) -> NDArray:
+def axial_mean(normals: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
     """Principal axis (upward) of the scatter matrix of axial unit vectors (N, 3)."""
     v = np.asarray(normals, dtype=np.float64)
     t = v.T @ v
@@ -81,10 +86,10 @@ def axial_mean(normals: NDArray) -> NDArray:
 
 
 def merge_close_sets(
-    normals: NDArray,
-    axes: NDArray,
+    normals: NDArray[np.floating[Any]],
+    axes: NDArray[np.float64],
     min_separation_deg: float,
-    competitors: NDArray | None = None,
+    competitors: NDArray[np.float64] | None = None,
     cone_deg: float = 30.0,
 ) -> tuple[NDArray[np.float64], list[list[int]]]:
     """Enforce the minimum separation between set axes after they were refined (mixture fit).
@@ -123,7 +128,7 @@ def merge_close_sets(
     return np.array(out).reshape(-1, 3), groups
 
 
-def fisher_k(normals: NDArray, axis: NDArray) -> float:
+def fisher_k(normals: NDArray[np.floating[Any]], axis: NDArray[np.float64]) -> float:
     """Fisher concentration K = (N − 1) / (N − R) of normals (N, 3), each signed towards ``axis``."""
     v = np.asarray(normals, dtype=np.float64)
     n = len(v)
@@ -136,7 +141,7 @@ def fisher_k(normals: NDArray, axis: NDArray) -> float:
 
 
 def detect_sets(
-    normals: NDArray,
+    normals: NDArray[np.floating[Any]],
     *,
     kappa: float = 400.0,
     grid_points: int = 12000,
@@ -147,12 +152,12 @@ def detect_sets(
     n_sets: int | None = None,
     seeds: list[tuple[float, float]] | None = None,
     refine_cone_deg: float = 10.0,
-    slope_axis: NDArray | None = None,
+    slope_axis: NDArray[np.float64] | None = None,
     slope_face_max_deg: float = 8.0,
     slope_exclusion_deg: float = 5.0,
     face_shoulder_deg: float = 0.0,
     face_shoulder_min_excess: float = 0.5,
-    face_axis: NDArray | None = None,
+    face_axis: NDArray[np.float64] | None = None,
 ) -> SetDetection:
     """Principal orientations of the joint sets from the coplanar points' normals.
 
@@ -189,17 +194,49 @@ def detect_sets(
     binned = BinnedPoles(v)
     if seeds:
         start = [dip_dipdir_to_normal(d, a) for d, a in seeds]
-        axes = [_up(binned.mean_shift(s, kappa, refine_cone_deg)) for s in start]
-        axes_arr = np.array(axes)
-        dens = binned.density(axes_arr, kappa)
-        return SetDetection(axes_arr, dens, binned)
+        axes_arr = np.array([_up(binned.mean_shift(s, kappa, refine_cone_deg)) for s in start])
+        return SetDetection(axes_arr, binned.density(axes_arr, kappa), binned)
     grid = fibonacci_hemisphere(grid_points)
     dens_grid = binned.density(grid, kappa)
     limit = n_sets if n_sets is not None else max_sets
     if limit < 1:
         raise ConfigError(f"detect_sets: n_sets/max_sets must be ≥ 1, got {limit}")
+    mode_arr, mode_dens = _density_modes(binned, grid, dens_grid, kappa, refine_cone_deg, limit)
+    face = None
+    if slope_axis is not None and len(mode_arr):
+        face, mode_arr, mode_dens = _separate_slope_face(
+            mode_arr, mode_dens, np.asarray(slope_axis, dtype=np.float64), slope_face_max_deg, slope_exclusion_deg
+        )
+        if face is not None and face_shoulder_deg > 0:
+            mirror_axis = face if face_axis is None else _up(np.asarray(face_axis, dtype=np.float64))
+            extra = face_shoulder_modes(
+                grid, dens_grid, mirror_axis, slope_face_max_deg, face_shoulder_deg, face_shoulder_min_excess
+            )
+            if len(extra):
+                mode_arr = np.vstack([mode_arr, extra])
+                mode_dens = np.r_[mode_dens, binned.density(extra, kappa)]
+                order = np.argsort(-mode_dens, kind="stable")
+                mode_arr, mode_dens = mode_arr[order], mode_dens[order]
+    chosen: list[int] = []
+    for i in range(len(mode_arr)):  # non-maximum suppression, strongest first
+        if all(axial_angle_deg(mode_arr[i], mode_arr[j]) >= min_separation_deg for j in chosen):
+            chosen.append(i)
+        if len(chosen) >= limit:
+            break
+    competitors = np.zeros((0, 3)) if face is None else face[None, :]
+    axes_arr = _by_share(
+        v, mode_arr[chosen].reshape(-1, 3), competitors, cone_deg, min_share if n_sets is None else None
+    )
+    dens = binned.density(axes_arr, kappa) if len(axes_arr) else np.zeros(0)
+    return SetDetection(axes_arr, dens, binned, face)
+
+
+def _density_modes(
+    binned: BinnedPoles, grid: Vec, dens_grid: Vec, kappa: float, refine_cone_deg: float, limit: int
+) -> tuple[Vec, Vec]:
+    """Distinct density modes (mean shift from every grid maximum), strongest first, and their densities."""
     peaks = find_peaks(grid, dens_grid, 0.0, max_peaks=10 * max(limit, 10), neighbour_deg=3.0)
-    modes: list[NDArray] = []
+    modes: list[Vec] = []
     for p in peaks:  # strongest first; mean shift, drop duplicates that converge to the same mode
         m = _up(binned.mean_shift(grid[p], kappa, refine_cone_deg))
         if all(axial_angle_deg(m, o) >= 3.0 for o in modes):
@@ -207,56 +244,48 @@ def detect_sets(
     mode_arr = np.array(modes).reshape(-1, 3)
     mode_dens = binned.density(mode_arr, kappa) if len(mode_arr) else np.zeros(0)
     order = np.argsort(-mode_dens, kind="stable")
-    mode_arr, mode_dens = mode_arr[order], mode_dens[order]
-    face = None
-    if slope_axis is not None and len(mode_arr):
-        ang = axial_angle_deg(mode_arr, np.asarray(slope_axis, dtype=np.float64)[None, :])
-        best = int(np.argmin(ang))
-        if ang[best] <= slope_face_max_deg:
-            face = mode_arr[best]
-            keep_m = axial_angle_deg(mode_arr, face[None, :]) > slope_exclusion_deg
-            mode_arr, mode_dens = mode_arr[keep_m], mode_dens[keep_m]
-            if face_shoulder_deg > 0:
-                mirror_axis = face if face_axis is None else _up(np.asarray(face_axis, dtype=np.float64))
-                extra = face_shoulder_modes(
-                    grid, dens_grid, mirror_axis, slope_face_max_deg, face_shoulder_deg, face_shoulder_min_excess
-                )
-                if len(extra):
-                    mode_arr = np.vstack([mode_arr, extra])
-                    mode_dens = np.r_[mode_dens, binned.density(extra, kappa)]
-                    order = np.argsort(-mode_dens, kind="stable")
-                    mode_arr, mode_dens = mode_arr[order], mode_dens[order]
-    chosen: list[int] = []
-    for i in range(len(mode_arr)):
-        if all(axial_angle_deg(mode_arr[i], mode_arr[j]) >= min_separation_deg for j in chosen):
-            chosen.append(i)
-        if len(chosen) >= limit:
-            break
-    axes_arr = mode_arr[chosen].reshape(-1, 3)
-    competitors = np.zeros((0, 3)) if face is None else face[None, :]
+    return mode_arr[order], mode_dens[order]
 
-    def shares(ax: NDArray) -> NDArray:
+
+def _separate_slope_face(
+    mode_arr: Vec, mode_dens: Vec, slope_axis: Vec, max_deg: float, exclusion_deg: float
+) -> tuple[Vec | None, Vec, Vec]:
+    """The mode nearest ``slope_axis`` is the slope face if within ``max_deg``; modes within
+    ``exclusion_deg`` of it are dropped. Returns (face or None, modes, densities)."""
+    ang = axial_angle_deg(mode_arr, slope_axis[None, :])
+    best = int(np.argmin(ang))
+    if ang[best] > max_deg:
+        return None, mode_arr, mode_dens
+    face = mode_arr[best]
+    keep_m = axial_angle_deg(mode_arr, face[None, :]) > exclusion_deg
+    return face, mode_arr[keep_m], mode_dens[keep_m]
+
+
+def _by_share(v: Vec, axes: Vec, competitors: Vec, cone_deg: float, min_share: float | None) -> Vec:
+    """Set axes in order of decreasing share; with ``min_share``, the weakest set below it is dropped
+    repeatedly (its points may move to a neighbour)."""
+
+    def shares(ax: Vec) -> Vec:
         lab = assign_to_sets(v, np.vstack([ax, competitors]), cone_deg)
-        return np.bincount(lab[lab >= 0], minlength=len(ax) + len(competitors))[: len(ax)] / len(v)
+        counts = np.bincount(lab[lab >= 0], minlength=len(ax) + len(competitors))[: len(ax)]
+        return np.asarray(counts / len(v), dtype=np.float64)
 
-    if n_sets is None:
-        # iteratively drop the weakest set below min_share (its points may move to a neighbour)
-        while len(axes_arr):
-            sh = shares(axes_arr)
+    if min_share is not None:
+        while len(axes):
+            sh = shares(axes)
             worst = int(np.argmin(sh))
             if sh[worst] >= min_share:
                 break
-            axes_arr = np.delete(axes_arr, worst, axis=0)
-    if len(axes_arr):
-        axes_arr = axes_arr[np.argsort(-shares(axes_arr), kind="stable")]
-    dens = binned.density(axes_arr, kappa) if len(axes_arr) else np.zeros(0)
-    return SetDetection(axes_arr, dens, binned, face)
+            axes = np.delete(axes, worst, axis=0)
+    if len(axes):
+        axes = axes[np.argsort(-shares(axes), kind="stable")]
+    return axes
 
 
 def face_shoulder_modes(
-    grid: NDArray,
-    dens: NDArray,
-    face: NDArray,
+    grid: NDArray[np.float64],
+    dens: NDArray[np.float64],
+    face: NDArray[np.float64],
     min_deg: float,
     max_deg: float,
     min_excess: float = 0.5,
@@ -303,38 +332,7 @@ def face_shoulder_modes(
     return g[peaks].reshape(-1, 3) if peaks else np.zeros((0, 3))
 
 
-def trimmed_axial_mean(normals: NDArray, start: NDArray, cone_deg: float = 10.0, iters: int = 5) -> NDArray:
-    """Axial mean of the normals within ``cone_deg`` of the current estimate, iterated from ``start``.
-
-    A robust set orientation: the tails that a neighbouring set or the slope face push into the
-    assignment cone do not bias it.
-    """
-    v = np.asarray(normals, dtype=np.float64)
-    a = _up(np.asarray(start, dtype=np.float64))
-    cmin = np.cos(np.radians(cone_deg))
-    for _ in range(iters):
-        sel = np.abs(v @ a) >= cmin
-        if sel.sum() < 3:
-            break
-        new = axial_mean(v[sel])
-        if axial_angle_deg(new, a) < 1e-4:
-            a = new
-            break
-        a = new
-    return a
-
-
-def refine_set_axes(normals: NDArray, labels: NDArray, n_sets: int) -> NDArray:
-    """Axial mean orientation (S, 3) of the points assigned to each set (NaN rows for empty sets)."""
-    out = np.full((n_sets, 3), np.nan)
-    for s in range(n_sets):
-        sel = labels == s
-        if sel.any():
-            out[s] = axial_mean(normals[sel])
-    return out
-
-
-def set_orientation(axis: NDArray) -> tuple[float, float]:
+def set_orientation(axis: NDArray[np.float64]) -> tuple[float, float]:
     """(dip, dip direction) [deg] of a set axis."""
     d, a = normal_to_dip_dipdir(axis)
     return float(d), float(a)
@@ -353,20 +351,20 @@ class MixtureFit:
 
     axes: NDArray[np.float64]
     kappa: NDArray[np.float64]
-    weights: NDArray[np.float64]
+    weights: NDArray[np.floating[Any]]
     iterations: int
 
 
-def _log_axial_vmf(t: NDArray, kappa: float) -> NDArray:
+def _log_axial_vmf(t: NDArray[np.float64], kappa: float) -> NDArray[np.float64]:
     """log density of an axial vMF at |x·μ| = t (both lobes, normalised on the sphere)."""
     k = max(float(kappa), 1e-6)
     log_norm = np.log(k) - np.log(2.0 * np.pi) - np.log1p(-np.exp(-2.0 * k))
-    return log_norm + k * (t - 1.0) + np.log(0.5 * (1.0 + np.exp(-2.0 * k * t)))
+    return np.asarray(log_norm + k * (t - 1.0) + np.log(0.5 * (1.0 + np.exp(-2.0 * k * t))), dtype=np.float64)
 
 
 def fit_axial_mixture(
-    normals: NDArray,
-    axes_init: NDArray,
+    normals: NDArray[np.floating[Any]],
+    axes_init: NDArray[np.float64],
     *,
     kappa_init: float = 100.0,
     iters: int = 20,
@@ -454,7 +452,7 @@ class SetSupport:
     parallel_point_share: float = float("nan")
 
 
-def distinct_offsets(centroids: NDArray, normal: NDArray, coplanar_m: float) -> int:
+def distinct_offsets(centroids: NDArray[np.float64], normal: NDArray[np.floating[Any]], coplanar_m: float) -> int:
     """Number of distinct planes along ``normal``: plane centroids (P, 3) whose offsets n·c differ by at
     most ``coplanar_m`` [m] from the previous one (sorted) are pieces of one plane (0 when P = 0)."""
     c = np.asarray(centroids, dtype=np.float64).reshape(-1, 3)
@@ -464,7 +462,9 @@ def distinct_offsets(centroids: NDArray, normal: NDArray, coplanar_m: float) -> 
     return 1 + int(np.sum(np.diff(d) > coplanar_m))
 
 
-def parallel_group(normals: NDArray, points: NDArray, cone_deg: float) -> NDArray[np.bool_]:
+def parallel_group(
+    normals: NDArray[np.floating[Any]], points: NDArray[np.float64], cone_deg: float
+) -> NDArray[np.bool_]:
     """Largest group of sub-parallel planes: the planes within ``cone_deg`` of the plane that has most of them.
 
     Args:
@@ -485,24 +485,23 @@ def parallel_group(normals: NDArray, points: NDArray, cone_deg: float) -> NDArra
     cnt = close.sum(axis=1)
     pts = close.astype(np.float64) @ n
     best = int(np.lexsort((-pts, -cnt))[0])  # most planes, then most points
-    return close[best]
+    return np.asarray(close[best], dtype=np.bool_)
 
 
 def set_support(
-    plane_points: NDArray,
-    plane_normals: NDArray,
-    axis: NDArray,
+    plane_points: NDArray[np.float64],
+    plane_normals: NDArray[np.float64],
+    axis: NDArray[np.float64],
     *,
     min_effective_planes: float = 4.0,
     plane_cone_deg: float = 10.0,
-    min_concentrated_share: float = 0.0,
     min_plane_points: int = 100,
     parallel_cone_deg: float = 5.0,
     parallel_window_deg: float = 20.0,
     min_parallel_planes: int = 5,
     min_parallel_share: float = 0.35,
     min_parallel_point_share: float = 0.28,
-    plane_centroids: NDArray | None = None,
+    plane_centroids: NDArray[np.float64] | None = None,
     coplanar_m: float = 0.05,
 ) -> SetSupport:
     """Is a density peak a joint set?  A set is a *family of several sub-parallel planes*.
@@ -525,10 +524,9 @@ def set_support(
       ones are crumbs beside big planes oriented otherwise.  The group is centred on a plane, not on the
       axis, so a sub-vertical set whose planes fall on both sides of the vertical still counts its main
       group.
-    - **concentration** (off by default) — at least ``min_concentrated_share`` of the points of its planes
-      with ≥ ``min_plane_points`` points lie on planes whose own normal is within ``plane_cone_deg`` of the
-      set axis.  It passes a scatter whose density peak sits on its biggest planes, and rejects true sets
-      that share their cone with pieces of the slope face.
+
+    The share of plane points on planes within ``plane_cone_deg`` of the axis is reported
+    (``concentrated_share``), not tested.
 
     Args:
         plane_points: (P,) point count of each plane of the candidate.
@@ -570,9 +568,5 @@ def set_support(
     if min_parallel_point_share > 0 and par_pts < min_parallel_point_share:
         reasons.append(
             f"{family} holds {100 * par_pts:.0f} % of its plane points < {100 * min_parallel_point_share:.0f} %"
-        )
-    if min_concentrated_share > 0 and conc < min_concentrated_share:
-        reasons.append(
-            f"{100 * conc:.0f} % of plane points within {plane_cone_deg:g}° < {100 * min_concentrated_share:.0f} %"
         )
     return SetSupport(eff, conc, not reasons, "; ".join(reasons), g, par, par_pts)

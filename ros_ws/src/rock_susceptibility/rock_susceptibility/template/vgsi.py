@@ -31,16 +31,18 @@ prominent planes, figure 11a, over one dominant plane, 11c), and falls with clut
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from rock_susceptibility.template.geometry import sample_segments
 from rock_susceptibility.template.planes import StructuralPlane
-from rock_susceptibility.template.views import MeshView, ViewRender
+from rock_susceptibility.template.views import MeshView, ViewRender, project_points
 
 __all__ = [
     "PlaneScore",
@@ -54,6 +56,8 @@ __all__ = [
 ]
 
 _OFFSETS = [(-2, 0), (2, 0), (0, -2), (0, 2), (-2, -2), (2, 2), (-2, 2), (2, -2)]
+
+ScalarT = TypeVar("ScalarT", bound=np.generic)
 
 
 @dataclass
@@ -123,7 +127,7 @@ class VgsiResult:
 
     views: list[ViewScore]
     best: int
-    images: list[dict[str, NDArray]] = field(default_factory=list)
+    images: list[dict[str, NDArray[np.float64]]] = field(default_factory=list)
 
     @property
     def chosen(self) -> ViewScore:
@@ -152,7 +156,7 @@ def set_colour(set_index: int) -> tuple[int, int, int]:
     return _SET_COLOURS[(max(int(set_index), 1) - 1) % len(_SET_COLOURS)]
 
 
-def _shift(a: NDArray, dy: int, dx: int, fill: Any) -> NDArray:
+def _shift(a: NDArray[ScalarT], dy: int, dx: int, fill: Any) -> NDArray[ScalarT]:
     out = np.empty_like(a)
     out[...] = fill
     h, w = a.shape[:2]
@@ -162,7 +166,9 @@ def _shift(a: NDArray, dy: int, dx: int, fill: Any) -> NDArray:
     return out
 
 
-def sharpness_map(depth: NDArray, normal_img: NDArray, crease_deg: float, laplace_m: float) -> NDArray[np.bool_]:
+def sharpness_map(
+    depth: NDArray[np.floating[Any]], normal_img: NDArray[np.floating[Any]], crease_deg: float, laplace_m: float
+) -> NDArray[np.bool_]:
     """Pixels (H, W) within 2 px of a crease or a depth discontinuity (the paper's two thresholds).
 
     Crease: the face normal changes by ≥ ``crease_deg`` to a pixel 2 px away.  Depth discontinuity:
@@ -189,19 +195,15 @@ def sharpness_map(depth: NDArray, normal_img: NDArray, crease_deg: float, laplac
     return sharp
 
 
-def analyse_view(
+def _view_maps(
     view: ViewRender,
     face_plane: NDArray[np.int64],
     face_normals: NDArray[np.float64],
-    planes: dict[int, StructuralPlane],
-    K: NDArray,
-    T_slope_camera: NDArray,
     params: VgsiParams,
-    position_m: float = 0.0,
-) -> tuple[ViewScore, dict[str, NDArray]]:
-    """Score one rendered view (``K`` is the intrinsics of the rendered image)."""
+    sup_px: float,
+) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per pixel (H, W): Canny edges, plane label (-2 sky, -1 no plane), sharp, edge-supported, plane boundary."""
     h, w = view.face_id.shape
-    scale = params.render_scale
     gray = cv2.cvtColor(view.rgb, cv2.COLOR_RGB2GRAY)
     if params.blur_px > 1:
         k = int(params.blur_px) | 1
@@ -214,7 +216,6 @@ def analyse_view(
     normal_img = np.zeros((h, w, 3))
     normal_img[hit] = face_normals[fid[hit]]
     sharp = sharpness_map(view.depth, normal_img, params.crease_deg, params.laplace_mm / 1000.0)
-    sup_px = max(1.0, params.support_px * scale)
     dist_to_edge = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 3)
     supported = dist_to_edge <= sup_px
     # boundary pixels: label differs from a 4-neighbour
@@ -222,8 +223,41 @@ def analyse_view(
     for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
         diff |= _shift(label, dy, dx, -99) != label
     diff[0, :] = diff[-1, :] = diff[:, 0] = diff[:, -1] = False  # image frame is not a boundary
+    return edges, label, sharp, supported, diff
+
+
+def _view_cosine(
+    mask: NDArray[np.bool_],
+    depth: NDArray[np.floating[Any]],
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
+    normal: NDArray[np.floating[Any]],
+) -> float:
+    """|cos| of the angle between the plane normal and the ray to the plane's visible pixels (≤ 200 sampled)."""
+    vv, uu = np.nonzero(mask)
+    sel = np.linspace(0, len(vv) - 1, min(len(vv), 200)).astype(int)
+    zz = depth[vv[sel], uu[sel]]
+    pts_c = np.stack([(uu[sel] - K[0, 2]) / K[0, 0] * zz, (vv[sel] - K[1, 2]) / K[1, 1] * zz, zz], axis=1)
+    pts_s = pts_c @ T_slope_camera[:3, :3].T + T_slope_camera[:3, 3]
+    ray = pts_s.mean(axis=0) - T_slope_camera[:3, 3]
+    return abs(float(ray @ normal)) / max(float(np.linalg.norm(ray)), 1e-9)
+
+
+def analyse_view(
+    view: ViewRender,
+    face_plane: NDArray[np.int64],
+    face_normals: NDArray[np.float64],
+    planes: dict[int, StructuralPlane],
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
+    params: VgsiParams,
+    position_m: float = 0.0,
+) -> tuple[ViewScore, dict[str, NDArray[Any]]]:
+    """Score one rendered view (``K`` is the intrinsics of the rendered image)."""
+    h, w = view.face_id.shape
+    sup_px = max(1.0, params.support_px * params.render_scale)
+    edges, label, sharp, supported, diff = _view_maps(view, face_plane, face_normals, params, sup_px)
     min_px = max(20, int(params.min_plane_frac * h * w))
-    cam_c = T_slope_camera[:3, 3]
     cos_graze = np.cos(np.radians(params.max_view_angle_deg))
     plane_scores: list[PlaneScore] = []
     ids, counts = np.unique(label[label >= 0], return_counts=True)
@@ -237,14 +271,7 @@ def analyse_view(
         mask = label == pid
         bnd = mask & diff
         nb = int(bnd.sum())
-        # view angle from the camera to the visible part of the plane
-        vv, uu = np.nonzero(mask)
-        sel = np.linspace(0, len(vv) - 1, min(len(vv), 200)).astype(int)
-        zz = view.depth[vv[sel], uu[sel]]
-        pts_c = np.stack([(uu[sel] - K[0, 2]) / K[0, 0] * zz, (vv[sel] - K[1, 2]) / K[1, 1] * zz, zz], axis=1)
-        pts_s = pts_c @ T_slope_camera[:3, :3].T + T_slope_camera[:3, 3]
-        ray = pts_s.mean(axis=0) - cam_c
-        cosv = abs(float(ray @ pl.normal)) / max(float(np.linalg.norm(ray)), 1e-9)
+        cosv = _view_cosine(mask, view.depth, K, T_slope_camera, pl.normal)
         view_angle = float(np.degrees(np.arccos(np.clip(cosv, 0.0, 1.0))))
         sup_b = bnd & supported
         sharp_b = bnd & sharp
@@ -302,8 +329,55 @@ def analyse_view(
     return vs, {"rgb": view.rgb, "edges": edges, "label": label}
 
 
+def segment_gradient_support(
+    segments: NDArray[np.float64],
+    rgb: NDArray[np.uint8],
+    depth: NDArray[np.floating[Any]],
+    K: NDArray[np.float64],
+    T_slope_camera: NDArray[np.float64],
+    radius_px: float = 2.0,
+    canny: tuple[int, int] = (40, 110),
+    blur_px: int = 3,
+    depth_tol_m: float = 0.05,
+    step_m: float = 0.01,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per segment (M,): visible length [m] and the part of it with a Canny edge within ``radius_px`` [m].
+
+    Samples every ``step_m`` along each segment; a sample is visible when in front of the camera, inside
+    the image and not behind the rendered surface (``depth`` z-depth within ``depth_tol_m`` + 1 %).
+    """
+    h, w = depth.shape
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    if blur_px > 1:
+        gray = cv2.GaussianBlur(gray, (int(blur_px) | 1,) * 2, 0)
+    edges = cv2.Canny(gray, canny[0], canny[1]) > 0
+    dist = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 5)
+    segs = np.asarray(segments, dtype=np.float64)
+    m = len(segs)
+    if m == 0:
+        return np.zeros(0), np.zeros(0)
+    lengths = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
+    counts = np.maximum(1, np.ceil(lengths / step_m).astype(np.int64))
+    owner = np.repeat(np.arange(m), counts)
+    pts, wlen = sample_segments(segs, step_m)
+    uv, z = project_points(pts, T_slope_camera, K)
+    ok = (z > 0.05) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    ui = np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)
+    vi = np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1)
+    near = np.zeros(len(pts), dtype=bool)  # an edge pixel may show either side: test a small window
+    for dy in (-2, 0, 2):
+        for dx in (-2, 0, 2):
+            d = depth[np.clip(vi + dy, 0, h - 1), np.clip(ui + dx, 0, w - 1)]
+            near |= z <= d + depth_tol_m + 0.01 * z
+    vis = ok & near
+    sup = vis & (dist[vi, ui] <= radius_px)
+    vis_len = np.bincount(owner, weights=wlen * vis, minlength=m)
+    sup_len = np.bincount(owner, weights=wlen * sup, minlength=m)
+    return vis_len.astype(np.float64), sup_len.astype(np.float64)
+
+
 def compose_synthetic(
-    images: dict[str, NDArray],
+    images: dict[str, NDArray[np.float64]],
     vs: ViewScore,
     planes: dict[int, StructuralPlane],
     numbering: dict[int, int],
@@ -352,19 +426,17 @@ def sweep(
     mesh_view: MeshView,
     face_plane: NDArray[np.int64],
     planes: dict[int, StructuralPlane],
-    K: NDArray,
+    K: NDArray[np.float64],
     width: int,
     height: int,
-    positions: NDArray,
-    poses: list[NDArray],
+    positions: NDArray[np.float64],
+    poses: list[NDArray[np.float64]],
     params: VgsiParams,
     keep_images: bool = True,
     progress: bool = True,
     sun_dir: Any = None,
 ) -> VgsiResult:
     """Render and score every position; the best is the highest score (ties: nearest the midpoint)."""
-    import time
-
     s = params.render_scale
     Ks = np.asarray(K, dtype=np.float64).copy()
     Ks[:2] *= s
@@ -372,7 +444,7 @@ def sweep(
     Ks[1, 2] = (K[1, 2] + 0.5) * s - 0.5
     ws, hs = max(16, int(round(width * s))), max(16, int(round(height * s)))
     views: list[ViewScore] = []
-    images: list[dict[str, NDArray]] = []
+    images: list[dict[str, NDArray[np.float64]]] = []
     kw = {} if sun_dir is None else {"sun_dir": sun_dir}
     for pos, T in tqdm(list(zip(positions, poses)), desc="VGSI", unit="pos", disable=not progress, leave=False):
         t0 = time.perf_counter()
