@@ -29,7 +29,7 @@ overlay_renderer:
                               # once they cost less than 0.45 x the budget at half (held >= 30 frames, twice as
                               # long after each try at full size that did not fit, up to 900)
     render_budget: 0.5        # share of the camera frame period one overlay may cost (decode, draw, encode, publish;
-                              # wall time) before adaptive_detail halves the raster (read-only)
+                              # CPU time; also halved when the wall time exceeds a period) (read-only)
     # --- occlusion -------------------------------------------------------------------
     occlusion: all            # all = every received layer hides what is behind it (a depth pass over all of them
                               # each frame: with several multi-million-point layers prefer `drawn`); drawn = only

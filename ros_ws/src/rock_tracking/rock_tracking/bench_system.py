@@ -17,13 +17,19 @@ own process) replays a committed session in a loop for ``--seconds``. Measured:
 - CPU per process (% of one core, averaged over the run) and peak RSS, sampled
   with psutil once a second.
 
-Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``,
-``rss_total_mb`` (+ per-stage and per-node details, and ``e2e_p95_ms_per_10s``: the p95 in
-consecutive 10 s windows, which shows whether the tail is spread over the run or comes in slow
-spells of the machine; ``machine_probe``: how steady the machine itself was just before the run,
-:func:`machine_probe`). Aims on this 2-core machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0
-at 30 Hz 640x480 and at 15 Hz 1280x720 (``--size 1280x720 --fps 15`` renders such a session of the
-committed site first).
+Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``, ``rss_total_mb``,
+``frames_low_detail`` (overlays whose map raster the renderer's dynamic resolution halved,
+:mod:`rock_tracking.overlay.detail`), ``startup_s`` (from the launch of the graph to the first overlay
+the recorder received: imports, numba kernels loaded from numba's on-disk cache, which
+``scripts/bootstrap.sh`` fills, map layers indexed) (+ per-stage and per-node details, and
+``e2e_p95_ms_per_10s``: the p95 in consecutive 10 s windows, which shows whether the tail is spread
+over the run or comes in slow spells of the machine; ``machine_probe``: how steady the machine itself
+was just before the run, :func:`machine_probe`).
+
+Aims on this 2-core machine (issue 28), at 30 Hz 640x480 and at 15 Hz 1280x720 (``--size 1280x720
+--fps 15`` renders such a session of the committed site first): ``e2e_p95_ms`` ≤ 33 at 30 Hz (one
+frame period; ≤ 66 at 15 Hz), ``cpu_total_pct`` ≤ 90, ``rss_total_mb`` ≤ 1000, ``frames_dropped`` = 0,
+``frames_low_detail`` = 0, ``startup_s`` ≤ 10.
 """
 
 from __future__ import annotations
@@ -45,7 +51,14 @@ import yaml
 from rock_msgs_py import benchutil
 from rock_msgs_py import contract as C
 
-AIMS = {"e2e_p95_ms": "≤ 60", "frames_dropped": "= 0"}
+AIMS = {
+    "e2e_p95_ms": "≤ 33 at 30 Hz (≤ 66 at 15 Hz)",
+    "cpu_total_pct": "≤ 90",
+    "rss_total_mb": "≤ 1000",
+    "frames_dropped": "= 0",
+    "frames_low_detail": "= 0",
+    "startup_s": "≤ 10",
+}
 
 
 def _stage_latency_series(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +152,13 @@ def _node_counters(
     return last
 
 
+def _first_log_time_ns(bag: Path, topic: str) -> int | None:
+    """The recorder's receive time [ns, system clock] of the first message of ``topic`` in ``bag``."""
+    from rock_tracking.bag import open_bag
+
+    return min((m.log_time_ns for m in open_bag(bag).messages(["/" + topic])), default=None)
+
+
 def _camera_of(bag: Path) -> str:
     """``"640x480@30Hz"`` from the bag's camera_info (size) and its message count over its duration (rate)."""
     from rock_tracking.bag import decode, open_bag
@@ -162,6 +182,7 @@ class _Sampler:
         self.rss: dict[str, float] = {}
         self.stop = threading.Event()
         self.procs: dict[int, Any] = {}
+        self.launched_ns = 0  # system time the launcher was started [ns] (looped_graph)
 
     def run(self) -> None:
         import psutil
@@ -196,6 +217,7 @@ def looped_graph(graph: dict[str, Any], work: Path) -> Iterator[_Sampler]:
         launcher = Launcher(load_graph(graph_file), out=log)
         sampler = _Sampler(launcher)
         runner = threading.Thread(target=launcher.run, daemon=True)
+        sampler.launched_ns = time.time_ns()
         runner.start()
         threading.Thread(target=sampler.run, daemon=True).start()
         try:
@@ -316,6 +338,9 @@ def run(args: argparse.Namespace) -> int:
     pose_lat = _stage_latency(session_bag, C.TOPIC_CAMERA_POSE)
     dropped = _dropped_frames(session_bag)
     cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
+    per_node = _node_counters(session_bag)
+    first_overlay = _first_log_time_ns(session_bag, C.TOPIC_OVERLAY_COMPRESSED)
+    startup = (first_overlay - sampler.launched_ns) * 1e-9 if first_overlay is not None else float("nan")
     results: dict[str, Any] = {
         "e2e_p50_ms": benchutil.percentile(lat, 50),
         "e2e_p95_ms": benchutil.percentile(lat, 95),
@@ -323,6 +348,9 @@ def run(args: argparse.Namespace) -> int:
         "frames_dropped": int(dropped),
         "cpu_total_pct": float(sum(cpu.values())),
         "rss_total_mb": float(sum(sampler.rss.values())),
+        # overlays whose map the renderer drew on the half-width raster (its dynamic resolution, over budget)
+        "frames_low_detail": int(per_node.get("overlay_renderer", {}).get("frames_low_detail", 0)),
+        "startup_s": float(startup),
         "camera_frames": an.camera_frames,
         "overlay_frames": an.overlay_frames,
         # the same latency in 10 s windows: on a shared machine a run's tail comes in slow spells
@@ -332,7 +360,7 @@ def run(args: argparse.Namespace) -> int:
         # per node, whole run: frames_in / frames_out, frames_dropped (a tracker's worker busy: the newest
         # frame replaced the waiting one), frames_skipped (the overlay shown without a pose for that frame),
         # frames_low_detail (overlays whose map was splatted at half resolution: the renderer over its budget)
-        "frames_per_node": _node_counters(session_bag),
+        "frames_per_node": per_node,
         "cpu_pct_per_node": cpu,
         "rss_mb_per_node": sampler.rss,
         "seconds": args.seconds,

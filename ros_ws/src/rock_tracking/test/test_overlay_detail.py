@@ -98,3 +98,23 @@ def test_full_detail_that_does_not_fit_again_is_tried_less_and_less_often() -> N
     assert ctl.detail == 0.5 and ctl._hold == 60
     feed(ctl, [7.0] * 60 + [10.0] * 300 + [18.0] * 10, start=50 * PERIOD_NS)  # full lasts 300 frames, then over
     assert ctl.detail == 0.5 and ctl._hold == 30
+
+
+def test_cpu_time_within_budget_keeps_full_detail_through_slow_wall_times() -> None:
+    """The budget holds the CPU time: 10 ms of CPU in 25 ms of wall time (a busy machine, still within the 33 ms
+    period) keeps full detail; a renderer whose frames take longer than the period in wall time falls behind
+    and halves the raster, and returns once its wall time is back under recover x the period."""
+    ctl = DetailController(budget=0.5, warm_up_frames=0)
+    assert {ctl.update(k * PERIOD_NS, 10.0, 25.0) for k in range(200)} == {1.0}
+    assert ctl.switches == 0 and ctl.wall_ms == pytest.approx(25.0)
+    out = [ctl.update((200 + k) * PERIOD_NS, 10.0, 40.0) for k in range(10)]
+    assert out[-1] == 0.5 and ctl.switches == 1 and ctl.last_wall_ms > 33.3
+    out = [ctl.update((210 + k) * PERIOD_NS, 5.0, 20.0) for k in range(60)]
+    assert set(out) == {0.5}  # 20 ms is over 0.45 x 33 ms: full detail would not keep up
+    out = [ctl.update((270 + k) * PERIOD_NS, 5.0, 10.0) for k in range(60)]
+    assert out[-1] == 1.0 and ctl.switches == 2
+
+
+def test_behind_must_be_positive() -> None:
+    with pytest.raises(OverlayError):
+        DetailController(behind=0.0)

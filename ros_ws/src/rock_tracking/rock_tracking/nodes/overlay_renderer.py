@@ -19,8 +19,8 @@ serialising a frame costs several ms: nobody listening, nothing spent).  Each ov
 on the frame whose stamp equals the pose's stamp (:class:`rock_tracking.overlay.StampMatcher`);
 frames the tracker skipped are dropped, frames whose pose never comes are published plain with
 a banner.  Dynamic resolution (``adaptive_detail``, :mod:`rock_tracking.overlay.detail`): while
-the overlays cost more wall time than ``render_budget`` of the camera period (a busy CPU), the map
-is splatted on a raster half as wide, so the view keeps up instead of falling behind; diagnostics
+the overlays cost more CPU time than ``render_budget`` of the camera period, or more wall time than the
+period (a busy CPU: the view falls behind), the map is splatted on a raster half as wide; diagnostics
 ``map_detail``, ``frames_low_detail``, ``detail_switches``.
 
 Field view (issue 22; :mod:`rock_tracking.overlay.annotations`), drawn on each stamp-matched frame with
@@ -175,13 +175,14 @@ class OverlayRendererNode(RockNode):
         budget = self.declare(
             "render_budget",
             0.5,
-            "share of the camera frame period one overlay may cost (decode, draw, encode, publish; wall time) "
+            "share of the camera frame period one overlay may cost (decode, draw, encode, publish; CPU time) "
             "before adaptive_detail halves the map raster",
             read_only=True,
             range=(0.05, 1.0),
         )
         self.detail = DetailController(budget=float(budget))
         self._busy_ms = 0.0  # wall time spent on the frame being assembled (decoding), added to its drawing
+        self._busy_cpu_ms = 0.0  # the same in CPU time of the executor thread
         self.publish_compressed = self.declare("publish_compressed", True, "also publish the JPEG overlay")
         max_wait = self.declare(
             "max_wait_s",
@@ -335,7 +336,7 @@ class OverlayRendererNode(RockNode):
 
     def on_image(self, msg: Image) -> None:
         self.count("frames_in")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         h, w = int(msg.height), int(msg.width)
         rgb: np.ndarray | None = None
         try:
@@ -355,6 +356,7 @@ class OverlayRendererNode(RockNode):
                     self.problem("bad_encoding", str(exc))
                     note = f"unsupported image encoding {msg.encoding!r}"
         self._busy_ms += (time.perf_counter() - t0) * 1e3
+        self._busy_cpu_ms += (time.thread_time() - c0) * 1e3
         hw = (h, w) if rgb is not None else self._placeholder_size(h, w, len(msg.data))
         self._take_frame(msg.header, rgb, note, hw)
 
@@ -377,7 +379,7 @@ class OverlayRendererNode(RockNode):
     def on_compressed(self, topic: str, msg: CompressedImage) -> None:
         """A compressed camera frame (``image_transport: compressed``): decoded to rgb8, then as ``on_image``."""
         self.count("frames_in")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             rgb: np.ndarray | None = compressed_to_array(msg, encoding="rgb8", topic=topic)
             note = ""
@@ -387,6 +389,7 @@ class OverlayRendererNode(RockNode):
             rgb, note = None, f"cannot decode the compressed frame ({msg.format!r})"
             hw = self._placeholder_size(0, 0, 0)
         self._busy_ms += (time.perf_counter() - t0) * 1e3
+        self._busy_cpu_ms += (time.thread_time() - c0) * 1e3
         self._take_frame(msg.header, rgb, note, (int(hw[0]), int(hw[1])))
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
@@ -502,28 +505,30 @@ class OverlayRendererNode(RockNode):
     def _publish(
         self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int], pose: Any, stamp: int, reason: str
     ) -> None:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         self._draw_and_publish(header, rgb, note, hw, pose, stamp, reason)
-        cost = self._busy_ms + (time.perf_counter() - t0) * 1e3
-        self._busy_ms = 0.0
-        self._adapt_detail(stamp, cost)
+        wall = self._busy_ms + (time.perf_counter() - t0) * 1e3
+        cpu = self._busy_cpu_ms + (time.thread_time() - c0) * 1e3
+        self._busy_ms = self._busy_cpu_ms = 0.0
+        self._adapt_detail(stamp, cpu, wall)
 
-    def _adapt_detail(self, stamp: int, cost_ms: float) -> None:
+    def _adapt_detail(self, stamp: int, cost_ms: float, wall_ms: float | None = None) -> None:
         """Dynamic resolution (:class:`~rock_tracking.overlay.detail.DetailController`): the map raster scale
-        for the next frame from what the frames cost."""
+        for the next frame from what the frames cost (CPU time of this thread [ms], and wall time [ms])."""
         if self.renderer.detail < 1.0:
             self.count("frames_low_detail")
         if not self.adaptive_detail:
             return
         ctl = self.detail
-        detail = ctl.update(stamp, cost_ms)
+        detail = ctl.update(stamp, cost_ms, wall_ms)
         if detail != self.renderer.detail:
             self.renderer.set_detail(detail)
             self.count("detail_switches")
             self.set_status("map_detail", detail)
             how = "halved" if detail < 1.0 else "back to full size"
             self.get_logger().info(
-                f"map raster {how}: overlays cost {ctl.last_cost_ms:.1f} ms on average, the frame period is "
+                f"map raster {how}: overlays cost {ctl.last_cost_ms:.1f} ms of CPU ({ctl.last_wall_ms:.1f} ms wall) "
+                f"on average, the frame period is "
                 f"{ctl.period_ms or 0.0:.1f} ms (render_budget {ctl.budget})"
             )
 

@@ -511,7 +511,7 @@ class OverlayRenderer:
         layer = self._layer(name)
         assert layer.index is not None  # noqa: S101
         uv = self.camera.project_world(layer.index.points, invert(np.asarray(T_slope_camera, dtype=np.float64)))
-        out = np.empty_like(uv)
+        out: F64 = np.empty_like(uv, dtype=np.float64)
         out[layer.index.order] = uv
         return out
 

@@ -278,8 +278,8 @@ def upsample_map(n_out: int, n_in: int) -> I64:
     """Nearest-neighbour index map from ``n_out`` output pixels to ``n_in`` raster pixels along one axis:
     output pixel ``k`` takes the raster pixel whose area contains its centre, ``floor((k + 0.5) n_in / n_out)``
     (the pixel-centre convention of :meth:`rock_msgs_py.camera.PinholeCamera.scaled`)."""
-    k = np.floor((np.arange(n_out) + 0.5) * (n_in / n_out)).astype(np.int64)
-    return np.clip(k, 0, n_in - 1)
+    k: I64 = np.floor((np.arange(n_out) + 0.5) * (n_in / n_out)).astype(np.int64)
+    return np.asarray(np.clip(k, 0, n_in - 1), dtype=np.int64)
 
 
 def visible_chunks(

@@ -116,7 +116,12 @@ class BlockScene:
     edges: NDArray[np.float64]
 
 
-def _box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> tuple[NDArray, NDArray, NDArray, list]:
+F64 = NDArray[np.float64]
+
+
+def _box(
+    lo: tuple[float, float, float], hi: tuple[float, float, float]
+) -> tuple[F64, NDArray[np.int64], F64, list[tuple[F64, F64]]]:
     """Triangles of an axis-aligned box, the outward normal of each, and its 12 edges."""
     x0, y0, z0 = lo
     x1, y1, z1 = hi
@@ -200,7 +205,9 @@ def block_view(scale: float = 0.5) -> tuple[PinholeCamera, NDArray[np.float64]]:
     return (cam if scale == 1.0 else cam.scaled(scale)), T
 
 
-def shade(scene: BlockScene, camera: PinholeCamera, T_slope_camera: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+def shade(
+    scene: BlockScene, camera: PinholeCamera, T_slope_camera: NDArray[np.float64]
+) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
     """A plain Lambert-shaded grey image of the scene (Open3D ray casting, exact per distorted pixel) and its
     z-depth [m] (inf = sky).  Deterministic; sky gradient and a dark ground where rays miss."""
     import open3d as o3d
