@@ -1,0 +1,87 @@
+"""``python -m rock_tracking.numba_warm``: run every numba kernel of the live graph once, so numba's on-disk
+cache holds them before the first graph start (issue 28: ~20 s of compiling on the first start after an
+install; numba's ahead-of-time compiler is deprecated, its cache is the supported way).
+
+``scripts/bootstrap.sh`` runs it after installing the packages.  Each part drives the same public code path
+the node's own warm-up uses, on a small synthetic input: the overlay renderer (chunk culling, splatting with
+and without an occluder, blending; the camera projection kernels), the edge tracker (edge search, IRLS) and
+the VIO core.  A part that fails is reported and skipped: a cold cache only costs start-up time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from rock_msgs_py.camera import PinholeCamera
+
+_CAM = PinholeCamera(160, 120, [[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]], np.zeros(5))
+
+
+def warm_overlay() -> None:
+    """Two point layers (so the occluder depth pass runs too), template edges, one frame."""
+    from rock_tracking.overlay import OverlayConfig, OverlayRenderer, PoseStatus
+
+    rng = np.random.default_rng(0)
+    renderer = OverlayRenderer(_CAM, OverlayConfig(layers=["planar", "template_edges"]))
+    for name in ("planar", "joint_sets"):
+        xyz = rng.uniform([-1.0, -1.0, 4.0], [1.0, 1.0, 6.0], (2000, 3))
+        renderer.set_layer(name, xyz, values=rng.integers(0, 3, 2000) if name == "joint_sets" else rng.random(2000))
+    renderer.set_layer("template_edges", np.array([[[-0.5, 0.0, 5.0], [0.5, 0.0, 5.0]]]))
+    renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
+    renderer.set_detail(0.5)
+    renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
+
+
+def warm_tracker() -> None:
+    """A few frames of the synthetic block scene's template sketch through the edge tracker."""
+    from rock_tracking.nodes.edge_tracker import _template_sketch
+    from rock_tracking.tracker import EdgeTracker, TrackerModel
+    from rock_tracking.tracker.synthetic import block_scene
+
+    scene = block_scene(0)
+    model = TrackerModel.from_template(scene.template(_CAM))
+    tracker = EdgeTracker(model, _CAM)
+    sketch = _template_sketch(model, _CAM)
+    for i in range(4):
+        tracker.process(sketch, i)
+
+
+def warm_vio() -> None:
+    """Six textured frames with IMU samples (three with an edge pose, three without) through the VIO core."""
+    import cv2
+
+    from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback
+
+    core = VioFallback(_CAM, VioConfig(), None)
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur((rng.random((120, 200)) * 255).astype(np.uint8), (5, 5), 1.5)
+    T, accel = np.eye(4), np.array([0.0, 0.0, 9.81])
+    for k in range(6):
+        stamp = 1_000_000_000 + k * 33_333_333
+        for j in range(6, 0, -1):
+            core.add_imu(stamp - j * 5_000_000, np.zeros(3), accel)
+        edge = EdgeObservation("TRACKING", T, np.eye(6) * 1e-6) if k < 3 else EdgeObservation("LOST")
+        core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
+
+
+PARTS: dict[str, Callable[[], None]] = {"overlay": warm_overlay, "tracker": warm_tracker, "vio": warm_vio}
+
+
+def main() -> int:
+    """Run every part; 0 even when a part fails (it is named)."""
+    for name, part in PARTS.items():
+        t0 = time.perf_counter()
+        try:
+            part()
+        except Exception as exc:  # a cold cache only costs start-up time: say so and go on
+            print(f"[numba_warm] {name}: skipped ({exc!r}); its kernels compile at the first graph start")
+            continue
+        print(f"[numba_warm] {name}: {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
