@@ -174,12 +174,21 @@ def _camera_of(bag: Path) -> str:
 
 
 class _Sampler:
-    """CPU % and RSS of the graph's node processes, once a second."""
+    """CPU % and RSS of the graph's node processes, once a second; their PSS every ``pss_every`` seconds.
+
+    RSS counts every page a process maps, so the pages of a shared library (llvmlite, Open3D, OpenCV) or of
+    shared memory count once per process that maps them; PSS (proportional set size) divides each shared
+    page among the processes that map it, so its sum is what the graph really takes from the machine.
+    Reading it costs a walk of the process's memory map (``/proc/PID/smaps_rollup``), hence the slower rate.
+    """
+
+    pss_every = 5
 
     def __init__(self, launcher: Any) -> None:
         self.launcher = launcher
         self.cpu: dict[str, list[float]] = {}
         self.rss: dict[str, float] = {}
+        self.pss: dict[str, float] = {}
         self.stop = threading.Event()
         self.procs: dict[int, Any] = {}
         self.launched_ns = 0  # system time the launcher was started [ns] (looped_graph)
@@ -187,7 +196,9 @@ class _Sampler:
     def run(self) -> None:
         import psutil
 
+        tick = 0
         while not self.stop.wait(1.0):
+            tick += 1
             for name, pid in self.launcher.pids().items():
                 try:
                     proc = self.procs.get(pid)
@@ -197,6 +208,8 @@ class _Sampler:
                         continue
                     self.cpu.setdefault(name, []).append(proc.cpu_percent(None))
                     self.rss[name] = max(self.rss.get(name, 0.0), proc.memory_info().rss / 2**20)
+                    if tick % self.pss_every == 0:
+                        self.pss[name] = max(self.pss.get(name, 0.0), proc.memory_full_info().pss / 2**20)
                 except psutil.Error:
                     continue
 
@@ -363,6 +376,9 @@ def run(args: argparse.Namespace) -> int:
         "frames_per_node": per_node,
         "cpu_pct_per_node": cpu,
         "rss_mb_per_node": sampler.rss,
+        # peak proportional set size: shared library and shared-memory pages divided among the processes
+        "pss_total_mb": float(sum(sampler.pss.values())),
+        "pss_mb_per_node": sampler.pss,
         "seconds": args.seconds,
         "bag": str(bag),
         "camera": _camera_of(bag),
