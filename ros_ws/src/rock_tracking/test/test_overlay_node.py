@@ -303,7 +303,8 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
     def run(frames: int, start: int, extra_ms: float) -> None:
         for k in range(frames):
             stamp = start + k * 33_333_333
-            node._busy_ms = extra_ms  # as if decoding this frame had taken that long (a starved CPU)
+            # as if decoding this frame had cost that much CPU time (and wall time): over the render budget
+            node._busy_ms = node._busy_cpu_ms = extra_ms
             node.on_image(image_msg(stamp))
             node.on_pose(pose_msg(stamp, np.eye(4)))
 
