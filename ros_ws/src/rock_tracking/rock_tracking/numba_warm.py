@@ -17,7 +17,7 @@ import numpy as np
 
 from rock_msgs_py.camera import PinholeCamera
 
-_CAM = PinholeCamera(160, 120, [[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]], np.zeros(5))
+_CAM = PinholeCamera(160, 120, np.array([[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]]), np.zeros(5))
 
 
 def warm_overlay() -> None:

@@ -196,7 +196,8 @@ def block_view(scale: float = 0.5) -> tuple[PinholeCamera, NDArray[np.float64]]:
     """The reference camera (640x480 x ``scale``, f = 525 px, mild distortion) and an oblique pose 9 m south."""
     from rock_msgs_py.pose import so3_exp
 
-    cam = PinholeCamera(640, 480, [[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]], [-0.08, 0.02, 0.0005, -0.0003, 0])
+    K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]], np.float64)
+    cam = PinholeCamera(640, 480, K, np.array([-0.08, 0.02, 0.0005, -0.0003, 0], np.float64))
     R0 = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T  # camera x east, y down, z north
     R = so3_exp(np.radians(-22.0) * np.array([0.0, 0.0, 1.0])) @ R0
     T = np.eye(4)
