@@ -1,0 +1,31 @@
+"""rock_tracking.numba_warm (run by scripts/bootstrap.sh): every part runs and compiles its kernels."""
+
+from __future__ import annotations
+
+import pytest
+
+from rock_tracking import numba_warm
+from rock_tracking.overlay import splat
+
+
+@pytest.mark.parametrize("part", sorted(numba_warm.PARTS))
+def test_every_warm_up_part_runs(part: str) -> None:
+    """A part that raised would leave its kernels to compile at the first graph start (the bootstrap goes on)."""
+    numba_warm.PARTS[part]()
+
+
+def test_the_overlay_part_compiles_the_splatting_kernels() -> None:
+    numba_warm.warm_overlay()
+    for kernel in (splat._visible_chunks, splat._splat_kernel, splat._blend_kernel):
+        assert kernel.signatures, kernel.__name__
+
+
+def test_main_names_a_failing_part_and_still_succeeds(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def broken() -> None:
+        raise RuntimeError("no kernels here")
+
+    monkeypatch.setattr(numba_warm, "PARTS", {"broken": broken})
+    assert numba_warm.main() == 0
+    assert "broken: skipped" in capsys.readouterr().out
