@@ -32,7 +32,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import rclpy
@@ -47,6 +47,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from rock_msgs_py import contract, rosenv
 from rock_msgs_py.contract import QosSpec
+from rock_msgs_py.paramspec import NodeSchema
 from rock_msgs_py.threads import set_native_name
 
 Validator = Callable[[Any], str | None]
@@ -131,6 +132,36 @@ class RockNode(Node):
             if reason:
                 raise ValueError(f"{self.get_name()}: parameter {name!r} = {value!r} is invalid: {reason}")
         return value
+
+    def declare_schema(self, schema: NodeSchema, validators: Mapping[str, Validator] | None = None) -> dict[str, Any]:
+        """Declare every parameter of ``schema`` (descriptor with description, unit, range or choices,
+        read-only) and return ROS name -> value; an invalid start-up value raises ``ValueError``.
+
+        ``validators`` adds a check beyond the schema's to some parameters (ROS name -> ``fn(value) -> reason``).
+        """
+        values: dict[str, Any] = {}
+        extra = dict(validators or {})
+        for spec in schema.params:
+            info = spec.info
+            rng: tuple[float, float] | None = None
+            if info.range is not None:
+                lo, hi = info.range
+                rng = (int(lo), int(hi)) if spec.type == "int" else (float(lo), float(hi))
+            values[spec.name] = self.declare(
+                spec.name,
+                spec.default,
+                spec.doc(),
+                read_only=info.read_only,
+                range=rng,
+                choices=info.choices,
+                validator=lambda v, s=spec, more=extra.get(spec.name): s.check(v) or (more(v) if more else None),
+            )
+        return values
+
+    def add_validator(self, name: str, validator: Validator) -> None:
+        """Also check runtime changes of declared parameter ``name`` with ``validator(value) -> reason | None``
+        (e.g. a check against the other parameters, which the start-up values pass as a whole)."""
+        self._validators.setdefault(name, []).append(validator)
 
     def param(self, name: str) -> Any:
         """Current value of a declared parameter."""

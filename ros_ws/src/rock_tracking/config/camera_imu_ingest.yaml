@@ -1,36 +1,36 @@
-# Defaults of the camera_imu_ingest node (rock_tracking/nodes/ingest.py).
-# Dots in parameter names are nesting levels here.  Units in brackets.
+# GENERATED from the parameter schema in rock_tracking.nodes.ingest -- do not edit by hand.
+# Regenerate: python -m rock_msgs_py.params --write   (tables: docs/PARAMETERS.md)
+# Camera + IMU ingest: a V4L2 / video / folder / synthetic camera and an IIO / synthetic IMU.
 camera_imu_ingest:
   ros__parameters:
-    camera:
-      source: v4l2                 # v4l2 | video | folder | synthetic | none
-      device: /dev/video0          # V4L2 device path or index
-      width: 640                   # requested width [px]
-      height: 480                  # requested height [px]
-      fps: 30.0                    # [Hz]; video / folder: pacing rate (0 = the file's rate)
-      fourcc: MJPG                 # USB 2 cameras need MJPG for 640x480@30; '' keeps the driver's format
-      exposure: -1.0               # manual exposure in driver units (V4L2 exposure_time_absolute, 100 us); < 0 = auto
-      reconnect_interval_s: 1.0    # re-open period while the camera is unplugged [s]
-      path: ""                     # video file (source video) or image folder (source folder)
-      loop: false                  # restart video / folder / synthetic input at its end
-      calibration_yaml: ""         # camera_calibration_parsers YAML; '' = config/camera_640x480.yaml (synthetic: the site camera)
-      frame_id: camera_optical
-    imu:
-      source: iio                  # iio | synthetic | none
-      iio_root: /sys/bus/iio/devices
-      accel_device: ""             # IIO device name (cat iio:deviceN/name) or iio:deviceN; '' = first with in_accel_x_raw
-      gyro_device: ""              # '' = first with in_anglvel_x_raw
-      rate_hz: 200.0               # polling rate [Hz]
-      frame_id: imu
-    synthetic:
-      site_dir: ""                 # from `rockar sim site --out DIR` (e.g. bags/site)
-      scenario: front              # front | look_away | low_light
-      seconds: 0.0                 # [s]; 0 = the scenario's default
-      seed: 0
-      lux: 0.0                     # [lux]; 0 = the scenario's (6650, low_light 150)
-      rate: 1.0                    # playback speed; lower it if rendering cannot keep up (frames are skipped, not delayed)
-      loop: false
-    camera_info_url: ""            # usb_cam's calibration URL (file:///path.yaml, package://pkg/path.yaml); '' = camera.calibration_yaml; camera/set_camera_info writes it
-    publish_ground_truth: true     # synthetic sources: rock/ground_truth/camera_pose
-    publish_mono: true             # camera/image_mono (mono8 luma, same stamp) while it has a subscriber: the tracker
-                                   # and the VIO need grey frames only (graph_tablet.yaml remaps them to it)
+    # --- sources ---
+    camera.source: v4l2  # camera source (read-only); v4l2 | video | folder | synthetic | none
+    camera.device: /dev/video0  # V4L2 device path or index (read-only)
+    camera.width: 640  # requested image width [px] (read-only); [16, 8192]
+    camera.height: 480  # requested image height [px] (read-only); [16, 8192]
+    camera.fps: 30.0  # frame rate (video/folder: pacing; 0 = file rate) [Hz] (read-only); [0.0, 240.0]
+    camera.fourcc: MJPG  # V4L2 pixel format ('MJPG', 'YUYV'; '' = driver default) (read-only)
+    camera.exposure: -1.0  # manual exposure in driver units (V4L2: 100 us); < 0 = auto (read-only)
+    camera.reconnect_interval_s: 1.0  # re-open period while the camera is unplugged [s] (read-only); [0.05, 60.0]
+    camera.path: ''  # video file or image folder (read-only)
+    camera.loop: false  # restart a video / folder / synthetic session at its end (read-only)
+    imu.source: iio  # IMU source (read-only); iio | synthetic | none
+    imu.iio_root: /sys/bus/iio/devices  # IIO sysfs devices directory (read-only)
+    imu.accel_device: ''  # IIO accelerometer device name or iio:deviceN ('' = auto) (read-only)
+    imu.gyro_device: ''  # IIO gyroscope device name or iio:deviceN ('' = auto) (read-only)
+    imu.rate_hz: 200.0  # IIO polling rate [Hz] (read-only); [1.0, 2000.0]
+    synthetic.site_dir: ''  # site directory from `rockar sim site` (read-only)
+    synthetic.scenario: front  # scenario preset (front, look_away, low_light) (read-only)
+    synthetic.seconds: 0.0  # session duration (0 = scenario default) [s] (read-only); [0.0, 3600.0]
+    synthetic.seed: 0  # trajectory / noise seed (read-only); [0, 2147483647]
+    synthetic.lux: 0.0  # illuminance (0 = scenario default) [lux] (read-only); [0.0, 200000.0]
+    synthetic.rate: 1.0  # playback speed factor (< 1 if rendering cannot keep up) (read-only); [0.01, 10.0]
+    synthetic.loop: false  # restart the synthetic session at its end (read-only)
+    # --- calibration ---
+    camera.calibration_yaml: ''  # camera_calibration_parsers YAML ('' = packaged 640x480 / site camera) (read-only)
+    camera_info_url: ''  # calibration URL like usb_cam's (file:///path.yaml, package://pkg/path.yaml; '' = camera.calibration_yaml); set_camera_info writes it (read-only)
+    # --- node ---
+    camera.frame_id: camera_optical  # image frame id (read-only)
+    imu.frame_id: imu  # IMU frame id (read-only)
+    publish_ground_truth: true  # publish rock/ground_truth/camera_pose (synthetic)
+    publish_mono: true  # also publish camera/image_mono (mono8 luma of each frame) while it has a subscriber (read-only)

@@ -1,64 +1,44 @@
-# Defaults of the overlay_renderer node (rock_tracking/nodes/overlay_renderer.py), the AR view of
-# paper §2.6.  Units in brackets.  Everything except the read-only stamp-buffer settings can be
-# changed while running, e.g.
-#   ros2 param set /overlay_renderer layers "['joint_sets', 'template_edges']"
-#   ros2 param set /overlay_renderer threshold 0.3
-# Invalid values are rejected with the reason (e.g. min_point_px > max_point_px).
-# `rockar overlay-video BAG --config THIS_FILE` reads the drawing settings from here too.
+# GENERATED from the parameter schema in rock_tracking.nodes.overlay_renderer -- do not edit by hand.
+# Regenerate: python -m rock_msgs_py.params --write   (tables: docs/PARAMETERS.md)
+# Overlay renderer: the susceptibility map drawn over each camera frame at its pose (paper section 2.6).
 overlay_renderer:
   ros__parameters:
-    # --- what is drawn -------------------------------------------------------------
-    layers: [planar]          # in drawing order; any of joint_sets, planar, wedge, toppling, template_edges
-    alpha: 0.6                # map opacity over the camera image, 0..1
-    threshold: 0.05           # susceptibility below this is not drawn (still hides what is behind it) [index]
-    value_min: 0.0            # colour map range of the susceptibility index [index]
-    value_max: 1.0
-    colormap: turbo           # any matplotlib colour map: turbo, viridis, inferno, RdYlGn_r, ...
-    legend: true              # colour bar with the index range, layer names, J1..Jn swatches
-    status_line: true         # pose source EDGE / VIO / NONE, inlier ratio, time since lock
-    # --- splats ----------------------------------------------------------------------
-    point_size_m: 0.0         # splat diameter on the rock [m]; 0 = auto_size_factor x the local point spacing
-    auto_size_factor: 1.6     # splat diameter / point spacing (spacing = distance to the 4th neighbour)
-    min_point_px: 1.0         # clamp of the splat diameter on the image [px]
-    max_point_px: 24.0
-    lod_px: 1.5               # where points are denser than this on the image, draw a uniform share [px]; 0 = all
-    map_max_width_px: 640     # splat the map on a raster at most this wide, upsampled to the image [px]; the
-                              # splat sizes above are raster pixels; 0 = the camera's size (4x the work at 1280x720)
-    adaptive_detail: true     # dynamic resolution: while overlays cost more than render_budget of the camera period
-                              # (a busy CPU), the raster is half as wide (a quarter of the splatting); full again
-                              # once they cost less than 0.45 x the budget at half (held >= 30 frames, twice as
-                              # long after each try at full size that did not fit, up to 900)
-    render_budget: 0.5        # share of the camera frame period one overlay may cost (decode, draw, encode, publish;
-                              # wall time) before adaptive_detail halves the raster (read-only)
-    # --- occlusion -------------------------------------------------------------------
-    occlusion: all            # all = every received layer hides what is behind it (a depth pass over all of them
-                              # each frame: with several multi-million-point layers prefer `drawn`); drawn = only
-                              # the drawn layers; none = each drawn layer hides only its own far points
-    occlusion_rel: 0.02       # a point is hidden when Z > Z_occluder * (1 + occlusion_rel) + occlusion_abs_m
-    occlusion_abs_m: 0.05     # [m]
-    near_m: 0.1               # depth range drawn [m]
-    far_m: 1000.0
-    # --- template edges --------------------------------------------------------------
-    edge_width_px: 2          # line width [px]
-    edge_step_m: 0.1          # edges are tested for occlusion in pieces of this length [m]
-    # --- trust -------------------------------------------------------------------------
-    max_position_std_m: 0.0   # hide the map when the pose's position std (covariance) exceeds this [m]; 0 = off
-    # --- field view (issue 22): drawn on each frame with that frame's own pose -------------
-    guide.enabled: true       # guide ghost: the template's edges at its initial pose, while the pose source is not EDGE
-    guide.hint: true          # while the source is VIO, the way back in words: "move 2.0 m left, turn 10° right"
-    guide.template: ""        # template.json (or its directory) of the ghost and the initial pose; "" = no ghost
-                              # (read-only)
-    view.max_queries: 3       # tapped points of rock/view/query kept anchored on the rock, with their labels
-    snapshot.directory: snapshots  # rock/overlay/snapshot writes overlay_<stamp>.png + .json here (relative: the cwd)
-    # --- output -------------------------------------------------------------------------
-    jpeg_quality: 80          # rock/overlay/image/compressed, 1..100
-    publish_compressed: true
-    # --- stamp matching (read-only: set at start-up) -------------------------------------
-    max_wait_s: 0.5           # longest a frame waits for its pose; then it is published plain with a banner [s]
-    reorder_wait_s: 0.03      # once a newer frame is matched, an older one waits this long for its pose [s]
-                              # (it holds back every newer frame meanwhile: keep it about one frame period)
-    max_frames: 30            # frames buffered while waiting for poses
-    image_transport: raw      # camera frames from camera/image_raw (raw) or camera/image_raw/compressed (compressed:
-                              # decoded here; the replay graph's choice, its bag holds JPEG frames)
-    layer_wait_s: 5.0         # at start-up, wait this long for the enabled layers and their merged occluder
-                              # before taking camera frames [s]
+    # --- node ---
+    jpeg_quality: 80  # JPEG quality of the compressed overlay; [1, 100]
+    adaptive_detail: true  # dynamic resolution: while a frame costs the node more than render_budget of the camera period (a busy CPU), splat the map on a raster half as wide, so the overlay keeps up instead of falling behind
+    render_budget: 0.5  # share of the camera frame period one overlay may cost (decode, draw, encode, publish; wall time) before adaptive_detail halves the map raster (read-only); [0.05, 1.0]
+    publish_compressed: true  # also publish the JPEG overlay
+    max_wait_s: 0.5  # longest a frame waits for its pose before it is shown plain [s] (read-only); [0.0, 10.0]
+    reorder_wait_s: 0.03  # wait for an older frame's pose once a newer frame is matched (poses come in stamp order from one publisher: a gap means the pose pipeline skipped that frame; this only absorbs reordering) [s] (read-only); [0.0, 10.0]
+    max_frames: 30  # frames buffered while waiting for poses (read-only); [1, 1000]
+    image_transport: raw  # camera frames from camera/image_raw (raw, sensor_msgs/Image) or camera/image_raw/compressed (compressed, sensor_msgs/CompressedImage, decoded by the node) (read-only); raw | compressed
+    layer_wait_s: 5.0  # at start-up, wait this long for the enabled map layers and their merged occluder before taking camera frames (indexing a layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late) [s] (read-only); [0.0, 600.0]
+    # --- field view ---
+    guide.enabled: true  # draw the guide ghost (template edges at the initial pose) while the pose source is not EDGE
+    guide.hint: true  # while the pose source is VIO, say the way to the initial pose ('move 2.0 m left')
+    guide.template: ''  # template.json (or its directory) whose edges and T_slope_camera_init make the guide ghost; '' = none (read-only)
+    view.max_queries: 3  # tapped points (rock/view/query) kept anchored on the rock; [0, 50]
+    snapshot.directory: snapshots  # where rock/overlay/snapshot writes PNG + JSON (relative: the cwd)
+    # --- drawing (runtime-changeable) ---
+    layers: [planar]  # layers drawn, in order (any of joint_sets, planar, wedge, toppling, template_edges)
+    alpha: 0.6  # map opacity over the image, 0 (invisible) .. 1 (opaque); [0.0, 1.0]
+    point_size_m: 0.0  # splat diameter on the rock; 0 = auto_size_factor x the layer's point spacing [m]; [0.0, 100.0]
+    auto_size_factor: 1.6  # splat diameter / median point spacing when point_size_m is 0; [0.1, 20.0]
+    min_point_px: 1.0  # smallest splat diameter [px]; [0.5, 256.0]
+    max_point_px: 24.0  # largest splat diameter [px]; [0.5, 256.0]
+    lod_px: 1.5  # draw a uniform share of a layer's points, with wider splats, where they are denser than this on the image; 0 = every point [px]; [0.0, 64.0]
+    threshold: 0.05  # susceptibility below this is not drawn (still occludes) [index]
+    value_min: 0.0  # susceptibility at the bottom of the colour map [index]
+    value_max: 1.0  # susceptibility at the top of the colour map [index]
+    colormap: turbo  # matplotlib colour map of the susceptibility layers (turbo, viridis, inferno, RdYlGn_r, ...)
+    occlusion: all  # what hides map points: all loaded layers, the drawn ones, or none; all | drawn | none
+    occlusion_rel: 0.02  # relative depth slack of the occlusion test; [0.0, 1.0]
+    occlusion_abs_m: 0.05  # absolute depth slack of the occlusion test [m]; [0.0, 100.0]
+    edge_width_px: 2  # template edge line width [px]; [1, 32]
+    edge_step_m: 0.1  # template edges are tested for occlusion in pieces of this length [m]; [0.001, 100.0]
+    legend: true  # draw the legend (colour bar, layer names, J1..Jn)
+    status_line: true  # draw the pose status line
+    max_position_std_m: 0.0  # hide the map when the pose position std (from the covariance) exceeds this; 0 = off [m]; [0.0, 1000.0]
+    near_m: 0.1  # nearest depth drawn [m]; [0.001, 1000.0]
+    far_m: 1000.0  # farthest depth drawn [m]; [0.01, 100000.0]
+    map_max_width_px: 640  # map layers are splatted on a raster at most this wide (the camera scaled down, same field of view) and upsampled to the image (nearest neighbour); 0 = the camera's own size [px]; [0, 16384]

@@ -10,7 +10,8 @@ import yaml
 
 from rock_msgs_py.errors import ConfigError
 from rock_tracking.sim.imu import DEFAULT_CAMERA_TIME_OFFSET_S, DEFAULT_T_CAMERA_IMU, ImuNoise, sim_calibration
-from rock_tracking.vio import PARAMETER_DOCS, VioConfig
+from rock_msgs_py.paramspec import specs_of
+from rock_tracking.vio import VioConfig
 from rock_tracking.vio.calibration import (
     NOMINAL_MOUNTINGS,
     CameraImuCalibration,
@@ -44,7 +45,7 @@ def test_production_defaults_are_the_named_nominal_mounting_not_the_simulator() 
 def test_node_yaml_mirrors_the_production_defaults() -> None:
     params = yaml.safe_load((CONFIG / "vio_fallback.yaml").read_text())["vio_fallback"]["ros__parameters"]
     cfg = VioConfig()
-    for name in PARAMETER_DOCS:
+    for name in (s.name for s in specs_of(VioConfig)):
         value = params[name]
         value = float(value) if isinstance(value, str) else value  # PyYAML reads 2e-05 as a string, ROS does not
         assert value == pytest.approx(getattr(cfg, name)), name

@@ -146,12 +146,14 @@ def test_node_yaml_documents_every_parameter_with_the_core_defaults() -> None:
 
     import yaml
 
-    from rock_tracking.tracker import PARAMETER_DOCS, TrackerConfig
+    from rock_msgs_py.paramspec import specs_of
+    from rock_tracking.tracker import TrackerConfig
 
     path = Path(__file__).resolve().parents[1] / "config" / "edge_tracker.yaml"
     params = yaml.safe_load(path.read_text())["edge_tracker"]["ros__parameters"]
-    defaults = dataclasses.asdict(TrackerConfig())
-    assert set(PARAMETER_DOCS) == set(defaults)
+    specs = specs_of(TrackerConfig)
+    assert {s.field for s in specs} == set(dataclasses.asdict(TrackerConfig()))
+    defaults = {s.name: getattr(TrackerConfig(), s.field) for s in specs}  # ROS names (experimental.* too)
     for name, value in defaults.items():
         assert name in params, f"{name} missing from {path}"
         assert params[name] == value, f"{name}: yaml {params[name]!r} != default {value!r}"

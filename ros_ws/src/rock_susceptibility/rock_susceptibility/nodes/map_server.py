@@ -17,11 +17,13 @@ naming the path and the fix (``run_node``).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from rock_msgs_py import contract
 from rock_msgs_py.errors import ConfigError
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pointcloud import map_cloud_to_msg
 from rock_susceptibility.kin_outputs import LAYER_FIELD, load_layers
 
@@ -42,36 +44,52 @@ def find_template(directory: Path, explicit: str) -> Path | None:
     return None
 
 
+@dataclass(frozen=True)
+class MapServerParams:
+    """Every ``susceptibility_map_server`` parameter."""
+
+    directory: str = param("", "prepared susceptibility directory (holds susceptibility.json)", read_only=True)
+    voxel_size_m: float = param(
+        0.0, "voxel size for downsampling the layers; 0 = all points", unit="m", read_only=True, range=(0.0, 100.0)
+    )
+    layers: list[str] = param(
+        list(LAYER_FIELD), "layers to publish (joint_sets, planar, wedge, toppling)", read_only=True
+    )
+    template: str = param(
+        "",
+        "template.json (or its directory) for rock/template/edges; empty = look next to the directory",
+        read_only=True,
+    )
+    frame_id: str = param(contract.FRAME_SLOPE, "frame of the published layers", read_only=True)
+    edge_width_m: float = param(0.05, "line width of the template edge marker", unit="m", range=(0.001, 10.0))
+
+
+SCHEMA = NodeSchema(
+    node="susceptibility_map_server",
+    package="rock_susceptibility",
+    summary="Susceptibility map server: publishes the prepared map layers and template edges (latched).",
+    sections=(("parameters", MapServerParams),),
+    module=__name__,
+)
+
+
 class MapServerNode(RockNode):
     """Thin node: parameters → :func:`load_layers` → ``map_cloud_to_msg`` → latched publishers."""
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        directory = self.declare(
-            "directory", "", "prepared susceptibility directory (holds susceptibility.json)", read_only=True
+        p = self._params = SCHEMA.build(
+            MapServerParams,
+            self.declare_schema(
+                SCHEMA, {"layers": lambda v: None if set(v) <= set(LAYER_FIELD) else f"unknown layer in {list(v)}"}
+            ),
         )
-        voxel = self.declare(
-            "voxel_size_m",
-            0.0,
-            "voxel size for downsampling the layers [m]; 0 = all points",
-            read_only=True,
-            range=(0.0, 100.0),
-        )
-        layers = self.declare(
-            "layers",
-            list(LAYER_FIELD),
-            "layers to publish (joint_sets, planar, wedge, toppling)",
-            read_only=True,
-            validator=lambda v: None if set(v) <= set(LAYER_FIELD) else f"unknown layer in {list(v)}",
-        )
-        template = self.declare(
-            "template",
-            "",
-            "template.json (or its directory) for rock/template/edges; empty = look next to the directory",
-            read_only=True,
-        )
-        frame_id = self.declare("frame_id", contract.FRAME_SLOPE, "frame of the published layers", read_only=True)
-        width = self.declare("edge_width_m", 0.05, "line width of the template edge marker [m]", range=(0.001, 10.0))
+        directory = p.directory
+        voxel = p.voxel_size_m
+        layers = p.layers
+        template = p.template
+        frame_id = p.frame_id
+        width = p.edge_width_m
         if not directory:
             raise ConfigError(
                 f"{NODE_NAME}: parameter 'directory' is empty; set it to the output of "

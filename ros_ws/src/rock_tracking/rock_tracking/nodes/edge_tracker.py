@@ -36,6 +36,7 @@ import dataclasses
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,11 +50,48 @@ from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import array_to_image, image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
+from rock_msgs_py.paramspec import NodeSchema, param, specs_of
 from rock_msgs_py.pose import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
-from rock_tracking.tracker import PARAMETER_DOCS, EdgeTracker, TrackerConfig, TrackerState, load_tracker_model
+from rock_tracking.tracker import EdgeTracker, TrackerConfig, TrackerState, load_tracker_model
 
 _LEVEL = {TrackerState.TRACKING: DiagnosticStatus.OK, TrackerState.WAITING_FOR_INIT: DiagnosticStatus.WARN,
           TrackerState.LOST: DiagnosticStatus.WARN}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class EdgeTrackerParams:
+    """The ``edge_tracker`` node's own parameters (the tracker's are :class:`TrackerConfig`)."""
+
+    template_path: str = param("", "template.json (or its directory) to track", read_only=True)
+    debug_image: bool = param(True, "publish rock/edge/debug_image")
+    debug_rate_hz: float = param(5.0, "max rate of the debug image", unit="Hz", range=(0.1, 60.0))
+    queue_frames: int = param(
+        0,
+        "frames kept while the worker is busy: 0 = only the newest (live); N = track every frame in order (replay)",
+        range=(0, 1000),
+        read_only=True,
+    )
+    reliable_input: bool = param(
+        False,
+        "subscribe to the camera reliable (depth max(queue_frames, 10)): with queue_frames, a replay tracks every"
+        " frame even when the machine is busy; needs a reliable publisher (rockar play's default,"
+        " camera_imu_ingest), a best-effort camera driver would not match",
+        read_only=True,
+    )
+    prediction_max_age_s: float = param(
+        0.5, "ignore predicted poses older than this vs the image stamp", unit="s", range=(0.0, 10.0)
+    )
+
+
+SCHEMA = NodeSchema(
+    node="edge_tracker",
+    package="rock_tracking",
+    summary="Model-based edge tracker: the camera pose from the template's edges (paper section 2.3).",
+    sections=(("node", EdgeTrackerParams), ("tracker", TrackerConfig)),
+    module=__name__,
+)
+#: ROS name -> TrackerConfig field of the runtime-changeable tracker parameters
+_CORE_FIELDS = {s.name: s.field for s in specs_of(TrackerConfig)}
 
 
 class EdgeTrackerNode(RockNode):
@@ -61,41 +99,16 @@ class EdgeTrackerNode(RockNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("edge_tracker", **kwargs)
-        self.template_path = self.declare("template_path", "", "template.json (or its directory) to track",
-                                          read_only=True)  # fmt: skip
-        self.debug_image = self.declare("debug_image", True, "publish rock/edge/debug_image")
-        self.debug_rate_hz = self.declare("debug_rate_hz", 5.0, "max rate of the debug image [Hz]", range=(0.1, 60.0))
-        self.queue_frames = self.declare(
-            "queue_frames",
-            0,
-            "frames kept while the worker is busy: 0 = only the newest (live); N = track every frame in order (replay)",
-            range=(0, 1000),
-            read_only=True,
-        )
-        self.reliable_input = self.declare(
-            "reliable_input",
-            False,
-            "subscribe to the camera reliable (depth max(queue_frames, 10)): with queue_frames, a replay tracks "
-            "every frame even when the machine is busy; needs a reliable publisher (rockar play's default, "
-            "camera_imu_ingest), a best-effort camera driver would not match",
-            read_only=True,
-        )
-        self.prediction_max_age_s = self.declare(
-            "prediction_max_age_s",
-            0.5,
-            "ignore predicted poses older than this vs the image stamp [s]",
-            range=(0.0, 10.0),
-        )
-        defaults = dataclasses.asdict(TrackerConfig())
-        values: dict[str, Any] = {}
-        for name, (doc, rng) in PARAMETER_DOCS.items():
-            kw: dict[str, Any] = {}
-            if isinstance(rng, tuple) and rng and isinstance(rng[0], str):
-                kw["choices"] = rng
-            elif isinstance(rng, tuple):
-                kw["range"] = rng if isinstance(defaults[name], float) else (int(rng[0]), int(rng[1]))
-            values[name] = self.declare(name, defaults[name], doc, **kw)
-        self.config = TrackerConfig.from_dict(values, source="edge_tracker parameters")
+        values = self.declare_schema(SCHEMA)
+        node = SCHEMA.build(EdgeTrackerParams, values)
+        self.template_path = node.template_path
+        self.debug_image = node.debug_image
+        self.debug_rate_hz = node.debug_rate_hz
+        self.queue_frames = node.queue_frames
+        self.reliable_input = node.reliable_input
+        self.prediction_max_age_s = node.prediction_max_age_s
+        core = SCHEMA.section_values(TrackerConfig, values)
+        self.config = TrackerConfig.from_dict(core, source="edge_tracker parameters")
         if not self.template_path:
             raise RockARError("edge_tracker: parameter template_path is empty; set it to a template.json")
         self.model = load_tracker_model(self.template_path)
@@ -144,7 +157,7 @@ class EdgeTrackerNode(RockNode):
 
     # --- callbacks (cheap: no maths here) ---------------------------------------------------------
     def _on_params_changed(self, params: list[Any]) -> None:
-        changed = {p.name: p.value for p in params if p.name in PARAMETER_DOCS}
+        changed = {_CORE_FIELDS[p.name]: p.value for p in params if p.name in _CORE_FIELDS}
         if changed:
             try:
                 cfg = dataclasses.replace(self.config, **changed)

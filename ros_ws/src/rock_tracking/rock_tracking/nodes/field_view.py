@@ -36,6 +36,7 @@ import math
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +55,7 @@ from rock_msgs_py import rosenv
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node, to_qos
+from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pose import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
 from rock_tracking.view.notes import NOTES_FILE, PRESET_TAGS, NoteError, NoteStore
@@ -100,47 +102,64 @@ def _hex(rgb: Any) -> str:
     return f"#{r:02x}{g:02x}{b:02x}"
 
 
+@dataclass(frozen=True)
+class FieldViewParams:
+    """Every ``field_view`` parameter."""
+
+    port: int = param(8470, "TCP port of the view (0 = any free port)", read_only=True, range=(0, 65535))
+    remote_bind: str = param(
+        "0.0.0.0",
+        "interface address the view binds when the graph's remote switch is on (ROCKAR_REMOTE=1 …); otherwise it"
+        " binds 127.0.0.1 whatever this says",
+        read_only=True,
+    )
+    state_dir: str = param(
+        "", "directory of view.json and the token file ('' = $XDG_RUNTIME_DIR/rockar)", read_only=True
+    )
+    prepared_dir: str = param("", "`rockar prepare all` output of this site, for tap queries and notes")
+    notes_path: str = param("", "field notes file ('' = <prepared_dir>/notes.json)", read_only=True)
+    template_path: str = param("", "template.json with the init pose of the guide ('' = <prepared_dir>/template/)")
+    overlay_node: str = param("overlay_renderer", "node name of the overlay renderer", read_only=True)
+    service_timeout_s: float = param(3.0, "longest wait for a ROS service", unit="s", range=(0.1, 60.0))
+    max_clients: int = param(8, "pages connected at once", read_only=True, range=(1, 64))
+    max_message_bytes: int = param(
+        4096, "largest control message from a page", unit="B", read_only=True, range=(256, 65536)
+    )
+    camera_timeout_s: float = param(3.0, "no camera frame for this long = 'camera disconnected'", unit="s")
+    record_service: str = param(C.SRV_RECORDER_RECORD, "std_srvs/SetBool of the recorder")
+    reinit_service: str = param(C.SRV_TRACKER_REINIT, "std_srvs/Trigger of the edge tracker")
+    snapshot_service: str = param(C.SRV_OVERLAY_SNAPSHOT, "std_srvs/Trigger of the renderer")
+
+
+SCHEMA = NodeSchema(
+    node="field_view",
+    package="rock_tracking",
+    summary="Field view: the tablet's AR screen, a local web page (docs/FIELD_VIEW.md).",
+    sections=(("parameters", FieldViewParams),),
+    module=__name__,
+)
+
+
 class FieldViewNode(RockNode):
     """Thin node: topics -> the page's status and frames; the page's controls -> ROS parameters / services."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        port = self.declare("port", 8470, "TCP port of the view (0 = any free port)", read_only=True, range=(0, 65535))
-        remote_bind = self.declare(
-            "remote_bind",
-            "0.0.0.0",
-            "interface address the view binds when the graph's remote switch is on (ROCKAR_REMOTE=1 …); "
-            "otherwise it binds 127.0.0.1 whatever this says",
-            read_only=True,
-        )
-        state_dir = self.declare(
-            "state_dir", "", "directory of view.json and the token file ('' = $XDG_RUNTIME_DIR/rockar)", read_only=True
-        )
-        self.prepared_dir = str(
-            self.declare("prepared_dir", "", "`rockar prepare all` output of this site, for tap queries and notes")
-        )
-        notes_path = self.declare("notes_path", "", "field notes file ('' = <prepared_dir>/notes.json)", read_only=True)
-        self.template_path = str(
-            self.declare(
-                "template_path", "", "template.json with the init pose of the guide ('' = <prepared_dir>/template/)"
-            )
-        )
-        self.overlay_node = str(
-            self.declare("overlay_node", "overlay_renderer", "node name of the overlay renderer", read_only=True)
-        )
-        self.service_timeout = float(
-            self.declare("service_timeout_s", 3.0, "longest wait for a ROS service [s]", range=(0.1, 60.0))
-        )
-        max_clients = self.declare("max_clients", 8, "pages connected at once", read_only=True, range=(1, 64))
-        max_msg = self.declare(
-            "max_message_bytes", 4096, "largest control message from a page [B]", read_only=True, range=(256, 65536)
-        )
-        self.frame_timeout = float(
-            self.declare("camera_timeout_s", 3.0, "no camera frame for this long = 'camera disconnected' [s]")
-        )
-        record_srv = self.declare("record_service", C.SRV_RECORDER_RECORD, "std_srvs/SetBool of the recorder")
-        reinit_srv = self.declare("reinit_service", C.SRV_TRACKER_REINIT, "std_srvs/Trigger of the edge tracker")
-        snap_srv = self.declare("snapshot_service", C.SRV_OVERLAY_SNAPSHOT, "std_srvs/Trigger of the renderer")
+        p = self._params = SCHEMA.build(FieldViewParams, self.declare_schema(SCHEMA))
+        port = p.port
+        remote_bind = p.remote_bind
+        state_dir = p.state_dir
+        self.prepared_dir = str(p.prepared_dir)
+        notes_path = p.notes_path
+        self.template_path = str(p.template_path)
+        self.overlay_node = str(p.overlay_node)
+        self.service_timeout = float(p.service_timeout_s)
+        max_clients = p.max_clients
+        max_msg = p.max_message_bytes
+        self.frame_timeout = float(p.camera_timeout_s)
+        record_srv = p.record_service
+        reinit_srv = p.reinit_service
+        snap_srv = p.snapshot_service
 
         self._lock = threading.Lock()
         self._cam_pub: collections.OrderedDict[int, float] = collections.OrderedDict()  # stamp -> pub wall ms

@@ -27,6 +27,7 @@ import functools
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,7 @@ from rock_msgs_py import contract as C
 from rock_msgs_py.errors import ConfigError, RockARError
 from rock_msgs_py.image import array_to_compressed, image_to_array
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose import pose_to_matrix, stamp_to_ns
 from rock_tracking.bag.msgdef import message_definition
@@ -73,36 +75,53 @@ def read_origin(path: str) -> np.ndarray | None:
     return np.asarray(origin, dtype=np.float64)
 
 
+@dataclass(frozen=True)
+class FoxgloveBridgeParams:
+    """Every ``foxglove_bridge`` parameter."""
+
+    port: int = param(8765, "TCP port the Foxglove app connects to", read_only=True, range=(0, 65535))
+    remote_bind: str = param(
+        "0.0.0.0",
+        "address the token relay listens on when the graph's remote switch is on (ROCKAR_REMOTE=1); unused"
+        " otherwise: the server then binds 127.0.0.1 only",
+        read_only=True,
+    )
+    token_file: str = param(
+        "~/.config/rockar/foxglove_token",
+        "remote token file (created with a random token when missing, mode 0600); $ROCKAR_FOXGLOVE_TOKEN wins",
+        read_only=True,
+    )
+    camera_max_hz: float = param(
+        10.0, "camera frames JPEG-encoded for Foxglove at most this often", unit="Hz", range=(0.1, 120.0)
+    )
+    jpeg_quality: int = param(75, "JPEG quality of the camera frames", range=(1, 100))
+    origin_file: str = param(
+        "",
+        "template.json / susceptibility.json (or their directory) whose 'origin' places the slope frame in the"
+        " survey's coordinates (/tf_static survey -> slope); '' = no survey frame",
+        read_only=True,
+    )
+
+
+SCHEMA = NodeSchema(
+    node="foxglove_bridge",
+    package="rock_tracking",
+    summary="Foxglove bridge: the live graph in the Foxglove app (docs/foxglove.md).",
+    sections=(("parameters", FoxgloveBridgeParams),),
+    module=__name__,
+)
+
+
 class FoxgloveBridgeNode(RockNode):
     """Thin node: ROS messages -> :mod:`rock_tracking.foxglove.convert` -> :class:`FoxgloveBridge`."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        port = self.declare("port", 8765, "TCP port the Foxglove app connects to", read_only=True, range=(0, 65535))
-        remote_bind = self.declare(
-            "remote_bind",
-            "0.0.0.0",
-            "address the token relay listens on when the graph's remote switch is on (ROCKAR_REMOTE=1); "
-            "unused otherwise: the server then binds 127.0.0.1 only",
-            read_only=True,
-        )
-        token_file = self.declare(
-            "token_file",
-            "~/.config/rockar/foxglove_token",
-            "remote token file (created with a random token when missing, mode 0600); $ROCKAR_FOXGLOVE_TOKEN wins",
-            read_only=True,
-        )
-        self.declare(
-            "camera_max_hz", 10.0, "camera frames JPEG-encoded for Foxglove at most this often [Hz]", range=(0.1, 120.0)
-        )
-        self.declare("jpeg_quality", 75, "JPEG quality of the camera frames", range=(1, 100))
-        origin_file = self.declare(
-            "origin_file",
-            "",
-            "template.json / susceptibility.json (or their directory) whose 'origin' places the slope frame in the "
-            "survey's coordinates (/tf_static survey -> slope); '' = no survey frame",
-            read_only=True,
-        )
+        p = self._params = SCHEMA.build(FoxgloveBridgeParams, self.declare_schema(SCHEMA))
+        port = p.port
+        remote_bind = p.remote_bind
+        token_file = p.token_file
+        origin_file = p.origin_file
         origin = read_origin(str(origin_file))  # before any socket opens: a bad file fails the start cleanly
         binding = plan_binding(os.environ, int(port), str(remote_bind), str(token_file))
         self.bridge = FoxgloveBridge(host=binding.sdk_host, port=binding.sdk_port, name="rockar")

@@ -20,15 +20,16 @@ Sources (``camera.source``, ``imu.source``) are the pure classes of
 until the driver delivers a frame).  Live frames are stamped with the node
 clock at capture, made strictly increasing by
 :class:`~rock_tracking.ingest.camera.MonotonicStamper`; synthetic ones carry
-the session stamps moved onto the node clock.  Parameters: see
-``config/camera_imu_ingest.yaml`` (defaults) and
-:class:`rock_tracking.ingest.config.IngestConfig`.
+the session stamps moved onto the node clock.  Parameters: :data:`SCHEMA`
+(``config/camera_imu_ingest.yaml`` and ``docs/PARAMETERS.md`` are generated from it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,7 @@ from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError, ConversionError
 from rock_msgs_py.image import array_to_cdr
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
 from rock_msgs_py.pose import matrix_to_pose_stamped, ns_to_stamp
 from rock_msgs_py.threads import set_native_name
 from rock_tracking.ingest.camera import CameraFrame, MonotonicStamper
@@ -50,39 +52,128 @@ from rock_tracking.ingest.camera_info_url import resolve_camera_info_url, save_c
 from rock_tracking.ingest.config import CAMERA_SOURCES, IMU_SOURCES, IngestConfig, build_sources
 from rock_tracking.ingest.iio import ImuSample
 
-#: (parameter, default, description, extra declare() kwargs) — the IngestConfig field is the name with '.' → '_'.
-PARAMS: list[tuple[str, Any, str, dict[str, Any]]] = [
-    ("camera.source", "v4l2", "camera source", {"choices": CAMERA_SOURCES}),
-    ("camera.device", "/dev/video0", "V4L2 device path or index", {}),
-    ("camera.width", 640, "requested image width [px]", {"range": (16, 8192)}),
-    ("camera.height", 480, "requested image height [px]", {"range": (16, 8192)}),
-    ("camera.fps", 30.0, "frame rate [Hz] (video/folder: pacing; 0 = file rate)", {"range": (0.0, 240.0)}),
-    ("camera.fourcc", "MJPG", "V4L2 pixel format ('MJPG', 'YUYV'; '' = driver default)", {}),
-    ("camera.exposure", -1.0, "manual exposure in driver units (V4L2: 100 us); < 0 = auto", {}),
-    ("camera.reconnect_interval_s", 1.0, "re-open period while the camera is unplugged [s]", {"range": (0.05, 60.0)}),
-    ("camera.path", "", "video file or image folder", {}),
-    ("camera.loop", False, "restart a video / folder / synthetic session at its end", {}),
-    ("camera.calibration_yaml", "", "camera_calibration_parsers YAML ('' = packaged 640x480 / site camera)", {}),
-    (
-        "camera_info_url",
+
+@dataclass(frozen=True)
+class IngestParams:
+    """Every ``camera_imu_ingest`` parameter (read at start-up); the fields are those of :class:`IngestConfig`."""
+
+    camera_source: str = param("v4l2", "camera source", choices=CAMERA_SOURCES, read_only=True, name="camera.source")
+    camera_device: str = param("/dev/video0", "V4L2 device path or index", read_only=True, name="camera.device")
+    camera_width: int = param(
+        640, "requested image width", unit="px", range=(16, 8192), read_only=True, name="camera.width"
+    )
+    camera_height: int = param(
+        480, "requested image height", unit="px", range=(16, 8192), read_only=True, name="camera.height"
+    )
+    camera_fps: float = param(
+        30.0,
+        "frame rate (video/folder: pacing; 0 = file rate)",
+        unit="Hz",
+        range=(0.0, 240.0),
+        read_only=True,
+        name="camera.fps",
+    )
+    camera_fourcc: str = param(
+        "MJPG", "V4L2 pixel format ('MJPG', 'YUYV'; '' = driver default)", read_only=True, name="camera.fourcc"
+    )
+    camera_exposure: float = param(
+        -1.0, "manual exposure in driver units (V4L2: 100 us); < 0 = auto", read_only=True, name="camera.exposure"
+    )
+    camera_reconnect_interval_s: float = param(
+        1.0,
+        "re-open period while the camera is unplugged",
+        unit="s",
+        range=(0.05, 60.0),
+        read_only=True,
+        name="camera.reconnect_interval_s",
+    )
+    camera_path: str = param("", "video file or image folder", read_only=True, name="camera.path")
+    camera_loop: bool = param(
+        False, "restart a video / folder / synthetic session at its end", read_only=True, name="camera.loop"
+    )
+    camera_calibration_yaml: str = param(
         "",
-        "calibration URL like usb_cam's (file:///path.yaml, package://pkg/path.yaml; "
-        "'' = camera.calibration_yaml); set_camera_info writes it",
-        {},
-    ),
-    ("imu.source", "iio", "IMU source", {"choices": IMU_SOURCES}),
-    ("imu.iio_root", "/sys/bus/iio/devices", "IIO sysfs devices directory", {}),
-    ("imu.accel_device", "", "IIO accelerometer device name or iio:deviceN ('' = auto)", {}),
-    ("imu.gyro_device", "", "IIO gyroscope device name or iio:deviceN ('' = auto)", {}),
-    ("imu.rate_hz", 200.0, "IIO polling rate [Hz]", {"range": (1.0, 2000.0)}),
-    ("synthetic.site_dir", "", "site directory from `rockar sim site`", {}),
-    ("synthetic.scenario", "front", "scenario preset (front, look_away, low_light)", {}),
-    ("synthetic.seconds", 0.0, "session duration [s] (0 = scenario default)", {"range": (0.0, 3600.0)}),
-    ("synthetic.seed", 0, "trajectory / noise seed", {"range": (0, 2**31 - 1)}),
-    ("synthetic.lux", 0.0, "illuminance [lux] (0 = scenario default)", {"range": (0.0, 200000.0)}),
-    ("synthetic.rate", 1.0, "playback speed factor (< 1 if rendering cannot keep up)", {"range": (0.01, 10.0)}),
-    ("synthetic.loop", False, "restart the synthetic session at its end", {}),
-]
+        "camera_calibration_parsers YAML ('' = packaged 640x480 / site camera)",
+        read_only=True,
+        name="camera.calibration_yaml",
+        group=GROUP_CALIBRATION,
+    )
+    camera_info_url: str = param(
+        "",
+        "calibration URL like usb_cam's (file:///path.yaml, package://pkg/path.yaml; '' = camera.calibration_yaml);"
+        " set_camera_info writes it",
+        read_only=True,
+        group=GROUP_CALIBRATION,
+    )
+    imu_source: str = param("iio", "IMU source", choices=IMU_SOURCES, read_only=True, name="imu.source")
+    imu_iio_root: str = param(
+        "/sys/bus/iio/devices", "IIO sysfs devices directory", read_only=True, name="imu.iio_root"
+    )
+    imu_accel_device: str = param(
+        "", "IIO accelerometer device name or iio:deviceN ('' = auto)", read_only=True, name="imu.accel_device"
+    )
+    imu_gyro_device: str = param(
+        "", "IIO gyroscope device name or iio:deviceN ('' = auto)", read_only=True, name="imu.gyro_device"
+    )
+    imu_rate_hz: float = param(
+        200.0, "IIO polling rate", unit="Hz", range=(1.0, 2000.0), read_only=True, name="imu.rate_hz"
+    )
+    synthetic_site_dir: str = param(
+        "", "site directory from `rockar sim site`", read_only=True, name="synthetic.site_dir"
+    )
+    synthetic_scenario: str = param(
+        "front", "scenario preset (front, look_away, low_light)", read_only=True, name="synthetic.scenario"
+    )
+    synthetic_seconds: float = param(
+        0.0,
+        "session duration (0 = scenario default)",
+        unit="s",
+        range=(0.0, 3600.0),
+        read_only=True,
+        name="synthetic.seconds",
+    )
+    synthetic_seed: int = param(
+        0, "trajectory / noise seed", range=(0, 2147483647), read_only=True, name="synthetic.seed"
+    )
+    synthetic_lux: float = param(
+        0.0,
+        "illuminance (0 = scenario default)",
+        unit="lux",
+        range=(0.0, 200000.0),
+        read_only=True,
+        name="synthetic.lux",
+    )
+    synthetic_rate: float = param(
+        1.0,
+        "playback speed factor (< 1 if rendering cannot keep up)",
+        range=(0.01, 10.0),
+        read_only=True,
+        name="synthetic.rate",
+    )
+    synthetic_loop: bool = param(
+        False, "restart the synthetic session at its end", read_only=True, name="synthetic.loop"
+    )
+
+
+@dataclass(frozen=True)
+class IngestNodeParams:
+    """The node's frames and switches (not part of :class:`IngestConfig`)."""
+
+    camera_frame_id: str = param(C.FRAME_CAMERA, "image frame id", read_only=True, name="camera.frame_id")
+    imu_frame_id: str = param(C.FRAME_IMU, "IMU frame id", read_only=True, name="imu.frame_id")
+    publish_ground_truth: bool = param(True, "publish rock/ground_truth/camera_pose (synthetic)")
+    publish_mono: bool = param(
+        True, "also publish camera/image_mono (mono8 luma of each frame) while it has a subscriber", read_only=True
+    )
+
+
+SCHEMA = NodeSchema(
+    node="camera_imu_ingest",
+    package="rock_tracking",
+    summary="Camera + IMU ingest: a V4L2 / video / folder / synthetic camera and an IIO / synthetic IMU.",
+    sections=(("sources", IngestParams), ("node", IngestNodeParams)),
+    module=__name__,
+)
 
 
 class CameraImuIngest(RockNode):
@@ -90,19 +181,13 @@ class CameraImuIngest(RockNode):
 
     def __init__(self) -> None:
         super().__init__("camera_imu_ingest")
-        values = {name: self.declare(name, default, desc, read_only=True, **kw) for name, default, desc, kw in PARAMS}
-        self.camera_frame = self.declare("camera.frame_id", C.FRAME_CAMERA, "image frame id", read_only=True)
-        self.imu_frame = self.declare("imu.frame_id", C.FRAME_IMU, "IMU frame id", read_only=True)
-        self.publish_gt = self.declare(
-            "publish_ground_truth", True, "publish rock/ground_truth/camera_pose (synthetic)"
-        )
-        self.publish_mono = self.declare(
-            "publish_mono",
-            True,
-            "also publish camera/image_mono (mono8 luma of each frame) while it has a subscriber",
-            read_only=True,
-        )
-        cfg = IngestConfig(**{k.replace(".", "_"): v for k, v in values.items()})
+        values = self.declare_schema(SCHEMA)
+        node = SCHEMA.build(IngestNodeParams, values)
+        self.camera_frame = node.camera_frame_id
+        self.imu_frame = node.imu_frame_id
+        self.publish_gt = node.publish_ground_truth
+        self.publish_mono = node.publish_mono
+        cfg = IngestConfig(**dataclasses.asdict(SCHEMA.build(IngestParams, values)))
         src = build_sources(cfg, self.get_clock().now().nanoseconds)
         self.sources = src
         self.camera = src.camera

@@ -47,6 +47,7 @@ import json
 import math
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -71,13 +72,13 @@ from rock_msgs_py.image import (
     image_to_array,
 )
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.paramspec import NodeSchema, param, specs_of
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose import stamp_to_ns
 from rock_msgs_py.view_msgs import marker_array_to_notes, point_from_msg
 from rock_susceptibility.template.model import load_template
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
 from rock_tracking.overlay.annotations import Anchor, GuideGhost, PointLabeler, draw_anchors, draw_hint
-from rock_tracking.overlay.config import LAYER_NAMES, OCCLUSION_SOURCES
 from rock_tracking.overlay.detail import DetailController
 from rock_tracking.overlay.status import draw_banner, draw_status_line, pose_problem
 from rock_tracking.view.guide import guide_hint
@@ -92,43 +93,95 @@ LAYER_FIELD = {
     "toppling": "susceptibility",
 }
 
-#: runtime-changeable drawing parameters: name -> (description, declare() extras); defaults from OverlayConfig
-DRAW_PARAMS: dict[str, tuple[str, dict[str, Any]]] = {
-    "layers": (f"layers drawn, in order (any of {', '.join(LAYER_NAMES)})", {}),
-    "alpha": ("map opacity over the image, 0..1", {"range": (0.0, 1.0)}),
-    "point_size_m": (
-        "splat diameter on the rock [m]; 0 = auto_size_factor x the layer's point spacing",
-        {"range": (0.0, 100.0)},
-    ),
-    "auto_size_factor": ("splat diameter / median point spacing when point_size_m is 0", {"range": (0.1, 20.0)}),
-    "min_point_px": ("smallest splat diameter [px]", {"range": (0.5, 256.0)}),
-    "max_point_px": ("largest splat diameter [px]", {"range": (0.5, 256.0)}),
-    "lod_px": (
-        "draw a uniform share of a layer's points where they are denser than this on the image [px]; 0 = off",
-        {"range": (0.0, 64.0)},
-    ),
-    "threshold": ("susceptibility below this is not drawn (still occludes) [index]", {}),
-    "value_min": ("susceptibility at the bottom of the colour map [index]", {}),
-    "value_max": ("susceptibility at the top of the colour map [index]", {}),
-    "colormap": ("matplotlib colour map of the susceptibility layers (turbo, viridis, inferno, RdYlGn_r, ...)", {}),
-    "occlusion": ("what hides map points: all loaded layers, the drawn ones, or none", {"choices": OCCLUSION_SOURCES}),
-    "occlusion_rel": ("relative depth slack of the occlusion test", {"range": (0.0, 1.0)}),
-    "occlusion_abs_m": ("absolute depth slack of the occlusion test [m]", {"range": (0.0, 100.0)}),
-    "edge_width_px": ("template edge line width [px]", {"range": (1, 32)}),
-    "edge_step_m": ("template edges are tested for occlusion in pieces of this length [m]", {"range": (0.001, 100.0)}),
-    "legend": ("draw the legend (colour bar, layer names, J1..Jn)", {}),
-    "status_line": ("draw the pose status line", {}),
-    "max_position_std_m": (
-        "hide the map when the pose position std exceeds this [m]; 0 = off",
-        {"range": (0.0, 1000.0)},
-    ),
-    "near_m": ("nearest depth drawn [m]", {"range": (0.001, 1000.0)}),
-    "far_m": ("farthest depth drawn [m]", {"range": (0.01, 100000.0)}),
-    "map_max_width_px": (
-        "map layers are splatted on a raster at most this wide and upsampled to the image [px]; 0 = image size",
-        {"range": (0, 16384)},
-    ),
-}
+
+@dataclass(frozen=True)
+class OverlayNodeParams:
+    """The ``overlay_renderer`` node's own parameters (the drawing ones are :class:`OverlayConfig`)."""
+
+    jpeg_quality: int = param(80, "JPEG quality of the compressed overlay", range=(1, 100))
+    adaptive_detail: bool = param(
+        True,
+        "dynamic resolution: while a frame costs the node more than render_budget of the camera period (a busy"
+        " CPU), splat the map on a raster half as wide, so the overlay keeps up instead of falling behind",
+    )
+    render_budget: float = param(
+        0.5,
+        "share of the camera frame period one overlay may cost (decode, draw, encode, publish; wall time) before"
+        " adaptive_detail halves the map raster",
+        range=(0.05, 1.0),
+        read_only=True,
+    )
+    publish_compressed: bool = param(True, "also publish the JPEG overlay")
+    max_wait_s: float = param(
+        0.5, "longest a frame waits for its pose before it is shown plain", unit="s", range=(0.0, 10.0), read_only=True
+    )
+    reorder_wait_s: float = param(
+        0.03,
+        "wait for an older frame's pose once a newer frame is matched (poses come in stamp order from one"
+        " publisher: a gap means the pose pipeline skipped that frame; this only absorbs reordering)",
+        unit="s",
+        range=(0.0, 10.0),
+        read_only=True,
+    )
+    max_frames: int = param(30, "frames buffered while waiting for poses", range=(1, 1000), read_only=True)
+    image_transport: str = param(
+        "raw",
+        "camera frames from camera/image_raw (raw, sensor_msgs/Image) or camera/image_raw/compressed (compressed,"
+        " sensor_msgs/CompressedImage, decoded by the node)",
+        choices=("raw", "compressed"),
+        read_only=True,
+    )
+    layer_wait_s: float = param(
+        5.0,
+        "at start-up, wait this long for the enabled map layers and their merged occluder before taking camera"
+        " frames (indexing a layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late)",
+        unit="s",
+        range=(0.0, 600.0),
+        read_only=True,
+    )
+    guide_enabled: bool = param(
+        True,
+        "draw the guide ghost (template edges at the initial pose) while the pose source is not EDGE",
+        name="guide.enabled",
+        group="field view",
+    )
+    guide_hint: bool = param(
+        True,
+        "while the pose source is VIO, say the way to the initial pose ('move 2.0 m left')",
+        name="guide.hint",
+        group="field view",
+    )
+    guide_template: str = param(
+        "",
+        "template.json (or its directory) whose edges and T_slope_camera_init make the guide ghost; '' = none",
+        read_only=True,
+        name="guide.template",
+        group="field view",
+    )
+    view_max_queries: int = param(
+        3,
+        "tapped points (rock/view/query) kept anchored on the rock",
+        range=(0, 50),
+        name="view.max_queries",
+        group="field view",
+    )
+    snapshot_directory: str = param(
+        "snapshots",
+        "where rock/overlay/snapshot writes PNG + JSON (relative: the cwd)",
+        name="snapshot.directory",
+        group="field view",
+    )
+
+
+SCHEMA = NodeSchema(
+    node=NODE_NAME,
+    package="rock_tracking",
+    summary="Overlay renderer: the susceptibility map drawn over each camera frame at its pose (paper section 2.6).",
+    sections=(("node", OverlayNodeParams), ("drawing (runtime-changeable)", OverlayConfig)),
+    module=__name__,
+)
+#: runtime-changeable drawing parameters (the OverlayConfig fields)
+_DRAW = {s.name for s in specs_of(OverlayConfig)}
 SUPPORTED_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16")
 
 
@@ -158,69 +211,25 @@ class OverlayRendererNode(RockNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        base = dataclasses.asdict(OverlayConfig())
-        self._values: dict[str, Any] = dict(base)
-        for name, (desc, extra) in DRAW_PARAMS.items():
-            default = base[name]
-            value = self.declare(name, default, desc, validator=lambda v, n=name: self._check(n, v), **extra)
-            self._values[name] = list(value) if isinstance(default, list) else value
+        values = self.declare_schema(SCHEMA)
+        self._node_params = node = SCHEMA.build(OverlayNodeParams, values)
+        draw = SCHEMA.section_values(OverlayConfig, values)
+        self._values: dict[str, Any] = {k: list(v) if isinstance(v, list) else v for k, v in draw.items()}
+        for name in _DRAW:  # each change is checked against the others (min_point_px <= max_point_px, ...)
+            self.add_validator(name, lambda v, n=name: self._check(n, v))
         self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
-        self.jpeg_quality = self.declare("jpeg_quality", 80, "JPEG quality of the compressed overlay", range=(1, 100))
-        self.adaptive_detail = self.declare(
-            "adaptive_detail",
-            True,
-            "dynamic resolution: while a frame costs the node more than render_budget of the camera period (a "
-            "busy CPU), splat the map on a raster half as wide, so the overlay keeps up instead of falling behind",
-        )
-        budget = self.declare(
-            "render_budget",
-            0.5,
-            "share of the camera frame period one overlay may cost (decode, draw, encode, publish; wall time) "
-            "before adaptive_detail halves the map raster",
-            read_only=True,
-            range=(0.05, 1.0),
-        )
-        self.detail = DetailController(budget=float(budget))
+        self.jpeg_quality = node.jpeg_quality
+        self.adaptive_detail = node.adaptive_detail
+        self.detail = DetailController(budget=float(node.render_budget))
         self._busy_ms = 0.0  # wall time spent on the frame being assembled (decoding), added to its drawing
-        self.publish_compressed = self.declare("publish_compressed", True, "also publish the JPEG overlay")
-        max_wait = self.declare(
-            "max_wait_s",
-            0.5,
-            "longest a frame waits for its pose before it is shown plain [s]",
-            read_only=True,
-            range=(0.0, 10.0),
-        )
-        reorder = self.declare(
-            "reorder_wait_s",
-            0.03,
-            "wait for an older frame's pose once a newer frame is matched [s] (poses come in stamp order from "
-            "one publisher: a gap means the pose pipeline skipped that frame; this only absorbs reordering)",
-            read_only=True,
-            range=(0.0, 10.0),
-        )
-        max_frames = self.declare(
-            "max_frames", 30, "frames buffered while waiting for poses", read_only=True, range=(1, 1000)
-        )
+        self.publish_compressed = node.publish_compressed
+        max_wait, reorder, max_frames = node.max_wait_s, node.reorder_wait_s, node.max_frames
         self.matcher: StampMatcher[tuple[Any, np.ndarray | None, str, tuple[int, int]]] = StampMatcher(
             max_frames=int(max_frames), max_wait_ns=int(max_wait * 1e9), reorder_wait_ns=int(reorder * 1e9)
         )
         self.add_post_set_parameters_callback(self._on_params_set)
-        self.image_transport = self.declare(
-            "image_transport",
-            "raw",
-            "camera frames from camera/image_raw (raw, sensor_msgs/Image) or camera/image_raw/compressed "
-            "(compressed, sensor_msgs/CompressedImage, decoded by the node)",
-            read_only=True,
-            choices=("raw", "compressed"),
-        )
-        self.layer_wait_s = self.declare(
-            "layer_wait_s",
-            5.0,
-            "at start-up, wait this long for the enabled map layers and their merged occluder before taking camera "
-            "frames (indexing a layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late) [s]",
-            read_only=True,
-            range=(0.0, 600.0),
-        )
+        self.image_transport = node.image_transport
+        self.layer_wait_s = node.layer_wait_s
         self.camera: PinholeCamera | None = None
         # the renderer exists from the start so layers are indexed on arrival; its camera is a placeholder
         # until camera_info comes (nothing is drawn before); the merged occluder is built in the background:
@@ -261,7 +270,7 @@ class OverlayRendererNode(RockNode):
     def _on_params_set(self, params: list[Parameter]) -> None:
         changed = False
         for p in params:
-            if p.name in DRAW_PARAMS:
+            if p.name in _DRAW:
                 self._values[p.name] = list(p.value) if isinstance(self._values[p.name], list) else p.value
                 changed = True
             elif p.name == "jpeg_quality":
@@ -571,26 +580,12 @@ class OverlayRendererNode(RockNode):
     # --- field view (issue 22): guide ghost, anchored answers, notes, snapshots ------------------------------
     def _init_view_features(self) -> None:
         """Parameters, subscriptions and the snapshot service of the field view's drawings."""
-        self.guide_enabled = self.declare(
-            "guide.enabled",
-            True,
-            "draw the guide ghost (template edges at the initial pose) while the pose source is not EDGE",
-        )
-        self.guide_hint_enabled = self.declare(
-            "guide.hint", True, "while the pose source is VIO, say the way to the initial pose ('move 2.0 m left')"
-        )
-        tpl = self.declare(
-            "guide.template",
-            "",
-            "template.json (or its directory) whose edges and T_slope_camera_init make the guide ghost; '' = none",
-            read_only=True,
-        )
-        self.max_queries = self.declare(
-            "view.max_queries", 3, "tapped points (rock/view/query) kept anchored on the rock", range=(0, 50)
-        )
-        self.snapshot_dir = self.declare(
-            "snapshot.directory", "snapshots", "where rock/overlay/snapshot writes PNG + JSON (relative: the cwd)"
-        )
+        node = self._node_params
+        self.guide_enabled = node.guide_enabled
+        self.guide_hint_enabled = node.guide_hint
+        tpl = node.guide_template
+        self.max_queries = node.view_max_queries
+        self.snapshot_dir = node.snapshot_directory
         self._ghost: GuideGhost | None = None
         self._T_init: np.ndarray | None = None
         if tpl:

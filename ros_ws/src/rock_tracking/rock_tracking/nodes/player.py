@@ -37,6 +37,7 @@ import dataclasses
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 from rclpy.duration import Duration
@@ -44,6 +45,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from rock_msgs_py.contract import QOS_STREAM, QosSpec
 from rock_msgs_py.node_base import RockNode, run_node, set_thread_nice, to_qos
+from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.threads import set_native_name
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.playback import (
@@ -64,6 +66,97 @@ from rock_tracking.nodes.recorder import default_qos
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
 
 
+@dataclass(frozen=True)
+class BagPlayerParams:
+    """Every ``bag_player`` parameter."""
+
+    bag: str = param("", "bag directory (with metadata.yaml) or .mcap file to play", read_only=True)
+    rate: float = param(1.0, "playback speed factor (2.0 = twice as fast)", range=(0.01, 100.0), read_only=True)
+    start_offset_s: float = param(0.0, "start this far into the bag", unit="s", range=(0.0, 1e9), read_only=True)
+    loop: bool = param(False, "start again at the end", read_only=True)
+    topics: list[str] = param([""], "topics to play (absolute or relative); [''] = all", read_only=True)
+    remap: list[str] = param([""], "topic remappings FROM:=TO applied to published names", read_only=True)
+    reliable_streams: bool = param(
+        True,
+        "publish topics recorded best effort as reliable keep-last (depth >= 30): every subscriber the recorded QoS"
+        " matches still matches, and a recorder or viewer asking for reliable gets lost samples repaired (false ="
+        " publish exactly the recorded QoS)",
+        read_only=True,
+    )
+    decode_compressed: bool = param(
+        True, "also publish .../compressed images decoded on the topic without /compressed", read_only=True
+    )
+    decode_mono: bool = param(
+        False,
+        "also publish .../compressed images decoded to mono8 on image_mono in their namespace"
+        " (camera/image_raw/compressed -> camera/image_mono) for nodes that use grey only (with decode_compressed"
+        " false only these: the JPEG is decoded straight to grey)",
+        read_only=True,
+    )
+    clock: bool = param(False, "publish /clock (bag time) for use_sim_time nodes", read_only=True)
+    clock_rate_hz: float = param(100.0, "/clock publish rate", unit="Hz", range=(1.0, 1000.0), read_only=True)
+    wait_for_subscribers: int = param(
+        0,
+        "wait until the played topics have this many matched subscriptions in total",
+        range=(0, 10000),
+        read_only=True,
+    )
+    start_delay_s: float = param(
+        0.0,
+        "after the wait for subscribers, wait this long before the first message: a best-effort subscriber can"
+        " complete its side of the match some ms after the player counted it, and would miss the first messages"
+        " (like ros2 bag play --delay)",
+        unit="s",
+        range=(0.0, 60.0),
+        read_only=True,
+    )
+    wait_timeout_s: float = param(
+        30.0, "give up waiting for subscribers after", unit="s", range=(0.0, 1e6), read_only=True
+    )
+    realtime_priority: int = param(
+        0,
+        "SCHED_FIFO priority of the timing thread for precise replay on a loaded machine (0 = normal scheduling;"
+        " needs root / CAP_SYS_NICE)",
+        range=(0, 99),
+        read_only=True,
+    )
+    prefetch_nice: int = param(
+        10,
+        "the thread that reads and JPEG-decodes ahead of the timing thread runs this much nicer (0..19; 0 ="
+        " normal): the decoding has a queue of slack, the trackers and the renderer get the CPU first (ignored with"
+        " realtime_priority, where the prefetch thread gets the timing thread's priority)",
+        range=(0, 19),
+        read_only=True,
+    )
+    max_lateness_ms: float = param(
+        20.0,
+        "when a message goes out later than this (the process was stalled), shift the rest of the schedule by the"
+        " delay so later intervals stay as recorded instead of bursting to catch up (0 = always catch up)",
+        range=(0.0, 1e6),
+        read_only=True,
+    )
+    spin_window_ms: float = param(
+        SPIN_WINDOW_S * 1e3,
+        "spin-wait this long before each message instead of sleeping, for precise intervals; costs up to this much"
+        " CPU per message (lower it in a busy graph; 0 = sleep only)",
+        unit="ms",
+        range=(0.0, 20.0),
+        read_only=True,
+    )
+    linger_s: float = param(
+        0.5, "stay up this long after the last message", unit="s", range=(0.0, 3600.0), read_only=True
+    )
+
+
+SCHEMA = NodeSchema(
+    node="bag_player",
+    package="rock_tracking",
+    summary="Bag player: replays a recorded bag into the graph (rockar play).",
+    sections=(("parameters", BagPlayerParams),),
+    module=__name__,
+)
+
+
 class BagPlayer(RockNode):
     """Replay a bag."""
 
@@ -72,100 +165,26 @@ class BagPlayer(RockNode):
 
     def __init__(self) -> None:
         super().__init__("bag_player")
-        path = self.declare("bag", "", "bag directory (with metadata.yaml) or .mcap file to play", read_only=True)
-        rate = self.declare(
-            "rate", 1.0, "playback speed factor (2.0 = twice as fast)", range=(0.01, 100.0), read_only=True
-        )
-        offset = self.declare(
-            "start_offset_s", 0.0, "start this far into the bag [s]", range=(0.0, 1e9), read_only=True
-        )
-        loop = self.declare("loop", False, "start again at the end", read_only=True)
-        topics = self.declare("topics", [""], "topics to play (absolute or relative); [''] = all", read_only=True)
-        remap = self.declare("remap", [""], "topic remappings FROM:=TO applied to published names", read_only=True)
-        reliable_streams = self.declare(
-            "reliable_streams",
-            True,
-            "publish topics recorded best effort as reliable keep-last (depth >= 30): every subscriber the "
-            "recorded QoS matches still matches, and a recorder or viewer asking for reliable gets lost samples "
-            "repaired (false = publish exactly the recorded QoS)",
-            read_only=True,
-        )
-        self.decode_compressed = self.declare(
-            "decode_compressed",
-            True,
-            "also publish .../compressed images decoded on the topic without /compressed",
-            read_only=True,
-        )
-        self.decode_mono = self.declare(
-            "decode_mono",
-            False,
-            "also publish .../compressed images decoded to mono8 on image_mono in their namespace "
-            "(camera/image_raw/compressed -> camera/image_mono) for nodes that use grey only (with "
-            "decode_compressed false only these: the JPEG is decoded straight to grey)",
-            read_only=True,
-        )
-        self.publish_clock = self.declare(
-            "clock", False, "publish /clock (bag time) for use_sim_time nodes", read_only=True
-        )
-        self.clock_rate = self.declare(
-            "clock_rate_hz", 100.0, "/clock publish rate [Hz]", range=(1.0, 1000.0), read_only=True
-        )
-        self.wait_for_subs = self.declare(
-            "wait_for_subscribers",
-            0,
-            "wait until the played topics have this many matched subscriptions in total",
-            range=(0, 10000),
-            read_only=True,
-        )
-        self.start_delay = self.declare(
-            "start_delay_s",
-            0.0,
-            "after the wait for subscribers, wait this long before the first message: a best-effort subscriber "
-            "can complete its side of the match some ms after the player counted it, and would miss the first "
-            "messages (like ros2 bag play --delay) [s]",
-            range=(0.0, 60.0),
-            read_only=True,
-        )
-        self.wait_timeout = self.declare(
-            "wait_timeout_s", 30.0, "give up waiting for subscribers after [s]", range=(0.0, 1e6), read_only=True
-        )
-        self.rt_priority = self.declare(
-            "realtime_priority",
-            0,
-            "SCHED_FIFO priority of the timing thread for precise replay on a loaded "
-            "machine (0 = normal scheduling; needs root / CAP_SYS_NICE)",
-            range=(0, 99),
-            read_only=True,
-        )
-        self.prefetch_nice = self.declare(
-            "prefetch_nice",
-            10,
-            "the thread that reads and JPEG-decodes ahead of the timing thread runs this much nicer (0..19; "
-            "0 = normal): the decoding has a queue of slack, the trackers and the renderer get the CPU first "
-            "(ignored with realtime_priority, where the prefetch thread gets the timing thread's priority)",
-            range=(0, 19),
-            read_only=True,
-        )
-        self.max_late_ms = self.declare(
-            "max_lateness_ms",
-            20.0,
-            "when a message goes out later than this (the process was stalled), shift "
-            "the rest of the schedule by the delay so later intervals stay as recorded instead of bursting to "
-            "catch up (0 = always catch up)",
-            range=(0.0, 1e6),
-            read_only=True,
-        )
-        self.spin_window_s = 1e-3 * self.declare(
-            "spin_window_ms",
-            SPIN_WINDOW_S * 1e3,
-            "spin-wait this long before each message instead of sleeping, for precise intervals; costs up to "
-            "this much CPU per message (lower it in a busy graph; 0 = sleep only) [ms]",
-            range=(0.0, 20.0),
-            read_only=True,
-        )
-        self.linger = self.declare(
-            "linger_s", 0.5, "stay up this long after the last message [s]", range=(0.0, 3600.0), read_only=True
-        )
+        p = self._params = SCHEMA.build(BagPlayerParams, self.declare_schema(SCHEMA))
+        path = p.bag
+        rate = p.rate
+        offset = p.start_offset_s
+        loop = p.loop
+        topics = p.topics
+        remap = p.remap
+        reliable_streams = p.reliable_streams
+        self.decode_compressed = p.decode_compressed
+        self.decode_mono = p.decode_mono
+        self.publish_clock = p.clock
+        self.clock_rate = p.clock_rate_hz
+        self.wait_for_subs = p.wait_for_subscribers
+        self.start_delay = p.start_delay_s
+        self.wait_timeout = p.wait_timeout_s
+        self.rt_priority = p.realtime_priority
+        self.prefetch_nice = p.prefetch_nice
+        self.max_late_ms = p.max_lateness_ms
+        self.spin_window_s = 1e-3 * p.spin_window_ms
+        self.linger = p.linger_s
         if not path:
             raise BagError("bag_player: parameter 'bag' is empty; give the bag to play (bag:=PATH)")
         self.bag = open_bag(path)

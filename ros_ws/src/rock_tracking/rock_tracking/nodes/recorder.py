@@ -43,6 +43,7 @@ from __future__ import annotations
 import re
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,7 @@ from std_srvs.srv import SetBool
 from rock_msgs_py import contract as C
 from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, SRV_RECORDER_RECORD, QosSpec
 from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node
+from rock_msgs_py.paramspec import NodeSchema, param
 from rock_tracking.bag.reader import message_class
 from rock_tracking.bag.recording import ThreadedRecorder
 from rock_tracking.bag.writer import topic_key
@@ -99,76 +101,84 @@ def subscription_qos(spec: QosSpec) -> QoSProfile:
     )
 
 
+@dataclass(frozen=True)
+class BagRecorderParams:
+    """Every ``bag_recorder`` parameter."""
+
+    output: str = param("", "bag directory to create (empty: rockar_<date>_<time>)", read_only=True)
+    topics: list[str] = param(
+        [""], "topics to record (relative names resolve in the node namespace); [''] = none", read_only=True
+    )
+    all: bool = param(False, "record every topic discovered (minus exclude_regex)")
+    exclude_regex: str = param(
+        "^/(rosout|parameter_events)$", "topics (absolute names) matching this regex are not recorded with all:=true"
+    )
+    discovery_period_s: float = param(
+        0.5, "how often to look for new topics", unit="s", range=(0.05, 60.0), read_only=True
+    )
+    split_size_mb: float = param(
+        0.0, "start a new .mcap file at this size (0 = never)", unit="MB", range=(0.0, 1e6), read_only=True
+    )
+    split_duration_s: float = param(
+        0.0, "start a new .mcap file after (0 = never)", unit="s", range=(0.0, 1e7), read_only=True
+    )
+    compression: str = param("none", "MCAP chunk compression", choices=["none", "zstd"], read_only=True)
+    chunk_interval_s: float = param(
+        1.0,
+        "close an MCAP chunk after this long: what a crash can lose",
+        unit="s",
+        range=(0.01, 3600.0),
+        read_only=True,
+    )
+    max_queue_mb: float = param(
+        1024.0, "memory bound of the write queue", unit="MB", range=(1.0, 65536.0), read_only=True
+    )
+    max_duration_s: float = param(0.0, "stop after this long (0 = until signalled)", unit="s", range=(0.0, 1e9))
+    max_messages: int = param(0, "stop after this many messages (0 = no limit)", range=(0, 2**62))
+    record_at_start: bool = param(
+        True, "write a bag from start-up; false = wait for a call of the rock/recorder/record service", read_only=True
+    )
+    tf_fallback_source: str = param(
+        "tf_publisher",
+        "without a built tf2_msgs: synthesise /tf from rock/camera_pose and /tf_static from this tf_publisher"
+        " node's parameters into the bag ('' = never; docs/tf.md)",
+        read_only=True,
+    )
+
+
+SCHEMA = NodeSchema(
+    node="bag_recorder",
+    package="rock_tracking",
+    summary="Bag recorder: records topics into MCAP bags (rosbag2 layout).",
+    sections=(("parameters", BagRecorderParams),),
+    module=__name__,
+)
+
+
 class BagRecorder(RockNode):
     """Record chosen (or all) topics to a rosbag2 MCAP bag."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("bag_recorder", **kwargs)
-        output = self.declare("output", "", "bag directory to create (empty: rockar_<date>_<time>)", read_only=True)
-        topics = self.declare(
-            "topics",
-            [""],
-            "topics to record (relative names resolve in the node namespace); [''] = none",
-            read_only=True,
-        )
-        self.record_all = self.declare("all", False, "record every topic discovered (minus exclude_regex)")
-        exclude = self.declare(
-            "exclude_regex",
-            "^/(rosout|parameter_events)$",
-            "topics (absolute names) matching this regex are not recorded with all:=true",
-            validator=_regex_ok,
-        )
-        self.discovery_period = self.declare(
-            "discovery_period_s", 0.5, "how often to look for new topics [s]", range=(0.05, 60.0), read_only=True
-        )
-        split_size = self.declare(
-            "split_size_mb",
-            0.0,
-            "start a new .mcap file at this size [MB] (0 = never)",
-            range=(0.0, 1e6),
-            read_only=True,
-        )
-        split_duration = self.declare(
-            "split_duration_s", 0.0, "start a new .mcap file after [s] (0 = never)", range=(0.0, 1e7), read_only=True
-        )
-        compression = self.declare(
-            "compression", "none", "MCAP chunk compression", choices=["none", "zstd"], read_only=True
-        )
-        chunk_interval = self.declare(
-            "chunk_interval_s",
-            1.0,
-            "close an MCAP chunk after this long: what a crash can lose [s]",
-            range=(0.01, 3600.0),
-            read_only=True,
-        )
-        max_queue_mb = self.declare(
-            "max_queue_mb", 1024.0, "memory bound of the write queue [MB]", range=(1.0, 65536.0), read_only=True
-        )
-        self.max_duration = self.declare(
-            "max_duration_s", 0.0, "stop after this long [s] (0 = until signalled)", range=(0.0, 1e9)
-        )
-        self.max_messages = self.declare(
-            "max_messages", 0, "stop after this many messages (0 = no limit)", range=(0, 2**62)
-        )
-        record_at_start = self.declare(
-            "record_at_start",
-            True,
-            "write a bag from start-up; false = wait for a call of the rock/recorder/record service",
-            read_only=True,
-        )
+        p = self._params = SCHEMA.build(BagRecorderParams, self.declare_schema(SCHEMA, {"exclude_regex": _regex_ok}))
+        output = p.output
+        topics = p.topics
+        self.record_all = p.all
+        exclude = p.exclude_regex
+        self.discovery_period = p.discovery_period_s
+        split_size = p.split_size_mb
+        split_duration = p.split_duration_s
+        compression = p.compression
+        chunk_interval = p.chunk_interval_s
+        max_queue_mb = p.max_queue_mb
+        self.max_duration = p.max_duration_s
+        self.max_messages = p.max_messages
+        record_at_start = p.record_at_start
         self.exclude = re.compile(exclude) if exclude else None
         self.wanted = {self._absolute(t) for t in topics if t}
         if not self.wanted and not self.record_all:
             raise ValueError("bag_recorder: no topics given; set topics:=[...] or all:=true")
-        tf_source = str(
-            self.declare(
-                "tf_fallback_source",
-                "tf_publisher",
-                "without a built tf2_msgs: synthesise /tf from rock/camera_pose "
-                "and /tf_static from this tf_publisher node's parameters into the bag ('' = never; docs/tf.md)",
-                read_only=True,
-            )
-        )
+        tf_source = str(p.tf_fallback_source)
         self._pose_topic = self._absolute(C.TOPIC_CAMERA_POSE)
         self.tf_fallback: TfRecordingFallback | None = None
         if tf_source and tf2_msgs_missing():

@@ -19,6 +19,7 @@ Parameters (defaults in ``config/tf_publisher.yaml``): ``template_path``, ``orig
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
@@ -27,6 +28,7 @@ from rcl_interfaces.srv import GetParameters
 from rock_msgs_py import contract as C
 from rock_msgs_py.errors import ConfigError
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
 from rock_tracking import tf_frames
 from rock_tracking.vio.config import VioConfig
 
@@ -53,50 +55,59 @@ def to_transform_stamped(tr: tf_frames.FrameTransform, stamp: Any) -> TransformS
     return msg
 
 
+@dataclass(frozen=True)
+class TfPublisherParams:
+    """Every ``tf_publisher`` parameter."""
+
+    template_path: str = param(
+        "",
+        "template.json whose 'origin' is the georeference origin (survey -> slope); '' = use the origin parameter",
+        read_only=True,
+    )
+    origin: list[float] = param(
+        [0.0, 0.0, 0.0],
+        "georeference origin subtracted on load, survey -> slope (used when template_path is '')",
+        unit="m",
+        read_only=True,
+    )
+    calibration_node: str = param(
+        "vio_fallback",
+        "node whose T_camera_imu parameter is the camera / IMU mounting (camera_optical -> imu); '' = this node's"
+        " T_camera_imu",
+        read_only=True,
+    )
+    T_camera_imu: list[float] = param(
+        list(VioConfig().T_camera_imu),
+        "IMU -> camera_optical extrinsic, row-major 4x4, used when calibration_node is ''",
+        unit="m",
+        read_only=True,
+        group=GROUP_CALIBRATION,
+    )
+    calibration_retry_s: float = param(
+        0.5, "ask calibration_node again this often until it answers", unit="s", range=(0.05, 60.0), read_only=True
+    )
+
+
+SCHEMA = NodeSchema(
+    node="tf_publisher",
+    package="rock_tracking",
+    summary="TF publisher: /tf slope -> camera_optical, /tf_static survey -> slope and camera_optical -> imu.",
+    sections=(("parameters", TfPublisherParams),),
+    module=__name__,
+)
+
+
 class TfPublisher(RockNode):
     """Thin node: parameters -> static transforms, camera poses -> /tf."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("tf_publisher", **kwargs)
-        template = str(
-            self.declare(
-                "template_path",
-                "",
-                "template.json whose 'origin' is the georeference "
-                "origin (survey -> slope); '' = use the origin parameter",
-                read_only=True,
-            )
-        )
-        origin = self.declare(
-            "origin",
-            [0.0, 0.0, 0.0],
-            "georeference origin subtracted on load, survey -> slope (used when template_path is '') [m]",
-            read_only=True,
-        )
-        self.calibration_node = str(
-            self.declare(
-                "calibration_node",
-                "vio_fallback",
-                "node whose T_camera_imu parameter is the camera / IMU mounting "
-                "(camera_optical -> imu); '' = this node's T_camera_imu",
-                read_only=True,
-            )
-        )
-        own_T = self.declare(
-            "T_camera_imu",
-            list(VioConfig().T_camera_imu),
-            "IMU -> camera_optical extrinsic, row-major 4x4, used when calibration_node is '' [m]",
-            read_only=True,
-        )
-        retry = float(
-            self.declare(
-                "calibration_retry_s",
-                0.5,
-                "ask calibration_node again this often until it answers [s]",
-                range=(0.05, 60.0),
-                read_only=True,
-            )
-        )
+        p = self._params = SCHEMA.build(TfPublisherParams, self.declare_schema(SCHEMA))
+        template = str(p.template_path)
+        origin = p.origin
+        self.calibration_node = str(p.calibration_node)
+        own_T = p.T_camera_imu
+        retry = float(p.calibration_retry_s)
         if template:
             self.survey = tf_frames.survey_to_slope(tf_frames.origin_from_template(template))
             self.set_status("survey_origin", f"{list(self.survey.translation)} from {template}")

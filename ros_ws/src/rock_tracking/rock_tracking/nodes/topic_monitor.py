@@ -14,12 +14,14 @@ import importlib
 import struct
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 
 from rock_msgs_py.node_base import RockNode, run_node
+from rock_msgs_py.paramspec import NodeSchema, param
 
 #: history depth of each monitored topic [messages]
 QUEUE_DEPTH = 50
@@ -40,13 +42,29 @@ def message_class(type_name: str) -> Any:
     return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
+@dataclass(frozen=True)
+class TopicMonitorParams:
+    """Every ``topic_monitor`` parameter."""
+
+    topics: list[str] = param(["camera/image_raw"], "topics to monitor (relative names are namespaced)")
+    window: int = param(100, "messages kept per topic for rate/latency", range=(2, 10000))
+
+
+SCHEMA = NodeSchema(
+    node="topic_monitor",
+    package="rock_tracking",
+    summary="Topic monitor: message counts, rate and header-stamp latency of chosen topics.",
+    sections=(("parameters", TopicMonitorParams),),
+    module=__name__,
+)
+
+
 class TopicMonitor(RockNode):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("topic_monitor", **kwargs)
-        self.topics: list[str] = list(
-            self.declare("topics", ["camera/image_raw"], "topics to monitor (relative names are namespaced)")
-        )
-        self.window = int(self.declare("window", 100, "messages kept per topic for rate/latency", range=(2, 10000)))
+        p = self._params = SCHEMA.build(TopicMonitorParams, self.declare_schema(SCHEMA))
+        self.topics: list[str] = list(p.topics)
+        self.window = int(p.window)
         self.subs: dict[str, Any] = {}
         self.arrivals: dict[str, deque[float]] = {}
         self.latency: dict[str, deque[float]] = {}

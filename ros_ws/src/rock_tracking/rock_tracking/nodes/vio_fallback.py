@@ -47,11 +47,11 @@ with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.
 
 from __future__ import annotations
 
-import dataclasses
 import queue
 import threading
 import time
 from collections import OrderedDict, deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -65,9 +65,10 @@ from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_nice, to_qos
+from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
 from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_msgs_py.threads import set_native_name
-from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
+from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
@@ -85,35 +86,70 @@ _LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: Diagnostic
           C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR}  # fmt: skip
 
 
+@dataclass(frozen=True)
+class VioNodeParams:
+    """The ``vio_fallback`` node's own parameters (the VIO's are :class:`VioConfig`)."""
+
+    edge_wait_s: float = param(0.08, "wait this long for the edge status of a frame", unit="s", range=(0.0, 1.0))
+    frontend_nice: int = param(
+        5,
+        "in EDGE mode the front end (KLT, ray casts) runs after the pose is out, in a thread this much nicer"
+        " (0 = in the worker itself): the tracker and the renderer get the CPU first",
+        range=(0, 19),
+        read_only=True,
+    )
+    edge_frontend_max_hz: float = param(
+        15.0,
+        "while the edge tracker holds the lock (EDGE mode), run the front end (KLT, landmarks) on at most this many"
+        " frames per second; the other frames get their pose only and the features track across them"
+        " (0 = every frame)",
+        unit="Hz",
+        range=(0.0, 1000.0),
+        read_only=True,
+    )
+    calibration_file: str = param(
+        "",
+        "camera-IMU calibration file (rockar calibrate camera-imu; pkg:// allowed): overrides T_camera_imu,"
+        " camera_time_offset_s and the IMU noise densities; '' = none (nominal mounting T_camera_imu, offset"
+        " camera_time_offset_s)",
+        read_only=True,
+        group=GROUP_CALIBRATION,
+    )
+    site_mesh_path: str = param("", "site mesh (slope frame) for ray-cast landmarks; '' = none", read_only=True)
+    site_ground: bool = param(
+        False,
+        "add the flat ground z = site_ground_z to the mesh (synthetic sites, whose mesh ends at the foot of the cliff)",
+        read_only=True,
+    )
+    site_ground_z: float = param(
+        0.0, "height of the flat ground in the slope frame", unit="m", range=(-1000.0, 1000.0), read_only=True
+    )
+
+
+SCHEMA = NodeSchema(
+    node="vio_fallback",
+    package="rock_tracking",
+    summary="VIO fallback and pose arbiter: the camera pose when the edge tracker has none.",
+    sections=(("node", VioNodeParams), ("VIO and arbiter", VioConfig)),
+    module=__name__,
+)
+
+
 class VioFallbackNode(RockNode):
     """Thin wrapper: parameters -> VioConfig, messages -> arrays, FallbackOutput -> messages."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("vio_fallback", **kwargs)
-        self.edge_wait_s = self.declare("edge_wait_s", 0.08, "wait this long for the edge status of a frame [s]",
-                                        range=(0.0, 1.0))  # fmt: skip
-        self.frontend_nice = int(self.declare(
-            "frontend_nice", 5, "in EDGE mode the front end (KLT, ray casts) runs after the pose is out, in a "
-            "thread this much nicer (0 = in the worker itself): the tracker and the renderer get the CPU first",
-            range=(0, 19), read_only=True))  # fmt: skip
-        self.edge_frontend_max_hz = self.declare(
-            "edge_frontend_max_hz", 15.0, "while the edge tracker holds the lock (EDGE mode), run the front end "
-            "(KLT, landmarks) on at most this many frames per second; the other frames get their pose only and "
-            "the features track across them (0 = every frame) [Hz]", range=(0.0, 1000.0), read_only=True)  # fmt: skip
+        values = self.declare_schema(SCHEMA)
+        node = SCHEMA.build(VioNodeParams, values)
+        self.edge_wait_s = node.edge_wait_s
+        self.frontend_nice = node.frontend_nice
+        self.edge_frontend_max_hz = node.edge_frontend_max_hz
         self._last_front_ns: int | None = None  # stamp of the last frame the front end ran on
-        defaults = dataclasses.asdict(VioConfig())
-        values: dict[str, Any] = {}
-        for name, (doc, rng) in PARAMETER_DOCS.items():
-            kw: dict[str, Any] = {"read_only": name in ("T_camera_imu", "calibrated")}
-            if rng is not None:
-                kw["range"] = rng if isinstance(defaults[name], float) else (int(rng[0]), int(rng[1]))
-            values[name] = self.declare(name, defaults[name], doc, **kw)
-        values["T_camera_imu"] = [float(v) for v in values["T_camera_imu"]]
-        self.config = VioConfig.from_dict(values, source="vio_fallback parameters")
-        calib_file = str(self.declare(
-            "calibration_file", "", "camera-IMU calibration file (rockar calibrate camera-imu; pkg:// allowed): "
-            "overrides T_camera_imu, camera_time_offset_s and the IMU noise densities; '' = none (nominal "
-            "mounting T_camera_imu, offset camera_time_offset_s)", read_only=True))  # fmt: skip
+        vio = SCHEMA.section_values(VioConfig, values)
+        vio["T_camera_imu"] = [float(v) for v in vio["T_camera_imu"]]
+        self.config = VioConfig.from_dict(vio, source="vio_fallback parameters")
+        calib_file = node.calibration_file
         if calib_file:
             # a ConfigError names the file, the key and the fix
             self.config = self.config.with_calibration(load_calibration(calib_file))
@@ -129,13 +165,7 @@ class VioFallbackNode(RockNode):
                 f"{self.config.camera_time_offset_s * 1e3:.1f} ms; run rockar calibrate camera-imu and set "
                 "calibration_file (docs/CALIBRATION.md)")  # fmt: skip
         self.set_status("calibration", self._calibration)
-        mesh_path = str(self.declare("site_mesh_path", "", "site mesh (slope frame) for ray-cast landmarks; '' = none",
-                                     read_only=True))  # fmt: skip
-        ground = bool(self.declare("site_ground", False, "add the flat ground z = site_ground_z to the mesh "
-                                   "(synthetic sites, whose mesh ends at the foot of the cliff)",
-                                   read_only=True))  # fmt: skip
-        ground_z = float(self.declare("site_ground_z", 0.0, "height of the flat ground in the slope frame [m]",
-                                      read_only=True, range=(-1000.0, 1000.0)))  # fmt: skip
+        mesh_path, ground, ground_z = node.site_mesh_path, node.site_ground, node.site_ground_z
         self.geometry: SiteGeometry | None = None
         if mesh_path:
             # a ConfigError names the file

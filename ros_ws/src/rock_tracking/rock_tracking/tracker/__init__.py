@@ -6,13 +6,12 @@
 - :mod:`.tracker`: coarse-to-fine loop, inlier ratio, WAITING_FOR_INIT / TRACKING / LOST
 """
 
-from rock_tracking.tracker.config import PARAMETER_DOCS, TrackerConfig
+from rock_tracking.tracker.config import TrackerConfig
 from rock_tracking.tracker.moving_edges import SiteState
 from rock_tracking.tracker.projection import TemplateError, TrackerModel, load_tracker_model
 from rock_tracking.tracker.tracker import EdgeTracker, TrackerState, TrackResult, pose_delta
 
 __all__ = [
-    "PARAMETER_DOCS",
     "EdgeTracker",
     "SiteState",
     "TemplateError",

@@ -11,12 +11,11 @@
 """
 
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
-from rock_tracking.vio.config import PARAMETER_DOCS, VioConfig
+from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
 from rock_tracking.vio.pipeline import FallbackOutput, VioFallback
 
 __all__ = [
-    "PARAMETER_DOCS",
     "ArbiterOutput",
     "EdgeObservation",
     "FallbackOutput",

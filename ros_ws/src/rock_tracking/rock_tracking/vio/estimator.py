@@ -99,7 +99,6 @@ class VisualInertialOdometry:
                                  gyro_bias_sigma=cfg.gyro_bias_init_sigma,
                                  velocity_random_walk=cfg.velocity_random_walk,
                                  damping_s=cfg.velocity_damping_s,
-                                 accel_velocity_decay_s=cfg.accel_velocity_decay_s,
                                  calibrate=cfg.online_calibration, time_offset=cfg.camera_time_offset_s,
                                  rotation_prior_sigma=np.deg2rad(CALIBRATED_ROTATION_SIGMA_DEG if cfg.calibrated
                                                                  else cfg.online_rotation_sigma_deg),

@@ -353,11 +353,6 @@ class VioFallback:
         if out.reanchor:
             was_init = vio.initialised
             C_fuse = out.covariance.copy()
-            if self.config.edge_tilt_sigma_deg > 0 and not out.relock and was_init:
-                # the tracker's tilt errors are systematic: let gravity (accelerometer) define the tilt
-                s2 = float(np.deg2rad(self.config.edge_tilt_sigma_deg)) ** 2
-                C_fuse[3, 3] = max(C_fuse[3, 3], s2)
-                C_fuse[4, 4] = max(C_fuse[4, 4], s2)
             vio.fuse_edge(out.T_slope_camera, C_fuse)
             T_after = vio.filter.T
             if self._tracked_for == stamp_ns:  # the front end already ran on this frame
