@@ -47,10 +47,33 @@ from rclpy.signals import SignalHandlerOptions
 
 from rock_msgs_py import contract, rosenv
 from rock_msgs_py.contract import QosSpec
-from rock_msgs_py.paramspec import NodeSchema
+from rock_msgs_py.paramspec import NodeSchema, ParamSpec
 from rock_msgs_py.threads import set_native_name
 
 Validator = Callable[[Any], str | None]
+
+
+def _in_range(lo: float, hi: float) -> Validator:
+    def check(v: Any) -> str | None:
+        return None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]"
+
+    return check
+
+
+def _one_of(allowed: list[str]) -> Validator:
+    def check(v: Any) -> str | None:
+        return None if v in allowed else f"{v!r} is not one of {allowed}"
+
+    return check
+
+
+def _schema_check(spec: ParamSpec, more: Validator | None) -> Validator:
+    """``spec``'s own check (type, range, choices), then ``more``."""
+
+    def check(v: Any) -> str | None:
+        return spec.check(v) or (more(v) if more is not None else None)
+
+    return check
 
 
 def to_qos(spec: QosSpec) -> QoSProfile:
@@ -116,11 +139,11 @@ class RockNode(Node):
                 desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step))]
             else:
                 desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=step)]
-            checks.append(lambda v, lo=lo, hi=hi: None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]")
+            checks.append(_in_range(lo, hi))
         if choices is not None:
             allowed = list(choices)
             desc.additional_constraints = "one of: " + ", ".join(allowed)
-            checks.append(lambda v, allowed=allowed: None if v in allowed else f"{v!r} is not one of {allowed}")
+            checks.append(_one_of(allowed))
         if validator is not None:
             checks.append(validator)
         self._validators[name] = checks
@@ -154,7 +177,7 @@ class RockNode(Node):
                 read_only=info.read_only,
                 range=rng,
                 choices=info.choices,
-                validator=lambda v, s=spec, more=extra.get(spec.name): s.check(v) or (more(v) if more else None),
+                validator=_schema_check(spec, extra.get(spec.name)),
             )
         return values
 
@@ -162,6 +185,14 @@ class RockNode(Node):
         """Also check runtime changes of declared parameter ``name`` with ``validator(value) -> reason | None``
         (e.g. a check against the other parameters, which the start-up values pass as a whole)."""
         self._validators.setdefault(name, []).append(validator)
+
+    def get_logger(self) -> Any:
+        """rclpy's logger of this node (typed here: rclpy's own method is not annotated)."""
+        return super().get_logger()  # type: ignore[no-untyped-call]
+
+    def destroy_node(self) -> None:
+        """rclpy's ``destroy_node`` (typed here for the subclasses' overrides)."""
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
     def param(self, name: str) -> Any:
         """Current value of a declared parameter."""

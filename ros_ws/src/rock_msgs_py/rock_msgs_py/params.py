@@ -1,9 +1,9 @@
 """Generate every node's parameter YAML and ``docs/PARAMETERS.md`` from the node schemas.
 
-``python -m rock_msgs_py.params --write`` rewrites them (``rockar params --write``), ``--check`` exits 1
-naming each stale file.  The schemas live in the node modules (``SCHEMA``, a
-:class:`rock_msgs_py.paramspec.NodeSchema`); :data:`NODE_SCHEMAS` names them by module so that this
-package does not import the packages above it.
+``python -m rock_msgs_py.params --write`` (``rockar params --write``) rewrites them; ``--check`` exits 1
+naming each stale file; ``--graph FILE`` checks a graph file's ``parameters:`` against the schemas.
+The schemas live in the node modules (``SCHEMA``, a :class:`rock_msgs_py.paramspec.NodeSchema`);
+:data:`NODE_SCHEMAS` names them by module, so this package does not import the packages above it.
 """
 
 from __future__ import annotations
@@ -111,12 +111,22 @@ def validate_graph(path: Path) -> int:
     return checked
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="rockar params", description=__doc__.splitlines()[0])
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--write", action="store_true", help="rewrite the YAML files and docs/PARAMETERS.md")
-    mode.add_argument("--check", action="store_true", help="exit 1 if a generated file is stale (default)")
-    args = ap.parse_args(argv)
+    mode.add_argument("--check", action="store_true", help="exit 1 if a generated file is stale (the default)")
+    mode.add_argument("--graph", type=Path, metavar="FILE", help="check a graph file's parameters against the schemas")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.graph is not None:
+        try:
+            n = validate_graph(args.graph)
+        except (ConfigError, OSError, yaml.YAMLError) as exc:
+            print(exc, file=sys.stderr)
+            return 1
+        print(f"{args.graph}: the parameters of {n} nodes are valid")
+        return 0
     root = repo_root()
     if args.write:
         for p, text in generated_files(root).items():
@@ -130,9 +140,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 1 if stale else 0
 
 
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="rockar params", description=(__doc__ or "").splitlines()[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except ConfigError as exc:
-        print(exc, file=sys.stderr)
-        sys.exit(2)
+    sys.exit(main())

@@ -84,6 +84,7 @@ COMMANDS: Tree = {
     },
     "view": ("rock_tracking.view.cli_view", "open the field view (the tablet's AR screen) or print its URL"),
     "demo": ("rock_tracking.demo", "the whole field session on the committed sample data, with a report"),
+    "params": ("rock_msgs_py.params", "check / regenerate the node parameter YAMLs and docs/PARAMETERS.md"),
     "security": ("rock_tracking.security", "DDS exposure: the effective Fast DDS profile and a graph's real sockets"),
     "test": ("rock_tracking.testcmd", "run lint, type checks and the test suite"),
 }

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from rock_msgs_py import contract
 from rock_msgs_py.errors import ConfigError
@@ -117,7 +118,7 @@ class MapServerNode(RockNode):
             f"published {shown} from {directory}" + (f"; template edges from {tpath}" if tpath else "; no template")
         )
 
-    def _publish_template(self, path: Path, frame_id: str, width: float, stamp, qos) -> None:
+    def _publish_template(self, path: Path, frame_id: str, width: float, stamp: Any, qos: Any) -> None:
         from geometry_msgs.msg import Point
         from visualization_msgs.msg import Marker
 
@@ -140,7 +141,7 @@ class MapServerNode(RockNode):
         self.set_status("template_segments", len(pts) // 2)
 
 
-def main(args=None) -> int:
+def main(args: list[str] | None = None) -> int:
     return run_node(MapServerNode, args)
 
 

@@ -113,7 +113,7 @@ class EdgeTrackerNode(RockNode):
             raise RockARError("edge_tracker: parameter template_path is empty; set it to a template.json")
         self.model = load_tracker_model(self.template_path)
         self.tracker: EdgeTracker | None = None
-        self._camera_key: tuple | None = None
+        self._camera_key: tuple[Any, ...] | None = None
         self._predicted: tuple[int, np.ndarray] | None = None
         self._worker = WorkerThread(self._work, "tracker_worker")
         self._track_lock = threading.Lock()

@@ -85,7 +85,9 @@ from rock_tracking.view.guide import guide_hint
 
 NODE_NAME = "overlay_renderer"
 #: the renderer's camera until camera_info arrives (layers are indexed meanwhile; nothing is drawn with it)
-_PLACEHOLDER_CAMERA = PinholeCamera(64, 48, [[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]], np.zeros(5))
+_PLACEHOLDER_CAMERA = PinholeCamera(
+    64, 48, np.array([[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]]), np.zeros(5)
+)
 LAYER_FIELD = {
     "joint_sets": "set_id",
     "planar": "susceptibility",
@@ -216,7 +218,7 @@ class OverlayRendererNode(RockNode):
         draw = SCHEMA.section_values(OverlayConfig, values)
         self._values: dict[str, Any] = {k: list(v) if isinstance(v, list) else v for k, v in draw.items()}
         for name in _DRAW:  # each change is checked against the others (min_point_px <= max_point_px, ...)
-            self.add_validator(name, lambda v, n=name: self._check(n, v))
+            self.add_validator(name, functools.partial(self._check, name))
         self.config = OverlayConfig.from_dict(self._values, source=f"{NODE_NAME} parameters")
         self.jpeg_quality = node.jpeg_quality
         self.adaptive_detail = node.adaptive_detail
@@ -293,7 +295,9 @@ class OverlayRendererNode(RockNode):
         """Render one small synthetic frame (loads the compiled splatting kernels and the JPEG encoder)."""
         t0 = time.perf_counter()
         try:
-            cam = PinholeCamera(160, 120, [[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]], np.zeros(5))
+            cam = PinholeCamera(
+                160, 120, np.array([[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]]), np.zeros(5)
+            )
             renderer = OverlayRenderer(cam, self.config)
             rng = np.random.default_rng(0)
             xyz = rng.uniform([-1.0, -1.0, 4.0], [1.0, 1.0, 6.0], (2000, 3))
@@ -314,7 +318,7 @@ class OverlayRendererNode(RockNode):
             return
         if not missing and not self.renderer.prepare_occluder() and waited < self.layer_wait_s:
             return  # the merged occluder is being built: the first frames would wait for the CPU it takes
-        self._wait_timer.cancel()
+        self._wait_timer.cancel()  # type: ignore[no-untyped-call]  # rclpy is not annotated
         self.destroy_timer(self._wait_timer)
         if missing:
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
@@ -388,9 +392,10 @@ class OverlayRendererNode(RockNode):
         self.count("frames_in")
         t0 = time.perf_counter()
         try:
-            rgb: np.ndarray | None = compressed_to_array(msg, encoding="rgb8", topic=topic)
+            decoded = compressed_to_array(msg, encoding="rgb8", topic=topic)
+            rgb: np.ndarray | None = decoded
             note = ""
-            hw = rgb.shape[:2]
+            hw = decoded.shape[:2]
         except (RockARError, cv2.error, ValueError) as exc:  # compressed_to_array's own errors name the topic
             self.problem("bad_image", str(exc) if isinstance(exc, RockARError) else f"{topic}: {exc}")
             rgb, note = None, f"cannot decode the compressed frame ({msg.format!r})"

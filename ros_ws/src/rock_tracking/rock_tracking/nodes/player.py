@@ -247,7 +247,9 @@ class BagPlayer(RockNode):
             from rosgraph_msgs.msg import Clock
 
             self._clock_pub = self.create_publisher(
-                Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+                Clock,
+                "/clock",
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),  # type: ignore[no-untyped-call]
             )
         self._rt_error: str | None = None
         if self.rt_priority:

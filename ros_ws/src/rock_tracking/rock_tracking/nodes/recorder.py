@@ -75,7 +75,7 @@ def default_qos(topic: str) -> QosSpec:
     return QOS_RELIABLE
 
 
-def offered_qos(infos: list) -> QosSpec | None:
+def offered_qos(infos: list[Any]) -> QosSpec | None:
     """One QoS that matches every publisher in ``infos`` (rclpy ``TopicEndpointInfo``), or None if none."""
     if not infos:
         return None
@@ -91,7 +91,7 @@ def subscription_qos(spec: QosSpec) -> QoSProfile:
     depth = max(spec.depth, SUB_DEPTH_RELIABLE if reliable else SUB_DEPTH_SENSOR)
     if spec.durability == "transient_local":
         depth = max(spec.depth, 10)
-    return QoSProfile(
+    return QoSProfile(  # type: ignore[no-untyped-call]  # rclpy is not annotated
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
@@ -197,7 +197,7 @@ class BagRecorder(RockNode):
         if record_at_start:
             self._start_bag()
         self.create_service(SetBool, SRV_RECORDER_RECORD, self._on_record)
-        self._subs: dict[str, object] = {}
+        self._subs: dict[str, Any] = {}
         self._failed: set[str] = set()
         self._t0 = time.monotonic()
         self._stopping = False
@@ -263,7 +263,7 @@ class BagRecorder(RockNode):
             )
             self.get_logger().info(f"recording {name} [{msgtype}] {spec.reliability}/{spec.durability}")
 
-    def _callback_for(self, name: str):
+    def _callback_for(self, name: str) -> WithMessageInfo:
         clock = self.get_clock()
         # Log time = when DDS received the message (the middleware's reception timestamp, taken in its own
         # thread), publish time = when the publisher sent it, as rosbag2 records them (ros2/rosbag2#1531):
@@ -273,7 +273,7 @@ class BagRecorder(RockNode):
         middleware_time = not self.get_parameter("use_sim_time").value
         tf_hook = self.tf_fallback.on_pose if self.tf_fallback is not None and name == self._pose_topic else None
 
-        def callback(data: bytes, info: dict) -> None:
+        def callback(data: bytes, info: dict[str, Any]) -> None:
             core = self.core
             if core is None:  # not recording (rock/recorder/record false)
                 return
@@ -366,7 +366,7 @@ class BagRecorder(RockNode):
                 if self.core is not None:
                     response.success, response.message = True, f"already recording to {self.core.directory}"
                 else:
-                    bag = self._start_bag()
+                    bag: Path | None = self._start_bag()
                     self._resubscribe_latched()
                     response.success, response.message = True, f"recording to {bag}"
             else:

@@ -32,12 +32,13 @@ def tf2_msgs_missing() -> bool:
 
 
 def _param_value(v: Any) -> Any:
-    return {
+    getters: dict[int, Callable[[], Any]] = {
         ParameterType.PARAMETER_STRING: lambda: v.string_value,
         ParameterType.PARAMETER_DOUBLE_ARRAY: lambda: list(v.double_array_value),
         ParameterType.PARAMETER_DOUBLE: lambda: v.double_value,
         ParameterType.PARAMETER_BOOL: lambda: v.bool_value,
-    }.get(v.type, lambda: None)()
+    }
+    return getters.get(v.type, lambda: None)()
 
 
 class ParameterFetch:

@@ -10,6 +10,7 @@ for messages that start with a ``std_msgs/Header``, ``<topic>.latency_ms``
 
 from __future__ import annotations
 
+import functools
 import importlib
 import struct
 import time
@@ -84,14 +85,12 @@ class TopicMonitor(RockNode):
             self.arrivals[full] = deque(maxlen=self.window)
             self.latency[full] = deque(maxlen=self.window)
             # best effort (matches every publisher) with a deep history: a busy moment must not lose counts
-            qos = QoSProfile(
+            qos = QoSProfile(  # type: ignore[no-untyped-call]  # rclpy is not annotated
                 depth=QUEUE_DEPTH,
                 reliability=qos_profile_sensor_data.reliability,
                 durability=qos_profile_sensor_data.durability,
             )
-            self.subs[full] = self.create_subscription(
-                cls, full, lambda data, t=full: self._on_msg(t, data), qos, raw=True
-            )
+            self.subs[full] = self.create_subscription(cls, full, functools.partial(self._on_msg, full), qos, raw=True)
             self.set_status(f"{full}.type", type_name)
 
     def _on_msg(self, topic: str, data: bytes) -> None:

@@ -172,7 +172,7 @@ class VioFallbackNode(RockNode):
             self.geometry = SiteGeometry.from_file(mesh_path, ground_z if ground else None)
             self.set_status("site_mesh", f"{self.geometry.n_faces} faces {mesh_path}")
         self.core: VioFallback | None = None
-        self._camera_key: tuple | None = None
+        self._camera_key: tuple[Any, ...] | None = None
         self._worker = WorkerThread(self._work, "vio_worker")
         self._lock = self._worker.cond
         self._mailbox: Image | None = None
