@@ -11,8 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -98,7 +99,11 @@ def validate_graph(path: Path) -> int:
     Returns the number of nodes checked; raises :class:`ConfigError` naming the file, the node and the
     parameter.  Nodes whose executable has no schema are skipped.
     """
-    data = yaml.safe_load(path.read_text()) or {}
+    return validate_graph_data(yaml.safe_load(path.read_text()) or {}, str(path))
+
+
+def validate_graph_data(data: Mapping[str, Any], source: str) -> int:
+    """:func:`validate_graph` for a graph mapping (``source`` names it in the errors)."""
     by_node = {s.node: s for s in schemas()}
     checked = 0
     for entry in data.get("nodes", []):
@@ -106,7 +111,7 @@ def validate_graph(path: Path) -> int:
         if schema is None:
             continue
         values = flatten(entry.get("parameters") or {})
-        schema.validate(values, f"{path} (node {entry.get('name')})")
+        schema.validate(values, f"{source} (node {entry.get('name')})")
         checked += 1
     return checked
 

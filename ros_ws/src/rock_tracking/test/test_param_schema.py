@@ -157,6 +157,11 @@ def test_validation_names_the_source_node_parameter_value_and_range() -> None:
 def test_graph_parameters_are_validated_against_the_schemas(tmp_path: Path) -> None:
     for graph in sorted(SRC.glob("*/config/graph_*.yaml")):
         assert params.validate_graph(graph) >= 7, graph
+    from rock_tracking.demo import build_graph
+
+    for vio in (True, False):  # the demo's own graph
+        graph = build_graph(tmp_path / "bag", tmp_path / "prep", tmp_path / "out", 7, 1.0, record_raw_camera=vio)
+        assert params.validate_graph_data(graph, "demo graph") >= 5
     raw = yaml.safe_load((SRC / "rock_tracking" / "config" / "graph_tablet.yaml").read_text())
     ingest = next(n for n in raw["nodes"] if n["executable"] == "camera_imu_ingest")
     ingest["parameters"]["camera.fps"] = 1000.0

@@ -9,8 +9,8 @@ Loads the directory written by ``rockar prepare susceptibility`` (layout in
 - ``rock/template/edges`` — visualization_msgs/Marker LINE_LIST of the edge template, when a
   template file is found (parameter ``template``, else ``DIR/template.json`` or ``DIR/../template/``).
 
-Parameters (config/susceptibility_map_server.yaml): ``directory`` (required), ``voxel_size_m``
-(0 = full resolution), ``layers``, ``template``, ``frame_id``, ``edge_width_m``.
+Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in ``config/susceptibility_map_server.yaml``,
+generated); ``directory`` is required.
 A missing or wrong-version directory ends the node at start-up with exit code 2 and a message
 naming the path and the fix (``run_node``).
 """

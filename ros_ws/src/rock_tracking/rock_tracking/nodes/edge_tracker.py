@@ -26,8 +26,8 @@ to N frames and tracks every one in order, so the same bag gives the same poses 
 machine's timing (the oldest is dropped, and counted, only if N are waiting); with
 ``reliable_input`` the camera subscription is reliable too, so a busy moment loses no frame
 between the player and the node. Nothing queues without bound.  All maths is in :mod:`rock_tracking.tracker`.
-Parameters: ``config/edge_tracker.yaml``; every field of
-:class:`~rock_tracking.tracker.TrackerConfig` is a parameter of the same name.
+Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in ``config/edge_tracker.yaml``, generated): the
+node's own and every field of :class:`~rock_tracking.tracker.TrackerConfig` (its experiments as ``experimental.*``).
 """
 
 from __future__ import annotations

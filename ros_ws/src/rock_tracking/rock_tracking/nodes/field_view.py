@@ -25,7 +25,7 @@ rclpy executor never waits for a browser):
 Security: 127.0.0.1 unless the graph's one remote switch is on
 (:func:`rock_msgs_py.rosenv.remote_requested`); remote, the server binds ``remote_bind`` and needs a
 random token, written to ``<state_dir>/view_token`` (0600) and shown by ``rockar view`` — never logged,
-never a parameter, never published.  Parameters: ``config/field_view.yaml``.
+never a parameter, never published.  Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``).
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ with a leading slash):
 Access (:mod:`rock_tracking.foxglove.access`): the server binds ``127.0.0.1:port``; only the graph's remote
 switch (``ROCKAR_REMOTE=1`` ...) opens ``remote_bind:port``, through a relay that asks for a token.
 Bad input (a NaN pose, a malformed layer, an unknown image encoding) is counted in ``diagnostics`` and
-logged throttled; the node keeps serving.  Parameters: ``config/foxglove_bridge.yaml``.
+logged throttled; the node keeps serving.  Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``).
 """
 
 from __future__ import annotations

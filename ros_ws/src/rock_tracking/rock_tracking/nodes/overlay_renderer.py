@@ -35,7 +35,8 @@ Bad input — no camera_info yet, an unsupported encoding, an empty (0x0) image 
 claims an impossible size (``bad_image_size``; the grey stand-in frame is never larger than the message),
 an empty or malformed layer, a NaN pose — is counted and reported in ``diagnostics``
 (:meth:`RockNode.problem`) and the node keeps publishing the plain image with a warning banner.
-Parameters (defaults and units in ``config/overlay_renderer.yaml``); the drawing ones can be changed while running
+Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in ``config/overlay_renderer.yaml``, generated).
+The drawing ones can be changed while running
 (``ros2 param set /overlay_renderer layers "['joint_sets', 'template_edges']"``).
 """
 

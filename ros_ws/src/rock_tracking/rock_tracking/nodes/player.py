@@ -20,10 +20,7 @@ to just before each message's target time, then spin-wait.  At the end the
 player waits for reliable messages to be acknowledged, lingers ``linger_s``
 and exits 0 (or starts again with ``loop``).
 
-Parameters (defaults in ``config/bag_player.yaml``): ``bag``, ``rate``,
-``start_offset_s``, ``loop``, ``topics``, ``remap``, ``decode_compressed``, ``decode_mono``,
-``reliable_streams``, ``clock``, ``clock_rate_hz``, ``wait_for_subscribers``, ``wait_timeout_s``,
-``start_delay_s``, ``realtime_priority``, ``prefetch_nice``, ``max_lateness_ms``, ``linger_s``.
+Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in ``config/bag_player.yaml``, generated).
 Diagnostics: ``published``, ``late_max_ms``, ``passes``, ``schedule_shifts``, ``skipped_topics``.
 
 Topics whose message type cannot be imported here (a third-party bag's ``/tf`` where ``tf2_msgs`` was not

@@ -18,10 +18,8 @@ info it uses the contract defaults: sensor QoS for ``camera/*`` / ``imu/*``,
 latched for ``rock/map/*`` and ``rock/template/*``.  The offered QoS is
 stored in the bag for the player.
 
-Parameters (defaults in ``config/bag_recorder.yaml``): ``output``, ``topics``,
-``all``, ``exclude_regex``, ``discovery_period_s``, ``split_size_mb``,
-``split_duration_s``, ``compression``, ``chunk_interval_s``, ``max_queue_mb``, ``max_duration_s``,
-``max_messages``, ``record_at_start``, ``tf_fallback_source``.  Diagnostics: ``messages_per_s``, ``mb_per_s``,
+Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in ``config/bag_recorder.yaml``, generated).
+Diagnostics: ``messages_per_s``, ``mb_per_s``,
 ``received``, ``written``, ``dropped``, per-topic counts ``count:/topic``; ``recording`` (true / false),
 ``bag`` (the bag directory being written, or the last one), ``bag_size_bytes`` (its files on disk),
 ``free_disk_bytes`` (on the bag's file system).

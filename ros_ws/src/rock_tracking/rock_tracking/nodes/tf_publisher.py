@@ -12,8 +12,8 @@ The transforms themselves are built by :mod:`rock_tracking.tf_frames` (no rclpy)
 ``tf2_msgs`` (no compiler at bootstrap) the node stays up, publishes nothing, and says so once and in its
 diagnostics (``tf: unavailable``); recordings then get TF from the poses (docs/tf.md, "Fallback").
 
-Parameters (defaults in ``config/tf_publisher.yaml``): ``template_path``, ``origin``, ``calibration_node``,
-``T_camera_imu``, ``calibration_retry_s``.  Diagnostics: ``published``, ``bad_pose``, ``survey_origin``,
+Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in ``config/tf_publisher.yaml``, generated).
+Diagnostics: ``published``, ``bad_pose``, ``survey_origin``,
 ``camera_imu``, ``tf``.
 """
 

@@ -36,8 +36,8 @@ In VIO / NONE mode the visual update needs the frame's features: everything is p
 While the lock holds, the front end runs on at most ``edge_frontend_max_hz`` frames per second (the
 others: ``frontend=skipped``, counted in ``frontend_skipped``); the frame after a VIO / NONE one always
 gets it.
-All maths is in :mod:`rock_tracking.vio`; parameters:
-``config/vio_fallback.yaml`` (every :class:`~rock_tracking.vio.VioConfig` field), plus
+All maths is in :mod:`rock_tracking.vio`; parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in
+``config/vio_fallback.yaml``, generated): every :class:`~rock_tracking.vio.VioConfig` field, plus
 ``calibration_file`` (the tablet's camera–IMU calibration, :mod:`rock_tracking.vio.calibration`; empty = the
 nominal mounting ``T_camera_imu`` with no time offset: a start-up warning and ``calibration=uncalibrated: ...``
 in every status), ``site_mesh_path`` (the site mesh in the ``slope`` frame, e.g. the prepared ``site.obj``; empty =
