@@ -44,6 +44,8 @@ package's `config/` is generated from the same schema, and a test checks both ar
 Calibration values (camera intrinsics, IMU noise, camera-IMU extrinsics) are in the group **calibration**:
 they are measured per device (`rockar calibrate ...`, docs/CALIBRATION.md) and normally come from a
 calibration file, never from tuning.  Ranges are inclusive and enforced at start-up and on `ros2 param set`.
+Parameters named `experimental.*` are experiments: off by default, measured by no bench and covered by no test;
+they are kept for trials and removed when they do not earn a place.
 """
 
 
