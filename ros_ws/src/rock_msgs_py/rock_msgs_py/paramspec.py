@@ -126,7 +126,7 @@ class ParamSpec:
     def check(self, value: Any) -> str | None:
         """Why ``value`` is not allowed (type, range, choices), or None."""
         if self.type.endswith("[]"):
-            if not isinstance(value, list | tuple):
+            if isinstance(value, str) or not isinstance(value, Sequence):  # rclpy may give an array.array
                 return "must be a list"
             for item in value:
                 reason = _check_scalar(self.type[:-2], item)
