@@ -184,7 +184,12 @@ def test_page_loads_frames_arrive_offline_and_fits_every_screen(view: Any, brows
     assert page.text_content("#sigma") == "1.7 cm"  # sqrt(3) x 1 cm from the feed's covariance
     assert float(page.text_content("#fps") or 0) > 0
     assert page.text_content("#latency").endswith(" ms")
+    assert page.evaluate("() => window.rockarView.decoder") == "ImageDecoder"  # 127.0.0.1 is a secure context
     page.close()
+    # a remote http:// page has no ImageDecoder: the fallback decoder shows the frames too
+    fallback = open_page(browser, view.url + "?decoder=createImageBitmap")
+    assert fallback.evaluate("() => window.rockarView.decoder") == "createImageBitmap"
+    fallback.close()
 
 
 def _center_rgb(page: Any) -> list[int]:

@@ -15,6 +15,7 @@ import pytest
 from rock_msgs_py.errors import ConversionError
 from rock_tracking.view.protocol import (
     ControlError,
+    cdr_stamp_ns,
     cdr_to_compressed,
     pack_frame,
     parse_control,
@@ -78,6 +79,19 @@ def test_compressed_image_cdr_matches_rclpy() -> None:
     for cut in (3, 11, 20, len(raw) - 1):
         with pytest.raises(ConversionError, match="topic_x"):
             cdr_to_compressed(raw[:cut], topic="topic_x")
+
+
+def test_header_stamp_of_any_stamped_message() -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CameraInfo
+
+    for msg in (CameraInfo(width=640, height=480), DiagnosticArray()):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 1780300800, 999_999_999
+        raw = serialize_message(msg)
+        assert cdr_stamp_ns(raw) == 1780300800_999_999_999
+        with pytest.raises(ConversionError, match="camera/camera_info"):
+            cdr_stamp_ns(raw[:11], topic="camera/camera_info")
 
 
 def test_frame_packing_round_trip() -> None:
@@ -170,6 +184,42 @@ def test_websocket_origin_and_control_errors() -> None:
         assert len(errors) == 4
         assert any("tracker exploded" in m["reason"] and m["id"] == 2 for m in errors)  # a handler failure, worded
         assert any(m["type"] == "reply" and m["id"] == 3 and m["got"] == "snapshot" for m in got)
+    finally:
+        srv.stop()
+
+
+def test_acked_frames_carry_their_send_time_and_an_unchanged_state_is_sent_once() -> None:
+    srv = _serve()
+
+    async def session() -> tuple[list[tuple[dict[str, Any], bytes]], list[dict[str, Any]]]:
+        frames: list[tuple[dict[str, Any], bytes]] = []
+        states: list[dict[str, Any]] = []
+        async with aiohttp.ClientSession() as s, s.ws_connect(f"http://127.0.0.1:{srv.port}/ws") as ws:
+            while srv.n_clients < 1:
+                await asyncio.sleep(0.01)
+            for i in range(4):
+                srv.publish({"type": "status", "n": 1})  # the same status every time: sent once
+                srv.publish_frame({"stamp_ns": str(i)}, memoryview(b"\xff\xd8" + bytes([i])))
+                while len(frames) <= i:
+                    msg = await asyncio.wait_for(ws.receive(), 10)
+                    if msg.type == aiohttp.WSMsgType.BINARY:
+                        frames.append(unpack_frame(msg.data))
+                        # the page's exact ack (fast path) and another spelling (validated path) both count
+                        await ws.send_str('{"type":"ack"}' if i % 2 else '{"type": "ack"}')
+                    else:
+                        states.append(json.loads(msg.data))
+            srv.publish({"type": "status", "n": 2})
+            while not any(m.get("n") == 2 for m in states):
+                states.append(json.loads((await asyncio.wait_for(ws.receive(), 10)).data))
+        return frames, states
+
+    try:
+        t0 = time.time() * 1e3
+        frames, states = asyncio.run(session())
+        assert [(m["stamp_ns"], jpeg) for m, jpeg in frames] == [(str(i), b"\xff\xd8" + bytes([i])) for i in range(4)]
+        assert all(t0 <= m["tx_ms"] <= time.time() * 1e3 for m, _ in frames)  # handed to the socket [wall ms]
+        assert [m["n"] for m in states if m["type"] == "status"] == [1, 2]
+        assert srv.stats.frames_sent == 4 and srv.stats.frames_dropped == 0, srv.stats
     finally:
         srv.stop()
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import tempfile
 import time
@@ -59,6 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--taps", type=int, default=30, help="tap queries sent during the run")
     parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
     parser.add_argument("--domain", type=int, default=79)
+    parser.add_argument(
+        "--decoder",
+        choices=("ImageDecoder", "createImageBitmap"),
+        default="ImageDecoder",
+        help="the page's JPEG decoder (ImageDecoder falls back to createImageBitmap where the browser lacks it)",
+    )
 
 
 def _wait_url(state: Path, launcher: Any, timeout: float = 120.0) -> str:
@@ -113,6 +120,7 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
             log = page.evaluate("() => window.rockarView.log")
             queries = page.evaluate(f"() => window.rockarView.queries.slice({q0})")
             answered = page.evaluate("() => window.rockarView.replies.filter((r) => r.what === 'query').length")
+            decoder = page.evaluate("() => window.rockarView.decoder || null")
             ctx.close()
     finally:
         shutil.rmtree(profile, ignore_errors=True)
@@ -121,6 +129,13 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
     # the view's own share: the renderer's publication of the overlay -> decoded in the page
     own = np.array([r[1] - r[3] for r in rows if r[3] is not None], np.float64)
     decode = np.array([r[5] for r in rows if len(r) > 5 and r[5] is not None], np.float64)
+    # the view's share split at the node's callback (rx), the server's send (tx) and the page's WebSocket message
+    # (recv): ovl_pub -> rx is DDS + the executor, rx -> tx the hand-off to the server's loop thread, tx -> recv
+    # the socket + the browser's network and main threads; recv -> decoded is page_decode
+    split = [r for r in rows if len(r) > 8 and None not in (r[3], r[6], r[8])]
+    node_in = np.array([r[6] - r[3] for r in split], np.float64)
+    server = np.array([r[8] - r[6] for r in split], np.float64)
+    socket = np.array([r[7] - r[8] for r in split], np.float64)
     q_ms = np.array([q["ms"] for q in queries if q.get("ms") is not None], np.float64)
     return {
         "view_fps": len(rows) / ((t1 - t0) / 1e3),
@@ -133,6 +148,13 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
         # in the page: the WebSocket message received -> the frame decoded and drawn (chromium's own share)
         "page_decode_ms_p50": benchutil.percentile(decode, 50),
         "page_decode_ms_p95": benchutil.percentile(decode, 95),
+        "view_dds_ms_p50": benchutil.percentile(node_in, 50),
+        "view_dds_ms_p95": benchutil.percentile(node_in, 95),
+        "view_server_ms_p50": benchutil.percentile(server, 50),
+        "view_server_ms_p95": benchutil.percentile(server, 95),
+        "view_socket_ms_p50": benchutil.percentile(socket, 50),
+        "view_socket_ms_p95": benchutil.percentile(socket, 95),
+        "page_decoder": decoder,
         "frames_displayed": len(rows),
         "frames_with_camera_time": int(lat.size),
         "queries_answered": int(q_ms.size),
@@ -162,7 +184,11 @@ def run(args: argparse.Namespace) -> int:
         url = _wait_url(state, sampler.launcher)
         print(f"field view at {url}; measuring {args.seconds:.0f} s after a {args.warmup:.0f} s warm-up", flush=True)
         sampler.cpu.clear()
+        load0 = os.getloadavg()[0]
+        if args.decoder != "ImageDecoder":
+            url += ("&" if "?" in url else "?") + "decoder=" + args.decoder
         page = measure_page(url, args.seconds, args.warmup, args.taps)
+        load1 = os.getloadavg()[0]
     cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
     results: dict[str, Any] = {
         "view_fps": page["view_fps"],
@@ -175,6 +201,8 @@ def run(args: argparse.Namespace) -> int:
         "bag": str(bag),
         "camera": _camera_of(bag),
         "machine_probe": probe,
+        # the 1-minute load average before / after the measurement (2 cores: above 2 every process waits for a core)
+        "load_avg_1min": [round(load0, 2), round(load1, 2)],
     }
     benchutil.report(results, args.json, "rockar bench view", AIMS)
     shutil.rmtree(work, ignore_errors=True)

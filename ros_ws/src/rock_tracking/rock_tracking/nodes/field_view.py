@@ -46,6 +46,7 @@ from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
@@ -59,7 +60,7 @@ from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pose import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
 from rock_tracking.view.notes import NOTES_FILE, PRESET_TAGS, NoteError, NoteStore
-from rock_tracking.view.protocol import LAYER_CHOICES, Control, ControlError, cdr_to_compressed
+from rock_tracking.view.protocol import LAYER_CHOICES, Control, ControlError, cdr_stamp_ns, cdr_to_compressed
 from rock_tracking.view.query import SiteQuery
 from rock_tracking.view.server import ServerConfig, ViewServer, new_token
 
@@ -165,7 +166,8 @@ class FieldViewNode(RockNode):
         self._cam_pub: collections.OrderedDict[int, float] = collections.OrderedDict()  # stamp -> pub wall ms
         self._poses: collections.OrderedDict[int, tuple[np.ndarray, float]] = collections.OrderedDict()
         self._camera: PinholeCamera | None = None
-        self._camera_key: tuple[Any, ...] | None = None
+        self._camera_key: bytes | None = None  # camera_info's bytes after the stamp: the model is re-read on a change
+        self._pose_status_raw: bytes | None = None  # newest rock/camera_pose/status, read at the status rate
         self._last_cam_mono = 0.0
         self._last_frame_mono = 0.0
         self._pose_state: dict[str, Any] = {"source": C.POSE_SOURCE_NONE}
@@ -197,9 +199,15 @@ class FieldViewNode(RockNode):
         self.create_subscription(
             CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, WithMessageInfo(self.on_overlay), sensor, raw=True
         )
-        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor)
+        # camera_info and the pose status raw (30 Hz each): camera_info only gives its stamp's publication time
+        # unless the camera changes, the status is read at the page's status rate; no deserialisation per frame
+        self.create_subscription(
+            CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor, raw=True
+        )
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
-        self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)
+        self.create_subscription(
+            DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status_raw, reliable, raw=True
+        )
         self.create_subscription(DiagnosticArray, C.TOPIC_DIAGNOSTICS, self.on_diagnostics, 10)
 
         remote = rosenv.remote_requested(os.environ)
@@ -298,8 +306,13 @@ class FieldViewNode(RockNode):
             self.problem("bad_frame", f"{C.TOPIC_OVERLAY_COMPRESSED}: format {view.format!r} is not JPEG; not shown")
             return
         self._last_frame_mono = time.monotonic()
-        # seq: frames received (the page sees which it missed); ovl_pub_ms: the renderer's publication [wall ms]
-        meta: dict[str, Any] = {"stamp_ns": str(view.stamp_ns), "seq": self.counter("frames_in")}
+        # seq: frames received (the page sees which it missed); ovl_pub_ms: the renderer's publication, rx_ms: this
+        # callback [wall ms] (the bench splits the view's latency at it: DDS + executor | server + WebSocket + page)
+        meta: dict[str, Any] = {
+            "stamp_ns": str(view.stamp_ns),
+            "seq": self.counter("frames_in"),
+            "rx_ms": time.time_ns() / 1e6,
+        }
         src = int(info.get("source_timestamp") or 0)
         if src > 0:
             meta["ovl_pub_ms"] = src / 1e6
@@ -308,19 +321,27 @@ class FieldViewNode(RockNode):
             meta["cam_pub_ms"] = pub
         self.server.publish_frame(meta, view.data)
 
-    def on_camera_info(self, msg: CameraInfo, info: dict[str, Any]) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+    def on_camera_info(self, data: bytes, info: dict[str, Any]) -> None:
+        try:
+            stamp = cdr_stamp_ns(data, topic=C.TOPIC_CAMERA_INFO)
+        except ConversionError as exc:
+            self.problem("bad_camera_info", str(exc))
+            return
         src = int(info.get("source_timestamp") or 0)
         self._cam_pub[stamp] = (src if src > 0 else time.time_ns()) / 1e6
         while len(self._cam_pub) > _KEEP_STAMPS:
             self._cam_pub.popitem(last=False)
         self._last_cam_mono = time.monotonic()
-        key = (msg.width, msg.height, tuple(msg.k), tuple(msg.d), msg.distortion_model)
+        key = bytes(data[12:])  # frame_id, size, distortion, K, R, P, binning, ROI: the same bytes = the same camera
         if key != self._camera_key:
             try:
+                msg = deserialize_message(data, CameraInfo)
                 cam = PinholeCamera.from_camera_info(msg)
             except (RockARError, ValueError) as exc:
                 self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
+                return
+            except Exception as exc:  # rclpy's deserialiser raises its own types for malformed bytes
+                self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: not a sensor_msgs/CameraInfo ({exc})")
                 return
             with self._lock:
                 self._camera, self._camera_key = cam, key
@@ -342,6 +363,20 @@ class FieldViewNode(RockNode):
             while len(self._poses) > _KEEP_STAMPS:
                 self._poses.popitem(last=False)
         self._pose_state["sigma_m"] = sigma if math.isfinite(sigma) else None
+
+    def on_pose_status_raw(self, data: bytes) -> None:
+        self._pose_status_raw = data  # read by push_status (4 Hz): the newest wins
+
+    def _read_pose_status(self) -> None:
+        data, self._pose_status_raw = self._pose_status_raw, None
+        if data is None:
+            return
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except Exception as exc:  # rclpy's deserialiser raises its own types for malformed bytes
+            self.problem("bad_pose_status", f"{C.TOPIC_CAMERA_POSE_STATUS}: not a DiagnosticArray ({exc})")
+            return
+        self.on_pose_status(msg)
 
     def on_pose_status(self, msg: DiagnosticArray) -> None:
         if not msg.status:
@@ -468,6 +503,7 @@ class FieldViewNode(RockNode):
         return str(guide_hint(latest[0], self._T_init))
 
     def push_status(self) -> None:
+        self._read_pose_status()
         st = dict(self._pose_state)
         st.update(
             type="status",

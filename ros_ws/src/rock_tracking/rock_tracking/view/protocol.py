@@ -9,10 +9,10 @@ Server → page:
   ``notes``, ``hello``, ``legend``.
 
 Page → server: text JSON control messages (:func:`parse_control`), each with a ``type`` and an optional
-integer ``id`` echoed in the reply; ``{"type": "ack"}`` after each frame the page decoded or dropped (flow
-control: the server sends the next frame only then).  Every field is checked (type, range, length); a message that fails
-gets a :class:`ControlError` naming the field, the value and what is allowed.  Binary messages from the
-page are refused.
+integer ``id`` echoed in the reply; ``{"type": "ack"}`` for each frame as it reaches the page (flow
+control: at most ``max_inflight`` frames unacknowledged; the page decodes only the newest).  Every field is
+checked (type, range, length); a message that fails gets a :class:`ControlError` naming the field, the
+value and what is allowed.  Binary messages from the page are refused.
 """
 
 from __future__ import annotations
@@ -187,6 +187,21 @@ class CompressedView:
     frame_id: str
     format: str
     data: memoryview
+
+
+def cdr_stamp_ns(buf: bytes | bytearray | memoryview, topic: str = "") -> int:
+    """The ``header.stamp`` [ns] of any serialized message that starts with a ``std_msgs/Header`` (XCDR1).
+
+    Raises :class:`rock_msgs_py.errors.ConversionError` naming ``topic`` for bytes without a CDR header."""
+    from rock_msgs_py.errors import ConversionError
+
+    mv = memoryview(buf).cast("B")
+    if len(mv) < 12 or mv[0] != 0 or mv[1] not in (0, 1):
+        raise ConversionError(f"{topic + ': ' if topic else ''}{len(mv)} B without a CDR header and a stamp")
+    sec, nanosec = struct.unpack_from(("<" if mv[1] == 1 else ">") + "iI", mv, 4)
+    if sec < 0:
+        raise ConversionError(f"{topic + ': ' if topic else ''}stamp {sec} s is negative")
+    return int(sec) * 1_000_000_000 + int(nanosec)
 
 
 def cdr_to_compressed(buf: bytes | bytearray | memoryview, topic: str = "") -> CompressedView:

@@ -4,11 +4,12 @@
 network) and one WebSocket per page at ``/ws``:
 
 - frames: :meth:`ViewServer.publish_frame` (any thread) hands over the newest JPEG; every client has a
-  one-frame slot and at most ``max_inflight`` frames unacknowledged (the page acks each frame it has
-  decoded), so a slow or stalled client gets the newest frame and the older ones are dropped (counted),
-  never queued in socket buffers — memory stays one frame per client whatever the client does;
+  one-frame slot and at most ``max_inflight`` frames unacknowledged (the page acks each frame when it
+  arrives and decodes only the newest), so a slow or stalled client gets the newest frame and the older
+  ones are dropped (counted), never queued in socket buffers — memory stays one frame per client whatever
+  the client does;
 - state: :meth:`ViewServer.publish` sends a JSON object to every client, newest per ``type`` (a client
-  that lags gets the latest status, not a backlog);
+  that lags gets the latest status, not a backlog), and only when it changed;
 - control: the page's text messages are validated (:func:`rock_tracking.view.protocol.parse_control`);
   a malformed one is answered with ``{"type": "error", "reason": ...}`` and the connection stays up;
   valid ones go to the ``on_control`` callback, run on a small thread pool (it may wait for ROS service
@@ -49,6 +50,7 @@ STATIC_FILES = {
     "style.css": "text/css",
 }
 COOKIE = "rockar_view"
+_ACK = '{"type":"ack"}'  # what the page sends per frame (any other spelling takes the validated path)
 _LOCAL_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 _SECURITY_HEADERS = {
     # offline by construction: the page may load nothing but its own files and talk only to this server
@@ -70,9 +72,8 @@ class ServerConfig:
     token: access token every request must carry (None = none needed: local mode only);
     max_request_bytes: largest request body [B]; max_ws_message_bytes: largest page message [B];
     max_clients: pages connected at once; control_threads: control messages handled at once;
-    max_inflight: frames sent to a page before it acknowledges one (``{"type": "ack"}`` per frame it decoded
-    or dropped): the socket buffers never fill with old frames, so a slow page shows the newest one late by
-    at most this many frames."""
+    max_inflight: frames sent to a page before it acknowledges one (``{"type": "ack"}`` per frame that reached
+    its script): the socket buffers never fill with old frames, and a stalled page gets none."""
 
     host: str = "127.0.0.1"
     port: int = 8470
@@ -101,11 +102,15 @@ class ServerStats:
     rejected_clients: int = 0
 
 
+#: a frame waiting to be sent: its header fields and the JPEG bytes (never copied before the send)
+_Frame = tuple[dict[str, Any], bytes | memoryview]
+
+
 @dataclass(eq=False)  # identity hash: clients live in a set
 class _Client:
     ws: web.WebSocketResponse
     wake: asyncio.Event = field(default_factory=asyncio.Event)
-    frame: bytes | None = None
+    frame: _Frame | None = None
     state: dict[str, str] = field(default_factory=dict)  # newest JSON text per message type
     replies: collections.deque[str] = field(default_factory=lambda: collections.deque(maxlen=64))
     pending: int = 0
@@ -143,7 +148,7 @@ class ViewServer:
         # what the node thread hands to the loop: one frame slot and the newest state per type, so a starved loop
         # never queues callbacks holding frames (memory stays bounded whatever the load)
         self._handoff = threading.Lock()
-        self._next_frame: bytes | None = None
+        self._next_frame: _Frame | None = None
         self._next_state: dict[str, str] = {}
         self._scheduled = False
         self._static = {name: (config.static_dir / name).read_bytes() for name in STATIC_FILES}
@@ -202,12 +207,13 @@ class ViewServer:
 
     # --- thread-safe publishing ---------------------------------------------------------
     def publish_frame(self, meta: dict[str, Any], jpeg: bytes | memoryview) -> None:
-        """Hand the newest frame to every client (called from any thread; never blocks)."""
+        """Hand the newest frame to every client (called from any thread; never blocks; ``jpeg`` is sent as it is
+        then, so its bytes must not change)."""
         loop = self._loop
         self.stats.frames_in += 1
         if loop is None or not self._clients:
             return
-        data = pack_frame(meta, jpeg)
+        data = (meta, jpeg)  # packed per client when sent (with the send time); nothing copied on this thread
         with self._handoff:
             if self._next_frame is not None:
                 self.stats.frames_dropped += 1  # the loop had not taken the previous one yet
@@ -221,6 +227,8 @@ class ViewServer:
         """Send a JSON state message to every client; the newest per ``type`` wins for a lagging client."""
         text = json.dumps(message, separators=(",", ":"), allow_nan=False, default=str)
         kind = str(message.get("type", ""))
+        if self._latest_state.get(kind) == text:
+            return  # every client has it already (a new one gets _latest_state): no send, no loop wake-up
         self._latest_state[kind] = text  # plain dict assignment: atomic under the GIL
         loop = self._loop
         if loop is None or not self._clients:
@@ -246,7 +254,7 @@ class ViewServer:
         if frame is not None:
             self._set_frame(frame)
 
-    def _set_frame(self, data: bytes) -> None:
+    def _set_frame(self, data: _Frame) -> None:
         for c in self._clients:
             if c.frame is not None:
                 self.stats.frames_dropped += 1
@@ -350,6 +358,10 @@ class ViewServer:
         client.wake.set()
 
     def _on_text(self, client: _Client, text: str) -> None:
+        if text == _ACK:  # one per frame: skip the JSON parse and validation for the page's own exact ack
+            self.stats.controls += 1
+            self._acked(client)
+            return
         try:
             ctl = parse_control(text, self.config.max_ws_message_bytes)
         except ControlError as exc:
@@ -359,9 +371,8 @@ class ViewServer:
             self._error_to(client, ctl.id, "too many requests at once; wait for the answers")
             return
         self.stats.controls += 1
-        if ctl.type == "ack":  # the page decoded (or dropped) a frame: it may have the next one
-            client.inflight = max(0, client.inflight - 1)
-            client.wake.set()
+        if ctl.type == "ack":  # a frame reached the page: it may have the next one
+            self._acked(client)
             return
         if ctl.type == "ping":
             client.replies.append(json.dumps({"type": "reply", "id": ctl.id, "ok": True, "what": "ping"}))
@@ -371,6 +382,10 @@ class ViewServer:
         loop = asyncio.get_running_loop()
         fut = loop.run_in_executor(self._pool, self._handle, ctl)
         fut.add_done_callback(functools.partial(self._answered, client))
+
+    def _acked(self, client: _Client) -> None:
+        client.inflight = max(0, client.inflight - 1)
+        client.wake.set()
 
     def _handle(self, ctl: Control) -> str:
         t0 = time.perf_counter()
@@ -407,9 +422,11 @@ class ViewServer:
                     for text in state.values():
                         await asyncio.wait_for(ws.send_str(text), timeout)
                 if client.frame is not None and client.inflight < self.config.max_inflight:
-                    frame, client.frame = client.frame, None
+                    (meta, jpeg), client.frame = client.frame, None
                     client.inflight += 1
-                    await asyncio.wait_for(ws.send_bytes(frame), timeout)
+                    # tx_ms: handed to the socket [wall ms] (the bench splits the view's latency at it)
+                    data = pack_frame({**meta, "tx_ms": time.time_ns() / 1e6}, jpeg)
+                    await asyncio.wait_for(ws.send_bytes(data), timeout)
                     self.stats.frames_sent += 1
         except (TimeoutError, ConnectionError, RuntimeError):
             await ws.close()  # a client that takes more than send_timeout_s for one message is let go

@@ -49,7 +49,11 @@ function ack() {
 
 function onFrame(buf) {
   S.recvAt = nowMs();
-  if (S.next) ack();  // newest wins: a frame that arrives while one is decoding replaces the waiting one
+  // flow control: ack on arrival, so the server's next frame travels while this one decodes (an ack after the
+  // decode made every frame wait one decode in the server); a page whose main thread stalls acks nothing and
+  // the server stops after max_inflight frames.  Newest wins: a frame that arrives while one is decoding
+  // replaces the waiting one.
+  ack();
   S.next = buf;
   if (!S.decoding) decodeNext();
 }
@@ -63,10 +67,11 @@ async function decodeNext() {
   try {
     const n = new DataView(buf).getUint32(0, true);
     const meta = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
-    const bmp = await createImageBitmap(new Blob([new Uint8Array(buf, 4 + n)], { type: "image/jpeg" }));
+    const bmp = await decodeJpeg(new Uint8Array(buf, 4 + n));
     const t = nowMs();
-    draw(bmp);
-    S.frame = { meta, w: bmp.width, h: bmp.height };
+    const w = bmp.displayWidth || bmp.width, h = bmp.displayHeight || bmp.height;
+    draw(bmp, w, h);
+    S.frame = { meta, w, h };
     bmp.close();
     S.frames += 1;
     S.decodedTimes.push(t);
@@ -76,26 +81,52 @@ async function decodeNext() {
       S.latencies.push(lat);
       if (S.latencies.length > 30) S.latencies.shift();
     }
-    S.log.push([meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null, t - recv]);
+    S.log.push([
+      meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null, t - recv,
+      meta.rx_ms || null, recv, meta.tx_ms || null,
+    ]);
     if (S.log.length > 20000) S.log.splice(0, 10000);
     $("waiting").hidden = true;
   } catch (e) {
     setError("decode", "A frame could not be shown (" + e + ").");
   }
   S.decoding = false;
-  ack();  // flow control: the server sends the next frame only after this
   if (S.next) decodeNext();
 }
 
-function draw(bmp) {
+// JPEG bytes -> something drawImage takes (with close()).  WebCodecs' ImageDecoder decodes on a worker thread of
+// the page's own process; createImageBitmap(Blob) first registers the bytes as a Blob with the browser process and
+// reads them back (two more thread/process hops per frame, which a loaded tablet pays in latency).  ImageDecoder
+// exists only in a secure context (http://127.0.0.1 is one; a remote http:// address is not): the fallback.
+// ?decoder=createImageBitmap forces the fallback (the bench compares both)
+S.decoder = typeof ImageDecoder === "function" && new URLSearchParams(location.search).get("decoder") !== "createImageBitmap"
+  ? "ImageDecoder" : "createImageBitmap";
+async function decodeJpeg(bytes) {
+  if (S.decoder === "ImageDecoder") {
+    let dec = null;
+    try {
+      dec = new ImageDecoder({ data: bytes, type: "image/jpeg" });
+      return (await dec.decode()).image;  // a VideoFrame
+    } catch (e) {
+      if (e.name !== "NotSupportedError" && !(e instanceof TypeError)) throw e;  // a broken frame: shown as an error
+      S.decoder = "createImageBitmap";  // no JPEG support in this build: once, then the fallback for good
+      S.decoderError = String(e);
+    } finally {
+      if (dec) dec.close();
+    }
+  }
+  return createImageBitmap(new Blob([bytes], { type: "image/jpeg" }));
+}
+
+function draw(bmp, bw, bh) {
   // the canvas keeps the frame's own size and CSS letterboxes it (object-fit: contain): no scaling pass on
   // the page's main thread, the compositor scales
   const c = $("view");
-  if (c.width !== bmp.width || c.height !== bmp.height) { c.width = bmp.width; c.height = bmp.height; }
+  if (c.width !== bw || c.height !== bh) { c.width = bw; c.height = bh; }
   c.getContext("2d").drawImage(bmp, 0, 0);
   const W = c.clientWidth, H = c.clientHeight;
-  const s = Math.min(W / bmp.width, H / bmp.height);
-  const w = bmp.width * s, h = bmp.height * s;
+  const s = Math.min(W / bw, H / bh);
+  const w = bw * s, h = bh * s;
   S.box = { x: (W - w) / 2, y: (H - h) / 2, w, h };  // where the image is on screen [CSS px]
 }
 
