@@ -15,9 +15,12 @@ own measurements are read for ``--seconds``:
   send → reply-handled time).
 
 Details: ``view_only_latency_p95_ms`` (the renderer's publication of the overlay → decoded in the page: the
-view's own share of the latency), ``page_decode_ms_p50`` / ``_p95`` (in the page: the WebSocket message
-received → the frame decoded and drawn), the CPU of every node.  The machine is shared: ``machine_probe`` (as in
-``rockar bench system``) says how steady it was.
+view's own share of the latency), split into ``view_dds_ms`` (→ the node's callback: DDS + the executor),
+``view_server_ms`` (→ handed to the socket by the server's loop thread), ``view_socket_ms`` (→ the page's
+WebSocket message: the socket and the browser's network and main threads) and ``page_decode_ms`` (→ the frame
+decoded, waiting for an earlier decode included), each ``_p50`` / ``_p95``; ``page_decoder`` (``--decoder``);
+the CPU of every node.  The machine is shared: ``machine_probe`` (as in ``rockar bench system``) and
+``load_avg_1min`` (before / after the measurement) say how loaded it was.
 
 Aims: ``view_fps`` ≥ 29, ``view_latency_p95_ms`` ≤ 60, ``view_cpu_pct`` ≤ 10, ``query_ms_p95`` ≤ 100.
 """
