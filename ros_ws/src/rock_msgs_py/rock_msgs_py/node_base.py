@@ -32,7 +32,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import rclpy
@@ -47,9 +47,33 @@ from rclpy.signals import SignalHandlerOptions
 
 from rock_msgs_py import contract, rosenv
 from rock_msgs_py.contract import QosSpec
+from rock_msgs_py.paramspec import NodeSchema, ParamSpec
 from rock_msgs_py.threads import set_native_name
 
 Validator = Callable[[Any], str | None]
+
+
+def _in_range(lo: float, hi: float) -> Validator:
+    def check(v: Any) -> str | None:
+        return None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]"
+
+    return check
+
+
+def _one_of(allowed: list[str]) -> Validator:
+    def check(v: Any) -> str | None:
+        return None if v in allowed else f"{v!r} is not one of {allowed}"
+
+    return check
+
+
+def _schema_check(spec: ParamSpec, more: Validator | None) -> Validator:
+    """``spec``'s own check (type, range, choices), then ``more``."""
+
+    def check(v: Any) -> str | None:
+        return spec.check(v) or (more(v) if more is not None else None)
+
+    return check
 
 
 def to_qos(spec: QosSpec) -> QoSProfile:
@@ -115,11 +139,11 @@ class RockNode(Node):
                 desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step))]
             else:
                 desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=step)]
-            checks.append(lambda v, lo=lo, hi=hi: None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]")
+            checks.append(_in_range(lo, hi))
         if choices is not None:
             allowed = list(choices)
             desc.additional_constraints = "one of: " + ", ".join(allowed)
-            checks.append(lambda v, allowed=allowed: None if v in allowed else f"{v!r} is not one of {allowed}")
+            checks.append(_one_of(allowed))
         if validator is not None:
             checks.append(validator)
         self._validators[name] = checks
@@ -131,6 +155,44 @@ class RockNode(Node):
             if reason:
                 raise ValueError(f"{self.get_name()}: parameter {name!r} = {value!r} is invalid: {reason}")
         return value
+
+    def declare_schema(self, schema: NodeSchema, validators: Mapping[str, Validator] | None = None) -> dict[str, Any]:
+        """Declare every parameter of ``schema`` (descriptor with description, unit, range or choices,
+        read-only) and return ROS name -> value; an invalid start-up value raises ``ValueError``.
+
+        ``validators`` adds a check beyond the schema's to some parameters (ROS name -> ``fn(value) -> reason``).
+        """
+        values: dict[str, Any] = {}
+        extra = dict(validators or {})
+        for spec in schema.params:
+            info = spec.info
+            rng: tuple[float, float] | None = None
+            if info.range is not None:
+                lo, hi = info.range
+                rng = (int(lo), int(hi)) if spec.type == "int" else (float(lo), float(hi))
+            values[spec.name] = self.declare(
+                spec.name,
+                spec.default,
+                spec.doc(),
+                read_only=info.read_only,
+                range=rng,
+                choices=info.choices,
+                validator=_schema_check(spec, extra.get(spec.name)),
+            )
+        return values
+
+    def add_validator(self, name: str, validator: Validator) -> None:
+        """Also check runtime changes of declared parameter ``name`` with ``validator(value) -> reason | None``
+        (e.g. a check against the other parameters, which the start-up values pass as a whole)."""
+        self._validators.setdefault(name, []).append(validator)
+
+    def get_logger(self) -> Any:
+        """rclpy's logger of this node (typed here: rclpy's own method is not annotated)."""
+        return super().get_logger()  # type: ignore[no-untyped-call]
+
+    def destroy_node(self) -> None:
+        """rclpy's ``destroy_node`` (typed here for the subclasses' overrides)."""
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
     def param(self, name: str) -> Any:
         """Current value of a declared parameter."""

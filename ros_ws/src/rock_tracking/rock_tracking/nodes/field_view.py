@@ -25,7 +25,7 @@ rclpy executor never waits for a browser):
 Security: 127.0.0.1 unless the graph's one remote switch is on
 (:func:`rock_msgs_py.rosenv.remote_requested`); remote, the server binds ``remote_bind`` and needs a
 random token, written to ``<state_dir>/view_token`` (0600) and shown by ``rockar view`` — never logged,
-never a parameter, never published.  Parameters: ``config/field_view.yaml``.
+never a parameter, never published.  Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import math
 import os
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +46,7 @@ from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
@@ -54,10 +56,11 @@ from rock_msgs_py import rosenv
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node, to_qos
+from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pose import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
 from rock_tracking.view.notes import NOTES_FILE, PRESET_TAGS, NoteError, NoteStore
-from rock_tracking.view.protocol import LAYER_CHOICES, Control, ControlError, cdr_to_compressed
+from rock_tracking.view.protocol import LAYER_CHOICES, Control, ControlError, cdr_stamp_ns, cdr_to_compressed
 from rock_tracking.view.query import SiteQuery
 from rock_tracking.view.server import ServerConfig, ViewServer, new_token
 
@@ -100,53 +103,71 @@ def _hex(rgb: Any) -> str:
     return f"#{r:02x}{g:02x}{b:02x}"
 
 
+@dataclass(frozen=True)
+class FieldViewParams:
+    """Every ``field_view`` parameter."""
+
+    port: int = param(8470, "TCP port of the view (0 = any free port)", read_only=True, range=(0, 65535))
+    remote_bind: str = param(
+        "0.0.0.0",
+        "interface address the view binds when the graph's remote switch is on (ROCKAR_REMOTE=1 …); otherwise it"
+        " binds 127.0.0.1 whatever this says",
+        read_only=True,
+    )
+    state_dir: str = param(
+        "", "directory of view.json and the token file ('' = $XDG_RUNTIME_DIR/rockar)", read_only=True
+    )
+    prepared_dir: str = param("", "`rockar prepare all` output of this site, for tap queries and notes")
+    notes_path: str = param("", "field notes file ('' = <prepared_dir>/notes.json)", read_only=True)
+    template_path: str = param("", "template.json with the init pose of the guide ('' = <prepared_dir>/template/)")
+    overlay_node: str = param("overlay_renderer", "node name of the overlay renderer", read_only=True)
+    service_timeout_s: float = param(3.0, "longest wait for a ROS service", unit="s", range=(0.1, 60.0))
+    max_clients: int = param(8, "pages connected at once", read_only=True, range=(1, 64))
+    max_message_bytes: int = param(
+        4096, "largest control message from a page", unit="B", read_only=True, range=(256, 65536)
+    )
+    camera_timeout_s: float = param(3.0, "no camera frame for this long = 'camera disconnected'", unit="s")
+    record_service: str = param(C.SRV_RECORDER_RECORD, "std_srvs/SetBool of the recorder")
+    reinit_service: str = param(C.SRV_TRACKER_REINIT, "std_srvs/Trigger of the edge tracker")
+    snapshot_service: str = param(C.SRV_OVERLAY_SNAPSHOT, "std_srvs/Trigger of the renderer")
+
+
+SCHEMA = NodeSchema(
+    node="field_view",
+    package="rock_tracking",
+    summary="Field view: the tablet's AR screen, a local web page (docs/FIELD_VIEW.md).",
+    sections=(("parameters", FieldViewParams),),
+    module=__name__,
+)
+
+
 class FieldViewNode(RockNode):
     """Thin node: topics -> the page's status and frames; the page's controls -> ROS parameters / services."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        port = self.declare("port", 8470, "TCP port of the view (0 = any free port)", read_only=True, range=(0, 65535))
-        remote_bind = self.declare(
-            "remote_bind",
-            "0.0.0.0",
-            "interface address the view binds when the graph's remote switch is on (ROCKAR_REMOTE=1 …); "
-            "otherwise it binds 127.0.0.1 whatever this says",
-            read_only=True,
-        )
-        state_dir = self.declare(
-            "state_dir", "", "directory of view.json and the token file ('' = $XDG_RUNTIME_DIR/rockar)", read_only=True
-        )
-        self.prepared_dir = str(
-            self.declare("prepared_dir", "", "`rockar prepare all` output of this site, for tap queries and notes")
-        )
-        notes_path = self.declare("notes_path", "", "field notes file ('' = <prepared_dir>/notes.json)", read_only=True)
-        self.template_path = str(
-            self.declare(
-                "template_path", "", "template.json with the init pose of the guide ('' = <prepared_dir>/template/)"
-            )
-        )
-        self.overlay_node = str(
-            self.declare("overlay_node", "overlay_renderer", "node name of the overlay renderer", read_only=True)
-        )
-        self.service_timeout = float(
-            self.declare("service_timeout_s", 3.0, "longest wait for a ROS service [s]", range=(0.1, 60.0))
-        )
-        max_clients = self.declare("max_clients", 8, "pages connected at once", read_only=True, range=(1, 64))
-        max_msg = self.declare(
-            "max_message_bytes", 4096, "largest control message from a page [B]", read_only=True, range=(256, 65536)
-        )
-        self.frame_timeout = float(
-            self.declare("camera_timeout_s", 3.0, "no camera frame for this long = 'camera disconnected' [s]")
-        )
-        record_srv = self.declare("record_service", C.SRV_RECORDER_RECORD, "std_srvs/SetBool of the recorder")
-        reinit_srv = self.declare("reinit_service", C.SRV_TRACKER_REINIT, "std_srvs/Trigger of the edge tracker")
-        snap_srv = self.declare("snapshot_service", C.SRV_OVERLAY_SNAPSHOT, "std_srvs/Trigger of the renderer")
+        p = self._params = SCHEMA.build(FieldViewParams, self.declare_schema(SCHEMA))
+        port = p.port
+        remote_bind = p.remote_bind
+        state_dir = p.state_dir
+        self.prepared_dir = str(p.prepared_dir)
+        notes_path = p.notes_path
+        self.template_path = str(p.template_path)
+        self.overlay_node = str(p.overlay_node)
+        self.service_timeout = float(p.service_timeout_s)
+        max_clients = p.max_clients
+        max_msg = p.max_message_bytes
+        self.frame_timeout = float(p.camera_timeout_s)
+        record_srv = p.record_service
+        reinit_srv = p.reinit_service
+        snap_srv = p.snapshot_service
 
         self._lock = threading.Lock()
         self._cam_pub: collections.OrderedDict[int, float] = collections.OrderedDict()  # stamp -> pub wall ms
         self._poses: collections.OrderedDict[int, tuple[np.ndarray, float]] = collections.OrderedDict()
         self._camera: PinholeCamera | None = None
-        self._camera_key: tuple[Any, ...] | None = None
+        self._camera_key: bytes | None = None  # camera_info's bytes after the stamp: the model is re-read on a change
+        self._pose_status_raw: bytes | None = None  # newest rock/camera_pose/status, read at the status rate
         self._last_cam_mono = 0.0
         self._last_frame_mono = 0.0
         self._pose_state: dict[str, Any] = {"source": C.POSE_SOURCE_NONE}
@@ -178,9 +199,15 @@ class FieldViewNode(RockNode):
         self.create_subscription(
             CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, WithMessageInfo(self.on_overlay), sensor, raw=True
         )
-        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor)
+        # camera_info and the pose status raw (30 Hz each): camera_info only gives its stamp's publication time
+        # unless the camera changes, the status is read at the page's status rate; no deserialisation per frame
+        self.create_subscription(
+            CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor, raw=True
+        )
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
-        self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)
+        self.create_subscription(
+            DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status_raw, reliable, raw=True
+        )
         self.create_subscription(DiagnosticArray, C.TOPIC_DIAGNOSTICS, self.on_diagnostics, 10)
 
         remote = rosenv.remote_requested(os.environ)
@@ -279,8 +306,13 @@ class FieldViewNode(RockNode):
             self.problem("bad_frame", f"{C.TOPIC_OVERLAY_COMPRESSED}: format {view.format!r} is not JPEG; not shown")
             return
         self._last_frame_mono = time.monotonic()
-        # seq: frames received (the page sees which it missed); ovl_pub_ms: the renderer's publication [wall ms]
-        meta: dict[str, Any] = {"stamp_ns": str(view.stamp_ns), "seq": self.counter("frames_in")}
+        # seq: frames received (the page sees which it missed); ovl_pub_ms: the renderer's publication, rx_ms: this
+        # callback [wall ms] (the bench splits the view's latency at it: DDS + executor | server + WebSocket + page)
+        meta: dict[str, Any] = {
+            "stamp_ns": str(view.stamp_ns),
+            "seq": self.counter("frames_in"),
+            "rx_ms": time.time_ns() / 1e6,
+        }
         src = int(info.get("source_timestamp") or 0)
         if src > 0:
             meta["ovl_pub_ms"] = src / 1e6
@@ -289,19 +321,27 @@ class FieldViewNode(RockNode):
             meta["cam_pub_ms"] = pub
         self.server.publish_frame(meta, view.data)
 
-    def on_camera_info(self, msg: CameraInfo, info: dict[str, Any]) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+    def on_camera_info(self, data: bytes, info: dict[str, Any]) -> None:
+        try:
+            stamp = cdr_stamp_ns(data, topic=C.TOPIC_CAMERA_INFO)
+        except ConversionError as exc:
+            self.problem("bad_camera_info", str(exc))
+            return
         src = int(info.get("source_timestamp") or 0)
         self._cam_pub[stamp] = (src if src > 0 else time.time_ns()) / 1e6
         while len(self._cam_pub) > _KEEP_STAMPS:
             self._cam_pub.popitem(last=False)
         self._last_cam_mono = time.monotonic()
-        key = (msg.width, msg.height, tuple(msg.k), tuple(msg.d), msg.distortion_model)
+        key = bytes(data[12:])  # frame_id, size, distortion, K, R, P, binning, ROI: the same bytes = the same camera
         if key != self._camera_key:
             try:
+                msg = deserialize_message(data, CameraInfo)
                 cam = PinholeCamera.from_camera_info(msg)
             except (RockARError, ValueError) as exc:
                 self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
+                return
+            except Exception as exc:  # rclpy's deserialiser raises its own types for malformed bytes
+                self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: not a sensor_msgs/CameraInfo ({exc})")
                 return
             with self._lock:
                 self._camera, self._camera_key = cam, key
@@ -323,6 +363,20 @@ class FieldViewNode(RockNode):
             while len(self._poses) > _KEEP_STAMPS:
                 self._poses.popitem(last=False)
         self._pose_state["sigma_m"] = sigma if math.isfinite(sigma) else None
+
+    def on_pose_status_raw(self, data: bytes) -> None:
+        self._pose_status_raw = data  # read by push_status (4 Hz): the newest wins
+
+    def _read_pose_status(self) -> None:
+        data, self._pose_status_raw = self._pose_status_raw, None
+        if data is None:
+            return
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except Exception as exc:  # rclpy's deserialiser raises its own types for malformed bytes
+            self.problem("bad_pose_status", f"{C.TOPIC_CAMERA_POSE_STATUS}: not a DiagnosticArray ({exc})")
+            return
+        self.on_pose_status(msg)
 
     def on_pose_status(self, msg: DiagnosticArray) -> None:
         if not msg.status:
@@ -449,6 +503,7 @@ class FieldViewNode(RockNode):
         return str(guide_hint(latest[0], self._T_init))
 
     def push_status(self) -> None:
+        self._read_pose_status()
         st = dict(self._pose_state)
         st.update(
             type="status",
