@@ -109,8 +109,8 @@ class OverlayNodeParams:
     )
     render_budget: float = param(
         0.5,
-        "share of the camera frame period one overlay may cost (decode, draw, encode, publish; CPU time; also halved when the wall time exceeds a period) before"
-        " adaptive_detail halves the map raster",
+        "share of the camera frame period one overlay may cost (decode, draw, encode, publish; CPU time) before"
+        " adaptive_detail halves the map raster (also halved when the wall time exceeds a whole period)",
         range=(0.05, 1.0),
         read_only=True,
     )
