@@ -51,7 +51,7 @@ import dataclasses
 import queue
 import threading
 import time
-from collections import OrderedDict, deque
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -72,12 +72,8 @@ from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.imu import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, imu_sample_ok
+from rock_tracking.vio.sync import ClockJump, ClockJumpPolicy, EdgeResultSync, EdgeResultWaiter
 
-#: image stamps this much older than the previous frame's mean the clock went back: the VIO starts over [ns]
-CLOCK_JUMP_NS = 1_000_000_000
-#: after a clock jump, edge results and IMU samples stamped this far before / after the new frame are kept [ns]
-NEW_TIMELINE_BEFORE_NS = 500_000_000
-NEW_TIMELINE_AFTER_NS = 200_000_000
 #: this many frames in a row failing in the core (not one bad image: a broken state) restart the VIO
 FAILED_FRAMES_RESTART = 3
 
@@ -148,11 +144,9 @@ class VioFallbackNode(RockNode):
         self._mailbox: Image | None = None
         self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
         self._behind: deque[Image] = deque(maxlen=3)  # frames pushed out of the mailbox: pose only
-        self._last_frame_ns: int | None = None
+        self._clock_jumps = ClockJumpPolicy()  # image stamps going back: the VIO starts over
         self._failed_frames = 0  # frames in a row the core failed on (FAILED_FRAMES_RESTART restarts it)
-        self._edge_state: OrderedDict[int, str] = OrderedDict()
-        self._edge_pose: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
-        self._edge_inliers: OrderedDict[int, float] = OrderedDict()  # the tracker's inlier ratio per frame
+        self._edges = EdgeResultWaiter(EdgeResultSync(), self._lock)  # the tracker's pose + status per frame
         self._last_stats = FrameStats()  # front-end counts of the last complete frame (for early statuses)
         # the EDGE-mode front end of frame N runs in its own (lower-priority) thread; frame N + 1 starts
         # only once it is done (the core is sequential), so results are those of the single-thread order
@@ -242,11 +236,7 @@ class VioFallbackNode(RockNode):
         except RockARError as exc:
             self.problem("bad_edge_pose", f"{C.TOPIC_EDGE_POSE}: {exc}; ignored")
             return
-        with self._lock:
-            self._edge_pose[stamp_to_ns(msg.header.stamp)] = (T, cov)
-            while len(self._edge_pose) > 60:
-                self._edge_pose.popitem(last=False)
-            self._lock.notify_all()
+        self._edges.add_pose(stamp_to_ns(msg.header.stamp), T, cov)
 
     def _on_edge_status(self, msg: DiagnosticArray) -> None:
         state = None
@@ -264,14 +254,7 @@ class VioFallbackNode(RockNode):
         if state is None:
             self.problem("bad_edge_status", f"{C.TOPIC_EDGE_STATUS}: no 'state' key; ignored")
             return
-        stamp = stamp_to_ns(msg.header.stamp)
-        with self._lock:
-            self._edge_state[stamp] = state
-            self._edge_inliers[stamp] = inliers
-            for book in (self._edge_state, self._edge_inliers):
-                while len(book) > 60:
-                    book.popitem(last=False)
-            self._lock.notify_all()
+        self._edges.add_status(stamp_to_ns(msg.header.stamp), state, inliers)
 
     def _on_image(self, msg: Image) -> None:
         self.count("frames_in")
@@ -306,9 +289,9 @@ class VioFallbackNode(RockNode):
         the frame holds is counted (``bad_image``, ``vio_error``), never raised: the worker lives on."""
         stamp = stamp_to_ns(msg.header.stamp)
         self._front_idle.wait()  # the previous frame's front end first
-        if self._last_frame_ns is not None and stamp < self._last_frame_ns - CLOCK_JUMP_NS:
-            core = self._restart_after_clock_jump(stamp)
-        self._last_frame_ns = stamp
+        jump = self._clock_jumps.frame(stamp)
+        if jump is not None:
+            core = self._restart_after_clock_jump(core, jump)
         try:
             for old in behind:
                 if stamp_to_ns(old.header.stamp) < stamp:
@@ -332,22 +315,17 @@ class VioFallbackNode(RockNode):
             with self._lock:
                 self.core = VioFallback(core.camera, self.config, self.geometry)
 
-    def _restart_after_clock_jump(self, stamp: int) -> VioFallback:
-        """The image stamps went back by more than CLOCK_JUMP_NS (a bag replayed in a loop, a clock step): the
-        filter, the IMU buffer and the edge observations belong to the old timeline. Start over; the next
-        edge lock anchors the new one."""
-        assert self._last_frame_ns is not None and self.core is not None  # noqa: S101 - called with a core
-        back_s = (self._last_frame_ns - stamp) * 1e-9
-        self.problem("clock_jumps", f"{self._image_topic}: stamps went back {back_s:.1f} s; VIO restarted", period=1.0)
+    def _restart_after_clock_jump(self, core: VioFallback, jump: ClockJump) -> VioFallback:
+        """The stamps went back (:class:`~rock_tracking.vio.sync.ClockJumpPolicy`): the filter, the IMU buffer
+        and the edge results belong to the old timeline. Start over; the next edge lock anchors the new one."""
+        why = f"{self._image_topic}: stamps went back {jump.back_s:.1f} s; VIO restarted"
+        self.problem("clock_jumps", why, period=1.0)
         self._last_front_ns = None
         with self._lock:
-            self.core = VioFallback(self.core.camera, self.config, self.geometry)
+            self.core = VioFallback((self.core or core).camera, self.config, self.geometry)
             # keep what belongs to the new timeline: edge results for frames around this one, IMU up to it
-            lo, hi = stamp - NEW_TIMELINE_BEFORE_NS, stamp + NEW_TIMELINE_AFTER_NS
-            for book in (self._edge_state, self._edge_pose, self._edge_inliers):
-                for k in [k for k in book if not lo <= k <= hi]:
-                    del book[k]
-            keep = [s for s in self._imu if lo <= s[0] <= hi]
+            self._edges.keep_window(jump.keep_from_ns, jump.keep_to_ns)
+            keep = [s for s in self._imu if jump.keeps(s[0])]
             self._imu.clear()
             self._imu.extend(keep)
             return self.core
@@ -355,27 +333,12 @@ class VioFallbackNode(RockNode):
     def _edge_observation(self, stamp: int) -> EdgeObservation | None:
         """The edge tracker's result for the frame stamped ``stamp``, waiting up to edge_wait_s while the
         tracker has not reached this frame yet; None if it never came."""
-        deadline = time.monotonic() + self.edge_wait_s
-        with self._lock:
-            # wait only while an edge tracker is talking and has not reached this frame yet
-            while (self._edge_state and stamp not in self._edge_state and max(self._edge_state) < stamp
-                   and time.monotonic() < deadline and not self._worker.stop_requested):  # fmt: skip
-                self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
-            # the pose and the status of a frame travel on two topics: TRACKING may come first
-            while (self._edge_state.get(stamp) == "TRACKING" and stamp not in self._edge_pose
-                   and time.monotonic() < deadline and not self._worker.stop_requested):  # fmt: skip
-                self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
-            state = self._edge_state.get(stamp)
-            pose = self._edge_pose.get(stamp)
-            inliers = self._edge_inliers.get(stamp, float("nan"))
-        if state is None:
+        found = self._edges.wait(stamp, float(self.edge_wait_s), lambda: self._worker.stop_requested)
+        if found.status_missing:
             self.count("edge_status_missing")
-            return None
-        if state == C.EDGE_STATE_SKIPPED:
+        if found.skipped:
             self.count("edge_frames_skipped")  # the tracker dropped it unprocessed: not tracked, no waiting
-        if state == "TRACKING" and pose is not None:
-            return EdgeObservation(state, pose[0], pose[1], inliers)
-        return EdgeObservation("LOST" if state == "TRACKING" else state, inlier_ratio=inliers)
+        return found.observation
 
     def _feed_imu(self, core: VioFallback, upto_ns: int | None = None) -> None:
         """Queued IMU samples into the core (all, or those stamped up to ``upto_ns``)."""

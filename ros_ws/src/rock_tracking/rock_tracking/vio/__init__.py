@@ -1,6 +1,6 @@
 """VIO fallback and pose arbitration (paper §2.3 fig. 9, conclusion 3; issue 8), no rclpy.
 
-- :mod:`.imu`: IMU buffer, gyro integration between frames, gyro-bias estimation from edge poses
+- :mod:`.imu`: IMU buffer, gyro integration between frames
 - :mod:`.frontend`: gyro-aided KLT feature tracking
 - :mod:`.landmarks`: landmark map in the slope frame (triangulated from edge or VIO poses)
 - :mod:`.pnp`: PnP RANSAC + LM refinement with covariance
@@ -8,6 +8,7 @@
 - :mod:`.estimator`: the VIO tying them together
 - :mod:`.arbiter`: EDGE / VIO / NONE pose arbitration, re-lock jumps
 - :mod:`.pipeline`: :class:`VioFallback` = VIO + arbiter (used by the node and ``rockar eval vio``)
+- :mod:`.sync`: the edge tracker's pose + status joined per frame stamp, the clock-jump restart policy
 """
 
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid

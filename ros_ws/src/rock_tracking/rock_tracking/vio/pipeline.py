@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO
 from rock_msgs_py.pose import invert, so3_exp, so3_log
-from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
+from rock_tracking.vio.arbiter import TRACKING, ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
 from rock_tracking.vio.geometry import SiteGeometry
@@ -202,7 +202,7 @@ class VioFallback:
         t0, c0 = time.perf_counter(), time.thread_time()
         self._predicted_for = None
         vio = self.vio
-        edge_locked = edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)
+        edge_locked = edge is not None and edge.state == TRACKING and pose_is_valid(edge.T_slope_camera)
         inconsistent = False
         if edge_locked and edge is not None and vio.initialised and self.arbiter.source != POSE_SOURCE_EDGE:
             # a re-lock on a pose the tracker itself calls uncertain (a false lock on the wrong edges as the
@@ -256,7 +256,7 @@ class VioFallback:
         :meth:`begin`, with the filter updated by the edge pose; the features simply skip this frame (KLT
         tracks across the gap like across a dropped frame). None when the frame would need the visual
         update (VIO / NONE): its pose is dropped then."""
-        if not (edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)):
+        if not (edge is not None and edge.state == TRACKING and pose_is_valid(edge.T_slope_camera)):
             return None
         if not self.vio.initialised:
             return None
