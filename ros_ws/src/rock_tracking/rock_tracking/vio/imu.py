@@ -1,4 +1,4 @@
-"""IMU buffer, gyro integration between frames and gyro-bias estimation from edge-tracked poses.
+"""IMU buffer and gyro integration between frames.
 
 Frames: the gyro measures the body rate in the ``imu`` frame [rad/s]; rotations are
 returned for the *camera* frame: ``R_c0_c1`` maps camera coordinates at t1 into the
@@ -16,9 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_msgs_py.errors import ConversionError
-from rock_msgs_py.pose import so3_exp, so3_log
+from rock_msgs_py.pose import so3_exp
 
-__all__ = ["MAX_ACCEL_M_S2", "MAX_GYRO_RAD_S", "GyroBiasEstimator", "ImuBuffer", "ImuInterval", "imu_sample_ok"]
+__all__ = ["MAX_ACCEL_M_S2", "MAX_GYRO_RAD_S", "ImuBuffer", "ImuInterval", "imu_sample_ok"]
 
 F64 = NDArray[np.float64]
 
@@ -156,69 +156,3 @@ class ImuBuffer:
         j = int(np.searchsorted(t, tq))
         a = (tq - t[j - 1]) / (t[j] - t[j - 1])
         return (1 - a) * g[j - 1] + a * g[j]
-
-
-class GyroBiasEstimator:
-    """Gyro bias (IMU frame [rad/s]) from edge-tracked rotations: a 3-state Kalman filter.
-
-    While the edge tracker is locked, the rotation between two edge poses ``window_s``
-    apart is compared with the gyro integration over the same interval; the
-    residual ``log(R_gyroᵀ R_edge) ≈ -J_b δb`` (J_b by finite differences of the
-    integration) updates the bias.  ``init_sigma`` [rad/s] is the prior,
-    ``random_walk`` [rad/s²/√Hz] its process noise, ``rot_sigma_rad`` the 1-σ of
-    one edge rotation [rad].
-    """
-
-    def __init__(self, init_sigma: float, random_walk: float, window_s: float, rot_sigma_rad: float = 2e-3) -> None:
-        self.bias = np.zeros(3)
-        self.P = np.eye(3) * init_sigma**2
-        self.random_walk = random_walk
-        self.window_ns = int(window_s * 1e9)
-        self.rot_sigma = rot_sigma_rad
-        self._hist: deque[tuple[int, F64]] = deque()
-        self._last_t: int | None = None
-        self.updates = 0
-
-    def predict(self, stamp_ns: int) -> None:
-        """Grow the bias covariance by the random walk up to ``stamp_ns``."""
-        if self._last_t is not None and stamp_ns > self._last_t:
-            self.P += np.eye(3) * self.random_walk**2 * (stamp_ns - self._last_t) * 1e-9
-        self._last_t = stamp_ns if self._last_t is None else max(self._last_t, stamp_ns)
-
-    def reset_history(self) -> None:
-        """Forget the edge rotations (call when the edge tracker loses lock)."""
-        self._hist.clear()
-
-    def add_edge_rotation(self, stamp_imu_ns: int, R_slope_camera: F64, imu: ImuBuffer) -> bool:
-        """Feed one edge-tracked rotation (at IMU time); update when the window is long enough."""
-        self.predict(stamp_imu_ns)
-        self._hist.append((int(stamp_imu_ns), np.asarray(R_slope_camera, dtype=np.float64)))
-        while len(self._hist) > 2 and self._hist[-1][0] - self._hist[1][0] >= self.window_ns:
-            self._hist.popleft()
-        t0, R0 = self._hist[0]
-        t1, R1 = self._hist[-1]
-        if t1 - t0 < self.window_ns:
-            return False
-        iv = imu.integrate(t0, t1, self.bias)
-        if iv.extrapolated or iv.max_gap_s > 0.05:
-            return False
-        R_edge = R0.T @ R1
-        r = so3_log(iv.R_c0_c1.T @ R_edge)
-        eps = 1e-4
-        J = np.empty((3, 3))
-        for k in range(3):
-            db = np.zeros(3)
-            db[k] = eps
-            Rk = imu.integrate(t0, t1, self.bias + db).R_c0_c1
-            J[:, k] = (so3_log(iv.R_c0_c1.T @ Rk)) / eps
-        # r ≈ J δb  (the bias correction that explains the residual)
-        Rm = np.eye(3) * 2.0 * self.rot_sigma**2
-        S = J @ self.P @ J.T + Rm
-        K = self.P @ J.T @ np.linalg.inv(S)
-        self.bias = self.bias + K @ r
-        self.P = (np.eye(3) - K @ J) @ self.P
-        self.P = 0.5 * (self.P + self.P.T)
-        self.updates += 1
-        # the next update uses a fresh (independent) interval
-        self._hist = deque([self._hist[-1]])
-        return True
