@@ -17,7 +17,16 @@ import yaml
 
 from conftest import stop_process, wait_until
 from rock_msgs_py import rosenv
-from rock_tracking.launcher import GraphError, load_graph
+from rock_tracking.launcher import (
+    Graph,
+    GraphError,
+    Launcher,
+    NodeSpec,
+    RestartBackoff,
+    RestartPolicy,
+    ShmCleaner,
+    load_graph,
+)
 
 ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -86,6 +95,7 @@ TWO_NODES = {
             "backoff_max_s = 1 is below backoff_s = 4",
         ),
         ({"restart": {"window_s": 0}, "nodes": [{"name": "a", "module": "m"}]}, r"window_s = 0 must be a number > 0"),
+        ({"restart": {"reset_after_s": -5}, "nodes": [{"name": "a", "module": "m"}]}, r"reset_after_s = -5 must be"),
         ({"nodes": [{"name": "a", "module": "m", "restart": {"backoff_max_s": "8s"}}]}, "backoff_max_s = '8s'"),
         ({"stop_timeout_s": -1, "nodes": [{"name": "a", "module": "m"}]}, r"stop_timeout_s = -1 must be a number > 0"),
         ({"stop_timeout_s": float("nan"), "nodes": [{"name": "a", "module": "m"}]}, "stop_timeout_s = nan"),
@@ -379,3 +389,114 @@ def test_stop_and_crash_kill_the_whole_process_group(tmp_path: Path, ros_env: di
             for pid in pair:
                 if _alive(pid):
                     os.kill(pid, signal.SIGKILL)
+
+
+def test_backoff_doubles_per_quick_crash_and_resets_after_a_healthy_run() -> None:
+    """Times injected [s]: crashes right after each start double the delay up to backoff_max_s; a node that
+    stayed up reset_after_s before it ended restarts after backoff_s again (the soak's kills minutes apart
+    were waiting up to 8 s before)."""
+    b = RestartBackoff(RestartPolicy(backoff_s=0.5, backoff_max_s=8.0, reset_after_s=10.0))
+    now, delays = 100.0, []
+    for _ in range(6):  # each run lasts 1 s
+        b.started(now)
+        now += 1.0
+        delays.append(b.next_delay(now))
+        now += delays[-1]
+    assert delays == [0.5, 1.0, 2.0, 4.0, 8.0, 8.0]
+    b.started(now)
+    assert b.next_delay(now + 9.99) == 8.0  # not yet a healthy run
+    b.started(now + 20.0)
+    assert b.next_delay(now + 30.0) == 0.5  # up 10 s: back to the first back-off
+    b.started(now + 31.0)
+    assert b.next_delay(now + 32.0) == 1.0  # and doubling again from there
+
+
+def test_a_zero_backoff_stays_zero() -> None:
+    b = RestartBackoff(RestartPolicy(backoff_s=0.0, backoff_max_s=0.0))
+    b.started(0.0)
+    assert [b.next_delay(1.0), b.next_delay(2.0)] == [0.0, 0.0]
+
+
+def test_shm_cleaner_runs_in_the_background_and_coalesces_requests() -> None:
+    entered, release = threading.Event(), threading.Event()
+    calls: list[int] = []
+
+    def clean() -> None:
+        calls.append(1)
+        entered.set()
+        release.wait(60)
+
+    cleaner = ShmCleaner(clean, lambda msg: None)
+    cleaner.request()  # returns while the clean is still running
+    assert entered.wait(60) and not release.is_set()
+    cleaner.request()
+    cleaner.request()  # both during the first run: one more run after it
+    release.set()
+    wait_until(lambda: cleaner.runs == 2, timeout=60)
+    cleaner.close()
+    assert cleaner.runs == 2 and len(calls) == 2
+
+
+def test_shm_cleaner_survives_a_failing_clean() -> None:
+    logged: list[str] = []
+
+    def clean() -> None:
+        raise OSError("fastdds vanished")
+
+    cleaner = ShmCleaner(clean, logged.append)
+    cleaner.request()
+    wait_until(lambda: cleaner.runs == 1, timeout=60)
+    cleaner.close()
+    assert logged == ["shared-memory clean failed: OSError('fastdds vanished')"]
+
+
+# first run: the node kills itself with SIGKILL (as the soak does); the restarted node stays up
+KILLED_ONCE = """import os, pathlib, signal, sys, time
+mark = pathlib.Path(sys.argv[1])
+if not mark.exists():
+    mark.touch()
+    os.kill(os.getpid(), signal.SIGKILL)
+time.sleep(120)
+"""
+
+
+class _Lines:
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def write(self, text: str) -> int:
+        self.lines.extend(text.splitlines())
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_killed_node_restarts_while_its_shm_clean_still_runs(tmp_path: Path) -> None:
+    """The restart path does not wait for the shared-memory clean (~1.4 s with fastdds): here the clean of the
+    killed node's segments is held until the node has been restarted."""
+    release = threading.Event()
+    calls: list[int] = []
+
+    def clean() -> None:
+        calls.append(1)
+        if len(calls) == 2:  # the restart path's clean (the first is the launcher's start-up clean)
+            release.wait(60)
+
+    env = {**os.environ, "ROS_DOMAIN_ID": "0"}  # no ROS here: a plain process
+    cmd = [sys.executable, "-c", KILLED_ONCE, str(tmp_path / "mark")]
+    spec = NodeSpec("selfkill", cmd, env, False, RestartPolicy(policy="on-failure", backoff_s=0.0))
+    out = _Lines()
+    launcher = Launcher(Graph("t", tmp_path / "g.yaml", [spec], env, 10.0), out, clean)  # type: ignore[arg-type]
+    codes: list[int] = []
+    runner = threading.Thread(target=lambda: codes.append(launcher.run()))
+    runner.start()
+    try:
+        wait_until(lambda: sum("started selfkill" in ln for ln in out.lines) == 2, timeout=60)
+        wait_until(lambda: len(calls) == 2, timeout=60)  # the restart path's clean, still held
+        assert any("selfkill exited with code -9; restarting in 0.0 s" in ln for ln in out.lines)
+    finally:
+        release.set()
+        launcher.request_stop()
+        runner.join(60)
+    assert codes == [0] and len(calls) == 3  # start-up, restart path (background), final

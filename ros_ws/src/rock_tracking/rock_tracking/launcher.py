@@ -13,6 +13,7 @@ is the project's launcher. A graph file::
       window_s: 60
       backoff_s: 0.5                 # doubles after each restart up to backoff_max_s
       backoff_max_s: 8
+      reset_after_s: 10              # a node up this long [s] before it ends restarts after backoff_s again
     stop_timeout_s: 10               # SIGINT, then SIGTERM, then SIGKILL
     nodes:
       - name: edge_tracker           # node name (--ros-args -r __node:=NAME)
@@ -44,6 +45,10 @@ limit reached, or a failed exit under ``policy: never``) or could not be
 started, each named with its exit code and its last output line; 2 for a graph
 file that cannot be launched.
 
+Restart path: a node killed by a signal leaves its Fast DDS shared-memory segments behind; the launcher
+removes them in a background thread (``fastdds shm clean`` takes ~1.4 s), so neither the restart nor the
+supervision of the other nodes waits for it.
+
 Orphans: each node runs in its own session (process group), which is killed
 as a whole; a node also gets SIGTERM from the kernel when the launcher dies,
 even by SIGKILL (``PR_SET_PDEATHSIG``), so no node outlives its supervisor.
@@ -64,6 +69,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -79,7 +85,7 @@ NODE_KEYS = {
     "name", "package", "executable", "module", "params_file", "parameters", "remap",
     "namespace", "args", "env", "required", "restart", "nice",
 }  # fmt: skip
-RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s"}
+RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s", "reset_after_s"}
 POLICIES = ("never", "on-failure", "always")
 DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
 
@@ -95,6 +101,8 @@ class RestartPolicy:
     window_s: float = 60.0
     backoff_s: float = 0.5
     backoff_max_s: float = 8.0
+    #: a node that stayed up this long [s] before it ended is restarted after backoff_s again (not the doubled one)
+    reset_after_s: float = 10.0
 
 
 @dataclass
@@ -171,13 +179,14 @@ def _restart_policy(raw: Any, base: RestartPolicy, where: str) -> RestartPolicy:
     _number(merged.window_s, "restart.window_s", where, 0, 1e7, above=True, fix="e.g. window_s: 60 [s]")
     _number(merged.backoff_s, "restart.backoff_s", where, 0, 3600, fix="e.g. backoff_s: 0.5 [s] (0 = at once)")
     _number(merged.backoff_max_s, "restart.backoff_max_s", where, 0, 3600, fix="e.g. backoff_max_s: 8 [s]")
+    _number(merged.reset_after_s, "restart.reset_after_s", where, 0, 1e7, fix="e.g. reset_after_s: 10 [s]")
     if merged.backoff_max_s < merged.backoff_s:
         raise GraphError(
             f"{where}: restart.backoff_max_s = {merged.backoff_max_s!r} is below backoff_s = {merged.backoff_s!r}; "
             "make it at least backoff_s"
         )
     merged.max_restarts = int(merged.max_restarts)
-    for name in ("window_s", "backoff_s", "backoff_max_s"):
+    for name in ("window_s", "backoff_s", "backoff_max_s", "reset_after_s"):
         setattr(merged, name, float(getattr(merged, name)))
     return merged
 
@@ -429,6 +438,69 @@ def _die_with_parent(parent: int) -> Any:
     return preexec
 
 
+class RestartBackoff:
+    """The delay before a node's next start [s], from the times it started and ended (passed in, monotonic [s]).
+
+    The delay starts at ``backoff_s`` and doubles after each restart up to ``backoff_max_s``; a node that stayed
+    up for ``reset_after_s`` before it ended had a healthy run: its next delay is ``backoff_s`` again.
+    """
+
+    def __init__(self, policy: RestartPolicy) -> None:
+        self.policy = policy
+        self.delay_s = policy.backoff_s
+        self.started_at: float | None = None
+
+    def started(self, now: float) -> None:
+        self.started_at = now
+
+    def next_delay(self, now: float) -> float:
+        """The node ended at ``now``: the back-off before it starts again [s]."""
+        pol = self.policy
+        if self.started_at is not None and now - self.started_at >= pol.reset_after_s:
+            self.delay_s = pol.backoff_s
+        delay = self.delay_s
+        self.delay_s = min(delay * 2, pol.backoff_max_s)
+        return delay
+
+
+class ShmCleaner:
+    """Runs ``clean`` (:func:`rosenv.clean_shm`) in a background thread when asked, off the supervisor's loop.
+
+    Requests while a clean runs coalesce into one more run after it (segments of a node killed meanwhile
+    may have been missed). :meth:`close` waits for the run in progress.
+    """
+
+    def __init__(self, clean: Callable[[], object], log: Callable[[str], None]) -> None:
+        self._clean = clean
+        self._log = log
+        self._wanted = threading.Event()
+        self._closed = False
+        self.runs = 0  # cleans completed
+        self._thread = threading.Thread(target=self._run, name="shm_clean", daemon=True)
+        self._thread.start()
+
+    def request(self) -> None:
+        self._wanted.set()
+
+    def _run(self) -> None:
+        while True:
+            self._wanted.wait()
+            if self._closed:
+                return
+            self._wanted.clear()
+            try:
+                self._clean()
+            except Exception as exc:  # a failed clean leaves files in /dev/shm; the graph runs on
+                self._log(f"shared-memory clean failed: {exc!r}")
+            self.runs += 1
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Stop the thread after the clean in progress (a pending request is dropped: the caller cleans last)."""
+        self._closed = True
+        self._wanted.set()
+        self._thread.join(timeout=timeout_s)
+
+
 class _Child:
     """One running node process and its restart bookkeeping."""
 
@@ -437,7 +509,7 @@ class _Child:
         self.out = out
         self.proc: subprocess.Popen[str] | None = None
         self.restarts: list[float] = []
-        self.backoff = spec.restart.backoff_s
+        self.backoff = RestartBackoff(spec.restart)
         self.next_start = 0.0
         self.given_up = False
         self.finished = False
@@ -446,8 +518,10 @@ class _Child:
         self.last_lines: collections.deque[str] = collections.deque(maxlen=5)
         self._pump_thread: threading.Thread | None = None
 
-    def start(self) -> None:
+    def start(self, now: float) -> None:
+        """Start the node; ``now`` (monotonic [s]) is its start time for the back-off."""
         self.start_error = ""
+        self.backoff.started(now)
         try:
             self.proc = subprocess.Popen(
                 self.spec.command,
@@ -520,11 +594,15 @@ class _Child:
 class Launcher:
     """Runs a :class:`Graph` until a signal, a required node's exit, or every node has ended."""
 
-    def __init__(self, graph: Graph, out: TextIO | None = None) -> None:
+    def __init__(
+        self, graph: Graph, out: TextIO | None = None, clean_shm: Callable[[], object] = rosenv.clean_shm
+    ) -> None:
         self.graph = graph
         self.out = out or sys.stdout
         self.children = [_Child(spec, self.out) for spec in graph.nodes]
         self._stop = threading.Event()
+        self._clean_shm = clean_shm
+        self.shm = ShmCleaner(clean_shm, self.log)  # the restart path's clean, in the background
 
     def log(self, msg: str) -> None:
         self.out.write(f"[launch] {msg}\n")
@@ -543,7 +621,7 @@ class Launcher:
             f"graph {self.graph.name}: {len(self.children)} node(s), ROS_DOMAIN_ID={self.graph.env['ROS_DOMAIN_ID']}, "
             f"network: {rosenv.network_mode(self.graph.env).describe()}"
         )
-        rosenv.clean_shm()  # what earlier killed runs left in /dev/shm (files in use are kept)
+        self._clean_shm()  # what earlier killed runs left in /dev/shm (files in use are kept)
         try:
             code = self._supervise()
         finally:
@@ -559,7 +637,7 @@ class Launcher:
 
     def _supervise(self) -> int:
         for child in self.children:
-            child.start()
+            child.start(time.monotonic())
         code = 0
         while not self._stop.wait(0.1):
             now = time.monotonic()
@@ -570,14 +648,14 @@ class Launcher:
                     if now >= child.next_start:
                         child.next_start = 0.0
                         child.restarts.append(now)
-                        child.start()
+                        child.start(now)
                     continue
                 ret = child.poll()
                 if ret is None:
                     continue
                 child.signal_group(signal.SIGKILL)  # whatever the node started and left behind
-                if ret < 0:  # killed by a signal: its Fast DDS segments are orphaned
-                    rosenv.clean_shm()
+                if ret < 0:  # killed by a signal: its Fast DDS segments are orphaned (cleaned in the background)
+                    self.shm.request()
                 if child.spec.required:
                     self.log(f"{child.spec.name} exited with code {ret}; it is required: stopping the graph")
                     if ret != 0:
@@ -586,9 +664,9 @@ class Launcher:
                     self._stop.set()
                     break
                 if child.should_restart(ret, now):
-                    child.next_start = now + child.backoff
-                    self.log(f"{child.spec.name} exited with code {ret}; restarting in {child.backoff:.1f} s")
-                    child.backoff = min(child.backoff * 2, child.spec.restart.backoff_max_s)
+                    delay = child.backoff.next_delay(now)
+                    child.next_start = now + delay
+                    self.log(f"{child.spec.name} exited with code {ret}; restarting in {delay:.1f} s")
                 elif ret == 0:
                     self.log(f"{child.spec.name} exited with code {ret}")
                     child.finished = True
@@ -630,7 +708,8 @@ class Launcher:
             self.log(f"still running after {sig.name}: {[c.spec.name for c in running]}")
         for c in stopped:  # what the nodes started and left behind
             c.signal_group(signal.SIGKILL)
-        rosenv.clean_shm()  # segments of killed nodes, and port segments nobody uses any more
+        self.shm.close()
+        self._clean_shm()  # segments of killed nodes, and port segments nobody uses any more
         _remove_inline_params([pf for c in self.children for pf in c.spec.params_files])
         self.log("all nodes stopped")
 
