@@ -153,7 +153,7 @@ def _number(
         ok = math.isfinite(v) and (v > lo if above else v >= lo) and v <= hi
     if not ok:
         raise GraphError(f"{where}: {key} = {value!r} must be {kind} {rng}{'; ' + fix if fix else ''}")
-    return value
+    return float(value)
 
 
 def _text(value: Any, key: str, where: str) -> str:

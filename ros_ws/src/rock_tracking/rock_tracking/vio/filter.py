@@ -92,7 +92,8 @@ class PoseFilter:
         T_si = np.eye(4)
         T_si[:3, :3] = self.R
         T_si[:3, 3] = self.p
-        return T_si @ self.T_ic
+        T: F64 = T_si @ self.T_ic
+        return T
 
     def _body_from_camera(self, T_sc: F64) -> F64:
         return np.asarray(T_sc, dtype=np.float64) @ self.T_ci

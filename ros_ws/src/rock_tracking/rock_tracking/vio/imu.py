@@ -150,9 +150,11 @@ class ImuBuffer:
     def _interp(t: NDArray[np.int64], g: F64, tq: int) -> F64:
         """Gyro at time tq by linear interpolation (held constant outside the samples)."""
         if tq <= t[0]:
-            return g[0].copy()
-        if tq >= t[-1]:
-            return g[-1].copy()
-        j = int(np.searchsorted(t, tq))
-        a = (tq - t[j - 1]) / (t[j] - t[j - 1])
-        return (1 - a) * g[j - 1] + a * g[j]
+            out: F64 = g[0].copy()
+        elif tq >= t[-1]:
+            out = g[-1].copy()
+        else:
+            j = int(np.searchsorted(t, tq))
+            a = (tq - t[j - 1]) / (t[j] - t[j - 1])
+            out = (1 - a) * g[j - 1] + a * g[j]
+        return out
