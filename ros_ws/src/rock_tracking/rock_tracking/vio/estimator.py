@@ -62,6 +62,7 @@ class FrameStats:
     pnp_inliers: int = 0
     pnp_rms_px: float = float("nan")
     new_landmarks: int = 0
+    pnp_refined: bool = False
     flags: list[str] = field(default_factory=list)
     ms: float = 0.0
 
@@ -295,8 +296,14 @@ class VisualInertialOdometry:
             # gate: reject a PnP pose wildly inconsistent with the prediction (Mahalanobis, 6 dof)
             d2 = self.filter.mahalanobis2(res.T_slope_camera, C)
             if np.isfinite(d2) and d2 < 40.0:
-                # PnP against the VIO's own landmarks: the online calibration is considered, not refined
-                self.filter.update(res.T_slope_camera, C, refine_calibration=False)
+                # PnP against landmarks placed from the VIO's own poses: the online calibration is considered,
+                # not refined (their errors are the VIO's); when every inlier was placed from edge poses the PnP
+                # pose is an independent measurement like an edge pose, and it refines the calibration on the
+                # fast turns that follow a loss (the motion that excites it most, issue 24)
+                refine = bool(self.filter.calibrate and res.inliers.any()
+                              and self.map.edge_mask(feats.ids[has][res.inliers]).all())  # fmt: skip
+                self.stats.pnp_refined = refine
+                self.filter.update(res.T_slope_camera, C, refine_calibration=refine)
                 if self.geometry is not None:
                     idx = np.flatnonzero(has)  # the rows fed to the PnP (res.inliers is over them)
                     a = absolute[idx]
