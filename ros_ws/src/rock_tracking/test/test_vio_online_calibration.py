@@ -142,3 +142,19 @@ def test_pnp_on_edge_placed_landmarks_refines_the_calibration(from_edge: bool) -
         assert moved > 1e-5
     else:
         assert moved == 0.0 and vio.filter.time_offset == off0
+
+
+def test_short_lock_is_consistent_and_says_what_it_has_not_learnt() -> None:
+    """The look-away bench's ~3.3 s of lock before the loss (1.5 s of it a still hold), from the nominal mounting
+    with the sim tablet's +12 ms and 4.9 cm lever arm: the offset converges (< 1 ms), and every error stays within
+    3 of the filter's own 1-sigma, which says the lever arm is barely observed yet (over half its 8 cm prior)."""
+    from rock_tracking.sim.imu import DEFAULT_T_CAMERA_IMU as T_true
+
+    fb = _tracked(VioConfig(online_calibration=True), T_true, 0.012, 1, seconds=3.3)
+    f, st = fb.vio.filter, fb.vio.calibration_state()
+    rot_err = float(np.rad2deg(np.linalg.norm(so3_log(f.T_ci[:3, :3] @ T_true[:3, :3].T))))
+    dt_err = abs(st["calib_time_offset_ms"] - 12.0)
+    lever_err = float(np.linalg.norm(f.T_ci[:3, 3] - T_true[:3, 3])) * 100
+    assert dt_err < 1.0 and dt_err < 3 * st["calib_time_offset_sigma_ms"]
+    assert rot_err < 3 * st["calib_rotation_sigma_deg"]
+    assert lever_err < 3 * st["calib_lever_arm_sigma_cm"] and st["calib_lever_arm_sigma_cm"] > 4.0

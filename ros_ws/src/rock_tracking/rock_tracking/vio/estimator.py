@@ -267,7 +267,10 @@ class VisualInertialOdometry:
 
     # --- step 3b: visual update --------------------------------------------------------------------
     def visual_update(self) -> PnpResult | None:
-        """PnP against the landmarks in view, EKF update, landmark triangulation from the VIO pose."""
+        """PnP against the landmarks in view, EKF update, landmark triangulation from the VIO pose.
+
+        With online calibration the update refines the calibration only when every PnP inlier was placed from
+        edge poses (``stats.pnp_refined``); otherwise the calibration is considered, not moved."""
         cfg = self.config
         feats = self._feats
         if feats is None or not self.filter.initialised:
