@@ -13,9 +13,7 @@ from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
 from rock_tracking.sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback
 from rock_tracking.vio.calibration import nominal_T_camera_imu
-from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
 from rock_tracking.vio.filter import PoseFilter
-from rock_tracking.vio.frontend import FrameFeatures
 
 CAM = PinholeCamera(160, 120, np.array([[130.0, 0, 79.5], [0, 130.0, 59.5], [0, 0, 1]]), np.zeros(5))
 NOMINAL = nominal_T_camera_imu()
@@ -111,37 +109,6 @@ def test_measurement_jacobian_matches_finite_differences() -> None:
     eps = 1e-6
     H_fd = np.column_stack([(measured(e)[0] - measured(-e)[0]) / (2 * eps) for e in np.eye(22) * eps])
     np.testing.assert_allclose(H, H_fd, atol=1e-6)
-
-
-@pytest.mark.parametrize("from_edge", [True, False])
-def test_pnp_on_edge_placed_landmarks_refines_the_calibration(from_edge: bool) -> None:
-    """Out of view, a PnP pose whose inliers were all placed from edge poses refines the online calibration (an
-    independent measurement, like an edge pose); one on landmarks placed from the VIO's own poses only considers
-    it (the extrinsic and the offset stay exactly as they were)."""
-    rng = np.random.default_rng(5)
-    vio = VisualInertialOdometry(CAM, VioConfig(online_calibration=True))
-    T0 = np.eye(4)
-    T0[:3, 3] = [0.0, 0.0, -5.0]
-    vio.fuse_edge(T0, np.diag([1e-4] * 3 + [1e-5] * 3))  # initialises the filter (calibration prior correlated)
-    T_true = T0.copy()
-    T_true[:3, :3] = so3_exp(np.deg2rad([0.3, -0.2, 0.1]))
-    T_true[:3, 3] += [0.02, -0.01, 0.01]
-    n = 40
-    X = np.column_stack([rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), rng.uniform(-0.5, 0.5, n)])
-    Xc = (X - T_true[:3, 3]) @ T_true[:3, :3]  # camera coordinates
-    xy = Xc[:, :2] / Xc[:, 2:]
-    ids = np.arange(n, dtype=np.int64)
-    vio.map.set_absolute(ids, X, np.full(n, 0.005), from_edge=from_edge)
-    vio._feats = FrameFeatures(ids, xy * 130.0 + [79.5, 59.5], xy, n, 0, 128.0, 30.0)
-    vio.stats = FrameStats()
-    T_ci0, off0 = vio.filter.T_ci.copy(), vio.filter.time_offset
-    res = vio.visual_update()
-    assert res is not None and res.ok and vio.stats.pnp_refined is from_edge
-    moved = float(np.abs(vio.filter.T_ci - T_ci0).max())
-    if from_edge:
-        assert moved > 1e-5
-    else:
-        assert moved == 0.0 and vio.filter.time_offset == off0
 
 
 def test_short_lock_is_consistent_and_says_what_it_has_not_learnt() -> None:

@@ -62,7 +62,6 @@ class FrameStats:
     pnp_inliers: int = 0
     pnp_rms_px: float = float("nan")
     new_landmarks: int = 0
-    pnp_refined: bool = False
     flags: list[str] = field(default_factory=list)
     ms: float = 0.0
 
@@ -267,10 +266,7 @@ class VisualInertialOdometry:
 
     # --- step 3b: visual update --------------------------------------------------------------------
     def visual_update(self) -> PnpResult | None:
-        """PnP against the landmarks in view, EKF update, landmark triangulation from the VIO pose.
-
-        With online calibration the update refines the calibration only when every PnP inlier was placed from
-        edge poses (``stats.pnp_refined``); otherwise the calibration is considered, not moved."""
+        """PnP against the landmarks in view, EKF update, landmark triangulation from the VIO pose."""
         cfg = self.config
         feats = self._feats
         if feats is None or not self.filter.initialised:
@@ -299,14 +295,8 @@ class VisualInertialOdometry:
             # gate: reject a PnP pose wildly inconsistent with the prediction (Mahalanobis, 6 dof)
             d2 = self.filter.mahalanobis2(res.T_slope_camera, C)
             if np.isfinite(d2) and d2 < 40.0:
-                # PnP against landmarks placed from the VIO's own poses: the online calibration is considered,
-                # not refined (their errors are the VIO's); when every inlier was placed from edge poses the PnP
-                # pose is an independent measurement like an edge pose, and it refines the calibration on the
-                # fast turns that follow a loss (the motion that excites it most, issue 24)
-                refine = bool(self.filter.calibrate and res.inliers.any()
-                              and self.map.edge_mask(feats.ids[has][res.inliers]).all())  # fmt: skip
-                self.stats.pnp_refined = refine
-                self.filter.update(res.T_slope_camera, C, refine_calibration=refine)
+                # PnP against the VIO's own landmarks: the online calibration is considered, not refined
+                self.filter.update(res.T_slope_camera, C, refine_calibration=False)
                 if self.geometry is not None:
                     idx = np.flatnonzero(has)  # the rows fed to the PnP (res.inliers is over them)
                     a = absolute[idx]

@@ -188,15 +188,6 @@ class LandmarkMap:
             out[k] = r is not None and bool(self._s.absolute[r]) and np.isfinite(self._s.X[r, 0])
         return out
 
-    def edge_mask(self, ids: NDArray[np.int64]) -> NDArray[np.bool_]:
-        """(N,) True where the track has a point (ray cast or triangulated) from edge-tracked poses only: its
-        error comes from the edge poses, not from the VIO's own estimate."""
-        out = np.zeros(len(ids), bool)
-        for k, i in enumerate(ids):
-            r = self._row.get(int(i))
-            out[k] = r is not None and bool(self._s.from_edge[r]) and np.isfinite(self._s.X[r, 0])
-        return out
-
     def set_absolute(self, ids: NDArray[np.int64], X: F64, sigma_m: F64, from_edge: bool) -> int:
         """Give tracks ``ids`` the ray-cast points ``X`` (N,3) [m, slope] with 1-σ ``sigma_m`` (N,) [m].
 
