@@ -8,11 +8,12 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import so3_log
+from rock_msgs_py.pose import invert, so3_exp, so3_log
 from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
 from rock_tracking.sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback
 from rock_tracking.vio.calibration import nominal_T_camera_imu
+from rock_tracking.vio.filter import PoseFilter
 
 CAM = PinholeCamera(160, 120, np.array([[130.0, 0, 79.5], [0, 130.0, 59.5], [0, 0, 1]]), np.zeros(5))
 NOMINAL = nominal_T_camera_imu()
@@ -75,3 +76,52 @@ def test_online_refinement_keeps_a_good_calibration() -> None:
     fb = _tracked(cfg, cal.T_camera_imu, 0.012, 2, seconds=4.0)
     st = fb.vio.calibration_state()
     assert st["calib_rotation_change_deg"] < 0.2 and abs(st["calib_time_offset_ms"] - 12.0) < 1.0
+
+
+def test_measurement_jacobian_matches_finite_differences() -> None:
+    """Oracle for the 22-state filter's pose-measurement Jacobian: the true state is the estimate moved by a small
+    error-state step (body rotation / position / velocity, extrinsic rotation, time offset, lever arm), the body
+    turns and moves at constant rates, and the camera pose is read at the true exposure time."""
+    rng = np.random.default_rng(11)
+    T_ci = np.eye(4)
+    T_ci[:3, :3] = so3_exp(rng.normal(size=3))
+    T_ci[:3, 3] = [0.04, -0.02, 0.01]
+    f = PoseFilter(T_ci, calibrate=True, time_offset=0.012, rotation_prior_sigma=0.1, offset_prior_sigma=0.05,
+                   lever_prior_sigma=0.05)  # fmt: skip
+    f.R, f.p, f.v = so3_exp(rng.normal(size=3)), rng.normal(size=3), rng.normal(size=3)
+    f.omega_s = rng.normal(size=3)  # body rate, slope frame [rad/s]
+
+    def measured(dx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        R, p, v = so3_exp(dx[:3]) @ f.R, f.p + dx[3:6], f.v + dx[6:9]
+        T_true = np.eye(4)
+        T_true[:3, :3] = so3_exp(dx[15:18]) @ f.T_ci[:3, :3]
+        T_true[:3, 3] = f.T_ci[:3, 3] + dx[19:22]
+        tau = -dx[18]  # the true exposure is dx[18] before the filter's time
+        T_si = np.eye(4)
+        T_si[:3, :3] = so3_exp(f.omega_s * tau) @ R
+        T_si[:3, 3] = p + v * tau
+        T_sc = T_si @ invert(T_true)
+        T_b = T_sc @ f.T_ci  # what the filter reads with its own extrinsic
+        return np.concatenate([so3_log(T_b[:3, :3] @ f.R.T), T_b[:3, 3] - f.p]), T_sc
+
+    _, T_meas = measured(np.zeros(22))
+    H = f._H(T_meas)
+    eps = 1e-6
+    H_fd = np.column_stack([(measured(e)[0] - measured(-e)[0]) / (2 * eps) for e in np.eye(22) * eps])
+    np.testing.assert_allclose(H, H_fd, atol=1e-6)
+
+
+def test_short_lock_is_consistent_and_says_what_it_has_not_learnt() -> None:
+    """The look-away bench's ~3.3 s of lock before the loss (1.5 s of it a still hold), from the nominal mounting
+    with the sim tablet's +12 ms and 4.9 cm lever arm: the offset converges (< 1 ms), and every error stays within
+    3 of the filter's own 1-sigma, which says the lever arm is barely observed yet (over half its 8 cm prior)."""
+    from rock_tracking.sim.imu import DEFAULT_T_CAMERA_IMU as T_true
+
+    fb = _tracked(VioConfig(online_calibration=True), T_true, 0.012, 1, seconds=3.3)
+    f, st = fb.vio.filter, fb.vio.calibration_state()
+    rot_err = float(np.rad2deg(np.linalg.norm(so3_log(f.T_ci[:3, :3] @ T_true[:3, :3].T))))
+    dt_err = abs(st["calib_time_offset_ms"] - 12.0)
+    lever_err = float(np.linalg.norm(f.T_ci[:3, 3] - T_true[:3, 3])) * 100
+    assert dt_err < 1.0 and dt_err < 3 * st["calib_time_offset_sigma_ms"]
+    assert rot_err < 3 * st["calib_rotation_sigma_deg"]
+    assert lever_err < 3 * st["calib_lever_arm_sigma_cm"] and st["calib_lever_arm_sigma_cm"] > 4.0
