@@ -9,8 +9,8 @@ import pytest
 import yaml
 
 from rock_msgs_py.errors import ConfigError
-from rock_tracking.sim.imu import DEFAULT_CAMERA_TIME_OFFSET_S, DEFAULT_T_CAMERA_IMU, ImuNoise, sim_calibration
 from rock_msgs_py.paramspec import specs_of
+from rock_tracking.sim.imu import DEFAULT_CAMERA_TIME_OFFSET_S, DEFAULT_T_CAMERA_IMU, ImuNoise, sim_calibration
 from rock_tracking.vio import VioConfig
 from rock_tracking.vio.calibration import (
     NOMINAL_MOUNTINGS,
