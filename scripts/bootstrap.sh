@@ -64,7 +64,14 @@ say "installing pinned dependencies (requirements.lock)"
 "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$root/requirements.lock"
 say "installing the workspace packages (editable)"
 "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
-  -e "$root/ros_ws/src/rock_msgs_py" -e "$root/ros_ws/src/rock_susceptibility" -e "$root/ros_ws/src/rock_tracking"
+  -e "$root/ros_ws/src/rock_geometry" -e "$root/ros_ws/src/rock_msgs_py" -e "$root/ros_ws/src/rock_susceptibility" \
+  -e "$root/ros_ws/src/rock_tracking" -e "$root/ros_ws/src/rock_sim" -e "$root/ros_ws/src/rockar_tools"
+# --- issue 27 layout: `rockar` moved from rock_tracking to rockar_tools.  Upgrading a venv made before the
+# move, pip removes the old rock_tracking's console script after rockar_tools wrote it: install it again.
+if [ ! -x "$venv/bin/rockar" ]; then
+  "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
+    -e "$root/ros_ws/src/rockar_tools"
+fi
 for exe in rockar edge_tracker susceptibility_map_server; do
   if [ ! -x "$venv/bin/$exe" ]; then
     say "the workspace install did not create $venv/bin/$exe; see the pip output above"

@@ -12,9 +12,9 @@ import time
 
 import numpy as np
 
-from rock_susceptibility.sim.camera_effects import FieldCameraConfig, render_field_frame
-from rock_susceptibility.sim.dfn import default_dfn_spec, generate_dfn_site
-from rock_susceptibility.sim.render import SiteRenderer, benchmark_render
+from rock_sim.camera_effects import FieldCameraConfig, render_field_frame
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
+from rock_susceptibility.template.render import SiteRenderer
 
 
 def main() -> None:
@@ -25,8 +25,25 @@ def main() -> None:
     t0 = time.perf_counter()
     site = generate_dfn_site(default_dfn_spec(args.seed, make_cloud=False))
     gen_s = time.perf_counter() - t0
-    out = {"site_generate_s": gen_s, **benchmark_render(site, n_frames=args.frames)}
     r = SiteRenderer.from_site(site)
+    T = site.T_slope_camera_init
+    K = site.camera_K.copy()  # scaled to 640x480
+    K[0] *= 640 / site.camera_size[0]
+    K[1] *= 480 / site.camera_size[1]
+    rng = np.random.default_rng(0)
+    r.render(K, 640, 480, T, rng=rng)  # warm-up (ray cache)
+    walls, cpus = [], []
+    for _ in range(args.frames):
+        c0 = time.process_time()
+        walls.append(r.render(K, 640, 480, T, rng=rng).ms)
+        cpus.append((time.process_time() - c0) * 1e3)
+    out = {
+        "site_generate_s": gen_s,
+        "render_ms_median": float(np.median(walls)),
+        "render_ms_mean": float(np.mean(walls)),
+        "render_cpu_ms_mean": float(np.mean(cpus)),
+        "faces": int(len(site.faces)),
+    }
     cfg = FieldCameraConfig(
         readout_s=0.03,
         exposure_s=0.01,
@@ -37,7 +54,6 @@ def main() -> None:
         shot_gain=0.3,
         jpeg_quality=85,
     )
-    T = site.T_slope_camera_init
     walls, cpus = [], []
     for i in range(max(1, args.frames // 2)):
         c0, w0 = time.process_time(), time.perf_counter()

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rock_tracking.demo import _figure
+from rockar_tools.demo import _figure
 
 
 @pytest.mark.parametrize(

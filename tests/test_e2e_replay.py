@@ -1,6 +1,6 @@
 """End-to-end: the committed look-away session through the full graph, each node its own process.
 
-The demo graph (:func:`rock_tracking.demo.build_graph`) replays ``bags/look_away``
+The demo graph (:func:`rockar_tools.demo.build_graph`) replays ``bags/look_away``
 (timeline in ``bags/README.md``: init possible 0–1.5 s, target out of view
 3.6–9.9 s, back from 10.1 s) at half speed, so a 2-core CI machine keeps up;
 the recorder writes everything to a new bag, which the assertions read:
@@ -44,7 +44,7 @@ def run_graph(graph: dict, tmp: Path, env: dict[str, str], timeout: float = 240.
     path = tmp / "graph.yaml"
     path.write_text(yaml.safe_dump(graph))
     res = subprocess.run(
-        [sys.executable, "-m", "rock_tracking.cli", "launch", str(path)],
+        [sys.executable, "-m", "rockar_tools.cli", "launch", str(path)],
         env=env,
         capture_output=True,
         text=True,
@@ -57,7 +57,7 @@ def run_graph(graph: dict, tmp: Path, env: dict[str, str], timeout: float = 240.
 
 def recorded_stamps(bag: Path) -> tuple[list[int], set[int]]:
     """Header stamps of the recorded camera frames (sorted) and of the recorded overlay frames."""
-    from rock_msgs_py.pose import stamp_to_ns
+    from rock_msgs_py.pose_msgs import stamp_to_ns
     from rock_tracking.bag import decode, open_bag
 
     cam: list[int] = []
@@ -90,8 +90,8 @@ def source_runs(sources: list[str]) -> list[str]:
 
 def test_look_away_session_through_the_full_graph(prepared: Path, tmp_path: Path, ros_env: dict, ros_domain: int):
     from rock_tracking.bag import open_bag
-    from rock_tracking.demo import build_graph
-    from rock_tracking.session_report import analyse_session
+    from rockar_tools.demo import build_graph
+    from rockar_tools.session_report import analyse_session
 
     session = tmp_path / "session_bag"
     graph = build_graph(BAG, prepared, session, ros_domain, rate=0.5)
@@ -142,7 +142,7 @@ def test_look_away_session_through_the_full_graph(prepared: Path, tmp_path: Path
 
 def test_replaying_the_same_bag_gives_the_same_poses(prepared: Path, tmp_path: Path, ros_env: dict, ros_domain: int):
     """The edge tracker alone, fed by the player at a fixed (slow) rate, twice: identical poses."""
-    from rock_msgs_py.pose import pose_cov_stamped_to_matrix, stamp_to_ns
+    from rock_msgs_py.pose_msgs import pose_cov_stamped_to_matrix, stamp_to_ns
     from rock_tracking.bag import decode, open_bag
 
     template = prepared / "template" / "template.json"

@@ -42,7 +42,7 @@ def _write_bag(directory: Path) -> Path:
 
 def _cases(tmp: Path) -> dict[str, tuple[list[str], list[str]]]:
     """name -> (command, strings that must appear in the output: the file and the fix)."""
-    from rock_msgs_py.camera import PinholeCamera
+    from rock_geometry.camera import PinholeCamera
 
     cam = small_camera()
     tracker = "rock_tracking.nodes.edge_tracker"

@@ -26,7 +26,7 @@ def test_camera_unplug_replug_and_imu_dropout(tmp_path: Path, ros_env: dict, ros
     from sensor_msgs.msg import Image, Imu
 
     from rock_msgs_py import contract as C
-    from rock_msgs_py.pose import stamp_to_ns
+    from rock_msgs_py.pose_msgs import stamp_to_ns
 
     cam = small_camera()
     calib = tmp_path / "calib.yaml"
@@ -112,7 +112,7 @@ def test_clock_jump_backwards_keeps_stamps_increasing(tmp_path: Path, ros_env: d
     from sensor_msgs.msg import Image, Imu
 
     from rock_msgs_py import contract as C
-    from rock_msgs_py.pose import ns_to_stamp, stamp_to_ns
+    from rock_msgs_py.pose_msgs import ns_to_stamp, stamp_to_ns
 
     cam = small_camera()
     calib = tmp_path / "calib.yaml"

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from conftest import wait_until
+from rock_msgs_py.camera_msgs import camera_to_info
 from tests.support.fault_kit import (
     block_frames,
     diag_count,
@@ -56,7 +57,7 @@ def pump(publish: Callable[[], None], done: Callable[[], Any], proc: Any, timeou
 def image(w: int, h: int, encoding: str, stamp: int, data: bytes, step: int) -> Any:
     from sensor_msgs.msg import Image
 
-    from rock_msgs_py.pose import ns_to_stamp
+    from rock_msgs_py.pose_msgs import ns_to_stamp
 
     msg = Image(height=h, width=w, encoding=encoding, step=step)
     msg.header.stamp = ns_to_stamp(stamp)
@@ -68,7 +69,7 @@ def image(w: int, h: int, encoding: str, stamp: int, data: bytes, step: int) -> 
 def pose_msg(stamp: int, position: tuple[float, float, float], quat=(0.0, 0.0, 0.0, 1.0), frame: str = "slope") -> Any:
     from geometry_msgs.msg import PoseWithCovarianceStamped
 
-    from rock_msgs_py.pose import ns_to_stamp
+    from rock_msgs_py.pose_msgs import ns_to_stamp
 
     m = PoseWithCovarianceStamped()
     m.header.stamp = ns_to_stamp(stamp)
@@ -136,12 +137,12 @@ def _good_frame(pubs: dict, cam: Any, stamp: int) -> None:
 
     rgb = np.full((cam.height, cam.width, 3), 90, np.uint8)
     rgb[::8] = 200  # stripes, so the plain image is recognisable
-    pubs["info"].publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
+    pubs["info"].publish(camera_to_info(cam, stamp, C.FRAME_CAMERA))
     pubs["image"].publish(array_to_image(rgb, "rgb8", stamp, C.FRAME_CAMERA))
 
 
 def _out_stamps(out: list) -> set[int]:
-    from rock_msgs_py.pose import stamp_to_ns
+    from rock_msgs_py.pose_msgs import stamp_to_ns
 
     return {stamp_to_ns(m.header.stamp) for m in list(out)}
 
@@ -201,7 +202,7 @@ def test_overlay_survives_malformed_input_on_every_topic(overlay, ros_probe) -> 
     assert proc.poll() is None
 
     # --- camera/camera_info: an all-zero K
-    bad_info = cam.to_camera_info(st.t, "camera_optical")
+    bad_info = camera_to_info(cam, st.t, "camera_optical")
     bad_info.k = [0.0] * 9
     pump(lambda: pubs["info"].publish(bad_info), lambda: count("bad_camera_info") >= 1, proc)
 
@@ -327,7 +328,7 @@ def test_edge_tracker_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
     from rock_msgs_py import contract as C
     from rock_msgs_py.image import array_to_image
     from rock_msgs_py.node_base import to_qos
-    from rock_msgs_py.pose import stamp_to_ns
+    from rock_msgs_py.pose_msgs import stamp_to_ns
 
     cam = small_camera()
     scene, tpl = write_block_template(tmp_path / "template.json", cam)
@@ -349,7 +350,7 @@ def test_edge_tracker_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
 
         def pub() -> None:
             sent.append(st.next())
-            p_info.publish(cam.to_camera_info(sent[-1], C.FRAME_CAMERA))
+            p_info.publish(camera_to_info(cam, sent[-1], C.FRAME_CAMERA))
             p_img.publish(array_to_image(frames[len(sent) % 2], "mono8", sent[-1], C.FRAME_CAMERA))
 
         pump(pub, lambda: {stamp_to_ns(m.header.stamp) for m in list(status)} & set(sent), proc, timeout=40)
@@ -366,7 +367,7 @@ def test_edge_tracker_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
         pump(lambda make=make: p_img.publish(make(st.next())),
              lambda n=n_expected: count("bad_image") + count("tracker_error") >= n, proc)  # fmt: skip
 
-    bad_info = cam.to_camera_info(st.t, C.FRAME_CAMERA)
+    bad_info = camera_to_info(cam, st.t, C.FRAME_CAMERA)
     bad_info.k = [0.0] * 9
     pump(lambda: p_info.publish(bad_info), lambda: count("bad_camera_info") >= 1, proc)
     for i, pos in enumerate([(math.nan, 0.0, 0.0), (0.0, 0.0, -math.inf)]):
@@ -383,7 +384,7 @@ def test_edge_tracker_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
     # stamps: duplicated, out of order, a jump back by 100 s: still tracked frame by frame
     base = st.t
     for s in (base, base, base - 3 * PERIOD, base - 100 * 10**9):
-        p_info.publish(cam.to_camera_info(s, C.FRAME_CAMERA))
+        p_info.publish(camera_to_info(cam, s, C.FRAME_CAMERA))
         p_img.publish(array_to_image(frames[0], "mono8", s, C.FRAME_CAMERA))
         time.sleep(0.1)
     st.t = base - 100 * 10**9
@@ -400,7 +401,7 @@ def test_edge_tracker_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
 def _imu(stamp: int, gyro=(0.0, 0.0, 0.0), accel=(0.0, 0.0, 9.81)) -> Any:
     from sensor_msgs.msg import Imu
 
-    from rock_msgs_py.pose import ns_to_stamp
+    from rock_msgs_py.pose_msgs import ns_to_stamp
 
     m = Imu()
     m.header.stamp = ns_to_stamp(stamp)
@@ -419,7 +420,7 @@ def test_vio_fallback_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
     from rock_msgs_py import contract as C
     from rock_msgs_py.image import array_to_image
     from rock_msgs_py.node_base import to_qos
-    from rock_msgs_py.pose import ns_to_stamp, stamp_to_ns
+    from rock_msgs_py.pose_msgs import ns_to_stamp, stamp_to_ns
 
     cam = small_camera()
     scene, _ = write_block_template(tmp_path / "template.json", cam)
@@ -451,7 +452,7 @@ def test_vio_fallback_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
             sent.append(st.next())
             for k in range(4):
                 p_imu.publish(_imu(sent[-1] - PERIOD + k * PERIOD // 4))
-            p_info.publish(cam.to_camera_info(sent[-1], C.FRAME_CAMERA))
+            p_info.publish(camera_to_info(cam, sent[-1], C.FRAME_CAMERA))
             p_img.publish(array_to_image(frames[len(sent) % 2], "mono8", sent[-1], C.FRAME_CAMERA))
             p_estat.publish(edge_status(sent[-1]))
 
@@ -466,7 +467,7 @@ def test_vio_fallback_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
     ]):  # fmt: skip
         pump(lambda make=make: p_img.publish(make(st.next())),
              lambda i=i: count("bad_image") + count("vio_error") >= i + 1, proc)  # fmt: skip
-    bad_info = cam.to_camera_info(st.t, C.FRAME_CAMERA)
+    bad_info = camera_to_info(cam, st.t, C.FRAME_CAMERA)
     bad_info.k = [0.0] * 9
     pump(lambda: p_info.publish(bad_info), lambda: count("bad_camera_info") >= 1, proc)
     pump(lambda: p_imu.publish(_imu(st.t, gyro=(math.nan, 0.0, 0.0))), lambda: count("bad_imu") >= 1, proc)
@@ -488,7 +489,7 @@ def test_vio_fallback_survives_malformed_input(tmp_path: Path, ros_probe, spawn)
 
     def frame_only() -> None:  # frames drain the IMU queue (no new IMU samples here)
         s = st.next()
-        p_info.publish(cam.to_camera_info(s, C.FRAME_CAMERA))
+        p_info.publish(camera_to_info(cam, s, C.FRAME_CAMERA))
         p_img.publish(array_to_image(frames[0], "mono8", s, C.FRAME_CAMERA))
         p_estat.publish(edge_status(s))
 

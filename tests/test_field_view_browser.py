@@ -27,9 +27,9 @@ import numpy as np
 import pytest
 
 from conftest import REPO, RosProbe, stop_process, wait_until
+from rock_geometry.camera import PinholeCamera
 from rock_msgs_py import contract as C
 from rock_msgs_py import rosenv
-from rock_msgs_py.camera import PinholeCamera
 from tests.support.browser import CONTRAST_JS, TARGETS_JS, chromium, require_browser
 
 SITE = REPO / "bags" / "site"
@@ -247,7 +247,7 @@ def _site_scene() -> tuple[Any, np.ndarray]:
     """The committed site's mesh as an Open3D ray-casting scene, and each mesh face's facet."""
     import open3d as o3d
 
-    from rock_susceptibility.sim.site import load_site
+    from rock_sim.site_io import load_site
 
     s = load_site(SITE)
     scene = o3d.t.geometry.RaycastingScene()
@@ -278,8 +278,8 @@ def _plane_truth(sq: Any, gt: dict[str, Any], plane_id: str) -> tuple[int, int] 
 def test_tap_answers_the_set_and_plane_of_the_ground_truth(view: Any, browser: Any, prepared: Path, site: dict) -> None:
     from scipy.ndimage import maximum_filter, minimum_filter
 
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import load_site
+    from rock_sim.site_io import load_site
+    from rock_susceptibility.template.render import SiteRenderer
 
     gt, cam, T = site["gt"], site["camera"], site["T"]
     from rock_tracking.view.query import SiteQuery

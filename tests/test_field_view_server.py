@@ -12,7 +12,7 @@ from typing import Any
 import aiohttp
 import pytest
 
-from rock_msgs_py.errors import ConversionError
+from rock_geometry.errors import ConversionError
 from rock_tracking.view.protocol import (
     ControlError,
     cdr_to_compressed,
@@ -205,7 +205,7 @@ def test_rockar_view_prints_the_url_and_in_remote_mode_the_token(tmp_path: Any, 
     import argparse
     import os
 
-    from rock_tracking.view import cli_view
+    from rockar_tools import cli_view
 
     args = argparse.Namespace(state_dir=str(tmp_path), print_only=True, kiosk=False)
     assert cli_view.run(args) == 2  # nothing running

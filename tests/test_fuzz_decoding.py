@@ -17,11 +17,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConversionError, RockARError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConversionError, RockARError
 from rock_msgs_py.image import array_to_cdr, cdr_to_image, compressed_to_array, image_to_array
 from rock_msgs_py.pointcloud import msg_to_map_cloud, pointcloud2_to_structured
-from rock_msgs_py.pose import pose_cov_stamped_to_matrix
+from rock_msgs_py.pose_msgs import pose_cov_stamped_to_matrix
 
 FUZZ = settings(max_examples=150, derandomize=True, deadline=None, suppress_health_check=list(HealthCheck))
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from rock_tracking.bench_fuzz import NODES, run_fuzz
+from rockar_tools.bench_fuzz import NODES, run_fuzz
 
 pytestmark = pytest.mark.graph
 

@@ -39,8 +39,9 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
 from visualization_msgs.msg import Marker  # noqa: E402
 
 from rock_msgs_py import contract as C  # noqa: E402
+from rock_msgs_py.camera_msgs import camera_to_info  # noqa: E402
 from rock_msgs_py.image import array_to_image, cdr_to_image  # noqa: E402
-from rock_msgs_py.pose import ns_to_stamp  # noqa: E402
+from rock_msgs_py.pose_msgs import ns_to_stamp  # noqa: E402
 from tests.support.fault_kit import block_frames, raw_cdr, rss_mb, small_camera, write_block_template  # noqa: E402
 
 FUZZ = settings(max_examples=40, derandomize=True, deadline=None, suppress_health_check=list(HealthCheck))
@@ -244,7 +245,7 @@ def overlay(context: Any) -> Iterator[Any]:
 
 
 def _good_overlay_frame(node: Any, stamp: int) -> None:
-    deliver(node, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(stamp, C.FRAME_CAMERA))
+    deliver(node, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, stamp, C.FRAME_CAMERA))
     deliver(node, C.TOPIC_IMAGE, raw_cdr(array_to_image(np.full((CAM.height, CAM.width, 3), 90, np.uint8), "rgb8",
                                                          stamp, C.FRAME_CAMERA)))  # fmt: skip
     node.flush()
@@ -256,7 +257,7 @@ def test_overlay_known_crashers(overlay: Any, camera_first: bool) -> None:
     allocate 27.9 GiB for the stand-in frame.  Both are counted, shown as a bounded grey frame, and the next
     good frame is drawn."""
     if camera_first:
-        deliver(overlay, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+        deliver(overlay, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
     before = overlay.counter("bad_image_size")
     base = T0 + (1 + camera_first) * 10**10  # later than any frame shown before (older ones are dropped)
     for i, (w, h, n) in enumerate([(0, 0, 0), (100_000, 100_000, 1000), (0, 5, 0)]):
@@ -323,7 +324,7 @@ def test_overlay_compressed_path_survives_any_input(context: Any) -> None:
         good = CompressedImage(format="jpeg")
         good.header.stamp = ns_to_stamp(T0 + 5 * 10**9)
         good.data = array.array("B", cv2.imencode(".jpg", np.full((CAM.height, CAM.width, 3), 90, np.uint8))[1])
-        deliver(n, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+        deliver(n, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
         deliver(n, C.TOPIC_IMAGE_COMPRESSED, good)
         n.flush()
         assert [(v.width, v.height) for v in map(cdr_to_image, sent)] == [(CAM.width, CAM.height)]
@@ -380,7 +381,7 @@ def test_edge_tracker_survives_any_input_on_every_subscription(tracker: Any, dat
         )
     )
     if topic == C.TOPIC_IMAGE and tracker.tracker is None:
-        deliver(tracker, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+        deliver(tracker, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
     deliver(tracker, topic, payload)
     _drain_tracker(tracker)
 
@@ -389,7 +390,7 @@ def test_edge_tracker_after_the_fuzz_still_tracks(tracker: Any) -> None:
     assert problems(tracker) > 0
     assert tracker.rss.growth() < RSS_LIMIT_MB
     tracker.status.clear()
-    deliver(tracker, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+    deliver(tracker, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
     deliver(tracker, C.TOPIC_IMAGE, raw_cdr(array_to_image(tracker.frames[0], "mono8", T0 + 7, C.FRAME_CAMERA)))
     _drain_tracker(tracker)
     (st_,) = tracker.status
@@ -439,7 +440,7 @@ def test_vio_fallback_survives_any_input_on_every_subscription(vio: Any, data: s
         )
     )
     if topic == C.TOPIC_IMAGE and vio.core is None:
-        deliver(vio, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+        deliver(vio, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
     deliver(vio, topic, payload)
     _drain_vio(vio)
 
@@ -448,7 +449,7 @@ def test_vio_fallback_after_the_fuzz_still_reports_poses(vio: Any) -> None:
     assert problems(vio) > 0
     assert vio.rss.growth() < RSS_LIMIT_MB
     vio.status.clear()
-    deliver(vio, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+    deliver(vio, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
     deliver(vio, C.TOPIC_IMAGE, raw_cdr(array_to_image(vio.frames[0], "mono8", T0 + 3 * 10**9, C.FRAME_CAMERA)))
     _drain_vio(vio)
     assert len(vio.status) == 1, " ".join(f"{k}={v}" for k, v in sorted(vio._counters.items()))
@@ -459,7 +460,7 @@ def test_vio_fallback_restarts_a_core_no_frame_gets_through(vio: Any) -> None:
     """A core left in a state every frame fails on (NaN in the filter: integrated impossible IMU samples did
     this before they were rejected) is replaced after FAILED_FRAMES_RESTART frames; the next frame is
     processed instead of the VIO staying down for good."""
-    from rock_msgs_py.errors import ConversionError
+    from rock_geometry.errors import ConversionError
     from rock_tracking.nodes.vio_fallback import FAILED_FRAMES_RESTART
 
     broken = vio.core
@@ -498,7 +499,7 @@ def test_impossible_imu_samples_are_rejected_and_counted(vio: Any) -> None:
 def test_an_empty_image_is_a_counted_bad_image_for_the_pose_nodes(which: str, request: pytest.FixtureRequest) -> None:
     node = request.getfixturevalue(which)
     drain = _drain_tracker if which == "tracker" else _drain_vio
-    deliver(node, C.TOPIC_CAMERA_INFO, CAM.to_camera_info(T0, C.FRAME_CAMERA))
+    deliver(node, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
     errors = {k: node.counter(k) for k in ("bad_image", "tracker_error", "vio_error")}
     msg = Image(width=0, height=0, encoding="mono8", step=0)
     msg.header.stamp = ns_to_stamp(T0 + 20 * 10**9)

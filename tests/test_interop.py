@@ -27,8 +27,8 @@ pytestmark = pytest.mark.graph
 
 def test_plain_subscriber_decodes_pose_odom_status_maps_and_overlay(tmp_path: Path, ros_env: dict,
                                                                     ros_domain: int) -> None:  # fmt: skip
+    from rock_geometry.template import load_template
     from rock_susceptibility.kin_outputs import load_layers
-    from rock_susceptibility.template.model import load_template
 
     graph = build_graph(
         tmp_path,

@@ -19,7 +19,7 @@ from conftest import stop_process, wait_until
 from rock_msgs_py import rosenv
 from rock_tracking.launcher import GraphError, load_graph
 
-ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
+ROCKAR = [sys.executable, "-m", "rockar_tools.cli"]
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -14,7 +14,7 @@ from packaging.utils import canonicalize_name
 
 ROOT = Path(__file__).resolve().parent.parent
 SRC = ROOT / "ros_ws" / "src"
-PACKAGES = ("rock_msgs_py", "rock_susceptibility", "rock_tracking")
+PACKAGES = ("rock_geometry", "rock_msgs_py", "rock_susceptibility", "rock_tracking", "rock_sim", "rockar_tools")
 OWN = set(PACKAGES)
 
 #: import name -> (package.xml key, pip requirement name or None for a ROS package).  The keys are rosdep keys

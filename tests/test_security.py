@@ -100,10 +100,10 @@ def test_remote_opt_in_is_one_switch_and_the_launcher_log_says_so(tmp_path: Path
 
 
 def test_no_keystore_tools_are_advertised() -> None:
-    from rock_tracking.cli import COMMANDS
+    from rockar_tools.cli import COMMANDS
 
     assert "keystore" not in str(COMMANDS["security"])
-    res = subprocess.run([sys.executable, "-m", "rock_tracking.cli", "security", "--help"], capture_output=True,
+    res = subprocess.run([sys.executable, "-m", "rockar_tools.cli", "security", "--help"], capture_output=True,
                          text=True, timeout=60, check=True)  # fmt: skip
     assert "keystore" not in res.stdout.lower()
 

@@ -33,7 +33,7 @@ def test_two_minute_soak_recovers_every_kill_and_loses_no_recorded_message(
     tmp_path: Path, ros_env: dict, ros_domain: int
 ) -> None:
     out = tmp_path / "soak.json"
-    cmd = [sys.executable, "-m", "rock_tracking.cli", "bench", "soak", "--minutes", "2", "--kill-every", "90"]
+    cmd = [sys.executable, "-m", "rockar_tools.cli", "bench", "soak", "--minutes", "2", "--kill-every", "90"]
     cmd += ["--burst-every", "30", "--seed", "3", "--rss-warmup", "30", "--domain", str(ros_domain), "--json", str(out)]
     cmd += ["--prepared", str(tmp_path / "prepared")]
     proc = subprocess.run(cmd, env=ros_env, capture_output=True, text=True, timeout=480, check=False)

@@ -78,9 +78,21 @@ MOVES: dict[str, str] = {
     "rock_susceptibility.cli_prepare_all":           "rockar_tools.cli_prepare_all",
     "rock_susceptibility.cli_susceptibility":        "rockar_tools.cli_susceptibility",
     "rock_susceptibility.cli_template":              "rockar_tools.cli_template",
+    "rock_tracking.bag.cli_info":                    "rockar_tools.cli_bag_info",
+    "rock_tracking.bag.cli_play":                    "rockar_tools.cli_bag_play",
+    "rock_tracking.bag.cli_record":                  "rockar_tools.cli_bag_record",
+    "rock_tracking.bag.cli_repair":                  "rockar_tools.cli_bag_repair",
+    "rock_tracking.calib.cli_board":                 "rockar_tools.cli_calib_board",
+    "rock_tracking.calib.cli_camera":                "rockar_tools.cli_calib_camera",
+    "rock_tracking.calib.cli_camera_imu":            "rockar_tools.cli_calib_camera_imu",
+    "rock_tracking.calib.cli_imu_noise":             "rockar_tools.cli_calib_imu_noise",
+    "rock_tracking.view.cli_notes":                  "rockar_tools.cli_notes",
+    "rock_tracking.view.cli_view":                   "rockar_tools.cli_view",
     "rock_msgs_py.benchutil":                        "rockar_tools.benchutil",
     "rock_msgs_py.bench_msgs":                       "rockar_tools.bench_msgs",
 }
+
+SITE_IO = {"load_site": "rock_sim.site_io", "read_cloud_ply": "rock_sim.site_io"}
 
 # Modules split in two: old module -> (default destination, {name: destination of that name}).
 SPLITS: dict[str, tuple[str, dict[str, str]]] = {
@@ -98,6 +110,11 @@ SPLITS: dict[str, tuple[str, dict[str, str]]] = {
         "camera_to_info": "rock_msgs_py.camera_msgs",
         "CameraInfo": "rock_msgs_py.camera_msgs",
     }),
+    # the cycle site <-> site_io: the file io is site_io's alone (site.py's forwarding functions are gone)
+    "rock_susceptibility.sim.site": ("rock_sim.site", SITE_IO),
+    "rock_sim.site": ("rock_sim.site", SITE_IO),
+    # the joint-set colour table, shared with the AR view (tracking's cores may not import kin_outputs)
+    "rock_susceptibility.kin_outputs": ("rock_susceptibility.kin_outputs", {"set_colors": "rock_geometry.colors"}),
     "rock_msgs_py.image": ("rock_msgs_py.image", {
         "check_image_size": "rock_geometry.limits",
         "MAX_IMAGE_SIDE": "rock_geometry.limits",
@@ -110,7 +127,7 @@ SPLITS: dict[str, tuple[str, dict[str, str]]] = {
 CALLS: dict[str, tuple[str, str]] = {"to_camera_info": ("camera_to_info", "rock_msgs_py.camera_msgs")}
 
 SUFFIXES = {".py", ".cfg", ".toml", ".yaml", ".yml", ".sh", ".md", ".txt", ".ini"}
-ROOTS = ("rock_msgs_py", "rock_susceptibility", "rock_tracking")
+ROOTS = ("rock_msgs_py", "rock_susceptibility", "rock_tracking", "rock_sim")
 SELF = Path(__file__).resolve()
 
 # package directory of a top-level package (for file paths); tests of disc_synth live here
@@ -131,7 +148,11 @@ FROM_IMPORT = re.compile(
     r"(?P<names>\([^)]*\)|[^\n#]*?(?:\\\n[^\n#]*?)*)(?P<comment>[ \t]*#[^\n]*)?$",
     re.MULTILINE,
 )
-PATH = re.compile(r"(?:(?<=/)(?=ros_ws/src/)|(?<![\w/]))(?P<pre>(?:ros_ws/src/)?(?P<p1>" + "|".join(ROOTS) + r")/(?:(?P=p1)/)?)(?P<rest>[\w/]+)\.py\b")
+PATH = re.compile(
+    r"(?:(?<=/)(?=ros_ws/src/)|(?<![\w/]))(?P<pre>(?:ros_ws/src/)?(?P<p1>"
+    + "|".join(ROOTS)
+    + r")/(?:(?P=p1)/)?)(?P<rest>[\w/]+)\.py\b"
+)
 
 
 def new_module(dotted: str) -> str | None:
@@ -175,7 +196,8 @@ def rewrite_from_imports(text: str) -> str:
         names = _split_names(m.group("names"))
         if not names or names == ["*"]:
             return m.group(0)
-        renamed = any(f"{mod}.{n.split(' as ')[0].strip()}" in MOVES or f"{mod}.{n.split(' as ')[0].strip()}" in SPLITS for n in names)
+        leaves = [f"{mod}.{n.split(' as ')[0].strip()}" for n in names]
+        renamed = any(leaf in MOVES or leaf in SPLITS for leaf in leaves)
         if mod not in SPLITS and not renamed:
             return m.group(0)  # a plain module move: rewrite_dotted renames it, keeping the statement's layout
         groups: dict[str, list[str]] = {}
@@ -288,7 +310,8 @@ def rewrite_calls(text: str) -> str:
         body = [n for n in tree.body if isinstance(n, ast.Import | ast.ImportFrom)]
         at = body[-1].end_lineno if body else 0
         lines = text.splitlines(keepends=True)
-        lines.insert(at or 0, f"from {module} import {func}\n")
+        late = bool(body) and "noqa: E402" in lines[body[-1].lineno - 1]  # imports after a path / env set-up
+        lines.insert(at or 0, f"from {module} import {func}" + ("  # noqa: E402\n" if late else "\n"))
         text = "".join(lines)
     return text
 
@@ -324,7 +347,8 @@ def main(argv: list[str] | None = None) -> int:
             if not args.check:
                 f.write_text(new, encoding="utf-8")
     for f in changed:
-        print(("would rewrite " if args.check else "rewrote ") + str(f.relative_to(REPO) if f.is_relative_to(REPO) else f))
+        shown = f.relative_to(REPO) if f.is_relative_to(REPO) else f
+        print(("would rewrite " if args.check else "rewrote ") + str(shown))
     py = [str(f) for f in changed if f.suffix == ".py"]
     if py and not args.check and not args.no_isort:
         subprocess.run([sys.executable, "-m", "ruff", "check", "-q", "--select", "I", "--fix", *py], cwd=REPO)

@@ -3,7 +3,7 @@
 - :func:`node_cmd`: the command line of a node's ``main()`` with ``-p name:=value`` parameters.
 - :func:`diag_values` / :func:`diag_count`: the latest ``diagnostics`` key/values of one node.
 - :func:`small_camera`, :func:`write_block_template`, :func:`block_frames`: a 160x120 camera and a
-  tracker scene (``rock_tracking.tracker.synthetic``) whose template the edge tracker can load.
+  tracker scene (``rock_sim.tracker_scene``) whose template the edge tracker can load.
 - :func:`prepare_map_dir`: a tiny prepared susceptibility directory (two planar patches, seeded).
 - :func:`fake_iio_tree`: a fake IIO sysfs tree (accelerometer + gyroscope at rest) for ``imu.iio_root``.
 - :func:`build_graph`: the whole test graph as a ``rockar launch`` file (ingest, tracker, VIO, overlay,
@@ -28,9 +28,9 @@ import cv2
 import numpy as np
 import yaml
 
-from rock_tracking.bench_fuzz import block_frames, rss_mb, small_camera, write_block_template  # noqa: F401 - re-exported
+from rockar_tools.bench_fuzz import block_frames, rss_mb, small_camera, write_block_template  # noqa: F401 - re-exported
 
-ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
+ROCKAR = [sys.executable, "-m", "rockar_tools.cli"]
 
 
 def node_cmd(module: str, params: dict[str, Any] | None = None, extra: Sequence[str] = ()) -> list[str]:
@@ -92,8 +92,8 @@ def make_cliff(seed: int = 0, n: int = 800) -> tuple[np.ndarray, np.ndarray]:
 
 def prepare_map_dir(directory: Path, seed: int = 0) -> Path:
     """A prepared susceptibility directory (``rockar prepare susceptibility`` layout) of :func:`make_cliff`."""
-    from rock_susceptibility.cli_susceptibility import DEFAULTS, prepare_susceptibility
     from rock_susceptibility.kinematics import JointSet
+    from rockar_tools.cli_susceptibility import DEFAULTS, prepare_susceptibility
 
     sets = [JointSet("J1", 40, 90, 0.5, 5.0), JointSet("J2", 60, 270), JointSet("J3", 50, 150, 1.0, 2.0)]
     xyz, nrm = make_cliff(seed)

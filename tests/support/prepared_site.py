@@ -1,6 +1,6 @@
 """The committed synthetic site (``bags/site``) prepared once: ``rockar prepare all`` into a kept directory.
 
-``prepared_committed_site(tmp_path_factory)`` runs :func:`rock_susceptibility.cli_prepare_all.run_chain` with
+``prepared_committed_site(tmp_path_factory)`` runs :func:`rockar_tools.cli_prepare_all.run_chain` with
 the default config (``config/prepare_site.yaml``, the committed site) into ``rockar-prepared-site-<checkout>/``
 next to pytest's numbered base directories (``/tmp/pytest-of-USER/``; the project runs without the cache
 provider), so it outlives a session.
@@ -21,7 +21,7 @@ import pytest
 
 def prepared_committed_site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The prepared directory of ``bags/site`` (stages discontinuities, susceptibility, template)."""
-    from rock_susceptibility.cli_prepare_all import load_prepare_config, run_chain
+    from rockar_tools.cli_prepare_all import load_prepare_config, run_chain
 
     # one directory per checkout: two worktrees' code would otherwise re-run (and rewrite) each other's stages
     repo = Path(__file__).resolve().parents[2]

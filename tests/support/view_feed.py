@@ -26,10 +26,11 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage
 
+from rock_geometry.camera import PinholeCamera
 from rock_msgs_py import contract as C
-from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.camera_msgs import camera_to_info
 from rock_msgs_py.node_base import to_qos
-from rock_msgs_py.pose import matrix_to_pose, ns_to_stamp
+from rock_msgs_py.pose_msgs import matrix_to_pose, ns_to_stamp
 
 #: the colour block of each layer (RGB), so a test can tell the layers apart on the page
 LAYER_RGB = {
@@ -90,7 +91,7 @@ class ViewFeed:
     def tick(self) -> None:
         stamp_ns = time.time_ns()
         stamp = ns_to_stamp(stamp_ns)
-        info = self.camera.to_camera_info(stamp, C.FRAME_CAMERA)
+        info = camera_to_info(self.camera, stamp, C.FRAME_CAMERA)
         self.pub_info.publish(info)
         status = DiagnosticArray()
         status.header.stamp = stamp

@@ -48,7 +48,6 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "rockar = rock_tracking.cli:main",
             "camera_imu_ingest = rock_tracking.nodes.ingest:main",
             "edge_tracker = rock_tracking.nodes.edge_tracker:main",
             "vio_fallback = rock_tracking.nodes.vio_fallback:main",

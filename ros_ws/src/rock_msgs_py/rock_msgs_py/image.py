@@ -49,8 +49,9 @@ from numpy.typing import NDArray
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header
 
-from rock_msgs_py.errors import ConversionError
-from rock_msgs_py.pose import as_stamp
+from rock_geometry.errors import ConversionError
+from rock_geometry.limits import check_image_size
+from rock_msgs_py.pose_msgs import as_stamp
 
 __all__ = [
     "ENCODINGS",
@@ -63,15 +64,7 @@ __all__ = [
     "compressed_to_array",
     "encoding_info",
     "image_to_array",
-    "check_image_size",
-    "MAX_IMAGE_PIXELS",
-    "MAX_IMAGE_SIDE",
 ]
-
-#: largest image width or height taken from a message [px] (8K sensors are 7680 wide)
-MAX_IMAGE_SIDE = 8192
-#: largest image taken from a message [px] (40 MP: 120 MB as rgb8)
-MAX_IMAGE_PIXELS = 40_000_000
 
 _HOST_BIG = sys.byteorder == "big"
 
@@ -113,17 +106,6 @@ def encoding_info(encoding: str) -> tuple[np.dtype[Any], int]:
         "OpenCV types like 16UC1 / 32FC1 (convert Bayer / YUV images with image_proc first)"
     )
 
-
-def check_image_size(width: int, height: int, where: str = "", what: str = "image") -> None:
-    """ConversionError when ``width`` x ``height`` [px] is beyond :data:`MAX_IMAGE_SIDE` /
-    :data:`MAX_IMAGE_PIXELS` (or negative): such a size is a corrupt or hostile header, and nothing of
-    that size may be allocated for it.  ``where`` (e.g. ``"camera/image_raw: "``) prefixes the message."""
-    w, h = int(width), int(height)
-    if w < 0 or h < 0 or w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
-        raise ConversionError(
-            f"{where}{what} claims {w}x{h} px, beyond the limit of {MAX_IMAGE_SIDE} px a side and "
-            f"{MAX_IMAGE_PIXELS // 1_000_000} MP: rejected (a corrupt header, or resize the camera output)"
-        )
 
 
 def byte_view(data: Any, what: str = "image") -> NDArray[np.uint8]:
@@ -423,7 +405,8 @@ def _decode_jpeg_fast(raw: NDArray[np.uint8], target: str, where: str) -> NDArra
         img = simplejpeg.decode_jpeg(data, colorspace=colorspace)
     except Exception as exc:  # noqa: BLE001 - whatever the C decoder reports about a corrupt stream
         raise ConversionError(f"{where}cannot decode the JPEG CompressedImage of {raw.size} B: {exc}") from None
-    return img[:, :, 0] if colorspace == "GRAY" else img
+    out: NDArray[Any] = img[:, :, 0] if colorspace == "GRAY" else img
+    return out
 
 
 def compressed_encoding(msg: CompressedImage) -> str:
@@ -433,7 +416,7 @@ def compressed_encoding(msg: CompressedImage) -> str:
     :func:`compressed_to_array` returns ``rgb8`` / ``rgba8`` for colour and ``mono8`` /
     ``mono16`` for grey images.
     """
-    head = msg.format.split(";")[0].strip()
+    head = str(msg.format).split(";")[0].strip()
     if head and head not in ("jpeg", "jpg", "png") and (head in ENCODINGS or _CV_RE.match(head)):
         return head
     return ""

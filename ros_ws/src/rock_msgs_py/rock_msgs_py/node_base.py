@@ -45,9 +45,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract, rosenv
 from rock_msgs_py.contract import QosSpec
-from rock_msgs_py.threads import set_native_name
 
 Validator = Callable[[Any], str | None]
 
@@ -63,6 +63,14 @@ def to_qos(spec: QosSpec) -> QoSProfile:
         "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
     }[spec.durability]
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=reliability, durability=durability)
+
+
+def _in_range(lo: float, hi: float) -> Validator:
+    return lambda v: None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]"
+
+
+def _one_of(allowed: list[Any]) -> Validator:
+    return lambda v: None if v in allowed else f"{v!r} is not one of {allowed}"
 
 
 class RockNode(Node):
@@ -115,11 +123,11 @@ class RockNode(Node):
                 desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=int(step))]
             else:
                 desc.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=step)]
-            checks.append(lambda v, lo=lo, hi=hi: None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]")
+            checks.append(_in_range(lo, hi))
         if choices is not None:
             allowed = list(choices)
             desc.additional_constraints = "one of: " + ", ".join(allowed)
-            checks.append(lambda v, allowed=allowed: None if v in allowed else f"{v!r} is not one of {allowed}")
+            checks.append(_one_of(allowed))
         if validator is not None:
             checks.append(validator)
         self._validators[name] = checks
@@ -186,7 +194,7 @@ class RockNode(Node):
         under ``bad_key`` and reported in diagnostics; the callback is not called for them."""
         from sensor_msgs.msg import Image
 
-        from rock_msgs_py.errors import ConversionError
+        from rock_geometry.errors import ConversionError
         from rock_msgs_py.image import cdr_to_image
 
         name = self.resolve_topic_name(topic)  # after remapping: the errors name the topic really received
@@ -374,7 +382,7 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # a start-up error: say what and exit non-zero
-        from rock_msgs_py.errors import RockARError
+        from rock_geometry.errors import RockARError
 
         if not rclpy.ok():
             pass  # SIGINT / SIGTERM arrived while the node was being built, or a callback raced the shutdown

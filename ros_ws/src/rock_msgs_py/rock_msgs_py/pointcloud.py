@@ -36,9 +36,9 @@ from builtin_interfaces.msg import Time
 from numpy.typing import ArrayLike, NDArray
 from sensor_msgs.msg import PointCloud2, PointField
 
-from rock_msgs_py.errors import ConversionError
+from rock_geometry.errors import ConversionError
 from rock_msgs_py.image import byte_view
-from rock_msgs_py.pose import as_stamp
+from rock_msgs_py.pose_msgs import as_stamp
 
 __all__ = [
     "DATATYPES",

@@ -23,9 +23,9 @@ from geometry_msgs.msg import Point, PointStamped
 from numpy.typing import ArrayLike, NDArray
 from visualization_msgs.msg import Marker, MarkerArray
 
+from rock_geometry.errors import ConversionError
 from rock_msgs_py.contract import FRAME_SLOPE
-from rock_msgs_py.errors import ConversionError
-from rock_msgs_py.pose import as_stamp
+from rock_msgs_py.pose_msgs import as_stamp
 
 __all__ = [
     "NOTE_LABEL_HEIGHT_M",

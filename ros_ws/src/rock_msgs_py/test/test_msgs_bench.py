@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py import bench_msgs
+from rockar_tools import bench_msgs
 
 
 def test_measure_images_and_cloud_small() -> None:

@@ -1,4 +1,4 @@
-"""Tests of rock_msgs_py.camera against OpenCV, finite differences and round trips."""
+"""Tests of rock_geometry.camera against OpenCV, finite differences and round trips."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import yaml
 
-from rock_msgs_py.camera import PinholeCamera, camera_info_from_yaml
-from rock_msgs_py.errors import ConfigError, ConversionError
-from rock_msgs_py.pose import invert, se3_exp
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError, ConversionError
+from rock_geometry.pose import invert, se3_exp
+from rock_msgs_py.camera_msgs import camera_info_from_yaml, camera_to_info
 
 K = np.array([[612.5, 0.0, 321.7], [0.0, 610.2, 238.4], [0.0, 0.0, 1.0]])
 # a realistic wide-angle tablet camera: barrel distortion plus some tangential
@@ -119,7 +120,7 @@ def test_jacobian_vs_finite_differences() -> None:
 
 def test_camera_info_round_trip() -> None:
     cam = _cam()
-    msg = cam.to_camera_info(1_000_000_123, "camera_optical")
+    msg = camera_to_info(cam, 1_000_000_123, "camera_optical")
     assert msg.header.stamp.sec == 1 and msg.header.stamp.nanosec == 123
     assert msg.distortion_model == "plumb_bob" and len(msg.d) == 5
     back = PinholeCamera.from_camera_info(msg)
@@ -256,4 +257,4 @@ def test_equality() -> None:
     assert _cam() == _cam()
     assert _cam() != _cam(skew=0.5)
     assert _cam() != _cam().scaled(0.5)
-    assert PinholeCamera.from_camera_info(_cam().to_camera_info()) == _cam()
+    assert PinholeCamera.from_camera_info(camera_to_info(_cam())) == _cam()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import Image
 
-from rock_msgs_py.errors import ConversionError
+from rock_geometry.errors import ConversionError
 from rock_msgs_py.image import (
     array_to_compressed,
     array_to_image,

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import PointCloud2, PointField
 
-from rock_msgs_py.errors import ConversionError
+from rock_geometry.errors import ConversionError
 from rock_msgs_py.pointcloud import (
     map_cloud_to_msg,
     msg_to_map_cloud,

@@ -1,4 +1,4 @@
-"""Tests of rock_msgs_py.pose: quaternion convention, SE(3) exp/log, message round trips, validation."""
+"""Tests of rock_geometry.pose: quaternion convention, SE(3) exp/log, message round trips, validation."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ import pytest
 from scipy.linalg import expm, logm
 from scipy.spatial.transform import Rotation
 
-from rock_msgs_py import pose as P
-from rock_msgs_py.errors import ConversionError
+from rock_geometry import pose as P
+from rock_geometry.errors import ConversionError
+from rock_msgs_py import pose_msgs as PM
 
 
 def _random_T(rng: np.random.Generator) -> np.ndarray:
@@ -99,26 +100,26 @@ def test_pose_round_trips() -> None:
     rng = np.random.default_rng(8)
     for _ in range(50):
         T = _random_T(rng)
-        np.testing.assert_allclose(P.pose_to_matrix(P.matrix_to_pose(T)), T, atol=1e-12)
+        np.testing.assert_allclose(PM.pose_to_matrix(PM.matrix_to_pose(T)), T, atol=1e-12)
     T = _random_T(rng)
-    msg = P.matrix_to_pose_stamped(T, 1_700_000_000_123_456_789, "slope")
+    msg = PM.matrix_to_pose_stamped(T, 1_700_000_000_123_456_789, "slope")
     assert msg.header.frame_id == "slope"
     assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_700_000_000, 123_456_789)
-    np.testing.assert_allclose(P.pose_stamped_to_matrix(msg), T, atol=1e-12)
+    np.testing.assert_allclose(PM.pose_stamped_to_matrix(msg), T, atol=1e-12)
 
     A = rng.normal(size=(6, 6))
     cov = A @ A.T
-    msg2 = P.matrix_to_pose_cov_stamped(T, cov, msg.header.stamp, "slope")
-    T2, cov2 = P.pose_cov_stamped_to_matrix(msg2)
+    msg2 = PM.matrix_to_pose_cov_stamped(T, cov, msg.header.stamp, "slope")
+    T2, cov2 = PM.pose_cov_stamped_to_matrix(msg2)
     np.testing.assert_allclose(T2, T, atol=1e-12)
     np.testing.assert_array_equal(cov2, cov)
     # row-major layout: element (0, 1) is covariance[1]
     assert msg2.pose.covariance[1] == cov[0, 1]
 
     tw = rng.normal(size=6)
-    odom = P.matrix_to_odometry(T, 5, "odom", "camera_optical", cov=cov, twist=tw)
+    odom = PM.matrix_to_odometry(T, 5, "odom", "camera_optical", cov=cov, twist=tw)
     assert odom.child_frame_id == "camera_optical" and odom.header.frame_id == "odom"
-    T3, cov3, tw3 = P.odometry_to_matrix(odom)
+    T3, cov3, tw3 = PM.odometry_to_matrix(odom)
     np.testing.assert_allclose(T3, T, atol=1e-12)
     np.testing.assert_array_equal(cov3, cov)
     np.testing.assert_array_equal(tw3, tw)
@@ -126,38 +127,38 @@ def test_pose_round_trips() -> None:
 
 def test_stamp_helpers() -> None:
     for ns in (0, 1, 999_999_999, 1_000_000_000, 1_734_000_000_987_654_321, -1):
-        st = P.ns_to_stamp(ns)
+        st = PM.ns_to_stamp(ns)
         assert 0 <= st.nanosec < 1_000_000_000
-        assert P.stamp_to_ns(st) == ns
+        assert PM.stamp_to_ns(st) == ns
     with pytest.raises(ConversionError, match="float"):
-        P.ns_to_stamp(1.5)
+        PM.ns_to_stamp(1.5)
     with pytest.raises(ConversionError, match="stamp"):
-        P.as_stamp("now")
+        PM.as_stamp("now")
 
 
 def test_validation_errors_name_the_value() -> None:
     T = np.eye(4)
     T[0, 3] = np.nan
     with pytest.raises(ConversionError, match="NaN"):
-        P.matrix_to_pose(T)
+        PM.matrix_to_pose(T)
     S = np.diag([2.0, 1.0, 1.0, 1.0])
     with pytest.raises(ConversionError, match="not rigid"):
-        P.matrix_to_pose(S)
+        PM.matrix_to_pose(S)
     F = np.diag([-1.0, 1.0, 1.0, 1.0])
     with pytest.raises(ConversionError, match="reflection"):
-        P.matrix_to_pose_stamped(F, None, "slope")
+        PM.matrix_to_pose_stamped(F, None, "slope")
     B = np.eye(4)
     B[3, 0] = 0.5
     with pytest.raises(ConversionError, match="bottom row"):
         P.invert(B)
     with pytest.raises(ConversionError, match="4x4"):
-        P.matrix_to_pose(np.eye(3))
-    bad = P.matrix_to_pose(np.eye(4))
+        PM.matrix_to_pose(np.eye(3))
+    bad = PM.matrix_to_pose(np.eye(4))
     bad.orientation.w = 2.0
     with pytest.raises(ConversionError, match="norm"):
-        P.pose_to_matrix(bad)
+        PM.pose_to_matrix(bad)
     with pytest.raises(ConversionError, match="symmetric"):
-        P.matrix_to_pose_cov_stamped(np.eye(4), np.triu(np.ones((6, 6))), None, "slope")
+        PM.matrix_to_pose_cov_stamped(np.eye(4), np.triu(np.ones((6, 6))), None, "slope")
 
 
 def test_deterministic() -> None:

@@ -1,4 +1,4 @@
-"""rock_msgs_py.threads.set_native_name: the calling thread's OS name (Linux /proc comm), others untouched."""
+"""rock_geometry.threads.set_native_name: the calling thread's OS name (Linux /proc comm), others untouched."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from rock_msgs_py.threads import set_native_name
+from rock_geometry.threads import set_native_name
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="OS thread names via /proc (Linux)")
 

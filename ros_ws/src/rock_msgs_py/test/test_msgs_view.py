@@ -8,7 +8,7 @@ from geometry_msgs.msg import PointStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 
-from rock_msgs_py.errors import ConversionError
+from rock_geometry.errors import ConversionError
 from rock_msgs_py.view_msgs import marker_array_to_notes, notes_to_marker_array, point_from_msg, point_stamped
 
 

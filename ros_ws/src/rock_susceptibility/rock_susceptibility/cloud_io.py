@@ -48,7 +48,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import RockARError
+from rock_geometry.errors import RockARError
 
 GEOREF_THRESHOLD_M = 1.0e4
 """Coordinates beyond this magnitude [m] are treated as georeferenced by ``origin="auto"``."""

@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rock_msgs_py.errors import ConfigError, FormatVersionError
+from rock_geometry.colors import set_colors
+from rock_geometry.errors import ConfigError, FormatVersionError
 from rock_susceptibility.kinematics import (
     DEFAULT_PERSISTENCE_M,
     DEFAULT_SPACING_M,
@@ -197,14 +198,6 @@ def colormap_rgb(values: ArrayLike, cmap: str = COLORMAP, vmin: float = 0.0, vma
     v = (np.asarray(values, dtype=np.float64) - vmin) / max(vmax - vmin, 1e-12)
     rgba = matplotlib.colormaps[cmap](np.clip(v, 0.0, 1.0))
     return np.round(rgba[..., :3] * 255).astype(np.uint8)
-
-
-def set_colors(n: int) -> NDArray[np.uint8]:
-    """(n, 3) uint8 categorical colours for joint sets (tab10, then tab20)."""
-    import matplotlib
-
-    cm = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
-    return np.round(np.array([cm(i % cm.N)[:3] for i in range(n)]) * 255).astype(np.uint8)
 
 
 # ---------------------------------------------------------------------------------------------------------

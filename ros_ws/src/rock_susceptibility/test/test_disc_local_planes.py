@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_susceptibility.discontinuities.local_planes import local_planes, pca_normals
 from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from disc_synth import patch_cloud
 
-from rock_msgs_py.errors import ConfigError, FormatVersionError
+from rock_geometry.errors import ConfigError, FormatVersionError
 from rock_susceptibility.cloud_io import PointCloudData, read_cloud, write_ply
 from rock_susceptibility.discontinuities import DiscontinuityConfig, load_joint_sets, run_pipeline, write_outputs
 from rock_susceptibility.discontinuities.outputs import JointSetsError
-from rock_susceptibility.discontinuities.synth import patch_cloud
 from rock_susceptibility.orientation import angle_diff_deg
 
 REPO = Path(__file__).resolve().parents[4]
@@ -124,7 +124,7 @@ def test_config_validation(tmp_path: Path) -> None:
 
 
 def test_cli_semi_automatic(tmp_path: Path, capsys) -> None:
-    from rock_susceptibility import cli_discontinuities as cli
+    from rockar_tools import cli_discontinuities as cli
 
     pc = patch_cloud(SETS[:3], planes_per_set=3, seed=13)
     src = tmp_path / "c.ply"

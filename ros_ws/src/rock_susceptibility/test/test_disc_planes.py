@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from disc_synth import patch_cloud
 
 from rock_susceptibility.discontinuities.kde import axial_angle_deg
 from rock_susceptibility.discontinuities.planes import (
@@ -17,7 +18,6 @@ from rock_susceptibility.discontinuities.planes import (
     spacing_nonpersistent,
     split_nonplanar,
 )
-from rock_susceptibility.discontinuities.synth import patch_cloud
 from rock_susceptibility.orientation import dip_dipdir_to_normal
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import vonmises_fisher
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_susceptibility.discontinuities.kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere
 from rock_susceptibility.discontinuities.sets import (
     assign_to_sets,

@@ -1,4 +1,4 @@
-"""DSE pipeline on synthetic fractured cliffs from rock_susceptibility.sim.site (issue 4 accuracy bounds).
+"""DSE pipeline on synthetic fractured cliffs from rock_sim.site (issue 4 accuracy bounds).
 
 Bounds (issue 4): every generated joint set found and none invented, dip and dip-direction errors ≤ 2°,
 dominant-plane count within 10 % of the ground truth (joint planes with ≥ 1500 cloud points), spacing
@@ -51,11 +51,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from rock_sim import site as site_mod
+from rock_sim.site_io import load_site
 from rock_susceptibility.cloud_io import PointCloudData, read_cloud
 from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
 from rock_susceptibility.discontinuities.evaluate import match_sets
 from rock_susceptibility.discontinuities.planes import spacing_full
-from rock_susceptibility.sim import site as site_mod
 
 _CACHE: dict[tuple[int, int, float], tuple] = {}
 COMMITTED_SITE = Path(__file__).resolve().parents[4] / "bags" / "site"
@@ -169,7 +170,7 @@ def test_committed_site_sets_and_its_subvertical_set_is_not_split() -> None:
     has planes tilted 8-9° across the vertical and as far towards the face, so its poles make two density
     peaks, one on each side of the primitive circle, which the mixture fit leaves 13° apart. Without the
     separation enforced after the fit they were two sets: 86.8/350.7 (invented) and 79.9/171.9 (4.7° off)."""
-    site = site_mod.load_site(COMMITTED_SITE)
+    site = load_site(COMMITTED_SITE)
     truth = [site_mod.realised_orientation(site, k) for k in range(len(site.ground_truth["joint_sets"]))]
     truth_dd = [(t["dip_deg"], t["dip_direction_deg"]) for t in truth]
     r = run_pipeline(read_cloud(COMMITTED_SITE / "cloud.ply"), DiscontinuityConfig())

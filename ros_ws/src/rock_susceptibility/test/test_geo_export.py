@@ -15,10 +15,10 @@ import laspy
 import numpy as np
 import pytest
 
-from rock_susceptibility.cli_susceptibility import DEFAULTS, plane_ids_from_segmented, prepare_susceptibility
 from rock_susceptibility.cloud_io import CloudIOError, read_cloud, write_ply
 from rock_susceptibility.geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply
 from rock_susceptibility.kinematics import JointSet
+from rockar_tools.cli_susceptibility import DEFAULTS, plane_ids_from_segmented, prepare_susceptibility
 
 ORIGIN = np.array([244398.125, 6010935.75, 18.5])  # UTM-like: float32 would keep ~0.5 m here
 WKT = b'PROJCS["WGS 84 / UTM zone 56S",GEOGCS["WGS 84"],UNIT["metre",1]]\x00'

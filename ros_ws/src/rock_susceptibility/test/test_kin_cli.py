@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from rock_msgs_py.errors import ConfigError, FormatVersionError
-from rock_susceptibility import cli_prepare_all, cli_susceptibility
+from rock_geometry.errors import ConfigError, FormatVersionError
 from rock_susceptibility.cloud_io import read_cloud, write_ply
 from rock_susceptibility.kin_outputs import (
     JointSetDefaultsWarning,
@@ -21,6 +20,7 @@ from rock_susceptibility.kin_outputs import (
     read_summary,
 )
 from rock_susceptibility.kinematics import DEFAULT_PERSISTENCE_M, DEFAULT_SPACING_M, JointSet, set_geometry
+from rockar_tools import cli_prepare_all, cli_susceptibility
 
 PKG = Path(cli_susceptibility.__file__).resolve().parent.parent
 
@@ -193,7 +193,7 @@ def test_config_overrides_and_unknown_keys(tmp_path):
 
 
 def test_prepare_all_chains_and_caches(tmp_path, capsys):
-    from rock_susceptibility.discontinuities.synth import patch_cloud
+    from disc_synth import patch_cloud
 
     pc = patch_cloud([(60.0, 90.0, 0.8), (30.0, 250.0, 1.0), (85.0, 180.0, 1.2)], planes_per_set=3, step_m=0.1)
     cloud = tmp_path / "cloud.ply"

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_susceptibility.kinematics import JointSet, set_geometry
 from rock_susceptibility.orientation import normal_to_dip_dipdir, trend_plunge_to_vector
 from rock_susceptibility.susceptibility import SusceptibilityParams, analyse

@@ -100,7 +100,7 @@ def test_gentle_edge_is_not_crossed():
 
 
 def test_segment_normals_rejects_bad_shapes():
-    from rock_msgs_py.errors import ConfigError
+    from rock_geometry.errors import ConfigError
 
     xyz, n, _ = rough_step()
     with pytest.raises(ConfigError, match="must be"):

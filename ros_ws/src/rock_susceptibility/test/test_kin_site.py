@@ -1,4 +1,4 @@
-"""Kinematic maps on synthetic sites with designed failure zones (rock_susceptibility.sim.site).
+"""Kinematic maps on synthetic sites with designed failure zones (rock_sim.site).
 
 1. With the generator's exact outward normals the vectorised tests reproduce its per-facet
    ground truth *exactly* (every point, every set / pair, overhang mask): the conventions agree.
@@ -15,14 +15,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_susceptibility.bench_kinematics import site_scores, site_sets, site_truth
 from rock_susceptibility.kinematics import MECHANISMS, set_geometry
 from rock_susceptibility.susceptibility import analyse
+from rockar_tools.bench_kinematics import site_scores, site_sets, site_truth
 
 
 @pytest.fixture(scope="module")
 def site0():
-    from rock_susceptibility.sim.site import default_spec, generate_site
+    from rock_sim.site import default_spec, generate_site
 
     return generate_site(default_spec(0))
 
@@ -71,7 +71,7 @@ def test_estimated_normals_precision_recall_and_overhangs(site0):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_more_seeds(seed):
-    from rock_susceptibility.sim.site import default_spec, generate_site
+    from rock_sim.site import default_spec, generate_site
 
     site = generate_site(default_spec(seed))
     check_exact(site)

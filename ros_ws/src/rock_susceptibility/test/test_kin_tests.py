@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_susceptibility.kinematics import (
     JointSet,
     KinematicParams,

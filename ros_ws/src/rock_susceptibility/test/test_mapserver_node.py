@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from rock_msgs_py import rosenv
-from rock_susceptibility.cli_susceptibility import DEFAULTS, prepare_susceptibility
 from rock_susceptibility.kin_outputs import load_layers
 from rock_susceptibility.kinematics import JointSet
+from rockar_tools.cli_susceptibility import DEFAULTS, prepare_susceptibility
 
 pytestmark = pytest.mark.graph
 
@@ -110,7 +110,7 @@ def stop(proc: subprocess.Popen) -> tuple[str, str]:
 
 
 def test_layers_reach_a_late_subscriber_in_another_process(prepared, ros_domain, tmp_path):
-    from rock_susceptibility.template.model import from_segments, save_template
+    from rock_geometry.template import from_segments, save_template
 
     segs = np.array([[[0, 0, 0], [1, 0, 0]], [[0, 1, 2], [0, 1, 3]]], dtype=float)
     save_template(from_segments(segs, kind="ALL"), prepared / "template.json")

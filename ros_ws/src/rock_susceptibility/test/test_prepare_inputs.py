@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rock_susceptibility import cli_discontinuities, cli_susceptibility, cli_template
 from rock_susceptibility.cloud_io import CloudIOError, PointCloudData, require_surface
 from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig, run_pipeline
+from rockar_tools import cli_discontinuities, cli_susceptibility, cli_template
 
 
 def _run(module, argv: list[str], capsys) -> tuple[int, str]:

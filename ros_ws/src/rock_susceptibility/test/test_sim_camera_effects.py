@@ -9,7 +9,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from rock_susceptibility.sim.camera_effects import (
+from rock_sim.camera_effects import (
     LIGHT_LEVELS,
     AutoExposure,
     CameraEffectsError,
@@ -21,7 +21,7 @@ from rock_susceptibility.sim.camera_effects import (
     sun_direction,
     vignette,
 )
-from rock_susceptibility.sim.render import SiteRenderer
+from rock_susceptibility.template.render import SiteRenderer
 
 F_PX = 300.0
 W, H = 320, 240

@@ -9,18 +9,18 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from rock_susceptibility.orientation import dip_dipdir_to_normal
-from rock_susceptibility.sim.dfn import (
+from rock_sim.dfn import (
     default_dfn_spec,
     generate_dfn_site,
     generate_planes,
     point_mechanisms,
     realised_spacing,
 )
-from rock_susceptibility.sim.geometry import FaceFrame
-from rock_susceptibility.sim.render import SiteRenderer
-from rock_susceptibility.sim.site import SiteError
-from rock_susceptibility.sim.site_io import load_site
+from rock_sim.geometry import FaceFrame
+from rock_sim.site import SiteError
+from rock_sim.site_io import load_site, save_site
+from rock_susceptibility.orientation import dip_dipdir_to_normal
+from rock_susceptibility.template.render import SiteRenderer
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
@@ -116,7 +116,7 @@ def test_ground_truth_records_realised_quantities_and_loads(sites: dict, tmp_pat
             assert s["trace_length_m"]["mean"] > 0
     bits = point_mechanisms(site)
     assert bits.shape == (len(site.cloud_xyz),) and bits.max() <= 7
-    site.save(tmp_path / "s")
+    save_site(site, tmp_path / "s")
     back = load_site(tmp_path / "s")
     assert len(back.faces) == len(site.faces)
     assert back.ground_truth["dfn"]["counts"] == site.ground_truth["dfn"]["counts"]

@@ -1,4 +1,4 @@
-"""Tests of the exact height-field arrangement (rock_susceptibility.sim.geometry) against brute force."""
+"""Tests of the exact height-field arrangement (rock_sim.geometry) against brute force."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from rock_susceptibility.sim.geometry import (
+from rock_sim.geometry import (
     FaceFrame,
     build_arrangement,
     clip,

@@ -1,4 +1,4 @@
-"""Tests of the ray-cast renderer (rock_susceptibility.sim.render) against the site's ground truth."""
+"""Tests of the ray-cast renderer (rock_susceptibility.template.render) against the site's ground truth."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_susceptibility.sim.render import RenderError, SiteRenderer
-from rock_susceptibility.sim.site import default_spec, generate_site
+from rock_sim.site import default_spec, generate_site
+from rock_susceptibility.template.render import RenderError, SiteRenderer
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of the synthetic fractured-cliff generator (rock_susceptibility.sim.site)."""
+"""Tests of the synthetic fractured-cliff generator (rock_sim.site)."""
 
 from __future__ import annotations
 
@@ -9,22 +9,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.errors import FormatVersionError
+from rock_geometry.errors import FormatVersionError
+from rock_sim.kinematics_gt import facet_margins
+from rock_sim.site import FORMAT_VERSION, GT_FILE, SiteError, default_spec, generate_site, realised_set_orientations
+from rock_sim.site_io import load_site, save_site
 from rock_susceptibility.orientation import (
     angle_diff_deg,
     dip_dipdir_to_normal,
     intersection_trend_plunge,
     normal_to_dip_dipdir,
-)
-from rock_susceptibility.sim.kinematics_gt import facet_margins
-from rock_susceptibility.sim.site import (
-    FORMAT_VERSION,
-    GT_FILE,
-    SiteError,
-    default_spec,
-    generate_site,
-    load_site,
-    realised_set_orientations,
 )
 
 
@@ -69,7 +62,7 @@ def test_other_seed_gives_other_site(site):
 
 
 def test_save_load_round_trip(site, tmp_path):
-    site.save(tmp_path)
+    save_site(site, tmp_path)
     for f in ("site.obj", "site.mtl", "site_texture.png", "cloud.ply", GT_FILE):
         assert (tmp_path / f).is_file(), f
     back = load_site(tmp_path)
@@ -103,7 +96,7 @@ def test_save_load_round_trip(site, tmp_path):
 
 
 def test_version_errors(site, tmp_path):
-    site.save(tmp_path)
+    save_site(site, tmp_path)
     gt = json.loads((tmp_path / GT_FILE).read_text())
     gt["format_version"] = FORMAT_VERSION + 41
     (tmp_path / GT_FILE).write_text(json.dumps(gt))

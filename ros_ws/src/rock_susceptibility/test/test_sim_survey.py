@@ -10,9 +10,9 @@ import open3d as o3d
 import pytest
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.errors import FormatVersionError
-from rock_susceptibility.sim.dfn import default_dfn_spec, generate_dfn_site
-from rock_susceptibility.sim.survey import (
+from rock_geometry.errors import FormatVersionError
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
+from rock_sim.survey import (
     SurveyErrorModel,
     load_survey_meta,
     save_survey,

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from tmpl_fixtures import make_wall, wall_config
 
-from rock_susceptibility.bench_template import edge_distances, weighted_median
-from rock_susceptibility.template.model import EdgeTemplate, TemplateError, load_template
+from rock_geometry.template import EdgeTemplate, TemplateError, load_template
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.report import edge_gradient_support
 from rock_susceptibility.template.views import MeshView
+from rockar_tools.bench_template import edge_distances, weighted_median
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rock_msgs_py.errors import FormatVersionError
+from rock_geometry.errors import FormatVersionError
+from rock_geometry.template import TemplateError, from_segments, load_template, save_template
 from rock_susceptibility.template.cao import (
     _newell,
     import_cao,
@@ -18,7 +19,6 @@ from rock_susceptibility.template.cao import (
     thetau_to_matrix,
     write_cao,
 )
-from rock_susceptibility.template.model import TemplateError, from_segments, load_template, save_template
 
 CUBE = """V1
 # a unit cube, faces counter-clockwise seen from outside
@@ -198,8 +198,8 @@ def test_cli_export_import(tmp_path):
     from rock_msgs_py import rosenv
 
     rosenv.apply()
-    from rock_msgs_py.camera import PinholeCamera
-    from rock_susceptibility import cli_cao, cli_cao_import
+    from rock_geometry.camera import PinholeCamera
+    from rockar_tools import cli_cao, cli_cao_import
 
     T = np.eye(4)
     T[:3, 3] = [0.5, -6.0, 1.6]

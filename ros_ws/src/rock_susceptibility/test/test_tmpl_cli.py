@@ -10,12 +10,12 @@ import pytest
 import trimesh
 from tmpl_fixtures import make_wall, wall_config
 
-from rock_msgs_py.errors import ConfigError, FormatVersionError
-from rock_susceptibility import cli_template
+from rock_geometry.errors import ConfigError, FormatVersionError
+from rock_geometry.template import load_template
 from rock_susceptibility.cloud_io import write_ply
-from rock_susceptibility.template.model import load_template
 from rock_susceptibility.template.pipeline import load_config
 from rock_susceptibility.template.planes import load_planes
+from rockar_tools import cli_template
 
 
 def _write_inputs(tmp_path, origin=(1000.0, 2000.0, 100.0)):  # PLY meshes store float32
@@ -88,7 +88,7 @@ def test_prepare_template_from_files(tmp_path):
     from rock_msgs_py import rosenv
 
     rosenv.apply()
-    from rock_msgs_py.camera import PinholeCamera
+    from rock_geometry.camera import PinholeCamera
 
     PinholeCamera(800, 450, np.array([[640.0, 0, 399.5], [0, 640.0, 224.5], [0, 0, 1]]), np.zeros(5)).to_yaml(
         tmp_path / "tablet.yaml"
@@ -130,8 +130,8 @@ def test_read_init_pose_accepts_ground_truth_template_and_matrix(tmp_path) -> No
     import numpy as np
     import pytest
 
-    from rock_msgs_py.errors import ConfigError
-    from rock_susceptibility.cli_template import read_init_pose
+    from rock_geometry.errors import ConfigError
+    from rockar_tools.cli_template import read_init_pose
 
     T = np.eye(4)
     T[:3, 3] = [1.0, -6.0, 1.7]

@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from rock_msgs_py.errors import FormatVersionError
-from rock_susceptibility.template.model import (
+from rock_geometry.errors import FormatVersionError
+from rock_geometry.template import (
     EdgeTemplate,
     TemplateError,
     camera_dict,

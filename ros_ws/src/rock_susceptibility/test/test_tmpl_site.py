@@ -7,12 +7,12 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_susceptibility.bench_template import edge_distances, weighted_median
-from rock_susceptibility.sim import site as site_mod
+from rock_sim import site as site_mod
 from rock_susceptibility.template.geometry import sample_segments
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import planes_from_site
 from rock_susceptibility.template.views import MeshView, project_points
+from rockar_tools.bench_template import edge_distances, weighted_median
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_susceptibility.template.model import TemplateError
+from rock_geometry.template import TemplateError
 from rock_susceptibility.template.tir import camera_path, main_slope_plane, tir_from_corners, tir_from_slope
 from rock_susceptibility.template.vgsi import sharpness_map
 

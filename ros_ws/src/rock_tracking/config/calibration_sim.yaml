@@ -1,4 +1,4 @@
-# The SIMULATED tablet (rock_tracking.sim.imu.sim_calibration): for the demo, benches and sim replays only.
+# The SIMULATED tablet (rock_sim.imu.sim_calibration): for the demo, benches and sim replays only.
 # RockAR camera-IMU calibration (rock_tracking.vio.calibration); use it with the vio_fallback
 # node's calibration_file parameter (see docs/CALIBRATION.md)
 rockar_calibration: 1
@@ -11,4 +11,4 @@ accel_noise_density: 0.002
 gyro_bias_random_walk: 2.0e-05
 accel_bias_random_walk: 0.0003
 estimated: {rotation: true, time_offset: true, lever_arm: true, noise: true}
-source: simulator (rock_tracking.sim.imu)
+source: simulator (rock_sim.imu)

@@ -35,7 +35,7 @@ from typing import Any
 
 import yaml
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 #: what this subset supports, quoted in every error
 SUPPORTED = (

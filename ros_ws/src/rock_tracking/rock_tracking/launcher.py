@@ -70,8 +70,8 @@ from typing import Any, TextIO
 
 import yaml
 
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import rosenv
-from rock_msgs_py.errors import ConfigError
 from rock_tracking import launch_yaml
 
 GRAPH_KEYS = {"graph", "ros_domain_id", "discovery_range", "namespace", "restart", "stop_timeout_s", "nodes"}

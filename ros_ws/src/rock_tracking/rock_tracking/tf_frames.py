@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
-from rock_msgs_py.errors import ConfigError
 
 TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
 

@@ -20,7 +20,7 @@ from typing import Any
 import imageio_ffmpeg
 import numpy as np
 
-from rock_msgs_py.errors import RockARError
+from rock_geometry.errors import RockARError
 
 H264_PARAMS = ["-profile:v", "high", "-preset", "veryfast", "-crf", "23", "-movflags", "+faststart"]
 

@@ -25,8 +25,8 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image, Imu  # noqa: E402
 
+from rock_geometry.errors import RockARError  # noqa: E402
 from rock_msgs_py.contract import QOS_IMU, QOS_LATCHED, QOS_SENSOR, QosSpec  # noqa: E402
-from rock_msgs_py.errors import RockARError  # noqa: E402
 from rock_msgs_py.image import array_to_compressed, array_to_image  # noqa: E402
 from rock_tracking.bag import (  # noqa: E402
     BagError,

@@ -20,16 +20,10 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 
 from rock_msgs_py.contract import QOS_IMU
-from rock_tracking.bag import (
-    BagError,
-    BagWriter,
-    cli_info,
-    cli_play,
-    cli_repair,
-    open_bag,
-    repair_bag,
-    scan_file,
-)
+from rock_tracking.bag import BagError, BagWriter, open_bag, repair_bag, scan_file
+from rockar_tools import cli_bag_info as cli_info
+from rockar_tools import cli_bag_play as cli_play
+from rockar_tools import cli_bag_repair as cli_repair
 
 REPO = Path(__file__).resolve().parents[4]
 FRONT = REPO / "bags" / "front"

@@ -171,7 +171,7 @@ def test_recorder_qos_choice() -> None:
 
 
 def _cli(argv: list[str], capsys) -> tuple[int, str, str]:
-    from rock_tracking.cli import main
+    from rockar_tools.cli import main
 
     rc = main(argv)
     out = capsys.readouterr()
@@ -213,7 +213,7 @@ def test_bench_cdr_patching_matches_rclpy() -> None:
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import Image, Imu
 
-    from rock_tracking.bench_sensors import _patch, _template, seq_of
+    from rockar_tools.bench_sensors import _patch, _template, seq_of
 
     img = Image(height=2, width=3, encoding="rgb8", step=9, data=bytes(range(18)))
     data, off = _template(img)

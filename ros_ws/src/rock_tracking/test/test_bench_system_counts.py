@@ -11,7 +11,7 @@ from sensor_msgs.msg import CompressedImage
 
 from rock_msgs_py import contract as C
 from rock_tracking.bag import BagWriter
-from rock_tracking.bench_system import _dropped_frames, _stage_latency_series, machine_probe, window_p95
+from rockar_tools.bench_system import _dropped_frames, _stage_latency_series, machine_probe, window_p95
 
 S = 1_000_000_000
 

@@ -9,8 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
+from rock_sim.calib_scene import TRUE_D, TRUE_K, BoardRenderer, board_poses
 from rock_tracking.calib.camera import (
     BoardDetector,
     BoardSpec,
@@ -21,8 +22,7 @@ from rock_tracking.calib.camera import (
     output_camera,
     write_board_pdf,
 )
-from rock_tracking.calib.synthetic import TRUE_D, TRUE_K, BoardRenderer, board_poses
-from rock_tracking.cli import main as rockar
+from rockar_tools.cli import main as rockar
 
 SPEC = BoardSpec()
 

@@ -11,15 +11,15 @@ from rclpy.serialization import serialize_message
 from scipy.spatial.transform import Rotation
 
 from rock_msgs_py import contract as C
-from rock_msgs_py.pose import matrix_to_pose_cov_stamped, matrix_to_pose_stamped
+from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, matrix_to_pose_stamped
+from rock_sim.calib_scene import calibration_recording, excited_trajectory
+from rock_sim.imu import ImuModel, ImuNoise, synthesize_imu
+from rock_sim.trajectory import Keyframe, trajectory_from_keyframes
 from rock_tracking.calib.camera_imu import estimate_camera_imu
 from rock_tracking.calib.imu_noise import allan_noise, overlapping_adev
-from rock_tracking.calib.synthetic import calibration_recording, excited_trajectory
-from rock_tracking.cli import main as rockar
-from rock_tracking.sim.imu import ImuModel, ImuNoise, synthesize_imu
-from rock_tracking.sim.trajectory import Keyframe, trajectory_from_keyframes
 from rock_tracking.vio import VioConfig
 from rock_tracking.vio.calibration import load_calibration, nominal_T_camera_imu
+from rockar_tools.cli import main as rockar
 
 NOMINAL = nominal_T_camera_imu("rear_camera_imu_as_screen")
 LEVER = np.array([-0.06, 0.065, 0.045])  # 10 cm

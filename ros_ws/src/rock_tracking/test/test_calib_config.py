@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from rock_msgs_py.errors import ConfigError
-from rock_tracking.sim.imu import DEFAULT_CAMERA_TIME_OFFSET_S, DEFAULT_T_CAMERA_IMU, ImuNoise, sim_calibration
+from rock_geometry.errors import ConfigError
+from rock_sim.imu import DEFAULT_CAMERA_TIME_OFFSET_S, DEFAULT_T_CAMERA_IMU, ImuNoise, sim_calibration
 from rock_tracking.vio import PARAMETER_DOCS, VioConfig
 from rock_tracking.vio.calibration import (
     NOMINAL_MOUNTINGS,

@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
 from rock_tracking.ingest.camera_info_url import resolve_camera_info_url, save_calibration
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"

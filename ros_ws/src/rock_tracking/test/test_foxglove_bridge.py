@@ -22,8 +22,8 @@ from foxglove_client import FoxgloveClient
 from websockets.exceptions import InvalidStatus
 
 from conftest import stop_process
-from rock_msgs_py.errors import ConfigError, ConversionError
-from rock_msgs_py.pose import se3_exp
+from rock_geometry.errors import ConfigError, ConversionError
+from rock_geometry.pose import se3_exp
 from rock_tracking.foxglove import FoxgloveBridge, TokenRelay, plan_binding
 from rock_tracking.foxglove import convert as fc
 
@@ -143,7 +143,7 @@ def test_client_subscribes_and_decodes_every_kind() -> None:
         assert (st.parent_frame_id, st.child_frame_id) == ("survey", "slope")
         assert (st.translation.x, st.translation.y, st.translation.z) == tuple(origin)
         # pose and live TF equal the logged T_slope_camera
-        from rock_msgs_py.pose import quat_to_matrix
+        from rock_geometry.pose import quat_to_matrix
 
         pose = client.decode(topics[3], client.messages[topics[3]][-1][1])
         tf = client.decode(topics[4], client.messages[topics[4]][-1][1]).transforms[0]
@@ -273,7 +273,7 @@ def test_node_serves_the_graph(spawn, ros_probe, tmp_path: Path) -> None:
     from rock_msgs_py.image import array_to_compressed, array_to_image
     from rock_msgs_py.node_base import to_qos
     from rock_msgs_py.pointcloud import map_cloud_to_msg
-    from rock_msgs_py.pose import matrix_to_pose_cov_stamped
+    from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped
 
     origin = [500123.25, 4400321.5, 1234.125]
     (tmp_path / "template.json").write_text(json.dumps({"format_version": 1, "origin": origin}))

@@ -33,7 +33,7 @@ def test_ingest_node_publishes_folder_images_and_iio(spawn, ros_probe, tmp_path:
     folder.mkdir()
     for i in range(3):
         cv2.imwrite(str(folder / f"{i}.png"), np.full((48, 64, 3), 40 * (i + 1), np.uint8))
-    from rock_msgs_py.camera import PinholeCamera
+    from rock_geometry.camera import PinholeCamera
 
     calib = tmp_path / "cam64.yaml"
     PinholeCamera(64, 48, np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])).to_yaml(calib)
@@ -44,7 +44,7 @@ def test_ingest_node_publishes_folder_images_and_iio(spawn, ros_probe, tmp_path:
 
     from rock_msgs_py import contract as C
     from rock_msgs_py.node_base import to_qos
-    from rock_msgs_py.pose import stamp_to_ns
+    from rock_msgs_py.pose_msgs import stamp_to_ns
 
     got = {
         "img": ros_probe.subscribe(C.TOPIC_IMAGE, Image, to_qos(C.QOS_SENSOR)),

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
 from rock_tracking.ingest.camera import (
     CameraUnavailable,
     ImageFolderSource,
@@ -281,8 +281,8 @@ def test_calibration_size_mismatch_is_a_clear_error(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------ synthetic pacing
 def test_synthetic_sources_pace_skip_and_stamp() -> None:
+    from rock_sim.session import SessionConfig, SyntheticSession
     from rock_tracking.ingest.synthetic import SessionClock, SyntheticCameraSource, SyntheticImuSource
-    from rock_tracking.sim.session import SessionConfig, SyntheticSession
 
     T0 = np.eye(4)
     T0[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]
@@ -314,8 +314,8 @@ def test_synthetic_sources_pace_skip_and_stamp() -> None:
 
 
 def test_synthetic_loop_keeps_stamps_increasing() -> None:
+    from rock_sim.session import SessionConfig, SyntheticSession
     from rock_tracking.ingest.synthetic import SessionClock, SyntheticCameraSource, SyntheticImuSource
-    from rock_tracking.sim.session import SessionConfig, SyntheticSession
 
     T0 = np.eye(4)
     T0[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]

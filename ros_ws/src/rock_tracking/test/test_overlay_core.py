@@ -11,11 +11,11 @@ from rock_msgs_py import rosenv
 
 rosenv.apply()
 
-from rock_msgs_py.camera import PinholeCamera  # noqa: E402
-from rock_msgs_py.pose import invert  # noqa: E402
+from rock_geometry.camera import PinholeCamera  # noqa: E402
+from rock_geometry.pose import invert  # noqa: E402
+from rock_sim.overlay_scene import oblique_pose, site_camera, site_layers, small_site  # noqa: E402
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus  # noqa: E402
 from rock_tracking.overlay.splat import build_index, splat  # noqa: E402
-from rock_tracking.overlay.synthetic import oblique_pose, site_camera, site_layers, small_site  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +26,7 @@ def site():
 @pytest.fixture(scope="module")
 def scene(site):
     """Half-size camera with distortion, an oblique pose (blocks hide parts of the face) and its render."""
-    from rock_susceptibility.sim.render import SiteRenderer
+    from rock_susceptibility.template.render import SiteRenderer
 
     cam = site_camera(site, 0.5)
     T = oblique_pose(site, 35.0, 2.5)
@@ -163,7 +163,7 @@ def test_drawn_points_lie_on_the_visible_surface(site, scene) -> None:
 
 def test_points_on_hidden_facets_are_not_drawn() -> None:
     """Points of facets hidden behind nearer blocks (per the renderer's depth) leave no fragment in front of it."""
-    from rock_susceptibility.sim.render import SiteRenderer
+    from rock_susceptibility.template.render import SiteRenderer
 
     site = small_site(seed=3, hole_fraction=0.0)  # cloud holes would let far rock show through, rightly
     cam = site_camera(site, 0.5)
@@ -210,7 +210,7 @@ def test_points_on_hidden_facets_are_not_drawn() -> None:
 def test_occluders_that_the_drawn_layer_covers_cost_no_second_depth_pass(site) -> None:
     """The map layers share most points: with one drawn layer, only occluder points away from it are
     splatted in the separate depth pass, and the image equals the one made with every occluder."""
-    from rock_tracking.overlay.synthetic import sample_surface
+    from rock_sim.overlay_scene import sample_surface
 
     cam = site_camera(site, 0.5)
     T = oblique_pose(site)
@@ -242,7 +242,7 @@ def test_background_occluder_build_never_stalls_a_frame(site) -> None:
     """In the live node the merged occluder is built in a thread after a layer change; frames drawn
     meanwhile use the drawn layer's own occlusion, and once it is built the result is the same as a
     renderer that builds it on the spot."""
-    from rock_tracking.overlay.synthetic import sample_surface
+    from rock_sim.overlay_scene import sample_surface
 
     cam = site_camera(site, 0.5)
     T = oblique_pose(site)
@@ -266,7 +266,7 @@ def test_background_occluder_build_never_stalls_a_frame(site) -> None:
 def test_the_occluder_can_be_built_before_the_first_frame(site) -> None:
     """prepare_occluder (the node calls it at start-up, before it takes camera frames) builds the merged
     occluder the first frame would otherwise start; that frame then has it and starts no build."""
-    from rock_tracking.overlay.synthetic import sample_surface
+    from rock_sim.overlay_scene import sample_surface
 
     cam = site_camera(site, 0.5)
     T = oblique_pose(site)
@@ -286,7 +286,7 @@ def test_the_occluder_can_be_built_before_the_first_frame(site) -> None:
 
 
 def test_level_of_detail_draws_fewer_points_and_keeps_the_surface_closed(site) -> None:
-    from rock_tracking.overlay.synthetic import sample_surface
+    from rock_sim.overlay_scene import sample_surface
 
     cam = site_camera(site, 0.5)
     T = np.asarray(site.T_slope_camera_init, float)

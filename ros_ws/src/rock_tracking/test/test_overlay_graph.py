@@ -15,6 +15,8 @@ import time
 import numpy as np
 import pytest
 
+from rock_msgs_py.camera_msgs import camera_to_info
+
 pytestmark = pytest.mark.graph
 
 W, H = 160, 120
@@ -27,12 +29,12 @@ def test_overlay_node_process_matches_stamps(ros_env, spawn) -> None:
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
+    from rock_geometry.camera import PinholeCamera
     from rock_msgs_py import contract as C
-    from rock_msgs_py.camera import PinholeCamera
     from rock_msgs_py.image import array_to_image, image_to_array
     from rock_msgs_py.node_base import to_qos
     from rock_msgs_py.pointcloud import map_cloud_to_msg
-    from rock_msgs_py.pose import matrix_to_pose_cov_stamped, stamp_to_ns
+    from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, stamp_to_ns
 
     cmd = [sys.executable, "-m", "rock_tracking.nodes.overlay_renderer", "--ros-args", "-p", "max_wait_s:=0.3",
            "-p", "threshold:=0.0"]  # fmt: skip
@@ -75,7 +77,7 @@ def test_overlay_node_process_matches_stamps(ros_env, spawn) -> None:
 
         while time.monotonic() < deadline and (len(got) < 8 or n_drawn() < 2):
             s = 1_000_000_000 + k * 33_333_333
-            pub_info.publish(cam.to_camera_info(s))
+            pub_info.publish(camera_to_info(cam, s))
             pub_img.publish(array_to_image(np.full((H, W, 3), 90, np.uint8), "rgb8", stamp=s))
             if k % 5 != 4:  # every fifth frame gets no pose
                 pub_pose.publish(matrix_to_pose_cov_stamped(np.eye(4), np.eye(6) * 1e-4, s, "slope"))

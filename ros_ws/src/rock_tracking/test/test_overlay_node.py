@@ -21,10 +21,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # n
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
-from rock_msgs_py.camera import PinholeCamera  # noqa: E402
+from rock_geometry.camera import PinholeCamera  # noqa: E402
+from rock_msgs_py.camera_msgs import camera_to_info  # noqa: E402
 from rock_msgs_py.image import array_to_image, cdr_to_image, compressed_to_array, image_to_array  # noqa: E402
 from rock_msgs_py.pointcloud import map_cloud_to_msg  # noqa: E402
-from rock_msgs_py.pose import matrix_to_pose_cov_stamped, ns_to_stamp  # noqa: E402
+from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, ns_to_stamp  # noqa: E402
 
 W, H = 160, 120
 CAM = PinholeCamera(W, H, [[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]])
@@ -120,7 +121,7 @@ def test_nothing_is_encoded_or_serialised_without_a_subscriber(node) -> None:
 def test_frames_the_pose_pipeline_calls_none_are_shown_at_once(node) -> None:
     """Source NONE comes as a status without a camera_pose: the frame is published right away with
     the map hidden, not held for max_wait_s (which would hold every newer frame behind it too)."""
-    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
     node.matcher.max_wait_ns = 10**12  # nothing may come out by timing out
     node.on_image(image_msg(STAMP, 90))
@@ -138,7 +139,7 @@ def test_frames_the_pose_pipeline_calls_none_are_shown_at_once(node) -> None:
 
 
 def test_stamp_matched_overlay_and_nan_pose(node) -> None:
-    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     # two frames, poses arrive late and out of order (no timeouts in this test)
@@ -172,7 +173,7 @@ def test_compressed_frames_are_decoded_and_bad_ones_reported(node) -> None:
 
     from rock_msgs_py.image import array_to_compressed
 
-    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12
@@ -197,7 +198,7 @@ def test_compressed_frames_are_decoded_and_bad_ones_reported(node) -> None:
 
 
 def test_unsupported_encoding_and_empty_layer_are_reported(node) -> None:
-    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", map_cloud_to_msg(np.zeros((0, 3), np.float32), None, "slope", STAMP,
                                              susceptibility=np.zeros(0, np.float32)))  # fmt: skip
     msg = array_to_image(np.zeros((H, W), np.float32), "32FC1", stamp=STAMP)
@@ -216,7 +217,7 @@ def test_unsupported_encoding_and_empty_layer_are_reported(node) -> None:
 
 
 def test_runtime_parameters_are_validated_and_applied(node) -> None:
-    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_camera_info(camera_to_info(CAM, STAMP))
     res = node.set_parameters([Parameter("alpha", value=0.9), Parameter("layers", value=["joint_sets", "planar"])])
     assert all(r.successful for r in res)
     assert node.config.alpha == 0.9 and node.renderer.config.layers == ["joint_sets", "planar"]
@@ -275,7 +276,7 @@ def test_camera_frames_are_taken_once_the_enabled_layers_are_indexed(node) -> No
         building.join(timeout=60)
         node._subscribe_images_when_ready()
     assert node._image_sub is not None and node.renderer._merged is not None
-    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12  # (the fixture times frames out at once)
     node.on_image(image_msg(STAMP))
@@ -294,7 +295,7 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
     raster half as wide (counted, in diagnostics); with adaptive_detail off it stays at full size."""
     from rock_tracking.overlay.detail import DetailController
 
-    node.on_camera_info(CAM.to_camera_info(STAMP))
+    node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12  # every frame waits for its pose

@@ -8,10 +8,10 @@ regenerate with::
 
     ROCKAR_REGEN_OVERLAY_PNG=1 .venv/bin/python -m pytest ros_ws/src/rock_tracking/test/test_overlay_reference.py
 
-Frame: :func:`rock_tracking.overlay.synthetic.block_scene` (a wall with four blocks, defined in
+Frame: :func:`rock_sim.overlay_scene.block_scene` (a wall with four blocks, defined in
 that module so the images do not depend on the site generator), seen obliquely by the 320x240
-camera of :func:`~rock_tracking.overlay.synthetic.block_view` (mild distortion), Lambert-shaded by
-:func:`~rock_tracking.overlay.synthetic.shade`; layers of :func:`~rock_tracking.overlay.synthetic.block_layers`.
+camera of :func:`~rock_sim.overlay_scene.block_view` (mild distortion), Lambert-shaded by
+:func:`~rock_sim.overlay_scene.shade`; layers of :func:`~rock_sim.overlay_scene.block_layers`.
 """
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ from rock_msgs_py import rosenv
 
 rosenv.apply()
 
+from rock_sim.overlay_scene import block_layers, block_scene, block_view, shade  # noqa: E402
 from rock_tracking.overlay import OverlayConfig, OverlayRenderer, PoseStatus  # noqa: E402
-from rock_tracking.overlay.synthetic import block_layers, block_scene, block_view, shade  # noqa: E402
 
 DATA = Path(__file__).resolve().parent / "data" / "overlay"
 REGEN = os.environ.get("ROCKAR_REGEN_OVERLAY_PNG", "") not in ("", "0")

@@ -15,11 +15,12 @@ rosenv.apply()
 
 from rclpy.serialization import serialize_message  # noqa: E402
 
+from rock_geometry.camera import PinholeCamera  # noqa: E402
 from rock_msgs_py import contract as C  # noqa: E402
-from rock_msgs_py.camera import PinholeCamera  # noqa: E402
+from rock_msgs_py.camera_msgs import camera_to_info  # noqa: E402
 from rock_msgs_py.image import array_to_image  # noqa: E402
 from rock_msgs_py.pointcloud import map_cloud_to_msg  # noqa: E402
-from rock_msgs_py.pose import matrix_to_pose_cov_stamped, matrix_to_pose_stamped  # noqa: E402
+from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, matrix_to_pose_stamped  # noqa: E402
 
 CAM = PinholeCamera(160, 120, [[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]])
 T0 = 1_700_000_000_000_000_000
@@ -48,7 +49,7 @@ def write_bag(path, tracked: bool) -> None:
             w.write(
                 C.TOPIC_IMAGE, serialize_message(array_to_image(img, "rgb8", stamp=s, frame_id="camera_optical")), s
             )
-            w.write(C.TOPIC_CAMERA_INFO, serialize_message(CAM.to_camera_info(s)), s)
+            w.write(C.TOPIC_CAMERA_INFO, serialize_message(camera_to_info(CAM, s)), s)
             w.write(C.TOPIC_GT_POSE, serialize_message(matrix_to_pose_stamped(T, s, "slope")), s)
             if tracked and k != 3:  # frame 3: the tracker gave no pose
                 Tt = T.copy()
@@ -58,7 +59,7 @@ def write_bag(path, tracked: bool) -> None:
 
 
 def run_video(bag, out, **kw) -> int:
-    from rock_tracking import overlay_video
+    from rockar_tools import overlay_video
 
     p = argparse.ArgumentParser()
     overlay_video.add_arguments(p)

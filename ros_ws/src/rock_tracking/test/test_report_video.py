@@ -18,8 +18,8 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from rock_tracking.session_report import SessionAnalysis, write_report
 from rock_tracking.video import VideoError, VideoWriter, moov_before_mdat, video_codec
+from rockar_tools.session_report import SessionAnalysis, write_report
 
 REPO = Path(__file__).resolve().parents[4]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -74,7 +74,7 @@ def _analysis() -> SessionAnalysis:
 def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A report written with a bag's frames as its video and a figure from outside, then moved away."""
     from rock_msgs_py import contract as C
-    from rock_tracking.demo import video_from_bag
+    from rockar_tools.demo import video_from_bag
 
     base = tmp_path_factory.mktemp("report")
     elsewhere = base / "prepared" / "discontinuities"

@@ -12,7 +12,7 @@ from rock_msgs_py import rosenv
 
 rosenv.apply()
 
-from rock_tracking.cli import main  # noqa: E402
+from rockar_tools.cli import main  # noqa: E402
 
 
 def test_session_errors_name_the_fix(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -32,9 +32,9 @@ def test_site_and_session_end_to_end(tmp_path: Path) -> None:
     """A small site, a 3 s session: ground truth is the pose the frame was rendered at."""
     from rock_msgs_py import contract as C
     from rock_msgs_py.image import compressed_to_array
-    from rock_msgs_py.pose import pose_stamped_to_matrix, stamp_to_ns
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import load_site
+    from rock_msgs_py.pose_msgs import pose_stamped_to_matrix, stamp_to_ns
+    from rock_sim.site_io import load_site
+    from rock_susceptibility.template.render import SiteRenderer
     from rock_tracking.bag import decode, open_bag
 
     site_dir = tmp_path / "site"

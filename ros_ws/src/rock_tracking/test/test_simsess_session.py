@@ -16,13 +16,13 @@ from rock_msgs_py import rosenv
 
 rosenv.apply()
 
+from rock_geometry.camera import PinholeCamera  # noqa: E402
+from rock_geometry.errors import ConfigError  # noqa: E402
 from rock_msgs_py import contract as C  # noqa: E402
-from rock_msgs_py.camera import PinholeCamera  # noqa: E402
-from rock_msgs_py.errors import ConfigError  # noqa: E402
 from rock_msgs_py.image import compressed_to_array, image_to_array  # noqa: E402
-from rock_msgs_py.pose import pose_stamped_to_matrix, stamp_to_ns  # noqa: E402
+from rock_msgs_py.pose_msgs import pose_stamped_to_matrix, stamp_to_ns  # noqa: E402
+from rock_sim.session import SessionConfig, SyntheticSession, exposure_time_s, write_session_bag  # noqa: E402
 from rock_tracking.bag import decode, open_bag  # noqa: E402
-from rock_tracking.sim.session import SessionConfig, SyntheticSession, exposure_time_s, write_session_bag  # noqa: E402
 
 T_INIT = np.eye(4)
 T_INIT[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
@@ -162,8 +162,8 @@ def test_target_is_the_init_view_patch_and_stays_in_view_in_front() -> None:
 def test_other_camera_size_and_rate_keep_the_view() -> None:
     """`rockar sim session --size 1280x720 --fps 15`: intrinsics scale with the width, the image stays
     centred, and a world point seen at the site camera's centre is at the new camera's centre."""
-    from rock_tracking.sim.cli import parse_size
-    from rock_tracking.sim.session import resized_intrinsics
+    from rock_sim.cli import parse_size
+    from rock_sim.session import resized_intrinsics
 
     K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
     K2 = resized_intrinsics(K, (640, 480), (1280, 720))

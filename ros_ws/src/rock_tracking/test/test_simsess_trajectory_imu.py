@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rock_msgs_py.errors import ConfigError
-from rock_tracking.sim.imu import (
+from rock_geometry.errors import ConfigError
+from rock_sim.imu import (
     GRAVITY,
     ImuModel,
     ImuNoise,
@@ -15,7 +15,7 @@ from rock_tracking.sim.imu import (
     integrate_gyro,
     synthesize_imu,
 )
-from rock_tracking.sim.trajectory import Keyframe, make_trajectory, trajectory_from_keyframes
+from rock_sim.trajectory import Keyframe, make_trajectory, trajectory_from_keyframes
 
 # Camera 1.6 m above ground, 9 m south of a south-facing cliff, looking north, level:
 # optical x -> east, y (down) -> -z, z (forward) -> north.

@@ -15,8 +15,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
-from rock_msgs_py.errors import ConfigError
 from rock_msgs_py.node_base import to_qos
 from rock_tracking import tf_frames
 from rock_tracking.bag.msgdef import qos_to_yaml

@@ -8,11 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
+from rock_geometry.camera import PinholeCamera
 from rock_msgs_py import rosenv
-from rock_msgs_py.camera import PinholeCamera
-from rock_tracking.eval_tracker import Frame, evaluate_frames, reprojection_errors
+from rock_msgs_py.camera_msgs import camera_to_info
+from rock_sim.tracker_scene import BlockRenderer, block_scene, edge_contrast
 from rock_tracking.tracker import TrackerModel
-from rock_tracking.tracker.synthetic import BlockRenderer, block_scene, edge_contrast
+from rockar_tools.eval_tracker import Frame, evaluate_frames, reprojection_errors
 
 CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]))
 
@@ -67,9 +68,9 @@ def test_eval_cli_on_a_bag(tmp_path: Path) -> None:
 
     from rock_msgs_py import contract as C
     from rock_msgs_py.image import array_to_image
-    from rock_msgs_py.pose import matrix_to_pose_stamped
-    from rock_tracking import eval_tracker
+    from rock_msgs_py.pose_msgs import matrix_to_pose_stamped
     from rock_tracking.bag import BagWriter
+    from rockar_tools import eval_tracker
 
     sc = block_scene(2)
     ren = BlockRenderer(sc)
@@ -82,7 +83,7 @@ def test_eval_cli_on_a_bag(tmp_path: Path) -> None:
         for i, T in enumerate(_path(sc, 10)):
             s = 1_000_000_000 + i * 33_333_333
             rgb = np.repeat(ren.render(CAM, T, rng=rng)[:, :, None], 3, axis=2)  # colour frames (rgb8)
-            w.write(C.TOPIC_CAMERA_INFO, serialize_message(CAM.to_camera_info(s, C.FRAME_CAMERA)), s)
+            w.write(C.TOPIC_CAMERA_INFO, serialize_message(camera_to_info(CAM, s, C.FRAME_CAMERA)), s)
             w.write(C.TOPIC_IMAGE, serialize_message(array_to_image(rgb, "rgb8", s, C.FRAME_CAMERA)), s)
             w.write(C.TOPIC_GT_POSE, serialize_message(matrix_to_pose_stamped(T, s, C.FRAME_SLOPE)), s)
     keep = edge_contrast(sc) >= 15.0

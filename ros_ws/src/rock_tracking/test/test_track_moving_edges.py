@@ -175,7 +175,7 @@ def test_pyramid_camera_matches_pyrdown_pixel_centres(level: int, seed: int) -> 
     coordinate it came from, so interpolating it at the level camera's projection of a 3-D
     point must give the point's full-resolution u (v).
     """
-    from rock_msgs_py.camera import PinholeCamera
+    from rock_geometry.camera import PinholeCamera
     from rock_tracking.tracker.moving_edges import pyramid_camera
 
     rng = np.random.default_rng(seed)

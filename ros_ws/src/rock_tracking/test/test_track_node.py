@@ -16,12 +16,13 @@ import numpy as np
 import pytest
 
 from conftest import stop_with_output
+from rock_msgs_py.camera_msgs import camera_to_info
 
 pytestmark = pytest.mark.graph
 
 
 def _write_template(path: Path, sc, camera) -> None:
-    from rock_tracking.tracker.synthetic import edge_contrast
+    from rock_sim.tracker_scene import edge_contrast
 
     keep = edge_contrast(sc) >= 15.0
     doc = {
@@ -42,12 +43,12 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from sensor_msgs.msg import CameraInfo, Image
 
+    from rock_geometry.camera import PinholeCamera
     from rock_msgs_py import contract as C
-    from rock_msgs_py.camera import PinholeCamera
     from rock_msgs_py.image import array_to_image
     from rock_msgs_py.node_base import to_qos
-    from rock_msgs_py.pose import pose_cov_stamped_to_matrix, stamp_to_ns
-    from rock_tracking.tracker.synthetic import BlockRenderer, block_scene
+    from rock_msgs_py.pose_msgs import pose_cov_stamped_to_matrix, stamp_to_ns
+    from rock_sim.tracker_scene import BlockRenderer, block_scene
 
     cam = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]))
     sc = block_scene(0)
@@ -82,7 +83,7 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
         while time.monotonic() < deadline and len(got["pose"]) < 5:
             assert proc.poll() is None, stop_with_output(proc)
             stamp = 1_000_000_000 + k * 33_333_333
-            pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
+            pub_info.publish(camera_to_info(cam, stamp, C.FRAME_CAMERA))
             pub_img.publish(array_to_image(frames[k % 3], "mono8", stamp, C.FRAME_CAMERA))
             sent.append(stamp)
             k += 1
@@ -93,7 +94,7 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
         # a burst far faster than the tracker: it tracks the newest frame and reports the ones it dropped
         burst = [1_000_000_000 + (k + i) * 33_333_333 for i in range(8)]
         for stamp in burst:
-            pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
+            pub_info.publish(camera_to_info(cam, stamp, C.FRAME_CAMERA))
             pub_img.publish(array_to_image(frames[0], "mono8", stamp, C.FRAME_CAMERA))
         sent += burst
         t_end = time.monotonic() + 20
@@ -141,10 +142,10 @@ def test_node_exits_2_without_template(ros_process_env) -> None:
 _WARM_UP_PROBE = """
 import sys
 import numpy as np
-from rock_msgs_py.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera
 from rock_tracking.nodes.edge_tracker import _template_sketch
 from rock_tracking.tracker import EdgeTracker, robust
-from rock_tracking.tracker.synthetic import block_scene, edge_contrast
+from rock_sim.tracker_scene import block_scene, edge_contrast
 
 cam = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
 sc = block_scene(0)

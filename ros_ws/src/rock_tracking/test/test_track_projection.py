@@ -7,9 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import FormatVersionError
-from rock_msgs_py.pose import invert
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import FormatVersionError
+from rock_geometry.pose import invert
+from rock_sim.tracker_scene import block_scene, look_at_wall
 from rock_tracking.tracker.moving_edges import SiteState
 from rock_tracking.tracker.projection import (
     OcclusionTester,
@@ -19,7 +20,6 @@ from rock_tracking.tracker.projection import (
     load_tracker_model,
     sample_sites,
 )
-from rock_tracking.tracker.synthetic import block_scene, look_at_wall
 
 CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]))
 NAN3 = [np.nan] * 3

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import invert, se3_exp, so3_log
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import invert, se3_exp, so3_log
 from rock_tracking.tracker.robust import fit_pose, line_residuals, line_residuals_fast, tukey_weights
 
 
@@ -123,7 +123,7 @@ def test_compiled_kernel_matches_numpy_reference(seed: int) -> None:
 
 @pytest.mark.parametrize("seed", range(3))
 def test_fast_exp_matches_pose_module(seed: int) -> None:
-    from rock_msgs_py.pose import se3_exp as reference
+    from rock_geometry.pose import se3_exp as reference
     from rock_tracking.tracker.robust import se3_exp_fast
 
     xi = np.random.default_rng(seed).normal(0, [0.5, 0.5, 0.5, 0.8, 0.8, 0.8])
@@ -133,7 +133,7 @@ def test_fast_exp_matches_pose_module(seed: int) -> None:
 
 def _fit_reference(cam, T, P, Q, x, iters, sigma_min, lm=1e-3, stop_px=0.01, max_step=0.5):
     """Plain-Python IRLS Gauss-Newton (numpy reference residuals, validated se3_exp) as the oracle."""
-    from rock_msgs_py.pose import se3_exp
+    from rock_geometry.pose import se3_exp
 
     T = T.copy()
     for _ in range(iters):

@@ -12,15 +12,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import so3_exp
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import so3_exp
 from rock_tracking.tracker import EdgeTracker, TrackerConfig, TrackerState
 
 
 @pytest.fixture(scope="module")
 def site_scene():
     """The VIO bench's site (seed 7) with its Pro-SP template (ground-truth facets)."""
-    from rock_tracking.bench_vio import _site
+    from rockar_tools.bench_vio import _site
 
     site, ren, tpl = _site(7)
     w, h = site.camera_size

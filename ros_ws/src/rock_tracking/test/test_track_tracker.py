@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError, ConversionError
-from rock_msgs_py.pose import invert, so3_exp, so3_log
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError, ConversionError
+from rock_geometry.pose import invert, so3_exp, so3_log
+from rock_sim.tracker_scene import BlockRenderer, block_scene, edge_contrast, look_at_wall
 from rock_tracking.tracker import EdgeTracker, SiteState, TrackerConfig, TrackerState, pose_delta
-from rock_tracking.tracker.synthetic import BlockRenderer, block_scene, edge_contrast, look_at_wall
 
 CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
 

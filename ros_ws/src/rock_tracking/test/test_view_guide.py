@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rock_msgs_py.errors import RockARError
+from rock_geometry.errors import RockARError
 from rock_tracking.view.guide import ALIGNED, guide, guide_hint
 
 

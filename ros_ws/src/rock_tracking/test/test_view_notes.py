@@ -9,9 +9,9 @@ import json
 import numpy as np
 import pytest
 
-from rock_msgs_py.errors import FormatVersionError
-from rock_tracking.view import cli_notes
+from rock_geometry.errors import FormatVersionError
 from rock_tracking.view.notes import MAX_TEXT, NoteError, NoteStore, site_georef
+from rockar_tools import cli_notes
 
 # a UTM 33N survey: easting 500 000 m is the zone's central meridian (15° E); northing 4 982 950.40 m is
 # 45° N there (k0 = 0.9996 on the WGS84 ellipsoid).  The slope frame's origin keeps millimetres in float64.

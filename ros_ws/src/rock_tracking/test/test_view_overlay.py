@@ -24,9 +24,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # n
 from rclpy.parameter import Parameter  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from rock_msgs_py.camera import PinholeCamera  # noqa: E402
+from rock_geometry.camera import PinholeCamera  # noqa: E402
+from rock_msgs_py.camera_msgs import camera_to_info  # noqa: E402
 from rock_msgs_py.image import array_to_image, cdr_to_image, image_to_array  # noqa: E402
-from rock_msgs_py.pose import matrix_to_pose_cov_stamped, ns_to_stamp  # noqa: E402
+from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, ns_to_stamp  # noqa: E402
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped  # noqa: E402
 from rock_tracking.overlay.annotations import (  # noqa: E402
     GHOST_RGB,
@@ -113,7 +114,7 @@ def node(tmp_path):
     n.pub_jpeg.get_subscription_count = lambda: 0
     n.matcher.max_wait_ns = 10**12
     n.matcher.reorder_wait_ns = 10**12
-    n.on_camera_info(CAM.to_camera_info(STAMP))
+    n.on_camera_info(camera_to_info(CAM, STAMP))
     n.scene = scene
     try:
         yield n

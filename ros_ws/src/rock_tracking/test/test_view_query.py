@@ -18,8 +18,8 @@ from scipy.ndimage import maximum_filter, minimum_filter
 from scipy.optimize import linear_sum_assignment
 
 from conftest import REPO
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError, RockARError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError, RockARError
 
 SITE = REPO / "bags" / "site"
 pytestmark = pytest.mark.skipif(not (SITE / "ground_truth.json").is_file(), reason="bags/site is not committed")
@@ -55,8 +55,8 @@ def id_maps(sq, truth):
     """{gt set index: detected set id}, {gt (set, plane): detected plane index}."""
     import open3d as o3d
 
+    from rock_sim.site_io import load_site
     from rock_susceptibility.discontinuities.evaluate import match_sets
-    from rock_susceptibility.sim.site import load_site
 
     gt, face_facet = truth
     sets = match_sets(sq.set_orientations, [(s["dip_deg"], s["dip_direction_deg"]) for s in gt["joint_sets"]])
@@ -82,8 +82,8 @@ def id_maps(sq, truth):
 
 
 def test_tapped_pixels_give_the_matched_set_and_plane_and_the_distance(sq, truth, id_maps):
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import load_site
+    from rock_sim.site_io import load_site
+    from rock_susceptibility.template.render import SiteRenderer
 
     gt, face_facet = truth
     set_map, plane_map = id_maps

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
-from rock_msgs_py.pose import se3_exp, so3_exp
-from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
-from rock_tracking.sim.trajectory import make_trajectory
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
+from rock_geometry.pose import se3_exp, so3_exp
+from rock_sim.imu import ImuModel, sim_calibration, synthesize_imu
+from rock_sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, PoseArbiter, VioConfig, VioEstimate, VioFallback
 
 #: the simulated tablet's camera-IMU calibration, given explicitly (no production default)

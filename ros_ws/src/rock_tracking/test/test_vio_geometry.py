@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.pose import invert, se3_exp, so3_exp, so3_log
-from rock_tracking.sim.imu import ImuModel, ImuNoise, synthesize_imu
-from rock_tracking.sim.trajectory import make_trajectory
+from rock_geometry.pose import invert, se3_exp, so3_exp, so3_log
+from rock_sim.imu import ImuModel, ImuNoise, synthesize_imu
+from rock_sim.trajectory import make_trajectory
 from rock_tracking.vio.filter import PoseFilter
 from rock_tracking.vio.imu import ImuBuffer
 from rock_tracking.vio.landmarks import LandmarkMap, triangulate_midpoint

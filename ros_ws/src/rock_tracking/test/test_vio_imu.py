@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.errors import ConversionError
-from rock_msgs_py.pose import so3_exp, so3_log
+from rock_geometry.errors import ConversionError
+from rock_geometry.pose import so3_exp, so3_log
 from rock_tracking.vio.imu import ImuBuffer
 
 RATE = 200.0

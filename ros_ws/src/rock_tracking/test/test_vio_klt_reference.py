@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera
 from rock_tracking.vio.frontend import KltFrontEnd
 
 W, H = 320, 240

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from vio_support import small_look_away
 
-from rock_msgs_py.pose import so3_log
-from rock_tracking.sim.imu import sim_calibration
+from rock_geometry.pose import so3_log
+from rock_sim.imu import sim_calibration
 from rock_tracking.vio import VioConfig
 from rock_tracking.vio.metrics import segment_metrics, summarise
 from rock_tracking.vio.replay import OracleEdgeSource, replay

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import stop_with_output, thread_nices
+from rock_msgs_py.camera_msgs import camera_to_info
 
 pytestmark = pytest.mark.graph
 
@@ -29,11 +30,11 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import CameraInfo, Image, Imu
 
+    from rock_geometry.camera import PinholeCamera
     from rock_msgs_py import contract as C
-    from rock_msgs_py.camera import PinholeCamera
     from rock_msgs_py.image import array_to_image
     from rock_msgs_py.node_base import to_qos
-    from rock_msgs_py.pose import matrix_to_pose_cov_stamped, ns_to_stamp, pose_cov_stamped_to_matrix, stamp_to_ns
+    from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, ns_to_stamp, pose_cov_stamped_to_matrix, stamp_to_ns
     from rock_tracking.vio import VioConfig
 
     cam = PinholeCamera(160, 120, np.array([[130.0, 0, 79.5], [0, 130.0, 59.5], [0, 0, 1]]))
@@ -85,7 +86,7 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
                     a.x, a.y, a.z = (float(v) for v in f_rest)
                     pub_imu.publish(m)
                     t_imu += 5_000_000
-                pub_info.publish(cam.to_camera_info(stamp, C.FRAME_CAMERA))
+                pub_info.publish(camera_to_info(cam, stamp, C.FRAME_CAMERA))
                 pub_img.publish(array_to_image(img, "mono8", stamp, C.FRAME_CAMERA))
                 t_next = time.monotonic() + 0.01  # the edge tracker answers some ms after the frame
                 while time.monotonic() < t_next:

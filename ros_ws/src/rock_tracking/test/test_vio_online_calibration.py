@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import so3_log
-from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
-from rock_tracking.sim.trajectory import make_trajectory
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import so3_log
+from rock_sim.imu import ImuModel, sim_calibration, synthesize_imu
+from rock_sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback
 from rock_tracking.vio.calibration import nominal_T_camera_imu
 

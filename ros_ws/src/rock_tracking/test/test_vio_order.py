@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from vio_support import small_look_away
 
-from rock_tracking.sim.imu import sim_calibration
+from rock_sim.imu import sim_calibration
 from rock_tracking.vio import VioConfig, VioFallback
 from rock_tracking.vio.arbiter import EdgeObservation
 from rock_tracking.vio.replay import OracleEdgeSource, ReplayFrame, replay

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.errors import ConfigError
-from rock_msgs_py.pose import so3_exp
+from rock_geometry.errors import ConfigError
+from rock_geometry.pose import so3_exp
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.landmarks import LandmarkMap
 from rock_tracking.vio.pnp import solve_pnp

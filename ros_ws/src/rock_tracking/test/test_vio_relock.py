@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
-from rock_tracking.sim.trajectory import make_trajectory
+from rock_geometry.camera import PinholeCamera
+from rock_sim.imu import ImuModel, sim_calibration, synthesize_imu
+from rock_sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
 
 #: the simulated tablet's camera-IMU calibration, given explicitly (no production default)

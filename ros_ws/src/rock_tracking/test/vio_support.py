@@ -7,16 +7,16 @@ from typing import Any
 
 import numpy as np
 
-from rock_msgs_py.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.replay import ReplayFrame, render_session
 
 
 def small_look_away(seed: int) -> tuple[Any, list[ReplayFrame], SiteGeometry]:
     """(session, rendered frames, site geometry) of a look-away walk with trajectory / IMU seed ``seed``."""
-    from rock_susceptibility.sim.render import SiteRenderer
-    from rock_susceptibility.sim.site import default_spec, generate_site
-    from rock_tracking.sim.session import SessionConfig, SyntheticSession
+    from rock_sim.session import SessionConfig, SyntheticSession
+    from rock_sim.site import default_spec, generate_site
+    from rock_susceptibility.template.render import SiteRenderer
 
     site = generate_site(default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.1, texel_m=0.02,
                                       make_cloud=False))  # fmt: skip

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 from ..orientation import normal_to_dip_dipdir
 

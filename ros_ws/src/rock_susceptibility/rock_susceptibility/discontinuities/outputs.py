@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import FormatVersionError, RockARError
+from rock_geometry.errors import FormatVersionError, RockARError
 
 from ..cloud_io import write_ply
 from ..geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply

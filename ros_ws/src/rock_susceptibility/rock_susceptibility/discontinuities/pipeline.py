@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 from ..cloud_io import PointCloudData, require_surface, subsample_indices
 from .kde import BinnedPoles

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 from ..orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 from .kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere, find_peaks

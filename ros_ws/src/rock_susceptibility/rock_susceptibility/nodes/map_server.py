@@ -19,8 +19,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract
-from rock_msgs_py.errors import ConfigError
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pointcloud import map_cloud_to_msg
 from rock_susceptibility.kin_outputs import LAYER_FIELD, load_layers
@@ -103,7 +103,7 @@ class MapServerNode(RockNode):
         from geometry_msgs.msg import Point
         from visualization_msgs.msg import Marker
 
-        from rock_susceptibility.template.model import load_template, template_line_list
+        from rock_geometry.template import load_template, template_line_list
 
         pts = template_line_list(load_template(path))
         m = Marker()

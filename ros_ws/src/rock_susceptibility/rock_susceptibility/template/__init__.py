@@ -8,7 +8,7 @@ Modules: :mod:`.model` (``EdgeTemplate``, ``save_template`` / ``load_template``,
 :mod:`.pipeline` (``build`` / ``build_template``).  Only :mod:`.model` is imported here.
 """
 
-from rock_susceptibility.template.model import (
+from rock_geometry.template import (
     FORMAT_VERSION,
     EdgeTemplate,
     TemplateError,

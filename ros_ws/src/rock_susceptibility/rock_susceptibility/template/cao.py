@@ -36,8 +36,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from rock_geometry.template import EdgeTemplate, TemplateError, from_segments
 from rock_susceptibility.template.geometry import chain_edges
-from rock_susceptibility.template.model import EdgeTemplate, TemplateError, from_segments
 
 __all__ = [
     "CaoModel",
@@ -170,7 +170,7 @@ def read_cao(
         raise TemplateError(f"{src}: first line must be the format version 'V1', got {head!r}")
     version = int(m.group(1))
     if version not in (0, 1, 2):
-        from rock_msgs_py.errors import FormatVersionError
+        from rock_geometry.errors import FormatVersionError
 
         raise FormatVersionError(f"{src}: .cao format version V{version} is not supported (V1 expected)")
     # includes

@@ -1,7 +1,7 @@
 """The template build: TIR -> VGSI sweep -> chosen pose -> Pro-SP (or ALL / CENTER) -> template file + report.
 
 ``build(...)`` works on arrays; :func:`build_template` (also exported by
-``rock_susceptibility.cli_template``) takes file paths or loaded objects.
+``rockar_tools.cli_template``) takes file paths or loaded objects.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
+from rock_geometry.template import EdgeTemplate, TemplateError, camera_dict, save_template
 from rock_susceptibility.template.baselines import BaselineParams, extract_baseline
 from rock_susceptibility.template.geometry import MeshTopology, weld_vertices
-from rock_susceptibility.template.model import EdgeTemplate, TemplateError, camera_dict, save_template
 from rock_susceptibility.template.planes import (
     StructuralPlane,
     assign_faces,
@@ -112,7 +112,7 @@ def load_config(config: str | Path | dict | None) -> dict[str, Any]:
             doc = doc["template"]  # a section of a `rockar prepare all` config
     version = doc.get("format_version", 1)
     if version != 1:
-        from rock_msgs_py.errors import FormatVersionError
+        from rock_geometry.errors import FormatVersionError
 
         raise FormatVersionError(f"{src}: template config format_version {version!r} is not supported (expected 1)")
     unknown = set(doc) - set(DEFAULTS)
@@ -126,7 +126,7 @@ def _design_camera(cfg: dict[str, Any]) -> dict[str, Any]:
         from rock_msgs_py import rosenv
 
         rosenv.apply()
-        from rock_msgs_py.camera import PinholeCamera
+        from rock_geometry.camera import PinholeCamera
 
         cam = PinholeCamera.from_yaml(cfg["camera_yaml"])
         return camera_dict(cam.K, cam.width, cam.height, cam.D, cam.distortion_model)

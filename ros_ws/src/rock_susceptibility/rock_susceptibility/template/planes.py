@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.errors import FormatVersionError
-from rock_susceptibility.template.model import TemplateError
+from rock_geometry.errors import FormatVersionError
+from rock_geometry.template import TemplateError
 
 __all__ = [
     "StructuralPlane",

@@ -14,7 +14,7 @@ from rock_susceptibility.template.vgsi import compose_synthetic, set_colour
 from rock_susceptibility.template.views import MeshView, project_points
 
 if TYPE_CHECKING:
-    from rock_susceptibility.template.model import EdgeTemplate
+    from rock_geometry.template import EdgeTemplate
     from rock_susceptibility.template.pipeline import BuildResult
 
 __all__ = ["draw_template", "edge_gradient_support", "segment_gradient_support", "write_report"]

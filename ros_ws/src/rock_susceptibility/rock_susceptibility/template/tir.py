@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rock_geometry.template import TemplateError
 from rock_susceptibility.template.geometry import face_normals
-from rock_susceptibility.template.model import TemplateError
 from rock_susceptibility.template.views import horizontal_pose
 
 __all__ = ["TIR", "camera_path", "main_slope_plane", "tir_from_config", "tir_from_corners", "tir_from_slope"]

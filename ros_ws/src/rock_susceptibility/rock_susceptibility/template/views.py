@@ -4,7 +4,7 @@ Frames: ``T_slope_camera`` maps camera coordinates (OpenCV: x right, y down, z
 forward) into the slope frame (x east, y north, z up) [m].  Depth is z-depth [m]
 (inf where no surface), ``face_id`` is -1 where no surface.
 
-Rendering uses ``rock_susceptibility.sim.render.SiteRenderer`` (the field-data
+Rendering uses ``rock_susceptibility.template.render.SiteRenderer`` (the field-data
 renderer) when the mesh has a texture or vertex colours; otherwise, or when that
 module is missing, a flat Lambertian shading from an Open3D ray cast is used and
 ``ViewRender.shading`` says so.
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rock_geometry.template import TemplateError
 from rock_susceptibility.template.geometry import face_normals
-from rock_susceptibility.template.model import TemplateError
 
 __all__ = ["MeshView", "ViewRender", "horizontal_pose", "project_points"]
 
@@ -108,7 +108,7 @@ class MeshView:
         )
         if prefer_site_renderer and self.colour_source != "flat":
             try:
-                from rock_susceptibility.sim.render import SiteRenderer
+                from rock_susceptibility.template.render import SiteRenderer
 
                 uv_corners = None
                 if self.uv is not None:

@@ -14,7 +14,7 @@ Public API::
 
 Topic names are stored absolute (``/camera/image_raw``) like rosbag2;
 functions taking topic names accept relative ones too.  Everything raises
-:class:`BagError` (a :class:`rock_msgs_py.errors.RockARError`) naming the file
+:class:`BagError` (a :class:`rock_geometry.errors.RockARError`) naming the file
 and the problem.
 """
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from rock_msgs_py.errors import RockARError
+from rock_geometry.errors import RockARError
 
 
 class BagError(RockARError, ValueError):

@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from rock_msgs_py.threads import set_native_name
+from rock_geometry.threads import set_native_name
 
 from .errors import BagError
 from .reader import BagMessage, BagReader

@@ -15,8 +15,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from rock_geometry.threads import set_native_name
 from rock_msgs_py.contract import QosSpec
-from rock_msgs_py.threads import set_native_name
 
 from .writer import BagWriter, topic_key
 

@@ -24,8 +24,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
 
 __all__ = [
     "BoardDetector",

@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_tracking.vio.calibration import CameraImuCalibration
 
 __all__ = ["CameraImuResult", "estimate_camera_imu"]

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 __all__ = ["AllanResult", "allan_noise", "plot_allan"]
 

@@ -30,7 +30,7 @@ from foxglove.channels import (
 )
 from foxglove.websocket import ServerListener
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 SUBPROTOCOL = "foxglove.sdk.v1"  # foxglove-sdk 0.30 speaks this (the successor of foxglove.websocket.v1)
 CHANNEL_KINDS: dict[str, Any] = {

@@ -30,8 +30,8 @@ from foxglove.messages import (
 )
 from numpy.typing import ArrayLike, NDArray
 
-from rock_msgs_py.errors import ConversionError
-from rock_msgs_py.pose import check_rigid, matrix_to_quat, quat_to_matrix
+from rock_geometry.errors import ConversionError
+from rock_geometry.pose import check_rigid, matrix_to_quat, quat_to_matrix
 
 _NUMERIC = {
     np.dtype(np.uint8): PackedElementFieldNumericType.Uint8,

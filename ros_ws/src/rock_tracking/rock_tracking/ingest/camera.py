@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import ConfigError, RockARError
+from rock_geometry.errors import ConfigError, RockARError
 
 __all__ = [
     "IMAGE_SUFFIXES",

@@ -3,7 +3,7 @@
 Supported forms: ``file:///absolute/path.yaml`` and ``package://PKG/relative/path.yaml`` (PKG's share
 directory: the ament index, or the source directory of RockAR's editable packages); ``${NAME}`` in the
 URL is replaced by the camera name, as camera_info_manager does.  The file is the
-camera_calibration_parsers YAML (:meth:`rock_msgs_py.camera.PinholeCamera.to_yaml`).
+camera_calibration_parsers YAML (:meth:`rock_geometry.camera.PinholeCamera.to_yaml`).
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from urllib.parse import unquote, urlparse
 
 import yaml
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
 from rock_tracking.launch_yaml import LaunchYamlError, find_pkg_share
 
 

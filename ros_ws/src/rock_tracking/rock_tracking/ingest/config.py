@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
 
 from .camera import ImageFolderSource, V4l2CameraSource, VideoFileSource
 from .camera_info_url import resolve_camera_info_url
@@ -116,7 +116,7 @@ def build_sources(cfg: IngestConfig, base_ns: int) -> Sources:
     session: Any = None
     clock: Any = None
     if "synthetic" in (cfg.camera_source, cfg.imu_source):
-        from rock_tracking.sim.session import SessionConfig, SyntheticSession
+        from rock_sim.session import SessionConfig, SyntheticSession
 
         from .synthetic import SessionClock
 

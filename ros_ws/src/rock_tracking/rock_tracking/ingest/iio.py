@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import ConfigError, RockARError
+from rock_geometry.errors import ConfigError, RockARError
 
 __all__ = [
     "DEFAULT_IIO_ROOT",

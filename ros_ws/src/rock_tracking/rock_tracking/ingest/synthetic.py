@@ -1,6 +1,6 @@
 """Live synthetic camera + IMU sources for ``camera_imu_ingest`` — pure Python, no rclpy.
 
-Both play one :class:`~rock_tracking.sim.session.SyntheticSession` against a
+Both play one :class:`~rock_sim.session.SyntheticSession` against a
 shared :class:`SessionClock`, paced in real time (times a ``rate`` factor):
 at wall time ``w`` after the start, session time is ``(w − w0) · rate``.
 
@@ -23,10 +23,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
+from rock_sim.session import SyntheticSession
 from rock_tracking.ingest.camera import CameraFrame
 from rock_tracking.ingest.iio import ImuSample
-from rock_tracking.sim.session import SyntheticSession
 
 __all__ = ["SessionClock", "SyntheticCameraSource", "SyntheticImuSource"]
 

@@ -44,12 +44,12 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConversionError, RockARError
 from rock_msgs_py import contract as C
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import array_to_image, image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
-from rock_msgs_py.pose import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
+from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_tracking.tracker import PARAMETER_DOCS, EdgeTracker, TrackerConfig, TrackerState, load_tracker_model
 
 _LEVEL = {TrackerState.TRACKING: DiagnosticStatus.OK, TrackerState.WAITING_FOR_INIT: DiagnosticStatus.WARN,

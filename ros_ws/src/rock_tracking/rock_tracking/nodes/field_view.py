@@ -49,12 +49,12 @@ from sensor_msgs.msg import CameraInfo, CompressedImage
 from std_srvs.srv import SetBool, Trigger
 from visualization_msgs.msg import MarkerArray
 
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConversionError, RockARError
 from rock_msgs_py import contract as C
 from rock_msgs_py import rosenv
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node, to_qos
-from rock_msgs_py.pose import pose_to_matrix, stamp_to_ns
+from rock_msgs_py.pose_msgs import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
 from rock_tracking.view.notes import NOTES_FILE, PRESET_TAGS, NoteError, NoteStore
 from rock_tracking.view.protocol import LAYER_CHOICES, Control, ControlError, cdr_to_compressed
@@ -228,7 +228,7 @@ class FieldViewNode(RockNode):
             self._errors_local["template"] = f"template not found: {p}"
             return
         try:
-            from rock_susceptibility.template.model import load_template
+            from rock_geometry.template import load_template
 
             self._T_init = np.asarray(load_template(p).T_slope_camera_init, np.float64)
         except (RockARError, OSError, ValueError) as exc:

@@ -36,12 +36,12 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import CompressedImage, PointCloud2
 from visualization_msgs.msg import Marker
 
+from rock_geometry.errors import ConfigError, RockARError
 from rock_msgs_py import contract as C
-from rock_msgs_py.errors import ConfigError, RockARError
 from rock_msgs_py.image import array_to_compressed, image_to_array
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pointcloud import msg_to_map_cloud
-from rock_msgs_py.pose import pose_to_matrix, stamp_to_ns
+from rock_msgs_py.pose_msgs import pose_to_matrix, stamp_to_ns
 from rock_tracking.bag.msgdef import message_definition
 from rock_tracking.foxglove import FoxgloveBridge, TokenRelay, plan_binding
 from rock_tracking.foxglove import convert as fc

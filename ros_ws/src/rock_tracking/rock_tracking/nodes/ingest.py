@@ -38,13 +38,14 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, Imu
 from sensor_msgs.srv import SetCameraInfo
 
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError, ConversionError
+from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError, ConversionError
+from rock_msgs_py.camera_msgs import camera_to_info
 from rock_msgs_py.image import array_to_cdr
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
-from rock_msgs_py.pose import matrix_to_pose_stamped, ns_to_stamp
-from rock_msgs_py.threads import set_native_name
+from rock_msgs_py.pose_msgs import matrix_to_pose_stamped, ns_to_stamp
 from rock_tracking.ingest.camera import CameraFrame, MonotonicStamper
 from rock_tracking.ingest.camera_info_url import resolve_camera_info_url, save_calibration
 from rock_tracking.ingest.config import CAMERA_SOURCES, IMU_SOURCES, IngestConfig, build_sources
@@ -109,7 +110,7 @@ class CameraImuIngest(RockNode):
         self.imu = src.imu
         self.calib = src.calibration
         self.info_template: CameraInfo | None = (
-            self.calib.to_camera_info(None, self.camera_frame) if self.calib else None
+            camera_to_info(self.calib, None, self.camera_frame) if self.calib else None
         )
         # reliable keep-last (QOS_STREAM): the trackers' best-effort subscriptions match it, and the recorder
         # gets every frame repaired instead of losing one when it falls behind for a moment
@@ -252,7 +253,7 @@ class CameraImuIngest(RockNode):
             self.problem("set_camera_info_rejected", f"set_camera_info: {exc}")
             response.success, response.status_message = False, str(exc)
             return response
-        info = cam.to_camera_info(None, self.camera_frame)
+        info = camera_to_info(cam, None, self.camera_frame)
         self.calib, self.info_template = cam, info
         self.set_status("calibration", f"{target} (set_camera_info)")
         self.get_logger().info(f"set_camera_info: calibration saved to {path}")

@@ -59,22 +59,16 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import RockARError
+from rock_geometry.limits import MAX_IMAGE_SIDE, check_image_size
+from rock_geometry.template import load_template
 from rock_msgs_py import contract as C
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import RockARError
-from rock_msgs_py.image import (
-    MAX_IMAGE_SIDE,
-    array_to_cdr,
-    array_to_compressed,
-    check_image_size,
-    compressed_to_array,
-    image_to_array,
-)
+from rock_msgs_py.image import array_to_cdr, array_to_compressed, compressed_to_array, image_to_array
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.pointcloud import msg_to_map_cloud
-from rock_msgs_py.pose import stamp_to_ns
+from rock_msgs_py.pose_msgs import stamp_to_ns
 from rock_msgs_py.view_msgs import marker_array_to_notes, point_from_msg
-from rock_susceptibility.template.model import load_template
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
 from rock_tracking.overlay.annotations import Anchor, GuideGhost, PointLabeler, draw_anchors, draw_hint
 from rock_tracking.overlay.config import LAYER_NAMES, OCCLUSION_SOURCES
@@ -390,7 +384,7 @@ class OverlayRendererNode(RockNode):
         self._take_frame(msg.header, rgb, note, (int(hw[0]), int(hw[1])))
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
-        from rock_msgs_py.pose import pose_to_matrix
+        from rock_msgs_py.pose_msgs import pose_to_matrix
 
         self.count("poses_in")
         stamp = stamp_to_ns(msg.header.stamp)

@@ -42,9 +42,9 @@ from typing import Any
 from rclpy.duration import Duration
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from rock_geometry.threads import set_native_name
 from rock_msgs_py.contract import QOS_STREAM, QosSpec
 from rock_msgs_py.node_base import RockNode, run_node, set_thread_nice, to_qos
-from rock_msgs_py.threads import set_native_name
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.playback import (
     SPIN_WINDOW_RT_S,

@@ -60,13 +60,18 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConversionError, RockARError
+from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_nice, to_qos
-from rock_msgs_py.pose import matrix_to_odometry, matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
-from rock_msgs_py.threads import set_native_name
+from rock_msgs_py.pose_msgs import (
+    matrix_to_odometry,
+    matrix_to_pose_cov_stamped,
+    pose_cov_stamped_to_matrix,
+    stamp_to_ns,
+)
 from rock_tracking.vio import PARAMETER_DOCS, EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats

@@ -32,8 +32,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import invert
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import invert
 
 __all__ = ["Anchor", "GuideGhost", "PointLabeler", "draw_anchors", "draw_hint"]
 

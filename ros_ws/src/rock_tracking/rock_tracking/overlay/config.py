@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 #: Layers the renderer knows, in their default drawing order (first drawn first, later ones on top).
 LAYER_NAMES = ("joint_sets", "planar", "wedge", "toppling", "template_edges")

@@ -2,7 +2,7 @@
 
 Colours come from matplotlib (the same maps as the offline figures of
 ``rock_susceptibility.kin_outputs``); joint sets use its categorical palette
-:func:`rock_susceptibility.kin_outputs.set_colors` so J1..Jn look the same in the AR view and
+:func:`rock_geometry.colors.set_colors` so J1..Jn look the same in the AR view and
 in the reports.  The legend is rendered once per change into a small RGBA patch (OpenCV text)
 and alpha-composited onto every frame.
 """
@@ -59,7 +59,7 @@ def scalar_colors(values: ArrayLike, cmap: str, vmin: float, vmax: float, thresh
 
 def joint_set_colors(n: int) -> U8:
     """(n, 3) uint8 colours of joint sets J1..Jn (the palette of the offline figures)."""
-    from rock_susceptibility.kin_outputs import set_colors
+    from rock_geometry.colors import set_colors
 
     return np.asarray(set_colors(max(int(n), 1)), np.uint8)[: max(int(n), 0)]
 

@@ -31,9 +31,9 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import invert
-from rock_msgs_py.threads import set_native_name
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import invert
+from rock_geometry.threads import set_native_name
 from rock_tracking.overlay.config import LAYER_NAMES, OverlayConfig, OverlayError
 from rock_tracking.overlay.legend import (
     EDGE_RGB,
@@ -153,7 +153,7 @@ class OverlayRenderer:
     def set_camera(self, camera: PinholeCamera) -> None:
         """Use ``camera`` from now on (images must be camera.width x camera.height)."""
         if not isinstance(camera, PinholeCamera):
-            raise OverlayError(f"camera must be a rock_msgs_py.camera.PinholeCamera, got {type(camera).__name__}")
+            raise OverlayError(f"camera must be a rock_geometry.camera.PinholeCamera, got {type(camera).__name__}")
         self.camera = camera
         self._bounds_core = self._normalised_bounds(camera)
         self._rasters.clear()

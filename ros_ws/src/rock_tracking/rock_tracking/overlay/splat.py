@@ -6,7 +6,7 @@ against the camera frustum (planes through the camera centre and the normalised 
 bounds) so the splatting cost grows with the visible points, not with the map size.
 
 :func:`splat` projects the points of the visible chunks with the plumb_bob model of
-:class:`rock_msgs_py.camera.PinholeCamera` (the same formula, fused with the pose) and
+:class:`rock_geometry.camera.PinholeCamera` (the same formula, fused with the pose) and
 rasterises each as a square of side ``size_m * fx / Z`` pixels (clamped), keeping per
 pixel the nearest fragment (z-buffer).  Fragments are depth sprites: a fragment at pixel
 distance ``d`` from the splat centre has depth ``Z + rw * d^2 / r^2`` (``r`` the splat radius
@@ -277,7 +277,7 @@ def _blend_kernel(out, ibuf, rgb, a256, rows, cols):  # type: ignore[no-untyped-
 def upsample_map(n_out: int, n_in: int) -> I64:
     """Nearest-neighbour index map from ``n_out`` output pixels to ``n_in`` raster pixels along one axis:
     output pixel ``k`` takes the raster pixel whose area contains its centre, ``floor((k + 0.5) n_in / n_out)``
-    (the pixel-centre convention of :meth:`rock_msgs_py.camera.PinholeCamera.scaled`)."""
+    (the pixel-centre convention of :meth:`rock_geometry.camera.PinholeCamera.scaled`)."""
     k = np.floor((np.arange(n_out) + 0.5) * (n_in / n_out)).astype(np.int64)
     return np.clip(k, 0, n_in - 1)
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 #: (description with units, (min, max) or choices) per parameter; the node declares these.
 PARAMETER_DOCS: dict[str, tuple[str, Any]] = {

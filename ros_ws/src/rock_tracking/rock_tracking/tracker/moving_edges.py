@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]

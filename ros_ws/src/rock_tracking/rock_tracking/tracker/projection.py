@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError, FormatVersionError, RockARError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError, FormatVersionError, RockARError
 
 F64 = NDArray[np.float64]
 
@@ -107,7 +107,7 @@ class TrackerModel:
 
     @classmethod
     def from_template(cls, template: Any, source: str | None = None) -> TrackerModel:
-        """Adapt an ``EdgeTemplate`` (rock_susceptibility.template.model) or a template dict.
+        """Adapt an ``EdgeTemplate`` (rock_geometry.template) or a template dict.
 
         Reads ``segments``, ``face_normals``, ``plane_ids``, ``T_slope_camera_init``,
         ``camera``, ``patches`` (``{"vertices", "faces"}`` or an object with those
@@ -156,13 +156,13 @@ class TrackerModel:
 def load_tracker_model(path: str | Path) -> TrackerModel:
     """Load a ``template.json`` for the tracker.
 
-    Uses ``rock_susceptibility.template.model.load_template`` when that module is
+    Uses ``rock_geometry.template.load_template`` when that module is
     installed; otherwise reads format_version 1 (docs/ARCHITECTURE.md) directly.
     Raises :class:`FormatVersionError` / :class:`TemplateError` naming the file.
     """
     p = Path(path)
     try:
-        from rock_susceptibility.template.model import load_template  # type: ignore[import-not-found]
+        from rock_geometry.template import load_template  # type: ignore[import-not-found]
     except ImportError:
         load_template = None  # type: ignore[assignment]
     if load_template is not None:

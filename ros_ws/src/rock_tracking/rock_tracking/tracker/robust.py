@@ -21,7 +21,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera
 
 F64 = NDArray[np.float64]
 
@@ -30,7 +30,7 @@ MAD_TO_SIGMA = 1.4826
 
 
 def se3_exp_fast(xi: F64) -> F64:
-    """``rock_msgs_py.pose.se3_exp`` without input validation (inner loop; tested against it)."""
+    """``rock_geometry.pose.se3_exp`` without input validation (inner loop; tested against it)."""
     v, w = xi[:3], xi[3:]
     th2 = float(w @ w)
     K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])

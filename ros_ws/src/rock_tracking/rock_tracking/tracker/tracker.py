@@ -29,9 +29,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError, ConversionError
-from rock_msgs_py.pose import invert, so3_log
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError, ConversionError
+from rock_geometry.pose import invert, so3_log
 from rock_tracking.tracker.config import TrackerConfig
 from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, pyramid_camera, search_edges
 from rock_tracking.tracker.projection import (

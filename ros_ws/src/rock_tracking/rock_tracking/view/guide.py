@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from rock_msgs_py.errors import RockARError
+from rock_geometry.errors import RockARError
 
 __all__ = ["ALIGNED", "GuideHint", "guide", "guide_hint"]
 

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rock_msgs_py.errors import ConfigError, FormatVersionError, RockARError
+from rock_geometry.errors import ConfigError, FormatVersionError, RockARError
 
 __all__ = [
     "FORMAT_VERSION",

@@ -23,7 +23,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Any
 
-from rock_msgs_py.errors import RockARError
+from rock_geometry.errors import RockARError
 from rock_tracking.view.notes import MAX_TEXT as MAX_NOTE_CHARS
 from rock_tracking.view.notes import PRESET_TAGS as NOTE_TAGS
 
@@ -192,8 +192,8 @@ class CompressedView:
 def cdr_to_compressed(buf: bytes | bytearray | memoryview, topic: str = "") -> CompressedView:
     """Serialized ``sensor_msgs/CompressedImage`` (XCDR1, as rmw_fastrtps writes it) -> :class:`CompressedView`.
 
-    Raises :class:`rock_msgs_py.errors.ConversionError` naming ``topic`` for truncated or malformed bytes."""
-    from rock_msgs_py.errors import ConversionError
+    Raises :class:`rock_geometry.errors.ConversionError` naming ``topic`` for truncated or malformed bytes."""
+    from rock_geometry.errors import ConversionError
 
     where = f"{topic}: " if topic else ""
     mv = memoryview(buf).cast("B")

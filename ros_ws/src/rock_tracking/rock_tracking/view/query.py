@@ -5,7 +5,7 @@
 :func:`rock_susceptibility.kin_outputs.load_layers`, and the site mesh named in
 ``template/template.json``, or given explicitly).  ``SiteQuery.query(T_slope_camera, camera, u, v)``:
 
-1. undistorts the pixel (u, v) [px] with the camera model (:class:`rock_msgs_py.camera.PinholeCamera`)
+1. undistorts the pixel (u, v) [px] with the camera model (:class:`rock_geometry.camera.PinholeCamera`)
    and casts its ray from the camera centre into the site mesh (Open3D ``RaycastingScene`` through
    :class:`rock_tracking.vio.geometry.SiteGeometry`): the first hit is the point in the ``slope`` frame,
    its distance along the ray is the answer's ``distance_m``;
@@ -33,8 +33,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.errors import ConfigError, RockARError
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError, RockARError
 
 __all__ = ["MECHANISMS", "QueryResult", "SiteQuery", "find_site_files"]
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from rock_geometry.pose import invert, so3_log
 from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO
-from rock_msgs_py.pose import invert, so3_log
 
 __all__ = ["ArbiterOutput", "EdgeObservation", "PoseArbiter", "VioEstimate", "pose_is_valid"]
 

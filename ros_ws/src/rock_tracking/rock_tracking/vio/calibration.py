@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 __all__ = [
     "DEFAULT_MOUNTING",

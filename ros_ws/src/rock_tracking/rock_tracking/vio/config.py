@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_tracking.vio.calibration import (
     DEFAULT_MOUNTING,
     CameraImuCalibration,

@@ -25,8 +25,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import so3_log
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import so3_log
 from rock_tracking.vio.arbiter import VioEstimate
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.filter import PoseFilter

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.pose import hat, invert, so3_exp, so3_log
+from rock_geometry.pose import hat, invert, so3_exp, so3_log
 
 __all__ = ["PoseFilter"]
 

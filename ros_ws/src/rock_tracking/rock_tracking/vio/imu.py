@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.errors import ConversionError
-from rock_msgs_py.pose import so3_exp, so3_log
+from rock_geometry.errors import ConversionError
+from rock_geometry.pose import so3_exp, so3_log
 
 __all__ = ["MAX_ACCEL_M_S2", "MAX_GYRO_RAD_S", "GyroBiasEstimator", "ImuBuffer", "ImuInterval", "imu_sample_ok"]
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from rock_msgs_py.pose import so3_log
+from rock_geometry.pose import so3_log
 from rock_tracking.vio.replay import FrameRecord
 
 __all__ = ["segment_metrics", "summarise"]

@@ -44,9 +44,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import invert, so3_exp, so3_log
 from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO
-from rock_msgs_py.pose import invert, so3_exp, so3_log
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
@@ -105,7 +105,7 @@ def _rotate_cov(cov6: F64, R: F64) -> F64:
 
 def _mahalanobis2(T_a: F64, T_b: F64, cov6: F64) -> float:
     """Squared Mahalanobis distance between two poses with a (position, rotation) covariance (ROS order)."""
-    from rock_msgs_py.pose import so3_log
+    from rock_geometry.pose import so3_log
 
     z = np.concatenate([T_a[:3, 3] - T_b[:3, 3], so3_log(T_a[:3, :3] @ T_b[:3, :3].T)])
     try:

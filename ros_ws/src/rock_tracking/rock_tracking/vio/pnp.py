@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.pose import invert, so3_exp, so3_log
+from rock_geometry.pose import invert, so3_exp, so3_log
 
 __all__ = ["PnpResult", "solve_pnp"]
 

@@ -17,8 +17,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import so3_exp
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import so3_exp
 from rock_tracking.vio.arbiter import EdgeObservation
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.pipeline import VioFallback
@@ -126,7 +126,7 @@ def add_imu_noise(stamps_ns: NDArray[np.int64], gyro: F64, accel: F64, noise: di
                   seed: int = 0) -> tuple[F64, F64]:  # fmt: skip
     """Raise the IMU noise of recorded samples to ``factor`` × the recorded model.
 
-    ``noise``: the recorded densities (``rock_tracking.sim.imu.ImuNoise`` field names); independent
+    ``noise``: the recorded densities (``rock_sim.imu.ImuNoise`` field names); independent
     white noise, bias random walk and initial bias with ``sqrt(factor² − 1)`` × those densities
     are added, so the total is ``factor`` × the original (variances add).
     """
@@ -192,7 +192,7 @@ def replay(camera: PinholeCamera, frames: Iterable[ReplayFrame], imu_stamps_ns: 
 
 def render_session(session: Any, *, until_s: float | None = None, progress: bool = False,
                    desc: str = "render") -> list[ReplayFrame]:  # fmt: skip
-    """Render a :class:`~rock_tracking.sim.session.SyntheticSession` (up to ``until_s`` [s]) into frames
+    """Render a :class:`~rock_sim.session.SyntheticSession` (up to ``until_s`` [s]) into frames
     with ground truth and the target-in-view flag (>= half of the init view's target in the image)."""
     from tqdm import tqdm
 

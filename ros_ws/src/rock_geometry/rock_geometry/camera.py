@@ -1,0 +1,574 @@
+"""Pinhole camera with OpenCV ``plumb_bob`` distortion and calibration YAML (CameraInfo: rock_msgs_py.camera_msgs).
+
+Frames and units
+----------------
+Points are in the ``camera_optical`` frame (z forward, x right, y down) [m].  Pixel
+coordinates ``(u, v)`` follow OpenCV / ROS: u to the right, v down, the *centre* of the
+top-left pixel is (0, 0).  ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` [px].
+
+Distortion ``plumb_bob`` (OpenCV's 5-coefficient model, D = (k1, k2, p1, p2, k3)), on the
+normalised coordinates ``x = X/Z, y = Y/Z``, ``r^2 = x^2 + y^2``::
+
+    radial = 1 + k1 r^2 + k2 r^4 + k3 r^6
+    xd = x radial + 2 p1 x y + p2 (r^2 + 2 x^2)
+    yd = y radial + p1 (r^2 + 2 y^2) + 2 p2 x y
+    u = fx xd + s yd + cx,   v = fy yd + cy
+
+Points behind the camera
+------------------------
+:meth:`PinholeCamera.project` returns **NaN** for the rows of points with ``Z <= min_depth``
+(default 1e-6 m) — they have no image.  Use ``np.isfinite(uv[:, 0])`` as the validity
+mask, and :meth:`PinholeCamera.in_image` to also test the image bounds.
+:meth:`PinholeCamera.project_with_jacobian` does the same for ``uv`` and ``J``.
+
+YAML
+----
+:meth:`PinholeCamera.from_yaml` / :meth:`PinholeCamera.to_yaml` use the
+``camera_calibration_parsers`` layout (``image_width``, ``image_height``, ``camera_name``,
+``camera_matrix{rows, cols, data}``, ``distortion_model``, ``distortion_coefficients``,
+``rectification_matrix``, ``projection_matrix``), i.e. the files written by the ROS
+``camera_calibration`` tool and read by ``camera_info_manager``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numba
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+from rock_geometry.errors import ConfigError, ConversionError
+from rock_geometry.limits import check_image_size
+
+__all__ = ["CameraInfoLike", "PinholeCamera", "SUPPORTED_MODELS"]
+
+SUPPORTED_MODELS = ("plumb_bob",)
+F64 = NDArray[np.float64]
+
+
+class _RoiLike(Protocol):
+    x_offset: int
+    y_offset: int
+    width: int
+    height: int
+
+
+class CameraInfoLike(Protocol):
+    """The fields of ``sensor_msgs/CameraInfo`` that :meth:`PinholeCamera.from_camera_info` reads."""
+
+    width: int
+    height: int
+    distortion_model: str
+    d: Any
+    k: Any
+    r: Any
+    p: Any
+    binning_x: int
+    binning_y: int
+    roi: _RoiLike
+
+
+def _as_points_f(points: ArrayLike, dim: int, name: str) -> NDArray[np.floating[Any]]:
+    """Like :func:`_as_points` but keeps float32 input as is (the numba kernels take both)."""
+    P = np.asarray(points)
+    if P.dtype not in (np.float32, np.float64):
+        P = P.astype(np.float64)
+    if P.ndim == 1 and P.shape[0] == dim:
+        P = P[None, :]
+    if P.ndim != 2 or P.shape[1] != dim:
+        raise ConversionError(f"{name} must have shape (N, {dim}), got {np.shape(points)}")
+    return P
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_kernel(P, R, t, K, D, min_depth, out):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """out[i] = pixel of R @ P[i] + t (NaN if its Z <= min_depth); plumb_bob distortion."""
+    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
+    for i in range(P.shape[0]):
+        px, py, pz = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
+        X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+        Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+        Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+        if not Z > min_depth:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan
+            continue
+        x = X / Z
+        y = Y / Z
+        x2, y2, xy = x * x, y * y, x * y
+        r2 = x2 + y2
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+        yd = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+        out[i, 0] = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        out[i, 1] = K[1, 1] * yd + K[1, 2]
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_jac_kernel(P, K, D, min_depth, uv, J):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """uv[i] = pixel of P[i]; J[i] = d(u, v) / d(X, Y, Z) (2x3), NaN if Z <= min_depth."""
+    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    for i in range(P.shape[0]):
+        X, Y, Z = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
+        if not Z > min_depth:
+            uv[i, :] = np.nan
+            J[i, :, :] = np.nan
+            continue
+        iz = 1.0 / Z
+        x = X * iz
+        y = Y * iz
+        x2, y2, xy = x * x, y * y, x * y
+        r2 = x2 + y2
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+        yd = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+        uv[i, 0] = fx * xd + s * yd + cx
+        uv[i, 1] = fy * yd + cy
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d rad / d r2
+        a00 = rad + 2.0 * x2 * dr + 2.0 * p1 * y + 6.0 * p2 * x  # d xd / dx
+        a01 = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y  # d xd / dy = d yd / dx
+        a11 = rad + 2.0 * y2 * dr + 6.0 * p1 * y + 2.0 * p2 * x  # d yd / dy
+        # d(u, v)/d(x, y) = [[fx, s], [0, fy]] @ [[a00, a01], [a01, a11]]
+        b00 = fx * a00 + s * a01
+        b01 = fx * a01 + s * a11
+        b10 = fy * a01
+        b11 = fy * a11
+        # d(x, y)/d(X, Y, Z) = [[iz, 0, -x iz], [0, iz, -y iz]]
+        J[i, 0, 0] = b00 * iz
+        J[i, 0, 1] = b01 * iz
+        J[i, 0, 2] = -(b00 * x + b01 * y) * iz
+        J[i, 1, 0] = b10 * iz
+        J[i, 1, 1] = b11 * iz
+        J[i, 1, 2] = -(b10 * x + b11 * y) * iz
+
+
+@numba.njit(cache=True, nogil=True)
+def _undistort_kernel(Q, D, iterations, tol, out):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """Per point Gauss-Newton on distort(x, y) = Q[i] from (x, y) = Q[i]; NaN where it does not converge."""
+    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
+    for i in range(Q.shape[0]):
+        qx, qy = Q[i, 0], Q[i, 1]
+        x, y = qx, qy
+        rx = ry = np.inf
+        for _ in range(iterations):
+            x2, y2, xy = x * x, y * y, x * y
+            r2 = x2 + y2
+            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            rx = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - qx
+            ry = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - qy
+            dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+            a00 = rad + 2.0 * x2 * dr + 2.0 * p1 * y + 6.0 * p2 * x
+            a01 = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
+            a11 = rad + 2.0 * y2 * dr + 6.0 * p1 * y + 2.0 * p2 * x
+            det = a00 * a11 - a01 * a01
+            if det == 0.0 or not np.isfinite(det):
+                break
+            dx = (a11 * rx - a01 * ry) / det
+            dy = (-a01 * rx + a00 * ry) / det
+            x -= dx
+            y -= dy
+            if abs(dx) <= tol and abs(dy) <= tol:
+                break
+        # final residual check: a point outside the invertible field does not converge
+        x2, y2, xy = x * x, y * y, x * y
+        r2 = x2 + y2
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        rx = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - qx
+        ry = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - qy
+        if abs(rx) < 1e-9 and abs(ry) < 1e-9:
+            out[i, 0] = x
+            out[i, 1] = y
+        else:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan
+
+
+def _as_points(points: ArrayLike, dim: int, name: str) -> F64:
+    P = np.asarray(points, dtype=np.float64)
+    if P.ndim == 1 and P.shape[0] == dim:
+        P = P[None, :]
+    if P.ndim != 2 or P.shape[1] != dim:
+        raise ConversionError(f"{name} must have shape (N, {dim}), got {np.shape(points)}")
+    return P
+
+
+@dataclass(eq=False)
+class PinholeCamera:
+    """A calibrated pinhole camera (image size [px], K [px], plumb_bob D).
+
+    ``R`` (3x3 rectification) and ``P`` (3x4 projection) are kept only to round-trip
+    CameraInfo / YAML; the model itself projects raw (distorted) pixels with K and D.
+    """
+
+    width: int
+    height: int
+    K: F64
+    D: F64 = field(default_factory=lambda: np.zeros(5))
+    distortion_model: str = "plumb_bob"
+    camera_name: str = "camera"
+    R: F64 | None = None
+    P: F64 | None = None
+    min_depth: float = 1e-6
+
+    def __post_init__(self) -> None:
+        try:
+            self.width, self.height = int(self.width), int(self.height)
+        except (TypeError, ValueError) as exc:
+            raise ConversionError(f"camera size must be integers, got {self.width!r} x {self.height!r}") from exc
+        if self.width <= 0 or self.height <= 0:
+            raise ConversionError(f"camera size must be positive, got {self.width} x {self.height}")
+        K = np.asarray(self.K, dtype=np.float64)
+        if K.size != 9:
+            raise ConversionError(f"camera matrix K must be 3x3, got shape {K.shape}")
+        K = K.reshape(3, 3).copy()
+        if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] or K[2, 0] or K[2, 1] or K[2, 2] != 1:
+            raise ConversionError(
+                f"camera matrix K must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got\n{K}"
+            )
+        self.K = K
+        model = self.distortion_model or "plumb_bob"
+        if model not in SUPPORTED_MODELS:
+            raise ConversionError(
+                f"distortion model {model!r} is not supported (supported: {', '.join(SUPPORTED_MODELS)}); "
+                "recalibrate with the plumb_bob model"
+            )
+        self.distortion_model = model
+        D = np.asarray(self.D, dtype=np.float64).reshape(-1)
+        if D.size > 5 and np.any(D[5:] != 0):
+            raise ConversionError(f"plumb_bob takes at most 5 coefficients (k1, k2, p1, p2, k3), got {D.tolist()}")
+        if not np.all(np.isfinite(D)):
+            raise ConversionError(f"distortion coefficients contain NaN / inf: {D.tolist()}")
+        self.D = np.concatenate([D[:5], np.zeros(5 - min(D.size, 5))])
+        if self.R is not None:
+            R = np.asarray(self.R, dtype=np.float64)
+            if R.size != 9:
+                raise ConversionError(f"rectification matrix R must be 3x3, got shape {R.shape}")
+            self.R = R.reshape(3, 3).copy()
+        if self.P is not None:
+            Pm = np.asarray(self.P, dtype=np.float64)
+            if Pm.size != 12:
+                raise ConversionError(f"projection matrix P must be 3x4, got shape {Pm.shape}")
+            self.P = Pm.reshape(3, 4).copy()
+
+    def __eq__(self, other: object) -> bool:
+        """Same size, model, K, D, R and P (exact)."""
+        if not isinstance(other, PinholeCamera):
+            return NotImplemented
+        return (
+            (self.width, self.height, self.distortion_model) == (other.width, other.height, other.distortion_model)
+            and np.array_equal(self.K, other.K)
+            and np.array_equal(self.D, other.D)
+            and np.array_equal(self.rectification, other.rectification)
+            and np.array_equal(self.projection, other.projection)
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # mutable
+
+    # --- intrinsics ------------------------------------------------------------
+    @property
+    def fx(self) -> float:
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.K[1, 1])
+
+    @property
+    def cx(self) -> float:
+        return float(self.K[0, 2])
+
+    @property
+    def cy(self) -> float:
+        return float(self.K[1, 2])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) [px]."""
+        return self.width, self.height
+
+    @property
+    def rectification(self) -> F64:
+        return np.eye(3) if self.R is None else self.R
+
+    @property
+    def projection(self) -> F64:
+        """P (3x4); defaults to [K | 0] for an unrectified monocular camera."""
+        if self.P is not None:
+            return self.P
+        return np.hstack([self.K, np.zeros((3, 1))])
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.D != 0))
+
+    # --- distortion in normalised coordinates ------------------------------------
+    def distort_normalized(self, xy: ArrayLike) -> F64:
+        """Undistorted normalised coordinates ``(N, 2)`` (x/z, y/z) -> distorted normalised ``(N, 2)``."""
+        P = _as_points(xy, 2, "normalised points")
+        k1, k2, p1, p2, k3 = self.D
+        x, y = P[:, 0], P[:, 1]
+        x2, y2, xy_ = x * x, y * y, x * y
+        r2 = x2 + y2
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * xy_ + p2 * (r2 + 2.0 * x2)
+        yd = y * radial + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy_
+        return np.stack([xd, yd], axis=-1)
+
+    def _to_pixels(self, xyd: F64) -> F64:
+        K = self.K
+        u = K[0, 0] * xyd[:, 0] + K[0, 1] * xyd[:, 1] + K[0, 2]
+        v = K[1, 1] * xyd[:, 1] + K[1, 2]
+        return np.stack([u, v], axis=-1)
+
+    def _from_pixels(self, px: F64) -> F64:
+        K = self.K
+        yd = (px[:, 1] - K[1, 2]) / K[1, 1]
+        xd = (px[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+        return np.stack([xd, yd], axis=-1)
+
+    def undistort_normalized(self, xyd: ArrayLike, iterations: int = 20, tol: float = 1e-12) -> F64:
+        """Distorted normalised ``(N, 2)`` -> undistorted normalised ``(N, 2)`` (inverse of distort_normalized).
+
+        Gauss-Newton on ``distort(x) = xd`` started at ``x = xd``, ``iterations`` at most,
+        stopping when every update is below ``tol``.  Converges to the same point as
+        ``cv2.undistortPoints`` run to convergence (OpenCV's default is 5 fixed-point
+        steps, which is less accurate for strong distortion).  Points where the model does
+        not invert (outside the calibrated field) come back as NaN.
+        """
+        Q = _as_points(xyd, 2, "distorted normalised points")
+        if not self.has_distortion:
+            return Q.copy()
+        out = np.empty_like(Q)
+        _undistort_kernel(np.ascontiguousarray(Q), self.D, int(iterations), float(tol), out)
+        return out
+
+    # --- projection ------------------------------------------------------------------
+    def project(self, points_cam: ArrayLike) -> F64:
+        """Points ``(N, 3)`` in camera_optical [m] -> distorted pixels (N, 2) [px]; NaN where Z <= min_depth.
+
+        float32 or float64 input; float64 output.  Compiled (numba): ~15 ms per 1 M points.
+        """
+        P = _as_points_f(points_cam, 3, "points_cam")
+        out = np.empty((P.shape[0], 2))
+        _project_kernel(P, np.eye(3), np.zeros(3), self.K, self.D, float(self.min_depth), out)
+        return out
+
+    def project_world(self, points_world: ArrayLike, T_camera_world: ArrayLike) -> F64:
+        """Points ``(N, 3)`` in the world (e.g. slope) frame -> pixels ``(N, 2)`` (NaN behind the camera).
+
+        ``T_camera_world`` (4x4) maps world coordinates into the camera frame, i.e. it is
+        ``invert(T_world_camera)``.  The transform is fused into the projection (no (N, 3)
+        temporary).
+        """
+        P = _as_points_f(points_world, 3, "points_world")
+        T = np.asarray(T_camera_world, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ConversionError(f"T_camera_world must be a finite 4x4 transform, got shape {T.shape}:\n{T}")
+        out = np.empty((P.shape[0], 2))
+        _project_kernel(
+            P, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), self.K, self.D, self.min_depth, out
+        )
+        return out
+
+    def project_with_jacobian(self, points_cam: ArrayLike) -> tuple[F64, F64]:
+        """Pixels ``uv (N, 2)`` and ``J (N, 2, 3)`` = d(u, v) / d(X, Y, Z) of the camera-frame point.
+
+        Includes the distortion.  Rows with Z <= min_depth are NaN in both.  For the
+        derivative w.r.t. a pose increment chain this with d(point)/d(xi).
+        """
+        P = _as_points_f(points_cam, 3, "points_cam")
+        uv = np.empty((P.shape[0], 2))
+        J = np.empty((P.shape[0], 2, 3))
+        _project_jac_kernel(P, self.K, self.D, float(self.min_depth), uv, J)
+        return uv, J
+
+    def unproject(self, px: ArrayLike, depth: ArrayLike) -> F64:
+        """Distorted pixels ``(N, 2)`` + z-depth [m] (scalar or (N,)) -> camera-frame points ``(N, 3)``.
+
+        ``depth`` is the Z coordinate (as in depth images), not the range along the ray.
+        """
+        xy = self.undistort_points(px)
+        d = np.broadcast_to(np.asarray(depth, dtype=np.float64), (xy.shape[0],))
+        return np.stack([xy[:, 0] * d, xy[:, 1] * d, d], axis=-1)
+
+    def undistort_points(self, px: ArrayLike, to_pixels: bool = False) -> F64:
+        """Distorted pixels ``(N, 2)`` -> undistorted **normalised** coordinates (x/z, y/z) ``(N, 2)``.
+
+        With ``to_pixels=True`` the result is in pixels of the ideal (distortion-free)
+        camera with the same K, like ``cv2.undistortPoints(px, K, D, P=K)``.
+        """
+        Q = _as_points(px, 2, "pixels")
+        xy = self.undistort_normalized(self._from_pixels(Q))
+        return self._to_pixels(xy) if to_pixels else xy
+
+    def in_image(self, uv: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
+        """Mask of pixels inside the image, ``margin`` [px] away from the border; False for NaN rows."""
+        U = _as_points(uv, 2, "uv")
+        with np.errstate(invalid="ignore"):
+            return (
+                (U[:, 0] >= -0.5 + margin)
+                & (U[:, 0] <= self.width - 0.5 - margin)
+                & (U[:, 1] >= -0.5 + margin)
+                & (U[:, 1] <= self.height - 0.5 - margin)
+            )
+
+    # --- pyramids ---------------------------------------------------------------------
+    def scaled(self, factor: float) -> PinholeCamera:
+        """The same camera for an image resized by ``factor`` (area / bilinear resize, binning, rendering).
+
+        Pixel centres are kept consistent for a resize that maps the image *area* (``cv2.resize``,
+        sensor binning, rendering at the new size): ``c' = (c + 0.5) * factor - 0.5``; focal
+        lengths and skew scale by ``factor``; size is ``floor(size * factor + 0.5)`` (what pyrDown
+        gives for odd sizes); D is unchanged (it acts on normalised coordinates).  A
+        ``cv2.pyrDown`` level is *not* this: pyrDown centres output pixel ``i`` on input pixel
+        ``2 i``, so its principal point is ``c * factor`` (0.25 px apart from the formula above at
+        0.5); see ``rock_tracking.tracker.moving_edges.pyramid_camera``.
+        """
+        f = float(factor)
+        if not np.isfinite(f) or f <= 0:
+            raise ConversionError(f"scale factor must be positive and finite, got {factor!r}")
+        S = np.diag([f, f, 1.0])
+        K = S @ self.K
+        K[0, 2] = (self.K[0, 2] + 0.5) * f - 0.5
+        K[1, 2] = (self.K[1, 2] + 0.5) * f - 0.5
+        P = None
+        if self.P is not None:
+            P = S @ self.P
+            P[0, 2] = (self.P[0, 2] + 0.5) * f - 0.5
+            P[1, 2] = (self.P[1, 2] + 0.5) * f - 0.5
+        return PinholeCamera(
+            width=max(1, int(np.floor(self.width * f + 0.5))),
+            height=max(1, int(np.floor(self.height * f + 0.5))),
+            K=K,
+            D=self.D.copy(),
+            distortion_model=self.distortion_model,
+            camera_name=self.camera_name,
+            R=None if self.R is None else self.R.copy(),
+            P=P,
+            min_depth=self.min_depth,
+        )
+
+    def check_image_size(self, width: int, height: int, source: str) -> None:
+        """Raise :class:`ConfigError` if an image of ``width x height`` does not match this calibration.
+
+        ``source`` names where the image came from (topic or file) for the message.
+        """
+        if (int(width), int(height)) != (self.width, self.height):
+            raise ConfigError(
+                f"{source}: image is {width}x{height} but the camera calibration '{self.camera_name}' is "
+                f"{self.width}x{self.height}; use the calibration of this camera or scaled() it to the image size"
+            )
+
+    # --- CameraInfo ---------------------------------------------------------------------
+    @classmethod
+    def from_camera_info(cls, msg: CameraInfoLike) -> PinholeCamera:
+        """``sensor_msgs/CameraInfo`` (or any object with its fields) -> camera.
+
+        Binning / ROI other than full-frame raise ConversionError.
+        """
+        check_image_size(msg.width, msg.height, what="CameraInfo")  # a size no buffer may be made for
+        bx, by = int(msg.binning_x), int(msg.binning_y)
+        if bx > 1 or by > 1:
+            raise ConversionError(f"CameraInfo binning {bx}x{by} is not supported; publish full-resolution info")
+        roi = msg.roi
+        if roi.width and (roi.width, roi.height, roi.x_offset, roi.y_offset) != (msg.width, msg.height, 0, 0):
+            raise ConversionError(
+                f"CameraInfo ROI {roi.width}x{roi.height}+{roi.x_offset}+{roi.y_offset} is not supported; "
+                "publish full-frame info"
+            )
+        K = np.asarray(msg.k, dtype=np.float64)
+        if not np.any(K):
+            raise ConversionError("CameraInfo has an all-zero K: the camera is not calibrated")
+        P = np.asarray(msg.p, dtype=np.float64)
+        R = np.asarray(msg.r, dtype=np.float64)
+        return cls(
+            width=msg.width,
+            height=msg.height,
+            K=K,
+            D=np.asarray(msg.d, dtype=np.float64),
+            distortion_model=msg.distortion_model or "plumb_bob",
+            R=R if np.any(R) else None,
+            P=P if np.any(P) else None,
+        )
+
+    # --- YAML (camera_calibration_parsers) ------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The camera_calibration_parsers YAML structure as a dict."""
+
+        def mat(a: F64, rows: int, cols: int) -> dict[str, Any]:
+            return {"rows": rows, "cols": cols, "data": [float(v) for v in np.asarray(a).reshape(-1)]}
+
+        return {
+            "image_width": self.width,
+            "image_height": self.height,
+            "camera_name": self.camera_name,
+            "camera_matrix": mat(self.K, 3, 3),
+            "distortion_model": self.distortion_model,
+            "distortion_coefficients": mat(self.D, 1, 5),
+            "rectification_matrix": mat(self.rectification, 3, 3),
+            "projection_matrix": mat(self.projection, 3, 4),
+        }
+
+    def to_yaml(self, path: str | Path) -> None:
+        """Write the camera_calibration_parsers YAML file (same layout as ROS ``camera_calibration``)."""
+        Path(path).write_text(yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None))
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = "<dict>") -> PinholeCamera:
+        """Camera from the camera_calibration_parsers structure; ConfigError names ``source`` and the key."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a camera calibration mapping, got {type(data).__name__}")
+
+        def need(key: str) -> Any:
+            if key not in data:
+                raise ConfigError(f"{source}: camera calibration is missing '{key}'")
+            return data[key]
+
+        def mat(key: str, rows: int, cols: int | None, required: bool = True) -> F64 | None:
+            if key not in data and not required:
+                return None
+            m = need(key)
+            try:
+                vals = np.asarray(m["data"], dtype=np.float64).reshape(-1)
+                r, c = int(m.get("rows", rows)), int(m.get("cols", vals.size // max(rows, 1)))
+            except (TypeError, KeyError, ValueError) as exc:
+                raise ConfigError(f"{source}: '{key}' must be {{rows, cols, data: [...]}}, got {m!r}") from exc
+            if r * c != vals.size or (r != rows) or (cols is not None and c != cols):
+                want = f"{rows}x{cols}" if cols else f"{rows}xN"
+                raise ConfigError(f"{source}: '{key}' must be {want} with rows*cols values, got {r}x{c}, {vals.size}")
+            return vals.reshape(r, c)
+
+        try:
+            cam = cls(
+                width=int(need("image_width")),
+                height=int(need("image_height")),
+                K=mat("camera_matrix", 3, 3),  # type: ignore[arg-type]
+                D=mat("distortion_coefficients", 1, None).reshape(-1),  # type: ignore[union-attr]
+                distortion_model=str(data.get("distortion_model", "plumb_bob")),
+                camera_name=str(data.get("camera_name", "camera")),
+                R=mat("rectification_matrix", 3, 3, required=False),
+                P=mat("projection_matrix", 3, 4, required=False),
+            )
+        except ConversionError as exc:
+            raise ConfigError(f"{source}: {exc}") from exc
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"{source}: bad camera calibration value: {exc}") from exc
+        return cam
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> PinholeCamera:
+        """Read a camera_calibration_parsers YAML file; ConfigError names the file and what is wrong."""
+        p = Path(path)
+        try:
+            data = yaml.safe_load(p.read_text())
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read camera calibration: {exc}") from exc
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{p}: camera calibration is not valid YAML: {exc}") from exc
+        return cls.from_dict(data, source=str(p))
+

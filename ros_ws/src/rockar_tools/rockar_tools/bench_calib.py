@@ -1,0 +1,189 @@
+"""``rockar bench calibration --json PATH``: calibration accuracy on synthetic data with a known truth (issue 24).
+
+- ``cam_fx_err_pct`` / ``cam_pp_err_px``: ``rockar calibrate camera``'s core on 30-view board videos rendered
+  through a known plumb_bob camera (:mod:`.synthetic`, blur + noise), the worst over ``--cam-seeds``
+  (fx and fy; cx and cy);
+- ``imu_rot_err_deg`` / ``imu_dt_err_ms``: ``rockar calibrate camera-imu``'s core on 40 s recordings with the
+  IMU turned 1 / 3 / 5 deg from the nominal mounting, offsets -30 / 0 / +40 ms and a 10 cm lever arm, the
+  worst over ``--imu-seeds``; also the lever-arm error and the Allan noise-density error;
+- ``vio_drift_10s_pct_uncalibrated_start``: the VIO fallback's 10 s look-away drift (as ``rockar bench vio``,
+  :mod:`rock_tracking.vio.metrics`) started with no calibration (production defaults: the nominal mounting,
+  zero time offset, nominal noise densities) on the simulator's tablet *with online refinement* of the
+  camera–IMU rotation, time offset and lever arm (``online_calibration``), median over ``--seeds``; on the same frames:
+  ``..._no_refinement`` (the nominal mounting as it is), ``vio_drift_10s_pct_calibrated`` (the sim calibration
+  given, refinement off, as ``rockar bench vio``) and ``..._calibrated_online``; and from no calibration on a
+  tablet whose IMU is turned 5 deg with a +40 ms offset and a 10 cm lever arm (``..._5deg_40ms``, with and
+  without refinement).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from rockar_tools import benchutil
+
+AIMS = {
+    "cam_fx_err_pct": "<= 0.3 %",
+    "cam_pp_err_px": "<= 1 px",
+    "imu_rot_err_deg": "<= 0.3 deg",
+    "imu_dt_err_ms": "<= 1 ms",
+    "vio_drift_10s_pct_uncalibrated_start": "<= 2.5 % (online refinement from no calibration)",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    benchutil.add_json_argument(parser)
+    parser.add_argument("--cam-seeds", default="0,1,2", help="board video seeds")
+    parser.add_argument("--imu-seeds", default="0,1,2", help="camera-IMU recording seeds (x 3 rotations / offsets)")
+    parser.add_argument("--seeds", default="0,1,2,3,4", help="VIO look-away session seeds")
+    parser.add_argument("--seconds", type=float, default=24.0, help="look-away session length [s] (24: ~10 s away)")
+    parser.add_argument("--scale", type=float, default=0.5, help="image scale of the VIO runs (1 = 640x480)")
+    parser.add_argument("--edge", choices=("tracker", "oracle"), default="oracle", help="edge side of the VIO runs")
+    parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
+    parser.add_argument("--no-vio", action="store_true", help="skip the (slow) VIO runs")
+
+
+def _camera(seeds: list[int]) -> dict[str, Any]:
+    from rock_sim.calib_scene import TRUE_K, BoardRenderer, board_poses
+    from rock_tracking.calib.camera import BoardDetector, BoardSpec, ViewCollector, calibrate_views
+
+    spec = BoardSpec()
+    ren, det = BoardRenderer(spec), BoardDetector(spec)
+    fx, pp, rms = [], [], []
+    for seed in seeds:
+        rng = np.random.default_rng([seed, 1])
+        col = ViewCollector(640, 480)
+        for R, t in board_poses(spec, 30, seed):
+            col.add(det(ren.render(R, t, rng)))
+        res = calibrate_views(col)
+        cam = res.camera
+        fx.append(100 * max(abs(cam.fx / TRUE_K[0, 0] - 1), abs(cam.fy / TRUE_K[1, 1] - 1)))
+        pp.append(max(abs(cam.cx - TRUE_K[0, 2]), abs(cam.cy - TRUE_K[1, 2])))
+        rms.append(res.rms_px)
+        print(f"camera seed {seed}: fx/fy err {fx[-1]:.3f} %, pp err {pp[-1]:.3f} px, RMS {rms[-1]:.3f} px")
+    return {"cam_fx_err_pct": max(fx), "cam_pp_err_px": max(pp), "cam_rms_px_median": float(np.median(rms))}
+
+
+def _camera_imu(seeds: list[int]) -> dict[str, Any]:
+    from rock_sim.calib_scene import calibration_recording
+    from rock_sim.imu import ImuModel, ImuNoise, synthesize_imu
+    from rock_sim.trajectory import Keyframe, trajectory_from_keyframes
+    from rock_tracking.calib.camera_imu import estimate_camera_imu
+    from rock_tracking.calib.imu_noise import allan_noise
+    from rock_tracking.vio.calibration import nominal_T_camera_imu
+
+    N = nominal_T_camera_imu()
+    rot, dt, lev, bg = [], [], [], []
+    for seed in seeds:
+        for j, (deg, off) in enumerate([(1.0, -0.030), (3.0, 0.0), (5.0, 0.040)]):
+            axis = np.random.default_rng([seed, j, 9]).normal(size=3)
+            T = N.copy()
+            T[:3, :3] = Rotation.from_rotvec(np.deg2rad(deg) * axis / np.linalg.norm(axis)).as_matrix() @ N[:3, :3]
+            T[:3, 3] = [-0.06, 0.065, 0.045]
+            rec = calibration_recording(T, off, seconds=40.0, seed=100 * seed + j)
+            r = estimate_camera_imu(rec.pose_stamps_s, rec.T_world_camera, rec.imu.t, rec.imu.gyro, rec.imu.accel,
+                                    prior_T_camera_imu=N)  # fmt: skip
+            rot.append(float(np.rad2deg(Rotation.from_matrix(r.T_camera_imu[:3, :3] @ T[:3, :3].T).magnitude())))
+            dt.append(abs(r.time_offset_s - off) * 1e3)
+            lev.append(float(np.linalg.norm(r.T_camera_imu[:3, 3] - T[:3, 3])) * 100)
+            b = rec.imu.gyro_bias.mean(axis=0)
+            bg.append(float(np.max(np.abs(r.gyro_bias - b))))
+            print(f"camera-imu seed {seed} {deg:g} deg {off * 1e3:+.0f} ms: rot {rot[-1]:.3f} deg, dt {dt[-1]:.3f} "
+                  f"ms, lever {lev[-1]:.2f} cm, gyro bias {bg[-1]:.5f} rad/s")  # fmt: skip
+    nd = []
+    for seed in seeds:
+        traj = trajectory_from_keyframes(np.eye(4), [Keyframe(0.0), Keyframe(120.0)], sway_deg=0.0, sway_m=0.0,
+                                         tremor_deg=0.0, tremor_m=0.0)  # fmt: skip
+        d = synthesize_imu(traj, ImuModel(), seed=seed)
+        a = allan_noise(d.t, d.gyro, d.accel)
+        nz = ImuNoise()
+        nd.append(100 * max(abs(a.gyro.noise_density / nz.gyro_noise_density - 1),
+                            abs(a.accel.noise_density / nz.accel_noise_density - 1)))  # fmt: skip
+    return {"imu_rot_err_deg": max(rot), "imu_dt_err_ms": max(dt), "imu_lever_err_cm": max(lev),
+            "imu_gyro_bias_err_rad_s": max(bg), "imu_noise_density_err_pct": max(nd)}  # fmt: skip
+
+
+def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
+    from rock_sim.imu import ImuModel, sim_calibration, synthesize_imu
+    from rock_tracking.tracker import EdgeTracker
+    from rock_tracking.vio.calibration import nominal_T_camera_imu
+    from rock_tracking.vio.config import VioConfig
+    from rock_tracking.vio.geometry import SiteGeometry
+    from rock_tracking.vio.metrics import summarise
+    from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, render_session, replay
+    from rockar_tools.bench_vio import _session, _site
+
+    site, ren, tpl = _site(args.site_seed)
+    T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
+    geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
+    runs: dict[str, list[float]] = {}
+    N = nominal_T_camera_imu()
+    T5 = N.copy()
+    T5[:3, :3] = Rotation.from_rotvec(np.deg2rad(5.0) * np.array([0.6, -0.48, 0.64])).as_matrix() @ N[:3, :3]
+    T5[:3, 3] = [-0.06, 0.065, 0.045]
+    for seed in seeds:
+        sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
+        frames = render_session(sess, progress=True, desc=f"render seed {seed}")
+        base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0, online_calibration=False)
+        online = dataclasses.replace(base, online_calibration=True)
+        sim_cal = sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
+        imu = sess.imu()
+        stamps = sess.imu_stamps_ns()
+        # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
+        imu5 = synthesize_imu(sess.traj, dataclasses.replace(ImuModel(), T_camera_imu=T5), t0=0.0,
+                              t1=sess.traj.duration, seed=seed)  # fmt: skip
+        shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
+        cases = {
+            "calibrated": (base.with_calibration(sim_cal), stamps, imu),
+            "calibrated_online": (online.with_calibration(sim_cal), stamps, imu),
+            "uncalibrated": (online, stamps, imu),
+            "uncalibrated_no_refinement": (base, stamps, imu),
+            "uncalibrated_5deg_40ms": (online, stamps - shift, imu5),
+            "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
+        }
+        for name, (cfg, st, data) in cases.items():
+            edge: Any = (TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if args.edge == "tracker"
+                         else OracleEdgeSource(seed=seed))  # fmt: skip
+            s = summarise(replay(sess.camera, frames, st, data.gyro, data.accel, edge, cfg, geometry=geometry))
+            drift = s.get("drift_10s_pct")
+            runs.setdefault(name, []).append(float("nan") if drift is None else float(drift))
+            print(f"vio seed {seed} {name}: drift_10s_pct {runs[name][-1]:.3f}")
+
+    def med(v: list[float]) -> float | None:
+        f = [x for x in v if np.isfinite(x)]
+        return float(np.median(f)) if f else None
+
+    out: dict[str, Any] = {
+        "vio_drift_10s_pct_uncalibrated_start": med(runs["uncalibrated"]),
+        "vio_drift_10s_pct_uncalibrated_start_max": max(runs["uncalibrated"]),
+    }
+    for name, v in runs.items():
+        if name != "uncalibrated":
+            key = name.replace("uncalibrated", "uncalibrated_start")
+            out[f"vio_drift_10s_pct_{key}"] = med(v)
+    out["vio_per_seed"] = runs
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import cv2
+
+    cv2.setNumThreads(1)
+
+    def seeds(text: str) -> list[int]:
+        return [int(s) for s in str(text).split(",") if s.strip()]
+
+    results: dict[str, Any] = {}
+    results.update(_camera(seeds(args.cam_seeds)))
+    results.update(_camera_imu(seeds(args.imu_seeds)))
+    if not args.no_vio:
+        results.update(_vio(args, seeds(args.seeds)))
+        results["vio_edge"] = args.edge
+        results["vio_scale"] = args.scale
+    benchutil.report(results, args.json, "rockar bench calibration", AIMS)
+    return 0

@@ -1,0 +1,132 @@
+"""``rockar bench discontinuities --json PATH``: the DSE pipeline on synthetic sites of ~1 M and ~5 M points.
+
+Each size runs in two fresh child processes (spawned): one generates the site with
+:func:`rock_sim.site.generate_site` at a point spacing calibrated for the target count (from a
+quick generation at 6 cm) and saves
+the cloud, the other times the pipeline stages (``run_pipeline``; no figures) and reports its own peak
+RSS (``resource.getrusage(RUSAGE_SELF).ru_maxrss``), so generation memory is not counted.
+
+JSON keys (issue 4): ``total_1m_s``, ``total_5m_s``, ``peak_rss_5m_mb``, ``max_orientation_error_deg``
+(largest angle between a true set's normal and its matched detected set, over both sizes), ``sets_found``
+(true sets matched within 15°, the smaller of the two runs) and ``sets_true``.  The per-stage times, the
+invented (unmatched) sets and the dip / dip-direction errors are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from rockar_tools import benchutil
+
+DEFAULT_SUBSAMPLE = "default (min-distance 0.02 m, only if denser)"
+CALIBRATION_SPACING_M = 0.06  # a quick generation at this spacing calibrates the spacing for a target count
+
+
+def _generate(seed: int, n_sets: int, target: int, out: str) -> dict[str, Any]:
+    import numpy as np
+
+    from rock_sim.site import default_spec, generate_site, realised_set_orientations
+
+    n0 = len(generate_site(default_spec(seed, n_sets, point_spacing_m=CALIBRATION_SPACING_M)).cloud_xyz)
+    spacing = CALIBRATION_SPACING_M * (n0 / target) ** 0.5
+    t0 = time.perf_counter()
+    site = generate_site(default_spec(seed, n_sets, point_spacing_m=spacing))
+    np.save(Path(out) / "xyz.npy", site.cloud_xyz)
+    truth = realised_set_orientations(site.ground_truth)
+    (Path(out) / "truth.json").write_text(json.dumps(truth))
+    return {"points": int(len(site.cloud_xyz)), "spacing_m": spacing, "generate_s": time.perf_counter() - t0}
+
+
+def _analyse(out: str) -> dict[str, Any]:
+    import resource
+
+    import numpy as np
+
+    from rock_susceptibility.cloud_io import PointCloudData
+    from rock_susceptibility.discontinuities.evaluate import match_sets
+    from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig, run_pipeline
+
+    xyz = np.load(Path(out) / "xyz.npy")
+    truth = [tuple(t) for t in json.loads((Path(out) / "truth.json").read_text())]
+    t0 = time.perf_counter()
+    result = run_pipeline(PointCloudData(xyz), DiscontinuityConfig())
+    total = time.perf_counter() - t0
+    det = [(s.dip_deg, s.dip_direction_deg) for s in result.joint_sets]
+    m = match_sets(det, truth)
+    return {
+        "total_s": total,
+        "stages_s": result.timings_s,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "max_angle_deg": m.max_angle_deg,
+        "max_dip_err_deg": float(m.dip_err_deg.max()) if len(m.dip_err_deg) else float("nan"),
+        "max_dipdir_err_deg": float(m.dipdir_err_deg.max()) if len(m.dipdir_err_deg) else float("nan"),
+        "found": len(m.pairs),
+        "true": len(truth),
+        "invented": [det[i] for i in m.invented],
+        "planes": len(result.planes),
+        "analysed_points": len(result.cloud),
+    }
+
+
+def _in_child(fn: Any, *args: Any) -> dict[str, Any]:
+    """Run ``fn(*args)`` in a fresh spawned process (its own peak RSS, no memory carried over)."""
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+        return pool.submit(fn, *args).result()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    benchutil.add_json_argument(parser)
+    parser.add_argument("--seed", type=int, default=0, help="site seed")
+    parser.add_argument("--n-sets", type=int, default=4, help="joint sets of the synthetic site (3-6)")
+    parser.add_argument("--sizes", default="1000000,5000000", help="target point counts (comma-separated)")
+
+
+def run(args: argparse.Namespace) -> int:
+    sizes = [int(s) for s in args.sizes.split(",")]
+    runs: dict[int, dict[str, Any]] = {}
+    for target in sizes:
+        with tempfile.TemporaryDirectory(prefix="rockar_bench_disc_") as tmp:
+            gen = _in_child(_generate, args.seed, args.n_sets, target, tmp)
+            print(
+                f"site for {target:,} points: {gen['points']:,} points at {gen['spacing_m']:.4f} m "
+                f"(generated in {gen['generate_s']:.1f} s)",
+                flush=True,
+            )
+            res = _in_child(_analyse, tmp)
+            res.update(gen)
+            runs[target] = res
+            stages = ", ".join(f"{k} {v:.1f}" for k, v in res["stages_s"].items())
+            print(
+                f"  analysed {res['analysed_points']:,} points after the {DEFAULT_SUBSAMPLE} subsample; "
+                f"total {res['total_s']:.1f} s ({stages}); peak RSS {res['peak_rss_mb']:.0f} MB; "
+                f"sets {res['found']}/{res['true']} found, max error {res['max_angle_deg']:.2f}° "
+                f"(dip {res['max_dip_err_deg']:.2f}°, dip dir {res['max_dipdir_err_deg']:.2f}°), "
+                f"unmatched detected sets {[(round(a, 1), round(b, 1)) for a, b in res['invented']]}",
+                flush=True,
+            )
+    one = runs.get(sizes[0], {})
+    five = runs.get(sizes[-1], {})
+    results = {
+        "total_1m_s": one.get("total_s", float("nan")),
+        "total_5m_s": five.get("total_s", float("nan")),
+        "peak_rss_5m_mb": five.get("peak_rss_mb", float("nan")),
+        "max_orientation_error_deg": max(r["max_angle_deg"] for r in runs.values()),
+        "sets_found": min(r["found"] for r in runs.values()),
+        "sets_true": max(r["true"] for r in runs.values()),
+    }
+    aims = {
+        "total_1m_s": "≤ 60",
+        "total_5m_s": "≤ 300",
+        "peak_rss_5m_mb": "≤ 6000",
+        "max_orientation_error_deg": "≤ 2",
+        "sets_found": "= sets_true",
+    }
+    benchutil.report(results, args.json, "rockar bench discontinuities", aims)
+    return 0

@@ -1,0 +1,461 @@
+"""``rockar bench soak``: the whole graph for ``--minutes``, nodes SIGKILL-ed now and then, malformed bursts.
+
+The graph of ``rockar bench system`` (:func:`rockar_tools.demo.build_graph`, the player looping the
+look-away recording ``bags/look_away``) runs under :class:`rock_tracking.launcher.Launcher` with every
+node restarted on failure (first back-off ``--backoff`` s). Every ``--kill-every`` seconds a node other
+than the recorder, drawn by a seeded RNG, gets SIGKILL; once per run, half-way, the recorder does. Every
+``--burst-every`` seconds a burst of malformed messages goes to the camera and IMU topics (a JPEG of
+random bytes, a mono image claiming 100000x100000 pixels with 1 KB of data, a 0x0 image, an IMU sample
+of NaNs). A probe node in this process watches every node's output.
+
+Keys:
+
+- ``soak_minutes``: the time the graph ran after its first overlay [min];
+- ``kills`` / ``recovered``: nodes killed / killed nodes that published again within ``--recovery-timeout``;
+- ``recovery_s_max``: the longest time from a kill until the killed node's new process published
+  (its data topic or its diagnostics) [s];
+- ``overlay_gap_max_s``: the longest time without an overlay frame at the probe [s];
+- ``rss_growth_mb_per_h``: the worst node's RSS slope (least squares over its longest-lived process,
+  from ``--rss-warmup`` s after it started) [MB/h];
+- ``recorded_lost``: messages the recorder had received (its ``received`` diagnostics counter, as
+  reported at least ``chunk_interval_s`` + 0.5 s before its kill — what the writer promises to have
+  on disk by then — and at its clean stop) that no bag of the run holds after ``rockar bag repair``;
+  ``recorded_lost_open_chunk`` counts against the last report before the kill instead (what the
+  open chunk took with it);
+- ``recorder_gap_s``: from the recorder's kill to the first message in its new bag [s].
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import signal
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rock_msgs_py import contract as C
+from rockar_tools import benchutil
+
+AIMS = {
+    "soak_minutes": "≥ 30",
+    "recovered": "= kills",
+    "recovery_s_max": "≤ 5",
+    "overlay_gap_max_s": "≤ 5",
+    "rss_growth_mb_per_h": "< 20",
+    "recorded_lost": "= 0",
+}
+
+RECORDER = "bag_recorder"
+#: per node, the topics whose messages show it is working (besides its diagnostics)
+NODE_TOPICS = {
+    "bag_player": C.TOPIC_CAMERA_INFO,
+    "edge_tracker": C.TOPIC_EDGE_STATUS,
+    "vio_fallback": C.TOPIC_CAMERA_POSE_STATUS,
+    "overlay_renderer": C.TOPIC_OVERLAY_COMPRESSED,
+    "map_server": C.TOPIC_MAP_PLANAR,
+}
+
+
+@dataclass
+class Kill:
+    node: str
+    t_kill: float  # monotonic [s]
+    wall_kill: float  # time.time() [s]
+    pid: int
+    new_pid: int = 0
+    t_started: float = 0.0  # when the launcher's new process was first seen
+    t_recovered: float = 0.0  # first output of the new process
+
+    @property
+    def recovery_s(self) -> float:
+        return self.t_recovered - self.t_kill if self.t_recovered else math.nan
+
+
+@dataclass
+class Probe:
+    """What the bench's own ROS node saw (times are ``time.monotonic()``)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    overlays: list[float] = field(default_factory=list)
+    last_seen: dict[str, float] = field(default_factory=dict)  # node -> last output time
+    outputs: dict[str, list[float]] = field(default_factory=dict)  # node -> output times (for recovery)
+    recorder_received: list[tuple[float, int]] = field(default_factory=list)  # (time, received counter)
+
+    def saw(self, node: str) -> None:
+        now = time.monotonic()
+        with self.lock:
+            self.last_seen[node] = now
+            self.outputs.setdefault(node, []).append(now)
+            if node == "overlay_renderer":
+                self.overlays.append(now)
+
+    def output_after(self, node: str, t: float) -> float:
+        with self.lock:
+            return next((x for x in self.outputs.get(node, []) if x >= t), 0.0)
+
+
+class _RssSeries:
+    """RSS of every node process every ``period`` s: ``{name: {pid: [(t, MB), ...]}}``."""
+
+    def __init__(self, launcher: Any, period: float = 2.0) -> None:
+        self.launcher = launcher
+        self.period = period
+        self.series: dict[str, dict[int, list[tuple[float, float]]]] = {}
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        import psutil
+
+        procs: dict[int, Any] = {}
+        while not self.stop.wait(self.period):
+            for name, pid in self.launcher.pids().items():
+                try:
+                    proc = procs.get(pid) or procs.setdefault(pid, psutil.Process(pid))
+                    if proc.status() == psutil.STATUS_ZOMBIE:
+                        continue  # killed, not yet reaped: its RSS reads 0
+                    rss = proc.memory_info().rss / 2**20
+                except psutil.Error:
+                    continue
+                if rss <= 0:
+                    continue
+                self.series.setdefault(name, {}).setdefault(pid, []).append((time.monotonic(), rss))
+
+
+def rss_slopes(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s: float) -> dict[str, float]:
+    """Per node, the least-squares RSS slope [MB/h] of its longest-lived process, samples from ``warmup_s`` after
+    that process's first sample on (a node without 5 such samples is left out)."""
+    out: dict[str, float] = {}
+    for name, per_pid in series.items():
+        best = max(per_pid.values(), key=lambda s: s[-1][0] - s[0][0] if s else 0.0)
+        if not best:
+            continue
+        t0 = best[0][0]
+        pts = [(t, r) for t, r in best if t - t0 >= warmup_s]
+        if len(pts) < 5 or pts[-1][0] - pts[0][0] <= 0:
+            continue
+        t = np.array([p[0] for p in pts])
+        r = np.array([p[1] for p in pts])
+        out[name] = float(np.polyfit((t - t[0]) / 3600.0, r, 1)[0])
+    return out
+
+
+def rss_spans(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s: float) -> dict[str, list[float]]:
+    """Per node, [RSS at the first sample after ``warmup_s``, RSS at the last sample, minutes between] [MB, min]
+    of its longest-lived process (the samples :func:`rss_slopes` fits)."""
+    out: dict[str, list[float]] = {}
+    for name, per_pid in series.items():
+        best = max(per_pid.values(), key=lambda s: s[-1][0] - s[0][0] if s else 0.0)
+        pts = [(t, r) for t, r in best if best and t - best[0][0] >= warmup_s]
+        if pts:
+            out[name] = [round(pts[0][1], 1), round(pts[-1][1], 1), round((pts[-1][0] - pts[0][0]) / 60.0, 1)]
+    return out
+
+
+def _saw(probe: Probe, name: str) -> Any:
+    """A subscription callback noting an output of node ``name``."""
+    return lambda _msg: probe.saw(name)
+
+
+def _probe_node(probe: Probe, nodes: list[str], rng: np.random.Generator) -> tuple[Any, Any, Any]:
+    """The bench's rclpy node: subscriptions to every node's output and the malformed-burst publishers."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
+
+    from rock_msgs_py.node_base import to_qos
+
+    rclpy.init(args=[])
+    node = rclpy.create_node("soak_probe")
+    sensor, latched, reliable = to_qos(C.QOS_SENSOR), to_qos(C.QOS_LATCHED), to_qos(C.QOS_RELIABLE)
+    types = {
+        C.TOPIC_CAMERA_INFO: CameraInfo,
+        C.TOPIC_EDGE_STATUS: DiagnosticArray,
+        C.TOPIC_CAMERA_POSE_STATUS: DiagnosticArray,
+        C.TOPIC_OVERLAY_COMPRESSED: CompressedImage,
+        C.TOPIC_MAP_PLANAR: PointCloud2,
+    }
+    for name, topic in NODE_TOPICS.items():
+        if name in nodes:
+            qos = latched if topic == C.TOPIC_MAP_PLANAR else sensor
+            node.create_subscription(types[topic], topic, _saw(probe, name), qos)
+
+    def on_diag(msg: Any) -> None:
+        for st in msg.status:
+            name = st.name.lstrip("/").split("/")[-1]
+            if name in nodes:
+                probe.saw(name)
+            if name == RECORDER:
+                received = next((kv.value for kv in st.values if kv.key == "received"), None)
+                if received is not None and received.isdigit():
+                    with probe.lock:
+                        probe.recorder_received.append((time.monotonic(), int(received)))
+
+    node.create_subscription(DiagnosticArray, C.TOPIC_DIAGNOSTICS, on_diag, to_qos(C.QOS_RELIABLE))
+    pubs = {
+        "jpeg": node.create_publisher(CompressedImage, C.TOPIC_IMAGE_COMPRESSED, reliable),
+        "mono": node.create_publisher(Image, C.TOPIC_IMAGE_MONO, reliable),
+        "imu": node.create_publisher(Imu, C.TOPIC_IMU, reliable),
+    }
+
+    def burst(n: int = 10) -> int:
+        sent = 0
+        for _ in range(n):
+            stamp = node.get_clock().now().to_msg()
+            jpeg = CompressedImage(format="jpeg", data=rng.integers(0, 256, 2048, dtype=np.uint8).tobytes())
+            jpeg.header.stamp = stamp
+            huge = Image(height=100000, width=100000, encoding="mono8", step=100000, data=bytes(1024))
+            huge.header.stamp = stamp
+            empty = Image(height=0, width=0, encoding="mono8", step=0)
+            empty.header.stamp = stamp
+            imu = Imu()
+            imu.header.stamp = stamp
+            imu.linear_acceleration.x = imu.angular_velocity.z = math.nan
+            imu.orientation.w = math.nan
+            for key, msg in (("jpeg", jpeg), ("mono", huge), ("mono", empty), ("imu", imu)):
+                pubs[key].publish(msg)
+                sent += 1
+        return sent
+
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    return node, ex, burst
+
+
+def _bag_dirs(session_bag: Path) -> list[Path]:
+    """The recorder's bag and the ones its restarts opened (``<bag>_1``, ``<bag>_2``…), in order."""
+    out = [session_bag] if session_bag.exists() else []
+    n = 1
+    while Path(f"{session_bag}_{n}").exists():
+        out.append(Path(f"{session_bag}_{n}"))
+        n += 1
+    return out
+
+
+def _bag_messages(bag: Path) -> tuple[int, int]:
+    """Repair ``bag`` (originals kept) and return (messages it holds, first log time [ns])."""
+    from rock_tracking.bag import BagError, open_bag, repair_bag
+
+    try:
+        repair_bag(bag)
+        reader = open_bag(bag)
+    except BagError as exc:
+        print(f"soak: {exc}", flush=True)
+        return 0, 0
+    return reader.message_count, reader.start_ns
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from rockar_tools.demo import BAGS
+
+    benchutil.add_json_argument(parser)
+    parser.add_argument("--minutes", type=float, default=30.0, help="soak time after the first overlay [min]")
+    parser.add_argument("--bag", default=str(BAGS / "look_away"), help="recording replayed in a loop")
+    parser.add_argument("--kill-every", type=float, default=180.0, metavar="S", help="SIGKILL a node every S s")
+    parser.add_argument("--burst-every", type=float, default=60.0, metavar="S", help="malformed burst every S s")
+    parser.add_argument("--backoff", type=float, default=0.5, help="the launcher's first restart back-off [s]")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the node choice and the malformed bytes")
+    parser.add_argument("--recovery-timeout", type=float, default=60.0, help="a killed node not back by then [s]")
+    parser.add_argument(
+        "--rss-warmup", type=float, default=120.0, help="RSS samples of a process's first S seconds are left out [s]"
+    )
+    parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
+    parser.add_argument("--domain", type=int, default=79)
+    parser.add_argument("--start-timeout", type=float, default=180.0, help="wait this long for the first overlay")
+    parser.add_argument("--keep", action="store_true", help="keep the work directory (bags, graph, launch log)")
+
+
+def soak_graph(bag: Path, prepared: Path, session_bag: Path, domain: int, backoff: float) -> dict[str, Any]:
+    """:func:`rockar_tools.demo.build_graph` with the player looping and every node (recorder included)
+    restarted on failure: many restarts allowed, first back-off ``backoff`` s."""
+    from rockar_tools.demo import build_graph
+
+    graph = build_graph(bag, prepared, session_bag, domain, 1.0)
+    graph["restart"] = {"policy": "on-failure", "max_restarts": 100, "window_s": 60, "backoff_s": backoff}
+    for node in graph["nodes"]:
+        node.pop("restart", None)
+        if node["name"] == "bag_player":
+            node["parameters"]["loop"] = True
+            node["required"] = False
+    return graph
+
+
+def _chunk_interval_s() -> float:
+    from rockar_tools.demo import REPO
+
+    cfg = yaml.safe_load((REPO / "ros_ws/src/rock_tracking/config/bag_recorder.yaml").read_text())
+    return float(cfg["bag_recorder"]["ros__parameters"]["chunk_interval_s"])
+
+
+def run(args: argparse.Namespace) -> int:
+    from rock_tracking.launcher import Launcher, load_graph
+    from rockar_tools.cli_prepare_all import load_prepare_config, run_chain
+    from rockar_tools.demo import REPO
+
+    if not (math.isfinite(args.minutes) and args.minutes > 0):
+        print(f"rockar bench soak: --minutes {args.minutes} must be a positive number", flush=True)
+        return 2
+    prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
+    cfg, base = load_prepare_config(None)
+    run_chain(cfg, base, prepared, log=lambda s: None)
+    rng = np.random.default_rng(args.seed)
+    work = Path(tempfile.mkdtemp(prefix="rockar_bench_soak_"))
+    session_bag = work / "session_bag"
+    graph = soak_graph(Path(args.bag).resolve(), prepared, session_bag, args.domain, args.backoff)
+    graph_file = work / "graph.yaml"
+    graph_file.write_text(yaml.safe_dump(graph))
+    os.environ["ROS_DOMAIN_ID"] = str(args.domain)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    names = [n["name"] for n in graph["nodes"]]
+    victims = [n for n in names if n != RECORDER]
+    probe = Probe()
+    node, ex, burst = _probe_node(probe, names, rng)
+    spin = threading.Thread(target=ex.spin, daemon=True)
+    spin.start()
+    log = (work / "launch.log").open("w")
+    launcher = Launcher(load_graph(graph_file), out=log)
+    rss = _RssSeries(launcher)
+    threads = [threading.Thread(target=launcher.run, daemon=True), threading.Thread(target=rss.run, daemon=True)]
+    for th in threads:
+        th.start()
+    print(f"soak: {args.minutes:g} min of {args.bag} through {names} (logs: {work / 'launch.log'})", flush=True)
+    deadline = time.monotonic() + args.start_timeout
+    while not probe.overlays and time.monotonic() < deadline:
+        time.sleep(0.2)
+    kills: list[Kill] = []
+    sent = 0
+    recorder_kill: Kill | None = None
+    if not probe.overlays:
+        print(f"soak: no overlay within {args.start_timeout:.0f} s; see {work / 'launch.log'}", flush=True)
+        t_start = t_end = time.monotonic()
+    else:
+        t_start = time.monotonic()
+        t_end = t_start + 60.0 * args.minutes
+        schedule = [
+            t_start + k * args.kill_every for k in range(1, 10**6) if k * args.kill_every < t_end - t_start - 20
+        ]
+        t_rec = t_start + 0.5 * (t_end - t_start)
+        if any(abs(t - t_rec) < 15 for t in schedule):
+            t_rec += min(0.5 * args.kill_every, 15.0)
+        events = sorted([(t, "node") for t in schedule] + [(t_rec, "recorder")])
+        next_burst = t_start + args.burst_every
+        pending: list[Kill] = []
+        while time.monotonic() < t_end:
+            now = time.monotonic()
+            if events and now >= events[0][0]:
+                _, kind = events.pop(0)
+                victim = RECORDER if kind == "recorder" else str(rng.choice(victims))
+                pid = launcher.pids().get(victim)
+                if pid is not None:
+                    try:
+                        os.kill(pid, signal.SIGKILL)
+                        k = Kill(victim, time.monotonic(), time.time(), pid)
+                        kills.append(k)
+                        pending.append(k)
+                        recorder_kill = k if victim == RECORDER else recorder_kill
+                        print(f"soak: {now - t_start:7.1f} s  SIGKILL {victim} (pid {pid})", flush=True)
+                    except ProcessLookupError:
+                        pass
+            if now >= next_burst:
+                sent += burst()
+                next_burst += args.burst_every
+            for k in list(pending):
+                if not k.new_pid:
+                    new = launcher.pids().get(k.node)
+                    if new is not None and new != k.pid:
+                        k.new_pid, k.t_started = new, time.monotonic()
+                if k.new_pid:
+                    t = probe.output_after(k.node, k.t_started)
+                    if t:
+                        k.t_recovered = t
+                        pending.remove(k)
+                        print(f"soak: {k.node} back after {k.recovery_s:.2f} s", flush=True)
+                if k in pending and time.monotonic() - k.t_kill > args.recovery_timeout:
+                    pending.remove(k)
+                    print(f"soak: {k.node} not back after {args.recovery_timeout:.0f} s", flush=True)
+            time.sleep(0.05)
+        t_end = time.monotonic()
+    rss.stop.set()
+    launcher.request_stop()
+    threads[0].join(timeout=90)
+    log.close()
+    ex.shutdown()
+    node.destroy_node()
+    import rclpy
+
+    rclpy.try_shutdown()
+
+    # recorded_lost: per recorder process, what its diagnostics said it had received against its bag
+    chunk_s = _chunk_interval_s()
+    bags = _bag_dirs(session_bag)
+    counts = [_bag_messages(b) for b in bags]
+    received = list(probe.recorder_received)
+    lost = lost_open = 0
+    gap = math.nan
+    if recorder_kill is not None and counts:
+        before = [n for t, n in received if t <= recorder_kill.t_kill - chunk_s - 0.5]
+        last = [n for t, n in received if t <= recorder_kill.t_kill]
+        lost += max(0, (max(before) if before else 0) - counts[0][0])
+        lost_open += max(0, (max(last) if last else 0) - counts[0][0])
+        after = [n for t, n in received if t > recorder_kill.t_kill]
+        held_after = sum(c for c, _ in counts[1:])
+        lost += max(0, (after[-1] if after else 0) - held_after)
+        lost_open += max(0, (after[-1] if after else 0) - held_after)
+        if len(counts) > 1 and counts[1][1]:
+            gap = counts[1][1] / 1e9 - recorder_kill.wall_kill
+    elif counts:
+        final = received[-1][1] if received else 0
+        lost = lost_open = max(0, final - sum(c for c, _ in counts))
+    ovl = [t for t in probe.overlays if t >= t_start] or [t_start]
+    gaps = np.diff([*ovl, t_end]) if probe.overlays else np.array([t_end - t_start])
+    slopes = rss_slopes(rss.series, args.rss_warmup)
+    recovered = [k for k in kills if k.t_recovered]
+    results: dict[str, Any] = {
+        "soak_minutes": (t_end - t_start) / 60.0,
+        "kills": len(kills),
+        "recovered": len(recovered),
+        "recovery_s_max": max((k.recovery_s for k in recovered), default=math.nan)
+        if len(recovered) == len(kills)
+        else math.inf,
+        "overlay_gap_max_s": float(gaps.max()) if gaps.size else math.nan,
+        "rss_growth_mb_per_h": max(slopes.values()) if slopes else math.nan,
+        "recorded_lost": int(lost),
+        "recorder_gap_s": gap,
+        "recorded_lost_open_chunk": int(lost_open),
+        "kill_log": [
+            {
+                "node": k.node,
+                "at_s": round(k.t_kill - t_start, 1),
+                # kill -> the launcher's new process seen; kill -> that process's first output
+                "restart_s": round(k.t_started - k.t_kill, 2) if k.t_started else None,
+                "recovery_s": round(k.recovery_s, 2),
+            }
+            for k in kills
+        ],
+        "rss_growth_mb_per_h_per_node": slopes,
+        # per node, its longest-lived process: RSS when the slope's samples start (after the warm-up) and at the end
+        "rss_mb_span_per_node": rss_spans(rss.series, args.rss_warmup),
+        "malformed_sent": sent,
+        "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
+        "overlay_frames": len(probe.overlays),
+        "first_restart_backoff_s": args.backoff,
+        "chunk_interval_s": chunk_s,
+        "seed": args.seed,
+        "bag": str(args.bag),
+        "machine": "2 cores shared with other jobs running at the same time",
+    }
+    benchutil.report(results, args.json, "rockar bench soak", AIMS)
+    if args.keep:
+        print(f"work directory kept: {work}", flush=True)
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0

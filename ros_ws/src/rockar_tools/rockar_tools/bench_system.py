@@ -1,0 +1,349 @@
+"""``rockar bench system``: the full graph on replay — latency, dropped frames, CPU and memory.
+
+The demo graph (:func:`rockar_tools.demo.build_graph`: player, edge tracker,
+VIO fallback, map server, overlay renderer, topic monitor, recorder — each its
+own process) replays a committed session in a loop for ``--seconds``. Measured:
+
+- end-to-end latency per frame: the bag's log time of the overlay minus its
+  log time of the camera frame with the same stamp (p50, p95, max) — log
+  times are the recorder's DDS reception times, taken by the middleware
+  before the recorder's callback runs — and per stage (camera → edge pose,
+  camera → camera pose);
+- frames dropped: camera frames recorded that never produced an overlay (in
+  the middle of the run: the first second after the first overlay and the
+  last second are left out, when nodes start and stop); per node, the
+  diagnostics counters (``frames_per_node``: frames in / out, dropped by a
+  busy tracker, overlays shown without a pose);
+- CPU per process (% of one core, averaged over the run) and peak RSS, sampled
+  with psutil once a second.
+
+Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``,
+``rss_total_mb`` (+ per-stage and per-node details, and ``e2e_p95_ms_per_10s``: the p95 in
+consecutive 10 s windows, which shows whether the tail is spread over the run or comes in slow
+spells of the machine; ``machine_probe``: how steady the machine itself was just before the run,
+:func:`machine_probe`). Aims on this 2-core machine: ``e2e_p95_ms`` ≤ 60, ``frames_dropped`` = 0
+at 30 Hz 640x480 and at 15 Hz 1280x720 (``--size 1280x720 --fps 15`` renders such a session of the
+committed site first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import shutil
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from rock_msgs_py import contract as C
+from rockar_tools import benchutil
+
+AIMS = {"e2e_p95_ms": "≤ 60", "frames_dropped": "= 0"}
+
+
+def _stage_latency_series(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per message of ``topic``: the receive time of the camera frame with the same stamp [s since the
+    first such frame] and the latency, ``topic``'s receive time minus that frame's [ms]."""
+    from rock_msgs_py.pose_msgs import stamp_to_ns
+    from rock_tracking.bag import decode, open_bag
+
+    reader = open_bag(bag)
+    cams: dict[int, int] = {}  # stamp -> receive time of the latest camera frame with that stamp
+    rows: list[tuple[int, float]] = []
+    cam_topic = "/" + C.TOPIC_IMAGE_COMPRESSED
+    for m in reader.messages([cam_topic, "/" + topic]):  # in receive order
+        stamp = stamp_to_ns(decode(m).header.stamp)
+        if m.topic == cam_topic:
+            cams[stamp] = m.log_time_ns
+        elif stamp in cams:
+            rows.append((cams[stamp], (m.log_time_ns - cams[stamp]) * 1e-6))
+    if not rows:
+        return np.zeros(0), np.zeros(0)
+    t = np.array([r[0] for r in rows], dtype=np.float64)
+    return (t - t.min()) * 1e-9, np.array([r[1] for r in rows])
+
+
+def _stage_latency(bag: Path, topic: str) -> np.ndarray:
+    """Receive time of ``topic`` minus receive time of the camera frame with the same stamp [ms]."""
+    return _stage_latency_series(bag, topic)[1]
+
+
+def window_p95(t_s: np.ndarray, lat_ms: np.ndarray, window_s: float = 10.0, min_frames: int = 20) -> list[float]:
+    """p95 of ``lat_ms`` in consecutive windows of ``window_s`` of ``t_s`` [s] (windows with fewer than
+    ``min_frames`` frames are left out): shows whether a run's tail is spread evenly or comes in spells."""
+    out: list[float] = []
+    if len(t_s) == 0:
+        return out
+    for lo in np.arange(0.0, float(t_s.max()) + 1e-9, window_s):
+        sel = (t_s >= lo) & (t_s < lo + window_s)
+        if int(sel.sum()) >= min_frames:
+            out.append(round(float(np.percentile(lat_ms[sel], 95)), 1))
+    return out
+
+
+def _dropped_frames(bag: Path, margin_s: float = 1.0, match_s: float = 2.0) -> int:
+    """Camera frames without an overlay of the same stamp within ``match_s`` after them.
+
+    Only frames received between ``margin_s`` after the first overlay and ``margin_s`` before the
+    last camera frame count: before, the renderer is still starting; after, the graph is stopping.
+    A looped bag repeats stamps, so each overlay answers at most one camera frame."""
+    from rock_msgs_py.pose_msgs import stamp_to_ns
+    from rock_tracking.bag import decode, open_bag
+
+    cam_topic, ovl_topic = "/" + C.TOPIC_IMAGE_COMPRESSED, "/" + C.TOPIC_OVERLAY_COMPRESSED
+    cams: list[tuple[int, int]] = []
+    overlays: dict[int, list[int]] = {}
+    for m in open_bag(bag).messages([cam_topic, ovl_topic]):
+        stamp = stamp_to_ns(decode(m).header.stamp)
+        if m.topic == cam_topic:
+            cams.append((stamp, m.log_time_ns))
+        else:
+            overlays.setdefault(stamp, []).append(m.log_time_ns)
+    if not cams or not overlays:
+        return len(cams)
+    lo = min(min(v) for v in overlays.values()) + int(margin_s * 1e9)
+    hi = max(t for _, t in cams) - int(margin_s * 1e9)
+    dropped = 0
+    for stamp, t in cams:
+        if not lo <= t <= hi:
+            continue
+        times = overlays.get(stamp, [])
+        hit = next((i for i, to in enumerate(times) if t <= to <= t + int(match_s * 1e9)), None)
+        if hit is None:
+            dropped += 1
+        else:
+            times.pop(hit)
+    return dropped
+
+
+def _node_counters(
+    bag: Path,
+    keys: tuple[str, ...] = ("frames_in", "frames_out", "frames_dropped", "frames_skipped", "frames_low_detail"),
+) -> dict[str, dict[str, int]]:
+    """The last diagnostics counters ``keys`` of every node recorded in ``bag``."""
+    from rock_tracking.bag import decode, open_bag
+
+    last: dict[str, dict[str, int]] = {}
+    for m in open_bag(bag).messages(["/" + C.TOPIC_DIAGNOSTICS]):
+        for status in decode(m).status:
+            values = {kv.key: kv.value for kv in status.values if kv.key in keys}
+            if values:
+                last[status.name.lstrip("/")] = {k: int(v) for k, v in values.items() if v.lstrip("-").isdigit()}
+    return last
+
+
+def _camera_of(bag: Path) -> str:
+    """``"640x480@30Hz"`` from the bag's camera_info (size) and its message count over its duration (rate)."""
+    from rock_tracking.bag import decode, open_bag
+
+    reader = open_bag(bag)
+    topic = "/" + C.TOPIC_CAMERA_INFO
+    info = next((decode(m) for m in reader.messages([topic])), None)
+    if info is None:
+        return "unknown"
+    n = reader.topic_info[topic].count
+    rate = (n - 1) / (reader.duration_ns / 1e9) if n > 1 and reader.duration_ns > 0 else float("nan")
+    return f"{info.width}x{info.height}@{rate:.0f}Hz"
+
+
+class _Sampler:
+    """CPU % and RSS of the graph's node processes, once a second."""
+
+    def __init__(self, launcher: Any) -> None:
+        self.launcher = launcher
+        self.cpu: dict[str, list[float]] = {}
+        self.rss: dict[str, float] = {}
+        self.stop = threading.Event()
+        self.procs: dict[int, Any] = {}
+
+    def run(self) -> None:
+        import psutil
+
+        while not self.stop.wait(1.0):
+            for name, pid in self.launcher.pids().items():
+                try:
+                    proc = self.procs.get(pid)
+                    if proc is None:
+                        proc = self.procs[pid] = psutil.Process(pid)
+                        proc.cpu_percent(None)
+                        continue
+                    self.cpu.setdefault(name, []).append(proc.cpu_percent(None))
+                    self.rss[name] = max(self.rss.get(name, 0.0), proc.memory_info().rss / 2**20)
+                except psutil.Error:
+                    continue
+
+
+@contextlib.contextmanager
+def looped_graph(graph: dict[str, Any], work: Path) -> Iterator[_Sampler]:
+    """Run ``graph`` (from :func:`rockar_tools.demo.build_graph`) with its bag player looping, logs in
+    ``work/launch.log``; yields the CPU / RSS sampler of its nodes and stops everything on exit."""
+    from rock_tracking.launcher import Launcher, load_graph
+
+    for node in graph["nodes"]:
+        if node["name"] == "bag_player":
+            node["parameters"]["loop"] = True
+            node["required"] = False
+    graph_file = work / "graph.yaml"
+    graph_file.write_text(yaml.safe_dump(graph))
+    with (work / "launch.log").open("w") as log:
+        launcher = Launcher(load_graph(graph_file), out=log)
+        sampler = _Sampler(launcher)
+        runner = threading.Thread(target=launcher.run, daemon=True)
+        runner.start()
+        threading.Thread(target=sampler.run, daemon=True).start()
+        try:
+            yield sampler
+        finally:
+            sampler.stop.set()
+            launcher.request_stop()
+            runner.join(timeout=60)
+
+
+def _render_session(size: tuple[int, int], fps: float, seconds: float, out: Path) -> Path:
+    """A ``front`` session of the committed site at another camera size / rate (JPEG frames, like bags/)."""
+    from rock_sim.session import SessionConfig, SyntheticSession, write_session_bag
+    from rockar_tools.demo import BAGS
+
+    cfg = SessionConfig(scenario="front", seconds=seconds, seed=1, camera_rate_hz=fps)
+    session = SyntheticSession.from_site_dir(BAGS / "site", cfg, size=size)
+    print(f"rendering a {seconds:.0f} s session at {size[0]}x{size[1]} @ {fps:g} Hz ({session.n_frames} frames)")
+    write_session_bag(session, out, compressed=True, jpeg_quality=70, progress=True)
+    return out
+
+
+def machine_probe(seconds: float = 4.0, unit_ms: float = 2.0) -> dict[str, float]:
+    """How steady this machine is right now, before the graph runs: a fixed unit of CPU work (about
+    ``unit_ms``) repeated for ``seconds`` on one thread of an otherwise idle graph.  Its median, p99
+    and slowest wall times [ms] and the share of units taking more than twice the median: on a shared
+    VM a run's latency tail follows the machine's stalls, which this puts next to the results."""
+    a = np.random.default_rng(0).random(4096)
+    n = 1
+    while True:  # size the unit: the fastest of three tries, so a stall meanwhile does not size it too small
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                np.sin(a).sum()
+            best = min(best, (time.perf_counter() - t0) * 1e3)
+        if best >= unit_ms or n > 1 << 20:
+            break
+        n *= 2
+    times = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            np.sin(a).sum()
+        times.append((time.perf_counter() - t0) * 1e3)
+    t = np.array(times)
+    med = float(np.median(t))
+    return {
+        "unit_ms_median": med,
+        "unit_ms_p99": float(np.percentile(t, 99)),
+        "unit_ms_max": float(t.max()),
+        "stalled_share": float(np.mean(t > 2.0 * med)),
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from rock_sim.cli import parse_size
+    from rockar_tools.demo import BAGS
+
+    benchutil.add_json_argument(parser)
+    parser.add_argument("--bag", default=str(BAGS / "front"), help="session replayed in a loop (default bags/front)")
+    parser.add_argument("--seconds", type=float, default=60.0, help="run time [s]")
+    parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
+    parser.add_argument("--domain", type=int, default=78)
+    parser.add_argument(
+        "--size",
+        type=parse_size,
+        default=None,
+        metavar="WxH",
+        help="render a session of this camera size from bags/site first (e.g. 1280x720) instead of --bag",
+    )
+    parser.add_argument("--fps", type=float, default=30.0, help="camera rate of the rendered session (with --size)")
+    parser.add_argument(
+        "--render-seconds", type=float, default=12.0, help="length of the rendered session, replayed in a loop [s]"
+    )
+    parser.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep the work directory (session bag, rendered input bag, graph and launch log; ~130 MB) for "
+        "inspection; by default it is removed at the end",
+    )
+
+
+def reported_machine_probe() -> dict[str, float]:
+    """:func:`machine_probe`, printed in one line (how steady the machine was just before a bench run)."""
+    probe = machine_probe()
+    print(
+        f"machine probe: {probe['unit_ms_median']:.2f} ms units, p99 {probe['unit_ms_p99']:.2f} ms, "
+        f"{100 * probe['stalled_share']:.1f} % stalled (> 2x the median)",
+        flush=True,
+    )
+    return probe
+
+
+def run(args: argparse.Namespace) -> int:
+    from rockar_tools.cli_prepare_all import load_prepare_config, run_chain
+    from rockar_tools.demo import REPO, build_graph
+    from rockar_tools.session_report import analyse_session
+
+    prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
+    cfg, base = load_prepare_config(None)
+    run_chain(cfg, base, prepared, log=lambda s: None)
+    probe = reported_machine_probe()
+    work = Path(tempfile.mkdtemp(prefix="rockar_bench_system_"))
+    session_bag = work / "session_bag"
+    bag = Path(args.bag).resolve()
+    if args.size is not None:
+        bag = _render_session(args.size, args.fps, args.render_seconds, work / "input_bag")
+    graph = build_graph(bag, prepared, session_bag, args.domain, 1.0)
+    with looped_graph(graph, work) as sampler:
+        print(f"running the full graph for {args.seconds:.0f} s on {bag} (logs: {work / 'launch.log'})", flush=True)
+        time.sleep(args.seconds)
+
+    an = analyse_session(session_bag)
+    lat = an.latency_ms
+    edge_lat = _stage_latency(session_bag, C.TOPIC_EDGE_POSE)
+    pose_lat = _stage_latency(session_bag, C.TOPIC_CAMERA_POSE)
+    dropped = _dropped_frames(session_bag)
+    cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
+    results: dict[str, Any] = {
+        "e2e_p50_ms": benchutil.percentile(lat, 50),
+        "e2e_p95_ms": benchutil.percentile(lat, 95),
+        "e2e_max_ms": float(np.max(lat)) if lat.size else float("nan"),
+        "frames_dropped": int(dropped),
+        "cpu_total_pct": float(sum(cpu.values())),
+        "rss_total_mb": float(sum(sampler.rss.values())),
+        "camera_frames": an.camera_frames,
+        "overlay_frames": an.overlay_frames,
+        # the same latency in 10 s windows: on a shared machine a run's tail comes in slow spells
+        "e2e_p95_ms_per_10s": window_p95(*_stage_latency_series(session_bag, C.TOPIC_OVERLAY_COMPRESSED)),
+        "edge_pose_p95_ms": benchutil.percentile(edge_lat, 95),
+        "camera_pose_p95_ms": benchutil.percentile(pose_lat, 95),
+        # per node, whole run: frames_in / frames_out, frames_dropped (a tracker's worker busy: the newest
+        # frame replaced the waiting one), frames_skipped (the overlay shown without a pose for that frame),
+        # frames_low_detail (overlays whose map was splatted at half resolution: the renderer over its budget)
+        "frames_per_node": _node_counters(session_bag),
+        "cpu_pct_per_node": cpu,
+        "rss_mb_per_node": sampler.rss,
+        "seconds": args.seconds,
+        "bag": str(bag),
+        "camera": _camera_of(bag),
+        # the machine's own steadiness just before the run (machine_probe)
+        "machine_probe": probe,
+    }
+    benchutil.report(results, args.json, "rockar bench system", AIMS)
+    if args.keep:
+        print(f"work directory kept: {work}", flush=True)
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0

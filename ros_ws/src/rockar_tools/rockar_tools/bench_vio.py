@@ -1,0 +1,161 @@
+"""``rockar bench vio --json PATH``: VIO fallback time per frame at 640x480 and its look-away figures (issue 8).
+
+Builds the synthetic site (``rock_sim``) and its Pro-SP template (template
+pipeline on the ground-truth facets), renders look-away sessions (``rock_sim``; long
+enough for >= 10 s out of view) for several seeds and runs the real edge tracker with the VIO
+fallback handing back its predicted pose (``--edge oracle`` replaces the tracker by ground
+truth + noise).  Drift / re-lock figures are medians over the seeds at ``--scale`` of 640x480
+(default 0.5: rendering is the slow part); the per-frame time is measured separately on 640x480
+frames (tracking, loss and the first seconds out of view), single-threaded OpenCV.
+
+``--geometry mesh`` (default) gives the VIO the site model it would have in the field: the
+site mesh plus the flat ground at its foot (the renderer's ground, z = 0), so KLT features are
+ray cast into absolute landmarks (:mod:`rock_tracking.vio.geometry`); ``none`` is the
+triangulation-only VIO.
+
+Keys (exactly the issue's): ``vio_ms_median``, ``vio_ms_p95``, ``drift_10s_pct``,
+``drift_10s_deg``, ``relock_s``, ``relock_jump_m``; plus, on the EDGE frames of the 640x480 run
+(wall time, ms): ``edge_pose_ms_median`` until the arbitrated pose is known (it is published then,
+the KLT front end follows), ``edge_frame_ms_median`` for the whole frame, and
+``edge_pose_earlier_ms_median`` / ``_p95``: how much earlier the pose is out than after the whole frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+
+from rock_geometry.camera import PinholeCamera
+from rockar_tools import benchutil
+
+AIMS = {
+    "vio_ms_median": "<= 15 ms (one core)",
+    "drift_10s_pct": "<= 2 % of distance travelled",
+    "drift_10s_deg": "<= 1 deg",
+    "relock_s": "<= 1 s",
+    "relock_jump_m": "<= 0.05 m (median)",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    benchutil.add_json_argument(parser)
+    parser.add_argument("--seeds", default="0,1,2,3,4", help="session seeds, comma-separated")
+    parser.add_argument("--seconds", type=float, default=24.0, help="look-away session length [s] (24: ~10 s away)")
+    parser.add_argument("--scale", type=float, default=1.0, help="image scale of the drift runs (1 = 640x480)")
+    parser.add_argument("--timing-seconds", type=float, default=6.0, help="640x480 frames timed [s of session]")
+    parser.add_argument("--edge", choices=("tracker", "oracle"), default="tracker", help="edge side of the runs")
+    parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
+    parser.add_argument("--geometry", choices=("mesh", "none"), default="mesh",
+                        help="site model for ray-cast landmarks: the site mesh + its ground, or none")  # fmt: skip
+
+
+def _site(seed: int) -> tuple[Any, Any, Any]:
+    from rock_sim.site import default_spec, generate_site
+    from rock_susceptibility.template.pipeline import build
+    from rock_susceptibility.template.planes import planes_from_site
+    from rock_susceptibility.template.render import SiteRenderer
+
+    site = generate_site(default_spec(seed, width_m=15.0, height_m=12.0, point_spacing_m=0.05, texel_m=0.015))
+    w, h = site.camera_size
+    cfg = {
+        "camera": {"width": int(w), "height": int(h), "K": np.asarray(site.camera_K).tolist()},
+        "tir": {
+            "corners": np.asarray(site.tir_corners).tolist(),
+            "observer_distance_m": float(site.spec.camera_distance_m),
+        },
+        "vgsi": {"positions": 7},
+        "report": {"enabled": False},
+    }
+    tpl = build(site.vertices, site.faces, planes_from_site(site), cfg, "pro_sp", texture=site.texture, uv=site.uv,
+                progress=False).template  # fmt: skip
+    return site, SiteRenderer.from_site(site), tpl
+
+
+def _session(site: Any, ren: Any, seed: int, seconds: float, scale: float, T_init: Any) -> Any:
+    """A look-away session starting at ``T_init`` (the template's predefined pose) at ``scale`` x 640x480."""
+    from rock_sim.session import SessionConfig, SyntheticSession
+
+    D = np.asarray(getattr(site, "camera_D", np.zeros(5)), dtype=np.float64)
+    w, h = (int(v) for v in site.camera_size)
+    cam = PinholeCamera(w, h, np.asarray(site.camera_K, dtype=np.float64), D)
+    if scale != 1.0:
+        cam = cam.scaled(scale)
+
+    def render(K: Any, width: int, height: int, T_slope_camera: Any, **kw: Any) -> Any:
+        return ren.render(K, width, height, T_slope_camera, **kw).rgb
+
+    cfg = SessionConfig(scenario="look_away", seconds=seconds, seed=seed)
+    return SyntheticSession(render, cam, np.asarray(T_init, dtype=np.float64), cfg,
+                            tir_corners=np.asarray(site.tir_corners))  # fmt: skip
+
+
+def _run(sess: Any, frames: list[Any], tpl: Any, edge_kind: str, seed: int, geometry: Any = None) -> list[Any]:
+    from rock_sim.imu import sim_calibration
+    from rock_tracking.tracker import EdgeTracker
+    from rock_tracking.vio.config import VioConfig
+    from rock_tracking.vio.replay import OracleEdgeSource, TrackerEdgeSource, replay
+
+    imu = sess.imu()
+    # the simulated tablet's calibration, given explicitly (it is no production default)
+    cfg = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0).with_calibration(
+        sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
+    )
+    edge: Any = (
+        TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if edge_kind == "tracker" else OracleEdgeSource(seed=seed)
+    )
+    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, edge, cfg, geometry=geometry)
+
+
+def run(args: argparse.Namespace) -> int:
+    import cv2
+
+    from rock_tracking.vio.metrics import summarise
+    from rock_tracking.vio.replay import render_session
+
+    cv2.setNumThreads(1)
+    seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
+    site, ren, tpl = _site(args.site_seed)
+    T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
+    geometry = None
+    if args.geometry == "mesh":
+        from rock_tracking.vio.geometry import SiteGeometry
+
+        geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
+    per_seed = []
+    for seed in seeds:
+        sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
+        frames = render_session(sess, progress=True, desc=f"render seed {seed}")
+        s = summarise(_run(sess, frames, tpl, args.edge, seed, geometry))
+        s.pop("segments", None)
+        print(f"seed {seed}: " + ", ".join(f"{k}={v:.4g}" for k, v in s.items() if isinstance(v, float)))
+        per_seed.append(s)
+    sess = _session(site, ren, seeds[0], args.seconds, 1.0, T_init)
+    frames = render_session(sess, until_s=args.timing_seconds, progress=True, desc="render 640x480")
+    recs = _run(sess, frames, tpl, args.edge, seeds[0], geometry)
+    ms = np.array([r.cpu_ms for r in recs[1:]])
+    edge = [r for r in recs[1:] if r.source == "EDGE"]
+    pose_ms = np.array([r.pose_ms for r in edge])
+    frame_ms = np.array([r.ms for r in edge])
+
+    def med(key: str) -> float | None:
+        v = [p[key] for p in per_seed if p.get(key) is not None]
+        return float(np.median(v)) if v else None
+
+    results = {
+        "vio_ms_median": float(np.median(ms)),
+        "vio_ms_p95": float(np.percentile(ms, 95)),
+        "drift_10s_pct": med("drift_10s_pct"),
+        "drift_10s_deg": med("drift_10s_deg"),
+        "relock_s": med("relock_s"),
+        "relock_jump_m": med("jump_m"),
+        "edge_pose_ms_median": float(np.median(pose_ms)) if len(edge) else None,
+        "edge_frame_ms_median": float(np.median(frame_ms)) if len(edge) else None,
+        "edge_pose_earlier_ms_median": float(np.median(frame_ms - pose_ms)) if len(edge) else None,
+        "edge_pose_earlier_ms_p95": float(np.percentile(frame_ms - pose_ms, 95)) if len(edge) else None,
+    }
+    extra = {"edge": args.edge, "geometry": args.geometry, "seeds": seeds, "scale": args.scale, "per_seed": per_seed}
+    print("details:", {k: v for k, v in extra.items() if k != "per_seed"})
+    benchutil.report(results, args.json, "rockar bench vio", AIMS)
+    return 0
