@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ["rock_msgs_py", "rock_susceptibility", "rock_tracking"]
+PACKAGES = ["rock_geometry", "rock_msgs_py", "rock_susceptibility", "rock_tracking", "rock_sim", "rockar_tools"]
 
 
-def test_colcon_build_installs_all_three_packages(tmp_path: Path) -> None:
+def test_colcon_build_installs_every_package(tmp_path: Path) -> None:
     colcon = Path(sys.prefix) / "bin" / "colcon"
     if not colcon.exists():
         pytest.fail(f"colcon is missing from {sys.prefix}: it is pinned in requirements.lock")
@@ -25,15 +25,16 @@ def test_colcon_build_installs_all_three_packages(tmp_path: Path) -> None:
         capture_output=True, text=True, env=env, timeout=300, check=False,
     )  # fmt: skip
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    assert "3 packages finished" in res.stdout
+    assert f"{len(PACKAGES)} packages finished" in res.stdout
     install = tmp_path / "install"
     for pkg in PACKAGES:
         share = install / pkg / "share"
         assert (share / "ament_index" / "resource_index" / "packages" / pkg).is_file()
         assert (share / pkg / "package.xml").is_file()
     # console scripts land in lib/<pkg> as ament_python requires (setup.cfg script_dir)
-    for exe in ["rockar", "edge_tracker", "topic_monitor"]:
+    for exe in ["edge_tracker", "topic_monitor"]:
         assert (install / "rock_tracking" / "lib" / "rock_tracking" / exe).is_file()
+    assert (install / "rockar_tools" / "lib" / "rockar_tools" / "rockar").is_file()
     assert (install / "rock_susceptibility" / "lib" / "rock_susceptibility" / "susceptibility_map_server").is_file()
 
 

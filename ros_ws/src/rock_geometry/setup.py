@@ -28,7 +28,6 @@ setup(
     license="GPL-2.0-or-later",
     tests_require=["pytest"],
     entry_points={
-        "console_scripts": [
-        ],
+        "console_scripts": [],
     },
 )

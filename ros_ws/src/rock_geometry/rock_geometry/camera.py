@@ -571,4 +571,3 @@ class PinholeCamera:
         except yaml.YAMLError as exc:
             raise ConfigError(f"{p}: camera calibration is not valid YAML: {exc}") from exc
         return cls.from_dict(data, source=str(p))
-

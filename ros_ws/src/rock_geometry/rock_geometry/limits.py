@@ -11,6 +11,7 @@ MAX_IMAGE_SIDE = 8192
 #: largest image taken from a message [px] (40 MP: 120 MB as rgb8)
 MAX_IMAGE_PIXELS = 40_000_000
 
+
 def check_image_size(width: int, height: int, where: str = "", what: str = "image") -> None:
     """ConversionError when ``width`` x ``height`` [px] is beyond :data:`MAX_IMAGE_SIDE` /
     :data:`MAX_IMAGE_PIXELS` (or negative): such a size is a corrupt or hostile header, and nothing of

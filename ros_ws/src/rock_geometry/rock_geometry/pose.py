@@ -50,6 +50,7 @@ __all__ = [
 #: Largest accepted deviation of R^T R from I (and of the bottom row from [0 0 0 1]).
 RIGID_TOL = 1e-5
 
+
 # --- validation ------------------------------------------------------------------
 def check_finite(arr: NDArray[Any], name: str) -> None:
     """Raise ConversionError naming ``name`` when ``arr`` holds NaN or inf."""

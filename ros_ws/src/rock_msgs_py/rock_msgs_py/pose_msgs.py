@@ -63,8 +63,6 @@ def as_stamp(stamp: Time | int | None) -> Time:
     )
 
 
-
-
 # --- messages --------------------------------------------------------------------------
 def matrix_to_pose(T: ArrayLike) -> Pose:
     """4x4 ``T_a_b`` -> ``geometry_msgs/Pose`` (position [m], orientation (x, y, z, w))."""

@@ -54,11 +54,14 @@ MYPY_TARGETS = [
 
 
 def strict_packages(pyproject: Path = REPO / "pyproject.toml") -> list[str]:
-    """Source directories of the packages pyproject.toml makes mypy-strict (``module = ["pkg.area.*"]``)."""
+    """Source directories of the packages pyproject.toml makes mypy-strict (``module = ["pkg.area.*"]``).
+
+    A strict override is one with ``disallow_untyped_defs = true`` (it lists all the ``--strict`` flags).
+    """
     cfg = tomllib.loads(pyproject.read_text())
     dirs = []
     for block in cfg.get("tool", {}).get("mypy", {}).get("overrides", []):
-        if not block.get("strict"):
+        if not block.get("disallow_untyped_defs"):
             continue
         modules = block["module"] if isinstance(block["module"], list) else [block["module"]]
         for module in modules:
