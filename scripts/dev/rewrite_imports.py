@@ -142,6 +142,9 @@ PKG_DIR = {
 # moved to a top-level module that is a single file
 FILE_OF = {"disc_synth": "ros_ws/src/rock_susceptibility/test/disc_synth.py"}
 
+#: new module -> the module it was (for the relative imports of moved files)
+OLD_OF = {new: old for old, new in MOVES.items()}
+
 DOTTED = re.compile(r"(?<![\w.])(?:" + "|".join(ROOTS) + r")(?:\.\w+)+")
 FROM_IMPORT = re.compile(
     r"^(?P<indent>[ \t]*)from[ \t]+(?P<mod>(?:" + "|".join(ROOTS) + r")(?:\.\w+)*)[ \t]+import[ \t]+"
@@ -316,8 +319,50 @@ def rewrite_calls(text: str) -> str:
     return text
 
 
-def rewrite(text: str, suffix: str) -> str:
+RELATIVE = re.compile(r"^(?P<indent>[ \t]*)from[ \t]+(?P<dots>\.+)(?P<rest>[\w.]*)[ \t]+import[ \t]", re.MULTILINE)
+
+
+def module_of(path: Path) -> str | None:
+    """Dotted module name of a file under ros_ws/src/<pkg>/<pkg>/ (None elsewhere)."""
+    try:
+        rel = path.resolve().relative_to(REPO / "ros_ws" / "src")
+    except ValueError:
+        return None
+    parts = rel.with_suffix("").parts
+    if len(parts) < 2 or parts[0] != parts[1]:
+        return None
+    mod = ".".join(parts[1:])
+    return mod.removesuffix(".__init__")
+
+
+def rewrite_relative(text: str, path: Path) -> str:
+    """Relative imports in a moved module, resolved against the package it came from, made absolute.
+
+    A branch that edited ``rock_susceptibility/cli_x.py`` may add ``from .cloud_io import f``; after the
+    merge the file is ``rockar_tools/cli_x.py``, where ``.cloud_io`` does not exist.
+    """
+    here = module_of(path)
+    old = OLD_OF.get(here or "")
+    if old is None:
+        return text
+    is_pkg = path.name == "__init__.py"
+
+    def repl(m: re.Match[str]) -> str:
+        base = old.split(".")
+        base = base if is_pkg else base[:-1]
+        up = len(m.group("dots")) - 1
+        if up:
+            base = base[:-up]
+        target = ".".join([*base, m.group("rest")] if m.group("rest") else base)
+        return f"{m.group('indent')}from {new_module(target) or target} import "
+
+    return RELATIVE.sub(repl, text)
+
+
+def rewrite(text: str, suffix: str, path: Path | None = None) -> str:
     """All rewrites of one file's text."""
+    if suffix == ".py" and path is not None:
+        text = rewrite_relative(text, path)
     if suffix == ".py":
         text = rewrite_calls(text)
     text = rewrite_from_imports(text)
@@ -341,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
     changed = []
     for f in files:
         old = f.read_text(encoding="utf-8")
-        new = rewrite(old, f.suffix)
+        new = rewrite(old, f.suffix, f)
         if new != old:
             changed.append(f)
             if not args.check:
