@@ -171,6 +171,7 @@ def subtract_convex(pieces: list[Poly], q: Sequence[HalfPlane]) -> list[Poly]:
             continue
         remainder: Poly | None = piece
         for h in q:
+            assert remainder is not None  # the loop breaks where it becomes None
             a, b, c = h
             vals = [a * p[0] + b * p[1] + c for p in remainder]
             if max(vals) <= 0.0:  # entirely outside q: keep all of it
@@ -243,7 +244,7 @@ def build_arrangement(
     abc = [tuple(map(float, r)) for r in np.asarray(plane_abc, dtype=np.float64)]
     u0, v0, u1, v1 = domain
     rect: Poly = [(u0, v0), (u1, v0), (u1, v1), (u0, v1)]
-    tin_pts = [tuple(map(float, p)) for p in tin_points]
+    tin_pts = [(float(p[0]), float(p[1])) for p in tin_points]
     tin_tris: list[Poly] = []
     for tri in tin_triangles:
         poly = [tin_pts[int(i)] for i in tri]
@@ -305,13 +306,13 @@ def build_arrangement(
         parts = [poly]
         # the TIN as competitor (only for block pieces)
         if owner != 0:
-            for t, tb in enumerate(tin_bbox):
+            for ti, tb in enumerate(tin_bbox):
                 if not parts:
                     break
                 if not _overlap(bb, tb):
                     continue
-                at, bt, ct = abc[int(tin_plane[t])]
-                q = [*tin_edges[t], _hp(at - a, bt - b_, ct - c)]
+                at, bt, ct = abc[int(tin_plane[ti])]
+                q: list[HalfPlane] = [*tin_edges[ti], _hp(at - a, bt - b_, ct - c)]
                 if q[-1][0] == 0.0 and q[-1][1] == 0.0 and q[-1][2] <= _SAME_PLANE_EPS:
                     continue  # identical plane: the block (later owner) wins
                 parts = subtract_convex(parts, q)
@@ -320,9 +321,10 @@ def build_arrangement(
             if not parts:
                 break
             o = ob + 1
-            if o == owner or block_bbox[ob] is None or not _overlap(bb, block_bbox[ob]):
+            obb = block_bbox[ob]
+            if o == owner or obb is None or not _overlap(bb, obb):
                 continue
-            q: list[HalfPlane] = []
+            q = []
             empty = False
             for j in planes:
                 aj, bj, cj = abc[j]
@@ -493,7 +495,8 @@ def face_components(faces: NDArray[np.int32], face_key: NDArray[np.int32]) -> ND
     order2 = np.argsort(first)
     remap = np.empty(len(first), dtype=np.int64)
     remap[order2] = np.arange(len(first))
-    return remap[lab]
+    labels: NDArray[np.int64] = remap[lab]
+    return labels
 
 
 def boundary_loop(faces: NDArray[np.int32], uv: NDArray[np.float64]) -> list[int]:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
+import rock_susceptibility
 from rock_geometry.errors import ConfigError, FormatVersionError
 from rock_susceptibility.cloud_io import read_cloud, write_ply
 from rock_susceptibility.kin_outputs import (
@@ -22,7 +23,7 @@ from rock_susceptibility.kin_outputs import (
 from rock_susceptibility.kinematics import DEFAULT_PERSISTENCE_M, DEFAULT_SPACING_M, JointSet, set_geometry
 from rockar_tools import cli_prepare_all, cli_susceptibility
 
-PKG = Path(cli_susceptibility.__file__).resolve().parent.parent
+PKG = Path(rock_susceptibility.__file__).resolve().parent.parent
 
 
 def cliff(seed: int = 0, n: int = 1500):
