@@ -12,9 +12,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from rock_geometry.camera import PinholeCamera
@@ -49,7 +51,7 @@ class BoardRenderer:
                noise_sigma: float = 2.0) -> np.ndarray:  # fmt: skip
         n = R[:, 2]
         scale = PX_PER_SQUARE / self.spec.square_m
-        img = np.zeros((self.size[1], self.size[0]), np.float32)
+        img: NDArray[Any] = np.zeros((self.size[1], self.size[0]), np.float32)
         for rays in self.rays:
             s = (n @ t) / (rays @ n)
             Xb = (rays * s[:, None] - t) @ R  # R^T (Xc - t), board frame [m]
@@ -61,7 +63,8 @@ class BoardRenderer:
         if blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
         img = img + rng.normal(0.0, noise_sigma, img.shape)
-        return np.clip(img, 0, 255).astype(np.uint8)
+        out: NDArray[np.uint8] = np.clip(img, 0, 255).astype(np.uint8)
+        return out
 
 
 def board_poses(spec: BoardSpec, n: int, seed: int, K: np.ndarray = TRUE_K,
@@ -74,8 +77,8 @@ def board_poses(spec: BoardSpec, n: int, seed: int, K: np.ndarray = TRUE_K,
     out = []
     for k in range(n):
         ax, ay = tilts[k % len(tilts)]
-        ax, ay = ax + rng.uniform(-8, 8), ay + rng.uniform(-8, 8)
-        R = Rotation.from_euler("xyz", [ax, ay, rng.uniform(-15, 15)], degrees=True).as_matrix()
+        ax_deg, ay_deg = ax + rng.uniform(-8, 8), ay + rng.uniform(-8, 8)
+        R = Rotation.from_euler("xyz", [ax_deg, ay_deg, rng.uniform(-15, 15)], degrees=True).as_matrix()
         dist = rng.uniform(0.32, 0.5)
         # board centre aimed at a pixel spread over the image (a 3 x 3 pattern plus jitter)
         u = size[0] * (0.25 + 0.25 * ((k // 3) % 3)) + rng.uniform(-40, 40)

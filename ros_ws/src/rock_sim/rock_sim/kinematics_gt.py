@@ -134,10 +134,18 @@ def facet_margins(
     branch = math.degrees(math.asin(min(1.0, abs(dz))))
     res: dict[str, MechanismMargins] = {}
     for name, fn in (("planar", _planar), ("toppling", _toppling)):
-        cur = {(i,): fn(alpha_p, beta_p, over, dd_i, d_i, tolerance_deg) for i, (d_i, dd_i) in enumerate(sets)}
-        alt = {(i,): fn(alpha_p, beta_p, not over, dd_i, d_i, tolerance_deg) for i, (d_i, dd_i) in enumerate(sets)}
+        cur: dict[tuple[int, ...], float] = {
+            (i,): fn(alpha_p, beta_p, over, dd_i, d_i, tolerance_deg) for i, (d_i, dd_i) in enumerate(sets)
+        }
+        alt: dict[tuple[int, ...], float] = {
+            (i,): fn(alpha_p, beta_p, not over, dd_i, d_i, tolerance_deg) for i, (d_i, dd_i) in enumerate(sets)
+        }
         res[name] = MechanismMargins(cur, branch, alt)
-    cur_w = {k: _wedge(alpha_p, beta_p, over, tr, pl, tolerance_deg) for k, (tr, pl) in axes.items()}
-    alt_w = {k: _wedge(alpha_p, beta_p, not over, tr, pl, tolerance_deg) for k, (tr, pl) in axes.items()}
+    cur_w: dict[tuple[int, ...], float] = {
+        k: _wedge(alpha_p, beta_p, over, tr, pl, tolerance_deg) for k, (tr, pl) in axes.items()
+    }
+    alt_w: dict[tuple[int, ...], float] = {
+        k: _wedge(alpha_p, beta_p, not over, tr, pl, tolerance_deg) for k, (tr, pl) in axes.items()
+    }
     res["wedge"] = MechanismMargins(cur_w, branch, alt_w)
     return res

@@ -116,7 +116,9 @@ class BlockScene:
     edges: NDArray[np.float64]
 
 
-def _box(lo: tuple[float, float, float], hi: tuple[float, float, float]) -> tuple[NDArray, NDArray, NDArray, list]:
+def _box(
+    lo: tuple[float, float, float], hi: tuple[float, float, float]
+) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any], list[Any]]:
     """Triangles of an axis-aligned box, the outward normal of each, and its 12 edges."""
     x0, y0, z0 = lo
     x1, y1, z1 = hi
@@ -191,7 +193,8 @@ def block_view(scale: float = 0.5) -> tuple[PinholeCamera, NDArray[np.float64]]:
     """The reference camera (640x480 x ``scale``, f = 525 px, mild distortion) and an oblique pose 9 m south."""
     from rock_geometry.pose import so3_exp
 
-    cam = PinholeCamera(640, 480, [[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]], [-0.08, 0.02, 0.0005, -0.0003, 0])
+    K = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])
+    cam = PinholeCamera(640, 480, K, np.array([-0.08, 0.02, 0.0005, -0.0003, 0]))
     R0 = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T  # camera x east, y down, z north
     R = so3_exp(np.radians(-22.0) * np.array([0.0, 0.0, 1.0])) @ R0
     T = np.eye(4)
@@ -200,7 +203,9 @@ def block_view(scale: float = 0.5) -> tuple[PinholeCamera, NDArray[np.float64]]:
     return (cam if scale == 1.0 else cam.scaled(scale)), T
 
 
-def shade(scene: BlockScene, camera: PinholeCamera, T_slope_camera: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+def shade(
+    scene: BlockScene, camera: PinholeCamera, T_slope_camera: NDArray[np.float64]
+) -> tuple[NDArray[Any], NDArray[Any]]:
     """A plain Lambert-shaded grey image of the scene (Open3D ray casting, exact per distorted pixel) and its
     z-depth [m] (inf = sky).  Deterministic; sky gradient and a dark ground where rays miss."""
     import open3d as o3d

@@ -159,4 +159,5 @@ def make_rock_texture(
             img *= (1.0 - 0.45 * crack_f)[..., None]
 
     img = np.clip(img, 0.0, 1.0)
-    return (img * 255.0 + 0.5).astype(np.uint8)
+    out: NDArray[np.uint8] = (img * 255.0 + 0.5).astype(np.uint8)
+    return out
