@@ -29,6 +29,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from typing import Any
 
 import cv2
 import numpy as np
@@ -117,7 +118,7 @@ def sun_direction(lat_deg: float, lon_deg: float, when: datetime) -> NDArray[np.
 # --------------------------------------------------------------------------- per-image effects
 
 
-def distort(img: NDArray, K: NDArray[np.float64], dist: tuple[float, ...], nearest: bool = False) -> NDArray:
+def distort(img: NDArray[Any], K: NDArray[np.float64], dist: tuple[float, ...], nearest: bool = False) -> NDArray[Any]:
     """Resample an ideal (undistorted) image so that it shows what a plumb_bob lens ``dist`` records."""
     H, W = img.shape[:2]
     uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
@@ -133,7 +134,8 @@ def vignette(lin: NDArray[np.float32], strength: float) -> NDArray[np.float32]:
     y, x = np.mgrid[0:H, 0:W].astype(np.float32)
     r2 = ((x - (W - 1) / 2) ** 2 + (y - (H - 1) / 2) ** 2) / (((W - 1) / 2) ** 2 + ((H - 1) / 2) ** 2)
     f = 1.0 - np.float32(strength) * r2
-    return lin * (f[..., None] if lin.ndim == 3 else f)
+    out: NDArray[np.float32] = lin * (f[..., None] if lin.ndim == 3 else f)
+    return out
 
 
 def sensor_noise(
@@ -141,7 +143,8 @@ def sensor_noise(
 ) -> NDArray[np.float32]:
     """Add shot (variance ``shot_gain * signal``) and read (std ``read_noise``) noise to an image in DN."""
     sigma = np.sqrt(np.float32(read_noise) ** 2 + np.float32(shot_gain) * np.clip(rgb, 0, None))
-    return rgb + sigma * rng.standard_normal(rgb.shape, dtype=np.float32)
+    noisy: NDArray[np.float32] = rgb + sigma * rng.standard_normal(rgb.shape, dtype=np.float32)
+    return noisy
 
 
 def jpeg(rgb: NDArray[np.uint8], quality: int) -> NDArray[np.uint8]:
@@ -149,13 +152,19 @@ def jpeg(rgb: NDArray[np.uint8], quality: int) -> NDArray[np.uint8]:
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise CameraEffectsError("jpeg: OpenCV could not encode the frame")
-    return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise CameraEffectsError("jpeg: OpenCV could not decode the frame it encoded")
+    decoded: NDArray[np.uint8] = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8)
+    return decoded
 
 
 class AutoExposure:
     """Gain that drifts towards ``target`` mean brightness: ``g <- g * (target / mean)^(1 - exp(-dt / tau))``."""
 
-    def __init__(self, target: float = 0.45, tau_s: float = 0.5, gain: float = 1.0, limits=(0.125, 8.0)) -> None:
+    def __init__(
+        self, target: float = 0.45, tau_s: float = 0.5, gain: float = 1.0, limits: tuple[float, float] = (0.125, 8.0)
+    ) -> None:
         self.target, self.tau_s, self.gain, self.limits = float(target), float(tau_s), float(gain), limits
         self._t: float | None = None
 
@@ -213,7 +222,7 @@ def render_field_frame(
     """Render the frame whose first row starts exposing at time ``t`` [s] along ``pose_at``."""
     cfg.validate()
     g = rng if rng is not None else np.random.default_rng(0)
-    kw = {"illuminance_lux": illuminance_lux, "noise": False, "shadows": shadows}
+    kw: dict[str, Any] = {"illuminance_lux": illuminance_lux, "noise": False, "shadows": shadows}
     if sun_dir is not None:
         kw["sun_dir"] = sun_dir
     bands = cfg.rs_bands if cfg.readout_s > 0 else 1
@@ -232,7 +241,7 @@ def render_field_frame(
         acc = np.zeros((r1 - r0, width, 3), np.float32)
         for j in range(n_sub):
             tj = t_row + (cfg.exposure_s * (j + 0.5) / n_sub if n_sub > 1 else 0.0)
-            res = renderer.render(Kb, width, r1 - r0, pose_at(tj), **kw)  # type: ignore[arg-type]
+            res = renderer.render(Kb, width, r1 - r0, pose_at(tj), **kw)
             acc += _srgb_to_linear(res.rgb.astype(np.float32) / 255.0)
             if j == 0:
                 depth[r0:r1], face[r0:r1] = res.depth, res.face_id

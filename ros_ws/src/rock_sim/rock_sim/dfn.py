@@ -491,7 +491,8 @@ def _round_convex_edges(
                 best = float(np.linalg.norm(vec))
                 dvert[vi] = vec
                 moved[vi] = best > 0
-    return V + dvert, moved[faces].any(axis=1)
+    moved_faces = np.asarray(moved[faces].any(axis=1), dtype=bool)
+    return V + dvert, moved_faces
 
 
 def _split_steps(
@@ -771,8 +772,8 @@ def _generate(spec: DfnSpec) -> Site:
     hu = spec.talus_height_m * (0.6 + 0.4 * np.sin(trng.uniform(0.4, 0.9) * tpts[:, 0] + trng.uniform(0, 6.3)))
     vt = max(spec.talus_extent_m, 1e-3) / sin_f
     back = env(tpts[:, 0], tpts[:, 1]) - spec.model_depth_m
-    fall = np.clip(1.0 - tpts[:, 1] / vt, 0, 1) ** 1.5  # the apron thins out up the face
-    talus = back + (hu + spec.model_depth_m) * fall + trng.normal(0.0, 0.03, len(tpts)) * (fall > 0)
+    thin = np.clip(1.0 - tpts[:, 1] / vt, 0, 1) ** 1.5  # the apron thins out up the face
+    talus = back + (hu + spec.model_depth_m) * thin + trng.normal(0.0, 0.03, len(tpts)) * (thin > 0)
     tw = np.maximum(back, talus)
     tri = Delaunay(tpts).simplices.astype(np.int64)
     tin_plane = np.zeros(len(tri), np.int64)
@@ -813,7 +814,8 @@ def _generate(spec: DfnSpec) -> Site:
     tri_area = 0.5 * np.linalg.norm(cr, axis=1)
     tri_cent = trv.mean(axis=1)
     area = np.bincount(face_facet, tri_area, n_fac)
-    cent = np.stack([np.bincount(face_facet, tri_area * tri_cent[:, k], n_fac) for k in range(3)], axis=1)
+    sums = [np.bincount(face_facet, tri_area * tri_cent[:, k], n_fac) for k in range(3)]
+    cent: NDArray[np.float64] = np.stack(sums, axis=1).astype(np.float64)
     cent /= np.maximum(area, 1e-300)[:, None]
     plane_of = np.zeros(n_fac, np.int64)
     plane_of[face_facet] = face_plane
@@ -884,8 +886,8 @@ def _generate(spec: DfnSpec) -> Site:
                 disp[sel] += s.jrc_amplitude_m * field_k
         if rounded.any():  # samples on the weathered edges: onto the rounded surface
             scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-            cxyz = scene.compute_closest_points(o3d.core.Tensor(cxyz.astype(np.float32)))["points"].numpy()
+            scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))  # type: ignore[call-overload]  # open3d's stubs have no ndarray overload
+            cxyz = scene.compute_closest_points(o3d.core.Tensor(cxyz.astype(np.float32)))["points"].numpy()  # type: ignore[call-overload]  # open3d's stubs have no ndarray overload
             cxyz = cxyz.astype(np.float64)
         cloud_xyz = (cxyz + disp[:, None] * cn).astype(np.float32).astype(np.float64)
         cloud_rgb, cloud_facet, cloud_normal = crgb, cfac.astype(np.int32), cn.astype(np.float32)

@@ -241,7 +241,8 @@ class SyntheticSession:
     # -- frames
     def pose(self, i: int) -> F64:
         """Ground-truth ``T_slope_camera`` (4x4) at the exposure of frame ``i``."""
-        return self.traj.pose(self.frame_times[i])[0]
+        T: F64 = self.traj.pose(self.frame_times[i])[0]
+        return T
 
     def blur_px(self, i: int) -> float:
         """Motion blur length [px] of frame i: exposure × focal length × rate about the x / y axes."""

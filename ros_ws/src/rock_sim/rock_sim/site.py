@@ -701,7 +701,7 @@ def _edge_segments(
     return segs, fp, nrm
 
 
-def _merge_collinear(P0: NDArray[np.float64], P1: NDArray[np.float64], tol: float = 1e-6) -> list[tuple]:
+def _merge_collinear(P0: NDArray[np.float64], P1: NDArray[np.float64], tol: float = 1e-6) -> list[tuple[Any, ...]]:
     """Merge mesh edges (P0[i], P1[i]) into maximal straight segments."""
     remaining = list(range(len(P0)))
     out = []
@@ -710,7 +710,8 @@ def _merge_collinear(P0: NDArray[np.float64], P1: NDArray[np.float64], tol: floa
         d = P1[i0] - P0[i0]
         d = d / np.linalg.norm(d)
         o = P0[i0]
-        group, rest = [], []
+        group: list[Any] = []
+        rest: list[Any] = []
         for i in remaining:
             r0, r1 = P0[i] - o, P1[i] - o
             off0 = np.linalg.norm(r0 - (r0 @ d) * d)
@@ -823,7 +824,8 @@ def _texture_lookup(texture: NDArray[np.uint8], s: NDArray[np.float64], t: NDArr
     out = cv2.remap(
         texture, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
     )
-    return out.reshape(-1, texture.shape[2])[:n]
+    colours = np.asarray(out.reshape(-1, texture.shape[2])[:n], np.uint8)
+    return colours
 
 
 # --------------------------------------------------------------------------- main entry
@@ -973,9 +975,10 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
     cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     tri_area = 0.5 * np.linalg.norm(cr, axis=1)
     tri_cent = tri.mean(axis=1)
-    area = np.bincount(face_facet, tri_area, n_fac)
-    cent = np.stack([np.bincount(face_facet, tri_area * tri_cent[:, k], n_fac) for k in range(3)], axis=1)
-    cent /= np.maximum(area, 1e-300)[:, None]
+    facet_area = np.bincount(face_facet, tri_area, n_fac).astype(np.float64)
+    sums = [np.bincount(face_facet, tri_area * tri_cent[:, k], n_fac) for k in range(3)]
+    cent: NDArray[np.float64] = np.stack(sums, axis=1).astype(np.float64)
+    cent /= np.maximum(facet_area, 1e-300)[:, None]
     plane_of = np.zeros(n_fac, np.int64)
     plane_of[face_facet] = hm.face_plane
     order = np.argsort(face_facet, kind="stable")
@@ -1001,7 +1004,7 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
                 dip_deg=float(dip),
                 dip_direction_deg=float(dd),
                 overhang=bool(n[2] < 0),
-                area_m2=float(area[fid]),
+                area_m2=float(facet_area[fid]),
                 polygon=vertices[loop] if loop else np.zeros((0, 3)),
                 plane_id=pi,
                 kind=b.planes.kind[pi],

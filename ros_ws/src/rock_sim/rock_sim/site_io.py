@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -34,7 +35,7 @@ from rock_sim.site import (
 )
 
 
-def _write_obj(d: Path, vertices: NDArray, faces: NDArray, uv: NDArray, fnormals: NDArray) -> None:
+def _write_obj(d: Path, vertices: NDArray[Any], faces: NDArray[Any], uv: NDArray[Any], fnormals: NDArray[Any]) -> None:
     (d / MTL_FILE).write_text(
         f"# RockAR synthetic site material\nnewmtl rock\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {TEXTURE_FILE}\n"
     )
@@ -95,7 +96,7 @@ _PLY_FIELDS = [
 _PLY_TYPES = {"<f4": "float", "u1": "uchar", "<i4": "int", "<f8": "double"}
 
 
-def _write_ply(path: Path, xyz: NDArray, rgb: NDArray, nrm: NDArray, facet: NDArray) -> None:
+def _write_ply(path: Path, xyz: NDArray[Any], rgb: NDArray[Any], nrm: NDArray[Any], facet: NDArray[Any]) -> None:
     arr = np.zeros(len(xyz), dtype=_PLY_FIELDS)
     arr["x"], arr["y"], arr["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     arr["red"], arr["green"], arr["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
@@ -115,7 +116,7 @@ def _write_ply(path: Path, xyz: NDArray, rgb: NDArray, nrm: NDArray, facet: NDAr
         fh.write(arr.tobytes())
 
 
-def read_cloud_ply(path: str | Path) -> dict[str, NDArray]:
+def read_cloud_ply(path: str | Path) -> dict[str, NDArray[Any]]:
     """Read a binary little-endian PLY vertex element (as written by :meth:`Site.save`) into field arrays."""
     p = Path(path)
     inv = {"float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8", "uchar": "u1", "uint8": "u1"}
@@ -145,6 +146,8 @@ def read_cloud_ply(path: str | Path) -> dict[str, NDArray]:
                 break
         if fmt != "binary_little_endian":
             raise SiteError(f"{p}: PLY format {fmt!r} not supported here; expected binary_little_endian")
+        if n is None:
+            raise SiteError(f"{p}: the PLY header has no vertex element")
         data = np.frombuffer(fh.read(), dtype=np.dtype(fields), count=n)
     return {name: data[name].copy() for name, _ in fields}
 
@@ -205,7 +208,7 @@ def load_site(directory: str | Path) -> Site:
         faces=Fv,
         face_facet=face_facet,
         uv=uv.astype(np.float32),
-        texture=tex,
+        texture=np.asarray(tex, np.uint8),
         cloud_xyz=xyz,
         cloud_rgb=rgb,
         cloud_normal=nrm,

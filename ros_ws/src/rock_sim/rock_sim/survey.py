@@ -157,7 +157,8 @@ def _corner_colours(site: Site, prim: NDArray[np.int64], bary: NDArray[np.float3
     H, W = site.texture.shape[:2]
     x = np.clip((st[:, 0] * W).astype(np.int64), 0, W - 1)
     y = np.clip(((1.0 - st[:, 1]) * H).astype(np.int64), 0, H - 1)
-    return site.texture[y, x]
+    colours: NDArray[np.uint8] = site.texture[y, x]
+    return colours
 
 
 def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[str, Any]:
@@ -172,14 +173,15 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
     rng = np.random.default_rng([int(m.seed), 72])
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
-        o3d.core.Tensor(site.vertices.astype(np.float32)), o3d.core.Tensor(site.faces.astype(np.uint32))
+        o3d.core.Tensor(site.vertices.astype(np.float32)),  # type: ignore[call-overload]  # open3d stubs
+        o3d.core.Tensor(site.faces.astype(np.uint32)),  # type: ignore[call-overload]
     )
     fn = site.face_normals
     sts = stations(site, m)
     P_l, F_l, S_l, R_l, D_l, B_l = [], [], [], [], [], []
     for si, st in enumerate(sts):
         rays = _station_rays(site, st, m.angular_step_deg)
-        hit = scene.cast_rays(o3d.core.Tensor(rays))
+        hit = scene.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]  # open3d's stubs have no ndarray overload
         t = hit["t_hit"].numpy()
         ok = np.isfinite(t)
         prim = hit["primitive_ids"].numpy()[ok].astype(np.int64)
@@ -232,8 +234,8 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
     pg.normals = o3d.utility.Vector3dVector(nrm_g)
     pg.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
     mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pg, depth=int(m.poisson_depth))
-    dens = np.asarray(dens)
-    mesh.remove_vertices_by_mask(dens < np.quantile(dens, m.density_crop_quantile))
+    density = np.asarray(dens)
+    mesh.remove_vertices_by_mask(density < np.quantile(density, m.density_crop_quantile))
     # Poisson closes the surface far from the data: keep only what lies near the cloud
     vd, _ = cKDTree(xyz).query(np.asarray(mesh.vertices), k=1)
     mesh.remove_vertices_by_mask(vd > 0.1)
@@ -292,7 +294,7 @@ def save_survey(survey: dict[str, Any], out: str | Path, truth_dir: str | Path |
         survey["cloud_normal"],
         np.full(n, -1, np.int32),
     )
-    if not o3d.io.write_triangle_mesh(str(d / MESH_FILE), survey["mesh"]):
+    if not o3d.io.write_triangle_mesh(str(d / MESH_FILE), survey["mesh"]):  # type: ignore[arg-type]  # stubs: PathLike
         raise SurveyError(f"could not write {d / MESH_FILE}")
     np.savez_compressed(
         d / TRUTH_FILE,
@@ -321,7 +323,8 @@ def load_survey_meta(directory: str | Path) -> dict[str, Any]:
         )
     if meta.get("kind") != KIND:
         raise SurveyError(f"{p}: kind {meta.get('kind')!r} is not {KIND!r}")
-    return meta
+    out: dict[str, Any] = meta
+    return out
 
 
 def run_survey(truth_dir: str | Path, out: str | Path, model: SurveyErrorModel) -> dict[str, Any]:
@@ -329,4 +332,5 @@ def run_survey(truth_dir: str | Path, out: str | Path, model: SurveyErrorModel) 
     site = load_site(truth_dir)
     sv = simulate_survey(site, model)
     save_survey(sv, out, truth_dir)
-    return sv["meta"]
+    meta: dict[str, Any] = sv["meta"]
+    return meta
