@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from rock_msgs_py import benchutil
+from rockar_tools import benchutil
 
 BENCH_DIR = Path(__file__).resolve().parents[1] / "docs" / "bench"
 
@@ -101,8 +101,7 @@ def test_relative_links_resolve(doc: str) -> None:
 
 
 def test_bench_table_fills_the_aims_of_a_json_written_without_them(tmp_path: Path) -> None:
-    from rock_msgs_py import bench_msgs
-    from rock_tracking import bench_table
+    from rockar_tools import bench_msgs, bench_table
 
     data = {"dds_640_p95_ms": 12.0, "_meta": {"bench": "rockar bench msgs", "date": "2026-12-12T05:50:28+0000"}}
     (tmp_path / "msgs.json").write_text(json.dumps(data))

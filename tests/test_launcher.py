@@ -28,7 +28,7 @@ from rock_tracking.launcher import (
     load_graph,
 )
 
-ROCKAR = [sys.executable, "-m", "rock_tracking.cli"]
+ROCKAR = [sys.executable, "-m", "rockar_tools.cli"]
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -45,10 +45,10 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract, rosenv
 from rock_msgs_py.contract import QosSpec
 from rock_msgs_py.paramspec import NodeSchema, ParamSpec
-from rock_msgs_py.threads import set_native_name
 
 Validator = Callable[[Any], str | None]
 
@@ -87,6 +87,14 @@ def to_qos(spec: QosSpec) -> QoSProfile:
         "transient_local": DurabilityPolicy.TRANSIENT_LOCAL,
     }[spec.durability]
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth, reliability=reliability, durability=durability)
+
+
+def _in_range(lo: float, hi: float) -> Validator:
+    return lambda v: None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]"
+
+
+def _one_of(allowed: list[Any]) -> Validator:
+    return lambda v: None if v in allowed else f"{v!r} is not one of {allowed}"
 
 
 class RockNode(Node):
@@ -248,7 +256,7 @@ class RockNode(Node):
         under ``bad_key`` and reported in diagnostics; the callback is not called for them."""
         from sensor_msgs.msg import Image
 
-        from rock_msgs_py.errors import ConversionError
+        from rock_geometry.errors import ConversionError
         from rock_msgs_py.image import cdr_to_image
 
         name = self.resolve_topic_name(topic)  # after remapping: the errors name the topic really received
@@ -436,7 +444,7 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # a start-up error: say what and exit non-zero
-        from rock_msgs_py.errors import RockARError
+        from rock_geometry.errors import RockARError
 
         if not rclpy.ok():
             pass  # SIGINT / SIGTERM arrived while the node was being built, or a callback raced the shutdown

@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_msgs_py.paramspec import NodeSchema, flatten
 
 #: module of each node whose ``SCHEMA`` is a NodeSchema, in the order of docs/PARAMETERS.md

@@ -20,7 +20,7 @@ from typing import Any, TypeVar, cast
 
 import yaml
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 __all__ = [
     "GROUP_CALIBRATION",

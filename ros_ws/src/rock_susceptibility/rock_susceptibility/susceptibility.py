@@ -63,7 +63,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_susceptibility.kinematics import (
     MECHANISMS,
     KinematicParams,

@@ -1,4 +1,4 @@
-"""DSE pipeline on synthetic fractured cliffs (rock_susceptibility.sim.site): the issue-4 accuracy bounds.
+"""DSE pipeline on synthetic fractured cliffs from rock_sim.site (issue 4 accuracy bounds).
 
 Bounds: every generated set found and none invented, dip and dip-direction errors ≤ 2°, dominant-plane count
 within 10 % of the truth (joint planes with ≥ 1500 points), spacing within 15 % of the realised spacing.
@@ -14,12 +14,13 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from rock_sim import site as site_mod
+from rock_sim.site_io import load_site
 from rock_susceptibility.cloud_io import PointCloudData, read_cloud
 from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
 from rock_susceptibility.discontinuities.evaluate import match_sets
 from rock_susceptibility.discontinuities.pipeline import ExperimentalConfig
 from rock_susceptibility.discontinuities.planes import spacing_full
-from rock_susceptibility.sim import site as site_mod
 
 _CACHE: dict[tuple[int, int, float], tuple] = {}
 COMMITTED_SITE = Path(__file__).resolve().parents[4] / "bags" / "site"
@@ -131,7 +132,7 @@ def test_site_outward_normals() -> None:
 def test_committed_site_sets_and_its_subvertical_set_is_not_split() -> None:
     """The demo's site (bags/site): its sub-vertical J1 makes two density peaks across the primitive circle,
     which must end as one set (the separation is enforced again after the mixture fit)."""
-    site = site_mod.load_site(COMMITTED_SITE)
+    site = load_site(COMMITTED_SITE)
     truth = [site_mod.realised_orientation(site, k) for k in range(len(site.ground_truth["joint_sets"]))]
     truth_dd = [(t["dip_deg"], t["dip_direction_deg"]) for t in truth]
     r = run_pipeline(read_cloud(COMMITTED_SITE / "cloud.ply"), DiscontinuityConfig())

@@ -36,7 +36,7 @@ from typing import Any
 import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 #: what this subset supports, quoted in every error
 SUPPORTED = (

@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rock_msgs_py.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera
 
 _CAM = PinholeCamera(160, 120, np.array([[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]]), np.zeros(5))
 
@@ -37,9 +37,9 @@ def warm_overlay() -> None:
 
 def warm_tracker() -> None:
     """A few frames of the synthetic block scene's template sketch through the edge tracker."""
+    from rock_sim.tracker_scene import block_scene
     from rock_tracking.nodes.edge_tracker import _template_sketch
     from rock_tracking.tracker import EdgeTracker, TrackerModel
-    from rock_tracking.tracker.synthetic import block_scene
 
     scene = block_scene(0)
     model = TrackerModel.from_template(scene.template(_CAM))

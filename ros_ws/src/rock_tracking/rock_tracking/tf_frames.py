@@ -24,8 +24,8 @@ from numpy.typing import ArrayLike
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
-from rock_msgs_py.errors import ConfigError
 
 TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
 

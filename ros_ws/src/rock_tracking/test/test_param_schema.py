@@ -24,8 +24,8 @@ import rclpy  # noqa: E402
 from rclpy.exceptions import ParameterException  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
+from rock_geometry.errors import ConfigError  # noqa: E402
 from rock_msgs_py import params  # noqa: E402
-from rock_msgs_py.errors import ConfigError  # noqa: E402
 from rock_msgs_py.node_base import RockNode  # noqa: E402
 from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param, specs_of  # noqa: E402
 
@@ -157,7 +157,7 @@ def test_validation_names_the_source_node_parameter_value_and_range() -> None:
 def test_graph_parameters_are_validated_against_the_schemas(tmp_path: Path) -> None:
     for graph in sorted(SRC.glob("*/config/graph_*.yaml")):
         assert params.validate_graph(graph) >= 7, graph
-    from rock_tracking.demo import build_graph
+    from rockar_tools.demo import build_graph
 
     for vio in (True, False):  # the demo's own graph
         graph = build_graph(tmp_path / "bag", tmp_path / "prep", tmp_path / "out", 7, 1.0, record_raw_camera=vio)
@@ -178,7 +178,7 @@ def test_graph_parameters_are_validated_against_the_schemas(tmp_path: Path) -> N
 
 def test_calibration_values_are_apart_from_tuning() -> None:
     """The values a calibration file gives are the VIO's calibration group, with the file's own parameter."""
-    from rock_tracking.sim.imu import sim_calibration
+    from rock_sim.imu import sim_calibration
     from rock_tracking.vio import VioConfig
 
     vio = params.schema_for("vio_fallback")

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.pose import invert, so3_exp, so3_log
-from rock_tracking.sim.imu import ImuModel, sim_calibration, synthesize_imu
-from rock_tracking.sim.trajectory import make_trajectory
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import invert, so3_exp, so3_log
+from rock_sim.imu import ImuModel, sim_calibration, synthesize_imu
+from rock_sim.trajectory import make_trajectory
 from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback
 from rock_tracking.vio.calibration import nominal_T_camera_imu
 from rock_tracking.vio.filter import PoseFilter
@@ -115,7 +115,7 @@ def test_short_lock_is_consistent_and_says_what_it_has_not_learnt() -> None:
     """The look-away bench's ~3.3 s of lock before the loss (1.5 s of it a still hold), from the nominal mounting
     with the sim tablet's +12 ms and 4.9 cm lever arm: the offset converges (< 1 ms), and every error stays within
     3 of the filter's own 1-sigma, which says the lever arm is barely observed yet (over half its 8 cm prior)."""
-    from rock_tracking.sim.imu import DEFAULT_T_CAMERA_IMU as T_true
+    from rock_sim.imu import DEFAULT_T_CAMERA_IMU as T_true
 
     fb = _tracked(VioConfig(online_calibration=True), T_true, 0.012, 1, seconds=3.3)
     f, st = fb.vio.filter, fb.vio.calibration_state()

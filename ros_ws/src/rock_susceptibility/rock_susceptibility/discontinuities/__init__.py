@@ -7,7 +7,7 @@ runs them all, :func:`write_outputs` writes ``joint_sets.json``, ``segmented_clo
 report; :func:`load_joint_sets` reads the JSON back (format_version 1).
 """
 
-from rock_msgs_py.errors import FormatVersionError
+from rock_geometry.errors import FormatVersionError
 
 from .local_planes import LocalPlanes, local_planes
 from .outputs import JointSetsError, load_joint_sets, write_outputs

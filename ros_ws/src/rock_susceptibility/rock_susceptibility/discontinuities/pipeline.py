@@ -21,7 +21,7 @@ import yaml
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 from ..cloud_io import PointCloudData, require_surface, subsample_indices
 from .kde import BinnedPoles

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract
-from rock_msgs_py.errors import ConfigError
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pointcloud import map_cloud_to_msg
@@ -122,7 +122,7 @@ class MapServerNode(RockNode):
         from geometry_msgs.msg import Point
         from visualization_msgs.msg import Marker
 
-        from rock_susceptibility.template.model import load_template, template_line_list
+        from rock_geometry.template import load_template, template_line_list
 
         pts = template_line_list(load_template(path))
         m = Marker()

@@ -36,9 +36,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from rock_msgs_py.errors import FormatVersionError
+from rock_geometry.errors import FormatVersionError
+from rock_geometry.template import EdgeTemplate, TemplateError, from_segments
 from rock_susceptibility.template.geometry import chain_edges
-from rock_susceptibility.template.model import EdgeTemplate, TemplateError, from_segments
 
 __all__ = [
     "CaoModel",

@@ -22,9 +22,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from rock_msgs_py.errors import FormatVersionError
+from rock_geometry.errors import FormatVersionError
+from rock_geometry.template import TemplateError
 from rock_susceptibility.cloud_io import read_cloud
-from rock_susceptibility.template.model import TemplateError
 
 __all__ = [
     "StructuralPlane",

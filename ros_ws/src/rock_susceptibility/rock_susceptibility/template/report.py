@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_susceptibility.template.model import EdgeTemplate
+from rock_geometry.template import EdgeTemplate
 from rock_susceptibility.template.result import BuildResult
 from rock_susceptibility.template.vgsi import compose_synthetic, segment_gradient_support, set_colour
 from rock_susceptibility.template.views import MeshView, project_points

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_susceptibility.template.model import EdgeTemplate
+from rock_geometry.template import EdgeTemplate
 from rock_susceptibility.template.planes import StructuralPlane
 from rock_susceptibility.template.prosp import EdgeSet
 from rock_susceptibility.template.tir import TIR

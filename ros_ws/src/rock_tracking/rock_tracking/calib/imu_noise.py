@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 
 __all__ = ["AllanResult", "allan_noise", "plot_allan"]
 

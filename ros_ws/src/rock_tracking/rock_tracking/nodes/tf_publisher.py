@@ -25,8 +25,8 @@ from typing import Any
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rcl_interfaces.srv import GetParameters
 
+from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
-from rock_msgs_py.errors import ConfigError
 from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
 from rock_tracking import tf_frames

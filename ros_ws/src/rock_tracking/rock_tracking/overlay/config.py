@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_msgs_py.paramspec import check_fields, param
 
 #: Layers the renderer knows, in their default drawing order (first drawn first, later ones on top).

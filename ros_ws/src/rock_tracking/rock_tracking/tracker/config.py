@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from rock_msgs_py.errors import ConfigError
+from rock_geometry.errors import ConfigError
 from rock_msgs_py.paramspec import check_fields, coerce_numbers, flatten, param, specs_of
 
 #: ROS prefix of the experiments: off by default, not measured by a bench or covered by a test

@@ -23,7 +23,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Any
 
-from rock_msgs_py.errors import ConversionError, RockARError
+from rock_geometry.errors import ConversionError, RockARError
 from rock_tracking.view.notes import MAX_TEXT as MAX_NOTE_CHARS
 from rock_tracking.view.notes import PRESET_TAGS as NOTE_TAGS
 
@@ -192,8 +192,8 @@ class CompressedView:
 def cdr_stamp_ns(buf: bytes | bytearray | memoryview, topic: str = "") -> int:
     """The ``header.stamp`` [ns] of any serialized message that starts with a ``std_msgs/Header`` (XCDR1).
 
-    Raises :class:`rock_msgs_py.errors.ConversionError` naming ``topic`` for bytes without a CDR header."""
-    from rock_msgs_py.errors import ConversionError
+    Raises :class:`rock_geometry.errors.ConversionError` naming ``topic`` for bytes without a CDR header."""
+    from rock_geometry.errors import ConversionError
 
     mv = memoryview(buf).cast("B")
     if len(mv) < 12 or mv[0] != 0 or mv[1] not in (0, 1):
@@ -207,7 +207,7 @@ def cdr_stamp_ns(buf: bytes | bytearray | memoryview, topic: str = "") -> int:
 def cdr_to_compressed(buf: bytes | bytearray | memoryview, topic: str = "") -> CompressedView:
     """Serialized ``sensor_msgs/CompressedImage`` (XCDR1, as rmw_fastrtps writes it) -> :class:`CompressedView`.
 
-    Raises :class:`rock_msgs_py.errors.ConversionError` naming ``topic`` for truncated or malformed bytes."""
+    Raises :class:`rock_geometry.errors.ConversionError` naming ``topic`` for truncated or malformed bytes."""
     where = f"{topic}: " if topic else ""
     mv = memoryview(buf).cast("B")
     n = len(mv)
