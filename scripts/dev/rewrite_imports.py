@@ -63,6 +63,7 @@ MOVES: dict[str, str] = {
     "rock_tracking.bench_overlay":                   "rockar_tools.bench_overlay",
     "rock_tracking.bench_sensors":                   "rockar_tools.bench_sensors",
     "rock_tracking.bench_table":                     "rockar_tools.bench_table",
+    "rock_tracking.numba_warm":                      "rockar_tools.numba_warm",
     "rock_tracking.bench_soak":                      "rockar_tools.bench_soak",
     "rock_tracking.bench_system":                    "rockar_tools.bench_system",
     "rock_tracking.bench_tracker":                   "rockar_tools.bench_tracker",

@@ -1,11 +1,11 @@
-"""rock_tracking.numba_warm (run by scripts/bootstrap.sh): every part runs and compiles its kernels."""
+"""rockar_tools.numba_warm (run by scripts/bootstrap.sh): every part runs and compiles its kernels."""
 
 from __future__ import annotations
 
 import pytest
 
-from rock_tracking import numba_warm
 from rock_tracking.overlay import splat
+from rockar_tools import numba_warm
 
 
 @pytest.mark.parametrize("part", sorted(numba_warm.PARTS))

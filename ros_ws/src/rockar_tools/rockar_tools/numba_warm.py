@@ -1,4 +1,4 @@
-"""``python -m rock_tracking.numba_warm``: run every numba kernel of the live graph once, so numba's on-disk
+"""``python -m rockar_tools.numba_warm``: run every numba kernel of the live graph once, so numba's on-disk
 cache holds them before the first graph start (issue 28: ~20 s of compiling on the first start after an
 install; numba's ahead-of-time compiler is deprecated, its cache is the supported way).
 
