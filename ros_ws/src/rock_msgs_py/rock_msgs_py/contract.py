@@ -34,6 +34,7 @@ coordinates into the slope frame (it *is* the camera pose in the slope frame).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 # --- frames -----------------------------------------------------------------
 FRAME_SLOPE = "slope"
@@ -56,6 +57,16 @@ TOPIC_GT_POSE = "rock/ground_truth/camera_pose"  # geometry_msgs/PoseStamped, T_
 # --- edge tracker --------------------------------------------------------------
 TOPIC_EDGE_POSE = "rock/edge/pose"  # geometry_msgs/PoseWithCovarianceStamped, T_slope_camera
 TOPIC_EDGE_STATUS = "rock/edge/status"  # diagnostic_msgs/DiagnosticArray
+
+
+class TrackerState(StrEnum):
+    """The edge tracker's state, the value of key ``state`` on ``rock/edge/status`` (a plain string there)."""
+
+    WAITING_FOR_INIT = "WAITING_FOR_INIT"
+    TRACKING = "TRACKING"
+    LOST = "LOST"
+
+
 #: rock/edge/status "state" of a frame the busy tracker dropped unprocessed (besides its own states
 #: WAITING_FOR_INIT / TRACKING / LOST): the pose pipeline need not wait for its result
 EDGE_STATE_SKIPPED = "SKIPPED"

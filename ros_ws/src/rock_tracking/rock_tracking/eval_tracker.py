@@ -140,8 +140,8 @@ def evaluate_frames(
         tti = (stamps[init_idx] - stamps[0]) * 1e-9
     return {
         "frames": n,
-        "frames_tracked": int(sum(s == "TRACKING" for s in states)),
-        "frames_lost": int(sum(s == "LOST" for s in states)),
+        "frames_tracked": int(sum(s == TrackerState.TRACKING for s in states)),
+        "frames_lost": int(sum(s == TrackerState.LOST for s in states)),
         "init_success": init_idx is not None,
         "frames_to_init": -1 if init_idx is None else int(init_idx),
         "time_to_init_s": tti,

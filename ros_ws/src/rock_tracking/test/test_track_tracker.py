@@ -8,7 +8,7 @@ import pytest
 from rock_msgs_py.camera import PinholeCamera
 from rock_msgs_py.errors import ConfigError, ConversionError
 from rock_msgs_py.pose import invert, so3_exp, so3_log
-from rock_tracking.tracker import EdgeTracker, SiteState, TrackerConfig, TrackerState, pose_delta
+from rock_tracking.tracker import EdgeTracker, Measurement, SiteState, TrackerConfig, TrackerState, pose_delta
 from rock_tracking.tracker.synthetic import BlockRenderer, block_scene, edge_contrast, look_at_wall
 
 CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
@@ -174,7 +174,7 @@ class _Scripted:
         T[0, 3] += dx  # camera-frame x shift of T_camera_slope
         n = 100
         states = np.where(np.arange(n) < ratio * n, SiteState.OK, SiteState.NO_CONTRAST).astype(np.int8)
-        return T, np.eye(6) * 1e-6, ratio, n, int(ratio * n), 5, states, np.zeros((n, 2)), 0.3, True
+        return Measurement(T, np.eye(6) * 1e-6, ratio, n, int(ratio * n), 5, states, np.zeros((n, 2)), 0.3, True)
 
 
 def test_state_machine_init_loss_jump_and_reanchoring() -> None:

@@ -46,11 +46,12 @@ from std_srvs.srv import Trigger
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.contract import TrackerState
 from rock_msgs_py.errors import ConversionError, RockARError
 from rock_msgs_py.image import array_to_image, image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
 from rock_msgs_py.pose import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
-from rock_tracking.tracker import PARAMETER_DOCS, EdgeTracker, TrackerConfig, TrackerState, load_tracker_model
+from rock_tracking.tracker import PARAMETER_DOCS, EdgeTracker, TrackerConfig, load_tracker_model
 
 _LEVEL = {TrackerState.TRACKING: DiagnosticStatus.OK, TrackerState.WAITING_FOR_INIT: DiagnosticStatus.WARN,
           TrackerState.LOST: DiagnosticStatus.WARN}  # fmt: skip

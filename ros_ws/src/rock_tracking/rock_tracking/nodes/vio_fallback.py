@@ -196,7 +196,9 @@ class VioFallbackNode(RockNode):
                 stamp = 1_000_000_000 + k * 33_333_333
                 for j in range(6, 0, -1):
                     core.add_imu(stamp - j * 5_000_000, np.zeros(3), accel)
-                edge = EdgeObservation("TRACKING", T, np.eye(6) * 1e-6) if k < 3 else EdgeObservation("LOST")
+                edge = EdgeObservation(C.TrackerState.LOST)
+                if k < 3:
+                    edge = EdgeObservation(C.TrackerState.TRACKING, T, np.eye(6) * 1e-6)
                 core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
@@ -362,7 +364,7 @@ class VioFallbackNode(RockNode):
                    and time.monotonic() < deadline and not self._worker.stop_requested):  # fmt: skip
                 self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
             # the pose and the status of a frame travel on two topics: TRACKING may come first
-            while (self._edge_state.get(stamp) == "TRACKING" and stamp not in self._edge_pose
+            while (self._edge_state.get(stamp) == C.TrackerState.TRACKING and stamp not in self._edge_pose
                    and time.monotonic() < deadline and not self._worker.stop_requested):  # fmt: skip
                 self._lock.wait(timeout=max(0.0, deadline - time.monotonic()))
             state = self._edge_state.get(stamp)
@@ -373,9 +375,10 @@ class VioFallbackNode(RockNode):
             return None
         if state == C.EDGE_STATE_SKIPPED:
             self.count("edge_frames_skipped")  # the tracker dropped it unprocessed: not tracked, no waiting
-        if state == "TRACKING" and pose is not None:
+        if state == C.TrackerState.TRACKING and pose is not None:
             return EdgeObservation(state, pose[0], pose[1], inliers)
-        return EdgeObservation("LOST" if state == "TRACKING" else state, inlier_ratio=inliers)
+        lost = C.TrackerState.LOST if state == C.TrackerState.TRACKING else state
+        return EdgeObservation(lost, inlier_ratio=inliers)
 
     def _feed_imu(self, core: VioFallback, upto_ns: int | None = None) -> None:
         """Queued IMU samples into the core (all, or those stamped up to ``upto_ns``)."""

@@ -3,23 +3,27 @@
 - :mod:`.projection`: template edges -> visible sites (back-face culling, occlusion, clipping)
 - :mod:`.moving_edges`: 1-D oriented-gradient search along site normals, site states
 - :mod:`.robust`: point-to-line residuals, se(3) Jacobians, IRLS Tukey Gauss–Newton
-- :mod:`.tracker`: coarse-to-fine loop, inlier ratio, WAITING_FOR_INIT / TRACKING / LOST
+- :mod:`.tracker`: coarse-to-fine loop, inlier ratio -> :class:`Measurement`
+- :mod:`.supervisor`: WAITING_FOR_INIT / TRACKING / LOST over measurements (pure)
 """
 
 from rock_tracking.tracker.config import PARAMETER_DOCS, TrackerConfig
 from rock_tracking.tracker.moving_edges import SiteState
 from rock_tracking.tracker.projection import TemplateError, TrackerModel, load_tracker_model
-from rock_tracking.tracker.tracker import EdgeTracker, TrackerState, TrackResult, pose_delta
+from rock_tracking.tracker.supervisor import Measurement, TrackerSupervisor, pose_delta
+from rock_tracking.tracker.tracker import EdgeTracker, TrackerState, TrackResult
 
 __all__ = [
     "PARAMETER_DOCS",
     "EdgeTracker",
+    "Measurement",
     "SiteState",
     "TemplateError",
     "TrackResult",
     "TrackerConfig",
     "TrackerModel",
     "TrackerState",
+    "TrackerSupervisor",
     "load_tracker_model",
     "pose_delta",
 ]

@@ -307,7 +307,7 @@ def fit_pose(
 
     ``max_step`` bounds |xi| per iteration (metres/radians, a trust region).  Stops when
     the increment moves no site by more than ``stop_px`` [px] (first order, ``|J xi|``).
-    The loop runs compiled (numba); :func:`fit_pose_reference` is the plain-Python oracle.
+    The loop runs compiled (numba); the tests check it against a plain-Python IRLS.
     """
     T = np.array(T_camera_slope, dtype=np.float64)
     n = P.shape[0]

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any
 
 import cv2
@@ -30,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.contract import TrackerState
 from rock_msgs_py.errors import ConfigError, ConversionError
 from rock_msgs_py.pose import invert, so3_log
 from rock_tracking.tracker.config import TrackerConfig
@@ -42,16 +42,9 @@ from rock_tracking.tracker.projection import (
     sample_sites,
 )
 from rock_tracking.tracker.robust import fit_pose
+from rock_tracking.tracker.supervisor import Measurement, TrackerSupervisor
 
 F64 = NDArray[np.float64]
-
-
-class TrackerState(StrEnum):
-    """Tracker state published on rock/edge/status."""
-
-    WAITING_FOR_INIT = "WAITING_FOR_INIT"
-    TRACKING = "TRACKING"
-    LOST = "LOST"
 
 
 @dataclass
@@ -82,12 +75,6 @@ class TrackResult:
     residual_px: float = float("nan")
     counts: dict[str, int] = field(default_factory=dict)
     cpu_ms: float = float("nan")  #: CPU time of this thread for the frame (insensitive to other processes)
-
-
-def pose_delta(T_a: F64, T_b: F64) -> tuple[float, float]:
-    """(translation [m], rotation [deg]) between two poses of the same kind (e.g. T_slope_camera)."""
-    D = invert(T_a) @ T_b
-    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), float(np.rad2deg(np.linalg.norm(so3_log(D[:3, :3]))))
 
 
 def to_gray(image: NDArray[Any], source: str = "image") -> NDArray[np.uint8]:
@@ -146,7 +133,8 @@ class EdgeTracker:
         if self.config.use_occlusion and self.model.patch_faces is not None:
             self._occ = OcclusionTester(self.model.patch_vertices, self.model.patch_faces)  # type: ignore[arg-type]
         self.T_cs_init = invert(self.model.T_slope_camera_init)
-        self.reset()
+        self.supervisor = TrackerSupervisor(self.config, self.T_cs_init)
+        self.frames = 0
 
     # --- state -------------------------------------------------------------------------------------
     def set_camera(self, camera: PinholeCamera) -> None:
@@ -168,20 +156,28 @@ class EdgeTracker:
 
     def reset(self, T_slope_camera: F64 | None = None) -> None:
         """Back to WAITING_FOR_INIT at the predefined pose (or at ``T_slope_camera``)."""
-        self.state = TrackerState.WAITING_FOR_INIT
-        self._anchor = self.T_cs_init.copy() if T_slope_camera is None else invert(T_slope_camera)
-        self._cand = self._anchor.copy()
-        self._good = 0
-        self._bad = 0
-        self._since_reset = 0
-        self._prev: F64 | None = None
-        self._prev2: F64 | None = None
+        self.supervisor.reset(T_slope_camera)
         self.frames = 0
 
+    @property
+    def state(self) -> TrackerState:
+        """The supervisor's state (WAITING_FOR_INIT / TRACKING / LOST)."""
+        return self.supervisor.state
+
     # --- one frame --------------------------------------------------------------------------------
-    def _measure(self, levels: list[Any], T_start: F64, stages: list[tuple[int, int]]) -> tuple[
-        F64, F64, float, int, int, int, NDArray[np.int8], F64, float, bool
-    ]:  # fmt: skip
+    def _stages(self, tracking: bool) -> list[tuple[int, int]]:
+        """(pyramid level, search half-length [px]) per stage, coarse to fine."""
+        cfg = self.config
+        if tracking:
+            n_levels = self._levels(cfg.pyramid_levels)
+            stages = [(lev, cfg.search_range_px) for lev in range(n_levels - 1, -1, -1)]
+        else:
+            n_levels = self._levels(cfg.init_pyramid_levels)
+            stages = [(lev, cfg.init_search_range_px) for lev in range(n_levels - 1, -1, -1)]
+            stages.append((0, cfg.search_range_px))  # verify at full resolution with the tracking range
+        return stages + [(0, cfg.refine_range_px)] * cfg.refine_passes
+
+    def _measure(self, levels: list[Any], T_start: F64, stages: list[tuple[int, int]]) -> Measurement:
         """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio."""
         cfg = self.config
         T = T_start.copy()
@@ -228,7 +224,7 @@ class EdgeTracker:
                 n_ok = int(np.count_nonzero(states == SiteState.OK))
                 ratio = n_ok / n_vis if n_vis >= cfg.min_sites else 0.0
                 fit_ok = fit.ok
-        return T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok
+        return Measurement(T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok)
 
     def process(self, gray_image: NDArray[Any], stamp_ns: int = 0,
                 predicted_T_slope_camera: F64 | None = None) -> TrackResult:  # fmt: skip
@@ -251,96 +247,28 @@ class EdgeTracker:
             P = np.asarray(predicted_T_slope_camera, dtype=np.float64)
             if P.shape == (4, 4) and np.all(np.isfinite(P)):
                 pred = invert(P)
-        tracking = self.state == TrackerState.TRACKING and self._prev is not None
-        if tracking and self._prev is not None:
-            start = self._prev
-            if cfg.motion_model == "constant_velocity" and self._prev2 is not None:
-                start = (self._prev @ invert(self._prev2)) @ self._prev
-            n_levels = self._levels(cfg.pyramid_levels)
-            stages = [(lev, cfg.search_range_px) for lev in range(n_levels - 1, -1, -1)]
-            stages += [(0, cfg.refine_range_px)] * cfg.refine_passes
-        else:
-            if pred is not None and self._good == 0:
-                if self._since_reset % 2 == 1:
-                    # every other attempt starts from the predefined pose, so a drifted prediction
-                    # (VIO after a long look-away) cannot keep the tracker from re-locking there
-                    self._anchor = self.T_cs_init.copy()
-                    self._cand = self._anchor.copy()
-                else:
-                    pd = pose_delta(invert(pred), invert(self._anchor))
-                    if pd[0] > 1e-6 or pd[1] > 1e-6:  # a new prediction re-anchors
-                        self._anchor = pred
-                        self._cand = pred.copy()
-            start = self._cand
-            n_levels = self._levels(cfg.init_pyramid_levels)
-            stages = [(lev, cfg.init_search_range_px) for lev in range(n_levels - 1, -1, -1)]
-            stages.append((0, cfg.search_range_px))  # verify at full resolution with the tracking range
-            stages += [(0, cfg.refine_range_px)] * cfg.refine_passes
-        levels = build_pyramid(gray, n_levels, cfg.blur_sigma_px)
+        plan = self.supervisor.plan(pred)
+        stages = self._stages(plan.tracking)
+        levels = build_pyramid(gray, stages[0][0] + 1, cfg.blur_sigma_px)
         self._contrast = cfg.contrast_threshold
         if cfg.contrast_reference_std > 0:
-            std = float(cv2.meanStdDev(levels[min(1, n_levels - 1)].gray)[1][0, 0])
+            std = float(cv2.meanStdDev(levels[min(1, len(levels) - 1)].gray)[1][0, 0])
             self._contrast = max(cfg.contrast_floor, cfg.contrast_threshold * std / cfg.contrast_reference_std)
-        T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok = self._measure(levels, start, stages)
-        reason = ""
-        T_sc = invert(T)
-        if tracking:
-            dt, dr = pose_delta(invert(start), T_sc)
-            if dt > cfg.max_jump_m or dr > cfg.max_jump_deg:
-                reason = f"pose jump {dt:.2f} m / {dr:.1f} deg"
-                T_sc = invert(start)  # the implausible estimate is not reported
-                self._lose(reason)
-            elif ratio < cfg.tracking_inlier_ratio or not fit_ok:
-                self._bad += 1
-                self._prev2, self._prev = None, T  # keep following, but no velocity
-                if self._bad >= cfg.lost_frames:
-                    reason = f"inlier ratio {ratio:.2f} < {cfg.tracking_inlier_ratio} for {self._bad} frames"
-                    self._lose(reason)
-            else:
-                self._bad = 0
-                self._prev2, self._prev = self._prev, T
-        else:
-            self._since_reset += 1
-            dt, dr = pose_delta(invert(self._anchor), T_sc)
-            if fit_ok and dt <= cfg.init_max_deviation_m and dr <= cfg.init_max_deviation_deg:
-                self._cand = T
-            else:
-                self._cand = self._anchor.copy()
-                self._good = 0
-            if fit_ok and ratio >= cfg.init_inlier_ratio:
-                self._good += 1
-            else:
-                self._good = 0
-            if self._good >= cfg.init_frames:
-                reason = f"initialised: inlier ratio >= {cfg.init_inlier_ratio} for {self._good} frames"
-                self.state = TrackerState.TRACKING
-                self._prev, self._prev2, self._bad = T, None, 0
-            elif self._since_reset >= cfg.reset_after_frames:
-                # give up on this estimate: back to the predefined pose
-                self._anchor = self.T_cs_init.copy()
-                self._cand = self._anchor.copy()
-                self._since_reset = 0
-                self._good = 0
+        m = self._measure(levels, plan.T_start, stages)
+        verdict = self.supervisor.update(plan, m)
+        T_sc = invert(verdict.T_camera_slope)
         self.frames += 1
+        states = m.site_states
         counts = {s.name.lower(): int(np.count_nonzero(states == s)) for s in SiteState}
         ms = (time.perf_counter() - t0) * 1e3
         cpu_ms = (time.thread_time() - c0) * 1e3
+        cov = m.covariance
         cov_s = _cov_to_slope(cov, T_sc) if np.all(np.isfinite(cov)) else np.full((6, 6), np.nan)
         return TrackResult(
-            state=self.state, T_slope_camera=T_sc, covariance=cov_s, inlier_ratio=float(ratio), n_sites=n_vis,
-            n_ok=n_ok, iterations=iters, ms=ms, site_states=states, site_uv=uv, stamp_ns=int(stamp_ns),
-            reason=reason, residual_px=resid, counts=counts, cpu_ms=cpu_ms,
+            state=verdict.state, T_slope_camera=T_sc, covariance=cov_s, inlier_ratio=float(m.inlier_ratio),
+            n_sites=m.n_visible, n_ok=m.n_ok, iterations=m.iterations, ms=ms, site_states=states, site_uv=m.site_uv,
+            stamp_ns=int(stamp_ns), reason=verdict.reason, residual_px=m.residual_px, counts=counts, cpu_ms=cpu_ms,
         )  # fmt: skip
-
-    def _lose(self, reason: str) -> None:
-        self.state = TrackerState.LOST
-        last = self._prev if self._prev is not None else self.T_cs_init
-        self._anchor = last.copy()
-        self._cand = last.copy()
-        self._good = 0
-        self._bad = 0
-        self._since_reset = 0
-        self._prev = self._prev2 = None
 
     # --- debug view -----------------------------------------------------------------------------
     def guide_text(self, result: TrackResult) -> list[str]:

@@ -22,13 +22,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO
+from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO, TrackerState
 from rock_msgs_py.pose import invert, so3_log
 
 __all__ = ["ArbiterOutput", "EdgeObservation", "PoseArbiter", "VioEstimate", "pose_is_valid"]
 
 F64 = NDArray[np.float64]
-TRACKING = "TRACKING"
+TRACKING = TrackerState.TRACKING
 
 
 def pose_is_valid(T: F64 | None, cov: F64 | None = None) -> bool:

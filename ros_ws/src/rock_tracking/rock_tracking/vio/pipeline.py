@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_msgs_py.camera import PinholeCamera
-from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO
+from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO, TrackerState
 from rock_msgs_py.pose import invert, so3_exp, so3_log
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
 from rock_tracking.vio.config import VioConfig
@@ -202,7 +202,7 @@ class VioFallback:
         t0, c0 = time.perf_counter(), time.thread_time()
         self._predicted_for = None
         vio = self.vio
-        edge_locked = edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)
+        edge_locked = edge is not None and edge.state == TrackerState.TRACKING and pose_is_valid(edge.T_slope_camera)
         inconsistent = False
         if edge_locked and edge is not None and vio.initialised and self.arbiter.source != POSE_SOURCE_EDGE:
             # a re-lock on a pose the tracker itself calls uncertain (a false lock on the wrong edges as the
@@ -210,7 +210,7 @@ class VioFallback:
             if not self._confident(edge.covariance):
                 inconsistent = True
                 self.edge_rejected += 1
-                edge = EdgeObservation("LOST", None, None, edge.inlier_ratio)
+                edge = EdgeObservation(TrackerState.LOST, None, None, edge.inlier_ratio)
                 edge_locked = False
         if edge_locked and edge is not None and vio.initialised:
             # an edge pose the VIO cannot explain (tracker locked onto the wrong edges, e.g. as the target
@@ -223,7 +223,7 @@ class VioFallback:
                 inconsistent = True
                 self._edge_rejects += 1
                 self.edge_rejected += 1
-                edge = EdgeObservation("LOST", None, None, edge.inlier_ratio)
+                edge = EdgeObservation(TrackerState.LOST, None, None, edge.inlier_ratio)
                 edge_locked = False
             else:
                 self._edge_rejects = 0
@@ -256,7 +256,7 @@ class VioFallback:
         :meth:`begin`, with the filter updated by the edge pose; the features simply skip this frame (KLT
         tracks across the gap like across a dropped frame). None when the frame would need the visual
         update (VIO / NONE): its pose is dropped then."""
-        if not (edge is not None and edge.state == "TRACKING" and pose_is_valid(edge.T_slope_camera)):
+        if not (edge is not None and edge.state == TrackerState.TRACKING and pose_is_valid(edge.T_slope_camera)):
             return None
         if not self.vio.initialised:
             return None

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_msgs_py.camera import PinholeCamera
+from rock_msgs_py.contract import TrackerState
 from rock_msgs_py.pose import so3_exp
 from rock_tracking.vio.arbiter import EdgeObservation
 from rock_tracking.vio.config import VioConfig
@@ -111,15 +112,15 @@ class OracleEdgeSource:
     def __call__(self, frame: ReplayFrame, gray: NDArray[np.uint8], predicted: F64 | None) -> EdgeObservation:
         if frame.T_gt is None or not frame.in_view:
             self._run = 0
-            return EdgeObservation("LOST")
+            return EdgeObservation(TrackerState.LOST)
         self._run += 1
         if self._run < self.relock_frames:
-            return EdgeObservation("LOST")
+            return EdgeObservation(TrackerState.LOST)
         T = np.asarray(frame.T_gt, dtype=np.float64).copy()
         T[:3, :3] = so3_exp(self.rng.normal(0.0, self.noise_rad, 3)) @ T[:3, :3]
         T[:3, 3] += self.rng.normal(0.0, self.noise_m, 3)
         cov = np.diag([self.noise_m**2] * 3 + [self.noise_rad**2] * 3)
-        return EdgeObservation("TRACKING", T, cov, 0.8)
+        return EdgeObservation(TrackerState.TRACKING, T, cov, 0.8)
 
 
 def add_imu_noise(stamps_ns: NDArray[np.int64], gyro: F64, accel: F64, noise: dict[str, float], factor: float,
