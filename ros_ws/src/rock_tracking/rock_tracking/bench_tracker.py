@@ -34,12 +34,15 @@ from rock_tracking.eval_tracker import Frame, evaluate_frames, violin_plot
 from rock_tracking.tracker import EdgeTracker, TrackerConfig, TrackerState
 
 F64 = NDArray[np.float64]
-KEYS = ("track_ms_median", "track_ms_p95", "t_err_median_pct", "r_err_median_deg", "reproj_p95_px",
-        "inlier_prosp_mean", "inlier_center_mean", "inlier_all_mean", "init_success_rate")  # fmt: skip
+KEYS = ("track_ms_median", "track_ms_p95", "track_ms_fixed", "track_us_per_site", "t_err_median_pct",
+        "r_err_median_deg", "reproj_p95_px", "inlier_prosp_mean", "inlier_center_mean", "inlier_all_mean",
+        "init_success_rate")  # fmt: skip
 AIMS = {
-    "track_ms_median": "<= 10 ms",
-    "t_err_median_pct": "<= 0.5 %",
-    "r_err_median_deg": "<= 0.3 deg",
+    "track_ms_median": "<= 1.5 ms (issue 28)",
+    "track_ms_p95": "<= 2.5 ms",
+    "track_ms_fixed": "<= 0.3 ms (a tracking frame with no visible edge)",
+    "t_err_median_pct": "<= 0.4 %",
+    "r_err_median_deg": "<= 0.2 deg",
     "reproj_p95_px": "<= 2 px",
     "inlier_prosp_mean": ">= 0.65, > CENTER, ALL",
     "init_success_rate": ">= 0.95 (0.3 m / 5 deg, 30 frames)",
@@ -191,6 +194,32 @@ def _off_target(tpl: Any, cam: PinholeCamera, render: Renderer, rng: np.random.G
     return n / 30.0
 
 
+def _init_pose(tpl: Any) -> F64:
+    """The template's predefined T_slope_camera (an EdgeTemplate or a template dict)."""
+    return np.asarray(tpl.T_slope_camera_init if hasattr(tpl, "T_slope_camera_init") else tpl["T_slope_camera_init"])
+
+
+def _fixed_ms(tpl: Any, cam: PinholeCamera, image: NDArray[np.uint8], cfg: TrackerConfig,
+              frames: int = 60) -> tuple[float, int]:  # fmt: skip
+    """Median core time [ms] of a TRACKING frame whose pose sees no model edge (camera turned 180 deg away).
+
+    The tracker is put back into TRACKING at that pose before every frame, so each one runs the tracking
+    stages (pyramid, per-level kernels, state logic) with zero sites.  Returns (ms, max sites seen).
+    """
+    T0 = _init_pose(tpl)
+    T = T0.copy()
+    T[:3, :3] = T0[:3, :3] @ so3_exp([0.0, np.pi, 0.0])
+    trk = EdgeTracker(tpl, cam, cfg)
+    ms, sites = [], 0
+    for i in range(frames):
+        trk.supervisor.track_from(T)
+        res = trk.process(image, i)
+        sites = max(sites, res.site_states.shape[0])
+        if i >= 5:  # the first frames warm the caches
+            ms.append(res.ms)
+    return float(np.median(ms)), sites
+
+
 def run(args: argparse.Namespace) -> int:
     import cv2
 
@@ -210,6 +239,7 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             make = _block_scenario
     t_start = time.perf_counter()
+    load_start = os.getloadavg()
     per_kind: dict[str, list[dict[str, Any]]] = {"PRO_SP": [], "CENTER": [], "ALL": []}
     scen = []
     label = ""
@@ -243,6 +273,8 @@ def run(args: argparse.Namespace) -> int:
     rate, init_frames = _init_trials([(s[0]["PRO_SP"], s[1], s[2]) for s in scen], args.init_trials, rng, cfg)
     lost_after = _look_away(scen[0][0]["PRO_SP"], scen[0][1], scen[0][2], rng, cfg)
     off_target = [_off_target(s[0]["PRO_SP"], s[1], s[2], rng, cfg) for s in scen]
+    tpl0 = scen[0][0]["PRO_SP"]
+    fixed_ms, fixed_sites = _fixed_ms(tpl0, scen[0][1], scen[0][2](_init_pose(tpl0), 6650.0, rng), cfg)
 
     def cat(kind: str, key: str) -> list[float]:
         return [v for m in per_kind[kind] for v in m[key]]
@@ -258,6 +290,11 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {
         "track_ms_median": stat(np.median, cat("PRO_SP", "ms")),
         "track_ms_p95": stat(lambda a: np.percentile(a, 95), cat("PRO_SP", "ms")),
+        "track_ms_fixed": fixed_ms,
+        # the per-site slope: (median frame - empty frame) over the median visible sites of a frame
+        "track_us_per_site": 1e3
+        * (stat(np.median, cat("PRO_SP", "ms")) - fixed_ms)
+        / max(stat(np.median, cat("PRO_SP", "sites")), 1.0),
         "t_err_median_pct": stat(np.median, cat("PRO_SP", "t_pct")),
         "r_err_median_deg": stat(np.median, cat("PRO_SP", "r_err")),
         "reproj_p95_px": stat(lambda a: np.percentile(a, 95), cat("PRO_SP", "reproj")),
@@ -282,6 +319,11 @@ def run(args: argparse.Namespace) -> int:
         "_tracking_share_off_target_per_seed": off_target,
         "_illuminance_sweep_inlier_mean": {k: stat(np.mean, v) for k, v in sweep.items()},
         "_bench_s": time.perf_counter() - t_start,
+        "_track_fixed_max_sites": fixed_sites,
+        "_median_sites_per_frame": stat(np.median, cat("PRO_SP", "sites")),
+        "_load_average_1m_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
+        "_machine_note": "2-core VM shared with six other helpers working at the same time; wall-clock times "
+        "(track_ms_*) suffer from their load, _track_cpu_ms_* is this thread's CPU time",
     }
     plot_dir = Path(args.plots) if args.plots else (Path(args.json).parent if args.json else None)
     if plot_dir is not None:

@@ -87,7 +87,7 @@ def evaluate_frames(
     ``inlier_mean``, ``inlier_std`` (while TRACKING), ``track_ms_median``, ``track_ms_p95``
     (TRACKING frames), and the series ``inlier`` (tracking frames), ``states``, ``t_err``,
     ``t_pct``, ``r_err`` (NaN when not tracking or without ground truth), ``reproj`` (all
-    reprojection distances [px]), ``ms``.
+    reprojection distances [px]), ``ms``, ``cpu_ms`` and ``sites`` (visible sites; TRACKING frames).
     """
     trk = EdgeTracker(template, camera, config)
     model = trk.model
@@ -99,6 +99,7 @@ def evaluate_frames(
     reproj: list[F64] = []  # per tracked frame with ground truth
     ms: list[float] = []
     cpu_ms: list[float] = []
+    sites: list[int] = []
     stamps: list[int] = []
     init_idx = None
     for i, fr in enumerate(frames):
@@ -112,6 +113,7 @@ def evaluate_frames(
             inl.append(res.inlier_ratio)
             ms.append(res.ms)
             cpu_ms.append(res.cpu_ms)
+            sites.append(res.n_sites)
         if tracking and fr.T_gt is not None:
             dt, dr = pose_delta(res.T_slope_camera, fr.T_gt)
             t_err.append(dt)
@@ -166,6 +168,7 @@ def evaluate_frames(
         "reproj": rp.tolist(),
         "ms": ms,
         "cpu_ms": cpu_ms,
+        "sites": sites,
     }
 
 

@@ -209,13 +209,13 @@ def test_line_pair_window_is_in_full_resolution_pixels(monkeypatch: pytest.Monke
     import rock_tracking.tracker.tracker as tracker_mod
 
     seen: dict[int, set[float]] = {}
-    real = tracker_mod.search_edges
+    real = tracker_mod.search_edges_nb
 
-    def spy(level, *args, **kwargs):  # noqa: ANN001, ANN202
-        seen.setdefault(level.gray.shape[1], set()).add(float(args[7]))  # line_pair_px
-        return real(level, *args, **kwargs)
+    def spy(gx, *args):  # noqa: ANN001, ANN202
+        seen.setdefault(gx.shape[1], set()).add(float(args[10]))  # line_pair_px
+        return real(gx, *args)
 
-    monkeypatch.setattr(tracker_mod, "search_edges", spy)
+    monkeypatch.setattr(tracker_mod, "search_edges_nb", spy)
     sc, ren, tpl = _setup(0)
     trk = EdgeTracker(tpl, CAM, TrackerConfig(line_pair_px=6.0, init_pyramid_levels=3, min_level_width_px=40))
     trk.process(ren.render(CAM, sc.T_slope_camera_init, rng=np.random.default_rng(0)), stamp_ns=0)

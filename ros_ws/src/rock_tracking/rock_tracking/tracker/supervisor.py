@@ -29,6 +29,15 @@ def pose_delta(T_a: F64, T_b: F64) -> tuple[float, float]:
     return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), float(np.rad2deg(np.linalg.norm(so3_log(D[:3, :3]))))
 
 
+def _camera_delta(A_cs: F64, B_cs: F64) -> tuple[float, float]:
+    """:func:`pose_delta` of ``invert(A_cs)`` and ``invert(B_cs)`` (camera centres [m], rotation [deg]) without
+    validating or inverting: the per-frame jump and deviation tests (rotation from the trace, ~1e-6 deg)."""
+    Ra, Rb = A_cs[:3, :3], B_cs[:3, :3]
+    dc = Ra.T @ A_cs[:3, 3] - Rb.T @ B_cs[:3, 3]
+    cos = 0.5 * (float(np.sum(Ra * Rb)) - 1.0)
+    return float(np.sqrt(dc @ dc)), float(np.degrees(np.arccos(min(1.0, max(-1.0, cos)))))
+
+
 @dataclass
 class Measurement:
     """One frame's coarse-to-fine search and fit, before any state logic.
@@ -94,6 +103,12 @@ class TrackerSupervisor:
         self._prev: F64 | None = None
         self._prev2: F64 | None = None
 
+    def track_from(self, T_slope_camera: F64) -> None:
+        """TRACKING from ``T_slope_camera`` at once (no velocity), e.g. to time a tracking frame at a chosen pose."""
+        self.reset(T_slope_camera)
+        self.state = TrackerState.TRACKING
+        self._prev = self._anchor.copy()
+
     def plan(self, predicted_T_camera_slope: F64 | None = None) -> FramePlan:
         """The next frame's start pose; ``predicted_T_camera_slope`` (a VIO prediction, inverted) re-anchors
         an acquisition that has no promising candidate (alternating with the predefined pose)."""
@@ -124,7 +139,7 @@ class TrackerSupervisor:
         reported = T
         reason = ""
         if plan.tracking:
-            dt, dr = pose_delta(invert(plan.T_start), invert(T))
+            dt, dr = _camera_delta(plan.T_start, T)
             if dt > cfg.max_jump_m or dr > cfg.max_jump_deg:
                 reason = f"pose jump {dt:.2f} m / {dr:.1f} deg"
                 reported = plan.T_start  # the implausible estimate is not reported
@@ -140,7 +155,7 @@ class TrackerSupervisor:
                 self._prev2, self._prev = self._prev, T
             return Verdict(self.state, reported, reason)
         self._since_reset += 1
-        dt, dr = pose_delta(invert(self._anchor), invert(T))
+        dt, dr = _camera_delta(self._anchor, T)
         if m.fit_ok and dt <= cfg.init_max_deviation_m and dr <= cfg.init_max_deviation_deg:
             self._cand = T
         else:

@@ -33,18 +33,40 @@ from rock_msgs_py.contract import TrackerState
 from rock_msgs_py.errors import ConfigError, ConversionError
 from rock_msgs_py.pose import invert, so3_log
 from rock_tracking.tracker.config import TrackerConfig
-from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, pyramid_camera, search_edges
+from rock_tracking.tracker.fused import (
+    OCCLUSION_REFRESH_FRACTION,
+    OcclusionCache,
+    StageBuffers,
+    fit_stage_nb,
+    sample_sites_nb,
+    search_edges_nb,
+)
+from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, pyramid_camera
 from rock_tracking.tracker.projection import (
     OcclusionTester,
     TrackerModel,
+    _field_radius2,
+    _view_bounds,
     as_camera,
     project_edges,
-    sample_sites,
 )
-from rock_tracking.tracker.robust import fit_pose
+from rock_tracking.tracker.robust import camera_vector
 from rock_tracking.tracker.supervisor import Measurement, TrackerSupervisor
 
 F64 = NDArray[np.float64]
+
+_Z_NEAR = 0.05  # m: model edges are clipped to this depth (projection.sample_sites' default)
+_LM_LAMBDA, _STOP_PX, _MAX_STEP = 1e-3, 0.01, 0.5  # robust.fit_pose's defaults
+
+
+@dataclass(frozen=True)
+class _LevelCamera:
+    """A pyramid level's camera, its kernel vector, normalised view bounds and field radius²."""
+
+    camera: PinholeCamera
+    vec: F64
+    bounds: F64
+    rmax2: float
 
 
 @dataclass
@@ -100,6 +122,15 @@ def to_gray(image: NDArray[Any], source: str = "image") -> NDArray[np.uint8]:
     raise ConversionError(f"{source}: unsupported image dtype {a.dtype}; send mono8 / rgb8 / bgr8 / mono16")
 
 
+def _rigid_inverse(T: F64) -> F64:
+    """Inverse of a rigid 4x4 transform (the tracker's own poses: no validation)."""
+    out = np.eye(4)
+    R = T[:3, :3]
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
 def _cov_to_slope(cov_xi: F64, T_slope_camera: F64) -> F64:
     """Covariance of the camera-frame left increment of T_camera_slope -> (position, rotation) in slope.
 
@@ -132,6 +163,15 @@ class EdgeTracker:
         self._occ: OcclusionTester | None = None
         if self.config.use_occlusion and self.model.patch_faces is not None:
             self._occ = OcclusionTester(self.model.patch_vertices, self.model.patch_faces)  # type: ignore[arg-type]
+        self._occ_cache = OcclusionCache(self.model, self._occ) if self._occ is not None else None
+        if self._occ_cache is None:  # the kernels' occlusion arguments, unused
+            m = self.model.n_edges
+            self._occ_args = (np.zeros(1, np.uint8), np.zeros(m + 1, np.int64), np.zeros((m, 3)), np.zeros(m, np.uint8))
+        else:
+            c = self._occ_cache
+            self._occ_args = (c.occ, c.start, c.centers, c.stale)
+        self._buf = StageBuffers(min(self.model.n_edges * self.config.max_sites_per_edge, 4096))
+        self._centroid = self.model.segments.reshape(-1, 3).mean(axis=0)
         self.T_cs_init = invert(self.model.T_slope_camera_init)
         self.supervisor = TrackerSupervisor(self.config, self.T_cs_init)
         self.frames = 0
@@ -141,6 +181,7 @@ class EdgeTracker:
         """Use new intrinsics (e.g. from camera_info); pyramid cameras are rebuilt lazily."""
         self.camera = camera
         self._cams: dict[int, PinholeCamera] = {0: camera}
+        self._level_cams: dict[int, _LevelCamera] = {}
 
     def _cam(self, level: int) -> PinholeCamera:
         if level not in self._cams:
@@ -177,53 +218,67 @@ class EdgeTracker:
             stages.append((0, cfg.search_range_px))  # verify at full resolution with the tracking range
         return stages + [(0, cfg.refine_range_px)] * cfg.refine_passes
 
+    def _level_camera(self, level: int) -> _LevelCamera:
+        """Camera of a pyramid level with what the kernels need from it, computed once per calibration."""
+        lc = self._level_cams.get(level)
+        if lc is None:
+            cam = self._cam(level)
+            lc = _LevelCamera(cam, camera_vector(cam), _view_bounds(cam), _field_radius2(cam))
+            self._level_cams[level] = lc
+        return lc
+
     def _measure(self, levels: list[Any], T_start: F64, stages: list[tuple[int, int]]) -> Measurement:
-        """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio."""
+        """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
+
+        Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
+        (doubling) only when a pose shows more sites than they hold.
+        """
         cfg = self.config
-        T = T_start.copy()
+        T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
+        T_next = np.empty((4, 4))
+        cov = np.empty((6, 6))
         iters = 0
-        cov = np.full((6, 6), np.nan)
-        states = np.zeros(0, np.int8)
-        uv = np.zeros((0, 2))
-        ratio, n_vis, n_ok, resid, fit_ok = 0.0, 0, 0, float("nan"), False
+        n, n_vis, n_ok, resid, fit_ok = 0, 0, 0, float("nan"), False
+        buf = self._buf
+        occ = self._occ_cache
+        cos_t = float(np.cos(np.deg2rad(cfg.normal_threshold_deg)))
+        min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
-            cam = self._cam(lev)
+            lc = self._level_camera(lev)
             step = max(cfg.sample_step_px * 0.5**lev, 3.0)  # full-resolution spacing, at least 3 level px
-            sites = sample_sites(self.model, cam, T, step, search_range + 2.0, cfg.max_sites_per_edge, self._occ)
-            sr = search_edges(levels[lev], sites.uv, sites.normal, sites.state, search_range,
-                              self._contrast, cfg.normal_threshold_deg, cfg.peak_nearest_ratio,
-                              cfg.line_pair_px * 0.5**lev, cfg.line_pair_ratio,
-                              cfg.line_pair_polarity == "dark")  # fmt: skip
-            m = np.flatnonzero(sr.state == SiteState.OK)
-            if m.size >= max(12, cfg.min_sites // 2):
-                fit = fit_pose(cam, T, sites.P[m], sites.Q[m], sr.x[m], cfg.max_iterations, cfg.sigma_min_px)
-            else:
-                fit = fit_pose(cam, T, sites.P[:0], sites.Q[:0], sr.x[:0])  # not enough sites: ok=False
-            iters += fit.iterations
-            if fit.ok:
-                # trust region in pixels: the fit may not move the model further than the search could see
-                R0, t0, R1, t1 = T[:3, :3], T[:3, 3], fit.T_camera_slope[:3, :3], fit.T_camera_slope[:3, 3]
-                Pm = sites.P[m]
-                disp = np.linalg.norm(cam.project(Pm @ R1.T + t1) - cam.project(Pm @ R0.T + t0), axis=1)
-                if not np.isfinite(np.median(disp)) or np.median(disp) > 1.5 * search_range + 1.0:
-                    fit.ok = False
-            if fit.ok:
-                T = fit.T_camera_slope
-            if si == len(stages) - 1:
-                states = sr.state.copy()
-                uv = sites.uv
-                if fit.ok:
-                    bad = (fit.weights < cfg.outlier_weight) | (np.abs(fit.residuals) > cfg.inlier_max_px)
-                    states[m[bad]] = SiteState.OUTLIER
-                    cov = fit.covariance
-                    good = ~bad
-                    resid = float(np.sqrt(np.mean(fit.residuals[good] ** 2))) if np.any(good) else float("nan")
+            R = np.ascontiguousarray(T[:3, :3])
+            t = np.ascontiguousarray(T[:3, 3])
+            while True:
+                n = sample_sites_nb(
+                    self.model.segments, self.model.face_normals, R, t, lc.vec, lc.camera.min_depth,
+                    lc.camera.width, lc.camera.height, lc.bounds, _Z_NEAR, step, search_range + 2.0,
+                    cfg.max_sites_per_edge, lc.rmax2, occ is not None, *self._occ_args, OCCLUSION_REFRESH_FRACTION,
+                    self._centroid, buf.P, buf.Q, buf.edge, buf.uv, buf.normal, buf.state,
+                )  # fmt: skip
+                if n >= buf.capacity:
+                    self._buf = buf = StageBuffers(2 * buf.capacity)
+                elif occ is not None and occ.stale.any():
+                    occ.refresh(-R.T @ t)  # then sample again with the fresh cells
                 else:
-                    states[m] = SiteState.OUTLIER
-                n_vis = int(np.count_nonzero(states <= SiteState.OUTLIER))
-                n_ok = int(np.count_nonzero(states == SiteState.OK))
-                ratio = n_ok / n_vis if n_vis >= cfg.min_sites else 0.0
-                fit_ok = fit.ok
+                    break
+            level = levels[lev]
+            search_edges_nb(level.gx, level.gy, level.grad_scale, n, buf.uv, buf.normal, buf.state, search_range,
+                            self._contrast, cos_t, cfg.peak_nearest_ratio, cfg.line_pair_px * 0.5**lev,
+                            cfg.line_pair_ratio, cfg.line_pair_polarity == "dark", buf.x, buf.offset,
+                            buf.strength)  # fmt: skip
+            last = si == len(stages) - 1
+            it, ok, nv, nk, rms = fit_stage_nb(
+                T, n, buf.P, buf.Q, buf.x, buf.state, lc.vec, lc.camera.min_depth, cfg.max_iterations,
+                cfg.sigma_min_px, _LM_LAMBDA, _STOP_PX, _MAX_STEP, min_fit, 1.5 * search_range + 1.0, last,
+                cfg.outlier_weight, cfg.inlier_max_px, cfg.min_sites, buf.work, buf.resid, buf.weight, T_next, cov,
+            )  # fmt: skip
+            iters += it
+            T, T_next = T_next, T
+            if last:
+                n_vis, n_ok, resid, fit_ok = nv, nk, rms, ok
+        ratio = n_ok / n_vis if n_vis >= cfg.min_sites else 0.0
+        states = buf.state[:n].copy()
+        uv = buf.uv[:n].copy()
         return Measurement(T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok)
 
     def process(self, gray_image: NDArray[Any], stamp_ns: int = 0,
@@ -256,10 +311,11 @@ class EdgeTracker:
             self._contrast = max(cfg.contrast_floor, cfg.contrast_threshold * std / cfg.contrast_reference_std)
         m = self._measure(levels, plan.T_start, stages)
         verdict = self.supervisor.update(plan, m)
-        T_sc = invert(verdict.T_camera_slope)
+        T_sc = _rigid_inverse(verdict.T_camera_slope)
         self.frames += 1
         states = m.site_states
-        counts = {s.name.lower(): int(np.count_nonzero(states == s)) for s in SiteState}
+        hist = np.bincount(states.astype(np.intp), minlength=len(SiteState))
+        counts = {s.name.lower(): int(hist[s]) for s in SiteState}
         ms = (time.perf_counter() - t0) * 1e3
         cpu_ms = (time.thread_time() - c0) * 1e3
         cov = m.covariance

@@ -1,0 +1,442 @@
+"""Compiled tracking stage: sites, moving-edge search and robust fit per pyramid level, no per-site Python.
+
+One stage of the coarse-to-fine loop (:meth:`EdgeTracker._measure`) is three numba calls on
+preallocated buffers (:class:`StageBuffers`):
+
+- :func:`sample_sites_nb`: back-face culling, frustum clipping, site sampling and the image /
+  field / occlusion tests of :func:`.projection.sample_sites`, with occlusion read from an
+  :class:`OcclusionCache`;
+- :func:`search_edges_nb`: the 1-D oriented-gradient search of :func:`.moving_edges.search_edges`
+  (exact bilinear sampling of the Sobel images instead of ``cv2.remap``'s 1/32 px fixed point);
+- :func:`fit_stage_nb`: the IRLS of :func:`.robust.fit_pose` (the same ``_irls_nb``), its
+  covariance, the pixel trust region and the inlier / outlier classification.
+
+The fit is a separate kernel so that a frame without matched edges never reaches (nor compiles)
+the robust solve.  The tests check each kernel against the NumPy / OpenCV path on the same inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from rock_tracking.tracker.moving_edges import SiteState
+from rock_tracking.tracker.projection import OcclusionTester, TrackerModel
+from rock_tracking.tracker.robust import _irls_nb, _line_residuals_nb, _tukey_nb
+
+F64 = NDArray[np.float64]
+
+OK = np.int8(SiteState.OK)
+NO_CONTRAST = np.int8(SiteState.NO_CONTRAST)
+THRESHOLD = np.int8(SiteState.THRESHOLD)
+OUTLIER = np.int8(SiteState.OUTLIER)
+OCCLUDED = np.int8(SiteState.OCCLUDED)
+OUT_OF_IMAGE = np.int8(SiteState.OUT_OF_IMAGE)
+
+#: length of a cell of the occlusion cache along a model edge [m] (each cell holds the depth test of its
+#: centre; an edge has 1..:data:`OCCLUSION_MAX_CELLS` cells)
+OCCLUSION_CELL_M = 0.025
+OCCLUSION_MAX_CELLS = 256
+#: an edge's cells are recomputed when the camera centre has moved more than this fraction of its distance
+#: to the model since they were computed (occlusion depends on the camera centre only, not on its
+#: orientation; at 2 % an occluder 1 m in front of a target 6 m away moves its shadow by about 2 cm)
+OCCLUSION_REFRESH_FRACTION = 0.02
+
+
+class OcclusionCache:
+    """Occlusion of fixed points along every model edge as seen from a camera centre, refreshed per edge.
+
+    Edge ``e`` has cells ``start[e]:start[e + 1]`` of ``occ`` (uint8, 1 = the cell centre is behind the
+    surface by the :class:`OcclusionTester` ray cast) computed from ``centers[e]`` (NaN: never).  The
+    sites kernel reports the visible edges whose centre is stale; :meth:`refresh` recasts just those.
+    """
+
+    def __init__(self, model: TrackerModel, tester: OcclusionTester) -> None:
+        a, b = model.segments[:, 0], model.segments[:, 1]
+        length = np.linalg.norm(b - a, axis=1)
+        cells = np.clip(np.ceil(length / OCCLUSION_CELL_M), 1, OCCLUSION_MAX_CELLS).astype(np.int64)
+        self.start = np.concatenate([[0], np.cumsum(cells)]).astype(np.int64)
+        edge = np.repeat(np.arange(model.n_edges), cells)
+        s = (np.arange(int(cells.sum())) - self.start[edge] + 0.5) / cells[edge]
+        self.points = a[edge] + s[:, None] * (b - a)[edge]
+        self.centroid = model.segments.reshape(-1, 3).mean(axis=0)
+        self.tester = tester
+        self.occ = np.zeros(int(cells.sum()), np.uint8)
+        self.centers = np.full((model.n_edges, 3), np.nan)
+        self.stale = np.zeros(model.n_edges, np.uint8)
+        self.rays = 0
+
+    def refresh(self, camera_center: F64) -> None:
+        """Recast the cells of the edges flagged in ``stale`` from ``camera_center`` [m, slope frame]."""
+        edges = np.flatnonzero(self.stale)
+        if edges.size == 0:
+            return
+        idx = np.concatenate([np.arange(self.start[e], self.start[e + 1]) for e in edges])
+        self.occ[idx] = self.tester.occluded(self.points[idx], camera_center)
+        self.centers[edges] = camera_center
+        self.stale[:] = 0
+        self.rays += int(idx.size)
+
+
+class StageBuffers:
+    """Preallocated per-site arrays for up to ``capacity`` sites (reused by every stage and frame)."""
+
+    def __init__(self, capacity: int) -> None:
+        n = max(int(capacity), 1)
+        self.capacity = n
+        self.P = np.zeros((n, 3))
+        self.Q = np.zeros((n, 3))
+        self.edge = np.zeros(n, np.int64)
+        self.uv = np.zeros((n, 2))
+        self.normal = np.zeros((n, 2))
+        self.state = np.zeros(n, np.int8)
+        self.x = np.zeros((n, 2))
+        self.offset = np.zeros(n)
+        self.strength = np.zeros(n)
+        self.work = np.zeros((n, 3, 3))  # fit scratch: gathered P, Q, x of the matched sites
+        self.resid = np.zeros(n)
+        self.weight = np.zeros(n)
+
+
+@dataclass
+class StageFit:
+    """Outcome of :func:`fit_stage`: pose, covariance, iterations, fit flag, last-stage statistics."""
+
+    T_camera_slope: F64
+    covariance: F64
+    iterations: int
+    ok: bool
+    n_visible: int
+    n_ok: int
+    residual_px: float
+
+
+# --- sites -------------------------------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True, inline="always")
+def _project1(X, Y, Z, cam, min_depth):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """Distorted pixel (u, v) of a camera-frame point; NaN when Z <= min_depth (as PinholeCamera.project)."""
+    if not Z > min_depth:
+        return np.nan, np.nan
+    x = X / Z
+    y = Y / Z
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    k1, k2, p1, p2, k3 = cam[5], cam[6], cam[7], cam[8], cam[9]
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+    yd = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+    return cam[0] * xd + cam[1] * yd + cam[2], cam[3] * yd + cam[4]
+
+
+@numba.njit(cache=True, nogil=True)
+def sample_sites_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    seg, fn, R, t, cam, min_depth, width, height, bounds, z_near, step, margin, max_per_edge, rmax2,
+    use_occ, occ, occ_start, occ_centers, stale, refresh_fraction, centroid, P, Q, edge, uv, normal, state,
+):  # fmt: skip
+    """:func:`.projection.sample_sites` into the buffers; returns the number of sites (stops at capacity).
+
+    With ``use_occ``, occlusion comes from the :class:`OcclusionCache` arrays ``occ``, ``occ_start``,
+    ``occ_centers``; a visible edge whose cells were computed further than ``refresh_fraction`` of the
+    distance to ``centroid`` away is flagged in ``stale`` (its sites are left OK: refresh and call again).
+    """
+    cap = P.shape[0]
+    cx = -(R[0, 0] * t[0] + R[1, 0] * t[1] + R[2, 0] * t[2])
+    cy = -(R[0, 1] * t[0] + R[1, 1] * t[1] + R[2, 1] * t[2])
+    cz = -(R[0, 2] * t[0] + R[1, 2] * t[1] + R[2, 2] * t[2])
+    xmin, xmax, ymin, ymax = bounds[0], bounds[1], bounds[2], bounds[3]
+    ddx, ddy, ddz = cx - centroid[0], cy - centroid[1], cz - centroid[2]
+    refresh2 = refresh_fraction * refresh_fraction * (ddx * ddx + ddy * ddy + ddz * ddz)
+    fa = np.empty(5)
+    fb = np.empty(5)
+    n = 0
+    for e in range(seg.shape[0]):
+        ax, ay, az = seg[e, 0, 0], seg[e, 0, 1], seg[e, 0, 2]
+        bx, by, bz = seg[e, 1, 0], seg[e, 1, 1], seg[e, 1, 2]
+        # back-face culling (front_facing_edges)
+        vx, vy, vz = cx - 0.5 * (ax + bx), cy - 0.5 * (ay + by), cz - 0.5 * (az + bz)
+        has_any = False
+        facing = False
+        for k in range(2):
+            dot = fn[e, k, 0] * vx + fn[e, k, 1] * vy + fn[e, k, 2] * vz
+            if np.isfinite(dot):
+                has_any = True
+                if dot > 0.0:
+                    facing = True
+        if has_any and not facing:
+            continue
+        # frustum clipping (clip_to_frustum, Liang-Barsky)
+        Xa = R[0, 0] * ax + R[0, 1] * ay + R[0, 2] * az + t[0]
+        Ya = R[1, 0] * ax + R[1, 1] * ay + R[1, 2] * az + t[1]
+        Za = R[2, 0] * ax + R[2, 1] * ay + R[2, 2] * az + t[2]
+        Xb = R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz + t[0]
+        Yb = R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz + t[1]
+        Zb = R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz + t[2]
+        fa[0], fa[1], fa[2], fa[3], fa[4] = Za - z_near, Xa - xmin * Za, xmax * Za - Xa, Ya - ymin * Za, ymax * Za - Ya
+        fb[0], fb[1], fb[2], fb[3], fb[4] = Zb - z_near, Xb - xmin * Zb, xmax * Zb - Xb, Yb - ymin * Zb, ymax * Zb - Yb
+        t0, t1 = 0.0, 1.0
+        out = False
+        for k in range(5):
+            d = fb[k] - fa[k]
+            if d > 0:
+                t0 = max(t0, -fa[k] / d)
+            elif d < 0:
+                t1 = min(t1, -fa[k] / d)
+            elif fa[k] < 0:
+                out = True
+        if out or not t1 > t0:
+            continue
+        dx, dy, dz = bx - ax, by - ay, bz - az
+        Ax, Ay, Az = ax + t0 * dx, ay + t0 * dy, az + t0 * dz
+        Bx, By, Bz = ax + t1 * dx, ay + t1 * dy, az + t1 * dz
+        ua, va = _project1(R[0, 0] * Ax + R[0, 1] * Ay + R[0, 2] * Az + t[0],
+                           R[1, 0] * Ax + R[1, 1] * Ay + R[1, 2] * Az + t[1],
+                           R[2, 0] * Ax + R[2, 1] * Ay + R[2, 2] * Az + t[2], cam, min_depth)  # fmt: skip
+        ub, vb = _project1(R[0, 0] * Bx + R[0, 1] * By + R[0, 2] * Bz + t[0],
+                           R[1, 0] * Bx + R[1, 1] * By + R[1, 2] * Bz + t[1],
+                           R[2, 0] * Bx + R[2, 1] * By + R[2, 2] * Bz + t[2], cam, min_depth)  # fmt: skip
+        length = np.sqrt((ub - ua) ** 2 + (vb - va) ** 2)
+        if not np.isfinite(length):
+            length = 0.0
+        if length < 0.5 * step:
+            continue
+        count = min(max(int(np.floor(length / step)), 1), max_per_edge)
+        Dx, Dy, Dz = Bx - Ax, By - Ay, Bz - Az
+        half = 0.5 / count
+        fresh = False
+        if use_occ:
+            ex, ey, ez = cx - occ_centers[e, 0], cy - occ_centers[e, 1], cz - occ_centers[e, 2]
+            fresh = ex * ex + ey * ey + ez * ez <= refresh2  # False for NaN (never computed)
+            if not fresh:
+                stale[e] = 1
+        c0 = occ_start[e]
+        n_cells = occ_start[e + 1] - c0
+        for k in range(count):
+            if n >= cap:
+                return n
+            tt = (k + 0.5) / count
+            px, py, pz = Ax + tt * Dx, Ay + tt * Dy, Az + tt * Dz
+            qx, qy, qz = px + half * Dx, py + half * Dy, pz + half * Dz
+            Xp = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+            Yp = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+            Zp = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+            u, v = _project1(Xp, Yp, Zp, cam, min_depth)
+            uq, vq = _project1(R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz + t[0],
+                               R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz + t[1],
+                               R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz + t[2], cam, min_depth)  # fmt: skip
+            tx, ty = uq - u, vq - v
+            tl = np.sqrt(tx * tx + ty * ty)
+            ok_t = np.isfinite(tl) and tl > 1e-9
+            if ok_t:
+                tx, ty = tx / tl, ty / tl
+            P[n, 0], P[n, 1], P[n, 2] = px, py, pz
+            Q[n, 0], Q[n, 1], Q[n, 2] = qx, qy, qz
+            edge[n] = e
+            uv[n, 0] = u if np.isfinite(u) else 0.0
+            uv[n, 1] = v if np.isfinite(v) else 0.0
+            normal[n, 0], normal[n, 1] = -ty, tx
+            xn, yn = Xp / Zp, Yp / Zp
+            inside = (
+                u >= -0.5 + margin and u <= width - 0.5 - margin and v >= -0.5 + margin
+                and v <= height - 0.5 - margin and ok_t and xn * xn + yn * yn < rmax2 and Zp > z_near
+            )  # fmt: skip
+            if not inside:
+                state[n] = OUT_OF_IMAGE
+            elif fresh:
+                # parameter of the site along the full model edge -> its occlusion cell
+                s = t0 + tt * (t1 - t0)
+                c = min(max(int(s * n_cells), 0), n_cells - 1)
+                state[n] = OCCLUDED if occ[c0 + c] else OK
+            else:
+                state[n] = OK
+            n += 1
+    return n
+
+
+# --- moving-edge search ---------------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True, inline="always")
+def _subpix(resp, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """Parabola vertex offset in [-0.5, 0.5] around resp[idx] (0 at the ends), as moving_edges._subpixel."""
+    if idx <= 0 or idx >= m - 1:
+        return 0.0
+    rl, r0, rr = resp[idx - 1], resp[idx], resp[idx + 1]
+    den = rl - 2.0 * r0 + rr
+    if not den < -1e-6:
+        return 0.0
+    return min(max(0.5 * (rl - rr) / den, -0.5), 0.5)
+
+
+@numba.njit(cache=True, nogil=True)
+def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    gx, gy, grad_scale, n, uv, normal, state, search_range, contrast, cos_t, nearest_ratio,
+    line_pair_px, line_pair_ratio, dark_only, x, offset, strength,
+):  # fmt: skip
+    """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated)."""
+    h, w = gx.shape
+    m = 2 * search_range + 1
+    resp = np.empty(m)
+    signed = np.empty(m)
+    cos2 = cos_t * cos_t if cos_t > 0 else 0.0
+    valid = np.zeros(m, np.bool_)
+    for i in range(n):
+        x[i, 0], x[i, 1] = uv[i, 0], uv[i, 1]
+        offset[i] = 0.0
+        strength[i] = 0.0
+        if state[i] != OK:
+            continue
+        u0, v0, nx, ny = uv[i, 0], uv[i, 1], normal[i, 0], normal[i, 1]
+        ue0, ue1 = u0 - search_range * nx, u0 + search_range * nx
+        ve0, ve1 = v0 - search_range * ny, v0 + search_range * ny
+        if min(ue0, ue1) < 1.0 or max(ue0, ue1) > w - 2.0 or min(ve0, ve1) < 1.0 or max(ve0, ve1) > h - 2.0:
+            state[i] = OUT_OF_IMAGE
+            continue
+        max_mag2 = 0.0
+        best_score = -1.0
+        for j in range(m):
+            k = j - search_range
+            px, py = u0 + k * nx, v0 + k * ny
+            # bilinear samples of both Sobel images (the line is inside: px, py >= 1, no negative index)
+            x0, y0 = int(px), int(py)
+            ax, ay = px - x0, py - y0
+            w00, w01, w10, w11 = (1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay
+            g0 = w00 * gx[y0, x0] + w01 * gx[y0, x0 + 1] + w10 * gx[y0 + 1, x0] + w11 * gx[y0 + 1, x0 + 1]
+            g1 = w00 * gy[y0, x0] + w01 * gy[y0, x0 + 1] + w10 * gy[y0 + 1, x0] + w11 * gy[y0 + 1, x0 + 1]
+            g0 *= grad_scale
+            g1 *= grad_scale
+            sg = g0 * nx + g1 * ny
+            r = abs(sg)
+            mg2 = g0 * g0 + g1 * g1
+            signed[j], resp[j] = sg, r
+            valid[j] = r >= contrast and r * r >= cos2 * mg2  # |g.n| >= cos(t) |g|
+            max_mag2 = max(max_mag2, mg2)
+            if valid[j] and r > best_score:
+                best_score = r
+        best = -1
+        if nearest_ratio < 1.0:
+            # among candidates within nearest_ratio of the strongest, the one nearest the prediction
+            best_near = -1.0
+            for j in range(m):
+                if valid[j] and resp[j] >= nearest_ratio * best_score:
+                    sc = 1.0 + search_range - abs(j - search_range)
+                    if sc > best_near:
+                        best_near, best = sc, j
+        else:
+            for j in range(m):
+                if valid[j] and (best < 0 or resp[j] > resp[best]):
+                    best = j
+        if best < 0:
+            state[i] = THRESHOLD if max_mag2 >= contrast * contrast else NO_CONTRAST
+            continue
+        r0 = resp[best]
+        off = (best - search_range) + _subpix(resp, best, m)
+        if line_pair_px > 0:
+            # a thin dark / bright line gives two opposite-polarity peaks a few px apart: take the midpoint
+            sb = np.sign(signed[best])
+            jb = -1
+            for j in range(m):
+                dk = abs(j - best)
+                if not (valid[j] and np.sign(signed[j]) == -sb and dk >= 1.5 and dk <= line_pair_px):
+                    continue
+                if dark_only and np.sign(j - best) != -sb:
+                    continue
+                if jb < 0 or resp[j] > resp[jb]:
+                    jb = j
+            if jb >= 0 and resp[jb] >= line_pair_ratio * r0:
+                off = 0.5 * (off + (jb - search_range) + _subpix(resp, jb, m))
+        offset[i] = off
+        strength[i] = r0
+        x[i, 0] = u0 + off * nx
+        x[i, 1] = v0 + off * ny
+    return 0
+
+
+# --- robust fit ---------------------------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True)
+def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    T0, n, P, Q, x, state, cam, min_depth, max_iterations, sigma_min, lm_lambda, stop_px, max_step, min_fit,
+    max_disp_px, last, outlier_weight, inlier_max_px, min_sites, work, resid, weight, T_out, cov_out,
+):  # fmt: skip
+    """IRLS on the OK sites, trust region, and (``last``) the OUTLIER marks; fills ``T_out``, ``cov_out``.
+
+    Returns (iterations, ok, n_visible, n_ok, residual_px); ``n_visible`` / ``n_ok`` only when ``last``.
+    """
+    T_out[:, :] = T0
+    cov_out[:, :] = np.nan
+    nm = 0
+    for i in range(n):
+        if state[i] == OK:
+            work[nm, 0, :] = P[i]
+            work[nm, 1, :] = Q[i]
+            work[nm, 2, 0], work[nm, 2, 1] = x[i, 0], x[i, 1]
+            nm += 1
+    it = 0
+    ok = False
+    rms = np.nan
+    if nm >= min_fit and nm >= 6:
+        Pm = np.ascontiguousarray(work[:nm, 0, :])
+        Qm = np.ascontiguousarray(work[:nm, 1, :])
+        xm = np.ascontiguousarray(work[:nm, 2, :2])
+        T, it, ok = _irls_nb(T0, Pm, Qm, xm, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step)
+        R1 = np.ascontiguousarray(T[:3, :3])
+        t1 = np.ascontiguousarray(T[:3, 3])
+        r, J = _line_residuals_nb(R1, t1, Pm, Qm, xm, cam)
+        w, _ = _tukey_nb(r, sigma_min)
+        H = J.T @ (J * w.reshape(-1, 1))
+        sw = 0.0
+        s2 = 0.0
+        for i in range(nm):
+            sw += w[i]
+            s2 += w[i] * r[i] * r[i]
+        s2 /= max(sw - 6.0, 1.0)
+        det = np.linalg.det(H)
+        if det != 0.0 and np.isfinite(det):
+            cov = s2 * np.linalg.inv(H)
+        else:
+            cov = np.full((6, 6), np.nan)
+            ok = False
+        if ok:
+            # trust region in pixels: the fit may not move the model further than the search could see
+            disp = np.empty(nm)
+            for i in range(nm):
+                X, Y, Z = Pm[i, 0], Pm[i, 1], Pm[i, 2]
+                u1, v1 = _project1(T[0, 0] * X + T[0, 1] * Y + T[0, 2] * Z + T[0, 3],
+                                   T[1, 0] * X + T[1, 1] * Y + T[1, 2] * Z + T[1, 3],
+                                   T[2, 0] * X + T[2, 1] * Y + T[2, 2] * Z + T[2, 3], cam, min_depth)  # fmt: skip
+                u0, v0 = _project1(T0[0, 0] * X + T0[0, 1] * Y + T0[0, 2] * Z + T0[0, 3],
+                                   T0[1, 0] * X + T0[1, 1] * Y + T0[1, 2] * Z + T0[1, 3],
+                                   T0[2, 0] * X + T0[2, 1] * Y + T0[2, 2] * Z + T0[2, 3], cam, min_depth)  # fmt: skip
+                disp[i] = np.sqrt((u1 - u0) ** 2 + (v1 - v0) ** 2)
+            med = np.median(disp)
+            if not (np.isfinite(med) and med <= max_disp_px):
+                ok = False
+        if ok:
+            T_out[:, :] = T
+        if last and ok:
+            cov_out[:, :] = cov
+            j = 0
+            se, ng = 0.0, 0
+            for i in range(n):
+                if state[i] == OK:
+                    if w[j] < outlier_weight or abs(r[j]) > inlier_max_px:
+                        state[i] = OUTLIER
+                    else:
+                        se += r[j] * r[j]
+                        ng += 1
+                    resid[j], weight[j] = r[j], w[j]
+                    j += 1
+            rms = np.sqrt(se / ng) if ng > 0 else np.nan
+    if last and not ok:
+        for i in range(n):
+            if state[i] == OK:
+                state[i] = OUTLIER
+    n_vis = 0
+    n_ok = 0
+    if last:
+        for i in range(n):
+            if state[i] <= OUTLIER:
+                n_vis += 1
+            if state[i] == OK:
+                n_ok += 1
+    return it, ok, n_vis, n_ok, rms
