@@ -15,6 +15,7 @@ from rock_tracking.tracker.fused import (
     OcclusionCache,
     StageBuffers,
     fit_stage_nb,
+    gray_pyramid,
     sample_sites_nb,
     search_edges_nb,
 )
@@ -117,9 +118,9 @@ def test_search_kernel_matches_search_edges(seed: int, line_pair_px: float, near
     n = sites.n
     st = sites.state.copy()
     x, off, strength = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
-    search_edges_nb(lev.gx, lev.gy, lev.grad_scale, n, sites.uv, sites.normal, st, 6, 3.0,
+    search_edges_nb(lev.gray, lev.grad_scale, n, sites.uv, sites.normal, st, 6, 3.0,
                     float(np.cos(np.deg2rad(20.0))), nearest, line_pair_px, 0.5, True, x, off, strength)  # fmt: skip
-    # cv2.remap samples the gradients at 1/32 px and rounds them to integers: borderline sites may differ
+    # cv2.remap samples the Sobel images at 1/32 px and rounds to integers: borderline sites may differ
     assert np.mean(st == ref.state) > 0.97
     both = (st == SiteState.OK) & (ref.state == SiteState.OK)
     assert both.sum() > 50
@@ -127,6 +128,15 @@ def test_search_kernel_matches_search_edges(seed: int, line_pair_px: float, near
     assert np.median(d) < 0.05 and np.mean(d < 0.3) > 0.95  # a near-tie of two peaks may flip
     np.testing.assert_allclose(x[both], sites.uv[both] + off[both, None] * sites.normal[both], atol=1e-12)
     np.testing.assert_array_equal(x[st != SiteState.OK], sites.uv[st != SiteState.OK])
+
+
+def test_pyramid_without_sobel_images_keeps_the_levels() -> None:
+    img = np.random.default_rng(0).integers(0, 255, (121, 163)).astype(np.uint8)
+    for blur in (0.0, 1.2):
+        ref, new = build_pyramid(img, 3, blur), gray_pyramid(img, 3, blur)
+        for a, b in zip(ref, new):
+            np.testing.assert_array_equal(a.gray, b.gray)
+        assert new[0].src is new[0].gray if blur == 0 else not np.array_equal(new[0].src, new[0].gray)
 
 
 def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
@@ -225,11 +235,11 @@ def test_compiled_stages_match_the_python_path_frame_by_frame(seed: int) -> None
     for k, T in enumerate(_poses(sc.T_slope_camera_init, rng, 6)):
         T_true = invert(se3_exp(np.r_[rng.normal(0, 0.02, 3), rng.normal(0, 0.003, 3)]) @ T)
         img = ren.render(CAM, T_true, rng=rng)
-        levels = build_pyramid(img if img.ndim == 2 else img[:, :, 0], 2, 0.0)
+        gray = img if img.ndim == 2 else img[:, :, 0]
         trk._contrast = 4.0
         stages = [(1, 6), (0, 6)]
-        new = trk._measure(levels, T, stages)
-        ref = _measure_reference(trk, levels, T, stages)
+        new = trk._measure(gray_pyramid(gray, 2, 0.0), T, stages)
+        ref = _measure_reference(trk, build_pyramid(gray, 2, 0.0), T, stages)
         assert new.fit_ok and ref.fit_ok, k
         assert new.site_states.shape == ref.site_states.shape
         assert np.mean(new.site_states == ref.site_states) > 0.9

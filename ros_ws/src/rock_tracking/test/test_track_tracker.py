@@ -211,9 +211,9 @@ def test_line_pair_window_is_in_full_resolution_pixels(monkeypatch: pytest.Monke
     seen: dict[int, set[float]] = {}
     real = tracker_mod.search_edges_nb
 
-    def spy(gx, *args):  # noqa: ANN001, ANN202
-        seen.setdefault(gx.shape[1], set()).add(float(args[10]))  # line_pair_px
-        return real(gx, *args)
+    def spy(src, *args):  # noqa: ANN001, ANN202
+        seen.setdefault(src.shape[1], set()).add(float(args[9]))  # line_pair_px
+        return real(src, *args)
 
     monkeypatch.setattr(tracker_mod, "search_edges_nb", spy)
     sc, ren, tpl = _setup(0)

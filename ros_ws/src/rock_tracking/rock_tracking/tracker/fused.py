@@ -7,7 +7,8 @@ preallocated buffers (:class:`StageBuffers`):
   field / occlusion tests of :func:`.projection.sample_sites`, with occlusion read from an
   :class:`OcclusionCache`;
 - :func:`search_edges_nb`: the 1-D oriented-gradient search of :func:`.moving_edges.search_edges`
-  (exact bilinear sampling of the Sobel images instead of ``cv2.remap``'s 1/32 px fixed point);
+  (the 3x3 Sobel derivatives taken only where it samples, interpolated exactly instead of
+  ``cv2.remap``'s 1/32 px fixed point of whole-image Sobel passes);
 - :func:`fit_stage_nb`: the IRLS of :func:`.robust.fit_pose` (the same ``_irls_nb``), its
   covariance, the pixel trust region and the inlier / outlier classification.
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -38,12 +40,12 @@ OUT_OF_IMAGE = np.int8(SiteState.OUT_OF_IMAGE)
 
 #: length of a cell of the occlusion cache along a model edge [m] (each cell holds the depth test of its
 #: centre; an edge has 1..:data:`OCCLUSION_MAX_CELLS` cells)
-OCCLUSION_CELL_M = 0.025
+OCCLUSION_CELL_M = 0.04
 OCCLUSION_MAX_CELLS = 256
 #: an edge's cells are recomputed when the camera centre has moved more than this fraction of its distance
 #: to the model since they were computed (occlusion depends on the camera centre only, not on its
-#: orientation; at 2 % an occluder 1 m in front of a target 6 m away moves its shadow by about 2 cm)
-OCCLUSION_REFRESH_FRACTION = 0.02
+#: orientation; at 3 % an occluder 1 m in front of a target 6 m away moves its shadow by about 3 cm)
+OCCLUSION_REFRESH_FRACTION = 0.03
 
 
 class OcclusionCache:
@@ -256,6 +258,41 @@ def sample_sites_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
 
 
 # --- moving-edge search ---------------------------------------------------------------------------
+@dataclass
+class GrayLevel:
+    """One pyramid level without derivative images: ``gray`` (uint8) and ``src``, the image the search
+    differentiates (level 0 blurred when ``blur_sigma_px`` > 0, else ``gray`` itself)."""
+
+    gray: NDArray[np.uint8]
+    src: NDArray[np.uint8]
+
+
+def gray_pyramid(gray: NDArray[np.uint8], levels: int, blur_sigma: float = 0.0) -> list[GrayLevel]:
+    """:func:`.moving_edges.build_pyramid` without the whole-image Sobel passes (the search kernel takes the
+    3x3 Sobel derivatives only where it samples, with the same values)."""
+    img = np.ascontiguousarray(gray, dtype=np.uint8)
+    out: list[GrayLevel] = []
+    for lev in range(levels):
+        if lev > 0:
+            img = cv2.pyrDown(img)
+        src = cv2.GaussianBlur(img, (0, 0), blur_sigma) if (lev == 0 and blur_sigma > 0) else img
+        out.append(GrayLevel(img, src))
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _sobel(img, y, x, h, w):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """Raw 3x3 Sobel (dx, dy) of a uint8 image at (y, x), border reflected like cv2's default (REFLECT_101)."""
+    xm = x - 1 if x > 0 else 1
+    xp = x + 1 if x < w - 1 else w - 2
+    ym = y - 1 if y > 0 else 1
+    yp = y + 1 if y < h - 1 else h - 2
+    a, b, c = np.int32(img[ym, xm]), np.int32(img[ym, x]), np.int32(img[ym, xp])
+    d, f = np.int32(img[y, xm]), np.int32(img[y, xp])
+    g, k, m = np.int32(img[yp, xm]), np.int32(img[yp, x]), np.int32(img[yp, xp])
+    return (c - a) + 2 * (f - d) + (m - g), (g - a) + 2 * (k - b) + (m - c)
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _subpix(resp, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     """Parabola vertex offset in [-0.5, 0.5] around resp[idx] (0 at the ends), as moving_edges._subpixel."""
@@ -270,11 +307,15 @@ def _subpix(resp, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover -
 
 @numba.njit(cache=True, nogil=True)
 def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    gx, gy, grad_scale, n, uv, normal, state, search_range, contrast, cos_t, nearest_ratio,
+    src, grad_scale, n, uv, normal, state, search_range, contrast, cos_t, nearest_ratio,
     line_pair_px, line_pair_ratio, dark_only, x, offset, strength,
 ):  # fmt: skip
-    """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated)."""
-    h, w = gx.shape
+    """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated).
+
+    ``src`` (H, W) uint8: the level image; its Sobel derivatives are taken at the four pixels around
+    each sample and interpolated bilinearly (``grad_scale`` turns them into grey levels / px).
+    """
+    h, w = src.shape
     m = 2 * search_range + 1
     resp = np.empty(m)
     signed = np.empty(m)
@@ -301,10 +342,12 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             x0, y0 = int(px), int(py)
             ax, ay = px - x0, py - y0
             w00, w01, w10, w11 = (1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay
-            g0 = w00 * gx[y0, x0] + w01 * gx[y0, x0 + 1] + w10 * gx[y0 + 1, x0] + w11 * gx[y0 + 1, x0 + 1]
-            g1 = w00 * gy[y0, x0] + w01 * gy[y0, x0 + 1] + w10 * gy[y0 + 1, x0] + w11 * gy[y0 + 1, x0 + 1]
-            g0 *= grad_scale
-            g1 *= grad_scale
+            dx00, dy00 = _sobel(src, y0, x0, h, w)
+            dx01, dy01 = _sobel(src, y0, x0 + 1, h, w)
+            dx10, dy10 = _sobel(src, y0 + 1, x0, h, w)
+            dx11, dy11 = _sobel(src, y0 + 1, x0 + 1, h, w)
+            g0 = (w00 * dx00 + w01 * dx01 + w10 * dx10 + w11 * dx11) * grad_scale
+            g1 = (w00 * dy00 + w01 * dy01 + w10 * dy10 + w11 * dy11) * grad_scale
             sg = g0 * nx + g1 * ny
             r = abs(sg)
             mg2 = g0 * g0 + g1 * g1

@@ -38,10 +38,11 @@ from rock_tracking.tracker.fused import (
     OcclusionCache,
     StageBuffers,
     fit_stage_nb,
+    gray_pyramid,
     sample_sites_nb,
     search_edges_nb,
 )
-from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, pyramid_camera
+from rock_tracking.tracker.moving_edges import GradientLevel, SiteState, pyramid_camera
 from rock_tracking.tracker.projection import (
     OcclusionTester,
     TrackerModel,
@@ -57,6 +58,7 @@ F64 = NDArray[np.float64]
 
 _Z_NEAR = 0.05  # m: model edges are clipped to this depth (projection.sample_sites' default)
 _LM_LAMBDA, _STOP_PX, _MAX_STEP = 1e-3, 0.01, 0.5  # robust.fit_pose's defaults
+_GRAD_SCALE = GradientLevel.grad_scale  # raw Sobel 3x3 -> grey levels / px
 
 
 @dataclass(frozen=True)
@@ -262,7 +264,7 @@ class EdgeTracker:
                 else:
                     break
             level = levels[lev]
-            search_edges_nb(level.gx, level.gy, level.grad_scale, n, buf.uv, buf.normal, buf.state, search_range,
+            search_edges_nb(level.src, _GRAD_SCALE, n, buf.uv, buf.normal, buf.state, search_range,
                             self._contrast, cos_t, cfg.peak_nearest_ratio, cfg.line_pair_px * 0.5**lev,
                             cfg.line_pair_ratio, cfg.line_pair_polarity == "dark", buf.x, buf.offset,
                             buf.strength)  # fmt: skip
@@ -304,7 +306,7 @@ class EdgeTracker:
                 pred = invert(P)
         plan = self.supervisor.plan(pred)
         stages = self._stages(plan.tracking)
-        levels = build_pyramid(gray, stages[0][0] + 1, cfg.blur_sigma_px)
+        levels = gray_pyramid(gray, stages[0][0] + 1, cfg.blur_sigma_px)
         self._contrast = cfg.contrast_threshold
         if cfg.contrast_reference_std > 0:
             std = float(cv2.meanStdDev(levels[min(1, len(levels) - 1)].gray)[1][0, 0])
