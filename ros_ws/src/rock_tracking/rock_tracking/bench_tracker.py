@@ -115,7 +115,8 @@ def _site_scenario(seed: int) -> tuple[dict[str, Any], PinholeCamera, Renderer, 
     ren = SiteRenderer.from_site(site)
 
     def render(T: F64, lux: float, rng: np.random.Generator) -> NDArray[np.uint8]:
-        return ren.render(cam.K, cam.width, cam.height, T, dist=D, illuminance_lux=lux, rng=rng).rgb
+        rgb = ren.render(cam.K, cam.width, cam.height, T, dist=D, illuminance_lux=lux, rng=rng).rgb
+        return np.asarray(rgb, dtype=np.uint8)
 
     return templates, cam, render, "site PRO_SP (rock_susceptibility.template.pipeline.build, ground-truth facets)"
 
@@ -124,7 +125,9 @@ def _block_scenario(seed: int) -> tuple[dict[str, Any], PinholeCamera, Renderer,
     from rock_tracking.tracker.synthetic import BlockRenderer, block_scene, edge_contrast
 
     sc = block_scene(seed)
-    cam = PinholeCamera(640, 480, np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
+    cam = PinholeCamera(
+        640, 480, np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]]), np.array([-0.1, 0.02, 0, 0, 0])
+    )
     contrast = edge_contrast(sc)
     mid = sc.segments.mean(axis=1)
     center = (np.abs(mid[:, 0]) < 1.6) & (np.abs(mid[:, 2]) < 1.2)
@@ -191,7 +194,7 @@ def _off_target(tpl: Any, cam: PinholeCamera, render: Renderer, rng: np.random.G
     trk = EdgeTracker(tpl, cam, cfg)
     imgs = [render(T, 6650.0, rng) for _ in range(3)]
     n = sum(trk.process(imgs[i % 3], i).state == TrackerState.TRACKING for i in range(30))
-    return n / 30.0
+    return float(n) / 30.0
 
 
 def _init_pose(tpl: Any) -> F64:

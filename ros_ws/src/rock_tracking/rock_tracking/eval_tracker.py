@@ -63,7 +63,7 @@ def reprojection_errors(model: TrackerModel, camera: PinholeCamera, T_est: F64, 
     uv_gt = camera.project_world(P, np.linalg.inv(T_gt))
     inside = camera.in_image(uv_gt)
     uv_est = camera.project_world(P[inside], np.linalg.inv(T_est))
-    return np.linalg.norm(uv_est - uv_gt[inside], axis=1)
+    return np.asarray(np.linalg.norm(uv_est - uv_gt[inside], axis=1), dtype=np.float64)
 
 
 def target_distance(model: TrackerModel, T_slope_camera: F64) -> float:

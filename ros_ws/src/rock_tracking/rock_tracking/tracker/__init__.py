@@ -7,11 +7,12 @@
 - :mod:`.supervisor`: WAITING_FOR_INIT / TRACKING / LOST over measurements (pure)
 """
 
+from rock_msgs_py.contract import TrackerState
 from rock_tracking.tracker.config import PARAMETER_DOCS, TrackerConfig
 from rock_tracking.tracker.moving_edges import SiteState
 from rock_tracking.tracker.projection import TemplateError, TrackerModel, load_tracker_model
 from rock_tracking.tracker.supervisor import Measurement, TrackerSupervisor, pose_delta
-from rock_tracking.tracker.tracker import EdgeTracker, TrackerState, TrackResult
+from rock_tracking.tracker.tracker import EdgeTracker, TrackResult
 
 __all__ = [
     "PARAMETER_DOCS",

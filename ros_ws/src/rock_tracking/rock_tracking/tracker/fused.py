@@ -19,6 +19,7 @@ the robust solve.  The tests check each kernel against the NumPy / OpenCV path o
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numba
@@ -270,12 +271,12 @@ class GrayLevel:
 def gray_pyramid(gray: NDArray[np.uint8], levels: int, blur_sigma: float = 0.0) -> list[GrayLevel]:
     """:func:`.moving_edges.build_pyramid` without the whole-image Sobel passes (the search kernel takes the
     3x3 Sobel derivatives only where it samples, with the same values)."""
-    img = np.ascontiguousarray(gray, dtype=np.uint8)
+    img: NDArray[Any] = np.ascontiguousarray(gray, dtype=np.uint8)
     out: list[GrayLevel] = []
     for lev in range(levels):
         if lev > 0:
             img = cv2.pyrDown(img)
-        src = cv2.GaussianBlur(img, (0, 0), blur_sigma) if (lev == 0 and blur_sigma > 0) else img
+        src: NDArray[Any] = cv2.GaussianBlur(img, (0, 0), blur_sigma) if (lev == 0 and blur_sigma > 0) else img
         out.append(GrayLevel(img, src))
     return out
 
@@ -310,7 +311,8 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     src, grad_scale, n, uv, normal, state, search_range, contrast, cos_t, nearest_ratio,
     line_pair_px, line_pair_ratio, dark_only, x, offset, strength,
 ):  # fmt: skip
-    """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated).
+    """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated); returns
+    the number of matched (OK) sites.
 
     ``src`` (H, W) uint8: the level image; its Sobel derivatives are taken at the four pixels around
     each sample and interpolated bilinearly (``grad_scale`` turns them into grey levels / px).
@@ -321,6 +323,7 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     signed = np.empty(m)
     cos2 = cos_t * cos_t if cos_t > 0 else 0.0
     valid = np.zeros(m, np.bool_)
+    matched = 0
     for i in range(n):
         x[i, 0], x[i, 1] = uv[i, 0], uv[i, 1]
         offset[i] = 0.0
@@ -392,7 +395,8 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         strength[i] = r0
         x[i, 0] = u0 + off * nx
         x[i, 1] = v0 + off * ny
-    return 0
+        matched += 1
+    return matched
 
 
 # --- robust fit ---------------------------------------------------------------------------------------

@@ -162,7 +162,7 @@ def load_tracker_model(path: str | Path) -> TrackerModel:
     """
     p = Path(path)
     try:
-        from rock_susceptibility.template.model import load_template  # type: ignore[import-not-found]
+        from rock_susceptibility.template.model import load_template
     except ImportError:
         load_template = None  # type: ignore[assignment]
     if load_template is not None:
@@ -198,7 +198,7 @@ def front_facing_edges(model: TrackerModel, T_camera_slope: F64) -> NDArray[np.b
     dots = np.einsum("mkj,mj->mk", model.face_normals, view)  # (M, 2), NaN where no face
     has = np.isfinite(dots)
     facing = has & (np.nan_to_num(dots, nan=-1.0) > 0.0)
-    return facing.any(axis=1) | ~has.any(axis=1)
+    return np.asarray(facing.any(axis=1) | ~has.any(axis=1), dtype=np.bool_)
 
 
 class OcclusionTester:
@@ -230,7 +230,7 @@ class OcclusionTester:
         rays = np.concatenate([np.broadcast_to(camera_center, d.shape), dirs], axis=1).astype(np.float32)
         hit = self._scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
         tol = np.maximum(self.abs_tol_m, self.rel_tol * dist)
-        return hit < dist - tol
+        return np.asarray(hit < dist - tol, dtype=np.bool_)
 
 
 # --- sites ---------------------------------------------------------------------------------------
@@ -269,8 +269,8 @@ def _clip_near(A: F64, B: F64, za: F64, zb: F64, z_near: float) -> tuple[F64, F6
     return A2, B2, keep
 
 
-_FIELD_CACHE: dict[tuple, float] = {}
-_BOUNDS_CACHE: dict[tuple, F64] = {}
+_FIELD_CACHE: dict[tuple[Any, ...], float] = {}
+_BOUNDS_CACHE: dict[tuple[Any, ...], F64] = {}
 
 
 def _view_bounds(camera: PinholeCamera, expand: float = 0.05) -> F64:

@@ -101,7 +101,7 @@ def line_residuals(
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
-def _line_residuals_nb(R, t, P, Q, x, cam):  # pragma: no cover - compiled
+def _line_residuals_nb(R, t, P, Q, x, cam):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     """Fused kernel of :func:`line_residuals` (same maths, one loop over sites).
 
     ``cam`` = (fx, skew, cx, fy, cy, k1, k2, p1, p2, k3).
@@ -114,7 +114,7 @@ def _line_residuals_nb(R, t, P, Q, x, cam):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True, inline="always")
-def _proj_jac(R, t, src, i, cam):  # pragma: no cover - compiled
+def _proj_jac(R, t, src, i, cam):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     """Camera point (X, Y, Z) of ``src[i]``, its pixel (u, v) and d(u, v)/d(X, Y, Z) row-major (6 values)."""
     fx, sk, cx, fy, cy = cam[0], cam[1], cam[2], cam[3], cam[4]
     k1, k2, p1, p2, k3 = cam[5], cam[6], cam[7], cam[8], cam[9]
@@ -145,7 +145,7 @@ def _proj_jac(R, t, src, i, cam):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
-def _line_residuals_into(R, t, P, Q, x, cam, r, J):  # pragma: no cover - compiled
+def _line_residuals_into(R, t, P, Q, x, cam, r, J):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     """:func:`_line_residuals_nb` into preallocated ``r`` (N,) and ``J`` (N, 6), all in registers per site."""
     for i in range(P.shape[0]):
         X0, Y0, Z0, u0, v0, a00, a01, a02, a10, a11, a12 = _proj_jac(R, t, P, i, cam)
@@ -173,7 +173,7 @@ def _line_residuals_into(R, t, P, Q, x, cam, r, J):  # pragma: no cover - compil
 
 
 @numba.njit(cache=True, nogil=True)
-def _tukey_nb(r, sigma_min):  # pragma: no cover - compiled
+def _tukey_nb(r, sigma_min):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     n = r.shape[0]
     med = np.median(r)
     dev = np.empty(n)
@@ -193,7 +193,7 @@ def _tukey_nb(r, sigma_min):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _exp_nb(xi):  # pragma: no cover - compiled
+def _exp_nb(xi):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     """se(3) exponential (4, 4) of ``xi = (v, w)``, as :func:`se3_exp_fast`, with explicit 3x3 algebra."""
     v0, v1, v2, w0, w1, w2 = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
     th2 = w0 * w0 + w1 * w1 + w2 * w2
@@ -219,7 +219,7 @@ def _exp_nb(xi):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _chol_solve6(A, g, xi):  # pragma: no cover - compiled
+def _chol_solve6(A, g, xi):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     """``xi = -A^-1 g`` for a symmetric positive definite 6x6 ``A`` (Cholesky); False if A is not SPD."""
     L = np.zeros((6, 6))
     for j in range(6):
@@ -249,7 +249,9 @@ def _chol_solve6(A, g, xi):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _irls_nb(T0, P, Q, x, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step):  # pragma: no cover
+def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    T0, P, Q, x, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step
+):
     """The Gauss–Newton / IRLS loop of :func:`fit_pose`, compiled. Returns (T, iterations, ok).
 
     Residuals, Jacobian and normal equations live in arrays allocated once per call; the damped 6x6
@@ -335,10 +337,11 @@ def line_residuals_fast(camera: PinholeCamera | F64, T_camera_slope: F64, P: F64
     """
     cv = camera if isinstance(camera, np.ndarray) else camera_vector(camera)
     T = np.ascontiguousarray(T_camera_slope, dtype=np.float64)
-    return _line_residuals_nb(
+    r, J = _line_residuals_nb(
         np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), np.ascontiguousarray(P, dtype=np.float64),
         np.ascontiguousarray(Q, dtype=np.float64), np.ascontiguousarray(x, dtype=np.float64), cv,
     )  # fmt: skip
+    return np.asarray(r, dtype=np.float64), np.asarray(J, dtype=np.float64)
 
 
 @dataclass

@@ -14,6 +14,7 @@ illuminance and adds seeded sensor noise.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,7 +42,7 @@ class BlockScene:
     T_slope_camera_init: F64
 
     def template(self, camera: PinholeCamera | None = None, kind: str = "GT", with_patches: bool = True,
-                 edges: NDArray[np.bool_] | None = None) -> dict:  # fmt: skip
+                 edges: NDArray[np.bool_] | None = None) -> dict[str, Any]:  # fmt: skip
         """The scene's edges (all, or the ``edges`` mask) as a template dict (``template.json`` field names)."""
         sel = np.ones(self.segments.shape[0], bool) if edges is None else np.asarray(edges, bool)
         t = {
@@ -192,7 +193,7 @@ class BlockRenderer:
         )
         s = np.asarray(sun_dir, dtype=np.float64)
         self.sun = s / np.linalg.norm(s)
-        self._rays_cache: dict[tuple, F64] = {}
+        self._rays_cache: dict[tuple[Any, ...], F64] = {}
 
     def _cam_rays(self, camera: PinholeCamera) -> F64:
         key = (camera.width, camera.height, tuple(camera.K.ravel()), tuple(camera.D))
@@ -231,4 +232,4 @@ class BlockRenderer:
             g = rng if rng is not None else np.random.default_rng(0)
             sig = noise_sigma * (6650.0 / max(illuminance_lux, 1.0)) ** 0.25
             out = out + g.normal(0.0, sig, out.shape)
-        return np.clip(out, 0, 255).astype(np.uint8)
+        return np.asarray(np.clip(out, 0, 255), dtype=np.uint8)

@@ -120,7 +120,7 @@ def to_gray(image: NDArray[Any], source: str = "image") -> NDArray[np.uint8]:
         return (a >> 8).astype(np.uint8)
     if np.issubdtype(a.dtype, np.floating):
         scale = 255.0 if float(np.nanmax(a)) <= 1.0 else 1.0
-        return np.clip(np.nan_to_num(a) * scale, 0, 255).astype(np.uint8)
+        return np.asarray(np.clip(np.nan_to_num(a) * scale, 0, 255), dtype=np.uint8)
     raise ConversionError(f"{source}: unsupported image dtype {a.dtype}; send mono8 / rgb8 / bgr8 / mono16")
 
 
@@ -264,11 +264,18 @@ class EdgeTracker:
                 else:
                     break
             level = levels[lev]
-            search_edges_nb(level.src, _GRAD_SCALE, n, buf.uv, buf.normal, buf.state, search_range,
+            matched = search_edges_nb(level.src, _GRAD_SCALE, n, buf.uv, buf.normal, buf.state, search_range,
                             self._contrast, cos_t, cfg.peak_nearest_ratio, cfg.line_pair_px * 0.5**lev,
                             cfg.line_pair_ratio, cfg.line_pair_polarity == "dark", buf.x, buf.offset,
                             buf.strength)  # fmt: skip
             last = si == len(stages) - 1
+            if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
+                if last:
+                    st = buf.state[:n]
+                    st[st == SiteState.OK] = SiteState.OUTLIER
+                    n_vis, n_ok, resid, fit_ok = int(np.count_nonzero(st <= SiteState.OUTLIER)), 0, np.nan, False
+                    cov[:] = np.nan
+                continue
             it, ok, nv, nk, rms = fit_stage_nb(
                 T, n, buf.P, buf.Q, buf.x, buf.state, lc.vec, lc.camera.min_depth, cfg.max_iterations,
                 cfg.sigma_min_px, _LM_LAMBDA, _STOP_PX, _MAX_STEP, min_fit, 1.5 * search_range + 1.0, last,
