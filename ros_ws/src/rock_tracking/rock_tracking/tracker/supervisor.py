@@ -11,6 +11,7 @@ scripted measurements.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,10 +33,10 @@ def pose_delta(T_a: F64, T_b: F64) -> tuple[float, float]:
 def _camera_delta(A_cs: F64, B_cs: F64) -> tuple[float, float]:
     """:func:`pose_delta` of ``invert(A_cs)`` and ``invert(B_cs)`` (camera centres [m], rotation [deg]) without
     validating or inverting: the per-frame jump and deviation tests (rotation from the trace, ~1e-6 deg)."""
-    Ra, Rb = A_cs[:3, :3], B_cs[:3, :3]
-    dc = Ra.T @ A_cs[:3, 3] - Rb.T @ B_cs[:3, 3]
-    cos = 0.5 * (float(np.sum(Ra * Rb)) - 1.0)
-    return float(np.sqrt(dc @ dc)), float(np.degrees(np.arccos(min(1.0, max(-1.0, cos)))))
+    a, b = A_cs.tolist(), B_cs.tolist()  # 4x4: plain floats are faster than NumPy at this size
+    dc = [sum(a[k][i] * a[k][3] - b[k][i] * b[k][3] for k in range(3)) for i in range(3)]
+    cos = 0.5 * (sum(a[i][j] * b[i][j] for i in range(3) for j in range(3)) - 1.0)
+    return math.sqrt(sum(d * d for d in dc)), math.degrees(math.acos(min(1.0, max(-1.0, cos))))
 
 
 @dataclass

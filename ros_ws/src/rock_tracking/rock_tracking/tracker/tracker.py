@@ -20,6 +20,7 @@ candidate is promising — else the last tracked pose, then the initial pose.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -59,6 +60,7 @@ F64 = NDArray[np.float64]
 _Z_NEAR = 0.05  # m: model edges are clipped to this depth (projection.sample_sites' default)
 _LM_LAMBDA, _STOP_PX, _MAX_STEP = 1e-3, 0.01, 0.5  # robust.fit_pose's defaults
 _GRAD_SCALE = GradientLevel.grad_scale  # raw Sobel 3x3 -> grey levels / px
+_SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
 
 
 @dataclass(frozen=True)
@@ -243,7 +245,7 @@ class EdgeTracker:
         n, n_vis, n_ok, resid, fit_ok = 0, 0, 0, float("nan"), False
         buf = self._buf
         occ = self._occ_cache
-        cos_t = float(np.cos(np.deg2rad(cfg.normal_threshold_deg)))
+        cos_t = math.cos(math.radians(cfg.normal_threshold_deg))
         min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
             lc = self._level_camera(lev)
@@ -324,7 +326,7 @@ class EdgeTracker:
         self.frames += 1
         states = m.site_states
         hist = np.bincount(states.astype(np.intp), minlength=len(SiteState))
-        counts = {s.name.lower(): int(hist[s]) for s in SiteState}
+        counts = {name: int(hist[code]) for name, code in _SITE_COUNT_KEYS}
         ms = (time.perf_counter() - t0) * 1e3
         cpu_ms = (time.thread_time() - c0) * 1e3
         cov = m.covariance
