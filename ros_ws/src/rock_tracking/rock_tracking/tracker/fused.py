@@ -268,14 +268,24 @@ class GrayLevel:
     src: NDArray[np.uint8]
 
 
-def gray_pyramid(gray: NDArray[np.uint8], levels: int, blur_sigma: float = 0.0) -> list[GrayLevel]:
+def gray_pyramid(gray: NDArray[np.uint8], levels: int, blur_sigma: float = 0.0,
+                 buffers: dict[int, NDArray[np.uint8]] | None = None) -> list[GrayLevel]:  # fmt: skip
     """:func:`.moving_edges.build_pyramid` without the whole-image Sobel passes (the search kernel takes the
-    3x3 Sobel derivatives only where it samples, with the same values)."""
+    3x3 Sobel derivatives only where it samples, with the same values).
+
+    ``buffers``: level -> image the pyramid reuses from frame to frame (filled on first use).
+    """
     img: NDArray[Any] = np.ascontiguousarray(gray, dtype=np.uint8)
     out: list[GrayLevel] = []
     for lev in range(levels):
         if lev > 0:
-            img = cv2.pyrDown(img)
+            shape = ((img.shape[0] + 1) // 2, (img.shape[1] + 1) // 2)
+            buf = None if buffers is None else buffers.get(lev)
+            if buf is None or buf.shape != shape:
+                buf = np.empty(shape, np.uint8)
+                if buffers is not None:
+                    buffers[lev] = buf
+            img = cv2.pyrDown(img, dst=buf)
         src: NDArray[Any] = cv2.GaussianBlur(img, (0, 0), blur_sigma) if (lev == 0 and blur_sigma > 0) else img
         out.append(GrayLevel(img, src))
     return out

@@ -103,17 +103,21 @@ class TrackResult:
     cpu_ms: float = float("nan")  #: CPU time of this thread for the frame (insensitive to other processes)
 
 
-def to_gray(image: NDArray[Any], source: str = "image") -> NDArray[np.uint8]:
-    """(H, W) uint8 grey from mono8 / mono16 / float / RGB / RGBA arrays; ConversionError otherwise."""
+def to_gray(image: NDArray[Any], source: str = "image", out: NDArray[np.uint8] | None = None) -> NDArray[np.uint8]:
+    """(H, W) uint8 grey from mono8 / mono16 / float / RGB / RGBA arrays; ConversionError otherwise.
+
+    ``out``: a (H, W) uint8 buffer the RGB conversion writes into (no per-frame allocation) when it fits.
+    """
     a = np.asarray(image)
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
     if a.ndim == 3 and a.shape[2] in (3, 4):
-        a = (
-            cv2.cvtColor(np.ascontiguousarray(a[:, :, :3]), cv2.COLOR_RGB2GRAY)
-            if a.dtype == np.uint8
-            else (a[:, :, :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32))
-        )
+        if a.dtype == np.uint8:
+            src = np.ascontiguousarray(a[:, :, :3])
+            fits = out is not None and out.shape == a.shape[:2]
+            a = cv2.cvtColor(src, cv2.COLOR_RGB2GRAY, dst=out) if fits else cv2.cvtColor(src, cv2.COLOR_RGB2GRAY)
+        else:
+            a = a[:, :, :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
     if a.ndim != 2 or a.size == 0:
         raise ConversionError(f"{source}: expected a grey (H, W) or colour (H, W, 3) image, got shape {a.shape}")
     if a.dtype == np.uint8:
@@ -186,6 +190,8 @@ class EdgeTracker:
         self.camera = camera
         self._cams: dict[int, PinholeCamera] = {0: camera}
         self._level_cams: dict[int, _LevelCamera] = {}
+        self._gray_out = np.empty((camera.height, camera.width), np.uint8)  # per-frame images, reused
+        self._pyr_out: dict[int, NDArray[np.uint8]] = {}
 
     def _cam(self, level: int) -> PinholeCamera:
         if level not in self._cams:
@@ -302,7 +308,7 @@ class EdgeTracker:
         t0 = time.perf_counter()
         c0 = time.thread_time()
         cfg = self.config
-        gray = to_gray(gray_image)
+        gray = to_gray(gray_image, out=self._gray_out)
         if gray.shape != (self.camera.height, self.camera.width):
             raise ConfigError(
                 f"image is {gray.shape[1]}x{gray.shape[0]} but the camera model is "
@@ -315,7 +321,7 @@ class EdgeTracker:
                 pred = invert(P)
         plan = self.supervisor.plan(pred)
         stages = self._stages(plan.tracking)
-        levels = gray_pyramid(gray, stages[0][0] + 1, cfg.blur_sigma_px)
+        levels = gray_pyramid(gray, stages[0][0] + 1, cfg.blur_sigma_px, self._pyr_out)
         self._contrast = cfg.contrast_threshold
         if cfg.contrast_reference_std > 0:
             std = float(cv2.meanStdDev(levels[min(1, len(levels) - 1)].gray)[1][0, 0])
