@@ -60,6 +60,7 @@ F64 = NDArray[np.float64]
 _Z_NEAR = 0.05  # m: model edges are clipped to this depth (projection.sample_sites' default)
 _LM_LAMBDA, _STOP_PX, _MAX_STEP = 1e-3, 0.01, 0.5  # robust.fit_pose's defaults
 _GRAD_SCALE = GradientLevel.grad_scale  # raw Sobel 3x3 -> grey levels / px
+_OK, _OUTLIER = int(SiteState.OK), int(SiteState.OUTLIER)  # plain ints: enum look-ups cost in the frame loop
 _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
 
 
@@ -280,8 +281,8 @@ class EdgeTracker:
             if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
                 if last:
                     st = buf.state[:n]
-                    st[st == SiteState.OK] = SiteState.OUTLIER
-                    n_vis, n_ok, resid, fit_ok = int(np.count_nonzero(st <= SiteState.OUTLIER)), 0, np.nan, False
+                    st[st == _OK] = _OUTLIER
+                    n_vis, n_ok, resid, fit_ok = int(np.count_nonzero(st <= _OUTLIER)), 0, np.nan, False
                     cov[:] = np.nan
                 continue
             it, ok, nv, nk, rms = fit_stage_nb(
