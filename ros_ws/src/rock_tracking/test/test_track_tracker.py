@@ -9,7 +9,7 @@ from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError, ConversionError
 from rock_geometry.pose import invert, so3_exp, so3_log
 from rock_sim.tracker_scene import BlockRenderer, block_scene, edge_contrast, look_at_wall
-from rock_tracking.tracker import EdgeTracker, SiteState, TrackerConfig, TrackerState, pose_delta
+from rock_tracking.tracker import EdgeTracker, Measurement, SiteState, TrackerConfig, TrackerState, pose_delta
 
 CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
 
@@ -174,7 +174,7 @@ class _Scripted:
         T[0, 3] += dx  # camera-frame x shift of T_camera_slope
         n = 100
         states = np.where(np.arange(n) < ratio * n, SiteState.OK, SiteState.NO_CONTRAST).astype(np.int8)
-        return T, np.eye(6) * 1e-6, ratio, n, int(ratio * n), 5, states, np.zeros((n, 2)), 0.3, True
+        return Measurement(T, np.eye(6) * 1e-6, ratio, n, int(ratio * n), 5, states, np.zeros((n, 2)), 0.3, True)
 
 
 def test_state_machine_init_loss_jump_and_reanchoring() -> None:
@@ -209,13 +209,13 @@ def test_line_pair_window_is_in_full_resolution_pixels(monkeypatch: pytest.Monke
     import rock_tracking.tracker.tracker as tracker_mod
 
     seen: dict[int, set[float]] = {}
-    real = tracker_mod.search_edges
+    real = tracker_mod.search_edges_nb
 
-    def spy(level, *args, **kwargs):  # noqa: ANN001, ANN202
-        seen.setdefault(level.gray.shape[1], set()).add(float(args[7]))  # line_pair_px
-        return real(level, *args, **kwargs)
+    def spy(src, *args):  # noqa: ANN001, ANN202
+        seen.setdefault(src.shape[1], set()).add(float(args[9]))  # line_pair_px
+        return real(src, *args)
 
-    monkeypatch.setattr(tracker_mod, "search_edges", spy)
+    monkeypatch.setattr(tracker_mod, "search_edges_nb", spy)
     sc, ren, tpl = _setup(0)
     trk = EdgeTracker(tpl, CAM, TrackerConfig(line_pair_px=6.0, init_pyramid_levels=3, min_level_width_px=40))
     trk.process(ren.render(CAM, sc.T_slope_camera_init, rng=np.random.default_rng(0)), stamp_ns=0)

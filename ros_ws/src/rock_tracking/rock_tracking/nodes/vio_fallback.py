@@ -225,7 +225,9 @@ class VioFallbackNode(RockNode):
                 stamp = 1_000_000_000 + k * 33_333_333
                 for j in range(6, 0, -1):
                     core.add_imu(stamp - j * 5_000_000, np.zeros(3), accel)
-                edge = EdgeObservation("TRACKING", T, np.eye(6) * 1e-6) if k < 3 else EdgeObservation("LOST")
+                edge = EdgeObservation(C.TrackerState.LOST)
+                if k < 3:
+                    edge = EdgeObservation(C.TrackerState.TRACKING, T, np.eye(6) * 1e-6)
                 core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")

@@ -20,9 +20,9 @@ candidate is promising — else the last tracked pose, then the initial pose.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any
 
 import cv2
@@ -32,26 +32,46 @@ from numpy.typing import NDArray
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError, ConversionError
 from rock_geometry.pose import invert, so3_log
+from rock_msgs_py.contract import TrackerState
 from rock_tracking.tracker.config import TrackerConfig
-from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, pyramid_camera, search_edges
+from rock_tracking.tracker.fused import (
+    OCCLUSION_REFRESH_FRACTION,
+    OcclusionCache,
+    StageBuffers,
+    fit_stage_nb,
+    gray_pyramid,
+    sample_sites_nb,
+    search_edges_nb,
+)
+from rock_tracking.tracker.moving_edges import GradientLevel, SiteState, pyramid_camera
 from rock_tracking.tracker.projection import (
     OcclusionTester,
     TrackerModel,
+    _field_radius2,
+    _view_bounds,
     as_camera,
     project_edges,
-    sample_sites,
 )
-from rock_tracking.tracker.robust import fit_pose
+from rock_tracking.tracker.robust import camera_vector
+from rock_tracking.tracker.supervisor import Measurement, TrackerSupervisor
 
 F64 = NDArray[np.float64]
 
+_Z_NEAR = 0.05  # m: model edges are clipped to this depth (projection.sample_sites' default)
+_LM_LAMBDA, _STOP_PX, _MAX_STEP = 1e-3, 0.01, 0.5  # robust.fit_pose's defaults
+_GRAD_SCALE = GradientLevel.grad_scale  # raw Sobel 3x3 -> grey levels / px
+_OK, _OUTLIER = int(SiteState.OK), int(SiteState.OUTLIER)  # plain ints: enum look-ups cost in the frame loop
+_SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
 
-class TrackerState(StrEnum):
-    """Tracker state published on rock/edge/status."""
 
-    WAITING_FOR_INIT = "WAITING_FOR_INIT"
-    TRACKING = "TRACKING"
-    LOST = "LOST"
+@dataclass(frozen=True)
+class _LevelCamera:
+    """A pyramid level's camera, its kernel vector, normalised view bounds and field radius²."""
+
+    camera: PinholeCamera
+    vec: F64
+    bounds: F64
+    rmax2: float
 
 
 @dataclass
@@ -84,23 +104,21 @@ class TrackResult:
     cpu_ms: float = float("nan")  #: CPU time of this thread for the frame (insensitive to other processes)
 
 
-def pose_delta(T_a: F64, T_b: F64) -> tuple[float, float]:
-    """(translation [m], rotation [deg]) between two poses of the same kind (e.g. T_slope_camera)."""
-    D = invert(T_a) @ T_b
-    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3])), float(np.rad2deg(np.linalg.norm(so3_log(D[:3, :3]))))
+def to_gray(image: NDArray[Any], source: str = "image", out: NDArray[np.uint8] | None = None) -> NDArray[np.uint8]:
+    """(H, W) uint8 grey from mono8 / mono16 / float / RGB / RGBA arrays; ConversionError otherwise.
 
-
-def to_gray(image: NDArray[Any], source: str = "image") -> NDArray[np.uint8]:
-    """(H, W) uint8 grey from mono8 / mono16 / float / RGB / RGBA arrays; ConversionError otherwise."""
+    ``out``: a (H, W) uint8 buffer the RGB conversion writes into (no per-frame allocation) when it fits.
+    """
     a = np.asarray(image)
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
     if a.ndim == 3 and a.shape[2] in (3, 4):
-        a = (
-            cv2.cvtColor(np.ascontiguousarray(a[:, :, :3]), cv2.COLOR_RGB2GRAY)
-            if a.dtype == np.uint8
-            else (a[:, :, :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32))
-        )
+        if a.dtype == np.uint8:
+            src = np.ascontiguousarray(a[:, :, :3])
+            fits = out is not None and out.shape == a.shape[:2]
+            a = cv2.cvtColor(src, cv2.COLOR_RGB2GRAY, dst=out) if fits else cv2.cvtColor(src, cv2.COLOR_RGB2GRAY)
+        else:
+            a = a[:, :, :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
     if a.ndim != 2 or a.size == 0:
         raise ConversionError(f"{source}: expected a grey (H, W) or colour (H, W, 3) image, got shape {a.shape}")
     if a.dtype == np.uint8:
@@ -109,8 +127,17 @@ def to_gray(image: NDArray[Any], source: str = "image") -> NDArray[np.uint8]:
         return (a >> 8).astype(np.uint8)
     if np.issubdtype(a.dtype, np.floating):
         scale = 255.0 if float(np.nanmax(a)) <= 1.0 else 1.0
-        return np.clip(np.nan_to_num(a) * scale, 0, 255).astype(np.uint8)
+        return np.asarray(np.clip(np.nan_to_num(a) * scale, 0, 255), dtype=np.uint8)
     raise ConversionError(f"{source}: unsupported image dtype {a.dtype}; send mono8 / rgb8 / bgr8 / mono16")
+
+
+def _rigid_inverse(T: F64) -> F64:
+    """Inverse of a rigid 4x4 transform (the tracker's own poses: no validation)."""
+    out = np.eye(4)
+    R = T[:3, :3]
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
 
 
 def _cov_to_slope(cov_xi: F64, T_slope_camera: F64) -> F64:
@@ -145,14 +172,27 @@ class EdgeTracker:
         self._occ: OcclusionTester | None = None
         if self.config.use_occlusion and self.model.patch_faces is not None:
             self._occ = OcclusionTester(self.model.patch_vertices, self.model.patch_faces)  # type: ignore[arg-type]
+        self._occ_cache = OcclusionCache(self.model, self._occ) if self._occ is not None else None
+        if self._occ_cache is None:  # the kernels' occlusion arguments, unused
+            m = self.model.n_edges
+            self._occ_args = (np.zeros(1, np.uint8), np.zeros(m + 1, np.int64), np.zeros((m, 3)), np.zeros(m, np.uint8))
+        else:
+            c = self._occ_cache
+            self._occ_args = (c.occ, c.start, c.centers, c.stale)
+        self._buf = StageBuffers(min(self.model.n_edges * self.config.max_sites_per_edge, 4096))
+        self._centroid = self.model.segments.reshape(-1, 3).mean(axis=0)
         self.T_cs_init = invert(self.model.T_slope_camera_init)
-        self.reset()
+        self.supervisor = TrackerSupervisor(self.config, self.T_cs_init)
+        self.frames = 0
 
     # --- state -------------------------------------------------------------------------------------
     def set_camera(self, camera: PinholeCamera) -> None:
         """Use new intrinsics (e.g. from camera_info); pyramid cameras are rebuilt lazily."""
         self.camera = camera
         self._cams: dict[int, PinholeCamera] = {0: camera}
+        self._level_cams: dict[int, _LevelCamera] = {}
+        self._gray_out = np.empty((camera.height, camera.width), np.uint8)  # per-frame images, reused
+        self._pyr_out: dict[int, NDArray[np.uint8]] = {}
 
     def _cam(self, level: int) -> PinholeCamera:
         if level not in self._cams:
@@ -168,67 +208,96 @@ class EdgeTracker:
 
     def reset(self, T_slope_camera: F64 | None = None) -> None:
         """Back to WAITING_FOR_INIT at the predefined pose (or at ``T_slope_camera``)."""
-        self.state = TrackerState.WAITING_FOR_INIT
-        self._anchor = self.T_cs_init.copy() if T_slope_camera is None else invert(T_slope_camera)
-        self._cand = self._anchor.copy()
-        self._good = 0
-        self._bad = 0
-        self._since_reset = 0
-        self._prev: F64 | None = None
-        self._prev2: F64 | None = None
+        self.supervisor.reset(T_slope_camera)
         self.frames = 0
 
+    @property
+    def state(self) -> TrackerState:
+        """The supervisor's state (WAITING_FOR_INIT / TRACKING / LOST)."""
+        return self.supervisor.state
+
     # --- one frame --------------------------------------------------------------------------------
-    def _measure(self, levels: list[Any], T_start: F64, stages: list[tuple[int, int]]) -> tuple[
-        F64, F64, float, int, int, int, NDArray[np.int8], F64, float, bool
-    ]:  # fmt: skip
-        """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio."""
+    def _stages(self, tracking: bool) -> list[tuple[int, int]]:
+        """(pyramid level, search half-length [px]) per stage, coarse to fine."""
         cfg = self.config
-        T = T_start.copy()
+        if tracking:
+            n_levels = self._levels(cfg.pyramid_levels)
+            stages = [(lev, cfg.search_range_px) for lev in range(n_levels - 1, -1, -1)]
+        else:
+            n_levels = self._levels(cfg.init_pyramid_levels)
+            stages = [(lev, cfg.init_search_range_px) for lev in range(n_levels - 1, -1, -1)]
+            stages.append((0, cfg.search_range_px))  # verify at full resolution with the tracking range
+        return stages + [(0, cfg.refine_range_px)] * cfg.refine_passes
+
+    def _level_camera(self, level: int) -> _LevelCamera:
+        """Camera of a pyramid level with what the kernels need from it, computed once per calibration."""
+        lc = self._level_cams.get(level)
+        if lc is None:
+            cam = self._cam(level)
+            lc = _LevelCamera(cam, camera_vector(cam), _view_bounds(cam), _field_radius2(cam))
+            self._level_cams[level] = lc
+        return lc
+
+    def _measure(self, levels: list[Any], T_start: F64, stages: list[tuple[int, int]]) -> Measurement:
+        """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
+
+        Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
+        (doubling) only when a pose shows more sites than they hold.
+        """
+        cfg = self.config
+        T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
+        T_next = np.empty((4, 4))
+        cov = np.empty((6, 6))
         iters = 0
-        cov = np.full((6, 6), np.nan)
-        states = np.zeros(0, np.int8)
-        uv = np.zeros((0, 2))
-        ratio, n_vis, n_ok, resid, fit_ok = 0.0, 0, 0, float("nan"), False
+        n, n_vis, n_ok, resid, fit_ok = 0, 0, 0, float("nan"), False
+        buf = self._buf
+        occ = self._occ_cache
+        cos_t = math.cos(math.radians(cfg.normal_threshold_deg))
+        min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
-            cam = self._cam(lev)
+            lc = self._level_camera(lev)
             step = max(cfg.sample_step_px * 0.5**lev, 3.0)  # full-resolution spacing, at least 3 level px
-            sites = sample_sites(self.model, cam, T, step, search_range + 2.0, cfg.max_sites_per_edge, self._occ)
-            sr = search_edges(levels[lev], sites.uv, sites.normal, sites.state, search_range,
-                              self._contrast, cfg.normal_threshold_deg, cfg.peak_nearest_ratio,
-                              cfg.line_pair_px * 0.5**lev, cfg.line_pair_ratio,
-                              cfg.line_pair_polarity == "dark")  # fmt: skip
-            m = np.flatnonzero(sr.state == SiteState.OK)
-            if m.size >= max(12, cfg.min_sites // 2):
-                fit = fit_pose(cam, T, sites.P[m], sites.Q[m], sr.x[m], cfg.max_iterations, cfg.sigma_min_px)
-            else:
-                fit = fit_pose(cam, T, sites.P[:0], sites.Q[:0], sr.x[:0])  # not enough sites: ok=False
-            iters += fit.iterations
-            if fit.ok:
-                # trust region in pixels: the fit may not move the model further than the search could see
-                R0, t0, R1, t1 = T[:3, :3], T[:3, 3], fit.T_camera_slope[:3, :3], fit.T_camera_slope[:3, 3]
-                Pm = sites.P[m]
-                disp = np.linalg.norm(cam.project(Pm @ R1.T + t1) - cam.project(Pm @ R0.T + t0), axis=1)
-                if not np.isfinite(np.median(disp)) or np.median(disp) > 1.5 * search_range + 1.0:
-                    fit.ok = False
-            if fit.ok:
-                T = fit.T_camera_slope
-            if si == len(stages) - 1:
-                states = sr.state.copy()
-                uv = sites.uv
-                if fit.ok:
-                    bad = (fit.weights < cfg.outlier_weight) | (np.abs(fit.residuals) > cfg.inlier_max_px)
-                    states[m[bad]] = SiteState.OUTLIER
-                    cov = fit.covariance
-                    good = ~bad
-                    resid = float(np.sqrt(np.mean(fit.residuals[good] ** 2))) if np.any(good) else float("nan")
+            R = np.ascontiguousarray(T[:3, :3])
+            t = np.ascontiguousarray(T[:3, 3])
+            while True:
+                n = sample_sites_nb(
+                    self.model.segments, self.model.face_normals, R, t, lc.vec, lc.camera.min_depth,
+                    lc.camera.width, lc.camera.height, lc.bounds, _Z_NEAR, step, search_range + 2.0,
+                    cfg.max_sites_per_edge, lc.rmax2, occ is not None, *self._occ_args, OCCLUSION_REFRESH_FRACTION,
+                    self._centroid, buf.P, buf.Q, buf.edge, buf.uv, buf.normal, buf.state,
+                )  # fmt: skip
+                if n >= buf.capacity:
+                    self._buf = buf = StageBuffers(2 * buf.capacity)
+                elif occ is not None and occ.stale.any():
+                    occ.refresh(-R.T @ t)  # then sample again with the fresh cells
                 else:
-                    states[m] = SiteState.OUTLIER
-                n_vis = int(np.count_nonzero(states <= SiteState.OUTLIER))
-                n_ok = int(np.count_nonzero(states == SiteState.OK))
-                ratio = n_ok / n_vis if n_vis >= cfg.min_sites else 0.0
-                fit_ok = fit.ok
-        return T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok
+                    break
+            level = levels[lev]
+            matched = search_edges_nb(level.src, _GRAD_SCALE, n, buf.uv, buf.normal, buf.state, search_range,
+                            self._contrast, cos_t, cfg.peak_nearest_ratio, cfg.line_pair_px * 0.5**lev,
+                            cfg.line_pair_ratio, cfg.line_pair_polarity == "dark", buf.x, buf.offset,
+                            buf.strength)  # fmt: skip
+            last = si == len(stages) - 1
+            if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
+                if last:
+                    st = buf.state[:n]
+                    st[st == _OK] = _OUTLIER
+                    n_vis, n_ok, resid, fit_ok = int(np.count_nonzero(st <= _OUTLIER)), 0, np.nan, False
+                    cov[:] = np.nan
+                continue
+            it, ok, nv, nk, rms = fit_stage_nb(
+                T, n, buf.P, buf.Q, buf.x, buf.state, lc.vec, lc.camera.min_depth, cfg.max_iterations,
+                cfg.sigma_min_px, _LM_LAMBDA, _STOP_PX, _MAX_STEP, min_fit, 1.5 * search_range + 1.0, last,
+                cfg.outlier_weight, cfg.inlier_max_px, cfg.min_sites, buf.work, buf.resid, buf.weight, T_next, cov,
+            )  # fmt: skip
+            iters += it
+            T, T_next = T_next, T
+            if last:
+                n_vis, n_ok, resid, fit_ok = nv, nk, rms, ok
+        ratio = n_ok / n_vis if n_vis >= cfg.min_sites else 0.0
+        states = buf.state[:n].copy()
+        uv = buf.uv[:n].copy()
+        return Measurement(T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok)
 
     def process(self, gray_image: NDArray[Any], stamp_ns: int = 0,
                 predicted_T_slope_camera: F64 | None = None) -> TrackResult:  # fmt: skip
@@ -240,7 +309,7 @@ class EdgeTracker:
         t0 = time.perf_counter()
         c0 = time.thread_time()
         cfg = self.config
-        gray = to_gray(gray_image)
+        gray = to_gray(gray_image, out=self._gray_out)
         if gray.shape != (self.camera.height, self.camera.width):
             raise ConfigError(
                 f"image is {gray.shape[1]}x{gray.shape[0]} but the camera model is "
@@ -251,96 +320,29 @@ class EdgeTracker:
             P = np.asarray(predicted_T_slope_camera, dtype=np.float64)
             if P.shape == (4, 4) and np.all(np.isfinite(P)):
                 pred = invert(P)
-        tracking = self.state == TrackerState.TRACKING and self._prev is not None
-        if tracking and self._prev is not None:
-            start = self._prev
-            if cfg.motion_model == "constant_velocity" and self._prev2 is not None:
-                start = (self._prev @ invert(self._prev2)) @ self._prev
-            n_levels = self._levels(cfg.pyramid_levels)
-            stages = [(lev, cfg.search_range_px) for lev in range(n_levels - 1, -1, -1)]
-            stages += [(0, cfg.refine_range_px)] * cfg.refine_passes
-        else:
-            if pred is not None and self._good == 0:
-                if self._since_reset % 2 == 1:
-                    # every other attempt starts from the predefined pose, so a drifted prediction
-                    # (VIO after a long look-away) cannot keep the tracker from re-locking there
-                    self._anchor = self.T_cs_init.copy()
-                    self._cand = self._anchor.copy()
-                else:
-                    pd = pose_delta(invert(pred), invert(self._anchor))
-                    if pd[0] > 1e-6 or pd[1] > 1e-6:  # a new prediction re-anchors
-                        self._anchor = pred
-                        self._cand = pred.copy()
-            start = self._cand
-            n_levels = self._levels(cfg.init_pyramid_levels)
-            stages = [(lev, cfg.init_search_range_px) for lev in range(n_levels - 1, -1, -1)]
-            stages.append((0, cfg.search_range_px))  # verify at full resolution with the tracking range
-            stages += [(0, cfg.refine_range_px)] * cfg.refine_passes
-        levels = build_pyramid(gray, n_levels, cfg.blur_sigma_px)
+        plan = self.supervisor.plan(pred)
+        stages = self._stages(plan.tracking)
+        levels = gray_pyramid(gray, stages[0][0] + 1, cfg.blur_sigma_px, self._pyr_out)
         self._contrast = cfg.contrast_threshold
         if cfg.contrast_reference_std > 0:
-            std = float(cv2.meanStdDev(levels[min(1, n_levels - 1)].gray)[1][0, 0])
+            std = float(cv2.meanStdDev(levels[min(1, len(levels) - 1)].gray)[1][0, 0])
             self._contrast = max(cfg.contrast_floor, cfg.contrast_threshold * std / cfg.contrast_reference_std)
-        T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok = self._measure(levels, start, stages)
-        reason = ""
-        T_sc = invert(T)
-        if tracking:
-            dt, dr = pose_delta(invert(start), T_sc)
-            if dt > cfg.max_jump_m or dr > cfg.max_jump_deg:
-                reason = f"pose jump {dt:.2f} m / {dr:.1f} deg"
-                T_sc = invert(start)  # the implausible estimate is not reported
-                self._lose(reason)
-            elif ratio < cfg.tracking_inlier_ratio or not fit_ok:
-                self._bad += 1
-                self._prev2, self._prev = None, T  # keep following, but no velocity
-                if self._bad >= cfg.lost_frames:
-                    reason = f"inlier ratio {ratio:.2f} < {cfg.tracking_inlier_ratio} for {self._bad} frames"
-                    self._lose(reason)
-            else:
-                self._bad = 0
-                self._prev2, self._prev = self._prev, T
-        else:
-            self._since_reset += 1
-            dt, dr = pose_delta(invert(self._anchor), T_sc)
-            if fit_ok and dt <= cfg.init_max_deviation_m and dr <= cfg.init_max_deviation_deg:
-                self._cand = T
-            else:
-                self._cand = self._anchor.copy()
-                self._good = 0
-            if fit_ok and ratio >= cfg.init_inlier_ratio:
-                self._good += 1
-            else:
-                self._good = 0
-            if self._good >= cfg.init_frames:
-                reason = f"initialised: inlier ratio >= {cfg.init_inlier_ratio} for {self._good} frames"
-                self.state = TrackerState.TRACKING
-                self._prev, self._prev2, self._bad = T, None, 0
-            elif self._since_reset >= cfg.reset_after_frames:
-                # give up on this estimate: back to the predefined pose
-                self._anchor = self.T_cs_init.copy()
-                self._cand = self._anchor.copy()
-                self._since_reset = 0
-                self._good = 0
+        m = self._measure(levels, plan.T_start, stages)
+        verdict = self.supervisor.update(plan, m)
+        T_sc = _rigid_inverse(verdict.T_camera_slope)
         self.frames += 1
-        counts = {s.name.lower(): int(np.count_nonzero(states == s)) for s in SiteState}
+        states = m.site_states
+        hist = np.bincount(states.astype(np.intp), minlength=len(SiteState))
+        counts = {name: int(hist[code]) for name, code in _SITE_COUNT_KEYS}
         ms = (time.perf_counter() - t0) * 1e3
         cpu_ms = (time.thread_time() - c0) * 1e3
+        cov = m.covariance
         cov_s = _cov_to_slope(cov, T_sc) if np.all(np.isfinite(cov)) else np.full((6, 6), np.nan)
         return TrackResult(
-            state=self.state, T_slope_camera=T_sc, covariance=cov_s, inlier_ratio=float(ratio), n_sites=n_vis,
-            n_ok=n_ok, iterations=iters, ms=ms, site_states=states, site_uv=uv, stamp_ns=int(stamp_ns),
-            reason=reason, residual_px=resid, counts=counts, cpu_ms=cpu_ms,
+            state=verdict.state, T_slope_camera=T_sc, covariance=cov_s, inlier_ratio=float(m.inlier_ratio),
+            n_sites=m.n_visible, n_ok=m.n_ok, iterations=m.iterations, ms=ms, site_states=states, site_uv=m.site_uv,
+            stamp_ns=int(stamp_ns), reason=verdict.reason, residual_px=m.residual_px, counts=counts, cpu_ms=cpu_ms,
         )  # fmt: skip
-
-    def _lose(self, reason: str) -> None:
-        self.state = TrackerState.LOST
-        last = self._prev if self._prev is not None else self.T_cs_init
-        self._anchor = last.copy()
-        self._cand = last.copy()
-        self._good = 0
-        self._bad = 0
-        self._since_reset = 0
-        self._prev = self._prev2 = None
 
     # --- debug view -----------------------------------------------------------------------------
     def guide_text(self, result: TrackResult) -> list[str]:
