@@ -53,20 +53,6 @@ from rock_msgs_py.paramspec import NodeSchema, ParamSpec
 Validator = Callable[[Any], str | None]
 
 
-def _in_range(lo: float, hi: float) -> Validator:
-    def check(v: Any) -> str | None:
-        return None if lo <= v <= hi else f"{v} is outside [{lo}, {hi}]"
-
-    return check
-
-
-def _one_of(allowed: list[str]) -> Validator:
-    def check(v: Any) -> str | None:
-        return None if v in allowed else f"{v!r} is not one of {allowed}"
-
-    return check
-
-
 def _schema_check(spec: ParamSpec, more: Validator | None) -> Validator:
     """``spec``'s own check (type, range, choices), then ``more``."""
 
@@ -196,11 +182,11 @@ class RockNode(Node):
 
     def get_logger(self) -> Any:
         """rclpy's logger of this node (typed here: rclpy's own method is not annotated)."""
-        return super().get_logger()  # type: ignore[no-untyped-call]
+        return super().get_logger()
 
     def destroy_node(self) -> None:
         """rclpy's ``destroy_node`` (typed here for the subclasses' overrides)."""
-        super().destroy_node()  # type: ignore[no-untyped-call]
+        super().destroy_node()
 
     def param(self, name: str) -> Any:
         """Current value of a declared parameter."""

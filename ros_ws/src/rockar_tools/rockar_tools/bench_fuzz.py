@@ -441,7 +441,7 @@ class FuzzRun:
                 t.proc.kill()
                 t.proc.wait(timeout=5)
         self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        self.node.destroy_node()
         try_shutdown(context=self.context)
 
 

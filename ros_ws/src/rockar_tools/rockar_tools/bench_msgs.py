@@ -188,7 +188,7 @@ def subscriber_main(argv: list[str]) -> int:
     finally:
         print(json.dumps({"received": len(lat_ms), "unique": len(seqs), "latency_ms": lat_ms}), flush=True)
         executor.shutdown()
-        node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        node.destroy_node()
         try_shutdown()
     return 0
 
@@ -321,7 +321,7 @@ def measure_dds(
         child.wait(timeout=30.0)
         result_line = _result_line(lines)
     finally:
-        node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        node.destroy_node()
         try_shutdown(context=ctx)
         _stop_child(child)
         rosenv.clean_shm()  # only segments no live process holds

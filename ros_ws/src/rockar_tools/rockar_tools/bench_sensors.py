@@ -205,7 +205,7 @@ def publisher_main(duration: float) -> int:
         if len(ci) >= 2 and len(cm) >= 2 and ci[-1] == ci[-2] and cm[-1] == cm[-2] and ci[-1] >= n_img // 2:
             break
     print(json.dumps({"published_image": n_img, "published_imu": n_imu}), flush=True)
-    node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+    node.destroy_node()
     try_shutdown()
     return 0
 
@@ -357,7 +357,7 @@ def bench_play(bag_dir: Path, domain: int, realtime_priority: int = 0) -> dict[s
     finally:
         rc = _stop(player)
         ex.shutdown()
-        node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+        node.destroy_node()
         ctx.try_shutdown()
     if rc != 0:
         raise RuntimeError(f"player exited {rc}: {player.stderr.read()[-2000:] if player.stderr else ''}")

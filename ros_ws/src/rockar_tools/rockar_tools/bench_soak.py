@@ -500,7 +500,7 @@ def run(args: argparse.Namespace) -> int:
     threads[0].join(timeout=90)
     log.close()
     ex.shutdown()
-    node.destroy_node()  # type: ignore[no-untyped-call]  # rclpy leaves it unannotated
+    node.destroy_node()
     try_shutdown()
     benchutil.report(_results(args, soak, probe, rss, session_bag), args.json, "rockar bench soak", AIMS)
     if args.keep:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import importlib
+import inspect
 import json
 import sys
 from collections.abc import Callable
@@ -53,7 +54,7 @@ from rockar_tools.cli_susceptibility import merge_config, run_from_files
 CONFIG_FORMAT_VERSION = 1
 STAGE_FORMAT = 1  # bump to invalidate every cache when a stage's outputs change meaning
 #: the packages whose code the stages run: the susceptibility cores, the shared formats, these CLIs
-CODE_DIRS = tuple(Path(m.__file__).resolve().parent for m in (rock_susceptibility, rock_geometry, rockar_tools))
+CODE_DIRS = tuple(Path(inspect.getfile(m)).resolve().parent for m in (rock_susceptibility, rock_geometry, rockar_tools))
 DEFAULT_CONFIG = CODE_DIRS[0].parent / "config" / "prepare_site.yaml"
 HASH_FILE = ".stage_hash"
 STAGES = ("discontinuities", "susceptibility", "template")

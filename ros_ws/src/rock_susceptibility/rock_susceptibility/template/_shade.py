@@ -19,7 +19,7 @@ GROUND_TEXEL_M = 0.02  # must equal render.GROUND_TEXEL_M
 
 
 @numba.njit(cache=True, nogil=True)
-def geometry_pass(t_hit, prim, d_world, origin, face_normals, sun, ground_z, want_ground_shadow):  # pragma: no cover
+def geometry_pass(t_hit, prim, d_world, origin, face_normals, sun, ground_z, want_ground_shadow):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     """Per pixel: kind (0 sky, 1 mesh, 2 ground), surface point, outward-to-camera normal, Lambert term.
 
     Returns (kind int8 (N,), P float32 (N, 3), nrm float32 (N, 3), lam float32 (N,), need_shadow bool (N,)).
@@ -61,7 +61,7 @@ def geometry_pass(t_hit, prim, d_world, origin, face_normals, sun, ground_z, wan
 
 
 @numba.njit(cache=True, nogil=True)
-def _bilinear(tex, x, y, out, i):  # pragma: no cover
+def _bilinear(tex, x, y, out, i):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     H, W = tex.shape[0], tex.shape[1]
     x0f = math.floor(x)
     y0f = math.floor(y)
@@ -82,7 +82,7 @@ def _bilinear(tex, x, y, out, i):  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True)
-def radiance_pass(
+def radiance_pass(  # type: ignore[no-untyped-def]  # numba kernel: no annotations
     kind,
     P,
     nrm,

@@ -93,7 +93,7 @@ _ENCODE_LUT = (_linear_to_srgb(_lin / (1.0 + 0.15 * _lin)) * 255.0).astype(np.fl
 def _encode(img: NDArray[np.float32]) -> NDArray[np.float32]:
     """Tone curve ``x / (1 + 0.15 x)`` then sRGB encoding to [0, 255] (table lookup)."""
     idx = np.clip(img * ((_LUT_N - 1) / _LUT_MAX), 0, _LUT_N - 1).astype(np.int32)
-    return _ENCODE_LUT[idx]
+    return np.asarray(_ENCODE_LUT[idx], np.float32)
 
 
 class SiteRenderer:
@@ -127,7 +127,10 @@ class SiteRenderer:
         self.vertices = V
         self.faces = F.astype(np.int64)
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(V.astype(np.float32)), o3d.core.Tensor(F.astype(np.uint32)))
+        self.scene.add_triangles(
+            o3d.core.Tensor(V.astype(np.float32)),  # type: ignore[call-overload]  # open3d stubs: dtype, device required
+            o3d.core.Tensor(F.astype(np.uint32)),  # type: ignore[call-overload]
+        )
         self.texture_lin: NDArray[np.float32] | None = None
         self.uv: NDArray[np.float32] | None = None
         self.vertex_lin: NDArray[np.float32] | None = None
@@ -168,7 +171,7 @@ class SiteRenderer:
             up = cv2.resize(base, (1024 + 1024 // cells, 1024 + 1024 // cells), interpolation=cv2.INTER_LINEAR)
             g += amp * up[:1024, :1024]
         peb = np.pad(grng.uniform(0, 1, (1024, 1024)).astype(np.float32), 8, mode="wrap")
-        peb = cv2.GaussianBlur(peb, (0, 0), 1.2)[8:-8, 8:-8]  # periodic blur
+        peb = np.asarray(cv2.GaussianBlur(peb, (0, 0), 1.2), np.float32)[8:-8, 8:-8]  # periodic blur
         peb = (peb - peb.mean()) / (peb.std() + 1e-6)
         g += 0.12 * np.clip(peb, -2.5, 2.5)
         g += 0.1 * grng.uniform(0, 1, (1024, 1024)).astype(np.float32)
@@ -180,7 +183,9 @@ class SiteRenderer:
         return cls(site.vertices, site.faces, texture=site.texture, uv=site.uv, ground_z=0.0)
 
     # ------------------------------------------------------------------ rays
-    def _camera_rays(self, K: NDArray[np.float64], width: int, height: int, dist: NDArray[np.float64] | None):
+    def _camera_rays(
+        self, K: NDArray[np.float64], width: int, height: int, dist: NDArray[np.float64] | None
+    ) -> NDArray[np.float32]:
         """Unit-z ray directions (H*W, 3) in camera_optical for every pixel (cached)."""
         key = K.tobytes() + np.asarray([width, height]).tobytes() + (b"" if dist is None else dist.tobytes())
         cached = self._ray_cache.get(key)
@@ -255,10 +260,10 @@ class SiteRenderer:
         rays = np.empty((len(d_cam), 6), np.float32)
         rays[:, :3] = t.astype(np.float32)
         rays[:, 3:] = d_world
-        hit = self.scene.cast_rays(o3d.core.Tensor(rays))
-        t_hit = hit["t_hit"].numpy()
-        prim = hit["primitive_ids"].numpy()
-        bary = hit["primitive_uvs"].numpy()
+        hit = self.scene.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]  # open3d stubs
+        t_hit: NDArray[np.float32] = hit["t_hit"].numpy()
+        prim: NDArray[np.uint32] = hit["primitive_ids"].numpy()
+        bary: NDArray[np.float32] = hit["primitive_uvs"].numpy()
         # the flat ground hides whatever mesh lies below it
         dzw = d_world[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -303,7 +308,19 @@ class SiteRenderer:
         return RenderResult(rgb, depth.reshape(int(height), int(width)), face_id.reshape(int(height), int(width)), ms)
 
     # ------------------------------------------------------------------ shading backends
-    def _radiance_numpy(self, t, d_world, t_hit, prim, bary, sun, s, sun_share, sky_share, do_shadows):
+    def _radiance_numpy(
+        self,
+        t: NDArray[np.float64],
+        d_world: NDArray[np.float32],
+        t_hit: NDArray[np.float32],
+        prim: NDArray[np.uint32],
+        bary: NDArray[np.float32],
+        sun: NDArray[np.float64],
+        s: float,
+        sun_share: float,
+        sky_share: float,
+        do_shadows: bool,
+    ) -> NDArray[np.float32]:
         """Reference shading in plain numpy: linear radiance (N, 3)."""
         is_hit = np.isfinite(t_hit)
         radiance = np.zeros((len(t_hit), 3), np.float32)
@@ -336,9 +353,9 @@ class SiteRenderer:
             srays = np.empty((len(lit) + n_g, 6), np.float32)
             srays[: len(lit), :3] = P[lit] + nrm[lit] * np.float32(2e-3)
             if n_g:
-                srays[len(lit) :, :3] = Pg + np.float32([0, 0, 2e-3])
+                srays[len(lit) :, :3] = Pg + np.array([0, 0, 2e-3], np.float32)
             srays[:, 3:] = sun32
-            occ = self.scene.test_occlusions(o3d.core.Tensor(srays)).numpy()
+            occ = self.scene.test_occlusions(o3d.core.Tensor(srays)).numpy()  # type: ignore[call-overload]
             vis[lit] = ~occ[: len(lit)]
             if n_g:
                 g_vis = (~occ[len(lit) :]).astype(np.float32)
@@ -355,11 +372,11 @@ class SiteRenderer:
         si = np.flatnonzero(sky_mask)
         elev = d_world[si, 2] / np.linalg.norm(d_world[si], axis=1)
         a = np.clip(elev, 0.0, 1.0)[:, None] ** 0.6
-        horizon = np.float32([0.75, 0.80, 0.86])
-        zenith = np.float32([0.28, 0.45, 0.75])
+        horizon = np.array([0.75, 0.80, 0.86], np.float32)
+        zenith = np.array([0.28, 0.45, 0.75], np.float32)
         dusk = 1.0 - s
         sky_col = (1 - a) * horizon + a * zenith
-        sky_col = sky_col * (1 - 0.35 * dusk) + np.float32([0.9, 0.6, 0.45]) * 0.35 * dusk * (1 - a)
+        sky_col = sky_col * (1 - 0.35 * dusk) + np.array([0.9, 0.6, 0.45], np.float32) * 0.35 * dusk * (1 - a)
         radiance[si] = sky_col * 1.6
         # distant hills along the horizon (features at infinity for look-away views)
         dx, dy = d_world[si, 0], d_world[si, 1]
@@ -369,13 +386,25 @@ class SiteRenderer:
         if on.any():
             tone = 0.75 + 0.25 * np.sin(37.0 * az[on]) * np.sin(211.0 * elev[on] + 3.0 * az[on])
             e = sun_share * 1.6 + sky_share * 1.1
-            col = np.float32([0.16, 0.17, 0.12])[None, :] * (tone * e)[:, None]
-            haze_col = np.float32([0.75, 0.80, 0.86]) * 1.6
+            col = np.array([0.16, 0.17, 0.12], np.float32)[None, :] * (tone * e)[:, None]
+            haze_col = np.array([0.75, 0.80, 0.86], np.float32) * 1.6
             radiance[si[on]] = 0.6 * col + 0.4 * 0.5 * haze_col
 
         return radiance
 
-    def _radiance_numba(self, t, d_world, t_hit, prim, bary, sun, s, sun_share, sky_share, do_shadows):
+    def _radiance_numba(
+        self,
+        t: NDArray[np.float64],
+        d_world: NDArray[np.float32],
+        t_hit: NDArray[np.float32],
+        prim: NDArray[np.uint32],
+        bary: NDArray[np.float32],
+        sun: NDArray[np.float64],
+        s: float,
+        sun_share: float,
+        sky_share: float,
+        do_shadows: bool,
+    ) -> NDArray[np.float32]:
         """Compiled shading (same model as :meth:`_radiance_numpy`): linear radiance (N, 3)."""
         from rock_susceptibility.template import _shade
 
@@ -389,7 +418,7 @@ class SiteRenderer:
             srays = np.empty((len(idx), 6), np.float32)
             srays[:, :3] = P[idx] + nrm[idx] * np.float32(2e-3)
             srays[:, 3:] = sun32
-            occ = self.scene.test_occlusions(o3d.core.Tensor(srays)).numpy()
+            occ = self.scene.test_occlusions(o3d.core.Tensor(srays)).numpy()  # type: ignore[call-overload]
             vis[idx] = ~occ
         use_tex = self.texture_lin is not None and self.uv is not None
         if use_tex:
@@ -401,7 +430,7 @@ class SiteRenderer:
             alb = np.zeros((len(kind), 3), np.float32)
             hi = np.flatnonzero(kind == _shade.KIND_MESH)
             alb[hi] = self._albedo(prim[hi].astype(np.int64), bary[hi])
-        return _shade.radiance_pass(
+        rad: NDArray[np.float32] = _shade.radiance_pass(
             kind,
             P,
             nrm,
@@ -421,6 +450,7 @@ class SiteRenderer:
             np.float32(sky_share),
             np.float32(1.0 - s),
         )
+        return rad
 
     # ------------------------------------------------------------------ helpers
     def _albedo(self, fid: NDArray[np.int64], bary: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -441,11 +471,11 @@ class SiteRenderer:
                 cv2.INTER_LINEAR,
                 borderMode=cv2.BORDER_REPLICATE,
             )
-            return out.reshape(-1, 3)[:n]
+            return np.asarray(out, np.float32).reshape(-1, 3)[:n]
         if self.vertex_lin is not None:
-            vc = self.vertex_lin[self.faces[fid]]  # (n, 3, 3)
+            vc: NDArray[np.float32] = self.vertex_lin[self.faces[fid]]  # (n, 3, 3)
             b1, b2 = bary[:, 0:1], bary[:, 1:2]
-            return (1 - b1 - b2) * vc[:, 0] + b1 * vc[:, 1] + b2 * vc[:, 2]
+            return np.asarray((1 - b1 - b2) * vc[:, 0] + b1 * vc[:, 1] + b2 * vc[:, 2], np.float32)
         return np.full((len(fid), 3), 0.3, np.float32)
 
     def _ground_albedo(self, Pg: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -458,20 +488,24 @@ class SiteRenderer:
         my = np.zeros(rows * cols, np.float32)
         mx[:n] = Pg[:, 0] / GROUND_TEXEL_M
         my[:n] = Pg[:, 1] / GROUND_TEXEL_M
-        g = cv2.remap(
-            self._ground_tex,
-            mx.reshape(rows, cols),
-            my.reshape(rows, cols),
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_WRAP,
+        g = np.asarray(
+            cv2.remap(
+                self._ground_tex,
+                mx.reshape(rows, cols),
+                my.reshape(rows, cols),
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_WRAP,
+            ),
+            np.float32,
         ).reshape(-1)[:n]
-        base = np.float32([0.20, 0.18, 0.15])
+        base = np.array([0.20, 0.18, 0.15], np.float32)
         return base[None, :] * (0.7 + 0.6 * g[:, None])
 
 
-def hill_profile(az):
+def hill_profile(az: NDArray[np.float32]) -> NDArray[np.float32]:
     """Elevation (sine) of the distant hill line at azimuth ``az`` [rad] (0 = north, clockwise)."""
-    return 0.035 + 0.02 * np.sin(3.0 * az + 1.0) + 0.012 * np.sin(7.0 * az + 2.0) + 0.006 * np.sin(17.0 * az + 0.5)
+    hill = 0.035 + 0.02 * np.sin(3.0 * az + 1.0) + 0.012 * np.sin(7.0 * az + 2.0) + 0.006 * np.sin(17.0 * az + 0.5)
+    return np.asarray(hill, np.float32)
 
 
 def _motion_blur(img: NDArray[np.float32], length_px: float, angle_deg: float) -> NDArray[np.float32]:
@@ -485,4 +519,4 @@ def _motion_blur(img: NDArray[np.float32], length_px: float, angle_deg: float) -
         if 0 <= x < k and 0 <= y < k:
             kern[y, x] += 1.0
     kern /= kern.sum()
-    return cv2.filter2D(img, -1, kern, borderType=cv2.BORDER_REFLECT)
+    return np.asarray(cv2.filter2D(img, -1, kern, borderType=cv2.BORDER_REFLECT), np.float32)

@@ -314,7 +314,7 @@ class OverlayRendererNode(RockNode):
             return
         if not missing and not self.renderer.prepare_occluder() and waited < self.layer_wait_s:
             return  # the merged occluder is being built: the first frames would wait for the CPU it takes
-        self._wait_timer.cancel()  # type: ignore[no-untyped-call]  # rclpy is not annotated
+        self._wait_timer.cancel()
         self.destroy_timer(self._wait_timer)
         if missing:
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")

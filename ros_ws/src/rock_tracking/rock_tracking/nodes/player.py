@@ -246,7 +246,7 @@ class BagPlayer(RockNode):
             self._clock_pub = self.create_publisher(
                 Clock,
                 "/clock",
-                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),  # type: ignore[no-untyped-call]
+                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
             )
         self._rt_error: str | None = None
         if self.rt_priority:

@@ -89,7 +89,7 @@ def subscription_qos(spec: QosSpec) -> QoSProfile:
     depth = max(spec.depth, SUB_DEPTH_RELIABLE if reliable else SUB_DEPTH_SENSOR)
     if spec.durability == "transient_local":
         depth = max(spec.depth, 10)
-    return QoSProfile(  # type: ignore[no-untyped-call]  # rclpy is not annotated
+    return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,

@@ -149,7 +149,7 @@ class TfPublisher(RockNode):
 
     def _ask_calibration(self) -> None:
         if self.camera_imu is not None:
-            self._retry.cancel()  # type: ignore[no-untyped-call]  # rclpy is not annotated
+            self._retry.cancel()
             return
         if self._pending is not None or not self._param_client.service_is_ready():
             return

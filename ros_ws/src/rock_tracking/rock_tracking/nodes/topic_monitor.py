@@ -85,7 +85,7 @@ class TopicMonitor(RockNode):
             self.arrivals[full] = deque(maxlen=self.window)
             self.latency[full] = deque(maxlen=self.window)
             # best effort (matches every publisher) with a deep history: a busy moment must not lose counts
-            qos = QoSProfile(  # type: ignore[no-untyped-call]  # rclpy is not annotated
+            qos = QoSProfile(
                 depth=QUEUE_DEPTH,
                 reliability=qos_profile_sensor_data.reliability,
                 durability=qos_profile_sensor_data.durability,
