@@ -162,7 +162,7 @@ def load_tracker_model(path: str | Path) -> TrackerModel:
     """
     p = Path(path)
     try:
-        from rock_geometry.template import load_template  # type: ignore[import-not-found]
+        from rock_geometry.template import load_template
     except ImportError:
         load_template = None  # type: ignore[assignment]
     if load_template is not None:
