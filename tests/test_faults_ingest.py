@@ -8,6 +8,7 @@ must report each dropout in ``diagnostics`` and resume by itself, with strictly 
 
 from __future__ import annotations
 
+import itertools
 import sys
 from pathlib import Path
 
@@ -104,7 +105,7 @@ def test_camera_unplug_replug_and_imu_dropout(tmp_path: Path, ros_env: dict, ros
 
     for box in (images, imus):
         stamps = [stamp_to_ns(m.header.stamp) for m in list(box)]
-        assert all(b > a for a, b in zip(stamps, stamps[1:])), "stamps must stay strictly increasing"
+        assert all(b > a for a, b in itertools.pairwise(stamps)), "stamps must stay strictly increasing"
     assert abs(imus[-1].linear_acceleration.z - 9.81) < 1e-6
 
 
@@ -169,7 +170,7 @@ def test_clock_jump_backwards_keeps_stamps_increasing(tmp_path: Path, ros_env: d
         ticker.join(timeout=2)
     for box in (images, imus):
         stamps = [stamp_to_ns(m.header.stamp) for m in list(box)]
-        steps = [b - a for a, b in zip(stamps, stamps[1:])]
+        steps = [b - a for a, b in itertools.pairwise(stamps)]
         assert min(steps) > 0, "stamps must stay strictly increasing across the clock jump"
         assert 1 in steps, "after the jump the stamper should have corrected stamps (+1 ns)"
         assert stamps[0] > 1_000_000 * 10**9, "nothing stamped before /clock arrived (ROS time 0)"

@@ -291,7 +291,7 @@ def test_overlay_takes_a_real_cloud_of_two_million_points(overlay) -> None:
 
 
 def test_overlay_recovers_after_a_clock_jump_backwards(overlay) -> None:
-    proc, pubs, out, diags = overlay
+    proc, pubs, out, _diags = overlay
     cam = small_camera()
     st = Stamps()
     stamps: list[int] = []
@@ -309,7 +309,7 @@ def test_overlay_recovers_after_a_clock_jump_backwards(overlay) -> None:
 def test_overlay_diagnoses_a_wrong_frame_id(overlay) -> None:
     from rock_msgs_py.pointcloud import map_cloud_to_msg
 
-    proc, pubs, out, diags = overlay
+    _proc, pubs, _out, diags = overlay
     cam = small_camera()
     pubs["planar"].publish(map_cloud_to_msg(np.ones((5, 3)), None, frame_id="map", susceptibility=np.ones(5)))
     s = Stamps().next()

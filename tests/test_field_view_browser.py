@@ -153,7 +153,7 @@ def test_page_loads_frames_arrive_offline_and_fits_every_screen(view: Any, brows
     assert "default-src 'none'" in csp and "connect-src 'self'" in csp  # the page can fetch nothing else
     page.wait_for_function("() => window.rockarView.frames >= 10", timeout=30000)
     # every request went to the view itself: no CDN, no network
-    assert requests and all(u.startswith(view.url.rstrip("/")) or u.startswith("data:") for u in requests), requests
+    assert requests and all(u.startswith((view.url.rstrip("/"), "data:")) for u in requests), requests
     for w, h in VIEWPORTS:
         page.set_viewport_size({"width": w, "height": h})
         page.wait_for_function("() => window.rockarView.frames >= 1")

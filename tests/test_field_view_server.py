@@ -67,7 +67,7 @@ def test_compressed_image_cdr_matches_rclpy() -> None:
         ("camera_optical", "rgb8; jpeg compressed bgr8", bytes(range(256)) * 3),
         ("", "jpeg", b""),
     ):
-        for n in range(0, 4):  # alignment of the data length after strings of every length mod 4
+        for n in range(4):  # alignment of the data length after strings of every length mod 4
             msg = CompressedImage(format=fmt + " " * n, data=data)
             msg.header.frame_id = frame_id + "x" * n
             msg.header.stamp.sec, msg.header.stamp.nanosec = 1780300800, 12_000_000 + n

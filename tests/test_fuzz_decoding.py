@@ -142,7 +142,7 @@ def test_pose_decoding_rejects_non_finite_or_degenerate(values) -> None:
     # the contract: a unit quaternion, to within 1 % (then normalised); positions are not range-checked here
     sane = finite and abs(qn - 1.0) < 0.009 and all(abs(v) < 1e6 for v in values[:3])
     try:
-        T, cov = pose_cov_stamped_to_matrix(msg)
+        T, _cov = pose_cov_stamped_to_matrix(msg)
     except ConversionError as exc:
         assert not sane, f"a valid pose was rejected: {exc}"
         return

@@ -527,7 +527,7 @@ def test_an_empty_image_is_a_counted_bad_image_for_the_pose_nodes(which: str, re
 @FUZZ
 @given(blobs=st.lists(st.one_of(st.binary(max_size=300), image_cdr()), min_size=1, max_size=8))
 def test_raw_nodes_take_any_bytes(raw_nodes: Any, blobs: list[bytes]) -> None:
-    rec, cb, mon = raw_nodes
+    _rec, cb, mon = raw_nodes
     for b in blobs:
         cb(b, {"received_timestamp": T0, "source_timestamp": T0})
         mon._on_msg(mon.topic, b)

@@ -10,6 +10,7 @@ pass (the autouse fixture runs on this test too) and must still see this test's 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -60,10 +61,8 @@ def foreign_pids() -> Iterator[list[int]]:
     pids: list[int] = []
     yield pids
     for pid in pids:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
     rosenv.clean_shm()  # what the killed foreign participants left (segments no live process holds)
 
 

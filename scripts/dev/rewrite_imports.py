@@ -98,15 +98,13 @@ SITE_IO = {"load_site": "rock_sim.site_io", "read_cloud_ply": "rock_sim.site_io"
 
 # Modules split in two: old module -> (default destination, {name: destination of that name}).
 SPLITS: dict[str, tuple[str, dict[str, str]]] = {
-    "rock_msgs_py.pose": ("rock_geometry.pose", {
-        name: "rock_msgs_py.pose_msgs" for name in (
-            "Time", "Pose", "PoseStamped", "PoseWithCovarianceStamped", "Odometry",
-            "stamp_to_ns", "ns_to_stamp", "as_stamp",
-            "matrix_to_pose", "pose_to_matrix", "matrix_to_pose_stamped", "pose_stamped_to_matrix",
-            "matrix_to_pose_cov_stamped", "pose_cov_stamped_to_matrix", "matrix_to_odometry",
-            "odometry_to_matrix",
-        )
-    }),
+    "rock_msgs_py.pose": ("rock_geometry.pose", dict.fromkeys((
+        "Time", "Pose", "PoseStamped", "PoseWithCovarianceStamped", "Odometry",
+        "stamp_to_ns", "ns_to_stamp", "as_stamp",
+        "matrix_to_pose", "pose_to_matrix", "matrix_to_pose_stamped", "pose_stamped_to_matrix",
+        "matrix_to_pose_cov_stamped", "pose_cov_stamped_to_matrix", "matrix_to_odometry",
+        "odometry_to_matrix",
+    ), "rock_msgs_py.pose_msgs")),
     "rock_msgs_py.camera": ("rock_geometry.camera", {
         "camera_info_from_yaml": "rock_msgs_py.camera_msgs",
         "camera_to_info": "rock_msgs_py.camera_msgs",

@@ -26,7 +26,7 @@ class FakeCapture:
         self.n = 0
         self.opened = plug.exists()
 
-    def isOpened(self) -> bool:  # noqa: N802 - OpenCV's name
+    def isOpened(self) -> bool:
         return self.opened
 
     def set(self, prop: int, value: float) -> bool:

@@ -170,7 +170,7 @@ def build_graph(
                     "imu.iio_root": str(tmp / "iio"),
                     "imu.rate_hz": 100.0,
                 },
-            ),  # fmt: skip
+            ),
             node("edge_tracker", rt, "edge_tracker", template_path=str(tpl), debug_image=False),
             node("vio_fallback", rt, "vio_fallback"),
             node("overlay_renderer", rt, "overlay_renderer", publish_compressed=False),
@@ -180,14 +180,14 @@ def build_graph(
                 "susceptibility_map_server",
                 directory=str(prepared),
                 layers=["planar"],
-            ),  # fmt: skip
+            ),
             node(
                 "bag_recorder",
                 rt,
                 "bag_recorder",
                 chunk_interval_s=0.3,
                 topics=["camera/image_raw", "rock/edge/status", "rock/map/planar"],
-            ),  # fmt: skip
+            ),
             node("topic_monitor", rt, "topic_monitor", topics=["camera/image_raw"]),
             node("bag_player", rt, "bag_player", bag=str(_replay_bag(tmp / "replay_bag")), loop=True),
         ],

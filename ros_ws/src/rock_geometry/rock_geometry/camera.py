@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from rock_geometry.errors import ConfigError, ConversionError
 from rock_geometry.limits import check_image_size
 
-__all__ = ["CameraInfoLike", "PinholeCamera", "SUPPORTED_MODELS"]
+__all__ = ["SUPPORTED_MODELS", "CameraInfoLike", "PinholeCamera"]
 
 SUPPORTED_MODELS = ("plumb_bob",)
 F64 = NDArray[np.float64]
@@ -93,7 +93,7 @@ def _project_kernel(P, R, t, K, D, min_depth, out):  # type: ignore[no-untyped-d
         X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
         Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
         Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
-        if not Z > min_depth:
+        if not min_depth < Z:
             out[i, 0] = np.nan
             out[i, 1] = np.nan
             continue
@@ -115,7 +115,7 @@ def _project_jac_kernel(P, K, D, min_depth, uv, J):  # type: ignore[no-untyped-d
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     for i in range(P.shape[0]):
         X, Y, Z = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
-        if not Z > min_depth:
+        if not min_depth < Z:
             uv[i, :] = np.nan
             J[i, :, :] = np.nan
             continue

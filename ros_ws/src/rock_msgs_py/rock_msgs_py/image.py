@@ -403,7 +403,7 @@ def _decode_jpeg_fast(raw: NDArray[np.uint8], target: str, where: str) -> NDArra
     colorspace = _SIMPLEJPEG_IN[target][0]
     try:
         img = simplejpeg.decode_jpeg(data, colorspace=colorspace)
-    except Exception as exc:  # noqa: BLE001 - whatever the C decoder reports about a corrupt stream
+    except Exception as exc:
         raise ConversionError(f"{where}cannot decode the JPEG CompressedImage of {raw.size} B: {exc}") from None
     out: NDArray[Any] = img[:, :, 0] if colorspace == "GRAY" else img
     return out

@@ -110,7 +110,7 @@ class RockNode(Node):
         description: str,
         *,
         read_only: bool = False,
-        range: tuple[float, float] | None = None,  # noqa: A002 - mirrors the ROS descriptor field
+        range: tuple[float, float] | None = None,
         step: float = 0.0,
         choices: Sequence[str] | None = None,
         validator: Validator | None = None,

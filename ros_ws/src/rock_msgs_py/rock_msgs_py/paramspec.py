@@ -70,7 +70,7 @@ def param(
     description: str,
     *,
     unit: str = "",
-    range: tuple[float, float] | None = None,  # noqa: A002 - the ROS descriptor's word
+    range: tuple[float, float] | None = None,
     choices: Sequence[str] | None = None,
     read_only: bool = False,
     name: str | None = None,
@@ -104,7 +104,7 @@ def _check_scalar(kind: str, value: Any) -> str | None:
         return None if isinstance(value, bool) else "must be true or false"
     if kind == "int":
         whole = isinstance(value, float) and value.is_integer()  # YAML and callers write 2.0 for 2
-        return None if whole or isinstance(value, int) and not isinstance(value, bool) else "must be an integer"
+        return None if whole or (isinstance(value, int) and not isinstance(value, bool)) else "must be an integer"
     if kind == "float":
         if isinstance(value, bool) or not isinstance(value, int | float):
             return "must be a number"
@@ -160,7 +160,7 @@ class ParamSpec:
 
 
 def _fmt(x: float) -> str:
-    return repr(x) if isinstance(x, float) and not x.is_integer() or abs(x) >= 1e6 else str(x)
+    return repr(x) if (isinstance(x, float) and not x.is_integer()) or abs(x) >= 1e6 else str(x)
 
 
 def specs_of(cls: type[Any], group: str = "") -> tuple[ParamSpec, ...]:

@@ -25,6 +25,7 @@ environment to every node process.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import sys
@@ -273,8 +274,6 @@ def clean_shm(timeout_s: float = 20.0, min_age_s: float = 30.0) -> bool:
         except (OSError, subprocess.TimeoutExpired):
             ok = False
     for path in orphan_shm_files(min_age_s=min_age_s):
-        try:
+        with contextlib.suppress(OSError):
             path.unlink()
-        except OSError:
-            pass
     return ok

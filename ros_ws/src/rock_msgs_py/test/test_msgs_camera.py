@@ -194,7 +194,7 @@ def test_yaml_errors_name_the_file(tmp_path: Path) -> None:
     p.write_text("image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [1, 2]}\n")
     with pytest.raises(ConfigError, match=r"bad\.yaml.*camera_matrix"):
         PinholeCamera.from_yaml(p)
-    with pytest.raises(ConfigError, match="missing.yaml"):
+    with pytest.raises(ConfigError, match=r"missing.yaml"):
         PinholeCamera.from_yaml(tmp_path / "missing.yaml")
     p.write_text("a: [1, 2\n")
     with pytest.raises(ConfigError, match="YAML"):

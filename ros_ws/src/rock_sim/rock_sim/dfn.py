@@ -765,7 +765,7 @@ def _generate(spec: DfnSpec) -> Site:
     tu = np.linspace(u0, u1, max(2, int(round((u1 - u0) / sp))) + 1)
     tv = np.linspace(v0, v1, max(2, int(round((v1 - v0) / sp))) + 1)
     TU, TV = np.meshgrid(tu, tv, indexing="ij")
-    inner = (TU > u0) & (TU < u1) & (TV > v0) & (TV < v1)
+    inner = (u0 < TU) & (u1 > TU) & (v0 < TV) & (v1 > TV)
     TU = TU + inner * trng.uniform(-0.3, 0.3, TU.shape) * sp
     TV = TV + inner * trng.uniform(-0.3, 0.3, TV.shape) * sp
     tpts = np.column_stack([TU.ravel(), TV.ravel()])

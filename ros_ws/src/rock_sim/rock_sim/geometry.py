@@ -415,7 +415,7 @@ def conforming_mesh(arr: Arrangement, plane_abc: NDArray[np.float64]) -> HeightM
             continue
         found = []
         for c in cand:
-            if c == a_ or c == b_:
+            if c in (a_, b_):
                 continue
             r = verts[c] - pa[k]
             t = float(r @ d) / L2

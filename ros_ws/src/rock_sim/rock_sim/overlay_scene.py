@@ -67,7 +67,7 @@ def site_layers(
     """``{layer: {"xyz", "values"}}`` for joint_sets + the three mechanisms (feasible points only)."""
     if xyz is None:
         xyz, facet = np.asarray(site.cloud_xyz, np.float32), np.asarray(site.cloud_facet)
-    assert facet is not None  # noqa: S101 - both or neither
+    assert facet is not None
     tab = facet_tables(site)
     layers = {"joint_sets": {"xyz": np.asarray(xyz, np.float32), "values": tab["set_id"][facet].astype(np.float32)}}
     for mech in MECHANISMS:

@@ -51,8 +51,8 @@ from rock_sim.imu import (
 from rock_sim.trajectory import SCENARIOS, HandheldTrajectory, make_trajectory
 
 __all__ = [
-    "SESSION_FORMAT_VERSION",
     "DEFAULT_START_NS",
+    "SESSION_FORMAT_VERSION",
     "RenderFn",
     "SessionConfig",
     "SyntheticFrame",

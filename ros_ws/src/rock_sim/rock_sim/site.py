@@ -39,6 +39,7 @@ which stays exactly planar per facet so that the intersection edges are exact.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from dataclasses import asdict, dataclass, field
@@ -686,7 +687,7 @@ def _edge_segments(
     pk = pairs_a[:, 0] * (len(fnormals) + 2) + (pairs_a[:, 1] + 1)
     order = np.argsort(pk, kind="stable")
     bounds = np.flatnonzero(np.concatenate([[True], pk[order][1:] != pk[order][:-1], [True]]))
-    for g0, g1 in zip(bounds[:-1], bounds[1:]):
+    for g0, g1 in itertools.pairwise(bounds):
         idx = order[g0:g1]
         P0, P1 = vertices[ev[idx, 0]], vertices[ev[idx, 1]]
         for s, t in _merge_collinear(P0, P1):
@@ -752,7 +753,7 @@ def _sample_cloud(
     ff = face_facet[order]
     bounds = np.flatnonzero(np.concatenate([[True], ff[1:] != ff[:-1], [True]]))
     pts_all, lab_all = [], []
-    for g0, g1 in zip(bounds[:-1], bounds[1:]):
+    for g0, g1 in itertools.pairwise(bounds):
         fid = int(ff[g0])
         f = facets[fid]
         rng = np.random.default_rng([int(seed), 7, fid])
@@ -824,8 +825,7 @@ def _texture_lookup(texture: NDArray[np.uint8], s: NDArray[np.float64], t: NDArr
     out = cv2.remap(
         texture, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
     )
-    colours = np.asarray(out.reshape(-1, texture.shape[2])[:n], np.uint8)
-    return colours
+    return np.asarray(out.reshape(-1, texture.shape[2])[:n], np.uint8)
 
 
 # --------------------------------------------------------------------------- main entry
@@ -943,7 +943,7 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
     # clutter region: many small blocks
     lu0, lu1 = regions_uv["clutter"]
     n_cl = int(round(dens * (lu1 - lu0) * (tv1 - tv0) / 0.22))
-    vis_sets = [k for k in range(len(spec.joint_sets))]
+    vis_sets = list(range(len(spec.joint_sets)))
     for _ in range(n_cl):
         s = rng.uniform(0.25, 0.7)
         front = f"J{int(rng.choice(vis_sets)) + 1}" if rng.uniform() < 0.6 else "fracture"

@@ -475,7 +475,7 @@ def make_trajectory(
         raise ConfigError(f"unknown scenario {scenario!r}; choose one of {sorted(SCENARIOS)}")
     sc = SCENARIOS[scenario]
     T = sc.default_seconds if seconds is None else float(seconds)
-    if not np.isfinite(T) or T < sc.min_seconds:
+    if not np.isfinite(T) or sc.min_seconds > T:
         raise ConfigError(
             f"scenario {scenario!r} needs --seconds >= {sc.min_seconds:g} (got {T!r}); "
             f"its default is {sc.default_seconds:g} s"

@@ -240,7 +240,7 @@ def _ply_header_comments(path: str) -> list[str]:
             s = line.decode("ascii", errors="replace").strip()
             if s == "end_header":
                 return comments
-            if s.startswith("comment") or s.startswith("obj_info"):
+            if s.startswith(("comment", "obj_info")):
                 comments.append(s.split(None, 1)[1] if " " in s else "")
     raise CloudIOError(f"{path}: PLY header too long (no 'end_header' in 10000 lines)")
 
@@ -384,7 +384,7 @@ def _read_text(path: str, columns: Any) -> _Parsed:
         if not s:
             skip += 1
             continue
-        if s.startswith("#") or s.startswith("//"):
+        if s.startswith(("#", "//")):
             toks = re.split(r"[,;\s]+", s.lstrip("#/").strip())
             if toks and all(re.match(r"^[A-Za-z_]\w*$", t) for t in toks if t):
                 header_names = [t for t in toks if t]
@@ -778,8 +778,8 @@ def subsample_indices(xyz: NDArray[np.float64], size_m: float, method: str = "mi
 
 
 __all__ = [
-    "CloudIOError",
     "GEOREF_THRESHOLD_M",
+    "CloudIOError",
     "MeshData",
     "PointCloudData",
     "file_sha256",

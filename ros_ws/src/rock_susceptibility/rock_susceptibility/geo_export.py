@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .cloud_io import CloudIOError, write_ply
+from rock_susceptibility.cloud_io import CloudIOError, write_ply
 
 #: LAS int32 coordinate range: the scaled, offset coordinates must fit it
 _INT32 = 2**31 - 1

@@ -176,7 +176,7 @@ def combine(s: NDArray[np.float64], feasible: NDArray[np.bool_], mode: str) -> N
 
 def pack_bits(flags: NDArray[np.bool_]) -> NDArray[np.uint64]:
     """(N, K ≤ 64) bool → (N,) uint64 with bit k set where ``flags[:, k]``."""
-    n, k = flags.shape
+    n, _k = flags.shape
     packed = np.packbits(flags, axis=1, bitorder="little")  # (N, ceil(K/8)) uint8
     buf = np.zeros((n, 8), dtype=np.uint8)
     buf[:, : packed.shape[1]] = packed

@@ -137,7 +137,7 @@ def test_truncated_ply_and_las(tmp_path: Path) -> None:
     p = tmp_path / "t.ply"
     write_ply(p, xyz, rgb)
     p.write_bytes(p.read_bytes()[:-100])
-    with pytest.raises(CloudIOError, match="t.ply"):
+    with pytest.raises(CloudIOError, match=r"t.ply"):
         read_cloud(p)
     hdr = laspy.LasHeader(point_format=3, version="1.2")
     las = laspy.LasData(hdr)
@@ -145,7 +145,7 @@ def test_truncated_ply_and_las(tmp_path: Path) -> None:
     q = tmp_path / "t.las"
     las.write(q)
     q.write_bytes(q.read_bytes()[:-500])
-    with pytest.raises(CloudIOError, match="t.las"):
+    with pytest.raises(CloudIOError, match=r"t.las"):
         read_cloud(q)
     with pytest.raises(CloudIOError, match="no such file"):
         read_cloud(tmp_path / "missing.ply")

@@ -89,7 +89,7 @@ def test_load_joint_sets_rejects_bad_versions(tmp_path: Path) -> None:
     with pytest.raises(JointSetsError, match="lacks"):
         load_joint_sets(p)
     p.write_text("{not json")
-    with pytest.raises(JointSetsError, match="j.json"):
+    with pytest.raises(JointSetsError, match=r"j.json"):
         load_joint_sets(p)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -88,7 +89,7 @@ def test_steeper_daylighting_is_more_susceptible():
     # same set, steeper face: the down-dip line leaves the face more steeply (ψ = β_p − β_i grows)
     j = [JointSet("J", 40, 90)]
     s = [index_at(face_normal(90, slope), j, "planar")[0] for slope in (50, 60, 75, 90, 120)]
-    assert all(b > a for a, b in zip(s, s[1:]))
+    assert all(b > a for a, b in itertools.pairwise(s))
     # steeper set with the same daylight angle (face steepened by the same amount): slope-angle factor
     s1 = index_at(face_normal(90, 60), [JointSet("J", 30, 90)], "planar")[0]
     s2 = index_at(face_normal(90, 80), [JointSet("J", 50, 90)], "planar")[0]
@@ -96,14 +97,14 @@ def test_steeper_daylighting_is_more_susceptible():
     # wedge: a steeper face over the same axis, then a steeper axis
     w = [JointSet("A", 50, 60), JointSet("B", 50, 120)]
     s = [index_at(face_normal(90, slope), w, "wedge")[0] for slope in (55, 70, 85)]
-    assert all(b > a for a, b in zip(s, s[1:]))
+    assert all(b > a for a, b in itertools.pairwise(s))
     # toppling: columns closer to parallel with the face (pole closer to the outward normal)
     # set dipping 70° W into an east face: the pole plunges 20° E, d · n = sin(slope − 20°), largest at a
     # slope of 110° (an overhang parallel to the set) and smaller beyond it
     s = [index_at(face_normal(90, slope), [JointSet("T", 70, 270)], "toppling")[0] for slope in (100, 110, 120)]
     assert s[0] < s[1] > s[2]
     s = [index_at(face_normal(90, slope), [JointSet("T", 70, 270)], "toppling")[0] for slope in (30, 60, 90, 110)]
-    assert all(b > a for a, b in zip(s, s[1:]))
+    assert all(b > a for a, b in itertools.pairwise(s))
 
 
 def wedge_about_axis(trend, plunge, half_angle):

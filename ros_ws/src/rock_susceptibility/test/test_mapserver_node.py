@@ -155,7 +155,7 @@ def test_layers_reach_a_late_subscriber_in_another_process(prepared, ros_domain,
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        out, err = stop(proc)
+        _out, err = stop(proc)
     assert proc.returncode == 0, err
     for layer, arrays in expected.items():
         msg = got[layer]
@@ -175,7 +175,7 @@ def test_layers_reach_a_late_subscriber_in_another_process(prepared, ros_domain,
 
 def test_missing_or_wrong_version_directory_fails_at_start_up(prepared, ros_domain, tmp_path):
     proc = start_node(ros_domain, f"directory:={tmp_path / 'nothing'}")
-    out, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert "nothing" in err and "rockar prepare susceptibility" in err
     bad = tmp_path / "old"
@@ -184,7 +184,7 @@ def test_missing_or_wrong_version_directory_fails_at_start_up(prepared, ros_doma
     doc["format_version"] = 99
     (bad / "susceptibility.json").write_text(json.dumps(doc))
     proc = start_node(ros_domain, f"directory:={bad}")
-    out, err = proc.communicate(timeout=60)
+    _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and "format_version" in err and str(bad) in err
 
 

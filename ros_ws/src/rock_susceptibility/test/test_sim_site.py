@@ -23,7 +23,7 @@ from rock_susceptibility.orientation import (
 
 def small_spec(seed: int = 0, n_sets: int = 4, **kw):
     """A 9 x 7 m site at 5 cm spacing: every feature of the full site, generated in ~2 s."""
-    args = dict(width_m=9.0, height_m=7.0, texel_m=0.02, point_spacing_m=0.05)
+    args = {"width_m": 9.0, "height_m": 7.0, "texel_m": 0.02, "point_spacing_m": 0.05}
     args.update(kw)
     return default_spec(seed, n_sets=n_sets, **args)
 
@@ -204,7 +204,7 @@ def test_cloud_normals_agree_with_local_plane_fits(site):
     for fid in big[:12]:
         p = xyz[lab == fid]
         c = p - p.mean(axis=0)
-        w, v = np.linalg.eigh(c.T @ c)
+        _w, v = np.linalg.eigh(c.T @ c)
         n = v[:, 0]
         ang = math.degrees(math.acos(min(1.0, abs(float(n @ site.facets[fid].normal)))))
         assert ang < 2.0, (fid, ang)

@@ -87,7 +87,7 @@ def test_build_is_deterministic(wall, prosp):
 
 
 def test_baselines_all_and_center(wall, prosp):
-    kw = dict(vertex_colors=wall.vertex_colors, progress=False)
+    kw = {"vertex_colors": wall.vertex_colors, "progress": False}
     all_ = build(wall.vertices, wall.faces, wall.planes, wall_config(-8.0), "all", **kw).template
     cen = build(wall.vertices, wall.faces, wall.planes, wall_config(-8.0), "center", **kw).template
     assert all_.kind == "ALL" and cen.kind == "CENTER"
@@ -106,7 +106,7 @@ def test_baselines_all_and_center(wall, prosp):
 
 def test_no_dominant_planes_in_rectangle(wall):
     cfg = wall_config(0.0)  # the clutter region: only small planes
-    with pytest.raises(TemplateError, match="no dominant structural planes.*lower"):
+    with pytest.raises(TemplateError, match=r"no dominant structural planes.*lower"):
         build(wall.vertices, wall.faces, wall.planes, cfg, "pro_sp", vertex_colors=wall.vertex_colors, progress=False)
     with pytest.raises(TemplateError, match="another rectangle"):
         build(wall.vertices, wall.faces, [], wall_config(-8.0), "pro_sp", progress=False)

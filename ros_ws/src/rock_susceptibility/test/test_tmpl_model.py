@@ -123,7 +123,7 @@ def test_bad_content(tmp_path):
     with pytest.raises(TemplateError, match="segments"):
         load_template(path)
     (tmp_path / "junk.json").write_text("{not json")
-    with pytest.raises(TemplateError, match="junk.json"):
+    with pytest.raises(TemplateError, match=r"junk.json"):
         load_template(tmp_path / "junk.json")
     with pytest.raises(TemplateError, match="not found"):
         load_template(tmp_path / "missing.json")

@@ -37,7 +37,7 @@ def _sharp_reference(depth, normals, crease_deg, laplace_m):
 
 def test_sharpness_tilted_plane_is_smooth_step_and_crease_are_sharp():
     h, w = 20, 30
-    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    _yy, xx = np.mgrid[0:h, 0:w].astype(float)
     depth = 5.0 + 0.05 * xx  # a strongly tilted plane: 5 cm per pixel, zero Laplacian
     normals = np.zeros((h, w, 3))
     normals[...] = [0.7, 0, -0.7]
@@ -80,7 +80,7 @@ def _box_wall():
 
 def test_tir_from_slope_and_path():
     V, F = _box_wall()
-    c, n = main_slope_plane(V, F)
+    _c, n = main_slope_plane(V, F)
     np.testing.assert_allclose(n, [0, -1, 0], atol=1e-9)
     tir = tir_from_slope(V, F, width_m=8, height_m=4, observer_height_m=1.6, distance_m=7)
     np.testing.assert_allclose(tir.center, [0, 0, 2.0], atol=1e-9)  # max(1.6, 4/2) above the foot
@@ -107,5 +107,5 @@ def test_tir_from_corners_orders_and_errors():
     with pytest.raises(TemplateError, match="4 finite"):
         tir_from_corners([[0, 0, 0]], 6.0)
     flat = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
-    with pytest.raises(TemplateError, match="horizontal|vertical"):
+    with pytest.raises(TemplateError, match=r"horizontal|vertical"):
         tir_from_corners(flat, 6.0)

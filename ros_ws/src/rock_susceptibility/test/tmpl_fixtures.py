@@ -46,8 +46,7 @@ def surface_y(x: np.ndarray, z: np.ndarray) -> np.ndarray:
     a = (x >= X0) & (x <= -4.0 + 1e-9)
     y = np.where(a, 2 * AA * _tri((x - X0) / PA) + 2 * AZ * _tri(z / PZ), y)
     b = (x > -4.0 + 1e-9) & (x < 4.0 - 1e-9)
-    y = np.where(b, 0.16 * _tri((x + 4.0) / 0.4), y)
-    return y
+    return np.where(b, 0.16 * _tri((x + 4.0) / 0.4), y)
 
 
 def make_wall(seed: int = 0) -> Wall:

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import ctypes
 import importlib.metadata as md
 import math
@@ -578,10 +579,8 @@ class _Child:
         """Send ``sig`` to the node's whole process group (the node and anything it started)."""
         if self.proc is None:
             return
-        try:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self.proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
 
     def should_restart(self, code: int, now: float) -> bool:
         pol = self.spec.restart
@@ -698,10 +697,8 @@ class Launcher:
             for c in running:
                 if c.proc is None:
                     continue
-                try:
+                with contextlib.suppress(subprocess.TimeoutExpired):
                     c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
             running = [c for c in running if c.proc is not None and c.proc.poll() is None]
             if not running:
                 break

@@ -10,7 +10,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 from rock_msgs_py import rosenv
@@ -97,10 +97,8 @@ def owned_shm(pid: int, before: set[str]) -> set[str]:
 def remove_shm(names: set[str]) -> None:
     """Remove the given (stale, ours) /dev/shm entries."""
     for n in names:
-        try:
+        with suppress(OSError):
             (SHM / n).unlink()
-        except OSError:
-            pass
 
 
 def start_node(

@@ -44,11 +44,11 @@ from rock_tracking.bag import (  # noqa: E402
 T0 = 1_700_000_000_000_000_000  # log time origin [ns]
 
 
-def Imu_from(data: bytes) -> Imu:  # noqa: N802
+def Imu_from(data: bytes) -> Imu:
     return deserialize_message(data, Imu)
 
 
-def Image_from(data: bytes) -> Image:  # noqa: N802
+def Image_from(data: bytes) -> Image:
     return deserialize_message(data, Image)
 
 
@@ -165,7 +165,7 @@ def test_rosbags_and_mcap_ros2_read_identical_bytes(tmp_path: Path, compression:
     # mcap_ros2 decodes with its own parser of our ros2msg text: the values must be what rclpy serialized
     imu_in = [Imu_from(d) for _, d in written["/imu/data_raw"]]
     imu_out = [m.ros_msg for m in decoded if m.channel.topic == "/imu/data_raw"]
-    assert [m.schema.name for m in decoded if m.channel.topic == "/imu/data_raw"][0] == "sensor_msgs/msg/Imu"
+    assert next(m.schema.name for m in decoded if m.channel.topic == "/imu/data_raw") == "sensor_msgs/msg/Imu"
     for a, b in zip(imu_in, imu_out):
         assert b.header.frame_id == a.header.frame_id == "imu"
         assert (b.header.stamp.sec, b.header.stamp.nanosec) == (a.header.stamp.sec, a.header.stamp.nanosec)
@@ -302,7 +302,7 @@ def test_bad_bags_name_the_file(tmp_path: Path) -> None:
 
     # metadata.yaml missing
     (bag_dir / "metadata.yaml").unlink()
-    with pytest.raises(BagError, match="metadata.yaml.*repair"):
+    with pytest.raises(BagError, match=r"metadata.yaml.*repair"):
         open_bag(bag_dir)
 
     # a directory with a metadata.yaml of another storage
@@ -311,7 +311,7 @@ def test_bad_bags_name_the_file(tmp_path: Path) -> None:
     (sq / "metadata.yaml").write_text(
         yaml.safe_dump({"rosbag2_bagfile_information": {"version": 5, "storage_identifier": "sqlite3"}})
     )
-    with pytest.raises(BagError, match="storage_identifier.*sqlite3"):
+    with pytest.raises(BagError, match=r"storage_identifier.*sqlite3"):
         open_bag(sq)
 
 

@@ -21,6 +21,9 @@ from rock_msgs_py import rosenv
 
 rosenv.apply()
 
+import contextlib  # noqa: E402
+import itertools  # noqa: E402
+
 from bag_graph_support import (  # noqa: E402
     graph_env,
     log_of,
@@ -232,7 +235,7 @@ def test_sigkilled_recorder_bag_is_readable_after_repair(tmp_path: Path, domain:
             stop(proc)
     remove_shm(killed_segments)  # a SIGKILL-ed participant cannot remove its own segments
     assert proc.returncode == -signal.SIGKILL
-    with pytest.raises(BagError, match="truncated.*repair"):
+    with pytest.raises(BagError, match=r"truncated.*repair"):
         open_bag(bag_dir)
     report = repair_bag(bag_dir)
     assert report.metadata_written
@@ -390,10 +393,8 @@ def test_player_exits_2_on_bad_bag(tmp_path: Path, domain: int, ns: str) -> None
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap file at all")
     proc = start_node("rock_tracking.nodes.player", {"bag": str(bad)}, graph_env(domain), tmp_path)
-    try:
+    with contextlib.suppress(subprocess.TimeoutExpired):
         proc.wait(60)
-    except subprocess.TimeoutExpired:
-        pass
     rc = stop(proc)
     assert rc == 2
     assert "bad.mcap" in log_of(proc) and "not an MCAP file" in log_of(proc)
@@ -469,5 +470,5 @@ def test_player_loop_and_rate(tmp_path: Path, domain: int, ns: str) -> None:
     ids = [i for _, i in got]
     assert ids[:20] == list(range(20)) and ids[20:40] == list(range(20))  # pass 2 starts again at 0
     # 20 ms recorded at rate 4 -> 5 ms; within a pass the typical gap is a quarter of the recorded one
-    gaps = [(b[0] - a[0]) / 1e6 for a, b in zip(got, got[1:]) if b[1] == a[1] + 1]
+    gaps = [(b[0] - a[0]) / 1e6 for a, b in itertools.pairwise(got) if b[1] == a[1] + 1]
     assert 3.5 < float(np.median(gaps)) < 7.0

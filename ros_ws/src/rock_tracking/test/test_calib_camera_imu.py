@@ -77,7 +77,7 @@ def test_unexcited_motion_keeps_the_prior_and_warns() -> None:
     assert cal.estimated["lever_arm"] is False and cal.extra["warnings"]
 
 
-def _write_bag(path: Path, rec, imu: bool = True, edge: bool = True) -> None:  # noqa: ANN001
+def _write_bag(path: Path, rec, imu: bool = True, edge: bool = True) -> None:
     from rock_tracking.bag import BagWriter
 
     base = 1_700_000_000_000_000_000
@@ -133,7 +133,7 @@ def test_cli_writes_a_calibration_the_vio_takes_and_refuses_a_bag_without_imu(
     assert "no_imu" in err and "no imu/data_raw messages" in err and not (tmp_path / "x.yaml").exists()
 
 
-def _static(seconds: float, seed: int):  # noqa: ANN202
+def _static(seconds: float, seed: int):
     traj = trajectory_from_keyframes(
         np.eye(4), [Keyframe(0.0), Keyframe(seconds)], sway_deg=0.0, sway_m=0.0, tremor_deg=0.0, tremor_m=0.0
     )

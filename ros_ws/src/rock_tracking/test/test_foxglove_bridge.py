@@ -153,7 +153,7 @@ def test_client_subscribes_and_decodes_every_kind() -> None:
             M[:3, 3] = [p.x, p.y, p.z]
             np.testing.assert_allclose(M, T, atol=1e-12)
         assert (tf.parent_frame_id, tf.child_frame_id) == ("slope", "camera_optical")
-        log_time, payload = client.messages[topics[3]][-1]
+        log_time, _payload = client.messages[topics[3]][-1]
         assert log_time == t1 and pose.timestamp.seconds * 10**9 + pose.timestamp.nanos == t1
         img = client.decode(topics[5], client.messages[topics[5]][-1][1])
         assert img.data == jpeg and img.format == "jpeg" and img.frame_id == "camera_optical"

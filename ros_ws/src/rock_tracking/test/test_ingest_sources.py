@@ -121,7 +121,7 @@ class FakeCapture:
         self.ok = dev.plugged
         self.released = False
 
-    def isOpened(self) -> bool:  # noqa: N802 - OpenCV API
+    def isOpened(self) -> bool:
         return self.ok
 
     def set(self, prop: int, value: float) -> bool:
@@ -248,7 +248,7 @@ def test_iio_combined_device_and_named_selection(tmp_path: Path) -> None:
 
 
 def test_iio_errors_name_the_fix(tmp_path: Path) -> None:
-    with pytest.raises(IioError, match="imu.iio_root"):
+    with pytest.raises(IioError, match=r"imu.iio_root"):
         IioImuSource(tmp_path / "nope")
     make_iio(tmp_path)
     with pytest.raises(IioError, match=r"no IIO 'lsm6dso' device with in_anglvel_x_raw .*bmi160_gyro"):
@@ -275,7 +275,7 @@ def test_calibration_size_mismatch_is_a_clear_error(tmp_path: Path) -> None:
     assert src.calibration.width == 320 and src.imu is None and src.camera.width == 320
     assert DEFAULT_CALIBRATION.is_file()
     check_calibration(src.calibration, 320, 240, "x", "y")
-    with pytest.raises(ConfigError, match="camera.source"):
+    with pytest.raises(ConfigError, match=r"camera.source"):
         IngestConfig(camera_source="webcam")
 
 
@@ -288,7 +288,7 @@ def test_synthetic_sources_pace_skip_and_stamp() -> None:
     T0[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]
     cam = PinholeCamera(32, 24, np.array([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]]))
 
-    def render(K, w, h, T, **kw):  # noqa: ANN001, ANN003 - image encodes the camera x position
+    def render(K, w, h, T, **kw):
         return np.full((h, w, 3), int(128 + 100 * T[0, 3]) % 256, np.uint8)
 
     ses = SyntheticSession(render, cam, T0, SessionConfig("front", 3.0, seed=2))

@@ -79,11 +79,10 @@ def test_full_detail_that_does_not_fit_again_is_tried_less_and_less_often() -> N
     """Half detail costs 7 ms (under 0.45 x the 16.7 ms budget), full detail 18 ms (over it): without a backoff
     the resolution would flip every 36 frames. Each failed try doubles the hold at half detail."""
     ctl = DetailController(budget=0.5, hold_frames=30, max_hold_frames=120, warm_up_frames=0)
-    k, holds, low_run = 0, [], 0
-    for _ in range(1200):
+    holds, low_run = [], 0
+    for k in range(1200):
         cost = 18.0 if ctl.detail == 1.0 else 7.0
         detail = ctl.update(k * PERIOD_NS, cost)
-        k += 1
         if detail < 1.0:
             low_run += 1
         elif low_run:

@@ -104,7 +104,7 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        out, err = stop_with_output(proc)
+        _out, err = stop_with_output(proc)
     assert proc.returncode == 0, err
     for m in got["pose"]:
         assert m.header.frame_id == C.FRAME_SLOPE
@@ -134,7 +134,7 @@ def test_node_exits_2_without_template(ros_process_env) -> None:
     try:
         proc.wait(timeout=60)
     finally:
-        out, err = stop_with_output(proc)
+        _out, err = stop_with_output(proc)
     assert proc.returncode == 2, err
     assert "template_path" in err
 

@@ -32,7 +32,7 @@ def _problem(seed: int, n: int = 80):
 def test_jacobian_matches_finite_differences(seed: int, distorted: bool) -> None:
     cam = _camera(distorted)
     T, P, Q, x = _problem(seed)
-    r0, J = line_residuals(cam, T, P, Q, x)
+    _r0, J = line_residuals(cam, T, P, Q, x)
     eps = 1e-6
     Jn = np.zeros_like(J)
     for k in range(6):

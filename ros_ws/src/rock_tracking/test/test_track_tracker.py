@@ -73,7 +73,7 @@ def test_lost_within_five_frames_when_looking_away_and_never_false_tracking() ->
 
 
 def test_reacquires_from_predicted_pose() -> None:
-    sc, ren, tpl = _setup(1)
+    _sc, ren, tpl = _setup(1)
     rng = np.random.default_rng(4)
     trk = EdgeTracker(tpl, CAM)
     T_far = look_at_wall(1.0, 0.5, 6.0)  # far from the predefined pose: would not init from it quickly
@@ -133,7 +133,7 @@ def test_covariance_bounds_the_scatter_over_noise() -> None:
 
 
 def test_bad_inputs_raise_named_errors() -> None:
-    sc, ren, tpl = _setup(0)
+    _sc, _ren, tpl = _setup(0)
     trk = EdgeTracker(tpl, CAM)
     with pytest.raises(ConfigError, match="640x480 but the camera model is 320x240"):
         trk.process(np.zeros((480, 640), np.uint8))
@@ -178,7 +178,7 @@ class _Scripted:
 
 
 def test_state_machine_init_loss_jump_and_reanchoring() -> None:
-    sc, ren, tpl = _setup(0)
+    sc, _ren, tpl = _setup(0)
     trk = EdgeTracker(tpl, CAM, TrackerConfig(init_frames=3, lost_frames=3, max_jump_m=0.5))
     img = np.zeros((240, 320), np.uint8)
     script = [(0, 0.7), (0, 0.7), (0, 0.7), (0, 0.4), (0, 0.4), (0, 0.4), (0, 0.7), (0, 0.7), (0, 0.7), (1.0, 0.9)]
@@ -211,7 +211,7 @@ def test_line_pair_window_is_in_full_resolution_pixels(monkeypatch: pytest.Monke
     seen: dict[int, set[float]] = {}
     real = tracker_mod.search_edges_nb
 
-    def spy(src, *args):  # noqa: ANN001, ANN202
+    def spy(src, *args):
         seen.setdefault(src.shape[1], set()).add(float(args[9]))  # line_pair_px
         return real(src, *args)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -171,7 +172,7 @@ def test_query_and_note_are_drawn_with_each_frames_pose_and_snapshot(node, tmp_p
     assert res.success, res.message
     png = cv2.cvtColor(cv2.imread(res.message), cv2.COLOR_BGR2RGB)
     np.testing.assert_array_equal(png, node.published[-1])
-    side = json.loads(open(res.message.replace(".png", ".json")).read())
+    side = json.loads(Path(res.message.replace(".png", ".json")).read_text())
     assert side["stamp_ns"] == STAMP + DT and side["pose_source"] == "EDGE" and side["layers"] == ["planar"]
     np.testing.assert_allclose(side["T_slope_camera"], shifted(T0, 0.5), atol=1e-12)
     # a point in another frame is refused and counted, the node keeps going

@@ -153,5 +153,5 @@ def test_load_names_what_is_missing(tmp_path):
     with pytest.raises(ConfigError, match="prepare all"):
         SiteQuery.load(tmp_path / "nothing")
     (tmp_path / "discontinuities").mkdir()
-    with pytest.raises(ConfigError, match="joint_sets.json is missing"):
+    with pytest.raises(ConfigError, match=r"joint_sets.json is missing"):
         SiteQuery.load(tmp_path)

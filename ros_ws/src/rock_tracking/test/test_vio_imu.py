@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -56,7 +58,7 @@ def test_varying_axis_against_fine_reference_and_bias_is_removed() -> None:
     # slow oracle: 1e5 tiny exponential steps of the true rate
     ts = np.linspace(0.1, 0.8, 100001)
     R = np.eye(3)
-    for ta, tb in zip(ts[:-1], ts[1:], strict=True):
+    for ta, tb in itertools.pairwise(ts):
         R = R @ so3_exp(w(0.5 * (ta + tb)) * (tb - ta))
     assert np.rad2deg(np.linalg.norm(so3_log(R.T @ iv.R_c0_c1))) < 0.01
 

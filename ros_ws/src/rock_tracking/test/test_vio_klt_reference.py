@@ -16,8 +16,7 @@ def _texture(rng: np.random.Generator) -> np.ndarray:
     """A smooth random texture, larger than the frame (so shifted crops stay inside)."""
     base = rng.random((H + 80, W + 80)).astype(np.float32)
     img = cv2.GaussianBlur(base, (0, 0), 2.0)
-    img = (img - img.min()) / (img.max() - img.min())
-    return img
+    return (img - img.min()) / (img.max() - img.min())
 
 
 def _frame(tex: np.ndarray, shift: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -18,11 +18,11 @@ SIM_CALIBRATION = sim_calibration()
 
 
 @pytest.fixture(scope="module")
-def session_frames():  # noqa: ANN201
+def session_frames():
     return small_look_away(3)
 
 
-def _run(sess, frames, geometry=None):  # noqa: ANN001, ANN202
+def _run(sess, frames, geometry=None):
     imu = sess.imu()
     cfg = VioConfig(
         process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0
@@ -31,7 +31,7 @@ def _run(sess, frames, geometry=None):  # noqa: ANN001, ANN202
                   geometry=geometry)  # fmt: skip
 
 
-def _errors(recs):  # noqa: ANN001, ANN202
+def _errors(recs):
     """Position [m] / rotation [deg] errors of the VIO pose on the non-EDGE frames after the first lock."""
     first = next(i for i, r in enumerate(recs) if r.source == "EDGE")
     after = [r for r in recs[first + 1 :] if r.source != "EDGE"]
@@ -40,7 +40,7 @@ def _errors(recs):  # noqa: ANN001, ANN202
     return pos, rot
 
 
-def test_look_away_drift_bounded_relock_reported_and_deterministic(session_frames) -> None:  # noqa: ANN001
+def test_look_away_drift_bounded_relock_reported_and_deterministic(session_frames) -> None:
     sess, frames, _ = session_frames
     assert sum(1 for f in frames if not f.in_view) > 90  # > 3 s with the target out of view
     recs = _run(sess, frames)
@@ -67,7 +67,7 @@ def test_look_away_drift_bounded_relock_reported_and_deterministic(session_frame
     assert all(np.array_equal(a.T_out, b.T_out) and a.source == b.source for a, b in zip(recs, again, strict=True))
 
 
-def test_ray_cast_landmarks_beat_triangulation_out_of_view(session_frames) -> None:  # noqa: ANN001
+def test_ray_cast_landmarks_beat_triangulation_out_of_view(session_frames) -> None:
     """With the site model the out-of-view pose is held by PnP on absolute (ray-cast) landmarks: the error
     at the re-lock is well below the triangulation-only run's and the re-lock jump is small; still no NaN."""
     sess, frames, geometry = session_frames

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.graph
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "vio_fallback.yaml"
 
 
-def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN001
+def test_node_arbitrates_and_hands_back(ros_process_env) -> None:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -122,7 +122,7 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-        out, err = stop_with_output(proc)
+        _out, err = stop_with_output(proc)
     assert proc.returncode == 0, err
     kvs = [{v.key: v.value for v in s.status[0].values} for s in got["status"]]
     # the status carries the edge tracker's inlier ratio of its own frame (the overlay's status line shows
@@ -152,7 +152,7 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:  # noqa: ANN00
     assert "skipped" not in after_vio
     for m in got["pose"]:
         assert m.header.frame_id == C.FRAME_SLOPE
-        Tm, cov = pose_cov_stamped_to_matrix(m)
+        Tm, _cov = pose_cov_stamped_to_matrix(m)
         assert np.linalg.norm(Tm[:3, 3] - T[:3, 3]) < 0.05, [
             (k["source"], k["flags"], k["sigma_position_m"]) for k in kvs
         ]

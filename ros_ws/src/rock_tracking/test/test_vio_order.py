@@ -21,7 +21,7 @@ DARK_FRAMES = range(40, 44)  # the target is in view (EDGE): the front end flags
 
 
 @pytest.fixture(scope="module")
-def session():  # noqa: ANN201
+def session():
     sess, frames, geometry = small_look_away(5)
     for i in DARK_FRAMES:
         f = frames[i]
@@ -35,13 +35,13 @@ def _cfg() -> VioConfig:
     ).with_calibration(SIM_CALIBRATION)
 
 
-def _replay(sess, frames, geometry, front_end_first: bool):  # noqa: ANN001, ANN202
+def _replay(sess, frames, geometry, front_end_first: bool):
     imu = sess.imu()
     return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=5), _cfg(),
                   geometry=geometry, front_end_first=front_end_first)  # fmt: skip
 
 
-def test_edge_first_order_gives_the_front_end_first_results(session) -> None:  # noqa: ANN001
+def test_edge_first_order_gives_the_front_end_first_results(session) -> None:
     sess, frames, geometry = session
     ref = _replay(sess, frames, geometry, front_end_first=True)
     new = _replay(sess, frames, geometry, front_end_first=False)
@@ -66,7 +66,7 @@ def test_edge_first_order_gives_the_front_end_first_results(session) -> None:  #
     assert np.max(np.linalg.norm(np.diff(odo, axis=0), axis=1)) < 0.05
 
 
-def test_begin_publishes_edge_pose_before_the_front_end(session) -> None:  # noqa: ANN001
+def test_begin_publishes_edge_pose_before_the_front_end(session) -> None:
     """EDGE: begin() returns the final pose and odometry with the KLT not yet run; VIO: begin() returns None."""
     sess, frames, geometry = session
     imu = sess.imu()
@@ -102,7 +102,7 @@ def test_begin_publishes_edge_pose_before_the_front_end(session) -> None:  # noq
         fb.finish(frames[0].image)
 
 
-def test_inconsistent_edge_pose_waits_for_the_visual_update(session) -> None:  # noqa: ANN001
+def test_inconsistent_edge_pose_waits_for_the_visual_update(session) -> None:
     """An edge pose the gate rejects is not an early EDGE pose: begin() returns None, the VIO decides."""
     sess, frames, geometry = session
     imu = sess.imu()
@@ -128,7 +128,7 @@ def test_inconsistent_edge_pose_waits_for_the_visual_update(session) -> None:  #
     assert out is not None and "EDGE_INCONSISTENT" in out.pose.flags and out.pose.source == "VIO"
 
 
-def test_pose_only_frames_when_the_node_falls_behind(session) -> None:  # noqa: ANN001
+def test_pose_only_frames_when_the_node_falls_behind(session) -> None:
     """Every third frame gets no front end (the node was busy): in EDGE mode it still gets its arbitrated
     pose (that of a full pass up to the same point), in VIO mode none; the VIO keeps running across the gaps
     and still hands back and re-locks."""
@@ -168,7 +168,7 @@ def test_pose_only_frames_when_the_node_falls_behind(session) -> None:  # noqa: 
     assert "EDGE" in srcs[:first_vio] and "EDGE" in srcs[first_vio:]  # EDGE -> VIO -> EDGE across the gaps
 
 
-def _run_edge_front_end_every(session, every: int) -> tuple[list[str], list[float]]:  # noqa: ANN001
+def _run_edge_front_end_every(session, every: int) -> tuple[list[str], list[float]]:
     """The node's EDGE-mode rate limit on the core: while EDGE holds, the front end runs on one locked frame
     in ``every`` (:meth:`VioFallback.skip_front_end` on the others; never on the first after a VIO one).
     Returns the sources and the VIO-mode position errors [m]."""
@@ -201,7 +201,7 @@ def _run_edge_front_end_every(session, every: int) -> tuple[list[str], list[floa
     return srcs, errs
 
 
-def test_edge_mode_front_end_at_half_rate_keeps_the_fallback(session) -> None:  # noqa: ANN001
+def test_edge_mode_front_end_at_half_rate_keeps_the_fallback(session) -> None:
     """vio_fallback's ``edge_frontend_max_hz``: with the front end on every other locked frame the VIO still
     takes over at the loss, stays as close to the truth as with every frame, and hands back (EDGE -> VIO ->
     EDGE); skip_front_end() is refused when begin() gave no EDGE pose."""

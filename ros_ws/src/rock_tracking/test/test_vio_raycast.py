@@ -70,7 +70,7 @@ def test_sky_silhouette_and_grazing_are_rejected() -> None:
     assert np.isnan(d2[0]) and cos2[0] < 0.15
 
 
-def test_geometry_errors_name_the_problem(tmp_path) -> None:  # noqa: ANN001
+def test_geometry_errors_name_the_problem(tmp_path) -> None:
     with pytest.raises(ConfigError, match="no such file"):
         SiteGeometry.from_file(tmp_path / "missing.obj")
     with pytest.raises(ConfigError, match="face index"):

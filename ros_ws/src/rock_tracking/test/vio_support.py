@@ -23,7 +23,7 @@ def small_look_away(seed: int) -> tuple[Any, list[ReplayFrame], SiteGeometry]:
     ren = SiteRenderer.from_site(site)
     cam = PinholeCamera(640, 480, np.asarray(site.camera_K, dtype=np.float64), np.zeros(5)).scaled(0.25)
 
-    def render(K, width, height, T, **kw):  # noqa: ANN001, ANN003, ANN202 - RenderFn
+    def render(K, width, height, T, **kw):
         return ren.render(K, width, height, T, **kw).rgb
 
     sess = SyntheticSession(render, cam, np.asarray(site.T_slope_camera_init),

@@ -298,7 +298,7 @@ def measure_dds(
     os.environ.update(settings)
 
     frames = [rng.integers(0, 256, size=(height, width, 3), dtype=np.uint8) for _ in range(4)]
-    err_file = tempfile.TemporaryFile(mode="w+")
+    err_file = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 (the child's stderr; closed after it exits)
     child = subprocess.Popen(
         [sys.executable, "-c", _CHILD_CODE, topic, str(n), str(duration_s + 60.0)],
         env=env,

@@ -69,7 +69,7 @@ def time_case(site: Any, cam: Any, image: np.ndarray, n_points: int, poses: list
     from rock_sim.overlay_scene import sample_surface
     from rock_tracking.overlay import OverlayConfig, OverlayRenderer, PoseStatus
 
-    xyz, facet = sample_surface(site, n_points, seed)
+    xyz, _facet = sample_surface(site, n_points, seed)
     values = np.random.default_rng(seed + 1).random(n_points).astype(np.float32)
     r = OverlayRenderer(cam, OverlayConfig(layers=["planar"], threshold=0.0))
     t0 = time.perf_counter()

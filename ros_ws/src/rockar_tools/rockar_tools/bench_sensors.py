@@ -26,6 +26,7 @@ without Python-side serialization cost.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import signal
@@ -387,7 +388,7 @@ def _interval_errors(
         n_rx += sum(1 for s, _ in items if s in rx)
         topic_errs = [
             abs((rx[s1] - rx[s0]) - (t1 - t0)) / 1e6
-            for (s0, t0), (s1, t1) in zip(items, items[1:])
+            for (s0, t0), (s1, t1) in itertools.pairwise(items)
             if s0 in rx and s1 in rx
         ]
         if topic_errs:
@@ -395,7 +396,7 @@ def _interval_errors(
         tx = sent.get(topic, {})
         src_errs = [
             abs((tx[s1] - tx[s0]) - (t1 - t0)) / 1e6
-            for (s0, t0), (s1, t1) in zip(items, items[1:])
+            for (s0, t0), (s1, t1) in itertools.pairwise(items)
             if s0 in tx and s1 in tx
         ]
         if src_errs:

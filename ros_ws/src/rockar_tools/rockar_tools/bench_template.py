@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         progress=True,
     )
     total = time.perf_counter() - t0
-    gt_seg, _, gt_n = site.edge_segments()
+    gt_seg, _, _gt_n = site.edge_segments()
     d, wt = edge_distances(res.template.segments, np.asarray(gt_seg, dtype=np.float64))
     t = res.template
     results = {

@@ -18,6 +18,7 @@ plots of the template kinds (fig. 16) and of an illuminance sweep (fig. 17) next
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -101,7 +102,7 @@ def _site_scenario(seed: int) -> tuple[dict[str, Any], PinholeCamera, Renderer, 
         "tir": {
             "corners": np.asarray(site.tir_corners).tolist(),
             "observer_distance_m": float(site.spec.camera_distance_m),
-        },  # fmt: skip
+        },
         "vgsi": {"positions": 7},
         "report": {"enabled": False},
     }
@@ -226,16 +227,14 @@ def _fixed_ms(tpl: Any, cam: PinholeCamera, image: NDArray[np.uint8], cfg: Track
 def run(args: argparse.Namespace) -> int:
     import cv2
 
-    try:
+    with contextlib.suppress(AttributeError, OSError):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})  # one core
-    except (AttributeError, OSError):
-        pass
     cv2.setNumThreads(1)
     cfg = TrackerConfig()
     make = _block_scenario
     if not args.fallback:
         try:
-            import rock_susceptibility.template.pipeline  # noqa: F401
+            import rock_susceptibility.template.pipeline
             import rock_susceptibility.template.render  # noqa: F401
 
             make = _site_scenario
@@ -316,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
         "_inlier_std": {k: stat(np.std, cat(k, "inlier")) for k in per_kind},
         "_frames_tracked_share": {
             k: float(np.mean([m["frames_tracked"] / m["frames"] for m in v])) for k, v in per_kind.items()
-        },  # fmt: skip
+        },
         "_init_frames_median": stat(np.median, init_frames),
         "_frames_to_lost_after_look_away": lost_after,
         "_tracking_share_off_target_per_seed": off_target,

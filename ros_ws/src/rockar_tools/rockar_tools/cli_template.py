@@ -34,7 +34,7 @@ def default_config_path() -> Path:
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory("rock_susceptibility")) / "config" / "template.yaml"
-    except Exception:  # noqa: BLE001
+    except Exception:
         return here
 
 

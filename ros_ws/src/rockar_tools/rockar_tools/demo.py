@@ -321,7 +321,7 @@ def view_screenshot(state_dir: Path, out: Path, stop: threading.Event, after_s: 
             try:
                 page.wait_for_function(f"() => window.rockarView.queries.length > {n0}", timeout=10000)
                 time.sleep(1.0)  # the anchored answer on the next frames
-            except Exception:  # noqa: BLE001 - no answer: the screenshot shows the view without one
+            except Exception:
                 pass
             page.screenshot(path=str(out))
             frames = page.evaluate("() => window.rockarView.frames")

@@ -8,12 +8,16 @@ report; :func:`load_joint_sets` reads the JSON back (format_version 1).
 """
 
 from rock_geometry.errors import FormatVersionError
-
-from .local_planes import LocalPlanes, local_planes
-from .outputs import JointSetsError, load_joint_sets, write_outputs
-from .pipeline import DiscontinuityConfig, DiscontinuityResult, JointSet, run_pipeline
-from .planes import Plane, cluster_set_planes, dbscan
-from .sets import assign_to_sets, detect_sets
+from rock_susceptibility.discontinuities.local_planes import LocalPlanes, local_planes
+from rock_susceptibility.discontinuities.outputs import JointSetsError, load_joint_sets, write_outputs
+from rock_susceptibility.discontinuities.pipeline import (
+    DiscontinuityConfig,
+    DiscontinuityResult,
+    JointSet,
+    run_pipeline,
+)
+from rock_susceptibility.discontinuities.planes import Plane, cluster_set_planes, dbscan
+from rock_susceptibility.discontinuities.sets import assign_to_sets, detect_sets
 
 __all__ = [
     "DiscontinuityConfig",

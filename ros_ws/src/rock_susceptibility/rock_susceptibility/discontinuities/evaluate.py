@@ -8,8 +8,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from ..orientation import angle_diff_deg, dip_dipdir_to_normal
-from .kde import axial_angle_deg
+from rock_susceptibility.discontinuities.kde import axial_angle_deg
+from rock_susceptibility.orientation import angle_diff_deg, dip_dipdir_to_normal
 
 
 @dataclass

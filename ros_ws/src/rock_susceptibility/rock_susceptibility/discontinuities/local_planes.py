@@ -36,8 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from rock_geometry.errors import ConfigError
-
-from ..orientation import normal_to_dip_dipdir
+from rock_susceptibility.orientation import normal_to_dip_dipdir
 
 CHUNK = 200_000
 """Points per k-NN query chunk (bounds the memory of the neighbour arrays)."""
@@ -205,7 +204,7 @@ def local_planes(
         raise ConfigError(f"local_planes: xyz must be (N, 3), got {pts.shape}")
     if len(pts) < 4:
         raise ConfigError(f"local_planes: need at least 4 points, got {len(pts)}")
-    if not 3 <= k:
+    if not k >= 3:
         raise ConfigError(f"local_planes: k must be ≥ 3, got {k}")
     if not 0 < eta_max <= 1.0 / 3.0 + 1e-9:
         raise ConfigError(f"local_planes: eta_max must be in (0, 1/3], got {eta_max}")

@@ -41,12 +41,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_geometry.errors import FormatVersionError, RockARError
-
-from ..cloud_io import write_ply
-from ..geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply
-from ..orientation import normal_to_dip_dipdir
-from .colours import NONE_COLOUR, set_colours
-from .pipeline import DiscontinuityResult
+from rock_susceptibility.cloud_io import write_ply
+from rock_susceptibility.discontinuities.colours import NONE_COLOUR, set_colours
+from rock_susceptibility.discontinuities.pipeline import DiscontinuityResult
+from rock_susceptibility.geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply
+from rock_susceptibility.orientation import normal_to_dip_dipdir
 
 FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
@@ -277,7 +276,7 @@ def write_outputs(
     if figures:
         # lazy: pyplot + mplstereonet take ~1.4 s to import (measured, loaded 2-core machine), which every
         # reader of joint_sets.json (load_joint_sets: the field view's query and notes) would pay
-        from .plots import plot_segmented_3d, plot_stereonet
+        from rock_susceptibility.discontinuities.plots import plot_segmented_3d, plot_stereonet
 
         paths["stereonet"] = out / "stereonet.png"
         paths["segmented_3d"] = out / "segmented_3d.png"

@@ -22,12 +22,22 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from rock_geometry.errors import ConfigError
-
-from ..cloud_io import PointCloudData, require_surface, subsample_indices
-from .kde import BinnedPoles
-from .local_planes import LocalPlanes, coarse_normal_field, global_outward, local_planes
-from .planes import Plane, absorb_border_points, cluster_set_planes, spacing_full, spacing_nonpersistent
-from .sets import (
+from rock_susceptibility.cloud_io import PointCloudData, require_surface, subsample_indices
+from rock_susceptibility.discontinuities.kde import BinnedPoles
+from rock_susceptibility.discontinuities.local_planes import (
+    LocalPlanes,
+    coarse_normal_field,
+    global_outward,
+    local_planes,
+)
+from rock_susceptibility.discontinuities.planes import (
+    Plane,
+    absorb_border_points,
+    cluster_set_planes,
+    spacing_full,
+    spacing_nonpersistent,
+)
+from rock_susceptibility.discontinuities.sets import (
     SetDetection,
     SetSupport,
     assign_to_sets,

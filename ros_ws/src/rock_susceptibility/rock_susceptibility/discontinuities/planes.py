@@ -38,7 +38,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from ..orientation import normal_to_dip_dipdir
+from rock_susceptibility.orientation import normal_to_dip_dipdir
 
 CHUNK = 200_000
 
@@ -246,7 +246,7 @@ def split_nonplanar(
     out: list[Labels] = []
     while todo:
         idx, depth = todo.pop()
-        c, n, rms = _fit_plane(pts[idx])
+        _c, n, rms = _fit_plane(pts[idx])
         if rms <= max_rms or depth >= max_depth or len(idx) < 2 * min_cluster_points:
             out.append(idx)
             continue

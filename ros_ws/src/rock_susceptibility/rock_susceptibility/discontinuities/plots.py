@@ -15,18 +15,18 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from numpy.typing import NDArray
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore", PendingDeprecationWarning)  # mplstereonet overrides Axes.cla
-    import mplstereonet  # noqa: E402, F401  (registers the projections)
-from mplstereonet import stereonet_math as smath  # noqa: E402
+    import mplstereonet  # noqa: F401  (registers the projections)
+from mplstereonet import stereonet_math as smath
 
-from ..orientation import normal_to_dip_dipdir, trend_plunge_to_vector  # noqa: E402
-from .colours import NONE_COLOUR, set_colours  # noqa: E402
-from .pipeline import DiscontinuityResult  # noqa: E402
+from rock_susceptibility.discontinuities.colours import NONE_COLOUR, set_colours
+from rock_susceptibility.discontinuities.pipeline import DiscontinuityResult
+from rock_susceptibility.orientation import normal_to_dip_dipdir, trend_plunge_to_vector
 
 
 def _strike_dip(dip: NDArray[Any], dd: NDArray[Any]) -> tuple[NDArray[np.float64], NDArray[Any]]:

@@ -20,9 +20,8 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from rock_geometry.errors import ConfigError
-
-from ..orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
-from .kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere, find_peaks
+from rock_susceptibility.discontinuities.kde import BinnedPoles, axial_angle_deg, fibonacci_hemisphere, find_peaks
+from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 
 Vec = NDArray[np.float64]
 

@@ -96,7 +96,7 @@ class MapServerNode(RockNode):
                 f"{NODE_NAME}: parameter 'directory' is empty; set it to the output of "
                 "`rockar prepare susceptibility --out DIR` (ros2 run ... --ros-args -p directory:=DIR)"
             )
-        data, summary = load_layers(directory, list(layers), float(voxel))
+        data, _summary = load_layers(directory, list(layers), float(voxel))
         qos = to_qos(contract.QOS_LATCHED)
         self._pubs = {}
         stamp = self.get_clock().now().to_msg()

@@ -17,6 +17,7 @@ chained and simplified (Douglas–Peucker) like the Pro-SP contours.
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -123,11 +124,11 @@ def extract_baseline(
     segs, nrms = [], []
     for path in chain_edges(e[sel]):
         pts = v[path]
-        eidx = np.array([key[tuple(sorted((int(p), int(q))))] for p, q in zip(path[:-1], path[1:])])
+        eidx = np.array([key[tuple(sorted((int(p), int(q))))] for p, q in itertools.pairwise(path)])
         if np.linalg.norm(np.diff(pts, axis=0), axis=1).sum() < params.min_polyline_m:
             continue
         kept = douglas_peucker(pts, params.simplify_tol_m)
-        for i, j in zip(kept[:-1], kept[1:]):
+        for i, j in itertools.pairwise(kept):
             n = en[eidx[i:j]]
             # per side mean normal over the run (sides may swap along a chain: align to the first)
             ref = n[0]

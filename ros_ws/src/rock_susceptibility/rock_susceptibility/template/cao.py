@@ -27,6 +27,7 @@ pose ``cMo`` maps it into the camera, so ``T_slope_camera_init = inverse(cMo)``.
 
 from __future__ import annotations
 
+import itertools
 import re
 import warnings
 from pathlib import Path
@@ -407,7 +408,7 @@ def _closed_loops(
         key2 = {tuple(sorted(x)): s for x, s in zip(e.tolist(), sel.tolist())}
         for path in chain_edges(e):
             if len(path) >= 4 and path[0] == path[-1]:
-                segs_in = [key2[tuple(sorted((int(a), int(b))))] for a, b in zip(path[:-1], path[1:])]
+                segs_in = [key2[tuple(sorted((int(a), int(b))))] for a, b in itertools.pairwise(path)]
                 loop = [int(x) for x in path[:-1]]
                 # counter-clockwise seen from outside: right-hand normal along the outward face normal
                 n = _newell(upts[loop])

@@ -18,6 +18,7 @@ by Douglas–Peucker (``simplify_tol_m``), and each segment carries the plane no
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -137,7 +138,7 @@ def patch_contours(
     d_p = float(plane.normal @ plane.centroid)
     cent = vertices[faces].mean(axis=1)
     for path in chain_edges(edge_vs):
-        eidx = np.array([key[tuple(sorted((int(a), int(b))))] for a, b in zip(path[:-1], path[1:])])
+        eidx = np.array([key[tuple(sorted((int(a), int(b))))] for a, b in itertools.pairwise(path)])
         closed = path[0] == path[-1]
         flags = _majority(sharp_raw[eidx], params.majority_window, closed) & valid[eidx]
         # runs of kept edges
@@ -154,8 +155,8 @@ def patch_contours(
                 i += 1
         if closed and len(runs) > 1 and runs[0][0] == 0 and runs[-1][1] == len(flags) - 1:
             # merge the run across the loop's start
-            a0, a1 = runs.pop()
-            b0, b1 = runs.pop(0)
+            a0, _a1 = runs.pop()
+            _b0, b1 = runs.pop(0)
             runs.insert(0, (a0, b1 + len(flags)))
         for a, b in runs:
             e_run = np.array([eidx[k % len(eidx)] for k in range(a, b + 1)])
@@ -216,7 +217,7 @@ def extract_prosp(
         for pts, no in zip(polys, outs):
             keep = douglas_peucker(pts, params.simplify_tol_m)
             cum = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
-            for a, b in zip(keep[:-1], keep[1:]):
+            for a, b in itertools.pairwise(keep):
                 seg_len = cum[b] - cum[a]
                 if seg_len <= 1e-9:
                     continue

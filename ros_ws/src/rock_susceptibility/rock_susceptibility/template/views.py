@@ -121,7 +121,7 @@ class MeshView:
                 )
             except ImportError:
                 self._site_renderer = None
-            except Exception as exc:  # noqa: BLE001 - a renderer failure falls back to our own shading
+            except Exception as exc:
                 warnings.warn(f"SiteRenderer unavailable ({exc}); using flat ray-cast shading", stacklevel=2)
                 self._site_renderer = None
 
@@ -205,7 +205,7 @@ class MeshView:
                     np.asarray(r.face_id, dtype=np.int32),
                     f"SiteRenderer ({self.colour_source})",
                 )
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 warnings.warn(f"SiteRenderer.render failed ({exc}); using flat ray-cast shading", stacklevel=2)
                 self._site_renderer = None
         depth, fid, bary = self.raycast(K, width, height, T_slope_camera)

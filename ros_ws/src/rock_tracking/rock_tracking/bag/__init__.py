@@ -20,13 +20,13 @@ and the problem.
 
 from __future__ import annotations
 
-from .errors import BagError
-from .frames import read_camera_frames, stamp_ns
-from .mcapscan import scan_file
-from .msgdef import message_definition, qos_from_yaml, qos_to_yaml
-from .reader import BagMessage, BagReader, TopicInfo, decode, message_class, open_bag
-from .repair import RepairReport, repair_bag
-from .writer import BagWriter, topic_key
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.frames import read_camera_frames, stamp_ns
+from rock_tracking.bag.mcapscan import scan_file
+from rock_tracking.bag.msgdef import message_definition, qos_from_yaml, qos_to_yaml
+from rock_tracking.bag.reader import BagMessage, BagReader, TopicInfo, decode, message_class, open_bag
+from rock_tracking.bag.repair import RepairReport, repair_bag
+from rock_tracking.bag.writer import BagWriter, topic_key
 
 __all__ = [
     "BagError",

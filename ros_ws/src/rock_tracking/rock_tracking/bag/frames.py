@@ -11,10 +11,9 @@ import numpy as np
 
 from rock_msgs_py import image as image_conv
 from rock_msgs_py.contract import TOPIC_CAMERA_INFO, TOPIC_IMAGE, TOPIC_IMAGE_COMPRESSED
-
-from .errors import BagError
-from .reader import BagReader, decode, open_bag
-from .writer import topic_key
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.reader import BagReader, decode, open_bag
+from rock_tracking.bag.writer import topic_key
 
 #: frames held back while waiting for their camera_info
 MAX_PENDING = 8

@@ -33,7 +33,7 @@ from mcap.records import Channel, Chunk, ChunkIndex, Header, Message, MessageInd
 from mcap.stream_reader import breakup_chunk
 from mcap.summary import Summary
 
-from .errors import BagError
+from rock_tracking.bag.errors import BagError
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 #: bytes of a chunk record's fixed fields before its compression string: start, end, size (u64), crc (u32)

@@ -15,6 +15,7 @@ QoS profiles are written as the YAML list rosbag2 (metadata version 9) puts in
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -27,8 +28,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosidl_adapter.parser import parse_message_string
 
 from rock_msgs_py.contract import QosSpec
-
-from .errors import BagError
+from rock_tracking.bag.errors import BagError
 
 SEPARATOR = "=" * 80
 
@@ -54,10 +54,8 @@ def normalize_msgtype(msgtype: str) -> str:
 
 def _share_dirs(pkg: str) -> list[Path]:
     dirs: list[Path] = []
-    try:
+    with contextlib.suppress(PackageNotFoundError, LookupError, ValueError):
         dirs.append(Path(get_package_share_directory(pkg)))
-    except (PackageNotFoundError, LookupError, ValueError):
-        pass
     for prefix in [*os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep), sys.prefix]:
         if prefix:
             d = Path(prefix) / "share" / pkg
@@ -91,7 +89,7 @@ def _typestore_msgdef(msgtype: str) -> str | None:
         store = get_typestore(Stores.ROS2_JAZZY)
         text, _ = store.generate_msgdef(normalize_msgtype(msgtype), ros_version=2)
         return text
-    except Exception:  # noqa: BLE001 - any failure means "not known there"
+    except Exception:
         return None
 
 
@@ -145,7 +143,7 @@ def type_hash(msgtype: str) -> str:
                 return ""
     try:
         return str(get_typestore(Stores.ROS2_JAZZY).hash_rihs01(full))
-    except Exception:  # noqa: BLE001
+    except Exception:
         return ""
 
 

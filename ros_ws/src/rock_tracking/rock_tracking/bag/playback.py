@@ -22,10 +22,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from rock_geometry.threads import set_native_name
-
-from .errors import BagError
-from .reader import BagMessage, BagReader
-from .writer import topic_key
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.reader import BagMessage, BagReader
+from rock_tracking.bag.writer import topic_key
 
 _FAILED = object()
 SPIN_WINDOW_S = 0.0015
@@ -202,7 +201,7 @@ class Prefetcher:
                 done += 1
                 if not self._put(None):
                     return
-        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+        except BaseException as exc:
             self.error = exc
             self._put(_FAILED)
             return

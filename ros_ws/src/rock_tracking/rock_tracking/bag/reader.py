@@ -35,11 +35,10 @@ from mcap.records import Channel, Schema
 from rclpy.serialization import deserialize_message
 
 from rock_msgs_py.contract import QosSpec
-
-from .errors import BagError
-from .mcapscan import MCAP_MAGIC, FileInfo, ScanResult, scan_file, split_index
-from .msgdef import qos_from_yaml, split_msgtype
-from .writer import topic_key
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.mcapscan import MCAP_MAGIC, FileInfo, ScanResult, scan_file, split_index
+from rock_tracking.bag.msgdef import qos_from_yaml, split_msgtype
+from rock_tracking.bag.writer import topic_key
 
 KNOWN_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl")
 
@@ -383,7 +382,7 @@ def decode(message: BagMessage) -> Any:
     cls = message_class(message.msgtype)
     try:
         return deserialize_message(message.data, cls)
-    except Exception as exc:  # noqa: BLE001 - rclpy raises plain exceptions on bad CDR
+    except Exception as exc:
         raise BagError(
             f"topic {message.topic} at {message.log_time_ns} ns: cannot deserialize {len(message.data)} bytes "
             f"as {message.msgtype} ({exc})"

@@ -17,8 +17,7 @@ from typing import Any
 
 from rock_geometry.threads import set_native_name
 from rock_msgs_py.contract import QosSpec
-
-from .writer import BagWriter, topic_key
+from rock_tracking.bag.writer import BagWriter, topic_key
 
 _STOP = object()
 
@@ -140,7 +139,7 @@ class ThreadedRecorder:
                             self.stats.written += 1
                             self.stats.bytes_written += len(data)
                             self.stats.queued_bytes -= len(data)
-                except Exception as exc:  # noqa: BLE001 - keep recording the other topics; count and report
+                except Exception as exc:
                     with self._lock:
                         self.stats.errors += 1
                         self.stats.last_error = f"{type(exc).__name__}: {exc}"

@@ -19,10 +19,10 @@ import yaml
 from mcap.writer import CompressionType, Writer
 from tqdm import tqdm
 
-from .errors import BagError
-from .mcapscan import LostRegion, ScanResult, scan_file, split_index
-from .reader import bag_files, inspect_file
-from .writer import LIBRARY, build_metadata
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.mcapscan import LostRegion, ScanResult, scan_file, split_index
+from rock_tracking.bag.reader import bag_files, inspect_file
+from rock_tracking.bag.writer import LIBRARY, build_metadata
 
 __all__ = ["FileRepair", "RepairReport", "ScanResult", "repair_bag", "rewrite_file", "scan_file"]
 

@@ -22,6 +22,7 @@ messages to a writer thread through a queue).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -33,9 +34,8 @@ import yaml
 from mcap.writer import CompressionType, Writer
 
 from rock_msgs_py.contract import QosSpec
-
-from .errors import BagError
-from .msgdef import message_definition, normalize_msgtype, qos_to_yaml, type_hash
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.msgdef import message_definition, normalize_msgtype, qos_to_yaml, type_hash
 
 #: rosbag2 metadata.yaml version written (Jazzy).
 METADATA_VERSION = 9
@@ -149,10 +149,8 @@ class BagWriter:
         """Bytes on disk in finished files plus the open one (approximate while a chunk is open)."""
         total = 0
         for path in self.files[:-1]:
-            try:
+            with contextlib.suppress(OSError):
                 total += path.stat().st_size
-            except OSError:
-                pass
         return total + self._current_size()
 
     def add_topic(self, name: str, msgtype: str, qos: QosSpec | None = None) -> None:

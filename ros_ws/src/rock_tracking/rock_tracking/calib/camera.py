@@ -314,8 +314,8 @@ class ViewCollector:
             out.append(f"{self.min_views - len(self.views)} more views")
         if self.cells_covered < self.min_cells:
             empty = [
-                f"{'left centre right far-right'.split()[c] if GRID[0] == 4 else c}-"
-                f"{'top middle bottom'.split()[r] if GRID[1] == 3 else r}"
+                f"{['left', 'centre', 'right', 'far-right'][c] if GRID[0] == 4 else c}-"
+                f"{['top', 'middle', 'bottom'][r] if GRID[1] == 3 else r}"
                 for r in range(GRID[1])
                 for c in range(GRID[0])
                 if self.cells[r, c] == 0

@@ -21,6 +21,7 @@ Each quantity is *observed* when its 1-sigma is below a bound (the motion excite
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -150,7 +151,7 @@ def _segments(stamps: F64, gap_factor: float = 2.5) -> list[tuple[int, int]]:
     med = float(np.median(dt))
     cuts = np.flatnonzero(dt > gap_factor * med) + 1
     bounds = [0, *cuts.tolist(), len(stamps)]
-    return [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b - a >= 2]
+    return [(a, b) for a, b in itertools.pairwise(bounds) if b - a >= 2]
 
 
 def _prepared_inputs(

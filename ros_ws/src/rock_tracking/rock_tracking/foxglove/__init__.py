@@ -5,7 +5,7 @@
 - :mod:`.access`: loopback by default, a token relay when the graph's remote switch is on.
 """
 
-from .access import Binding, TokenRelay, load_token, plan_binding
-from .bridge import SUBPROTOCOL, FoxgloveBridge
+from rock_tracking.foxglove.access import Binding, TokenRelay, load_token, plan_binding
+from rock_tracking.foxglove.bridge import SUBPROTOCOL, FoxgloveBridge
 
 __all__ = ["SUBPROTOCOL", "Binding", "FoxgloveBridge", "TokenRelay", "load_token", "plan_binding"]

@@ -35,8 +35,7 @@ from websockets.typing import Subprotocol
 
 from rock_geometry.errors import ConfigError
 from rock_msgs_py.rosenv import remote_requested
-
-from .bridge import SUBPROTOCOL
+from rock_tracking.foxglove.bridge import SUBPROTOCOL
 
 LOOPBACK = "127.0.0.1"
 TOKEN_ENV = "ROCKAR_FOXGLOVE_TOKEN"

@@ -5,7 +5,7 @@
 - :mod:`.synthetic`: the site renderer and synthetic IMU along a scenario, paced in real time.
 """
 
-from .camera import (
+from rock_tracking.ingest.camera import (
     CameraFrame,
     CameraSource,
     CameraUnavailable,
@@ -14,7 +14,7 @@ from .camera import (
     V4l2CameraSource,
     VideoFileSource,
 )
-from .iio import IioError, IioImuSource, ImuSample
+from rock_tracking.ingest.iio import IioError, IioImuSource, ImuSample
 
 __all__ = [
     "CameraFrame",

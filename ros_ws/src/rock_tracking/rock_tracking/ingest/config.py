@@ -14,10 +14,9 @@ from typing import Any
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError
-
-from .camera import ImageFolderSource, V4l2CameraSource, VideoFileSource
-from .camera_info_url import resolve_camera_info_url
-from .iio import DEFAULT_IIO_ROOT, IioImuSource
+from rock_tracking.ingest.camera import ImageFolderSource, V4l2CameraSource, VideoFileSource
+from rock_tracking.ingest.camera_info_url import resolve_camera_info_url
+from rock_tracking.ingest.iio import DEFAULT_IIO_ROOT, IioImuSource
 
 __all__ = [
     "CAMERA_SOURCES",
@@ -117,8 +116,7 @@ def build_sources(cfg: IngestConfig, base_ns: int) -> Sources:
     clock: Any = None
     if "synthetic" in (cfg.camera_source, cfg.imu_source):
         from rock_sim.session import SessionConfig, SyntheticSession
-
-        from .synthetic import SessionClock
+        from rock_tracking.ingest.synthetic import SessionClock
 
         if not cfg.synthetic_site_dir:
             raise ConfigError("synthetic sources need synthetic.site_dir (a directory from `rockar sim site`)")
@@ -147,7 +145,7 @@ def build_sources(cfg: IngestConfig, base_ns: int) -> Sources:
     elif cfg.camera_source == "folder":
         camera = ImageFolderSource(cfg.camera_path, fps=cfg.camera_fps or 30.0, loop=cfg.camera_loop)
     elif cfg.camera_source == "synthetic":
-        from .synthetic import SyntheticCameraSource
+        from rock_tracking.ingest.synthetic import SyntheticCameraSource
 
         camera = SyntheticCameraSource(session, clock)
 
@@ -180,7 +178,7 @@ def build_sources(cfg: IngestConfig, base_ns: int) -> Sources:
             rate_hz=cfg.imu_rate_hz,
         )
     elif cfg.imu_source == "synthetic":
-        from .synthetic import SyntheticImuSource
+        from rock_tracking.ingest.synthetic import SyntheticImuSource
 
         imu = SyntheticImuSource(session, clock)
     return Sources(camera, imu, calib, calib_src, session, clock)

@@ -23,6 +23,7 @@ rediscovers the devices on the next call after ``retry_interval_s``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable
@@ -134,10 +135,8 @@ class IioChannelSet:
 
     def close(self) -> None:
         for fd in self._fds:
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
         self._fds = []
 
 

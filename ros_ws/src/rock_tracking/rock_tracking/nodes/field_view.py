@@ -31,6 +31,7 @@ never a parameter, never published.  Parameters: :data:`SCHEMA` (``docs/PARAMETE
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import math
 import os
@@ -225,10 +226,8 @@ class FieldViewNode(RockNode):
         if token is not None:
             write_private(self.state_dir / "view_token", token + "\n")
         else:
-            try:
+            with contextlib.suppress(FileNotFoundError):
                 (self.state_dir / "view_token").unlink()
-            except FileNotFoundError:
-                pass
         info = {"url": url, "remote": remote, "pid": os.getpid(), "token_file": str(self.state_dir / "view_token")}
         write_private(self.state_dir / "view.json", json.dumps(info) + "\n")
         how = (
@@ -411,9 +410,7 @@ class FieldViewNode(RockNode):
             text = f"{name}: {st.message}"
             if st.level >= DiagnosticStatus.WARN and st.message and st.message != "ok":
                 seen = self._node_errors.get(name)
-                if seen is None or seen[1] != text:
-                    self._node_errors[name] = (now, text)
-                elif st.level >= DiagnosticStatus.ERROR:
+                if seen is None or seen[1] != text or st.level >= DiagnosticStatus.ERROR:
                     self._node_errors[name] = (now, text)
             else:
                 self._node_errors.pop(name, None)
@@ -481,14 +478,10 @@ class FieldViewNode(RockNode):
         bag = Path(str(r.get("bag", "") or r.get("output", ""))).name
         text = ("recording " + bag) if recording else ("not recording" + (f" (last bag {bag})" if bag else ""))
         parts = [text]
-        try:
+        with contextlib.suppress(KeyError, ValueError):
             parts.append(f"{int(r['bag_size_bytes']) / 1e6:.1f} MB")
-        except (KeyError, ValueError):
-            pass
-        try:
+        with contextlib.suppress(KeyError, ValueError):
             parts.append(f"{int(r['free_disk_bytes']) / 1e9:.1f} GB free")
-        except (KeyError, ValueError):
-            pass
         return {"recording": recording, "text": ", ".join(parts)}
 
     def guide_hint(self) -> str:

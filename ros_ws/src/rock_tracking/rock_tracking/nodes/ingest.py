@@ -232,7 +232,7 @@ class CameraImuIngest(RockNode):
             set_native_name()
             try:
                 loop()
-            except Exception as exc:  # noqa: BLE001 - a publish that races SIGINT is a normal stop
+            except Exception as exc:
                 if not self.shutting_down():
                     self.problem(
                         f"{name}_thread_failed", f"{name} thread stopped: {exc!r}", level=DiagnosticStatus.ERROR

@@ -672,9 +672,8 @@ class OverlayRendererNode(RockNode):
                 and st.source == C.POSE_SOURCE_VIO
                 and T is not None
                 and self._T_init is not None
-            ):
-                if np.all(np.isfinite(T)):
-                    draw_hint(out, guide_hint(T, self._T_init))
+            ) and np.all(np.isfinite(T)):
+                draw_hint(out, guide_hint(T, self._T_init))
         anchors = [*self._notes, *self._queries]
         if cam is not None and anchors and T is not None and not pose_problem(T, st, self.config.max_position_std_m):
             draw_anchors(out, cam, T, anchors)

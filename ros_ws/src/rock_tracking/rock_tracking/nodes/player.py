@@ -274,7 +274,7 @@ class BagPlayer(RockNode):
             try:
                 pubs = [p for p in dec if p is not None]
                 extra.extend(zip(pubs, _decode_compressed(m.data, rgb=dec[0] is not None, mono=dec[1] is not None)))
-            except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the replay
+            except Exception as exc:
                 self.problem("decode_failed", f"cannot decode {m.topic} at {m.log_time_ns} ns: {exc}")
         return m, extra
 
@@ -314,7 +314,7 @@ class BagPlayer(RockNode):
                 for pub in self._reliable:
                     pub.wait_for_all_acked(Duration(seconds=2.0))
                 self._stop_event.wait(self.linger)
-        except Exception as exc:  # noqa: BLE001 - report and end the node
+        except Exception as exc:
             if self._stop_event.is_set() or self.shutting_down():
                 return  # a publish raced SIGINT / SIGTERM: a normal stop, not a failure
             self.get_logger().error(f"playback failed: {exc}")
@@ -372,7 +372,7 @@ class BagPlayer(RockNode):
                     for pub, data in extra:
                         pub.publish(data)
                     self._published += 1
-                if item is StopIteration or item is None and not opts.loop:
+                if item is StopIteration or (item is None and not opts.loop):
                     self._passes += 1
                     return
                 self._passes += 1

@@ -225,7 +225,7 @@ class BagRecorder(RockNode):
     def _absolute(self, topic: str) -> str:
         try:
             return self.resolve_topic_name(topic)
-        except Exception:  # noqa: BLE001 - older rclpy without resolve_topic_name
+        except Exception:
             return topic_key(topic)
 
     def _records(self, name: str) -> bool:
@@ -249,7 +249,7 @@ class BagRecorder(RockNode):
             msgtype = types[0]
             try:
                 cls = message_class(msgtype)
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 self._failed.add(name)
                 self.problem("unknown_type", f"cannot record {name}: {exc}")
                 continue

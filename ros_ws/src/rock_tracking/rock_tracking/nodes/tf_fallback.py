@@ -71,7 +71,7 @@ class ParameterFetch:
         self.pending = None
         try:
             values = [_param_value(v) for v in future.result().values]
-        except Exception:  # noqa: BLE001 - a failed call: ask again
+        except Exception:
             return
         if len(values) != len(self.names) or any(v is None for v in values):
             return  # not (yet) declared there: ask again
@@ -145,7 +145,7 @@ class TfRecordingFallback:
             return
         try:
             msg = deserialize_message(data, PoseWithCovarianceStamped)
-        except Exception as exc:  # noqa: BLE001 - bad CDR: the pose itself is still recorded
+        except Exception as exc:
             self.node.problem("tf_fallback_bad_pose", f"cannot read a camera pose for /tf: {exc}")
             return
         p, q = msg.pose.pose.position, msg.pose.pose.orientation

@@ -165,7 +165,7 @@ class TfPublisher(RockNode):
         except (ConfigError, IndexError, AttributeError, TypeError) as exc:
             self.problem("bad_calibration", f"{self.calibration_node}: T_camera_imu unusable ({exc}); asking again")
             return
-        except Exception as exc:  # noqa: BLE001 - a failed service call: ask again
+        except Exception as exc:
             self.problem("calibration_call", f"{self.calibration_node}/get_parameters failed: {exc}")
             return
         self.set_status("camera_imu", f"from {self.calibration_node}")

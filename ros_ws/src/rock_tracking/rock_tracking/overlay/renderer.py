@@ -303,7 +303,7 @@ class OverlayRenderer:
 
     def _cut_pieces(self, layer: Layer) -> None:
         S = layer.segments
-        assert S is not None  # noqa: S101 - internal invariant, set by _lines_layer
+        assert S is not None
         step = self.config.edge_step_m
         length = np.linalg.norm(S[:, 1] - S[:, 0], axis=1)
         n = np.maximum(np.ceil(length / step).astype(np.int64), 1)
@@ -361,7 +361,7 @@ class OverlayRenderer:
         self, layer: Layer, T_cs: F64, zbuf: F32, ibuf: NDArray[np.int32], occ: F32 | None
     ) -> tuple[int, int]:
         cfg = self.config
-        assert layer.index is not None  # noqa: S101 - point layers always have an index
+        assert layer.index is not None
         vis = visible_chunks(layer.index, T_cs, self._bounds, cfg.near_m, cfg.far_m)
         n_in = splat(
             layer.index,
@@ -502,14 +502,14 @@ class OverlayRenderer:
         zbuf = np.full(self._zbuf.shape, np.inf, np.float32)
         ibuf = np.full(self._ibuf.shape, -1, np.int32)
         self._splat_into(layer, invert(T), zbuf, ibuf, occ)
-        assert layer.index is not None  # noqa: S101
+        assert layer.index is not None
         out = np.where(ibuf >= 0, layer.index.order[np.maximum(ibuf, 0)], -1)
         return zbuf, out
 
     def project_layer(self, name: str, T_slope_camera: ArrayLike) -> F64:
         """Sub-pixel image positions ``(N, 2)`` [px] of a point layer's points (original order; NaN behind)."""
         layer = self._layer(name)
-        assert layer.index is not None  # noqa: S101
+        assert layer.index is not None
         uv = self.camera.project_world(layer.index.points, invert(np.asarray(T_slope_camera, dtype=np.float64)))
         out: F64 = np.empty_like(uv, dtype=np.float64)
         out[layer.index.order] = uv
@@ -597,7 +597,7 @@ class OverlayRenderer:
         cfg = self.config
         if layer.piece_step_m != cfg.edge_step_m:
             self._cut_pieces(layer)
-        assert layer.pieces is not None  # noqa: S101
+        assert layer.pieces is not None
         A, B, M = layer.pieces
         R, t = T_cs[:3, :3], T_cs[:3, 3]
         Ac, Bc, Mc = A @ R.T + t, B @ R.T + t, M @ R.T + t

@@ -153,17 +153,17 @@ def _visible_chunks(lo, hi, R, t, bounds, near, far, out, zmin):  # type: ignore
             Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
             Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
             zc = min(zc, Z)
-            if Z < near:
+            if near > Z:
                 o_near += 1
-            if Z > far:
+            if far < Z:
                 o_far += 1
-            if X < xmin * Z:
+            if xmin * Z > X:
                 o_l += 1
-            if X > xmax * Z:
+            if xmax * Z < X:
                 o_r += 1
-            if Y < ymin * Z:
+            if ymin * Z > Y:
                 o_t += 1
-            if Y > ymax * Z:
+            if ymax * Z < Y:
                 o_b += 1
         if o_near == 8 or o_far == 8 or o_l == 8 or o_r == 8 or o_t == 8 or o_b == 8:
             continue
@@ -202,7 +202,7 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         for i in range(start[c], start[c] + n_c):
             px, py, pz = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
             Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
-            if not (Z > near and Z < far):
+            if not (near < Z and far > Z):
                 continue
             X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
             Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
@@ -243,7 +243,7 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             for vv in range(v0, v1 + 1):
                 dv2 = (vv - v) * (vv - v)
                 for uu in range(u0, u1 + 1):
-                    if use_occ and Z > occ[vv, uu] * (1.0 + occ_rel) + occ_abs:
+                    if use_occ and occ[vv, uu] * (1.0 + occ_rel) + occ_abs < Z:
                         continue
                     zf = np.float32(Z + ((uu - u) * (uu - u) + dv2) * k)
                     if zf < zbuf[vv, uu]:

@@ -102,7 +102,7 @@ def status_text(status: PoseStatus) -> str:
 
 def draw_status_line(img: U8, status: PoseStatus) -> None:
     """A dark bar along the bottom with the pose source (coloured tag), inlier ratio and time since lock."""
-    H, W = img.shape[:2]
+    H, _W = img.shape[:2]
     s = max(H / 480.0, 0.5)
     h = int(round(20 * s))
     y0 = H - h

@@ -121,7 +121,7 @@ class StageFit:
 @numba.njit(cache=True, nogil=True, inline="always")
 def _project1(X, Y, Z, cam, min_depth):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     """Distorted pixel (u, v) of a camera-frame point; NaN when Z <= min_depth (as PinholeCamera.project)."""
-    if not Z > min_depth:
+    if not min_depth < Z:
         return np.nan, np.nan
     x = X / Z
     y = Y / Z

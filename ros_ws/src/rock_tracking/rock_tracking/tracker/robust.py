@@ -270,7 +270,7 @@ def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     ok = True
     for it in range(1, max_iterations + 1):  # noqa: B007 - the count is returned
         _line_residuals_into(T[:3, :3], T[:3, 3], P, Q, x, cam, r, J)
-        w, sigma = _tukey_nb(r, sigma_min)
+        w, _sigma = _tukey_nb(r, sigma_min)
         nnz = 0
         H[:, :] = 0.0
         g[:] = 0.0

@@ -301,7 +301,7 @@ class SiteQuery:
         self, uv: F64, X: F64, t: float, dist: F64, idx: NDArray[np.int64], sus: dict[str, tuple[Any, Any]]
     ) -> QueryResult:
         ok = np.isfinite(dist)
-        susceptibility: dict[str, float | None] = {m: None for m in MECHANISMS}
+        susceptibility: dict[str, float | None] = dict.fromkeys(MECHANISMS)
         for mech, (dm, im) in sus.items():
             if np.isfinite(dm):
                 susceptibility[mech] = float(self.layers[mech][1][int(im)])
