@@ -107,7 +107,6 @@ def encoding_info(encoding: str) -> tuple[np.dtype[Any], int]:
     )
 
 
-
 def byte_view(data: Any, what: str = "image") -> NDArray[np.uint8]:
     """A flat uint8 view of message data (array.array, bytes, bytearray, memoryview, ndarray or list).
 

@@ -101,9 +101,9 @@ def test_round_trip_preserves_geometry_and_winding(tmp_path):
     np.testing.assert_allclose(n, [0, -1, 0], atol=1e-12)  # counter-clockwise seen from outside (-y)
     u = import_cao(path)
     assert _seg_set(u.segments) == _seg_set(t.segments)
-    by_seg = dict(zip(
-            (tuple(sorted((tuple(np.round(s[0], 6)), tuple(np.round(s[1], 6))))) for s in u.segments), u.plane_ids
-        ))
+    by_seg = dict(
+        zip((tuple(sorted((tuple(np.round(s[0], 6)), tuple(np.round(s[1], 6))))) for s in u.segments), u.plane_ids)
+    )
     for s, pid in zip(t.segments, t.plane_ids):
         assert by_seg[tuple(sorted((tuple(np.round(s[0], 6)), tuple(np.round(s[1], 6)))))] == pid
     # a second export of the import writes the same geometry

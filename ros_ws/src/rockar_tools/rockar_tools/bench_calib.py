@@ -82,6 +82,7 @@ def _camera(seeds: list[int]) -> dict[str, Any]:
 
 def _camera_imu(seeds: list[int]) -> dict[str, Any]:
     from rock_sim.imu import ImuModel, synthesize_imu
+
     N = nominal_T_camera_imu()
     rot, dt, lev, bg = [], [], [], []
     for seed in seeds:

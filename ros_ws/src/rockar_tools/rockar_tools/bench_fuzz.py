@@ -66,6 +66,7 @@ PERIOD = 33_333_333  # [ns]
 def small_camera(width: int = 160, height: int = 120) -> PinholeCamera:
     """A distortion-free pinhole camera, intrinsics in pixels (fx = fy = 0.95 * width)."""
     from rock_geometry.camera import PinholeCamera
+
     f = 0.95 * width  # ~55° horizontal field of view
     K = np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
     return PinholeCamera(width, height, K)

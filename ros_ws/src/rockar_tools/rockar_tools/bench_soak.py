@@ -291,6 +291,7 @@ def soak_graph(bag: Path, prepared: Path, session_bag: Path, domain: int, backof
 
 def _chunk_interval_s() -> float:
     from rockar_tools.demo import REPO
+
     cfg = yaml.safe_load((REPO / "ros_ws/src/rock_tracking/config/bag_recorder.yaml").read_text())
     return float(cfg["bag_recorder"]["ros__parameters"]["chunk_interval_s"])
 

@@ -107,6 +107,7 @@ def _session(
 ) -> SyntheticSession:
     """A look-away session starting at ``T_init`` (the template's predefined pose) at ``scale`` x 640x480."""
     from rock_sim.session import SyntheticSession
+
     D = np.asarray(getattr(site, "camera_D", np.zeros(5)), dtype=np.float64)
     w, h = (int(v) for v in site.camera_size)
     cam = PinholeCamera(w, h, np.asarray(site.camera_K, dtype=np.float64), D)

@@ -91,6 +91,7 @@ def load_bag_session(path: str | Path, max_frames: int | None = None, progress: 
         meta = json.loads(sj.read_text())
         if meta.get("format_version") != 1:
             from rock_geometry.errors import FormatVersionError
+
             raise FormatVersionError(f"{sj}: format_version {meta.get('format_version')!r} unknown (expected 1)")
     bag = open_bag(path)
     gt: dict[int, F64] = {}

@@ -115,6 +115,7 @@ def map_layers(args: argparse.Namespace, bag: BagReader) -> tuple[dict[str, tupl
         if not layers and args.site:
             from rock_sim.overlay_scene import site_layers
             from rock_sim.site_io import load_site
+
             site = load_site(args.site)
             for name, arr in site_layers(site).items():
                 layers[name] = (arr["xyz"], arr["values"])
@@ -122,6 +123,7 @@ def map_layers(args: argparse.Namespace, bag: BagReader) -> tuple[dict[str, tupl
             source = f"synthetic site {args.site} (stand-in susceptibility)"
     if args.template:
         from rock_geometry.template import load_template, template_line_list
+
         layers["template_edges"] = (
             np.asarray(template_line_list(load_template(args.template))).reshape(-1, 2, 3),
             None,
@@ -138,6 +140,7 @@ def map_layers(args: argparse.Namespace, bag: BagReader) -> tuple[dict[str, tupl
 def read_poses(bag: BagReader, which: str) -> tuple[dict[int, tuple[np.ndarray, float]], dict[int, np.ndarray], str]:
     """Tracked or ground-truth poses by stamp [ns] -> (T_slope_camera, position std [m]); GT by stamp; label."""
     from rock_msgs_py.pose_msgs import stamp_to_ns
+
     gt = {stamp_to_ns(m.header.stamp): pose_stamped_to_matrix(m) for m in _messages(bag, C.TOPIC_GT_POSE)}
     tracked: dict[int, tuple[np.ndarray, float]] = {}
     for m in _messages(bag, C.TOPIC_CAMERA_POSE):
@@ -181,6 +184,7 @@ def registration_error_px(
 
 def run(args: argparse.Namespace) -> int:
     from rock_geometry.camera import PinholeCamera
+
     try:
         bag = open_bag(args.bag)
         cfg = load_config(args.config).replace(layers=list(args.layers))

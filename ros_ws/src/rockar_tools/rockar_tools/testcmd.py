@@ -1,4 +1,4 @@
-"""``rockar test``: lint (ruff), import contracts (lint-imports), type checks (mypy), then the tests (pytest).
+"""``rockar test``: lint (ruff check, ruff format --check), import contracts (lint-imports), type checks (mypy), then the tests (pytest).
 
 This is the README's test command and what CI runs. Extra arguments go to
 pytest (``rockar test -- -k launcher``); ``--runslow`` includes tests marked slow.
@@ -88,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
     py = sys.executable
     if not args.no_lint:
         if _step("ruff", [py, "-m", "ruff", "check", "."]):
+            return 1
+        if _step("ruff format", [py, "-m", "ruff", "format", "--check", "."]):
             return 1
         if _step("import contracts", [str(Path(py).with_name("lint-imports")), "--no-cache"]):
             return 1

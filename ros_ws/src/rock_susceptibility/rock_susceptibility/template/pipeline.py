@@ -117,6 +117,7 @@ def load_config(config: str | Path | dict[str, Any] | None) -> dict[str, Any]:
     version = doc.get("format_version", 1)
     if version != 1:
         from rock_geometry.errors import FormatVersionError
+
         raise FormatVersionError(f"{src}: template config format_version {version!r} is not supported (expected 1)")
     unknown = set(doc) - set(DEFAULTS)
     if unknown:
