@@ -1,4 +1,4 @@
-"""``rockar test``: lint (ruff check, ruff format --check), import contracts (lint-imports), type checks (mypy), then the tests (pytest).
+"""``rockar test``: ruff (check, format), import contracts (lint-imports), mypy, then pytest.
 
 This is the README's test command and what CI runs. Extra arguments go to
 pytest (``rockar test -- -k launcher``); ``--runslow`` includes tests marked slow.
