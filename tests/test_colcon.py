@@ -19,11 +19,26 @@ def test_colcon_build_installs_every_package(tmp_path: Path) -> None:
         pytest.fail(f"colcon is missing from {sys.prefix}: it is pinned in requirements.lock")
     env = dict(os.environ, PATH=f"{Path(sys.prefix) / 'bin'}{os.pathsep}{os.environ.get('PATH', '')}")
     res = subprocess.run(
-        [str(colcon), "--log-base", str(tmp_path / "log"), "build", "--base-paths", str(REPO / "ros_ws" / "src"),
-         "--build-base", str(tmp_path / "build"), "--install-base", str(tmp_path / "install"),
-         "--packages-skip", "tf2_msgs"],  # the bootstrap builds the interface package (tests/test_tf2_msgs.py)
-        capture_output=True, text=True, env=env, timeout=300, check=False,
-    )  # fmt: skip
+        [
+            str(colcon),
+            "--log-base",
+            str(tmp_path / "log"),
+            "build",
+            "--base-paths",
+            str(REPO / "ros_ws" / "src"),
+            "--build-base",
+            str(tmp_path / "build"),
+            "--install-base",
+            str(tmp_path / "install"),
+            "--packages-skip",
+            "tf2_msgs",  # the bootstrap builds the interface package (tests/test_tf2_msgs.py)
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+        check=False,
+    )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert f"{len(PACKAGES)} packages finished" in res.stdout
     install = tmp_path / "install"

@@ -316,9 +316,11 @@ def test_graph_that_cannot_start_exits_non_zero_naming_each_node(tmp_path: Path,
     why; before issue 25 the launcher said nothing of it and exited 0."""
     graph = {
         "restart": {"policy": "on-failure", "max_restarts": 1, "backoff_s": 0.0},
-        "nodes": [{"name": "ghost", "module": "no_such_module_25"},
-                  {"name": "nonode", "module": "tests.support.sleeper", "args": [0, 4]}],
-    }  # fmt: skip
+        "nodes": [
+            {"name": "ghost", "module": "no_such_module_25"},
+            {"name": "nonode", "module": "tests.support.sleeper", "args": [0, 4]},
+        ],
+    }
     run = LaunchRun(write_graph(tmp_path, graph), ros_env)
     try:
         assert run.proc.wait(timeout=60) == 1
@@ -341,14 +343,22 @@ def _alive(pid: int) -> bool:
 
 def _sleeper_pids(run: LaunchRun, n: int) -> list[tuple[int, int]]:
     """(node pid, grandchild pid) of the ``n`` sleeper nodes, once all have reported them."""
-    found = [tuple(map(int, m.groups())) for ln in list(run.lines)
-             if (m := re.search(r"sleeper pid (\d+) grandchild pid (\d+)", ln))]  # fmt: skip
+    found = [
+        tuple(map(int, m.groups()))
+        for ln in list(run.lines)
+        if (m := re.search(r"sleeper pid (\d+) grandchild pid (\d+)", ln))
+    ]
     return found if len(found) >= n else []
 
 
-SLEEPERS = {"restart": {"policy": "never"}, "stop_timeout_s": 5,
-            "nodes": [{"name": "s1", "module": "tests.support.sleeper"},
-                      {"name": "s2", "module": "tests.support.sleeper", "nice": 3}]}  # fmt: skip
+SLEEPERS = {
+    "restart": {"policy": "never"},
+    "stop_timeout_s": 5,
+    "nodes": [
+        {"name": "s1", "module": "tests.support.sleeper"},
+        {"name": "s2", "module": "tests.support.sleeper", "nice": 3},
+    ],
+}
 
 
 def test_supervisor_killed_by_sigkill_leaves_no_node_running(tmp_path: Path, ros_env: dict) -> None:
@@ -370,8 +380,10 @@ def test_supervisor_killed_by_sigkill_leaves_no_node_running(tmp_path: Path, ros
 def test_stop_and_crash_kill_the_whole_process_group(tmp_path: Path, ros_env: dict) -> None:
     """What a node started (here a ``sleep``) goes with it: when the node crashes and leaves it behind, and when
     the graph is stopped."""
-    graph = {**SLEEPERS, "nodes": [*SLEEPERS["nodes"], {"name": "crash", "module": "tests.support.sleeper",
-                                                         "args": [0.5, 3]}]}  # fmt: skip
+    graph = {
+        **SLEEPERS,
+        "nodes": [*SLEEPERS["nodes"], {"name": "crash", "module": "tests.support.sleeper", "args": [0.5, 3]}],
+    }
     run = LaunchRun(write_graph(tmp_path, graph), ros_env)
     try:
         pids = wait_until(lambda: _sleeper_pids(run, 3), timeout=30)

@@ -147,8 +147,10 @@ def build_graph(
     cam.to_yaml(calib)
     fake_iio_tree(tmp / "iio")
     prepared = prepare_map_dir(tmp / "prepared")
-    node = lambda name, pkg, exe, **params: {"name": name, "package": pkg, "executable": exe,  # noqa: E731
-                                             "parameters": params}  # fmt: skip
+
+    def node(name: str, pkg: str, exe: str, **params: Any) -> dict[str, Any]:
+        return {"name": name, "package": pkg, "executable": exe, "parameters": params}
+
     rt = "rock_tracking"
     graph = {
         "graph": "kill_test",

@@ -30,10 +30,15 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability
 
 # PointField datatype -> numpy type (sensor_msgs/PointField constants)
 NUMPY_OF = {
-    PointField.INT8: np.int8, PointField.UINT8: np.uint8, PointField.INT16: np.int16, PointField.UINT16: np.uint16,
-    PointField.INT32: np.int32, PointField.UINT32: np.uint32, PointField.FLOAT32: np.float32,
+    PointField.INT8: np.int8,
+    PointField.UINT8: np.uint8,
+    PointField.INT16: np.int16,
+    PointField.UINT16: np.uint16,
+    PointField.INT32: np.int32,
+    PointField.UINT32: np.uint32,
+    PointField.FLOAT32: np.float32,
     PointField.FLOAT64: np.float64,
-}  # fmt: skip
+}
 
 TOPICS: dict[str, tuple[Any, QoSProfile]] = {
     "rock/camera_pose": (PoseWithCovarianceStamped, RELIABLE),
@@ -52,12 +57,14 @@ TOPICS: dict[str, tuple[Any, QoSProfile]] = {
 def decode_cloud(msg: PointCloud2) -> dict[str, Any]:
     """Every field by its offset (numpy strided view of ``data``), then a few statistics."""
     order = ">" if msg.is_bigendian else "<"
-    dt = np.dtype({
-        "names": [f.name for f in msg.fields],
-        "formats": [np.dtype(NUMPY_OF[f.datatype]).newbyteorder(order) for f in msg.fields],
-        "offsets": [f.offset for f in msg.fields],
-        "itemsize": msg.point_step,
-    })  # fmt: skip
+    dt = np.dtype(
+        {
+            "names": [f.name for f in msg.fields],
+            "formats": [np.dtype(NUMPY_OF[f.datatype]).newbyteorder(order) for f in msg.fields],
+            "offsets": [f.offset for f in msg.fields],
+            "itemsize": msg.point_step,
+        }
+    )
     raw = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.row_step)[:, : msg.width * msg.point_step]
     pts = np.ascontiguousarray(raw).view(dt).reshape(-1)
     xyz = np.stack([pts["x"], pts["y"], pts["z"]], axis=1).astype(np.float64)
@@ -85,16 +92,27 @@ def decode_image(msg: Image) -> dict[str, Any]:
     channels = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}[msg.encoding]
     rows = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)
     img = rows[:, : msg.width * channels].reshape(msg.height, msg.width, channels)
-    return {"width": msg.width, "height": msg.height, "encoding": msg.encoding, "step": msg.step,
-            "mean": float(img.mean()), "std": float(img.std()), "frame_id": msg.header.frame_id}  # fmt: skip
+    return {
+        "width": msg.width,
+        "height": msg.height,
+        "encoding": msg.encoding,
+        "step": msg.step,
+        "mean": float(img.mean()),
+        "std": float(img.std()),
+        "frame_id": msg.header.frame_id,
+    }
 
 
 def decode_pose(p: Any, frame_id: str, cov: Any) -> dict[str, Any]:
     q = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
     c = np.asarray(cov, np.float64).reshape(6, 6)
-    return {"frame_id": frame_id, "position": [p.position.x, p.position.y, p.position.z],
-            "quat_norm": float(np.linalg.norm(q)), "cov_finite": bool(np.isfinite(c).all()),
-            "cov_symmetric": bool(np.allclose(c, c.T))}  # fmt: skip
+    return {
+        "frame_id": frame_id,
+        "position": [p.position.x, p.position.y, p.position.z],
+        "quat_norm": float(np.linalg.norm(q)),
+        "cov_finite": bool(np.isfinite(c).all()),
+        "cov_symmetric": bool(np.allclose(c, c.T)),
+    }
 
 
 def summarise(topic: str, msg: Any) -> dict[str, Any]:
@@ -110,8 +128,12 @@ def summarise(topic: str, msg: Any) -> dict[str, Any]:
         return decode_cloud(msg)
     if isinstance(msg, Marker):
         pts = np.array([[p.x, p.y, p.z] for p in msg.points]).reshape(-1, 3)
-        return {"type": msg.type, "points": len(pts), "frame_id": msg.header.frame_id,
-                "finite": bool(np.isfinite(pts).all())}  # fmt: skip
+        return {
+            "type": msg.type,
+            "points": len(pts),
+            "frame_id": msg.header.frame_id,
+            "finite": bool(np.isfinite(pts).all()),
+        }
     if isinstance(msg, Image):
         return decode_image(msg)
     if isinstance(msg, CompressedImage):

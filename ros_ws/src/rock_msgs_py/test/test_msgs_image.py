@@ -158,8 +158,14 @@ def test_empty_image() -> None:
 
 def test_compressed_png_lossless_round_trips() -> None:
     rng = np.random.default_rng(23)
-    for enc, dtype, ch in [("rgb8", np.uint8, 3), ("bgr8", np.uint8, 3), ("mono8", np.uint8, 1),
-                           ("mono16", np.uint16, 1), ("rgba8", np.uint8, 4), ("bgra8", np.uint8, 4)]:  # fmt: skip
+    for enc, dtype, ch in [
+        ("rgb8", np.uint8, 3),
+        ("bgr8", np.uint8, 3),
+        ("mono8", np.uint8, 1),
+        ("mono16", np.uint16, 1),
+        ("rgba8", np.uint8, 4),
+        ("bgra8", np.uint8, 4),
+    ]:
         a = _img(rng, 12, 17, dtype, ch)
         msg = array_to_compressed(a, fmt="png", encoding=enc, stamp=7, frame_id="cam")
         assert msg.format.startswith(f"{enc}; png compressed")
@@ -244,15 +250,23 @@ def test_cdr_images_match_rclpy_serialization_both_ways(shape, encoding, dtype, 
     # equal up to the alignment padding, which rclpy leaves uninitialised
     back = deserialize_message(ours, Image)
     assert (back.height, back.width, back.encoding, back.step, back.header.frame_id) == (
-        shape[0], shape[1], encoding, (shape[1] * a.itemsize * (shape[2] if len(shape) == 3 else 1)), frame_id
-    )  # fmt: skip
+        shape[0],
+        shape[1],
+        encoding,
+        (shape[1] * a.itemsize * (shape[2] if len(shape) == 3 else 1)),
+        frame_id,
+    )
     assert (back.header.stamp.sec, back.header.stamp.nanosec) == divmod(stamp, 10**9)
     np.testing.assert_array_equal(image_to_array(back), a)
     assert len(ours) == len(ref)
     view = cdr_to_image(ref)
     assert (view.height, view.width, view.encoding, view.step, view.is_bigendian) == (
-        back.height, back.width, back.encoding, back.step, back.is_bigendian
-    )  # fmt: skip
+        back.height,
+        back.width,
+        back.encoding,
+        back.step,
+        back.is_bigendian,
+    )
     assert view.header.frame_id == frame_id
     assert (view.header.stamp.sec, view.header.stamp.nanosec) == divmod(stamp, 10**9)
     np.testing.assert_array_equal(image_to_array(view), a)

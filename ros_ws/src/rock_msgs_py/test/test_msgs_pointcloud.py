@@ -321,8 +321,14 @@ def test_random_layouts_against_reference(layout: tuple, seed: int) -> None:
                 vals = rng.normal(size=f.count).astype(np.float32 if f.datatype == 7 else np.float64)
                 p[f.name] = tuple(float(v) for v in vals)
             else:
-                lo, hi = {1: (-128, 127), 2: (0, 255), 3: (-(2**15), 2**15 - 1), 4: (0, 2**16 - 1),
-                          5: (-(2**31), 2**31 - 1), 6: (0, 2**32 - 1)}[f.datatype]  # fmt: skip
+                lo, hi = {
+                    1: (-128, 127),
+                    2: (0, 255),
+                    3: (-(2**15), 2**15 - 1),
+                    4: (0, 2**16 - 1),
+                    5: (-(2**31), 2**31 - 1),
+                    6: (0, 2**32 - 1),
+                }[f.datatype]
                 p[f.name] = tuple(int(v) for v in rng.integers(lo, hi, size=f.count, endpoint=True))
         pts.append(p)
     msg = slow_pack(pts, fields, point_step, width, height, big, pad)

@@ -17,16 +17,21 @@ def _tree(tmp_path: Path) -> tuple[Path, Path]:
     shm.mkdir()
     files = [
         SEG_A,  # no lock file, nobody maps it: orphan
-        SEG_B, f"{SEG_B}_el",  # locked segment: fastdds shm clean decides
+        # locked segment: fastdds shm clean decides
+        SEG_B,
+        f"{SEG_B}_el",
         SEG_C,  # no lock file but mapped by pid 10: in use
         "fastrtps_port7411",  # no lock file: orphan ...
         "sem.fastrtps_port7411_mutex",  # ... and so its mutex
-        "fastrtps_port7413", "fastrtps_port7413_el", "sem.fastrtps_port7413_mutex",  # a live port
+        # a live port
+        "fastrtps_port7413",
+        "fastrtps_port7413_el",
+        "sem.fastrtps_port7413_mutex",
         "sem.fastrtps_port7415_mutex",  # mutex of a port long gone, but held open by pid 11
         "sem.fastrtps_port7417_mutex",  # mutex of a port long gone: orphan
         "fastrtps_port7419",  # no lock file, but younger than min_age_s
         "unrelated_file",
-    ]  # fmt: skip
+    ]
     for name in files:
         (shm / name).write_bytes(b"")
         if name != "fastrtps_port7419":

@@ -202,8 +202,9 @@ def integrate_gyro(t: ArrayLike, gyro: ArrayLike, R0: ArrayLike) -> F64:
     return R
 
 
-def sim_calibration(model: ImuModel | None = None, camera_time_offset_s: float = DEFAULT_CAMERA_TIME_OFFSET_S
-                    ) -> CameraImuCalibration:  # fmt: skip
+def sim_calibration(
+    model: ImuModel | None = None, camera_time_offset_s: float = DEFAULT_CAMERA_TIME_OFFSET_S
+) -> CameraImuCalibration:
     """The simulated tablet's camera–IMU calibration (what its VIO must be given *explicitly*).
 
     ``config/calibration_sim.yaml`` holds the same values for the sim graphs (demo, replays).

@@ -41,8 +41,13 @@ class BlockScene:
     edge_block: NDArray[np.int64]
     T_slope_camera_init: F64
 
-    def template(self, camera: PinholeCamera | None = None, kind: str = "GT", with_patches: bool = True,
-                 edges: NDArray[np.bool_] | None = None) -> dict[str, Any]:  # fmt: skip
+    def template(
+        self,
+        camera: PinholeCamera | None = None,
+        kind: str = "GT",
+        with_patches: bool = True,
+        edges: NDArray[np.bool_] | None = None,
+    ) -> dict[str, Any]:
         """The scene's edges (all, or the ``edges`` mask) as a template dict (``template.json`` field names)."""
         sel = np.ones(self.segments.shape[0], bool) if edges is None else np.asarray(edges, bool)
         t = {
@@ -139,8 +144,11 @@ def block_scene(seed: int = 0, n_x: int = 3, n_z: int = 3, cell_m: float = 1.6, 
         fn = np.cross(front[1] - front[0], front[2] - front[0])
         if fn[1] > 0:
             fn = -fn
-        add_facet(front[::-1] if np.cross(front[1] - front[0], front[2] - front[0])[1] > 0 else front, fn,
-                  rng.uniform(0.6, 0.9))  # fmt: skip
+        add_facet(
+            front[::-1] if np.cross(front[1] - front[0], front[2] - front[0])[1] > 0 else front,
+            fn,
+            rng.uniform(0.6, 0.9),
+        )
         for k in range(4):
             j = (k + 1) % 4
             e = foot[j] - foot[k]
@@ -172,10 +180,16 @@ def block_scene(seed: int = 0, n_x: int = 3, n_z: int = 3, cell_m: float = 1.6, 
             eblock.append(bi)
     T0 = look_at_wall(0.0, 0.0, distance_m)
     return BlockScene(
-        vertices=np.asarray(verts), faces=np.asarray(faces, dtype=np.int64), tri_facet=np.asarray(tri_facet),
-        facet_normals=np.asarray(fnormals), facet_albedo=np.asarray(albedo), segments=np.asarray(segs),
-        face_normals=np.asarray(segn), edge_block=np.asarray(eblock, dtype=np.int64), T_slope_camera_init=T0,
-    )  # fmt: skip
+        vertices=np.asarray(verts),
+        faces=np.asarray(faces, dtype=np.int64),
+        tri_facet=np.asarray(tri_facet),
+        facet_normals=np.asarray(fnormals),
+        facet_albedo=np.asarray(albedo),
+        segments=np.asarray(segs),
+        face_normals=np.asarray(segn),
+        edge_block=np.asarray(eblock, dtype=np.int64),
+        T_slope_camera_init=T0,
+    )
 
 
 class BlockRenderer:
@@ -204,8 +218,14 @@ class BlockRenderer:
             self._rays_cache[key] = d / np.linalg.norm(d, axis=1, keepdims=True)
         return self._rays_cache[key]
 
-    def render(self, camera: PinholeCamera, T_slope_camera: F64, illuminance_lux: float = 6650.0,
-               noise_sigma: float = 2.0, rng: np.random.Generator | None = None) -> NDArray[np.uint8]:  # fmt: skip
+    def render(
+        self,
+        camera: PinholeCamera,
+        T_slope_camera: F64,
+        illuminance_lux: float = 6650.0,
+        noise_sigma: float = 2.0,
+        rng: np.random.Generator | None = None,
+    ) -> NDArray[np.uint8]:
         """Grey image (H, W) uint8 at ``T_slope_camera``; darker and noisier at low illuminance."""
         d_cam = self._cam_rays(camera)
         R, t = T_slope_camera[:3, :3], T_slope_camera[:3, 3]

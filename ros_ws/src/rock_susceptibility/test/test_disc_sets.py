@@ -83,8 +83,11 @@ def test_subvertical_set_crossing_primitive_circle_is_one_set() -> None:
 def test_close_axes_after_the_fit_become_one_set_with_the_mean_of_both() -> None:
     """A sub-vertical set whose planes are tilted both ways across the vertical (three modes: 93°, 85°, 78°)
     left as two axes 11° apart (one on each side of the primitive circle): merged, axis at the set's mean."""
-    parts = [_set_normals(87.0, 350.0, 2000, 3000, 10), _set_normals(85.0, 170.0, 2000, 3000, 11),
-             _set_normals(78.0, 170.0, 2000, 3000, 12)]  # fmt: skip
+    parts = [
+        _set_normals(87.0, 350.0, 2000, 3000, 10),
+        _set_normals(85.0, 170.0, 2000, 3000, 11),
+        _set_normals(78.0, 170.0, 2000, 3000, 12),
+    ]
     other = _set_normals(45.0, 90.0, 400, 3000, 13)
     face = dip_dipdir_to_normal(70.0, 170.0)
     normals = np.vstack([*parts, other])

@@ -83,9 +83,20 @@ from rock_tracking import launch_yaml
 
 GRAPH_KEYS = {"graph", "ros_domain_id", "discovery_range", "namespace", "restart", "stop_timeout_s", "nodes"}
 NODE_KEYS = {
-    "name", "package", "executable", "module", "params_file", "parameters", "remap",
-    "namespace", "args", "env", "required", "restart", "nice",
-}  # fmt: skip
+    "name",
+    "package",
+    "executable",
+    "module",
+    "params_file",
+    "parameters",
+    "remap",
+    "namespace",
+    "args",
+    "env",
+    "required",
+    "restart",
+    "nice",
+}
 RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s", "reset_after_s"}
 POLICIES = ("never", "on-failure", "always")
 DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
@@ -175,8 +186,15 @@ def _restart_policy(raw: Any, base: RestartPolicy, where: str) -> RestartPolicy:
     merged = RestartPolicy(**{**base.__dict__, **raw})
     if merged.policy not in POLICIES:
         raise GraphError(f"{where}: restart policy {merged.policy!r} is not one of {POLICIES}")
-    _number(merged.max_restarts, "restart.max_restarts", where, 0, 10_000, integer=True,
-            fix="e.g. max_restarts: 5 (restarts allowed within window_s; 0 = never restart)")  # fmt: skip
+    _number(
+        merged.max_restarts,
+        "restart.max_restarts",
+        where,
+        0,
+        10_000,
+        integer=True,
+        fix="e.g. max_restarts: 5 (restarts allowed within window_s; 0 = never restart)",
+    )
     _number(merged.window_s, "restart.window_s", where, 0, 1e7, above=True, fix="e.g. window_s: 60 [s]")
     _number(merged.backoff_s, "restart.backoff_s", where, 0, 3600, fix="e.g. backoff_s: 0.5 [s] (0 = at once)")
     _number(merged.backoff_max_s, "restart.backoff_max_s", where, 0, 3600, fix="e.g. backoff_max_s: 8 [s]")
@@ -282,8 +300,15 @@ def load_graph(
         _text(raw["graph"], "graph", str(gpath))
     if raw.get("namespace") is not None:
         _text(raw["namespace"], "namespace", str(gpath))
-    stop_timeout = _number(raw.get("stop_timeout_s", 10.0), "stop_timeout_s", str(gpath), 0, 3600, above=True,
-                           fix="e.g. stop_timeout_s: 10 [s] (how long a node may take to stop on SIGINT)")  # fmt: skip
+    stop_timeout = _number(
+        raw.get("stop_timeout_s", 10.0),
+        "stop_timeout_s",
+        str(gpath),
+        0,
+        3600,
+        above=True,
+        fix="e.g. stop_timeout_s: 10 [s] (how long a node may take to stop on SIGINT)",
+    )
     # the Fast DDS profile and rmw's discovery range follow rosenv.network_mode (loopback-only unless remote
     # viewing is opted in; an opt-in in the environment wins over the graph's LOCALHOST, and the log says so)
     env = rosenv.ros_environment({**environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": rng})

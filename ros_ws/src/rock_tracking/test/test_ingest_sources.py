@@ -149,9 +149,16 @@ def test_v4l2_unplug_and_replug_reconnects_without_restart() -> None:
     dev = FakeDevice()
     clock = FakeClock()
     src = V4l2CameraSource(
-        "/dev/video2", 640, 480, 30.0, "MJPG", exposure=50.0, reconnect_interval_s=0.5,
-        capture_factory=dev.factory, clock=clock,
-    )  # fmt: skip
+        "/dev/video2",
+        640,
+        480,
+        30.0,
+        "MJPG",
+        exposure=50.0,
+        reconnect_interval_s=0.5,
+        capture_factory=dev.factory,
+        clock=clock,
+    )
     f0 = src.read()
     assert f0 is not None and f0.image.shape == (480, 640, 3) and f0.image[0, 0, 2] == 1  # BGR -> RGB
     assert dev.opened == [("/dev/video2", cv2.CAP_V4L2)]

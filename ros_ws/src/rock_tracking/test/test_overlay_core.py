@@ -134,9 +134,21 @@ def test_frustum_culling_loses_nothing_and_skips_chunks(site) -> None:
     ib = np.full(z.shape, -1, np.int32)
     cfg = r.config
     splat(
-        index, np.arange(index.n_chunks), invert(T), cam.K, cam.D, r._bounds, cfg.near_m, cfg.far_m,
-        cfg.point_size_m, cfg.auto_size_factor, cfg.min_point_px, cfg.max_point_px, zb, ib,
-    )  # fmt: skip
+        index,
+        np.arange(index.n_chunks),
+        invert(T),
+        cam.K,
+        cam.D,
+        r._bounds,
+        cfg.near_m,
+        cfg.far_m,
+        cfg.point_size_m,
+        cfg.auto_size_factor,
+        cfg.min_point_px,
+        cfg.max_point_px,
+        zb,
+        ib,
+    )
     np.testing.assert_array_equal(z, zb)
     np.testing.assert_array_equal(idx, np.where(ib >= 0, index.order[np.maximum(ib, 0)], -1))
 

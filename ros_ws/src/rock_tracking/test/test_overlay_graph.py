@@ -36,8 +36,16 @@ def test_overlay_node_process_matches_stamps(ros_env, spawn) -> None:
     from rock_msgs_py.pointcloud import map_cloud_to_msg
     from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, stamp_to_ns
 
-    cmd = [sys.executable, "-m", "rock_tracking.nodes.overlay_renderer", "--ros-args", "-p", "max_wait_s:=0.3",
-           "-p", "threshold:=0.0"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "rock_tracking.nodes.overlay_renderer",
+        "--ros-args",
+        "-p",
+        "max_wait_s:=0.3",
+        "-p",
+        "threshold:=0.0",
+    ]
     proc = spawn(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(ros_env["ROS_DOMAIN_ID"]))

@@ -76,10 +76,13 @@ def status_msg(stamp: int, source: str) -> DiagnosticArray:
     d.status = [
         DiagnosticStatus(
             name="pose",
-            values=[KeyValue(key="source", value=source), KeyValue(key="inlier_ratio", value="0.8"),
-                    KeyValue(key="since_lock_s", value="2.0")],
+            values=[
+                KeyValue(key="source", value=source),
+                KeyValue(key="inlier_ratio", value="0.8"),
+                KeyValue(key="since_lock_s", value="2.0"),
+            ],
         )
-    ]  # fmt: skip
+    ]
     return d
 
 
@@ -199,8 +202,10 @@ def test_compressed_frames_are_decoded_and_bad_ones_reported(node) -> None:
 
 def test_unsupported_encoding_and_empty_layer_are_reported(node) -> None:
     node.on_camera_info(camera_to_info(CAM, STAMP))
-    node.on_layer("planar", map_cloud_to_msg(np.zeros((0, 3), np.float32), None, "slope", STAMP,
-                                             susceptibility=np.zeros(0, np.float32)))  # fmt: skip
+    node.on_layer(
+        "planar",
+        map_cloud_to_msg(np.zeros((0, 3), np.float32), None, "slope", STAMP, susceptibility=np.zeros(0, np.float32)),
+    )
     msg = array_to_image(np.zeros((H, W), np.float32), "32FC1", stamp=STAMP)
     node.on_image(msg)
     node.on_pose(pose_msg(STAMP, np.eye(4)))

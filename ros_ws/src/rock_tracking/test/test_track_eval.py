@@ -20,13 +20,17 @@ CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0
 
 def _template_doc(sc, keep, kind: str) -> dict:
     return {
-        "format_version": 1, "kind": kind, "segments": sc.segments[keep].tolist(),
+        "format_version": 1,
+        "kind": kind,
+        "segments": sc.segments[keep].tolist(),
         "face_normals": np.where(np.isnan(sc.face_normals[keep]), None, sc.face_normals[keep]).tolist(),
-        "plane_ids": sc.edge_block[keep].tolist(), "T_slope_camera_init": sc.T_slope_camera_init.tolist(),
+        "plane_ids": sc.edge_block[keep].tolist(),
+        "T_slope_camera_init": sc.T_slope_camera_init.tolist(),
         "camera": {"width": 320, "height": 240, "K": CAM.K.tolist(), "D": [0.0] * 5, "distortion_model": "plumb_bob"},
-        "origin": [0.0, 0.0, 0.0], "params": {},
+        "origin": [0.0, 0.0, 0.0],
+        "params": {},
         "patches": {"vertices": sc.vertices.tolist(), "faces": sc.faces.tolist()},
-    }  # fmt: skip
+    }
 
 
 def _path(sc, n: int) -> list[np.ndarray]:

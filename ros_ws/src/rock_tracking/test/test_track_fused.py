@@ -42,21 +42,54 @@ def _scene(seed: int) -> tuple[Any, BlockRenderer, TrackerModel]:
 
 def _poses(T_sc: np.ndarray, rng: np.random.Generator, n: int) -> list[np.ndarray]:
     """T_camera_slope near a T_slope_camera (up to 0.4 m, 8 deg): partly clipped and culled views."""
-    return [se3_exp(np.r_[rng.uniform(-0.4, 0.4, 3), np.deg2rad(rng.uniform(-8, 8, 3))]) @ invert(T_sc)
-            for _ in range(n)]  # fmt: skip
+    return [
+        se3_exp(np.r_[rng.uniform(-0.4, 0.4, 3), np.deg2rad(rng.uniform(-8, 8, 3))]) @ invert(T_sc) for _ in range(n)
+    ]
 
 
-def _kernel_sites(model: TrackerModel, cam: PinholeCamera, T: np.ndarray, step: float, margin: float,
-                  cache: OcclusionCache | None = None) -> tuple[StageBuffers, int]:  # fmt: skip
+def _kernel_sites(
+    model: TrackerModel,
+    cam: PinholeCamera,
+    T: np.ndarray,
+    step: float,
+    margin: float,
+    cache: OcclusionCache | None = None,
+) -> tuple[StageBuffers, int]:
     buf = StageBuffers(model.n_edges * 200)
     R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
     m = model.n_edges
-    occ = (cache.occ, cache.start, cache.centers, cache.stale) if cache else (
-        np.zeros(1, np.uint8), np.zeros(m + 1, np.int64), np.zeros((m, 3)), np.zeros(m, np.uint8))  # fmt: skip
+    occ = (
+        (cache.occ, cache.start, cache.centers, cache.stale)
+        if cache
+        else (np.zeros(1, np.uint8), np.zeros(m + 1, np.int64), np.zeros((m, 3)), np.zeros(m, np.uint8))
+    )
     centroid = model.segments.reshape(-1, 3).mean(axis=0)
-    args = (model.segments, model.face_normals, R, t, camera_vector(cam), cam.min_depth, cam.width, cam.height,
-            _view_bounds(cam), 0.05, step, margin, 200, _field_radius2(cam), cache is not None, *occ,
-            OCCLUSION_REFRESH_FRACTION, centroid, buf.P, buf.Q, buf.edge, buf.uv, buf.normal, buf.state)  # fmt: skip
+    args = (
+        model.segments,
+        model.face_normals,
+        R,
+        t,
+        camera_vector(cam),
+        cam.min_depth,
+        cam.width,
+        cam.height,
+        _view_bounds(cam),
+        0.05,
+        step,
+        margin,
+        200,
+        _field_radius2(cam),
+        cache is not None,
+        *occ,
+        OCCLUSION_REFRESH_FRACTION,
+        centroid,
+        buf.P,
+        buf.Q,
+        buf.edge,
+        buf.uv,
+        buf.normal,
+        buf.state,
+    )
     n = sample_sites_nb(*args)
     if cache is not None and cache.stale.any():
         cache.refresh(-R.T @ t)
@@ -118,8 +151,24 @@ def test_search_kernel_matches_search_edges(seed: int, line_pair_px: float, near
     n = sites.n
     st = sites.state.copy()
     x, off, strength = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
-    search_edges_nb(lev.gray, lev.grad_scale, n, sites.uv, sites.normal, st, 6, 3.0,
-                    float(np.cos(np.deg2rad(20.0))), nearest, line_pair_px, 0.5, True, x, off, strength)  # fmt: skip
+    search_edges_nb(
+        lev.gray,
+        lev.grad_scale,
+        n,
+        sites.uv,
+        sites.normal,
+        st,
+        6,
+        3.0,
+        float(np.cos(np.deg2rad(20.0))),
+        nearest,
+        line_pair_px,
+        0.5,
+        True,
+        x,
+        off,
+        strength,
+    )
     # cv2.remap samples the Sobel images at 1/32 px and rounds to integers: borderline sites may differ
     assert np.mean(st == ref.state) > 0.97
     both = (st == SiteState.OK) & (ref.state == SiteState.OK)
@@ -156,9 +205,32 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
     T_out, cov = np.empty((4, 4)), np.empty((6, 6))
     st = state.copy()
     work, resid, weight = np.zeros((n, 3, 3)), np.zeros(n), np.zeros(n)
-    it, ok, n_vis, n_ok, rms = fit_stage_nb(T0, n, P, Q, x, st, camera_vector(CAM), CAM.min_depth, 10, 0.5, 1e-3,
-                                            0.01, 0.5, 12, 10.0, True, 0.5, 2.0, 20, work, resid, weight, T_out,
-                                            cov)  # fmt: skip
+    it, ok, n_vis, n_ok, rms = fit_stage_nb(
+        T0,
+        n,
+        P,
+        Q,
+        x,
+        st,
+        camera_vector(CAM),
+        CAM.min_depth,
+        10,
+        0.5,
+        1e-3,
+        0.01,
+        0.5,
+        12,
+        10.0,
+        True,
+        0.5,
+        2.0,
+        20,
+        work,
+        resid,
+        weight,
+        T_out,
+        cov,
+    )
     assert ok and ref.ok and it == ref.iterations
     np.testing.assert_allclose(T_out, ref.T_camera_slope, atol=1e-12)
     np.testing.assert_allclose(cov, ref.covariance, rtol=1e-9, atol=1e-15)
@@ -170,15 +242,39 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
     assert abs(rms - np.sqrt(np.mean(ref.residuals[~bad] ** 2))) < 1e-12
     # trust region: a fit that moves the model further than the search could see is refused
     st2 = state.copy()
-    _, ok2, _, _, _ = fit_stage_nb(se3_exp([0.3, 0, 0, 0, 0, 0]) @ T_true, n, P, Q, x, st2, camera_vector(CAM),
-                                   CAM.min_depth, 10, 0.5, 1e-3, 0.01, 0.5, 12, 10.0, True, 0.5, 2.0, 20, work,
-                                   resid, weight, T_out, cov)  # fmt: skip
+    _, ok2, _, _, _ = fit_stage_nb(
+        se3_exp([0.3, 0, 0, 0, 0, 0]) @ T_true,
+        n,
+        P,
+        Q,
+        x,
+        st2,
+        camera_vector(CAM),
+        CAM.min_depth,
+        10,
+        0.5,
+        1e-3,
+        0.01,
+        0.5,
+        12,
+        10.0,
+        True,
+        0.5,
+        2.0,
+        20,
+        work,
+        resid,
+        weight,
+        T_out,
+        cov,
+    )
     assert not ok2 and np.all(np.isnan(cov))
     assert np.all(st2[state == SiteState.OK] == SiteState.OUTLIER)
 
 
-def _measure_reference(trk: EdgeTracker, levels: list[Any], T_start: np.ndarray,
-                       stages: list[tuple[int, int]]) -> Measurement:  # fmt: skip
+def _measure_reference(
+    trk: EdgeTracker, levels: list[Any], T_start: np.ndarray, stages: list[tuple[int, int]]
+) -> Measurement:
     """The tracker's former NumPy / OpenCV stage loop (sample_sites, search_edges, fit_pose), as the oracle."""
     cfg = trk.config
     T = T_start.copy()
@@ -190,9 +286,19 @@ def _measure_reference(trk: EdgeTracker, levels: list[Any], T_start: np.ndarray,
         cam = trk._cam(lev)
         step = max(cfg.sample_step_px * 0.5**lev, 3.0)
         sites = sample_sites(trk.model, cam, T, step, search_range + 2.0, cfg.max_sites_per_edge, trk._occ)
-        sr = search_edges(levels[lev], sites.uv, sites.normal, sites.state, search_range, trk._contrast,
-                          cfg.normal_threshold_deg, cfg.peak_nearest_ratio, cfg.line_pair_px * 0.5**lev,
-                          cfg.line_pair_ratio, cfg.line_pair_polarity == "dark")  # fmt: skip
+        sr = search_edges(
+            levels[lev],
+            sites.uv,
+            sites.normal,
+            sites.state,
+            search_range,
+            trk._contrast,
+            cfg.normal_threshold_deg,
+            cfg.peak_nearest_ratio,
+            cfg.line_pair_px * 0.5**lev,
+            cfg.line_pair_ratio,
+            cfg.line_pair_polarity == "dark",
+        )
         m = np.flatnonzero(sr.state == SiteState.OK)
         if m.size >= max(12, cfg.min_sites // 2):
             fit = fit_pose(cam, T, sites.P[m], sites.Q[m], sr.x[m], cfg.max_iterations, cfg.sigma_min_px)

@@ -15,9 +15,11 @@ def _bilinear(img: np.ndarray, x: float, y: float) -> float:
     x0, y0 = math.floor(x), math.floor(y)
     ax, ay = x - x0, y - y0
     return float(
-        (1 - ax) * (1 - ay) * img[y0, x0] + ax * (1 - ay) * img[y0, x0 + 1]
-        + (1 - ax) * ay * img[y0 + 1, x0] + ax * ay * img[y0 + 1, x0 + 1]
-    )  # fmt: skip
+        (1 - ax) * (1 - ay) * img[y0, x0]
+        + ax * (1 - ay) * img[y0, x0 + 1]
+        + (1 - ax) * ay * img[y0 + 1, x0]
+        + ax * ay * img[y0 + 1, x0 + 1]
+    )
 
 
 def _reference(level, uv, normal, rng_px, contrast, normal_deg, tol=0.15):
@@ -120,8 +122,9 @@ def test_states_no_contrast_threshold_out_of_image() -> None:
     r = search_edges(lev, np.array([[2.0, c]]), np.array([[1.0, 0.0]]), np.zeros(1, np.int8), 4, 3.0, 30.0)
     assert r.state[0] == SiteState.OUT_OF_IMAGE
     # states set before the search (occluded) are kept
-    r = search_edges(lev, np.array([[c, c]]), np.array([[1.0, 0.0]]), np.array([SiteState.OCCLUDED], np.int8), 4, 3.0,
-                     30.0)  # fmt: skip
+    r = search_edges(
+        lev, np.array([[c, c]]), np.array([[1.0, 0.0]]), np.array([SiteState.OCCLUDED], np.int8), 4, 3.0, 30.0
+    )
     assert r.state[0] == SiteState.OCCLUDED
 
 
@@ -154,8 +157,9 @@ def test_thin_dark_line_is_located_at_its_centre(center: float) -> None:
     # a bright line (a narrow lit ridge between two edges) pairs only when any polarity may
     bright = build_pyramid((300 - img.astype(np.int32)).clip(0, 255).astype(np.uint8), 1, 0.0)[0]
     any_pol = search_edges(bright, uv, nrm, np.zeros(9, np.int8), 5, 5.0, 30.0, line_pair_px=3.0)
-    dark_only = search_edges(bright, uv, nrm, np.zeros(9, np.int8), 5, 5.0, 30.0, line_pair_px=3.0,
-                             line_pair_dark_only=True)  # fmt: skip
+    dark_only = search_edges(
+        bright, uv, nrm, np.zeros(9, np.int8), 5, 5.0, 30.0, line_pair_px=3.0, line_pair_dark_only=True
+    )
     assert np.median(np.abs(any_pol.offset - center)) < 0.2
     assert np.median(np.abs(dark_only.offset - center)) > 0.6
     # a plain step edge has no opposite-polarity partner: pairing leaves it alone
@@ -180,20 +184,28 @@ def test_pyramid_camera_matches_pyrdown_pixel_centres(level: int, seed: int) -> 
 
     rng = np.random.default_rng(seed)
     w, h = 640, 480
-    cam = PinholeCamera(w, h, np.array([[525.0, 0.0, 319.5 + rng.uniform(-5, 5)],
-                                        [0.0, 525.0, 239.5 + rng.uniform(-5, 5)], [0.0, 0.0, 1.0]]))  # fmt: skip
+    cam = PinholeCamera(
+        w,
+        h,
+        np.array([[525.0, 0.0, 319.5 + rng.uniform(-5, 5)], [0.0, 525.0, 239.5 + rng.uniform(-5, 5)], [0.0, 0.0, 1.0]]),
+    )
     lc = pyramid_camera(cam, level)
     P = np.column_stack([rng.uniform(-0.4, 0.4, 50), rng.uniform(-0.3, 0.3, 50), rng.uniform(2.0, 8.0, 50)])
     uv0, uvl = cam.project(P), lc.project(P)
     for axis in (0, 1):
-        ramp = np.broadcast_to(np.arange(w if axis == 0 else h, dtype=np.float32)[None if axis == 0 else slice(None)]
-                               .reshape((1, w) if axis == 0 else (h, 1)), (h, w)).copy()  # fmt: skip
+        ramp = np.broadcast_to(
+            np.arange(w if axis == 0 else h, dtype=np.float32)[None if axis == 0 else slice(None)].reshape(
+                (1, w) if axis == 0 else (h, 1)
+            ),
+            (h, w),
+        ).copy()
         img = ramp
         for _ in range(level):
             img = cv2.pyrDown(img)
         assert img.shape == (lc.height, lc.width)
-        got = cv2.remap(img, uvl[:, 0].astype(np.float32)[None], uvl[:, 1].astype(np.float32)[None],
-                        cv2.INTER_LINEAR)[0]  # fmt: skip
+        got = cv2.remap(img, uvl[:, 0].astype(np.float32)[None], uvl[:, 1].astype(np.float32)[None], cv2.INTER_LINEAR)[
+            0
+        ]
         np.testing.assert_allclose(got, uv0[:, axis], atol=2e-3)
     assert pyramid_camera(cam, 0) is cam
     with pytest.raises(ValueError, match="level"):

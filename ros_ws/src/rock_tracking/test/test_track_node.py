@@ -26,14 +26,23 @@ def _write_template(path: Path, sc, camera) -> None:
 
     keep = edge_contrast(sc) >= 15.0
     doc = {
-        "format_version": 1, "kind": "PRO_SP", "segments": sc.segments[keep].tolist(),
+        "format_version": 1,
+        "kind": "PRO_SP",
+        "segments": sc.segments[keep].tolist(),
         "face_normals": np.where(np.isnan(sc.face_normals[keep]), None, sc.face_normals[keep]).tolist(),
-        "plane_ids": sc.edge_block[keep].tolist(), "T_slope_camera_init": sc.T_slope_camera_init.tolist(),
-        "camera": {"width": camera.width, "height": camera.height, "K": camera.K.tolist(), "D": camera.D.tolist(),
-                   "distortion_model": "plumb_bob"},
-        "origin": [0.0, 0.0, 0.0], "params": {},
+        "plane_ids": sc.edge_block[keep].tolist(),
+        "T_slope_camera_init": sc.T_slope_camera_init.tolist(),
+        "camera": {
+            "width": camera.width,
+            "height": camera.height,
+            "K": camera.K.tolist(),
+            "D": camera.D.tolist(),
+            "distortion_model": "plumb_bob",
+        },
+        "origin": [0.0, 0.0, 0.0],
+        "params": {},
         "patches": {"vertices": sc.vertices.tolist(), "faces": sc.faces.tolist()},  # surface for the occlusion test
-    }  # fmt: skip
+    }
     path.write_text(json.dumps(doc))
 
 
@@ -57,8 +66,16 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
     ren = BlockRenderer(sc)
     rng = np.random.default_rng(0)
     frames = [ren.render(cam, sc.T_slope_camera_init, rng=rng) for _ in range(3)]
-    cmd = [sys.executable, "-m", "rock_tracking.nodes.edge_tracker", "--ros-args", "-p", f"template_path:={tpl}",
-           "-p", "debug_rate_hz:=30.0"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "rock_tracking.nodes.edge_tracker",
+        "--ros-args",
+        "-p",
+        f"template_path:={tpl}",
+        "-p",
+        "debug_rate_hz:=30.0",
+    ]
     proc = subprocess.Popen(cmd, env=ros_process_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -67,15 +84,17 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
     ex.add_node(node)
     got: dict[str, list] = {"pose": [], "status": [], "debug": []}
     try:
-        node.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, got["pose"].append,
-                                 to_qos(C.QOS_RELIABLE))  # fmt: skip
+        node.create_subscription(
+            PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, got["pose"].append, to_qos(C.QOS_RELIABLE)
+        )
         node.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, got["status"].append, to_qos(C.QOS_RELIABLE))
         node.create_subscription(Image, C.TOPIC_EDGE_DEBUG, got["debug"].append, to_qos(C.QOS_SENSOR))
         pub_img = node.create_publisher(Image, C.TOPIC_IMAGE, to_qos(C.QOS_SENSOR))
         pub_info = node.create_publisher(CameraInfo, C.TOPIC_CAMERA_INFO, to_qos(C.QOS_SENSOR))
         deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and (pub_img.get_subscription_count() == 0
-                                                or pub_info.get_subscription_count() == 0):  # fmt: skip
+        while time.monotonic() < deadline and (
+            pub_img.get_subscription_count() == 0 or pub_info.get_subscription_count() == 0
+        ):
             assert proc.poll() is None, stop_with_output(proc)
             ex.spin_once(timeout_sec=0.1)
         k = 0
@@ -129,8 +148,13 @@ def test_node_tracks_published_frames(ros_process_env, tmp_path: Path) -> None:
 
 
 def test_node_exits_2_without_template(ros_process_env) -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "rock_tracking.nodes.edge_tracker"], env=ros_process_env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rock_tracking.nodes.edge_tracker"],
+        env=ros_process_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         proc.wait(timeout=60)
     finally:
@@ -162,6 +186,7 @@ def test_warm_up_sketch_reaches_the_irls_kernel(frame: str, compiles_irls: bool,
     """The node's warm-up frame must run the robust pose update, so its numba kernel is compiled (or loaded)
     before the first camera frame; a blank frame, the former warm-up, never reaches it."""
     env = {**ros_env, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
-    out = subprocess.run([sys.executable, "-c", _WARM_UP_PROBE, frame], env=env, capture_output=True, text=True,
-                         timeout=600, check=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", _WARM_UP_PROBE, frame], env=env, capture_output=True, text=True, timeout=600, check=True
+    )
     assert (int(out.stdout.strip().splitlines()[-1]) > 0) is compiles_irls, out.stdout + out.stderr

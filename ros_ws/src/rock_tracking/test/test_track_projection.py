@@ -26,8 +26,12 @@ NAN3 = [np.nan] * 3
 
 
 def _model(segments, normals, T_init=None, **kw) -> TrackerModel:
-    return TrackerModel(np.asarray(segments, float), np.asarray(normals, float),
-                        look_at_wall(0, 0, 5.0) if T_init is None else T_init, **kw)  # fmt: skip
+    return TrackerModel(
+        np.asarray(segments, float),
+        np.asarray(normals, float),
+        look_at_wall(0, 0, 5.0) if T_init is None else T_init,
+        **kw,
+    )
 
 
 def test_back_face_culling() -> None:
@@ -88,11 +92,14 @@ def test_template_errors_and_file_loading(tmp_path) -> None:
         _model(np.zeros((2, 2, 3)), np.zeros((3, 2, 3)))
     sc = block_scene(1)
     doc = {
-        "format_version": 1, "kind": "ALL", "segments": sc.segments.tolist(),
+        "format_version": 1,
+        "kind": "ALL",
+        "segments": sc.segments.tolist(),
         "face_normals": np.where(np.isnan(sc.face_normals), None, sc.face_normals).tolist(),
-        "plane_ids": sc.edge_block.tolist(), "T_slope_camera_init": sc.T_slope_camera_init.tolist(),
+        "plane_ids": sc.edge_block.tolist(),
+        "T_slope_camera_init": sc.T_slope_camera_init.tolist(),
         "camera": {"width": 320, "height": 240, "K": CAM.K.tolist(), "D": [0, 0, 0, 0, 0]},
-    }  # fmt: skip
+    }
     p = tmp_path / "template.json"
     p.write_text(json.dumps(doc))
     m = load_tracker_model(p)

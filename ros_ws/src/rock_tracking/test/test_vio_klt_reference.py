@@ -36,8 +36,9 @@ def _run(seed: int, reference: bool, n_frames: int = 150, reference_scale: float
     path = np.cumsum(steps, axis=0)  # scene displacement in the image [px]
     noise_rng = np.random.default_rng([seed, 1])
     cam = PinholeCamera(W, H, np.array([[260.0, 0, W / 2], [0, 260.0, H / 2], [0, 0, 1]]), np.zeros(5))
-    fe = KltFrontEnd(cam, max_features=80, min_features=10, scale=0.5, reference=reference,
-                     reference_scale=reference_scale)  # fmt: skip
+    fe = KltFrontEnd(
+        cam, max_features=80, min_features=10, scale=0.5, reference=reference, reference_scale=reference_scale
+    )
     first = fe.process(_frame(tex, path[0], noise_rng))
     start = dict(zip(first.ids.tolist(), first.px, strict=True))
     for k in range(1, n_frames):

@@ -27,8 +27,9 @@ def _run(sess, frames, geometry=None):
     cfg = VioConfig(
         process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0
     ).with_calibration(SIM_CALIBRATION)
-    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=3), cfg,
-                  geometry=geometry)  # fmt: skip
+    return replay(
+        sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=3), cfg, geometry=geometry
+    )
 
 
 def _errors(recs):

@@ -45,8 +45,16 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:
     f_rest = R_si.T @ np.array([0.0, 0.0, 9.81])  # specific force at rest, IMU frame
     img = (np.random.default_rng(0).random((120, 160)) * 255).astype(np.uint8)
     # a generous edge wait: on a loaded machine the scripted edge results must still count as in time
-    cmd = [sys.executable, "-m", "rock_tracking.nodes.vio_fallback", "--ros-args", "--params-file", str(CONFIG),
-           "-p", "edge_wait_s:=0.3"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "rock_tracking.nodes.vio_fallback",
+        "--ros-args",
+        "--params-file",
+        str(CONFIG),
+        "-p",
+        "edge_wait_s:=0.3",
+    ]
     proc = subprocess.Popen(cmd, env=ros_process_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx)

@@ -86,8 +86,14 @@ def test_measurement_jacobian_matches_finite_differences() -> None:
     T_ci = np.eye(4)
     T_ci[:3, :3] = so3_exp(rng.normal(size=3))
     T_ci[:3, 3] = [0.04, -0.02, 0.01]
-    f = PoseFilter(T_ci, calibrate=True, time_offset=0.012, rotation_prior_sigma=0.1, offset_prior_sigma=0.05,
-                   lever_prior_sigma=0.05)  # fmt: skip
+    f = PoseFilter(
+        T_ci,
+        calibrate=True,
+        time_offset=0.012,
+        rotation_prior_sigma=0.1,
+        offset_prior_sigma=0.05,
+        lever_prior_sigma=0.05,
+    )
     f.R, f.p, f.v = so3_exp(rng.normal(size=3)), rng.normal(size=3), rng.normal(size=3)
     f.omega_s = rng.normal(size=3)  # body rate, slope frame [rad/s]
 

@@ -37,8 +37,17 @@ def _cfg() -> VioConfig:
 
 def _replay(sess, frames, geometry, front_end_first: bool):
     imu = sess.imu()
-    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=5), _cfg(),
-                  geometry=geometry, front_end_first=front_end_first)  # fmt: skip
+    return replay(
+        sess.camera,
+        frames,
+        sess.imu_stamps_ns(),
+        imu.gyro,
+        imu.accel,
+        OracleEdgeSource(seed=5),
+        _cfg(),
+        geometry=geometry,
+        front_end_first=front_end_first,
+    )
 
 
 def test_edge_first_order_gives_the_front_end_first_results(session) -> None:

@@ -18,16 +18,21 @@ def small_look_away(seed: int) -> tuple[Any, list[ReplayFrame], SiteGeometry]:
     from rock_sim.site import default_spec, generate_site
     from rock_susceptibility.template.render import SiteRenderer
 
-    site = generate_site(default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.1, texel_m=0.02,
-                                      make_cloud=False))  # fmt: skip
+    site = generate_site(
+        default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.1, texel_m=0.02, make_cloud=False)
+    )
     ren = SiteRenderer.from_site(site)
     cam = PinholeCamera(640, 480, np.asarray(site.camera_K, dtype=np.float64), np.zeros(5)).scaled(0.25)
 
     def render(K, width, height, T, **kw):
         return ren.render(K, width, height, T, **kw).rgb
 
-    sess = SyntheticSession(render, cam, np.asarray(site.T_slope_camera_init),
-                            SessionConfig(scenario="look_away", seconds=12.5, seed=seed),
-                            tir_corners=np.asarray(site.tir_corners))  # fmt: skip
+    sess = SyntheticSession(
+        render,
+        cam,
+        np.asarray(site.T_slope_camera_init),
+        SessionConfig(scenario="look_away", seconds=12.5, seed=seed),
+        tir_corners=np.asarray(site.tir_corners),
+    )
     geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
     return sess, render_session(sess), geometry

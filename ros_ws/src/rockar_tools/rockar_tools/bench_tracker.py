@@ -35,9 +35,19 @@ from rockar_tools import benchutil
 from rockar_tools.eval_tracker import Frame, evaluate_frames, violin_plot
 
 F64 = NDArray[np.float64]
-KEYS = ("track_ms_median", "track_ms_p95", "track_ms_fixed", "track_us_per_site", "t_err_median_pct",
-        "r_err_median_deg", "reproj_p95_px", "inlier_prosp_mean", "inlier_center_mean", "inlier_all_mean",
-        "init_success_rate")  # fmt: skip
+KEYS = (
+    "track_ms_median",
+    "track_ms_p95",
+    "track_ms_fixed",
+    "track_us_per_site",
+    "t_err_median_pct",
+    "r_err_median_deg",
+    "reproj_p95_px",
+    "inlier_prosp_mean",
+    "inlier_center_mean",
+    "inlier_all_mean",
+    "init_success_rate",
+)
 AIMS = {
     "track_ms_median": "<= 1.5 ms (issue 28)",
     "track_ms_p95": "<= 2.5 ms",
@@ -108,8 +118,9 @@ def _site_scenario(seed: int) -> tuple[dict[str, Any], PinholeCamera, Renderer, 
     }
     templates = {}
     for kind in ("PRO_SP", "CENTER", "ALL"):
-        res = build(site.vertices, site.faces, planes, cfg, kind.lower(), texture=site.texture, uv=site.uv,
-                    progress=False)  # fmt: skip
+        res = build(
+            site.vertices, site.faces, planes, cfg, kind.lower(), texture=site.texture, uv=site.uv, progress=False
+        )
         templates[kind] = res.template
     D = np.asarray(site.camera_D, dtype=np.float64)
     cam = PinholeCamera(int(w), int(h), np.asarray(site.camera_K), D)
@@ -145,8 +156,9 @@ def _block_scenario(seed: int) -> tuple[dict[str, Any], PinholeCamera, Renderer,
     return templates, cam, render, "FALLBACK block scene (rock_sim not available): prominent-edge PRO_SP"
 
 
-def _init_trials(templates: list[tuple[Any, PinholeCamera, Renderer]], n: int, rng: np.random.Generator,
-                 cfg: TrackerConfig) -> tuple[float, list[int]]:  # fmt: skip
+def _init_trials(
+    templates: list[tuple[Any, PinholeCamera, Renderer]], n: int, rng: np.random.Generator, cfg: TrackerConfig
+) -> tuple[float, list[int]]:
     """Share of trials that reach TRACKING within 30 frames from a perturbed pose (camera held still).
 
     Four noisy renders per trial are cycled to keep the bench short.
@@ -155,8 +167,10 @@ def _init_trials(templates: list[tuple[Any, PinholeCamera, Renderer]], n: int, r
     for k in range(n):
         tpl, cam, render = templates[k % len(templates)]
         trk = EdgeTracker(tpl, cam, cfg)
-        T = perturb(np.asarray(tpl.T_slope_camera_init if hasattr(tpl, "T_slope_camera_init")
-                               else tpl["T_slope_camera_init"]), rng)  # fmt: skip
+        T = perturb(
+            np.asarray(tpl.T_slope_camera_init if hasattr(tpl, "T_slope_camera_init") else tpl["T_slope_camera_init"]),
+            rng,
+        )
         imgs = [render(T, 6650.0, rng) for _ in range(4)]
         for i in range(30):
             if trk.process(imgs[i % 4], i * 33_333_333).state == TrackerState.TRACKING:
@@ -203,8 +217,9 @@ def _init_pose(tpl: Any) -> F64:
     return np.asarray(tpl.T_slope_camera_init if hasattr(tpl, "T_slope_camera_init") else tpl["T_slope_camera_init"])
 
 
-def _fixed_ms(tpl: Any, cam: PinholeCamera, image: NDArray[np.uint8], cfg: TrackerConfig,
-              frames: int = 60) -> tuple[float, int]:  # fmt: skip
+def _fixed_ms(
+    tpl: Any, cam: PinholeCamera, image: NDArray[np.uint8], cfg: TrackerConfig, frames: int = 60
+) -> tuple[float, int]:
     """Median core time [ms] of a TRACKING frame whose pose sees no model edge (camera turned 180 deg away).
 
     The tracker is put back into TRACKING at that pose before every frame, so each one runs the tracking
@@ -251,16 +266,22 @@ def run(args: argparse.Namespace) -> int:
         templates, cam, render, label = make(seed)
         scen.append((templates, cam, render))
         rng = np.random.default_rng(1000 + seed)
-        T0 = np.asarray(templates["PRO_SP"].T_slope_camera_init if hasattr(templates["PRO_SP"], "T_slope_camera_init")
-                        else templates["PRO_SP"]["T_slope_camera_init"])  # fmt: skip
+        T0 = np.asarray(
+            templates["PRO_SP"].T_slope_camera_init
+            if hasattr(templates["PRO_SP"], "T_slope_camera_init")
+            else templates["PRO_SP"]["T_slope_camera_init"]
+        )
         path = trajectory(T0, args.frames, rng)
         frames = [Frame(int(i * 33_333_333), render(T, 6650.0, rng), T) for i, T in enumerate(path)]
         for kind, tpl in templates.items():
             m = evaluate_frames(tpl, cam, frames, cfg, fps=30.0)
             per_kind[kind].append(m)
-            print(f"  {kind:<7} tracked {m['frames_tracked']}/{m['frames']}  inlier {m['inlier_mean']:.3f}"
-                  f"  t {m['t_err_median_pct']:.3f} %  r {m['r_err_median_deg']:.3f} deg"
-                  f"  reproj p95 {m['reproj_p95_px']:.2f} px  {m['track_ms_median']:.1f} ms", flush=True)  # fmt: skip
+            print(
+                f"  {kind:<7} tracked {m['frames_tracked']}/{m['frames']}  inlier {m['inlier_mean']:.3f}"
+                f"  t {m['t_err_median_pct']:.3f} %  r {m['r_err_median_deg']:.3f} deg"
+                f"  reproj p95 {m['reproj_p95_px']:.2f} px  {m['track_ms_median']:.1f} ms",
+                flush=True,
+            )
         if seed == 0:  # illuminance sweep (fig. 17) on the first site, Pro-SP
             for lux in (141.0, 790.0, 850.0, 6650.0):
                 fr = [
@@ -268,8 +289,11 @@ def run(args: argparse.Namespace) -> int:
                 ]
                 m = evaluate_frames(templates["PRO_SP"], cam, fr, cfg, fps=30.0)
                 sweep[f"{lux:.0f} lux"] = m["inlier"]
-                print(f"  sweep {lux:>6.0f} lux: tracked {m['frames_tracked']}/{m['frames']} "
-                      f"inlier {m['inlier_mean']:.3f}", flush=True)  # fmt: skip
+                print(
+                    f"  sweep {lux:>6.0f} lux: tracked {m['frames_tracked']}/{m['frames']} "
+                    f"inlier {m['inlier_mean']:.3f}",
+                    flush=True,
+                )
     rng = np.random.default_rng(7)
     print("init trials ...", flush=True)
     rate, init_frames = _init_trials([(s[0]["PRO_SP"], s[1], s[2]) for s in scen], args.init_trials, rng, cfg)
@@ -330,9 +354,14 @@ def run(args: argparse.Namespace) -> int:
     plot_dir = Path(args.plots) if args.plots else (Path(args.json).parent if args.json else None)
     if plot_dir is not None:
         groups = {k: cat(k, "inlier") for k in ("ALL", "CENTER", "PRO_SP")}
-        violin_plot(groups, plot_dir / "tracker_fig16_templates.png",
-                    f"inlier ratio by template ({args.seeds} sites)", "template")  # fmt: skip
-        violin_plot(sweep, plot_dir / "tracker_fig17_illuminance.png", "Pro-SP inlier ratio vs illuminance",
-                    "illuminance")  # fmt: skip
+        violin_plot(
+            groups,
+            plot_dir / "tracker_fig16_templates.png",
+            f"inlier ratio by template ({args.seeds} sites)",
+            "template",
+        )
+        violin_plot(
+            sweep, plot_dir / "tracker_fig17_illuminance.png", "Pro-SP inlier ratio vs illuminance", "illuminance"
+        )
     benchutil.report({**results, **extra}, args.json, "rockar bench tracker", AIMS)
     return 0

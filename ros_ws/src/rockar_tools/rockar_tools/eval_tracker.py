@@ -290,12 +290,16 @@ def run(args: argparse.Namespace) -> int:
             {f"p{q}": float(np.percentile(v, q)) for q in (5, 25, 50, 75, 95)} if v.size else {}
         )
     print(f"\nrockar eval tracker {args.bag}  ({len(frames)} frames)")
-    print(f"{'template':<10} {'tracked':>8} {'lost':>5} {'init s':>7} {'t med %':>8} {'r med deg':>9} "
-          f"{'reproj p95':>10} {'inlier mean':>11} {'std':>6}")  # fmt: skip
+    print(
+        f"{'template':<10} {'tracked':>8} {'lost':>5} {'init s':>7} {'t med %':>8} {'r med deg':>9} "
+        f"{'reproj p95':>10} {'inlier mean':>11} {'std':>6}"
+    )
     for kind, r in results.items():
-        print(f"{kind:<10} {r['frames_tracked']:>8} {r['frames_lost']:>5} {r['time_to_init_s']:>7.2f} "
-              f"{r['t_err_median_pct']:>8.3f} {r['r_err_median_deg']:>9.3f} {r['reproj_p95_px']:>10.2f} "
-              f"{r['inlier_mean']:>11.3f} {r['inlier_std']:>6.3f}")  # fmt: skip
+        print(
+            f"{kind:<10} {r['frames_tracked']:>8} {r['frames_lost']:>5} {r['time_to_init_s']:>7.2f} "
+            f"{r['t_err_median_pct']:>8.3f} {r['r_err_median_deg']:>9.3f} {r['reproj_p95_px']:>10.2f} "
+            f"{r['inlier_mean']:>11.3f} {r['inlier_std']:>6.3f}"
+        )
     sweep: dict[str, list[float]] = {}
     for spec in args.sweep:
         if "=" not in spec:
@@ -309,12 +313,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"sweep {label:<10} tracked {r['frames_tracked']}/{r['frames']}  inlier mean {r['inlier_mean']:.3f}")
     plot_dir = Path(args.plots) if args.plots else (Path(args.json).parent if args.json else None)
     if plot_dir is not None and sweep:
-        p = violin_plot({first: results[first]["inlier"], **sweep}, plot_dir / "tracker_inlier_sweep.png",
-                        f"{first} inlier ratio by condition", "condition")  # fmt: skip
+        p = violin_plot(
+            {first: results[first]["inlier"], **sweep},
+            plot_dir / "tracker_inlier_sweep.png",
+            f"{first} inlier ratio by condition",
+            "condition",
+        )
         print(f"wrote {p}")
     if plot_dir is not None:
-        p = violin_plot({k: r["inlier"] for k, r in results.items()}, plot_dir / "tracker_inlier_templates.png",
-                        f"inlier ratio while tracking: {Path(args.bag).name}", "template")  # fmt: skip
+        p = violin_plot(
+            {k: r["inlier"] for k, r in results.items()},
+            plot_dir / "tracker_inlier_templates.png",
+            f"inlier ratio while tracking: {Path(args.bag).name}",
+            "template",
+        )
         print(f"wrote {p}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -55,8 +55,11 @@ from rock_msgs_py.paramspec import NodeSchema, param, specs_of
 from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
 from rock_tracking.tracker import EdgeTracker, TrackerConfig, load_tracker_model
 
-_LEVEL = {TrackerState.TRACKING: DiagnosticStatus.OK, TrackerState.WAITING_FOR_INIT: DiagnosticStatus.WARN,
-          TrackerState.LOST: DiagnosticStatus.WARN}  # fmt: skip
+_LEVEL = {
+    TrackerState.TRACKING: DiagnosticStatus.OK,
+    TrackerState.WAITING_FOR_INIT: DiagnosticStatus.WARN,
+    TrackerState.LOST: DiagnosticStatus.WARN,
+}
 
 
 @dataclass(frozen=True)
@@ -132,8 +135,9 @@ class EdgeTrackerNode(RockNode):
         self.pub_debug = self.create_publisher(Image, C.TOPIC_EDGE_DEBUG, sensor)
         camera = to_qos(C.QOS_STREAM.with_depth(max(self.queue_frames, 10))) if self.reliable_input else sensor
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, camera)
-        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted,
-                                 to_qos(C.QOS_RELIABLE))  # fmt: skip
+        self.create_subscription(
+            PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted, to_qos(C.QOS_RELIABLE)
+        )
         sub = self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
         self._image_topic = sub.topic_name  # after remapping (camera/image_mono in the replay graph)
         self.create_service(Trigger, C.SRV_TRACKER_REINIT, self._on_reinit)
@@ -228,8 +232,12 @@ class EdgeTrackerNode(RockNode):
     def _publish_skipped(self, headers: list[Any]) -> None:
         """Status ``SKIPPED`` for frames dropped unprocessed (from the worker thread, like every status)."""
         for h in headers:
-            st = DiagnosticStatus(level=DiagnosticStatus.WARN, name=f"{self.get_fully_qualified_name()}/tracking",
-                                  message="frame dropped: the tracker was busy", hardware_id=h.frame_id)  # fmt: skip
+            st = DiagnosticStatus(
+                level=DiagnosticStatus.WARN,
+                name=f"{self.get_fully_qualified_name()}/tracking",
+                message="frame dropped: the tracker was busy",
+                hardware_id=h.frame_id,
+            )
             st.values = [KeyValue(key="state", value=C.EDGE_STATE_SKIPPED)]
             arr = DiagnosticArray(status=[st])
             arr.header.stamp = h.stamp
@@ -283,11 +291,22 @@ class EdgeTrackerNode(RockNode):
         if res.state == TrackerState.TRACKING:
             cov = np.nan_to_num(res.covariance, nan=1e6)
             self.pub_pose.publish(matrix_to_pose_cov_stamped(res.T_slope_camera, cov, msg.header.stamp, C.FRAME_SLOPE))
-        st = DiagnosticStatus(level=_LEVEL[res.state], name=f"{self.get_fully_qualified_name()}/tracking",
-                              message=res.reason or res.state.value, hardware_id=msg.header.frame_id)  # fmt: skip
-        kv = {"state": res.state.value, "inlier_ratio": f"{res.inlier_ratio:.4f}", "sites": res.n_sites,
-              "sites_ok": res.n_ok, "iterations": res.iterations, "ms": f"{res.ms:.2f}",
-              "residual_px": f"{res.residual_px:.3f}", **{f"sites_{k}": v for k, v in res.counts.items()}}  # fmt: skip
+        st = DiagnosticStatus(
+            level=_LEVEL[res.state],
+            name=f"{self.get_fully_qualified_name()}/tracking",
+            message=res.reason or res.state.value,
+            hardware_id=msg.header.frame_id,
+        )
+        kv = {
+            "state": res.state.value,
+            "inlier_ratio": f"{res.inlier_ratio:.4f}",
+            "sites": res.n_sites,
+            "sites_ok": res.n_ok,
+            "iterations": res.iterations,
+            "ms": f"{res.ms:.2f}",
+            "residual_px": f"{res.residual_px:.3f}",
+            **{f"sites_{k}": v for k, v in res.counts.items()},
+        }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = msg.header.stamp
@@ -305,8 +324,9 @@ class EdgeTrackerNode(RockNode):
             and self.pub_debug.get_subscription_count() > 0  # drawing and sending 1 MB only for a viewer
         ):
             self._last_debug = now
-            self.pub_debug.publish(array_to_image(tracker.draw_debug(img, res), "bgr8", msg.header.stamp,
-                                                  msg.header.frame_id))  # fmt: skip
+            self.pub_debug.publish(
+                array_to_image(tracker.draw_debug(img, res), "bgr8", msg.header.stamp, msg.header.frame_id)
+            )
 
     def destroy_node(self) -> None:
         self._worker.stop()

@@ -83,8 +83,11 @@ from rock_tracking.vio.sync import ClockJump, ClockJumpPolicy, EdgeResultSync, E
 #: this many frames in a row failing in the core (not one bad image: a broken state) restart the VIO
 FAILED_FRAMES_RESTART = 3
 
-_LEVEL = {C.POSE_SOURCE_EDGE: DiagnosticStatus.OK, C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
-          C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR}  # fmt: skip
+_LEVEL = {
+    C.POSE_SOURCE_EDGE: DiagnosticStatus.OK,
+    C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
+    C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR,
+}
 
 
 @dataclass(frozen=True)
@@ -164,7 +167,8 @@ class VioFallbackNode(RockNode):
                 f"no camera-IMU calibration: running on the nominal mounting "
                 f"{describe_mounting(self.config.T_camera_imu)} with a time offset of "
                 f"{self.config.camera_time_offset_s * 1e3:.1f} ms; run rockar calibrate camera-imu and set "
-                "calibration_file (docs/CALIBRATION.md)")  # fmt: skip
+                "calibration_file (docs/CALIBRATION.md)"
+            )
         self.set_status("calibration", self._calibration)
         mesh_path, ground, ground_z = node.site_mesh_path, node.site_ground, node.site_ground_z
         self.geometry: SiteGeometry | None = None
@@ -346,8 +350,11 @@ class VioFallbackNode(RockNode):
         if self._failed_frames >= FAILED_FRAMES_RESTART:
             # a state no frame gets through any more (e.g. NaN left in the filter): start over, as after a
             # clock jump; the next edge lock anchors the new core
-            self.problem("vio_restarts", f"{FAILED_FRAMES_RESTART} frames in a row failed (last: {why}); VIO restarted",
-                         period=1.0)  # fmt: skip
+            self.problem(
+                "vio_restarts",
+                f"{FAILED_FRAMES_RESTART} frames in a row failed (last: {why}); VIO restarted",
+                period=1.0,
+            )
             self._failed_frames = 0
             with self._lock:
                 self.core = VioFallback(core.camera, self.config, self.geometry)
@@ -461,9 +468,13 @@ class VioFallbackNode(RockNode):
                 self._front_idle.set()
 
     def _publish(
-        self, core: VioFallback, out: FallbackOutput, msg: Image, edge: EdgeObservation | None,
+        self,
+        core: VioFallback,
+        out: FallbackOutput,
+        msg: Image,
+        edge: EdgeObservation | None,
         frontend: str | None = None,
-    ) -> None:  # fmt: skip
+    ) -> None:
         """The frame's pose, odometry and status; ``edge`` is the tracker's result for it (its inlier ratio)."""
         p = out.pose
         # the early EDGE-mode output has no front-end counts yet: report the last complete frame's
@@ -502,9 +513,12 @@ class VioFallbackNode(RockNode):
         }
         # online refinement (online_calibration): the filter's extrinsic rotation change and time offset
         kv.update({k: f"{v:.3f}" for k, v in core.vio.calibration_state().items()})
-        st = DiagnosticStatus(level=_LEVEL.get(p.source, DiagnosticStatus.WARN),
-                              name=f"{self.get_fully_qualified_name()}/pose", message=p.reason,
-                              hardware_id=msg.header.frame_id)  # fmt: skip
+        st = DiagnosticStatus(
+            level=_LEVEL.get(p.source, DiagnosticStatus.WARN),
+            name=f"{self.get_fully_qualified_name()}/pose",
+            message=p.reason,
+            hardware_id=msg.header.frame_id,
+        )
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = msg.header.stamp

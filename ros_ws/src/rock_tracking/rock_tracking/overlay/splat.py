@@ -175,9 +175,31 @@ def _visible_chunks(lo, hi, R, t, bounds, near, far, out, zmin):  # type: ignore
 
 @numba.njit(cache=True, nogil=True)
 def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    P, start, end, vis, zmin, spacing, lod_px, R, t, K, D, bounds, near, far, size_m, size_factor, min_r, max_r,
-    occ, occ_rel, occ_abs, use_occ, zbuf, ibuf,
-):  # fmt: skip
+    P,
+    start,
+    end,
+    vis,
+    zmin,
+    spacing,
+    lod_px,
+    R,
+    t,
+    K,
+    D,
+    bounds,
+    near,
+    far,
+    size_m,
+    size_factor,
+    min_r,
+    max_r,
+    occ,
+    occ_rel,
+    occ_abs,
+    use_occ,
+    zbuf,
+    ibuf,
+):
     """Z-buffer splatting of the points of chunks ``vis``; returns the number of points projected in view."""
     H, W = zbuf.shape
     k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]

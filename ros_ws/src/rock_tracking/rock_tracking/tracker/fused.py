@@ -136,9 +136,34 @@ def _project1(X, Y, Z, cam, min_depth):  # type: ignore[no-untyped-def]  # pragm
 
 @numba.njit(cache=True, nogil=True)
 def sample_sites_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    seg, fn, R, t, cam, min_depth, width, height, bounds, z_near, step, margin, max_per_edge, rmax2,
-    use_occ, occ, occ_start, occ_centers, stale, refresh_fraction, centroid, P, Q, edge, uv, normal, state,
-):  # fmt: skip
+    seg,
+    fn,
+    R,
+    t,
+    cam,
+    min_depth,
+    width,
+    height,
+    bounds,
+    z_near,
+    step,
+    margin,
+    max_per_edge,
+    rmax2,
+    use_occ,
+    occ,
+    occ_start,
+    occ_centers,
+    stale,
+    refresh_fraction,
+    centroid,
+    P,
+    Q,
+    edge,
+    uv,
+    normal,
+    state,
+):
     """:func:`.projection.sample_sites` into the buffers; returns the number of sites (stops at capacity).
 
     With ``use_occ``, occlusion comes from the :class:`OcclusionCache` arrays ``occ``, ``occ_start``,
@@ -194,12 +219,20 @@ def sample_sites_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         dx, dy, dz = bx - ax, by - ay, bz - az
         Ax, Ay, Az = ax + t0 * dx, ay + t0 * dy, az + t0 * dz
         Bx, By, Bz = ax + t1 * dx, ay + t1 * dy, az + t1 * dz
-        ua, va = _project1(R[0, 0] * Ax + R[0, 1] * Ay + R[0, 2] * Az + t[0],
-                           R[1, 0] * Ax + R[1, 1] * Ay + R[1, 2] * Az + t[1],
-                           R[2, 0] * Ax + R[2, 1] * Ay + R[2, 2] * Az + t[2], cam, min_depth)  # fmt: skip
-        ub, vb = _project1(R[0, 0] * Bx + R[0, 1] * By + R[0, 2] * Bz + t[0],
-                           R[1, 0] * Bx + R[1, 1] * By + R[1, 2] * Bz + t[1],
-                           R[2, 0] * Bx + R[2, 1] * By + R[2, 2] * Bz + t[2], cam, min_depth)  # fmt: skip
+        ua, va = _project1(
+            R[0, 0] * Ax + R[0, 1] * Ay + R[0, 2] * Az + t[0],
+            R[1, 0] * Ax + R[1, 1] * Ay + R[1, 2] * Az + t[1],
+            R[2, 0] * Ax + R[2, 1] * Ay + R[2, 2] * Az + t[2],
+            cam,
+            min_depth,
+        )
+        ub, vb = _project1(
+            R[0, 0] * Bx + R[0, 1] * By + R[0, 2] * Bz + t[0],
+            R[1, 0] * Bx + R[1, 1] * By + R[1, 2] * Bz + t[1],
+            R[2, 0] * Bx + R[2, 1] * By + R[2, 2] * Bz + t[2],
+            cam,
+            min_depth,
+        )
         length = np.sqrt((ub - ua) ** 2 + (vb - va) ** 2)
         if not np.isfinite(length):
             length = 0.0
@@ -226,9 +259,13 @@ def sample_sites_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             Yp = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
             Zp = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
             u, v = _project1(Xp, Yp, Zp, cam, min_depth)
-            uq, vq = _project1(R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz + t[0],
-                               R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz + t[1],
-                               R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz + t[2], cam, min_depth)  # fmt: skip
+            uq, vq = _project1(
+                R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz + t[0],
+                R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz + t[1],
+                R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz + t[2],
+                cam,
+                min_depth,
+            )
             tx, ty = uq - u, vq - v
             tl = np.sqrt(tx * tx + ty * ty)
             ok_t = np.isfinite(tl) and tl > 1e-9
@@ -242,9 +279,14 @@ def sample_sites_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             normal[n, 0], normal[n, 1] = -ty, tx
             xn, yn = Xp / Zp, Yp / Zp
             inside = (
-                u >= -0.5 + margin and u <= width - 0.5 - margin and v >= -0.5 + margin
-                and v <= height - 0.5 - margin and ok_t and xn * xn + yn * yn < rmax2 and Zp > z_near
-            )  # fmt: skip
+                u >= -0.5 + margin
+                and u <= width - 0.5 - margin
+                and v >= -0.5 + margin
+                and v <= height - 0.5 - margin
+                and ok_t
+                and xn * xn + yn * yn < rmax2
+                and Zp > z_near
+            )
             if not inside:
                 state[n] = OUT_OF_IMAGE
             elif fresh:
@@ -268,8 +310,9 @@ class GrayLevel:
     src: NDArray[np.uint8]
 
 
-def gray_pyramid(gray: NDArray[np.uint8], levels: int, blur_sigma: float = 0.0,
-                 buffers: dict[int, NDArray[np.uint8]] | None = None) -> list[GrayLevel]:  # fmt: skip
+def gray_pyramid(
+    gray: NDArray[np.uint8], levels: int, blur_sigma: float = 0.0, buffers: dict[int, NDArray[np.uint8]] | None = None
+) -> list[GrayLevel]:
     """:func:`.moving_edges.build_pyramid` without the whole-image Sobel passes (the search kernel takes the
     3x3 Sobel derivatives only where it samples, with the same values).
 
@@ -318,9 +361,23 @@ def _subpix(resp, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover -
 
 @numba.njit(cache=True, nogil=True)
 def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    src, grad_scale, n, uv, normal, state, search_range, contrast, cos_t, nearest_ratio,
-    line_pair_px, line_pair_ratio, dark_only, x, offset, strength,
-):  # fmt: skip
+    src,
+    grad_scale,
+    n,
+    uv,
+    normal,
+    state,
+    search_range,
+    contrast,
+    cos_t,
+    nearest_ratio,
+    line_pair_px,
+    line_pair_ratio,
+    dark_only,
+    x,
+    offset,
+    strength,
+):
     """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated); returns
     the number of matched (OK) sites.
 
@@ -412,9 +469,31 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
 # --- robust fit ---------------------------------------------------------------------------------------
 @numba.njit(cache=True, nogil=True)
 def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    T0, n, P, Q, x, state, cam, min_depth, max_iterations, sigma_min, lm_lambda, stop_px, max_step, min_fit,
-    max_disp_px, last, outlier_weight, inlier_max_px, min_sites, work, resid, weight, T_out, cov_out,
-):  # fmt: skip
+    T0,
+    n,
+    P,
+    Q,
+    x,
+    state,
+    cam,
+    min_depth,
+    max_iterations,
+    sigma_min,
+    lm_lambda,
+    stop_px,
+    max_step,
+    min_fit,
+    max_disp_px,
+    last,
+    outlier_weight,
+    inlier_max_px,
+    min_sites,
+    work,
+    resid,
+    weight,
+    T_out,
+    cov_out,
+):
     """IRLS on the OK sites, trust region, and (``last``) the OUTLIER marks; fills ``T_out``, ``cov_out``.
 
     Returns (iterations, ok, n_visible, n_ok, residual_px); ``n_visible`` / ``n_ok`` only when ``last``.
@@ -458,12 +537,20 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             disp = np.empty(nm)
             for i in range(nm):
                 X, Y, Z = Pm[i, 0], Pm[i, 1], Pm[i, 2]
-                u1, v1 = _project1(T[0, 0] * X + T[0, 1] * Y + T[0, 2] * Z + T[0, 3],
-                                   T[1, 0] * X + T[1, 1] * Y + T[1, 2] * Z + T[1, 3],
-                                   T[2, 0] * X + T[2, 1] * Y + T[2, 2] * Z + T[2, 3], cam, min_depth)  # fmt: skip
-                u0, v0 = _project1(T0[0, 0] * X + T0[0, 1] * Y + T0[0, 2] * Z + T0[0, 3],
-                                   T0[1, 0] * X + T0[1, 1] * Y + T0[1, 2] * Z + T0[1, 3],
-                                   T0[2, 0] * X + T0[2, 1] * Y + T0[2, 2] * Z + T0[2, 3], cam, min_depth)  # fmt: skip
+                u1, v1 = _project1(
+                    T[0, 0] * X + T[0, 1] * Y + T[0, 2] * Z + T[0, 3],
+                    T[1, 0] * X + T[1, 1] * Y + T[1, 2] * Z + T[1, 3],
+                    T[2, 0] * X + T[2, 1] * Y + T[2, 2] * Z + T[2, 3],
+                    cam,
+                    min_depth,
+                )
+                u0, v0 = _project1(
+                    T0[0, 0] * X + T0[0, 1] * Y + T0[0, 2] * Z + T0[0, 3],
+                    T0[1, 0] * X + T0[1, 1] * Y + T0[1, 2] * Z + T0[1, 3],
+                    T0[2, 0] * X + T0[2, 1] * Y + T0[2, 2] * Z + T0[2, 3],
+                    cam,
+                    min_depth,
+                )
                 disp[i] = np.sqrt((u1 - u0) ** 2 + (v1 - v0) ** 2)
             med = np.median(disp)
             if not (np.isfinite(med) and med <= max_disp_px):

@@ -283,10 +283,14 @@ def _view_bounds(camera: PinholeCamera, expand: float = 0.05) -> F64:
     if key not in _BOUNDS_CACHE:
         w, h = camera.width - 0.5, camera.height - 0.5
         s = np.linspace(0.0, 1.0, 33)
-        border = np.concatenate([
-            np.c_[-0.5 + s * (w + 0.5), np.full_like(s, -0.5)], np.c_[-0.5 + s * (w + 0.5), np.full_like(s, h)],
-            np.c_[np.full_like(s, -0.5), -0.5 + s * (h + 0.5)], np.c_[np.full_like(s, w), -0.5 + s * (h + 0.5)],
-        ])  # fmt: skip
+        border = np.concatenate(
+            [
+                np.c_[-0.5 + s * (w + 0.5), np.full_like(s, -0.5)],
+                np.c_[-0.5 + s * (w + 0.5), np.full_like(s, h)],
+                np.c_[np.full_like(s, -0.5), -0.5 + s * (h + 0.5)],
+                np.c_[np.full_like(s, w), -0.5 + s * (h + 0.5)],
+            ]
+        )
         xy = camera.undistort_points(border)
         xy = xy[np.all(np.isfinite(xy), axis=1)]
         if xy.shape[0] < 4:  # distortion does not invert: fall back to the pinhole box
@@ -364,8 +368,14 @@ def sample_sites(
     vis = np.flatnonzero(front_facing_edges(model, T_camera_slope))
     A, B, keep = clip_to_frustum(model.segments[vis, 0], model.segments[vis, 1], R, t, _view_bounds(camera), z_near)
     vis, A, B = vis[keep], A[keep], B[keep]
-    empty = Sites(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)),
-                  np.zeros(0, np.int8))  # fmt: skip
+    empty = Sites(
+        np.zeros((0, 3)),
+        np.zeros((0, 3)),
+        np.zeros(0, np.int64),
+        np.zeros((0, 2)),
+        np.zeros((0, 2)),
+        np.zeros(0, np.int8),
+    )
     if vis.size == 0:
         return empty
     ends = camera.project(np.concatenate([A, B]) @ R.T + t)

@@ -140,8 +140,19 @@ def _proj_jac(R, t, src, i, cam):  # type: ignore[no-untyped-def]  # pragma: no 
     a01 = fx * d01 + sk * d11
     a10 = fy * d10
     a11 = fy * d11
-    return (X, Y, Z, u, v, a00 * iz, a01 * iz, -(a00 * xn + a01 * yn) * iz, a10 * iz, a11 * iz,
-            -(a10 * xn + a11 * yn) * iz)  # fmt: skip
+    return (
+        X,
+        Y,
+        Z,
+        u,
+        v,
+        a00 * iz,
+        a01 * iz,
+        -(a00 * xn + a01 * yn) * iz,
+        a10 * iz,
+        a11 * iz,
+        -(a10 * xn + a11 * yn) * iz,
+    )
 
 
 @numba.njit(cache=True, fastmath=False, nogil=True)
@@ -338,9 +349,13 @@ def line_residuals_fast(camera: PinholeCamera | F64, T_camera_slope: F64, P: F64
     cv = camera if isinstance(camera, np.ndarray) else camera_vector(camera)
     T = np.ascontiguousarray(T_camera_slope, dtype=np.float64)
     r, J = _line_residuals_nb(
-        np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), np.ascontiguousarray(P, dtype=np.float64),
-        np.ascontiguousarray(Q, dtype=np.float64), np.ascontiguousarray(x, dtype=np.float64), cv,
-    )  # fmt: skip
+        np.ascontiguousarray(T[:3, :3]),
+        np.ascontiguousarray(T[:3, 3]),
+        np.ascontiguousarray(P, dtype=np.float64),
+        np.ascontiguousarray(Q, dtype=np.float64),
+        np.ascontiguousarray(x, dtype=np.float64),
+        cv,
+    )
     return np.asarray(r, dtype=np.float64), np.asarray(J, dtype=np.float64)
 
 
@@ -385,8 +400,9 @@ def fit_pose(
     x = np.ascontiguousarray(x, dtype=np.float64)
     if n < 6:
         return FitResult(T, np.zeros(n), np.zeros(n), float("nan"), 0, np.full((6, 6), np.nan), False)
-    T, it, ok = _irls_nb(T, P, Q, x, cv, int(max_iterations), float(sigma_min_px), float(lm_lambda), float(stop_px),
-                         float(max_step))  # fmt: skip
+    T, it, ok = _irls_nb(
+        T, P, Q, x, cv, int(max_iterations), float(sigma_min_px), float(lm_lambda), float(stop_px), float(max_step)
+    )
     r, J = line_residuals_fast(cv, T, P, Q, x)
     w, sigma = tukey_weights(r, sigma_min_px)
     Jw = J * w[:, None]

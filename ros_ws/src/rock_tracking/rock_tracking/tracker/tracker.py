@@ -161,8 +161,9 @@ class EdgeTracker:
     ``config``: :class:`TrackerConfig` (defaults if None).
     """
 
-    def __init__(self, template: Any, camera: PinholeCamera | dict[str, Any] | None = None,
-                 config: TrackerConfig | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, template: Any, camera: PinholeCamera | dict[str, Any] | None = None, config: TrackerConfig | None = None
+    ) -> None:
         self.model = TrackerModel.from_template(template)
         self.config = config or TrackerConfig()
         cam = camera if camera is not None else self.model.camera
@@ -261,11 +262,31 @@ class EdgeTracker:
             t = np.ascontiguousarray(T[:3, 3])
             while True:
                 n = sample_sites_nb(
-                    self.model.segments, self.model.face_normals, R, t, lc.vec, lc.camera.min_depth,
-                    lc.camera.width, lc.camera.height, lc.bounds, _Z_NEAR, step, search_range + 2.0,
-                    cfg.max_sites_per_edge, lc.rmax2, occ is not None, *self._occ_args, OCCLUSION_REFRESH_FRACTION,
-                    self._centroid, buf.P, buf.Q, buf.edge, buf.uv, buf.normal, buf.state,
-                )  # fmt: skip
+                    self.model.segments,
+                    self.model.face_normals,
+                    R,
+                    t,
+                    lc.vec,
+                    lc.camera.min_depth,
+                    lc.camera.width,
+                    lc.camera.height,
+                    lc.bounds,
+                    _Z_NEAR,
+                    step,
+                    search_range + 2.0,
+                    cfg.max_sites_per_edge,
+                    lc.rmax2,
+                    occ is not None,
+                    *self._occ_args,
+                    OCCLUSION_REFRESH_FRACTION,
+                    self._centroid,
+                    buf.P,
+                    buf.Q,
+                    buf.edge,
+                    buf.uv,
+                    buf.normal,
+                    buf.state,
+                )
                 if n >= buf.capacity:
                     self._buf = buf = StageBuffers(2 * buf.capacity)
                 elif occ is not None and occ.stale.any():
@@ -273,10 +294,24 @@ class EdgeTracker:
                 else:
                     break
             level = levels[lev]
-            matched = search_edges_nb(level.src, _GRAD_SCALE, n, buf.uv, buf.normal, buf.state, search_range,
-                            self._contrast, cos_t, cfg.peak_nearest_ratio, cfg.line_pair_px * 0.5**lev,
-                            cfg.line_pair_ratio, cfg.line_pair_polarity == "dark", buf.x, buf.offset,
-                            buf.strength)  # fmt: skip
+            matched = search_edges_nb(
+                level.src,
+                _GRAD_SCALE,
+                n,
+                buf.uv,
+                buf.normal,
+                buf.state,
+                search_range,
+                self._contrast,
+                cos_t,
+                cfg.peak_nearest_ratio,
+                cfg.line_pair_px * 0.5**lev,
+                cfg.line_pair_ratio,
+                cfg.line_pair_polarity == "dark",
+                buf.x,
+                buf.offset,
+                buf.strength,
+            )
             last = si == len(stages) - 1
             if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
                 if last:
@@ -286,10 +321,31 @@ class EdgeTracker:
                     cov[:] = np.nan
                 continue
             it, ok, nv, nk, rms = fit_stage_nb(
-                T, n, buf.P, buf.Q, buf.x, buf.state, lc.vec, lc.camera.min_depth, cfg.max_iterations,
-                cfg.sigma_min_px, _LM_LAMBDA, _STOP_PX, _MAX_STEP, min_fit, 1.5 * search_range + 1.0, last,
-                cfg.outlier_weight, cfg.inlier_max_px, cfg.min_sites, buf.work, buf.resid, buf.weight, T_next, cov,
-            )  # fmt: skip
+                T,
+                n,
+                buf.P,
+                buf.Q,
+                buf.x,
+                buf.state,
+                lc.vec,
+                lc.camera.min_depth,
+                cfg.max_iterations,
+                cfg.sigma_min_px,
+                _LM_LAMBDA,
+                _STOP_PX,
+                _MAX_STEP,
+                min_fit,
+                1.5 * search_range + 1.0,
+                last,
+                cfg.outlier_weight,
+                cfg.inlier_max_px,
+                cfg.min_sites,
+                buf.work,
+                buf.resid,
+                buf.weight,
+                T_next,
+                cov,
+            )
             iters += it
             T, T_next = T_next, T
             if last:
@@ -299,8 +355,9 @@ class EdgeTracker:
         uv = buf.uv[:n].copy()
         return Measurement(T, cov, ratio, n_vis, n_ok, iters, states, uv, resid, fit_ok)
 
-    def process(self, gray_image: NDArray[Any], stamp_ns: int = 0,
-                predicted_T_slope_camera: F64 | None = None) -> TrackResult:  # fmt: skip
+    def process(
+        self, gray_image: NDArray[Any], stamp_ns: int = 0, predicted_T_slope_camera: F64 | None = None
+    ) -> TrackResult:
         """Track one frame (grey or colour, the camera's size) and update the state machine.
 
         ``predicted_T_slope_camera``: an external prediction (VIO) used to re-acquire when
@@ -339,10 +396,22 @@ class EdgeTracker:
         cov = m.covariance
         cov_s = _cov_to_slope(cov, T_sc) if np.all(np.isfinite(cov)) else np.full((6, 6), np.nan)
         return TrackResult(
-            state=verdict.state, T_slope_camera=T_sc, covariance=cov_s, inlier_ratio=float(m.inlier_ratio),
-            n_sites=m.n_visible, n_ok=m.n_ok, iterations=m.iterations, ms=ms, site_states=states, site_uv=m.site_uv,
-            stamp_ns=int(stamp_ns), reason=verdict.reason, residual_px=m.residual_px, counts=counts, cpu_ms=cpu_ms,
-        )  # fmt: skip
+            state=verdict.state,
+            T_slope_camera=T_sc,
+            covariance=cov_s,
+            inlier_ratio=float(m.inlier_ratio),
+            n_sites=m.n_visible,
+            n_ok=m.n_ok,
+            iterations=m.iterations,
+            ms=ms,
+            site_states=states,
+            site_uv=m.site_uv,
+            stamp_ns=int(stamp_ns),
+            reason=verdict.reason,
+            residual_px=m.residual_px,
+            counts=counts,
+            cpu_ms=cpu_ms,
+        )
 
     # --- debug view -----------------------------------------------------------------------------
     def guide_text(self, result: TrackResult) -> list[str]:
@@ -375,13 +444,20 @@ class EdgeTracker:
                 cv2.polylines(out, [np.round(pl).astype(np.int32)], False, (255, 255, 0), 1, cv2.LINE_AA)
         for pl in project_edges(self.model, self.camera, T_cs):
             cv2.polylines(out, [np.round(pl).astype(np.int32)], False, (0, 200, 0), 1, cv2.LINE_AA)
-        colours = {SiteState.OK: (0, 255, 0), SiteState.NO_CONTRAST: (0, 0, 255), SiteState.THRESHOLD: (0, 165, 255),
-                   SiteState.OUTLIER: (255, 0, 255), SiteState.OCCLUDED: (128, 128, 128)}  # fmt: skip
+        colours = {
+            SiteState.OK: (0, 255, 0),
+            SiteState.NO_CONTRAST: (0, 0, 255),
+            SiteState.THRESHOLD: (0, 165, 255),
+            SiteState.OUTLIER: (255, 0, 255),
+            SiteState.OCCLUDED: (128, 128, 128),
+        }
         for s, col in colours.items():
             for u, v in result.site_uv[result.site_states == s]:
                 cv2.circle(out, (int(round(u)), int(round(v))), 2, col, -1)
-        text = [f"{result.state.value}  inliers {result.inlier_ratio:.2f} ({result.n_ok}/{result.n_sites})  "
-                f"{result.ms:.1f} ms"]  # fmt: skip
+        text = [
+            f"{result.state.value}  inliers {result.inlier_ratio:.2f} ({result.n_ok}/{result.n_sites})  "
+            f"{result.ms:.1f} ms"
+        ]
         if result.state != TrackerState.TRACKING:
             text += self.guide_text(result)
         for i, line in enumerate(text):

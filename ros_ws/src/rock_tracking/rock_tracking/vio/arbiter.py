@@ -102,9 +102,13 @@ class PoseArbiter:
     whose covariance is missing or smaller.
     """
 
-    def __init__(self, none_after_s: float = 12.0, max_position_sigma_m: float = 0.5,
-                 max_rotation_sigma_deg: float = 5.0,
-                 edge_cov_floor: tuple[float, ...] = (0.005, 0.005, 0.005, 1e-3, 1e-3, 1e-3)) -> None:  # fmt: skip
+    def __init__(
+        self,
+        none_after_s: float = 12.0,
+        max_position_sigma_m: float = 0.5,
+        max_rotation_sigma_deg: float = 5.0,
+        edge_cov_floor: tuple[float, ...] = (0.005, 0.005, 0.005, 1e-3, 1e-3, 1e-3),
+    ) -> None:
         self.none_after_s = float(none_after_s)
         self.max_pos_sigma = float(max_position_sigma_m)
         self.max_rot_sigma = float(np.deg2rad(max_rotation_sigma_deg))
@@ -162,8 +166,19 @@ class PoseArbiter:
             self.source = POSE_SOURCE_EDGE
             self.last_edge_ns = int(stamp_ns)
             reason = "edge tracker re-locked" if relock else "edge tracker TRACKING"
-            return ArbiterOutput(int(stamp_ns), POSE_SOURCE_EDGE, T, self.edge_covariance(edge.covariance), 0.0,
-                                 relock, jump_m, jump_deg, True, reason, flags)  # fmt: skip
+            return ArbiterOutput(
+                int(stamp_ns),
+                POSE_SOURCE_EDGE,
+                T,
+                self.edge_covariance(edge.covariance),
+                0.0,
+                relock,
+                jump_m,
+                jump_deg,
+                True,
+                reason,
+                flags,
+            )
         since = float("inf") if self.last_edge_ns is None else (int(stamp_ns) - self.last_edge_ns) * 1e-9
         T_out = np.eye(4)
         cov_out = np.eye(6) * 1e6

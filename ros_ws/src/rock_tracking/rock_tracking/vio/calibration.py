@@ -137,8 +137,10 @@ class CameraImuCalibration:
             if np.max(np.abs(T[3] - [0, 0, 0, 1])) > 1e-9:
                 raise ConfigError(f"{where}: T_camera_imu last row must be 0 0 0 1, got {T[3].tolist()}")
             if np.linalg.norm(T[:3, 3]) > 0.5:
-                raise ConfigError(f"{where}: T_camera_imu lever arm {np.linalg.norm(T[:3, 3]):.3f} m > 0.5 m; "
-                                  "the translation is in metres")  # fmt: skip
+                raise ConfigError(
+                    f"{where}: T_camera_imu lever arm {np.linalg.norm(T[:3, 3]):.3f} m > 0.5 m; "
+                    "the translation is in metres"
+                )
             self.T_camera_imu = T
         if self.camera_time_offset_s is not None:
             v = float(self.camera_time_offset_s)
@@ -186,19 +188,32 @@ class CameraImuCalibration:
             raise ConfigError(f"{where}: a calibration file is a YAML mapping, got {type(data).__name__}")
         version = data.get("rockar_calibration")
         if version != FORMAT_VERSION:
-            raise ConfigError(f"{where}: rockar_calibration: {version!r}; expected {FORMAT_VERSION} "
-                              "(write it with rockar calibrate camera-imu)")  # fmt: skip
-        known = {"rockar_calibration", "T_camera_imu", "camera_time_offset_s", "estimated", "source", "extra",
-                 *NOISE_KEYS}  # fmt: skip
+            raise ConfigError(
+                f"{where}: rockar_calibration: {version!r}; expected {FORMAT_VERSION} "
+                "(write it with rockar calibrate camera-imu)"
+            )
+        known = {
+            "rockar_calibration",
+            "T_camera_imu",
+            "camera_time_offset_s",
+            "estimated",
+            "source",
+            "extra",
+            *NOISE_KEYS,
+        }
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
         kw = {k: data[k] for k in ("camera_time_offset_s", *NOISE_KEYS) if data.get(k) is not None}
         T = data.get("T_camera_imu")
         try:
-            cal = cls(T_camera_imu=None if T is None else np.asarray(T, dtype=np.float64), **kw,
-                      estimated=dict(data.get("estimated") or {}), source=str(data.get("source", "")),
-                      extra=dict(data.get("extra") or {}))  # fmt: skip
+            cal = cls(
+                T_camera_imu=None if T is None else np.asarray(T, dtype=np.float64),
+                **kw,
+                estimated=dict(data.get("estimated") or {}),
+                source=str(data.get("source", "")),
+                extra=dict(data.get("extra") or {}),
+            )
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None
         except (TypeError, ValueError) as exc:

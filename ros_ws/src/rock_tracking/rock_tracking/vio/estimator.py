@@ -69,8 +69,9 @@ class FrameStats:
 class VisualInertialOdometry:
     """Short-horizon monocular VIO anchored on edge-tracked poses (see the module docstring)."""
 
-    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None,
-                 geometry: SiteGeometry | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, camera: PinholeCamera, config: VioConfig | None = None, geometry: SiteGeometry | None = None
+    ) -> None:
         """``geometry``: the site model to ray cast features onto (absolute landmarks); None = triangulation only."""
         self.config = cfg = config or VioConfig()
         self.camera = camera
@@ -79,33 +80,47 @@ class VisualInertialOdometry:
         T_ci = cfg.T_camera_imu_matrix
         self.imu = ImuBuffer(T_ci[:3, :3])
         # the front end's image scale: a fixed processing width (the same KLT whatever the input size) or a factor
-        self.process_scale = (min(1.0, cfg.process_width_px / float(camera.width)) if cfg.process_width_px > 0
-                              else cfg.process_scale)  # fmt: skip
-        self.front = KltFrontEnd(camera, max_features=cfg.max_features, min_features=cfg.min_features,
-                                 quality=cfg.feature_quality, min_distance_px=cfg.feature_min_distance_px,
-                                 window_px=cfg.klt_window_px, levels=cfg.klt_levels, fb_max_px=cfg.fb_max_px,
-                                 scale=self.process_scale, reference=cfg.klt_reference,
-                                 reference_max_px=cfg.klt_reference_max_px,
-                                 reference_scale=(min(1.0, cfg.klt_reference_width_px / float(camera.width))
-                                                  if cfg.klt_reference_width_px > 0 else 1.0))  # fmt: skip
+        self.process_scale = (
+            min(1.0, cfg.process_width_px / float(camera.width)) if cfg.process_width_px > 0 else cfg.process_scale
+        )
+        self.front = KltFrontEnd(
+            camera,
+            max_features=cfg.max_features,
+            min_features=cfg.min_features,
+            quality=cfg.feature_quality,
+            min_distance_px=cfg.feature_min_distance_px,
+            window_px=cfg.klt_window_px,
+            levels=cfg.klt_levels,
+            fb_max_px=cfg.fb_max_px,
+            scale=self.process_scale,
+            reference=cfg.klt_reference,
+            reference_max_px=cfg.klt_reference_max_px,
+            reference_scale=(
+                min(1.0, cfg.klt_reference_width_px / float(camera.width)) if cfg.klt_reference_width_px > 0 else 1.0
+            ),
+        )
         f = 0.5 * (camera.fx + camera.fy)
         self.map = LandmarkMap(cfg.min_parallax_deg, cfg.max_landmarks, cfg.pixel_sigma_px / f)
-        self.filter = PoseFilter(T_ci, gravity=cfg.gravity, use_accelerometer=cfg.use_accelerometer,
-                                 accel_noise_density=cfg.accel_noise_density,
-                                 accel_bias_random_walk=cfg.accel_bias_random_walk,
-                                 accel_bias_sigma=cfg.accel_bias_init_sigma,
-                                 gyro_noise_density=cfg.gyro_noise_density,
-                                 gyro_bias_random_walk=cfg.gyro_bias_random_walk,
-                                 gyro_bias_sigma=cfg.gyro_bias_init_sigma,
-                                 velocity_random_walk=cfg.velocity_random_walk,
-                                 damping_s=cfg.velocity_damping_s,
-                                 calibrate=cfg.online_calibration, time_offset=cfg.camera_time_offset_s,
-                                 rotation_prior_sigma=np.deg2rad(CALIBRATED_ROTATION_SIGMA_DEG if cfg.calibrated
-                                                                 else cfg.online_rotation_sigma_deg),
-                                 offset_prior_sigma=(CALIBRATED_OFFSET_SIGMA_S if cfg.calibrated
-                                                     else cfg.online_time_offset_sigma_s),
-                                 lever_prior_sigma=(CALIBRATED_LEVER_SIGMA_M if cfg.calibrated
-                                                    else cfg.online_lever_arm_sigma_m))  # fmt: skip
+        self.filter = PoseFilter(
+            T_ci,
+            gravity=cfg.gravity,
+            use_accelerometer=cfg.use_accelerometer,
+            accel_noise_density=cfg.accel_noise_density,
+            accel_bias_random_walk=cfg.accel_bias_random_walk,
+            accel_bias_sigma=cfg.accel_bias_init_sigma,
+            gyro_noise_density=cfg.gyro_noise_density,
+            gyro_bias_random_walk=cfg.gyro_bias_random_walk,
+            gyro_bias_sigma=cfg.gyro_bias_init_sigma,
+            velocity_random_walk=cfg.velocity_random_walk,
+            damping_s=cfg.velocity_damping_s,
+            calibrate=cfg.online_calibration,
+            time_offset=cfg.camera_time_offset_s,
+            rotation_prior_sigma=np.deg2rad(
+                CALIBRATED_ROTATION_SIGMA_DEG if cfg.calibrated else cfg.online_rotation_sigma_deg
+            ),
+            offset_prior_sigma=(CALIBRATED_OFFSET_SIGMA_S if cfg.calibrated else cfg.online_time_offset_sigma_s),
+            lever_prior_sigma=(CALIBRATED_LEVER_SIGMA_M if cfg.calibrated else cfg.online_lever_arm_sigma_m),
+        )
         self.K_ideal = np.array(camera.K, dtype=np.float64)
         self._t_ns: int | None = None  # filter time (IMU clock, exposure of the last frame)
         self._stamp_ns: int | None = None  # image stamp of the last predicted frame
@@ -207,8 +222,21 @@ class VisualInertialOdometry:
         if self.filter.initialised:
             if self.config.loss_rollback_frames > 0 and self._t_ns is not None:
                 f = self.filter
-                self._snaps.append((self._t_ns, (f.R.copy(), f.p.copy(), f.v.copy(), f.ba.copy(), f.bg.copy(),
-                                                 f.P.copy(), f.T_ci.copy(), np.array([f.time_offset]))))  # fmt: skip
+                self._snaps.append(
+                    (
+                        self._t_ns,
+                        (
+                            f.R.copy(),
+                            f.p.copy(),
+                            f.v.copy(),
+                            f.ba.copy(),
+                            f.bg.copy(),
+                            f.P.copy(),
+                            f.T_ci.copy(),
+                            np.array([f.time_offset]),
+                        ),
+                    )
+                )
             self.filter.update(T, cov6)  # pose, velocity, both biases (and the online calibration) learn
             self.imu.R_ci = self.filter.T_ci[:3, :3].copy()
         else:
@@ -247,8 +275,9 @@ class VisualInertialOdometry:
                 rot = float(np.sqrt(np.max(np.diag(cov6)[3:])))
                 self.stats.new_landmarks += self._cast(self._feats, T, sig, rot, from_edge=metric, only_new=False)
 
-    def _cast(self, feats: FrameFeatures, T: F64, pos_sigma: float, rot_sigma: float, *, from_edge: bool,
-              only_new: bool) -> int:  # fmt: skip
+    def _cast(
+        self, feats: FrameFeatures, T: F64, pos_sigma: float, rot_sigma: float, *, from_edge: bool, only_new: bool
+    ) -> int:
         """Ray cast the features onto the site model from pose ``T``; absolute landmarks with a 1-σ from the
         pose (position [m], rotation [rad]) and the pixel noise at the hit's depth and incidence."""
         assert self.geometry is not None
@@ -277,9 +306,16 @@ class VisualInertialOdometry:
         self.stats.landmarks_in_view = int(has.sum())
         res: PnpResult | None = None
         if has.sum() >= cfg.pnp_min_landmarks and "DARK" not in self.stats.flags:
-            res = solve_pnp(X[has], feats.xy[has], self.K_ideal, self.filter.T,
-                            reprojection_px=cfg.pnp_reprojection_px, iterations=cfg.pnp_iterations,
-                            pixel_sigma_px=cfg.pixel_sigma_px, min_points=cfg.pnp_min_landmarks)  # fmt: skip
+            res = solve_pnp(
+                X[has],
+                feats.xy[has],
+                self.K_ideal,
+                self.filter.T,
+                reprojection_px=cfg.pnp_reprojection_px,
+                iterations=cfg.pnp_iterations,
+                pixel_sigma_px=cfg.pixel_sigma_px,
+                min_points=cfg.pnp_min_landmarks,
+            )
         if res is not None and res.ok:
             self.stats.pnp_inliers = int(res.inliers.sum())
             self.stats.pnp_rms_px = res.rms_px
@@ -312,8 +348,9 @@ class VisualInertialOdometry:
             sr = float(np.sqrt(np.max(np.diag(cov)[3:])))
             self.stats.new_landmarks += self._cast(feats, self.filter.T, sp, sr, from_edge=False, only_new=True)
         if sp < 0.25:
-            self.stats.new_landmarks = self.map.observe(feats.ids, feats.xy, self.filter.T, sp, from_edge=False,
-                                                        allow_new=sp < 0.1)  # fmt: skip
+            self.stats.new_landmarks = self.map.observe(
+                feats.ids, feats.xy, self.filter.T, sp, from_edge=False, allow_new=sp < 0.1
+            )
         return res
 
     def calibration_state(self) -> dict[str, float]:
@@ -335,8 +372,9 @@ class VisualInertialOdometry:
 
     def estimate(self, ok: bool = True) -> VioEstimate:
         """The current pose estimate with the frame's flags."""
-        return VioEstimate(self.filter.T, self.filter.pose_covariance, ok and self.filter.initialised,
-                           list(self.stats.flags))  # fmt: skip
+        return VioEstimate(
+            self.filter.T, self.filter.pose_covariance, ok and self.filter.initialised, list(self.stats.flags)
+        )
 
 
 def so3_rate(R: F64, dt: float) -> F64:

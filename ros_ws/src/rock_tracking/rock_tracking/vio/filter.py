@@ -48,21 +48,37 @@ class PoseFilter:
     of an accelerometer-bias error into a linear one.
     """
 
-    def __init__(self, T_camera_imu: F64 | None = None, *, gravity: float = 9.81, use_accelerometer: bool = True,
-                 accel_noise_density: float = 2e-3, accel_bias_random_walk: float = 3e-4,
-                 accel_bias_sigma: float = 0.05, gyro_noise_density: float = 1.7e-4,
-                 gyro_bias_random_walk: float = 2e-5, gyro_bias_sigma: float = 3e-3,
-                 velocity_random_walk: float = 0.02, damping_s: float = 1.0,
-                 accel_velocity_decay_s: float = 0.0, calibrate: bool = False, time_offset: float = 0.0,
-                 rotation_prior_sigma: float = 0.0, offset_prior_sigma: float = 0.0,
-                 lever_prior_sigma: float = 0.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        T_camera_imu: F64 | None = None,
+        *,
+        gravity: float = 9.81,
+        use_accelerometer: bool = True,
+        accel_noise_density: float = 2e-3,
+        accel_bias_random_walk: float = 3e-4,
+        accel_bias_sigma: float = 0.05,
+        gyro_noise_density: float = 1.7e-4,
+        gyro_bias_random_walk: float = 2e-5,
+        gyro_bias_sigma: float = 3e-3,
+        velocity_random_walk: float = 0.02,
+        damping_s: float = 1.0,
+        accel_velocity_decay_s: float = 0.0,
+        calibrate: bool = False,
+        time_offset: float = 0.0,
+        rotation_prior_sigma: float = 0.0,
+        offset_prior_sigma: float = 0.0,
+        lever_prior_sigma: float = 0.0,
+    ) -> None:
         self.T_ci = np.eye(4) if T_camera_imu is None else np.asarray(T_camera_imu, dtype=np.float64).copy()
         self.T_ic = invert(self.T_ci)
         self.calibrate = bool(calibrate)
         self.n = 22 if self.calibrate else 15
         self.time_offset = float(time_offset)
-        self._calib_prior = np.diag([float(rotation_prior_sigma) ** 2] * 3 + [float(offset_prior_sigma) ** 2]
-                                    + [float(lever_prior_sigma) ** 2] * 3)  # fmt: skip
+        self._calib_prior = np.diag(
+            [float(rotation_prior_sigma) ** 2] * 3
+            + [float(offset_prior_sigma) ** 2]
+            + [float(lever_prior_sigma) ** 2] * 3
+        )
         self.omega_s = np.zeros(3)  # body angular rate in the slope frame at the last IMU step [rad/s]
         self.g = np.array([0.0, 0.0, -float(gravity)])
         self.use_acc = bool(use_accelerometer)
@@ -215,8 +231,9 @@ class PoseFilter:
         self.ba = self.ba + dx[9:12]
         self.bg = self.bg + dx[12:15]
         if self.calibrate:
-            self.set_extrinsic(so3_exp(dx[15:18]) @ self.T_ci[:3, :3], self.time_offset + float(dx[18]),
-                               self.T_ci[:3, 3] + dx[19:22])  # fmt: skip
+            self.set_extrinsic(
+                so3_exp(dx[15:18]) @ self.T_ci[:3, :3], self.time_offset + float(dx[18]), self.T_ci[:3, 3] + dx[19:22]
+            )
         IKH = np.eye(self.n) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T  # Joseph form
         self.P = 0.5 * (self.P + self.P.T)

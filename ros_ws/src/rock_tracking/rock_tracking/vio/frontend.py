@@ -59,11 +59,23 @@ def _area_scaled(gray: NDArray[np.uint8], scale: float) -> NDArray[np.uint8]:
 class KltFrontEnd:
     """Tracks up to ``max_features`` corners from frame to frame (see the module docstring)."""
 
-    def __init__(self, camera: PinholeCamera, *, max_features: int = 160, min_features: int = 90,
-                 quality: float = 0.005, min_distance_px: float = 14.0, window_px: int = 21, levels: int = 3,
-                 fb_max_px: float = 1.0, scale: float = 0.5, reference: bool = True,
-                 reference_max_px: float = 2.0, reference_levels: int = 1,
-                 reference_scale: float = 1.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        camera: PinholeCamera,
+        *,
+        max_features: int = 160,
+        min_features: int = 90,
+        quality: float = 0.005,
+        min_distance_px: float = 14.0,
+        window_px: int = 21,
+        levels: int = 3,
+        fb_max_px: float = 1.0,
+        scale: float = 0.5,
+        reference: bool = True,
+        reference_max_px: float = 2.0,
+        reference_levels: int = 1,
+        reference_scale: float = 1.0,
+    ) -> None:
         """``reference``: refine each track against the frame it was detected in (module docstring);
         ``reference_max_px``: largest accepted correction of that refinement [px, full resolution];
         ``reference_levels``: pyramid levels of the refinement (the chained position is a close guess);
@@ -118,9 +130,16 @@ class KltFrontEnd:
             guess = self._to_full(self._pts[sel])
             g_r = ((guess + 0.5) * s - 0.5).astype(np.float32)
             r_r = ((self._ref_pts[sel].astype(np.float64) + 0.5) * s - 0.5).astype(np.float32)
-            p_r, st, _ = cv2.calcOpticalFlowPyrLK(img, img_r, r_r, g_r.copy(), winSize=self.win,
-                                                  maxLevel=self.reference_levels, criteria=self._crit,
-                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)  # fmt: skip
+            p_r, st, _ = cv2.calcOpticalFlowPyrLK(
+                img,
+                img_r,
+                r_r,
+                g_r.copy(),
+                winSize=self.win,
+                maxLevel=self.reference_levels,
+                criteria=self._crit,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
             p = (p_r.astype(np.float64) + 0.5) / s - 0.5
             ok = (st.ravel() == 1) & (np.linalg.norm(p - guess, axis=1) < self.reference_max)
             ok &= (p[:, 0] >= 1) & (p[:, 0] < w - 1) & (p[:, 1] >= 1) & (p[:, 1] < h - 1)
@@ -159,12 +178,26 @@ class KltFrontEnd:
         n_tracked = 0
         if self._prev is not None and len(self._pts):
             guess = self._predict(self._pts, R_c0_c1)
-            nxt, st, _ = cv2.calcOpticalFlowPyrLK(self._prev, small, self._pts, guess.copy(), winSize=self.win,
-                                                  maxLevel=self.levels, criteria=self._crit,
-                                                  flags=cv2.OPTFLOW_USE_INITIAL_FLOW)  # fmt: skip
-            back, st2, _ = cv2.calcOpticalFlowPyrLK(small, self._prev, nxt, self._pts.copy(), winSize=self.win,
-                                                    maxLevel=self.levels, criteria=self._crit,
-                                                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW)  # fmt: skip
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(
+                self._prev,
+                small,
+                self._pts,
+                guess.copy(),
+                winSize=self.win,
+                maxLevel=self.levels,
+                criteria=self._crit,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
+            back, st2, _ = cv2.calcOpticalFlowPyrLK(
+                small,
+                self._prev,
+                nxt,
+                self._pts.copy(),
+                winSize=self.win,
+                maxLevel=self.levels,
+                criteria=self._crit,
+                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
             fb = np.linalg.norm(back - self._pts, axis=1)
             h, w = small.shape
             keep = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_max)
@@ -188,9 +221,14 @@ class KltFrontEnd:
             for u, v in self._pts:
                 cv2.circle(mask, (int(u), int(v)), r, 0, -1)
             want = self.max_features - len(self._pts)
-            new = cv2.goodFeaturesToTrack(small, maxCorners=want, qualityLevel=self.quality,
-                                          minDistance=max(1.0, self.min_distance * self.scale), mask=mask,
-                                          blockSize=5)  # fmt: skip
+            new = cv2.goodFeaturesToTrack(
+                small,
+                maxCorners=want,
+                qualityLevel=self.quality,
+                minDistance=max(1.0, self.min_distance * self.scale),
+                mask=mask,
+                blockSize=5,
+            )
             if new is not None and len(new):
                 new_pts: NDArray[np.float32] = new.reshape(-1, 2).astype(np.float32)
                 n_new = len(new_pts)

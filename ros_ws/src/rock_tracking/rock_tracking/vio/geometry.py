@@ -35,8 +35,15 @@ class SiteGeometry:
     ``min_incidence_cos``: minimum |cos| between the ray and the surface normal [-].
     """
 
-    def __init__(self, vertices: F64, faces: NDArray[np.integer], ground_z: float | None = None, *,
-                 max_range_m: float = 60.0, min_incidence_cos: float = 0.15) -> None:  # fmt: skip
+    def __init__(
+        self,
+        vertices: F64,
+        faces: NDArray[np.integer],
+        ground_z: float | None = None,
+        *,
+        max_range_m: float = 60.0,
+        min_incidence_cos: float = 0.15,
+    ) -> None:
         import open3d as o3d
 
         V = np.ascontiguousarray(vertices, dtype=np.float32).reshape(-1, 3)
@@ -94,8 +101,9 @@ class SiteGeometry:
         t = np.where(np.isfinite(t) & (t <= self.max_range_m), t, np.inf)
         return t, cos
 
-    def points(self, T_slope_camera: F64, xy: F64, edge_probe_rad: float = 0.004,
-               discontinuity_ratio: float = 0.05) -> tuple[F64, F64, F64]:  # fmt: skip
+    def points(
+        self, T_slope_camera: F64, xy: F64, edge_probe_rad: float = 0.004, discontinuity_ratio: float = 0.05
+    ) -> tuple[F64, F64, F64]:
         """Cast the features at undistorted normalised ``xy`` (N,2) from camera pose ``T_slope_camera``.
 
         Returns (points (N,3) [m, slope], NaN where rejected; depth along the ray (N,) [m];

@@ -96,8 +96,12 @@ class ImuBuffer:
 
     def _arrays(self) -> tuple[NDArray[np.int64], F64, F64]:
         if self._cache is None or self._cache[0] != len(self._t):
-            self._cache = (len(self._t), np.fromiter(self._t, np.int64, len(self._t)), np.array(self._g),
-                           np.array(self._a))  # fmt: skip
+            self._cache = (
+                len(self._t),
+                np.fromiter(self._t, np.int64, len(self._t)),
+                np.array(self._g),
+                np.array(self._a),
+            )
         return self._cache[1], self._cache[2], self._cache[3]
 
     def integrate(self, t0_ns: int, t1_ns: int, bias: F64, fallback_rate_cam: F64 | None = None) -> ImuInterval:
@@ -113,8 +117,9 @@ class ImuBuffer:
         t, g, acc = self._arrays()
         if len(t) == 0 or t[-1] <= t0_ns or t[0] >= t1_ns:
             w = np.zeros(3) if fallback_rate_cam is None else np.asarray(fallback_rate_cam, dtype=np.float64)
-            return ImuInterval(so3_exp(w * (t1_ns - t0_ns) * 1e-9), (t1_ns - t0_ns) * 1e-9, float(np.linalg.norm(w)),
-                               0, True)  # fmt: skip
+            return ImuInterval(
+                so3_exp(w * (t1_ns - t0_ns) * 1e-9), (t1_ns - t0_ns) * 1e-9, float(np.linalg.norm(w)), 0, True
+            )
         i0 = int(np.searchsorted(t, t0_ns, side="right"))
         i1 = int(np.searchsorted(t, t1_ns, side="left"))
         ts = [t0_ns]

@@ -63,8 +63,19 @@ class _Store:
     strikes: NDArray[np.int64]
 
 
-_FIELDS = ("anchor_c", "anchor_d", "anchor_sigma", "X", "sigma", "parallax", "last_seen", "from_edge", "absolute",
-           "n_cast", "strikes")  # fmt: skip
+_FIELDS = (
+    "anchor_c",
+    "anchor_d",
+    "anchor_sigma",
+    "X",
+    "sigma",
+    "parallax",
+    "last_seen",
+    "from_edge",
+    "absolute",
+    "n_cast",
+    "strikes",
+)
 
 
 class LandmarkMap:
@@ -76,9 +87,19 @@ class LandmarkMap:
         self.pixel_sigma = float(pixel_sigma_rad)
         self._row: dict[int, int] = {}
         n = 0
-        self._s = _Store(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.full((n, 3), np.nan), np.full(n, np.inf),
-                         np.zeros(n), np.zeros(n, np.int64), np.zeros(n, bool), np.zeros(n, bool),
-                         np.zeros(n, np.int64), np.zeros(n, np.int64))  # fmt: skip
+        self._s = _Store(
+            np.zeros((n, 3)),
+            np.zeros((n, 3)),
+            np.zeros(n),
+            np.full((n, 3), np.nan),
+            np.full(n, np.inf),
+            np.zeros(n),
+            np.zeros(n, np.int64),
+            np.zeros(n, bool),
+            np.zeros(n, bool),
+            np.zeros(n, np.int64),
+            np.zeros(n, np.int64),
+        )
         self.frame = 0
 
     def __len__(self) -> int:
@@ -132,8 +153,16 @@ class LandmarkMap:
                 sig[k] = self._s.sigma[r]
         return np.isfinite(X[:, 0]), X, sig
 
-    def observe(self, ids: NDArray[np.int64], xy: F64, T_slope_camera: F64, pose_sigma_m: float,
-                from_edge: bool, *, allow_new: bool = True) -> int:  # fmt: skip
+    def observe(
+        self,
+        ids: NDArray[np.int64],
+        xy: F64,
+        T_slope_camera: F64,
+        pose_sigma_m: float,
+        from_edge: bool,
+        *,
+        allow_new: bool = True,
+    ) -> int:
         """Add the observations of one frame seen from ``T_slope_camera`` (4x4); returns new points.
 
         ``xy``: (N,2) undistorted normalised coordinates; ``pose_sigma_m``: 1-σ of the camera

@@ -54,8 +54,10 @@ def segment_metrics(records: list[FrameRecord], max_sigma_m: float = 1e3) -> lis
     out = []
     for a, b in segs:
         t0 = records[a].stamp_ns
-        seg: dict[str, Any] = {"t_loss_s": (t0 - records[0].stamp_ns) * 1e-9, "duration_s": (
-            (records[b].stamp_ns if b < n else records[-1].stamp_ns) - t0) * 1e-9}  # fmt: skip
+        seg: dict[str, Any] = {
+            "t_loss_s": (t0 - records[0].stamp_ns) * 1e-9,
+            "duration_s": ((records[b].stamp_ns if b < n else records[-1].stamp_ns) - t0) * 1e-9,
+        }
         gts = [records[k].T_gt for k in range(a - 1, b)]
         if all(g is not None for g in gts):
             P = np.array([g[:3, 3] for g in gts])  # type: ignore[index]
@@ -121,7 +123,16 @@ def summarise(records: list[FrameRecord]) -> dict[str, Any]:
         "nan_poses": int(nan_pose),
         "covariance_ok": bool(all(s["covariance_finite"] and s["covariance_bounded"] for s in segs)),
     }
-    for key in ("drift_5s_m", "drift_5s_pct", "drift_5s_deg", "drift_10s_m", "drift_10s_pct", "drift_10s_deg",
-                "relock_s", "jump_m", "jump_deg"):  # fmt: skip
+    for key in (
+        "drift_5s_m",
+        "drift_5s_pct",
+        "drift_5s_deg",
+        "drift_10s_m",
+        "drift_10s_pct",
+        "drift_10s_deg",
+        "relock_s",
+        "jump_m",
+        "jump_deg",
+    ):
         out[key] = _med([s.get(key) for s in segs])
     return out

@@ -123,8 +123,9 @@ def _gray(image: NDArray[np.generic]) -> NDArray[np.uint8]:
 class VioFallback:
     """VIO + arbiter (see the module docstring). ``camera``: the intrinsics of the frames."""
 
-    def __init__(self, camera: PinholeCamera, config: VioConfig | None = None,
-                 geometry: SiteGeometry | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, camera: PinholeCamera, config: VioConfig | None = None, geometry: SiteGeometry | None = None
+    ) -> None:
         """``geometry``: the site model for ray-cast (absolute) landmarks, or None (triangulation only)."""
         self.config = cfg = config or VioConfig()
         self.camera = camera
@@ -172,8 +173,9 @@ class VioFallback:
         return D
 
     # --- per frame: arbitration first when the edge pose decides, front end afterwards ----------------------
-    def process(self, gray: NDArray[np.generic], stamp_ns: int, edge: EdgeObservation | None, *,
-                front_end_first: bool = False) -> FallbackOutput:  # fmt: skip
+    def process(
+        self, gray: NDArray[np.generic], stamp_ns: int, edge: EdgeObservation | None, *, front_end_first: bool = False
+    ) -> FallbackOutput:
         """The whole frame: :meth:`begin` then :meth:`finish` (see the module docstring).
 
         ``front_end_first``: run the KLT front end before the arbitration, as a single-step pipeline
@@ -372,6 +374,9 @@ class VioFallback:
         if self.T_odom_slope is not None and vio.initialised:
             odom = self.T_odom_slope @ vio.filter.T
             odom_cov = _rotate_cov(odom_cov, self.T_odom_slope[:3, :3])
-        predicted = None if out.source != POSE_SOURCE_VIO or not vio.initialised else (
-            vio.filter.T @ self.D, vio.filter.pose_covariance)  # fmt: skip
+        predicted = (
+            None
+            if out.source != POSE_SOURCE_VIO or not vio.initialised
+            else (vio.filter.T @ self.D, vio.filter.pose_covariance)
+        )
         return FallbackOutput(out, est, odom, odom_cov, predicted, vio.stats, 0.0, 0.0)

@@ -68,8 +68,17 @@ def _to_slope_cov(rvec: F64, tvec: F64, cov_rt: F64) -> F64:
     return J @ cov_rt @ J.T
 
 
-def solve_pnp(points_slope: F64, xy: F64, K: F64, T_prior: F64 | None = None, *, reprojection_px: float = 2.5,
-              iterations: int = 60, pixel_sigma_px: float = 1.0, min_points: int = 12) -> PnpResult:  # fmt: skip
+def solve_pnp(
+    points_slope: F64,
+    xy: F64,
+    K: F64,
+    T_prior: F64 | None = None,
+    *,
+    reprojection_px: float = 2.5,
+    iterations: int = 60,
+    pixel_sigma_px: float = 1.0,
+    min_points: int = 12,
+) -> PnpResult:
     """``T_slope_camera`` from landmarks ``points_slope`` (N,3) [m] seen at ``xy`` (N,2) (normalised).
 
     ``K``: the camera matrix used to express the RANSAC threshold ``reprojection_px`` [px];
@@ -110,9 +119,16 @@ def solve_pnp(points_slope: F64, xy: F64, K: F64, T_prior: F64 | None = None, *,
     if keep.sum() < min_points:
         # no usable prior: RANSAC (OpenCV's own pose is re-checked below, never trusted as is)
         try:
-            ok, rv1, tv1, inl = cv2.solvePnPRansac(obj, img, Kf, None, iterationsCount=int(iterations),
-                                                   reprojectionError=float(reprojection_px), confidence=0.999,
-                                                   flags=cv2.SOLVEPNP_SQPNP)  # fmt: skip
+            ok, rv1, tv1, inl = cv2.solvePnPRansac(
+                obj,
+                img,
+                Kf,
+                None,
+                iterationsCount=int(iterations),
+                reprojectionError=float(reprojection_px),
+                confidence=0.999,
+                flags=cv2.SOLVEPNP_SQPNP,
+            )
         except cv2.error:
             return _failed(n, T0)
         if not ok or inl is None or len(inl) < min_points:

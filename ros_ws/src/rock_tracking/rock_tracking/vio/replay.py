@@ -123,8 +123,9 @@ class OracleEdgeSource:
         return EdgeObservation(TrackerState.TRACKING, T, cov, 0.8)
 
 
-def add_imu_noise(stamps_ns: NDArray[np.int64], gyro: F64, accel: F64, noise: dict[str, float], factor: float,
-                  seed: int = 0) -> tuple[F64, F64]:  # fmt: skip
+def add_imu_noise(
+    stamps_ns: NDArray[np.int64], gyro: F64, accel: F64, noise: dict[str, float], factor: float, seed: int = 0
+) -> tuple[F64, F64]:
     """Raise the IMU noise of recorded samples to ``factor`` × the recorded model.
 
     ``noise``: the recorded densities (``rock_sim.imu.ImuNoise`` field names); independent
@@ -144,18 +145,30 @@ def add_imu_noise(stamps_ns: NDArray[np.int64], gyro: F64, accel: F64, noise: di
         steps[0] = rng.standard_normal(3) * init
         return np.cumsum(steps, axis=0)
 
-    g = gyro + k * (walk(noise["gyro_bias_init"], noise["gyro_bias_random_walk"])
-                    + rng.standard_normal(gyro.shape) * noise["gyro_noise_density"] / sq)  # fmt: skip
-    a = accel + k * (walk(noise["accel_bias_init"], noise["accel_bias_random_walk"])
-                     + rng.standard_normal(accel.shape) * noise["accel_noise_density"] / sq)  # fmt: skip
+    g = gyro + k * (
+        walk(noise["gyro_bias_init"], noise["gyro_bias_random_walk"])
+        + rng.standard_normal(gyro.shape) * noise["gyro_noise_density"] / sq
+    )
+    a = accel + k * (
+        walk(noise["accel_bias_init"], noise["accel_bias_random_walk"])
+        + rng.standard_normal(accel.shape) * noise["accel_noise_density"] / sq
+    )
     return g, a
 
 
-def replay(camera: PinholeCamera, frames: Iterable[ReplayFrame], imu_stamps_ns: NDArray[np.int64], gyro: F64,
-           accel: F64, edge: EdgeSource, config: VioConfig | None = None,
-           on_frame: Callable[[FrameRecord], None] | None = None,
-           imu_mask: NDArray[np.bool_] | None = None, geometry: Any = None,
-           front_end_first: bool = False) -> list[FrameRecord]:  # fmt: skip
+def replay(
+    camera: PinholeCamera,
+    frames: Iterable[ReplayFrame],
+    imu_stamps_ns: NDArray[np.int64],
+    gyro: F64,
+    accel: F64,
+    edge: EdgeSource,
+    config: VioConfig | None = None,
+    on_frame: Callable[[FrameRecord], None] | None = None,
+    imu_mask: NDArray[np.bool_] | None = None,
+    geometry: Any = None,
+    front_end_first: bool = False,
+) -> list[FrameRecord]:
     """Feed IMU samples (up to each frame's stamp) and frames through a fresh :class:`VioFallback`.
 
     ``imu_mask``: keep only these IMU samples (simulated dropouts); ``geometry``: a
@@ -179,20 +192,37 @@ def replay(camera: PinholeCamera, frames: Iterable[ReplayFrame], imu_stamps_ns: 
         obs = edge(fr, gray, None if pred is None else pred[0])
         res = fb.process(gray, fr.stamp_ns, obs, front_end_first=front_end_first)
         p = res.pose
-        rec = FrameRecord(fr.stamp_ns, p.source, p.T_slope_camera.copy(), p.covariance.copy(),
-                          res.vio.T_slope_camera, res.vio.covariance, fr.T_gt, fr.in_view, obs.state, p.relock,
-                          p.jump_m, p.jump_deg,
-                          list(res.stats.flags), res.ms, res.cpu_ms, res.stats.landmarks_in_view,
-                          res.stats.pnp_inliers, None if res.odom is None else res.odom.copy(),
-                          getattr(edge, "last_ms", float("nan")), res.pose_ms)  # fmt: skip
+        rec = FrameRecord(
+            fr.stamp_ns,
+            p.source,
+            p.T_slope_camera.copy(),
+            p.covariance.copy(),
+            res.vio.T_slope_camera,
+            res.vio.covariance,
+            fr.T_gt,
+            fr.in_view,
+            obs.state,
+            p.relock,
+            p.jump_m,
+            p.jump_deg,
+            list(res.stats.flags),
+            res.ms,
+            res.cpu_ms,
+            res.stats.landmarks_in_view,
+            res.stats.pnp_inliers,
+            None if res.odom is None else res.odom.copy(),
+            getattr(edge, "last_ms", float("nan")),
+            res.pose_ms,
+        )
         out.append(rec)
         if on_frame is not None:
             on_frame(rec)
     return out
 
 
-def render_session(session: Any, *, until_s: float | None = None, progress: bool = False,
-                   desc: str = "render") -> list[ReplayFrame]:  # fmt: skip
+def render_session(
+    session: Any, *, until_s: float | None = None, progress: bool = False, desc: str = "render"
+) -> list[ReplayFrame]:
     """Render a :class:`~rock_sim.session.SyntheticSession` (up to ``until_s`` [s]) into frames
     with ground truth and the target-in-view flag (>= half of the init view's target in the image)."""
     from tqdm import tqdm
