@@ -42,7 +42,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import cv2
@@ -54,6 +54,7 @@ from scipy.spatial import Delaunay, cKDTree
 from rock_geometry.errors import ConfigError
 from rock_sim.geometry import (
     FaceFrame,
+    HeightMesh,
     boundary_loop,
     build_arrangement,
     conforming_mesh,
@@ -106,6 +107,73 @@ class JointSetSpec:
 
 
 @dataclass
+class LayoutSpec:
+    """Where :func:`generate_site` puts the TIR and the blocks; the defaults are the paper-like layout.
+
+    Face coordinates: u along strike, v up the dip [m]; heights above the foot [m]. ``(lo, hi)`` pairs
+    are uniform ranges (``stacked_count``: integers, ``hi`` excluded); sizes are footprints [m],
+    protrusions out of the face [m], fractions of the quantity named.
+    """
+
+    # TIR: half width min(max, fraction * width_m); from tir_base_m to min(base + tir_height_m, top * height_m)
+    tir_half_width_max_m: float = 9.5
+    tir_half_width_fraction: float = 0.45
+    tir_base_m: float = 0.4
+    tir_top_max_fraction: float = 0.6
+    # upper cliff: a band from upper_gap_m above the TIR to upper_gap_m below the top
+    upper_gap_m: float = 0.3
+    upper_min_band_m: float = 0.5
+    upper_area_per_block_m2: float = 5.0
+    upper_size_factor: tuple[float, float] = (0.5, 1.2)  # of the sets' mean persistence
+    upper_size_clip_m: tuple[float, float] = (0.6, 3.5)
+    upper_aspect: tuple[float, float] = (0.6, 1.4)
+    upper_edge_margin_m: float = 0.3
+    upper_protrusion_m: tuple[float, float] = (0.15, 0.6)
+    upper_j1_front_probability: float = 0.75
+    upper_on_surface_probability: float = 0.25
+    # designed failure faces on the upper cliff: u at start + step * r + jitter * U(0, 1) of the cliff width
+    designed_per_mechanism: int = 2
+    designed_u_start: float = 0.15
+    designed_u_step: float = 0.35
+    designed_u_jitter: float = 0.25
+    designed_v_range: tuple[float, float] = (0.15, 0.85)  # of the upper band
+    designed_size_m: tuple[float, float] = (2.0, 3.0)
+    designed_protrusion_m: tuple[float, float] = (0.5, 0.8)
+    # prominent region: a grid of large blocks, then a few stacked on them
+    prominent_column_m: float = 2.2
+    prominent_row_m: float = 2.0
+    prominent_dirichlet_alpha: float = 4.0
+    prominent_jitter_m: float = 0.15
+    prominent_oversize: tuple[float, float] = (1.05, 1.3)  # of the grid cell
+    prominent_protrusion_m: tuple[float, float] = (0.3, 0.7)
+    stacked_count: tuple[int, int] = (2, 5)
+    stacked_size_m: tuple[float, float] = (0.9, 1.5)
+    stacked_margin_m: float = 0.5  # from the region's sides and bottom
+    stacked_top_margin_m: float = 0.3
+    stacked_aspect: tuple[float, float] = (0.7, 1.3)
+    stacked_protrusion_m: tuple[float, float] = (0.2, 0.4)
+    stacked_j1_front_probability: float = 0.7
+    # single_plane region: one big block
+    single_plane_width_fraction: float = 0.95
+    single_plane_height_fraction: float = 1.05
+    single_plane_protrusion_m: float = 0.9
+    single_plane_p_include: float = 0.6
+    # clutter region: many small blocks
+    clutter_area_per_block_m2: float = 0.22
+    clutter_size_m: tuple[float, float] = (0.25, 0.7)
+    clutter_joint_front_probability: float = 0.6
+    clutter_aspect: tuple[float, float] = (0.7, 1.4)
+    clutter_protrusion_m: tuple[float, float] = (0.05, 0.22)
+    clutter_p_include: float = 0.7
+
+    def __post_init__(self) -> None:
+        for f in fields(self):  # ranges read back from JSON come as lists
+            v = getattr(self, f.name)
+            if isinstance(v, list):
+                setattr(self, f.name, tuple(v))
+
+
+@dataclass
 class SiteSpec:
     """Everything :func:`generate_site` needs; deterministic given ``seed``.
 
@@ -113,6 +181,7 @@ class SiteSpec:
     sets of ``default_spec(seed)``.  ``width_m`` x ``height_m`` is the cliff face; the mesh
     and cloud also cover ``wing_m`` on each side, where the face recedes into the hillside,
     and a horizontal crest ``crest_m`` deep behind the top edge (facets of kind "surround").
+    ``layout`` places the TIR and the blocks (:class:`LayoutSpec`).
     """
 
     seed: int = 0
@@ -140,6 +209,7 @@ class SiteSpec:
     wing_m: float = 2.5
     crest_m: float = 1.5
     make_cloud: bool = True
+    layout: LayoutSpec = field(default_factory=LayoutSpec)
 
 
 def _jitter(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -831,24 +901,73 @@ def _texture_lookup(texture: NDArray[np.uint8], s: NDArray[np.float64], t: NDArr
 # --------------------------------------------------------------------------- main entry
 
 
-def generate_site(spec: SiteSpec | None = None) -> Site:
-    """Build the site described by ``spec`` (deterministic: same spec -> identical arrays)."""
-    spec = spec if spec is not None else default_spec(0)
-    if not spec.joint_sets:
-        spec = SiteSpec(**{**asdict(spec), "joint_sets": default_spec(spec.seed).joint_sets})
-        spec.joint_sets = [JointSetSpec(**js) if isinstance(js, dict) else js for js in spec.joint_sets]
-    _validate(spec)
-    b = _Builder(spec)
-    fr = b.frame
-    b.make_base()
-    rng = np.random.default_rng([int(spec.seed), 3])
-    sin_f = math.sin(math.radians(spec.main_face_dip_deg))
+@dataclass
+class _Layout:
+    """Stage 1: where the regions lie on the face (face coordinates u along strike, v up the dip [m])."""
 
-    # ---- layout (face coordinates): TIR at the observer's altitude, three regions across it
-    W = spec.width_m
-    tir_half = min(9.5, 0.45 * W)
-    tir_z0 = 0.4
-    tir_z1 = min(tir_z0 + spec.tir_height_m, 0.6 * spec.height_m)
+    tir_half: float
+    tv0: float
+    tv1: float
+    regions_uv: dict[str, tuple[float, float]]
+    up_v0: float
+    up_v1: float
+    min_upper_band: float
+
+    @property
+    def has_upper(self) -> bool:
+        """Whether the upper cliff band is tall enough for blocks."""
+        return self.up_v1 > self.up_v0 + self.min_upper_band
+
+
+@dataclass
+class _Mesh:
+    """Stage 3: the exact arrangement meshed (slope-frame vertices, faces, facet of each face)."""
+
+    hm: HeightMesh  # uv (V, 2) face coordinates, w (V,), face_plane (F,)
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int32]
+    face_facet: NDArray[np.int32]
+    n_facets: int
+
+
+@dataclass
+class _Facets:
+    """Stage 4: one :class:`Facet` per connected planar region, and the designed zone tag of each plane."""
+
+    facets: list[Facet]
+    tag_of_plane: dict[int, str]
+
+
+@dataclass
+class _Texture:
+    """Stage 5: the texture over the face domain and its mapping (OBJ coordinates per face corner)."""
+
+    texture: NDArray[np.uint8]
+    uv: NDArray[np.float32]
+    u0: float
+    v1: float
+    width_px: int
+    height_px: int
+    facet_set: NDArray[np.int32]
+
+
+@dataclass
+class _Cloud:
+    """Stage 6: the sampled point cloud (empty when ``make_cloud`` is off)."""
+
+    xyz: NDArray[np.float64]
+    rgb: NDArray[np.uint8]
+    normal: NDArray[np.float32]
+    facet: NDArray[np.int32]
+
+
+def _plan_layout(spec: SiteSpec, b: _Builder) -> _Layout:
+    """TIR at the observer's altitude with three regions across it; the upper cliff above it."""
+    L = spec.layout
+    sin_f = math.sin(math.radians(spec.main_face_dip_deg))
+    tir_half = min(L.tir_half_width_max_m, L.tir_half_width_fraction * spec.width_m)
+    tir_z0 = L.tir_base_m
+    tir_z1 = min(tir_z0 + spec.tir_height_m, L.tir_top_max_fraction * spec.height_m)
     tv0, tv1 = tir_z0 / sin_f, tir_z1 / sin_f
     third = 2 * tir_half / 3
     regions_uv = {
@@ -856,121 +975,178 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
         "prominent": (-tir_half + third, tir_half - third),
         "single_plane": (tir_half - third, tir_half),
     }
-    dens = spec.block_density
-    pers = float(np.mean([s.persistence_m for s in spec.joint_sets]))
+    return _Layout(tir_half, tv0, tv1, regions_uv, tv1 + L.upper_gap_m, b.v1 - L.upper_gap_m, L.upper_min_band_m)
 
-    # upper cliff: medium blocks
-    up_v0, up_v1 = tv1 + 0.3, b.v1 - 0.3
-    if up_v1 > up_v0 + 0.5:
-        area = (b.u1 - b.u0) * (up_v1 - up_v0)
-        n_up = int(round(dens * area / 5.0))
-        for _ in range(n_up):
-            su = float(np.clip(pers * rng.uniform(0.5, 1.2), 0.6, 3.5))
-            sv = float(np.clip(su * rng.uniform(0.6, 1.4), 0.6, 3.5))
-            b.add_block(
-                rng.uniform(b.u0 + 0.3, b.u1 - 0.3),
-                rng.uniform(up_v0, up_v1),
-                su,
-                sv,
-                rng.uniform(0.15, 0.6),
-                rng,
-                front="J1" if rng.uniform() < 0.75 and b.subvertical else "fracture",
-                on_surface=rng.uniform() < 0.25,
-            )
-    # designed failure faces (non-joint faces oriented so each mechanism is feasible)
-    designs = _design_zone_normals(spec, fr)
+
+def _upper_blocks(spec: SiteSpec, b: _Builder, lay: _Layout, rng: np.random.Generator) -> None:
+    """Medium blocks over the upper cliff."""
+    L = spec.layout
+    if not lay.has_upper:
+        return
+    pers = float(np.mean([s.persistence_m for s in spec.joint_sets]))
+    area = (b.u1 - b.u0) * (lay.up_v1 - lay.up_v0)
+    n_up = int(round(spec.block_density * area / L.upper_area_per_block_m2))
+    m = L.upper_edge_margin_m
+    for _ in range(n_up):
+        su = float(np.clip(pers * rng.uniform(*L.upper_size_factor), *L.upper_size_clip_m))
+        sv = float(np.clip(su * rng.uniform(*L.upper_aspect), *L.upper_size_clip_m))
+        b.add_block(
+            rng.uniform(b.u0 + m, b.u1 - m),
+            rng.uniform(lay.up_v0, lay.up_v1),
+            su,
+            sv,
+            rng.uniform(*L.upper_protrusion_m),
+            rng,
+            front="J1" if rng.uniform() < L.upper_j1_front_probability and b.subvertical else "fracture",
+            on_surface=rng.uniform() < L.upper_on_surface_probability,
+        )
+
+
+def _designed_blocks(spec: SiteSpec, b: _Builder, lay: _Layout, rng: np.random.Generator) -> list[str]:
+    """Designed failure faces on the upper cliff (non-joint faces oriented so each mechanism is feasible).
+
+    Returns:
+        The zone tags placed, ``designed_<mechanism>_<r>``.
+    """
+    L = spec.layout
     zone_tags = []
-    for mech, n, _margin in designs:
-        for r in range(2):
-            if up_v1 <= up_v0 + 0.5:
+    for mech, n, _margin in _design_zone_normals(spec, b.frame):
+        for r in range(L.designed_per_mechanism):
+            if not lay.has_upper:
                 break
-            zu = b.u0 + (b.u1 - b.u0) * (0.15 + 0.35 * r + 0.25 * rng.uniform())
-            zv = up_v0 + (up_v1 - up_v0) * rng.uniform(0.15, 0.85)
+            zu = b.u0 + (b.u1 - b.u0) * (
+                L.designed_u_start + L.designed_u_step * r + L.designed_u_jitter * rng.uniform()
+            )
+            zv = lay.up_v0 + (lay.up_v1 - lay.up_v0) * rng.uniform(*L.designed_v_range)
             tag = f"designed_{mech}_{r}"
             b.add_block(
-                zu, zv, rng.uniform(2.0, 3.0), rng.uniform(2.0, 3.0), rng.uniform(0.5, 0.8), rng, front=n, tag=tag
+                zu,
+                zv,
+                rng.uniform(*L.designed_size_m),
+                rng.uniform(*L.designed_size_m),
+                rng.uniform(*L.designed_protrusion_m),
+                rng,
+                front=n,
+                tag=tag,
             )
             zone_tags.append(tag)
-    # prominent region: large blocks of varied size (large dominant planes, long sharp edges), a few
-    # smaller blocks stacked on them
-    cu0, cu1 = regions_uv["prominent"]
-    ncols = max(1, int(round((cu1 - cu0) / 2.2)))
-    nrows = max(1, int(round((tv1 - tv0) / 2.0)))
-    col_w = rng.dirichlet(np.full(ncols, 4.0)) * (cu1 - cu0)
+    return zone_tags
+
+
+def _prominent_blocks(spec: SiteSpec, b: _Builder, lay: _Layout, rng: np.random.Generator) -> None:
+    """Large blocks of varied size (large dominant planes, long sharp edges), a few smaller ones stacked on them."""
+    L = spec.layout
+    tv0, tv1 = lay.tv0, lay.tv1
+    cu0, cu1 = lay.regions_uv["prominent"]
+    ncols = max(1, int(round((cu1 - cu0) / L.prominent_column_m)))
+    nrows = max(1, int(round((tv1 - tv0) / L.prominent_row_m)))
+    col_w = rng.dirichlet(np.full(ncols, L.prominent_dirichlet_alpha)) * (cu1 - cu0)
     col_e = np.concatenate([[cu0], cu0 + np.cumsum(col_w)])
+    jit = L.prominent_jitter_m
     for i in range(ncols):
-        row_h = rng.dirichlet(np.full(nrows, 4.0)) * (tv1 - tv0)
+        row_h = rng.dirichlet(np.full(nrows, L.prominent_dirichlet_alpha)) * (tv1 - tv0)
         row_e = np.concatenate([[tv0], tv0 + np.cumsum(row_h)])
         for j in range(nrows):
             b.add_block(
-                0.5 * (col_e[i] + col_e[i + 1]) + rng.uniform(-0.15, 0.15),
-                0.5 * (row_e[j] + row_e[j + 1]) + rng.uniform(-0.15, 0.15),
-                col_w[i] * rng.uniform(1.05, 1.3),
-                row_h[j] * rng.uniform(1.05, 1.3),
-                rng.uniform(0.3, 0.7),
+                0.5 * (col_e[i] + col_e[i + 1]) + rng.uniform(-jit, jit),
+                0.5 * (row_e[j] + row_e[j + 1]) + rng.uniform(-jit, jit),
+                col_w[i] * rng.uniform(*L.prominent_oversize),
+                row_h[j] * rng.uniform(*L.prominent_oversize),
+                rng.uniform(*L.prominent_protrusion_m),
                 rng,
                 front="J1" if b.subvertical else "fracture",
                 p_include=1.0,
                 tag="prominent",
             )
-    for _ in range(int(rng.integers(2, 5))):
-        sz = rng.uniform(0.9, 1.5)
+    m, top = L.stacked_margin_m, L.stacked_top_margin_m
+    for _ in range(int(rng.integers(*L.stacked_count))):
+        sz = rng.uniform(*L.stacked_size_m)
         b.add_block(
-            rng.uniform(cu0 + 0.5, cu1 - 0.5),
-            rng.uniform(tv0 + 0.5, tv1 - 0.3),
+            rng.uniform(cu0 + m, cu1 - m),
+            rng.uniform(tv0 + m, tv1 - top),
             sz,
-            sz * rng.uniform(0.7, 1.3),
-            rng.uniform(0.2, 0.4),
+            sz * rng.uniform(*L.stacked_aspect),
+            rng.uniform(*L.stacked_protrusion_m),
             rng,
-            front="J1" if b.subvertical and rng.uniform() < 0.7 else "fracture",
+            front="J1" if b.subvertical and rng.uniform() < L.stacked_j1_front_probability else "fracture",
             p_include=1.0,
             tag="prominent",
             on_surface=True,
         )
-    # single_plane region: one big block
-    su0, su1 = regions_uv["single_plane"]
+
+
+def _single_plane_block(spec: SiteSpec, b: _Builder, lay: _Layout, rng: np.random.Generator) -> None:
+    """One big block filling the single_plane region."""
+    L = spec.layout
+    tv0, tv1 = lay.tv0, lay.tv1
+    su0, su1 = lay.regions_uv["single_plane"]
     b.add_block(
         0.5 * (su0 + su1),
         0.5 * (tv0 + tv1),
-        0.95 * (su1 - su0),
-        1.05 * (tv1 - tv0),
-        0.9,
+        L.single_plane_width_fraction * (su1 - su0),
+        L.single_plane_height_fraction * (tv1 - tv0),
+        L.single_plane_protrusion_m,
         rng,
         front="J1" if b.subvertical else "fracture",
-        p_include=0.6,
+        p_include=L.single_plane_p_include,
         tag="single_plane",
     )
-    # clutter region: many small blocks
-    lu0, lu1 = regions_uv["clutter"]
-    n_cl = int(round(dens * (lu1 - lu0) * (tv1 - tv0) / 0.22))
+
+
+def _clutter_blocks(spec: SiteSpec, b: _Builder, lay: _Layout, rng: np.random.Generator) -> None:
+    """Many small blocks, fronted by any set or by a fracture."""
+    L = spec.layout
+    tv0, tv1 = lay.tv0, lay.tv1
+    lu0, lu1 = lay.regions_uv["clutter"]
+    n_cl = int(round(spec.block_density * (lu1 - lu0) * (tv1 - tv0) / L.clutter_area_per_block_m2))
     vis_sets = list(range(len(spec.joint_sets)))
     for _ in range(n_cl):
-        s = rng.uniform(0.25, 0.7)
-        front = f"J{int(rng.choice(vis_sets)) + 1}" if rng.uniform() < 0.6 else "fracture"
+        s = rng.uniform(*L.clutter_size_m)
+        front = f"J{int(rng.choice(vis_sets)) + 1}" if rng.uniform() < L.clutter_joint_front_probability else "fracture"
         b.add_block(
             rng.uniform(lu0, lu1),
             rng.uniform(tv0, tv1),
             s,
-            s * rng.uniform(0.7, 1.4),
-            rng.uniform(0.05, 0.22),
+            s * rng.uniform(*L.clutter_aspect),
+            rng.uniform(*L.clutter_protrusion_m),
             rng,
             front=front,
-            p_include=0.7,
+            p_include=L.clutter_p_include,
             tag="clutter",
         )
 
-    # ---- exact arrangement and mesh
+
+def _place_blocks(spec: SiteSpec, b: _Builder, lay: _Layout) -> list[str]:
+    """Stage 2: every block, region by region, from one generator (the order fixes the random draws).
+
+    Returns:
+        The designed zone tags.
+    """
+    rng = np.random.default_rng([int(spec.seed), 3])
+    _upper_blocks(spec, b, lay, rng)
+    zone_tags = _designed_blocks(spec, b, lay, rng)
+    _prominent_blocks(spec, b, lay, rng)
+    _single_plane_block(spec, b, lay, rng)
+    _clutter_blocks(spec, b, lay, rng)
+    return zone_tags
+
+
+def _build_mesh(b: _Builder) -> _Mesh:
+    """Stage 3: the exact plane arrangement of base and blocks, meshed conformingly, split into facets."""
     abc = np.array(b.planes.abc, np.float64)
     arr = build_arrangement(abc, b.tin_pts, b.tin_tris, b.tin_plane, b.blocks, (b.du0, b.v0, b.du1, b.dv1))
     hm = conforming_mesh(arr, abc)
     comp = face_components(hm.faces, hm.face_plane)
     uvw = np.column_stack([hm.uv, hm.w])
-    vertices = fr.to_slope(uvw)
+    vertices = b.frame.to_slope(uvw)
     faces = hm.faces.astype(np.int32)
     face_facet = comp.astype(np.int32)
-    n_fac = int(face_facet.max()) + 1
+    return _Mesh(hm, vertices, faces, face_facet, int(face_facet.max()) + 1)
 
-    # ---- facets
+
+def _build_facets(b: _Builder, mesh: _Mesh) -> _Facets:
+    """Stage 4: area, centroid, orientation and outline of every facet."""
+    vertices, faces, face_facet, n_fac, hm = mesh.vertices, mesh.faces, mesh.face_facet, mesh.n_facets, mesh.hm
     tri = vertices[faces]
     cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     tri_area = 0.5 * np.linalg.norm(cr, axis=1)
@@ -1010,8 +1186,12 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
                 kind=b.planes.kind[pi],
             )
         )
+    return _Facets(facets, tag_of_plane)
 
-    # ---- texture over the face domain
+
+def _build_texture(spec: SiteSpec, b: _Builder, mesh: _Mesh, facets: list[Facet]) -> _Texture:
+    """Stage 5: facet labels rasterised over the face domain, a rock texture drawn on them, per-corner uv."""
+    hm, faces, face_facet = mesh.hm, mesh.faces, mesh.face_facet
     texel = spec.texel_m
     TW = int(math.ceil((b.du1 - b.du0) / texel))
     TH = int(math.ceil((b.dv1 - b.v0) / texel))
@@ -1033,45 +1213,92 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
     s_v = (hm.uv[:, 0] - tex_u0) / (TW * texel)
     t_v = 1.0 - (tex_v1 - hm.uv[:, 1]) / (TH * texel)
     vert_st = np.stack([s_v, t_v], axis=1).astype(np.float32)
-    uv = vert_st[faces]
+    return _Texture(texture, vert_st[faces], tex_u0, tex_v1, TW, TH, facet_set)
 
-    # ---- cloud
-    if spec.make_cloud:
-        cloud_xyz, cloud_facet = _sample_cloud(
-            vertices, faces, face_facet, facets, spec.point_spacing_m, int(spec.seed)
+
+def _build_cloud(spec: SiteSpec, fr: FaceFrame, mesh: _Mesh, facets: list[Facet], tex: _Texture) -> _Cloud:
+    """Stage 6: sampled facets, coloured from the texture, with noise, joint roughness and holes."""
+    if not spec.make_cloud:
+        return _Cloud(np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros((0, 3), np.float32), np.zeros(0, np.int32))
+    texel = spec.texel_m
+    cloud_xyz, cloud_facet = _sample_cloud(
+        mesh.vertices, mesh.faces, mesh.face_facet, facets, spec.point_spacing_m, int(spec.seed)
+    )
+    crng = np.random.default_rng([int(spec.seed), 5])
+    fn = np.array([f.normal for f in facets])
+    cn = fn[cloud_facet]
+    st_face = fr.to_face(cloud_xyz)
+    cs = (st_face[:, 0] - tex.u0) / (tex.width_px * texel)
+    ct = 1.0 - (tex.v1 - st_face[:, 1]) / (tex.height_px * texel)
+    cloud_rgb = _texture_lookup(tex.texture, cs, ct)
+    disp = crng.normal(0.0, spec.noise_m, len(cloud_xyz))
+    set_of_pt = tex.facet_set[cloud_facet]
+    for k in range(-1, len(spec.joint_sets)):
+        sel = set_of_pt == k
+        if not sel.any():
+            continue
+        amp = spec.main_face_roughness_m if k < 0 else spec.joint_sets[k].roughness_m
+        if amp > 0:
+            disp[sel] += amp * _smooth_field(
+                cloud_xyz[sel], np.random.default_rng([int(spec.seed), 6, k + 1]), (0.15, 0.4, 1.2)
+            )
+    cloud_xyz = cloud_xyz + disp[:, None] * cn
+    keep = _holes(cloud_xyz, np.array([f.overhang for f in facets])[cloud_facet], spec.hole_fraction, crng)
+    return _Cloud(
+        cloud_xyz[keep].astype(np.float32).astype(np.float64),
+        cloud_rgb[keep],
+        cn[keep].astype(np.float32),
+        cloud_facet[keep].astype(np.int32),
+    )
+
+
+def _regions(fr: FaceFrame, lay: _Layout) -> list[dict[str, Any]]:
+    """Ground-truth entry of each TIR region: slope-frame bounding box and face-coordinate rectangle."""
+    tv0, tv1 = lay.tv0, lay.tv1
+    regions = []
+    for name, (ru0, ru1) in lay.regions_uv.items():
+        box = fr.to_slope(
+            np.array([[x, y, z] for x in (ru0, ru1) for y in (tv0, tv1) for z in (-0.5, 1.5)], np.float64)
         )
-        crng = np.random.default_rng([int(spec.seed), 5])
-        fn = np.array([f.normal for f in facets])
-        cn = fn[cloud_facet]
-        st_face = fr.to_face(cloud_xyz)
-        cs = (st_face[:, 0] - tex_u0) / (TW * texel)
-        ct = 1.0 - (tex_v1 - st_face[:, 1]) / (TH * texel)
-        cloud_rgb = _texture_lookup(texture, cs, ct)
-        disp = crng.normal(0.0, spec.noise_m, len(cloud_xyz))
-        set_of_pt = facet_set[cloud_facet]
-        for k in range(-1, len(spec.joint_sets)):
-            sel = set_of_pt == k
-            if not sel.any():
-                continue
-            amp = spec.main_face_roughness_m if k < 0 else spec.joint_sets[k].roughness_m
-            if amp > 0:
-                disp[sel] += amp * _smooth_field(
-                    cloud_xyz[sel], np.random.default_rng([int(spec.seed), 6, k + 1]), (0.15, 0.4, 1.2)
-                )
-        cloud_xyz = cloud_xyz + disp[:, None] * cn
-        keep = _holes(cloud_xyz, np.array([f.overhang for f in facets])[cloud_facet], spec.hole_fraction, crng)
-        cloud_xyz = cloud_xyz[keep].astype(np.float32).astype(np.float64)
-        cloud_rgb = cloud_rgb[keep]
-        cloud_facet = cloud_facet[keep].astype(np.int32)
-        cloud_normal = cn[keep].astype(np.float32)
-    else:
-        cloud_xyz = np.zeros((0, 3))
-        cloud_rgb = np.zeros((0, 3), np.uint8)
-        cloud_facet = np.zeros(0, np.int32)
-        cloud_normal = np.zeros((0, 3), np.float32)
+        regions.append(
+            {
+                "name": name,
+                "kind": name,
+                "bbox": [box.min(axis=0).tolist(), box.max(axis=0).tolist()],
+                "uv_rect": [ru0, tv0, ru1, tv1],
+            }
+        )
+    return regions
 
-    # ---- camera, TIR, init pose
-    tir_uv = np.array([[-tir_half, tv0, 0.0], [tir_half, tv0, 0.0], [tir_half, tv1, 0.0], [-tir_half, tv1, 0.0]])
+
+def generate_site(spec: SiteSpec | None = None) -> Site:
+    """Build the site described by ``spec`` (deterministic: same spec -> identical arrays).
+
+    Stages: base TIN, layout, blocks, mesh, facets, texture, cloud, camera and TIR, ground truth.
+    """
+    spec = spec if spec is not None else default_spec(0)
+    if not spec.joint_sets:
+        spec = replace(spec, joint_sets=default_spec(spec.seed).joint_sets)
+    _validate(spec)
+    b = _Builder(spec)
+    fr = b.frame
+    b.make_base()
+    lay = _plan_layout(spec, b)
+    zone_tags = _place_blocks(spec, b, lay)
+    mesh = _build_mesh(b)
+    fac = _build_facets(b, mesh)
+    tex = _build_texture(spec, b, mesh, fac.facets)
+    cloud = _build_cloud(spec, fr, mesh, fac.facets, tex)
+
+    # camera, TIR, init pose
+    tir_uv = np.array(
+        [
+            [-lay.tir_half, lay.tv0, 0.0],
+            [lay.tir_half, lay.tv0, 0.0],
+            [lay.tir_half, lay.tv1, 0.0],
+            [-lay.tir_half, lay.tv1, 0.0],
+        ]
+    )
     tir_corners = fr.to_slope(tir_uv)
     tir_center = tir_corners.mean(axis=0)
     K = np.array(
@@ -1085,16 +1312,16 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
 
     site = Site(
         spec=spec,
-        vertices=vertices,
-        faces=faces,
-        face_facet=face_facet,
-        uv=uv,
-        texture=texture,
-        cloud_xyz=cloud_xyz,
-        cloud_rgb=cloud_rgb,
-        cloud_normal=cloud_normal,
-        cloud_facet=cloud_facet,
-        facets=facets,
+        vertices=mesh.vertices,
+        faces=mesh.faces,
+        face_facet=mesh.face_facet,
+        uv=tex.uv,
+        texture=tex.texture,
+        cloud_xyz=cloud.xyz,
+        cloud_rgb=cloud.rgb,
+        cloud_normal=cloud.normal,
+        cloud_facet=cloud.facet,
+        facets=fac.facets,
         joint_sets=list(spec.joint_sets),
         ground_truth={},
         T_slope_camera_init=T,
@@ -1104,20 +1331,9 @@ def generate_site(spec: SiteSpec | None = None) -> Site:
         camera_D=np.zeros(5),
         frame=fr,
     )
-    regions = []
-    for name, (ru0, ru1) in regions_uv.items():
-        box = fr.to_slope(
-            np.array([[x, y, z] for x in (ru0, ru1) for y in (tv0, tv1) for z in (-0.5, 1.5)], np.float64)
-        )
-        regions.append(
-            {
-                "name": name,
-                "kind": name,
-                "bbox": [box.min(axis=0).tolist(), box.max(axis=0).tolist()],
-                "uv_rect": [ru0, tv0, ru1, tv1],
-            }
-        )
-    site.ground_truth = _ground_truth(site, b, regions, zone_tags, tag_of_plane, (tex_u0, tex_v1, TW, TH))
+    site.ground_truth = _ground_truth(
+        site, b, _regions(fr, lay), zone_tags, fac.tag_of_plane, (tex.u0, tex.v1, tex.width_px, tex.height_px)
+    )
     return site
 
 
@@ -1274,6 +1490,8 @@ def _ground_truth(
         d["kinematic_margin_deg"] = mg
         facets_json.append(d)
     spec_d = asdict(spec)
+    if spec.layout == LayoutSpec():
+        del spec_d["layout"]  # the default layout: ground truth as before it could be configured
     tir_c = site.tir_corners
     K = site.camera_K
     return {

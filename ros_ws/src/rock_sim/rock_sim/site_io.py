@@ -29,6 +29,7 @@ from rock_sim.site import (
     TEXTURE_FILE,
     Facet,
     JointSetSpec,
+    LayoutSpec,
     Site,
     SiteError,
     SiteSpec,
@@ -181,6 +182,8 @@ def load_site(directory: str | Path) -> Site:
         raise SiteError(f"{gt_path}: kind {gt.get('kind')!r} is not {KIND!r}")
     spec_d = dict(gt["spec"])
     spec_d["joint_sets"] = [JointSetSpec(**js) for js in spec_d.get("joint_sets", [])]
+    if isinstance(spec_d.get("layout"), dict):
+        spec_d["layout"] = LayoutSpec(**spec_d["layout"])
     known = set(SiteSpec.__dataclass_fields__)
     spec = SiteSpec(**{k: v for k, v in spec_d.items() if k in known})
     V, Fv, uv = _read_obj(d / OBJ_FILE)
