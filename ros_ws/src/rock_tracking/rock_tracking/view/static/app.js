@@ -8,6 +8,7 @@ const S = {
   opacity: 0.6, guideOn: true, recording: false, lastRecordState: null, noteTag: "", tags: [],
   // measurements read by the tests and the bench (window.rockarView)
   frames: 0, decodedTimes: [], latencies: [], log: [], queries: [], replies: [], lastStatus: null, errors: new Map(),
+  drawn: false,
 };
 window.rockarView = S;
 
@@ -124,11 +125,20 @@ function draw(bmp, bw, bh) {
   const c = $("view");
   if (c.width !== bw || c.height !== bh) { c.width = bw; c.height = bh; }
   c.getContext("2d").drawImage(bmp, 0, 0);
-  const W = c.clientWidth, H = c.clientHeight;
-  const s = Math.min(W / bw, H / bh);
-  const w = bw * s, h = bh * s;
-  S.box = { x: (W - w) / 2, y: (H - h) / 2, w, h };  // where the image is on screen [CSS px]
+  S.drawn = true;
 }
+
+// Where the image is on screen [CSS px], from the canvas's current layout: the status bar can reflow (a
+// value got wider) after the last frame was drawn, and a tap must map through the layout it was made on.
+function imageBox() {
+  if (!S.drawn) return null;
+  const c = $("view");
+  const W = c.clientWidth, H = c.clientHeight;
+  const s = Math.min(W / c.width, H / c.height);
+  const w = c.width * s, h = c.height * s;
+  return { x: (W - w) / 2, y: (H - h) / 2, w, h };
+}
+Object.defineProperty(S, "box", { get: imageBox, enumerable: true });
 
 function updateRates() {
   const n = S.decodedTimes.length;
@@ -327,11 +337,12 @@ function setMode(mode) {
 }
 
 function onTap(ev) {
-  if (!S.frame || !S.box) return;
+  const box = S.box;
+  if (!S.frame || !box) return;
   const r = $("view").getBoundingClientRect();
-  const x = ev.clientX - r.left - S.box.x, y = ev.clientY - r.top - S.box.y;
-  if (x < 0 || y < 0 || x > S.box.w || y > S.box.h) return;  // on the letterbox bars
-  const u = x / S.box.w, v = y / S.box.h;
+  const x = ev.clientX - r.left - box.x, y = ev.clientY - r.top - box.y;
+  if (x < 0 || y < 0 || x > box.w || y > box.h) return;  // on the letterbox bars
+  const u = x / box.w, v = y / box.h;
   const stamp_ns = String(S.frame.meta.stamp_ns);
   if (S.mode === "note") {
     const text = $("note-text").value.trim();
