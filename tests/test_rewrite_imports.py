@@ -34,7 +34,7 @@ from rock_geometry.pose import invert, se3_exp
 from rock_msgs_py.pose_msgs import matrix_to_pose
 from rock_sim import site as site_mod
 from rock_susceptibility.template.render import SiteRenderer
-from rock_sim.site import default_spec
+from rock_sim.site_spec import default_spec
 from rock_sim.site_io import load_site
 from rockar_tools import cli
 from rock_sim import imu

@@ -95,6 +95,8 @@ MOVES: dict[str, str] = {
 }
 
 SITE_IO = {"load_site": "rock_sim.site_io", "read_cloud_ply": "rock_sim.site_io"}
+_SPEC_NAMES = ("SiteError", "JointSetSpec", "LayoutSpec", "SiteSpec", "default_spec")
+SITE_IO.update(dict.fromkeys(_SPEC_NAMES, "rock_sim.site_spec"))  # the specification left site.py
 
 # Modules split in two: old module -> (default destination, {name: destination of that name}).
 SPLITS: dict[str, tuple[str, dict[str, str]]] = {

@@ -100,7 +100,8 @@ def _parse_value(text: str) -> Any:
 
 def run_site(args: argparse.Namespace) -> int:
     from rock_geometry.camera import PinholeCamera
-    from rock_sim.site import default_spec, generate_site
+    from rock_sim.site import generate_site
+    from rock_sim.site_spec import default_spec
 
     spec = default_spec(args.seed)
     overrides: dict[str, Any] = {}

@@ -64,10 +64,7 @@ from rock_sim.geometry import (
 )
 from rock_sim.site import (
     Facet,
-    JointSetSpec,
     Site,
-    SiteError,
-    SiteSpec,
     _fill_unlabelled,
     _ground_truth,
     _raster_labels,
@@ -76,6 +73,7 @@ from rock_sim.site import (
     _texture_lookup,
     init_pose,
 )
+from rock_sim.site_spec import JointSetSpec, SiteError, SiteSpec
 from rock_sim.texture import make_rock_texture
 from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 

@@ -29,9 +29,10 @@ MECHANISMS = ("planar", "wedge", "toppling")
 def small_site(seed: int = 3, spacing_m: float = 0.06, **overrides: Any) -> Any:
     """A small (8 x 6 m) synthetic cliff, fast to build (~1 s); deterministic given ``seed``.
 
-    ``overrides``: more :class:`~rock_sim.site.SiteSpec` fields (e.g. ``hole_fraction=0``).
+    ``overrides``: more :class:`~rock_sim.site_spec.SiteSpec` fields (e.g. ``hole_fraction=0``).
     """
-    from rock_sim.site import default_spec, generate_site
+    from rock_sim.site import generate_site
+    from rock_sim.site_spec import default_spec
 
     spec = default_spec(seed, width_m=8.0, height_m=6.0, point_spacing_m=spacing_m, texel_m=0.03, **overrides)
     return generate_site(spec)

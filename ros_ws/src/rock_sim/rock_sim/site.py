@@ -42,7 +42,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import cv2
@@ -51,7 +51,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import Delaunay, cKDTree
 
-from rock_geometry.errors import ConfigError
 from rock_sim.geometry import (
     FaceFrame,
     HeightMesh,
@@ -61,6 +60,7 @@ from rock_sim.geometry import (
     face_components,
 )
 from rock_sim.kinematics_gt import facet_margins, wedge_axes
+from rock_sim.site_spec import JointSetSpec, LayoutSpec, SiteSpec, _validate, default_spec
 from rock_sim.texture import make_rock_texture
 from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 
@@ -76,210 +76,6 @@ CLOUD_FILE = "cloud.ply"
 LABELS_FILE = "mesh_labels.npz"
 
 _MIN_NW = 0.15  # planes whose outward normal makes > ~81° with the main face normal are not used
-
-
-class SiteError(ConfigError):
-    """A synthetic site specification or directory is invalid."""
-
-
-# --------------------------------------------------------------------------- specification
-
-
-@dataclass
-class JointSetSpec:
-    """One joint set.
-
-    Attributes:
-        dip_deg, dip_direction_deg: mean orientation [deg].
-        spacing_m: normal spacing of the parallel joint planes [m].
-        persistence_m: typical trace length / block size of the set [m].
-        roughness_m: std of the small-scale normal displacement of its surfaces in the cloud [m].
-        dispersion_deg: orientation scatter of individual planes about the mean [deg]
-            (for a sub-vertical set, planes are spread symmetrically across the vertical).
-    """
-
-    dip_deg: float
-    dip_direction_deg: float
-    spacing_m: float
-    persistence_m: float
-    roughness_m: float = 0.0
-    dispersion_deg: float = 3.0
-
-
-@dataclass
-class LayoutSpec:
-    """Where :func:`generate_site` puts the TIR and the blocks; the defaults are the paper-like layout.
-
-    Face coordinates: u along strike, v up the dip [m]; heights above the foot [m]. ``(lo, hi)`` pairs
-    are uniform ranges (``stacked_count``: integers, ``hi`` excluded); sizes are footprints [m],
-    protrusions out of the face [m], fractions of the quantity named.
-    """
-
-    # TIR: half width min(max, fraction * width_m); from tir_base_m to min(base + tir_height_m, top * height_m)
-    tir_half_width_max_m: float = 9.5
-    tir_half_width_fraction: float = 0.45
-    tir_base_m: float = 0.4
-    tir_top_max_fraction: float = 0.6
-    # upper cliff: a band from upper_gap_m above the TIR to upper_gap_m below the top
-    upper_gap_m: float = 0.3
-    upper_min_band_m: float = 0.5
-    upper_area_per_block_m2: float = 5.0
-    upper_size_factor: tuple[float, float] = (0.5, 1.2)  # of the sets' mean persistence
-    upper_size_clip_m: tuple[float, float] = (0.6, 3.5)
-    upper_aspect: tuple[float, float] = (0.6, 1.4)
-    upper_edge_margin_m: float = 0.3
-    upper_protrusion_m: tuple[float, float] = (0.15, 0.6)
-    upper_j1_front_probability: float = 0.75
-    upper_on_surface_probability: float = 0.25
-    # designed failure faces on the upper cliff: u at start + step * r + jitter * U(0, 1) of the cliff width
-    designed_per_mechanism: int = 2
-    designed_u_start: float = 0.15
-    designed_u_step: float = 0.35
-    designed_u_jitter: float = 0.25
-    designed_v_range: tuple[float, float] = (0.15, 0.85)  # of the upper band
-    designed_size_m: tuple[float, float] = (2.0, 3.0)
-    designed_protrusion_m: tuple[float, float] = (0.5, 0.8)
-    # prominent region: a grid of large blocks, then a few stacked on them
-    prominent_column_m: float = 2.2
-    prominent_row_m: float = 2.0
-    prominent_dirichlet_alpha: float = 4.0
-    prominent_jitter_m: float = 0.15
-    prominent_oversize: tuple[float, float] = (1.05, 1.3)  # of the grid cell
-    prominent_protrusion_m: tuple[float, float] = (0.3, 0.7)
-    stacked_count: tuple[int, int] = (2, 5)
-    stacked_size_m: tuple[float, float] = (0.9, 1.5)
-    stacked_margin_m: float = 0.5  # from the region's sides and bottom
-    stacked_top_margin_m: float = 0.3
-    stacked_aspect: tuple[float, float] = (0.7, 1.3)
-    stacked_protrusion_m: tuple[float, float] = (0.2, 0.4)
-    stacked_j1_front_probability: float = 0.7
-    # single_plane region: one big block
-    single_plane_width_fraction: float = 0.95
-    single_plane_height_fraction: float = 1.05
-    single_plane_protrusion_m: float = 0.9
-    single_plane_p_include: float = 0.6
-    # clutter region: many small blocks
-    clutter_area_per_block_m2: float = 0.22
-    clutter_size_m: tuple[float, float] = (0.25, 0.7)
-    clutter_joint_front_probability: float = 0.6
-    clutter_aspect: tuple[float, float] = (0.7, 1.4)
-    clutter_protrusion_m: tuple[float, float] = (0.05, 0.22)
-    clutter_p_include: float = 0.7
-
-    def __post_init__(self) -> None:
-        for f in fields(self):  # ranges read back from JSON come as lists
-            v = getattr(self, f.name)
-            if isinstance(v, list):
-                setattr(self, f.name, tuple(v))
-
-
-@dataclass
-class SiteSpec:
-    """Everything :func:`generate_site` needs; deterministic given ``seed``.
-
-    Lengths in metres, angles in degrees.  An empty ``joint_sets`` takes the
-    sets of ``default_spec(seed)``.  ``width_m`` x ``height_m`` is the cliff face; the mesh
-    and cloud also cover ``wing_m`` on each side, where the face recedes into the hillside,
-    and a horizontal crest ``crest_m`` deep behind the top edge (facets of kind "surround").
-    ``layout`` places the TIR and the blocks (:class:`LayoutSpec`).
-    """
-
-    seed: int = 0
-    width_m: float = 20.0
-    height_m: float = 18.0
-    joint_sets: list[JointSetSpec] = field(default_factory=list)
-    point_spacing_m: float = 0.03
-    noise_m: float = 0.004
-    hole_fraction: float = 0.03
-    main_face_dip_deg: float = 75.0
-    main_face_dip_direction_deg: float = 180.0
-    main_face_roughness_m: float = 0.008
-    base_relief_m: float = 0.12
-    base_spacing_m: float = 2.2
-    block_density: float = 1.0
-    texel_m: float = 0.01
-    tolerance_deg: float = 20.0
-    ambiguity_deg: float = 3.0
-    camera_distance_m: float = 6.0
-    camera_height_m: float = 1.7
-    camera_width: int = 640
-    camera_height: int = 480
-    camera_focal_px: float = 525.0
-    tir_height_m: float = 4.0
-    wing_m: float = 2.5
-    crest_m: float = 1.5
-    make_cloud: bool = True
-    layout: LayoutSpec = field(default_factory=LayoutSpec)
-
-
-def _jitter(rng: np.random.Generator, lo: float, hi: float) -> float:
-    return float(rng.uniform(lo, hi))
-
-
-def default_spec(seed: int = 0, n_sets: int = 4, **overrides: Any) -> SiteSpec:
-    """A site specification whose joint sets are drawn, per ``seed``, within designed ranges.
-
-    Sets (in this order, ``n_sets`` of them, 3–6):
-
-    - J1 sub-vertical, sub-parallel to the face (dip 85–88°, dip direction 165–195°): its planes
-      scatter across the vertical, so some facets face up-and-out and some down-and-out;
-    - J2 out-dipping (dip 35–55°, dip direction 168–192°): planar sliding on the main face;
-    - J3 into-slope (dip 60–75°, dip direction 348–12°): toppling, and overhanging undersides;
-    - J4 oblique (dip 50–65°, dip direction 120–135°), J5 its mirror (225–240°): wedges;
-    - J6 gentle bedding (dip 15–30°, dip direction 195–240°).
-    """
-    if not 3 <= int(n_sets) <= 6:
-        raise SiteError(f"default_spec: n_sets must be 3..6, got {n_sets}; choose 3 to 6 joint sets")
-    rng = np.random.default_rng([int(seed), 77])
-    sets = [
-        JointSetSpec(
-            _jitter(rng, 85, 88), _jitter(rng, 165, 195), _jitter(rng, 0.8, 1.4), _jitter(rng, 2.0, 3.0), 0.006, 3.0
-        ),
-        JointSetSpec(
-            _jitter(rng, 35, 55), _jitter(rng, 168, 192), _jitter(rng, 1.0, 1.8), _jitter(rng, 1.5, 2.5), 0.008, 3.0
-        ),
-        JointSetSpec(
-            _jitter(rng, 60, 75),
-            float(np.mod(_jitter(rng, -12, 12), 360)),
-            _jitter(rng, 1.0, 1.8),
-            _jitter(rng, 1.5, 2.5),
-            0.008,
-            3.0,
-        ),
-        JointSetSpec(
-            _jitter(rng, 50, 65), _jitter(rng, 120, 135), _jitter(rng, 1.2, 2.5), _jitter(rng, 1.5, 3.0), 0.01, 3.5
-        ),
-        JointSetSpec(
-            _jitter(rng, 50, 65), _jitter(rng, 225, 240), _jitter(rng, 1.2, 2.5), _jitter(rng, 1.5, 3.0), 0.01, 3.5
-        ),
-        JointSetSpec(
-            _jitter(rng, 15, 30), _jitter(rng, 195, 240), _jitter(rng, 1.5, 3.0), _jitter(rng, 2.0, 4.0), 0.005, 3.0
-        ),
-    ][: int(n_sets)]
-    spec = SiteSpec(seed=int(seed), joint_sets=sets)
-    for k, v in overrides.items():
-        if not hasattr(spec, k):
-            raise SiteError(f"default_spec: unknown SiteSpec field {k!r}")
-        setattr(spec, k, v)
-    return spec
-
-
-def _validate(spec: SiteSpec) -> None:
-    if spec.width_m <= 2 or spec.height_m <= 2:
-        raise SiteError(f"SiteSpec: width_m/height_m must exceed 2 m, got {spec.width_m} x {spec.height_m}")
-    if not 0.005 <= spec.point_spacing_m <= 0.5:
-        raise SiteError(f"SiteSpec.point_spacing_m={spec.point_spacing_m} outside [0.005, 0.5] m")
-    if not 0.002 <= spec.texel_m <= 0.2:
-        raise SiteError(f"SiteSpec.texel_m={spec.texel_m} outside [0.002, 0.2] m")
-    if not 0.0 <= spec.hole_fraction < 0.5:
-        raise SiteError(f"SiteSpec.hole_fraction={spec.hole_fraction} outside [0, 0.5)")
-    if not 45.0 <= spec.main_face_dip_deg <= 89.0:
-        raise SiteError(f"SiteSpec.main_face_dip_deg={spec.main_face_dip_deg} outside [45, 89]")
-    if not 1 <= len(spec.joint_sets) <= 8:
-        raise SiteError(f"SiteSpec.joint_sets must hold 1..8 sets, got {len(spec.joint_sets)}")
-    for i, js in enumerate(spec.joint_sets):
-        if not (0.0 <= js.dip_deg <= 90.0 and js.spacing_m > 0 and js.persistence_m > 0):
-            raise SiteError(f"SiteSpec.joint_sets[{i}] invalid: {js}; need dip in [0, 90], spacing/persistence > 0")
 
 
 # --------------------------------------------------------------------------- data model

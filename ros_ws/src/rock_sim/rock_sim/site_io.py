@@ -28,12 +28,9 @@ from rock_sim.site import (
     OBJ_FILE,
     TEXTURE_FILE,
     Facet,
-    JointSetSpec,
-    LayoutSpec,
     Site,
-    SiteError,
-    SiteSpec,
 )
+from rock_sim.site_spec import JointSetSpec, LayoutSpec, SiteError, SiteSpec
 
 
 def _write_obj(d: Path, vertices: NDArray[Any], faces: NDArray[Any], uv: NDArray[Any], fnormals: NDArray[Any]) -> None:

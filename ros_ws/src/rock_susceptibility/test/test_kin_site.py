@@ -22,7 +22,8 @@ from rockar_tools.bench_kinematics import site_scores, site_sets, site_truth
 
 @pytest.fixture(scope="module")
 def site0():
-    from rock_sim.site import default_spec, generate_site
+    from rock_sim.site import generate_site
+    from rock_sim.site_spec import default_spec
 
     return generate_site(default_spec(0))
 
@@ -71,7 +72,8 @@ def test_estimated_normals_precision_recall_and_overhangs(site0):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_more_seeds(seed):
-    from rock_sim.site import default_spec, generate_site
+    from rock_sim.site import generate_site
+    from rock_sim.site_spec import default_spec
 
     site = generate_site(default_spec(seed))
     check_exact(site)

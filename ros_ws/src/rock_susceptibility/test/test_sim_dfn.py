@@ -17,8 +17,8 @@ from rock_sim.dfn import (
     realised_spacing,
 )
 from rock_sim.geometry import FaceFrame
-from rock_sim.site import SiteError
 from rock_sim.site_io import load_site, save_site
+from rock_sim.site_spec import SiteError
 from rock_susceptibility.orientation import dip_dipdir_to_normal
 from rock_susceptibility.template.render import SiteRenderer
 

@@ -9,7 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_sim.site import default_spec, generate_site
+from rock_sim.site import generate_site
+from rock_sim.site_spec import default_spec
 from rock_susceptibility.template.render import RenderError, SiteRenderer
 
 

@@ -11,8 +11,9 @@ from scipy.spatial import cKDTree
 
 from rock_geometry.errors import FormatVersionError
 from rock_sim.kinematics_gt import facet_margins
-from rock_sim.site import FORMAT_VERSION, GT_FILE, SiteError, default_spec, generate_site, realised_set_orientations
+from rock_sim.site import FORMAT_VERSION, GT_FILE, generate_site, realised_set_orientations
 from rock_sim.site_io import load_site, save_site
+from rock_sim.site_spec import SiteError, default_spec
 from rock_susceptibility.orientation import (
     angle_diff_deg,
     dip_dipdir_to_normal,

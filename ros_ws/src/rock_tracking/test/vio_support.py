@@ -15,7 +15,8 @@ from rock_tracking.vio.replay import ReplayFrame, render_session
 def small_look_away(seed: int) -> tuple[Any, list[ReplayFrame], SiteGeometry]:
     """(session, rendered frames, site geometry) of a look-away walk with trajectory / IMU seed ``seed``."""
     from rock_sim.session import SessionConfig, SyntheticSession
-    from rock_sim.site import default_spec, generate_site
+    from rock_sim.site import generate_site
+    from rock_sim.site_spec import default_spec
     from rock_susceptibility.template.render import SiteRenderer
 
     site = generate_site(

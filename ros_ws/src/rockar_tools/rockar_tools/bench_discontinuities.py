@@ -33,7 +33,8 @@ def _generate(seed: int, n_sets: int, target: int, out: str) -> dict[str, Any]:
     # imports in the spawned child (see _in_child): its peak RSS counts only what this stage loads
     import numpy as np
 
-    from rock_sim.site import default_spec, generate_site, realised_set_orientations
+    from rock_sim.site import generate_site, realised_set_orientations
+    from rock_sim.site_spec import default_spec
 
     n0 = len(generate_site(default_spec(seed, n_sets, point_spacing_m=CALIBRATION_SPACING_M)).cloud_xyz)
     spacing = CALIBRATION_SPACING_M * (n0 / target) ** 0.5

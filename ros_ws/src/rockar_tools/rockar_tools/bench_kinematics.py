@@ -225,7 +225,8 @@ def run(args: argparse.Namespace) -> int:
     scores = {}
     for seed in [int(s) for s in args.seeds.split(",") if s.strip()]:
         print(f"synthetic site seed {seed} ...", file=sys.stderr, flush=True)
-        from rock_sim.site import default_spec, generate_site  # see site_scores
+        from rock_sim.site import generate_site  # see site_scores
+        from rock_sim.site_spec import default_spec
 
         scores[seed] = site_scores(generate_site(default_spec(seed)), mode=args.mode)
     results: dict[str, Any] = {

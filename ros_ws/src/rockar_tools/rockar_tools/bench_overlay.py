@@ -119,7 +119,8 @@ def gt_reprojection(site: Any, cam: Any, T: np.ndarray) -> float:
 
 def run(args: argparse.Namespace) -> int:
     from rock_sim.overlay_scene import site_camera
-    from rock_sim.site import default_spec, generate_site
+    from rock_sim.site import generate_site
+    from rock_sim.site_spec import default_spec
     from rock_susceptibility.template.render import SiteRenderer
 
     _pin_one_core()

@@ -52,7 +52,8 @@ from tqdm import tqdm
 from rock_msgs_py import rosenv
 from rock_msgs_py.contract import QOS_IMU, QOS_SENSOR
 from rock_msgs_py.node_base import to_qos
-from rock_sim.site import default_spec, generate_site
+from rock_sim.site import generate_site
+from rock_sim.site_spec import default_spec
 from rock_susceptibility.template.render import SiteRenderer
 from rock_tracking.bag import open_bag
 from rock_tracking.bag.playback import set_process_realtime, sleep_until

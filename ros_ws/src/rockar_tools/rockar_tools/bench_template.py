@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from rock_sim.site import default_spec, generate_site
+from rock_sim.site import generate_site
 from rock_sim.site_io import load_site
+from rock_sim.site_spec import default_spec
 from rock_susceptibility.template.geometry import point_segment_distance, sample_segments
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import load_planes, planes_from_site

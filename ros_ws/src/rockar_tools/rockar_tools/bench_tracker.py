@@ -99,7 +99,8 @@ def perturb(T: F64, rng: np.random.Generator, t_max: float = 0.3, deg_max: float
 
 
 def _site_scenario(seed: int) -> tuple[dict[str, Any], PinholeCamera, Renderer, str]:
-    from rock_sim.site import default_spec, generate_site
+    from rock_sim.site import generate_site
+    from rock_sim.site_spec import default_spec
     from rock_susceptibility.template.pipeline import build
     from rock_susceptibility.template.planes import planes_from_site
     from rock_susceptibility.template.render import SiteRenderer

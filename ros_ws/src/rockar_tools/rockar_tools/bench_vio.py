@@ -33,7 +33,8 @@ from rock_geometry.camera import PinholeCamera
 from rock_geometry.template import EdgeTemplate
 from rock_sim.imu import sim_calibration
 from rock_sim.session import SessionConfig, SyntheticSession
-from rock_sim.site import Site, default_spec, generate_site
+from rock_sim.site import Site, generate_site
+from rock_sim.site_spec import default_spec
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import planes_from_site
 from rock_susceptibility.template.render import SiteRenderer
