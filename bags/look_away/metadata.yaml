@@ -107,27 +107,35 @@ rosbag2_bagfile_information:
       nanoseconds: 13012000000
     message_count: 3774
   custom_data:
-    rockar.session: '{"T_slope_camera_init": [[1.0, 0.0, -1.2246467991473532e-16,
-      7.347880794884119e-16], [1.2246467991473532e-16, -0.0, 1.0, -5.356921938165305],
-      [-0.0, -1.0, -0.0, 1.7], [0.0, 0.0, 0.0, 1.0]], "camera": {"D": [0.0, 0.0, 0.0,
-      0.0, 0.0], "K": [[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]],
-      "frames": 391, "height": 480, "rate_hz": 30.0, "width": 640}, "camera_time_offset_s":
-      0.012, "exposure_s": 0.004, "format_version": 1, "generator": "rockar sim session",
-      "illuminance_lux": 6650.0, "imu": {"T_camera_imu": [[0.999984388422625, 0.004370901982208807,
-      0.00348111000839207, -0.045], [0.004355671175013709, -0.9999809614910061, 0.004370901982208807,
-      0.02], [0.003500148517385944, -0.004355671175013709, -0.999984388422625, 0.004],
-      [0.0, 0.0, 0.0, 1.0]], "gravity_m_s2": 9.81, "noise": {"accel_bias_init": 0.03,
-      "accel_bias_random_walk": 0.0003, "accel_noise_density": 0.002, "gyro_bias_init":
-      0.003, "gyro_bias_random_walk": 2e-05, "gyro_noise_density": 0.00017}, "rate_hz":
-      200.0}, "scenario": "look_away", "seconds": 13.0, "seed": 2, "site_dir": "bags/site",
-      "start_time_ns": 1780300800000000000, "timeline": {"duration_s": 13.0, "end_offset_from_init":
-      {"deg": 2.852, "m": 0.1411}, "init_hold_max_deviation": {"deg": 0.158, "m":
-      0.0044}, "peak_angular_rate_deg_s": 142.5, "peak_speed_m_s": 0.618, "phases":
-      [{"label": "init", "t0": 0.0, "t1": 1.5}, {"label": "track", "t0": 1.5, "t1":
-      2.8}, {"label": "turn_away", "t0": 2.8, "t1": 4.3}, {"label": "away", "t0":
-      4.3, "t1": 9.1}, {"label": "turn_back", "t0": 9.1, "t1": 10.6}, {"label": "track",
-      "t0": 10.6, "t1": 13.0}], "target_in_view": [[0.0, 3.367], [10.067, 13.033]],
-      "target_out_of_view": [[3.6, 9.867]], "target_partly_in_view": [[3.367, 3.6],
-      [9.867, 10.067]], "target_visible_fraction_min_in_track": 0.857}, "timeshift_cam_imu_s":
-      -0.012}'
+    rockar.session: '{"T_model_true": [[0.9989984876745522, 0.00021622360420643074,
+      0.0017247815254446046, 0.026507718508876375], [-0.00021645816529322238, 0.9989999673366899,
+      0.00013567297054124542, 0.02982915674138416], [-0.0017247521039873898, -0.00013604648191546312,
+      0.9989985018615065, 0.002749957736422253], [0.0, 0.0, 0.0, 1.0]], "T_slope_camera_init":
+      [[1.0, 0.0, -1.2246467991473532e-16, 7.347880794884119e-16], [1.2246467991473532e-16,
+      -0.0, 1.0, -5.356921938165305], [-0.0, -1.0, -0.0, 1.7], [0.0, 0.0, 0.0, 1.0]],
+      "camera": {"D": [-0.05, 0.01, 0.0, 0.0, 0.0], "K": [[525.0, 0.0, 319.5], [0.0,
+      525.0, 239.5], [0.0, 0.0, 1.0]], "frames": 391, "height": 480, "rate_hz": 30.0,
+      "width": 640}, "camera_time_offset_s": 0.012, "exposure_s": 0.004, "field_camera":
+      {"ae_target": 0.45, "ae_tau_s": 0.4, "blur_samples": 3, "dist": [-0.05, 0.01,
+      0.0, 0.0, 0.0], "exposure_s": 0.0, "jpeg_quality": null, "read_noise": 1.5,
+      "readout_s": 0.02, "rs_bands": 12, "shot_gain": 0.3, "vignetting": 0.2}, "format_version":
+      1, "generator": "rockar sim session", "ground_truth_frame": "model", "illuminance_lux":
+      6650.0, "imu": {"T_camera_imu": [[0.999984388422625, 0.004370901982208807, 0.00348111000839207,
+      -0.045], [0.004355671175013709, -0.9999809614910061, 0.004370901982208807, 0.02],
+      [0.003500148517385944, -0.004355671175013709, -0.999984388422625, 0.004], [0.0,
+      0.0, 0.0, 1.0]], "gravity_m_s2": 9.81, "noise": {"accel_bias_init": 0.03, "accel_bias_random_walk":
+      0.0003, "accel_noise_density": 0.002, "gyro_bias_init": 0.003, "gyro_bias_random_walk":
+      2e-05, "gyro_noise_density": 0.00017}, "rate_hz": 200.0}, "scenario": "look_away",
+      "seconds": 13.0, "seed": 2, "site_dir": "bags/site", "start_time_ns": 1780300800000000000,
+      "sun": {"direction": [0.724507, -0.157372, 0.671062], "latitude_deg": 46.0,
+      "longitude_deg": 8.0, "utc": "2026-06-01T08:00:00+00:00"}, "timeline": {"duration_s":
+      13.0, "end_offset_from_init": {"deg": 2.852, "m": 0.1411}, "init_hold_max_deviation":
+      {"deg": 0.158, "m": 0.0044}, "peak_angular_rate_deg_s": 142.5, "peak_speed_m_s":
+      0.618, "phases": [{"label": "init", "t0": 0.0, "t1": 1.5}, {"label": "track",
+      "t0": 1.5, "t1": 2.8}, {"label": "turn_away", "t0": 2.8, "t1": 4.3}, {"label":
+      "away", "t0": 4.3, "t1": 9.1}, {"label": "turn_back", "t0": 9.1, "t1": 10.6},
+      {"label": "track", "t0": 10.6, "t1": 13.0}], "target_in_view": [[0.0, 3.367],
+      [10.067, 13.033]], "target_out_of_view": [[3.6, 9.833]], "target_partly_in_view":
+      [[3.367, 3.6], [9.833, 10.067]], "target_visible_fraction_min_in_track": 0.857},
+      "timeshift_cam_imu_s": -0.012}'
   ros_distro: jazzy

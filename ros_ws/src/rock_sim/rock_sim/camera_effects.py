@@ -25,6 +25,7 @@ All times in seconds, angles in degrees; a pose function maps a time to a 4x4 ``
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -74,6 +75,24 @@ class FieldCameraConfig:
             raise CameraEffectsError(f"FieldCameraConfig.jpeg_quality={self.jpeg_quality} outside 1..100")
 
 
+def tablet_field_camera() -> FieldCameraConfig:
+    """The simulator's rugged-tablet camera (sim only: never a calibration default).
+
+    A CMOS rolling shutter read out in 20 ms, a mild barrel lens, 20 % corner fall-off, a few DN of
+    read noise with shot noise, and auto-exposure settling in about half a second.  Motion blur comes
+    from the session's exposure time; JPEG from the bag writer.
+    """
+    return FieldCameraConfig(
+        readout_s=0.02,
+        rs_bands=12,
+        dist=(-0.05, 0.01, 0.0, 0.0, 0.0),
+        vignetting=0.2,
+        read_noise=1.5,
+        shot_gain=0.3,
+        ae_tau_s=0.4,
+    )
+
+
 # --------------------------------------------------------------------------- sun
 
 
@@ -118,12 +137,20 @@ def sun_direction(lat_deg: float, lon_deg: float, when: datetime) -> NDArray[np.
 # --------------------------------------------------------------------------- per-image effects
 
 
+@functools.lru_cache(maxsize=8)
+def _distortion_map(W: int, H: int, K: tuple[float, ...], dist: tuple[float, ...]) -> NDArray[np.float32]:
+    uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    px = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
+    Km = np.asarray(K, np.float64).reshape(3, 3)
+    und = cv2.undistortPoints(px, Km, np.asarray(dist, np.float64), P=Km).reshape(H, W, 2).astype(np.float32)
+    und.setflags(write=False)
+    return und
+
+
 def distort(img: NDArray[Any], K: NDArray[np.float64], dist: tuple[float, ...], nearest: bool = False) -> NDArray[Any]:
     """Resample an ideal (undistorted) image so that it shows what a plumb_bob lens ``dist`` records."""
     H, W = img.shape[:2]
-    uu, vv = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-    px = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
-    und = cv2.undistortPoints(px, K, np.asarray(dist, np.float64), P=K).reshape(H, W, 2).astype(np.float32)
+    und = _distortion_map(W, H, tuple(np.asarray(K, np.float64).ravel()), tuple(float(d) for d in dist))
     interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
     return cv2.remap(img, und[..., 0], und[..., 1], interp, borderMode=cv2.BORDER_REPLICATE)
 

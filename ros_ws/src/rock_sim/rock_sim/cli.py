@@ -4,7 +4,7 @@
 
     rockar sim site --seed 7 --out bags/site [--set cloud_spacing=0.045]
     rockar sim session --site bags/site --scenario look_away --seconds 13.5 --out /tmp/la \\
-        [--compressed] [--quality 85] [--lux 150] [--seed 3]
+        [--compressed] [--quality 85] [--lux 150] [--seed 3] [--field] [--model-frame bags/survey]
     rockar sim dfn --seed 0 --out /tmp/truth [--face-set 0] [--set width_m=8]
     rockar sim survey --truth /tmp/truth --out /tmp/survey [--seed 1] [--set translation_m=0.05]
 
@@ -76,12 +76,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="camera image size, e.g. 1280x720 (default: the site camera's; intrinsics scale with the width)",
     )
     pe.add_argument("--quiet", action="store_true", help="no progress bar")
+    pe.add_argument(
+        "--field",
+        action="store_true",
+        help="field-camera effects (sun + shadows, rolling shutter, blur, lens distortion, vignetting, "
+        "auto-exposure, noise): the tablet profile of rock_sim.camera_effects.tablet_field_camera",
+    )
+    pe.add_argument(
+        "--field-set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a FieldCameraConfig field of the --field profile (JSON value); repeatable",
+    )
+    pe.add_argument("--sun-utc", default=None, help="time of the sun position (ISO, with zone; --field)")
+    pe.add_argument(
+        "--model-frame",
+        default=None,
+        metavar="SURVEY_DIR",
+        help="record the ground-truth pose in the frame of this survey (its survey.json georeferencing)",
+    )
     pd = sub.add_parser("dfn", help="generate a fracture-network (DFN) site: joint faces cut by an erosion envelope")
     pd.add_argument("--seed", type=int, default=0, help="generator seed")
     pd.add_argument("--out", required=True, help="output directory (created)")
     pd.add_argument("--face-set", type=int, default=None, help="index of the set the face is parallel to")
     pd.add_argument("--sets", type=int, default=4, choices=(4, 5), help="number of default joint sets")
     pd.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a DfnSpec field")
+    pd.add_argument(
+        "--spacing-scale",
+        type=float,
+        default=1.0,
+        help="multiply every set's mean spacing by this factor (0.2-5; the minimum gap stays)",
+    )
     pv = sub.add_parser("survey", help="simulate the UAV survey (cloud, mesh, georeferencing error) of a true site")
     pv.add_argument("--truth", required=True, help="true site directory (`rockar sim site` or `rockar sim dfn`)")
     pv.add_argument("--out", required=True, help="output directory (created)")
@@ -131,6 +157,20 @@ def run_site(args: argparse.Namespace) -> int:
 def run_session(args: argparse.Namespace) -> int:
     from rock_sim.session import SessionConfig, SyntheticSession, write_session_bag
 
+    extra: dict[str, Any] = {}
+    if args.field or args.field_set:
+        from rock_sim.camera_effects import tablet_field_camera
+
+        fc = _overrides(tablet_field_camera(), args.field_set, "FieldCameraConfig")
+        if isinstance(fc.dist, list):
+            fc = dataclasses.replace(fc, dist=tuple(fc.dist))
+        extra["field"] = fc
+    if args.sun_utc is not None:
+        extra["sun_utc"] = args.sun_utc
+    if args.model_frame is not None:
+        from rock_sim.survey import load_survey_meta
+
+        extra["T_model_true"] = load_survey_meta(args.model_frame)["georef"]["T"]
     cfg = SessionConfig(
         scenario=args.scenario,
         seconds=args.seconds,
@@ -138,6 +178,7 @@ def run_session(args: argparse.Namespace) -> int:
         lux=args.lux,
         motion_blur=not args.no_blur,
         camera_rate_hz=args.fps,
+        **extra,
     )
     if not 1 <= args.quality <= 100:
         raise ConfigError(f"--quality must be in 1..100, got {args.quality}")
@@ -174,6 +215,11 @@ def run_dfn(args: argparse.Namespace) -> int:
     from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 
     spec = _overrides(default_dfn_spec(args.seed, face_set=args.face_set, n_sets=args.sets), args.set, "DfnSpec")
+    if not 0.2 <= args.spacing_scale <= 5.0:
+        raise ConfigError(f"--spacing-scale {args.spacing_scale} outside 0.2..5")
+    if args.spacing_scale != 1.0:
+        k = float(args.spacing_scale)
+        spec.joint_sets = [dataclasses.replace(s, spacing_m=s.spacing_m * k) for s in spec.joint_sets]
     out = Path(args.out)
     t0 = time.perf_counter()
     site = generate_dfn_site(spec)

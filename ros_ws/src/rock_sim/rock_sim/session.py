@@ -20,6 +20,22 @@ True time ``t`` [s] runs from 0 at the start of the trajectory.  Stamps are
   is the pose *at exposure*, stamped like its image.
 - Log time in the bag = header stamp (messages are written in stamp order).
 
+Field camera (issue 23 §3)
+--------------------------
+With ``SessionConfig.field`` set, a frame goes through
+:func:`rock_sim.camera_effects.render_field_frame` instead of the plain renderer: the sun of
+``sun_utc`` at (``latitude_deg``, ``longitude_deg``) with cast shadows, rolling shutter, motion blur
+sampled along the trajectory over the exposure time of the light level, lens distortion (the
+``camera_info`` carries it), vignetting, auto-exposure and sensor noise.  Frame ``i``'s time is the
+mid-exposure of its middle row, so the ground-truth pose is the pose at the image centre's exposure.
+Auto-exposure has state: render the frames in order (as :func:`write_session_bag` does).
+
+Model frame
+-----------
+``SessionConfig.T_model_true`` (a 4x4 similarity ``p_model = s R p_true + t``, e.g. a survey's
+georeferencing error) expresses the ground-truth pose in the frame of the office's model: the pose
+a perfect tracker registered to that model reports.  Rendering always uses the true pose.
+
 Determinism: the trajectory, the IMU noise and the per-frame render noise
 (``default_rng([seed, 31337, frame_index])``) depend only on the seed, and the
 bag is written with size-only chunking, so the same arguments give the same
@@ -31,10 +47,12 @@ are identical.)
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+from datetime import datetime
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,9 +76,14 @@ __all__ = [
     "SyntheticFrame",
     "SyntheticSession",
     "exposure_time_s",
+    "model_frame_pose",
     "resized_intrinsics",
     "write_session_bag",
 ]
+
+if TYPE_CHECKING:  # camera_effects imports the renderer: the live ingest source loads it only in field mode
+    from rock_sim.camera_effects import AutoExposure, FieldCameraConfig
+    from rock_susceptibility.template.render import SiteRenderer
 
 F64 = NDArray[np.float64]
 
@@ -91,6 +114,34 @@ class RenderFn(Protocol):
     def __call__(self, K: F64, width: int, height: int, T_slope_camera: F64, **kw: Any) -> NDArray[np.uint8]: ...
 
 
+def model_frame_pose(T_model_true: F64, T_true_camera: F64) -> F64:
+    """The camera pose in the model frame of the similarity ``T_model_true`` (``p_model = s R p + t``).
+
+    For ``T_true_camera = [Rc | c]`` it is ``[R Rc | s R c + t]``: every point projects to the same pixel.
+    """
+    S = np.asarray(T_model_true, np.float64)
+    A = S[:3, :3]
+    s = float(np.cbrt(np.linalg.det(A)))
+    out = np.eye(4)
+    out[:3, :3] = (A / s) @ T_true_camera[:3, :3]
+    out[:3, 3] = A @ T_true_camera[:3, 3] + S[:3, 3]
+    return out
+
+
+def _check_similarity(T: Any) -> F64:
+    S = np.asarray(T, np.float64)
+    if S.shape != (4, 4) or not np.all(np.isfinite(S)):
+        raise ConfigError(f"T_model_true must be a finite 4x4 matrix, got shape {S.shape}")
+    A = S[:3, :3]
+    det = float(np.linalg.det(A))
+    if det <= 0:
+        raise ConfigError(f"T_model_true: det of the 3x3 part is {det:.3g}; expected a proper similarity (> 0)")
+    R = A / np.cbrt(det)
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or not np.allclose(S[3], [0, 0, 0, 1]):
+        raise ConfigError("T_model_true is not a similarity s R | t (its 3x3 part is not a scaled rotation)")
+    return S
+
+
 def exposure_time_s(lux: float) -> float:
     """Auto-exposure time [s] of a tablet camera at illuminance ``lux``.
 
@@ -109,7 +160,10 @@ class SessionConfig:
     illuminance [lux] (None: the scenario's); camera_rate_hz [Hz]; imu: the IMU
     model (rate, extrinsic, noise); camera_time_offset_s: image stamp minus
     exposure time [s]; start_time_ns: stamp of true time 0 [ns]; motion_blur:
-    blur frames by the angular rate × exposure; noise: sensor noise in renders.
+    blur frames by the angular rate × exposure; noise: sensor noise in renders; field: field-camera
+    effects (None: the plain renderer; see the module docstring); sun_utc, latitude_deg, longitude_deg:
+    where the sun is (field mode only); T_model_true: 4x4 similarity putting the ground truth into a
+    model's frame (None: the true frame).
     """
 
     scenario: str = "front"
@@ -122,8 +176,23 @@ class SessionConfig:
     start_time_ns: int = DEFAULT_START_NS
     motion_blur: bool = True
     noise: bool = True
+    field: FieldCameraConfig | None = None
+    sun_utc: str = "2026-06-01T08:00:00+00:00"
+    latitude_deg: float = 46.0
+    longitude_deg: float = 8.0
+    T_model_true: Any = None
 
     def __post_init__(self) -> None:
+        if self.field is not None:
+            self.field.validate()
+        if self.T_model_true is not None:
+            object.__setattr__(self, "T_model_true", _check_similarity(self.T_model_true))
+        try:
+            when = datetime.fromisoformat(self.sun_utc)
+        except ValueError:
+            raise ConfigError(f"sun_utc {self.sun_utc!r} is not an ISO time, e.g. 2026-06-01T08:00:00+00:00") from None
+        if when.tzinfo is None:
+            raise ConfigError(f"sun_utc {self.sun_utc!r} has no time zone; append +00:00")
         if self.scenario not in SCENARIOS:
             raise ConfigError(f"unknown scenario {self.scenario!r}; choose one of {sorted(SCENARIOS)}")
         if not self.camera_rate_hz > 0:
@@ -165,8 +234,10 @@ class SyntheticSession:
         *,
         tir_corners: F64 | None = None,
         site_dir: str | Path | None = None,
+        renderer: SiteRenderer | None = None,
     ) -> None:
         self.render_fn = render
+        self.renderer = renderer
         self.camera = camera
         self.config = config
         self.site_dir = Path(site_dir) if site_dir is not None else None
@@ -177,6 +248,10 @@ class SyntheticSession:
         n = int(np.floor(self.traj.duration * config.camera_rate_hz + 1e-9)) + 1
         self.frame_times: F64 = np.arange(n) / config.camera_rate_hz
         self._imu: ImuData | None = None
+        self._ae: AutoExposure | None = None
+        self._ae_last = -1
+        if config.field is not None and renderer is None:
+            raise ConfigError("SessionConfig.field needs the site renderer: build the session with from_site_dir")
 
     # -- construction from a site directory
     @classmethod
@@ -203,6 +278,8 @@ class SyntheticSession:
         K = np.asarray(site.camera_K, dtype=np.float64)
         if size is not None and tuple(size) != (w, h):
             K, (w, h) = resized_intrinsics(K, (w, h), size), (int(size[0]), int(size[1]))
+        if config.field is not None and config.field.dist is not None:
+            D = np.asarray(config.field.dist, dtype=np.float64)  # the field lens: camera_info carries it
         camera = PinholeCamera(w, h, K, D, camera_name="rockar_sim")
 
         def render(K: F64, width: int, height: int, T_slope_camera: F64, **kw: Any) -> NDArray[np.uint8]:
@@ -215,6 +292,7 @@ class SyntheticSession:
             config,
             tir_corners=np.asarray(site.tir_corners, dtype=np.float64),
             site_dir=site_dir,
+            renderer=renderer,
         )
 
     # -- clocks
@@ -244,6 +322,18 @@ class SyntheticSession:
         T: F64 = self.traj.pose(self.frame_times[i])[0]
         return T
 
+    def model_pose(self, i: int) -> F64:
+        """The ground truth as recorded: frame ``i``'s pose in the model frame (``SessionConfig.T_model_true``)."""
+        T = self.pose(i)
+        return T if self.config.T_model_true is None else model_frame_pose(self.config.T_model_true, T)
+
+    def sun_dir(self) -> F64:
+        """Unit vector towards the sun (slope frame) at ``sun_utc`` and the configured place."""
+        from rock_sim.camera_effects import sun_direction
+
+        c = self.config
+        return sun_direction(c.latitude_deg, c.longitude_deg, datetime.fromisoformat(c.sun_utc))
+
     def blur_px(self, i: int) -> float:
         """Motion blur length [px] of frame i: exposure × focal length × rate about the x / y axes."""
         return self.blur(i)[0]
@@ -266,6 +356,9 @@ class SyntheticSession:
         if not 0 <= i < self.n_frames:
             raise ConfigError(f"frame index {i} outside 0..{self.n_frames - 1}")
         T = self.pose(i)
+        if self.config.field is not None:
+            rgb = self._render_field(i)
+            return SyntheticFrame(i, rgb, int(self.frame_stamp_ns(i)), float(self.frame_times[i]), T)
         blur_px, blur_deg = self.blur(i)
         rgb = self.render_fn(
             self.camera.K,
@@ -286,6 +379,41 @@ class SyntheticSession:
                 f"expected ({self.camera.height}, {self.camera.width}, 3) uint8"
             )
         return SyntheticFrame(i, rgb, int(self.frame_stamp_ns(i)), float(self.frame_times[i]), T)
+
+    def _render_field(self, i: int) -> NDArray[np.uint8]:
+        from rock_sim.camera_effects import AutoExposure, render_field_frame
+
+        cfg = self.config
+        fc = cfg.field
+        assert fc is not None and self.renderer is not None  # checked in __init__
+        if fc.ae_tau_s > 0 and (self._ae is None or i <= self._ae_last):
+            self._ae = AutoExposure(target=fc.ae_target, tau_s=fc.ae_tau_s)  # (re)start at frame 0's light
+        self._ae_last = i
+        exposure = exposure_time_s(cfg.illuminance_lux) if cfg.motion_blur else 0.0
+        blur_px = self.blur(i)[0]
+        # enough sub-frames that a streak is sampled every ~2 px (at most 6 renders per band)
+        fci = replace(fc, exposure_s=exposure, blur_samples=int(np.clip(math.ceil(blur_px / 2.0), 1, 6)))
+        t_mid = float(self.frame_times[i])
+        t0 = t_mid - 0.5 * fci.readout_s - 0.5 * exposure  # the middle row's mid-exposure is at t_mid
+
+        def pose_at(t: float) -> F64:
+            T: F64 = self.traj.pose(np.clip(t, 0.0, self.traj.duration))[0]
+            return T
+
+        frame = render_field_frame(
+            self.renderer,
+            self.camera.K,
+            self.camera.width,
+            self.camera.height,
+            pose_at,
+            t0,
+            fci,
+            illuminance_lux=cfg.illuminance_lux,
+            sun_dir=self.sun_dir(),
+            rng=np.random.default_rng([cfg.seed, 31337, i]),
+            auto_exposure=self._ae if fc.ae_tau_s > 0 else None,
+        )
+        return frame.rgb
 
     # -- ground-truth timeline
     def target_points(self, nu: int = 9, nv: int = 7) -> F64 | None:
@@ -418,6 +546,17 @@ class SyntheticSession:
             "start_time_ns": cfg.start_time_ns,
             "T_slope_camera_init": self.traj.T_init.tolist(),
             "timeline": self.timeline(),
+            "field_camera": None if cfg.field is None else asdict(cfg.field),
+            "sun": None
+            if cfg.field is None
+            else {
+                "utc": cfg.sun_utc,
+                "latitude_deg": cfg.latitude_deg,
+                "longitude_deg": cfg.longitude_deg,
+                "direction": [round(float(v), 6) for v in self.sun_dir()],
+            },
+            "ground_truth_frame": "true" if cfg.T_model_true is None else "model",
+            "T_model_true": None if cfg.T_model_true is None else np.asarray(cfg.T_model_true).tolist(),
         }
 
 
@@ -519,7 +658,7 @@ def write_session_bag(
                 serialize_message(camera_to_info(session.camera, fr.stamp_ns, C.FRAME_CAMERA)),
                 fr.stamp_ns,
             )
-            gt = matrix_to_pose_stamped(fr.T_slope_camera, fr.stamp_ns, C.FRAME_SLOPE)
+            gt = matrix_to_pose_stamped(session.model_pose(fr.index), fr.stamp_ns, C.FRAME_SLOPE)
             writer.write(C.TOPIC_GT_POSE, serialize_message(gt), fr.stamp_ns)
             counts[image_topic] += 1
             counts[C.TOPIC_CAMERA_INFO] += 1

@@ -70,6 +70,9 @@ class SurveyErrorModel:
         poisson_depth: octree depth of the Poisson reconstruction.
         density_crop_quantile: Poisson vertices of lower density than this quantile are cropped.
         mesh_triangles: target triangle count after decimation.
+        output_spacing_m: the delivered cloud keeps one point per voxel of this size (0: all points); the
+            mesh is reconstructed from the dense cloud first.  Only a delivery size: real dense clouds are
+            thinned the same way before they are shared.
     """
 
     seed: int = 0
@@ -88,6 +91,7 @@ class SurveyErrorModel:
     poisson_depth: int = 9
     density_crop_quantile: float = 0.04
     mesh_triangles: int = 40000
+    output_spacing_m: float = 0.0
 
 
 def _validate(m: SurveyErrorModel) -> None:
@@ -99,6 +103,8 @@ def _validate(m: SurveyErrorModel) -> None:
         raise SurveyError(f"SurveyErrorModel: need 0 <= noise_min_m <= noise_max_m <= 0.5, got {m}")
     if not 0 < m.max_view_angle_deg < 90:
         raise SurveyError(f"SurveyErrorModel.max_view_angle_deg={m.max_view_angle_deg} outside (0, 90)")
+    if not 0.0 <= m.output_spacing_m <= 0.5:
+        raise SurveyError(f"SurveyErrorModel.output_spacing_m={m.output_spacing_m} outside [0, 0.5] m")
     if m.standoff_m <= 0.5:
         raise SurveyError(f"SurveyErrorModel.standoff_m={m.standoff_m} must exceed 0.5 m")
 
@@ -159,6 +165,15 @@ def _corner_colours(site: Site, prim: NDArray[np.int64], bary: NDArray[np.float3
     y = np.clip(((1.0 - st[:, 1]) * H).astype(np.int64), 0, H - 1)
     colours: NDArray[np.uint8] = site.texture[y, x]
     return colours
+
+
+def thin_indices(xyz: NDArray[np.float64], spacing_m: float) -> NDArray[np.int64]:
+    """Sorted indices keeping the first point of every ``spacing_m`` voxel (all when ``spacing_m`` is 0)."""
+    if spacing_m <= 0 or len(xyz) == 0:
+        return np.arange(len(xyz), dtype=np.int64)
+    cells = np.floor((xyz - xyz.min(axis=0)) / spacing_m).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    return np.sort(first).astype(np.int64)
 
 
 def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[str, Any]:
@@ -244,6 +259,10 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
     mesh.remove_unreferenced_vertices()
     mesh.compute_vertex_normals()
     noise_rms = float(np.sqrt(np.mean(eps**2)))
+    n_dense = len(xyz)
+    keep = thin_indices(xyz, m.output_spacing_m)
+    xyz, nrm_g, truth, eps = xyz[keep], nrm_g[keep], truth[keep], eps[keep]
+    rgb, facet_of, station_of = rgb[keep], facet_of[keep], station_of[keep]
     meta = {
         "format_version": FORMAT_VERSION,
         "kind": KIND,
@@ -258,6 +277,7 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
         "stations": sts.tolist(),
         "realised": {
             "points": len(xyz),
+            "points_dense": n_dense,
             "noise_rms_m": noise_rms,
             "noise_sigma_range_m": [float(sigma.min()), float(sigma.max())],
             "range_m": [r_lo, r_hi],

@@ -1,10 +1,10 @@
-# `rockar prepare all` on the committed synthetic site (bags/site/, see bags/README.md).
+# `rockar prepare all` on the committed survey (bags/survey/) of the synthetic rock (bags/site/, see bags/README.md).
 # Relative paths are relative to this file.  Sections: the discontinuity stage's parameters
 # (config/discontinuities.yaml, DiscontinuityConfig), overrides of config/susceptibility.yaml,
 # and extra arguments for `rockar prepare template`.
 format_version: 1
-cloud: ../../../../bags/site/cloud.ply
-mesh: ../../../../bags/site/site.obj
+cloud: ../../../../bags/survey/cloud.ply  # the office's model (UAV survey), not the rock
+mesh: ../../../../bags/survey/mesh.ply    # its Poisson mesh, vertex colours
 discontinuities:
   k: 30
   eta_max: 0.2

@@ -54,7 +54,7 @@ def test_config_yaml_mirrors_the_code_defaults():
         "edge_width_m",
     }
     site = yaml.safe_load((PKG / "config" / "prepare_site.yaml").read_text())
-    assert site["format_version"] == 1 and site["cloud"].endswith("bags/site/cloud.ply")
+    assert site["format_version"] == 1 and site["cloud"].endswith("bags/survey/cloud.ply")
 
 
 def test_hand_written_yaml_with_defaults_warns(tmp_path):

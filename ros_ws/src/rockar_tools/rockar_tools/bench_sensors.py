@@ -3,9 +3,12 @@
 Keys (issue 3, Bench):
 
 ``render_640_ms``
-    median time of ``SiteRenderer.render`` for a 640x480 frame of the default
-    synthetic site (seed 0) at its predefined initial pose, over ``--frames``
-    frames after one warm-up frame.
+    median wall time of ``SiteRenderer.render`` with cast shadows for a 640x480 frame of the
+    default fracture-network site (``rock_sim.dfn``, seed 0) at its predefined initial pose, over
+    ``--frames`` frames after one warm-up frame (issue 23: aim <= 150 ms).  Also printed:
+    ``render_640_cpu_ms`` (process CPU time per frame: the machine may be shared) and
+    ``render_field_640_ms``, a whole field frame (``camera_effects.tablet_field_camera``: rolling
+    shutter in bands, two motion-blur samples, distortion, vignetting, auto-exposure, noise).
 ``record_lost``, ``record_mb_s``
     a publisher process sends ``camera/image_raw`` (640x480 rgb8, 30 Hz) and
     ``imu/data_raw`` (200 Hz) for ``--duration`` s to a ``bag_recorder``
@@ -36,6 +39,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -52,15 +56,15 @@ from tqdm import tqdm
 from rock_msgs_py import rosenv
 from rock_msgs_py.contract import QOS_IMU, QOS_SENSOR
 from rock_msgs_py.node_base import to_qos
-from rock_sim.site import generate_site
-from rock_sim.site_spec import default_spec
+from rock_sim.camera_effects import AutoExposure, render_field_frame, tablet_field_camera
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_susceptibility.template.render import SiteRenderer
 from rock_tracking.bag import open_bag
 from rock_tracking.bag.playback import set_process_realtime, sleep_until
 from rockar_tools import benchutil
 
 AIMS = {
-    "render_640_ms": "<= 300",
+    "render_640_ms": "<= 150",
     "record_lost": "= 0",
     "record_mb_s": "(30 Hz 640x480 rgb8 + 200 Hz IMU ≈ 27.7)",
     "play_interval_p95_ms": "<= 2",
@@ -86,9 +90,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # ----------------------------------------------------------------------------- render
-def bench_render(frames: int) -> float:
-    """Median ms per 640x480 frame of the synthetic renderer."""
-    site = generate_site(default_spec(0))
+def bench_render(frames: int) -> dict[str, float]:
+    """Median wall / mean CPU ms per 640x480 shadowed frame of the renderer, and per full field frame."""
+    site = generate_dfn_site(default_dfn_spec(0, make_cloud=False))
     renderer = SiteRenderer.from_site(site)
     K = np.array(site.camera_K, dtype=np.float64)
     w0, h0 = site.camera_size
@@ -98,14 +102,25 @@ def bench_render(frames: int) -> float:
         K[1] *= 480.0 / h0
     rng = np.random.default_rng(0)
     T = np.array(site.T_slope_camera_init, dtype=np.float64)
-    renderer.render(K, 640, 480, T, rng=rng)  # warm-up (BVH build, caches)
-    times = []
-
+    renderer.render(K, 640, 480, T, rng=rng, shadows=True)  # warm-up (BVH build, caches)
+    times, cpu = [], []
     for _ in tqdm(range(frames), desc="render 640x480", unit="frame", leave=False):
-        t0 = time.perf_counter()
-        renderer.render(K, 640, 480, T, rng=rng)
+        t0, c0 = time.perf_counter(), time.process_time()
+        renderer.render(K, 640, 480, T, rng=rng, shadows=True)
         times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
+        cpu.append((time.process_time() - c0) * 1e3)
+    field = replace(tablet_field_camera(), exposure_s=0.01, blur_samples=2)
+    ae = AutoExposure(target=field.ae_target, tau_s=field.ae_tau_s)
+    field_ms = []
+    for i in tqdm(range(max(3, frames // 4)), desc="field frame 640x480", unit="frame", leave=False):
+        t0 = time.perf_counter()
+        render_field_frame(renderer, K, 640, 480, lambda _t: T, i / 30.0, field, rng=rng, auto_exposure=ae)
+        field_ms.append((time.perf_counter() - t0) * 1e3)
+    return {
+        "render_640_ms": float(np.median(times)),
+        "render_640_cpu_ms": float(np.mean(cpu)),
+        "render_field_640_ms": float(np.median(field_ms)),
+    }
 
 
 # ----------------------------------------------------------------------------- CDR templates
@@ -415,7 +430,7 @@ def _interval_errors(
 def run(args: argparse.Namespace) -> int:
     results: dict[str, Any] = {}
     if not args.skip_render:
-        results["render_640_ms"] = bench_render(args.frames)
+        results.update(bench_render(args.frames))
     domain = 100 + (os.getpid() % 131)
     with tempfile.TemporaryDirectory(prefix="rockar_bench_sensors_") as tmp:
         bag_dir = Path(args.keep) if args.keep else Path(tmp) / "bench_bag"
