@@ -13,6 +13,13 @@ true site (any :class:`~rock_sim.site.Site`, e.g. from :mod:`.dfn`) into those p
 - **mesh** — Open3D screened Poisson reconstruction of that cloud (normals oriented to the stations),
   its low-density skirt cropped, then quadric decimation to ``mesh_triangles`` (its edges are blunter
   than the rock's); vertex colours from the cloud;
+- **texture** — as photogrammetry software textures its mesh from the photos: the true rock is rendered
+  from every station (the flight day's sun ``flight_sun_dir`` with its cast shadows, not the field
+  session's), the mesh gets a UV atlas (Open3D ``compute_uvatlas``), and each texel takes the colour of
+  the photo that sees its point most frontally (a depth test against the photo's depth map, the point
+  mapped back through the georeferencing error, since the photos were taken of the real rock).  So the
+  texture shows the rock's sharp edges, and the flight day's shadows, on a mesh whose geometry is blunt;
+  texels no photo sees keep the cloud's vertex colours;
 - **georeferencing error** — a similarity applied to both: ``p' = s R p + t`` with ``|t| =
   translation_m`` along a random direction, ``R`` a rotation of ``rotation_deg`` about a random axis
   and ``s = 1 ± scale_error``.
@@ -45,7 +52,10 @@ FORMAT_VERSION = 1
 KIND = "rockar_sim_survey"
 META_FILE = "survey.json"
 CLOUD_FILE = "cloud.ply"
-MESH_FILE = "mesh.ply"
+MESH_FILE = "mesh.ply"  # untextured (vertex colours), when texture_size is 0
+OBJ_FILE = "mesh.obj"  # textured: + mesh.mtl + mesh_texture.jpg
+MTL_FILE = "mesh.mtl"
+TEXTURE_FILE = "mesh_texture.jpg"
 TRUTH_FILE = "survey_truth.npz"
 
 
@@ -70,6 +80,9 @@ class SurveyErrorModel:
         poisson_depth: octree depth of the Poisson reconstruction.
         density_crop_quantile: Poisson vertices of lower density than this quantile are cropped.
         mesh_triangles: target triangle count after decimation.
+        texture_size: side of the square texture atlas [texel] (0: no texture, vertex colours only).
+        photo_width, photo_height, photo_focal_px: the UAV camera that textures the mesh.
+        flight_sun_dir: direction towards the sun on the flight day (slope frame).
         output_spacing_m: the delivered cloud keeps one point per voxel of this size (0: all points); the
             mesh is reconstructed from the dense cloud first.  Only a delivery size: real dense clouds are
             thinned the same way before they are shared.
@@ -92,6 +105,11 @@ class SurveyErrorModel:
     density_crop_quantile: float = 0.04
     mesh_triangles: int = 40000
     output_spacing_m: float = 0.0
+    texture_size: int = 2048
+    photo_width: int = 1600
+    photo_height: int = 1200
+    photo_focal_px: float = 1400.0
+    flight_sun_dir: tuple[float, float, float] = (0.45, -0.55, 0.70)
 
 
 def _validate(m: SurveyErrorModel) -> None:
@@ -105,6 +123,8 @@ def _validate(m: SurveyErrorModel) -> None:
         raise SurveyError(f"SurveyErrorModel.max_view_angle_deg={m.max_view_angle_deg} outside (0, 90)")
     if not 0.0 <= m.output_spacing_m <= 0.5:
         raise SurveyError(f"SurveyErrorModel.output_spacing_m={m.output_spacing_m} outside [0, 0.5] m")
+    if m.texture_size not in (0, 512, 1024, 2048, 4096):
+        raise SurveyError(f"SurveyErrorModel.texture_size={m.texture_size}: choose 0 (none), 512, 1024, 2048 or 4096")
     if m.standoff_m <= 0.5:
         raise SurveyError(f"SurveyErrorModel.standoff_m={m.standoff_m} must exceed 0.5 m")
 
@@ -174,6 +194,136 @@ def thin_indices(xyz: NDArray[np.float64], spacing_m: float) -> NDArray[np.int64
     cells = np.floor((xyz - xyz.min(axis=0)) / spacing_m).astype(np.int64)
     _, first = np.unique(cells, axis=0, return_index=True)
     return np.sort(first).astype(np.int64)
+
+
+def look_at(eye: NDArray[np.float64], target: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``T_slope_camera`` (OpenCV axes: x right, y down, z forward) at ``eye`` looking at ``target``, z up."""
+    z = np.asarray(target, np.float64) - np.asarray(eye, np.float64)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-9:
+        raise SurveyError(f"look_at: the view from {eye} to {target} is vertical; tilt the station")
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, eye
+    return T
+
+
+def _rasterize_atlas(uv: NDArray[np.float64], size: int) -> NDArray[np.int32]:
+    """(size, size) triangle index per texel of a UV atlas (-1: gutter); row 0 is v = 1 (OBJ convention)."""
+    import cv2
+
+    img = np.full((size, size), -1, np.int32)
+    px = np.empty_like(uv)
+    px[..., 0] = uv[..., 0] * size - 0.5
+    px[..., 1] = (1.0 - uv[..., 1]) * size - 0.5
+    fixed = np.round(px * 16).astype(np.int32)  # 4 fractional bits
+    for i in range(len(fixed)):
+        cv2.fillPoly(img, [fixed[i]], int(i), lineType=cv2.LINE_8, shift=4)
+    return img
+
+
+def _bilinear(img: NDArray[np.uint8], u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Bilinear samples (N, C) of ``img`` at pixel coordinates (u, v) inside the image."""
+    H, W = img.shape[:2]
+    u0 = np.clip(np.floor(u).astype(np.int64), 0, W - 2)
+    v0 = np.clip(np.floor(v).astype(np.int64), 0, H - 2)
+    fu, fv = (u - u0)[:, None], (v - v0)[:, None]
+    f = img.astype(np.float64)
+    top = f[v0, u0] * (1 - fu) + f[v0, u0 + 1] * fu
+    bottom = f[v0 + 1, u0] * (1 - fu) + f[v0 + 1, u0 + 1] * fu
+    out: NDArray[np.float64] = top * (1 - fv) + bottom * fv
+    return out
+
+
+def texture_from_photos(
+    site: Site,
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    uv: NDArray[np.float64],
+    vertex_rgb: NDArray[np.uint8],
+    T_georef: NDArray[np.float64],
+    m: SurveyErrorModel,
+) -> tuple[NDArray[np.uint8], dict[str, Any]]:
+    """The texture atlas of the survey mesh (``vertices`` in the survey frame, per-corner ``uv`` (F, 3, 2)).
+
+    Each texel is the colour, in the most frontal station photo that sees it, of its point mapped back
+    into the rock's frame; unseen texels keep the vertex colours.  Returns the (S, S, 3) RGB image and
+    figures (share of texels from photos, photos).
+    """
+    import cv2
+
+    from rock_susceptibility.template.render import SiteRenderer
+
+    S = int(m.texture_size)
+    tri = _rasterize_atlas(uv, S)
+    rows, cols = np.nonzero(tri >= 0)
+    t_id = tri[rows, cols]
+    # barycentric coordinates of the texel centres in their UV triangle
+    p_uv = np.stack([(cols + 0.5) / S, 1.0 - (rows + 0.5) / S], axis=1)
+    a, b, c = uv[t_id, 0], uv[t_id, 1], uv[t_id, 2]
+    v0, v1, v2 = b - a, c - a, p_uv - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    den = np.where(np.abs(den) < 1e-18, 1e-18, den)
+    w1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    w2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    w = np.clip(np.stack([1.0 - w1 - w2, w1, w2], axis=1), 0.0, 1.0)
+    w /= w.sum(axis=1, keepdims=True)
+    fv = faces[t_id]
+    p = np.einsum("nk,nkj->nj", w, vertices[fv])
+    col = np.einsum("nk,nkj->nj", w, vertex_rgb[fv].astype(np.float64))
+    # into the rock's frame: the photos were taken of the real rock
+    A, t = T_georef[:3, :3], T_georef[:3, 3]
+    q = np.linalg.solve(A, (p - t).T).T
+    e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
+    e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    fn = np.cross(e1, e2)
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
+    n_true = fn[t_id] @ (A / np.cbrt(np.linalg.det(A)))  # R^T n: back into the rock's frame
+    renderer = SiteRenderer.from_site(site)
+    W, H, f = int(m.photo_width), int(m.photo_height), float(m.photo_focal_px)
+    K = np.array([[f, 0.0, W / 2 - 0.5], [0.0, f, H / 2 - 0.5], [0.0, 0.0, 1.0]])
+    face_c = site.tir_corners.mean(axis=0)
+    best = np.full(len(q), -np.inf)
+    out = col.copy()
+    sts = stations(site, m)
+    for st in sts:
+        target = np.array([st[0], face_c[1], 0.45 * float(site.spec.height_m)])
+        T = look_at(st, target)
+        photo = renderer.render(K, W, H, T, sun_dir=m.flight_sun_dir, noise=False, shadows=True)
+        cam = (q - T[:3, 3]) @ T[:3, :3]
+        z = cam[:, 2]
+        ok = z > 0.1
+        u = np.where(ok, K[0, 0] * cam[:, 0] / np.where(ok, z, 1.0) + K[0, 2], -1.0)
+        v = np.where(ok, K[1, 1] * cam[:, 1] / np.where(ok, z, 1.0) + K[1, 2], -1.0)
+        ok &= (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+        ui, vi = np.clip(np.round(u).astype(np.int64), 0, W - 1), np.clip(np.round(v).astype(np.int64), 0, H - 1)
+        ok &= np.abs(photo.depth[vi, ui] - z) < 0.08 + 0.01 * z  # not hidden (the mesh is within a few cm)
+        ray = (T[:3, 3] - q) / np.maximum(np.linalg.norm(T[:3, 3] - q, axis=1, keepdims=True), 1e-9)
+        score = np.where(ok, np.abs(np.einsum("ij,ij->i", ray, n_true)), -np.inf)
+        better = score > best
+        if better.any():
+            sample = _bilinear(photo.rgb, u[better], v[better])
+            out[better] = sample
+            best[better] = score[better]
+    tex = np.zeros((S, S, 3), np.uint8)
+    tex[rows, cols] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    # bleed the charts into their gutters so that bilinear lookups at chart borders stay on the rock
+    empty = tri < 0
+    for _ in range(4):
+        grown = cv2.dilate(tex, np.ones((3, 3), np.uint8))
+        tex[empty] = grown[empty]
+        empty &= ~(grown.max(axis=2) > 0)
+    stats = {
+        "texture_size": S,
+        "texels": len(q),
+        "texels_from_photos_fraction": float(np.isfinite(best).mean()),
+        "photos": len(sts),
+        "photo_size": [W, H],
+        "photo_focal_px": f,
+        "flight_sun_dir": list(m.flight_sun_dir),
+    }
+    return tex, stats
 
 
 def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[str, Any]:
@@ -248,7 +398,8 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
     pg = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     pg.normals = o3d.utility.Vector3dVector(nrm_g)
     pg.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
-    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pg, depth=int(m.poisson_depth))
+    # one thread: the multi-threaded solver is not deterministic
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pg, depth=int(m.poisson_depth), n_threads=1)
     density = np.asarray(dens)
     mesh.remove_vertices_by_mask(density < np.quantile(density, m.density_crop_quantile))
     # Poisson closes the surface far from the data: keep only what lies near the cloud
@@ -258,6 +409,18 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
         mesh = mesh.simplify_quadric_decimation(int(m.mesh_triangles))
     mesh.remove_unreferenced_vertices()
     mesh.compute_vertex_normals()
+    uv = texture = None
+    tex_stats: dict[str, Any] = {}
+    if m.texture_size > 0:
+        tm = o3d.t.geometry.TriangleMesh.from_legacy(mesh)
+        tm.compute_uvatlas(size=int(m.texture_size), gutter=2.0, parallel_partitions=1, nthreads=1)
+        uv = tm.triangle.texture_uvs.numpy().astype(np.float64)
+        mv = np.asarray(mesh.vertices)
+        mf = np.asarray(mesh.triangles).astype(np.int64)
+        if len(uv) != len(mf):
+            raise SurveyError(f"compute_uvatlas changed the triangle count ({len(mf)} -> {len(uv)})")
+        vrgb = np.clip(np.asarray(mesh.vertex_colors) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        texture, tex_stats = texture_from_photos(site, mv, mf, uv, vrgb, T, m)
     noise_rms = float(np.sqrt(np.mean(eps**2)))
     n_dense = len(xyz)
     keep = thin_indices(xyz, m.output_spacing_m)
@@ -284,14 +447,17 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
             "mesh_vertices": len(mesh.vertices),
             "mesh_triangles": len(mesh.triangles),
             "facets_seen_fraction": float(len(np.unique(facet_of)) / max(len(site.facets), 1)),
+            "texture": tex_stats or None,
         },
-        "files": {"cloud": CLOUD_FILE, "mesh": MESH_FILE, "truth": TRUTH_FILE},
+        "files": {"cloud": CLOUD_FILE, "mesh": MESH_FILE if texture is None else OBJ_FILE, "truth": TRUTH_FILE},
     }
     return {
         "cloud_xyz": xyz,
         "cloud_rgb": rgb,
         "cloud_normal": nrm_g.astype(np.float32),
         "mesh": mesh,
+        "mesh_uv": uv,
+        "mesh_texture": texture,
         "truth_xyz": truth,
         "truth_facet": facet_of.astype(np.int32),
         "station_of": station_of,
@@ -299,6 +465,30 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
         "T_georef": T,
         "meta": meta,
     }
+
+
+def _write_textured_obj(d: Path, mesh: Any, uv: NDArray[np.float64], texture: NDArray[np.uint8]) -> None:
+    """``mesh.obj`` (vertices, per-corner texture coordinates shared where equal) + ``mesh.mtl`` + JPEG texture."""
+    import cv2
+
+    V = np.asarray(mesh.vertices)
+    F = np.asarray(mesh.triangles).astype(np.int64)
+    key = np.concatenate([F.reshape(-1, 1).astype(np.float64), np.round(uv.reshape(-1, 2) * 2**20)], axis=1)
+    vt_keys, vt_of_corner = np.unique(key, axis=0, return_inverse=True)
+    vt = vt_keys[:, 1:] / 2**20
+    ft = vt_of_corner.reshape(-1, 3) + 1
+    fv = F + 1
+    lines = ["# RockAR simulated UAV survey: Poisson mesh textured from the flight's photos", f"mtllib {MTL_FILE}"]
+    lines += [f"v {x:.5f} {y:.5f} {z:.5f}" for x, y, z in V]
+    lines += [f"vt {a:.6f} {b:.6f}" for a, b in vt]
+    lines.append("usemtl survey")
+    lines += [f"f {a}/{ta} {b}/{tb} {c}/{tc}" for (a, b, c), (ta, tb, tc) in zip(fv, ft, strict=True)]
+    (d / OBJ_FILE).write_text("\n".join(lines) + "\n")
+    (d / MTL_FILE).write_text(
+        f"# RockAR survey material\nnewmtl survey\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd {TEXTURE_FILE}\n"
+    )
+    if not cv2.imwrite(str(d / TEXTURE_FILE), cv2.cvtColor(texture, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85]):
+        raise SurveyError(f"could not write {d / TEXTURE_FILE}")
 
 
 def save_survey(survey: dict[str, Any], out: str | Path, truth_dir: str | Path | None = None) -> Path:
@@ -314,7 +504,9 @@ def save_survey(survey: dict[str, Any], out: str | Path, truth_dir: str | Path |
         survey["cloud_normal"],
         np.full(n, -1, np.int32),
     )
-    if not o3d.io.write_triangle_mesh(str(d / MESH_FILE), survey["mesh"]):  # type: ignore[arg-type]  # stubs: PathLike
+    if survey.get("mesh_texture") is not None:
+        _write_textured_obj(d, survey["mesh"], survey["mesh_uv"], survey["mesh_texture"])
+    elif not o3d.io.write_triangle_mesh(str(d / MESH_FILE), survey["mesh"]):  # type: ignore[arg-type]  # stubs: PathLike
         raise SurveyError(f"could not write {d / MESH_FILE}")
     np.savez_compressed(
         d / TRUTH_FILE,

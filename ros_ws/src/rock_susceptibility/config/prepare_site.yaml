@@ -4,7 +4,7 @@
 # and extra arguments for `rockar prepare template`.
 format_version: 1
 cloud: ../../../../bags/survey/cloud.ply  # the office's model (UAV survey), not the rock
-mesh: ../../../../bags/survey/mesh.ply    # its Poisson mesh, vertex colours
+mesh: ../../../../bags/survey/mesh.obj    # its Poisson mesh, textured from the flight photos
 discontinuities:
   k: 30
   eta_max: 0.2

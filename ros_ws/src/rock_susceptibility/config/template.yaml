@@ -33,6 +33,7 @@ assign:
   radius_m: 0.15
   grow_m: 0.4            # then grow each plane over smooth neighbour faces up to its creases (0 = off)
   grow_smooth_deg: 10.0  # max normal change between neighbours while growing [deg]
+  max_hole_m2: 0.5       # then close holes up to this area inside a plane's faces (noisy SfM meshes; 0 = off)
 
 # VGSI sweep along a horizontal path in front of the TIR (positions [m] from the midpoint, + = right).
 vgsi:
@@ -57,11 +58,14 @@ vgsi:
 # Pro-SP contour extraction.
 prosp:
   min_edge_angle_deg: 20.0   # outside face must turn away from the plane by this much [deg]
-  simplify_tol_m: 0.01       # Douglas-Peucker tolerance [m]
+  simplify_tol_m: 0.01       # Douglas-Peucker tolerance [m], at least ...
+  simplify_step_frac: 0.3    # ... this share of the contour's median edge (a coarse mesh zigzags) ...
+  simplify_max_m: 0.05       # ... and at most this [m]; each piece is then its least-squares line
   min_polyline_m: 0.15       # drop shorter contour pieces [m]
   majority_window: 5
   snap_to_crease: true       # move contour vertices onto the crease line (plane ∩ outside faces)
   snap_max_m: 0.03           # ... by at most this much [m]; corners are not moved
+  snap_plane_max_m: 0.10     # onto the line of two structural planes where the outside faces are one [m]
   min_segment_support: 0.5   # keep segments with this share of Canny support in the chosen view (0 = all)
 
 # ALL / CENTER baselines (paper §3.1): Laplace threshold [mm], normal threshold (crease angle) [deg].

@@ -25,6 +25,7 @@ from rock_susceptibility.template.geometry import MeshTopology, weld_vertices
 from rock_susceptibility.template.planes import (
     StructuralPlane,
     assign_faces,
+    fill_label_holes,
     grow_patches,
     load_planes,
     select_dominant,
@@ -53,7 +54,14 @@ DEFAULTS: dict[str, Any] = {
         "ground_z": None,
     },
     "dominant": {"min_points": 1500, "min_area_m2": None},
-    "assign": {"dist_tol_m": 0.05, "angle_tol_deg": 12.0, "radius_m": 0.15, "grow_m": 0.4, "grow_smooth_deg": 10.0},
+    "assign": {
+        "dist_tol_m": 0.05,
+        "angle_tol_deg": 12.0,
+        "radius_m": 0.15,
+        "grow_m": 0.4,
+        "grow_smooth_deg": 10.0,
+        "max_hole_m2": 0.5,
+    },
     "vgsi": {
         "positions": 21,
         "step_m": None,
@@ -74,10 +82,13 @@ DEFAULTS: dict[str, Any] = {
     "prosp": {
         "min_edge_angle_deg": 20.0,
         "simplify_tol_m": 0.01,
+        "simplify_step_frac": 0.3,
+        "simplify_max_m": 0.05,
         "min_polyline_m": 0.15,
         "majority_window": 5,
         "snap_to_crease": True,
         "snap_max_m": 0.03,
+        "snap_plane_max_m": 0.10,
         "min_segment_support": 0.5,  # drop segments with less Canny support in the chosen view (0 = keep all)
     },
     "baseline": {"laplace_mm": 12.0, "normal_threshold_deg": 30.0, "center_fraction": 0.5, "simplify_tol_m": 0.01},
@@ -225,6 +236,10 @@ def setup_stage(
         float(a.get("grow_smooth_deg", 10.0)),
         a["angle_tol_deg"],
     )
+    if float(a.get("max_hole_m2", 0.0) or 0.0) > 0:
+        e1, e2 = v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+        area = 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+        face_plane = fill_label_holes(face_plane, topo.edge_faces, area, float(a["max_hole_m2"]))
     plane_map = {p.id: p for p in dominant}
     return MeshSetup(mesh_view, v, f, topo, tir, positions, poses, dominant, plane_map, face_plane)
 

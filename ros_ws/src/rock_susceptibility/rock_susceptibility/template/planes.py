@@ -317,3 +317,71 @@ def grow_patches(
         out[b[grow_b]] = fa[grow_b]
         out[a[grow_a]] = fb[grow_a]
     return out
+
+
+def fill_label_holes(
+    face_plane: NDArray[np.int64],
+    edge_faces: NDArray[np.int64],
+    face_area: NDArray[np.float64],
+    max_hole_m2: float = 0.5,
+    majority_passes: int = 2,
+) -> NDArray[np.int64]:
+    """Close the holes a noisy mesh leaves in each plane's faces (photogrammetry meshes, issue 29).
+
+    On a reconstructed mesh the face normals scatter by several degrees, so the normal test of
+    :func:`assign_faces` leaves single faces and small islands unassigned inside a plane's patch; each
+    hole adds a boundary that is neither a crease nor an image edge, and a plane that is one face of the
+    rock looks like a sieve.  Two rules, neither of which moves a face from one plane to another:
+
+    - *majority*: a free face with at least two of its three edge neighbours on one plane joins it
+      (``majority_passes`` times; fills notches, leaves straight boundaries alone);
+    - *enclosed*: a connected group of free faces whose every neighbour belongs to one plane, with an
+      area of at most ``max_hole_m2``, joins that plane.
+    """
+    out = face_plane.copy()
+    a, b = edge_faces[:, 0], edge_faces[:, 1]
+    inner = (a >= 0) & (b >= 0)
+    a, b = a[inner], b[inner]
+    n = len(out)
+    for _ in range(max(0, majority_passes)):
+        # for every free face, the labels of its neighbours (at most 3 inner edges)
+        la, lb = out[a], out[b]
+        pairs = np.concatenate([np.stack([b, la], 1)[(lb < 0) & (la >= 0)], np.stack([a, lb], 1)[(la < 0) & (lb >= 0)]])
+        if not len(pairs):
+            break
+        uniq, counts = np.unique(pairs, axis=0, return_counts=True)
+        win = uniq[counts >= 2]
+        if not len(win):
+            break
+        out[win[:, 0]] = win[:, 1]
+    # enclosed free components
+    free = out < 0
+    ff = free[a] & free[b]
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    g = coo_matrix((np.ones(int(ff.sum())), (a[ff], b[ff])), shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    comp = np.where(free, comp, -1)
+    # neighbour labels of each free component across the component's border
+    border = free[a] != free[b]
+    fa_, lab_ = (
+        np.where(free[a[border]], a[border], b[border]),
+        np.where(free[a[border]], out[b[border]], out[a[border]]),
+    )
+    c_of = comp[fa_]
+    if len(c_of):
+        keyed = np.unique(np.stack([c_of, lab_], 1), axis=0)
+        cid, n_labels = np.unique(keyed[:, 0], return_counts=True)
+        single = cid[n_labels == 1]
+        label_of = dict(zip(keyed[:, 0].tolist(), keyed[:, 1].tolist(), strict=True))
+        area = np.bincount(comp[free], weights=face_area[free], minlength=int(comp.max()) + 1)
+        # a free component touching the mesh border is not enclosed
+        on_border = np.zeros(len(area), bool)
+        border_faces = np.concatenate([edge_faces[~inner][:, 0], edge_faces[~inner][:, 1]])
+        border_faces = border_faces[border_faces >= 0]
+        on_border[comp[border_faces][comp[border_faces] >= 0]] = True
+        for c in single.tolist():
+            if area[c] <= max_hole_m2 and not on_border[c]:
+                out[comp == c] = label_of[c]
+    return out

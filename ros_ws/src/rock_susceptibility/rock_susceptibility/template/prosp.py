@@ -38,10 +38,13 @@ class ContourParams:
 
     min_edge_angle_deg: float = 20.0
     simplify_tol_m: float = 0.01
+    simplify_step_frac: float = 0.3
+    simplify_max_m: float = 0.05
     min_polyline_m: float = 0.15
     majority_window: int = 5
     snap_to_crease: bool = True
     snap_max_m: float = 0.03
+    snap_plane_max_m: float = 0.10
     view_margin_px: float = 0.0
 
     @classmethod
@@ -119,8 +122,17 @@ def patch_contours(
     same_plane: NDArray[np.bool_],
     plane: StructuralPlane,
     params: ContourParams,
+    face_plane: NDArray[np.int64] | None = None,
+    planes: dict[int, StructuralPlane] | None = None,
 ) -> tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]:
-    """Sharp contour polylines of one patch: per polyline the 3-D points (N, 3) and outside normals (N-1, 3)."""
+    """Sharp contour polylines of one patch: per polyline the 3-D points (N, 3) and outside normals (N-1, 3).
+
+    Snapping: where the faces outside a contour vertex belong to another structural plane
+    (``face_plane`` / ``planes``), the vertex moves onto the intersection line of the two fitted planes
+    (by at most ``snap_plane_max_m``): on a reconstructed mesh, whose edges are rounded and whose face
+    normals scatter, that line is where the rock's edge is.  Elsewhere it moves onto the line of the plane
+    and the outside faces' local plane (by at most ``snap_max_m``).
+    """
     bnd, io = topo.patch_boundary(in_patch)
     if len(bnd) == 0:
         return [], []
@@ -173,10 +185,20 @@ def patch_contours(
                 oc = cent[outside[e_run]]
                 w_c = 0.5 * (np.vstack([oc[:1], oc]) + np.vstack([oc, oc[-1:]]))
                 w_n /= np.linalg.norm(w_n, axis=1, keepdims=True)
-                snapped = _snap(pts, plane.normal, d_p, w_n, w_c)
                 corner = np.einsum("ij,ij->i", n_prev, n_next) < np.cos(np.radians(10.0))
+                max_move = np.full(len(pts), params.snap_max_m)
+                if face_plane is not None and planes:
+                    q = face_plane[outside[e_run]]
+                    q_prev, q_next = np.concatenate([q[:1], q]), np.concatenate([q, q[-1:]])
+                    for i in np.flatnonzero((q_prev == q_next) & (q_prev >= 0) & (q_prev != plane.id)):
+                        other = planes.get(int(q_prev[i]))
+                        if other is not None and abs(float(other.normal @ plane.normal)) < 0.95:
+                            w_n[i], w_c[i] = other.normal, other.centroid
+                            corner[i] = False  # the line of two planes has no corner in it
+                            max_move[i] = params.snap_plane_max_m
+                snapped = _snap(pts, plane.normal, d_p, w_n, w_c)
                 move = np.linalg.norm(snapped - pts, axis=1)
-                ok = ~corner & (move <= params.snap_max_m)
+                ok = ~corner & (move <= max_move)
                 pts = np.where(ok[:, None], snapped, pts)
             length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
             if length < params.min_polyline_m:
@@ -184,6 +206,15 @@ def patch_contours(
             polylines.append(pts)
             normals_out.append(no)
     return polylines, normals_out
+
+
+def _fit_segment(pts: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """The least-squares line of a contour piece (N, 3), between the projections of its two ends."""
+    if len(pts) < 3:
+        return [pts[0], pts[-1]]
+    c = pts.mean(axis=0)
+    d = np.linalg.svd(pts - c, full_matrices=False)[2][0]
+    return [c + ((pts[0] - c) @ d) * d, c + ((pts[-1] - c) @ d) * d]
 
 
 def extract_prosp(
@@ -213,9 +244,13 @@ def extract_prosp(
                 pl.id, pl.set_id, pl.centroid, -pl.normal, pl.points, pl.area_m2, pl.dominant, pl.cloud
             )
         patch.append(np.flatnonzero(in_patch))
-        polys, outs = patch_contours(vertices, faces, topo, in_patch, same, pl, params)
+        polys, outs = patch_contours(vertices, faces, topo, in_patch, same, pl, params, face_plane, planes)
         for pts, no in zip(polys, outs):
-            keep = douglas_peucker(pts, params.simplify_tol_m)
+            # a contour of a coarse or noisy mesh zigzags along its triangles: simplify at a tolerance that
+            # grows with the contour's edge length (up to simplify_max_m), then fit each piece's line
+            step = float(np.median(np.linalg.norm(np.diff(pts, axis=0), axis=1))) if len(pts) > 1 else 0.0
+            tol = float(np.clip(params.simplify_step_frac * step, params.simplify_tol_m, params.simplify_max_m))
+            keep = douglas_peucker(pts, tol)
             cum = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
             for a, b in itertools.pairwise(keep):
                 seg_len = cum[b] - cum[a]
@@ -224,7 +259,7 @@ def extract_prosp(
                 w = np.linalg.norm(np.diff(pts[a : b + 1], axis=0), axis=1)
                 n_o = (no[a:b] * w[:, None]).sum(axis=0)
                 n_o = n_o / np.linalg.norm(n_o) if np.linalg.norm(n_o) > 1e-9 else np.full(3, np.nan)
-                segs.append([pts[a], pts[b]])
+                segs.append(_fit_segment(pts[a : b + 1]))
                 nrms.append([pl.normal, n_o])
                 pids.append(pid)
     if not segs:

@@ -59,11 +59,10 @@ class TrackerConfig:
         20.0, "max angle between image gradient and projected edge normal", unit="deg", range=(1.0, 90.0)
     )
     peak_nearest_ratio: float = param(
-        1.0,
+        0.5,
         "take the candidate nearest the predicted edge among those >= this fraction of the strongest"
-        " (1 = strongest only, ViSP's rule)",
+        " (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less)",
         range=(0.05, 1.0),
-        name=EXPERIMENTAL + "peak_nearest_ratio",
     )
     line_pair_px: float = param(
         6.0,
