@@ -1,4 +1,4 @@
-"""Field sessions (issue 23 §3, §4): rendered from the true rock through the field camera, ground truth in a model's frame.
+"""Field sessions (issue 23 §3, §4): rendered from the true rock via the field camera; ground truth in a model frame.
 
 The model-frame pose must project every true point where the model's copy of it projects (so a tracker
 registered to a misregistered survey is scored against the pose it can reach); the field mode must
