@@ -19,7 +19,9 @@ from rock_sim.survey import (
     simulate_survey,
 )
 
-MODEL = SurveyErrorModel(seed=3, angular_step_deg=0.35, poisson_depth=7, mesh_triangles=8000, translation_m=0.05)
+MODEL = SurveyErrorModel(
+    seed=3, angular_step_deg=0.35, poisson_depth=7, mesh_triangles=8000, translation_m=0.05, texture_size=512
+)
 
 
 @pytest.fixture(scope="module")
@@ -128,9 +130,35 @@ def test_metadata_roundtrip_and_version(site_and_survey, tmp_path: Path) -> None
     meta = load_survey_meta(d)
     assert meta["error_model"]["seed"] == MODEL.seed
     np.testing.assert_allclose(np.asarray(meta["georef"]["T"]), sv["T_georef"])
-    assert (d / "cloud.ply").is_file() and (d / "mesh.ply").is_file()
+    assert (d / "cloud.ply").is_file() and (d / "mesh.obj").is_file() and meta["files"]["mesh"] == "mesh.obj"
     bad = json.loads((d / "survey.json").read_text())
     bad["format_version"] = 99
     (d / "survey.json").write_text(json.dumps(bad))
     with pytest.raises(FormatVersionError, match="format_version"):
         load_survey_meta(d)
+
+
+def test_mesh_is_textured_from_the_flight_photos(site_and_survey, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from rock_susceptibility.cloud_io import read_mesh
+
+    _site, sv = site_and_survey
+    tex = sv["meta"]["realised"]["texture"]
+    assert tex["texture_size"] == 512 and tex["photos"] == MODEL.station_rows * MODEL.station_cols
+    assert tex["texels_from_photos_fraction"] > 0.6  # the rest: seen by no photo, vertex colours
+    d = save_survey(sv, tmp_path / "sv")
+    mesh = read_mesh(d / "mesh.obj", origin=np.zeros(3))
+    assert mesh.texture is not None and mesh.texture.shape[:2] == (512, 512) and mesh.uv is not None
+    assert len(mesh.faces) == len(sv["mesh"].triangles)
+    # the photos carry the rock's detail (texture, shading, shadows): more contrast than the vertex colours
+    vc = np.asarray(sv["mesh"].vertex_colors)
+    img = mesh.texture.astype(float) / 255.0
+    used = img.max(axis=2) > 0
+    assert img[used].std() > 1.2 * vc.std()
+
+
+def test_survey_is_deterministic(site_and_survey) -> None:  # type: ignore[no-untyped-def]
+    site, sv = site_and_survey
+    model = SurveyErrorModel(**{**MODEL.__dict__, "texture_size": 0})
+    again = simulate_survey(site, model)
+    np.testing.assert_array_equal(np.asarray(again["mesh"].vertices), np.asarray(sv["mesh"].vertices))
+    np.testing.assert_array_equal(again["cloud_xyz"], sv["cloud_xyz"])
