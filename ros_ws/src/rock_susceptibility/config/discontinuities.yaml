@@ -29,6 +29,9 @@ discontinuities:
                                # outward principal axis) apart from the joint sets (DSE users often list it as J1)
   slope_face_max_deg: 8.0
   slope_exclusion_deg: 5.0     # modes this close to the slope face are part of it
+  slope_face_set_test: true    # automatic mode: the slope-face mode is a candidate set like any other; with structural support (the
+                               # set validation below) it is a joint set flagged forms_slope_face (the face is made of its planes,
+                               # the paper's J1), without it is the slope face apart (a rough face that is no set); false = always apart
   n_sets: null                 # semi-automatic: keep exactly the n strongest peaks
   seeds: null                  # semi-automatic: [[dip, dip_direction], ...] approximate set orientations, refined by mean shift
   # --- (iii) structural planes ---
@@ -46,18 +49,23 @@ discontinuities:
   dominant_min_points: 1500    # dominant structural plane: at least this many points (paper §2.4 / DESIGN §4)
   dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only
   spacing_min_points: 100      # planes used for spacing statistics need this many points
-  spacing_mode: full           # spacing_m reports: full (median gap, planes fully persistent) | nonpersistent (overlapping planes only)
+  spacing_mode: scanline       # spacing_m reports: scanline (mean gap between the distinct planes, each extended with its own normal to a
+                               # line along the set axis, ISRM) | full (median gap of the centroid offsets, planes fully persistent) |
+                               # nonpersistent (overlapping planes only)
   spacing_coplanar_m: 0.05     # gaps along the set axis below this are one plane split by DBSCAN, not a spacing [m]
+  spacing_coplanar_deg: 2.0    # scanline: two planes are one surface when each centroid is within spacing_coplanar_m + L tan(this) of the
+                               # other's plane (L = distance between the centroids) [deg]
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
-  set_min_effective_planes: 4.0    # (sum n)^2 / sum n^2 over its planes' point counts: one or two big facets are a surface; 0 = off
+  set_min_effective_planes: 0.0    # (sum n)^2 / sum n^2 over its planes' point counts; 0 = off (a set forming the face has one big
+                                   # plane and a few small ones: 1.2-1.5 on the fracture-network sites)
   # parallel family: of its planes (>= spacing_min_points points, normal within set_parallel_window_deg of the axis) the largest
   # group mutually parallel within set_parallel_cone_deg of one of them must hold >= set_min_parallel_planes planes, >= set_min_parallel_share
   # of them by number and >= set_min_parallel_point_share of their points (block-closing fractures, each oriented on its own, fail;
   # chosen on synthetic sites seeds 0-3 at 3 and 4 cm, where the feasible range was 0.33-0.37 / 0.20-0.36, checked on seeds 4-6)
-  set_parallel_cone_deg: 5.0
+  set_parallel_cone_deg: 10.0      # (5 before issue 29: the planes of one set scatter, Fisher K 300-400 gives ~6 deg plane to plane)
   set_parallel_window_deg: 20.0
-  set_min_parallel_planes: 5       # distinct planes in the group (offsets along the normal > spacing_coplanar_m apart: the pieces of
+  set_min_parallel_planes: 2       # (5 before issue 29: a 10 x 8 m outcrop exposes 2-8 planes per set) distinct planes in the group (offsets along the normal > spacing_coplanar_m apart: the pieces of
                                    # one surface, e.g. a crest, count once); 0 = no minimum
   set_min_parallel_share: 0.35     # 0 = off
   set_min_parallel_point_share: 0.28  # 0 = off

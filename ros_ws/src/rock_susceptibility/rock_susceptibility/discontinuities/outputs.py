@@ -10,12 +10,18 @@
       "input_path": "...", "input_sha256": "...", "n_points": N,
       "joint_sets": [{"id": "J1", "dip_deg", "dip_direction_deg", "normal": [nx, ny, nz] (upward),
                       "fisher_k", "share", "points", "spacing_m", "spacing_full_m", "spacing_full_median_m",
-                      "spacing_nonpersistent_m", "persistence_m", "persistence_dip_m", "persistence_strike_m",
-                      "planes", "dominant_planes", "peak_density_mud", "color": [r, g, b]}, ...],
+                      "spacing_nonpersistent_m", "spacing_scanline_m", "spacing_scanline_median_m",
+                      "spacing_scanline_planes", "persistence_m", "persistence_dip_m", "persistence_strike_m",
+                      "planes", "dominant_planes", "peak_density_mud", "color": [r, g, b],
+                      "forms_slope_face": bool}, ...],   # the set whose planes make the main slope face
       "planes": [{"id": "P1", "set_id": "J1", "dip_deg", "dip_direction_deg", "centroid": [x, y, z],
                   "normal": [nx, ny, nz] (outward), "points", "area_m2", "extent_dip_m", "extent_strike_m",
                   "offset_m", "rms_m", "dominant": bool}, ...],
-      "slope_face": {"dip_deg", "dip_direction_deg", "normal", "share"} | null,  # main slope face, not a joint set
+      "slope_face": {"dip_deg", "dip_direction_deg", "normal", "share", "set_id"} | null,
+                                                # main slope face: set_id null = its pole cluster is no joint set
+                                                # (reported apart); "J1" = that set's planes make the face
+      "merged_sets": [{"mode", "into": [dip, dip_dir], "angle_deg", "density_mud", "stage", "into_set"}],
+                                                # density modes closer than min_separation_deg to a set, absorbed
       "params": {...},                          # DiscontinuityConfig used
       "timings_s": {...}
     }
@@ -45,7 +51,7 @@ from rock_susceptibility.cloud_io import write_ply
 from rock_susceptibility.discontinuities.colours import NONE_COLOUR, set_colours
 from rock_susceptibility.discontinuities.pipeline import DiscontinuityResult
 from rock_susceptibility.geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply
-from rock_susceptibility.orientation import normal_to_dip_dipdir
+from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 
 FORMAT_VERSION = 1
 SUPPORTED_VERSIONS = (1,)
@@ -77,6 +83,9 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
                 "spacing_full_m": _f(s.spacing_full_m),
                 "spacing_full_median_m": _f(s.spacing_full_median_m),
                 "spacing_nonpersistent_m": _f(s.spacing_nonpersistent_m),
+                "spacing_scanline_m": _f(s.spacing_scanline_m),
+                "spacing_scanline_median_m": _f(s.spacing_scanline_median_m),
+                "spacing_scanline_planes": s.spacing_scanline_planes,
                 "persistence_m": _f(s.persistence_m),
                 "persistence_dip_m": _f(s.persistence_dip_m),
                 "persistence_strike_m": _f(s.persistence_strike_m),
@@ -84,6 +93,7 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
                 "dominant_planes": s.dominant_planes,
                 "peak_density_mud": _f(s.peak_density_mud),
                 "color": [int(c) for c in cols[i]],
+                "forms_slope_face": bool(s.forms_slope_face),
             }
         )
     planes = []
@@ -106,6 +116,7 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
             }
         )
     face = None
+    face_sets = [s for s in result.joint_sets if s.forms_slope_face]
     if result.detection.slope_face is not None:
         fd, fa = normal_to_dip_dipdir(result.detection.slope_face)
         mask = result.slope_face_mask
@@ -114,6 +125,16 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
             "dip_direction_deg": round(float(fa), 4),
             "normal": [round(float(v), 6) for v in result.detection.slope_face],
             "share": round(float(mask.mean()) if mask is not None and len(mask) else 0.0, 6),
+            "set_id": None,
+        }
+    elif face_sets and result.face_direction is not None:
+        fd, fa = normal_to_dip_dipdir(result.face_direction)
+        face = {
+            "dip_deg": round(float(fd), 4),
+            "dip_direction_deg": round(float(fa), 4),
+            "normal": [round(float(v), 6) for v in result.face_direction],
+            "share": round(face_sets[0].share, 6),
+            "set_id": face_sets[0].id,
         }
     return {
         "format_version": FORMAT_VERSION,
@@ -126,10 +147,24 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
         "planes": planes,
         "slope_face": face,
         "rejected_sets": list(result.rejected_sets),
+        "merged_sets": _merged_sets(result),
         "params": result.config.to_dict(),
         "eps_m": {k: _f(v) for k, v in result.eps_m.items()},
         "timings_s": {k: round(v, 4) for k, v in result.timings_s.items()},
     }
+
+
+def _merged_sets(result: DiscontinuityResult) -> list[dict[str, Any]]:
+    """``detection.merged`` with the id of the reported set nearest to each entry's ``into`` axis."""
+    out = []
+    axes = np.array([s.axis for s in result.joint_sets]).reshape(-1, 3)
+    for m in result.detection.merged:
+        into = dip_dipdir_to_normal(*m["into"])
+        ang = np.degrees(np.arccos(np.clip(np.abs(axes @ into), 0.0, 1.0))) if len(axes) else np.zeros(0)
+        k = int(np.argmin(ang)) if len(ang) else -1
+        near = k >= 0 and ang[k] < result.config.min_separation_deg
+        out.append({**m, "into_set": result.joint_sets[k].id if near else None})
+    return out
 
 
 def _segmented_fields(result: DiscontinuityResult) -> tuple[NDArray[np.uint8], dict[str, NDArray[Any]]]:

@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from rock_geometry.errors import ConfigError
 from rock_susceptibility.cloud_io import PointCloudData, require_surface, subsample_indices
-from rock_susceptibility.discontinuities.kde import BinnedPoles
+from rock_susceptibility.discontinuities.kde import BinnedPoles, axial_angle_deg
 from rock_susceptibility.discontinuities.local_planes import (
     LocalPlanes,
     coarse_normal_field,
@@ -36,6 +36,7 @@ from rock_susceptibility.discontinuities.planes import (
     cluster_set_planes,
     spacing_full,
     spacing_nonpersistent,
+    spacing_scanline,
 )
 from rock_susceptibility.discontinuities.sets import (
     SetDetection,
@@ -45,11 +46,13 @@ from rock_susceptibility.discontinuities.sets import (
     fisher_k,
     fit_axial_mixture,
     merge_close_sets,
+    merged_mode_entry,
     set_orientation,
     set_support,
 )
 
 STAGES = ("subsample", "local_planes", "sets", "planes", "statistics")
+SPACING_MODES = ("scanline", "full", "nonpersistent")
 
 Vec = NDArray[np.float64]
 
@@ -146,6 +149,7 @@ class DiscontinuityConfig:
     mixture_kappa: float = 200.0
     slope_face: bool = True
     slope_face_max_deg: float = 8.0
+    slope_face_set_test: bool = True
     slope_exclusion_deg: float = 5.0
     n_sets: int | None = None
     seeds: list[list[float]] | None = None
@@ -163,13 +167,14 @@ class DiscontinuityConfig:
     dominant_min_points: int = 1500
     dominant_min_area_m2: float | None = None
     spacing_min_points: int = 100
-    spacing_mode: str = "full"
+    spacing_mode: str = "scanline"
     spacing_coplanar_m: float = 0.05
+    spacing_coplanar_deg: float = 2.0
     # set validation (automatic mode): a density peak is a joint set only with structural support
-    set_min_effective_planes: float = 4.0
-    set_parallel_cone_deg: float = 5.0
+    set_min_effective_planes: float = 0.0
+    set_parallel_cone_deg: float = 10.0
     set_parallel_window_deg: float = 20.0
-    set_min_parallel_planes: int = 5
+    set_min_parallel_planes: int = 2
     set_min_parallel_share: float = 0.35
     set_min_parallel_point_share: float = 0.28
     seed: int = 0
@@ -241,7 +246,12 @@ class DiscontinuityConfig:
                 "must be in [0, 1] (0 = no share-by-points test)",
             ),
             ("spacing_coplanar_m", self.spacing_coplanar_m < 0, "must be ≥ 0"),
-            ("spacing_mode", self.spacing_mode not in ("full", "nonpersistent"), "must be 'full' or 'nonpersistent'"),
+            (
+                "spacing_mode",
+                self.spacing_mode not in SPACING_MODES,
+                f"must be one of {SPACING_MODES}",
+            ),
+            ("spacing_coplanar_deg", not 0 <= self.spacing_coplanar_deg < 45, "must be in [0, 45)"),
             (
                 "subsample_m",
                 self.subsample_m is not None and not (math.isfinite(self.subsample_m) and self.subsample_m > 0),
@@ -278,12 +288,16 @@ class JointSet:
     spacing_full_m: float
     spacing_full_median_m: float
     spacing_nonpersistent_m: float
+    spacing_scanline_m: float
+    spacing_scanline_median_m: float
+    spacing_scanline_planes: int
     persistence_m: float
     persistence_dip_m: float
     persistence_strike_m: float
     planes: int
     dominant_planes: int
     peak_density_mud: float
+    forms_slope_face: bool = False
 
 
 @dataclass
@@ -294,11 +308,14 @@ class SetStage:
         detection: set axes, peak densities, binned poles and slope-face axis.
         set_labels: (N,) set index per point, -1 = none.
         slope_face_mask: (N,) points of the slope-face pole cluster.
+        face_direction: (3,) large-scale direction of the slope face (mode of the coarse surface normals,
+            :func:`large_scale_face_axis`), or None without slope-face analysis.
     """
 
     detection: SetDetection
     set_labels: NDArray[np.int32]
     slope_face_mask: NDArray[np.bool_]
+    face_direction: Vec | None = None
 
 
 @dataclass
@@ -333,6 +350,7 @@ class DiscontinuityResult:
     detection: SetDetection
     config: DiscontinuityConfig
     slope_face_mask: NDArray[np.bool_] | None = None
+    face_direction: Vec | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
     eps_m: dict[str, float] = field(default_factory=dict)
     rejected_sets: list[dict[str, Any]] = field(default_factory=list)
@@ -435,10 +453,18 @@ def _fit_set_axes(det: SetDetection, normals: NDArray[np.floating[Any]], cfg: Di
     if cfg.n_sets is None and not cfg.seeds and len(det.axes) > 1:
         # the fit may pull two peaks closer than the separation they were picked at: one set, not two
         n_fitted = len(det.axes)
+        fitted = det.axes.copy()
         face = None if det.slope_face is None else det.slope_face[None, :]
         det.axes, groups = merge_close_sets(normals, det.axes, cfg.min_separation_deg, face, cfg.cone_deg)
         if len(groups) < n_fitted:  # (the sets are put in order of share at the end)
+            dens = det.peak_density
             det.peak_density = det.binned.density(det.axes, cfg.kde_kappa)
+            for g, members in enumerate(groups):  # reported, not silently absorbed
+                for i in members if len(members) > 1 else []:
+                    entry = merged_mode_entry(fitted[i], det.axes[g], float(dens[i]), "after the mixture fit")
+                    det.merged.append(entry)
+            if det.face_index is not None:
+                det.face_index = next(g for g, members in enumerate(groups) if det.face_index in members)
 
 
 def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig) -> SetStage:
@@ -451,9 +477,10 @@ def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig)
     exp = cfg.experimental
     face_axis = (
         large_scale_face_axis(cloud.xyz, slope_axis, cfg.coarse_radius_m, cfg.kde_kappa)
-        if slope_axis is not None and exp.slope_face_shoulder_deg > 0
+        if slope_axis is not None
         else None
     )
+    automatic = cfg.n_sets is None and not cfg.seeds
     det = detect_sets(
         lp.normal[best],
         kappa=cfg.kde_kappa,
@@ -470,7 +497,8 @@ def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig)
         slope_exclusion_deg=cfg.slope_exclusion_deg,
         face_shoulder_deg=exp.slope_face_shoulder_deg,
         face_shoulder_min_excess=exp.slope_face_shoulder_excess,
-        face_axis=face_axis,
+        face_axis=face_axis if exp.slope_face_shoulder_deg > 0 else None,
+        face_as_candidate=cfg.slope_face_set_test and automatic,
     )
     _fit_set_axes(det, lp.normal[best], cfg)
     competitors = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
@@ -480,7 +508,7 @@ def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig)
     lab_cop[lab_cop == len(det.axes)] = -1
     set_labels = np.full(len(cloud), -1, dtype=np.int32)
     set_labels[cop] = lab_cop
-    return SetStage(det, set_labels, slope_mask)
+    return SetStage(det, set_labels, slope_mask, face_axis)
 
 
 # --- stage 4: planes ----------------------------------------------------------------------------------------
@@ -564,17 +592,31 @@ def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport
     )
 
 
-def _validate_sets(books: _PlaneBooks, cfg: DiscontinuityConfig, n_total: int) -> list[dict[str, Any]]:
-    """Drop the density peaks without structural support (:func:`.sets.set_support`); returns their entries."""
+def _validate_sets(
+    books: _PlaneBooks, cfg: DiscontinuityConfig, n_total: int, slope_mask: NDArray[np.bool_]
+) -> list[dict[str, Any]]:
+    """Drop the density peaks without structural support (:func:`.sets.set_support`); returns their entries.
+
+    The slope-face mode, when it is a candidate (``detection.face_index``), is judged like any peak: with
+    support it is a joint set (the set the face is made of), without it is the slope face apart
+    (``detection.slope_face``, its points added to ``slope_mask``).
+    """
     keep: list[int] = []
     rejected: list[dict[str, Any]] = []
-    for s in range(len(books.det.axes)):
+    det = books.det
+    for s in range(len(det.axes)):
         sup = _support(books, s, cfg)
         if sup.accepted:
             keep.append(s)
-        else:
-            rejected.append(_rejected_entry(books.det.axes[s], sup, int(np.sum(books.set_labels == s)), n_total))
-    if len(keep) < len(books.det.axes):
+            continue
+        entry = _rejected_entry(det.axes[s], sup, int(np.sum(books.set_labels == s)), n_total)
+        if s == det.face_index:
+            det.slope_face = det.axes[s].copy()
+            slope_mask |= books.set_labels == s
+            entry["slope_face"] = True
+        rejected.append(entry)
+    det.face_index = None
+    if len(keep) < len(det.axes):
         books.renumber(keep)
     return rejected
 
@@ -633,7 +675,7 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
         if np.any(books.set_labels == s):
             books.eps_used[s] = eps
         books.planes.extend(pl)
-    rejected = _validate_sets(books, cfg, len(cloud)) if validate else []
+    rejected = _validate_sets(books, cfg, len(cloud), sets.slope_face_mask) if validate else []
     if validate and refine:
         books.planes = []
         for s in range(len(books.det.axes)):
@@ -653,9 +695,15 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
 
 
 def joint_set_statistics(
-    s: int, lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig
+    s: int,
+    lp: LocalPlanes,
+    det: SetDetection,
+    planes: PlaneStage,
+    cfg: DiscontinuityConfig,
+    face_direction: Vec | None = None,
 ) -> JointSet:
-    """Orientation, Fisher K, share, spacing and persistence of set ``s``."""
+    """Orientation, Fisher K, share, spacing and persistence of set ``s``; it forms the slope face when its axis
+    lies within ``slope_face_max_deg`` of the face's large-scale direction ``face_direction``."""
     idx = np.flatnonzero(planes.set_labels == s)
     nrm = lp.normal[idx].astype(np.float64)
     axis = det.axes[s]
@@ -664,6 +712,10 @@ def joint_set_statistics(
     big = [p for p in spl if p.points >= cfg.spacing_min_points]
     sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
     np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
+    sl_mean, sl_med, sl_n = spacing_scanline(
+        big, axis, cfg.spacing_coplanar_m, cfg.spacing_coplanar_deg, cfg.set_parallel_window_deg
+    )
+    spacing = {"scanline": sl_mean, "full": sp_med, "nonpersistent": np_mean}[cfg.spacing_mode]
     ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
     es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
     return JointSet(
@@ -674,24 +726,29 @@ def joint_set_statistics(
         fisher_k=fisher_k(nrm, axis) if len(idx) > 1 else float("nan"),
         share=float(len(idx) / len(planes.set_labels)),
         points=int(len(idx)),
-        spacing_m=sp_med if cfg.spacing_mode == "full" else np_mean,
+        spacing_m=spacing,
         spacing_full_m=sp_mean,
         spacing_full_median_m=sp_med,
         spacing_nonpersistent_m=np_mean,
+        spacing_scanline_m=sl_mean,
+        spacing_scanline_median_m=sl_med,
+        spacing_scanline_planes=sl_n,
         persistence_m=float(np.mean(np.maximum(ed, es))) if len(spl) else float("nan"),
         persistence_dip_m=float(ed.mean()) if len(ed) else float("nan"),
         persistence_strike_m=float(es.mean()) if len(es) else float("nan"),
         planes=len(spl),
         dominant_planes=sum(p.dominant for p in spl),
         peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
+        forms_slope_face=face_direction is not None
+        and float(axial_angle_deg(axis, face_direction)) <= cfg.slope_face_max_deg,
     )
 
 
 def statistics_stage(
-    lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig
+    lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig, face_direction: Vec | None = None
 ) -> list[JointSet]:
     """Statistics of every set, J1… (see :func:`joint_set_statistics`)."""
-    return [joint_set_statistics(s, lp, det, planes, cfg) for s in range(len(det.axes))]
+    return [joint_set_statistics(s, lp, det, planes, cfg, face_direction) for s in range(len(det.axes))]
 
 
 # --- the whole pipeline -------------------------------------------------------------------------------------
@@ -737,7 +794,7 @@ def run_pipeline(
     clock.done("sets")
     planes = planes_stage(cloud, lp, sets, cfg)
     clock.done("planes")
-    joint_sets = statistics_stage(lp, sets.detection, planes, cfg)
+    joint_sets = statistics_stage(lp, sets.detection, planes, cfg, sets.face_direction)
     clock.done("statistics")
     return DiscontinuityResult(
         cloud=cloud,
@@ -749,6 +806,7 @@ def run_pipeline(
         detection=sets.detection,
         config=cfg,
         slope_face_mask=sets.slope_face_mask,
+        face_direction=sets.face_direction,
         timings_s=clock.timings,
         eps_m=planes.eps_m,
         rejected_sets=planes.rejected_sets,

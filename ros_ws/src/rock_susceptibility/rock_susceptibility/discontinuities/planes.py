@@ -29,6 +29,7 @@ the groups formed so far (no chaining of tolerances).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -699,3 +700,60 @@ def spacing_nonpersistent(planes: list[Plane], min_gap_m: float = 0.0) -> tuple[
     if not gaps:
         return float("nan"), float("nan")
     return float(np.mean(gaps)), float(np.median(gaps))
+
+
+def scanline_positions(
+    planes: list[Plane],
+    axis: NDArray[np.float64],
+    coplanar_m: float = 0.05,
+    coplanar_deg: float = 2.0,
+    origin: NDArray[np.float64] | None = None,
+    window_deg: float = 20.0,
+) -> NDArray[np.float64]:
+    """Positions [m] of the set's distinct planes on a scanline along ``axis`` (sorted).
+
+    ISRM-style scanline: each plane, extended with its *own* fitted normal, crosses the line
+    ``origin + t · axis`` (``origin`` = the point-weighted centroid of the planes) at
+    ``t = n · (c − origin) / (n · axis)``.  The offset of a plane's centroid along the set axis (``d_m``) is not
+    its position: a plane a few degrees off the set mean has a different ``d_m`` at each of its pieces.  Pieces of
+    one surface (DBSCAN cuts a plane at holes and edges) count once: two planes are the same surface when each
+    centroid lies within ``coplanar_m + L · tan(coplanar_deg)`` of the other's plane (``L`` the distance between
+    the centroids: a normal error of ``coplanar_deg`` grows with it); a group's position is the point-weighted
+    mean of its members' positions.  Planes more than ``window_deg`` off the axis are left out (extended to the
+    line, a steeply tilted piece lands anywhere).
+    """
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    cos_w = math.cos(math.radians(window_deg))
+    planes = [p for p in planes if abs(float(np.asarray(p.normal, dtype=np.float64) @ a)) >= cos_w]
+    if not planes:
+        return np.zeros(0)
+    c = np.array([p.centroid for p in planes], dtype=np.float64)
+    n = np.array([p.normal for p in planes], dtype=np.float64)
+    n = n * np.where(n @ a < 0, -1.0, 1.0)[:, None]
+    w = np.array([p.points for p in planes], dtype=np.float64)
+    o = (c * w[:, None]).sum(axis=0) / w.sum() if origin is None else np.asarray(origin, dtype=np.float64)
+    t = np.einsum("ij,ij->i", n, c - o) / (n @ a)
+    diff = c[None, :, :] - c[:, None, :]  # diff[i, j] = c_j - c_i
+    dist_ij = np.abs(np.einsum("ik,ijk->ij", n, diff))  # c_j from plane i
+    tol = coplanar_m + np.linalg.norm(diff, axis=2) * math.tan(math.radians(coplanar_deg))
+    same = np.maximum(dist_ij, dist_ij.T) <= tol
+    _, comp = connected_components(coo_matrix(same.astype(np.int8)), directed=False)
+    pos = np.bincount(comp, weights=w * t) / np.bincount(comp, weights=w)
+    return np.sort(pos)
+
+
+def spacing_scanline(
+    planes: list[Plane],
+    axis: NDArray[np.float64],
+    coplanar_m: float = 0.05,
+    coplanar_deg: float = 2.0,
+    window_deg: float = 20.0,
+) -> tuple[float, float, int]:
+    """Scanline spacing [m] of a set: (mean, median) of the gaps between its distinct planes' positions on a
+    scanline along ``axis`` (:func:`scanline_positions`), and the number of distinct planes."""
+    pos = scanline_positions(planes, axis, coplanar_m, coplanar_deg, window_deg=window_deg)
+    g = np.diff(pos)
+    g = g[g > coplanar_m]
+    if len(g) == 0:
+        return float("nan"), float("nan"), len(pos)
+    return float(g.mean()), float(np.median(g)), len(pos)

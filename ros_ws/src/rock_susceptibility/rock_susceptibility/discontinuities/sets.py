@@ -12,7 +12,7 @@ approximate orientations ``seeds`` (dip, dip direction).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,13 +34,19 @@ class SetDetection:
         axes: (S, 3) unit upward normals of the sets, ordered J1… by decreasing share.
         peak_density: (S,) KDE density at each set's axis [MUD].
         binned: the binned poles (for plotting the density).
-        slope_face: (3,) upward normal of the slope-face mode, or None.
+        slope_face: (3,) upward normal of the slope-face mode when it is reported apart (not a joint set), or None.
+        face_index: index in ``axes`` of the slope-face mode when it is a candidate set (``face_as_candidate``):
+            set validation decides whether it is a joint set that forms the face or the face apart; else None.
+        merged: density modes absorbed into a set closer than the minimum separation, each with its figures
+            (``mode`` and ``into`` (dip, dip direction) [deg], ``angle_deg``, ``density_mud``, ``stage``).
     """
 
     axes: NDArray[np.float64]
     peak_density: NDArray[np.float64]
     binned: BinnedPoles
     slope_face: NDArray[np.float64] | None = None
+    face_index: int | None = None
+    merged: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _up(v: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -157,6 +163,7 @@ def detect_sets(
     face_shoulder_deg: float = 0.0,
     face_shoulder_min_excess: float = 0.5,
     face_axis: NDArray[np.float64] | None = None,
+    face_as_candidate: bool = False,
 ) -> SetDetection:
     """Principal orientations of the joint sets from the coplanar points' normals.
 
@@ -186,6 +193,9 @@ def detect_sets(
         face_axis: large-scale direction of the slope face (e.g. the mode of the coarse surface normals), used
             with ``face_shoulder_deg``: it replaces the face mode (which a merged face-parallel set pulls
             towards itself) as the reported face and as the mirror axis.
+        face_as_candidate: keep the slope-face mode among the candidate sets (``face_index``) instead of
+            reporting it apart: on many cliffs the face is made of one set's planes (the paper's J1, "the main
+            slope direction"), which a face taken apart swallows whole.  The caller's set validation decides.
     """
     v = np.asarray(normals, dtype=np.float64)
     if len(v) == 0:
@@ -206,7 +216,12 @@ def detect_sets(
         face, mode_arr, mode_dens = _separate_slope_face(
             mode_arr, mode_dens, np.asarray(slope_axis, dtype=np.float64), slope_face_max_deg, slope_exclusion_deg
         )
-        if face is not None and face_shoulder_deg > 0:
+        if face is not None and face_as_candidate:
+            mode_arr = np.vstack([mode_arr, face[None, :]])
+            mode_dens = np.r_[mode_dens, binned.density(face[None, :], kappa)]
+            order = np.argsort(-mode_dens, kind="stable")
+            mode_arr, mode_dens = mode_arr[order], mode_dens[order]
+        elif face is not None and face_shoulder_deg > 0:
             mirror_axis = face if face_axis is None else _up(np.asarray(face_axis, dtype=np.float64))
             extra = face_shoulder_modes(
                 grid, dens_grid, mirror_axis, slope_face_max_deg, face_shoulder_deg, face_shoulder_min_excess
@@ -217,17 +232,39 @@ def detect_sets(
                 order = np.argsort(-mode_dens, kind="stable")
                 mode_arr, mode_dens = mode_arr[order], mode_dens[order]
     chosen: list[int] = []
+    merged: list[dict[str, Any]] = []
     for i in range(len(mode_arr)):  # non-maximum suppression, strongest first
-        if all(axial_angle_deg(mode_arr[i], mode_arr[j]) >= min_separation_deg for j in chosen):
+        near = [j for j in chosen if axial_angle_deg(mode_arr[i], mode_arr[j]) < min_separation_deg]
+        if not near and len(chosen) < limit:
             chosen.append(i)
-        if len(chosen) >= limit:
-            break
-    competitors = np.zeros((0, 3)) if face is None else face[None, :]
+        elif near:  # reported, not silently absorbed
+            merged.append(merged_mode_entry(mode_arr[i], mode_arr[near[0]], float(mode_dens[i]), "peak suppression"))
+    # only the absorbed modes as strong as a chosen set are reported (the weak ripples of every peak are not)
+    weakest = float(mode_dens[chosen].min()) if chosen else np.inf
+    merged = [m for m in merged if m["density_mud"] >= weakest]
+    competitors = np.zeros((0, 3)) if face is None or face_as_candidate else face[None, :]
     axes_arr = _by_share(
         v, mode_arr[chosen].reshape(-1, 3), competitors, cone_deg, min_share if n_sets is None else None
     )
     dens = binned.density(axes_arr, kappa) if len(axes_arr) else np.zeros(0)
-    return SetDetection(axes_arr, dens, binned, face)
+    if face is not None and face_as_candidate:
+        ang = axial_angle_deg(axes_arr, face[None, :]) if len(axes_arr) else np.zeros(0)
+        idx = int(np.argmin(ang)) if len(ang) else -1
+        return SetDetection(axes_arr, dens, binned, None, idx if idx >= 0 and ang[idx] < 1e-6 else None, merged)
+    return SetDetection(axes_arr, dens, binned, face, None, merged)
+
+
+def merged_mode_entry(mode: Vec, into: Vec, density: float, stage: str) -> dict[str, Any]:
+    """A ``SetDetection.merged`` entry: ``mode`` absorbed into the set at ``into``."""
+    md, ma = set_orientation(_up(mode))
+    idp, ida = set_orientation(_up(into))
+    return {
+        "mode": [round(md, 3), round(ma, 3)],
+        "into": [round(idp, 3), round(ida, 3)],
+        "angle_deg": round(float(axial_angle_deg(mode, into)), 3),
+        "density_mud": round(float(density), 4),
+        "stage": stage,
+    }
 
 
 def _density_modes(
