@@ -63,12 +63,16 @@ discontinuities:
   # group mutually parallel within set_parallel_cone_deg of one of them must hold >= set_min_parallel_planes planes, >= set_min_parallel_share
   # of them by number and >= set_min_parallel_point_share of their points (block-closing fractures, each oriented on its own, fail;
   # chosen on synthetic sites seeds 0-3 at 3 and 4 cm, where the feasible range was 0.33-0.37 / 0.20-0.36, checked on seeds 4-6)
-  set_parallel_cone_deg: 10.0      # (5 before issue 29: the planes of one set scatter, Fisher K 300-400 gives ~6 deg plane to plane)
+  set_parallel_cone_deg: 20.0      # (5 before issue 29: the planes of one set scatter, Fisher K 300-400 gives ~6 deg plane to plane
+                                   # and 2 planes of a set were 11 deg apart on a fracture-network site; = the window: planes near the axis)
   set_parallel_window_deg: 20.0
   set_min_parallel_planes: 2       # (5 before issue 29: a 10 x 8 m outcrop exposes 2-8 planes per set) distinct planes in the group (offsets along the normal > spacing_coplanar_m apart: the pieces of
                                    # one surface, e.g. a crest, count once); 0 = no minimum
   set_min_parallel_share: 0.35     # 0 = off
   set_min_parallel_point_share: 0.28  # 0 = off
+  set_axis_from_planes: true       # a set's reported axis is the mean pole of its structural planes (principal axis of their normals,
+                                   # weighted by points, planes within set_parallel_window_deg), not the density mode (the mode sits on
+                                   # the largest plane; an outcrop shows few planes per set: up to 5 deg apart on the fracture-network sites)
   seed: 0                      # seed of every random subsample (plots, eps statistics)
   # --- experimental: off-by-default methods beyond DSE, measured on the synthetic sites (figures below) ---
   experimental:

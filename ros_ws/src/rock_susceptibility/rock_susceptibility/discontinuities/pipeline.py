@@ -172,11 +172,12 @@ class DiscontinuityConfig:
     spacing_coplanar_deg: float = 2.0
     # set validation (automatic mode): a density peak is a joint set only with structural support
     set_min_effective_planes: float = 0.0
-    set_parallel_cone_deg: float = 10.0
+    set_parallel_cone_deg: float = 20.0
     set_parallel_window_deg: float = 20.0
     set_min_parallel_planes: int = 2
     set_min_parallel_share: float = 0.35
     set_min_parallel_point_share: float = 0.28
+    set_axis_from_planes: bool = True
     seed: int = 0
     experimental: ExperimentalConfig = field(default_factory=ExperimentalConfig)
 
@@ -647,6 +648,36 @@ def _absorb_borders(
         books.set_labels[p.point_index] = p.set_index
 
 
+def _axes_from_planes(books: _PlaneBooks, cfg: DiscontinuityConfig) -> None:
+    """Each set's axis becomes the mean pole of its structural planes (in place).
+
+    The principal axis of the planes' normals (axial: planes either side of the vertical count as one
+    orientation), each weighted by its point count, over the planes within ``set_parallel_window_deg`` of
+    the set axis (two rounds).  The density mode and the mixture fit find the orientation of the most
+    populated plane(s); a set is the mean of its planes, which scatter by several degrees (Fisher K of a few
+    hundred on clean joints, tens on real outcrops), and an outcrop exposes few of them (2-8 per set on a
+    10 x 8 m face), so mode and mean differ by up to 5 deg (the local normals of the planes' points, tried
+    instead, carry the survey's smoothing and edge bias: 2-4 deg on the fracture-network sites).  Sets with no
+    plane keep their axis.
+    """
+    cos_w = math.cos(math.radians(cfg.set_parallel_window_deg))
+    for s in range(len(books.det.axes)):
+        spl = [p for p in books.planes if p.set_index == s]
+        if not spl:
+            continue
+        n = np.array([p.normal for p in spl], dtype=np.float64)
+        w = np.array([p.points for p in spl], dtype=np.float64)
+        axis = books.det.axes[s]
+        for _ in range(2):
+            near = np.abs(n @ axis) >= cos_w
+            if not near.any():
+                break
+            t = (n[near] * w[near, None]).T @ n[near]
+            axis = np.linalg.eigh(t)[1][:, -1]
+            axis = -axis if axis[2] < 0 else axis
+        books.det.axes[s] = axis
+
+
 def _label_planes(books: _PlaneBooks, n_points: int, cfg: DiscontinuityConfig) -> NDArray[np.int32]:
     """Sort the planes P1… by decreasing size, mark the dominant ones; returns the per-point plane index."""
     books.planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
@@ -682,6 +713,8 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
             books.planes.extend(_cluster_set(books, cloud, lp, cfg, s, own_planes=True)[0])
     if exp.absorb_iterations > 0 and books.planes:
         _absorb_borders(books, cloud, lp, sets.slope_face_mask, cfg)
+    if cfg.set_axis_from_planes:
+        _axes_from_planes(books, cfg)
     held = np.bincount(books.set_labels[books.set_labels >= 0], minlength=len(books.det.axes))
     by_share = [int(k) for k in np.argsort(-held, kind="stable")]
     if by_share != list(range(len(books.det.axes))):  # J1… by decreasing share of the points
