@@ -1,229 +1,264 @@
-"""DSE pipeline on synthetic fractured cliffs from rock_sim.site (issue 4 accuracy bounds).
+"""DSE pipeline on the truthful world (issue 29 §2): fracture-network sites seen through the simulated survey.
 
-Bounds: every generated set found and none invented, dip and dip-direction errors ≤ 2°, dominant-plane count
-within 10 % of the truth (joint planes with ≥ 1500 points), spacing within 15 % of the realised spacing.
-Strict xfails mark the seeds that miss a bound; the measured figures are in docs/validation/discontinuities.md.
+Each case is a DFN site (:func:`rock_sim.dfn.generate_dfn_site`; ``face_set=0``: the face is made of J1's
+planes, ``None``: of none in particular) turned into a survey cloud by :func:`rock_sim.survey.simulate_survey`
+(noise 1-3 cm, holes, 3 cm edge smoothing, georeferencing error), at a coarse 0.3° ray step (about 2 cm after
+the pipeline's subsample) to keep the test time modest.  The bounds of the discontinuity work, restated on it:
+
+- **every set found, none invented**: every true set the survey shows on at least two planes of
+  ``spacing_min_points`` points (a set seen on one plane cannot be told from a single fracture) is matched, and
+  no detected set is unmatched; a set that forms the face is among them, flagged ``forms_slope_face``;
+- **orientation** within 2° of the realised orientation (principal axis of the set's facet normals, weighted
+  by the analysed points, rotated by the survey's georeferencing) for sets at least 15° from every other one
+  (all sets of ``default_dfn_spec`` are 25° or more apart);
+- **spacing** within 15 % of the realised mean *of the exposed planes*: the true planes of the set with at
+  least ``spacing_min_points`` analysed points, on the generator's own central scanline.  The generator's
+  ``ground_truth["dfn"]`` spacing counts every plane of the modelled volume, and a 10 x 8 m outcrop exposes
+  2-8 planes per set: the exposed planes' own mean differs from it by -48 % to +258 % (see the report), so no
+  method that sees only the rock face can meet 15 % against it on these sites.  That figure is reported in the
+  failure messages, not asserted;
+- **dominant planes** within 10 % (at least one plane: the counts are 3-18) of the true joint planes with at
+  least ``dominant_min_points`` analysed points.
+
+Strict xfails mark the cases that miss a bound, with the measured figures (docs/METHOD.md, discontinuities).
+These bounds hold on this generator's data; a real cliff would need its own ground truth.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
-from pathlib import Path
-from types import SimpleNamespace
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
-from rock_sim import site as site_mod
-from rock_sim.site_io import load_site
-from rock_susceptibility.cloud_io import PointCloudData, read_cloud
-from rock_susceptibility.discontinuities import DiscontinuityConfig, run_pipeline
-from rock_susceptibility.discontinuities.evaluate import match_sets
-from rock_susceptibility.discontinuities.pipeline import ExperimentalConfig
-from rock_susceptibility.discontinuities.planes import spacing_full
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
+from rock_sim.site import Site
+from rock_sim.survey import SurveyErrorModel, simulate_survey
+from rock_susceptibility.cloud_io import PointCloudData
+from rock_susceptibility.discontinuities import DiscontinuityConfig, DiscontinuityResult, run_pipeline
+from rock_susceptibility.discontinuities.evaluate import SetMatch, match_sets
+from rock_susceptibility.discontinuities.kde import axial_angle_deg
+from rock_susceptibility.discontinuities.outputs import result_to_dict
+from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 
-_CACHE: dict[tuple[int, int, float], tuple] = {}
-COMMITTED_SITE = Path(__file__).resolve().parents[4] / "bags" / "site"
-FAST_SPACING_M = 0.04  # default run: ~350 k points instead of ~600 k at the generator default 0.03 m
-
-
-def _run(seed: int, n_sets: int, spacing: float = FAST_SPACING_M):
-    key = (seed, n_sets, spacing)
-    if key not in _CACHE:
-        site = site_mod.generate_site(site_mod.default_spec(seed, n_sets, point_spacing_m=spacing))
-        cloud = PointCloudData(site.cloud_xyz, fields={"orig": np.arange(len(site.cloud_xyz))})
-        result = run_pipeline(cloud, DiscontinuityConfig())
-        _CACHE[key] = (site, result)
-    return _CACHE[key]
+SURVEY_STEP_DEG = 0.3  # ray step of the simulated survey (0.12 by default): ~190 k points, ~95 k after the subsample
+CFG = DiscontinuityConfig()
 
 
-def _truth(site) -> list[tuple[float, float]]:
-    """The sets as realised in the site's facets (not the designed means: the sampling of a set's planes
-    moves its mean by 0.1-1.8°, see ``sim.site.realised_orientation``)."""
-    return site_mod.realised_set_orientations(site.ground_truth)
+@dataclass
+class Case:
+    """A site, its survey and the pipeline's result, with the truth restricted to the analysed points."""
+
+    site: Site
+    result: DiscontinuityResult
+    facet: NDArray[np.int32]  # true facet of each analysed point
+    truth: list[tuple[float, float]]  # realised (dip, dip direction) per true set
+    match: SetMatch
 
 
-def _gt_dominant_joint_planes(site, min_points: int = 1500) -> int:
-    cnt = np.bincount(site.cloud_facet, minlength=max(f.id for f in site.facets) + 1)
-    per_plane: dict[int, int] = defaultdict(int)
-    kind = {}
-    for f in site.facets:
-        per_plane[f.plane_id] += int(cnt[f.id])
-        kind[f.plane_id] = f.kind
-    return sum(1 for p, v in per_plane.items() if v >= min_points and kind[p] == "joint")
+_CASES: dict[tuple[int, int | None], Case] = {}
 
 
-def _check_accuracy(seed: int, n_sets: int, spacing: float = FAST_SPACING_M) -> None:
-    _check_result(*_run(seed, n_sets, spacing))
+def _case(seed: int, face_set: int | None) -> Case:
+    key = (seed, face_set)
+    if key not in _CASES:
+        site = generate_dfn_site(default_dfn_spec(seed, face_set=face_set))
+        sv = simulate_survey(
+            site, SurveyErrorModel(seed=seed, angular_step_deg=SURVEY_STEP_DEG, poisson_depth=6, mesh_triangles=2000)
+        )
+        xyz = sv["cloud_xyz"]
+        r = run_pipeline(PointCloudData(xyz, fields={"orig": np.arange(len(xyz))}), CFG)
+        facet = sv["truth_facet"][r.cloud.fields["orig"]]
+        T = sv["T_georef"]
+        rot = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
+        truth = [_realised_orientation(site, facet, k, rot) for k in range(len(site.ground_truth["dfn"]["sets"]))]
+        det = [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets]
+        _CASES[key] = Case(site, r, facet, truth, match_sets(det, truth))
+    return _CASES[key]
 
 
-def _check_result(site, r) -> None:
-    truth = _truth(site)
-    det = [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets]
-    m = match_sets(det, truth)
-    assert not m.missed, f"missed true sets {[truth[i] for i in m.missed]}; detected {det}"
-    assert m.dip_err_deg.max() <= 2.0, f"dip errors {m.dip_err_deg}"
-    assert m.dipdir_err_deg.max() <= 2.0, f"dip direction errors {m.dipdir_err_deg}"
-    orig = r.cloud.fields["orig"]
-    assert len(orig) == len(site.cloud_xyz)  # no subsampling at this spacing: point thresholds are comparable
-    matched = {d for _, d in m.pairs}
-    dom = sum(1 for p in r.planes if p.dominant and p.set_index in matched)
-    gt = _gt_dominant_joint_planes(site)
-    assert abs(dom - gt) <= 0.1 * gt, f"dominant planes {dom} vs ground truth {gt}"
-    assert not m.invented, f"invented sets {[det[i] for i in m.invented]} (truth {truth})"
+def _points_per_facet(case: Case) -> NDArray[np.int64]:
+    return np.bincount(case.facet[case.facet >= 0], minlength=len(case.site.facets))
 
 
-def test_site_seed0_four_sets() -> None:
-    _check_accuracy(0, 4)
+def _realised_orientation(
+    site: Site, facet: NDArray[np.int32], k: int, rot: NDArray[np.float64]
+) -> tuple[float, float]:
+    """Principal axis of set ``k``'s joint-facet normals weighted by the analysed points, in the survey frame."""
+    cnt = np.bincount(facet[facet >= 0], minlength=len(site.facets))
+    fs = [f for f in site.facets if f.set_id == k and f.kind == "joint"]
+    w = cnt[[f.id for f in fs]].astype(np.float64)
+    n = np.array([f.normal for f in fs], dtype=np.float64) @ rot.T
+    axis = np.linalg.eigh((n * w[:, None]).T @ n)[1][:, -1]
+    dip, dd = normal_to_dip_dipdir(axis)
+    return float(dip), float(dd)
 
 
-@pytest.mark.slow
-def test_site_seed0_full_density() -> None:
-    _check_accuracy(0, 4, 0.03)
+def _plane_points(case: Case, k: int | None = None) -> dict[int, int]:
+    """Analysed points per true joint plane (of set ``k``, or of every set)."""
+    cnt = _points_per_facet(case)
+    out: dict[int, int] = {}
+    for f in case.site.facets:
+        if f.kind == "joint" and f.set_id >= 0 and (k is None or f.set_id == k):
+            out[f.plane_id] = out.get(f.plane_id, 0) + int(cnt[f.id])
+    return out
 
 
-def test_site_fracture_peaks_rejected_as_no_parallel_family() -> None:
-    """The block-closing fractures (one per block, each oriented on its own) make pole peaks with several
-    effective planes; the parallel-family test, not the repetition test, rejects at least one of them."""
-    site, r = _run(0, 4)
-    truth = _truth(site)
-    assert r.rejected_sets
-    by_family = []
-    for x in r.rejected_sets:
-        assert x["reason"] and {"parallel_planes", "parallel_share", "parallel_point_share"} <= set(x)
-        if "effective planes" not in x["reason"]:
-            assert "parallel family" in x["reason"]
-            by_family.append(x)
-    assert by_family
-    # none of them is a generated set
-    m = match_sets([(x["dip_deg"], x["dip_direction_deg"]) for x in by_family], truth, 10)
-    assert not m.pairs
+def _exposed_planes(case: Case, k: int) -> list[int]:
+    return [p for p, n in _plane_points(case, k).items() if n >= CFG.spacing_min_points]
 
 
-def test_site_subvertical_set_is_one_set() -> None:
-    site, r = _run(0, 4)
-    j1 = site.ground_truth["joint_sets"][0]
-    assert j1["subvertical"]
-    # its facets' outward normals point both up and down (poles on both sides of the primitive circle) ...
-    n = np.array([f.normal for f in site.facets if f.set_id == 0])
-    assert (n[:, 2] > 0).any() and (n[:, 2] < 0).any()
-    # ... and exactly one detected set lies within 10° of it
-    m = match_sets(
-        [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets], [(j1["dip_deg"], j1["dip_direction_deg"])], 10
+def _exposed_spacing(case: Case, k: int) -> float:
+    """Mean gap [m] between set ``k``'s exposed true planes on the generator's central scanline of the set."""
+    dfn = case.site.ground_truth["dfn"]
+    line = dfn["sets"][k]["spacing"]["scanlines"][0]
+    o, a = np.asarray(line["origin"]), np.asarray(line["direction"])
+    planes = dfn["planes"]
+    t = sorted(
+        (planes[p]["offset"] - np.dot(planes[p]["normal"], o)) / np.dot(planes[p]["normal"], a)
+        for p in _exposed_planes(case, k)
     )
-    assert len(m.pairs) == 1
-    near = [
-        s
-        for s in r.joint_sets
-        if match_sets([(s.dip_deg, s.dip_direction_deg)], [(j1["dip_deg"], j1["dip_direction_deg"])], 10).pairs
-    ]
-    assert len(near) == 1
-
-
-def test_site_outward_normals() -> None:
-    site, r = _run(0, 4)
-    normal_true = site.cloud_normal[r.cloud.fields["orig"]]
-    agree = np.sum(r.local.normal * normal_true, axis=1) > 0
-    assert agree.mean() > 0.995
-    over = normal_true[:, 2] < -0.05  # overhanging facets keep a downward outward normal
-    assert over.any() and agree[over].mean() > 0.99
-
-
-def test_committed_site_sets_and_its_subvertical_set_is_not_split() -> None:
-    """The demo's site (bags/site): its sub-vertical J1 makes two density peaks across the primitive circle,
-    which must end as one set (the separation is enforced again after the mixture fit)."""
-    site = load_site(COMMITTED_SITE)
-    truth = [site_mod.realised_orientation(site, k) for k in range(len(site.ground_truth["joint_sets"]))]
-    truth_dd = [(t["dip_deg"], t["dip_direction_deg"]) for t in truth]
-    r = run_pipeline(read_cloud(COMMITTED_SITE / "cloud.ply"), DiscontinuityConfig())
-    det = [(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets]
-    m = match_sets(det, truth_dd)
-    assert not m.missed and not m.invented, f"detected {det}, truth {truth_dd}"
-    assert m.dip_err_deg.max() <= 2.0 and m.dipdir_err_deg.max() <= 2.0, (m.dip_err_deg, m.dipdir_err_deg)
-    shares = [s.share for s in r.joint_sets]
-    assert shares == sorted(shares, reverse=True)  # J1… by decreasing share, also after the merge
-    assert sorted({p.set_index for p in r.planes}) == list(range(len(r.joint_sets)))
-
-
-def _realised_spacing(site, set_index: int, axis, min_points: int, coplanar_m: float) -> float:
-    """The set's spacing as the site realises it, by the pipeline's own estimator (``spacing_full``, median):
-    the ground-truth planes of the set with at least ``min_points`` cloud points, each at the mean offset of
-    its points along ``axis``."""
-    fac_plane = np.array([f.plane_id for f in site.facets])
-    fac_set = np.array([f.set_id if f.kind == "joint" else -1 for f in site.facets])
-    sel = fac_set[site.cloud_facet] == set_index
-    _, inv, cnt = np.unique(fac_plane[site.cloud_facet[sel]], return_inverse=True, return_counts=True)
-    offsets = np.bincount(inv, site.cloud_xyz[sel] @ np.asarray(axis, np.float64)) / cnt
-    planes = [SimpleNamespace(d_m=float(d)) for d in offsets[cnt >= min_points]]
-    return spacing_full(planes, coplanar_m)[1]
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="median spacing -37 % to +54 % of the realised one on 12 of 31 sets (seed 0 at 4 cm: J1 +20 %, J4 +37 %)",
-)
-def test_site_spacing_within_15_percent() -> None:
-    site, r = _run(0, 4)
-    cfg = DiscontinuityConfig()
-    truth = _truth(site)
-    m = match_sets([(s.dip_deg, s.dip_direction_deg) for s in r.joint_sets], truth)
-    assert len(m.pairs) == len(truth)
-    errors = {}
-    for t, d in m.pairs:
-        js = r.joint_sets[d]
-        real = _realised_spacing(site, t, js.axis, cfg.spacing_min_points, cfg.spacing_coplanar_m)
-        errors[js.id] = (js.spacing_m / real - 1.0, site.ground_truth["joint_sets"][t]["spacing_m"])
-    assert all(abs(e) <= 0.15 for e, _ in errors.values()), {
-        k: (f"{e:+.0%}", f"nominal {n:.2f} m") for k, (e, n) in errors.items()
-    }
+    return float(np.mean(np.diff(t))) if len(t) > 1 else float("nan")
 
 
 def _xfail(reason: str) -> pytest.MarkDecorator:
-    return pytest.mark.xfail(strict=True, reason="measured at 3 cm, default config: " + reason)
+    return pytest.mark.xfail(strict=True, reason=f"measured at a {SURVEY_STEP_DEG} deg survey step: {reason}")
 
 
-@pytest.mark.slow
+FACE_SET_CASES = [(0, 0), (1, 0), (3, 0)]
+OPEN_FACE_CASES = [(0, None), (1, None)]
+ALL_CASES = FACE_SET_CASES + OPEN_FACE_CASES
+
+
+def _id(c: tuple[int, int | None]) -> str:
+    return f"seed{c[0]}-face_set{c[1]}"
+
+
 @pytest.mark.parametrize(
-    "seed, n_sets",
+    "key",
     [
+        (0, 0),
+        (1, 0),
         pytest.param(
-            1,
-            5,
-            marks=_xfail("sub-vertical J1 dip error 3.15°; dominant planes 61 vs 84"),
+            (3, 0),
+            marks=_xfail(
+                "J4 shows 2 true planes of >= 100 points, but the second yields a 68-point cluster: one plane, so the"
+                " set is rejected (listed in rejected_sets)"
+            ),
         ),
-        pytest.param(
-            2,
-            6,
-            marks=_xfail("face-parallel J1 missed (merged with the slope face); dominant planes 36 vs 57"),
-        ),
-        pytest.param(
-            3,
-            3,
-            marks=_xfail("face-parallel J1 missed (merged with the slope face); dominant planes 15 vs 28"),
-        ),
-        pytest.param(
-            4,
-            4,
-            marks=_xfail("dominant planes 37 vs 47"),
-        ),
-        pytest.param(
-            5,
-            5,
-            marks=_xfail("J5 dip-direction error 2.01°"),
-        ),
-        pytest.param(6, 6),
+        (0, None),
+        (1, None),
     ],
+    ids=_id,
 )
-def test_site_other_seeds(seed: int, n_sets: int) -> None:
-    _check_accuracy(seed, n_sets, 0.03)
+def test_every_visible_set_found_none_invented(key: tuple[int, int | None]) -> None:
+    case = _case(*key)
+    visible = [k for k in range(len(case.truth)) if len(_exposed_planes(case, k)) >= 2]
+    det = [(s.dip_deg, s.dip_direction_deg) for s in case.result.joint_sets]
+    assert not [k for k in visible if k in case.match.missed], f"missed {case.match.missed}: truth {case.truth}, {det}"
+    assert not case.match.invented, f"invented {[det[i] for i in case.match.invented]} (truth {case.truth})"
 
 
-@pytest.mark.slow
-def test_site_seed4_with_plane_refinement() -> None:
-    """The experimental plane split / own-plane merge / border completion: seed 4 at 3 cm meets every bound."""
-    site = site_mod.generate_site(site_mod.default_spec(4, 4, point_spacing_m=0.03))
-    cloud = PointCloudData(site.cloud_xyz, fields={"orig": np.arange(len(site.cloud_xyz))})
-    cfg = DiscontinuityConfig(
-        experimental=ExperimentalConfig(split_rms_ratio=2.0, merge_rms_ratio=1.5, absorb_iterations=1)
-    )
-    _check_result(site, run_pipeline(cloud, cfg))
+@pytest.mark.parametrize(
+    "key",
+    [
+        (0, 0),
+        pytest.param((1, 0), marks=_xfail("J1 3.3 deg: DBSCAN chains several J1 planes into one 49 k-point cluster")),
+        (3, 0),
+        (0, None),
+        (1, None),
+    ],
+    ids=_id,
+)
+def test_orientation_within_2_deg(key: tuple[int, int | None]) -> None:
+    case = _case(*key)
+    axes = np.array([dip_dipdir_to_normal(*t) for t in case.truth])
+    ang = axial_angle_deg(axes[:, None, :], axes[None, :, :]) + 180.0 * np.eye(len(axes))
+    separable = {k for k in range(len(axes)) if ang[k].min() >= CFG.min_separation_deg}
+    assert separable == set(range(len(axes)))  # default_dfn_spec: no pair closer than 15 deg on these seeds
+    errs = {t: float(a) for (t, _), a in zip(case.match.pairs, case.match.angle_deg) if t in separable}
+    assert errs and max(errs.values()) <= 2.0, f"angle to the realised orientation per true set: {errs}"
+
+
+@pytest.mark.parametrize("key", FACE_SET_CASES, ids=_id)
+def test_face_set_is_a_joint_set_flagged_forms_slope_face(key: tuple[int, int | None]) -> None:
+    """The set the face is made of is in ``joint_sets`` with its statistics, flagged; the others are not."""
+    case = _case(*key)
+    pairs = dict(case.match.pairs)
+    assert 0 in pairs, f"J1 (the face set) not reported: {case.truth}"
+    j1 = case.result.joint_sets[pairs[0]]
+    assert j1.forms_slope_face and j1.planes >= 2 and np.isfinite(j1.spacing_m) and j1.points > 0
+    assert [s.id for s in case.result.joint_sets if s.forms_slope_face] == [j1.id]
+    data = result_to_dict(case.result)
+    rows = {s["id"]: s for s in data["joint_sets"]}
+    assert rows[j1.id]["forms_slope_face"] is True
+    assert data["slope_face"] is not None and data["slope_face"]["set_id"] == j1.id
+    assert isinstance(data["merged_sets"], list)
+
+
+def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
+    """J1 (sub-vertical): its exposed planes' upward poles fall on both sides of the primitive circle on one of
+    these sites at least, and on every site exactly one detected set lies within 10° of it."""
+    crossing = 0
+    for key in ALL_CASES:
+        case = _case(*key)
+        j1 = dip_dipdir_to_normal(*case.truth[0])
+        h = np.array([j1[0], j1[1], 0.0]) / np.hypot(j1[0], j1[1])
+        cnt = _points_per_facet(case)
+        up = [
+            np.where(f.normal[2] < 0, -1, 1) * f.normal for f in case.site.facets if f.set_id == 0 and cnt[f.id] >= 100
+        ]
+        side = np.sign(np.array(up) @ h)
+        crossing += bool((side > 0).any() and (side < 0).any())
+        near = [s.id for s in case.result.joint_sets if axial_angle_deg(s.axis, j1) <= 10.0]
+        assert len(near) == 1, f"{_id(key)}: sets within 10 deg of J1 {case.truth[0]}: {near}"
+    assert crossing >= 1
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        pytest.param((0, 0), marks=_xfail("J4 +24 % (6 exposed planes, 5 distinct found)")),
+        pytest.param((1, 0), marks=_xfail("J1 -32 % (3 exposed, 2 found: chained), J2 -22 %, J3 +46 %")),
+        (3, 0),
+        (0, None),
+        (1, None),
+    ],
+    ids=_id,
+)
+def test_spacing_within_15_percent_of_the_exposed_planes(key: tuple[int, int | None]) -> None:
+    case = _case(*key)
+    dfn = case.site.ground_truth["dfn"]["sets"]
+    errors: dict[str, Any] = {}
+    for t, d in case.match.pairs:
+        js = case.result.joint_sets[d]
+        exposed = _exposed_spacing(case, t)
+        if not np.isfinite(exposed):
+            continue
+        full = dfn[t]["spacing"]["mean_spacing_m"]
+        errors[js.id] = (js.spacing_m / exposed - 1.0, js.spacing_m / full - 1.0)
+    assert errors
+    assert all(abs(e) <= 0.15 for e, _ in errors.values()), {
+        k: f"{e:+.0%} of the exposed planes' mean ({f:+.0%} of the volume's)" for k, (e, f) in errors.items()
+    }
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        (0, 0),
+        pytest.param((1, 0), marks=_xfail("6 vs 8: J1's planes chained into one cluster")),
+        (3, 0),
+        (0, None),
+        (1, None),
+    ],
+    ids=_id,
+)
+def test_dominant_planes_within_10_percent(key: tuple[int, int | None]) -> None:
+    case = _case(*key)
+    gt = sum(1 for n in _plane_points(case).values() if n >= CFG.dominant_min_points)
+    matched = {d for _, d in case.match.pairs}
+    dom = sum(1 for p in case.result.planes if p.dominant and p.set_index in matched)
+    assert abs(dom - gt) <= max(1.0, 0.1 * gt), f"dominant planes {dom} vs ground truth {gt}"
