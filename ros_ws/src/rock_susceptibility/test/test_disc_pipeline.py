@@ -14,7 +14,7 @@ from rock_geometry.errors import ConfigError, FormatVersionError
 from rock_susceptibility.cloud_io import PointCloudData, read_cloud, write_ply
 from rock_susceptibility.discontinuities import DiscontinuityConfig, load_joint_sets, run_pipeline, write_outputs
 from rock_susceptibility.discontinuities import pipeline as stages
-from rock_susceptibility.discontinuities.outputs import JointSetsError
+from rock_susceptibility.discontinuities.outputs import JointSetsError, result_to_dict
 from rock_susceptibility.orientation import angle_diff_deg
 
 REPO = Path(__file__).resolve().parents[4]
@@ -191,3 +191,38 @@ def test_real_qcompass_laz_smoke(tmp_path: Path) -> None:
     assert all(p.is_file() for p in paths.values())
     # the outcrop is a gently inclined surface: normals point up (outward) for nearly all points
     assert (r.local.normal[:, 2] > 0).mean() > 0.95
+
+
+def test_rough_face_that_is_no_set_stays_apart_and_a_set_forming_the_face_is_reported() -> None:
+    """The slope-face mode is judged like a set.  A rough face (one connected surface, 12 random undulations of
+    2 cm) has no family of planes: it is the slope face apart (``slope_face`` with no ``set_id``), its points
+    flagged.  A face made of four parallel planes of one set (0.8 m apart) is that set, ``forms_slope_face``.
+
+    Known limitation, not asserted: the rough face's tilted facets also make a roughness "set" 17° off the face
+    (64 small planes), with the thresholds before issue 29 as well as now."""
+    rng = np.random.default_rng(3)
+    u, v = np.meshgrid(np.arange(0, 10, 0.04), np.arange(0, 8, 0.04))
+    u, v = u.ravel(), v.ravel()
+    y = np.zeros(len(u))
+    for _ in range(12):
+        k, th, ph = rng.uniform(4, 12), rng.uniform(0, np.pi), rng.uniform(0, 2 * np.pi)
+        y += 0.02 * np.sin(k * (np.cos(th) * u + np.sin(th) * v) + ph)
+    face = np.c_[u, y + rng.normal(0, 0.003, len(u)), v]  # vertical face, outward +y
+    others = patch_cloud([(35.0, 300.0, 0.8), (60.0, 90.0, 0.9)], planes_per_set=5, seed=4)
+    cfg = DiscontinuityConfig(outward_hint=[0.0, 1.0, 0.0])
+    rough = run_pipeline(PointCloudData(np.vstack([face, others.xyz + [5.0, 3.0, 4.0]])), cfg)
+    data = result_to_dict(rough)
+    assert data["slope_face"] is not None and data["slope_face"]["set_id"] is None
+    assert rough.slope_face_mask is not None and rough.slope_face_mask[: len(face)].mean() > 0.3
+    assert not any(s["forms_slope_face"] for s in data["joint_sets"])
+    assert any(x.get("slope_face") for x in rough.rejected_sets)
+    for dip, dd, _ in [(35.0, 300.0, 0.8), (60.0, 90.0, 0.9)]:  # the real sets are still there
+        assert any(abs(s.dip_deg - dip) < 2 and angle_diff_deg(s.dip_direction_deg, dd) < 2 for s in rough.joint_sets)
+    # the same face as four parallel planes of one set: a set, flagged
+    steps = patch_cloud([(90.0, 180.0, 0.8)], planes_per_set=4, patch_size_m=(3.0, 5.0), seed=5)
+    cfg = DiscontinuityConfig(outward_hint=[0.0, -1.0, 0.0])  # patches are no cliff: say where the face looks
+    made = run_pipeline(PointCloudData(np.vstack([steps.xyz, others.xyz + [0.0, 3.0, 0.0]])), cfg)
+    data = result_to_dict(made)
+    flagged = [s for s in data["joint_sets"] if s["forms_slope_face"]]
+    assert len(flagged) == 1 and data["slope_face"]["set_id"] == flagged[0]["id"]
+    assert flagged[0]["planes"] >= 4 and abs(flagged[0]["spacing_m"] - 0.8) < 0.12

@@ -8,14 +8,17 @@ from disc_synth import patch_cloud
 
 from rock_susceptibility.discontinuities.kde import axial_angle_deg
 from rock_susceptibility.discontinuities.planes import (
+    Plane,
     absorb_border_points,
     cluster_set_planes,
     dbscan,
     kth_neighbour_eps,
     plane_geometry,
+    scanline_positions,
     set_frame,
     spacing_full,
     spacing_nonpersistent,
+    spacing_scanline,
     split_nonplanar,
 )
 from rock_susceptibility.orientation import dip_dipdir_to_normal
@@ -214,3 +217,41 @@ def test_absorb_border_points_completes_plane_only(seed: int) -> None:
     assert planes[0].points == n_in + got
     assert not np.isin(np.arange(len(xyz), len(all_xyz)), planes[0].point_index).any()
     assert not free[planes[0].point_index].any()
+
+
+def _plane(normal, centroid, points: int = 500):
+    """A bare :class:`Plane` of a set whose axis is z (only normal, centroid, points and d_m are read)."""
+    n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)
+    c = np.asarray(centroid, dtype=np.float64)
+    return Plane(0, np.arange(points), c, n, 0.0, 0.0, 1.0, 1.0, 1.0, float(c[2]), 0.0, (0.0, 1.0, 0.0, 1.0))
+
+
+def test_scanline_spacing_extends_each_plane_with_its_own_normal() -> None:
+    """Three planes 1 m apart on the scanline, each tilted 6° off the set axis and exposed 4 m away from the line:
+    their centroid offsets along the axis are 0.4 m off, their scanline positions are exact; two pieces of the
+    middle plane, 3 m apart, count once."""
+    axis = np.array([0.0, 0.0, 1.0])
+    t = np.radians(6.0)
+    planes = []
+    for k, (sx, u) in enumerate([(1, 4.0), (-1, 4.0), (1, 4.0)]):
+        n = np.array([sx * np.sin(t), 0.0, np.cos(t)])
+        c = np.array([u, 0.0, k - (n[0] * u) / n[2]])  # on the plane n . (x - (0, 0, k)) = 0
+        planes.append(_plane(n, c))
+    n1 = planes[1].normal
+    c_piece = np.array([1.0, 0.0, 1.0 - n1[0] * 1.0 / n1[2]])
+    planes.append(_plane(n1, c_piece, 200))
+    pos = scanline_positions(planes, axis, 0.05, 2.0, origin=np.zeros(3))
+    assert pos == pytest.approx([0.0, 1.0, 2.0], abs=1e-9)
+    mean, median, n_distinct = spacing_scanline(planes, axis)
+    assert mean == pytest.approx(1.0, abs=1e-9) and median == pytest.approx(1.0, abs=1e-9) and n_distinct == 3
+    full_mean, _ = spacing_full(planes, 0.05)
+    assert abs(full_mean - 1.0) > 0.1  # the centroid offsets (DSE's full spacing) are off on tilted planes
+
+
+def test_scanline_spacing_leaves_out_planes_far_off_the_axis() -> None:
+    axis = np.array([0.0, 0.0, 1.0])
+    planes = [_plane(axis, [0.0, 0.0, float(k)]) for k in range(4)]
+    steep = _plane([np.sin(np.radians(40)), 0.0, np.cos(np.radians(40))], [2.0, 0.0, 0.5])
+    mean, _, n_distinct = spacing_scanline([*planes, steep], axis, window_deg=20.0)
+    assert n_distinct == 4 and mean == pytest.approx(1.0)
+    assert np.isnan(spacing_scanline([planes[0]], axis)[0])

@@ -272,3 +272,35 @@ def test_face_shoulder_finds_face_parallel_set_merged_with_the_face(seed: int) -
     assert np.min(axial_angle_deg(found.axes, j1[None, :])) < 2.0
     symmetric = np.vstack([_cluster(face, 6.0, 20000, rng), other])
     assert len(detect_sets(symmetric, slope_axis=face, face_shoulder_deg=25.0, face_axis=face).axes) == 1
+
+
+def test_slope_face_mode_as_candidate_set() -> None:
+    """With ``face_as_candidate`` the mode at the slope face stays a candidate set (``face_index``) for the set
+    validation to judge; without it, it is reported apart and is no set (the earlier behaviour)."""
+    face = dip_dipdir_to_normal(84.0, 180.0)
+    normals = np.vstack([_set_normals(84.0, 180.0, 300, 8000, 20), _set_normals(40.0, 90.0, 300, 3000, 21)])
+    apart = detect_sets(normals, slope_axis=face)
+    assert apart.slope_face is not None and apart.face_index is None and len(apart.axes) == 1
+    cand = detect_sets(normals, slope_axis=face, face_as_candidate=True)
+    assert cand.slope_face is None and len(cand.axes) == 2 and cand.face_index is not None
+    assert axial_angle_deg(cand.axes[cand.face_index], face) < 1.0
+
+
+def test_modes_absorbed_closer_than_the_separation_are_reported() -> None:
+    """Two sets 10° apart (closer than the 15° separation) end as one set; the weaker mode is listed in
+    ``merged`` with its orientation, the set it went to and the angle between them, not silently absorbed."""
+    a, b = (60.0, 120.0), (60.0, 131.5)
+    normals = np.vstack(
+        [_set_normals(*a, 2000, 6000, 30), _set_normals(*b, 2000, 3000, 31), _set_normals(30, 300, 300, 3000, 32)]
+    )
+    det = detect_sets(normals, min_separation_deg=15.0)
+    assert len(det.axes) == 2
+    assert len(det.merged) >= 1
+    m = det.merged[0]
+    assert {"mode", "into", "angle_deg", "density_mud", "stage"} <= set(m)
+    assert 8.0 <= m["angle_deg"] < 15.0
+    assert axial_angle_deg(dip_dipdir_to_normal(*m["mode"]), dip_dipdir_to_normal(*b)) < 2.0
+    assert axial_angle_deg(dip_dipdir_to_normal(*m["into"]), dip_dipdir_to_normal(*a)) < 2.0
+    # at a 5° separation they are two sets and nothing is merged
+    det5 = detect_sets(normals, min_separation_deg=5.0)
+    assert len(det5.axes) == 3 and not [x for x in det5.merged if x["angle_deg"] > 5.0]
