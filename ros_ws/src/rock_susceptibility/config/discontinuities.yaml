@@ -32,6 +32,8 @@ discontinuities:
   slope_face_set_test: true    # automatic mode: the slope-face mode is a candidate set like any other; with structural support (the
                                # set validation below) it is a joint set flagged forms_slope_face (the face is made of its planes,
                                # the paper's J1), without it is the slope face apart (a rough face that is no set); false = always apart
+  slope_face_single_plane_share: 0.8  # ... also a set (forms_slope_face, spacing unknown) when the face is one flat plane: its largest
+                               # plane holds this share of its plane points, with an own-plane rms <= 1.5 x the median of the sets' planes
   n_sets: null                 # semi-automatic: keep exactly the n strongest peaks
   seeds: null                  # semi-automatic: [[dip, dip_direction], ...] approximate set orientations, refined by mean shift
   # --- (iii) structural planes ---

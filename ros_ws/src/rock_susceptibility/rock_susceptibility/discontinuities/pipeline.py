@@ -150,6 +150,7 @@ class DiscontinuityConfig:
     slope_face: bool = True
     slope_face_max_deg: float = 8.0
     slope_face_set_test: bool = True
+    slope_face_single_plane_share: float = 0.8
     slope_exclusion_deg: float = 5.0
     n_sets: int | None = None
     seeds: list[list[float]] | None = None
@@ -253,6 +254,11 @@ class DiscontinuityConfig:
                 f"must be one of {SPACING_MODES}",
             ),
             ("spacing_coplanar_deg", not 0 <= self.spacing_coplanar_deg < 45, "must be in [0, 45)"),
+            (
+                "slope_face_single_plane_share",
+                not 0 < self.slope_face_single_plane_share <= 1,
+                "must be in (0, 1] (share of the face's plane points on its largest plane)",
+            ),
             (
                 "subsample_m",
                 self.subsample_m is not None and not (math.isfinite(self.subsample_m) and self.subsample_m > 0),
@@ -593,25 +599,53 @@ def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport
     )
 
 
+def _own_rms(xyz: NDArray[np.floating[Any]]) -> float:
+    """rms distance [m] of points to their own total-least-squares plane."""
+    q = np.asarray(xyz, dtype=np.float64)
+    q = q - q.mean(axis=0)
+    return float(np.sqrt(max(float(np.linalg.eigvalsh(q.T @ q / len(q))[0]), 0.0)))
+
+
+def _single_plane_face(books: _PlaneBooks, s: int, keep: list[int], xyz: Vec, cfg: DiscontinuityConfig) -> bool:
+    """Is candidate ``s`` (the slope-face mode) one flat joint plane that makes the face?
+
+    Its largest plane holds at least ``slope_face_single_plane_share`` of its plane points, and that plane is as
+    flat as the accepted sets' planes: rms about its own plane at most 1.5 x their median (planes of
+    ``spacing_min_points`` or more).  A rough face (an undulating surface, a talus) is not.
+    """
+    spl = sorted((p for p in books.planes if p.set_index == s), key=lambda p: -p.points)
+    ref = [
+        _own_rms(xyz[p.point_index]) for p in books.planes if p.set_index in keep and p.points >= cfg.spacing_min_points
+    ]
+    if not spl or not ref or spl[0].points < cfg.spacing_min_points:
+        return False
+    share = spl[0].points / sum(p.points for p in spl)
+    flat = _own_rms(xyz[spl[0].point_index]) <= 1.5 * float(np.median(ref))
+    return share >= cfg.slope_face_single_plane_share and flat
+
+
 def _validate_sets(
-    books: _PlaneBooks, cfg: DiscontinuityConfig, n_total: int, slope_mask: NDArray[np.bool_]
+    books: _PlaneBooks, cfg: DiscontinuityConfig, n_total: int, slope_mask: NDArray[np.bool_], xyz: Vec
 ) -> list[dict[str, Any]]:
     """Drop the density peaks without structural support (:func:`.sets.set_support`); returns their entries.
 
     The slope-face mode, when it is a candidate (``detection.face_index``), is judged like any peak: with
-    support it is a joint set (the set the face is made of), without it is the slope face apart
-    (``detection.slope_face``, its points added to ``slope_mask``).
+    support it is a joint set (the set the face is made of).  Without support it is still that set when the
+    face is one flat joint plane (:func:`_single_plane_face`; its spacing is then unknown).  Otherwise it is the
+    slope face apart (``detection.slope_face``, its points added to ``slope_mask``).
     """
-    keep: list[int] = []
-    rejected: list[dict[str, Any]] = []
     det = books.det
-    for s in range(len(det.axes)):
-        sup = _support(books, s, cfg)
-        if sup.accepted:
-            keep.append(s)
+    sups = [_support(books, s, cfg) for s in range(len(det.axes))]
+    keep = [s for s, sup in enumerate(sups) if sup.accepted]
+    face = det.face_index
+    if face is not None and face not in keep and _single_plane_face(books, face, keep, xyz, cfg):
+        keep = sorted([*keep, face])
+    rejected: list[dict[str, Any]] = []
+    for s, sup in enumerate(sups):
+        if s in keep:
             continue
         entry = _rejected_entry(det.axes[s], sup, int(np.sum(books.set_labels == s)), n_total)
-        if s == det.face_index:
+        if s == face:
             det.slope_face = det.axes[s].copy()
             slope_mask |= books.set_labels == s
             entry["slope_face"] = True
@@ -706,7 +740,7 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
         if np.any(books.set_labels == s):
             books.eps_used[s] = eps
         books.planes.extend(pl)
-    rejected = _validate_sets(books, cfg, len(cloud), sets.slope_face_mask) if validate else []
+    rejected = _validate_sets(books, cfg, len(cloud), sets.slope_face_mask, cloud.xyz) if validate else []
     if validate and refine:
         books.planes = []
         for s in range(len(books.det.axes)):
