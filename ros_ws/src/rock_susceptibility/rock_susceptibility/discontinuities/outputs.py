@@ -269,7 +269,7 @@ def write_report(result: DiscontinuityResult, path: str | Path) -> str:
 
 
 def summary_table(result: DiscontinuityResult) -> str:
-    """Markdown table of the joint sets."""
+    """Markdown table of the joint sets ("(slope face)" marks the set whose planes make the face)."""
     rows = [
         "| set | dip [°] | dip dir [°] | Fisher K | share [%] | spacing [m] | non-pers. spacing [m] | "
         "persistence [m] | planes | dominant |",
@@ -281,7 +281,8 @@ def summary_table(result: DiscontinuityResult) -> str:
 
     for s in result.joint_sets:
         rows.append(
-            f"| {s.id} | {s.dip_deg:.1f} | {s.dip_direction_deg:.1f} | {fm(s.fisher_k, 0)} | {100 * s.share:.1f} | "
+            f"| {s.id}{' (slope face)' if s.forms_slope_face else ''} | {s.dip_deg:.1f} |"
+            f" {s.dip_direction_deg:.1f} | {fm(s.fisher_k, 0)} | {100 * s.share:.1f} | "
             f"{fm(s.spacing_m)} | {fm(s.spacing_nonpersistent_m)} | {fm(s.persistence_m)} | {s.planes} | "
             f"{s.dominant_planes} |"
         )
