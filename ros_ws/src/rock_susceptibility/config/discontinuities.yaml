@@ -47,6 +47,13 @@ discontinuities:
   merge_gap_m: null            # also require the clusters to come within this in-plane distance [m] ...
   merge_gap_eps: 6.0           # ... or within this multiple of the DBSCAN eps (used when merge_gap_m is null); both null = DSE
                                # (co-planar anywhere: on rough clouds distant facets merge into one "plane")
+  chain_split_k: 2.5           # cut DBSCAN clusters that chain planes of one set where they meet: a cluster whose RANSAC plane (threshold
+                               # = this x the set's plane noise, the median own-plane rms of its clusters) holds < 90 % of it is split into
+                               # the inliers' and the rest's connected parts (3 levels); 0/null = off (issue 29: three J1 planes 5-14 deg
+                               # apart were one 49 k-point "plane" on a fracture-network site)
+  plane_merge_rms_ratio: 1.5   # co-planar clusters merge only when their union fits one plane with an rms <= this x their pooled own-plane rms
+                               # (set validation still judges the set-axis merge); 0/null = DSE. experimental.merge_rms_ratio, when set,
+                               # overrides it. Both on: orientation errors > 2 deg on the fracture-network sites 4 of 45 sets -> 0
   # --- dominant planes and statistics ---
   dominant_min_points: 1500    # dominant structural plane: at least this many points (paper §2.4 / DESIGN §4)
   dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only

@@ -19,6 +19,7 @@ from rock_susceptibility.discontinuities.planes import (
     spacing_full,
     spacing_nonpersistent,
     spacing_scanline,
+    split_chained,
     split_nonplanar,
 )
 from rock_susceptibility.orientation import dip_dipdir_to_normal
@@ -255,3 +256,26 @@ def test_scanline_spacing_leaves_out_planes_far_off_the_axis() -> None:
     mean, _, n_distinct = spacing_scanline([*planes, steep], axis, window_deg=20.0)
     assert n_distinct == 4 and mean == pytest.approx(1.0)
     assert np.isnan(spacing_scanline([planes[0]], axis)[0])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_split_chained_cuts_two_planes_dbscan_joins_at_their_crease(seed: int) -> None:
+    """Two planes of one set 10° apart meeting along a line are one DBSCAN cluster; the RANSAC cut separates
+    them (each part > 85 % one plane: the points within the 2 cm threshold of both planes, a band 11 cm wide
+    along the crease, go to the first plane found), and a single plane stays whole."""
+    rng = np.random.default_rng(seed)
+    u, v = rng.uniform(0, 3, 6000), rng.uniform(0, 2, 6000)
+    tilt = np.where(u > 1.5, np.tan(np.radians(10.0)) * (u - 1.5), 0.0)
+    local = np.c_[u, v, tilt + rng.normal(0, 0.005, len(u))]
+    truth = (u > 1.5).astype(int)
+    lab = dbscan(local * np.array([1.0, 1.0, 3.0]), 0.08, 4)
+    assert lab.max() == 0  # one chained cluster
+    out = split_chained(local, lab, 0.02, 0.08, normal_scale=3.0, seed=seed)
+    parts = [k for k in range(int(out.max()) + 1) if (out == k).sum() >= 500]
+    assert len(parts) == 2
+    for k in parts:
+        share = np.bincount(truth[out == k], minlength=2).max() / (out == k).sum()
+        assert share > 0.85
+    flat = np.c_[u, v, rng.normal(0, 0.005, len(u))]
+    whole = split_chained(flat, dbscan(flat * np.array([1.0, 1.0, 3.0]), 0.08, 4), 0.02, 0.08, normal_scale=3.0)
+    assert whole.max() == 0 and (whole == 0).mean() > 0.99

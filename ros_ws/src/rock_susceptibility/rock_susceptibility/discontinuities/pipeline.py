@@ -164,6 +164,8 @@ class DiscontinuityConfig:
     merge_k: float = 2.0
     merge_gap_m: float | None = None
     merge_gap_eps: float | None = 6.0
+    chain_split_k: float | None = 2.5
+    plane_merge_rms_ratio: float | None = 1.5
     # dominant planes / statistics
     dominant_min_points: int = 1500
     dominant_min_area_m2: float | None = None
@@ -248,6 +250,17 @@ class DiscontinuityConfig:
                 "must be in [0, 1] (0 = no share-by-points test)",
             ),
             ("spacing_coplanar_m", self.spacing_coplanar_m < 0, "must be ≥ 0"),
+            (
+                "chain_split_k",
+                self.chain_split_k is not None and not (self.chain_split_k == 0 or self.chain_split_k >= 1),
+                "must be >= 1 (RANSAC threshold / plane noise), or 0 / null for no split",
+            ),
+            (
+                "plane_merge_rms_ratio",
+                self.plane_merge_rms_ratio is not None
+                and not (self.plane_merge_rms_ratio == 0 or self.plane_merge_rms_ratio >= 1),
+                "must be >= 1 (union rms / pooled rms), or 0 / null for the set-axis test only (DSE)",
+            ),
             (
                 "spacing_mode",
                 self.spacing_mode not in SPACING_MODES,
@@ -574,11 +587,17 @@ def _cluster_set(
         merge_k=cfg.merge_k,
         merge_gap_m=cfg.merge_gap_m,
         merge_gap_eps=cfg.merge_gap_eps,
-        merge_rms_ratio=exp.merge_rms_ratio if own_planes else None,
+        merge_rms_ratio=_merge_rms_ratio(cfg) if own_planes else None,
         split_rms_ratio=exp.split_rms_ratio if own_planes else None,
         split_min_points=cfg.spacing_min_points,
+        chain_split_k=cfg.chain_split_k,
         cache=books.dbscan_cache.setdefault(s, {}),
     )
+
+
+def _merge_rms_ratio(cfg: DiscontinuityConfig) -> float | None:
+    """The own-plane merge test's ratio: ``experimental.merge_rms_ratio`` when set, else ``plane_merge_rms_ratio``."""
+    return cfg.experimental.merge_rms_ratio or cfg.plane_merge_rms_ratio or None
 
 
 def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport:
@@ -730,7 +749,7 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
     Updates ``sets.detection`` in place (rejected sets dropped, J1… by decreasing share).
     """
     exp = cfg.experimental
-    refine = bool(exp.merge_rms_ratio) or bool(exp.split_rms_ratio)
+    refine = bool(_merge_rms_ratio(cfg)) or bool(exp.split_rms_ratio)
     validate = cfg.n_sets is None and not cfg.seeds
     books = _PlaneBooks(sets.detection, sets.set_labels.copy())
     # set validation judges the DSE planes (set-axis merge only; its thresholds were chosen on them): the

@@ -513,6 +513,7 @@ def cluster_set_planes(
     merge_rms_ratio: float | None = None,
     split_rms_ratio: float | None = None,
     split_min_points: int = 100,
+    chain_split_k: float | None = None,
     cache: dict[str, Any] | None = None,
 ) -> tuple[list[Plane], float]:
     """Structural planes of one set: DBSCAN → co-planar merge → plane geometry.
@@ -527,6 +528,9 @@ def cluster_set_planes(
             in-plane distance [m] (or this multiple of eps); both None = DSE (co-planar anywhere).
         merge_rms_ratio: also require the union of two clusters to fit one plane with an rms residual at
             most this multiple of their pooled own-plane rms (module doc); None or 0 = set-axis test only (DSE).
+        chain_split_k: before the merge, cut clusters that chain several planes (:func:`split_chained`), with a
+            RANSAC threshold of this multiple of the set's plane noise (median own-plane rms of its clusters of
+            ``split_min_points`` points or more); None or 0 = off.
         split_rms_ratio: before the merge, clusters of at least ``split_min_points`` points whose rms about
             their own plane exceeds this multiple of the median rms of those clusters are split into planar
             pieces (:func:`split_nonplanar`: DBSCAN chains adjacent block faces of one set, a few degrees
@@ -547,6 +551,21 @@ def cluster_set_planes(
     nlab = int(lab.max()) + 1 if (lab >= 0).any() else 0
     if nlab == 0:
         return [], float(eps)
+    if chain_split_k:
+        lab = _split_chained_clusters(
+            local,
+            lab,
+            nlab,
+            float(chain_split_k),
+            split_min_points,
+            float(eps),
+            min_pts,
+            min_cluster_points,
+            normal_scale,
+        )
+        nlab = int(lab.max()) + 1 if (lab >= 0).any() else 0
+        if nlab == 0:
+            return [], float(eps)
     if split_rms_ratio:
         lab = _split_clusters(
             local,
@@ -591,6 +610,30 @@ def cluster_set_planes(
         planes.append(make_plane(xyz[members], normals[members], np.asarray(point_index)[members], rot, set_index))
     planes.sort(key=lambda p: (-p.points, p.d_m))
     return planes, float(eps)
+
+
+def _split_chained_clusters(
+    local: Vec,
+    lab: Labels,
+    nlab: int,
+    k: float,
+    min_points: int,
+    eps: float,
+    min_pts: int,
+    min_cluster_points: int,
+    normal_scale: float,
+) -> Labels:
+    """:func:`split_chained` with a RANSAC threshold of ``k`` x the median own-plane rms of the set's clusters of
+    at least ``min_points`` points (the noise of this cloud on planes of this set)."""
+    counts = np.bincount(lab[lab >= 0], minlength=nlab)
+    big = np.flatnonzero(counts >= max(min_points, 2 * min_cluster_points))
+    if len(big) == 0:
+        return lab
+    cnt, s1, s2 = _cluster_moments(local, lab, big)
+    noise = float(np.median(_plane_rms(cnt, s1, s2)))
+    return split_chained(
+        local, lab, k * noise, eps, min_pts=min_pts, min_cluster_points=min_cluster_points, normal_scale=normal_scale
+    )
 
 
 def _dbscan_cached(
@@ -757,3 +800,71 @@ def spacing_scanline(
     if len(g) == 0:
         return float("nan"), float("nan"), len(pos)
     return float(g.mean()), float(np.median(g)), len(pos)
+
+
+def ransac_plane(pts: NDArray[np.float64], threshold: float, iterations: int = 200, seed: int = 0) -> NDArray[np.bool_]:
+    """Inliers (M,) of the best plane through ``pts`` (M, 3) by RANSAC: the plane of three random points with the
+    most points within ``threshold`` [m], refitted (total least squares) on its inliers once.  Seeded."""
+    rng = np.random.default_rng(seed)
+    best = np.zeros(len(pts), dtype=bool)
+    if len(pts) < 3:
+        return best
+    sample = pts if len(pts) <= 20_000 else pts[rng.choice(len(pts), 20_000, replace=False)]
+    best_count = -1
+    best_plane = (pts[0], np.array([0.0, 0.0, 1.0]))
+    for _ in range(iterations):
+        a, b, c = sample[rng.choice(len(sample), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        norm = float(np.linalg.norm(n))
+        if norm < 1e-12:
+            continue
+        n /= norm
+        count = int(np.sum(np.abs((sample - a) @ n) <= threshold))
+        if count > best_count:
+            best_count, best_plane = count, (a, n)
+    a, n = best_plane
+    best = np.abs((pts - a) @ n) <= threshold
+    if best.sum() >= 3:
+        c, n2, _ = _fit_plane(pts[best])
+        best = np.abs((pts - c) @ n2) <= threshold
+    return best
+
+
+def split_chained(
+    local: NDArray[np.float64],
+    lab: Labels,
+    threshold: float,
+    eps: float,
+    *,
+    min_pts: int = 4,
+    min_cluster_points: int = 10,
+    normal_scale: float = 1.0,
+    keep_share: float = 0.9,
+    max_depth: int = 3,
+    seed: int = 0,
+) -> Labels:
+    """Split DBSCAN clusters that chain several planes (set frame ``local``; labels in and out, -1 = noise).
+
+    DBSCAN joins two planes of a set where they meet (a few degrees apart, their points within eps).  A cluster
+    whose RANSAC plane (:func:`ransac_plane`, ``threshold`` [m]) holds less than ``keep_share`` of it is cut: the
+    inliers' and the rest's DBSCAN-connected parts become clusters (parts under ``min_cluster_points`` are
+    noise), and each part is tested again, at most ``max_depth`` levels.
+    """
+    out = np.full(len(lab), -1, dtype=np.int64)
+    nxt = 0
+    scale = np.array([1.0, 1.0, normal_scale])
+    todo = [(np.flatnonzero(lab == c), 0) for c in range(int(lab.max()) + 1 if (lab >= 0).any() else 0)]
+    while todo:
+        idx, depth = todo.pop()
+        if len(idx) < min_cluster_points:
+            continue
+        inl = ransac_plane(local[idx], threshold, seed=seed + nxt) if len(idx) >= 2 * min_cluster_points else None
+        if inl is None or depth >= max_depth or inl.mean() >= keep_share:
+            out[idx] = nxt
+            nxt += 1
+            continue
+        for part in (idx[inl], idx[~inl]):
+            sub = dbscan(local[part] * scale, eps, min_pts)
+            for k in range(int(sub.max()) + 1 if (sub >= 0).any() else 0):
+                todo.append((part[sub == k], depth + 1))
+    return out
