@@ -165,7 +165,7 @@ def test_every_visible_set_found_none_invented(key: tuple[int, int | None]) -> N
     "key",
     [
         (0, 0),
-        pytest.param((1, 0), marks=_xfail("J1 3.3 deg: DBSCAN chains several J1 planes into one 49 k-point cluster")),
+        (1, 0),
         (3, 0),
         (0, None),
         (1, None),
@@ -224,7 +224,7 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
     "key",
     [
         pytest.param((0, 0), marks=_xfail("J4 +24 % (6 exposed planes, 5 distinct found)")),
-        pytest.param((1, 0), marks=_xfail("J1 -32 % (3 exposed, 2 found: chained), J2 -22 %, J3 +46 %")),
+        pytest.param((1, 0), marks=_xfail("J2 -22 % (5 exposed planes), J3 +46 % (2 exposed, 11 deg apart)")),
         (3, 0),
         (0, None),
         (1, None),
@@ -252,7 +252,7 @@ def test_spacing_within_15_percent_of_the_exposed_planes(key: tuple[int, int | N
     "key",
     [
         (0, 0),
-        pytest.param((1, 0), marks=_xfail("6 vs 8: J1's planes chained into one cluster")),
+        (1, 0),
         (3, 0),
         (0, None),
         (1, None),
