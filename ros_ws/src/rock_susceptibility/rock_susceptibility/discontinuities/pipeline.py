@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from rock_geometry.errors import ConfigError
 from rock_susceptibility.cloud_io import PointCloudData, require_surface, subsample_indices
-from rock_susceptibility.discontinuities.kde import BinnedPoles
+from rock_susceptibility.discontinuities.kde import BinnedPoles, axial_angle_deg
 from rock_susceptibility.discontinuities.local_planes import (
     LocalPlanes,
     coarse_normal_field,
@@ -36,6 +36,7 @@ from rock_susceptibility.discontinuities.planes import (
     cluster_set_planes,
     spacing_full,
     spacing_nonpersistent,
+    spacing_scanline,
 )
 from rock_susceptibility.discontinuities.sets import (
     SetDetection,
@@ -45,11 +46,13 @@ from rock_susceptibility.discontinuities.sets import (
     fisher_k,
     fit_axial_mixture,
     merge_close_sets,
+    merged_mode_entry,
     set_orientation,
     set_support,
 )
 
 STAGES = ("subsample", "local_planes", "sets", "planes", "statistics")
+SPACING_MODES = ("scanline", "full", "nonpersistent")
 
 Vec = NDArray[np.float64]
 
@@ -146,6 +149,8 @@ class DiscontinuityConfig:
     mixture_kappa: float = 200.0
     slope_face: bool = True
     slope_face_max_deg: float = 8.0
+    slope_face_set_test: bool = True
+    slope_face_single_plane_share: float = 0.8
     slope_exclusion_deg: float = 5.0
     n_sets: int | None = None
     seeds: list[list[float]] | None = None
@@ -159,19 +164,23 @@ class DiscontinuityConfig:
     merge_k: float = 2.0
     merge_gap_m: float | None = None
     merge_gap_eps: float | None = 6.0
+    chain_split_k: float | None = 2.5
+    plane_merge_rms_ratio: float | None = 1.5
     # dominant planes / statistics
     dominant_min_points: int = 1500
     dominant_min_area_m2: float | None = None
     spacing_min_points: int = 100
-    spacing_mode: str = "full"
+    spacing_mode: str = "scanline"
     spacing_coplanar_m: float = 0.05
+    spacing_coplanar_deg: float = 2.0
     # set validation (automatic mode): a density peak is a joint set only with structural support
-    set_min_effective_planes: float = 4.0
-    set_parallel_cone_deg: float = 5.0
+    set_min_effective_planes: float = 0.0
+    set_parallel_cone_deg: float = 20.0
     set_parallel_window_deg: float = 20.0
-    set_min_parallel_planes: int = 5
+    set_min_parallel_planes: int = 2
     set_min_parallel_share: float = 0.35
     set_min_parallel_point_share: float = 0.28
+    set_axis_from_planes: bool = True
     seed: int = 0
     experimental: ExperimentalConfig = field(default_factory=ExperimentalConfig)
 
@@ -241,7 +250,28 @@ class DiscontinuityConfig:
                 "must be in [0, 1] (0 = no share-by-points test)",
             ),
             ("spacing_coplanar_m", self.spacing_coplanar_m < 0, "must be ≥ 0"),
-            ("spacing_mode", self.spacing_mode not in ("full", "nonpersistent"), "must be 'full' or 'nonpersistent'"),
+            (
+                "chain_split_k",
+                self.chain_split_k is not None and not (self.chain_split_k == 0 or self.chain_split_k >= 1),
+                "must be >= 1 (RANSAC threshold / plane noise), or 0 / null for no split",
+            ),
+            (
+                "plane_merge_rms_ratio",
+                self.plane_merge_rms_ratio is not None
+                and not (self.plane_merge_rms_ratio == 0 or self.plane_merge_rms_ratio >= 1),
+                "must be >= 1 (union rms / pooled rms), or 0 / null for the set-axis test only (DSE)",
+            ),
+            (
+                "spacing_mode",
+                self.spacing_mode not in SPACING_MODES,
+                f"must be one of {SPACING_MODES}",
+            ),
+            ("spacing_coplanar_deg", not 0 <= self.spacing_coplanar_deg < 45, "must be in [0, 45)"),
+            (
+                "slope_face_single_plane_share",
+                not 0 < self.slope_face_single_plane_share <= 1,
+                "must be in (0, 1] (share of the face's plane points on its largest plane)",
+            ),
             (
                 "subsample_m",
                 self.subsample_m is not None and not (math.isfinite(self.subsample_m) and self.subsample_m > 0),
@@ -278,12 +308,16 @@ class JointSet:
     spacing_full_m: float
     spacing_full_median_m: float
     spacing_nonpersistent_m: float
+    spacing_scanline_m: float
+    spacing_scanline_median_m: float
+    spacing_scanline_planes: int
     persistence_m: float
     persistence_dip_m: float
     persistence_strike_m: float
     planes: int
     dominant_planes: int
     peak_density_mud: float
+    forms_slope_face: bool = False
 
 
 @dataclass
@@ -294,11 +328,14 @@ class SetStage:
         detection: set axes, peak densities, binned poles and slope-face axis.
         set_labels: (N,) set index per point, -1 = none.
         slope_face_mask: (N,) points of the slope-face pole cluster.
+        face_direction: (3,) large-scale direction of the slope face (mode of the coarse surface normals,
+            :func:`large_scale_face_axis`), or None without slope-face analysis.
     """
 
     detection: SetDetection
     set_labels: NDArray[np.int32]
     slope_face_mask: NDArray[np.bool_]
+    face_direction: Vec | None = None
 
 
 @dataclass
@@ -333,6 +370,7 @@ class DiscontinuityResult:
     detection: SetDetection
     config: DiscontinuityConfig
     slope_face_mask: NDArray[np.bool_] | None = None
+    face_direction: Vec | None = None
     timings_s: dict[str, float] = field(default_factory=dict)
     eps_m: dict[str, float] = field(default_factory=dict)
     rejected_sets: list[dict[str, Any]] = field(default_factory=list)
@@ -435,10 +473,18 @@ def _fit_set_axes(det: SetDetection, normals: NDArray[np.floating[Any]], cfg: Di
     if cfg.n_sets is None and not cfg.seeds and len(det.axes) > 1:
         # the fit may pull two peaks closer than the separation they were picked at: one set, not two
         n_fitted = len(det.axes)
+        fitted = det.axes.copy()
         face = None if det.slope_face is None else det.slope_face[None, :]
         det.axes, groups = merge_close_sets(normals, det.axes, cfg.min_separation_deg, face, cfg.cone_deg)
         if len(groups) < n_fitted:  # (the sets are put in order of share at the end)
+            dens = det.peak_density
             det.peak_density = det.binned.density(det.axes, cfg.kde_kappa)
+            for g, members in enumerate(groups):  # reported, not silently absorbed
+                for i in members if len(members) > 1 else []:
+                    entry = merged_mode_entry(fitted[i], det.axes[g], float(dens[i]), "after the mixture fit")
+                    det.merged.append(entry)
+            if det.face_index is not None:
+                det.face_index = next(g for g, members in enumerate(groups) if det.face_index in members)
 
 
 def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig) -> SetStage:
@@ -451,9 +497,10 @@ def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig)
     exp = cfg.experimental
     face_axis = (
         large_scale_face_axis(cloud.xyz, slope_axis, cfg.coarse_radius_m, cfg.kde_kappa)
-        if slope_axis is not None and exp.slope_face_shoulder_deg > 0
+        if slope_axis is not None
         else None
     )
+    automatic = cfg.n_sets is None and not cfg.seeds
     det = detect_sets(
         lp.normal[best],
         kappa=cfg.kde_kappa,
@@ -470,7 +517,8 @@ def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig)
         slope_exclusion_deg=cfg.slope_exclusion_deg,
         face_shoulder_deg=exp.slope_face_shoulder_deg,
         face_shoulder_min_excess=exp.slope_face_shoulder_excess,
-        face_axis=face_axis,
+        face_axis=face_axis if exp.slope_face_shoulder_deg > 0 else None,
+        face_as_candidate=cfg.slope_face_set_test and automatic,
     )
     _fit_set_axes(det, lp.normal[best], cfg)
     competitors = det.axes if det.slope_face is None else np.vstack([det.axes, det.slope_face[None, :]])
@@ -480,7 +528,7 @@ def sets_stage(cloud: PointCloudData, lp: LocalPlanes, cfg: DiscontinuityConfig)
     lab_cop[lab_cop == len(det.axes)] = -1
     set_labels = np.full(len(cloud), -1, dtype=np.int32)
     set_labels[cop] = lab_cop
-    return SetStage(det, set_labels, slope_mask)
+    return SetStage(det, set_labels, slope_mask, face_axis)
 
 
 # --- stage 4: planes ----------------------------------------------------------------------------------------
@@ -539,11 +587,17 @@ def _cluster_set(
         merge_k=cfg.merge_k,
         merge_gap_m=cfg.merge_gap_m,
         merge_gap_eps=cfg.merge_gap_eps,
-        merge_rms_ratio=exp.merge_rms_ratio if own_planes else None,
+        merge_rms_ratio=_merge_rms_ratio(cfg) if own_planes else None,
         split_rms_ratio=exp.split_rms_ratio if own_planes else None,
         split_min_points=cfg.spacing_min_points,
+        chain_split_k=cfg.chain_split_k,
         cache=books.dbscan_cache.setdefault(s, {}),
     )
+
+
+def _merge_rms_ratio(cfg: DiscontinuityConfig) -> float | None:
+    """The own-plane merge test's ratio: ``experimental.merge_rms_ratio`` when set, else ``plane_merge_rms_ratio``."""
+    return cfg.experimental.merge_rms_ratio or cfg.plane_merge_rms_ratio or None
 
 
 def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport:
@@ -564,17 +618,59 @@ def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport
     )
 
 
-def _validate_sets(books: _PlaneBooks, cfg: DiscontinuityConfig, n_total: int) -> list[dict[str, Any]]:
-    """Drop the density peaks without structural support (:func:`.sets.set_support`); returns their entries."""
-    keep: list[int] = []
+def _own_rms(xyz: NDArray[np.floating[Any]]) -> float:
+    """rms distance [m] of points to their own total-least-squares plane."""
+    q = np.asarray(xyz, dtype=np.float64)
+    q = q - q.mean(axis=0)
+    return float(np.sqrt(max(float(np.linalg.eigvalsh(q.T @ q / len(q))[0]), 0.0)))
+
+
+def _single_plane_face(books: _PlaneBooks, s: int, keep: list[int], xyz: Vec, cfg: DiscontinuityConfig) -> bool:
+    """Is candidate ``s`` (the slope-face mode) one flat joint plane that makes the face?
+
+    Its largest plane holds at least ``slope_face_single_plane_share`` of its plane points, and that plane is as
+    flat as the accepted sets' planes: rms about its own plane at most 1.5 x their median (planes of
+    ``spacing_min_points`` or more).  A rough face (an undulating surface, a talus) is not.
+    """
+    spl = sorted((p for p in books.planes if p.set_index == s), key=lambda p: -p.points)
+    ref = [
+        _own_rms(xyz[p.point_index]) for p in books.planes if p.set_index in keep and p.points >= cfg.spacing_min_points
+    ]
+    if not spl or not ref or spl[0].points < cfg.spacing_min_points:
+        return False
+    share = spl[0].points / sum(p.points for p in spl)
+    flat = _own_rms(xyz[spl[0].point_index]) <= 1.5 * float(np.median(ref))
+    return share >= cfg.slope_face_single_plane_share and flat
+
+
+def _validate_sets(
+    books: _PlaneBooks, cfg: DiscontinuityConfig, n_total: int, slope_mask: NDArray[np.bool_], xyz: Vec
+) -> list[dict[str, Any]]:
+    """Drop the density peaks without structural support (:func:`.sets.set_support`); returns their entries.
+
+    The slope-face mode, when it is a candidate (``detection.face_index``), is judged like any peak: with
+    support it is a joint set (the set the face is made of).  Without support it is still that set when the
+    face is one flat joint plane (:func:`_single_plane_face`; its spacing is then unknown).  Otherwise it is the
+    slope face apart (``detection.slope_face``, its points added to ``slope_mask``).
+    """
+    det = books.det
+    sups = [_support(books, s, cfg) for s in range(len(det.axes))]
+    keep = [s for s, sup in enumerate(sups) if sup.accepted]
+    face = det.face_index
+    if face is not None and face not in keep and _single_plane_face(books, face, keep, xyz, cfg):
+        keep = sorted([*keep, face])
     rejected: list[dict[str, Any]] = []
-    for s in range(len(books.det.axes)):
-        sup = _support(books, s, cfg)
-        if sup.accepted:
-            keep.append(s)
-        else:
-            rejected.append(_rejected_entry(books.det.axes[s], sup, int(np.sum(books.set_labels == s)), n_total))
-    if len(keep) < len(books.det.axes):
+    for s, sup in enumerate(sups):
+        if s in keep:
+            continue
+        entry = _rejected_entry(det.axes[s], sup, int(np.sum(books.set_labels == s)), n_total)
+        if s == face:
+            det.slope_face = det.axes[s].copy()
+            slope_mask |= books.set_labels == s
+            entry["slope_face"] = True
+        rejected.append(entry)
+    det.face_index = None
+    if len(keep) < len(det.axes):
         books.renumber(keep)
     return rejected
 
@@ -605,6 +701,36 @@ def _absorb_borders(
         books.set_labels[p.point_index] = p.set_index
 
 
+def _axes_from_planes(books: _PlaneBooks, cfg: DiscontinuityConfig) -> None:
+    """Each set's axis becomes the mean pole of its structural planes (in place).
+
+    The principal axis of the planes' normals (axial: planes either side of the vertical count as one
+    orientation), each weighted by its point count, over the planes within ``set_parallel_window_deg`` of
+    the set axis (two rounds).  The density mode and the mixture fit find the orientation of the most
+    populated plane(s); a set is the mean of its planes, which scatter by several degrees (Fisher K of a few
+    hundred on clean joints, tens on real outcrops), and an outcrop exposes few of them (2-8 per set on a
+    10 x 8 m face), so mode and mean differ by up to 5 deg (the local normals of the planes' points, tried
+    instead, carry the survey's smoothing and edge bias: 2-4 deg on the fracture-network sites).  Sets with no
+    plane keep their axis.
+    """
+    cos_w = math.cos(math.radians(cfg.set_parallel_window_deg))
+    for s in range(len(books.det.axes)):
+        spl = [p for p in books.planes if p.set_index == s]
+        if not spl:
+            continue
+        n = np.array([p.normal for p in spl], dtype=np.float64)
+        w = np.array([p.points for p in spl], dtype=np.float64)
+        axis = books.det.axes[s]
+        for _ in range(2):
+            near = np.abs(n @ axis) >= cos_w
+            if not near.any():
+                break
+            t = (n[near] * w[near, None]).T @ n[near]
+            axis = np.linalg.eigh(t)[1][:, -1]
+            axis = -axis if axis[2] < 0 else axis
+        books.det.axes[s] = axis
+
+
 def _label_planes(books: _PlaneBooks, n_points: int, cfg: DiscontinuityConfig) -> NDArray[np.int32]:
     """Sort the planes P1… by decreasing size, mark the dominant ones; returns the per-point plane index."""
     books.planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
@@ -623,7 +749,7 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
     Updates ``sets.detection`` in place (rejected sets dropped, J1… by decreasing share).
     """
     exp = cfg.experimental
-    refine = bool(exp.merge_rms_ratio) or bool(exp.split_rms_ratio)
+    refine = bool(_merge_rms_ratio(cfg)) or bool(exp.split_rms_ratio)
     validate = cfg.n_sets is None and not cfg.seeds
     books = _PlaneBooks(sets.detection, sets.set_labels.copy())
     # set validation judges the DSE planes (set-axis merge only; its thresholds were chosen on them): the
@@ -633,13 +759,15 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
         if np.any(books.set_labels == s):
             books.eps_used[s] = eps
         books.planes.extend(pl)
-    rejected = _validate_sets(books, cfg, len(cloud)) if validate else []
+    rejected = _validate_sets(books, cfg, len(cloud), sets.slope_face_mask, cloud.xyz) if validate else []
     if validate and refine:
         books.planes = []
         for s in range(len(books.det.axes)):
             books.planes.extend(_cluster_set(books, cloud, lp, cfg, s, own_planes=True)[0])
     if exp.absorb_iterations > 0 and books.planes:
         _absorb_borders(books, cloud, lp, sets.slope_face_mask, cfg)
+    if cfg.set_axis_from_planes:
+        _axes_from_planes(books, cfg)
     held = np.bincount(books.set_labels[books.set_labels >= 0], minlength=len(books.det.axes))
     by_share = [int(k) for k in np.argsort(-held, kind="stable")]
     if by_share != list(range(len(books.det.axes))):  # J1… by decreasing share of the points
@@ -653,9 +781,15 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
 
 
 def joint_set_statistics(
-    s: int, lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig
+    s: int,
+    lp: LocalPlanes,
+    det: SetDetection,
+    planes: PlaneStage,
+    cfg: DiscontinuityConfig,
+    face_direction: Vec | None = None,
 ) -> JointSet:
-    """Orientation, Fisher K, share, spacing and persistence of set ``s``."""
+    """Orientation, Fisher K, share, spacing and persistence of set ``s``; it forms the slope face when its axis
+    lies within ``slope_face_max_deg`` of the face's large-scale direction ``face_direction``."""
     idx = np.flatnonzero(planes.set_labels == s)
     nrm = lp.normal[idx].astype(np.float64)
     axis = det.axes[s]
@@ -664,6 +798,10 @@ def joint_set_statistics(
     big = [p for p in spl if p.points >= cfg.spacing_min_points]
     sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
     np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
+    sl_mean, sl_med, sl_n = spacing_scanline(
+        big, axis, cfg.spacing_coplanar_m, cfg.spacing_coplanar_deg, cfg.set_parallel_window_deg
+    )
+    spacing = {"scanline": sl_mean, "full": sp_med, "nonpersistent": np_mean}[cfg.spacing_mode]
     ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
     es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
     return JointSet(
@@ -674,24 +812,29 @@ def joint_set_statistics(
         fisher_k=fisher_k(nrm, axis) if len(idx) > 1 else float("nan"),
         share=float(len(idx) / len(planes.set_labels)),
         points=int(len(idx)),
-        spacing_m=sp_med if cfg.spacing_mode == "full" else np_mean,
+        spacing_m=spacing,
         spacing_full_m=sp_mean,
         spacing_full_median_m=sp_med,
         spacing_nonpersistent_m=np_mean,
+        spacing_scanline_m=sl_mean,
+        spacing_scanline_median_m=sl_med,
+        spacing_scanline_planes=sl_n,
         persistence_m=float(np.mean(np.maximum(ed, es))) if len(spl) else float("nan"),
         persistence_dip_m=float(ed.mean()) if len(ed) else float("nan"),
         persistence_strike_m=float(es.mean()) if len(es) else float("nan"),
         planes=len(spl),
         dominant_planes=sum(p.dominant for p in spl),
         peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
+        forms_slope_face=face_direction is not None
+        and float(axial_angle_deg(axis, face_direction)) <= cfg.slope_face_max_deg,
     )
 
 
 def statistics_stage(
-    lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig
+    lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig, face_direction: Vec | None = None
 ) -> list[JointSet]:
     """Statistics of every set, J1… (see :func:`joint_set_statistics`)."""
-    return [joint_set_statistics(s, lp, det, planes, cfg) for s in range(len(det.axes))]
+    return [joint_set_statistics(s, lp, det, planes, cfg, face_direction) for s in range(len(det.axes))]
 
 
 # --- the whole pipeline -------------------------------------------------------------------------------------
@@ -737,7 +880,7 @@ def run_pipeline(
     clock.done("sets")
     planes = planes_stage(cloud, lp, sets, cfg)
     clock.done("planes")
-    joint_sets = statistics_stage(lp, sets.detection, planes, cfg)
+    joint_sets = statistics_stage(lp, sets.detection, planes, cfg, sets.face_direction)
     clock.done("statistics")
     return DiscontinuityResult(
         cloud=cloud,
@@ -749,6 +892,7 @@ def run_pipeline(
         detection=sets.detection,
         config=cfg,
         slope_face_mask=sets.slope_face_mask,
+        face_direction=sets.face_direction,
         timings_s=clock.timings,
         eps_m=planes.eps_m,
         rejected_sets=planes.rejected_sets,
