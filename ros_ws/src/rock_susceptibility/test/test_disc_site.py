@@ -66,7 +66,10 @@ def _case(seed: int, face_set: int | None) -> Case:
     if key not in _CASES:
         site = generate_dfn_site(default_dfn_spec(seed, face_set=face_set))
         sv = simulate_survey(
-            site, SurveyErrorModel(seed=seed, angular_step_deg=SURVEY_STEP_DEG, poisson_depth=6, mesh_triangles=2000, texture_size=0)
+            site,
+            SurveyErrorModel(
+                seed=seed, angular_step_deg=SURVEY_STEP_DEG, poisson_depth=6, mesh_triangles=2000, texture_size=0
+            ),
         )
         xyz = sv["cloud_xyz"]
         r = run_pipeline(PointCloudData(xyz, fields={"orig": np.arange(len(xyz))}), CFG)
