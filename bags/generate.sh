@@ -25,6 +25,7 @@ if [ "${1:-all}" != "sessions" ]; then
   rm -rf bags/site bags/survey
   "$rockar" sim dfn --seed "$SITE_SEED" --out bags/site "${SITE_ARGS[@]}"
   "$rockar" sim survey --truth bags/site --out bags/survey --seed "$SURVEY_SEED" "${SURVEY_ARGS[@]}"
+  rm bags/survey/survey_truth.npz  # the simulator's per-point truth is no office product (and 1.9 MB)
 fi
 
 session() {  # name scenario seconds seed [extra args]
