@@ -2,20 +2,17 @@
 
 ::
 
-    rockar sim site --seed 7 --out bags/site [--set cloud_spacing=0.045]
+    rockar sim site --seed 7 --out bags/site [--face-set 0] [--sets 5] [--set point_spacing_m=0.045]
     rockar sim session --site bags/site --scenario look_away --seconds 13.5 --out /tmp/la \\
         [--compressed] [--quality 85] [--lux 150] [--seed 3]
-    rockar sim dfn --seed 0 --out /tmp/truth [--face-set 0] [--set width_m=8]
-    rockar sim survey --truth /tmp/truth --out /tmp/survey [--seed 1] [--set translation_m=0.05]
+    rockar sim survey --truth bags/site --out /tmp/survey [--seed 1] [--set translation_m=0.05]
 
-``dfn`` writes a fracture-network site (:mod:`rock_sim.dfn`) in the same layout;
-``survey`` writes the UAV-survey products of a true site (:mod:`rock_sim.survey`).
-
-``site`` writes the mesh, the point cloud and ``ground_truth.json`` with
-``Site.save`` plus ``camera.yaml`` (the site camera in the
-camera_calibration_parsers layout).  ``session`` renders a scenario
-trajectory at 30 Hz and writes a rosbag2 MCAP directory (see
-:mod:`rock_sim.session`).
+``site`` (alias ``dfn``) writes a fracture-network site (:mod:`rock_sim.dfn`): the mesh, the point
+cloud and ``ground_truth.json`` with ``save_site`` plus ``camera.yaml`` (the site camera in the
+camera_calibration_parsers layout); ``--set FIELD=VALUE`` overrides a
+:class:`~rock_sim.dfn.DfnSpec` field (JSON value).  ``survey`` writes the UAV-survey products of a
+true site (:mod:`rock_sim.survey`).  ``session`` renders a scenario trajectory at 30 Hz and writes a
+rosbag2 MCAP directory (see :mod:`rock_sim.session`).
 """
 
 from __future__ import annotations
@@ -45,17 +42,23 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="sim_cmd", metavar="{site,session,dfn,survey}")
+    sub = parser.add_subparsers(dest="sim_cmd", metavar="{site,dfn,session,survey}")
     sub.required = True
-    ps = sub.add_parser("site", help="generate a synthetic site (mesh + cloud + ground truth)")
-    ps.add_argument("--seed", type=int, default=0, help="site generator seed")
+    ps = sub.add_parser(
+        "site",
+        aliases=["dfn"],
+        help="generate a fracture-network (DFN) site: joint faces cut by an erosion envelope (mesh, cloud, truth)",
+    )
+    ps.add_argument("--seed", type=int, default=0, help="generator seed")
     ps.add_argument("--out", required=True, help="output directory (created)")
+    ps.add_argument("--face-set", type=int, default=None, help="index of the set the face is parallel to")
+    ps.add_argument("--sets", type=int, default=4, choices=(4, 5), help="number of default joint sets")
     ps.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="FIELD=VALUE",
-        help="override a SiteSpec field (JSON value), e.g. --set cloud_spacing=0.045; repeatable",
+        help="override a DfnSpec field (JSON value), e.g. --set point_spacing_m=0.045; repeatable",
     )
     pe = sub.add_parser("session", help="render a field session along a scenario trajectory into a bag")
     pe.add_argument("--site", required=True, help="site directory written by `rockar sim site`")
@@ -76,14 +79,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="camera image size, e.g. 1280x720 (default: the site camera's; intrinsics scale with the width)",
     )
     pe.add_argument("--quiet", action="store_true", help="no progress bar")
-    pd = sub.add_parser("dfn", help="generate a fracture-network (DFN) site: joint faces cut by an erosion envelope")
-    pd.add_argument("--seed", type=int, default=0, help="generator seed")
-    pd.add_argument("--out", required=True, help="output directory (created)")
-    pd.add_argument("--face-set", type=int, default=None, help="index of the set the face is parallel to")
-    pd.add_argument("--sets", type=int, default=4, choices=(4, 5), help="number of default joint sets")
-    pd.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a DfnSpec field")
     pv = sub.add_parser("survey", help="simulate the UAV survey (cloud, mesh, georeferencing error) of a true site")
-    pv.add_argument("--truth", required=True, help="true site directory (`rockar sim site` or `rockar sim dfn`)")
+    pv.add_argument("--truth", required=True, help="true site directory (written by `rockar sim site`)")
     pv.add_argument("--out", required=True, help="output directory (created)")
     pv.add_argument("--seed", type=int, default=0, help="error-model seed")
     pv.add_argument(
@@ -96,36 +93,6 @@ def _parse_value(text: str) -> Any:
         return json.loads(text)
     except json.JSONDecodeError:
         return text
-
-
-def run_site(args: argparse.Namespace) -> int:
-    from rock_geometry.camera import PinholeCamera
-    from rock_sim.site import generate_site
-    from rock_sim.site_spec import default_spec
-
-    spec = default_spec(args.seed)
-    overrides: dict[str, Any] = {}
-    names = {f.name for f in dataclasses.fields(spec)} if dataclasses.is_dataclass(spec) else set()
-    for item in args.set:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE")
-        key, val = item.split("=", 1)
-        if key not in names:
-            raise ConfigError(f"--set {key}: SiteSpec has no field {key!r}; fields: {', '.join(sorted(names))}")
-        overrides[key] = _parse_value(val)
-    if overrides:
-        spec = dataclasses.replace(spec, **overrides)
-    out = Path(args.out)
-    t0 = time.perf_counter()
-    site = generate_site(spec)
-    save_site(site, out)
-    w, h = (int(v) for v in site.camera_size)
-    cam_yaml = out / "camera.yaml"
-    if not cam_yaml.exists():
-        PinholeCamera(w, h, site.camera_K, camera_name="rockar_sim").to_yaml(cam_yaml)
-    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    print(f"site seed {args.seed} -> {out} ({size / 1e6:.1f} MB, {time.perf_counter() - t0:.1f} s)")
-    return 0
 
 
 def run_session(args: argparse.Namespace) -> int:
@@ -169,7 +136,8 @@ def _overrides(obj: Any, items: list[str], what: str) -> Any:
     return dataclasses.replace(obj, **out) if out else obj
 
 
-def run_dfn(args: argparse.Namespace) -> int:
+def run_site(args: argparse.Namespace) -> int:
+    """``rockar sim site`` (alias ``dfn``): generate a DFN site and write it with its camera.yaml."""
     from rock_geometry.camera import PinholeCamera
     from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 
@@ -179,10 +147,12 @@ def run_dfn(args: argparse.Namespace) -> int:
     site = generate_dfn_site(spec)
     save_site(site, out)
     w, h = (int(v) for v in site.camera_size)
-    PinholeCamera(w, h, site.camera_K, camera_name="rockar_sim").to_yaml(out / "camera.yaml")
+    cam_yaml = out / "camera.yaml"
+    if not cam_yaml.exists():  # a camera.yaml already there (e.g. a calibration) is kept
+        PinholeCamera(w, h, site.camera_K, camera_name="rockar_sim").to_yaml(cam_yaml)
     fr = ", ".join(f"{s['id']} {s['exposed_area_fraction']:.2f}" for s in site.ground_truth["dfn"]["sets"])
     dt = time.perf_counter() - t0
-    print(f"dfn seed {args.seed} -> {out}: {len(site.facets)} facets, exposed area {fr} ({dt:.1f} s)")
+    print(f"site seed {args.seed} -> {out}: {len(site.facets)} facets, exposed area {fr} ({dt:.1f} s)")
     return 0
 
 
@@ -204,10 +174,8 @@ def run_survey(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        if args.sim_cmd == "site":
+        if args.sim_cmd in ("site", "dfn"):
             return run_site(args)
-        if args.sim_cmd == "dfn":
-            return run_dfn(args)
         if args.sim_cmd == "survey":
             return run_survey(args)
         return run_session(args)

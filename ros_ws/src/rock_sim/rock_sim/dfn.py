@@ -41,7 +41,6 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import asdict, dataclass, field, replace
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -66,12 +65,12 @@ from rock_sim.site import (
     Facet,
     Site,
     _fill_unlabelled,
-    _ground_truth,
     _raster_labels,
     _sample_cloud,
     _smooth_field,
     _texture_lookup,
     init_pose,
+    site_ground_truth,
 )
 from rock_sim.site_spec import JointSetSpec, SiteError, SiteSpec
 from rock_sim.texture import make_rock_texture
@@ -153,7 +152,7 @@ class DfnSpec:
 
 
 def default_dfn_spec(seed: int = 0, face_set: int | None = None, n_sets: int = 4, **overrides: Any) -> DfnSpec:
-    """Sets drawn per ``seed`` in designed ranges (as :func:`~.site.default_spec`): J1 sub-vertical and
+    """Sets drawn per ``seed`` in designed ranges: J1 sub-vertical and
     face-parallel, J2 out-dipping, J3 into the slope (overhanging undersides), J4 oblique (wedges) and,
     with ``n_sets=5``, J5 a gentle bedding dipping into the slope (its planes form roofs)."""
     if n_sets not in (4, 5):
@@ -960,8 +959,7 @@ def _generate(spec: DfnSpec) -> Site:
         camera_D=np.zeros(5),
         frame=fr,
     )
-    dims = SimpleNamespace(u0=u0, v0=v0, u1=u1, v1=v1, du0=u0, du1=u1, dv1=v1)
-    gt = _ground_truth(site, dims, [], [], {}, (u0, v1, TW, TH))  # type: ignore[arg-type]
+    gt = site_ground_truth(site, (u0, v0, u1, v1), (u0, v0, u1, v1), (u0, v1, TW, TH))
     gt["generator"] = "dfn"
     gt["dfn"] = _dfn_truth(
         spec, planes, fr, facets, p_present, n_faces, n_absent, nC, nG, len(blocks), float(tri_area[rounded].sum())

@@ -2,7 +2,7 @@
 
 ``site.obj`` + ``site.mtl`` + ``site_texture.png`` (textured mesh), ``cloud.ply`` (binary
 PLY: x y z float32, red green blue, nx ny nz, facet_id), ``mesh_labels.npz`` (triangle →
-facet) and the versioned ``ground_truth.json``. The generator is in :mod:`.site`, whose
+facet) and the versioned ``ground_truth.json``. The data model is in :mod:`.site`, whose
 ``Site.save``, ``load_site`` and ``read_cloud_ply`` call these functions.
 """
 
@@ -30,7 +30,7 @@ from rock_sim.site import (
     Facet,
     Site,
 )
-from rock_sim.site_spec import JointSetSpec, LayoutSpec, SiteError, SiteSpec
+from rock_sim.site_spec import JointSetSpec, SiteError, SiteSpec
 
 
 def _write_obj(d: Path, vertices: NDArray[Any], faces: NDArray[Any], uv: NDArray[Any], fnormals: NDArray[Any]) -> None:
@@ -179,8 +179,6 @@ def load_site(directory: str | Path) -> Site:
         raise SiteError(f"{gt_path}: kind {gt.get('kind')!r} is not {KIND!r}")
     spec_d = dict(gt["spec"])
     spec_d["joint_sets"] = [JointSetSpec(**js) for js in spec_d.get("joint_sets", [])]
-    if isinstance(spec_d.get("layout"), dict):
-        spec_d["layout"] = LayoutSpec(**spec_d["layout"])
     known = set(SiteSpec.__dataclass_fields__)
     spec = SiteSpec(**{k: v for k, v in spec_d.items() if k in known})
     V, Fv, uv = _read_obj(d / OBJ_FILE)

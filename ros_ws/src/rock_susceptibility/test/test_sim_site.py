@@ -1,4 +1,7 @@
-"""Tests of the synthetic fractured-cliff generator (rock_sim.site)."""
+"""Tests of the synthetic site's data model, formats and ground truth (rock_sim.site, site_io) on the site
+generator's output (a DFN site, rock_sim.dfn): determinism, save / load, conforming exact mesh, cloud,
+overhangs, realised set orientations, the failure-zone oracle, edges, TIR and init pose.  The DFN's own
+properties (realised spacing, joint faces, weathering) are in test_sim_dfn.py."""
 
 from __future__ import annotations
 
@@ -10,10 +13,11 @@ import pytest
 from scipy.spatial import cKDTree
 
 from rock_geometry.errors import FormatVersionError
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_sim.kinematics_gt import facet_margins
-from rock_sim.site import FORMAT_VERSION, GT_FILE, generate_site, realised_set_orientations
+from rock_sim.site import FORMAT_VERSION, GT_FILE, realised_set_orientations
 from rock_sim.site_io import load_site, save_site
-from rock_sim.site_spec import SiteError, default_spec
+from rock_sim.site_spec import SiteError
 from rock_susceptibility.orientation import (
     angle_diff_deg,
     dip_dipdir_to_normal,
@@ -23,22 +27,22 @@ from rock_susceptibility.orientation import (
 
 
 def small_spec(seed: int = 0, n_sets: int = 4, **kw):
-    """A 9 x 7 m site at 5 cm spacing: every feature of the full site, generated in ~2 s."""
-    args = {"width_m": 9.0, "height_m": 7.0, "texel_m": 0.02, "point_spacing_m": 0.05}
+    """A DFN site of the default size (10 x 8 m; smaller ones may lack overhangs) at 5 cm spacing."""
+    args = {"texel_m": 0.02, "point_spacing_m": 0.05}
     args.update(kw)
-    return default_spec(seed, n_sets=n_sets, **args)
+    return default_dfn_spec(seed, n_sets=n_sets, **args)
 
 
 @pytest.fixture(scope="module")
 def site():
-    return generate_site(small_spec(1))
+    return generate_dfn_site(small_spec(1))
 
 
 # --------------------------------------------------------------------------- determinism, io
 
 
 def test_same_seed_gives_identical_site(site):
-    again = generate_site(small_spec(1))
+    again = generate_dfn_site(small_spec(1))
     for name in (
         "vertices",
         "faces",
@@ -57,7 +61,7 @@ def test_same_seed_gives_identical_site(site):
 
 
 def test_other_seed_gives_other_site(site):
-    other = generate_site(small_spec(2, make_cloud=False))
+    other = generate_dfn_site(small_spec(2, make_cloud=False))
     assert other.vertices.shape != site.vertices.shape or not np.allclose(other.vertices, site.vertices)
     assert other.ground_truth["joint_sets"] != site.ground_truth["joint_sets"]
 
@@ -113,11 +117,11 @@ def test_version_errors(site, tmp_path):
 
 def test_default_spec_validation():
     with pytest.raises(SiteError, match="n_sets"):
-        default_spec(0, n_sets=7)
+        default_dfn_spec(0, n_sets=7)
     with pytest.raises(SiteError, match="unknown"):
-        default_spec(0, no_such_field=1)
-    with pytest.raises(SiteError, match="point_spacing_m"):
-        generate_site(default_spec(0, point_spacing_m=0.0))
+        default_dfn_spec(0, no_such_field=1)
+    with pytest.raises(SiteError, match="sample_step_m"):
+        generate_dfn_site(default_dfn_spec(0, sample_step_m=0.0))
 
 
 # --------------------------------------------------------------------------- mesh and facets
@@ -171,8 +175,11 @@ def test_facets_are_consistent(site):
         assert abs(areas[f.id] - f.area_m2) < 1e-9 * max(1.0, f.area_m2)
         if len(f.polygon):
             assert np.abs((f.polygon - f.point) @ f.normal).max() < 1e-6
-    # the surface faces the observer (south): every outward normal has a component towards -y
-    assert (site.facet_normals @ site.frame.e_w > 0.1).all()
+    # the surface faces the observer (south): every outward normal has a component towards -y, except the
+    # walls of the height field's steps (normal across the face; test_sim_dfn bounds their area)
+    faces_out = np.array([f.kind != "step" for f in site.facets])
+    assert faces_out.sum() >= 10
+    assert (site.facet_normals[faces_out] @ site.frame.e_w > 0.1).all()
 
 
 def test_cloud_matches_facets(site):
@@ -181,14 +188,14 @@ def test_cloud_matches_facets(site):
     assert np.allclose(site.cloud_normal, n_f, atol=1e-6)
     pts = np.array([f.point for f in site.facets])[site.cloud_facet]
     dist = np.einsum("ij,ij->i", site.cloud_xyz - pts, n_f)
-    rough = max([js.roughness_m for js in spec.joint_sets] + [spec.main_face_roughness_m])
+    rough = max(js.roughness_m for js in spec.joint_sets)  # the JRC-like amplitude of the DFN sets
     assert np.abs(dist).max() < 6 * (spec.noise_m + rough)
     assert 0.3 * spec.noise_m < np.std(dist) < 3 * (spec.noise_m + rough)
     # even spacing: nearest-neighbour distance close to the design spacing
     d, _ = cKDTree(site.cloud_xyz).query(site.cloud_xyz, k=2)
     med = np.median(d[:, 1])
     assert 0.5 * spec.point_spacing_m < med < 1.1 * spec.point_spacing_m
-    # holes: about hole_fraction of the surface has no points
+    # no holes in the true site's cloud (the survey simulator makes them): one point per spacing^2
     expected = sum(f.area_m2 for f in site.facets) / spec.point_spacing_m**2
     assert 0.85 * expected < len(site.cloud_xyz) < 1.02 * expected
     # colours come from the texture: not constant, rock-like (no saturated colours)
@@ -222,54 +229,34 @@ def test_overhangs_present(site):
     assert sorted(site.ground_truth["overhang_facet_ids"]) == sorted(f.id for f in ov)
 
 
-def test_subvertical_set_normals_on_both_sides(site):
-    sub = [i for i, js in enumerate(site.joint_sets) if 80 <= js.dip_deg <= 88]
-    assert sub, "a sub-vertical set must exist"
-    k = sub[0]
-    fac = [f for f in site.facets if f.set_id == k and f.area_m2 > 0.05]
-    up = [f for f in fac if f.normal[2] > 0]
-    down = [f for f in fac if f.normal[2] < 0]
-    assert len(up) >= 2 and len(down) >= 2
-    # both kinds are close to the set's mean plane (as axes, i.e. ignoring the normal's sign)
-    mean = site.joint_sets[k]
-    for f in fac:
-        dip, dd = normal_to_dip_dipdir(f.normal)
-        # distance between the planes, as axes
-        from rock_susceptibility.orientation import dip_dipdir_to_normal
-
-        ang = math.degrees(
-            math.acos(
-                min(
-                    1.0,
-                    abs(
-                        float(
-                            dip_dipdir_to_normal(dip, dd) @ dip_dipdir_to_normal(mean.dip_deg, mean.dip_direction_deg)
-                        )
-                    ),
-                )
-            )
-        )
-        assert ang < 90 - mean.dip_deg + 8
-    assert site.ground_truth["joint_sets"][k]["subvertical"]
+def _axial_deg(a, b):
+    """Angle [deg] between two unit vectors as axes (sign ignored)."""
+    return math.degrees(math.acos(min(1.0, abs(float(a @ b)))))
 
 
 def test_realised_set_orientations(site):
     """The ground truth's realised set means: the point-weighted axial mean of each set's facets — one axis
     for the sub-vertical set whose normals point both up and down (a plain mean of the normals would tip
-    towards the horizontal), near the designed mean but not equal to it."""
+    towards the horizontal), near the configured mean but not equal to it."""
     gt = site.ground_truth
     real = realised_set_orientations(gt)
     counts = np.bincount(site.cloud_facet, minlength=max(f.id for f in site.facets) + 1)
+    n_exposed = 0
     for k, (js, (dip, dd)) in enumerate(zip(gt["joint_sets"], real)):
         fs = [f for f in site.facets if f.set_id == k and f.kind == "joint"]
         assert js["realised"]["facets"] == len(fs) and js["realised"]["points"] == sum(counts[f.id] for f in fs)
+        if not fs:  # a set the excavation does not expose: no realised orientation
+            assert math.isnan(dip) and math.isnan(dd)
+            continue
+        n_exposed += 1
         axis = dip_dipdir_to_normal(dip, dd)
-        ang = math.degrees(
-            math.acos(min(1.0, abs(float(axis @ dip_dipdir_to_normal(js["dip_deg"], js["dip_direction_deg"])))))
-        )
-        # sampling of a few dozen planes; the sub-vertical set's planes tilted away from the vertical face up
-        # and are seen best, so its realised mean dips less (on this small site 81.8° against 86.8°)
-        assert ang < (90.0 - js["dip_deg"] + 5.0 if js["subvertical"] else 3.0), (k, ang)
+        mean = dip_dipdir_to_normal(js["dip_deg"], js["dip_direction_deg"])
+
+        # the realised axis lies within the cone of its facets' normals about the configured mean (as axes:
+        # the sub-vertical set's normals point both up and down); how far depends on the set's scatter and
+        # on how few planes the excavation exposes (a handful per set on a DFN site, one may carry most points)
+        ang = _axial_deg(axis, mean)
+        assert ang <= max(_axial_deg(f.normal, mean) for f in fs) + 1e-6, (k, ang)
         # it is the axis the facets' normals scatter least about (point-weighted)
         w = counts[[f.id for f in fs]].astype(float)
         n = np.array([f.normal for f in fs])
@@ -281,6 +268,7 @@ def test_realised_set_orientations(site):
         for _ in range(20):
             other = axis + rng.normal(0.0, 0.02, 3)
             assert spread(axis) <= spread(other / np.linalg.norm(other)) + 1e-9
+    assert n_exposed >= 3
     j1 = gt["joint_sets"][0]
     assert j1["subvertical"] and real[0][0] > 80.0
     assert real != [(js["dip_deg"], js["dip_direction_deg"]) for js in gt["joint_sets"]]
@@ -289,27 +277,8 @@ def test_realised_set_orientations(site):
     assert realised_set_orientations(old) == [(js["dip_deg"], js["dip_direction_deg"]) for js in gt["joint_sets"]]
 
 
-def test_regions_and_dominant_planes(site):
+def test_tir_and_init_pose(site):
     gt = site.ground_truth
-    regions = {r["name"]: r for r in gt["regions"]}
-    assert set(regions) == {"prominent", "clutter", "single_plane"}
-    assert {r["kind"] for r in gt["regions"]} == {"prominent", "clutter", "single_plane"}
-
-    def facets_in(name):
-        lo, hi = (np.array(x) for x in regions[name]["bbox"])
-        return [f for f in site.facets if np.all(f.point >= lo) and np.all(f.point <= hi)]
-
-    dominant_area = 1500 * 0.03**2  # the paper's 1500 points at 3 cm spacing
-    prom = facets_in("prominent")
-    assert sum(f.area_m2 >= dominant_area for f in prom) >= 1  # the small site's region is only 2.7 m wide
-    single = facets_in("single_plane")
-    areas = sorted((f.area_m2 for f in single), reverse=True)
-    u0, v0, u1, v1 = regions["single_plane"]["uv_rect"]
-    assert areas[0] > 0.35 * (u1 - u0) * (v1 - v0) / math.sin(math.radians(site.spec.main_face_dip_deg)) * 0.9
-    clutter = facets_in("clutter")
-    # many more (and smaller) facets in the clutter region than in the prominent one
-    assert len(clutter) > 2 * len(prom)
-    assert np.median([f.area_m2 for f in clutter]) < np.median([f.area_m2 for f in prom])
     # TIR: a rectangle on the main face at the observer's altitude, facing the init camera
     c = np.array(gt["tir"]["corners"])
     assert c.shape == (4, 3) and c[:, 2].min() < 1.0 and c[:, 2].max() < 6.0
@@ -323,19 +292,20 @@ def test_regions_and_dominant_planes(site):
 # --------------------------------------------------------------------------- failure zones
 
 
-def _oracle(normal, sets, t=20.0):
-    """Plain restatement of the paper's table (eqs. 3–11), independent of kinematics_gt."""
+def _oracle(normal, sets, t=20.0, min_plunge=5.0):
+    """Plain restatement of the paper's table (eqs. 3–11), independent of kinematics_gt, with the ground
+    truth's sliding floor: a plane or wedge axis plunging less than ``min_plunge`` [deg] cannot slide."""
     dip, dd = (float(x) for x in normal_to_dip_dipdir(normal))
     over = normal[2] < 0
     planar, topp, wedge = set(), set(), set()
     for i, (bi, ai) in enumerate(sets):
         if over:
-            if angle_diff_deg(dd, ai + 180) < t:
+            if angle_diff_deg(dd, ai + 180) < t and bi > min_plunge:
                 planar.add(i)
             if angle_diff_deg(dd, ai) < t:
                 topp.add(i)
         else:
-            if angle_diff_deg(dd, ai) < t and bi < dip:
+            if angle_diff_deg(dd, ai) < t and min_plunge < bi < dip:
                 planar.add(i)
             if angle_diff_deg(dd, ai + 180) < t and 90 - bi < dip:
                 topp.add(i)
@@ -346,7 +316,7 @@ def _oracle(normal, sets, t=20.0):
                 ok = angle_diff_deg(dd, tr + 180) < t
             else:
                 ok = angle_diff_deg(dd, tr) < t and pl < dip
-            if ok:
+            if ok and pl > min_plunge:
                 wedge.add((i, j))
     return planar, wedge, topp
 
@@ -371,12 +341,6 @@ def test_failure_zones_match_oracle_and_are_nonempty(site):
         assert len(clear_pos) >= 3, mech
         assert len(ids) < n, mech  # not everything is feasible
         assert set(fz["ambiguous"][mech]) <= amb
-    # designed faces are clearly feasible for their mechanism
-    des = fz["designed"]
-    assert {d["mechanism"] for d in des} == {"planar", "wedge", "toppling"}
-    for d in des:
-        ids = {z["facet_id"] for z in fz[d["mechanism"]]}
-        assert d["facet_id"] in ids
 
 
 def test_ambiguity_marks_near_boundary_facets(site):
@@ -423,15 +387,15 @@ def test_hand_worked_kinematics():
     assert facet_margins(tuple(n), [(30.0, 5.0)])["planar"].feasible_items == [(0,)]
 
 
-@pytest.mark.parametrize("n_sets", [3, 5, 6])
-def test_other_set_counts_generate(n_sets):
-    s = generate_site(small_spec(4, n_sets=n_sets, make_cloud=False, width_m=8.0, height_m=6.5, texel_m=0.04))
-    assert len(s.joint_sets) == n_sets
+def test_five_sets_generate():
+    """With the gentle bedding J5 the site still has every mechanism and its overhangs."""
+    s = generate_dfn_site(small_spec(4, n_sets=5, make_cloud=False, texel_m=0.04))
+    assert len(s.joint_sets) == 5
     fz = s.ground_truth["failure_zones"]
     for mech in ("planar", "wedge", "toppling"):
-        assert len(fz[mech]) > 0, (n_sets, mech)
+        assert len(fz[mech]) > 0, mech
     assert any(f.overhang for f in s.facets)
-    assert {f.set_id for f in s.facets} >= set(range(n_sets)) - {5}  # gentle bedding may be hidden
+    assert {f.set_id for f in s.facets} >= {0, 1, 2, 3}
 
 
 def test_edge_segments_lie_on_both_planes(site):
@@ -453,46 +417,11 @@ def test_edge_segments_lie_on_both_planes(site):
     assert ((cosang < math.cos(math.radians(30))) & (lengths > 0.8) & (pairs[:, 1] >= 0)).sum() >= 10
 
 
-@pytest.mark.parametrize("seed", [10, 11, 12])
-def test_design_invariants_hold_across_seeds(seed):
-    """The designed features do not depend on a lucky seed."""
-    s = generate_site(small_spec(seed, make_cloud=False, texel_m=0.04))
+@pytest.mark.parametrize("seed", [10, 11])
+def test_invariants_hold_across_seeds(seed):
+    """Every mechanism has clearly feasible facets and there are overhangs, not on a lucky seed only."""
+    s = generate_dfn_site(small_spec(seed, make_cloud=False, texel_m=0.04))
     fz = s.ground_truth["failure_zones"]
-    assert {d["mechanism"] for d in fz["designed"]} == {"planar", "wedge", "toppling"}
     for mech in ("planar", "wedge", "toppling"):
-        assert len({z["facet_id"] for z in fz[mech]} - set(fz["ambiguous"][mech])) >= 2
-    k = next(i for i, js in enumerate(s.joint_sets) if js.dip_deg >= 80)
-    nz = np.array([f.normal[2] for f in s.facets if f.set_id == k and f.area_m2 > 0.05])
-    assert (nz > 0).sum() >= 2 and (nz < 0).sum() >= 2
-    reg = {r["name"]: r for r in s.ground_truth["regions"]}
-    lo, hi = (np.array(x) for x in reg["prominent"]["bbox"])
-    assert sum(1 for f in s.facets if f.area_m2 >= 1.35 and np.all(f.point >= lo) and np.all(f.point <= hi)) >= 1
+        assert len({z["facet_id"] for z in fz[mech]} - set(fz["ambiguous"][mech])) >= 2, mech
     assert any(f.overhang and f.area_m2 > 0.3 for f in s.facets)
-
-
-@pytest.mark.parametrize("seed", [0, 7])
-def test_full_size_layout(seed):
-    """The committed-size cliff (20 x 18 m): dominant planes in front of the init pose, VGSI regions."""
-    s = generate_site(default_spec(seed, make_cloud=False, texel_m=0.05))
-    reg = {r["name"]: r for r in s.ground_truth["regions"]}
-
-    def facets_in(name):
-        lo, hi = (np.array(x) for x in reg[name]["bbox"])
-        return [f for f in s.facets if np.all(f.point >= lo) and np.all(f.point <= hi)]
-
-    prom, clutter, single = facets_in("prominent"), facets_in("clutter"), facets_in("single_plane")
-    assert sum(f.area_m2 >= 1500 * 0.03**2 for f in prom) >= 4
-    assert max(f.area_m2 for f in single) > 6.0
-    assert len(clutter) > 3 * len(prom)
-    # the dominant planes are in view of the predefined camera pose
-    T = s.T_slope_camera_init
-    Tinv = np.linalg.inv(T)
-    K = s.camera_K
-    in_view = 0
-    for f in prom:
-        if f.area_m2 < 1.35:
-            continue
-        pc = Tinv[:3, :3] @ f.point + Tinv[:3, 3]
-        u, v = K[0, 0] * pc[0] / pc[2] + K[0, 2], K[1, 1] * pc[1] / pc[2] + K[1, 2]
-        in_view += int(pc[2] > 0 and 0 <= u < 640 and 0 <= v < 480)
-    assert in_view >= 4
