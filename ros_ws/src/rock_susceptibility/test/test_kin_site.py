@@ -1,4 +1,4 @@
-"""Kinematic maps on synthetic sites with designed failure zones (rock_sim.site).
+"""Kinematic maps on synthetic DFN sites (rock_sim.dfn) against their ground-truth failure zones.
 
 1. With the generator's exact outward normals the vectorised tests reproduce its per-facet
    ground truth *exactly* (every point, every set / pair, overhang mask): the conventions agree.
@@ -22,10 +22,9 @@ from rockar_tools.bench_kinematics import site_scores, site_sets, site_truth
 
 @pytest.fixture(scope="module")
 def site0():
-    from rock_sim.site import generate_site
-    from rock_sim.site_spec import default_spec
+    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 
-    return generate_site(default_spec(0))
+    return generate_dfn_site(default_dfn_spec(0))
 
 
 def check_exact(site) -> None:
@@ -72,9 +71,8 @@ def test_estimated_normals_precision_recall_and_overhangs(site0):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_more_seeds(seed):
-    from rock_sim.site import generate_site
-    from rock_sim.site_spec import default_spec
+    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 
-    site = generate_site(default_spec(seed))
+    site = generate_dfn_site(default_dfn_spec(seed))
     check_exact(site)
     check_estimated(site)

@@ -9,14 +9,13 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_sim.site import generate_site
-from rock_sim.site_spec import default_spec
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_susceptibility.template.render import RenderError, SiteRenderer
 
 
 @pytest.fixture(scope="module")
 def site():
-    return generate_site(default_spec(5, width_m=9.0, height_m=7.0, texel_m=0.02, make_cloud=False))
+    return generate_dfn_site(default_dfn_spec(5, width_m=9.0, height_m=7.0, texel_m=0.02, make_cloud=False))
 
 
 @pytest.fixture(scope="module")
@@ -185,13 +184,17 @@ def test_illuminance_controls_brightness_noise_and_shadows(site, renderer):
     g_hi = clean_hi.rgb[rock].astype(float).mean(axis=1)
     g_lo = clean_lo.rgb[rock].astype(float).mean(axis=1)
     assert g_lo.std() / g_lo.mean() < g_hi.std() / g_hi.mean()
-    # cast shadows: a low sun from the east darkens pixels that plain Lambert shading would light
-    sun = (0.9, -0.3, 0.3)
-    sh = renderer.render(K, w, h, T, sun_dir=sun, noise=False)
-    ns = renderer.render(K, w, h, T, sun_dir=sun, noise=False, shadows=False)
-    darker = sh.rgb.astype(int).sum(axis=2) < ns.rgb.astype(int).sum(axis=2) - 10
-    assert 0.01 < darker[rock].mean() < 0.7
-    assert (sh.rgb.astype(int) <= ns.rgb.astype(int)).all()
+    # cast shadows: a low sun from the east or the west darkens pixels that plain Lambert shading would light
+    # (which side shadows more depends on the relief: on this DFN face the west sun, the east one hardly);
+    # shadows never brighten a pixel
+    shadowed = []
+    for sun in ((0.9, -0.3, 0.3), (-0.9, -0.3, 0.3)):
+        sh = renderer.render(K, w, h, T, sun_dir=sun, noise=False)
+        ns = renderer.render(K, w, h, T, sun_dir=sun, noise=False, shadows=False)
+        darker = sh.rgb.astype(int).sum(axis=2) < ns.rgb.astype(int).sum(axis=2) - 10
+        shadowed.append(darker[rock].mean())
+        assert (sh.rgb.astype(int) <= ns.rgb.astype(int)).all()
+    assert 0.01 < max(shadowed) < 0.7, shadowed
 
 
 def test_sky_ground_blur_and_fallbacks(site, renderer, caplog):

@@ -1,5 +1,6 @@
-"""The issue's checks on the synthetic site (``sim.site``, seed 0): VGSI ranking of the site's regions,
-Pro-SP edges on the true facet intersection lines, image gradient support from the chosen pose."""
+"""The issue's checks on the synthetic DFN site (``rock_sim.dfn``, seed 0): Pro-SP edges on the true facet
+intersection lines, image gradient support from the chosen pose.  (VGSI's ranking of prominent / clutter /
+single-plane regions is checked on the designed wall of test_tmpl_build.py: a DFN site has no such regions.)"""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_sim import site as site_mod
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_susceptibility.template.geometry import sample_segments
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import planes_from_site
@@ -17,45 +18,28 @@ from rockar_tools.bench_template import edge_distances, weighted_median
 
 @pytest.fixture(scope="module")
 def site():
-    return site_mod.generate_site(site_mod.default_spec(0))
+    return generate_dfn_site(default_dfn_spec(0))
 
 
 @pytest.fixture(scope="module")
 def built(site):
-    regions = {r["kind"]: r for r in site.ground_truth["regions"]}
-    centre_x = float(np.mean(site.tir_corners[:, 0]))
-    offsets = {k: 0.5 * (r["bbox"][0][0] + r["bbox"][1][0]) - centre_x for k, r in regions.items()}
-    span = max(abs(v) for v in offsets.values())
     w, h = site.camera_size
     cfg = {
         "camera": {"width": int(w), "height": int(h), "K": np.asarray(site.camera_K).tolist()},
         "tir": {"corners": np.asarray(site.tir_corners).tolist(), "observer_distance_m": 6.0},
-        "vgsi": {"positions": 3, "path_length_m": 2 * span},
+        "vgsi": {"positions": 3},
         "report": {"enabled": False},
     }
     planes = planes_from_site(site)
-    res = build(site.vertices, site.faces, planes, cfg, "pro_sp", texture=site.texture, uv=site.uv, progress=False)
-    return res, offsets
-
-
-def test_vgsi_ranks_prominent_region_first(built):
-    res, offsets = built
-    # the camera path runs along +x (the observer's right) through the TIR centre
-    assert np.allclose(res.tir.right, [1, 0, 0], atol=1e-6)
-    score = {}
-    for kind, off in offsets.items():
-        v = min(res.vgsi.views, key=lambda vs: abs(vs.position_m - off))
-        assert abs(v.position_m - off) < 1e-6
-        score[kind] = v.score
-    assert score["prominent"] > 1.5 * score["clutter"]
-    assert score["prominent"] > 1.5 * score["single_plane"]
-    assert abs(res.vgsi.chosen.position_m - offsets["prominent"]) < 1e-6
+    return build(site.vertices, site.faces, planes, cfg, "pro_sp", texture=site.texture, uv=site.uv, progress=False)
 
 
 def test_prosp_edges_on_ground_truth_lines(site, built):
-    res, _ = built
+    res = built
     t = res.template
-    assert len(set(t.plane_ids.tolist())) >= 3 and len(t) >= 20
+    # a non-trivial template: several planes and many metres of edge (a DFN face has few, long joint traces:
+    # 16 segments, 33.5 m on seed 0; the old generator's template had >= 20 short ones)
+    assert len(set(t.plane_ids.tolist())) >= 3 and t.total_length >= 20.0
     gt, _, _ = site.edge_segments()
     d, w = edge_distances(t.segments, np.asarray(gt, dtype=np.float64))
     assert weighted_median(d, w) <= 0.02
@@ -84,7 +68,7 @@ def _sobel_support(t, rgb, depth, K, T, radius_px=2, thr=12.0):
 
 
 def test_prosp_edges_have_gradient_support_from_chosen_pose(site, built):
-    res, _ = built
+    res = built
     t = res.template
     mv = MeshView(site.vertices, site.faces, texture=site.texture, uv=site.uv)
     r = mv.render(t.K, t.camera["width"], t.camera["height"], t.T_slope_camera_init)
