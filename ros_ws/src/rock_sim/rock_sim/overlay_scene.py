@@ -27,15 +27,14 @@ MECHANISMS = ("planar", "wedge", "toppling")
 
 
 def small_site(seed: int = 3, spacing_m: float = 0.06, **overrides: Any) -> Any:
-    """A small (8 x 6 m) synthetic cliff, fast to build (~1 s); deterministic given ``seed``.
+    """A small (8 x 6 m) DFN site (:mod:`rock_sim.dfn`); deterministic given ``seed``.
 
-    ``overrides``: more :class:`~rock_sim.site_spec.SiteSpec` fields (e.g. ``hole_fraction=0``).
+    ``overrides``: more :class:`~rock_sim.dfn.DfnSpec` fields (e.g. ``weathering_radius_m=0.02``).
     """
-    from rock_sim.site import generate_site
-    from rock_sim.site_spec import default_spec
+    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 
-    spec = default_spec(seed, width_m=8.0, height_m=6.0, point_spacing_m=spacing_m, texel_m=0.03, **overrides)
-    return generate_site(spec)
+    spec = default_dfn_spec(seed, width_m=8.0, height_m=6.0, point_spacing_m=spacing_m, texel_m=0.03, **overrides)
+    return generate_dfn_site(spec)
 
 
 def sample_surface(site: Any, n: int, seed: int = 0) -> tuple[NDArray[np.float32], NDArray[np.int32]]:

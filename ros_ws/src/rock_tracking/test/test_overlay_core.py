@@ -173,11 +173,11 @@ def test_drawn_points_lie_on_the_visible_surface(site, scene) -> None:
     assert agree[m & ~border].mean() > 0.98
 
 
-def test_points_on_hidden_facets_are_not_drawn() -> None:
+def test_points_on_hidden_facets_are_not_drawn(site) -> None:
     """Points of facets hidden behind nearer blocks (per the renderer's depth) leave no fragment in front of it."""
     from rock_susceptibility.template.render import SiteRenderer
 
-    site = small_site(seed=3, hole_fraction=0.0)  # cloud holes would let far rock show through, rightly
+    assert site.spec.hole_fraction == 0.0  # cloud holes would let far rock show through, rightly
     cam = site_camera(site, 0.5)
     T = oblique_pose(site, 35.0, 2.5)
     res = SiteRenderer.from_site(site).render(cam.K, cam.width, cam.height, T, dist=cam.D, noise=False)
