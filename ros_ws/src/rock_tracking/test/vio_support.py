@@ -1,4 +1,4 @@
-"""The small seeded look-away session the VIO replay tests share: a 15 x 12 m synthetic site (seed 7),
+"""The small seeded look-away session the VIO replay tests share: a 15 x 12 m DFN site (seed 7),
 rendered at 160x120 (a quarter of its 640x480 camera) for 12.5 s, with the site mesh for ray casting."""
 
 from __future__ import annotations
@@ -14,13 +14,12 @@ from rock_tracking.vio.replay import ReplayFrame, render_session
 
 def small_look_away(seed: int) -> tuple[Any, list[ReplayFrame], SiteGeometry]:
     """(session, rendered frames, site geometry) of a look-away walk with trajectory / IMU seed ``seed``."""
+    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
     from rock_sim.session import SessionConfig, SyntheticSession
-    from rock_sim.site import generate_site
-    from rock_sim.site_spec import default_spec
     from rock_susceptibility.template.render import SiteRenderer
 
-    site = generate_site(
-        default_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.1, texel_m=0.02, make_cloud=False)
+    site = generate_dfn_site(
+        default_dfn_spec(7, width_m=15.0, height_m=12.0, point_spacing_m=0.1, texel_m=0.02, make_cloud=False)
     )
     ren = SiteRenderer.from_site(site)
     cam = PinholeCamera(640, 480, np.asarray(site.camera_K, dtype=np.float64), np.zeros(5)).scaled(0.25)
