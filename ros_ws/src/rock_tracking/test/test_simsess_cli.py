@@ -27,6 +27,15 @@ def test_session_errors_name_the_fix(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert code == 2 and "lux" in capsys.readouterr().err
 
 
+def test_sim_site_is_the_dfn_generator_and_names_bad_fields(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``sim site`` and its alias ``sim dfn`` take DfnSpec fields; a wrong one is named with the valid ones."""
+    for cmd in ("site", "dfn"):
+        code = main(["sim", cmd, "--out", str(tmp_path / cmd), "--face-set", "0", "--set", "hole_fraction=0"])
+        err = capsys.readouterr().err
+        assert code == 2 and "DfnSpec has no field 'hole_fraction'" in err and "weathering_radius_m" in err
+        assert not (tmp_path / cmd).exists()
+
+
 @pytest.mark.slow
 def test_site_and_session_end_to_end(tmp_path: Path) -> None:
     """A small site, a 3 s session: ground truth is the pose the frame was rendered at."""

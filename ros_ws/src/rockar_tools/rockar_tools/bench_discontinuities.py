@@ -1,8 +1,8 @@
 """``rockar bench discontinuities --json PATH``: the DSE pipeline on synthetic sites of ~1 M and ~5 M points.
 
 Each size runs in two fresh child processes (spawned): one generates the site with
-:func:`rock_sim.site.generate_site` at a point spacing calibrated for the target count (from a
-quick generation at 6 cm) and saves
+:func:`rock_sim.dfn.generate_dfn_site` (the default DFN site of the seed) at a point spacing calibrated for
+the target count (from a quick generation at 6 cm) and saves
 the cloud, the other times the pipeline stages (``run_pipeline``; no figures) and reports its own peak
 RSS (``resource.getrusage(RUSAGE_SELF).ru_maxrss``), so generation memory is not counted.
 
@@ -33,13 +33,14 @@ def _generate(seed: int, n_sets: int, target: int, out: str) -> dict[str, Any]:
     # imports in the spawned child (see _in_child): its peak RSS counts only what this stage loads
     import numpy as np
 
-    from rock_sim.site import generate_site, realised_set_orientations
-    from rock_sim.site_spec import default_spec
+    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
+    from rock_sim.site import realised_set_orientations
 
-    n0 = len(generate_site(default_spec(seed, n_sets, point_spacing_m=CALIBRATION_SPACING_M)).cloud_xyz)
+    calib = default_dfn_spec(seed, n_sets=n_sets, point_spacing_m=CALIBRATION_SPACING_M)
+    n0 = len(generate_dfn_site(calib).cloud_xyz)
     spacing = CALIBRATION_SPACING_M * (n0 / target) ** 0.5
     t0 = time.perf_counter()
-    site = generate_site(default_spec(seed, n_sets, point_spacing_m=spacing))
+    site = generate_dfn_site(default_dfn_spec(seed, n_sets=n_sets, point_spacing_m=spacing))
     np.save(Path(out) / "xyz.npy", site.cloud_xyz)
     truth = realised_set_orientations(site.ground_truth)
     (Path(out) / "truth.json").write_text(json.dumps(truth))
@@ -88,7 +89,7 @@ def _in_child(fn: Any, *args: Any) -> dict[str, Any]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     benchutil.add_json_argument(parser)
     parser.add_argument("--seed", type=int, default=0, help="site seed")
-    parser.add_argument("--n-sets", type=int, default=4, help="joint sets of the synthetic site (3-6)")
+    parser.add_argument("--n-sets", type=int, default=4, help="joint sets of the DFN site (4 or 5)")
     parser.add_argument("--sizes", default="1000000,5000000", help="target point counts (comma-separated)")
 
 

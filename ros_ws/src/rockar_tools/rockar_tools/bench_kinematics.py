@@ -225,10 +225,9 @@ def run(args: argparse.Namespace) -> int:
     scores = {}
     for seed in [int(s) for s in args.seeds.split(",") if s.strip()]:
         print(f"synthetic site seed {seed} ...", file=sys.stderr, flush=True)
-        from rock_sim.site import generate_site  # see site_scores
-        from rock_sim.site_spec import default_spec
+        from rock_sim.dfn import default_dfn_spec, generate_dfn_site  # see site_scores
 
-        scores[seed] = site_scores(generate_site(default_spec(seed)), mode=args.mode)
+        scores[seed] = site_scores(generate_dfn_site(default_dfn_spec(seed)), mode=args.mode)
     results: dict[str, Any] = {
         "kinematics_1m_s": timings[sizes[0]]["seconds"],
         "kinematics_5m_s": timings[sizes[1]]["seconds"] if len(sizes) > 1 else None,

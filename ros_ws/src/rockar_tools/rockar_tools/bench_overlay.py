@@ -15,7 +15,7 @@ Keys (issue 9):
     independently with ``cv2.projectPoints`` (plumb_bob distortion), over the points that win a
     pixel of the z-buffer.  (Rasterising a splat on the pixel grid adds at most 0.5 px per axis.)
 
-Scene: the default synthetic cliff (20 x 18 m, seed ``--seed``) with ``N`` points drawn uniformly
+Scene: the default DFN site (10 x 8 m, seed ``--seed``) with ``N`` points drawn uniformly
 on its mesh, values in [0, 1]; the camera walks a seeded path of ``--frames`` poses around the
 site's initial pose (6 m from the face, so a part of the map is in view and the rest is culled).
 Runs on one core: the process is pinned to one CPU (the numba kernels are serial).
@@ -118,14 +118,13 @@ def gt_reprojection(site: Any, cam: Any, T: np.ndarray) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
     from rock_sim.overlay_scene import site_camera
-    from rock_sim.site import generate_site
-    from rock_sim.site_spec import default_spec
     from rock_susceptibility.template.render import SiteRenderer
 
     _pin_one_core()
     print("synthetic site ...", flush=True)
-    site = generate_site(default_spec(args.seed))
+    site = generate_dfn_site(default_dfn_spec(args.seed))
     cam = site_camera(site)
     T0 = np.asarray(site.T_slope_camera_init, np.float64)
     image = SiteRenderer.from_site(site).render(cam.K, cam.width, cam.height, T0, dist=cam.D, noise=False).rgb

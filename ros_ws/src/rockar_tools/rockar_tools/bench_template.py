@@ -1,6 +1,6 @@
 """``rockar bench template``: VGSI sweep (21 positions) and Pro-SP build on the committed synthetic site.
 
-Uses ``bags/site/`` (``load_site``) when present, else generates ``default_spec(0)``.
+Uses ``bags/site/`` (``load_site``) when present, else generates the DFN site ``default_dfn_spec(0)``.
 Structural planes: ``joint_sets.json`` + ``segmented_cloud.ply`` next to the site if
 present (issue 4's outputs), else the site's ground-truth joint facets with their cloud
 points.  ``edge_gt_median_m`` is the length-weighted median distance of the Pro-SP
@@ -16,9 +16,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from rock_sim.site import generate_site
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_sim.site_io import load_site
-from rock_sim.site_spec import default_spec
 from rock_susceptibility.template.geometry import point_segment_distance, sample_segments
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import load_planes, planes_from_site
@@ -76,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
         site = load_site(site_dir)
         src = str(site_dir)
     else:
-        site = generate_site(default_spec(0))
-        src = "generated default_spec(0)"
+        site = generate_dfn_site(default_dfn_spec(0))
+        src = "generated default_dfn_spec(0)"
     js = site_dir / "joint_sets.json" if site_dir else None
     if site_dir is not None and js is not None and js.exists():
         seg = site_dir / "segmented_cloud.ply"

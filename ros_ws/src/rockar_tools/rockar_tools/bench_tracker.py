@@ -99,13 +99,12 @@ def perturb(T: F64, rng: np.random.Generator, t_max: float = 0.3, deg_max: float
 
 
 def _site_scenario(seed: int) -> tuple[dict[str, Any], PinholeCamera, Renderer, str]:
-    from rock_sim.site import generate_site
-    from rock_sim.site_spec import default_spec
+    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
     from rock_susceptibility.template.pipeline import build
     from rock_susceptibility.template.planes import planes_from_site
     from rock_susceptibility.template.render import SiteRenderer
 
-    site = generate_site(default_spec(seed))
+    site = generate_dfn_site(default_dfn_spec(seed))
     planes = planes_from_site(site)
     w, h = site.camera_size
     cfg = {

@@ -31,10 +31,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.template import EdgeTemplate
+from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_sim.imu import sim_calibration
 from rock_sim.session import SessionConfig, SyntheticSession
-from rock_sim.site import Site, generate_site
-from rock_sim.site_spec import default_spec
+from rock_sim.site import Site
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import planes_from_site
 from rock_susceptibility.template.render import SiteRenderer
@@ -79,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _site(seed: int) -> tuple[Site, SiteRenderer, EdgeTemplate]:
-    site = generate_site(default_spec(seed, width_m=15.0, height_m=12.0, point_spacing_m=0.05, texel_m=0.015))
+    site = generate_dfn_site(default_dfn_spec(seed, width_m=15.0, height_m=12.0, point_spacing_m=0.05, texel_m=0.015))
     w, h = site.camera_size
     cfg = {
         "camera": {"width": int(w), "height": int(h), "K": np.asarray(site.camera_K).tolist()},
