@@ -15,7 +15,7 @@ Keys (issue 9):
     independently with ``cv2.projectPoints`` (plumb_bob distortion), over the points that win a
     pixel of the z-buffer.  (Rasterising a splat on the pixel grid adds at most 0.5 px per axis.)
 
-Scene: the default DFN site (10 x 8 m, seed ``--seed``) with ``N`` points drawn uniformly
+Scene: a 20 x 18 m DFN site (seed ``--seed``, 6 cm cloud) with ``N`` points drawn uniformly
 on its mesh, values in [0, 1]; the camera walks a seeded path of ``--frames`` poses around the
 site's initial pose (6 m from the face, so a part of the map is in view and the rest is culled).
 Runs on one core: the process is pinned to one CPU (the numba kernels are serial).
@@ -124,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
 
     _pin_one_core()
     print("synthetic site ...", flush=True)
-    site = generate_dfn_site(default_dfn_spec(args.seed))
+    # a cliff larger than the view (as the retired generator's default), so part of the map is culled
+    site = generate_dfn_site(default_dfn_spec(args.seed, width_m=20.0, height_m=18.0, point_spacing_m=0.06))
     cam = site_camera(site)
     T0 = np.asarray(site.T_slope_camera_init, np.float64)
     image = SiteRenderer.from_site(site).render(cam.K, cam.width, cam.height, T0, dist=cam.D, noise=False).rgb
