@@ -190,12 +190,12 @@ def patch_contours(
                 if face_plane is not None and planes:
                     q = face_plane[outside[e_run]]
                     q_prev, q_next = np.concatenate([q[:1], q]), np.concatenate([q, q[-1:]])
-                    for i in np.flatnonzero((q_prev == q_next) & (q_prev >= 0) & (q_prev != plane.id)):
-                        other = planes.get(int(q_prev[i]))
+                    for j in np.flatnonzero((q_prev == q_next) & (q_prev >= 0) & (q_prev != plane.id)):
+                        other = planes.get(int(q_prev[j]))
                         if other is not None and abs(float(other.normal @ plane.normal)) < 0.95:
-                            w_n[i], w_c[i] = other.normal, other.centroid
-                            corner[i] = False  # the line of two planes has no corner in it
-                            max_move[i] = params.snap_plane_max_m
+                            w_n[j], w_c[j] = other.normal, other.centroid
+                            corner[j] = False  # the line of two planes has no corner in it
+                            max_move[j] = params.snap_plane_max_m
                 snapped = _snap(pts, plane.normal, d_p, w_n, w_c)
                 move = np.linalg.norm(snapped - pts, axis=1)
                 ok = ~corner & (move <= max_move)
