@@ -190,7 +190,7 @@ def patch_contours(
                 if face_plane is not None and planes:
                     q = face_plane[outside[e_run]]
                     q_prev, q_next = np.concatenate([q[:1], q]), np.concatenate([q, q[-1:]])
-                    for j in np.flatnonzero((q_prev == q_next) & (q_prev >= 0) & (q_prev != plane.id)):
+                    for j in np.flatnonzero((q_prev == q_next) & (q_prev >= 0) & (q_prev != plane.id)).tolist():
                         other = planes.get(int(q_prev[j]))
                         if other is not None and abs(float(other.normal @ plane.normal)) < 0.95:
                             w_n[j], w_c[j] = other.normal, other.centroid
