@@ -11,7 +11,7 @@ edge_tracker:
     reliable_input: false  # subscribe to the camera reliable (depth max(queue_frames, 10)): with queue_frames, a replay tracks every frame even when the machine is busy; needs a reliable publisher (rockar play's default, camera_imu_ingest), a best-effort camera driver would not match (read-only)
     prediction_max_age_s: 0.5  # ignore predicted poses older than this vs the image stamp [s]; [0.0, 10.0]
     # --- tracker ---
-    sample_step_px: 10.0  # spacing of moving-edge sites along projected edges, at each pyramid level [px]; [2.0, 100.0]
+    sample_step_px: 7.0  # spacing of moving-edge sites along projected edges, at each pyramid level [px]; [2.0, 100.0]
     search_range_px: 6  # moving-edge search half-length along the edge normal while tracking [px]; [1, 50]
     init_search_range_px: 10  # search half-length while waiting for init / re-acquiring [px]; [1, 50]
     pyramid_levels: 2  # image pyramid levels while tracking (1 = full resolution only); [1, 6]

@@ -26,7 +26,7 @@ class TrackerConfig:
     """All edge tracker parameters: the schema of the ``edge_tracker`` node's tuning section."""
 
     sample_step_px: float = param(
-        10.0, "spacing of moving-edge sites along projected edges, at each pyramid level", unit="px", range=(2.0, 100.0)
+        7.0, "spacing of moving-edge sites along projected edges, at each pyramid level", unit="px", range=(2.0, 100.0)
     )
     search_range_px: int = param(
         6, "moving-edge search half-length along the edge normal while tracking", unit="px", range=(1, 50)
