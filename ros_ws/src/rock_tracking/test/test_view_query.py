@@ -140,9 +140,9 @@ def test_tapped_pixels_give_the_matched_set_and_plane_and_the_distance(sq, truth
             if key in plane_map.values():
                 n_planes_asked += 1
                 n_plane += plane_map.get(a.plane_id) == key
-        print(
-            "holes", n_hole, "distance error [cm] p50/p90/p99/max", np.percentile(np.abs(errs) * 100, [50, 90, 99, 100])
-        )
+        # the distance along the ray, as the survey's map gives it (its noise is 1-3 cm, smoothed over 3 cm)
+        assert np.abs(errs).max() <= 0.02, np.percentile(np.abs(errs), [50, 90, 100])
+        assert n_hole <= 0.02 * len(uv), n_hole  # a survey hole here and there
         assert n_answered >= 0.8 * len(uv), n_answered  # analysed points near most hits
         assert n_set >= 0.95 * n_answered, (n_set, n_answered)
         assert n_planes_asked >= 0.5 * n_answered
