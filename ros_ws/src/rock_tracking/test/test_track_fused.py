@@ -347,8 +347,15 @@ def test_compiled_stages_match_the_python_path_frame_by_frame(seed: int) -> None
         new = trk._measure(gray_pyramid(gray, 2, 0.0), T, stages)
         ref = _measure_reference(trk, build_pyramid(gray, 2, 0.0), T, stages)
         assert new.fit_ok and ref.fit_ok, k
-        assert new.site_states.shape == ref.site_states.shape
-        assert np.mean(new.site_states == ref.site_states) > 0.9
+        # the fine stage samples its sites at each path's own coarse-stage pose (they may differ by the flips
+        # below), so an edge whose projected length is at a whole number of steps can give one site more
+        n_new, n_ref = len(new.site_states), len(ref.site_states)
+        assert abs(n_new - n_ref) <= max(2, 0.01 * n_ref), (k, n_new, n_ref)
+        if n_new == n_ref:
+            assert np.mean(new.site_states == ref.site_states) > 0.9
+        else:
+            ok_new, ok_ref = np.mean(new.site_states == SiteState.OK), np.mean(ref.site_states == SiteState.OK)
+            assert abs(ok_new - ok_ref) < 0.05, (k, ok_new, ok_ref)
         assert abs(new.inlier_ratio - ref.inlier_ratio) < 0.05
         dt, dr = pose_delta(invert(new.T_camera_slope), invert(ref.T_camera_slope))
         assert dt < 0.02 and dr < 0.2, (k, dt, dr)

@@ -238,7 +238,7 @@ def sample_sites_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             length = 0.0
         if length < 0.5 * step:
             continue
-        count = min(max(int(np.floor(length / step)), 1), max_per_edge)
+        count = min(max(int(np.floor(length / step + 1e-9)), 1), max_per_edge)  # +1e-9: as projection.sample_sites
         Dx, Dy, Dz = Bx - Ax, By - Ay, Bz - Az
         half = 0.5 / count
         fresh = False

@@ -382,7 +382,8 @@ def sample_sites(
     ua, ub = ends[: vis.size], ends[vis.size :]
     length = np.linalg.norm(ub - ua, axis=1)
     length = np.where(np.isfinite(length), length, 0.0)
-    count = np.clip(np.floor(length / sample_step_px).astype(np.int64), 0, max_sites_per_edge)
+    # +1e-9: a length at a whole number of steps gives the same count here and in the compiled kernel
+    count = np.clip(np.floor(length / sample_step_px + 1e-9).astype(np.int64), 0, max_sites_per_edge)
     count = np.where(length >= 0.5 * sample_step_px, np.maximum(count, 1), 0)
     total = int(count.sum())
     if total == 0:
