@@ -75,6 +75,10 @@ COMMANDS: Tree = {
         "calibration": ("rockar_tools.bench_calib", "calibration accuracy on synthetic data with known truth"),
         "soak": ("rockar_tools.bench_soak", "the full graph for N minutes with nodes killed: recovery, RSS, bag loss"),
         "fuzz": ("rockar_tools.bench_fuzz", "malformed messages over DDS into every subscribing node: crash, RSS"),
+        "chain": (
+            "rockar_tools.bench_chain",
+            "survey -> prepare all -> tracking -> overlay on the DFN truth (issue 29)",
+        ),
         "table": ("rockar_tools.bench_table", "regenerate docs/bench/*.md and the index from the bench JSONs"),
     },
     "notes": {

@@ -87,7 +87,8 @@ def evaluate_frames(
     ``inlier_mean``, ``inlier_std`` (while TRACKING), ``track_ms_median``, ``track_ms_p95``
     (TRACKING frames), and the series ``inlier`` (tracking frames), ``states``, ``t_err``,
     ``t_pct``, ``r_err`` (NaN when not tracking or without ground truth), ``reproj`` (all
-    reprojection distances [px]), ``ms``, ``cpu_ms`` and ``sites`` (visible sites; TRACKING frames).
+    reprojection distances [px]), ``ms``, ``cpu_ms``, ``sites`` (visible sites; TRACKING frames) and ``T_est``
+    (the tracked T_slope_camera per frame, None when not tracking).
     """
     trk = EdgeTracker(template, camera, config)
     model = trk.model
@@ -101,6 +102,7 @@ def evaluate_frames(
     cpu_ms: list[float] = []
     sites: list[int] = []
     stamps: list[int] = []
+    T_est: list[F64 | None] = []  # tracked pose per frame (None when not tracking)
     init_idx = None
     for i, fr in enumerate(frames):
         res = trk.process(fr.image, fr.stamp_ns, fr.predicted)
@@ -109,6 +111,7 @@ def evaluate_frames(
         tracking = res.state == TrackerState.TRACKING
         if tracking and init_idx is None:
             init_idx = i
+        T_est.append(np.array(res.T_slope_camera, dtype=np.float64) if tracking else None)
         if tracking:
             inl.append(res.inlier_ratio)
             ms.append(res.ms)
@@ -169,6 +172,7 @@ def evaluate_frames(
         "ms": ms,
         "cpu_ms": cpu_ms,
         "sites": sites,
+        "T_est": T_est,
     }
 
 
