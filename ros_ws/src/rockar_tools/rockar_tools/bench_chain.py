@@ -700,15 +700,29 @@ def _vgsi_sweep(sc: Scenario, args: argparse.Namespace, cfg: TrackerConfig, bar:
         try:
             tpl = build_kind(sc, "PRO_SP", np.asarray(view.T_slope_camera)).template
         except RockARError as exc:
-            row.update({"error": str(exc).split(";")[0], "inlier_mean": 0.0, "t_err_median_pct": float("inf")})
+            row.update(
+                {
+                    "error": str(exc).split(";")[0],
+                    "inlier_mean": 0.0,
+                    "inlier_all_frames_mean": 0.0,
+                    "t_err_median_pct": float("inf"),
+                }
+            )
             rows.append(row)
             bar.update(1)
             continue
         frames, _, _ = record(sc, np.asarray(tpl.T_slope_camera_init), args.vgsi_frames, lux, 1000 + sc.seed + j)
         m = evaluate_frames(tpl, cam, frames, cfg, fps=FPS)
         tracked = m["frames_tracked"] > 0
+        try:
+            mc = evaluate_frames(truth_template(sc, np.asarray(tpl.T_slope_camera_init)), cam, frames, cfg, fps=FPS)
+            row["control_inlier_all_frames_mean"] = float(np.mean(mc["inlier_all_frames"]))
+            row["control_t_err_median_pct"] = mc["t_err_median_pct"] if mc["frames_tracked"] else float("inf")
+        except RockARError as exc:
+            row["control_error"] = str(exc).split(";")[0]
         row.update(
             {
+                "inlier_all_frames_mean": float(np.mean(m["inlier_all_frames"])),
                 "inlier_mean": float(np.mean(m["inlier"])) if tracked else 0.0,
                 "t_err_median_pct": m["t_err_median_pct"] if tracked else float("inf"),
                 "r_err_median_deg": m["r_err_median_deg"] if tracked else float("inf"),
@@ -814,17 +828,22 @@ def summarise(
     measured = [k for k in KINDS if math.isfinite(per_kind[k]["t_err_median_pct"])]
     best_kind = min(measured, key=lambda k: per_kind[k]["t_err_median_pct"]) if measured else None
     # §4
-    rho_inl, rho_err, in_third, in_third_err = [], [], [], []
+    rho_inl, rho_err, rho_ctl, in_third, in_third_err, in_third_ctl = [], [], [], [], [], []
+
+    def rho(a: list[float], b: list[float]) -> float:
+        return float(spearmanr(a, b).statistic) if len(a) >= 3 and np.ptp(a) > 0 and np.ptp(b) > 0 else float("nan")
+
     for v in vgsi_out:
         rows = v["candidates"]
         sc = [r["score"] for r in rows]
-        inl = [r["inlier_mean"] for r in rows]
         err = [-r["t_err_median_pct"] if math.isfinite(r["t_err_median_pct"]) else -1e9 for r in rows]
-        if len(rows) >= 3 and np.ptp(sc) > 0:
-            rho_inl.append(float(spearmanr(sc, inl).statistic) if np.ptp(inl) > 0 else float("nan"))
-            rho_err.append(float(spearmanr(sc, err).statistic) if np.ptp(err) > 0 else float("nan"))
-        in_third.append(_best_third(rows, "inlier_mean", True))
+        rho_inl.append(rho(sc, [r["inlier_all_frames_mean"] for r in rows]))
+        rho_err.append(rho(sc, err))
+        ok = [r for r in rows if "control_inlier_all_frames_mean" in r]
+        rho_ctl.append(rho([r["score"] for r in ok], [r["control_inlier_all_frames_mean"] for r in ok]))
+        in_third.append(_best_third(rows, "inlier_all_frames_mean", True))
         in_third_err.append(_best_third(rows, "t_err_median_pct", False))
+        in_third_ctl.append(_best_third(ok, "control_inlier_all_frames_mean", True))
     pooled_sc = [r["score"] for v in vgsi_out for r in v["candidates"]]
     results: dict[str, Any] = {
         "chain_sets_found": int(sum(s["found"] for s in sets_out)),
@@ -887,7 +906,13 @@ def summarise(
             "seeds": len(vgsi_out),
             "light": args.vgsi_light,
             "frames_per_candidate": args.vgsi_frames,
+            "what": "per seed, Spearman's rho between the VGSI score of each candidate position and the mean inlier "
+            "ratio of every frame (also while initialising) of the chain's Pro-SP built for that view; t_err: "
+            "against the negated median translation error (candidates that never track rank last); control: the "
+            "truth-mesh Pro-SP of the same view; vgsi_rank_corr is the mean over seeds of the first",
             "rank_corr_inlier_per_seed": rho_inl,
+            "rank_corr_control_inlier_per_seed": rho_ctl,
+            "pick_in_best_third_by_control_inlier": in_third_ctl,
             "rank_corr_neg_t_err_per_seed": rho_err,
             "rank_corr_neg_t_err_mean": _stat(np.mean, rho_err),
             "pick_in_best_third_by_inlier": in_third,

@@ -88,7 +88,8 @@ def evaluate_frames(
     (TRACKING frames), and the series ``inlier`` (tracking frames), ``states``, ``t_err``,
     ``t_pct``, ``r_err`` (NaN when not tracking or without ground truth), ``reproj`` (all
     reprojection distances [px]), ``ms``, ``cpu_ms``, ``sites`` (visible sites; TRACKING frames) and ``T_est``
-    (the tracked T_slope_camera per frame, None when not tracking).
+    (the tracked T_slope_camera per frame, None when not tracking), ``inlier_all_frames`` (every frame's
+    inlier ratio, also while initialising).
     """
     trk = EdgeTracker(template, camera, config)
     model = trk.model
@@ -103,6 +104,7 @@ def evaluate_frames(
     sites: list[int] = []
     stamps: list[int] = []
     T_est: list[F64 | None] = []  # tracked pose per frame (None when not tracking)
+    ratio_all: list[float] = []  # the inlier ratio of every frame, whatever the state
     init_idx = None
     for i, fr in enumerate(frames):
         res = trk.process(fr.image, fr.stamp_ns, fr.predicted)
@@ -112,6 +114,7 @@ def evaluate_frames(
         if tracking and init_idx is None:
             init_idx = i
         T_est.append(np.array(res.T_slope_camera, dtype=np.float64) if tracking else None)
+        ratio_all.append(float(res.inlier_ratio))
         if tracking:
             inl.append(res.inlier_ratio)
             ms.append(res.ms)
@@ -173,6 +176,7 @@ def evaluate_frames(
         "cpu_ms": cpu_ms,
         "sites": sites,
         "T_est": T_est,
+        "inlier_all_frames": ratio_all,
     }
 
 
