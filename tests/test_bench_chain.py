@@ -1,0 +1,155 @@
+"""``rockar bench chain`` (issue 29 §1): it runs end to end on one small seed, and its scores react to known errors.
+
+One quick bench run (seed 0, a coarse survey, one light level, four frames, no VGSI sweep) is the module
+fixture; the other tests reuse its truth site, survey and prepared joint sets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rock_geometry.camera import PinholeCamera
+from rock_geometry.pose import so3_exp
+from rock_sim.site_io import load_site
+from rockar_tools import bench_chain as bc
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One quick bench run: its JSON and its work directory."""
+    tmp = tmp_path_factory.mktemp("chain")
+    parser = argparse.ArgumentParser()
+    bc.add_arguments(parser)
+    args = parser.parse_args(
+        [
+            "--seeds=1",
+            "--lights=sun",
+            "--frames=6",
+            "--vgsi-seeds=0",
+            "--survey-set=angular_step_deg=0.4",
+            "--survey-set=poisson_depth=7",
+            "--map-points=3000",
+            f"--work={tmp / 'work'}",
+            f"--json={tmp / 'chain.json'}",
+        ]
+    )
+    assert bc.run(args) == 0
+    return {"json": json.loads((tmp / "chain.json").read_text()), "work": tmp / "work" / "seed0"}
+
+
+def test_bench_writes_every_key(quick: dict[str, Any]) -> None:
+    out = quick["json"]
+    for key in bc.KEYS:
+        assert key in out, key
+    assert out["chain_sets_true"] >= 3  # the default DFN spec exposes its sets
+    assert 0 <= out["chain_sets_found"] <= out["chain_sets_true"]
+    assert 0.0 <= out["chain_init_success_rate"] <= 1.0
+    assert out["_scale"]["recordings"] == 1
+    for stage in ("truth_s", "survey_s", "prepare_discontinuities_s", "prepare_template_s", "render_s", "track_s"):
+        assert out["_stage_times_s"][stage] > 0, stage
+    # the control (the truth mesh's own template) tracks the truth-rendered frames: the harness is sound
+    assert out["_control_truth_template"]["init_success_rate"] == 1.0
+    assert out["_control_truth_template"]["t_err_median_pct"] < 5.0
+
+
+def test_bad_options_are_named() -> None:
+    parser = argparse.ArgumentParser()
+    bc.add_arguments(parser)
+    assert bc.run(parser.parse_args(["--lights=noon"])) == 2
+    with pytest.raises(bc.ConfigError, match="poisson"):
+        bc.survey_overrides(["poisson=7"])
+    with pytest.raises(bc.ConfigError, match="not a number"):
+        bc.survey_overrides(["poisson_depth=deep"])
+
+
+def test_similarity_convention() -> None:
+    """A true pose and points mapped into the model frame project to the same pixels (PLAN23 convention)."""
+    rng = np.random.default_rng(3)
+    T = np.eye(4)
+    T[:3, :3] = 1.002 * so3_exp(rng.normal(size=3) * 0.01)
+    T[:3, 3] = [0.03, -0.02, 0.04]
+    Tc = np.eye(4)
+    Tc[:3, :3] = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) @ so3_exp([0.05, 0.1, 0.0])  # looks north (+y)
+    Tc[:3, 3] = [0.5, -6.0, 1.7]
+    cam = PinholeCamera(640, 480, np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]]), np.array(bc.LENS))
+    p = np.array([0.5, 0.0, 1.7]) + rng.uniform(-1, 1, size=(50, 3)) * [2.0, 0.3, 1.0]
+    uv_true = cam.project_world(p, np.linalg.inv(Tc))
+    Tm = bc.pose_to_model(T, Tc)
+    uv_model = cam.project_world(bc.points_to_model(T, p), np.linalg.inv(Tm))
+    assert np.isfinite(uv_true).all()
+    assert np.max(np.abs(uv_true - uv_model)) < 1e-6
+    assert np.allclose(bc.pose_to_true(T, Tm), Tc)
+
+
+def test_overlay_error_reacts_to_a_shifted_pose(quick: dict[str, Any]) -> None:
+    """Exact pose: the survey's own error only; 5 cm sideways: the points move by about f * 5 cm / range."""
+    from rock_susceptibility.template.render import SiteRenderer
+
+    work = quick["work"]
+    site = load_site(work / "site")
+    truth = np.load(work / "survey" / "survey_truth.npz")
+    T_model_true = np.asarray(json.loads((work / "survey" / "survey.json").read_text())["georef"]["T"])
+    from rock_susceptibility.cloud_io import read_cloud
+
+    map_xyz = np.asarray(read_cloud(work / "survey" / "cloud.ply").xyz, np.float64)
+    true_xyz = np.asarray(truth["truth_xyz"], np.float64)
+    K = np.asarray(site.camera_K)
+    cam = PinholeCamera(640, 480, K, np.array(bc.LENS))
+    T_true = np.asarray(site.T_slope_camera_init)
+    depth = SiteRenderer.from_site(site).render(K, 640, 480, T_true).depth
+    exact = bc.overlay_reg_errors(
+        cam, K, map_xyz, true_xyz, depth, T_true, bc.pose_to_model(T_model_true, T_true), 0.05
+    )
+    shifted_pose = T_true.copy()
+    shifted_pose[:3, 3] += T_true[:3, 0] * 0.05  # 5 cm along the camera's x axis
+    shifted = bc.overlay_reg_errors(
+        cam, K, map_xyz, true_xyz, depth, T_true, bc.pose_to_model(T_model_true, shifted_pose), 0.05
+    )
+    assert exact.size > 1000 and exact.size == shifted.size
+    assert np.percentile(exact, 95) < 4.0  # survey noise 1-3 cm at ~6 m: about 1-3 px
+    assert np.median(shifted) - np.median(exact) > 0.5 * 525.0 * 0.05 / 8.0
+    # occlusion: points hidden in this view are not scored (fewer than all points in front of the camera)
+    pc = (true_xyz - T_true[:3, 3]) @ T_true[:3, :3]
+    uv = cam.project(pc)
+    assert exact.size < int(cam.in_image(uv).sum())
+
+
+def test_set_scores_react(quick: dict[str, Any], tmp_path: Path) -> None:
+    """The truth itself scores perfectly; a set turned by 5 deg, a dropped set and a wrong spacing show."""
+    from rock_sim.site import realised_set_orientations
+    from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
+
+    work = quick["work"]
+    gt = json.loads((work / "site" / "ground_truth.json").read_text())
+    T = np.asarray(json.loads((work / "survey" / "survey.json").read_text())["georef"]["T"])
+    _, R, _ = bc.similarity_parts(T)
+    sets = []
+    for k, (dip, dd) in enumerate(realised_set_orientations(gt)):
+        n = R @ dip_dipdir_to_normal(dip, dd)
+        d, a = (float(x) for x in normal_to_dip_dipdir(n))
+        sets.append(
+            {"dip_deg": d, "dip_direction_deg": a, "spacing_m": gt["dfn"]["sets"][k]["spacing"]["mean_spacing_m"]}
+        )
+
+    def score(js: list[dict[str, float]]) -> dict[str, Any]:
+        p = tmp_path / "joint_sets.json"
+        p.write_text(json.dumps({"joint_sets": js}))
+        return bc.score_sets(p, gt, T)
+
+    exact = score(sets)
+    n_exposed = sum(1 for s in gt["dfn"]["sets"] if s["exposed_facets"] > 0)
+    assert exact["found"] == exact["true"] == n_exposed
+    assert exact["max_err_deg"] < 0.01 and exact["spacing_err_max_pct"] < 0.01
+    turned = [dict(s) for s in sets]
+    turned[1]["dip_deg"] += 5.0
+    turned[2]["spacing_m"] *= 1.3
+    bad = score(turned)
+    assert 4.9 < bad["max_err_deg"] < 5.1
+    assert 29.9 < bad["spacing_err_max_pct"] < 30.1
+    assert score(sets[1:])["found"] == n_exposed - 1
