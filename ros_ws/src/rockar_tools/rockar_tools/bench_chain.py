@@ -170,11 +170,14 @@ def overlay_reg_errors(
     """Pixel distances between where the overlay draws map points and where their true rock points are.
 
     ``map_xyz`` (N, 3) model frame, ``true_xyz`` (N, 3) their true rock points (true frame); ``depth`` the
-    truth's z-depth (ideal lens, ``K_ideal``) at ``T_true_camera``; ``T_model_est`` the tracked pose (model
+    truth's z-depth (ideal lens, ``K_ideal``); ``T_true_camera`` the true pose (4, 4), or (B, 4, 4) one per
+    horizontal band of a rolling-shutter frame (band b covers rows [b H / B, (b + 1) H / B)): a point's true
+    pixel is its projection at the pose of the band it falls in; ``T_model_est`` the tracked pose (model
     frame).  A point counts when its true point is in front of the camera and within ``tol_m`` of the depth
     the truth shows at its (ideal) pixel, i.e. not occluded.  Both projections use ``camera`` (plumb_bob).
     """
-    T_ct = np.linalg.inv(T_true_camera)
+    bands = np.asarray(T_true_camera, np.float64).reshape(-1, 4, 4)
+    T_ct = np.linalg.inv(bands[len(bands) // 2])
     pc = true_xyz @ T_ct[:3, :3].T + T_ct[:3, 3]
     z = pc[:, 2]
     H, W = depth.shape
@@ -189,6 +192,11 @@ def overlay_reg_errors(
     if not ok.any():
         return np.zeros(0)
     uv_true = camera.project_world(true_xyz[ok], T_ct)
+    if len(bands) > 1:  # rolling shutter: re-project each point at the pose of its band's row time
+        b = np.clip((np.nan_to_num(uv_true[:, 1], nan=0.0) * len(bands) / H).astype(np.int64), 0, len(bands) - 1)
+        for k in np.unique(b):
+            sel = b == k
+            uv_true[sel] = camera.project_world(true_xyz[ok][sel], np.linalg.inv(bands[k]))
     uv_draw = camera.project_world(map_xyz[ok], np.linalg.inv(T_model_est))
     inside = camera.in_image(uv_true)
     d = np.linalg.norm(uv_draw[inside] - uv_true[inside], axis=1)
@@ -410,8 +418,9 @@ def record(
 ) -> tuple[list[Frame], list[NDArray[np.float32]], list[F64]]:
     """Frames rendered from the truth along a hand-held path from ``T_model_start`` (model frame).
 
-    Returns the frames (ground truth: the true pose at mid-exposure in the model frame), the truth's depth
-    per frame and the true poses (truth frame) the depth belongs to.
+    Returns the frames (ground truth: the true pose at mid-exposure of the middle row, in the model frame),
+    the truth's depth per frame and per frame the true poses (truth frame) of its rolling-shutter bands
+    (B, 4, 4) at their mid-row, mid-exposure times.
     """
     from rock_sim.camera_effects import AutoExposure, interpolate_pose, render_field_frame
 
@@ -438,7 +447,8 @@ def record(
         T_true = pose_at(t_mid)
         frames.append(Frame(int(round(t * 1e9)), fr.rgb, pose_to_model(sc.T_model_true, T_true)))
         depths.append(fr.depth)
-        poses.append(pose_at(t))
+        nb = cfg.rs_bands if cfg.readout_s > 0 else 1
+        poses.append(np.stack([pose_at(t + cfg.readout_s * (b + 0.5) / nb + 0.5 * cfg.exposure_s) for b in range(nb)]))
     return frames, depths, poses
 
 
@@ -764,6 +774,7 @@ def run(args: argparse.Namespace) -> int:
     seeds_out: list[dict[str, Any]] = []
     sets_out: list[dict[str, Any]] = []
     vgsi_out: list[dict[str, Any]] = []
+    failed: dict[str, str] = {}
     with contextlib.ExitStack() as stack:
         work = Path(args.work) if args.work else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="chain_")))
         steps = args.seeds * (2 + 2 * len(lights))
@@ -785,15 +796,20 @@ def run(args: argparse.Namespace) -> int:
                 if seed < n_vgsi:
                     bar.set_postfix_str(f"seed {seed}: VGSI candidates")
                     vgsi_out.append(_vgsi_sweep(sc, args, cfg, bar))
-            except (RockARError, OSError) as exc:
-                print(f"rockar bench chain: seed {seed}: {exc}", file=sys.stderr)
-                return 1
+            except (RockARError, OSError) as exc:  # one failed seed is reported, the others still run
+                tqdm.write(f"rockar bench chain: seed {seed}: {exc}", file=sys.stderr)
+                failed[str(seed)] = str(exc)
+                continue
             tqdm.write(
                 f"seed {seed}: sets {sets['found']}/{sets['true']} (max sep err {sets['max_sep_err_deg']:.2f} deg, "
                 f"spacing {sets['spacing_err_max_pct']:.1f} %); times "
                 + ", ".join(f"{k} {v:.0f}" for k, v in sc.times.items())
             )
+    if not seeds_out:
+        print(f"rockar bench chain: every seed failed ({failed}); nothing to report", file=sys.stderr)
+        return 1
     results, extra = summarise(seeds_out, sets_out, vgsi_out, lights, args)
+    extra["_failed_seeds"] = failed
     extra["_bench_s"] = time.perf_counter() - t_start
     extra["_load_average_1m_start_end"] = [round(load_start[0], 2), round(os.getloadavg()[0], 2)]
     benchutil.report({**results, **extra}, args.json, "rockar bench chain", AIMS)
