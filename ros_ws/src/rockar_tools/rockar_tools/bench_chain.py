@@ -790,7 +790,8 @@ def run(args: argparse.Namespace) -> int:
                 sets = score_sets(
                     sc.prepared / "discontinuities" / "joint_sets.json", sc.site.ground_truth, sc.T_model_true
                 )
-                sets_out.append({"seed": seed, **sets})
+                # the default chain's own sets when it found none and the fallback ran (see Scenario.prepare)
+                sets_out.append({"seed": seed, **sets, "fallback": sc.fallback, "default_chain_sets": sc.sets_auto})
                 bar.set_postfix_str(f"seed {seed}: recordings + tracking")
                 seeds_out.append(_seed_run(sc, lights, args, cfg, bar))
                 if seed < n_vgsi:
@@ -810,6 +811,11 @@ def run(args: argparse.Namespace) -> int:
         return 1
     results, extra = summarise(seeds_out, sets_out, vgsi_out, lights, args)
     extra["_failed_seeds"] = failed
+    extra["_prepare_fallback_seeds"] = {str(s["seed"]): s["fallback"] for s in sets_out if s.get("fallback")}
+    extra["_prepare_fallback_what"] = (
+        f"seeds where the default `prepare all` found no joint set and stopped; the rest of the chain ran with "
+        f"{FALLBACK_DISC}; chain_sets_* score the default chain (no set found: 0), _sets_per_seed both runs"
+    )
     extra["_bench_s"] = time.perf_counter() - t_start
     extra["_load_average_1m_start_end"] = [round(load_start[0], 2), round(os.getloadavg()[0], 2)]
     benchutil.report({**results, **extra}, args.json, "rockar bench chain", AIMS)
@@ -861,11 +867,13 @@ def summarise(
         in_third_err.append(_best_third(rows, "t_err_median_pct", False))
         in_third_ctl.append(_best_third(ok, "control_inlier_all_frames_mean", True))
     pooled_sc = [r["score"] for v in vgsi_out for r in v["candidates"]]
+    # the sets of the DEFAULT chain (where it found none, that zero counts, not the fallback run's sets)
+    eff = [s["default_chain_sets"] or s for s in sets_out]
     results: dict[str, Any] = {
-        "chain_sets_found": int(sum(s["found"] for s in sets_out)),
-        "chain_sets_true": int(sum(s["true"] for s in sets_out)),
-        "chain_max_orientation_error_deg": _stat(np.max, [s["max_sep_err_deg"] for s in sets_out]),
-        "chain_spacing_err_max_pct": _stat(np.max, [s["spacing_err_max_pct"] for s in sets_out]),
+        "chain_sets_found": int(sum(s["found"] for s in eff)),
+        "chain_sets_true": int(sum(s["true"] for s in eff)),
+        "chain_max_orientation_error_deg": _stat(np.max, [s["max_sep_err_deg"] for s in eff]),
+        "chain_spacing_err_max_pct": _stat(np.max, [s["spacing_err_max_pct"] for s in eff]),
         "chain_init_success_rate": _stat(np.mean, [float(r["init_success"]) for r in recs]),
         "chain_t_err_median_pct": per_kind[default]["t_err_median_pct"],
         "chain_r_err_median_deg": per_kind[default]["r_err_median_deg"],
