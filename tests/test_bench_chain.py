@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from rock_geometry.camera import PinholeCamera
+from rock_geometry.errors import ConfigError
 from rock_geometry.pose import so3_exp
 from rock_sim.site_io import load_site
 from rockar_tools import bench_chain as bc
@@ -62,9 +63,9 @@ def test_bad_options_are_named() -> None:
     parser = argparse.ArgumentParser()
     bc.add_arguments(parser)
     assert bc.run(parser.parse_args(["--lights=noon"])) == 2
-    with pytest.raises(bc.ConfigError, match="poisson"):
+    with pytest.raises(ConfigError, match="poisson"):
         bc.survey_overrides(["poisson=7"])
-    with pytest.raises(bc.ConfigError, match="not a number"):
+    with pytest.raises(ConfigError, match="not a number"):
         bc.survey_overrides(["poisson_depth=deep"])
 
 
