@@ -29,6 +29,11 @@ discontinuities:
                                # outward principal axis) apart from the joint sets (DSE users often list it as J1)
   slope_face_max_deg: 8.0
   slope_exclusion_deg: 5.0     # modes this close to the slope face are part of it
+  slope_face_set_test: true    # automatic mode: the slope-face mode is a candidate set like any other; with structural support (the
+                               # set validation below) it is a joint set flagged forms_slope_face (the face is made of its planes,
+                               # the paper's J1), without it is the slope face apart (a rough face that is no set); false = always apart
+  slope_face_single_plane_share: 0.8  # ... also a set (forms_slope_face, spacing unknown) when the face is one flat plane: its largest
+                               # plane holds this share of its plane points, with an own-plane rms <= 1.5 x the median of the sets' planes
   n_sets: null                 # semi-automatic: keep exactly the n strongest peaks
   seeds: null                  # semi-automatic: [[dip, dip_direction], ...] approximate set orientations, refined by mean shift
   # --- (iii) structural planes ---
@@ -42,25 +47,41 @@ discontinuities:
   merge_gap_m: null            # also require the clusters to come within this in-plane distance [m] ...
   merge_gap_eps: 6.0           # ... or within this multiple of the DBSCAN eps (used when merge_gap_m is null); both null = DSE
                                # (co-planar anywhere: on rough clouds distant facets merge into one "plane")
+  chain_split_k: 2.5           # cut DBSCAN clusters that chain planes of one set where they meet: a cluster whose RANSAC plane (threshold
+                               # = this x the set's plane noise, the median own-plane rms of its clusters) holds < 90 % of it is split into
+                               # the inliers' and the rest's connected parts (3 levels); 0/null = off (issue 29: three J1 planes 5-14 deg
+                               # apart were one 49 k-point "plane" on a fracture-network site)
+  plane_merge_rms_ratio: 1.5   # co-planar clusters merge only when their union fits one plane with an rms <= this x their pooled own-plane rms
+                               # (set validation still judges the set-axis merge); 0/null = DSE. experimental.merge_rms_ratio, when set,
+                               # overrides it. Both on: orientation errors > 2 deg on the fracture-network sites 4 of 45 sets -> 0
   # --- dominant planes and statistics ---
   dominant_min_points: 1500    # dominant structural plane: at least this many points (paper §2.4 / DESIGN §4)
   dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only
   spacing_min_points: 100      # planes used for spacing statistics need this many points
-  spacing_mode: full           # spacing_m reports: full (median gap, planes fully persistent) | nonpersistent (overlapping planes only)
+  spacing_mode: scanline       # spacing_m reports: scanline (mean gap between the distinct planes, each extended with its own normal to a
+                               # line along the set axis, ISRM) | full (median gap of the centroid offsets, planes fully persistent) |
+                               # nonpersistent (overlapping planes only)
   spacing_coplanar_m: 0.05     # gaps along the set axis below this are one plane split by DBSCAN, not a spacing [m]
+  spacing_coplanar_deg: 2.0    # scanline: two planes are one surface when each centroid is within spacing_coplanar_m + L tan(this) of the
+                               # other's plane (L = distance between the centroids) [deg]
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
-  set_min_effective_planes: 4.0    # (sum n)^2 / sum n^2 over its planes' point counts: one or two big facets are a surface; 0 = off
+  set_min_effective_planes: 0.0    # (sum n)^2 / sum n^2 over its planes' point counts; 0 = off (a set forming the face has one big
+                                   # plane and a few small ones: 1.2-1.5 on the fracture-network sites)
   # parallel family: of its planes (>= spacing_min_points points, normal within set_parallel_window_deg of the axis) the largest
   # group mutually parallel within set_parallel_cone_deg of one of them must hold >= set_min_parallel_planes planes, >= set_min_parallel_share
   # of them by number and >= set_min_parallel_point_share of their points (block-closing fractures, each oriented on its own, fail;
   # chosen on synthetic sites seeds 0-3 at 3 and 4 cm, where the feasible range was 0.33-0.37 / 0.20-0.36, checked on seeds 4-6)
-  set_parallel_cone_deg: 5.0
+  set_parallel_cone_deg: 20.0      # (5 before issue 29: the planes of one set scatter, Fisher K 300-400 gives ~6 deg plane to plane
+                                   # and 2 planes of a set were 11 deg apart on a fracture-network site; = the window: planes near the axis)
   set_parallel_window_deg: 20.0
-  set_min_parallel_planes: 5       # distinct planes in the group (offsets along the normal > spacing_coplanar_m apart: the pieces of
+  set_min_parallel_planes: 2       # (5 before issue 29: a 10 x 8 m outcrop exposes 2-8 planes per set) distinct planes in the group (offsets along the normal > spacing_coplanar_m apart: the pieces of
                                    # one surface, e.g. a crest, count once); 0 = no minimum
   set_min_parallel_share: 0.35     # 0 = off
   set_min_parallel_point_share: 0.28  # 0 = off
+  set_axis_from_planes: true       # a set's reported axis is the mean pole of its structural planes (principal axis of their normals,
+                                   # weighted by points, planes within set_parallel_window_deg), not the density mode (the mode sits on
+                                   # the largest plane; an outcrop shows few planes per set: up to 5 deg apart on the fracture-network sites)
   seed: 0                      # seed of every random subsample (plots, eps statistics)
   # --- experimental: off-by-default methods beyond DSE, measured on the synthetic sites (figures below) ---
   experimental:

@@ -26,7 +26,7 @@ class TrackerConfig:
     """All edge tracker parameters: the schema of the ``edge_tracker`` node's tuning section."""
 
     sample_step_px: float = param(
-        10.0, "spacing of moving-edge sites along projected edges, at each pyramid level", unit="px", range=(2.0, 100.0)
+        7.0, "spacing of moving-edge sites along projected edges, at each pyramid level", unit="px", range=(2.0, 100.0)
     )
     search_range_px: int = param(
         6, "moving-edge search half-length along the edge normal while tracking", unit="px", range=(1, 50)
@@ -59,11 +59,10 @@ class TrackerConfig:
         20.0, "max angle between image gradient and projected edge normal", unit="deg", range=(1.0, 90.0)
     )
     peak_nearest_ratio: float = param(
-        1.0,
+        0.5,
         "take the candidate nearest the predicted edge among those >= this fraction of the strongest"
-        " (1 = strongest only, ViSP's rule)",
+        " (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less)",
         range=(0.05, 1.0),
-        name=EXPERIMENTAL + "peak_nearest_ratio",
     )
     line_pair_px: float = param(
         6.0,
