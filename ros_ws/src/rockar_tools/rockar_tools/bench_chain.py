@@ -102,7 +102,7 @@ AIMS = {
 }
 SEPARABLE_DEG = 15.0  # a set counts for the orientation aim when its axis is this far from every other set's
 FPS = 30.0
-LENS = (-0.1, 0.02, 0.0, 0.0, 0.0)  # plumb_bob k1 k2 p1 p2 k3 of the bench's tablet camera
+LENS = (-0.05, 0.01, 0.0, 0.0, 0.0)  # plumb_bob k1 k2 p1 p2 k3: tablet_field_camera's (checked in field_config)
 #: discontinuity settings of the fallback run when the default chain finds no joint set (the set-acceptance
 #: rules of DiscontinuityConfig switched off, each "0 = off" in config/discontinuities.yaml)
 FALLBACK_DISC = {
@@ -130,12 +130,10 @@ def similarity_parts(T: F64) -> tuple[float, F64, F64]:
 
 
 def pose_to_model(T_model_true: F64, T_true_camera: F64) -> F64:
-    """A true camera pose in the model frame: ``[R Rc, s R c + t]`` (projections are identical)."""
-    s, R, t = similarity_parts(T_model_true)
-    out = np.eye(4)
-    out[:3, :3] = R @ T_true_camera[:3, :3]
-    out[:3, 3] = s * R @ T_true_camera[:3, 3] + t
-    return out
+    """A true camera pose in the model frame: ``[R Rc, s R c + t]`` (:func:`rock_sim.session.model_frame_pose`)."""
+    from rock_sim.session import model_frame_pose
+
+    return model_frame_pose(T_model_true, T_true_camera)
 
 
 def pose_to_true(T_model_true: F64, T_model_camera: F64) -> F64:
@@ -394,23 +392,12 @@ class Scenario:
 
 
 def field_config(lux: float) -> Any:
-    """The bench's tablet camera: 20 ms rolling-shutter readout, exposure from the light, plumb_bob lens,
-    vignetting, auto-exposure, shot + read noise, JPEG 85."""
-    from rock_sim.camera_effects import FieldCameraConfig
+    """The simulator's tablet (:func:`rock_sim.camera_effects.tablet_field_camera`, as the committed bags),
+    with motion blur over the light level's exposure time (3 samples) and JPEG 65 (the bags' writer)."""
+    from rock_sim.camera_effects import tablet_field_camera
     from rock_sim.session import exposure_time_s
 
-    return FieldCameraConfig(
-        readout_s=0.02,
-        rs_bands=8,
-        exposure_s=exposure_time_s(lux),
-        blur_samples=3,
-        dist=LENS,
-        vignetting=0.2,
-        read_noise=1.5,
-        shot_gain=0.3,
-        jpeg_quality=85,
-        ae_tau_s=0.5,
-    )
+    return replace(tablet_field_camera(), exposure_s=exposure_time_s(lux), blur_samples=3, jpeg_quality=65)
 
 
 def record(
@@ -436,6 +423,8 @@ def record(
         return interpolate_pose(path[i], path[i + 1], x - i)
 
     cfg = field_config(lux)
+    if tuple(cfg.dist or ()) != LENS:
+        raise ChainBenchError(f"the field camera's lens {cfg.dist} is not the calibration the bench writes {LENS}")
     ae = AutoExposure(cfg.ae_target, cfg.ae_tau_s) if cfg.ae_tau_s > 0 else None
     frames, depths, poses = [], [], []
     for i in range(n):
@@ -945,8 +934,9 @@ def summarise(
             "per_seed": vgsi_out,
         },
         "_template_errors": {str(s["seed"]): s["template_errors"] for s in seeds_out if s.get("template_errors")},
-        "_field_camera": "rolling shutter 20 ms (8 bands), motion blur over the light's exposure time (3 samples), "
-        "plumb_bob (-0.1, 0.02), vignetting 0.2, auto-exposure (tau 0.5 s), read noise 1.5 DN, shot gain 0.3, JPEG 85",
+        "_field_camera": "camera_effects.tablet_field_camera (rolling shutter 20 ms in 12 bands, plumb_bob "
+        "(-0.05, 0.01), vignetting 0.2, auto-exposure tau 0.4 s, read noise 1.5 DN, shot gain 0.3) + motion blur "
+        "over the light's exposure time (3 samples) + JPEG 65",
         "_not_measured": "VIO is not replayed (tracker only); the overlay position is the camera model's projection "
         "(the overlay draws there within 0.5 px, bench overlay gt_reproj_max_px)",
         "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
