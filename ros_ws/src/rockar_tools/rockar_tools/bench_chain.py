@@ -293,6 +293,8 @@ class Scenario:
         self.survey_xyz = np.asarray(sv["cloud_xyz"], np.float64)
         self.survey_truth = np.asarray(sv["truth_xyz"], np.float64)
         self.survey_meta = sv["meta"]
+        files = sv["meta"].get("files") or {}
+        self.mesh_path = (self.dir / "survey" / str(files.get("mesh", "mesh.ply"))).resolve()  # .obj when textured
         w, h = (int(x) for x in self.site.camera_size)
         if (w, h) != (640, 480):
             raise ChainBenchError(f"seed {seed}: the DFN site's camera is {w}x{h}; the bench runs at 640x480")
@@ -336,7 +338,7 @@ class Scenario:
         self.sets_auto: dict[str, Any] | None = None
         try:
             with contextlib.redirect_stdout(sys.stderr):
-                status = run_chain(cfg, base, out, cloud=survey / "cloud.ply", mesh=survey / "mesh.ply", log=log)
+                status = run_chain(cfg, base, out, cloud=survey / "cloud.ply", mesh=self.mesh_path, log=log)
         except RockARError as exc:
             if "no joint sets" not in str(exc) or not js.is_file():
                 raise ChainBenchError(f"seed {self.seed}: rockar prepare all on {survey} failed: {exc}") from exc
@@ -349,7 +351,7 @@ class Scenario:
             marks[:] = [("start", time.perf_counter())]
             try:
                 with contextlib.redirect_stdout(sys.stderr):
-                    status = run_chain(cfg, base, out, cloud=survey / "cloud.ply", mesh=survey / "mesh.ply", log=log)
+                    status = run_chain(cfg, base, out, cloud=survey / "cloud.ply", mesh=self.mesh_path, log=log)
             except RockARError as exc2:
                 raise ChainBenchError(
                     f"seed {self.seed}: rockar prepare all on {survey} failed, also with {FALLBACK_DISC}: {exc2}"
@@ -502,7 +504,7 @@ def build_kind(sc: Scenario, kind: str, T_init_model: F64) -> Any:
     cfg["report"] = {"enabled": False}
     d = sc.prepared / "discontinuities"
     return build_template_full(
-        str((sc.dir / "survey" / "mesh.ply").resolve()),
+        str(sc.mesh_path),
         str(d / "joint_sets.json"),
         str(d / "segmented_cloud.ply") if (d / "segmented_cloud.ply").is_file() else None,
         cfg,
@@ -524,7 +526,7 @@ def vgsi_views(sc: Scenario) -> Any:
     d = sc.prepared / "discontinuities"
     seg = d / "segmented_cloud.ply"
     return build_template_full(
-        str((sc.dir / "survey" / "mesh.ply").resolve()),
+        str(sc.mesh_path),
         str(d / "joint_sets.json"),
         str(seg) if seg.is_file() else None,
         cfg,
