@@ -87,7 +87,9 @@ def evaluate_frames(
     ``inlier_mean``, ``inlier_std`` (while TRACKING), ``track_ms_median``, ``track_ms_p95``
     (TRACKING frames), and the series ``inlier`` (tracking frames), ``states``, ``t_err``,
     ``t_pct``, ``r_err`` (NaN when not tracking or without ground truth), ``reproj`` (all
-    reprojection distances [px]), ``ms``, ``cpu_ms`` and ``sites`` (visible sites; TRACKING frames).
+    reprojection distances [px]), ``ms``, ``cpu_ms``, ``sites`` (visible sites; TRACKING frames) and ``T_est``
+    (the tracked T_slope_camera per frame, None when not tracking), ``inlier_all_frames`` (every frame's
+    inlier ratio, also while initialising).
     """
     trk = EdgeTracker(template, camera, config)
     model = trk.model
@@ -101,6 +103,8 @@ def evaluate_frames(
     cpu_ms: list[float] = []
     sites: list[int] = []
     stamps: list[int] = []
+    T_est: list[F64 | None] = []  # tracked pose per frame (None when not tracking)
+    ratio_all: list[float] = []  # the inlier ratio of every frame, whatever the state
     init_idx = None
     for i, fr in enumerate(frames):
         res = trk.process(fr.image, fr.stamp_ns, fr.predicted)
@@ -109,6 +113,8 @@ def evaluate_frames(
         tracking = res.state == TrackerState.TRACKING
         if tracking and init_idx is None:
             init_idx = i
+        T_est.append(np.array(res.T_slope_camera, dtype=np.float64) if tracking else None)
+        ratio_all.append(float(res.inlier_ratio))
         if tracking:
             inl.append(res.inlier_ratio)
             ms.append(res.ms)
@@ -169,6 +175,8 @@ def evaluate_frames(
         "ms": ms,
         "cpu_ms": cpu_ms,
         "sites": sites,
+        "T_est": T_est,
+        "inlier_all_frames": ratio_all,
     }
 
 
