@@ -33,7 +33,6 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_sim.site import Site
 from rock_sim.survey import SurveyErrorModel, simulate_survey
 from rock_susceptibility.cloud_io import PointCloudData
@@ -42,6 +41,7 @@ from rock_susceptibility.discontinuities.evaluate import SetMatch, match_sets
 from rock_susceptibility.discontinuities.kde import axial_angle_deg
 from rock_susceptibility.discontinuities.outputs import result_to_dict
 from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
+from tests.support.sites import default_site
 
 SURVEY_STEP_DEG = 0.3  # ray step of the simulated survey (0.12 by default): ~190 k points, ~95 k after the subsample
 CFG = DiscontinuityConfig()
@@ -64,7 +64,7 @@ _CASES: dict[tuple[int, int | None], Case] = {}
 def _case(seed: int, face_set: int | None) -> Case:
     key = (seed, face_set)
     if key not in _CASES:
-        site = generate_dfn_site(default_dfn_spec(seed, face_set=face_set))
+        site = default_site(seed, face_set)
         sv = simulate_survey(
             site,
             SurveyErrorModel(

@@ -18,13 +18,12 @@ import pytest
 from rock_susceptibility.kinematics import MECHANISMS, set_geometry
 from rock_susceptibility.susceptibility import analyse
 from rockar_tools.bench_kinematics import site_scores, site_sets, site_truth
+from tests.support.sites import default_site
 
 
 @pytest.fixture(scope="module")
 def site0():
-    from rock_sim.dfn import default_dfn_spec, generate_dfn_site
-
-    return generate_dfn_site(default_dfn_spec(0))
+    return default_site(0)
 
 
 def check_exact(site) -> None:

@@ -8,17 +8,17 @@ import cv2
 import numpy as np
 import pytest
 
-from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_susceptibility.template.geometry import sample_segments
 from rock_susceptibility.template.pipeline import build
 from rock_susceptibility.template.planes import planes_from_site
 from rock_susceptibility.template.views import MeshView, project_points
 from rockar_tools.bench_template import edge_distances, weighted_median
+from tests.support.sites import default_site
 
 
 @pytest.fixture(scope="module")
 def site():
-    return generate_dfn_site(default_dfn_spec(0))
+    return default_site(0)
 
 
 @pytest.fixture(scope="module")

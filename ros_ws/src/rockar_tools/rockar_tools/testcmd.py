@@ -98,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         if _step("mypy", [py, "-m", "mypy", "--no-error-summary", *strict, *targets]):
             return 1
     extra = [a for a in args.pytest_args if a != "--"]
-    cmd = [py, "-m", "pytest", "-p", "no:dash", *(["--runslow"] if args.runslow else []), *extra]
+    # the 25 slowest tests go to the log: the suite has a 20-minute budget on 2 cores
+    cmd = [py, "-m", "pytest", "-p", "no:dash", "--durations=25", *(["--runslow"] if args.runslow else []), *extra]
     shm_before = rosenv.shm_names()
     code = _step("pytest", cmd)
     # the test process maps the Fast DDS port files of its probes until it exits: remove those it left
