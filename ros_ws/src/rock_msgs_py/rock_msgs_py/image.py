@@ -41,7 +41,6 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 import simplejpeg
 from builtin_interfaces.msg import Time
@@ -314,6 +313,8 @@ _SIMPLEJPEG_IN = {"rgb8": ("RGB", "bgr8"), "bgr8": ("BGR", "bgr8"), "mono8": ("G
 
 def _to_bgr(a: NDArray[Any], encoding: str) -> tuple[NDArray[Any], str]:
     """Array in ``encoding`` -> what cv2.imencode wants, and its encoding name."""
+    import cv2  # lazy: see compressed_to_array
+
     _, ch = encoding_info(encoding)
     if ch == 1:
         return a, encoding
@@ -357,6 +358,8 @@ def array_to_compressed(
         data = array.array("B")
         data.frombytes(simplejpeg.encode_jpeg(src, quality=int(quality), colorspace=colorspace, colorsubsampling="420"))
         return _compressed_msg(data, stamp, frame_id, f"{encoding}; jpeg compressed {coded}")
+    import cv2  # lazy: see compressed_to_array
+
     bgr, coded = _to_bgr(a, encoding)
     if name == "jpeg":
         if bgr.dtype != np.uint8:
@@ -438,6 +441,10 @@ def compressed_to_array(msg: CompressedImage, encoding: str | None = None, topic
     if raw.size >= 24 and raw[:8].tobytes() == b"\x89PNG\r\n\x1a\n":  # IHDR: width, height (big-endian)
         pw, ph = struct.unpack(">II", raw[16:24].tobytes())
         check_image_size(pw, ph, where, "PNG CompressedImage")
+    # lazy (measured): cv2 adds ~35 MB of RSS and ~0.1 s to every process importing this module, and the map
+    # server, bag player and recorder only need its other functions
+    import cv2
+
     img = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ConversionError(f"{where}cannot decode CompressedImage of {raw.size} B, format {msg.format!r}")

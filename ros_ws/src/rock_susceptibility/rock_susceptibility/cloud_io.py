@@ -44,7 +44,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -700,51 +699,6 @@ def voxel_subsample(xyz: NDArray[np.float64], voxel_m: float) -> NDArray[np.int6
     return np.sort(order[first]).astype(np.int64)
 
 
-@numba.njit(cache=True)
-def _greedy_min_dist(
-    xyz: NDArray[np.float64],
-    cell: NDArray[np.int64],
-    order: NDArray[np.int64],
-    ukeys: NDArray[np.int64],
-    starts: NDArray[np.int64],
-    d: float,
-) -> NDArray[np.bool_]:
-    """Greedy minimum-distance selection over the sorted grid cells (numba kernel of the subsample)."""
-    n = xyz.shape[0]
-    keep = np.zeros(n, dtype=np.bool_)
-    d2 = d * d
-    nk = ukeys.shape[0]
-    for oi in range(n):
-        i = order[oi]
-        ci, cj, ck = cell[i, 0], cell[i, 1], cell[i, 2]
-        ok = True
-        for di in range(-1, 2):
-            if not ok:
-                break
-            for dj in range(-1, 2):
-                if not ok:
-                    break
-                for dk in range(-1, 2):
-                    key = ((ci + di) * 2097152 + (cj + dj)) * 2097152 + (ck + dk)
-                    pos = np.searchsorted(ukeys, key)
-                    if pos >= nk or ukeys[pos] != key:
-                        continue
-                    for q in range(starts[pos], starts[pos + 1]):
-                        j = order[q]
-                        if keep[j]:
-                            dx = xyz[i, 0] - xyz[j, 0]
-                            dy = xyz[i, 1] - xyz[j, 1]
-                            dz = xyz[i, 2] - xyz[j, 2]
-                            if dx * dx + dy * dy + dz * dz < d2:
-                                ok = False
-                                break
-                    if not ok:
-                        break
-        if ok:
-            keep[i] = True
-    return keep
-
-
 def min_distance_subsample(xyz: NDArray[np.float64], min_distance_m: float) -> NDArray[np.int64]:
     """Indices (sorted) of a greedy subset where no two kept points are closer than ``min_distance_m`` [m].
 
@@ -764,7 +718,10 @@ def min_distance_subsample(xyz: NDArray[np.float64], min_distance_m: float) -> N
     sk = keys[order]
     ukeys, starts = np.unique(sk, return_index=True)
     starts = np.append(starts, len(sk)).astype(np.int64)
-    keep = _greedy_min_dist(xyz, cell, order.astype(np.int64), ukeys, starts, float(min_distance_m))
+    # lazy (measured): numba adds ~90 MB of RSS and ~0.5 s to the map server, which only reads clouds
+    from rock_susceptibility._subsample_kernel import greedy_min_dist
+
+    keep = greedy_min_dist(xyz, cell, order.astype(np.int64), ukeys, starts, float(min_distance_m))
     return np.flatnonzero(keep).astype(np.int64)
 
 

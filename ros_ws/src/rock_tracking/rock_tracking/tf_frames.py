@@ -21,10 +21,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
-from rosbags.typesys import Stores, get_typestore
-from scipy.spatial.transform import Rotation
 
 from rock_geometry.errors import ConfigError
+from rock_geometry.pose import matrix_to_quat, quat_to_matrix
 from rock_msgs_py import contract as C
 
 TF_MSGTYPE = "tf2_msgs/msg/TFMessage"
@@ -42,7 +41,7 @@ class FrameTransform:
     def matrix(self) -> np.ndarray:
         """The 4x4 ``T_parent_child``."""
         T = np.eye(4)
-        T[:3, :3] = Rotation.from_quat(self.rotation).as_matrix()
+        T[:3, :3] = quat_to_matrix(self.rotation)
         T[:3, 3] = self.translation
         return T
 
@@ -59,9 +58,7 @@ def from_matrix(parent: str, child: str, T: ArrayLike, *, what: str = "transform
     R = M[:3, :3]
     if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0 or np.abs(M[3] - [0, 0, 0, 1]).max() > 1e-9:
         raise ConfigError(f"{what}: is not a rigid transform (orthonormal right-handed rotation, last row 0 0 0 1)")
-    q = Rotation.from_matrix(R).as_quat()
-    if q[3] < 0:
-        q = -q
+    q = matrix_to_quat(R)  # w >= 0
     return FrameTransform(parent, child, tuple(float(v) for v in M[:3, 3]), tuple(float(v) for v in q))  # type: ignore[arg-type]
 
 
@@ -111,6 +108,9 @@ def pose_transform(
 def tf_message_cdr(transforms: list[tuple[int, FrameTransform]]) -> bytes:
     """A ``tf2_msgs/msg/TFMessage`` as CDR bytes from (stamp [ns], transform) pairs, serialized with rosbags'
     Jazzy typestore: how recordings get /tf and /tf_static where ``tf2_msgs`` is not built."""
+    # lazy: only the recorder's fallback needs rosbags; the tf publisher imports this module for the frames
+    from rosbags.typesys import Stores, get_typestore
+
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     items: list[Any] = []

@@ -173,6 +173,25 @@ def _camera_of(bag: Path) -> str:
     return f"{info.width}x{info.height}@{rate:.0f}Hz"
 
 
+def rss_by_kind(pid: int) -> dict[str, float]:
+    """Resident memory of process ``pid`` by what maps it [MB], from ``/proc/PID/smaps``: ``shm`` (Fast DDS
+    shared-memory segments and other ``/dev/shm`` files: shared with the graph's other processes),
+    ``libs`` (shared libraries and other mapped files: shared with every process mapping them) and ``anon``
+    (the heap, thread stacks and other anonymous memory: the process's own)."""
+    out = {"shm": 0.0, "libs": 0.0, "anon": 0.0}
+    kind = "anon"
+    with open(f"/proc/{pid}/smaps") as f:
+        for line in f:
+            head, _, rest = line.partition(" ")
+            if head == "Rss:":
+                out[kind] += int(rest.split()[0]) / 1024
+            elif "-" in head and not head.endswith(":"):  # a mapping: "start-end perms offset dev inode path"
+                parts = rest.split(None, 4)
+                path = parts[4].strip() if len(parts) > 4 else ""
+                kind = "shm" if path.startswith("/dev/shm/") else "libs" if path.startswith("/") else "anon"
+    return {k: round(v, 1) for k, v in out.items()}
+
+
 class _Sampler:
     """CPU % and RSS of the graph's node processes, once a second; their PSS every ``pss_every`` seconds.
 
@@ -189,6 +208,7 @@ class _Sampler:
         self.cpu: dict[str, list[float]] = {}
         self.rss: dict[str, float] = {}
         self.pss: dict[str, float] = {}
+        self.kinds: dict[str, dict[str, float]] = {}  # rss_by_kind at each process's highest sampled RSS
         self.stop = threading.Event()
         self.procs: dict[int, Any] = {}
         self.launched_ns = 0  # system time the launcher was started [ns] (looped_graph)
@@ -207,10 +227,14 @@ class _Sampler:
                         proc.cpu_percent(None)
                         continue
                     self.cpu.setdefault(name, []).append(proc.cpu_percent(None))
-                    self.rss[name] = max(self.rss.get(name, 0.0), proc.memory_info().rss / 2**20)
+                    rss = proc.memory_info().rss / 2**20
+                    peak = rss >= self.rss.get(name, 0.0)
+                    self.rss[name] = max(self.rss.get(name, 0.0), rss)
                     if tick % self.pss_every == 0:
                         self.pss[name] = max(self.pss.get(name, 0.0), proc.memory_full_info().pss / 2**20)
-                except psutil.Error:
+                        if peak or name not in self.kinds:
+                            self.kinds[name] = rss_by_kind(pid)
+                except (psutil.Error, OSError):
                     continue
 
 
@@ -379,6 +403,9 @@ def run(args: argparse.Namespace) -> int:
         # peak proportional set size: shared library and shared-memory pages divided among the processes
         "pss_total_mb": float(sum(sampler.pss.values())),
         "pss_mb_per_node": sampler.pss,
+        # where each process's resident memory is (shm: Fast DDS segments, libs: mapped libraries, anon: its own
+        # heap and stacks), sampled with its PSS near its peak RSS
+        "rss_mb_by_kind_per_node": sampler.kinds,
         "seconds": args.seconds,
         "bag": str(bag),
         "camera": _camera_of(bag),

@@ -25,15 +25,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.pose import invert
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 __all__ = ["Anchor", "GuideGhost", "PointLabeler", "draw_anchors", "draw_hint"]
 
@@ -211,6 +213,9 @@ class PointLabeler:
             return None
         entry = self._trees.get(name)
         if entry is None or entry[0] is not data:
+            # lazy (measured): scipy.spatial adds ~40 MB of RSS to the renderer; only a label query needs it
+            from scipy.spatial import cKDTree
+
             entry = self._trees[name] = (data, cKDTree(data[0]))
         return entry
 
