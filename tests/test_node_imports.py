@@ -8,6 +8,7 @@ the map server reading its layers, must not load them (docs/PERFORMANCE.md, "Wei
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -55,3 +56,40 @@ def test_map_server_reads_its_layers_without_numba(tmp_path: Path) -> None:
         "assert len(read_cloud(p).xyz) == 50"
     )
     assert "numba" not in _loaded(code)
+
+
+def test_small_nodes_ask_for_a_small_shared_memory_segment() -> None:
+    """Nodes that publish only small messages run with a copy of the field profile with a 4 MiB segment (Fast
+    DDS keeps the whole segment resident), which still counts as RockAR's own profile (field confinement)."""
+    from rock_msgs_py import rosenv
+    from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES
+    from rock_tracking.nodes.tf_publisher import TfPublisher
+    from rock_tracking.nodes.topic_monitor import TopicMonitor
+
+    assert TopicMonitor.SHM_SEGMENT_BYTES == TfPublisher.SHM_SEGMENT_BYTES == SMALL_SHM_SEGMENT_BYTES
+    path = rosenv.profile_with_segment(SMALL_SHM_SEGMENT_BYTES)
+    text = path.read_text()
+    assert f"<segment_size>{SMALL_SHM_SEGMENT_BYTES}</segment_size>" in text
+    assert (
+        text.replace(str(SMALL_SHM_SEGMENT_BYTES), str(rosenv.SHIPPED_SEGMENT_BYTES)) == rosenv.PROFILE_FILE.read_text()
+    )
+    assert rosenv.profile_with_segment(rosenv.SHIPPED_SEGMENT_BYTES) == rosenv.PROFILE_FILE
+    mode = rosenv.network_mode({rosenv.PROFILE: str(path)})
+    assert not mode.remote and not mode.own_profile
+    env = rosenv.ros_environment({rosenv.PROFILE: str(path)})
+    assert env[rosenv.PROFILE] == str(rosenv.PROFILE_FILE) and env[rosenv.RANGE] == "SYSTEM_DEFAULT"
+    with pytest.raises(ValueError, match="at least"):
+        rosenv.profile_with_segment(1000)
+
+
+def test_a_node_process_gets_its_segment_and_a_remote_request_keeps_the_remote_profile() -> None:
+    code = (
+        "import os\nfrom rock_msgs_py import rosenv\n"
+        "rosenv.apply(shm_segment_bytes=4 * 2**20)\nprint(os.environ[rosenv.PROFILE])"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("ROCKAR_REMOTE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, env=env)
+    assert out.stdout.strip().endswith("fastdds_profile_shm4194304.xml")
+    env["ROCKAR_REMOTE"] = "1"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, env=env)
+    assert out.stdout.strip().endswith("fastdds_profile_remote.xml")

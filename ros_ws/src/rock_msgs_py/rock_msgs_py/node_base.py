@@ -26,6 +26,8 @@ This module imports rclpy: it is for nodes only, never for algorithm modules.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import inspect
 import os
 import signal
@@ -83,11 +85,20 @@ def _one_of(allowed: list[Any]) -> Validator:
     return lambda v: None if v in allowed else f"{v!r} is not one of {allowed}"
 
 
+#: the shared-memory segment of a node whose largest message is a few kB (:attr:`RockNode.SHM_SEGMENT_BYTES`)
+SMALL_SHM_SEGMENT_BYTES = 4 * 2**20
+
+
 class RockNode(Node):
     """Base node: declared + validated parameters, counters, status, throttled problem logs."""
 
     #: seconds between diagnostics messages
     DIAGNOSTICS_PERIOD_S = 1.0
+    #: this process's Fast DDS shared-memory segment [bytes] (:func:`rock_msgs_py.rosenv.apply`, read by
+    #: :func:`run_node`); None = the field profile's 32 MiB, which images, overlays and map layers need.
+    #: Fast DDS keeps the whole segment resident, so a node publishing only small messages (poses, status,
+    #: diagnostics) sets :data:`SMALL_SHM_SEGMENT_BYTES`
+    SHM_SEGMENT_BYTES: int | None = None
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
@@ -396,6 +407,16 @@ def _stop_on_signals(stop: threading.Event) -> None:
         signal.signal(sig, on_signal)
 
 
+def release_free_heap() -> None:
+    """Hand the heap memory freed so far back to the system (glibc ``malloc_trim``; nothing elsewhere).
+
+    rosenv's ``GLIBC_TUNABLES`` keep freed memory in the heap so frame buffers are reused; what a node's
+    start-up freed (parsing its map layers, warm-up frames) would then stay resident for the whole run
+    (measured: 18 MB in the map server)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).malloc_trim(0)
+
+
 def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, **kwargs: Any) -> int:
     """Jazzy main() skeleton: init, build the node, spin, shut down cleanly. Returns the exit code.
 
@@ -420,12 +441,13 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
     # the profile and discovery range of rosenv.network_mode also for a node started from its console script
     # (not only under rockar / the launcher): Fast DDS reads them from the environment when rclpy creates the
     # node's participant, so os.environ must hold them before that
-    rosenv.apply()
+    rosenv.apply(shm_segment_bytes=getattr(node_cls, "SHM_SEGMENT_BYTES", None))
     rclpy.init(args=list(args) if args is not None else None, signal_handler_options=options)
     node = None
     code = 0
     try:
         node = node_cls(**kwargs)
+        release_free_heap()
         _spin(node, kind, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

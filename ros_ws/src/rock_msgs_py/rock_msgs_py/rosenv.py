@@ -12,6 +12,10 @@ environment to every node process.
   transports drop most best-effort images. The field profile binds UDP to the
   loopback interface; the remote profile (UDP on every interface) is used only
   when remote viewing is asked for (:func:`remote_requested`).
+- A node that never publishes large messages asks for a smaller segment (``apply(shm_segment_bytes=...)``,
+  from :attr:`rock_msgs_py.node_base.RockNode.SHM_SEGMENT_BYTES`): Fast DDS keeps a participant's whole
+  segment resident (measured: 32.6 MB of RSS and of ``/dev/shm`` per process with 32 MiB, 4.2 MB with
+  4 MiB), so the field profile is then a copy with that ``segment_size`` (:func:`profile_with_segment`).
 - ``RMW_IMPLEMENTATION`` is ``rmw_fastrtps_cpp``, the only one in the wheels.
 - ``GLIBC_TUNABLES`` raises malloc's mmap threshold so frame-sized buffers are
   reused instead of mapped and unmapped per message (measured: 4x faster CDR
@@ -29,6 +33,7 @@ import contextlib
 import os
 import re
 import sys
+import tempfile
 import time
 from collections.abc import Iterable, Mapping, MutableMapping
 from dataclasses import dataclass
@@ -40,6 +45,46 @@ REMOTE_PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profil
 
 RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 PROFILE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+#: the shipped field profile's shared-memory segment [bytes] (data/fastdds_profile.xml)
+SHIPPED_SEGMENT_BYTES = 33554432
+_SEGMENT_PROFILE_RE = re.compile(r"^fastdds_profile_shm(\d+)\.xml$")
+
+
+def _segment_profile_dir() -> Path:
+    """Where :func:`profile_with_segment` writes its copies (per user, in the temporary directory)."""
+    return Path(tempfile.gettempdir()) / f"rockar_fastdds_{os.getuid()}"
+
+
+def _shipped(path: str) -> bool:
+    """``path`` is one of RockAR's own profiles (the field or remote one, or a field copy with another segment)."""
+    if path in (str(PROFILE_FILE), str(REMOTE_PROFILE_FILE)):
+        return True
+    p = Path(path)
+    return p.parent == _segment_profile_dir() and _SEGMENT_PROFILE_RE.match(p.name) is not None
+
+
+def profile_with_segment(segment_bytes: int) -> Path:
+    """The field profile with a shared-memory ``segment_size`` of ``segment_bytes``, written once (atomically)
+    to a per-user directory; the shipped file itself for its own size."""
+    n = int(segment_bytes)
+    if n == SHIPPED_SEGMENT_BYTES:
+        return PROFILE_FILE
+    if n < 65536:
+        raise ValueError(f"Fast DDS shared-memory segment of {n} bytes: give at least 65536")
+    text = PROFILE_FILE.read_text()
+    tag = f"<segment_size>{SHIPPED_SEGMENT_BYTES}</segment_size>"
+    if tag not in text:
+        raise ValueError(f"{PROFILE_FILE}: no {tag} to replace")
+    out = _segment_profile_dir() / f"fastdds_profile_shm{n}.xml"
+    want = text.replace(tag, f"<segment_size>{n}</segment_size>")
+    with contextlib.suppress(OSError):
+        if out.read_text() == want:
+            return out
+    out.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
+    tmp.write_text(want)
+    os.replace(tmp, out)
+    return out
 
 
 @dataclass(frozen=True)
@@ -70,7 +115,7 @@ def network_mode(env: Mapping[str, str]) -> NetworkMode:
     Remote viewing is opted in by ``ROCKAR_REMOTE=1``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` or a
     non-empty ``ROS_STATIC_PEERS``; any of them wins over a graph file's ``discovery_range: LOCALHOST``
     (and the launcher's log says so). ``ROCKAR_REMOTE=0`` is the field default, stated explicitly."""
-    own = env.get(PROFILE, "") not in ("", str(PROFILE_FILE), str(REMOTE_PROFILE_FILE))
+    own = env.get(PROFILE, "") != "" and not _shipped(env.get(PROFILE, ""))
     flag = env.get("ROCKAR_REMOTE", "").strip()
     if flag.lower() in ("1", "true", "yes", "on"):
         return NetworkMode(True, f"ROCKAR_REMOTE={flag}", own)
@@ -120,9 +165,13 @@ def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, s
     return env
 
 
-def apply() -> None:
-    """Update ``os.environ`` in place with :func:`ros_environment`."""
-    os.environ.update(ros_environment())
+def apply(shm_segment_bytes: int | None = None) -> None:
+    """Update ``os.environ`` in place with :func:`ros_environment`; with ``shm_segment_bytes``, and the field
+    profile in force, a copy of it with that shared-memory segment size (:func:`profile_with_segment`)."""
+    env = ros_environment()
+    if shm_segment_bytes is not None and _shipped(env[PROFILE]) and env[PROFILE] != str(REMOTE_PROFILE_FILE):
+        env[PROFILE] = str(profile_with_segment(shm_segment_bytes))
+    os.environ.update(env)
 
 
 SHM_DIR = Path("/dev/shm")

@@ -208,7 +208,7 @@ class _Sampler:
         self.cpu: dict[str, list[float]] = {}
         self.rss: dict[str, float] = {}
         self.pss: dict[str, float] = {}
-        self.kinds: dict[str, dict[str, float]] = {}  # rss_by_kind at each process's highest sampled RSS
+        self.kinds: dict[str, dict[str, float]] = {}  # each process's rss_by_kind with the largest total sampled
         self.stop = threading.Event()
         self.procs: dict[int, Any] = {}
         self.launched_ns = 0  # system time the launcher was started [ns] (looped_graph)
@@ -227,13 +227,12 @@ class _Sampler:
                         proc.cpu_percent(None)
                         continue
                     self.cpu.setdefault(name, []).append(proc.cpu_percent(None))
-                    rss = proc.memory_info().rss / 2**20
-                    peak = rss >= self.rss.get(name, 0.0)
-                    self.rss[name] = max(self.rss.get(name, 0.0), rss)
+                    self.rss[name] = max(self.rss.get(name, 0.0), proc.memory_info().rss / 2**20)
                     if tick % self.pss_every == 0:
                         self.pss[name] = max(self.pss.get(name, 0.0), proc.memory_full_info().pss / 2**20)
-                        if peak or name not in self.kinds:
-                            self.kinds[name] = rss_by_kind(pid)
+                        kinds = rss_by_kind(pid)
+                        if sum(kinds.values()) >= sum(self.kinds.get(name, {}).values()):
+                            self.kinds[name] = kinds
                 except (psutil.Error, OSError):
                     continue
 
@@ -404,7 +403,7 @@ def run(args: argparse.Namespace) -> int:
         "pss_total_mb": float(sum(sampler.pss.values())),
         "pss_mb_per_node": sampler.pss,
         # where each process's resident memory is (shm: Fast DDS segments, libs: mapped libraries, anon: its own
-        # heap and stacks), sampled with its PSS near its peak RSS
+        # heap and stacks): the largest of the samples taken with its PSS
         "rss_mb_by_kind_per_node": sampler.kinds,
         "seconds": args.seconds,
         "bag": str(bag),

@@ -101,6 +101,8 @@ _CORE_FIELDS = {s.name: s.field for s in specs_of(TrackerConfig)}
 class EdgeTrackerNode(RockNode):
     """Thin wrapper: parameters -> TrackerConfig, messages -> arrays, TrackResult -> messages."""
 
+    SHM_SEGMENT_BYTES = 8 * 2**20  # its largest message is the debug image (2.7 MB at 1280x720, at most debug_rate_hz)
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("edge_tracker", **kwargs)
         values = self.declare_schema(SCHEMA)

@@ -27,7 +27,7 @@ from rcl_interfaces.srv import GetParameters
 
 from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
-from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, run_node, to_qos
 from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
 from rock_tracking import tf_frames
 from rock_tracking.vio.config import VioConfig
@@ -99,6 +99,8 @@ SCHEMA = NodeSchema(
 
 class TfPublisher(RockNode):
     """Thin node: parameters -> static transforms, camera poses -> /tf."""
+
+    SHM_SEGMENT_BYTES = SMALL_SHM_SEGMENT_BYTES  # publishes transforms only
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("tf_publisher", **kwargs)

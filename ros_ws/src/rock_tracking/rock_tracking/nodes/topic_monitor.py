@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 
-from rock_msgs_py.node_base import RockNode, run_node
+from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, run_node
 from rock_msgs_py.paramspec import NodeSchema, param
 
 #: history depth of each monitored topic [messages]
@@ -61,6 +61,8 @@ SCHEMA = NodeSchema(
 
 
 class TopicMonitor(RockNode):
+    SHM_SEGMENT_BYTES = SMALL_SHM_SEGMENT_BYTES  # publishes diagnostics only
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("topic_monitor", **kwargs)
         p = self._params = SCHEMA.build(TopicMonitorParams, self.declare_schema(SCHEMA))

@@ -65,7 +65,7 @@ from rock_geometry.errors import ConversionError, RockARError
 from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
 from rock_msgs_py.image import image_to_array
-from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, set_thread_nice, to_qos
+from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WorkerThread, run_node, set_thread_nice, to_qos
 from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
 from rock_msgs_py.pose_msgs import (
     matrix_to_odometry,
@@ -141,6 +141,8 @@ SCHEMA = NodeSchema(
 
 class VioFallbackNode(RockNode):
     """Thin wrapper: parameters -> VioConfig, messages -> arrays, FallbackOutput -> messages."""
+
+    SHM_SEGMENT_BYTES = SMALL_SHM_SEGMENT_BYTES  # publishes poses, odometry and status only
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("vio_fallback", **kwargs)
