@@ -93,3 +93,25 @@ def test_a_node_process_gets_its_segment_and_a_remote_request_keeps_the_remote_p
     env["ROCKAR_REMOTE"] = "1"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, env=env)
     assert out.stdout.strip().endswith("fastdds_profile_remote.xml")
+
+
+def test_ray_casting_loads_open3d_without_plotly_and_dash() -> None:
+    """The VIO's site mesh and the tracker's occlusion load Open3D through rock_tracking.open3d_core: no
+    plotly / Dash (~720 modules, ~0.6 s of CPU, ~48 MB), and the skipped drawing says so when called."""
+    code = (
+        "import numpy as np\n"
+        "from rock_tracking.vio.geometry import SiteGeometry\n"
+        "V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)\n"
+        "g = SiteGeometry(V, np.array([[0, 1, 2]]), None)\n"
+        "t, _ = g.cast(np.array([0.2, 0.2, 1.0]), np.array([[0.0, 0.0, -1.0]]))\n"
+        "assert abs(t[0] - 1.0) < 1e-6, t\n"
+        "import open3d, sys\n"
+        "assert 'dash' not in sys.modules and 'plotly' not in sys.modules\n"
+        "try:\n"
+        "    open3d.visualization.draw_plotly([])\n"
+        "except RuntimeError as exc:\n"
+        "    assert 'open3d_core' in str(exc)\n"
+        "else:\n"
+        "    raise AssertionError('the stand-in did not raise')\n"
+    )
+    subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)

@@ -24,7 +24,8 @@ the recorder received: imports, numba kernels loaded from numba's on-disk cache,
 ``scripts/bootstrap.sh`` fills, map layers indexed) (+ per-stage and per-node details, and
 ``e2e_p95_ms_per_10s``: the p95 in consecutive 10 s windows, which shows whether the tail is spread
 over the run or comes in slow spells of the machine; ``machine_probe``: how steady the machine itself
-was just before the run, :func:`machine_probe`).
+was just before the run, :func:`machine_probe`; ``rss_mb_by_kind_per_node``: each process's resident
+memory split into Fast DDS shared memory, mapped libraries and its own anonymous memory, :func:`rss_by_kind`).
 
 Aims on this 2-core machine (issue 28), at 30 Hz 640x480 and at 15 Hz 1280x720 (``--size 1280x720
 --fps 15`` renders such a session of the committed site first): ``e2e_p95_ms`` ≤ 33 at 30 Hz (one

@@ -209,7 +209,7 @@ class OcclusionTester:
     """
 
     def __init__(self, vertices: F64, faces: NDArray[np.int64], rel_tol: float = 0.02, abs_tol_m: float = 0.02):
-        import open3d as o3d  # lazy: heavy import
+        from rock_tracking.open3d_core import open3d as o3d  # lazy: heavy import
 
         self._scene = o3d.t.geometry.RaycastingScene()
         self._scene.add_triangles(

@@ -44,7 +44,7 @@ class SiteGeometry:
         max_range_m: float = 60.0,
         min_incidence_cos: float = 0.15,
     ) -> None:
-        import open3d as o3d
+        from rock_tracking.open3d_core import open3d as o3d
 
         V = np.ascontiguousarray(vertices, dtype=np.float32).reshape(-1, 3)
         Fc = np.ascontiguousarray(faces, dtype=np.uint32).reshape(-1, 3)
@@ -64,7 +64,7 @@ class SiteGeometry:
     def from_file(cls, path: str | Path, ground_z: float | None = 0.0, **kw: float) -> SiteGeometry:
         """Load a mesh file (``.obj`` / ``.ply`` / ...) in the slope frame; ``ground_z``: height of the flat
         ground [m] (the slope frame's z = 0 is the foot of the cliff in RockAR's sites), None = no ground."""
-        import open3d as o3d
+        from rock_tracking.open3d_core import open3d as o3d
 
         p = Path(path).expanduser()
         if not p.is_file():
