@@ -24,7 +24,8 @@ the recorder received: imports, numba kernels loaded from numba's on-disk cache,
 ``scripts/bootstrap.sh`` fills, map layers indexed) (+ per-stage and per-node details, and
 ``e2e_p95_ms_per_10s``: the p95 in consecutive 10 s windows, which shows whether the tail is spread
 over the run or comes in slow spells of the machine; ``machine_probe``: how steady the machine itself
-was just before the run, :func:`machine_probe`).
+was just before the run, :func:`machine_probe`; ``rss_mb_by_kind_per_node``: each process's resident
+memory split into Fast DDS shared memory, mapped libraries and its own anonymous memory, :func:`rss_by_kind`).
 
 Aims on this 2-core machine (issue 28), at 30 Hz 640x480 and at 15 Hz 1280x720 (``--size 1280x720
 --fps 15`` renders such a session of the committed site first): ``e2e_p95_ms`` ≤ 33 at 30 Hz (one
@@ -173,6 +174,25 @@ def _camera_of(bag: Path) -> str:
     return f"{info.width}x{info.height}@{rate:.0f}Hz"
 
 
+def rss_by_kind(pid: int) -> dict[str, float]:
+    """Resident memory of process ``pid`` by what maps it [MB], from ``/proc/PID/smaps``: ``shm`` (Fast DDS
+    shared-memory segments and other ``/dev/shm`` files: shared with the graph's other processes),
+    ``libs`` (shared libraries and other mapped files: shared with every process mapping them) and ``anon``
+    (the heap, thread stacks and other anonymous memory: the process's own)."""
+    out = {"shm": 0.0, "libs": 0.0, "anon": 0.0}
+    kind = "anon"
+    with open(f"/proc/{pid}/smaps") as f:
+        for line in f:
+            head, _, rest = line.partition(" ")
+            if head == "Rss:":
+                out[kind] += int(rest.split()[0]) / 1024
+            elif "-" in head and not head.endswith(":"):  # a mapping: "start-end perms offset dev inode path"
+                parts = rest.split(None, 4)
+                path = parts[4].strip() if len(parts) > 4 else ""
+                kind = "shm" if path.startswith("/dev/shm/") else "libs" if path.startswith("/") else "anon"
+    return {k: round(v, 1) for k, v in out.items()}
+
+
 class _Sampler:
     """CPU % and RSS of the graph's node processes, once a second; their PSS every ``pss_every`` seconds.
 
@@ -189,6 +209,7 @@ class _Sampler:
         self.cpu: dict[str, list[float]] = {}
         self.rss: dict[str, float] = {}
         self.pss: dict[str, float] = {}
+        self.kinds: dict[str, dict[str, float]] = {}  # each process's rss_by_kind with the largest total sampled
         self.stop = threading.Event()
         self.procs: dict[int, Any] = {}
         self.launched_ns = 0  # system time the launcher was started [ns] (looped_graph)
@@ -210,7 +231,10 @@ class _Sampler:
                     self.rss[name] = max(self.rss.get(name, 0.0), proc.memory_info().rss / 2**20)
                     if tick % self.pss_every == 0:
                         self.pss[name] = max(self.pss.get(name, 0.0), proc.memory_full_info().pss / 2**20)
-                except psutil.Error:
+                        kinds = rss_by_kind(pid)
+                        if sum(kinds.values()) >= sum(self.kinds.get(name, {}).values()):
+                            self.kinds[name] = kinds
+                except (psutil.Error, OSError):
                     continue
 
 
@@ -379,6 +403,9 @@ def run(args: argparse.Namespace) -> int:
         # peak proportional set size: shared library and shared-memory pages divided among the processes
         "pss_total_mb": float(sum(sampler.pss.values())),
         "pss_mb_per_node": sampler.pss,
+        # where each process's resident memory is (shm: Fast DDS segments, libs: mapped libraries, anon: its own
+        # heap and stacks): the largest of the samples taken with its PSS
+        "rss_mb_by_kind_per_node": sampler.kinds,
         "seconds": args.seconds,
         "bag": str(bag),
         "camera": _camera_of(bag),

@@ -1,0 +1,117 @@
+"""Each node process imports only the heavy libraries it uses (issue 28 §2: the weight of the graph).
+
+numba (+ llvmlite, ~125 MB of RSS), Open3D (~230 MB), OpenCV (~35 MB) and scipy.spatial (~40 MB) are loaded
+once per process that imports them; the nodes below never call them, so importing their module, and for
+the map server reading its layers, must not load them (docs/PERFORMANCE.md, "Weight of the graph").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HEAVY = ("numba", "llvmlite", "open3d", "cv2", "scipy", "matplotlib", "trimesh")
+
+#: node module -> the heavy libraries it may import (it uses them)
+NODES = {
+    "rock_tracking.nodes.topic_monitor": (),
+    "rock_tracking.nodes.tf_publisher": (),
+    "rock_tracking.nodes.player": (),
+    "rock_tracking.nodes.recorder": (),
+    "rock_susceptibility.nodes.map_server": (),
+    "rock_tracking.nodes.overlay_renderer": ("numba", "llvmlite", "cv2", "scipy"),  # scipy: numba loads its core
+}
+
+
+def _loaded(code: str) -> list[str]:
+    """The HEAVY top-level packages loaded after running ``code`` in a fresh interpreter."""
+    probe = f"{code}\nimport json, sys\nprint(json.dumps(sorted({{m.split('.')[0] for m in sys.modules}})))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
+    return [m for m in json.loads(out.stdout.strip().splitlines()[-1]) if m in HEAVY]
+
+
+@pytest.mark.parametrize("module", sorted(NODES))
+def test_node_module_imports_only_what_it_uses(module: str) -> None:
+    extra = set(_loaded(f"import {module}")) - set(NODES[module])
+    assert not extra, f"importing {module} loads {sorted(extra)}: import them lazily where they are used"
+
+
+def test_scipy_loaded_by_the_renderer_is_numba_s_core_only() -> None:
+    probe = "import rock_tracking.nodes.overlay_renderer\nimport sys\nassert 'scipy.spatial' not in sys.modules"
+    subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
+
+
+def test_map_server_reads_its_layers_without_numba(tmp_path: Path) -> None:
+    """The map server's layer reading (PLY through trimesh) loads no numba: only subsampling needs it."""
+    code = (
+        "import numpy as np\n"
+        "from rock_susceptibility.cloud_io import read_cloud, write_ply\n"
+        f"p = {str(tmp_path / 'c.ply')!r}\n"
+        "write_ply(p, np.random.default_rng(0).random((50, 3)))\n"
+        "assert len(read_cloud(p).xyz) == 50"
+    )
+    assert "numba" not in _loaded(code)
+
+
+def test_small_nodes_ask_for_a_small_shared_memory_segment() -> None:
+    """Nodes that publish only small messages run with a copy of the field profile with a 4 MiB segment (Fast
+    DDS keeps the whole segment resident), which still counts as RockAR's own profile (field confinement)."""
+    from rock_msgs_py import rosenv
+    from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES
+    from rock_tracking.nodes.tf_publisher import TfPublisher
+    from rock_tracking.nodes.topic_monitor import TopicMonitor
+
+    assert TopicMonitor.SHM_SEGMENT_BYTES == TfPublisher.SHM_SEGMENT_BYTES == SMALL_SHM_SEGMENT_BYTES
+    path = rosenv.profile_with_segment(SMALL_SHM_SEGMENT_BYTES)
+    text = path.read_text()
+    assert f"<segment_size>{SMALL_SHM_SEGMENT_BYTES}</segment_size>" in text
+    assert (
+        text.replace(str(SMALL_SHM_SEGMENT_BYTES), str(rosenv.SHIPPED_SEGMENT_BYTES)) == rosenv.PROFILE_FILE.read_text()
+    )
+    assert rosenv.profile_with_segment(rosenv.SHIPPED_SEGMENT_BYTES) == rosenv.PROFILE_FILE
+    mode = rosenv.network_mode({rosenv.PROFILE: str(path)})
+    assert not mode.remote and not mode.own_profile
+    env = rosenv.ros_environment({rosenv.PROFILE: str(path)})
+    assert env[rosenv.PROFILE] == str(rosenv.PROFILE_FILE) and env[rosenv.RANGE] == "SYSTEM_DEFAULT"
+    with pytest.raises(ValueError, match="at least"):
+        rosenv.profile_with_segment(1000)
+
+
+def test_a_node_process_gets_its_segment_and_a_remote_request_keeps_the_remote_profile() -> None:
+    code = (
+        "import os\nfrom rock_msgs_py import rosenv\n"
+        "rosenv.apply(shm_segment_bytes=4 * 2**20)\nprint(os.environ[rosenv.PROFILE])"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("ROCKAR_REMOTE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, env=env)
+    assert out.stdout.strip().endswith("fastdds_profile_shm4194304.xml")
+    env["ROCKAR_REMOTE"] = "1"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, env=env)
+    assert out.stdout.strip().endswith("fastdds_profile_remote.xml")
+
+
+def test_ray_casting_loads_open3d_without_plotly_and_dash() -> None:
+    """The VIO's site mesh and the tracker's occlusion load Open3D through rock_tracking.open3d_core: no
+    plotly / Dash (~720 modules, ~0.6 s of CPU, ~48 MB), and the skipped drawing says so when called."""
+    code = (
+        "import numpy as np\n"
+        "from rock_tracking.vio.geometry import SiteGeometry\n"
+        "V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)\n"
+        "g = SiteGeometry(V, np.array([[0, 1, 2]]), None)\n"
+        "t, _ = g.cast(np.array([0.2, 0.2, 1.0]), np.array([[0.0, 0.0, -1.0]]))\n"
+        "assert abs(t[0] - 1.0) < 1e-6, t\n"
+        "import open3d, sys\n"
+        "assert 'dash' not in sys.modules and 'plotly' not in sys.modules\n"
+        "try:\n"
+        "    open3d.visualization.draw_plotly([])\n"
+        "except RuntimeError as exc:\n"
+        "    assert 'open3d_core' in str(exc)\n"
+        "else:\n"
+        "    raise AssertionError('the stand-in did not raise')\n"
+    )
+    subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
