@@ -30,6 +30,7 @@ from rock_tracking.tracker.projection import (
 )
 from rock_tracking.tracker.robust import camera_vector, fit_pose
 from rock_tracking.tracker.supervisor import Measurement, pose_delta
+from rock_tracking.tracker.tracker import site_step, stop_px
 
 CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
 
@@ -240,6 +241,14 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
     np.testing.assert_array_equal(st, expect)
     assert n_ok == int(np.sum(~bad)) and n_vis == n
     assert abs(rms - np.sqrt(np.mean(ref.residuals[~bad] ** 2))) < 1e-12
+    # a coarser stage (last=False): the same pose, no covariance, no outlier marks, no counts
+    st1, T1, cov1 = state.copy(), np.empty((4, 4)), np.empty((6, 6))
+    args = (camera_vector(CAM), CAM.min_depth, 10, 0.5, 1e-3, 0.01, 0.5, 12, 10.0, False, 0.5, 2.0, 20)
+    it1, ok1, nv1, nk1, _ = fit_stage_nb(T0, n, P, Q, x, st1, *args, work, resid, weight, T1, cov1)
+    assert ok1 and it1 == it and (nv1, nk1) == (0, 0)
+    np.testing.assert_allclose(T1, ref.T_camera_slope, atol=1e-12)
+    assert np.all(np.isnan(cov1))
+    np.testing.assert_array_equal(st1, state)
     # trust region: a fit that moves the model further than the search could see is refused
     st2 = state.copy()
     _, ok2, _, _, _ = fit_stage_nb(
@@ -284,7 +293,7 @@ def _measure_reference(
     ratio, n_vis, n_ok, resid, fit_ok = 0.0, 0, 0, float("nan"), False
     for si, (lev, search_range) in enumerate(stages):
         cam = trk._cam(lev)
-        step = max(cfg.sample_step_px * 0.5**lev, 3.0)
+        step = site_step(cfg.sample_step_px, lev)
         sites = sample_sites(trk.model, cam, T, step, search_range + 2.0, cfg.max_sites_per_edge, trk._occ)
         sr = search_edges(
             levels[lev],
@@ -301,7 +310,9 @@ def _measure_reference(
         )
         m = np.flatnonzero(sr.state == SiteState.OK)
         if m.size >= max(12, cfg.min_sites // 2):
-            fit = fit_pose(cam, T, sites.P[m], sites.Q[m], sr.x[m], cfg.max_iterations, cfg.sigma_min_px)
+            fit = fit_pose(
+                cam, T, sites.P[m], sites.Q[m], sr.x[m], cfg.max_iterations, cfg.sigma_min_px, stop_px=stop_px(lev)
+            )
         else:
             fit = fit_pose(cam, T, sites.P[:0], sites.Q[:0], sr.x[:0])
         iters += fit.iterations

@@ -7,7 +7,13 @@ import pytest
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.pose import invert, se3_exp, so3_log
-from rock_tracking.tracker.robust import fit_pose, line_residuals, line_residuals_fast, tukey_weights
+from rock_tracking.tracker.robust import (
+    AITKEN_RHO_MAX,
+    fit_pose,
+    line_residuals,
+    line_residuals_fast,
+    tukey_weights,
+)
 
 
 def _camera(distorted: bool = True) -> PinholeCamera:
@@ -136,16 +142,23 @@ def _fit_reference(cam, T, P, Q, x, iters, sigma_min, lm=1e-3, stop_px=0.01, max
     from rock_geometry.pose import se3_exp
 
     T = T.copy()
+    prev = None
     for _ in range(iters):
         r, J = line_residuals(cam, T, P, Q, x)
         w, _ = tukey_weights(r, sigma_min)
         H = J.T @ (J * w[:, None])
         g = (J * w[:, None]).T @ r
         xi = -np.linalg.solve(H + lm * np.diag(np.diag(H)), g)
+        moved = np.max(np.abs(J @ xi))
+        if prev is not None:  # Aitken extrapolation along the previous step
+            rho = float(xi @ prev) / float(prev @ prev)
+            if 0.0 < rho < AITKEN_RHO_MAX:
+                xi = xi / (1.0 - rho)
+        prev = xi.copy()
         if np.linalg.norm(xi) > max_step:
             xi *= max_step / np.linalg.norm(xi)
         T = se3_exp(xi) @ T
-        if np.max(np.abs(J @ xi)) < stop_px:
+        if moved < stop_px:
             break
     return T
 

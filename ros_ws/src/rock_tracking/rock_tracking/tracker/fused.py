@@ -515,23 +515,28 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         Qm = np.ascontiguousarray(work[:nm, 1, :])
         xm = np.ascontiguousarray(work[:nm, 2, :2])
         T, it, ok = _irls_nb(T0, Pm, Qm, xm, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step)
-        R1 = np.ascontiguousarray(T[:3, :3])
-        t1 = np.ascontiguousarray(T[:3, 3])
-        r, J = _line_residuals_nb(R1, t1, Pm, Qm, xm, cam)
-        w, _ = _tukey_nb(r, sigma_min)
-        H = J.T @ (J * w.reshape(-1, 1))
-        sw = 0.0
-        s2 = 0.0
-        for i in range(nm):
-            sw += w[i]
-            s2 += w[i] * r[i] * r[i]
-        s2 /= max(sw - 6.0, 1.0)
-        det = np.linalg.det(H)
-        if det != 0.0 and np.isfinite(det):
-            cov = s2 * np.linalg.inv(H)
-        else:
-            cov = np.full((6, 6), np.nan)
-            ok = False
+        # final residuals, weights and covariance: only the last stage reports them (a coarser stage's
+        # normal equations were just solved by the IRLS, so they are not singular there)
+        r = np.zeros(nm)
+        w = np.zeros(nm)
+        cov = np.full((6, 6), np.nan)
+        if last:
+            R1 = np.ascontiguousarray(T[:3, :3])
+            t1 = np.ascontiguousarray(T[:3, 3])
+            r, J = _line_residuals_nb(R1, t1, Pm, Qm, xm, cam)
+            w, _ = _tukey_nb(r, sigma_min)
+            H = J.T @ (J * w.reshape(-1, 1))
+            sw = 0.0
+            s2 = 0.0
+            for i in range(nm):
+                sw += w[i]
+                s2 += w[i] * r[i] * r[i]
+            s2 /= max(sw - 6.0, 1.0)
+            det = np.linalg.det(H)
+            if det != 0.0 and np.isfinite(det):
+                cov = s2 * np.linalg.inv(H)
+            else:
+                ok = False
         if ok:
             # trust region in pixels: the fit may not move the model further than the search could see
             disp = np.empty(nm)

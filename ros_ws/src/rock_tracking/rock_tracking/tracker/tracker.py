@@ -59,9 +59,27 @@ F64 = NDArray[np.float64]
 
 _Z_NEAR = 0.05  # m: model edges are clipped to this depth (projection.sample_sites' default)
 _LM_LAMBDA, _STOP_PX, _MAX_STEP = 1e-3, 0.01, 0.5  # robust.fit_pose's defaults
+#: IRLS stop on a coarse pyramid level [level px]: its pose only seeds the next level's search (a window of
+#: ``search_range_px``), so converging it to a hundredth of a pixel buys nothing the next level keeps
+COARSE_STOP_PX = 0.05
 _GRAD_SCALE = GradientLevel.grad_scale  # raw Sobel 3x3 -> grey levels / px
 _OK, _OUTLIER = int(SiteState.OK), int(SiteState.OUTLIER)  # plain ints: enum look-ups cost in the frame loop
 _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
+
+
+def site_step(sample_step_px: float, level: int) -> float:
+    """Site spacing [level px] on pyramid ``level``: ``sample_step_px`` at full resolution and on every coarser
+    level alike (so a level ``2^level`` times coarser has about ``2^level`` times fewer sites), at least 3 px.
+
+    Closer sites on a coarse level would share most of their 3x3 Sobel support and bilinear samples (nearly
+    the same measurement twice); the coarse level only brings the pose into the full-resolution search window.
+    """
+    return max(float(sample_step_px), 3.0) if level > 0 else float(sample_step_px)
+
+
+def stop_px(level: int) -> float:
+    """IRLS stop threshold [level px] of a stage on pyramid ``level`` (:data:`COARSE_STOP_PX` above level 0)."""
+    return COARSE_STOP_PX if level > 0 else _STOP_PX
 
 
 @dataclass(frozen=True)
@@ -257,7 +275,7 @@ class EdgeTracker:
         min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
             lc = self._level_camera(lev)
-            step = max(cfg.sample_step_px * 0.5**lev, 3.0)  # full-resolution spacing, at least 3 level px
+            step = site_step(cfg.sample_step_px, lev)
             R = np.ascontiguousarray(T[:3, :3])
             t = np.ascontiguousarray(T[:3, 3])
             while True:
@@ -332,7 +350,7 @@ class EdgeTracker:
                 cfg.max_iterations,
                 cfg.sigma_min_px,
                 _LM_LAMBDA,
-                _STOP_PX,
+                stop_px(lev),
                 _MAX_STEP,
                 min_fit,
                 1.5 * search_range + 1.0,
