@@ -348,6 +348,48 @@ def _sobel(img, y, x, h, w):  # type: ignore[no-untyped-def]  # pragma: no cover
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
+def _sobel_quad(img, y0, x0, h, w):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """:func:`_sobel` at the four pixels (y0 | y0 + 1, x0 | x0 + 1), from the 16 pixels of their 4x4 patch
+    (the four 3x3 stencils overlap; 16 reads instead of 32).  Returns dx00, dy00, dx01, dy01, dx10, dy10,
+    dx11, dy11 (first digit: row offset, second: column offset).  Needs 1 <= x0 <= w - 2, 1 <= y0 <= h - 2.
+    """
+    xa, xb, xc = x0 - 1, x0 + 1, x0 + 2 if x0 + 2 < w else w - 2  # REFLECT_101 past the right / bottom edge
+    ya, yb, yc = y0 - 1, y0 + 1, y0 + 2 if y0 + 2 < h else h - 2
+    if xb > w - 1:
+        xb = w - 2
+    if yb > h - 1:
+        yb = h - 2
+    # rows ya, y0, yb, yc; horizontal differences at columns x0 (xb - xa) and x0 + 1 (xc - x0)
+    ha0 = np.int32(img[ya, xb]) - np.int32(img[ya, xa])
+    ha1 = np.int32(img[ya, xc]) - np.int32(img[ya, x0])
+    h00 = np.int32(img[y0, xb]) - np.int32(img[y0, xa])
+    h01 = np.int32(img[y0, xc]) - np.int32(img[y0, x0])
+    hb0 = np.int32(img[yb, xb]) - np.int32(img[yb, xa])
+    hb1 = np.int32(img[yb, xc]) - np.int32(img[yb, x0])
+    hc0 = np.int32(img[yc, xb]) - np.int32(img[yc, xa])
+    hc1 = np.int32(img[yc, xc]) - np.int32(img[yc, x0])
+    # vertical differences at rows y0 (yb - ya) and y0 + 1 (yc - y0), columns xa, x0, xb, xc
+    va0 = np.int32(img[yb, xa]) - np.int32(img[ya, xa])
+    v00 = np.int32(img[yb, x0]) - np.int32(img[ya, x0])
+    vb0 = np.int32(img[yb, xb]) - np.int32(img[ya, xb])
+    vc0 = np.int32(img[yb, xc]) - np.int32(img[ya, xc])
+    va1 = np.int32(img[yc, xa]) - np.int32(img[y0, xa])
+    v01 = np.int32(img[yc, x0]) - np.int32(img[y0, x0])
+    vb1 = np.int32(img[yc, xb]) - np.int32(img[y0, xb])
+    vc1 = np.int32(img[yc, xc]) - np.int32(img[y0, xc])
+    return (
+        ha0 + 2 * h00 + hb0,
+        va0 + 2 * v00 + vb0,
+        ha1 + 2 * h01 + hb1,
+        v00 + 2 * vb0 + vc0,
+        h00 + 2 * hb0 + hc0,
+        va1 + 2 * v01 + vb1,
+        h01 + 2 * hb1 + hc1,
+        v01 + 2 * vb1 + vc1,
+    )
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
 def _subpix(resp, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     """Parabola vertex offset in [-0.5, 0.5] around resp[idx] (0 at the ends), as moving_edges._subpixel."""
     if idx <= 0 or idx >= m - 1:
@@ -412,10 +454,7 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             x0, y0 = int(px), int(py)
             ax, ay = px - x0, py - y0
             w00, w01, w10, w11 = (1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay
-            dx00, dy00 = _sobel(src, y0, x0, h, w)
-            dx01, dy01 = _sobel(src, y0, x0 + 1, h, w)
-            dx10, dy10 = _sobel(src, y0 + 1, x0, h, w)
-            dx11, dy11 = _sobel(src, y0 + 1, x0 + 1, h, w)
+            dx00, dy00, dx01, dy01, dx10, dy10, dx11, dy11 = _sobel_quad(src, y0, x0, h, w)
             g0 = (w00 * dx00 + w01 * dx01 + w10 * dx10 + w11 * dx11) * grad_scale
             g1 = (w00 * dy00 + w01 * dy01 + w10 * dy10 + w11 * dy11) * grad_scale
             sg = g0 * nx + g1 * ny

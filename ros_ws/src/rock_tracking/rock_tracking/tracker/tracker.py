@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +37,7 @@ from rock_msgs_py.contract import TrackerState
 from rock_tracking.tracker.config import TrackerConfig
 from rock_tracking.tracker.fused import (
     OCCLUSION_REFRESH_FRACTION,
+    GrayLevel,
     OcclusionCache,
     StageBuffers,
     fit_stage_nb,
@@ -68,13 +70,12 @@ _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackRe
 
 
 def site_step(sample_step_px: float, level: int) -> float:
-    """Site spacing [level px] on pyramid ``level``: ``sample_step_px`` at full resolution and on every coarser
-    level alike (so a level ``2^level`` times coarser has about ``2^level`` times fewer sites), at least 3 px.
+    """Site spacing [level px] on pyramid ``level``: ``sample_step_px`` full-resolution pixels, at least 3 level px.
 
-    Closer sites on a coarse level would share most of their 3x3 Sobel support and bilinear samples (nearly
-    the same measurement twice); the coarse level only brings the pose into the full-resolution search window.
+    (Spacing the coarse sites ``sample_step_px`` level px apart, half as many, cost accuracy: with the
+    nearest-peak rule the full-resolution search picks its candidates around the coarse pose.)
     """
-    return max(float(sample_step_px), 3.0) if level > 0 else float(sample_step_px)
+    return max(sample_step_px * 0.5**level, 3.0)
 
 
 def stop_px(level: int) -> float:
@@ -257,11 +258,53 @@ class EdgeTracker:
             self._level_cams[level] = lc
         return lc
 
-    def _measure(self, levels: list[Any], T_start: F64, stages: list[tuple[int, int]]) -> Measurement:
+    def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int) -> int:
+        """The moving-edge search kernel on the first ``n`` sites of the buffers; returns the matched count."""
+        cfg = self.config
+        buf = self._buf
+        return int(
+            search_edges_nb(
+                level.src,
+                _GRAD_SCALE,
+                n,
+                buf.uv,
+                buf.normal,
+                buf.state,
+                search_range,
+                self._contrast,
+                cos_t,
+                cfg.peak_nearest_ratio,
+                cfg.line_pair_px * 0.5**lev,
+                cfg.line_pair_ratio,
+                cfg.line_pair_polarity == "dark",
+                buf.x,
+                buf.offset,
+                buf.strength,
+            )
+        )
+
+    def _frame_levels(self, gray: NDArray[np.uint8], n_levels: int) -> list[GrayLevel]:
+        """The frame's grey pyramid (reused buffers) and, from it, the frame's contrast threshold."""
+        cfg = self.config
+        levels = gray_pyramid(gray, n_levels, cfg.blur_sigma_px, self._pyr_out)
+        self._contrast = cfg.contrast_threshold
+        if cfg.contrast_reference_std > 0:
+            std = float(cv2.meanStdDev(levels[min(1, len(levels) - 1)].gray)[1][0, 0])
+            self._contrast = max(cfg.contrast_floor, cfg.contrast_threshold * std / cfg.contrast_reference_std)
+        return levels
+
+    def _measure(
+        self,
+        levels: list[Any] | Callable[[], list[Any]],
+        T_start: F64,
+        stages: list[tuple[int, int]],
+    ) -> Measurement:
         """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
 
         Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
-        (doubling) only when a pose shows more sites than they hold.
+        (doubling) only when a pose shows more sites than they hold.  ``levels``: the pyramid, or a
+        function that builds it, called when a stage first has sites to search (a frame that sees no
+        model edge builds no pyramid).
         """
         cfg = self.config
         T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
@@ -311,25 +354,12 @@ class EdgeTracker:
                     occ.refresh(-R.T @ t)  # then sample again with the fresh cells
                 else:
                     break
-            level = levels[lev]
-            matched = search_edges_nb(
-                level.src,
-                _GRAD_SCALE,
-                n,
-                buf.uv,
-                buf.normal,
-                buf.state,
-                search_range,
-                self._contrast,
-                cos_t,
-                cfg.peak_nearest_ratio,
-                cfg.line_pair_px * 0.5**lev,
-                cfg.line_pair_ratio,
-                cfg.line_pair_polarity == "dark",
-                buf.x,
-                buf.offset,
-                buf.strength,
-            )
+            if n == 0:  # nothing to search on this level (nor, then, to build a pyramid for)
+                matched = 0
+            else:
+                if callable(levels):
+                    levels = levels()
+                matched = self._search(levels[lev], n, search_range, cos_t, lev)
             last = si == len(stages) - 1
             if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
                 if last:
@@ -383,11 +413,15 @@ class EdgeTracker:
         """
         t0 = time.perf_counter()
         c0 = time.thread_time()
-        cfg = self.config
-        gray = to_gray(gray_image, out=self._gray_out)
-        if gray.shape != (self.camera.height, self.camera.width):
+        img = np.asarray(gray_image)
+        if img.ndim == 3 and img.shape[2] in (3, 4) and img.dtype == np.uint8:
+            shape = img.shape[:2]  # 8-bit colour: converted to grey only if a stage has sites to search
+        else:
+            img = to_gray(img)
+            shape = img.shape
+        if shape != (self.camera.height, self.camera.width):
             raise ConfigError(
-                f"image is {gray.shape[1]}x{gray.shape[0]} but the camera model is "
+                f"image is {shape[1]}x{shape[0]} but the camera model is "
                 f"{self.camera.width}x{self.camera.height}; send matching camera_info or rescale"
             )
         pred = None
@@ -397,12 +431,8 @@ class EdgeTracker:
                 pred = invert(P)
         plan = self.supervisor.plan(pred)
         stages = self._stages(plan.tracking)
-        levels = gray_pyramid(gray, stages[0][0] + 1, cfg.blur_sigma_px, self._pyr_out)
-        self._contrast = cfg.contrast_threshold
-        if cfg.contrast_reference_std > 0:
-            std = float(cv2.meanStdDev(levels[min(1, len(levels) - 1)].gray)[1][0, 0])
-            self._contrast = max(cfg.contrast_floor, cfg.contrast_threshold * std / cfg.contrast_reference_std)
-        m = self._measure(levels, plan.T_start, stages)
+        n_levels = stages[0][0] + 1
+        m = self._measure(lambda: self._frame_levels(to_gray(img, out=self._gray_out), n_levels), plan.T_start, stages)
         verdict = self.supervisor.update(plan, m)
         T_sc = _rigid_inverse(verdict.T_camera_slope)
         self.frames += 1
