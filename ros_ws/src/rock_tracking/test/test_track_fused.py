@@ -28,7 +28,7 @@ from rock_tracking.tracker.projection import (
     _view_bounds,
     sample_sites,
 )
-from rock_tracking.tracker.robust import camera_vector, fit_pose
+from rock_tracking.tracker.robust import AITKEN_RHO_MAX, camera_vector, fit_pose
 from rock_tracking.tracker.supervisor import Measurement, pose_delta
 from rock_tracking.tracker.tracker import site_step, stop_px
 
@@ -220,6 +220,7 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
         1e-3,
         0.01,
         0.5,
+        AITKEN_RHO_MAX,
         12,
         10.0,
         True,
@@ -243,7 +244,7 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
     assert abs(rms - np.sqrt(np.mean(ref.residuals[~bad] ** 2))) < 1e-12
     # a coarser stage (last=False): the same pose, no covariance, no outlier marks, no counts
     st1, T1, cov1 = state.copy(), np.empty((4, 4)), np.empty((6, 6))
-    args = (camera_vector(CAM), CAM.min_depth, 10, 0.5, 1e-3, 0.01, 0.5, 12, 10.0, False, 0.5, 2.0, 20)
+    args = (camera_vector(CAM), CAM.min_depth, 10, 0.5, 1e-3, 0.01, 0.5, AITKEN_RHO_MAX, 12, 10.0, False, 0.5, 2.0, 20)
     it1, ok1, nv1, nk1, _ = fit_stage_nb(T0, n, P, Q, x, st1, *args, work, resid, weight, T1, cov1)
     assert ok1 and it1 == it and (nv1, nk1) == (0, 0)
     np.testing.assert_allclose(T1, ref.T_camera_slope, atol=1e-12)
@@ -265,6 +266,7 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
         1e-3,
         0.01,
         0.5,
+        AITKEN_RHO_MAX,
         12,
         10.0,
         True,

@@ -521,6 +521,7 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     lm_lambda,
     stop_px,
     max_step,
+    rho_max,
     min_fit,
     max_disp_px,
     last,
@@ -536,6 +537,7 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     """IRLS on the OK sites, trust region, and (``last``) the OUTLIER marks; fills ``T_out``, ``cov_out``.
 
     Returns (iterations, ok, n_visible, n_ok, residual_px); ``n_visible`` / ``n_ok`` only when ``last``.
+    ``rho_max``: the IRLS step extrapolation bound (:func:`.robust._irls_nb`; 0 = off).
     """
     T_out[:, :] = T0
     cov_out[:, :] = np.nan
@@ -553,7 +555,7 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         Pm = np.ascontiguousarray(work[:nm, 0, :])
         Qm = np.ascontiguousarray(work[:nm, 1, :])
         xm = np.ascontiguousarray(work[:nm, 2, :2])
-        T, it, ok = _irls_nb(T0, Pm, Qm, xm, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step)
+        T, it, ok = _irls_nb(T0, Pm, Qm, xm, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max)
         # final residuals, weights and covariance: only the last stage reports them (a coarser stage's
         # normal equations were just solved by the IRLS, so they are not singular there)
         r = np.zeros(nm)

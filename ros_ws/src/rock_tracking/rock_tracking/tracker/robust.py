@@ -263,16 +263,16 @@ def _chol_solve6(A, g, xi):  # type: ignore[no-untyped-def]  # pragma: no cover 
 
 @numba.njit(cache=True, nogil=True)
 def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
-    T0, P, Q, x, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step
+    T0, P, Q, x, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max
 ):
     """The Gauss–Newton / IRLS loop of :func:`fit_pose`, compiled. Returns (T, iterations, ok).
 
     Residuals, Jacobian and normal equations live in arrays allocated once per call; the damped 6x6
     system is solved by Cholesky (it is symmetric positive definite whenever it is solvable).  The loop
     stops when the Gauss-Newton step moves no site by ``stop_px``; a step that keeps the previous one's
-    direction at a ratio ``rho`` is extrapolated to ``xi / (1 - rho)`` (the Tukey reweighting makes the
-    iteration converge linearly, about 0.55 per iteration on the tracker bench; this takes about a quarter
-    fewer iterations to the same stop and lands closer to the fixed point).
+    direction at a ratio ``0 < rho < rho_max`` is extrapolated to ``xi / (1 - rho)`` (the Tukey reweighting
+    makes the iteration converge linearly, about 0.55 per iteration on the tracker bench; this takes about a
+    quarter fewer iterations to the same stop and lands closer to the fixed point).  ``rho_max = 0``: off.
     """
     n = P.shape[0]
     T = T0.copy()
@@ -328,14 +328,14 @@ def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
             moved = max(moved, abs(d))
         if it > 1:
             # the reweighting converges linearly: steps shrink by a ratio rho along the previous one; jump to
-            # the limit of that geometric series (Aitken), xi / (1 - rho), for 0 < rho < AITKEN_RHO_MAX
+            # the limit of that geometric series (Aitken), xi / (1 - rho), for 0 < rho < rho_max
             dot = 0.0
             pp = 0.0
             for k in range(6):
                 dot += xi[k] * prev[k]
                 pp += prev[k] * prev[k]
             rho = dot / pp if pp > 0.0 else 0.0
-            if 0.0 < rho < AITKEN_RHO_MAX:
+            if 0.0 < rho < rho_max:
                 for k in range(6):
                     xi[k] /= 1.0 - rho
         nrm = 0.0
@@ -406,12 +406,13 @@ def fit_pose(
     lm_lambda: float = 1e-3,
     stop_px: float = 0.01,
     max_step: float = 0.5,
+    aitken_rho_max: float = AITKEN_RHO_MAX,
 ) -> FitResult:
     """IRLS Gauss–Newton / LM over se(3) minimising Tukey-weighted point-to-line distances.
 
     ``max_step`` bounds |xi| per iteration (metres/radians, a trust region).  Stops when
     the Gauss–Newton increment moves no site by more than ``stop_px`` [px] (first order, ``|J xi|``);
-    steps along the previous one are extrapolated (Aitken, see :func:`_irls_nb`).
+    steps along the previous one are extrapolated (Aitken, see :func:`_irls_nb`; ``aitken_rho_max=0``: off).
     The loop runs compiled (numba); the tests check it against a plain-Python IRLS.
     """
     T = np.array(T_camera_slope, dtype=np.float64)
@@ -423,7 +424,17 @@ def fit_pose(
     if n < 6:
         return FitResult(T, np.zeros(n), np.zeros(n), float("nan"), 0, np.full((6, 6), np.nan), False)
     T, it, ok = _irls_nb(
-        T, P, Q, x, cv, int(max_iterations), float(sigma_min_px), float(lm_lambda), float(stop_px), float(max_step)
+        T,
+        P,
+        Q,
+        x,
+        cv,
+        int(max_iterations),
+        float(sigma_min_px),
+        float(lm_lambda),
+        float(stop_px),
+        float(max_step),
+        float(aitken_rho_max),
     )
     r, J = line_residuals_fast(cv, T, P, Q, x)
     w, sigma = tukey_weights(r, sigma_min_px)

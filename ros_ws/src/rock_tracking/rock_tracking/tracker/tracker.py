@@ -54,7 +54,7 @@ from rock_tracking.tracker.projection import (
     as_camera,
     project_edges,
 )
-from rock_tracking.tracker.robust import camera_vector
+from rock_tracking.tracker.robust import AITKEN_RHO_MAX, camera_vector
 from rock_tracking.tracker.supervisor import Measurement, TrackerSupervisor
 
 F64 = NDArray[np.float64]
@@ -298,13 +298,15 @@ class EdgeTracker:
         levels: list[Any] | Callable[[], list[Any]],
         T_start: F64,
         stages: list[tuple[int, int]],
+        extrapolate: bool = True,
     ) -> Measurement:
         """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
 
         Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
         (doubling) only when a pose shows more sites than they hold.  ``levels``: the pyramid, or a
         function that builds it, called when a stage first has sites to search (a frame that sees no
-        model edge builds no pyramid).
+        model edge builds no pyramid).  ``extrapolate``: Aitken steps in the IRLS (while tracking; the
+        acquisition stages start far from the solution, where the iteration is not yet in its linear regime).
         """
         cfg = self.config
         T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
@@ -382,6 +384,7 @@ class EdgeTracker:
                 _LM_LAMBDA,
                 stop_px(lev),
                 _MAX_STEP,
+                AITKEN_RHO_MAX if extrapolate else 0.0,
                 min_fit,
                 1.5 * search_range + 1.0,
                 last,
@@ -432,7 +435,8 @@ class EdgeTracker:
         plan = self.supervisor.plan(pred)
         stages = self._stages(plan.tracking)
         n_levels = stages[0][0] + 1
-        m = self._measure(lambda: self._frame_levels(to_gray(img, out=self._gray_out), n_levels), plan.T_start, stages)
+        levels = lambda: self._frame_levels(to_gray(img, out=self._gray_out), n_levels)  # noqa: E731 - built lazily
+        m = self._measure(levels, plan.T_start, stages, plan.tracking)
         verdict = self.supervisor.update(plan, m)
         T_sc = _rigid_inverse(verdict.T_camera_slope)
         self.frames += 1
