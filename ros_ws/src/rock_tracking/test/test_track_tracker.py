@@ -220,3 +220,32 @@ def test_line_pair_window_is_in_full_resolution_pixels(monkeypatch: pytest.Monke
     trk = EdgeTracker(tpl, CAM, TrackerConfig(line_pair_px=6.0, init_pyramid_levels=3, min_level_width_px=40))
     trk.process(ren.render(CAM, sc.T_slope_camera_init, rng=np.random.default_rng(0)), stamp_ns=0)
     assert seen == {320: {6.0}, 160: {3.0}, 80: {1.5}}
+
+
+def test_a_frame_without_visible_edges_builds_no_pyramid(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Turned away from the model, a tracking frame converts and pyramids nothing; facing it, it does, once."""
+    import rock_tracking.tracker.tracker as tracker_mod
+
+    calls: list[int] = []
+    real = tracker_mod.gray_pyramid
+
+    def spy(gray, levels, *args):
+        calls.append(levels)
+        return real(gray, levels, *args)
+
+    monkeypatch.setattr(tracker_mod, "gray_pyramid", spy)
+    sc, ren, tpl = _setup(0)
+    trk = EdgeTracker(tpl, CAM)
+    T0 = sc.T_slope_camera_init
+    img = ren.render(CAM, T0, rng=np.random.default_rng(0))
+    rgb = np.ascontiguousarray(np.stack([img] * 3, axis=2) if img.ndim == 2 else img[:, :, :3])
+    T_away = T0.copy()
+    T_away[:3, :3] = T0[:3, :3] @ so3_exp([0.0, np.pi, 0.0])
+    trk.supervisor.track_from(T_away)
+    res = trk.process(rgb, 0)
+    assert res.n_sites == 0 and calls == []
+    trk.supervisor.track_from(T0)
+    res = trk.process(rgb, 1)
+    assert res.n_sites > 20 and calls == [2]  # one pyramid for the frame's two tracking levels
+    with pytest.raises(ConfigError, match="320x240"):  # a wrong size is still refused before any work
+        trk.process(np.zeros((100, 120, 3), np.uint8), 2)
