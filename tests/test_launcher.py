@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import re
 import signal
@@ -18,6 +19,7 @@ import yaml
 from conftest import stop_process, wait_until
 from rock_msgs_py import rosenv
 from rock_tracking.launcher import (
+    STARTUP_MARK,
     Graph,
     GraphError,
     Launcher,
@@ -26,6 +28,7 @@ from rock_tracking.launcher import (
     RestartPolicy,
     ShmCleaner,
     load_graph,
+    resolve_executable,
 )
 
 ROCKAR = [sys.executable, "-m", "rockar_tools.cli"]
@@ -512,3 +515,22 @@ def test_a_killed_node_restarts_while_its_shm_clean_still_runs(tmp_path: Path) -
         launcher.request_stop()
         runner.join(60)
     assert codes == [0] and len(calls) == 3  # start-up, restart path (background), final
+
+
+def test_a_console_script_node_reports_how_long_its_imports_took() -> None:
+    """The launcher's wrapper of a console-script node prints one ``[startup]`` line once the node's module is
+    imported (the soak splits a restart into the launcher's delay, the imports and the rest with it)."""
+    cmd = resolve_executable("rockar_tools", "rockar", "test")
+    out = subprocess.run([*cmd, "--help"], capture_output=True, text=True, timeout=120, check=True).stdout
+    first = out.splitlines()[0]
+    m = re.fullmatch(re.escape(STARTUP_MARK) + r" imports done ([0-9.]+) s after exec", first)
+    assert m is not None, out[:500]
+    assert 0.0 < float(m[1]) < 120.0
+    assert "usage" in out.lower()  # and then the console script ran
+
+
+def test_process_age_counts_from_the_exec() -> None:
+    code = "import time; time.sleep(0.5); from rock_msgs_py.rosenv import process_age_s; print(process_age_s())"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert 0.5 <= float(out.stdout) < 120.0
+    assert math.isnan(rosenv.process_age_s(Path("/nonexistent/stat")))

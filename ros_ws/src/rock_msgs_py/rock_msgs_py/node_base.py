@@ -257,6 +257,34 @@ class RockNode(Node):
 
         return self.create_subscription(Image, topic, on_raw, qos, raw=True)
 
+    def warm_up_then(self, warm: Callable[[], None], then: Callable[[], None], poll_s: float = 0.05) -> None:
+        """Run ``warm`` (the node's warm-up: loads its numba kernels, OpenCV's lazy state) in a background thread
+        while the node already spins and publishes diagnostics (``warm_up``: ``running``, then ``done``); then
+        call ``then`` from the executor, e.g. to subscribe to the camera frames, so a matched frame subscription
+        still means the node is ready for frames. A restarted node is thus seen alive at once; ``warm`` must
+        catch its own errors (a failed warm-up only costs speed on the first frames)."""
+        done = threading.Event()
+
+        def run() -> None:
+            try:
+                warm()
+            finally:
+                done.set()
+
+        self.set_status("warm_up", "running")
+        threading.Thread(target=run, name="warm_up", daemon=True).start()
+        timer: Any = None
+
+        def check() -> None:
+            if not done.is_set() or timer is None or timer.is_canceled():
+                return
+            timer.cancel()
+            self.destroy_timer(timer)
+            self.set_status("warm_up", "done")
+            then()
+
+        timer = self.create_timer(poll_s, check)
+
     def warn_throttled(self, message: str, period: float = 5.0) -> None:
         """A warning logged at most once per ``period`` seconds (rclpy throttling)."""
         self.get_logger().warning(message, throttle_duration_sec=period)
@@ -269,7 +297,8 @@ class RockNode(Node):
             message=self._message,
             hardware_id=os.uname().nodename,
         )
-        status.values = [KeyValue(key=k, value=v) for k, v in self._status.items()]
+        # list() and sorted() copy in one step under the GIL (worker threads set statuses and counters meanwhile)
+        status.values = [KeyValue(key=k, value=v) for k, v in list(self._status.items())]
         status.values += [KeyValue(key=k, value=str(v)) for k, v in sorted(self._counters.items())]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()

@@ -120,6 +120,17 @@ def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, s
     return env
 
 
+def process_age_s(stat_file: Path = Path("/proc/self/stat")) -> float:
+    """Seconds since this process started (its exec, from ``starttime`` in ``/proc/self/stat``; 10 ms
+    resolution), e.g. how long a node's imports took; NaN where ``/proc`` cannot tell (not Linux)."""
+    try:
+        fields = stat_file.read_text().rsplit(")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22 of proc(5); fields[0] is field 3
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - started
+    except (OSError, IndexError, ValueError, AttributeError):
+        return float("nan")
+
+
 def apply() -> None:
     """Update ``os.environ`` in place with :func:`ros_environment`."""
     os.environ.update(ros_environment())

@@ -100,6 +100,9 @@ NODE_KEYS = {
 RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s", "reset_after_s"}
 POLICIES = ("never", "on-failure", "always")
 DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
+#: the start of the line a console-script node prints when its imports are done (``[startup] imports done
+#: 1.23 s after exec``)
+STARTUP_MARK = "[startup]"
 
 
 class GraphError(ConfigError):
@@ -226,11 +229,13 @@ def resolve_executable(package: str, executable: str, where: str) -> list[str]:
         names.append(ep.name)
         if ep.name == executable:
             module, _, func = ep.value.partition(":")
-            # a stop request during the (slow) imports ends the process quietly
+            # a stop request during the (slow) imports ends the process quietly; the start-up line says how long
+            # the imports took (STARTUP_MARK: the soak bench reads it from the log)
             code = (
-                "import sys\ntry:\n"
+                "import sys\nfrom rock_msgs_py.rosenv import process_age_s\ntry:\n"
                 f"    from {module} import {func} as _m\n"
                 "except KeyboardInterrupt:\n    sys.exit(0)\n"
+                f"print(f'{STARTUP_MARK} imports done {{process_age_s():.2f}} s after exec', flush=True)\n"
                 "sys.exit(_m())"
             )
             return [sys.executable, "-c", code]

@@ -15,21 +15,33 @@ Keys:
 - ``recovery_s_max``: the longest time from a kill until the killed node's new process published
   (its data topic or its diagnostics) [s];
 - ``overlay_gap_max_s``: the longest time without an overlay frame at the probe [s];
-- ``rss_growth_mb_per_h``: the worst node's RSS slope (least squares over its longest-lived process,
-  from ``--rss-warmup`` s after it started) [MB/h];
+- ``rss_growth_mb_per_h``: the worst node's slope of private resident memory (``RssAnon`` of
+  ``/proc/<pid>/status``: the heap, where a leak grows; least squares over its longest-lived process,
+  from ``--rss-warmup`` s after it started) [MB/h]. ``rss_total_growth_mb_per_h`` is the same for all
+  resident pages (``VmRSS``), which also counts the pages of the Fast DDS shared-memory segments (32 MiB
+  each, every writer's segment mapped by its readers) and of libraries as they are first touched: growth
+  that stops at the segments' and files' sizes. ``mem_growth_mb_per_h_per_field`` has every node's slope
+  of each field, ``rss_mb_span_per_node`` the MB at the start and end of the fit;
 - ``recorded_lost``: messages the recorder had received (its ``received`` diagnostics counter, as
   reported at least ``chunk_interval_s`` + 0.5 s before its kill — what the writer promises to have
   on disk by then — and at its clean stop) that no bag of the run holds after ``rockar bag repair``;
   ``recorded_lost_open_chunk`` counts against the last report before the kill instead (what the
   open chunk took with it);
 - ``recorder_gap_s``: from the recorder's kill to the first message in its new bag [s].
+
+``kill_log`` splits each recovery: ``restart_s`` (kill to the launcher's new process), ``import_s`` (that
+process's imports, from the ``[startup]`` line the launcher's wrapper prints), ``warm_up_s`` (its kernel
+warm-up, from its diagnostics), ``recovery_s`` (kill to its first output: data topic or diagnostics) and
+``data_recovery_s`` (kill to its first message on its data topic).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
+import re
 import shutil
 import signal
 import tempfile
@@ -41,7 +53,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import psutil
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
@@ -53,7 +64,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2
 from rock_msgs_py import contract as C
 from rock_msgs_py.node_base import to_qos
 from rock_tracking.bag import BagError, open_bag, repair_bag
-from rock_tracking.launcher import Launcher, load_graph
+from rock_tracking.launcher import STARTUP_MARK, Launcher, load_graph
 from rockar_tools import benchutil
 from rockar_tools.cli_prepare_all import load_prepare_config, run_chain
 from rockar_tools.demo import BAGS, REPO, build_graph
@@ -101,56 +112,86 @@ class Probe:
     overlays: list[float] = field(default_factory=list)
     last_seen: dict[str, float] = field(default_factory=dict)  # node -> last output time
     outputs: dict[str, list[float]] = field(default_factory=dict)  # node -> output times (for recovery)
+    data_outputs: dict[str, list[float]] = field(default_factory=dict)  # node -> times of its data topic only
+    warm_ups: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # node -> (time, warm_up_ms)
     recorder_received: list[tuple[float, int]] = field(default_factory=list)  # (time, received counter)
 
-    def saw(self, node: str) -> None:
+    def saw(self, node: str, data: bool = False) -> None:
+        """An output of ``node``: its data topic (``data``) or its diagnostics."""
         now = time.monotonic()
         with self.lock:
             self.last_seen[node] = now
             self.outputs.setdefault(node, []).append(now)
+            if data:
+                self.data_outputs.setdefault(node, []).append(now)
             if node == "overlay_renderer":
                 self.overlays.append(now)
 
-    def output_after(self, node: str, t: float) -> float:
+    def output_after(self, node: str, t: float, data: bool = False) -> float:
+        """The first output (``data``: on its data topic) of ``node`` at or after ``t``; 0.0 if none yet."""
         with self.lock:
-            return next((x for x in self.outputs.get(node, []) if x >= t), 0.0)
+            return next((x for x in (self.data_outputs if data else self.outputs).get(node, []) if x >= t), 0.0)
+
+    def warm_up_after(self, node: str, t: float) -> float:
+        """The ``warm_up_ms`` the node's diagnostics first reported at or after ``t`` [ms]; NaN if none."""
+        with self.lock:
+            return next((ms for x, ms in self.warm_ups.get(node, []) if x >= t), math.nan)
+
+
+#: the /proc/<pid>/status fields sampled [kB]: all resident pages, and their split into private memory (the heap,
+#: where a leak grows), file pages (libraries, numba's cache) and shared memory (Fast DDS's segments)
+MEM_FIELDS = ("VmRSS", "RssAnon", "RssFile", "RssShmem")
+
+
+def read_mem_mb(pid: int, proc_dir: Path = Path("/proc")) -> dict[str, float]:
+    """:data:`MEM_FIELDS` of process ``pid`` [MB] (empty when it is gone or a zombie: no ``VmRSS`` line)."""
+    out: dict[str, float] = {}
+    try:
+        text = (proc_dir / str(pid) / "status").read_text()
+    except OSError:
+        return out
+    for line in text.splitlines():
+        key, _, rest = line.partition(":")
+        if key in MEM_FIELDS:
+            out[key] = float(rest.split()[0]) / 1024.0
+    return out if "VmRSS" in out else {}
 
 
 class _RssSeries:
-    """RSS of every node process every ``period`` s: ``{name: {pid: [(t, MB), ...]}}``."""
+    """Memory of every node process every ``period`` s: ``{name: {pid: [(t, {field: MB}), ...]}}``."""
 
     def __init__(self, launcher: Launcher, period: float = 2.0) -> None:
         self.launcher = launcher
         self.period = period
-        self.series: dict[str, dict[int, list[tuple[float, float]]]] = {}
+        self.series: dict[str, dict[int, list[tuple[float, dict[str, float]]]]] = {}
         self.stop = threading.Event()
 
     def run(self) -> None:
-        procs: dict[int, psutil.Process] = {}
         while not self.stop.wait(self.period):
             for name, pid in self.launcher.pids().items():
-                try:
-                    proc = procs.get(pid) or procs.setdefault(pid, psutil.Process(pid))
-                    if proc.status() == psutil.STATUS_ZOMBIE:
-                        continue  # killed, not yet reaped: its RSS reads 0
-                    rss = proc.memory_info().rss / 2**20
-                except psutil.Error:
-                    continue
-                if rss <= 0:
-                    continue
-                self.series.setdefault(name, {}).setdefault(pid, []).append((time.monotonic(), rss))
+                mem = read_mem_mb(pid)  # a killed process not yet reaped (a zombie) has no VmRSS: left out
+                if mem.get("VmRSS", 0.0) > 0:
+                    self.series.setdefault(name, {}).setdefault(pid, []).append((time.monotonic(), mem))
 
 
-def rss_slopes(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s: float) -> dict[str, float]:
-    """Per node, the least-squares RSS slope [MB/h] of its longest-lived process, samples from ``warmup_s`` after
-    that process's first sample on (a node without 5 such samples is left out)."""
+MemSeries = dict[str, dict[int, list[tuple[float, dict[str, float]]]]]
+
+
+def _fit_points(per_pid: dict[int, list[tuple[float, dict[str, float]]]], warmup_s: float) -> list[Any]:
+    """The samples of the longest-lived process, from ``warmup_s`` after its first sample on."""
+    best = max(per_pid.values(), key=lambda s: s[-1][0] - s[0][0] if s else 0.0)
+    if not best:
+        return []
+    return [(t, m) for t, m in best if t - best[0][0] >= warmup_s]
+
+
+def rss_slopes(series: MemSeries, warmup_s: float, key: str = "RssAnon") -> dict[str, float]:
+    """Per node, the least-squares slope [MB/h] of memory ``key`` (:data:`MEM_FIELDS`) of its longest-lived
+    process, samples from ``warmup_s`` after that process's first sample on (a node without 5 such samples
+    is left out)."""
     out: dict[str, float] = {}
     for name, per_pid in series.items():
-        best = max(per_pid.values(), key=lambda s: s[-1][0] - s[0][0] if s else 0.0)
-        if not best:
-            continue
-        t0 = best[0][0]
-        pts = [(t, r) for t, r in best if t - t0 >= warmup_s]
+        pts = [(t, m[key]) for t, m in _fit_points(per_pid, warmup_s) if key in m]
         if len(pts) < 5 or pts[-1][0] - pts[0][0] <= 0:
             continue
         t = np.array([p[0] for p in pts])
@@ -159,21 +200,25 @@ def rss_slopes(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s
     return out
 
 
-def rss_spans(series: dict[str, dict[int, list[tuple[float, float]]]], warmup_s: float) -> dict[str, list[float]]:
-    """Per node, [RSS at the first sample after ``warmup_s``, RSS at the last sample, minutes between] [MB, min]
-    of its longest-lived process (the samples :func:`rss_slopes` fits)."""
-    out: dict[str, list[float]] = {}
+def rss_spans(series: MemSeries, warmup_s: float) -> dict[str, dict[str, list[float]]]:
+    """Per node and memory field, [MB at the first sample after ``warmup_s``, MB at the last sample, minutes
+    between] of its longest-lived process (the samples :func:`rss_slopes` fits)."""
+    out: dict[str, dict[str, list[float]]] = {}
     for name, per_pid in series.items():
-        best = max(per_pid.values(), key=lambda s: s[-1][0] - s[0][0] if s else 0.0)
-        pts = [(t, r) for t, r in best if best and t - best[0][0] >= warmup_s]
+        pts = _fit_points(per_pid, warmup_s)
         if pts:
-            out[name] = [round(pts[0][1], 1), round(pts[-1][1], 1), round((pts[-1][0] - pts[0][0]) / 60.0, 1)]
+            minutes = round((pts[-1][0] - pts[0][0]) / 60.0, 1)
+            out[name] = {
+                k: [round(pts[0][1][k], 1), round(pts[-1][1][k], 1), minutes]
+                for k in MEM_FIELDS
+                if k in pts[0][1] and k in pts[-1][1]
+            }
     return out
 
 
 def _saw(probe: Probe, name: str) -> Callable[[object], None]:
     """A subscription callback noting an output of node ``name``."""
-    return lambda _msg: probe.saw(name)
+    return lambda _msg: probe.saw(name, data=True)
 
 
 def _probe_node(
@@ -200,6 +245,10 @@ def _probe_node(
             name = st.name.lstrip("/").split("/")[-1]
             if name in nodes:
                 probe.saw(name)
+                warm = next((kv.value for kv in st.values if kv.key == "warm_up_ms"), None)
+                if warm is not None:
+                    with contextlib.suppress(ValueError), probe.lock:
+                        probe.warm_ups.setdefault(name, []).append((time.monotonic(), float(warm)))
             if name == RECORDER:
                 received = next((kv.value for kv in st.values if kv.key == "received"), None)
                 if received is not None and received.isdigit():
@@ -235,6 +284,32 @@ def _probe_node(
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     return node, ex, burst
+
+
+_STARTED = re.compile(r"^\[launch\] started (\S+) \(pid (\d+)\)")
+_IMPORTS = re.compile(r"^\[(\S+)\] " + re.escape(STARTUP_MARK) + r" imports done ([0-9.]+) s after exec")
+
+
+def import_times(log_lines: list[str]) -> dict[int, float]:
+    """Per node process (pid), how long its imports took [s], from the launcher's log: each node's
+    ``[NAME] [startup] imports done X s after exec`` line belongs to the last ``started NAME (pid N)``."""
+    current: dict[str, int] = {}
+    out: dict[int, float] = {}
+    for line in log_lines:
+        if m := _STARTED.match(line):
+            current[m[1]] = int(m[2])
+        elif (m := _IMPORTS.match(line)) and m[1] in current:
+            out[current[m[1]]] = float(m[2])
+    return out
+
+
+def _imports_per_node(log_lines: list[str], imports: dict[int, float]) -> dict[str, list[float]]:
+    """Per node, the import times of its processes in start order [s] (:func:`import_times`)."""
+    out: dict[str, list[float]] = {}
+    for line in log_lines:
+        if (m := _STARTED.match(line)) and int(m[2]) in imports:
+            out.setdefault(m[1], []).append(imports[int(m[2])])
+    return out
 
 
 def _bag_dirs(session_bag: Path) -> list[Path]:
@@ -410,10 +485,28 @@ def recorded_loss(
     return int(lost), int(lost_open), gap
 
 
+def _kill_entry(k: Kill, t_start: float, probe: Probe, imports: dict[int, float]) -> dict[str, Any]:
+    """One row of ``kill_log``: the times of a kill's recovery [s] (None when it did not happen)."""
+    t_data = probe.output_after(k.node, k.t_started, data=True) if k.t_started else 0.0
+    warm = probe.warm_up_after(k.node, k.t_started) if k.t_started else math.nan
+    return {
+        "node": k.node,
+        "at_s": round(k.t_kill - t_start, 1),
+        # kill -> the launcher's new process seen; its imports (exec -> the node's module imported);
+        # kill -> that process's first output (data topic or diagnostics); kill -> its first data message
+        "restart_s": round(k.t_started - k.t_kill, 2) if k.t_started else None,
+        "import_s": imports.get(k.new_pid),
+        "warm_up_s": round(warm / 1e3, 2) if math.isfinite(warm) else None,
+        "recovery_s": round(k.recovery_s, 2),
+        "data_recovery_s": round(t_data - k.t_kill, 2) if t_data else None,
+    }
+
+
 def _results(
-    args: argparse.Namespace, soak: _SoakRun, probe: Probe, rss: _RssSeries, session_bag: Path
+    args: argparse.Namespace, soak: _SoakRun, probe: Probe, rss: _RssSeries, session_bag: Path, log_lines: list[str]
 ) -> dict[str, object]:
     """The bench's keys (module docstring) from what the run saw."""
+    imports = import_times(log_lines)
     chunk_s = _chunk_interval_s()
     bags = _bag_dirs(session_bag)
     counts = [_bag_messages(b) for b in bags]
@@ -421,7 +514,8 @@ def _results(
     t_start, t_end, kills = soak.t_start, soak.t_end, soak.kills
     ovl = [t for t in probe.overlays if t >= t_start] or [t_start]
     gaps = np.diff([*ovl, t_end]) if probe.overlays else np.array([t_end - t_start])
-    slopes = rss_slopes(rss.series, args.rss_warmup)
+    slopes = rss_slopes(rss.series, args.rss_warmup)  # private memory (RssAnon)
+    per_field = {k: rss_slopes(rss.series, args.rss_warmup, k) for k in MEM_FIELDS}
     recovered = [k for k in kills if k.t_recovered]
     return {
         "soak_minutes": (t_end - t_start) / 60.0,
@@ -432,21 +526,20 @@ def _results(
         else math.inf,
         "overlay_gap_max_s": float(gaps.max()) if gaps.size else math.nan,
         "rss_growth_mb_per_h": max(slopes.values()) if slopes else math.nan,
+        # the same over all resident pages (VmRSS: also the Fast DDS segments' and libraries' pages as they are
+        # first touched, which stop at the segments' and files' sizes)
+        "rss_total_growth_mb_per_h": max(per_field["VmRSS"].values()) if per_field["VmRSS"] else math.nan,
         "recorded_lost": lost,
         "recorder_gap_s": gap,
         "recorded_lost_open_chunk": lost_open,
-        "kill_log": [
-            {
-                "node": k.node,
-                "at_s": round(k.t_kill - t_start, 1),
-                # kill -> the launcher's new process seen; kill -> that process's first output
-                "restart_s": round(k.t_started - k.t_kill, 2) if k.t_started else None,
-                "recovery_s": round(k.recovery_s, 2),
-            }
-            for k in kills
-        ],
+        "kill_log": [_kill_entry(k, t_start, probe, imports) for k in kills],
+        # per node, every process's imports [s] (the first start and each restart)
+        "import_s_per_node": _imports_per_node(log_lines, imports),
         "rss_growth_mb_per_h_per_node": slopes,
-        # per node, its longest-lived process: RSS when the slope's samples start (after the warm-up) and at the end
+        # per memory field (MEM_FIELDS) and node, the slope [MB/h]
+        "mem_growth_mb_per_h_per_field": per_field,
+        # per node and field, its longest-lived process: MB when the slope's samples start (after the warm-up),
+        # MB at the end, minutes between
         "rss_mb_span_per_node": rss_spans(rss.series, args.rss_warmup),
         "malformed_sent": soak.sent,
         "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
@@ -503,7 +596,8 @@ def run(args: argparse.Namespace) -> int:
     ex.shutdown()
     node.destroy_node()
     try_shutdown()
-    benchutil.report(_results(args, soak, probe, rss, session_bag), args.json, "rockar bench soak", AIMS)
+    log_lines = (work / "launch.log").read_text(errors="replace").splitlines()
+    benchutil.report(_results(args, soak, probe, rss, session_bag, log_lines), args.json, "rockar bench soak", AIMS)
     if args.keep:
         print(f"work directory kept: {work}", flush=True)
     else:

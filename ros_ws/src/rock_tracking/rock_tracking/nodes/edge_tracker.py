@@ -129,24 +129,30 @@ class EdgeTrackerNode(RockNode):
         if hasattr(self, "add_post_set_parameters_callback"):
             self.add_post_set_parameters_callback(self._on_params_changed)
         sensor = to_qos(C.QOS_SENSOR)
-        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, to_qos(C.QOS_RELIABLE))
         self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_EDGE_STATUS, to_qos(C.QOS_RELIABLE))
         self.pub_debug = self.create_publisher(Image, C.TOPIC_EDGE_DEBUG, sensor)
+        self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # after remapping (camera/image_mono in replay)
+        self.create_service(Trigger, C.SRV_TRACKER_REINIT, self._on_reinit)
+        self._worker.start()
+        self.set_status("state", "NO_CAMERA_INFO")
+        self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
+        # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart);
+        # the inputs are subscribed after it: a matched subscription means the node is ready for frames
+        self.warm_up_then(self._warm_up, self._subscribe_inputs)
+
+    def _subscribe_inputs(self) -> None:
+        """camera_info, the predicted pose and the camera frames (after the warm-up)."""
+        sensor = to_qos(C.QOS_SENSOR)
         camera = to_qos(C.QOS_STREAM.with_depth(max(self.queue_frames, 10))) if self.reliable_input else sensor
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, camera)
         self.create_subscription(
             PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted, to_qos(C.QOS_RELIABLE)
         )
-        sub = self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
-        self._image_topic = sub.topic_name  # after remapping (camera/image_mono in the replay graph)
-        self.create_service(Trigger, C.SRV_TRACKER_REINIT, self._on_reinit)
-        self._worker.start()
-        self.set_status("state", "NO_CAMERA_INFO")
-        self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
+        self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
 
     def _warm_up(self) -> None:
-        """Track a few sketches of the template at its initial pose before subscribing: compiles (or loads)
+        """Track a few sketches of the template at its initial pose before subscribing: loads (or compiles)
         every numba kernel of the tracking path — edge search, IRLS — here instead of on the first camera
         frame, where a first compilation on a busy machine took longer than a whole demo session."""
         t0 = time.perf_counter()

@@ -240,7 +240,10 @@ class OverlayRendererNode(RockNode):
         stream = to_qos(C.QOS_STREAM)  # reliable keep-last: matches best-effort viewers, recorders lose nothing
         self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, stream)
         self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, stream)
-        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
+        # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart, and
+        # the map layers are indexed meanwhile); the camera frames are subscribed after it
+        self._warmed = False
+        self.warm_up_then(self._warm_up, functools.partial(setattr, self, "_warmed", True))
         self._image_sub: Any = None
         self._t_start = time.monotonic()
         self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
@@ -306,8 +309,11 @@ class OverlayRendererNode(RockNode):
         self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
     def _subscribe_images_when_ready(self) -> None:
-        """Take camera frames once the enabled map layers are indexed and their merged occluder is built, or
-        after layer_wait_s (without the missing layers, the plain image is shown, with a warning naming them)."""
+        """Take camera frames once the warm-up is done and the enabled map layers are indexed and their merged
+        occluder is built, or after layer_wait_s (without the missing layers, the plain image is shown, with a
+        warning naming them)."""
+        if not self._warmed:  # a matched frame subscription means the node is ready for frames
+            return
         waited = time.monotonic() - self._t_start
         missing = [n for n in self.config.layers if n not in self._layers_in]
         if missing and waited < self.layer_wait_s:

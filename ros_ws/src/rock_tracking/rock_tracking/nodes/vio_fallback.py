@@ -197,21 +197,26 @@ class VioFallbackNode(RockNode):
             self._front = threading.Thread(target=self._front_work, name="vio_frontend", daemon=True)
             self._front.start()
         reliable = to_qos(C.QOS_RELIABLE)
-        sensor = to_qos(C.QOS_SENSOR)
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, reliable)
         self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, reliable)
         self.pub_odom = self.create_publisher(Odometry, C.TOPIC_VIO_ODOM, reliable)
         self.pub_pred = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, reliable)
-        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
+        self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # after remapping (camera/image_mono in replay)
+        self._worker.start()
+        self.set_status("source", C.POSE_SOURCE_NONE)
+        self.set_status("state", "NO_CAMERA_INFO")
+        # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart);
+        # the inputs are subscribed after it: a matched subscription means the node is ready for frames
+        self.warm_up_then(self._warm_up, self._subscribe_inputs)
+
+    def _subscribe_inputs(self) -> None:
+        """camera_info, the IMU, the edge tracker's pose and status, and the camera frames (after the warm-up)."""
+        reliable, sensor = to_qos(C.QOS_RELIABLE), to_qos(C.QOS_SENSOR)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
         self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
-        sub = self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
-        self._image_topic = sub.topic_name  # after remapping (camera/image_mono in the replay graph)
-        self._worker.start()
-        self.set_status("source", C.POSE_SOURCE_NONE)
-        self.set_status("state", "NO_CAMERA_INFO")
+        self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
 
     def _warm_up(self) -> None:
         """A few synthetic frames through the whole core (KLT, landmarks, PnP, filter, ray casting): lazy

@@ -1,0 +1,61 @@
+"""The soak bench's pure parts (issue 25 §7): memory sampling and slopes, the import times from the log."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rockar_tools.bench_soak import import_times, read_mem_mb, rss_slopes, rss_spans
+
+STATUS = """Name:\tpython
+VmPeak:\t  900000 kB
+VmRSS:\t  409600 kB
+RssAnon:\t  204800 kB
+RssFile:\t  102400 kB
+RssShmem:\t  102400 kB
+Threads:\t12
+"""
+
+
+def test_read_mem_mb_splits_resident_memory_and_skips_zombies(tmp_path: Path) -> None:
+    (tmp_path / "7").mkdir()
+    (tmp_path / "7" / "status").write_text(STATUS)
+    assert read_mem_mb(7, tmp_path) == {"VmRSS": 400.0, "RssAnon": 200.0, "RssFile": 100.0, "RssShmem": 100.0}
+    (tmp_path / "8").mkdir()  # a zombie's status has no memory lines
+    (tmp_path / "8" / "status").write_text("Name:\tpython\nState:\tZ (zombie)\n")
+    assert read_mem_mb(8, tmp_path) == {}
+    assert read_mem_mb(9, tmp_path) == {}  # gone
+
+
+def test_the_slope_is_of_private_memory_not_of_shared_segments_being_touched() -> None:
+    """A node whose Fast DDS segments' pages fill up (RssShmem, bounded by the segments) while its heap stays
+    flat grows in VmRSS but not in the headline slope; a heap that grows is reported, samples of the first
+    ``warmup_s`` and of shorter-lived processes left out."""
+    flat_heap = [(60.0 * m, {"VmRSS": 300.0 + 2 * m, "RssAnon": 200.0, "RssShmem": 2.0 * m}) for m in range(31)]
+    leaking = [(60.0 * m, {"VmRSS": 300.0 + m, "RssAnon": 200.0 + m, "RssShmem": 0.0}) for m in range(31)]
+    early_spike = [(60.0 * m, {"VmRSS": 100.0, "RssAnon": 500.0 if m < 2 else 100.0}) for m in range(31)]
+    short = [(t, {"VmRSS": 9e3, "RssAnon": 9e3 + t}) for t in range(5)]
+    series = {"renderer": {1: flat_heap}, "recorder": {2: short, 3: leaking}, "player": {4: early_spike}}
+    anon = rss_slopes(series, warmup_s=120.0)
+    assert anon["renderer"] == pytest.approx(0.0, abs=1e-6)
+    assert anon["recorder"] == pytest.approx(60.0)  # 1 MB/min
+    assert anon["player"] == pytest.approx(0.0, abs=1e-6)
+    total = rss_slopes(series, warmup_s=120.0, key="VmRSS")
+    assert total["renderer"] == pytest.approx(120.0)
+    spans = rss_spans(series, warmup_s=120.0)
+    assert spans["recorder"]["RssAnon"] == [202.0, 230.0, 28.0]
+
+
+def test_import_times_belong_to_the_process_started_last_under_that_name() -> None:
+    log = [
+        "[launch] started edge_tracker (pid 10)",
+        "[launch] started vio_fallback (pid 11)",
+        "[vio_fallback] [startup] imports done 2.50 s after exec",
+        "[edge_tracker] [startup] imports done 5.93 s after exec",
+        "[edge_tracker] [INFO] something else",
+        "[launch] started edge_tracker (pid 12)",
+        "[edge_tracker] [startup] imports done 1.25 s after exec",
+        "[launch] started topic_monitor (pid 13)",
+    ]
+    assert import_times(log) == {10: 5.93, 11: 2.5, 12: 1.25}
