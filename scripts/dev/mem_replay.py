@@ -63,8 +63,10 @@ def recorder_step() -> Callable[[int], None]:
     import atexit
     import shutil
 
+    from rock_msgs_py import rosenv
     from rock_tracking.bag.writer import BagWriter
 
+    rosenv.apply()  # the message definitions come from the ament index
     work = Path(tempfile.mkdtemp(prefix="mem_replay_bag_"))
     writer = BagWriter(work / "bag", chunk_interval_s=1.0)
     atexit.register(shutil.rmtree, work, True)

@@ -240,13 +240,12 @@ class OverlayRendererNode(RockNode):
         stream = to_qos(C.QOS_STREAM)  # reliable keep-last: matches best-effort viewers, recorders lose nothing
         self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, stream)
         self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, stream)
-        # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart, and
-        # the map layers are indexed meanwhile); the camera frames are subscribed after it
-        self._warmed = False
-        self.warm_up_then(self._warm_up, functools.partial(setattr, self, "_warmed", True))
         self._image_sub: Any = None
         self._t_start = time.monotonic()
-        self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
+        self._wait_timer: Any = None
+        # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart, and
+        # the map layers are indexed meanwhile); the wait for the camera frames starts after it
+        self.warm_up_then(self._warm_up, self._start_frame_wait)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self.on_camera_info, sensor)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)
@@ -308,11 +307,16 @@ class OverlayRendererNode(RockNode):
             return
         self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
+    def _start_frame_wait(self) -> None:
+        """After the warm-up: check every 50 ms whether the camera frames can be taken."""
+        if self._image_sub is None and self._wait_timer is None:
+            self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
+
     def _subscribe_images_when_ready(self) -> None:
-        """Take camera frames once the warm-up is done and the enabled map layers are indexed and their merged
-        occluder is built, or after layer_wait_s (without the missing layers, the plain image is shown, with a
-        warning naming them)."""
-        if not self._warmed:  # a matched frame subscription means the node is ready for frames
+        """Take camera frames once the enabled map layers are indexed and their merged occluder is built, or
+        after layer_wait_s (without the missing layers, the plain image is shown, with a warning naming them).
+        The timer that calls this starts after the warm-up."""
+        if self._image_sub is not None:
             return
         waited = time.monotonic() - self._t_start
         missing = [n for n in self.config.layers if n not in self._layers_in]
@@ -320,8 +324,9 @@ class OverlayRendererNode(RockNode):
             return
         if not missing and not self.renderer.prepare_occluder() and waited < self.layer_wait_s:
             return  # the merged occluder is being built: the first frames would wait for the CPU it takes
-        self._wait_timer.cancel()
-        self.destroy_timer(self._wait_timer)
+        if self._wait_timer is not None:
+            self._wait_timer.cancel()
+            self.destroy_timer(self._wait_timer)
         if missing:
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
         # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)

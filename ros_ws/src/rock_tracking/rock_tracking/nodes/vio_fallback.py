@@ -52,6 +52,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,7 +62,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
 from rock_geometry.camera import PinholeCamera
-from rock_geometry.errors import ConversionError, RockARError
+from rock_geometry.errors import ConfigError, ConversionError, RockARError
 from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
 from rock_msgs_py.image import image_to_array
@@ -172,10 +173,11 @@ class VioFallbackNode(RockNode):
         self.set_status("calibration", self._calibration)
         mesh_path, ground, ground_z = node.site_mesh_path, node.site_ground, node.site_ground_z
         self.geometry: SiteGeometry | None = None
-        if mesh_path:
-            # a ConfigError names the file
-            self.geometry = SiteGeometry.from_file(mesh_path, ground_z if ground else None)
-            self.set_status("site_mesh", f"{self.geometry.n_faces} faces {mesh_path}")
+        self._mesh = (str(mesh_path), ground_z if ground else None) if mesh_path else None
+        if mesh_path and not Path(str(mesh_path)).expanduser().is_file():  # at start-up: the node exits 2
+            raise ConfigError(
+                f"site_mesh_path {mesh_path}: no such file; give the site's mesh (e.g. site.obj) or leave it empty"
+            )
         self.core: VioFallback | None = None
         self._camera_key: tuple[Any, ...] | None = None
         self._worker = WorkerThread(self._work, "vio_worker")
@@ -207,7 +209,18 @@ class VioFallbackNode(RockNode):
         self.set_status("state", "NO_CAMERA_INFO")
         # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart);
         # the inputs are subscribed after it: a matched subscription means the node is ready for frames
-        self.warm_up_then(self._warm_up, self._subscribe_inputs)
+        self.warm_up_then(self._load_and_warm_up, self._subscribe_inputs)
+
+    def _load_and_warm_up(self) -> None:
+        """The site mesh (Open3D's import and the ray-casting scene take seconds), then :meth:`_warm_up`."""
+        if self._mesh is not None:
+            path, ground_z = self._mesh
+            try:
+                self.geometry = SiteGeometry.from_file(path, ground_z)
+                self.set_status("site_mesh", f"{self.geometry.n_faces} faces {path}")
+            except (RockARError, RuntimeError, ValueError) as exc:  # unreadable: the VIO runs without ray casting
+                self.problem("site_mesh", f"site_mesh_path {path}: {exc}; running without ray casting", period=1e9)
+        self._warm_up()
 
     def _subscribe_inputs(self) -> None:
         """camera_info, the IMU, the edge tracker's pose and status, and the camera frames (after the warm-up)."""
