@@ -237,6 +237,7 @@ def overlay(context: Any) -> Iterator[Any]:
         Parameter("layers", value=["planar", "template_edges"]),
     ]
     n = OverlayRendererNode(context=context, parameter_overrides=params)
+    assert n._warm_done.wait(300)  # its warm-up thread (its memory is not the fuzz's)
     n._subscribe_images_when_ready()  # layer_wait_s 0: subscribes to the camera now (no timer runs here)
     n.published = []
     n.pub.publish = n.published.append  # serialized rgb8 bytes
@@ -315,6 +316,7 @@ def test_overlay_compressed_path_survives_any_input(context: Any) -> None:
     ]
     n = OverlayRendererNode(context=context, parameter_overrides=params)
     try:
+        assert n._warm_done.wait(300)  # its warm-up thread (its memory is not the decoder's)
         n._subscribe_images_when_ready()
         sent: list[bytes] = []
         n.pub.publish = sent.append
@@ -365,6 +367,8 @@ def tracker(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[
         parameter_overrides=[Parameter("template_path", value=str(tpl)), Parameter("debug_image", value=False)],
     )
     n._worker.stop()  # the per-frame path runs in this thread (drain), not concurrently
+    assert n._warm_done.wait(300)  # its warm-up thread, then what the executor does after it (none runs here)
+    n._subscribe_inputs()
     n.frames = block_frames(scene, CAM, 1)
     n.status = []
     n.pub_status.publish = n.status.append
@@ -421,6 +425,8 @@ def vio(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]
         context=context, parameter_overrides=[Parameter("edge_wait_s", value=0.0), Parameter("frontend_nice", value=0)]
     )
     n._worker.stop()
+    assert n._warm_done.wait(300)  # its warm-up thread, then what the executor does after it (none runs here)
+    n._subscribe_inputs()
     n.frames = block_frames(scene, CAM, 1)
     n.status = []
     n.pub_status.publish = n.status.append

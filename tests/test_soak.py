@@ -49,3 +49,10 @@ def test_two_minute_soak_recovers_every_kill_and_loses_no_recorded_message(
     # overlays came back after each kill (a gap is bounded by the recovery timeout, not the run)
     assert res["overlay_gap_max_s"] < 60.0
     assert res["soak_minutes"] >= 1.9
+    # each restart split: the launcher's delay, the new process's imports (its [startup] line), its first output
+    for k in res["kill_log"]:
+        assert k["restart_s"] is not None and k["import_s"] is not None and k["import_s"] > 0, k
+        assert k["import_s"] < k["recovery_s"], k
+    # private memory is the headline slope; all resident pages beside it
+    assert set(res["mem_growth_mb_per_h_per_field"]) == {"VmRSS", "RssAnon", "RssFile", "RssShmem"}
+    assert res["rss_growth_mb_per_h"] == max(res["mem_growth_mb_per_h_per_field"]["RssAnon"].values())

@@ -257,12 +257,13 @@ class RockNode(Node):
 
         return self.create_subscription(Image, topic, on_raw, qos, raw=True)
 
-    def warm_up_then(self, warm: Callable[[], None], then: Callable[[], None], poll_s: float = 0.05) -> None:
+    def warm_up_then(self, warm: Callable[[], None], then: Callable[[], None], poll_s: float = 0.05) -> threading.Event:
         """Run ``warm`` (the node's warm-up: loads its numba kernels, OpenCV's lazy state) in a background thread
         while the node already spins and publishes diagnostics (``warm_up``: ``running``, then ``done``); then
         call ``then`` from the executor, e.g. to subscribe to the camera frames, so a matched frame subscription
         still means the node is ready for frames. A restarted node is thus seen alive at once; ``warm`` must
-        catch its own errors (a failed warm-up only costs speed on the first frames)."""
+        catch its own errors (a failed warm-up only costs speed on the first frames). Returns the event set
+        when ``warm`` has returned."""
         done = threading.Event()
 
         def run() -> None:
@@ -284,6 +285,7 @@ class RockNode(Node):
             then()
 
         timer = self.create_timer(poll_s, check)
+        return done
 
     def warn_throttled(self, message: str, period: float = 5.0) -> None:
         """A warning logged at most once per ``period`` seconds (rclpy throttling)."""

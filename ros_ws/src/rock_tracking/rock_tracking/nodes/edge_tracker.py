@@ -139,7 +139,7 @@ class EdgeTrackerNode(RockNode):
         self.set_status("template", f"{self.model.kind} ({self.model.n_edges} edges) {self.template_path}")
         # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart);
         # the inputs are subscribed after it: a matched subscription means the node is ready for frames
-        self.warm_up_then(self._warm_up, self._subscribe_inputs)
+        self._warm_done = self.warm_up_then(self._warm_up, self._subscribe_inputs)
 
     def _subscribe_inputs(self) -> None:
         """camera_info, the predicted pose and the camera frames (after the warm-up)."""

@@ -245,7 +245,7 @@ class OverlayRendererNode(RockNode):
         self._wait_timer: Any = None
         # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart, and
         # the map layers are indexed meanwhile); the wait for the camera frames starts after it
-        self.warm_up_then(self._warm_up, self._start_frame_wait)
+        self._warm_done = self.warm_up_then(self._warm_up, self._start_frame_wait)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self.on_camera_info, sensor)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)

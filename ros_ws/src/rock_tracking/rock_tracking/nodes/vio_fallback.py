@@ -209,7 +209,7 @@ class VioFallbackNode(RockNode):
         self.set_status("state", "NO_CAMERA_INFO")
         # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart);
         # the inputs are subscribed after it: a matched subscription means the node is ready for frames
-        self.warm_up_then(self._load_and_warm_up, self._subscribe_inputs)
+        self._warm_done = self.warm_up_then(self._load_and_warm_up, self._subscribe_inputs)
 
     def _load_and_warm_up(self) -> None:
         """The site mesh (Open3D's import and the ray-casting scene take seconds), then :meth:`_warm_up`."""
