@@ -85,7 +85,65 @@ def recorder_step() -> Callable[[int], None]:
     return step
 
 
-CORES = {"overlay": overlay_step, "recorder": recorder_step}
+def overlay_node_step() -> Callable[[int], None]:
+    """The renderer node in this process (rclpy, its own domain, nothing spinning): per frame a JPEG camera
+    frame, the pose status and the pose into its callbacks, the overlay published (JPEG and raw) as if a
+    viewer listened, its diagnostics built; a 15k-point planar layer; every 300 frames the layer again (the
+    map server's restart)."""
+    import os
+
+    from rock_msgs_py import rosenv
+
+    rosenv.apply()
+    os.environ["ROS_DOMAIN_ID"] = str(200 + os.getpid() % 30)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.parameter import Parameter
+
+    from rock_msgs_py.camera_msgs import camera_to_info
+    from rock_msgs_py.image import array_to_compressed
+    from rock_msgs_py.pointcloud import map_cloud_to_msg
+    from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, ns_to_stamp
+    from rock_tracking.nodes.overlay_renderer import OverlayRendererNode
+
+    rclpy.init()
+    params = [Parameter("layers", value=["planar"]), Parameter("image_transport", value="compressed")]
+    node = OverlayRendererNode(parameter_overrides=[*params, Parameter("max_wait_s", value=0.0)])
+    node._warm_done.wait(300)
+    node._subscribe_images_when_ready()
+    node.pub.get_subscription_count = lambda: 1  # type: ignore[method-assign]
+    node.pub_jpeg.get_subscription_count = lambda: 1  # type: ignore[method-assign]
+    cam = PinholeCamera(640, 480, np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]]))
+    u, v = np.meshgrid(np.linspace(-1.5, 1.5, 150), np.linspace(-1.0, 1.0, 100))
+    xyz = np.column_stack([u.ravel(), v.ravel(), np.full(u.size, 5.0)]).astype(np.float32)
+    layer = map_cloud_to_msg(xyz, None, "slope", 1, susceptibility=np.linspace(0, 1, len(xyz), dtype=np.float32))
+    node.on_layer("planar", layer)
+    rng = np.random.default_rng(0)
+    frame = array_to_compressed(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), "jpeg", 80, encoding="rgb8")
+    topic = node.resolve_topic_name("camera/image_raw/compressed")
+
+    def step(i: int) -> None:
+        stamp = 1_000_000_000 + i * 33_333_333
+        if i % 300 == 0:
+            node.on_layer("planar", layer)
+        node.on_camera_info(camera_to_info(cam, stamp))
+        st = DiagnosticArray(status=[DiagnosticStatus(name="pose", values=[KeyValue(key="source", value="EDGE")])])
+        st.header.stamp = ns_to_stamp(stamp)
+        node.on_pose_status(st)
+        T = np.eye(4)
+        T[0, 3] = 0.1 * np.sin(i / 30.0)
+        node.on_pose(matrix_to_pose_cov_stamped(T, np.eye(6) * 1e-4, stamp, "slope"))  # the pose first: drawn
+        frame.header.stamp = ns_to_stamp(stamp)
+        node.on_compressed(topic, frame)
+        node.flush()
+        if i % 30 == 0:
+            node.diagnostics_message()
+
+    return step
+
+
+CORES = {"overlay": overlay_step, "overlay_node": overlay_node_step, "recorder": recorder_step}
 
 
 def main() -> int:
