@@ -571,3 +571,13 @@ class PinholeCamera:
         except yaml.YAMLError as exc:
             raise ConfigError(f"{p}: camera calibration is not valid YAML: {exc}") from exc
         return cls.from_dict(data, source=str(p))
+
+
+def warm_kernels() -> None:
+    """Run this module's numba kernels once on a tiny camera with distortion: the undistortion kernel only
+    runs for a camera that has some, which a node's synthetic warm-up camera usually has not (a node's warm-up
+    calls this so the first real camera_info does not load or compile it)."""
+    K = np.array([[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]])
+    cam = PinholeCamera(160, 120, K, np.array([1e-3, 0.0, 0.0, 0.0, 0.0]))
+    cam.undistort_points(np.array([[10.0, 20.0], [80.0, 60.0]]))
+    cam.project(np.array([[0.1, 0.0, 2.0]]))

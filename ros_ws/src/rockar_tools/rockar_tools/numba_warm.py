@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rock_geometry.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera, warm_kernels
 
 _CAM = PinholeCamera(160, 120, np.array([[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]]), np.zeros(5))
 
@@ -33,6 +33,7 @@ def warm_overlay() -> None:
     renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
     renderer.set_detail(0.5)
     renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
+    warm_kernels()  # the undistortion, which only a camera with distortion runs
 
 
 def warm_tracker() -> None:
@@ -47,6 +48,8 @@ def warm_tracker() -> None:
     sketch = _template_sketch(model, _CAM)
     for i in range(4):
         tracker.process(sketch, i)
+    sketch.setflags(write=False)  # camera frames arrive as read-only zero-copy views: another signature
+    tracker.process(sketch, 4)
 
 
 def warm_vio() -> None:

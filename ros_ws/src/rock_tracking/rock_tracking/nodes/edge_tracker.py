@@ -45,7 +45,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
-from rock_geometry.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera, warm_kernels
 from rock_geometry.errors import ConversionError, RockARError
 from rock_msgs_py import contract as C
 from rock_msgs_py.contract import TrackerState
@@ -161,6 +161,11 @@ class EdgeTrackerNode(RockNode):
             sketch = _template_sketch(self.model, probe.camera)
             for i in range(4):
                 probe.process(sketch, i)
+            # the camera frames come as read-only zero-copy views (another numba signature of the edge
+            # search), and a real camera's distortion needs the undistortion kernel
+            sketch.setflags(write=False)
+            probe.process(sketch, 4)
+            warm_kernels()
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return

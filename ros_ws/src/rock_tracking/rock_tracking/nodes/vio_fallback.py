@@ -61,7 +61,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
-from rock_geometry.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera, warm_kernels
 from rock_geometry.errors import ConfigError, ConversionError, RockARError
 from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
@@ -251,6 +251,7 @@ class VioFallbackNode(RockNode):
                 if k < 3:
                     edge = EdgeObservation(C.TrackerState.TRACKING, T, np.eye(6) * 1e-6)
                 core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
+            warm_kernels()  # the undistortion a real camera's distortion needs
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return
