@@ -100,6 +100,7 @@ def overlay_node_step() -> Callable[[int], None]:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.parameter import Parameter
+    from sensor_msgs.msg import CompressedImage
 
     from rock_msgs_py.camera_msgs import camera_to_info
     from rock_msgs_py.image import array_to_compressed
@@ -139,8 +140,17 @@ def overlay_node_step() -> Callable[[int], None]:
         node.flush()
         if i % 30 == 0:
             node.diagnostics_message()
+        if BURSTS and i % 100 == 0:  # the soak's malformed burst: 10 JPEGs of random bytes
+            for k in range(10):
+                bad = CompressedImage(format="jpeg", data=rng.integers(0, 256, 2048, dtype=np.uint8).tobytes())
+                bad.header.stamp = ns_to_stamp(stamp + k + 1)
+                node.on_compressed(topic, bad)
+            node.flush()
 
     return step
+
+
+BURSTS = False  # --bursts
 
 
 CORES = {"overlay": overlay_step, "overlay_node": overlay_node_step, "recorder": recorder_step}
@@ -153,7 +163,10 @@ def main() -> int:
     ap.add_argument("--every", type=float, default=30.0, help="sample period [s]")
     ap.add_argument("--trim", action="store_true", help="malloc_trim(0) before each sample")
     ap.add_argument("--no-tracemalloc", action="store_true", help="RSS only (tracemalloc slows numpy a lot)")
+    ap.add_argument("--bursts", action="store_true", help="overlay_node: a malformed burst every 100 frames")
     args = ap.parse_args()
+    global BURSTS
+    BURSTS = args.bursts
     step = CORES[args.core]()
     libc = ctypes.CDLL("libc.so.6")
     for i in range(30):  # warm: kernels loaded, buffers allocated once
