@@ -61,7 +61,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from rock_geometry.camera import PinholeCamera
+from rock_geometry.camera import PinholeCamera, warm_kernels
 from rock_geometry.errors import RockARError
 from rock_geometry.limits import MAX_IMAGE_SIDE, check_image_size
 from rock_geometry.template import load_template
@@ -240,10 +240,12 @@ class OverlayRendererNode(RockNode):
         stream = to_qos(C.QOS_STREAM)  # reliable keep-last: matches best-effort viewers, recorders lose nothing
         self.pub = self.create_publisher(Image, C.TOPIC_OVERLAY, stream)
         self.pub_jpeg = self.create_publisher(CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, stream)
-        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
         self._image_sub: Any = None
         self._t_start = time.monotonic()
-        self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
+        self._wait_timer: Any = None
+        # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart, and
+        # the map layers are indexed meanwhile); the wait for the camera frames starts after it
+        self._warm_done = self.warm_up_then(self._warm_up, self._start_frame_wait)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self.on_camera_info, sensor)
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status, reliable)
@@ -300,22 +302,32 @@ class OverlayRendererNode(RockNode):
             renderer.set_layer("planar", xyz, values=rng.uniform(0.0, 1.0, 2000))
             out = renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
             array_to_compressed(out, "jpeg", 80, encoding="rgb8")
+            warm_kernels()  # the undistortion a real camera's distortion needs (the image border)
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return
         self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
+    def _start_frame_wait(self) -> None:
+        """After the warm-up: check every 50 ms whether the camera frames can be taken."""
+        if self._image_sub is None and self._wait_timer is None:
+            self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
+
     def _subscribe_images_when_ready(self) -> None:
         """Take camera frames once the enabled map layers are indexed and their merged occluder is built, or
-        after layer_wait_s (without the missing layers, the plain image is shown, with a warning naming them)."""
+        after layer_wait_s (without the missing layers, the plain image is shown, with a warning naming them).
+        The timer that calls this starts after the warm-up."""
+        if self._image_sub is not None:
+            return
         waited = time.monotonic() - self._t_start
         missing = [n for n in self.config.layers if n not in self._layers_in]
         if missing and waited < self.layer_wait_s:
             return
         if not missing and not self.renderer.prepare_occluder() and waited < self.layer_wait_s:
             return  # the merged occluder is being built: the first frames would wait for the CPU it takes
-        self._wait_timer.cancel()
-        self.destroy_timer(self._wait_timer)
+        if self._wait_timer is not None:
+            self._wait_timer.cancel()
+            self.destroy_timer(self._wait_timer)
         if missing:
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
         # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)

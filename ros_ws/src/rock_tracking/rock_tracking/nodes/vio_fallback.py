@@ -52,6 +52,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -60,8 +61,8 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
-from rock_geometry.camera import PinholeCamera
-from rock_geometry.errors import ConversionError, RockARError
+from rock_geometry.camera import PinholeCamera, warm_kernels
+from rock_geometry.errors import ConfigError, ConversionError, RockARError
 from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
 from rock_msgs_py.image import image_to_array
@@ -174,10 +175,11 @@ class VioFallbackNode(RockNode):
         self.set_status("calibration", self._calibration)
         mesh_path, ground, ground_z = node.site_mesh_path, node.site_ground, node.site_ground_z
         self.geometry: SiteGeometry | None = None
-        if mesh_path:
-            # a ConfigError names the file
-            self.geometry = SiteGeometry.from_file(mesh_path, ground_z if ground else None)
-            self.set_status("site_mesh", f"{self.geometry.n_faces} faces {mesh_path}")
+        self._mesh = (str(mesh_path), ground_z if ground else None) if mesh_path else None
+        if mesh_path and not Path(str(mesh_path)).expanduser().is_file():  # at start-up: the node exits 2
+            raise ConfigError(
+                f"site_mesh_path {mesh_path}: no such file; give the site's mesh (e.g. site.obj) or leave it empty"
+            )
         self.core: VioFallback | None = None
         self._camera_key: tuple[Any, ...] | None = None
         self._worker = WorkerThread(self._work, "vio_worker")
@@ -199,21 +201,37 @@ class VioFallbackNode(RockNode):
             self._front = threading.Thread(target=self._front_work, name="vio_frontend", daemon=True)
             self._front.start()
         reliable = to_qos(C.QOS_RELIABLE)
-        sensor = to_qos(C.QOS_SENSOR)
         self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, reliable)
         self.pub_status = self.create_publisher(DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, reliable)
         self.pub_odom = self.create_publisher(Odometry, C.TOPIC_VIO_ODOM, reliable)
         self.pub_pred = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, reliable)
-        self._warm_up()  # before subscribing: a matched subscription means the node is ready for frames
+        self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # after remapping (camera/image_mono in replay)
+        self._worker.start()
+        self.set_status("source", C.POSE_SOURCE_NONE)
+        self.set_status("state", "NO_CAMERA_INFO")
+        # the warm-up runs while the node spins (its diagnostics show it alive at once, e.g. after a restart);
+        # the inputs are subscribed after it: a matched subscription means the node is ready for frames
+        self._warm_done = self.warm_up_then(self._load_and_warm_up, self._subscribe_inputs)
+
+    def _load_and_warm_up(self) -> None:
+        """The site mesh (Open3D's import and the ray-casting scene take seconds), then :meth:`_warm_up`."""
+        if self._mesh is not None:
+            path, ground_z = self._mesh
+            try:
+                self.geometry = SiteGeometry.from_file(path, ground_z)
+                self.set_status("site_mesh", f"{self.geometry.n_faces} faces {path}")
+            except (RockARError, RuntimeError, ValueError) as exc:  # unreadable: the VIO runs without ray casting
+                self.problem("site_mesh", f"site_mesh_path {path}: {exc}; running without ray casting", period=1e9)
+        self._warm_up()
+
+    def _subscribe_inputs(self) -> None:
+        """camera_info, the IMU, the edge tracker's pose and status, and the camera frames (after the warm-up)."""
+        reliable, sensor = to_qos(C.QOS_RELIABLE), to_qos(C.QOS_SENSOR)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
         self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
-        sub = self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
-        self._image_topic = sub.topic_name  # after remapping (camera/image_mono in the replay graph)
-        self._worker.start()
-        self.set_status("source", C.POSE_SOURCE_NONE)
-        self.set_status("state", "NO_CAMERA_INFO")
+        self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
 
     def _warm_up(self) -> None:
         """A few synthetic frames through the whole core (KLT, landmarks, PnP, filter, ray casting): lazy
@@ -235,6 +253,7 @@ class VioFallbackNode(RockNode):
                 if k < 3:
                     edge = EdgeObservation(C.TrackerState.TRACKING, T, np.eye(6) * 1e-6)
                 core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
+            warm_kernels()  # the undistortion a real camera's distortion needs
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return
