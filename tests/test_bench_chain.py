@@ -154,3 +154,55 @@ def test_set_scores_react(quick: dict[str, Any], tmp_path: Path) -> None:
     assert 4.9 < bad["max_err_deg"] < 5.1
     assert 29.9 < bad["spacing_err_max_pct"] < 30.1
     assert score(sets[1:])["found"] == n_exposed - 1
+
+
+def _sweep(seed: int, paper: list[float], spread: list[float], inlier: list[float]) -> dict[str, Any]:
+    rows = [
+        {
+            "position_m": float(i - len(paper) // 2),
+            "score": p,
+            "chosen": False,
+            "features": {"paper_score": p, "dir_spread": s, "obs_lambda_min_img": 0.1 * s, "obs_lambda_iso": 0.1},
+            "inlier_all_frames_mean": y,
+            "inlier_all_frames_per_replicate": [y, y + 0.01 * ((i * 7) % 3)],
+            "t_err_median_pct": 1.0 / max(y, 1e-3),
+        }
+        for i, (p, s, y) in enumerate(zip(paper, spread, inlier))
+    ]
+    return {"seed": seed, "replicates": 2, "candidates": rows}
+
+
+def test_vgsi_rescore_and_summary_rank_the_pick() -> None:
+    """§4 summary on synthetic sweeps: the paper score prefers a view of parallel edges that tracks badly; the
+    re-scored (observability) pick is the best tracked view, and both are reported on the same recordings."""
+    from rock_susceptibility.template.vgsi import VgsiParams
+
+    paper = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    spread = [0.5, 0.6, 0.7, 0.9, 0.5, 0.02]  # observability per pixel; the highest paper score: all parallel
+    inlier = [0.3, 0.4, 0.5, 0.7, 0.6, 0.2]
+    rescored = bc.rescore_sweeps([_sweep(0, paper, spread, inlier)], VgsiParams(obs_exponent=0.5))
+    rows = rescored[0]["candidates"]
+    assert [r["chosen"] for r in rows].index(True) == 3
+    parser = argparse.ArgumentParser()
+    bc.add_arguments(parser)
+    vg = bc.vgsi_summary(rescored, parser.parse_args([]))
+    assert vg["pick_rank_by_inlier"] == [1]
+    assert vg["paper_score_pick_rank_by_inlier"] == [6]
+    assert vg["pick_in_best_third_by_inlier"] == [True]
+    assert vg["paper_score_pick_in_best_third_by_inlier"] == [False]
+    assert vg["rank_corr_inlier_per_seed"][0] > vg["paper_score_rank_corr_inlier_per_seed"][0]
+    assert vg["rank_corr_replicate_ceiling_per_seed"][0] > 0.9
+    assert vg["feature_rank_corr_per_seed"]["obs_lambda_min_img"][0] > 0.5
+    # a sweep without features cannot be re-scored: the error says so
+    bare = _sweep(1, paper, spread, inlier)
+    for r in bare["candidates"]:
+        r.pop("features")
+    with pytest.raises(ConfigError, match="paper_score"):
+        bc.rescore_sweeps([bare], VgsiParams())
+
+
+def test_vgsi_only_bad_seeds_are_named() -> None:
+    parser = argparse.ArgumentParser()
+    bc.add_arguments(parser)
+    assert bc.run(parser.parse_args(["--vgsi-only=a,b"])) == 2
+    assert bc.run(parser.parse_args(["--vgsi-rescore=/nonexistent/sweep.json"])) == 2

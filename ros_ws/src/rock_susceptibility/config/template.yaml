@@ -51,6 +51,10 @@ vgsi:
   min_plane_frac: 0.003  # a plane must cover this share of the image
   min_support: 0.5       # share of supported, sharp boundary for a prominent plane
   min_boundary_frac: 0.2   # ... and that boundary at least this share of (width + height) long
+  obs_exponent: 0.5      # score = paper score x (obs_lambda_min_img / obs_lambda_iso)^obs_exponent: the weakest
+                         # image-plane direction (sideways, up-down, roll) of the prominent outlines' pose
+                         # information against evenly spread edges (0 = all parallel: the motion along them is
+                         # unobservable); 0.5 scales like 1/sigma of that direction (not fitted); 0 = paper score
   sun_dir: null          # direction towards the sun (slope frame); null = renderer default
   init_pose: null        # a predefined initial pose (4x4 T_slope_camera): score only that view instead of the
                          # path (`rockar prepare template --init-pose FILE` sets it from a file)

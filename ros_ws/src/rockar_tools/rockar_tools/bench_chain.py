@@ -36,9 +36,16 @@ Scores:
 - §3: Pro-SP / CENTER / ALL built on the same survey and VGSI view (:func:`~rock_susceptibility.template.
   pipeline.build_template_full` with the chosen pose) and tracked on the same recordings:
   ``chain_inlier_{prosp,center,all}_mean`` and their pose errors; which has the lowest median pose error;
-- §4: every VGSI candidate position gets its Pro-SP template and a short recording from there; ``vgsi_rank_corr``
-  is Spearman's rho between the VGSI score and the tracked inlier ratio (and, in ``_vgsi``, against the
-  negated pose error), and whether VGSI's pick is among the best third of the candidates.
+- §4: every VGSI candidate position gets its Pro-SP template and ``--vgsi-replicates`` short recordings from
+  there (replicate r of every candidate has the same recording seed: the candidates differ only by their view);
+  ``vgsi_rank_corr`` is Spearman's rho between the VGSI score and the tracked inlier ratio (and, in ``_vgsi``,
+  against the negated pose error, the pick's rank, the replicate ceiling, the paper-only score's figures and
+  each ``ViewScore.features`` diagnostic's rho), and whether VGSI's pick is among the best third.
+
+Cheaper modes for the VGSI score: ``--vgsi-only SEEDS`` runs only §4 on those seeds (a kept ``--work`` reuses the
+surveys; ``prepare all`` caches); with ``--vgsi-join FILE`` it does not track but joins the current VGSI scores
+and features to FILE's saved recordings (same seeded survey, so the same views); ``--vgsi-rescore FILES``
+re-scores saved sweeps from their features with the current score.
 
 Everything is seeded.  The work directories go to ``--work`` (kept) or a temporary directory.
 """
@@ -48,6 +55,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import itertools
+import json
 import math
 import os
 import sys
@@ -270,11 +278,18 @@ class Scenario:
     """One seed: truth site, survey, prepared products, the renderer and the camera (640x480)."""
 
     def __init__(
-        self, seed: int, work: Path, log: Callable[[str], None], survey_overrides: dict[str, Any] | None = None
+        self,
+        seed: int,
+        work: Path,
+        log: Callable[[str], None],
+        survey_overrides: dict[str, Any] | None = None,
+        reuse_survey: bool = False,
     ) -> None:
+        from dataclasses import asdict
+
         from rock_sim.dfn import default_dfn_spec, generate_dfn_site
         from rock_sim.site_io import save_site
-        from rock_sim.survey import SurveyErrorModel, save_survey, simulate_survey
+        from rock_sim.survey import SurveyErrorModel, load_survey_meta, save_survey, simulate_survey
         from rock_susceptibility.template.render import SiteRenderer
 
         self.seed = seed
@@ -286,14 +301,24 @@ class Scenario:
         self.times["truth_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         em = replace(SurveyErrorModel(seed=seed), **(survey_overrides or {}))
-        sv = simulate_survey(self.site, em)
-        save_survey(sv, self.dir / "survey", self.dir / "site")
+        meta: dict[str, Any] | None = None
+        if reuse_survey and (self.dir / "survey" / "survey.json").is_file():
+            # the --vgsi-only mode on a kept --work directory: the same seed's survey (same error model) is
+            # reused; the map points (overlay error) are not needed there
+            old = load_survey_meta(self.dir / "survey")
+            if json.loads(json.dumps(old.get("error_model"))) == json.loads(json.dumps(asdict(em))):
+                meta = old
+                self.survey_xyz = self.survey_truth = np.zeros((0, 3))
+        if meta is None:
+            sv = simulate_survey(self.site, em)
+            save_survey(sv, self.dir / "survey", self.dir / "site")
+            meta = dict(sv["meta"])
+            self.survey_xyz = np.asarray(sv["cloud_xyz"], np.float64)
+            self.survey_truth = np.asarray(sv["truth_xyz"], np.float64)
         self.times["survey_s"] = time.perf_counter() - t0
-        self.T_model_true = np.asarray(sv["meta"]["georef"]["T"], np.float64)
-        self.survey_xyz = np.asarray(sv["cloud_xyz"], np.float64)
-        self.survey_truth = np.asarray(sv["truth_xyz"], np.float64)
-        self.survey_meta = sv["meta"]
-        files = sv["meta"].get("files") or {}
+        self.T_model_true = np.asarray(meta["georef"]["T"], np.float64)
+        self.survey_meta = meta
+        files = meta.get("files") or {}
         self.mesh_path = (self.dir / "survey" / str(files.get("mesh", "mesh.ply"))).resolve()  # .obj when textured
         w, h = (int(x) for x in self.site.camera_size)
         if (w, h) != (640, 480):
@@ -550,6 +575,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vgsi-seeds", type=int, default=3, help="seeds whose VGSI candidates are all tracked (§4)")
     parser.add_argument("--vgsi-frames", type=int, default=10, help="frames per VGSI candidate recording")
     parser.add_argument("--vgsi-light", default="overcast", help="light level of the VGSI candidate recordings")
+    parser.add_argument(
+        "--vgsi-replicates", type=int, default=2, help="recordings per VGSI candidate (>= 2 measures the noise ceiling)"
+    )
+    parser.add_argument(
+        "--vgsi-only",
+        default=None,
+        metavar="SEEDS",
+        help="only the §4 sweep, on these comma-separated seeds (e.g. 0,1): truth, survey (reused from a kept "
+        "--work directory when present), prepare (cached) and the candidates; writes the _vgsi section only",
+    )
+    parser.add_argument(
+        "--vgsi-rescore",
+        default=None,
+        metavar="FILES",
+        help="no new run: re-score saved §4 sweeps (comma-separated JSON files: a --vgsi-only run's JSON or its "
+        ".partial, or a full bench JSON) with the current VGSI score (config/template.yaml vgsi) and summarise them",
+    )
+    parser.add_argument(
+        "--vgsi-join",
+        default=None,
+        metavar="FILE",
+        help="with --vgsi-only: do not track; take each candidate's tracked outcome from FILE's saved §4 sweep (a "
+        "bench JSON, matched by seed and position) and compute only the current VGSI scores and features",
+    )
     parser.add_argument("--map-points", type=int, default=20000, help="map points scored per seed (overlay error)")
     parser.add_argument("--visibility-tol-m", type=float, default=0.05, help="depth tolerance of a visible point [m]")
     parser.add_argument(
@@ -685,8 +734,75 @@ def _seed_run(
     return out
 
 
+def _vgsi_join(sc: Scenario, saved: dict[str, Any]) -> dict[str, Any]:
+    """§4 without tracking: the current VGSI sweep's scores and features joined to a saved sweep's tracked
+    outcomes of the same seed (candidates matched by position within 1 cm; the survey is seeded, so the views
+    are the same)."""
+    t0 = time.perf_counter()
+    vg = vgsi_views(sc)
+    old = {round(float(r["position_m"]), 2): r for r in saved["candidates"]}
+    rows = []
+    for j, view in enumerate(vg.views):
+        r = old.get(round(float(view.position_m), 2))
+        if r is None:
+            raise ChainBenchError(f"seed {sc.seed}: the saved sweep has no candidate at {view.position_m:+.2f} m")
+        row = {k: v for k, v in r.items() if k not in ("score", "chosen", "features")}
+        row.update({"score": float(view.score), "chosen": j == vg.best})
+        row["features"] = {k: float(v) for k, v in view.features.items()}
+        if row.get("t_err_median_pct") is None:  # a saved JSON writes inf (never tracked) as null
+            row["t_err_median_pct"] = float("inf")
+        rows.append(row)
+    sc.times["vgsi_sweep_s"] = time.perf_counter() - t0
+    return {"seed": sc.seed, "replicates": 1, "joined_from": "saved recordings", "candidates": rows}
+
+
+def template_observability(tpl: Any, K: F64, step_px: float = 2.0) -> dict[str, float]:
+    """The pose's observability from a template's own segments at its initial pose (diagnostic of §4).
+
+    Samples every segment each ``step_px`` in the image; the sample's normal is the projected segment's
+    perpendicular; :func:`~rock_susceptibility.template.vgsi.edge_information` of the samples inside the
+    640x480 image (no occlusion test: Pro-SP keeps the segments with support in that view).
+    """
+    from rock_susceptibility.template.vgsi import edge_information
+    from rock_susceptibility.template.views import project_points
+
+    seg = np.asarray(tpl.segments, np.float64).reshape(-1, 2, 3)
+    T = np.asarray(tpl.T_slope_camera_init, np.float64)
+    uv0, z0 = project_points(seg[:, 0], T, K)
+    uv1, z1 = project_points(seg[:, 1], T, K)
+    ok = (z0 > 0.1) & (z1 > 0.1)
+    uvs, nrms, zs = [], [], []
+    for p0, p1, za, zb in zip(uv0[ok], uv1[ok], z0[ok], z1[ok]):
+        d = p1 - p0
+        L = float(np.hypot(*d))
+        if L < 1.0:
+            continue
+        k = max(2, int(L / step_px))
+        s = np.linspace(0.0, 1.0, k)
+        uvs.append(p0 + s[:, None] * d)
+        nrms.append(np.repeat([[-d[1] / L, d[0] / L]], k, axis=0))
+        zs.append(za + s * (zb - za))
+    if not uvs:
+        return {"tpl_obs_lambda_min": 0.0, "tpl_edge_px": 0.0}
+    uv, nrm, z = np.concatenate(uvs), np.concatenate(nrms), np.concatenate(zs)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= 639) & (uv[:, 1] >= 0) & (uv[:, 1] <= 479)
+    H = edge_information(uv[inside], nrm[inside], z[inside], K)
+    ev = np.linalg.eigvalsh(H) if inside.sum() >= 6 else np.zeros(6)
+    return {
+        "tpl_obs_lambda_min": max(float(ev[0]), 0.0),
+        "tpl_obs_logdet": float(np.sum(np.log(np.maximum(ev, 1e-30)))),
+        "tpl_edge_px": float(inside.sum() * step_px),
+    }
+
+
 def _vgsi_sweep(sc: Scenario, args: argparse.Namespace, cfg: TrackerConfig, bar: Any) -> dict[str, Any]:
-    """§4: each VGSI candidate's template, tracked on a short recording from that candidate."""
+    """§4: each VGSI candidate's template, tracked on short recordings from that candidate.
+
+    Common random numbers: replicate ``r`` of every candidate uses the same recording seed (the same hand-held
+    motion relative to the start and the same sensor noise), so candidates differ only by their view; with
+    ``--vgsi-replicates`` >= 2 the Spearman rho between replicates 0 and 1 over the candidates measures how much
+    of the ranking is the recording's chance (the ceiling any score can reach).
+    """
     from rock_sim.camera_effects import LIGHT_LEVELS
 
     t0 = time.perf_counter()
@@ -695,9 +811,11 @@ def _vgsi_sweep(sc: Scenario, args: argparse.Namespace, cfg: TrackerConfig, bar:
     bar.refresh()
     lux = float(LIGHT_LEVELS[args.vgsi_light])
     cam = sc.camera(field_config(lux).dist)
+    n_rep = max(1, int(args.vgsi_replicates))
     rows = []
     for j, view in enumerate(vg.views):
         row: dict[str, Any] = {"position_m": float(view.position_m), "score": float(view.score), "chosen": j == vg.best}
+        row["features"] = {k: float(v) for k, v in view.features.items()}
         try:
             tpl = build_kind(sc, "PRO_SP", np.asarray(view.T_slope_camera)).template
         except RockARError as exc:
@@ -706,35 +824,59 @@ def _vgsi_sweep(sc: Scenario, args: argparse.Namespace, cfg: TrackerConfig, bar:
                     "error": str(exc).split(";")[0],
                     "inlier_mean": 0.0,
                     "inlier_all_frames_mean": 0.0,
+                    "inlier_all_frames_per_replicate": [0.0] * n_rep,
                     "t_err_median_pct": float("inf"),
                 }
             )
             rows.append(row)
             bar.update(1)
             continue
-        frames, _, _ = record(sc, np.asarray(tpl.T_slope_camera_init), args.vgsi_frames, lux, 1000 + sc.seed + j)
-        m = evaluate_frames(tpl, cam, frames, cfg, fps=FPS)
-        tracked = m["frames_tracked"] > 0
+        row["features"].update(template_observability(tpl, sc.K))
+        inl_all: list[float] = []
+        inl: list[float] = []
+        t_med: list[float] = []
+        r_med: list[float] = []
+        n_tr: list[int] = []
+        ctl_inl: list[float] = []
+        ctl_t: list[float] = []
         try:
-            mc = evaluate_frames(truth_template(sc, np.asarray(tpl.T_slope_camera_init)), cam, frames, cfg, fps=FPS)
-            row["control_inlier_all_frames_mean"] = float(np.mean(mc["inlier_all_frames"]))
-            row["control_t_err_median_pct"] = mc["t_err_median_pct"] if mc["frames_tracked"] else float("inf")
+            control = truth_template(sc, np.asarray(tpl.T_slope_camera_init))
         except RockARError as exc:
+            control = None
             row["control_error"] = str(exc).split(";")[0]
+        for rep in range(n_rep):
+            seed = 1000 + sc.seed + 100 * rep
+            frames, _, _ = record(sc, np.asarray(tpl.T_slope_camera_init), args.vgsi_frames, lux, seed)
+            m = evaluate_frames(tpl, cam, frames, cfg, fps=FPS)
+            tracked = m["frames_tracked"] > 0
+            inl_all.append(float(np.mean(m["inlier_all_frames"])))
+            inl.extend(float(x) for x in m["inlier"])
+            if tracked:
+                t_med.extend(float(x) for x in m["t_pct"] if math.isfinite(x))
+                r_med.extend(float(x) for x in m["r_err"] if math.isfinite(x))
+            n_tr.append(int(m["frames_tracked"]))
+            if control is not None:
+                mc = evaluate_frames(control, cam, frames, cfg, fps=FPS)
+                ctl_inl.append(float(np.mean(mc["inlier_all_frames"])))
+                ctl_t.extend(float(x) for x in mc["t_pct"] if math.isfinite(x))
+        if ctl_inl:
+            row["control_inlier_all_frames_mean"] = float(np.mean(ctl_inl))
+            row["control_t_err_median_pct"] = float(np.median(ctl_t)) if ctl_t else float("inf")
         row.update(
             {
-                "inlier_all_frames_mean": float(np.mean(m["inlier_all_frames"])),
-                "inlier_mean": float(np.mean(m["inlier"])) if tracked else 0.0,
-                "t_err_median_pct": m["t_err_median_pct"] if tracked else float("inf"),
-                "r_err_median_deg": m["r_err_median_deg"] if tracked else float("inf"),
-                "frames_tracked": m["frames_tracked"],
+                "inlier_all_frames_mean": float(np.mean(inl_all)),
+                "inlier_all_frames_per_replicate": inl_all,
+                "inlier_mean": float(np.mean(inl)) if inl else 0.0,
+                "t_err_median_pct": float(np.median(t_med)) if t_med else float("inf"),
+                "r_err_median_deg": float(np.median(r_med)) if r_med else float("inf"),
+                "frames_tracked": int(sum(n_tr)),
                 "segments": len(tpl.segments),
             }
         )
         rows.append(row)
         bar.update(1)
     sc.times["vgsi_sweep_s"] = time.perf_counter() - t0
-    return {"seed": sc.seed, "candidates": rows}
+    return {"seed": sc.seed, "replicates": n_rep, "candidates": rows}
 
 
 def _best_third(rows: list[dict[str, Any]], key: str, higher_better: bool) -> bool | None:
@@ -758,6 +900,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"rockar bench chain: {exc}", file=sys.stderr)
         return 2
     cv2.setNumThreads(1)
+    if args.vgsi_rescore:
+        return run_vgsi_rescore(args, [Path(p) for p in str(args.vgsi_rescore).split(",") if p.strip()])
+    if args.vgsi_only is not None:
+        try:
+            only = [int(x) for x in str(args.vgsi_only).split(",") if x.strip()]
+        except ValueError:
+            only = []
+        if not only or min(only) < 0:
+            print(f"rockar bench chain: --vgsi-only {args.vgsi_only!r}: expected seeds like 0,1", file=sys.stderr)
+            return 2
+        return run_vgsi_only(args, only, survey)
     t_start = time.perf_counter()
     load_start = os.getloadavg()
     cfg = TrackerConfig()
@@ -813,6 +966,211 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rho(a: Sequence[float], b: Sequence[float]) -> float:
+    """Spearman's rho, NaN with fewer than 3 values or a constant series."""
+    return float(spearmanr(a, b).statistic) if len(a) >= 3 and np.ptp(a) > 0 and np.ptp(b) > 0 else float("nan")
+
+
+def _pick_rank(rows: list[dict[str, Any]], key: str) -> int | None:
+    """1-based rank (1 = best, ties share the better rank) of the chosen candidate by ``key`` (higher is better)."""
+    chosen = [r for r in rows if r["chosen"]]
+    if not chosen:
+        return None
+    return 1 + int(sum(float(r[key]) > float(chosen[0][key]) for r in rows))
+
+
+def _argmax_pick(rows: list[dict[str, Any]], scores: Sequence[float]) -> int:
+    """Index VGSI picks by ``scores``: the highest, ties nearest the path's midpoint (as ``vgsi.sweep``)."""
+    pos = np.abs(np.array([r["position_m"] for r in rows], float))
+    return int(np.lexsort((pos, -np.asarray(scores, float)))[0])
+
+
+def _rank_of(rows: list[dict[str, Any]], j: int, key: str) -> int:
+    """1-based rank of candidate ``j`` by ``key`` (higher is better; ties share the better rank)."""
+    return 1 + int(sum(float(r[key]) > float(rows[j][key]) for r in rows))
+
+
+def vgsi_summary(vgsi_out: list[dict[str, Any]], args: argparse.Namespace) -> dict[str, Any]:
+    """§4 figures: per seed Spearman's rho of the VGSI score against the tracked outcome, the pick's rank, the
+    replicate ceiling and each diagnostic feature's rho (what predicts tracking)."""
+    rho_inl, rho_err, rho_ctl, rho_rep, rank, in_third, in_third_err, in_third_ctl = [], [], [], [], [], [], [], []
+    feat_rho: dict[str, list[float]] = {}
+    paper_rho, paper_rank, paper_third = [], [], []
+    for v in vgsi_out:
+        rows = v["candidates"]
+        # before: the paper's criteria alone (ViewScore.features["paper_score"]), on the same recordings
+        ps = [float(r.get("features", {}).get("paper_score", r["score"])) for r in rows]
+        paper_rho.append(_rho(ps, [r["inlier_all_frames_mean"] for r in rows]))
+        jp = _argmax_pick(rows, ps)
+        paper_rank.append(_rank_of(rows, jp, "inlier_all_frames_mean"))
+        paper_third.append(paper_rank[-1] <= math.ceil(len(rows) / 3))
+        sc = [r["score"] for r in rows]
+        err = [-r["t_err_median_pct"] if math.isfinite(r["t_err_median_pct"]) else -1e9 for r in rows]
+        inl = [r["inlier_all_frames_mean"] for r in rows]
+        rho_inl.append(_rho(sc, inl))
+        rho_err.append(_rho(sc, err))
+        ok = [r for r in rows if "control_inlier_all_frames_mean" in r]
+        rho_ctl.append(_rho([r["score"] for r in ok], [r["control_inlier_all_frames_mean"] for r in ok]))
+        reps = [r.get("inlier_all_frames_per_replicate") or [] for r in rows]
+        rho_rep.append(_rho([x[0] for x in reps], [x[1] for x in reps]) if all(len(x) >= 2 for x in reps) else math.nan)
+        rank.append(_pick_rank(rows, "inlier_all_frames_mean"))
+        in_third.append(_best_third(rows, "inlier_all_frames_mean", True))
+        in_third_err.append(_best_third(rows, "t_err_median_pct", False))
+        in_third_ctl.append(_best_third(ok, "control_inlier_all_frames_mean", True))
+        names = sorted({k for r in rows for k in r.get("features", {})})
+        for k in names:
+            fv = [float(r.get("features", {}).get(k, math.nan)) for r in rows]
+            pairs = [(f, y) for f, y in zip(fv, inl) if math.isfinite(f)]
+            feat_rho.setdefault(k, []).append(_rho([p[0] for p in pairs], [p[1] for p in pairs]))
+    return {
+        "seeds": [v["seed"] for v in vgsi_out],
+        "light": args.vgsi_light,
+        "frames_per_candidate": args.vgsi_frames,
+        "replicates": int(getattr(args, "vgsi_replicates", 1)),
+        "what": "per seed, Spearman's rho between the VGSI score of each candidate position and the mean inlier "
+        "ratio of every frame (also while initialising) of the chain's Pro-SP built for that view, averaged over "
+        "the replicate recordings (every candidate's replicate r has the same recording seed); t_err: against the "
+        "negated median translation error (candidates that never track rank last); control: the truth-mesh "
+        "Pro-SP of the same view; replicate ceiling: rho between replicates 0 and 1; pick_rank: 1 = the best "
+        "candidate by inlier ratio; feature_rank_corr: each diagnostic of ViewScore.features against the inlier "
+        "ratio; paper_score_*: the same for the paper's criteria alone (the score before issue 29's observability "
+        "factor, ViewScore.features['paper_score']) on the same recordings; vgsi_rank_corr is the mean over seeds "
+        "of the first",
+        "rank_corr_inlier_per_seed": rho_inl,
+        "rank_corr_inlier_mean": _stat(np.mean, rho_inl),
+        "rank_corr_replicate_ceiling_per_seed": rho_rep,
+        "rank_corr_control_inlier_per_seed": rho_ctl,
+        "pick_rank_by_inlier": rank,
+        "paper_score_rank_corr_inlier_per_seed": paper_rho,
+        "paper_score_rank_corr_inlier_mean": _stat(np.mean, paper_rho),
+        "paper_score_pick_rank_by_inlier": paper_rank,
+        "paper_score_pick_in_best_third_by_inlier": paper_third,
+        "candidates_per_seed": [len(v["candidates"]) for v in vgsi_out],
+        "pick_in_best_third_by_inlier": in_third,
+        "pick_in_best_third_by_control_inlier": in_third_ctl,
+        "rank_corr_neg_t_err_per_seed": rho_err,
+        "rank_corr_neg_t_err_mean": _stat(np.mean, rho_err),
+        "pick_in_best_third_by_t_err": in_third_err,
+        "feature_rank_corr_per_seed": feat_rho,
+        "candidates": sum(len(v["candidates"]) for v in vgsi_out),
+        "per_seed": vgsi_out,
+    }
+
+
+def rescore_sweeps(per_seed: list[dict[str, Any]], params: Any) -> list[dict[str, Any]]:
+    """The saved sweeps with every candidate's score recomputed from its features by the current
+    :func:`~rock_susceptibility.template.vgsi.combine_score` and VGSI's pick re-made (the recordings stay)."""
+    from rock_sim.dfn import default_dfn_spec
+    from rock_susceptibility.template.vgsi import combine_score, isotropic_information
+
+    out = []
+    for v in per_seed:
+        rows = [dict(r) for r in v["candidates"]]
+        for r in rows:
+            f = dict(r.get("features") or {})
+            if "paper_score" not in f:
+                raise ConfigError(f"seed {v.get('seed')}: a candidate has no features['paper_score'] to re-score")
+            if "obs_lambda_iso" not in f:  # sweeps saved before it was a feature: the seed's DFN camera
+                sp = default_dfn_spec(int(v["seed"]))
+                f_px, w, h = float(sp.camera_focal_px), int(sp.camera_width), int(sp.camera_height)
+                K = np.array([[f_px, 0.0, (w - 1) / 2.0], [0.0, f_px, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+                f["obs_lambda_iso"] = isotropic_information(K, w, h)
+            r["features"] = f
+            r["score"] = combine_score(float(f["paper_score"]), f, params)
+        j = _argmax_pick(rows, [r["score"] for r in rows])
+        for i, r in enumerate(rows):
+            r["chosen"] = i == j
+        out.append({**v, "candidates": rows})
+    return out
+
+
+def run_vgsi_rescore(args: argparse.Namespace, files: list[Path]) -> int:
+    """``--vgsi-rescore``: summarise saved sweeps under the current score (see :func:`rescore_sweeps`)."""
+    from rock_susceptibility.template.pipeline import load_config
+    from rock_susceptibility.template.vgsi import VgsiParams
+    from rockar_tools.cli_template import default_config_path
+
+    per_seed: list[dict[str, Any]] = []
+    try:
+        for f in files:
+            d = json.loads(f.read_text())
+            per_seed.extend(d if isinstance(d, list) else d["_vgsi"]["per_seed"])
+        params = VgsiParams.from_dict(load_config(str(default_config_path()))["vgsi"])
+        rescored = rescore_sweeps(per_seed, params)
+    except (OSError, KeyError, TypeError, ValueError, ConfigError) as exc:
+        print(f"rockar bench chain: --vgsi-rescore {args.vgsi_rescore}: {exc}", file=sys.stderr)
+        return 2
+    if len({v["seed"] for v in rescored}) != len(rescored):
+        print(f"rockar bench chain: --vgsi-rescore: a seed appears twice in {args.vgsi_rescore}", file=sys.stderr)
+        return 2
+    vg = vgsi_summary(sorted(rescored, key=lambda v: int(v["seed"])), args)
+    extra = {
+        "_mode": f"--vgsi-rescore: the saved §4 sweeps of {', '.join(f.name for f in files)} re-scored with the "
+        f"current VGSI score (obs_exponent {params.obs_exponent}); the recordings and tracking are those runs'",
+        "_vgsi": vg,
+        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+    }
+    benchutil.report(
+        {"vgsi_rank_corr": vg["rank_corr_inlier_mean"], **extra},
+        args.json,
+        "rockar bench chain --vgsi-rescore",
+        {"vgsi_rank_corr": "reported"},
+    )
+    return 0
+
+
+def run_vgsi_only(args: argparse.Namespace, seeds: list[int], survey: dict[str, Any]) -> int:
+    """The §4 sweep alone on ``seeds`` (to iterate on the VGSI score): writes the ``_vgsi`` section."""
+    t_start = time.perf_counter()
+    load_start = os.getloadavg()
+    cfg = TrackerConfig()
+    out: list[dict[str, Any]] = []
+    failed: dict[str, str] = {}
+    joined: dict[int, dict[str, Any]] | None = None
+    if args.vgsi_join:
+        try:
+            saved = json.loads(Path(args.vgsi_join).read_text())["_vgsi"]["per_seed"]
+            joined = {int(v["seed"]): v for v in saved}
+        except (OSError, KeyError, TypeError, ValueError) as exc:
+            print(f"rockar bench chain: --vgsi-join {args.vgsi_join}: no saved §4 sweep ({exc})", file=sys.stderr)
+            return 2
+        missing = [s for s in seeds if s not in joined]
+        if missing:
+            print(f"rockar bench chain: --vgsi-join {args.vgsi_join} has no sweep of seeds {missing}", file=sys.stderr)
+            return 2
+    with contextlib.ExitStack() as stack:
+        work = Path(args.work) if args.work else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="chain_")))
+        bar = stack.enter_context(tqdm(total=2 * len(seeds), desc="bench chain §4", unit="step", file=sys.stderr))
+        for seed in seeds:
+            try:
+                sc = Scenario(seed, work, tqdm.write, survey, reuse_survey=True)
+                bar.update(1)
+                sc.prepare()
+                bar.update(1)
+                out.append(_vgsi_sweep(sc, args, cfg, bar) if joined is None else _vgsi_join(sc, joined[seed]))
+                tqdm.write(f"seed {seed}: " + ", ".join(f"{k} {v:.0f}" for k, v in sc.times.items()))
+                if args.json:  # partial results after each seed (a long run can be read while it goes)
+                    Path(str(args.json) + ".partial").write_text(json.dumps(out, default=float))
+            except (RockARError, OSError) as exc:
+                tqdm.write(f"rockar bench chain: seed {seed}: {exc}", file=sys.stderr)
+                failed[str(seed)] = str(exc)
+    if not out:
+        print(f"rockar bench chain: every seed failed ({failed}); nothing to report", file=sys.stderr)
+        return 1
+    vg = vgsi_summary(out, args)
+    results = {"vgsi_rank_corr": vg["rank_corr_inlier_mean"]}
+    extra = {
+        "_mode": f"--vgsi-only {','.join(map(str, seeds))}: the §4 sweep only (no sets, tracking or overlay)",
+        "_vgsi": vg,
+        "_failed_seeds": failed,
+        "_bench_s": time.perf_counter() - t_start,
+        "_load_average_1m_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
+        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+    }
+    benchutil.report({**results, **extra}, args.json, "rockar bench chain --vgsi-only", {"vgsi_rank_corr": "reported"})
+    return 0
+
+
 def summarise(
     seeds_out: list[dict[str, Any]],
     sets_out: list[dict[str, Any]],
@@ -840,24 +1198,7 @@ def summarise(
     }
     measured = [k for k in KINDS if math.isfinite(per_kind[k]["t_err_median_pct"])]
     best_kind = min(measured, key=lambda k: per_kind[k]["t_err_median_pct"]) if measured else None
-    # §4
-    rho_inl, rho_err, rho_ctl, in_third, in_third_err, in_third_ctl = [], [], [], [], [], []
-
-    def rho(a: list[float], b: list[float]) -> float:
-        return float(spearmanr(a, b).statistic) if len(a) >= 3 and np.ptp(a) > 0 and np.ptp(b) > 0 else float("nan")
-
-    for v in vgsi_out:
-        rows = v["candidates"]
-        sc = [r["score"] for r in rows]
-        err = [-r["t_err_median_pct"] if math.isfinite(r["t_err_median_pct"]) else -1e9 for r in rows]
-        rho_inl.append(rho(sc, [r["inlier_all_frames_mean"] for r in rows]))
-        rho_err.append(rho(sc, err))
-        ok = [r for r in rows if "control_inlier_all_frames_mean" in r]
-        rho_ctl.append(rho([r["score"] for r in ok], [r["control_inlier_all_frames_mean"] for r in ok]))
-        in_third.append(_best_third(rows, "inlier_all_frames_mean", True))
-        in_third_err.append(_best_third(rows, "t_err_median_pct", False))
-        in_third_ctl.append(_best_third(ok, "control_inlier_all_frames_mean", True))
-    pooled_sc = [r["score"] for v in vgsi_out for r in v["candidates"]]
+    vg = vgsi_summary(vgsi_out, args)
     # the sets of the DEFAULT chain (where it found none, that zero counts, not the fallback run's sets)
     eff = [s["default_chain_sets"] or s for s in sets_out]
     results: dict[str, Any] = {
@@ -872,7 +1213,7 @@ def summarise(
         "chain_inlier_prosp_mean": per_kind["PRO_SP"]["inlier_mean"],
         "chain_inlier_center_mean": per_kind["CENTER"]["inlier_mean"],
         "chain_inlier_all_mean": per_kind["ALL"]["inlier_mean"],
-        "vgsi_rank_corr": _stat(np.mean, rho_inl),
+        "vgsi_rank_corr": vg["rank_corr_inlier_mean"],
     }
     per_light = {
         name: {
@@ -917,24 +1258,7 @@ def summarise(
         "_chain_frames_tracked_share": _stat(np.mean, [r["frames_tracked"] / r["frames"] for r in recs]),
         "_chain_t_err_p95_pct": _stat(np.median, [r["t_err_p95_pct"] for r in recs]),
         "_sets_per_seed": sets_out,
-        "_vgsi": {
-            "seeds": len(vgsi_out),
-            "light": args.vgsi_light,
-            "frames_per_candidate": args.vgsi_frames,
-            "what": "per seed, Spearman's rho between the VGSI score of each candidate position and the mean inlier "
-            "ratio of every frame (also while initialising) of the chain's Pro-SP built for that view; t_err: "
-            "against the negated median translation error (candidates that never track rank last); control: the "
-            "truth-mesh Pro-SP of the same view; vgsi_rank_corr is the mean over seeds of the first",
-            "rank_corr_inlier_per_seed": rho_inl,
-            "rank_corr_control_inlier_per_seed": rho_ctl,
-            "pick_in_best_third_by_control_inlier": in_third_ctl,
-            "rank_corr_neg_t_err_per_seed": rho_err,
-            "rank_corr_neg_t_err_mean": _stat(np.mean, rho_err),
-            "pick_in_best_third_by_inlier": in_third,
-            "pick_in_best_third_by_t_err": in_third_err,
-            "candidates": len(pooled_sc),
-            "per_seed": vgsi_out,
-        },
+        "_vgsi": vg,
         "_template_errors": {str(s["seed"]): s["template_errors"] for s in seeds_out if s.get("template_errors")},
         "_field_camera": "camera_effects.tablet_field_camera (rolling shutter 20 ms in 12 bands, plumb_bob "
         "(-0.05, 0.01), vignetting 0.2, auto-exposure tau 0.4 s, read noise 1.5 DN, shot gain 0.3) + motion blur "

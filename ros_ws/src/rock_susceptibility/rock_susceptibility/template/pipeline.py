@@ -77,6 +77,7 @@ DEFAULTS: dict[str, Any] = {
         "min_plane_frac": 0.003,
         "min_support": 0.5,
         "min_boundary_frac": 0.2,
+        "obs_exponent": 0.5,  # score = paper score x observability^obs_exponent (vgsi.combine_score; 0 = paper)
         "sun_dir": None,
     },
     "prosp": {

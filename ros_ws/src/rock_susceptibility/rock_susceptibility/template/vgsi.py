@@ -26,7 +26,19 @@ of (W + H) long (a long trace, not a fragment cut by the image frame).  The posi
 length [px]: it grows with the number and size of sharply bounded planes, the square
 root favouring many planes over one long outline (the paper prefers views with many
 prominent planes, figure 11a, over one dominant plane, 11c), and falls with clutter
-(``c1``).
+(``c1``).  That is the *paper score* (``ViewScore.features["paper_score"]``).
+
+Observability (issue 29 §4): the tracker measures each template edge only along its image normal, so a view
+whose outlines are all parallel leaves the motion along them unobserved however long they are, and one whose
+outlines bunch in the centre leaves the roll weak.  The position score is the paper score times
+``(obs_lambda_min_img / obs_lambda_iso) ** obs_exponent`` (:func:`combine_score`): the smallest eigenvalue of
+the image-plane pose information (sideways, up-down, roll; :func:`edge_information`) per supported sharp
+outline pixel of the prominent planes, relative to evenly spread edges of every direction.  The exponent 1/2
+is not fitted: it makes the factor scale like ``1 / sigma`` of the worst-observed direction, the square-root
+law by which the paper score grows with outline length.  ``obs_exponent`` 0 gives the paper score.
+:func:`view_features` also reports the full 6-DoF information, the edges' direction spread, their contrast
+against the photo texture, clutter and the mean view angle; ``rockar bench chain --vgsi-only`` measures how
+each predicts the tracked inlier ratio (docs/METHOD.md).
 """
 
 from __future__ import annotations
@@ -75,6 +87,7 @@ class VgsiParams:
     min_plane_frac: float = 0.003
     min_support: float = 0.5
     min_boundary_frac: float = 0.2
+    obs_exponent: float = 0.5
 
     @classmethod
     def from_dict(cls, d: dict[str, Any] | None) -> VgsiParams:
@@ -115,6 +128,7 @@ class ViewScore:
     planes: list[PlaneScore] = field(default_factory=list)
     shading: str = ""
     render_s: float = 0.0
+    features: dict[str, float] = field(default_factory=dict)  # diagnostics: see :func:`view_features`
 
     @property
     def prominent_ids(self) -> list[int]:
@@ -201,14 +215,18 @@ def _view_maps(
     face_normals: NDArray[np.float64],
     params: VgsiParams,
     sup_px: float,
-) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
-    """Per pixel (H, W): Canny edges, plane label (-2 sky, -1 no plane), sharp, edge-supported, plane boundary."""
+) -> tuple[
+    NDArray[np.bool_], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float32]
+]:
+    """Per pixel (H, W): Canny edges, plane label (-2 sky, -1 no plane), sharp, edge-supported, plane boundary
+    and the blurred grey image's gradient magnitude [grey levels / px]."""
     h, w = view.face_id.shape
     gray = cv2.cvtColor(view.rgb, cv2.COLOR_RGB2GRAY)
     if params.blur_px > 1:
         k = int(params.blur_px) | 1
         gray = cv2.GaussianBlur(gray, (k, k), 0)
     edges = cv2.Canny(gray, params.canny_low, params.canny_high) > 0
+    grad = cv2.magnitude(cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
     fid = view.face_id
     hit = fid >= 0
     label = np.full(fid.shape, -2, dtype=np.int64)
@@ -223,7 +241,7 @@ def _view_maps(
     for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
         diff |= _shift(label, dy, dx, -99) != label
     diff[0, :] = diff[-1, :] = diff[:, 0] = diff[:, -1] = False  # image frame is not a boundary
-    return edges, label, sharp, supported, diff
+    return edges, label, sharp, supported, diff, np.asarray(grad, np.float32)
 
 
 def _view_cosine(
@@ -243,6 +261,157 @@ def _view_cosine(
     return abs(float(ray @ normal)) / max(float(np.linalg.norm(ray)), 1e-9)
 
 
+def mask_normals(mask: NDArray[np.bool_]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Unit image normal (u, v components, (H, W) each) of a region's outline: the gradient of the blurred mask."""
+    m = cv2.GaussianBlur(mask.astype(np.float32), (5, 5), 0)
+    gu = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
+    gv = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
+    n = np.sqrt(gu * gu + gv * gv)
+    n[n < 1e-6] = np.inf
+    return np.asarray(gu / n, np.float32), np.asarray(gv / n, np.float32)
+
+
+def edge_information(
+    uv: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    K: NDArray[np.float64],
+    distance_m: float | None = None,
+) -> NDArray[np.float64]:
+    """Mean Fisher information (6, 6) of the pose per edge pixel, for edge measurements along their normals.
+
+    An edge pixel at ``uv`` (N, 2) [px] with image normal ``normals`` (N, 2) and z-depth ``depth`` (N,) [m] measures
+    only the displacement along its normal (the aperture problem: a moving edge sees nothing along itself).  Its
+    Jacobian row is ``n^T d(pixel)/d(xi)`` for a small camera-frame twist ``xi = (t / distance, omega)``; pixel
+    displacements are taken in focal-length units and the translation in units of the mean distance
+    (``distance_m``, default the mean depth), so both blocks are in radians.  The smallest eigenvalue is the
+    worst-observed pose direction: it is 0 when all edges are parallel (the motion along them is invisible).
+    """
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    nrm = np.asarray(normals, np.float64).reshape(-1, 2)
+    z = np.asarray(depth, np.float64).reshape(-1)
+    ok = np.isfinite(z) & (z > 0) & np.isfinite(nrm).all(axis=1) & (np.hypot(nrm[:, 0], nrm[:, 1]) > 1e-6)
+    uv, nrm, z = uv[ok], nrm[ok], z[ok]
+    if len(z) == 0:
+        return np.zeros((6, 6))
+    fx, fy = float(K[0, 0]), float(K[1, 1])
+    x = (uv[:, 0] - K[0, 2]) / fx  # normalised image coordinates
+    y = (uv[:, 1] - K[1, 2]) / fy
+    d = float(np.mean(z)) if distance_m is None else float(distance_m)
+    # the normal in normalised coordinates (pixels scale by fx, fy)
+    nx, ny = nrm[:, 0] * fx, nrm[:, 1] * fy
+    nn = np.hypot(nx, ny)
+    nx, ny = nx / nn, ny / nn
+    iz = d / z
+    # d(x, y)/dt (t in units of d) and d(x, y)/domega (left perturbation X' = X + omega x X + t)
+    rows = np.stack(
+        [
+            nx * iz,
+            ny * iz,
+            -(nx * x + ny * y) * iz,
+            -nx * x * y - ny * (1 + y * y),
+            nx * (1 + x * x) + ny * x * y,
+            -nx * y + ny * x,
+        ],
+        axis=1,
+    )
+    return np.asarray(rows.T @ rows / len(rows), np.float64)
+
+
+def isotropic_information(K: NDArray[np.float64], width: int, height: int) -> float:
+    """Smallest eigenvalue of the image-plane information (sideways, up-down, roll) per outline pixel for edges
+    of every direction spread evenly over a ``width`` x ``height`` image with intrinsics ``K``:
+    ``min(1/2, mean(x^2 + y^2) / 2)`` in normalised coordinates (the reference that makes
+    ``obs_lambda_min_img`` unit-free; it does not change with the render scale)."""
+    x = (np.arange(int(width), dtype=np.float64) - K[0, 2]) / K[0, 0]
+    y = (np.arange(int(height), dtype=np.float64) - K[1, 2]) / K[1, 1]
+    return float(min(0.5, 0.5 * (np.mean(x * x) + np.mean(y * y))))
+
+
+def view_features(
+    good: NDArray[np.bool_],
+    nrm_u: NDArray[np.float32],
+    nrm_v: NDArray[np.float32],
+    label: NDArray[np.int64],
+    edges: NDArray[np.bool_],
+    grad: NDArray[np.float32],
+    near_boundary: NDArray[np.bool_],
+    depth: NDArray[np.floating[Any]],
+    K: NDArray[np.float64],
+) -> dict[str, float]:
+    """Diagnostics of one view from the supported sharp outline pixels ``good`` of its prominent planes.
+
+    ``obs_lambda_min`` / ``obs_logdet``: the smallest eigenvalue and log-determinant of
+    :func:`edge_information` (the pose's observability, per edge pixel); ``obs_cond``: the condition number;
+    ``obs_lambda_min_img``: the smallest eigenvalue of its image-plane block (sideways, up-down, roll), and
+    ``obs_lambda_iso`` that of evenly spread edges of every direction (:func:`isotropic_information`);
+    ``dir_spread``: 1 - the length of the mean doubled-angle unit vector of the edge normals (0: all parallel,
+    1: every direction alike); ``edge_px_frac``: those pixels per (W + H); ``contrast_ratio``: the median grey
+    gradient on them over the median on the rock away from outlines (the edges against the photo texture);
+    ``clutter_density``: the share of rock pixels away from outlines that are Canny edges; ``rock_frac``: the
+    image share showing rock.
+    """
+    h, w = label.shape
+    vv, uu = np.nonzero(good)
+    feats: dict[str, float] = {"edge_px_frac": len(vv) / float(w + h), "rock_frac": float((label > -2).mean())}
+    feats["obs_lambda_iso"] = isotropic_information(K, w, h)
+    rock_in = (label > -2) & ~near_boundary
+    g_in = grad[rock_in]
+    g_med_in = float(np.median(g_in)) if g_in.size else float("nan")
+    feats["clutter_density"] = float(edges[rock_in].mean()) if rock_in.any() else float("nan")
+    if len(vv) < 6:
+        feats.update(
+            {
+                "obs_lambda_min": 0.0,
+                "obs_lambda_min_img": 0.0,
+                "obs_logdet": 6.0 * np.log(1e-30),
+                "obs_cond": 1e30,
+                "dir_spread": 0.0,
+            }
+        )
+        feats["contrast_ratio"] = float("nan")
+        return feats
+    nu, nv = nrm_u[vv, uu].astype(np.float64), nrm_v[vv, uu].astype(np.float64)
+    has = (np.hypot(nu, nv) > 1e-6) & np.isfinite(depth[vv, uu])  # a 1-px sliver's blurred mask may be flat
+    vv, uu, nu, nv = vv[has], uu[has], nu[has], nv[has]
+    if len(vv) < 6:
+        feats.update({"obs_lambda_min": 0.0, "obs_lambda_min_img": 0.0, "obs_logdet": 6.0 * np.log(1e-30)})
+        feats.update({"obs_cond": 1e30, "dir_spread": 0.0, "contrast_ratio": float("nan")})
+        return feats
+    H = edge_information(np.stack([uu, vv], axis=1), np.stack([nu, nv], axis=1), depth[vv, uu], K)
+    ev = np.linalg.eigvalsh(H)
+    lam_min = max(float(ev[0]), 0.0)
+    feats["obs_lambda_min"] = lam_min
+    feats["obs_logdet"] = float(np.sum(np.log(np.maximum(ev, 1e-30))))
+    feats["obs_cond"] = float(ev[-1] / max(lam_min, 1e-30))
+    ix = [0, 1, 5]  # the image-plane motions: sideways, up-down, roll about the optical axis
+    feats["obs_lambda_min_img"] = max(float(np.linalg.eigvalsh(H[np.ix_(ix, ix)])[0]), 0.0)
+    ang2 = 2.0 * np.arctan2(nv, nu)
+    feats["dir_spread"] = 1.0 - float(np.hypot(np.mean(np.cos(ang2)), np.mean(np.sin(ang2))))
+    g_b = float(np.median(grad[vv, uu]))
+    feats["contrast_ratio"] = g_b / max(g_med_in, 1e-3) if np.isfinite(g_med_in) else float("nan")
+    return feats
+
+
+def combine_score(paper: float, feats: dict[str, float], params: VgsiParams) -> float:
+    """The position score: the paper's score times ``(obs_lambda_min_img / obs_lambda_iso) ** obs_exponent``.
+
+    ``obs_lambda_min_img`` is the smallest eigenvalue of the image-plane information (sideways, up-down, roll
+    about the optical axis) per supported sharp outline pixel of the prominent planes, ``obs_lambda_iso`` the
+    same for edges of every direction spread evenly over the image: the factor is 0 when all outlines are
+    parallel (the motion along them is unobservable) or bunched at the centre (roll), about 1 for a well spread
+    outline.  With the exponent 1/2 it scales like ``1 / sigma`` of the worst-observed direction, the square-root
+    law by which the paper's score grows with the supported outline length.  ``obs_exponent`` 0: the paper score.
+    """
+    if params.obs_exponent == 0.0:
+        return float(paper)
+    lam = max(float(feats.get("obs_lambda_min_img", 0.0)), 0.0)
+    iso = float(feats.get("obs_lambda_iso", 0.0))
+    if not np.isfinite(lam) or not iso > 0:
+        return 0.0
+    return float(paper) * float((lam / iso) ** float(params.obs_exponent))
+
+
 def analyse_view(
     view: ViewRender,
     face_plane: NDArray[np.int64],
@@ -256,7 +425,7 @@ def analyse_view(
     """Score one rendered view (``K`` is the intrinsics of the rendered image)."""
     h, w = view.face_id.shape
     sup_px = max(1.0, params.support_px * params.render_scale)
-    edges, label, sharp, supported, diff = _view_maps(view, face_plane, face_normals, params, sup_px)
+    edges, label, sharp, supported, diff, grad = _view_maps(view, face_plane, face_normals, params, sup_px)
     min_px = max(20, int(params.min_plane_frac * h * w))
     cos_graze = np.cos(np.radians(params.max_view_angle_deg))
     plane_scores: list[PlaneScore] = []
@@ -264,6 +433,10 @@ def analyse_view(
     good_boundary = np.zeros(label.shape, dtype=bool)  # sharp boundary pixels of dominant planes
     total_b = total_sup = total_sharp = 0
     total_b_ng = total_sup_ng = 0
+    prom_good = np.zeros(label.shape, dtype=bool)  # supported sharp boundary pixels of prominent planes
+    nrm_u = np.zeros(label.shape, dtype=np.float32)  # their boundary normal in the image (unit, per plane)
+    nrm_v = np.zeros(label.shape, dtype=np.float32)
+    graze_w = graze_sum = 0.0
     for pid, cnt in zip(ids.tolist(), counts.tolist()):
         if cnt < min_px or pid not in planes:
             continue
@@ -292,6 +465,12 @@ def analyse_view(
             and ngood / nb >= params.min_support
             and ngood >= params.min_boundary_frac * (w + h)
         )
+        if prominent:
+            gu, gv = mask_normals(mask)
+            prom_good |= good
+            nrm_u[good], nrm_v[good] = gu[good], gv[good]
+            graze_sum += ngood * view_angle
+            graze_w += ngood
         plane_scores.append(
             PlaneScore(
                 plane_id=int(pid),
@@ -312,7 +491,11 @@ def analyse_view(
     c2 = total_sup_ng / total_b_ng if total_b_ng else 0.0
     c3 = total_sharp / total_b if total_b else 0.0
     # concave in each plane's share: n planes with boundary L/n each score sqrt(n) times one plane with L
-    score = c1 * sum(np.sqrt(p.good_px / float(w + h)) for p in plane_scores if p.prominent)
+    paper = c1 * sum(np.sqrt(p.good_px / float(w + h)) for p in plane_scores if p.prominent)
+    feats = view_features(prom_good, nrm_u, nrm_v, label, edges, grad, near_boundary > 0, view.depth, K)
+    feats["paper_score"] = float(paper)
+    feats["view_angle_deg_mean"] = graze_sum / graze_w if graze_w else float("nan")
+    score = combine_score(paper, feats, params)
     vs = ViewScore(
         position_m=float(position_m),
         T_slope_camera=np.asarray(T_slope_camera, dtype=np.float64),
@@ -325,6 +508,7 @@ def analyse_view(
         canny_px=n_edges,
         planes=plane_scores,
         shading=view.shading,
+        features=feats,
     )
     return vs, {"rgb": view.rgb, "edges": edges, "label": label}
 
