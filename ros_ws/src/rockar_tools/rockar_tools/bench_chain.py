@@ -1077,6 +1077,9 @@ def rescore_sweeps(per_seed: list[dict[str, Any]], params: Any) -> list[dict[str
                 f["obs_lambda_iso"] = isotropic_information(K, w, h)
             r["features"] = f
             r["score"] = combine_score(float(f["paper_score"]), f, params)
+            for k in ("t_err_median_pct", "r_err_median_deg", "control_t_err_median_pct"):
+                if k in r and r[k] is None:  # a saved JSON writes inf (never tracked) as null
+                    r[k] = float("inf")
         j = _argmax_pick(rows, [r["score"] for r in rows])
         for i, r in enumerate(rows):
             r["chosen"] = i == j
