@@ -5,8 +5,9 @@ pipeline on the ground-truth facets), renders look-away sessions (``rock_sim``; 
 enough for >= 10 s out of view) for several seeds and runs the real edge tracker with the VIO
 fallback handing back its predicted pose (``--edge oracle`` replaces the tracker by ground
 truth + noise).  Drift / re-lock figures are medians over the seeds at ``--scale`` of 640x480
-(default 0.5: rendering is the slow part); the per-frame time is measured separately on 640x480
-frames (tracking, loss and the first seconds out of view), single-threaded OpenCV.
+(default 1: the tracker's pose at 320x240 is coarser, and the VIO inherits it); the per-frame time is
+measured separately on 640x480 frames (tracking, loss and the first seconds out of view), single-threaded
+OpenCV.
 
 ``--geometry mesh`` (default) gives the VIO the site model it would have in the field: the
 site mesh plus the flat ground at its foot (the renderer's ground, z = 0), so KLT features are
@@ -14,7 +15,10 @@ ray cast into absolute landmarks (:mod:`rock_tracking.vio.geometry`); ``none`` i
 triangulation-only VIO.
 
 Keys (exactly the issue's): ``vio_ms_median``, ``vio_ms_p95``, ``drift_10s_pct``,
-``drift_10s_deg``, ``relock_s``, ``relock_jump_m``; plus, on the EDGE frames of the 640x480 run
+``drift_10s_deg``, ``relock_s``, ``relock_jump_m``; ``loss_error_m`` / ``loss_error_deg``: the error the VIO
+starts from at the loss (inherited from the edge tracker's last poses; ``drift_10s_*`` include it), medians;
+``drift_10s_pct_per_seed``, ``edge``, ``geometry``, ``scale`` and ``seeds`` of the drift runs; plus, on the EDGE
+frames of the 640x480 run
 (wall time, ms): ``edge_pose_ms_median`` until the arbitrated pose is known (it is published then,
 the KLT front end follows), ``edge_frame_ms_median`` for the whole frame, and
 ``edge_pose_earlier_ms_median`` / ``_p95``: how much earlier the pose is out than after the whole frame.
@@ -183,6 +187,13 @@ def run(args: argparse.Namespace) -> int:
         "edge_frame_ms_median": float(np.median(frame_ms)) if len(edge) else None,
         "edge_pose_earlier_ms_median": float(np.median(frame_ms - pose_ms)) if len(edge) else None,
         "edge_pose_earlier_ms_p95": float(np.percentile(frame_ms - pose_ms, 95)) if len(edge) else None,
+        "loss_error_m": med("loss_m"),
+        "loss_error_deg": med("loss_deg"),
+        "drift_10s_pct_per_seed": [p.get("drift_10s_pct") for p in per_seed],
+        "edge": args.edge,
+        "geometry": args.geometry,
+        "scale": float(args.scale),
+        "seeds": seeds,
     }
     extra = {"edge": args.edge, "geometry": args.geometry, "seeds": seeds, "scale": args.scale, "per_seed": per_seed}
     print("details:", {k: v for k, v in extra.items() if k != "per_seed"})

@@ -7,6 +7,9 @@ Per segment:
 - drift of the VIO pose (continued from the last edge pose, as the arbiter sees it) against
   the ground truth at ``h`` = 5 s and 10 s after the loss: translation [m] and as % of the
   distance travelled since the loss (ground-truth path length), rotation [deg];
+- the error the VIO starts from (``loss_m`` [m], ``loss_deg`` [deg]): that of its pose on the first frame
+  after the loss, inherited from the edge tracker's last poses; the drift at ``h`` includes it, so a
+  drift close to it was inherited rather than grown out of view;
 - re-lock time: from the target being back in view (the first frame of the final in-view run
   before the re-lock) to the first EDGE frame [s];
 - the correction jump at the re-lock [m], [deg];
@@ -76,6 +79,7 @@ def segment_metrics(records: list[FrameRecord], max_sigma_m: float = 1e3) -> lis
                 seg[f"distance_{key}_m"] = dist
             et, er = _err(records[b - 1].T_vio, records[b - 1].T_gt)  # type: ignore[arg-type]
             seg["drift_end_m"], seg["drift_end_deg"] = et, er
+            seg["loss_m"], seg["loss_deg"] = _err(records[a].T_vio, records[a].T_gt)  # type: ignore[arg-type]
         relocked = b < n
         seg["relocked"] = relocked
         if relocked:
@@ -130,6 +134,8 @@ def summarise(records: list[FrameRecord]) -> dict[str, Any]:
         "drift_10s_m",
         "drift_10s_pct",
         "drift_10s_deg",
+        "loss_m",
+        "loss_deg",
         "relock_s",
         "jump_m",
         "jump_deg",
