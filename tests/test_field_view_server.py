@@ -134,7 +134,8 @@ def test_token_mode_needs_the_token_everywhere() -> None:
     srv = _serve(token=token)
     try:
         base = f"http://127.0.0.1:{srv.port}"
-        for path in ("/", "/static/app.js", "/ws", "/?token=" + token[:-1] + "A"):
+        wrong = token[:-1] + ("B" if token.endswith("A") else "A")  # one character off (never the token itself)
+        for path in ("/", "/static/app.js", "/ws", "/?token=" + wrong):
             status, body, _ = asyncio.run(_get(base + path))
             assert status == 403 and "token" in body, path
         status, _, headers = asyncio.run(_get(base + "/?token=" + token))
