@@ -85,6 +85,9 @@ def ros_domain(monkeypatch):
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline:
         new = {f for f in set(os.listdir("/dev/shm")) - before if "fastrtps" in f or "fastdds" in f}
+        # the mutex a participant of ours opens on another graph's port segment (one that existed before) is
+        # that graph's, not a leftover of this test
+        new = {f for f in new if not (f.startswith("sem.") and f[4:].removesuffix("_mutex") in before)}
         leftovers = new - shm_in_use()
         if not leftovers:
             break
