@@ -26,7 +26,6 @@ import subprocess
 import sys
 import threading
 import time
-import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ SHARED = REPO.parent / "shared"
 sys.path.insert(0, str(REPO))  # `tests.support` importable from package tests too
 
 from rock_msgs_py import rosenv  # noqa: E402
+from tests.support.domains import domain_id_for  # noqa: E402
 
 rosenv.apply()
 
@@ -58,8 +58,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.fixture
 def ros_domain(request: pytest.FixtureRequest) -> int:
-    """A domain id derived from the test id and the pid: distinct per test, stable per run."""
-    return 100 + zlib.crc32(f"{request.node.nodeid}:{os.getpid()}".encode()) % 131
+    """A domain id derived from the test id and the pid: distinct per test, stable per run, and in this
+    pytest-xdist worker's own slice (:mod:`tests.support.domains`)."""
+    return domain_id_for(request.node.nodeid)
 
 
 @pytest.fixture

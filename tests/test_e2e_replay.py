@@ -9,13 +9,14 @@ the recorder writes everything to a new bag, which the assertions read:
 - while the source is EDGE the pose error stays within the tracker's bounds;
 - an overlay image is published for every camera frame (after the first second, see below);
 - the recorder captured every message the player published (per topic);
-- replaying the same bag twice through the edge tracker gives the same poses.
+- replaying the same bag twice (at once, in two domains) through the edge tracker gives the same poses.
 """
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -141,16 +142,28 @@ def test_look_away_session_through_the_full_graph(prepared: Path, tmp_path: Path
 
 
 def test_replaying_the_same_bag_gives_the_same_poses(prepared: Path, tmp_path: Path, ros_env: dict, ros_domain: int):
-    """The edge tracker alone, fed by the player at a fixed (slow) rate, twice: identical poses."""
+    """The edge tracker alone, fed by the player at a fixed (slow) rate, twice: identical poses.
+
+    The two replays run at the same time, each graph in its own domain (the second from the same worker's
+    slice, :mod:`tests.support.domains`): what one run computes cannot depend on the other's timing, and
+    the test takes one replay's time instead of two.
+    """
     from rock_msgs_py.pose_msgs import pose_cov_stamped_to_matrix, stamp_to_ns
     from rock_tracking.bag import decode, open_bag
+    from tests.support.domains import domain_id_for
 
     template = prepared / "template" / "template.json"
-    poses = []
-    for run in range(2):
+    domains = [ros_domain, domain_id_for(f"{ros_domain}:second replay")]
+    if domains[1] == domains[0]:
+        domains[1] = domain_id_for(f"{ros_domain}:second replay, again")
+    assert domains[1] != domains[0]
+
+    def replay(run: int) -> Path:
         out = tmp_path / f"run{run}"
+        work = tmp_path / f"graph{run}"
+        work.mkdir()
         graph = {
-            "ros_domain_id": ros_domain,
+            "ros_domain_id": domains[run],
             "nodes": [
                 {
                     "name": "bag_recorder",
@@ -190,7 +203,13 @@ def test_replaying_the_same_bag_gives_the_same_poses(prepared: Path, tmp_path: P
                 },
             ],
         }
-        run_graph(graph, tmp_path, ros_env)
+        run_graph(graph, work, {**ros_env, "ROS_DOMAIN_ID": str(domains[run])})
+        return out
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        outs = list(pool.map(replay, range(2)))
+    poses = []
+    for out in outs:
         got = {}
         for m in open_bag(out).messages(["rock/edge/pose"]):
             msg = decode(m)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +19,7 @@ import numpy as np
 import pytest
 
 from rock_msgs_py import rosenv
+from tests.support.domains import domain_id_for
 from tests.support.fault_kit import node_cmd, small_camera, write_block_template
 
 EXIT_TIMEOUT_S = 60.0  # generous for a loaded 2-core machine; a hang fails here
@@ -140,7 +140,7 @@ def _cases(tmp: Path) -> dict[str, tuple[list[str], list[str]]]:
 def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[int | None, str, list[str]]]:
     tmp = tmp_path_factory.mktemp("badcfg")
     env = rosenv.ros_environment()
-    env["ROS_DOMAIN_ID"] = str(100 + zlib.crc32(str(tmp).encode()) % 131)
+    env["ROS_DOMAIN_ID"] = str(domain_id_for(str(tmp)))
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     cases = _cases(tmp)
     assert sorted(cases) == sorted(CASE_NAMES)  # every case built is checked below

@@ -13,7 +13,6 @@ import os
 import subprocess
 import sys
 import time
-import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from rock_geometry.camera import PinholeCamera
 from rock_msgs_py import contract as C
 from rock_msgs_py import rosenv
 from tests.support.browser import CONTRAST_JS, TARGETS_JS, chromium, require_browser
+from tests.support.domains import domain_id_for
 
 SITE = REPO / "bags" / "site"
 # not marked `graph`: its shared-memory check is per test, and this module's node and feed live for the module
@@ -42,7 +42,7 @@ def browser_ok() -> None:
 
 @pytest.fixture(scope="module")
 def domain() -> int:
-    return 100 + zlib.crc32(f"{__name__}:{os.getpid()}".encode()) % 131
+    return domain_id_for(__name__)
 
 
 @pytest.fixture(scope="module")

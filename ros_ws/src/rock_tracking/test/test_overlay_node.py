@@ -26,6 +26,7 @@ from rock_msgs_py.camera_msgs import camera_to_info  # noqa: E402
 from rock_msgs_py.image import array_to_image, cdr_to_image, compressed_to_array, image_to_array  # noqa: E402
 from rock_msgs_py.pointcloud import map_cloud_to_msg  # noqa: E402
 from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, ns_to_stamp  # noqa: E402
+from tests.support.domains import domain_id_for  # noqa: E402
 
 W, H = 160, 120
 CAM = PinholeCamera(W, H, [[150.0, 0, 79.5], [0, 150.0, 59.5], [0, 0, 1]])
@@ -34,7 +35,7 @@ STAMP = 1_000_000_000
 
 @pytest.fixture
 def node():
-    os.environ["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 80)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id_for(__name__))
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     rclpy.init()
     from rock_tracking.nodes.overlay_renderer import OverlayRendererNode

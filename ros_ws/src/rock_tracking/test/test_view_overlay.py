@@ -39,6 +39,7 @@ from rock_tracking.overlay.annotations import (  # noqa: E402
     PointLabeler,
     draw_anchors,
 )
+from tests.support.domains import domain_id_for  # noqa: E402
 
 W, H = 160, 120
 CAM = PinholeCamera(W, H, [[152.0, 0, 79.5], [0, 152.0, 59.5], [0, 0, 1]])
@@ -96,7 +97,7 @@ def node(tmp_path):
     from tests.support.fault_kit import write_block_template
 
     scene, tpl = write_block_template(tmp_path / "template.json", CAM)
-    os.environ["ROS_DOMAIN_ID"] = str(150 + os.getpid() % 80)
+    os.environ["ROS_DOMAIN_ID"] = str(domain_id_for(__name__))
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     rclpy.init()
     from rock_tracking.nodes.overlay_renderer import OverlayRendererNode
