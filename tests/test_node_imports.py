@@ -2,7 +2,8 @@
 
 numba (+ llvmlite, ~125 MB of RSS), Open3D (~230 MB), OpenCV (~35 MB) and scipy.spatial (~40 MB) are loaded
 once per process that imports them; the nodes below never call them, so importing their module, and for
-the map server reading its layers, must not load them (docs/PERFORMANCE.md, "Weight of the graph").
+the map server reading its layers, must not load them (docs/PERFORMANCE.md, "Weight of the graph"). No node
+loads Open3D: the graph ray casts with rock_geometry.raycast (Embree through embreex, ~9 MB).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-HEAVY = ("numba", "llvmlite", "open3d", "cv2", "scipy", "matplotlib", "trimesh")
+HEAVY = ("numba", "llvmlite", "open3d", "cv2", "scipy", "matplotlib", "trimesh", "embreex", "plotly", "dash")
 
 #: node module -> the heavy libraries it may import (it uses them)
 NODES = {
@@ -25,6 +26,9 @@ NODES = {
     "rock_tracking.nodes.recorder": (),
     "rock_susceptibility.nodes.map_server": (),
     "rock_tracking.nodes.overlay_renderer": ("numba", "llvmlite", "cv2", "scipy"),  # scipy: numba loads its core
+    # the two ray casters: Embree (rock_geometry.raycast), never Open3D
+    "rock_tracking.nodes.edge_tracker": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
+    "rock_tracking.nodes.vio_fallback": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
 }
 
 
@@ -95,23 +99,21 @@ def test_a_node_process_gets_its_segment_and_a_remote_request_keeps_the_remote_p
     assert out.stdout.strip().endswith("fastdds_profile_remote.xml")
 
 
-def test_ray_casting_loads_open3d_without_plotly_and_dash() -> None:
-    """The VIO's site mesh and the tracker's occlusion load Open3D through rock_tracking.open3d_core: no
-    plotly / Dash (~720 modules, ~0.6 s of CPU, ~48 MB), and the skipped drawing says so when called."""
+def test_ray_casting_at_run_time_loads_neither_open3d_nor_trimesh(tmp_path: Path) -> None:
+    """The VIO reads its site mesh (OBJ) and ray casts, the tracker builds its occlusion test and casts: Embree
+    only. Open3D cost ~190 MB and ~0.4 s of CPU per process, trimesh (it loads scipy.spatial) ~60 MB and 0.5 s."""
+    mesh = tmp_path / "site.obj"
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nf 1/1 2/1 3/1\n")
     code = (
         "import numpy as np\n"
         "from rock_tracking.vio.geometry import SiteGeometry\n"
-        "V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)\n"
-        "g = SiteGeometry(V, np.array([[0, 1, 2]]), None)\n"
+        "from rock_tracking.tracker.projection import OcclusionTester\n"
+        f"g = SiteGeometry.from_file({str(mesh)!r}, None)\n"
         "t, _ = g.cast(np.array([0.2, 0.2, 1.0]), np.array([[0.0, 0.0, -1.0]]))\n"
         "assert abs(t[0] - 1.0) < 1e-6, t\n"
-        "import open3d, sys\n"
-        "assert 'dash' not in sys.modules and 'plotly' not in sys.modules\n"
-        "try:\n"
-        "    open3d.visualization.draw_plotly([])\n"
-        "except RuntimeError as exc:\n"
-        "    assert 'open3d_core' in str(exc)\n"
-        "else:\n"
-        "    raise AssertionError('the stand-in did not raise')\n"
+        "occ = OcclusionTester(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float), np.array([[0, 1, 2]]))\n"
+        "assert occ.occluded(np.array([[0.2, 0.2, -1.0]]), np.array([0.2, 0.2, 1.0]))[0]\n"
     )
-    subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    loaded = _loaded(code)
+    assert "embreex" in loaded
+    assert not {"open3d", "trimesh", "plotly", "dash"} & set(loaded), loaded

@@ -18,6 +18,8 @@ setup(
         "opencv-python-headless>=4.10,<6",
         "PyYAML>=6,<7",
         "numba>=0.61,<1",
+        "embreex>=4.4,<5",
+        "trimesh>=4.5,<6",
     ],
     zip_safe=True,
     maintainer="RockAR developers",

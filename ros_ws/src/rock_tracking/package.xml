@@ -28,7 +28,6 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <exec_depend>python3-open3d-pip</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-psutil</exec_depend>
@@ -43,6 +42,7 @@
   <exec_depend>laspy</exec_depend>
   <exec_depend>playwright</exec_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-open3d-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

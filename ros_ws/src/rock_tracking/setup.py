@@ -22,7 +22,6 @@ setup(
         "opencv-python-headless>=4.10,<6",
         "PyYAML>=6,<7",
         "numba>=0.61,<1",
-        "open3d>=0.19,<0.21",
         "matplotlib>=3.9,<4",
         "tqdm>=4.66,<5",
         "psutil>=6,<8",

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError, FormatVersionError, RockARError
+from rock_geometry.raycast import RayCaster
 
 F64 = NDArray[np.float64]
 
@@ -202,21 +203,14 @@ def front_facing_edges(model: TrackerModel, T_camera_slope: F64) -> NDArray[np.b
 
 
 class OcclusionTester:
-    """Depth test of slope-frame points against a triangle surface (Open3D RaycastingScene).
+    """Depth test of slope-frame points against a triangle surface (:class:`rock_geometry.raycast.RayCaster`).
 
     A point is occluded when the ray from the camera centre towards it hits the surface
     more than ``max(abs_tol_m, rel_tol * distance)`` before reaching it.
     """
 
     def __init__(self, vertices: F64, faces: NDArray[np.int64], rel_tol: float = 0.02, abs_tol_m: float = 0.02):
-        from rock_tracking.open3d_core import open3d as o3d  # lazy: heavy import
-
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),  # type: ignore[call-overload]
-            o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),  # type: ignore[call-overload]
-        )
-        self._o3d = o3d
+        self._caster = RayCaster(vertices, faces, source="OcclusionTester (the template's surface)")
         self.rel_tol = float(rel_tol)
         self.abs_tol_m = float(abs_tol_m)
 
@@ -227,8 +221,7 @@ class OcclusionTester:
         d = points_slope - camera_center[None, :]
         dist = np.linalg.norm(d, axis=1)
         dirs = d / np.maximum(dist, 1e-12)[:, None]
-        rays = np.concatenate([np.broadcast_to(camera_center, d.shape), dirs], axis=1).astype(np.float32)
-        hit = self._scene.cast_rays(self._o3d.core.Tensor(rays))["t_hit"].numpy()  # type: ignore[call-overload]
+        hit = self._caster.cast(camera_center, dirs).t
         tol = np.maximum(self.abs_tol_m, self.rel_tol * dist)
         return np.asarray(hit < dist - tol, dtype=np.bool_)
 

@@ -3,7 +3,7 @@
 While a pose is trustworthy (edge-tracked, or a well-constrained VIO pose), a feature's ray
 is cast into the site model: the first hit is the feature's *absolute* 3-D position in the
 ``slope`` frame, with no triangulation (so no parallax, no scale drift).  The model is the
-site's triangle mesh (Open3D ``RaycastingScene``) plus, optionally, the flat ground at the
+site's triangle mesh (:class:`rock_geometry.raycast.RayCaster`, Embree) plus, optionally, the flat ground at the
 foot of the slope (``z = ground_z`` in the slope frame, z up): looking away from the cliff a
 hand-held camera mostly sees that ground.
 
@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_geometry.errors import ConfigError
+from rock_geometry.raycast import RayCaster, read_triangles
 
 __all__ = ["SiteGeometry"]
 
@@ -44,36 +45,27 @@ class SiteGeometry:
         max_range_m: float = 60.0,
         min_incidence_cos: float = 0.15,
     ) -> None:
-        from rock_tracking.open3d_core import open3d as o3d
-
-        V = np.ascontiguousarray(vertices, dtype=np.float32).reshape(-1, 3)
-        Fc = np.ascontiguousarray(faces, dtype=np.uint32).reshape(-1, 3)
-        if len(V) == 0 or len(Fc) == 0 or not np.all(np.isfinite(V)):
-            raise ConfigError(f"SiteGeometry: need finite vertices and faces, got {len(V)} vertices, {len(Fc)} faces")
-        if int(Fc.max()) >= len(V):
-            raise ConfigError(f"SiteGeometry: face index {int(Fc.max())} >= {len(V)} vertices")
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor.from_numpy(V), o3d.core.Tensor.from_numpy(Fc))
-        self._o3d = o3d
+        V = np.asarray(vertices, dtype=np.float64)
+        Fc = np.asarray(faces)
+        if V.size == 0 or Fc.size == 0 or not np.all(np.isfinite(V)):
+            raise ConfigError(
+                f"SiteGeometry: need finite vertices and faces, got {len(V.reshape(-1, 3))} vertices, "
+                f"{len(Fc.reshape(-1, 3))} faces"
+            )
+        self._caster = RayCaster(V.reshape(-1, 3), Fc.reshape(-1, 3), source="SiteGeometry")
         self.ground_z = None if ground_z is None else float(ground_z)
         self.max_range_m = float(max_range_m)
         self.min_incidence_cos = float(min_incidence_cos)
-        self.n_faces = len(Fc)
+        self.n_faces = self._caster.n_faces
 
     @classmethod
     def from_file(cls, path: str | Path, ground_z: float | None = 0.0, **kw: float) -> SiteGeometry:
         """Load a mesh file (``.obj`` / ``.ply`` / ...) in the slope frame; ``ground_z``: height of the flat
         ground [m] (the slope frame's z = 0 is the foot of the cliff in RockAR's sites), None = no ground."""
-        from rock_tracking.open3d_core import open3d as o3d
-
         p = Path(path).expanduser()
         if not p.is_file():
             raise ConfigError(f"site mesh {p}: no such file; give the site's mesh (e.g. site.obj) or leave it empty")
-        mesh = o3d.io.read_triangle_mesh(p)
-        V = np.asarray(mesh.vertices, dtype=np.float64)
-        Fc = np.asarray(mesh.triangles, dtype=np.int64)
-        if len(V) == 0 or len(Fc) == 0:
-            raise ConfigError(f"site mesh {p}: no triangles read; expected a triangle mesh in the slope frame")
+        V, Fc = read_triangles(p)
         return cls(V, Fc, None if ground_z is None else float(ground_z), **kw)
 
     def cast(self, origin: F64, dirs: F64) -> tuple[F64, F64]:
@@ -84,13 +76,9 @@ class SiteGeometry:
         n = len(d)
         if n == 0:
             return np.zeros(0), np.zeros(0)
-        rays = np.empty((n, 6), np.float32)
-        rays[:, :3] = o
-        rays[:, 3:] = d
-        ans = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays), nthreads=1)
-        t = ans["t_hit"].numpy().astype(np.float64)
-        nrm = ans["primitive_normals"].numpy().astype(np.float64)
-        cos = np.abs(np.einsum("ij,ij->i", nrm, d))
+        hits = self._caster.cast(o, d)
+        t = hits.t
+        cos = np.abs(np.einsum("ij,ij->i", hits.normal, d))
         if self.ground_z is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
                 tg = np.where(d[:, 2] < -1e-6, (self.ground_z - o[2]) / d[:, 2], np.inf)
