@@ -6,8 +6,8 @@
 ``template/template.json``, or given explicitly).  ``SiteQuery.query(T_slope_camera, camera, u, v)``:
 
 1. undistorts the pixel (u, v) [px] with the camera model (:class:`rock_geometry.camera.PinholeCamera`)
-   and casts its ray from the camera centre into the site mesh (Open3D ``RaycastingScene`` through
-   :class:`rock_tracking.vio.geometry.SiteGeometry`): the first hit is the point in the ``slope`` frame,
+   and casts its ray from the camera centre into the site mesh (Embree, :class:`rock_geometry.raycast.RayCaster`
+   through :class:`rock_tracking.vio.geometry.SiteGeometry`): the first hit is the point in the ``slope`` frame,
    its distance along the ray is the answer's ``distance_m``;
 2. takes the analysed points (the segmented cloud) within ``max_gap_m`` of the hit, ``k`` at most, and
    votes (inverse-distance weights) for the joint set and the structural plane; the dip / dip direction
@@ -171,8 +171,8 @@ class SiteQuery:
         max_range_m: float = 500.0,
         set_orientations: list[tuple[float, float]] | None = None,
     ) -> None:
-        # Imported on use: SiteGeometry loads Open3D (1.1-1.9 s, measured); the field view serves its page
-        # before the site is loaded in the background.
+        # Imported on use: the field view serves its page before the site is loaded in the background
+        # (SiteGeometry's Embree import takes ~0.15 s of CPU; it was Open3D's 1.1-1.9 s before issue 28).
         from rock_tracking.vio.geometry import SiteGeometry
 
         if not (max_gap_m > 0 and k >= 1 and max_range_m > 0):
