@@ -102,30 +102,39 @@ class RayCaster:
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
         n = len(d)
         o = np.asarray(origins, dtype=np.float64)
-        if o.shape == (3,):
-            o = np.broadcast_to(o, (n, 3))
-        elif o.shape != (n, 3):
+        shared = o.shape == (3,)
+        if not shared and o.shape != (n, 3):
             raise ValueError(f"RayCaster.cast: origins of shape {o.shape} for {n} directions; give (3,) or ({n}, 3)")
         t = np.full(n, np.inf)
         prim = np.full(n, -1, dtype=np.int64)
         normal = np.zeros((n, 3))
-        ok = np.all(np.isfinite(o), axis=1) & np.all(np.isfinite(d), axis=1) & np.any(d != 0.0, axis=1)
-        if n == 0 or not ok.any() or not t_max >= 0.0:
+        # one pass each (row-wise np.all over (N, 3) costs ~5x more): a non-finite component makes the squared
+        # length non-finite, a zero direction makes it 0
+        dd = np.einsum("ij,ij->i", d, d)
+        ok = np.isfinite(dd) & (dd > 0.0)
+        if shared:
+            ok &= bool(np.all(np.isfinite(o)))
+        else:
+            ok &= np.isfinite(np.einsum("ij,ij->i", o, o))
+        if n == 0 or not t_max >= 0.0 or not ok.any():
             return RayHits(t, prim, normal)
-        idx = np.flatnonzero(ok)
-        far = np.full(len(idx), min(float(t_max), _FAR), dtype=np.float32)
-        res = self._scene.run(
-            np.ascontiguousarray(o[idx] - self._centre, dtype=np.float32),
-            np.ascontiguousarray(d[idx], dtype=np.float32),
-            dists=far,
-            output=1,
-        )
+        every = bool(ok.all())
+        idx = None if every else np.flatnonzero(ok)
+        m = n if idx is None else len(idx)
+        o32 = np.empty((m, 3), dtype=np.float32)
+        if shared:
+            o32[:] = o - self._centre
+        else:
+            o32[:] = (o if idx is None else o[idx]) - self._centre
+        d32 = np.ascontiguousarray(d if idx is None else d[idx], dtype=np.float32)
+        res = self._scene.run(o32, d32, dists=np.full(m, min(float(t_max), _FAR), dtype=np.float32), output=1)
         p = np.asarray(res["primID"], dtype=np.int64)
         got = p >= 0
-        hit_idx = idx[got]
-        prim[hit_idx] = p[got]
-        t[hit_idx] = np.asarray(res["tfar"], dtype=np.float64)[got]
-        normal[hit_idx] = self.face_normals[p[got]]
+        sel = np.flatnonzero(got) if idx is None else idx[got]
+        pg = p[got]
+        prim[sel] = pg
+        t[sel] = res["tfar"][got]
+        normal[sel] = self.face_normals[pg]
         return RayHits(t, prim, normal)
 
 
