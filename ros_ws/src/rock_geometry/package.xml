@@ -3,7 +3,7 @@
 <package format="3">
   <name>rock_geometry</name>
   <version>0.1.0</version>
-  <description>RockAR's ROS-free core: SE(3) and pose maths, the pinhole camera model, the shared file formats (template.json) and errors; numpy/numba/OpenCV only.</description>
+  <description>RockAR's ROS-free core: SE(3) and pose maths, the pinhole camera model, the shared file formats (template.json), errors and mesh ray casting; numpy/numba/OpenCV/Embree only.</description>
   <maintainer email="dev@rockar.invalid">RockAR developers</maintainer>
   <license>GPL-2.0-or-later</license>
 

@@ -25,7 +25,7 @@ setup(
     maintainer="RockAR developers",
     maintainer_email="dev@rockar.invalid",
     description=(
-        "RockAR's ROS-free core: SE(3) and pose maths, the pinhole camera model, the shared file formats (template.json) and errors; numpy/numba/OpenCV only."
+        "RockAR's ROS-free core: SE(3) and pose maths, the pinhole camera model, the shared file formats (template.json), errors and mesh ray casting; numpy/numba/OpenCV/Embree only."
     ),
     license="GPL-2.0-or-later",
     tests_require=["pytest"],
