@@ -17,7 +17,11 @@ triangulation-only VIO.
 Keys (exactly the issue's): ``vio_ms_median``, ``vio_ms_p95``, ``drift_10s_pct``,
 ``drift_10s_deg``, ``relock_s``, ``relock_jump_m``; ``loss_error_m`` / ``loss_error_deg``: the error the VIO
 starts from at the loss (inherited from the edge tracker's last poses; ``drift_10s_*`` include it), medians;
-``drift_10s_pct_per_seed``, ``edge``, ``geometry``, ``scale`` and ``seeds`` of the drift runs; plus, on the EDGE
+``drift_10s_pct_per_seed``, ``edge``, ``geometry``, ``scale`` and ``seeds`` of the drift runs;
+``vio_cpu_ms_mean``: the mean CPU time per frame of the timed run (its share of a core at 30 Hz is
+``vio_cpu_ms_mean / 33.3``); ``edge_frontend_hz``: the EDGE-mode front-end rate of the runs (the node's
+``edge_frontend_max_hz``, :class:`~rock_tracking.vio.pipeline.FrontEndRate`; ``vio_ms_*`` and
+``vio_cpu_ms_mean`` count the frames that skip it); plus, on the EDGE
 frames of the 640x480 run
 (wall time, ms): ``edge_pose_ms_median`` until the arbitrated pose is known (it is published then,
 the KLT front end follows), ``edge_frame_ms_median`` for the whole frame, and
@@ -46,6 +50,7 @@ from rock_tracking.tracker import EdgeTracker
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import summarise
+from rock_tracking.vio.pipeline import EDGE_FRONTEND_MAX_HZ
 from rock_tracking.vio.replay import (
     EdgeSource,
     FrameRecord,
@@ -74,6 +79,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timing-seconds", type=float, default=6.0, help="640x480 frames timed [s of session]")
     parser.add_argument("--edge", choices=("tracker", "oracle"), default="tracker", help="edge side of the runs")
     parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
+    parser.add_argument(
+        "--edge-frontend-hz",
+        type=float,
+        default=EDGE_FRONTEND_MAX_HZ,
+        help="while the edge tracker holds the lock, run the VIO front end on at most this many frames per second,"
+        " as the vio_fallback node does (its edge_frontend_max_hz; 0 = every frame)",
+    )
     parser.add_argument(
         "--geometry",
         choices=("mesh", "none"),
@@ -136,6 +148,7 @@ def _run(
     edge_kind: str,
     seed: int,
     geometry: SiteGeometry | None = None,
+    edge_frontend_hz: float = 0.0,
 ) -> list[FrameRecord]:
     imu = sess.imu()
     # the simulated tablet's calibration, given explicitly (it is no production default)
@@ -145,7 +158,17 @@ def _run(
     edge: EdgeSource = (
         TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if edge_kind == "tracker" else OracleEdgeSource(seed=seed)
     )
-    return replay(sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, edge, cfg, geometry=geometry)
+    return replay(
+        sess.camera,
+        frames,
+        sess.imu_stamps_ns(),
+        imu.gyro,
+        imu.accel,
+        edge,
+        cfg,
+        geometry=geometry,
+        edge_frontend_max_hz=edge_frontend_hz,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -160,13 +183,13 @@ def run(args: argparse.Namespace) -> int:
     for seed in seeds:
         sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
         frames = render_session(sess, progress=True, desc=f"render seed {seed}")
-        s = summarise(_run(sess, frames, tpl, args.edge, seed, geometry))
+        s = summarise(_run(sess, frames, tpl, args.edge, seed, geometry, args.edge_frontend_hz))
         s.pop("segments", None)
         print(f"seed {seed}: " + ", ".join(f"{k}={v:.4g}" for k, v in s.items() if isinstance(v, float)))
         per_seed.append(s)
     sess = _session(site, ren, seeds[0], args.seconds, 1.0, T_init)
     frames = render_session(sess, until_s=args.timing_seconds, progress=True, desc="render 640x480")
-    recs = _run(sess, frames, tpl, args.edge, seeds[0], geometry)
+    recs = _run(sess, frames, tpl, args.edge, seeds[0], geometry, args.edge_frontend_hz)
     ms = np.array([r.cpu_ms for r in recs[1:]])
     edge = [r for r in recs[1:] if r.source == "EDGE"]
     pose_ms = np.array([r.pose_ms for r in edge])
@@ -179,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
     results = {
         "vio_ms_median": float(np.median(ms)),
         "vio_ms_p95": float(np.percentile(ms, 95)),
+        "vio_cpu_ms_mean": float(np.mean(ms)),
         "drift_10s_pct": med("drift_10s_pct"),
         "drift_10s_deg": med("drift_10s_deg"),
         "relock_s": med("relock_s"),
@@ -194,6 +218,7 @@ def run(args: argparse.Namespace) -> int:
         "geometry": args.geometry,
         "scale": float(args.scale),
         "seeds": seeds,
+        "edge_frontend_hz": float(args.edge_frontend_hz),
     }
     extra = {"edge": args.edge, "geometry": args.geometry, "seeds": seeds, "scale": args.scale, "per_seed": per_seed}
     print("details:", {k: v for k, v in extra.items() if k != "per_seed"})

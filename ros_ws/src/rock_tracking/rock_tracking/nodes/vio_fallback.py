@@ -47,6 +47,7 @@ with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
 import time
@@ -78,7 +79,8 @@ from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFal
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
-from rock_tracking.vio.imu import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S, imu_sample_ok
+from rock_tracking.vio.imu import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S
+from rock_tracking.vio.pipeline import EDGE_FRONTEND_MAX_HZ, FrontEndRate
 from rock_tracking.vio.sync import ClockJump, ClockJumpPolicy, EdgeResultSync, EdgeResultWaiter
 
 #: this many frames in a row failing in the core (not one bad image: a broken state) restart the VIO
@@ -104,12 +106,20 @@ class VioNodeParams:
         read_only=True,
     )
     edge_frontend_max_hz: float = param(
-        15.0,
+        EDGE_FRONTEND_MAX_HZ,
         "while the edge tracker holds the lock (EDGE mode), run the front end (KLT, landmarks) on at most this many"
         " frames per second; the other frames get their pose only and the features track across them"
         " (0 = every frame)",
         unit="Hz",
         range=(0.0, 1000.0),
+        read_only=True,
+    )
+    opencv_threads: int = param(
+        1,
+        "OpenCV worker threads in this process (its KLT is parallel over the features); 1: on a 2-core tablet a"
+        " pool of 2 costs about 25 % more CPU for the same tracks (measured, docs/bench/vio_profile.md), and the"
+        " front end runs after the pose is out; 0 = OpenCV's default (all cores)",
+        range=(0, 64),
         read_only=True,
     )
     calibration_file: str = param(
@@ -152,7 +162,11 @@ class VioFallbackNode(RockNode):
         self.edge_wait_s = node.edge_wait_s
         self.frontend_nice = node.frontend_nice
         self.edge_frontend_max_hz = node.edge_frontend_max_hz
-        self._last_front_ns: int | None = None  # stamp of the last frame the front end ran on
+        if node.opencv_threads > 0:
+            import cv2  # the VIO core's own dependency (KLT, PnP)
+
+            cv2.setNumThreads(int(node.opencv_threads))
+        self._front_rate = FrontEndRate(self.edge_frontend_max_hz)  # EDGE mode: the front end at <= this rate
         vio = SCHEMA.section_values(VioConfig, values)
         vio["T_camera_imu"] = [float(v) for v in vio["T_camera_imu"]]
         self.config = VioConfig.from_dict(vio, source="vio_fallback parameters")
@@ -278,19 +292,20 @@ class VioFallbackNode(RockNode):
 
     def _on_imu(self, msg: Imu) -> None:
         w, a = msg.angular_velocity, msg.linear_acceleration
-        g = np.array([w.x, w.y, w.z], dtype=np.float64)
-        acc = np.array([a.x, a.y, a.z], dtype=np.float64)
-        if not (np.all(np.isfinite(g)) and np.all(np.isfinite(acc))):
+        vals = (w.x, w.y, w.z, a.x, a.y, a.z)
+        if not all(math.isfinite(v) for v in vals):  # 200 Hz: plain floats, no arrays until a sample is bad
+            g, acc = np.array(vals[:3]), np.array(vals[3:])
             self.problem("bad_imu", f"{C.TOPIC_IMU}: non-finite sample dropped (gyro {g}, accel {acc})")
             return
-        if not imu_sample_ok(g, acc):
+        if max(abs(v) for v in vals[:3]) > MAX_GYRO_RAD_S or max(abs(v) for v in vals[3:]) > MAX_ACCEL_M_S2:
+            g, acc = np.array(vals[:3]), np.array(vals[3:])
             self.problem(
                 "bad_imu",
                 f"{C.TOPIC_IMU}: impossible sample dropped (gyro {g} rad/s, accel {acc} m/s²; limits "
                 f"{MAX_GYRO_RAD_S:g} rad/s, {MAX_ACCEL_M_S2:g} m/s²): a corrupt message or a wrong unit",
             )
             return
-        self._imu.append((stamp_to_ns(msg.header.stamp), g, acc))
+        self._imu.append((stamp_to_ns(msg.header.stamp), np.array(vals[:3]), np.array(vals[3:])))
 
     def _on_edge_pose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -385,7 +400,7 @@ class VioFallbackNode(RockNode):
         and the edge results belong to the old timeline. Start over; the next edge lock anchors the new one."""
         why = f"{self._image_topic}: stamps went back {jump.back_s:.1f} s; VIO restarted"
         self.problem("clock_jumps", why, period=1.0)
-        self._last_front_ns = None
+        self._front_rate.reset()
         with self._lock:
             self.core = VioFallback((self.core or core).camera, self.config, self.geometry)
             # keep what belongs to the new timeline: edge results for frames around this one, IMU up to it
@@ -439,19 +454,18 @@ class VioFallbackNode(RockNode):
         was_edge = core.arbiter.source == C.POSE_SOURCE_EDGE
         early = core.begin(stamp, edge)
         if early is None:  # VIO / NONE: the visual update on this frame's features comes first
-            self._last_front_ns = stamp
+            self._front_rate.ran(stamp)
             self._publish(core, core.finish(img), msg, edge)
             return
         # EDGE mode: the pose does not depend on this frame's KLT: publish it now (the overlay waits for
         # it), then run the front end for the landmarks, unless it ran less than 1 / edge_frontend_max_hz
         # ago (not on a re-lock: the frame after a VIO / NONE one always gets it)
-        hz = float(self.edge_frontend_max_hz)
-        if hz > 0 and was_edge and self._last_front_ns is not None and stamp - self._last_front_ns < 0.9e9 / hz:
+        if self._front_rate.skip(stamp, was_edge):
             core.skip_front_end()
             self.count("frontend_skipped")
             self._publish(core, early, msg, edge, frontend="skipped")
             return
-        self._last_front_ns = stamp
+        self._front_rate.ran(stamp)
         self._publish(core, early, msg, edge)
         n_flags = len(early.pose.flags)
         if self._front is not None:

@@ -22,8 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_geometry.pose import invert, so3_log
+from rock_geometry.pose import invert
 from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO, TrackerState
+from rock_tracking.vio.kernels import so3_log
 
 __all__ = ["ArbiterOutput", "EdgeObservation", "PoseArbiter", "VioEstimate", "pose_is_valid"]
 

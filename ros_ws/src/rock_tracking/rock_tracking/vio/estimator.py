@@ -26,13 +26,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_geometry.camera import PinholeCamera
-from rock_geometry.pose import so3_log
 from rock_tracking.vio.arbiter import VioEstimate
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.filter import PoseFilter
 from rock_tracking.vio.frontend import FrameFeatures, KltFrontEnd
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.imu import ImuBuffer
+from rock_tracking.vio.kernels import so3_log
 from rock_tracking.vio.landmarks import LandmarkMap
 from rock_tracking.vio.pnp import PnpResult, solve_pnp
 

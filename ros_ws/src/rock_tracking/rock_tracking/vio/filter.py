@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_geometry.pose import hat, invert, so3_exp, so3_log
+from rock_geometry.pose import hat, invert
+from rock_tracking.vio.kernels import propagate, so3_exp, so3_log
 
 __all__ = ["PoseFilter"]
 
@@ -131,7 +132,11 @@ class PoseFilter:
 
     def _meas_cov_body(self, cov6: F64) -> F64:
         """A camera pose covariance (ROS order) -> (δθ, δp) of the body."""
-        Jinv = np.linalg.inv(self._cam_jac())
+        # the inverse of [[−[l]×, I], [I, 0]] is [[0, I], [I, [l]×]]
+        Jinv = np.zeros((6, 6))
+        Jinv[:3, 3:] = np.eye(3)
+        Jinv[3:, :3] = np.eye(3)
+        Jinv[3:, 3:] = hat(self.R @ self.T_ic[:3, 3])
         return Jinv @ np.asarray(cov6, dtype=np.float64) @ Jinv.T
 
     # --- anchoring ------------------------------------------------------------------------------
@@ -173,41 +178,29 @@ class PoseFilter:
     # --- propagation ------------------------------------------------------------------------------
     def propagate(self, dts: F64, gyro: F64, accel: F64) -> None:
         """Advance through IMU steps: ``dts`` (M,) [s], raw ``gyro`` (M,3) [rad/s] and ``accel`` (M,3)
-        [m/s²] (IMU frame, mid-point values of each step); the filter's biases are subtracted."""
-        for dt, w_raw, f in zip(np.asarray(dts), np.asarray(gyro), np.asarray(accel), strict=True):
-            if dt <= 0:
-                continue
-            w = w_raw - self.bg
-            F = np.eye(self.n)
-            Q = np.zeros((self.n, self.n))
-            Q[:3, :3] = np.eye(3) * self.ng**2 * dt
-            F[:3, 12:15] = -self.R * dt
-            Q[12:15, 12:15] = np.eye(3) * self.nbg**2 * dt
-            if self.use_acc:
-                a_s = self.R @ (f - self.ba)
-                a = a_s + self.g
-                F[6:9, :3] = -hat(a_s) * dt
-                F[6:9, 9:12] = -self.R * dt
-                F[3:6, 6:9] = np.eye(3) * dt
-                self.p = self.p + self.v * dt + 0.5 * a * dt * dt
-                self.v = self.v + a * dt
-                if self.tau_acc > 0:  # hand-held motion is mean-reverting: bounds the drift of a bias error
-                    k = float(np.exp(-dt / self.tau_acc))
-                    self.v = self.v * k
-                    F[6:9, :] *= k
-                Q[6:9, 6:9] = np.eye(3) * (self.na**2 + self.qv**2) * dt
-                Q[9:12, 9:12] = np.eye(3) * self.nba**2 * dt
-            else:
-                decay = float(np.exp(-dt / self.tau))
-                F[3:6, 6:9] = np.eye(3) * dt
-                F[6:9, 6:9] = np.eye(3) * decay
-                self.p = self.p + self.v * dt
-                self.v = self.v * decay
-                Q[6:9, 6:9] = np.eye(3) * self.qv**2 * dt
-            self.R = self.R @ so3_exp(w * dt)
-            self.omega_s = self.R @ w
-            self.P = F @ self.P @ F.T + Q
-        self.P = 0.5 * (self.P + self.P.T)
+        [m/s²] (IMU frame, mid-point values of each step); the filter's biases are subtracted.
+
+        Per step (the compiled loop of :func:`rock_tracking.vio.kernels.propagate`): ``F`` the error-state
+        transition, ``Q`` the process noise, ``P ← F P Fᵀ + Q``."""
+        R, p, v, P, om = self.R.copy(), self.p.copy(), self.v.copy(), self.P.copy(), self.omega_s.copy()
+        propagate(
+            R,
+            p,
+            v,
+            np.ascontiguousarray(self.ba, dtype=np.float64),
+            np.ascontiguousarray(self.bg, dtype=np.float64),
+            P,
+            om,
+            dts,
+            gyro,
+            accel,
+            self.g,
+            use_acc=self.use_acc,
+            tau_acc=self.tau_acc,
+            tau=self.tau,
+            noise=(self.ng, self.nbg, self.na, self.nba, self.qv),
+        )
+        self.R, self.p, self.v, self.P, self.omega_s = R, p, v, P, om
 
     # --- update -----------------------------------------------------------------------------------
     def update(self, T_meas: F64, cov6: F64, refine_calibration: bool = True) -> F64:

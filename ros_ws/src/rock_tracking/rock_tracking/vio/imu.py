@@ -9,7 +9,6 @@ becomes ``R_c0_c1 = R_ci · R_i0_i1 · R_ciᵀ``.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,6 +16,7 @@ from numpy.typing import NDArray
 
 from rock_geometry.errors import ConversionError
 from rock_geometry.pose import so3_exp
+from rock_tracking.vio.kernels import gyro_rotation
 
 __all__ = ["MAX_ACCEL_M_S2", "MAX_GYRO_RAD_S", "ImuBuffer", "ImuInterval", "imu_sample_ok"]
 
@@ -60,14 +60,16 @@ class ImuBuffer:
     def __init__(self, R_camera_imu: F64, horizon_s: float = 30.0) -> None:
         self.R_ci = np.asarray(R_camera_imu, dtype=np.float64)
         self.horizon_ns = int(horizon_s * 1e9)
-        self._t: deque[int] = deque()
-        self._g: deque[F64] = deque()
-        self._a: deque[F64] = deque()
+        # samples [lo, hi) of preallocated arrays, grown (doubled) or compacted when full: no per-frame copy
+        self._t = np.zeros(256, np.int64)
+        self._g = np.zeros((256, 3))
+        self._a = np.zeros((256, 3))
+        self._lo = 0
+        self._hi = 0
         self.rejected = 0
-        self._cache: tuple[int, NDArray[np.int64], F64, F64] | None = None
 
     def __len__(self) -> int:
-        return len(self._t)
+        return self._hi - self._lo
 
     def add(self, stamp_ns: int, gyro: F64, accel: F64) -> bool:
         """Append one sample (gyro [rad/s], accel [m/s²], IMU frame). Non-finite, impossible
@@ -77,32 +79,39 @@ class ImuBuffer:
         a = np.asarray(accel, dtype=np.float64).reshape(-1)
         if g.shape != (3,) or a.shape != (3,):
             raise ConversionError(f"imu/data_raw: gyro and accel must be 3-vectors, got {g.shape} and {a.shape}")
-        if not imu_sample_ok(g, a) or (self._t and stamp_ns <= self._t[-1]):
+        stamp_ns = int(stamp_ns)
+        if not imu_sample_ok(g, a) or (self._hi > self._lo and stamp_ns <= int(self._t[self._hi - 1])):
             self.rejected += 1
             return False
-        self._t.append(int(stamp_ns))
-        self._g.append(g)
-        self._a.append(a)
-        while self._t and self._t[-1] - self._t[0] > self.horizon_ns:
-            self._t.popleft()
-            self._g.popleft()
-            self._a.popleft()
-        self._cache = None
+        if self._hi == len(self._t):
+            self._make_room()
+        i = self._hi
+        self._t[i] = stamp_ns
+        self._g[i] = g
+        self._a[i] = a
+        self._hi = i + 1
+        if stamp_ns - int(self._t[self._lo]) > self.horizon_ns:  # drop what is older than the horizon
+            self._lo += int(np.searchsorted(self._t[self._lo : self._hi], stamp_ns - self.horizon_ns, side="left"))
         return True
+
+    def _make_room(self) -> None:
+        """Move the live samples to the front, doubling the arrays when more than half are live."""
+        n = self._hi - self._lo
+        cap = len(self._t) * 2 if n > len(self._t) // 2 else len(self._t)
+        t, g, a = np.zeros(cap, np.int64), np.zeros((cap, 3)), np.zeros((cap, 3))
+        t[:n] = self._t[self._lo : self._hi]
+        g[:n] = self._g[self._lo : self._hi]
+        a[:n] = self._a[self._lo : self._hi]
+        self._t, self._g, self._a = t, g, a
+        self._lo, self._hi = 0, n
 
     @property
     def last_stamp_ns(self) -> int | None:
-        return self._t[-1] if self._t else None
+        return int(self._t[self._hi - 1]) if self._hi > self._lo else None
 
     def _arrays(self) -> tuple[NDArray[np.int64], F64, F64]:
-        if self._cache is None or self._cache[0] != len(self._t):
-            self._cache = (
-                len(self._t),
-                np.fromiter(self._t, np.int64, len(self._t)),
-                np.array(self._g),
-                np.array(self._a),
-            )
-        return self._cache[1], self._cache[2], self._cache[3]
+        lo, hi = self._lo, self._hi
+        return self._t[lo:hi], self._g[lo:hi], self._a[lo:hi]
 
     def integrate(self, t0_ns: int, t1_ns: int, bias: F64, fallback_rate_cam: F64 | None = None) -> ImuInterval:
         """Camera-frame rotation ``R_c0_c1`` from the gyro (minus ``bias``, IMU frame [rad/s]) over [t0, t1].
@@ -122,26 +131,27 @@ class ImuBuffer:
             )
         i0 = int(np.searchsorted(t, t0_ns, side="right"))
         i1 = int(np.searchsorted(t, t1_ns, side="left"))
-        ts = [t0_ns]
-        gs = [self._interp(t, g, t0_ns)]
-        acs = [self._interp(t, acc, t0_ns)]
-        ts += t[i0:i1].tolist()
-        gs += list(g[i0:i1])
-        acs += list(acc[i0:i1])
-        extrap = t[-1] < t1_ns
-        ts.append(t1_ns)
-        gs.append(self._interp(t, g, t1_ns))
-        acs.append(self._interp(t, acc, t1_ns))
-        tt = np.asarray(ts, dtype=np.float64) * 1e-9
-        gg = np.asarray(gs) - b
-        aa = np.asarray(acs)
+        m = i1 - i0
+        extrap = bool(t[-1] < t1_ns)
+        # the interval's ends (interpolated) around the samples inside it
+        tt = np.empty(m + 2)
+        tt[0] = t0_ns
+        tt[1 : m + 1] = t[i0:i1]
+        tt[m + 1] = t1_ns
+        tt *= 1e-9
+        gg = np.empty((m + 2, 3))
+        gg[0] = self._interp(t, g, t0_ns)
+        gg[1 : m + 1] = g[i0:i1]
+        gg[m + 1] = self._interp(t, g, t1_ns)
+        gg -= b
+        aa = np.empty((m + 2, 3))
+        aa[0] = self._interp(t, acc, t0_ns)
+        aa[1 : m + 1] = acc[i0:i1]
+        aa[m + 1] = self._interp(t, acc, t1_ns)
         dt = np.diff(tt)
         g_mid = 0.5 * (gg[1:] + gg[:-1])
         a_mid = 0.5 * (aa[1:] + aa[:-1])
-        steps = g_mid * dt[:, None]
-        R = np.eye(3)
-        for s in steps:
-            R = R @ so3_exp(s)
+        R = gyro_rotation(g_mid * dt[:, None])
         R_c = self.R_ci @ R @ self.R_ci.T
         inner = np.concatenate([[t0_ns], t[i0:i1], [min(t1_ns, int(t[-1])) if not extrap else int(t[-1])]])
         gaps = np.diff(inner.astype(np.float64)) * 1e-9

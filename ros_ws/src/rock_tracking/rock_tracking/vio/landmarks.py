@@ -85,7 +85,9 @@ class LandmarkMap:
         self.min_cos = float(np.cos(np.deg2rad(min_parallax_deg)))
         self.max_landmarks = int(max_landmarks)
         self.pixel_sigma = float(pixel_sigma_rad)
-        self._row: dict[int, int] = {}
+        # track id of each row; rows are found by a binary search over the ids sorted once per change
+        self._ids = np.zeros(0, np.int64)
+        self._order: NDArray[np.int64] | None = None
         n = 0
         self._s = _Store(
             np.zeros((n, 3)),
@@ -120,14 +122,29 @@ class LandmarkMap:
         self._s.n_cast[bad] = 0
         return int(bad.sum())
 
+    def _find(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Rows of ``ids`` (-1 where unknown)."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if len(self._ids) == 0 or len(ids) == 0:
+            return np.full(len(ids), -1, np.int64)
+        if self._order is None:
+            self._order = np.argsort(self._ids, kind="stable")
+        srt = self._ids[self._order]
+        pos = np.minimum(np.searchsorted(srt, ids), len(srt) - 1)
+        rows: NDArray[np.int64] = np.where(srt[pos] == ids, self._order[pos], -1)
+        return rows
+
     def _rows(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
         """Rows of ``ids``, appending empty rows for unknown ids."""
-        new = [int(i) for i in ids if int(i) not in self._row]
-        if new:
-            base = len(self._s.anchor_c)
-            for k, i in enumerate(new):
-                self._row[i] = base + k
+        ids = np.asarray(ids, dtype=np.int64)
+        rows = self._find(ids)
+        missing = rows < 0
+        if np.any(missing):
+            new, first = np.unique(ids[missing], return_index=True)
+            new = new[np.argsort(first, kind="stable")]  # in the order they came
             m = len(new)
+            self._ids = np.concatenate([self._ids, new])
+            self._order = None
             s = self._s
             s.anchor_c = np.vstack([s.anchor_c, np.full((m, 3), np.nan)])
             s.anchor_d = np.vstack([s.anchor_d, np.full((m, 3), np.nan)])
@@ -140,17 +157,17 @@ class LandmarkMap:
             s.absolute = np.concatenate([s.absolute, np.zeros(m, bool)])
             s.n_cast = np.concatenate([s.n_cast, np.zeros(m, np.int64)])
             s.strikes = np.concatenate([s.strikes, np.zeros(m, np.int64)])
-        return np.array([self._row[int(i)] for i in ids], dtype=np.int64)
+            rows = self._find(ids)
+        return rows
 
     def lookup(self, ids: NDArray[np.int64]) -> tuple[NDArray[np.bool_], F64, F64]:
         """(has_point mask (N,), points (N,3) [m, slope], 1-σ [m]) for track ``ids``."""
-        X = np.full((len(ids), 3), np.nan)
-        sig = np.full(len(ids), np.inf)
-        for k, i in enumerate(ids):
-            r = self._row.get(int(i))
-            if r is not None:
-                X[k] = self._s.X[r]
-                sig[k] = self._s.sigma[r]
+        rows = self._find(ids)
+        known = rows >= 0
+        X = np.full((len(rows), 3), np.nan)
+        sig = np.full(len(rows), np.inf)
+        X[known] = self._s.X[rows[known]]
+        sig[known] = self._s.sigma[rows[known]]
         return np.isfinite(X[:, 0]), X, sig
 
     def observe(
@@ -211,10 +228,11 @@ class LandmarkMap:
 
     def absolute_mask(self, ids: NDArray[np.int64]) -> NDArray[np.bool_]:
         """(N,) True where the track has an absolute (ray-cast) point."""
-        out = np.zeros(len(ids), bool)
-        for k, i in enumerate(ids):
-            r = self._row.get(int(i))
-            out[k] = r is not None and bool(self._s.absolute[r]) and np.isfinite(self._s.X[r, 0])
+        rows = self._find(ids)
+        if len(rows) == 0:
+            return np.zeros(0, bool)
+        r = np.maximum(rows, 0)
+        out: NDArray[np.bool_] = (rows >= 0) & self._s.absolute[r] & np.isfinite(self._s.X[r, 0])
         return out
 
     def set_absolute(self, ids: NDArray[np.int64], X: F64, sigma_m: F64, from_edge: bool) -> int:
@@ -279,8 +297,8 @@ class LandmarkMap:
             return
         order = np.argsort(-self._s.last_seen, kind="stable")[: self.max_landmarks]
         keep = np.sort(order)
-        inv = {r: k for k, r in enumerate(keep.tolist())}
-        self._row = {i: inv[r] for i, r in self._row.items() if r in inv}
+        self._ids = self._ids[keep]
+        self._order = None
         s = self._s
         for name in _FIELDS:
             setattr(s, name, getattr(s, name)[keep])

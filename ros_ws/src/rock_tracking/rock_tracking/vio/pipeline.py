@@ -45,16 +45,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_geometry.camera import PinholeCamera
-from rock_geometry.pose import invert, so3_exp, so3_log
+from rock_geometry.pose import invert
 from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO, TrackerState
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
 from rock_tracking.vio.geometry import SiteGeometry
+from rock_tracking.vio.kernels import so3_exp, so3_log
 
-__all__ = ["FallbackOutput", "VioFallback"]
+__all__ = ["EDGE_FRONTEND_MAX_HZ", "FallbackOutput", "FrontEndRate", "VioFallback"]
 
 F64 = NDArray[np.float64]
+
+#: the vio_fallback node's default ``edge_frontend_max_hz`` (:class:`FrontEndRate`) [Hz]
+EDGE_FRONTEND_MAX_HZ = 15.0
 
 
 @dataclass
@@ -105,8 +109,6 @@ def _rotate_cov(cov6: F64, R: F64) -> F64:
 
 def _mahalanobis2(T_a: F64, T_b: F64, cov6: F64) -> float:
     """Squared Mahalanobis distance between two poses with a (position, rotation) covariance (ROS order)."""
-    from rock_geometry.pose import so3_log
-
     z = np.concatenate([T_a[:3, 3] - T_b[:3, 3], so3_log(T_a[:3, :3] @ T_b[:3, :3].T)])
     try:
         return float(z @ np.linalg.solve(cov6, z))
@@ -118,6 +120,32 @@ def _gray(image: NDArray[np.generic]) -> NDArray[np.uint8]:
     from rock_tracking.tracker.tracker import to_gray
 
     return to_gray(image)
+
+
+class FrontEndRate:
+    """While the edge tracker holds the lock, the front end (KLT, landmarks) runs on at most ``max_hz`` frames
+    per second; every other frame gets its pose only (:meth:`VioFallback.skip_front_end`) and the features
+    track across it.  A frame after a VIO / NONE one always gets it (the re-lock), and so does every VIO /
+    NONE frame (its visual update needs the features).  ``max_hz`` 0: every frame.  The node and
+    :func:`~rock_tracking.vio.replay.replay` share this rule."""
+
+    def __init__(self, max_hz: float) -> None:
+        self.max_hz = float(max_hz)
+        self.last_ns: int | None = None  # stamp of the last frame the front end ran on
+
+    def skip(self, stamp_ns: int, was_edge: bool) -> bool:
+        """True when an EDGE-mode frame stamped ``stamp_ns`` should skip the front end (``was_edge``: the
+        previous frame was EDGE too).  Call :meth:`ran` for the frames that run it."""
+        hz = self.max_hz
+        return bool(hz > 0 and was_edge and self.last_ns is not None and int(stamp_ns) - self.last_ns < 0.9e9 / hz)
+
+    def ran(self, stamp_ns: int) -> None:
+        """The front end ran on the frame stamped ``stamp_ns``."""
+        self.last_ns = int(stamp_ns)
+
+    def reset(self) -> None:
+        """Forget the last run (a restart of the VIO)."""
+        self.last_ns = None
 
 
 class VioFallback:

@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_geometry.pose import invert, so3_exp, so3_log
+from rock_geometry.pose import invert
 
 __all__ = ["PnpResult", "solve_pnp"]
 
@@ -45,27 +45,22 @@ def _failed(n: int, T: F64) -> PnpResult:
 
 
 def _to_slope_cov(rvec: F64, tvec: F64, cov_rt: F64) -> F64:
-    """Propagate a (rvec, tvec) covariance of T_camera_slope to (position, rotation) of T_slope_camera."""
+    """Propagate a (rvec, tvec) covariance of T_camera_slope to (position, rotation) of T_slope_camera.
 
-    def f(x: F64) -> F64:
-        R = cv2.Rodrigues(x[:3])[0]
-        p = -R.T @ x[3:]
-        return np.concatenate([p, so3_log(R.T)])
-
-    x0 = np.concatenate([rvec, tvec])
-    y0 = f(x0)
-    J = np.empty((6, 6))
-    eps = 1e-6
-    R0t = cv2.Rodrigues(rvec)[0].T
-    for k in range(6):
-        dx = np.zeros(6)
-        dx[k] = eps
-        y = f(x0 + dx)
-        dy = y - y0
-        # rotation difference as a slope-frame (left) increment
-        dy[3:] = so3_log(so3_exp(y[3:]) @ R0t.T)
-        J[:, k] = dy / eps
-    return J @ cov_rt @ J.T
+    Analytic Jacobian (``cv2.Rodrigues`` gives dR/drvec): with ``T_camera_slope = (R, t)`` the camera
+    position is ``p = −Rᵀ t`` and its rotation ``Rᵀ``, perturbed as a slope-frame (left) increment
+    ``δ``: ``Rᵀ(r + dr) = exp(δ) Rᵀ(r)``, so ``[δ]× = dRᵀ R``."""
+    R, dR = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+    t = np.asarray(tvec, dtype=np.float64).reshape(3)
+    J = np.zeros((6, 6))
+    for k in range(3):
+        dRk = dR[k].reshape(3, 3)  # dR / d rvec_k (row-major rows of the 3x9 Jacobian)
+        J[:3, k] = -dRk.T @ t
+        S = dRk.T @ R
+        J[3:, k] = 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+    J[:3, 3:] = -R.T
+    out: F64 = J @ cov_rt @ J.T
+    return out
 
 
 def solve_pnp(

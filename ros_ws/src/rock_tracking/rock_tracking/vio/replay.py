@@ -19,10 +19,10 @@ from numpy.typing import NDArray
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.pose import so3_exp
-from rock_msgs_py.contract import TrackerState
+from rock_msgs_py.contract import POSE_SOURCE_EDGE, TrackerState
 from rock_tracking.vio.arbiter import EdgeObservation
 from rock_tracking.vio.config import VioConfig
-from rock_tracking.vio.pipeline import VioFallback
+from rock_tracking.vio.pipeline import FrontEndRate, VioFallback
 
 __all__ = [
     "EdgeSource",
@@ -168,16 +168,21 @@ def replay(
     imu_mask: NDArray[np.bool_] | None = None,
     geometry: Any = None,
     front_end_first: bool = False,
+    edge_frontend_max_hz: float = 0.0,
 ) -> list[FrameRecord]:
     """Feed IMU samples (up to each frame's stamp) and frames through a fresh :class:`VioFallback`.
 
     ``imu_mask``: keep only these IMU samples (simulated dropouts); ``geometry``: a
     :class:`~rock_tracking.vio.geometry.SiteGeometry` for ray-cast landmarks (None = triangulation only);
-    ``front_end_first``: the reference order of :meth:`VioFallback.process` (KLT before the arbitration).
+    ``front_end_first``: the reference order of :meth:`VioFallback.process` (KLT before the arbitration);
+    ``edge_frontend_max_hz``: the node's rule (:class:`~rock_tracking.vio.pipeline.FrontEndRate`, its
+    ``edge_frontend_max_hz`` parameter): while the edge tracker holds the lock, the front end runs on at most
+    this many frames per second (0 = every frame; not with ``front_end_first``).
     """
     from rock_tracking.tracker.tracker import to_gray
 
     fb = VioFallback(camera, config, geometry)
+    rate = FrontEndRate(0.0 if front_end_first else edge_frontend_max_hz)
     stamps = np.asarray(imu_stamps_ns, dtype=np.int64)
     keep = np.ones(len(stamps), bool) if imu_mask is None else np.asarray(imu_mask, bool)
     k = 0
@@ -190,7 +195,17 @@ def replay(
         gray = to_gray(fr.image)
         pred = fb.predict(fr.stamp_ns)
         obs = edge(fr, gray, None if pred is None else pred[0])
-        res = fb.process(gray, fr.stamp_ns, obs, front_end_first=front_end_first)
+        if front_end_first:
+            res = fb.process(gray, fr.stamp_ns, obs, front_end_first=True)
+        else:
+            was_edge = fb.arbiter.source == POSE_SOURCE_EDGE
+            early = fb.begin(fr.stamp_ns, obs)
+            if early is not None and rate.skip(fr.stamp_ns, was_edge):
+                fb.skip_front_end()
+                res = early
+            else:
+                rate.ran(fr.stamp_ns)
+                res = fb.finish(gray)
         p = res.pose
         rec = FrameRecord(
             fr.stamp_ns,

@@ -1,0 +1,148 @@
+"""The VIO's compiled kernels (rock_tracking.vio.kernels) against the numpy maths they replace."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rock_geometry import pose
+from rock_geometry.errors import ConversionError
+from rock_tracking.vio import kernels
+from rock_tracking.vio.filter import PoseFilter
+from rock_tracking.vio.pnp import _to_slope_cov
+
+
+def _rotations(rng: np.random.Generator) -> list[np.ndarray]:
+    out = [np.eye(3), pose.so3_exp([np.pi, 0.0, 0.0]), pose.so3_exp([0.0, 1e-9, 0.0])]
+    for scale in (1e-7, 1e-3, 0.5, 3.1):
+        for _ in range(20):
+            out.append(pose.so3_exp(rng.normal(0.0, scale, 3)))
+    return out
+
+
+def test_so3_matches_rock_geometry() -> None:
+    rng = np.random.default_rng(0)
+    for R in _rotations(rng):
+        np.testing.assert_allclose(kernels.so3_log(R), pose.so3_log(R), atol=1e-12)
+        w = pose.so3_log(R)
+        np.testing.assert_allclose(kernels.so3_exp(w), pose.so3_exp(w), atol=1e-14)
+    T = np.eye(4)
+    T[:3, :3] = pose.so3_exp([0.1, -0.2, 0.3])
+    np.testing.assert_allclose(kernels.so3_log(T), [0.1, -0.2, 0.3], atol=1e-12)
+
+
+def test_so3_rejects_bad_input() -> None:
+    with pytest.raises(ConversionError, match="NaN"):
+        kernels.so3_log(np.full((3, 3), np.nan))
+    with pytest.raises(ConversionError, match="NaN"):
+        kernels.so3_exp([np.nan, 0.0, 0.0])
+    with pytest.raises(ConversionError, match="3-vector"):
+        kernels.so3_exp([1.0, 2.0])
+
+
+def test_gyro_rotation_is_the_product_of_exponentials() -> None:
+    steps = np.random.default_rng(1).normal(0.0, 0.05, (9, 3))
+    R = np.eye(3)
+    for s in steps:
+        R = R @ pose.so3_exp(s)
+    np.testing.assert_allclose(kernels.gyro_rotation(steps), R, atol=1e-14)
+    np.testing.assert_array_equal(kernels.gyro_rotation(np.zeros((0, 3))), np.eye(3))
+
+
+def _reference_propagate(f: PoseFilter, dts: np.ndarray, gyro: np.ndarray, accel: np.ndarray) -> None:
+    """The per-sample numpy loop the kernel replaces (the filter's maths, written out)."""
+    for dt, w_raw, acc in zip(dts, gyro, accel, strict=True):
+        if dt <= 0:
+            continue
+        w = w_raw - f.bg
+        F = np.eye(f.n)
+        Q = np.zeros((f.n, f.n))
+        Q[:3, :3] = np.eye(3) * f.ng**2 * dt
+        F[:3, 12:15] = -f.R * dt
+        Q[12:15, 12:15] = np.eye(3) * f.nbg**2 * dt
+        if f.use_acc:
+            a_s = f.R @ (acc - f.ba)
+            a = a_s + f.g
+            F[6:9, :3] = -pose.hat(a_s) * dt
+            F[6:9, 9:12] = -f.R * dt
+            F[3:6, 6:9] = np.eye(3) * dt
+            f.p = f.p + f.v * dt + 0.5 * a * dt * dt
+            f.v = f.v + a * dt
+            if f.tau_acc > 0:
+                k = float(np.exp(-dt / f.tau_acc))
+                f.v = f.v * k
+                F[6:9, :] *= k
+            Q[6:9, 6:9] = np.eye(3) * (f.na**2 + f.qv**2) * dt
+            Q[9:12, 9:12] = np.eye(3) * f.nba**2 * dt
+        else:
+            decay = float(np.exp(-dt / f.tau))
+            F[3:6, 6:9] = np.eye(3) * dt
+            F[6:9, 6:9] = np.eye(3) * decay
+            f.p = f.p + f.v * dt
+            f.v = f.v * decay
+            Q[6:9, 6:9] = np.eye(3) * f.qv**2 * dt
+        f.R = f.R @ pose.so3_exp(w * dt)
+        f.omega_s = f.R @ w
+        f.P = F @ f.P @ F.T + Q
+    f.P = 0.5 * (f.P + f.P.T)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"use_accelerometer": False},
+        {"accel_velocity_decay_s": 2.0},
+        {"calibrate": True, "rotation_prior_sigma": 0.1},
+    ],
+)
+def test_propagate_matches_the_numpy_loop(kw: dict[str, object]) -> None:
+    rng = np.random.default_rng(2)
+    filters = []
+    for _ in range(2):
+        f = PoseFilter(**kw)  # type: ignore[arg-type]
+        T = np.eye(4)
+        T[:3, :3] = pose.so3_exp([0.2, -0.1, 0.4])
+        T[:3, 3] = [1.0, 2.0, 0.5]
+        f.set_pose(T, np.diag([1e-4] * 3 + [1e-5] * 3))
+        f.v = np.array([0.1, -0.2, 0.05])
+        f.ba = np.array([0.01, 0.0, -0.02])
+        f.bg = np.array([1e-3, -2e-3, 5e-4])
+        filters.append(f)
+    dts = np.full(12, 0.005)
+    dts[3] = 0.0  # skipped
+    gyro = rng.normal(0.0, 0.3, (12, 3))
+    accel = rng.normal([0.0, 0.0, 9.81], 0.2, (12, 3))
+    filters[0].propagate(dts, gyro, accel)
+    _reference_propagate(filters[1], dts, gyro, accel)
+    a, b = filters
+    for name in ("R", "p", "v", "omega_s"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=1e-13, err_msg=name)
+    np.testing.assert_allclose(a.P, b.P, rtol=1e-12, atol=1e-18)
+    assert np.array_equal(a.P, a.P.T)
+
+
+def test_pnp_covariance_jacobian_matches_central_differences() -> None:
+    """The analytic (rvec, tvec) -> (camera position, slope-frame rotation) Jacobian of the PnP covariance."""
+    import cv2
+
+    def f(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        R = cv2.Rodrigues(x[:3])[0]
+        return -R.T @ x[3:], R.T
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x0 = np.concatenate([rng.normal(0.0, 1.0, 3), rng.normal(0.0, 5.0, 3)])
+        _, Rt0 = f(x0)
+        J = np.zeros((6, 6))
+        e = 1e-6
+        for k in range(6):
+            dx = np.zeros(6)
+            dx[k] = e
+            (pa, Ra), (pb, Rb) = f(x0 + dx), f(x0 - dx)
+            J[:3, k] = (pa - pb) / (2 * e)
+            J[3:, k] = (pose.so3_log(Ra @ Rt0.T) - pose.so3_log(Rb @ Rt0.T)) / (2 * e)
+        A = rng.normal(0.0, 1.0, (6, 6))
+        C = A @ A.T
+        ref = J @ C @ J.T
+        np.testing.assert_allclose(_to_slope_cov(x0[:3], x0[3:], C), ref, atol=1e-8 * np.abs(ref).max())
