@@ -12,6 +12,7 @@ from vio_support import small_look_away
 from rock_sim.imu import sim_calibration
 from rock_tracking.vio import VioConfig, VioFallback
 from rock_tracking.vio.arbiter import EdgeObservation
+from rock_tracking.vio.pipeline import FrontEndRate
 from rock_tracking.vio.replay import OracleEdgeSource, ReplayFrame, replay
 
 #: the simulated tablet's camera-IMU calibration, given explicitly (no production default)
@@ -225,3 +226,34 @@ def test_edge_mode_front_end_at_half_rate_keeps_the_fallback(session) -> None:
     sess, _, geometry = session
     with pytest.raises(RuntimeError, match="begin"):
         VioFallback(sess.camera, _cfg(), geometry).skip_front_end()
+
+
+def test_front_end_rate_rule_and_replay_follow_the_node(session) -> None:
+    """FrontEndRate (the node's edge_frontend_max_hz): at 15 Hz on 30 Hz frames the locked frames alternate,
+    the first frame after a VIO one always runs; replay(edge_frontend_max_hz=15) gives the poses of the
+    every-other-locked-frame loop above."""
+    rate = FrontEndRate(15.0)
+    period = 33_333_333
+    assert not rate.skip(0, True)  # nothing ran yet
+    rate.ran(0)
+    assert rate.skip(period, True) and not rate.skip(period, False) and not rate.skip(2 * period, True)
+    rate.reset()
+    assert not rate.skip(period, True)
+    assert not FrontEndRate(0.0).skip(period, True)
+    sess, frames, geometry = session
+    imu = sess.imu()
+    recs = replay(
+        sess.camera,
+        frames,
+        sess.imu_stamps_ns(),
+        imu.gyro,
+        imu.accel,
+        OracleEdgeSource(seed=5),
+        _cfg(),
+        geometry=geometry,
+        edge_frontend_max_hz=15.0,
+    )
+    half_src, half_err = _run_edge_front_end_every(session, 2)
+    assert [r.source for r in recs] == half_src
+    errs = [float(np.linalg.norm(r.T_out[:3, 3] - r.T_gt[:3, 3])) for r in recs if r.source == "VIO"]
+    np.testing.assert_allclose(errs, half_err, rtol=0, atol=1e-12)
