@@ -6,7 +6,7 @@ vio_fallback:
     # --- node ---
     edge_wait_s: 0.08  # wait this long for the edge status of a frame [s]; [0.0, 1.0]
     frontend_nice: 5  # in EDGE mode the front end (KLT, ray casts) runs after the pose is out, in a thread this much nicer (0 = in the worker itself): the tracker and the renderer get the CPU first (read-only); [0, 19]
-    edge_frontend_max_hz: 15.0  # while the edge tracker holds the lock (EDGE mode), run the front end (KLT, landmarks) on at most this many frames per second; the other frames get their pose only and the features track across them (0 = every frame) [Hz] (read-only); [0.0, 1000.0]
+    edge_frontend_max_hz: 10.0  # while the edge tracker holds the lock (EDGE mode), run the front end (KLT, landmarks) on at most this many frames per second; the other frames get their pose only and the features track across them (0 = every frame) [Hz] (read-only); [0.0, 1000.0]
     opencv_threads: 1  # OpenCV worker threads in this process (its KLT is parallel over the features); 1: on a 2-core tablet a pool of 2 costs about 25 % more CPU for the same tracks (measured, docs/bench/vio_profile.md), and the front end runs after the pose is out; 0 = OpenCV's default (all cores) (read-only); [0, 64]
     site_mesh_path: ''  # site mesh (slope frame) for ray-cast landmarks; '' = none (read-only)
     site_ground: false  # add the flat ground z = site_ground_z to the mesh (synthetic sites, whose mesh ends at the foot of the cliff) (read-only)

@@ -149,12 +149,12 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:
     srcs = [kv["source"] for kv in kvs]
     assert "EDGE" in srcs and "VIO" in srcs, srcs
     assert srcs.index("VIO") > srcs.index("EDGE")
-    # 30 Hz frames, the front end at most at edge_frontend_max_hz = 15 Hz while the lock holds: about every
-    # other EDGE frame gets its pose only, never two in a row; never a VIO frame, nor the first after a VIO one
+    # 30 Hz frames, the front end at most at edge_frontend_max_hz = 10 Hz while the lock holds: about two EDGE
+    # frames in three get their pose only, never three in a row; never a VIO frame, nor the first after a VIO one
     fronts = [kv["frontend"] for kv in kvs]
     edge_fronts = [f for f, src in zip(fronts, srcs) if src == "EDGE"]
-    assert edge_fronts.count("skipped") >= len(edge_fronts) // 2 - 3, edge_fronts
-    assert "skipped,skipped" not in ",".join(fronts), fronts
+    assert edge_fronts.count("skipped") >= 2 * len(edge_fronts) // 3 - 4, edge_fronts
+    assert "skipped,skipped,skipped" not in ",".join(fronts), fronts
     assert all(f != "skipped" for f, src in zip(fronts, srcs) if src != "EDGE"), list(zip(srcs, fronts))
     after_vio = [fronts[i] for i in range(1, len(srcs)) if srcs[i - 1] == "VIO" and srcs[i] == "EDGE"]
     assert "skipped" not in after_vio

@@ -58,7 +58,7 @@ __all__ = ["EDGE_FRONTEND_MAX_HZ", "FallbackOutput", "FrontEndRate", "VioFallbac
 F64 = NDArray[np.float64]
 
 #: the vio_fallback node's default ``edge_frontend_max_hz`` (:class:`FrontEndRate`) [Hz]
-EDGE_FRONTEND_MAX_HZ = 15.0
+EDGE_FRONTEND_MAX_HZ = 10.0
 
 
 @dataclass
