@@ -35,9 +35,9 @@ def test_so3_rejects_bad_input() -> None:
     with pytest.raises(ConversionError, match="NaN"):
         kernels.so3_log(np.full((3, 3), np.nan))
     with pytest.raises(ConversionError, match="NaN"):
-        kernels.so3_exp([np.nan, 0.0, 0.0])
+        kernels.so3_exp(np.array([np.nan, 0.0, 0.0]))
     with pytest.raises(ConversionError, match="3-vector"):
-        kernels.so3_exp([1.0, 2.0])
+        kernels.so3_exp(np.array([1.0, 2.0]))
 
 
 def test_gyro_rotation_is_the_product_of_exponentials() -> None:
