@@ -40,6 +40,11 @@ def test_matrix_to_quat_matches_scipy_and_w_nonnegative() -> None:
     dots = np.abs(np.sum(q * ref, axis=1))
     np.testing.assert_allclose(dots, 1.0, atol=1e-12)
     np.testing.assert_allclose(P.quat_to_matrix(q), mats, atol=1e-12)
+    # one matrix (the plain-float path every published pose takes) gives the batched result exactly,
+    # on every branch of Shepperd's method (the extra turns pick x, y, z; the identity w)
+    one = np.array([P.matrix_to_quat(m) for m in mats])
+    np.testing.assert_array_equal(one, q)
+    np.testing.assert_array_equal(P.matrix_to_quat(np.eye(4)), [0.0, 0.0, 0.0, 1.0])
 
 
 def test_quat_to_matrix_normalises_and_rejects_zero() -> None:
