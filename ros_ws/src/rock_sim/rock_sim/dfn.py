@@ -313,6 +313,71 @@ def realised_spacing(planes: JointPlanes, k: int, frame: FaceFrame, n_lines: int
     }
 
 
+def visible_spacing(
+    site: Site, k: int, points_per_facet: NDArray[np.integer[Any]], min_points: int = 100
+) -> dict[str, Any]:
+    """Normal-set spacing of set ``k``'s planes that a survey shows: the truth a spacing measured on the outcrop
+    can be scored against.
+
+    ``ground_truth["dfn"]["sets"][k]["spacing"]`` counts every plane of the modelled volume, most of them
+    behind the face or never exposed on it.  Here a plane counts when the analysed cloud holds at least
+    ``min_points`` points on its joint facets (``points_per_facet``: (F,) points per facet id).  Each such plane,
+    with its own normal, crosses a scanline along the set's mean normal through the point-weighted centroid of
+    those facets (the exposure, where a scanline survey would lie); the spacing is the mean gap between the
+    sorted positions (ISRM).
+
+    ``volume_mean_ci95_m`` is the 95 % Student-t interval of the set's mean spacing that the visible gaps allow
+    (NaN with fewer than 3 planes): the sampling error of the window itself, against the volume figure.
+
+    Returns a mapping with ``mean_spacing_m``, ``median_spacing_m``, ``planes`` (count), ``plane_ids``,
+    ``positions_m``, ``gaps_m``, ``min_points``, ``origin``, ``direction``, ``volume_mean_spacing_m`` and
+    ``volume_mean_ci95_m``.
+    """
+    from scipy.stats import t as student_t
+
+    dfn = site.ground_truth["dfn"]
+    cnt = np.asarray(points_per_facet)
+    if cnt.ndim != 1 or len(cnt) < len(site.facets):
+        raise SiteError(
+            f"visible_spacing: points_per_facet has shape {cnt.shape}; need one count per facet ({len(site.facets)})"
+        )
+    facets = [f for f in site.facets if f.kind == "joint" and f.set_id == k]
+    per_plane: dict[int, int] = {}
+    for f in facets:
+        per_plane[f.plane_id] = per_plane.get(f.plane_id, 0) + int(cnt[f.id])
+    vis = sorted(p for p, n in per_plane.items() if n >= min_points)
+    a = np.asarray(dfn["sets"][k]["spacing"]["scanlines"][0]["direction"], np.float64)
+    w = np.array([cnt[f.id] for f in facets if f.plane_id in vis], np.float64)
+    pts = np.array([f.point for f in facets if f.plane_id in vis], np.float64).reshape(-1, 3)
+    o = (pts * w[:, None]).sum(axis=0) / w.sum() if w.sum() > 0 else np.zeros(3)
+    planes = dfn["planes"]
+    pos = []
+    for p in vis:
+        n = np.asarray(planes[p]["normal"], np.float64)
+        den = float(n @ a)
+        if abs(den) > 0.2:  # as scanline_gaps: a plane nearly parallel to the line crosses it far away
+            pos.append((float(planes[p]["offset"]) - float(n @ o)) / den)
+    t = np.sort(np.array(pos, np.float64))
+    g = np.diff(t)
+    ci = [float("nan"), float("nan")]
+    if len(g) >= 2:
+        half = float(student_t.ppf(0.975, len(g) - 1)) * float(np.std(g, ddof=1)) / math.sqrt(len(g))
+        ci = [float(g.mean()) - half, float(g.mean()) + half]
+    return {
+        "mean_spacing_m": float(g.mean()) if len(g) else float("nan"),
+        "median_spacing_m": float(np.median(g)) if len(g) else float("nan"),
+        "planes": len(t),
+        "plane_ids": vis,
+        "positions_m": t.tolist(),
+        "gaps_m": g.tolist(),
+        "min_points": int(min_points),
+        "origin": o.tolist(),
+        "direction": a.tolist(),
+        "volume_mean_spacing_m": float(dfn["sets"][k]["spacing"]["mean_spacing_m"]),
+        "volume_mean_ci95_m": ci,
+    }
+
+
 def persistence_probability(spec: DfnSpec, k: int) -> float:
     """Probability that a cell face on a set-``k`` plane is present.
 

@@ -64,6 +64,9 @@ discontinuities:
   spacing_coplanar_m: 0.05     # gaps along the set axis below this are one plane split by DBSCAN, not a spacing [m]
   spacing_coplanar_deg: 2.0    # scanline: two planes are one surface when each centroid is within spacing_coplanar_m + L tan(this) of the
                                # other's plane (L = distance between the centroids) [deg]
+  spacing_strip_width_k: 2.0   # scanline: a plane narrower than this x the normal neighbourhood radius (k-th neighbour distance) and
+  spacing_strip_max_deg: 10.0  # ... more than this off the set axis [deg] is an edge strip (a rounded crease), not a joint: left out
+                               # (count: spacing_edge_strips). Surveyed DFN sites: 5 of 40 sets missed 15 % -> 2 of 40; 0 = keep them
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
   set_min_effective_planes: 0.0    # (sum n)^2 / sum n^2 over its planes' point counts; 0 = off (a set forming the face has one big

@@ -12,8 +12,11 @@ from rock_susceptibility.discontinuities.planes import (
     absorb_border_points,
     cluster_set_planes,
     dbscan,
+    edge_strips,
     kth_neighbour_eps,
+    neighbourhood_radius,
     plane_geometry,
+    plane_width_m,
     scanline_positions,
     set_frame,
     spacing_full,
@@ -256,6 +259,47 @@ def test_scanline_spacing_leaves_out_planes_far_off_the_axis() -> None:
     mean, _, n_distinct = spacing_scanline([*planes, steep], axis, window_deg=20.0)
     assert n_distinct == 4 and mean == pytest.approx(1.0)
     assert np.isnan(spacing_scanline([planes[0]], axis)[0])
+
+
+def test_edge_strips_are_left_out_of_the_scanline_spacing() -> None:
+    """Three 2 x 2 m planes of a set 1 m apart (normal z) and, between the first two, a 6 cm wide, 2 m long strip
+    tilted 20° (a rounded crease whose points look like the set): the strip is an edge strip (narrower than the
+    normal neighbourhood's diameter, far off the axis), it is left out and the spacing is 1 m.  Planes are
+    kept however narrow when they lie along the axis, and however tilted when they are wide."""
+    rng = np.random.default_rng(3)
+    axis = np.array([0.0, 0.0, 1.0])
+    blocks, planes = [], []
+    start = 0
+
+    def add(pts: np.ndarray, normal: np.ndarray) -> None:
+        nonlocal start
+        blocks.append(pts)
+        n = normal / np.linalg.norm(normal)
+        planes.append(
+            Plane(0, np.arange(start, start + len(pts)), pts.mean(axis=0), n, 0, 0, 1, 1, 1, 0, 0, (0, 1, 0, 1))
+        )
+        start += len(pts)
+
+    grid = np.stack(np.meshgrid(np.arange(0, 2, 0.02), np.arange(0, 2, 0.02)), -1).reshape(-1, 2)
+    for k in range(3):
+        add(np.c_[grid, np.full(len(grid), float(k))] + rng.normal(0, 0.003, (len(grid), 3)), axis)
+    t = np.radians(20.0)
+    u = np.arange(0.0, 0.06, 0.02)
+    v = np.arange(0.0, 2.0, 0.02)
+    uu, vv = (a.ravel() for a in np.meshgrid(u, v))
+    strip = np.c_[2.5 + uu * np.cos(t), vv, 0.4 + uu * np.sin(t)]
+    add(strip, np.array([-np.sin(t), 0.0, np.cos(t)]))
+    xyz = np.concatenate(blocks)
+    r = neighbourhood_radius(xyz, 30)
+    assert 0.05 < r < 0.08  # 30 neighbours on a 2 cm grid: radius ~ sqrt(30 / pi) x 2 cm
+    assert plane_width_m(strip) == pytest.approx(0.06, rel=0.35) and plane_width_m(xyz[: len(grid)]) > 1.5
+    mask = edge_strips(planes, xyz, axis, 2.0 * r, 10.0)
+    assert mask.tolist() == [False, False, False, True]
+    assert spacing_scanline(planes, axis)[0] < 0.8  # the strip takes a position of its own
+    kept = [p for p, m in zip(planes, mask) if not m]
+    assert spacing_scanline(kept, axis)[0] == pytest.approx(1.0, abs=0.01)
+    assert not edge_strips(planes, xyz, axis, 2.0 * r, 25.0).any()  # within the window: a narrow plane of the set
+    assert not edge_strips(planes, xyz, axis, 0.05, 10.0).any()  # wider than the width bound: a plane
 
 
 @pytest.mark.parametrize("seed", [0, 1])

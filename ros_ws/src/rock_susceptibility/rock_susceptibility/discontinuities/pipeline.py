@@ -34,6 +34,8 @@ from rock_susceptibility.discontinuities.planes import (
     Plane,
     absorb_border_points,
     cluster_set_planes,
+    edge_strips,
+    neighbourhood_radius,
     spacing_full,
     spacing_nonpersistent,
     spacing_scanline,
@@ -173,6 +175,8 @@ class DiscontinuityConfig:
     spacing_mode: str = "scanline"
     spacing_coplanar_m: float = 0.05
     spacing_coplanar_deg: float = 2.0
+    spacing_strip_width_k: float = 2.0
+    spacing_strip_max_deg: float = 10.0
     # set validation (automatic mode): a density peak is a joint set only with structural support
     set_min_effective_planes: float = 0.0
     set_parallel_cone_deg: float = 20.0
@@ -268,6 +272,12 @@ class DiscontinuityConfig:
             ),
             ("spacing_coplanar_deg", not 0 <= self.spacing_coplanar_deg < 45, "must be in [0, 45)"),
             (
+                "spacing_strip_width_k",
+                not (math.isfinite(self.spacing_strip_width_k) and self.spacing_strip_width_k >= 0),
+                "must be a finite number >= 0 (x the normal neighbourhood radius; 0 = keep edge strips)",
+            ),
+            ("spacing_strip_max_deg", not 0 <= self.spacing_strip_max_deg < 90, "must be in [0, 90)"),
+            (
                 "slope_face_single_plane_share",
                 not 0 < self.slope_face_single_plane_share <= 1,
                 "must be in (0, 1] (share of the face's plane points on its largest plane)",
@@ -318,6 +328,7 @@ class JointSet:
     dominant_planes: int
     peak_density_mud: float
     forms_slope_face: bool = False
+    spacing_edge_strips: int = 0
 
 
 @dataclass
@@ -787,9 +798,16 @@ def joint_set_statistics(
     planes: PlaneStage,
     cfg: DiscontinuityConfig,
     face_direction: Vec | None = None,
+    xyz: NDArray[np.floating[Any]] | None = None,
+    neighbourhood_m: float = float("nan"),
 ) -> JointSet:
     """Orientation, Fisher K, share, spacing and persistence of set ``s``; it forms the slope face when its axis
-    lies within ``slope_face_max_deg`` of the face's large-scale direction ``face_direction``."""
+    lies within ``slope_face_max_deg`` of the face's large-scale direction ``face_direction``.
+
+    With the cloud ``xyz`` and the normal neighbourhood radius ``neighbourhood_m`` [m], edge strips
+    (:func:`.planes.edge_strips`: narrower than ``spacing_strip_width_k`` x that radius and more than
+    ``spacing_strip_max_deg`` off the axis) are left out of the scanline spacing; their count is
+    ``spacing_edge_strips``."""
     idx = np.flatnonzero(planes.set_labels == s)
     nrm = lp.normal[idx].astype(np.float64)
     axis = det.axes[s]
@@ -798,8 +816,12 @@ def joint_set_statistics(
     big = [p for p in spl if p.points >= cfg.spacing_min_points]
     sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
     np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
+    line = big
+    if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and big:
+        strip = edge_strips(big, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
+        line = [p for p, st in zip(big, strip) if not st]
     sl_mean, sl_med, sl_n = spacing_scanline(
-        big, axis, cfg.spacing_coplanar_m, cfg.spacing_coplanar_deg, cfg.set_parallel_window_deg
+        line, axis, cfg.spacing_coplanar_m, cfg.spacing_coplanar_deg, cfg.set_parallel_window_deg
     )
     spacing = {"scanline": sl_mean, "full": sp_med, "nonpersistent": np_mean}[cfg.spacing_mode]
     ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
@@ -827,14 +849,24 @@ def joint_set_statistics(
         peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
         forms_slope_face=face_direction is not None
         and float(axial_angle_deg(axis, face_direction)) <= cfg.slope_face_max_deg,
+        spacing_edge_strips=len(big) - len(line),
     )
 
 
 def statistics_stage(
-    lp: LocalPlanes, det: SetDetection, planes: PlaneStage, cfg: DiscontinuityConfig, face_direction: Vec | None = None
+    lp: LocalPlanes,
+    det: SetDetection,
+    planes: PlaneStage,
+    cfg: DiscontinuityConfig,
+    face_direction: Vec | None = None,
+    xyz: NDArray[np.floating[Any]] | None = None,
 ) -> list[JointSet]:
-    """Statistics of every set, J1… (see :func:`joint_set_statistics`)."""
-    return [joint_set_statistics(s, lp, det, planes, cfg, face_direction) for s in range(len(det.axes))]
+    """Statistics of every set, J1… (see :func:`joint_set_statistics`); ``xyz`` (the analysed cloud) enables the
+    edge-strip test of the scanline spacing."""
+    r = float("nan")
+    if xyz is not None and cfg.spacing_strip_width_k > 0:
+        r = neighbourhood_radius(xyz, cfg.k, cfg.seed)
+    return [joint_set_statistics(s, lp, det, planes, cfg, face_direction, xyz, r) for s in range(len(det.axes))]
 
 
 # --- the whole pipeline -------------------------------------------------------------------------------------
@@ -880,7 +912,7 @@ def run_pipeline(
     clock.done("sets")
     planes = planes_stage(cloud, lp, sets, cfg)
     clock.done("planes")
-    joint_sets = statistics_stage(lp, sets.detection, planes, cfg, sets.face_direction)
+    joint_sets = statistics_stage(lp, sets.detection, planes, cfg, sets.face_direction, cloud.xyz)
     clock.done("statistics")
     return DiscontinuityResult(
         cloud=cloud,

@@ -785,6 +785,52 @@ def scanline_positions(
     return np.sort(pos)
 
 
+def neighbourhood_radius(xyz: NDArray[np.floating[Any]], k: int, seed: int = 0, sample: int = 3_000) -> float:
+    """Median distance [m] from a point to its ``k``-th nearest neighbour: the radius of the neighbourhoods the local
+    normals were fitted on (seeded sample of ``sample`` query points)."""
+    n = len(xyz)
+    if n <= k:
+        return float("nan")
+    q = xyz if n <= sample else xyz[np.random.default_rng(seed).choice(n, sample, replace=False)]
+    d, _ = cKDTree(xyz).query(q, k=k + 1)
+    return float(np.median(d[:, -1]))
+
+
+def plane_width_m(xyz: NDArray[np.floating[Any]]) -> float:
+    """Width [m] of a cluster across its long in-plane axis: sqrt(12) x the second principal standard deviation (the
+    full width of a uniform strip)."""
+    if len(xyz) < 3:
+        return 0.0
+    q = np.asarray(xyz, dtype=np.float64)
+    q = q - q.mean(axis=0)
+    sv = np.linalg.svd(q[: min(len(q), 200_000)], compute_uv=False) / math.sqrt(min(len(q), 200_000))
+    return float(math.sqrt(12.0) * sv[1])
+
+
+def edge_strips(
+    planes: list[Plane],
+    xyz: NDArray[np.floating[Any]],
+    axis: NDArray[np.float64],
+    min_width_m: float,
+    max_deg: float,
+) -> NDArray[np.bool_]:
+    """(P,) True for the clusters that are edge strips, not planes of the set: narrower than ``min_width_m`` (every
+    point's normal neighbourhood then straddles the crease it lies on) and with a fitted normal more than
+    ``max_deg`` off the set ``axis`` (a strip's fitted plane is the rounded crease's, between two sets).
+
+    On the surveyed fracture-network sites (3 cm edge smoothing) such strips, 135-540 points along the crease
+    between another set's plane and its neighbour, 12-27 deg off the axis, took 1-4 extra positions on the
+    scanline and halved the spacing of the set (docs/validation/discontinuities.md).
+    """
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    cos_max = math.cos(math.radians(max_deg))
+    out = np.zeros(len(planes), dtype=bool)
+    for i, p in enumerate(planes):
+        if abs(float(np.asarray(p.normal, dtype=np.float64) @ a)) < cos_max:
+            out[i] = plane_width_m(xyz[p.point_index]) < min_width_m
+    return out
+
+
 def spacing_scanline(
     planes: list[Plane],
     axis: NDArray[np.float64],
