@@ -11,11 +11,13 @@ the pipeline's subsample) to keep the test time modest.  The bounds of the disco
 - **orientation** within 2° of the realised orientation (principal axis of the set's facet normals, weighted
   by the analysed points, rotated by the survey's georeferencing) for sets at least 15° from every other one
   (all sets of ``default_dfn_spec`` are 25° or more apart);
-- **spacing** within 15 % of the realised mean *of the exposed planes*: the true planes of the set with at
-  least ``spacing_min_points`` analysed points, on the generator's own central scanline.  The generator's
-  ``ground_truth["dfn"]`` spacing counts every plane of the modelled volume, and a 10 x 8 m outcrop exposes
-  2-8 planes per set: the exposed planes' own mean differs from it by -48 % to +258 % (see the report), so no
-  method that sees only the rock face can meet 15 % against it on these sites.  That figure is reported in the
+- **spacing** within 15 % of the realised mean *of the visible planes* (:func:`rock_sim.dfn.visible_spacing`):
+  the true planes of the set with at least ``spacing_min_points`` analysed points, each extended with its own
+  normal to a scanline along the set normal through those facets' centroid.  The generator's
+  ``ground_truth["dfn"]`` spacing counts every plane of the modelled volume, and a 10 x 8 m outcrop shows
+  2-8 planes per set: the visible planes' own mean differs from it by -46 % to +303 % (seeds 0-9), and the
+  95 % interval of the volume mean those gaps allow is +-27 % to +-500 % of it (median +-97 %), so no method
+  that sees only the rock face can meet 15 % against it on these sites.  That figure is reported in the
   failure messages, not asserted;
 - **dominant planes** within 10 % (at least one plane: the counts are 3-18) of the true joint planes with at
   least ``dominant_min_points`` analysed points.
@@ -33,7 +35,9 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from rock_sim.dfn import visible_spacing
 from rock_sim.site import Site
+from rock_sim.site_spec import SiteError
 from rock_sim.survey import SurveyErrorModel, simulate_survey
 from rock_susceptibility.cloud_io import PointCloudData
 from rock_susceptibility.discontinuities import DiscontinuityConfig, DiscontinuityResult, run_pipeline
@@ -114,16 +118,8 @@ def _exposed_planes(case: Case, k: int) -> list[int]:
 
 
 def _exposed_spacing(case: Case, k: int) -> float:
-    """Mean gap [m] between set ``k``'s exposed true planes on the generator's central scanline of the set."""
-    dfn = case.site.ground_truth["dfn"]
-    line = dfn["sets"][k]["spacing"]["scanlines"][0]
-    o, a = np.asarray(line["origin"]), np.asarray(line["direction"])
-    planes = dfn["planes"]
-    t = sorted(
-        (planes[p]["offset"] - np.dot(planes[p]["normal"], o)) / np.dot(planes[p]["normal"], a)
-        for p in _exposed_planes(case, k)
-    )
-    return float(np.mean(np.diff(t))) if len(t) > 1 else float("nan")
+    """Mean gap [m] between set ``k``'s visible true planes on a scanline through their exposure."""
+    return float(visible_spacing(case.site, k, _points_per_facet(case), CFG.spacing_min_points)["mean_spacing_m"])
 
 
 def _xfail(reason: str) -> pytest.MarkDecorator:
@@ -226,15 +222,22 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
 @pytest.mark.parametrize(
     "key",
     [
-        pytest.param((0, 0), marks=_xfail("J4 +24 % (6 exposed planes, 5 distinct found)")),
-        pytest.param((1, 0), marks=_xfail("J2 -22 % (5 exposed planes), J3 +46 % (2 exposed, 11 deg apart)")),
+        pytest.param(
+            (0, 0),
+            marks=_xfail(
+                "J4 +26 % (6 visible planes, 5 found: the one with 126 analysed points yields a 90-point cluster, under"
+                " spacing_min_points)"
+            ),
+        ),
+        (1, 0),
         (3, 0),
         (0, None),
         (1, None),
+        (2, None),  # J1: four edge strips (135-260 points, 12-19 deg off) left out; with them -61 %
     ],
     ids=_id,
 )
-def test_spacing_within_15_percent_of_the_exposed_planes(key: tuple[int, int | None]) -> None:
+def test_spacing_within_15_percent_of_the_visible_planes(key: tuple[int, int | None]) -> None:
     case = _case(*key)
     dfn = case.site.ground_truth["dfn"]["sets"]
     errors: dict[str, Any] = {}
@@ -247,8 +250,35 @@ def test_spacing_within_15_percent_of_the_exposed_planes(key: tuple[int, int | N
         errors[js.id] = (js.spacing_m / exposed - 1.0, js.spacing_m / full - 1.0)
     assert errors
     assert all(abs(e) <= 0.15 for e, _ in errors.values()), {
-        k: f"{e:+.0%} of the exposed planes' mean ({f:+.0%} of the volume's)" for k, (e, f) in errors.items()
+        k: f"{e:+.0%} of the visible planes' mean ({f:+.0%} of the volume's)" for k, (e, f) in errors.items()
     }
+
+
+def test_visible_spacing_is_the_mean_gap_of_the_planes_the_cloud_shows() -> None:
+    """Every joint plane with points counts; its position is its own plane's crossing with the scanline, so the
+    mean gap is the span over the gaps; a plane under ``min_points`` drops out; the 95 % interval of the volume
+    mean is centred on the window's mean; a count array of the wrong size is an error naming the fix."""
+    site = _case(0, None).site
+    n_f = len(site.facets)
+    for k in range(len(site.ground_truth["dfn"]["sets"])):
+        v = visible_spacing(site, k, np.full(n_f, 1000), 100)
+        exposed = {f.plane_id for f in site.facets if f.kind == "joint" and f.set_id == k}
+        assert v["planes"] == len(exposed) == len(v["positions_m"]) and set(v["plane_ids"]) == exposed
+        t = np.asarray(v["positions_m"])
+        assert np.all(np.diff(t) > 0)
+        assert v["mean_spacing_m"] == pytest.approx((t[-1] - t[0]) / (len(t) - 1))
+        lo, hi = v["volume_mean_ci95_m"]
+        if len(t) >= 3:
+            assert lo < v["mean_spacing_m"] < hi and (lo + hi) / 2 == pytest.approx(v["mean_spacing_m"])
+        # drop the plane with the most facets below min_points: one plane fewer
+        drop = max(exposed, key=lambda p: sum(f.plane_id == p for f in site.facets))
+        cnt = np.full(n_f, 1000)
+        for f in site.facets:
+            if f.plane_id == drop:
+                cnt[f.id] = 0
+        assert visible_spacing(site, k, cnt, 100)["planes"] == len(exposed) - 1
+    with pytest.raises(SiteError, match="one count per facet"):
+        visible_spacing(site, 0, np.ones(3), 100)
 
 
 @pytest.mark.parametrize(
