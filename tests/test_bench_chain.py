@@ -122,38 +122,74 @@ def test_overlay_error_reacts_to_a_shifted_pose(quick: dict[str, Any]) -> None:
 
 
 def test_set_scores_react(quick: dict[str, Any], tmp_path: Path) -> None:
-    """The truth itself scores perfectly; a set turned by 5 deg, a dropped set and a wrong spacing show."""
+    """The truth itself scores perfectly; a set turned by 5 deg, a dropped set and a wrong spacing show.  The
+    spacing truth is the planes the survey shows (:func:`rock_sim.dfn.visible_spacing`), the volume mean is
+    reported beside it."""
+    from rock_sim.dfn import visible_spacing
     from rock_sim.site import realised_set_orientations
     from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 
     work = quick["work"]
-    gt = json.loads((work / "site" / "ground_truth.json").read_text())
+    site = load_site(work / "site")
+    gt = site.ground_truth
     T = np.asarray(json.loads((work / "survey" / "survey.json").read_text())["georef"]["T"])
-    _, R, _ = bc.similarity_parts(T)
+    scale, R, _ = bc.similarity_parts(T)
+    counts = bc.analysed_points_per_facet(work / "survey", len(site.facets), None)
+    assert 1000 < counts.sum() < len(np.load(work / "survey" / "survey_truth.npz")["truth_facet"])
     sets = []
     for k, (dip, dd) in enumerate(realised_set_orientations(gt)):
         n = R @ dip_dipdir_to_normal(dip, dd)
         d, a = (float(x) for x in normal_to_dip_dipdir(n))
-        sets.append(
-            {"dip_deg": d, "dip_direction_deg": a, "spacing_m": gt["dfn"]["sets"][k]["spacing"]["mean_spacing_m"]}
-        )
+        vis = visible_spacing(site, k, counts, 100)["mean_spacing_m"]
+        sets.append({"dip_deg": d, "dip_direction_deg": a, "spacing_m": scale * vis if np.isfinite(vis) else 1.0})
 
     def score(js: list[dict[str, float]]) -> dict[str, Any]:
         p = tmp_path / "joint_sets.json"
         p.write_text(json.dumps({"joint_sets": js}))
-        return bc.score_sets(p, gt, T)
+        return bc.score_sets(p, site, T, counts, 100)
 
     exact = score(sets)
     n_exposed = sum(1 for s in gt["dfn"]["sets"] if s["exposed_facets"] > 0)
     assert exact["found"] == exact["true"] == n_exposed
     assert exact["max_err_deg"] < 0.01 and exact["spacing_err_max_pct"] < 0.01
+    scored = [r for r in exact["spacing"] if r["visible_planes"] >= 2]
+    assert len(scored) >= 2 and exact["spacing_unscored"] == [r["set"] for r in exact["spacing"] if r not in scored]
+    for r in scored:  # the volume figure is the generator's, beside its 95 % interval from the visible gaps
+        k = int(r["set"][1:]) - 1
+        assert r["volume_mean_m"] == pytest.approx(scale * gt["dfn"]["sets"][k]["spacing"]["mean_spacing_m"])
+        assert r["volume_err_pct"] == pytest.approx(100 * abs(r["true_mean_m"] / r["volume_mean_m"] - 1))
     turned = [dict(s) for s in sets]
     turned[1]["dip_deg"] += 5.0
-    turned[2]["spacing_m"] *= 1.3
+    k2 = int(scored[0]["set"][1:]) - 1
+    turned[k2]["spacing_m"] *= 1.3
     bad = score(turned)
     assert 4.9 < bad["max_err_deg"] < 5.1
     assert 29.9 < bad["spacing_err_max_pct"] < 30.1
     assert score(sets[1:])["found"] == n_exposed - 1
+
+
+def test_sets_only_scores_the_discontinuity_stage_on_the_chain_survey(quick: dict[str, Any], tmp_path: Path) -> None:
+    """``--sets-only 0`` reuses the quick run's survey (same error model) and writes the chain's set keys; its
+    joint sets are the chain's own (same stage, same config); bad seeds are named."""
+    parser = argparse.ArgumentParser()
+    bc.add_arguments(parser)
+    args = parser.parse_args(
+        [
+            "--sets-only=0",
+            "--survey-set=angular_step_deg=0.4",
+            "--survey-set=poisson_depth=7",
+            f"--work={quick['work'].parent}",
+            f"--json={tmp_path / 'sets.json'}",
+        ]
+    )
+    assert bc.run(args) == 0
+    out = json.loads((tmp_path / "sets.json").read_text())
+    chain = quick["json"]
+    for key in ("chain_sets_found", "chain_sets_true", "chain_max_orientation_error_deg", "chain_spacing_err_max_pct"):
+        assert out[key] == pytest.approx(chain[key], nan_ok=True), key
+    assert out["_sets_per_seed"][0]["times"]["survey_s"] < chain["_stage_times_s"]["survey_s"]  # reused
+    assert out["_spacing_truth"] == chain["_spacing_truth"]
+    assert bc.run(parser.parse_args(["--sets-only=x"])) == 2
 
 
 def _sweep(seed: int, paper: list[float], spread: list[float], inlier: list[float]) -> dict[str, Any]:

@@ -31,7 +31,8 @@ Scores:
   true pose (both with the calibrated plumb_bob model);
 - ``chain_sets_found`` / ``chain_sets_true`` (exposed true sets matched within 15°),
   ``chain_max_orientation_error_deg`` (matched sets whose axis is >= 15° from every other true set's axis),
-  ``chain_spacing_err_max_pct`` (matched sets: the reported mean spacing against the realised scanline mean);
+  ``chain_spacing_err_max_pct`` (matched sets: the reported mean spacing against the realised mean of the planes
+  the survey shows, :func:`rock_sim.dfn.visible_spacing`; the volume figure is ``_spacing_volume_err_max_pct``);
   the truth orientations are rotated into the model frame;
 - §3: Pro-SP / CENTER / ALL built on the same survey and VGSI view (:func:`~rock_susceptibility.template.
   pipeline.build_template_full` with the chosen pose) and tracked on the same recordings:
@@ -64,7 +65,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -82,6 +83,9 @@ from rockar_tools.bench_chain_vgsi import (
 )
 from rockar_tools.bench_tracker import trajectory
 from rockar_tools.eval_tracker import Frame, evaluate_frames
+
+if TYPE_CHECKING:
+    from rock_sim.site import Site
 
 F64 = NDArray[np.float64]
 KINDS = ("PRO_SP", "CENTER", "ALL")
@@ -216,15 +220,25 @@ def overlay_reg_errors(
 # --------------------------------------------------------------------------- joint sets
 
 
-def score_sets(joint_sets_json: Path, ground_truth: dict[str, Any], T_model_true: F64) -> dict[str, Any]:
+def score_sets(
+    joint_sets_json: Path,
+    site: Site,
+    T_model_true: F64,
+    points_per_facet: NDArray[np.int64],
+    min_points: int,
+) -> dict[str, Any]:
     """Prepared joint sets against the DFN truth (orientations rotated into the model frame).
 
     True sets are those with an exposed facet; a set is separable when its normal's axis is at least
-    :data:`SEPARABLE_DEG` from every other true set's.  Spacing: the set's reported mean spacing against
-    the realised scanline mean of ``ground_truth["dfn"]``.
+    :data:`SEPARABLE_DEG` from every other true set's.  Spacing: the set's reported mean spacing against the
+    realised mean of the planes the survey shows (:func:`rock_sim.dfn.visible_spacing`: at least ``min_points``
+    analysed points, ``points_per_facet`` from :func:`analysed_points_per_facet`; in the model frame's scale);
+    the generator's volume mean (every plane of the modelled volume, most of them never exposed) is reported
+    beside it (``volume_*``), with the 95 % interval of it that the visible gaps allow.
     """
     import json
 
+    from rock_sim.dfn import visible_spacing
     from rock_sim.site import realised_set_orientations
     from rock_susceptibility.discontinuities.evaluate import match_sets
     from rock_susceptibility.discontinuities.kde import axial_angle_deg
@@ -234,11 +248,12 @@ def score_sets(joint_sets_json: Path, ground_truth: dict[str, Any], T_model_true
     det_sets = doc.get("joint_sets")
     if not isinstance(det_sets, list):
         raise ChainBenchError(f"{joint_sets_json}: no 'joint_sets' list; was it written by rockar prepare?")
+    ground_truth = site.ground_truth
     dfn = ground_truth.get("dfn")
     if not isinstance(dfn, dict):
         raise ChainBenchError("the truth's ground_truth.json has no 'dfn' section; generate it with generate_dfn_site")
     orient = realised_set_orientations(ground_truth)
-    _, R, _ = similarity_parts(T_model_true)
+    scale, R, _ = similarity_parts(T_model_true)
     exposed = [k for k, s in enumerate(dfn["sets"]) if int(s.get("exposed_facets", 0)) > 0]
     n_true = dip_dipdir_to_normal(*np.array([orient[k] for k in exposed], np.float64).T).reshape(-1, 3) @ R.T
     truth = [(float(dd[0]), float(dd[1])) for dd in (normal_to_dip_dipdir(n) for n in n_true)]
@@ -250,16 +265,25 @@ def score_sets(joint_sets_json: Path, ground_truth: dict[str, Any], T_model_true
     sep_err = [float(a) for (ti, _), a in zip(m.pairs, m.angle_deg) if separable[ti]]
     spacing = []
     for ti, di in m.pairs:
-        true_sp = float(dfn["sets"][exposed[ti]]["spacing"]["mean_spacing_m"])
+        vis = visible_spacing(site, exposed[ti], points_per_facet, min_points)
+        true_sp = scale * float(vis["mean_spacing_m"])
+        vol = scale * float(vis["volume_mean_spacing_m"])
         got = det_sets[di].get("spacing_m", det_sets[di].get("mean_spacing_m"))
         if isinstance(got, dict):
             got = got.get("mean_m", got.get("mean"))
+        found = float("nan") if got is None else float(got)
         spacing.append(
             {
                 "set": dfn["sets"][exposed[ti]]["id"],
                 "true_mean_m": true_sp,
-                "found_m": None if got is None else float(got),
-                "err_pct": float("nan") if got is None else 100.0 * abs(float(got) - true_sp) / true_sp,
+                "found_m": None if got is None else found,
+                "err_pct": 100.0 * abs(found - true_sp) / true_sp,  # NaN: no spacing, or < 2 visible planes
+                "visible_planes": int(vis["planes"]),
+                "found_planes": det_sets[di].get("spacing_scanline_planes"),
+                "edge_strips": det_sets[di].get("spacing_edge_strips"),
+                "volume_mean_m": vol,
+                "volume_err_pct": 100.0 * abs(found - vol) / vol,
+                "volume_mean_ci95_m": [scale * float(v) for v in vis["volume_mean_ci95_m"]],
             }
         )
     return {
@@ -268,11 +292,65 @@ def score_sets(joint_sets_json: Path, ground_truth: dict[str, Any], T_model_true
         "max_sep_err_deg": max(sep_err) if sep_err else float("nan"),
         "max_err_deg": m.max_angle_deg,
         "spacing": spacing,
-        "spacing_err_max_pct": max((s["err_pct"] for s in spacing), default=float("nan")),
+        "spacing_err_max_pct": max(
+            (s["err_pct"] for s in spacing if math.isfinite(s["err_pct"])), default=float("nan")
+        ),
+        "spacing_volume_err_max_pct": max(
+            (s["volume_err_pct"] for s in spacing if math.isfinite(s["volume_err_pct"])), default=float("nan")
+        ),
+        # fewer than 2 visible planes: no truth to score against; a truth but no spacing reported: a miss
+        "spacing_unscored": [s["set"] for s in spacing if not s["visible_planes"] >= 2],
+        "spacing_not_found": [
+            s["set"] for s in spacing if s["visible_planes"] >= 2 and not math.isfinite(s["err_pct"])
+        ],
         "invented": [det[i] for i in m.invented],
         "missed": [dfn["sets"][exposed[i]]["id"] for i in m.missed],
         "separable": [dfn["sets"][exposed[i]]["id"] for i in range(len(truth)) if separable[i]],
     }
+
+
+SPACING_TRUTH = (
+    "chain_spacing_err_max_pct: each matched set's spacing_m against the mean normal spacing of the set's planes "
+    "the survey shows (rock_sim.dfn.visible_spacing: >= spacing_min_points points in the analysed cloud, each plane "
+    "extended with its own normal to a scanline along the set normal through their exposure); "
+    "_spacing_volume_err_max_pct: against the generator's volume mean (every plane of the modelled volume, most never "
+    "exposed), which 2-8 visible planes per set cannot pin down (see volume_mean_ci95_m per set)"
+)
+
+
+def spacing_summary(sets: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The spacing details beside ``chain_spacing_err_max_pct``: the volume figure, the sets left unscored (under 2
+    visible planes) or without a spacing, and the sets within 15 %."""
+    rows = [r for s in sets for r in s["spacing"]]
+    scored = [r for r in rows if r["visible_planes"] >= 2]
+    return {
+        "_spacing_truth": SPACING_TRUTH,
+        "_spacing_volume_err_max_pct": _stat(np.max, [s["spacing_volume_err_max_pct"] for s in sets]),
+        "_spacing_sets_within_15pct": f"{sum(1 for r in scored if r['err_pct'] <= 15.0)} of {len(scored)}",
+        "_spacing_sets_unscored": sum(len(s["spacing_unscored"]) for s in sets),
+        "_spacing_sets_not_found": sum(len(s["spacing_not_found"]) for s in sets),
+    }
+
+
+def analysed_points_per_facet(survey_dir: Path, n_facets: int, disc: dict[str, Any] | None) -> NDArray[np.int64]:
+    """(F,) survey points per true facet in the cloud the discontinuity stage analyses: ``survey_dir``'s
+    ``cloud.ply`` after that stage's subsample (:func:`~rock_susceptibility.discontinuities.pipeline.
+    subsample_stage` with the prepare config's ``disc`` section), each point's facet from ``survey_truth.npz``."""
+    from rock_sim.survey import CLOUD_FILE, TRUTH_FILE
+    from rock_susceptibility.cloud_io import PointCloudData, read_cloud
+    from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig, subsample_stage
+
+    cfg = DiscontinuityConfig.from_dict(disc, "prepare config: discontinuities")
+    cloud = read_cloud(survey_dir / CLOUD_FILE)
+    with np.load(survey_dir / TRUTH_FILE) as z:
+        facet = np.asarray(z["truth_facet"], np.int64)
+    if len(facet) != len(cloud):
+        raise ChainBenchError(
+            f"{survey_dir}: {len(facet)} truth facets for {len(cloud)} cloud points; re-run the survey"
+        )
+    sub = subsample_stage(PointCloudData(cloud.xyz, fields={"orig": np.arange(len(cloud))}), cfg)
+    f = facet[np.asarray(sub.fields["orig"], np.int64)]
+    return np.bincount(f[f >= 0], minlength=n_facets).astype(np.int64)
 
 
 # --------------------------------------------------------------------------- the seed's scenario
@@ -373,7 +451,7 @@ class Scenario:
                 raise ChainBenchError(f"seed {self.seed}: rockar prepare all on {survey} failed: {exc}") from exc
             # the default chain found no joint set: score that, then measure the rest of the chain with the
             # set-acceptance rules off (documented knobs, "0 = off"), and say so in the JSON
-            self.sets_auto = score_sets(js, self.site.ground_truth, self.T_model_true)
+            self.sets_auto = self.score_joint_sets(js, cfg.get("discontinuities"))
             self.fallback = str(exc).split(" - ")[0]
             self.log(f"  seed {self.seed}: the default chain found no joint set; re-running with {FALLBACK_DISC}")
             cfg["discontinuities"] = {**(cfg.get("discontinuities") or {}), **FALLBACK_DISC}
@@ -390,8 +468,17 @@ class Scenario:
         if status.get("template") not in ("ran", "cached"):
             raise ChainBenchError(f"seed {self.seed}: the template stage did not run ({status.get('template')})")
         self.prepared = out
+        self.disc_config = cfg.get("discontinuities")
         self.template = load_tracker_model(out / "template" / "template.json")
         return status
+
+    def score_joint_sets(self, joint_sets_json: Path, disc: dict[str, Any] | None) -> dict[str, Any]:
+        """:func:`score_sets` of a ``joint_sets.json`` of this seed (``disc``: the discontinuity config used)."""
+        from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig
+
+        counts = analysed_points_per_facet(self.dir / "survey", len(self.site.facets), disc)
+        min_pts = DiscontinuityConfig.from_dict(disc, "prepare config: discontinuities").spacing_min_points
+        return score_sets(joint_sets_json, self.site, self.T_model_true, counts, min_pts)
 
     def camera(self, dist: Sequence[float] | None) -> PinholeCamera:
         D = np.zeros(5) if dist is None else np.asarray(dist, np.float64)
@@ -602,6 +689,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="with --vgsi-only: do not track; take each candidate's tracked outcome from FILE's saved §4 sweep (a "
         "bench JSON, matched by seed and position) and compute only the current VGSI scores and features",
+    )
+    parser.add_argument(
+        "--sets-only",
+        default=None,
+        metavar="SEEDS",
+        help="only the joint sets (§2) on these comma-separated seeds (e.g. 5,6,7): truth, survey (reused from a kept "
+        "--work directory when present) and the discontinuity stage; writes the set keys and _sets_per_seed",
     )
     parser.add_argument("--map-points", type=int, default=20000, help="map points scored per seed (overlay error)")
     parser.add_argument("--visibility-tol-m", type=float, default=0.05, help="depth tolerance of a visible point [m]")
@@ -889,6 +983,17 @@ def run(args: argparse.Namespace) -> int:
     cv2.setNumThreads(1)
     if args.vgsi_rescore:
         return run_vgsi_rescore(args, [Path(p) for p in str(args.vgsi_rescore).split(",") if p.strip()])
+    if args.sets_only is not None:
+        from rockar_tools.bench_chain_sets import run_sets_only
+
+        try:
+            seeds = [int(x) for x in str(args.sets_only).split(",") if x.strip()]
+        except ValueError:
+            seeds = []
+        if not seeds or min(seeds) < 0:
+            print(f"rockar bench chain: --sets-only {args.sets_only!r}: expected seeds like 5,6,7", file=sys.stderr)
+            return 2
+        return run_sets_only(args, seeds, survey)
     if args.vgsi_only is not None:
         try:
             only = [int(x) for x in str(args.vgsi_only).split(",") if x.strip()]
@@ -918,9 +1023,7 @@ def run(args: argparse.Namespace) -> int:
                 bar.set_postfix_str(f"seed {seed}: prepare all")
                 sc.prepare()
                 bar.update(1)
-                sets = score_sets(
-                    sc.prepared / "discontinuities" / "joint_sets.json", sc.site.ground_truth, sc.T_model_true
-                )
+                sets = sc.score_joint_sets(sc.prepared / "discontinuities" / "joint_sets.json", sc.disc_config)
                 # the default chain's own sets when it found none and the fallback ran (see Scenario.prepare)
                 sets_out.append({"seed": seed, **sets, "fallback": sc.fallback, "default_chain_sets": sc.sets_auto})
                 bar.set_postfix_str(f"seed {seed}: recordings + tracking")
@@ -1127,6 +1230,7 @@ def summarise(
         "_chain_frames_tracked_share": _stat(np.mean, [r["frames_tracked"] / r["frames"] for r in recs]),
         "_chain_t_err_p95_pct": _stat(np.median, [r["t_err_p95_pct"] for r in recs]),
         "_sets_per_seed": sets_out,
+        **spacing_summary(eff),
         "_vgsi": vg,
         "_template_errors": {str(s["seed"]): s["template_errors"] for s in seeds_out if s.get("template_errors")},
         "_field_camera": "camera_effects.tablet_field_camera (rolling shutter 20 ms in 12 bands, plumb_bob "
