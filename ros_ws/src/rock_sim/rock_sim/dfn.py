@@ -327,7 +327,8 @@ def visible_spacing(
     sorted positions (ISRM).
 
     ``volume_mean_ci95_m`` is the 95 % Student-t interval of the set's mean spacing that the visible gaps allow
-    (NaN with fewer than 3 planes): the sampling error of the window itself, against the volume figure.
+    (its lower end clipped at 0; NaN with fewer than 3 planes): the sampling error of the window itself, against
+    the volume figure.
 
     Returns a mapping with ``mean_spacing_m``, ``median_spacing_m``, ``planes`` (count), ``plane_ids``,
     ``positions_m``, ``gaps_m``, ``min_points``, ``origin``, ``direction``, ``volume_mean_spacing_m`` and
@@ -362,7 +363,7 @@ def visible_spacing(
     ci = [float("nan"), float("nan")]
     if len(g) >= 2:
         half = float(student_t.ppf(0.975, len(g) - 1)) * float(np.std(g, ddof=1)) / math.sqrt(len(g))
-        ci = [float(g.mean()) - half, float(g.mean()) + half]
+        ci = [max(0.0, float(g.mean()) - half), float(g.mean()) + half]  # a spacing is positive
     return {
         "mean_spacing_m": float(g.mean()) if len(g) else float("nan"),
         "median_spacing_m": float(np.median(g)) if len(g) else float("nan"),

@@ -269,7 +269,8 @@ def test_visible_spacing_is_the_mean_gap_of_the_planes_the_cloud_shows() -> None
         assert v["mean_spacing_m"] == pytest.approx((t[-1] - t[0]) / (len(t) - 1))
         lo, hi = v["volume_mean_ci95_m"]
         if len(t) >= 3:
-            assert lo < v["mean_spacing_m"] < hi and (lo + hi) / 2 == pytest.approx(v["mean_spacing_m"])
+            assert 0 <= lo < v["mean_spacing_m"] < hi
+            assert lo == 0 or (lo + hi) / 2 == pytest.approx(v["mean_spacing_m"])  # symmetric unless clipped at 0
         # drop the plane with the most facets below min_points: one plane fewer
         drop = max(exposed, key=lambda p: sum(f.plane_id == p for f in site.facets))
         cnt = np.full(n_f, 1000)
