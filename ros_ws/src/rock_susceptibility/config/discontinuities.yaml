@@ -66,7 +66,9 @@ discontinuities:
                                # other's plane (L = distance between the centroids) [deg]
   spacing_strip_width_k: 2.0   # scanline: a plane narrower than this x the normal neighbourhood radius (k-th neighbour distance) and
   spacing_strip_max_deg: 10.0  # ... more than this off the set axis [deg] is an edge strip (a rounded crease), not a joint: left out
-                               # (count: spacing_edge_strips). Surveyed DFN sites: 5 of 40 sets missed 15 % -> 2 of 40; 0 = keep them
+                               # (count: spacing_edge_strips); 0 = keep them. Also left out, always: planes nearer another set's axis than
+                               # their own (spacing_other_set_planes). Surveyed DFN sites, 16 sites / 64 sets: 56 within 15 % of the
+                               # visible planes' mean with the second rule alone, 59 with both (docs/validation/discontinuities.md)
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
   set_min_effective_planes: 0.0    # (sum n)^2 / sum n^2 over its planes' point counts; 0 = off (a set forming the face has one big

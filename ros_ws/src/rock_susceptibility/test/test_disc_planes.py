@@ -14,6 +14,7 @@ from rock_susceptibility.discontinuities.planes import (
     dbscan,
     edge_strips,
     kth_neighbour_eps,
+    nearer_other_set,
     neighbourhood_radius,
     plane_geometry,
     plane_width_m,
@@ -259,6 +260,21 @@ def test_scanline_spacing_leaves_out_planes_far_off_the_axis() -> None:
     mean, _, n_distinct = spacing_scanline([*planes, steep], axis, window_deg=20.0)
     assert n_distinct == 4 and mean == pytest.approx(1.0)
     assert np.isnan(spacing_scanline([planes[0]], axis)[0])
+
+
+def test_planes_nearer_another_set_are_flagged() -> None:
+    """A set along z with a neighbour 25° away: a cluster tilted 20° towards the neighbour (5° from it) is the
+    neighbour's plane; one tilted 20° the other way, or 10° towards it, stays the set's; no other set: none."""
+    axis = np.array([0.0, 0.0, 1.0])
+    other = np.array([[np.sin(np.radians(25.0)), 0.0, np.cos(np.radians(25.0))]])
+
+    def tilted(deg: float):
+        return _plane([np.sin(np.radians(deg)), 0.0, np.cos(np.radians(deg))], [0.0, 0.0, 0.0])
+
+    planes = [tilted(0.0), tilted(20.0), tilted(-20.0), tilted(10.0)]
+    assert nearer_other_set(planes, axis, other).tolist() == [False, True, False, False]
+    assert nearer_other_set(planes, axis, -other).tolist() == [False, True, False, False]  # axial
+    assert not nearer_other_set(planes, axis, np.zeros((0, 3))).any()
 
 
 def test_edge_strips_are_left_out_of_the_scanline_spacing() -> None:

@@ -35,6 +35,7 @@ from rock_susceptibility.discontinuities.planes import (
     absorb_border_points,
     cluster_set_planes,
     edge_strips,
+    nearer_other_set,
     neighbourhood_radius,
     spacing_full,
     spacing_nonpersistent,
@@ -329,6 +330,7 @@ class JointSet:
     peak_density_mud: float
     forms_slope_face: bool = False
     spacing_edge_strips: int = 0
+    spacing_other_set_planes: int = 0
 
 
 @dataclass
@@ -804,10 +806,11 @@ def joint_set_statistics(
     """Orientation, Fisher K, share, spacing and persistence of set ``s``; it forms the slope face when its axis
     lies within ``slope_face_max_deg`` of the face's large-scale direction ``face_direction``.
 
-    With the cloud ``xyz`` and the normal neighbourhood radius ``neighbourhood_m`` [m], edge strips
-    (:func:`.planes.edge_strips`: narrower than ``spacing_strip_width_k`` x that radius and more than
-    ``spacing_strip_max_deg`` off the axis) are left out of the scanline spacing; their count is
-    ``spacing_edge_strips``."""
+    The scanline spacing leaves out the clusters whose fitted plane lies nearer another set's axis than this
+    set's (:func:`.planes.nearer_other_set`; count ``spacing_other_set_planes``) and, with the cloud ``xyz`` and
+    the normal neighbourhood radius ``neighbourhood_m`` [m], edge strips (:func:`.planes.edge_strips`: narrower
+    than ``spacing_strip_width_k`` x that radius and more than ``spacing_strip_max_deg`` off the axis; count
+    ``spacing_edge_strips``)."""
     idx = np.flatnonzero(planes.set_labels == s)
     nrm = lp.normal[idx].astype(np.float64)
     axis = det.axes[s]
@@ -816,10 +819,12 @@ def joint_set_statistics(
     big = [p for p in spl if p.points >= cfg.spacing_min_points]
     sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
     np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
-    line = big
-    if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and big:
-        strip = edge_strips(big, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
-        line = [p for p, st in zip(big, strip) if not st]
+    other = nearer_other_set(big, axis, np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0))
+    line = [p for p, o in zip(big, other) if not o]
+    own = len(line)
+    if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and line:
+        strip = edge_strips(line, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
+        line = [p for p, st in zip(line, strip) if not st]
     sl_mean, sl_med, sl_n = spacing_scanline(
         line, axis, cfg.spacing_coplanar_m, cfg.spacing_coplanar_deg, cfg.set_parallel_window_deg
     )
@@ -849,7 +854,8 @@ def joint_set_statistics(
         peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
         forms_slope_face=face_direction is not None
         and float(axial_angle_deg(axis, face_direction)) <= cfg.slope_face_max_deg,
-        spacing_edge_strips=len(big) - len(line),
+        spacing_edge_strips=own - len(line),
+        spacing_other_set_planes=len(big) - own,
     )
 
 

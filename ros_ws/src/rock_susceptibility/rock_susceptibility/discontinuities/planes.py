@@ -831,6 +831,26 @@ def edge_strips(
     return out
 
 
+def nearer_other_set(
+    planes: list[Plane], axis: NDArray[np.float64], other_axes: NDArray[np.float64]
+) -> NDArray[np.bool_]:
+    """(P,) True for the clusters whose fitted normal lies nearer (axially) one of ``other_axes`` (K, 3) than the set
+    ``axis``: their points joined the set one by one by their local normals, but the plane they make is another
+    set's (a rough or rounded plane of a set 20-30 deg away; on a surveyed fracture-network site, three such
+    1.1-1.6 k-point clusters 19-20 deg off J1 and 2 deg off J3 took positions on J1's scanline)."""
+    out = np.zeros(len(planes), dtype=bool)
+    oth = np.asarray(other_axes, dtype=np.float64).reshape(-1, 3)
+    if not len(planes) or not len(oth):
+        return out
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    oth = oth / np.linalg.norm(oth, axis=1, keepdims=True)
+    n = np.array([np.asarray(p.normal, dtype=np.float64) for p in planes])
+    own = np.abs(n @ a)
+    best_other = np.abs(n @ oth.T).max(axis=1)
+    out[:] = best_other > own
+    return out
+
+
 def spacing_scanline(
     planes: list[Plane],
     axis: NDArray[np.float64],
