@@ -233,7 +233,7 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
         (3, 0),
         (0, None),
         (1, None),
-        (2, None),  # J1: four edge strips (135-260 points, 12-19 deg off) left out; with them -61 %
+        (2, None),  # J1: four clusters on J3 planes (141-259 points, 12-19 deg off J1) left out; with them -61 %
     ],
     ids=_id,
 )
