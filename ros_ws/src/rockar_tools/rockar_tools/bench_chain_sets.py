@@ -89,6 +89,8 @@ def run_sets_only(args: argparse.Namespace, seeds: list[int], survey: dict[str, 
         for seed in tqdm(seeds, desc="bench chain sets", unit="seed", file=sys.stderr):
             try:
                 out.append(sets_of_seed(seed, work, survey, tqdm.write))
+                if args.json:  # partial results after each seed (a run cut short still tells its seeds)
+                    Path(str(args.json) + ".partial").write_text(json.dumps(out, default=float))
             except (RockARError, OSError) as exc:  # one failed seed is reported, the others still run
                 tqdm.write(f"rockar bench chain: seed {seed}: {exc}", file=sys.stderr)
                 failed[str(seed)] = str(exc)
