@@ -65,7 +65,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +76,15 @@ from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError, RockARError
 from rock_tracking.tracker import TrackerConfig, load_tracker_model
 from rockar_tools import benchutil
+from rockar_tools.bench_chain_sets import (
+    SET_AIMS,
+    ChainBenchError,
+    analysed_points_per_facet,
+    run_sets_only,
+    score_sets,
+    similarity_parts,
+    spacing_summary,
+)
 from rockar_tools.bench_chain_vgsi import (
     _stat,
     rescore_sweeps,
@@ -83,9 +92,6 @@ from rockar_tools.bench_chain_vgsi import (
 )
 from rockar_tools.bench_tracker import trajectory
 from rockar_tools.eval_tracker import Frame, evaluate_frames
-
-if TYPE_CHECKING:
-    from rock_sim.site import Site
 
 F64 = NDArray[np.float64]
 KINDS = ("PRO_SP", "CENTER", "ALL")
@@ -104,9 +110,7 @@ KEYS = (
     "vgsi_rank_corr",
 )
 AIMS = {
-    "chain_sets_found": "= chain_sets_true",
-    "chain_max_orientation_error_deg": "<= 2 (separable sets)",
-    "chain_spacing_err_max_pct": "<= 15",
+    **SET_AIMS,
     "chain_init_success_rate": ">= 0.9",
     "chain_t_err_median_pct": "<= 0.5",
     "chain_r_err_median_deg": "<= 0.3",
@@ -116,7 +120,6 @@ AIMS = {
     "chain_inlier_all_mean": "reported",
     "vgsi_rank_corr": "reported",
 }
-SEPARABLE_DEG = 15.0  # a set counts for the orientation aim when its axis is this far from every other set's
 FPS = 30.0
 LENS = (-0.05, 0.01, 0.0, 0.0, 0.0)  # plumb_bob k1 k2 p1 p2 k3: tablet_field_camera's (checked in field_config)
 #: discontinuity settings of the fallback run when the default chain finds no joint set (the set-acceptance
@@ -129,20 +132,7 @@ FALLBACK_DISC = {
 }
 
 
-class ChainBenchError(RockARError):
-    """A stage of the chain bench could not run (the message names the stage, the seed and the fix)."""
-
-
 # --------------------------------------------------------------------------- frames and similarity
-
-
-def similarity_parts(T: F64) -> tuple[float, F64, F64]:
-    """(s, R, t) of a 4x4 similarity ``p' = s R p + t``."""
-    A = np.asarray(T, np.float64)[:3, :3]
-    s = float(np.cbrt(np.linalg.det(A)))
-    if not s > 0:
-        raise ConfigError(f"georef transform has a non-positive scale (det {np.linalg.det(A):.3g}); expected s R")
-    return s, A / s, np.asarray(T, np.float64)[:3, 3].copy()
 
 
 def pose_to_model(T_model_true: F64, T_true_camera: F64) -> F64:
@@ -218,139 +208,6 @@ def overlay_reg_errors(
 
 
 # --------------------------------------------------------------------------- joint sets
-
-
-def score_sets(
-    joint_sets_json: Path,
-    site: Site,
-    T_model_true: F64,
-    points_per_facet: NDArray[np.int64],
-    min_points: int,
-) -> dict[str, Any]:
-    """Prepared joint sets against the DFN truth (orientations rotated into the model frame).
-
-    True sets are those with an exposed facet; a set is separable when its normal's axis is at least
-    :data:`SEPARABLE_DEG` from every other true set's.  Spacing: the set's reported mean spacing against the
-    realised mean of the planes the survey shows (:func:`rock_sim.dfn.visible_spacing`: at least ``min_points``
-    analysed points, ``points_per_facet`` from :func:`analysed_points_per_facet`; in the model frame's scale);
-    the generator's volume mean (every plane of the modelled volume, most of them never exposed) is reported
-    beside it (``volume_*``), with the 95 % interval of it that the visible gaps allow.
-    """
-    import json
-
-    from rock_sim.dfn import visible_spacing
-    from rock_sim.site import realised_set_orientations
-    from rock_susceptibility.discontinuities.evaluate import match_sets
-    from rock_susceptibility.discontinuities.kde import axial_angle_deg
-    from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
-
-    doc = json.loads(joint_sets_json.read_text())
-    det_sets = doc.get("joint_sets")
-    if not isinstance(det_sets, list):
-        raise ChainBenchError(f"{joint_sets_json}: no 'joint_sets' list; was it written by rockar prepare?")
-    ground_truth = site.ground_truth
-    dfn = ground_truth.get("dfn")
-    if not isinstance(dfn, dict):
-        raise ChainBenchError("the truth's ground_truth.json has no 'dfn' section; generate it with generate_dfn_site")
-    orient = realised_set_orientations(ground_truth)
-    scale, R, _ = similarity_parts(T_model_true)
-    exposed = [k for k, s in enumerate(dfn["sets"]) if int(s.get("exposed_facets", 0)) > 0]
-    n_true = dip_dipdir_to_normal(*np.array([orient[k] for k in exposed], np.float64).T).reshape(-1, 3) @ R.T
-    truth = [(float(dd[0]), float(dd[1])) for dd in (normal_to_dip_dipdir(n) for n in n_true)]
-    det = [(float(s["dip_deg"]), float(s["dip_direction_deg"])) for s in det_sets]
-    m = match_sets(det, truth)
-    ax = axial_angle_deg(n_true[:, None, :], n_true[None, :, :])
-    np.fill_diagonal(ax, 180.0)
-    separable = (ax.min(axis=1) >= SEPARABLE_DEG) if len(truth) > 1 else np.ones(len(truth), bool)
-    sep_err = [float(a) for (ti, _), a in zip(m.pairs, m.angle_deg) if separable[ti]]
-    spacing = []
-    for ti, di in m.pairs:
-        vis = visible_spacing(site, exposed[ti], points_per_facet, min_points)
-        true_sp = scale * float(vis["mean_spacing_m"])
-        vol = scale * float(vis["volume_mean_spacing_m"])
-        got = det_sets[di].get("spacing_m", det_sets[di].get("mean_spacing_m"))
-        if isinstance(got, dict):
-            got = got.get("mean_m", got.get("mean"))
-        found = float("nan") if got is None else float(got)
-        spacing.append(
-            {
-                "set": dfn["sets"][exposed[ti]]["id"],
-                "true_mean_m": true_sp,
-                "found_m": None if got is None else found,
-                "err_pct": 100.0 * abs(found - true_sp) / true_sp,  # NaN: no spacing, or < 2 visible planes
-                "visible_planes": int(vis["planes"]),
-                "found_planes": det_sets[di].get("spacing_scanline_planes"),
-                "edge_strips": det_sets[di].get("spacing_edge_strips"),
-                "volume_mean_m": vol,
-                "volume_err_pct": 100.0 * abs(found - vol) / vol,
-                "volume_mean_ci95_m": [scale * float(v) for v in vis["volume_mean_ci95_m"]],
-            }
-        )
-    return {
-        "found": len(m.pairs),
-        "true": len(truth),
-        "max_sep_err_deg": max(sep_err) if sep_err else float("nan"),
-        "max_err_deg": m.max_angle_deg,
-        "spacing": spacing,
-        "spacing_err_max_pct": max(
-            (s["err_pct"] for s in spacing if math.isfinite(s["err_pct"])), default=float("nan")
-        ),
-        "spacing_volume_err_max_pct": max(
-            (s["volume_err_pct"] for s in spacing if math.isfinite(s["volume_err_pct"])), default=float("nan")
-        ),
-        # fewer than 2 visible planes: no truth to score against; a truth but no spacing reported: a miss
-        "spacing_unscored": [s["set"] for s in spacing if not s["visible_planes"] >= 2],
-        "spacing_not_found": [
-            s["set"] for s in spacing if s["visible_planes"] >= 2 and not math.isfinite(s["err_pct"])
-        ],
-        "invented": [det[i] for i in m.invented],
-        "missed": [dfn["sets"][exposed[i]]["id"] for i in m.missed],
-        "separable": [dfn["sets"][exposed[i]]["id"] for i in range(len(truth)) if separable[i]],
-    }
-
-
-SPACING_TRUTH = (
-    "chain_spacing_err_max_pct: each matched set's spacing_m against the mean normal spacing of the set's planes "
-    "the survey shows (rock_sim.dfn.visible_spacing: >= spacing_min_points points in the analysed cloud, each plane "
-    "extended with its own normal to a scanline along the set normal through their exposure); "
-    "_spacing_volume_err_max_pct: against the generator's volume mean (every plane of the modelled volume, most never "
-    "exposed), which 2-8 visible planes per set cannot pin down (see volume_mean_ci95_m per set)"
-)
-
-
-def spacing_summary(sets: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The spacing details beside ``chain_spacing_err_max_pct``: the volume figure, the sets left unscored (under 2
-    visible planes) or without a spacing, and the sets within 15 %."""
-    rows = [r for s in sets for r in s["spacing"]]
-    scored = [r for r in rows if r["visible_planes"] >= 2]
-    return {
-        "_spacing_truth": SPACING_TRUTH,
-        "_spacing_volume_err_max_pct": _stat(np.max, [s["spacing_volume_err_max_pct"] for s in sets]),
-        "_spacing_sets_within_15pct": f"{sum(1 for r in scored if r['err_pct'] <= 15.0)} of {len(scored)}",
-        "_spacing_sets_unscored": sum(len(s["spacing_unscored"]) for s in sets),
-        "_spacing_sets_not_found": sum(len(s["spacing_not_found"]) for s in sets),
-    }
-
-
-def analysed_points_per_facet(survey_dir: Path, n_facets: int, disc: dict[str, Any] | None) -> NDArray[np.int64]:
-    """(F,) survey points per true facet in the cloud the discontinuity stage analyses: ``survey_dir``'s
-    ``cloud.ply`` after that stage's subsample (:func:`~rock_susceptibility.discontinuities.pipeline.
-    subsample_stage` with the prepare config's ``disc`` section), each point's facet from ``survey_truth.npz``."""
-    from rock_sim.survey import CLOUD_FILE, TRUTH_FILE
-    from rock_susceptibility.cloud_io import PointCloudData, read_cloud
-    from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig, subsample_stage
-
-    cfg = DiscontinuityConfig.from_dict(disc, "prepare config: discontinuities")
-    cloud = read_cloud(survey_dir / CLOUD_FILE)
-    with np.load(survey_dir / TRUTH_FILE) as z:
-        facet = np.asarray(z["truth_facet"], np.int64)
-    if len(facet) != len(cloud):
-        raise ChainBenchError(
-            f"{survey_dir}: {len(facet)} truth facets for {len(cloud)} cloud points; re-run the survey"
-        )
-    sub = subsample_stage(PointCloudData(cloud.xyz, fields={"orig": np.arange(len(cloud))}), cfg)
-    f = facet[np.asarray(sub.fields["orig"], np.int64)]
-    return np.bincount(f[f >= 0], minlength=n_facets).astype(np.int64)
 
 
 # --------------------------------------------------------------------------- the seed's scenario
@@ -984,8 +841,6 @@ def run(args: argparse.Namespace) -> int:
     if args.vgsi_rescore:
         return run_vgsi_rescore(args, [Path(p) for p in str(args.vgsi_rescore).split(",") if p.strip()])
     if args.sets_only is not None:
-        from rockar_tools.bench_chain_sets import run_sets_only
-
         try:
             seeds = [int(x) for x in str(args.sets_only).split(",") if x.strip()]
         except ValueError:
