@@ -61,7 +61,8 @@ discontinuities:
   spacing_mode: scanline       # spacing_m reports: scanline (mean gap between the distinct planes, each extended with its own normal to a
                                # line along the set axis, ISRM) | full (median gap of the centroid offsets, planes fully persistent) |
                                # nonpersistent (overlapping planes only)
-  spacing_coplanar_m: 0.05     # gaps along the set axis below this are one plane split by DBSCAN, not a spacing [m]
+  spacing_coplanar_m: 0.05     # full / nonpersistent: offset gaps below this are one plane split by DBSCAN; scanline: the base of the [m]
+                               # co-planarity tolerance below (every gap between distinct surfaces counts)
   spacing_coplanar_deg: 2.0    # scanline: two planes are one surface when each centroid is within spacing_coplanar_m + L tan(this) of the
                                # other's plane (L = distance between the centroids) [deg]
   spacing_strip_width_k: 2.0   # scanline: a plane narrower than this x the normal neighbourhood radius (k-th neighbour distance) and

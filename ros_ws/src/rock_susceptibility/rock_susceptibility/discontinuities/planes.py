@@ -859,10 +859,14 @@ def spacing_scanline(
     window_deg: float = 20.0,
 ) -> tuple[float, float, int]:
     """Scanline spacing [m] of a set: (mean, median) of the gaps between its distinct planes' positions on a
-    scanline along ``axis`` (:func:`scanline_positions`), and the number of distinct planes."""
+    scanline along ``axis`` (:func:`scanline_positions`), and the number of distinct planes.
+
+    Every gap counts, however small: the positions are already distinct surfaces (pieces of one are grouped), and
+    two planes a few degrees apart can cross the line centimetres apart.  Dropping such a gap but keeping both
+    planes gave neither one plane nor two (a surveyed fracture-network site: two J4 planes 3 cm apart on the line,
+    +32 %)."""
     pos = scanline_positions(planes, axis, coplanar_m, coplanar_deg, window_deg=window_deg)
     g = np.diff(pos)
-    g = g[g > coplanar_m]
     if len(g) == 0:
         return float("nan"), float("nan"), len(pos)
     return float(g.mean()), float(np.median(g)), len(pos)
