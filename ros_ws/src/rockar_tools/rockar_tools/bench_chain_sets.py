@@ -2,13 +2,14 @@
 ``rockar bench chain --sets-only SEEDS``, the chain's joint sets alone, without tracking.
 
 :func:`score_sets` matches the prepared sets to the DFN truth and scores their spacing against the planes the
-survey shows (:func:`rock_sim.dfn.visible_spacing`).  ``--sets-only``: per seed, the same truth (:func:`rock_sim.dfn.generate_dfn_site` of ``default_dfn_spec(seed)``) and survey
+survey shows (:func:`rock_sim.dfn.visible_spacing`).  ``--sets-only``: per seed, the same truth
+(:func:`rock_sim.dfn.generate_dfn_site` of ``default_dfn_spec(seed)``) and survey
 (:func:`rock_sim.survey.simulate_survey`, the chain's error model and ``--survey-set`` overrides; a kept ``--work``
 directory's survey of the same model is reused) as the full bench, then only the discontinuity stage of
-``rockar prepare all`` (the default prepare config's ``discontinuities`` section) and
-:func:`score_sets`.  It writes the four set keys of the chain bench and
-``_sets_per_seed``; on seeds outside the committed run (e.g. 5-9) it checks that the set figures are not tuned to
-the benched seeds.  A minute or two per seed (a kept survey: under one) instead of the whole chain's five.
+``rockar prepare all`` (the default prepare config's ``discontinuities`` section) and :func:`score_sets`.  It
+writes the four set keys of the chain bench and ``_sets_per_seed``; on seeds outside the committed run (e.g. 5-9)
+it checks that the set figures are not tuned to the benched seeds.  A minute or two per seed (a kept survey: under
+one) instead of the whole chain's five.
 """
 
 from __future__ import annotations
