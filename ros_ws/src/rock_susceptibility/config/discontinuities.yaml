@@ -61,9 +61,15 @@ discontinuities:
   spacing_mode: scanline       # spacing_m reports: scanline (mean gap between the distinct planes, each extended with its own normal to a
                                # line along the set axis, ISRM) | full (median gap of the centroid offsets, planes fully persistent) |
                                # nonpersistent (overlapping planes only)
-  spacing_coplanar_m: 0.05     # gaps along the set axis below this are one plane split by DBSCAN, not a spacing [m]
+  spacing_coplanar_m: 0.05     # full / nonpersistent: offset gaps below this are one plane split by DBSCAN; scanline: the base of the [m]
+                               # co-planarity tolerance below (every gap between distinct surfaces counts)
   spacing_coplanar_deg: 2.0    # scanline: two planes are one surface when each centroid is within spacing_coplanar_m + L tan(this) of the
                                # other's plane (L = distance between the centroids) [deg]
+  spacing_strip_width_k: 2.0   # scanline: a plane narrower than this x the normal neighbourhood radius (k-th neighbour distance) and
+  spacing_strip_max_deg: 10.0  # ... more than this off the set axis [deg] is an edge strip (a rounded crease), not a joint: left out
+                               # (count: spacing_edge_strips); 0 = keep them. Also left out, always: planes nearer another set's axis than
+                               # their own (spacing_other_set_planes). Surveyed DFN sites, 16 sites / 64 sets: 56 within 15 % of the
+                               # visible planes' mean with the second rule alone, 59 with both (docs/validation/discontinuities.md)
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
   set_min_effective_planes: 0.0    # (sum n)^2 / sum n^2 over its planes' point counts; 0 = off (a set forming the face has one big

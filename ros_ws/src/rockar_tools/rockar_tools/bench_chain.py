@@ -31,7 +31,8 @@ Scores:
   true pose (both with the calibrated plumb_bob model);
 - ``chain_sets_found`` / ``chain_sets_true`` (exposed true sets matched within 15°),
   ``chain_max_orientation_error_deg`` (matched sets whose axis is >= 15° from every other true set's axis),
-  ``chain_spacing_err_max_pct`` (matched sets: the reported mean spacing against the realised scanline mean);
+  ``chain_spacing_err_max_pct`` (matched sets: the reported mean spacing against the realised mean of the planes
+  the survey shows, :func:`rock_sim.dfn.visible_spacing`; the volume figure is ``_spacing_volume_err_max_pct``);
   the truth orientations are rotated into the model frame;
 - §3: Pro-SP / CENTER / ALL built on the same survey and VGSI view (:func:`~rock_susceptibility.template.
   pipeline.build_template_full` with the chosen pose) and tracked on the same recordings:
@@ -75,6 +76,15 @@ from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError, RockARError
 from rock_tracking.tracker import TrackerConfig, load_tracker_model
 from rockar_tools import benchutil
+from rockar_tools.bench_chain_sets import (
+    SET_AIMS,
+    ChainBenchError,
+    analysed_points_per_facet,
+    run_sets_only,
+    score_sets,
+    similarity_parts,
+    spacing_summary,
+)
 from rockar_tools.bench_chain_vgsi import (
     _stat,
     rescore_sweeps,
@@ -100,9 +110,7 @@ KEYS = (
     "vgsi_rank_corr",
 )
 AIMS = {
-    "chain_sets_found": "= chain_sets_true",
-    "chain_max_orientation_error_deg": "<= 2 (separable sets)",
-    "chain_spacing_err_max_pct": "<= 15",
+    **SET_AIMS,
     "chain_init_success_rate": ">= 0.9",
     "chain_t_err_median_pct": "<= 0.5",
     "chain_r_err_median_deg": "<= 0.3",
@@ -112,7 +120,6 @@ AIMS = {
     "chain_inlier_all_mean": "reported",
     "vgsi_rank_corr": "reported",
 }
-SEPARABLE_DEG = 15.0  # a set counts for the orientation aim when its axis is this far from every other set's
 FPS = 30.0
 LENS = (-0.05, 0.01, 0.0, 0.0, 0.0)  # plumb_bob k1 k2 p1 p2 k3: tablet_field_camera's (checked in field_config)
 #: discontinuity settings of the fallback run when the default chain finds no joint set (the set-acceptance
@@ -125,20 +132,7 @@ FALLBACK_DISC = {
 }
 
 
-class ChainBenchError(RockARError):
-    """A stage of the chain bench could not run (the message names the stage, the seed and the fix)."""
-
-
 # --------------------------------------------------------------------------- frames and similarity
-
-
-def similarity_parts(T: F64) -> tuple[float, F64, F64]:
-    """(s, R, t) of a 4x4 similarity ``p' = s R p + t``."""
-    A = np.asarray(T, np.float64)[:3, :3]
-    s = float(np.cbrt(np.linalg.det(A)))
-    if not s > 0:
-        raise ConfigError(f"georef transform has a non-positive scale (det {np.linalg.det(A):.3g}); expected s R")
-    return s, A / s, np.asarray(T, np.float64)[:3, 3].copy()
 
 
 def pose_to_model(T_model_true: F64, T_true_camera: F64) -> F64:
@@ -214,65 +208,6 @@ def overlay_reg_errors(
 
 
 # --------------------------------------------------------------------------- joint sets
-
-
-def score_sets(joint_sets_json: Path, ground_truth: dict[str, Any], T_model_true: F64) -> dict[str, Any]:
-    """Prepared joint sets against the DFN truth (orientations rotated into the model frame).
-
-    True sets are those with an exposed facet; a set is separable when its normal's axis is at least
-    :data:`SEPARABLE_DEG` from every other true set's.  Spacing: the set's reported mean spacing against
-    the realised scanline mean of ``ground_truth["dfn"]``.
-    """
-    import json
-
-    from rock_sim.site import realised_set_orientations
-    from rock_susceptibility.discontinuities.evaluate import match_sets
-    from rock_susceptibility.discontinuities.kde import axial_angle_deg
-    from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
-
-    doc = json.loads(joint_sets_json.read_text())
-    det_sets = doc.get("joint_sets")
-    if not isinstance(det_sets, list):
-        raise ChainBenchError(f"{joint_sets_json}: no 'joint_sets' list; was it written by rockar prepare?")
-    dfn = ground_truth.get("dfn")
-    if not isinstance(dfn, dict):
-        raise ChainBenchError("the truth's ground_truth.json has no 'dfn' section; generate it with generate_dfn_site")
-    orient = realised_set_orientations(ground_truth)
-    _, R, _ = similarity_parts(T_model_true)
-    exposed = [k for k, s in enumerate(dfn["sets"]) if int(s.get("exposed_facets", 0)) > 0]
-    n_true = dip_dipdir_to_normal(*np.array([orient[k] for k in exposed], np.float64).T).reshape(-1, 3) @ R.T
-    truth = [(float(dd[0]), float(dd[1])) for dd in (normal_to_dip_dipdir(n) for n in n_true)]
-    det = [(float(s["dip_deg"]), float(s["dip_direction_deg"])) for s in det_sets]
-    m = match_sets(det, truth)
-    ax = axial_angle_deg(n_true[:, None, :], n_true[None, :, :])
-    np.fill_diagonal(ax, 180.0)
-    separable = (ax.min(axis=1) >= SEPARABLE_DEG) if len(truth) > 1 else np.ones(len(truth), bool)
-    sep_err = [float(a) for (ti, _), a in zip(m.pairs, m.angle_deg) if separable[ti]]
-    spacing = []
-    for ti, di in m.pairs:
-        true_sp = float(dfn["sets"][exposed[ti]]["spacing"]["mean_spacing_m"])
-        got = det_sets[di].get("spacing_m", det_sets[di].get("mean_spacing_m"))
-        if isinstance(got, dict):
-            got = got.get("mean_m", got.get("mean"))
-        spacing.append(
-            {
-                "set": dfn["sets"][exposed[ti]]["id"],
-                "true_mean_m": true_sp,
-                "found_m": None if got is None else float(got),
-                "err_pct": float("nan") if got is None else 100.0 * abs(float(got) - true_sp) / true_sp,
-            }
-        )
-    return {
-        "found": len(m.pairs),
-        "true": len(truth),
-        "max_sep_err_deg": max(sep_err) if sep_err else float("nan"),
-        "max_err_deg": m.max_angle_deg,
-        "spacing": spacing,
-        "spacing_err_max_pct": max((s["err_pct"] for s in spacing), default=float("nan")),
-        "invented": [det[i] for i in m.invented],
-        "missed": [dfn["sets"][exposed[i]]["id"] for i in m.missed],
-        "separable": [dfn["sets"][exposed[i]]["id"] for i in range(len(truth)) if separable[i]],
-    }
 
 
 # --------------------------------------------------------------------------- the seed's scenario
@@ -373,7 +308,7 @@ class Scenario:
                 raise ChainBenchError(f"seed {self.seed}: rockar prepare all on {survey} failed: {exc}") from exc
             # the default chain found no joint set: score that, then measure the rest of the chain with the
             # set-acceptance rules off (documented knobs, "0 = off"), and say so in the JSON
-            self.sets_auto = score_sets(js, self.site.ground_truth, self.T_model_true)
+            self.sets_auto = self.score_joint_sets(js, cfg.get("discontinuities"))
             self.fallback = str(exc).split(" - ")[0]
             self.log(f"  seed {self.seed}: the default chain found no joint set; re-running with {FALLBACK_DISC}")
             cfg["discontinuities"] = {**(cfg.get("discontinuities") or {}), **FALLBACK_DISC}
@@ -390,8 +325,17 @@ class Scenario:
         if status.get("template") not in ("ran", "cached"):
             raise ChainBenchError(f"seed {self.seed}: the template stage did not run ({status.get('template')})")
         self.prepared = out
+        self.disc_config = cfg.get("discontinuities")
         self.template = load_tracker_model(out / "template" / "template.json")
         return status
+
+    def score_joint_sets(self, joint_sets_json: Path, disc: dict[str, Any] | None) -> dict[str, Any]:
+        """:func:`score_sets` of a ``joint_sets.json`` of this seed (``disc``: the discontinuity config used)."""
+        from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig
+
+        counts = analysed_points_per_facet(self.dir / "survey", len(self.site.facets), disc)
+        min_pts = DiscontinuityConfig.from_dict(disc, "prepare config: discontinuities").spacing_min_points
+        return score_sets(joint_sets_json, self.site, self.T_model_true, counts, min_pts)
 
     def camera(self, dist: Sequence[float] | None) -> PinholeCamera:
         D = np.zeros(5) if dist is None else np.asarray(dist, np.float64)
@@ -602,6 +546,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="with --vgsi-only: do not track; take each candidate's tracked outcome from FILE's saved §4 sweep (a "
         "bench JSON, matched by seed and position) and compute only the current VGSI scores and features",
+    )
+    parser.add_argument(
+        "--sets-only",
+        default=None,
+        metavar="SEEDS",
+        help="only the joint sets (§2) on these comma-separated seeds (e.g. 5,6,7): truth, survey (reused from a kept "
+        "--work directory when present) and the discontinuity stage; writes the set keys and _sets_per_seed",
     )
     parser.add_argument("--map-points", type=int, default=20000, help="map points scored per seed (overlay error)")
     parser.add_argument("--visibility-tol-m", type=float, default=0.05, help="depth tolerance of a visible point [m]")
@@ -889,6 +840,15 @@ def run(args: argparse.Namespace) -> int:
     cv2.setNumThreads(1)
     if args.vgsi_rescore:
         return run_vgsi_rescore(args, [Path(p) for p in str(args.vgsi_rescore).split(",") if p.strip()])
+    if args.sets_only is not None:
+        try:
+            seeds = [int(x) for x in str(args.sets_only).split(",") if x.strip()]
+        except ValueError:
+            seeds = []
+        if not seeds or min(seeds) < 0:
+            print(f"rockar bench chain: --sets-only {args.sets_only!r}: expected seeds like 5,6,7", file=sys.stderr)
+            return 2
+        return run_sets_only(args, seeds, survey)
     if args.vgsi_only is not None:
         try:
             only = [int(x) for x in str(args.vgsi_only).split(",") if x.strip()]
@@ -918,9 +878,7 @@ def run(args: argparse.Namespace) -> int:
                 bar.set_postfix_str(f"seed {seed}: prepare all")
                 sc.prepare()
                 bar.update(1)
-                sets = score_sets(
-                    sc.prepared / "discontinuities" / "joint_sets.json", sc.site.ground_truth, sc.T_model_true
-                )
+                sets = sc.score_joint_sets(sc.prepared / "discontinuities" / "joint_sets.json", sc.disc_config)
                 # the default chain's own sets when it found none and the fallback ran (see Scenario.prepare)
                 sets_out.append({"seed": seed, **sets, "fallback": sc.fallback, "default_chain_sets": sc.sets_auto})
                 bar.set_postfix_str(f"seed {seed}: recordings + tracking")
@@ -1127,6 +1085,7 @@ def summarise(
         "_chain_frames_tracked_share": _stat(np.mean, [r["frames_tracked"] / r["frames"] for r in recs]),
         "_chain_t_err_p95_pct": _stat(np.median, [r["t_err_p95_pct"] for r in recs]),
         "_sets_per_seed": sets_out,
+        **spacing_summary(eff),
         "_vgsi": vg,
         "_template_errors": {str(s["seed"]): s["template_errors"] for s in seeds_out if s.get("template_errors")},
         "_field_camera": "camera_effects.tablet_field_camera (rolling shutter 20 ms in 12 bands, plumb_bob "
