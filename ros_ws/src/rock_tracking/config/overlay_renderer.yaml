@@ -6,7 +6,7 @@ overlay_renderer:
     # --- node ---
     jpeg_quality: 80  # JPEG quality of the compressed overlay; [1, 100]
     adaptive_detail: true  # dynamic resolution: while a frame costs the node more than render_budget of the camera period (a busy CPU), splat the map on a raster half as wide, so the overlay keeps up instead of falling behind
-    render_budget: 0.5  # share of the camera frame period one overlay may cost (decode, draw, encode, publish; CPU time) before adaptive_detail halves the map raster (also halved when the wall time exceeds a whole period) (read-only); [0.05, 1.0]
+    render_budget: 0.5  # share of the camera frame period one overlay may cost (decode, draw, encode, publish; CPU time) before adaptive_detail halves the map raster (also halved when the renderer falls behind the camera: frames taking more than a period of wall time with a backlog of frames that lasts) (read-only); [0.05, 1.0]
     publish_compressed: true  # also publish the JPEG overlay
     max_wait_s: 0.5  # longest a frame waits for its pose before it is shown plain [s] (read-only); [0.0, 10.0]
     reorder_wait_s: 0.03  # wait for an older frame's pose once a newer frame is matched (poses come in stamp order from one publisher: a gap means the pose pipeline skipped that frame; this only absorbs reordering) [s] (read-only); [0.0, 10.0]

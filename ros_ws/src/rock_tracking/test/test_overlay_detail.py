@@ -117,3 +117,48 @@ def test_cpu_time_within_budget_keeps_full_detail_through_slow_wall_times() -> N
 def test_behind_must_be_positive() -> None:
     with pytest.raises(OverlayError):
         DetailController(behind=0.0)
+
+
+def feed_arrivals(ctl: DetailController, frames: list[tuple[float, float, float]], start: int = 0) -> list[float]:
+    """Frames (cpu ms, wall ms, arrival lateness after the stamp ms) one period apart: the scales chosen."""
+    return [
+        ctl.update(start + k * PERIOD_NS, cpu, wall, start + k * PERIOD_NS + int(late * 1e6))
+        for k, (cpu, wall, late) in enumerate(frames)
+    ]
+
+
+def test_slow_wall_times_without_a_backlog_keep_full_detail() -> None:
+    """12 ms of CPU in 34 ms of wall time (a loaded machine), each frame taken as promptly as the last: the renderer
+    keeps up, so full detail stays (the wall time alone halved the raster for 94 % of the frames in the graph)."""
+    ctl = DetailController(budget=0.5, warm_up_frames=0)
+    assert set(feed_arrivals(ctl, [(12.0, 34.0, 5.0)] * 300)) == {1.0}
+    # a camera that starts sending its frames 200 ms after their stamps (a stalled bag player) is no backlog of the
+    # renderer's either while the renderer has time to spare
+    assert set(feed_arrivals(ctl, [(12.0, 14.0, 205.0)] * 300, start=300 * PERIOD_NS)) == {1.0}
+    assert ctl.switches == 0
+
+
+def test_a_stall_the_renderer_catches_up_keeps_full_detail() -> None:
+    """A 300 ms stall: the next frames come late and slow, then the backlog drains 20 ms a frame."""
+    ctl = DetailController(budget=0.5, warm_up_frames=0)
+    frames = [(12.0, 14.0, 5.0)] * 50
+    frames += [(12.0, 300.0, 300.0)] + [(12.0, 14.0, 300.0 - 20.0 * k) for k in range(1, 15)]
+    frames += [(12.0, 14.0, 5.0)] * 50
+    assert set(feed_arrivals(ctl, frames)) == {1.0}
+
+
+def test_a_renderer_that_falls_behind_halves_the_raster() -> None:
+    """40 ms of wall time per 33 ms frame: every frame is taken 7 ms later than the one before. Once the last 15
+    frames were all over 3 periods late, the raster is halved; at half detail the backlog drains and once the
+    frames are prompt and cheap again, full detail returns. The stamps starting over (a looped bag) restart
+    the lateness reference."""
+    ctl = DetailController(budget=0.5, warm_up_frames=0)
+    out = feed_arrivals(ctl, [(12.0, 40.0, 5.0 + 7.0 * k) for k in range(60)])
+    k_down = out.index(0.5)
+    assert 28 <= k_down <= 40  # 100 ms of backlog after ~14 frames, and 15 frames of it
+    assert ctl.last_reason == "wall" and ctl.lag_ms > 100.0
+    out = feed_arrivals(ctl, [(5.0, 8.0, 5.0)] * 80, start=60 * PERIOD_NS)
+    assert out[-1] == 1.0 and ctl.last_reason == "recovered"
+    # after a jump of the stamps a frame as late as the backlog was is the new reference
+    out = feed_arrivals(ctl, [(12.0, 34.0, 900.0)] * 100, start=10**12)
+    assert set(out) == {1.0}

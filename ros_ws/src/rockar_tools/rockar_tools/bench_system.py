@@ -153,6 +153,23 @@ def _node_counters(
     return last
 
 
+def overlay_stages(bag: Path, node: str = "overlay_renderer") -> dict[str, float]:
+    """The renderer's last reported ``cpu_ms_<stage>`` diagnostics in ``bag`` (mean CPU time per full-detail
+    frame of each stage [ms], :mod:`rock_tracking.overlay.stages`) and its ``detail_down_<reason>`` counts."""
+    from rock_tracking.bag import decode, open_bag
+
+    last: dict[str, float] = {}
+    for m in open_bag(bag).messages(["/" + C.TOPIC_DIAGNOSTICS]):
+        for status in decode(m).status:
+            if status.name.lstrip("/") != node:
+                continue
+            for kv in status.values:
+                if kv.key.startswith(("cpu_ms_", "detail_down_")):
+                    with contextlib.suppress(ValueError):
+                        last[kv.key] = float(kv.value)
+    return last
+
+
 def _first_log_time_ns(bag: Path, topic: str) -> int | None:
     """The recorder's receive time [ns, system clock] of the first message of ``topic`` in ``bag``."""
     from rock_tracking.bag import open_bag
@@ -398,6 +415,10 @@ def run(args: argparse.Namespace) -> int:
         # frame replaced the waiting one), frames_skipped (the overlay shown without a pose for that frame),
         # frames_low_detail (overlays whose map was splatted at half resolution: the renderer over its budget)
         "frames_per_node": per_node,
+        # the renderer's mean CPU time per full-detail frame by stage [ms] (its diagnostics cpu_ms_<stage>:
+        # decode, render and its parts render_<stage>, view, encode, publish, frame = all of them) and why its
+        # dynamic resolution went down (detail_down_cpu: over its CPU budget, detail_down_wall: behind)
+        "overlay_cpu_ms_per_stage": overlay_stages(session_bag),
         "cpu_pct_per_node": cpu,
         "rss_mb_per_node": sampler.rss,
         # peak proportional set size: shared library and shared-memory pages divided among the processes

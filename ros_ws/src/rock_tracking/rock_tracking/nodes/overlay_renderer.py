@@ -19,9 +19,11 @@ serialising a frame costs several ms: nobody listening, nothing spent).  Each ov
 on the frame whose stamp equals the pose's stamp (:class:`rock_tracking.overlay.StampMatcher`);
 frames the tracker skipped are dropped, frames whose pose never comes are published plain with
 a banner.  Dynamic resolution (``adaptive_detail``, :mod:`rock_tracking.overlay.detail`): while
-the overlays cost more CPU time than ``render_budget`` of the camera period, or more wall time than the
-period (a busy CPU: the view falls behind), the map is splatted on a raster half as wide; diagnostics
-``map_detail``, ``frames_low_detail``, ``detail_switches``.
+the overlays cost more CPU time than ``render_budget`` of the camera period, or the renderer falls behind
+the camera (more wall time than the period per frame and a backlog of frames that lasts: a busy CPU), the
+map is splatted on a raster half as wide; diagnostics ``map_detail``, ``frames_low_detail``,
+``detail_switches``, ``detail_down_cpu`` / ``detail_down_wall`` (why), and ``cpu_ms_<stage>``: the mean CPU
+time per full-detail frame of each stage (decode, render and its parts, view, encode, publish; ``frame``: all).
 
 Field view (issue 22; :mod:`rock_tracking.overlay.annotations`), drawn on each stamp-matched frame with
 that frame's own pose: the guide ghost (the template's edges at its initial pose, ``guide.template``) while
@@ -75,6 +77,7 @@ from rock_msgs_py.view_msgs import marker_array_to_notes, point_from_msg
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
 from rock_tracking.overlay.annotations import Anchor, GuideGhost, PointLabeler, draw_anchors, draw_hint
 from rock_tracking.overlay.detail import DetailController
+from rock_tracking.overlay.stages import StageClock, StageTotals
 from rock_tracking.overlay.status import draw_banner, draw_status_line, pose_problem
 from rock_tracking.view.guide import guide_hint
 
@@ -104,7 +107,8 @@ class OverlayNodeParams:
     render_budget: float = param(
         0.5,
         "share of the camera frame period one overlay may cost (decode, draw, encode, publish; CPU time) before"
-        " adaptive_detail halves the map raster (also halved when the wall time exceeds a whole period)",
+        " adaptive_detail halves the map raster (also halved when the renderer falls behind the camera: frames"
+        " taking more than a period of wall time with a backlog of frames that lasts)",
         range=(0.05, 1.0),
         read_only=True,
     )
@@ -220,9 +224,12 @@ class OverlayRendererNode(RockNode):
         self.detail = DetailController(budget=float(node.render_budget))
         self._busy_ms = 0.0  # wall time spent on the frame being assembled (decoding), added to its drawing
         self._busy_cpu_ms = 0.0  # the same in CPU time of the executor thread
+        self._stage_clock = StageClock()  # per-stage CPU time of the frame being drawn (diagnostics cpu_ms_<stage>)
+        self._stages_full, self._stages_low = StageTotals(), StageTotals()  # full / half-detail frames' stages
         self.publish_compressed = node.publish_compressed
         max_wait, reorder, max_frames = node.max_wait_s, node.reorder_wait_s, node.max_frames
-        self.matcher: StampMatcher[tuple[Any, np.ndarray | None, str, tuple[int, int]]] = StampMatcher(
+        # a frame: header, rgb8 (None: not showable), note, (h, w), arrival time [ns, system clock]
+        self.matcher: StampMatcher[tuple[Any, np.ndarray | None, str, tuple[int, int], int]] = StampMatcher(
             max_frames=int(max_frames), max_wait_ns=int(max_wait * 1e9), reorder_wait_ns=int(reorder * 1e9)
         )
         self.add_post_set_parameters_callback(self._on_params_set)
@@ -356,6 +363,7 @@ class OverlayRendererNode(RockNode):
 
     def on_image(self, msg: Image) -> None:
         self.count("frames_in")
+        arrival = time.time_ns()  # the stamps' clock: how late the frame came (DetailController's backlog)
         t0, c0 = time.perf_counter(), time.thread_time()
         h, w = int(msg.height), int(msg.width)
         rgb: np.ndarray | None = None
@@ -378,7 +386,7 @@ class OverlayRendererNode(RockNode):
         self._busy_ms += (time.perf_counter() - t0) * 1e3
         self._busy_cpu_ms += (time.thread_time() - c0) * 1e3
         hw = (h, w) if rgb is not None else self._placeholder_size(h, w, len(msg.data))
-        self._take_frame(msg.header, rgb, note, hw)
+        self._take_frame(msg.header, rgb, note, hw, arrival)
 
     def _placeholder_size(self, height: int, width: int, nbytes: int) -> tuple[int, int]:
         """Size (h, w) [px] of the grey frame shown for an image that cannot be shown: the camera's once
@@ -391,14 +399,16 @@ class OverlayRendererNode(RockNode):
             return height, width
         return 48, 64
 
-    def _take_frame(self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int]) -> None:
-        """A camera frame (rgb8, or None with the reason in ``note``) into the stamp matcher."""
-        self.matcher.add_frame(stamp_to_ns(header.stamp), (header, rgb, note, hw), time.monotonic_ns())
+    def _take_frame(self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int], arrival: int) -> None:
+        """A camera frame (rgb8, or None with the reason in ``note``) that came at ``arrival`` (``time.time_ns``,
+        when its callback started) into the stamp matcher."""
+        self.matcher.add_frame(stamp_to_ns(header.stamp), (header, rgb, note, hw, arrival), time.monotonic_ns())
         self.flush()
 
     def on_compressed(self, topic: str, msg: CompressedImage) -> None:
         """A compressed camera frame (``image_transport: compressed``): decoded to rgb8, then as ``on_image``."""
         self.count("frames_in")
+        arrival = time.time_ns()
         t0, c0 = time.perf_counter(), time.thread_time()
         try:
             decoded = compressed_to_array(msg, encoding="rgb8", topic=topic)
@@ -411,7 +421,7 @@ class OverlayRendererNode(RockNode):
             hw = self._placeholder_size(0, 0, 0)
         self._busy_ms += (time.perf_counter() - t0) * 1e3
         self._busy_cpu_ms += (time.thread_time() - c0) * 1e3
-        self._take_frame(msg.header, rgb, note, (int(hw[0]), int(hw[1])))
+        self._take_frame(msg.header, rgb, note, (int(hw[0]), int(hw[1])), arrival)
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         from rock_msgs_py.pose_msgs import pose_to_matrix
@@ -513,27 +523,52 @@ class OverlayRendererNode(RockNode):
     def flush(self) -> None:
         """Draw and publish every frame the stamp matcher releases."""
         for m in self.matcher.pop_ready(time.monotonic_ns()):
-            header, rgb, note, (h, w) = m.frame
+            header, rgb, note, (h, w), arrival = m.frame
             if m.reason == "skipped":
                 # the pose pipeline skipped this frame (busy): publish it plain, never with another frame's pose
                 self.count("frames_skipped")
                 note = "no pose for this frame (tracker busy)"
             pose = m.pose
-            self._publish(header, rgb, note, (h, w), pose, m.stamp_ns, m.reason)
+            self._publish(header, rgb, note, (h, w), pose, m.stamp_ns, m.reason, arrival)
         for k, v in self.matcher.counts.items():
             self._counters[f"match_{k}"] = v
 
     def _publish(
-        self, header: Any, rgb: np.ndarray | None, note: str, hw: tuple[int, int], pose: Any, stamp: int, reason: str
+        self,
+        header: Any,
+        rgb: np.ndarray | None,
+        note: str,
+        hw: tuple[int, int],
+        pose: Any,
+        stamp: int,
+        reason: str,
+        arrival: int | None = None,
     ) -> None:
         t0, c0 = time.perf_counter(), time.thread_time()
+        clock = self._stage_clock
+        clock.start()
+        full = self.renderer.detail >= 1.0
         self._draw_and_publish(header, rgb, note, hw, pose, stamp, reason)
         wall = self._busy_ms + (time.perf_counter() - t0) * 1e3
         cpu = self._busy_cpu_ms + (time.thread_time() - c0) * 1e3
+        stages = {"decode": self._busy_cpu_ms, **clock.ms, "frame": cpu}
         self._busy_ms = self._busy_cpu_ms = 0.0
-        self._adapt_detail(stamp, cpu, wall)
+        (self._stages_full if full else self._stages_low).add(stages)
+        self._adapt_detail(stamp, cpu, wall, arrival)
+        if (self._stages_full.frames + self._stages_low.frames) % 30 == 1:
+            self._report_stages()
 
-    def _adapt_detail(self, stamp: int, cost_ms: float, wall_ms: float | None = None) -> None:
+    def _report_stages(self) -> None:
+        """Diagnostics ``cpu_ms_<stage>``: the mean CPU time per full-detail frame of each stage since the start
+        [ms] (``cpu_ms_frame``: the whole frame, decoding included); ``cpu_ms_frame_low``: per half-detail frame."""
+        for k, v in self._stages_full.means().items():
+            self.set_status(f"cpu_ms_{k}", round(v, 3))
+        if self._stages_low.frames:
+            self.set_status("cpu_ms_frame_low", round(self._stages_low.means().get("frame", 0.0), 3))
+
+    def _adapt_detail(
+        self, stamp: int, cost_ms: float, wall_ms: float | None = None, arrival: int | None = None
+    ) -> None:
         """Dynamic resolution (:class:`~rock_tracking.overlay.detail.DetailController`): the map raster scale
         for the next frame from what the frames cost (CPU time of this thread [ms], and wall time [ms])."""
         if self.renderer.detail < 1.0:
@@ -541,15 +576,17 @@ class OverlayRendererNode(RockNode):
         if not self.adaptive_detail:
             return
         ctl = self.detail
-        detail = ctl.update(stamp, cost_ms, wall_ms)
+        detail = ctl.update(stamp, cost_ms, wall_ms, arrival)
         if detail != self.renderer.detail:
             self.renderer.set_detail(detail)
             self.count("detail_switches")
+            if detail < 1.0:
+                self.count(f"detail_down_{ctl.last_reason}")  # over the CPU budget, or behind in wall time
             self.set_status("map_detail", detail)
             how = "halved" if detail < 1.0 else "back to full size"
             self.get_logger().info(
                 f"map raster {how}: overlays cost {ctl.last_cost_ms:.1f} ms of CPU ({ctl.last_wall_ms:.1f} ms wall) "
-                f"on average, the frame period is "
+                f"on average, frames {ctl.lag_ms:.0f} ms behind ({ctl.last_reason}), the frame period is "
                 f"{ctl.period_ms or 0.0:.1f} ms (render_budget {ctl.budget})"
             )
 
@@ -577,21 +614,30 @@ class OverlayRendererNode(RockNode):
             st = dataclasses.replace(st, position_std_m=std)
             if pose is None and reason != "skipped":
                 self.problem("no_pose", f"no {C.TOPIC_CAMERA_POSE} for frame {stamp} ns within the wait ({reason})")
+            self._stage_clock.lap("match")
             out = self.renderer.render(rgb, T, st)
+            self._stage_clock.lap("render")  # its parts: render_<stage> (the renderer's own clock)
+            self._stage_clock.ms.update({f"render_{k}": v for k, v in self.renderer.info.stage_ms.items()})
             self._draw_view(out, T, st, stamp, header.frame_id)
+            self._stage_clock.lap("view")
             info = self.renderer.info
             for w in info.warnings:
                 self.problem("layer_missing" if "received" in w else "empty_layer", w, period=30.0)
             self.set_status("render_ms", round(info.ms, 2))
             if info.drawn:
                 self.count("overlays_drawn")
+        clock = self._stage_clock
+        clock.lap("draw_other")
         if self.pub.get_subscription_count() > 0:  # serialising 1 MB per frame only for someone who listens
             self.pub.publish(array_to_cdr(out, "rgb8", stamp=stamp, frame_id=header.frame_id))
+            clock.lap("publish_raw")
         if self.publish_compressed and self.pub_jpeg.get_subscription_count() > 0:  # JPEG only for viewers
             jm = array_to_compressed(
                 out, "jpeg", int(self.jpeg_quality), encoding="rgb8", stamp=stamp, frame_id=header.frame_id
             )
+            clock.lap("encode")
             self.pub_jpeg.publish(jm)
+            clock.lap("publish")
         self.count("frames_out")
 
     # --- field view (issue 22): guide ghost, anchored answers, notes, snapshots ------------------------------

@@ -25,10 +25,11 @@ class OverlayError(ConfigError):
 
 
 def colormap_names() -> list[str]:
-    """Names accepted for ``colormap`` (matplotlib's registered colour maps)."""
-    import matplotlib
+    """Names accepted for ``colormap`` (matplotlib's colour maps, from the committed table of
+    :mod:`rock_tracking.overlay.colormaps`: no matplotlib import)."""
+    from rock_tracking.overlay.colormaps import colormap_names as names
 
-    return sorted(matplotlib.colormaps)
+    return names()
 
 
 @dataclass
@@ -122,7 +123,9 @@ class OverlayConfig:
             raise bad("min_point_px", "need 0.5 <= min_point_px <= max_point_px <= 256")
         if not self.value_max > self.value_min:
             raise bad("value_max", f"must be greater than value_min = {self.value_min}")
-        if self.colormap not in colormap_names():
+        from rock_tracking.overlay.colormaps import is_colormap  # imports config: not at module top
+
+        if not is_colormap(self.colormap):
             raise bad("colormap", "use a matplotlib colour map name such as turbo, viridis, inferno, RdYlGn_r")
         if not (int(self.map_max_width_px) == 0 or 32 <= int(self.map_max_width_px) <= 16384):
             raise bad("map_max_width_px", "use 0 (the camera's size) or a raster width in [32, 16384] px")

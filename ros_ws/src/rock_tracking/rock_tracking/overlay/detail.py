@@ -13,8 +13,11 @@ controller keeps exponential averages of those costs and of the stamp interval (
 and switches:
 
 - to ``low_detail`` when the average CPU cost exceeds ``budget`` x the period (the work does not fit
-  the renderer's share of a core), or the average wall time exceeds ``behind`` x the period (the
-  renderer, waiting for a busy CPU, falls behind the camera);
+  the renderer's share of a core), or the renderer has fallen behind the camera: its average wall time
+  exceeds ``behind`` x the period (it waits for a busy CPU) *and*, when the node gives each frame's
+  arrival time, a backlog has built up — every one of the last ``lag_frames`` frames came to the
+  renderer more than ``lag_periods`` periods later after its stamp than the promptest frame since the
+  stamps last jumped (a replayed bag starting over);
 - back to full detail when, after at least ``hold_frames`` frames at low detail, both are below
   ``recover`` x their limits (drawing at 0.5 costs about half as much as at 1: with ``recover`` 0.45
   full detail would fit again, so it does not flip straight back).
@@ -23,7 +26,14 @@ The CPU time, not the wall time, is held against the budget (issue 28): on a sha
 the wall time of the same frame varies several-fold with what the other processes do, and a budget
 of half a period in wall time halved the raster for 99 % of the frames while the renderer had CPU
 time to spare; halving the raster only helps when the renderer's own work is what is too much, or
-when it really falls behind.
+when it really falls behind.  The wall time alone does not say that: in `rockar bench system` on the
+loaded machine, overlays costing 12 ms of CPU took 34 ms of wall time on average (the renderer ran a
+third of the time it was runnable), one period, and the wall criterion halved the raster for 94 % of
+the frames, while the frames that a slow spell had delayed were caught up a few frames later.  With
+the arrival times, only a backlog that lasts ``lag_frames`` frames counts as falling behind: a stall
+that the renderer catches up, or a camera (a bag player) that itself sends its frames later than their
+stamps, does not halve the raster; a renderer that cannot keep up, whose every frame comes later than
+the one before, does.
 
 After every switch the average restarts (it measured the other level); a low level is kept for at
 least ``hold_frames`` frames, full detail for ``settle_frames`` (enough for a fresh average: a
@@ -36,7 +46,8 @@ the hold.  Pure Python, no rclpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 
 from rock_tracking.overlay.config import OverlayError
 
@@ -60,6 +71,8 @@ class DetailController:
         warm_up_frames: the first frames' costs are not counted (a new camera size's first frame allocates
             its rasters, the first JPEG encodes set up the encoder).
         smoothing: weight of the newest frame in the averages (0..1].
+        lag_periods: a frame this many periods later than the promptest one is in a backlog (> 0).
+        lag_frames: frames in a row in a backlog before the renderer counts as behind (>= 1).
     """
 
     budget: float = 0.5
@@ -71,6 +84,8 @@ class DetailController:
     settle_frames: int = 5
     warm_up_frames: int = 3
     smoothing: float = 0.2
+    lag_periods: float = 3.0
+    lag_frames: int = 15
     detail: float = 1.0
     cost_ms: float | None = None
     wall_ms: float | None = None
@@ -78,11 +93,15 @@ class DetailController:
     switches: int = 0
     last_cost_ms: float = 0.0
     last_wall_ms: float = 0.0
+    last_reason: str = ""  # why the last switch: cpu / wall (over budget / behind), recovered
     _held: int = 0
     _hold: int = 0  # the current hold at low detail (hold_frames, doubled after failed tries)
     _tried: bool = False  # full detail came back after a hold
     _seen: int = 0
     _last_stamp: int | None = None
+    _prompt_ns: int | None = None  # the smallest arrival - stamp since the stamps last jumped [ns]
+    _lags: deque[float] = field(default_factory=deque)  # the last lag_frames frames' lateness over it [ms]
+    lag_ms: float = 0.0  # the smallest of those (the backlog that lasted) [ms]
 
     def __post_init__(self) -> None:
         if not 0.0 < self.budget <= 1.0:
@@ -94,21 +113,28 @@ class DetailController:
         frames_ok = min(self.hold_frames, self.settle_frames) >= 1 and self.warm_up_frames >= 0
         frames_ok = frames_ok and self.max_hold_frames >= self.hold_frames
         self._hold = self.hold_frames
+        frames_ok = frames_ok and self.lag_frames >= 1 and self.lag_periods > 0.0
         if not 0.0 < self.recover < 1.0 or not 0.0 < self.smoothing <= 1.0 or not frames_ok:
             raise OverlayError(
                 "detail controller: need 0 < recover < 1, 0 < smoothing <= 1, hold_frames >= 1, settle_frames >= 1, "
-                "warm_up_frames >= 0, max_hold_frames >= hold_frames"
+                "warm_up_frames >= 0, max_hold_frames >= hold_frames, lag_frames >= 1, lag_periods > 0"
             )
 
     def _average(self, old: float | None, new: float) -> float:
         return new if old is None else old + self.smoothing * (new - old)
 
-    def update(self, stamp_ns: int, cost_ms: float, wall_ms: float | None = None) -> float:
+    def update(
+        self, stamp_ns: int, cost_ms: float, wall_ms: float | None = None, arrival_ns: int | None = None
+    ) -> float:
         """A frame stamped ``stamp_ns`` cost the renderer ``cost_ms`` of CPU time and ``wall_ms`` of wall time
-        (None: not measured); returns the raster scale for the next frame (1.0 or ``low_detail``)."""
-        if self._last_stamp is not None and 0 < stamp_ns - self._last_stamp <= MAX_PERIOD_NS:
+        (None: not measured) and came to it at ``arrival_ns`` (a clock that runs with the stamps', any offset;
+        None: unknown, the wall time alone then says whether it falls behind); returns the raster scale for
+        the next frame (1.0 or ``low_detail``)."""
+        steady = self._last_stamp is not None and 0 < stamp_ns - self._last_stamp <= MAX_PERIOD_NS
+        if steady and self._last_stamp is not None:
             self.period_ms = self._average(self.period_ms, (stamp_ns - self._last_stamp) * 1e-6)
         self._last_stamp = int(stamp_ns)
+        backlog = self._backlog(int(stamp_ns), arrival_ns, steady)
         self._seen += 1
         if self._seen <= self.warm_up_frames:
             return self.detail
@@ -121,15 +147,36 @@ class DetailController:
         limit = self.budget * self.period_ms
         wall_limit = self.behind * self.period_ms
         wall = self.wall_ms if self.wall_ms is not None else 0.0
-        if self.detail == 1.0 and (self.cost_ms > limit or wall > wall_limit):
+        behind = wall > wall_limit and (backlog is None or backlog > self.lag_periods * self.period_ms)
+        if self.detail == 1.0 and (self.cost_ms > limit or behind):
+            self.last_reason = "cpu" if self.cost_ms > limit else "wall"
             if self._tried:  # full detail was tried again and did not fit: wait longer next time, unless it lasted
                 failed = self._held < 4 * self._hold
                 self._hold = min(2 * self._hold, self.max_hold_frames) if failed else self.hold_frames
             self._switch(self.low_detail)
         elif self.detail < 1.0 and self.cost_ms < self.recover * limit and wall < self.recover * wall_limit:
+            self.last_reason = "recovered"
             self._switch(1.0)
             self._tried = True
         return self.detail
+
+    def _backlog(self, stamp_ns: int, arrival_ns: int | None, steady: bool) -> float | None:
+        """The lateness [ms] every one of the last ``lag_frames`` frames had at least, over the promptest frame
+        since the stamps last jumped (0 before ``lag_frames`` frames); None without arrival times."""
+        if arrival_ns is None:
+            return None
+        late = int(arrival_ns) - stamp_ns
+        if not steady or self._prompt_ns is None:
+            self._prompt_ns = late
+            self._lags.clear()
+        self._prompt_ns = min(self._prompt_ns, late)
+        self._lags.append((late - self._prompt_ns) * 1e-6)
+        while len(self._lags) > self.lag_frames:
+            self._lags.popleft()
+        if len(self._lags) < self.lag_frames:
+            return 0.0
+        self.lag_ms = min(self._lags)
+        return self.lag_ms
 
     def _switch(self, detail: float) -> None:
         self.detail = detail

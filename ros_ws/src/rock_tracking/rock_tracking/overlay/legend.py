@@ -1,9 +1,9 @@
 """Colour maps and the legend drawn on the overlay: colour bar with the index range, layer names, J1..Jn.
 
-Colours come from matplotlib (the same maps as the offline figures of
-``rock_susceptibility.kin_outputs``); joint sets use its categorical palette
-:func:`rock_geometry.colors.set_colors` so J1..Jn look the same in the AR view and
-in the reports.  The legend is rendered once per change into a small RGBA patch (OpenCV text)
+Colours come from matplotlib's colour maps (the same maps as the offline figures of
+``rock_susceptibility.kin_outputs``, read from the committed table of :mod:`rock_tracking.overlay.colormaps`);
+joint sets use its categorical palette :func:`rock_geometry.colors.set_colors` so J1..Jn look the same in the
+AR view and in the reports.  The legend is rendered once per change into a small RGBA patch (OpenCV text)
 and alpha-composited onto every frame.
 """
 
@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rock_tracking.overlay.colormaps import colormap_lut
 from rock_tracking.overlay.config import OverlayError
 
 U8 = NDArray[np.uint8]
@@ -28,20 +29,6 @@ LAYER_TITLES = {
     "template_edges": "template edges",
 }
 EDGE_RGB = (0, 255, 255)
-
-
-@lru_cache(maxsize=32)
-def colormap_lut(name: str) -> U8:
-    """(256, 3) uint8 RGB table of matplotlib colour map ``name``."""
-    import matplotlib
-
-    try:
-        cm = matplotlib.colormaps[name]
-    except KeyError as exc:
-        raise OverlayError(f"colour map {name!r} is unknown; use a matplotlib name such as turbo or viridis") from exc
-    lut = np.round(cm(np.linspace(0.0, 1.0, 256))[:, :3] * 255.0).astype(np.uint8)
-    lut.setflags(write=False)
-    return lut
 
 
 def scalar_colors(values: ArrayLike, cmap: str, vmin: float, vmax: float, threshold: float) -> tuple[U8, U8]:

@@ -53,6 +53,7 @@ from rock_tracking.overlay.splat import (
     upsample_map,
     visible_chunks,
 )
+from rock_tracking.overlay.stages import StageClock
 from rock_tracking.overlay.status import PoseStatus, draw_banner, draw_status_line, draw_warning, pose_problem
 
 U8 = NDArray[np.uint8]
@@ -121,6 +122,8 @@ class RenderInfo:
     edges_drawn: int = 0
     raster_px: tuple[int, int] = (0, 0)  # width, height of the map raster used
     ms: float = 0.0
+    #: CPU time [ms] of this thread per stage (copy, occluder, splat, blend, edges, legend, status, banner)
+    stage_ms: dict[str, float] = field(default_factory=dict)
 
 
 class OverlayRenderer:
@@ -535,6 +538,7 @@ class OverlayRenderer:
         scene that also occludes map points.  Returns a new RGB image; :attr:`info` says what was drawn.
         """
         t0 = time.perf_counter()
+        clock = StageClock()
         cfg = self.config
         img = np.asarray(image)
         W, H = self.camera.width, self.camera.height
@@ -544,7 +548,7 @@ class OverlayRenderer:
             )
         out = img.copy()
         st = status if status is not None else PoseStatus(source="EDGE")
-        info = RenderInfo()
+        info = RenderInfo(stage_ms=clock.ms)
         self.info = info
         info.problem = pose_problem(
             None if T_slope_camera is None else np.asarray(T_slope_camera), st, cfg.max_position_std_m
@@ -554,17 +558,20 @@ class OverlayRenderer:
                 info.warnings.append(f"layer {name} is enabled but has not been received")
             elif self.layers[name].n_points == 0:
                 info.warnings.append(f"layer {name} is empty")
+        clock.lap("copy")
         if info.problem:
             draw_banner(out, "MAP HIDDEN - POSE NOT TRUSTED", info.problem)
             if info.warnings:
                 draw_warning(out, "; ".join(info.warnings))
             if cfg.status_line:
                 draw_status_line(out, st)
+            clock.lap("banner")
             info.ms = (time.perf_counter() - t0) * 1e3
             return out
         T = np.asarray(T_slope_camera, dtype=np.float64)
         T_cs = invert(T)
         occ = self.occluder_depth(T, depth)
+        clock.lap("occluder")
         drawn_z: F32 | None = None
         for name in cfg.layers:
             layer = self.layers.get(name)
@@ -574,20 +581,25 @@ class OverlayRenderer:
             self._ibuf.fill(-1)
             nvis, n_in = self._splat_into(layer, T_cs, self._zbuf, self._ibuf, occ)
             rgb, a256 = self._colors(layer)
+            clock.lap("splat")
             info.visible_chunks[name] = nvis
             info.points_in_view[name] = n_in
             info.pixels_drawn[name] = blend(out, self._ibuf, rgb, a256, self._rows, self._cols)
             if occ is None:
                 drawn_z = self._zbuf if drawn_z is None else np.minimum(drawn_z, self._zbuf)
+            clock.lap("blend")
         edges = self.layers.get("template_edges")
         if "template_edges" in cfg.layers and edges is not None and edges.n_points:
             info.edges_drawn = self._draw_edges(out, edges, T_cs, occ if occ is not None else drawn_z)
+            clock.lap("edges")
         if cfg.legend:
             draw_legend(out, self.legend_entries())
+            clock.lap("legend")
         if info.warnings:
             draw_warning(out, "; ".join(info.warnings))
         if cfg.status_line:
             draw_status_line(out, st)
+        clock.lap("status")
         info.drawn = True
         info.raster_px = (self.map_camera.width, self.map_camera.height)
         info.ms = (time.perf_counter() - t0) * 1e3
