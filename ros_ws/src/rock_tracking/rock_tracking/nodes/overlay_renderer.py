@@ -615,7 +615,7 @@ class OverlayRendererNode(RockNode):
             if pose is None and reason != "skipped":
                 self.problem("no_pose", f"no {C.TOPIC_CAMERA_POSE} for frame {stamp} ns within the wait ({reason})")
             self._stage_clock.lap("match")
-            out = self.renderer.render(rgb, T, st)
+            out = self.renderer.render(rgb, T, st, in_place=True)  # the frame is ours: drawn on, not copied
             self._stage_clock.lap("render")  # its parts: render_<stage> (the renderer's own clock)
             self._stage_clock.ms.update({f"render_{k}": v for k, v in self.renderer.info.stage_ms.items()})
             self._draw_view(out, T, st, stamp, header.frame_id)

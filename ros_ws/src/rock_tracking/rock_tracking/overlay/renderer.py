@@ -49,6 +49,7 @@ from rock_tracking.overlay.splat import (
     blend_weights,
     build_index,
     chunk_spacing,
+    near_any,
     splat,
     upsample_map,
     visible_chunks,
@@ -480,10 +481,7 @@ class OverlayRenderer:
         _, keep = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_index=True)
         P = P[np.sort(keep)]
         if minus is not None and minus.index is not None and len(P):
-            from scipy.spatial import cKDTree
-
-            d, _ = cKDTree(minus.index.points).query(P, k=1, distance_upper_bound=minus.spacing_m)
-            P = P[~np.isfinite(d)]
+            P = P[~near_any(P, minus.index.points, minus.spacing_m)]
         if len(P):
             index = build_index(P, name="merged occluder")
             merged = Layer(name="occluder", kind="rgb", index=index, spacing_m=estimate_spacing(index))
@@ -529,6 +527,8 @@ class OverlayRenderer:
         T_slope_camera: ArrayLike | None,
         status: PoseStatus | None = None,
         depth: F32 | None = None,
+        *,
+        in_place: bool = False,
     ) -> U8:
         """The overlay of the enabled layers on ``image`` (H, W, 3) uint8 RGB for pose ``T_slope_camera``.
 
@@ -536,6 +536,8 @@ class OverlayRenderer:
         (see :class:`~rock_tracking.overlay.stamps.StampMatcher`); None = no pose.  ``status``: pose
         source etc. (default: EDGE, numbers unknown).  ``depth``: optional (H, W) z-depth [m] of the
         scene that also occludes map points.  Returns a new RGB image; :attr:`info` says what was drawn.
+        ``in_place``: draw on ``image`` itself when it is a writable C-contiguous array (saves a copy of the
+        frame: the live node's decoded frames are its own), and return it.
         """
         t0 = time.perf_counter()
         clock = StageClock()
@@ -546,7 +548,8 @@ class OverlayRenderer:
             raise OverlayError(
                 f"overlay image must be ({H}, {W}, 3) uint8 RGB for the {W}x{H} camera, got {img.shape} {img.dtype}"
             )
-        out = img.copy()
+        writable = in_place and img.flags.writeable and img.flags.c_contiguous and isinstance(image, np.ndarray)
+        out = img if writable else img.copy()
         st = status if status is not None else PoseStatus(source="EDGE")
         info = RenderInfo(stage_ms=clock.ms)
         self.info = info

@@ -94,28 +94,54 @@ def build_index(
     return ChunkIndex(Ps, order.astype(np.int64), start, end, lo, hi, cell, origin=pmin)
 
 
+@numba.njit(cache=True, nogil=True)
+def _fifth_nearest(P, start, end, samples, out):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """``out[c, j]``: distance [m] from the ``j``-th point of chunk ``c`` (j < ``samples``) to its 5th nearest
+    point of the chunk, itself the first (its 4th neighbour), by brute force in float64 (NaN: no such sample)."""
+    for c in range(start.shape[0]):
+        s0, s1 = start[c], end[c]
+        if s1 - s0 < 5:
+            continue
+        best = np.empty(5, np.float64)
+        for j in range(min(samples, s1 - s0)):
+            q0, q1, q2 = np.float64(P[s0 + j, 0]), np.float64(P[s0 + j, 1]), np.float64(P[s0 + j, 2])
+            best[:] = np.inf
+            for i in range(s0, s1):
+                d0 = np.float64(P[i, 0]) - q0
+                d1 = np.float64(P[i, 1]) - q1
+                d2 = np.float64(P[i, 2]) - q2
+                dd = d0 * d0 + d1 * d1 + d2 * d2
+                if dd < best[4]:  # insert into the sorted five smallest
+                    m = 4
+                    while m > 0 and best[m - 1] > dd:
+                        best[m] = best[m - 1]
+                        m -= 1
+                    best[m] = dd
+            out[c, j] = np.sqrt(best[4])
+
+
 def chunk_spacing(index: ChunkIndex, samples: int = 24) -> NDArray[np.float64]:
     """Typical point spacing [m] of every chunk: the median distance to the 4th nearest neighbour of up to
     ``samples`` of its points (a random subset: chunks are shuffled).
 
     On a grid the 4th neighbour is one grid step away; the nearest one would underestimate a jittered
     grid by ~30 % and leave gaps between splats.  Per chunk, so clouds of varying density (SfM) get
-    splats and a level of detail that fit them locally.  One small KD-tree per chunk: a sample's
-    neighbours are exact when they lie closer than the walls of its grid cell, so only such samples
-    count (all of them if none qualifies, an overestimate).  Chunks with fewer than 5 points take the
-    median of the others.  Also stored as ``index.spacing``.
+    splats and a level of detail that fit them locally.  The neighbours are searched within the chunk (a
+    numba brute force over its ~2000 points, the distances a KD-tree of the chunk gives, without loading
+    scipy in the live renderer): a sample's neighbours are exact when they lie closer than the walls of its
+    grid cell, so only such samples count (all of them if none qualifies, an overestimate).  Chunks with
+    fewer than 5 points take the median of the others.  Also stored as ``index.spacing``.
     """
-    from scipy.spatial import cKDTree
-
     C = index.n_chunks
     med = np.full(C, np.nan)
+    fifth = np.full((C, max(int(samples), 1)), np.nan)
+    _fifth_nearest(index.points, index.start, index.end, int(samples), fifth)
     for c in range(C):
-        P = index.points[index.start[c] : index.end[c]]
-        if len(P) < 5:
+        n = min(int(index.end[c] - index.start[c]), int(samples))
+        if index.end[c] - index.start[c] < 5:
             continue
-        Q = P[:samples].astype(np.float64)
-        d, _ = cKDTree(P).query(Q, k=5)
-        d4 = d[:, 4]
+        Q = index.points[index.start[c] : index.start[c] + n].astype(np.float64)
+        d4 = fifth[c, :n]
         if index.origin is not None:
             cell_lo = index.origin + np.floor((Q[0] - index.origin) / index.cell_m) * index.cell_m
             wall = np.minimum(Q - cell_lo, cell_lo + index.cell_m - Q).min(axis=1)
@@ -128,6 +154,54 @@ def chunk_spacing(index: ChunkIndex, samples: int = 24) -> NDArray[np.float64]:
     fallback = float(np.nanmedian(med)) if np.isfinite(med).any() else 0.05
     index.spacing = np.where(np.isfinite(med), med, fallback)
     return index.spacing
+
+
+@numba.njit(cache=True, nogil=True)
+def _near_any_kernel(keys, B, P, cells, origin, h, dims, out):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """``out[k]``: whether a point of ``B`` (sorted by grid cell ``keys``) lies closer than ``h`` to ``P[k]``
+    (squared distances in float64); ``cells``: P's integer cells of size ``h`` from ``origin``."""
+    ny, nz = dims[1], dims[2]
+    h2 = h * h
+    for k in range(P.shape[0]):
+        p0, p1, p2 = np.float64(P[k, 0]), np.float64(P[k, 1]), np.float64(P[k, 2])
+        cx, cy, cz = cells[k, 0], cells[k, 1], cells[k, 2]
+        hit = False
+        for dx in range(-1, 2):
+            for dy in range(-1, 2):
+                base = ((cx + dx) * ny + (cy + dy)) * nz + cz
+                lo = np.searchsorted(keys, base - 1)
+                hi = np.searchsorted(keys, base + 2)
+                for i in range(lo, hi):
+                    d0 = np.float64(B[i, 0]) - p0
+                    d1 = np.float64(B[i, 1]) - p1
+                    d2 = np.float64(B[i, 2]) - p2
+                    if d0 * d0 + d1 * d1 + d2 * d2 < h2:
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        out[k] = hit
+
+
+def near_any(points: NDArray[np.floating], others: NDArray[np.floating], h: float) -> NDArray[np.bool_]:
+    """For each of ``points`` (N, 3): whether a point of ``others`` (M, 3) lies closer than ``h`` [m] (the test of
+    ``cKDTree(others).query(points, distance_upper_bound=h)`` giving a finite distance; a hash grid of cell
+    ``h`` and numba, no scipy)."""
+    P = np.ascontiguousarray(points)
+    B = np.ascontiguousarray(others)
+    out = np.zeros(len(P), np.bool_)
+    if len(P) == 0 or len(B) == 0 or not h > 0:
+        return out
+    origin = np.minimum(P.min(axis=0), B.min(axis=0)).astype(np.float64) - h
+    cb = np.floor((B - origin) / h).astype(np.int64)
+    cp = np.floor((P - origin) / h).astype(np.int64)
+    dims = np.maximum(cb.max(axis=0), cp.max(axis=0)) + 3  # one empty cell beyond the last on each side
+    keys = (cb[:, 0] * dims[1] + cb[:, 1]) * dims[2] + cb[:, 2]
+    order = np.argsort(keys, kind="stable")
+    _near_any_kernel(keys[order], np.ascontiguousarray(B[order]), P, cp, origin, float(h), dims, out)
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -261,14 +335,21 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
                 v1 = H - 1
             # depth sprite: the fragment depth grows by the splat's world radius towards its rim, so on one
             # surface the point whose centre is nearest a pixel wins it (no bleeding across facet borders)
+            # (the fragment is tested against the z-buffer first and only a winner against the occluder: the
+            # same result, fewer reads; the pixel offsets step by one instead of converting every pixel index)
             k = Z / (fx * r)
+            du0 = u0 - u
+            dv = v0 - v
             for vv in range(v0, v1 + 1):
-                dv2 = (vv - v) * (vv - v)
+                base = Z + dv * dv * k
+                dv += 1.0
+                du = du0
                 for uu in range(u0, u1 + 1):
-                    if use_occ and occ[vv, uu] * (1.0 + occ_rel) + occ_abs < Z:
-                        continue
-                    zf = np.float32(Z + ((uu - u) * (uu - u) + dv2) * k)
+                    zf = np.float32(base + du * du * k)
+                    du += 1.0
                     if zf < zbuf[vv, uu]:
+                        if use_occ and occ[vv, uu] * (1.0 + occ_rel) + occ_abs < Z:
+                            continue
                         zbuf[vv, uu] = zf
                         ibuf[vv, uu] = i
     return n_in

@@ -1,0 +1,56 @@
+"""The overlay's scipy-free neighbour searches (rock_tracking.overlay.splat) against scipy's cKDTree."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from rock_tracking.overlay.splat import build_index, chunk_spacing, near_any
+
+
+def surface(n: int, seed: int) -> np.ndarray:
+    """A jittered, wavy 8 x 6 m surface with a denser patch (float32 like the map layers)."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform([0.0, 0.0], [8.0, 6.0], (n, 2))
+    xy[: n // 4] = rng.uniform([2.0, 2.0], [3.0, 3.0], (n // 4, 2))
+    z = 0.3 * np.sin(xy[:, 0]) + 0.01 * rng.standard_normal(n)
+    return np.column_stack([xy, z]).astype(np.float32)
+
+
+def scipy_chunk_spacing(index, samples: int = 24) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The former implementation: one cKDTree per chunk."""
+    med = np.full(index.n_chunks, np.nan)
+    for c in range(index.n_chunks):
+        P = index.points[index.start[c] : index.end[c]]
+        if len(P) < 5:
+            continue
+        Q = P[:samples].astype(np.float64)
+        d4 = cKDTree(P).query(Q, k=5)[0][:, 4]
+        cell_lo = index.origin + np.floor((Q[0] - index.origin) / index.cell_m) * index.cell_m
+        wall = np.minimum(Q - cell_lo, cell_lo + index.cell_m - Q).min(axis=1)
+        exact = d4 < wall
+        if np.count_nonzero(exact) >= 3:
+            d4 = d4[exact]
+        d4 = d4[np.isfinite(d4) & (d4 > 0)]
+        if d4.size:
+            med[c] = float(np.median(d4))
+    fallback = float(np.nanmedian(med)) if np.isfinite(med).any() else 0.05
+    return np.where(np.isfinite(med), med, fallback)
+
+
+def test_chunk_spacing_equals_the_kd_tree_one() -> None:
+    for seed, n, per_chunk in ((0, 40_000, 2048), (1, 3_000, 64), (2, 700, 2048)):
+        index = build_index(surface(n, seed), points_per_chunk=per_chunk)
+        assert np.array_equal(chunk_spacing(index), scipy_chunk_spacing(index)), seed
+
+
+def test_near_any_equals_a_kd_tree_query_with_an_upper_bound() -> None:
+    rng = np.random.default_rng(3)
+    B = surface(20_000, 4)
+    P = np.concatenate([surface(30_000, 5), rng.uniform(-1.0, 9.0, (5_000, 3)).astype(np.float32)])
+    for h in (0.01, 0.04, 0.3):
+        d, _ = cKDTree(B).query(P, k=1, distance_upper_bound=h)
+        want = np.isfinite(d)
+        got = near_any(P, B, h)
+        assert 0 < want.sum() < len(P) and np.array_equal(got, want), h
+    assert not near_any(P, B[:0], 0.1).any() and near_any(P[:0], B, 0.1).shape == (0,)
