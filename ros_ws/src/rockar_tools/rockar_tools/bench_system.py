@@ -155,7 +155,8 @@ def _node_counters(
 
 def overlay_stages(bag: Path, node: str = "overlay_renderer") -> dict[str, float]:
     """The renderer's last reported ``cpu_ms_<stage>`` diagnostics in ``bag`` (mean CPU time per full-detail
-    frame of each stage [ms], :mod:`rock_tracking.overlay.stages`) and its ``detail_down_<reason>`` counts."""
+    frame of each stage [ms], :mod:`rock_tracking.overlay.stages`), its ``detail_down_<reason>`` counts and
+    ``first_overlay_s`` (from its process's exec to its first overlay [s])."""
     from rock_tracking.bag import decode, open_bag
 
     last: dict[str, float] = {}
@@ -164,7 +165,7 @@ def overlay_stages(bag: Path, node: str = "overlay_renderer") -> dict[str, float
             if status.name.lstrip("/") != node:
                 continue
             for kv in status.values:
-                if kv.key.startswith(("cpu_ms_", "detail_down_")):
+                if kv.key.startswith(("cpu_ms_", "detail_down_", "first_overlay_s")):
                     with contextlib.suppress(ValueError):
                         last[kv.key] = float(kv.value)
     return last
@@ -393,6 +394,7 @@ def run(args: argparse.Namespace) -> int:
     dropped = _dropped_frames(session_bag)
     cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
     per_node = _node_counters(session_bag)
+    stages = overlay_stages(session_bag)
     first_overlay = _first_log_time_ns(session_bag, C.TOPIC_OVERLAY_COMPRESSED)
     startup = (first_overlay - sampler.launched_ns) * 1e-9 if first_overlay is not None else float("nan")
     results: dict[str, Any] = {
@@ -418,7 +420,9 @@ def run(args: argparse.Namespace) -> int:
         # the renderer's mean CPU time per full-detail frame by stage [ms] (its diagnostics cpu_ms_<stage>:
         # decode, render and its parts render_<stage>, view, encode, publish, frame = all of them) and why its
         # dynamic resolution went down (detail_down_cpu: over its CPU budget, detail_down_wall: behind)
-        "overlay_cpu_ms_per_stage": overlay_stages(session_bag),
+        "overlay_cpu_ms_per_stage": stages,
+        # the renderer process's own start-up: from its exec to its first overlay [s] (imports, warm-up, layers)
+        "overlay_first_frame_s": stages.pop("first_overlay_s", float("nan")),
         "cpu_pct_per_node": cpu,
         "rss_mb_per_node": sampler.rss,
         # peak proportional set size: shared library and shared-memory pages divided among the processes

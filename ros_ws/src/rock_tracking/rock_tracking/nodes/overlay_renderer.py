@@ -73,6 +73,7 @@ from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param, specs_of
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose_msgs import stamp_to_ns
+from rock_msgs_py.rosenv import process_age_s
 from rock_msgs_py.view_msgs import marker_array_to_notes, point_from_msg
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
 from rock_tracking.overlay.annotations import Anchor, GuideGhost, PointLabeler, draw_anchors, draw_hint
@@ -639,6 +640,8 @@ class OverlayRendererNode(RockNode):
             self.pub_jpeg.publish(jm)
             clock.lap("publish")
         self.count("frames_out")
+        if self.counter("frames_out") == 1:  # start-up: from this process's exec to its first overlay [s]
+            self.set_status("first_overlay_s", round(process_age_s(), 2))
 
     # --- field view (issue 22): guide ghost, anchored answers, notes, snapshots ------------------------------
     def _init_view_features(self) -> None:
