@@ -167,6 +167,13 @@ def test_stamp_matched_overlay_and_nan_pose(node) -> None:
     assert np.all(hidden[centre] == 91)  # NaN pose: no map (the banner is lower down)
     c = counters(node)
     assert int(c["nan_pose"]) >= 1 and int(c["overlays_drawn"]) == 1 and int(c["match_matched"]) == 2
+    # where a frame's CPU time goes (diagnostics cpu_ms_<stage>, means per full-detail frame), and the start-up
+    stages = {k: float(v) for k, v in c.items() if k.startswith("cpu_ms_")}
+    parts = [k for k in stages if k.startswith("cpu_ms_render_")]
+    assert {"cpu_ms_render_splat", "cpu_ms_render_blend", "cpu_ms_encode", "cpu_ms_frame"} <= set(stages)
+    assert all(v >= 0.0 for v in stages.values()) and stages["cpu_ms_frame"] > 0.0
+    assert sum(stages[k] for k in parts) <= stages["cpu_ms_render"] <= stages["cpu_ms_frame"]
+    assert float(c["first_overlay_s"]) > 0.0
 
 
 def test_compressed_frames_are_decoded_and_bad_ones_reported(node) -> None:
