@@ -20,7 +20,7 @@ def test_the_table_holds_every_matplotlib_map_with_its_colours() -> None:
     assert sorted(table) == sorted(matplotlib.colormaps)  # regenerate: python -m rock_tracking.overlay.colormaps
     for name in matplotlib.colormaps:
         want = np.round(matplotlib.colormaps[name](np.linspace(0.0, 1.0, 256))[:, :3] * 255.0).astype(np.uint8)
-        assert np.array_equal(colormaps.colormap_lut(name), want), name
+        assert np.array_equal(colormaps.lookup(name), want), name
 
 
 def test_susceptibility_colours_are_matplotlibs() -> None:

@@ -19,8 +19,6 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_tracking.overlay.config import OverlayError
-
 TABLE = Path(__file__).resolve().parent.parent / "data" / "colormaps.npz"
 U8 = NDArray[np.uint8]
 
@@ -63,18 +61,17 @@ def is_colormap(name: str) -> bool:
 
 
 @lru_cache(maxsize=32)
-def colormap_lut(name: str) -> U8:
-    """(256, 3) uint8 RGB table of matplotlib colour map ``name`` (read-only)."""
+def lookup(name: str) -> U8 | None:
+    """(256, 3) uint8 RGB table of matplotlib colour map ``name`` (read-only); None for an unknown name
+    (:func:`rock_tracking.overlay.legend.colormap_lut` says so)."""
     lut = _table().get(name)
     if lut is not None:
         return lut
     import matplotlib
 
-    try:
-        cm = matplotlib.colormaps[name]
-    except KeyError as exc:
-        raise OverlayError(f"colour map {name!r} is unknown; use a matplotlib name such as turbo or viridis") from exc
-    lut = sample(cm)
+    if name not in matplotlib.colormaps:
+        return None
+    lut = sample(matplotlib.colormaps[name])
     lut.setflags(write=False)
     return lut
 

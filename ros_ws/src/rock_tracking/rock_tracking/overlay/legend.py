@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rock_tracking.overlay.colormaps import colormap_lut
+from rock_tracking.overlay.colormaps import lookup
 from rock_tracking.overlay.config import OverlayError
 
 U8 = NDArray[np.uint8]
@@ -65,6 +65,14 @@ def categorical_colors(ids: ArrayLike, n_sets: int | None = None) -> tuple[U8, U
     keep = ok & (idx < n)
     rgb[keep] = pal[idx[keep]]
     return rgb, np.where(keep, 255, 0).astype(np.uint8), n
+
+
+def colormap_lut(name: str) -> U8:
+    """(256, 3) uint8 RGB table of matplotlib colour map ``name`` (:mod:`rock_tracking.overlay.colormaps`)."""
+    lut = lookup(name)
+    if lut is None:
+        raise OverlayError(f"colour map {name!r} is unknown; use a matplotlib name such as turbo or viridis")
+    return lut
 
 
 @dataclass(frozen=True)
