@@ -273,27 +273,28 @@ def test_image_encodings_are_converted_to_rgb() -> None:
 
 
 def test_camera_frames_are_taken_once_the_enabled_layers_are_indexed(node) -> None:
-    """Layers are indexed on arrival (before camera_info) and their merged occluder is built; frames are
-    subscribed only then, so the first frames do not queue behind that work; without the layers the node
-    subscribes after layer_wait_s."""
+    """Layers are indexed on arrival (before camera_info); frames are subscribed once the enabled ones are in,
+    without waiting for the merged occluder of the others, built meanwhile in its thread (a restarted renderer
+    shows the map sooner); without the layers the node subscribes after layer_wait_s."""
     node._subscribe_images_when_ready()
     assert node._image_sub is None  # 'planar' is enabled and has not come
     node.on_layer("planar", plane_layer())
+    node.on_layer("wedge", plane_layer())  # another layer: the merged occluder is wedge minus planar
     assert "planar" in node.renderer.layers  # indexed without camera_info
-    node._subscribe_images_when_ready()  # starts the occluder build
-    building = node.renderer._building
-    assert building is not None
-    if building.is_alive():
-        assert node._image_sub is None  # not while the build runs
-        building.join(timeout=60)
-        node._subscribe_images_when_ready()
-    assert node._image_sub is not None and node.renderer._merged is not None
+    node._subscribe_images_when_ready()
+    assert node._image_sub is not None and node.renderer._building is not None  # the build runs on its own
     node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12  # (the fixture times frames out at once)
     node.on_image(image_msg(STAMP))
     node.on_pose(pose_msg(STAMP, np.eye(4)))
     assert len(node.published) == 1 and int(counters(node)["overlays_drawn"]) == 1
+    node.renderer._building.join(timeout=60)
+    assert node.renderer._merged is not None
+    node.on_image(image_msg(STAMP + 33_333_333))
+    node.on_pose(pose_msg(STAMP + 33_333_333, np.eye(4)))
+    assert len(node.published) == 2 and not node.renderer.info.occluder_pending
+    assert int(counters(node).get("frames_occluder_pending", "0")) <= 1  # only a frame drawn during the build
 
 
 def test_without_layers_frames_are_taken_after_the_wait(node) -> None:

@@ -322,17 +322,20 @@ class OverlayRendererNode(RockNode):
             self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
 
     def _subscribe_images_when_ready(self) -> None:
-        """Take camera frames once the enabled map layers are indexed and their merged occluder is built, or
-        after layer_wait_s (without the missing layers, the plain image is shown, with a warning naming them).
-        The timer that calls this starts after the warm-up."""
+        """Take camera frames once the enabled map layers are indexed, or after layer_wait_s (without the missing
+        layers, the plain image is shown, with a warning naming them).  The merged occluder of the other layers
+        is built in the background meanwhile (~0.25 s of CPU for the demo map, seconds on a loaded machine): a
+        restarted renderer shows the map at once, each drawn layer hiding what is behind its own points, and
+        the cross-layer occlusion from the frame the build is done (``frames_occluder_pending`` counts the
+        frames drawn before).  The timer that calls this starts after the warm-up."""
         if self._image_sub is not None:
             return
         waited = time.monotonic() - self._t_start
         missing = [n for n in self.config.layers if n not in self._layers_in]
         if missing and waited < self.layer_wait_s:
             return
-        if not missing and not self.renderer.prepare_occluder() and waited < self.layer_wait_s:
-            return  # the merged occluder is being built: the first frames would wait for the CPU it takes
+        if not missing:
+            self.renderer.prepare_occluder()  # started now, in its thread; frames do not wait for it
         if self._wait_timer is not None:
             self._wait_timer.cancel()
             self.destroy_timer(self._wait_timer)
@@ -622,6 +625,8 @@ class OverlayRendererNode(RockNode):
             self._draw_view(out, T, st, stamp, header.frame_id)
             self._stage_clock.lap("view")
             info = self.renderer.info
+            if info.occluder_pending:
+                self.count("frames_occluder_pending")
             for w in info.warnings:
                 self.problem("layer_missing" if "received" in w else "empty_layer", w, period=30.0)
             self.set_status("render_ms", round(info.ms, 2))

@@ -123,6 +123,8 @@ class RenderInfo:
     edges_drawn: int = 0
     raster_px: tuple[int, int] = (0, 0)  # width, height of the map raster used
     ms: float = 0.0
+    #: drawn while the merged occluder of the other layers was still being built (``background_occluder``)
+    occluder_pending: bool = False
     #: CPU time [ms] of this thread per stage (copy, occluder, splat, blend, edges, legend, status, banner)
     stage_ms: dict[str, float] = field(default_factory=dict)
 
@@ -574,6 +576,7 @@ class OverlayRenderer:
         T = np.asarray(T_slope_camera, dtype=np.float64)
         T_cs = invert(T)
         occ = self.occluder_depth(T, depth)
+        info.occluder_pending = self._building is not None and self._building.is_alive()
         clock.lap("occluder")
         drawn_z: F32 | None = None
         for name in cfg.layers:
