@@ -162,3 +162,16 @@ def test_a_renderer_that_falls_behind_halves_the_raster() -> None:
     # after a jump of the stamps a frame as late as the backlog was is the new reference
     out = feed_arrivals(ctl, [(12.0, 34.0, 900.0)] * 100, start=10**12)
     assert set(out) == {1.0}
+
+
+def test_a_burst_of_costly_frames_does_not_keep_half_detail_for_good() -> None:
+    """Full detail costs 13.6 ms (under the 16.7 ms budget), half detail 9.9 ms (decode, encode and blend do not
+    shrink with the raster); a burst of 30 ms frames halves the raster, and once the hold is over full detail
+    returns, its long-run cost fitting the budget. A renderer whose full detail really costs 17.5 ms stays at
+    half detail (as `rockar bench system` did for 1285 of 1541 frames after one burst)."""
+    ctl = DetailController(budget=0.5, warm_up_frames=0)
+    out = feed_arrivals(ctl, [(13.6, 16.0, 2.0)] * 200 + [(30.0, 33.0, 2.0)] * 5 + [(9.9, 12.0, 2.0)] * 100)
+    assert 0.5 in out[200:206] and out[-1] == 1.0 and ctl.last_reason == "recovered"
+    ctl = DetailController(budget=0.5, warm_up_frames=0)
+    out = feed_arrivals(ctl, [(17.5, 20.0, 2.0)] * 50 + [(9.9, 12.0, 2.0)] * 300)
+    assert out[-1] == 0.5 and ctl.switches == 1

@@ -20,7 +20,12 @@ and switches:
   stamps last jumped (a replayed bag starting over);
 - back to full detail when, after at least ``hold_frames`` frames at low detail, both are below
   ``recover`` x their limits (drawing at 0.5 costs about half as much as at 1: with ``recover`` 0.45
-  full detail would fit again, so it does not flip straight back).
+  full detail would fit again, so it does not flip straight back), or the wall time is and the full-detail
+  frames' long-run CPU cost (an average over ~``1 / slow_smoothing`` frames, kept while at low detail)
+  was under ``fits`` x the budget: the raster went down for a burst of costly frames, not because full
+  detail does not fit.  (Decoding, encoding and blending do not shrink with the raster: at 640x480 a
+  half-detail frame costs ~70 % of a full one, so the first rule alone kept a renderer at half detail for
+  the rest of a run after one burst.)
 
 The CPU time, not the wall time, is held against the budget (issue 28): on a shared two-core machine
 the wall time of the same frame varies several-fold with what the other processes do, and a budget
@@ -46,6 +51,7 @@ the hold.  Pure Python, no rclpy.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -73,6 +79,8 @@ class DetailController:
         smoothing: weight of the newest frame in the averages (0..1].
         lag_periods: a frame this many periods later than the promptest one is in a backlog (> 0).
         lag_frames: frames in a row in a backlog before the renderer counts as behind (>= 1).
+        fits: back to full detail when the long-run full-detail cost was under this x the budget (0..1].
+        slow_smoothing: weight of the newest full-detail frame in that long-run average (0..1].
     """
 
     budget: float = 0.5
@@ -86,6 +94,9 @@ class DetailController:
     smoothing: float = 0.2
     lag_periods: float = 3.0
     lag_frames: int = 15
+    fits: float = 0.9
+    slow_smoothing: float = 1.0 / 30.0
+    full_cost_ms: float | None = None  # the long-run CPU cost of full-detail frames [ms]
     detail: float = 1.0
     cost_ms: float | None = None
     wall_ms: float | None = None
@@ -114,10 +125,12 @@ class DetailController:
         frames_ok = frames_ok and self.max_hold_frames >= self.hold_frames
         self._hold = self.hold_frames
         frames_ok = frames_ok and self.lag_frames >= 1 and self.lag_periods > 0.0
+        frames_ok = frames_ok and 0.0 < self.fits <= 1.0 and 0.0 < self.slow_smoothing <= 1.0
         if not 0.0 < self.recover < 1.0 or not 0.0 < self.smoothing <= 1.0 or not frames_ok:
             raise OverlayError(
                 "detail controller: need 0 < recover < 1, 0 < smoothing <= 1, hold_frames >= 1, settle_frames >= 1, "
-                "warm_up_frames >= 0, max_hold_frames >= hold_frames, lag_frames >= 1, lag_periods > 0"
+                "warm_up_frames >= 0, max_hold_frames >= hold_frames, lag_frames >= 1, lag_periods > 0, 0 < fits <= 1, "
+                "0 < slow_smoothing <= 1"
             )
 
     def _average(self, old: float | None, new: float) -> float:
@@ -139,6 +152,10 @@ class DetailController:
         if self._seen <= self.warm_up_frames:
             return self.detail
         self.cost_ms = self._average(self.cost_ms, max(float(cost_ms), 0.0))
+        if self.detail == 1.0:
+            c = max(float(cost_ms), 0.0)
+            f = self.full_cost_ms
+            self.full_cost_ms = c if f is None else f + self.slow_smoothing * (c - f)
         if wall_ms is not None:
             self.wall_ms = self._average(self.wall_ms, max(float(wall_ms), 0.0))
         self._held += 1
@@ -154,7 +171,11 @@ class DetailController:
                 failed = self._held < 4 * self._hold
                 self._hold = min(2 * self._hold, self.max_hold_frames) if failed else self.hold_frames
             self._switch(self.low_detail)
-        elif self.detail < 1.0 and self.cost_ms < self.recover * limit and wall < self.recover * wall_limit:
+        elif (
+            self.detail < 1.0
+            and wall < self.recover * wall_limit
+            and (self.cost_ms < self.recover * limit or (self.full_cost_ms or math.inf) < self.fits * limit)
+        ):
             self.last_reason = "recovered"
             self._switch(1.0)
             self._tried = True
