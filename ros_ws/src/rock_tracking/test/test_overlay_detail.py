@@ -45,11 +45,10 @@ def test_no_flapping_between_the_levels() -> None:
     assert ctl.detail == 1.0 and ctl.switches == 2
 
 
-def test_a_single_slow_frame_switches_only_when_it_costs_more_than_two_periods() -> None:
-    """With smoothing 0.2 one frame raises the average by a fifth of its excess: after 8 ms frames, a 60 ms one
-    (the renderer falls two frames behind) takes the average to 18.4 ms, over the 16.7 ms budget; a 40 ms one
-    to 14.4 ms, under it."""
-    for spike, switched in ((60.0, True), (40.0, False)):
+def test_a_single_slow_frame_switches_only_when_it_costs_several_periods() -> None:
+    """The budget holds the CPU time over ~a second (30 frames): after 8 ms frames one 60 ms frame keeps full
+    detail; one that takes the short average (weight 0.2) over a whole period, 150 ms, halves the raster."""
+    for spike, switched in ((150.0, True), (60.0, False)):
         ctl = DetailController(budget=0.5, smoothing=0.2)
         costs = [8.0] * 50
         costs[25] = spike
@@ -91,11 +90,22 @@ def test_full_detail_that_does_not_fit_again_is_tried_less_and_less_often() -> N
     assert holds[:4] == [30, 60, 120, 120]  # then it stays at the longest hold
     # a full-detail stretch that lasts (the machine got quieter) resets the hold
     ctl = DetailController(budget=0.5, hold_frames=30, max_hold_frames=120, warm_up_frames=0)
-    feed(ctl, [18.0] * 10 + [7.0] * 30)  # down, hold 30, up
+    k = 0
+
+    def run(n: int, full: float, low: float) -> None:
+        nonlocal k
+        for _ in range(n):
+            ctl.update(k * PERIOD_NS, full if ctl.detail == 1.0 else low)
+            k += 1
+
+    run(36, 18.0, 7.0)  # down after settle_frames, hold 30, up
     assert ctl.detail == 1.0
-    feed(ctl, [18.0] * 10, start=40 * PERIOD_NS)  # a failed try: the next hold is 60
+    run(10, 18.0, 7.0)  # a failed try: the next hold is 60
     assert ctl.detail == 0.5 and ctl._hold == 60
-    feed(ctl, [7.0] * 60 + [10.0] * 300 + [18.0] * 10, start=50 * PERIOD_NS)  # full lasts 300 frames, then over
+    run(61, 10.0, 7.0)  # up after the hold; full detail at 10 ms lasts 300 frames, then costs 18 ms
+    run(300, 10.0, 7.0)
+    assert ctl.detail == 1.0
+    run(70, 18.0, 7.0)
     assert ctl.detail == 0.5 and ctl._hold == 30
 
 
@@ -166,12 +176,14 @@ def test_a_renderer_that_falls_behind_halves_the_raster() -> None:
 
 def test_a_burst_of_costly_frames_does_not_keep_half_detail_for_good() -> None:
     """Full detail costs 13.6 ms (under the 16.7 ms budget), half detail 9.9 ms (decode, encode and blend do not
-    shrink with the raster); a burst of 30 ms frames halves the raster, and once the hold is over full detail
-    returns, its long-run cost fitting the budget. A renderer whose full detail really costs 17.5 ms stays at
-    half detail (as `rockar bench system` did for 1285 of 1541 frames after one burst)."""
+    shrink with the raster); five 30 ms frames keep full detail, a second of them halves the raster, and once
+    the hold is over full detail returns, its long-run cost fitting the budget (`rockar bench system` kept half
+    detail for 1285 of 1541 frames after one burst). A renderer whose full detail costs 17.5 ms stays at half."""
     ctl = DetailController(budget=0.5, warm_up_frames=0)
-    out = feed_arrivals(ctl, [(13.6, 16.0, 2.0)] * 200 + [(30.0, 33.0, 2.0)] * 5 + [(9.9, 12.0, 2.0)] * 100)
-    assert 0.5 in out[200:206] and out[-1] == 1.0 and ctl.last_reason == "recovered"
+    out = feed_arrivals(ctl, [(13.6, 16.0, 2.0)] * 200 + [(30.0, 33.0, 2.0)] * 5 + [(13.6, 16.0, 2.0)] * 100)
+    assert set(out) == {1.0}  # five frames over the budget: the second's average is not
+    out = feed_arrivals(ctl, [(30.0, 33.0, 2.0)] * 40 + [(9.9, 12.0, 2.0)] * 100, start=305 * PERIOD_NS)
+    assert 0.5 in out[:40] and out[-1] == 1.0 and ctl.last_reason == "recovered"
     ctl = DetailController(budget=0.5, warm_up_frames=0)
     out = feed_arrivals(ctl, [(17.5, 20.0, 2.0)] * 50 + [(9.9, 12.0, 2.0)] * 300)
     assert out[-1] == 0.5 and ctl.switches == 1

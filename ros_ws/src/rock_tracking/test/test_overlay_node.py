@@ -324,7 +324,7 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
 
     run(8, STAMP, 0.0)  # 3 warm-up frames, then 5 cheap ones
     assert node.renderer.detail == 1.0 and counters(node)["map_detail"] == "1.0"
-    run(5, STAMP + 8 * 33_333_333, 40.0)  # 40 ms per frame of a 33 ms period
+    run(20, STAMP + 8 * 33_333_333, 40.0)  # 40 ms per frame of a 33 ms period (the budget: a ~1 s average)
     assert node.renderer.detail == 0.5 and node.renderer.info.raster_px == (W // 2, H // 2)  # the last frame
     c = counters(node)
     assert c["map_detail"] == "0.5" and int(c["detail_switches"]) == 1 and int(c["frames_low_detail"]) >= 1
@@ -332,5 +332,5 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
     assert out.shape == (H, W, 3) and np.all(np.any(out[70:85, 60:100] != 90, axis=2))  # the map is still drawn
     node.set_parameters([Parameter("adaptive_detail", value=False)])
     assert node.renderer.detail == 1.0 and counters(node)["map_detail"] == "1.0"
-    run(10, STAMP + 13 * 33_333_333, 40.0)
+    run(10, STAMP + 28 * 33_333_333, 40.0)
     assert node.renderer.detail == 1.0 and int(counters(node)["detail_switches"]) == 1

@@ -12,8 +12,10 @@ publishing: the renderer's own work), optionally the wall time it took, and the 
 controller keeps exponential averages of those costs and of the stamp interval (the camera period)
 and switches:
 
-- to ``low_detail`` when the average CPU cost exceeds ``budget`` x the period (the work does not fit
-  the renderer's share of a core), or the renderer has fallen behind the camera: its average wall time
+- to ``low_detail`` when the CPU cost averaged over ~``1 / slow_smoothing`` frames (a second at 30 Hz)
+  exceeds ``budget`` x the period (the work does not fit the renderer's share of a core: a few costly
+  frames do not), or the short average (``smoothing``) exceeds a whole period (the renderer could not keep
+  up even with a core of its own), or the renderer has fallen behind the camera: its average wall time
   exceeds ``behind`` x the period (it waits for a busy CPU) *and*, when the node gives each frame's
   arrival time, a backlog has built up — every one of the last ``lag_frames`` frames came to the
   renderer more than ``lag_periods`` periods later after its stamp than the promptest frame since the
@@ -21,8 +23,8 @@ and switches:
 - back to full detail when, after at least ``hold_frames`` frames at low detail, both are below
   ``recover`` x their limits (drawing at 0.5 costs about half as much as at 1: with ``recover`` 0.45
   full detail would fit again, so it does not flip straight back), or the wall time is and the full-detail
-  frames' long-run CPU cost (an average over ~``1 / slow_smoothing`` frames, kept while at low detail)
-  was under ``fits`` x the budget: the raster went down for a burst of costly frames, not because full
+  frames' long-run CPU cost (over ~``1 / long_smoothing`` frames, ten seconds at 30 Hz; kept while at low
+  detail) was under ``fits`` x the budget: the raster went down for a costly stretch, not because full
   detail does not fit.  (Decoding, encoding and blending do not shrink with the raster: at 640x480 a
   half-detail frame costs ~70 % of a full one, so the first rule alone kept a renderer at half detail for
   the rest of a run after one burst.)
@@ -80,7 +82,8 @@ class DetailController:
         lag_periods: a frame this many periods later than the promptest one is in a backlog (> 0).
         lag_frames: frames in a row in a backlog before the renderer counts as behind (>= 1).
         fits: back to full detail when the long-run full-detail cost was under this x the budget (0..1].
-        slow_smoothing: weight of the newest full-detail frame in that long-run average (0..1].
+        slow_smoothing: weight of the newest frame in the CPU average held against the budget (0..1].
+        long_smoothing: weight of the newest full-detail frame in the long-run full-detail average (0..1].
     """
 
     budget: float = 0.5
@@ -94,9 +97,11 @@ class DetailController:
     smoothing: float = 0.2
     lag_periods: float = 3.0
     lag_frames: int = 15
-    fits: float = 0.9
+    fits: float = 1.0
     slow_smoothing: float = 1.0 / 30.0
+    long_smoothing: float = 1.0 / 300.0
     full_cost_ms: float | None = None  # the long-run CPU cost of full-detail frames [ms]
+    slow_cost_ms: float | None = None  # the CPU cost at the current level over ~1 / slow_smoothing frames [ms]
     detail: float = 1.0
     cost_ms: float | None = None
     wall_ms: float | None = None
@@ -126,11 +131,12 @@ class DetailController:
         self._hold = self.hold_frames
         frames_ok = frames_ok and self.lag_frames >= 1 and self.lag_periods > 0.0
         frames_ok = frames_ok and 0.0 < self.fits <= 1.0 and 0.0 < self.slow_smoothing <= 1.0
+        frames_ok = frames_ok and 0.0 < self.long_smoothing <= 1.0
         if not 0.0 < self.recover < 1.0 or not 0.0 < self.smoothing <= 1.0 or not frames_ok:
             raise OverlayError(
                 "detail controller: need 0 < recover < 1, 0 < smoothing <= 1, hold_frames >= 1, settle_frames >= 1, "
                 "warm_up_frames >= 0, max_hold_frames >= hold_frames, lag_frames >= 1, lag_periods > 0, 0 < fits <= 1, "
-                "0 < slow_smoothing <= 1"
+                "0 < slow_smoothing <= 1, 0 < long_smoothing <= 1"
             )
 
     def _average(self, old: float | None, new: float) -> float:
@@ -151,11 +157,13 @@ class DetailController:
         self._seen += 1
         if self._seen <= self.warm_up_frames:
             return self.detail
-        self.cost_ms = self._average(self.cost_ms, max(float(cost_ms), 0.0))
+        c = max(float(cost_ms), 0.0)
+        self.cost_ms = self._average(self.cost_ms, c)
+        sc = self.slow_cost_ms
+        self.slow_cost_ms = c if sc is None else sc + self.slow_smoothing * (c - sc)
         if self.detail == 1.0:
-            c = max(float(cost_ms), 0.0)
             f = self.full_cost_ms
-            self.full_cost_ms = c if f is None else f + self.slow_smoothing * (c - f)
+            self.full_cost_ms = c if f is None else f + self.long_smoothing * (c - f)
         if wall_ms is not None:
             self.wall_ms = self._average(self.wall_ms, max(float(wall_ms), 0.0))
         self._held += 1
@@ -165,8 +173,9 @@ class DetailController:
         wall_limit = self.behind * self.period_ms
         wall = self.wall_ms if self.wall_ms is not None else 0.0
         behind = wall > wall_limit and (backlog is None or backlog > self.lag_periods * self.period_ms)
-        if self.detail == 1.0 and (self.cost_ms > limit or behind):
-            self.last_reason = "cpu" if self.cost_ms > limit else "wall"
+        over = self.slow_cost_ms > limit or self.cost_ms > 2.0 * limit
+        if self.detail == 1.0 and (over or behind):
+            self.last_reason = "cpu" if over else "wall"
             if self._tried:  # full detail was tried again and did not fit: wait longer next time, unless it lasted
                 failed = self._held < 4 * self._hold
                 self._hold = min(2 * self._hold, self.max_hold_frames) if failed else self.hold_frames
@@ -205,5 +214,6 @@ class DetailController:
         self.last_cost_ms = self.cost_ms or 0.0  # the averages that made the switch (for the log)
         self.last_wall_ms = self.wall_ms or 0.0
         self.cost_ms = None
+        self.slow_cost_ms = None
         self.wall_ms = None
         self._held = 0
