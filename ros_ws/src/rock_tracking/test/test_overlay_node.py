@@ -168,6 +168,13 @@ def test_stamp_matched_overlay_and_nan_pose(node) -> None:
     assert np.all(hidden[centre] == 91)  # NaN pose: no map (the banner is lower down)
     c = counters(node)
     assert int(c["nan_pose"]) >= 1 and int(c["overlays_drawn"]) == 1 and int(c["match_matched"]) == 2
+    # where a frame's CPU time goes (diagnostics cpu_ms_<stage>, means per full-detail frame), and the start-up
+    stages = {k: float(v) for k, v in c.items() if k.startswith("cpu_ms_")}
+    parts = [k for k in stages if k.startswith("cpu_ms_render_")]
+    assert {"cpu_ms_render_splat", "cpu_ms_render_blend", "cpu_ms_encode", "cpu_ms_frame"} <= set(stages)
+    assert all(v >= 0.0 for v in stages.values()) and stages["cpu_ms_frame"] > 0.0
+    assert sum(stages[k] for k in parts) <= stages["cpu_ms_render"] <= stages["cpu_ms_frame"]
+    assert float(c["first_overlay_s"]) > 0.0
 
 
 def test_compressed_frames_are_decoded_and_bad_ones_reported(node) -> None:
@@ -267,27 +274,28 @@ def test_image_encodings_are_converted_to_rgb() -> None:
 
 
 def test_camera_frames_are_taken_once_the_enabled_layers_are_indexed(node) -> None:
-    """Layers are indexed on arrival (before camera_info) and their merged occluder is built; frames are
-    subscribed only then, so the first frames do not queue behind that work; without the layers the node
-    subscribes after layer_wait_s."""
+    """Layers are indexed on arrival (before camera_info); frames are subscribed once the enabled ones are in,
+    without waiting for the merged occluder of the others, built meanwhile in its thread (a restarted renderer
+    shows the map sooner); without the layers the node subscribes after layer_wait_s."""
     node._subscribe_images_when_ready()
     assert node._image_sub is None  # 'planar' is enabled and has not come
     node.on_layer("planar", plane_layer())
+    node.on_layer("wedge", plane_layer())  # another layer: the merged occluder is wedge minus planar
     assert "planar" in node.renderer.layers  # indexed without camera_info
-    node._subscribe_images_when_ready()  # starts the occluder build
-    building = node.renderer._building
-    assert building is not None
-    if building.is_alive():
-        assert node._image_sub is None  # not while the build runs
-        building.join(timeout=60)
-        node._subscribe_images_when_ready()
-    assert node._image_sub is not None and node.renderer._merged is not None
+    node._subscribe_images_when_ready()
+    assert node._image_sub is not None and node.renderer._building is not None  # the build runs on its own
     node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12  # (the fixture times frames out at once)
     node.on_image(image_msg(STAMP))
     node.on_pose(pose_msg(STAMP, np.eye(4)))
     assert len(node.published) == 1 and int(counters(node)["overlays_drawn"]) == 1
+    node.renderer._building.join(timeout=60)
+    assert node.renderer._merged is not None
+    node.on_image(image_msg(STAMP + 33_333_333))
+    node.on_pose(pose_msg(STAMP + 33_333_333, np.eye(4)))
+    assert len(node.published) == 2 and not node.renderer.info.occluder_pending
+    assert int(counters(node).get("frames_occluder_pending", "0")) <= 1  # only a frame drawn during the build
 
 
 def test_without_layers_frames_are_taken_after_the_wait(node) -> None:
@@ -317,7 +325,7 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
 
     run(8, STAMP, 0.0)  # 3 warm-up frames, then 5 cheap ones
     assert node.renderer.detail == 1.0 and counters(node)["map_detail"] == "1.0"
-    run(5, STAMP + 8 * 33_333_333, 40.0)  # 40 ms per frame of a 33 ms period
+    run(20, STAMP + 8 * 33_333_333, 40.0)  # 40 ms per frame of a 33 ms period (the budget: a ~1 s average)
     assert node.renderer.detail == 0.5 and node.renderer.info.raster_px == (W // 2, H // 2)  # the last frame
     c = counters(node)
     assert c["map_detail"] == "0.5" and int(c["detail_switches"]) == 1 and int(c["frames_low_detail"]) >= 1
@@ -325,5 +333,5 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
     assert out.shape == (H, W, 3) and np.all(np.any(out[70:85, 60:100] != 90, axis=2))  # the map is still drawn
     node.set_parameters([Parameter("adaptive_detail", value=False)])
     assert node.renderer.detail == 1.0 and counters(node)["map_detail"] == "1.0"
-    run(10, STAMP + 13 * 33_333_333, 40.0)
+    run(10, STAMP + 28 * 33_333_333, 40.0)
     assert node.renderer.detail == 1.0 and int(counters(node)["detail_switches"]) == 1

@@ -1,9 +1,9 @@
 """Colour maps and the legend drawn on the overlay: colour bar with the index range, layer names, J1..Jn.
 
-Colours come from matplotlib (the same maps as the offline figures of
-``rock_susceptibility.kin_outputs``); joint sets use its categorical palette
-:func:`rock_geometry.colors.set_colors` so J1..Jn look the same in the AR view and
-in the reports.  The legend is rendered once per change into a small RGBA patch (OpenCV text)
+Colours come from matplotlib's colour maps (the same maps as the offline figures of
+``rock_susceptibility.kin_outputs``, read from the committed table of :mod:`rock_tracking.overlay.colormaps`);
+joint sets use its categorical palette :func:`rock_geometry.colors.set_colors` so J1..Jn look the same in the
+AR view and in the reports.  The legend is rendered once per change into a small RGBA patch (OpenCV text)
 and alpha-composited onto every frame.
 """
 
@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rock_tracking.overlay.colormaps import lookup
 from rock_tracking.overlay.config import OverlayError
 
 U8 = NDArray[np.uint8]
@@ -28,20 +29,6 @@ LAYER_TITLES = {
     "template_edges": "template edges",
 }
 EDGE_RGB = (0, 255, 255)
-
-
-@lru_cache(maxsize=32)
-def colormap_lut(name: str) -> U8:
-    """(256, 3) uint8 RGB table of matplotlib colour map ``name``."""
-    import matplotlib
-
-    try:
-        cm = matplotlib.colormaps[name]
-    except KeyError as exc:
-        raise OverlayError(f"colour map {name!r} is unknown; use a matplotlib name such as turbo or viridis") from exc
-    lut = np.round(cm(np.linspace(0.0, 1.0, 256))[:, :3] * 255.0).astype(np.uint8)
-    lut.setflags(write=False)
-    return lut
 
 
 def scalar_colors(values: ArrayLike, cmap: str, vmin: float, vmax: float, threshold: float) -> tuple[U8, U8]:
@@ -78,6 +65,14 @@ def categorical_colors(ids: ArrayLike, n_sets: int | None = None) -> tuple[U8, U
     keep = ok & (idx < n)
     rgb[keep] = pal[idx[keep]]
     return rgb, np.where(keep, 255, 0).astype(np.uint8), n
+
+
+def colormap_lut(name: str) -> U8:
+    """(256, 3) uint8 RGB table of matplotlib colour map ``name`` (:mod:`rock_tracking.overlay.colormaps`)."""
+    lut = lookup(name)
+    if lut is None:
+        raise OverlayError(f"colour map {name!r} is unknown; use a matplotlib name such as turbo or viridis")
+    return lut
 
 
 @dataclass(frozen=True)
@@ -184,10 +179,28 @@ def _composite_premult(img: U8, pre: NDArray[np.float32], inv_a: NDArray[np.floa
     roi[...] = (roi * inv_a[sl] + pre[sl]).astype(np.uint8)
 
 
+@lru_cache(maxsize=16)
+def _blend_weights(
+    entries: tuple[LegendEntry, ...], image_height: int
+) -> tuple[U8, NDArray[np.float32], NDArray[np.float32]]:
+    """The legend's RGB, and the per-pixel weights of the image (1 - alpha) and of the legend (alpha)."""
+    patch = legend_patch(entries, image_height)
+    a = patch[..., 3].astype(np.float32) * np.float32(1.0 / 255.0)
+    return np.ascontiguousarray(patch[..., :3]), np.ascontiguousarray(np.float32(1.0) - a), np.ascontiguousarray(a)
+
+
 def draw_legend(img: U8, entries: tuple[LegendEntry, ...]) -> None:
-    """Draw the legend in the top-right corner of ``img`` (RGB, in place)."""
+    """Draw the legend in the top-right corner of ``img`` (RGB, in place; OpenCV's per-pixel blend, a third of
+    the time of the same blend in numpy, within 1 of it)."""
     if not entries:
         return
-    pre, inv_a = _premultiplied(entries, int(img.shape[0]))
+    rgb, w_img, w_leg = _blend_weights(entries, int(img.shape[0]))
+    h, w = rgb.shape[:2]
     margin = max(int(round(6 * img.shape[0] / 480.0)), 2)
-    _composite_premult(img, pre, inv_a, img.shape[1] - pre.shape[1] - margin, margin)
+    x, y = img.shape[1] - w - margin, margin
+    if x < 0 or y + h > img.shape[0] or h == 0:  # an image smaller than the legend: clipped
+        pre, inv_a = _premultiplied(entries, int(img.shape[0]))
+        _composite_premult(img, pre, inv_a, x, y)
+        return
+    roi = img[y : y + h, x : x + w]
+    roi[...] = cv2.blendLinear(np.ascontiguousarray(roi), rgb, w_img, w_leg)
