@@ -195,8 +195,9 @@ def test_replaying_the_same_bag_gives_the_same_poses(prepared: Path, tmp_path: P
                         "wait_for_subscribers": 2,
                         # the tracker creates its pose publisher just before it subscribes; the recorder looks
                         # for new topics every 0.5 s: without a delay a slow moment cost it the first poses
-                        # (run 2 of a CI run began 18 frames late)
-                        "start_delay_s": 1.5,
+                        # (run 2 of a CI run began 18 frames late); with the two graphs starting at once, 1.5 s
+                        # was not enough either (a CI-style run lost the first 11 poses of one replay)
+                        "start_delay_s": 4.0,
                         "linger_s": 3.0,
                     },
                     "required": True,
