@@ -36,7 +36,8 @@ def _cfg() -> VioConfig:
     ).with_calibration(SIM_CALIBRATION)
 
 
-def _replay(sess, frames, geometry, front_end_first: bool):
+def _replay(sess, frames, geometry, **kw):
+    """``replay`` of the session with the oracle edge source (seed 5); ``kw``: replay's options."""
     imu = sess.imu()
     return replay(
         sess.camera,
@@ -47,7 +48,7 @@ def _replay(sess, frames, geometry, front_end_first: bool):
         OracleEdgeSource(seed=5),
         _cfg(),
         geometry=geometry,
-        front_end_first=front_end_first,
+        **kw,
     )
 
 
@@ -241,18 +242,7 @@ def test_front_end_rate_rule_and_replay_follow_the_node(session) -> None:
     assert not rate.skip(period, True)
     assert not FrontEndRate(0.0).skip(period, True)
     sess, frames, geometry = session
-    imu = sess.imu()
-    recs = replay(
-        sess.camera,
-        frames,
-        sess.imu_stamps_ns(),
-        imu.gyro,
-        imu.accel,
-        OracleEdgeSource(seed=5),
-        _cfg(),
-        geometry=geometry,
-        edge_frontend_max_hz=15.0,
-    )
+    recs = _replay(sess, frames, geometry, edge_frontend_max_hz=15.0)
     half_src, half_err = _run_edge_front_end_every(session, 2)
     assert [r.source for r in recs] == half_src
     errs = [float(np.linalg.norm(r.T_out[:3, 3] - r.T_gt[:3, 3])) for r in recs if r.source == "VIO"]
