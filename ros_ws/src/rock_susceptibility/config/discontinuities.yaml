@@ -65,6 +65,10 @@ discontinuities:
                                # co-planarity tolerance below (every gap between distinct surfaces counts)
   spacing_coplanar_deg: 2.0    # scanline: two planes are one surface when each centroid is within spacing_coplanar_m + L tan(this) of the
                                # other's plane (L = distance between the centroids) [deg]
+  spacing_window_k: 3.0        # scanline: planes more than this x the set's own angular spread (point-weighted rms angle of its planes
+                               # to the axis) off the axis are left out: tilted far past their set's scatter (edge fragments,
+                               # misassigned patches), they land anywhere on the line; 0 = only set_parallel_window_deg
+  spacing_window_min_deg: 10.0 # ... but a plane within this of the axis always counts (a tight set keeps its real planes) [deg]
   spacing_strip_width_k: 2.0   # scanline: a plane narrower than this x the normal neighbourhood radius (k-th neighbour distance) and
   spacing_strip_max_deg: 10.0  # ... more than this off the set axis [deg] is an edge strip (a rounded crease), not a joint: left out
                                # (count: spacing_edge_strips); 0 = keep them. Also left out, always: planes nearer another set's axis than

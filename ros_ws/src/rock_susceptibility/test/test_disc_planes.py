@@ -262,6 +262,30 @@ def test_scanline_spacing_leaves_out_planes_far_off_the_axis() -> None:
     assert np.isnan(spacing_scanline([planes[0]], axis)[0])
 
 
+def test_scanline_spacing_leaves_out_pieces_tilted_far_past_the_set_spread() -> None:
+    """Four planes 1 m apart, tilted 2-4° off the axis (spread ~3°), and a small piece 15° off between the last
+    two: within the fixed 20° window it counts as a fifth plane; with ``window_k`` 3 (15° > 3 x 3° and > the 10°
+    floor) it is left out, and the spacing is the four planes' 1 m.  A set whose planes all scatter widely keeps
+    them all, and so does a tight set with one real plane a few degrees off (the floor)."""
+    axis = np.array([0.0, 0.0, 1.0])
+
+    def tilted(deg: float, z: float, points: int) -> Plane:
+        n = np.array([np.sin(np.radians(deg)), 0.0, np.cos(np.radians(deg))])
+        return _plane(n, [0.0, 0.0, z], points)
+
+    planes = [tilted(d, float(k), 5000) for k, d in enumerate([2.0, -3.0, 4.0, -3.5])]
+    piece = tilted(15.0, 2.5, 300)
+    mean, _, n_distinct = spacing_scanline([*planes, piece], axis)
+    assert n_distinct == 5 and mean == pytest.approx(0.75)
+    mean, _, n_distinct = spacing_scanline([*planes, piece], axis, window_k=3.0, window_min_deg=10.0)
+    assert n_distinct == 4 and mean == pytest.approx(1.0)
+    wide = [tilted(d, float(k), 5000) for k, d in enumerate([12.0, -14.0, 15.0, -13.0])]
+    assert spacing_scanline(wide, axis, window_k=3.0)[2] == 4
+    tight = [tilted(d, float(k), 5000) for k, d in enumerate([0.5, -0.5, 0.4])] + [tilted(6.0, 3.0, 500)]  # spread 1.2°
+    assert spacing_scanline(tight, axis, window_k=3.0)[2] == 4
+    assert spacing_scanline(tight, axis, window_k=3.0, window_min_deg=0.0)[2] == 3
+
+
 def test_planes_nearer_another_set_are_flagged() -> None:
     """A set along z with a neighbour 25° away: a cluster tilted 20° towards the neighbour (5° from it) is the
     neighbour's plane; one tilted 20° the other way, or 10° towards it, stays the set's; no other set: none."""

@@ -176,6 +176,8 @@ class DiscontinuityConfig:
     spacing_mode: str = "scanline"
     spacing_coplanar_m: float = 0.05
     spacing_coplanar_deg: float = 2.0
+    spacing_window_k: float = 3.0
+    spacing_window_min_deg: float = 10.0
     spacing_strip_width_k: float = 2.0
     spacing_strip_max_deg: float = 10.0
     # set validation (automatic mode): a density peak is a joint set only with structural support
@@ -272,6 +274,12 @@ class DiscontinuityConfig:
                 f"must be one of {SPACING_MODES}",
             ),
             ("spacing_coplanar_deg", not 0 <= self.spacing_coplanar_deg < 45, "must be in [0, 45)"),
+            (
+                "spacing_window_k",
+                not (math.isfinite(self.spacing_window_k) and self.spacing_window_k >= 0),
+                "must be a finite number >= 0 (0 = off)",
+            ),
+            ("spacing_window_min_deg", not 0 <= self.spacing_window_min_deg <= 90, "must be in [0, 90]"),
             (
                 "spacing_strip_width_k",
                 not (math.isfinite(self.spacing_strip_width_k) and self.spacing_strip_width_k >= 0),
@@ -826,7 +834,13 @@ def joint_set_statistics(
         strip = edge_strips(line, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
         line = [p for p, st in zip(line, strip) if not st]
     sl_mean, sl_med, sl_n = spacing_scanline(
-        line, axis, cfg.spacing_coplanar_m, cfg.spacing_coplanar_deg, cfg.set_parallel_window_deg
+        line,
+        axis,
+        cfg.spacing_coplanar_m,
+        cfg.spacing_coplanar_deg,
+        cfg.set_parallel_window_deg,
+        window_k=cfg.spacing_window_k,
+        window_min_deg=cfg.spacing_window_min_deg,
     )
     spacing = {"scanline": sl_mean, "full": sp_med, "nonpersistent": np_mean}[cfg.spacing_mode]
     ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)

@@ -752,6 +752,8 @@ def scanline_positions(
     coplanar_deg: float = 2.0,
     origin: NDArray[np.float64] | None = None,
     window_deg: float = 20.0,
+    window_k: float = 0.0,
+    window_min_deg: float = 10.0,
 ) -> NDArray[np.float64]:
     """Positions [m] of the set's distinct planes on a scanline along ``axis`` (sorted).
 
@@ -763,11 +765,20 @@ def scanline_positions(
     centroid lies within ``coplanar_m + L · tan(coplanar_deg)`` of the other's plane (``L`` the distance between
     the centroids: a normal error of ``coplanar_deg`` grows with it); a group's position is the point-weighted
     mean of its members' positions.  Planes more than ``window_deg`` off the axis are left out (extended to the
-    line, a steeply tilted piece lands anywhere).
+    line, a steeply tilted piece lands anywhere); with ``window_k`` > 0 so are those more than ``window_k`` x the
+    set's own angular spread off it (the point-weighted rms angle of the planes within ``window_deg``), and more
+    than ``window_min_deg``: a piece tilted far beyond its set's scatter is an edge fragment or a misassigned
+    patch, not another joint (the floor keeps a real plane a few degrees off a set that happens to be tight).
     """
     a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
-    cos_w = math.cos(math.radians(window_deg))
-    planes = [p for p in planes if abs(float(np.asarray(p.normal, dtype=np.float64) @ a)) >= cos_w]
+    cos_a = np.array([abs(float(np.asarray(p.normal, dtype=np.float64) @ a)) for p in planes])
+    dev = np.degrees(np.arccos(np.minimum(cos_a, 1.0)))
+    keep = dev <= window_deg
+    if window_k > 0 and keep.any():
+        w_in = np.array([p.points for p in planes], dtype=np.float64)[keep]
+        spread = math.sqrt(float((w_in * dev[keep] ** 2).sum() / w_in.sum()))
+        keep &= dev <= max(window_k * spread, window_min_deg)
+    planes = [p for p, k in zip(planes, keep) if k]
     if not planes:
         return np.zeros(0)
     c = np.array([p.centroid for p in planes], dtype=np.float64)
@@ -857,6 +868,8 @@ def spacing_scanline(
     coplanar_m: float = 0.05,
     coplanar_deg: float = 2.0,
     window_deg: float = 20.0,
+    window_k: float = 0.0,
+    window_min_deg: float = 10.0,
 ) -> tuple[float, float, int]:
     """Scanline spacing [m] of a set: (mean, median) of the gaps between its distinct planes' positions on a
     scanline along ``axis`` (:func:`scanline_positions`), and the number of distinct planes.
@@ -865,7 +878,9 @@ def spacing_scanline(
     two planes a few degrees apart can cross the line centimetres apart.  Dropping such a gap but keeping both
     planes gave neither one plane nor two (a surveyed fracture-network site: two J4 planes 3 cm apart on the line,
     +32 %)."""
-    pos = scanline_positions(planes, axis, coplanar_m, coplanar_deg, window_deg=window_deg)
+    pos = scanline_positions(
+        planes, axis, coplanar_m, coplanar_deg, window_deg=window_deg, window_k=window_k, window_min_deg=window_min_deg
+    )
     g = np.diff(pos)
     if len(g) == 0:
         return float("nan"), float("nan"), len(pos)
