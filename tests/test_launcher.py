@@ -170,15 +170,15 @@ def test_graph_commands_carry_params_remaps_and_namespace(tmp_path: Path) -> Non
     assert node.env["FASTRTPS_DEFAULT_PROFILES_FILE"].endswith("fastdds_profile.xml")
 
 
-def test_nice_lowers_the_node_priority(tmp_path: Path) -> None:
+def test_nice_is_kept_for_after_the_start_up(tmp_path: Path) -> None:
+    """``nice`` is applied by the launcher once the node is ready (tests/test_startup.py), not with nice(1):
+    the command is the plain one."""
     g = load_graph(
         write_graph(tmp_path, {"nodes": [{"name": "rec", "module": "m", "nice": 5}, {"name": "b", "module": "m"}]})
     )
     rec, b = g.nodes
-    assert Path(rec.command[0]).name == "nice" and rec.command[1:3] == ["-n", "5"] and rec.command[3:5] == b.command[:2]
-    # the command really runs at that niceness (nice(1) prints it when run without a command)
-    out = subprocess.run([rec.command[0], "-n", "5", rec.command[0]], capture_output=True, text=True, check=True)
-    assert int(out.stdout) == 5 + int(subprocess.run([rec.command[0]], capture_output=True, text=True).stdout)
+    assert (rec.nice, b.nice) == (5, 0)
+    assert rec.command[:3] == b.command[:3] == [sys.executable, "-m", "m"]
 
 
 def test_inline_parameters_expand_home_and_variables(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -523,7 +523,7 @@ def test_a_console_script_node_reports_how_long_its_imports_took() -> None:
     cmd = resolve_executable("rockar_tools", "rockar", "test")
     out = subprocess.run([*cmd, "--help"], capture_output=True, text=True, timeout=120, check=True).stdout
     first = out.splitlines()[0]
-    m = re.fullmatch(re.escape(STARTUP_MARK) + r" imports done ([0-9.]+) s after exec", first)
+    m = re.fullmatch(re.escape(STARTUP_MARK) + r" imports done ([0-9.]+) s after exec, [0-9.]+ s CPU", first)
     assert m is not None, out[:500]
     assert 0.0 < float(m[1]) < 120.0
     assert "usage" in out.lower()  # and then the console script ran

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rockar_tools.bench_soak import import_times, read_mem_mb, rss_slopes, rss_spans
+from rockar_tools.bench_soak import import_times, read_mem_mb, rss_slopes, rss_spans, startup_stages
 
 STATUS = """Name:\tpython
 VmPeak:\t  900000 kB
@@ -59,3 +59,20 @@ def test_import_times_belong_to_the_process_started_last_under_that_name() -> No
         "[launch] started topic_monitor (pid 13)",
     ]
     assert import_times(log) == {10: 5.93, 11: 2.5, 12: 1.25}
+
+
+def test_startup_stages_split_each_process_start() -> None:
+    log = [
+        "[launch] started tf_publisher (pid 20)",
+        "[tf_publisher] [startup] imports done 0.52 s after exec, 0.41 s CPU",
+        "[tf_publisher] [startup] node ready 0.81 s after exec, 0.55 s CPU (rclpy.init 0.05 s, node 0.21 s)",
+        "[launch] started tf_publisher (pid 21)",
+        "[tf_publisher] [startup] imports done 6.30 s after exec, 0.44 s CPU",
+        "[tf_publisher] [startup] first diagnostics 7.75 s after exec, 0.61 s CPU",
+        "[other] [startup] node ready 1.00 s after exec, 1.00 s CPU",  # a node never started: ignored
+    ]
+    assert startup_stages(log) == {
+        20: {"import_s": 0.52, "import_cpu_s": 0.41, "ready_s": 0.81, "ready_cpu_s": 0.55},
+        21: {"import_s": 6.3, "import_cpu_s": 0.44, "first_diag_s": 7.75, "first_diag_cpu_s": 0.61},
+    }
+    assert import_times(log) == {20: 0.52, 21: 6.3}

@@ -87,6 +87,8 @@ def _one_of(allowed: list[Any]) -> Validator:
 
 #: the shared-memory segment of a node whose largest message is a few kB (:attr:`RockNode.SHM_SEGMENT_BYTES`)
 SMALL_SHM_SEGMENT_BYTES = 4 * 2**20
+#: how often a new node checks whether a diagnostics reader has matched, to publish its first status then [s]
+ANNOUNCE_POLL_S = 0.05
 
 
 class RockNode(Node):
@@ -111,6 +113,11 @@ class RockNode(Node):
         self._last_problem: dict[str, float] = {}
         self._diag_pub = self.create_publisher(DiagnosticArray, contract.TOPIC_DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(self.DIAGNOSTICS_PERIOD_S, self.publish_diagnostics)
+        self._diag_sent = 0
+        # the first diagnostics go out as soon as a reader has matched (a restarted node is seen alive then,
+        # not a whole period later); the periodic timer takes over after its first period
+        self._t_built = time.monotonic()
+        self._announce_timer: Any = self.create_timer(ANNOUNCE_POLL_S, self._announce)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     # --- parameters ------------------------------------------------------------------
@@ -319,6 +326,21 @@ class RockNode(Node):
 
     def publish_diagnostics(self) -> None:
         self._diag_pub.publish(self.diagnostics_message())
+        self._diag_sent += 1
+        if self._diag_sent == 1:
+            print(rosenv.startup_mark("first diagnostics"), flush=True)
+
+    def _announce(self) -> None:
+        """Publish the first diagnostics once some reader has matched (or stop trying after one period)."""
+        if self._announce_timer is None:
+            return
+        matched = self._diag_pub.get_subscription_count() > 0
+        if matched and self._diag_sent == 0:
+            self.publish_diagnostics()
+        if matched or time.monotonic() - self._t_built >= self.DIAGNOSTICS_PERIOD_S:
+            self._announce_timer.cancel()
+            self.destroy_timer(self._announce_timer)
+            self._announce_timer = None
 
 
 def set_thread_nice(nice: int) -> str | None:
@@ -473,12 +495,21 @@ def run_node(node_cls: Callable[..., Node], args: Sequence[str] | None = None, *
     # (not only under rockar / the launcher): Fast DDS reads them from the environment when rclpy creates the
     # node's participant, so os.environ must hold them before that
     rosenv.apply(shm_segment_bytes=getattr(node_cls, "SHM_SEGMENT_BYTES", None))
+    t0 = time.perf_counter()
     rclpy.init(args=list(args) if args is not None else None, signal_handler_options=options)
+    t_init = time.perf_counter()
     node = None
     code = 0
     try:
         node = node_cls(**kwargs)
         release_free_heap()
+        # the soak bench splits a restart with it (docs/startup.md): rclpy.init = the ROS context and its DDS
+        # participant, node = the constructor (parameters, publishers, subscriptions; a warm-up runs after it)
+        t_node = time.perf_counter()
+        print(
+            rosenv.startup_mark("node ready", f"rclpy.init {t_init - t0:.2f} s, node {t_node - t_init:.2f} s"),
+            flush=True,
+        )
         _spin(node, kind, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

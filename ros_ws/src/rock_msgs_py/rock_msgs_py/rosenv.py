@@ -176,6 +176,19 @@ def process_age_s(stat_file: Path = Path("/proc/self/stat")) -> float:
         return float("nan")
 
 
+#: the start of the lines a node prints at its start-up stages (:func:`startup_mark`; the launcher's wrapper of a
+#: console script prints the first, ``imports done``); ``rockar bench soak`` reads them from the launcher's log
+STARTUP_MARK = "[startup]"
+
+
+def startup_mark(stage: str, extra: str = "") -> str:
+    """The start-up line of ``stage`` (``imports done``, ``node ready``, ``first diagnostics``): the process's age
+    [s] and its CPU time so far [s, every thread] (a loaded machine stretches the one, not the other), e.g.
+    ``[startup] node ready 1.84 s after exec, 0.92 s CPU (rclpy.init 0.05 s, node 0.31 s)``."""
+    line = f"{STARTUP_MARK} {stage} {process_age_s():.2f} s after exec, {time.process_time():.2f} s CPU"
+    return f"{line} ({extra})" if extra else line
+
+
 def apply(shm_segment_bytes: int | None = None) -> None:
     """Update ``os.environ`` in place with :func:`ros_environment`; with ``shm_segment_bytes``, and the field
     profile in force, a copy of it with that shared-memory segment size (:func:`profile_with_segment`)."""

@@ -29,7 +29,7 @@ is the project's launcher. A graph file::
         env: {}                      # extra environment
         required: false              # true: when it exits, the whole graph stops (e.g. the player)
         nice: 0                      # 0..19: lower CPU priority for nodes off the camera -> overlay
-                                     # path (map server, monitor); applied with nice(1)
+                                     # path (map server, monitor); applied once the node has started
         restart: {policy: never}     # overrides the graph's
 
 Every problem in the file (bad YAML, unknown key, a value of the wrong type or
@@ -45,9 +45,11 @@ limit reached, or a failed exit under ``policy: never``) or could not be
 started, each named with its exit code and its last output line; 2 for a graph
 file that cannot be launched.
 
-Restart path: a node killed by a signal leaves its Fast DDS shared-memory segments behind; the launcher
-removes them in a background thread (``fastdds shm clean`` takes ~1.4 s), so neither the restart nor the
-supervision of the other nodes waits for it.
+Restart path (docs/startup.md): a thread per node waits for its process (waitpid), so its end is handled at
+once, and the restart starts when its back-off is over (no polling tick). A node killed by a signal leaves
+its Fast DDS shared-memory segments behind; the launcher removes them in a background thread at the lowest
+priority (``fastdds shm clean`` takes ~1.4 s of CPU), so neither the restart nor the supervision of the other
+nodes waits for it. A node with ``nice`` starts at the launcher's priority and is lowered once it is ready.
 
 Orphans: each node runs in its own session (process group), which is killed
 as a whole; a node also gets SIGTERM from the kernel when the launcher dies,
@@ -63,7 +65,6 @@ import ctypes
 import importlib.metadata as md
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -100,9 +101,17 @@ NODE_KEYS = {
 RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s", "reset_after_s"}
 POLICIES = ("never", "on-failure", "always")
 DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
-#: the start of the line a console-script node prints when its imports are done (``[startup] imports done
-#: 1.23 s after exec``)
-STARTUP_MARK = "[startup]"
+#: the start of the lines a node prints at its start-up stages (:func:`rock_msgs_py.rosenv.startup_mark`), e.g.
+#: ``[startup] imports done 1.23 s after exec, 0.45 s CPU`` from the wrapper of a console-script node
+STARTUP_MARK = rosenv.STARTUP_MARK
+#: the line a node prints when its constructor has returned (:func:`rock_msgs_py.node_base.run_node`)
+READY_MARK = f"{STARTUP_MARK} node ready"
+#: a node with ``nice`` that has not printed :data:`READY_MARK` this long after its start [s] is lowered anyway
+#: (and one that has, again: a thread it started while the first lowering ran might have missed it)
+STARTUP_NICE_MAX_S = 10.0
+#: the longest the supervisor sleeps between its passes [s] (it wakes at once when a node ends, and when a
+#: restart's back-off is over)
+SUPERVISE_POLL_S = 0.5
 
 
 class GraphError(ConfigError):
@@ -128,6 +137,8 @@ class NodeSpec:
     required: bool
     restart: RestartPolicy
     params_files: list[str] = field(default_factory=list)
+    #: how much nicer [0..19] the node runs once it has started (:meth:`_Child.lower_priority`)
+    nice: int = 0
 
 
 @dataclass
@@ -232,10 +243,10 @@ def resolve_executable(package: str, executable: str, where: str) -> list[str]:
             # a stop request during the (slow) imports ends the process quietly; the start-up line says how long
             # the imports took (STARTUP_MARK: the soak bench reads it from the log)
             code = (
-                "import sys\nfrom rock_msgs_py.rosenv import process_age_s\ntry:\n"
+                "import sys\nfrom rock_msgs_py.rosenv import startup_mark\ntry:\n"
                 f"    from {module} import {func} as _m\n"
                 "except KeyboardInterrupt:\n    sys.exit(0)\n"
-                f"print(f'{STARTUP_MARK} imports done {{process_age_s():.2f}} s after exec', flush=True)\n"
+                "print(startup_mark('imports done'), flush=True)\n"
                 "sys.exit(_m())"
             )
             return [sys.executable, "-c", code]
@@ -383,11 +394,6 @@ def _load_nodes(
         nice = entry.get("nice", 0)
         if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
             raise GraphError(f"{where}: 'nice' = {nice!r} must be an integer 0..19 (0 = normal priority)")
-        if nice:
-            nice_exe = shutil.which("nice")
-            if nice_exe is None:
-                raise GraphError(f"{where}: 'nice' needs the nice(1) command, which is not on PATH; remove 'nice'")
-            command = [nice_exe, "-n", str(nice), *command]
         ros_args = ["--ros-args", "-r", f"__node:={name}"]
         ns = entry.get("namespace", graph_ns)
         if ns:
@@ -423,6 +429,7 @@ def _load_nodes(
                 required=bool(entry.get("required", False)),
                 restart=_restart_policy(entry.get("restart"), base_restart, where),
                 params_files=params_files,
+                nice=int(nice),
             )
         )
 
@@ -514,6 +521,10 @@ class ShmCleaner:
         self._wanted.set()
 
     def _run(self) -> None:
+        # the clean (``fastdds shm clean``: ~1.4 s of CPU) runs at the lowest priority: it must not slow the restart
+        # of the node whose death asked for it (Linux keeps a nice value per thread; a child process inherits it)
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         while True:
             self._wanted.wait()
             if self._closed:
@@ -535,9 +546,10 @@ class ShmCleaner:
 class _Child:
     """One running node process and its restart bookkeeping."""
 
-    def __init__(self, spec: NodeSpec, out: TextIO) -> None:
+    def __init__(self, spec: NodeSpec, out: TextIO, wake: threading.Event | None = None) -> None:
         self.spec = spec
         self.out = out
+        self._wake = wake if wake is not None else threading.Event()  # set when the node's process ends
         self.proc: subprocess.Popen[str] | None = None
         self.restarts: list[float] = []
         self.backoff = RestartBackoff(spec.restart)
@@ -548,11 +560,16 @@ class _Child:
         self.start_error = ""  # why the last start failed (the command could not be run)
         self.last_lines: collections.deque[str] = collections.deque(maxlen=5)
         self._pump_thread: threading.Thread | None = None
+        self.started_at = 0.0  # monotonic [s] of the last start
+        self.niced = False  # spec.nice applied to the running process
+        self.nice_final = False  # ... and once more STARTUP_NICE_MAX_S after its start
 
     def start(self, now: float) -> None:
         """Start the node; ``now`` (monotonic [s]) is its start time for the back-off."""
         self.start_error = ""
         self.backoff.started(now)
+        self.started_at = now
+        self.niced = self.nice_final = False
         try:
             self.proc = subprocess.Popen(
                 self.spec.command,
@@ -565,14 +582,17 @@ class _Child:
                 start_new_session=True,  # its own process group: signals come from the launcher only, in order
                 preexec_fn=_die_with_parent(os.getpid()),
             )
-        except OSError as exc:  # e.g. the interpreter or nice(1) vanished: the node is down, the launcher is not
+        except OSError as exc:  # e.g. the interpreter vanished: the node is down, the launcher is not
             self.proc = None
             self.start_error = f"cannot start {self.spec.command[0]}: {exc}"
             self.out.write(f"[launch] {self.spec.name}: {self.start_error}\n")
             self.out.flush()
+            self._wake.set()  # the supervisor handles it as an ended node at once
             return
         self._pump_thread = threading.Thread(target=self._pump, args=(self.proc,), daemon=True)
         self._pump_thread.start()
+        # waitpid(2) in a thread: the supervisor learns of the node's end at once (not at its next poll)
+        threading.Thread(target=self._wait, args=(self.proc,), daemon=True).start()
         self.out.write(f"[launch] started {self.spec.name} (pid {self.proc.pid})\n")
         self.out.flush()
 
@@ -581,8 +601,27 @@ class _Child:
         for line in proc.stdout:
             if line.strip():
                 self.last_lines.append(line.strip())
+            if line.startswith(READY_MARK):
+                self.lower_priority(proc)
             self.out.write(f"[{self.spec.name}] {line}")
             self.out.flush()
+
+    def lower_priority(self, proc: subprocess.Popen[str] | None = None) -> None:
+        """Make the node's process group (every thread of every process in it) ``spec.nice`` nicer than the
+        launcher. A node starts at the launcher's priority and is lowered once it is ready (its ``node ready``
+        line, or :data:`STARTUP_NICE_MAX_S` after its start): at nice 5 on a loaded machine its start-up took
+        several times longer (docs/startup.md), and the start-up is when a restarted node is missed."""
+        proc = proc or self.proc
+        if not self.spec.nice or proc is None:
+            return
+        target = min(19, os.getpriority(os.PRIO_PROCESS, 0) + self.spec.nice)
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.setpriority(os.PRIO_PGRP, proc.pid, target)  # the node's own session: its pgid is its pid
+        self.niced = True
+
+    def _wait(self, proc: subprocess.Popen[str]) -> None:
+        proc.wait()
+        self._wake.set()
 
     def poll(self) -> int | None:
         """The exit code of the node (127 when it could not be started), None while it runs."""
@@ -628,8 +667,10 @@ class Launcher:
     ) -> None:
         self.graph = graph
         self.out = out or sys.stdout
-        self.children = [_Child(spec, self.out) for spec in graph.nodes]
         self._stop = threading.Event()
+        #: set by a node's end (its waiter thread) and by a stop request: the supervisor wakes at once
+        self._wake = threading.Event()
+        self.children = [_Child(spec, self.out, self._wake) for spec in graph.nodes]
         self._clean_shm = clean_shm
         self.shm = ShmCleaner(clean_shm, self.log)  # the restart path's clean, in the background
 
@@ -639,6 +680,7 @@ class Launcher:
 
     def request_stop(self, *_: Any) -> None:
         self._stop.set()
+        self._wake.set()
 
     def pids(self) -> dict[str, int]:
         return {c.spec.name: c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None}
@@ -668,7 +710,11 @@ class Launcher:
         for child in self.children:
             child.start(time.monotonic())
         code = 0
-        while not self._stop.wait(0.1):
+        while not self._stop.is_set():
+            self._wake.wait(self._next_wake_s())
+            self._wake.clear()  # before the pass: an end during it wakes the next wait at once
+            if self._stop.is_set():
+                break
             now = time.monotonic()
             for child in self.children:
                 if child.given_up or child.finished:
@@ -681,6 +727,9 @@ class Launcher:
                     continue
                 ret = child.poll()
                 if ret is None:
+                    if child.spec.nice and now - child.started_at >= STARTUP_NICE_MAX_S and not child.nice_final:
+                        child.lower_priority()
+                        child.nice_final = True
                     continue
                 child.signal_group(signal.SIGKILL)  # whatever the node started and left behind
                 if ret < 0:  # killed by a signal: its Fast DDS segments are orphaned (cleaned in the background)
@@ -714,6 +763,13 @@ class Launcher:
                 self.log("every node has ended")
                 break
         return code
+
+    def _next_wake_s(self) -> float:
+        """How long the supervisor may sleep [s]: until the earliest pending restart is due, at most
+        :data:`SUPERVISE_POLL_S` (a safety net: a node's end and a stop request wake it at once)."""
+        now = time.monotonic()
+        due = [c.next_start - now for c in self.children if c.next_start and not (c.given_up or c.finished)]
+        return max(0.0, min([SUPERVISE_POLL_S, *due]))
 
     def stop_all(self) -> None:
         """SIGINT every running child's process group, then SIGTERM, then SIGKILL after the stop timeout."""
@@ -761,7 +817,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.check:
         for node in graph.nodes:
-            print(f"{node.name}: {' '.join(node.command)}")
+            nice = f"  (nice {node.nice} once started)" if node.nice else ""
+            print(f"{node.name}: {' '.join(node.command)}{nice}")
         graph.discard()
         return 0
     launcher = Launcher(graph)

@@ -30,9 +30,12 @@ Keys:
 - ``recorder_gap_s``: from the recorder's kill to the first message in its new bag [s].
 
 ``kill_log`` splits each recovery: ``restart_s`` (kill to the launcher's new process), ``import_s`` (that
-process's imports, from the ``[startup]`` line the launcher's wrapper prints), ``warm_up_s`` (its kernel
-warm-up, from its diagnostics), ``recovery_s`` (kill to its first output: data topic or diagnostics) and
-``data_recovery_s`` (kill to its first message on its data topic).
+process's imports, from the ``[startup]`` line the launcher's wrapper prints), ``ready_s`` and
+``first_diag_s`` (its age when its constructor had returned and when its first diagnostics went out, from
+the ``[startup]`` lines of ``run_node``), ``import_cpu_s`` / ``ready_cpu_s`` (its CPU time then),
+``warm_up_s`` (its kernel warm-up, from its diagnostics), ``recovery_s`` (kill to its first output: data topic
+or diagnostics) and ``data_recovery_s`` (kill to its first message on its data topic). docs/startup.md has
+the breakdown.
 """
 
 from __future__ import annotations
@@ -287,20 +290,37 @@ def _probe_node(
 
 
 _STARTED = re.compile(r"^\[launch\] started (\S+) \(pid (\d+)\)")
-_IMPORTS = re.compile(r"^\[(\S+)\] " + re.escape(STARTUP_MARK) + r" imports done ([0-9.]+) s after exec")
+_MARK = re.compile(
+    r"^\[(\S+)\] "
+    + re.escape(STARTUP_MARK)
+    + r" (imports done|node ready|first diagnostics) ([0-9.]+) s after exec(?:, ([0-9.]+) s CPU)?"
+)
+#: start-up stage of a ``[startup]`` line -> its key in :func:`startup_stages` (age [s]; the CPU time is ``*_cpu_s``)
+STAGES = {"imports done": "import_s", "node ready": "ready_s", "first diagnostics": "first_diag_s"}
 
 
-def import_times(log_lines: list[str]) -> dict[int, float]:
-    """Per node process (pid), how long its imports took [s], from the launcher's log: each node's
-    ``[NAME] [startup] imports done X s after exec`` line belongs to the last ``started NAME (pid N)``."""
+def startup_stages(log_lines: list[str]) -> dict[int, dict[str, float]]:
+    """Per node process (pid), its start-up stages from the launcher's log (:data:`STAGES`: the process's age
+    [s] at each, and its CPU time then as ``<key minus _s>_cpu_s``): each ``[NAME] [startup] STAGE X s after
+    exec[, Y s CPU]`` line belongs to the last ``started NAME (pid N)``."""
     current: dict[str, int] = {}
-    out: dict[int, float] = {}
+    out: dict[int, dict[str, float]] = {}
     for line in log_lines:
         if m := _STARTED.match(line):
             current[m[1]] = int(m[2])
-        elif (m := _IMPORTS.match(line)) and m[1] in current:
-            out[current[m[1]]] = float(m[2])
+        elif (m := _MARK.match(line)) and m[1] in current:
+            key = STAGES[m[2]]
+            row = out.setdefault(current[m[1]], {})
+            row[key] = float(m[3])
+            if m[4] is not None:
+                row[key[:-2] + "_cpu_s"] = float(m[4])
     return out
+
+
+def import_times(log_lines: list[str]) -> dict[int, float]:
+    """Per node process (pid), how long its imports took [s] (the ``imports done`` stage of
+    :func:`startup_stages`)."""
+    return {pid: row["import_s"] for pid, row in startup_stages(log_lines).items() if "import_s" in row}
 
 
 def _imports_per_node(log_lines: list[str], imports: dict[int, float]) -> dict[str, list[float]]:
@@ -485,20 +505,27 @@ def recorded_loss(
     return int(lost), int(lost_open), gap
 
 
-def _kill_entry(k: Kill, t_start: float, probe: Probe, imports: dict[int, float]) -> dict[str, Any]:
+def _kill_entry(k: Kill, t_start: float, probe: Probe, stages: dict[int, dict[str, float]]) -> dict[str, Any]:
     """One row of ``kill_log``: the times of a kill's recovery [s] (None when it did not happen)."""
     t_data = probe.output_after(k.node, k.t_started, data=True) if k.t_started else 0.0
     warm = probe.warm_up_after(k.node, k.t_started) if k.t_started else math.nan
+    st = stages.get(k.new_pid, {})
     return {
         "node": k.node,
         "at_s": round(k.t_kill - t_start, 1),
         # kill -> the launcher's new process seen; its imports (exec -> the node's module imported);
         # kill -> that process's first output (data topic or diagnostics); kill -> its first data message
         "restart_s": round(k.t_started - k.t_kill, 2) if k.t_started else None,
-        "import_s": imports.get(k.new_pid),
+        "import_s": st.get("import_s"),
         "warm_up_s": round(warm / 1e3, 2) if math.isfinite(warm) else None,
         "recovery_s": round(k.recovery_s, 2),
         "data_recovery_s": round(t_data - k.t_kill, 2) if t_data else None,
+        # the new process's age [s] when its constructor had returned / its first diagnostics went out, and its
+        # CPU time [s] at its imports' end and when ready (the CPU time does not stretch with the machine's load)
+        "ready_s": st.get("ready_s"),
+        "first_diag_s": st.get("first_diag_s"),
+        "import_cpu_s": st.get("import_cpu_s"),
+        "ready_cpu_s": st.get("ready_cpu_s"),
     }
 
 
@@ -506,7 +533,8 @@ def _results(
     args: argparse.Namespace, soak: _SoakRun, probe: Probe, rss: _RssSeries, session_bag: Path, log_lines: list[str]
 ) -> dict[str, object]:
     """The bench's keys (module docstring) from what the run saw."""
-    imports = import_times(log_lines)
+    stages = startup_stages(log_lines)
+    imports = {pid: row["import_s"] for pid, row in stages.items() if "import_s" in row}
     chunk_s = _chunk_interval_s()
     bags = _bag_dirs(session_bag)
     counts = [_bag_messages(b) for b in bags]
@@ -532,7 +560,7 @@ def _results(
         "recorded_lost": lost,
         "recorder_gap_s": gap,
         "recorded_lost_open_chunk": lost_open,
-        "kill_log": [_kill_entry(k, t_start, probe, imports) for k in kills],
+        "kill_log": [_kill_entry(k, t_start, probe, stages) for k in kills],
         # per node, every process's imports [s] (the first start and each restart)
         "import_s_per_node": _imports_per_node(log_lines, imports),
         "rss_growth_mb_per_h_per_node": slopes,
