@@ -80,6 +80,7 @@ TWO_NODES = {
         ({"nodes": [{"name": "a", "module": "m", "restart": {"policy": "sometimes"}}]}, "restart policy"),
         ({"ros_domain_id": 999, "nodes": [{"name": "a", "module": "m"}]}, "outside 0–232"),
         ({"nodes": [{"name": "a", "module": "m", "nice": 25}]}, r"'nice' = 25 must be an integer 0..19"),
+        ({"nodes": [{"name": "a", "module": "m", "standby": "yes"}]}, r"standby = 'yes' must be true or false"),
         ({"nodes": [{"name": "a", "module": "m", "nice": "low"}]}, r"'nice' = 'low' must be an integer"),
         # every setting type- and range-checked (issue 25): the key, the value and an example of a fix
         (

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import signal
@@ -234,3 +235,65 @@ def test_run_node_prints_its_start_up_stages(ros_env: dict[str, str]) -> None:
         rf"\[startup\] first diagnostics ({num}) s after exec, {num} s CPU", first[0]
     )
     assert float(m[1]) >= float(m[3]) + float(m[4]) - 0.02  # the age includes both stages
+
+
+# a node of the standby tests: says which role it started in; a standby waits in rosenv.standby_wait
+STANDBY_NODE = """import os, sys, time
+from rock_msgs_py.rosenv import standby_wait
+print("role", "standby" if os.environ.get("ROCKAR_STANDBY") else "first", os.getpid(), flush=True)
+if not standby_wait():
+    sys.exit(0)
+print("running", os.getpid(), flush=True)
+time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_a_standby_takes_over_when_its_node_dies_and_a_new_one_is_started(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(launcher_mod, "STANDBY_DELAY_S", 0.2)
+    spec = NodeSpec(
+        "n",
+        [sys.executable, "-c", STANDBY_NODE],
+        {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+        False,
+        RestartPolicy(policy="on-failure", backoff_s=0.5),
+        standby=True,
+    )
+    launcher, out, runner, codes = _run_launcher([spec], tmp_path)
+    try:
+        first = wait_until(lambda: launcher.pids().get("n"), timeout=30)
+        spare = wait_until(lambda: launcher.standby_pids().get("n"), timeout=30)
+        wait_until(lambda: out.count("[n~standby] [startup] standby ready"), timeout=60)
+        assert out.count(f"[n] running {first}") == 1 and out.count(f"running {spare}") == 0  # it waits
+        os.kill(first, signal.SIGKILL)
+        wait_until(lambda: out.count(f"started n (pid {spare}) from its standby"), timeout=30)
+        wait_until(lambda: out.count(f"[n] running {spare}"), timeout=30)  # labelled with the node's name now
+        assert launcher.pids()["n"] == spare
+        # a new standby for the next time
+        second = wait_until(lambda: launcher.standby_pids().get("n"), timeout=30)
+        assert second not in (first, spare)
+        wait_until(lambda: out.count(f"[n~standby] role standby {second}"), timeout=30)
+    finally:
+        launcher.request_stop()
+        runner.join(60)
+    assert codes == [0]
+    assert not _alive(spare) and not _alive(second)  # the stop ends the standby too
+
+
+def test_standby_wait_goes_on_after_go_and_ends_without_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(rosenv.STANDBY_ENV, raising=False)
+    assert rosenv.standby_wait(io.StringIO(""))  # not a standby: the node starts at once
+    monkeypatch.setenv(rosenv.STANDBY_ENV, "1")
+    assert rosenv.standby_wait(io.StringIO("go\n"))
+    assert rosenv.STANDBY_ENV not in os.environ  # the node's own children are no standbys
+    monkeypatch.setenv(rosenv.STANDBY_ENV, "1")
+    assert not rosenv.standby_wait(io.StringIO(""))  # the launcher stopped it (or died): exit quietly

@@ -38,6 +38,7 @@ import time
 from collections.abc import Iterable, Mapping, MutableMapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile.xml"
 REMOTE_PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profile_remote.xml"
@@ -187,6 +188,29 @@ def startup_mark(stage: str, extra: str = "") -> str:
     ``[startup] node ready 1.84 s after exec, 0.92 s CPU (rclpy.init 0.05 s, node 0.31 s)``."""
     line = f"{STARTUP_MARK} {stage} {process_age_s():.2f} s after exec, {time.process_time():.2f} s CPU"
     return f"{line} ({extra})" if extra else line
+
+
+#: set in the environment of a node's standby process (the launcher's ``standby: true``): after its imports the
+#: process waits in :func:`standby_wait` until it is told to become the node
+STANDBY_ENV = "ROCKAR_STANDBY"
+
+
+def standby_wait(stdin: TextIO | None = None) -> bool:
+    """In a standby process (``$ROCKAR_STANDBY``): load numba's compiler state if the node uses numba (its
+    first cached kernel costs ~0.5 s of CPU, measured), then wait for ``go`` on ``stdin``; True to go on as the
+    node, False to exit (end of input: the launcher stopped the standby or died). Outside a standby: True."""
+    if not os.environ.pop(STANDBY_ENV, ""):
+        return True
+    camera = sys.modules.get("rock_geometry.camera")  # the camera kernels are shared by every numba node
+    if camera is not None:
+        with contextlib.suppress(Exception):  # a failed warm-up only costs the node's own warm-up time
+            camera.warm_kernels()
+    print(startup_mark("standby ready"), flush=True)
+    line = (stdin or sys.stdin).readline()
+    if line.strip() != "go":
+        return False
+    print(startup_mark("standby taken over"), flush=True)
+    return True
 
 
 def apply(shm_segment_bytes: int | None = None) -> None:

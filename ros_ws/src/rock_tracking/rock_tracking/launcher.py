@@ -97,6 +97,7 @@ NODE_KEYS = {
     "required",
     "restart",
     "nice",
+    "standby",
 }
 RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s", "reset_after_s"}
 POLICIES = ("never", "on-failure", "always")
@@ -109,6 +110,9 @@ READY_MARK = f"{STARTUP_MARK} node ready"
 #: a node with ``nice`` that has not printed :data:`READY_MARK` this long after its start [s] is lowered anyway
 #: (and one that has, again: a thread it started while the first lowering ran might have missed it)
 STARTUP_NICE_MAX_S = 10.0
+#: a ``standby`` node's standby process starts this long after the node did [s]: its imports then do not
+#: compete with the graph's start-up or with the restart it replaces
+STANDBY_DELAY_S = 20.0
 #: the longest the supervisor sleeps between its passes [s] (it wakes at once when a node ends, and when a
 #: restart's back-off is over)
 SUPERVISE_POLL_S = 0.5
@@ -139,6 +143,8 @@ class NodeSpec:
     params_files: list[str] = field(default_factory=list)
     #: how much nicer [0..19] the node runs once it has started (:meth:`_Child.lower_priority`)
     nice: int = 0
+    #: keep a pre-started process of the node that takes over when it ends (:meth:`_Child.start_standby`)
+    standby: bool = False
 
 
 @dataclass
@@ -243,10 +249,11 @@ def resolve_executable(package: str, executable: str, where: str) -> list[str]:
             # a stop request during the (slow) imports ends the process quietly; the start-up line says how long
             # the imports took (STARTUP_MARK: the soak bench reads it from the log)
             code = (
-                "import sys\nfrom rock_msgs_py.rosenv import startup_mark\ntry:\n"
+                "import sys\nfrom rock_msgs_py.rosenv import standby_wait, startup_mark\ntry:\n"
                 f"    from {module} import {func} as _m\n"
                 "except KeyboardInterrupt:\n    sys.exit(0)\n"
                 "print(startup_mark('imports done'), flush=True)\n"
+                "if not standby_wait():\n    sys.exit(0)\n"
                 "sys.exit(_m())"
             )
             return [sys.executable, "-c", code]
@@ -388,6 +395,8 @@ def _load_nodes(
             raise GraphError(f"{where}: args = {args!r} must be a list of strings / numbers, e.g. args: ['--flag']")
         if not isinstance(entry.get("required", False), bool):
             raise GraphError(f"{where}: required = {entry['required']!r} must be true or false")
+        if not isinstance(entry.get("standby", False), bool):
+            raise GraphError(f"{where}: standby = {entry['standby']!r} must be true or false")
         if not isinstance(entry.get("env") or {}, dict):
             raise GraphError(f"{where}: env = {entry['env']!r} must be a mapping NAME: value")
         command += [str(a) for a in args]
@@ -430,6 +439,7 @@ def _load_nodes(
                 restart=_restart_policy(entry.get("restart"), base_restart, where),
                 params_files=params_files,
                 nice=int(nice),
+                standby=bool(entry.get("standby", False)),
             )
         )
 
@@ -563,25 +573,35 @@ class _Child:
         self.started_at = 0.0  # monotonic [s] of the last start
         self.niced = False  # spec.nice applied to the running process
         self.nice_final = False  # ... and once more STARTUP_NICE_MAX_S after its start
+        self.standby: subprocess.Popen[str] | None = None  # the pre-started process of a ``standby`` node
+        self.standby_due = 0.0  # monotonic [s] when the next standby is started (0 = none due)
+
+    def _popen(self, env: dict[str, str], stdin: int) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            self.spec.command,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=stdin,
+            text=True,
+            bufsize=1,
+            start_new_session=True,  # its own process group: signals come from the launcher only, in order
+            preexec_fn=_die_with_parent(os.getpid()),
+        )
 
     def start(self, now: float) -> None:
-        """Start the node; ``now`` (monotonic [s]) is its start time for the back-off."""
+        """Start the node (its standby takes over when it has one); ``now`` (monotonic [s]) is its start time
+        for the back-off."""
         self.start_error = ""
         self.backoff.started(now)
         self.started_at = now
         self.niced = self.nice_final = False
+        if self.spec.standby:
+            self.standby_due = now + STANDBY_DELAY_S
+        if self._take_over(now):
+            return
         try:
-            self.proc = subprocess.Popen(
-                self.spec.command,
-                env=self.spec.env,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                text=True,
-                bufsize=1,
-                start_new_session=True,  # its own process group: signals come from the launcher only, in order
-                preexec_fn=_die_with_parent(os.getpid()),
-            )
+            self.proc = self._popen(self.spec.env, subprocess.DEVNULL)
         except OSError as exc:  # e.g. the interpreter vanished: the node is down, the launcher is not
             self.proc = None
             self.start_error = f"cannot start {self.spec.command[0]}: {exc}"
@@ -596,14 +616,64 @@ class _Child:
         self.out.write(f"[launch] started {self.spec.name} (pid {self.proc.pid})\n")
         self.out.flush()
 
+    def start_standby(self) -> None:
+        """Pre-start the node's standby: a process of the same command that does the imports (and loads numba)
+        and then waits for :meth:`_take_over` (``$ROCKAR_STANDBY``, :func:`rock_msgs_py.rosenv.standby_wait`)."""
+        self.standby_due = 0.0
+        try:
+            spare = self._popen({**self.spec.env, rosenv.STANDBY_ENV: "1"}, subprocess.PIPE)
+        except OSError as exc:
+            self.out.write(f"[launch] {self.spec.name}: cannot start its standby: {exc}\n")
+            self.out.flush()
+            return
+        self.standby = spare
+        threading.Thread(target=self._pump, args=(spare,), daemon=True).start()
+        self.out.write(f"[launch] standby of {self.spec.name} (pid {spare.pid}) started\n")
+        self.out.flush()
+
+    def _take_over(self, now: float) -> bool:
+        """Let the standby (if it is alive) become the node; False when there is none."""
+        spare, self.standby = self.standby, None
+        if spare is None:
+            return False
+        if spare.poll() is None and spare.stdin is not None:
+            try:
+                self.proc = spare  # before the go: the pump labels its lines with the node's name from now on
+                spare.stdin.write("go\n")
+                spare.stdin.flush()
+            except OSError:  # it died just now
+                self.proc = None
+        if self.proc is not spare:
+            self.stop_standby(spare)
+            return False
+        threading.Thread(target=self._wait, args=(spare,), daemon=True).start()
+        self.out.write(f"[launch] started {self.spec.name} (pid {spare.pid}) from its standby\n")
+        self.out.flush()
+        return True
+
+    def stop_standby(self, spare: subprocess.Popen[str] | None = None) -> None:
+        """End the standby (``spare``, default the current one): its whole process group."""
+        spare = spare or self.standby
+        if spare is None:
+            return
+        if spare is self.standby:
+            self.standby = None
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(spare.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            spare.wait(timeout=5.0)
+
     def _pump(self, proc: subprocess.Popen[str]) -> None:
         assert proc.stdout is not None  # set by Popen(stdout=PIPE)
         for line in proc.stdout:
-            if line.strip():
+            # a standby's lines are labelled NAME~standby until it takes over (the soak's log parser keeps
+            # each process's start-up lines apart by the label)
+            label = self.spec.name if proc is self.proc else f"{self.spec.name}~standby"
+            if proc is self.proc and line.strip():
                 self.last_lines.append(line.strip())
             if line.startswith(READY_MARK):
                 self.lower_priority(proc)
-            self.out.write(f"[{self.spec.name}] {line}")
+            self.out.write(f"[{label}] {line}")
             self.out.flush()
 
     def lower_priority(self, proc: subprocess.Popen[str] | None = None) -> None:
@@ -685,6 +755,10 @@ class Launcher:
     def pids(self) -> dict[str, int]:
         return {c.spec.name: c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None}
 
+    def standby_pids(self) -> dict[str, int]:
+        """The waiting standby process of each ``standby`` node that has one."""
+        return {c.spec.name: c.standby.pid for c in self.children if c.standby is not None}
+
     def run(self) -> int:
         """Start everything and supervise; the exit status (module docstring). The nodes are stopped however
         this ends, an unexpected error in the supervisor too."""
@@ -727,6 +801,8 @@ class Launcher:
                     continue
                 ret = child.poll()
                 if ret is None:
+                    if child.standby_due and now >= child.standby_due and child.standby is None:
+                        child.start_standby()
                     if child.spec.nice and now - child.started_at >= STARTUP_NICE_MAX_S and not child.nice_final:
                         child.lower_priority()
                         child.nice_final = True
@@ -759,6 +835,8 @@ class Launcher:
                     )
                     self.log(f"{child.spec.name} exited with code {ret}; restart limit reached, leaving it down")
                     child.given_up = True
+                if child.given_up or child.finished:  # down for good: its standby is not needed
+                    child.stop_standby()
             if all(c.given_up or c.finished for c in self.children):
                 self.log("every node has ended")
                 break
@@ -769,10 +847,14 @@ class Launcher:
         :data:`SUPERVISE_POLL_S` (a safety net: a node's end and a stop request wake it at once)."""
         now = time.monotonic()
         due = [c.next_start - now for c in self.children if c.next_start and not (c.given_up or c.finished)]
+        due += [c.standby_due - now for c in self.children if c.standby_due and not (c.given_up or c.finished)]
         return max(0.0, min([SUPERVISE_POLL_S, *due]))
 
     def stop_all(self) -> None:
         """SIGINT every running child's process group, then SIGTERM, then SIGKILL after the stop timeout."""
+        for c in self.children:  # a standby has no ROS state yet: it just goes
+            c.standby_due = 0.0
+            c.stop_standby()
         running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
         stopped = list(running)
         for sig, wait_s in ((signal.SIGINT, self.graph.stop_timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):

@@ -33,7 +33,8 @@ Keys:
 process's imports, from the ``[startup]`` line the launcher's wrapper prints), ``ready_s`` and
 ``first_diag_s`` (its age when its constructor had returned and when its first diagnostics went out, from
 the ``[startup]`` lines of ``run_node``), ``import_cpu_s`` / ``ready_cpu_s`` (its CPU time then),
-``warm_up_s`` (its kernel warm-up, from its diagnostics), ``recovery_s`` (kill to its first output: data topic
+``from_standby`` / ``takeover_s`` (a standby took over, its age then), ``warm_up_s`` (its kernel warm-up,
+from its diagnostics), ``recovery_s`` (kill to its first output: data topic
 or diagnostics) and ``data_recovery_s`` (kill to its first message on its data topic). docs/startup.md has
 the breakdown.
 """
@@ -50,7 +51,7 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -167,6 +168,7 @@ class _RssSeries:
         self.launcher = launcher
         self.period = period
         self.series: dict[str, dict[int, list[tuple[float, dict[str, float]]]]] = {}
+        self.standby_max: dict[str, dict[str, float]] = {}  # node -> the most memory its standby held [MB]
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -175,6 +177,10 @@ class _RssSeries:
                 mem = read_mem_mb(pid)  # a killed process not yet reaped (a zombie) has no VmRSS: left out
                 if mem.get("VmRSS", 0.0) > 0:
                     self.series.setdefault(name, {}).setdefault(pid, []).append((time.monotonic(), mem))
+            for name, pid in self.launcher.standby_pids().items():
+                peak = self.standby_max.setdefault(name, {})
+                for key, mb in read_mem_mb(pid).items():
+                    peak[key] = max(peak.get(key, 0.0), round(mb, 1))
 
 
 MemSeries = dict[str, dict[int, list[tuple[float, dict[str, float]]]]]
@@ -293,10 +299,15 @@ _STARTED = re.compile(r"^\[launch\] started (\S+) \(pid (\d+)\)")
 _MARK = re.compile(
     r"^\[(\S+)\] "
     + re.escape(STARTUP_MARK)
-    + r" (imports done|node ready|first diagnostics) ([0-9.]+) s after exec(?:, ([0-9.]+) s CPU)?"
+    + r" (imports done|standby taken over|node ready|first diagnostics) ([0-9.]+) s after exec(?:, ([0-9.]+) s CPU)?"
 )
 #: start-up stage of a ``[startup]`` line -> its key in :func:`startup_stages` (age [s]; the CPU time is ``*_cpu_s``)
-STAGES = {"imports done": "import_s", "node ready": "ready_s", "first diagnostics": "first_diag_s"}
+STAGES = {
+    "imports done": "import_s",
+    "standby taken over": "takeover_s",
+    "node ready": "ready_s",
+    "first diagnostics": "first_diag_s",
+}
 
 
 def startup_stages(log_lines: list[str]) -> dict[int, dict[str, float]]:
@@ -315,6 +326,14 @@ def startup_stages(log_lines: list[str]) -> dict[int, dict[str, float]]:
             if m[4] is not None:
                 row[key[:-2] + "_cpu_s"] = float(m[4])
     return out
+
+
+_TAKEN_OVER = re.compile(r"^\[launch\] started (\S+) \(pid (\d+)\) from its standby")
+
+
+def taken_over(log_lines: list[str]) -> set[int]:
+    """The pids of the node processes that were standbys taking over (the launcher's log)."""
+    return {int(m[2]) for line in log_lines if (m := _TAKEN_OVER.match(line))}
 
 
 def import_times(log_lines: list[str]) -> dict[int, float]:
@@ -369,15 +388,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--domain", type=int, default=79)
     parser.add_argument("--start-timeout", type=float, default=180.0, help="wait this long for the first overlay")
     parser.add_argument("--keep", action="store_true", help="keep the work directory (bags, graph, launch log)")
+    parser.add_argument(
+        "--standby",
+        default="",
+        metavar="NODES",
+        help="comma-separated nodes that keep a pre-started standby (docs/startup.md), e.g. overlay_renderer",
+    )
 
 
-def soak_graph(bag: Path, prepared: Path, session_bag: Path, domain: int, backoff: float) -> dict[str, Any]:
+def soak_graph(
+    bag: Path, prepared: Path, session_bag: Path, domain: int, backoff: float, standby: Collection[str] = ()
+) -> dict[str, Any]:
     """:func:`rockar_tools.demo.build_graph` with the player looping and every node (recorder included)
-    restarted on failure: many restarts allowed, first back-off ``backoff`` s."""
+    restarted on failure: many restarts allowed, first back-off ``backoff`` s; the nodes named in ``standby``
+    keep a pre-started standby (the launcher's ``standby: true``)."""
     graph = build_graph(bag, prepared, session_bag, domain, 1.0)
     graph["restart"] = {"policy": "on-failure", "max_restarts": 100, "window_s": 60, "backoff_s": backoff}
+    names = {n["name"] for n in graph["nodes"]}
+    unknown = sorted(set(standby) - names)
+    if unknown:
+        raise ValueError(f"--standby {','.join(unknown)}: no such node in the soak graph; nodes: {sorted(names)}")
     for node in graph["nodes"]:
         node.pop("restart", None)
+        if node["name"] in standby:
+            node["standby"] = True
         if node["name"] == "bag_player":
             node["parameters"]["loop"] = True
             node["required"] = False
@@ -505,7 +539,9 @@ def recorded_loss(
     return int(lost), int(lost_open), gap
 
 
-def _kill_entry(k: Kill, t_start: float, probe: Probe, stages: dict[int, dict[str, float]]) -> dict[str, Any]:
+def _kill_entry(
+    k: Kill, t_start: float, probe: Probe, stages: dict[int, dict[str, float]], standby_pids: set[int]
+) -> dict[str, Any]:
     """One row of ``kill_log``: the times of a kill's recovery [s] (None when it did not happen)."""
     t_data = probe.output_after(k.node, k.t_started, data=True) if k.t_started else 0.0
     warm = probe.warm_up_after(k.node, k.t_started) if k.t_started else math.nan
@@ -523,9 +559,11 @@ def _kill_entry(k: Kill, t_start: float, probe: Probe, stages: dict[int, dict[st
         # the new process's age [s] when its constructor had returned / its first diagnostics went out, and its
         # CPU time [s] at its imports' end and when ready (the CPU time does not stretch with the machine's load)
         "ready_s": st.get("ready_s"),
+        "takeover_s": st.get("takeover_s"),  # a standby's age when it took over (its ready_s counts from before)
         "first_diag_s": st.get("first_diag_s"),
         "import_cpu_s": st.get("import_cpu_s"),
         "ready_cpu_s": st.get("ready_cpu_s"),
+        "from_standby": k.new_pid in standby_pids,
     }
 
 
@@ -560,7 +598,7 @@ def _results(
         "recorded_lost": lost,
         "recorder_gap_s": gap,
         "recorded_lost_open_chunk": lost_open,
-        "kill_log": [_kill_entry(k, t_start, probe, stages) for k in kills],
+        "kill_log": [_kill_entry(k, t_start, probe, stages, taken_over(log_lines)) for k in kills],
         # per node, every process's imports [s] (the first start and each restart)
         "import_s_per_node": _imports_per_node(log_lines, imports),
         "rss_growth_mb_per_h_per_node": slopes,
@@ -573,6 +611,10 @@ def _results(
         "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
         "overlay_frames": len(probe.overlays),
         "first_restart_backoff_s": args.backoff,
+        # the nodes with a standby, and the most memory each standby process held (MEM_FIELDS [MB]): what the
+        # standby costs on top of the graph
+        "standby_nodes": [n for n in args.standby.split(",") if n],
+        "standby_mem_mb": rss.standby_max,
         "chunk_interval_s": chunk_s,
         "seed": args.seed,
         "bag": str(args.bag),
@@ -591,7 +633,12 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     work = Path(tempfile.mkdtemp(prefix="rockar_bench_soak_"))
     session_bag = work / "session_bag"
-    graph = soak_graph(Path(args.bag).resolve(), prepared, session_bag, args.domain, args.backoff)
+    standby = [n for n in args.standby.split(",") if n]
+    try:
+        graph = soak_graph(Path(args.bag).resolve(), prepared, session_bag, args.domain, args.backoff, standby)
+    except ValueError as exc:
+        print(f"rockar bench soak: {exc}", flush=True)
+        return 2
     graph_file = work / "graph.yaml"
     graph_file.write_text(yaml.safe_dump(graph))
     os.environ["ROS_DOMAIN_ID"] = str(args.domain)
