@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rockar_tools.bench_soak import import_times, read_mem_mb, rss_slopes, rss_spans, startup_stages
+from rockar_tools.bench_soak import import_times, read_mem_mb, rss_slopes, rss_spans, startup_stages, taken_over
 
 STATUS = """Name:\tpython
 VmPeak:\t  900000 kB
@@ -76,3 +76,22 @@ def test_startup_stages_split_each_process_start() -> None:
         21: {"import_s": 6.3, "import_cpu_s": 0.44, "first_diag_s": 7.75, "first_diag_cpu_s": 0.61},
     }
     assert import_times(log) == {20: 0.52, 21: 6.3}
+
+
+def test_a_standby_s_lines_stay_apart_until_it_takes_over() -> None:
+    """The standby's own start-up lines (labelled NAME~standby) do not count for the running node; once it takes
+    over, its lines belong to it and it is known as a standby."""
+    log = [
+        "[launch] started overlay_renderer (pid 30)",
+        "[overlay_renderer] [startup] imports done 1.50 s after exec, 0.80 s CPU",
+        "[launch] standby of overlay_renderer (pid 31) started",
+        "[overlay_renderer~standby] [startup] imports done 2.40 s after exec, 0.79 s CPU",
+        "[overlay_renderer~standby] [startup] standby ready 3.10 s after exec, 1.31 s CPU",
+        "[launch] started overlay_renderer (pid 31) from its standby",
+        "[overlay_renderer] [startup] standby taken over 60.20 s after exec, 1.31 s CPU",
+        "[overlay_renderer] [startup] node ready 60.90 s after exec, 1.50 s CPU (rclpy.init 0.00 s, node 0.40 s)",
+    ]
+    stages = startup_stages(log)
+    assert stages[30] == {"import_s": 1.5, "import_cpu_s": 0.8}
+    assert stages[31] == {"takeover_s": 60.2, "takeover_cpu_s": 1.31, "ready_s": 60.9, "ready_cpu_s": 1.5}
+    assert taken_over(log) == {31}

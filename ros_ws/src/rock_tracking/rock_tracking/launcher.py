@@ -30,6 +30,8 @@ is the project's launcher. A graph file::
         required: false              # true: when it exits, the whole graph stops (e.g. the player)
         nice: 0                      # 0..19: lower CPU priority for nodes off the camera -> overlay
                                      # path (map server, monitor); applied once the node has started
+        standby: false               # true: keep a pre-started process (imports done) that takes over when
+                                     # the node ends (docs/startup.md; ~260 MB VmRSS for a numba node)
         restart: {policy: never}     # overrides the graph's
 
 Every problem in the file (bad YAML, unknown key, a value of the wrong type or
