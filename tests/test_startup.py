@@ -96,10 +96,15 @@ def test_a_killed_node_is_restarted_without_waiting_for_a_polling_tick(
     assert codes == [0] and not runner.is_alive()
 
 
-# prints its nice, starts a thread, prints the ready line, starts another thread, waits
+# prints its nice, starts a thread and one that makes itself nicer (12), prints the ready line, starts another
+# thread, waits
 NICE_NODE = f"""import os, threading, time
+def nicer():
+    os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 12)
+    time.sleep(120)
 print("nice before ready", os.nice(0), flush=True)
 threading.Thread(target=time.sleep, args=(120,), daemon=True).start()
+threading.Thread(target=nicer, daemon=True).start()
 time.sleep(0.2)
 print({READY_MARK!r} + " 0.30 s after exec, 0.10 s CPU", flush=True)
 time.sleep(0.5)
@@ -118,8 +123,10 @@ def test_a_nice_node_starts_at_full_priority_and_is_lowered_once_ready(tmp_path:
         wait_until(lambda: out.count("nice before ready"), timeout=30)
         assert out.count(f"nice before ready {base}") == 1  # started at the launcher's own priority
         pid = wait_until(lambda: launcher.pids().get("offpath"), timeout=10)
-        # every thread, the ones started before and after the ready line, ends up 5 nicer than the launcher
-        wait_until(lambda: len(thread_nices(pid)) == 3 and set(thread_nices(pid)) == {min(19, base + 5)}, timeout=30)
+        # every thread, the ones started before and after the ready line, ends up 5 nicer than the launcher; the
+        # thread that made itself nicer still is
+        t = min(19, base + 5)
+        wait_until(lambda: sorted(thread_nices(pid)) == sorted([t, t, t, max(12, t)]), timeout=30)
     finally:
         launcher.request_stop()
         runner.join(60)

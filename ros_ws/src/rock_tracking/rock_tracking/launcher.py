@@ -488,6 +488,19 @@ def _die_with_parent(parent: int) -> Any:
     return preexec
 
 
+def lower_threads(pid: int, nice: int, proc_dir: Path = Path("/proc")) -> None:
+    """Give every thread of process ``pid`` at least nice value ``nice``; a thread already nicer (a node's own
+    background thread, e.g. the player's read-ahead at 10) keeps its value. The main thread goes first: the
+    threads it starts from then on inherit the value (Linux keeps a nice value per thread)."""
+    tids = [pid]
+    with contextlib.suppress(OSError):
+        tids += sorted(int(t.name) for t in (proc_dir / str(pid) / "task").iterdir() if t.name.isdigit())
+    for tid in dict.fromkeys(tids):  # in order, once each
+        with contextlib.suppress(ProcessLookupError, PermissionError, OSError):
+            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+
+
 class RestartBackoff:
     """The delay before a node's next start [s], from the times it started and ended (passed in, monotonic [s]).
 
@@ -679,7 +692,7 @@ class _Child:
             self.out.flush()
 
     def lower_priority(self, proc: subprocess.Popen[str] | None = None) -> None:
-        """Make the node's process group (every thread of every process in it) ``spec.nice`` nicer than the
+        """Make the node's process (every thread of it, :func:`lower_threads`) ``spec.nice`` nicer than the
         launcher. A node starts at the launcher's priority and is lowered once it is ready (its ``node ready``
         line, or :data:`STARTUP_NICE_MAX_S` after its start): at nice 5 on a loaded machine its start-up took
         several times longer (docs/startup.md), and the start-up is when a restarted node is missed."""
@@ -687,8 +700,7 @@ class _Child:
         if not self.spec.nice or proc is None:
             return
         target = min(19, os.getpriority(os.PRIO_PROCESS, 0) + self.spec.nice)
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.setpriority(os.PRIO_PGRP, proc.pid, target)  # the node's own session: its pgid is its pid
+        lower_threads(proc.pid, target)
         self.niced = True
 
     def _wait(self, proc: subprocess.Popen[str]) -> None:
@@ -901,8 +913,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.check:
         for node in graph.nodes:
-            nice = f"  (nice {node.nice} once started)" if node.nice else ""
-            print(f"{node.name}: {' '.join(node.command)}{nice}")
+            notes = ([f"nice {node.nice} once started"] if node.nice else []) + (["standby"] if node.standby else [])
+            print(f"{node.name}: {' '.join(node.command)}" + (f"  ({', '.join(notes)})" if notes else ""))
         graph.discard()
         return 0
     launcher = Launcher(graph)
