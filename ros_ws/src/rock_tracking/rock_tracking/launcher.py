@@ -29,7 +29,9 @@ is the project's launcher. A graph file::
         env: {}                      # extra environment
         required: false              # true: when it exits, the whole graph stops (e.g. the player)
         nice: 0                      # 0..19: lower CPU priority for nodes off the camera -> overlay
-                                     # path (map server, monitor); applied with nice(1)
+                                     # path (map server, monitor); applied once the node has started
+        standby: false               # true: keep a pre-started process (imports done) that takes over when
+                                     # the node ends (docs/startup.md; ~260 MB VmRSS for a numba node)
         restart: {policy: never}     # overrides the graph's
 
 Every problem in the file (bad YAML, unknown key, a value of the wrong type or
@@ -45,9 +47,11 @@ limit reached, or a failed exit under ``policy: never``) or could not be
 started, each named with its exit code and its last output line; 2 for a graph
 file that cannot be launched.
 
-Restart path: a node killed by a signal leaves its Fast DDS shared-memory segments behind; the launcher
-removes them in a background thread (``fastdds shm clean`` takes ~1.4 s), so neither the restart nor the
-supervision of the other nodes waits for it.
+Restart path (docs/startup.md): a thread per node waits for its process (waitpid), so its end is handled at
+once, and the restart starts when its back-off is over (no polling tick). A node killed by a signal leaves
+its Fast DDS shared-memory segments behind; the launcher removes them in a background thread at the lowest
+priority (``fastdds shm clean`` takes ~1.4 s of CPU), so neither the restart nor the supervision of the other
+nodes waits for it. A node with ``nice`` starts at the launcher's priority and is lowered once it is ready.
 
 Orphans: each node runs in its own session (process group), which is killed
 as a whole; a node also gets SIGTERM from the kernel when the launcher dies,
@@ -63,7 +67,6 @@ import ctypes
 import importlib.metadata as md
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -96,13 +99,25 @@ NODE_KEYS = {
     "required",
     "restart",
     "nice",
+    "standby",
 }
 RESTART_KEYS = {"policy", "max_restarts", "window_s", "backoff_s", "backoff_max_s", "reset_after_s"}
 POLICIES = ("never", "on-failure", "always")
 DISCOVERY_RANGES = ("OFF", "LOCALHOST", "SUBNET", "SYSTEM_DEFAULT")
-#: the start of the line a console-script node prints when its imports are done (``[startup] imports done
-#: 1.23 s after exec``)
-STARTUP_MARK = "[startup]"
+#: the start of the lines a node prints at its start-up stages (:func:`rock_msgs_py.rosenv.startup_mark`), e.g.
+#: ``[startup] imports done 1.23 s after exec, 0.45 s CPU`` from the wrapper of a console-script node
+STARTUP_MARK = rosenv.STARTUP_MARK
+#: the line a node prints when its constructor has returned (:func:`rock_msgs_py.node_base.run_node`)
+READY_MARK = f"{STARTUP_MARK} node ready"
+#: a node with ``nice`` that has not printed :data:`READY_MARK` this long after its start [s] is lowered anyway
+#: (and one that has, again: a thread it started while the first lowering ran might have missed it)
+STARTUP_NICE_MAX_S = 10.0
+#: a ``standby`` node's standby process starts this long after the node did [s]: its imports then do not
+#: compete with the graph's start-up or with the restart it replaces
+STANDBY_DELAY_S = 20.0
+#: the longest the supervisor sleeps between its passes [s] (it wakes at once when a node ends, and when a
+#: restart's back-off is over)
+SUPERVISE_POLL_S = 0.5
 
 
 class GraphError(ConfigError):
@@ -128,6 +143,10 @@ class NodeSpec:
     required: bool
     restart: RestartPolicy
     params_files: list[str] = field(default_factory=list)
+    #: how much nicer [0..19] the node runs once it has started (:meth:`_Child.lower_priority`)
+    nice: int = 0
+    #: keep a pre-started process of the node that takes over when it ends (:meth:`_Child.start_standby`)
+    standby: bool = False
 
 
 @dataclass
@@ -232,10 +251,11 @@ def resolve_executable(package: str, executable: str, where: str) -> list[str]:
             # a stop request during the (slow) imports ends the process quietly; the start-up line says how long
             # the imports took (STARTUP_MARK: the soak bench reads it from the log)
             code = (
-                "import sys\nfrom rock_msgs_py.rosenv import process_age_s\ntry:\n"
+                "import sys\nfrom rock_msgs_py.rosenv import standby_wait, startup_mark\ntry:\n"
                 f"    from {module} import {func} as _m\n"
                 "except KeyboardInterrupt:\n    sys.exit(0)\n"
-                f"print(f'{STARTUP_MARK} imports done {{process_age_s():.2f}} s after exec', flush=True)\n"
+                "print(startup_mark('imports done'), flush=True)\n"
+                "if not standby_wait():\n    sys.exit(0)\n"
                 "sys.exit(_m())"
             )
             return [sys.executable, "-c", code]
@@ -377,17 +397,14 @@ def _load_nodes(
             raise GraphError(f"{where}: args = {args!r} must be a list of strings / numbers, e.g. args: ['--flag']")
         if not isinstance(entry.get("required", False), bool):
             raise GraphError(f"{where}: required = {entry['required']!r} must be true or false")
+        if not isinstance(entry.get("standby", False), bool):
+            raise GraphError(f"{where}: standby = {entry['standby']!r} must be true or false")
         if not isinstance(entry.get("env") or {}, dict):
             raise GraphError(f"{where}: env = {entry['env']!r} must be a mapping NAME: value")
         command += [str(a) for a in args]
         nice = entry.get("nice", 0)
         if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
             raise GraphError(f"{where}: 'nice' = {nice!r} must be an integer 0..19 (0 = normal priority)")
-        if nice:
-            nice_exe = shutil.which("nice")
-            if nice_exe is None:
-                raise GraphError(f"{where}: 'nice' needs the nice(1) command, which is not on PATH; remove 'nice'")
-            command = [nice_exe, "-n", str(nice), *command]
         ros_args = ["--ros-args", "-r", f"__node:={name}"]
         ns = entry.get("namespace", graph_ns)
         if ns:
@@ -423,6 +440,8 @@ def _load_nodes(
                 required=bool(entry.get("required", False)),
                 restart=_restart_policy(entry.get("restart"), base_restart, where),
                 params_files=params_files,
+                nice=int(nice),
+                standby=bool(entry.get("standby", False)),
             )
         )
 
@@ -467,6 +486,19 @@ def _die_with_parent(parent: int) -> Any:
             os._exit(1)
 
     return preexec
+
+
+def lower_threads(pid: int, nice: int, proc_dir: Path = Path("/proc")) -> None:
+    """Give every thread of process ``pid`` at least nice value ``nice``; a thread already nicer (a node's own
+    background thread, e.g. the player's read-ahead at 10) keeps its value. The main thread goes first: the
+    threads it starts from then on inherit the value (Linux keeps a nice value per thread)."""
+    tids = [pid]
+    with contextlib.suppress(OSError):
+        tids += sorted(int(t.name) for t in (proc_dir / str(pid) / "task").iterdir() if t.name.isdigit())
+    for tid in dict.fromkeys(tids):  # in order, once each
+        with contextlib.suppress(ProcessLookupError, PermissionError, OSError):
+            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
 
 
 class RestartBackoff:
@@ -514,6 +546,10 @@ class ShmCleaner:
         self._wanted.set()
 
     def _run(self) -> None:
+        # the clean (``fastdds shm clean``: ~1.4 s of CPU) runs at the lowest priority: it must not slow the restart
+        # of the node whose death asked for it (Linux keeps a nice value per thread; a child process inherits it)
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
         while True:
             self._wanted.wait()
             if self._closed:
@@ -535,9 +571,10 @@ class ShmCleaner:
 class _Child:
     """One running node process and its restart bookkeeping."""
 
-    def __init__(self, spec: NodeSpec, out: TextIO) -> None:
+    def __init__(self, spec: NodeSpec, out: TextIO, wake: threading.Event | None = None) -> None:
         self.spec = spec
         self.out = out
+        self._wake = wake if wake is not None else threading.Event()  # set when the node's process ends
         self.proc: subprocess.Popen[str] | None = None
         self.restarts: list[float] = []
         self.backoff = RestartBackoff(spec.restart)
@@ -548,41 +585,127 @@ class _Child:
         self.start_error = ""  # why the last start failed (the command could not be run)
         self.last_lines: collections.deque[str] = collections.deque(maxlen=5)
         self._pump_thread: threading.Thread | None = None
+        self.started_at = 0.0  # monotonic [s] of the last start
+        self.niced = False  # spec.nice applied to the running process
+        self.nice_final = False  # ... and once more STARTUP_NICE_MAX_S after its start
+        self.standby: subprocess.Popen[str] | None = None  # the pre-started process of a ``standby`` node
+        self.standby_due = 0.0  # monotonic [s] when the next standby is started (0 = none due)
+
+    def _popen(self, env: dict[str, str], stdin: int) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            self.spec.command,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=stdin,
+            text=True,
+            bufsize=1,
+            start_new_session=True,  # its own process group: signals come from the launcher only, in order
+            preexec_fn=_die_with_parent(os.getpid()),
+        )
 
     def start(self, now: float) -> None:
-        """Start the node; ``now`` (monotonic [s]) is its start time for the back-off."""
+        """Start the node (its standby takes over when it has one); ``now`` (monotonic [s]) is its start time
+        for the back-off."""
         self.start_error = ""
         self.backoff.started(now)
+        self.started_at = now
+        self.niced = self.nice_final = False
+        if self.spec.standby:
+            self.standby_due = now + STANDBY_DELAY_S
+        if self._take_over(now):
+            return
         try:
-            self.proc = subprocess.Popen(
-                self.spec.command,
-                env=self.spec.env,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                text=True,
-                bufsize=1,
-                start_new_session=True,  # its own process group: signals come from the launcher only, in order
-                preexec_fn=_die_with_parent(os.getpid()),
-            )
-        except OSError as exc:  # e.g. the interpreter or nice(1) vanished: the node is down, the launcher is not
+            self.proc = self._popen(self.spec.env, subprocess.DEVNULL)
+        except OSError as exc:  # e.g. the interpreter vanished: the node is down, the launcher is not
             self.proc = None
             self.start_error = f"cannot start {self.spec.command[0]}: {exc}"
             self.out.write(f"[launch] {self.spec.name}: {self.start_error}\n")
             self.out.flush()
+            self._wake.set()  # the supervisor handles it as an ended node at once
             return
         self._pump_thread = threading.Thread(target=self._pump, args=(self.proc,), daemon=True)
         self._pump_thread.start()
+        # waitpid(2) in a thread: the supervisor learns of the node's end at once (not at its next poll)
+        threading.Thread(target=self._wait, args=(self.proc,), daemon=True).start()
         self.out.write(f"[launch] started {self.spec.name} (pid {self.proc.pid})\n")
         self.out.flush()
+
+    def start_standby(self) -> None:
+        """Pre-start the node's standby: a process of the same command that does the imports (and loads numba)
+        and then waits for :meth:`_take_over` (``$ROCKAR_STANDBY``, :func:`rock_msgs_py.rosenv.standby_wait`)."""
+        self.standby_due = 0.0
+        try:
+            spare = self._popen({**self.spec.env, rosenv.STANDBY_ENV: "1"}, subprocess.PIPE)
+        except OSError as exc:
+            self.out.write(f"[launch] {self.spec.name}: cannot start its standby: {exc}\n")
+            self.out.flush()
+            return
+        self.standby = spare
+        threading.Thread(target=self._pump, args=(spare,), daemon=True).start()
+        self.out.write(f"[launch] standby of {self.spec.name} (pid {spare.pid}) started\n")
+        self.out.flush()
+
+    def _take_over(self, now: float) -> bool:
+        """Let the standby (if it is alive) become the node; False when there is none."""
+        spare, self.standby = self.standby, None
+        if spare is None:
+            return False
+        if spare.poll() is None and spare.stdin is not None:
+            try:
+                self.proc = spare  # before the go: the pump labels its lines with the node's name from now on
+                spare.stdin.write("go\n")
+                spare.stdin.flush()
+            except OSError:  # it died just now
+                self.proc = None
+        if self.proc is not spare:
+            self.stop_standby(spare)
+            return False
+        threading.Thread(target=self._wait, args=(spare,), daemon=True).start()
+        self.out.write(f"[launch] started {self.spec.name} (pid {spare.pid}) from its standby\n")
+        self.out.flush()
+        return True
+
+    def stop_standby(self, spare: subprocess.Popen[str] | None = None) -> None:
+        """End the standby (``spare``, default the current one): its whole process group."""
+        spare = spare or self.standby
+        if spare is None:
+            return
+        if spare is self.standby:
+            self.standby = None
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(spare.pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            spare.wait(timeout=5.0)
 
     def _pump(self, proc: subprocess.Popen[str]) -> None:
         assert proc.stdout is not None  # set by Popen(stdout=PIPE)
         for line in proc.stdout:
-            if line.strip():
+            # a standby's lines are labelled NAME~standby until it takes over (the soak's log parser keeps
+            # each process's start-up lines apart by the label)
+            label = self.spec.name if proc is self.proc else f"{self.spec.name}~standby"
+            if proc is self.proc and line.strip():
                 self.last_lines.append(line.strip())
-            self.out.write(f"[{self.spec.name}] {line}")
+            if line.startswith(READY_MARK):
+                self.lower_priority(proc)
+            self.out.write(f"[{label}] {line}")
             self.out.flush()
+
+    def lower_priority(self, proc: subprocess.Popen[str] | None = None) -> None:
+        """Make the node's process (every thread of it, :func:`lower_threads`) ``spec.nice`` nicer than the
+        launcher. A node starts at the launcher's priority and is lowered once it is ready (its ``node ready``
+        line, or :data:`STARTUP_NICE_MAX_S` after its start): at nice 5 on a loaded machine its start-up took
+        several times longer (docs/startup.md), and the start-up is when a restarted node is missed."""
+        proc = proc or self.proc
+        if not self.spec.nice or proc is None:
+            return
+        target = min(19, os.getpriority(os.PRIO_PROCESS, 0) + self.spec.nice)
+        lower_threads(proc.pid, target)
+        self.niced = True
+
+    def _wait(self, proc: subprocess.Popen[str]) -> None:
+        proc.wait()
+        self._wake.set()
 
     def poll(self) -> int | None:
         """The exit code of the node (127 when it could not be started), None while it runs."""
@@ -628,8 +751,10 @@ class Launcher:
     ) -> None:
         self.graph = graph
         self.out = out or sys.stdout
-        self.children = [_Child(spec, self.out) for spec in graph.nodes]
         self._stop = threading.Event()
+        #: set by a node's end (its waiter thread) and by a stop request: the supervisor wakes at once
+        self._wake = threading.Event()
+        self.children = [_Child(spec, self.out, self._wake) for spec in graph.nodes]
         self._clean_shm = clean_shm
         self.shm = ShmCleaner(clean_shm, self.log)  # the restart path's clean, in the background
 
@@ -639,9 +764,14 @@ class Launcher:
 
     def request_stop(self, *_: Any) -> None:
         self._stop.set()
+        self._wake.set()
 
     def pids(self) -> dict[str, int]:
         return {c.spec.name: c.proc.pid for c in self.children if c.proc is not None and c.proc.poll() is None}
+
+    def standby_pids(self) -> dict[str, int]:
+        """The waiting standby process of each ``standby`` node that has one."""
+        return {c.spec.name: c.standby.pid for c in self.children if c.standby is not None}
 
     def run(self) -> int:
         """Start everything and supervise; the exit status (module docstring). The nodes are stopped however
@@ -668,7 +798,11 @@ class Launcher:
         for child in self.children:
             child.start(time.monotonic())
         code = 0
-        while not self._stop.wait(0.1):
+        while not self._stop.is_set():
+            self._wake.wait(self._next_wake_s())
+            self._wake.clear()  # before the pass: an end during it wakes the next wait at once
+            if self._stop.is_set():
+                break
             now = time.monotonic()
             for child in self.children:
                 if child.given_up or child.finished:
@@ -681,6 +815,11 @@ class Launcher:
                     continue
                 ret = child.poll()
                 if ret is None:
+                    if child.standby_due and now >= child.standby_due and child.standby is None:
+                        child.start_standby()
+                    if child.spec.nice and now - child.started_at >= STARTUP_NICE_MAX_S and not child.nice_final:
+                        child.lower_priority()
+                        child.nice_final = True
                     continue
                 child.signal_group(signal.SIGKILL)  # whatever the node started and left behind
                 if ret < 0:  # killed by a signal: its Fast DDS segments are orphaned (cleaned in the background)
@@ -710,13 +849,26 @@ class Launcher:
                     )
                     self.log(f"{child.spec.name} exited with code {ret}; restart limit reached, leaving it down")
                     child.given_up = True
+                if child.given_up or child.finished:  # down for good: its standby is not needed
+                    child.stop_standby()
             if all(c.given_up or c.finished for c in self.children):
                 self.log("every node has ended")
                 break
         return code
 
+    def _next_wake_s(self) -> float:
+        """How long the supervisor may sleep [s]: until the earliest pending restart is due, at most
+        :data:`SUPERVISE_POLL_S` (a safety net: a node's end and a stop request wake it at once)."""
+        now = time.monotonic()
+        due = [c.next_start - now for c in self.children if c.next_start and not (c.given_up or c.finished)]
+        due += [c.standby_due - now for c in self.children if c.standby_due and not (c.given_up or c.finished)]
+        return max(0.0, min([SUPERVISE_POLL_S, *due]))
+
     def stop_all(self) -> None:
         """SIGINT every running child's process group, then SIGTERM, then SIGKILL after the stop timeout."""
+        for c in self.children:  # a standby has no ROS state yet: it just goes
+            c.standby_due = 0.0
+            c.stop_standby()
         running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
         stopped = list(running)
         for sig, wait_s in ((signal.SIGINT, self.graph.stop_timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
@@ -761,7 +913,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.check:
         for node in graph.nodes:
-            print(f"{node.name}: {' '.join(node.command)}")
+            notes = ([f"nice {node.nice} once started"] if node.nice else []) + (["standby"] if node.standby else [])
+            print(f"{node.name}: {' '.join(node.command)}" + (f"  ({', '.join(notes)})" if notes else ""))
         graph.discard()
         return 0
     launcher = Launcher(graph)
