@@ -27,6 +27,7 @@ overlay_renderer:
     min_point_px: 1.0  # smallest splat diameter [px]; [0.5, 256.0]
     max_point_px: 24.0  # largest splat diameter [px]; [0.5, 256.0]
     lod_px: 1.5  # draw a uniform share of a layer's points, with wider splats, where they are denser than this on the image; 0 = every point [px]; [0.0, 64.0]
+    reuse_px: 0.25  # re-use the last frame's map raster (only the blend is redone) while the map moved at most this on it since it was splatted (a camera held still); 0 = splat every frame [px]; [0.0, 4.0]
     threshold: 0.05  # susceptibility below this is not drawn (still occludes) [index]
     value_min: 0.0  # susceptibility at the bottom of the colour map [index]
     value_max: 1.0  # susceptibility at the top of the colour map [index]

@@ -70,6 +70,13 @@ class OverlayConfig:
         unit="px",
         range=(0.0, 64.0),
     )
+    reuse_px: float = param(
+        0.25,
+        "re-use the last frame's map raster (only the blend is redone) while the map moved at most this on it"
+        " since it was splatted (a camera held still); 0 = splat every frame",
+        unit="px",
+        range=(0.0, 4.0),
+    )
     threshold: float = param(0.05, "susceptibility below this is not drawn (still occludes)", unit="index")
     value_min: float = param(0.0, "susceptibility at the bottom of the colour map", unit="index")
     value_max: float = param(1.0, "susceptibility at the top of the colour map", unit="index")

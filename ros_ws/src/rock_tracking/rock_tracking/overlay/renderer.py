@@ -46,6 +46,7 @@ from rock_tracking.overlay.legend import (
 from rock_tracking.overlay.splat import (
     ChunkIndex,
     blend,
+    blend_tables,
     blend_weights,
     build_index,
     chunk_spacing,
@@ -89,6 +90,8 @@ class Layer:
     rgb: U8 | None = None
     weight: U8 | None = None
     a256: NDArray[np.uint16] | None = None
+    tables: tuple[NDArray[np.uint16], NDArray[np.uint16]] | None = None  # blend_tables(rgb, a256)
+    probe: F64 | None = None  # the first PROBE_PER_CHUNK points of every chunk (a uniform sample: chunks are shuffled)
 
     @property
     def n_points(self) -> int:
@@ -111,6 +114,22 @@ class _Raster:
 
 
 @dataclass
+class _SplatCache:
+    """The drawn layer's splat left in the raster's buffers by the last frame that splatted it (``reuse_px``)."""
+
+    key: tuple[Any, ...]
+    probe_uv: F64  # the layer's probe points on the raster at that frame's pose [px]
+    box: NDArray[np.int64]
+    has_occ: bool  # the occluder depth (raster zocc) was used
+    visible_chunks: int
+    points_in_view: int
+
+
+#: probe points per chunk whose image motion decides whether the last splat can be re-used (``reuse_px``)
+PROBE_PER_CHUNK = 16
+
+
+@dataclass
 class RenderInfo:
     """What the last :meth:`OverlayRenderer.render` did (for diagnostics and tests)."""
 
@@ -127,6 +146,10 @@ class RenderInfo:
     occluder_pending: bool = False
     #: CPU time [ms] of this thread per stage (copy, occluder, splat, blend, edges, legend, status, banner)
     stage_ms: dict[str, float] = field(default_factory=dict)
+    #: the map raster of the last splat was re-used (the map moved at most ``reuse_px`` on it since)
+    reused: bool = False
+    #: how far [raster px] the map's probe points moved since the splat in the buffers (NaN: not measured)
+    moved_px: float = float("nan")
 
 
 class OverlayRenderer:
@@ -153,6 +176,7 @@ class OverlayRenderer:
         self.info = RenderInfo()
         self.detail = 1.0  # raster scale (set_detail)
         self._rasters: dict[int, _Raster] = {}
+        self._cache: _SplatCache | None = None  # the splat in the raster buffers, for reuse_px
         self.set_camera(camera)
 
     # --- setup ----------------------------------------------------------------------
@@ -163,6 +187,7 @@ class OverlayRenderer:
         self.camera = camera
         self._bounds_core = self._normalised_bounds(camera)
         self._rasters.clear()
+        self._cache = None
         self._setup_raster()
 
     def _setup_raster(self) -> None:
@@ -354,6 +379,7 @@ class OverlayRenderer:
                 layer.rgb = layer.rgb_in if layer.rgb_in is not None else np.full((n, 3), 255, np.uint8)
                 layer.weight = np.full(n, 255, np.uint8)
             layer.a256 = blend_weights(layer.weight, cfg.alpha)
+            layer.tables = blend_tables(layer.rgb, layer.a256)
             layer._color_key = key
         return layer.rgb, layer.a256
 
@@ -364,7 +390,13 @@ class OverlayRenderer:
 
     # --- rendering ----------------------------------------------------------------------
     def _splat_into(
-        self, layer: Layer, T_cs: F64, zbuf: F32, ibuf: NDArray[np.int32], occ: F32 | None
+        self,
+        layer: Layer,
+        T_cs: F64,
+        zbuf: F32,
+        ibuf: NDArray[np.int32],
+        occ: F32 | None,
+        box: NDArray[np.int64] | None = None,
     ) -> tuple[int, int]:
         cfg = self.config
         assert layer.index is not None
@@ -388,6 +420,7 @@ class OverlayRenderer:
             cfg.occlusion_rel,
             cfg.occlusion_abs_m,
             cfg.lod_px,
+            box,
         )
         return int(vis[0].size), n_in
 
@@ -425,6 +458,7 @@ class OverlayRenderer:
         None if there is none.  ``depth``: an extra z-depth map at the camera's or the raster's size."""
         T_cs = invert(np.asarray(T_slope_camera, dtype=np.float64))
         occs = self._depth_pass_layers()
+        self._cache = None  # the raster's occluder buffer is about to change
         if depth is None and not occs:
             return None  # the drawn layer occludes itself through its own z-buffer
         zocc = self._zocc
@@ -575,22 +609,34 @@ class OverlayRenderer:
             return out
         T = np.asarray(T_slope_camera, dtype=np.float64)
         T_cs = invert(T)
-        occ = self.occluder_depth(T, depth)
+        points = [
+            ly for n in cfg.layers if (ly := self.layers.get(n)) is not None and ly.kind != "lines" and ly.n_points > 0
+        ]
+        # one drawn point layer (the usual case) whose splat is still in the raster buffers: re-used while the
+        # map moved at most reuse_px on the raster since (a camera held still redraws nothing but the blend)
+        cache, probe_uv = self._reusable(points, T_cs, depth, info)
+        occ = (self._zocc if cache.has_occ else None) if cache is not None else self.occluder_depth(T, depth)
         info.occluder_pending = self._building is not None and self._building.is_alive()
+        info.reused = cache is not None
         clock.lap("occluder")
         drawn_z: F32 | None = None
-        for name in cfg.layers:
-            layer = self.layers.get(name)
-            if layer is None or layer.n_points == 0 or layer.kind == "lines":
-                continue
-            self._zbuf.fill(np.inf)
-            self._ibuf.fill(-1)
-            nvis, n_in = self._splat_into(layer, T_cs, self._zbuf, self._ibuf, occ)
+        for layer in points:
+            name = layer.name
+            if cache is not None:
+                nvis, n_in, box = cache.visible_chunks, cache.points_in_view, cache.box
+            else:
+                self._zbuf.fill(np.inf)
+                self._ibuf.fill(-1)
+                box = np.array([self._zbuf.shape[0], -1, self._zbuf.shape[1], -1], np.int64)
+                nvis, n_in = self._splat_into(layer, T_cs, self._zbuf, self._ibuf, occ, box)
+                if probe_uv is not None:
+                    key = self._splat_key(layer)
+                    self._cache = _SplatCache(key, probe_uv, box, occ is not None, nvis, n_in)
             rgb, a256 = self._colors(layer)
             clock.lap("splat")
             info.visible_chunks[name] = nvis
             info.points_in_view[name] = n_in
-            info.pixels_drawn[name] = blend(out, self._ibuf, rgb, a256, self._rows, self._cols)
+            info.pixels_drawn[name] = blend(out, self._ibuf, rgb, a256, self._rows, self._cols, box, layer.tables)
             if occ is None:
                 drawn_z = self._zbuf if drawn_z is None else np.minimum(drawn_z, self._zbuf)
             clock.lap("blend")
@@ -610,6 +656,70 @@ class OverlayRenderer:
         info.raster_px = (self.map_camera.width, self.map_camera.height)
         info.ms = (time.perf_counter() - t0) * 1e3
         return out
+
+    def _splat_key(self, layer: Layer) -> tuple[Any, ...]:
+        """What a splat in the raster buffers depends on besides the pose (``reuse_px``)."""
+        cfg = self.config
+        merged = self._merged[1] if self._merged is not None else None
+        return (
+            layer.name,
+            self._version,
+            id(self.camera),
+            self.map_camera.width,
+            self.map_camera.height,
+            self._building is not None and self._building.is_alive(),  # drawn without the merged occluder
+            id(merged),
+            tuple(cfg.layers),
+            cfg.point_size_m,
+            cfg.auto_size_factor,
+            cfg.min_point_px,
+            cfg.max_point_px,
+            cfg.lod_px,
+            cfg.occlusion,
+            cfg.occlusion_rel,
+            cfg.occlusion_abs_m,
+            cfg.near_m,
+            cfg.far_m,
+        )
+
+    def _probe(self, layer: Layer) -> F64:
+        """The layer's probe points (the first :data:`PROBE_PER_CHUNK` of each chunk: a uniform sample) [m]."""
+        if layer.probe is None:
+            index = layer.index
+            assert index is not None
+            n = np.minimum(index.end - index.start, PROBE_PER_CHUNK)
+            take = np.repeat(index.start, n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+            layer.probe = np.ascontiguousarray(index.points[take], dtype=np.float64)
+        return layer.probe
+
+    def _reusable(
+        self, points: list[Layer], T_cs: F64, depth: F32 | None, info: RenderInfo
+    ) -> tuple[_SplatCache | None, F64 | None]:
+        """(the cached splat if it can be drawn again for pose ``T_cs``, else None; the probe points' raster
+        positions at ``T_cs`` when this frame's splat may be cached, else None).  Reuse needs ``reuse_px`` > 0,
+        one drawn point layer, no extra depth map, the same layers / configuration / raster / occluder as the
+        cached splat, and every probe point in or near the raster to have moved at most ``reuse_px`` on it."""
+        cfg = self.config
+        if cfg.reuse_px <= 0 or len(points) != 1 or depth is not None:
+            self._cache = None
+            return None, None
+        layer = points[0]
+        uv = self.map_camera.project_world(self._probe(layer), T_cs)
+        cache = self._cache
+        if cache is None or cache.key != self._splat_key(layer):
+            return None, uv
+        W, H, m = self.map_camera.width, self.map_camera.height, float(cfg.max_point_px)
+        old = cache.probe_uv
+        with np.errstate(invalid="ignore"):
+            near = (old[:, 0] >= -m) & (old[:, 0] <= W + m) & (old[:, 1] >= -m) & (old[:, 1] <= H + m)
+            near |= (uv[:, 0] >= -m) & (uv[:, 0] <= W + m) & (uv[:, 1] >= -m) & (uv[:, 1] <= H + m)
+            d = np.hypot(uv[near, 0] - old[near, 0], uv[near, 1] - old[near, 1])
+        if d.size == 0:
+            moved = 0.0 if cache.points_in_view == 0 else float("inf")
+        else:  # a probe in view on one side and behind the camera on the other: NaN, re-splat
+            moved = float(np.max(d)) if np.all(np.isfinite(d)) else float("inf")
+        info.moved_px = moved
+        return (cache, None) if moved <= cfg.reuse_px else (None, uv)
 
     def _draw_edges(self, out: U8, layer: Layer, T_cs: F64, zdepth: F32 | None) -> int:
         cfg = self.config

@@ -273,8 +273,10 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     use_occ,
     zbuf,
     ibuf,
+    box,
 ):
-    """Z-buffer splatting of the points of chunks ``vis``; returns the number of points projected in view."""
+    """Z-buffer splatting of the points of chunks ``vis``; returns the number of points projected in view.
+    ``box`` (v0, v1, u0, u1): grown to hold every pixel a fragment was tested on (inclusive)."""
     H, W = zbuf.shape
     k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
@@ -333,6 +335,14 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
                 u1 = W - 1
             if v1 >= H:
                 v1 = H - 1
+            if v0 < box[0]:
+                box[0] = v0
+            if v1 > box[1]:
+                box[1] = v1
+            if u0 < box[2]:
+                box[2] = u0
+            if u1 > box[3]:
+                box[3] = u1
             # depth sprite: the fragment depth grows by the splat's world radius towards its rim, so on one
             # surface the point whose centre is nearest a pixel wins it (no bleeding across facet borders)
             # (the fragment is tested against the z-buffer first and only a winner against the occluder: the
@@ -344,36 +354,45 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
                 base = Z + dv * dv * k
                 dv += 1.0
                 du = du0
-                for uu in range(u0, u1 + 1):
-                    zf = np.float32(base + du * du * k)
-                    du += 1.0
-                    if zf < zbuf[vv, uu]:
-                        if use_occ and occ[vv, uu] * (1.0 + occ_rel) + occ_abs < Z:
-                            continue
-                        zbuf[vv, uu] = zf
-                        ibuf[vv, uu] = i
+                zrow = zbuf[vv]
+                irow = ibuf[vv]
+                if use_occ:
+                    orow = occ[vv]
+                    for uu in range(u0, u1 + 1):
+                        zf = np.float32(base + du * du * k)
+                        du += 1.0
+                        if zf < zrow[uu] and not orow[uu] * (1.0 + occ_rel) + occ_abs < Z:
+                            zrow[uu] = zf
+                            irow[uu] = i
+                else:
+                    for uu in range(u0, u1 + 1):
+                        zf = np.float32(base + du * du * k)
+                        du += 1.0
+                        if zf < zrow[uu]:
+                            zrow[uu] = zf
+                            irow[uu] = i
     return n_in
 
 
 @numba.njit(cache=True, nogil=True)
-def _blend_kernel(out, ibuf, rgb, a256, rows, cols):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    """out[v, u] = ((256 - a) out + a rgb[i] + 128) >> 8 where i = ibuf[rows[v], cols[u]] >= 0, a = a256[i]
-    (0..256); returns the pixels drawn.  ``rows`` / ``cols`` map output pixels to ``ibuf`` pixels."""
-    H, W = out.shape[0], out.shape[1]
+def _blend_kernel(out, ibuf, pre, keep, rows, cols, v0, v1, u0, u1):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """out[v, u] = (keep[i] out + pre[i]) >> 8 for v0 <= v < v1, u0 <= u < u1 where i = ibuf[rows[v], cols[u]] >= 0
+    and keep[i] < 256 (:func:`blend_tables`: keep = 256 - a, pre = a rgb + 128); returns the pixels drawn.
+    ``rows`` / ``cols`` map output pixels to ``ibuf`` pixels."""
     n = 0
-    for v in range(H):
-        rv = rows[v]
-        for u in range(W):
-            i = ibuf[rv, cols[u]]
+    for v in range(v0, v1):
+        irow = ibuf[rows[v]]
+        orow = out[v]
+        for u in range(u0, u1):
+            i = irow[cols[u]]
             if i < 0:
                 continue
-            a = np.int32(a256[i])
-            if a <= 0:
+            b = np.int32(keep[i])
+            if b >= 256:
                 continue
             n += 1
-            b = 256 - a
             for ch in range(3):
-                out[v, u, ch] = np.uint8((b * np.int32(out[v, u, ch]) + a * np.int32(rgb[i, ch]) + 128) >> 8)
+                orow[u, ch] = np.uint8((b * np.int32(orow[u, ch]) + np.int32(pre[i, ch])) >> 8)
     return n
 
 
@@ -429,6 +448,7 @@ def splat(
     occ_rel: float = 0.0,
     occ_abs: float = 0.0,
     lod_px: float = 0.0,
+    box: I64 | None = None,
 ) -> int:
     """Splat the points of chunks ``vis`` into ``zbuf`` (sprite z-depth [m], inf = empty) and ``ibuf`` (sorted index).
 
@@ -438,8 +458,12 @@ def splat(
     :func:`visible_chunks` (or bare chunk ids: no level of detail).  ``lod_px`` > 0: a chunk whose
     point spacing [m] projects to less than ``lod_px / sqrt(2)`` pixels at its nearest corner
     draws only the share ``(spacing_px / lod_px)^2`` of its points (a random subset ~``lod_px``
-    apart), with splats at least ``2.5 lod_px`` wide.  Returns the number of points that fell into the image.
+    apart), with splats at least ``2.5 lod_px`` wide.  ``box``: an int64 array (v0, v1, u0, u1), grown in place
+    to hold every raster pixel a fragment was tested on (inclusive; start it at (H, -1, W, -1)), e.g. for
+    :func:`blend`.  Returns the number of points that fell into the image.
     """
+    if box is None:
+        box = np.array([zbuf.shape[0], -1, zbuf.shape[1], -1], np.int64)
     occ = occluder if occluder is not None else np.empty((1, 1), np.float32)
     spacing = index.spacing if index.spacing is not None else chunk_spacing(index)
     if isinstance(vis, tuple):
@@ -472,6 +496,7 @@ def splat(
             occluder is not None,
             zbuf,
             ibuf,
+            box,
         )
     )
 
@@ -481,6 +506,14 @@ def blend_weights(weight: NDArray[np.uint8], alpha: float) -> NDArray[np.uint16]
     return np.round(weight.astype(np.float32) * (float(alpha) * 256.0 / 255.0)).astype(np.uint16)
 
 
+def blend_tables(rgb: NDArray[np.uint8], a256: NDArray[np.uint16]) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
+    """Per-point tables of :func:`blend`: ``pre`` (N, 3) = a256 * rgb + 128 and ``keep`` (N,) = 256 - a256 (the
+    integer blend ``((256 - a) out + a rgb + 128) >> 8`` with the point's half precomputed)."""
+    a = a256.astype(np.uint32)
+    pre = (a[:, None] * rgb.astype(np.uint32) + 128).astype(np.uint16)
+    return np.ascontiguousarray(pre), (256 - a).astype(np.uint16)
+
+
 def blend(
     out: NDArray[np.uint8],
     ibuf: NDArray[np.int32],
@@ -488,12 +521,17 @@ def blend(
     a256: NDArray[np.uint16],
     rows: I64 | None = None,
     cols: I64 | None = None,
+    box: I64 | None = None,
+    tables: tuple[NDArray[np.uint16], NDArray[np.uint16]] | None = None,
 ) -> int:
     """Alpha-blend point colours ``rgb`` (N, 3) with per-point factors ``a256`` (:func:`blend_weights`) into
-    ``out`` (H, W, 3) where ``ibuf`` >= 0, in place; returns the number of pixels changed.
+    ``out`` (H, W, 3) where ``ibuf`` >= 0, in place: ``((256 - a) out + a rgb + 128) >> 8``; returns the number
+    of pixels changed.
 
     ``ibuf`` may be a smaller raster than ``out``: ``rows`` (H,) / ``cols`` (W,) give the ``ibuf`` row /
-    column of every output row / column (:func:`upsample_map`); None = the same size."""
+    column of every output row / column (:func:`upsample_map`); None = the same size.  ``box`` (v0, v1, u0, u1):
+    the ``ibuf`` pixels that may hold a point (inclusive, :func:`splat`'s); only the output pixels that map into
+    it are visited (None: all).  ``tables``: :func:`blend_tables` of ``rgb`` / ``a256`` if already computed."""
     H, W = out.shape[:2]
     rows = np.arange(H, dtype=np.int64) if rows is None else np.ascontiguousarray(rows, dtype=np.int64)
     cols = np.arange(W, dtype=np.int64) if cols is None else np.ascontiguousarray(cols, dtype=np.int64)
@@ -502,4 +540,14 @@ def blend(
         raise OverlayError(
             f"blend: index maps {rows.shape} / {cols.shape} do not fit output {out.shape[:2]} and raster {ibuf.shape}"
         )
-    return int(_blend_kernel(out, ibuf, rgb, a256, rows, cols))
+    if box is None:
+        v0, v1, u0, u1 = 0, H, 0, W
+    else:  # the maps are non-decreasing: the output rows / columns that sample the box form one range each
+        v0 = int(np.searchsorted(rows, box[0], side="left"))
+        v1 = int(np.searchsorted(rows, box[1], side="right"))
+        u0 = int(np.searchsorted(cols, box[2], side="left"))
+        u1 = int(np.searchsorted(cols, box[3], side="right"))
+        if v1 <= v0 or u1 <= u0:
+            return 0
+    pre, keep = tables if tables is not None else blend_tables(rgb, a256)
+    return int(_blend_kernel(out, ibuf, pre, keep, rows, cols, v0, v1, u0, u1))
