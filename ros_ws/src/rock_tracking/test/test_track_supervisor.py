@@ -59,6 +59,18 @@ def test_tracking_follows_the_measurement_and_constant_velocity_extrapolates() -
     assert sup.plan().tracking
 
 
+def test_constant_velocity_accepts_the_trackers_slightly_non_orthonormal_poses() -> None:
+    """The tracker's poses inherit a rotation that is orthonormal to ~1e-5 only (e.g. a template's rounded
+    predefined pose): the motion model must not reject them (it raised ConversionError from invert)."""
+    sup = TrackerSupervisor(TrackerConfig(init_frames=1, motion_model="constant_velocity"), T_INIT)
+    skew = T_INIT.copy()
+    skew[:3, :3] *= 1.0 + 2e-5  # |R^T R - I| = 4e-5, beyond invert()'s 1e-5 check
+    sup.update(sup.plan(), _m(skew, 0.9))
+    T1 = se3_exp([0.01, 0, 0, 0, 0.001, 0]) @ skew
+    sup.update(sup.plan(), _m(T1, 0.9))
+    np.testing.assert_allclose(sup.plan().T_start, T1 @ np.linalg.inv(skew) @ T1, atol=1e-6)
+
+
 def test_prediction_reanchors_alternating_with_the_predefined_pose() -> None:
     sup = TrackerSupervisor(TrackerConfig(), T_INIT)
     pred = se3_exp([1.0, 0.5, 6.0, 0, 0.1, 0])

@@ -39,6 +39,15 @@ def _camera_delta(A_cs: F64, B_cs: F64) -> tuple[float, float]:
     return math.sqrt(sum(d * d for d in dc)), math.degrees(math.acos(min(1.0, max(-1.0, cos))))
 
 
+def _rigid_inverse(T: F64) -> F64:
+    """Inverse of a rigid 4x4 transform without validation: the tracker's own poses, whose rotations drift
+    from orthonormal by ~1e-5 over a long track (more than :func:`invert`'s check allows)."""
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
 @dataclass
 class Measurement:
     """One frame's coarse-to-fine search and fit, before any state logic.
@@ -117,7 +126,7 @@ class TrackerSupervisor:
         if self.state == TrackerState.TRACKING and self._prev is not None:
             start = self._prev
             if cfg.motion_model == "constant_velocity" and self._prev2 is not None:
-                start = (self._prev @ invert(self._prev2)) @ self._prev
+                start = (self._prev @ _rigid_inverse(self._prev2)) @ self._prev
             return FramePlan(True, start)
         pred = predicted_T_camera_slope
         if pred is not None and self._good == 0:

@@ -69,12 +69,19 @@ _OK, _OUTLIER = int(SiteState.OK), int(SiteState.OUTLIER)  # plain ints: enum lo
 _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
 
 
-def site_step(sample_step_px: float, level: int) -> float:
-    """Site spacing [level px] on pyramid ``level``: ``sample_step_px`` full-resolution pixels, at least 3 level px.
+def site_step(sample_step_px: float, level: int, tracking: bool = False) -> float:
+    """Site spacing [level px] on pyramid ``level``.
 
-    (Spacing the coarse sites ``sample_step_px`` level px apart, half as many, cost accuracy: with the
-    nearest-peak rule the full-resolution search picks its candidates around the coarse pose.)
+    Full resolution: ``sample_step_px``.  A coarse level while tracking: ``sample_step_px`` level px (half as
+    many sites per edge length as full resolution): its pose only seeds the full-resolution search, which
+    climbs to its own gradient peaks (:func:`.fused._climb`), so the final pose does not inherit the coarse
+    pose's error.  A coarse level while acquiring: ``sample_step_px`` full-resolution px, at least 3 level px
+    (the start may be far off and every coarse site helps the capture).
     """
+    if level == 0:
+        return sample_step_px
+    if tracking:
+        return max(sample_step_px, 3.0)
     return max(sample_step_px * 0.5**level, 3.0)
 
 
@@ -320,7 +327,7 @@ class EdgeTracker:
         min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
             lc = self._level_camera(lev)
-            step = site_step(cfg.sample_step_px, lev)
+            step = site_step(cfg.sample_step_px, lev, extrapolate)
             R = np.ascontiguousarray(T[:3, :3])
             t = np.ascontiguousarray(T[:3, 3])
             while True:
