@@ -166,6 +166,7 @@ def test_search_kernel_matches_search_edges(seed: int, line_pair_px: float, near
         line_pair_px,
         0.5,
         True,
+        True,  # climb, as search_edges' default
         x,
         off,
         strength,

@@ -128,7 +128,9 @@ def test_nearest_candidate_is_located_at_its_gradient_peak(angle: float, true_of
     assert np.median(np.abs(res.offset - true_offset)) < 0.15
     st, x, off, strength = np.zeros(13, np.int8), np.zeros((13, 2)), np.zeros(13), np.zeros(13)
     cos_t = math.cos(math.radians(30.0))
-    search_edges_nb(lev.gray, lev.grad_scale, 13, uv, nrm, st, 5, 5.0, cos_t, 0.5, 0.0, 0.5, True, x, off, strength)
+    search_edges_nb(
+        lev.gray, lev.grad_scale, 13, uv, nrm, st, 5, 5.0, cos_t, 0.5, 0.0, 0.5, True, True, x, off, strength
+    )
     assert np.all(st == SiteState.OK)
     assert np.median(np.abs(off - true_offset)) < 0.15
 

@@ -68,7 +68,10 @@ def test_constant_velocity_accepts_the_trackers_slightly_non_orthonormal_poses()
     sup.update(sup.plan(), _m(skew, 0.9))
     T1 = se3_exp([0.01, 0, 0, 0, 0.001, 0]) @ skew
     sup.update(sup.plan(), _m(T1, 0.9))
-    np.testing.assert_allclose(sup.plan().T_start, T1 @ np.linalg.inv(skew) @ T1, atol=1e-6)
+    rigid_inv = np.eye(4)
+    rigid_inv[:3, :3] = skew[:3, :3].T
+    rigid_inv[:3, 3] = -skew[:3, :3].T @ skew[:3, 3]
+    np.testing.assert_allclose(sup.plan().T_start, T1 @ rigid_inv @ T1, atol=1e-12)
 
 
 def test_prediction_reanchors_alternating_with_the_predefined_pose() -> None:

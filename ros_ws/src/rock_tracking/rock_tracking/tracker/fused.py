@@ -434,6 +434,7 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     line_pair_px,
     line_pair_ratio,
     dark_only,
+    climb,
     x,
     offset,
     strength,
@@ -492,7 +493,8 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
                     sc = 1.0 + search_range - abs(j - search_range)
                     if sc > best_near:
                         best_near, best = sc, j
-            best = _climb(resp, valid, best, m)
+            if climb:
+                best = _climb(resp, valid, best, m)
         else:
             for j in range(m):
                 if valid[j] and (best < 0 or resp[j] > resp[best]):

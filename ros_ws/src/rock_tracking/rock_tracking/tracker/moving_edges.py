@@ -157,6 +157,7 @@ def search_edges(
     line_pair_px: float = 0.0,
     line_pair_ratio: float = 0.5,
     line_pair_dark_only: bool = False,
+    climb: bool = True,
 ) -> SearchResult:
     """Search ±``search_range`` px along ``normal`` from ``uv`` for every site whose state is OK.
 
@@ -168,7 +169,8 @@ def search_edges(
     candidate at least ``line_pair_ratio`` as strong lies 2..``line_pair_px`` px from the
     chosen one, the site is a thin line and its position is the midpoint of the pair;
     ``line_pair_dark_only``: only a dark line (falling, then rising grey level along the search
-    line) pairs, not a bright one.
+    line) pairs, not a bright one.  ``climb`` (with ``nearest_ratio`` < 1): the nearest candidate moves
+    uphill to its gradient peak before the sub-pixel fit (:func:`_climb`; False: the nearest sample itself).
     """
     n = uv.shape[0]
     x = uv.astype(np.float64).copy()
@@ -206,7 +208,7 @@ def search_edges(
         score = np.where(strong, 1.0 + search_range - np.abs(k)[None, :], -1.0)
     best = np.argmax(score, axis=1)
     rows = np.arange(act.size)
-    if nearest_ratio < 1.0:
+    if nearest_ratio < 1.0 and climb:
         best = np.where(valid[rows, best], _climb(resp, valid, best, rows), best)
     found = valid[rows, best]
     has_contrast = mag.max(axis=1) >= contrast_threshold

@@ -265,8 +265,13 @@ class EdgeTracker:
             self._level_cams[level] = lc
         return lc
 
-    def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int) -> int:
-        """The moving-edge search kernel on the first ``n`` sites of the buffers; returns the matched count."""
+    def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int, tracking: bool) -> int:
+        """The moving-edge search kernel on the first ``n`` sites of the buffers; returns the matched count.
+
+        ``tracking``: the nearest candidate climbs to its gradient peak (:func:`.fused._climb`).  The acquisition
+        stages keep the nearest sample: with the climb there, one init trial in 20 of the tracker bench (one
+        that initialised on its 8th frame) no longer initialised within 30 frames.
+        """
         cfg = self.config
         buf = self._buf
         return int(
@@ -284,6 +289,7 @@ class EdgeTracker:
                 cfg.line_pair_px * 0.5**lev,
                 cfg.line_pair_ratio,
                 cfg.line_pair_polarity == "dark",
+                tracking,
                 buf.x,
                 buf.offset,
                 buf.strength,
@@ -305,15 +311,17 @@ class EdgeTracker:
         levels: list[Any] | Callable[[], list[Any]],
         T_start: F64,
         stages: list[tuple[int, int]],
-        extrapolate: bool = True,
+        tracking: bool = True,
     ) -> Measurement:
         """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
 
         Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
         (doubling) only when a pose shows more sites than they hold.  ``levels``: the pyramid, or a
         function that builds it, called when a stage first has sites to search (a frame that sees no
-        model edge builds no pyramid).  ``extrapolate``: Aitken steps in the IRLS (while tracking; the
-        acquisition stages start far from the solution, where the iteration is not yet in its linear regime).
+        model edge builds no pyramid).  ``tracking``: the tracking stages' rules (False: acquisition):
+        Aitken steps in the IRLS (the acquisition stages start far from the solution, where the iteration is not
+        yet in its linear regime), the peak climb of the search (:meth:`_search`) and the sparser coarse sites
+        (:func:`site_step`).
         """
         cfg = self.config
         T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
@@ -327,7 +335,7 @@ class EdgeTracker:
         min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
             lc = self._level_camera(lev)
-            step = site_step(cfg.sample_step_px, lev, extrapolate)
+            step = site_step(cfg.sample_step_px, lev, tracking)
             R = np.ascontiguousarray(T[:3, :3])
             t = np.ascontiguousarray(T[:3, 3])
             while True:
@@ -368,7 +376,7 @@ class EdgeTracker:
             else:
                 if callable(levels):
                     levels = levels()
-                matched = self._search(levels[lev], n, search_range, cos_t, lev)
+                matched = self._search(levels[lev], n, search_range, cos_t, lev, tracking)
             last = si == len(stages) - 1
             if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
                 if last:
@@ -391,7 +399,7 @@ class EdgeTracker:
                 _LM_LAMBDA,
                 stop_px(lev),
                 _MAX_STEP,
-                AITKEN_RHO_MAX if extrapolate else 0.0,
+                AITKEN_RHO_MAX if tracking else 0.0,
                 min_fit,
                 1.5 * search_range + 1.0,
                 last,
