@@ -27,6 +27,7 @@ import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import Point, PoseWithCovarianceStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2, PointField  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
@@ -205,8 +206,33 @@ def subscription(node: Any, topic: str) -> Any:
 
 
 def deliver(node: Any, topic: str, payload: Any) -> None:
-    """What the executor does for a message on ``topic``: call the subscription's callback with it."""
-    subscription(node, topic).callback(payload)
+    """What the executor does for a message on ``topic``: call the subscription's callback with it (its
+    serialized bytes for a raw subscription)."""
+    sub = subscription(node, topic)
+    sub.callback(raw_cdr(payload) if sub.raw and not isinstance(payload, bytes) else payload)
+
+
+class TakenImu:
+    """Stands in for the vio_fallback's IMU subscription, which its worker takes from (no executor, no
+    callback): ``put`` queues a message as its serialized bytes."""
+
+    msg_type = Imu
+
+    def __init__(self) -> None:
+        self.queue: deque[bytes] = deque()
+        self.handle = self
+
+    def put(self, msg: Any) -> None:
+        self.queue.append(msg if isinstance(msg, bytes) else raw_cdr(msg))
+
+    def __enter__(self) -> TakenImu:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def take_message(self, msg_type: Any, raw: bool) -> tuple[bytes, None] | None:
+        return (self.queue.popleft(), None) if self.queue else None
 
 
 def problems(node: Any) -> int:
@@ -427,9 +453,10 @@ def vio(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]
     n._worker.stop()
     assert n._warm_done.wait(300)  # its warm-up thread, then what the executor does after it (none runs here)
     n._subscribe_inputs()
+    n.imu_taken = n._imu_sub = TakenImu()
     n.frames = block_frames(scene, CAM, 1)
     n.status = []
-    n.pub_status.publish = n.status.append
+    n.pub_status.publish = lambda b: n.status.append(deserialize_message(b, DiagnosticArray))  # it publishes CDR
     for pub in (n.pub_pose, n.pub_odom, n.pub_pred):
         pub.publish = lambda m: None
     n.rss = RssWatch()
@@ -462,7 +489,10 @@ def test_vio_fallback_survives_any_input_on_every_subscription(vio: Any, data: s
     )
     if topic == C.TOPIC_IMAGE and vio.core is None:
         deliver(vio, C.TOPIC_CAMERA_INFO, camera_to_info(CAM, T0, C.FRAME_CAMERA))
-    deliver(vio, topic, payload)
+    if topic == C.TOPIC_IMU:
+        vio.imu_taken.put(payload)  # the worker takes it with the next frame
+    else:
+        deliver(vio, topic, payload)
     _drain_vio(vio)
 
 

@@ -90,3 +90,28 @@ def test_bad_samples_rejected() -> None:
     assert buf.rejected == 2 and len(buf) == 1
     with pytest.raises(ConversionError, match="3-vectors"):
         buf.add(30, np.zeros(2), np.zeros(3))
+
+
+def test_add_many_takes_what_add_one_by_one_takes() -> None:
+    """The node feeds a frame's IMU samples in one call: the same ones rejected (NaN, impossible, out of
+    order, duplicated), the same buffer after, also across the horizon and a growing buffer."""
+    rng = np.random.default_rng(11)
+    for trial in range(120):
+        n = int(rng.integers(0, 80))
+        t = np.cumsum(rng.integers(-3, 10, n)) * 1_000_000 + 10**12
+        if trial % 3 == 0:
+            t = np.round(t / 1e7).astype(np.int64) * 10_000_000  # duplicated stamps
+        g, a = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+        g[rng.random(n) < 0.1, 0] = np.nan
+        a[rng.random(n) < 0.05, 1] = 2e3
+        horizon = float(rng.choice([0.01, 0.05, 30.0]))
+        one, many = ImuBuffer(np.eye(3), horizon_s=horizon), ImuBuffer(np.eye(3), horizon_s=horizon)
+        for k in range(int(rng.integers(0, 300))):  # samples already there
+            s = 10**12 - 10**9 + k * 5_000_000
+            one.add(s, np.zeros(3), np.zeros(3))
+            many.add(s, np.zeros(3), np.zeros(3))
+        rejected = sum(not one.add(int(t[i]), g[i], a[i]) for i in range(n))
+        assert many.add_many(t, g, a) == rejected
+        assert many.rejected == one.rejected
+        for x, y in zip(one._arrays(), many._arrays(), strict=True):
+            np.testing.assert_array_equal(x, y)

@@ -47,7 +47,6 @@ with a mesh, features are ray cast into absolute landmarks (:mod:`rock_tracking.
 
 from __future__ import annotations
 
-import math
 import queue
 import threading
 import time
@@ -57,9 +56,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
+from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
 from rock_geometry.camera import PinholeCamera, warm_kernels
@@ -67,11 +67,11 @@ from rock_geometry.errors import ConfigError, ConversionError, RockARError
 from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
 from rock_msgs_py.image import image_to_array
+from rock_msgs_py.imu_cdr import imu_from_cdr
 from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WorkerThread, run_node, set_thread_nice, to_qos
 from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
+from rock_msgs_py.pose_cdr import StatusCdr, diagnostic_array_cdr, odometry_cdr, pose_cov_stamped_cdr
 from rock_msgs_py.pose_msgs import (
-    matrix_to_odometry,
-    matrix_to_pose_cov_stamped,
     pose_cov_stamped_to_matrix,
     stamp_to_ns,
 )
@@ -83,13 +83,21 @@ from rock_tracking.vio.imu import MAX_ACCEL_M_S2, MAX_GYRO_RAD_S
 from rock_tracking.vio.pipeline import EDGE_FRONTEND_MAX_HZ, FrontEndRate
 from rock_tracking.vio.sync import ClockJump, ClockJumpPolicy, EdgeResultSync, EdgeResultWaiter
 
+#: IMU samples kept for the core at most (20 s at 200 Hz; the oldest go first)
+IMU_PENDING_MAX = 4000
+#: the IMU subscription the worker takes from once per frame (and every IDLE_WAIT_S without frames): the
+#: contract's IMU QoS with 2 s of history at 200 Hz, so a slow frame loses no sample
+IMU_TAKE_QOS = C.QosSpec(C.QOS_IMU.reliability, C.QOS_IMU.durability, 400)
+#: the worker's wait for a frame before it takes the IMU anyway [s]
+IDLE_WAIT_S = 0.1
 #: this many frames in a row failing in the core (not one bad image: a broken state) restart the VIO
 FAILED_FRAMES_RESTART = 3
 
+_WARN = ord(DiagnosticStatus.WARN)
 _LEVEL = {
-    C.POSE_SOURCE_EDGE: DiagnosticStatus.OK,
-    C.POSE_SOURCE_VIO: DiagnosticStatus.WARN,
-    C.POSE_SOURCE_NONE: DiagnosticStatus.ERROR,
+    C.POSE_SOURCE_EDGE: ord(DiagnosticStatus.OK),
+    C.POSE_SOURCE_VIO: _WARN,
+    C.POSE_SOURCE_NONE: ord(DiagnosticStatus.ERROR),
 }
 
 
@@ -150,6 +158,10 @@ SCHEMA = NodeSchema(
 )
 
 
+def _no_callback(_msg: Any) -> None:
+    """The IMU subscription's callback: never called (its node is in no executor; the worker takes)."""
+
+
 class VioFallbackNode(RockNode):
     """Thin wrapper: parameters -> VioConfig, messages -> arrays, FallbackOutput -> messages."""
 
@@ -199,7 +211,15 @@ class VioFallbackNode(RockNode):
         self._worker = WorkerThread(self._work, "vio_worker")
         self._lock = self._worker.cond
         self._mailbox: Image | None = None
-        self._imu: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=4000)
+        # the IMU (200 Hz) does not go through the executor: the worker takes the serialized messages from a
+        # subscription of a private node (no callback, no rclpy message per sample) once per frame and parses
+        # them in one go (rock_msgs_py.imu_cdr); then the samples not fed to the core yet (stamps [ns], gyro,
+        # accel; at most IMU_PENDING_MAX)
+        self._imu_node: Node | None = None
+        self._imu_sub: Any = None
+        self._imu_t = np.zeros(0, np.int64)
+        self._imu_g = np.zeros((0, 3))
+        self._imu_a = np.zeros((0, 3))
         self._behind: deque[Image] = deque(maxlen=3)  # frames pushed out of the mailbox: pose only
         self._clock_jumps = ClockJumpPolicy()  # image stamps going back: the VIO starts over
         self._failed_frames = 0  # frames in a row the core failed on (FAILED_FRAMES_RESTART restarts it)
@@ -220,6 +240,8 @@ class VioFallbackNode(RockNode):
         self.pub_odom = self.create_publisher(Odometry, C.TOPIC_VIO_ODOM, reliable)
         self.pub_pred = self.create_publisher(PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, reliable)
         self._image_topic = self.resolve_topic_name(C.TOPIC_IMAGE)  # after remapping (camera/image_mono in replay)
+        self._imu_topic = self.resolve_topic_name(C.TOPIC_IMU)
+        self._status_name = f"{self.get_fully_qualified_name()}/pose"
         self._worker.start()
         self.set_status("source", C.POSE_SOURCE_NONE)
         self.set_status("state", "NO_CAMERA_INFO")
@@ -242,7 +264,17 @@ class VioFallbackNode(RockNode):
         """camera_info, the IMU, the edge tracker's pose and status, and the camera frames (after the warm-up)."""
         reliable, sensor = to_qos(C.QOS_RELIABLE), to_qos(C.QOS_SENSOR)
         self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
-        self.create_subscription(Imu, C.TOPIC_IMU, self._on_imu, to_qos(C.QOS_IMU))
+        # the IMU: taken by the worker (_take_imu), off the executor; the topic as this node resolves it (remapped)
+        imu_node = Node(
+            f"{self.get_name()}_imu",
+            namespace=self.get_namespace(),
+            context=self.context,
+            use_global_arguments=False,
+            enable_rosout=False,
+            start_parameter_services=False,
+        )
+        self._imu_sub = imu_node.create_subscription(Imu, self._imu_topic, _no_callback, to_qos(IMU_TAKE_QOS), raw=True)
+        self._imu_node = imu_node
         self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
         self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
         self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
@@ -290,22 +322,44 @@ class VioFallbackNode(RockNode):
             self._camera_key = key
         self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
 
-    def _on_imu(self, msg: Imu) -> None:
-        w, a = msg.angular_velocity, msg.linear_acceleration
-        vals = (w.x, w.y, w.z, a.x, a.y, a.z)
-        if not all(math.isfinite(v) for v in vals):  # 200 Hz: plain floats, no arrays until a sample is bad
-            g, acc = np.array(vals[:3]), np.array(vals[3:])
-            self.problem("bad_imu", f"{C.TOPIC_IMU}: non-finite sample dropped (gyro {g}, accel {acc})")
+    def _take_imu(self) -> None:
+        """The IMU messages received since the last call, parsed (:func:`~rock_msgs_py.imu_cdr.imu_from_cdr`)
+        and checked, onto the samples waiting for the core; bad ones are counted (``bad_imu``) and dropped."""
+        sub = self._imu_sub
+        if sub is None:
             return
-        if max(abs(v) for v in vals[:3]) > MAX_GYRO_RAD_S or max(abs(v) for v in vals[3:]) > MAX_ACCEL_M_S2:
-            g, acc = np.array(vals[:3]), np.array(vals[3:])
-            self.problem(
-                "bad_imu",
-                f"{C.TOPIC_IMU}: impossible sample dropped (gyro {g} rad/s, accel {acc} m/s²; limits "
-                f"{MAX_GYRO_RAD_S:g} rad/s, {MAX_ACCEL_M_S2:g} m/s²): a corrupt message or a wrong unit",
-            )
+        raw: list[bytes] = []
+        with sub.handle:
+            while len(raw) < IMU_PENDING_MAX:
+                taken = sub.handle.take_message(sub.msg_type, True)  # (bytes, message info) or None
+                if taken is None:
+                    break
+                raw.append(taken[0])
+        if not raw:
             return
-        self._imu.append((stamp_to_ns(msg.header.stamp), np.array(vals[:3]), np.array(vals[3:])))
+        imu = imu_from_cdr(raw, self._imu_topic)
+        for why in imu.errors:
+            self.problem("bad_imu", why)
+        t, g, a = imu.stamps_ns, imu.gyro, imu.accel
+        finite = np.asarray(np.isfinite(g).all(axis=1) & np.isfinite(a).all(axis=1), dtype=bool)
+        possible = np.asarray(
+            (np.abs(g) <= MAX_GYRO_RAD_S).all(axis=1) & (np.abs(a) <= MAX_ACCEL_M_S2).all(axis=1), dtype=bool
+        )
+        if not possible.all():  # rare: one message per bad sample, as it arrived
+            for i in np.flatnonzero(~possible):
+                if not finite[i]:
+                    self.problem("bad_imu", f"{self._imu_topic}: non-finite sample dropped (gyro {g[i]}, accel {a[i]})")
+                else:
+                    self.problem(
+                        "bad_imu",
+                        f"{self._imu_topic}: impossible sample dropped (gyro {g[i]} rad/s, accel {a[i]} m/s²; limits "
+                        f"{MAX_GYRO_RAD_S:g} rad/s, {MAX_ACCEL_M_S2:g} m/s²): a corrupt message or a wrong unit",
+                    )
+            t, g, a = t[possible], g[possible], a[possible]
+        keep = IMU_PENDING_MAX
+        self._imu_t = np.concatenate([self._imu_t, t])[-keep:]
+        self._imu_g = np.concatenate([self._imu_g, g])[-keep:]
+        self._imu_a = np.concatenate([self._imu_a, a])[-keep:]
 
     def _on_edge_pose(self, msg: PoseWithCovarianceStamped) -> None:
         try:
@@ -348,14 +402,17 @@ class VioFallbackNode(RockNode):
     def _work(self) -> None:
         while True:
             with self._lock:
-                while self._mailbox is None and not self._worker.stop_requested:
-                    self._lock.wait(timeout=0.5)
+                if self._mailbox is None and not self._worker.stop_requested:
+                    self._lock.wait(timeout=IDLE_WAIT_S)
                 if self._worker.stop_requested:
                     return
                 msg, self._mailbox = self._mailbox, None
                 behind = list(self._behind)
                 self._behind.clear()
                 core = self.core
+            if msg is None:  # no frame for IDLE_WAIT_S: take the IMU anyway (its history is bounded)
+                self._take_imu()
+                continue
             if core is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
@@ -405,9 +462,9 @@ class VioFallbackNode(RockNode):
             self.core = VioFallback((self.core or core).camera, self.config, self.geometry)
             # keep what belongs to the new timeline: edge results for frames around this one, IMU up to it
             self._edges.keep_window(jump.keep_from_ns, jump.keep_to_ns)
-            keep = [s for s in self._imu if jump.keeps(s[0])]
-            self._imu.clear()
-            self._imu.extend(keep)
+            self._take_imu()
+            keep = (self._imu_t >= jump.keep_from_ns) & (self._imu_t <= jump.keep_to_ns)
+            self._imu_t, self._imu_g, self._imu_a = self._imu_t[keep], self._imu_g[keep], self._imu_a[keep]
             return self.core
 
     def _edge_observation(self, stamp: int) -> EdgeObservation | None:
@@ -421,11 +478,20 @@ class VioFallbackNode(RockNode):
         return found.observation
 
     def _feed_imu(self, core: VioFallback, upto_ns: int | None = None) -> None:
-        """Queued IMU samples into the core (all, or those stamped up to ``upto_ns``)."""
-        while self._imu and (upto_ns is None or self._imu[0][0] <= upto_ns):
-            t, g, a = self._imu.popleft()
-            if not core.add_imu(t, g, a):
-                self.count("imu_rejected")
+        """Queued IMU samples into the core, in the order they came (all, or those before the first one
+        stamped after ``upto_ns``)."""
+        self._take_imu()
+        t = self._imu_t
+        n = len(t)
+        if upto_ns is not None:
+            later = np.flatnonzero(t > upto_ns)
+            n = int(later[0]) if len(later) else n
+        if n == 0:
+            return
+        rejected = core.add_imu_many(t[:n], self._imu_g[:n], self._imu_a[:n])
+        if rejected:
+            self.count("imu_rejected", rejected)
+        self._imu_t, self._imu_g, self._imu_a = t[n:], self._imu_g[n:], self._imu_a[n:]
 
     def _pose_only(self, core: VioFallback, msg: Image) -> None:
         """A frame the worker fell behind on: its EDGE-mode pose without the front end, or dropped."""
@@ -444,7 +510,7 @@ class VioFallbackNode(RockNode):
         self._feed_imu(core)
         pred = core.predict(stamp)
         if pred is not None and core.arbiter.source == C.POSE_SOURCE_VIO:
-            self.pub_pred.publish(matrix_to_pose_cov_stamped(pred[0], pred[1], msg.header.stamp, C.FRAME_SLOPE))
+            self.pub_pred.publish(pose_cov_stamped_cdr(pred[0], pred[1], stamp, C.FRAME_SLOPE))
         img = image_to_array(msg, topic=self._image_topic)
         if img.size == 0:
             raise ConversionError(f"{self._image_topic}: empty image {msg.width}x{msg.height}: no pixels to track")
@@ -512,16 +578,17 @@ class VioFallbackNode(RockNode):
     ) -> None:
         """The frame's pose, odometry and status; ``edge`` is the tracker's result for it (its inlier ratio)."""
         p = out.pose
+        stamp = stamp_to_ns(msg.header.stamp)
         # the early EDGE-mode output has no front-end counts yet: report the last complete frame's
         stats = out.stats if out.frontend_done else self._last_stats
         if out.frontend_done:
             self._last_stats = out.stats
         if p.source != C.POSE_SOURCE_NONE or out.odom is not None:
             cov = np.nan_to_num(p.covariance, nan=1e6, posinf=1e6)
-            self.pub_pose.publish(matrix_to_pose_cov_stamped(p.T_slope_camera, cov, msg.header.stamp, C.FRAME_SLOPE))
+            self.pub_pose.publish(pose_cov_stamped_cdr(p.T_slope_camera, cov, stamp, C.FRAME_SLOPE))
         if out.odom is not None:
             ocov = np.nan_to_num(out.odom_covariance, nan=1e6, posinf=1e6)
-            self.pub_odom.publish(matrix_to_odometry(out.odom, msg.header.stamp, C.FRAME_ODOM, C.FRAME_CAMERA, ocov))
+            self.pub_odom.publish(odometry_cdr(out.odom, stamp, C.FRAME_ODOM, C.FRAME_CAMERA, ocov))
         sp = float(np.sqrt(max(np.max(np.diag(p.covariance)[:3]), 0.0)))
         sr = float(np.rad2deg(np.sqrt(max(np.max(np.diag(p.covariance)[3:]), 0.0))))
         arb = core.arbiter
@@ -548,16 +615,10 @@ class VioFallbackNode(RockNode):
         }
         # online refinement (online_calibration): the filter's extrinsic rotation change and time offset
         kv.update({k: f"{v:.3f}" for k, v in core.vio.calibration_state().items()})
-        st = DiagnosticStatus(
-            level=_LEVEL.get(p.source, DiagnosticStatus.WARN),
-            name=f"{self.get_fully_qualified_name()}/pose",
-            message=p.reason,
-            hardware_id=msg.header.frame_id,
-        )
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = msg.header.stamp
-        self.pub_status.publish(arr)
+        level = _LEVEL.get(p.source, _WARN)
+        values = [(k, str(v)) for k, v in kv.items()]
+        st = StatusCdr(level, self._status_name, p.reason, msg.header.frame_id, values)
+        self.pub_status.publish(diagnostic_array_cdr(stamp, [st]))
         self.count(f"frames_{p.source.lower()}")
         for f in p.flags:
             self.count(f"flag_{f.lower()}")
@@ -573,6 +634,10 @@ class VioFallbackNode(RockNode):
         if self._front is not None:
             self._front_jobs.put(None)
             self._front.join(timeout=2.0)
+        if self._imu_node is not None:
+            self._imu_sub = None
+            self._imu_node.destroy_node()
+            self._imu_node = None
         super().destroy_node()
 
 

@@ -138,6 +138,11 @@ class VisualInertialOdometry:
         """One IMU sample (IMU frame: gyro [rad/s], accel [m/s²]); False if rejected (NaN, out of order)."""
         return self.imu.add(int(stamp_ns), gyro, accel)
 
+    def add_imu_many(self, stamps_ns: NDArray[np.int64], gyro: F64, accel: F64) -> int:
+        """IMU samples in stamp order, (N,) stamps and (N, 3) arrays, as :meth:`add_imu` one by one would take
+        them (:meth:`ImuBuffer.add_many`); returns how many were rejected."""
+        return self.imu.add_many(stamps_ns, gyro, accel)
+
     def exposure_ns(self, stamp_ns: int) -> int:
         """IMU-clock exposure time of an image stamp [ns]."""
         return int(stamp_ns) - int(round(self.filter.time_offset * 1e9))

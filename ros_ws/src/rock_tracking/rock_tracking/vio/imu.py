@@ -94,10 +94,48 @@ class ImuBuffer:
             self._lo += int(np.searchsorted(self._t[self._lo : self._hi], stamp_ns - self.horizon_ns, side="left"))
         return True
 
-    def _make_room(self) -> None:
-        """Move the live samples to the front, doubling the arrays when more than half are live."""
+    def add_many(self, stamps_ns: NDArray[np.int64], gyro: F64, accel: F64) -> int:
+        """Append samples in their order, as :meth:`add` one by one would (the same ones rejected, the same
+        buffer after): ``stamps_ns`` (N,), ``gyro`` and ``accel`` (N, 3), IMU frame. Returns how many were
+        rejected (counted in :attr:`rejected`)."""
+        t = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+        g = np.asarray(gyro, dtype=np.float64)
+        a = np.asarray(accel, dtype=np.float64)
+        n = len(t)
+        if g.shape != (n, 3) or a.shape != (n, 3):
+            raise ConversionError(f"imu/data_raw: {n} stamps need (N, 3) gyro and accel, got {g.shape} and {a.shape}")
+        if n == 0:
+            return 0
+        ok = np.all(np.abs(g) <= MAX_GYRO_RAD_S, axis=1) & np.all(np.abs(a) <= MAX_ACCEL_M_S2, axis=1)
+        # one by one, a sample is taken when it is newer than every sample taken before it; the taken ones
+        # increase, so that is the newest of the buffer and of the valid samples before it in the batch
+        last = int(self._t[self._hi - 1]) if self._hi > self._lo else np.iinfo(np.int64).min
+        newest = np.maximum.accumulate(np.where(ok, t, np.iinfo(np.int64).min))
+        before = np.empty(n, np.int64)
+        before[0] = last
+        np.maximum(newest[:-1], last, out=before[1:])
+        take = ok & (t > before)
+        k = int(take.sum())
+        self.rejected += n - k
+        if k == 0:
+            return n - k
+        while self._hi + k > len(self._t):
+            self._make_room(k)
+        i = self._hi
+        self._t[i : i + k] = t[take]
+        self._g[i : i + k] = g[take]
+        self._a[i : i + k] = a[take]
+        self._hi = i + k
+        t_new = int(self._t[self._hi - 1])
+        if t_new - int(self._t[self._lo]) > self.horizon_ns:  # drop what is older than the horizon
+            self._lo += int(np.searchsorted(self._t[self._lo : self._hi], t_new - self.horizon_ns, side="left"))
+        return n - k
+
+    def _make_room(self, more: int = 1) -> None:
+        """Move the live samples to the front, doubling the arrays when more than half are live (or when
+        ``more`` new samples would not fit)."""
         n = self._hi - self._lo
-        cap = len(self._t) * 2 if n > len(self._t) // 2 else len(self._t)
+        cap = len(self._t) * 2 if n > len(self._t) // 2 or n + more > len(self._t) else len(self._t)
         t, g, a = np.zeros(cap, np.int64), np.zeros((cap, 3)), np.zeros((cap, 3))
         t[:n] = self._t[self._lo : self._hi]
         g[:n] = self._g[self._lo : self._hi]

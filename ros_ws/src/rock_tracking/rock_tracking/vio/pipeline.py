@@ -176,6 +176,11 @@ class VioFallback:
         """One IMU sample (see :meth:`VisualInertialOdometry.add_imu`)."""
         return self.vio.add_imu(stamp_ns, gyro, accel)
 
+    def add_imu_many(self, stamps_ns: NDArray[np.int64], gyro: F64, accel: F64) -> int:
+        """IMU samples in stamp order (see :meth:`VisualInertialOdometry.add_imu_many`); returns how many were
+        rejected."""
+        return self.vio.add_imu_many(stamps_ns, gyro, accel)
+
     def predict(self, stamp_ns: int) -> tuple[F64, F64] | None:
         """IMU-only prediction for the frame stamped ``stamp_ns``: (T_slope_camera, cov), or None before the
         first lock and while the source is NONE (an untrustworthy prediction would keep the edge tracker

@@ -1,0 +1,159 @@
+"""Poses, odometry and diagnostics straight to their serialized (CDR) bytes, for ``Publisher.publish(bytes)``.
+
+A node that publishes a pose, an odometry and a status every camera frame spends most of that time in rclpy
+building the messages (Python objects, their field checks, the covariance arrays) and converting them to C
+(~0.1-0.2 ms each on the 2-core tablet VM, ``docs/bench/vio_profile.md``).  These functions write the same
+bytes that ``rclpy.serialization.serialize_message`` gives for the message :mod:`rock_msgs_py.pose_msgs`
+builds (little-endian XCDR1, what rmw_fastrtps writes; the tests compare them byte for byte), with the
+same checks: a rigid, finite transform (:func:`rock_geometry.pose.check_rigid`), a finite symmetric 6x6
+covariance; bad input raises :class:`~rock_geometry.errors.ConversionError`.
+
+Offsets are aligned relative to the payload, which follows the 4-byte encapsulation header.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rock_geometry.errors import ConversionError
+from rock_geometry.pose import RIGID_TOL, check_finite, check_rigid, matrix_to_quat
+
+__all__ = ["StatusCdr", "diagnostic_array_cdr", "odometry_cdr", "pose_cov_stamped_cdr"]
+
+_CDR_LE = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+_POSE = struct.Struct("<7d")
+_ZEROS_42 = bytes(8 * 42)  # an all-zero twist (6) and twist covariance (36)
+
+
+class _Writer:
+    """Little-endian CDR into a bytearray (positions relative to the payload)."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray(_CDR_LE)
+
+    def align(self, n: int) -> None:
+        self.buf += b"\x00" * (-(len(self.buf) - 4) % n)
+
+    def u32(self, v: int) -> None:
+        self.align(4)
+        self.buf += _U32.pack(v)
+
+    def string(self, s: str) -> None:
+        raw = s.encode("utf-8") + b"\x00"
+        self.u32(len(raw))
+        self.buf += raw
+
+    def header(self, sec: int, nanosec: int, frame_id: str) -> None:
+        self.buf += struct.pack("<iI", sec, nanosec)
+        self.string(frame_id)
+
+    def pose_cov(self, T: ArrayLike, cov: ArrayLike | None, what: str) -> None:
+        M = np.asarray(T, dtype=np.float64)
+        if not _rigid(M):
+            check_rigid(M, f"{what} (T)")  # raises, naming what is wrong
+        q = matrix_to_quat(M[:3, :3])
+        self.align(8)
+        self.buf += _POSE.pack(M[0, 3], M[1, 3], M[2, 3], q[0], q[1], q[2], q[3])
+        self.buf += _cov6(cov, f"{what} covariance")
+
+
+def _rigid(M: NDArray[np.float64]) -> bool:
+    """What :func:`rock_geometry.pose.check_rigid` accepts (finite 4x4, R^T R = I within RIGID_TOL, det R > 0,
+    bottom row 0 0 0 1), in plain floats (a few µs instead of ~35)."""
+    if M.shape != (4, 4):
+        return False
+    (a, b, c, x), (d, e, f, y), (g, h, i, z), bottom = M.tolist()
+    if not all(math.isfinite(v) for v in (a, b, c, d, e, f, g, h, i, x, y, z)):
+        return False
+    cols = ((a, d, g), (b, e, h), (c, f, i))
+    for j in range(3):
+        for k in range(j, 3):
+            dot = cols[j][0] * cols[k][0] + cols[j][1] * cols[k][1] + cols[j][2] * cols[k][2]
+            if abs(dot - (1.0 if j == k else 0.0)) > RIGID_TOL:
+                return False
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return bool(det >= 0 and max(abs(bottom[0]), abs(bottom[1]), abs(bottom[2]), abs(bottom[3] - 1.0)) <= RIGID_TOL)
+
+
+def _cov6(cov: ArrayLike | None, name: str) -> bytes:
+    """36 little-endian float64, row-major, with the checks of
+    :func:`rock_msgs_py.pose_msgs.matrix_to_pose_cov_stamped` (6x6, finite, symmetric)."""
+    if cov is None:
+        return bytes(8 * 36)
+    C = np.asarray(cov, dtype=np.float64)
+    if C.size != 36:
+        raise ConversionError(f"{name} must be 6x6 (or 36 values, row-major), got shape {C.shape}")
+    C = C.reshape(6, 6)
+    big = float(np.max(np.abs(C)))
+    if not math.isfinite(big):
+        check_finite(C, name)  # raises, naming the bad values
+    if float(np.max(np.abs(C - C.T))) > 1e-9 * max(1.0, big):
+        raise ConversionError(f"{name} is not symmetric:\n{np.array2string(C, precision=4)}")
+    return np.ascontiguousarray(C, dtype="<f8").tobytes()
+
+
+def _stamp(stamp_ns: int) -> tuple[int, int]:
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    if not -(2**31) <= sec < 2**31:
+        raise ConversionError(f"stamp {stamp_ns} ns is outside the int32 seconds range of builtin_interfaces/Time")
+    return sec, nsec
+
+
+def pose_cov_stamped_cdr(T: ArrayLike, cov6x6: ArrayLike | None, stamp_ns: int, frame_id: str) -> bytes:
+    """``geometry_msgs/PoseWithCovarianceStamped`` bytes (``T_frame_child``, covariance (x, y, z, rot x, rot y,
+    rot z) [m², rad²] or None for zeros, stamp [ns]): what :func:`~rock_msgs_py.pose_msgs.matrix_to_pose_cov_stamped`
+    serializes to."""
+    w = _Writer()
+    w.header(*_stamp(stamp_ns), frame_id)
+    w.pose_cov(T, cov6x6, "pose")
+    return bytes(w.buf)
+
+
+def odometry_cdr(T: ArrayLike, stamp_ns: int, frame_id: str, child_frame_id: str, cov: ArrayLike | None) -> bytes:
+    """``nav_msgs/Odometry`` bytes with a zero twist: what :func:`~rock_msgs_py.pose_msgs.matrix_to_odometry`
+    serializes to without ``twist`` / ``twist_cov``."""
+    w = _Writer()
+    w.header(*_stamp(stamp_ns), frame_id)
+    w.string(child_frame_id)
+    w.pose_cov(T, cov, "odometry pose")
+    w.buf += _ZEROS_42
+    return bytes(w.buf)
+
+
+@dataclass(frozen=True)
+class StatusCdr:
+    """One ``diagnostic_msgs/DiagnosticStatus``: ``level`` (OK 0, WARN 1, ERROR 2, STALE 3), ``name``,
+    ``message``, ``hardware_id`` and the key / value pairs (values as given: strings)."""
+
+    level: int
+    name: str
+    message: str
+    hardware_id: str
+    values: Sequence[tuple[str, str]]
+
+
+def diagnostic_array_cdr(stamp_ns: int, statuses: Iterable[StatusCdr], frame_id: str = "") -> bytes:
+    """``diagnostic_msgs/DiagnosticArray`` bytes."""
+    sts = list(statuses)
+    w = _Writer()
+    w.header(*_stamp(stamp_ns), frame_id)
+    w.u32(len(sts))
+    for st in sts:
+        if not 0 <= int(st.level) <= 255:
+            raise ConversionError(f"diagnostic level {st.level} is not a byte (OK 0, WARN 1, ERROR 2, STALE 3)")
+        w.buf.append(int(st.level))
+        w.string(st.name)
+        w.string(st.message)
+        w.string(st.hardware_id)
+        w.u32(len(st.values))
+        for k, v in st.values:
+            w.string(k)
+            w.string(v)
+    return bytes(w.buf)
