@@ -60,6 +60,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
 from rock_geometry.camera import PinholeCamera, warm_kernels
@@ -158,6 +159,11 @@ SCHEMA = NodeSchema(
 )
 
 
+def _info_key(msg: CameraInfo) -> tuple[Any, ...]:
+    """What makes a camera_info a new camera for the VIO (a new core): size, intrinsics, distortion."""
+    return (msg.width, msg.height, tuple(msg.k), tuple(msg.d))
+
+
 def _no_callback(_msg: Any) -> None:
     """The IMU subscription's callback: never called (its node is in no executor; the worker takes)."""
 
@@ -208,6 +214,7 @@ class VioFallbackNode(RockNode):
             )
         self.core: VioFallback | None = None
         self._camera_key: tuple[Any, ...] | None = None
+        self._info_body: bytes | None = None  # camera_info bytes after the stamp, of the camera in use
         self._worker = WorkerThread(self._work, "vio_worker")
         self._lock = self._worker.cond
         self._mailbox: Image | None = None
@@ -263,7 +270,7 @@ class VioFallbackNode(RockNode):
     def _subscribe_inputs(self) -> None:
         """camera_info, the IMU, the edge tracker's pose and status, and the camera frames (after the warm-up)."""
         reliable, sensor = to_qos(C.QOS_RELIABLE), to_qos(C.QOS_SENSOR)
-        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, sensor)
+        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info_raw, sensor, raw=True)
         # the IMU: taken by the worker (_take_imu), off the executor; the topic as this node resolves it (remapped)
         imu_node = Node(
             f"{self.get_name()}_imu",
@@ -306,8 +313,23 @@ class VioFallbackNode(RockNode):
         self.set_status("warm_up_ms", round((time.perf_counter() - t0) * 1e3, 1))
 
     # --- callbacks (cheap) ------------------------------------------------------------------------
+    def _on_info_raw(self, data: bytes) -> None:
+        """camera_info (30 Hz) as bytes: the same bytes after the stamp as the last message are the same
+        camera (nothing to convert); other bytes go through :meth:`_on_info`."""
+        body = data[12:]  # after the encapsulation header and header.stamp: frame_id, size, intrinsics, ...
+        if body == self._info_body:
+            return
+        try:
+            msg = deserialize_message(data, CameraInfo)
+        except Exception as exc:  # rclpy raises plain exceptions for bytes that are no CameraInfo
+            self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: not a sensor_msgs/CameraInfo ({exc})")
+            return
+        self._on_info(msg)
+        if self._camera_key is not None and self._camera_key == _info_key(msg):
+            self._info_body = body
+
     def _on_info(self, msg: CameraInfo) -> None:
-        key = (msg.width, msg.height, tuple(msg.k), tuple(msg.d))
+        key = _info_key(msg)
         if key == self._camera_key:
             return
         try:
