@@ -540,9 +540,10 @@ def test_impossible_imu_samples_are_rejected_and_counted(vio: Any) -> None:
         m.header.stamp = ns_to_stamp(T0 + 10 * 10**9)
         m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = gyro
         m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = accel
-        n = len(vio._imu)
-        deliver(vio, C.TOPIC_IMU, m)
-        assert len(vio._imu) == n
+        n = len(vio._imu_t)
+        vio.imu_taken.put(m)
+        vio._take_imu()  # what the worker does on its next frame (or after 0.1 s without one)
+        assert len(vio._imu_t) == n
     assert vio.counter("bad_imu") == before + 2
 
 
