@@ -23,7 +23,11 @@ Publishes:
   re-initialisation
 
 A worker thread takes frames from a one-slot mailbox (newest wins, ``frames_dropped``);
-IMU samples go through a queue.  For each frame the worker waits up to ``edge_wait_s``
+the IMU (200 Hz) bypasses the executor: its subscription belongs to a private node (``vio_fallback_imu``,
+in no executor) and the worker takes the serialized messages once per frame (and every 0.1 s without
+frames), parsed in one go (:mod:`rock_msgs_py.imu_cdr`; issue 28, ``docs/bench/vio_profile.md``); poses,
+odometry and status are published as CDR bytes (:mod:`rock_msgs_py.pose_cdr`).  For each frame the worker
+waits up to ``edge_wait_s``
 for the edge tracker's status of the same stamp (else the edge is treated as not tracking
 for this frame).  In EDGE mode (edge TRACKING and its pose passes the consistency gate) the pose,
 its status and the odometry are published as soon as the edge observation is known, *before* the
