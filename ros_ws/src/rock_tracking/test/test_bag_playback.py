@@ -18,11 +18,13 @@ rosenv.apply()
 from rock_msgs_py.contract import QOS_IMU, QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, QosSpec  # noqa: E402
 from rock_tracking.bag import BagError, BagWriter, open_bag  # noqa: E402
 from rock_tracking.bag.playback import (  # noqa: E402
+    Pacer,
     PlayOptions,
     Prefetcher,
     bag_messages_from,
     interval_errors_ms,
     parse_remaps,
+    set_timer_slack,
     sleep_until,
 )
 from rock_tracking.bag.recording import ThreadedRecorder  # noqa: E402
@@ -47,6 +49,57 @@ def test_sleep_until_reaches_target_and_honours_stop() -> None:
     stop.set()
     assert not sleep_until(time.monotonic() + 3600.0, stop)
     assert sleep_until(time.monotonic() - 1.0, stop)  # already due: no waiting, True
+
+
+def test_pacer_is_never_early_and_learns_how_late_sleeps_wake() -> None:
+    set_timer_slack(1000)  # as the player's timing thread does
+    pacer = Pacer(spin_s=0.002)
+    assert pacer.overshoot_s == 0.002  # before any sleep: the whole window
+    t = time.monotonic()
+    for i in range(1, 41):
+        target = t + i * 0.003
+        assert pacer.wait_until(target)
+        assert time.monotonic() >= target  # never early, whatever the estimate
+    # the estimate follows what the sleeps really overshot: a positive figure that stays within the window
+    # (a falling estimate needs sleeps that wake < 2 ms late, which even this shared VM manages most of the time)
+    assert 0.0 <= pacer.overshoot_s <= 0.002
+    stop = threading.Event()
+    stop.set()
+    assert not pacer.wait_until(time.monotonic() + 3600.0, stop)
+    assert pacer.wait_until(time.monotonic() - 1.0, stop)  # already due: True without waiting
+    sleep_only = Pacer(spin_s=0.0)
+    target = time.monotonic() + 0.01
+    assert sleep_only.wait_until(target) and time.monotonic() >= target and sleep_only.overshoot_s >= 0.0
+
+
+def _wait_for(cond, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return cond()
+
+
+def test_prefetcher_refills_in_bursts(tmp_path: Path) -> None:
+    """The prefetch thread fills the buffer, then waits until half of it was taken (not one read per get)."""
+    bag = open_bag(_bag(tmp_path / "burst", n=40))
+    calls: list[int] = []
+    pf = Prefetcher(lambda: bag.messages(), lambda m: calls.append(m.log_time_ns) or m.log_time_ns, depth=8)
+    try:
+        # 8 buffered, the 9th transformed and waiting for room
+        assert _wait_for(lambda: len(calls) == 9)
+        got = [pf.get() for _ in range(3)]  # 5 left: above half, the thread stays asleep
+        time.sleep(0.2)
+        assert len(calls) == 9
+        got.append(pf.get())  # 4 left = half: it wakes and fills up again (9th + 3 more, then the 13th waits)
+        assert _wait_for(lambda: len(calls) == 13)
+        while (item := pf.get()) is not None:
+            got.append(item)
+        assert got == [T0 + i * 10_000_000 for i in range(40)]  # every message, in order
+        assert pf.get() is StopIteration
+    finally:
+        pf.stop()
 
 
 def test_interval_errors_oracle() -> None:
@@ -119,6 +172,16 @@ def test_threaded_recorder_counts_and_drops(tmp_path: Path) -> None:
     rec.close()
     assert rec.stats.received == rec.stats.written == 800 and rec.stats.dropped == 0
     assert open_bag(tmp_path / "t").topics == {"/x": ("std_msgs/msg/String", 800)}
+
+    # the writer thread drains in batches (batch_s) or wakes per message (0): the same bag either way
+    for batch_s in (0.0, 0.05):
+        one = ThreadedRecorder(tmp_path / f"b{batch_s}", chunk_size=4096, batch_s=batch_s)
+        one.add_topic("x", "std_msgs/msg/String", QOS_RELIABLE)
+        for i in range(50):
+            assert one.submit("x", payload, T0 + i * 1_000_000)
+        one.close()
+        msgs = list(open_bag(tmp_path / f"b{batch_s}").messages())
+        assert [m.log_time_ns for m in msgs] == [T0 + i * 1_000_000 for i in range(50)]
 
     # a queue too small for a burst drops (and counts) instead of blocking the producer
     small = ThreadedRecorder(tmp_path / "s", max_queue_mb=0.001)  # 1000 bytes

@@ -393,3 +393,41 @@ def rclpy_duration(seconds: float) -> Any:
     from rclpy.duration import Duration
 
     return Duration(seconds=seconds)
+
+
+def test_tf_publisher_bytes_to_bytes_equal_rclpy() -> None:
+    """The tf publisher's raw path: a pose's fields read from its CDR, and /tf written as CDR, agree with rclpy
+    (and, padding included, with the typestore writer), for frame names of every length modulo the alignment."""
+    msgs = _tf2_msgs()
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from rock_tracking.nodes.tf_publisher import pose_cdr_fields, tf_message_cdr, to_transform_stamped
+
+    rng = np.random.default_rng(11)
+    for frame in ("", "s", "sl", "slo", "slope", "slope_frame_x"):
+        pose = PoseWithCovarianceStamped()
+        pose.header.stamp = Time(sec=1_700_000_123, nanosec=456_789)
+        pose.header.frame_id = frame
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        p = rng.normal(size=3) * 10
+        pose.pose.pose.position.x, pose.pose.pose.position.y, pose.pose.pose.position.z = map(float, p)
+        o = pose.pose.pose.orientation
+        o.x, o.y, o.z, o.w = map(float, q)
+        pose.pose.covariance = [float(v) for v in rng.normal(size=36)]
+        sec, nsec, got_frame, pos, rot = pose_cdr_fields(serialize_message(pose))
+        assert (sec, nsec, got_frame) == (1_700_000_123, 456_789, frame)
+        assert pos == tuple(p) and rot == tuple(q)
+        tr = tf_frames.pose_transform(got_frame, pos, rot)
+        assert tr is not None
+        data = tf_message_cdr([(sec, nsec, tr)])
+        ros = msgs.TFMessage(transforms=[to_transform_stamped(tr, pose.header.stamp)])
+        assert deserialize_message(data, msgs.TFMessage) == ros
+        assert len(data) == len(serialize_message(ros))
+        assert data == tf_frames.tf_message_cdr([(sec * 10**9 + nsec, tr)])
+    with pytest.raises(ValueError, match="CDR header"):
+        pose_cdr_fields(b"\x01\x02")
+    with pytest.raises(ValueError, match="truncated"):
+        pose_cdr_fields(serialize_message(PoseWithCovarianceStamped())[:40])

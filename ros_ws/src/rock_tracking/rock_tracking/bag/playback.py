@@ -13,8 +13,11 @@ waits and publishes.
 
 from __future__ import annotations
 
+import collections
+import ctypes
+import ctypes.util
 import os
-import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -35,7 +38,8 @@ SPIN_WINDOW_RT_S = 0.0003
 def sleep_until(target_monotonic: float, stop: threading.Event | None = None, spin_s: float = SPIN_WINDOW_S) -> bool:
     """Wait until ``time.monotonic() >= target_monotonic`` [s]; False if ``stop`` was set meanwhile.
 
-    Sleeps until ``spin_s`` before the target, then spin-waits (yielding the GIL).
+    Sleeps until ``spin_s`` before the target, then spin-waits (yielding the GIL).  The player uses a
+    :class:`Pacer`, which spins only as long as its sleeps have been overshooting.
     """
     while True:
         remaining = target_monotonic - time.monotonic()
@@ -48,6 +52,61 @@ def sleep_until(target_monotonic: float, stop: threading.Event | None = None, sp
             time.sleep(min(remaining - spin_s, 0.1))
         elif remaining > 0.0002:
             time.sleep(0)
+
+
+#: Linux prctl option that sets the calling thread's timer slack [ns] (linux/prctl.h)
+_PR_SET_TIMERSLACK = 29
+_libc: Any = None
+
+
+def set_timer_slack(ns: int) -> bool:
+    """Set the calling thread's timer slack to ``ns`` [ns] (Linux; default 50 µs): its sleeps then end within
+    about ``ns`` of the time asked for instead of up to 50 µs later.  False where that is not possible."""
+    global _libc
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        if _libc is None:
+            _libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        return bool(_libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(max(1, int(ns))), 0, 0, 0) == 0)
+    except (OSError, AttributeError):
+        return False
+
+
+class Pacer:
+    """:func:`sleep_until` that learns how late its sleeps wake up, and spin-waits only that long.
+
+    A fixed spin window burns its whole width on every message when the sleeps wake early enough (at
+    ~300 messages/s and 0.2 ms, 6 % of a core); the spin is there to absorb the sleep's overshoot, so the
+    pacer sleeps until ``lead`` before the target, with ``lead`` the overshoot of the recent sleeps (rising
+    fast, falling slowly; at most ``spin_s``), and spins the rest.  ``spin_s`` 0 = sleep only.
+    """
+
+    #: how fast the overshoot estimate follows a later / an earlier wake-up (per sleep)
+    RISE = 0.3
+    FALL = 0.05
+
+    def __init__(self, spin_s: float = SPIN_WINDOW_S) -> None:
+        self.spin_s = max(0.0, float(spin_s))
+        self.overshoot_s = self.spin_s  # start as the fixed window does, then learn
+
+    def wait_until(self, target_monotonic: float, stop: threading.Event | None = None) -> bool:
+        """Wait until ``time.monotonic() >= target_monotonic`` [s]; False if ``stop`` was set meanwhile."""
+        while True:
+            now = time.monotonic()
+            remaining = target_monotonic - now
+            if remaining <= 0:
+                return True
+            if stop is not None and stop.is_set():
+                return False
+            lead = min(self.spin_s, self.overshoot_s)
+            if remaining > lead:
+                ask = min(remaining - lead, 0.1)  # never more than 0.1 s: a stop request is seen quickly
+                time.sleep(ask)
+                late = max(0.0, time.monotonic() - now - ask)
+                k = self.RISE if late > self.overshoot_s else self.FALL
+                self.overshoot_s += k * (late - self.overshoot_s)
+            # else: spin (the next time.monotonic() reads the clock again)
 
 
 def set_process_realtime(priority: int) -> str | None:
@@ -158,6 +217,10 @@ class Prefetcher:
     prefetch thread preempted while it holds the GIL would stall a real-time
     timing thread).
     Iterate to get the items; ``None`` marks the end of one pass.
+
+    The thread works in bursts: it fills the buffer to ``depth`` items, then sleeps until the timing loop
+    has taken it down to ``depth // 2``.  A queue refilled one item per item taken would wake the thread
+    (and hand the GIL back and forth) once per message — 300 times a second in a replay with a 200 Hz IMU.
     """
 
     def __init__(
@@ -172,7 +235,12 @@ class Prefetcher:
         self._on_start = on_start
         self._source = source
         self._transform = transform
-        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._depth = max(1, int(depth))
+        self._low = self._depth // 2
+        self._items: collections.deque[Any] = collections.deque()
+        self._cond = threading.Condition()
+        self._producer_waiting = False
+        self._consumer_waiting = False
         self._stop = threading.Event()
         self._passes = passes
         self.error: BaseException | None = None
@@ -180,13 +248,21 @@ class Prefetcher:
         self._thread.start()
 
     def _put(self, item: Any) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
+        items = self._items
+        if len(items) >= self._depth:
+            with self._cond:
+                # set before the check: the consumer's notify after its popleft cannot be missed
+                self._producer_waiting = True
+                while len(items) > self._low and not self._stop.is_set():
+                    self._cond.wait(0.1)
+                self._producer_waiting = False
+        if self._stop.is_set():
+            return False
+        items.append(item)
+        if self._consumer_waiting:
+            with self._cond:
+                self._cond.notify_all()
+        return True
 
     def _run(self) -> None:
         set_native_name()
@@ -209,19 +285,30 @@ class Prefetcher:
 
     def get(self, timeout: float = 0.1) -> Any:
         """The next item, ``None`` at the end of a pass, ``StopIteration`` when all passes are done."""
+        items = self._items
         while True:
             try:
-                item = self._queue.get(timeout=timeout)
-                if item is _FAILED:
-                    raise self.error if self.error is not None else RuntimeError("prefetch failed")
-                return item
-            except queue.Empty:
+                item = items.popleft()
+            except IndexError:
                 if self._stop.is_set():
                     return StopIteration
+                with self._cond:
+                    self._consumer_waiting = True  # before the check: the producer's append then notifies
+                    if not items:
+                        self._cond.wait(timeout)
+                    self._consumer_waiting = False
                 continue
+            if self._producer_waiting and len(items) <= self._low:
+                with self._cond:
+                    self._cond.notify_all()
+            if item is _FAILED:
+                raise self.error if self.error is not None else RuntimeError("prefetch failed")
+            return item
 
     def stop(self) -> None:
         self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
         self._thread.join(timeout=2.0)
 
 

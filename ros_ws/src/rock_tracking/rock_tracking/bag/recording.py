@@ -20,6 +20,8 @@ from rock_msgs_py.contract import QosSpec
 from rock_tracking.bag.writer import BagWriter, topic_key
 
 _STOP = object()
+#: the writer thread drains the queue this often [s] (0 = wake per message)
+BATCH_S = 0.05
 
 
 @dataclass
@@ -42,12 +44,21 @@ class ThreadedRecorder:
 
     ``max_queue_mb`` [MB] bounds the memory held by messages not yet written
     (default 1 GB: about 35 s of 640x480 rgb8 at 30 Hz when the disk stalls).
+    ``batch_s`` [s]: the writer thread takes what was queued every ``batch_s`` rather than per message.
     ``writer_kwargs`` go to :class:`BagWriter` (``split_size_mb``,
     ``split_duration_s``, ``compression``, ``chunk_size``, ...).
     """
 
-    def __init__(self, directory: str | os.PathLike[str], *, max_queue_mb: float = 1024.0, **writer_kwargs: Any):
+    def __init__(
+        self,
+        directory: str | os.PathLike[str],
+        *,
+        max_queue_mb: float = 1024.0,
+        batch_s: float = BATCH_S,
+        **writer_kwargs: Any,
+    ):
         self.writer = BagWriter(directory, **writer_kwargs)
+        self.batch_s = max(0.0, float(batch_s))
         self.directory = self.writer.directory
         self.max_queue_bytes = int(max_queue_mb * 1e6)
         self.stats = RecorderStats()
@@ -119,12 +130,23 @@ class ThreadedRecorder:
         set_native_name()
         try:
             poll = max(0.05, min(0.5, self.writer.chunk_interval_s / 2))
+            batch = min(self.batch_s, poll)
             while True:
                 try:
-                    item = self._queue.get(timeout=poll)
+                    item = self._queue.get_nowait()
                 except queue.Empty:
-                    self.writer.flush_if_stale()  # idle: bound what a crash can lose
-                    continue
+                    # Drain in batches: the thread sleeps batch_s between drains instead of waking (and taking
+                    # the GIL from the executor) for every message; the submit side then never wakes a waiter.
+                    # What a crash can lose stays bounded by chunk_interval_s (+ batch_s).
+                    if batch > 0:
+                        time.sleep(batch)
+                        if not self._queue.empty():
+                            continue
+                    try:
+                        item = self._queue.get(timeout=poll)
+                    except queue.Empty:
+                        self.writer.flush_if_stale()  # idle: bound what a crash can lose
+                        continue
                 if item is _STOP:
                     break
                 kind = item[0]

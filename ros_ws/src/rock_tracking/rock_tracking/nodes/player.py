@@ -16,7 +16,9 @@ receive, and no colour conversion in each of them.  ``clock`` publishes
 running with ``use_sim_time``.
 
 Timing runs in a dedicated thread (:mod:`rock_tracking.bag.playback`): sleep
-to just before each message's target time, then spin-wait.  At the end the
+to just before each message's target time, then spin-wait (a :class:`~rock_tracking.bag.playback.Pacer`:
+the spin lasts as long as the recent sleeps overshot, at most ``spin_window_ms``; the thread's timer
+slack is 1 µs, so they overshoot little).  At the end the
 player waits for reliable messages to be acknowledged, lingers ``linger_s``
 and exits 0 (or starts again with ``loop``).
 
@@ -48,13 +50,14 @@ from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.playback import (
     SPIN_WINDOW_RT_S,
     SPIN_WINDOW_S,
+    Pacer,
     PlayOptions,
     Prefetcher,
     bag_messages_from,
     parse_remaps,
     set_process_realtime,
     set_thread_realtime,
-    sleep_until,
+    set_timer_slack,
     split_playable,
 )
 from rock_tracking.bag.reader import BagMessage, message_class, open_bag
@@ -306,6 +309,8 @@ class BagPlayer(RockNode):
                     self.set_status("scheduling", f"SCHED_FIFO {self.rt_priority}")
                 else:
                     self.get_logger().warning(f"realtime_priority {self.rt_priority} not applied: {why}")
+            # sleeps that end within ~1 µs of the time asked (not the default 50 µs): the pacer then spins less
+            set_timer_slack(1000)
             self._wait_for_subscribers()
             if self.start_delay > 0:
                 self._stop_event.wait(self.start_delay)
@@ -339,6 +344,7 @@ class BagPlayer(RockNode):
             passes=None if opts.loop else 1,
             on_start=(lambda: set_thread_realtime(self.rt_priority)) if self._realtime else self._prefetch_start,
         )
+        pacer = Pacer(self._spin_s)
         try:
             bag_t0 = self.bag.start_ns + int(opts.start_offset_s * 1e9)
             clock_period_ns = int(1e9 / self.clock_rate)
@@ -354,14 +360,14 @@ class BagPlayer(RockNode):
                         wall_start = time.monotonic() + 0.01
                     if self._clock_pub is not None:
                         while next_clock <= m.log_time_ns:
-                            if not sleep_until(
-                                wall_start + (next_clock - bag_t0) / 1e9 / opts.rate, self._stop_event, self._spin_s
+                            if not pacer.wait_until(
+                                wall_start + (next_clock - bag_t0) / 1e9 / opts.rate, self._stop_event
                             ):
                                 return
                             self._publish_clock(next_clock)
                             next_clock += clock_period_ns
                     target = wall_start + (m.log_time_ns - bag_t0) / 1e9 / opts.rate
-                    if not sleep_until(target, self._stop_event, self._spin_s):
+                    if not pacer.wait_until(target, self._stop_event):
                         return
                     late = (time.monotonic() - target) * 1e3
                     self._late_max_ms = max(self._late_max_ms, late)

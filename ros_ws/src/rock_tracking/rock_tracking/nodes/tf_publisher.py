@@ -19,6 +19,7 @@ Diagnostics: ``published``, ``bad_pose``, ``survey_origin``,
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +42,49 @@ def _tf_message_class() -> tuple[Any, str | None]:
         return TFMessage, None
     except ImportError as exc:
         return None, str(exc)
+
+
+_CDR_LE = b"\x00\x01\x00\x00"  # XCDR1 little-endian encapsulation, as rmw_fastrtps writes it
+
+
+def pose_cdr_fields(
+    data: bytes | memoryview,
+) -> tuple[int, int, str, tuple[float, float, float], tuple[float, float, float, float]]:
+    """(stamp sec, nanosec, frame_id, position xyz, orientation xyzw) of a serialized
+    ``geometry_msgs/PoseWithCovarianceStamped`` (XCDR1, either byte order) without building the message.
+
+    Raises ValueError for bytes too short or not CDR."""
+    mv = memoryview(data).cast("B")
+    n = len(mv)
+    if n < 16 or mv[0] != 0 or mv[1] not in (0, 1):
+        raise ValueError(f"{n} B without a CDR header; not a PoseWithCovarianceStamped")
+    e = "<" if mv[1] == 1 else ">"
+    sec, nsec, k = struct.unpack_from(e + "iII", mv, 4)
+    p = 12 + k  # payload offset after the frame_id (its length counts the NUL)
+    p += -p % 8  # the doubles are 8-aligned in the payload
+    if k == 0 or 4 + p + 56 > n or mv[4 + 12 + k - 1] != 0:
+        raise ValueError(f"{n} B: truncated or malformed PoseWithCovarianceStamped (frame_id of {k} B)")
+    frame = bytes(mv[16 : 16 + k - 1]).decode("utf-8", errors="replace")
+    v = struct.unpack_from(e + "7d", mv, 4 + p)
+    return int(sec), int(nsec), frame, (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6])
+
+
+def tf_message_cdr(items: list[tuple[int, int, tf_frames.FrameTransform]]) -> bytes:
+    """The serialized ``tf2_msgs/TFMessage`` (XCDR1 little endian, zero padding) of (sec, nanosec, transform)
+    triples: the bytes rclpy's ``serialize_message`` gives (its padding bytes aside), without building messages."""
+    out = bytearray(_CDR_LE)
+    out += struct.pack("<I", len(items))
+    for sec, nsec, tr in items:
+        # the payload offset is len(out) - 4; strings and int32 are 4-aligned, the doubles 8-aligned
+        out += b"\x00" * (-(len(out) - 4) % 4)
+        out += struct.pack("<iI", int(sec), int(nsec))
+        for name in (tr.parent, tr.child):
+            raw = name.encode("utf-8") + b"\x00"
+            out += b"\x00" * (-(len(out) - 4) % 4)
+            out += struct.pack("<I", len(raw)) + raw
+        out += b"\x00" * (-(len(out) - 4) % 8)
+        out += struct.pack("<7d", *tr.translation, *tr.rotation)
+    return bytes(out)
 
 
 def to_transform_stamped(tr: tf_frames.FrameTransform, stamp: Any) -> TransformStamped:
@@ -134,7 +178,11 @@ class TfPublisher(RockNode):
         self.set_status("tf", "ok")
         self._tf_pub = self.create_publisher(self.TFMessage, C.TOPIC_TF, to_qos(C.QOS_TF))
         self._static_pub = self.create_publisher(self.TFMessage, C.TOPIC_TF_STATIC, to_qos(C.QOS_TF_STATIC))
-        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, to_qos(C.QOS_RELIABLE))
+        # raw in, raw out: the pose's stamp, frame and values are read from its bytes and /tf written as bytes
+        # (no message objects built, no rclpy (de)serialisation at 30 Hz)
+        self.create_subscription(
+            PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose_raw, to_qos(C.QOS_RELIABLE), raw=True
+        )
         self._publish_static()
         self._pending: Any = None
         if self.calibration_node:
@@ -175,7 +223,26 @@ class TfPublisher(RockNode):
         self._publish_static()
 
     # ------------------------------------------------------------------- poses
+    def on_pose_raw(self, data: bytes) -> None:
+        """A serialized ``rock/camera_pose`` -> its /tf message, bytes to bytes."""
+        try:
+            sec, nsec, frame, position, rotation = pose_cdr_fields(data)
+        except ValueError as exc:
+            self.problem("bad_pose", f"{C.TOPIC_CAMERA_POSE}: {exc}; no /tf for it")
+            return
+        tr = tf_frames.pose_transform(frame, position, rotation)
+        if tr is None:
+            self.problem(
+                "bad_pose", f"{C.TOPIC_CAMERA_POSE}: non-finite or non-unit pose at {sec}.{nsec:09d} s; no /tf for it"
+            )
+            return
+        assert self._tf_pub is not None
+        self._tf_pub.publish(tf_message_cdr([(sec, nsec, tr)]))
+        self.count("published")
+        self.set_status("published", str(self.counter("published")))
+
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        """The same for a deserialised pose (tools and tests)."""
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         tr = tf_frames.pose_transform(msg.header.frame_id, (p.x, p.y, p.z), (q.x, q.y, q.z, q.w))
         if tr is None:

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import functools
 import importlib
+import statistics
 import struct
 import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 
 from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, run_node
@@ -73,9 +73,11 @@ class TopicMonitor(RockNode):
         self.latency: dict[str, deque[float]] = {}
         self.has_header: dict[str, bool] = {}
         self.create_timer(0.5, self._discover)
-        self.create_timer(0.5, self._summarise)
+        self.create_timer(self.DIAGNOSTICS_PERIOD_S, self._summarise)  # diagnostics go out at this rate
 
     def _discover(self) -> None:
+        if self.subs.keys() >= {self.resolve_topic_name(t) for t in self.topics}:
+            return  # every topic subscribed: no graph query (a walk of every endpoint of the graph) twice a second
         known = dict(self.get_topic_names_and_types())
         for topic in self.topics:
             full = self.resolve_topic_name(topic)
@@ -111,7 +113,7 @@ class TopicMonitor(RockNode):
             if len(arr) >= 2:
                 self.set_status(f"{topic}.hz", f"{(len(arr) - 1) / max(arr[-1] - arr[0], 1e-9):.2f}")
             if self.latency[topic]:
-                self.set_status(f"{topic}.latency_ms", f"{float(np.median(self.latency[topic])):.2f}")
+                self.set_status(f"{topic}.latency_ms", f"{statistics.median(self.latency[topic]):.2f}")
 
 
 def main(args: list[str] | None = None) -> int:

@@ -40,6 +40,7 @@ from typing import Any
 
 from aiohttp import WSMsgType, web
 
+from rock_geometry.threads import set_native_name
 from rock_tracking.view.protocol import Control, ControlError, pack_frame, parse_control
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -173,6 +174,7 @@ class ViewServer:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def _run(self) -> None:
+        set_native_name()  # `top -H` and per-thread CPU tell the server's loop from the executor
         loop = asyncio.new_event_loop()
         self._loop = loop
         try:
