@@ -54,7 +54,7 @@ def test_sleep_until_reaches_target_and_honours_stop() -> None:
 def test_pacer_is_never_early_and_learns_how_late_sleeps_wake() -> None:
     set_timer_slack(1000)  # as the player's timing thread does
     pacer = Pacer(spin_s=0.002)
-    assert pacer.overshoot_s == 0.002  # before any sleep: the whole window
+    assert 0.0 < pacer.overshoot_s <= 0.002  # before any sleep: a typical overshoot within the window
     t = time.monotonic()
     for i in range(1, 41):
         target = t + i * 0.003

@@ -78,17 +78,17 @@ class Pacer:
 
     A fixed spin window burns its whole width on every message when the sleeps wake early enough (at
     ~300 messages/s and 0.2 ms, 6 % of a core); the spin is there to absorb the sleep's overshoot, so the
-    pacer sleeps until ``lead`` before the target, with ``lead`` the overshoot of the recent sleeps (rising
-    fast, falling slowly; at most ``spin_s``), and spins the rest.  ``spin_s`` 0 = sleep only.
+    pacer sleeps until ``lead`` before the target, with ``lead`` the median overshoot of the recent sleeps
+    (at most ``spin_s``), and spins the rest.  A median, not a mean: on a loaded machine a tenth of the sleeps
+    wake 0.3 ms or more late, which would pin a mean at the window.  ``spin_s`` 0 = sleep only.
     """
 
-    #: how fast the overshoot estimate follows a later / an earlier wake-up (per sleep)
-    RISE = 0.3
-    FALL = 0.05
+    #: the overshoot estimate moves this much towards each sleep's overshoot [s] (a running median)
+    STEP_S = 2e-6
 
     def __init__(self, spin_s: float = SPIN_WINDOW_S) -> None:
         self.spin_s = max(0.0, float(spin_s))
-        self.overshoot_s = self.spin_s  # start as the fixed window does, then learn
+        self.overshoot_s = min(self.spin_s, 1e-4)  # a typical overshoot to start with, then learn
 
     def wait_until(self, target_monotonic: float, stop: threading.Event | None = None) -> bool:
         """Wait until ``time.monotonic() >= target_monotonic`` [s]; False if ``stop`` was set meanwhile."""
@@ -103,9 +103,9 @@ class Pacer:
             if remaining > lead:
                 ask = min(remaining - lead, 0.1)  # never more than 0.1 s: a stop request is seen quickly
                 time.sleep(ask)
-                late = max(0.0, time.monotonic() - now - ask)
-                k = self.RISE if late > self.overshoot_s else self.FALL
-                self.overshoot_s += k * (late - self.overshoot_s)
+                late = time.monotonic() - now - ask
+                step = self.STEP_S if late > self.overshoot_s else -self.STEP_S
+                self.overshoot_s = min(self.spin_s, max(0.0, self.overshoot_s + step))
             # else: spin (the next time.monotonic() reads the clock again)
 
 
