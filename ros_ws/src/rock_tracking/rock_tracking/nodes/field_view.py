@@ -165,7 +165,8 @@ class FieldViewNode(RockNode):
 
         self._lock = threading.Lock()
         self._cam_pub: collections.OrderedDict[int, float] = collections.OrderedDict()  # stamp -> pub wall ms
-        self._poses: collections.OrderedDict[int, tuple[np.ndarray, float]] = collections.OrderedDict()
+        # stamp -> the pose's CDR bytes, replaced by (T_slope_camera, sigma) once deserialised (on use)
+        self._poses: collections.OrderedDict[int, bytes | tuple[np.ndarray, float]] = collections.OrderedDict()
         self._camera: PinholeCamera | None = None
         self._camera_key: bytes | None = None  # camera_info's bytes after the stamp: the model is re-read on a change
         self._pose_status_raw: bytes | None = None  # newest rock/camera_pose/status, read at the status rate
@@ -205,7 +206,7 @@ class FieldViewNode(RockNode):
         self.create_subscription(
             CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor, raw=True
         )
-        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose, reliable)
+        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose_raw, reliable, raw=True)
         self.create_subscription(
             DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status_raw, reliable, raw=True
         )
@@ -346,22 +347,73 @@ class FieldViewNode(RockNode):
                 self._camera, self._camera_key = cam, key
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        """A deserialised pose (tools and tests; the node takes them raw: :meth:`on_pose_raw`)."""
+        got = self._pose_of(msg)
+        if got is None:
+            return
+        with self._lock:
+            self._poses[stamp_to_ns(msg.header.stamp)] = got
+            while len(self._poses) > _KEEP_STAMPS:
+                self._poses.popitem(last=False)
+        self._pose_state["sigma_m"] = got[1] if math.isfinite(got[1]) else None
+
+    def on_pose_raw(self, data: bytes) -> None:
+        """A serialized pose is kept by its stamp as it is: only the poses used (the newest at the status rate,
+        a tapped frame's) are deserialised, not 30 a second."""
+        try:
+            stamp = cdr_stamp_ns(data, topic=C.TOPIC_CAMERA_POSE)
+        except ConversionError as exc:
+            self.problem("bad_pose", str(exc))
+            return
+        with self._lock:
+            self._poses[stamp] = data
+            while len(self._poses) > _KEEP_STAMPS:
+                self._poses.popitem(last=False)
+
+    def _pose_of(self, msg: PoseWithCovarianceStamped) -> tuple[np.ndarray, float] | None:
+        """(T_slope_camera, 1σ position [m]) of a pose, None (counted, logged) when it is unusable."""
         if msg.header.frame_id not in (C.FRAME_SLOPE, ""):
             self.problem("wrong_frame_id", f"{C.TOPIC_CAMERA_POSE}: frame {msg.header.frame_id!r}, expected 'slope'")
-            return
+            return None
         try:
             T = pose_to_matrix(msg.pose.pose)
         except (RockARError, ValueError) as exc:
             self.problem("nan_pose", f"{C.TOPIC_CAMERA_POSE}: {exc}")
-            return
+            return None
         cov = np.asarray(msg.pose.covariance, np.float64).reshape(6, 6)
         var = np.diag(cov)[:3]
         sigma = float(math.sqrt(var.sum())) if np.all(np.isfinite(var)) and np.all(var >= 0) else math.nan
+        return T, sigma
+
+    def _parsed_pose(self, stamp: int) -> tuple[np.ndarray, float] | None:
+        """The pose of ``stamp`` deserialised (once: the result replaces the bytes), None if absent / unusable."""
         with self._lock:
-            self._poses[stamp_to_ns(msg.header.stamp)] = (T, sigma)
-            while len(self._poses) > _KEEP_STAMPS:
-                self._poses.popitem(last=False)
-        self._pose_state["sigma_m"] = sigma if math.isfinite(sigma) else None
+            entry = self._poses.get(stamp)
+        if entry is None or not isinstance(entry, bytes):
+            return entry
+        try:
+            got = self._pose_of(deserialize_message(entry, PoseWithCovarianceStamped))
+        except Exception as exc:  # rclpy's deserialiser raises its own types for malformed bytes
+            self.problem("bad_pose", f"{C.TOPIC_CAMERA_POSE}: not a PoseWithCovarianceStamped ({exc})")
+            got = None
+        with self._lock:
+            if stamp in self._poses:
+                if got is None:
+                    del self._poses[stamp]  # never used again, as if it had not come
+                else:
+                    self._poses[stamp] = got  # same place in the order
+        return got
+
+    def _newest_pose(self) -> tuple[np.ndarray, float] | None:
+        """The newest usable pose (unusable ones met on the way are dropped)."""
+        while True:
+            with self._lock:
+                stamp = next(reversed(self._poses), None) if self._poses else None
+            if stamp is None:
+                return None
+            got = self._parsed_pose(stamp)
+            if got is not None:
+                return got
 
     def on_pose_status_raw(self, data: bytes) -> None:
         self._pose_status_raw = data  # read by push_status (4 Hz): the newest wins
@@ -487,8 +539,7 @@ class FieldViewNode(RockNode):
     def guide_hint(self) -> str:
         if self._pose_state.get("source") == C.POSE_SOURCE_EDGE or self._T_init is None:
             return ""
-        with self._lock:
-            latest = next(reversed(self._poses.values()), None) if self._poses else None
+        latest = self._newest_pose()
         if latest is None:
             return "Go to the start pose shown by the ghost edges."
         from rock_tracking.view.guide import guide_hint
@@ -497,6 +548,9 @@ class FieldViewNode(RockNode):
 
     def push_status(self) -> None:
         self._read_pose_status()
+        newest = self._newest_pose()
+        if newest is not None:
+            self._pose_state["sigma_m"] = newest[1] if math.isfinite(newest[1]) else None
         st = dict(self._pose_state)
         st.update(
             type="status",
@@ -588,12 +642,12 @@ class FieldViewNode(RockNode):
                 raise ControlError(f"the overlay renderer refused {name}: {r.reason}")
 
     def _pose_for(self, stamp_ns: int) -> tuple[np.ndarray, bool]:
-        with self._lock:
-            got = self._poses.get(stamp_ns)
-            if got is not None:
-                return got[0], True
-            if self._poses:
-                return next(reversed(self._poses.values()))[0], False
+        got = self._parsed_pose(stamp_ns)
+        if got is not None:
+            return got[0], True
+        newest = self._newest_pose()
+        if newest is not None:
+            return newest[0], False
         raise ControlError("no camera pose yet: the tracker is not locked (line up the guide edges first)")
 
     def _query_at(self, f: dict[str, Any]) -> Any:
