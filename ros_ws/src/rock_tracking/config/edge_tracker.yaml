@@ -21,7 +21,7 @@ edge_tracker:
     contrast_reference_std: 25.0  # image grey-level std at which contrast_threshold applies; the threshold scales with the frame's std (an automatic gain; 0 = absolute threshold) [grey levels]; [0.0, 128.0]
     contrast_floor: 1.0  # lowest effective contrast threshold after scaling [grey levels/px]; [0.0, 255.0]
     normal_threshold_deg: 20.0  # max angle between image gradient and projected edge normal [deg]; [1.0, 90.0]
-    peak_nearest_ratio: 0.5  # take the candidate nearest the predicted edge among those >= this fraction of the strongest, while tracking moved uphill to its gradient peak (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less); [0.05, 1.0]
+    peak_nearest_ratio: 0.5  # take the candidate nearest the predicted edge among those >= this fraction of the strongest (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less); [0.05, 1.0]
     line_pair_px: 6.0  # max distance of an opposite-polarity gradient peak that makes a thin line: the site goes to the pair's midpoint (full resolution; halved per pyramid level; 0 = off) [px]; [0.0, 10.0]
     line_pair_ratio: 0.5  # the paired peak must be at least this fraction of the strongest; [0.0, 1.0]
     line_pair_polarity: dark  # which thin lines pair: dark (joint traces; a bright ridge between two edges is left alone) or any; dark | any

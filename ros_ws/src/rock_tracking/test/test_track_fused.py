@@ -166,7 +166,6 @@ def test_search_kernel_matches_search_edges(seed: int, line_pair_px: float, near
         line_pair_px,
         0.5,
         True,
-        True,  # climb, as search_edges' default
         x,
         off,
         strength,
@@ -296,7 +295,7 @@ def _measure_reference(
     ratio, n_vis, n_ok, resid, fit_ok = 0.0, 0, 0, float("nan"), False
     for si, (lev, search_range) in enumerate(stages):
         cam = trk._cam(lev)
-        step = site_step(cfg.sample_step_px, lev, True)  # _measure as while tracking
+        step = site_step(cfg.sample_step_px, lev)
         sites = sample_sites(trk.model, cam, T, step, search_range + 2.0, cfg.max_sites_per_edge, trk._occ)
         sr = search_edges(
             levels[lev],

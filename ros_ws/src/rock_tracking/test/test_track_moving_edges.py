@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import cv2
 import numpy as np
 import pytest
 
-from rock_tracking.tracker.fused import search_edges_nb
 from rock_tracking.tracker.moving_edges import SiteState, build_pyramid, search_edges
 
 
@@ -95,44 +93,19 @@ def test_vectorised_search_matches_reference(seed: int) -> None:
     np.testing.assert_allclose(res.offset[ok], np.array([o for _, o, _ in ref])[ok], atol=0.5 + 1e-6)
 
 
-def _sites_along_the_edge(img: np.ndarray, angle: float) -> tuple[Any, np.ndarray, np.ndarray]:
-    """The level-0 pyramid of ``img``, the edge normal at ``angle`` [deg] and 13 sites along the edge through the
-    image centre (60 px long)."""
+@pytest.mark.parametrize("angle", [0.0, 30.0, 77.0])
+@pytest.mark.parametrize("true_offset", [-2.3, 0.0, 1.6])
+def test_subpixel_offset_of_a_step_edge(angle: float, true_offset: float) -> None:
+    img = _edge_image(angle, true_offset)
     lev = build_pyramid(img, 1, 0.0)[0]
     a = math.radians(angle)
     n = np.array([math.cos(a), math.sin(a)])
     t = np.array([-n[1], n[0]])
     c = (img.shape[0] - 1) / 2
-    return lev, n, np.array([[c, c]]) + np.linspace(-30, 30, 13)[:, None] * t
-
-
-@pytest.mark.parametrize("angle", [0.0, 30.0, 77.0])
-@pytest.mark.parametrize("true_offset", [-2.3, 0.0, 1.6])
-def test_subpixel_offset_of_a_step_edge(angle: float, true_offset: float) -> None:
-    lev, n, uv = _sites_along_the_edge(_edge_image(angle, true_offset), angle)
+    uv = np.array([[c, c]]) + np.linspace(-30, 30, 13)[:, None] * t
     res = search_edges(lev, uv, np.tile(n, (13, 1)), np.zeros(13, np.int8), 5, 5.0, 30.0)
     assert np.all(res.state == SiteState.OK)
     assert np.median(np.abs(res.offset - true_offset)) < 0.15
-
-
-@pytest.mark.parametrize("angle", [0.0, 30.0, 77.0])
-@pytest.mark.parametrize("true_offset", [-2.6, 2.4])
-def test_nearest_candidate_is_located_at_its_gradient_peak(angle: float, true_offset: float) -> None:
-    """A soft edge 2.5 px from the prediction: with peak_nearest_ratio 0.5 the nearest candidate sample lies
-    on the flank of the gradient peak; the site is placed at the peak (both the NumPy and the compiled path),
-    not at the flank sample (the former rule: 2.4 px off at 30 deg here)."""
-    lev, n, uv = _sites_along_the_edge(_edge_image(angle, true_offset, blur=2.0), angle)
-    nrm = np.tile(n, (13, 1))
-    res = search_edges(lev, uv, nrm, np.zeros(13, np.int8), 5, 5.0, 30.0, nearest_ratio=0.5)
-    assert np.all(res.state == SiteState.OK)
-    assert np.median(np.abs(res.offset - true_offset)) < 0.15
-    st, x, off, strength = np.zeros(13, np.int8), np.zeros((13, 2)), np.zeros(13), np.zeros(13)
-    cos_t = math.cos(math.radians(30.0))
-    search_edges_nb(
-        lev.gray, lev.grad_scale, 13, uv, nrm, st, 5, 5.0, cos_t, 0.5, 0.0, 0.5, True, True, x, off, strength
-    )
-    assert np.all(st == SiteState.OK)
-    assert np.median(np.abs(off - true_offset)) < 0.15
 
 
 def test_states_no_contrast_threshold_out_of_image() -> None:

@@ -167,7 +167,7 @@ class _Scripted:
     def __init__(self, trk: EdgeTracker, script: list[tuple[float, float]]):
         self.trk, self.script, self.starts = trk, list(script), []
 
-    def __call__(self, levels, T_start, stages, tracking=True):
+    def __call__(self, levels, T_start, stages, extrapolate=True):
         dx, ratio = self.script.pop(0)
         self.starts.append(T_start.copy())
         T = T_start.copy()

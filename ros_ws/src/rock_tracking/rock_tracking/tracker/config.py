@@ -60,9 +60,8 @@ class TrackerConfig:
     )
     peak_nearest_ratio: float = param(
         0.5,
-        "take the candidate nearest the predicted edge among those >= this fraction of the strongest, while"
-        " tracking moved uphill to its gradient peak (1 = strongest only, ViSP's rule; below 1 a cast shadow or"
-        " a stronger neighbour edge pulls less)",
+        "take the candidate nearest the predicted edge among those >= this fraction of the strongest"
+        " (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less)",
         range=(0.05, 1.0),
     )
     line_pair_px: float = param(

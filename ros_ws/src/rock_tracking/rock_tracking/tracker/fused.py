@@ -401,24 +401,6 @@ def _subpix(resp, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover -
     return min(max(0.5 * (rl - rr) / den, -0.5), 0.5)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _climb(resp, valid, j, m):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    """The local maximum of ``resp`` reached uphill from sample ``j`` through valid samples (``j`` if < 0).
-
-    The candidate nearest the prediction is often a sample on the flank of its gradient peak; the edge is
-    at the peak, and only there is the parabola vertex within half a sample (:func:`_subpix`).
-    """
-    if j < 0:
-        return j
-    while True:
-        if j + 1 < m and valid[j + 1] and resp[j + 1] > resp[j]:
-            j += 1
-        elif j > 0 and valid[j - 1] and resp[j - 1] > resp[j]:
-            j -= 1
-        else:
-            return j
-
-
 @numba.njit(cache=True, nogil=True)
 def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     src,
@@ -434,7 +416,6 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     line_pair_px,
     line_pair_ratio,
     dark_only,
-    climb,
     x,
     offset,
     strength,
@@ -493,8 +474,6 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
                     sc = 1.0 + search_range - abs(j - search_range)
                     if sc > best_near:
                         best_near, best = sc, j
-            if climb:
-                best = _climb(resp, valid, best, m)
         else:
             for j in range(m):
                 if valid[j] and (best < 0 or resp[j] > resp[best]):

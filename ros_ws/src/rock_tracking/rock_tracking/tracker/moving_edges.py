@@ -115,25 +115,6 @@ def _subpixel(resp: F32, idx: NDArray[np.intp], rows: NDArray[np.intp]) -> F32:
     return np.clip(sub, -0.5, 0.5).astype(np.float32)
 
 
-def _climb(resp: F32, valid: NDArray[np.bool_], best: NDArray[np.intp], rows: NDArray[np.intp]) -> NDArray[np.intp]:
-    """Per row, the local maximum of ``resp`` reached uphill from ``best`` through valid samples.
-
-    The candidate nearest the prediction is often a sample on the flank of its gradient peak: the edge is
-    at the peak, and only there is the parabola vertex within half a sample (:func:`_subpixel`).
-    """
-    m = resp.shape[1]
-    j = best.copy()
-    for _ in range(m):
-        r0 = resp[rows, j]
-        jr, jl = np.minimum(j + 1, m - 1), np.maximum(j - 1, 0)
-        up_r = (j + 1 < m) & valid[rows, jr] & (resp[rows, jr] > r0)
-        up_l = ~up_r & (j > 0) & valid[rows, jl] & (resp[rows, jl] > r0)
-        if not (up_r.any() or up_l.any()):
-            break
-        j = np.where(up_r, jr, np.where(up_l, jl, j))
-    return j
-
-
 @dataclass
 class SearchResult:
     """Per site: matched image point ``x`` (N, 2) [px], signed offset along the normal [px],
@@ -157,7 +138,6 @@ def search_edges(
     line_pair_px: float = 0.0,
     line_pair_ratio: float = 0.5,
     line_pair_dark_only: bool = False,
-    climb: bool = True,
 ) -> SearchResult:
     """Search ±``search_range`` px along ``normal`` from ``uv`` for every site whose state is OK.
 
@@ -169,8 +149,7 @@ def search_edges(
     candidate at least ``line_pair_ratio`` as strong lies 2..``line_pair_px`` px from the
     chosen one, the site is a thin line and its position is the midpoint of the pair;
     ``line_pair_dark_only``: only a dark line (falling, then rising grey level along the search
-    line) pairs, not a bright one.  ``climb`` (with ``nearest_ratio`` < 1): the nearest candidate moves
-    uphill to its gradient peak before the sub-pixel fit (:func:`_climb`; False: the nearest sample itself).
+    line) pairs, not a bright one.
     """
     n = uv.shape[0]
     x = uv.astype(np.float64).copy()
@@ -208,8 +187,6 @@ def search_edges(
         score = np.where(strong, 1.0 + search_range - np.abs(k)[None, :], -1.0)
     best = np.argmax(score, axis=1)
     rows = np.arange(act.size)
-    if nearest_ratio < 1.0 and climb:
-        best = np.where(valid[rows, best], _climb(resp, valid, best, rows), best)
     found = valid[rows, best]
     has_contrast = mag.max(axis=1) >= contrast_threshold
     off = k[best] + _subpixel(resp, best, rows)

@@ -69,19 +69,12 @@ _OK, _OUTLIER = int(SiteState.OK), int(SiteState.OUTLIER)  # plain ints: enum lo
 _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
 
 
-def site_step(sample_step_px: float, level: int, tracking: bool = False) -> float:
-    """Site spacing [level px] on pyramid ``level``.
+def site_step(sample_step_px: float, level: int) -> float:
+    """Site spacing [level px] on pyramid ``level``: ``sample_step_px`` full-resolution pixels, at least 3 level px.
 
-    Full resolution: ``sample_step_px``.  A coarse level while tracking: ``sample_step_px`` level px (half as
-    many sites per edge length as full resolution): its pose only seeds the full-resolution search, which
-    climbs to its own gradient peaks (:func:`.fused._climb`), so the final pose does not inherit the coarse
-    pose's error.  A coarse level while acquiring: ``sample_step_px`` full-resolution px, at least 3 level px
-    (the start may be far off and every coarse site helps the capture).
+    (Spacing the coarse sites ``sample_step_px`` level px apart, half as many, cost accuracy: with the
+    nearest-peak rule the full-resolution search picks its candidates around the coarse pose.)
     """
-    if level == 0:
-        return sample_step_px
-    if tracking:
-        return max(sample_step_px, 3.0)
     return max(sample_step_px * 0.5**level, 3.0)
 
 
@@ -265,13 +258,8 @@ class EdgeTracker:
             self._level_cams[level] = lc
         return lc
 
-    def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int, tracking: bool) -> int:
-        """The moving-edge search kernel on the first ``n`` sites of the buffers; returns the matched count.
-
-        ``tracking``: the nearest candidate climbs to its gradient peak (:func:`.fused._climb`).  The acquisition
-        stages keep the nearest sample: with the climb there, one init trial in 20 of the tracker bench (one
-        that initialised on its 8th frame) no longer initialised within 30 frames.
-        """
+    def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int) -> int:
+        """The moving-edge search kernel on the first ``n`` sites of the buffers; returns the matched count."""
         cfg = self.config
         buf = self._buf
         return int(
@@ -289,7 +277,6 @@ class EdgeTracker:
                 cfg.line_pair_px * 0.5**lev,
                 cfg.line_pair_ratio,
                 cfg.line_pair_polarity == "dark",
-                tracking,
                 buf.x,
                 buf.offset,
                 buf.strength,
@@ -311,17 +298,15 @@ class EdgeTracker:
         levels: list[Any] | Callable[[], list[Any]],
         T_start: F64,
         stages: list[tuple[int, int]],
-        tracking: bool = True,
+        extrapolate: bool = True,
     ) -> Measurement:
         """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
 
         Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
         (doubling) only when a pose shows more sites than they hold.  ``levels``: the pyramid, or a
         function that builds it, called when a stage first has sites to search (a frame that sees no
-        model edge builds no pyramid).  ``tracking``: the tracking stages' rules (False: acquisition):
-        Aitken steps in the IRLS (the acquisition stages start far from the solution, where the iteration is not
-        yet in its linear regime), the peak climb of the search (:meth:`_search`) and the sparser coarse sites
-        (:func:`site_step`).
+        model edge builds no pyramid).  ``extrapolate``: Aitken steps in the IRLS (while tracking; the
+        acquisition stages start far from the solution, where the iteration is not yet in its linear regime).
         """
         cfg = self.config
         T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
@@ -335,7 +320,7 @@ class EdgeTracker:
         min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
             lc = self._level_camera(lev)
-            step = site_step(cfg.sample_step_px, lev, tracking)
+            step = site_step(cfg.sample_step_px, lev)
             R = np.ascontiguousarray(T[:3, :3])
             t = np.ascontiguousarray(T[:3, 3])
             while True:
@@ -376,7 +361,7 @@ class EdgeTracker:
             else:
                 if callable(levels):
                     levels = levels()
-                matched = self._search(levels[lev], n, search_range, cos_t, lev, tracking)
+                matched = self._search(levels[lev], n, search_range, cos_t, lev)
             last = si == len(stages) - 1
             if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
                 if last:
@@ -399,7 +384,7 @@ class EdgeTracker:
                 _LM_LAMBDA,
                 stop_px(lev),
                 _MAX_STEP,
-                AITKEN_RHO_MAX if tracking else 0.0,
+                AITKEN_RHO_MAX if extrapolate else 0.0,
                 min_fit,
                 1.5 * search_range + 1.0,
                 last,
