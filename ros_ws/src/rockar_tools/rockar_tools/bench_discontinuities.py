@@ -23,6 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from rockar_tools import bench_discontinuities_tiled as bench_tiled
 from rockar_tools import benchutil
 
 DEFAULT_SUBSAMPLE = "default (min-distance 0.02 m, only if denser)"
@@ -76,6 +77,8 @@ def _analyse(out: str) -> dict[str, Any]:
         "invented": [det[i] for i in m.invented],
         "planes": len(result.planes),
         "analysed_points": len(result.cloud),
+        "sets": det,
+        "dominant_planes": sum(p.dominant for p in result.planes),
     }
 
 
@@ -91,11 +94,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="site seed")
     parser.add_argument("--n-sets", type=int, default=4, help="joint sets of the DFN site (4 or 5)")
     parser.add_argument("--sizes", default="1000000,5000000", help="target point counts (comma-separated)")
+    bench_tiled.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     runs: dict[int, dict[str, Any]] = {}
+    tiled: dict[str, Any] = {}
     for target in sizes:
         with tempfile.TemporaryDirectory(prefix="rockar_bench_disc_") as tmp:
             gen = _in_child(_generate, args.seed, args.n_sets, target, tmp)
@@ -107,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
             res = _in_child(_analyse, tmp)
             res.update(gen)
             runs[target] = res
+            if target == sizes[-1] and not args.no_tiled:  # the tiled cases reuse the last site as their cliff
+                tiled = bench_tiled.tiled_cases(args, tmp, res, _in_child)
             stages = ", ".join(f"{k} {v:.1f}" for k, v in res["stages_s"].items())
             print(
                 f"  analysed {res['analysed_points']:,} points after the {DEFAULT_SUBSAMPLE} subsample; "
@@ -125,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         "max_orientation_error_deg": max(r["max_angle_deg"] for r in runs.values()),
         "sets_found": min(r["found"] for r in runs.values()),
         "sets_true": max(r["true"] for r in runs.values()),
+        **tiled,
     }
     aims = {
         "total_1m_s": "≤ 60",
@@ -132,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         "peak_rss_5m_mb": "≤ 6000",
         "max_orientation_error_deg": "≤ 2",
         "sets_found": "= sets_true",
+        **bench_tiled.AIMS,
     }
     benchutil.report(results, args.json, "rockar bench discontinuities", aims)
     return 0

@@ -3,7 +3,8 @@
 Reads a PLY / LAS / LAZ / XYZ cloud, runs the DSE pipeline
 (:func:`rock_susceptibility.discontinuities.run_pipeline`) and writes ``joint_sets.json``,
 ``segmented_cloud.ply``, ``stereonet.png``, ``segmented_3d.png`` and ``report.md`` to DIR.  Defaults are in
-``config/discontinuities.yaml``; command-line options override the YAML.
+``config/discontinuities.yaml``; command-line options override the YAML.  ``--tile-m SIZE`` streams a LAS/LAZ
+survey in tiles on Dask instead (:mod:`rockar_tools.cli_discontinuities_tiled`, docs/corridor.md).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from rock_geometry.errors import RockARError
 from rock_susceptibility.cloud_io import read_cloud
 from rock_susceptibility.discontinuities.outputs import summary_table, write_outputs
 from rock_susceptibility.discontinuities.pipeline import STAGES, DiscontinuityConfig, run_pipeline
+from rockar_tools import cli_discontinuities_tiled as cli_tiled
 from rockar_tools.cli_checks import check_out_dir, check_positive, parse_orientation
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "discontinuities.yaml"
@@ -38,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--equal-angle", action="store_true", help="equal-angle stereonet instead of equal-area")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    cli_tiled.add_arguments(parser)
 
 
 def load_config(path: str | None) -> DiscontinuityConfig:
@@ -62,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
             cfg.seeds = [parse_orientation(s) for s in args.seed_set]
         cfg.validate("command line")
         check_out_dir(args.out)
+        if cli_tiled.wants_tiled(args):
+            return cli_tiled.run_tiled_cli(args, cfg)
         names = ["read"] + list(STAGES) + ["outputs"]
         with tqdm(total=len(names), desc="read", unit="stage", file=sys.stderr) as bar:
             columns = [c.strip() for c in args.columns.split(",")] if args.columns else None

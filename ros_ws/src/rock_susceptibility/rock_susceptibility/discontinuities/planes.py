@@ -552,17 +552,26 @@ def cluster_set_planes(
     if nlab == 0:
         return [], float(eps)
     if chain_split_k:
-        lab = _split_chained_clusters(
-            local,
-            lab,
-            nlab,
-            float(chain_split_k),
-            split_min_points,
-            float(eps),
-            min_pts,
-            min_cluster_points,
-            normal_scale,
-        )
+        # the split depends only on the DBSCAN labels and these parameters: a re-clustering of the set with the
+        # same cache (the planes stage's own-plane pass) reuses it (seeded RANSAC: the same labels)
+        key = (float(chain_split_k), split_min_points, float(eps), min_pts, min_cluster_points, normal_scale)
+        if cache is not None and cache.get("chain_key") == key and cache.get("chain_src") is lab:
+            lab = cache["chain_lab"]
+        else:
+            src = lab
+            lab = _split_chained_clusters(
+                local,
+                lab,
+                nlab,
+                float(chain_split_k),
+                split_min_points,
+                float(eps),
+                min_pts,
+                min_cluster_points,
+                normal_scale,
+            )
+            if cache is not None:
+                cache.update(chain_key=key, chain_src=src, chain_lab=lab)
         nlab = int(lab.max()) + 1 if (lab >= 0).any() else 0
         if nlab == 0:
             return [], float(eps)
@@ -787,13 +796,32 @@ def scanline_positions(
     w = np.array([p.points for p in planes], dtype=np.float64)
     o = (c * w[:, None]).sum(axis=0) / w.sum() if origin is None else np.asarray(origin, dtype=np.float64)
     t = np.einsum("ij,ij->i", n, c - o) / (n @ a)
-    diff = c[None, :, :] - c[:, None, :]  # diff[i, j] = c_j - c_i
-    dist_ij = np.abs(np.einsum("ik,ijk->ij", n, diff))  # c_j from plane i
-    tol = coplanar_m + np.linalg.norm(diff, axis=2) * math.tan(math.radians(coplanar_deg))
-    same = np.maximum(dist_ij, dist_ij.T) <= tol
+    same = same_surface(c, n, coplanar_m, coplanar_deg)
     _, comp = connected_components(coo_matrix(same.astype(np.int8)), directed=False)
     pos = np.bincount(comp, weights=w * t) / np.bincount(comp, weights=w)
     return np.sort(pos)
+
+
+def same_surface(
+    centroids: NDArray[np.float64], normals: NDArray[np.float64], coplanar_m: float, coplanar_deg: float
+) -> NDArray[np.bool_]:
+    """(P, P) True where two planes are pieces of one surface (the scanline's co-planarity test).
+
+    Planes i and j are one surface when each centroid lies within ``coplanar_m + L · tan(coplanar_deg)`` [m] of the
+    other's plane, ``L`` the distance between the centroids (a normal error of ``coplanar_deg`` grows with it).
+
+    Args:
+        centroids: (P, 3) plane centroids [m].
+        normals: (P, 3) unit plane normals (either sign).
+        coplanar_m: offset tolerance [m].
+        coplanar_deg: normal tolerance [deg].
+    """
+    c = np.asarray(centroids, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    diff = c[None, :, :] - c[:, None, :]  # diff[i, j] = c_j - c_i
+    dist_ij = np.abs(np.einsum("ik,ijk->ij", n, diff))  # c_j from plane i
+    tol = coplanar_m + np.linalg.norm(diff, axis=2) * math.tan(math.radians(coplanar_deg))
+    return np.asarray(np.maximum(dist_ij, dist_ij.T) <= tol)
 
 
 def neighbourhood_radius(xyz: NDArray[np.floating[Any]], k: int, seed: int = 0, sample: int = 3_000) -> float:
