@@ -10,6 +10,12 @@ JSON keys (issue 4): ``total_1m_s``, ``total_5m_s``, ``peak_rss_5m_mb``, ``max_o
 (largest angle between a true set's normal and its matched detected set, over both sizes), ``sets_found``
 (true sets matched within 15°, the smaller of the two runs) and ``sets_true``.  The per-stage times, the
 invented (unmatched) sets and the dip / dip-direction errors are printed.
+
+Tiled cases (issue 28 §3, :mod:`rockar_tools.bench_discontinuities_tiled`): on the last size's site, the tiled
+stage against the untiled run (``tiled_vs_untiled_max_deg``, the dominant plane counts of both), then corridors
+of copies of that cliff (``--corridor-sizes``, default 20 M and 100 M: ``total_20m_s``, ``total_100m_s``,
+``peak_rss_100m_mb`` of the whole process tree with the Dask workers).  ``--corridor-sizes none`` skips the
+corridors, ``--no-tiled`` every tiled case (a quick run: ``--sizes 1000000 --no-tiled``).
 """
 
 from __future__ import annotations
