@@ -183,7 +183,7 @@ def tiled_cases(args: argparse.Namespace, site_dir: str, untiled: dict[str, Any]
     out["dominant_planes_5m_tiled"] = res["dominant_planes"]
     out["dominant_planes_5m_untiled"] = untiled["dominant_planes"]
     out["tiled_5m_s"] = res["total_s"]
-    per_m = {"tiled_site": res["total_s"] / (n_site / 1e6)}
+    per_m = {"untiled_5m": untiled["total_s"] / (n_site / 1e6), "tiled_5m": res["total_s"] / (n_site / 1e6)}
     for target in _sizes(args.corridor_sizes):
         las = str(d / "corridor.las")
         gen = in_child(write_corridor, str(d / "xyz.npy"), las, target)
@@ -215,7 +215,7 @@ def tiled_cases(args: argparse.Namespace, site_dir: str, untiled: dict[str, Any]
         out[f"peak_rss_{key}_mb"] = res["peak_rss_tree_mb"]
         out[f"max_orientation_error_{key}_deg"] = m.max_angle_deg
         out[f"sets_found_{key}"] = len(m.pairs)
-    out["s_per_mpoint"] = per_m
+    out.update({f"s_per_mpoint_{k}": v for k, v in per_m.items()})
     print("  s per million points: " + ", ".join(f"{k} {v:.2f}" for k, v in per_m.items()), flush=True)
     return out
 
