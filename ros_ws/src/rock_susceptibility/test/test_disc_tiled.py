@@ -42,9 +42,19 @@ def _write_las(path: Path, xyz: np.ndarray, origin: np.ndarray) -> None:
 
 @pytest.fixture(scope="module")
 def client() -> Iterator[distributed.Client]:
-    c = make_client(workers=2, processes=False)
+    """A client of a scheduler on loopback TCP (the ``--scheduler`` path), its two workers threads of this process."""
+    cluster = distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+    )
+    c = make_client(scheduler=cluster.scheduler_address)
     yield c
-    close_client(c)
+    close_client(c, close_cluster=False)
+    cluster.close()
+
+
+def test_bad_worker_count_names_the_value() -> None:
+    with pytest.raises(TiledError, match="--workers 0"):
+        make_client(workers=0)
 
 
 @pytest.fixture(scope="module")
