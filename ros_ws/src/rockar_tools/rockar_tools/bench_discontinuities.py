@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         "peak_rss_5m_mb": "≤ 6000",
         "max_orientation_error_deg": "≤ 2",
         "sets_found": "= sets_true",
-        **bench_tiled.AIMS,
+        **{k: v for k, v in bench_tiled.AIMS.items() if k in results},  # the tiled cases that ran
     }
     benchutil.report(results, args.json, "rockar bench discontinuities", aims)
     return 0
