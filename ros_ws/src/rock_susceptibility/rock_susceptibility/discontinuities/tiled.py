@@ -239,6 +239,7 @@ def bin_survey(
     overlap_m: float = DEFAULT_OVERLAP_M,
     chunk_points: int = DEFAULT_CHUNK_POINTS,
     outward_step: int = 8,
+    progress: bool = False,
 ) -> TiledSurvey:
     """Stream a LAS/LAZ survey into per-tile files under ``work_dir`` (see :class:`TileGrid`).
 
@@ -263,7 +264,9 @@ def bin_survey(
     n = 0
     ref: Vec | None = None
     s1, s2, ns = np.zeros(3), np.zeros((3, 3)), 0
+    bar = tqdm(total=n_header, desc="read + bin", unit="pt", unit_scale=True, file=sys.stderr, disable=not progress)
     for xyz_file in las_chunks(path, chunk_points):
+        bar.update(len(xyz_file))
         xyz = xyz_file - origin
         sub = xyz[(-n) % outward_step :: outward_step]  # every step-th point of the file, whatever the chunking
         n += len(xyz)
@@ -280,6 +283,7 @@ def bin_survey(
             with open(tile_raw_path(work_dir, t), "ab") as f:
                 np.ascontiguousarray(xyz[pid[a:b]]).tofile(f)
             counts[t] = counts.get(t, 0) + int(b - a)
+    bar.close()
     if n == 0:
         raise CloudIOError(f"{path}: the cloud is empty (0 points)")
     m = s1 / max(ns, 1)
@@ -803,7 +807,7 @@ def run_tiled(
     timings: dict[str, float] = {}
     try:
         t0 = time.perf_counter()
-        survey = bin_survey(path, wd, tile_m, overlap_m, chunk_points)
+        survey = bin_survey(path, wd, tile_m, overlap_m, chunk_points, progress=progress)
         timings["read_bin"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         ids = sorted(survey.tile_points)
