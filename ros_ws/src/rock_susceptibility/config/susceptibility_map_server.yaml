@@ -10,3 +10,4 @@ susceptibility_map_server:
     template: ''  # template.json (or its directory) for rock/template/edges; empty = look next to the directory (read-only)
     frame_id: slope  # frame of the published layers (read-only)
     edge_width_m: 0.05  # line width of the template edge marker [m]; [0.001, 10.0]
+    layer_cache: true  # keep the layers as loaded (voxelised) in DIR/.cache/ and read them from there on the next start (checked against the input files and voxel_size_m, rebuilt when stale or corrupt); false = parse the PLYs every time (read-only)

@@ -52,6 +52,7 @@ def test_config_yaml_mirrors_the_code_defaults():
         "template",
         "frame_id",
         "edge_width_m",
+        "layer_cache",
     }
     site = yaml.safe_load((PKG / "config" / "prepare_site.yaml").read_text())
     assert site["format_version"] == 1 and site["cloud"].endswith("bags/survey/cloud.ply")

@@ -12,7 +12,7 @@ overlay_renderer:
     reorder_wait_s: 0.03  # wait for an older frame's pose once a newer frame is matched (poses come in stamp order from one publisher: a gap means the pose pipeline skipped that frame; this only absorbs reordering) [s] (read-only); [0.0, 10.0]
     max_frames: 30  # frames buffered while waiting for poses (read-only); [1, 1000]
     image_transport: raw  # camera frames from camera/image_raw (raw, sensor_msgs/Image) or camera/image_raw/compressed (compressed, sensor_msgs/CompressedImage, decoded by the node) (read-only); raw | compressed
-    layer_wait_s: 5.0  # at start-up, wait this long for the enabled map layers and their merged occluder before taking camera frames (indexing a layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late) [s] (read-only); [0.0, 600.0]
+    layer_wait_s: 0.0  # at start-up, wait up to this long for the enabled map layers to be indexed before taking camera frames; 0 = take them after the warm-up (the layers are indexed in a worker thread, never in the frames' way: the first frames of a (re)start are shown plain, with a note, until the map is in) [s] (read-only); [0.0, 600.0]
     # --- field view ---
     guide.enabled: true  # draw the guide ghost (template edges at the initial pose) while the pose source is not EDGE
     guide.hint: true  # while the pose source is VIO, say the way to the initial pose ('move 2.0 m left')

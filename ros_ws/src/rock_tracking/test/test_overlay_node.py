@@ -127,6 +127,7 @@ def test_frames_the_pose_pipeline_calls_none_are_shown_at_once(node) -> None:
     the map hidden, not held for max_wait_s (which would hold every newer frame behind it too)."""
     node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
+    node.wait_layers()  # indexed in the node's worker thread
     node.matcher.max_wait_ns = 10**12  # nothing may come out by timing out
     node.on_image(image_msg(STAMP, 90))
     node.on_image(image_msg(STAMP + 33_000_000, 91))
@@ -145,6 +146,7 @@ def test_frames_the_pose_pipeline_calls_none_are_shown_at_once(node) -> None:
 def test_stamp_matched_overlay_and_nan_pose(node) -> None:
     node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
+    node.wait_layers()  # indexed in the node's worker thread
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     # two frames, poses arrive late and out of order (no timeouts in this test)
     node.matcher.max_wait_ns = 10**12
@@ -186,6 +188,7 @@ def test_compressed_frames_are_decoded_and_bad_ones_reported(node) -> None:
 
     node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
+    node.wait_layers()  # indexed in the node's worker thread
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12
     c = array_to_compressed(np.full((H, W, 3), 90, np.uint8), fmt="png", encoding="rgb8")
@@ -214,6 +217,7 @@ def test_unsupported_encoding_and_empty_layer_are_reported(node) -> None:
         "planar",
         map_cloud_to_msg(np.zeros((0, 3), np.float32), None, "slope", STAMP, susceptibility=np.zeros(0, np.float32)),
     )
+    node.wait_layers()  # indexed in the node's worker thread
     msg = array_to_image(np.zeros((H, W), np.float32), "32FC1", stamp=STAMP)
     node.on_image(msg)
     node.on_pose(pose_msg(STAMP, np.eye(4)))
@@ -277,10 +281,12 @@ def test_camera_frames_are_taken_once_the_enabled_layers_are_indexed(node) -> No
     """Layers are indexed on arrival (before camera_info); frames are subscribed once the enabled ones are in,
     without waiting for the merged occluder of the others, built meanwhile in its thread (a restarted renderer
     shows the map sooner); without the layers the node subscribes after layer_wait_s."""
+    node.layer_wait_s = 5.0  # wait for the layers (the default, 0, takes frames at once)
     node._subscribe_images_when_ready()
     assert node._image_sub is None  # 'planar' is enabled and has not come
     node.on_layer("planar", plane_layer())
     node.on_layer("wedge", plane_layer())  # another layer: the merged occluder is wedge minus planar
+    node.wait_layers()  # indexed in the node's worker thread
     assert "planar" in node.renderer.layers  # indexed without camera_info
     node._subscribe_images_when_ready()
     assert node._image_sub is not None and node.renderer._building is not None  # the build runs on its own
@@ -311,6 +317,7 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
 
     node.on_camera_info(camera_to_info(CAM, STAMP))
     node.on_layer("planar", plane_layer())
+    node.wait_layers()  # indexed in the node's worker thread
     node.on_pose_status(status_msg(STAMP, "EDGE"))
     node.matcher.max_wait_ns = 10**12  # every frame waits for its pose
     node.detail = DetailController(budget=0.5, settle_frames=3)
@@ -335,3 +342,90 @@ def test_an_overlay_over_its_budget_halves_the_map_raster(node) -> None:
     assert node.renderer.detail == 1.0 and counters(node)["map_detail"] == "1.0"
     run(10, STAMP + 28 * 33_333_333, 40.0)
     assert node.renderer.detail == 1.0 and int(counters(node)["detail_switches"]) == 1
+
+
+def test_layers_are_indexed_off_the_executor_and_frames_keep_the_layer_they_have(node, monkeypatch) -> None:
+    """A layer's index is built in the node's worker thread: while it builds (here: held), the callback has
+    returned, diagnostics go out and frames are drawn with the layer the renderer already has; the new one is
+    installed between two frames, once finished."""
+    import threading
+
+    from rock_tracking.nodes.overlay_renderer import LayerIndexer
+
+    node.on_camera_info(camera_to_info(CAM, STAMP))
+    node.on_pose_status(status_msg(STAMP, "EDGE"))
+    node.matcher.max_wait_ns = 10**12
+    node.on_layer("planar", plane_layer())
+    assert node.wait_layers(60)
+    old = node.renderer.layers["planar"]
+    release, started = threading.Event(), threading.Event()
+    real = LayerIndexer._run
+
+    def held(self: LayerIndexer) -> None:
+        started.set()
+        assert release.wait(60)
+        real(self)
+
+    monkeypatch.setattr(LayerIndexer, "_run", held)
+    node.on_layer("planar", plane_layer())  # the map server restarted and re-sent it
+    assert started.wait(10) and node._indexer.pending() == {"planar"}
+    node.on_image(image_msg(STAMP))
+    node.on_pose(pose_msg(STAMP, np.eye(4)))
+    assert len(node.published) == 1 and node.renderer.layers["planar"] is old  # drawn with the layer it had
+    assert np.all(np.any(image_to_array(node.published[0])[70:85, 60:100] != 90, axis=2))  # the map is there
+    assert node.diagnostics_message().status[0].values  # the status is live meanwhile
+    release.set()
+    assert node.wait_layers(60) and not node._indexer.pending()
+    assert node.renderer.layers["planar"] is not old and int(counters(node)["layers_indexed"]) == 2
+    assert float(counters(node)["planar_index_cpu_ms"]) >= 0.0
+
+
+def test_frames_are_taken_after_the_warm_up_without_waiting_for_the_layers(node) -> None:
+    """layer_wait_s 0 (the default): the camera subscription does not wait for the map; the first frames are
+    shown plain with a note until the layers are in, then with the map (diagnostics first_map_overlay_s)."""
+    assert node.layer_wait_s == 0.0
+    node._subscribe_images_when_ready()
+    assert node._image_sub is not None
+    node.on_camera_info(camera_to_info(CAM, STAMP))
+    node.on_pose_status(status_msg(STAMP, "EDGE"))
+    node.matcher.max_wait_ns = 10**12
+    node.on_image(image_msg(STAMP))
+    node.on_pose(pose_msg(STAMP, np.eye(4)))
+    plain = image_to_array(node.published[0])
+    assert np.all(plain[70:85, 60:100] == 90) and not np.all(plain[:6] == 90)  # no map, the note strip
+    assert "first_map_overlay_s" not in counters(node)
+    node.on_layer("planar", plane_layer())
+    node.wait_layers()
+    node.on_image(image_msg(STAMP + 33_333_333))
+    node.on_pose(pose_msg(STAMP + 33_333_333, np.eye(4)))
+    assert np.all(np.any(image_to_array(node.published[1])[70:85, 60:100] != 90, axis=2))
+    assert float(counters(node)["first_map_overlay_s"]) > 0.0
+
+
+def test_a_layer_the_worker_cannot_index_is_counted(node) -> None:
+    node._indexer.submit("planar", np.zeros((10, 3), np.float32), np.zeros(3, np.float32))  # 3 values, 10 points
+    assert node.wait_layers(60)
+    c = counters(node)
+    assert int(c["bad_layer"]) == 1 and "planar" not in node.renderer.layers
+    assert "layer planar" in node.diagnostics_message().status[0].message
+
+
+def test_an_adopted_layer_draws_exactly_like_set_layer() -> None:
+    """The hand-over (a layer built by another renderer's set_layer, installed with adopt_layer) leaves the
+    renderer as set_layer would: the same overlay pixels, and caches invalidated by the change."""
+    from rock_tracking.nodes.overlay_renderer import _PLACEHOLDER_CAMERA, _LiveRenderer
+    from rock_tracking.overlay import OverlayConfig, OverlayRenderer, PoseStatus
+
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform([-1.5, -1.0, 4.5], [1.5, 1.0, 5.5], (5000, 3)).astype(np.float32)
+    vals = rng.random(5000).astype(np.float32)
+    cfg = OverlayConfig(layers=["planar"], threshold=0.0)
+    direct, live = OverlayRenderer(CAM, cfg), _LiveRenderer(CAM, cfg)
+    frame = np.full((H, W, 3), 90, np.uint8)
+    st = PoseStatus(source="EDGE")
+    live.render(frame.copy(), np.eye(4), st)  # a frame drawn before the layer came (caches filled)
+    direct.set_layer("planar", xyz, values=vals)
+    live.adopt_layer(OverlayRenderer(_PLACEHOLDER_CAMERA).set_layer("planar", xyz, values=vals))
+    a, b = direct.render(frame.copy(), np.eye(4), st), live.render(frame.copy(), np.eye(4), st)
+    assert np.any(a != 90)
+    np.testing.assert_array_equal(a, b)

@@ -191,6 +191,7 @@ def test_tapped_points_are_labelled_off_the_executor_thread(node):
     P = (T0 @ [0.0, 0.0, 5.0, 1.0])[:3]
     xyz = (P + np.random.default_rng(0).uniform(-0.5, 0.5, (2000, 3))).astype(np.float32)
     node.on_layer("planar", map_cloud_to_msg(xyz, None, "slope", STAMP, susceptibility=np.full(2000, 0.75, np.float32)))
+    node.wait_layers()  # indexed in the node's worker thread
     node._on_view_query(point_stamped(P))
     assert node._queries[-1].label in ("…", "planar 0.75")  # the pin is there at once
     deadline = time.monotonic() + 20.0

@@ -9,6 +9,9 @@ Loads the directory written by ``rockar prepare susceptibility`` (layout in
 - ``rock/template/edges`` — visualization_msgs/Marker LINE_LIST of the edge template, when a
   template file is found (parameter ``template``, else ``DIR/template.json`` or ``DIR/../template/``).
 
+The layers as loaded are kept in ``DIR/.cache/`` (:mod:`rock_susceptibility.layer_cache`; parameter
+``layer_cache``): a restart reads them from there instead of parsing the PLYs again (diagnostics
+``layer_cache``: ``cache``, ``built``, ``rebuilt`` or ``uncached``).
 Parameters: :data:`SCHEMA` (``docs/PARAMETERS.md``; defaults in ``config/susceptibility_map_server.yaml``,
 generated); ``directory`` is required.
 A missing or wrong-version directory ends the node at start-up with exit code 2 and a message
@@ -27,6 +30,7 @@ from rock_msgs_py.node_base import RockNode, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pointcloud import map_cloud_to_msg
 from rock_susceptibility.kin_outputs import LAYER_FIELD, load_layers
+from rock_susceptibility.layer_cache import load_layers_cached
 
 NODE_NAME = "susceptibility_map_server"
 
@@ -63,6 +67,12 @@ class MapServerParams:
     )
     frame_id: str = param(contract.FRAME_SLOPE, "frame of the published layers", read_only=True)
     edge_width_m: float = param(0.05, "line width of the template edge marker", unit="m", range=(0.001, 10.0))
+    layer_cache: bool = param(
+        True,
+        "keep the layers as loaded (voxelised) in DIR/.cache/ and read them from there on the next start (checked"
+        " against the input files and voxel_size_m, rebuilt when stale or corrupt); false = parse the PLYs every time",
+        read_only=True,
+    )
 
 
 SCHEMA = NodeSchema(
@@ -96,7 +106,11 @@ class MapServerNode(RockNode):
                 f"{NODE_NAME}: parameter 'directory' is empty; set it to the output of "
                 "`rockar prepare susceptibility --out DIR` (ros2 run ... --ros-args -p directory:=DIR)"
             )
-        data, _summary = load_layers(directory, list(layers), float(voxel))
+        if p.layer_cache:
+            data, how = load_layers_cached(directory, list(layers), float(voxel), log=self.get_logger().warning)
+        else:
+            data, how = load_layers(directory, list(layers), float(voxel))[0], "uncached"
+        self.set_status("layer_cache", how)
         qos = to_qos(contract.QOS_LATCHED)
         self._pubs = {}
         stamp = self.get_clock().now().to_msg()

@@ -78,6 +78,7 @@ from rock_msgs_py.view_msgs import marker_array_to_notes, point_from_msg
 from rock_tracking.overlay import OverlayConfig, OverlayError, OverlayRenderer, PoseStatus, StampMatcher, position_std
 from rock_tracking.overlay.annotations import Anchor, GuideGhost, PointLabeler, draw_anchors, draw_hint
 from rock_tracking.overlay.detail import DetailController
+from rock_tracking.overlay.renderer import Layer
 from rock_tracking.overlay.stages import StageClock, StageTotals
 from rock_tracking.overlay.status import draw_banner, draw_status_line, pose_problem
 from rock_tracking.view.guide import guide_hint
@@ -93,6 +94,93 @@ LAYER_FIELD = {
     "wedge": "susceptibility",
     "toppling": "susceptibility",
 }
+
+
+class _LiveRenderer(OverlayRenderer):
+    """The node's renderer: it also takes point layers whose index another renderer built (:class:`LayerIndexer`)."""
+
+    def adopt_layer(self, layer: Layer) -> None:
+        """Install ``layer`` (made by :meth:`OverlayRenderer.set_layer` of another renderer) as ``set_layer`` does."""
+        self.layers[layer.name] = layer
+        self._version += 1  # every cache keyed on the layers (splat re-use, merged occluder) is rebuilt
+
+
+@dataclass
+class IndexedLayer:
+    """A point layer the :class:`LayerIndexer` has finished: the layer (None: it could not be indexed, ``error``
+    says why), the arrays it came from and the CPU time its index took [ms]."""
+
+    name: str
+    layer: Layer | None
+    xyz: np.ndarray
+    values: np.ndarray | None
+    error: str = ""
+    cpu_ms: float = 0.0
+
+
+class LayerIndexer:
+    """Indexes map layers in a worker thread, off the executor: a restarted renderer receives the latched layers
+    while it warms up, and a map server's restart re-sends them while frames are drawn; neither may hold up the
+    diagnostics or the frames.  :meth:`submit` a layer's arrays (a newer one of the same name replaces one not
+    started yet); the executor picks up the finished layers with :meth:`take` and installs them, so the frames
+    are drawn with the layers there are until then.  The thread runs while there is work and then ends."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._pending: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+        self._done: list[IndexedLayer] = []
+        self._running = False
+        self._current: str | None = None  # the layer being indexed
+        self._scratch: OverlayRenderer | None = None  # the worker's own renderer: set_layer builds the index
+
+    def submit(self, name: str, xyz: np.ndarray, values: np.ndarray | None) -> None:
+        """Index layer ``name`` (points [m, slope], their values) in the worker thread."""
+        with self._cond:
+            self._pending[name] = (xyz, values)
+            if not self._running:
+                self._running = True
+                threading.Thread(target=self._run, name="layer_index", daemon=True).start()
+
+    def pending(self) -> set[str]:
+        """The layers submitted and not taken yet."""
+        with self._cond:
+            current = {self._current} if self._current is not None else set()
+            return set(self._pending) | {d.name for d in self._done} | current
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                if not self._pending:
+                    self._running = False
+                    self._cond.notify_all()
+                    return
+                name = self._current = next(iter(self._pending))
+                xyz, values = self._pending.pop(name)
+            c0 = time.thread_time()
+            try:
+                if self._scratch is None:
+                    self._scratch = OverlayRenderer(_PLACEHOLDER_CAMERA)
+                done = IndexedLayer(name, self._scratch.set_layer(name, xyz, values=values), xyz, values)
+            except Exception as exc:  # RockARError for bad data; anything else must not end the worker silently
+                done = IndexedLayer(
+                    name, None, xyz, values, error=str(exc) if isinstance(exc, RockARError) else repr(exc)
+                )
+            done.cpu_ms = (time.thread_time() - c0) * 1e3
+            with self._cond:
+                self._done.append(done)
+                self._current = None
+                self._cond.notify_all()
+
+    def take(self) -> list[IndexedLayer]:
+        """The layers finished since the last call, in the order they were finished."""
+        with self._cond:
+            out, self._done = self._done, []
+            return out
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until every submitted layer is finished (tests, tools) [s]; False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._running and not self._pending, timeout)
 
 
 @dataclass(frozen=True)
@@ -134,9 +222,10 @@ class OverlayNodeParams:
         read_only=True,
     )
     layer_wait_s: float = param(
-        5.0,
-        "at start-up, wait this long for the enabled map layers and their merged occluder before taking camera"
-        " frames (indexing a layer takes ~0.1 s per 100 k points; frames queued meanwhile would arrive late)",
+        0.0,
+        "at start-up, wait up to this long for the enabled map layers to be indexed before taking camera frames;"
+        " 0 = take them after the warm-up (the layers are indexed in a worker thread, never in the frames' way: the"
+        " first frames of a (re)start are shown plain, with a note, until the map is in)",
         unit="s",
         range=(0.0, 600.0),
         read_only=True,
@@ -237,11 +326,13 @@ class OverlayRendererNode(RockNode):
         self.image_transport = node.image_transport
         self.layer_wait_s = node.layer_wait_s
         self.camera: PinholeCamera | None = None
-        # the renderer exists from the start so layers are indexed on arrival; its camera is a placeholder
-        # until camera_info comes (nothing is drawn before); the merged occluder is built in the background:
-        # a new map layer never stalls the live view
-        self.renderer = OverlayRenderer(_PLACEHOLDER_CAMERA, self.config, background_occluder=True)
+        # the renderer exists from the start so layers are installed on arrival; its camera is a placeholder
+        # until camera_info comes (nothing is drawn before); the layers' indices are built in the LayerIndexer's
+        # thread and the merged occluder in the renderer's: a new map layer never stalls the live view
+        self.renderer = _LiveRenderer(_PLACEHOLDER_CAMERA, self.config, background_occluder=True)
         self._layers_in: set[str] = set()
+        self._indexer = LayerIndexer()  # the layers' indices are built in its thread, installed by the executor
+        self._map_shown = False  # an overlay with a map layer drawn has gone out (diagnostics first_map_overlay_s)
         self.pose_status = PoseStatus(source="UNKNOWN")  # until rock/camera_pose/status arrives
         self._status_by_stamp: dict[int, PoseStatus] = {}
         sensor, reliable, latched = to_qos(C.QOS_SENSOR), to_qos(C.QOS_RELIABLE), to_qos(C.QOS_LATCHED)
@@ -322,14 +413,15 @@ class OverlayRendererNode(RockNode):
             self._wait_timer = self.create_timer(0.05, self._subscribe_images_when_ready)
 
     def _subscribe_images_when_ready(self) -> None:
-        """Take camera frames once the enabled map layers are indexed, or after layer_wait_s (without the missing
-        layers, the plain image is shown, with a warning naming them).  The merged occluder of the other layers
-        is built in the background meanwhile (~0.25 s of CPU for the demo map, seconds on a loaded machine): a
-        restarted renderer shows the map at once, each drawn layer hiding what is behind its own points, and
-        the cross-layer occlusion from the frame the build is done (``frames_occluder_pending`` counts the
+        """Take camera frames once the enabled map layers are indexed, or after layer_wait_s (default 0: at once;
+        without the missing layers, the plain image is shown, with a note naming them, until they are indexed).
+        The merged occluder of the other layers is built in the background meanwhile (~0.25 s of CPU for the
+        demo map, seconds on a loaded machine): each drawn layer hides what is behind its own points at once, and
+        the cross-layer occlusion comes from the frame the build is done (``frames_occluder_pending`` counts the
         frames drawn before).  The timer that calls this starts after the warm-up."""
         if self._image_sub is not None:
             return
+        self._adopt_layers()
         waited = time.monotonic() - self._t_start
         missing = [n for n in self.config.layers if n not in self._layers_in]
         if missing and waited < self.layer_wait_s:
@@ -339,8 +431,10 @@ class OverlayRendererNode(RockNode):
         if self._wait_timer is not None:
             self._wait_timer.cancel()
             self.destroy_timer(self._wait_timer)
-        if missing:
+        if missing and self.layer_wait_s > 0:
             self.get_logger().warning(f"no {', '.join(missing)} after {waited:.1f} s: taking camera frames anyway")
+        elif missing:
+            self.get_logger().info(f"taking camera frames; {', '.join(missing)} drawn from when they are indexed")
         # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
         # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
         qos = to_qos(C.QOS_SENSOR.with_depth(30))
@@ -495,7 +589,7 @@ class OverlayRendererNode(RockNode):
         if len(xyz) == 0:
             self.problem("empty_layer", f"{topic}: layer {name} is empty; nothing of it will be drawn")
         self.set_status(f"{name}_points", len(xyz))
-        self._apply_layer(name, xyz, values)
+        self._indexer.submit(name, xyz, values)  # indexed in the worker; installed by _adopt_layers
 
     def on_edges(self, msg: Marker) -> None:
         if not self._frame_ok(C.TOPIC_TEMPLATE_EDGES, msg.header.frame_id):
@@ -523,9 +617,29 @@ class OverlayRendererNode(RockNode):
         self._layers_in.add(name)  # received (an empty or bad layer too: waiting longer would not help)
         self._labeler.set_layer(name, xyz, values)  # labels of tapped points (field view)
 
+    def _adopt_layers(self) -> None:
+        """Install the layers the worker has indexed (executor thread: the frames see a layer change between two
+        frames, never during one)."""
+        for done in self._indexer.take():
+            if done.layer is None:
+                self.problem("bad_layer", f"layer {done.name}: {done.error}")
+            else:
+                self.renderer.adopt_layer(done.layer)
+                self.set_status(f"{done.name}_index_cpu_ms", round(done.cpu_ms, 1))
+                self.count("layers_indexed")
+                self._labeler.set_layer(done.name, done.xyz, done.values)  # labels of tapped points (field view)
+            self._layers_in.add(done.name)  # received (an empty or bad layer too: waiting longer would not help)
+
+    def wait_layers(self, timeout: float = 60.0) -> bool:
+        """Wait until the layers received so far are indexed, and install them (tests, tools) [s]."""
+        ok = self._indexer.wait_idle(timeout)
+        self._adopt_layers()
+        return ok
+
     # --- output ----------------------------------------------------------------------------
     def flush(self) -> None:
-        """Draw and publish every frame the stamp matcher releases."""
+        """Install newly indexed layers; draw and publish every frame the stamp matcher releases."""
+        self._adopt_layers()
         for m in self.matcher.pop_ready(time.monotonic_ns()):
             header, rgb, note, (h, w), arrival = m.frame
             if m.reason == "skipped":
@@ -632,6 +746,10 @@ class OverlayRendererNode(RockNode):
             self.set_status("render_ms", round(info.ms, 2))
             if info.drawn:
                 self.count("overlays_drawn")
+                if not self._map_shown and any(n in self.renderer.layers for n in self.config.layers):
+                    self._map_shown = True
+                    # start-up: from this process's exec to its first overlay with a map layer in it [s]
+                    self.set_status("first_map_overlay_s", round(process_age_s(), 2))
         clock = self._stage_clock
         clock.lap("draw_other")
         if self.pub.get_subscription_count() > 0:  # serialising 1 MB per frame only for someone who listens
