@@ -530,6 +530,20 @@ def test_a_console_script_node_reports_how_long_its_imports_took() -> None:
     assert "usage" in out.lower()  # and then the console script ran
 
 
+def test_a_console_script_node_does_not_load_coverage_unless_a_coverage_run_asks() -> None:
+    """numba imports coverage.py whenever it is installed (70 ms of CPU per numba node start): the wrapper keeps
+    it out of a node process, except under a coverage run (COVERAGE_PROCESS_START)."""
+    cmd = resolve_executable("rock_tracking", "topic_monitor", "test")
+    probe = "import numba.misc.coverage_support as c\nprint('coverage', c.coverage_available)\nsys.exit(0)"
+    code = cmd[2].replace("sys.exit(_m())", probe)
+    env = {k: v for k, v in os.environ.items() if k != "COVERAGE_PROCESS_START"}
+    out = subprocess.run([*cmd[:2], code], capture_output=True, text=True, timeout=120, check=True, env=env)
+    assert out.stdout.splitlines()[-1] == "coverage False", out.stdout[-500:]
+    env["COVERAGE_PROCESS_START"] = "/nonexistent/.coveragerc"
+    out = subprocess.run([*cmd[:2], code], capture_output=True, text=True, timeout=120, check=True, env=env)
+    assert out.stdout.splitlines()[-1] == "coverage True", out.stdout[-500:]
+
+
 def test_process_age_counts_from_the_exec() -> None:
     code = "import time; time.sleep(0.5); from rock_msgs_py.rosenv import process_age_s; print(process_age_s())"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)

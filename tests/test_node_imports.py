@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-HEAVY = ("numba", "llvmlite", "open3d", "cv2", "scipy", "matplotlib", "trimesh", "embreex", "plotly", "dash")
+HEAVY = ("numba", "llvmlite", "open3d", "cv2", "scipy", "matplotlib", "trimesh", "embreex", "plotly", "dash", "tqdm")
 
 #: node module -> the heavy libraries it may import (it uses them)
 NODES = {

@@ -6,7 +6,16 @@ from pathlib import Path
 
 import pytest
 
-from rockar_tools.bench_soak import import_times, read_mem_mb, rss_slopes, rss_spans, startup_stages, taken_over
+from rockar_tools.bench_soak import (
+    _kill_events,
+    import_times,
+    read_mem_mb,
+    rss_per_process,
+    rss_slopes,
+    rss_spans,
+    startup_stages,
+    taken_over,
+)
 
 STATUS = """Name:\tpython
 VmPeak:\t  900000 kB
@@ -45,6 +54,28 @@ def test_the_slope_is_of_private_memory_not_of_shared_segments_being_touched() -
     assert total["renderer"] == pytest.approx(120.0)
     spans = rss_spans(series, warmup_s=120.0)
     assert spans["recorder"]["RssAnon"] == [202.0, 230.0, 28.0]
+
+
+def test_every_process_of_a_node_gets_its_own_slope_and_trace() -> None:
+    """A node restarted at 600 s: its first process is flat, the restarted one steps up 12 MB over its first 4
+    minutes and is then flat (a warm-up: after a 300 s warm-up its slope is ~0), a third one leaks 1 MB/min."""
+    first = [(10.0 * k, {"RssAnon": 200.0}) for k in range(61)]
+    step = [(600.0 + 10.0 * k, {"RssAnon": 210.0 + min(k, 24) * 0.5}) for k in range(91)]
+    leak = [(1600.0 + 10.0 * k, {"RssAnon": 200.0 + k / 6.0}) for k in range(61)]
+    series = {"renderer": {30: step, 20: first, 40: leak}}
+    rows = rss_per_process(series, warmup_s=300.0, t0=0.0, every_s=60.0)["renderer"]
+    assert [r["pid"] for r in rows] == [20, 30, 40]  # in start order
+    assert rows[0]["slope_mb_per_h"] == pytest.approx(0.0, abs=1e-6)
+    assert rows[1]["slope_mb_per_h"] == pytest.approx(0.0, abs=1e-6) and rows[1]["start_s"] == 600.0
+    assert rows[1]["RssAnon_mb_every_60s"][:5] == [210.0, 213.0, 216.0, 219.0, 222.0]
+    assert rows[2]["slope_mb_per_h"] == pytest.approx(60.0)
+    # with the warm-up too short for the restarted process, its step shows as a slope
+    assert rss_per_process(series, warmup_s=60.0, t0=0.0)["renderer"][1]["slope_mb_per_h"] > 20
+
+
+def test_kill_schedule_first_kill_and_recorder_half_way() -> None:
+    assert _kill_events(0.0, 600.0, 200.0) == [(200.0, "node"), (300.0, "recorder"), (400.0, "node")]
+    assert _kill_events(0.0, 600.0, 1000.0, first_kill=30.0) == [(30.0, "node"), (300.0, "recorder")]
 
 
 def test_import_times_belong_to_the_process_started_last_under_that_name() -> None:

@@ -24,7 +24,7 @@ import json
 import math
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -40,7 +40,9 @@ from rock_susceptibility.kinematics import (
     SetGeometry,
 )
 from rock_susceptibility.orientation import dip_dipdir_to_normal
-from rock_susceptibility.susceptibility import KinematicResult
+
+if TYPE_CHECKING:  # an annotation only: the module pulls in tqdm, which the map server does not need
+    from rock_susceptibility.susceptibility import KinematicResult
 
 FORMAT_VERSION = 1
 SUMMARY_FILE = "susceptibility.json"

@@ -250,8 +250,12 @@ def resolve_executable(package: str, executable: str, where: str) -> list[str]:
             module, _, func = ep.value.partition(":")
             # a stop request during the (slow) imports ends the process quietly; the start-up line says how long
             # the imports took (STARTUP_MARK: the soak bench reads it from the log)
+            # numba imports coverage.py whenever it is installed (a dev dependency: 70 ms of CPU per numba node
+            # start); a node process never measures coverage unless a coverage run set COVERAGE_PROCESS_START
             code = (
-                "import sys\nfrom rock_msgs_py.rosenv import standby_wait, startup_mark\ntry:\n"
+                "import os, sys\nif 'COVERAGE_PROCESS_START' not in os.environ:\n"
+                "    sys.modules.setdefault('coverage', None)\n"
+                "from rock_msgs_py.rosenv import standby_wait, startup_mark\ntry:\n"
                 f"    from {module} import {func} as _m\n"
                 "except KeyboardInterrupt:\n    sys.exit(0)\n"
                 "print(startup_mark('imports done'), flush=True)\n"

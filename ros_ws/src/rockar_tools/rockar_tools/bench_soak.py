@@ -209,6 +209,43 @@ def rss_slopes(series: MemSeries, warmup_s: float, key: str = "RssAnon") -> dict
     return out
 
 
+def rss_per_process(
+    series: MemSeries, warmup_s: float, t0: float, every_s: float = 30.0, key: str = "RssAnon"
+) -> dict[str, list[dict[str, Any]]]:
+    """Per node, each of its processes (incarnations) in start order: its pid, when it was first and last sampled
+    [s after ``t0``], its least-squares slope of ``key`` from ``warmup_s`` after its first sample [MB/h] (None
+    with fewer than 5 such samples) and ``key`` every ``every_s`` s of its life [MB] (what a step or a slope
+    looks like)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for name, per_pid in series.items():
+        rows = []
+        for pid, samples in sorted(per_pid.items(), key=lambda kv: kv[1][0][0] if kv[1] else 0.0):
+            pts = [(t, m[key]) for t, m in samples if key in m]
+            if not pts:
+                continue
+            fit = [(t, v) for t, v in pts if t - pts[0][0] >= warmup_s]
+            slope = None
+            if len(fit) >= 5 and fit[-1][0] > fit[0][0]:
+                ft = np.array([p[0] for p in fit])
+                slope = round(float(np.polyfit((ft - ft[0]) / 3600.0, [p[1] for p in fit], 1)[0]), 2)
+            trace, next_t = [], pts[0][0]
+            for t, v in pts:
+                if t >= next_t:
+                    trace.append(round(v, 1))
+                    next_t += every_s
+            rows.append(
+                {
+                    "pid": pid,
+                    "start_s": round(pts[0][0] - t0, 1),
+                    "end_s": round(pts[-1][0] - t0, 1),
+                    "slope_mb_per_h": slope,
+                    f"{key}_mb_every_{every_s:g}s": trace,
+                }
+            )
+        out[name] = rows
+    return out
+
+
 def rss_spans(series: MemSeries, warmup_s: float) -> dict[str, dict[str, list[float]]]:
     """Per node and memory field, [MB at the first sample after ``warmup_s``, MB at the last sample, minutes
     between] of its longest-lived process (the samples :func:`rss_slopes` fits)."""
@@ -377,6 +414,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=30.0, help="soak time after the first overlay [min]")
     parser.add_argument("--bag", default=str(BAGS / "look_away"), help="recording replayed in a loop")
     parser.add_argument("--kill-every", type=float, default=180.0, metavar="S", help="SIGKILL a node every S s")
+    parser.add_argument(
+        "--first-kill", type=float, default=None, metavar="S", help="the first node kill S s in (default: --kill-every)"
+    )
+    parser.add_argument(
+        "--victims",
+        default="",
+        metavar="NODES",
+        help="comma-separated nodes the kills choose from (default: every node but the recorder, killed once anyway)",
+    )
     parser.add_argument("--burst-every", type=float, default=60.0, metavar="S", help="malformed burst every S s")
     parser.add_argument("--backoff", type=float, default=0.5, help="the launcher's first restart back-off [s]")
     parser.add_argument("--seed", type=int, default=0, help="seed of the node choice and the malformed bytes")
@@ -436,9 +482,14 @@ class _SoakRun:
     t_end: float = 0.0
 
 
-def _kill_events(t_start: float, t_end: float, kill_every: float) -> list[tuple[float, str]]:
-    """Times of the node kills (every ``kill_every`` s, none in the last 20 s) and the recorder's, half-way."""
-    schedule = [t_start + k * kill_every for k in range(1, 10**6) if k * kill_every < t_end - t_start - 20]
+def _kill_events(
+    t_start: float, t_end: float, kill_every: float, first_kill: float | None = None
+) -> list[tuple[float, str]]:
+    """Times of the node kills (the first ``first_kill`` s after the start, default ``kill_every``, then every
+    ``kill_every`` s, none in the last 20 s) and the recorder's, half-way."""
+    first = kill_every if first_kill is None else first_kill
+    span = t_end - t_start - 20
+    schedule = [t_start + first + k * kill_every for k in range(10**6) if first + k * kill_every < span]
     t_rec = t_start + 0.5 * (t_end - t_start)
     if any(abs(t - t_rec) < 15 for t in schedule):
         t_rec += min(0.5 * kill_every, 15.0)
@@ -487,7 +538,7 @@ def _kill_loop(
     """Run the soak: kills on schedule, malformed bursts, recovery watched, until ``--minutes`` are over."""
     out = _SoakRun(t_start=time.monotonic())
     out.t_end = out.t_start + 60.0 * args.minutes
-    events = _kill_events(out.t_start, out.t_end, args.kill_every)
+    events = _kill_events(out.t_start, out.t_end, args.kill_every, args.first_kill)
     next_burst = out.t_start + args.burst_every
     pending: list[Kill] = []
     while time.monotonic() < out.t_end:
@@ -607,6 +658,9 @@ def _results(
         # per node and field, its longest-lived process: MB when the slope's samples start (after the warm-up),
         # MB at the end, minutes between
         "rss_mb_span_per_node": rss_spans(rss.series, args.rss_warmup),
+        # per node, every process (each restart is a new one): its life, its own RssAnon slope after --rss-warmup,
+        # and its RssAnon every 30 s (a warm-up step and a slope look different here)
+        "rss_per_process": rss_per_process(rss.series, args.rss_warmup, t_start),
         "malformed_sent": soak.sent,
         "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
         "overlay_frames": len(probe.overlays),
@@ -617,6 +671,7 @@ def _results(
         "standby_mem_mb": rss.standby_max,
         "chunk_interval_s": chunk_s,
         "seed": args.seed,
+        "kill_victims": args.victims or "every node but the recorder",
         "bag": str(args.bag),
         "machine": "2 cores shared with other jobs running at the same time",
     }
@@ -639,6 +694,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"rockar bench soak: {exc}", flush=True)
         return 2
+    unknown = sorted({n for n in args.victims.split(",") if n} - {n["name"] for n in graph["nodes"]})
+    if unknown:
+        print(f"rockar bench soak: --victims {','.join(unknown)}: no such node in the soak graph", flush=True)
+        return 2
     graph_file = work / "graph.yaml"
     graph_file.write_text(yaml.safe_dump(graph))
     os.environ["ROS_DOMAIN_ID"] = str(args.domain)
@@ -658,8 +717,9 @@ def run(args: argparse.Namespace) -> int:
     deadline = time.monotonic() + args.start_timeout
     while not probe.overlays and time.monotonic() < deadline:
         time.sleep(0.2)
+    victims = [n for n in args.victims.split(",") if n] or [n for n in names if n != RECORDER]
     if probe.overlays:
-        soak = _kill_loop(args, launcher, probe, burst, [n for n in names if n != RECORDER], rng)
+        soak = _kill_loop(args, launcher, probe, burst, victims, rng)
     else:
         print(f"soak: no overlay within {args.start_timeout:.0f} s; see {work / 'launch.log'}", flush=True)
         soak = _SoakRun(t_start=time.monotonic())

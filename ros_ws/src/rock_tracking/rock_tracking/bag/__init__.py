@@ -16,17 +16,45 @@ Topic names are stored absolute (``/camera/image_raw``) like rosbag2;
 functions taking topic names accept relative ones too.  Everything raises
 :class:`BagError` (a :class:`rock_geometry.errors.RockARError`) naming the file
 and the problem.
+
+The names are imported lazily (PEP 562 ``__getattr__``): a node that imports one submodule (the recorder:
+``rock_tracking.bag.recording``) does not load the reader, the repair tool (tqdm) and the rest with it.
 """
 
 from __future__ import annotations
 
-from rock_tracking.bag.errors import BagError
-from rock_tracking.bag.frames import read_camera_frames, stamp_ns
-from rock_tracking.bag.mcapscan import scan_file
-from rock_tracking.bag.msgdef import message_definition, qos_from_yaml, qos_to_yaml
-from rock_tracking.bag.reader import BagMessage, BagReader, TopicInfo, decode, message_class, open_bag
-from rock_tracking.bag.repair import RepairReport, repair_bag
-from rock_tracking.bag.writer import BagWriter, topic_key
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rock_tracking.bag.errors import BagError
+    from rock_tracking.bag.frames import read_camera_frames, stamp_ns
+    from rock_tracking.bag.mcapscan import scan_file
+    from rock_tracking.bag.msgdef import message_definition, qos_from_yaml, qos_to_yaml
+    from rock_tracking.bag.reader import BagMessage, BagReader, TopicInfo, decode, message_class, open_bag
+    from rock_tracking.bag.repair import RepairReport, repair_bag
+    from rock_tracking.bag.writer import BagWriter, topic_key
+
+#: public name -> the submodule that defines it
+_WHERE = {
+    "BagError": "errors",
+    "read_camera_frames": "frames",
+    "stamp_ns": "frames",
+    "scan_file": "mcapscan",
+    "message_definition": "msgdef",
+    "qos_from_yaml": "msgdef",
+    "qos_to_yaml": "msgdef",
+    "BagMessage": "reader",
+    "BagReader": "reader",
+    "TopicInfo": "reader",
+    "decode": "reader",
+    "message_class": "reader",
+    "open_bag": "reader",
+    "RepairReport": "repair",
+    "repair_bag": "repair",
+    "BagWriter": "writer",
+    "topic_key": "writer",
+}
 
 __all__ = [
     "BagError",
@@ -47,3 +75,17 @@ __all__ = [
     "stamp_ns",
     "topic_key",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """Import the submodule that defines ``name`` on first use."""
+    where = _WHERE.get(name)
+    if where is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{where}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_WHERE])
