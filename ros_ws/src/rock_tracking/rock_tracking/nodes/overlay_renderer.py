@@ -69,7 +69,7 @@ from rock_geometry.limits import MAX_IMAGE_SIDE, check_image_size
 from rock_geometry.template import load_template
 from rock_msgs_py import contract as C
 from rock_msgs_py.image import array_to_cdr, array_to_compressed, compressed_to_array, image_to_array
-from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.node_base import RockNode, release_free_heap, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param, specs_of
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose_msgs import stamp_to_ns
@@ -620,7 +620,9 @@ class OverlayRendererNode(RockNode):
     def _adopt_layers(self) -> None:
         """Install the layers the worker has indexed (executor thread: the frames see a layer change between two
         frames, never during one)."""
+        adopted = False
         for done in self._indexer.take():
+            adopted = True
             if done.layer is None:
                 self.problem("bad_layer", f"layer {done.name}: {done.error}")
             else:
@@ -629,6 +631,10 @@ class OverlayRendererNode(RockNode):
                 self.count("layers_indexed")
                 self._labeler.set_layer(done.name, done.xyz, done.values)  # labels of tapped points (field view)
             self._layers_in.add(done.name)  # received (an empty or bad layer too: waiting longer would not help)
+        if adopted and not self._indexer.pending():
+            # the replaced layers' arrays are free now, in the heap of the worker thread's malloc arena: without a
+            # trim (rosenv's GLIBC_TUNABLES keep freed memory) each arena would keep a copy of the map resident
+            release_free_heap()
 
     def wait_layers(self, timeout: float = 60.0) -> bool:
         """Wait until the layers received so far are indexed, and install them (tests, tools) [s]."""
