@@ -423,6 +423,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="NODES",
         help="comma-separated nodes the kills choose from (default: every node but the recorder, killed once anyway)",
     )
+    parser.add_argument(
+        "--first-victim",
+        default="",
+        metavar="NODE",
+        help="the first kill's node (default: drawn like the others), e.g. overlay_renderer to watch a restarted"
+        " renderer's memory for the rest of the run with --victims leaving it out",
+    )
     parser.add_argument("--burst-every", type=float, default=60.0, metavar="S", help="malformed burst every S s")
     parser.add_argument("--backoff", type=float, default=0.5, help="the launcher's first restart back-off [s]")
     parser.add_argument("--seed", type=int, default=0, help="seed of the node choice and the malformed bytes")
@@ -541,11 +548,13 @@ def _kill_loop(
     events = _kill_events(out.t_start, out.t_end, args.kill_every, args.first_kill)
     next_burst = out.t_start + args.burst_every
     pending: list[Kill] = []
+    first = args.first_victim or None
     while time.monotonic() < out.t_end:
         now = time.monotonic()
         if events and now >= events[0][0]:
             _, kind = events.pop(0)
-            victim = RECORDER if kind == "recorder" else str(rng.choice(victims))
+            victim = RECORDER if kind == "recorder" else first or str(rng.choice(victims))
+            first = None if kind == "node" else first
             k = _kill(launcher, victim, out.t_start)
             if k is not None:
                 out.kills.append(k)
@@ -672,6 +681,8 @@ def _results(
         "chunk_interval_s": chunk_s,
         "seed": args.seed,
         "kill_victims": args.victims or "every node but the recorder",
+        "first_kill_s": args.first_kill if args.first_kill is not None else args.kill_every,
+        "first_victim": args.first_victim or "drawn",
         "bag": str(args.bag),
         "machine": "2 cores shared with other jobs running at the same time",
     }
@@ -694,9 +705,10 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"rockar bench soak: {exc}", flush=True)
         return 2
-    unknown = sorted({n for n in args.victims.split(",") if n} - {n["name"] for n in graph["nodes"]})
+    asked = {n for n in args.victims.split(",") if n} | ({args.first_victim} if args.first_victim else set())
+    unknown = sorted(asked - {n["name"] for n in graph["nodes"]})
     if unknown:
-        print(f"rockar bench soak: --victims {','.join(unknown)}: no such node in the soak graph", flush=True)
+        print(f"rockar bench soak: --victims / --first-victim {','.join(unknown)}: no such node in the soak graph")
         return 2
     graph_file = work / "graph.yaml"
     graph_file.write_text(yaml.safe_dump(graph))
