@@ -670,6 +670,8 @@ def _results(
         # per node, every process (each restart is a new one): its life, its own RssAnon slope after --rss-warmup,
         # and its RssAnon every 30 s (a warm-up step and a slope look different here)
         "rss_per_process": rss_per_process(rss.series, args.rss_warmup, t_start),
+        "rss_fit": f"per node: least squares over its longest-lived process, from {args.rss_warmup:g} s after that"
+        " process's first sample (never across a restart); rss_per_process fits every process the same way",
         "malformed_sent": soak.sent,
         "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
         "overlay_frames": len(probe.overlays),
