@@ -171,6 +171,13 @@ def test_layers_reach_a_late_subscriber_in_another_process(prepared, ros_domain,
         np.testing.assert_array_equal(dec[field], arrays[field])
     full, _ = load_layers(prepared)
     assert len(expected["planar"]["xyz"]) < len(full["planar"]["xyz"])  # the voxel grid thinned the layer
+    # the node left its layers in the cache (DIR/.cache): the next start reads them from there, the same arrays
+    from rock_susceptibility.kin_outputs import LAYER_FIELD
+    from rock_susceptibility.layer_cache import load_layers_cached
+
+    cached, how = load_layers_cached(prepared, list(LAYER_FIELD), voxel)
+    assert how == "cache" and list((prepared / ".cache").glob("layers_*.npz"))
+    np.testing.assert_array_equal(cached["planar"]["xyz"], expected["planar"]["xyz"])
     edges = got["edges"]
     assert edges.type == Marker.LINE_LIST and len(edges.points) == 4
     assert [edges.points[3].x, edges.points[3].y, edges.points[3].z] == [0.0, 1.0, 3.0]
