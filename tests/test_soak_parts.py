@@ -7,6 +7,9 @@ from pathlib import Path
 import pytest
 
 from rockar_tools.bench_soak import (
+    Kill,
+    Probe,
+    _kill_entry,
     _kill_events,
     import_times,
     read_mem_mb,
@@ -76,6 +79,20 @@ def test_every_process_of_a_node_gets_its_own_slope_and_trace() -> None:
 def test_kill_schedule_first_kill_and_recorder_half_way() -> None:
     assert _kill_events(0.0, 600.0, 200.0) == [(200.0, "node"), (300.0, "recorder"), (400.0, "node")]
     assert _kill_events(0.0, 600.0, 1000.0, first_kill=30.0) == [(30.0, "node"), (300.0, "recorder")]
+
+
+def test_a_renderer_kill_row_says_when_the_map_was_back() -> None:
+    """The restarted renderer shows its first frames plain until its layers are indexed: the kill's row has the
+    new process's first_map_overlay_s (from its diagnostics, reported after it started), other nodes None."""
+    probe = Probe()
+    probe.map_overlays = [(5.0, 40.0), (12.0, 1.8)]  # the old process's report, then the new one's
+    probe.saw("overlay_renderer", data=True)
+    k = Kill("overlay_renderer", t_kill=9.0, wall_kill=0.0, pid=1, new_pid=2, t_started=10.0, t_recovered=11.0)
+    assert _kill_entry(k, 0.0, probe, {}, set())["first_map_overlay_s"] == 1.8
+    late = Kill("overlay_renderer", t_kill=19.0, wall_kill=0.0, pid=2, new_pid=3, t_started=20.0)
+    assert _kill_entry(late, 0.0, probe, {}, set())["first_map_overlay_s"] is None  # not reported yet
+    vio = Kill("vio_fallback", t_kill=9.0, wall_kill=0.0, pid=4, new_pid=5, t_started=10.0)
+    assert _kill_entry(vio, 0.0, probe, {}, set())["first_map_overlay_s"] is None
 
 
 def test_import_times_belong_to_the_process_started_last_under_that_name() -> None:

@@ -35,8 +35,11 @@ process's imports, from the ``[startup]`` line the launcher's wrapper prints), `
 the ``[startup]`` lines of ``run_node``), ``import_cpu_s`` / ``ready_cpu_s`` (its CPU time then),
 ``from_standby`` / ``takeover_s`` (a standby took over, its age then), ``warm_up_s`` (its kernel warm-up,
 from its diagnostics), ``recovery_s`` (kill to its first output: data topic
-or diagnostics) and ``data_recovery_s`` (kill to its first message on its data topic). docs/startup.md has
-the breakdown.
+or diagnostics) and ``data_recovery_s`` (kill to its first message on its data topic); for the renderer,
+``first_map_overlay_s`` (the new process's age at its first overlay with a map layer: the first frames of a
+restart are shown plain until its layers are indexed). ``rss_per_process`` has every process of every node
+(each restart is a new one): its life, its own ``RssAnon`` slope after ``--rss-warmup``, its ``RssAnon`` every
+30 s. docs/startup.md has the breakdown.
 """
 
 from __future__ import annotations
@@ -118,6 +121,8 @@ class Probe:
     outputs: dict[str, list[float]] = field(default_factory=dict)  # node -> output times (for recovery)
     data_outputs: dict[str, list[float]] = field(default_factory=dict)  # node -> times of its data topic only
     warm_ups: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # node -> (time, warm_up_ms)
+    #: the renderer's first_map_overlay_s reports: (time, its process's age at its first overlay with the map [s])
+    map_overlays: list[tuple[float, float]] = field(default_factory=list)
     recorder_received: list[tuple[float, int]] = field(default_factory=list)  # (time, received counter)
 
     def saw(self, node: str, data: bool = False) -> None:
@@ -135,6 +140,11 @@ class Probe:
         """The first output (``data``: on its data topic) of ``node`` at or after ``t``; 0.0 if none yet."""
         with self.lock:
             return next((x for x in (self.data_outputs if data else self.outputs).get(node, []) if x >= t), 0.0)
+
+    def map_overlay_after(self, t: float) -> float:
+        """The renderer's ``first_map_overlay_s`` first reported at or after ``t`` [s]; NaN if none."""
+        with self.lock:
+            return next((age for x, age in self.map_overlays if x >= t), math.nan)
 
     def warm_up_after(self, node: str, t: float) -> float:
         """The ``warm_up_ms`` the node's diagnostics first reported at or after ``t`` [ms]; NaN if none."""
@@ -295,6 +305,10 @@ def _probe_node(
                 if warm is not None:
                     with contextlib.suppress(ValueError), probe.lock:
                         probe.warm_ups.setdefault(name, []).append((time.monotonic(), float(warm)))
+                shown = next((kv.value for kv in st.values if kv.key == "first_map_overlay_s"), None)
+                if shown is not None and name == "overlay_renderer":
+                    with contextlib.suppress(ValueError), probe.lock:
+                        probe.map_overlays.append((time.monotonic(), float(shown)))
             if name == RECORDER:
                 received = next((kv.value for kv in st.values if kv.key == "received"), None)
                 if received is not None and received.isdigit():
@@ -624,7 +638,18 @@ def _kill_entry(
         "import_cpu_s": st.get("import_cpu_s"),
         "ready_cpu_s": st.get("ready_cpu_s"),
         "from_standby": k.new_pid in standby_pids,
+        # the renderer: its new process's age when its first overlay with a map layer went out (the first frames of
+        # a restart are shown plain until the layers are indexed; they count as overlays above)
+        "first_map_overlay_s": (
+            _finite_or_none(probe.map_overlay_after(k.t_started))
+            if k.node == "overlay_renderer" and k.t_started
+            else None
+        ),
     }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return round(x, 2) if math.isfinite(x) else None
 
 
 def _results(
