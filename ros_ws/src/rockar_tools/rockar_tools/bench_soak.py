@@ -35,8 +35,11 @@ process's imports, from the ``[startup]`` line the launcher's wrapper prints), `
 the ``[startup]`` lines of ``run_node``), ``import_cpu_s`` / ``ready_cpu_s`` (its CPU time then),
 ``from_standby`` / ``takeover_s`` (a standby took over, its age then), ``warm_up_s`` (its kernel warm-up,
 from its diagnostics), ``recovery_s`` (kill to its first output: data topic
-or diagnostics) and ``data_recovery_s`` (kill to its first message on its data topic). docs/startup.md has
-the breakdown.
+or diagnostics) and ``data_recovery_s`` (kill to its first message on its data topic); for the renderer,
+``first_map_overlay_s`` (the new process's age at its first overlay with a map layer: the first frames of a
+restart are shown plain until its layers are indexed). ``rss_per_process`` has every process of every node
+(each restart is a new one): its life, its own ``RssAnon`` slope after ``--rss-warmup``, its ``RssAnon`` every
+30 s. docs/startup.md has the breakdown.
 """
 
 from __future__ import annotations
@@ -118,6 +121,8 @@ class Probe:
     outputs: dict[str, list[float]] = field(default_factory=dict)  # node -> output times (for recovery)
     data_outputs: dict[str, list[float]] = field(default_factory=dict)  # node -> times of its data topic only
     warm_ups: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # node -> (time, warm_up_ms)
+    #: the renderer's first_map_overlay_s reports: (time, its process's age at its first overlay with the map [s])
+    map_overlays: list[tuple[float, float]] = field(default_factory=list)
     recorder_received: list[tuple[float, int]] = field(default_factory=list)  # (time, received counter)
 
     def saw(self, node: str, data: bool = False) -> None:
@@ -135,6 +140,11 @@ class Probe:
         """The first output (``data``: on its data topic) of ``node`` at or after ``t``; 0.0 if none yet."""
         with self.lock:
             return next((x for x in (self.data_outputs if data else self.outputs).get(node, []) if x >= t), 0.0)
+
+    def map_overlay_after(self, t: float) -> float:
+        """The renderer's ``first_map_overlay_s`` first reported at or after ``t`` [s]; NaN if none."""
+        with self.lock:
+            return next((age for x, age in self.map_overlays if x >= t), math.nan)
 
     def warm_up_after(self, node: str, t: float) -> float:
         """The ``warm_up_ms`` the node's diagnostics first reported at or after ``t`` [ms]; NaN if none."""
@@ -209,6 +219,43 @@ def rss_slopes(series: MemSeries, warmup_s: float, key: str = "RssAnon") -> dict
     return out
 
 
+def rss_per_process(
+    series: MemSeries, warmup_s: float, t0: float, every_s: float = 30.0, key: str = "RssAnon"
+) -> dict[str, list[dict[str, Any]]]:
+    """Per node, each of its processes (incarnations) in start order: its pid, when it was first and last sampled
+    [s after ``t0``], its least-squares slope of ``key`` from ``warmup_s`` after its first sample [MB/h] (None
+    with fewer than 5 such samples) and ``key`` every ``every_s`` s of its life [MB] (what a step or a slope
+    looks like)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    for name, per_pid in series.items():
+        rows = []
+        for pid, samples in sorted(per_pid.items(), key=lambda kv: kv[1][0][0] if kv[1] else 0.0):
+            pts = [(t, m[key]) for t, m in samples if key in m]
+            if not pts:
+                continue
+            fit = [(t, v) for t, v in pts if t - pts[0][0] >= warmup_s]
+            slope = None
+            if len(fit) >= 5 and fit[-1][0] > fit[0][0]:
+                ft = np.array([p[0] for p in fit])
+                slope = round(float(np.polyfit((ft - ft[0]) / 3600.0, [p[1] for p in fit], 1)[0]), 2)
+            trace, next_t = [], pts[0][0]
+            for t, v in pts:
+                if t >= next_t:
+                    trace.append(round(v, 1))
+                    next_t += every_s
+            rows.append(
+                {
+                    "pid": pid,
+                    "start_s": round(pts[0][0] - t0, 1),
+                    "end_s": round(pts[-1][0] - t0, 1),
+                    "slope_mb_per_h": slope,
+                    f"{key}_mb_every_{every_s:g}s": trace,
+                }
+            )
+        out[name] = rows
+    return out
+
+
 def rss_spans(series: MemSeries, warmup_s: float) -> dict[str, dict[str, list[float]]]:
     """Per node and memory field, [MB at the first sample after ``warmup_s``, MB at the last sample, minutes
     between] of its longest-lived process (the samples :func:`rss_slopes` fits)."""
@@ -258,6 +305,10 @@ def _probe_node(
                 if warm is not None:
                     with contextlib.suppress(ValueError), probe.lock:
                         probe.warm_ups.setdefault(name, []).append((time.monotonic(), float(warm)))
+                shown = next((kv.value for kv in st.values if kv.key == "first_map_overlay_s"), None)
+                if shown is not None and name == "overlay_renderer":
+                    with contextlib.suppress(ValueError), probe.lock:
+                        probe.map_overlays.append((time.monotonic(), float(shown)))
             if name == RECORDER:
                 received = next((kv.value for kv in st.values if kv.key == "received"), None)
                 if received is not None and received.isdigit():
@@ -377,6 +428,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=30.0, help="soak time after the first overlay [min]")
     parser.add_argument("--bag", default=str(BAGS / "look_away"), help="recording replayed in a loop")
     parser.add_argument("--kill-every", type=float, default=180.0, metavar="S", help="SIGKILL a node every S s")
+    parser.add_argument(
+        "--first-kill", type=float, default=None, metavar="S", help="the first node kill S s in (default: --kill-every)"
+    )
+    parser.add_argument(
+        "--victims",
+        default="",
+        metavar="NODES",
+        help="comma-separated nodes the kills choose from (default: every node but the recorder, killed once anyway)",
+    )
+    parser.add_argument(
+        "--first-victim",
+        default="",
+        metavar="NODE",
+        help="the first kill's node (default: drawn like the others), e.g. overlay_renderer to watch a restarted"
+        " renderer's memory for the rest of the run with --victims leaving it out",
+    )
     parser.add_argument("--burst-every", type=float, default=60.0, metavar="S", help="malformed burst every S s")
     parser.add_argument("--backoff", type=float, default=0.5, help="the launcher's first restart back-off [s]")
     parser.add_argument("--seed", type=int, default=0, help="seed of the node choice and the malformed bytes")
@@ -436,9 +503,14 @@ class _SoakRun:
     t_end: float = 0.0
 
 
-def _kill_events(t_start: float, t_end: float, kill_every: float) -> list[tuple[float, str]]:
-    """Times of the node kills (every ``kill_every`` s, none in the last 20 s) and the recorder's, half-way."""
-    schedule = [t_start + k * kill_every for k in range(1, 10**6) if k * kill_every < t_end - t_start - 20]
+def _kill_events(
+    t_start: float, t_end: float, kill_every: float, first_kill: float | None = None
+) -> list[tuple[float, str]]:
+    """Times of the node kills (the first ``first_kill`` s after the start, default ``kill_every``, then every
+    ``kill_every`` s, none in the last 20 s) and the recorder's, half-way."""
+    first = kill_every if first_kill is None else first_kill
+    span = t_end - t_start - 20
+    schedule = [t_start + first + k * kill_every for k in range(10**6) if first + k * kill_every < span]
     t_rec = t_start + 0.5 * (t_end - t_start)
     if any(abs(t - t_rec) < 15 for t in schedule):
         t_rec += min(0.5 * kill_every, 15.0)
@@ -487,14 +559,16 @@ def _kill_loop(
     """Run the soak: kills on schedule, malformed bursts, recovery watched, until ``--minutes`` are over."""
     out = _SoakRun(t_start=time.monotonic())
     out.t_end = out.t_start + 60.0 * args.minutes
-    events = _kill_events(out.t_start, out.t_end, args.kill_every)
+    events = _kill_events(out.t_start, out.t_end, args.kill_every, args.first_kill)
     next_burst = out.t_start + args.burst_every
     pending: list[Kill] = []
+    first = args.first_victim or None
     while time.monotonic() < out.t_end:
         now = time.monotonic()
         if events and now >= events[0][0]:
             _, kind = events.pop(0)
-            victim = RECORDER if kind == "recorder" else str(rng.choice(victims))
+            victim = RECORDER if kind == "recorder" else first or str(rng.choice(victims))
+            first = None if kind == "node" else first
             k = _kill(launcher, victim, out.t_start)
             if k is not None:
                 out.kills.append(k)
@@ -564,7 +638,18 @@ def _kill_entry(
         "import_cpu_s": st.get("import_cpu_s"),
         "ready_cpu_s": st.get("ready_cpu_s"),
         "from_standby": k.new_pid in standby_pids,
+        # the renderer: its new process's age when its first overlay with a map layer went out (the first frames of
+        # a restart are shown plain until the layers are indexed; they count as overlays above)
+        "first_map_overlay_s": (
+            _finite_or_none(probe.map_overlay_after(k.t_started))
+            if k.node == "overlay_renderer" and k.t_started
+            else None
+        ),
     }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return round(x, 2) if math.isfinite(x) else None
 
 
 def _results(
@@ -607,6 +692,11 @@ def _results(
         # per node and field, its longest-lived process: MB when the slope's samples start (after the warm-up),
         # MB at the end, minutes between
         "rss_mb_span_per_node": rss_spans(rss.series, args.rss_warmup),
+        # per node, every process (each restart is a new one): its life, its own RssAnon slope after --rss-warmup,
+        # and its RssAnon every 30 s (a warm-up step and a slope look different here)
+        "rss_per_process": rss_per_process(rss.series, args.rss_warmup, t_start),
+        "rss_fit": f"per node: least squares over its longest-lived process, from {args.rss_warmup:g} s after that"
+        " process's first sample (never across a restart); rss_per_process fits every process the same way",
         "malformed_sent": soak.sent,
         "bags": [{"path": b.name, "messages": c} for b, (c, _) in zip(bags, counts, strict=True)],
         "overlay_frames": len(probe.overlays),
@@ -617,6 +707,9 @@ def _results(
         "standby_mem_mb": rss.standby_max,
         "chunk_interval_s": chunk_s,
         "seed": args.seed,
+        "kill_victims": args.victims or "every node but the recorder",
+        "first_kill_s": args.first_kill if args.first_kill is not None else args.kill_every,
+        "first_victim": args.first_victim or "drawn",
         "bag": str(args.bag),
         "machine": "2 cores shared with other jobs running at the same time",
     }
@@ -639,6 +732,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"rockar bench soak: {exc}", flush=True)
         return 2
+    asked = {n for n in args.victims.split(",") if n} | ({args.first_victim} if args.first_victim else set())
+    unknown = sorted(asked - {n["name"] for n in graph["nodes"]})
+    if unknown:
+        print(f"rockar bench soak: --victims / --first-victim {','.join(unknown)}: no such node in the soak graph")
+        return 2
     graph_file = work / "graph.yaml"
     graph_file.write_text(yaml.safe_dump(graph))
     os.environ["ROS_DOMAIN_ID"] = str(args.domain)
@@ -658,8 +756,9 @@ def run(args: argparse.Namespace) -> int:
     deadline = time.monotonic() + args.start_timeout
     while not probe.overlays and time.monotonic() < deadline:
         time.sleep(0.2)
+    victims = [n for n in args.victims.split(",") if n] or [n for n in names if n != RECORDER]
     if probe.overlays:
-        soak = _kill_loop(args, launcher, probe, burst, [n for n in names if n != RECORDER], rng)
+        soak = _kill_loop(args, launcher, probe, burst, victims, rng)
     else:
         print(f"soak: no overlay within {args.start_timeout:.0f} s; see {work / 'launch.log'}", flush=True)
         soak = _SoakRun(t_start=time.monotonic())
