@@ -9,11 +9,21 @@
 - ``vio_drift_10s_pct_uncalibrated_start``: the VIO fallback's 10 s look-away drift (as ``rockar bench vio``,
   :mod:`rock_tracking.vio.metrics`) started with no calibration (production defaults: the nominal mounting,
   zero time offset, nominal noise densities) on the simulator's tablet *with online refinement* of the
-  camera–IMU rotation, time offset and lever arm (``online_calibration``), median over ``--seeds``; on the same frames:
-  ``..._no_refinement`` (the nominal mounting as it is), ``vio_drift_10s_pct_calibrated`` (the sim calibration
-  given, refinement off, as ``rockar bench vio``) and ``..._calibrated_online``; and from no calibration on a
-  tablet whose IMU is turned 5 deg with a +40 ms offset and a 10 cm lever arm (``..._5deg_40ms``, with and
-  without refinement).
+  camera–IMU rotation, time offset and lever arm (``online_calibration``), **after the refinement has converged
+  in lock**: a lock-only warm-up (edge poses, oracle noise, on a look-around trajectory of the same tablet, no
+  frames rendered) runs from the production defaults until
+  :meth:`~rock_tracking.vio.estimator.VisualInertialOdometry.calibration_converged` (rotation / offset 1-sigma
+  at a calibration file's 0.5 deg / 2 ms; at most ``--warmup-max-s``), then the look-away session starts from
+  :meth:`~rock_tracking.vio.estimator.VisualInertialOdometry.refined_config` (the refined values with their
+  posterior 1-sigmas as priors; pose, velocity and biases are learnt again).  Median over ``--seeds``, ``_max``
+  the worst seed, ``vio_uncalibrated_lock_s`` the lock time the refinement needed;
+  ``..._first_lock``: the same from the production defaults with no warm-up (the session's ~3.4 s of lock,
+  1.5 s of it a still hold: the rotation is not observable yet, see docs/CALIBRATION.md);
+  on the same frames: ``..._no_refinement`` (the nominal mounting as it is), ``vio_drift_10s_pct_calibrated``
+  (the sim calibration given, refinement off, as ``rockar bench vio``) and ``..._calibrated_online``; and from
+  no calibration on a tablet whose IMU is turned 5 deg with a +40 ms offset and a 10 cm lever arm
+  (``..._5deg_40ms``, warm-up and refinement, and ``..._no_refinement``).  Frames are rendered up to
+  ``--render-s`` (the 10 s horizon after the loss at ~3.4 s).
 """
 
 from __future__ import annotations
@@ -26,9 +36,11 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from rock_geometry.camera import PinholeCamera
+from rock_msgs_py.contract import TrackerState
 from rock_sim.calib_scene import TRUE_K, BoardRenderer, board_poses, calibration_recording
 from rock_sim.imu import ImuModel, ImuNoise, sim_calibration, synthesize_imu
-from rock_sim.trajectory import Keyframe, trajectory_from_keyframes
+from rock_sim.trajectory import Keyframe, make_trajectory, trajectory_from_keyframes
 from rock_tracking.calib.camera import BoardDetector, BoardSpec, ViewCollector, calibrate_views
 from rock_tracking.calib.camera_imu import estimate_camera_imu
 from rock_tracking.calib.imu_noise import allan_noise
@@ -37,7 +49,15 @@ from rock_tracking.vio.calibration import nominal_T_camera_imu
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import summarise
-from rock_tracking.vio.replay import EdgeSource, OracleEdgeSource, TrackerEdgeSource, render_session, replay
+from rock_tracking.vio.pipeline import VioFallback
+from rock_tracking.vio.replay import (
+    EdgeSource,
+    OracleEdgeSource,
+    ReplayFrame,
+    TrackerEdgeSource,
+    render_session,
+    replay,
+)
 from rockar_tools import benchutil
 from rockar_tools.bench_vio import _session, _site
 
@@ -46,7 +66,8 @@ AIMS = {
     "cam_pp_err_px": "<= 1 px",
     "imu_rot_err_deg": "<= 0.3 deg",
     "imu_dt_err_ms": "<= 1 ms",
-    "vio_drift_10s_pct_uncalibrated_start": "<= 2.5 % (online refinement from no calibration)",
+    "vio_drift_10s_pct_uncalibrated_start": "<= 2.5 % (online refinement from no calibration, median of seeds 0-4)",
+    "vio_drift_10s_pct_uncalibrated_start_max": "<= 2.5 % (every seed 0-4)",
 }
 
 
@@ -55,11 +76,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cam-seeds", default="0,1,2", help="board video seeds")
     parser.add_argument("--imu-seeds", default="0,1,2", help="camera-IMU recording seeds (x 3 rotations / offsets)")
     parser.add_argument("--seeds", default="0,1,2,3,4", help="VIO look-away session seeds")
+    parser.add_argument(
+        "--ablation-seeds",
+        default="0",
+        help="of those, the seeds that also run the comparison cases (calibrated online, no refinement, 5 deg / 40 ms)",
+    )
     parser.add_argument("--seconds", type=float, default=24.0, help="look-away session length [s] (24: ~10 s away)")
     parser.add_argument("--scale", type=float, default=0.5, help="image scale of the VIO runs (1 = 640x480)")
     parser.add_argument("--edge", choices=("tracker", "oracle"), default="oracle", help="edge side of the VIO runs")
     parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
     parser.add_argument("--no-vio", action="store_true", help="skip the (slow) VIO runs")
+    parser.add_argument(
+        "--warmup-max-s", type=float, default=60.0, help="longest lock-only warm-up of the uncalibrated runs [s]"
+    )
+    parser.add_argument(
+        "--render-s", type=float, default=15.0, help="render the look-away frames up to this time [s] (0 = all)"
+    )
 
 
 def _camera(seeds: list[int]) -> dict[str, Any]:
@@ -128,7 +160,48 @@ def _camera_imu(seeds: list[int]) -> dict[str, Any]:
     }
 
 
-def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
+def _warm_up(
+    camera: PinholeCamera,
+    cfg: VioConfig,
+    T_init: np.ndarray,
+    model: ImuModel,
+    offset_s: float,
+    seed: int,
+    max_s: float,
+) -> tuple[VioConfig, float]:
+    """Lock-only run of the VIO from ``cfg`` (online refinement on): edge poses (:class:`OracleEdgeSource`'s
+    noise) on a look-around trajectory from ``T_init``, the IMU of ``model`` with image stamps ``offset_s``
+    after the exposure; no frames (the refinement needs only the edge poses and the IMU).  Stops at the first
+    frame where the refinement has converged, or at ``max_s``.  Returns (the refined configuration, the lock
+    time [s])."""
+    tr = make_trajectory("front", T_init, seconds=max_s, seed=seed + 500)
+    imu = synthesize_imu(tr, model, seed=seed + 500)
+    edge = OracleEdgeSource(seed=seed + 500)
+    fb = VioFallback(camera, cfg)
+    blank = np.zeros((camera.height, camera.width), np.uint8)
+    stamps = np.round(imu.t * 1e9).astype(np.int64)
+    k, lock_s = 0, 0.0
+    n = int(np.floor(tr.duration * cfg.camera_rate_hz)) - 1
+    for i in range(n):
+        t = i / cfg.camera_rate_hz
+        stamp = int(round((t + offset_s) * 1e9))
+        j = int(np.searchsorted(stamps, stamp, side="right"))
+        fb.add_imu_many(stamps[k:j], imu.gyro[k:j], imu.accel[k:j])
+        k = j
+        fb.predict(stamp)
+        obs = edge(ReplayFrame(stamp, blank, tr.pose(t)[0], True), blank, None)
+        if fb.begin(stamp, obs) is not None:
+            fb.skip_front_end()
+        else:
+            fb.finish(blank)
+        if obs.state == TrackerState.TRACKING:
+            lock_s += 1.0 / cfg.camera_rate_hz
+        if fb.vio.calibration_converged():
+            break
+    return fb.vio.refined_config(), lock_s
+
+
+def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dict[str, Any]:
     site, ren, tpl = _site(args.site_seed)
     T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
     geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
@@ -137,27 +210,42 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
     T5 = N.copy()
     T5[:3, :3] = Rotation.from_rotvec(np.deg2rad(5.0) * np.array([0.6, -0.48, 0.64])).as_matrix() @ N[:3, :3]
     T5[:3, 3] = [-0.06, 0.065, 0.045]
+    lock: list[float] = []
     for seed in seeds:
         sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
-        frames = render_session(sess, progress=True, desc=f"render seed {seed}")
+        until = args.render_s if args.render_s > 0 else None
+        frames = render_session(sess, until_s=until, progress=True, desc=f"render seed {seed}")
         base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0, online_calibration=False)
         online = dataclasses.replace(base, online_calibration=True)
         sim_cal = sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
         imu = sess.imu()
         stamps = sess.imu_stamps_ns()
-        # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
-        imu5 = synthesize_imu(
-            sess.traj, dataclasses.replace(ImuModel(), T_camera_imu=T5), t0=0.0, t1=sess.traj.duration, seed=seed
+        # the refinement from the production defaults, run in lock until it has converged
+        warm, lock_s = _warm_up(
+            sess.camera, online, T_init, sess.config.imu, sess.config.camera_time_offset_s, seed, args.warmup_max_s
         )
-        shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
+        lock.append(lock_s)
+        print(f"vio seed {seed}: refinement converged after {lock_s:.1f} s of lock")
         cases = {
             "calibrated": (base.with_calibration(sim_cal), stamps, imu),
-            "calibrated_online": (online.with_calibration(sim_cal), stamps, imu),
-            "uncalibrated": (online, stamps, imu),
-            "uncalibrated_no_refinement": (base, stamps, imu),
-            "uncalibrated_5deg_40ms": (online, stamps - shift, imu5),
-            "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
+            "uncalibrated": (warm, stamps, imu),
+            "uncalibrated_first_lock": (online, stamps, imu),
         }
+        if seed in ablation:
+            # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
+            model5 = dataclasses.replace(ImuModel(), T_camera_imu=T5)
+            imu5 = synthesize_imu(sess.traj, model5, t0=0.0, t1=sess.traj.duration, seed=seed)
+            shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
+            warm5, lock5_s = _warm_up(sess.camera, online, T_init, model5, 0.040, seed, args.warmup_max_s)
+            print(f"vio seed {seed}: 5 deg / 40 ms tablet: refinement converged after {lock5_s:.1f} s of lock")
+            cases.update(
+                {
+                    "calibrated_online": (online.with_calibration(sim_cal), stamps, imu),
+                    "uncalibrated_no_refinement": (base, stamps, imu),
+                    "uncalibrated_5deg_40ms": (warm5, stamps - shift, imu5),
+                    "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
+                }
+            )
         for name, (cfg, st, data) in cases.items():
             edge: EdgeSource = (
                 TrackerEdgeSource(EdgeTracker(tpl, sess.camera))
@@ -173,15 +261,23 @@ def _vio(args: argparse.Namespace, seeds: list[int]) -> dict[str, Any]:
         f = [x for x in v if np.isfinite(x)]
         return float(np.median(f)) if f else None
 
+    def worst(v: list[float]) -> float | None:
+        return float(max(v)) if v and all(np.isfinite(v)) else None  # a seed with no 10 s drift fails the bound
+
     out: dict[str, Any] = {
         "vio_drift_10s_pct_uncalibrated_start": med(runs["uncalibrated"]),
-        "vio_drift_10s_pct_uncalibrated_start_max": max(runs["uncalibrated"]),
+        "vio_drift_10s_pct_uncalibrated_start_max": worst(runs["uncalibrated"]),
+        "vio_drift_10s_pct_uncalibrated_start_first_lock_max": worst(runs["uncalibrated_first_lock"]),
     }
     for name, v in runs.items():
         if name != "uncalibrated":
             key = name.replace("uncalibrated", "uncalibrated_start")
             out[f"vio_drift_10s_pct_{key}"] = med(v)
+    out["vio_uncalibrated_lock_s"] = float(np.median(lock))
+    out["vio_uncalibrated_lock_s_max"] = float(max(lock))
     out["vio_per_seed"] = runs
+    out["vio_seeds"] = seeds
+    out["vio_ablation_seeds"] = [s for s in seeds if s in ablation]
     return out
 
 
@@ -195,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
     results.update(_camera(seeds(args.cam_seeds)))
     results.update(_camera_imu(seeds(args.imu_seeds)))
     if not args.no_vio:
-        results.update(_vio(args, seeds(args.seeds)))
+        results.update(_vio(args, seeds(args.seeds), seeds(args.ablation_seeds)))
         results["vio_edge"] = args.edge
         results["vio_scale"] = args.scale
     benchutil.report(results, args.json, "rockar bench calibration", AIMS)

@@ -18,6 +18,7 @@ FAST_MOTION, NO_PNP; each one leaves the covariance growing (no measurement) or 
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -373,7 +374,39 @@ class VisualInertialOdometry:
             "calib_lever_arm_change_cm": float(np.linalg.norm(f.T_ci[:3, 3] - self.config.T_camera_imu_matrix[:3, 3]))
             * 100,
             "calib_lever_arm_sigma_cm": float(np.sqrt(np.max(np.diag(f.P)[19:22]))) * 100,
+            "calib_converged": float(self.calibration_converged()),
         }
+
+    def calibration_converged(self) -> bool:
+        """The online refinement has brought the rotation and time-offset 1-sigmas down to a calibration file's
+        priors (:data:`CALIBRATED_ROTATION_SIGMA_DEG`, :data:`CALIBRATED_OFFSET_SIGMA_S`); the lever arm converges
+        far more slowly and is not required (its wide prior costs little drift).  False with refinement off."""
+        f = self.filter
+        if not f.calibrate:
+            return False
+        rot = float(np.rad2deg(np.sqrt(np.max(np.diag(f.P)[15:18]))))
+        return rot <= CALIBRATED_ROTATION_SIGMA_DEG and float(np.sqrt(f.P[18, 18])) <= CALIBRATED_OFFSET_SIGMA_S
+
+    def refined_config(self) -> VioConfig:
+        """The configuration to restart the VIO from this refinement: the refined ``T_camera_imu`` and
+        ``camera_time_offset_s``, with their current 1-sigmas as the ``online_*`` priors (clamped to the
+        parameters' ranges).  It stays ``calibrated = False``: an online estimate is no calibration file."""
+        cfg = self.config
+        f = self.filter
+        if not f.calibrate:
+            return dataclasses.replace(cfg)
+        sig = np.sqrt(np.maximum(np.diag(f.P)[15:], 0.0))
+        out = dataclasses.replace(
+            cfg,
+            T_camera_imu=[float(v) for v in f.T_ci.ravel()],
+            camera_time_offset_s=float(np.clip(f.time_offset, -0.5, 0.5)),
+            online_rotation_sigma_deg=float(np.clip(np.rad2deg(np.max(sig[:3])), 0.01, 30.0)),
+            online_time_offset_sigma_s=float(np.clip(sig[3], 1e-4, 0.2)),
+            online_lever_arm_sigma_m=float(np.clip(np.max(sig[4:]), 1e-3, 0.5)),
+            calibrated=False,
+        )
+        out.validate("VisualInertialOdometry.refined_config")
+        return out
 
     def estimate(self, ok: bool = True) -> VioEstimate:
         """The current pose estimate with the frame's flags."""
