@@ -131,3 +131,64 @@ def test_short_lock_is_consistent_and_says_what_it_has_not_learnt() -> None:
     assert dt_err < 1.0 and dt_err < 3 * st["calib_time_offset_sigma_ms"]
     assert rot_err < 3 * st["calib_rotation_sigma_deg"]
     assert lever_err < 3 * st["calib_lever_arm_sigma_cm"] and st["calib_lever_arm_sigma_cm"] > 4.0
+
+
+def _lock_only(cfg: VioConfig, T_true: np.ndarray, offset_s: float, seed: int, max_s: float) -> tuple[VioFallback, float]:
+    """Edge poses (0.05 deg / 3 mm noise) on a look-around, no frames, until the refinement says it has converged."""
+    tr = make_trajectory("front", np.eye(4), seed=seed, seconds=max_s)
+    d = synthesize_imu(tr, ImuModel(T_camera_imu=T_true), seed=seed)
+    rng = np.random.default_rng([seed, 5])
+    cov = np.diag([0.003**2] * 3 + [np.deg2rad(0.05) ** 2] * 3)
+    fb = VioFallback(CAM, cfg)
+    k = 0
+    for i in range(int(max_s * 30) - 1):
+        t = i / 30.0
+        stamp = int(round((t + offset_s) * 1e9))
+        while k < len(d.t) and d.t[k] * 1e9 <= stamp:
+            fb.add_imu(int(round(d.t[k] * 1e9)), d.gyro[k], d.accel[k])
+            k += 1
+        fb.predict(stamp)
+        T = tr.pose(t)[0].copy()
+        T[:3, :3] = so3_exp(rng.normal(0.0, np.deg2rad(0.05), 3)) @ T[:3, :3]
+        T[:3, 3] += rng.normal(0.0, 0.003, 3)
+        assert fb.begin(stamp, EdgeObservation("TRACKING", T, cov)) is not None
+        fb.skip_front_end()
+        if fb.vio.calibration_converged():
+            return fb, t
+    return fb, max_s
+
+
+@pytest.mark.parametrize(("deg", "offset_s", "seed"), [(5.0, 0.040, 0), (3.0, 0.012, 1)])
+def test_refinement_converges_and_hands_over(deg: float, offset_s: float, seed: int) -> None:
+    """From the nominal mounting (a 5 deg / 40 ms or 3 deg / 12 ms tablet), lock-only: the refinement reports
+    convergence (rotation 1-sigma <= 0.5 deg, offset <= 2 ms) within 40 s, and then the rotation is within 0.3 deg
+    and the offset within 1.5 ms of the truth, both within 3 of its own 1-sigma; ``refined_config`` carries them
+    (and the posterior sigmas as priors) into a new VIO that is still ``calibrated = False``."""
+    T_true = _turned(deg, seed)
+    cfg = VioConfig(online_calibration=True)
+    fb, t = _lock_only(cfg, T_true, offset_s, seed, 40.0)
+    vio = fb.vio
+    st = vio.calibration_state()
+    assert vio.calibration_converged() and st["calib_converged"] == 1.0, st
+    assert st["calib_rotation_sigma_deg"] <= 0.5 and st["calib_time_offset_sigma_ms"] <= 2.0
+    rot_err = float(np.rad2deg(np.linalg.norm(so3_log(vio.filter.T_ci[:3, :3] @ T_true[:3, :3].T))))
+    dt_err = abs(st["calib_time_offset_ms"] - offset_s * 1e3)
+    assert rot_err < 0.3 and rot_err < 3 * st["calib_rotation_sigma_deg"]
+    assert dt_err < 1.5 and dt_err < 3 * st["calib_time_offset_sigma_ms"]
+    out = vio.refined_config()
+    assert not out.calibrated
+    np.testing.assert_allclose(np.reshape(out.T_camera_imu, (4, 4)), vio.filter.T_ci)
+    assert out.camera_time_offset_s == pytest.approx(vio.filter.time_offset)
+    assert out.online_rotation_sigma_deg == pytest.approx(st["calib_rotation_sigma_deg"])
+    assert out.online_time_offset_sigma_s * 1e3 == pytest.approx(st["calib_time_offset_sigma_ms"])
+    again = VioFallback(CAM, out)
+    assert np.array_equal(again.vio.filter.T_ci, vio.filter.T_ci)
+    assert np.sqrt(again.vio.filter.P[18, 18]) == pytest.approx(out.online_time_offset_sigma_s)
+
+
+def test_first_lock_is_not_converged() -> None:
+    """The look-away bench's ~3.3 s of first lock from the nominal mounting: the rotation is not observed yet, and
+    the VIO says so (``calib_converged`` 0)."""
+    fb = _tracked(VioConfig(online_calibration=True), _turned(3.0, 4), 0.012, 4, seconds=3.3)
+    assert not fb.vio.calibration_converged() and fb.vio.calibration_state()["calib_converged"] == 0.0
+    assert VioFallback(CAM, VioConfig()).vio.calibration_converged() is False  # refinement off
