@@ -133,7 +133,9 @@ def test_short_lock_is_consistent_and_says_what_it_has_not_learnt() -> None:
     assert lever_err < 3 * st["calib_lever_arm_sigma_cm"] and st["calib_lever_arm_sigma_cm"] > 4.0
 
 
-def _lock_only(cfg: VioConfig, T_true: np.ndarray, offset_s: float, seed: int, max_s: float) -> tuple[VioFallback, float]:
+def _lock_only(
+    cfg: VioConfig, T_true: np.ndarray, offset_s: float, seed: int, max_s: float
+) -> tuple[VioFallback, float]:
     """Edge poses (0.05 deg / 3 mm noise) on a look-around, no frames, until the refinement says it has converged."""
     tr = make_trajectory("front", np.eye(4), seed=seed, seconds=max_s)
     d = synthesize_imu(tr, ImuModel(T_camera_imu=T_true), seed=seed)
@@ -169,7 +171,7 @@ def test_refinement_converges_and_hands_over(deg: float, offset_s: float, seed: 
     fb, t = _lock_only(cfg, T_true, offset_s, seed, 40.0)
     vio = fb.vio
     st = vio.calibration_state()
-    assert vio.calibration_converged() and st["calib_converged"] == 1.0, st
+    assert t < 40.0 and vio.calibration_converged() and st["calib_converged"] == 1.0, st
     assert st["calib_rotation_sigma_deg"] <= 0.5 and st["calib_time_offset_sigma_ms"] <= 2.0
     rot_err = float(np.rad2deg(np.linalg.norm(so3_log(vio.filter.T_ci[:3, :3] @ T_true[:3, :3].T))))
     dt_err = abs(st["calib_time_offset_ms"] - offset_s * 1e3)
