@@ -90,7 +90,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--warmup-max-s", type=float, default=60.0, help="longest lock-only warm-up of the uncalibrated runs [s]"
     )
     parser.add_argument(
-        "--render-s", type=float, default=15.0, help="render the look-away frames up to this time [s] (0 = all)"
+        "--render-s", type=float, default=14.0, help="render the look-away frames up to this time [s] (0 = all)"
     )
 
 
