@@ -196,13 +196,14 @@ def context() -> Iterator[Any]:
 
 
 def subscription(node: Any, topic: str) -> Any:
-    """The node's subscription on ``topic`` (its resolved name ends with it)."""
-    for sub in node.subscriptions:
+    """The node's subscription on ``topic`` (its resolved name ends with it), or its private inputs node's
+    (vio_fallback: received by its worker, not by an executor)."""
+    inputs = getattr(node, "_inputs_node", None)
+    subs = list(node.subscriptions) + (list(inputs.subscriptions) if inputs is not None else [])
+    for sub in subs:
         if sub.topic_name.endswith("/" + topic):
             return sub
-    raise AssertionError(
-        f"{node.get_name()} has no subscription on {topic}: {[s.topic_name for s in node.subscriptions]}"
-    )
+    raise AssertionError(f"{node.get_name()} has no subscription on {topic}: {[s.topic_name for s in subs]}")
 
 
 def deliver(node: Any, topic: str, payload: Any) -> None:
@@ -596,3 +597,14 @@ def raw_nodes(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterato
 
         with open_bag(out) as b:  # every byte string was recorded as it came
             assert sum(1 for _ in b.messages()) == core.stats.received
+
+
+def test_vio_fallback_inputs_are_off_the_executor(vio: Any) -> None:
+    """vio_fallback's executor node has no input subscription: camera frames, camera_info, the IMU and the edge
+    tracker's results belong to its private inputs node, whose callbacks its worker runs (WorkerInbox)."""
+    topics = (C.TOPIC_IMAGE, C.TOPIC_CAMERA_INFO, C.TOPIC_IMU, C.TOPIC_EDGE_POSE, C.TOPIC_EDGE_STATUS)
+    assert not [s.topic_name for s in vio.subscriptions if s.topic_name.endswith(topics)]
+    assert sorted(
+        t for t in topics if any(s.topic_name.endswith("/" + t) for s in vio._inputs_node.subscriptions)
+    ) == sorted(topics)
+    assert [s.topic_name for s in vio._inbox.subscriptions][-1].endswith("/" + C.TOPIC_IMAGE)  # frames last

@@ -30,6 +30,7 @@ _CDR_LE = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
 _POSE = struct.Struct("<7d")
 _ZEROS_42 = bytes(8 * 42)  # an all-zero twist (6) and twist covariance (36)
+_PAD = (b"", b"\x00", b"\x00\x00", b"\x00\x00\x00")
 
 
 class _Writer:
@@ -46,9 +47,21 @@ class _Writer:
         self.buf += _U32.pack(v)
 
     def string(self, s: str) -> None:
-        raw = s.encode("utf-8") + b"\x00"
-        self.u32(len(raw))
-        self.buf += raw
+        self.strings((s,))
+
+    def strings(self, items: Iterable[str]) -> None:
+        """CDR strings one after the other (length with the NUL, the UTF-8 bytes, the NUL; each length
+        4-aligned); inlined: a 20-key status is 40 of them per frame."""
+        buf = self.buf
+        pack = _U32.pack
+        for s in items:
+            raw = s.encode("utf-8")
+            pad = -(len(buf) - 4) % 4
+            if pad:
+                buf += _PAD[pad]
+            buf += pack(len(raw) + 1)
+            buf += raw
+            buf += b"\x00"
 
     def header(self, sec: int, nanosec: int, frame_id: str) -> None:
         self.buf += struct.pack("<iI", sec, nanosec)
@@ -149,11 +162,7 @@ def diagnostic_array_cdr(stamp_ns: int, statuses: Iterable[StatusCdr], frame_id:
         if not 0 <= int(st.level) <= 255:
             raise ConversionError(f"diagnostic level {st.level} is not a byte (OK 0, WARN 1, ERROR 2, STALE 3)")
         w.buf.append(int(st.level))
-        w.string(st.name)
-        w.string(st.message)
-        w.string(st.hardware_id)
+        w.strings((st.name, st.message, st.hardware_id))
         w.u32(len(st.values))
-        for k, v in st.values:
-            w.string(k)
-            w.string(v)
+        w.strings([x for kv in st.values for x in kv])
     return bytes(w.buf)

@@ -146,3 +146,64 @@ def test_pnp_covariance_jacobian_matches_central_differences() -> None:
         C = A @ A.T
         ref = J @ C @ J.T
         np.testing.assert_allclose(_to_slope_cov(x0[:3], x0[3:], C), ref, atol=1e-8 * np.abs(ref).max())
+
+
+def _old_pose_is_valid(T: object, cov: object = None) -> bool:
+    """The numpy check rock_tracking.vio.arbiter.pose_is_valid did before it was compiled."""
+    if T is None:
+        return False
+    A = np.asarray(T, dtype=np.float64)
+    if A.shape != (4, 4) or not np.all(np.isfinite(A)):
+        return False
+    R = A[:3, :3]
+    if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-4 or np.linalg.det(R) < 0 or np.any(A[3] != (0, 0, 0, 1)):
+        return False
+    if cov is not None:
+        C = np.asarray(cov, dtype=np.float64)
+        if C.shape != (6, 6) or not np.all(np.isfinite(C)) or np.any(np.diag(C) < 0):
+            return False
+    return True
+
+
+def _old_edge_covariance(cov: object, floor: np.ndarray) -> np.ndarray:
+    base = np.diag(floor)
+    if cov is None:
+        return base
+    C = np.asarray(cov, dtype=np.float64)
+    if C.shape != (6, 6) or not np.all(np.isfinite(C)):
+        return base
+    C = 0.5 * (C + C.T)
+    C[np.diag_indices(6)] = np.maximum(np.diag(C), floor)
+    return C
+
+
+def test_pose_and_covariance_checks_match_the_numpy_ones() -> None:
+    rng = np.random.default_rng(5)
+    poses: list[object] = [None, np.eye(3), np.zeros((4, 4)), np.eye(4)]
+    for R in _rotations(rng)[:40]:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, rng.normal(0, 5, 3)
+        poses.append(T)
+        for bad in ("scale", "flip", "nan", "inf", "bottom", "shear"):
+            B = T.copy()
+            if bad == "scale":
+                B[:3, :3] *= 1.0 + rng.choice([5e-5, 2e-4])  # inside / outside the tolerance
+            elif bad == "flip":
+                B[:3, 0] *= -1.0
+            elif bad in ("nan", "inf"):
+                B[rng.integers(4), rng.integers(4)] = np.nan if bad == "nan" else np.inf
+            elif bad == "bottom":
+                B[3, rng.integers(4)] += 1e-12
+            else:
+                B[0, 1] += rng.choice([2e-5, 3e-4])
+            poses.append(B)
+    A = rng.normal(0, 1e-3, (6, 6))
+    covs: list[object] = [None, A @ A.T, A, np.full((6, 6), np.nan), -np.eye(6), np.eye(5), np.diag([1e-9] * 6)]
+    floor = np.array([0.005, 0.004, 0.003, 1e-3, 2e-3, 3e-3]) ** 2
+    for T in poses:
+        for C in covs:
+            assert kernels.is_rigid_pose(T, C) == _old_pose_is_valid(T, C)
+    for C in covs + [list(np.eye(6).ravel())]:
+        want = _old_edge_covariance(C, floor)
+        got = kernels.floored_covariance(C, floor)
+        np.testing.assert_array_equal(got, want)  # the same arithmetic: bit for bit

@@ -80,3 +80,54 @@ def test_reference_images_are_released() -> None:
     assert 0 < len(fe._refs) < 30
     fe.reset()
     assert fe._refs == {}
+
+
+def test_locked_mode_runs_the_refinement_and_the_backward_check_one_call_in_n(monkeypatch: pytest.MonkeyPatch) -> None:
+    """klt_locked_*_every: while ``locked``, the reference refinement and the backward KLT run on the first locked
+    call and then one in N; unlocked calls always run both; N = 1 gives exactly today's tracks."""
+    rng = np.random.default_rng(3)
+    tex = _texture(rng)
+    noise = np.random.default_rng(4)
+    frames = [_frame(tex, np.array([0.4 * k, -0.25 * k]), noise) for k in range(14)]
+    locked = [False, False, True, True, True, True, True, False, True, True, True, True, True, True]
+    cam = PinholeCamera(W, H, np.array([[260.0, 0, W / 2], [0, 260.0, H / 2], [0, 0, 1]]), np.zeros(5))
+
+    def run(every_ref: int, every_back: int) -> tuple[list[np.ndarray], list[tuple[bool, int]]]:
+        calls: list[tuple[int, int]] = []  # (image height, maxLevel) of each KLT call
+        real = cv2.calcOpticalFlowPyrLK
+
+        def counting(prev: np.ndarray, nxt: np.ndarray, *a: object, **kw: object) -> object:
+            calls.append((prev.shape[0], int(kw["maxLevel"])))  # type: ignore[call-overload]
+            return real(prev, nxt, *a, **kw)
+
+        monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", counting)
+        fe = KltFrontEnd(
+            cam, max_features=60, min_features=20, locked_reference_every=every_ref, locked_backward_every=every_back
+        )
+        px, per_call = [], []
+        for img, lk in zip(frames, locked, strict=True):
+            calls.clear()
+            fe.locked = lk
+            px.append(fe.process(img).px)
+            levels = [lvl for _, lvl in calls]
+            forward_backward = sum(1 for lvl in levels if lvl == fe.levels)
+            refinements = sum(1 for lvl in levels if lvl == fe.reference_levels)
+            per_call.append((forward_backward, refinements > 0))
+        monkeypatch.setattr(cv2, "calcOpticalFlowPyrLK", real)
+        return px, per_call  # type: ignore[return-value]
+
+    base_px, base_calls = run(1, 1)
+    same_px, _ = run(1, 1)
+    for a, b in zip(base_px, same_px, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert all(fb == 2 and ref for fb, ref in base_calls[1:])  # every call: forward + backward + refinement
+    _, calls = run(2, 3)
+    # locked runs: frames 2-6 (1st, 2nd, ... locked call), frame 7 unlocked, frames 8-13 locked again
+    k = 0
+    for i, (lk, (fb, ref)) in enumerate(zip(locked, calls, strict=True)):
+        if i == 0:
+            continue  # nothing to track yet
+        k = k + 1 if lk else 0
+        want_ref = k == 0 or (k - 1) % 2 == 0
+        want_back = k == 0 or (k - 1) % 3 == 0
+        assert (fb, ref) == (2 if want_back else 1, want_ref), (i, k)

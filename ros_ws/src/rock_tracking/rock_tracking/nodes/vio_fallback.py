@@ -22,11 +22,12 @@ Publishes:
   re-acquire from it (hand-back); nothing while NONE, so the tracker falls back to its own
   re-initialisation
 
-A worker thread takes frames from a one-slot mailbox (newest wins, ``frames_dropped``);
-the IMU (200 Hz) bypasses the executor: its subscription belongs to a private node (``vio_fallback_imu``,
-in no executor) and the worker takes the serialized messages once per frame (and every 0.1 s without
-frames), parsed in one go (:mod:`rock_msgs_py.imu_cdr`; issue 28, ``docs/bench/vio_profile.md``); poses,
-odometry and status are published as CDR bytes (:mod:`rock_msgs_py.pose_cdr`).  For each frame the worker
+No input goes through the executor (issue 28, ``docs/bench/vio_profile.md``): the subscriptions belong to a
+private node (``vio_fallback_inputs``, in no executor) and a worker thread receives them itself: it waits on
+the frames, camera_info and the edge tracker's results with a wait set (:class:`WorkerInbox`) and puts each
+frame into a one-slot mailbox (newest wins, ``frames_dropped``); the IMU (200 Hz) it takes once per frame
+(and every 0.1 s without frames), parsed in one go (:mod:`rock_msgs_py.imu_cdr`). Poses, odometry and status
+are published as CDR bytes (:mod:`rock_msgs_py.pose_cdr`).  For each frame the worker
 waits up to ``edge_wait_s``
 for the edge tracker's status of the same stamp (else the edge is treated as not tracking
 for this frame).  In EDGE mode (edge TRACKING and its pose passes the consistency gate) the pose,
@@ -55,6 +56,7 @@ import queue
 import threading
 import time
 from collections import deque
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,6 +65,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, Imu
@@ -71,7 +74,7 @@ from rock_geometry.camera import PinholeCamera, warm_kernels
 from rock_geometry.errors import ConfigError, ConversionError, RockARError
 from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
-from rock_msgs_py.image import image_to_array
+from rock_msgs_py.image import cdr_to_image, image_to_array
 from rock_msgs_py.imu_cdr import imu_from_cdr
 from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WorkerThread, run_node, set_thread_nice, to_qos
 from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
@@ -168,8 +171,70 @@ def _info_key(msg: CameraInfo) -> tuple[Any, ...]:
     return (msg.width, msg.height, tuple(msg.k), tuple(msg.d))
 
 
+def _finite_cov(cov: np.ndarray) -> np.ndarray:
+    """A covariance to publish: NaN / inf as 1e6 (unknown), and the array itself when all finite (most frames)."""
+    if np.isfinite(cov).all():
+        return cov
+    out: np.ndarray = np.nan_to_num(cov, nan=1e6, posinf=1e6)
+    return out
+
+
 def _no_callback(_msg: Any) -> None:
     """The IMU subscription's callback: never called (its node is in no executor; the worker takes)."""
+
+
+class WorkerInbox:
+    """Subscriptions of a node that is in no executor, received by the thread that calls :meth:`take`.
+
+    :meth:`take` waits (one rcl wait set over the subscriptions and a guard condition) until a message is
+    there or the timeout passed, then takes everything each ready subscription holds, in the order of
+    ``subscriptions``, and calls the subscription's callback with each message (its bytes for a raw
+    subscription), as an executor would, without the executor's per-message cost (issue 28,
+    ``docs/bench/vio_profile.md``). :meth:`wake` ends a wait at once (another thread may call it).
+    """
+
+    def __init__(self, node: Node, subscriptions: list[Any], max_take: int = 100) -> None:
+        """``max_take``: messages taken per subscription and call at most (the rest come with the next)."""
+        self.subscriptions = list(subscriptions)
+        self.max_take = int(max_take)
+        self.taken = 0  # messages taken so far
+        self._guard = node.create_guard_condition(_no_callback)
+        self._context = node.context
+        self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, 0, 0, node.context.handle)
+
+    def wake(self) -> None:
+        """End the current (or the next) :meth:`take`'s wait."""
+        self._guard.trigger()
+
+    def take(self, timeout_s: float) -> int:
+        """Wait up to ``timeout_s`` [s] for messages, then hand every message there to its callback; returns how
+        many. A callback's exception propagates (the node's callbacks count bad input and never raise)."""
+        ws = self._wait_set
+        with ExitStack() as handles:
+            for sub in self.subscriptions:
+                handles.enter_context(sub.handle)
+            handles.enter_context(self._guard.handle)
+            ws.clear_entities()
+            for sub in self.subscriptions:
+                ws.add_subscription(sub.handle)
+            ws.add_guard_condition(self._guard.handle)
+            ws.wait(max(0, int(timeout_s * 1e9)))
+            ready = ws.get_ready_entities("subscription")
+            if not ready:
+                return 0
+            got: list[tuple[Any, Any]] = []
+            for sub in self.subscriptions:
+                if sub.handle.pointer not in ready:
+                    continue
+                for _ in range(self.max_take):
+                    msg = sub.handle.take_message(sub.msg_type, sub.raw)  # (message or bytes, info) or None
+                    if msg is None:
+                        break
+                    got.append((sub.callback, msg[0]))
+        for callback, msg in got:
+            callback(msg)
+        self.taken += len(got)
+        return len(got)
 
 
 class VioFallbackNode(RockNode):
@@ -226,7 +291,8 @@ class VioFallbackNode(RockNode):
         # subscription of a private node (no callback, no rclpy message per sample) once per frame and parses
         # them in one go (rock_msgs_py.imu_cdr); then the samples not fed to the core yet (stamps [ns], gyro,
         # accel; at most IMU_PENDING_MAX)
-        self._imu_node: Node | None = None
+        self._inputs_node: Node | None = None  # the private node of the inputs (_subscribe_inputs)
+        self._inbox: WorkerInbox | None = None
         self._imu_sub: Any = None
         self._imu_t = np.zeros(0, np.int64)
         self._imu_g = np.zeros((0, 3))
@@ -272,23 +338,37 @@ class VioFallbackNode(RockNode):
         self._warm_up()
 
     def _subscribe_inputs(self) -> None:
-        """camera_info, the IMU, the edge tracker's pose and status, and the camera frames (after the warm-up)."""
+        """camera_info, the IMU, the edge tracker's pose and status, and the camera frames (after the warm-up).
+
+        None of them goes through the executor: they belong to a private node (``vio_fallback_inputs``, in no
+        executor, no parameter services, no rosout) on the topics as this node resolves them (remappings
+        hold). The worker waits on the frames, camera_info and the edge results with a wait set
+        (:class:`WorkerInbox`, the callbacks run in the worker) and takes the IMU once per frame."""
         reliable, sensor = to_qos(C.QOS_RELIABLE), to_qos(C.QOS_SENSOR)
-        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info_raw, sensor, raw=True)
-        # the IMU: taken by the worker (_take_imu), off the executor; the topic as this node resolves it (remapped)
-        imu_node = Node(
-            f"{self.get_name()}_imu",
+        inputs = Node(
+            f"{self.get_name()}_inputs",
             namespace=self.get_namespace(),
             context=self.context,
             use_global_arguments=False,
             enable_rosout=False,
             start_parameter_services=False,
         )
-        self._imu_sub = imu_node.create_subscription(Imu, self._imu_topic, _no_callback, to_qos(IMU_TAKE_QOS), raw=True)
-        self._imu_node = imu_node
-        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_EDGE_POSE, self._on_edge_pose, reliable)
-        self.create_subscription(DiagnosticArray, C.TOPIC_EDGE_STATUS, self._on_edge_status, reliable)
-        self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, sensor)  # zero-copy pixels
+        topic = self.resolve_topic_name
+        # in the order the worker handles what one wait found ready: the camera before its frames, the edge
+        # status before the pose (a TRACKING status waits for its pose), the frames last
+        subs = [
+            inputs.create_subscription(CameraInfo, topic(C.TOPIC_CAMERA_INFO), self._on_info_raw, sensor, raw=True),
+            inputs.create_subscription(DiagnosticArray, topic(C.TOPIC_EDGE_STATUS), self._on_edge_status, reliable),
+            inputs.create_subscription(
+                PoseWithCovarianceStamped, topic(C.TOPIC_EDGE_POSE), self._on_edge_pose, reliable
+            ),
+            inputs.create_subscription(Image, self._image_topic, self._on_image_raw, sensor, raw=True),
+        ]
+        self._imu_sub = inputs.create_subscription(Imu, self._imu_topic, _no_callback, to_qos(IMU_TAKE_QOS), raw=True)
+        with self._lock:
+            self._inputs_node = inputs
+            self._inbox = WorkerInbox(inputs, subs)
+            self._lock.notify_all()
 
     def _warm_up(self) -> None:
         """A few synthetic frames through the whole core (KLT, landmarks, PnP, filter, ray casting): lazy
@@ -413,6 +493,15 @@ class VioFallbackNode(RockNode):
             return
         self._edges.add_status(stamp_to_ns(msg.header.stamp), state, inliers)
 
+    def _on_image_raw(self, data: bytes) -> None:
+        """A camera frame as bytes: its pixels a zero-copy view of them (:func:`rock_msgs_py.image.cdr_to_image`)."""
+        try:
+            view = cdr_to_image(data, topic=self._image_topic)
+        except ConversionError as exc:
+            self.problem("bad_image", str(exc))
+            return
+        self._on_image(view)
+
     def _on_image(self, msg: Image) -> None:
         self.count("frames_in")
         with self._lock:
@@ -427,9 +516,15 @@ class VioFallbackNode(RockNode):
     # --- worker -------------------------------------------------------------------------------------
     def _work(self) -> None:
         while True:
+            inbox = self._inbox
+            if inbox is not None:
+                with self._lock:
+                    idle = self._mailbox is None and not self._worker.stop_requested
+                if idle:  # the callbacks (camera_info, edge results, frames) run here, in the worker
+                    inbox.take(IDLE_WAIT_S)
             with self._lock:
-                if self._mailbox is None and not self._worker.stop_requested:
-                    self._lock.wait(timeout=IDLE_WAIT_S)
+                if self._mailbox is None and not self._worker.stop_requested and self._inbox is None:
+                    self._lock.wait(timeout=IDLE_WAIT_S)  # before the inputs are subscribed (warm-up)
                 if self._worker.stop_requested:
                     return
                 msg, self._mailbox = self._mailbox, None
@@ -496,7 +591,9 @@ class VioFallbackNode(RockNode):
     def _edge_observation(self, stamp: int) -> EdgeObservation | None:
         """The edge tracker's result for the frame stamped ``stamp``, waiting up to edge_wait_s while the
         tracker has not reached this frame yet; None if it never came."""
-        found = self._edges.wait(stamp, float(self.edge_wait_s), lambda: self._worker.stop_requested)
+        inbox = self._inbox
+        take = inbox.take if inbox is not None else None  # the worker receives the results itself
+        found = self._edges.wait(stamp, float(self.edge_wait_s), lambda: self._worker.stop_requested, take)
         if found.status_missing:
             self.count("edge_status_missing")
         if found.skipped:
@@ -610,10 +707,10 @@ class VioFallbackNode(RockNode):
         if out.frontend_done:
             self._last_stats = out.stats
         if p.source != C.POSE_SOURCE_NONE or out.odom is not None:
-            cov = np.nan_to_num(p.covariance, nan=1e6, posinf=1e6)
+            cov = _finite_cov(p.covariance)
             self.pub_pose.publish(pose_cov_stamped_cdr(p.T_slope_camera, cov, stamp, C.FRAME_SLOPE))
         if out.odom is not None:
-            ocov = np.nan_to_num(out.odom_covariance, nan=1e6, posinf=1e6)
+            ocov = _finite_cov(out.odom_covariance)
             self.pub_odom.publish(odometry_cdr(out.odom, stamp, C.FRAME_ODOM, C.FRAME_CAMERA, ocov))
         sp = float(np.sqrt(max(np.max(np.diag(p.covariance)[:3]), 0.0)))
         sr = float(np.rad2deg(np.sqrt(max(np.max(np.diag(p.covariance)[3:]), 0.0))))
@@ -656,14 +753,19 @@ class VioFallbackNode(RockNode):
         self.set_status("pose_ms", f"{out.pose_ms:.1f}")
 
     def destroy_node(self) -> None:
+        with self._lock:
+            self._worker.stop_requested = True
+        if self._inbox is not None:
+            self._inbox.wake()  # out of its wait set at once
         self._worker.stop()
         if self._front is not None:
             self._front_jobs.put(None)
             self._front.join(timeout=2.0)
-        if self._imu_node is not None:
+        if self._inputs_node is not None:
             self._imu_sub = None
-            self._imu_node.destroy_node()
-            self._imu_node = None
+            self._inbox = None
+            self._inputs_node.destroy_node()
+            self._inputs_node = None
         super().destroy_node()
 
 

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from rock_geometry.pose import invert
 from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO, TrackerState
-from rock_tracking.vio.kernels import so3_log
+from rock_tracking.vio.kernels import floored_covariance, is_rigid_pose, so3_log
 
 __all__ = ["ArbiterOutput", "EdgeObservation", "PoseArbiter", "VioEstimate", "pose_is_valid"]
 
@@ -33,20 +33,9 @@ TRACKING = TrackerState.TRACKING
 
 
 def pose_is_valid(T: F64 | None, cov: F64 | None = None) -> bool:
-    """True for a finite rigid 4x4 (and, when given, a finite 6x6 covariance with a non-negative diagonal)."""
-    if T is None:
-        return False
-    A = np.asarray(T, dtype=np.float64)
-    if A.shape != (4, 4) or not np.all(np.isfinite(A)):
-        return False
-    R = A[:3, :3]
-    if np.max(np.abs(R.T @ R - np.eye(3))) > 1e-4 or np.linalg.det(R) < 0 or np.any(A[3] != (0, 0, 0, 1)):
-        return False
-    if cov is not None:
-        C = np.asarray(cov, dtype=np.float64)
-        if C.shape != (6, 6) or not np.all(np.isfinite(C)) or np.any(np.diag(C) < 0):
-            return False
-    return True
+    """True for a finite rigid 4x4 (and, when given, a finite 6x6 covariance with a non-negative diagonal);
+    compiled (:func:`~rock_tracking.vio.kernels.is_rigid_pose`: a few µs instead of ~20 per call)."""
+    return is_rigid_pose(T, cov)
 
 
 @dataclass
@@ -122,17 +111,8 @@ class PoseArbiter:
         self.relocks = 0
 
     def edge_covariance(self, cov: F64 | None) -> F64:
-        """The edge covariance with the floor applied (the floor alone when NaN / missing)."""
-        base = np.diag(self.edge_floor)
-        if cov is None:
-            return base
-        C = np.asarray(cov, dtype=np.float64)
-        if C.shape != (6, 6) or not np.all(np.isfinite(C)):
-            return base
-        C = 0.5 * (C + C.T)
-        d = np.maximum(np.diag(C), self.edge_floor)
-        C[np.diag_indices(6)] = d
-        return C
+        """The edge covariance symmetrised, with the floor applied (the floor alone when NaN / missing)."""
+        return floored_covariance(cov, self.edge_floor)
 
     def update(self, stamp_ns: int, edge: EdgeObservation | None, vio: VioEstimate | None) -> ArbiterOutput:
         """Arbitrate one frame (see the module docstring)."""

@@ -154,6 +154,18 @@ class VioConfig:
         unit="px",
         range=(0, 8192),
     )
+    klt_locked_reference_every: int = param(
+        1,
+        "while the edge tracker holds the lock (the landmarks come from its pose), run the reference refinement on"
+        " one front-end run in this many (1 = every run; VIO / NONE frames always run it)",
+        range=(1, 100),
+    )
+    klt_locked_backward_every: int = param(
+        1,
+        "while the edge tracker holds the lock, run the backward (forward-backward outlier) KLT on one front-end run"
+        " in this many (1 = every run; VIO / NONE frames always run it)",
+        range=(1, 100),
+    )
     dark_mean_threshold: float = param(
         20.0, "mean grey below this flags a DARK frame", unit="grey levels", range=(0.0, 255.0)
     )

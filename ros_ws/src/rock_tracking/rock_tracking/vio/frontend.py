@@ -75,12 +75,17 @@ class KltFrontEnd:
         reference_max_px: float = 2.0,
         reference_levels: int = 1,
         reference_scale: float = 1.0,
+        locked_reference_every: int = 1,
+        locked_backward_every: int = 1,
     ) -> None:
         """``reference``: refine each track against the frame it was detected in (module docstring);
         ``reference_max_px``: largest accepted correction of that refinement [px, full resolution];
         ``reference_levels``: pyramid levels of the refinement (the chained position is a close guess);
         ``reference_scale``: image scale of the refinement (1 = full resolution; OpenCV's KLT computes the
-        derivatives of the whole reference image on every call, so its cost grows with the image area)."""
+        derivatives of the whole reference image on every call, so its cost grows with the image area);
+        ``locked_reference_every`` / ``locked_backward_every``: while the pose comes from elsewhere (:attr:`locked`,
+        the edge tracker holds the lock) run the reference refinement / the backward (forward–backward) check on
+        only one call in this many (1 = every call; unlocked calls always run both)."""
         self.camera = camera
         self.max_features = int(max_features)
         self.min_features = int(min_features)
@@ -106,6 +111,17 @@ class KltFrontEnd:
         self._frame = 0
         self.n_refined = 0  # tracks refined against their reference on the last frame
         self._crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+        if int(locked_reference_every) < 1 or int(locked_backward_every) < 1:
+            raise ValueError(
+                f"locked_reference_every {locked_reference_every} / locked_backward_every {locked_backward_every}"
+                " must be >= 1"
+            )
+        self.locked_reference_every = int(locked_reference_every)
+        self.locked_backward_every = int(locked_backward_every)
+        #: the caller's pose for this call does not depend on these features (edge lock): the reduced work of
+        #: ``locked_*_every`` applies; set before :meth:`process`
+        self.locked = False
+        self._locked_runs = 0  # calls in a row with ``locked`` set
 
     def reset(self) -> None:
         """Drop every track (e.g. after a long frame gap)."""
@@ -173,6 +189,10 @@ class KltFrontEnd:
         ``R_c0_c1``: gyro rotation from the previous frame to this one (camera frame), or None.
         """
         small = _area_scaled(gray, self.scale)
+        self._locked_runs = self._locked_runs + 1 if self.locked else 0
+        k = self._locked_runs  # the first locked call runs everything, then one in every N
+        do_ref = k == 0 or (k - 1) % self.locked_reference_every == 0
+        do_back = k == 0 or (k - 1) % self.locked_backward_every == 0
         ref_img = _area_scaled(gray, self.reference_scale) if self.reference else None
         mean, std = (float(v[0, 0]) for v in cv2.meanStdDev(small))
         n_tracked = 0
@@ -188,19 +208,21 @@ class KltFrontEnd:
                 criteria=self._crit,
                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
             )
-            back, st2, _ = cv2.calcOpticalFlowPyrLK(
-                small,
-                self._prev,
-                nxt,
-                self._pts.copy(),
-                winSize=self.win,
-                maxLevel=self.levels,
-                criteria=self._crit,
-                flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-            )
-            fb = np.linalg.norm(back - self._pts, axis=1)
             h, w = small.shape
-            keep = (st.ravel() == 1) & (st2.ravel() == 1) & (fb < self.fb_max)
+            keep = st.ravel() == 1
+            if do_back:
+                back, st2, _ = cv2.calcOpticalFlowPyrLK(
+                    small,
+                    self._prev,
+                    nxt,
+                    self._pts.copy(),
+                    winSize=self.win,
+                    maxLevel=self.levels,
+                    criteria=self._crit,
+                    flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                )
+                fb = np.linalg.norm(back - self._pts, axis=1)
+                keep &= (st2.ravel() == 1) & (fb < self.fb_max)
             keep &= (nxt[:, 0] >= 1) & (nxt[:, 0] < w - 1) & (nxt[:, 1] >= 1) & (nxt[:, 1] < h - 1)
             self._pts = nxt[keep].astype(np.float32)
             self._ids = self._ids[keep]
@@ -213,7 +235,7 @@ class KltFrontEnd:
             self._ref_of = np.zeros(0, np.int64)
             self._ref_pts = np.zeros((0, 2), np.float32)
         self._frame += 1
-        self.n_refined = self._refine(ref_img, gray.shape) if ref_img is not None and len(self._pts) else 0
+        self.n_refined = self._refine(ref_img, gray.shape) if do_ref and ref_img is not None and len(self._pts) else 0
         n_new = 0
         if len(self._pts) < self.min_features:
             mask = np.full(small.shape, 255, np.uint8)

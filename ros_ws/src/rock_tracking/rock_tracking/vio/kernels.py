@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from rock_geometry.errors import ConversionError
 
-__all__ = ["gyro_rotation", "propagate", "so3_exp", "so3_log"]
+__all__ = ["floored_covariance", "gyro_rotation", "is_rigid_pose", "propagate", "so3_exp", "so3_log"]
 
 F64 = NDArray[np.float64]
 
@@ -225,6 +225,83 @@ def _propagate(
             m = 0.5 * (P[r, c] + P[c, r])
             P[r, c] = m
             P[c, r] = m
+
+
+@numba.njit(cache=True, nogil=True)
+def _is_rigid_pose(A: F64, C: F64, with_cov: bool, tol: float) -> bool:  # pragma: no cover - numba
+    for i in range(4):
+        for j in range(4):
+            if not math.isfinite(A[i, j]):
+                return False
+    for r in range(3):  # max |RᵀR − I| <= tol
+        for c in range(3):
+            dot = A[0, r] * A[0, c] + A[1, r] * A[1, c] + A[2, r] * A[2, c]
+            if abs(dot - (1.0 if r == c else 0.0)) > tol:
+                return False
+    det = (
+        A[0, 0] * (A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1])
+        - A[0, 1] * (A[1, 0] * A[2, 2] - A[1, 2] * A[2, 0])
+        + A[0, 2] * (A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0])
+    )
+    if det < 0 or A[3, 0] != 0.0 or A[3, 1] != 0.0 or A[3, 2] != 0.0 or A[3, 3] != 1.0:
+        return False
+    if with_cov:
+        for i in range(6):
+            for j in range(6):
+                if not math.isfinite(C[i, j]):
+                    return False
+            if C[i, i] < 0:
+                return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _floored_covariance(C: F64, floor: F64) -> F64:  # pragma: no cover - numba
+    out = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            if not math.isfinite(C[i, j]):
+                out[:, :] = 0.0
+                for k in range(6):
+                    out[k, k] = floor[k]
+                return out
+    for i in range(6):
+        for j in range(6):
+            out[i, j] = 0.5 * (C[i, j] + C[j, i])
+        out[i, i] = max(out[i, i], floor[i])
+    return out
+
+
+_NO_COV = np.zeros((6, 6))
+#: :func:`is_rigid_pose`'s tolerance on RᵀR − I (the arbiter's)
+RIGID_POSE_TOL = 1e-4
+
+
+def is_rigid_pose(T: object, cov: object = None, tol: float = RIGID_POSE_TOL) -> bool:
+    """True for a finite rigid 4x4 (max |RᵀR − I| <= ``tol``, det R >= 0, bottom row 0 0 0 1) and, when given,
+    a finite 6x6 covariance with a non-negative diagonal; anything else (None, another shape) is False."""
+    if T is None:
+        return False
+    A = np.asarray(T, dtype=np.float64)
+    if A.shape != (4, 4):
+        return False
+    Cm = _NO_COV
+    if cov is not None:
+        Cm = np.asarray(cov, dtype=np.float64)
+        if Cm.shape != (6, 6):
+            return False
+    return bool(_is_rigid_pose(A, Cm, cov is not None, float(tol)))
+
+
+def floored_covariance(cov: object, floor: F64) -> F64:
+    """A 6x6 covariance symmetrised (``(C + Cᵀ) / 2``) with its diagonal raised to ``floor`` (6,) [variances];
+    ``diag(floor)`` alone when ``cov`` is None, not 6x6 or not finite."""
+    fl = np.ascontiguousarray(floor, dtype=np.float64).reshape(6)
+    C = None if cov is None else np.asarray(cov, dtype=np.float64)
+    if C is None or C.shape != (6, 6):
+        return np.diag(fl)
+    out: F64 = _floored_covariance(C, fl)
+    return out
 
 
 def _finite3(a: F64, name: str) -> F64:

@@ -45,13 +45,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rock_geometry.camera import PinholeCamera
-from rock_geometry.pose import invert
+from rock_geometry.pose import RIGID_TOL, invert
 from rock_msgs_py.contract import POSE_SOURCE_EDGE, POSE_SOURCE_NONE, POSE_SOURCE_VIO, TrackerState
 from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.estimator import FrameStats, VisualInertialOdometry
 from rock_tracking.vio.geometry import SiteGeometry
-from rock_tracking.vio.kernels import so3_exp, so3_log
+from rock_tracking.vio.kernels import is_rigid_pose, so3_exp, so3_log
 
 __all__ = ["EDGE_FRONTEND_MAX_HZ", "FallbackOutput", "FrontEndRate", "VioFallback"]
 
@@ -86,17 +86,31 @@ class FallbackOutput:
 @dataclass
 class _Pending:
     """A frame between :meth:`VioFallback.begin` and :meth:`VioFallback.finish`: the (gated) edge
-    observation, the output if it is already known (EDGE mode), the landmark work left for the front end
-    (edge pose, fused covariance, re-lock) and the time spent so far [ms]."""
+    observation, whether the tracker said TRACKING (before the gates: the front end's locked mode), the output
+    if it is already known (EDGE mode), the landmark work left for the front end (edge pose, fused covariance,
+    re-lock) and the time spent so far [ms]."""
 
     stamp_ns: int
     edge: EdgeObservation | None
     inconsistent: bool
+    edge_tracking: bool = False
     out: FallbackOutput | None = None
     anchor: tuple[F64, F64, bool] | None = None
     n_flags: int = 0
     ms: float = 0.0
     cpu_ms: float = 0.0
+
+
+def _invert(T: F64) -> F64:
+    """:func:`rock_geometry.pose.invert` (the same arithmetic) with its rigidity check compiled; a transform that
+    fails it goes through ``invert`` itself, which raises naming the problem."""
+    if not is_rigid_pose(T, tol=RIGID_TOL):
+        return invert(T)
+    R = T[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
 
 
 def _rotate_cov(cov6: F64, R: F64) -> F64:
@@ -114,6 +128,11 @@ def _mahalanobis2(T_a: F64, T_b: F64, cov6: F64) -> float:
         return float(z @ np.linalg.solve(cov6, z))
     except np.linalg.LinAlgError:
         return float("inf")
+
+
+def _edge_tracking(edge: EdgeObservation | None) -> bool:
+    """The edge tracker said TRACKING with a usable pose (before the consistency gates)."""
+    return edge is not None and edge.state == TrackerState.TRACKING and pose_is_valid(edge.T_slope_camera)
 
 
 def _gray(image: NDArray[np.generic]) -> NDArray[np.uint8]:
@@ -158,6 +177,9 @@ class VioFallback:
         self.config = cfg = config or VioConfig()
         self.camera = camera
         self.vio = VisualInertialOdometry(camera, cfg, geometry)
+        front = self.vio.front  # the reduced front-end work while the edge tracker holds the lock (KltFrontEnd)
+        front.locked_reference_every = int(cfg.klt_locked_reference_every)
+        front.locked_backward_every = int(cfg.klt_locked_backward_every)
         floor = (cfg.edge_position_sigma_m,) * 3 + (float(np.deg2rad(cfg.edge_rotation_sigma_deg)),) * 3
         self.arbiter = PoseArbiter(cfg.none_after_s, cfg.max_position_sigma_m, cfg.max_rotation_sigma_deg, floor)
         self._edge_rejects = 0
@@ -218,7 +240,7 @@ class VioFallback:
             if self._predicted_for != int(stamp_ns):
                 self.predict(stamp_ns)
             t0, c0 = time.perf_counter(), time.thread_time()
-            self._track(gray, int(stamp_ns))
+            self._track(gray, int(stamp_ns), _edge_tracking(edge))
             self._pred_ms += (time.perf_counter() - t0) * 1e3  # counted like the prediction: before begin()
             self._pred_cpu += (time.thread_time() - c0) * 1e3
         self.begin(stamp_ns, edge)
@@ -237,7 +259,8 @@ class VioFallback:
         t0, c0 = time.perf_counter(), time.thread_time()
         self._predicted_for = None
         vio = self.vio
-        edge_locked = edge is not None and edge.state == TrackerState.TRACKING and pose_is_valid(edge.T_slope_camera)
+        tracking = _edge_tracking(edge)  # what the tracker said, before the gates (the front end's mode)
+        edge_locked = tracking
         inconsistent = False
         if edge_locked and edge is not None and vio.initialised and self.arbiter.source != POSE_SOURCE_EDGE:
             # a re-lock on a pose the tracker itself calls uncertain (a false lock on the wrong edges as the
@@ -264,7 +287,7 @@ class VioFallback:
                 self._edge_rejects = 0
         else:
             self._edge_rejects = 0
-        pend = self._pending = _Pending(int(stamp_ns), edge, inconsistent)
+        pend = self._pending = _Pending(int(stamp_ns), edge, inconsistent, tracking)
         if edge_locked:
             pend.out = self._arbitrate(pend)
         pend.ms = (time.perf_counter() - t0) * 1e3 + self._pred_ms
@@ -324,7 +347,7 @@ class VioFallback:
         t0, c0 = time.perf_counter(), time.thread_time()
         vio = self.vio
         if self._tracked_for != pend.stamp_ns:
-            self._track(gray, pend.stamp_ns)
+            self._track(gray, pend.stamp_ns, pend.edge_tracking)
         if pend.out is None:  # VIO / NONE: the visual update needs this frame's features
             if self.arbiter.source == POSE_SOURCE_EDGE and vio.initialised:
                 self._rollback(pend.stamp_ns)
@@ -361,11 +384,13 @@ class VioFallback:
         D = self._decayed(stamp_ns)
         T_old = vio.filter.T
         if vio.rollback_edge():
-            self.D = invert(vio.filter.T) @ T_old @ D
+            self.D = _invert(vio.filter.T) @ T_old @ D
             self._last_ns = int(stamp_ns)
 
-    def _track(self, gray: NDArray[np.generic], stamp_ns: int) -> None:
-        """The KLT front end on the frame stamped ``stamp_ns`` (once per frame)."""
+    def _track(self, gray: NDArray[np.generic], stamp_ns: int, edge_tracking: bool) -> None:
+        """The KLT front end on the frame stamped ``stamp_ns`` (once per frame); ``edge_tracking``: the edge
+        tracker said TRACKING for it (the front end's locked mode, ``klt_locked_*_every``)."""
+        self.vio.front.locked = edge_tracking
         self.vio.track(_gray(gray))
         self._tracked_for = int(stamp_ns)
 
@@ -397,11 +422,11 @@ class VioFallback:
             else:
                 pend.anchor = (out.T_slope_camera, C_fuse, bool(out.relock))
             if self.T_odom_slope is None or not was_init:
-                self.T_odom_slope = invert(T_after)  # odom starts at the first anchored pose
+                self.T_odom_slope = _invert(T_after)  # odom starts at the first anchored pose
             elif out.relock:
                 # absorb the re-lock correction: T_odom_camera stays continuous
-                self.T_odom_slope = self.T_odom_slope @ T_before @ invert(T_after)
-            self.D = invert(T_after) @ out.T_slope_camera
+                self.T_odom_slope = self.T_odom_slope @ T_before @ _invert(T_after)
+            self.D = _invert(T_after) @ out.T_slope_camera
         odom = None
         odom_cov = vio.filter.pose_covariance
         if self.T_odom_slope is not None and vio.initialised:

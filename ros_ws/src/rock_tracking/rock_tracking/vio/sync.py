@@ -133,9 +133,31 @@ class EdgeResultWaiter:
             self.sync.add_status(stamp_ns, state, inlier_ratio)
             self.cond.notify_all()
 
-    def wait(self, stamp_ns: int, timeout_s: float, stop: Callable[[], bool] = lambda: False) -> EdgeLookup:
-        """The frame's result, waiting up to ``timeout_s`` [s] while it is pending and ``stop()`` is false."""
+    def wait(
+        self,
+        stamp_ns: int,
+        timeout_s: float,
+        stop: Callable[[], bool] = lambda: False,
+        take: Callable[[float], object] | None = None,
+    ) -> EdgeLookup:
+        """The frame's result, waiting up to ``timeout_s`` [s] while it is pending and ``stop()`` is false.
+
+        ``take(remaining_s)``: for a caller that receives the results itself (a wait set in the worker, no
+        executor): it blocks up to that long for messages and hands them to :meth:`add_pose` /
+        :meth:`add_status`; it is called without ``cond`` held. None: another thread adds them (wait on
+        ``cond``)."""
         deadline = self._clock() + timeout_s
+        if take is not None:
+            while True:
+                with self.cond:
+                    if not self.sync.pending(stamp_ns) or stop():
+                        return self.sync.lookup(stamp_ns)
+                remaining = deadline - self._clock()
+                if remaining <= 0:
+                    break
+                take(remaining)
+            with self.cond:
+                return self.sync.lookup(stamp_ns)
         with self.cond:
             while self.sync.pending(stamp_ns) and not stop():
                 remaining = deadline - self._clock()

@@ -1,0 +1,67 @@
+"""vio_fallback's WorkerInbox: a thread that waits on subscriptions of a node in no executor (a wait set) gets
+every message, in order, through the subscription's own callback, as the executor did (issue 28)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import pytest
+
+pytestmark = pytest.mark.graph
+
+
+def test_the_inbox_takes_every_message_in_order_and_wakes_on_request(ros_process_env: dict[str, str]) -> None:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.node import Node
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import CameraInfo
+
+    from rock_msgs_py import contract as C
+    from rock_msgs_py.node_base import to_qos
+    from rock_tracking.nodes.vio_fallback import WorkerInbox
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_process_env["ROS_DOMAIN_ID"]))
+    pub_node = Node("inbox_test_pub", context=ctx)
+    inputs = Node("inbox_test_inputs", context=ctx, start_parameter_services=False, enable_rosout=False)
+    got: list[tuple[str, Any]] = []
+    try:
+        rel = to_qos(C.QosSpec("reliable", "volatile", 50))
+        subs = [
+            inputs.create_subscription(CameraInfo, "inbox/info", lambda b: got.append(("info", b)), rel, raw=True),
+            inputs.create_subscription(DiagnosticArray, "inbox/status", lambda m: got.append(("status", m)), rel),
+        ]
+        inbox = WorkerInbox(inputs, subs, max_take=7)
+        pub_info = pub_node.create_publisher(CameraInfo, "inbox/info", rel)
+        pub_status = pub_node.create_publisher(DiagnosticArray, "inbox/status", rel)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (
+            pub_info.get_subscription_count() == 0 or pub_status.get_subscription_count() == 0
+        ):
+            time.sleep(0.02)
+        assert inbox.take(0.0) == 0  # nothing there: returns at once
+        n = 20
+        for k in range(n):
+            info = CameraInfo(width=k + 1, height=2)
+            pub_info.publish(info)
+            pub_status.publish(DiagnosticArray(status=[DiagnosticStatus(name=f"s{k}")]))
+        deadline = time.monotonic() + 30
+        while len(got) < 2 * n and time.monotonic() < deadline:
+            inbox.take(0.5)
+        assert inbox.take(0.0) == 0 and inbox.taken == 2 * n == len(got)
+        infos = [deserialize_message(b, CameraInfo).width for kind, b in got if kind == "info"]
+        statuses = [m.status[0].name for kind, m in got if kind == "status"]
+        assert infos == list(range(1, n + 1))  # raw bytes, every one, in order
+        assert statuses == [f"s{k}" for k in range(n)]  # rclpy messages, every one, in order
+        # wake(): another thread ends a long wait (the node's destroy_node)
+        threading.Timer(0.2, inbox.wake).start()
+        t0 = time.monotonic()
+        assert inbox.take(60.0) == 0
+        assert time.monotonic() - t0 < 30.0
+    finally:
+        inputs.destroy_node()
+        pub_node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
