@@ -294,6 +294,7 @@ class VioFallbackNode(RockNode):
         self._inputs_node: Node | None = None  # the private node of the inputs (_subscribe_inputs)
         self._inbox: WorkerInbox | None = None
         self._imu_sub: Any = None
+        self._imu_taken_at = 0.0  # time.monotonic() of the last _take_imu
         self._imu_t = np.zeros(0, np.int64)
         self._imu_g = np.zeros((0, 3))
         self._imu_a = np.zeros((0, 3))
@@ -432,6 +433,7 @@ class VioFallbackNode(RockNode):
         """The IMU messages received since the last call, parsed (:func:`~rock_msgs_py.imu_cdr.imu_from_cdr`)
         and checked, onto the samples waiting for the core; bad ones are counted (``bad_imu``) and dropped."""
         sub = self._imu_sub
+        self._imu_taken_at = time.monotonic()
         if sub is None:
             return
         raw: list[bytes] = []
@@ -531,8 +533,11 @@ class VioFallbackNode(RockNode):
                 behind = list(self._behind)
                 self._behind.clear()
                 core = self.core
-            if msg is None:  # no frame for IDLE_WAIT_S: take the IMU anyway (its history is bounded)
-                self._take_imu()
+            if msg is None:
+                # no frame (camera_info or an edge result woke the worker, or IDLE_WAIT_S passed): take the IMU
+                # anyway once IDLE_WAIT_S has passed without (its history is bounded), not on every message
+                if time.monotonic() - self._imu_taken_at >= IDLE_WAIT_S:
+                    self._take_imu()
                 continue
             if core is None:
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
