@@ -45,7 +45,7 @@ vio_fallback:
     klt_reference_max_px: 3.0  # largest correction of that refinement; beyond it the chained position is kept (at full resolution) [px]; [0.1, 20.0]
     klt_reference_width_px: 640  # the refinement runs on the image scaled to at most this width (never enlarged; 0 = full size) [px]; [0, 8192]
     klt_locked_reference_every: 1  # while the edge tracker holds the lock (the landmarks come from its pose), run the reference refinement on one front-end run in this many (1 = every run; VIO / NONE frames always run it); [1, 100]
-    klt_locked_backward_every: 1  # while the edge tracker holds the lock, run the backward (forward-backward outlier) KLT on one front-end run in this many (1 = every run; VIO / NONE frames always run it); [1, 100]
+    klt_locked_backward_every: 2  # while the edge tracker holds the lock, run the backward (forward-backward outlier) KLT on one front-end run in this many (1 = every run; VIO / NONE frames always run it); 2: no worse on the look-away A/B, ~10 % less CPU per locked frame (docs/bench/vio_profile.md); [1, 100]
     dark_mean_threshold: 20.0  # mean grey below this flags a DARK frame [grey levels]; [0.0, 255.0]
     low_texture_features: 25  # fewer tracked features than this flags LOW_TEXTURE; [0, 2000]
     fast_motion_rad_s: 2.0  # gyro rate above this flags FAST_MOTION [rad/s]; [0.1, 50.0]

@@ -161,9 +161,10 @@ class VioConfig:
         range=(1, 100),
     )
     klt_locked_backward_every: int = param(
-        1,
+        2,
         "while the edge tracker holds the lock, run the backward (forward-backward outlier) KLT on one front-end run"
-        " in this many (1 = every run; VIO / NONE frames always run it)",
+        " in this many (1 = every run; VIO / NONE frames always run it); 2: no worse on the look-away A/B, ~10 %"
+        " less CPU per locked frame (docs/bench/vio_profile.md)",
         range=(1, 100),
     )
     dark_mean_threshold: float = param(
