@@ -1,5 +1,6 @@
 """vio_fallback's WorkerInbox: a thread that waits on subscriptions of a node in no executor (a wait set) gets
-every message, in order, through the subscription's own callback, as the executor did (issue 28)."""
+every message, in order, through the subscription's own callback, as the executor did; a passive subscription's
+messages come with every take (issue 28)."""
 
 from __future__ import annotations
 
@@ -34,13 +35,15 @@ def test_the_inbox_takes_every_message_in_order_and_wakes_on_request(ros_process
             inputs.create_subscription(CameraInfo, "inbox/info", lambda b: got.append(("info", b)), rel, raw=True),
             inputs.create_subscription(DiagnosticArray, "inbox/status", lambda m: got.append(("status", m)), rel),
         ]
-        inbox = WorkerInbox(inputs, subs, max_take=7)
+        on_passive = lambda b: got.append(("passive", b))  # noqa: E731
+        passive = inputs.create_subscription(CameraInfo, "inbox/passive", on_passive, rel, raw=True)
+        inbox = WorkerInbox(inputs, subs, passive=(passive,), max_take=7)
+        pub_passive = pub_node.create_publisher(CameraInfo, "inbox/passive", rel)
         pub_info = pub_node.create_publisher(CameraInfo, "inbox/info", rel)
         pub_status = pub_node.create_publisher(DiagnosticArray, "inbox/status", rel)
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and (
-            pub_info.get_subscription_count() == 0 or pub_status.get_subscription_count() == 0
-        ):
+        pubs = (pub_info, pub_status, pub_passive)
+        while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in pubs):
             time.sleep(0.02)
         assert inbox.take(0.0) == 0  # nothing there: returns at once
         n = 20
@@ -48,10 +51,13 @@ def test_the_inbox_takes_every_message_in_order_and_wakes_on_request(ros_process
             info = CameraInfo(width=k + 1, height=2)
             pub_info.publish(info)
             pub_status.publish(DiagnosticArray(status=[DiagnosticStatus(name=f"s{k}")]))
+            pub_passive.publish(CameraInfo(width=100 + k, height=2))
         deadline = time.monotonic() + 30
-        while len(got) < 2 * n and time.monotonic() < deadline:
-            inbox.take(0.5)
-        assert inbox.take(0.0) == 0 and inbox.taken == 2 * n == len(got)
+        while len(got) < 3 * n and time.monotonic() < deadline:
+            inbox.take(0.5)  # the passive subscription's messages come with the others' (or at the timeout)
+        assert inbox.take(0.0) == 0 and inbox.taken == 3 * n == len(got)
+        passives = [deserialize_message(b, CameraInfo).width for kind, b in got if kind == "passive"]
+        assert passives == list(range(100, 100 + n))
         infos = [deserialize_message(b, CameraInfo).width for kind, b in got if kind == "info"]
         statuses = [m.status[0].name for kind, m in got if kind == "status"]
         assert infos == list(range(1, n + 1))  # raw bytes, every one, in order

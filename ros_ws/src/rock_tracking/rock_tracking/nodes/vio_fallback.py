@@ -190,12 +190,17 @@ class WorkerInbox:
     there or the timeout passed, then takes everything each ready subscription holds, in the order of
     ``subscriptions``, and calls the subscription's callback with each message (its bytes for a raw
     subscription), as an executor would, without the executor's per-message cost (issue 28,
-    ``docs/bench/vio_profile.md``). :meth:`wake` ends a wait at once (another thread may call it).
+    ``docs/bench/vio_profile.md``). ``passive`` subscriptions do not wake the wait: what they hold is taken,
+    first, on every call (camera_info: 30 Hz, needed only with the frames). :meth:`wake` ends a wait at once
+    (another thread may call it).
     """
 
-    def __init__(self, node: Node, subscriptions: list[Any], max_take: int = 100) -> None:
+    def __init__(
+        self, node: Node, subscriptions: list[Any], passive: tuple[Any, ...] = (), max_take: int = 100
+    ) -> None:
         """``max_take``: messages taken per subscription and call at most (the rest come with the next)."""
         self.subscriptions = list(subscriptions)
+        self.passive = tuple(passive)
         self.max_take = int(max_take)
         self.taken = 0  # messages taken so far
         self._guard = node.create_guard_condition(_no_callback)
@@ -211,7 +216,7 @@ class WorkerInbox:
         many. A callback's exception propagates (the node's callbacks count bad input and never raise)."""
         ws = self._wait_set
         with ExitStack() as handles:
-            for sub in self.subscriptions:
+            for sub in self.passive + tuple(self.subscriptions):
                 handles.enter_context(sub.handle)
             handles.enter_context(self._guard.handle)
             ws.clear_entities()
@@ -220,11 +225,9 @@ class WorkerInbox:
             ws.add_guard_condition(self._guard.handle)
             ws.wait(max(0, int(timeout_s * 1e9)))
             ready = ws.get_ready_entities("subscription")
-            if not ready:
-                return 0
             got: list[tuple[Any, Any]] = []
-            for sub in self.subscriptions:
-                if sub.handle.pointer not in ready:
+            for sub in self.passive + tuple(self.subscriptions):
+                if sub not in self.passive and sub.handle.pointer not in ready:
                     continue
                 for _ in range(self.max_take):
                     msg = sub.handle.take_message(sub.msg_type, sub.raw)  # (message or bytes, info) or None
@@ -355,10 +358,11 @@ class VioFallbackNode(RockNode):
             start_parameter_services=False,
         )
         topic = self.resolve_topic_name
-        # in the order the worker handles what one wait found ready: the camera before its frames, the edge
-        # status before the pose (a TRACKING status waits for its pose), the frames last
+        # in the order the worker handles what one wait found ready: the camera before its frames (camera_info
+        # does not wake the worker: taken on every wake), the edge status before the pose (a TRACKING status
+        # waits for its pose), the frames last
+        info = inputs.create_subscription(CameraInfo, topic(C.TOPIC_CAMERA_INFO), self._on_info_raw, sensor, raw=True)
         subs = [
-            inputs.create_subscription(CameraInfo, topic(C.TOPIC_CAMERA_INFO), self._on_info_raw, sensor, raw=True),
             inputs.create_subscription(DiagnosticArray, topic(C.TOPIC_EDGE_STATUS), self._on_edge_status, reliable),
             inputs.create_subscription(
                 PoseWithCovarianceStamped, topic(C.TOPIC_EDGE_POSE), self._on_edge_pose, reliable
@@ -368,7 +372,7 @@ class VioFallbackNode(RockNode):
         self._imu_sub = inputs.create_subscription(Imu, self._imu_topic, _no_callback, to_qos(IMU_TAKE_QOS), raw=True)
         with self._lock:
             self._inputs_node = inputs
-            self._inbox = WorkerInbox(inputs, subs)
+            self._inbox = WorkerInbox(inputs, subs, passive=(info,))
             self._lock.notify_all()
 
     def _warm_up(self) -> None:
