@@ -608,3 +608,23 @@ def test_vio_fallback_inputs_are_off_the_executor(vio: Any) -> None:
         t for t in topics if any(s.topic_name.endswith("/" + t) for s in vio._inputs_node.subscriptions)
     ) == sorted(topics)
     assert [s.topic_name for s in vio._inbox.subscriptions][-1].endswith("/" + C.TOPIC_IMAGE)  # frames last
+
+
+def test_vio_fallback_worker_counts_an_inbox_error_and_ends_once_stopped(vio: Any) -> None:
+    """An rcl error while the worker takes its inputs is counted (vio_error), not raised (the worker lives on);
+    when the node is being destroyed or the context is shut down, the worker ends instead."""
+
+    class Broken:
+        def take(self, timeout_s: float) -> int:
+            raise RuntimeError("rcl wait set failed")
+
+    real, stopped = vio._inbox, vio._worker.stop_requested
+    vio._inbox, vio._worker.stop_requested = Broken(), False
+    try:
+        before = vio.counter("vio_error")
+        assert vio._take_inputs(0.0) == 0
+        assert vio.counter("vio_error") == before + 1 and not vio._worker.stop_requested
+        vio._worker.stop_requested = True
+        assert vio._take_inputs(0.0) == 0 and vio.counter("vio_error") == before + 1
+    finally:
+        vio._inbox, vio._worker.stop_requested = real, stopped

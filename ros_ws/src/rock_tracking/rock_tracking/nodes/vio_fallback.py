@@ -527,7 +527,7 @@ class VioFallbackNode(RockNode):
                 with self._lock:
                     idle = self._mailbox is None and not self._worker.stop_requested
                 if idle:  # the callbacks (camera_info, edge results, frames) run here, in the worker
-                    inbox.take(IDLE_WAIT_S)
+                    self._take_inputs(IDLE_WAIT_S)
             with self._lock:
                 if self._mailbox is None and not self._worker.stop_requested and self._inbox is None:
                     self._lock.wait(timeout=IDLE_WAIT_S)  # before the inputs are subscribed (warm-up)
@@ -547,6 +547,23 @@ class VioFallbackNode(RockNode):
                 self.problem("no_camera_info", f"no {C.TOPIC_CAMERA_INFO} yet: frame skipped")
                 continue
             self.handle_frame(core, msg, behind)
+
+    def _take_inputs(self, timeout_s: float) -> int:
+        """:meth:`WorkerInbox.take` for the worker: an rcl error is counted (``vio_error``) and the worker lives on;
+        once the context is shut down (or the node is being destroyed) the worker ends."""
+        inbox = self._inbox
+        if inbox is None:
+            return 0
+        try:
+            return inbox.take(timeout_s)
+        except Exception as exc:  # e.g. the context shut down under the wait
+            if self._worker.stop_requested or not self.context.ok():
+                with self._lock:
+                    self._worker.stop_requested = True
+                return 0
+            self.problem("vio_error", f"taking the inputs failed: {exc!r}", period=1.0)
+            time.sleep(min(max(timeout_s, 0.0), IDLE_WAIT_S))
+            return 0
 
     def handle_frame(self, core: VioFallback, msg: Image, behind: list[Image] | tuple[()] = ()) -> None:
         """One camera frame (and the older ones the worker fell behind on) through the VIO core; whatever
@@ -600,8 +617,7 @@ class VioFallbackNode(RockNode):
     def _edge_observation(self, stamp: int) -> EdgeObservation | None:
         """The edge tracker's result for the frame stamped ``stamp``, waiting up to edge_wait_s while the
         tracker has not reached this frame yet; None if it never came."""
-        inbox = self._inbox
-        take = inbox.take if inbox is not None else None  # the worker receives the results itself
+        take = self._take_inputs if self._inbox is not None else None  # the worker receives the results itself
         found = self._edges.wait(stamp, float(self.edge_wait_s), lambda: self._worker.stop_requested, take)
         if found.status_missing:
             self.count("edge_status_missing")
