@@ -66,12 +66,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--taps", type=int, default=30, help="tap queries sent during the run")
     parser.add_argument("--prepared", default=None, help="prepared site directory (default: runs/demo/prepared)")
     parser.add_argument("--domain", type=int, default=79)
+    parser.add_argument("--frames", default=None, help="also write the page's per-frame log (JSON rows) here")
     parser.add_argument(
         "--decoder",
         choices=("ImageDecoder", "createImageBitmap"),
         default="ImageDecoder",
         help="the page's JPEG decoder (ImageDecoder falls back to createImageBitmap where the browser lacks it)",
     )
+
+
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU time [s] of each thread of ``pid`` summed by the thread's name (``/proc/PID/task/*/stat``; empty where
+    there is no /proc): the server's loop thread, the executor, DDS's threads apart."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue
+        name, rest = stat[stat.index("(") + 1 : stat.rindex(")")], stat[stat.rindex(")") + 2 :].split()
+        out[name] = out.get(name, 0.0) + (int(rest[11]) + int(rest[12])) / tick  # utime + stime
+    return out
 
 
 def _wait_url(state: Path, launcher: Launcher, timeout: float = 120.0) -> str:
@@ -88,7 +104,7 @@ def _wait_url(state: Path, launcher: Launcher, timeout: float = 120.0) -> str:
     raise RuntimeError(f"the field view did not start within {timeout:.0f} s (see the launch log)")
 
 
-def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str, Any]:
+def measure_page(url: str, seconds: float, warmup: float, taps: int, frames_path: str | None = None) -> dict[str, Any]:
     """Open ``url`` in headless chromium; the page's frame, latency and query figures over ``seconds``."""
     profile = Path(tempfile.mkdtemp(prefix="rockar_bench_view_chromium_"))
     rng = np.random.default_rng(0)
@@ -129,18 +145,17 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
     finally:
         shutil.rmtree(profile, ignore_errors=True)
     rows = [r for r in log if t0 <= r[1] <= t1]
+    if frames_path:
+        Path(frames_path).write_text(json.dumps({"columns": FRAME_COLUMNS, "rows": rows, "queries": queries}))
+    stages = frame_stages(rows)
     lat = np.array([r[1] - r[2] for r in rows if r[2] is not None], np.float64)
     # the view's own share: the renderer's publication of the overlay -> decoded in the page
     own = np.array([r[1] - r[3] for r in rows if r[3] is not None], np.float64)
-    decode = np.array([r[5] for r in rows if len(r) > 5 and r[5] is not None], np.float64)
-    # the view's share split at the node's callback (rx), the server's send (tx) and the page's WebSocket message
-    # (recv): ovl_pub -> rx is DDS + the executor, rx -> tx the hand-off to the server's loop thread, tx -> recv
-    # the socket + the browser's network and main threads; recv -> decoded is page_decode
-    split = [r for r in rows if len(r) > 8 and None not in (r[3], r[6], r[8])]
-    node_in = np.array([r[6] - r[3] for r in split], np.float64)
-    server = np.array([r[8] - r[6] for r in split], np.float64)
-    socket = np.array([r[7] - r[8] for r in split], np.float64)
     q_ms = np.array([q["ms"] for q in queries if q.get("ms") is not None], np.float64)
+    q_server = np.array([q["server_ms"] for q in queries if q.get("server_ms") is not None], np.float64)
+    q_wait = np.array([q["wait_ms"] for q in queries if q.get("wait_ms") is not None], np.float64)
+    seqs = [r[4] for r in rows if r[4] is not None]
+    cams = [r[11] for r in rows if len(r) > 11 and r[11] is not None]
     return {
         "view_fps": len(rows) / ((t1 - t0) / 1e3),
         "view_latency_p50_ms": benchutil.percentile(lat, 50),
@@ -149,21 +164,86 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int) -> dict[str
         "query_ms_p95": benchutil.percentile(q_ms, 95),
         "view_only_latency_p50_ms": benchutil.percentile(own, 50),
         "view_only_latency_p95_ms": benchutil.percentile(own, 95),
-        # in the page: the WebSocket message received -> the frame decoded and drawn (chromium's own share)
-        "page_decode_ms_p50": benchutil.percentile(decode, 50),
-        "page_decode_ms_p95": benchutil.percentile(decode, 95),
-        "view_dds_ms_p50": benchutil.percentile(node_in, 50),
-        "view_dds_ms_p95": benchutil.percentile(node_in, 95),
-        "view_server_ms_p50": benchutil.percentile(server, 50),
-        "view_server_ms_p95": benchutil.percentile(server, 95),
-        "view_socket_ms_p50": benchutil.percentile(socket, 50),
-        "view_socket_ms_p95": benchutil.percentile(socket, 95),
+        # each stage of the way (:data:`STAGES`); latency / upstream: camera -> decoded / -> overlay published
+        **{f"{name}_ms_p{q}": _pct(v, q) for name, v in stages.items() for q in (50, 95)},
+        "tail_over_100ms": tail_analysis(stages, 100.0),
+        "query_handler_ms_p50": benchutil.percentile(q_server, 50),
+        "query_handler_ms_p95": benchutil.percentile(q_server, 95),
+        "query_pool_wait_ms_p95": benchutil.percentile(q_wait, 95),
+        "query_ms_all": [round(float(x), 1) for x in q_ms],
+        "query_handler_ms_all": [round(float(x), 1) for x in q_server],
         "page_decoder": decoder,
+        # where frames are lost: camera frames the node saw, overlays it received, frames the page showed
+        "camera_frames": int(cams[-1] - cams[0] + 1) if len(cams) > 1 else None,
+        "overlays_received": int(seqs[-1] - seqs[0] + 1) if len(seqs) > 1 else None,
+        "page_skipped": int(rows[-1][12] - rows[0][12]) if rows and len(rows[0]) > 12 else None,
         "frames_displayed": len(rows),
         "frames_with_camera_time": int(lat.size),
         "queries_answered": int(q_ms.size),
         "queries_with_a_hit": int(sum(1 for q in queries if q.get("result"))),
         "query_replies": int(answered),
+    }
+
+
+FRAME_COLUMNS = ("stamp_ns", "decoded", "cam_pub", "ovl_pub", "seq", "decode_ms", "rx", "recv", "tx") + (
+    "pose_pub",
+    "shown",
+    "cam_n",
+    "page_skipped",
+)
+#: the stages of a frame's way from the camera to the page, as (name, start column, end column) of the page's log
+#: rows: [stamp, decoded, cam_pub, ovl_pub, seq, decode, rx, recv, tx, pose_pub, shown, cam_n, skipped]
+STAGES = (
+    ("tracker", 2, 9),  # camera published -> its pose published (edge tracker / VIO)
+    ("renderer", 9, 3),  # pose published -> overlay published (stamp matching, draw, JPEG)
+    ("view_dds", 3, 6),  # overlay published -> the view node's callback (DDS + its executor)
+    ("view_server", 6, 8),  # -> handed to the socket by the server's loop thread
+    ("view_socket", 8, 7),  # -> the page's WebSocket message (the socket, chromium's network + main threads)
+    ("page_decode", 7, 1),  # -> decoded (waiting for an earlier decode included)
+    ("page_show", 1, 10),  # -> the next animation frame (the compositor's frame that shows it; not in the latency)
+)
+
+
+def _pct(v: np.ndarray, q: float) -> float:
+    return benchutil.percentile(v[np.isfinite(v)], q)
+
+
+def frame_stages(rows: list[list[Any]]) -> dict[str, np.ndarray]:
+    """Per-frame duration [ms] of each stage of :data:`STAGES` (NaN where a row lacks a time), plus ``latency``
+    (camera published -> decoded) and ``upstream`` (camera published -> overlay published)."""
+    arr = np.full((len(rows), 13), np.nan)
+    for i, r in enumerate(rows):
+        for j, v in enumerate(r[:13]):
+            if j != 0 and isinstance(v, (int, float)):
+                arr[i, j] = float(v)
+    out = {name: arr[:, b] - arr[:, a] for name, a, b in STAGES}
+    out["latency"] = arr[:, 1] - arr[:, 2]
+    out["upstream"] = arr[:, 3] - arr[:, 2]
+    return out
+
+
+def tail_analysis(stages: dict[str, np.ndarray], over_ms: float) -> dict[str, Any]:
+    """Which stage holds the frames whose latency is over ``over_ms``: how many of them each stage dominates
+    (the largest share of the frame's latency), each stage's median over them, and the upstream share."""
+    lat = stages["latency"]
+    tail = np.isfinite(lat) & (lat > over_ms)
+    names = [n for n, _, _ in STAGES if n != "page_show"]  # the latency ends at the decode
+    if not tail.any():
+        return {"frames": 0, "share_of_frames": 0.0}
+    mat = np.stack([stages[n][tail] for n in names], axis=1)
+    full = np.isfinite(mat).all(axis=1)
+    dominant: dict[str, int] = dict.fromkeys(names, 0)
+    for row in mat[full]:
+        dominant[names[int(np.argmax(row))]] += 1
+    up = stages["upstream"][tail]
+    return {
+        "frames": int(tail.sum()),
+        "share_of_frames": float(tail.mean()),
+        "latency_ms_p50": _pct(lat[tail], 50),
+        "dominant_stage": dominant,
+        "stage_ms_p50": {n: _pct(mat[:, k], 50) for k, n in enumerate(names)},
+        # camera -> overlay published over camera -> decoded: above 0.5 the tail is the graph's, not the view's
+        "upstream_share_p50": _pct(up / lat[tail], 50),
     }
 
 
@@ -185,10 +265,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"field view at {url}; measuring {args.seconds:.0f} s after a {args.warmup:.0f} s warm-up", flush=True)
         sampler.cpu.clear()
         load0 = os.getloadavg()[0]
+        view_pid = sampler.launcher.pids().get("field_view")
+        cpu0, w0 = (thread_cpu(view_pid) if view_pid else {}), time.monotonic()
         if args.decoder != "ImageDecoder":
             url += ("&" if "?" in url else "?") + "decoder=" + args.decoder
-        page = measure_page(url, args.seconds, args.warmup, args.taps)
+        page = measure_page(url, args.seconds, args.warmup, args.taps, args.frames)
         load1 = os.getloadavg()[0]
+        cpu1, w1 = (thread_cpu(view_pid) if view_pid else {}), time.monotonic()
+    # % of one core per thread name over the page's whole session (warm-up included)
+    threads = {k: round(100 * (v - cpu0.get(k, 0.0)) / (w1 - w0), 2) for k, v in cpu1.items()}
     cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
     results: dict[str, Any] = {
         "view_fps": page["view_fps"],
@@ -197,6 +282,7 @@ def run(args: argparse.Namespace) -> int:
         "query_ms_p95": page["query_ms_p95"],
         **{k: v for k, v in page.items() if k not in ("view_fps", "view_latency_p95_ms", "query_ms_p95")},
         "cpu_pct_per_node": cpu,
+        "view_cpu_pct_per_thread": dict(sorted(threads.items(), key=lambda kv: -kv[1])),
         "seconds": args.seconds,
         "bag": str(bag),
         "camera": _camera_of(bag),

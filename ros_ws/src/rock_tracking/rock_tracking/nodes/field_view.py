@@ -165,6 +165,9 @@ class FieldViewNode(RockNode):
 
         self._lock = threading.Lock()
         self._cam_pub: collections.OrderedDict[int, float] = collections.OrderedDict()  # stamp -> pub wall ms
+        # stamp -> the pose's publication [wall ms] (DDS source timestamp): the bench splits camera -> overlay at it
+        self._pose_pub: collections.OrderedDict[int, float] = collections.OrderedDict()
+        self._cam_n = 0  # camera_info messages received (the page compares with the frames it was sent)
         # stamp -> the pose's CDR bytes, replaced by (T_slope_camera, sigma) once deserialised (on use)
         self._poses: collections.OrderedDict[int, bytes | tuple[np.ndarray, float]] = collections.OrderedDict()
         self._camera: PinholeCamera | None = None
@@ -206,7 +209,9 @@ class FieldViewNode(RockNode):
         self.create_subscription(
             CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor, raw=True
         )
-        self.create_subscription(PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, self.on_pose_raw, reliable, raw=True)
+        self.create_subscription(
+            PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, WithMessageInfo(self.on_pose_raw), reliable, raw=True
+        )
         self.create_subscription(
             DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status_raw, reliable, raw=True
         )
@@ -319,6 +324,10 @@ class FieldViewNode(RockNode):
         pub = self._cam_pub.get(view.stamp_ns)
         if pub is not None:
             meta["cam_pub_ms"] = pub
+        pose_pub = self._pose_pub.get(view.stamp_ns)
+        if pose_pub is not None:
+            meta["pose_pub_ms"] = pose_pub
+        meta["cam_n"] = self._cam_n
         self.server.publish_frame(meta, view.data)
 
     def on_camera_info(self, data: bytes, info: dict[str, Any]) -> None:
@@ -328,6 +337,7 @@ class FieldViewNode(RockNode):
             self.problem("bad_camera_info", str(exc))
             return
         src = int(info.get("source_timestamp") or 0)
+        self._cam_n += 1
         self._cam_pub[stamp] = (src if src > 0 else time.time_ns()) / 1e6
         while len(self._cam_pub) > _KEEP_STAMPS:
             self._cam_pub.popitem(last=False)
@@ -345,6 +355,16 @@ class FieldViewNode(RockNode):
                 return
             with self._lock:
                 self._camera, self._camera_key = cam, key
+            # the first tap with this camera must not pay numba's kernel load: run one query now, off the executor
+            threading.Thread(target=self._warm_query, args=(cam,), name="view_warm", daemon=True).start()
+
+    def _warm_query(self, cam: PinholeCamera) -> None:
+        try:
+            self._site_query().warm_up(cam)  # waits for the site's background load
+        except ControlError:
+            return  # no site model: a tap says why
+        except (RockARError, ValueError) as exc:
+            self.warn_throttled(f"field view: the tap query's warm-up failed ({exc}); the first tap may be slow")
 
     def on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         """A deserialised pose (tools and tests; the node takes them raw: :meth:`on_pose_raw`)."""
@@ -357,18 +377,24 @@ class FieldViewNode(RockNode):
                 self._poses.popitem(last=False)
         self._pose_state["sigma_m"] = got[1] if math.isfinite(got[1]) else None
 
-    def on_pose_raw(self, data: bytes) -> None:
+    def on_pose_raw(self, data: bytes, info: dict[str, Any] | None = None) -> None:
         """A serialized pose is kept by its stamp as it is: only the poses used (the newest at the status rate,
-        a tapped frame's) are deserialised, not 30 a second."""
+        a tapped frame's) are deserialised, not 30 a second.  ``info``'s DDS source timestamp is the pose's
+        publication time, passed on with the frame of that stamp (the bench's camera -> pose -> overlay split)."""
         try:
             stamp = cdr_stamp_ns(data, topic=C.TOPIC_CAMERA_POSE)
         except ConversionError as exc:
             self.problem("bad_pose", str(exc))
             return
+        src = int((info or {}).get("source_timestamp") or 0)
         with self._lock:
             self._poses[stamp] = data
             while len(self._poses) > _KEEP_STAMPS:
                 self._poses.popitem(last=False)
+            if src > 0:
+                self._pose_pub[stamp] = src / 1e6
+                while len(self._pose_pub) > _KEEP_STAMPS:
+                    self._pose_pub.popitem(last=False)
 
     def _pose_of(self, msg: PoseWithCovarianceStamped) -> tuple[np.ndarray, float] | None:
         """(T_slope_camera, 1σ position [m]) of a pose, None (counted, logged) when it is unusable."""

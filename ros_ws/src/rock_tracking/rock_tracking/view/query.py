@@ -200,6 +200,9 @@ class SiteQuery:
         self.origin = np.asarray(origin, np.float64).reshape(3)
         self.max_gap_m = float(max_gap_m)
         self.k = int(k)
+        # Embree builds its BVH on the first cast (35 ms of CPU for the demo site, over 400 ms on a loaded tablet):
+        # one ray now, while the site loads in the background, so the first tap is as fast as the others
+        self.geometry.cast(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))
 
     # --- loading -------------------------------------------------------------------------
     @classmethod
@@ -270,6 +273,12 @@ class SiteQuery:
         t = np.where(inside, t, np.inf)
         X = T[:3, 3] + np.where(np.isfinite(t), t, np.nan)[:, None] * d
         return X, t
+
+    def warm_up(self, camera: PinholeCamera) -> None:
+        """Run one pixel of ``camera`` through :meth:`query`, so the first tap pays no one-off cost: numba loads
+        the undistortion kernel of a distorted camera from its cache on first use (0.3 s of CPU, over 1 s on a
+        loaded tablet, measured by ``rockar bench view``).  The pose is the identity: a miss is fine."""
+        self.query(np.eye(4), camera, camera.cx, camera.cy)
 
     def query_pixels(self, T_slope_camera: ArrayLike, camera: PinholeCamera, uv: ArrayLike) -> list[QueryResult | None]:
         """:meth:`query` for many pixels ``uv`` (N, 2) [px] at once."""

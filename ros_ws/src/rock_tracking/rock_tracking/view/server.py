@@ -382,14 +382,16 @@ class ViewServer:
             return
         client.pending += 1
         loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(self._pool, self._handle, ctl)
+        fut = loop.run_in_executor(self._pool, self._handle, ctl, time.perf_counter())
         fut.add_done_callback(functools.partial(self._answered, client))
 
     def _acked(self, client: _Client) -> None:
         client.inflight = max(0, client.inflight - 1)
         client.wake.set()
 
-    def _handle(self, ctl: Control) -> str:
+    def _handle(self, ctl: Control, t_in: float | None = None) -> str:
+        """Run ``on_control`` (a pool thread); the reply's ``ms`` is the handler's time, ``wait_ms`` the wait for a
+        pool thread since the message was read (``t_in``, ``time.perf_counter`` [s])."""
         t0 = time.perf_counter()
         try:
             result = self.on_control(ctl)
@@ -400,6 +402,8 @@ class ViewServer:
             self.log(f"field view: {ctl.type} failed: {exc!r}")
             out = {"type": "error", "id": ctl.id, "what": ctl.type, "reason": f"{ctl.type} failed: {exc}"}
         out["ms"] = round((time.perf_counter() - t0) * 1e3, 2)
+        if t_in is not None:
+            out["wait_ms"] = round((t0 - t_in) * 1e3, 2)
         return json.dumps(out, separators=(",", ":"), default=str)
 
     def _answered(self, client: _Client, fut: asyncio.Future[str]) -> None:

@@ -7,7 +7,8 @@ const S = {
   ws: null, id: 1, pending: new Map(), decoding: false, next: null, frame: null, mode: "query",
   opacity: 0.6, guideOn: true, recording: false, lastRecordState: null, noteTag: "", tags: [],
   // measurements read by the tests and the bench (window.rockarView)
-  frames: 0, decodedTimes: [], latencies: [], log: [], queries: [], replies: [], lastStatus: null, errors: new Map(),
+  frames: 0, skipped: 0, decodedTimes: [], latencies: [], log: [], queries: [], replies: [], lastStatus: null,
+  errors: new Map(),
   drawn: false,
 };
 window.rockarView = S;
@@ -55,6 +56,7 @@ function onFrame(buf) {
   // the server stops after max_inflight frames.  Newest wins: a frame that arrives while one is decoding
   // replaces the waiting one.
   ack();
+  if (S.next) S.skipped += 1;  // the waiting frame was never decoded: the newer one replaces it
   S.next = buf;
   if (!S.decoding) decodeNext();
 }
@@ -82,10 +84,15 @@ async function decodeNext() {
       S.latencies.push(lat);
       if (S.latencies.length > 30) S.latencies.shift();
     }
-    S.log.push([
+    // one row per frame shown, every time on the machine's wall clock [ms]: the camera's publication, the pose's,
+    // the renderer's overlay, this node's callback (rx), its send (tx), the page's WebSocket message (recv), the
+    // decode (t) and the next animation frame after the draw (shown: the compositor's frame that presents it)
+    const row = [
       meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null, t - recv,
-      meta.rx_ms || null, recv, meta.tx_ms || null,
-    ]);
+      meta.rx_ms || null, recv, meta.tx_ms || null, meta.pose_pub_ms || null, null, meta.cam_n || null, S.skipped,
+    ];
+    S.log.push(row);
+    requestAnimationFrame(() => { row[10] = nowMs(); });
     if (S.log.length > 20000) S.log.splice(0, 10000);
     $("waiting").hidden = true;
   } catch (e) {
@@ -244,7 +251,7 @@ function onReply(m) {
   if (S.replies.length > 200) S.replies.shift();
   switch (m.what) {
     case "query":
-      S.queries.push({ ms: m.roundtrip_ms, result: m.result || null });
+      S.queries.push({ ms: m.roundtrip_ms, server_ms: m.ms, wait_ms: m.wait_ms, result: m.result || null });
       showAnswer(m.result, m.result ? null : "Nothing of the site model at that point.");
       break;
     case "note_add": showResult(`Note saved (${m.note_id}).`); $("note-text").value = ""; break;
