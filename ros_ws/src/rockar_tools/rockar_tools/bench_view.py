@@ -10,17 +10,22 @@ own measurements are read for ``--seconds``:
   its ``camera/camera_info``, same stamp as the image, carried in each frame's header) to the frame
   decoded in the page (``performance.timeOrigin + performance.now()``), both on this machine's clock;
 - ``view_cpu_pct``: the ``field_view`` process's CPU, % of one core (psutil, once a second, as in
-  ``rockar bench system``);
+  ``rockar bench system``) over the measured window, like the other figures (``view_cpu_pct_with_startup``: from
+  the view's URL on, so with the one-off loads of the site model and the page's start; ``view_cpu_pct_per_thread``:
+  the node's threads apart, from ``/proc``);
 - ``query_ms_p95``: taps on the view at random image points (seeded) → the answer on screen (the page's
   send → reply-handled time).
 
 Details: ``view_only_latency_p95_ms`` (the renderer's publication of the overlay → decoded in the page: the
-view's own share of the latency), split into ``view_dds_ms`` (→ the node's callback: DDS + the executor),
-``view_server_ms`` (→ handed to the socket by the server's loop thread), ``view_socket_ms`` (→ the page's
-WebSocket message: the socket and the browser's network and main threads) and ``page_decode_ms`` (→ the frame
-decoded, waiting for an earlier decode included), each ``_p50`` / ``_p95``; ``page_decoder`` (``--decoder``);
-the CPU of every node.  The machine is shared: ``machine_probe`` (as in ``rockar bench system``) and
-``load_avg_1min`` (before / after the measurement) say how loaded it was.
+view's own share of the latency); every stage of a frame's way, each ``_ms_p50`` / ``_ms_p95`` (:data:`STAGES`:
+``tracker`` camera → pose published, ``renderer`` pose → overlay published, ``view_dds`` → the node's callback,
+``view_server`` → handed to the socket, ``view_socket`` → the page's WebSocket message, ``page_decode`` →
+decoded, ``page_show`` → the next animation frame; ``upstream`` camera → overlay published); ``tail_over_100ms``:
+for the frames over 100 ms, which stage is the largest part of each (``dominant_stage``) and each stage's median;
+where frames are lost (``camera_frames`` the node saw, ``overlays_received``, ``page_skipped``,
+``frames_displayed``); the query's handler time and pool wait; ``page_decoder`` (``--decoder``); the CPU of every
+node.  ``--frames PATH`` writes the page's per-frame log.  The machine is shared: ``machine_probe`` (as in
+``rockar bench system``) and ``load_avg_1min`` (before / after the measurement) say how loaded it was.
 
 Aims: ``view_fps`` ≥ 29, ``view_latency_p95_ms`` ≤ 60, ``view_cpu_pct`` ≤ 10, ``query_ms_p95`` ≤ 100.
 """
@@ -33,6 +38,7 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -104,8 +110,16 @@ def _wait_url(state: Path, launcher: Launcher, timeout: float = 120.0) -> str:
     raise RuntimeError(f"the field view did not start within {timeout:.0f} s (see the launch log)")
 
 
-def measure_page(url: str, seconds: float, warmup: float, taps: int, frames_path: str | None = None) -> dict[str, Any]:
-    """Open ``url`` in headless chromium; the page's frame, latency and query figures over ``seconds``."""
+def measure_page(
+    url: str,
+    seconds: float,
+    warmup: float,
+    taps: int,
+    frames_path: str | None = None,
+    mark: Callable[[str], None] = lambda what: None,
+) -> dict[str, Any]:
+    """Open ``url`` in headless chromium; the page's frame, latency and query figures over ``seconds``;
+    ``mark("start")`` / ``mark("end")`` are called when the measured window opens / closes (the CPU figures)."""
     profile = Path(tempfile.mkdtemp(prefix="rockar_bench_view_chromium_"))
     rng = np.random.default_rng(0)
     try:
@@ -121,6 +135,7 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int, frames_path
             page.goto(url)
             page.wait_for_function("() => window.rockarView && window.rockarView.frames > 0", timeout=180000)
             time.sleep(warmup)
+            mark("start")
             t0 = page.evaluate("() => performance.timeOrigin + performance.now()")
             q0 = page.evaluate("() => window.rockarView.queries.length")
             end = time.monotonic() + seconds
@@ -137,6 +152,7 @@ def measure_page(url: str, seconds: float, warmup: float, taps: int, frames_path
                     next_tap += period
                 time.sleep(0.05)
             t1 = page.evaluate("() => performance.timeOrigin + performance.now()")
+            mark("end")
             log = page.evaluate("() => window.rockarView.log")
             queries = page.evaluate(f"() => window.rockarView.queries.slice({q0})")
             answered = page.evaluate("() => window.rockarView.replies.filter((r) => r.what === 'query').length")
@@ -266,21 +282,30 @@ def run(args: argparse.Namespace) -> int:
         sampler.cpu.clear()
         load0 = os.getloadavg()[0]
         view_pid = sampler.launcher.pids().get("field_view")
-        cpu0, w0 = (thread_cpu(view_pid) if view_pid else {}), time.monotonic()
+        marks: dict[str, tuple[dict[str, int], dict[str, float], float]] = {}
+
+        def mark(what: str) -> None:  # the CPU samples taken so far and the view's threads' CPU time
+            n = {name: len(v) for name, v in sampler.cpu.items()}
+            marks[what] = (n, thread_cpu(view_pid) if view_pid else {}, time.monotonic())
+
         if args.decoder != "ImageDecoder":
             url += ("&" if "?" in url else "?") + "decoder=" + args.decoder
-        page = measure_page(url, args.seconds, args.warmup, args.taps, args.frames)
+        page = measure_page(url, args.seconds, args.warmup, args.taps, args.frames, mark)
         load1 = os.getloadavg()[0]
-        cpu1, w1 = (thread_cpu(view_pid) if view_pid else {}), time.monotonic()
-    # % of one core per thread name over the page's whole session (warm-up included)
-    threads = {k: round(100 * (v - cpu0.get(k, 0.0)) / (w1 - w0), 2) for k, v in cpu1.items()}
-    cpu = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
+    # CPU over the measured window (the page's warm-up and the nodes' start-up loads excluded, like the latency);
+    # with_startup: from the view's URL on (the page's launch, the site model's load, the warm-up included)
+    (n0, th0, w0), (n1, th1, w1) = marks["start"], marks["end"]
+    cpu = {name: float(np.mean(v[n0.get(name, 0) : n1.get(name, len(v))])) for name, v in sampler.cpu.items() if v}
+    cpu_startup = {name: float(np.mean(v)) for name, v in sampler.cpu.items() if v}
+    # % of one core per thread name of the view node over the measured window
+    threads = {k: round(100 * (v - th0.get(k, 0.0)) / (w1 - w0), 2) for k, v in th1.items()}
     results: dict[str, Any] = {
         "view_fps": page["view_fps"],
         "view_latency_p95_ms": page["view_latency_p95_ms"],
         "view_cpu_pct": cpu.get("field_view", float("nan")),
         "query_ms_p95": page["query_ms_p95"],
         **{k: v for k, v in page.items() if k not in ("view_fps", "view_latency_p95_ms", "query_ms_p95")},
+        "view_cpu_pct_with_startup": cpu_startup.get("field_view", float("nan")),
         "cpu_pct_per_node": cpu,
         "view_cpu_pct_per_thread": dict(sorted(threads.items(), key=lambda kv: -kv[1])),
         "seconds": args.seconds,
