@@ -8,6 +8,7 @@ The tap test uses the prepared committed site. Skipped without chromium, except 
 from __future__ import annotations
 
 import functools
+import itertools
 import json
 import os
 import subprocess
@@ -180,6 +181,17 @@ def test_page_loads_frames_arrive_offline_and_fits_every_screen(view: Any, brows
     assert float(page.text_content("#fps") or 0) > 0
     assert page.text_content("#latency").endswith(" ms")
     assert page.evaluate("() => window.rockarView.decoder") == "ImageDecoder"  # 127.0.0.1 is a secure context
+    # every frame carries the times `rockar bench view` splits its latency at, in the order of the frame's way:
+    # camera published <= pose published <= overlay published <= node's callback <= send <= page's message <=
+    # decoded <= shown (all wall clock; 5 ms for chromium's clock against the system's)
+    page.wait_for_function("() => window.rockarView.log.slice(-20).every((r) => r[10] !== null)", timeout=10000)
+    rows = page.evaluate("() => window.rockarView.log.slice(-20)")
+    with_pose = [r for r in rows if r[9] is not None]
+    assert len(with_pose) >= len(rows) // 2, rows  # the pose may reach the node just after its frame
+    for r in with_pose:
+        way = [r[2], r[9], r[3], r[6], r[8], r[7], r[1], r[10]]
+        assert all(b >= a - 5.0 for a, b in itertools.pairwise(way)), way
+    assert rows[-1][11] >= rows[0][11] + len(rows) - 1  # camera_info messages the node saw (cam_n)
     page.close()
     # a remote http:// page has no ImageDecoder: the fallback decoder shows the frames too
     fallback = open_page(browser, view.url + "?decoder=createImageBitmap")
