@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from rockar_tools.bench_view import FRAME_COLUMNS, STAGES, frame_stages, tail_analysis
+from rockar_tools.bench_view import FRAME_COLUMNS, STAGES, frame_stages, query_way, tail_analysis
 
 
 def _row(cam: float, pose: float, ovl: float, rx: float, tx: float, recv: float, dec: float) -> list[object]:
@@ -31,3 +31,10 @@ def test_each_stage_is_the_time_between_its_two_stamps_and_the_tail_names_the_sl
     assert sum(tail["dominant_stage"].values()) == 3
     assert tail["stage_ms_p50"]["renderer"] == 290
     assert tail_analysis(frame_stages(fast), 100.0) == {"frames": 0, "share_of_frames": 0.0}
+
+
+def test_a_query_round_trip_is_split_at_the_node_and_the_page() -> None:
+    way = query_way([{"way": [0.0, 10.0, 15.0, 40.0, 45.0]}, {"ms": 3.0}, {"way": [0.0, None, 5.0, 9.0, 9.5]}])
+    assert list(way["to_node"][:1]) == [10] and list(way["node"][:1]) == [5]
+    assert list(way["to_page"]) == [25, 4] and list(way["page"]) == [5, 0.5]
+    assert math.isnan(way["to_node"][1])

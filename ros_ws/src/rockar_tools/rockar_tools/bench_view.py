@@ -186,6 +186,8 @@ def measure_page(
         "query_handler_ms_p50": benchutil.percentile(q_server, 50),
         "query_handler_ms_p95": benchutil.percentile(q_server, 95),
         "query_pool_wait_ms_p95": benchutil.percentile(q_wait, 95),
+        # the round trip's way: page sent -> node read it -> answered -> the page's message -> answer shown
+        **{f"query_{name}_ms_p{q}": _pct(v, q) for name, v in query_way(queries).items() for q in (50, 95)},
         "query_ms_all": [round(float(x), 1) for x in q_ms],
         "query_handler_ms_all": [round(float(x), 1) for x in q_server],
         "page_decoder": decoder,
@@ -218,6 +220,16 @@ STAGES = (
     ("page_decode", 7, 1),  # -> decoded (waiting for an earlier decode included)
     ("page_show", 1, 10),  # -> the next animation frame (the compositor's frame that shows it; not in the latency)
 )
+
+
+def query_way(queries: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Each tap query's round trip split [ms]: ``to_node`` (the page's send -> the node read it: the page's main
+    thread, chromium's network thread, the socket, the server's loop), ``node`` (-> answered: the pool and the
+    handler), ``to_page`` (-> the page's WebSocket message), ``page`` (-> the answer drawn)."""
+    way = np.array(
+        [[np.nan if v is None else float(v) for v in q["way"]] for q in queries if len(q.get("way") or []) == 5]
+    ).reshape(-1, 5)
+    return {name: way[:, k + 1] - way[:, k] for k, name in enumerate(("to_node", "node", "to_page", "page"))}
 
 
 def _pct(v: np.ndarray, q: float) -> float:

@@ -382,16 +382,17 @@ class ViewServer:
             return
         client.pending += 1
         loop = asyncio.get_running_loop()
-        fut = loop.run_in_executor(self._pool, self._handle, ctl, time.perf_counter())
+        fut = loop.run_in_executor(self._pool, self._handle, ctl, time.perf_counter(), time.time_ns() / 1e6)
         fut.add_done_callback(functools.partial(self._answered, client))
 
     def _acked(self, client: _Client) -> None:
         client.inflight = max(0, client.inflight - 1)
         client.wake.set()
 
-    def _handle(self, ctl: Control, t_in: float | None = None) -> str:
+    def _handle(self, ctl: Control, t_in: float | None = None, rx_ms: float | None = None) -> str:
         """Run ``on_control`` (a pool thread); the reply's ``ms`` is the handler's time, ``wait_ms`` the wait for a
-        pool thread since the message was read (``t_in``, ``time.perf_counter`` [s])."""
+        pool thread since the message was read (``t_in``, ``time.perf_counter`` [s]); ``rx_ms`` / ``done_ms``: when
+        the message was read / answered [wall ms] (the bench splits a query's round trip at them)."""
         t0 = time.perf_counter()
         try:
             result = self.on_control(ctl)
@@ -404,6 +405,8 @@ class ViewServer:
         out["ms"] = round((time.perf_counter() - t0) * 1e3, 2)
         if t_in is not None:
             out["wait_ms"] = round((t0 - t_in) * 1e3, 2)
+        if rx_ms is not None:
+            out["rx_ms"], out["done_ms"] = rx_ms, time.time_ns() / 1e6
         return json.dumps(out, separators=(",", ":"), default=str)
 
     def _answered(self, client: _Client, fut: asyncio.Future[str]) -> None:

@@ -39,7 +39,7 @@ function send(msg) {
     return null;
   }
   msg.id = S.id++;
-  S.pending.set(msg.id, { type: msg.type, t0: performance.now() });
+  S.pending.set(msg.id, { type: msg.type, t0: performance.now(), sent: nowMs() });
   S.ws.send(JSON.stringify(msg));
   return msg.id;
 }
@@ -161,12 +161,15 @@ function updateRates() {
 
 // --- messages from the node ------------------------------------------------------------------
 function onText(text) {
+  const recv = nowMs();
   let m;
   try { m = JSON.parse(text); } catch (e) { return; }
   if (m.id !== undefined && m.id !== null && S.pending.has(m.id)) {
     const p = S.pending.get(m.id);
     S.pending.delete(m.id);
     m.roundtrip_ms = performance.now() - p.t0;
+    m.sent = p.sent;
+    m.recv = recv;
   }
   switch (m.type) {
     case "status": onStatus(m); break;
@@ -251,8 +254,12 @@ function onReply(m) {
   if (S.replies.length > 200) S.replies.shift();
   switch (m.what) {
     case "query":
-      S.queries.push({ ms: m.roundtrip_ms, server_ms: m.ms, wait_ms: m.wait_ms, result: m.result || null });
       showAnswer(m.result, m.result ? null : "Nothing of the site model at that point.");
+      // the round trip's way [wall ms]: sent by the page, read by the node, answered, the page's message, shown
+      S.queries.push({
+        ms: m.roundtrip_ms, server_ms: m.ms, wait_ms: m.wait_ms, result: m.result || null,
+        way: [m.sent, m.rx_ms, m.done_ms, m.recv, nowMs()],
+      });
       break;
     case "note_add": showResult(`Note saved (${m.note_id}).`); $("note-text").value = ""; break;
     case "record": showResult(m.message || (m.on ? "Recording." : "Recording stopped.")); break;
