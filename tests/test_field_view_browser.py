@@ -186,10 +186,10 @@ def test_page_loads_frames_arrive_offline_and_fits_every_screen(view: Any, brows
     # decoded <= shown (all wall clock; 5 ms for chromium's clock against the system's)
     page.wait_for_function("() => window.rockarView.log.slice(-20).every((r) => r[10] !== null)", timeout=10000)
     rows = page.evaluate("() => window.rockarView.log.slice(-20)")
-    with_pose = [r for r in rows if r[9] is not None]
-    assert len(with_pose) >= len(rows) // 2, rows  # the pose may reach the node just after its frame
-    for r in with_pose:
-        way = [r[2], r[9], r[3], r[6], r[8], r[7], r[1], r[10]]
+    ways = [[r[2], r[9], r[3], r[6], r[8], r[7], r[1], r[10]] for r in rows]
+    full = [w for w in ways if None not in w]
+    assert len(full) >= len(rows) // 2, rows  # camera_info or the pose may reach the node just after its frame
+    for way in full:
         assert all(b >= a - 5.0 for a, b in itertools.pairwise(way)), way
     assert rows[-1][11] >= rows[0][11] + len(rows) - 1  # camera_info messages the node saw (cam_n)
     page.close()
