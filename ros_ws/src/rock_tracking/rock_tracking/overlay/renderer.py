@@ -55,6 +55,7 @@ from rock_tracking.overlay.splat import (
     upsample_map,
     visible_chunks,
 )
+from rock_tracking.overlay.splat import raster as splat_raster
 from rock_tracking.overlay.stages import StageClock
 from rock_tracking.overlay.status import PoseStatus, draw_banner, draw_status_line, draw_warning, pose_problem
 
@@ -111,6 +112,11 @@ class _Raster:
     scratch: NDArray[np.int32]
     rows: NDArray[np.int64]
     cols: NDArray[np.int64]
+    #: the raster's camera at half the size and the occluder depth on it (the depth pass at half resolution;
+    #: None for odd raster sizes)
+    half_camera: PinholeCamera | None = None
+    zocc_half: F32 | None = None
+    scratch_half: NDArray[np.int32] | None = None
 
 
 @dataclass
@@ -161,12 +167,21 @@ class OverlayRenderer:
     """
 
     def __init__(
-        self, camera: PinholeCamera, config: OverlayConfig | None = None, *, background_occluder: bool = False
+        self,
+        camera: PinholeCamera,
+        config: OverlayConfig | None = None,
+        *,
+        background_occluder: bool = False,
+        half_res_occluder: bool = True,
     ) -> None:
         """``background_occluder``: build the merged occluder cloud (after a layer change; a few hundred ms
         for million-point maps) in a thread and draw without it meanwhile, instead of stalling a frame
-        (the live node); False builds it on the spot (tools, tests: every frame fully occluded)."""
+        (the live node); False builds it on the spot (tools, tests: every frame fully occluded).
+        ``half_res_occluder``: splat the separate occluder depth pass on a raster half as wide and high (a
+        quarter of its fragments; silhouettes of the occluding rock to within one map-raster pixel) when no
+        extra depth map is given; False: at the map raster's own size."""
         self.config = config or OverlayConfig()
+        self.half_res_occluder = half_res_occluder
         self.layers: dict[str, Layer] = {}
         self.occluder: Layer | None = None
         self._merged: tuple[tuple[Any, ...], Layer] | None = None  # union of the occluding layers (cache)
@@ -177,6 +192,7 @@ class OverlayRenderer:
         self.detail = 1.0  # raster scale (set_detail)
         self._rasters: dict[int, _Raster] = {}
         self._cache: _SplatCache | None = None  # the splat in the raster buffers, for reuse_px
+        self._occ_last: F32 | None = None  # the occluder depth buffer the last occluder_depth filled
         self.set_camera(camera)
 
     # --- setup ----------------------------------------------------------------------
@@ -203,17 +219,23 @@ class OverlayRenderer:
             W, H = map_camera.width, map_camera.height
             raster = _Raster(
                 map_camera,
-                np.empty((H, W), np.float32),
-                np.empty((H, W), np.float32),
-                np.empty((H, W), np.int32),
-                np.empty((H, W), np.int32),
+                splat_raster(H, W, np.float32, np.inf),
+                splat_raster(H, W, np.float32, np.inf),
+                splat_raster(H, W, np.int32, -1),
+                splat_raster(H, W, np.int32, -1),
                 upsample_map(camera.height, H),
                 upsample_map(camera.width, W),
             )
+            if H % 2 == 0 and W % 2 == 0 and H >= 64:
+                raster.half_camera = map_camera.scaled(0.5)
+                raster.zocc_half = splat_raster(H // 2, W // 2, np.float32, np.inf)
+                raster.scratch_half = splat_raster(H // 2, W // 2, np.int32, -1)
             self._rasters[width] = raster
         self.map_camera = raster.map_camera
         self._zbuf, self._zocc, self._ibuf, self._scratch = raster.zbuf, raster.zocc, raster.ibuf, raster.scratch
         self._rows, self._cols = raster.rows, raster.cols
+        self._half_camera, self._zocc_half = raster.half_camera, raster.zocc_half
+        self._scratch_half = raster.scratch_half
         self._bounds = self._bounds_with_margin()
 
     def set_detail(self, detail: float) -> None:
@@ -397,29 +419,34 @@ class OverlayRenderer:
         ibuf: NDArray[np.int32],
         occ: F32 | None,
         box: NDArray[np.int64] | None = None,
+        camera: PinholeCamera | None = None,
     ) -> tuple[int, int]:
+        """Splat ``layer`` on the map raster (or on ``camera``, the same view at ``scale`` x its size: pixel sizes
+        scale with it, so the splats cover the same rock)."""
         cfg = self.config
         assert layer.index is not None
+        cam = camera if camera is not None else self.map_camera
+        scale = cam.width / self.map_camera.width
         vis = visible_chunks(layer.index, T_cs, self._bounds, cfg.near_m, cfg.far_m)
         n_in = splat(
             layer.index,
             vis,
             T_cs,
-            self.map_camera.K,
-            self.map_camera.D,
+            cam.K,
+            cam.D,
             self._bounds,
             cfg.near_m,
             cfg.far_m,
             cfg.point_size_m,
             cfg.auto_size_factor,
-            cfg.min_point_px,
-            cfg.max_point_px,
+            max(cfg.min_point_px * scale, 0.5),
+            cfg.max_point_px * scale,
             zbuf,
             ibuf,
             occ,
             cfg.occlusion_rel,
             cfg.occlusion_abs_m,
-            cfg.lod_px,
+            cfg.lod_px * scale,
             box,
         )
         return int(vis[0].size), n_in
@@ -455,16 +482,21 @@ class OverlayRenderer:
 
     def occluder_depth(self, T_slope_camera: ArrayLike, depth: F32 | None = None) -> F32 | None:
         """The occluder z-depth buffer [m] (inf = free) on the map raster (:attr:`map_camera`) for this pose, or
-        None if there is none.  ``depth``: an extra z-depth map at the camera's or the raster's size."""
+        None if there is none; with ``half_res_occluder`` and no ``depth``, on that raster at half the width and
+        height (:func:`~rock_tracking.overlay.splat.splat` samples it at ``(v // 2, u // 2)``).  ``depth``: an
+        extra z-depth map at the camera's or the raster's size."""
         T_cs = invert(np.asarray(T_slope_camera, dtype=np.float64))
         occs = self._depth_pass_layers()
         self._cache = None  # the raster's occluder buffer is about to change
         if depth is None and not occs:
             return None  # the drawn layer occludes itself through its own z-buffer
-        zocc = self._zocc
+        half = depth is None and self.half_res_occluder and self._zocc_half is not None
+        zocc, scratch = self._zocc, self._scratch
+        if half and self._zocc_half is not None and self._scratch_half is not None:
+            zocc, scratch = self._zocc_half, self._scratch_half
         zocc.fill(np.inf)
         for ly in occs:
-            self._splat_into(ly, T_cs, zocc, self._scratch, None)
+            self._splat_into(ly, T_cs, zocc, scratch, None, camera=self._half_camera if half else None)
         if depth is not None:
             d = np.asarray(depth, dtype=np.float32)
             full = (self.camera.height, self.camera.width)
@@ -473,6 +505,7 @@ class OverlayRenderer:
             if d.shape != zocc.shape:
                 raise OverlayError(f"depth map is {d.shape}, the camera is {full}; render it at the camera size")
             np.minimum(zocc, np.where(np.isfinite(d) & (d > 0), d, np.inf), out=zocc)
+        self._occ_last = zocc
         return zocc
 
     def _rows_down(self) -> NDArray[np.int64]:
@@ -536,12 +569,13 @@ class OverlayRenderer:
         layer = self._layer(name)
         T = np.asarray(T_slope_camera, dtype=np.float64)
         occ = self.occluder_depth(T, depth)
-        zbuf = np.full(self._zbuf.shape, np.inf, np.float32)
-        ibuf = np.full(self._ibuf.shape, -1, np.int32)
+        H, W = self._zbuf.shape
+        zbuf = splat_raster(H, W, np.float32, np.inf)
+        ibuf = splat_raster(H, W, np.int32, -1)
         self._splat_into(layer, invert(T), zbuf, ibuf, occ)
         assert layer.index is not None
         out = np.where(ibuf >= 0, layer.index.order[np.maximum(ibuf, 0)], -1)
-        return zbuf, out
+        return np.where(ibuf >= 0, zbuf, np.float32(np.inf)), out  # (with an occluder, its floor where empty)
 
     def project_layer(self, name: str, T_slope_camera: ArrayLike) -> F64:
         """Sub-pixel image positions ``(N, 2)`` [px] of a point layer's points (original order; NaN behind)."""
@@ -615,7 +649,7 @@ class OverlayRenderer:
         # one drawn point layer (the usual case) whose splat is still in the raster buffers: re-used while the
         # map moved at most reuse_px on the raster since (a camera held still redraws nothing but the blend)
         cache, probe_uv = self._reusable(points, T_cs, depth, info)
-        occ = (self._zocc if cache.has_occ else None) if cache is not None else self.occluder_depth(T, depth)
+        occ = (self._occ_last if cache.has_occ else None) if cache is not None else self.occluder_depth(T, depth)
         info.occluder_pending = self._building is not None and self._building.is_alive()
         info.reused = cache is not None
         clock.lap("occluder")

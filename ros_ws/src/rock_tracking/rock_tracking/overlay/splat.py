@@ -19,6 +19,7 @@ draw a uniform share of their points with wider splats (level of detail, ``lod_p
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -28,6 +29,9 @@ from rock_tracking.overlay.config import OverlayError
 
 F32 = NDArray[np.float32]
 I64 = NDArray[np.int64]
+
+#: pixels of a splat row rasterised at once (:func:`_splat_kernel`): most rows are 7-9 pixels wide
+BLOCK = 16
 
 
 @dataclass
@@ -267,20 +271,20 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     size_factor,
     min_r,
     max_r,
-    occ,
-    occ_rel,
-    occ_abs,
-    use_occ,
     zbuf,
     ibuf,
+    W,
     box,
 ):
     """Z-buffer splatting of the points of chunks ``vis``; returns the number of points projected in view.
+    ``zbuf`` / ``ibuf``: C-contiguous rasters whose rows hold at least ``W + BLOCK - 1`` pixels, of which the
+    first ``W`` are the image (the rest is padding the branch-free blocks may read and write back unchanged).
     ``box`` (v0, v1, u0, u1): grown to hold every pixel a fragment was tested on (inclusive)."""
-    H, W = zbuf.shape
+    H = zbuf.shape[0]
     k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     xmin, xmax, ymin, ymax = bounds[0], bounds[1], bounds[2], bounds[3]
+    one = np.float32(1.0)
     n_in = 0
     for j in range(vis.shape[0]):
         c = vis[j]
@@ -344,33 +348,33 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             if u1 > box[3]:
                 box[3] = u1
             # depth sprite: the fragment depth grows by the splat's world radius towards its rim, so on one
-            # surface the point whose centre is nearest a pixel wins it (no bleeding across facet borders)
-            # (the fragment is tested against the z-buffer first and only a winner against the occluder: the
-            # same result, fewer reads; the pixel offsets step by one instead of converting every pixel index)
-            k = Z / (fx * r)
-            du0 = u0 - u
-            dv = v0 - v
+            # surface the point whose centre is nearest a pixel wins it (no bleeding across facet borders);
+            # depths in float32, the z-buffer's own precision
+            k = np.float32(Z / (fx * r))
+            z32 = np.float32(Z)
+            du0 = np.float32(u0 - u)
+            dv = np.float32(v0 - v)
+            ii = np.int32(i)
             for vv in range(v0, v1 + 1):
-                base = Z + dv * dv * k
-                dv += 1.0
-                du = du0
+                base = z32 + dv * dv * k
+                dv += one
                 zrow = zbuf[vv]
                 irow = ibuf[vv]
-                if use_occ:
-                    orow = occ[vv]
-                    for uu in range(u0, u1 + 1):
-                        zf = np.float32(base + du * du * k)
-                        du += 1.0
-                        if zf < zrow[uu] and not orow[uu] * (1.0 + occ_rel) + occ_abs < Z:
-                            zrow[uu] = zf
-                            irow[uu] = i
-                else:
-                    for uu in range(u0, u1 + 1):
-                        zf = np.float32(base + du * du * k)
-                        du += 1.0
-                        if zf < zrow[uu]:
-                            zrow[uu] = zf
-                            irow[uu] = i
+                # BLOCK pixels at a time, branch-free (lanes past u1 write back what they read, into the row's
+                # padding at the right edge): a fixed count LLVM vectorises, ~30 % faster than a loop over the
+                # row's ~8 pixels with a conditional store
+                ub = u0
+                while ub <= u1:
+                    nb = u1 - ub + 1
+                    d0 = du0 + np.float32(ub - u0)
+                    for q in range(BLOCK):
+                        du = d0 + np.float32(q)
+                        zf = base + du * du * k
+                        zr = zrow[ub + q]
+                        w = (zf < zr) and (q < nb)
+                        zrow[ub + q] = zf if w else zr
+                        irow[ub + q] = ii if w else irow[ub + q]
+                    ub += BLOCK
     return n_in
 
 
@@ -385,6 +389,26 @@ def _blend_kernel(out, ibuf, pre, keep, rows, cols, v0, v1, u0, u1):  # type: ig
         orow = out[v]
         for u in range(u0, u1):
             i = irow[cols[u]]
+            if i < 0:
+                continue
+            b = np.int32(keep[i])
+            if b >= 256:
+                continue
+            n += 1
+            for ch in range(3):
+                orow[u, ch] = np.uint8((b * np.int32(orow[u, ch]) + np.int32(pre[i, ch])) >> 8)
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _blend_direct_kernel(out, ibuf, pre, keep, v0, v1, u0, u1):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`_blend_kernel` where ``ibuf`` has ``out``'s size (the index maps are the identity)."""
+    n = 0
+    for v in range(v0, v1):
+        irow = ibuf[v]
+        orow = out[v]
+        for u in range(u0, u1):
+            i = irow[u]
             if i < 0:
                 continue
             b = np.int32(keep[i])
@@ -429,6 +453,41 @@ def visible_chunks(
     return out[:m], zmin[:m]
 
 
+def raster(height: int, width: int, dtype: type[np.generic] | np.dtype[Any], fill: float) -> NDArray[Any]:
+    """A ``(height, width)`` raster for :func:`splat`, filled with ``fill``: the left part of rows padded by
+    :data:`BLOCK` pixels (the kernel's branch-free blocks run past a splat's last pixel)."""
+    return np.full((int(height), int(width) + BLOCK), fill, dtype)[:, : int(width)]
+
+
+def _padded(a: NDArray[Any]) -> NDArray[Any] | None:
+    """The padded array ``a`` is the left part of (:func:`raster`), or None."""
+    b = a.base
+    if (
+        isinstance(b, np.ndarray)
+        and b.ndim == 2
+        and b.flags.c_contiguous
+        and b.dtype == a.dtype
+        and b.shape[0] == a.shape[0]
+        and b.shape[1] >= a.shape[1] + BLOCK - 1
+        and a.strides == b.strides
+        and a.ctypes.data == b.ctypes.data
+    ):
+        return b
+    return None
+
+
+@numba.njit(cache=True, nogil=True)
+def _occluder_floor(zbuf, occ, shift, rel, off, W):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """zbuf[v, u] = occ[v >> shift, u >> shift] (1 + rel) + off for u < W (inf stays inf)."""
+    scale = np.float32(1.0 + rel)
+    off32 = np.float32(off)
+    for v in range(zbuf.shape[0]):
+        orow = occ[v >> shift]
+        zrow = zbuf[v]
+        for u in range(W):
+            zrow[u] = orow[u >> shift] * scale + off32
+
+
 def splat(
     index: ChunkIndex,
     vis: tuple[I64, NDArray[np.float64]] | I64,
@@ -454,23 +513,41 @@ def splat(
 
     ``size_m``: splat diameter on the surface [m], or 0: ``size_factor`` x the chunk's point spacing
     (``index.spacing``, :func:`chunk_spacing`); ``min_px`` / ``max_px`` clamp the diameter [px].
-    ``occluder``: (H, W) z-depth [m] of nearer rock (inf = none) or None.  ``vis``: the output of
-    :func:`visible_chunks` (or bare chunk ids: no level of detail).  ``lod_px`` > 0: a chunk whose
-    point spacing [m] projects to less than ``lod_px / sqrt(2)`` pixels at its nearest corner
+    ``vis``: the output of :func:`visible_chunks` (or bare chunk ids: no level of detail).  ``lod_px`` > 0: a
+    chunk whose point spacing [m] projects to less than ``lod_px / sqrt(2)`` pixels at its nearest corner
     draws only the share ``(spacing_px / lod_px)^2`` of its points (a random subset ~``lod_px``
     apart), with splats at least ``2.5 lod_px`` wide.  ``box``: an int64 array (v0, v1, u0, u1), grown in place
     to hold every raster pixel a fragment was tested on (inclusive; start it at (H, -1, W, -1)), e.g. for
     :func:`blend`.  Returns the number of points that fell into the image.
+
+    ``occluder``: None, or the z-depth [m] of nearer rock (inf = none) on this raster or on one half as wide and
+    high (``(H + 1) // 2, (W + 1) // 2``, :func:`occluder_shift`; sampled at ``(v // 2, u // 2)``).  Then
+    ``zbuf`` is first *replaced* by the occluder's floor ``occ (1 + occ_rel) + occ_abs``, so a fragment is drawn
+    where its sprite depth is nearer than the occluding rock with its slack; pixels without a fragment keep
+    that floor (``ibuf`` untouched there).  ``zbuf`` / ``ibuf`` from :func:`raster` are used in place; other
+    arrays go through a padded copy.
     """
+    H, W = zbuf.shape
     if box is None:
-        box = np.array([zbuf.shape[0], -1, zbuf.shape[1], -1], np.int64)
-    occ = occluder if occluder is not None else np.empty((1, 1), np.float32)
+        box = np.array([H, -1, W, -1], np.int64)
+    pz, pi = _padded(zbuf), _padded(ibuf)
+    copy = pz is None or pi is None or ibuf.dtype != np.int32
+    if pz is None or pi is None or copy:
+        zb: F32 = np.full((H, W + BLOCK), np.inf, np.float32)
+        ib: NDArray[np.int32] = np.full((H, W + BLOCK), -1, np.int32)
+        zb[:, :W] = zbuf
+        ib[:, :W] = ibuf
+    else:
+        zb, ib = pz, pi
+    if occluder is not None:
+        occ = np.ascontiguousarray(occluder, dtype=np.float32)
+        _occluder_floor(zb, occ, occluder_shift((H, W), occ.shape), float(occ_rel), float(occ_abs), W)
     spacing = index.spacing if index.spacing is not None else chunk_spacing(index)
     if isinstance(vis, tuple):
         ids, zmin = vis
     else:
         ids, zmin, lod_px = np.asarray(vis, np.int64), np.full(len(vis), near, np.float64), 0.0
-    return int(
+    n_in = int(
         _splat_kernel(
             index.points,
             index.start,
@@ -490,15 +567,27 @@ def splat(
             float(size_factor),
             0.5 * float(min_px),
             0.5 * float(max_px),
-            occ,
-            float(occ_rel),
-            float(occ_abs),
-            occluder is not None,
-            zbuf,
-            ibuf,
+            zb,
+            ib,
+            W,
             box,
         )
     )
+    if copy:
+        zbuf[...] = zb[:, :W]
+        ibuf[...] = ib[:, :W]
+    return n_in
+
+
+def occluder_shift(raster: tuple[int, ...], occluder: tuple[int, ...]) -> int:
+    """0 when an occluder depth raster of shape ``occluder`` has the splat raster's shape ``raster``, 1 when it
+    is half as wide and high (``(H + 1) // 2, (W + 1) // 2``); anything else raises :class:`OverlayError`."""
+    H, W = raster[0], raster[1]
+    if tuple(occluder) == (H, W):
+        return 0
+    if tuple(occluder) == ((H + 1) // 2, (W + 1) // 2):
+        return 1
+    raise OverlayError(f"occluder depth is {tuple(occluder)}, the raster {(H, W)}: use its size or half of it")
 
 
 def blend_weights(weight: NDArray[np.uint8], alpha: float) -> NDArray[np.uint16]:
@@ -550,4 +639,7 @@ def blend(
         if v1 <= v0 or u1 <= u0:
             return 0
     pre, keep = tables if tables is not None else blend_tables(rgb, a256)
+    identity = ibuf.shape == (H, W) and bool(np.all(rows == np.arange(H)) and np.all(cols == np.arange(W)))
+    if identity:  # the raster is the image: no index maps to read
+        return int(_blend_direct_kernel(out, ibuf, pre, keep, v0, v1, u0, u1))
     return int(_blend_kernel(out, ibuf, pre, keep, rows, cols, v0, v1, u0, u1))
