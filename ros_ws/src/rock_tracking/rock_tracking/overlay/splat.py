@@ -540,8 +540,10 @@ def splat(
     else:
         zb, ib = pz, pi
     if occluder is not None:
-        occ = np.ascontiguousarray(occluder, dtype=np.float32)
-        _occluder_floor(zb, occ, occluder_shift((H, W), occ.shape), float(occ_rel), float(occ_abs), W)
+        shift = occluder_shift((H, W), occluder.shape)
+        po = _padded(occluder)  # a raster() view: its padded base, no copy
+        occ = po if po is not None else np.ascontiguousarray(occluder, dtype=np.float32)
+        _occluder_floor(zb, occ, shift, float(occ_rel), float(occ_abs), W)
     spacing = index.spacing if index.spacing is not None else chunk_spacing(index)
     if isinstance(vis, tuple):
         ids, zmin = vis
