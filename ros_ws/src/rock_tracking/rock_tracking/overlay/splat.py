@@ -32,6 +32,9 @@ I64 = NDArray[np.int64]
 
 #: pixels of a splat row rasterised at once (:func:`_splat_kernel`): most rows are 7-9 pixels wide
 BLOCK = 16
+#: chunks whose splats are all narrower than this [px] (small splats, level of detail) are rasterised one pixel at
+#: a time: a 16-pixel block would be mostly idle lanes (-13 % on 5 M points)
+NARROW = 5.0
 
 
 @dataclass
@@ -252,6 +255,35 @@ def _visible_chunks(lo, hi, R, t, bounds, near, far, out, zmin):  # type: ignore
 
 
 @numba.njit(cache=True, nogil=True)
+def _chunk_draw(n_c, spacing_c, zmin_j, size_m, size_factor, lod_px, fx):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """(points drawn, splat half-size x depth [px m]) of a chunk of ``n_c`` points nearest at ``zmin_j`` [m]."""
+    half = 0.5 * (size_m if size_m > 0.0 else size_factor * spacing_c) * fx
+    if lod_px > 0.0:
+        # level of detail: where the points are denser than one per lod_px pixels, draw a prefix
+        # (a uniform subsample) with proportionally larger splats
+        s_px = spacing_c * fx / zmin_j
+        f = (s_px / lod_px) ** 2
+        m_c = int(np.ceil(f * n_c))
+        if f < 0.5 and m_c < n_c:  # only where it at least halves the work (wider splats cost too)
+            n_c = m_c
+            # the subsample is a random (Poisson-like) set ~lod_px apart on the image: squares of side
+            # 2.5 lod_px leave a share exp(-2.5^2) = 0.2 % of the pixels uncovered
+            half = max(half / np.sqrt(f), 0.5 * 2.5 * lod_px * zmin_j)
+    return n_c, half
+
+
+@numba.njit(cache=True, nogil=True)
+def _narrow_chunks(start, end, vis, zmin, spacing, lod_px, K, size_m, size_factor, min_r, max_r, out):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """``out[j]``: chunk ``vis[j]``'s widest splat (at its nearest corner) is narrower than :data:`NARROW` px."""
+    fx = K[0, 0]
+    for j in range(vis.shape[0]):
+        c = vis[j]
+        _, half = _chunk_draw(end[c] - start[c], spacing[c], zmin[j], size_m, size_factor, lod_px, fx)
+        r = min(max(half / zmin[j], min_r), max_r)
+        out[j] = 2.0 * r < NARROW
+
+
+@numba.njit(cache=True, nogil=True)
 def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     P,
     start,
@@ -275,11 +307,14 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     ibuf,
     W,
     box,
+    narrow,
 ):
     """Z-buffer splatting of the points of chunks ``vis``; returns the number of points projected in view.
     ``zbuf`` / ``ibuf``: C-contiguous rasters whose rows hold at least ``W + BLOCK - 1`` pixels, of which the
     first ``W`` are the image (the rest is padding the branch-free blocks may read and write back unchanged).
-    ``box`` (v0, v1, u0, u1): grown to hold every pixel a fragment was tested on (inclusive)."""
+    ``box`` (v0, v1, u0, u1): grown to hold every pixel a fragment was tested on (inclusive).  ``narrow`` None:
+    rows in branch-free blocks; else (small splats) one pixel at a time (numba compiles each case on its own:
+    the branch on ``narrow is None`` is pruned, so the block loop is vectorised as if the other did not exist)."""
     H = zbuf.shape[0]
     k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
@@ -288,19 +323,7 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     n_in = 0
     for j in range(vis.shape[0]):
         c = vis[j]
-        n_c = end[c] - start[c]
-        half = 0.5 * (size_m if size_m > 0.0 else size_factor * spacing[c]) * fx
-        if lod_px > 0.0:
-            # level of detail: where the points are denser than one per lod_px pixels, draw a prefix
-            # (a uniform subsample) with proportionally larger splats
-            s_px = spacing[c] * fx / zmin[j]
-            f = (s_px / lod_px) ** 2
-            m_c = int(np.ceil(f * n_c))
-            if f < 0.5 and m_c < n_c:  # only where it at least halves the work (wider splats cost too)
-                n_c = m_c
-                # the subsample is a random (Poisson-like) set ~lod_px apart on the image: squares of side
-                # 2.5 lod_px leave a share exp(-2.5^2) = 0.2 % of the pixels uncovered
-                half = max(half / np.sqrt(f), 0.5 * 2.5 * lod_px * zmin[j])
+        n_c, half = _chunk_draw(end[c] - start[c], spacing[c], zmin[j], size_m, size_factor, lod_px, fx)
         for i in range(start[c], start[c] + n_c):
             px, py, pz = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
             Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
@@ -355,6 +378,20 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             du0 = np.float32(u0 - u)
             dv = np.float32(v0 - v)
             ii = np.int32(i)
+            if narrow is not None:
+                for vv in range(v0, v1 + 1):
+                    base = z32 + dv * dv * k
+                    dv += one
+                    zrow = zbuf[vv]
+                    irow = ibuf[vv]
+                    du = du0
+                    for uu in range(u0, u1 + 1):
+                        zf = base + du * du * k
+                        du += one
+                        if zf < zrow[uu]:
+                            zrow[uu] = zf
+                            irow[uu] = ii
+                continue
             for vv in range(v0, v1 + 1):
                 base = z32 + dv * dv * k
                 dv += one
@@ -549,32 +586,36 @@ def splat(
         ids, zmin = vis
     else:
         ids, zmin, lod_px = np.asarray(vis, np.int64), np.full(len(vis), near, np.float64), 0.0
-    n_in = int(
-        _splat_kernel(
-            index.points,
-            index.start,
-            index.end,
-            ids,
-            zmin,
-            spacing,
-            float(lod_px),
-            np.ascontiguousarray(T_camera_slope[:3, :3]),
-            np.ascontiguousarray(T_camera_slope[:3, 3]),
-            K,
-            D,
-            bounds,
-            float(near),
-            float(far),
-            float(size_m),
-            float(size_factor),
-            0.5 * float(min_px),
-            0.5 * float(max_px),
-            zb,
-            ib,
-            W,
-            box,
-        )
+    R, t = np.ascontiguousarray(T_camera_slope[:3, :3]), np.ascontiguousarray(T_camera_slope[:3, 3])
+    args = (float(near), float(far), float(size_m), float(size_factor), 0.5 * float(min_px), 0.5 * float(max_px))
+    narrow = np.zeros(len(ids), np.bool_)
+    _narrow_chunks(
+        index.start, index.end, ids, zmin, spacing, float(lod_px), K, args[2], args[3], args[4], args[5], narrow
     )
+    n_in = 0
+    for part, flag in ((~narrow, None), (narrow, 1)):  # both, even empty: the warm-up compiles both variants
+        n_in += int(
+            _splat_kernel(
+                index.points,
+                index.start,
+                index.end,
+                ids[part],
+                zmin[part],
+                spacing,
+                float(lod_px),
+                R,
+                t,
+                K,
+                D,
+                bounds,
+                *args,
+                zb,
+                ib,
+                W,
+                box,
+                flag,
+            )
+        )
     if copy:
         zbuf[...] = zb[:, :W]
         ibuf[...] = ib[:, :W]
