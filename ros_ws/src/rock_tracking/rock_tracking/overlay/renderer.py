@@ -9,6 +9,8 @@ template edges) in the ``slope`` frame and draws them on one camera image for th
    splatted into an occluder depth buffer, so points behind nearer rock are not drawn even when
    that rock is not part of the drawn layer (e.g. infeasible rock in front of a planar-feasible
    zone); with one layer and nothing else this pre-pass is skipped (its own z-buffer suffices);
+   the pass runs at half resolution (``half_res_occluder``) and its depth, with the occlusion slack,
+   is the drawn z-buffer's initial floor;
 3. per drawn layer, z-buffer splatting with a splat of ``point_size_m * fx / Z`` pixels,
    colours from the colour map (susceptibility below ``threshold`` is not drawn but occludes)
    or the joint-set palette, alpha blending over the image;
