@@ -252,12 +252,18 @@ class RockNode(Node):
             self._message = message
 
     def create_image_subscription(
-        self, topic: str, callback: Callable[[Any], None], qos: QoSProfile, bad_key: str = "bad_image"
+        self,
+        topic: str,
+        callback: Callable[..., None],
+        qos: QoSProfile,
+        bad_key: str = "bad_image",
+        with_info: bool = False,
     ) -> Any:
         """Subscribe to a ``sensor_msgs/Image`` topic without rclpy's message conversion: the callback gets
         an :class:`rock_msgs_py.image.ImageView` whose pixels are a zero-copy slice of the received bytes
         (rclpy would copy a 1280x720 frame twice more, 1-2 ms each).  Bytes that are no Image are counted
-        under ``bad_key`` and reported in diagnostics; the callback is not called for them."""
+        under ``bad_key`` and reported in diagnostics; the callback is not called for them.  ``with_info``:
+        the callback is ``callback(view, info)`` with rmw's MessageInfo (:class:`WithMessageInfo`)."""
         from sensor_msgs.msg import Image
 
         from rock_geometry.errors import ConversionError
@@ -265,15 +271,18 @@ class RockNode(Node):
 
         name = self.resolve_topic_name(topic)  # after remapping: the errors name the topic really received
 
-        def on_raw(data: bytes) -> None:
+        def on_raw(data: bytes, info: dict[str, Any] | None = None) -> None:
             try:
                 view = cdr_to_image(data, topic=name)
             except ConversionError as exc:
                 self.problem(bad_key, str(exc))
                 return
-            callback(view)
+            if with_info:
+                callback(view, info)
+            else:
+                callback(view)
 
-        return self.create_subscription(Image, topic, on_raw, qos, raw=True)
+        return self.create_subscription(Image, topic, WithMessageInfo(on_raw) if with_info else on_raw, qos, raw=True)
 
     def warm_up_then(self, warm: Callable[[], None], then: Callable[[], None], poll_s: float = 0.05) -> threading.Event:
         """Run ``warm`` (the node's warm-up: loads its numba kernels, OpenCV's lazy state) in a background thread

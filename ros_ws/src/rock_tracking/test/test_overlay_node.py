@@ -429,3 +429,21 @@ def test_an_adopted_layer_draws_exactly_like_set_layer() -> None:
     a, b = direct.render(frame.copy(), np.eye(4), st), live.render(frame.copy(), np.eye(4), st)
     assert np.any(a != 90)
     np.testing.assert_array_equal(a, b)
+
+
+def test_a_frame_that_waited_past_max_frame_age_in_the_queue_is_not_drawn(node) -> None:
+    """A frame received by the middleware over max_frame_age_s (0.25 s) before its callback (the renderer fell
+    behind) is counted under frames_stale and not drawn; a fresh one, or one without a receipt time, is."""
+    import time
+
+    old = {"received_timestamp": time.time_ns() - 2_000_000_000}
+    node.on_image(image_msg(STAMP), old)
+    node.flush()
+    assert node.published == []
+    assert int(counters(node)["frames_stale"]) == 1
+    node.on_image(image_msg(STAMP + 33_000_000), {"received_timestamp": time.time_ns() - 10_000_000})
+    node.on_image(image_msg(STAMP + 66_000_000), {"received_timestamp": 0})  # unknown: drawn
+    node.flush()
+    assert [m.header.stamp for m in node.published] == [ns_to_stamp(STAMP + 33_000_000), ns_to_stamp(STAMP + 66_000_000)]
+    assert int(counters(node)["frames_stale"]) == 1
+    assert int(counters(node)["frames_in"]) == 3

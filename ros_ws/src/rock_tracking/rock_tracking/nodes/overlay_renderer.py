@@ -24,6 +24,9 @@ the camera (more wall time than the period per frame and a backlog of frames tha
 map is splatted on a raster half as wide; diagnostics ``map_detail``, ``frames_low_detail``,
 ``detail_switches``, ``detail_down_cpu`` / ``detail_down_wall`` (why), and ``cpu_ms_<stage>``: the mean CPU
 time per full-detail frame of each stage (decode, render and its parts, view, encode, publish; ``frame``: all).
+Behind that, when the renderer has fallen so far behind that a frame waited over ``max_frame_age_s`` in the
+subscription queue, the frame is not drawn (``frames_stale``): the view shows the newest frames rather than
+working through a second of old ones (the queue holds 30).
 
 Field view (issue 22; :mod:`rock_tracking.overlay.annotations`), drawn on each stamp-matched frame with
 that frame's own pose: the guide ghost (the template's edges at its initial pose, ``guide.template``) while
@@ -69,7 +72,7 @@ from rock_geometry.limits import MAX_IMAGE_SIDE, check_image_size
 from rock_geometry.template import load_template
 from rock_msgs_py import contract as C
 from rock_msgs_py.image import array_to_cdr, array_to_compressed, compressed_to_array, image_to_array
-from rock_msgs_py.node_base import RockNode, release_free_heap, run_node, to_qos
+from rock_msgs_py.node_base import RockNode, WithMessageInfo, release_free_heap, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param, specs_of
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose_msgs import stamp_to_ns
@@ -214,6 +217,16 @@ class OverlayNodeParams:
         read_only=True,
     )
     max_frames: int = param(30, "frames buffered while waiting for poses", range=(1, 1000), read_only=True)
+    max_frame_age_s: float = param(
+        0.25,
+        "a camera frame that waited longer than this in the node's subscription queue (from its receipt by the"
+        " middleware to its callback: the renderer fell behind the camera) is not drawn but counted under"
+        " frames_stale, so the overlay stays live instead of working through a backlog of old frames; 0 = draw"
+        " every frame however late",
+        unit="s",
+        range=(0.0, 10.0),
+        read_only=True,
+    )
     image_transport: str = param(
         "raw",
         "camera frames from camera/image_raw (raw, sensor_msgs/Image) or camera/image_raw/compressed (compressed,"
@@ -325,6 +338,7 @@ class OverlayRendererNode(RockNode):
         self.add_post_set_parameters_callback(self._on_params_set)
         self.image_transport = node.image_transport
         self.layer_wait_s = node.layer_wait_s
+        self.max_frame_age_ns = int(node.max_frame_age_s * 1e9)
         self.camera: PinholeCamera | None = None
         # the renderer exists from the start so layers are installed on arrival; its camera is a placeholder
         # until camera_info comes (nothing is drawn before); the layers' indices are built in the LayerIndexer's
@@ -436,15 +450,19 @@ class OverlayRendererNode(RockNode):
         elif missing:
             self.get_logger().info(f"taking camera frames; {', '.join(missing)} drawn from when they are indexed")
         # a deeper image queue than the sensor default (5): a burst of slow renders (CPU contention)
-        # must not lose frames at the DDS level, every camera frame gets an overlay [frames]
+        # must not lose frames at the DDS level, every camera frame gets an overlay [frames]; a frame that
+        # waited in it over max_frame_age_s is dropped instead (_stale): a live view, not a replay of the backlog
         qos = to_qos(C.QOS_SENSOR.with_depth(30))
         if self.image_transport == "compressed":
             topic = self.resolve_topic_name(C.TOPIC_IMAGE_COMPRESSED)
             self._image_sub = self.create_subscription(
-                CompressedImage, C.TOPIC_IMAGE_COMPRESSED, functools.partial(self.on_compressed, topic), qos
+                CompressedImage,
+                C.TOPIC_IMAGE_COMPRESSED,
+                WithMessageInfo(functools.partial(self.on_compressed, topic)),
+                qos,
             )
         else:
-            self._image_sub = self.create_image_subscription(C.TOPIC_IMAGE, self.on_image, qos)
+            self._image_sub = self.create_image_subscription(C.TOPIC_IMAGE, self.on_image, qos, with_info=True)
         self.set_status("layers_wait_s", round(waited, 2))
 
     def on_camera_info(self, msg: CameraInfo) -> None:
@@ -459,9 +477,24 @@ class OverlayRendererNode(RockNode):
         self.renderer.set_camera(cam)
         self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
 
-    def on_image(self, msg: Image) -> None:
+    def _stale(self, info: dict[str, Any] | None, now_ns: int) -> bool:
+        """True (counted ``frames_stale``) when the frame waited over ``max_frame_age_s`` in the subscription
+        queue: from its receipt by the middleware (``info['received_timestamp']``, system clock; 0 or missing =
+        unknown, never stale) to ``now_ns`` (``time.time_ns`` at its callback)."""
+        if self.max_frame_age_ns <= 0 or not info:
+            return False
+        received = int(info.get("received_timestamp") or 0)
+        if received <= 0 or now_ns - received <= self.max_frame_age_ns:
+            return False
+        self.count("frames_stale")
+        self.set_status("frames_stale_last_ms", round((now_ns - received) / 1e6, 1))
+        return True
+
+    def on_image(self, msg: Image, info: dict[str, Any] | None = None) -> None:
         self.count("frames_in")
         arrival = time.time_ns()  # the stamps' clock: how late the frame came (DetailController's backlog)
+        if self._stale(info, arrival):
+            return
         t0, c0 = time.perf_counter(), time.thread_time()
         h, w = int(msg.height), int(msg.width)
         rgb: np.ndarray | None = None
@@ -503,10 +536,12 @@ class OverlayRendererNode(RockNode):
         self.matcher.add_frame(stamp_to_ns(header.stamp), (header, rgb, note, hw, arrival), time.monotonic_ns())
         self.flush()
 
-    def on_compressed(self, topic: str, msg: CompressedImage) -> None:
+    def on_compressed(self, topic: str, msg: CompressedImage, info: dict[str, Any] | None = None) -> None:
         """A compressed camera frame (``image_transport: compressed``): decoded to rgb8, then as ``on_image``."""
         self.count("frames_in")
         arrival = time.time_ns()
+        if self._stale(info, arrival):
+            return
         t0, c0 = time.perf_counter(), time.thread_time()
         try:
             decoded = compressed_to_array(msg, encoding="rgb8", topic=topic)
