@@ -11,6 +11,7 @@ overlay_renderer:
     max_wait_s: 0.5  # longest a frame waits for its pose before it is shown plain [s] (read-only); [0.0, 10.0]
     reorder_wait_s: 0.03  # wait for an older frame's pose once a newer frame is matched (poses come in stamp order from one publisher: a gap means the pose pipeline skipped that frame; this only absorbs reordering) [s] (read-only); [0.0, 10.0]
     max_frames: 30  # frames buffered while waiting for poses (read-only); [1, 1000]
+    max_frame_age_s: 0.25  # a camera frame that waited longer than this in the node's subscription queue (from its receipt by the middleware to its callback: the renderer fell behind the camera) is not drawn but counted under frames_stale, so the overlay stays live instead of working through a backlog of old frames; 0 = draw every frame however late [s] (read-only); [0.0, 10.0]
     image_transport: raw  # camera frames from camera/image_raw (raw, sensor_msgs/Image) or camera/image_raw/compressed (compressed, sensor_msgs/CompressedImage, decoded by the node) (read-only); raw | compressed
     layer_wait_s: 0.0  # at start-up, wait up to this long for the enabled map layers to be indexed before taking camera frames; 0 = take them after the warm-up (the layers are indexed in a worker thread, never in the frames' way: the first frames of a (re)start are shown plain, with a note, until the map is in) [s] (read-only); [0.0, 600.0]
     # --- field view ---

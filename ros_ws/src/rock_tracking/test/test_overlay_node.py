@@ -444,6 +444,9 @@ def test_a_frame_that_waited_past_max_frame_age_in_the_queue_is_not_drawn(node) 
     node.on_image(image_msg(STAMP + 33_000_000), {"received_timestamp": time.time_ns() - 10_000_000})
     node.on_image(image_msg(STAMP + 66_000_000), {"received_timestamp": 0})  # unknown: drawn
     node.flush()
-    assert [m.header.stamp for m in node.published] == [ns_to_stamp(STAMP + 33_000_000), ns_to_stamp(STAMP + 66_000_000)]
+    assert [m.header.stamp for m in node.published] == [
+        ns_to_stamp(STAMP + 33_000_000),
+        ns_to_stamp(STAMP + 66_000_000),
+    ]
     assert int(counters(node)["frames_stale"]) == 1
     assert int(counters(node)["frames_in"]) == 3
