@@ -336,6 +336,16 @@ def plane_geometry(
             n = -n
     elif n[2] < 0:
         n = -n
+    a, b, area = dip_strike_area(q, n)
+    rms = float(np.sqrt(np.mean((q @ n) ** 2)))
+    return c, n, area, float(np.ptp(a)), float(np.ptp(b)), rms
+
+
+def dip_strike_area(
+    q: NDArray[np.float64], n: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """In-plane coordinates [m] of ``q`` (points relative to the plane's centroid) along the dip and the strike of
+    the plane with unit normal ``n`` (either sign), and the area [m²] of their convex hull (0 if degenerate)."""
     nu = n if n[2] >= 0 else -n
     dip_vec = np.array([0.0, 0.0, -1.0]) - (-nu[2]) * nu
     if np.linalg.norm(dip_vec) < 1e-9:
@@ -350,8 +360,7 @@ def plane_geometry(
             area = float(ConvexHull(np.c_[a, b]).volume)
         except QhullError:
             area = 0.0
-    rms = float(np.sqrt(np.mean((q @ n) ** 2)))
-    return c, n, area, float(np.ptp(a)), float(np.ptp(b)), rms
+    return a, b, area
 
 
 def _split_clusters(

@@ -72,7 +72,13 @@ from rock_susceptibility.discontinuities.pipeline import (
     sets_stage,
     subsample_stage,
 )
-from rock_susceptibility.discontinuities.planes import Plane, neighbourhood_radius, same_surface, set_frame
+from rock_susceptibility.discontinuities.planes import (
+    Plane,
+    dip_strike_area,
+    neighbourhood_radius,
+    same_surface,
+    set_frame,
+)
 from rock_susceptibility.discontinuities.sets import SetDetection, assign_to_sets
 from rock_susceptibility.geo_export import write_planes_csv, write_sets_csv
 from rock_susceptibility.orientation import normal_to_dip_dipdir
@@ -602,20 +608,7 @@ def merged_plane(group: Sequence[PlanePiece], axis: Vec, proxy_start: int) -> tu
     nrm = v[:, 0]
     if float(sum(pc.normal_sum for pc in group) @ nrm) < 0:
         nrm = -nrm
-    nu = nrm if nrm[2] >= 0 else -nrm
-    dip_vec = np.array([0.0, 0.0, -1.0]) - (-nu[2]) * nu
-    if np.linalg.norm(dip_vec) < 1e-9:
-        dip_vec = np.array([0.0, 1.0, 0.0])
-    dip_vec /= np.linalg.norm(dip_vec)
-    strike = np.cross(nu, dip_vec)
-    h = np.vstack([pc.hull for pc in group]) - c
-    a, b = h @ dip_vec, h @ strike
-    area = 0.0
-    if len(h) >= 3:
-        try:
-            area = float(ConvexHull(np.c_[a, b]).volume)
-        except QhullError:
-            area = 0.0
+    a, b, area = dip_strike_area(np.vstack([pc.hull for pc in group]) - c, nrm)
     dip, dd = normal_to_dip_dipdir(nrm)
     w = set_frame(axis)[2]
     boxes = np.array([pc.uv_box for pc in group])
