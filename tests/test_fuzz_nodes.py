@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import array
 import os
+import time
 from collections import deque
 from collections.abc import Iterator
 from typing import Any
@@ -28,6 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # n
 from geometry_msgs.msg import Point, PoseWithCovarianceStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
+from rclpy.subscription import Subscription  # noqa: E402
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, PointCloud2, PointField  # noqa: E402
 from visualization_msgs.msg import Marker  # noqa: E402
 
@@ -210,7 +212,12 @@ def deliver(node: Any, topic: str, payload: Any) -> None:
     """What the executor does for a message on ``topic``: call the subscription's callback with it (its
     serialized bytes for a raw subscription)."""
     sub = subscription(node, topic)
-    sub.callback(raw_cdr(payload) if sub.raw and not isinstance(payload, bytes) else payload)
+    msg = raw_cdr(payload) if sub.raw and not isinstance(payload, bytes) else payload
+    if sub._callback_type == Subscription.CallbackType.WithMessageInfo:
+        now = time.time_ns()  # a message received just now, as rmw's MessageInfo says
+        sub.callback(msg, {"source_timestamp": now, "received_timestamp": now})
+    else:
+        sub.callback(msg)
 
 
 class TakenImu:

@@ -26,6 +26,8 @@
   <exec_depend>mplstereonet</exec_depend>
   <exec_depend>laspy</exec_depend>
   <exec_depend>lazrs</exec_depend>
+  <exec_depend>dask</exec_depend>
+  <exec_depend>distributed</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -29,6 +29,8 @@ setup(
         "tqdm>=4.66,<5",
         "mplstereonet>=0.6,<0.7",
         "laspy[lazrs]>=2.5,<3",
+        "dask>=2026.1",
+        "distributed>=2026.1",
     ],
     zip_safe=True,
     maintainer="RockAR developers",

@@ -23,6 +23,7 @@ setup(
         "opencv-python-headless<6,>=4.10",
         "scipy<2,>=1.14",
         "tqdm<5,>=4.66",
+        "laspy>=2.5,<3",
     ],
     zip_safe=True,
     maintainer="RockAR developers",
