@@ -35,6 +35,17 @@ DEFAULT_SCALE_M = 0.001
 #: user_id / record_id of the ExtraBytes VLR, which laspy rebuilds from the point format
 _EXTRA_BYTES = ("LASF_Spec", 4)
 _WKT = ("LASF_Projection", 2112)
+#: user_id of COPC's info VLR and hierarchy EVLR, which describe the input's octree, not the output's
+_COPC_USER_ID = "copc"
+
+
+def _carried(vlr: Any) -> bool:
+    """Whether a source (E)VLR is copied into an output: not COPC's own index records.
+
+    The output is written in point order, not COPC's octree order, so a copied COPC info VLR or hierarchy
+    EVLR would make readers take a plain LAZ for a COPC file with a wrong index.
+    """
+    return str(getattr(vlr, "user_id", "")).rstrip("\0") != _COPC_USER_ID
 
 
 def survey_xyz(xyz_local: ArrayLike, origin: ArrayLike) -> NDArray[np.float64]:
@@ -90,6 +101,7 @@ def write_las(
     """
     # lazy (measured): laspy takes 0.2 s to import; every reader of joint_sets.json imports this module
     import laspy
+    from laspy.vlrs.vlrlist import VLRList
 
     out = Path(path)
     if out.suffix.lower() not in (".las", ".laz"):
@@ -108,11 +120,11 @@ def write_las(
     header.scales, header.offsets = scales, offsets
     if src is not None:
         for vlr in src.vlrs:
-            if (vlr.user_id, vlr.record_id) != _EXTRA_BYTES and type(vlr).__name__ != "LasZipVlr":
+            if (vlr.user_id, vlr.record_id) != _EXTRA_BYTES and type(vlr).__name__ != "LasZipVlr" and _carried(vlr):
                 header.vlrs.append(vlr)
-        for evlr in getattr(src, "evlrs", None) or []:
-            header.evlrs = header.evlrs or laspy.VLRList()
-            header.evlrs.append(evlr)
+        evlrs = [e for e in getattr(src, "evlrs", None) or [] if _carried(e)]
+        if evlrs:
+            header.evlrs = VLRList(evlrs)
         header.global_encoding.wkt = any((v.user_id, v.record_id) == _WKT for v in header.vlrs) or bool(
             src.global_encoding.wkt
         )

@@ -82,6 +82,30 @@ def test_las_round_trip_survey_coordinates_crs_and_fields(tmp_path: Path) -> Non
         write_las(tmp_path / "bad.ply", cloud.xyz, cloud.origin)
 
 
+def test_las_evlrs_carried_and_copc_index_records_dropped(tmp_path: Path) -> None:
+    """A LAS 1.4 survey's EVLRs reach the output; COPC's info VLR / hierarchy EVLR do not (wrong octree)."""
+    from laspy.vlrs.vlrlist import VLRList
+
+    rng = np.random.default_rng(11)
+    P = ORIGIN + rng.uniform(-5, 5, (300, 3))
+    h = laspy.LasHeader(version="1.4", point_format=6)
+    h.vlrs.append(laspy.VLR(user_id="copc", record_id=1, description="copc info", record_data=bytes(160)))
+    las = laspy.LasData(h)
+    las.x, las.y, las.z = P[:, 0], P[:, 1], P[:, 2]
+    las.evlrs = VLRList(
+        [
+            laspy.VLR(user_id="SurveyCo", record_id=9, description="waveform", record_data=b"w" * 64),
+            laspy.VLR(user_id="copc", record_id=1000, description="copc hierarchy", record_data=bytes(32)),
+        ]
+    )
+    src = tmp_path / "survey14.las"
+    las.write(str(src))
+    cloud = read_cloud(src)
+    out = laspy.read(str(write_las(tmp_path / "out.laz", cloud.xyz, cloud.origin, source=src)))
+    assert [(e.user_id, e.record_id, e.record_data) for e in out.header.evlrs] == [("SurveyCo", 9, b"w" * 64)]
+    assert all(v.user_id != "copc" for v in out.header.vlrs)
+
+
 def test_real_laz_round_trip() -> None:
     real = _real_laz()
     if real is None:
