@@ -129,8 +129,9 @@ def run(args: argparse.Namespace) -> int:
                 f"unmatched detected sets {[(round(a, 1), round(b, 1)) for a, b in res['invented']]}",
                 flush=True,
             )
-    one = runs.get(sizes[0], {})
-    five = runs.get(sizes[-1], {})
+    # the keys name their size: a run of other --sizes leaves them NaN rather than mislabel another size
+    one = runs.get(1_000_000, {})
+    five = runs.get(5_000_000, {})
     results = {
         "total_1m_s": one.get("total_s", float("nan")),
         "total_5m_s": five.get("total_s", float("nan")),
