@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -208,28 +209,79 @@ def colormap_rgb(values: ArrayLike, cmap: str = COLORMAP, vmin: float = 0.0, vma
 # summary
 
 
+@dataclass(frozen=True)
+class MechanismTotals:
+    """What the summary reads of one mechanism's per-point result (over K sets / pairs).
+
+    Attributes:
+        count: (K,) feasible points per set / pair.
+        area_m2: (K,) feasible area per set / pair [m²].
+        n_dominant: (K,) points where the set / pair is the dominant one.
+        feasible_area_m2: area where any set / pair is feasible [m²].
+        n_feasible: points where any set / pair is feasible.
+        index_mean, index_p50, index_p90, index_max: statistics of the index over the feasible points (None if none).
+    """
+
+    count: NDArray[np.int64]
+    area_m2: NDArray[np.float64]
+    n_dominant: NDArray[np.int64]
+    feasible_area_m2: float
+    n_feasible: int
+    index_mean: float | None
+    index_p50: float | None
+    index_p90: float | None
+    index_max: float | None
+
+
 def summary_stats(result: KinematicResult, geom: SetGeometry) -> dict[str, Any]:
     """Share of the cliff area feasible per mechanism and per set / pair (area-weighted and per point)."""
-    total = result.total_area_m2
-    npts = len(result.overhang)
-    out: dict[str, Any] = {
-        "n_points": npts,
-        "total_area_m2": total,
-        "overhang_area_share": result.overhang_area_m2 / total if total > 0 else 0.0,
-        "overhang_point_share": float(result.overhang.mean()) if npts else 0.0,
-        "mechanisms": {},
-    }
+    totals = {}
     for m in MECHANISMS:
         r = result.mechanisms[m]
         idx = r.index[r.feasible]
+        totals[m] = MechanismTotals(
+            count=r.count,
+            area_m2=r.area_m2,
+            n_dominant=np.array([np.count_nonzero(r.dominant == k) for k in range(len(r.combo_ids))], dtype=np.int64),
+            feasible_area_m2=r.feasible_area_m2,
+            n_feasible=int(r.feasible.sum()),
+            index_mean=float(idx.mean()) if idx.size else None,
+            index_p50=float(np.percentile(idx, 50)) if idx.size else None,
+            index_p90=float(np.percentile(idx, 90)) if idx.size else None,
+            index_max=float(idx.max()) if idx.size else None,
+        )
+    oh = int(np.count_nonzero(result.overhang))
+    return stats_from_totals(len(result.overhang), result.total_area_m2, result.overhang_area_m2, oh, totals, geom)
+
+
+def stats_from_totals(
+    npts: int,
+    total: float,
+    overhang_area_m2: float,
+    n_overhang: int,
+    totals: dict[str, MechanismTotals],
+    geom: SetGeometry,
+) -> dict[str, Any]:
+    """The ``stats`` block of ``susceptibility.json`` from per-mechanism totals (:func:`summary_stats`; the tiled
+    stage adds the totals of its tiles up)."""
+    out: dict[str, Any] = {
+        "n_points": npts,
+        "total_area_m2": total,
+        "overhang_area_share": overhang_area_m2 / total if total > 0 else 0.0,
+        "overhang_point_share": n_overhang / npts if npts else 0.0,
+        "mechanisms": {},
+    }
+    for m in MECHANISMS:
+        t = totals[m]
+        ids = [s.id for s in geom.sets] if m != "wedge" else geom.pair_ids
         per = {}
-        for k, cid in enumerate(r.combo_ids):
+        for k, cid in enumerate(ids):
             per[cid] = {
-                "area_share": float(r.area_m2[k] / total) if total > 0 else 0.0,
-                "area_m2": float(r.area_m2[k]),
-                "n_points": int(r.count[k]),
-                "point_share": float(r.count[k] / npts) if npts else 0.0,
-                "n_dominant": int(np.count_nonzero(r.dominant == k)),
+                "area_share": float(t.area_m2[k] / total) if total > 0 else 0.0,
+                "area_m2": float(t.area_m2[k]),
+                "n_points": int(t.count[k]),
+                "point_share": float(t.count[k] / npts) if npts else 0.0,
+                "n_dominant": int(t.n_dominant[k]),
             }
             if m == "wedge":
                 per[cid].update(
@@ -239,14 +291,14 @@ def summary_stats(result: KinematicResult, geom: SetGeometry) -> dict[str, Any]:
                     valid=bool(geom.pair_valid[k]),
                 )
         out["mechanisms"][m] = {
-            "feasible_area_share": r.feasible_area_m2 / total if total > 0 else 0.0,
-            "feasible_area_m2": r.feasible_area_m2,
-            "n_feasible": int(r.feasible.sum()),
-            "feasible_point_share": float(r.feasible.mean()) if npts else 0.0,
-            "index_mean": float(idx.mean()) if idx.size else None,
-            "index_p50": float(np.percentile(idx, 50)) if idx.size else None,
-            "index_p90": float(np.percentile(idx, 90)) if idx.size else None,
-            "index_max": float(idx.max()) if idx.size else None,
+            "feasible_area_share": t.feasible_area_m2 / total if total > 0 else 0.0,
+            "feasible_area_m2": t.feasible_area_m2,
+            "n_feasible": t.n_feasible,
+            "feasible_point_share": t.n_feasible / npts if npts else 0.0,
+            "index_mean": t.index_mean,
+            "index_p50": t.index_p50,
+            "index_p90": t.index_p90,
+            "index_max": t.index_max,
             "per_set" if m != "wedge" else "per_pair": per,
         }
     return out

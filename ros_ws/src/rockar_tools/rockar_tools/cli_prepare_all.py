@@ -33,6 +33,7 @@ import inspect
 import json
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,9 +48,20 @@ from rock_susceptibility.cloud_io import read_cloud
 from rock_susceptibility.discontinuities.outputs import write_outputs
 from rock_susceptibility.discontinuities.pipeline import STAGES as D_STAGES
 from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig, run_pipeline
+from rock_susceptibility.discontinuities.tiled import (
+    DEFAULT_CHUNK_POINTS,
+    DEFAULT_OVERLAP_M,
+    check_tiling,
+    close_client,
+    make_client,
+    run_tiled,
+    write_tiled_outputs,
+)
+from rockar_tools import cli_discontinuities_tiled
 from rockar_tools.cli_checks import check_out_dir
 from rockar_tools.cli_susceptibility import load_config as load_susc_defaults
 from rockar_tools.cli_susceptibility import merge_config, run_from_files
+from rockar_tools.cli_susceptibility_tiled import run_tiled_susceptibility
 
 CONFIG_FORMAT_VERSION = 1
 STAGE_FORMAT = 1  # bump to invalidate every cache when a stage's outputs change meaning
@@ -78,6 +90,8 @@ STAGE_CODE = {
         "kin_outputs.py",
         "orientation.py",
         "cli_susceptibility.py",
+        "cli_susceptibility_tiled.py",
+        "discontinuities/tiled.py",
     ),
     "template": ("template/*.py", "template.py", "cli_template.py"),
 }
@@ -148,6 +162,22 @@ def mesh_inputs(mesh: Path) -> list[Path]:
     return [mesh, *extra]
 
 
+@dataclass
+class Tiling:
+    """The tiled mode of both point stages (docs/corridor.md): tile size and margin [m], the Dask client, the
+    shared work directory (None: a temporary one) and the LAS read chunk."""
+
+    tile_m: float
+    overlap_m: float
+    client: Any
+    work_dir: str | None = None
+    chunk_points: int = DEFAULT_CHUNK_POINTS
+
+    def key(self) -> dict[str, float]:
+        """What of the tiling changes the outputs (part of the stage hashes)."""
+        return {"tile_m": self.tile_m, "overlap_m": self.overlap_m}
+
+
 def run_chain(
     cfg: dict[str, Any],
     base: Path,
@@ -156,8 +186,12 @@ def run_chain(
     mesh: Path | None = None,
     force: bool = False,
     log: Callable[[str], None] = print,
+    tiling: Tiling | None = None,
 ) -> dict[str, str]:
-    """Run the stages; returns {stage: "ran" | "cached" | "skipped: reason"}."""
+    """Run the stages; returns {stage: "ran" | "cached" | "skipped: reason"}.
+
+    With ``tiling`` the discontinuity and susceptibility stages run tiled on Dask (a LAS/LAZ or COPC cloud).
+    """
     cloud = cloud or _resolve(cfg.get("cloud"), base)
     mesh = mesh or _resolve(cfg.get("mesh"), base)
     if cloud is None or not cloud.is_file():
@@ -171,15 +205,27 @@ def run_chain(
     # 1. discontinuities
     d_dir = out / "discontinuities"
     d_cfg = cfg.get("discontinuities") or {}
-    digest = stage_hash("discontinuities", [cloud], d_cfg)
+    digest = stage_hash("discontinuities", [cloud], d_cfg if tiling is None else {**d_cfg, "tiled": tiling.key()})
     if not force and is_cached(d_dir, digest, "joint_sets.json"):
         status["discontinuities"] = "cached"
     else:
         dc = DiscontinuityConfig.from_dict(d_cfg, "prepare config: discontinuities")
-        with tqdm(total=len(D_STAGES), desc="discontinuities", unit="stage", file=sys.stderr) as bar:
-            result = run_pipeline(read_cloud(cloud), dc, progress=lambda _s: bar.update(1))
         d_dir.mkdir(parents=True, exist_ok=True)
-        write_outputs(result, d_dir)
+        if tiling is None:
+            with tqdm(total=len(D_STAGES), desc="discontinuities", unit="stage", file=sys.stderr) as bar:
+                result = run_pipeline(read_cloud(cloud), dc, progress=lambda _s: bar.update(1))
+            write_outputs(result, d_dir)
+        else:
+            tiled = run_tiled(
+                str(cloud),
+                dc,
+                tile_m=tiling.tile_m,
+                overlap_m=tiling.overlap_m,
+                client=tiling.client,
+                work_dir=tiling.work_dir,
+                chunk_points=tiling.chunk_points,
+            )
+            write_tiled_outputs(tiled, d_dir)
         mark_done(d_dir, digest)
         status["discontinuities"] = "ran"
     log(f"discontinuities: {status['discontinuities']} → {d_dir}")
@@ -188,11 +234,27 @@ def run_chain(
     # 2. susceptibility
     s_dir = out / "susceptibility"
     s_cfg = merge_config(load_susc_defaults(None), cfg.get("susceptibility"), "prepare config: susceptibility")
-    digest = stage_hash("susceptibility", [cloud, joint_sets], s_cfg)
+    digest = stage_hash(
+        "susceptibility", [cloud, joint_sets], s_cfg if tiling is None else {**s_cfg, "tiled": tiling.key()}
+    )
     if not force and is_cached(s_dir, digest, "susceptibility.json"):
         status["susceptibility"] = "cached"
-    else:
+    elif tiling is None:
         run_from_files(cloud, joint_sets, s_dir, s_cfg)
+        mark_done(s_dir, digest)
+        status["susceptibility"] = "ran"
+    else:
+        run_tiled_susceptibility(
+            cloud,
+            joint_sets,
+            s_dir,
+            s_cfg,
+            tile_m=tiling.tile_m,
+            overlap_m=tiling.overlap_m,
+            client=tiling.client,
+            work_dir=tiling.work_dir,
+            chunk_points=tiling.chunk_points,
+        )
         mark_done(s_dir, digest)
         status["susceptibility"] = "ran"
     log(f"susceptibility: {status['susceptibility']} → {s_dir}")
@@ -256,11 +318,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mesh", metavar="M", help="textured mesh for the template (overrides 'mesh')")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     parser.add_argument("--force", action="store_true", help="ignore the caches and re-run every stage")
+    cli_discontinuities_tiled.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    client = None
     try:
         cfg, base = load_prepare_config(args.config)
+        tiling = None
+        if cli_discontinuities_tiled.wants_tiled(args):
+            overlap = DEFAULT_OVERLAP_M if args.overlap_m is None else args.overlap_m
+            check_tiling(args.tile_m, overlap)
+            if args.workers is not None and args.scheduler:
+                raise ConfigError(
+                    "--workers applies to the local cluster; size a remote one with its dask-worker hosts"
+                )
+            client = make_client(args.scheduler, args.workers, args.memory_limit)
+            tiling = Tiling(args.tile_m, overlap, client, args.work_dir, args.chunk_points or DEFAULT_CHUNK_POINTS)
         run_chain(
             cfg,
             base,
@@ -268,8 +342,12 @@ def run(args: argparse.Namespace) -> int:
             cloud=Path(args.cloud).resolve() if args.cloud else None,
             mesh=Path(args.mesh).resolve() if args.mesh else None,
             force=args.force,
+            tiling=tiling,
         )
     except (RockARError, FileNotFoundError) as exc:
         print(f"rockar prepare all: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if client is not None:
+            close_client(client, close_cluster=not args.scheduler)
     return 0

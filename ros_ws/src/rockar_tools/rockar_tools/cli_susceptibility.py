@@ -57,6 +57,7 @@ from rock_susceptibility.kinematics import (
     set_geometry,
 )
 from rock_susceptibility.susceptibility import FACTORS, KinematicResult, SusceptibilityParams, analyse
+from rockar_tools import cli_discontinuities_tiled
 from rockar_tools.cli_checks import check_out_dir
 
 DEFAULTS: dict[str, Any] = {
@@ -184,7 +185,8 @@ def prepare_susceptibility(
         steps.set_postfix_str("figures")
         figures = write_figures(out, xyz, normals, res, layers, [s.id for s in sets])
     steps.update()
-    summary = summary_dict(origin, source, sets, geom, cfg, files, figures, res, layers)
+    stats = summary_stats(res, geom) | {"n_joint_set_points": int(layers.assigned.sum())}
+    summary = summary_dict(origin, source, sets, geom, cfg, files, figures, stats)
     summary["seconds"] = round(time.perf_counter() - t0, 3)
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     steps.update()
@@ -200,10 +202,9 @@ def summary_dict(
     cfg: dict[str, Any],
     files: dict[str, str],
     figures: dict[str, str],
-    res: KinematicResult,
-    layers: Layers,
+    stats: dict[str, Any],
 ) -> dict[str, Any]:
-    """The ``summary.json`` content (without ``seconds``)."""
+    """The ``summary.json`` content (without ``seconds``); ``stats`` its ``stats`` block."""
     return {
         "format_version": FORMAT_VERSION,
         "kind": "rockar_susceptibility",
@@ -233,7 +234,7 @@ def summary_dict(
         "params": cfg,
         "files": files,
         "figures": figures,
-        "stats": summary_stats(res, geom) | {"n_joint_set_points": int(layers.assigned.sum())},
+        "stats": stats,
     }
 
 
@@ -450,6 +451,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="segment: facet-scale plane fits (default); local: the paper's per-point k-NN normals",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    cli_discontinuities_tiled.add_arguments(parser)
+    parser.add_argument(
+        "--subsample-m",
+        type=float,
+        metavar="M",
+        help="tiled mode: analyse only points at least M apart (min-distance; default every point)",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -520,7 +528,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = config_from_args(args)
         check_out_dir(args.out)
-        summary = run_from_files(args.cloud, args.joint_sets, args.out, cfg)
+        # lazy: cli_susceptibility_tiled imports this module (the per-tile steps are the ones above)
+        from rockar_tools import cli_susceptibility_tiled
+
+        tiling = cli_susceptibility_tiled.tiled_options(args)
+        if tiling is None:
+            summary = run_from_files(args.cloud, args.joint_sets, args.out, cfg)
+        else:
+            summary = cli_susceptibility_tiled.run_cli(args, cfg, tiling)
     except (RockARError, FileNotFoundError) as exc:
         print(f"rockar prepare susceptibility: {exc}", file=sys.stderr)
         return 2
@@ -529,5 +544,12 @@ def run(args: argparse.Namespace) -> int:
     for m in MECHANISMS:
         s = st["mechanisms"][m]
         print(f"  {m:9s} feasible on {100 * s['feasible_area_share']:5.1f} % of the area, mean index {s['index_mean']}")
+    if "tiled" in summary:
+        tl = summary["tiled"]
+        print(
+            f"tiled: {tl['tiles']} tiles of {tl['tile_m']:g} m ({tl['overlap_m']:g} m overlap, {tl['read']}), "
+            f"{len(tl['tiles_skipped'])} skipped; stages [s]: "
+            + ", ".join(f"{k} {v:.1f}" for k, v in tl["timings_s"].items())
+        )
     print(f"wrote {Path(args.out) / SUMMARY_FILE}")
     return 0

@@ -193,9 +193,14 @@ class TiledSurvey:
     tile_points: dict[int, int]
     outward: Vec
     read_s: float
+    copc: bool = False
 
     def tile_file(self, tile_id: int) -> Path:
         return tile_raw_path(self.work_dir, tile_id)
+
+    def read_tile(self, tile_id: int) -> NDArray[np.float64]:
+        """(n, 3) local points of a tile with its margin (:func:`read_tile_points`)."""
+        return read_tile_points(self.work_dir, tile_id, self.grid, self.path if self.copc else None, self.origin)
 
 
 def tile_raw_path(work_dir: str, tile_id: int) -> Path:
@@ -298,6 +303,104 @@ def bin_survey(
     return TiledSurvey(path, work_dir, grid, origin, n, counts, g, time.perf_counter() - t0)
 
 
+def is_copc(path: str | Path) -> bool:
+    """True for a COPC file name (``*.copc.laz``): its tiles are read through its spatial index."""
+    return str(path).lower().endswith(".copc.laz")
+
+
+def _open_copc(path: str) -> laspy.CopcReader:
+    _open_las(path).close()  # the same checks and messages as for any LAS/LAZ
+    try:
+        return laspy.CopcReader.open(str(path))
+    except Exception as exc:
+        raise CloudIOError(
+            f"{path}: named .copc.laz but not readable as COPC ({type(exc).__name__}: {exc}); rename it to .laz to "
+            "read it in file order"
+        ) from exc
+
+
+def copc_survey(
+    path: str, work_dir: str, tile_m: float, overlap_m: float = DEFAULT_OVERLAP_M, outward_levels: int = 3
+) -> TiledSurvey:
+    """The tile grid of a COPC survey, without a binning pass: every tile is read later by a bounds query.
+
+    Origin and grid as :func:`bin_survey`; the global outward direction is the smallest principal axis of the points
+    of the octree's first ``outward_levels`` levels (a spatially even sample). Every tile of the grid is listed
+    (``tile_points`` -1: unknown until read); empty ones are skipped by the per-tile stage.
+    """
+    check_tiling(tile_m, overlap_m)
+    t0 = time.perf_counter()
+    with _open_copc(path) as reader:
+        lo, hi = np.asarray(reader.header.mins, np.float64), np.asarray(reader.header.maxs, np.float64)
+        n = int(reader.header.point_count)
+        pts = reader.query(level=range(max(1, outward_levels)))
+        sample = np.stack([np.asarray(pts.x, np.float64), np.asarray(pts.y, np.float64), np.asarray(pts.z)], axis=1)
+    if n == 0:
+        raise CloudIOError(f"{path}: the cloud is empty (0 points)")
+    georef = float(np.max(np.abs(np.r_[lo, hi]))) > GEOREF_THRESHOLD_M
+    origin = np.floor(lo) if georef else np.zeros(3)
+    grid = TileGrid.covering(lo - origin, hi - origin, tile_m, overlap_m)
+    g = np.array([0.0, 0.0, 1.0])
+    if len(sample) >= 3:
+        q = sample - sample.mean(axis=0)
+        v = np.linalg.eigh(q.T @ q)[1][:, 0]
+        g = v if v[2] >= 0 else -v
+    tiles = dict.fromkeys(range(grid.nx * grid.ny), -1)
+    return TiledSurvey(path, work_dir, grid, origin, n, tiles, g, time.perf_counter() - t0, copc=True)
+
+
+def copc_tile_points(path: str, tile_id: int, grid: TileGrid, origin: Vec) -> NDArray[np.float64]:
+    """(n, 3) local points of one tile with its margin, read from a COPC file by an XY bounds query.
+
+    The query box is the tile's core plus ``overlap_m`` (open towards the outside on the grid's outer tiles), padded
+    by one coordinate step; the exact membership is then :meth:`TileGrid.assign`'s, so a tile holds the same points
+    as when binned from the LAS stream (in the octree's order, not the file's).
+    """
+    i, j = grid.ij(tile_id)
+    t, o = grid.tile_m, grid.overlap_m
+    with _open_copc(path) as reader:
+        lo, hi = np.asarray(reader.header.mins, np.float64), np.asarray(reader.header.maxs, np.float64)
+        pad = 2.0 * np.asarray(reader.header.scales, np.float64)[:2]
+        mins = np.array([grid.x0 + i * t - o, grid.y0 + j * t - o]) + origin[:2]
+        maxs = np.array([grid.x0 + (i + 1) * t + o, grid.y0 + (j + 1) * t + o]) + origin[:2]
+        mins = np.where([i == 0, j == 0], lo[:2], mins) - pad
+        maxs = np.where([i == grid.nx - 1, j == grid.ny - 1], hi[:2], maxs) + pad
+        try:
+            pts = reader.query(bounds=laspy.copc.Bounds(mins=mins, maxs=maxs))
+        except Exception as exc:
+            raise CloudIOError(f"{path}: COPC query of tile {tile_id} failed ({type(exc).__name__}: {exc})") from exc
+    xyz = np.stack([np.asarray(pts.x, np.float64), np.asarray(pts.y, np.float64), np.asarray(pts.z)], axis=1) - origin
+    tid, pid = grid.assign(xyz)
+    return np.ascontiguousarray(xyz[pid[tid == tile_id]])
+
+
+def read_tile_points(
+    work_dir: str, tile_id: int, grid: TileGrid, copc_path: str | None = None, origin: Vec | None = None
+) -> NDArray[np.float64]:
+    """(n, 3) local points of a tile with its margin: its binned raw file, or a bounds query of ``copc_path``."""
+    if copc_path is not None:
+        return copc_tile_points(copc_path, tile_id, grid, np.zeros(3) if origin is None else origin)
+    f = tile_raw_path(work_dir, tile_id)
+    if not f.is_file():
+        return np.zeros((0, 3))
+    return np.fromfile(f, dtype=np.float64).reshape(-1, 3)
+
+
+def open_survey(
+    path: str,
+    work_dir: str,
+    tile_m: float,
+    overlap_m: float = DEFAULT_OVERLAP_M,
+    chunk_points: int = DEFAULT_CHUNK_POINTS,
+    progress: bool = False,
+) -> TiledSurvey:
+    """A COPC survey's grid (:func:`copc_survey`, tiles read later by bounds queries), else the LAS/LAZ stream
+    binned into tile files (:func:`bin_survey`)."""
+    if is_copc(path):
+        return copc_survey(path, work_dir, tile_m, overlap_m)
+    return bin_survey(path, work_dir, tile_m, overlap_m, chunk_points, progress=progress)
+
+
 # --- stage 1, per tile: subsample and local planes -----------------------------------------------------------
 
 
@@ -319,13 +422,22 @@ def _analysed_paths(work_dir: str, tile_id: int) -> dict[str, Path]:
     return {k: Path(f"{base}.{k}.npy") for k in ("xyz", "normal", "eta", "core")}
 
 
-def analyse_tile(work_dir: str, tile_id: int, grid: TileGrid, cfg: DiscontinuityConfig, outward: Vec) -> TileStats:
+def analyse_tile(
+    work_dir: str,
+    tile_id: int,
+    grid: TileGrid,
+    cfg: DiscontinuityConfig,
+    outward: Vec,
+    copc_path: str | None = None,
+    origin: Vec | None = None,
+) -> TileStats:
     """Subsample and local planes of one tile with its margin (the pipeline's own stages); saves the results.
 
+    The tile is read from its binned file, or from ``copc_path`` by a bounds query (:func:`read_tile_points`).
     The normals are signed against the survey's ``outward`` direction unless ``cfg.outward_hint`` is set.  A tile
     too small or degenerate for the local planes (fewer than k + 1 points, a line) is skipped with the reason.
     """
-    xyz = np.fromfile(tile_raw_path(work_dir, tile_id), dtype=np.float64).reshape(-1, 3)
+    xyz = read_tile_points(work_dir, tile_id, grid, copc_path, origin)
     raw_core = int(grid.core_mask(xyz, tile_id).sum())
     if raw_core == 0:
         return TileStats(tile_id, len(xyz), 0, 0, 0, math.nan, "no core points")
@@ -800,12 +912,16 @@ def run_tiled(
     timings: dict[str, float] = {}
     try:
         t0 = time.perf_counter()
-        survey = bin_survey(path, wd, tile_m, overlap_m, chunk_points, progress=progress)
+        survey = open_survey(path, wd, tile_m, overlap_m, chunk_points, progress=progress)
         timings["read_bin"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         ids = sorted(survey.tile_points)
-        cfg_f = client.scatter(cfg, broadcast=True)
-        futs = [client.submit(analyse_tile, wd, t, survey.grid, cfg_f, survey.outward, pure=False) for t in ids]
+        cfg_f = client.scatter(cfg, broadcast=True, hash=False)
+        copc = survey.path if survey.copc else None
+        futs = [
+            client.submit(analyse_tile, wd, t, survey.grid, cfg_f, survey.outward, copc, survey.origin, pure=False)
+            for t in ids
+        ]
         stats: list[TileStats] = _gather(client, futs, "local planes", progress)
         for t in ids:
             tile_raw_path(wd, t).unlink(missing_ok=True)
@@ -815,7 +931,7 @@ def run_tiled(
         sets = sets_stage(sample.cloud, sample.local, cfg)
         timings["sets"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        det_f = client.scatter(sets.detection, broadcast=True)
+        det_f = client.scatter(sets.detection, broadcast=True, hash=False)
         live = [s.tile_id for s in stats if s.analysed_core > 0]
         futs_p = [client.submit(tile_planes, wd, t, survey.grid, det_f, cfg_f, pure=False) for t in live]
         tiles: list[TilePlanes] = _gather(client, futs_p, "planes", progress)
@@ -854,8 +970,8 @@ def run_tiled(
     info = {
         "tile_m": tile_m,
         "overlap_m": overlap_m,
-        "tiles": len(ids),
-        "tiles_skipped": {s.tile_id: s.skipped for s in stats if s.skipped},
+        "tiles": sum(1 for s in stats if s.raw_points > 0),
+        "tiles_skipped": {s.tile_id: s.skipped for s in stats if s.skipped and s.raw_points > 0},
         "grid": [survey.grid.nx, survey.grid.ny],
         "points": survey.points,
         "analysed_points": sum(s.analysed_core for s in stats),
@@ -864,6 +980,7 @@ def run_tiled(
         "plane_pieces": figures["pieces"][-1] if figures["pieces"] else 0,
         "planes_cut_by_border": figures["cut_by_border"][-1] if figures["cut_by_border"] else 0,
         "work_dir": wd if (keep_work or not tmp) else None,
+        "read": "copc bounds queries" if survey.copc else "las stream binned",
     }
     return TiledResult(result, info)
 
