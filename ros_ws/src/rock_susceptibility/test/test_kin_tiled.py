@@ -31,7 +31,7 @@ from rock_susceptibility.discontinuities.tiled import (
     tile_raw_path,
 )
 from rock_susceptibility.kin_outputs import LAYER_FILES, read_summary
-from rockar_tools import cli_susceptibility, cli_susceptibility_tiled
+from rockar_tools import cli_prepare_all, cli_susceptibility, cli_susceptibility_tiled
 from rockar_tools.cli_susceptibility_tiled import run_tiled_susceptibility
 
 COPC_FIXTURE = Path(__file__).parent / "data" / "site.copc.laz"
@@ -255,3 +255,20 @@ def test_copc_and_laz_reads_give_the_same_stages(
     assert np.array_equal(xa[ia], xb[ib])
     for k in ("susceptibility_planar", "susceptibility_wedge", "susceptibility_toppling", "overhang"):
         assert np.array_equal(fa[k][ia], fb[k][ib]), k
+
+
+def test_prepare_all_runs_both_point_stages_tiled_and_caches(
+    site: tuple[Path, Path, dict], client: distributed.Client, tmp_path: Path
+) -> None:
+    las, _, _ = site
+    cfg = {"format_version": 1, "susceptibility": {"figures": False, "normals": {"mode": "local"}}}
+    tiling = cli_prepare_all.Tiling(3.0, 1.0, client)
+    logs: list[str] = []
+    status = cli_prepare_all.run_chain(cfg, tmp_path, tmp_path / "out", cloud=las, tiling=tiling, log=logs.append)
+    assert status["discontinuities"] == "ran" and status["susceptibility"] == "ran", logs
+    joint = json.loads((tmp_path / "out" / "discontinuities" / "joint_sets.json").read_text())
+    assert joint["tiled"]["tile_m"] == 3.0 and joint["joint_sets"]
+    summary = read_summary(tmp_path / "out" / "susceptibility")
+    assert summary["tiled"]["tiles"] >= 3 and summary["stats"]["n_points"] > 0
+    again = cli_prepare_all.run_chain(cfg, tmp_path, tmp_path / "out", cloud=las, tiling=tiling, log=logs.append)
+    assert again["discontinuities"] == "cached" and again["susceptibility"] == "cached"

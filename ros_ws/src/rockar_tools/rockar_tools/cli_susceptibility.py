@@ -8,6 +8,9 @@ Writes the prepared directory described in :mod:`rock_susceptibility.kin_outputs
 
 Defaults are in :data:`DEFAULTS` (mirrored by ``config/susceptibility.yaml``);
 ``--config`` overrides them, command-line options override the config.
+
+``--tile-m SIZE`` (or a tiled discontinuity stage's ``joint_sets.json``) runs the stage per tile on Dask
+(:mod:`rockar_tools.cli_susceptibility_tiled`, docs/corridor.md).
 """
 
 from __future__ import annotations

@@ -594,12 +594,13 @@ def run_tiled_susceptibility(
     tmp = work_dir is None
     wd = tempfile.mkdtemp(prefix="rockar_kin_tiles_") if work_dir is None else work_dir
     timings: dict[str, float] = {}
+    ids: list[int] = []
     try:
         t0 = time.perf_counter()
         survey: TiledSurvey = open_survey(str(cloud_path), wd, tile_m, overlap_m, chunk_points, progress=progress)
         timings["read_bin"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        ids = sorted(survey.tile_points)
+        ids.extend(sorted(survey.tile_points))
         cfg_f = client.scatter(cfg, broadcast=True, hash=False)
         copc = survey.path if survey.copc else None
         futs = [
@@ -626,7 +627,7 @@ def run_tiled_susceptibility(
         if tmp:
             shutil.rmtree(wd, ignore_errors=True)
         else:
-            for t in sorted(survey.tile_points) if "survey" in locals() else []:
+            for t in ids:
                 kin_tile_path(wd, t).unlink(missing_ok=True)
     live = [t for t in tiles if t.points > 0]
     npts = sum(t.points for t in live)

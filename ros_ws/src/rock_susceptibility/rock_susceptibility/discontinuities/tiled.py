@@ -3,7 +3,9 @@
 The untiled pipeline (:func:`.pipeline.run_pipeline`) holds the whole cloud in memory.  Here the survey is read
 in chunks (``laspy.open(...).chunk_iterator``), each chunk's points are binned into square XY tiles of
 ``tile_m`` with an ``overlap_m`` margin and appended to one file per tile in a work directory, so peak memory is
-bounded by the chunk and the tile, never by the survey.  The stages then run as Dask tasks (a
+bounded by the chunk and the tile, never by the survey.  A COPC survey (``*.copc.laz``) is not binned: each tile
+task reads its tile with its margin through the file's octree (``laspy.CopcReader`` bounds queries,
+:func:`copc_tile_points`), with the same membership rule.  The stages then run as Dask tasks (a
 ``distributed.LocalCluster`` by default, or the cluster of ``--scheduler``):
 
 1. **per tile** (:func:`analyse_tile`): the pipeline's own subsample and local-planes stages on the tile with its
