@@ -16,7 +16,8 @@ mode (:func:`rockar_tools.cli_susceptibility_tiled.run_tiled_susceptibility`) on
 that run found, same tiles and workers, at the ``--kinematics-subsample-m`` min-distance subsample (default 2 cm,
 the discontinuity stage's own; every point of a 0.43 cm corridor would take about 30 CPU-minutes per 100 M):
 ``kinematics_100m_s`` (wall time, writing every output included), ``peak_rss_kinematics_100m_mb`` (process tree)
-and ``kinematics_points_100m`` (points analysed).  ``--no-compare`` skips the tiled vs untiled check on the site,
+and ``kinematics_points_100m`` (points analysed) and ``kinematics_tile_cpu_100m_s`` (CPU time of the per-tile tasks,
+summed: it survives the machine's load).  ``--no-compare`` skips the tiled vs untiled check on the site,
 ``--keep-from JSON`` carries the tiled keys this run did not measure over from an earlier run (listed in
 ``tiled_keys_kept_from``), so the corridor cases alone can be re-measured within a locked run.
 """
@@ -397,7 +398,8 @@ def _kinematics(
     print(
         f"  tiled kinematics {res['total_s']:.1f} s ({', '.join(f'{k} {v:.1f}' for k, v in tl['timings_s'].items())}); "
         f"{tl['tiles']} tiles, {res['n_points']:,} points analysed (subsample {tl['subsample_m']} m) of "
-        f"{tl['points']:,}; peak RSS (tree) {res['peak_rss_tree_mb']:.0f} MB; outputs {res['output_mb']:.0f} MB; "
+        f"{tl['points']:,}; CPU of the tile tasks {tl['tile_cpu_s']:.1f} s; peak RSS (tree) "
+        f"{res['peak_rss_tree_mb']:.0f} MB; outputs {res['output_mb']:.0f} MB; "
         f"feasible area {shares}",
         flush=True,
     )
@@ -405,6 +407,7 @@ def _kinematics(
         f"kinematics_{key}_s": res["total_s"],
         f"peak_rss_kinematics_{key}_mb": res["peak_rss_tree_mb"],
         f"kinematics_points_{key}": res["n_points"],
+        f"kinematics_tile_cpu_{key}_s": tl["tile_cpu_s"],
     }
 
 

@@ -91,6 +91,7 @@ STAGE_CODE = {
         "orientation.py",
         "cli_susceptibility.py",
         "cli_susceptibility_tiled.py",
+        "susceptibility_steps.py",
         "discontinuities/tiled.py",
     ),
     "template": ("template/*.py", "template.py", "cli_template.py"),

@@ -21,7 +21,6 @@ import json
 import sys
 import time
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,10 +34,8 @@ from tqdm import tqdm
 from rock_geometry.colors import set_colors
 from rock_geometry.errors import ConfigError, RockARError
 from rock_susceptibility.cloud_io import read_cloud, require_surface, write_ply
-from rock_susceptibility.discontinuities.local_planes import local_planes
 from rock_susceptibility.geo_export import write_las, write_survey_ply
 from rock_susceptibility.kin_outputs import (
-    FORMAT_VERSION,
     GREEN,
     LAYER_FILES,
     RED,
@@ -54,14 +51,13 @@ from rock_susceptibility.kin_outputs import (
 from rock_susceptibility.kinematics import (
     MECHANISMS,
     JointSet,
-    KinematicParams,
     SetGeometry,
-    segment_normals,
     set_geometry,
 )
-from rock_susceptibility.susceptibility import FACTORS, KinematicResult, SusceptibilityParams, analyse
-from rockar_tools import cli_discontinuities_tiled
+from rock_susceptibility.susceptibility import FACTORS, KinematicResult, analyse
+from rockar_tools import cli_discontinuities_tiled, cli_susceptibility_tiled
 from rockar_tools.cli_checks import check_out_dir
+from rockar_tools.susceptibility_steps import estimate_normals, params_from_config, summary_dict
 
 DEFAULTS: dict[str, Any] = {
     "normals": {"k": 30, "eta_max": 0.2, "mode": "segment", "use_file_normals": False},
@@ -116,10 +112,6 @@ def load_config(path: str | Path | None) -> dict[str, Any]:
         raise ConfigError(f"{p}: expected a mapping")
     data = {k: v for k, v in data.items() if k != "format_version"}
     return merge_config(DEFAULTS, data, str(p))
-
-
-def params_from_config(cfg: dict[str, Any]) -> tuple[KinematicParams, SusceptibilityParams]:
-    return KinematicParams(**cfg["kinematics"]), SusceptibilityParams(**cfg["susceptibility"])
 
 
 def prepare_susceptibility(
@@ -195,69 +187,6 @@ def prepare_susceptibility(
     steps.update()
     steps.close()
     return summary
-
-
-def summary_dict(
-    origin: NDArray[np.float64],
-    source: dict[str, Any] | None,
-    sets: list[JointSet],
-    geom: SetGeometry,
-    cfg: dict[str, Any],
-    files: dict[str, str],
-    figures: dict[str, str],
-    stats: dict[str, Any],
-) -> dict[str, Any]:
-    """The ``summary.json`` content (without ``seconds``); ``stats`` its ``stats`` block."""
-    return {
-        "format_version": FORMAT_VERSION,
-        "kind": "rockar_susceptibility",
-        "origin": origin.tolist(),
-        "frame": "slope",
-        "source": source or {},
-        "joint_sets": [
-            {
-                "id": s.id,
-                "dip_deg": s.dip_deg,
-                "dip_direction_deg": s.dip_direction_deg,
-                "spacing_m": s.spacing_m,
-                "persistence_m": s.persistence_m,
-            }
-            for s in sets
-        ],
-        "pairs": [
-            {
-                "id": pid,
-                "sets": [int(i), int(j)],
-                "trend_deg": float(geom.pair_trend[k]),
-                "plunge_deg": float(geom.pair_plunge[k]),
-                "angle_between_sets_deg": float(geom.pair_angle[k]),
-            }
-            for k, (pid, (i, j)) in enumerate(zip(geom.pair_ids, geom.pairs))
-        ],
-        "params": cfg,
-        "files": files,
-        "figures": figures,
-        "stats": stats,
-    }
-
-
-def estimate_normals(
-    xyz: NDArray[np.float64],
-    normals_cfg: dict[str, Any],
-    outward_hint: NDArray[np.float64] | None,
-    status: Callable[[str], object],
-) -> NDArray[np.float64]:
-    """Outward normals by ``local_planes``, optionally smoothed per segment (``normals.mode``)."""
-    status("normals")
-    lp = local_planes(xyz, k=int(normals_cfg["k"]), eta_max=float(normals_cfg["eta_max"]), outward_hint=outward_hint)
-    normals = np.asarray(lp.normal, dtype=np.float64)
-    mode = normals_cfg["mode"]
-    if mode == "segment":
-        status("segment normals")
-        normals, _ = segment_normals(xyz, normals, lp.eta, k=int(normals_cfg["k"]))
-    elif mode != "local":
-        raise ConfigError(f"normals.mode={mode!r} must be 'segment' or 'local'")
-    return normals
 
 
 @dataclass
@@ -531,9 +460,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = config_from_args(args)
         check_out_dir(args.out)
-        # lazy: cli_susceptibility_tiled imports this module (the per-tile steps are the ones above)
-        from rockar_tools import cli_susceptibility_tiled
-
         tiling = cli_susceptibility_tiled.tiled_options(args)
         if tiling is None:
             summary = run_from_files(args.cloud, args.joint_sets, args.out, cfg)

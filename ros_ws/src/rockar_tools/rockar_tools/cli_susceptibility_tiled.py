@@ -77,7 +77,7 @@ from rock_susceptibility.kin_outputs import (
 from rock_susceptibility.kinematics import MECHANISMS, JointSet, SetGeometry, set_geometry
 from rock_susceptibility.susceptibility import analyse
 from rockar_tools.cli_discontinuities_tiled import wants_tiled
-from rockar_tools.cli_susceptibility import estimate_normals, params_from_config, summary_dict
+from rockar_tools.susceptibility_steps import estimate_normals, params_from_config, summary_dict
 
 HIST_BINS = 1 << 16
 """Bins of the index histogram over [0, 1] that locates the exact quantiles."""
@@ -103,6 +103,8 @@ class KinTile:
             without the index statistics).
         index_sum, index_max: per mechanism, over the feasible points.
         index_hist: per mechanism, (HIST_BINS,) counts of the feasible points' index.
+        cpu_s: CPU time of the worker process while it ran the tile [s] (all its threads: with thread workers
+            sharing a process, theirs too).
     """
 
     tile_id: int
@@ -119,6 +121,7 @@ class KinTile:
     index_sum: dict[str, float] = field(default_factory=dict)
     index_max: dict[str, float] = field(default_factory=dict)
     index_hist: dict[str, NDArray[np.int64]] = field(default_factory=dict)
+    cpu_s: float = 0.0
 
 
 def kin_tile_path(work_dir: str, tile_id: int) -> Path:
@@ -147,6 +150,7 @@ def kin_tile(
     normals cannot be estimated (too few points, a line) is skipped with the reason.  ``subsample_m``: first keep
     points at least that far apart [m] (the discontinuity stage's min-distance subsample; None: every point).
     """
+    cpu0 = time.process_time()
     xyz = read_tile_points(work_dir, tile_id, grid, copc_path, origin)
     out = KinTile(tile_id, len(xyz))
     if subsample_m and len(xyz):
@@ -154,14 +158,14 @@ def kin_tile(
     core = grid.core_mask(xyz, tile_id) if len(xyz) else np.zeros(0, bool)
     if not core.any():
         out.skipped = "no core points"
-        return out
+        return _timed(out, cpu0)
     kp, sp = params_from_config(cfg)
     geom = set_geometry(sets, kp)
     try:
         normals = estimate_normals(xyz, cfg["normals"], np.asarray(outward, np.float64), lambda _s: None)
     except RockARError as exc:
         out.skipped = str(exc)
-        return out
+        return _timed(out, cpu0)
     normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     area = point_areas(xyz, k=int(cfg["area_k"]))[core]
     p, n = xyz[core], normals[core]
@@ -200,6 +204,11 @@ def kin_tile(
         out.index_max[m] = float(idx.max()) if idx.size else -math.inf
         out.index_hist[m] = np.bincount(_bins(idx), minlength=HIST_BINS).astype(np.int64)
     np.savez(kin_tile_path(work_dir, tile_id), **cast(dict[str, Any], arrays))  # numpy stubs type **kwds as bool
+    return _timed(out, cpu0)
+
+
+def _timed(out: KinTile, cpu0: float) -> KinTile:
+    out.cpu_s = time.process_time() - cpu0
     return out
 
 
@@ -658,6 +667,7 @@ def run_tiled_susceptibility(
         "analysed_points": npts,
         "read": "copc bounds queries" if survey.copc else "las stream binned",
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
+        "tile_cpu_s": round(sum(t.cpu_s for t in tiles), 3),
     }
     summary["seconds"] = round(time.perf_counter() - t_start, 3)
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
