@@ -318,9 +318,22 @@ def _kept(path: str, measured: dict[str, Any], single_size: bool) -> dict[str, A
     }
     if keep:
         date = old.get("_meta", {}).get("date", "?")
-        print(f"  kept from {path} (run of {date}): {', '.join(keep)}", flush=True)
-        keep["tiled_keys_kept_from"] = f"{date}: {', '.join(sorted(keep))}"
+        origin = kept_dates(old.get("tiled_keys_kept_from", ""))  # keys the earlier run had itself kept
+        by_date: dict[str, list[str]] = {}
+        for k in sorted(keep):
+            by_date.setdefault(origin.get(k, date), []).append(k)
+        keep["tiled_keys_kept_from"] = "; ".join(f"{d}: {', '.join(ks)}" for d, ks in sorted(by_date.items()))
+        print(f"  kept: {keep['tiled_keys_kept_from']}", flush=True)
     return keep
+
+
+def kept_dates(text: str) -> dict[str, str]:
+    """{key: date of the run that measured it} from a ``tiled_keys_kept_from`` value (``DATE: k1, k2; DATE: ...``)."""
+    out: dict[str, str] = {}
+    for part in filter(None, (p.strip() for p in str(text).split(";"))):
+        date, _, keys = part.partition(": ")
+        out.update({k.strip(): date for k in keys.split(",") if k.strip()})
+    return out
 
 
 def _compare(d: Path, untiled: dict[str, Any], wk: list[str], in_child: Any) -> dict[str, Any]:
