@@ -31,6 +31,7 @@ from rock_susceptibility.discontinuities.tiled import (
     tile_raw_path,
 )
 from rock_susceptibility.kin_outputs import LAYER_FILES, read_summary
+from rockar_tools import bench_discontinuities_tiled as bench_tiled
 from rockar_tools import cli_prepare_all, cli_susceptibility, cli_susceptibility_tiled
 from rockar_tools.cli_susceptibility_tiled import run_tiled_susceptibility
 
@@ -272,3 +273,26 @@ def test_prepare_all_runs_both_point_stages_tiled_and_caches(
     assert summary["tiled"]["tiles"] >= 3 and summary["stats"]["n_points"] > 0
     again = cli_prepare_all.run_chain(cfg, tmp_path, tmp_path / "out", cloud=las, tiling=tiling, log=logs.append)
     assert again["discontinuities"] == "cached" and again["susceptibility"] == "cached"
+
+
+def test_bench_keeps_unmeasured_tiled_keys_with_their_run_dates(tmp_path: Path) -> None:
+    old = {
+        "total_1m_s": 10.0,
+        "total_5m_s": 15.0,
+        "total_100m_s": 136.5,
+        "kinematics_100m_s": 578.6,
+        "tiled_keys_kept_from": "2026-12-24T08:45:42+0000: total_100m_s",
+        "_meta": {"date": "2026-12-24T11:48:14+0000"},
+    }
+    p = tmp_path / "old.json"
+    p.write_text(json.dumps(old))
+    kept = bench_tiled._kept(str(p), {"kinematics_20m_s": 82.8}, single_size=True)
+    assert kept["total_100m_s"] == 136.5 and kept["kinematics_100m_s"] == 578.6 and kept["total_1m_s"] == 10.0
+    assert "total_5m_s" not in kept  # measured by every run
+    dates = bench_tiled.kept_dates(kept["tiled_keys_kept_from"])
+    assert dates == {
+        "total_100m_s": "2026-12-24T08:45:42+0000",
+        "kinematics_100m_s": "2026-12-24T11:48:14+0000",
+        "total_1m_s": "2026-12-24T11:48:14+0000",
+    }
+    assert "total_1m_s" not in bench_tiled._kept(str(p), {}, single_size=False)
