@@ -3,7 +3,7 @@
 A LAS/LAZ survey is read in tiles with an overlap, as the tiled discontinuity stage reads it
 (:func:`rock_susceptibility.discontinuities.tiled.open_survey`: the LAS stream binned into tile files, or bounds
 queries of a COPC file's spatial index).  Per tile, a Dask task runs the untiled stage's own steps on the tile *with
-its margin* (outward normals by :func:`~rockar_tools.cli_susceptibility.estimate_normals`, point areas, the
+its margin* (outward normals by :func:`~rockar_tools.susceptibility_steps.estimate_normals`, point areas, the
 kinematic tests and index, the set assignment) and keeps the tile's *core* points only: a point in an overlap
 belongs to exactly one tile.  The driver then writes the untiled stage's outputs, merged tile by tile (points in
 the order of the tiles, and in each tile in the order they were read), with memory bounded by one tile:
