@@ -8,6 +8,9 @@ Writes the prepared directory described in :mod:`rock_susceptibility.kin_outputs
 
 Defaults are in :data:`DEFAULTS` (mirrored by ``config/susceptibility.yaml``);
 ``--config`` overrides them, command-line options override the config.
+
+``--tile-m SIZE`` (or a tiled discontinuity stage's ``joint_sets.json``) runs the stage per tile on Dask
+(:mod:`rockar_tools.cli_susceptibility_tiled`, docs/corridor.md).
 """
 
 from __future__ import annotations
@@ -18,7 +21,6 @@ import json
 import sys
 import time
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,10 +34,8 @@ from tqdm import tqdm
 from rock_geometry.colors import set_colors
 from rock_geometry.errors import ConfigError, RockARError
 from rock_susceptibility.cloud_io import read_cloud, require_surface, write_ply
-from rock_susceptibility.discontinuities.local_planes import local_planes
 from rock_susceptibility.geo_export import write_las, write_survey_ply
 from rock_susceptibility.kin_outputs import (
-    FORMAT_VERSION,
     GREEN,
     LAYER_FILES,
     RED,
@@ -51,13 +51,13 @@ from rock_susceptibility.kin_outputs import (
 from rock_susceptibility.kinematics import (
     MECHANISMS,
     JointSet,
-    KinematicParams,
     SetGeometry,
-    segment_normals,
     set_geometry,
 )
-from rock_susceptibility.susceptibility import FACTORS, KinematicResult, SusceptibilityParams, analyse
+from rock_susceptibility.susceptibility import FACTORS, KinematicResult, analyse
+from rockar_tools import cli_discontinuities_tiled, cli_susceptibility_tiled
 from rockar_tools.cli_checks import check_out_dir
+from rockar_tools.susceptibility_steps import estimate_normals, params_from_config, summary_dict
 
 DEFAULTS: dict[str, Any] = {
     "normals": {"k": 30, "eta_max": 0.2, "mode": "segment", "use_file_normals": False},
@@ -112,10 +112,6 @@ def load_config(path: str | Path | None) -> dict[str, Any]:
         raise ConfigError(f"{p}: expected a mapping")
     data = {k: v for k, v in data.items() if k != "format_version"}
     return merge_config(DEFAULTS, data, str(p))
-
-
-def params_from_config(cfg: dict[str, Any]) -> tuple[KinematicParams, SusceptibilityParams]:
-    return KinematicParams(**cfg["kinematics"]), SusceptibilityParams(**cfg["susceptibility"])
 
 
 def prepare_susceptibility(
@@ -184,76 +180,13 @@ def prepare_susceptibility(
         steps.set_postfix_str("figures")
         figures = write_figures(out, xyz, normals, res, layers, [s.id for s in sets])
     steps.update()
-    summary = summary_dict(origin, source, sets, geom, cfg, files, figures, res, layers)
+    stats = summary_stats(res, geom) | {"n_joint_set_points": int(layers.assigned.sum())}
+    summary = summary_dict(origin, source, sets, geom, cfg, files, figures, stats)
     summary["seconds"] = round(time.perf_counter() - t0, 3)
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     steps.update()
     steps.close()
     return summary
-
-
-def summary_dict(
-    origin: NDArray[np.float64],
-    source: dict[str, Any] | None,
-    sets: list[JointSet],
-    geom: SetGeometry,
-    cfg: dict[str, Any],
-    files: dict[str, str],
-    figures: dict[str, str],
-    res: KinematicResult,
-    layers: Layers,
-) -> dict[str, Any]:
-    """The ``summary.json`` content (without ``seconds``)."""
-    return {
-        "format_version": FORMAT_VERSION,
-        "kind": "rockar_susceptibility",
-        "origin": origin.tolist(),
-        "frame": "slope",
-        "source": source or {},
-        "joint_sets": [
-            {
-                "id": s.id,
-                "dip_deg": s.dip_deg,
-                "dip_direction_deg": s.dip_direction_deg,
-                "spacing_m": s.spacing_m,
-                "persistence_m": s.persistence_m,
-            }
-            for s in sets
-        ],
-        "pairs": [
-            {
-                "id": pid,
-                "sets": [int(i), int(j)],
-                "trend_deg": float(geom.pair_trend[k]),
-                "plunge_deg": float(geom.pair_plunge[k]),
-                "angle_between_sets_deg": float(geom.pair_angle[k]),
-            }
-            for k, (pid, (i, j)) in enumerate(zip(geom.pair_ids, geom.pairs))
-        ],
-        "params": cfg,
-        "files": files,
-        "figures": figures,
-        "stats": summary_stats(res, geom) | {"n_joint_set_points": int(layers.assigned.sum())},
-    }
-
-
-def estimate_normals(
-    xyz: NDArray[np.float64],
-    normals_cfg: dict[str, Any],
-    outward_hint: NDArray[np.float64] | None,
-    status: Callable[[str], object],
-) -> NDArray[np.float64]:
-    """Outward normals by ``local_planes``, optionally smoothed per segment (``normals.mode``)."""
-    status("normals")
-    lp = local_planes(xyz, k=int(normals_cfg["k"]), eta_max=float(normals_cfg["eta_max"]), outward_hint=outward_hint)
-    normals = np.asarray(lp.normal, dtype=np.float64)
-    mode = normals_cfg["mode"]
-    if mode == "segment":
-        status("segment normals")
-        normals, _ = segment_normals(xyz, normals, lp.eta, k=int(normals_cfg["k"]))
-    elif mode != "local":
-        raise ConfigError(f"normals.mode={mode!r} must be 'segment' or 'local'")
-    return normals
 
 
 @dataclass
@@ -450,6 +383,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="segment: facet-scale plane fits (default); local: the paper's per-point k-NN normals",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    cli_discontinuities_tiled.add_arguments(parser)
+    parser.add_argument(
+        "--subsample-m",
+        type=float,
+        metavar="M",
+        help="tiled mode: analyse only points at least M apart (min-distance; default every point)",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -520,7 +460,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = config_from_args(args)
         check_out_dir(args.out)
-        summary = run_from_files(args.cloud, args.joint_sets, args.out, cfg)
+        tiling = cli_susceptibility_tiled.tiled_options(args)
+        if tiling is None:
+            summary = run_from_files(args.cloud, args.joint_sets, args.out, cfg)
+        else:
+            summary = cli_susceptibility_tiled.run_cli(args, cfg, tiling)
     except (RockARError, FileNotFoundError) as exc:
         print(f"rockar prepare susceptibility: {exc}", file=sys.stderr)
         return 2
@@ -529,5 +473,12 @@ def run(args: argparse.Namespace) -> int:
     for m in MECHANISMS:
         s = st["mechanisms"][m]
         print(f"  {m:9s} feasible on {100 * s['feasible_area_share']:5.1f} % of the area, mean index {s['index_mean']}")
+    if "tiled" in summary:
+        tl = summary["tiled"]
+        print(
+            f"tiled: {tl['tiles']} tiles of {tl['tile_m']:g} m ({tl['overlap_m']:g} m overlap, {tl['read']}), "
+            f"{len(tl['tiles_skipped'])} skipped; stages [s]: "
+            + ", ".join(f"{k} {v:.1f}" for k, v in tl["timings_s"].items())
+        )
     print(f"wrote {Path(args.out) / SUMMARY_FILE}")
     return 0
