@@ -26,6 +26,13 @@ frames of the 640x480 run
 (wall time, ms): ``edge_pose_ms_median`` until the arbitrated pose is known (it is published then,
 the KLT front end follows), ``edge_frame_ms_median`` for the whole frame, and
 ``edge_pose_earlier_ms_median`` / ``_p95``: how much earlier the pose is out than after the whole frame.
+
+Where the drift comes from (issue 24): at each loss (after the rollback, before the first visual update) the
+VIO's hand-over state is compared with the simulator's truth, medians over the seeds:
+``handover_velocity_err_m_s`` (IMU body velocity), ``handover_accel_bias_err_m_s2``,
+``handover_gyro_bias_err_rad_s``, ``handover_position_err_m`` / ``handover_rotation_err_deg`` (IMU body pose;
+:class:`HandoverTruth`).  ``--true-handover bg,ba,v,pose`` swaps those true values in (any subset): the
+drift that remains is the filter's own out-of-view drift (``true_handover`` names the parts swapped).
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.template import EdgeTemplate
@@ -48,6 +56,7 @@ from rock_susceptibility.template.planes import planes_from_site
 from rock_susceptibility.template.render import SiteRenderer
 from rock_tracking.tracker import EdgeTracker
 from rock_tracking.vio.config import VioConfig
+from rock_tracking.vio.estimator import VisualInertialOdometry
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import summarise
 from rock_tracking.vio.pipeline import EDGE_FRONTEND_MAX_HZ
@@ -71,6 +80,58 @@ AIMS = {
 }
 
 
+#: the hand-over states ``--true-handover`` can swap in
+HANDOVER_PARTS = ("bg", "ba", "v", "pose")
+
+
+class HandoverTruth:
+    """The VIO fallback's ``loss_hook`` for a synthetic session: at each loss, the errors of the VIO's hand-over
+    state against the simulator's truth (IMU body velocity [m/s], accelerometer bias [m/s²], gyro bias [rad/s],
+    body position [m], rotation [deg]) are recorded in :attr:`errors`, and the ``parts`` named
+    (:data:`HANDOVER_PARTS`) are replaced by their true values."""
+
+    def __init__(self, sess: SyntheticSession, parts: tuple[str, ...] = ()) -> None:
+        bad = sorted(set(parts) - set(HANDOVER_PARTS))
+        if bad:
+            raise ValueError(f"--true-handover: unknown parts {bad}; use a subset of {list(HANDOVER_PARTS)}")
+        self.sess = sess
+        self.parts = tuple(parts)
+        self.errors: list[dict[str, float]] = []
+
+    def __call__(self, vio: VisualInertialOdometry, stamp_ns: int) -> None:
+        sess, f = self.sess, vio.filter
+        if vio.time_ns is None:
+            return
+        imu = sess.imu()
+        t = (vio.time_ns - sess.config.start_time_ns) * 1e-9  # true time of the filter state [s]
+        bg = np.array([np.interp(t, imu.t, imu.gyro_bias[:, j]) for j in range(3)])
+        ba = np.array([np.interp(t, imu.t, imu.accel_bias[:, j]) for j in range(3)])
+        T_ci = np.asarray(sess.config.imu.T_camera_imu, dtype=np.float64)
+        k = sess.traj.kinematics([t])
+        R_sc = k["R"][0]
+        T_si = k["T_slope_camera"][0] @ T_ci
+        # IMU origin (t_ci in the camera frame) moving with the camera: v_c + R_sc (ω × t_ci)
+        v = k["velocity"][0] + R_sc @ np.cross(k["omega"][0], T_ci[:3, 3])
+        rot = Rotation.from_matrix(f.R @ T_si[:3, :3].T).magnitude()
+        self.errors.append(
+            {
+                "handover_velocity_err_m_s": float(np.linalg.norm(f.v - v)),
+                "handover_accel_bias_err_m_s2": float(np.linalg.norm(f.ba - ba)),
+                "handover_gyro_bias_err_rad_s": float(np.linalg.norm(f.bg - bg)),
+                "handover_position_err_m": float(np.linalg.norm(f.p - T_si[:3, 3])),
+                "handover_rotation_err_deg": float(np.rad2deg(rot)),
+            }
+        )
+        if "bg" in self.parts:
+            f.bg = bg
+        if "ba" in self.parts:
+            f.ba = ba
+        if "v" in self.parts:
+            f.v = v
+        if "pose" in self.parts:
+            f.R, f.p = T_si[:3, :3].copy(), T_si[:3, 3].copy()
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     benchutil.add_json_argument(parser)
     parser.add_argument("--seeds", default="0,1,2,3,4", help="session seeds, comma-separated")
@@ -85,6 +146,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=EDGE_FRONTEND_MAX_HZ,
         help="while the edge tracker holds the lock, run the VIO front end on at most this many frames per second,"
         " as the vio_fallback node does (its edge_frontend_max_hz; 0 = every frame)",
+    )
+    parser.add_argument(
+        "--true-handover",
+        default="",
+        help="swap the simulator's true hand-over states in at each loss (diagnosis): a subset of"
+        f" {','.join(HANDOVER_PARTS)} (comma-separated; default none, the errors are measured either way)",
     )
     parser.add_argument(
         "--geometry",
@@ -149,6 +216,7 @@ def _run(
     seed: int,
     geometry: SiteGeometry | None = None,
     edge_frontend_hz: float = 0.0,
+    handover: HandoverTruth | None = None,
 ) -> list[FrameRecord]:
     imu = sess.imu()
     # the simulated tablet's calibration, given explicitly (it is no production default)
@@ -168,6 +236,7 @@ def _run(
         cfg,
         geometry=geometry,
         edge_frontend_max_hz=edge_frontend_hz,
+        loss_hook=handover,
     )
 
 
@@ -179,11 +248,15 @@ def run(args: argparse.Namespace) -> int:
     geometry = None
     if args.geometry == "mesh":
         geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
+    parts = tuple(p.strip() for p in str(args.true_handover).split(",") if p.strip())
     per_seed = []
+    handover_errs: list[dict[str, float]] = []
     for seed in seeds:
         sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
         frames = render_session(sess, progress=True, desc=f"render seed {seed}")
-        s = summarise(_run(sess, frames, tpl, args.edge, seed, geometry, args.edge_frontend_hz))
+        truth = HandoverTruth(sess, parts)
+        s = summarise(_run(sess, frames, tpl, args.edge, seed, geometry, args.edge_frontend_hz, truth))
+        handover_errs += truth.errors[:1]  # the look-away's loss (later losses are re-lock flickers)
         s.pop("segments", None)
         print(f"seed {seed}: " + ", ".join(f"{k}={v:.4g}" for k, v in s.items() if isinstance(v, float)))
         per_seed.append(s)
@@ -219,7 +292,10 @@ def run(args: argparse.Namespace) -> int:
         "scale": float(args.scale),
         "seeds": seeds,
         "edge_frontend_hz": float(args.edge_frontend_hz),
+        "true_handover": list(parts),
     }
+    for key in handover_errs[0] if handover_errs else ():
+        results[key] = float(np.median([e[key] for e in handover_errs]))
     extra = {"edge": args.edge, "geometry": args.geometry, "seeds": seeds, "scale": args.scale, "per_seed": per_seed}
     print("details:", {k: v for k, v in extra.items() if k != "per_seed"})
     benchutil.report(results, args.json, "rockar bench vio", AIMS)

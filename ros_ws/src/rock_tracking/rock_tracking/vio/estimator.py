@@ -152,6 +152,11 @@ class VisualInertialOdometry:
     def initialised(self) -> bool:
         return self.filter.initialised
 
+    @property
+    def time_ns(self) -> int | None:
+        """IMU-clock time of the filter state [ns]: the exposure of the last predicted frame (None before it)."""
+        return self._t_ns
+
     # --- step 1: prediction -----------------------------------------------------------------------
     def predict(self, stamp_ns: int) -> tuple[F64, F64]:
         """Propagate to the exposure of the frame stamped ``stamp_ns``; (T_slope_camera, cov 6x6)."""

@@ -39,6 +39,7 @@ the target comes back carry such covariances, and re-anchoring on one would drag
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -193,6 +194,11 @@ class VioFallback:
         self._pred_cpu = 0.0
         self._pending: _Pending | None = None
         self._tracked_for: int | None = None  # stamp of the frame the front end has run on
+        #: evaluation hook (None in production): called on the first frame after each loss, after the rollback and
+        #: before the visual update, with the VIO and the frame's stamp [ns]; ``rockar bench vio --true-handover``
+        #: swaps the simulator's true states in there to measure what the hand-over costs.  The output offset is
+        #: re-expressed around it (no jump of the output).
+        self.loss_hook: Callable[[VisualInertialOdometry, int], None] | None = None
 
     def add_imu(self, stamp_ns: int, gyro: F64, accel: F64) -> bool:
         """One IMU sample (see :meth:`VisualInertialOdometry.add_imu`)."""
@@ -378,12 +384,17 @@ class VioFallback:
 
     def _rollback(self, stamp_ns: int) -> None:
         """First frame after a loss: undo the last edge updates in the VIO (:meth:`~.estimator.
-        VisualInertialOdometry.rollback_edge`) with the output offset ``D`` re-expressed, so the output
-        still continues from the last edge pose (no jump) and glides onto the rolled-back estimate."""
+        VisualInertialOdometry.rollback_edge`), then call :attr:`loss_hook` (if set), with the output offset ``D``
+        re-expressed, so the output still continues from the last edge pose (no jump) and glides onto the
+        rolled-back estimate."""
         vio = self.vio
         D = self._decayed(stamp_ns)
         T_old = vio.filter.T
-        if vio.rollback_edge():
+        changed = vio.rollback_edge()
+        if self.loss_hook is not None:
+            self.loss_hook(vio, int(stamp_ns))
+            changed = True
+        if changed:
             self.D = _invert(vio.filter.T) @ T_old @ D
             self._last_ns = int(stamp_ns)
 

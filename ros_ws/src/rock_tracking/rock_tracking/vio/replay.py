@@ -169,6 +169,7 @@ def replay(
     geometry: Any = None,
     front_end_first: bool = False,
     edge_frontend_max_hz: float = 0.0,
+    loss_hook: Callable[[Any, int], None] | None = None,
 ) -> list[FrameRecord]:
     """Feed IMU samples (up to each frame's stamp) and frames through a fresh :class:`VioFallback`.
 
@@ -177,11 +178,13 @@ def replay(
     ``front_end_first``: the reference order of :meth:`VioFallback.process` (KLT before the arbitration);
     ``edge_frontend_max_hz``: the node's rule (:class:`~rock_tracking.vio.pipeline.FrontEndRate`, its
     ``edge_frontend_max_hz`` parameter): while the edge tracker holds the lock, the front end runs on at most
-    this many frames per second (0 = every frame; not with ``front_end_first``).
+    this many frames per second (0 = every frame; not with ``front_end_first``); ``loss_hook``: the
+    fallback's :attr:`~rock_tracking.vio.pipeline.VioFallback.loss_hook` (evaluations only).
     """
     from rock_tracking.tracker.tracker import to_gray
 
     fb = VioFallback(camera, config, geometry)
+    fb.loss_hook = loss_hook
     rate = FrontEndRate(0.0 if front_end_first else edge_frontend_max_hz)
     stamps = np.asarray(imu_stamps_ns, dtype=np.int64)
     keep = np.ones(len(stamps), bool) if imu_mask is None else np.asarray(imu_mask, bool)
