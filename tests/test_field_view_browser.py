@@ -181,6 +181,7 @@ def test_page_loads_frames_arrive_offline_and_fits_every_screen(view: Any, brows
     assert float(page.text_content("#fps") or 0) > 0
     assert page.text_content("#latency").endswith(" ms")
     assert page.evaluate("() => window.rockarView.decoder") == "ImageDecoder"  # 127.0.0.1 is a secure context
+    assert page.evaluate("() => window.rockarView.framePath") == "worker"  # frames off the page's main thread
     # every frame carries the times `rockar bench view` splits its latency at, in the order of the frame's way:
     # camera published <= pose published <= overlay published <= node's callback <= send <= page's message <=
     # decoded <= shown (all wall clock; 5 ms for chromium's clock against the system's)
@@ -197,15 +198,16 @@ def test_page_loads_frames_arrive_offline_and_fits_every_screen(view: Any, brows
     fallback = open_page(browser, view.url + "?decoder=createImageBitmap")
     assert fallback.evaluate("() => window.rockarView.decoder") == "createImageBitmap"
     fallback.close()
+    # the frame pipeline on the page's main thread (a browser without OffscreenCanvas), frames on the one socket
+    main = open_page(browser, view.url + "?frames=main")
+    assert main.evaluate("() => window.rockarView.framePath") == "main"
+    assert main.evaluate("() => window.rockarView.log.at(-1)[8]") is not None  # sent by the server, with tx_ms
+    main.close()
 
 
 def _center_rgb(page: Any) -> list[int]:
-    return page.evaluate(
-        "() => { const c = document.getElementById('view'); const b = window.rockarView.box;"
-        " const d = window.devicePixelRatio || 1;"
-        " return [...c.getContext('2d').getImageData(Math.round((b.x + b.w / 2) * d), Math.round((b.y + b.h / 2) * d),"
-        " 1, 1).data].slice(0, 3); }"
-    )
+    # the frame pipeline (a worker, or the main thread with ?frames=main) owns the canvas: it reads the pixel shown
+    return page.evaluate("() => window.rockarView.pixel(0.5, 0.5)")
 
 
 def test_layer_switch_changes_the_displayed_pixels_within_300_ms(view: Any, browser: Any, feed: Any) -> None:
@@ -216,15 +218,11 @@ def test_layer_switch_changes_the_displayed_pixels_within_300_ms(view: Any, brow
         # click and watch the canvas in the page itself: the time from the tap to the first changed frame
         ms = page.evaluate(
             """async ([layer, before]) => {
-              const c = document.getElementById('view'); const ctx = c.getContext('2d');
-              const px = () => { const b = window.rockarView.box, d = window.devicePixelRatio || 1;
-                return [...ctx.getImageData(Math.round((b.x + b.w / 2) * d), Math.round((b.y + b.h / 2) * d), 1, 1)
-                  .data].slice(0, 3); };
               const t0 = performance.now();
               document.querySelector(`button[data-layer=${layer}]`).click();
               while (performance.now() - t0 < 5000) {
                 await new Promise((r) => requestAnimationFrame(r));
-                const now = px();
+                const now = await window.rockarView.pixel(0.5, 0.5);
                 if (Math.max(...now.map((v, i) => Math.abs(v - before[i]))) > 40) return performance.now() - t0;
               }
               return null;

@@ -225,6 +225,56 @@ def test_acked_frames_carry_their_send_time_and_an_unchanged_state_is_sent_once(
         srv.stop()
 
 
+def test_channels_split_the_frames_from_the_state_and_replies() -> None:
+    """``?channel=frames`` (the page's frame worker) gets only frames, ``?channel=control`` everything else."""
+    srv = _serve(on_control=lambda c: {"got": c.type})
+
+    async def session() -> tuple[list[Any], list[Any]]:
+        base = f"http://127.0.0.1:{srv.port}/ws"
+        got_f: list[Any] = []
+        got_c: list[Any] = []
+        async with (
+            aiohttp.ClientSession() as s,
+            s.ws_connect(base + "?channel=frames") as wf,
+            s.ws_connect(base + "?channel=control") as wc,
+        ):
+            while srv.n_clients < 2:
+                await asyncio.sleep(0.01)
+            srv.publish({"type": "status", "n": 1})
+            srv.publish_frame({"stamp_ns": "1"}, b"\xff\xd8")
+            await wc.send_str('{"type": "snapshot", "id": 5}')
+            await wf.send_str('{"type": "reinit", "id": 6}')  # a control on the frames socket: refused
+            while not (
+                any(isinstance(m, bytes) for m in got_f)
+                and any(isinstance(m, dict) and m.get("type") == "error" for m in got_f)
+            ):
+                msg = await asyncio.wait_for(wf.receive(), 10)
+                got_f.append(msg.data if msg.type == aiohttp.WSMsgType.BINARY else json.loads(msg.data))
+            while not any(m.get("id") == 5 for m in got_c):
+                msg = await asyncio.wait_for(wc.receive(), 10)
+                got_c.append(msg.data if msg.type == aiohttp.WSMsgType.BINARY else json.loads(msg.data))
+        return got_f, got_c
+
+    async def bad_channel() -> None:
+        async with aiohttp.ClientSession() as s, s.ws_connect(f"http://127.0.0.1:{srv.port}/ws?channel=nope"):
+            pass
+
+    try:
+        got_f, got_c = asyncio.run(session())
+        assert [unpack_frame(m)[0]["stamp_ns"] for m in got_f if isinstance(m, bytes)] == ["1"]
+        assert not any(isinstance(m, dict) and m.get("type") == "status" for m in got_f)  # no state on it
+        err = next(m for m in got_f if isinstance(m, dict) and m.get("type") == "error")
+        assert err["id"] == 6 and "frames only" in err["reason"]
+        assert not any(isinstance(m, bytes) for m in got_c)  # no frames on the control socket
+        assert any(m.get("type") == "status" for m in got_c)
+        assert any(m.get("id") == 5 and m.get("got") == "snapshot" for m in got_c)
+        with pytest.raises(aiohttp.WSServerHandshakeError) as exc:
+            asyncio.run(bad_channel())
+        assert exc.value.status == 400
+    finally:
+        srv.stop()
+
+
 def test_a_stalled_client_keeps_one_frame_and_never_blocks_the_publisher() -> None:
     srv = _serve()
     try:

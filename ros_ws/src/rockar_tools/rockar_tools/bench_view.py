@@ -23,9 +23,11 @@ view's own share of the latency); every stage of a frame's way, each ``_ms_p50``
 decoded, ``page_show`` → the next animation frame; ``upstream`` camera → overlay published); ``tail_over_100ms``:
 for the frames over 100 ms, which stage is the largest part of each (``dominant_stage``) and each stage's median;
 where frames are lost (``camera_frames`` the node saw, ``overlays_received``, ``page_skipped``,
-``frames_displayed``); the query's handler time and pool wait; ``page_decoder`` (``--decoder``); the CPU of every
-node.  ``--frames PATH`` writes the page's per-frame log.  The machine is shared: ``machine_probe`` (as in
-``rockar bench system``) and ``load_avg_1min`` (before / after the measurement) say how loaded it was.
+``frames_displayed``); the query's handler time and pool wait; ``page_decoder`` (``--decoder``),
+``page_frame_path`` (``--frame-path``); the CPU of every node and of chromium's processes (``chromium_cpu_pct``,
+by process type, over the measured window).  ``--frames PATH`` writes the page's per-frame log.  The machine is
+shared: ``machine_probe`` (as in ``rockar bench system``) and ``load_avg_1min`` (before / after the measurement)
+say how loaded it was.
 
 Aims: ``view_fps`` ≥ 29, ``view_latency_p95_ms`` ≤ 60, ``view_cpu_pct`` ≤ 10, ``query_ms_p95`` ≤ 100.
 """
@@ -33,6 +35,7 @@ Aims: ``view_fps`` ≥ 29, ``view_latency_p95_ms`` ≤ 60, ``view_cpu_pct`` ≤ 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -43,25 +46,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import psutil
 from playwright.sync_api import sync_playwright
 
 from rock_tracking.launcher import Launcher
 from rockar_tools import benchutil
 from rockar_tools.bench_system import _camera_of, looped_graph, reported_machine_probe
 from rockar_tools.cli_prepare_all import load_prepare_config, run_chain
+from rockar_tools.cli_view import CHROMIUM_FLAGS, CHROMIUM_PRIORITY_FLAGS
 from rockar_tools.demo import BAGS, REPO, build_graph, view_node
 
 AIMS = {"view_fps": "≥ 29", "view_latency_p95_ms": "≤ 60", "view_cpu_pct": "≤ 10", "query_ms_p95": "≤ 100"}
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
+#: the tablet's flags (`rockar view`: nothing reaches the network, the renderer never deprioritised) + headless, no
+#: GPU on this machine; Playwright adds its own defaults (which include the priority flags too)
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", *CHROMIUM_FLAGS, *CHROMIUM_PRIORITY_FLAGS]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,6 +78,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="ImageDecoder",
         help="the page's JPEG decoder (ImageDecoder falls back to createImageBitmap where the browser lacks it)",
     )
+    parser.add_argument(
+        "--frame-path",
+        choices=("worker", "main"),
+        default="worker",
+        help="where the page receives, decodes and draws the frames: its frame worker (OffscreenCanvas, a socket of its"
+        " own) or the page's main thread (the fallback for browsers without OffscreenCanvas)",
+    )
 
 
 def thread_cpu(pid: int) -> dict[str, float]:
@@ -93,6 +99,23 @@ def thread_cpu(pid: int) -> dict[str, float]:
             continue
         name, rest = stat[stat.index("(") + 1 : stat.rindex(")")], stat[stat.rindex(")") + 2 :].split()
         out[name] = out.get(name, 0.0) + (int(rest[11]) + int(rest[12])) / tick  # utime + stime
+    return out
+
+
+def chromium_cpu(profile: Path) -> dict[str, float]:
+    """CPU time [s] of the chromium started on ``profile`` and its child processes, summed by process type (its
+    ``--type=``: renderer, gpu-process, utility, zygote; ``browser`` for the main process); empty if not found."""
+    out: dict[str, float] = {}
+    for proc in psutil.process_iter(["cmdline"]):
+        cmd = proc.info.get("cmdline") or []
+        if not any(a == f"--user-data-dir={profile}" for a in cmd) or any(a.startswith("--type=") for a in cmd):
+            continue
+        with contextlib.suppress(psutil.Error):
+            for p in [proc, *proc.children(recursive=True)]:
+                with contextlib.suppress(psutil.Error):
+                    kind = next((a[7:] for a in p.cmdline() if a.startswith("--type=")), "browser")
+                    t = p.cpu_times()
+                    out[kind] = out.get(kind, 0.0) + t.user + t.system
     return out
 
 
@@ -136,6 +159,7 @@ def measure_page(
             page.wait_for_function("() => window.rockarView && window.rockarView.frames > 0", timeout=180000)
             time.sleep(warmup)
             mark("start")
+            c0, w0 = chromium_cpu(profile), time.monotonic()
             t0 = page.evaluate("() => performance.timeOrigin + performance.now()")
             q0 = page.evaluate("() => window.rockarView.queries.length")
             end = time.monotonic() + seconds
@@ -153,10 +177,12 @@ def measure_page(
                 time.sleep(0.05)
             t1 = page.evaluate("() => performance.timeOrigin + performance.now()")
             mark("end")
+            c1, w1 = chromium_cpu(profile), time.monotonic()
             log = page.evaluate("() => window.rockarView.log")
             queries = page.evaluate(f"() => window.rockarView.queries.slice({q0})")
             answered = page.evaluate("() => window.rockarView.replies.filter((r) => r.what === 'query').length")
             decoder = page.evaluate("() => window.rockarView.decoder || null")
+            frame_path = page.evaluate("() => window.rockarView.framePath || null")
             ctx.close()
     finally:
         shutil.rmtree(profile, ignore_errors=True)
@@ -191,6 +217,10 @@ def measure_page(
         "query_ms_all": [round(float(x), 1) for x in q_ms],
         "query_handler_ms_all": [round(float(x), 1) for x in q_server],
         "page_decoder": decoder,
+        # chromium's CPU over the measured window, % of one core per process type (the page's renderer, the display
+        # compositor in the gpu process, the browser process with the network thread)
+        "chromium_cpu_pct": {k: round(100 * (v - c0.get(k, 0.0)) / (w1 - w0), 2) for k, v in sorted(c1.items())},
+        "page_frame_path": frame_path,
         # where frames are lost: camera frames the node saw, overlays it received, frames the page showed
         "camera_frames": int(cams[-1] - cams[0] + 1) if len(cams) > 1 else None,
         "overlays_received": int(seqs[-1] - seqs[0] + 1) if len(seqs) > 1 else None,
@@ -302,6 +332,8 @@ def run(args: argparse.Namespace) -> int:
 
         if args.decoder != "ImageDecoder":
             url += ("&" if "?" in url else "?") + "decoder=" + args.decoder
+        if args.frame_path != "worker":
+            url += ("&" if "?" in url else "?") + "frames=" + args.frame_path
         page = measure_page(url, args.seconds, args.warmup, args.taps, args.frames, mark)
         load1 = os.getloadavg()[0]
     # CPU over the measured window (the page's warm-up and the nodes' start-up loads excluded, like the latency);

@@ -32,6 +32,14 @@ CHROMIUM_FLAGS = [
     "--disable-translate",
     "--overscroll-history-navigation=0",
 ]
+#: the view is the one thing on the tablet's screen: chromium never lowers its renderer's priority or throttles its
+#: timers when the window counts as hidden or covered (a system dialog, the screen's power saving, another window
+#: on top), which it does by default; `rockar bench view` runs its headless chromium with the same flags
+CHROMIUM_PRIORITY_FLAGS = [
+    "--disable-renderer-backgrounding",
+    "--disable-background-timer-throttling",
+    "--disable-backgrounding-occluded-windows",
+]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"({why}: open the URL in a browser)")
         return 0
     profile = state / "chromium"
-    cmd = [browser, f"--user-data-dir={profile}", *CHROMIUM_FLAGS, f"--app={target}"]
+    cmd = [browser, f"--user-data-dir={profile}", *CHROMIUM_FLAGS, *CHROMIUM_PRIORITY_FLAGS, f"--app={target}"]
     if args.kiosk:
         cmd.append("--kiosk")
     subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)

@@ -3,6 +3,9 @@
 :class:`ViewServer` serves the offline page (``view/static/``: HTML, CSS, JS, nothing fetched from the
 network) and one WebSocket per page at ``/ws``:
 
+- channels: ``/ws`` carries everything; ``/ws?channel=frames`` only the frames (the page's frame worker
+  receives, decodes and draws them off the page's main thread) and ``/ws?channel=control`` everything but
+  the frames (so a reply never waits behind a frame on one socket);
 - frames: :meth:`ViewServer.publish_frame` (any thread) hands over the newest JPEG; every client has a
   one-frame slot and at most ``max_inflight`` frames unacknowledged (the page acks each frame when it
   arrives and decodes only the newest), so a slow or stalled client gets the newest frame and the older
@@ -48,9 +51,12 @@ STATIC_DIR = Path(__file__).resolve().parent / "static"
 STATIC_FILES = {
     "index.html": "text/html",
     "app.js": "text/javascript",
+    "frames.js": "text/javascript",
     "style.css": "text/css",
 }
 COOKIE = "rockar_view"
+#: the WebSocket's ``?channel=``: what it carries (frames, control = state + replies + the page's controls)
+CHANNELS = {"all": (True, True), "frames": (True, False), "control": (False, True)}
 _ACK = '{"type":"ack"}'  # what the page sends per frame (any other spelling takes the validated path)
 _LOCAL_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 _SECURITY_HEADERS = {
@@ -116,6 +122,8 @@ class _Client:
     replies: collections.deque[str] = field(default_factory=lambda: collections.deque(maxlen=64))
     pending: int = 0
     inflight: int = 0  # frames sent and not yet acknowledged by the page
+    frames: bool = True  # this socket gets the frames (channel all / frames)
+    control: bool = True  # this socket gets the state and replies and may send controls (channel all / control)
 
 
 class ViewServer:
@@ -258,6 +266,8 @@ class ViewServer:
 
     def _set_frame(self, data: _Frame) -> None:
         for c in self._clients:
+            if not c.frames:
+                continue
             if c.frame is not None:
                 self.stats.frames_dropped += 1
             c.frame = data
@@ -265,6 +275,8 @@ class ViewServer:
 
     def _set_state(self, kind: str, text: str) -> None:
         for c in self._clients:
+            if not c.control:
+                continue
             c.state[kind] = text
             c.wake.set()
 
@@ -325,17 +337,24 @@ class ViewServer:
         if not self._origin_ok(request):
             self.stats.forbidden += 1
             return web.Response(status=403, text="forbidden: WebSocket from another origin")
-        if len(self._clients) >= self.config.max_clients:
+        channel = request.query.get("channel", "all")
+        if channel not in CHANNELS:
+            return web.Response(status=400, text=f"unknown channel {channel!r}; use one of {sorted(CHANNELS)}")
+        frames, control = CHANNELS[channel]
+        # at most max_clients sockets of each kind (a page with a frame worker has one of each)
+        n_frames, n_control = sum(c.frames for c in self._clients), sum(c.control for c in self._clients)
+        if (frames and n_frames >= self.config.max_clients) or (control and n_control >= self.config.max_clients):
             self.stats.rejected_clients += 1
             return web.Response(status=503, text=f"too many viewers (at most {self.config.max_clients})")
         # compress=False: frames are JPEG already; permessage-deflate (which browsers offer) only burns CPU
         ws = web.WebSocketResponse(max_msg_size=self.config.max_ws_message_bytes, heartbeat=10.0, compress=False)
         await ws.prepare(request)
-        client = _Client(ws)
-        client.state.update(self._latest_state)
-        if self.on_connect is not None:
-            for m in self.on_connect():
-                client.replies.append(json.dumps(m, separators=(",", ":"), default=str))
+        client = _Client(ws, frames=frames, control=control)
+        if control:
+            client.state.update(self._latest_state)
+            if self.on_connect is not None:
+                for m in self.on_connect():
+                    client.replies.append(json.dumps(m, separators=(",", ":"), default=str))
         client.wake.set()
         self._clients.add(client)
         self.stats.clients = len(self._clients)
@@ -368,6 +387,9 @@ class ViewServer:
             ctl = parse_control(text, self.config.max_ws_message_bytes)
         except ControlError as exc:
             self._error_to(client, None, str(exc))
+            return
+        if not client.control and ctl.type != "ack":
+            self._error_to(client, ctl.id, f"{ctl.type}: this socket carries frames only; send controls on /ws")
             return
         if client.pending >= self.config.max_pending_controls:
             self._error_to(client, ctl.id, "too many requests at once; wait for the answers")

@@ -1,10 +1,10 @@
 // RockAR field view page: one WebSocket to the field_view node; offline (no network fetch but its own server).
-// Frames: binary [u32 LE header length][JSON header][JPEG]; the newest frame is decoded, older ones dropped.
+// Frames: see frames.js (loaded before this file: its FramePipeline runs here where there is no frame worker).
 "use strict";
 
 const $ = (id) => document.getElementById(id);
 const S = {
-  ws: null, id: 1, pending: new Map(), decoding: false, next: null, frame: null, mode: "query",
+  ws: null, id: 1, pending: new Map(), frame: null, mode: "query",
   opacity: 0.6, guideOn: true, recording: false, lastRecordState: null, noteTag: "", tags: [],
   // measurements read by the tests and the bench (window.rockarView)
   frames: 0, skipped: 0, decodedTimes: [], latencies: [], log: [], queries: [], replies: [], lastStatus: null,
@@ -16,15 +16,15 @@ window.rockarView = S;
 function nowMs() { return performance.timeOrigin + performance.now(); }
 
 function connect() {
-  const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  const ws = new WebSocket(`${proto}//${location.host}/ws`);
+  // with the frame worker this socket carries no frames (state, replies and the page's controls only)
+  const ws = new WebSocket(wsUrl(S.framePath === "worker" ? "control" : ""));
   ws.binaryType = "arraybuffer";
   S.ws = ws;
   ws.onopen = () => { setLink(true); };
   ws.onclose = () => { setLink(false); setTimeout(connect, 1000); };
   ws.onmessage = (ev) => {
     if (typeof ev.data === "string") onText(ev.data);
-    else onFrame(ev.data);
+    else if (S.pipe) S.pipe.onFrame(ev.data, ws);
   };
 }
 
@@ -44,95 +44,82 @@ function send(msg) {
   return msg.id;
 }
 
-// --- frames ----------------------------------------------------------------------------------
-function ack() {
-  if (S.ws && S.ws.readyState === WebSocket.OPEN) S.ws.send('{"type":"ack"}');
+// --- frames ------------------------------------------------------------------------------------
+// The frame pipeline (frames.js) runs in a worker that owns the canvas and a frames-only WebSocket where the
+// browser has OffscreenCanvas (every current one); ?frames=main runs it here on the main thread instead, on the
+// one socket (the bench compares both).  Either way its records come to onPipe.
+const params = new URLSearchParams(location.search);
+S.decoderWanted = params.get("decoder") === "createImageBitmap" ? "createImageBitmap" : "ImageDecoder";
+S.framePath = params.get("frames") !== "main" && typeof Worker === "function"
+  && typeof HTMLCanvasElement.prototype.transferControlToOffscreen === "function" ? "worker" : "main";
+// until the first frame says which decoder the pipeline uses: the one this page would use
+S.decoder = typeof ImageDecoder === "function" && S.decoderWanted !== "createImageBitmap" ? "ImageDecoder" : "createImageBitmap";
+S.pixelWaits = new Map();
+
+function wsUrl(channel) {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  return `${proto}//${location.host}/ws` + (channel ? `?channel=${channel}` : "");
 }
 
-function onFrame(buf) {
-  S.recvAt = nowMs();
-  // flow control: ack on arrival, so the server's next frame travels while this one decodes (an ack after the
-  // decode made every frame wait one decode in the server); a page whose main thread stalls acks nothing and
-  // the server stops after max_inflight frames.  Newest wins: a frame that arrives while one is decoding
-  // replaces the waiting one.
-  ack();
-  if (S.next) S.skipped += 1;  // the waiting frame was never decoded: the newer one replaces it
-  S.next = buf;
-  if (!S.decoding) decodeNext();
-}
-
-async function decodeNext() {
-  const buf = S.next;
-  const recv = S.recvAt;
-  S.next = null;
-  if (!buf) return;
-  S.decoding = true;
-  try {
-    const n = new DataView(buf).getUint32(0, true);
-    const meta = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
-    const bmp = await decodeJpeg(new Uint8Array(buf, 4 + n));
-    const t = nowMs();
-    const w = bmp.displayWidth || bmp.width, h = bmp.displayHeight || bmp.height;
-    draw(bmp, w, h);
-    S.frame = { meta, w, h };
-    bmp.close();
-    S.frames += 1;
-    S.decodedTimes.push(t);
-    while (S.decodedTimes.length && t - S.decodedTimes[0] > 2000) S.decodedTimes.shift();
-    if (meta.cam_pub_ms) {
-      const lat = t - meta.cam_pub_ms;
-      S.latencies.push(lat);
-      if (S.latencies.length > 30) S.latencies.shift();
-    }
-    // one row per frame shown, every time on the machine's wall clock [ms]: the camera's publication, the pose's,
-    // the renderer's overlay, this node's callback (rx), its send (tx), the page's WebSocket message (recv), the
-    // decode (t) and the next animation frame after the draw (shown: the compositor's frame that presents it)
-    const row = [
-      meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null, t - recv,
-      meta.rx_ms || null, recv, meta.tx_ms || null, meta.pose_pub_ms || null, null, meta.cam_n || null, S.skipped,
-    ];
-    S.log.push(row);
-    requestAnimationFrame(() => { row[10] = nowMs(); });
-    if (S.log.length > 20000) S.log.splice(0, 10000);
-    $("waiting").hidden = true;
-  } catch (e) {
-    setError("decode", "A frame could not be shown (" + e + ").");
-  }
-  S.decoding = false;
-  if (S.next) decodeNext();
-}
-
-// JPEG bytes -> something drawImage takes (with close()).  WebCodecs' ImageDecoder decodes on a worker thread of
-// the page's own process; createImageBitmap(Blob) first registers the bytes as a Blob with the browser process and
-// reads them back (two more thread/process hops per frame, which a loaded tablet pays in latency).  ImageDecoder
-// exists only in a secure context (http://127.0.0.1 is one; a remote http:// address is not): the fallback.
-// ?decoder=createImageBitmap forces the fallback (the bench compares both)
-S.decoder = typeof ImageDecoder === "function" && new URLSearchParams(location.search).get("decoder") !== "createImageBitmap"
-  ? "ImageDecoder" : "createImageBitmap";
-async function decodeJpeg(bytes) {
-  if (S.decoder === "ImageDecoder") {
-    let dec = null;
-    try {
-      dec = new ImageDecoder({ data: bytes, type: "image/jpeg" });
-      return (await dec.decode()).image;  // a VideoFrame
-    } catch (e) {
-      if (e.name !== "NotSupportedError" && !(e instanceof TypeError)) throw e;  // a broken frame: shown as an error
-      S.decoder = "createImageBitmap";  // no JPEG support in this build: once, then the fallback for good
-      S.decoderError = String(e);
-    } finally {
-      if (dec) dec.close();
-    }
-  }
-  return createImageBitmap(new Blob([bytes], { type: "image/jpeg" }));
-}
-
-function draw(bmp, bw, bh) {
-  // the canvas keeps the frame's own size and CSS letterboxes it (object-fit: contain): no scaling pass on
-  // the page's main thread, the compositor scales
+function startFrames() {
   const c = $("view");
-  if (c.width !== bw || c.height !== bh) { c.width = bw; c.height = bh; }
-  c.getContext("2d").drawImage(bmp, 0, 0);
-  S.drawn = true;
+  if (S.framePath === "worker") {
+    const off = c.transferControlToOffscreen();
+    S.worker = new Worker("/static/frames.js");
+    S.worker.onmessage = (ev) => onPipe(ev.data);
+    S.worker.onerror = (ev) => setError("worker", "The view's frame worker failed (" + (ev.message || ev) + ").");
+    S.worker.postMessage({ type: "start", canvas: off, url: wsUrl("frames"), decoder: S.decoderWanted }, [off]);
+  } else {
+    S.pipe = new FramePipeline(c, onPipe, S.decoderWanted);
+  }
+}
+
+// the pixels shown at (u, v) in [0, 1] of the image, as a promise of [r, g, b] (the pipeline owns the canvas)
+S.pixel = (u, v) => {
+  if (S.pipe) return Promise.resolve(S.pipe.pixel(u, v));
+  const id = S.id++;
+  return new Promise((resolve) => { S.pixelWaits.set(id, resolve); S.worker.postMessage({ type: "pixel", id, u, v }); });
+};
+
+function onPipe(m) {
+  switch (m.type) {
+    case "frame": {
+      const t = m.row[1];
+      S.frame = { meta: m.meta, w: m.w, h: m.h };
+      S.drawn = true;
+      S.frames += 1;
+      S.skipped = m.row[12];
+      S.decoder = m.decoder;
+      if (m.decoderError) S.decoderError = m.decoderError;
+      S.decodedTimes.push(t);
+      while (S.decodedTimes.length && t - S.decodedTimes[0] > 2000) S.decodedTimes.shift();
+      if (m.meta.cam_pub_ms) {
+        S.latencies.push(t - m.meta.cam_pub_ms);
+        if (S.latencies.length > 30) S.latencies.shift();
+      }
+      S.log.push(m.row);
+      if (S.log.length > 20000) S.log.splice(0, 10000);
+      if (S.frames === 1) $("waiting").hidden = true;
+      clearError("decode");
+      break;
+    }
+    case "shown":  // the animation frame after that frame's draw
+      for (let i = S.log.length - 1; i >= Math.max(0, S.log.length - 8); i--) {
+        if (S.log[i][0] === m.stamp_ns && S.log[i][10] === null) { S.log[i][10] = m.t; break; }
+      }
+      break;
+    case "pixel": {
+      const resolve = S.pixelWaits.get(m.id);
+      S.pixelWaits.delete(m.id);
+      if (resolve) resolve(m.rgb);
+      break;
+    }
+    case "error": setError(m.key, m.text); break;
+    case "link":
+      if (m.up) clearError("frames_link"); else setError("frames_link", "The view lost its frame connection; retrying…");
+      break;
+    case "socket_text": onText(m.text); break;
+  }
 }
 
 // Where the image is on screen [CSS px], from the canvas's current layout: the status bar can reflow (a
@@ -141,8 +128,9 @@ function imageBox() {
   if (!S.drawn) return null;
   const c = $("view");
   const W = c.clientWidth, H = c.clientHeight;
-  const s = Math.min(W / c.width, H / c.height);
-  const w = c.width * s, h = c.height * s;
+  const fw = S.frame ? S.frame.w : c.width, fh = S.frame ? S.frame.h : c.height;
+  const s = Math.min(W / fw, H / fh);
+  const w = fw * s, h = fh * s;
   return { x: (W - w) / 2, y: (H - h) / 2, w, h };
 }
 Object.defineProperty(S, "box", { get: imageBox, enumerable: true });
@@ -382,6 +370,7 @@ function init() {
   $("view").addEventListener("pointerup", onTap);
   $("answer").onclick = () => { $("answer").hidden = true; };
   setInterval(updateRates, 500);
+  startFrames();
   connect();
 }
 
