@@ -14,6 +14,8 @@ function nowWallMs() { return performance.timeOrigin + performance.now(); }
 // reads them back (two more thread/process hops per frame, which a loaded tablet pays in latency).  ImageDecoder
 // exists only in a secure context (http://127.0.0.1 is one; a remote http:// address is not): the fallback.
 class FramePipeline {
+  static MAX_DECODES = 2;
+
   // canvas: an HTMLCanvasElement or OffscreenCanvas; report(msg): where the per-frame records go (the main
   // thread's onPipe); wanted: "ImageDecoder" or "createImageBitmap" (the bench compares both)
   constructor(canvas, report, wanted) {
@@ -22,55 +24,66 @@ class FramePipeline {
     this.report = report;
     this.decoder = typeof ImageDecoder === "function" && wanted !== "createImageBitmap" ? "ImageDecoder" : "createImageBitmap";
     this.decoderError = null;
-    this.next = null;
-    this.recvAt = 0;
-    this.decoding = false;
+    this.next = null;  // the one frame waiting for a decode slot: [buffer, arrival time, arrival number]
+    this.decoding = 0;  // decodes running (at most MAX_DECODES)
+    this.arrived = 0;  // frames received
+    this.drawnIndex = 0;  // arrival number of the frame on the canvas
     this.skipped = 0;
     this.raf = typeof requestAnimationFrame === "function" ? requestAnimationFrame.bind(self) : null;
   }
 
   // a binary message: ack on arrival (the server's next frame travels while this one decodes; a pipeline that
-  // stalls acks nothing and the server stops after max_inflight frames); newest wins: a frame that arrives while
-  // one is decoding replaces the waiting one
+  // stalls acks nothing and the server stops after max_inflight frames).  Up to MAX_DECODES frames decode at once
+  // (the decoder runs on threads of its own: a frame does not wait for the previous frame's decode, which on a
+  // busy machine is mostly a wait for a core); a frame that arrives while they all run waits in the one slot and
+  // a newer one replaces it (newest wins); a decoded frame older than the one drawn is dropped.
   onFrame(buf, ws) {
-    this.recvAt = nowWallMs();
+    const item = [buf, nowWallMs(), ++this.arrived];
     if (ws && ws.readyState === WebSocket.OPEN) ws.send('{"type":"ack"}');
+    if (this.decoding < FramePipeline.MAX_DECODES) { this.decode(item); return; }
     if (this.next) this.skipped += 1;  // the waiting frame was never decoded: the newer one replaces it
-    this.next = buf;
-    if (!this.decoding) this.decodeNext();
+    this.next = item;
   }
 
-  async decodeNext() {
-    const buf = this.next;
-    const recv = this.recvAt;
-    this.next = null;
-    if (!buf) return;
-    this.decoding = true;
+  async decode([buf, recv, index]) {
+    this.decoding += 1;
     try {
       const n = new DataView(buf).getUint32(0, true);
       const meta = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
       const bmp = await this.decodeJpeg(new Uint8Array(buf, 4 + n));
-      const w = bmp.displayWidth || bmp.width, h = bmp.displayHeight || bmp.height;
-      // the canvas keeps the frame's own size and CSS letterboxes it (object-fit: contain): no scaling pass here,
-      // the compositor scales
-      if (this.canvas.width !== w || this.canvas.height !== h) { this.canvas.width = w; this.canvas.height = h; }
-      this.ctx.drawImage(bmp, 0, 0);
-      bmp.close();
-      const t = nowWallMs();
-      // one row per frame shown, every time on the machine's wall clock [ms]: the camera's publication, the
-      // pose's, the renderer's overlay, the node's callback (rx), its send (tx), this WebSocket message (recv),
-      // decoded and drawn (t) and the next animation frame after the draw (shown: the frame that presents it)
-      const row = [
-        meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null, t - recv,
-        meta.rx_ms || null, recv, meta.tx_ms || null, meta.pose_pub_ms || null, null, meta.cam_n || null, this.skipped,
-      ];
-      this.report({ type: "frame", meta, w, h, row, decoder: this.decoder, decoderError: this.decoderError });
-      if (this.raf) this.raf(() => this.report({ type: "shown", stamp_ns: meta.stamp_ns, t: nowWallMs() }));
+      if (index < this.drawnIndex) {  // a newer frame's decode finished first: this one is never shown
+        bmp.close();
+        this.skipped += 1;
+      } else {
+        this.draw(bmp, meta, recv);
+        this.drawnIndex = index;
+      }
     } catch (e) {
       this.report({ type: "error", key: "decode", text: "A frame could not be shown (" + e + ")." });
     }
-    this.decoding = false;
-    if (this.next) this.decodeNext();
+    this.decoding -= 1;
+    const next = this.next;
+    this.next = null;
+    if (next) this.decode(next);
+  }
+
+  draw(bmp, meta, recv) {
+    const w = bmp.displayWidth || bmp.width, h = bmp.displayHeight || bmp.height;
+    // the canvas keeps the frame's own size and CSS letterboxes it (object-fit: contain): no scaling pass here,
+    // the compositor scales
+    if (this.canvas.width !== w || this.canvas.height !== h) { this.canvas.width = w; this.canvas.height = h; }
+    this.ctx.drawImage(bmp, 0, 0);
+    bmp.close();
+    const t = nowWallMs();
+    // one row per frame shown, every time on the machine's wall clock [ms]: the camera's publication, the
+    // pose's, the renderer's overlay, the node's callback (rx), its send (tx), this WebSocket message (recv),
+    // decoded and drawn (t) and the next animation frame after the draw (shown: the frame that presents it)
+    const row = [
+      meta.stamp_ns, t, meta.cam_pub_ms || null, meta.ovl_pub_ms || null, meta.seq || null, t - recv,
+      meta.rx_ms || null, recv, meta.tx_ms || null, meta.pose_pub_ms || null, null, meta.cam_n || null, this.skipped,
+    ];
+    this.report({ type: "frame", meta, w, h, row, decoder: this.decoder, decoderError: this.decoderError });
+    if (this.raf) this.raf(() => this.report({ type: "shown", stamp_ns: meta.stamp_ns, t: nowWallMs() }));
   }
 
   async decodeJpeg(bytes) {
