@@ -220,6 +220,7 @@ def measure_page(
         # chromium's CPU over the measured window, % of one core per process type (the page's renderer, the display
         # compositor in the gpu process, the browser process with the network thread)
         "chromium_cpu_pct": {k: round(100 * (v - c0.get(k, 0.0)) / (w1 - w0), 2) for k, v in sorted(c1.items())},
+        "chromium_cpu_pct_total": round(100 * (sum(c1.values()) - sum(c0.values())) / (w1 - w0), 2),
         "page_frame_path": frame_path,
         # where frames are lost: camera frames the node saw, overlays it received, frames the page showed
         "camera_frames": int(cams[-1] - cams[0] + 1) if len(cams) > 1 else None,
