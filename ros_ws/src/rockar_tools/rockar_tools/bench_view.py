@@ -217,8 +217,9 @@ def measure_page(
         "query_ms_all": [round(float(x), 1) for x in q_ms],
         "query_handler_ms_all": [round(float(x), 1) for x in q_server],
         "page_decoder": decoder,
-        # chromium's CPU over the measured window, % of one core per process type (the page's renderer, the display
-        # compositor in the gpu process, the browser process with the network thread)
+        # chromium's CPU over the measured window, % of one core per process type as its command line says (the
+        # page's renderer, the display compositor in the gpu process, the browser process with the network thread;
+        # in the bench's runs the renderer and gpu processes read as `zygote`, the process they are forked from)
         "chromium_cpu_pct": {k: round(100 * (v - c0.get(k, 0.0)) / (w1 - w0), 2) for k, v in sorted(c1.items())},
         "chromium_cpu_pct_total": round(100 * (sum(c1.values()) - sum(c0.values())) / (w1 - w0), 2),
         "page_frame_path": frame_path,
