@@ -1,4 +1,5 @@
-// RockAR field view page: one WebSocket to the field_view node; offline (no network fetch but its own server).
+// RockAR field view page: a control WebSocket to the field_view node (the frame worker has its own); offline
+// (no network fetch but its own server).
 // Frames: see frames.js (loaded before this file: its FramePipeline runs here where there is no frame worker).
 "use strict";
 
