@@ -169,3 +169,30 @@ def test_node_yaml_documents_every_parameter_with_the_core_defaults() -> None:
     for name in params:  # every parameter line carries a comment
         line = next(ln for ln in text.splitlines() if ln.strip().startswith(f"{name}:"))
         assert "#" in line, name
+
+
+def test_an_edge_listed_once_per_face_is_one_model_edge() -> None:
+    """A Pro-SP-style template lists an edge shared by two faces once per face (the second reversed): the
+    tracker keeps it once, with both faces' normals, so its sites are neither sampled nor counted twice."""
+    a, b, c = [-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 1.0]
+    down, toward = [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]
+    tpl = {
+        "segments": [[a, b], [b, c], [b, a], [c, b]],
+        # edge 0 and its reversed copy 2 carry the two faces in swapped slots; edge 1's copy 3 brings its
+        # second face (a contour edge in one face's outline, a crease in the other's)
+        "face_normals": [[toward, down], [toward, NAN3], [down, toward], [[1.0, 0.0, 0.0], toward]],
+        "plane_ids": [3, 4, 5, 6],
+        "T_slope_camera_init": look_at_wall(0, 0, 5.0),
+    }
+    m = TrackerModel.from_template(tpl)
+    assert m.n_edges == 2
+    np.testing.assert_array_equal(m.segments, np.asarray([[a, b], [b, c]]))
+    np.testing.assert_array_equal(m.plane_ids, [3, 4])
+    np.testing.assert_allclose(m.face_normals[0], [toward, down])
+    np.testing.assert_allclose(m.face_normals[1], [toward, [1.0, 0.0, 0.0]])
+    once = TrackerModel.from_template({**tpl, "segments": tpl["segments"][:2], "face_normals": m.face_normals})
+    T = invert(m.T_slope_camera_init)
+    s, s1 = sample_sites(m, CAM, T, 10.0, 5.0), sample_sites(once, CAM, T, 10.0, 5.0)
+    assert s.uv.shape[0] == s1.uv.shape[0] > 0
+    # a model built directly keeps what it is given (the per-edge tests above rely on it)
+    assert TrackerModel(np.asarray(tpl["segments"]), np.full((4, 2, 3), np.nan), look_at_wall(0, 0, 5.0)).n_edges == 4

@@ -31,6 +31,46 @@ class TemplateError(RockARError, ValueError):
     """An edge template cannot be used by the tracker (bad shapes, no edges, bad pose)."""
 
 
+#: two template edges whose end points agree to this [m] (in either order) are one model edge
+DUPLICATE_EDGE_TOL_M = 1e-6
+
+
+def merge_duplicate_edges(
+    segments: F64, face_normals: F64, tol_m: float = DUPLICATE_EDGE_TOL_M
+) -> tuple[NDArray[np.intp], F64]:
+    """Indices of the unique edges of ``segments`` (M, 2, 3) [m] and their merged ``face_normals`` (K, 2, 3).
+
+    A template made of several faces' outlines lists an edge shared by two faces once per face, the second
+    time reversed (the Pro-SP template does). Kept twice, every shared edge gets two sets of sites with the same
+    measurements: it counts double in the pose fit and the inlier ratio, and costs twice the search and fit
+    time. An edge whose end points match an earlier edge's within ``tol_m`` [m], in either order, is dropped;
+    its finite face normals fill the kept edge's NaN slots (an edge is front-facing when either face is).
+    """
+    key = np.round(np.asarray(segments, np.float64) / tol_m).astype(np.int64)  # (M, 2, 3) integer grid
+    first: dict[tuple[int, ...], int] = {}
+    keep: list[int] = []
+    fn = np.array(face_normals, dtype=np.float64, copy=True)
+    for e in range(key.shape[0]):
+        a, b = tuple(key[e, 0]), tuple(key[e, 1])
+        k = a + b if a <= b else b + a
+        j = first.get(k)
+        if j is None:
+            first[k] = e
+            keep.append(e)
+            continue
+        for n in fn[e]:  # the dropped copy's faces complete the kept edge's
+            if not np.all(np.isfinite(n)):
+                continue
+            slots = fn[j]
+            if any(np.all(np.isfinite(m)) and np.allclose(m, n, atol=1e-9) for m in slots):
+                continue
+            empty = [s for s in range(2) if not np.all(np.isfinite(slots[s]))]
+            if empty:
+                fn[j, empty[0]] = n
+    idx = np.asarray(keep, dtype=np.intp)
+    return idx, fn[idx]
+
+
 def as_camera(camera: Any, source: str = "camera") -> PinholeCamera:
     """A :class:`PinholeCamera` from a camera object, a template ``camera`` dict or None-safe input.
 
@@ -112,7 +152,9 @@ class TrackerModel:
 
         Reads ``segments``, ``face_normals``, ``plane_ids``, ``T_slope_camera_init``,
         ``camera``, ``patches`` (``{"vertices", "faces"}`` or an object with those
-        attributes) and ``kind``.  A :class:`TrackerModel` is returned unchanged.
+        attributes) and ``kind``.  An edge the template lists more than once (a Pro-SP template lists an
+        edge shared by two of its faces once per face) is kept once, with both faces' normals
+        (:func:`merge_duplicate_edges`).  A :class:`TrackerModel` is returned unchanged.
         """
         if isinstance(template, TrackerModel):
             return template
@@ -141,7 +183,7 @@ class TrackerModel:
         normals = get("face_normals")
         if normals is None:
             normals = np.full(np.shape(segments), np.nan)
-        return cls(
+        model = cls(
             segments=np.asarray(segments, dtype=np.float64),
             face_normals=np.asarray(normals, dtype=np.float64),
             T_slope_camera_init=np.asarray(get("T_slope_camera_init"), dtype=np.float64),
@@ -152,6 +194,10 @@ class TrackerModel:
             kind=str(kind),
             source=src,
         )
+        keep, fn = merge_duplicate_edges(model.segments, model.face_normals)
+        if keep.size < model.n_edges:  # an edge listed once per adjacent face is one model edge
+            model.segments, model.face_normals, model.plane_ids = model.segments[keep], fn, model.plane_ids[keep]
+        return model
 
 
 def load_tracker_model(path: str | Path) -> TrackerModel:

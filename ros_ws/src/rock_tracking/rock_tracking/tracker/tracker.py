@@ -414,8 +414,10 @@ class EdgeTracker:
         ``predicted_T_slope_camera``: an external prediction (VIO) used to re-acquire when
         not TRACKING.
         """
-        t0 = time.perf_counter()
+        # the CPU clock first and last, outside the wall-clock window: reading it is a system call, at which
+        # a loaded machine often switches to another process for milliseconds (the wall time would carry that)
         c0 = time.thread_time()
+        t0 = time.perf_counter()
         img = np.asarray(gray_image)
         if img.ndim == 3 and img.shape[2] in (3, 4) and img.dtype == np.uint8:
             shape = img.shape[:2]  # 8-bit colour: converted to grey only if a stage has sites to search
@@ -443,10 +445,10 @@ class EdgeTracker:
         states = m.site_states
         hist = np.bincount(states.astype(np.intp), minlength=len(SiteState))
         counts = {name: int(hist[code]) for name, code in _SITE_COUNT_KEYS}
-        ms = (time.perf_counter() - t0) * 1e3
-        cpu_ms = (time.thread_time() - c0) * 1e3
         cov = m.covariance
         cov_s = _cov_to_slope(cov, T_sc) if np.all(np.isfinite(cov)) else np.full((6, 6), np.nan)
+        ms = (time.perf_counter() - t0) * 1e3
+        cpu_ms = (time.thread_time() - c0) * 1e3
         return TrackResult(
             state=verdict.state,
             T_slope_camera=T_sc,
