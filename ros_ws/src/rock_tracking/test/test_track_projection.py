@@ -194,5 +194,8 @@ def test_an_edge_listed_once_per_face_is_one_model_edge() -> None:
     T = invert(m.T_slope_camera_init)
     s, s1 = sample_sites(m, CAM, T, 10.0, 5.0), sample_sites(once, CAM, T, 10.0, 5.0)
     assert s.uv.shape[0] == s1.uv.shape[0] > 0
+    # the acquisition stages keep the template's own list (EdgeTracker._acq_edges); a list without repeats has none
+    assert m.listed is not None and m.listed.n_edges == 4 and m.listed.listed is None and once.listed is None
+    np.testing.assert_array_equal(m.listed.segments, np.asarray(tpl["segments"], float))
     # a model built directly keeps what it is given (the per-edge tests above rely on it)
     assert TrackerModel(np.asarray(tpl["segments"]), np.full((4, 2, 3), np.nan), look_at_wall(0, 0, 5.0)).n_edges == 4

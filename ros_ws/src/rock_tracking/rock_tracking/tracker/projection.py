@@ -12,6 +12,7 @@ No rclpy here.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,7 +105,9 @@ class TrackerModel:
     unit normals of the faces on either side of each edge (NaN rows where an edge has
     no face on that side); ``plane_ids`` (M,); ``T_slope_camera_init`` (4, 4): the
     predefined initial pose; ``patch_vertices`` (V, 3) / ``patch_faces`` (F, 3): an
-    optional surface for the occlusion test; ``kind``: template kind label.
+    optional surface for the occlusion test; ``kind``: template kind label; ``listed``: when the
+    template listed some edges more than once (see :meth:`from_template`), the model with the template's
+    own edge list, which the acquisition stages use.
     """
 
     segments: F64
@@ -113,6 +116,7 @@ class TrackerModel:
     plane_ids: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     patch_vertices: F64 | None = None
     patch_faces: NDArray[np.int64] | None = None
+    listed: TrackerModel | None = None
     camera: PinholeCamera | None = None
     kind: str = "UNKNOWN"
     source: str = "<memory>"
@@ -154,7 +158,8 @@ class TrackerModel:
         ``camera``, ``patches`` (``{"vertices", "faces"}`` or an object with those
         attributes) and ``kind``.  An edge the template lists more than once (a Pro-SP template lists an
         edge shared by two of its faces once per face) is kept once, with both faces' normals
-        (:func:`merge_duplicate_edges`).  A :class:`TrackerModel` is returned unchanged.
+        (:func:`merge_duplicate_edges`); ``listed`` then keeps the template's own list.  A
+        :class:`TrackerModel` is returned unchanged.
         """
         if isinstance(template, TrackerModel):
             return template
@@ -196,7 +201,9 @@ class TrackerModel:
         )
         keep, fn = merge_duplicate_edges(model.segments, model.face_normals)
         if keep.size < model.n_edges:  # an edge listed once per adjacent face is one model edge
+            listed = dataclasses.replace(model)
             model.segments, model.face_normals, model.plane_ids = model.segments[keep], fn, model.plane_ids[keep]
+            model.listed = listed
         return model
 
 

@@ -93,6 +93,32 @@ class _LevelCamera:
     rmax2: float
 
 
+@dataclass(frozen=True)
+class _EdgeSet:
+    """The model edges one kind of stage samples, with their occlusion cache and the kernels' arguments."""
+
+    segments: F64
+    face_normals: F64
+    occ_cache: OcclusionCache | None
+    occ_args: tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any]]
+    centroid: F64
+
+    @classmethod
+    def of(cls, model: TrackerModel, occ: OcclusionTester | None) -> _EdgeSet:
+        cache = OcclusionCache(model, occ) if occ is not None else None
+        if cache is None:  # the kernels' occlusion arguments, unused
+            m = model.n_edges
+            args: tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any]] = (
+                np.zeros(1, np.uint8),
+                np.zeros(m + 1, np.int64),
+                np.zeros((m, 3)),
+                np.zeros(m, np.uint8),
+            )
+        else:
+            args = (cache.occ, cache.start, cache.centers, cache.stale)
+        return cls(model.segments, model.face_normals, cache, args, model.segments.reshape(-1, 3).mean(axis=0))
+
+
 @dataclass
 class TrackResult:
     """One frame's outcome.
@@ -192,15 +218,13 @@ class EdgeTracker:
         self._occ: OcclusionTester | None = None
         if self.config.use_occlusion and self.model.patch_faces is not None:
             self._occ = OcclusionTester(self.model.patch_vertices, self.model.patch_faces)  # type: ignore[arg-type]
-        self._occ_cache = OcclusionCache(self.model, self._occ) if self._occ is not None else None
-        if self._occ_cache is None:  # the kernels' occlusion arguments, unused
-            m = self.model.n_edges
-            self._occ_args = (np.zeros(1, np.uint8), np.zeros(m + 1, np.int64), np.zeros((m, 3)), np.zeros(m, np.uint8))
-        else:
-            c = self._occ_cache
-            self._occ_args = (c.occ, c.start, c.centers, c.stale)
-        self._buf = StageBuffers(min(self.model.n_edges * self.config.max_sites_per_edge, 4096))
-        self._centroid = self.model.segments.reshape(-1, 3).mean(axis=0)
+        # tracking stages: every model edge once; acquisition stages: the template's own edge list (a template
+        # that lists an edge once per adjacent face counts it twice there, as init_inlier_ratio was set with)
+        self._track_edges = _EdgeSet.of(self.model, self._occ)
+        listed = self.model.listed
+        self._acq_edges = self._track_edges if listed is None else _EdgeSet.of(listed, self._occ)
+        n_listed = self.model.n_edges if listed is None else listed.n_edges
+        self._buf = StageBuffers(min(n_listed * self.config.max_sites_per_edge, 4096))
         self.T_cs_init = invert(self.model.T_slope_camera_init)
         self.supervisor = TrackerSupervisor(self.config, self.T_cs_init)
         self.frames = 0
@@ -298,15 +322,17 @@ class EdgeTracker:
         levels: list[Any] | Callable[[], list[Any]],
         T_start: F64,
         stages: list[tuple[int, int]],
-        extrapolate: bool = True,
+        tracking: bool = True,
     ) -> Measurement:
         """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
 
         Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
         (doubling) only when a pose shows more sites than they hold.  ``levels``: the pyramid, or a
         function that builds it, called when a stage first has sites to search (a frame that sees no
-        model edge builds no pyramid).  ``extrapolate``: Aitken steps in the IRLS (while tracking; the
-        acquisition stages start far from the solution, where the iteration is not yet in its linear regime).
+        model edge builds no pyramid).  ``tracking``: the tracking stages: Aitken steps in the IRLS (the
+        acquisition stages start far from the solution, where the iteration is not yet in its linear regime);
+        it also selects the edges: every model edge once while tracking, the template's own list while acquiring
+        (:attr:`.TrackerModel.listed`).
         """
         cfg = self.config
         T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
@@ -315,7 +341,8 @@ class EdgeTracker:
         iters = 0
         n, n_vis, n_ok, resid, fit_ok = 0, 0, 0, float("nan"), False
         buf = self._buf
-        occ = self._occ_cache
+        edges = self._track_edges if tracking else self._acq_edges
+        occ = edges.occ_cache
         cos_t = math.cos(math.radians(cfg.normal_threshold_deg))
         min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
@@ -325,8 +352,8 @@ class EdgeTracker:
             t = np.ascontiguousarray(T[:3, 3])
             while True:
                 n = sample_sites_nb(
-                    self.model.segments,
-                    self.model.face_normals,
+                    edges.segments,
+                    edges.face_normals,
                     R,
                     t,
                     lc.vec,
@@ -340,9 +367,9 @@ class EdgeTracker:
                     cfg.max_sites_per_edge,
                     lc.rmax2,
                     occ is not None,
-                    *self._occ_args,
+                    *edges.occ_args,
                     OCCLUSION_REFRESH_FRACTION,
-                    self._centroid,
+                    edges.centroid,
                     buf.P,
                     buf.Q,
                     buf.edge,
@@ -384,7 +411,7 @@ class EdgeTracker:
                 _LM_LAMBDA,
                 stop_px(lev),
                 _MAX_STEP,
-                AITKEN_RHO_MAX if extrapolate else 0.0,
+                AITKEN_RHO_MAX if tracking else 0.0,
                 min_fit,
                 1.5 * search_range + 1.0,
                 last,
