@@ -249,3 +249,27 @@ def test_a_frame_without_visible_edges_builds_no_pyramid(monkeypatch: pytest.Mon
     assert res.n_sites > 20 and calls == [2]  # one pyramid for the frame's two tracking levels
     with pytest.raises(ConfigError, match="320x240"):  # a wrong size is still refused before any work
         trk.process(np.zeros((100, 120, 3), np.uint8), 2)
+
+
+def test_an_edge_listed_per_face_is_searched_once_while_tracking_and_as_listed_while_acquiring() -> None:
+    """A template listing every edge a second time, reversed (a Pro-SP template lists an edge shared by two of
+    its faces once per face): while tracking, the tracker is the one of the template without the copies
+    (the same sites and pose); while acquiring it samples the template's own list, each site twice."""
+    _, ren, tpl = _setup(0)
+    dup = {
+        **tpl,
+        "segments": np.concatenate([tpl["segments"], tpl["segments"][:, ::-1]]),
+        "face_normals": np.concatenate([tpl["face_normals"], tpl["face_normals"][:, ::-1]]),
+        "plane_ids": np.concatenate([tpl["plane_ids"], tpl["plane_ids"]]),
+    }
+    T0 = np.asarray(tpl["T_slope_camera_init"])
+    img = ren.render(CAM, T0, rng=np.random.default_rng(0))
+    once, twice = EdgeTracker(tpl, CAM), EdgeTracker(dup, CAM)
+    assert twice.model.n_edges == once.model.n_edges and twice.model.listed is not None
+    a, b = once.process(img, 0), twice.process(img, 0)  # WAITING_FOR_INIT: the acquisition stages
+    assert a.n_sites > 20 and b.n_sites == 2 * a.n_sites
+    for trk in (once, twice):
+        trk.supervisor.track_from(T0)
+    a, b = once.process(img, 1), twice.process(img, 1)  # TRACKING: every edge once
+    assert a.n_sites > 20 and b.n_sites == a.n_sites and b.n_ok == a.n_ok
+    np.testing.assert_allclose(b.T_slope_camera, a.T_slope_camera, atol=1e-12)
