@@ -270,6 +270,10 @@ def test_an_edge_listed_per_face_is_searched_once_while_tracking_and_as_listed_w
     assert a.n_sites > 20 and b.n_sites == 2 * a.n_sites
     for trk in (once, twice):
         trk.supervisor.track_from(T0)
+    cache = twice._track_edges.occ_cache
+    assert cache is not None
+    rays = cache.rays
     a, b = once.process(img, 1), twice.process(img, 1)  # TRACKING: every edge once
     assert a.n_sites > 20 and b.n_sites == a.n_sites and b.n_ok == a.n_ok
+    assert cache.rays == rays  # its occlusion cells came from the acquisition's casts: nothing recast
     np.testing.assert_allclose(b.T_slope_camera, a.T_slope_camera, atol=1e-12)

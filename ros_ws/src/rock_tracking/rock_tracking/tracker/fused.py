@@ -71,6 +71,7 @@ class OcclusionCache:
         self.centers = np.full((model.n_edges, 3), np.nan)
         self.stale = np.zeros(model.n_edges, np.uint8)
         self.rays = 0
+        self._follow: tuple[OcclusionCache, NDArray[np.intp], NDArray[np.intp]] | None = None
 
     def refresh(self, camera_center: F64) -> None:
         """Recast the cells of the edges flagged in ``stale`` from ``camera_center`` [m, slope frame]."""
@@ -82,6 +83,23 @@ class OcclusionCache:
         self.centers[edges] = camera_center
         self.stale[:] = 0
         self.rays += int(idx.size)
+
+    def follow(self, other: OcclusionCache, edge_map: NDArray[np.intp]) -> None:
+        """Take the cells of ``other``'s edges ``edge_map[e]`` for this cache's edges ``e`` (the same segments:
+        the same cells), then :meth:`sync` copies them: the cache starts warm where ``other`` was cast."""
+        src = [np.arange(other.start[k], other.start[k + 1]) for k in edge_map]
+        idx = np.concatenate(src) if src else np.zeros(0, np.int64)
+        if idx.size != self.occ.size:
+            raise ValueError(f"occlusion cache: {idx.size} cells in the mapped edges, {self.occ.size} here")
+        self._follow = (other, idx, edge_map)
+        self.sync()
+
+    def sync(self) -> None:
+        """Copy the followed cache's cells and their camera centres (see :meth:`follow`); no-op otherwise."""
+        if self._follow is not None:
+            other, idx, edge_map = self._follow
+            self.occ[:] = other.occ[idx]
+            self.centers[:] = other.centers[edge_map]
 
 
 class StageBuffers:

@@ -52,6 +52,7 @@ from rock_tracking.tracker.projection import (
     _field_radius2,
     _view_bounds,
     as_camera,
+    merge_duplicate_edges,
     project_edges,
 )
 from rock_tracking.tracker.robust import AITKEN_RHO_MAX, camera_vector
@@ -223,6 +224,10 @@ class EdgeTracker:
         self._track_edges = _EdgeSet.of(self.model, self._occ)
         listed = self.model.listed
         self._acq_edges = self._track_edges if listed is None else _EdgeSet.of(listed, self._occ)
+        tc, ac = self._track_edges.occ_cache, self._acq_edges.occ_cache
+        if listed is not None and tc is not None and ac is not None:
+            # the tracking edges are the listed ones' first copies: their cells start from the acquisition's casts
+            tc.follow(ac, merge_duplicate_edges(listed.segments, listed.face_normals)[0])
         n_listed = self.model.n_edges if listed is None else listed.n_edges
         self._buf = StageBuffers(min(n_listed * self.config.max_sites_per_edge, 4096))
         self.T_cs_init = invert(self.model.T_slope_camera_init)
@@ -467,6 +472,8 @@ class EdgeTracker:
         levels = lambda: self._frame_levels(to_gray(img, out=self._gray_out), n_levels)  # noqa: E731 - built lazily
         m = self._measure(levels, plan.T_start, stages, plan.tracking)
         verdict = self.supervisor.update(plan, m)
+        if not plan.tracking and self._track_edges is not self._acq_edges and self._track_edges.occ_cache is not None:
+            self._track_edges.occ_cache.sync()  # the first tracking frame finds the cells cast while acquiring
         T_sc = _rigid_inverse(verdict.T_camera_slope)
         self.frames += 1
         states = m.site_states
