@@ -206,6 +206,7 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
     T_out, cov = np.empty((4, 4)), np.empty((6, 6))
     st = state.copy()
     work, resid, weight = np.zeros((n, 3, 3)), np.zeros(n), np.zeros(n)
+    edge, ones = np.zeros(n, np.int64), np.ones(1)  # one model edge of weight 1: fit_pose's unweighted IRLS
     it, ok, n_vis, n_ok, rms = fit_stage_nb(
         T0,
         n,
@@ -213,6 +214,8 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
         Q,
         x,
         st,
+        edge,
+        ones,
         camera_vector(CAM),
         CAM.min_depth,
         10,
@@ -245,7 +248,7 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
     # a coarser stage (last=False): the same pose, no covariance, no outlier marks, no counts
     st1, T1, cov1 = state.copy(), np.empty((4, 4)), np.empty((6, 6))
     args = (camera_vector(CAM), CAM.min_depth, 10, 0.5, 1e-3, 0.01, 0.5, AITKEN_RHO_MAX, 12, 10.0, False, 0.5, 2.0, 20)
-    it1, ok1, nv1, nk1, _ = fit_stage_nb(T0, n, P, Q, x, st1, *args, work, resid, weight, T1, cov1)
+    it1, ok1, nv1, nk1, _ = fit_stage_nb(T0, n, P, Q, x, st1, edge, ones, *args, work, resid, weight, T1, cov1)
     assert ok1 and it1 == it and (nv1, nk1) == (0, 0)
     np.testing.assert_allclose(T1, ref.T_camera_slope, atol=1e-12)
     assert np.all(np.isnan(cov1))
@@ -259,6 +262,8 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
         Q,
         x,
         st2,
+        edge,
+        ones,
         camera_vector(CAM),
         CAM.min_depth,
         10,
@@ -281,6 +286,19 @@ def test_fit_kernel_matches_fit_pose_trust_region_and_outliers() -> None:
     )
     assert not ok2 and np.all(np.isnan(cov))
     assert np.all(st2[state == SiteState.OK] == SiteState.OUTLIER)
+    # edge weights: the same weight on every edge is the unweighted fit; a heavier edge pulls the pose to its sites
+    half = (np.arange(n) >= n // 2).astype(np.int64)
+    xs = x.copy()
+    xs[n // 2 :, 0] += 1.0  # the second edge's sites 1 px to the right
+    fits = {}
+    for w in ((3.0, 3.0), (1.0, 1.0), (1.0, 4.0)):
+        st3, T3, cov3 = state.copy(), np.empty((4, 4)), np.empty((6, 6))
+        fit_stage_nb(T0, n, P, Q, xs, st3, half, np.array(w), *args, work, resid, weight, T3, cov3)
+        fits[w] = T3
+    np.testing.assert_allclose(fits[(3.0, 3.0)], fits[(1.0, 1.0)], atol=1e-9)
+    two = m[m >= n // 2]  # the second edge's OK sites: how far their matched points are from the fitted model
+    off = {w: float(np.mean(np.abs(xs[two] - CAM.project(P[two] @ T[:3, :3].T + T[:3, 3])))) for w, T in fits.items()}
+    assert off[(1.0, 4.0)] < off[(1.0, 1.0)] - 0.01
 
 
 def _measure_reference(

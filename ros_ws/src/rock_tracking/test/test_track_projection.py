@@ -188,6 +188,7 @@ def test_an_edge_listed_once_per_face_is_one_model_edge() -> None:
     assert m.n_edges == 2
     np.testing.assert_array_equal(m.segments, np.asarray([[a, b], [b, c]]))
     np.testing.assert_array_equal(m.plane_ids, [3, 4])
+    np.testing.assert_array_equal(m.edge_weight, [2.0, 2.0])  # in the fit, each weighs as its two copies did
     np.testing.assert_allclose(m.face_normals[0], [toward, down])
     np.testing.assert_allclose(m.face_normals[1], [toward, [1.0, 0.0, 0.0]])
     once = TrackerModel.from_template({**tpl, "segments": tpl["segments"][:2], "face_normals": m.face_normals})

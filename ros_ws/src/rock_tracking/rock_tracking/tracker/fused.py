@@ -532,6 +532,8 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     Q,
     x,
     state,
+    edge,
+    edge_w,
     cam,
     min_depth,
     max_iterations,
@@ -555,7 +557,8 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     """IRLS on the OK sites, trust region, and (``last``) the OUTLIER marks; fills ``T_out``, ``cov_out``.
 
     Returns (iterations, ok, n_visible, n_ok, residual_px); ``n_visible`` / ``n_ok`` only when ``last``.
-    ``rho_max``: the IRLS step extrapolation bound (:func:`.robust._irls_nb`; 0 = off).
+    ``rho_max``: the IRLS step extrapolation bound (:func:`.robust._irls_nb`; 0 = off).  ``edge`` (N,): each
+    site's model edge; ``edge_w`` (M,): the edges' weights in the fit (:attr:`.TrackerModel.edge_weight`).
     """
     T_out[:, :] = T0
     cov_out[:, :] = np.nan
@@ -565,6 +568,7 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             work[nm, 0, :] = P[i]
             work[nm, 1, :] = Q[i]
             work[nm, 2, 0], work[nm, 2, 1] = x[i, 0], x[i, 1]
+            work[nm, 2, 2] = edge_w[edge[i]]
             nm += 1
     it = 0
     ok = False
@@ -573,7 +577,8 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         Pm = np.ascontiguousarray(work[:nm, 0, :])
         Qm = np.ascontiguousarray(work[:nm, 1, :])
         xm = np.ascontiguousarray(work[:nm, 2, :2])
-        T, it, ok = _irls_nb(T0, Pm, Qm, xm, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max)
+        pw = np.ascontiguousarray(work[:nm, 2, 2])
+        T, it, ok = _irls_nb(T0, Pm, Qm, xm, pw, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max)
         # final residuals, weights and covariance: only the last stage reports them (a coarser stage's
         # normal equations were just solved by the IRLS, so they are not singular there)
         r = np.zeros(nm)
@@ -584,12 +589,13 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             t1 = np.ascontiguousarray(T[:3, 3])
             r, J = _line_residuals_nb(R1, t1, Pm, Qm, xm, cam)
             w, _ = _tukey_nb(r, sigma_min)
-            H = J.T @ (J * w.reshape(-1, 1))
+            wp = w * pw
+            H = J.T @ (J * wp.reshape(-1, 1))
             sw = 0.0
             s2 = 0.0
             for i in range(nm):
-                sw += w[i]
-                s2 += w[i] * r[i] * r[i]
+                sw += wp[i]
+                s2 += wp[i] * r[i] * r[i]
             s2 /= max(sw - 6.0, 1.0)
             det = np.linalg.det(H)
             if det != 0.0 and np.isfinite(det):

@@ -38,8 +38,9 @@ DUPLICATE_EDGE_TOL_M = 1e-6
 
 def merge_duplicate_edges(
     segments: F64, face_normals: F64, tol_m: float = DUPLICATE_EDGE_TOL_M
-) -> tuple[NDArray[np.intp], F64]:
-    """Indices of the unique edges of ``segments`` (M, 2, 3) [m] and their merged ``face_normals`` (K, 2, 3).
+) -> tuple[NDArray[np.intp], F64, F64]:
+    """Indices of the unique edges of ``segments`` (M, 2, 3) [m], their merged ``face_normals`` (K, 2, 3) and how
+    many times each is listed (K,).
 
     A template made of several faces' outlines lists an edge shared by two faces once per face, the second
     time reversed (the Pro-SP template does). Kept twice, every shared edge gets two sets of sites with the same
@@ -50,6 +51,7 @@ def merge_duplicate_edges(
     key = np.round(np.asarray(segments, np.float64) / tol_m).astype(np.int64)  # (M, 2, 3) integer grid
     first: dict[tuple[int, ...], int] = {}
     keep: list[int] = []
+    owner: list[int] = []  # per listed edge: the position of its kept edge
     fn = np.array(face_normals, dtype=np.float64, copy=True)
     for e in range(key.shape[0]):
         a, b = tuple(key[e, 0]), tuple(key[e, 1])
@@ -57,8 +59,10 @@ def merge_duplicate_edges(
         j = first.get(k)
         if j is None:
             first[k] = e
+            owner.append(len(keep))
             keep.append(e)
             continue
+        owner.append(keep.index(j))
         for n in fn[e]:  # the dropped copy's faces complete the kept edge's
             if not np.all(np.isfinite(n)):
                 continue
@@ -69,7 +73,7 @@ def merge_duplicate_edges(
             if empty:
                 fn[j, empty[0]] = n
     idx = np.asarray(keep, dtype=np.intp)
-    return idx, fn[idx]
+    return idx, fn[idx], np.bincount(np.asarray(owner, dtype=np.intp), minlength=idx.size).astype(np.float64)
 
 
 def as_camera(camera: Any, source: str = "camera") -> PinholeCamera:
@@ -107,7 +111,8 @@ class TrackerModel:
     predefined initial pose; ``patch_vertices`` (V, 3) / ``patch_faces`` (F, 3): an
     optional surface for the occlusion test; ``kind``: template kind label; ``listed``: when the
     template listed some edges more than once (see :meth:`from_template`), the model with the template's
-    own edge list, which the acquisition stages use.
+    own edge list, which the acquisition stages use; ``edge_weight`` (M,): each edge's weight in the pose fit
+    (default 1; a merged edge: how many times the template listed it).
     """
 
     segments: F64
@@ -117,6 +122,7 @@ class TrackerModel:
     patch_vertices: F64 | None = None
     patch_faces: NDArray[np.int64] | None = None
     listed: TrackerModel | None = None
+    edge_weight: F64 = field(default_factory=lambda: np.zeros(0))
     camera: PinholeCamera | None = None
     kind: str = "UNKNOWN"
     source: str = "<memory>"
@@ -138,6 +144,11 @@ class TrackerModel:
         self.segments, self.face_normals, self.T_slope_camera_init = seg, fn, T
         pid = np.asarray(self.plane_ids, dtype=np.int64).reshape(-1)
         self.plane_ids = pid if pid.size == seg.shape[0] else np.full(seg.shape[0], -1, dtype=np.int64)
+        ew = np.asarray(self.edge_weight, dtype=np.float64).reshape(-1)
+        ew = np.ones(seg.shape[0]) if ew.size == 0 else ew
+        if ew.shape != (seg.shape[0],) or not np.all(np.isfinite(ew)) or np.any(ew < 0):
+            raise TemplateError(f"{self.source}: edge_weight must be (M,) finite and >= 0, got shape {ew.shape}")
+        self.edge_weight = ew
         if self.patch_vertices is not None and self.patch_faces is not None:
             self.patch_vertices = np.asarray(self.patch_vertices, dtype=np.float64).reshape(-1, 3)
             self.patch_faces = np.asarray(self.patch_faces, dtype=np.int64).reshape(-1, 3)
@@ -199,10 +210,11 @@ class TrackerModel:
             kind=str(kind),
             source=src,
         )
-        keep, fn = merge_duplicate_edges(model.segments, model.face_normals)
+        keep, fn, times = merge_duplicate_edges(model.segments, model.face_normals)
         if keep.size < model.n_edges:  # an edge listed once per adjacent face is one model edge
             listed = dataclasses.replace(model)
             model.segments, model.face_normals, model.plane_ids = model.segments[keep], fn, model.plane_ids[keep]
+            model.edge_weight = times * model.edge_weight[keep]  # ... that weighs in the fit as its copies did
             model.listed = listed
         return model
 

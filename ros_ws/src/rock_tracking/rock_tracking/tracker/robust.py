@@ -263,7 +263,7 @@ def _chol_solve6(A, g, xi):  # type: ignore[no-untyped-def]  # pragma: no cover 
 
 @numba.njit(cache=True, nogil=True)
 def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
-    T0, P, Q, x, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max
+    T0, P, Q, x, prior_w, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max
 ):
     """The Gauss–Newton / IRLS loop of :func:`fit_pose`, compiled. Returns (T, iterations, ok).
 
@@ -273,6 +273,7 @@ def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     direction at a ratio ``0 < rho < rho_max`` is extrapolated to ``xi / (1 - rho)`` (the Tukey reweighting
     makes the iteration converge linearly, about 0.55 per iteration on the tracker bench; this takes about a
     quarter fewer iterations to the same stop and lands closer to the fixed point).  ``rho_max = 0``: off.
+    ``prior_w`` (N,): per-site weights multiplying the Tukey weights (the Tukey scale is not weighted).
     """
     n = P.shape[0]
     T = T0.copy()
@@ -293,7 +294,7 @@ def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
         H[:, :] = 0.0
         g[:] = 0.0
         for i in range(n):
-            wi = w[i]
+            wi = w[i] * prior_w[i]
             if wi > 0:
                 nnz += 1
                 ri = r[i]
@@ -428,6 +429,7 @@ def fit_pose(
         P,
         Q,
         x,
+        np.ones(n),
         cv,
         int(max_iterations),
         float(sigma_min_px),

@@ -103,6 +103,7 @@ class _EdgeSet:
     occ_cache: OcclusionCache | None
     occ_args: tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any]]
     centroid: F64
+    weight: F64
 
     @classmethod
     def of(cls, model: TrackerModel, occ: OcclusionTester | None) -> _EdgeSet:
@@ -117,7 +118,8 @@ class _EdgeSet:
             )
         else:
             args = (cache.occ, cache.start, cache.centers, cache.stale)
-        return cls(model.segments, model.face_normals, cache, args, model.segments.reshape(-1, 3).mean(axis=0))
+        centroid = model.segments.reshape(-1, 3).mean(axis=0)
+        return cls(model.segments, model.face_normals, cache, args, centroid, model.edge_weight)
 
 
 @dataclass
@@ -409,6 +411,8 @@ class EdgeTracker:
                 buf.Q,
                 buf.x,
                 buf.state,
+                buf.edge,
+                edges.weight,
                 lc.vec,
                 lc.camera.min_depth,
                 cfg.max_iterations,
