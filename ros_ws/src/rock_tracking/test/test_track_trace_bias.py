@@ -50,14 +50,13 @@ def _mean_camera_error(site_scene, scale: float, config: TrackerConfig | None) -
 
 # Measured on the DFN site (issue 23: the VIO bench's site is a fracture network since), 4 views, noise-free:
 # with line pairs the mean camera-frame error was [-1.67, 0.94, -0.33] cm at 640x480 and [-0.54, 0.67, -0.97] cm
-# at 1280x960 while the tracking stages counted every edge the Pro-SP template lists twice (once per adjacent
-# face) twice. With each edge once (TrackerModel.from_template) it is [-0.63, 1.07, -0.18] cm at 640x480 and
-# [0.68, 0.31, 0.13] cm at 1280x960: smaller, still above the bound. The bound stays.
-DFN_OFFSET = "line pairs leave a systematic offset on the DFN site: about 1 cm at 640x480, 0.7 cm at 2x (bound 0.6 cm)"
+# at 1280x960 while every edge the Pro-SP template lists twice (once per adjacent face) was also searched twice.
+# Searched once (TrackerModel.from_template), weighted as its two copies, it is [-1.13, 1.12, 0.48] cm at 640x480,
+# above the bound, and [0.58, 0.25, 0.27] cm at 1280x960, just within it.
+DFN_OFFSET = "line pairs leave a systematic offset on the DFN site: 1.1 cm along x and y at 640x480 (bound 0.6 cm)"
 
 
-@pytest.mark.parametrize("scale", [1.0, 2.0])
-@pytest.mark.xfail(strict=True, reason=DFN_OFFSET)
+@pytest.mark.parametrize("scale", [pytest.param(1.0, marks=pytest.mark.xfail(strict=True, reason=DFN_OFFSET)), 2.0])
 def test_traced_edges_give_no_vertical_offset(site_scene, scale: float) -> None:
     e = _mean_camera_error(site_scene, scale, None)
     assert np.all(np.abs(e) < 0.006), f"mean camera-frame error {np.round(e * 100, 2)} cm at {scale}x 640x480"
@@ -66,7 +65,7 @@ def test_traced_edges_give_no_vertical_offset(site_scene, scale: float) -> None:
 def test_without_line_pairs_the_lit_faces_pull_the_pose(site_scene) -> None:
     """The mechanism: with the pairing off, the error is centimetres, several times the paired one.  Its
     direction follows the scene: along the image vertical on the retired generator's site (horizontal traces,
-    sun above), on the DFN site [-17.4, -9.9, -3.1] cm against [-0.6, 1.1, -0.2] paired."""
+    sun above), on the DFN site [-18.5, -9.2, -2.7] cm against [-1.1, 1.1, 0.5] paired."""
     e = _mean_camera_error(site_scene, 1.0, TrackerConfig(line_pair_px=0.0))
     paired = _mean_camera_error(site_scene, 1.0, None)
     assert np.linalg.norm(e) > 0.03 and np.linalg.norm(e) > 3.0 * np.linalg.norm(paired)
