@@ -52,6 +52,7 @@ from rock_tracking.tracker.projection import (
     _field_radius2,
     _view_bounds,
     as_camera,
+    merge_duplicate_edges,
     project_edges,
 )
 from rock_tracking.tracker.robust import AITKEN_RHO_MAX, camera_vector
@@ -91,6 +92,34 @@ class _LevelCamera:
     vec: F64
     bounds: F64
     rmax2: float
+
+
+@dataclass(frozen=True)
+class _EdgeSet:
+    """The model edges one kind of stage samples, with their occlusion cache and the kernels' arguments."""
+
+    segments: F64
+    face_normals: F64
+    occ_cache: OcclusionCache | None
+    occ_args: tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any]]
+    centroid: F64
+    weight: F64
+
+    @classmethod
+    def of(cls, model: TrackerModel, occ: OcclusionTester | None) -> _EdgeSet:
+        cache = OcclusionCache(model, occ) if occ is not None else None
+        if cache is None:  # the kernels' occlusion arguments, unused
+            m = model.n_edges
+            args: tuple[NDArray[Any], NDArray[Any], NDArray[Any], NDArray[Any]] = (
+                np.zeros(1, np.uint8),
+                np.zeros(m + 1, np.int64),
+                np.zeros((m, 3)),
+                np.zeros(m, np.uint8),
+            )
+        else:
+            args = (cache.occ, cache.start, cache.centers, cache.stale)
+        centroid = model.segments.reshape(-1, 3).mean(axis=0)
+        return cls(model.segments, model.face_normals, cache, args, centroid, model.edge_weight)
 
 
 @dataclass
@@ -192,15 +221,17 @@ class EdgeTracker:
         self._occ: OcclusionTester | None = None
         if self.config.use_occlusion and self.model.patch_faces is not None:
             self._occ = OcclusionTester(self.model.patch_vertices, self.model.patch_faces)  # type: ignore[arg-type]
-        self._occ_cache = OcclusionCache(self.model, self._occ) if self._occ is not None else None
-        if self._occ_cache is None:  # the kernels' occlusion arguments, unused
-            m = self.model.n_edges
-            self._occ_args = (np.zeros(1, np.uint8), np.zeros(m + 1, np.int64), np.zeros((m, 3)), np.zeros(m, np.uint8))
-        else:
-            c = self._occ_cache
-            self._occ_args = (c.occ, c.start, c.centers, c.stale)
-        self._buf = StageBuffers(min(self.model.n_edges * self.config.max_sites_per_edge, 4096))
-        self._centroid = self.model.segments.reshape(-1, 3).mean(axis=0)
+        # tracking stages: every model edge once; acquisition stages: the template's own edge list (a template
+        # that lists an edge once per adjacent face counts it twice there, as init_inlier_ratio was set with)
+        self._track_edges = _EdgeSet.of(self.model, self._occ)
+        listed = self.model.listed
+        self._acq_edges = self._track_edges if listed is None else _EdgeSet.of(listed, self._occ)
+        tc, ac = self._track_edges.occ_cache, self._acq_edges.occ_cache
+        if listed is not None and tc is not None and ac is not None:
+            # the tracking edges are the listed ones' first copies: their cells start from the acquisition's casts
+            tc.follow(ac, merge_duplicate_edges(listed.segments, listed.face_normals)[0])
+        n_listed = self.model.n_edges if listed is None else listed.n_edges
+        self._buf = StageBuffers(min(n_listed * self.config.max_sites_per_edge, 4096))
         self.T_cs_init = invert(self.model.T_slope_camera_init)
         self.supervisor = TrackerSupervisor(self.config, self.T_cs_init)
         self.frames = 0
@@ -298,15 +329,17 @@ class EdgeTracker:
         levels: list[Any] | Callable[[], list[Any]],
         T_start: F64,
         stages: list[tuple[int, int]],
-        extrapolate: bool = True,
+        tracking: bool = True,
     ) -> Measurement:
         """Run the (level, search range) stages coarse to fine; the last stage gives the inlier ratio.
 
         Each stage is three compiled kernels on preallocated buffers (:mod:`.fused`); the buffers grow
         (doubling) only when a pose shows more sites than they hold.  ``levels``: the pyramid, or a
         function that builds it, called when a stage first has sites to search (a frame that sees no
-        model edge builds no pyramid).  ``extrapolate``: Aitken steps in the IRLS (while tracking; the
-        acquisition stages start far from the solution, where the iteration is not yet in its linear regime).
+        model edge builds no pyramid).  ``tracking``: the tracking stages: Aitken steps in the IRLS (the
+        acquisition stages start far from the solution, where the iteration is not yet in its linear regime);
+        it also selects the edges: every model edge once while tracking, the template's own list while acquiring
+        (:attr:`.TrackerModel.listed`).
         """
         cfg = self.config
         T = np.array(T_start, dtype=np.float64)  # a copy: the kernels write the pose buffers
@@ -315,7 +348,8 @@ class EdgeTracker:
         iters = 0
         n, n_vis, n_ok, resid, fit_ok = 0, 0, 0, float("nan"), False
         buf = self._buf
-        occ = self._occ_cache
+        edges = self._track_edges if tracking else self._acq_edges
+        occ = edges.occ_cache
         cos_t = math.cos(math.radians(cfg.normal_threshold_deg))
         min_fit = max(12, cfg.min_sites // 2)
         for si, (lev, search_range) in enumerate(stages):
@@ -325,8 +359,8 @@ class EdgeTracker:
             t = np.ascontiguousarray(T[:3, 3])
             while True:
                 n = sample_sites_nb(
-                    self.model.segments,
-                    self.model.face_normals,
+                    edges.segments,
+                    edges.face_normals,
                     R,
                     t,
                     lc.vec,
@@ -340,9 +374,9 @@ class EdgeTracker:
                     cfg.max_sites_per_edge,
                     lc.rmax2,
                     occ is not None,
-                    *self._occ_args,
+                    *edges.occ_args,
                     OCCLUSION_REFRESH_FRACTION,
-                    self._centroid,
+                    edges.centroid,
                     buf.P,
                     buf.Q,
                     buf.edge,
@@ -377,6 +411,8 @@ class EdgeTracker:
                 buf.Q,
                 buf.x,
                 buf.state,
+                buf.edge,
+                edges.weight,
                 lc.vec,
                 lc.camera.min_depth,
                 cfg.max_iterations,
@@ -384,7 +420,7 @@ class EdgeTracker:
                 _LM_LAMBDA,
                 stop_px(lev),
                 _MAX_STEP,
-                AITKEN_RHO_MAX if extrapolate else 0.0,
+                AITKEN_RHO_MAX if tracking else 0.0,
                 min_fit,
                 1.5 * search_range + 1.0,
                 last,
@@ -414,8 +450,10 @@ class EdgeTracker:
         ``predicted_T_slope_camera``: an external prediction (VIO) used to re-acquire when
         not TRACKING.
         """
-        t0 = time.perf_counter()
+        # the CPU clock first and last, outside the wall-clock window: reading it is a system call, at which
+        # a loaded machine often switches to another process for milliseconds (the wall time would carry that)
         c0 = time.thread_time()
+        t0 = time.perf_counter()
         img = np.asarray(gray_image)
         if img.ndim == 3 and img.shape[2] in (3, 4) and img.dtype == np.uint8:
             shape = img.shape[:2]  # 8-bit colour: converted to grey only if a stage has sites to search
@@ -438,15 +476,17 @@ class EdgeTracker:
         levels = lambda: self._frame_levels(to_gray(img, out=self._gray_out), n_levels)  # noqa: E731 - built lazily
         m = self._measure(levels, plan.T_start, stages, plan.tracking)
         verdict = self.supervisor.update(plan, m)
+        if not plan.tracking and self._track_edges is not self._acq_edges and self._track_edges.occ_cache is not None:
+            self._track_edges.occ_cache.sync()  # the first tracking frame finds the cells cast while acquiring
         T_sc = _rigid_inverse(verdict.T_camera_slope)
         self.frames += 1
         states = m.site_states
         hist = np.bincount(states.astype(np.intp), minlength=len(SiteState))
         counts = {name: int(hist[code]) for name, code in _SITE_COUNT_KEYS}
-        ms = (time.perf_counter() - t0) * 1e3
-        cpu_ms = (time.thread_time() - c0) * 1e3
         cov = m.covariance
         cov_s = _cov_to_slope(cov, T_sc) if np.all(np.isfinite(cov)) else np.full((6, 6), np.nan)
+        ms = (time.perf_counter() - t0) * 1e3
+        cpu_ms = (time.thread_time() - c0) * 1e3
         return TrackResult(
             state=verdict.state,
             T_slope_camera=T_sc,
