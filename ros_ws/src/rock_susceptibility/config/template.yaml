@@ -78,6 +78,11 @@ baseline:
   normal_threshold_deg: 30.0
   center_fraction: 0.5
   simplify_tol_m: 0.01
+  # both tests read face normals denoised at the mesh's resolution (bilateral normal filter): a surveyed mesh's
+  # triangles scatter by about 8 deg on a flat face, so the per-triangle test marks noise (issue 29 §3)
+  normal_filter_edges: 3.0       # filter radius in median mesh edges (0 = the two adjacent triangles alone)
+  normal_filter_sigma_deg: 15.0  # normals differing by more than about this are kept apart (creases stay sharp)
+  normal_filter_iterations: 2
 
 report:
   enabled: true

@@ -419,9 +419,10 @@ def record(
 # --------------------------------------------------------------------------- templates of the same view
 
 
-def truth_template(sc: Scenario, T_init_model: F64) -> Any:
-    """Control: the Pro-SP template built from the TRUE mesh and its exact planes at the same view, mapped
-    into the model frame (as ``rockar bench tracker`` builds it): what tracking gives without the survey gap."""
+def truth_template(sc: Scenario, T_init_model: F64, kind: str = "pro_sp") -> Any:
+    """Control: the template of ``kind`` (default Pro-SP) built from the TRUE mesh and its exact planes at the same
+    view, mapped into the model frame (as ``rockar bench tracker`` builds it): what tracking gives without the
+    survey gap."""
     from rock_geometry.template import EdgeTemplate
     from rock_susceptibility.template.pipeline import build
     from rock_susceptibility.template.planes import planes_from_site
@@ -442,7 +443,7 @@ def truth_template(sc: Scenario, T_init_model: F64) -> Any:
         site.faces,
         planes_from_site(site),
         cfg,
-        "pro_sp",
+        kind,
         texture=site.texture,
         uv=site.uv,
         progress=False,
@@ -452,7 +453,7 @@ def truth_template(sc: Scenario, T_init_model: F64) -> Any:
     if t.patches is not None:
         patches = {**t.patches, "vertices": points_to_model(sc.T_model_true, np.asarray(t.patches["vertices"]))}
     return EdgeTemplate(
-        kind="PRO_SP",
+        kind=t.kind,
         segments=points_to_model(sc.T_model_true, t.segments.reshape(-1, 3)).reshape(-1, 2, 3),
         face_normals=(t.face_normals.reshape(-1, 3) @ R.T).reshape(-1, 2, 3),
         plane_ids=t.plane_ids,
@@ -639,6 +640,14 @@ def _seed_run(
         control = None
         out.setdefault("template_errors", {})["PRO_SP_TRUTH"] = str(exc)
     out["control"] = []
+    # the baselines' own control: CENTER / ALL of the TRUE mesh at the same view (is a miss the survey mesh's?)
+    control_kinds: dict[str, Any] = {}
+    for kind in KINDS[1:]:
+        try:
+            control_kinds[kind] = truth_template(sc, T_init, kind.lower())
+        except RockARError as exc:
+            out.setdefault("template_errors", {})[f"{kind}_TRUTH"] = str(exc)
+    out["control_kinds"] = {k: [] for k in control_kinds}
     sc.times["templates_s"] = time.perf_counter() - t0
     map_xyz, true_xyz = sc.map_points(args.map_points, rng)
     reg: list[F64] = []
@@ -655,6 +664,7 @@ def _seed_run(
             m = evaluate_frames(tpl, cam, frames, cfg, fps=FPS)
             rec = {k: v for k, v in m.items() if not isinstance(v, list)}
             rec.update({"light": name, "inlier": m["inlier"], "t_pct": m["t_pct"], "r_err": m["r_err"]})
+            rec["inlier_all"] = m["inlier_all_frames"]
             out["kinds"][kind].append(rec)
             if kind == sc.kind:
                 for T_est, depth, T_true in zip(m["T_est"], depths, poses):
@@ -664,6 +674,12 @@ def _seed_run(
                                 cam, sc.K, map_xyz, true_xyz, depth, T_true, T_est, args.visibility_tol_m
                             )
                         )
+        for kind, tpl in control_kinds.items():
+            m = evaluate_frames(tpl, cam, frames, cfg, fps=FPS)
+            rec = {k: v for k, v in m.items() if not isinstance(v, list)}
+            rec.update({"light": name, "inlier": m["inlier"], "t_pct": m["t_pct"], "r_err": m["r_err"]})
+            rec["inlier_all"] = m["inlier_all_frames"]
+            out["control_kinds"][kind].append(rec)
         if control is not None:
             m = evaluate_frames(control, cam, frames, cfg, fps=FPS)
             rec = {k: v for k, v in m.items() if not isinstance(v, list)}
@@ -1015,7 +1031,13 @@ def summarise(
     reg = np.concatenate([s["reg_px"] for s in seeds_out]) if seeds_out else np.zeros(0)
     per_kind = {
         k: {
-            "inlier_mean": _stat(np.mean, cat(k, "inlier")),
+            # every frame's inlier ratio, also while initialising: defined for a kind that never initialises
+            # (the paper's violins of §3.1 are per frame, whatever the state); the TRACKING frames' mean beside it
+            "inlier_mean": _stat(np.mean, cat(k, "inlier_all")),
+            "inlier_tracking_mean": _stat(np.mean, cat(k, "inlier")),
+            "frames_tracked_share": _stat(
+                np.mean, [r["frames_tracked"] / r["frames"] for s in seeds_out for r in s["kinds"][k]]
+            ),
             "t_err_median_pct": _stat(np.median, cat(k, "t_pct")),
             "r_err_median_deg": _stat(np.median, cat(k, "r_err")),
             "init_success_rate": _stat(np.mean, [float(r["init_success"]) for s in seeds_out for r in s["kinds"][k]]),
@@ -1050,6 +1072,18 @@ def summarise(
         }
         for name, _ in lights
     }
+    control_kinds = {}
+    for k in KINDS[1:]:
+        rs = [r for s in seeds_out for r in s.get("control_kinds", {}).get(k, [])]
+        control_kinds[k] = {
+            "inlier_mean": _stat(np.mean, [v for r in rs for v in r["inlier_all"]]),
+            "inlier_tracking_mean": _stat(np.mean, [v for r in rs for v in r["inlier"]]),
+            "init_success_rate": _stat(np.mean, [float(r["init_success"]) for r in rs]),
+            "frames_tracked_share": _stat(np.mean, [r["frames_tracked"] / r["frames"] for r in rs]),
+            "t_err_median_pct": _stat(np.median, [v for r in rs for v in r["t_pct"]]),
+            "r_err_median_deg": _stat(np.median, [v for r in rs for v in r["r_err"]]),
+            "recordings": len(rs),
+        }
     ctl = [r for s in seeds_out for r in s.get("control", [])]
     reg_c = np.concatenate([s["reg_px_control"] for s in seeds_out]) if seeds_out else np.zeros(0)
     control = {
@@ -1077,6 +1111,15 @@ def summarise(
         "_stage_times_s_per_seed": [{"seed": s["seed"], **s["times"]} for s in seeds_out],
         "_per_kind": per_kind,
         "_control_truth_template": control,
+        "_control_truth_baselines": {
+            "what": "CENTER and ALL built from the TRUE mesh at the chain's VGSI view (the same extraction and "
+            "thresholds), mapped into the model frame, tracked on the same recordings: whether a baseline's miss is "
+            "the survey mesh's",
+            **control_kinds,
+        },
+        "_inlier_keys": "chain_inlier_*_mean and _per_kind.*.inlier_mean: the mean over EVERY frame of the tracker's "
+        "inlier ratio (also while initialising, at the pose it holds), the same definition for the three kinds; "
+        "inlier_tracking_mean: over the TRACKING frames only (null when a kind never initialised)",
         "_lowest_median_pose_error_kind": best_kind,
         "_default_kind": default,
         "_per_light": per_light,
