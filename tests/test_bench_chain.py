@@ -57,6 +57,33 @@ def test_bench_writes_every_key(quick: dict[str, Any]) -> None:
     # the control (the truth mesh's own template) tracks the truth-rendered frames: the harness is sound
     assert out["_control_truth_template"]["init_success_rate"] == 1.0
     assert out["_control_truth_template"]["t_err_median_pct"] < 5.0
+    # §3: every kind's inlier ratio is reported, also for a kind that never initialises (it was null then)
+    for key in ("chain_inlier_prosp_mean", "chain_inlier_center_mean", "chain_inlier_all_mean"):
+        assert isinstance(out[key], float) and 0.0 <= out[key] <= 1.0, key
+    for kind in ("CENTER", "ALL"):
+        assert out["_control_truth_baselines"][kind]["recordings"] == 1, kind
+
+
+def test_templates_only_reuses_the_kept_work_directory(quick: dict[str, Any], tmp_path: Path) -> None:
+    """``--templates-only``: §3 on the quick run's kept products, prepare not run again."""
+    parser = argparse.ArgumentParser()
+    bc.add_arguments(parser)
+    work = quick["work"].parent
+    args = [
+        "--lights=sun",
+        "--frames=4",
+        "--survey-set=angular_step_deg=0.4",
+        "--survey-set=poisson_depth=7",
+        f"--work={work}",
+        f"--json={tmp_path / 't.json'}",
+    ]
+    assert bc.run(parser.parse_args(["--templates-only=0", *args])) == 0
+    out = json.loads((tmp_path / "t.json").read_text())
+    assert set(bc.TEMPLATE_KEYS) <= set(out)
+    assert out["_per_kind"]["CENTER"]["recordings"] == 1
+    assert "prepare_template_s" not in out["_stage_times_s"]  # nothing was prepared
+    assert bc.run(parser.parse_args(["--templates-only=7", *args])) == 1  # no kept products of seed 7
+    assert bc.run(parser.parse_args(["--templates-only=0", "--lights=sun"])) == 2  # needs --work
 
 
 def test_bad_options_are_named() -> None:

@@ -36,12 +36,17 @@ Scores:
   the truth orientations are rotated into the model frame;
 - §3: Pro-SP / CENTER / ALL built on the same survey and VGSI view (:func:`~rock_susceptibility.template.
   pipeline.build_template_full` with the chosen pose) and tracked on the same recordings:
-  ``chain_inlier_{prosp,center,all}_mean`` and their pose errors; which has the lowest median pose error;
+  ``chain_inlier_{prosp,center,all}_mean`` (the mean over EVERY frame of the tracker's inlier ratio, also while
+  initialising: defined for a kind that never initialises; the tracking frames' mean is in ``_per_kind``) and
+  their pose errors; which has the lowest median pose error; CENTER / ALL of the TRUE mesh as their control;
 - §4: every VGSI candidate position gets its Pro-SP template and ``--vgsi-replicates`` short recordings from
   there (replicate r of every candidate has the same recording seed: the candidates differ only by their view);
   ``vgsi_rank_corr`` is Spearman's rho between the VGSI score and the tracked inlier ratio (and, in ``_vgsi``,
   against the negated pose error, the pick's rank, the replicate ceiling, the paper-only score's figures and
   each ``ViewScore.features`` diagnostic's rho), and whether VGSI's pick is among the best third.
+
+``--templates-only SEEDS`` runs §3 alone on a kept ``--work`` directory (its surveys and prepared products reused,
+prepare not run; no sets, overlay or VGSI sweep).
 
 Cheaper modes for the VGSI score: ``--vgsi-only SEEDS`` runs only §4 on those seeds (a kept ``--work`` reuses the
 surveys; ``prepare all`` caches); with ``--vgsi-join FILE`` it does not track but joins the current VGSI scores
@@ -329,6 +334,27 @@ class Scenario:
         self.template = load_tracker_model(out / "template" / "template.json")
         return status
 
+    def load_prepared(self) -> None:
+        """The products of an earlier ``prepare`` in this seed's kept work directory, without running it again
+        (``--templates-only``); :class:`ChainBenchError` naming the file when there are none."""
+        from rockar_tools.cli_prepare_all import DEFAULT_CONFIG, load_prepare_config
+
+        cfg, base = load_prepare_config(DEFAULT_CONFIG)
+        t_cfg = dict(cfg.get("template") or {})
+        self.kind = str(t_cfg.get("kind") or "pro_sp").upper()
+        self.template_config = t_cfg.get("config")
+        self.config_base = base
+        self.prepared = self.dir / "prepared"
+        self.disc_config = cfg.get("discontinuities")
+        self.fallback = None
+        self.sets_auto = None
+        tj = self.prepared / "template" / "template.json"
+        if not tj.is_file() or not (self.prepared / "discontinuities" / "joint_sets.json").is_file():
+            raise ChainBenchError(
+                f"seed {self.seed}: no prepared products under {self.prepared}; run the full bench with --work first"
+            )
+        self.template = load_tracker_model(tj)
+
     def score_joint_sets(self, joint_sets_json: Path, disc: dict[str, Any] | None) -> dict[str, Any]:
         """:func:`score_sets` of a ``joint_sets.json`` of this seed (``disc``: the discontinuity config used)."""
         from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig
@@ -555,6 +581,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="only the joint sets (§2) on these comma-separated seeds (e.g. 5,6,7): truth, survey (reused from a kept "
         "--work directory when present) and the discontinuity stage; writes the set keys and _sets_per_seed",
     )
+    parser.add_argument(
+        "--templates-only",
+        default=None,
+        metavar="SEEDS",
+        help="only §3 on these comma-separated seeds: the three templates at the prepared view of a kept --work "
+        "directory (its survey and prepared products are reused, prepare does not run), tracked on new recordings; "
+        "no sets, overlay or VGSI sweep; writes the tracking and inlier keys, _per_kind and the truth controls",
+    )
     parser.add_argument("--map-points", type=int, default=20000, help="map points scored per seed (overlay error)")
     parser.add_argument("--visibility-tol-m", type=float, default=0.05, help="depth tolerance of a visible point [m]")
     parser.add_argument(
@@ -618,8 +652,9 @@ def _seed_run(
     args: argparse.Namespace,
     cfg: TrackerConfig,
     bar: Any,
+    overlay: bool = True,
 ) -> dict[str, Any]:
-    """Recordings, tracking (all kinds), overlay error and the VGSI sweep of one seed."""
+    """Recordings, tracking (all kinds) and (``overlay``) the overlay error of one seed."""
     out: dict[str, Any] = {"seed": sc.seed, "times": sc.times, "kinds": {k: [] for k in KINDS}}
     rng = np.random.default_rng([sc.seed, 2929])
     T_init = np.asarray(sc.template.T_slope_camera_init, np.float64)
@@ -649,7 +684,7 @@ def _seed_run(
             out.setdefault("template_errors", {})[f"{kind}_TRUTH"] = str(exc)
     out["control_kinds"] = {k: [] for k in control_kinds}
     sc.times["templates_s"] = time.perf_counter() - t0
-    map_xyz, true_xyz = sc.map_points(args.map_points, rng)
+    map_xyz, true_xyz = sc.map_points(args.map_points, rng) if overlay else (np.zeros((0, 3)), np.zeros((0, 3)))
     reg: list[F64] = []
     reg_control: list[F64] = []
     render_s = track_s = 0.0
@@ -666,7 +701,7 @@ def _seed_run(
             rec.update({"light": name, "inlier": m["inlier"], "t_pct": m["t_pct"], "r_err": m["r_err"]})
             rec["inlier_all"] = m["inlier_all_frames"]
             out["kinds"][kind].append(rec)
-            if kind == sc.kind:
+            if kind == sc.kind and overlay:
                 for T_est, depth, T_true in zip(m["T_est"], depths, poses):
                     if T_est is not None:
                         reg.append(
@@ -686,7 +721,7 @@ def _seed_run(
             rec.update({"light": name, "inlier": m["inlier"], "t_pct": m["t_pct"], "r_err": m["r_err"]})
             out["control"].append(rec)
             for T_est, depth, T_true in zip(m["T_est"], depths, poses):
-                if T_est is not None:
+                if T_est is not None and overlay:
                     reg_control.append(
                         overlay_reg_errors(cam, sc.K, map_xyz, true_xyz, depth, T_true, T_est, args.visibility_tol_m)
                     )
@@ -865,6 +900,19 @@ def run(args: argparse.Namespace) -> int:
             print(f"rockar bench chain: --sets-only {args.sets_only!r}: expected seeds like 5,6,7", file=sys.stderr)
             return 2
         return run_sets_only(args, seeds, survey)
+    if args.templates_only is not None:
+        try:
+            tseeds = [int(x) for x in str(args.templates_only).split(",") if x.strip()]
+        except ValueError:
+            tseeds = []
+        if not tseeds or min(tseeds) < 0 or not args.work:
+            print(
+                f"rockar bench chain: --templates-only {args.templates_only!r}: expected seeds like 0,1 and --work "
+                "(a kept work directory of a full run)",
+                file=sys.stderr,
+            )
+            return 2
+        return run_templates_only(args, tseeds, survey, lights)
     if args.vgsi_only is not None:
         try:
             only = [int(x) for x in str(args.vgsi_only).split(",") if x.strip()]
@@ -924,6 +972,73 @@ def run(args: argparse.Namespace) -> int:
     extra["_bench_s"] = time.perf_counter() - t_start
     extra["_load_average_1m_start_end"] = [round(load_start[0], 2), round(os.getloadavg()[0], 2)]
     benchutil.report({**results, **extra}, args.json, "rockar bench chain", AIMS)
+    return 0
+
+
+TEMPLATE_KEYS = (
+    "chain_init_success_rate",
+    "chain_t_err_median_pct",
+    "chain_r_err_median_deg",
+    "chain_inlier_prosp_mean",
+    "chain_inlier_center_mean",
+    "chain_inlier_all_mean",
+)
+
+
+def run_templates_only(
+    args: argparse.Namespace, seeds: list[int], survey: dict[str, Any], lights: list[tuple[str, float]]
+) -> int:
+    """§3 alone on a kept ``--work`` directory (see ``--templates-only``): the tracking keys and the kinds."""
+    t_start = time.perf_counter()
+    load_start = os.getloadavg()
+    cfg = TrackerConfig()
+    seeds_out: list[dict[str, Any]] = []
+    failed: dict[str, str] = {}
+    work = Path(args.work)
+    with tqdm(total=len(seeds) * (1 + 2 * len(lights)), desc="bench chain §3", unit="step", file=sys.stderr) as bar:
+        for seed in seeds:
+            try:
+                if not (work / f"seed{seed}" / "survey" / "survey.json").is_file():  # before simulating one
+                    raise ChainBenchError(f"seed {seed}: no kept survey under {work / f'seed{seed}'}")
+                sc = Scenario(seed, work, tqdm.write, survey, reuse_survey=True)
+                sc.load_prepared()
+                bar.update(1)
+                seeds_out.append(_seed_run(sc, lights, args, cfg, bar, overlay=False))
+                tqdm.write(f"seed {seed}: " + ", ".join(f"{k} {v:.0f}" for k, v in sc.times.items()))
+            except (RockARError, OSError) as exc:
+                tqdm.write(f"rockar bench chain: seed {seed}: {exc}", file=sys.stderr)
+                failed[str(seed)] = str(exc)
+    if not seeds_out:
+        print(f"rockar bench chain: every seed failed ({failed}); nothing to report", file=sys.stderr)
+        return 1
+    res, ext = summarise(seeds_out, [], [], lights, args)
+    keep = (
+        "_scale",
+        "_stage_times_s",
+        "_per_kind",
+        "_control_truth_template",
+        "_control_truth_baselines",
+        "_lowest_median_pose_error_kind",
+        "_default_kind",
+        "_per_light",
+        "_inlier_keys",
+        "_chain_frames_tracked_share",
+        "_template_errors",
+        "_field_camera",
+    )
+    extra = {
+        "_mode": f"--templates-only {','.join(map(str, seeds))}: §3 alone on the kept work directory {work} (its "
+        "surveys and prepared products reused; prepare did not run): Pro-SP is that run's template, CENTER and ALL "
+        "are built at its view by the current code; new recordings; no sets, overlay or VGSI sweep",
+        **{k: ext[k] for k in keep if k in ext},
+        "_failed_seeds": failed,
+        "_bench_s": time.perf_counter() - t_start,
+        "_load_average_1m_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
+        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+    }
+    aims = {k: AIMS[k] for k in TEMPLATE_KEYS}
+    results = {k: res[k] for k in TEMPLATE_KEYS}
+    benchutil.report({**results, **extra}, args.json, "rockar bench chain --templates-only", aims)
     return 0
 
 
