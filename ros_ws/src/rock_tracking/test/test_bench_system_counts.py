@@ -11,7 +11,14 @@ from sensor_msgs.msg import CompressedImage
 
 from rock_msgs_py import contract as C
 from rock_tracking.bag import BagWriter
-from rockar_tools.bench_system import _dropped_frames, _stage_latency_series, machine_probe, window_p95
+from rockar_tools.bench_system import (
+    _dropped_frames,
+    _Sampler,
+    _stage_latency_series,
+    machine_probe,
+    steady_cpu,
+    window_p95,
+)
 
 S = 1_000_000_000
 
@@ -66,3 +73,14 @@ def test_machine_probe_times_a_fixed_unit_of_work() -> None:
     # CI run once measured a 0.29 ms median, its sizing having fallen in a stall, so no bound on it here)
     assert 0.0 < p["unit_ms_median"] <= p["unit_ms_p99"] <= p["unit_ms_max"]
     assert 0.0 <= p["stalled_share"] <= 1.0
+
+
+def test_steady_cpu_leaves_out_the_start_up() -> None:
+    samples = _Sampler(launcher=None)
+    samples.cpu = {"renderer": [180.0, 150.0, 40.0, 42.0, 44.0], "monitor": [90.0, 3.0]}
+    samples.cpu_t_ns = {"renderer": [1 * S, 2 * S, 5 * S, 6 * S, 7 * S], "monitor": [1 * S, 6 * S]}
+    steady = steady_cpu(samples, first_overlay_ns=3 * S, after_s=2.0)
+    assert steady == {"renderer": 42.0, "monitor": 3.0}  # the samples from 5 s on
+    assert steady_cpu(samples, None) == {}  # no overlay: no steady state
+    # a node whose samples all fall in the start-up has no steady figure
+    assert "monitor" not in steady_cpu(samples, first_overlay_ns=5 * S, after_s=2.0)

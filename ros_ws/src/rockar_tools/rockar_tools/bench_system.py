@@ -22,6 +22,7 @@ Keys: ``e2e_p50_ms``, ``e2e_p95_ms``, ``frames_dropped``, ``cpu_total_pct``, ``r
 :mod:`rock_tracking.overlay.detail`), ``startup_s`` (from the launch of the graph to the first overlay
 the recorder received: imports, numba kernels loaded from numba's on-disk cache, which
 ``scripts/bootstrap.sh`` fills, map layers indexed) (+ per-stage and per-node details, and
+``cpu_total_pct_steady``: ``cpu_total_pct`` without the start-up, :func:`steady_cpu`;
 ``e2e_p95_ms_per_10s``: the p95 in consecutive 10 s windows, which shows whether the tail is spread
 over the run or comes in slow spells of the machine; ``machine_probe``: how steady the machine itself
 was just before the run, :func:`machine_probe`; ``rss_mb_by_kind_per_node``: each process's resident
@@ -178,6 +179,24 @@ def _first_log_time_ns(bag: Path, topic: str) -> int | None:
     return min((m.log_time_ns for m in open_bag(bag).messages(["/" + topic])), default=None)
 
 
+#: :func:`steady_cpu` counts the CPU samples from this long after the first overlay [s]
+STEADY_AFTER_S = 2.0
+
+
+def steady_cpu(sampler: _Sampler, first_overlay_ns: int | None, after_s: float = STEADY_AFTER_S) -> dict[str, float]:
+    """Per node, the mean of the CPU samples [% of a core] taken ``after_s`` or more after the first overlay
+    (``first_overlay_ns``, system time [ns]): the running graph without its start-up; empty without an overlay."""
+    if first_overlay_ns is None:
+        return {}
+    t_min = first_overlay_ns + int(after_s * 1e9)
+    out: dict[str, float] = {}
+    for name, values in sampler.cpu.items():
+        kept = [v for v, t in zip(values, sampler.cpu_t_ns.get(name, []), strict=False) if t >= t_min]
+        if kept:
+            out[name] = float(np.mean(kept))
+    return out
+
+
 def _camera_of(bag: Path) -> str:
     """``"640x480@30Hz"`` from the bag's camera_info (size) and its message count over its duration (rate)."""
     from rock_tracking.bag import decode, open_bag
@@ -225,6 +244,7 @@ class _Sampler:
     def __init__(self, launcher: Any) -> None:
         self.launcher = launcher
         self.cpu: dict[str, list[float]] = {}
+        self.cpu_t_ns: dict[str, list[int]] = {}  # system time of each CPU sample [ns]
         self.rss: dict[str, float] = {}
         self.pss: dict[str, float] = {}
         self.kinds: dict[str, dict[str, float]] = {}  # each process's rss_by_kind with the largest total sampled
@@ -246,6 +266,7 @@ class _Sampler:
                         proc.cpu_percent(None)
                         continue
                     self.cpu.setdefault(name, []).append(proc.cpu_percent(None))
+                    self.cpu_t_ns.setdefault(name, []).append(time.time_ns())
                     self.rss[name] = max(self.rss.get(name, 0.0), proc.memory_info().rss / 2**20)
                     if tick % self.pss_every == 0:
                         self.pss[name] = max(self.pss.get(name, 0.0), proc.memory_full_info().pss / 2**20)
@@ -396,6 +417,7 @@ def run(args: argparse.Namespace) -> int:
     per_node = _node_counters(session_bag)
     stages = overlay_stages(session_bag)
     first_overlay = _first_log_time_ns(session_bag, C.TOPIC_OVERLAY_COMPRESSED)
+    cpu_steady = steady_cpu(sampler, first_overlay)
     startup = (first_overlay - sampler.launched_ns) * 1e-9 if first_overlay is not None else float("nan")
     results: dict[str, Any] = {
         "e2e_p50_ms": benchutil.percentile(lat, 50),
@@ -424,6 +446,11 @@ def run(args: argparse.Namespace) -> int:
         # the renderer process's own start-up: from its exec to its first overlay [s] (imports, warm-up, layers)
         "overlay_first_frame_s": stages.pop("first_overlay_s", float("nan")),
         "cpu_pct_per_node": cpu,
+        # the same without the start-up: only the samples from STEADY_AFTER_S after the first overlay on (the
+        # graph's imports, numba kernels and map layers cost ~10 s of CPU in its first seconds, which
+        # cpu_total_pct averages in over the run)
+        "cpu_total_pct_steady": float(sum(cpu_steady.values())),
+        "cpu_pct_per_node_steady": cpu_steady,
         "rss_mb_per_node": sampler.rss,
         # peak proportional set size: shared library and shared-memory pages divided among the processes
         "pss_total_mb": float(sum(sampler.pss.values())),
