@@ -87,6 +87,9 @@ def _one_of(allowed: list[Any]) -> Validator:
 
 #: the shared-memory segment of a node whose largest message is a few kB (:attr:`RockNode.SHM_SEGMENT_BYTES`)
 SMALL_SHM_SEGMENT_BYTES = 4 * 2**20
+#: the segment of a node publishing camera-sized frames (player, overlay renderer): ~6 of the largest (a 1280x720
+#: rgb8 frame, 2.7 MB) or ~1 s of 640x480 mono + JPEG frames at 30 Hz, in flight to the slowest reader at once
+FRAME_SHM_SEGMENT_BYTES = 16 * 2**20
 #: how often a new node checks whether a diagnostics reader has matched, to publish its first status then [s]
 ANNOUNCE_POLL_S = 0.05
 

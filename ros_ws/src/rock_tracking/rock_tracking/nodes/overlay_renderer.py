@@ -72,7 +72,14 @@ from rock_geometry.limits import MAX_IMAGE_SIDE, check_image_size
 from rock_geometry.template import load_template
 from rock_msgs_py import contract as C
 from rock_msgs_py.image import array_to_cdr, array_to_compressed, compressed_to_array, image_to_array
-from rock_msgs_py.node_base import RockNode, WithMessageInfo, release_free_heap, run_node, to_qos
+from rock_msgs_py.node_base import (
+    FRAME_SHM_SEGMENT_BYTES,
+    RockNode,
+    WithMessageInfo,
+    release_free_heap,
+    run_node,
+    to_qos,
+)
 from rock_msgs_py.paramspec import NodeSchema, param, specs_of
 from rock_msgs_py.pointcloud import msg_to_map_cloud
 from rock_msgs_py.pose_msgs import stamp_to_ns
@@ -312,6 +319,8 @@ def to_rgb8(msg: Image, topic: str) -> np.ndarray:
 
 class OverlayRendererNode(RockNode):
     """Thin node: messages -> arrays -> :class:`OverlayRenderer` -> overlay images."""
+
+    SHM_SEGMENT_BYTES = FRAME_SHM_SEGMENT_BYTES  # overlays: JPEG, and rgb8 frames while someone subscribes
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)

@@ -44,7 +44,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from rock_geometry.threads import set_native_name
 from rock_msgs_py.contract import QOS_STREAM, QosSpec
-from rock_msgs_py.node_base import RockNode, run_node, set_thread_nice, to_qos
+from rock_msgs_py.node_base import FRAME_SHM_SEGMENT_BYTES, RockNode, run_node, set_thread_nice, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.playback import (
@@ -159,6 +159,8 @@ SCHEMA = NodeSchema(
 
 class BagPlayer(RockNode):
     """Replay a bag."""
+
+    SHM_SEGMENT_BYTES = FRAME_SHM_SEGMENT_BYTES  # camera frames (JPEG, mono8 / rgb8 decoded), IMU, poses
 
     #: set to 1 when playback fails after start-up (read by :func:`main`)
     exit_code = 0

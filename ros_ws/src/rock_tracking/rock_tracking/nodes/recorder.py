@@ -50,7 +50,7 @@ from std_srvs.srv import SetBool
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, SRV_RECORDER_RECORD, QosSpec
-from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node
+from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WithMessageInfo, run_node
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_tracking.bag.reader import message_class
 from rock_tracking.bag.recording import ThreadedRecorder
@@ -155,6 +155,10 @@ SCHEMA = NodeSchema(
 
 class BagRecorder(RockNode):
     """Record chosen (or all) topics to a rosbag2 MCAP bag."""
+
+    # A participant's segment carries what it *publishes* (its readers take the samples from each writer's
+    # segment): the recorder publishes diagnostics, /rosout and service replies only.
+    SHM_SEGMENT_BYTES = SMALL_SHM_SEGMENT_BYTES
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("bag_recorder", **kwargs)
