@@ -1,8 +1,12 @@
-"""Fast DDS shared-memory segments per node (issue 28 §2, the lean graph): a participant's whole segment is
-resident, and it carries only what that node *publishes* (readers take samples from the writer's segment), so
-each node asks for what its largest messages need and no more."""
+"""The lean graph (issue 28 §2): Fast DDS shared-memory segments per node (a participant's whole segment is
+resident, and it carries only what that node *publishes*: readers take samples from the writer's segment, so
+each node asks for what its largest messages need and no more), and what the player / recorder import."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
 
 from rock_msgs_py import rosenv
 from rock_msgs_py.node_base import FRAME_SHM_SEGMENT_BYTES, SMALL_SHM_SEGMENT_BYTES
@@ -23,3 +27,21 @@ def test_frame_publishers_get_a_frame_segment_and_the_recorder_a_small_one() -> 
     assert FRAME_SHM_SEGMENT_BYTES >= 30 * MONO_JPEG_640X480
     text = rosenv.profile_with_segment(FRAME_SHM_SEGMENT_BYTES).read_text()
     assert f"<segment_size>{FRAME_SHM_SEGMENT_BYTES}</segment_size>" in text
+
+
+def test_player_and_recorder_record_the_graph_types_without_the_rosbags_typestore(tmp_path: Path) -> None:
+    """rosbags' typestore (~4.7 MB per process) is only the fallback for types without installed .msg / .json
+    files: the player and the recorder, writing a bag of the graph's own types, never import it."""
+    code = (
+        "import sys\nfrom rock_msgs_py import rosenv\nrosenv.apply()\n"
+        "import rock_tracking.nodes.player, rock_tracking.nodes.recorder\n"
+        "from rock_tracking.bag.writer import BagWriter\n"
+        f"w = BagWriter({str(tmp_path / 'bag')!r})\n"
+        "for t in ['sensor_msgs/msg/CompressedImage', 'sensor_msgs/msg/Imu', 'tf2_msgs/msg/TFMessage',\n"
+        "          'geometry_msgs/msg/PoseWithCovarianceStamped', 'sensor_msgs/msg/PointCloud2']:\n"
+        "    w.add_topic('/' + t.split('/')[-1], t)\n"
+        "w.close()\n"
+        "print(sorted(m for m in sys.modules if m.startswith('rosbags')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

@@ -24,7 +24,6 @@ from pathlib import Path
 
 import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-from rosbags.typesys import Stores, get_typestore
 from rosidl_adapter.parser import parse_message_string
 
 from rock_msgs_py.contract import QosSpec
@@ -85,6 +84,10 @@ def _nested_types(pkg: str, name: str, text: str) -> list[tuple[str, str]]:
 
 
 def _typestore_msgdef(msgtype: str) -> str | None:
+    # imported here: the fallback for types without installed .msg files; the player and the recorder (and
+    # their ~4.7 MB of typestore modules) never need it for the graph's own types
+    from rosbags.typesys import Stores, get_typestore
+
     try:
         store = get_typestore(Stores.ROS2_JAZZY)
         text, _ = store.generate_msgdef(normalize_msgtype(msgtype), ros_version=2)
@@ -141,6 +144,8 @@ def type_hash(msgtype: str) -> str:
                         return str(entry.get("hash_string", ""))
             except (OSError, ValueError):
                 return ""
+    from rosbags.typesys import Stores, get_typestore  # the fallback only (see _typestore_msgdef)
+
     try:
         return str(get_typestore(Stores.ROS2_JAZZY).hash_rihs01(full))
     except Exception:
