@@ -447,8 +447,8 @@ def run(args: argparse.Namespace) -> int:
         "overlay_first_frame_s": stages.pop("first_overlay_s", float("nan")),
         "cpu_pct_per_node": cpu,
         # the same without the start-up: only the samples from STEADY_AFTER_S after the first overlay on (the
-        # graph's imports, numba kernels and map layers cost ~10 s of CPU in its first seconds, which
-        # cpu_total_pct averages in over the run)
+        # graph's imports, numba kernels and map layers, which cpu_total_pct averages in over the run: 1.8-2.6
+        # points of it in runs 28-32)
         "cpu_total_pct_steady": float(sum(cpu_steady.values())),
         "cpu_pct_per_node_steady": cpu_steady,
         "rss_mb_per_node": sampler.rss,
