@@ -22,6 +22,7 @@ from rock_susceptibility.discontinuities.tiled import (
     bin_survey,
     check_tiling,
     close_client,
+    copc_survey,
     make_client,
     run_tiled,
     tile_raw_path,
@@ -140,6 +141,20 @@ def test_chunked_reading_gives_the_same_tiles(site_las: tuple[Path, np.ndarray],
         cores += int(whole.grid.core_mask(xyz, t).sum())
     assert cores == whole.points
     np.testing.assert_allclose(small.outward, whole.outward, atol=1e-9)
+
+
+def test_a_reused_work_dir_gives_the_same_tiles(site_las: tuple[Path, np.ndarray], tmp_path: Path) -> None:
+    """A second run into the same ``--work-dir`` (an interrupted run left its tile files) rewrites each tile's file
+    instead of appending to it; a COPC survey's work dir is created like a binned one's."""
+    path, _ = site_las
+    first = bin_survey(str(path), str(tmp_path / "w"), TILE_M, 0.5)
+    before = {t: tile_raw_path(first.work_dir, t).read_bytes() for t in first.tile_points}
+    again = bin_survey(str(path), str(tmp_path / "w"), TILE_M, 0.5, chunk_points=7_777)
+    assert again.tile_points == first.tile_points
+    for t, raw in before.items():
+        assert len(tile_raw_path(again.work_dir, t).read_bytes()) == len(raw), t
+    copc = Path(__file__).parent / "data" / "site.copc.laz"
+    assert Path(copc_survey(str(copc), str(tmp_path / "new" / "work"), TILE_M, 0.5).work_dir).is_dir()
 
 
 @pytest.mark.parametrize(

@@ -293,7 +293,8 @@ def bin_survey(
             if b <= a:
                 continue
             t = int(tid[a])
-            with open(tile_raw_path(work_dir, t), "ab") as f:
+            # a tile's first chunk truncates its file: a file left in a reused work dir is never appended to
+            with open(tile_raw_path(work_dir, t), "ab" if t in counts else "wb") as f:
                 np.ascontiguousarray(xyz[pid[a:b]]).tofile(f)
             counts[t] = counts.get(t, 0) + int(b - a)
     bar.close()
@@ -347,6 +348,7 @@ def copc_survey(
         q = sample - sample.mean(axis=0)
         v = np.linalg.eigh(q.T @ q)[1][:, 0]
         g = v if v[2] >= 0 else -v
+    Path(work_dir).mkdir(parents=True, exist_ok=True)  # the tile tasks save their results there
     tiles = dict.fromkeys(range(grid.nx * grid.ny), -1)
     return TiledSurvey(path, work_dir, grid, origin, n, tiles, g, time.perf_counter() - t0, copc=True)
 
