@@ -28,6 +28,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>laspy</exec_depend>
+  <exec_depend>distributed</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>
 

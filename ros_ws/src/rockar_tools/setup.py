@@ -24,6 +24,7 @@ setup(
         "scipy<2,>=1.14",
         "tqdm<5,>=4.66",
         "laspy>=2.5,<3",
+        "distributed>=2026.1",
     ],
     zip_safe=True,
     maintainer="RockAR developers",
