@@ -32,6 +32,7 @@ DEPS: dict[str, tuple[str, str | None]] = {
     "open3d": ("python3-open3d-pip", "open3d"),
     "trimesh": ("python3-trimesh-pip", "trimesh"),
     "embreex": ("embreex", "embreex"),  # no rosdep key
+    "xatlas": ("xatlas", "xatlas"),  # no rosdep key
     "tqdm": ("python3-tqdm", "tqdm"),
     "psutil": ("python3-psutil", "psutil"),
     "imageio": ("python3-imageio", "imageio"),

@@ -23,6 +23,7 @@
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>xatlas</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

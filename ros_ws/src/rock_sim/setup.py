@@ -23,6 +23,7 @@ setup(
         "laspy[lazrs]>=2.5,<3",
         "numba<1,>=0.61",
         "tqdm<5,>=4.66",
+        "xatlas>=0.0.11,<0.1",
     ],
     zip_safe=True,
     maintainer="RockAR developers",

@@ -15,7 +15,7 @@ true site (any :class:`~rock_sim.site.Site`, e.g. from :mod:`.dfn`) into those p
   than the rock's); vertex colours from the cloud;
 - **texture** — as photogrammetry software textures its mesh from the photos: the true rock is rendered
   from every station (the flight day's sun ``flight_sun_dir`` with its cast shadows, not the field
-  session's), the mesh gets a UV atlas (Open3D ``compute_uvatlas``), and each texel takes the colour of
+  session's), the mesh gets a UV atlas (xatlas, deterministic: :func:`uv_atlas`), and each texel takes the colour of
   the photo that sees its point most frontally (a depth test against the photo's depth map, the point
   mapped back through the georeferencing error, since the photos were taken of the real rock).  So the
   texture shows the rock's sharp edges, and the flight day's shadows, on a mesh whose geometry is blunt;
@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 import open3d as o3d
+import xatlas
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
@@ -207,6 +208,41 @@ def look_at(eye: NDArray[np.float64], target: NDArray[np.float64]) -> NDArray[np
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, eye
     return T
+
+
+#: gutter between the atlas's charts [texel of xatlas's packing, before the scaling of :func:`uv_atlas`]:
+#: bilinear lookups at a chart border stay on the chart
+ATLAS_PADDING_TEXELS = 3
+
+
+def uv_atlas(vertices: NDArray[np.float64], faces: NDArray[np.int64], size: int) -> NDArray[np.float64]:
+    """Per-corner texture coordinates (F, 3, 2) in [0, 1] of a UV atlas of the mesh for a ``size`` texture.
+
+    xatlas charts and packs the mesh (``ATLAS_PADDING_TEXELS`` apart); the result depends only on the mesh,
+    so the same survey gives the same texture.  (Open3D's ``compute_uvatlas`` wraps Microsoft UVAtlas, which
+    seeds its choices from ``std::random_device``: its atlas, and so the texture and the template built from
+    it, changed from run to run.)  The packed atlas, whose sides xatlas sizes near ``size``, is scaled
+    uniformly into the square.
+    """
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise SurveyError(f"uv_atlas: expected (F, 3) triangles, got shape {f.shape}")
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(np.asarray(vertices, np.float32), f.astype(np.uint32))
+    pack = xatlas.PackOptions()
+    pack.resolution = int(size)
+    pack.padding = ATLAS_PADDING_TEXELS
+    pack.bilinear = True
+    atlas.generate(chart_options=xatlas.ChartOptions(), pack_options=pack)
+    if atlas.atlas_count != 1:
+        raise SurveyError(f"uv_atlas: xatlas packed the mesh into {atlas.atlas_count} atlases, expected 1")
+    vmap, idx, uvs = atlas[0]
+    if idx.shape != f.shape or not np.array_equal(np.asarray(vmap)[idx], f):
+        raise SurveyError("uv_atlas: xatlas changed the mesh's triangles")
+    w, h = float(atlas.width), float(atlas.height)
+    scale = np.array([w, h]) / max(w, h)
+    uv: NDArray[np.float64] = np.asarray(uvs, np.float64)[idx] * scale
+    return uv
 
 
 def _rasterize_atlas(uv: NDArray[np.float64], size: int) -> NDArray[np.int32]:
@@ -412,13 +448,9 @@ def simulate_survey(site: Site, model: SurveyErrorModel | None = None) -> dict[s
     uv = texture = None
     tex_stats: dict[str, Any] = {}
     if m.texture_size > 0:
-        tm = o3d.t.geometry.TriangleMesh.from_legacy(mesh)
-        tm.compute_uvatlas(size=int(m.texture_size), gutter=2.0, parallel_partitions=1, nthreads=1)
-        uv = tm.triangle.texture_uvs.numpy().astype(np.float64)
         mv = np.asarray(mesh.vertices)
         mf = np.asarray(mesh.triangles).astype(np.int64)
-        if len(uv) != len(mf):
-            raise SurveyError(f"compute_uvatlas changed the triangle count ({len(mf)} -> {len(uv)})")
+        uv = uv_atlas(mv, mf, int(m.texture_size))
         vrgb = np.clip(np.asarray(mesh.vertex_colors) * 255.0 + 0.5, 0, 255).astype(np.uint8)
         texture, tex_stats = texture_from_photos(site, mv, mf, uv, vrgb, T, m)
     noise_rms = float(np.sqrt(np.mean(eps**2)))

@@ -17,6 +17,7 @@ from rock_sim.survey import (
     load_survey_meta,
     save_survey,
     simulate_survey,
+    uv_atlas,
 )
 
 MODEL = SurveyErrorModel(
@@ -162,3 +163,15 @@ def test_survey_is_deterministic(site_and_survey) -> None:  # type: ignore[no-un
     again = simulate_survey(site, model)
     np.testing.assert_array_equal(np.asarray(again["mesh"].vertices), np.asarray(sv["mesh"].vertices))
     np.testing.assert_array_equal(again["cloud_xyz"], sv["cloud_xyz"])
+
+
+def test_texture_atlas_is_deterministic(site_and_survey) -> None:  # type: ignore[no-untyped-def]
+    """The survey's UV atlas depends only on its mesh: computed again it is identical (issue 29: Open3D's
+    ``compute_uvatlas`` seeds from ``std::random_device``, so the texture and the template built on it changed)."""
+    _site, sv = site_and_survey
+    V = np.asarray(sv["mesh"].vertices)
+    F = np.asarray(sv["mesh"].triangles).astype(np.int64)
+    again = uv_atlas(V, F, MODEL.texture_size)
+    np.testing.assert_array_equal(again, sv["mesh_uv"])
+    np.testing.assert_array_equal(uv_atlas(V, F, MODEL.texture_size), again)
+    assert again.shape == (len(F), 3, 2) and again.min() >= 0.0 and again.max() <= 1.0
