@@ -173,5 +173,4 @@ def test_texture_atlas_is_deterministic(site_and_survey) -> None:  # type: ignor
     F = np.asarray(sv["mesh"].triangles).astype(np.int64)
     again = uv_atlas(V, F, MODEL.texture_size)
     np.testing.assert_array_equal(again, sv["mesh_uv"])
-    np.testing.assert_array_equal(uv_atlas(V, F, MODEL.texture_size), again)
     assert again.shape == (len(F), 3, 2) and again.min() >= 0.0 and again.max() <= 1.0
