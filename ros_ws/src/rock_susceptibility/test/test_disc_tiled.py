@@ -10,6 +10,7 @@ import distributed
 import laspy
 import numpy as np
 import pytest
+from tiled_fixtures import loopback_client, write_las
 
 from rock_sim.dfn import default_dfn_spec, generate_dfn_site
 from rock_susceptibility.cloud_io import CloudIOError, PointCloudData
@@ -21,7 +22,6 @@ from rock_susceptibility.discontinuities.tiled import (
     TiledResult,
     bin_survey,
     check_tiling,
-    close_client,
     copc_survey,
     make_client,
     run_tiled,
@@ -32,25 +32,11 @@ from rock_susceptibility.discontinuities.tiled import (
 TILE_M = 3.0
 
 
-def _write_las(path: Path, xyz: np.ndarray, origin: np.ndarray) -> None:
-    header = laspy.LasHeader(point_format=0, version="1.2")
-    header.scales = np.array([0.0001, 0.0001, 0.0001])
-    header.offsets = np.floor(xyz.min(axis=0) + origin)
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = (xyz + origin).T
-    las.write(str(path))
-
-
 @pytest.fixture(scope="module")
 def client() -> Iterator[distributed.Client]:
     """A client of a scheduler on loopback TCP (the ``--scheduler`` path), its two workers threads of this process."""
-    cluster = distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
-    )
-    c = make_client(scheduler=cluster.scheduler_address)
-    yield c
-    close_client(c, close_cluster=False)
-    cluster.close()
+    with loopback_client() as c:
+        yield c
 
 
 def test_bad_worker_count_names_the_value() -> None:
@@ -64,7 +50,7 @@ def site_las(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, np.ndarray
     site = generate_dfn_site(default_dfn_spec(3, width_m=8.0, height_m=5.0, point_spacing_m=0.05))
     path = tmp_path_factory.mktemp("tiled") / "site.las"
     origin = np.array([500_000.0, 4_100_000.0, 300.0])
-    _write_las(path, np.asarray(site.cloud_xyz, dtype=np.float64), origin)
+    write_las(path, np.asarray(site.cloud_xyz, dtype=np.float64), origin)
     las = laspy.read(str(path))
     xyz = np.stack([las.x, las.y, las.z], axis=1) - np.floor(np.asarray(las.header.mins))
     return path, xyz

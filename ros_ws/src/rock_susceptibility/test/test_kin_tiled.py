@@ -14,6 +14,7 @@ import distributed
 import laspy
 import numpy as np
 import pytest
+from tiled_fixtures import loopback_client, write_las
 
 from rock_geometry.errors import ConfigError
 from rock_sim.dfn import default_dfn_spec, generate_dfn_site
@@ -23,10 +24,8 @@ from rock_susceptibility.discontinuities.pipeline import DiscontinuityConfig
 from rock_susceptibility.discontinuities.tiled import (
     TileGrid,
     bin_survey,
-    close_client,
     copc_survey,
     copc_tile_points,
-    make_client,
     run_tiled,
     tile_raw_path,
 )
@@ -39,25 +38,11 @@ COPC_FIXTURE = Path(__file__).parent / "data" / "site.copc.laz"
 ORIGIN = np.array([500_000.0, 4_100_000.0, 300.0])
 
 
-def _write_las(path: Path, xyz: np.ndarray) -> None:
-    header = laspy.LasHeader(point_format=0, version="1.2")
-    header.scales = np.array([0.0001, 0.0001, 0.0001])
-    header.offsets = np.floor(xyz.min(axis=0) + ORIGIN)
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = (xyz + ORIGIN).T
-    las.write(str(path))
-
-
 @pytest.fixture(scope="module")
 def client() -> Iterator[distributed.Client]:
     """Two in-process workers on loopback TCP (the ``--scheduler`` path)."""
-    cluster = distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
-    )
-    c = make_client(scheduler=cluster.scheduler_address)
-    yield c
-    close_client(c, close_cluster=False)
-    cluster.close()
+    with loopback_client() as c:
+        yield c
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +52,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict]:
     spec = default_dfn_spec(3, width_m=8.0, height_m=5.0, point_spacing_m=0.05)
     s = generate_dfn_site(spec)
     las = d / "site.las"
-    _write_las(las, np.asarray(s.cloud_xyz, dtype=np.float64))
+    write_las(las, np.asarray(s.cloud_xyz, dtype=np.float64), ORIGIN)
     sets = [
         {"id": f"J{k + 1}", "dip_deg": j.dip_deg, "dip_direction_deg": j.dip_direction_deg, "spacing_m": j.spacing_m}
         | {"persistence_m": j.persistence_m}
