@@ -49,20 +49,21 @@ def merge_duplicate_edges(
     its finite face normals fill the kept edge's NaN slots (an edge is front-facing when either face is).
     """
     key = np.round(np.asarray(segments, np.float64) / tol_m).astype(np.int64)  # (M, 2, 3) integer grid
-    first: dict[tuple[int, ...], int] = {}
+    first: dict[tuple[int, ...], tuple[int, int]] = {}  # end-point key -> (kept edge, its position in keep)
     keep: list[int] = []
     owner: list[int] = []  # per listed edge: the position of its kept edge
     fn = np.array(face_normals, dtype=np.float64, copy=True)
     for e in range(key.shape[0]):
         a, b = tuple(key[e, 0]), tuple(key[e, 1])
         k = a + b if a <= b else b + a
-        j = first.get(k)
-        if j is None:
-            first[k] = e
+        hit = first.get(k)
+        if hit is None:
+            first[k] = (e, len(keep))
             owner.append(len(keep))
             keep.append(e)
             continue
-        owner.append(keep.index(j))
+        j, pos = hit
+        owner.append(pos)
         for n in fn[e]:  # the dropped copy's faces complete the kept edge's
             if not np.all(np.isfinite(n)):
                 continue
