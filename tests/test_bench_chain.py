@@ -19,6 +19,8 @@ from rock_geometry.errors import ConfigError
 from rock_geometry.pose import so3_exp
 from rock_sim.site_io import load_site
 from rockar_tools import bench_chain as bc
+from rockar_tools import bench_chain_sets as chain_sets
+from rockar_tools import bench_chain_world as world
 
 
 @pytest.fixture(scope="module")
@@ -105,14 +107,14 @@ def test_similarity_convention() -> None:
     Tc = np.eye(4)
     Tc[:3, :3] = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) @ so3_exp([0.05, 0.1, 0.0])  # looks north (+y)
     Tc[:3, 3] = [0.5, -6.0, 1.7]
-    cam = PinholeCamera(640, 480, np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]]), np.array(bc.LENS))
+    cam = PinholeCamera(640, 480, np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]]), np.array(world.LENS))
     p = np.array([0.5, 0.0, 1.7]) + rng.uniform(-1, 1, size=(50, 3)) * [2.0, 0.3, 1.0]
     uv_true = cam.project_world(p, np.linalg.inv(Tc))
-    Tm = bc.pose_to_model(T, Tc)
-    uv_model = cam.project_world(bc.points_to_model(T, p), np.linalg.inv(Tm))
+    Tm = world.pose_to_model(T, Tc)
+    uv_model = cam.project_world(world.points_to_model(T, p), np.linalg.inv(Tm))
     assert np.isfinite(uv_true).all()
     assert np.max(np.abs(uv_true - uv_model)) < 1e-6
-    assert np.allclose(bc.pose_to_true(T, Tm), Tc)
+    assert np.allclose(world.pose_to_true(T, Tm), Tc)
 
 
 def test_overlay_error_reacts_to_a_shifted_pose(quick: dict[str, Any]) -> None:
@@ -128,16 +130,16 @@ def test_overlay_error_reacts_to_a_shifted_pose(quick: dict[str, Any]) -> None:
     map_xyz = np.asarray(read_cloud(work / "survey" / "cloud.ply").xyz, np.float64)
     true_xyz = np.asarray(truth["truth_xyz"], np.float64)
     K = np.asarray(site.camera_K)
-    cam = PinholeCamera(640, 480, K, np.array(bc.LENS))
+    cam = PinholeCamera(640, 480, K, np.array(world.LENS))
     T_true = np.asarray(site.T_slope_camera_init)
     depth = SiteRenderer.from_site(site).render(K, 640, 480, T_true).depth
-    exact = bc.overlay_reg_errors(
-        cam, K, map_xyz, true_xyz, depth, T_true, bc.pose_to_model(T_model_true, T_true), 0.05
+    exact = world.overlay_reg_errors(
+        cam, K, map_xyz, true_xyz, depth, T_true, world.pose_to_model(T_model_true, T_true), 0.05
     )
     shifted_pose = T_true.copy()
     shifted_pose[:3, 3] += T_true[:3, 0] * 0.05  # 5 cm along the camera's x axis
-    shifted = bc.overlay_reg_errors(
-        cam, K, map_xyz, true_xyz, depth, T_true, bc.pose_to_model(T_model_true, shifted_pose), 0.05
+    shifted = world.overlay_reg_errors(
+        cam, K, map_xyz, true_xyz, depth, T_true, world.pose_to_model(T_model_true, shifted_pose), 0.05
     )
     assert exact.size > 1000 and exact.size == shifted.size
     assert np.percentile(exact, 95) < 4.0  # survey noise 1-3 cm at ~6 m: about 1-3 px
@@ -160,8 +162,8 @@ def test_set_scores_react(quick: dict[str, Any], tmp_path: Path) -> None:
     site = load_site(work / "site")
     gt = site.ground_truth
     T = np.asarray(json.loads((work / "survey" / "survey.json").read_text())["georef"]["T"])
-    scale, R, _ = bc.similarity_parts(T)
-    counts = bc.analysed_points_per_facet(work / "survey", len(site.facets), None)
+    scale, R, _ = chain_sets.similarity_parts(T)
+    counts = chain_sets.analysed_points_per_facet(work / "survey", len(site.facets), None)
     assert 1000 < counts.sum() < len(np.load(work / "survey" / "survey_truth.npz")["truth_facet"])
     sets = []
     for k, (dip, dd) in enumerate(realised_set_orientations(gt)):
@@ -173,7 +175,7 @@ def test_set_scores_react(quick: dict[str, Any], tmp_path: Path) -> None:
     def score(js: list[dict[str, float]]) -> dict[str, Any]:
         p = tmp_path / "joint_sets.json"
         p.write_text(json.dumps({"joint_sets": js}))
-        return bc.score_sets(p, site, T, counts, 100)
+        return chain_sets.score_sets(p, site, T, counts, 100)
 
     exact = score(sets)
     n_exposed = sum(1 for s in gt["dfn"]["sets"] if s["exposed_facets"] > 0)
