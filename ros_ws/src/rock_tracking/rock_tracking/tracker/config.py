@@ -74,6 +74,23 @@ class TrackerConfig:
     line_pair_ratio: float = param(
         0.5, "the paired peak must be at least this fraction of the strongest", range=(0.0, 1.0)
     )
+    line_pair_contrast: str = param(
+        "log",
+        "how line_pair_ratio compares a line's two peaks: log (|g.n| over the grey level at the peak, the"
+        " log-intensity gradient: a dark trace between a lit and a shaded face has two flanks of similar"
+        " log-contrast but unequal grey-level steps) or grey (grey levels / px)",
+        choices=("log", "grey"),
+    )
+    peak_climb: bool = param(
+        True,
+        "move the chosen search sample uphill to its gradient peak before the sub-pixel parabola (off: the"
+        " parabola of a sample on a peak's flank sits at its +-0.5 px clamp, half a pixel from the prediction)",
+    )
+    acquisition_plain_search: bool = param(
+        False,
+        "the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs",
+        name=EXPERIMENTAL + "acquisition_plain_search",
+    )
     line_pair_polarity: str = param(
         "dark",
         "which thin lines pair: dark (joint traces; a bright ridge between two edges is left alone) or any",

@@ -117,6 +117,7 @@ class StageBuffers:
         self.x = np.zeros((n, 2))
         self.offset = np.zeros(n)
         self.strength = np.zeros(n)
+        self.flags = np.zeros(n, np.int8)  # per site: 1 = a line pair's midpoint, 2 = sub-pixel at its clamp
         self.work = np.zeros((n, 3, 3))  # fit scratch: gathered P, Q, x of the matched sites
         self.resid = np.zeros(n)
         self.weight = np.zeros(n)
@@ -419,6 +420,29 @@ def _subpix(resp, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover -
     return min(max(0.5 * (rl - rr) / den, -0.5), 0.5)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _log_contrast(resp, grey, j, m, eps):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """``|g.n| / I`` at sample ``j``, ``I`` the mean grey level of its two neighbours (the flank's middle,
+    whatever the sampling phase: the grey level at the sample itself moves along the flank with it)."""
+    lo, hi = (j - 1 if j > 0 else j), (j + 1 if j < m - 1 else j)
+    return resp[j] / (0.5 * (grey[lo] + grey[hi]) + eps)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _climb(resp, signed, idx, m):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """From ``idx`` uphill on ``resp`` through samples of the same polarity to a local maximum."""
+    sb = np.sign(signed[idx])
+    while True:
+        nxt = idx
+        if idx > 0 and resp[idx - 1] > resp[nxt] and np.sign(signed[idx - 1]) == sb:
+            nxt = idx - 1
+        if idx < m - 1 and resp[idx + 1] > resp[nxt] and np.sign(signed[idx + 1]) == sb:
+            nxt = idx + 1
+        if nxt == idx:
+            return idx
+        idx = nxt
+
+
 @numba.njit(cache=True, nogil=True)
 def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     src,
@@ -437,12 +461,20 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     x,
     offset,
     strength,
+    pair_log_eps=0.0,
+    flags=None,
+    climb=False,
 ):
     """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated); returns
     the number of matched (OK) sites.
 
     ``src`` (H, W) uint8: the level image; its Sobel derivatives are taken at the four pixels around
     each sample and interpolated bilinearly (``grad_scale`` turns them into grey levels / px).
+    ``pair_log_eps`` > 0: a line pair's two peaks are compared by their log-contrast ``|g.n| / (I + eps)``
+    (``I`` the mean bilinear grey level of the samples either side of the peak) instead of ``|g.n|``.  ``climb``: the chosen sample, and a
+    line pair's partner, first move uphill on ``|g.n|`` (same polarity) to their local maximum, so that the
+    sub-pixel parabola is fitted at a peak, not on its flank (where it sits at its ±0.5 clamp).  ``flags``
+    (int8, optional): per site, bit 0 = took a line pair's midpoint, bit 1 = the parabola sat at its clamp.
     """
     h, w = src.shape
     m = 2 * search_range + 1
@@ -450,11 +482,15 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     signed = np.empty(m)
     cos2 = cos_t * cos_t if cos_t > 0 else 0.0
     valid = np.zeros(m, np.bool_)
+    grey = np.empty(m)
+    log_pair = pair_log_eps > 0.0
     matched = 0
     for i in range(n):
         x[i, 0], x[i, 1] = uv[i, 0], uv[i, 1]
         offset[i] = 0.0
         strength[i] = 0.0
+        if flags is not None:
+            flags[i] = 0
         if state[i] != OK:
             continue
         u0, v0, nx, ny = uv[i, 0], uv[i, 1], normal[i, 0], normal[i, 1]
@@ -479,6 +515,13 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             r = abs(sg)
             mg2 = g0 * g0 + g1 * g1
             signed[j], resp[j] = sg, r
+            if log_pair:
+                grey[j] = (
+                    w00 * np.float64(src[y0, x0])
+                    + w01 * np.float64(src[y0, x0 + 1])
+                    + w10 * np.float64(src[y0 + 1, x0])
+                    + w11 * np.float64(src[y0 + 1, x0 + 1])
+                )
             valid[j] = r >= contrast and r * r >= cos2 * mg2  # |g.n| >= cos(t) |g|
             max_mag2 = max(max_mag2, mg2)
             if valid[j] and r > best_score:
@@ -500,7 +543,11 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
             state[i] = THRESHOLD if max_mag2 >= contrast * contrast else NO_CONTRAST
             continue
         r0 = resp[best]
-        off = (best - search_range) + _subpix(resp, best, m)
+        if climb:
+            best = _climb(resp, signed, best, m)
+        sub = _subpix(resp, best, m)
+        off = (best - search_range) + sub
+        fl = 2 if abs(sub) >= 0.5 else 0
         if line_pair_px > 0:
             # a thin dark / bright line gives two opposite-polarity peaks a few px apart: take the midpoint
             sb = np.sign(signed[best])
@@ -513,8 +560,22 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
                     continue
                 if jb < 0 or resp[j] > resp[jb]:
                     jb = j
-            if jb >= 0 and resp[jb] >= line_pair_ratio * r0:
-                off = 0.5 * (off + (jb - search_range) + _subpix(resp, jb, m))
+            if jb >= 0:
+                if climb:
+                    jb = _climb(resp, signed, jb, m)
+                if log_pair:
+                    # compare the two flanks' log-contrast |d ln I / dn| = |g.n| / I: a band of lower reflectance
+                    # between a lit and a shaded face has flanks of similar log-contrast, not of equal grey steps
+                    pair = _log_contrast(resp, grey, jb, m, pair_log_eps) >= line_pair_ratio * _log_contrast(
+                        resp, grey, best, m, pair_log_eps
+                    )
+                else:
+                    pair = resp[jb] >= line_pair_ratio * resp[best]
+                if pair:
+                    off = 0.5 * (off + (jb - search_range) + _subpix(resp, jb, m))
+                    fl |= 1
+        if flags is not None:
+            flags[i] = fl
         offset[i] = off
         strength[i] = r0
         x[i, 0] = u0 + off * nx

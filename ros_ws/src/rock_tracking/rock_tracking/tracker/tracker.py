@@ -65,9 +65,36 @@ _LM_LAMBDA, _STOP_PX, _MAX_STEP = 1e-3, 0.01, 0.5  # robust.fit_pose's defaults
 #: IRLS stop on a coarse pyramid level [level px]: its pose only seeds the next level's search (a window of
 #: ``search_range_px``), so converging it to a hundredth of a pixel buys nothing the next level keeps
 COARSE_STOP_PX = 0.05
+#: grey levels added to the grey level that divides a gradient in the log-contrast pairing test
+#: (``line_pair_contrast: log``): keeps the sensor's dark noise from reading as a strong log-gradient
+PAIR_LOG_EPS = 2.0
 _GRAD_SCALE = GradientLevel.grad_scale  # raw Sobel 3x3 -> grey levels / px
 _OK, _OUTLIER = int(SiteState.OK), int(SiteState.OUTLIER)  # plain ints: enum look-ups cost in the frame loop
 _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
+
+
+def search_rule_args(cfg: TrackerConfig, level: int) -> tuple[float, float, float, bool]:
+    """:func:`.fused.search_edges_nb`'s peak-picking and line-pair arguments on pyramid ``level``."""
+    return (
+        cfg.peak_nearest_ratio,
+        cfg.line_pair_px * 0.5**level,
+        cfg.line_pair_ratio,
+        cfg.line_pair_polarity == "dark",
+    )
+
+
+def _new_rule(cfg: TrackerConfig, tracking: bool) -> bool:
+    return tracking or not cfg.acquisition_plain_search
+
+
+def search_mode_args(cfg: TrackerConfig, tracking: bool = True) -> tuple[float]:
+    """:func:`.fused.search_edges_nb`'s ``pair_log_eps`` (0: line pairs compared in grey levels)."""
+    return (PAIR_LOG_EPS if cfg.line_pair_contrast == "log" and _new_rule(cfg, tracking) else 0.0,)
+
+
+def search_peak_args(cfg: TrackerConfig, tracking: bool = True) -> tuple[bool]:
+    """:func:`.fused.search_edges_nb`'s ``climb``."""
+    return (cfg.peak_climb and _new_rule(cfg, tracking),)
 
 
 def site_step(sample_step_px: float, level: int) -> float:
@@ -289,7 +316,7 @@ class EdgeTracker:
             self._level_cams[level] = lc
         return lc
 
-    def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int) -> int:
+    def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int, tracking: bool) -> int:
         """The moving-edge search kernel on the first ``n`` sites of the buffers; returns the matched count."""
         cfg = self.config
         buf = self._buf
@@ -304,13 +331,13 @@ class EdgeTracker:
                 search_range,
                 self._contrast,
                 cos_t,
-                cfg.peak_nearest_ratio,
-                cfg.line_pair_px * 0.5**lev,
-                cfg.line_pair_ratio,
-                cfg.line_pair_polarity == "dark",
+                *search_rule_args(cfg, lev),
                 buf.x,
                 buf.offset,
                 buf.strength,
+                *search_mode_args(cfg, tracking),
+                buf.flags,
+                *search_peak_args(cfg, tracking),
             )
         )
 
@@ -395,7 +422,7 @@ class EdgeTracker:
             else:
                 if callable(levels):
                     levels = levels()
-                matched = self._search(levels[lev], n, search_range, cos_t, lev)
+                matched = self._search(levels[lev], n, search_range, cos_t, lev, tracking)
             last = si == len(stages) - 1
             if matched < min_fit:  # no fit (and no robust-solve kernel: a blank frame never compiles it)
                 if last:
