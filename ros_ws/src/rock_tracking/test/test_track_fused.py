@@ -30,7 +30,7 @@ from rock_tracking.tracker.projection import (
 )
 from rock_tracking.tracker.robust import AITKEN_RHO_MAX, camera_vector, fit_pose
 from rock_tracking.tracker.supervisor import Measurement, pose_delta
-from rock_tracking.tracker.tracker import site_step, stop_px
+from rock_tracking.tracker.tracker import search_mode_args, search_peak_args, site_step, stop_px
 
 CAM = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
 
@@ -141,14 +141,19 @@ def test_occlusion_cache_agrees_with_the_ray_cast_per_site() -> None:
 
 @pytest.mark.parametrize("seed", [0, 3])
 @pytest.mark.parametrize("line_pair_px, nearest", [(0.0, 1.0), (6.0, 1.0), (6.0, 0.5)])
-def test_search_kernel_matches_search_edges(seed: int, line_pair_px: float, nearest: float) -> None:
+@pytest.mark.parametrize("log_eps, climb", [(0.0, False), (2.0, True)])
+def test_search_kernel_matches_search_edges(
+    seed: int, line_pair_px: float, nearest: float, log_eps: float, climb: bool
+) -> None:
     sc, ren, model = _scene(seed)
     rng = np.random.default_rng(seed)
     img = ren.render(CAM, sc.T_slope_camera_init, rng=rng)
     lev = build_pyramid(img if img.ndim == 2 else img[:, :, 0], 1, 0.0)[0]
     T = _poses(sc.T_slope_camera_init, rng, 1)[0]
     sites = sample_sites(model, CAM, T, 3.0, 8.0, 200, None)
-    ref = search_edges(lev, sites.uv, sites.normal, sites.state, 6, 3.0, 20.0, nearest, line_pair_px, 0.5, True)
+    ref = search_edges(
+        lev, sites.uv, sites.normal, sites.state, 6, 3.0, 20.0, nearest, line_pair_px, 0.5, True, log_eps, climb
+    )
     n = sites.n
     st = sites.state.copy()
     x, off, strength = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
@@ -169,6 +174,9 @@ def test_search_kernel_matches_search_edges(seed: int, line_pair_px: float, near
         x,
         off,
         strength,
+        log_eps,
+        None,
+        climb,
     )
     # cv2.remap samples the Sobel images at 1/32 px and rounds to integers: borderline sites may differ
     assert np.mean(st == ref.state) > 0.97
@@ -327,6 +335,8 @@ def _measure_reference(
             cfg.line_pair_px * 0.5**lev,
             cfg.line_pair_ratio,
             cfg.line_pair_polarity == "dark",
+            *search_mode_args(cfg),
+            *search_peak_args(cfg),
         )
         m = np.flatnonzero(sr.state == SiteState.OK)
         if m.size >= max(12, cfg.min_sites // 2):

@@ -53,7 +53,7 @@ def load_sequence(cache: Path, seed: int, lux: float) -> tuple[Any, Any, NDArray
     tp, fp = cache / f"tpl{seed}.pkl", cache / f"s{seed}_{int(lux)}.npz"
     if tp.exists() and fp.exists():
         with tp.open("rb") as f:
-            d = pickle.load(f)  # noqa: S301 - our own scratch cache
+            d = pickle.load(f)  # our own scratch cache
         z = np.load(fp)
         return d["tpl"], d["cam"], z["gray"], z["T"]
     templates, cam, render, _ = _site_scenario(seed)
@@ -65,14 +65,12 @@ def load_sequence(cache: Path, seed: int, lux: float) -> tuple[Any, Any, NDArray
     for lx in LUX:
         rng = np.random.default_rng(1000 + seed)
         path = trajectory(T0, FRAMES, rng)
-        gray = np.stack(
-            [cv2.cvtColor(np.ascontiguousarray(render(T, lx, rng)), cv2.COLOR_RGB2GRAY) for T in path]
-        )
+        gray = np.stack([cv2.cvtColor(np.ascontiguousarray(render(T, lx, rng)), cv2.COLOR_RGB2GRAY) for T in path])
         np.savez(cache / f"s{seed}_{int(lx)}.npz", gray=gray, T=np.stack(path))
         if lx == lux:
             out = (gray, np.stack(path))
     assert out is not None
-    return tpl, cam, out[0], out[1]
+    return tpl, cam, np.asarray(out[0], dtype=np.uint8), out[1]
 
 
 def search_at_truth(tpl: Any, cam: Any, gray: NDArray[np.uint8], T_gt: F64, cfg: TrackerConfig) -> dict[str, float]:

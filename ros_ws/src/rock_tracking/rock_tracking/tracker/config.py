@@ -87,8 +87,9 @@ class TrackerConfig:
         " parabola of a sample on a peak's flank sits at its +-0.5 px clamp, half a pixel from the prediction)",
     )
     acquisition_plain_search: bool = param(
-        False,
-        "the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs",
+        True,
+        "the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs"
+        " (the rule init_inlier_ratio was set with)",
         name=EXPERIMENTAL + "acquisition_plain_search",
     )
     line_pair_polarity: str = param(

@@ -471,9 +471,10 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     ``src`` (H, W) uint8: the level image; its Sobel derivatives are taken at the four pixels around
     each sample and interpolated bilinearly (``grad_scale`` turns them into grey levels / px).
     ``pair_log_eps`` > 0: a line pair's two peaks are compared by their log-contrast ``|g.n| / (I + eps)``
-    (``I`` the mean bilinear grey level of the samples either side of the peak) instead of ``|g.n|``.  ``climb``: the chosen sample, and a
-    line pair's partner, first move uphill on ``|g.n|`` (same polarity) to their local maximum, so that the
-    sub-pixel parabola is fitted at a peak, not on its flank (where it sits at its ±0.5 clamp).  ``flags``
+    (``I`` the mean bilinear grey level of the samples either side of the peak) instead of ``|g.n|``.
+    ``climb``: the chosen sample, and a line pair's partner, first move uphill on ``|g.n|`` (same polarity)
+    to their local maximum, so that the sub-pixel parabola is fitted at a peak, not on its flank (where it
+    sits at its ±0.5 clamp).  ``flags``
     (int8, optional): per site, bit 0 = took a line pair's midpoint, bit 1 = the parabola sat at its clamp.
     """
     h, w = src.shape

@@ -115,6 +115,32 @@ def _subpixel(resp: F32, idx: NDArray[np.intp], rows: NDArray[np.intp]) -> F32:
     return np.clip(sub, -0.5, 0.5).astype(np.float32)
 
 
+def _climb(resp: F32, signed: F32, idx: NDArray[np.intp], rows: NDArray[np.intp]) -> NDArray[np.intp]:
+    """From ``resp[rows, idx]`` uphill through samples of the same polarity to a local maximum (per row)."""
+    m = resp.shape[1]
+    idx = idx.copy()
+    sb = np.sign(signed[rows, idx])
+    for _ in range(m):
+        cur = resp[rows, idx]
+        lo, hi = np.clip(idx - 1, 0, m - 1), np.clip(idx + 1, 0, m - 1)
+        up_lo = (idx > 0) & (resp[rows, lo] > cur) & (np.sign(signed[rows, lo]) == sb)
+        up_hi = (
+            (idx < m - 1) & (resp[rows, hi] > np.where(up_lo, resp[rows, lo], cur)) & (np.sign(signed[rows, hi]) == sb)
+        )
+        nxt = np.where(up_hi, hi, np.where(up_lo, lo, idx))
+        if np.array_equal(nxt, idx):
+            break
+        idx = nxt
+    return idx
+
+
+def _log_contrast(resp: F32, grey: F32, idx: NDArray[np.intp], rows: NDArray[np.intp], eps: float) -> F32:
+    """``|g.n| / I`` at ``idx``, ``I`` the mean grey level of the two neighbouring samples (clamped at the ends)."""
+    m = resp.shape[1]
+    lo, hi = np.clip(idx - 1, 0, m - 1), np.clip(idx + 1, 0, m - 1)
+    return np.asarray(resp[rows, idx] / (0.5 * (grey[rows, lo] + grey[rows, hi]) + eps), dtype=np.float32)
+
+
 @dataclass
 class SearchResult:
     """Per site: matched image point ``x`` (N, 2) [px], signed offset along the normal [px],
@@ -138,6 +164,8 @@ def search_edges(
     line_pair_px: float = 0.0,
     line_pair_ratio: float = 0.5,
     line_pair_dark_only: bool = False,
+    pair_log_eps: float = 0.0,
+    climb: bool = False,
 ) -> SearchResult:
     """Search ±``search_range`` px along ``normal`` from ``uv`` for every site whose state is OK.
 
@@ -189,12 +217,14 @@ def search_edges(
     rows = np.arange(act.size)
     found = valid[rows, best]
     has_contrast = mag.max(axis=1) >= contrast_threshold
-    off = k[best] + _subpixel(resp, best, rows)
     r0 = resp[rows, best]
+    signed = gx * nx[:, None] + gy * ny[:, None]
+    if climb:
+        best = _climb(resp, signed, best, rows)
+    off = k[best] + _subpixel(resp, best, rows)
     if line_pair_px > 0:
         # a thin dark / bright line (a joint trace along a crease) gives two gradient peaks of opposite
         # polarity a few px apart: the edge is midway between them, not at the stronger one
-        signed = gx * nx[:, None] + gy * ny[:, None]
         sb = np.sign(signed[rows, best])
         dk = np.abs(k[None, :] - k[best][:, None])
         opp = valid & (np.sign(signed) == -sb[:, None]) & (dk >= 1.5) & (dk <= line_pair_px)
@@ -203,7 +233,18 @@ def search_edges(
             # (a bright ridge between two edges, e.g. a narrow lit face, is not a trace)
             opp &= np.sign(k[None, :] - k[best][:, None]) == -sb[:, None]
         j = np.argmax(np.where(opp, resp, -1.0), axis=1)
-        paired = found & opp[rows, j] & (resp[rows, j] >= line_pair_ratio * r0)
+        has = found & opp[rows, j]
+        if climb:
+            j = _climb(resp, signed, j, rows)
+        if pair_log_eps > 0:
+            grey: F32 = np.asarray(
+                cv2.remap(level.gray.astype(np.float32), mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
+                dtype=np.float32,
+            )
+            a = _log_contrast(resp, grey, j, rows, pair_log_eps)
+            paired = has & (a >= line_pair_ratio * _log_contrast(resp, grey, best, rows, pair_log_eps))
+        else:
+            paired = has & (resp[rows, j] >= line_pair_ratio * resp[rows, best])
         off = np.where(paired, 0.5 * (off + k[j] + _subpixel(resp, j, rows)), off)
     new_state = np.where(found, SiteState.OK, np.where(has_contrast, SiteState.THRESHOLD, SiteState.NO_CONTRAST))
     new_state = np.where(inside, new_state, SiteState.OUT_OF_IMAGE).astype(np.int8)
