@@ -76,9 +76,9 @@ class TrackerConfig:
     )
     line_pair_contrast: str = param(
         "log",
-        "how line_pair_ratio compares a line's two peaks: log (|g.n| over the grey level at the peak, the"
-        " log-intensity gradient: a dark trace between a lit and a shaded face has two flanks of similar"
-        " log-contrast but unequal grey-level steps) or grey (grey levels / px)",
+        "how line_pair_ratio compares a line's two peaks: log (|g.n| over the mean grey level either side of"
+        " the peak, the log-intensity gradient: a dark trace between a lit and a shaded face has two flanks of"
+        " similar log-contrast but unequal grey-level steps) or grey (grey levels / px)",
         choices=("log", "grey"),
     )
     peak_climb: bool = param(

@@ -84,6 +84,7 @@ def search_rule_args(cfg: TrackerConfig, level: int) -> tuple[float, float, floa
 
 
 def _new_rule(cfg: TrackerConfig, tracking: bool) -> bool:
+    """Whether a stage uses the climb and the log-contrast pairs (tracking stages; acquisition ones if allowed)."""
     return tracking or not cfg.acquisition_plain_search
 
 
