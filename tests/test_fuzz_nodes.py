@@ -405,7 +405,7 @@ def tracker(context: Any, tmp_path_factory: pytest.TempPathFactory) -> Iterator[
     n._subscribe_inputs()
     n.frames = block_frames(scene, CAM, 1)
     n.status = []
-    n.pub_status.publish = n.status.append
+    n.pub_status.publish = lambda b: n.status.append(deserialize_message(b, DiagnosticArray))  # it publishes CDR
     n.pub_pose.publish = lambda m: None
     n.rss = RssWatch()
     try:

@@ -24,7 +24,14 @@ from numpy.typing import ArrayLike, NDArray
 from rock_geometry.errors import ConversionError
 from rock_geometry.pose import RIGID_TOL, check_finite, check_rigid, matrix_to_quat
 
-__all__ = ["StatusCdr", "diagnostic_array_cdr", "odometry_cdr", "pose_cov_stamped_cdr"]
+__all__ = [
+    "StatusCdr",
+    "diagnostic_array_cdr",
+    "odometry_cdr",
+    "pose_cdr_fields",
+    "pose_cov_stamped_cdr",
+    "pose_cov_stamped_from_cdr",
+]
 
 _CDR_LE = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
@@ -142,10 +149,11 @@ def odometry_cdr(T: ArrayLike, stamp_ns: int, frame_id: str, child_frame_id: str
 
 @dataclass(frozen=True)
 class StatusCdr:
-    """One ``diagnostic_msgs/DiagnosticStatus``: ``level`` (OK 0, WARN 1, ERROR 2, STALE 3), ``name``,
+    """One ``diagnostic_msgs/DiagnosticStatus``: ``level`` (OK 0, WARN 1, ERROR 2, STALE 3; or rosidl's one-byte
+    constants), ``name``,
     ``message``, ``hardware_id`` and the key / value pairs (values as given: strings)."""
 
-    level: int
+    level: int | bytes
     name: str
     message: str
     hardware_id: str
@@ -159,10 +167,56 @@ def diagnostic_array_cdr(stamp_ns: int, statuses: Iterable[StatusCdr], frame_id:
     w.header(*_stamp(stamp_ns), frame_id)
     w.u32(len(sts))
     for st in sts:
-        if not 0 <= int(st.level) <= 255:
-            raise ConversionError(f"diagnostic level {st.level} is not a byte (OK 0, WARN 1, ERROR 2, STALE 3)")
-        w.buf.append(int(st.level))
+        # rosidl's constants (DiagnosticStatus.WARN) are one-byte bytes: taken as their octet
+        level = st.level[0] if isinstance(st.level, bytes) and len(st.level) == 1 else st.level
+        if not 0 <= int(level) <= 255:
+            raise ConversionError(f"diagnostic level {st.level!r} is not a byte (OK 0, WARN 1, ERROR 2, STALE 3)")
+        w.buf.append(int(level))
         w.strings((st.name, st.message, st.hardware_id))
         w.u32(len(st.values))
         w.strings([x for kv in st.values for x in kv])
     return bytes(w.buf)
+
+
+def pose_cdr_fields(
+    data: bytes | memoryview,
+) -> tuple[int, int, str, tuple[float, float, float], tuple[float, float, float, float]]:
+    """(stamp sec, nanosec, frame_id, position xyz, orientation xyzw) of a serialized
+    ``geometry_msgs/PoseWithCovarianceStamped`` (XCDR1, either byte order) without building the message.
+
+    Raises ValueError for bytes too short or not CDR."""
+    sec, nsec, frame, p, e, mv = _pose_cdr_head(data, 56)
+    v = struct.unpack_from(e + "7d", mv, 4 + p)
+    return int(sec), int(nsec), frame, (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6])
+
+
+def pose_cov_stamped_from_cdr(data: bytes | memoryview) -> tuple[int, str, NDArray[np.float64], NDArray[np.float64]]:
+    """(stamp [ns], frame_id, T 4x4, covariance 6x6) of a serialized ``geometry_msgs/PoseWithCovarianceStamped``,
+    with the checks of :func:`~rock_msgs_py.pose_msgs.pose_cov_stamped_to_matrix` (finite values, a unit
+    quaternion within 1 %); :class:`~rock_geometry.errors.ConversionError` for bad values, ValueError for bytes
+    too short or not CDR."""
+    from rock_msgs_py.pose_msgs import pose_values_to_matrix
+
+    sec, nsec, frame, p, e, mv = _pose_cdr_head(data, 8 * 43)
+    v = np.frombuffer(mv, dtype=np.dtype(np.float64).newbyteorder(e), count=43, offset=4 + p).astype(np.float64)
+    T = pose_values_to_matrix(v[:3], v[3:7])
+    C = v[7:].reshape(6, 6)
+    check_finite(C, "pose covariance")
+    return int(sec) * 1_000_000_000 + int(nsec), frame, T, C
+
+
+def _pose_cdr_head(data: bytes | memoryview, need: int) -> tuple[int, int, str, int, str, memoryview]:
+    """Header of a serialized PoseWithCovarianceStamped: (sec, nanosec, frame_id, payload offset of the pose's
+    doubles, byte order, the bytes), checking that ``need`` bytes of doubles follow."""
+    mv = memoryview(data).cast("B")
+    n = len(mv)
+    if n < 16 or mv[0] != 0 or mv[1] not in (0, 1):
+        raise ValueError(f"{n} B without a CDR header; not a PoseWithCovarianceStamped")
+    e = "<" if mv[1] == 1 else ">"
+    sec, nsec, k = struct.unpack_from(e + "iII", mv, 4)
+    p = 12 + k  # payload offset after the frame_id (its length counts the NUL)
+    p += -p % 8  # the doubles are 8-aligned in the payload
+    if k == 0 or 4 + p + need > n or mv[4 + 12 + k - 1] != 0:
+        raise ValueError(f"{n} B: truncated or malformed PoseWithCovarianceStamped (frame_id of {k} B)")
+    frame = bytes(mv[16 : 16 + k - 1]).decode("utf-8", errors="replace")
+    return int(sec), int(nsec), frame, p, e, mv

@@ -77,8 +77,13 @@ def matrix_to_pose(T: ArrayLike) -> Pose:
 def pose_to_matrix(pose: Pose) -> NDArray[np.float64]:
     """``geometry_msgs/Pose`` -> 4x4.  The quaternion must have norm within 1 % of 1 (then it is normalised)."""
     o, t = pose.orientation, pose.position
-    q = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
-    pos = np.array([t.x, t.y, t.z], dtype=np.float64)
+    return pose_values_to_matrix((t.x, t.y, t.z), (o.x, o.y, o.z, o.w))
+
+
+def pose_values_to_matrix(position: ArrayLike, orientation: ArrayLike) -> NDArray[np.float64]:
+    """Position (x, y, z) and quaternion (x, y, z, w) -> 4x4, with the checks of :func:`pose_to_matrix`."""
+    q = np.array(orientation, dtype=np.float64)
+    pos = np.array(position, dtype=np.float64)
     check_finite(np.concatenate([pos, q]), "pose (position, orientation)")
     n = float(np.linalg.norm(q))
     if abs(n - 1.0) > 0.01:

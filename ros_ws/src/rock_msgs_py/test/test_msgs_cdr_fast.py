@@ -104,3 +104,41 @@ def test_bad_poses_raise_like_pose_msgs() -> None:
             pose_cov_stamped_cdr(T, bad_cov, 0, "slope")
     with pytest.raises(ConversionError, match="int32 seconds"):
         pose_cov_stamped_cdr(T, cov, 2**62 * 4, "slope")
+
+
+def test_pose_read_from_cdr_equals_pose_msgs_and_checks_like_it() -> None:
+    from rock_msgs_py.pose_cdr import pose_cov_stamped_from_cdr
+    from rock_msgs_py.pose_msgs import pose_cov_stamped_to_matrix
+
+    rng = np.random.default_rng(11)
+    for k, frame in enumerate(["slope", "", "s", "a_longer_frame_name"]):  # every padding of the doubles
+        T = np.eye(4)
+        T[:3, :3] = so3_exp(rng.normal(size=3))
+        T[:3, 3] = rng.normal(size=3) * 10
+        A = rng.normal(size=(6, 6))
+        msg = matrix_to_pose_cov_stamped(T, A @ A.T, 1_700_000_000_123_456_789 + k, frame)
+        stamp_ns, got_frame, T2, C2 = pose_cov_stamped_from_cdr(bytes(serialize_message(msg)))
+        T1, C1 = pose_cov_stamped_to_matrix(msg)
+        assert stamp_ns == 1_700_000_000_123_456_789 + k and got_frame == frame
+        np.testing.assert_array_equal(T2, T1)
+        np.testing.assert_array_equal(C2, C1)
+    bad = matrix_to_pose_cov_stamped(np.eye(4), None, 0, "slope")
+    bad.pose.pose.orientation.w = 2.0  # not a unit quaternion: pose_msgs refuses it, so must the CDR reader
+    with pytest.raises(ConversionError, match="norm"):
+        pose_cov_stamped_to_matrix(bad)
+    with pytest.raises(ConversionError, match="norm"):
+        pose_cov_stamped_from_cdr(bytes(serialize_message(bad)))
+    nan_cov = matrix_to_pose_cov_stamped(np.eye(4), None, 0, "slope")
+    nan_cov.pose.covariance[7] = float("nan")
+    with pytest.raises(ConversionError):
+        pose_cov_stamped_from_cdr(bytes(serialize_message(nan_cov)))
+    with pytest.raises(ValueError):
+        pose_cov_stamped_from_cdr(bytes(serialize_message(bad))[:100])  # truncated in the covariance
+
+
+def test_status_levels_may_be_rosidl_byte_constants() -> None:
+    st = [StatusCdr(DiagnosticStatus.WARN, "n", "m", "h", [("k", "v")]), StatusCdr(2, "n2", "", "", [])]
+    msg = deserialize_message(diagnostic_array_cdr(5, st), DiagnosticArray)
+    assert [s.level for s in msg.status] == [DiagnosticStatus.WARN, DiagnosticStatus.ERROR]
+    with pytest.raises(ConversionError):
+        diagnostic_array_cdr(5, [StatusCdr(256, "n", "", "", [])])

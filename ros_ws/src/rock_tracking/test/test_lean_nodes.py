@@ -45,3 +45,12 @@ def test_player_and_recorder_record_the_graph_types_without_the_rosbags_typestor
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_map_server_segment_holds_the_demo_map_in_flight_at_half_the_field_profile() -> None:
+    """The map server's segment carries its latched layers (sent again to each late joiner): 16 MiB holds the
+    demo map's four layers (551 k points, 20 B each as x, y, z, rgb, value) with the template beside them."""
+    from rock_susceptibility.nodes.map_server import MapServerNode
+
+    assert MapServerNode.SHM_SEGMENT_BYTES == FRAME_SHM_SEGMENT_BYTES <= rosenv.SHIPPED_SEGMENT_BYTES // 2
+    assert FRAME_SHM_SEGMENT_BYTES >= 551_231 * 20 * 1.3

@@ -26,7 +26,7 @@ from typing import Any
 
 from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract
-from rock_msgs_py.node_base import RockNode, run_node, to_qos
+from rock_msgs_py.node_base import FRAME_SHM_SEGMENT_BYTES, RockNode, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pointcloud import map_cloud_to_msg
 from rock_susceptibility.kin_outputs import LAYER_FIELD, load_layers
@@ -86,6 +86,12 @@ SCHEMA = NodeSchema(
 
 class MapServerNode(RockNode):
     """Thin node: parameters → :func:`load_layers` → ``map_cloud_to_msg`` → latched publishers."""
+
+    # Its segment carries the latched layers it sends at start-up and again to each late joiner (a restarted
+    # renderer): the demo map's four layers and the template are ~11 MB in all, so 16 MiB holds a full set in
+    # flight with room to spare (the field profile's 32 MiB kept 21 MB of it resident and unused).  A larger map
+    # still arrives: Fast DDS sends it in 64 kB fragments and repairs the ones a full segment lost.
+    SHM_SEGMENT_BYTES = FRAME_SHM_SEGMENT_BYTES
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)

@@ -37,7 +37,7 @@ from rclpy.serialization import deserialize_message
 from rock_msgs_py.contract import QosSpec
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.mcapscan import MCAP_MAGIC, FileInfo, ScanResult, scan_file, split_index
-from rock_tracking.bag.msgdef import qos_from_yaml, split_msgtype
+from rock_tracking.bag.msgdef import normalize_msgtype, qos_from_yaml, split_msgtype
 from rock_tracking.bag.writer import topic_key
 
 KNOWN_SCHEMA_ENCODINGS = ("ros2msg", "ros2idl")
@@ -373,6 +373,21 @@ def message_class(msgtype: str) -> type:
     except (ImportError, AttributeError) as exc:
         raise BagError(
             f"unknown message type {msgtype!r}: cannot import {pkg}.msg.{name} ({exc}); "
+            "call rock_msgs_py.rosenv.apply() and install the interface package"
+        ) from exc
+
+
+def raw_endpoint_type(msgtype: str) -> type:
+    """The message type for a raw publisher or subscription of ``msgtype`` (CDR bytes in and out): the type
+    support alone (:func:`rock_msgs_py.raw_types.raw_message_type`), without the package's Python message
+    modules (and numpy, which many of them import); :class:`BagError` when it is not installed."""
+    from rock_msgs_py.raw_types import raw_message_type
+
+    try:
+        return raw_message_type(normalize_msgtype(msgtype))
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise BagError(
+            f"unknown message type {msgtype!r}: no C type support for it ({exc}); "
             "call rock_msgs_py.rosenv.apply() and install the interface package"
         ) from exc
 

@@ -40,8 +40,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
@@ -52,13 +53,15 @@ from rock_msgs_py.contract import TrackerState
 from rock_msgs_py.image import array_to_image, image_to_array
 from rock_msgs_py.node_base import RockNode, WorkerThread, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param, specs_of
-from rock_msgs_py.pose_msgs import matrix_to_pose_cov_stamped, pose_cov_stamped_to_matrix, stamp_to_ns
+from rock_msgs_py.pose_cdr import StatusCdr, diagnostic_array_cdr, pose_cov_stamped_cdr, pose_cov_stamped_from_cdr
+from rock_msgs_py.pose_msgs import stamp_to_ns
 from rock_tracking.tracker import EdgeTracker, TrackerConfig, load_tracker_model
 
+_OK, _WARN = ord(DiagnosticStatus.OK), ord(DiagnosticStatus.WARN)  # rosidl's byte constants as the CDR's octet
 _LEVEL = {
-    TrackerState.TRACKING: DiagnosticStatus.OK,
-    TrackerState.WAITING_FOR_INIT: DiagnosticStatus.WARN,
-    TrackerState.LOST: DiagnosticStatus.WARN,
+    TrackerState.TRACKING: _OK,
+    TrackerState.WAITING_FOR_INIT: _WARN,
+    TrackerState.LOST: _WARN,
 }
 
 
@@ -120,6 +123,7 @@ class EdgeTrackerNode(RockNode):
         self.model = load_tracker_model(self.template_path)
         self.tracker: EdgeTracker | None = None
         self._camera_key: tuple[Any, ...] | None = None
+        self._camera_cdr: bytes | None = None  # the camera_info bytes the tracker's camera was made from
         self._predicted: tuple[int, np.ndarray] | None = None
         self._worker = WorkerThread(self._work, "tracker_worker")
         self._track_lock = threading.Lock()
@@ -147,9 +151,11 @@ class EdgeTrackerNode(RockNode):
         """camera_info, the predicted pose and the camera frames (after the warm-up)."""
         sensor = to_qos(C.QOS_SENSOR)
         camera = to_qos(C.QOS_STREAM.with_depth(max(self.queue_frames, 10))) if self.reliable_input else sensor
-        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info, camera)
+        # both raw (CDR bytes): the same camera_info comes with every frame and is converted only when it
+        # changes, the predicted pose is read without building its message (issue 28 §2: the wrapper's CPU)
+        self.create_subscription(CameraInfo, C.TOPIC_CAMERA_INFO, self._on_info_cdr, camera, raw=True)
         self.create_subscription(
-            PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted, to_qos(C.QOS_RELIABLE)
+            PoseWithCovarianceStamped, C.TOPIC_PREDICTED_POSE, self._on_predicted, to_qos(C.QOS_RELIABLE), raw=True
         )
         self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
 
@@ -186,15 +192,28 @@ class EdgeTrackerNode(RockNode):
             if self.tracker is not None:
                 self.tracker.config = cfg
 
-    def _on_info(self, msg: CameraInfo) -> None:
+    def _on_info_cdr(self, data: bytes) -> None:
+        """Serialized camera_info: the same bytes as last time change nothing (no message is built)."""
+        if data == self._camera_cdr:
+            return
+        try:
+            msg = deserialize_message(data, CameraInfo)
+        except Exception as exc:  # rclpy raises a bare error for bytes that are no CameraInfo
+            self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: cannot deserialize {len(data)} B: {exc}")
+            return
+        if self._on_info(msg):
+            self._camera_cdr = data
+
+    def _on_info(self, msg: CameraInfo) -> bool:
+        """A camera_info message; True when the tracker has its camera (unchanged or set from it)."""
         key = (msg.width, msg.height, tuple(msg.k), tuple(msg.d))
         if key == self._camera_key:
-            return
+            return True
         try:
             cam = PinholeCamera.from_camera_info(msg)
         except RockARError as exc:
             self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
-            return
+            return False
         with self._lock:
             if self.tracker is None:
                 self.tracker = EdgeTracker(self.model, cam, self.config)
@@ -202,6 +221,7 @@ class EdgeTrackerNode(RockNode):
                 self.tracker.set_camera(cam)
             self._camera_key = key
         self.set_status("camera", f"{cam.width}x{cam.height} fx={cam.fx:.1f}")
+        return True
 
     def _on_reinit(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """``rock/tracker/reinit``: back to WAITING_FOR_INIT, between two frames (after the one being tracked)."""
@@ -221,13 +241,13 @@ class EdgeTrackerNode(RockNode):
         response.message = f"edge tracker back to WAITING_FOR_INIT (was {before})"
         return response
 
-    def _on_predicted(self, msg: PoseWithCovarianceStamped) -> None:
+    def _on_predicted(self, data: bytes) -> None:
         try:
-            T, _ = pose_cov_stamped_to_matrix(msg)
-        except RockARError as exc:
+            stamp_ns, _frame, T, _cov = pose_cov_stamped_from_cdr(data)
+        except (RockARError, ValueError) as exc:
             self.problem("bad_predicted_pose", f"{C.TOPIC_PREDICTED_POSE}: {exc}")
             return
-        self._predicted = (stamp_to_ns(msg.header.stamp), T)
+        self._predicted = (stamp_ns, T)
 
     def _on_image(self, msg: Image) -> None:
         self.count("frames_in")
@@ -245,16 +265,14 @@ class EdgeTrackerNode(RockNode):
     def _publish_skipped(self, headers: list[Any]) -> None:
         """Status ``SKIPPED`` for frames dropped unprocessed (from the worker thread, like every status)."""
         for h in headers:
-            st = DiagnosticStatus(
-                level=DiagnosticStatus.WARN,
-                name=f"{self.get_fully_qualified_name()}/tracking",
-                message="frame dropped: the tracker was busy",
-                hardware_id=h.frame_id,
+            st = StatusCdr(
+                _WARN,
+                f"{self.get_fully_qualified_name()}/tracking",
+                "frame dropped: the tracker was busy",
+                h.frame_id,
+                (("state", C.EDGE_STATE_SKIPPED),),
             )
-            st.values = [KeyValue(key="state", value=C.EDGE_STATE_SKIPPED)]
-            arr = DiagnosticArray(status=[st])
-            arr.header.stamp = h.stamp
-            self.pub_status.publish(arr)
+            self.pub_status.publish(diagnostic_array_cdr(stamp_to_ns(h.stamp), [st]))
 
     # --- worker -------------------------------------------------------------------------------------
     def _work(self) -> None:
@@ -301,15 +319,10 @@ class EdgeTrackerNode(RockNode):
             pred = self._predicted[1]
         res = tracker.process(img, stamp, pred)
         self.count("frames_tracked" if res.state == TrackerState.TRACKING else "frames_not_tracking")
+        # pose and status straight to their CDR bytes (the same bytes rclpy would serialize the messages to)
         if res.state == TrackerState.TRACKING:
             cov = np.nan_to_num(res.covariance, nan=1e6)
-            self.pub_pose.publish(matrix_to_pose_cov_stamped(res.T_slope_camera, cov, msg.header.stamp, C.FRAME_SLOPE))
-        st = DiagnosticStatus(
-            level=_LEVEL[res.state],
-            name=f"{self.get_fully_qualified_name()}/tracking",
-            message=res.reason or res.state.value,
-            hardware_id=msg.header.frame_id,
-        )
+            self.pub_pose.publish(pose_cov_stamped_cdr(res.T_slope_camera, cov, stamp, C.FRAME_SLOPE))
         kv = {
             "state": res.state.value,
             "inlier_ratio": f"{res.inlier_ratio:.4f}",
@@ -320,10 +333,14 @@ class EdgeTrackerNode(RockNode):
             "residual_px": f"{res.residual_px:.3f}",
             **{f"sites_{k}": v for k, v in res.counts.items()},
         }
-        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = msg.header.stamp
-        self.pub_status.publish(arr)
+        st = StatusCdr(
+            _LEVEL[res.state],
+            f"{self.get_fully_qualified_name()}/tracking",
+            res.reason or res.state.value,
+            msg.header.frame_id,
+            [(k, str(v)) for k, v in kv.items()],
+        )
+        self.pub_status.publish(diagnostic_array_cdr(stamp, [st]))
         self.set_status("state", res.state.value)
         self.set_status("inlier_ratio", f"{res.inlier_ratio:.3f}")
         self.set_status("ms", f"{res.ms:.1f}")

@@ -60,7 +60,7 @@ from rock_tracking.bag.playback import (
     set_timer_slack,
     split_playable,
 )
-from rock_tracking.bag.reader import BagMessage, message_class, open_bag
+from rock_tracking.bag.reader import BagMessage, open_bag, raw_endpoint_type
 from rock_tracking.nodes.recorder import default_qos
 
 COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
@@ -210,7 +210,7 @@ class BagPlayer(RockNode):
         wanted_types = {
             name: info.msgtype for name, info in self.bag.topic_info.items() if selected is None or name in selected
         }
-        classes, self.skipped = split_playable(wanted_types, message_class, str(self.bag.path))
+        classes, self.skipped = split_playable(wanted_types, raw_endpoint_type, str(self.bag.path))
         if self.skipped:
             # a third-party bag with /tf but no tf2_msgs here, say: play the rest, say what is left out
             self.get_logger().warning(
@@ -234,8 +234,7 @@ class BagPlayer(RockNode):
                 image_topic = name[: -len("/compressed")]
                 if image_topic in self.bag.topic_info:
                     continue  # the bag has the raw images too
-                from sensor_msgs.msg import Image
-
+                Image = raw_endpoint_type("sensor_msgs/msg/Image")  # the decoded CDR is published as bytes
                 out = remaps.get(image_topic, image_topic)
                 mono_topic = mono_topic_of(image_topic)
                 self._decoded[name] = (

@@ -43,7 +43,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
@@ -52,14 +52,27 @@ from rock_msgs_py import contract as C
 from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, SRV_RECORDER_RECORD, QosSpec
 from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WithMessageInfo, run_node
 from rock_msgs_py.paramspec import NodeSchema, param
-from rock_tracking.bag.reader import message_class
+from rock_tracking.bag.errors import BagError
+from rock_tracking.bag.reader import raw_endpoint_type
 from rock_tracking.bag.recording import ThreadedRecorder
 from rock_tracking.bag.writer import topic_key
-from rock_tracking.nodes.tf_fallback import TfRecordingFallback, tf2_msgs_missing
+
+if TYPE_CHECKING:  # the fallback (geometry_msgs' Python classes, numpy's pose maths) only where tf2_msgs is missing
+    from rock_tracking.nodes.tf_fallback import TfRecordingFallback
 
 #: subscriber history depth for best-effort / reliable volatile topics [messages]
 SUB_DEPTH_SENSOR = 200
 SUB_DEPTH_RELIABLE = 1000
+
+
+def tf2_msgs_missing() -> bool:
+    """True when ``tf2_msgs`` (the workspace build) is not installed: no type support for ``/tf`` to subscribe
+    with (checked without importing its Python message modules)."""
+    try:
+        raw_endpoint_type("tf2_msgs/msg/TFMessage")
+    except BagError:
+        return True
+    return False
 
 
 def default_qos(topic: str) -> QosSpec:
@@ -184,6 +197,8 @@ class BagRecorder(RockNode):
         self._pose_topic = self._absolute(C.TOPIC_CAMERA_POSE)
         self.tf_fallback: TfRecordingFallback | None = None
         if tf_source and tf2_msgs_missing():
+            from rock_tracking.nodes.tf_fallback import TfRecordingFallback
+
             self.tf_fallback = TfRecordingFallback(self, None, tf_source, self._records)
         self._output = output
         self._writer_opts: dict[str, Any] = {
@@ -252,7 +267,7 @@ class BagRecorder(RockNode):
             spec = offered_qos(infos) or default_qos(name)
             msgtype = types[0]
             try:
-                cls = message_class(msgtype)
+                cls = raw_endpoint_type(msgtype)
             except Exception as exc:
                 self._failed.add(name)
                 self.problem("unknown_type", f"cannot record {name}: {exc}")

@@ -3,8 +3,8 @@ from the camera poses it records and ``/tf_static`` from ``tf_publisher``'s para
 rosbags' Jazzy typestore (:func:`rock_tracking.tf_frames.tf_message_cdr`) — the same bytes a live
 ``tf_publisher`` would have sent.
 
-Used by ``bag_recorder`` only when ``import tf2_msgs`` fails; with the workspace build the live topics are
-recorded like any other.
+Used by ``bag_recorder`` only when tf2_msgs is not installed (``recorder.tf2_msgs_missing``); with the
+workspace build the live topics are recorded like any other.
 """
 
 from __future__ import annotations
@@ -20,15 +20,6 @@ from rclpy.serialization import deserialize_message
 from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
 from rock_tracking import tf_frames
-
-
-def tf2_msgs_missing() -> bool:
-    """True when the tf2_msgs Python package (the workspace build) cannot be imported."""
-    try:
-        import tf2_msgs.msg  # noqa: F401
-    except ImportError:
-        return True
-    return False
 
 
 def _param_value(v: Any) -> Any:

@@ -30,6 +30,7 @@ from rock_geometry.errors import ConfigError
 from rock_msgs_py import contract as C
 from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, run_node, to_qos
 from rock_msgs_py.paramspec import GROUP_CALIBRATION, NodeSchema, param
+from rock_msgs_py.pose_cdr import pose_cdr_fields
 from rock_tracking import tf_frames
 from rock_tracking.vio.config import VioConfig
 
@@ -45,28 +46,6 @@ def _tf_message_class() -> tuple[Any, str | None]:
 
 
 _CDR_LE = b"\x00\x01\x00\x00"  # XCDR1 little-endian encapsulation, as rmw_fastrtps writes it
-
-
-def pose_cdr_fields(
-    data: bytes | memoryview,
-) -> tuple[int, int, str, tuple[float, float, float], tuple[float, float, float, float]]:
-    """(stamp sec, nanosec, frame_id, position xyz, orientation xyzw) of a serialized
-    ``geometry_msgs/PoseWithCovarianceStamped`` (XCDR1, either byte order) without building the message.
-
-    Raises ValueError for bytes too short or not CDR."""
-    mv = memoryview(data).cast("B")
-    n = len(mv)
-    if n < 16 or mv[0] != 0 or mv[1] not in (0, 1):
-        raise ValueError(f"{n} B without a CDR header; not a PoseWithCovarianceStamped")
-    e = "<" if mv[1] == 1 else ">"
-    sec, nsec, k = struct.unpack_from(e + "iII", mv, 4)
-    p = 12 + k  # payload offset after the frame_id (its length counts the NUL)
-    p += -p % 8  # the doubles are 8-aligned in the payload
-    if k == 0 or 4 + p + 56 > n or mv[4 + 12 + k - 1] != 0:
-        raise ValueError(f"{n} B: truncated or malformed PoseWithCovarianceStamped (frame_id of {k} B)")
-    frame = bytes(mv[16 : 16 + k - 1]).decode("utf-8", errors="replace")
-    v = struct.unpack_from(e + "7d", mv, 4 + p)
-    return int(sec), int(nsec), frame, (v[0], v[1], v[2]), (v[3], v[4], v[5], v[6])
 
 
 def tf_message_cdr(items: list[tuple[int, int, tf_frames.FrameTransform]]) -> bytes:
