@@ -198,7 +198,8 @@ def pose_cov_stamped_from_cdr(data: bytes | memoryview) -> tuple[int, str, NDArr
     from rock_msgs_py.pose_msgs import pose_values_to_matrix
 
     sec, nsec, frame, p, e, mv = _pose_cdr_head(data, 8 * 43)
-    v = np.frombuffer(mv, dtype=np.dtype(np.float64).newbyteorder(e), count=43, offset=4 + p).astype(np.float64)
+    order = np.dtype("<f8") if e == "<" else np.dtype(">f8")
+    v = np.frombuffer(mv, dtype=order, count=43, offset=4 + p).astype(np.float64)
     T = pose_values_to_matrix(v[:3], v[3:7])
     C = v[7:].reshape(6, 6)
     check_finite(C, "pose covariance")
