@@ -117,3 +117,26 @@ def test_ray_casting_at_run_time_loads_neither_open3d_nor_trimesh(tmp_path: Path
     loaded = _loaded(code)
     assert "embreex" in loaded
     assert not {"open3d", "trimesh", "plotly", "dash"} & set(loaded), loaded
+
+
+def test_recorder_and_player_take_their_topics_without_the_message_modules() -> None:
+    """Raw endpoints need only the C type support (rock_msgs_py.raw_types): making the recorder's and the
+    player's endpoint types of the graph's topics imports no ``pkg.msg`` module, and the recorder's /tf
+    fallback (geometry_msgs' classes, numpy's pose maths) is not imported where tf2_msgs is installed (rclpy and
+    node_base bring rcl_interfaces, rosgraph_msgs and diagnostic_msgs)."""
+    code = (
+        "from rock_msgs_py import rosenv\nrosenv.apply()\n"
+        "import rock_tracking.nodes.player, rock_tracking.nodes.recorder as r\n"
+        "from rock_tracking.bag.reader import raw_endpoint_type\n"
+        "for t in ['sensor_msgs/msg/CompressedImage', 'sensor_msgs/msg/CameraInfo', 'sensor_msgs/msg/Imu',\n"
+        "          'geometry_msgs/msg/PoseWithCovarianceStamped', 'nav_msgs/msg/Odometry',\n"
+        "          'diagnostic_msgs/msg/DiagnosticArray', 'visualization_msgs/msg/Marker']:\n"
+        "    raw_endpoint_type(t)\n"
+        "r.tf2_msgs_missing()\n"
+        "import sys\n"
+        "ok = ('diagnostic', 'rcl', 'rosgraph')\n"
+        "bad = sorted(m for m in sys.modules if m.endswith('_msgs.msg') and not m.startswith(ok))\n"
+        "assert not bad and 'numpy' not in sys.modules, (bad, 'numpy' in sys.modules)\n"
+        "assert 'rock_tracking.nodes.tf_fallback' not in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)

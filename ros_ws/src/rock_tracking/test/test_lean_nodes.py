@@ -54,3 +54,22 @@ def test_map_server_segment_holds_the_demo_map_in_flight_at_half_the_field_profi
 
     assert MapServerNode.SHM_SEGMENT_BYTES == FRAME_SHM_SEGMENT_BYTES <= rosenv.SHIPPED_SEGMENT_BYTES // 2
     assert FRAME_SHM_SEGMENT_BYTES >= 551_231 * 20 * 1.3
+
+
+def test_tracker_converts_a_camera_info_only_when_more_than_its_stamp_changed() -> None:
+    """The edge tracker takes camera_info raw (one per frame) and builds a camera only from bytes that differ
+    from the last ones in more than the header's stamp."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from rock_geometry.camera import PinholeCamera
+    from rock_msgs_py.camera_msgs import camera_to_info
+    from rock_tracking.nodes.edge_tracker import same_but_stamp
+
+    cam = PinholeCamera(640, 480, np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]]))
+    a = bytes(serialize_message(camera_to_info(cam, 1_000_000_000, "camera")))
+    b = bytes(serialize_message(camera_to_info(cam, 2_000_000_123, "camera")))
+    other = PinholeCamera(640, 480, np.array([[501.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]]))
+    c = bytes(serialize_message(camera_to_info(other, 2_000_000_123, "camera")))
+    assert a != b and same_but_stamp(b, a)
+    assert not same_but_stamp(c, a) and not same_but_stamp(a, None) and not same_but_stamp(a[:-1], a)

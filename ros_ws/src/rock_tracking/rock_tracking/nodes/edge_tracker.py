@@ -193,8 +193,9 @@ class EdgeTrackerNode(RockNode):
                 self.tracker.config = cfg
 
     def _on_info_cdr(self, data: bytes) -> None:
-        """Serialized camera_info: the same bytes as last time change nothing (no message is built)."""
-        if data == self._camera_cdr:
+        """Serialized camera_info: the same bytes as last time but for the header's stamp (every frame has its
+        own) change nothing, and no message is built for them."""
+        if same_but_stamp(data, self._camera_cdr):
             return
         try:
             msg = deserialize_message(data, CameraInfo)
@@ -361,6 +362,12 @@ class EdgeTrackerNode(RockNode):
     def destroy_node(self) -> None:
         self._worker.stop()
         super().destroy_node()
+
+
+def same_but_stamp(data: bytes, last: bytes | None) -> bool:
+    """Whether two serialized messages that start with a ``std_msgs/Header`` are equal but for its stamp (the
+    8 bytes after the 4-byte encapsulation header: sec, nanosec)."""
+    return last is not None and len(data) == len(last) and data[:4] == last[:4] and data[12:] == last[12:]
 
 
 def _template_sketch(model: Any, camera: PinholeCamera) -> np.ndarray:
