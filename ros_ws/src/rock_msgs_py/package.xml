@@ -7,6 +7,7 @@
   <maintainer email="dev@rockar.invalid">RockAR developers</maintainer>
   <license>GPL-2.0-or-later</license>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rosidl_generator_py</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
