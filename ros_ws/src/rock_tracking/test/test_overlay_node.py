@@ -450,3 +450,24 @@ def test_a_frame_that_waited_past_max_frame_age_in_the_queue_is_not_drawn(node) 
     ]
     assert int(counters(node)["frames_stale"]) == 1
     assert int(counters(node)["frames_in"]) == 3
+
+
+def test_a_repeated_camera_info_is_skipped_and_a_changed_one_is_taken(node) -> None:
+    """camera_info comes with every frame: the same message again leaves the camera (and the renderer's rasters)
+    as they are; one that differs in K, D or the size replaces it."""
+    node.on_camera_info(camera_to_info(CAM, STAMP))
+    cam = node.camera
+    assert cam is not None and node.renderer.camera is cam
+    node.on_camera_info(camera_to_info(CAM, STAMP + 33_333_333))  # only the stamp differs
+    assert node.camera is cam and node.renderer.camera is cam
+    for changed in (
+        PinholeCamera(W, H, [[155.0, 0, 79.5], [0, 155.0, 59.5], [0, 0, 1]]),  # another focal length
+        PinholeCamera(W, H, [[155.0, 0, 79.5], [0, 155.0, 59.5], [0, 0, 1]], [-0.1, 0.01, 0.0, 0.0, 0.0]),  # D
+        PinholeCamera(2 * W, 2 * H, [[310.0, 0, 159.5], [0, 310.0, 119.5], [0, 0, 1]]),  # the size
+    ):
+        node.on_camera_info(camera_to_info(changed, STAMP))
+        assert node.camera == changed and node.renderer.camera == changed
+    bad = camera_to_info(CAM, STAMP)
+    bad.k = np.zeros(9)  # not calibrated: reported, the camera kept
+    node.on_camera_info(bad)
+    assert node.camera.width == 2 * W and int(counters(node).get("bad_camera_info", "0")) >= 1

@@ -317,6 +317,23 @@ def to_rgb8(msg: Image, topic: str) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_GRAY2RGB)
 
 
+def _camera_info_key(msg: CameraInfo) -> tuple[Any, ...]:
+    """Every field of a CameraInfo that :meth:`PinholeCamera.from_camera_info` reads (bytes of the arrays)."""
+    roi = msg.roi
+    return (
+        msg.width,
+        msg.height,
+        msg.binning_x,
+        msg.binning_y,
+        (roi.x_offset, roi.y_offset, roi.width, roi.height),
+        msg.distortion_model,
+        np.asarray(msg.k, np.float64).tobytes(),
+        np.asarray(msg.d, np.float64).tobytes(),
+        np.asarray(msg.r, np.float64).tobytes(),
+        np.asarray(msg.p, np.float64).tobytes(),
+    )
+
+
 class OverlayRendererNode(RockNode):
     """Thin node: messages -> arrays -> :class:`OverlayRenderer` -> overlay images."""
 
@@ -349,6 +366,7 @@ class OverlayRendererNode(RockNode):
         self.layer_wait_s = node.layer_wait_s
         self.max_frame_age_ns = int(node.max_frame_age_s * 1e9)
         self.camera: PinholeCamera | None = None
+        self._camera_info_key: tuple[Any, ...] | None = None  # the last CameraInfo taken (on_camera_info)
         # the renderer exists from the start so layers are installed on arrival; its camera is a placeholder
         # until camera_info comes (nothing is drawn before); the layers' indices are built in the LayerIndexer's
         # thread and the merged occluder in the renderer's: a new map layer never stalls the live view
@@ -475,11 +493,17 @@ class OverlayRendererNode(RockNode):
         self.set_status("layers_wait_s", round(waited, 2))
 
     def on_camera_info(self, msg: CameraInfo) -> None:
+        # the camera sends the same calibration with every frame: only a message that differs from the last one
+        # taken (any field the camera is made of) is converted and compared (~45 us a frame saved)
+        key = _camera_info_key(msg)
+        if self.camera is not None and key == self._camera_info_key:
+            return
         try:
             cam = PinholeCamera.from_camera_info(msg)
         except RockARError as exc:
             self.problem("bad_camera_info", f"{C.TOPIC_CAMERA_INFO}: {exc}")
             return
+        self._camera_info_key = key
         if self.camera is not None and cam == self.camera:
             return
         self.camera = cam

@@ -119,6 +119,10 @@ class _Raster:
     half_camera: PinholeCamera | None = None
     zocc_half: F32 | None = None
     scratch_half: NDArray[np.int32] | None = None
+    #: where the last splat left ``zbuf`` / ``ibuf`` non-empty ((v0, v1, u0, u1) inclusive; None: empty everywhere),
+    #: so the next splat resets only that box (:meth:`OverlayRenderer._clear`)
+    zdirty: tuple[int, int, int, int] | None = None
+    idirty: tuple[int, int, int, int] | None = None
 
 
 @dataclass
@@ -233,6 +237,7 @@ class OverlayRenderer:
                 raster.zocc_half = splat_raster(H // 2, W // 2, np.float32, np.inf)
                 raster.scratch_half = splat_raster(H // 2, W // 2, np.int32, -1)
             self._rasters[width] = raster
+        self._raster = raster
         self.map_camera = raster.map_camera
         self._zbuf, self._zocc, self._ibuf, self._scratch = raster.zbuf, raster.zocc, raster.ibuf, raster.scratch
         self._rows, self._cols = raster.rows, raster.cols
@@ -661,10 +666,12 @@ class OverlayRenderer:
             if cache is not None:
                 nvis, n_in, box = cache.visible_chunks, cache.points_in_view, cache.box
             else:
-                self._zbuf.fill(np.inf)
-                self._ibuf.fill(-1)
-                box = np.array([self._zbuf.shape[0], -1, self._zbuf.shape[1], -1], np.int64)
+                self._clear(self._raster, floor=occ is not None)
+                rh, rw = self._zbuf.shape
+                box = np.array([rh, -1, rw, -1], np.int64)
                 nvis, n_in = self._splat_into(layer, T_cs, self._zbuf, self._ibuf, occ, box)
+                self._raster.idirty = (int(box[0]), int(box[1]), int(box[2]), int(box[3]))
+                self._raster.zdirty = (0, rh - 1, 0, rw - 1) if occ is not None else self._raster.idirty
                 if probe_uv is not None:
                     key = self._splat_key(layer)
                     self._cache = _SplatCache(key, probe_uv, box, occ is not None, nvis, n_in)
@@ -673,8 +680,9 @@ class OverlayRenderer:
             info.visible_chunks[name] = nvis
             info.points_in_view[name] = n_in
             info.pixels_drawn[name] = blend(out, self._ibuf, rgb, a256, self._rows, self._cols, box, layer.tables)
-            if occ is None:
-                drawn_z = self._zbuf if drawn_z is None else np.minimum(drawn_z, self._zbuf)
+            if occ is None:  # (a copy when the next layer's splat reuses the buffer)
+                z = self._zbuf if len(points) == 1 else self._zbuf.copy()
+                drawn_z = z if drawn_z is None else np.minimum(drawn_z, z)
             clock.lap("blend")
         edges = self.layers.get("template_edges")
         if "template_edges" in cfg.layers and edges is not None and edges.n_points:
@@ -692,6 +700,21 @@ class OverlayRenderer:
         info.raster_px = (self.map_camera.width, self.map_camera.height)
         info.ms = (time.perf_counter() - t0) * 1e3
         return out
+
+    @staticmethod
+    def _clear(raster: _Raster, floor: bool) -> None:
+        """Empty the raster's z / index buffers for a new splat: only the boxes the last splat wrote (the rest is
+        still empty).  ``floor``: the splat replaces the whole z-buffer by the occluder's floor anyway."""
+        if raster.idirty is not None:
+            v0, v1, u0, u1 = raster.idirty
+            if v1 >= v0 and u1 >= u0:
+                raster.ibuf[v0 : v1 + 1, u0 : u1 + 1] = -1
+            raster.idirty = None
+        if raster.zdirty is not None and not floor:
+            v0, v1, u0, u1 = raster.zdirty
+            if v1 >= v0 and u1 >= u0:
+                raster.zbuf[v0 : v1 + 1, u0 : u1 + 1] = np.inf
+            raster.zdirty = None
 
     def _splat_key(self, layer: Layer) -> tuple[Any, ...]:
         """What a splat in the raster buffers depends on besides the pose (``reuse_px``)."""

@@ -457,6 +457,34 @@ def _blend_direct_kernel(out, ibuf, pre, keep, v0, v1, u0, u1):  # type: ignore[
     return n
 
 
+@numba.njit(cache=True, nogil=True)
+def _blend_double_kernel(out, ibuf, pre, keep, r0, r1, c0, c1):  # type: ignore[no-untyped-def]  # pragma: no cover
+    """:func:`_blend_kernel` where ``out`` is twice ``ibuf``'s size (output pixel (v, u) samples raster pixel
+    (v // 2, u // 2)), for raster rows r0 <= r < r1 and columns c0 <= c < c1: each raster pixel's tables are read
+    once for its 2 x 2 output pixels."""
+    n = 0
+    for r in range(r0, r1):
+        irow = ibuf[r]
+        oa = out[2 * r]
+        ob = out[2 * r + 1]
+        for c in range(c0, c1):
+            i = irow[c]
+            if i < 0:
+                continue
+            b = np.int32(keep[i])
+            if b >= 256:
+                continue
+            n += 4
+            u = 2 * c
+            for ch in range(3):
+                p = np.int32(pre[i, ch])
+                oa[u, ch] = np.uint8((b * np.int32(oa[u, ch]) + p) >> 8)
+                oa[u + 1, ch] = np.uint8((b * np.int32(oa[u + 1, ch]) + p) >> 8)
+                ob[u, ch] = np.uint8((b * np.int32(ob[u, ch]) + p) >> 8)
+                ob[u + 1, ch] = np.uint8((b * np.int32(ob[u + 1, ch]) + p) >> 8)
+    return n
+
+
 def upsample_map(n_out: int, n_in: int) -> I64:
     """Nearest-neighbour index map from ``n_out`` output pixels to ``n_in`` raster pixels along one axis:
     output pixel ``k`` takes the raster pixel whose area contains its centre, ``floor((k + 0.5) n_in / n_out)``
@@ -685,4 +713,11 @@ def blend(
     identity = ibuf.shape == (H, W) and bool(np.all(rows == np.arange(H)) and np.all(cols == np.arange(W)))
     if identity:  # the raster is the image: no index maps to read
         return int(_blend_direct_kernel(out, ibuf, pre, keep, v0, v1, u0, u1))
+    rh, rw = ibuf.shape[:2]
+    double = (2 * rh, 2 * rw) == (H, W) and bool(
+        np.all(rows == np.arange(H) // 2) and np.all(cols == np.arange(W) // 2)
+    )
+    if double:  # the image is twice the raster (1280x720 on 640x360, a halved raster): 2 x 2 output blocks
+        # the output ranges above are whole 2 x 2 blocks: v0 = 2 r0, v1 = 2 r1 (the same for the columns)
+        return int(_blend_double_kernel(out, ibuf, pre, keep, v0 // 2, v1 // 2, u0 // 2, u1 // 2))
     return int(_blend_kernel(out, ibuf, pre, keep, rows, cols, v0, v1, u0, u1))
