@@ -415,6 +415,19 @@ def _splat_kernel(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     return n_in
 
 
+@numba.njit(inline="always", nogil=True)
+def _point(irow, u, keep):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """(the point index ``irow[u]``, its blend factor ``keep[i]`` = 256 - a; 256, nothing to draw, for no point)."""
+    i = irow[u]
+    return i, (np.int32(keep[i]) if i >= 0 else np.int32(256))
+
+
+@numba.njit(inline="always", nogil=True)
+def _mix(row, u, ch, b, p):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """row[u, ch] = (b row[u, ch] + p) >> 8: the integer blend of one channel (:func:`blend_tables`)."""
+    row[u, ch] = np.uint8((b * np.int32(row[u, ch]) + p) >> 8)
+
+
 @numba.njit(cache=True, nogil=True)
 def _blend_kernel(out, ibuf, pre, keep, rows, cols, v0, v1, u0, u1):  # type: ignore[no-untyped-def]  # pragma: no cover
     """out[v, u] = (keep[i] out + pre[i]) >> 8 for v0 <= v < v1, u0 <= u < u1 where i = ibuf[rows[v], cols[u]] >= 0
@@ -425,15 +438,12 @@ def _blend_kernel(out, ibuf, pre, keep, rows, cols, v0, v1, u0, u1):  # type: ig
         irow = ibuf[rows[v]]
         orow = out[v]
         for u in range(u0, u1):
-            i = irow[cols[u]]
-            if i < 0:
-                continue
-            b = np.int32(keep[i])
+            i, b = _point(irow, cols[u], keep)
             if b >= 256:
                 continue
             n += 1
             for ch in range(3):
-                orow[u, ch] = np.uint8((b * np.int32(orow[u, ch]) + np.int32(pre[i, ch])) >> 8)
+                _mix(orow, u, ch, b, np.int32(pre[i, ch]))
     return n
 
 
@@ -445,15 +455,12 @@ def _blend_direct_kernel(out, ibuf, pre, keep, v0, v1, u0, u1):  # type: ignore[
         irow = ibuf[v]
         orow = out[v]
         for u in range(u0, u1):
-            i = irow[u]
-            if i < 0:
-                continue
-            b = np.int32(keep[i])
+            i, b = _point(irow, u, keep)
             if b >= 256:
                 continue
             n += 1
             for ch in range(3):
-                orow[u, ch] = np.uint8((b * np.int32(orow[u, ch]) + np.int32(pre[i, ch])) >> 8)
+                _mix(orow, u, ch, b, np.int32(pre[i, ch]))
     return n
 
 
@@ -465,23 +472,19 @@ def _blend_double_kernel(out, ibuf, pre, keep, r0, r1, c0, c1):  # type: ignore[
     n = 0
     for r in range(r0, r1):
         irow = ibuf[r]
-        oa = out[2 * r]
-        ob = out[2 * r + 1]
+        top, bottom = out[2 * r], out[2 * r + 1]
         for c in range(c0, c1):
-            i = irow[c]
-            if i < 0:
-                continue
-            b = np.int32(keep[i])
+            i, b = _point(irow, c, keep)
             if b >= 256:
                 continue
             n += 4
             u = 2 * c
             for ch in range(3):
                 p = np.int32(pre[i, ch])
-                oa[u, ch] = np.uint8((b * np.int32(oa[u, ch]) + p) >> 8)
-                oa[u + 1, ch] = np.uint8((b * np.int32(oa[u + 1, ch]) + p) >> 8)
-                ob[u, ch] = np.uint8((b * np.int32(ob[u, ch]) + p) >> 8)
-                ob[u + 1, ch] = np.uint8((b * np.int32(ob[u + 1, ch]) + p) >> 8)
+                _mix(top, u, ch, b, p)
+                _mix(top, u + 1, ch, b, p)
+                _mix(bottom, u, ch, b, p)
+                _mix(bottom, u + 1, ch, b, p)
     return n
 
 
