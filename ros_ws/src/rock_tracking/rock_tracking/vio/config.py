@@ -188,6 +188,33 @@ class VioConfig:
         unit="m",
         range=(0.0, 10.0),
     )
+    window_size: int = param(
+        0,
+        "with a site mesh, out of view: camera clones in the sliding window that new landmarks are anchored to "
+        "(0 = off: ray-cast landmarks are fixed points)",
+        range=(0, 20),
+    )
+    window_keyframe_fraction: float = param(
+        0.6,
+        "sliding window: a new clone (and new ray-cast landmarks) when fewer than this fraction of the tracked "
+        "features have a landmark",
+        range=(0.0, 1.0),
+    )
+    window_pixel_sigma_px: float = param(
+        3.0,
+        "sliding window: a feature's 1-sigma in its reprojection update (at full resolution; above pixel_sigma_px "
+        "since a KLT track's error is much the same from frame to frame)",
+        unit="px",
+        range=(0.05, 50.0),
+    )
+    window_recast: bool = param(
+        True,
+        "sliding window: a marginalised clone's landmarks are dropped (and cast again from a newer clone) "
+        "instead of kept as fixed points",
+    )
+    window_keyframe_min_frames: int = param(
+        5, "sliding window: at least this many frames between clones", range=(1, 1000)
+    )
     velocity_random_walk: float = param(
         0.02, "extra velocity process noise (unmodelled motion)", unit="m/s^2/sqrt(Hz)", range=(0.0, 100.0)
     )

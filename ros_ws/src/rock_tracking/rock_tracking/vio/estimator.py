@@ -36,6 +36,7 @@ from rock_tracking.vio.imu import ImuBuffer
 from rock_tracking.vio.kernels import so3_log
 from rock_tracking.vio.landmarks import LandmarkMap
 from rock_tracking.vio.pnp import PnpResult, solve_pnp
+from rock_tracking.vio.window import CloneWindow
 
 __all__ = [
     "CALIBRATED_LEVER_SIGMA_M",
@@ -123,6 +124,9 @@ class VisualInertialOdometry:
             lever_prior_sigma=(CALIBRATED_LEVER_SIGMA_M if cfg.calibrated else cfg.online_lever_arm_sigma_m),
         )
         self.K_ideal = np.array(camera.K, dtype=np.float64)
+        #: out of view, the clones new ray-cast landmarks are anchored to (``window_size`` > 0, with a mesh)
+        self.window = CloneWindow(cfg.window_size, cfg.window_pixel_sigma_px / (0.5 * (camera.fx + camera.fy)))
+        self._kf_age = 0  # frames since the last clone
         self._t_ns: int | None = None  # filter time (IMU clock, exposure of the last frame)
         self._stamp_ns: int | None = None  # image stamp of the last predicted frame
         self._R_step: F64 | None = None
@@ -230,6 +234,7 @@ class VisualInertialOdometry:
         """The filter half of :meth:`anchor` (needs no features): EKF update with the edge pose (6x6
         covariance, position [m²] then rotation [rad²]); the first one initialises the filter."""
         T = np.asarray(T_slope_camera, dtype=np.float64)
+        self.close_window()
         if self.filter.initialised:
             if self.config.loss_rollback_frames > 0 and self._t_ns is not None:
                 f = self.filter
@@ -252,6 +257,14 @@ class VisualInertialOdometry:
             self.imu.R_ci = self.filter.T_ci[:3, :3].copy()
         else:
             self.filter.set_pose(T, cov6)
+
+    def close_window(self) -> None:
+        """Marginalise every clone of the sliding window (before an edge pose is fused or the filter is
+        re-anchored); their landmarks stay as fixed points with the clones' marginal 1-σ."""
+        if len(self.window):
+            ids, sig = self.window.clear(self.filter)
+            self.map.move(ids, self.map.lookup(ids)[1], sig)
+        self.window.pts.keep(np.zeros(len(self.window.pts.ids), bool))
 
     def rollback_edge(self) -> bool:
         """Undo the last ``loss_rollback_frames`` edge-pose updates (called on the first frame after a loss):
@@ -341,12 +354,21 @@ class VisualInertialOdometry:
             # gate: reject a PnP pose wildly inconsistent with the prediction (Mahalanobis, 6 dof)
             d2 = self.filter.mahalanobis2(res.T_slope_camera, C)
             if np.isfinite(d2) and d2 < 40.0:
-                # PnP against the VIO's own landmarks: the online calibration is considered, not refined
-                self.filter.update(res.T_slope_camera, C, refine_calibration=False)
+                idx = np.flatnonzero(has)  # the rows fed to the PnP (res.inliers is over them)
+                if self._windowed:
+                    # the inliers' reprojections, with the clones that placed them (online calibration considered)
+                    inl = idx[res.inliers]
+                    self.window.update(self.filter, feats.ids[inl], feats.xy[inl], X[inl], sig[inl])
+                    self.map.move(self.window.pts.ids, self.window.points())
+                else:
+                    # PnP against the VIO's own landmarks: the online calibration is considered, not refined
+                    self.filter.update(res.T_slope_camera, C, refine_calibration=False)
                 if self.geometry is not None:
-                    idx = np.flatnonzero(has)  # the rows fed to the PnP (res.inliers is over them)
                     a = absolute[idx]
                     self.map.strike(feats.ids[idx[a]], ~res.inliers[a])
+                    if self._windowed:
+                        gone = feats.ids[idx[a]]
+                        self.window.forget(gone[~self.map.absolute_mask(gone)])
             else:
                 self.stats.flags.append("PNP_REJECTED")
                 res = None
@@ -355,7 +377,10 @@ class VisualInertialOdometry:
             res = None
         cov = self.filter.pose_covariance
         sp = float(np.sqrt(np.max(np.diag(cov)[:3])))
-        if self.geometry is not None and sp < cfg.cast_max_sigma_m:
+        if self._windowed:
+            if sp < cfg.cast_max_sigma_m:
+                self.stats.new_landmarks += self._keyframe(feats, sp, float(np.sqrt(np.max(np.diag(cov)[3:]))))
+        elif self.geometry is not None and sp < cfg.cast_max_sigma_m:
             sr = float(np.sqrt(np.max(np.diag(cov)[3:])))
             self.stats.new_landmarks += self._cast(feats, self.filter.T, sp, sr, from_edge=False, only_new=True)
         if sp < 0.25:
@@ -363,6 +388,48 @@ class VisualInertialOdometry:
                 feats.ids, feats.xy, self.filter.T, sp, from_edge=False, allow_new=sp < 0.1
             )
         return res
+
+    @property
+    def _windowed(self) -> bool:
+        """The sliding window is on (``window_size`` > 0 and a site mesh to cast onto)."""
+        return self.config.window_size > 0 and self.geometry is not None
+
+    def _keyframe(self, feats: FrameFeatures, pos_sigma: float, rot_sigma: float) -> int:
+        """Sliding window: on a key frame (no clone yet, or fewer than ``window_keyframe_fraction`` of the
+        tracks have a landmark, at least ``window_keyframe_min_frames`` after the last one) clone the pose
+        (marginalising the oldest clone when the window is full) and ray cast the features without a
+        landmark from it, anchored to the clone.  Returns the new landmarks."""
+        cfg = self.config
+        assert self.geometry is not None
+        self._kf_age += 1
+        ids, xy = feats.ids, feats.xy
+        if len(ids) == 0:
+            return 0
+        new = ~self.map.absolute_mask(ids)
+        frac = 1.0 - float(new.mean())
+        due = len(self.window) == 0 or (
+            self._kf_age >= cfg.window_keyframe_min_frames and frac < cfg.window_keyframe_fraction
+        )
+        if not due or not np.any(new):
+            return 0
+        if len(self.window) >= self.window.size:
+            gone, gsig = self.window.marginalise(self.filter, 0)
+            if cfg.window_recast:
+                self.map.forget(gone)
+                new |= np.isin(ids, gone)
+            else:
+                self.map.move(gone, self.map.lookup(gone)[1], gsig)
+        X, depth, cos, nrm = self.geometry.points_normals(self.filter.T, xy[new])
+        ok = np.all(np.isfinite(X), axis=1)
+        key = self.window.augment(self.filter)
+        self._kf_age = 0
+        ids_n, X, depth, cos, nrm = ids[new][ok], X[ok], depth[ok], cos[ok], nrm[ok]
+        pix = depth * self._pix_rad / np.maximum(cos, 0.1)
+        # the map's 1-σ (PnP weighting, and the fixed point's when its clone is marginalised)
+        sig = np.sqrt(pos_sigma**2 + (depth * rot_sigma) ** 2 + pix**2)
+        n_new = self.map.set_absolute(ids_n, X, sig, False)
+        self.window.add_points(key, ids_n, X, nrm, pix)
+        return n_new
 
     def calibration_state(self) -> dict[str, float]:
         """The online calibration: rotation change from the configured extrinsic [deg], time offset [ms] and

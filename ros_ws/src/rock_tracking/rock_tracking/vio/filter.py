@@ -182,7 +182,18 @@ class PoseFilter:
 
         Per step (the compiled loop of :func:`rock_tracking.vio.kernels.propagate`): ``F`` the error-state
         transition, ``Q`` the process noise, ``P ← F P Fᵀ + Q``."""
-        R, p, v, P, om = self.R.copy(), self.p.copy(), self.v.copy(), self.P.copy(), self.omega_s.copy()
+        n, N = self.n, self.P.shape[0]
+        if N > n:
+            # clone states appended (:class:`~rock_tracking.vio.window.CloneWindow`): their transition is the
+            # identity, so only the filter's own block and its cross-covariance Φ P_xc change.  The kernel run
+            # on [[P_xx, I], [I, 0]] returns Φ in the off-diagonal block at the cost of a 2n state, not N.
+            P = np.zeros((2 * n, 2 * n))
+            P[:n, :n] = self.P[:n, :n]
+            P[:n, n:] = np.eye(n)
+            P[n:, :n] = np.eye(n)
+        else:
+            P = self.P.copy()
+        R, p, v, om = self.R.copy(), self.p.copy(), self.v.copy(), self.omega_s.copy()
         propagate(
             R,
             p,
@@ -200,6 +211,13 @@ class PoseFilter:
             tau=self.tau,
             noise=(self.ng, self.nbg, self.na, self.nba, self.qv),
         )
+        if N > n:
+            Phi = P[:n, n:]
+            full = self.P.copy()
+            full[:n, :n] = P[:n, :n]
+            full[:n, n:] = Phi @ self.P[:n, n:]
+            full[n:, :n] = full[:n, n:].T
+            P = full
         self.R, self.p, self.v, self.P, self.omega_s = R, p, v, P, om
 
     # --- update -----------------------------------------------------------------------------------
@@ -216,7 +234,7 @@ class PoseFilter:
         S = H @ self.P @ H.T + Rm
         K = self.P @ H.T @ np.linalg.inv(S)
         if self.calibrate and not refine_calibration:
-            K[15:] = 0.0
+            K[15 : self.n] = 0.0
         dx = K @ z
         self.R = so3_exp(dx[:3]) @ self.R
         self.p = self.p + dx[3:6]
@@ -227,7 +245,7 @@ class PoseFilter:
             self.set_extrinsic(
                 so3_exp(dx[15:18]) @ self.T_ci[:3, :3], self.time_offset + float(dx[18]), self.T_ci[:3, 3] + dx[19:22]
             )
-        IKH = np.eye(self.n) - K @ H
+        IKH = np.eye(self.P.shape[0]) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ Rm @ K.T  # Joseph form
         self.P = 0.5 * (self.P + self.P.T)
         return z
@@ -244,8 +262,9 @@ class PoseFilter:
             return float("inf")
 
     def _H(self, T_meas: F64) -> F64:
-        """Measurement Jacobian (6, n) of the body pose read from a camera pose (see the module docstring)."""
-        H = np.zeros((6, self.n))
+        """Measurement Jacobian (6, n) of the body pose read from a camera pose (see the module docstring);
+        zero columns for any clone states appended after the ``n`` (:class:`~rock_tracking.vio.window.CloneWindow`)."""
+        H = np.zeros((6, self.P.shape[0]))
         H[:, :6] = np.eye(6)
         if self.calibrate:
             Rsc = np.asarray(T_meas, dtype=np.float64)[:3, :3]

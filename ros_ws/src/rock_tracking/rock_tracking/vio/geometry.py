@@ -71,14 +71,20 @@ class SiteGeometry:
     def cast(self, origin: F64, dirs: F64) -> tuple[F64, F64]:
         """First hits of rays ``origin`` (3,) + t ``dirs`` (N,3, unit): (depth t (N,) [m] or inf,
         |cos incidence| (N,))."""
+        t, cos, _ = self.cast_normals(origin, dirs)
+        return t, cos
+
+    def cast_normals(self, origin: F64, dirs: F64) -> tuple[F64, F64, F64]:
+        """:meth:`cast` and the unit surface normals (N,3) at the hits (the ground's +z; 0 on a miss)."""
         o = np.asarray(origin, dtype=np.float64).reshape(3)
         d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
         n = len(d)
         if n == 0:
-            return np.zeros(0), np.zeros(0)
+            return np.zeros(0), np.zeros(0), np.zeros((0, 3))
         hits = self._caster.cast(o, d)
         t = hits.t
-        cos = np.abs(np.einsum("ij,ij->i", hits.normal, d))
+        nrm = np.asarray(hits.normal, dtype=np.float64)
+        cos = np.abs(np.einsum("ij,ij->i", nrm, d))
         if self.ground_z is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
                 tg = np.where(d[:, 2] < -1e-6, (self.ground_z - o[2]) / d[:, 2], np.inf)
@@ -86,30 +92,39 @@ class SiteGeometry:
             g = tg < t
             t = np.where(g, tg, t)
             cos = np.where(g, np.abs(d[:, 2]), cos)
+            nrm = np.where(g[:, None], np.array([0.0, 0.0, 1.0]), nrm)
         t = np.where(np.isfinite(t) & (t <= self.max_range_m), t, np.inf)
-        return t, cos
+        return t, cos, nrm
 
     def points(
         self, T_slope_camera: F64, xy: F64, edge_probe_rad: float = 0.004, discontinuity_ratio: float = 0.05
     ) -> tuple[F64, F64, F64]:
         """Cast the features at undistorted normalised ``xy`` (N,2) from camera pose ``T_slope_camera``.
+        (:meth:`points_normals` without the normals.)"""
+        X, depth, cos, _ = self.points_normals(T_slope_camera, xy, edge_probe_rad, discontinuity_ratio)
+        return X, depth, cos
+
+    def points_normals(
+        self, T_slope_camera: F64, xy: F64, edge_probe_rad: float = 0.004, discontinuity_ratio: float = 0.05
+    ) -> tuple[F64, F64, F64, F64]:
+        """Cast the features at undistorted normalised ``xy`` (N,2) from camera pose ``T_slope_camera``.
 
         Returns (points (N,3) [m, slope], NaN where rejected; depth along the ray (N,) [m];
-        |cos incidence| (N,)).  ``edge_probe_rad``: angular offset of the four probe rays [rad];
+        |cos incidence| (N,); unit surface normals (N,3)).  ``edge_probe_rad``: angular offset of the four probe rays [rad];
         ``discontinuity_ratio``: largest relative depth spread of the probes [-].
         """
         T = np.asarray(T_slope_camera, dtype=np.float64)
         q = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         n = len(q)
         if n == 0:
-            return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+            return np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3))
         R, c = T[:3, :3], T[:3, 3]
         e = float(edge_probe_rad)
         offs = np.array([[0.0, 0.0], [e, 0.0], [-e, 0.0], [0.0, e], [0.0, -e]])
         qq = (q[None, :, :] + offs[:, None, :]).reshape(-1, 2)
         d = np.column_stack([qq, np.ones(len(qq))]) @ R.T
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        t, cos = self.cast(c, d)
+        t, cos, nrm = self.cast_normals(c, d)
         t5 = t.reshape(5, n)
         t0 = t5[0]
         with np.errstate(invalid="ignore"):
@@ -119,4 +134,4 @@ class SiteGeometry:
         ok &= cos0 >= self.min_incidence_cos
         X = c + np.where(ok, t0, 0.0)[:, None] * d[:n]
         X[~ok] = np.nan
-        return X, np.where(ok, t0, np.nan), cos0
+        return X, np.where(ok, t0, np.nan), cos0, nrm[:n]

@@ -272,6 +272,32 @@ class LandmarkMap:
         self._prune()
         return int(new.sum())
 
+    def move(self, ids: NDArray[np.int64], X: F64, sigma_m: F64 | None = None) -> None:
+        """Move the absolute points of tracks ``ids`` to ``X`` (N,3) [m] (and set their 1-σ ``sigma_m`` (N,)
+        [m] if given): the sliding window's estimates (:class:`~rock_tracking.vio.window.CloneWindow`).
+        Tracks without an absolute point (struck, pruned) are left alone."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if len(ids) == 0:
+            return
+        rows = self._find(ids)
+        s = self._s
+        ok = rows >= 0
+        ok[ok] = s.absolute[rows[ok]] & np.isfinite(s.X[rows[ok], 0])
+        s.X[rows[ok]] = np.asarray(X, dtype=np.float64).reshape(-1, 3)[ok]
+        if sigma_m is not None:
+            s.sigma[rows[ok]] = np.asarray(sigma_m, dtype=np.float64).reshape(-1)[ok]
+
+    def forget(self, ids: NDArray[np.int64]) -> None:
+        """Drop the points of tracks ``ids`` (their anchors stay): a later cast may place them again."""
+        rows = self._find(np.asarray(ids, dtype=np.int64))
+        r = rows[rows >= 0]
+        s = self._s
+        s.X[r] = np.nan
+        s.sigma[r] = np.inf
+        s.absolute[r] = False
+        s.n_cast[r] = 0
+        s.strikes[r] = 0
+
     def strike(self, ids: NDArray[np.int64], outlier: NDArray[np.bool_], max_strikes: int = 3) -> int:
         """Count PnP outliers per absolute landmark (inliers reset the count); a landmark that is an
         outlier ``max_strikes`` times in a row is forgotten (a silhouette corner, a wrong cast).
