@@ -135,7 +135,7 @@ def test_clone_anchored_points_give_no_absolute_in_plane_position() -> None:
         f.P[:6, :6] = np.diag([1e-4] * 3 + [4e-4] * 3)  # 2 cm position, 0.6 deg rotation (body)
         w = CloneWindow(3, 1e-3)
         key = w.augment(f)
-        xy0, X = _ground_view(f, rng)
+        _, X = _ground_view(f, rng)
         ids = np.arange(len(X))
         if anchored:
             w.add_points(key, ids, X, np.tile([0.0, 0.0, 1.0], (len(ids), 1)), np.zeros(len(ids)))
@@ -160,7 +160,6 @@ def test_clone_anchored_points_give_no_absolute_in_plane_position() -> None:
 
 
 def test_window_update_is_deterministic_and_moves_points_with_their_clone() -> None:
-    rng = np.random.default_rng(11)
     res = []
     for _ in range(2):
         f = _filter(np.random.default_rng(0))
@@ -177,7 +176,6 @@ def test_window_update_is_deterministic_and_moves_points_with_their_clone() -> N
     np.testing.assert_array_equal(res[0][1], res[1][1])
     # the points stay on the ground however the clone was corrected
     np.testing.assert_allclose(res[0][1][:, 2], 0.0, atol=1e-9)
-    del rng
 
 
 def test_propagation_with_clones_matches_the_full_state_kernel() -> None:
@@ -215,3 +213,28 @@ def test_propagation_with_clones_matches_the_full_state_kernel() -> None:
     f.propagate(dts, gyro, accel)
     np.testing.assert_allclose(f.P, P, atol=1e-13)
     np.testing.assert_allclose(f.p, p, atol=1e-13)
+
+
+def test_calibration_columns_match_the_filter_pose_jacobian() -> None:
+    """With online calibration a fresh clone's cross-covariance with the calibration states is the camera pose's
+    (the filter's own camera-pose Jacobian, :meth:`PoseFilter._H`)."""
+    T_ci = np.eye(4)
+    T_ci[:3, :3] = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
+    f = PoseFilter(T_ci, calibrate=True, rotation_prior_sigma=0.01, offset_prior_sigma=0.002, lever_prior_sigma=0.03)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0]], float)
+    f.set_pose(T, np.diag([1e-4] * 3 + [1e-5] * 3))
+    f.v = np.array([0.2, 0.0, -0.1])
+    f.omega_s = np.array([0.0, 0.3, 0.1])
+    w = CloneWindow(2, 1e-3)
+    w.augment(f)
+    # the camera pose implied by the state: body (δθ, δp) read through H, then to (δθ_c, δc)
+    H = f._H(f.T)[:, :22]
+    lever = f.R @ f.T_ic[:3, 3]
+    Jc = np.zeros((6, 6))
+    Jc[:3, :3] = np.eye(3)
+    Jc[3:, :3] = -np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
+    Jc[3:, 3:] = np.eye(3)
+    A = Jc @ H
+    np.testing.assert_allclose(f.P[22:, :22], A @ f.P[:22, :22], atol=1e-12)
+    np.testing.assert_allclose(f.P[22:, 22:], A @ f.P[:22, :22] @ A.T, atol=1e-12)

@@ -87,6 +87,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
     parser.add_argument("--no-vio", action="store_true", help="skip the (slow) VIO runs")
     parser.add_argument(
+        "--window-size",
+        type=int,
+        default=None,
+        help="the VIO's out-of-view sliding window (its window_size: clones, 0 = off; default the parameter's)",
+    )
+    parser.add_argument(
         "--warmup-max-s", type=float, default=60.0, help="longest lock-only warm-up of the uncalibrated runs [s]"
     )
     parser.add_argument(
@@ -216,6 +222,8 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
         until = args.render_s if args.render_s > 0 else None
         frames = render_session(sess, until_s=until, progress=True, desc=f"render seed {seed}")
         base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0, online_calibration=False)
+        if args.window_size is not None:
+            base.window_size = int(args.window_size)
         online = dataclasses.replace(base, online_calibration=True)
         sim_cal = sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
         imu = sess.imu()

@@ -154,6 +154,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f" {','.join(HANDOVER_PARTS)} (comma-separated; default none, the errors are measured either way)",
     )
     parser.add_argument(
+        "--window-size",
+        type=int,
+        default=None,
+        help="the VIO's out-of-view sliding window (its window_size: clones, 0 = off; default the parameter's)",
+    )
+    parser.add_argument(
         "--geometry",
         choices=("mesh", "none"),
         default="mesh",
@@ -217,12 +223,16 @@ def _run(
     geometry: SiteGeometry | None = None,
     edge_frontend_hz: float = 0.0,
     handover: HandoverTruth | None = None,
+    window_size: int | None = None,
 ) -> list[FrameRecord]:
     imu = sess.imu()
     # the simulated tablet's calibration, given explicitly (it is no production default)
     cfg = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0).with_calibration(
         sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
     )
+    if window_size is not None:
+        cfg.window_size = int(window_size)
+        cfg.validate("bench vio --window-size")
     edge: EdgeSource = (
         TrackerEdgeSource(EdgeTracker(tpl, sess.camera)) if edge_kind == "tracker" else OracleEdgeSource(seed=seed)
     )
@@ -255,14 +265,16 @@ def run(args: argparse.Namespace) -> int:
         sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
         frames = render_session(sess, progress=True, desc=f"render seed {seed}")
         truth = HandoverTruth(sess, parts)
-        s = summarise(_run(sess, frames, tpl, args.edge, seed, geometry, args.edge_frontend_hz, truth))
+        s = summarise(
+            _run(sess, frames, tpl, args.edge, seed, geometry, args.edge_frontend_hz, truth, args.window_size)
+        )
         handover_errs += truth.errors[:1]  # the look-away's loss (later losses are re-lock flickers)
         s.pop("segments", None)
         print(f"seed {seed}: " + ", ".join(f"{k}={v:.4g}" for k, v in s.items() if isinstance(v, float)))
         per_seed.append(s)
     sess = _session(site, ren, seeds[0], args.seconds, 1.0, T_init)
     frames = render_session(sess, until_s=args.timing_seconds, progress=True, desc="render 640x480")
-    recs = _run(sess, frames, tpl, args.edge, seeds[0], geometry, args.edge_frontend_hz)
+    recs = _run(sess, frames, tpl, args.edge, seeds[0], geometry, args.edge_frontend_hz, window_size=args.window_size)
     ms = np.array([r.cpu_ms for r in recs[1:]])
     edge = [r for r in recs[1:] if r.source == "EDGE"]
     pose_ms = np.array([r.pose_ms for r in edge])

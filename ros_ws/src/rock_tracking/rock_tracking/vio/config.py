@@ -201,9 +201,10 @@ class VioConfig:
         range=(0.0, 1.0),
     )
     window_pixel_sigma_px: float = param(
-        3.0,
-        "sliding window: a feature's 1-sigma in its reprojection update (at full resolution; above pixel_sigma_px "
-        "since a KLT track's error is much the same from frame to frame)",
+        15.0,
+        "sliding window: a feature's 1-sigma in its reprojection update (in the camera's pixels; far above "
+        "pixel_sigma_px since a KLT track's error is much the same from frame to frame and the frames are not "
+        "independent)",
         unit="px",
         range=(0.05, 50.0),
     )

@@ -182,8 +182,8 @@ class PoseFilter:
 
         Per step (the compiled loop of :func:`rock_tracking.vio.kernels.propagate`): ``F`` the error-state
         transition, ``Q`` the process noise, ``P ← F P Fᵀ + Q``."""
-        n, N = self.n, self.P.shape[0]
-        if N > n:
+        n, n_all = self.n, self.P.shape[0]
+        if n_all > n:
             # clone states appended (:class:`~rock_tracking.vio.window.CloneWindow`): their transition is the
             # identity, so only the filter's own block and its cross-covariance Φ P_xc change.  The kernel run
             # on [[P_xx, I], [I, 0]] returns Φ in the off-diagonal block at the cost of a 2n state, not N.
@@ -211,7 +211,7 @@ class PoseFilter:
             tau=self.tau,
             noise=(self.ng, self.nbg, self.na, self.nba, self.qv),
         )
-        if N > n:
+        if n_all > n:
             Phi = P[:n, n:]
             full = self.P.copy()
             full[:n, :n] = P[:n, :n]

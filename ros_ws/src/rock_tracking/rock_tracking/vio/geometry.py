@@ -110,8 +110,8 @@ class SiteGeometry:
         """Cast the features at undistorted normalised ``xy`` (N,2) from camera pose ``T_slope_camera``.
 
         Returns (points (N,3) [m, slope], NaN where rejected; depth along the ray (N,) [m];
-        |cos incidence| (N,); unit surface normals (N,3)).  ``edge_probe_rad``: angular offset of the four probe rays [rad];
-        ``discontinuity_ratio``: largest relative depth spread of the probes [-].
+        |cos incidence| (N,); unit surface normals (N,3)).  ``edge_probe_rad``: angular offset of the four
+        probe rays [rad]; ``discontinuity_ratio``: largest relative depth spread of the probes [-].
         """
         T = np.asarray(T_slope_camera, dtype=np.float64)
         q = np.asarray(xy, dtype=np.float64).reshape(-1, 2)

@@ -27,8 +27,10 @@ What (stochastic cloning, as an MSCKF clones the camera pose at key frames):
   marginal 1-σ.
 
 Noise left out (documented approximations): the cast pixel's own noise (depth · pixel angle / cos of
-incidence) is added to each observation's noise, although it is the same on every frame; the online
-calibration states are considered (their gain is zeroed), not given Jacobian columns.
+incidence) is added to each observation's noise, although it is the same on every frame.  With online
+calibration the clones and the residuals get the calibration's columns (the camera pose through the
+estimated extrinsic, as :meth:`PoseFilter._H`), and the calibration is considered (its gain zeroed), not
+refined, by the VIO's own map.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from rock_geometry.pose import hat
 from rock_tracking.vio.filter import PoseFilter
 from rock_tracking.vio.kernels import so3_exp, so3_log
 
-__all__ = ["CloneWindow", "point_jacobian_clone", "reprojection_jacobians"]
+__all__ = ["CloneWindow", "calibration_map", "point_jacobian_clone", "reprojection_jacobians"]
 
 F64 = NDArray[np.float64]
 
@@ -86,6 +88,18 @@ def reprojection_jacobians(R_sc: F64, p_body: F64, c: F64, X: F64) -> tuple[F64,
     Jt = np.einsum("nij,njk->nik", JX, Hd)
     Jp = -JX
     return xy, Jt, Jp, JX
+
+
+def calibration_map(f: PoseFilter) -> F64:
+    """(6, 7): how the online calibration's errors (δφ, δd, δt) shift the body pose (δθ, δp) that the camera
+    implies, as in :meth:`PoseFilter._H`: ``δθ − R_sc δφ − ω δd``, ``δp − R_sc δt − v δd``."""
+    R_sc = f.T[:3, :3]
+    Hc = np.zeros((6, 7))
+    Hc[:3, :3] = -R_sc
+    Hc[:3, 3] = -f.omega_s
+    Hc[3:, 3] = -f.v
+    Hc[3:, 4:] = -R_sc
+    return Hc
 
 
 @dataclass
@@ -157,6 +171,8 @@ class CloneWindow:
         J[:3, :3] = np.eye(3)
         J[3:, :3] = -hat(lever)
         J[3:, 3:6] = np.eye(3)
+        if f.calibrate:
+            J[:, 15:22] = J[:, :6] @ calibration_map(f)
         PJ = f.P @ J.T
         P = np.zeros((N + 6, N + 6))
         P[:N, :N] = f.P
@@ -277,6 +293,9 @@ class CloneWindow:
         H = np.zeros((M, 2, N))
         H[:, :, 0:3] = Jt
         H[:, :, 3:6] = Jp
+        if f.calibrate:
+            Hc = calibration_map(f)
+            H[:, :, 15:22] = Jt @ Hc[:3] + Jp @ Hc[3:]
         key = p.key[rows] if len(p.ids) else np.full(M, -1, np.int64)
         for cl in self.clones:
             m = anchored & (key == cl.key)
