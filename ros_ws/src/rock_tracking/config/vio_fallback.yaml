@@ -56,6 +56,11 @@ vio_fallback:
     pnp_iterations: 60  # PnP RANSAC iterations; [10, 10000]
     pixel_sigma_px: 1.0  # feature position 1-sigma (at full resolution) [px]; [0.05, 20.0]
     cast_max_sigma_m: 0.1  # with a site mesh: ray cast new features from the VIO pose while its position 1-sigma is below this [m]; [0.0, 10.0]
+    window_size: 0  # with a site mesh, out of view: camera clones in the sliding window that new landmarks are anchored to (0 = off: ray-cast landmarks are fixed points); [0, 20]
+    window_keyframe_fraction: 0.6  # sliding window: a new clone (and new ray-cast landmarks) when fewer than this fraction of the tracked features have a landmark; [0.0, 1.0]
+    window_pixel_sigma_px: 15.0  # sliding window: a feature's 1-sigma in its reprojection update (in the camera's pixels; far above pixel_sigma_px since a KLT track's error is much the same from frame to frame and the frames are not independent) [px]; [0.05, 50.0]
+    window_recast: true  # sliding window: a marginalised clone's landmarks are dropped (and cast again from a newer clone) instead of kept as fixed points
+    window_keyframe_min_frames: 5  # sliding window: at least this many frames between clones; [1, 1000]
     velocity_random_walk: 0.02  # extra velocity process noise (unmodelled motion) [m/s^2/sqrt(Hz)]; [0.0, 100.0]
     velocity_damping_s: 1.0  # without the accelerometer, velocity decays with this time constant [s]; [0.01, 100.0]
     rotation_meas_floor_deg: 0.05  # floor of a PnP rotation measurement 1-sigma [deg]; [0.0, 10.0]
