@@ -59,6 +59,7 @@ vio_fallback:
     window_size: 0  # with a site mesh, out of view: camera clones in the sliding window that new landmarks are anchored to (0 = off: ray-cast landmarks are fixed points); [0, 20]
     window_keyframe_fraction: 0.6  # sliding window: a new clone (and new ray-cast landmarks) when fewer than this fraction of the tracked features have a landmark; [0.0, 1.0]
     window_pixel_sigma_px: 15.0  # sliding window: a feature's 1-sigma in its reprojection update (in the camera's pixels; far above pixel_sigma_px since a KLT track's error is much the same from frame to frame and the frames are not independent) [px]; [0.05, 50.0]
+    window_refine_calibration: false  # sliding window: with online calibration, its updates also refine the camera-IMU extrinsic and time offset (else they only consider them)
     window_recast: true  # sliding window: a marginalised clone's landmarks are dropped (and cast again from a newer clone) instead of kept as fixed points
     window_keyframe_min_frames: 5  # sliding window: at least this many frames between clones; [1, 1000]
     velocity_random_walk: 0.02  # extra velocity process noise (unmodelled motion) [m/s^2/sqrt(Hz)]; [0.0, 100.0]

@@ -208,6 +208,11 @@ class VioConfig:
         unit="px",
         range=(0.05, 50.0),
     )
+    window_refine_calibration: bool = param(
+        False,
+        "sliding window: with online calibration, its updates also refine the camera-IMU extrinsic and time offset "
+        "(else they only consider them)",
+    )
     window_recast: bool = param(
         True,
         "sliding window: a marginalised clone's landmarks are dropped (and cast again from a newer clone) "

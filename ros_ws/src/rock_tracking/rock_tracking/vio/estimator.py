@@ -358,7 +358,15 @@ class VisualInertialOdometry:
                 if self._windowed:
                     # the inliers' reprojections, with the clones that placed them (online calibration considered)
                     inl = idx[res.inliers]
-                    self.window.update(self.filter, feats.ids[inl], feats.xy[inl], X[inl], sig[inl])
+                    self.window.update(
+                        self.filter,
+                        feats.ids[inl],
+                        feats.xy[inl],
+                        X[inl],
+                        sig[inl],
+                        refine_calibration=cfg.window_refine_calibration,
+                    )
+                    self.imu.R_ci = self.filter.T_ci[:3, :3].copy()
                     self.map.move(self.window.pts.ids, self.window.points())
                 else:
                     # PnP against the VIO's own landmarks: the online calibration is considered, not refined

@@ -258,6 +258,7 @@ class CloneWindow:
         X_fixed: F64,
         sig_fixed: F64,
         chi2_px: float = 0.0,
+        refine_calibration: bool = False,
     ) -> int:
         """EKF update with features ``ids`` seen at normalised ``xy`` (N,2): anchored ones use their clone,
         the others the fixed points ``X_fixed`` (N,3) with 1-σ ``sig_fixed`` (N,) [m] (rows with NaN are
@@ -315,10 +316,14 @@ class CloneWindow:
             Hm = Rq
         S = Hm @ f.P @ Hm.T + np.eye(len(rv))
         K = np.linalg.solve(S, Hm @ f.P).T
-        if f.calibrate:
+        if f.calibrate and not refine_calibration:
             K[15:22] = 0.0  # the calibration is considered, not refined, by the VIO's own map
         dx = K @ rv
         self._apply(f, dx)
+        if f.calibrate and refine_calibration:
+            f.set_extrinsic(
+                so3_exp(dx[15:18]) @ f.T_ci[:3, :3], f.time_offset + float(dx[18]), f.T_ci[:3, 3] + dx[19:22]
+            )
         IKH = np.eye(N) - K @ Hm
         f.P = IKH @ f.P @ IKH.T + K @ K.T
         f.P = 0.5 * (f.P + f.P.T)
