@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rock_geometry.pose import so3_exp
+from rock_geometry.pose import hat, so3_exp
 from rock_tracking.vio.filter import PoseFilter
 from rock_tracking.vio.window import CloneWindow, point_jacobian_clone, reprojection_jacobians
 
@@ -233,7 +233,7 @@ def test_calibration_columns_match_the_filter_pose_jacobian() -> None:
     lever = f.R @ f.T_ic[:3, 3]
     Jc = np.zeros((6, 6))
     Jc[:3, :3] = np.eye(3)
-    Jc[3:, :3] = -np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
+    Jc[3:, :3] = -hat(lever)
     Jc[3:, 3:] = np.eye(3)
     A = Jc @ H
     np.testing.assert_allclose(f.P[22:, :22], A @ f.P[:22, :22], atol=1e-12)
@@ -244,33 +244,13 @@ def test_window_through_a_look_away_session_is_bounded_honest_and_deterministic(
     """The window on (``window_size`` 10) through the small rendered look-away (160x120, seeded): the pose out of
     view stays within the ray-cast test's bounds, its covariance is not overconfident at the re-lock, nothing is
     NaN, and the same input gives the same poses."""
-    from vio_support import small_look_away
+    from vio_support import replay_small, small_look_away
 
     from rock_geometry.pose import so3_log
-    from rock_sim.imu import sim_calibration
-    from rock_tracking.vio import VioConfig
     from rock_tracking.vio.metrics import segment_metrics, summarise
-    from rock_tracking.vio.replay import OracleEdgeSource, replay
 
     sess, frames, geometry = small_look_away(3)
-    imu = sess.imu()
-    cfg = VioConfig(
-        process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0, window_size=10
-    ).with_calibration(sim_calibration())
-
-    def run() -> list:
-        return replay(
-            sess.camera,
-            frames,
-            sess.imu_stamps_ns(),
-            imu.gyro,
-            imu.accel,
-            OracleEdgeSource(seed=3),
-            cfg,
-            geometry=geometry,
-        )
-
-    recs = run()
+    recs = replay_small(sess, frames, geometry, window_size=10)
     seg = segment_metrics(recs)[0]
     assert seg["relocked"] and seg["sources"]["VIO"] >= 150
     first = next(i for i, r in enumerate(recs) if r.source == "EDGE")
@@ -281,5 +261,5 @@ def test_window_through_a_look_away_session_is_bounded_honest_and_deterministic(
     assert np.sqrt(np.max(np.diag(out[-1].cov_vio)[:3])) > pos[-1] / 3.0
     s = summarise(recs)
     assert s["nan_poses"] == 0 and s["covariance_ok"]
-    again = run()
+    again = replay_small(sess, frames, geometry, window_size=10)
     assert all(np.array_equal(a.T_out, b.T_out) for a, b in zip(recs, again, strict=True))

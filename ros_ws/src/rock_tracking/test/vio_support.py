@@ -44,3 +44,20 @@ def small_look_away(seed: int) -> tuple[Any, list[ReplayFrame], SiteGeometry]:
     )
     geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
     return sess, render_session(sess), geometry
+
+
+def replay_small(sess: Any, frames: list[ReplayFrame], geometry: SiteGeometry | None, **config: Any) -> list[Any]:
+    """Replay a :func:`small_look_away` session through the fallback with the oracle edge (seed 3) and the
+    look-away tests' VIO settings (160x120 front end, the sim calibration given); ``config``: more
+    :class:`VioConfig` fields."""
+    from rock_sim.imu import sim_calibration
+    from rock_tracking.vio import VioConfig
+    from rock_tracking.vio.replay import OracleEdgeSource, replay
+
+    imu = sess.imu()
+    cfg = VioConfig(
+        process_scale=1.0, klt_window_px=15, feature_min_distance_px=8.0, none_after_s=15.0, **config
+    ).with_calibration(sim_calibration())
+    return replay(
+        sess.camera, frames, sess.imu_stamps_ns(), imu.gyro, imu.accel, OracleEdgeSource(seed=3), cfg, geometry=geometry
+    )

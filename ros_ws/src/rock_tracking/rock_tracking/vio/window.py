@@ -49,17 +49,22 @@ __all__ = ["CloneWindow", "calibration_map", "point_jacobian_clone", "reprojecti
 F64 = NDArray[np.float64]
 
 
+def _hats(d: F64) -> F64:
+    """The skew matrices ``[d]×`` (N,3,3) of rows ``d`` (N,3)."""
+    H = np.zeros((len(d), 3, 3))
+    H[:, 0, 1], H[:, 0, 2] = -d[:, 2], d[:, 1]
+    H[:, 1, 0], H[:, 1, 2] = d[:, 2], -d[:, 0]
+    H[:, 2, 0], H[:, 2, 1] = -d[:, 1], d[:, 0]
+    return H
+
+
 def point_jacobian_clone(X: F64, c: F64, u: F64, n: F64) -> F64:
     """dX / d(δθ_c, δc) (N, 3, 6) of points ``X`` (N,3) ray cast along unit rays ``u`` (N,3) from camera
     centre ``c`` (3,) onto planes of unit normal ``n`` (N,3): ``P_u [−[X − c]×, I]``."""
     nu = np.einsum("ij,ij->i", n, u)
     nu = np.where(np.abs(nu) < 0.1, np.where(nu < 0, -0.1, 0.1), nu)  # grazing rays are rejected upstream
     Pu = np.eye(3)[None] - u[:, :, None] * n[:, None, :] / nu[:, None, None]
-    d = X - c
-    Hd = np.zeros((len(X), 3, 3))
-    Hd[:, 0, 1], Hd[:, 0, 2] = -d[:, 2], d[:, 1]
-    Hd[:, 1, 0], Hd[:, 1, 2] = d[:, 2], -d[:, 0]
-    Hd[:, 2, 0], Hd[:, 2, 1] = -d[:, 1], d[:, 0]
+    Hd = _hats(X - c)
     out = np.empty((len(X), 3, 6))
     out[:, :, :3] = -np.einsum("nij,njk->nik", Pu, Hd)
     out[:, :, 3:] = Pu
@@ -80,11 +85,7 @@ def reprojection_jacobians(R_sc: F64, p_body: F64, c: F64, X: F64) -> tuple[F64,
     Jpi[:, 0, 2] = -xy[:, 0] * iz
     Jpi[:, 1, 2] = -xy[:, 1] * iz
     JX = Jpi @ R_sc.T  # d xy / dX = Jπ R_scᵀ
-    d = X - p_body  # dy/dδθ = R_scᵀ [X − p]×
-    Hd = np.zeros((len(X), 3, 3))
-    Hd[:, 0, 1], Hd[:, 0, 2] = -d[:, 2], d[:, 1]
-    Hd[:, 1, 0], Hd[:, 1, 2] = d[:, 2], -d[:, 0]
-    Hd[:, 2, 0], Hd[:, 2, 1] = -d[:, 1], d[:, 0]
+    Hd = _hats(X - p_body)  # dy/dδθ = R_scᵀ [X − p]×
     Jt = np.einsum("nij,njk->nik", JX, Hd)
     Jp = -JX
     return xy, Jt, Jp, JX
