@@ -74,6 +74,9 @@ discontinuities:
                                # (count: spacing_edge_strips); 0 = keep them. Also left out, always: planes nearer another set's axis than
                                # their own (spacing_other_set_planes). Surveyed DFN sites, 16 sites / 64 sets: 56 within 15 % of the
                                # visible planes' mean with the second rule alone, 59 with both (docs/validation/discontinuities.md)
+  spacing_strip_plane_k: 1.0   # scanline: an edge strip whose long axis lies within this x the set's angular spread of the set's mean
+                               # plane is a narrow exposure of one of its planes: it goes back on the line with the normal
+                               # perpendicular to that axis nearest the set axis (count: spacing_narrow_planes); 0 = never
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
   set_min_effective_planes: 0.0    # (sum n)^2 / sum n^2 over its planes' point counts; 0 = off (a set forming the face has one big

@@ -14,12 +14,14 @@ from rock_susceptibility.discontinuities.planes import (
     dbscan,
     edge_strips,
     kth_neighbour_eps,
+    narrow_set_planes,
     nearer_other_set,
     neighbourhood_radius,
     plane_geometry,
     plane_width_m,
     scanline_positions,
     set_frame,
+    set_spread_deg,
     spacing_full,
     spacing_nonpersistent,
     spacing_scanline,
@@ -340,6 +342,42 @@ def test_edge_strips_are_left_out_of_the_scanline_spacing() -> None:
     assert spacing_scanline(kept, axis)[0] == pytest.approx(1.0, abs=0.01)
     assert not edge_strips(planes, xyz, axis, 2.0 * r, 25.0).any()  # within the window: a narrow plane of the set
     assert not edge_strips(planes, xyz, axis, 0.05, 10.0).any()  # wider than the width bound: a plane
+
+
+def test_narrow_exposures_of_a_set_plane_go_back_on_the_scanline() -> None:
+    """Planes of a set (axis z) at z = 0, 1, 3 and two 6 cm wide, 2 m long strips whose fitted normals are 20° off
+    (both edge strips).  One runs along y, inside the set's plane: a narrow exposure of the missing plane at z = 2;
+    it goes back with the normal perpendicular to its long axis nearest the axis (z), and the spacing is 1 m.  The
+    other's long axis climbs 20° out of the set's plane (a crease along another set's planes): it stays out."""
+    rng = np.random.default_rng(7)
+    axis = np.array([0.0, 0.0, 1.0])
+    t = np.radians(20.0)
+    uu, vv = (a.ravel() for a in np.meshgrid(np.arange(0.0, 0.06, 0.01), np.arange(0.0, 2.0, 0.01)))
+    in_plane = np.c_[1.0 + uu * np.cos(t), vv, 2.0 + uu * np.sin(t)]  # long axis y, across-tilt 20°
+    long = np.array([0.0, np.cos(t), np.sin(t)])
+    across = np.array([np.cos(t), 0.0, np.sin(t)])
+    climbing = np.array([4.0, 0.0, 0.5]) + uu[:, None] * across + vv[:, None] * long
+    xyz = np.concatenate([in_plane, climbing]) + rng.normal(0.0, 0.002, (len(uu) * 2, 3))
+    n_fit = np.array([-np.sin(t), 0.0, np.cos(t)])
+    strips = [
+        Plane(0, np.arange(k * len(uu), (k + 1) * len(uu)), xyz[k * len(uu) : (k + 1) * len(uu)].mean(axis=0), n_fit,
+              0, 0, 1, 1, 1, 0, 0, (0, 1, 0, 1))
+        for k in range(2)
+    ]  # fmt: skip
+    planes = [_plane(axis, [0.5, 0.5, z], 5000) for z in (0.0, 1.0, 3.0)]
+    spread = set_spread_deg(planes, axis)
+    assert spread == pytest.approx(0.0, abs=1e-6)
+    back = narrow_set_planes(strips, xyz, axis, 3.0)
+    assert len(back) == 1 and back[0].point_index[0] == 0
+    assert axial_angle_deg(back[0].normal, axis) < 1.0  # the set's normal, not the strip's 20° tilt
+    assert spacing_scanline(planes, axis)[0] == pytest.approx(1.5)  # the plane at z = 2 is missing
+    mean, _, n_distinct = spacing_scanline([*planes, *back], axis)
+    assert n_distinct == 4 and mean == pytest.approx(1.0, abs=0.02)
+    assert len(narrow_set_planes(strips, xyz, axis, 25.0)) == 2  # a wide bound takes the climbing strip too
+    tilted = [
+        _plane([np.sin(np.radians(d)), 0.0, np.cos(np.radians(d))], [0.0, 0.0, 0.0], n) for d, n in ((3, 100), (6, 300))
+    ]
+    assert set_spread_deg(tilted, axis) == pytest.approx(np.sqrt((9 * 100 + 36 * 300) / 400), rel=1e-6)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -122,6 +122,7 @@ def score_sets(
                 "visible_planes": int(vis["planes"]),
                 "found_planes": det_sets[di].get("spacing_scanline_planes"),
                 "edge_strips": det_sets[di].get("spacing_edge_strips"),
+                "narrow_planes": det_sets[di].get("spacing_narrow_planes"),
                 "volume_mean_m": vol,
                 "volume_err_pct": 100.0 * abs(found - vol) / vol,
                 "volume_mean_ci95_m": [scale * float(v) for v in vis["volume_mean_ci95_m"]],

@@ -11,7 +11,8 @@
       "joint_sets": [{"id": "J1", "dip_deg", "dip_direction_deg", "normal": [nx, ny, nz] (upward),
                       "fisher_k", "share", "points", "spacing_m", "spacing_full_m", "spacing_full_median_m",
                       "spacing_nonpersistent_m", "spacing_scanline_m", "spacing_scanline_median_m",
-                      "spacing_scanline_planes", "spacing_edge_strips", "spacing_other_set_planes",
+                      "spacing_scanline_planes", "spacing_edge_strips", "spacing_narrow_planes",
+                      "spacing_other_set_planes",
                       "persistence_m", "persistence_dip_m", "persistence_strike_m",
                       "planes", "dominant_planes", "peak_density_mud", "color": [r, g, b],
                       "forms_slope_face": bool}, ...],   # the set whose planes make the main slope face
@@ -88,6 +89,7 @@ def result_to_dict(result: DiscontinuityResult) -> dict[str, Any]:
                 "spacing_scanline_median_m": _f(s.spacing_scanline_median_m),
                 "spacing_scanline_planes": s.spacing_scanline_planes,
                 "spacing_edge_strips": s.spacing_edge_strips,
+                "spacing_narrow_planes": s.spacing_narrow_planes,
                 "spacing_other_set_planes": s.spacing_other_set_planes,
                 "persistence_m": _f(s.persistence_m),
                 "persistence_dip_m": _f(s.persistence_dip_m),

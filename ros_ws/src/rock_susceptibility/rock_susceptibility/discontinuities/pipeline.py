@@ -35,8 +35,10 @@ from rock_susceptibility.discontinuities.planes import (
     absorb_border_points,
     cluster_set_planes,
     edge_strips,
+    narrow_set_planes,
     nearer_other_set,
     neighbourhood_radius,
+    set_spread_deg,
     spacing_full,
     spacing_nonpersistent,
     spacing_scanline,
@@ -180,6 +182,7 @@ class DiscontinuityConfig:
     spacing_window_min_deg: float = 10.0
     spacing_strip_width_k: float = 2.0
     spacing_strip_max_deg: float = 10.0
+    spacing_strip_plane_k: float = 1.0
     # set validation (automatic mode): a density peak is a joint set only with structural support
     set_min_effective_planes: float = 0.0
     set_parallel_cone_deg: float = 20.0
@@ -287,6 +290,11 @@ class DiscontinuityConfig:
             ),
             ("spacing_strip_max_deg", not 0 <= self.spacing_strip_max_deg < 90, "must be in [0, 90)"),
             (
+                "spacing_strip_plane_k",
+                not (math.isfinite(self.spacing_strip_plane_k) and self.spacing_strip_plane_k >= 0),
+                "must be a finite number >= 0 (x the set's angular spread; 0 = never put an edge strip back)",
+            ),
+            (
                 "slope_face_single_plane_share",
                 not 0 < self.slope_face_single_plane_share <= 1,
                 "must be in (0, 1] (share of the face's plane points on its largest plane)",
@@ -338,6 +346,7 @@ class JointSet:
     peak_density_mud: float
     forms_slope_face: bool = False
     spacing_edge_strips: int = 0
+    spacing_narrow_planes: int = 0
     spacing_other_set_planes: int = 0
 
 
@@ -818,7 +827,10 @@ def joint_set_statistics(
     set's (:func:`.planes.nearer_other_set`; count ``spacing_other_set_planes``) and, with the cloud ``xyz`` and
     the normal neighbourhood radius ``neighbourhood_m`` [m], edge strips (:func:`.planes.edge_strips`: narrower
     than ``spacing_strip_width_k`` x that radius and more than ``spacing_strip_max_deg`` off the axis; count
-    ``spacing_edge_strips``)."""
+    ``spacing_edge_strips``).  An edge strip whose long axis lies within ``spacing_strip_plane_k`` x the set's angular
+    spread of the set's mean plane is a narrow exposure of one of its planes (:func:`.planes.narrow_set_planes`):
+    it stays on the scanline with the normal perpendicular to that axis nearest the set axis (count
+    ``spacing_narrow_planes``)."""
     idx = np.flatnonzero(planes.set_labels == s)
     nrm = lp.normal[idx].astype(np.float64)
     axis = det.axes[s]
@@ -830,11 +842,16 @@ def joint_set_statistics(
     other = nearer_other_set(big, axis, np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0))
     line = [p for p, o in zip(big, other) if not o]
     own = len(line)
+    narrow: list[Plane] = []
     if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and line:
         strip = edge_strips(line, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
+        strips = [p for p, st in zip(line, strip) if st]
         line = [p for p, st in zip(line, strip) if not st]
+        spread = set_spread_deg(line, axis, cfg.set_parallel_window_deg) if line else float("nan")
+        if cfg.spacing_strip_plane_k > 0 and strips and math.isfinite(spread):
+            narrow = narrow_set_planes(strips, xyz, axis, cfg.spacing_strip_plane_k * spread)
     sl_mean, sl_med, sl_n = spacing_scanline(
-        line,
+        line + narrow,
         axis,
         cfg.spacing_coplanar_m,
         cfg.spacing_coplanar_deg,
@@ -868,7 +885,8 @@ def joint_set_statistics(
         peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
         forms_slope_face=face_direction is not None
         and float(axial_angle_deg(axis, face_direction)) <= cfg.slope_face_max_deg,
-        spacing_edge_strips=own - len(line),
+        spacing_edge_strips=own - len(line) - len(narrow),
+        spacing_narrow_planes=len(narrow),
         spacing_other_set_planes=len(big) - own,
     )
 

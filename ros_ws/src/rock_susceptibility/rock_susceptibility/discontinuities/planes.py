@@ -30,7 +30,7 @@ the groups formed so far (no chaining of tolerances).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -789,13 +789,10 @@ def scanline_positions(
     patch, not another joint (the floor keeps a real plane a few degrees off a set that happens to be tight).
     """
     a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
-    cos_a = np.array([abs(float(np.asarray(p.normal, dtype=np.float64) @ a)) for p in planes])
-    dev = np.degrees(np.arccos(np.minimum(cos_a, 1.0)))
+    dev = _deviation_deg(planes, a)
     keep = dev <= window_deg
     if window_k > 0 and keep.any():
-        w_in = np.array([p.points for p in planes], dtype=np.float64)[keep]
-        spread = math.sqrt(float((w_in * dev[keep] ** 2).sum() / w_in.sum()))
-        keep &= dev <= max(window_k * spread, window_min_deg)
+        keep &= dev <= max(window_k * set_spread_deg(planes, a, window_deg), window_min_deg)
     planes = [p for p, k in zip(planes, keep) if k]
     if not planes:
         return np.zeros(0)
@@ -809,6 +806,57 @@ def scanline_positions(
     _, comp = connected_components(coo_matrix(same.astype(np.int8)), directed=False)
     pos = np.bincount(comp, weights=w * t) / np.bincount(comp, weights=w)
     return np.sort(pos)
+
+
+def _deviation_deg(planes: list[Plane], axis: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(P,) angle [deg] between each plane's fitted normal and the unit ``axis`` (axial: either sign)."""
+    cos_a = np.array([abs(float(np.asarray(p.normal, dtype=np.float64) @ axis)) for p in planes], dtype=np.float64)
+    return np.asarray(np.degrees(np.arccos(np.minimum(cos_a, 1.0))), dtype=np.float64)
+
+
+def set_spread_deg(planes: list[Plane], axis: NDArray[np.float64], window_deg: float = 20.0) -> float:
+    """A set's own angular spread [deg]: the point-weighted rms angle between ``axis`` and the fitted normals of the
+    planes within ``window_deg`` of it (NaN when none is)."""
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    dev = _deviation_deg(planes, a)
+    keep = dev <= window_deg
+    if not keep.any():
+        return float("nan")
+    w = np.array([p.points for p in planes], dtype=np.float64)[keep]
+    return math.sqrt(float((w * dev[keep] ** 2).sum() / w.sum()))
+
+
+def narrow_set_planes(
+    strips: list[Plane], xyz: NDArray[np.floating[Any]], axis: NDArray[np.float64], max_off_deg: float
+) -> list[Plane]:
+    """The edge strips (:func:`edge_strips`) that are narrow exposures of one of the set's own planes, each with the
+    normal it can be given: perpendicular to its long axis and nearest the set ``axis``.
+
+    A strip narrower than its points' normal neighbourhoods fixes only its long direction (the first principal
+    axis of its points); its tilt about that direction is the rounded section's, not the plane's.  A strip of one
+    of the set's planes runs within that plane, so its long axis lies within the plane's own deviation of the set's
+    mean plane (the plane through the origin normal to ``axis``): here within ``max_off_deg``.  A rounded crease
+    between two planes runs along their intersection, whose direction is unrelated to this set's plane (on the
+    surveyed chain sites, a 223-point crease strip along another set's plane lay 7.7 deg off a set scattering
+    5.3 deg; a 385-point strip that is one true plane's whole 0.12 m wide exposure lay 1.6 deg off).
+    """
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    sin_max = math.sin(math.radians(max_off_deg))
+    out: list[Plane] = []
+    for p in strips:
+        q = np.asarray(xyz, dtype=np.float64)[p.point_index]
+        if len(q) < 3:
+            continue
+        q = q - q.mean(axis=0)
+        long = np.linalg.svd(q[: min(len(q), 200_000)], full_matrices=False)[2][0]
+        if abs(float(long @ a)) > sin_max:  # the long axis leaves the set's plane: a crease, not a plane of the set
+            continue
+        n = a - float(a @ long) * long
+        n = n / np.linalg.norm(n)
+        if float(n @ np.asarray(p.normal, dtype=np.float64)) < 0:
+            n = -n
+        out.append(replace(p, normal=n))
+    return out
 
 
 def same_surface(
