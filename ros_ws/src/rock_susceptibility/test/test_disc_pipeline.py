@@ -133,6 +133,10 @@ def test_config_validation(tmp_path: Path) -> None:
         DiscontinuityConfig.from_dict({"kk": 3}, "x.yaml")
     with pytest.raises(ConfigError, match="cone_deg"):
         DiscontinuityConfig.from_dict({"cone_deg": 120})
+    for bad_k in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match="spacing_strip_plane_k"):
+            DiscontinuityConfig.from_dict({"spacing_strip_plane_k": bad_k})
+    assert DiscontinuityConfig.from_dict({"spacing_strip_plane_k": 0}).spacing_strip_plane_k == 0
     for key, bad in (
         ("merge_rms_ratio", 0.5),
         ("split_rms_ratio", 0.9),
