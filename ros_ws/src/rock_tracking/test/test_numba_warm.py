@@ -16,7 +16,8 @@ def test_every_warm_up_part_runs(part: str) -> None:
 
 def test_the_overlay_part_compiles_the_splatting_kernels() -> None:
     numba_warm.warm_overlay()
-    for kernel in (splat._visible_chunks, splat._splat_kernel, splat._blend_kernel):
+    blends = (splat._blend_kernel, splat._blend_direct_kernel, splat._blend_double_kernel)
+    for kernel in (splat._visible_chunks, splat._splat_kernel, *blends):
         assert kernel.signatures, kernel.__name__
 
 

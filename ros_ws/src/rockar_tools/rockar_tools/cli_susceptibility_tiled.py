@@ -610,7 +610,10 @@ def run_tiled_susceptibility(
         timings["read_bin"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         ids.extend(sorted(survey.tile_points))
-        cfg_f = client.scatter(cfg, broadcast=True, hash=False)
+        # one future for the whole config: scattering the dict itself would make each of its keys a cluster-wide
+        # data key ("sets", "normals", ...), which a second run on the same client re-uses and the first run's
+        # release then drops under it ("lost dependencies")
+        (cfg_f,) = client.scatter([cfg], broadcast=True, hash=False)
         copc = survey.path if survey.copc else None
         futs = [
             client.submit(

@@ -31,9 +31,20 @@ def warm_overlay() -> None:
         renderer.set_layer(name, xyz, values=rng.integers(0, 3, 2000) if name == "joint_sets" else rng.random(2000))
     renderer.set_layer("template_edges", np.array([[[-0.5, 0.0, 5.0], [0.5, 0.0, 5.0]]]))
     renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
-    renderer.set_detail(0.5)
+    renderer.set_detail(0.5)  # a raster half the image: the 2 x 2 blend
     renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
+    _warm_generic_blend()
     warm_kernels()  # the undistortion, which only a camera with distortion runs
+
+
+def _warm_generic_blend() -> None:
+    """The blend through index maps, which a raster that is neither the image's size nor half of it takes."""
+    from rock_tracking.overlay import splat
+
+    out = np.zeros((9, 12, 3), np.uint8)
+    ibuf = np.zeros((6, 8), np.int32)
+    rows, cols = np.arange(9, dtype=np.int64) * 2 // 3, np.arange(12, dtype=np.int64) * 2 // 3
+    splat.blend(out, ibuf, np.zeros((1, 3), np.uint8), np.full(1, 128, np.uint16), rows, cols)
 
 
 def warm_tracker() -> None:
