@@ -356,15 +356,18 @@ class RockNode(Node):
 
 
 def set_thread_nice(nice: int) -> str | None:
-    """Make the calling thread ``nice`` (0..19) nicer; None on success, else the reason it failed.
+    """Make the calling thread ``nice`` (0..19) nicer than it is; None on success, else the reason it failed.
 
     Linux keeps a nice value per thread (``setpriority`` on the thread id), so a node can run work off
     its camera -> pose -> overlay path (a front end, a decoder) behind the path; raising the value needs
-    no privilege.  0 leaves the thread as it is."""
+    no privilege.  The step is relative (capped at 19): a node started under ``nice 10`` puts a thread
+    asked to be 5 nicer at 15, where an absolute 5 would need the privilege to lower it.  0 leaves the
+    thread as it is."""
     if nice <= 0:
         return None
+    tid = threading.get_native_id()
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), int(nice))
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + int(nice)))
     except (AttributeError, OSError) as exc:
         return str(exc)
     return None

@@ -30,5 +30,5 @@ def test_only_the_calling_thread_gets_nicer() -> None:
     th.start()
     th.join(10)
     assert seen["zero"] is None and seen["after_zero"] == main_before
-    assert seen["why"] is None and seen["after"] == 7
+    assert seen["why"] is None and seen["after"] == min(19, main_before + 7)  # relative to the thread's own value
     assert _nice_of(threading.get_native_id()) == main_before  # the caller of the thread is not touched

@@ -7,6 +7,7 @@ SIGKILL) and audits /dev/shm for Fast DDS segments it leaked.
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
@@ -337,8 +338,10 @@ def test_player_timing_bytes_remap_decode_clock(tmp_path: Path, domain: int, ns:
         np.testing.assert_array_equal(
             image_to_array(msg), cv2.cvtColor(frames[int(msg.header.frame_id)], cv2.COLOR_RGB2GRAY)
         )
-    # the read-ahead / decode thread ran at prefetch_nice (10 in the shipped config), the rest at 0
-    assert {0, 10} <= seen_nices, seen_nices
+    # the read-ahead / decode thread ran prefetch_nice (10 in the shipped config) nicer than the rest, which ran at
+    # the suite's own nice value
+    base = os.nice(0)
+    assert {base, min(19, base + 10)} <= seen_nices, seen_nices
     # /clock (a global name: keep the ticks in this bag's time range) runs through bag time
     ours = [c for c in got_clock if times[0] <= c <= times[-1]]
     assert len(ours) >= 10 and ours == sorted(ours)

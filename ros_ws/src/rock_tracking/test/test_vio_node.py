@@ -7,6 +7,7 @@ always stopped (SIGINT, SIGKILL if it hangs).
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -123,9 +124,11 @@ def test_node_arbitrates_and_hands_back(ros_process_env) -> None:
         # the clock steps back 1.3 s (stamps of the old timeline are not reused), tracked from the first frame on
         feed(range(12), 1_005_000_000, tracking=12)
         wait_status(n_first + 10)
-        # the EDGE-mode front end runs in its own thread at frontend_nice (5 in the shipped config)
+        # the EDGE-mode front end runs in its own thread frontend_nice (5 in the shipped config) nicer than the
+        # rest, which run at the nice value the suite itself runs at
+        base = os.nice(0)
         nices = thread_nices(proc.pid)
-        assert nices.count(5) == 1 and nices.count(0) >= 2, nices
+        assert nices.count(min(19, base + 5)) == 1 and nices.count(base) >= 2, nices
     finally:
         ex.shutdown()
         node.destroy_node()
