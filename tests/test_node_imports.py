@@ -28,7 +28,7 @@ NODES = {
     "rock_tracking.nodes.overlay_renderer": ("numba", "llvmlite", "cv2", "scipy"),  # scipy: numba loads its core
     # the two ray casters: Embree (rock_geometry.raycast), never Open3D
     "rock_tracking.nodes.edge_tracker": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
-    "rock_tracking.nodes.vio_fallback": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
+    "rock_tracking.nodes.vio_fallback": ("cv2", "embreex"),  # no numba: its kernels are numpy (issue 28 §2)
 }
 
 
@@ -43,6 +43,31 @@ def _loaded(code: str) -> list[str]:
 def test_node_module_imports_only_what_it_uses(module: str) -> None:
     extra = set(_loaded(f"import {module}")) - set(NODES[module])
     assert not extra, f"importing {module} loads {sorted(extra)}: import them lazily where they are used"
+
+
+def test_the_vio_core_runs_without_numba() -> None:
+    """The VIO's frames (KLT, landmarks, PnP, the filter's propagation and updates, the camera maths of its
+    tracks) run on numpy and OpenCV: numba and LLVM (~150 MB of RSS in that process) are never loaded."""
+    code = (
+        "import cv2, numpy as np\n"
+        "from rock_geometry.camera import PinholeCamera\n"
+        "from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback\n"
+        "K = np.array([[130.0, 0.0, 79.5], [0.0, 130.0, 59.5], [0.0, 0.0, 1.0]])\n"
+        "cam = PinholeCamera(160, 120, K, np.array([-0.05, 0.01, 0.0, 0.0, 0.0]))\n"
+        "core = VioFallback(cam, VioConfig(), None)\n"
+        "rng = np.random.default_rng(0)\n"
+        "tex = cv2.GaussianBlur((rng.random((120, 200)) * 255).astype(np.uint8), (5, 5), 1.5)\n"
+        "for k in range(8):\n"
+        "    stamp = 1_000_000_000 + k * 33_333_333\n"
+        "    for j in range(6, 0, -1):\n"
+        "        core.add_imu(stamp - j * 5_000_000, np.array([0.0, 0.01, 0.0]), np.array([0.0, 0.0, 9.81]))\n"
+        "    edge = EdgeObservation('TRACKING', np.eye(4), np.eye(6) * 1e-6) if k < 4 else EdgeObservation('LOST')\n"
+        "    out = core.process(np.ascontiguousarray(tex[:, k : k + 160]), stamp, edge)\n"
+        "assert out is not None\n"
+    )
+    loaded = _loaded(code)
+    assert "cv2" in loaded
+    assert not {"numba", "llvmlite", "scipy"} & set(loaded), loaded
 
 
 def test_scipy_loaded_by_the_renderer_is_numba_s_core_only() -> None:

@@ -32,11 +32,11 @@ YAML
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-import numba
 import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
@@ -73,7 +73,7 @@ class CameraInfoLike(Protocol):
 
 
 def _as_points_f(points: ArrayLike, dim: int, name: str) -> NDArray[np.floating[Any]]:
-    """Like :func:`_as_points` but keeps float32 input as is (the numba kernels take both)."""
+    """Like :func:`_as_points` but keeps float32 input as is (the kernels take both)."""
     P = np.asarray(points)
     if P.dtype not in (np.float32, np.float64):
         P = P.astype(np.float64)
@@ -84,108 +84,121 @@ def _as_points_f(points: ArrayLike, dim: int, name: str) -> NDArray[np.floating[
     return P
 
 
-@numba.njit(cache=True, nogil=True)
-def _project_kernel(P, R, t, K, D, min_depth, out):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    """out[i] = pixel of R @ P[i] + t (NaN if its Z <= min_depth); plumb_bob distortion."""
-    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
-    for i in range(P.shape[0]):
-        px, py, pz = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
-        X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
-        Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
-        Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
-        if not min_depth < Z:
-            out[i, 0] = np.nan
-            out[i, 1] = np.nan
-            continue
-        x = X / Z
-        y = Y / Z
-        x2, y2, xy = x * x, y * y, x * y
-        r2 = x2 + y2
-        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
-        yd = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
-        out[i, 0] = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
-        out[i, 1] = K[1, 1] * yd + K[1, 2]
+#: from this many points on the compiled kernels (:mod:`rock_geometry._camera_kernels`) run, imported then; fewer
+#: run the numpy twins below (the same values, bit for bit) unless the process has loaded numba anyway: a process
+#: that only ever projects a few hundred points (the VIO's tracks) then never loads numba and LLVM
+COMPILED_MIN_POINTS = 2048
 
 
-@numba.njit(cache=True, nogil=True)
-def _project_jac_kernel(P, K, D, min_depth, uv, J):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    """uv[i] = pixel of P[i]; J[i] = d(u, v) / d(X, Y, Z) (2x3), NaN if Z <= min_depth."""
-    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
+def _kernels() -> Any:
+    from rock_geometry import _camera_kernels  # numba only where it is used
+
+    return _camera_kernels
+
+
+def _compiled(n: int) -> Any | None:
+    """The compiled kernels' module for ``n`` points, or None for the numpy twins."""
+    return _kernels() if n >= COMPILED_MIN_POINTS or "numba" in sys.modules else None
+
+
+def _distort(x: F64, y: F64, D: F64) -> tuple[F64, F64, F64, F64, F64, F64]:
+    """plumb_bob of normalised (x, y): (xd, yd, x², y², x y, r²), as the kernels compute them."""
+    k1, k2, p1, p2, k3 = D.tolist()
+    x2, y2, xy = x * x, y * y, x * y
+    r2 = x2 + y2
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
+    yd = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
+    return xd, yd, x2, y2, xy, r2
+
+
+def _distort_derivatives(x: F64, y: F64, x2: F64, y2: F64, xy: F64, r2: F64, D: F64) -> tuple[F64, F64, F64]:
+    """(d xd / dx, d xd / dy = d yd / dx, d yd / dy) of plumb_bob."""
+    k1, k2, p1, p2, k3 = D.tolist()
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d rad / d r2
+    a00 = rad + 2.0 * x2 * dr + 2.0 * p1 * y + 6.0 * p2 * x
+    a01 = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    a11 = rad + 2.0 * y2 * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    return a00, a01, a11
+
+
+def _project_np(P: NDArray[np.floating[Any]], R: F64, t: F64, K: F64, D: F64, min_depth: float, out: F64) -> None:
+    """numpy twin of ``project_kernel``: out[i] = pixel of R @ P[i] + t (NaN if its Z <= min_depth)."""
+    px, py, pz = (P[:, j].astype(np.float64) for j in range(3))
+    X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+    Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+    Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        xd, yd = _distort(X / Z, Y / Z, D)[:2]
+        out[:, 0] = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        out[:, 1] = K[1, 1] * yd + K[1, 2]
+    out[~(min_depth < Z)] = np.nan
+
+
+def _project_jac_np(P: NDArray[np.floating[Any]], K: F64, D: F64, min_depth: float, uv: F64, J: F64) -> None:
+    """numpy twin of ``project_jac_kernel``: uv[i] = pixel of P[i], J[i] = d(u, v) / d(X, Y, Z)."""
+    X, Y, Z = (P[:, j].astype(np.float64) for j in range(3))
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    for i in range(P.shape[0]):
-        X, Y, Z = float(P[i, 0]), float(P[i, 1]), float(P[i, 2])
-        if not min_depth < Z:
-            uv[i, :] = np.nan
-            J[i, :, :] = np.nan
-            continue
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         iz = 1.0 / Z
         x = X * iz
         y = Y * iz
-        x2, y2, xy = x * x, y * y, x * y
-        r2 = x2 + y2
-        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2)
-        yd = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy
-        uv[i, 0] = fx * xd + s * yd + cx
-        uv[i, 1] = fy * yd + cy
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d rad / d r2
-        a00 = rad + 2.0 * x2 * dr + 2.0 * p1 * y + 6.0 * p2 * x  # d xd / dx
-        a01 = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y  # d xd / dy = d yd / dx
-        a11 = rad + 2.0 * y2 * dr + 6.0 * p1 * y + 2.0 * p2 * x  # d yd / dy
-        # d(u, v)/d(x, y) = [[fx, s], [0, fy]] @ [[a00, a01], [a01, a11]]
+        xd, yd, x2, y2, xy, r2 = _distort(x, y, D)
+        uv[:, 0] = fx * xd + s * yd + cx
+        uv[:, 1] = fy * yd + cy
+        a00, a01, a11 = _distort_derivatives(x, y, x2, y2, xy, r2, D)
+        # d(u, v)/d(x, y) = [[fx, s], [0, fy]] @ [[a00, a01], [a01, a11]]; d(x, y)/d(X, Y, Z) = [[iz, 0, -x iz], …]
         b00 = fx * a00 + s * a01
         b01 = fx * a01 + s * a11
         b10 = fy * a01
         b11 = fy * a11
-        # d(x, y)/d(X, Y, Z) = [[iz, 0, -x iz], [0, iz, -y iz]]
-        J[i, 0, 0] = b00 * iz
-        J[i, 0, 1] = b01 * iz
-        J[i, 0, 2] = -(b00 * x + b01 * y) * iz
-        J[i, 1, 0] = b10 * iz
-        J[i, 1, 1] = b11 * iz
-        J[i, 1, 2] = -(b10 * x + b11 * y) * iz
+        J[:, 0, 0] = b00 * iz
+        J[:, 0, 1] = b01 * iz
+        J[:, 0, 2] = -(b00 * x + b01 * y) * iz
+        J[:, 1, 0] = b10 * iz
+        J[:, 1, 1] = b11 * iz
+        J[:, 1, 2] = -(b10 * x + b11 * y) * iz
+    bad = ~(min_depth < Z)
+    uv[bad] = np.nan
+    J[bad] = np.nan
 
 
-@numba.njit(cache=True, nogil=True)
-def _undistort_kernel(Q, D, iterations, tol, out):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
-    """Per point Gauss-Newton on distort(x, y) = Q[i] from (x, y) = Q[i]; NaN where it does not converge."""
-    k1, k2, p1, p2, k3 = D[0], D[1], D[2], D[3], D[4]
-    for i in range(Q.shape[0]):
-        qx, qy = Q[i, 0], Q[i, 1]
-        x, y = qx, qy
-        rx = ry = np.inf
+def _undistort_np(Q: F64, D: F64, iterations: int, tol: float, out: F64) -> None:
+    """numpy twin of ``undistort_kernel``: per point Gauss-Newton on distort(x, y) = Q[i] from (x, y) = Q[i], each
+    point stopping where the kernel's loop does (its own update under ``tol``, or a singular step); NaN where it
+    does not converge."""
+    qx, qy = Q[:, 0].copy(), Q[:, 1].copy()
+    x, y = qx.copy(), qy.copy()
+    live = np.arange(len(Q))  # the points still iterating
+    xa, ya, qxa, qya = x, y, qx, qy
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for _ in range(iterations):
-            x2, y2, xy = x * x, y * y, x * y
-            r2 = x2 + y2
-            rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            rx = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - qx
-            ry = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - qy
-            dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-            a00 = rad + 2.0 * x2 * dr + 2.0 * p1 * y + 6.0 * p2 * x
-            a01 = 2.0 * xy * dr + 2.0 * p1 * x + 2.0 * p2 * y
-            a11 = rad + 2.0 * y2 * dr + 6.0 * p1 * y + 2.0 * p2 * x
-            det = a00 * a11 - a01 * a01
-            if det == 0.0 or not np.isfinite(det):
+            if not live.size:
                 break
+            xd, yd, x2, y2, xy, r2 = _distort(xa, ya, D)
+            rx = xd - qxa
+            ry = yd - qya
+            a00, a01, a11 = _distort_derivatives(xa, ya, x2, y2, xy, r2, D)
+            det = a00 * a11 - a01 * a01
+            singular = (det == 0.0) | ~np.isfinite(det)
             dx = (a11 * rx - a01 * ry) / det
             dy = (-a01 * rx + a00 * ry) / det
-            x -= dx
-            y -= dy
-            if abs(dx) <= tol and abs(dy) <= tol:
-                break
+            xa = np.where(singular, xa, xa - dx)
+            ya = np.where(singular, ya, ya - dy)
+            done = singular | ((np.abs(dx) <= tol) & (np.abs(dy) <= tol))
+            if done.any():
+                x[live[done]] = xa[done]
+                y[live[done]] = ya[done]
+                go = ~done
+                live, xa, ya, qxa, qya = live[go], xa[go], ya[go], qxa[go], qya[go]
+        x[live] = xa
+        y[live] = ya
         # final residual check: a point outside the invertible field does not converge
-        x2, y2, xy = x * x, y * y, x * y
-        r2 = x2 + y2
-        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        rx = x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - qx
-        ry = y * rad + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - qy
-        if abs(rx) < 1e-9 and abs(ry) < 1e-9:
-            out[i, 0] = x
-            out[i, 1] = y
-        else:
-            out[i, 0] = np.nan
-            out[i, 1] = np.nan
+        xd, yd = _distort(x, y, D)[:2]
+        ok = (np.abs(xd - qx) < 1e-9) & (np.abs(yd - qy) < 1e-9)
+    out[:, 0] = np.where(ok, x, np.nan)
+    out[:, 1] = np.where(ok, y, np.nan)
 
 
 def _as_points(points: ArrayLike, dim: int, name: str) -> F64:
@@ -344,18 +357,23 @@ class PinholeCamera:
         if not self.has_distortion:
             return Q.copy()
         out = np.empty_like(Q)
-        _undistort_kernel(np.ascontiguousarray(Q), self.D, int(iterations), float(tol), out)
+        k = _compiled(len(Q))
+        undistort = _undistort_np if k is None else k.undistort_kernel
+        undistort(np.ascontiguousarray(Q), self.D, int(iterations), float(tol), out)
         return out
 
     # --- projection ------------------------------------------------------------------
     def project(self, points_cam: ArrayLike) -> F64:
         """Points ``(N, 3)`` in camera_optical [m] -> distorted pixels (N, 2) [px]; NaN where Z <= min_depth.
 
-        float32 or float64 input; float64 output.  Compiled (numba): ~15 ms per 1 M points.
+        float32 or float64 input; float64 output.  Compiled (numba, :data:`COMPILED_MIN_POINTS`): ~15 ms per
+        1 M points.
         """
         P = _as_points_f(points_cam, 3, "points_cam")
         out = np.empty((P.shape[0], 2))
-        _project_kernel(P, np.eye(3), np.zeros(3), self.K, self.D, float(self.min_depth), out)
+        k = _compiled(len(P))
+        project = _project_np if k is None else k.project_kernel
+        project(P, np.eye(3), np.zeros(3), self.K, self.D, float(self.min_depth), out)
         return out
 
     def project_world(self, points_world: ArrayLike, T_camera_world: ArrayLike) -> F64:
@@ -370,9 +388,9 @@ class PinholeCamera:
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ConversionError(f"T_camera_world must be a finite 4x4 transform, got shape {T.shape}:\n{T}")
         out = np.empty((P.shape[0], 2))
-        _project_kernel(
-            P, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), self.K, self.D, self.min_depth, out
-        )
+        k = _compiled(len(P))
+        project = _project_np if k is None else k.project_kernel
+        project(P, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), self.K, self.D, self.min_depth, out)
         return out
 
     def project_with_jacobian(self, points_cam: ArrayLike) -> tuple[F64, F64]:
@@ -384,7 +402,9 @@ class PinholeCamera:
         P = _as_points_f(points_cam, 3, "points_cam")
         uv = np.empty((P.shape[0], 2))
         J = np.empty((P.shape[0], 2, 3))
-        _project_jac_kernel(P, self.K, self.D, float(self.min_depth), uv, J)
+        k = _compiled(len(P))
+        project = _project_jac_np if k is None else k.project_jac_kernel
+        project(P, self.K, self.D, float(self.min_depth), uv, J)
         return uv, J
 
     def unproject(self, px: ArrayLike, depth: ArrayLike) -> F64:
@@ -574,10 +594,12 @@ class PinholeCamera:
 
 
 def warm_kernels() -> None:
-    """Run this module's numba kernels once on a tiny camera with distortion: the undistortion kernel only
-    runs for a camera that has some, which a node's synthetic warm-up camera usually has not (a node's warm-up
-    calls this so the first real camera_info does not load or compile it)."""
+    """Load (or compile) the compiled kernels and run them once on a tiny camera with distortion: the undistortion
+    kernel only runs for a camera that has some, which a node's synthetic warm-up camera usually has not (the
+    warm-up of a node that projects large point sets calls this, so its first real camera_info does not load
+    or compile them).  This imports numba."""
+    kernels = _kernels()
     K = np.array([[120.0, 0.0, 79.5], [0.0, 120.0, 59.5], [0.0, 0.0, 1.0]])
-    cam = PinholeCamera(160, 120, K, np.array([1e-3, 0.0, 0.0, 0.0, 0.0]))
-    cam.undistort_points(np.array([[10.0, 20.0], [80.0, 60.0]]))
-    cam.project(np.array([[0.1, 0.0, 2.0]]))
+    D = np.array([1e-3, 0.0, 0.0, 0.0, 0.0])
+    kernels.undistort_kernel(np.array([[-0.5, -0.3], [0.0, 0.0]]), D, 20, 1e-12, np.empty((2, 2)))
+    kernels.project_kernel(np.array([[0.1, 0.0, 2.0]]), np.eye(3), np.zeros(3), K, D, 1e-6, np.empty((1, 2)))

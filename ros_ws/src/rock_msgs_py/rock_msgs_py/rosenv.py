@@ -202,7 +202,7 @@ def standby_wait(stdin: TextIO | None = None) -> bool:
     if not os.environ.pop(STANDBY_ENV, ""):
         return True
     camera = sys.modules.get("rock_geometry.camera")  # the camera kernels are shared by every numba node
-    if camera is not None:
+    if camera is not None and "numba" in sys.modules:  # a node without numba (the VIO) must not load it here
         with contextlib.suppress(Exception):  # a failed warm-up only costs the node's own warm-up time
             camera.warm_kernels()
     print(startup_mark("standby ready"), flush=True)

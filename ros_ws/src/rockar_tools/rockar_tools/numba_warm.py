@@ -4,8 +4,9 @@ install; numba's ahead-of-time compiler is deprecated, its cache is the supporte
 
 ``scripts/bootstrap.sh`` runs it after installing the packages.  Each part drives the same public code path
 the node's own warm-up uses, on a small synthetic input: the overlay renderer (chunk culling, splatting with
-and without an occluder, blending; the camera projection kernels), the edge tracker (edge search, IRLS) and
-the VIO core.  A part that fails is reported and skipped: a cold cache only costs start-up time.
+and without an occluder, blending; the camera projection kernels) and the edge tracker (edge search, IRLS).
+The VIO has no numba kernels (``rock_tracking/vio/kernels.py`` is numpy; issue 28 §2: its process no longer
+loads numba and LLVM).  A part that fails is reported and skipped: a cold cache only costs start-up time.
 """
 
 from __future__ import annotations
@@ -63,25 +64,7 @@ def warm_tracker() -> None:
     tracker.process(sketch, 4)
 
 
-def warm_vio() -> None:
-    """Six textured frames with IMU samples (three with an edge pose, three without) through the VIO core."""
-    import cv2
-
-    from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback
-
-    core = VioFallback(_CAM, VioConfig(), None)
-    rng = np.random.default_rng(0)
-    texture = cv2.GaussianBlur((rng.random((120, 200)) * 255).astype(np.uint8), (5, 5), 1.5)
-    T, accel = np.eye(4), np.array([0.0, 0.0, 9.81])
-    for k in range(6):
-        stamp = 1_000_000_000 + k * 33_333_333
-        for j in range(6, 0, -1):
-            core.add_imu(stamp - j * 5_000_000, np.zeros(3), accel)
-        edge = EdgeObservation("TRACKING", T, np.eye(6) * 1e-6) if k < 3 else EdgeObservation("LOST")
-        core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
-
-
-PARTS: dict[str, Callable[[], None]] = {"overlay": warm_overlay, "tracker": warm_tracker, "vio": warm_vio}
+PARTS: dict[str, Callable[[], None]] = {"overlay": warm_overlay, "tracker": warm_tracker}
 
 
 def main() -> int:

@@ -70,7 +70,7 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, Imu
 
-from rock_geometry.camera import PinholeCamera, warm_kernels
+from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError, ConversionError, RockARError
 from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
@@ -377,7 +377,8 @@ class VioFallbackNode(RockNode):
 
     def _warm_up(self) -> None:
         """A few synthetic frames through the whole core (KLT, landmarks, PnP, filter, ray casting): lazy
-        initialisation in OpenCV, Open3D and numba (hundreds of ms) is paid here, not on the first real frames."""
+        initialisation in OpenCV and Embree (hundreds of ms) is paid here, not on the first real frames.  The VIO
+        loads no numba: its kernels (``vio/kernels.py``) and its few hundred points of camera maths are numpy."""
         t0 = time.perf_counter()
         try:
             import cv2
@@ -395,7 +396,6 @@ class VioFallbackNode(RockNode):
                 if k < 3:
                     edge = EdgeObservation(C.TrackerState.TRACKING, T, np.eye(6) * 1e-6)
                 core.process(np.ascontiguousarray(texture[:, k : k + 160]), stamp, edge)
-            warm_kernels()  # the undistortion a real camera's distortion needs
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return
@@ -664,6 +664,12 @@ class VioFallbackNode(RockNode):
             raise ConversionError(f"{self._image_topic}: empty image {msg.width}x{msg.height}: no pixels to track")
         if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
             img = img[:, :, 2::-1]
+        if img.ndim == 3 and img.shape[2] in (3, 4) and img.dtype == np.uint8:
+            # grey here, as the tracker's to_gray makes it (BT.601): the VIO core then never imports the
+            # tracker package for it, whose kernels load numba and LLVM (~150 MB of RSS, issue 28 §2)
+            import cv2
+
+            img = cv2.cvtColor(np.ascontiguousarray(img[:, :, :3]), cv2.COLOR_RGB2GRAY)
         edge = self._edge_observation(stamp)
         was_edge = core.arbiter.source == C.POSE_SOURCE_EDGE
         early = core.begin(stamp, edge)
