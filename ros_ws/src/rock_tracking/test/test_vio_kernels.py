@@ -1,4 +1,4 @@
-"""The VIO's compiled kernels (rock_tracking.vio.kernels) against the numpy maths they replace."""
+"""The VIO's kernels (rock_tracking.vio.kernels, numpy since issue 28 §2) against the numpy maths they replace."""
 
 from __future__ import annotations
 

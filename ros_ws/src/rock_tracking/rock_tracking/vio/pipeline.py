@@ -138,7 +138,8 @@ def _edge_tracking(edge: EdgeObservation | None) -> bool:
 
 def _gray(image: NDArray[np.generic]) -> NDArray[np.uint8]:
     if image.ndim == 2 and image.dtype == np.uint8 and image.size:
-        return image  # mono8, as to_gray returns it: the node's frames, without importing the tracker (numba)
+        mono: NDArray[np.uint8] = image.view(np.uint8)  # as to_gray returns it, without importing the tracker (numba)
+        return mono
     from rock_tracking.tracker.tracker import to_gray
 
     return to_gray(image)
