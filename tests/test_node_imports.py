@@ -70,6 +70,25 @@ def test_the_vio_core_runs_without_numba() -> None:
     assert not {"numba", "llvmlite", "scipy"} & set(loaded), loaded
 
 
+def test_the_vio_node_greys_colour_frames_as_the_tracker_does() -> None:
+    """The VIO node converts 8-bit colour frames itself (so its core never imports the tracker package for
+    it): the same grey as the tracker's to_gray, mono8 and other frames passed on as they are."""
+    import numpy as np
+
+    from rock_tracking.nodes.vio_fallback import grey_for_core
+    from rock_tracking.tracker.tracker import to_gray
+
+    rng = np.random.default_rng(0)
+    for shape in ((48, 64, 3), (48, 64, 4)):
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        np.testing.assert_array_equal(grey_for_core(img), to_gray(img))
+        np.testing.assert_array_equal(grey_for_core(img[:, :, 2::-1]), to_gray(img[:, :, 2::-1]))  # bgr8 flipped
+    mono = rng.integers(0, 256, (48, 64), dtype=np.uint8)
+    assert grey_for_core(mono) is mono
+    wide = rng.integers(0, 2**16, (48, 64, 3), dtype=np.uint16)
+    assert grey_for_core(wide) is wide  # rgb16: the core's own conversion
+
+
 def test_scipy_loaded_by_the_renderer_is_numba_s_core_only() -> None:
     probe = "import rock_tracking.nodes.overlay_renderer\nimport sys\nassert 'scipy.spatial' not in sys.modules"
     subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)

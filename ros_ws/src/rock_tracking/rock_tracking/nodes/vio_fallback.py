@@ -109,6 +109,17 @@ _LEVEL = {
 }
 
 
+def grey_for_core(img: np.ndarray) -> np.ndarray:
+    """An 8-bit RGB / RGBA frame as grey, as the tracker's ``to_gray`` makes it (OpenCV's BT.601); anything
+    else as it is.  The VIO core then never imports the tracker package for the conversion, whose kernels load
+    numba and LLVM (~150 MB of RSS in this process, issue 28 §2)."""
+    if img.ndim == 3 and img.shape[2] in (3, 4) and img.dtype == np.uint8:
+        import cv2
+
+        return cv2.cvtColor(np.ascontiguousarray(img[:, :, :3]), cv2.COLOR_RGB2GRAY)
+    return img
+
+
 @dataclass(frozen=True)
 class VioNodeParams:
     """The ``vio_fallback`` node's own parameters (the VIO's are :class:`VioConfig`)."""
@@ -664,12 +675,7 @@ class VioFallbackNode(RockNode):
             raise ConversionError(f"{self._image_topic}: empty image {msg.width}x{msg.height}: no pixels to track")
         if msg.encoding.lower().startswith("bgr") and img.ndim == 3:
             img = img[:, :, 2::-1]
-        if img.ndim == 3 and img.shape[2] in (3, 4) and img.dtype == np.uint8:
-            # grey here, as the tracker's to_gray makes it (BT.601): the VIO core then never imports the
-            # tracker package for it, whose kernels load numba and LLVM (~150 MB of RSS, issue 28 §2)
-            import cv2
-
-            img = cv2.cvtColor(np.ascontiguousarray(img[:, :, :3]), cv2.COLOR_RGB2GRAY)
+        img = grey_for_core(img)
         edge = self._edge_observation(stamp)
         was_edge = core.arbiter.source == C.POSE_SOURCE_EDGE
         early = core.begin(stamp, edge)
