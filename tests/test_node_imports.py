@@ -28,7 +28,7 @@ NODES = {
     "rock_tracking.nodes.overlay_renderer": ("numba", "llvmlite", "cv2", "scipy"),  # scipy: numba loads its core
     # the two ray casters: Embree (rock_geometry.raycast), never Open3D
     "rock_tracking.nodes.edge_tracker": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
-    "rock_tracking.nodes.vio_fallback": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
+    "rock_tracking.nodes.vio_fallback": ("cv2", "embreex"),  # no numba: its kernels are numpy (issue 28 §2)
 }
 
 
@@ -43,6 +43,50 @@ def _loaded(code: str) -> list[str]:
 def test_node_module_imports_only_what_it_uses(module: str) -> None:
     extra = set(_loaded(f"import {module}")) - set(NODES[module])
     assert not extra, f"importing {module} loads {sorted(extra)}: import them lazily where they are used"
+
+
+def test_the_vio_core_runs_without_numba() -> None:
+    """The VIO's frames (KLT, landmarks, PnP, the filter's propagation and updates, the camera maths of its
+    tracks) run on numpy and OpenCV: numba and LLVM (~150 MB of RSS in that process) are never loaded."""
+    code = (
+        "import cv2, numpy as np\n"
+        "from rock_geometry.camera import PinholeCamera\n"
+        "from rock_tracking.vio import EdgeObservation, VioConfig, VioFallback\n"
+        "K = np.array([[130.0, 0.0, 79.5], [0.0, 130.0, 59.5], [0.0, 0.0, 1.0]])\n"
+        "cam = PinholeCamera(160, 120, K, np.array([-0.05, 0.01, 0.0, 0.0, 0.0]))\n"
+        "core = VioFallback(cam, VioConfig(), None)\n"
+        "rng = np.random.default_rng(0)\n"
+        "tex = cv2.GaussianBlur((rng.random((120, 200)) * 255).astype(np.uint8), (5, 5), 1.5)\n"
+        "for k in range(8):\n"
+        "    stamp = 1_000_000_000 + k * 33_333_333\n"
+        "    for j in range(6, 0, -1):\n"
+        "        core.add_imu(stamp - j * 5_000_000, np.array([0.0, 0.01, 0.0]), np.array([0.0, 0.0, 9.81]))\n"
+        "    edge = EdgeObservation('TRACKING', np.eye(4), np.eye(6) * 1e-6) if k < 4 else EdgeObservation('LOST')\n"
+        "    out = core.process(np.ascontiguousarray(tex[:, k : k + 160]), stamp, edge)\n"
+        "assert out is not None\n"
+    )
+    loaded = _loaded(code)
+    assert "cv2" in loaded
+    assert not {"numba", "llvmlite", "scipy"} & set(loaded), loaded
+
+
+def test_the_vio_node_greys_colour_frames_as_the_tracker_does() -> None:
+    """The VIO node converts 8-bit colour frames itself (so its core never imports the tracker package for
+    it): the same grey as the tracker's to_gray, mono8 and other frames passed on as they are."""
+    import numpy as np
+
+    from rock_tracking.nodes.vio_fallback import grey_for_core
+    from rock_tracking.tracker.tracker import to_gray
+
+    rng = np.random.default_rng(0)
+    for shape in ((48, 64, 3), (48, 64, 4)):
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        np.testing.assert_array_equal(grey_for_core(img), to_gray(img))
+        np.testing.assert_array_equal(grey_for_core(img[:, :, 2::-1]), to_gray(img[:, :, 2::-1]))  # bgr8 flipped
+    mono = rng.integers(0, 256, (48, 64), dtype=np.uint8)
+    assert grey_for_core(mono) is mono
+    wide = rng.integers(0, 2**16, (48, 64, 3), dtype=np.uint16)
+    assert grey_for_core(wide) is wide  # rgb16: the core's own conversion
 
 
 def test_scipy_loaded_by_the_renderer_is_numba_s_core_only() -> None:
