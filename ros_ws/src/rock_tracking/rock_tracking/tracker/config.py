@@ -64,6 +64,13 @@ class TrackerConfig:
         " (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less)",
         range=(0.05, 1.0),
     )
+    acquisition_nearest_ratio: float = param(
+        1.0,
+        "peak_nearest_ratio of the acquisition stages (waiting for init, lost) on the coarser pyramid levels"
+        " (1 = the strongest candidate: there the prediction is the anchor pose, often tens of px off, and the"
+        " candidate nearest it is as often a neighbour edge; the full-resolution stages keep peak_nearest_ratio)",
+        range=(0.05, 1.0),
+    )
     line_pair_px: float = param(
         6.0,
         "max distance of an opposite-polarity gradient peak that makes a thin line: the site goes to the pair's"
@@ -87,9 +94,9 @@ class TrackerConfig:
         " parabola of a sample on a peak's flank sits at its +-0.5 px clamp, half a pixel from the prediction)",
     )
     acquisition_plain_search: bool = param(
-        True,
+        False,
         "the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs"
-        " (the rule init_inlier_ratio was set with)",
+        " (the former search; off: the tracking stages' search in every stage)",
         name=EXPERIMENTAL + "acquisition_plain_search",
     )
     line_pair_polarity: str = param(

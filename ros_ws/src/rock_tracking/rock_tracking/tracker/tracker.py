@@ -73,10 +73,14 @@ _OK, _OUTLIER = int(SiteState.OK), int(SiteState.OUTLIER)  # plain ints: enum lo
 _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackResult.counts
 
 
-def search_rule_args(cfg: TrackerConfig, level: int) -> tuple[float, float, float, bool]:
-    """:func:`.fused.search_edges_nb`'s peak-picking and line-pair arguments on pyramid ``level``."""
+def search_rule_args(cfg: TrackerConfig, level: int, tracking: bool = True) -> tuple[float, float, float, bool]:
+    """:func:`.fused.search_edges_nb`'s peak-picking and line-pair arguments on pyramid ``level``.
+
+    An acquisition stage above level 0 takes ``acquisition_nearest_ratio`` (the strongest candidate by
+    default): its prediction is the anchor pose, not the last frame's, so "nearest the prediction" is no guide.
+    """
     return (
-        cfg.peak_nearest_ratio,
+        cfg.peak_nearest_ratio if tracking or level == 0 else cfg.acquisition_nearest_ratio,
         cfg.line_pair_px * 0.5**level,
         cfg.line_pair_ratio,
         cfg.line_pair_polarity == "dark",
@@ -332,7 +336,7 @@ class EdgeTracker:
                 search_range,
                 self._contrast,
                 cos_t,
-                *search_rule_args(cfg, lev),
+                *search_rule_args(cfg, lev, tracking),
                 buf.x,
                 buf.offset,
                 buf.strength,
