@@ -22,12 +22,12 @@ edge_tracker:
     contrast_floor: 1.0  # lowest effective contrast threshold after scaling [grey levels/px]; [0.0, 255.0]
     normal_threshold_deg: 20.0  # max angle between image gradient and projected edge normal [deg]; [1.0, 90.0]
     peak_nearest_ratio: 0.5  # take the candidate nearest the predicted edge among those >= this fraction of the strongest (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less); [0.05, 1.0]
-    acquisition_nearest_ratio: 1.0  # peak_nearest_ratio of the acquisition stages (waiting for init, lost) on the coarser pyramid levels (1 = the strongest candidate: there the prediction is the anchor pose, often tens of px off, and the candidate nearest it is as often a neighbour edge; the full-resolution stages keep peak_nearest_ratio); [0.05, 1.0]
+    experimental.acquisition_nearest_ratio: 0.0  # peak_nearest_ratio of the acquisition stages (waiting for init, lost) on the coarser pyramid levels (0 = peak_nearest_ratio; 1 = the strongest candidate, independent of the anchor pose the search starts from: it fixed the tracker bench's failing init trial but lost 3 of 15 CENTER inits on the chain); [0.0, 1.0]
     line_pair_px: 6.0  # max distance of an opposite-polarity gradient peak that makes a thin line: the site goes to the pair's midpoint (full resolution; halved per pyramid level; 0 = off) [px]; [0.0, 10.0]
     line_pair_ratio: 0.5  # the paired peak must be at least this fraction of the strongest; [0.0, 1.0]
     line_pair_contrast: log  # how line_pair_ratio compares a line's two peaks: log (|g.n| over the mean grey level either side of the peak, the log-intensity gradient: a dark trace between a lit and a shaded face has two flanks of similar log-contrast but unequal grey-level steps) or grey (grey levels / px); log | grey
     peak_climb: true  # move the chosen search sample uphill to its gradient peak before the sub-pixel parabola (off: the parabola of a sample on a peak's flank sits at its +-0.5 px clamp, half a pixel from the prediction)
-    experimental.acquisition_plain_search: false  # the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs (the former search; off: the tracking stages' search in every stage)
+    experimental.acquisition_plain_search: true  # the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs (the rule init_inlier_ratio was set with)
     line_pair_polarity: dark  # which thin lines pair: dark (joint traces; a bright ridge between two edges is left alone) or any; dark | any
     experimental.blur_sigma_px: 0.0  # Gaussian smoothing of the full-resolution image before differentiation (0 = off) [px]; [0.0, 5.0]
     experimental.refine_passes: 0  # extra full-resolution search + fit passes from the refined pose; [0, 5]

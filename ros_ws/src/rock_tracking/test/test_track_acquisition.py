@@ -6,7 +6,9 @@ puts the true edges a median 9 level px away on the coarsest level, near the end
 There, "the candidate nearest the prediction among those >= half the strongest" picked a neighbour
 edge at 56 % of the sites (the strongest candidate: 35 %), the first frame's fit ran 9-10 deg away and
 the trial initialised on its 8th frame with the former search, never with the climb and log-contrast
-pairs. The acquisition's coarse levels now take the strongest candidate (``acquisition_nearest_ratio``).
+pairs. With the strongest candidate on the acquisition's coarse levels (``experimental.acquisition_nearest_ratio``
+1) it converges on the first frame. That rule is not the default: on the chain bench's field camera it lost
+3 of 15 CENTER-template inits (docs/bench/tracker_profile.md).
 """
 
 from __future__ import annotations
@@ -53,16 +55,20 @@ def _acquire(trial14, cfg: TrackerConfig) -> tuple[float, int]:
     return first, init
 
 
-def test_acquisition_from_a_far_anchor_converges_on_the_first_frame(trial14) -> None:
-    first, init = _acquire(trial14, TrackerConfig())
+@pytest.mark.parametrize("plain", [True, False])
+def test_strongest_candidate_on_the_coarse_acquisition_levels_converges_on_the_first_frame(
+    trial14, plain: bool
+) -> None:
+    cfg = TrackerConfig(acquisition_nearest_ratio=1.0, acquisition_plain_search=plain)
+    first, init = _acquire(trial14, cfg)
     assert first < 1.0  # deg; the true pose is 2.8 deg from the start
-    assert init == TrackerConfig().init_frames - 1  # the first three frames are good: TRACKING on the third
+    assert init == cfg.init_frames - 1  # the first three frames are good: TRACKING on the third
 
 
 @pytest.mark.parametrize("plain", [True, False])
 def test_nearest_candidate_at_the_coarse_acquisition_levels_runs_away(trial14, plain: bool) -> None:
-    """The former rule (nearest candidate on every level), with either search, as measured before the change."""
-    cfg = TrackerConfig(acquisition_nearest_ratio=0.5, acquisition_plain_search=plain)
+    """The default rule (nearest candidate on every level), with either search."""
+    cfg = TrackerConfig(acquisition_plain_search=plain)
     first, init = _acquire(trial14, cfg)
     assert first > 5.0
     assert init != cfg.init_frames - 1

@@ -65,11 +65,12 @@ class TrackerConfig:
         range=(0.05, 1.0),
     )
     acquisition_nearest_ratio: float = param(
-        1.0,
+        0.0,
         "peak_nearest_ratio of the acquisition stages (waiting for init, lost) on the coarser pyramid levels"
-        " (1 = the strongest candidate: there the prediction is the anchor pose, often tens of px off, and the"
-        " candidate nearest it is as often a neighbour edge; the full-resolution stages keep peak_nearest_ratio)",
-        range=(0.05, 1.0),
+        " (0 = peak_nearest_ratio; 1 = the strongest candidate, independent of the anchor pose the search starts"
+        " from: it fixed the tracker bench's failing init trial but lost 3 of 15 CENTER inits on the chain)",
+        range=(0.0, 1.0),
+        name=EXPERIMENTAL + "acquisition_nearest_ratio",
     )
     line_pair_px: float = param(
         6.0,
@@ -94,9 +95,9 @@ class TrackerConfig:
         " parabola of a sample on a peak's flank sits at its +-0.5 px clamp, half a pixel from the prediction)",
     )
     acquisition_plain_search: bool = param(
-        False,
+        True,
         "the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs"
-        " (the former search; off: the tracking stages' search in every stage)",
+        " (the rule init_inlier_ratio was set with)",
         name=EXPERIMENTAL + "acquisition_plain_search",
     )
     line_pair_polarity: str = param(

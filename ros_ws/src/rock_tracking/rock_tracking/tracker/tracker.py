@@ -76,11 +76,12 @@ _SITE_COUNT_KEYS = tuple((s.name.lower(), int(s)) for s in SiteState)  # TrackRe
 def search_rule_args(cfg: TrackerConfig, level: int, tracking: bool = True) -> tuple[float, float, float, bool]:
     """:func:`.fused.search_edges_nb`'s peak-picking and line-pair arguments on pyramid ``level``.
 
-    An acquisition stage above level 0 takes ``acquisition_nearest_ratio`` (the strongest candidate by
-    default): its prediction is the anchor pose, not the last frame's, so "nearest the prediction" is no guide.
+    An acquisition stage above level 0 takes ``acquisition_nearest_ratio`` where it is set (an experiment:
+    there the prediction is the anchor pose, not the last frame's).
     """
+    acq = cfg.acquisition_nearest_ratio
     return (
-        cfg.peak_nearest_ratio if tracking or level == 0 else cfg.acquisition_nearest_ratio,
+        acq if acq > 0 and not tracking and level > 0 else cfg.peak_nearest_ratio,
         cfg.line_pair_px * 0.5**level,
         cfg.line_pair_ratio,
         cfg.line_pair_polarity == "dark",
