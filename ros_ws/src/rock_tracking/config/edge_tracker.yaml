@@ -22,6 +22,7 @@ edge_tracker:
     contrast_floor: 1.0  # lowest effective contrast threshold after scaling [grey levels/px]; [0.0, 255.0]
     normal_threshold_deg: 20.0  # max angle between image gradient and projected edge normal [deg]; [1.0, 90.0]
     peak_nearest_ratio: 0.5  # take the candidate nearest the predicted edge among those >= this fraction of the strongest (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less); [0.05, 1.0]
+    experimental.acquisition_nearest_ratio: 0.0  # peak_nearest_ratio of the acquisition stages (waiting for init, lost) on the coarser pyramid levels (0 = peak_nearest_ratio; 1 = the strongest candidate, independent of the anchor pose the search starts from: it fixed the tracker bench's failing init trial but lost 3 of 15 CENTER inits on the chain); [0.0, 1.0]
     line_pair_px: 6.0  # max distance of an opposite-polarity gradient peak that makes a thin line: the site goes to the pair's midpoint (full resolution; halved per pyramid level; 0 = off) [px]; [0.0, 10.0]
     line_pair_ratio: 0.5  # the paired peak must be at least this fraction of the strongest; [0.0, 1.0]
     line_pair_contrast: log  # how line_pair_ratio compares a line's two peaks: log (|g.n| over the mean grey level either side of the peak, the log-intensity gradient: a dark trace between a lit and a shaded face has two flanks of similar log-contrast but unequal grey-level steps) or grey (grey levels / px); log | grey

@@ -64,6 +64,14 @@ class TrackerConfig:
         " (1 = strongest only, ViSP's rule; below 1 a cast shadow or a stronger neighbour edge pulls less)",
         range=(0.05, 1.0),
     )
+    acquisition_nearest_ratio: float = param(
+        0.0,
+        "peak_nearest_ratio of the acquisition stages (waiting for init, lost) on the coarser pyramid levels"
+        " (0 = peak_nearest_ratio; 1 = the strongest candidate, independent of the anchor pose the search starts"
+        " from: it fixed the tracker bench's failing init trial but lost 3 of 15 CENTER inits on the chain)",
+        range=(0.0, 1.0),
+        name=EXPERIMENTAL + "acquisition_nearest_ratio",
+    )
     line_pair_px: float = param(
         6.0,
         "max distance of an opposite-polarity gradient peak that makes a thin line: the site goes to the pair's"
