@@ -49,7 +49,7 @@ from rock_tracking.vio.calibration import nominal_T_camera_imu
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import summarise
-from rock_tracking.vio.pipeline import VioFallback
+from rock_tracking.vio.pipeline import EDGE_FRONTEND_MAX_HZ, VioFallback
 from rock_tracking.vio.replay import (
     EdgeSource,
     OracleEdgeSource,
@@ -82,8 +82,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="of those, the seeds that also run the comparison cases (calibrated online, no refinement, 5 deg / 40 ms)",
     )
     parser.add_argument("--seconds", type=float, default=24.0, help="look-away session length [s] (24: ~10 s away)")
-    parser.add_argument("--scale", type=float, default=0.5, help="image scale of the VIO runs (1 = 640x480)")
-    parser.add_argument("--edge", choices=("tracker", "oracle"), default="oracle", help="edge side of the VIO runs")
+    parser.add_argument("--scale", type=float, default=0.5, help="image scale of the oracle-edge runs (1 = 640x480)")
+    parser.add_argument(
+        "--edge",
+        choices=("both", "tracker", "oracle"),
+        default="both",
+        help="edge side of the VIO runs: the real edge tracker (as `rockar bench vio`; gives the keys), the oracle"
+        " (ground truth + noise; with both, its keys end in _oracle and the ablation cases run on it)",
+    )
+    parser.add_argument(
+        "--tracker-scale",
+        type=float,
+        default=1.0,
+        help="image scale of the real-tracker runs (1 = 640x480, as the field)",
+    )
     parser.add_argument("--site-seed", type=int, default=7, help="seed of the synthetic site")
     parser.add_argument("--no-vio", action="store_true", help="skip the (slow) VIO runs")
     parser.add_argument(
@@ -207,63 +219,97 @@ def _warm_up(
     return fb.vio.refined_config(), lock_s
 
 
+def _edges(kind: str) -> list[str]:
+    """The edge sources of the VIO runs, the key-giving one first (``both``: the real tracker, then the oracle)."""
+    return ["tracker", "oracle"] if kind == "both" else [kind]
+
+
 def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dict[str, Any]:
     site, ren, tpl = _site(args.site_seed)
     T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
     geometry = SiteGeometry(site.vertices, site.faces, ground_z=float(ren.ground_z))
-    runs: dict[str, list[float]] = {}
+    edges = _edges(args.edge)
+    # per edge source: case -> per-seed drift
+    runs: dict[str, dict[str, list[float]]] = {e: {} for e in edges}
     N = nominal_T_camera_imu()
     T5 = N.copy()
     T5[:3, :3] = Rotation.from_rotvec(np.deg2rad(5.0) * np.array([0.6, -0.48, 0.64])).as_matrix() @ N[:3, :3]
     T5[:3, 3] = [-0.06, 0.065, 0.045]
     lock: list[float] = []
     for seed in seeds:
-        sess = _session(site, ren, seed, args.seconds, args.scale, T_init)
-        until = args.render_s if args.render_s > 0 else None
-        frames = render_session(sess, until_s=until, progress=True, desc=f"render seed {seed}")
-        base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0, online_calibration=False)
-        if args.window_size is not None:
-            base.window_size = int(args.window_size)
-        online = dataclasses.replace(base, online_calibration=True)
-        sim_cal = sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
-        imu = sess.imu()
-        stamps = sess.imu_stamps_ns()
-        # the refinement from the production defaults, run in lock until it has converged
-        warm, lock_s = _warm_up(
-            sess.camera, online, T_init, sess.config.imu, sess.config.camera_time_offset_s, seed, args.warmup_max_s
-        )
-        lock.append(lock_s)
-        print(f"vio seed {seed}: refinement converged after {lock_s:.1f} s of lock")
-        cases = {
-            "calibrated": (base.with_calibration(sim_cal), stamps, imu),
-            "uncalibrated": (warm, stamps, imu),
-            "uncalibrated_first_lock": (online, stamps, imu),
-        }
-        if seed in ablation:
-            # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
-            model5 = dataclasses.replace(ImuModel(), T_camera_imu=T5)
-            imu5 = synthesize_imu(sess.traj, model5, t0=0.0, t1=sess.traj.duration, seed=seed)
-            shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
-            warm5, lock5_s = _warm_up(sess.camera, online, T_init, model5, 0.040, seed, args.warmup_max_s)
-            print(f"vio seed {seed}: 5 deg / 40 ms tablet: refinement converged after {lock5_s:.1f} s of lock")
-            cases.update(
-                {
-                    "calibrated_online": (online.with_calibration(sim_cal), stamps, imu),
-                    "uncalibrated_no_refinement": (base, stamps, imu),
-                    "uncalibrated_5deg_40ms": (warm5, stamps - shift, imu5),
-                    "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
-                }
-            )
-        for name, (cfg, st, data) in cases.items():
-            edge: EdgeSource = (
-                TrackerEdgeSource(EdgeTracker(tpl, sess.camera))
-                if args.edge == "tracker"
-                else OracleEdgeSource(seed=seed)
-            )
-            s = summarise(replay(sess.camera, frames, st, data.gyro, data.accel, edge, cfg, geometry=geometry))
-            drift = s.get("drift_10s_pct")
-            runs.setdefault(name, []).append(float("nan") if drift is None else float(drift))
-            print(f"vio seed {seed} {name}: drift_10s_pct {runs[name][-1]:.3f}")
+        warm: VioConfig | None = None
+        for kind in edges:
+            scale = args.tracker_scale if kind == "tracker" else args.scale
+            sess = _session(site, ren, seed, args.seconds, scale, T_init)
+            until = args.render_s if args.render_s > 0 else None
+            frames = render_session(sess, until_s=until, progress=True, desc=f"render seed {seed} x{scale:g}")
+            base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0, online_calibration=False)
+            if args.window_size is not None:
+                base.window_size = int(args.window_size)
+            online = dataclasses.replace(base, online_calibration=True)
+            sim_cal = sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
+            imu = sess.imu()
+            stamps = sess.imu_stamps_ns()
+            if warm is None:
+                # the refinement from the production defaults, run in lock until it has converged (edge poses with
+                # the oracle's noise: the warm-up renders no frames; shared by both edge sources)
+                warm, lock_s = _warm_up(
+                    sess.camera,
+                    online,
+                    T_init,
+                    sess.config.imu,
+                    sess.config.camera_time_offset_s,
+                    seed,
+                    args.warmup_max_s,
+                )
+                lock.append(lock_s)
+                print(f"vio seed {seed}: refinement converged after {lock_s:.1f} s of lock")
+            cases = {
+                "calibrated": (base.with_calibration(sim_cal), stamps, imu),
+                "uncalibrated": (warm, stamps, imu),
+                "uncalibrated_first_lock": (online, stamps, imu),
+            }
+            if seed in ablation and kind == edges[-1]:
+                # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
+                model5 = dataclasses.replace(ImuModel(), T_camera_imu=T5)
+                imu5 = synthesize_imu(sess.traj, model5, t0=0.0, t1=sess.traj.duration, seed=seed)
+                shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
+                warm5, lock5_s = _warm_up(sess.camera, online, T_init, model5, 0.040, seed, args.warmup_max_s)
+                print(f"vio seed {seed}: 5 deg / 40 ms tablet: refinement converged after {lock5_s:.1f} s of lock")
+                cases.update(
+                    {
+                        "calibrated_online": (online.with_calibration(sim_cal), stamps, imu),
+                        "uncalibrated_no_refinement": (base, stamps, imu),
+                        "uncalibrated_5deg_40ms": (warm5, stamps - shift, imu5),
+                        "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
+                    }
+                )
+            for name, (cfg, st, data) in cases.items():
+                edge: EdgeSource = (
+                    TrackerEdgeSource(EdgeTracker(tpl, sess.camera))
+                    if kind == "tracker"
+                    else OracleEdgeSource(seed=seed)
+                )
+                # the real tracker runs the front end at the node's rate while it holds the lock (as `rockar bench
+                # vio`); the oracle runs keep every frame's front end (their committed figures were measured so)
+                rate = EDGE_FRONTEND_MAX_HZ if kind == "tracker" else 0.0
+                s = summarise(
+                    replay(
+                        sess.camera,
+                        frames,
+                        st,
+                        data.gyro,
+                        data.accel,
+                        edge,
+                        cfg,
+                        geometry=geometry,
+                        edge_frontend_max_hz=rate,
+                    )
+                )
+                drift = s.get("drift_10s_pct")
+                runs[kind].setdefault(name, []).append(float("nan") if drift is None else float(drift))
+                print(f"vio seed {seed} {kind} edge {name}: drift_10s_pct {runs[kind][name][-1]:.3f}")
+            del frames
 
     def med(v: list[float]) -> float | None:
         f = [x for x in v if np.isfinite(x)]
@@ -272,18 +318,21 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
     def worst(v: list[float]) -> float | None:
         return float(max(v)) if v and all(np.isfinite(v)) else None  # a seed with no 10 s drift fails the bound
 
-    out: dict[str, Any] = {
-        "vio_drift_10s_pct_uncalibrated_start": med(runs["uncalibrated"]),
-        "vio_drift_10s_pct_uncalibrated_start_max": worst(runs["uncalibrated"]),
-        "vio_drift_10s_pct_uncalibrated_start_first_lock_max": worst(runs["uncalibrated_first_lock"]),
-    }
-    for name, v in runs.items():
-        if name != "uncalibrated":
-            key = name.replace("uncalibrated", "uncalibrated_start")
-            out[f"vio_drift_10s_pct_{key}"] = med(v)
+    out: dict[str, Any] = {}
+    for kind in edges:
+        # the first edge source gives the plain keys; the oracle's, when both run, end in _oracle
+        sfx = "_oracle" if kind != edges[0] else ""
+        r = runs[kind]
+        out[f"vio_drift_10s_pct_uncalibrated_start{sfx}"] = med(r["uncalibrated"])
+        out[f"vio_drift_10s_pct_uncalibrated_start_max{sfx}"] = worst(r["uncalibrated"])
+        out[f"vio_drift_10s_pct_uncalibrated_start_first_lock_max{sfx}"] = worst(r["uncalibrated_first_lock"])
+        for name, v in r.items():
+            if name != "uncalibrated":
+                key = name.replace("uncalibrated", "uncalibrated_start")
+                out[f"vio_drift_10s_pct_{key}{sfx}"] = med(v)
+        out[f"vio_per_seed{sfx}"] = r
     out["vio_uncalibrated_lock_s"] = float(np.median(lock))
     out["vio_uncalibrated_lock_s_max"] = float(max(lock))
-    out["vio_per_seed"] = runs
     out["vio_seeds"] = seeds
     out["vio_ablation_seeds"] = [s for s in seeds if s in ablation]
     return out
@@ -300,7 +349,7 @@ def run(args: argparse.Namespace) -> int:
     results.update(_camera_imu(seeds(args.imu_seeds)))
     if not args.no_vio:
         results.update(_vio(args, seeds(args.seeds), seeds(args.ablation_seeds)))
-        results["vio_edge"] = args.edge
-        results["vio_scale"] = args.scale
+        results["vio_edge"] = _edges(args.edge)
+        results["vio_scale"] = {e: args.tracker_scale if e == "tracker" else args.scale for e in _edges(args.edge)}
     benchutil.report(results, args.json, "rockar bench calibration", AIMS)
     return 0
