@@ -84,6 +84,7 @@ from rock_msgs_py.pose_msgs import (
     stamp_to_ns,
 )
 from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
+from rock_tracking.vio.blas import limit_blas_threads
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
@@ -795,6 +796,9 @@ class VioFallbackNode(RockNode):
 
 
 def main(args: list[str] | None = None) -> int:
+    # one BLAS thread: the filter's products are small, and with the sliding window a BLAS pool on every core
+    # cost 4-5x the CPU of one thread (issue 24)
+    limit_blas_threads(1)
     return run_node(VioFallbackNode, args)
 
 
