@@ -19,11 +19,17 @@
   the worst seed, ``vio_uncalibrated_lock_s`` the lock time the refinement needed;
   ``..._first_lock``: the same from the production defaults with no warm-up (the session's ~3.4 s of lock,
   1.5 s of it a still hold: the rotation is not observable yet, see docs/CALIBRATION.md);
-  on the same frames: ``..._no_refinement`` (the nominal mounting as it is), ``vio_drift_10s_pct_calibrated``
-  (the sim calibration given, refinement off, as ``rockar bench vio``) and ``..._calibrated_online``; and from
-  no calibration on a tablet whose IMU is turned 5 deg with a +40 ms offset and a 10 cm lever arm
-  (``..._5deg_40ms``, warm-up and refinement, and ``..._no_refinement``).  Frames are rendered up to
-  ``--render-s`` (the 10 s horizon after the loss at ~3.4 s).
+  on the same frames: ``vio_drift_10s_pct_calibrated`` (the sim calibration given, refinement off, as
+  ``rockar bench vio``).
+- **Edge source** (``--edge``, default ``both``): the keys above come from the *real edge tracker* on 640x480
+  frames (``--tracker-scale``) with the node's EDGE-mode front-end rate, as ``rockar bench vio`` and the field
+  run it; the same cases with the oracle edge (ground truth + white noise, 3 mm / 0.05 deg, half resolution,
+  ``--scale``, every frame's front end: the set-up of the files before 24 Dec 17:00) give the keys ending in
+  ``_oracle``, and on ``--ablation-seeds`` also ``..._calibrated_online_oracle``,
+  ``..._no_refinement_oracle`` (the nominal mounting as it is) and, on a tablet whose IMU is turned 5 deg with a
+  +40 ms offset and a 10 cm lever arm, ``..._5deg_40ms_oracle`` (warm-up and refinement) and
+  ``..._5deg_40ms_no_refinement_oracle``.  The warm-up is the oracle's for both (it renders no frames).
+  Frames are rendered up to ``--render-s`` (the 10 s horizon after the loss at ~3.4 s).
 """
 
 from __future__ import annotations
@@ -66,8 +72,9 @@ AIMS = {
     "cam_pp_err_px": "<= 1 px",
     "imu_rot_err_deg": "<= 0.3 deg",
     "imu_dt_err_ms": "<= 1 ms",
-    "vio_drift_10s_pct_uncalibrated_start": "<= 2.5 % (online refinement from no calibration, median of seeds 0-4)",
-    "vio_drift_10s_pct_uncalibrated_start_max": "<= 2.5 % (every seed 0-4)",
+    "vio_drift_10s_pct_uncalibrated_start": "<= 2.5 % (online refinement from no calibration, real edge tracker,"
+    " median of seeds 0-4)",
+    "vio_drift_10s_pct_uncalibrated_start_max": "<= 2.5 % (every seed 0-4, real edge tracker)",
 }
 
 
