@@ -25,6 +25,7 @@ DEPS: dict[str, tuple[str, str | None]] = {
     "cv2": ("python3-opencv", "opencv-python-headless"),
     "yaml": ("python3-yaml", "PyYAML"),
     "numba": ("python3-numba", "numba"),
+    "threadpoolctl": ("python3-threadpoolctl", "threadpoolctl"),
     "simplejpeg": ("python3-simplejpeg-pip", "simplejpeg"),
     "matplotlib": ("python3-matplotlib", "matplotlib"),
     "mplstereonet": ("mplstereonet", "mplstereonet"),

@@ -22,6 +22,7 @@ setup(
         "opencv-python-headless>=4.10,<6",
         "PyYAML>=6,<7",
         "numba>=0.61,<1",
+        "threadpoolctl>=3.5,<4",
         "matplotlib>=3.9,<4",
         "tqdm>=4.66,<5",
         "psutil>=6,<8",
