@@ -56,7 +56,7 @@ vio_fallback:
     pnp_iterations: 60  # PnP RANSAC iterations; [10, 10000]
     pixel_sigma_px: 1.0  # feature position 1-sigma (at full resolution) [px]; [0.05, 20.0]
     cast_max_sigma_m: 0.1  # with a site mesh: ray cast new features from the VIO pose while its position 1-sigma is below this [m]; [0.0, 10.0]
-    window_size: 0  # with a site mesh, out of view: camera clones in the sliding window that new landmarks are anchored to (0 = off: ray-cast landmarks are fixed points); [0, 20]
+    window_size: 10  # with a site mesh, out of view: camera clones in the sliding window that new landmarks are anchored to (0 = off: ray-cast landmarks are fixed points; the look-away sessions of the benches use at most five); [0, 20]
     window_keyframe_fraction: 0.6  # sliding window: a new clone (and new ray-cast landmarks) when fewer than this fraction of the tracked features have a landmark; [0.0, 1.0]
     window_pixel_sigma_px: 15.0  # sliding window: a feature's 1-sigma in its reprojection update (in the camera's pixels; far above pixel_sigma_px since a KLT track's error is much the same from frame to frame and the frames are not independent) [px]; [0.05, 50.0]
     window_refine_calibration: false  # sliding window: with online calibration, its updates also refine the camera-IMU extrinsic and time offset (else they only consider them)

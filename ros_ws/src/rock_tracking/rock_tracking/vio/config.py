@@ -189,9 +189,9 @@ class VioConfig:
         range=(0.0, 10.0),
     )
     window_size: int = param(
-        0,
+        10,
         "with a site mesh, out of view: camera clones in the sliding window that new landmarks are anchored to "
-        "(0 = off: ray-cast landmarks are fixed points)",
+        "(0 = off: ray-cast landmarks are fixed points; the look-away sessions of the benches use at most five)",
         range=(0, 20),
     )
     window_keyframe_fraction: float = param(
