@@ -90,6 +90,11 @@ discontinuities:
   set_parallel_window_deg: 20.0
   set_min_parallel_planes: 2       # (5 before issue 29: a 10 x 8 m outcrop exposes 2-8 planes per set) distinct planes in the group (offsets along the normal > spacing_coplanar_m apart: the pieces of
                                    # one surface, e.g. a crest, count once); 0 = no minimum
+  plane_exposure_k: 2.5            # a plane under spacing_min_points points counts for the family when its exposure reaches them:
+                                   # its cluster grown over the free points (on no plane of spacing_min_points, outside the face
+                                   # cluster) within this x the set's plane noise of its fitted plane, ring by ring within the set's
+                                   # DBSCAN eps, if the cluster holds at least half of it; only counted (no point moves, the spacing
+                                   # uses the clusters); 0 = its own points
   set_min_parallel_share: 0.35     # 0 = off
   set_min_parallel_point_share: 0.28  # 0 = off
   set_axis_from_planes: true       # a set's reported axis is the mean pole of its structural planes (principal axis of their normals,

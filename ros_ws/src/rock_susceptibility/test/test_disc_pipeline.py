@@ -137,6 +137,9 @@ def test_config_validation(tmp_path: Path) -> None:
         with pytest.raises(ConfigError, match="spacing_strip_plane_k"):
             DiscontinuityConfig.from_dict({"spacing_strip_plane_k": bad_k})
     assert DiscontinuityConfig.from_dict({"spacing_strip_plane_k": 0}).spacing_strip_plane_k == 0
+    for bad_k in (-0.5, float("inf")):
+        with pytest.raises(ConfigError, match="plane_exposure_k"):
+            DiscontinuityConfig.from_dict({"plane_exposure_k": bad_k})
     for key, bad in (
         ("merge_rms_ratio", 0.5),
         ("split_rms_ratio", 0.9),

@@ -13,7 +13,9 @@ from rock_susceptibility.discontinuities.planes import (
     cluster_set_planes,
     dbscan,
     edge_strips,
+    exposure_points,
     kth_neighbour_eps,
+    make_plane,
     narrow_set_planes,
     nearer_other_set,
     neighbourhood_radius,
@@ -224,6 +226,39 @@ def test_absorb_border_points_completes_plane_only(seed: int) -> None:
     assert planes[0].points == n_in + got
     assert not np.isin(np.arange(len(xyz), len(all_xyz)), planes[0].point_index).any()
     assert not free[planes[0].point_index].any()
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_exposure_counts_the_free_points_of_a_small_plane_only(seed: int) -> None:
+    """A plane's cluster holds the middle of its exposure: the exposure grows it over the free points on its
+    fitted plane, ring by ring (a thin tail too), not over points 4 cm in front of it, points on a big plane or
+    a co-planar patch beyond the radius; no point changes plane; a big plane keeps its count.  A cluster that
+    would grow to more than twice its size is a crumb: its count stays its own."""
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(60, 120)
+    rot = set_frame(axis)
+    sheet, nrm = _tilted_patch(rng, rot, _tilt(0.0), 0.0, 0.3, 0.0, 0.3, 0.0, noise=0.002)  # 100 points
+    tail, _ = _tilted_patch(rng, rot, _tilt(0.0), 0.3, 0.9, 0.12, 0.16, 0.0, noise=0.002)  # 20 points, one row
+    front, _ = _tilted_patch(rng, rot, _tilt(0.0), 0.0, 0.3, 0.0, 0.3, 0.04, noise=0.002)  # 4 cm in front
+    far, _ = _tilted_patch(rng, rot, _tilt(0.0), 1.2, 1.5, 0.0, 0.3, 0.0, noise=0.002)  # co-planar, 0.3 m on
+    big, big_n = _tilted_patch(rng, rot, _tilt(0.0), -0.57, 0.0, 0.0, 0.3, 0.0, noise=0.002)  # 3 cm beside it
+    xyz = np.concatenate([sheet, tail, front, far, big])
+    loc = sheet @ rot.T
+    core = np.flatnonzero((np.abs(loc[:, 0] - 0.15) < 0.12) & (np.abs(loc[:, 1] - 0.15) < 0.12))
+    assert len(sheet) + len(tail) <= 2 * len(core)
+    o_big = len(xyz) - len(big)
+    small = make_plane(sheet[core], nrm[core], core, rot, 0)
+    large = make_plane(big, big_n, np.arange(o_big, len(xyz)), rot, 0)
+    free = np.ones(len(xyz), dtype=bool)
+    free[o_big:] = False
+    before = small.point_index.copy()
+    exposure_points([small, large], xyz, free, 0.06, 0.012, 100)
+    assert small.points < 100 and small.exposure == small.support_points == len(sheet) + len(tail)
+    assert np.array_equal(small.point_index, before)
+    assert large.support_points == 0 and large.exposure == large.points == len(big)
+    free[:] = True  # the big plane's points free too: the sheet reaches them across a 3 cm gap
+    exposure_points([small], xyz, free, 0.06, 0.012, 100)
+    assert small.exposure == small.points == len(core)
 
 
 def _plane(normal, centroid, points: int = 500):

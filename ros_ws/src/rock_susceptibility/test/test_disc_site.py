@@ -140,13 +140,7 @@ def _id(c: tuple[int, int | None]) -> str:
     [
         (0, 0),
         (1, 0),
-        pytest.param(
-            (3, 0),
-            marks=_xfail(
-                "J4 shows 2 true planes of >= 100 points, but the second yields a 68-point cluster: one plane, so the"
-                " set is rejected (listed in rejected_sets)"
-            ),
-        ),
+        (3, 0),  # J4: its second plane's cluster holds 68 points, its exposure 118 (plane_exposure_k)
         (0, None),
         (1, None),
     ],

@@ -35,6 +35,7 @@ from rock_susceptibility.discontinuities.planes import (
     absorb_border_points,
     cluster_set_planes,
     edge_strips,
+    exposure_points,
     narrow_set_planes,
     nearer_other_set,
     neighbourhood_radius,
@@ -175,6 +176,7 @@ class DiscontinuityConfig:
     dominant_min_points: int = 1500
     dominant_min_area_m2: float | None = None
     spacing_min_points: int = 100
+    plane_exposure_k: float = 2.5
     spacing_mode: str = "scanline"
     spacing_coplanar_m: float = 0.05
     spacing_coplanar_deg: float = 2.0
@@ -293,6 +295,11 @@ class DiscontinuityConfig:
                 "spacing_strip_plane_k",
                 not (math.isfinite(self.spacing_strip_plane_k) and self.spacing_strip_plane_k >= 0),
                 "must be a finite number >= 0 (x the set's angular spread; 0 = never put an edge strip back)",
+            ),
+            (
+                "plane_exposure_k",
+                not (math.isfinite(self.plane_exposure_k) and self.plane_exposure_k >= 0),
+                "must be a finite number >= 0 (x the set's plane noise; 0 = count a plane's own points only)",
             ),
             (
                 "slope_face_single_plane_share",
@@ -645,7 +652,33 @@ def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport
         min_parallel_point_share=cfg.set_min_parallel_point_share,
         plane_centroids=np.array([p.centroid for p in spl], dtype=np.float64).reshape(-1, 3),
         coplanar_m=cfg.spacing_coplanar_m,
+        plane_exposure=np.array([p.exposure for p in spl], dtype=np.float64),
     )
+
+
+def _count_exposures(
+    books: _PlaneBooks, xyz: NDArray[np.floating[Any]], slope_mask: NDArray[np.bool_], cfg: DiscontinuityConfig
+) -> None:
+    """Points on the exposure of every plane under ``spacing_min_points`` (:func:`.planes.exposure_points`).
+
+    The free points are those on no plane of ``spacing_min_points`` or more and outside the slope-face cluster;
+    per set, the radius is its DBSCAN eps and the tolerance ``plane_exposure_k`` x its plane noise (the median
+    own-plane rms of its planes of ``spacing_min_points`` or more).  ``plane_exposure_k`` 0: off.
+    """
+    if not cfg.plane_exposure_k > 0:
+        return
+    free = ~slope_mask
+    for p in books.planes:
+        if p.points >= cfg.spacing_min_points:
+            free[p.point_index] = False
+    for s in range(len(books.det.axes)):
+        spl = [p for p in books.planes if p.set_index == s]
+        rms = [_own_rms(xyz[p.point_index]) for p in spl if p.points >= cfg.spacing_min_points]
+        eps = books.eps_used.get(s, float("nan"))
+        if not spl or not math.isfinite(eps):
+            continue
+        noise = float(np.median(rms)) if rms else 0.0
+        exposure_points(spl, xyz, free, eps, cfg.plane_exposure_k * noise, cfg.spacing_min_points)
 
 
 def _own_rms(xyz: NDArray[np.floating[Any]]) -> float:
@@ -789,11 +822,15 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
         if np.any(books.set_labels == s):
             books.eps_used[s] = eps
         books.planes.extend(pl)
+    if validate:
+        _count_exposures(books, cloud.xyz, sets.slope_face_mask, cfg)
     rejected = _validate_sets(books, cfg, len(cloud), sets.slope_face_mask, cloud.xyz) if validate else []
     if validate and refine:
         books.planes = []
         for s in range(len(books.det.axes)):
             books.planes.extend(_cluster_set(books, cloud, lp, cfg, s, own_planes=True)[0])
+    if not validate or refine:  # the final planes' exposures (a set validated on them spaces them)
+        _count_exposures(books, cloud.xyz, sets.slope_face_mask, cfg)
     if exp.absorb_iterations > 0 and books.planes:
         _absorb_borders(books, cloud, lp, sets.slope_face_mask, cfg)
     if cfg.set_axis_from_planes:
@@ -839,26 +876,11 @@ def joint_set_statistics(
     big = [p for p in spl if p.points >= cfg.spacing_min_points]
     sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
     np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
-    other = nearer_other_set(big, axis, np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0))
-    line = [p for p, o in zip(big, other) if not o]
-    own = len(line)
-    narrow: list[Plane] = []
-    if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and line:
-        strip = edge_strips(line, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
-        strips = [p for p, st in zip(line, strip) if st]
-        line = [p for p, st in zip(line, strip) if not st]
-        spread = set_spread_deg(line, axis, cfg.set_parallel_window_deg) if line else float("nan")
-        if cfg.spacing_strip_plane_k > 0 and strips and math.isfinite(spread):
-            narrow = narrow_set_planes(strips, xyz, axis, cfg.spacing_strip_plane_k * spread)
-    sl_mean, sl_med, sl_n = spacing_scanline(
-        line + narrow,
-        axis,
-        cfg.spacing_coplanar_m,
-        cfg.spacing_coplanar_deg,
-        cfg.set_parallel_window_deg,
-        window_k=cfg.spacing_window_k,
-        window_min_deg=cfg.spacing_window_min_deg,
-    )
+    sl_mean, sl_med, sl_n, n_other, n_strips, n_narrow = _scanline_spacing(big, s, det, cfg, xyz, neighbourhood_m)
+    exposed = [p for p in spl if p.exposure >= cfg.spacing_min_points]
+    if sl_n < 2 and len(exposed) > len(big):  # the set stands on planes counted by their exposure: space them
+        big = exposed
+        sl_mean, sl_med, sl_n, n_other, n_strips, n_narrow = _scanline_spacing(big, s, det, cfg, xyz, neighbourhood_m)
     spacing = {"scanline": sl_mean, "full": sp_med, "nonpersistent": np_mean}[cfg.spacing_mode]
     ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
     es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
@@ -885,10 +907,44 @@ def joint_set_statistics(
         peak_density_mud=float(det.peak_density[s]) if s < len(det.peak_density) else float("nan"),
         forms_slope_face=face_direction is not None
         and float(axial_angle_deg(axis, face_direction)) <= cfg.slope_face_max_deg,
-        spacing_edge_strips=own - len(line) - len(narrow),
-        spacing_narrow_planes=len(narrow),
-        spacing_other_set_planes=len(big) - own,
+        spacing_edge_strips=n_strips,
+        spacing_narrow_planes=n_narrow,
+        spacing_other_set_planes=n_other,
     )
+
+
+def _scanline_spacing(
+    big: list[Plane],
+    s: int,
+    det: SetDetection,
+    cfg: DiscontinuityConfig,
+    xyz: NDArray[np.floating[Any]] | None,
+    neighbourhood_m: float,
+) -> tuple[float, float, int, int, int, int]:
+    """Scanline spacing of set ``s`` over the planes ``big`` (see :func:`joint_set_statistics`): (mean [m],
+    median [m], distinct planes, planes nearer another set, edge strips left out, narrow planes put back)."""
+    axis = det.axes[s]
+    other = nearer_other_set(big, axis, np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0))
+    line = [p for p, o in zip(big, other) if not o]
+    own = len(line)
+    narrow: list[Plane] = []
+    if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and line:
+        strip = edge_strips(line, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
+        strips = [p for p, st in zip(line, strip) if st]
+        line = [p for p, st in zip(line, strip) if not st]
+        spread = set_spread_deg(line, axis, cfg.set_parallel_window_deg) if line else float("nan")
+        if cfg.spacing_strip_plane_k > 0 and strips and math.isfinite(spread):
+            narrow = narrow_set_planes(strips, xyz, axis, cfg.spacing_strip_plane_k * spread)
+    sl_mean, sl_med, sl_n = spacing_scanline(
+        line + narrow,
+        axis,
+        cfg.spacing_coplanar_m,
+        cfg.spacing_coplanar_deg,
+        cfg.set_parallel_window_deg,
+        window_k=cfg.spacing_window_k,
+        window_min_deg=cfg.spacing_window_min_deg,
+    )
+    return sl_mean, sl_med, sl_n, len(big) - own, own - len(line) - len(narrow), len(narrow)
 
 
 def statistics_stage(

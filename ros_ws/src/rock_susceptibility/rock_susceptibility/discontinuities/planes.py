@@ -317,10 +317,16 @@ class Plane:
     sigma_m: float
     uv_box: tuple[float, float, float, float]
     dominant: bool = False
+    support_points: int = 0  # points on its exposure (:func:`exposure_points`); 0 = not counted: its own points
 
     @property
     def points(self) -> int:
         return int(len(self.point_index))
+
+    @property
+    def exposure(self) -> int:
+        """Points on the plane's exposure: its own, plus the free points around it when counted."""
+        return max(self.points, self.support_points)
 
 
 def plane_geometry(
@@ -433,6 +439,57 @@ def make_plane(
         sigma_m=float(loc[:, 2].std()),
         uv_box=(float(loc[:, 0].min()), float(loc[:, 0].max()), float(loc[:, 1].min()), float(loc[:, 1].max())),
     )
+
+
+def exposure_points(
+    planes: list[Plane],
+    xyz: NDArray[np.floating[Any]],
+    free: NDArray[np.bool_],
+    radius_m: float,
+    tolerance_m: float,
+    below: int,
+    max_rings: int = 100,
+    core_k: float = 2.0,
+) -> None:
+    """Count, for each plane under ``below`` points, the points on its exposure (``support_points``, in place).
+
+    A cluster is the core of a plane's exposure: the points at its border (normals fitted across the edge,
+    pulled off the set's cone or left as DBSCAN noise) and the thinly sampled parts of it that DBSCAN leaves
+    as noise or as crumbs are missing from it, and on a small plane they are a large part of it.  The
+    exposure is the cluster grown over the ``free`` points (on no plane of ``below`` points or more, of any
+    set) that lie within ``tolerance_m`` of the cluster's fitted plane (or of its own rms when larger),
+    ring by ring: a free point within ``radius_m`` of the cluster or of a point already taken joins, for at
+    most ``max_rings`` rings.  The cluster must hold at least 1 / ``core_k`` of what it grows to (the core of
+    a plane's exposure; a crumb of edge points grows over far more free points than it holds), else its
+    count stays its own.  Only counted: no point changes plane.  Planes of ``below`` points or more keep
+    ``support_points`` 0 (their own count).
+    """
+    small = [p for p in planes if p.points < below]
+    cand = np.flatnonzero(free)
+    if not small or not len(cand) or not radius_m > 0:
+        return
+    pts = np.asarray(xyz, np.float64)
+    tree = cKDTree(pts[cand])
+    for p in small:
+        own = pts[p.point_index]
+        n = np.asarray(p.normal, np.float64)
+        tol = max(tolerance_m, float(np.sqrt(np.mean(((own - p.centroid) @ n) ** 2))))
+        taken = np.zeros(len(cand), dtype=bool)
+        taken[np.isin(cand, p.point_index)] = True  # the plane's own crumbs are not counted twice
+        front = own
+        for _ in range(max_rings):
+            hits = tree.query_ball_point(front, radius_m)
+            near = np.unique(np.concatenate([np.asarray(h, np.int64) for h in hits])) if len(hits) else hits
+            near = near[~taken[near]] if len(near) else np.zeros(0, np.int64)
+            near = near[np.abs((pts[cand[near]] - p.centroid) @ n) <= tol]
+            if not len(near):
+                break
+            taken[near] = True
+            front = pts[cand[near]]
+        grown = p.points + int(taken.sum()) - int(np.isin(cand, p.point_index).sum())
+        # the cluster is the core of a plane's exposure, most of it; a crumb (edge points of other planes, a
+        # crease) that touches more free points than it holds is not counted
+        p.support_points = grown if grown <= core_k * p.points else p.points
 
 
 def absorb_border_points(

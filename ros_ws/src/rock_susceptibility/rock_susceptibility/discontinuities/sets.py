@@ -539,6 +539,7 @@ def set_support(
     min_parallel_point_share: float = 0.28,
     plane_centroids: NDArray[np.float64] | None = None,
     coplanar_m: float = 0.05,
+    plane_exposure: NDArray[np.float64] | None = None,
 ) -> SetSupport:
     """Is a density peak a joint set?  A set is a *family of several sub-parallel planes*.
 
@@ -571,6 +572,8 @@ def set_support(
         plane_centroids: (P, 3) plane centroids [m] for the distinct-plane count; None counts every plane of
             the group as distinct.
         coplanar_m: offset tolerance of the distinct-plane count [m].
+        plane_exposure: (P,) points on each plane's exposure (:func:`.planes.exposure_points`); a plane counts
+            for the family when this reaches ``min_plane_points`` (None: its own point count).
     """
     n = np.asarray(plane_points, dtype=np.float64).reshape(-1)
     nv = np.asarray(plane_normals, dtype=np.float64).reshape(-1, 3)
@@ -578,7 +581,7 @@ def set_support(
         raise ValueError(f"set_support: {len(n)} point counts but {len(nv)} normals")
     ax = np.asarray(axis, dtype=np.float64)
     eff = float(n.sum() ** 2 / np.sum(n * n)) if len(n) and n.sum() > 0 else 0.0
-    big = n >= min_plane_points
+    big = (n if plane_exposure is None else np.maximum(n, np.asarray(plane_exposure).reshape(-1))) >= min_plane_points
     ang = axial_angle_deg(nv, ax[None, :]) if len(nv) else np.zeros(0)
     conc = float(n[big & (ang <= plane_cone_deg)].sum() / n[big].sum()) if big.any() else 0.0
     win = big & (ang <= parallel_window_deg)
