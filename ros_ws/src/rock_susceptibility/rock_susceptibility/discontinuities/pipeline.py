@@ -794,6 +794,40 @@ def _axes_from_planes(books: _PlaneBooks, cfg: DiscontinuityConfig) -> None:
         books.det.axes[s] = axis
 
 
+def _merge_sets_closer_than_separation(books: _PlaneBooks, cfg: DiscontinuityConfig) -> None:
+    """Two sets whose axes from their planes lie closer than ``min_separation_deg`` are one set (in place).
+
+    The density modes are picked that far apart, but the axes from planes move each set onto the mean of its
+    planes: two modes on the planes of one family (a face-parallel mode beside the set's own) end up a degree
+    or two apart, as two sets that share the same planes.  The set holding fewer points joins the other (its
+    points and planes), listed under ``merged_sets``; the merged set's axis is taken from its planes again.
+    """
+    while len(books.det.axes) > 1:
+        axes = books.det.axes
+        ang = axial_angle_deg(axes[:, None, :], axes[None, :, :]) + 360.0 * np.eye(len(axes))
+        i, j = (int(v) for v in np.unravel_index(int(np.argmin(ang)), ang.shape))
+        if ang[i, j] >= cfg.min_separation_deg:
+            return
+        held = np.bincount(books.set_labels[books.set_labels >= 0], minlength=len(axes))
+        into, drop = (i, j) if held[i] >= held[j] else (j, i)
+        dens = books.det.peak_density
+        books.det.merged.append(
+            merged_mode_entry(
+                axes[drop], axes[into], float(dens[drop]) if drop < len(dens) else float("nan"), "after the planes"
+            )
+        )
+        books.set_labels[books.set_labels == drop] = into
+        for p in books.planes:
+            if p.set_index == drop:
+                p.set_index = into
+        books.renumber([k for k in range(len(axes)) if k != drop])
+        into -= int(drop < into)
+        others = {k: books.det.axes[k].copy() for k in range(len(books.det.axes)) if k != into}
+        _axes_from_planes(books, cfg)
+        for k, a in others.items():
+            books.det.axes[k] = a
+
+
 def _label_planes(books: _PlaneBooks, n_points: int, cfg: DiscontinuityConfig) -> NDArray[np.int32]:
     """Sort the planes P1… by decreasing size, mark the dominant ones; returns the per-point plane index."""
     books.planes.sort(key=lambda p: (-p.points, p.set_index, p.d_m))
@@ -835,6 +869,8 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
         _absorb_borders(books, cloud, lp, sets.slope_face_mask, cfg)
     if cfg.set_axis_from_planes:
         _axes_from_planes(books, cfg)
+        if validate:
+            _merge_sets_closer_than_separation(books, cfg)
     held = np.bincount(books.set_labels[books.set_labels >= 0], minlength=len(books.det.axes))
     by_share = [int(k) for k in np.argsort(-held, kind="stable")]
     if by_share != list(range(len(books.det.axes))):  # J1… by decreasing share of the points
