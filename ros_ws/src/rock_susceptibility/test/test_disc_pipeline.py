@@ -233,3 +233,34 @@ def test_rough_face_that_is_no_set_stays_apart_and_a_set_forming_the_face_is_rep
     flagged = [s for s in data["joint_sets"] if s["forms_slope_face"]]
     assert len(flagged) == 1 and data["slope_face"]["set_id"] == flagged[0]["id"]
     assert flagged[0]["planes"] >= 4 and abs(flagged[0]["spacing_m"] - 0.8) < 0.12
+
+
+def test_sets_closer_than_the_separation_after_the_planes_are_one_set() -> None:
+    """Two sets whose axes from planes end 1.5° apart share one family: the smaller joins the larger (points and
+    planes), reported under ``merged``, its axis the mean of all their planes; a set 40° away is left alone."""
+    from rock_susceptibility.discontinuities.planes import Plane
+    from rock_susceptibility.discontinuities.sets import SetDetection
+    from rock_susceptibility.orientation import dip_dipdir_to_normal
+
+    cfg = DiscontinuityConfig()
+    axes = np.array([dip_dipdir_to_normal(85, 190), dip_dipdir_to_normal(86, 191.5), dip_dipdir_to_normal(50, 90)])
+    labels = np.repeat(np.array([0, 1, 2, -1], np.int32), [50, 20, 30, 5])
+
+    def plane(s: int, normal: np.ndarray, start: int, n: int) -> Plane:
+        c = np.zeros(3)
+        return Plane(s, np.arange(start, start + n), c, normal, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, (0, 1, 0, 1))
+
+    planes = [plane(0, axes[0], 0, 50), plane(1, axes[1], 50, 20), plane(2, axes[2], 70, 30)]
+    det = SetDetection(axes.copy(), np.array([3.0, 2.0, 1.0]), None)  # type: ignore[arg-type]
+    books = stages._PlaneBooks(det, labels.copy(), planes)
+    stages._merge_sets_closer_than_separation(books, cfg)
+    assert len(books.det.axes) == 2
+    assert [p.set_index for p in books.planes] == [0, 0, 1]
+    assert np.array_equal(books.set_labels, np.repeat(np.array([0, 0, 1, -1], np.int32), [50, 20, 30, 5]))
+    w = np.array([50.0, 20.0])
+    n = axes[:2]
+    mean = np.linalg.eigh((n * w[:, None]).T @ n)[1][:, -1]
+    assert abs(float(books.det.axes[0] @ mean)) == pytest.approx(1.0, abs=1e-9)
+    assert np.allclose(books.det.axes[1], axes[2])
+    (entry,) = books.det.merged
+    assert entry["stage"] == "after the planes" and entry["angle_deg"] < cfg.min_separation_deg
