@@ -140,13 +140,7 @@ def _id(c: tuple[int, int | None]) -> str:
     [
         (0, 0),
         (1, 0),
-        pytest.param(
-            (3, 0),
-            marks=_xfail(
-                "J4 shows 2 true planes of >= 100 points, but the second yields a 68-point cluster: one plane, so the"
-                " set is rejected (listed in rejected_sets)"
-            ),
-        ),
+        (3, 0),  # J4: its second plane's cluster holds 68 points, its exposure 118 (plane_exposure_k)
         (0, None),
         (1, None),
     ],
@@ -225,8 +219,9 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
         pytest.param(
             (0, 0),
             marks=_xfail(
-                "J4 +26 % (6 visible planes, 5 found: the one with 126 analysed points yields a 90-point cluster, under"
-                " spacing_min_points)"
+                "J4 +26 % (6 visible planes, 5 found: the one with 126 analysed points yields a 90-point cluster; its"
+                " exposure counts 149 points, but the cluster is fitted 11.8 deg off J4, past the scanline window of"
+                " 3 x J4's 3.4 deg spread)"
             ),
         ),
         (1, 0),
