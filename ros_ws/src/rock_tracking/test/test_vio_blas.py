@@ -15,7 +15,7 @@ CHECK = """
 import json
 import numpy as np
 from threadpoolctl import threadpool_info
-from rock_tracking.nodes.vio_fallback import pin_blas_threads
+from rock_tracking.vio.blas import pin_blas_threads
 def pools():
     return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
 before = pools()
@@ -26,7 +26,7 @@ print(json.dumps({"before": before, "after": after, "err": float(np.abs(a @ np.l
 """
 
 
-def test_the_vio_node_pins_every_blas_pool_to_one_thread() -> None:
+def test_the_vio_pins_every_blas_pool_to_one_thread() -> None:
     # in a child process that starts with a two-thread pool, so this process keeps its own pools
     env = dict(os.environ, OPENBLAS_NUM_THREADS="2")
     out = subprocess.run([sys.executable, "-c", CHECK], capture_output=True, text=True, timeout=120, env=env)

@@ -346,6 +346,9 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
 
 
 def run(args: argparse.Namespace) -> int:
+    from rock_tracking.vio.blas import pin_blas_threads
+
+    pin_blas_threads()  # as the VIO node does
     cv2.setNumThreads(1)
 
     def seeds(text: str) -> list[int]:

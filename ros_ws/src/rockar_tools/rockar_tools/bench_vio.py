@@ -251,6 +251,9 @@ def _run(
 
 
 def run(args: argparse.Namespace) -> int:
+    from rock_tracking.vio.blas import pin_blas_threads
+
+    pin_blas_threads()  # as the VIO node does
     cv2.setNumThreads(1)
     seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
     site, ren, tpl = _site(args.site_seed)

@@ -84,6 +84,7 @@ from rock_msgs_py.pose_msgs import (
     stamp_to_ns,
 )
 from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
+from rock_tracking.vio.blas import pin_blas_threads
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
 from rock_tracking.vio.estimator import FrameStats
 from rock_tracking.vio.geometry import SiteGeometry
@@ -804,15 +805,6 @@ class VioFallbackNode(RockNode):
             self._inputs_node.destroy_node()
             self._inputs_node = None
         super().destroy_node()
-
-
-def pin_blas_threads() -> None:
-    """One BLAS thread in this process: the filter's products are small (15-21 states, 45-75 with the sliding
-    window), and a BLAS pool on every core ran them at 4-5x the CPU of one thread (issue 24).  threadpoolctl sets
-    every BLAS already loaded (NumPy's OpenBLAS; SciPy's if loaded), whatever ``OPENBLAS_NUM_THREADS`` said."""
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(limits=1, user_api="blas")
 
 
 def main(args: list[str] | None = None) -> int:
