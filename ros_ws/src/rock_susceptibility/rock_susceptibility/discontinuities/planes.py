@@ -474,19 +474,19 @@ def exposure_points(
         own = pts[p.point_index]
         n = np.asarray(p.normal, np.float64)
         tol = max(tolerance_m, float(np.sqrt(np.mean(((own - p.centroid) @ n) ** 2))))
-        taken = np.zeros(len(cand), dtype=bool)
-        taken[np.isin(cand, p.point_index)] = True  # the plane's own crumbs are not counted twice
+        taken = np.isin(cand, p.point_index)  # the plane's own crumbs are not counted twice
+        n_own_free = int(taken.sum())
         front = own
         for _ in range(max_rings):
             hits = tree.query_ball_point(front, radius_m)
-            near = np.unique(np.concatenate([np.asarray(h, np.int64) for h in hits])) if len(hits) else hits
-            near = near[~taken[near]] if len(near) else np.zeros(0, np.int64)
+            near = np.unique(np.concatenate([np.asarray(h, np.int64) for h in hits]))
+            near = near[~taken[near]]
             near = near[np.abs((pts[cand[near]] - p.centroid) @ n) <= tol]
             if not len(near):
                 break
             taken[near] = True
             front = pts[cand[near]]
-        grown = p.points + int(taken.sum()) - int(np.isin(cand, p.point_index).sum())
+        grown = p.points + int(taken.sum()) - n_own_free
         # the cluster is the core of a plane's exposure, most of it; a crumb (edge points of other planes, a
         # crease) that touches more free points than it holds is not counted
         p.support_points = grown if grown <= core_k * p.points else p.points
