@@ -17,6 +17,7 @@ setup(
         "numpy>=2.1,<3",
         "PyYAML>=6,<7",
         "psutil>=6,<8",
+        "aiohttp>=3.10,<4",
         "matplotlib>=3.9,<4",
         "imageio>=2.36,<3",
         "playwright>=1.49,<2",

@@ -4,19 +4,26 @@ bag's repeated stamps are matched one overlay per frame; the latency in 10 s win
 
 from __future__ import annotations
 
+import json
+import os
+import time
 from pathlib import Path
 
+import pytest
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CompressedImage
 
 from rock_msgs_py import contract as C
 from rock_tracking.bag import BagWriter
+from rock_tracking.view.server import ServerConfig, ViewServer
 from rockar_tools.bench_system import (
+    ViewClient,
     _dropped_frames,
     _Sampler,
     _stage_latency_series,
     machine_probe,
     steady_cpu,
+    wait_view_url,
     window_p95,
 )
 
@@ -84,3 +91,40 @@ def test_steady_cpu_leaves_out_the_start_up() -> None:
     assert steady_cpu(samples, None) == {}  # no overlay: no steady state
     # a node whose samples all fall in the start-up has no steady figure
     assert "monitor" not in steady_cpu(samples, first_overlay_ns=5 * S, after_s=2.0)
+
+
+def test_view_client_takes_and_acknowledges_every_frame(tmp_path: Path) -> None:
+    """The bench's stand-in page: it finds the running view by its view.json and acknowledges each frame, so
+    the server keeps sending past its ``max_inflight`` window (a client that did not ack would get 2)."""
+
+    class _Launcher:
+        def pids(self) -> dict[str, int]:
+            return {"field_view": os.getpid()}
+
+    srv = ViewServer(ServerConfig(port=0, max_inflight=2), lambda c: {})
+    srv.start()
+    try:
+        (tmp_path / "view.json").write_text(json.dumps({"url": f"http://127.0.0.1:{srv.port}/", "pid": os.getpid()}))
+        client = ViewClient(tmp_path, _Launcher())
+        client.start()
+        deadline = time.monotonic() + 20
+        while srv.n_clients < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for i in range(12):
+            srv.publish_frame({"stamp_ns": str(i)}, b"\xff\xd8")
+            while client.frames <= i and time.monotonic() < deadline:
+                time.sleep(0.005)
+        client.close()
+    finally:
+        srv.stop()
+    assert client.error == ""
+    assert client.frames == 12 == srv.stats.frames_sent
+
+
+def test_view_client_reports_a_view_that_never_starts(tmp_path: Path) -> None:
+    class _Launcher:
+        def pids(self) -> dict[str, int]:
+            return {}
+
+    with pytest.raises(RuntimeError, match="did not start within"):
+        wait_view_url(tmp_path, _Launcher(), timeout=0.3)

@@ -1,8 +1,10 @@
 """``rockar bench system``: the full graph on replay — latency, dropped frames, CPU and memory.
 
 The demo graph (:func:`rockar_tools.demo.build_graph`: player, edge tracker,
-VIO fallback, map server, overlay renderer, topic monitor, recorder — each its
-own process) replays a committed session in a loop for ``--seconds``. Measured:
+VIO fallback, map server, overlay renderer, tf publisher, topic monitor, recorder
+— each its own process) plus, by default (``--view``), the tablet's field view
+node with a stand-in page taking its frames (:class:`ViewClient`), replays a
+committed session in a loop for ``--seconds``. Measured:
 
 - end-to-end latency per frame: the bag's log time of the overlay minus its
   log time of the camera frame with the same stamp (p50, p95, max) — log
@@ -38,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import shutil
 import tempfile
@@ -350,6 +353,73 @@ def machine_probe(seconds: float = 4.0, unit_ms: float = 2.0) -> dict[str, float
     }
 
 
+def wait_view_url(state: Path, launcher: Any, timeout: float = 120.0) -> str:
+    """The URL of the graph's ``field_view`` node, from ``state/view.json`` once the running node wrote it."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pid = launcher.pids().get("field_view")
+        try:
+            info = json.loads((state / "view.json").read_text())
+            if pid is not None and info.get("pid") == pid:
+                return str(info["url"])
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"the field view did not start within {timeout:.0f} s (see the launch log)")
+
+
+class ViewClient:
+    """A stand-in for the tablet's browser: one frames socket on the field view, each frame acknowledged.
+
+    The field view sends a frame only to a connected page and only once the previous ones were acknowledged
+    (its ``max_inflight``), so without a client its node would not do the work it does in the field. This
+    client takes the frames and acknowledges each as the page does, decoding nothing (the browser's own CPU is
+    not the graph's: ``rockar bench view`` measures Chromium). It runs in the bench process, whose CPU is not
+    counted. ``frames`` counts what it received, ``error`` says why it stopped early.
+    """
+
+    ACK = '{"type":"ack"}'  # the page's own acknowledgement (rock_tracking.view.server)
+
+    def __init__(self, state: Path, launcher: Any) -> None:
+        self.state, self.launcher = state, launcher
+        self.frames = 0
+        self.error = ""
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self.thread.start()
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=10)
+
+    def _run(self) -> None:
+        import asyncio
+
+        try:
+            url = wait_view_url(self.state, self.launcher)
+            asyncio.run(self._session(url.rstrip("/") + "/ws?channel=frames"))
+        except Exception as exc:  # the bench reports it (view_client_error) and goes on
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    async def _session(self, url: str) -> None:
+        import aiohttp
+
+        async with aiohttp.ClientSession() as s, s.ws_connect(url, compress=0) as ws:
+            while not self.stop.is_set():
+                try:
+                    msg = await ws.receive(timeout=0.5)
+                except TimeoutError:
+                    continue
+                if msg.type == aiohttp.WSMsgType.BINARY:
+                    self.frames += 1
+                    await ws.send_str(self.ACK)
+                elif msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.ERROR):
+                    self.error = f"the field view closed the socket ({msg.type.name})"
+                    return
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from rock_sim.cli import parse_size
     from rockar_tools.demo import BAGS
@@ -376,6 +446,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="keep the work directory (session bag, rendered input bag, graph and launch log; ~130 MB) for "
         "inspection; by default it is removed at the end",
     )
+    parser.add_argument(
+        "--view",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="run the field view node too, with a stand-in page taking its frames (ViewClient); the tablet graph "
+        "has it, so its CPU and memory count in the totals (issue 28). --no-view: the graph of runs 1-46",
+    )
 
 
 def reported_machine_probe() -> dict[str, float]:
@@ -391,7 +468,7 @@ def reported_machine_probe() -> dict[str, float]:
 
 def run(args: argparse.Namespace) -> int:
     from rockar_tools.cli_prepare_all import load_prepare_config, run_chain
-    from rockar_tools.demo import REPO, build_graph
+    from rockar_tools.demo import REPO, build_graph, view_node
     from rockar_tools.session_report import analyse_session
 
     prepared = Path(args.prepared) if args.prepared else REPO / "runs" / "demo" / "prepared"
@@ -404,9 +481,16 @@ def run(args: argparse.Namespace) -> int:
     if args.size is not None:
         bag = _render_session(args.size, args.fps, args.render_seconds, work / "input_bag")
     graph = build_graph(bag, prepared, session_bag, args.domain, 1.0)
+    if args.view:
+        graph["nodes"].append(view_node(prepared, work / "view_state"))
     with looped_graph(graph, work) as sampler:
+        client = ViewClient(work / "view_state", sampler.launcher) if args.view else None
+        if client is not None:
+            client.start()
         print(f"running the full graph for {args.seconds:.0f} s on {bag} (logs: {work / 'launch.log'})", flush=True)
         time.sleep(args.seconds)
+        if client is not None:
+            client.close()
 
     an = analyse_session(session_bag)
     lat = an.latency_ms
@@ -463,7 +547,13 @@ def run(args: argparse.Namespace) -> int:
         "camera": _camera_of(bag),
         # the machine's own steadiness just before the run (machine_probe)
         "machine_probe": probe,
+        # the field view node in the graph (--view) and the frames its stand-in page received
+        "field_view": bool(args.view),
     }
+    if client is not None:
+        results["view_frames_received"] = client.frames
+        if client.error:
+            results["view_client_error"] = client.error
     benchutil.report(results, args.json, "rockar bench system", AIMS)
     if args.keep:
         print(f"work directory kept: {work}", flush=True)

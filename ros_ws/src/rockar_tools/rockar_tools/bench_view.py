@@ -49,9 +49,8 @@ import numpy as np
 import psutil
 from playwright.sync_api import sync_playwright
 
-from rock_tracking.launcher import Launcher
 from rockar_tools import benchutil
-from rockar_tools.bench_system import _camera_of, looped_graph, reported_machine_probe
+from rockar_tools.bench_system import _camera_of, looped_graph, reported_machine_probe, wait_view_url
 from rockar_tools.cli_prepare_all import load_prepare_config, run_chain
 from rockar_tools.cli_view import CHROMIUM_FLAGS, CHROMIUM_PRIORITY_FLAGS
 from rockar_tools.demo import BAGS, REPO, build_graph, view_node
@@ -117,20 +116,6 @@ def chromium_cpu(profile: Path) -> dict[str, float]:
                     t = p.cpu_times()
                     out[kind] = out.get(kind, 0.0) + t.user + t.system
     return out
-
-
-def _wait_url(state: Path, launcher: Launcher, timeout: float = 120.0) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        pid = launcher.pids().get("field_view")
-        try:
-            info = json.loads((state / "view.json").read_text())
-            if pid is not None and info.get("pid") == pid:
-                return str(info["url"])
-        except (OSError, ValueError):
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(f"the field view did not start within {timeout:.0f} s (see the launch log)")
 
 
 def measure_page(
@@ -321,7 +306,7 @@ def run(args: argparse.Namespace) -> int:
     graph = build_graph(bag, prepared, work / "session_bag", args.domain, 1.0)
     graph["nodes"].append(view_node(prepared, state))
     with looped_graph(graph, work) as sampler:
-        url = _wait_url(state, sampler.launcher)
+        url = wait_view_url(state, sampler.launcher)
         print(f"field view at {url}; measuring {args.seconds:.0f} s after a {args.warmup:.0f} s warm-up", flush=True)
         sampler.cpu.clear()
         load0 = os.getloadavg()[0]
