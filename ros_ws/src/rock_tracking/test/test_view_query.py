@@ -180,3 +180,18 @@ def test_load_names_what_is_missing(tmp_path):
     (tmp_path / "discontinuities").mkdir()
     with pytest.raises(ConfigError, match=r"joint_sets.json is missing"):
         SiteQuery.load(tmp_path)
+
+
+
+def test_load_reads_an_obj_site_without_its_texture(prepared, monkeypatch):
+    """The field view node loads the site for its taps: an OBJ mesh is read by rock_geometry's triangle reader,
+    not by ``read_mesh`` (trimesh with the texture image: 72 MB more in the node, measured on the demo site)."""
+    import rock_susceptibility.cloud_io as cloud_io
+    from rock_tracking.view.query import SiteQuery
+
+    def no_read_mesh(*a, **k):
+        raise AssertionError("read_mesh (trimesh + texture) called for an OBJ site mesh")
+
+    monkeypatch.setattr(cloud_io, "read_mesh", no_read_mesh)
+    q = SiteQuery.load(prepared)
+    assert q.geometry.n_faces > 0

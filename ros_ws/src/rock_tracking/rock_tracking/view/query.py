@@ -210,6 +210,7 @@ class SiteQuery:
         """A query over ``rockar prepare all --out site_dir``; ``mesh``: the site mesh (default: the one the
         template stage used, ``template/template.json`` ``params.source.mesh``). kwargs as for the class."""
         # Imported on use, like SiteGeometry: these readers take about 0.9-1.2 s to import (measured).
+        from rock_geometry.raycast import read_triangles
         from rock_susceptibility.cloud_io import read_cloud, read_mesh
         from rock_susceptibility.discontinuities.outputs import load_joint_sets
         from rock_susceptibility.kin_outputs import load_layers
@@ -224,9 +225,16 @@ class SiteQuery:
                 f"prepared site {site_dir}: no site mesh known (no template stage naming one); pass the mesh "
                 "(e.g. site.obj) explicitly"
             )
-        m = read_mesh(mesh)
-        # file coordinate = vertex + mesh origin; local to the joint-set frame = file coordinate - its origin
-        vertices = m.vertices + (np.asarray(m.origin, np.float64) - origin)
+        if Path(mesh).suffix.lower() == ".obj":
+            # only the triangles: rock_geometry's own OBJ reader, without trimesh, its texture and PIL (the
+            # field view node was ~150 MB heavier with read_mesh; an OBJ carries no stored origin, so its
+            # vertices are file coordinates)
+            file_xyz, faces = read_triangles(mesh)
+            vertices = file_xyz - origin
+        else:
+            m = read_mesh(mesh)
+            # file coordinate = vertex + mesh origin; local to the joint-set frame = file coordinate - its origin
+            vertices, faces = m.vertices + (np.asarray(m.origin, np.float64) - origin), m.faces
         seg = read_cloud(files["segmented"])
         shift = np.asarray(seg.origin, np.float64) - origin
         need = [f for f in ("set_id", "plane_id", "dip", "dip_direction") if f not in seg.fields]
@@ -243,7 +251,7 @@ class SiteQuery:
         layers = {name: (lay["xyz"], lay["susceptibility"]) for name, lay in layers_raw.items()}
         return cls(
             vertices,
-            m.faces,
+            faces,
             seg.xyz + shift,
             seg.fields["set_id"],
             seg.fields["plane_id"],
