@@ -182,7 +182,6 @@ def test_load_names_what_is_missing(tmp_path):
         SiteQuery.load(tmp_path)
 
 
-
 def test_load_reads_an_obj_site_without_its_texture(prepared, monkeypatch):
     """The field view node loads the site for its taps: an OBJ mesh is read by rock_geometry's triangle reader,
     not by ``read_mesh`` (trimesh with the texture image: 72 MB more in the node, measured on the demo site)."""
