@@ -48,19 +48,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rock_geometry.errors import FormatVersionError, RockARError
 from rock_susceptibility.cloud_io import write_ply
 from rock_susceptibility.discontinuities.colours import NONE_COLOUR, set_colours
 from rock_susceptibility.discontinuities.pipeline import DiscontinuityResult
+from rock_susceptibility.discontinuities.sets_file import SUPPORTED_VERSIONS as SUPPORTED_VERSIONS
+from rock_susceptibility.discontinuities.sets_file import JointSetsError as JointSetsError
+from rock_susceptibility.discontinuities.sets_file import load_joint_sets as load_joint_sets
 from rock_susceptibility.geo_export import write_las, write_planes_csv, write_sets_csv, write_survey_ply
 from rock_susceptibility.orientation import dip_dipdir_to_normal, normal_to_dip_dipdir
 
 FORMAT_VERSION = 1
-SUPPORTED_VERSIONS = (1,)
-
-
-class JointSetsError(RockARError, ValueError):
-    """``joint_sets.json`` is malformed (missing keys, wrong types)."""
 
 
 def _f(x: float | None) -> float | None:
@@ -325,49 +322,3 @@ def write_outputs(
         plot_segmented_3d(result, paths["segmented_3d"])
     write_report(result, paths["report"])
     return paths
-
-
-_SET_KEYS = ("id", "dip_deg", "dip_direction_deg", "fisher_k", "share", "spacing_m", "persistence_m")
-_PLANE_KEYS = ("id", "set_id", "dip_deg", "dip_direction_deg", "centroid", "normal", "points", "area_m2")
-
-
-def load_joint_sets(path: str | Path) -> dict[str, Any]:
-    """Read and check ``joint_sets.json``.
-
-    Returns:
-        The parsed mapping (``origin`` as a list of 3 floats; missing optional numbers are None).
-
-    Raises:
-        FormatVersionError: ``format_version`` missing or not in :data:`SUPPORTED_VERSIONS`.
-        JointSetsError: unreadable JSON or missing required keys.
-    """
-    p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise JointSetsError(f"{p}: cannot read joint sets JSON ({exc})") from exc
-    if not isinstance(data, dict):
-        raise JointSetsError(f"{p}: expected a JSON object, got {type(data).__name__}")
-    if "format_version" not in data:
-        raise FormatVersionError(f"{p}: no format_version; regenerate with 'rockar prepare discontinuities'")
-    if data["format_version"] not in SUPPORTED_VERSIONS:
-        raise FormatVersionError(
-            f"{p}: format_version {data['format_version']!r} is not supported (supported: {SUPPORTED_VERSIONS})"
-        )
-    for key in ("origin", "joint_sets", "planes"):
-        if key not in data:
-            raise JointSetsError(f"{p}: missing key {key!r}")
-    if not (isinstance(data["origin"], list) and len(data["origin"]) == 3):
-        raise JointSetsError(f"{p}: origin must be [x, y, z], got {data['origin']!r}")
-    for i, s in enumerate(data["joint_sets"]):
-        missing = [k for k in _SET_KEYS if k not in s]
-        if missing:
-            raise JointSetsError(f"{p}: joint_sets[{i}] lacks {missing}")
-    ids = {s["id"] for s in data["joint_sets"]}
-    for i, pl in enumerate(data["planes"]):
-        missing = [k for k in _PLANE_KEYS if k not in pl]
-        if missing:
-            raise JointSetsError(f"{p}: planes[{i}] lacks {missing}")
-        if pl["set_id"] not in ids:
-            raise JointSetsError(f"{p}: planes[{i}] refers to unknown set {pl['set_id']!r}")
-    return data

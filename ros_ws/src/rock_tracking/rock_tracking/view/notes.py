@@ -129,7 +129,7 @@ def site_georef(site_dir: str | Path) -> tuple[NDArray[np.float64], str | None]:
     js = d / "discontinuities" / "joint_sets.json"
     if js.is_file():
         # Imported on use: the discontinuity outputs take about 1.2 s to import (measured).
-        from rock_susceptibility.discontinuities.outputs import load_joint_sets
+        from rock_susceptibility.discontinuities.sets_file import load_joint_sets
 
         doc = load_joint_sets(js)
         origin = np.asarray(doc["origin"], np.float64)

@@ -212,7 +212,7 @@ class SiteQuery:
         # Imported on use, like SiteGeometry: these readers take about 0.9-1.2 s to import (measured).
         from rock_geometry.raycast import read_triangles
         from rock_susceptibility.cloud_io import read_cloud, read_mesh
-        from rock_susceptibility.discontinuities.outputs import load_joint_sets
+        from rock_susceptibility.discontinuities.sets_file import load_joint_sets
         from rock_susceptibility.kin_outputs import load_layers
 
         files = find_site_files(site_dir)
