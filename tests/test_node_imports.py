@@ -29,6 +29,7 @@ NODES = {
     # the two ray casters: Embree (rock_geometry.raycast), never Open3D
     "rock_tracking.nodes.edge_tracker": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
     "rock_tracking.nodes.vio_fallback": ("cv2", "embreex"),  # no numba: its kernels are numpy (issue 28 §2)
+    "rock_tracking.nodes.field_view": ("scipy",),  # the tap query's kd-trees
 }
 
 

@@ -194,3 +194,28 @@ def test_load_reads_an_obj_site_without_its_texture(prepared, monkeypatch):
     monkeypatch.setattr(cloud_io, "read_mesh", no_read_mesh)
     q = SiteQuery.load(prepared)
     assert q.geometry.n_faces > 0
+
+
+def test_the_field_view_s_site_colours_and_warm_up_load_no_numba(prepared):
+    """What the field view node does besides serving frames (load the site, warm the tap query with a distorted
+    camera, the legend's colours) loads no numba / LLVM (94 MB resident in the node when the overlay package
+    imported its renderer), no matplotlib and no Open3D."""
+    import json as _json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, sys\nimport numpy as np\n"
+        "from rock_geometry.camera import PinholeCamera\n"
+        "from rock_tracking.nodes.field_view import _colors\n"
+        "from rock_tracking.overlay.legend import LAYER_TITLES, joint_set_colors\n"
+        "from rock_tracking.view.query import SiteQuery\n"
+        f"q = SiteQuery.load({str(prepared)!r})\n"
+        "K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])\n"
+        "q.warm_up(PinholeCamera(640, 480, K, np.array([-0.1, 0.02, 0.0, 0.0, 0.0])))\n"
+        "assert _colors('viridis') and len(joint_set_colors(4)) == 4 and LAYER_TITLES\n"
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    loaded = set(_json.loads(out.stdout.strip().splitlines()[-1]))
+    assert not {"numba", "llvmlite", "matplotlib", "open3d"} & loaded, sorted(loaded)
