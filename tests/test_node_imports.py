@@ -131,6 +131,22 @@ def test_small_nodes_ask_for_a_small_shared_memory_segment() -> None:
         rosenv.profile_with_segment(1000)
 
 
+def test_the_field_view_s_largest_message_fits_its_small_segment() -> None:
+    """The field view runs with the 4 MiB segment: its largest message, the latched notes array at the notes
+    file's limit (MAX_NOTES notes of MAX_TEXT characters), stays well inside it."""
+    from rclpy.serialization import serialize_message
+
+    from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES
+    from rock_msgs_py.view_msgs import notes_to_marker_array
+    from rock_tracking.nodes.field_view import FieldViewNode
+    from rock_tracking.view.notes import MAX_NOTES, MAX_TEXT
+
+    assert FieldViewNode.SHM_SEGMENT_BYTES == SMALL_SHM_SEGMENT_BYTES
+    notes = [(f"N{i:04d}", (1000.0 + i, 2000.0, 300.0), "x" * MAX_TEXT) for i in range(MAX_NOTES)]
+    size = len(serialize_message(notes_to_marker_array(notes, 0)))
+    assert size < SMALL_SHM_SEGMENT_BYTES / 2, f"{size} bytes"
+
+
 def test_a_node_process_gets_its_segment_and_a_remote_request_keeps_the_remote_profile() -> None:
     code = (
         "import os\nfrom rock_msgs_py import rosenv\n"

@@ -56,7 +56,7 @@ from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConversionError, RockARError
 from rock_msgs_py import contract as C
 from rock_msgs_py import rosenv
-from rock_msgs_py.node_base import RockNode, WithMessageInfo, run_node, to_qos
+from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WithMessageInfo, run_node, to_qos
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pose_msgs import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
@@ -144,6 +144,10 @@ SCHEMA = NodeSchema(
 
 class FieldViewNode(RockNode):
     """Thin node: topics -> the page's status and frames; the page's controls -> ROS parameters / services."""
+
+    #: it publishes tap answers and the notes' markers only (at most MAX_NOTES x 2 markers, ~1.6 MB): a 4 MiB
+    #: Fast DDS segment instead of the shipped 32 MiB, which Fast DDS keeps resident (measured: 34.7 MB shm)
+    SHM_SEGMENT_BYTES = SMALL_SHM_SEGMENT_BYTES
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
