@@ -16,8 +16,9 @@ loads no renderer and no numba / LLVM (94 MB resident in its process, measured).
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rock_geometry.lazy import lazy_names
 
 if TYPE_CHECKING:
     from rock_tracking.overlay.config import LAYER_NAMES, OverlayConfig, OverlayError
@@ -27,25 +28,20 @@ if TYPE_CHECKING:
 
 #: public name -> its submodule, imported on first use
 _LAZY = {
-    "LAYER_NAMES": "config",
-    "OverlayConfig": "config",
-    "OverlayError": "config",
-    "OverlayRenderer": "renderer",
-    "RenderInfo": "renderer",
-    "Matched": "stamps",
-    "StampMatcher": "stamps",
-    "PoseStatus": "status",
-    "pose_problem": "status",
-    "position_std": "status",
+    "LAYER_NAMES": ".config",
+    "OverlayConfig": ".config",
+    "OverlayError": ".config",
+    "OverlayRenderer": ".renderer",
+    "RenderInfo": ".renderer",
+    "Matched": ".stamps",
+    "StampMatcher": ".stamps",
+    "PoseStatus": ".status",
+    "pose_problem": ".status",
+    "position_std": ".status",
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _LAZY:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_names(__name__, _LAZY, globals())
 
 
 __all__ = [

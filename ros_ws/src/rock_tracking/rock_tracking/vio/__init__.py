@@ -13,8 +13,9 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from rock_geometry.lazy import lazy_names
 
 if TYPE_CHECKING:
     from rock_tracking.vio.arbiter import ArbiterOutput, EdgeObservation, PoseArbiter, VioEstimate, pose_is_valid
@@ -25,25 +26,20 @@ if TYPE_CHECKING:
 #: public name -> its module, imported on first use (PEP 562): ``import rock_tracking.vio.config`` (the tf
 #: publisher's) then loads no estimator, OpenCV or numba
 _LAZY = {
-    "ArbiterOutput": "arbiter",
-    "EdgeObservation": "arbiter",
-    "PoseArbiter": "arbiter",
-    "VioEstimate": "arbiter",
-    "pose_is_valid": "arbiter",
-    "VioConfig": "config",
-    "FrameStats": "estimator",
-    "VisualInertialOdometry": "estimator",
-    "FallbackOutput": "pipeline",
-    "VioFallback": "pipeline",
+    "ArbiterOutput": ".arbiter",
+    "EdgeObservation": ".arbiter",
+    "PoseArbiter": ".arbiter",
+    "VioEstimate": ".arbiter",
+    "pose_is_valid": ".arbiter",
+    "VioConfig": ".config",
+    "FrameStats": ".estimator",
+    "VisualInertialOdometry": ".estimator",
+    "FallbackOutput": ".pipeline",
+    "VioFallback": ".pipeline",
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _LAZY:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_names(__name__, _LAZY, globals())
 
 
 __all__ = [
