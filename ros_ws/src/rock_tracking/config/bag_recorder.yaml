@@ -13,6 +13,7 @@ bag_recorder:
     split_duration_s: 0.0  # start a new .mcap file after (0 = never) [s] (read-only); [0.0, 10000000.0]
     compression: none  # MCAP chunk compression (read-only); none | zstd
     chunk_interval_s: 1.0  # close an MCAP chunk after this long: what a crash can lose [s] (read-only); [0.01, 3600.0]
+    take_period_s: 0.02  # the thread taking the messages sleeps this long after each batch (messages wait in their subscription's history meanwhile; the bag's times are the middleware's reception times either way); 0 = wake for each [s] (read-only); [0.0, 0.5]
     max_queue_mb: 1024.0  # memory bound of the write queue [MB] (read-only); [1.0, 65536.0]
     max_duration_s: 0.0  # stop after this long (0 = until signalled) [s]; [0.0, 1000000000.0]
     max_messages: 0  # stop after this many messages (0 = no limit); [0, 4611686018427387904]

@@ -30,6 +30,13 @@ Service ``rock/recorder/record`` (``std_srvs/SetBool``, :data:`rock_msgs_py.cont
 ``message`` names the bag.  Topics stay subscribed in between (nothing is written); the latched ones are
 subscribed afresh for each new bag, so every bag holds the maps, the template and the field notes.
 
+No message goes through the executor (issue 28 §2): the subscriptions belong to a private node
+(``bag_recorder_inputs``, in no executor) and one thread (``bag-take``, :class:`BatchInbox`) waits on them with an
+rcl wait set, takes everything there, hands it to the writer in reception order, then sleeps ``take_period_s``
+before the next wait, so one wake-up takes a batch of messages (~10 at 0.02 s in the replay graph) instead of one
+executor callback each (docs/PERFORMANCE.md, "The recorder takes its messages in batches").  The bag's times are the
+middleware's, so the batching moves no recorded time.
+
 Without a built ``tf2_msgs`` (docs/tf.md, "Fallback"), ``/tf`` and ``/tf_static`` are synthesised into the
 bag (:mod:`rock_tracking.nodes.tf_fallback`) when they would be recorded: /tf from each recorded
 ``rock/camera_pose``, /tf_static from the parameters of ``tf_fallback_source``.  Its diagnostics
@@ -40,17 +47,21 @@ from __future__ import annotations
 
 import re
 import shutil
+import threading
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
 
 from rock_msgs_py import contract as C
 from rock_msgs_py.contract import QOS_LATCHED, QOS_RELIABLE, QOS_SENSOR, SRV_RECORDER_RECORD, QosSpec
-from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WithMessageInfo, run_node
+from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, run_node
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.reader import raw_endpoint_type
@@ -63,6 +74,127 @@ if TYPE_CHECKING:  # the fallback (geometry_msgs' Python classes, numpy's pose m
 #: subscriber history depth for best-effort / reliable volatile topics [messages]
 SUB_DEPTH_SENSOR = 200
 SUB_DEPTH_RELIABLE = 1000
+#: :class:`BatchInbox`'s longest wait for a message before it looks at its subscriptions again [s]
+TAKE_WAIT_S = 0.2
+
+
+def _no_callback(_msg: Any) -> None:
+    """The callback of the inbox's subscriptions and guard: never called (their node is in no executor)."""
+
+
+class BatchInbox:
+    """Raw subscriptions on a node in no executor, taken in batches by one thread.
+
+    The thread waits (one rcl wait set over the subscriptions and a guard condition) until a message is there,
+    takes everything every ready subscription holds (at most ``max_take`` each), hands the batch to
+    ``on_message(name, data, info)`` sorted by the middleware's reception time (``info`` is rmw's message info:
+    ``received_timestamp``, ``source_timestamp``), then sleeps ``period_s`` before it waits again: messages
+    arriving meanwhile wait in their subscription's history (its depth must hold ``period_s`` of them) and come
+    with the next batch.  An executor would wake and run one callback per message (issue 28 §2).
+    :meth:`subscribe` / :meth:`unsubscribe` may be called from any thread.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        on_message: Any,
+        period_s: float,
+        max_take: int = 1000,
+        on_error: Any = None,
+    ) -> None:
+        self.node = node
+        self.on_message = on_message
+        self.on_error = on_error
+        self.period_s = max(0.0, float(period_s))
+        self.max_take = int(max_take)
+        self.taken = 0  # messages handed on so far
+        self.batches = 0  # batches (non-empty takes) so far
+        self._lock = threading.Lock()
+        self._subs: dict[str, Any] = {}
+        self._stop = threading.Event()
+        self._guard = node.create_guard_condition(_no_callback)
+        self._wait_set: Any = None
+        self._wait_size = -1
+        self._thread = threading.Thread(target=self._run, name="bag-take", daemon=True)
+        self._thread.start()
+
+    def subscribe(self, name: str, msg_type: Any, qos: QoSProfile) -> None:
+        """Subscribe to ``name`` (raw bytes), replacing an earlier subscription of it."""
+        sub = self.node.create_subscription(msg_type, name, _no_callback, qos, raw=True)
+        with self._lock:
+            old, self._subs[name] = self._subs.get(name), sub
+        if old is not None:
+            self.node.destroy_subscription(old)  # deferred by rcl while the thread still holds its handle
+        self._guard.trigger()  # the thread's wait includes the new subscription from its next round on
+
+    def unsubscribe(self, name: str) -> None:
+        with self._lock:
+            sub = self._subs.pop(name, None)
+        if sub is not None:
+            self.node.destroy_subscription(sub)
+            self._guard.trigger()
+
+    def names(self) -> list[str]:
+        with self._lock:
+            return list(self._subs)
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """End the thread (after the batch it is handing on) and destroy the subscriptions."""
+        self._stop.set()
+        self._guard.trigger()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        for name in self.names():
+            self.unsubscribe(name)
+
+    def take(self, timeout_s: float) -> int:
+        """One round: wait up to ``timeout_s`` [s], take what is there and hand it on; returns how many."""
+        with self._lock:
+            subs = list(self._subs.items())
+        if len(subs) != self._wait_size:
+            self._wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, self.node.context.handle)
+            self._wait_size = len(subs)
+        ws = self._wait_set
+        got: list[tuple[int, int, str, bytes, dict[str, Any]]] = []
+        with ExitStack() as handles:
+            for _name, sub in subs:
+                handles.enter_context(sub.handle)
+            handles.enter_context(self._guard.handle)
+            ws.clear_entities()
+            for _name, sub in subs:
+                ws.add_subscription(sub.handle)
+            ws.add_guard_condition(self._guard.handle)
+            ws.wait(max(0, int(timeout_s * 1e9)))
+            ready = ws.get_ready_entities("subscription")
+            for name, sub in subs:
+                if sub.handle.pointer not in ready:
+                    continue
+                for _ in range(self.max_take):
+                    msg = sub.handle.take_message(sub.msg_type, True)  # (bytes, message info) or None
+                    if msg is None:
+                        break
+                    data, info = msg
+                    got.append((int(info.get("received_timestamp") or 0), len(got), name, data, info))
+        got.sort()  # reception order across the topics (the index keeps each topic's own order on equal times)
+        for _t, _i, name, data, info in got:
+            self.on_message(name, data, info)
+        self.taken += len(got)
+        self.batches += bool(got)
+        return len(got)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.take(TAKE_WAIT_S)
+            except Exception as exc:  # the context shut down under the wait, or a callback failed
+                if self._stop.is_set() or not self.node.context.ok():
+                    return
+                if self.on_error is not None:
+                    self.on_error(exc)
+                self._stop.wait(TAKE_WAIT_S)
+                continue
+            if self.period_s > 0:
+                self._stop.wait(self.period_s)
 
 
 def tf2_msgs_missing() -> bool:
@@ -141,6 +273,14 @@ class BagRecorderParams:
         range=(0.01, 3600.0),
         read_only=True,
     )
+    take_period_s: float = param(
+        0.02,
+        "the thread taking the messages sleeps this long after each batch (messages wait in their subscription's"
+        " history meanwhile; the bag's times are the middleware's reception times either way); 0 = wake for each",
+        unit="s",
+        range=(0.0, 0.5),
+        read_only=True,
+    )
     max_queue_mb: float = param(
         1024.0, "memory bound of the write queue", unit="MB", range=(1.0, 65536.0), read_only=True
     )
@@ -214,7 +354,16 @@ class BagRecorder(RockNode):
         if record_at_start:
             self._start_bag()
         self.create_service(SetBool, SRV_RECORDER_RECORD, self._on_record)
-        self._subs: dict[str, Any] = {}
+        self._inputs = Node(
+            f"{self.get_name()}_inputs",
+            namespace=self.get_namespace(),
+            context=self.context,
+            use_global_arguments=False,
+            enable_rosout=False,
+            start_parameter_services=False,
+        )
+        self._callbacks: dict[str, Any] = {}
+        self._inbox = BatchInbox(self._inputs, self._on_message, p.take_period_s, on_error=self._on_take_error)
         self._failed: set[str] = set()
         self._t0 = time.monotonic()
         self._stopping = False
@@ -255,7 +404,7 @@ class BagRecorder(RockNode):
 
     def _discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
-            if name in self._subs or name in self._failed or not types:
+            if name in self._callbacks or name in self._failed or not types:
                 continue
             if name not in self.wanted:
                 if not self.record_all or (self.exclude is not None and self.exclude.search(name)):
@@ -275,12 +424,19 @@ class BagRecorder(RockNode):
             self._topic_specs[name] = (msgtype, cls, spec)
             if self.core is not None:
                 self.core.add_topic(name, msgtype, spec)
-            self._subs[name] = self.create_subscription(
-                cls, name, self._callback_for(name), subscription_qos(spec), raw=True
-            )
+            self._callbacks[name] = self._callback_for(name)
+            self._inbox.subscribe(name, cls, subscription_qos(spec))
             self.get_logger().info(f"recording {name} [{msgtype}] {spec.reliability}/{spec.durability}")
 
-    def _callback_for(self, name: str) -> WithMessageInfo:
+    def _on_message(self, name: str, data: bytes, info: dict[str, Any]) -> None:
+        callback = self._callbacks.get(name)
+        if callback is not None:
+            callback(data, info)
+
+    def _on_take_error(self, exc: Exception) -> None:
+        self.problem("take_error", f"taking the recorded messages failed: {exc!r}", period=1.0)
+
+    def _callback_for(self, name: str) -> Any:
         clock = self.get_clock()
         # Log time = when DDS received the message (the middleware's reception timestamp, taken in its own
         # thread), publish time = when the publisher sent it, as rosbag2 records them (ros2/rosbag2#1531):
@@ -307,7 +463,7 @@ class BagRecorder(RockNode):
             if self.max_messages and core.stats.received >= self.max_messages:
                 self._stop("max_messages reached")
 
-        return WithMessageInfo(callback)
+        return callback
 
     def _stop(self, why: str) -> None:
         if not self._stopping:
@@ -371,11 +527,8 @@ class BagRecorder(RockNode):
     def _resubscribe_latched(self) -> None:
         """Subscribe the latched topics afresh, so the new bag gets their (last) message again."""
         for name, (_msgtype, cls, spec) in self._topic_specs.items():
-            if spec.durability == "transient_local" and name in self._subs:
-                self.destroy_subscription(self._subs[name])
-                self._subs[name] = self.create_subscription(
-                    cls, name, self._callback_for(name), subscription_qos(spec), raw=True
-                )
+            if spec.durability == "transient_local" and name in self._callbacks:
+                self._inbox.subscribe(name, cls, subscription_qos(spec))
 
     def _on_record(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
         try:
@@ -413,10 +566,10 @@ class BagRecorder(RockNode):
         self.set_status("free_disk_bytes", str(free))
 
     def destroy_node(self) -> None:
-        for sub in self._subs.values():
-            self.destroy_subscription(sub)
-        self._subs.clear()
+        self._inbox.stop()
+        self._callbacks.clear()
         self._stop_bag()
+        self._inputs.destroy_node()
         super().destroy_node()
 
 
