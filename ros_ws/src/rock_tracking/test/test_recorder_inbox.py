@@ -88,3 +88,46 @@ def test_the_batch_inbox_hands_on_every_message_in_reception_order(ros_process_e
         inputs.destroy_node()
         pub_node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_a_failing_message_costs_only_itself(ros_process_env: dict[str, str]) -> None:
+    """on_message raising for one message: on_error gets it, the rest of its batch and the later ones still come."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import CameraInfo
+
+    from rock_msgs_py import contract as C
+    from rock_msgs_py.node_base import to_qos
+    from rock_tracking.nodes.recorder import BatchInbox, subscription_qos
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(ros_process_env["ROS_DOMAIN_ID"]))
+    pub_node = Node("batch_inbox_fail_pub", context=ctx)
+    inputs = Node("batch_inbox_fail_inputs", context=ctx, start_parameter_services=False, enable_rosout=False)
+    got: list[int] = []
+    errors: list[Exception] = []
+
+    def on_message(name: str, data: bytes, info: dict[str, Any]) -> None:
+        width = deserialize_message(data, CameraInfo).width
+        if width == 3:
+            raise RuntimeError("bad message")
+        got.append(width)
+
+    inbox = BatchInbox(inputs, on_message, period_s=0.25, on_error=errors.append)
+    try:
+        rel = C.QosSpec("reliable", "volatile", 50)
+        inbox.subscribe("/batch_fail/a", CameraInfo, subscription_qos(rel))
+        pub = pub_node.create_publisher(CameraInfo, "/batch_fail/a", to_qos(rel))
+        assert _wait(lambda: pub.get_subscription_count() > 0)
+        for k in range(1, 11):
+            pub.publish(CameraInfo(width=k, height=2))
+        assert _wait(lambda: len(got) >= 9)
+        time.sleep(0.3)
+        assert got == [1, 2, 4, 5, 6, 7, 8, 9, 10]
+        assert len(errors) == 1 and "bad message" in str(errors[0])
+    finally:
+        inbox.stop()
+        inputs.destroy_node()
+        pub_node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

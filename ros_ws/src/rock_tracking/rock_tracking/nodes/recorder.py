@@ -177,7 +177,12 @@ class BatchInbox:
                     got.append((int(info.get("received_timestamp") or 0), len(got), name, data, info))
         got.sort()  # reception order across the topics (the index keeps each topic's own order on equal times)
         for _t, _i, name, data, info in got:
-            self.on_message(name, data, info)
+            try:
+                self.on_message(name, data, info)
+            except Exception as exc:  # one bad message costs itself only, not the rest of the batch
+                if self.on_error is None:
+                    raise
+                self.on_error(exc)
         self.taken += len(got)
         self.batches += bool(got)
         return len(got)
