@@ -67,6 +67,7 @@ from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.reader import raw_endpoint_type
 from rock_tracking.bag.recording import ThreadedRecorder
 from rock_tracking.bag.writer import topic_key
+from rock_tracking.nodes.inputs import inputs_node
 
 if TYPE_CHECKING:  # the fallback (geometry_msgs' Python classes, numpy's pose maths) only where tf2_msgs is missing
     from rock_tracking.nodes.tf_fallback import TfRecordingFallback
@@ -359,14 +360,7 @@ class BagRecorder(RockNode):
         if record_at_start:
             self._start_bag()
         self.create_service(SetBool, SRV_RECORDER_RECORD, self._on_record)
-        self._inputs = Node(
-            f"{self.get_name()}_inputs",
-            namespace=self.get_namespace(),
-            context=self.context,
-            use_global_arguments=False,
-            enable_rosout=False,
-            start_parameter_services=False,
-        )
+        self._inputs = inputs_node(self)
         self._callbacks: dict[str, Any] = {}
         self._inbox = BatchInbox(self._inputs, self._on_message, p.take_period_s, on_error=self._on_take_error)
         self._failed: set[str] = set()

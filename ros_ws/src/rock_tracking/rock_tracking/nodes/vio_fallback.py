@@ -83,6 +83,7 @@ from rock_msgs_py.pose_msgs import (
     pose_cov_stamped_to_matrix,
     stamp_to_ns,
 )
+from rock_tracking.nodes.inputs import inputs_node
 from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.blas import pin_blas_threads
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
@@ -361,14 +362,7 @@ class VioFallbackNode(RockNode):
         hold). The worker waits on the frames, camera_info and the edge results with a wait set
         (:class:`WorkerInbox`, the callbacks run in the worker) and takes the IMU once per frame."""
         reliable, sensor = to_qos(C.QOS_RELIABLE), to_qos(C.QOS_SENSOR)
-        inputs = Node(
-            f"{self.get_name()}_inputs",
-            namespace=self.get_namespace(),
-            context=self.context,
-            use_global_arguments=False,
-            enable_rosout=False,
-            start_parameter_services=False,
-        )
+        inputs = inputs_node(self)
         topic = self.resolve_topic_name
         # in the order the worker handles what one wait found ready: the camera before its frames (camera_info
         # does not wake the worker: taken on every wake), the edge status before the pose (a TRACKING status
