@@ -51,9 +51,14 @@ discontinuities:
                                # = this x the set's plane noise, the median own-plane rms of its clusters) holds < 90 % of it is split into
                                # the inliers' and the rest's connected parts (3 levels); 0/null = off (issue 29: three J1 planes 5-14 deg
                                # apart were one 49 k-point "plane" on a fracture-network site)
+  chain_split_parts: true      # ... and a cluster whose RANSAC plane holds >= 90 % still loses the connected parts of >= spacing_min_points
+                               # points off that plane (a small plane chained to a large one; issue 29q: a 1.4 k-point plane inside a
+                               # 21.8 k-point one, 0.3 m from it, on the chain's seed 9)
   plane_merge_rms_ratio: 1.5   # co-planar clusters merge only when their union fits one plane with an rms <= this x their pooled own-plane rms
                                # (set validation still judges the set-axis merge); 0/null = DSE. experimental.merge_rms_ratio, when set,
                                # overrides it. Both on: orientation errors > 2 deg on the fracture-network sites 4 of 45 sets -> 0
+  plane_merge_each: true       # ... and each of the two clusters' rms about the union's plane must pass the same bound (the union's rms is
+                               # the larger cluster's: a small plane 10 cm off a large one passes on the union alone)
   # --- dominant planes and statistics ---
   dominant_min_points: 1500    # dominant structural plane: at least this many points (paper §2.4 / DESIGN §4)
   dominant_min_area_m2: null   # ... or at least this area [m^2]; null = points only

@@ -436,3 +436,49 @@ def test_split_chained_cuts_two_planes_dbscan_joins_at_their_crease(seed: int) -
     flat = np.c_[u, v, rng.normal(0, 0.005, len(u))]
     whole = split_chained(flat, dbscan(flat * np.array([1.0, 1.0, 3.0]), 0.08, 4), 0.02, 0.08, normal_scale=3.0)
     assert whole.max() == 0 and (whole == 0).mean() > 0.99
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_split_chained_cuts_a_small_plane_off_a_large_one(seed: int) -> None:
+    """A 400-point plane branching 8° off the edge of an 8000-point one is one DBSCAN cluster whose RANSAC plane
+    holds over 90 % of it: the share test keeps it whole, the part test (``part_min_points``) cuts the small plane
+    out (its points off the large plane's threshold, one connected part), and a single plane stays whole."""
+    rng = np.random.default_rng(seed)
+    u, v = rng.uniform(0, 4, 8000), rng.uniform(0, 3, 8000)
+    flat = np.c_[u, v, rng.normal(0, 0.005, len(u))]
+    a, b = rng.uniform(0, 1.0, 400), rng.uniform(0, 1.0, 400)
+    branch = np.c_[4 + a * np.cos(np.radians(8)), b, a * np.sin(np.radians(8)) + rng.normal(0, 0.005, 400)]
+    local = np.r_[flat, branch]
+    truth = np.r_[np.zeros(len(flat), int), np.ones(len(branch), int)]
+    lab = dbscan(local * np.array([1.0, 1.0, 3.0]), 0.08, 4)
+    assert (lab == 0).mean() > 0.99  # one chained cluster
+    whole = split_chained(local, lab, 0.02, 0.08, normal_scale=3.0, seed=seed)
+    assert [int((whole == k).sum()) for k in range(int(whole.max()) + 1) if (whole == k).sum() >= 50] == [
+        int((lab == 0).sum())
+    ]
+    out = split_chained(local, lab, 0.02, 0.08, normal_scale=3.0, seed=seed, part_min_points=100)
+    parts = sorted((k for k in range(int(out.max()) + 1) if (out == k).sum() >= 50), key=lambda k: -(out == k).sum())
+    assert len(parts) == 2
+    assert (truth[out == parts[0]] == 0).sum() == ((lab == 0) & (truth == 0)).sum()  # the large plane is not cut
+    small = truth[out == parts[1]]
+    assert small.mean() == 1.0 and len(small) >= 0.7 * len(branch)  # most of the small plane, nothing else
+    single = split_chained(flat, dbscan(flat * np.array([1.0, 1.0, 3.0]), 0.08, 4), 0.02, 0.08, normal_scale=3.0,
+                           part_min_points=100)  # fmt: skip
+    assert single.max() == 0 and (single == 0).mean() > 0.99
+
+
+@pytest.mark.parametrize("each", [False, True])
+def test_coplanar_merge_keeps_a_small_plane_offset_from_a_large_one(each: bool) -> None:
+    """A 150-point plane 10 cm off a 6000-point one (both 3° off the set axis, side by side): the pair is co-planar
+    by the set-axis test and their union's rms is within 1.5 x the pooled rms (the large plane dominates both);
+    only the test of each member against the union's plane (``merge_each_member``) keeps them apart."""
+    rng = np.random.default_rng(0)
+    t = np.tan(np.radians(3.0))
+    u, v = rng.uniform(0, 4, 6000), rng.uniform(0, 3, 6000)
+    us, vs = rng.uniform(1.8, 2.2, 150), rng.uniform(3.15, 3.65, 150)
+    xyz = np.r_[np.c_[u, v, t * u + rng.normal(0, 0.02, len(u))], np.c_[us, vs, t * us + 0.1 + rng.normal(0, 0.02, 150)]]
+    planes, _ = cluster_set_planes(
+        xyz, np.tile([0.0, 0.0, 1.0], (len(xyz), 1)), np.arange(len(xyz)), np.array([0.0, 0.0, 1.0]), 0, eps=0.1,
+        normal_scale=1.0, merge_gap_m=0.3, merge_rms_ratio=1.5, merge_each_member=each,
+    )  # fmt: skip
+    assert sorted(p.points for p in planes) == ([150, 6000] if each else [6150])

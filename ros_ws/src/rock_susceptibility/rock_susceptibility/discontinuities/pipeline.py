@@ -171,7 +171,9 @@ class DiscontinuityConfig:
     merge_gap_m: float | None = None
     merge_gap_eps: float | None = 6.0
     chain_split_k: float | None = 2.5
+    chain_split_parts: bool = True
     plane_merge_rms_ratio: float | None = 1.5
+    plane_merge_each: bool = True
     # dominant planes / statistics
     dominant_min_points: int = 1500
     dominant_min_area_m2: float | None = None
@@ -628,6 +630,8 @@ def _cluster_set(
         split_rms_ratio=exp.split_rms_ratio if own_planes else None,
         split_min_points=cfg.spacing_min_points,
         chain_split_k=cfg.chain_split_k,
+        chain_split_parts=cfg.chain_split_parts,
+        merge_each_member=cfg.plane_merge_each,
         cache=books.dbscan_cache.setdefault(s, {}),
     )
 

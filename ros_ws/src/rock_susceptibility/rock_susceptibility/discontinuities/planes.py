@@ -162,11 +162,13 @@ def _greedy_coplanar_merge(
     s1: NDArray[np.float64],
     s2: NDArray[np.float64],
     max_ratio: float,
+    each_member: bool = False,
 ) -> Labels:
     """Merge candidate ``pairs`` of clusters whose union stays flat (see module doc, ``merge_rms_ratio``).
 
     Pairs are visited by increasing union/pooled rms ratio; each merge joins the current groups only when
-    the union of those groups passes the test again.  Returns the group label of every cluster (K,).
+    the union of those groups passes the test again, and with ``each_member`` only when each of the two groups'
+    rms about the union's plane passes it as well.  Returns the group label of every cluster (K,).
     """
     k = len(cnt)
     parent = np.arange(k)
@@ -198,12 +200,37 @@ def _greedy_coplanar_merge(
         p_rms = np.sqrt((g_cnt[a] * g_own[a] ** 2 + g_cnt[b] * g_own[b] ** 2) / n)
         if u_rms > max_ratio * max(p_rms, 1e-12):
             continue
+        if each_member:
+            # the union's rms is the larger group's: a small piece off its plane barely moves it, so each group
+            # must lie on the union's plane too (its rms about that plane within the same bound)
+            c_u, n_u = _moment_plane(n, u1, u2)
+            worst = max(_rms_about(g_cnt[x], g_s1[x], g_s2[x], c_u, n_u) for x in (a, b))
+            if worst > max_ratio * max(p_rms, 1e-12):
+                continue
         if g_cnt[a] < g_cnt[b]:
             a, b = b, a
         parent[b] = a
         g_cnt[a], g_s1[a], g_s2[a] = n, u1, u2
         g_own[a] = u_rms
     return np.array([root(x) for x in range(k)])
+
+
+def _moment_plane(
+    cnt: float, s1: NDArray[np.float64], s2: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(centroid, unit normal) of the total-least-squares plane of a point group given by its moments."""
+    c = s1 / cnt
+    cov = s2 / cnt - c[:, None] * c[None, :]
+    return c, np.linalg.eigh(cov)[1][:, 0]
+
+
+def _rms_about(
+    cnt: float, s1: NDArray[np.float64], s2: NDArray[np.float64], c: NDArray[np.float64], n: NDArray[np.float64]
+) -> float:
+    """rms distance [m] of a point group (its moments) to the plane through ``c`` with unit normal ``n``."""
+    cn = float(c @ n)
+    msq = float(n @ s2 @ n) / cnt - 2.0 * cn * float(s1 @ n) / cnt + cn * cn
+    return math.sqrt(max(msq, 0.0))
 
 
 def _fit_plane(pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
@@ -580,6 +607,8 @@ def cluster_set_planes(
     split_rms_ratio: float | None = None,
     split_min_points: int = 100,
     chain_split_k: float | None = None,
+    chain_split_parts: bool = False,
+    merge_each_member: bool = False,
     cache: dict[str, Any] | None = None,
 ) -> tuple[list[Plane], float]:
     """Structural planes of one set: DBSCAN → co-planar merge → plane geometry.
@@ -594,6 +623,9 @@ def cluster_set_planes(
             in-plane distance [m] (or this multiple of eps); both None = DSE (co-planar anywhere).
         merge_rms_ratio: also require the union of two clusters to fit one plane with an rms residual at
             most this multiple of their pooled own-plane rms (module doc); None or 0 = set-axis test only (DSE).
+        merge_each_member: with ``merge_rms_ratio``, each of the two clusters' rms about the union's plane must
+            pass the same bound (the union's rms is the larger cluster's: a small plane offset from a large one
+            would pass on the union alone).
         chain_split_k: before the merge, cut clusters that chain several planes (:func:`split_chained`), with a
             RANSAC threshold of this multiple of the set's plane noise (median own-plane rms of its clusters of
             ``split_min_points`` points or more); None or 0 = off.
@@ -620,7 +652,15 @@ def cluster_set_planes(
     if chain_split_k:
         # the split depends only on the DBSCAN labels and these parameters: a re-clustering of the set with the
         # same cache (the planes stage's own-plane pass) reuses it (seeded RANSAC: the same labels)
-        key = (float(chain_split_k), split_min_points, float(eps), min_pts, min_cluster_points, normal_scale)
+        key = (
+            float(chain_split_k),
+            split_min_points,
+            float(eps),
+            min_pts,
+            min_cluster_points,
+            normal_scale,
+            chain_split_parts,
+        )
         if cache is not None and cache.get("chain_key") == key and cache.get("chain_src") is lab:
             lab = cache["chain_lab"]
         else:
@@ -635,6 +675,7 @@ def cluster_set_planes(
                 min_pts,
                 min_cluster_points,
                 normal_scale,
+                part_cut=chain_split_parts,
             )
             if cache is not None:
                 cache.update(chain_key=key, chain_src=src, chain_lab=lab)
@@ -666,7 +707,7 @@ def cluster_set_planes(
         pairs_arr = _pairs_within_gap(local, lab, good, pairs_arr, merge_gap_m)
     if merge_rms_ratio:
         cnt_g, s1_g, s2_g = _cluster_moments(local, lab, good)
-        comp = _greedy_coplanar_merge(pairs_arr, cnt_g, s1_g, s2_g, float(merge_rms_ratio))
+        comp = _greedy_coplanar_merge(pairs_arr, cnt_g, s1_g, s2_g, float(merge_rms_ratio), merge_each_member)
         comp = np.unique(comp, return_inverse=True)[1]
     else:
         comp = _union_find_merge(len(good), pairs_arr)
@@ -697,6 +738,7 @@ def _split_chained_clusters(
     min_pts: int,
     min_cluster_points: int,
     normal_scale: float,
+    part_cut: bool = False,
 ) -> Labels:
     """:func:`split_chained` with a RANSAC threshold of ``k`` x the median own-plane rms of the set's clusters of
     at least ``min_points`` points (the noise of this cloud on planes of this set)."""
@@ -707,7 +749,14 @@ def _split_chained_clusters(
     cnt, s1, s2 = _cluster_moments(local, lab, big)
     noise = float(np.median(_plane_rms(cnt, s1, s2)))
     return split_chained(
-        local, lab, k * noise, eps, min_pts=min_pts, min_cluster_points=min_cluster_points, normal_scale=normal_scale
+        local,
+        lab,
+        k * noise,
+        eps,
+        min_pts=min_pts,
+        min_cluster_points=min_cluster_points,
+        normal_scale=normal_scale,
+        part_min_points=min_points if part_cut else 0,
     )
 
 
@@ -1069,13 +1118,18 @@ def split_chained(
     keep_share: float = 0.9,
     max_depth: int = 3,
     seed: int = 0,
+    part_min_points: int = 0,
 ) -> Labels:
     """Split DBSCAN clusters that chain several planes (set frame ``local``; labels in and out, -1 = noise).
 
     DBSCAN joins two planes of a set where they meet (a few degrees apart, their points within eps).  A cluster
     whose RANSAC plane (:func:`ransac_plane`, ``threshold`` [m]) holds less than ``keep_share`` of it is cut: the
     inliers' and the rest's DBSCAN-connected parts become clusters (parts under ``min_cluster_points`` are
-    noise), and each part is tested again, at most ``max_depth`` levels.
+    noise), and each part is tested again, at most ``max_depth`` levels.  With ``part_min_points`` > 0 a cluster
+    whose RANSAC plane holds ``keep_share`` or more is still cut when its outliers hold a DBSCAN-connected part of
+    ``part_min_points`` or more: a plane of its own chained to a much larger one (a small plane is a few percent of
+    the large plane it meets).  Only those parts leave (each tested again); the inliers and the smaller outlier
+    parts (roughness, border points) stay one cluster.
     """
     out = np.full(len(lab), -1, dtype=np.int64)
     nxt = 0
@@ -1086,6 +1140,17 @@ def split_chained(
         if len(idx) < min_cluster_points:
             continue
         inl = ransac_plane(local[idx], threshold, seed=seed + nxt) if len(idx) >= 2 * min_cluster_points else None
+        if inl is not None and depth < max_depth and inl.mean() >= keep_share and part_min_points > 0:
+            parts = _large_parts(local[idx[~inl]] * scale, eps, min_pts, part_min_points)
+            if parts:
+                rest = np.ones(len(idx), dtype=bool)
+                for part in parts:
+                    sel = np.flatnonzero(~inl)[part]
+                    rest[sel] = False
+                    todo.append((idx[sel], depth + 1))
+                out[idx[rest]] = nxt
+                nxt += 1
+                continue
         if inl is None or depth >= max_depth or inl.mean() >= keep_share:
             out[idx] = nxt
             nxt += 1
@@ -1095,3 +1160,14 @@ def split_chained(
             for k in range(int(sub.max()) + 1 if (sub >= 0).any() else 0):
                 todo.append((part[sub == k], depth + 1))
     return out
+
+
+def _large_parts(pts: NDArray[np.float64], eps: float, min_pts: int, min_points: int) -> list[NDArray[np.int64]]:
+    """Indices of the DBSCAN-connected parts of ``pts`` (scaled set frame) with at least ``min_points`` points."""
+    if len(pts) < min_points:
+        return []
+    sub = dbscan(pts, eps, min_pts)
+    if not (sub >= 0).any():
+        return []
+    cnt = np.bincount(sub[sub >= 0])
+    return [np.flatnonzero(sub == k) for k in np.flatnonzero(cnt >= min_points)]
