@@ -84,6 +84,9 @@ discontinuities:
                                # perpendicular to that axis nearest the set axis (count: spacing_narrow_planes); 0 = never
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
+  spacing_strip_no_bridge: true # scanline grouping: a cluster narrower than spacing_strip_width_k x the normal neighbourhood radius may join a
+                               # surface but not link two (a strip along the edge between two planes is within both tolerances; issue 29q:
+                               # a 115-point strip chained two J1 planes 1.1 m apart into one position)
   set_min_effective_planes: 0.0    # (sum n)^2 / sum n^2 over its planes' point counts; 0 = off (a set forming the face has one big
                                    # plane and a few small ones: 1.2-1.5 on the fracture-network sites)
   # parallel family: of its planes (>= spacing_min_points points, normal within set_parallel_window_deg of the axis) the largest

@@ -482,3 +482,15 @@ def test_coplanar_merge_keeps_a_small_plane_offset_from_a_large_one(each: bool) 
         normal_scale=1.0, merge_gap_m=0.3, merge_rms_ratio=1.5, merge_each_member=each,
     )  # fmt: skip
     assert sorted(p.points for p in planes) == ([150, 6000] if each else [6150])
+
+
+def test_scanline_narrow_piece_joins_a_surface_but_does_not_link_two() -> None:
+    """Two planes 0.1 m apart on the line (two surfaces: 0.1 m > the 5 cm tolerance at a short distance) and a
+    small piece between them within the tolerance of both: linked transitively the three are one position; with the
+    piece marked narrow it joins the larger plane and the two planes stay two."""
+    axis = np.array([0.0, 0.0, 1.0])
+    planes = [_plane(axis, [0.0, 0.0, 0.0], 5000), _plane(axis, [0.3, 0.0, 0.1], 3000), _plane(axis, [0.15, 0, 0.05], 100)]
+    assert spacing_scanline(planes, axis)[2] == 1
+    mean, _, n = spacing_scanline(planes, axis, narrow=np.array([False, False, True]))
+    assert n == 2 and mean == pytest.approx(0.1 - 0.05 * 100 / 5100, rel=1e-6)
+    assert spacing_scanline(planes[:2], axis)[2] == 2

@@ -39,6 +39,7 @@ from rock_susceptibility.discontinuities.planes import (
     narrow_set_planes,
     nearer_other_set,
     neighbourhood_radius,
+    plane_width_m,
     set_spread_deg,
     spacing_full,
     spacing_nonpersistent,
@@ -184,6 +185,7 @@ class DiscontinuityConfig:
     spacing_coplanar_deg: float = 2.0
     spacing_window_k: float = 3.0
     spacing_window_min_deg: float = 10.0
+    spacing_strip_no_bridge: bool = True
     spacing_strip_width_k: float = 2.0
     spacing_strip_max_deg: float = 10.0
     spacing_strip_plane_k: float = 1.0
@@ -953,6 +955,17 @@ def joint_set_statistics(
     )
 
 
+def _narrow_mask(
+    planes: list[Plane], xyz: NDArray[np.floating[Any]] | None, cfg: DiscontinuityConfig, neighbourhood_m: float
+) -> NDArray[np.bool_] | None:
+    """(P,) the planes narrower than ``spacing_strip_width_k`` x the normal neighbourhood radius, which may join a
+    surface on the scanline but not link two (``spacing_strip_no_bridge``); None when off."""
+    if not cfg.spacing_strip_no_bridge or xyz is None or not math.isfinite(neighbourhood_m):
+        return None
+    min_w = cfg.spacing_strip_width_k * neighbourhood_m
+    return np.array([plane_width_m(xyz[p.point_index]) < min_w for p in planes], dtype=bool)
+
+
 def _scanline_spacing(
     big: list[Plane],
     s: int,
@@ -983,6 +996,7 @@ def _scanline_spacing(
         cfg.set_parallel_window_deg,
         window_k=cfg.spacing_window_k,
         window_min_deg=cfg.spacing_window_min_deg,
+        narrow=_narrow_mask(line + narrow, xyz, cfg, neighbourhood_m),
     )
     return sl_mean, sl_med, sl_n, len(big) - own, own - len(line) - len(narrow), len(narrow)
 

@@ -878,6 +878,7 @@ def scanline_positions(
     window_deg: float = 20.0,
     window_k: float = 0.0,
     window_min_deg: float = 10.0,
+    narrow: NDArray[np.bool_] | None = None,
 ) -> NDArray[np.float64]:
     """Positions [m] of the set's distinct planes on a scanline along ``axis`` (sorted).
 
@@ -893,6 +894,7 @@ def scanline_positions(
     set's own angular spread off it (the point-weighted rms angle of the planes within ``window_deg``), and more
     than ``window_min_deg``: a piece tilted far beyond its set's scatter is an edge fragment or a misassigned
     patch, not another joint (the floor keeps a real plane a few degrees off a set that happens to be tight).
+    ``narrow`` (P,) marks pieces that may join a surface but not link two (:func:`_surface_groups`).
     """
     a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
     dev = _deviation_deg(planes, a)
@@ -909,9 +911,30 @@ def scanline_positions(
     o = (c * w[:, None]).sum(axis=0) / w.sum() if origin is None else np.asarray(origin, dtype=np.float64)
     t = np.einsum("ij,ij->i", n, c - o) / (n @ a)
     same = same_surface(c, n, coplanar_m, coplanar_deg)
-    _, comp = connected_components(coo_matrix(same.astype(np.int8)), directed=False)
+    comp = _surface_groups(same, w, None if narrow is None else np.asarray(narrow, dtype=bool)[keep])
     pos = np.bincount(comp, weights=w * t) / np.bincount(comp, weights=w)
     return np.sort(pos)
+
+
+def _surface_groups(
+    same: NDArray[np.bool_], size: NDArray[np.float64], narrow: NDArray[np.bool_] | None
+) -> NDArray[np.int64]:
+    """(P,) group of each plane: the connected components of ``same`` (pieces of one surface), where a ``narrow``
+    piece links no two pieces: it joins the group of the largest other piece it is the same surface as (or stays
+    alone).  A strip along the edge between two planes lies within the tolerance of both; transitively it chained
+    them into one position (a 115-point strip between two J1 planes 1.1 m apart on a surveyed site)."""
+    link = same.copy()
+    if narrow is not None and narrow.any():
+        link[narrow, :] = False
+        link[:, narrow] = False
+        np.fill_diagonal(link, True)
+    group = np.asarray(connected_components(coo_matrix(link.astype(np.int8)), directed=False)[1], dtype=np.int64)
+    if narrow is not None:
+        for i in np.flatnonzero(narrow):
+            cand = np.flatnonzero(same[i] & ~narrow)
+            if len(cand):
+                group[i] = group[cand[np.argmax(size[cand])]]
+    return np.asarray(np.unique(group, return_inverse=True)[1], dtype=np.int64)
 
 
 def _deviation_deg(planes: list[Plane], axis: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -1061,6 +1084,7 @@ def spacing_scanline(
     window_deg: float = 20.0,
     window_k: float = 0.0,
     window_min_deg: float = 10.0,
+    narrow: NDArray[np.bool_] | None = None,
 ) -> tuple[float, float, int]:
     """Scanline spacing [m] of a set: (mean, median) of the gaps between its distinct planes' positions on a
     scanline along ``axis`` (:func:`scanline_positions`), and the number of distinct planes.
@@ -1070,7 +1094,14 @@ def spacing_scanline(
     planes gave neither one plane nor two (a surveyed fracture-network site: two J4 planes 3 cm apart on the line,
     +32 %)."""
     pos = scanline_positions(
-        planes, axis, coplanar_m, coplanar_deg, window_deg=window_deg, window_k=window_k, window_min_deg=window_min_deg
+        planes,
+        axis,
+        coplanar_m,
+        coplanar_deg,
+        window_deg=window_deg,
+        window_k=window_k,
+        window_min_deg=window_min_deg,
+        narrow=narrow,
     )
     g = np.diff(pos)
     if len(g) == 0:
