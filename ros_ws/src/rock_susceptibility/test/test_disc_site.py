@@ -221,7 +221,8 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
             marks=_xfail(
                 "J4 +26 % (6 visible planes, 5 found: the one with 126 analysed points yields a 90-point cluster; its"
                 " exposure counts 149 points, but the cluster is fitted 11.8 deg off J4, past the scanline window of"
-                " 3 x J4's 3.4 deg spread)"
+                " 3 x J4's 3.4 deg spread; the true plane itself lies 13.3 deg off J4 and the fit 2.1 deg from it, so"
+                " a better fit does not help)"
             ),
         ),
         (1, 0),
