@@ -476,7 +476,8 @@ def test_coplanar_merge_keeps_a_small_plane_offset_from_a_large_one(each: bool) 
     t = np.tan(np.radians(3.0))
     u, v = rng.uniform(0, 4, 6000), rng.uniform(0, 3, 6000)
     us, vs = rng.uniform(1.8, 2.2, 150), rng.uniform(3.15, 3.65, 150)
-    xyz = np.r_[np.c_[u, v, t * u + rng.normal(0, 0.02, len(u))], np.c_[us, vs, t * us + 0.1 + rng.normal(0, 0.02, 150)]]
+    large = np.c_[u, v, t * u + rng.normal(0, 0.02, len(u))]
+    xyz = np.r_[large, np.c_[us, vs, t * us + 0.1 + rng.normal(0, 0.02, 150)]]
     planes, _ = cluster_set_planes(
         xyz, np.tile([0.0, 0.0, 1.0], (len(xyz), 1)), np.arange(len(xyz)), np.array([0.0, 0.0, 1.0]), 0, eps=0.1,
         normal_scale=1.0, merge_gap_m=0.3, merge_rms_ratio=1.5, merge_each_member=each,
@@ -489,7 +490,8 @@ def test_scanline_narrow_piece_joins_a_surface_but_does_not_link_two() -> None:
     small piece between them within the tolerance of both: linked transitively the three are one position; with the
     piece marked narrow it joins the larger plane and the two planes stay two."""
     axis = np.array([0.0, 0.0, 1.0])
-    planes = [_plane(axis, [0.0, 0.0, 0.0], 5000), _plane(axis, [0.3, 0.0, 0.1], 3000), _plane(axis, [0.15, 0, 0.05], 100)]
+    planes = [_plane(axis, [0.0, 0.0, 0.0], 5000), _plane(axis, [0.3, 0.0, 0.1], 3000)]
+    planes.append(_plane(axis, [0.15, 0.0, 0.05], 100))
     assert spacing_scanline(planes, axis)[2] == 1
     mean, _, n = spacing_scanline(planes, axis, narrow=np.array([False, False, True]))
     assert n == 2 and mean == pytest.approx(0.1 - 0.05 * 100 / 5100, rel=1e-6)

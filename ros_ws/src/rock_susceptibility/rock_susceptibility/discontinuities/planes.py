@@ -652,31 +652,13 @@ def cluster_set_planes(
     if chain_split_k:
         # the split depends only on the DBSCAN labels and these parameters: a re-clustering of the set with the
         # same cache (the planes stage's own-plane pass) reuses it (seeded RANSAC: the same labels)
-        key = (
-            float(chain_split_k),
-            split_min_points,
-            float(eps),
-            min_pts,
-            min_cluster_points,
-            normal_scale,
-            chain_split_parts,
-        )
+        args = (float(chain_split_k), split_min_points, float(eps), min_pts, min_cluster_points, normal_scale)
+        key = (*args, chain_split_parts)
         if cache is not None and cache.get("chain_key") == key and cache.get("chain_src") is lab:
             lab = cache["chain_lab"]
         else:
             src = lab
-            lab = _split_chained_clusters(
-                local,
-                lab,
-                nlab,
-                float(chain_split_k),
-                split_min_points,
-                float(eps),
-                min_pts,
-                min_cluster_points,
-                normal_scale,
-                part_cut=chain_split_parts,
-            )
+            lab = _split_chained_clusters(local, lab, nlab, *args, part_cut=chain_split_parts)
             if cache is not None:
                 cache.update(chain_key=key, chain_src=src, chain_lab=lab)
         nlab = int(lab.max()) + 1 if (lab >= 0).any() else 0
