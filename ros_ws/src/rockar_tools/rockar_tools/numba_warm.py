@@ -62,6 +62,8 @@ def warm_tracker() -> None:
         tracker.process(sketch, i)
     sketch.setflags(write=False)  # camera frames arrive as read-only zero-copy views: another signature
     tracker.process(sketch, 4)
+    tracker.reset()  # and the first camera frame is an acquisition frame (its coarse levels' hypotheses)
+    tracker.process(sketch, 5)
 
 
 PARTS: dict[str, Callable[[], None]] = {"overlay": warm_overlay, "tracker": warm_tracker}

@@ -72,6 +72,19 @@ class TrackerConfig:
         range=(0.0, 1.0),
         name=EXPERIMENTAL + "acquisition_nearest_ratio",
     )
+    acquisition_hypotheses: int = param(
+        1,
+        "hypotheses per site on the acquisition's coarser pyramid levels (waiting for init, lost): the chosen"
+        " candidate and the next strongest local maxima of |g.n| (>= peak_nearest_ratio of the strongest); at"
+        " every IRLS iteration each site takes the one nearest the model line at the current pose (1 = off)",
+        range=(1, 4),
+    )
+    acquisition_hypothesis_iterations: int = param(
+        30,
+        "IRLS iterations of a stage with several hypotheses per site (the re-association converges in more"
+        " iterations than a fit with fixed points)",
+        range=(1, 100),
+    )
     line_pair_px: float = param(
         6.0,
         "max distance of an opposite-polarity gradient peak that makes a thin line: the site goes to the pair's"

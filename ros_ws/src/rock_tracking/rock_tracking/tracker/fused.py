@@ -105,7 +105,7 @@ class OcclusionCache:
 class StageBuffers:
     """Preallocated per-site arrays for up to ``capacity`` sites (reused by every stage and frame)."""
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, hypotheses: int = 1) -> None:
         n = max(int(capacity), 1)
         self.capacity = n
         self.P = np.zeros((n, 3))
@@ -118,6 +118,8 @@ class StageBuffers:
         self.offset = np.zeros(n)
         self.strength = np.zeros(n)
         self.flags = np.zeros(n, np.int8)  # per site: 1 = a line pair's midpoint, 2 = sub-pixel at its clamp
+        self.cand = np.zeros((n, hypotheses))  # per site: its hypotheses' offsets (acquisition, coarse levels)
+        self.ncand = np.zeros(n, np.int64)
         self.work = np.zeros((n, 3, 3))  # fit scratch: gathered P, Q, x of the matched sites
         self.resid = np.zeros(n)
         self.weight = np.zeros(n)
@@ -443,6 +445,35 @@ def _climb(resp, signed, idx, m):  # type: ignore[no-untyped-def]  # pragma: no 
         idx = nxt
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _hypotheses(resp, valid, m, search_range, best, jb, off, floor, cand, ncand, i):  # type: ignore[no-untyped-def]  # pragma: no cover - numba
+    """Site ``i``'s hypotheses into ``cand[i]`` / ``ncand[i]``: ``off`` (the chosen candidate), then the other
+    valid local maxima of ``resp`` of at least ``floor``, strongest first (not the chosen peak ``best`` nor
+    the line-pair partner ``jb``, nor their neighbours)."""
+    kmax = cand.shape[1]
+    cand[i, 0] = off
+    nc = 1
+    score = np.empty(kmax)
+    for j in range(m if kmax > 1 else 0):
+        if not valid[j] or resp[j] < floor or abs(j - best) < 2 or (jb >= 0 and abs(j - jb) < 2):
+            continue
+        if (j > 0 and resp[j - 1] > resp[j]) or (j < m - 1 and resp[j + 1] >= resp[j]):
+            continue  # not a local maximum (a plateau counts once, at its left end)
+        # insertion into the strongest-first list cand[i, 1:nc]
+        if nc == kmax and resp[j] <= score[nc - 1]:
+            continue
+        k = nc if nc < kmax else kmax - 1
+        while k > 1 and score[k - 1] < resp[j]:
+            if k < kmax:
+                cand[i, k] = cand[i, k - 1]
+                score[k] = score[k - 1]
+            k -= 1
+        cand[i, k] = (j - search_range) + _subpix(resp, j, m)
+        score[k] = resp[j]
+        nc = min(nc + 1, kmax)
+    ncand[i] = nc
+
+
 @numba.njit(cache=True, nogil=True)
 def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     src,
@@ -464,6 +495,9 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     pair_log_eps=0.0,
     flags=None,
     climb=False,
+    cand=None,
+    ncand=None,
+    cand_ratio=0.0,
 ):
     """:func:`.moving_edges.search_edges` in place on the first ``n`` sites (``state`` updated); returns
     the number of matched (OK) sites.
@@ -476,6 +510,10 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     to their local maximum, so that the sub-pixel parabola is fitted at a peak, not on its flank (where it
     sits at its ±0.5 clamp).  ``flags``
     (int8, optional): per site, bit 0 = took a line pair's midpoint, bit 1 = the parabola sat at its clamp.
+    ``cand`` (N, K) / ``ncand`` (N,) (optional): per matched site its hypotheses, offsets along the normal
+    [px]: the chosen one first (``offset``), then the other local maxima of ``|g.n|`` that pass the
+    candidate tests and are at least ``cand_ratio`` of the strongest, strongest first, at most K in all
+    (no line pairing for those).
     """
     h, w = src.shape
     m = 2 * search_range + 1
@@ -543,6 +581,7 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         if best < 0:
             state[i] = THRESHOLD if max_mag2 >= contrast * contrast else NO_CONTRAST
             continue
+        jb = -1
         r0 = resp[best]
         if climb:
             best = _climb(resp, signed, best, m)
@@ -552,7 +591,6 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         if line_pair_px > 0:
             # a thin dark / bright line gives two opposite-polarity peaks a few px apart: take the midpoint
             sb = np.sign(signed[best])
-            jb = -1
             for j in range(m):
                 dk = abs(j - best)
                 if not (valid[j] and np.sign(signed[j]) == -sb and dk >= 1.5 and dk <= line_pair_px):
@@ -577,6 +615,20 @@ def search_edges_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
                     fl |= 1
         if flags is not None:
             flags[i] = fl
+        if cand is not None:
+            _hypotheses(
+                resp,
+                valid,
+                m,
+                search_range,
+                best,
+                jb if line_pair_px > 0 else -1,
+                off,
+                cand_ratio * best_score,
+                cand,
+                ncand,
+                i,
+            )
         offset[i] = off
         strength[i] = r0
         x[i, 0] = u0 + off * nx
@@ -615,12 +667,18 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
     weight,
     T_out,
     cov_out,
+    cand=None,
+    ncand=None,
+    normal=None,
+    uv=None,
 ):
     """IRLS on the OK sites, trust region, and (``last``) the OUTLIER marks; fills ``T_out``, ``cov_out``.
 
     Returns (iterations, ok, n_visible, n_ok, residual_px); ``n_visible`` / ``n_ok`` only when ``last``.
     ``rho_max``: the IRLS step extrapolation bound (:func:`.robust._irls_nb`; 0 = off).  ``edge`` (N,): each
     site's model edge; ``edge_w`` (M,): the edges' weights in the fit (:attr:`.TrackerModel.edge_weight`).
+    ``cand`` / ``ncand`` (:func:`search_edges_nb`'s hypotheses) with the sites' ``uv`` and ``normal``: each site's
+    point is re-associated at every IRLS iteration with its hypothesis nearest the model line.
     """
     T_out[:, :] = T0
     cov_out[:, :] = np.nan
@@ -640,7 +698,25 @@ def fit_stage_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - numba
         Qm = np.ascontiguousarray(work[:nm, 1, :])
         xm = np.ascontiguousarray(work[:nm, 2, :2])
         pw = np.ascontiguousarray(work[:nm, 2, 2])
-        T, it, ok = _irls_nb(T0, Pm, Qm, xm, pw, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max)
+        if cand is not None:
+            K = cand.shape[1]
+            xk = np.empty((nm, K, 2))
+            nk = np.empty(nm, np.int64)
+            j = 0
+            for i in range(n):
+                if state[i] == OK:
+                    nk[j] = ncand[i]
+                    for k in range(ncand[i]):
+                        xk[j, k, 0] = uv[i, 0] + cand[i, k] * normal[i, 0]
+                        xk[j, k, 1] = uv[i, 1] + cand[i, k] * normal[i, 1]
+                    j += 1
+            T, it, ok = _irls_nb(
+                T0, Pm, Qm, xm, pw, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max, xk, nk
+            )
+        else:
+            T, it, ok = _irls_nb(
+                T0, Pm, Qm, xm, pw, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max
+            )
         # final residuals, weights and covariance: only the last stage reports them (a coarser stage's
         # normal equations were just solved by the IRLS, so they are not singular there)
         r = np.zeros(nm)

@@ -263,7 +263,7 @@ def _chol_solve6(A, g, xi):  # type: ignore[no-untyped-def]  # pragma: no cover 
 
 @numba.njit(cache=True, nogil=True)
 def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
-    T0, P, Q, x, prior_w, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max
+    T0, P, Q, x, prior_w, cam, max_iterations, sigma_min, lm_lambda, stop_px, max_step, rho_max, xk=None, nk=None
 ):
     """The Gauss–Newton / IRLS loop of :func:`fit_pose`, compiled. Returns (T, iterations, ok).
 
@@ -274,6 +274,9 @@ def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     makes the iteration converge linearly, about 0.55 per iteration on the tracker bench; this takes about a
     quarter fewer iterations to the same stop and lands closer to the fixed point).  ``rho_max = 0``: off.
     ``prior_w`` (N,): per-site weights multiplying the Tukey weights (the Tukey scale is not weighted).
+    ``xk`` (N, K, 2), ``nk`` (N,): several image points per site (hypotheses): at each iteration every site
+    takes, into ``x``, its point nearest the model line at the current pose (re-association, as ICP; the first
+    iteration keeps ``x`` as given), and the loop does not stop on an iteration whose association changed.
     """
     n = P.shape[0]
     T = T0.copy()
@@ -288,6 +291,9 @@ def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
     it = 0
     ok = True
     for it in range(1, max_iterations + 1):
+        changed = False
+        if xk is not None and it > 1:  # the first iteration takes the points as given (the search's choice)
+            changed = _associate_nb(T[:3, :3], T[:3, 3], P, Q, x, xk, nk, cam)
         _line_residuals_into(T[:3, :3], T[:3, 3], P, Q, x, cam, r, J)
         w, _sigma = _tukey_nb(r, sigma_min)
         nnz = 0
@@ -352,9 +358,32 @@ def _irls_nb(  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
             for j in range(4):
                 T_new[i, j] = E[i, 0] * T[0, j] + E[i, 1] * T[1, j] + E[i, 2] * T[2, j] + E[i, 3] * T[3, j]
         T[:, :] = T_new
-        if moved < stop_px:
+        if moved < stop_px and not changed:
             break
     return T, it, ok
+
+
+@numba.njit(cache=True, fastmath=False, nogil=True)
+def _associate_nb(R, t, P, Q, x, xk, nk, cam):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled
+    """Per site, the point of ``xk[i, :nk[i]]`` nearest the projected model line P[i]-Q[i] into ``x[i]``;
+    returns whether any site changed its point."""
+    changed = False
+    for i in range(P.shape[0]):
+        if nk[i] <= 1:
+            continue
+        _, _, _, u0, v0, _, _, _, _, _, _ = _proj_jac(R, t, P, i, cam)
+        _, _, _, u1, v1, _, _, _, _, _, _ = _proj_jac(R, t, Q, i, cam)
+        ex, ey = u1 - u0, v1 - v0
+        L = max(np.sqrt(ex * ex + ey * ey), 1e-9)
+        best, bd = 0, np.inf
+        for k in range(nk[i]):
+            d = abs(ex * (xk[i, k, 1] - v0) - ey * (xk[i, k, 0] - u0)) / L
+            if d < bd:
+                best, bd = k, d
+        if x[i, 0] != xk[i, best, 0] or x[i, 1] != xk[i, best, 1]:
+            x[i, 0], x[i, 1] = xk[i, best, 0], xk[i, best, 1]
+            changed = True
+    return changed
 
 
 def camera_vector(camera: PinholeCamera) -> F64:

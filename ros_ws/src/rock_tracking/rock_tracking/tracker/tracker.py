@@ -264,7 +264,9 @@ class EdgeTracker:
             # the tracking edges are the listed ones' first copies: their cells start from the acquisition's casts
             tc.follow(ac, merge_duplicate_edges(listed.segments, listed.face_normals)[0])
         n_listed = self.model.n_edges if listed is None else listed.n_edges
-        self._buf = StageBuffers(min(n_listed * self.config.max_sites_per_edge, 4096))
+        self._buf = StageBuffers(
+            min(n_listed * self.config.max_sites_per_edge, 4096), self.config.acquisition_hypotheses
+        )
         self.T_cs_init = invert(self.model.T_slope_camera_init)
         self.supervisor = TrackerSupervisor(self.config, self.T_cs_init)
         self.frames = 0
@@ -322,10 +324,15 @@ class EdgeTracker:
             self._level_cams[level] = lc
         return lc
 
+    def _hypotheses(self, lev: int, tracking: bool) -> bool:
+        """Whether a stage keeps several hypotheses per site (the acquisition's coarser levels, if set)."""
+        return not tracking and lev > 0 and self.config.acquisition_hypotheses > 1
+
     def _search(self, level: GrayLevel, n: int, search_range: int, cos_t: float, lev: int, tracking: bool) -> int:
         """The moving-edge search kernel on the first ``n`` sites of the buffers; returns the matched count."""
         cfg = self.config
         buf = self._buf
+        hyp = self._hypotheses(lev, tracking)
         return int(
             search_edges_nb(
                 level.src,
@@ -344,6 +351,7 @@ class EdgeTracker:
                 *search_mode_args(cfg, tracking),
                 buf.flags,
                 *search_peak_args(cfg, tracking),
+                *((buf.cand, buf.ncand, cfg.peak_nearest_ratio) if hyp else ()),
             )
         )
 
@@ -418,7 +426,7 @@ class EdgeTracker:
                     buf.state,
                 )
                 if n >= buf.capacity:
-                    self._buf = buf = StageBuffers(2 * buf.capacity)
+                    self._buf = buf = StageBuffers(2 * buf.capacity, cfg.acquisition_hypotheses)
                 elif occ is not None and occ.stale.any():
                     occ.refresh(-R.T @ t)  # then sample again with the fresh cells
                 else:
@@ -437,6 +445,7 @@ class EdgeTracker:
                     n_vis, n_ok, resid, fit_ok = int(np.count_nonzero(st <= _OUTLIER)), 0, np.nan, False
                     cov[:] = np.nan
                 continue
+            hyp = self._hypotheses(lev, tracking)
             it, ok, nv, nk, rms = fit_stage_nb(
                 T,
                 n,
@@ -448,7 +457,7 @@ class EdgeTracker:
                 edges.weight,
                 lc.vec,
                 lc.camera.min_depth,
-                cfg.max_iterations,
+                cfg.acquisition_hypothesis_iterations if hyp else cfg.max_iterations,
                 cfg.sigma_min_px,
                 _LM_LAMBDA,
                 stop_px(lev),
@@ -465,6 +474,7 @@ class EdgeTracker:
                 buf.weight,
                 T_next,
                 cov,
+                *((buf.cand, buf.ncand, buf.normal, buf.uv) if hyp else ()),
             )
             iters += it
             T, T_next = T_next, T
