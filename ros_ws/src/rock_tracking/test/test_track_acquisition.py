@@ -8,7 +8,9 @@ edge at 56 % of the sites (the strongest candidate: 35 %), the first frame's fit
 the trial initialised on its 8th frame with the former search, never with the climb and log-contrast
 pairs. With the strongest candidate on the acquisition's coarse levels (``experimental.acquisition_nearest_ratio``
 1) it converges on the first frame. That rule is not the default: on the chain bench's field camera it lost
-3 of 15 CENTER-template inits (docs/bench/tracker_profile.md).
+3 of 15 CENTER-template inits (docs/bench/tracker_profile.md). The default keeps the nearest rule and several
+hypotheses per site on the coarse levels (``acquisition_hypotheses``): the IRLS re-associates each site with
+its hypothesis nearest the model as the pose moves, and the first frame converges too.
 """
 
 from __future__ import annotations
@@ -59,16 +61,25 @@ def _acquire(trial14, cfg: TrackerConfig) -> tuple[float, int]:
 def test_strongest_candidate_on_the_coarse_acquisition_levels_converges_on_the_first_frame(
     trial14, plain: bool
 ) -> None:
-    cfg = TrackerConfig(acquisition_nearest_ratio=1.0, acquisition_plain_search=plain)
+    cfg = TrackerConfig(acquisition_nearest_ratio=1.0, acquisition_plain_search=plain, acquisition_hypotheses=1)
     first, init = _acquire(trial14, cfg)
     assert first < 1.0  # deg; the true pose is 2.8 deg from the start
     assert init == cfg.init_frames - 1  # the first three frames are good: TRACKING on the third
 
 
+def test_hypotheses_on_the_coarse_acquisition_levels_converge_on_the_first_frame(trial14) -> None:
+    """The default: the nearest rule, the tracking search, three hypotheses per site on the coarse levels."""
+    cfg = TrackerConfig()
+    assert cfg.acquisition_hypotheses > 1
+    first, init = _acquire(trial14, cfg)
+    assert first < 1.0  # deg
+    assert init == cfg.init_frames - 1
+
+
 @pytest.mark.parametrize("plain", [True, False])
 def test_nearest_candidate_at_the_coarse_acquisition_levels_runs_away(trial14, plain: bool) -> None:
-    """The default rule (nearest candidate on every level), with either search."""
-    cfg = TrackerConfig(acquisition_plain_search=plain)
+    """The nearest candidate on every level and one hypothesis per site (main's rule before), either search."""
+    cfg = TrackerConfig(acquisition_plain_search=plain, acquisition_hypotheses=1)
     first, init = _acquire(trial14, cfg)
     assert first > 5.0
     assert init != cfg.init_frames - 1

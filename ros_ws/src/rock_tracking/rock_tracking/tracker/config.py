@@ -73,7 +73,7 @@ class TrackerConfig:
         name=EXPERIMENTAL + "acquisition_nearest_ratio",
     )
     acquisition_hypotheses: int = param(
-        1,
+        3,
         "hypotheses per site on the acquisition's coarser pyramid levels (waiting for init, lost): the chosen"
         " candidate and the next strongest local maxima of |g.n| (>= peak_nearest_ratio of the strongest); at"
         " every IRLS iteration each site takes the one nearest the model line at the current pose (1 = off)",
@@ -108,7 +108,7 @@ class TrackerConfig:
         " parabola of a sample on a peak's flank sits at its +-0.5 px clamp, half a pixel from the prediction)",
     )
     acquisition_plain_search: bool = param(
-        True,
+        False,
         "the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs"
         " (the rule init_inlier_ratio was set with)",
         name=EXPERIMENTAL + "acquisition_plain_search",
