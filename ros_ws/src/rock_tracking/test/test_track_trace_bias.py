@@ -29,7 +29,12 @@ def site_scene():
 
 
 def _mean_camera_error(site_scene, scale: float, config: TrackerConfig | None) -> np.ndarray:
-    """Mean position error [m] in the camera frame (x right, y down, z forward) over 4 static views."""
+    """Mean position error [m] in the camera frame (x right, y down, z forward) over 4 static views, each
+    averaged over its tracked frames 3-15 (on a static noise-free image the pose still wanders by about a
+    centimetre from frame to frame along the weak directions, so one frame per view measured where it had
+    wandered to, not the bias: the 8th frame gave [-0.46, 0.03, 0.32] cm with one candidate per site in the
+    acquisition and [-0.03, 0.21, 0.75] cm with its hypotheses; frames 3-15 give [-0.30, 0.07, 0.53] and
+    [-0.17, -0.01, 0.50] cm)."""
     ren, tpl, cam0 = site_scene
     cam = cam0 if scale == 1.0 else cam0.scaled(scale)
     T0 = np.asarray(tpl.T_slope_camera_init, float)
@@ -41,10 +46,13 @@ def _mean_camera_error(site_scene, scale: float, config: TrackerConfig | None) -
         T[:3, 3] = T0[:3, 3] + rng.normal(0, 0.3, 3)
         img = ren.render(cam.K, cam.width, cam.height, T, noise=False).rgb
         trk = EdgeTracker(tpl, cam, config) if config is not None else EdgeTracker(tpl, cam)
-        for k in range(8):
+        view = []
+        for k in range(16):
             res = trk.process(img, k, T if k == 0 else None)
-        assert res.state == TrackerState.TRACKING
-        errs.append(T[:3, :3].T @ (res.T_slope_camera[:3, 3] - T[:3, 3]))
+            if k >= 3 and res.state == TrackerState.TRACKING:
+                view.append(T[:3, :3].T @ (res.T_slope_camera[:3, 3] - T[:3, 3]))
+        assert res.state == TrackerState.TRACKING and len(view) >= 10
+        errs.append(np.mean(view, axis=0))
     return np.mean(errs, axis=0)
 
 
@@ -52,8 +60,10 @@ def _mean_camera_error(site_scene, scale: float, config: TrackerConfig | None) -
 # with the grey-level pair test and no climb to the gradient peak, the mean camera-frame error was
 # [-1.13, 1.12, 0.48] cm at 640x480 (above the bound) and [0.58, 0.25, 0.27] cm at 1280x960. With the climb and
 # the log-contrast pair test (issue 28 §1) it is [-0.46, 0.03, 0.32] cm at 640x480 and [0.88, 0.09, 0.03] cm at
-# 1280x960: within the bound at the live resolution, above it along x at twice that.
-DFN_OFFSET = "line pairs leave a systematic offset on the DFN site: 0.9 cm along x at 1280x960 (bound 0.6 cm)"
+# 1280x960: within the bound at the live resolution, above it along x at twice that (the 8th frame of each
+# view; averaged over frames 3-15, [-0.30, 0.07, 0.53] and [0.82, 0.13, -0.07] cm; with the acquisition's
+# hypotheses per site [-0.17, -0.01, 0.50] and [0.79, 0.08, -0.06] cm).
+DFN_OFFSET = "line pairs leave a systematic offset on the DFN site: 0.8 cm along x at 1280x960 (bound 0.6 cm)"
 
 
 @pytest.mark.parametrize("scale", [1.0, pytest.param(2.0, marks=pytest.mark.xfail(strict=True, reason=DFN_OFFSET))])
