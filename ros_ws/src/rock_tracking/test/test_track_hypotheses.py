@@ -40,27 +40,11 @@ def _search(img: np.ndarray, u: float, kmax: int, nearest_ratio: float):
     x, off, strength = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
     cand, ncand = np.full((n, kmax), np.nan), np.zeros(n, np.int64)
     cfg = TrackerConfig(peak_nearest_ratio=nearest_ratio, line_pair_px=0.0)
-    search_edges_nb(
-        img,
-        0.125,
-        n,
-        uv,
-        nrm,
-        state,
-        10,
-        3.0,
-        math.cos(math.radians(cfg.normal_threshold_deg)),
-        *search_rule_args(cfg, 0),
-        x,
-        off,
-        strength,
-        0.0,
-        None,
-        False,
-        cand,
-        ncand,
-        0.3,
-    )
+    sites = (n, uv, nrm, state)  # the first n sites, their pixels, normals and states
+    cos_t = math.cos(math.radians(cfg.normal_threshold_deg))
+    rule = search_rule_args(cfg, 0)
+    # no log pairs, no flags, no climb; the hypotheses of at least 0.3 of the strongest
+    search_edges_nb(img, 0.125, *sites, 10, 3.0, cos_t, *rule, x, off, strength, 0.0, None, False, cand, ncand, 0.3)
     assert np.all(state == SiteState.OK)
     return off, cand, ncand
 
