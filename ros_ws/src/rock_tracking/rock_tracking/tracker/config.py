@@ -72,6 +72,19 @@ class TrackerConfig:
         range=(0.0, 1.0),
         name=EXPERIMENTAL + "acquisition_nearest_ratio",
     )
+    acquisition_hypotheses: int = param(
+        3,
+        "hypotheses per site on the acquisition's coarser pyramid levels (waiting for init, lost): the chosen"
+        " candidate and the next strongest local maxima of |g.n| (>= peak_nearest_ratio of the strongest); at"
+        " every IRLS iteration each site takes the one nearest the model line at the current pose (1 = off)",
+        range=(1, 4),
+    )
+    acquisition_hypothesis_iterations: int = param(
+        30,
+        "IRLS iterations of a stage with several hypotheses per site (the re-association converges in more"
+        " iterations than a fit with fixed points)",
+        range=(1, 100),
+    )
     line_pair_px: float = param(
         6.0,
         "max distance of an opposite-polarity gradient peak that makes a thin line: the site goes to the pair's"
@@ -95,7 +108,7 @@ class TrackerConfig:
         " parabola of a sample on a peak's flank sits at its +-0.5 px clamp, half a pixel from the prediction)",
     )
     acquisition_plain_search: bool = param(
-        True,
+        False,
         "the acquisition stages (waiting for init, lost) search without the climb and with grey-level line pairs"
         " (the rule init_inlier_ratio was set with)",
         name=EXPERIMENTAL + "acquisition_plain_search",
