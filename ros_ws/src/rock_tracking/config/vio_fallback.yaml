@@ -25,6 +25,8 @@ vio_fallback:
     online_rotation_sigma_deg: 10.0  # online calibration without a calibration: prior 1-sigma of the nominal mounting's rotation [deg]; [0.01, 30.0]
     online_time_offset_sigma_s: 0.05  # online calibration without a calibration: prior 1-sigma of the time offset [s]; [0.0001, 0.2]
     online_lever_arm_sigma_m: 0.08  # online calibration without a calibration: prior 1-sigma of the lever arm (IMU origin in the camera frame; the nominal mounting has none) [m]; [0.001, 0.5]
+    calib_lever_arm_converged_sigma_m: 0.035  # online calibration: calib_converged also needs the lever arm's 1-sigma at or below this (0 = the rotation and time offset only); past calib_converged_max_lock_s of lock the lever arm is reported not observed instead [m]; [0.0, 0.5]
+    calib_converged_max_lock_s: 45.0  # online calibration: lock time after which calib_converged no longer waits for the lever arm (the rotation and time offset must still have converged); the status then says the lever arm was not observed [s]; [1.0, 3600.0]
     imu_gap_s: 0.05  # an IMU gap longer than this is a dropout: constant-rate prediction, inflated noise [s]; [0.005, 1.0]
     frame_gap_factor: 1.8  # a frame interval above this x the nominal one is a frame drop; [1.1, 10.0]
     camera_rate_hz: 30.0  # nominal camera rate [Hz]; [1.0, 240.0]

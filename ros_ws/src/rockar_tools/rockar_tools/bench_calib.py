@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -43,7 +45,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from rock_geometry.camera import PinholeCamera
-from rock_msgs_py.contract import TrackerState
+from rock_msgs_py.contract import POSE_SOURCE_EDGE, TrackerState
 from rock_sim.calib_scene import TRUE_K, BoardRenderer, board_poses, calibration_recording
 from rock_sim.imu import ImuModel, ImuNoise, sim_calibration, synthesize_imu
 from rock_sim.trajectory import Keyframe, make_trajectory, trajectory_from_keyframes
@@ -53,9 +55,10 @@ from rock_tracking.calib.imu_noise import allan_noise
 from rock_tracking.tracker import EdgeTracker
 from rock_tracking.vio.calibration import nominal_T_camera_imu
 from rock_tracking.vio.config import VioConfig
+from rock_tracking.vio.estimator import VisualInertialOdometry
 from rock_tracking.vio.geometry import SiteGeometry
 from rock_tracking.vio.metrics import summarise
-from rock_tracking.vio.pipeline import EDGE_FRONTEND_MAX_HZ, VioFallback
+from rock_tracking.vio.pipeline import EDGE_FRONTEND_MAX_HZ, FrontEndRate, VioFallback
 from rock_tracking.vio.replay import (
     EdgeSource,
     OracleEdgeSource,
@@ -113,6 +116,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--warmup-max-s", type=float, default=60.0, help="longest lock-only warm-up of the uncalibrated runs [s]"
+    )
+    parser.add_argument(
+        "--warmup-edge",
+        choices=("both", "tracker", "oracle"),
+        default="both",
+        help="edge side of the warm-up of the real-tracker sessions: the real edge tracker on rendered 640x480 frames"
+        " (as the field; gives the keys), the oracle's poses with no frames (with both, its keys end in"
+        " _oracle_warmup); the oracle-edge sessions always start from the oracle's warm-up",
+    )
+    parser.add_argument(
+        "--lever-arm-sigma-m",
+        type=float,
+        default=None,
+        help="the warm-up's convergence rule: the VIO's calib_lever_arm_converged_sigma_m (0 = rotation and offset"
+        " only; default the parameter's)",
+    )
+    parser.add_argument(
+        "--no-compare-rules",
+        dest="compare_rules",
+        action="store_false",
+        help="do not also run the real-tracker sessions from the warm-ups stopped at the rotation+offset rule"
+        " (keys ending in _rotation_offset_rule)",
     )
     parser.add_argument(
         "--render-s", type=float, default=14.0, help="render the look-away frames up to this time [s] (0 = all)"
@@ -185,6 +210,19 @@ def _camera_imu(seeds: list[int]) -> dict[str, Any]:
     }
 
 
+@dataclasses.dataclass
+class WarmUp:
+    """A warm-up's result: the refined configuration, the lock time [s], the refined calibration's errors
+    (:func:`_calib_errors`) and the VIO at the stop; ``rotation_offset``: the same three at the first frame where
+    the rotation and the time offset had converged (the rule before the lever arm was part of it; None if never)."""
+
+    config: VioConfig
+    lock_s: float
+    errors: dict[str, float]
+    vio: VisualInertialOdometry
+    rotation_offset: tuple[VioConfig, float, dict[str, float]] | None
+
+
 def _warm_up(
     camera: PinholeCamera,
     cfg: VioConfig,
@@ -193,19 +231,33 @@ def _warm_up(
     offset_s: float,
     seed: int,
     max_s: float,
-) -> tuple[VioConfig, float]:
-    """Lock-only run of the VIO from ``cfg`` (online refinement on): edge poses (:class:`OracleEdgeSource`'s
-    noise) on a look-around trajectory from ``T_init``, the IMU of ``model`` with image stamps ``offset_s``
-    after the exposure; no frames (the refinement needs only the edge poses and the IMU).  Stops at the first
-    frame where the refinement has converged, or at ``max_s``.  Returns (the refined configuration, the lock
-    time [s])."""
+    tracker: Callable[[], EdgeTracker] | None = None,
+    render: Any = None,
+) -> WarmUp:
+    """Lock-only run of the VIO from ``cfg`` (online refinement on) on a look-around trajectory from ``T_init``,
+    the IMU of ``model`` with image stamps ``offset_s`` after the exposure.  The edge poses come from the oracle
+    (:class:`OracleEdgeSource`'s noise, no frames rendered; ``tracker`` None) or from the real edge tracker
+    (``tracker()`` builds it) on 640x480 frames rendered by ``render`` (the session renderer), re-acquiring from
+    the VIO's prediction as in the field, the front end at the node's EDGE-mode rate.  Stops at the first frame
+    where :meth:`~rock_tracking.vio.estimator.VisualInertialOdometry.calibration_converged`, or at ``max_s``.
+    Returns a :class:`WarmUp`."""
+    from rock_sim.session import SessionConfig, SyntheticSession
+    from rock_tracking.tracker.tracker import to_gray
+
     tr = make_trajectory("front", T_init, seconds=max_s, seed=seed + 500)
     imu = synthesize_imu(tr, model, seed=seed + 500)
-    edge = OracleEdgeSource(seed=seed + 500)
+    edge: EdgeSource = OracleEdgeSource(seed=seed + 500) if tracker is None else TrackerEdgeSource(tracker())
+    sess = None
+    if tracker is not None:
+        # the same trajectory (scenario, T_init, seconds, seed) rendered as a session
+        sc = SessionConfig(scenario="front", seconds=max_s, seed=seed + 500, imu=model, camera_time_offset_s=offset_s)
+        sess = SyntheticSession(render, camera, T_init, sc)
     fb = VioFallback(camera, cfg)
+    rate = FrontEndRate(EDGE_FRONTEND_MAX_HZ if tracker is not None else 0.0)
     blank = np.zeros((camera.height, camera.width), np.uint8)
     stamps = np.round(imu.t * 1e9).astype(np.int64)
     k, lock_s = 0, 0.0
+    early_stop: tuple[VioConfig, float, dict[str, float]] | None = None
     n = int(np.floor(tr.duration * cfg.camera_rate_hz)) - 1
     for i in range(n):
         t = i / cfg.camera_rate_hz
@@ -213,17 +265,36 @@ def _warm_up(
         j = int(np.searchsorted(stamps, stamp, side="right"))
         fb.add_imu_many(stamps[k:j], imu.gyro[k:j], imu.accel[k:j])
         k = j
-        fb.predict(stamp)
-        obs = edge(ReplayFrame(stamp, blank, tr.pose(t)[0], True), blank, None)
-        if fb.begin(stamp, obs) is not None:
+        pred = fb.predict(stamp)
+        gray = blank if sess is None else to_gray(sess.render(i).image)
+        was_edge = fb.arbiter.source == POSE_SOURCE_EDGE
+        obs = edge(ReplayFrame(stamp, gray, tr.pose(t)[0], True), gray, None if pred is None else pred[0])
+        early = fb.begin(stamp, obs)
+        if early is not None and (sess is None or rate.skip(stamp, was_edge)):
             fb.skip_front_end()
         else:
-            fb.finish(blank)
+            rate.ran(stamp)
+            fb.finish(gray)
         if obs.state == TrackerState.TRACKING:
             lock_s += 1.0 / cfg.camera_rate_hz
+        prog = fb.vio.calibration_progress()
+        if early_stop is None and prog.get("rotation") and prog.get("time_offset"):
+            early_stop = (fb.vio.refined_config(), lock_s, _calib_errors(fb.vio, model, offset_s))
         if fb.vio.calibration_converged():
             break
-    return fb.vio.refined_config(), lock_s
+    return WarmUp(fb.vio.refined_config(), lock_s, _calib_errors(fb.vio, model, offset_s), fb.vio, early_stop)
+
+
+def _calib_errors(vio: VisualInertialOdometry, model: ImuModel, offset_s: float) -> dict[str, float]:
+    """The refined calibration's errors against the simulated tablet: rotation [deg], lever arm [cm], offset [ms],
+    and the lever arm's 1-sigma [cm]."""
+    f, T = vio.filter, np.asarray(model.T_camera_imu, dtype=np.float64)
+    return {
+        "rot_deg": float(np.rad2deg(Rotation.from_matrix(f.T_ci[:3, :3] @ T[:3, :3].T).magnitude())),
+        "lever_cm": float(np.linalg.norm(f.T_ci[:3, 3] - T[:3, 3]) * 100),
+        "dt_ms": float((f.time_offset - offset_s) * 1e3),
+        "lever_sigma_cm": vio.calibration_state().get("calib_lever_arm_sigma_cm", float("nan")),
+    }
 
 
 def _edges(kind: str) -> list[str]:
@@ -242,9 +313,19 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
     T5 = N.copy()
     T5[:3, :3] = Rotation.from_rotvec(np.deg2rad(5.0) * np.array([0.6, -0.48, 0.64])).as_matrix() @ N[:3, :3]
     T5[:3, 3] = [-0.06, 0.065, 0.045]
-    lock: list[float] = []
+    # the warm-ups of the real-tracker sessions: the key-giving one first
+    warmups = ["tracker", "oracle"] if args.warmup_edge == "both" else [args.warmup_edge]
+    if "tracker" not in edges:
+        warmups = ["oracle"]
+    lock: dict[str, list[float]] = {w: [] for w in warmups}
+    calib_err: dict[str, list[dict[str, float]]] = {w: [] for w in warmups}
+    lock_ro: dict[str, list[float]] = {w: [] for w in warmups}  # the lock time of the rotation+offset rule
+
+    def render_fn(K: Any, width: int, height: int, T_slope_camera: Any, **kw: Any) -> Any:
+        return ren.render(K, width, height, T_slope_camera, **kw).rgb
+
     for seed in seeds:
-        warm: VioConfig | None = None
+        warm: dict[str, VioConfig] = {}
         for kind in edges:
             scale = args.tracker_scale if kind == "tracker" else args.scale
             sess = _session(site, ren, seed, args.seconds, scale, T_init)
@@ -254,35 +335,64 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
             if args.window_size is not None:
                 base.window_size = int(args.window_size)
             online = dataclasses.replace(base, online_calibration=True)
+            if args.lever_arm_sigma_m is not None:
+                online.calib_lever_arm_converged_sigma_m = float(args.lever_arm_sigma_m)
             sim_cal = sim_calibration(sess.config.imu, sess.config.camera_time_offset_s)
             imu = sess.imu()
             stamps = sess.imu_stamps_ns()
-            if warm is None:
-                # the refinement from the production defaults, run in lock until it has converged (edge poses with
-                # the oracle's noise: the warm-up renders no frames; shared by both edge sources)
-                warm, lock_s = _warm_up(
-                    sess.camera,
+            for w in warmups if not warm else ():
+                # the refinement from the production defaults, run in lock until it has converged (shared by both
+                # edge sources; the oracle's renders no frames, the tracker's renders 640x480 frames on the tracker
+                # sessions' camera, which run first)
+                cam_w = sess.camera
+                wu = _warm_up(
+                    cam_w,
                     online,
                     T_init,
                     sess.config.imu,
                     sess.config.camera_time_offset_s,
                     seed,
                     args.warmup_max_s,
+                    tracker=functools.partial(EdgeTracker, tpl, cam_w) if w == "tracker" else None,
+                    render=render_fn,
                 )
-                lock.append(lock_s)
-                print(f"vio seed {seed}: refinement converged after {lock_s:.1f} s of lock")
+                warm[w] = wu.config
+                lock[w].append(wu.lock_s)
+                calib_err[w].append(wu.errors)
+                if wu.rotation_offset is not None:
+                    warm[f"{w}_ro"] = wu.rotation_offset[0]
+                    lock_ro[w].append(wu.rotation_offset[1])
+                print(
+                    f"vio seed {seed}: {w} warm-up: {wu.vio.calibration_status()}; {wu.lock_s:.1f} s of lock, off by "
+                    + ", ".join(f"{k} {v:.3f}" for k, v in wu.errors.items())
+                    + (
+                        ""
+                        if wu.rotation_offset is None
+                        else f"; rotation+offset rule: {wu.rotation_offset[1]:.1f} s, off by "
+                        + ", ".join(f"{k} {v:.3f}" for k, v in wu.rotation_offset[2].items())
+                    )
+                )
             cases = {
                 "calibrated": (base.with_calibration(sim_cal), stamps, imu),
-                "uncalibrated": (warm, stamps, imu),
+                "uncalibrated": (warm[warmups[0]] if kind == "tracker" else warm["oracle"], stamps, imu),
                 "uncalibrated_first_lock": (online, stamps, imu),
             }
+            if kind == "tracker":
+                for i, w in enumerate(warmups):
+                    sfx = "_oracle_warmup" if i > 0 else ""
+                    if i > 0:
+                        cases[f"uncalibrated{sfx}"] = (warm[w], stamps, imu)
+                    lever_rule = online.calib_lever_arm_converged_sigma_m > 0
+                    if args.compare_rules and lever_rule and f"{w}_ro" in warm:
+                        cases[f"uncalibrated_rotation_offset_rule{sfx}"] = (warm[f"{w}_ro"], stamps, imu)
             if seed in ablation and kind == edges[-1]:
                 # the same frames with an IMU turned 5 deg, a 10 cm lever arm and a +40 ms offset (IMU stamps shifted)
                 model5 = dataclasses.replace(ImuModel(), T_camera_imu=T5)
                 imu5 = synthesize_imu(sess.traj, model5, t0=0.0, t1=sess.traj.duration, seed=seed)
                 shift = int(round((0.040 - sess.config.camera_time_offset_s) * 1e9))
-                warm5, lock5_s = _warm_up(sess.camera, online, T_init, model5, 0.040, seed, args.warmup_max_s)
-                print(f"vio seed {seed}: 5 deg / 40 ms tablet: refinement converged after {lock5_s:.1f} s of lock")
+                wu5 = _warm_up(sess.camera, online, T_init, model5, 0.040, seed, args.warmup_max_s)
+                warm5 = wu5.config
+                print(f"vio seed {seed}: 5 deg / 40 ms tablet: refinement converged after {wu5.lock_s:.1f} s of lock")
                 cases.update(
                     {
                         "calibrated_online": (online.with_calibration(sim_cal), stamps, imu),
@@ -333,13 +443,29 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
         out[f"vio_drift_10s_pct_uncalibrated_start{sfx}"] = med(r["uncalibrated"])
         out[f"vio_drift_10s_pct_uncalibrated_start_max{sfx}"] = worst(r["uncalibrated"])
         out[f"vio_drift_10s_pct_uncalibrated_start_first_lock_max{sfx}"] = worst(r["uncalibrated_first_lock"])
+        if "uncalibrated_oracle_warmup" in r:
+            out[f"vio_drift_10s_pct_uncalibrated_start_max_oracle_warmup{sfx}"] = worst(r["uncalibrated_oracle_warmup"])
         for name, v in r.items():
             if name != "uncalibrated":
                 key = name.replace("uncalibrated", "uncalibrated_start")
                 out[f"vio_drift_10s_pct_{key}{sfx}"] = med(v)
         out[f"vio_per_seed{sfx}"] = r
-    out["vio_uncalibrated_lock_s"] = float(np.median(lock))
-    out["vio_uncalibrated_lock_s_max"] = float(max(lock))
+    for i, w in enumerate(warmups):
+        # the key-giving warm-up's figures have no suffix; the oracle's, when both run, end in _oracle_warmup
+        sfx = "_oracle_warmup" if i > 0 else ""
+        out[f"vio_uncalibrated_lock_s{sfx}"] = float(np.median(lock[w]))
+        out[f"vio_uncalibrated_lock_s_max{sfx}"] = float(max(lock[w]))
+        for key in ("rot_deg", "lever_cm", "dt_ms", "lever_sigma_cm"):
+            v = [abs(e[key]) for e in calib_err[w]]
+            out[f"vio_warmup_calib_{key}_median{sfx}"] = float(np.median(v))
+        if lock_ro[w]:
+            out[f"vio_uncalibrated_lock_s_rotation_offset_rule{sfx}"] = float(np.median(lock_ro[w]))
+        out[f"vio_warmup_per_seed{sfx}"] = {
+            "lock_s": lock[w],
+            "errors": calib_err[w],
+            "lock_s_rotation_offset_rule": lock_ro[w],
+        }
+    out["vio_warmup_edge"] = warmups
     out["vio_seeds"] = seeds
     out["vio_ablation_seeds"] = [s for s in seeds if s in ablation]
     return out

@@ -83,6 +83,20 @@ class VioConfig:
         unit="m",
         range=(0.001, 0.5),
     )
+    calib_lever_arm_converged_sigma_m: float = param(
+        0.035,
+        "online calibration: calib_converged also needs the lever arm's 1-sigma at or below this (0 = the rotation and"
+        " time offset only); past calib_converged_max_lock_s of lock the lever arm is reported not observed instead",
+        unit="m",
+        range=(0.0, 0.5),
+    )
+    calib_converged_max_lock_s: float = param(
+        45.0,
+        "online calibration: lock time after which calib_converged no longer waits for the lever arm (the rotation and"
+        " time offset must still have converged); the status then says the lever arm was not observed",
+        unit="s",
+        range=(1.0, 3600.0),
+    )
     imu_gap_s: float = param(
         0.05,
         "an IMU gap longer than this is a dropout: constant-rate prediction, inflated noise",

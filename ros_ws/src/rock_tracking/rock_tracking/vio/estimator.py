@@ -134,6 +134,9 @@ class VisualInertialOdometry:
         self._feats: FrameFeatures | None = None
         self.stats = FrameStats()
         self.frames = 0
+        #: time the filter has fused edge poses (the online calibration's lock time) [s], and the last fusion's time
+        self.lock_s = 0.0
+        self._last_fuse_ns: int | None = None
         # filter states just before the last edge-pose updates (for :meth:`rollback_edge`)
         self._snaps: deque[tuple[int, tuple[F64, ...]]] = deque(maxlen=max(1, cfg.loss_rollback_frames))
         cv2.setRNGSeed(int(cfg.seed))
@@ -254,6 +257,7 @@ class VisualInertialOdometry:
                     )
                 )
             self.filter.update(T, cov6)  # pose, velocity, both biases (and the online calibration) learn
+            self._count_lock()
             self.imu.R_ci = self.filter.T_ci[:3, :3].copy()
         else:
             self.filter.set_pose(T, cov6)
@@ -439,33 +443,106 @@ class VisualInertialOdometry:
         self.window.add_points(key, ids_n, X, nrm, pix)
         return n_new
 
+    def _count_lock(self) -> None:
+        """Add the time since the previous edge fusion to :attr:`lock_s` (gaps over 0.5 s count as one frame)."""
+        t = self._t_ns
+        if t is None:
+            return
+        frame_s = 1.0 / self.config.camera_rate_hz
+        if self._last_fuse_ns is not None and t > self._last_fuse_ns:
+            dt = (t - self._last_fuse_ns) * 1e-9
+            self.lock_s += dt if dt <= 0.5 else frame_s
+        self._last_fuse_ns = t
+
+    def _calibration_sigmas(self) -> tuple[float, float, float]:
+        """The online calibration's 1-sigmas: rotation [deg] (worst axis), time offset [s], lever arm [m]."""
+        d = np.diag(self.filter.P)
+        return (
+            float(np.rad2deg(np.sqrt(np.max(d[15:18])))),
+            float(np.sqrt(d[18])),
+            float(np.sqrt(np.max(d[19:22]))),
+        )
+
+    def calibration_progress(self) -> dict[str, bool]:
+        """Which online-calibration quantities have converged (empty with refinement off): ``rotation`` and
+        ``time_offset`` (1-sigma at a calibration file's :data:`CALIBRATED_ROTATION_SIGMA_DEG` /
+        :data:`CALIBRATED_OFFSET_SIGMA_S`), ``lever_arm`` (1-sigma at ``calib_lever_arm_converged_sigma_m``;
+        always true when that is 0) and ``lever_arm_timed_out`` (the lever arm has not converged after
+        ``calib_converged_max_lock_s`` of lock: the motion did not excite it)."""
+        if not self.filter.calibrate:
+            return {}
+        cfg = self.config
+        rot, off, lev = self._calibration_sigmas()
+        bound = cfg.calib_lever_arm_converged_sigma_m
+        lever = bound <= 0.0 or lev <= bound
+        return {
+            "rotation": rot <= CALIBRATED_ROTATION_SIGMA_DEG,
+            "time_offset": off <= CALIBRATED_OFFSET_SIGMA_S,
+            "lever_arm": lever,
+            "lever_arm_timed_out": not lever and self.lock_s >= cfg.calib_converged_max_lock_s,
+        }
+
     def calibration_state(self) -> dict[str, float]:
-        """The online calibration: rotation change from the configured extrinsic [deg], time offset [ms] and
-        their 1-sigma (empty when online calibration is off)."""
+        """The online calibration: rotation change from the configured extrinsic [deg], time offset [ms], lever-arm
+        change [cm], their 1-sigma, the lock time [s] and the convergence flags (1 / 0; empty when online
+        calibration is off).  :meth:`calibration_status` says the same in words."""
         f = self.filter
         if not f.calibrate:
             return {}
         R0 = self.config.T_camera_imu_matrix[:3, :3]
+        rot, off, lev = self._calibration_sigmas()
+        prog = self.calibration_progress()
         return {
             "calib_rotation_change_deg": float(np.rad2deg(np.linalg.norm(so3_log(f.T_ci[:3, :3] @ R0.T)))),
-            "calib_rotation_sigma_deg": float(np.rad2deg(np.sqrt(np.max(np.diag(f.P)[15:18])))),
+            "calib_rotation_sigma_deg": rot,
             "calib_time_offset_ms": f.time_offset * 1e3,
-            "calib_time_offset_sigma_ms": float(np.sqrt(f.P[18, 18])) * 1e3,
+            "calib_time_offset_sigma_ms": off * 1e3,
             "calib_lever_arm_change_cm": float(np.linalg.norm(f.T_ci[:3, 3] - self.config.T_camera_imu_matrix[:3, 3]))
             * 100,
-            "calib_lever_arm_sigma_cm": float(np.sqrt(np.max(np.diag(f.P)[19:22]))) * 100,
+            "calib_lever_arm_sigma_cm": lev * 100,
+            "calib_lock_s": self.lock_s,
+            "calib_lever_arm_converged": float(prog["lever_arm"]),
+            "calib_lever_arm_unobserved": float(prog["lever_arm_timed_out"]),
             "calib_converged": float(self.calibration_converged()),
         }
 
     def calibration_converged(self) -> bool:
         """The online refinement has brought the rotation and time-offset 1-sigmas down to a calibration file's
-        priors (:data:`CALIBRATED_ROTATION_SIGMA_DEG`, :data:`CALIBRATED_OFFSET_SIGMA_S`); the lever arm converges
-        far more slowly and is not required (its wide prior costs little drift).  False with refinement off."""
-        f = self.filter
-        if not f.calibrate:
+        priors (:data:`CALIBRATED_ROTATION_SIGMA_DEG`, :data:`CALIBRATED_OFFSET_SIGMA_S`) and the lever arm's to
+        ``calib_lever_arm_converged_sigma_m`` (the lever arm converges far more slowly: after
+        ``calib_converged_max_lock_s`` of lock it is no longer waited for, and :meth:`calibration_status` says it
+        was not observed).  False with refinement off."""
+        prog = self.calibration_progress()
+        if not prog:
             return False
-        rot = float(np.rad2deg(np.sqrt(np.max(np.diag(f.P)[15:18]))))
-        return rot <= CALIBRATED_ROTATION_SIGMA_DEG and float(np.sqrt(f.P[18, 18])) <= CALIBRATED_OFFSET_SIGMA_S
+        return prog["rotation"] and prog["time_offset"] and (prog["lever_arm"] or prog["lever_arm_timed_out"])
+
+    def calibration_status(self) -> str:
+        """The online calibration in words, for the diagnostics and the field view: converged or not, which
+        quantity is still unobserved and the motion that excites it (empty with refinement off)."""
+        prog = self.calibration_progress()
+        if not prog:
+            return ""
+        rot, off, lev = self._calibration_sigmas()
+        todo = []
+        if not prog["rotation"]:
+            todo.append(f"rotation (1-sigma {rot:.2f} deg)")
+        if not prog["time_offset"]:
+            todo.append(f"time offset (1-sigma {off * 1e3:.1f} ms)")
+        if not prog["lever_arm"] and not prog["lever_arm_timed_out"]:
+            todo.append(f"lever arm (1-sigma {lev * 100:.1f} cm)")
+        if todo:
+            return (
+                f"calibrating after {self.lock_s:.0f} s of lock: {', '.join(todo)} not yet observed; keep the rock"
+                " tracked and turn the tablet about varied axes (tilt, pan and roll, a few tens of degrees each)"
+            )
+        if prog["lever_arm_timed_out"]:
+            return (
+                f"converged (rotation, time offset) after {self.lock_s:.0f} s of lock; lever arm not observed (1-sigma"
+                f" {lev * 100:.1f} cm): the motion did not excite it, turn the tablet about varied axes while tracked"
+                " (tilt, pan and roll), or give a calibration file"
+            )
+        return f"converged after {self.lock_s:.0f} s of lock (rotation, time offset, lever arm)"
 
     def refined_config(self) -> VioConfig:
         """The configuration to restart the VIO from this refinement: the refined ``T_camera_imu`` and
