@@ -167,7 +167,8 @@ def test_refinement_converges_and_hands_over(deg: float, offset_s: float, seed: 
     and the offset within 1.5 ms of the truth, both within 3 of its own 1-sigma; ``refined_config`` carries them
     (and the posterior sigmas as priors) into a new VIO that is still ``calibrated = False``."""
     T_true = _turned(deg, seed)
-    cfg = VioConfig(online_calibration=True)
+    # the rotation and offset rule alone (the lever arm's part of the rule: the tests below)
+    cfg = VioConfig(online_calibration=True, calib_lever_arm_converged_sigma_m=0.0)
     fb, t = _lock_only(cfg, T_true, offset_s, seed, 40.0)
     vio = fb.vio
     st = vio.calibration_state()
@@ -194,3 +195,63 @@ def test_first_lock_is_not_converged() -> None:
     fb = _tracked(VioConfig(online_calibration=True), _turned(3.0, 4), 0.012, 4, seconds=3.3)
     assert not fb.vio.calibration_converged() and fb.vio.calibration_state()["calib_converged"] == 0.0
     assert VioFallback(CAM, VioConfig()).vio.calibration_converged() is False  # refinement off
+
+
+def _lock_only_until_rotation_offset(cfg: VioConfig, seed: int, max_s: float) -> VioFallback:
+    """:func:`_lock_only` with the lever arm not part of the rule, on a 3 deg / 12 ms tablet, continued by the
+    config ``cfg`` (same filter): the rotation and offset have converged when this returns."""
+    fb, t = _lock_only(
+        VioConfig(**{**cfg.__dict__, "calib_lever_arm_converged_sigma_m": 0.0}), _turned(3.0, seed), 0.012, seed, max_s
+    )
+    assert t < max_s and fb.vio.calibration_converged()
+    fb.vio.config = cfg  # the same filter judged by the full rule
+    return fb
+
+
+def test_converged_waits_for_the_lever_arm_and_says_which_quantity() -> None:
+    """``calib_converged`` needs the lever arm's 1-sigma at ``calib_lever_arm_converged_sigma_m`` too: when the
+    rotation and offset have converged (~20 s of lock) the lever arm's 1-sigma is still above 3.5 cm, so the VIO
+    is not converged, flags the lever arm, and its status names it and the motion that excites it."""
+    cfg = VioConfig(online_calibration=True)
+    assert cfg.calib_lever_arm_converged_sigma_m == pytest.approx(0.035)
+    fb = _lock_only_until_rotation_offset(cfg, 1, 40.0)
+    vio = fb.vio
+    st = vio.calibration_state()
+    assert st["calib_lever_arm_sigma_cm"] > 3.5
+    assert not vio.calibration_converged() and st["calib_converged"] == 0.0
+    assert st["calib_lever_arm_converged"] == 0.0 and st["calib_lever_arm_unobserved"] == 0.0
+    assert 5.0 < st["calib_lock_s"] < cfg.calib_converged_max_lock_s
+    prog = vio.calibration_progress()
+    assert prog["rotation"] and prog["time_offset"] and not prog["lever_arm"]
+    text = vio.calibration_status()
+    assert "lever arm" in text and "rotation (" not in text and "varied axes" in text
+    # a looser bound is met at once
+    vio.config = VioConfig(online_calibration=True, calib_lever_arm_converged_sigma_m=0.08)
+    assert vio.calibration_converged() and vio.calibration_status().startswith("converged after")
+
+
+def test_lever_arm_not_observed_after_the_time_cap() -> None:
+    """Past ``calib_converged_max_lock_s`` of lock the rule stops waiting for the lever arm: converged (rotation
+    and offset), the lever arm flagged and reported as not observed, with the motion to excite it."""
+    cfg = VioConfig(online_calibration=True, calib_lever_arm_converged_sigma_m=0.001, calib_converged_max_lock_s=5.0)
+    fb = _lock_only_until_rotation_offset(cfg, 1, 40.0)
+    vio = fb.vio
+    st = vio.calibration_state()
+    assert st["calib_lock_s"] > 5.0 and st["calib_lever_arm_sigma_cm"] > 0.1
+    assert vio.calibration_converged() and st["calib_converged"] == 1.0 and st["calib_lever_arm_unobserved"] == 1.0
+    text = vio.calibration_status()
+    assert "lever arm not observed" in text and "varied axes" in text
+    # before the cap the same state is not converged
+    vio.config = VioConfig(**{**cfg.__dict__, "calib_converged_max_lock_s": 1000.0})
+    assert not vio.calibration_converged() and vio.calibration_state()["calib_lever_arm_unobserved"] == 0.0
+
+
+def test_lock_time_counts_the_edge_fusions() -> None:
+    """``calib_lock_s`` is the time the filter has fused edge poses: ~3.3 s after 3.3 s of tracking at 30 Hz;
+    refinement off: no calibration state, no status."""
+    fb = _tracked(VioConfig(online_calibration=True), _turned(3.0, 4), 0.012, 4, seconds=3.3)
+    assert fb.vio.lock_s == pytest.approx(3.3, abs=0.1)
+    assert fb.vio.calibration_state()["calib_lock_s"] == pytest.approx(fb.vio.lock_s)
+    assert "not yet observed" in fb.vio.calibration_status()
+    off = VioFallback(CAM, VioConfig()).vio
+    assert off.calibration_status() == "" and off.calibration_progress() == {}
