@@ -240,7 +240,7 @@ def test_lever_arm_not_observed_after_the_time_cap() -> None:
     assert st["calib_lock_s"] > 5.0 and st["calib_lever_arm_sigma_cm"] > 0.1
     assert vio.calibration_converged() and st["calib_converged"] == 1.0 and st["calib_lever_arm_unobserved"] == 1.0
     text = vio.calibration_status()
-    assert "lever arm not observed" in text and "varied axes" in text
+    assert "lever arm (1-sigma" in text and "not observed" in text and "varied axes" in text
     # before the cap the same state is not converged
     vio.config = VioConfig(**{**cfg.__dict__, "calib_converged_max_lock_s": 1000.0})
     assert not vio.calibration_converged() and vio.calibration_state()["calib_lever_arm_unobserved"] == 0.0
@@ -255,3 +255,13 @@ def test_lock_time_counts_the_edge_fusions() -> None:
     assert "not yet observed" in fb.vio.calibration_status()
     off = VioFallback(CAM, VioConfig()).vio
     assert off.calibration_status() == "" and off.calibration_progress() == {}
+
+
+def test_status_text_from_the_diagnostics_strings() -> None:
+    """The field view gets the state as the ``vio_fallback`` diagnostics' strings: the same words come out."""
+    from rock_tracking.vio.calibration import describe_online_calibration
+
+    fb = _tracked(VioConfig(online_calibration=True), _turned(3.0, 4), 0.012, 4, seconds=3.3)
+    st = fb.vio.calibration_state()
+    assert describe_online_calibration({k: f"{v:.3f}" for k, v in st.items()}) == fb.vio.calibration_status()
+    assert describe_online_calibration({}) == ""

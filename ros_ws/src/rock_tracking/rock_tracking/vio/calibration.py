@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ __all__ = [
     "NOMINAL_MOUNTINGS",
     "CameraImuCalibration",
     "describe_mounting",
+    "describe_online_calibration",
     "load_calibration",
     "nominal_T_camera_imu",
     "resolve_path",
@@ -231,3 +233,44 @@ def load_calibration(path: str | Path) -> CameraImuCalibration:
     except yaml.YAMLError as exc:
         raise ConfigError(f"calibration file {p}: not valid YAML ({exc})") from None
     return CameraImuCalibration.from_dict(data, where=f"calibration file {p}")
+
+
+#: the motion that makes the camera–IMU rotation and the lever arm observable (and the time offset)
+EXCITING_MOTION = "turn the tablet about varied axes (tilt, pan and roll, a few tens of degrees each)"
+
+
+def describe_online_calibration(state: Mapping[str, object]) -> str:
+    """The VIO's online calibration in words from its state (``VisualInertialOdometry.calibration_state()``, or the
+    same keys as strings from the ``vio_fallback`` diagnostics): converged or not, which quantity is still
+    unobserved with its 1-sigma, and the motion that excites it.  Empty when the state has no ``calib_converged``
+    (refinement off)."""
+
+    def num(key: str) -> float:
+        try:
+            return float(str(state[key]))
+        except (KeyError, ValueError):
+            return float("nan")
+
+    if "calib_converged" not in state:
+        return ""
+    lock = num("calib_lock_s")
+    lever = f"lever arm (1-sigma {num('calib_lever_arm_sigma_cm'):.1f} cm)"
+    todo = []
+    if num("calib_rotation_converged") != 1.0:
+        todo.append(f"rotation (1-sigma {num('calib_rotation_sigma_deg'):.2f} deg)")
+    if num("calib_time_offset_converged") != 1.0:
+        todo.append(f"time offset (1-sigma {num('calib_time_offset_sigma_ms'):.1f} ms)")
+    unobserved = num("calib_lever_arm_unobserved") == 1.0
+    if num("calib_lever_arm_converged") != 1.0 and not unobserved:
+        todo.append(lever)
+    if todo:
+        return (
+            f"calibrating after {lock:.0f} s of lock: {', '.join(todo)} not yet observed; keep the rock tracked and "
+            + EXCITING_MOTION
+        )
+    if unobserved:
+        return (
+            f"converged (rotation, time offset) after {lock:.0f} s of lock; {lever} not observed: the motion did not"
+            f" excite it; {EXCITING_MOTION} while tracked, or give a calibration file"
+        )
+    return f"converged after {lock:.0f} s of lock (rotation, time offset, lever arm)"

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from rock_geometry.camera import PinholeCamera
 from rock_tracking.vio.arbiter import VioEstimate
+from rock_tracking.vio.calibration import describe_online_calibration
 from rock_tracking.vio.config import VioConfig
 from rock_tracking.vio.filter import PoseFilter
 from rock_tracking.vio.frontend import FrameFeatures, KltFrontEnd
@@ -501,6 +502,8 @@ class VisualInertialOdometry:
             * 100,
             "calib_lever_arm_sigma_cm": lev * 100,
             "calib_lock_s": self.lock_s,
+            "calib_rotation_converged": float(prog["rotation"]),
+            "calib_time_offset_converged": float(prog["time_offset"]),
             "calib_lever_arm_converged": float(prog["lever_arm"]),
             "calib_lever_arm_unobserved": float(prog["lever_arm_timed_out"]),
             "calib_converged": float(self.calibration_converged()),
@@ -519,30 +522,9 @@ class VisualInertialOdometry:
 
     def calibration_status(self) -> str:
         """The online calibration in words, for the diagnostics and the field view: converged or not, which
-        quantity is still unobserved and the motion that excites it (empty with refinement off)."""
-        prog = self.calibration_progress()
-        if not prog:
-            return ""
-        rot, off, lev = self._calibration_sigmas()
-        todo = []
-        if not prog["rotation"]:
-            todo.append(f"rotation (1-sigma {rot:.2f} deg)")
-        if not prog["time_offset"]:
-            todo.append(f"time offset (1-sigma {off * 1e3:.1f} ms)")
-        if not prog["lever_arm"] and not prog["lever_arm_timed_out"]:
-            todo.append(f"lever arm (1-sigma {lev * 100:.1f} cm)")
-        if todo:
-            return (
-                f"calibrating after {self.lock_s:.0f} s of lock: {', '.join(todo)} not yet observed; keep the rock"
-                " tracked and turn the tablet about varied axes (tilt, pan and roll, a few tens of degrees each)"
-            )
-        if prog["lever_arm_timed_out"]:
-            return (
-                f"converged (rotation, time offset) after {self.lock_s:.0f} s of lock; lever arm not observed (1-sigma"
-                f" {lev * 100:.1f} cm): the motion did not excite it, turn the tablet about varied axes while tracked"
-                " (tilt, pan and roll), or give a calibration file"
-            )
-        return f"converged after {self.lock_s:.0f} s of lock (rotation, time offset, lever arm)"
+        quantity is still unobserved and the motion that excites it (empty with refinement off;
+        :func:`~rock_tracking.vio.calibration.describe_online_calibration` of :meth:`calibration_state`)."""
+        return describe_online_calibration(self.calibration_state())
 
     def refined_config(self) -> VioConfig:
         """The configuration to restart the VIO from this refinement: the refined ``T_camera_imu`` and
