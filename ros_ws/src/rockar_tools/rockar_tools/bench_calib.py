@@ -140,6 +140,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         " (keys ending in _rotation_offset_rule)",
     )
     parser.add_argument(
+        "--uncalibrated-only",
+        action="store_true",
+        help="diagnosis: run only the sessions from the warm-ups (no calibrated or first-lock case)",
+    )
+    parser.add_argument(
         "--render-s", type=float, default=14.0, help="render the look-away frames up to this time [s] (0 = all)"
     )
 
@@ -401,6 +406,8 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
                         "uncalibrated_5deg_40ms_no_refinement": (base, stamps - shift, imu5),
                     }
                 )
+            if args.uncalibrated_only:
+                cases = {k: v for k, v in cases.items() if k.startswith("uncalibrated") and "first_lock" not in k}
             for name, (cfg, st, data) in cases.items():
                 edge: EdgeSource = (
                     TrackerEdgeSource(EdgeTracker(tpl, sess.camera))
@@ -442,7 +449,7 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
         r = runs[kind]
         out[f"vio_drift_10s_pct_uncalibrated_start{sfx}"] = med(r["uncalibrated"])
         out[f"vio_drift_10s_pct_uncalibrated_start_max{sfx}"] = worst(r["uncalibrated"])
-        out[f"vio_drift_10s_pct_uncalibrated_start_first_lock_max{sfx}"] = worst(r["uncalibrated_first_lock"])
+        out[f"vio_drift_10s_pct_uncalibrated_start_first_lock_max{sfx}"] = worst(r.get("uncalibrated_first_lock", []))
         if "uncalibrated_oracle_warmup" in r:
             out[f"vio_drift_10s_pct_uncalibrated_start_max_oracle_warmup{sfx}"] = worst(r["uncalibrated_oracle_warmup"])
         for name, v in r.items():
