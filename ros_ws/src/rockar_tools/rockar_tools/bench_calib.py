@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import multiprocessing
 from collections.abc import Callable
 from typing import Any
 
@@ -138,6 +139,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_false",
         help="do not also run the real-tracker sessions from the warm-ups stopped at the rotation+offset rule"
         " (keys ending in _rotation_offset_rule)",
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="run the VIO seeds in this many processes (the figures do not change)"
     )
     parser.add_argument(
         "--uncalibrated-only",
@@ -307,6 +311,25 @@ def _edges(kind: str) -> list[str]:
     return ["tracker", "oracle"] if kind == "both" else [kind]
 
 
+@dataclasses.dataclass
+class SeedResult:
+    """One seed's VIO figures: per edge source the drift of each case [%]; per warm-up the lock time [s], the
+    refined calibration's errors and the rotation+offset rule's lock time."""
+
+    runs: dict[str, dict[str, float]]
+    lock: dict[str, float]
+    errors: dict[str, dict[str, float]]
+    lock_ro: dict[str, float]
+
+
+_JOB: Callable[[int], SeedResult] | None = None  # the seed runner of the current _vio call (for the workers)
+
+
+def _run_job(seed: int) -> SeedResult:
+    assert _JOB is not None
+    return _JOB(seed)
+
+
 def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dict[str, Any]:
     site, ren, tpl = _site(args.site_seed)
     T_init = np.asarray(tpl.T_slope_camera_init, dtype=np.float64)
@@ -329,13 +352,16 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
     def render_fn(K: Any, width: int, height: int, T_slope_camera: Any, **kw: Any) -> Any:
         return ren.render(K, width, height, T_slope_camera, **kw).rgb
 
-    for seed in seeds:
+    def one(seed: int) -> SeedResult:
+        """The VIO cases of one seed (in a worker process with ``--jobs``)."""
+        runs_s: dict[str, dict[str, float]] = {e: {} for e in edges}
+        res = SeedResult(runs_s, {}, {}, {})
         warm: dict[str, VioConfig] = {}
         for kind in edges:
             scale = args.tracker_scale if kind == "tracker" else args.scale
             sess = _session(site, ren, seed, args.seconds, scale, T_init)
             until = args.render_s if args.render_s > 0 else None
-            frames = render_session(sess, until_s=until, progress=True, desc=f"render seed {seed} x{scale:g}")
+            frames = render_session(sess, until_s=until, progress=args.jobs <= 1, desc=f"render seed {seed} x{scale:g}")
             base = VioConfig(camera_rate_hz=sess.config.camera_rate_hz, none_after_s=15.0, online_calibration=False)
             if args.window_size is not None:
                 base.window_size = int(args.window_size)
@@ -362,11 +388,11 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
                     render=render_fn,
                 )
                 warm[w] = wu.config
-                lock[w].append(wu.lock_s)
-                calib_err[w].append(wu.errors)
+                res.lock[w] = wu.lock_s
+                res.errors[w] = wu.errors
                 if wu.rotation_offset is not None:
                     warm[f"{w}_ro"] = wu.rotation_offset[0]
-                    lock_ro[w].append(wu.rotation_offset[1])
+                    res.lock_ro[w] = wu.rotation_offset[1]
                 print(
                     f"vio seed {seed}: {w} warm-up: {wu.vio.calibration_status()}; {wu.lock_s:.1f} s of lock, off by "
                     + ", ".join(f"{k} {v:.3f}" for k, v in wu.errors.items())
@@ -431,9 +457,29 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
                     )
                 )
                 drift = s.get("drift_10s_pct")
-                runs[kind].setdefault(name, []).append(float("nan") if drift is None else float(drift))
-                print(f"vio seed {seed} {kind} edge {name}: drift_10s_pct {runs[kind][name][-1]:.3f}")
+                runs_s[kind][name] = float("nan") if drift is None else float(drift)
+                print(f"vio seed {seed} {kind} edge {name}: drift_10s_pct {runs_s[kind][name]:.3f}", flush=True)
             del frames
+        return res
+
+    global _JOB
+    _JOB = one
+    if args.jobs > 1:
+        # one process per seed (fork: the site, template and renderer are shared copy-on-write); the seeds are
+        # independent, so the figures are those of the serial run
+        with multiprocessing.get_context("fork").Pool(min(args.jobs, len(seeds))) as pool:
+            results = pool.map(_run_job, seeds, chunksize=1)
+    else:
+        results = [one(seed) for seed in seeds]
+    for r_s in results:
+        for kind, cases_s in r_s.runs.items():
+            for name, drift_s in cases_s.items():
+                runs[kind].setdefault(name, []).append(drift_s)
+        for w in warmups:
+            lock[w].append(r_s.lock[w])
+            calib_err[w].append(r_s.errors[w])
+            if w in r_s.lock_ro:
+                lock_ro[w].append(r_s.lock_ro[w])
 
     def med(v: list[float]) -> float | None:
         f = [x for x in v if np.isfinite(x)]
