@@ -10,26 +10,35 @@
   :mod:`rock_tracking.vio.metrics`) started with no calibration (production defaults: the nominal mounting,
   zero time offset, nominal noise densities) on the simulator's tablet *with online refinement* of the
   camera–IMU rotation, time offset and lever arm (``online_calibration``), **after the refinement has converged
-  in lock**: a lock-only warm-up (edge poses, oracle noise, on a look-around trajectory of the same tablet, no
-  frames rendered) runs from the production defaults until
-  :meth:`~rock_tracking.vio.estimator.VisualInertialOdometry.calibration_converged` (rotation / offset 1-sigma
-  at a calibration file's 0.5 deg / 2 ms; at most ``--warmup-max-s``), then the look-away session starts from
+  in lock**: a lock-only warm-up on a look-around trajectory of the same tablet runs from the production defaults
+  until :meth:`~rock_tracking.vio.estimator.VisualInertialOdometry.calibration_converged` (rotation / offset
+  1-sigma at a calibration file's 0.5 deg / 2 ms and the lever arm's at ``calib_lever_arm_converged_sigma_m``, or
+  ``calib_converged_max_lock_s`` of lock; ``--lever-arm-sigma-m``; at most ``--warmup-max-s``), then the
+  look-away session starts from
   :meth:`~rock_tracking.vio.estimator.VisualInertialOdometry.refined_config` (the refined values with their
   posterior 1-sigmas as priors; pose, velocity and biases are learnt again).  Median over ``--seeds``, ``_max``
-  the worst seed, ``vio_uncalibrated_lock_s`` the lock time the refinement needed;
+  the worst seed, ``vio_uncalibrated_lock_s`` the lock time the refinement needed, ``vio_warmup_calib_*`` the
+  refined calibration's errors at the stop (medians; per seed in ``vio_warmup_per_seed``);
   ``..._first_lock``: the same from the production defaults with no warm-up (the session's ~3.4 s of lock,
   1.5 s of it a still hold: the rotation is not observable yet, see docs/CALIBRATION.md);
   on the same frames: ``vio_drift_10s_pct_calibrated`` (the sim calibration given, refinement off, as
   ``rockar bench vio``).
-- **Edge source** (``--edge``, default ``both``): the keys above come from the *real edge tracker* on 640x480
-  frames (``--tracker-scale``) with the node's EDGE-mode front-end rate, as ``rockar bench vio`` and the field
-  run it; the same cases with the oracle edge (ground truth + white noise, 3 mm / 0.05 deg, half resolution,
-  ``--scale``, every frame's front end: the set-up of the files before 24 Dec 17:00) give the keys ending in
-  ``_oracle``, and on ``--ablation-seeds`` also ``..._calibrated_online_oracle``,
+- **Warm-up edge source** (``--warmup-edge``, default ``both``): the keys above come from a warm-up on the *real
+  edge tracker* running on rendered 640x480 frames (re-acquiring from the VIO's prediction, the front end at the
+  node's EDGE-mode rate), as the field does; the same warm-up on the oracle's edge poses (no frames rendered: the
+  set-up of the files before 24 Dec 21:00) gives the keys ending in ``_oracle_warmup``.  With the lever arm in the
+  rule, the sessions from the same warm-ups stopped where the rotation and offset alone had converged give the keys
+  ending in ``_rotation_offset_rule`` (``--no-compare-rules`` skips them).
+- **Session edge source** (``--edge``, default ``both``): the keys above come from the *real edge tracker* on
+  640x480 frames (``--tracker-scale``) with the node's EDGE-mode front-end rate, as ``rockar bench vio`` and the
+  field run it; the same cases with the oracle edge (ground truth + white noise, 3 mm / 0.05 deg, half resolution,
+  ``--scale``, every frame's front end: the set-up of the files before 24 Dec 17:00), from the oracle's warm-up,
+  give the keys ending in ``_oracle``, and on ``--ablation-seeds`` also ``..._calibrated_online_oracle``,
   ``..._no_refinement_oracle`` (the nominal mounting as it is) and, on a tablet whose IMU is turned 5 deg with a
   +40 ms offset and a 10 cm lever arm, ``..._5deg_40ms_oracle`` (warm-up and refinement) and
-  ``..._5deg_40ms_no_refinement_oracle``.  The warm-up is the oracle's for both (it renders no frames).
-  Frames are rendered up to ``--render-s`` (the 10 s horizon after the loss at ~3.4 s).
+  ``..._5deg_40ms_no_refinement_oracle``.
+  Frames are rendered up to ``--render-s`` (the 10 s horizon after the loss at ~3.4 s).  ``--jobs`` runs the seeds
+  in parallel processes (same figures).
 """
 
 from __future__ import annotations
