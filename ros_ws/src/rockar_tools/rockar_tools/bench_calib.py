@@ -417,7 +417,7 @@ def _vio(args: argparse.Namespace, seeds: list[int], ablation: list[int]) -> dic
                 "uncalibrated": (warm[warmups[0]] if kind == "tracker" else warm["oracle"], stamps, imu),
                 "uncalibrated_first_lock": (online, stamps, imu),
             }
-            if kind == "tracker":
+            if kind == edges[0]:
                 for i, w in enumerate(warmups):
                     sfx = "_oracle_warmup" if i > 0 else ""
                     if i > 0:
@@ -543,8 +543,10 @@ def run(args: argparse.Namespace) -> int:
         return [int(s) for s in str(text).split(",") if s.strip()]
 
     results: dict[str, Any] = {}
-    results.update(_camera(seeds(args.cam_seeds)))
-    results.update(_camera_imu(seeds(args.imu_seeds)))
+    if seeds(args.cam_seeds):  # empty: skipped (VIO diagnosis runs)
+        results.update(_camera(seeds(args.cam_seeds)))
+    if seeds(args.imu_seeds):
+        results.update(_camera_imu(seeds(args.imu_seeds)))
     if not args.no_vio:
         results.update(_vio(args, seeds(args.seeds), seeds(args.ablation_seeds)))
         results["vio_edge"] = _edges(args.edge)
