@@ -99,6 +99,16 @@ def _colors(name: str, n: int = 16) -> list[str]:
     return [_hex(lut[int(round(i * 255 / (n - 1)))]) for i in range(n)]
 
 
+def calibration_text(values: dict[str, str]) -> str:
+    """What the page says about the camera-IMU calibration, from the ``vio_fallback`` diagnostics: its
+    ``calibration`` label (file, or "uncalibrated: nominal mounting", and "refined online") and, while the VIO
+    refines it online, which quantity is still unobserved and the motion that excites it (issue 24 §3)."""
+    from rock_tracking.vio.calibration import describe_online_calibration  # numpy + yaml only
+
+    words = describe_online_calibration(values)
+    return values.get("calibration", "") + (f"; {words}" if words else "")
+
+
 def _hex(rgb: Any) -> str:
     r, g, b = (int(c) for c in rgb)
     return f"#{r:02x}{g:02x}{b:02x}"
@@ -182,6 +192,8 @@ class FieldViewNode(RockNode):
         self._pose_state: dict[str, Any] = {"source": C.POSE_SOURCE_NONE}
         self._node_errors: dict[str, tuple[float, str]] = {}
         self._recorder: dict[str, Any] | None = None
+        #: the VIO's camera-IMU calibration in words (its diagnostics' ``calibration`` and online-refinement keys)
+        self._calibration = ""
         self._layer = "planar"
         self._opacity = 0.6
         self._guide_enabled = True
@@ -487,6 +499,8 @@ class FieldViewNode(RockNode):
             values = {k.key: k.value for k in st.values}
             if "recording" in values or name.endswith("recorder"):
                 self._recorder = {"node": name, **values}
+            if "calibration" in values and name.endswith("vio_fallback"):
+                self._calibration = calibration_text(values)
             # a node's diagnostics keep the last problem's message (RockNode.problem): show it while it is new
             # (it appeared or changed within _ERROR_TTL_S), an ERROR as long as the node reports it
             text = f"{name}: {st.message}"
@@ -590,6 +604,7 @@ class FieldViewNode(RockNode):
             guide_hint=self.guide_hint(),
             errors=self._errors(),
             recorder=self._recorder_text(),
+            calibration=self._calibration,
         )
         self.server.publish(st)
 

@@ -217,6 +217,7 @@ function onStatus(m) {
     b.setAttribute("aria-pressed", String(S.recording));
     $("record-info").textContent = rec.text || "recorder: unknown";
   }
+  if (m.calibration) $("calibration").textContent = "calibration: " + m.calibration;
   // plain-words problems from the graph (camera disconnected, template not found, …)
   const now = new Set();
   for (const e of m.errors || []) { now.add("g:" + e); setError("g:" + e, e); }
