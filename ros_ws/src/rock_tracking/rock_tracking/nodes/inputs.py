@@ -8,6 +8,10 @@ instead.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from contextlib import ExitStack
+from typing import Any
+
 from rclpy.node import Node
 
 
@@ -22,3 +26,32 @@ def inputs_node(node: Node) -> Node:
         enable_rosout=False,
         start_parameter_services=False,
     )
+
+
+def wait_and_take(
+    wait_set: Any, guard: Any, subs: Sequence[Any], timeout_s: float, max_take: int, passive: Sequence[Any] = ()
+) -> list[tuple[Any, Any, dict[str, Any]]]:
+    """One round of a worker on an :func:`inputs_node`: wait up to ``timeout_s`` [s] (``wait_set``: an rcl wait
+    set sized for ``subs`` and one guard condition) until a message is there or ``guard`` is triggered, then take
+    up to ``max_take`` messages from each ready subscription and from every ``passive`` one (which does not wake
+    the wait), passive first. Returns ``(subscription, message or its bytes, rmw message info)`` in take order."""
+    got: list[tuple[Any, Any, dict[str, Any]]] = []
+    with ExitStack() as handles:
+        for sub in (*passive, *subs):
+            handles.enter_context(sub.handle)
+        handles.enter_context(guard.handle)
+        wait_set.clear_entities()
+        for sub in subs:
+            wait_set.add_subscription(sub.handle)
+        wait_set.add_guard_condition(guard.handle)
+        wait_set.wait(max(0, int(timeout_s * 1e9)))
+        ready = wait_set.get_ready_entities("subscription")
+        for sub in (*passive, *subs):
+            if sub.handle.pointer not in ready and not any(sub is p for p in passive):
+                continue
+            for _ in range(max_take):
+                msg = sub.handle.take_message(sub.msg_type, sub.raw)  # (message or bytes, info) or None
+                if msg is None:
+                    break
+                got.append((sub, msg[0], msg[1]))
+    return got

@@ -49,7 +49,6 @@ import re
 import shutil
 import threading
 import time
-from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -67,7 +66,7 @@ from rock_tracking.bag.errors import BagError
 from rock_tracking.bag.reader import raw_endpoint_type
 from rock_tracking.bag.recording import ThreadedRecorder
 from rock_tracking.bag.writer import topic_key
-from rock_tracking.nodes.inputs import inputs_node
+from rock_tracking.nodes.inputs import inputs_node, wait_and_take
 
 if TYPE_CHECKING:  # the fallback (geometry_msgs' Python classes, numpy's pose maths) only where tf2_msgs is missing
     from rock_tracking.nodes.tf_fallback import TfRecordingFallback
@@ -155,27 +154,13 @@ class BatchInbox:
         if len(subs) != self._wait_size:
             self._wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0, self.node.context.handle)
             self._wait_size = len(subs)
-        ws = self._wait_set
-        got: list[tuple[int, int, str, bytes, dict[str, Any]]] = []
-        with ExitStack() as handles:
-            for _name, sub in subs:
-                handles.enter_context(sub.handle)
-            handles.enter_context(self._guard.handle)
-            ws.clear_entities()
-            for _name, sub in subs:
-                ws.add_subscription(sub.handle)
-            ws.add_guard_condition(self._guard.handle)
-            ws.wait(max(0, int(timeout_s * 1e9)))
-            ready = ws.get_ready_entities("subscription")
-            for name, sub in subs:
-                if sub.handle.pointer not in ready:
-                    continue
-                for _ in range(self.max_take):
-                    msg = sub.handle.take_message(sub.msg_type, True)  # (bytes, message info) or None
-                    if msg is None:
-                        break
-                    data, info = msg
-                    got.append((int(info.get("received_timestamp") or 0), len(got), name, data, info))
+        name_of = {id(sub): name for name, sub in subs}
+        got = [
+            (int(info.get("received_timestamp") or 0), i, name_of[id(sub)], data, info)
+            for i, (sub, data, info) in enumerate(
+                wait_and_take(self._wait_set, self._guard, [sub for _n, sub in subs], timeout_s, self.max_take)
+            )
+        ]
         got.sort()  # reception order across the topics (the index keeps each topic's own order on equal times)
         for _t, _i, name, data, info in got:
             try:

@@ -56,7 +56,6 @@ import queue
 import threading
 import time
 from collections import deque
-from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -83,7 +82,7 @@ from rock_msgs_py.pose_msgs import (
     pose_cov_stamped_to_matrix,
     stamp_to_ns,
 )
-from rock_tracking.nodes.inputs import inputs_node
+from rock_tracking.nodes.inputs import inputs_node, wait_and_take
 from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.blas import pin_blas_threads
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
@@ -227,26 +226,12 @@ class WorkerInbox:
     def take(self, timeout_s: float) -> int:
         """Wait up to ``timeout_s`` [s] for messages, then hand every message there to its callback; returns how
         many. A callback's exception propagates (the node's callbacks count bad input and never raise)."""
-        ws = self._wait_set
-        with ExitStack() as handles:
-            for sub in self.passive + tuple(self.subscriptions):
-                handles.enter_context(sub.handle)
-            handles.enter_context(self._guard.handle)
-            ws.clear_entities()
-            for sub in self.subscriptions:
-                ws.add_subscription(sub.handle)
-            ws.add_guard_condition(self._guard.handle)
-            ws.wait(max(0, int(timeout_s * 1e9)))
-            ready = ws.get_ready_entities("subscription")
-            got: list[tuple[Any, Any]] = []
-            for sub in self.passive + tuple(self.subscriptions):
-                if sub not in self.passive and sub.handle.pointer not in ready:
-                    continue
-                for _ in range(self.max_take):
-                    msg = sub.handle.take_message(sub.msg_type, sub.raw)  # (message or bytes, info) or None
-                    if msg is None:
-                        break
-                    got.append((sub.callback, msg[0]))
+        got = [
+            (sub.callback, msg)
+            for sub, msg, _info in wait_and_take(
+                self._wait_set, self._guard, self.subscriptions, timeout_s, self.max_take, self.passive
+            )
+        ]
         for callback, msg in got:
             callback(msg)
         self.taken += len(got)
