@@ -10,7 +10,8 @@ say() { printf '[bootstrap] %s\n' "$*" >&2; }
 
 want=$(cat "$root/requirements.lock" "$root"/ros_ws/src/*/setup.py "$root"/scripts/bootstrap.sh \
   "$root"/scripts/build_tf2_msgs.sh "$root"/scripts/tf2_msgs_build.lock "$root"/ros_ws/src/tf2_msgs/*.* \
-  "$root"/ros_ws/src/tf2_msgs/*/* | sha256sum | cut -d' ' -f1)
+  "$root"/ros_ws/src/tf2_msgs/*/* $(find "$root/ros_ws/src" -name '*.c' -not -path '*/tf2_msgs/*' | sort) \
+  | sha256sum | cut -d' ' -f1)
 if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
@@ -62,6 +63,17 @@ say "pinning pip ($PIP_PIN)"
 "$venv/bin/python" -m pip install -q --disable-pip-version-check "$PIP_PIN"
 say "installing pinned dependencies (requirements.lock)"
 "$venv/bin/python" -m pip install -q --disable-pip-version-check -r "$root/requirements.lock"
+# The C kernels (rock_geometry.native) are compiled by the editable install: gcc and the interpreter's headers.
+if ! command -v gcc >/dev/null || ! "$venv/bin/python" -c 'import os, sysconfig, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))'; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    say "installing gcc and python3-dev (RockAR's C kernels are compiled at install)"
+    (apt-get install -y -qq gcc python3-dev >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq gcc python3-dev >/dev/null; }) || true
+  fi
+  if ! command -v gcc >/dev/null || ! "$venv/bin/python" -c 'import os, sysconfig, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))'; then
+    say "RockAR's C kernels need gcc and the headers of $("$venv/bin/python" -c 'import sys; print(sys.executable)') (Python.h): install them (Debian: apt-get install gcc python3-dev) and retry."
+    exit 1
+  fi
+fi
 say "installing the workspace packages (editable)"
 "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
   -e "$root/ros_ws/src/rock_geometry" -e "$root/ros_ws/src/rock_msgs_py" -e "$root/ros_ws/src/rock_susceptibility" \

@@ -1,10 +1,20 @@
 """ament_python package rock_tracking (see package.xml)."""
 
 from glob import glob
+from pathlib import Path
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = "rock_tracking"
+
+# The C kernels: every PACKAGE/**/NAME.c is the extension module PACKAGE.….NAME, built in place by the editable
+# install (rock_geometry.native.load imports them). No -march=native and no -ffast-math: the results must not
+# depend on the build machine's vector unit or on reassociated sums (the same bag replays to the same poses).
+COMPILE_ARGS = ["-O3", "-std=c11", "-fno-math-errno", "-Wall", "-Wno-unused-function"]
+NATIVE = [
+    Extension(".".join(Path(src).with_suffix("").parts), [src], extra_compile_args=COMPILE_ARGS)
+    for src in sorted(glob(PACKAGE + "/**/*.c", recursive=True))
+]
 
 setup(
     name=PACKAGE,
@@ -37,8 +47,9 @@ setup(
         "laspy>=2.5,<3",
         "playwright>=1.49,<2",
     ],
+    ext_modules=NATIVE,
     package_data={PACKAGE: ["data/*", "data/**/*", "view/static/*"]},
-    zip_safe=True,
+    zip_safe=False,
     maintainer="RockAR developers",
     maintainer_email="dev@rockar.invalid",
     description=(
