@@ -99,7 +99,7 @@ if [ -z "${ROCKAR_SKIP_TF2_MSGS:-}" ]; then
   "$root/scripts/build_tf2_msgs.sh" --prefix "$venv"
 fi
 # --- numba: fill the on-disk cache (issue 28) -----------------------------------------------------------
-# Run every numba kernel of the live graph once (rockar_tools/numba_warm.py: overlay, edge tracker, VIO), so
+# Run every numba kernel of the live graph once (rockar_tools/numba_warm.py: the overlay renderer's), so
 # the first graph start loads compiled kernels from numba's cache (__pycache__ beside the sources) instead of
 # compiling them (~20 s).  numba's ahead-of-time compiler is deprecated; this is the supported way.  Never
 # fatal: a cold cache only costs start-up time.  ROCKAR_SKIP_NUMBA_WARM=1 skips it.

@@ -27,7 +27,7 @@ NODES = {
     "rock_susceptibility.nodes.map_server": (),
     "rock_tracking.nodes.overlay_renderer": ("numba", "llvmlite", "cv2", "scipy"),  # scipy: numba loads its core
     # the two ray casters: Embree (rock_geometry.raycast), never Open3D
-    "rock_tracking.nodes.edge_tracker": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
+    "rock_tracking.nodes.edge_tracker": ("cv2", "embreex"),  # no numba: its kernels are C (issue 28 §2)
     "rock_tracking.nodes.vio_fallback": ("cv2", "embreex"),  # no numba: its kernels are numpy (issue 28 §2)
     "rock_tracking.nodes.field_view": ("scipy",),  # the tap query's kd-trees
 }
@@ -65,6 +65,39 @@ def test_the_vio_core_runs_without_numba() -> None:
         "    edge = EdgeObservation('TRACKING', np.eye(4), np.eye(6) * 1e-6) if k < 4 else EdgeObservation('LOST')\n"
         "    out = core.process(np.ascontiguousarray(tex[:, k : k + 160]), stamp, edge)\n"
         "assert out is not None\n"
+    )
+    loaded = _loaded(code)
+    assert "cv2" in loaded
+    assert not {"numba", "llvmlite", "scipy"} & set(loaded), loaded
+
+
+def test_the_edge_tracker_core_runs_without_numba(tmp_path: Path) -> None:
+    """The edge tracker's frames (site sampling with the occlusion cache, the moving-edge search, the robust fit,
+    acquisition and tracking) run on its C kernels (rock_tracking/tracker/_kernels.c), numpy and OpenCV: numba,
+    LLVM and scipy (numba's LAPACK) are never loaded.  The frames are rendered here (the renderer loads numba)."""
+    import numpy as np
+
+    from rock_geometry.camera import PinholeCamera
+    from rock_sim.tracker_scene import BlockRenderer, block_scene
+
+    cam = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
+    sc = block_scene(0)
+    rng = np.random.default_rng(0)
+    render = BlockRenderer(sc)
+    frames = np.stack([np.atleast_3d(render.render(cam, sc.T_slope_camera_init, rng=rng))[:, :, 0] for _ in range(6)])
+    np.save(tmp_path / "frames.npy", frames)
+    code = (
+        "import numpy as np\n"
+        "from rock_geometry.camera import PinholeCamera\n"
+        "from rock_sim.tracker_scene import block_scene, edge_contrast\n"
+        "from rock_tracking.tracker import EdgeTracker\n"
+        "K = np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]])\n"
+        "cam = PinholeCamera(320, 240, K, [-0.1, 0.02, 0, 0, 0])\n"
+        "sc = block_scene(0)\n"
+        "trk = EdgeTracker(sc.template(cam, kind='PRO_SP', edges=edge_contrast(sc) >= 15.0), cam)\n"
+        f"frames = np.load({str(tmp_path / 'frames.npy')!r})\n"
+        "states = [trk.process(f, i * 33_333_333).state.name for i, f in enumerate(frames)]\n"
+        "assert states[-1] == 'TRACKING', states\n"
     )
     loaded = _loaded(code)
     assert "cv2" in loaded

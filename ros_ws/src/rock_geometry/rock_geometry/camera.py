@@ -96,8 +96,21 @@ def _kernels() -> Any:
     return _camera_kernels
 
 
+_NUMPY_ONLY = False
+
+
+def numpy_only() -> None:
+    """From now on this process projects and undistorts on the numpy twins whatever the point count (the same
+    values): for a process that must never load numba and LLVM (~150 MB resident, issue 28 §2) although it may
+    project a few thousand points at once (the edge tracker node's template sketch)."""
+    global _NUMPY_ONLY
+    _NUMPY_ONLY = True
+
+
 def _compiled(n: int) -> Any | None:
     """The compiled kernels' module for ``n`` points, or None for the numpy twins."""
+    if _NUMPY_ONLY:
+        return None
     return _kernels() if n >= COMPILED_MIN_POINTS or "numba" in sys.modules else None
 
 

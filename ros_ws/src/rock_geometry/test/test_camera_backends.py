@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -111,3 +113,22 @@ def test_small_sets_load_no_numba_and_large_ones_do() -> None:
     )
     assert not _loaded_after(setup.replace("N, 2", "300, 2"))
     assert _loaded_after(setup.replace("N, 2", "5000, 2"))
+
+
+def test_a_numpy_only_process_projects_large_sets_without_numba() -> None:
+    """``numpy_only()`` (the edge tracker node's): 5000 points on the numpy twins, the kernels' values, no numba."""
+    code = (
+        "import numpy as np\nfrom rock_geometry import camera as C\n"
+        "cam = C.PinholeCamera(640, 480, np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), [-0.1, 0, 0, 0, 0])\n"
+        "px = np.random.default_rng(0).uniform(0, 480, (5000, 2))\n"
+        "C.numpy_only()\n"
+        "xy = cam.undistort_points(px)\n"
+        "np.save(OUT, cam.project(np.column_stack([xy, np.ones(len(xy))])))\n"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        out = str(Path(tmp) / "uv.npy")
+        assert not _loaded_after(code.replace("OUT", repr(out)))
+        uv = np.load(out)
+    cam = C.PinholeCamera(640, 480, np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), [-0.1, 0, 0, 0, 0])
+    xy = cam.undistort_points(np.random.default_rng(0).uniform(0, 480, (5000, 2)))  # the compiled kernels here
+    np.testing.assert_array_equal(uv, cam.project(np.column_stack([xy, np.ones(len(xy))])))

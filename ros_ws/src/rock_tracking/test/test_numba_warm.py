@@ -33,13 +33,10 @@ def test_main_names_a_failing_part_and_still_succeeds(
 
 
 def test_the_warm_ups_cover_what_real_inputs_need() -> None:
-    """A real camera has distortion (the undistortion kernel) and the frames arrive as read-only zero-copy
-    views (another signature of the edge search): both were compiled on the first real frame before."""
+    """A real camera has distortion (the undistortion kernel): it was compiled on the first real frame before.
+    (The edge tracker's kernels are C: no part warms them.)"""
     from rock_geometry import _camera_kernels, camera
-    from rock_tracking.tracker import fused
 
     camera.warm_kernels()
     assert _camera_kernels.undistort_kernel.signatures
-    numba_warm.warm_tracker()
-    readonly = [sig[0] for sig in fused.search_edges_nb.signatures if getattr(sig[0], "mutable", True) is False]
-    assert readonly, fused.search_edges_nb.signatures
+    assert "tracker" not in numba_warm.PARTS

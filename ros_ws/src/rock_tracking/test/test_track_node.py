@@ -168,8 +168,16 @@ import sys
 import numpy as np
 from rock_geometry.camera import PinholeCamera
 from rock_tracking.nodes.edge_tracker import _template_sketch
-from rock_tracking.tracker import EdgeTracker, robust
+from rock_tracking.tracker import EdgeTracker
+from rock_tracking.tracker import tracker as tracker_mod
 from rock_sim.tracker_scene import block_scene, edge_contrast
+
+fits = []
+real_fit = tracker_mod.fit_stage_nb
+def counted_fit(*args):
+    fits.append(1)
+    return real_fit(*args)
+tracker_mod.fit_stage_nb = counted_fit
 
 cam = PinholeCamera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), [-0.1, 0.02, 0, 0, 0])
 sc = block_scene(0)
@@ -177,15 +185,15 @@ trk = EdgeTracker(sc.template(cam, kind="PRO_SP", edges=edge_contrast(sc) >= 15.
 frame = _template_sketch(trk.model, cam) if sys.argv[1] == "sketch" else np.zeros((240, 320), np.uint8)
 for i in range(4):
     trk.process(frame, i)
-print(len(robust._irls_nb.signatures))
+print(len(fits))
 """
 
 
 @pytest.mark.parametrize("frame, compiles_irls", [("sketch", True), ("blank", False)])
-def test_warm_up_sketch_reaches_the_irls_kernel(frame: str, compiles_irls: bool, tmp_path: Path, ros_env) -> None:
-    """The node's warm-up frame must run the robust pose update, so its numba kernel is compiled (or loaded)
-    before the first camera frame; a blank frame, the former warm-up, never reaches it."""
-    env = {**ros_env, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+def test_warm_up_sketch_reaches_the_irls_kernel(frame: str, compiles_irls: bool, ros_env) -> None:
+    """The node's warm-up frame must run the robust pose update (the fit kernel; with numba, its compilation had
+    to happen there rather than on the first camera frame); a blank frame, the former warm-up, never reaches it."""
+    env = dict(ros_env)
     out = subprocess.run(
         [sys.executable, "-c", _WARM_UP_PROBE, frame], env=env, capture_output=True, text=True, timeout=600, check=True
     )

@@ -4,9 +4,10 @@ install; numba's ahead-of-time compiler is deprecated, its cache is the supporte
 
 ``scripts/bootstrap.sh`` runs it after installing the packages.  Each part drives the same public code path
 the node's own warm-up uses, on a small synthetic input: the overlay renderer (chunk culling, splatting with
-and without an occluder, blending; the camera projection kernels) and the edge tracker (edge search, IRLS).
-The VIO has no numba kernels (``rock_tracking/vio/kernels.py`` is numpy; issue 28 §2: its process no longer
-loads numba and LLVM).  A part that fails is reported and skipped: a cold cache only costs start-up time.
+and without an occluder, blending; the camera projection kernels).  The VIO has no numba kernels
+(``rock_tracking/vio/kernels.py`` is numpy) and the edge tracker's are C (``rock_tracking/tracker/_kernels.c``,
+built by the bootstrap's install): issue 28 §2, neither process loads numba and LLVM.  A part that fails is
+reported and skipped: a cold cache only costs start-up time.
 """
 
 from __future__ import annotations
@@ -48,25 +49,7 @@ def _warm_generic_blend() -> None:
     splat.blend(out, ibuf, np.zeros((1, 3), np.uint8), np.full(1, 128, np.uint16), rows, cols)
 
 
-def warm_tracker() -> None:
-    """A few frames of the synthetic block scene's template sketch through the edge tracker."""
-    from rock_sim.tracker_scene import block_scene
-    from rock_tracking.nodes.edge_tracker import _template_sketch
-    from rock_tracking.tracker import EdgeTracker, TrackerModel
-
-    scene = block_scene(0)
-    model = TrackerModel.from_template(scene.template(_CAM))
-    tracker = EdgeTracker(model, _CAM)
-    sketch = _template_sketch(model, _CAM)
-    for i in range(4):
-        tracker.process(sketch, i)
-    sketch.setflags(write=False)  # camera frames arrive as read-only zero-copy views: another signature
-    tracker.process(sketch, 4)
-    tracker.reset()  # and the first camera frame is an acquisition frame (its coarse levels' hypotheses)
-    tracker.process(sketch, 5)
-
-
-PARTS: dict[str, Callable[[], None]] = {"overlay": warm_overlay, "tracker": warm_tracker}
+PARTS: dict[str, Callable[[], None]] = {"overlay": warm_overlay}
 
 
 def main() -> int:

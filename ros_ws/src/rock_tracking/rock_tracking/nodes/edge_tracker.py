@@ -46,7 +46,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
-from rock_geometry.camera import PinholeCamera, warm_kernels
+from rock_geometry.camera import PinholeCamera, numpy_only
 from rock_geometry.errors import ConversionError, RockARError
 from rock_msgs_py import contract as C
 from rock_msgs_py.contract import TrackerState
@@ -108,6 +108,7 @@ class EdgeTrackerNode(RockNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("edge_tracker", **kwargs)
+        numpy_only()  # the camera maths on numpy even for the template sketch: this process never loads numba
         values = self.declare_schema(SCHEMA)
         node = SCHEMA.build(EdgeTrackerParams, values)
         self.template_path = node.template_path
@@ -160,20 +161,17 @@ class EdgeTrackerNode(RockNode):
         self.create_image_subscription(C.TOPIC_IMAGE, self._on_image, camera)  # zero-copy pixels
 
     def _warm_up(self) -> None:
-        """Track a few sketches of the template at its initial pose before subscribing: loads (or compiles)
-        every numba kernel of the tracking path — edge search, IRLS — here instead of on the first camera
-        frame, where a first compilation on a busy machine took longer than a whole demo session."""
+        """Track a few sketches of the template at its initial pose before subscribing: the whole tracking path
+        (edge search, IRLS, the occlusion cache's first ray casts) runs once here instead of on the first camera
+        frame.  (Its kernels are C since issue 28 §2: nothing compiles any more; the node never loads numba.)"""
         t0 = time.perf_counter()
         try:
             probe = EdgeTracker(self.model, None, self.config)
             sketch = _template_sketch(self.model, probe.camera)
             for i in range(4):
                 probe.process(sketch, i)
-            # the camera frames come as read-only zero-copy views (another numba signature of the edge
-            # search), and a real camera's distortion needs the undistortion kernel
-            sketch.setflags(write=False)
+            sketch.setflags(write=False)  # the camera frames come as read-only zero-copy views
             probe.process(sketch, 4)
-            warm_kernels()
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return
