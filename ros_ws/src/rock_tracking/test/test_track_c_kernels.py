@@ -109,7 +109,7 @@ def test_the_fit_checks_its_pose_buffers_and_edge_indices() -> None:
         fit_stage_nb(*args, *tail)  # type: ignore[arg-type]
     buf.edge[0] = 0
     with pytest.raises(ValueError, match="T_out must have 2 dimension"):
-        fit_stage_nb(*args, np.empty((3, 4)), cov)  # type: ignore[arg-type]
+        fit_stage_nb(*args, np.empty((3, 4)), cov)  # type: ignore[arg-type, call-arg]
 
 
 def test_the_robust_entry_points_check_their_inputs() -> None:

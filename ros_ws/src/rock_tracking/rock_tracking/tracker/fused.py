@@ -23,7 +23,7 @@ releases the GIL in its loops.  The tests check each kernel against the NumPy / 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -33,7 +33,10 @@ from rock_geometry import native
 from rock_tracking.tracker.moving_edges import SiteState
 from rock_tracking.tracker.projection import OcclusionTester, TrackerModel
 
-_k = native.load("rock_tracking.tracker._kernels")
+if TYPE_CHECKING:  # its stub, _kernels.pyi
+    from rock_tracking.tracker import _kernels as _k
+else:
+    _k = native.load("rock_tracking.tracker._kernels")
 if tuple(SiteState) != (_k.OK, _k.NO_CONTRAST, _k.THRESHOLD, _k.OUTLIER, _k.OCCLUDED, _k.OUT_OF_IMAGE):
     raise ImportError("rock_tracking.tracker._kernels: its site states are not moving_edges.SiteState's")
 

@@ -16,6 +16,7 @@ Levenberg–Marquardt damping and iteratively re-weighted Tukey weights
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +24,10 @@ from numpy.typing import NDArray
 from rock_geometry import native
 from rock_geometry.camera import PinholeCamera
 
-_k = native.load("rock_tracking.tracker._kernels")  # the compiled kernels (C, _kernels.c)
+if TYPE_CHECKING:  # its stub, _kernels.pyi
+    from rock_tracking.tracker import _kernels as _k
+else:
+    _k = native.load("rock_tracking.tracker._kernels")  # the compiled kernels (C, _kernels.c)
 
 F64 = NDArray[np.float64]
 
