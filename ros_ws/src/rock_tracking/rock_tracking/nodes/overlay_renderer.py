@@ -66,7 +66,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from rock_geometry.camera import PinholeCamera, warm_kernels
+from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import RockARError
 from rock_geometry.limits import MAX_IMAGE_SIDE, check_image_size
 from rock_geometry.template import load_template
@@ -430,7 +430,8 @@ class OverlayRendererNode(RockNode):
 
     # --- inputs ------------------------------------------------------------------------
     def _warm_up(self) -> None:
-        """Render one small synthetic frame (loads the compiled splatting kernels and the JPEG encoder)."""
+        """Render one small synthetic frame (loads the C splatting kernels and the JPEG encoder; the image border's
+        undistortion and the renderer's projections never run the camera's numba kernels)."""
         t0 = time.perf_counter()
         try:
             cam = PinholeCamera(
@@ -442,7 +443,6 @@ class OverlayRendererNode(RockNode):
             renderer.set_layer("planar", xyz, values=rng.uniform(0.0, 1.0, 2000))
             out = renderer.render(np.zeros((120, 160, 3), np.uint8), np.eye(4), PoseStatus(source="EDGE"))
             array_to_compressed(out, "jpeg", 80, encoding="rgb8")
-            warm_kernels()  # the undistortion a real camera's distortion needs (the image border)
         except Exception as exc:  # a warm-up failure only costs speed on the first frames
             self.get_logger().warning(f"warm-up skipped: {exc!r}")
             return

@@ -19,7 +19,7 @@ template edges) in the ``slope`` frame and draws them on one camera image for th
    amber warning strip when an enabled layer has not been received or is empty.
 
 When the pose is not trustworthy (:func:`rock_tracking.overlay.status.pose_problem`) no map is
-drawn, only a banner saying why.  Pure numpy / numba / OpenCV: no rclpy.
+drawn, only a banner saying why.  Pure numpy / OpenCV / the C kernels of ``_splat.c`` (no numba): no rclpy.
 """
 
 from __future__ import annotations
@@ -53,6 +53,7 @@ from rock_tracking.overlay.splat import (
     build_index,
     chunk_spacing,
     near_any,
+    project_points,
     splat,
     upsample_map,
     visible_chunks,
@@ -588,7 +589,7 @@ class OverlayRenderer:
         """Sub-pixel image positions ``(N, 2)`` [px] of a point layer's points (original order; NaN behind)."""
         layer = self._layer(name)
         assert layer.index is not None
-        uv = self.camera.project_world(layer.index.points, invert(np.asarray(T_slope_camera, dtype=np.float64)))
+        uv = project_points(self.camera, layer.index.points, invert(np.asarray(T_slope_camera, dtype=np.float64)))
         out: F64 = np.empty_like(uv, dtype=np.float64)
         out[layer.index.order] = uv
         return out
@@ -763,7 +764,7 @@ class OverlayRenderer:
             self._cache = None
             return None, None
         layer = points[0]
-        uv = self.map_camera.project_world(self._probe(layer), T_cs)
+        uv = project_points(self.map_camera, self._probe(layer), T_cs)
         cache = self._cache
         if cache is None or cache.key != self._splat_key(layer):
             return None, uv
@@ -796,7 +797,7 @@ class OverlayRenderer:
                 ok &= (x >= b[0]) & (x <= b[1]) & (y >= b[2]) & (y <= b[3])
         if not ok.any():
             return 0
-        ua, ub, um = self.camera.project(Ac[ok]), self.camera.project(Bc[ok]), self.camera.project(Mc[ok])
+        ua, ub, um = (project_points(self.camera, P[ok]) for P in (Ac, Bc, Mc))
         if zdepth is not None:  # on the map raster: image pixel centres scaled by the raster's factor
             H, W = zdepth.shape
             sx, sy = W / self.camera.width, H / self.camera.height
