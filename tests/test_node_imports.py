@@ -25,7 +25,7 @@ NODES = {
     "rock_tracking.nodes.player": (),
     "rock_tracking.nodes.recorder": (),
     "rock_susceptibility.nodes.map_server": (),
-    "rock_tracking.nodes.overlay_renderer": ("numba", "llvmlite", "cv2", "scipy"),  # scipy: numba loads its core
+    "rock_tracking.nodes.overlay_renderer": ("cv2",),  # no numba: its kernels are C (issue 28 §2)
     # the two ray casters: Embree (rock_geometry.raycast), never Open3D
     "rock_tracking.nodes.edge_tracker": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
     "rock_tracking.nodes.vio_fallback": ("cv2", "embreex"),  # no numba: its kernels are numpy (issue 28 §2)
@@ -90,9 +90,38 @@ def test_the_vio_node_greys_colour_frames_as_the_tracker_does() -> None:
     assert grey_for_core(wide) is wide  # rgb16: the core's own conversion
 
 
-def test_scipy_loaded_by_the_renderer_is_numba_s_core_only() -> None:
-    probe = "import rock_tracking.nodes.overlay_renderer\nimport sys\nassert 'scipy.spatial' not in sys.modules"
-    subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=True)
+def test_the_renderer_core_runs_without_numba() -> None:
+    """The overlay's frames (culling, splatting with an occluder, the blends at full and half detail, the probe
+    points of the splat reuse, template edges, a camera with distortion) run on the C kernels of
+    rock_tracking/overlay/_splat.c: numba, LLVM and scipy (which numba loaded) are never imported."""
+    code = (
+        "import numpy as np\n"
+        "from rock_geometry.camera import PinholeCamera\n"
+        "from rock_tracking.overlay import OverlayConfig, OverlayRenderer, PoseStatus\n"
+        "K = np.array([[300.0, 0.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])\n"
+        "cam = PinholeCamera(320, 240, K, np.array([-0.1, 0.02, 0.001, -0.001, 0.0]))\n"
+        "r = OverlayRenderer(cam, OverlayConfig(layers=['planar', 'joint_sets', 'template_edges']))\n"
+        "rng = np.random.default_rng(0)\n"
+        "for name in ('planar', 'joint_sets'):\n"
+        "    xyz = rng.uniform([-3.0, -3.0, 5.0], [3.0, 3.0, 5.5], (40000, 3))\n"
+        "    r.set_layer(name, xyz, values=rng.integers(0, 3, 40000) if name == 'joint_sets' else rng.random(40000))\n"
+        "r.set_layer('template_edges', rng.uniform([-3.0, -3.0, 5.0], [3.0, 3.0, 5.5], (3000, 2, 3)))\n"
+        "image = np.zeros((240, 320, 3), np.uint8)\n"
+        "for k in range(3):\n"
+        "    T = np.eye(4)\n"
+        "    T[0, 3] = 0.05 * k\n"
+        "    out = r.render(image, T, PoseStatus(source='EDGE'))\n"
+        "    assert r.info.drawn and min(r.info.pixels_drawn.values()) > 0 and r.info.edges_drawn > 0, r.info\n"
+        "r.set_detail(0.5)\n"
+        "out = r.render(image, np.eye(4), PoseStatus(source='EDGE'))\n"
+        "assert r.info.raster_px == (160, 120) and min(r.info.pixels_drawn.values()) > 0, r.info\n"
+        "r.set_detail(0.7)\n"
+        "out = r.render(image, np.eye(4), PoseStatus(source='EDGE'))\n"
+        "assert min(r.info.pixels_drawn.values()) > 0, r.info\n"
+    )
+    loaded = _loaded(code)
+    assert "cv2" in loaded
+    assert not {"numba", "llvmlite", "scipy"} & set(loaded), loaded
 
 
 def test_map_server_reads_its_layers_without_numba(tmp_path: Path) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-from rock_tracking.overlay import splat
 from rockar_tools import numba_warm
 
 
@@ -14,11 +13,10 @@ def test_every_warm_up_part_runs(part: str) -> None:
     numba_warm.PARTS[part]()
 
 
-def test_the_overlay_part_compiles_the_splatting_kernels() -> None:
-    numba_warm.warm_overlay()
-    blends = (splat._blend_kernel, splat._blend_direct_kernel, splat._blend_double_kernel)
-    for kernel in (splat._visible_chunks, splat._splat_kernel, *blends):
-        assert kernel.signatures, kernel.__name__
+def test_the_overlay_has_no_warm_up_part() -> None:
+    """The renderer's kernels are C (rock_tracking/overlay/_splat.c): nothing of it to compile at start-up."""
+    assert "overlay" not in numba_warm.PARTS
+    assert not hasattr(numba_warm, "warm_overlay")
 
 
 def test_main_names_a_failing_part_and_still_succeeds(

@@ -303,17 +303,19 @@ static PyObject *narrow_chunks(PyObject *self, PyObject *args) {
 static inline void splat_row_blocks(float *restrict zrow, int32_t *restrict irow, int64_t u0, int64_t u1,
                                     float du0, float base, float k, int32_t ii) {
     for (int64_t ub = u0; ub <= u1; ub += BLOCK) {
-        int64_t nb = u1 - ub + 1;
+        /* 32-bit lanes throughout (the float compare, the lane limit, the index select): one mask width */
+        int32_t nb = (int32_t)(u1 - ub + 1 < BLOCK ? u1 - ub + 1 : BLOCK);
         float d0 = du0 + (float)(ub - u0);
         float *restrict zb = zrow + ub;
         int32_t *restrict ib = irow + ub;
-        for (int q = 0; q < BLOCK; q++) {
+        for (int32_t q = 0; q < BLOCK; q++) {
             float du = d0 + (float)q;
             float zf = base + du * du * k;
             float zr = zb[q];
-            int w = (zf < zr) & (q < nb);
+            int32_t ir = ib[q];
+            int32_t w = (zf < zr) & (q < nb);
             zb[q] = w ? zf : zr;
-            ib[q] = w ? ii : ib[q];
+            ib[q] = w ? ii : ir;
         }
     }
 }
