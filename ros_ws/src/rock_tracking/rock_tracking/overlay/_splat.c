@@ -490,12 +490,29 @@ typedef struct {
     const int32_t *ibuf;
     const uint16_t *pre, *keep;
     Py_ssize_t H, W, ih, iw, istride, n_points; /* istride: ibuf row stride [pixels] >= iw */
+    int64_t bad;                                 /* raster pixels naming no point of the tables */
 } Blend;
 
-/* the views of a blend call's arrays, checked against its sizes */
-static int blend_views(Views *v, PyObject *oout, PyObject *oibuf, PyObject *opre, PyObject *okeep, Blend *bl) {
+/* the blend factor keep[i] of the raster's point i (256: nothing to draw, also for no point, i < 0) */
+static inline int32_t factor(Blend *bl, int32_t i) {
+    if (i < 0) return 256;
+    if (i >= bl->n_points) {
+        bl->bad++;
+        return 256;
+    }
+    return (int32_t)bl->keep[i];
+}
+
+/* the views of a blend call's arrays, checked against its sizes, and its ranges (a0..a1 of 0..n, twice) */
+static int blend_views(Views *v, PyObject *oout, PyObject *oibuf, PyObject *opre, PyObject *okeep, Blend *bl,
+                       Py_ssize_t a0, Py_ssize_t a1, Py_ssize_t na, Py_ssize_t b0, Py_ssize_t b1, Py_ssize_t nb) {
     if (bl->istride < bl->iw || bl->ih < 0 || bl->iw < 0) {
         PyErr_SetString(PyExc_ValueError, "blend: raster rows shorter than its width");
+        return 0;
+    }
+    if (a0 < 0 || a1 > na || b0 < 0 || b1 > nb) {
+        PyErr_Format(PyExc_ValueError, "blend: rows [%zd, %zd) / columns [%zd, %zd) outside %zd x %zd", a0, a1, b0,
+                     b1, na, nb);
         return 0;
     }
     Py_ssize_t icount = bl->ih > 0 ? (bl->ih - 1) * bl->istride + bl->iw : 0;
@@ -506,17 +523,38 @@ static int blend_views(Views *v, PyObject *oout, PyObject *oibuf, PyObject *opre
     bl->ibuf = (const int32_t *)v->b[1].buf;
     bl->pre = (const uint16_t *)v->b[2].buf;
     bl->keep = (const uint16_t *)v->b[3].buf;
+    bl->bad = 0;
     return 1;
 }
 
-static int check_range(Py_ssize_t a0, Py_ssize_t a1, Py_ssize_t n, const char *what) {
-    if (a0 < 0 || a1 > n || (a0 > a1 && a1 >= 0)) {
-        PyErr_Format(PyExc_ValueError, "blend: %s range [%zd, %zd) is outside 0..%zd", what, a0, a1, n);
-        return 0;
+/* the end of a blend call: the pixels drawn, or an error for a raster naming points the tables do not hold */
+static PyObject *blend_result(Views *v, const Blend *bl, int64_t n) {
+    release(v);
+    if (bl->bad)
+        return PyErr_Format(PyExc_ValueError, "blend: %lld raster pixels name no point of the tables",
+                            (long long)bl->bad);
+    return PyLong_FromLongLong(n);
+}
+
+/* the blend of output rows v0..v1, columns u0..u1 where output pixel (v, u) samples raster pixel (rows[v], cols[u]),
+ * or (v, u) for no maps (NULL: inlined into each caller, so the identity case reads no maps); the pixels drawn */
+static inline int64_t blend_rows(Blend *bl, const int64_t *rows, const int64_t *cols, Py_ssize_t v0, Py_ssize_t v1,
+                                 Py_ssize_t u0, Py_ssize_t u1) {
+    int64_t n = 0;
+    for (Py_ssize_t v = v0; v < v1; v++) {
+        const int32_t *irow = bl->ibuf + (rows ? rows[v] : v) * bl->istride;
+        uint8_t *orow = bl->out + v * bl->W * 3;
+        for (Py_ssize_t u = u0; u < u1; u++) {
+            int32_t i = irow[cols ? cols[u] : u], b = factor(bl, i);
+            if (b >= 256) continue;
+            n++;
+            mix(orow + 3 * u, b, bl->pre + 3 * (Py_ssize_t)i);
+        }
     }
-    return 1;
+    return n;
 }
 
+/* output pixel (v, u) samples raster pixel (rows[v], cols[u]) */
 static PyObject *blend(PyObject *self, PyObject *args) {
     PyObject *oout, *oibuf, *opre, *okeep, *orows, *ocols;
     Blend bl;
@@ -525,45 +563,28 @@ static PyObject *blend(PyObject *self, PyObject *args) {
                           &okeep, &bl.n_points, &orows, &ocols, &v0, &v1, &u0, &u1))
         return NULL;
     Views views = {.n = 0};
-    if (!blend_views(&views, oout, oibuf, opre, okeep, &bl)) {
+    if (!blend_views(&views, oout, oibuf, opre, okeep, &bl, v0, v1, bl.H, u0, u1, bl.W)) {
         release(&views);
         return NULL;
     }
     VIEW(orows, bl.H, int64_t, 0, "blend rows");
     VIEW(ocols, bl.W, int64_t, 0, "blend cols");
     const int64_t *rows = BUF(4, int64_t), *cols = BUF(5, int64_t);
-    int ok = check_range(v0, v1, bl.H, "row") && check_range(u0, u1, bl.W, "column");
+    int ok = 1;
     for (Py_ssize_t v = 0; ok && v < bl.H; v++) ok = rows[v] >= 0 && rows[v] < bl.ih;
     for (Py_ssize_t u = 0; ok && u < bl.W; u++) ok = cols[u] >= 0 && cols[u] < bl.iw;
     if (!ok) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "blend: the index maps leave the raster");
         release(&views);
-        return NULL;
+        return PyErr_Format(PyExc_ValueError, "blend: the index maps leave the %zd x %zd raster", bl.ih, bl.iw);
     }
-    int64_t n = 0, bad = 0;
+    int64_t n = 0;
     Py_BEGIN_ALLOW_THREADS;
-    for (Py_ssize_t v = v0; v < v1; v++) {
-        const int32_t *irow = bl.ibuf + rows[v] * bl.istride;
-        uint8_t *orow = bl.out + v * bl.W * 3;
-        for (Py_ssize_t u = u0; u < u1; u++) {
-            int32_t i = irow[cols[u]];
-            if (i < 0) continue;
-            if (i >= bl.n_points) {
-                bad++;
-                continue;
-            }
-            int32_t b = bl.keep[i];
-            if (b >= 256) continue;
-            n++;
-            mix(orow + 3 * u, b, bl.pre + 3 * (Py_ssize_t)i);
-        }
-    }
+    n = blend_rows(&bl, rows, cols, v0, v1, u0, u1);
     Py_END_ALLOW_THREADS;
-    release(&views);
-    if (bad) return PyErr_Format(PyExc_ValueError, "blend: %lld raster pixels name no point of the tables", bad);
-    return PyLong_FromLongLong(n);
+    return blend_result(&views, &bl, n);
 }
 
+/* the raster is the image (the index maps are the identity) */
 static PyObject *blend_direct(PyObject *self, PyObject *args) {
     PyObject *oout, *oibuf, *opre, *okeep;
     Blend bl;
@@ -574,36 +595,19 @@ static PyObject *blend_direct(PyObject *self, PyObject *args) {
     bl.ih = bl.H;
     bl.iw = bl.W;
     Views views = {.n = 0};
-    if (!blend_views(&views, oout, oibuf, opre, okeep, &bl) || !check_range(v0, v1, bl.H, "row") ||
-        !check_range(u0, u1, bl.W, "column")) {
+    if (!blend_views(&views, oout, oibuf, opre, okeep, &bl, v0, v1, bl.H, u0, u1, bl.W)) {
         release(&views);
         return NULL;
     }
-    int64_t n = 0, bad = 0;
+    int64_t n = 0;
     Py_BEGIN_ALLOW_THREADS;
-    for (Py_ssize_t v = v0; v < v1; v++) {
-        const int32_t *irow = bl.ibuf + v * bl.istride;
-        uint8_t *orow = bl.out + v * bl.W * 3;
-        for (Py_ssize_t u = u0; u < u1; u++) {
-            int32_t i = irow[u];
-            if (i < 0) continue;
-            if (i >= bl.n_points) {
-                bad++;
-                continue;
-            }
-            int32_t b = bl.keep[i];
-            if (b >= 256) continue;
-            n++;
-            mix(orow + 3 * u, b, bl.pre + 3 * (Py_ssize_t)i);
-        }
-    }
+    n = blend_rows(&bl, NULL, NULL, v0, v1, u0, u1);
     Py_END_ALLOW_THREADS;
-    release(&views);
-    if (bad) return PyErr_Format(PyExc_ValueError, "blend: %lld raster pixels name no point of the tables", bad);
-    return PyLong_FromLongLong(n);
+    return blend_result(&views, &bl, n);
 }
 
-/* output twice the raster: raster pixel (r, c) covers output pixels (2r..2r+1, 2c..2c+1) */
+/* the image is twice the raster: raster pixel (r, c) covers output pixels (2r..2r+1, 2c..2c+1), its tables
+ * read once for the four */
 static PyObject *blend_double(PyObject *self, PyObject *args) {
     PyObject *oout, *oibuf, *opre, *okeep;
     Blend bl;
@@ -614,25 +618,18 @@ static PyObject *blend_double(PyObject *self, PyObject *args) {
     bl.H = 2 * bl.ih;
     bl.W = 2 * bl.iw;
     Views views = {.n = 0};
-    if (!blend_views(&views, oout, oibuf, opre, okeep, &bl) || !check_range(r0, r1, bl.ih, "raster row") ||
-        !check_range(c0, c1, bl.iw, "raster column")) {
+    if (!blend_views(&views, oout, oibuf, opre, okeep, &bl, r0, r1, bl.ih, c0, c1, bl.iw)) {
         release(&views);
         return NULL;
     }
-    int64_t n = 0, bad = 0;
+    int64_t n = 0;
     Py_BEGIN_ALLOW_THREADS;
     Py_ssize_t stride = bl.W * 3;
     for (Py_ssize_t r = r0; r < r1; r++) {
         const int32_t *irow = bl.ibuf + r * bl.istride;
         uint8_t *top = bl.out + 2 * r * stride, *bottom = top + stride;
         for (Py_ssize_t c = c0; c < c1; c++) {
-            int32_t i = irow[c];
-            if (i < 0) continue;
-            if (i >= bl.n_points) {
-                bad++;
-                continue;
-            }
-            int32_t b = bl.keep[i];
+            int32_t i = irow[c], b = factor(&bl, i);
             if (b >= 256) continue;
             n += 4;
             const uint16_t *p = bl.pre + 3 * (Py_ssize_t)i;
@@ -643,9 +640,7 @@ static PyObject *blend_double(PyObject *self, PyObject *args) {
         }
     }
     Py_END_ALLOW_THREADS;
-    release(&views);
-    if (bad) return PyErr_Format(PyExc_ValueError, "blend: %lld raster pixels name no point of the tables", bad);
-    return PyLong_FromLongLong(n);
+    return blend_result(&views, &bl, n);
 }
 
 /* ---------------------------------------------------------------------------------------------------------- */

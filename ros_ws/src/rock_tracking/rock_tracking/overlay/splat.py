@@ -33,8 +33,9 @@ from rock_tracking.overlay.config import OverlayError
 
 if TYPE_CHECKING:
     from rock_geometry.camera import PinholeCamera
-
-_C = load("rock_tracking.overlay._splat")
+    from rock_tracking.overlay import _splat as _C  # its stub, _splat.pyi
+else:
+    _C = load("rock_tracking.overlay._splat")  # the C extension, or an error naming the build command
 
 F32 = NDArray[np.float32]
 I64 = NDArray[np.int64]
@@ -60,10 +61,13 @@ def _c_in(a: Any, dtype: type[np.generic], shape: tuple[int | None, ...], name: 
 def _c_out(a: Any, dtype: type[np.generic], shape: tuple[int | None, ...], name: str) -> NDArray[Any]:
     """``a`` itself, for a kernel to write in place: :class:`OverlayError` naming ``name`` unless it is a
     writable, C-contiguous array of ``dtype`` and ``shape``."""
-    ok = isinstance(a, np.ndarray) and a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable
-    if not ok or a.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, a.shape, strict=True)):
-        got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
-        raise OverlayError(f"{name}: needs a writable C-contiguous {np.dtype(dtype)} array {shape}, got {got}")
+    want = f"{name}: needs a writable C-contiguous {np.dtype(dtype)} array of shape {shape}"
+    if not isinstance(a, np.ndarray):
+        raise OverlayError(f"{want}, got {type(a).__name__}")
+    fits = a.ndim == len(shape) and all(n is None or n == m for n, m in zip(shape, a.shape, strict=True))
+    if not (fits and a.dtype == dtype and a.flags.c_contiguous and a.flags.writeable):
+        layout = "C-contiguous" if a.flags.c_contiguous else "strided"
+        raise OverlayError(f"{want}, got {a.dtype} {a.shape} ({layout}{'' if a.flags.writeable else ', read-only'})")
     return a
 
 
