@@ -9,6 +9,7 @@ from rock_geometry import pose
 from rock_geometry.errors import ConversionError
 from rock_tracking.vio import kernels
 from rock_tracking.vio.filter import PoseFilter
+from rock_tracking.vio.imu import ImuBuffer
 from rock_tracking.vio.pnp import _to_slope_cov
 
 
@@ -207,3 +208,89 @@ def test_pose_and_covariance_checks_match_the_numpy_ones() -> None:
         want = _old_edge_covariance(C, floor)
         got = kernels.floored_covariance(C, floor)
         np.testing.assert_array_equal(got, want)  # the same arithmetic: bit for bit
+
+
+@pytest.mark.parametrize("n", [15, 22, 30, 44])  # the filter, with calibration states, with clones (2n)
+@pytest.mark.parametrize(("use_acc", "tau_acc"), [(True, 0.0), (True, 2.0), (False, 0.0)])
+def test_compiled_propagate_matches_the_numpy_one(n: int, use_acc: bool, tau_acc: float) -> None:
+    """The C kernel (kernels.propagate) against kernels.propagate_numpy: the mean bit for bit (the same arithmetic,
+    operation for operation), the covariance to rounding, symmetric."""
+    rng = np.random.default_rng(n + 7 * int(use_acc) + int(10 * tau_acc))
+    for m in (0, 1, 7, 13):
+        R = pose.so3_exp(rng.normal(0.0, 1.0, 3))
+        p, v = rng.normal(0.0, 1.0, 3), rng.normal(0.0, 0.3, 3)
+        ba, bg = rng.normal(0.0, 0.02, 3), rng.normal(0.0, 2e-3, 3)
+        L = rng.normal(0.0, 1.0, (n, n))
+        P = L @ L.T * 1e-3
+        dts = rng.uniform(0.002, 0.01, m)
+        dts[rng.random(m) < 0.15] = 0.0  # skipped steps
+        gyro = rng.normal(0.0, 0.5, (m, 3))
+        accel = rng.normal([0.0, 0.0, 9.81], 0.5, (m, 3))
+        g = np.array([0.0, 0.0, -9.81])
+        kw: dict[str, object] = {
+            "use_acc": use_acc,
+            "tau_acc": tau_acc,
+            "tau": 1.5,
+            "noise": (2e-3, 1e-4, 2e-2, 1e-3, 0.05),
+        }
+        a = [x.copy() for x in (R, p, v, P, np.zeros(3))]
+        b = [x.copy() for x in (R, p, v, P, np.zeros(3))]
+        kernels.propagate(a[0], a[1], a[2], ba, bg, a[3], a[4], dts, gyro, accel, g, **kw)  # type: ignore[arg-type]
+        kernels.propagate_numpy(b[0], b[1], b[2], ba, bg, b[3], b[4], dts, gyro, accel, g, **kw)  # type: ignore[arg-type]
+        for name, x, y in zip(
+            ("R", "p", "v", "omega_s"), (a[0], a[1], a[2], a[4]), (b[0], b[1], b[2], b[4]), strict=True
+        ):
+            np.testing.assert_array_equal(x, y, err_msg=f"{name}, {m} steps")
+        np.testing.assert_allclose(a[3], b[3], rtol=1e-13, atol=1e-16 * float(np.abs(b[3]).max()))
+        assert np.array_equal(a[3], a[3].T)
+        if (dts > 0).any():
+            assert not np.array_equal(a[3], P)  # it did propagate
+
+
+def test_compiled_propagate_rejects_bad_input() -> None:
+    R, z, P = np.eye(3), np.zeros(3), np.eye(15)
+    kw: dict[str, object] = {"use_acc": True, "tau_acc": 0.0, "tau": 1.0, "noise": (1e-3,) * 5}
+    good = np.zeros((2, 3))
+    with pytest.raises(ConversionError, match="NaN"):
+        kernels.propagate(
+            R, z.copy(), z.copy(), z, z, P.copy(), z.copy(), np.full(2, 0.01), np.full((2, 3), np.nan), good, z, **kw
+        )  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="n x n"):
+        kernels.propagate(R, z.copy(), z.copy(), z, z, np.eye(6), z.copy(), np.full(2, 0.01), good, good, z, **kw)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="steps"):
+        kernels.propagate(R, z.copy(), z.copy(), z, z, P.copy(), z.copy(), np.full(3, 0.01), good, good, z, **kw)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="float64"):
+        kernels.propagate(
+            R.astype(np.float32), z.copy(), z.copy(), z, z, P.copy(), z.copy(), np.full(2, 0.01), good, good, z, **kw
+        )  # type: ignore[arg-type]
+
+
+def test_compiled_gyro_integration_matches_the_numpy_one() -> None:
+    """ImuBuffer.integrate (C kernel) against integrate_numpy: every field bit for bit, on random buffers and
+    intervals (before, inside, across and after the samples; extrapolated ends; one-sample buffers)."""
+    rng = np.random.default_rng(11)
+    for _ in range(120):
+        buf = ImuBuffer(pose.so3_exp(rng.normal(0.0, 1.0, 3)))
+        n = int(rng.integers(1, 40))
+        stamps = np.sort(rng.choice(np.arange(0, 300_000_000, 997), size=n, replace=False))
+        for t in stamps:
+            buf.add(int(t), rng.normal(0.0, 1.0, 3), rng.normal([0.0, 0.0, 9.8], 1.0, 3))
+        bias = rng.normal(0.0, 0.01, 3)
+        for _ in range(8):
+            t0 = int(rng.integers(-50_000_000, 330_000_000))
+            t1 = t0 + int(rng.integers(1, 80_000_000))
+            x, y = buf.integrate(t0, t1, bias), buf.integrate_numpy(t0, t1, bias)
+            for name in ("R_c0_c1", "dts", "gyro_mid", "accel_mid"):
+                np.testing.assert_array_equal(getattr(x, name), getattr(y, name), err_msg=name)
+            assert (x.max_gap_s, x.max_rate, x.n_samples, x.extrapolated) == (
+                y.max_gap_s,
+                y.max_rate,
+                y.n_samples,
+                y.extrapolated,
+            )
+    # a gyro sample the buffer took but which overflows in the steps still raises (as gyro_rotation does)
+    buf = ImuBuffer(np.eye(3))
+    buf.add(0, np.zeros(3), np.zeros(3))
+    buf.add(10_000_000, np.zeros(3), np.zeros(3))
+    with pytest.raises(ConversionError, match="NaN"):
+        buf.integrate(0, 10_000_000, np.array([np.inf, 0.0, 0.0]))

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from rock_geometry.errors import ConversionError
 from rock_geometry.pose import so3_exp
-from rock_tracking.vio.kernels import gyro_rotation
+from rock_tracking.vio.kernels import gyro_rotation, native
 
 __all__ = ["MAX_ACCEL_M_S2", "MAX_GYRO_RAD_S", "ImuBuffer", "ImuInterval", "imu_sample_ok"]
 
@@ -167,6 +167,31 @@ class ImuBuffer:
             return ImuInterval(
                 so3_exp(w * (t1_ns - t0_ns) * 1e-9), (t1_ns - t0_ns) * 1e-9, float(np.linalg.norm(w)), 0, True
             )
+        i0 = int(np.searchsorted(t, t0_ns, side="right"))
+        i1 = int(np.searchsorted(t, t1_ns, side="left"))
+        m = i1 - i0
+        # the interval's ends interpolated around the samples inside it, trapezoidal mid-points, the product of
+        # the steps' exponentials (C kernel: the arithmetic of integrate_numpy, the same bits)
+        R = np.empty((3, 3))
+        dt = np.empty(m + 1)
+        g_mid = np.empty((m + 1, 3))
+        a_mid = np.empty((m + 1, 3))
+        max_gap, rate, finite = native().integrate(
+            t, g, acc, int(t0_ns), int(t1_ns), i0, i1, np.ascontiguousarray(b).reshape(3), R, dt, g_mid, a_mid
+        )
+        if not finite:
+            gyro_rotation(g_mid * dt[:, None])  # raises naming the non-finite samples
+        R_c = self.R_ci @ R @ self.R_ci.T
+        return ImuInterval(R_c, float(max_gap), float(rate), m, bool(t[-1] < t1_ns), dt, g_mid, a_mid)
+
+    def integrate_numpy(self, t0_ns: int, t1_ns: int, bias: F64, fallback_rate_cam: F64 | None = None) -> ImuInterval:
+        """:meth:`integrate` without its C kernel (the reference of ``test_vio_kernels.py``)."""
+        b = np.asarray(bias, dtype=np.float64)
+        if t1_ns <= t0_ns:
+            return ImuInterval(np.eye(3), 0.0, 0.0, 0, False)
+        t, g, acc = self._arrays()
+        if len(t) == 0 or t[-1] <= t0_ns or t[0] >= t1_ns:
+            return self.integrate(t0_ns, t1_ns, bias, fallback_rate_cam)
         i0 = int(np.searchsorted(t, t0_ns, side="right"))
         i1 = int(np.searchsorted(t, t1_ns, side="left"))
         m = i1 - i0

@@ -14,16 +14,38 @@ NaN must not enter the filter silently).
 from __future__ import annotations
 
 import math
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rock_geometry.errors import ConversionError
+from rock_geometry.native import load
 
-__all__ = ["floored_covariance", "gyro_rotation", "is_rigid_pose", "propagate", "so3_exp", "so3_log"]
+__all__ = [
+    "floored_covariance",
+    "gyro_rotation",
+    "is_rigid_pose",
+    "native",
+    "propagate",
+    "propagate_numpy",
+    "so3_exp",
+    "so3_log",
+]
 
 F64 = NDArray[np.float64]
 Mat3 = list[list[float]]
+
+_NATIVE: ModuleType | None = None
+
+
+def _native() -> ModuleType:
+    """The VIO's C kernels (``rock_tracking.vio._native``: :func:`propagate`, the gyro integration of
+    :meth:`rock_tracking.vio.imu.ImuBuffer.integrate`), loaded once."""
+    global _NATIVE
+    if _NATIVE is None:
+        _NATIVE = load("rock_tracking.vio._native")
+    return _NATIVE
 
 
 def _exp3(wx: float, wy: float, wz: float) -> Mat3:
@@ -155,6 +177,11 @@ def so3_log(R: F64) -> F64:
     return np.array(_log3(_finite3(M, "rotation matrix").tolist()))
 
 
+def native() -> ModuleType:
+    """The VIO's C kernels (see :func:`_native`)."""
+    return _native()
+
+
 def gyro_rotation(steps: F64) -> F64:
     """exp(s_0) · exp(s_1) · … for rotation steps (M,3) [rad] (identity for M = 0)."""
     S = _finite3(np.asarray(steps, dtype=np.float64).reshape(-1, 3), "gyro steps")
@@ -182,6 +209,70 @@ def propagate(
     tau: float,
     noise: tuple[float, float, float, float, float],
 ) -> None:
+    """The EKF propagation through IMU steps, in place on ``R, p, v, P, omega_s`` (float64, C-contiguous).
+
+    ``dts`` (M,) [s], ``gyro`` (M,3) raw rates [rad/s], ``accel`` (M,3) [m/s²] (``bg`` / ``ba`` are
+    subtracted here; steps with ``dt <= 0`` are skipped); ``noise`` = (gyro noise, gyro bias walk, accel noise,
+    accel bias walk, velocity walk) densities.  The error state is (rotation, position, velocity, accel bias,
+    gyro bias, …): ``P`` is n x n with n >= 15.  See :meth:`rock_tracking.vio.filter.PoseFilter.propagate`.
+
+    Runs the C kernel ``rock_tracking.vio._native`` (issue 28 §2): the mean with the same arithmetic, operation
+    for operation, as :func:`propagate_numpy` (the same bits), the covariance ``P ← F P Fᵀ + Q`` per step with
+    ``F``'s zeros skipped (equal to :func:`propagate_numpy`'s dense products to rounding)."""
+    d = np.ascontiguousarray(dts, dtype=np.float64).reshape(-1)
+    G = np.ascontiguousarray(gyro, dtype=np.float64).reshape(-1, 3)
+    A = np.ascontiguousarray(accel, dtype=np.float64).reshape(-1, 3)
+    if len(G) != len(d) or len(A) != len(d):
+        raise ValueError(f"propagate: {len(d)} steps but {len(G)} gyro and {len(A)} accel samples")
+    _finite3(G, "gyro samples")
+    _finite3(A, "accel samples")
+    if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] < 15:
+        raise ValueError(f"propagate: P must be n x n with n >= 15, got shape {P.shape}")
+    keep = d > 0
+    if not keep.all():
+        d, G, A = d[keep], G[keep], A[keep]
+    ng, nbg, na, nba, qv = (float(x) for x in noise)
+    _native().propagate(
+        R,
+        p,
+        v,
+        np.ascontiguousarray(ba, dtype=np.float64),
+        np.ascontiguousarray(bg, dtype=np.float64),
+        P,
+        omega_s,
+        d,
+        G,
+        A,
+        np.ascontiguousarray(g, dtype=np.float64),
+        bool(use_acc),
+        float(tau_acc),
+        float(tau),
+        ng,
+        nbg,
+        na,
+        nba,
+        qv,
+    )
+
+
+def propagate_numpy(
+    R: F64,
+    p: F64,
+    v: F64,
+    ba: F64,
+    bg: F64,
+    P: F64,
+    omega_s: F64,
+    dts: F64,
+    gyro: F64,
+    accel: F64,
+    g: F64,
+    *,
+    use_acc: bool,
+    tau_acc: float,
+    tau: float,
+    noise: tuple[float, float, float, float, float],
+) -> None:
     """The EKF propagation through IMU steps, in place on ``R, p, v, P, omega_s`` (float64).
 
     ``dts`` (M,) [s], ``gyro`` (M,3) raw rates [rad/s], ``accel`` (M,3) [m/s²] (``bg`` / ``ba`` are
@@ -189,8 +280,9 @@ def propagate(
     accel bias walk, velocity walk) densities.  The error state is (rotation, position, velocity, accel bias,
     gyro bias, …): ``P`` is n x n with n >= 15.  See :meth:`rock_tracking.vio.filter.PoseFilter.propagate`.
 
-    The rotations and the mean run step by step on Python floats; the transitions ``F`` of every step are
-    built at once from them (numpy, (M, n, n)), and the covariance takes one ``F P Fᵀ + Q`` per step."""
+    :func:`propagate` without its C kernel (the reference of ``test_vio_kernels.py``): the rotations and the mean
+    step by step on Python floats; the transitions ``F`` of every step built at once from them (numpy,
+    (M, n, n)), and one ``F P Fᵀ + Q`` per step."""
     d = np.asarray(dts, dtype=np.float64).reshape(-1)
     G = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
     A = np.asarray(accel, dtype=np.float64).reshape(-1, 3)
