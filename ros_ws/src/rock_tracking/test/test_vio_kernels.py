@@ -213,8 +213,8 @@ def test_pose_and_covariance_checks_match_the_numpy_ones() -> None:
 @pytest.mark.parametrize("n", [15, 22, 30, 44])  # the filter, with calibration states, with clones (2n)
 @pytest.mark.parametrize(("use_acc", "tau_acc"), [(True, 0.0), (True, 2.0), (False, 0.0)])
 def test_compiled_propagate_matches_the_numpy_one(n: int, use_acc: bool, tau_acc: float) -> None:
-    """The C kernel (kernels.propagate) against kernels.propagate_numpy: the mean bit for bit (the same arithmetic,
-    operation for operation), the covariance to rounding, symmetric."""
+    """The C kernel (kernels.propagate) against the numpy code it replaced (compiled=False): the mean bit for bit
+    (the same arithmetic, operation for operation), the covariance to rounding, symmetric."""
     rng = np.random.default_rng(n + 7 * int(use_acc) + int(10 * tau_acc))
     for m in (0, 1, 7, 13):
         R = pose.so3_exp(rng.normal(0.0, 1.0, 3))
@@ -236,7 +236,7 @@ def test_compiled_propagate_matches_the_numpy_one(n: int, use_acc: bool, tau_acc
         a = [x.copy() for x in (R, p, v, P, np.zeros(3))]
         b = [x.copy() for x in (R, p, v, P, np.zeros(3))]
         kernels.propagate(a[0], a[1], a[2], ba, bg, a[3], a[4], dts, gyro, accel, g, **kw)  # type: ignore[arg-type]
-        kernels.propagate_numpy(b[0], b[1], b[2], ba, bg, b[3], b[4], dts, gyro, accel, g, **kw)  # type: ignore[arg-type]
+        kernels.propagate(b[0], b[1], b[2], ba, bg, b[3], b[4], dts, gyro, accel, g, compiled=False, **kw)  # type: ignore[arg-type]
         for name, x, y in zip(
             ("R", "p", "v", "omega_s"), (a[0], a[1], a[2], a[4]), (b[0], b[1], b[2], b[4]), strict=True
         ):
@@ -266,8 +266,9 @@ def test_compiled_propagate_rejects_bad_input() -> None:
 
 
 def test_compiled_gyro_integration_matches_the_numpy_one() -> None:
-    """ImuBuffer.integrate (C kernel) against integrate_numpy: every field bit for bit, on random buffers and
-    intervals (before, inside, across and after the samples; extrapolated ends; one-sample buffers)."""
+    """ImuBuffer.integrate (C kernel) against the numpy code it replaced (compiled=False): every field bit for
+    bit, on random buffers and intervals (before, inside, across and after the samples; extrapolated ends;
+    one-sample buffers)."""
     rng = np.random.default_rng(11)
     for _ in range(120):
         buf = ImuBuffer(pose.so3_exp(rng.normal(0.0, 1.0, 3)))
@@ -279,7 +280,7 @@ def test_compiled_gyro_integration_matches_the_numpy_one() -> None:
         for _ in range(8):
             t0 = int(rng.integers(-50_000_000, 330_000_000))
             t1 = t0 + int(rng.integers(1, 80_000_000))
-            x, y = buf.integrate(t0, t1, bias), buf.integrate_numpy(t0, t1, bias)
+            x, y = buf.integrate(t0, t1, bias), buf.integrate(t0, t1, bias, compiled=False)
             for name in ("R_c0_c1", "dts", "gyro_mid", "accel_mid"):
                 np.testing.assert_array_equal(getattr(x, name), getattr(y, name), err_msg=name)
             assert (x.max_gap_s, x.max_rate, x.n_samples, x.extrapolated) == (

@@ -151,12 +151,17 @@ class ImuBuffer:
         lo, hi = self._lo, self._hi
         return self._t[lo:hi], self._g[lo:hi], self._a[lo:hi]
 
-    def integrate(self, t0_ns: int, t1_ns: int, bias: F64, fallback_rate_cam: F64 | None = None) -> ImuInterval:
+    def integrate(
+        self, t0_ns: int, t1_ns: int, bias: F64, fallback_rate_cam: F64 | None = None, *, compiled: bool = True
+    ) -> ImuInterval:
         """Camera-frame rotation ``R_c0_c1`` from the gyro (minus ``bias``, IMU frame [rad/s]) over [t0, t1].
 
         Samples are linearly interpolated at the interval ends (trapezoidal rule inside).
         Where samples are missing at the end, the last rate (or ``fallback_rate_cam``,
         camera frame [rad/s], when there are none) is held: ``extrapolated`` is then True.
+
+        The C kernel (``rock_tracking.vio._native``, issue 28 §2) does the numpy code's arithmetic (every output
+        the same bits); ``compiled=False`` runs that numpy code (the reference of ``test_vio_kernels.py``).
         """
         b = np.asarray(bias, dtype=np.float64)
         if t1_ns <= t0_ns:
@@ -170,8 +175,10 @@ class ImuBuffer:
         i0 = int(np.searchsorted(t, t0_ns, side="right"))
         i1 = int(np.searchsorted(t, t1_ns, side="left"))
         m = i1 - i0
+        if not compiled:
+            return self._integrate_numpy(t, g, acc, t0_ns, t1_ns, b, i0, i1)
         # the interval's ends interpolated around the samples inside it, trapezoidal mid-points, the product of
-        # the steps' exponentials (C kernel: the arithmetic of integrate_numpy, the same bits)
+        # the steps' exponentials
         R = np.empty((3, 3))
         dt = np.empty(m + 1)
         g_mid = np.empty((m + 1, 3))
@@ -184,16 +191,10 @@ class ImuBuffer:
         R_c = self.R_ci @ R @ self.R_ci.T
         return ImuInterval(R_c, float(max_gap), float(rate), m, bool(t[-1] < t1_ns), dt, g_mid, a_mid)
 
-    def integrate_numpy(self, t0_ns: int, t1_ns: int, bias: F64, fallback_rate_cam: F64 | None = None) -> ImuInterval:
-        """:meth:`integrate` without its C kernel (the reference of ``test_vio_kernels.py``)."""
-        b = np.asarray(bias, dtype=np.float64)
-        if t1_ns <= t0_ns:
-            return ImuInterval(np.eye(3), 0.0, 0.0, 0, False)
-        t, g, acc = self._arrays()
-        if len(t) == 0 or t[-1] <= t0_ns or t[0] >= t1_ns:
-            return self.integrate(t0_ns, t1_ns, bias, fallback_rate_cam)
-        i0 = int(np.searchsorted(t, t0_ns, side="right"))
-        i1 = int(np.searchsorted(t, t1_ns, side="left"))
+    def _integrate_numpy(
+        self, t: NDArray[np.int64], g: F64, acc: F64, t0_ns: int, t1_ns: int, b: F64, i0: int, i1: int
+    ) -> ImuInterval:
+        """:meth:`integrate`'s former numpy code over the samples ``t[i0:i1]`` inside the interval."""
         m = i1 - i0
         extrap = bool(t[-1] < t1_ns)
         # the interval's ends (interpolated) around the samples inside it

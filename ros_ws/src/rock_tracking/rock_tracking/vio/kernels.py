@@ -28,7 +28,6 @@ __all__ = [
     "is_rigid_pose",
     "native",
     "propagate",
-    "propagate_numpy",
     "so3_exp",
     "so3_log",
 ]
@@ -208,6 +207,7 @@ def propagate(
     tau_acc: float,
     tau: float,
     noise: tuple[float, float, float, float, float],
+    compiled: bool = True,
 ) -> None:
     """The EKF propagation through IMU steps, in place on ``R, p, v, P, omega_s`` (float64, C-contiguous).
 
@@ -217,8 +217,10 @@ def propagate(
     gyro bias, …): ``P`` is n x n with n >= 15.  See :meth:`rock_tracking.vio.filter.PoseFilter.propagate`.
 
     Runs the C kernel ``rock_tracking.vio._native`` (issue 28 §2): the mean with the same arithmetic, operation
-    for operation, as :func:`propagate_numpy` (the same bits), the covariance ``P ← F P Fᵀ + Q`` per step with
-    ``F``'s zeros skipped (equal to :func:`propagate_numpy`'s dense products to rounding)."""
+    for operation, as the numpy code it replaced (the same bits), the covariance ``P ← F P Fᵀ + Q`` per step with
+    ``F``'s zeros skipped (equal to the dense products to rounding).  ``compiled=False`` runs that numpy code (the
+    reference of ``test_vio_kernels.py``): the rotations and the mean step by step on Python floats, the
+    transitions ``F`` of every step built at once from them ((M, n, n)) and one ``F P Fᵀ + Q`` per step."""
     d = np.ascontiguousarray(dts, dtype=np.float64).reshape(-1)
     G = np.ascontiguousarray(gyro, dtype=np.float64).reshape(-1, 3)
     A = np.ascontiguousarray(accel, dtype=np.float64).reshape(-1, 3)
@@ -228,68 +230,33 @@ def propagate(
     _finite3(A, "accel samples")
     if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] < 15:
         raise ValueError(f"propagate: P must be n x n with n >= 15, got shape {P.shape}")
-    keep = d > 0
-    if not keep.all():
-        d, G, A = d[keep], G[keep], A[keep]
-    ng, nbg, na, nba, qv = (float(x) for x in noise)
-    _native().propagate(
-        R,
-        p,
-        v,
-        np.ascontiguousarray(ba, dtype=np.float64),
-        np.ascontiguousarray(bg, dtype=np.float64),
-        P,
-        omega_s,
-        d,
-        G,
-        A,
-        np.ascontiguousarray(g, dtype=np.float64),
-        bool(use_acc),
-        float(tau_acc),
-        float(tau),
-        ng,
-        nbg,
-        na,
-        nba,
-        qv,
-    )
-
-
-def propagate_numpy(
-    R: F64,
-    p: F64,
-    v: F64,
-    ba: F64,
-    bg: F64,
-    P: F64,
-    omega_s: F64,
-    dts: F64,
-    gyro: F64,
-    accel: F64,
-    g: F64,
-    *,
-    use_acc: bool,
-    tau_acc: float,
-    tau: float,
-    noise: tuple[float, float, float, float, float],
-) -> None:
-    """The EKF propagation through IMU steps, in place on ``R, p, v, P, omega_s`` (float64).
-
-    ``dts`` (M,) [s], ``gyro`` (M,3) raw rates [rad/s], ``accel`` (M,3) [m/s²] (``bg`` / ``ba`` are
-    subtracted here; steps with ``dt <= 0`` are skipped); ``noise`` = (gyro noise, gyro bias walk, accel noise,
-    accel bias walk, velocity walk) densities.  The error state is (rotation, position, velocity, accel bias,
-    gyro bias, …): ``P`` is n x n with n >= 15.  See :meth:`rock_tracking.vio.filter.PoseFilter.propagate`.
-
-    :func:`propagate` without its C kernel (the reference of ``test_vio_kernels.py``): the rotations and the mean
-    step by step on Python floats; the transitions ``F`` of every step built at once from them (numpy,
-    (M, n, n)), and one ``F P Fᵀ + Q`` per step."""
-    d = np.asarray(dts, dtype=np.float64).reshape(-1)
-    G = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
-    A = np.asarray(accel, dtype=np.float64).reshape(-1, 3)
-    if len(G) != len(d) or len(A) != len(d):
-        raise ValueError(f"propagate: {len(d)} steps but {len(G)} gyro and {len(A)} accel samples")
-    _finite3(G, "gyro samples")
-    _finite3(A, "accel samples")
+    if compiled:
+        keep = d > 0
+        if not keep.all():
+            d, G, A = d[keep], G[keep], A[keep]
+        ng, nbg, na, nba, qv = (float(x) for x in noise)
+        _native().propagate(
+            R,
+            p,
+            v,
+            np.ascontiguousarray(ba, dtype=np.float64),
+            np.ascontiguousarray(bg, dtype=np.float64),
+            P,
+            omega_s,
+            d,
+            G,
+            A,
+            np.ascontiguousarray(g, dtype=np.float64),
+            bool(use_acc),
+            float(tau_acc),
+            float(tau),
+            ng,
+            nbg,
+            na,
+            nba,
+            qv,
+        )
+        return
     ng, nbg, na, nba, qv = (float(x) for x in noise)
     n = P.shape[0]
     keep = d > 0
