@@ -14,16 +14,37 @@ NaN must not enter the filter silently).
 from __future__ import annotations
 
 import math
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rock_geometry.errors import ConversionError
+from rock_geometry.native import load
 
-__all__ = ["floored_covariance", "gyro_rotation", "is_rigid_pose", "propagate", "so3_exp", "so3_log"]
+__all__ = [
+    "floored_covariance",
+    "gyro_rotation",
+    "is_rigid_pose",
+    "native",
+    "propagate",
+    "so3_exp",
+    "so3_log",
+]
 
 F64 = NDArray[np.float64]
 Mat3 = list[list[float]]
+
+_NATIVE: ModuleType | None = None
+
+
+def _native() -> ModuleType:
+    """The VIO's C kernels (``rock_tracking.vio._native``: :func:`propagate`, the gyro integration of
+    :meth:`rock_tracking.vio.imu.ImuBuffer.integrate`), loaded once."""
+    global _NATIVE
+    if _NATIVE is None:
+        _NATIVE = load("rock_tracking.vio._native")
+    return _NATIVE
 
 
 def _exp3(wx: float, wy: float, wz: float) -> Mat3:
@@ -155,6 +176,11 @@ def so3_log(R: F64) -> F64:
     return np.array(_log3(_finite3(M, "rotation matrix").tolist()))
 
 
+def native() -> ModuleType:
+    """The VIO's C kernels (see :func:`_native`)."""
+    return _native()
+
+
 def gyro_rotation(steps: F64) -> F64:
     """exp(s_0) · exp(s_1) · … for rotation steps (M,3) [rad] (identity for M = 0)."""
     S = _finite3(np.asarray(steps, dtype=np.float64).reshape(-1, 3), "gyro steps")
@@ -181,23 +207,56 @@ def propagate(
     tau_acc: float,
     tau: float,
     noise: tuple[float, float, float, float, float],
+    compiled: bool = True,
 ) -> None:
-    """The EKF propagation through IMU steps, in place on ``R, p, v, P, omega_s`` (float64).
+    """The EKF propagation through IMU steps, in place on ``R, p, v, P, omega_s`` (float64, C-contiguous).
 
     ``dts`` (M,) [s], ``gyro`` (M,3) raw rates [rad/s], ``accel`` (M,3) [m/s²] (``bg`` / ``ba`` are
     subtracted here; steps with ``dt <= 0`` are skipped); ``noise`` = (gyro noise, gyro bias walk, accel noise,
     accel bias walk, velocity walk) densities.  The error state is (rotation, position, velocity, accel bias,
     gyro bias, …): ``P`` is n x n with n >= 15.  See :meth:`rock_tracking.vio.filter.PoseFilter.propagate`.
 
-    The rotations and the mean run step by step on Python floats; the transitions ``F`` of every step are
-    built at once from them (numpy, (M, n, n)), and the covariance takes one ``F P Fᵀ + Q`` per step."""
-    d = np.asarray(dts, dtype=np.float64).reshape(-1)
-    G = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
-    A = np.asarray(accel, dtype=np.float64).reshape(-1, 3)
+    Runs the C kernel ``rock_tracking.vio._native`` (issue 28 §2): the mean with the same arithmetic, operation
+    for operation, as the numpy code it replaced (the same bits), the covariance ``P ← F P Fᵀ + Q`` per step with
+    ``F``'s zeros skipped (equal to the dense products to rounding).  ``compiled=False`` runs that numpy code (the
+    reference of ``test_vio_kernels.py``): the rotations and the mean step by step on Python floats, the
+    transitions ``F`` of every step built at once from them ((M, n, n)) and one ``F P Fᵀ + Q`` per step."""
+    d = np.ascontiguousarray(dts, dtype=np.float64).reshape(-1)
+    G = np.ascontiguousarray(gyro, dtype=np.float64).reshape(-1, 3)
+    A = np.ascontiguousarray(accel, dtype=np.float64).reshape(-1, 3)
     if len(G) != len(d) or len(A) != len(d):
         raise ValueError(f"propagate: {len(d)} steps but {len(G)} gyro and {len(A)} accel samples")
     _finite3(G, "gyro samples")
     _finite3(A, "accel samples")
+    if P.ndim != 2 or P.shape[0] != P.shape[1] or P.shape[0] < 15:
+        raise ValueError(f"propagate: P must be n x n with n >= 15, got shape {P.shape}")
+    if compiled:
+        keep = d > 0
+        if not keep.all():
+            d, G, A = d[keep], G[keep], A[keep]
+        ng, nbg, na, nba, qv = (float(x) for x in noise)
+        _native().propagate(
+            R,
+            p,
+            v,
+            np.ascontiguousarray(ba, dtype=np.float64),
+            np.ascontiguousarray(bg, dtype=np.float64),
+            P,
+            omega_s,
+            d,
+            G,
+            A,
+            np.ascontiguousarray(g, dtype=np.float64),
+            bool(use_acc),
+            float(tau_acc),
+            float(tau),
+            ng,
+            nbg,
+            na,
+            nba,
+            qv,
+        )
+        return
     ng, nbg, na, nba, qv = (float(x) for x in noise)
     n = P.shape[0]
     keep = d > 0
