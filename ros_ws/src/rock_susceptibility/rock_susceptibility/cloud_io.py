@@ -257,9 +257,82 @@ def _stored_origin(comments: list[str]) -> NDArray[np.float64] | None:
     return None
 
 
+#: PLY scalar type -> numpy type code (both the PLY 1.0 names and the sized ones)
+_PLY_SCALARS = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
+
+
+def _binary_ply_vertices(path: str) -> dict[str, NDArray[Any]] | None:
+    """The vertex properties of a binary PLY whose first element is ``vertex`` with scalar properties only
+    (what :func:`write_ply` writes), read with numpy alone; None for any other layout (ASCII, list properties,
+    another element first), which :func:`_read_ply_vertex_props` leaves to trimesh.  The arrays have the file's
+    types, as trimesh gives them; a file too short for its vertex count raises :class:`CloudIOError`."""
+    with open(path, "rb") as f:
+        if f.readline().strip() != b"ply":
+            return None
+        fmt = ""
+        names: list[str] = []
+        types: list[str] = []
+        n = -1
+        in_vertex = False
+        for _ in range(10000):
+            words = f.readline().decode("ascii", errors="replace").split()
+            if not words or words[0] in ("comment", "obj_info"):
+                continue
+            if words[0] == "end_header":
+                break
+            if words[0] == "format" and len(words) >= 2:
+                fmt = words[1]
+            elif words[0] == "element":
+                if n < 0 and len(words) == 3 and words[1] == "vertex" and words[2].isdigit():
+                    n, in_vertex = int(words[2]), True
+                elif n < 0:
+                    return None  # another element before the vertices
+                else:
+                    in_vertex = False
+            elif words[0] == "property" and in_vertex:
+                if len(words) != 3 or words[1] not in _PLY_SCALARS:
+                    return None  # a list property (or a malformed line): trimesh's parser
+                names.append(words[2])
+                types.append(_PLY_SCALARS[words[1]])
+        else:
+            return None
+        order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)
+        if order is None or n < 0 or not names or len(set(names)) != len(names):
+            return None
+        dtype = np.dtype([(name, order + t) for name, t in zip(names, types, strict=True)])
+        raw = f.read(n * dtype.itemsize)
+    if len(raw) < n * dtype.itemsize:
+        raise CloudIOError(
+            f"{path}: PLY holds {len(raw) // max(dtype.itemsize, 1)} of its {n} vertices; is the file truncated?"
+        )
+    rows = np.frombuffer(raw, dtype=dtype, count=n)
+    return {name: rows[name].astype(rows[name].dtype.newbyteorder("="), copy=True) for name in names}
+
+
 def _read_ply_vertex_props(path: str) -> dict[str, NDArray[np.float64]]:
-    """All vertex properties of a PLY (ASCII or binary) as {name: (N,) array}, via ``trimesh.exchange.ply``."""
-    # lazy (measured): trimesh takes 0.9 s to import; only mesh files need it
+    """All vertex properties of a PLY (ASCII or binary) as {name: (N,) array}: numpy for the binary vertex
+    clouds :func:`write_ply` writes (:func:`_binary_ply_vertices`), ``trimesh.exchange.ply`` for the rest."""
+    fast = _binary_ply_vertices(path)
+    if fast is not None:
+        return fast
+    # lazy (measured): trimesh takes 0.9 s to import and ~31 MB resident with PIL; only other layouts need it
     from trimesh.exchange import ply as tply
 
     try:

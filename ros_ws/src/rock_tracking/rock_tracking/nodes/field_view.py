@@ -56,7 +56,14 @@ from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConversionError, RockARError
 from rock_msgs_py import contract as C
 from rock_msgs_py import rosenv
-from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES, RockNode, WithMessageInfo, run_node, to_qos
+from rock_msgs_py.node_base import (
+    SMALL_SHM_SEGMENT_BYTES,
+    RockNode,
+    WithMessageInfo,
+    release_free_heap,
+    run_node,
+    to_qos,
+)
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pose_msgs import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
@@ -93,7 +100,7 @@ def write_private(path: Path, text: str) -> None:
 
 
 def _colors(name: str, n: int = 16) -> list[str]:
-    from rock_tracking.overlay.legend import colormap_lut
+    from rock_tracking.overlay.palette import colormap_lut
 
     lut = colormap_lut(name)
     return [_hex(lut[int(round(i * 255 / (n - 1)))]) for i in range(n)]
@@ -308,6 +315,8 @@ class FieldViewNode(RockNode):
             except (RockARError, OSError, ValueError) as exc:
                 self._query_error = f"site model not loaded: {exc}"
                 self._errors_local["query"] = self._query_error
+            # the files' parsed copies are freed now, after run_node's own release (the load runs in the background)
+            release_free_heap()
 
     def _site_query(self) -> SiteQuery:
         self._load_site_query()  # waits for the start-up load when it is still running
@@ -520,7 +529,7 @@ class FieldViewNode(RockNode):
         ]
 
     def _legend(self) -> dict[str, Any]:
-        from rock_tracking.overlay.legend import LAYER_TITLES, joint_set_colors
+        from rock_tracking.overlay.palette import LAYER_TITLES, joint_set_colors
 
         if self._layer == "none":
             return {"type": "legend", "title": "No layer", "colors": []}

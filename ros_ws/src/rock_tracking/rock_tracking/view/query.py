@@ -17,7 +17,8 @@
 
 A pixel outside the image or a ray that misses the mesh gives ``None``; a hit far from every analysed
 point (a hole in the survey) gives a result with ``set_id`` / ``plane_id`` / susceptibility ``None``.
-Pure: numpy, scipy, Open3D; no rclpy.
+The nearest points come from :class:`rock_geometry.neighbours.RadiusGrid` (numpy: the field view loads no
+scipy). Pure: numpy and Embree; no rclpy.
 """
 
 from __future__ import annotations
@@ -31,10 +32,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConfigError, RockARError
+from rock_geometry.neighbours import RadiusGrid
 
 __all__ = ["MECHANISMS", "QueryResult", "SiteQuery", "find_site_files"]
 
@@ -188,15 +189,15 @@ class SiteQuery:
         self.dip_dir = np.asarray(dip_dir, np.float64).reshape(n)
         if n == 0:
             raise ConfigError("SiteQuery: the analysed cloud is empty; re-run `rockar prepare all`")
-        self.tree = cKDTree(self.xyz)
+        self.tree = RadiusGrid(self.xyz, max_gap_m)
         self.set_names = list(set_names)
         self.set_orientations = list(set_orientations or [])
         self.planes = dict(planes)
-        self.layers: dict[str, tuple[cKDTree, F64]] = {}
+        self.layers: dict[str, tuple[RadiusGrid, NDArray[Any]]] = {}
         for mech, (pts, val) in layers.items():
-            p = np.asarray(pts, np.float64).reshape(-1, 3)
-            if len(p):
-                self.layers[mech] = (cKDTree(p), np.asarray(val, np.float64).reshape(len(p)))
+            grid = RadiusGrid(pts, max_gap_m)  # a layer file's float32 points stay float32 (no float64 copy)
+            if len(grid):
+                self.layers[mech] = (grid, np.asarray(val).reshape(len(grid)))
         self.origin = np.asarray(origin, np.float64).reshape(3)
         self.max_gap_m = float(max_gap_m)
         self.k = int(k)
@@ -297,11 +298,11 @@ class SiteQuery:
         if not hit.any():
             return out
         Xh = X[hit]
-        dist, idx = self.tree.query(Xh, k=self.k, distance_upper_bound=self.max_gap_m)
+        dist, idx = self.tree.query(Xh, k=self.k)
         dist, idx = np.asarray(dist).reshape(len(Xh), -1), np.asarray(idx).reshape(len(Xh), -1)
         sus: dict[str, tuple[F64, NDArray[np.int64]]] = {}
         for mech, (tree, _val) in self.layers.items():
-            dm, im = tree.query(Xh, k=1, distance_upper_bound=self.max_gap_m)
+            dm, im = tree.query(Xh, k=1)
             sus[mech] = (np.asarray(dm), np.asarray(im))
         for j, i in enumerate(np.flatnonzero(hit)):
             out[i] = self._answer(
