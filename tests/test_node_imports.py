@@ -16,7 +16,20 @@ from pathlib import Path
 
 import pytest
 
-HEAVY = ("numba", "llvmlite", "open3d", "cv2", "scipy", "matplotlib", "trimesh", "embreex", "plotly", "dash", "tqdm")
+HEAVY = (
+    "numba",
+    "llvmlite",
+    "open3d",
+    "cv2",
+    "scipy",
+    "matplotlib",
+    "trimesh",
+    "PIL",
+    "embreex",
+    "plotly",
+    "dash",
+    "tqdm",
+)
 
 #: node module -> the heavy libraries it may import (it uses them)
 NODES = {
@@ -29,7 +42,8 @@ NODES = {
     # the two ray casters: Embree (rock_geometry.raycast), never Open3D
     "rock_tracking.nodes.edge_tracker": ("numba", "llvmlite", "cv2", "scipy", "embreex"),
     "rock_tracking.nodes.vio_fallback": ("cv2", "embreex"),  # no numba: its kernels are numpy (issue 28 §2)
-    "rock_tracking.nodes.field_view": ("scipy",),  # the tap query's kd-trees
+    # the field view: aiohttp, numpy and rclpy; its tap query's site load and ray casts add Embree only
+    "rock_tracking.nodes.field_view": (),
 }
 
 

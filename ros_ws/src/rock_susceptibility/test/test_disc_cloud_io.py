@@ -225,3 +225,56 @@ def test_read_mesh_obj_with_texture_and_ply(tmp_path: Path) -> None:
     with pytest.raises(CloudIOError, match="no triangle faces"):
         write_ply(tmp_path / "p.ply", verts)
         read_mesh(tmp_path / "p.ply")
+
+
+def _trimesh_vertex_props(path: Path) -> dict[str, np.ndarray]:
+    from trimesh.exchange import ply as tply
+
+    with open(path, "rb") as f:
+        data = tply.load_ply(f, skip_materials=True, fix_texture=False)["metadata"]["_ply_raw"]["vertex"]["data"]
+    return {name: np.asarray(data[name]).reshape(-1) for name in data.dtype.names}
+
+
+def test_binary_vertex_ply_read_with_numpy_as_trimesh_reads_it(tmp_path: Path) -> None:
+    """write_ply's binary clouds are read without trimesh (the field view's layers and segmented cloud): the
+    same properties, types and values as trimesh's parser gives, in the file's order, little- or big-endian;
+    other layouts (ASCII, a face element with a list property before the vertices) are left to trimesh."""
+    from rock_susceptibility.cloud_io import _binary_ply_vertices, _read_ply_vertex_props
+
+    xyz, rgb, nrm = _cloud(300, seed=3)
+    rng = np.random.default_rng(4)
+    fields = {
+        "set_id": rng.integers(-1, 5, 300).astype(np.int32),
+        "dip": rng.uniform(0, 90, 300).astype(np.float32),
+        "face": rng.integers(0, 2, 300).astype(np.uint8),
+        "big": rng.normal(size=300),
+    }
+    p = tmp_path / "c.ply"
+    write_ply(p, xyz, rgb, nrm, fields=fields, origin=UTM)
+    fast = _binary_ply_vertices(str(p))
+    ref = _trimesh_vertex_props(p)
+    assert fast is not None and list(fast) == list(ref)
+    for name, values in ref.items():
+        assert fast[name].dtype == values.dtype, name
+        np.testing.assert_array_equal(fast[name], values)
+    cloud = read_cloud(p)
+    np.testing.assert_allclose(cloud.xyz, xyz, atol=1e-5)
+    np.testing.assert_array_equal(cloud.origin, UTM)
+    np.testing.assert_array_equal(cloud.fields["set_id"], fields["set_id"])
+    # big-endian (hand-written): native-order arrays as trimesh's; a face element before the vertices: trimesh
+    big = tmp_path / "be.ply"
+    rows = np.array([(1.0, 2.0, 3.0), (4.0, 5.0, 6.0)], dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4")])
+    head = "ply\nformat binary_big_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+    big.write_bytes((head + "end_header\n").encode() + rows.tobytes())
+    fast_big = _binary_ply_vertices(str(big))
+    assert fast_big is not None and fast_big["z"].dtype == np.dtype("=f4")
+    for name, values in _trimesh_vertex_props(big).items():
+        np.testing.assert_array_equal(fast_big[name], values)
+    np.testing.assert_array_equal(_read_ply_vertex_props(str(big))["z"], [3.0, 6.0])
+    faces_first = tmp_path / "ff.ply"
+    faces_first.write_text(
+        "ply\nformat ascii 1.0\nelement face 0\nproperty list uchar int vertex_indices\nelement vertex 1\n"
+        "property float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n"
+    )
+    assert _binary_ply_vertices(str(faces_first)) is None
+    np.testing.assert_array_equal(_read_ply_vertex_props(str(faces_first))["y"], [2.0])

@@ -199,7 +199,9 @@ def test_load_reads_an_obj_site_without_its_texture(prepared, monkeypatch):
 def test_the_field_view_s_site_colours_and_warm_up_load_no_numba(prepared):
     """What the field view node does besides serving frames (load the site, warm the tap query with a distorted
     camera, the legend's colours) loads no numba / LLVM (94 MB resident in the node when the overlay package
-    imported its renderer), no matplotlib and no Open3D."""
+    imported its renderer), no matplotlib, no Open3D, and (issue 28 §2) no OpenCV (the legend's colours come
+    from overlay.palette), no scipy (the nearest points from RadiusGrid), no trimesh or PIL (the binary PLYs
+    read with numpy): Embree for the ray cast is its one heavy library."""
     import json as _json
     import subprocess
     import sys
@@ -208,7 +210,7 @@ def test_the_field_view_s_site_colours_and_warm_up_load_no_numba(prepared):
         "import json, sys\nimport numpy as np\n"
         "from rock_geometry.camera import PinholeCamera\n"
         "from rock_tracking.nodes.field_view import _colors\n"
-        "from rock_tracking.overlay.legend import LAYER_TITLES, joint_set_colors\n"
+        "from rock_tracking.overlay.palette import LAYER_TITLES, joint_set_colors\n"
         "from rock_tracking.view.query import SiteQuery\n"
         f"q = SiteQuery.load({str(prepared)!r})\n"
         "K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])\n"
@@ -218,4 +220,5 @@ def test_the_field_view_s_site_colours_and_warm_up_load_no_numba(prepared):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     loaded = set(_json.loads(out.stdout.strip().splitlines()[-1]))
-    assert not {"numba", "llvmlite", "matplotlib", "open3d"} & loaded, sorted(loaded)
+    assert not {"numba", "llvmlite", "matplotlib", "open3d", "cv2", "scipy", "trimesh", "PIL"} & loaded, sorted(loaded)
+    assert "embreex" in loaded  # the one heavy library it uses: the ray cast

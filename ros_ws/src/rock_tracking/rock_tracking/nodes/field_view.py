@@ -54,6 +54,7 @@ from visualization_msgs.msg import MarkerArray
 
 from rock_geometry.camera import PinholeCamera
 from rock_geometry.errors import ConversionError, RockARError
+from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
 from rock_msgs_py import rosenv
 from rock_msgs_py.node_base import (
@@ -67,6 +68,7 @@ from rock_msgs_py.node_base import (
 from rock_msgs_py.paramspec import NodeSchema, param
 from rock_msgs_py.pose_msgs import pose_to_matrix, stamp_to_ns
 from rock_msgs_py.view_msgs import notes_to_marker_array, point_stamped
+from rock_tracking.nodes.inputs import WorkerInbox, inputs_node
 from rock_tracking.view.notes import NOTES_FILE, PRESET_TAGS, NoteError, NoteStore
 from rock_tracking.view.protocol import LAYER_CHOICES, Control, ControlError, cdr_stamp_ns, cdr_to_compressed
 from rock_tracking.view.query import SiteQuery
@@ -75,6 +77,10 @@ from rock_tracking.view.server import ServerConfig, ViewServer, new_token
 NODE_NAME = "field_view"
 #: how many stamps of poses / camera publication times are kept for stamp matching (4 s at 30 Hz)
 _KEEP_STAMPS = 120
+#: the inputs' thread waits this long for a frame before it takes the other inputs anyway [s]
+_INPUT_WAIT_S = 0.1
+#: history of the inputs taken with the frames (camera_info, pose, status: 30 Hz each): > _INPUT_WAIT_S of them
+_PASSIVE_DEPTH = 10
 #: a node's warning stays on screen this long after it appeared or changed [s]
 _ERROR_TTL_S = 8.0
 LEGEND_UNITS = "susceptibility index"
@@ -223,21 +229,41 @@ class FieldViewNode(RockNode):
         self.reinit_client = self.create_client(Trigger, str(reinit_srv))
         self.snapshot_client = self.create_client(Trigger, str(snap_srv))
 
-        sensor = to_qos(C.QOS_SENSOR.with_depth(2))
-        self.create_subscription(
-            CompressedImage, C.TOPIC_OVERLAY_COMPRESSED, WithMessageInfo(self.on_overlay), sensor, raw=True
+        # the 30 Hz inputs go through no executor: a private node (field_view_inputs, on the topics as this node
+        # resolves them) whose thread waits on the overlay's frames only and takes what camera_info, the pose and
+        # its status hold (they come before the frame of their stamp) on every wake: one wake-up a frame instead
+        # of four executor callbacks (issue 28 §2); the wait ends after _INPUT_WAIT_S without frames, so the
+        # status and the "camera disconnected" check go on while the renderer is down
+        sensor, passive = to_qos(C.QOS_SENSOR.with_depth(2)), to_qos(C.QOS_SENSOR.with_depth(_PASSIVE_DEPTH))
+        inputs = self._inputs = inputs_node(self)
+        topic = self.resolve_topic_name
+        frames = inputs.create_subscription(
+            CompressedImage, topic(C.TOPIC_OVERLAY_COMPRESSED), WithMessageInfo(self.on_overlay), sensor, raw=True
         )
-        # camera_info and the pose status raw (30 Hz each): camera_info only gives its stamp's publication time
-        # unless the camera changes, the status is read at the page's status rate; no deserialisation per frame
-        self.create_subscription(
-            CameraInfo, C.TOPIC_CAMERA_INFO, WithMessageInfo(self.on_camera_info), sensor, raw=True
+        # camera_info only gives its stamp's publication time unless the camera changes, the status is read at the
+        # page's status rate, poses only when used: none is deserialised per frame
+        passives = (
+            inputs.create_subscription(
+                CameraInfo, topic(C.TOPIC_CAMERA_INFO), WithMessageInfo(self.on_camera_info), passive, raw=True
+            ),
+            inputs.create_subscription(
+                PoseWithCovarianceStamped,
+                topic(C.TOPIC_CAMERA_POSE),
+                WithMessageInfo(self.on_pose_raw),
+                to_qos(C.QOS_RELIABLE.with_depth(_PASSIVE_DEPTH)),
+                raw=True,
+            ),
+            inputs.create_subscription(
+                DiagnosticArray,
+                topic(C.TOPIC_CAMERA_POSE_STATUS),
+                self.on_pose_status_raw,
+                to_qos(C.QOS_RELIABLE.with_depth(_PASSIVE_DEPTH)),
+                raw=True,
+            ),
         )
-        self.create_subscription(
-            PoseWithCovarianceStamped, C.TOPIC_CAMERA_POSE, WithMessageInfo(self.on_pose_raw), reliable, raw=True
-        )
-        self.create_subscription(
-            DiagnosticArray, C.TOPIC_CAMERA_POSE_STATUS, self.on_pose_status_raw, reliable, raw=True
-        )
+        self._inbox = WorkerInbox(inputs, [frames], passive=passives)
+        self._inputs_stop = threading.Event()
+        self._inputs_thread = threading.Thread(target=self._take_inputs, name="view_inputs", daemon=True)
         self.create_subscription(DiagnosticArray, C.TOPIC_DIAGNOSTICS, self.on_diagnostics, 10)
 
         remote = rosenv.remote_requested(os.environ)
@@ -248,6 +274,7 @@ class FieldViewNode(RockNode):
         )
         self.server = ViewServer(cfg, self.on_control, log=self.warn_throttled, on_connect=self._hello)
         bound = self.server.start()
+        self._inputs_thread.start()
         self.state_dir = Path(str(state_dir)).expanduser() if state_dir else state_dir_default()
         shown = "127.0.0.1" if host in ("0.0.0.0", "::") and not remote else host
         url = f"http://{shown if host not in ('0.0.0.0', '::') else _primary_address()}:{bound}/"
@@ -324,7 +351,19 @@ class FieldViewNode(RockNode):
             raise ControlError(self._query_error or "site model not loaded")
         return self._query
 
-    # --- inputs (executor thread) -----------------------------------------------------------------
+    # --- inputs (the view_inputs thread; diagnostics: the executor) -----------------------------------
+    def _take_inputs(self) -> None:
+        """The inputs' thread: one wait for frames, then every callback of what it took (see __init__)."""
+        set_native_name()
+        while not self._inputs_stop.is_set():
+            try:
+                self._inbox.take(_INPUT_WAIT_S)
+            except Exception as exc:  # the callbacks count bad input themselves; never end the view's frames
+                if self._inputs_stop.is_set():
+                    return
+                self.problem("inputs", f"field view inputs: {type(exc).__name__}: {exc}")
+                time.sleep(_INPUT_WAIT_S)
+
     def on_overlay(self, data: bytes, info: dict[str, Any]) -> None:
         self.count("frames_in")
         try:
@@ -732,6 +771,13 @@ class FieldViewNode(RockNode):
         return {"note_id": note.id, "count": len(self._notes.notes), "label": note.title()}
 
     def destroy_node(self) -> None:
+        stop = getattr(self, "_inputs_stop", None)
+        if stop is not None:
+            stop.set()
+            self._inbox.wake()  # out of its wait at once
+            if self._inputs_thread.is_alive():
+                self._inputs_thread.join(timeout=2.0)
+            self._inputs.destroy_node()
         server = getattr(self, "server", None)
         if server is not None:
             server.stop()

@@ -64,7 +64,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, Imu
@@ -82,7 +81,7 @@ from rock_msgs_py.pose_msgs import (
     pose_cov_stamped_to_matrix,
     stamp_to_ns,
 )
-from rock_tracking.nodes.inputs import inputs_node, wait_and_take
+from rock_tracking.nodes.inputs import WorkerInbox, inputs_node
 from rock_tracking.vio import EdgeObservation, FallbackOutput, VioConfig, VioFallback
 from rock_tracking.vio.blas import pin_blas_threads
 from rock_tracking.vio.calibration import describe_mounting, load_calibration
@@ -193,49 +192,6 @@ def _finite_cov(cov: np.ndarray) -> np.ndarray:
 
 def _no_callback(_msg: Any) -> None:
     """The IMU subscription's callback: never called (its node is in no executor; the worker takes)."""
-
-
-class WorkerInbox:
-    """Subscriptions of a node that is in no executor, received by the thread that calls :meth:`take`.
-
-    :meth:`take` waits (one rcl wait set over the subscriptions and a guard condition) until a message is
-    there or the timeout passed, then takes everything each ready subscription holds, in the order of
-    ``subscriptions``, and calls the subscription's callback with each message (its bytes for a raw
-    subscription), as an executor would, without the executor's per-message cost (issue 28,
-    ``docs/bench/vio_profile.md``). ``passive`` subscriptions do not wake the wait: what they hold is taken,
-    first, on every call (camera_info: 30 Hz, needed only with the frames). :meth:`wake` ends a wait at once
-    (another thread may call it).
-    """
-
-    def __init__(
-        self, node: Node, subscriptions: list[Any], passive: tuple[Any, ...] = (), max_take: int = 100
-    ) -> None:
-        """``max_take``: messages taken per subscription and call at most (the rest come with the next)."""
-        self.subscriptions = list(subscriptions)
-        self.passive = tuple(passive)
-        self.max_take = int(max_take)
-        self.taken = 0  # messages taken so far
-        self._guard = node.create_guard_condition(_no_callback)
-        self._context = node.context
-        self._wait_set = _rclpy.WaitSet(len(self.subscriptions), 1, 0, 0, 0, 0, node.context.handle)
-
-    def wake(self) -> None:
-        """End the current (or the next) :meth:`take`'s wait."""
-        self._guard.trigger()
-
-    def take(self, timeout_s: float) -> int:
-        """Wait up to ``timeout_s`` [s] for messages, then hand every message there to its callback; returns how
-        many. A callback's exception propagates (the node's callbacks count bad input and never raise)."""
-        got = [
-            (sub.callback, msg)
-            for sub, msg, _info in wait_and_take(
-                self._wait_set, self._guard, self.subscriptions, timeout_s, self.max_take, self.passive
-            )
-        ]
-        for callback, msg in got:
-            callback(msg)
-        self.taken += len(got)
-        return len(got)
 
 
 class VioFallbackNode(RockNode):
