@@ -66,7 +66,8 @@ class RadiusGrid:
 
     def _keys(self, cells: I64) -> I64:
         d = self._dims
-        return (cells[..., 0] * d[1] + cells[..., 1]) * d[2] + cells[..., 2]
+        keys: I64 = (cells[..., 0] * d[1] + cells[..., 1]) * d[2] + cells[..., 2]
+        return keys
 
     def query(self, X: ArrayLike, k: int = 1) -> tuple[F64, I64]:
         """Distances and indices of the ``k`` nearest points closer than ``radius`` to each point of ``X``

@@ -257,27 +257,6 @@ def _stored_origin(comments: list[str]) -> NDArray[np.float64] | None:
     return None
 
 
-#: PLY scalar type -> numpy type code (both the PLY 1.0 names and the sized ones)
-_PLY_SCALARS = {
-    "char": "i1",
-    "int8": "i1",
-    "uchar": "u1",
-    "uint8": "u1",
-    "short": "i2",
-    "int16": "i2",
-    "ushort": "u2",
-    "uint16": "u2",
-    "int": "i4",
-    "int32": "i4",
-    "uint": "u4",
-    "uint32": "u4",
-    "float": "f4",
-    "float32": "f4",
-    "double": "f8",
-    "float64": "f8",
-}
-
-
 def _binary_ply_vertices(path: str) -> dict[str, NDArray[Any]] | None:
     """The vertex properties of a binary PLY whose first element is ``vertex`` with scalar properties only
     (what :func:`write_ply` writes), read with numpy alone; None for any other layout (ASCII, list properties,
@@ -307,10 +286,10 @@ def _binary_ply_vertices(path: str) -> dict[str, NDArray[Any]] | None:
                 else:
                     in_vertex = False
             elif words[0] == "property" and in_vertex:
-                if len(words) != 3 or words[1] not in _PLY_SCALARS:
+                if len(words) != 3 or words[1] not in _PLY_TYPES:
                     return None  # a list property (or a malformed line): trimesh's parser
                 names.append(words[2])
-                types.append(_PLY_SCALARS[words[1]])
+                types.append(_PLY_TYPES[words[1]])
         else:
             return None
         order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(fmt)

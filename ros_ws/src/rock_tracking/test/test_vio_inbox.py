@@ -1,6 +1,7 @@
-"""vio_fallback's WorkerInbox: a thread that waits on subscriptions of a node in no executor (a wait set) gets
-every message, in order, through the subscription's own callback, as the executor did; a passive subscription's
-messages come with every take (issue 28)."""
+"""WorkerInbox (vio_fallback's and field_view's inputs): a thread that waits on subscriptions of a node in no
+executor (a wait set) gets every message, in order, through the subscription's own callback, as the executor
+did; a passive subscription's messages come with every take; a WithMessageInfo callback gets rmw's message info
+too (issue 28)."""
 
 from __future__ import annotations
 
@@ -21,8 +22,8 @@ def test_the_inbox_takes_every_message_in_order_and_wakes_on_request(ros_process
     from sensor_msgs.msg import CameraInfo
 
     from rock_msgs_py import contract as C
-    from rock_msgs_py.node_base import to_qos
-    from rock_tracking.nodes.vio_fallback import WorkerInbox
+    from rock_msgs_py.node_base import WithMessageInfo, to_qos
+    from rock_tracking.nodes.inputs import WorkerInbox
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(ros_process_env["ROS_DOMAIN_ID"]))
@@ -35,7 +36,8 @@ def test_the_inbox_takes_every_message_in_order_and_wakes_on_request(ros_process
             inputs.create_subscription(CameraInfo, "inbox/info", lambda b: got.append(("info", b)), rel, raw=True),
             inputs.create_subscription(DiagnosticArray, "inbox/status", lambda m: got.append(("status", m)), rel),
         ]
-        on_passive = lambda b: got.append(("passive", b))  # noqa: E731
+        infos_seen: list[dict[str, Any]] = []
+        on_passive = WithMessageInfo(lambda b, info: (got.append(("passive", b)), infos_seen.append(info)))
         passive = inputs.create_subscription(CameraInfo, "inbox/passive", on_passive, rel, raw=True)
         inbox = WorkerInbox(inputs, subs, passive=(passive,), max_take=7)
         pub_passive = pub_node.create_publisher(CameraInfo, "inbox/passive", rel)
@@ -58,6 +60,7 @@ def test_the_inbox_takes_every_message_in_order_and_wakes_on_request(ros_process
         assert inbox.take(0.0) == 0 and inbox.taken == 3 * n == len(got)
         passives = [deserialize_message(b, CameraInfo).width for kind, b in got if kind == "passive"]
         assert passives == list(range(100, 100 + n))
+        assert len(infos_seen) == n and all(int(i["source_timestamp"]) > 0 for i in infos_seen)
         infos = [deserialize_message(b, CameraInfo).width for kind, b in got if kind == "info"]
         statuses = [m.status[0].name for kind, m in got if kind == "status"]
         assert infos == list(range(1, n + 1))  # raw bytes, every one, in order
