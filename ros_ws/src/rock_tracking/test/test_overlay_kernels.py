@@ -48,7 +48,7 @@ def test_blend_refuses_an_output_it_cannot_write_in_place() -> None:
     ibuf = np.zeros((24, 32), np.int32)
     pre, keep = blend_tables(np.full((1, 3), 200, np.uint8), np.full(1, 128, np.uint16))
     strided = np.zeros((24, 64, 3), np.uint8)[:, ::2]
-    with pytest.raises(OverlayError, match="blend: out.*C-contiguous.*strided"):
+    with pytest.raises(OverlayError, match=r"blend: out.*C-contiguous.*strided"):
         blend(strided, ibuf, np.zeros((1, 3), np.uint8), np.zeros(1, np.uint16), tables=(pre, keep))
     frozen = np.zeros((24, 32, 3), np.uint8)
     frozen.setflags(write=False)
