@@ -10,6 +10,8 @@ PACKAGE = "rock_tracking"
 # The C kernels: every PACKAGE/**/NAME.c is the extension module PACKAGE.….NAME, built in place by the editable
 # install (rock_geometry.native.load imports them). No -march=native and no -ffast-math: the results must not
 # depend on the build machine's vector unit or on reassociated sums (the same bag replays to the same poses).
+# A kernel may carry gcc's target_clones (a baseline and an AVX2 build, picked when the module loads) where the
+# wider unit only runs the same operations more at a time: overlay/_splat.c's splat loop (no FMA is enabled).
 COMPILE_ARGS = ["-O3", "-std=c11", "-fno-math-errno", "-Wall", "-Wno-unused-function"]
 NATIVE = [
     Extension(".".join(Path(src).with_suffix("").parts), [src], extra_compile_args=COMPILE_ARGS)

@@ -222,6 +222,12 @@ static PyObject *visible_chunks(PyObject *self, PyObject *args) {
     return PyLong_FromSsize_t(m);
 }
 
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define SPLAT_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define SPLAT_CLONES
+#endif
+
 /* ---------------------------------------------------------------------------------------------------------- */
 /* splatting */
 
@@ -334,54 +340,19 @@ static inline void splat_row_pixels(float *restrict zrow, int32_t *restrict irow
     }
 }
 
-static PyObject *splat(PyObject *self, PyObject *args) {
-    PyObject *oP, *ostart, *oend, *ovis, *ozmin, *ospacing, *oR, *ot, *oK, *oD, *obounds, *ozbuf, *oibuf, *obox;
-    Py_ssize_t N, C, nv, H, Wp, W;
-    DrawParams d;
-    double near, far, min_r, max_r;
-    int narrow;
-    if (!PyArg_ParseTuple(args, "OnOOnOnOOdOOOOOddddddOOnnnOp", &oP, &N, &ostart, &oend, &C, &ovis, &nv, &ozmin,
-                          &ospacing, &d.lod_px, &oR, &ot, &oK, &oD, &obounds, &near, &far, &d.size_m,
-                          &d.size_factor, &min_r, &max_r, &ozbuf, &oibuf, &H, &Wp, &W, &obox, &narrow))
-        return NULL;
-    if (W < 0 || H < 0 || Wp < W + BLOCK - 1)
-        return PyErr_Format(PyExc_ValueError, "splat: raster rows of %zd pixels hold no %zd + %d padding", Wp, W,
-                            BLOCK - 1);
-    Views views = {.n = 0};
-    VIEW(oP, 3 * N, float, 0, "splat points");
-    VIEW(ostart, C, int64_t, 0, "splat start");
-    VIEW(oend, C, int64_t, 0, "splat end");
-    VIEW(ovis, nv, int64_t, 0, "splat vis");
-    VIEW(ozmin, nv, double, 0, "splat zmin");
-    VIEW(ospacing, C, double, 0, "splat spacing");
-    VIEW(oR, 9, double, 0, "splat R");
-    VIEW(ot, 3, double, 0, "splat t");
-    VIEW(oK, 9, double, 0, "splat K");
-    VIEW(oD, 5, double, 0, "splat D");
-    VIEW(obounds, 4, double, 0, "splat bounds");
-    VIEW(ozbuf, H * Wp, float, 1, "splat zbuf");
-    VIEW(oibuf, H * Wp, int32_t, 1, "splat ibuf");
-    VIEW(obox, 4, int64_t, 1, "splat box");
-    const float *P = BUF(0, float);
-    const int64_t *start = BUF(1, int64_t), *end = BUF(2, int64_t), *vis = BUF(3, int64_t);
-    const double *zmin = BUF(4, double), *spacing = BUF(5, double), *R = BUF(6, double), *t = BUF(7, double);
-    const double *K = BUF(8, double), *D = BUF(9, double), *bounds = BUF(10, double);
-    float *zbuf = BUF(11, float);
-    int32_t *ibuf = BUF(12, int32_t);
-    int64_t *box = BUF(13, int64_t);
-    if (!check_chunks(start, end, C, N, vis, nv)) {
-        release(&views);
-        return NULL;
-    }
-    if (N > INT32_MAX) {
-        release(&views);
-        return PyErr_Format(PyExc_ValueError, "splat: %zd points do not fit the int32 index raster", N);
-    }
+/* The splat loop. On x86-64 gcc builds it twice, for AVX2 and for the baseline, and picks one when the module
+ * loads: the row blocks' compares and selects are exact, and no FMA is enabled, so both give the same bits. */
+SPLAT_CLONES static int64_t splat_points(const float *P, const int64_t *start, const int64_t *end, const int64_t *vis,
+                                         Py_ssize_t nv, const double *zmin, const double *spacing, const DrawParams *dp,
+                                         const double *R, const double *t, const double *K, const double *D,
+                                         const double *bounds, double near, double far, double min_r, double max_r,
+                                         float *zbuf, int32_t *ibuf, Py_ssize_t H, Py_ssize_t Wp, Py_ssize_t W,
+                                         int64_t *box, int narrow) {
     int64_t n_in = 0;
-    Py_BEGIN_ALLOW_THREADS;
     double k1 = D[0], k2 = D[1], p1 = D[2], p2 = D[3], k3 = D[4];
     double fx = K[0], s = K[1], cx = K[2], fy = K[4], cy = K[5];
     double xmin = bounds[0], xmax = bounds[1], ymin = bounds[2], ymax = bounds[3];
+    DrawParams d = *dp;
     d.fx = fx;
     int64_t b0 = box[0], b1 = box[1], b2 = box[2], b3 = box[3];
     for (Py_ssize_t j = 0; j < nv; j++) {
@@ -442,6 +413,56 @@ static PyObject *splat(PyObject *self, PyObject *args) {
     box[1] = b1;
     box[2] = b2;
     box[3] = b3;
+    return n_in;
+}
+
+static PyObject *splat(PyObject *self, PyObject *args) {
+    PyObject *oP, *ostart, *oend, *ovis, *ozmin, *ospacing, *oR, *ot, *oK, *oD, *obounds, *ozbuf, *oibuf, *obox;
+    Py_ssize_t N, C, nv, H, Wp, W;
+    DrawParams d;
+    double near, far, min_r, max_r;
+    int narrow;
+    if (!PyArg_ParseTuple(args, "OnOOnOnOOdOOOOOddddddOOnnnOp", &oP, &N, &ostart, &oend, &C, &ovis, &nv, &ozmin,
+                          &ospacing, &d.lod_px, &oR, &ot, &oK, &oD, &obounds, &near, &far, &d.size_m,
+                          &d.size_factor, &min_r, &max_r, &ozbuf, &oibuf, &H, &Wp, &W, &obox, &narrow))
+        return NULL;
+    if (W < 0 || H < 0 || Wp < W + BLOCK - 1)
+        return PyErr_Format(PyExc_ValueError, "splat: raster rows of %zd pixels hold no %zd + %d padding", Wp, W,
+                            BLOCK - 1);
+    Views views = {.n = 0};
+    VIEW(oP, 3 * N, float, 0, "splat points");
+    VIEW(ostart, C, int64_t, 0, "splat start");
+    VIEW(oend, C, int64_t, 0, "splat end");
+    VIEW(ovis, nv, int64_t, 0, "splat vis");
+    VIEW(ozmin, nv, double, 0, "splat zmin");
+    VIEW(ospacing, C, double, 0, "splat spacing");
+    VIEW(oR, 9, double, 0, "splat R");
+    VIEW(ot, 3, double, 0, "splat t");
+    VIEW(oK, 9, double, 0, "splat K");
+    VIEW(oD, 5, double, 0, "splat D");
+    VIEW(obounds, 4, double, 0, "splat bounds");
+    VIEW(ozbuf, H * Wp, float, 1, "splat zbuf");
+    VIEW(oibuf, H * Wp, int32_t, 1, "splat ibuf");
+    VIEW(obox, 4, int64_t, 1, "splat box");
+    const float *P = BUF(0, float);
+    const int64_t *start = BUF(1, int64_t), *end = BUF(2, int64_t), *vis = BUF(3, int64_t);
+    const double *zmin = BUF(4, double), *spacing = BUF(5, double), *R = BUF(6, double), *t = BUF(7, double);
+    const double *K = BUF(8, double), *D = BUF(9, double), *bounds = BUF(10, double);
+    float *zbuf = BUF(11, float);
+    int32_t *ibuf = BUF(12, int32_t);
+    int64_t *box = BUF(13, int64_t);
+    if (!check_chunks(start, end, C, N, vis, nv)) {
+        release(&views);
+        return NULL;
+    }
+    if (N > INT32_MAX) {
+        release(&views);
+        return PyErr_Format(PyExc_ValueError, "splat: %zd points do not fit the int32 index raster", N);
+    }
+    int64_t n_in;
+    Py_BEGIN_ALLOW_THREADS;
+    n_in = splat_points(P, start, end, vis, nv, zmin, spacing, &d, R, t, K, D, bounds, near, far, min_r, max_r, zbuf,
+                        ibuf, H, Wp, W, box, narrow);
     Py_END_ALLOW_THREADS;
     release(&views);
     return PyLong_FromLongLong(n_in);
