@@ -628,7 +628,7 @@ def run_templates_only(
         "_failed_seeds": failed,
         "_bench_s": time.perf_counter() - t_start,
         "_load_average_1m_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
-        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+        "_machine_note": benchutil.machine_note(),
     }
     aims = {k: AIMS[k] for k in TEMPLATE_KEYS}
     results = {k: res[k] for k in TEMPLATE_KEYS}
@@ -660,7 +660,7 @@ def run_vgsi_rescore(args: argparse.Namespace, files: list[Path]) -> int:
         "_mode": f"--vgsi-rescore: the saved §4 sweeps of {', '.join(f.name for f in files)} re-scored with the "
         f"current VGSI score (obs_exponent {params.obs_exponent}); the recordings and tracking are those runs'",
         "_vgsi": vg,
-        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+        "_machine_note": benchutil.machine_note(),
     }
     benchutil.report(
         {"vgsi_rank_corr": vg["rank_corr_inlier_mean"], **extra},
@@ -717,7 +717,7 @@ def run_vgsi_only(args: argparse.Namespace, seeds: list[int], survey: dict[str, 
         "_failed_seeds": failed,
         "_bench_s": time.perf_counter() - t_start,
         "_load_average_1m_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
-        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+        "_machine_note": benchutil.machine_note(),
     }
     benchutil.report({**results, **extra}, args.json, "rockar bench chain --vgsi-only", {"vgsi_rank_corr": "reported"})
     return 0
@@ -845,6 +845,6 @@ def summarise(
         "over the light's exposure time (3 samples) + JPEG 65",
         "_not_measured": "VIO is not replayed (tracker only); the overlay position is the camera model's projection "
         "(the overlay draws there within 0.5 px, bench overlay gt_reproj_max_px)",
-        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+        "_machine_note": benchutil.machine_note(),
     }
     return results, extra

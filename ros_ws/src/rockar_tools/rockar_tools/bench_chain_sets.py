@@ -273,7 +273,7 @@ def run_sets_only(args: argparse.Namespace, seeds: list[int], survey: dict[str, 
         "_failed_seeds": failed,
         "_bench_s": time.perf_counter() - t_start,
         "_load_average_1m_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
-        "_machine_note": "2-core VM shared with other helpers running at the same time; times are wall clock",
+        "_machine_note": benchutil.machine_note(),
     }
     benchutil.report({**results, **extra}, args.json, "rockar bench chain --sets-only", SET_AIMS)
     return 0

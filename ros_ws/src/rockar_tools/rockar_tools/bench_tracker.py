@@ -348,8 +348,9 @@ def run(args: argparse.Namespace) -> int:
         "_track_fixed_max_sites": fixed_sites,
         "_median_sites_per_frame": stat(np.median, cat("PRO_SP", "sites")),
         "_load_average_1m_start_end": [round(load_start[0], 2), round(os.getloadavg()[0], 2)],
-        "_machine_note": "2-core VM shared with six other helpers working at the same time; wall-clock times "
-        "(track_ms_*) suffer from their load, _track_cpu_ms_* is this thread's CPU time",
+        "_machine_note": benchutil.machine_note(
+            "track_ms_* are wall clock (other load on the machine adds to them), _track_cpu_ms_* this thread's CPU time"
+        ),
     }
     plot_dir = Path(args.plots) if args.plots else (Path(args.json).parent if args.json else None)
     if plot_dir is not None:

@@ -88,6 +88,12 @@ def percentile(values: Iterable[float], q: float) -> float:
     return float(np.percentile(arr, q)) if arr.size else float("nan")
 
 
+def machine_note(times: str = "times are wall clock") -> str:
+    """A bench's ``_machine_note``: the cores and the load it ended under (measured, not assumed), and what its
+    times are; other work on the machine shows in the load (``_load_average_1m_start_end``)."""
+    return f"{os.cpu_count()}-core machine, 1-min load {os.getloadavg()[0]:.2f} at the end; {times}"
+
+
 def report(
     results: Mapping[str, object], json_path: str | None, title: str, aims: Mapping[str, str] | None = None
 ) -> None:
