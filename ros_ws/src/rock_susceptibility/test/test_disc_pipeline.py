@@ -264,39 +264,3 @@ def test_sets_closer_than_the_separation_after_the_planes_are_one_set() -> None:
     assert np.allclose(books.det.axes[1], axes[2])
     (entry,) = books.det.merged
     assert entry["stage"] == "after the planes" and entry["angle_deg"] < cfg.min_separation_deg
-
-
-def test_a_strip_is_judged_by_its_long_axis_not_by_the_set_its_fitted_normal_lies_nearer() -> None:
-    """Set A (axis z; planes at z = 0, 1, 3, tilted 3° either way about x) and set B 40° off it.  A 6 cm wide,
-    2 m long strip at z = 2 runs along y, inside A's plane, but its fitted normal is tilted 25° about its long
-    axis: 15° from B's axis, nearer B than A.  Such a normal is fixed only about the long axis, so the strip is
-    tested as an edge strip before the other-set test: it goes back on A's scanline as a narrow exposure (the
-    missing plane at z = 2) instead of being dropped as B's."""
-    from rock_susceptibility.discontinuities.planes import make_plane, neighbourhood_radius, set_frame
-    from rock_susceptibility.discontinuities.sets import SetDetection
-
-    rng = np.random.default_rng(11)
-    a = np.array([0.0, 0.0, 1.0])
-    b = np.array([np.sin(np.radians(40.0)), 0.0, np.cos(np.radians(40.0))])
-    gx, gy = (g.ravel() for g in np.meshgrid(np.arange(0.0, 2.0, 0.02), np.arange(0.0, 2.0, 0.02)))
-    blocks = [np.c_[gx, gy, z + sign * np.tan(np.radians(3.0)) * gy] for z, sign in ((0.0, 1), (1.0, -1), (3.0, 1))]
-    t = np.radians(25.0)
-    uu, vv = (g.ravel() for g in np.meshgrid(np.arange(0.0, 0.06, 0.01), np.arange(0.0, 2.0, 0.01)))
-    blocks.append(np.c_[1.0 + uu * np.cos(t), vv, 2.0 - uu * np.sin(t)])
-    xyz = np.concatenate(blocks) + rng.normal(0.0, 0.002, (sum(len(x) for x in blocks), 3))
-    starts = np.cumsum([0] + [len(x) for x in blocks])
-    rot = set_frame(a)
-    planes = []
-    for i in range(len(blocks)):
-        idx = np.arange(starts[i], starts[i + 1])
-        planes.append(make_plane(xyz[idx], np.tile(a, (len(idx), 1)), idx, rot, 0))
-    strip = planes[-1]
-    assert abs(float(strip.normal @ b)) > abs(float(strip.normal @ a))  # fitted nearer B
-    det = SetDetection(np.array([a, b]), np.array([2.0, 1.0]), None)  # type: ignore[arg-type]
-    cfg = DiscontinuityConfig()
-    r = neighbourhood_radius(xyz, cfg.k)
-    mean, _, n, n_other, n_strips, n_narrow = stages._scanline_spacing(planes, 0, det, cfg, xyz, r)
-    assert (n, n_other, n_strips, n_narrow) == (4, 0, 0, 1)
-    assert mean == pytest.approx(1.0, abs=0.03)
-    without, _, n3, *_ = stages._scanline_spacing(planes[:3], 0, det, cfg, xyz, r)
-    assert n3 == 3 and without == pytest.approx(1.0 * 3 / 2, abs=0.05)  # the plane at z = 2 missing

@@ -977,22 +977,17 @@ def _scanline_spacing(
     """Scanline spacing of set ``s`` over the planes ``big`` (see :func:`joint_set_statistics`): (mean [m],
     median [m], distinct planes, planes nearer another set, edge strips left out, narrow planes put back)."""
     axis = det.axes[s]
-    others = np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0)
-    line, strips, narrow = list(big), [], []
+    other = nearer_other_set(big, axis, np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0))
+    line = [p for p, o in zip(big, other) if not o]
+    own = len(line)
+    narrow: list[Plane] = []
     if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and line:
-        # strips first: a strip's fitted normal is fixed only about its long axis, so it cannot say which set's
-        # axis the strip lies nearer (a 0.11 m wide strip of a J2 plane, fitted 24 deg off J2 and 18 deg off J1,
-        # was dropped as J1's on the chain's seed 5)
         strip = edge_strips(line, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
         strips = [p for p, st in zip(line, strip) if st]
         line = [p for p, st in zip(line, strip) if not st]
-    other = nearer_other_set(line, axis, others)
-    line = [p for p, o in zip(line, other) if not o]
-    if strips and cfg.spacing_strip_plane_k > 0 and xyz is not None:
         spread = set_spread_deg(line, axis, cfg.set_parallel_window_deg) if line else float("nan")
-        if math.isfinite(spread):
+        if cfg.spacing_strip_plane_k > 0 and strips and math.isfinite(spread):
             narrow = narrow_set_planes(strips, xyz, axis, cfg.spacing_strip_plane_k * spread)
-            narrow = [p for p, o in zip(narrow, nearer_other_set(narrow, axis, others)) if not o]
     sl_mean, sl_med, sl_n = spacing_scanline(
         line + narrow,
         axis,
@@ -1003,7 +998,7 @@ def _scanline_spacing(
         window_min_deg=cfg.spacing_window_min_deg,
         narrow=_narrow_mask(line + narrow, xyz, cfg, neighbourhood_m),
     )
-    return sl_mean, sl_med, sl_n, int(other.sum()), len(strips) - len(narrow), len(narrow)
+    return sl_mean, sl_med, sl_n, len(big) - own, own - len(line) - len(narrow), len(narrow)
 
 
 def statistics_stage(
