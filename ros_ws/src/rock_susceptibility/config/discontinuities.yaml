@@ -82,6 +82,10 @@ discontinuities:
   spacing_strip_plane_k: 1.0   # scanline: an edge strip whose long axis lies within this x the set's angular spread of the set's mean
                                # plane is a narrow exposure of one of its planes: it goes back on the line with the normal
                                # perpendicular to that axis nearest the set axis (count: spacing_narrow_planes); 0 = never
+  spacing_crease_side_share: 0.25 # an edge strip fitted nearer another set's axis is still tested as a strip of this set (its normal is fixed
+                               # only about its long axis), unless it lies within spacing_window_min_deg of that axis or runs between
+                               # planes of two other sets: points of each within the normal neighbourhood of it, >= this x its points
+                               # (issue 29s: on the chain sites the sides 0.37-3.2 x, stray contacts <= 0.17 x); 0 = drop every such strip
   # --- set validation (automatic mode): a density peak is a joint set only if a family of planes holds it;
   # rejected peaks are listed under rejected_sets in joint_sets.json with their figures and the reason ---
   spacing_strip_no_bridge: true # scanline grouping: a cluster narrower than spacing_strip_width_k x the normal neighbourhood radius may join a

@@ -264,3 +264,49 @@ def test_sets_closer_than_the_separation_after_the_planes_are_one_set() -> None:
     assert np.allclose(books.det.axes[1], axes[2])
     (entry,) = books.det.merged
     assert entry["stage"] == "after the planes" and entry["angle_deg"] < cfg.min_separation_deg
+
+
+def test_a_strip_fitted_nearer_another_set_goes_back_unless_it_runs_between_two_other_sets_planes() -> None:
+    """Set A (axis z; planes at z = 0, 1, 3, tilted 3° either way about x) and set B 40° off it.  A 6 cm wide,
+    2 m long strip at z = 2 runs along y, inside A's plane, but its fitted normal is tilted 25° about its long
+    axis: 15° from B's axis, nearer B than A.  Such a normal is fixed only about the long axis, so the strip is
+    tested as an edge strip first: it goes back on A's scanline as a narrow exposure (the missing plane at
+    z = 2).  Flanked along its length by planes of two other sets, it is their crease and stays out."""
+    from rock_susceptibility.discontinuities.planes import make_plane, neighbourhood_radius, set_frame
+    from rock_susceptibility.discontinuities.sets import SetDetection
+
+    rng = np.random.default_rng(11)
+    a = np.array([0.0, 0.0, 1.0])
+    b = np.array([np.sin(np.radians(40.0)), 0.0, np.cos(np.radians(40.0))])
+    gx, gy = (g.ravel() for g in np.meshgrid(np.arange(0.0, 2.0, 0.02), np.arange(0.0, 2.0, 0.02)))
+    blocks = [np.c_[gx, gy, z + sign * np.tan(np.radians(3.0)) * gy] for z, sign in ((0.0, 1), (1.0, -1), (3.0, 1))]
+    t = np.radians(25.0)
+    uu, vv = (g.ravel() for g in np.meshgrid(np.arange(0.0, 0.06, 0.01), np.arange(0.0, 2.0, 0.01)))
+    blocks.append(np.c_[1.0 + uu * np.cos(t), vv, 2.0 - uu * np.sin(t)])
+    xyz = np.concatenate(blocks) + rng.normal(0.0, 0.002, (sum(len(x) for x in blocks), 3))
+    starts = np.cumsum([0] + [len(x) for x in blocks])
+    rot = set_frame(a)
+    planes = []
+    for i in range(len(blocks)):
+        idx = np.arange(starts[i], starts[i + 1])
+        planes.append(make_plane(xyz[idx], np.tile(a, (len(idx), 1)), idx, rot, 0))
+    strip = planes[-1]
+    assert abs(float(strip.normal @ b)) > abs(float(strip.normal @ a))  # fitted nearer B
+    det = SetDetection(np.array([a, b]), np.array([2.0, 1.0]), None)  # type: ignore[arg-type]
+    cfg = DiscontinuityConfig()
+    r = neighbourhood_radius(xyz, cfg.k)
+    mean, _, n, n_other, n_strips, n_narrow = stages._scanline_spacing(planes, 0, det, cfg, xyz, r, planes)
+    assert (n, n_other, n_strips, n_narrow) == (4, 0, 0, 1)
+    assert mean == pytest.approx(1.0, abs=0.03)
+    without, _, n3, *_ = stages._scanline_spacing(planes[:3], 0, det, cfg, xyz, r, planes)
+    assert n3 == 3 and without == pytest.approx(1.5, abs=0.05)  # the plane at z = 2 missing
+    # two other sets' planes along either side of the strip (0.5 and 2.5 cm off its edges): their crease
+    sides = [xyz[starts[3] : starts[4]] + [dx, 0.0, 0.0] for dx in (-0.05, 0.07)]
+    xyz2 = np.concatenate([xyz, *sides])
+    n0 = len(xyz)
+    spans = ((1, np.arange(n0, n0 + len(sides[0]))), (2, np.arange(n0 + len(sides[0]), len(xyz2))))
+    flank = [make_plane(xyz2[idx], np.tile(a, (len(idx), 1)), idx, rot, k) for k, idx in spans]
+    _, _, n_c, other_c, *_ = stages._scanline_spacing(planes, 0, det, cfg, xyz2, r, planes + flank)
+    assert (n_c, other_c) == (3, 1)
+    _, _, n_one, *_ = stages._scanline_spacing(planes, 0, det, cfg, xyz2, r, planes + flank[:1])
+    assert n_one == 4  # one other set along it: a crease of one of A's planes with it, back on A's line

@@ -34,6 +34,7 @@ from rock_susceptibility.discontinuities.planes import (
     Plane,
     absorb_border_points,
     cluster_set_planes,
+    creases_between_other_sets,
     edge_strips,
     exposure_points,
     narrow_set_planes,
@@ -189,6 +190,7 @@ class DiscontinuityConfig:
     spacing_strip_width_k: float = 2.0
     spacing_strip_max_deg: float = 10.0
     spacing_strip_plane_k: float = 1.0
+    spacing_crease_side_share: float = 0.25
     # set validation (automatic mode): a density peak is a joint set only with structural support
     set_min_effective_planes: float = 0.0
     set_parallel_cone_deg: float = 20.0
@@ -283,6 +285,7 @@ class DiscontinuityConfig:
                 f"must be one of {SPACING_MODES}",
             ),
             ("spacing_coplanar_deg", not 0 <= self.spacing_coplanar_deg < 45, "must be in [0, 45)"),
+            ("spacing_crease_side_share", not 0 <= self.spacing_crease_side_share <= 1, "must be in [0, 1]"),
             (
                 "spacing_window_k",
                 not (math.isfinite(self.spacing_window_k) and self.spacing_window_k >= 0),
@@ -918,11 +921,15 @@ def joint_set_statistics(
     big = [p for p in spl if p.points >= cfg.spacing_min_points]
     sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
     np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
-    sl_mean, sl_med, sl_n, n_other, n_strips, n_narrow = _scanline_spacing(big, s, det, cfg, xyz, neighbourhood_m)
+    sl_mean, sl_med, sl_n, n_other, n_strips, n_narrow = _scanline_spacing(
+        big, s, det, cfg, xyz, neighbourhood_m, planes.planes
+    )
     exposed = [p for p in spl if p.exposure >= cfg.spacing_min_points]
     if sl_n < 2 and len(exposed) > len(big):  # the set stands on planes counted by their exposure: space them
         big = exposed
-        sl_mean, sl_med, sl_n, n_other, n_strips, n_narrow = _scanline_spacing(big, s, det, cfg, xyz, neighbourhood_m)
+        sl_mean, sl_med, sl_n, n_other, n_strips, n_narrow = _scanline_spacing(
+            big, s, det, cfg, xyz, neighbourhood_m, planes.planes
+        )
     spacing = {"scanline": sl_mean, "full": sp_med, "nonpersistent": np_mean}[cfg.spacing_mode]
     ed = np.array([p.extent_dip_m for p in spl]) if spl else np.zeros(0)
     es = np.array([p.extent_strike_m for p in spl]) if spl else np.zeros(0)
@@ -973,20 +980,42 @@ def _scanline_spacing(
     cfg: DiscontinuityConfig,
     xyz: NDArray[np.floating[Any]] | None,
     neighbourhood_m: float,
+    all_planes: list[Plane] | None = None,
 ) -> tuple[float, float, int, int, int, int]:
     """Scanline spacing of set ``s`` over the planes ``big`` (see :func:`joint_set_statistics`): (mean [m],
     median [m], distinct planes, planes nearer another set, edge strips left out, narrow planes put back)."""
     axis = det.axes[s]
-    other = nearer_other_set(big, axis, np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0))
-    line = [p for p, o in zip(big, other) if not o]
-    own = len(line)
-    narrow: list[Plane] = []
+    others = np.delete(np.asarray(det.axes, np.float64).reshape(-1, 3), s, axis=0)
+    line, strips, narrow = list(big), [], []
     if xyz is not None and cfg.spacing_strip_width_k > 0 and math.isfinite(neighbourhood_m) and line:
+        # strips first: a strip's fitted normal is fixed only about its long axis, so its being nearer another
+        # set's axis does not make it that set's plane (a 0.11 m wide strip of a J2 plane along a J1 plane's edge,
+        # fitted 24 deg off J2 and 18 deg off J1, was dropped as J1's on the chain's seed 5)
         strip = edge_strips(line, xyz, axis, cfg.spacing_strip_width_k * neighbourhood_m, cfg.spacing_strip_max_deg)
         strips = [p for p, st in zip(line, strip) if st]
         line = [p for p, st in zip(line, strip) if not st]
+    other = nearer_other_set(line, axis, others)
+    line = [p for p, o in zip(line, other) if not o]
+    n_other = int(other.sum())
+    if strips and xyz is not None:
+        # a strip fitted nearer another set stays that set's when it lies within that set's window floor (a strip
+        # of its plane) or runs between planes of two other sets (their crease)
+        o_strip = nearer_other_set(strips, axis, others)
+        if o_strip.any():
+            n_s = np.array([np.asarray(p.normal, dtype=np.float64) for p in strips])
+            near_deg = np.degrees(np.arccos(np.minimum(np.abs(n_s @ others.T).max(axis=1), 1.0)))
+            drop = o_strip & (near_deg <= cfg.spacing_window_min_deg)
+            if cfg.spacing_crease_side_share > 0 and all_planes is not None:
+                drop |= o_strip & creases_between_other_sets(
+                    strips, xyz, all_planes, s, neighbourhood_m, cfg.spacing_min_points, cfg.spacing_crease_side_share
+                )
+            else:
+                drop = o_strip
+            n_other += int(drop.sum())
+            strips = [p for p, d in zip(strips, drop) if not d]
+    if strips and cfg.spacing_strip_plane_k > 0 and xyz is not None:
         spread = set_spread_deg(line, axis, cfg.set_parallel_window_deg) if line else float("nan")
-        if cfg.spacing_strip_plane_k > 0 and strips and math.isfinite(spread):
+        if math.isfinite(spread):
             narrow = narrow_set_planes(strips, xyz, axis, cfg.spacing_strip_plane_k * spread)
     sl_mean, sl_med, sl_n = spacing_scanline(
         line + narrow,
@@ -998,7 +1027,7 @@ def _scanline_spacing(
         window_min_deg=cfg.spacing_window_min_deg,
         narrow=_narrow_mask(line + narrow, xyz, cfg, neighbourhood_m),
     )
-    return sl_mean, sl_med, sl_n, len(big) - own, own - len(line) - len(narrow), len(narrow)
+    return sl_mean, sl_med, sl_n, n_other, len(strips) - len(narrow), len(narrow)
 
 
 def statistics_stage(

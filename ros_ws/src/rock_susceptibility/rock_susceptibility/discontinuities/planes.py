@@ -970,6 +970,41 @@ def narrow_set_planes(
     return out
 
 
+def creases_between_other_sets(
+    strips: list[Plane],
+    xyz: NDArray[np.floating[Any]],
+    planes: list[Plane],
+    set_index: int,
+    radius_m: float,
+    min_points: int,
+    min_share: float,
+) -> NDArray[np.bool_]:
+    """(P,) True for the edge strips that run between planes of two other sets: within ``radius_m`` [m] of their
+    points lie points of ``planes`` (of ``min_points`` or more) of at least two sets other than ``set_index``, each
+    set with at least ``min_share`` x the strip's point count.  A rounded crease touches the two planes it rounds
+    along its whole length; when neither is this set's, the strip is their edge, whatever its direction.  Stray
+    contacts of a third set are few (on the chain sites at most 0.17 x a strip's points, the sides 0.37-3.2 x)."""
+    out = np.zeros(len(strips), dtype=bool)
+    if not strips or radius_m <= 0:
+        return out
+    owner = np.full(len(xyz), -1, dtype=np.int64)
+    for p in planes:
+        if p.set_index != set_index and p.points >= min_points:
+            owner[p.point_index] = p.set_index
+    taken = np.flatnonzero(owner >= 0)
+    if len(taken) == 0:
+        return out
+    tree = cKDTree(np.asarray(xyz, dtype=np.float64)[taken])
+    for i, p in enumerate(strips):
+        near = tree.query_ball_point(np.asarray(xyz, dtype=np.float64)[p.point_index], radius_m)
+        hit = np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
+        if len(hit) == 0:
+            continue
+        _, cnt = np.unique(owner[taken[hit]], return_counts=True)
+        out[i] = int(np.count_nonzero(cnt >= min_share * p.points)) >= 2
+    return out
+
+
 def same_surface(
     centroids: NDArray[np.float64], normals: NDArray[np.float64], coplanar_m: float, coplanar_deg: float
 ) -> NDArray[np.bool_]:
