@@ -324,8 +324,8 @@ def test_fallback_recording_synthesises_tf_from_poses(
 
     diags = ros_probe.subscribe("diagnostics", DiagnosticArray, to_qos(C.QOS_RELIABLE))
 
-    def recorder_value(key: str) -> str | None:
-        for m in list(diags):
+    def recorder_value(key: str) -> str | None:  # the newest report of the key (its counts grow)
+        for m in reversed(list(diags)):
             for st in m.status:
                 if "bag_recorder" in st.name:
                     for kv in st.values:
@@ -431,3 +431,77 @@ def test_tf_publisher_bytes_to_bytes_equal_rclpy() -> None:
         pose_cdr_fields(b"\x01\x02")
     with pytest.raises(ValueError, match="truncated"):
         pose_cdr_fields(serialize_message(PoseWithCovarianceStamped())[:40])
+
+
+def test_parameter_fetch_asks_again_when_a_reply_is_lost() -> None:
+    """A GetParameters request whose reply never comes (DDS drops it when the service's reply writer has not
+    matched the client yet) is dropped after ``answer_timeout_s`` and sent again; the answer to the second
+    one is delivered once."""
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters
+
+    from rock_tracking.nodes.tf_fallback import ParameterFetch
+
+    class Future:
+        def __init__(self) -> None:
+            self.callbacks: list[Any] = []
+            self.response: Any = None
+
+        def add_done_callback(self, cb: Any) -> None:
+            self.callbacks.append(cb)
+
+        def result(self) -> Any:
+            return self.response
+
+        def complete(self, response: Any) -> None:
+            self.response = response
+            for cb in self.callbacks:
+                cb(self)
+
+    class Client:
+        def __init__(self) -> None:
+            self.sent: list[Future] = []
+            self.removed: list[Future] = []
+
+        def service_is_ready(self) -> bool:
+            return True
+
+        def call_async(self, request: Any) -> Future:
+            self.sent.append(Future())
+            return self.sent[-1]
+
+        def remove_pending_request(self, future: Future) -> None:
+            self.removed.append(future)
+
+    class Timer:
+        def cancel(self) -> None:
+            self.cancelled = True
+
+    class Node:
+        def __init__(self) -> None:
+            self.client, self.timer = Client(), Timer()
+
+        def create_client(self, srv_type: Any, name: str) -> Client:
+            assert srv_type is GetParameters and name == "tf_publisher/get_parameters"
+            return self.client
+
+        def create_timer(self, period: float, cb: Any) -> Timer:
+            self.tick = cb
+            return self.timer
+
+    node, got = Node(), []
+    ParameterFetch(node, "tf_publisher", ["origin"], got.append, retry_s=0.5, answer_timeout_s=1.5)
+    node.tick()
+    assert len(node.client.sent) == 1
+    node.tick()
+    node.tick()
+    assert len(node.client.sent) == 1 and not node.client.removed  # still waiting (1.0 s < 1.5 s)
+    node.tick()
+    assert node.client.removed == node.client.sent[:1] and len(node.client.sent) == 2  # lost: asked again
+    reply = GetParameters.Response(
+        values=[ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[1.0, 2.0, 3.0])]
+    )
+    node.client.sent[1].complete(reply)
+    assert got == [{"origin": [1.0, 2.0, 3.0]}] and node.timer.cancelled
+    node.tick()
+    assert len(node.client.sent) == 2 and len(got) == 1

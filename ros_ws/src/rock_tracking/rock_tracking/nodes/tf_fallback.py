@@ -9,6 +9,7 @@ workspace build the live topics are recorded like any other.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -34,7 +35,10 @@ def _param_value(v: Any) -> Any:
 
 class ParameterFetch:
     """Ask node ``target`` for ``names`` (rcl_interfaces GetParameters) every ``retry_s`` until it answers,
-    then call ``on_values({name: value})`` once, in the executor thread."""
+    then call ``on_values({name: value})`` once, in the executor thread.
+
+    A request unanswered after ``answer_timeout_s`` is dropped and asked again: a service can be ready for
+    requests before its reply writer has matched this client, and DDS then loses the reply."""
 
     def __init__(
         self,
@@ -43,10 +47,13 @@ class ParameterFetch:
         names: list[str],
         on_values: Callable[[dict[str, Any]], None],
         retry_s: float = 0.5,
+        answer_timeout_s: float = 3.0,
     ) -> None:
         self.node, self.names, self.on_values = node, names, on_values
         self.client = node.create_client(GetParameters, f"{target}/get_parameters")
         self.pending: Any = None
+        self.waited = 0  # retry ticks the pending request has waited
+        self.max_wait = max(1, math.ceil(answer_timeout_s / retry_s))
         self.done = False
         self.timer = node.create_timer(retry_s, self._ask)
 
@@ -54,7 +61,14 @@ class ParameterFetch:
         if self.done:
             self.timer.cancel()
             return
-        if self.pending is None and self.client.service_is_ready():
+        if self.pending is not None:
+            self.waited += 1
+            if self.waited < self.max_wait:
+                return
+            self.client.remove_pending_request(self.pending)  # its reply was lost: ask again
+            self.pending = None
+        if self.client.service_is_ready():
+            self.waited = 0
             self.pending = self.client.call_async(GetParameters.Request(names=self.names))
             self.pending.add_done_callback(self._answer)
 
