@@ -994,9 +994,10 @@ def creases_between_other_sets(
     taken = np.flatnonzero(owner >= 0)
     if len(taken) == 0:
         return out
-    tree = cKDTree(np.asarray(xyz, dtype=np.float64)[taken])
+    pts = np.asarray(xyz, dtype=np.float64)  # once: a float32 cloud would be copied again for every strip
+    tree = cKDTree(pts[taken])
     for i, p in enumerate(strips):
-        near = tree.query_ball_point(np.asarray(xyz, dtype=np.float64)[p.point_index], radius_m)
+        near = tree.query_ball_point(pts[p.point_index], radius_m)
         hit = np.unique(np.concatenate([np.asarray(n, dtype=np.int64) for n in near]))
         if len(hit) == 0:
             continue
