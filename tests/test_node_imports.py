@@ -184,7 +184,7 @@ def test_map_server_reads_its_layers_without_numba(tmp_path: Path) -> None:
 
 
 def test_small_nodes_ask_for_a_small_shared_memory_segment() -> None:
-    """Nodes that publish only small messages run with a copy of the field profile with a 4 MiB segment (Fast
+    """Nodes that publish only small messages run with a copy of the field profile with a 1 MiB segment (Fast
     DDS keeps the whole segment resident), which still counts as RockAR's own profile (field confinement)."""
     from rock_msgs_py import rosenv
     from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES
@@ -208,19 +208,19 @@ def test_small_nodes_ask_for_a_small_shared_memory_segment() -> None:
 
 
 def test_the_field_view_s_largest_message_fits_its_small_segment() -> None:
-    """The field view runs with the 4 MiB segment: its largest message, the latched notes array at the notes
+    """The field view runs with a 4 MiB segment: its largest message, the latched notes array at the notes
     file's limit (MAX_NOTES notes of MAX_TEXT characters), stays well inside it."""
     from rclpy.serialization import serialize_message
 
-    from rock_msgs_py.node_base import SMALL_SHM_SEGMENT_BYTES
+    from rock_msgs_py.node_base import MEDIUM_SHM_SEGMENT_BYTES
     from rock_msgs_py.view_msgs import notes_to_marker_array
     from rock_tracking.nodes.field_view import FieldViewNode
     from rock_tracking.view.notes import MAX_NOTES, MAX_TEXT
 
-    assert FieldViewNode.SHM_SEGMENT_BYTES == SMALL_SHM_SEGMENT_BYTES
+    assert FieldViewNode.SHM_SEGMENT_BYTES == MEDIUM_SHM_SEGMENT_BYTES
     notes = [(f"N{i:04d}", (1000.0 + i, 2000.0, 300.0), "x" * MAX_TEXT) for i in range(MAX_NOTES)]
     size = len(serialize_message(notes_to_marker_array(notes, 0)))
-    assert size < SMALL_SHM_SEGMENT_BYTES / 2, f"{size} bytes"
+    assert size < MEDIUM_SHM_SEGMENT_BYTES / 2, f"{size} bytes"
 
 
 def test_a_node_process_gets_its_segment_and_a_remote_request_keeps_the_remote_profile() -> None:

@@ -304,3 +304,55 @@ def test_standby_wait_goes_on_after_go_and_ends_without_it(monkeypatch: pytest.M
     assert rosenv.STANDBY_ENV not in os.environ  # the node's own children are no standbys
     monkeypatch.setenv(rosenv.STANDBY_ENV, "1")
     assert not rosenv.standby_wait(io.StringIO(""))  # the launcher stopped it (or died): exit quietly
+
+
+# --- the heap a node keeps (issue 28: rss_total_mb) -------------------------------------------------------------
+
+
+def test_a_node_hands_its_free_heap_back_every_few_diagnostics_periods(
+    ros_context: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from rock_msgs_py import node_base
+
+    calls: list[int] = []
+    monkeypatch.setattr(node_base, "release_free_heap", lambda: calls.append(1))
+    node = RockNode("heap_probe", context=ros_context)
+    try:
+        for _ in range(2 * RockNode.HEAP_TRIM_EVERY + 1):
+            node.publish_diagnostics()
+        assert len(calls) == 2
+        keys = {kv.key for kv in node.diagnostics_message().status[0].values}
+        assert "heap_trim_ms" in keys
+    finally:
+        node.destroy_node()
+
+
+_HEAP_PROBE = r"""
+import sys
+def anon_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("RssAnon:"):
+            return int(line.split()[1]) / 1024
+blocks = [bytearray(1 << 20) for _ in range(48)]  # 48 frame-sized buffers on the heap (below mmap_threshold)
+full = anon_mb()
+del blocks
+print(full - anon_mb())
+"""
+
+
+def _heap_given_back_mb(tunables: str) -> float:
+    env = {**os.environ, "GLIBC_TUNABLES": tunables}
+    out = subprocess.run([sys.executable, "-c", _HEAP_PROBE], env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return float(out.stdout)
+
+
+def test_the_nodes_malloc_settings_give_freed_megabytes_back_and_keep_frame_buffers_on_the_heap() -> None:
+    """rosenv's GLIBC_TUNABLES: MB-sized buffers come from the heap (no mmap per frame), and what a node frees
+    beyond the trim threshold goes back to the system; the former 256 MiB threshold kept it all resident."""
+    assert rosenv.ros_environment({})["GLIBC_TUNABLES"] == rosenv.MALLOC_TUNABLES
+    assert rosenv.ros_environment({"GLIBC_TUNABLES": "glibc.malloc.arena_max=2"})["GLIBC_TUNABLES"].endswith("=2")
+    assert rosenv.MALLOC_TRIM_THRESHOLD > 1280 * 720 * 3 and rosenv.MALLOC_MMAP_THRESHOLD > 1280 * 720 * 3
+    assert _heap_given_back_mb(rosenv.MALLOC_TUNABLES) > 40
+    kept = rosenv.MALLOC_TUNABLES.replace(f"trim_threshold={rosenv.MALLOC_TRIM_THRESHOLD}", "trim_threshold=268435456")
+    assert _heap_given_back_mb(kept) < 8

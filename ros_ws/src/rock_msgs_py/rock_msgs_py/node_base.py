@@ -85,8 +85,13 @@ def _one_of(allowed: list[Any]) -> Validator:
     return lambda v: None if v in allowed else f"{v!r} is not one of {allowed}"
 
 
-#: the shared-memory segment of a node whose largest message is a few kB (:attr:`RockNode.SHM_SEGMENT_BYTES`)
-SMALL_SHM_SEGMENT_BYTES = 4 * 2**20
+#: the shared-memory segment of a node whose largest message is a few kB (:attr:`RockNode.SHM_SEGMENT_BYTES`):
+#: Fast DDS keeps it all resident (1.1 MB of RSS and of ``/dev/shm`` with 1 MiB, 4.2 MB with 4 MiB;
+#: ``rockar bench system``'s ``rss_total_mb`` 1014-1025 -> 995-1002 MB with the five small nodes at 1 MiB), and a
+#: larger message still arrives in fragments (docs/PERFORMANCE.md)
+SMALL_SHM_SEGMENT_BYTES = 1 * 2**20
+#: the segment of a node whose largest message is up to ~2 MB (the field view's notes markers)
+MEDIUM_SHM_SEGMENT_BYTES = 4 * 2**20
 #: the segment of a node publishing camera-sized frames (player, overlay renderer): ~6 of the largest (a 1280x720
 #: rgb8 frame, 2.7 MB) or ~1 s of 640x480 mono + JPEG frames at 30 Hz, in flight to the slowest reader at once
 FRAME_SHM_SEGMENT_BYTES = 16 * 2**20
@@ -104,6 +109,9 @@ class RockNode(Node):
     #: Fast DDS keeps the whole segment resident, so a node publishing only small messages (poses, status,
     #: diagnostics) sets :data:`SMALL_SHM_SEGMENT_BYTES`
     SHM_SEGMENT_BYTES: int | None = None
+    #: every this many diagnostics periods the node hands its free heap pages back (:func:`release_free_heap`);
+    #: 0 = never
+    HEAP_TRIM_EVERY = 10
 
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
@@ -339,6 +347,10 @@ class RockNode(Node):
     def publish_diagnostics(self) -> None:
         self._diag_pub.publish(self.diagnostics_message())
         self._diag_sent += 1
+        if self.HEAP_TRIM_EVERY and self._diag_sent % self.HEAP_TRIM_EVERY == 0:
+            t0 = time.perf_counter()
+            release_free_heap()
+            self.set_status("heap_trim_ms", round((time.perf_counter() - t0) * 1e3, 2))
         if self._diag_sent == 1:
             print(rosenv.startup_mark("first diagnostics"), flush=True)
 

@@ -17,9 +17,12 @@ environment to every node process.
   segment resident (measured: 32.6 MB of RSS and of ``/dev/shm`` per process with 32 MiB, 4.2 MB with
   4 MiB), so the field profile is then a copy with that ``segment_size`` (:func:`profile_with_segment`).
 - ``RMW_IMPLEMENTATION`` is ``rmw_fastrtps_cpp``, the only one in the wheels.
-- ``GLIBC_TUNABLES`` raises malloc's mmap threshold so frame-sized buffers are
+- ``GLIBC_TUNABLES`` (:data:`MALLOC_TUNABLES`) raises malloc's mmap threshold so frame-sized buffers are
   reused instead of mapped and unmapped per message (measured: 4x faster CDR
-  serialisation of a 640x480 image, half the DDS p95 latency).
+  serialisation of a 640x480 image, half the DDS p95 latency), and sets the trim threshold to 4 MiB: the
+  heap keeps a freed 1280x720 frame (2.7 MB) for the next one, while the tens of MB a node frees after
+  start-up (map layers, the merged occluder) go back to the system.  With a 256 MiB trim threshold the
+  graph's ``rss_total_mb`` was 1054-1073 MB, with 4 MiB 1019-1039 (``rockar bench system``, 25 Dec).
 - :func:`network_mode` decides, in one place, field (the default: every socket
   on loopback) or remote viewing (an explicit opt-in: ``ROCKAR_REMOTE=1``,
   ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` or ``ROS_STATIC_PEERS``); the profile
@@ -45,6 +48,17 @@ REMOTE_PROFILE_FILE = Path(__file__).resolve().parent / "data" / "fastdds_profil
 
 
 RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+#: malloc's mmap threshold [bytes]: glibc maps every ~1 MB frame buffer afresh by default (serialising a
+#: 640x480 image then takes 0.8 ms instead of 0.17 ms, and DDS p95 latency doubles); below it buffers stay
+#: on the heap and are reused
+MALLOC_MMAP_THRESHOLD = 64 * 2**20
+#: malloc's trim threshold [bytes]: free memory at the top of a heap beyond it goes back to the system; above
+#: the largest frame buffer (1280x720 rgb8, 2.7 MB), so a frame freed and allocated again is not faulted in anew
+MALLOC_TRIM_THRESHOLD = 4 * 2**20
+#: both, as ``GLIBC_TUNABLES`` (glibc reads it when a process starts: the launcher passes it to every node)
+MALLOC_TUNABLES = (
+    f"glibc.malloc.mmap_threshold={MALLOC_MMAP_THRESHOLD}:glibc.malloc.trim_threshold={MALLOC_TRIM_THRESHOLD}"
+)
 PROFILE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 #: the shipped field profile's shared-memory segment [bytes] (data/fastdds_profile.xml)
 SHIPPED_SEGMENT_BYTES = 33554432
@@ -160,9 +174,7 @@ def ros_environment(base: MutableMapping[str, str] | None = None) -> dict[str, s
         env[RANGE] = "LOCALHOST" if mode.own_profile else "SYSTEM_DEFAULT"
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
-    # glibc maps every ~1 MB frame buffer afresh by default (serialising a 640x480 image then takes
-    # 0.8 ms instead of 0.17 ms, and DDS p95 latency doubles); keep such buffers on the heap.
-    env.setdefault("GLIBC_TUNABLES", "glibc.malloc.mmap_threshold=67108864:glibc.malloc.trim_threshold=268435456")
+    env.setdefault("GLIBC_TUNABLES", MALLOC_TUNABLES)
     return env
 
 

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial import cKDTree
 
-from rock_tracking.overlay.splat import build_index, chunk_spacing, near_any
+from rock_tracking.overlay import splat
+from rock_tracking.overlay.config import OverlayError
+from rock_tracking.overlay.splat import build_index, chunk_spacing, first_per_voxel, near_any
 
 
 def surface(n: int, seed: int) -> np.ndarray:
@@ -54,3 +57,31 @@ def test_near_any_equals_a_kd_tree_query_with_an_upper_bound() -> None:
         got = near_any(P, B, h)
         assert 0 < want.sum() < len(P) and np.array_equal(got, want), h
     assert not near_any(P, B[:0], 0.1).any() and near_any(P[:0], B, 0.1).shape == (0,)
+
+
+def test_near_any_in_blocks_gives_what_one_block_gives(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The query points are converted and looked up a block at a time (its transient memory): blocks that cut
+    the points anywhere, float32 or float64 points, give the kd-tree's answer."""
+    rng = np.random.default_rng(6)
+    B = surface(8_000, 7)
+    P = np.concatenate([surface(9_000, 8), rng.uniform(-1.0, 9.0, (1_000, 3)).astype(np.float32)])
+    want = np.isfinite(cKDTree(B).query(P, k=1, distance_upper_bound=0.05)[0])
+    for block in (1, 999, 4096, 1 << 16):
+        monkeypatch.setattr(splat, "NEAR_ANY_BLOCK", block)
+        assert np.array_equal(near_any(P, B, 0.05), want), block
+        assert np.array_equal(near_any(P.astype(np.float64), B, 0.05), want), block
+    with pytest.raises(OverlayError, match="near_any: points"):
+        near_any(P[:, :2], B, 0.05)
+
+
+def test_first_per_voxel_is_np_unique_of_the_voxel_keys() -> None:
+    """The merged occluder's thinning: the first point of every voxel, as np.unique(return_index) of the keys of
+    the former (N, 3) int64 cell array gave it."""
+    for seed, n, h in ((0, 30_000, 0.02), (1, 5_000, 0.5), (2, 1, 0.1), (3, 2_000, 100.0)):
+        P = surface(n, seed) if n > 1 else np.zeros((1, 3), np.float32)
+        ijk = np.floor((P - P.min(axis=0)) / h).astype(np.int64)
+        dims = ijk.max(axis=0) + 1
+        _, keep = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_index=True)
+        got = first_per_voxel(P, h)
+        assert got.dtype == np.int64 and np.array_equal(got, np.sort(keep)), seed
+    assert first_per_voxel(np.zeros((0, 3), np.float32), 0.1).shape == (0,)

@@ -64,10 +64,10 @@ AIMS = {
     "dds_640_p95_ms": "<= 10",
 }
 
-#: glibc allocator settings for processes that move camera frames: keep freed MB-sized buffers in
-#: the heap instead of unmapping them, so every frame does not pay fresh page faults (on this
-#: machine serialising a 640x480 rgb8 Image takes 0.8 ms with glibc defaults and 0.17 ms with these).
-MALLOC_TUNABLES = "glibc.malloc.mmap_threshold=67108864:glibc.malloc.trim_threshold=268435456"
+#: glibc allocator settings for processes that move camera frames, the ones the launcher gives the nodes: keep
+#: freed MB-sized buffers in the heap instead of unmapping them, so every frame does not pay fresh page faults
+#: (on this machine serialising a 640x480 rgb8 Image takes 0.8 ms with glibc defaults and 0.17 ms with these).
+MALLOC_TUNABLES = rosenv.MALLOC_TUNABLES
 
 _CHILD_CODE = "import sys; from rockar_tools.bench_msgs import subscriber_main; sys.exit(subscriber_main(sys.argv[1:]))"
 
@@ -201,7 +201,9 @@ def tune_malloc_in_process() -> bool:
     try:
         libc = ctypes.CDLL(name)
         m_trim_threshold, m_mmap_threshold = -1, -3
-        ok = libc.mallopt(m_mmap_threshold, 64 * 1024 * 1024) and libc.mallopt(m_trim_threshold, 256 * 1024 * 1024)
+        ok = libc.mallopt(m_mmap_threshold, rosenv.MALLOC_MMAP_THRESHOLD) and libc.mallopt(
+            m_trim_threshold, rosenv.MALLOC_TRIM_THRESHOLD
+        )
     except (OSError, AttributeError):
         return False
     return bool(ok)

@@ -58,7 +58,7 @@ from rock_geometry.threads import set_native_name
 from rock_msgs_py import contract as C
 from rock_msgs_py import rosenv
 from rock_msgs_py.node_base import (
-    SMALL_SHM_SEGMENT_BYTES,
+    MEDIUM_SHM_SEGMENT_BYTES,
     RockNode,
     WithMessageInfo,
     release_free_heap,
@@ -170,7 +170,7 @@ class FieldViewNode(RockNode):
 
     #: it publishes tap answers and the notes' markers only (at most MAX_NOTES x 2 markers, ~1.6 MB): a 4 MiB
     #: Fast DDS segment instead of the shipped 32 MiB, which Fast DDS keeps resident (measured: 34.7 MB shm)
-    SHM_SEGMENT_BYTES = SMALL_SHM_SEGMENT_BYTES
+    SHM_SEGMENT_BYTES = MEDIUM_SHM_SEGMENT_BYTES
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)

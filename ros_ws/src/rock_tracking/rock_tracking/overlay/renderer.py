@@ -52,6 +52,7 @@ from rock_tracking.overlay.splat import (
     blend_weights,
     build_index,
     chunk_spacing,
+    first_per_voxel,
     near_any,
     project_points,
     splat,
@@ -552,11 +553,7 @@ class OverlayRenderer:
         if self._merged is not None and self._merged[0] == key:
             return self._merged[1]
         P = np.concatenate([ly.index.points for ly in layers if ly.index is not None])
-        h = 0.5 * min(ly.spacing_m for ly in layers)
-        ijk = np.floor((P - P.min(axis=0)) / h).astype(np.int64)
-        dims = ijk.max(axis=0) + 1
-        _, keep = np.unique((ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2], return_index=True)
-        P = P[np.sort(keep)]
+        P = P[first_per_voxel(P, 0.5 * min(ly.spacing_m for ly in layers))]
         if minus is not None and minus.index is not None and len(P):
             P = P[~near_any(P, minus.index.points, minus.spacing_m)]
         if len(P):

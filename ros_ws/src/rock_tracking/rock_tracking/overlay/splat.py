@@ -177,26 +177,62 @@ def chunk_spacing(index: ChunkIndex, samples: int = 24) -> NDArray[np.float64]:
     return index.spacing
 
 
+def first_per_voxel(xyz: NDArray[np.floating], h: float) -> NDArray[np.int64]:
+    """Sorted indices of the first of ``xyz`` (N, 3) [m] in every occupied voxel of edge ``h`` [m] (the grid's
+    corner at the points' minimum): ``np.unique(keys, return_index=True)`` of the voxel keys, built one axis at
+    a time so that the transient memory is a few (N,) arrays, not (N, 3) int64 ones (the renderer's merged
+    occluder thins ~0.5 M points at start-up; every byte of that peak is resident in the node)."""
+    n = len(xyz)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    lo = xyz.min(axis=0)
+    key = np.zeros(n, np.int64)
+    for c in range(3):
+        cell = np.floor((xyz[:, c] - lo[c]) / h).astype(np.int64)
+        key *= int(cell.max()) + 1
+        key += cell
+        del cell
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    del key
+    first = np.ones(n, np.bool_)
+    np.not_equal(ks[1:], ks[:-1], out=first[1:])
+    return np.sort(order[first])
+
+
+#: points of ``near_any``'s query side converted and looked up per block (bounds its transient memory)
+NEAR_ANY_BLOCK = 1 << 16
+
+
 def near_any(points: NDArray[np.floating], others: NDArray[np.floating], h: float) -> NDArray[np.bool_]:
     """For each of ``points`` (N, 3): whether a point of ``others`` (M, 3) lies closer than ``h`` [m] (the test of
     ``cKDTree(others).query(points, distance_upper_bound=h)`` giving a finite distance; a hash grid of cell
-    ``h`` in C, no scipy)."""
-    P = _c_in(points, np.float64, (None, 3), "near_any: points")
+    ``h`` in C, no scipy).  ``points`` are converted and looked up :data:`NEAR_ANY_BLOCK` at a time."""
+    Q = np.asarray(points)
+    if Q.ndim != 2 or Q.shape[1] != 3:
+        raise OverlayError(f"near_any: points: needs shape (N, 3), got {Q.shape}")
     B = _c_in(others, np.float64, (None, 3), "near_any: others")
-    out = np.zeros(len(P), np.bool_)
-    if len(P) == 0 or len(B) == 0 or not h > 0:
+    out = np.zeros(len(Q), np.bool_)
+    if len(Q) == 0 or len(B) == 0 or not h > 0:
         return out
-    origin = np.minimum(P.min(axis=0), B.min(axis=0)).astype(np.float64) - h
+    # min / max are exact in any float type, and floor((x - origin) / h) grows with x: the points' extreme
+    # cells are those of their extremes
+    origin = np.minimum(Q.min(axis=0).astype(np.float64), B.min(axis=0)) - h
     cb = np.floor((B - origin) / h).astype(np.int64)
-    cp = np.floor((P - origin) / h).astype(np.int64)
-    dims = np.maximum(cb.max(axis=0), cp.max(axis=0)) + 3  # one empty cell beyond the last on each side
+    cp_max = np.floor((Q.max(axis=0).astype(np.float64) - origin) / h).astype(np.int64)
+    dims = np.maximum(cb.max(axis=0), cp_max) + 3  # one empty cell beyond the last on each side
     keys = (cb[:, 0] * dims[1] + cb[:, 1]) * dims[2] + cb[:, 2]
     order = np.argsort(keys, kind="stable")
     # per point: a point of B closer than h in the 3 x 3 cells around its own in x and y, 3 in z
     # (the sorted keys' runs base - 1 .. base + 1), squared distances in float64
     Bs = np.ascontiguousarray(B[order])
-    cp = np.ascontiguousarray(cp)
-    _C.near_any(keys[order], Bs, len(Bs), P, cp, len(P), float(h), int(dims[1]), int(dims[2]), out.view(np.uint8))
+    ks = keys[order]
+    del cb, keys, order
+    hit = out.view(np.uint8)
+    for i in range(0, len(Q), NEAR_ANY_BLOCK):
+        P = _c_in(Q[i : i + NEAR_ANY_BLOCK], np.float64, (None, 3), "near_any: points")
+        cp = np.ascontiguousarray(np.floor((P - origin) / h).astype(np.int64))
+        _C.near_any(ks, Bs, len(Bs), P, cp, len(P), float(h), int(dims[1]), int(dims[2]), hit[i : i + len(P)])
     return out
 
 
