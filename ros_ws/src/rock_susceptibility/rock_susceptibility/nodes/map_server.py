@@ -120,7 +120,9 @@ class MapServerNode(RockNode):
         qos = to_qos(contract.QOS_LATCHED)
         self._pubs = {}
         stamp = self.get_clock().now().to_msg()
-        for layer, arrays in data.items():
+        shown = ", ".join(f"{k} ({len(v['xyz'])} pts)" for k, v in data.items())
+        for layer in list(data):
+            arrays = data.pop(layer)  # freed once its message is built and sent (a lower start-up peak)
             field = LAYER_FIELD[layer]
             msg = map_cloud_to_msg(arrays["xyz"], arrays["rgb"], frame_id, stamp, **{field: arrays[field]})
             pub = self.create_publisher(type(msg), contract.MAP_LAYERS[layer], qos)
@@ -128,12 +130,12 @@ class MapServerNode(RockNode):
             self._pubs[layer] = pub
             self.set_status(f"{layer}_points", len(arrays["xyz"]))
             self.count("layers_published")
+            del msg, arrays
         tpath = find_template(Path(directory), template)
         if tpath is not None:
             self._publish_template(tpath, frame_id, float(width), stamp, qos)
         self.set_status("directory", str(directory))
         self.set_status("template", str(tpath) if tpath else "none")
-        shown = ", ".join(f"{k} ({len(v['xyz'])} pts)" for k, v in data.items())
         self.get_logger().info(
             f"published {shown} from {directory}" + (f"; template edges from {tpath}" if tpath else "; no template")
         )

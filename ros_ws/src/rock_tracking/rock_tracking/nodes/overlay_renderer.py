@@ -679,11 +679,16 @@ class OverlayRendererNode(RockNode):
             if name == "template_edges":
                 self.renderer.set_layer(name, xyz.reshape(-1, 2, 3))
             else:
-                self.renderer.set_layer(name, xyz, values=values)
+                self._label_layer(name, self.renderer.set_layer(name, xyz, values=values))
         except RockARError as exc:
             self.problem("bad_layer", f"layer {name}: {exc}")
         self._layers_in.add(name)  # received (an empty or bad layer too: waiting longer would not help)
-        self._labeler.set_layer(name, xyz, values)  # labels of tapped points (field view)
+
+    def _label_layer(self, name: str, layer: Layer) -> None:
+        """Labels of tapped points (field view) from the layer's own sorted points and values: the same points
+        and pairs as the message's arrays, which are then freed (9 MB for the demo map's four layers)."""
+        if layer.index is not None:
+            self._labeler.set_layer(name, layer.index.points, layer.values)
 
     def _adopt_layers(self) -> None:
         """Install the layers the worker has indexed (executor thread: the frames see a layer change between two
@@ -697,7 +702,7 @@ class OverlayRendererNode(RockNode):
                 self.renderer.adopt_layer(done.layer)
                 self.set_status(f"{done.name}_index_cpu_ms", round(done.cpu_ms, 1))
                 self.count("layers_indexed")
-                self._labeler.set_layer(done.name, done.xyz, done.values)  # labels of tapped points (field view)
+                self._label_layer(done.name, done.layer)
             self._layers_in.add(done.name)  # received (an empty or bad layer too: waiting longer would not help)
         if adopted and not self._indexer.pending():
             # the replaced layers' arrays are free now, in the heap of the worker thread's malloc arena: without a
