@@ -7,8 +7,8 @@ over a large, static cloud (the field view's tap query: one pixel per tap), wher
 (~41 MB resident and ~0.5 s of import, measured) and a tree per cloud costs more than it gains.
 
 The grid's cells are ``radius`` wide, so every point closer than ``radius`` lies in the 27 cells around the
-query's own; the grid holds the points' cell keys sorted (int64) and the order that sorts them (int32 when
-it fits): 12 bytes a point besides the points.  Equal distances are ordered by point index.
+query's own; the grid holds the points' cell keys sorted and the order that sorts them, each int32 when it
+fits (int64 otherwise): 8 bytes a point besides the points.  Equal distances are ordered by point index.
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ class RadiusGrid:
         keys = self._keys(self._cells(self.points))
         index_type = np.int32 if n < 2**31 else np.int64
         self._order = np.argsort(keys, kind="stable").astype(index_type)
-        self._keys_sorted: I64 = keys[self._order]
+        self._key_type = np.int32 if float(np.prod(self._dims.astype(np.float64))) < 2.0**31 else np.int64
+        self._keys_sorted: NDArray[np.signedinteger[Any]] = keys[self._order].astype(self._key_type)
 
     def __len__(self) -> int:
         return len(self.points)
@@ -86,7 +87,7 @@ class RadiusGrid:
         if n and finite.any():
             cells = self._cells(np.where(finite[:, None], Xq, self._lo))[:, None, :] + _OFFSETS  # (M, 27, 3)
             inside = np.all((cells >= 0) & (cells < self._dims), axis=2) & finite[:, None]
-            keys = self._keys(np.where(inside[..., None], cells, 0))
+            keys = self._keys(np.where(inside[..., None], cells, 0)).astype(self._key_type)
             lo = np.searchsorted(self._keys_sorted, keys, side="left")
             hi = np.where(inside, np.searchsorted(self._keys_sorted, keys, side="right"), lo)
             for m in np.flatnonzero(finite):

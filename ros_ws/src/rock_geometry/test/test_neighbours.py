@@ -53,3 +53,18 @@ def test_radius_grid_edges() -> None:
         RadiusGrid(np.array([[0.0, np.inf, 0.0]]), 1.0)
     with pytest.raises(ConfigError, match="k must"):
         grid.query([0.0, 0.0, 0.0], k=0)
+
+
+@pytest.mark.parametrize("extent_m", [50.0, 2000.0])
+def test_radius_grid_keys_are_int32_when_they_fit_and_int64_beyond(extent_m: float) -> None:
+    """8 bytes a point of index where the grid's cells number under 2**31 (a site), int64 keys beyond (a
+    corridor at a fine radius): the same neighbours either way."""
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(0.0, extent_m, (3000, 3))
+    X = np.concatenate([pts[:100] + rng.normal(0, 0.2, (100, 3)), rng.uniform(0.0, extent_m, (20, 3))])
+    grid = RadiusGrid(pts, 0.5)
+    assert grid._keys_sorted.dtype == (np.int32 if extent_m < 1000 else np.int64)
+    d, i = grid.query(X, k=2)
+    dr, _ = cKDTree(pts).query(X, k=2, distance_upper_bound=0.5)
+    np.testing.assert_allclose(d, dr, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(i[~np.isfinite(dr)], len(pts))

@@ -183,8 +183,8 @@ class SiteQuery:
         )
         self.xyz = np.asarray(xyz, np.float64).reshape(-1, 3)
         n = len(self.xyz)
-        self.set_index = np.asarray(set_index, np.int64).reshape(n)
-        self.plane_index = np.asarray(plane_index, np.int64).reshape(n)
+        self.set_index = np.asarray(set_index, np.int32).reshape(n)  # ids: int32 (half the memory of int64)
+        self.plane_index = np.asarray(plane_index, np.int32).reshape(n)
         self.dip = np.asarray(dip, np.float64).reshape(n)
         self.dip_dir = np.asarray(dip_dir, np.float64).reshape(n)
         if n == 0:
@@ -344,7 +344,7 @@ class SiteQuery:
         )
 
 
-def _vote(labels: NDArray[np.int64], weights: F64) -> int:
+def _vote(labels: NDArray[np.signedinteger[Any]], weights: F64) -> int:
     """The label with the largest summed weight (ties: the smallest label)."""
     if len(labels) == 0:
         return -1
