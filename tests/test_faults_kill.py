@@ -90,9 +90,15 @@ def test_sigkill_each_node_restarts_and_the_graph_recovers(
                 diags.clear()  # forget the killed process's reports
                 boxes[name].clear()
             n0 = len(boxes[name])
-            wait_until(
-                lambda name=name, n0=n0: flowing(name, n0, 1 if name == "susceptibility_map_server" else 2), timeout=60
-            )
+
+            def recovered(name: str = name, n0: int = n0) -> bool:
+                return flowing(name, n0, 1 if name == "susceptibility_map_server" else 2)
+
+            recovered.__name__ = f"{name} flowing again after its SIGKILL"  # named in the failure
+            try:
+                wait_until(recovered, timeout=60)
+            except pytest.fail.Exception as exc:  # which node, and what the launcher saw
+                pytest.fail(f"{exc}\n--- launch output, last 4000 characters ---\n{run.text()[-4000:]}")
             # only the killed nodes were restarted: every other node kept its process
             killed.add(name)
             for other in boxes:
