@@ -87,7 +87,7 @@ def _one_of(allowed: list[Any]) -> Validator:
 
 #: the shared-memory segment of a node whose largest message is a few kB (:attr:`RockNode.SHM_SEGMENT_BYTES`):
 #: Fast DDS keeps it all resident (1.1 MB of RSS and of ``/dev/shm`` with 1 MiB, 4.2 MB with 4 MiB;
-#: ``rockar bench system``'s ``rss_total_mb`` 1014-1025 -> 995-1002 MB with the five small nodes at 1 MiB), and a
+#: ``rockar bench system``'s ``rss_total_mb`` 1014-1025 -> 995-1002 MB with the four small nodes at 1 MiB), and a
 #: larger message still arrives in fragments (docs/PERFORMANCE.md)
 SMALL_SHM_SEGMENT_BYTES = 1 * 2**20
 #: the segment of a node whose largest message is up to ~2 MB (the field view's notes markers)
