@@ -51,12 +51,13 @@ class RadiusGrid:
         else:
             self._lo = self.points.min(axis=0)
             self._dims = np.floor((self.points.max(axis=0) - self._lo) / self.radius).astype(np.int64) + 1
-        if float(np.prod(self._dims.astype(np.float64))) >= 2.0**62:
+        n_cells = float(np.prod(self._dims.astype(np.float64)))
+        if n_cells >= 2.0**62:
             raise ConfigError(f"RadiusGrid: {self._dims.tolist()} cells of {radius} m do not fit one int64 key")
         keys = self._keys(self._cells(self.points))
         index_type = np.int32 if n < 2**31 else np.int64
         self._order = np.argsort(keys, kind="stable").astype(index_type)
-        self._key_type = np.int32 if float(np.prod(self._dims.astype(np.float64))) < 2.0**31 else np.int64
+        self._key_type = np.int32 if n_cells < 2.0**31 else np.int64
         self._keys_sorted: NDArray[np.signedinteger[Any]] = keys[self._order].astype(self._key_type)
 
     def __len__(self) -> int:
