@@ -261,6 +261,69 @@ def test_exposure_counts_the_free_points_of_a_small_plane_only(seed: int) -> Non
     assert small.exposure == small.points == len(core)
 
 
+@pytest.mark.parametrize("seed", [5, 6])
+def test_exposure_leaves_another_sets_crease_out_and_takes_the_planes_own_sparse_parts(seed: int) -> None:
+    """With the local normals and the other sets' axes, the points of another set's plane where it meets this
+    one (within the tolerance near the crease) are not the plane's exposure; with the set's labels, the plane's
+    own sparse points on its fitted plane count though no ring reaches them, within the cluster's extent of it
+    and not beyond, and not off the plane.  Without them the crease's points count (the old count)."""
+    rng = np.random.default_rng(seed)
+    axis = dip_dipdir_to_normal(60, 120)
+    rot = set_frame(axis)
+    sheet, nrm = _tilted_patch(rng, rot, _tilt(0.0), 0.0, 0.3, 0.0, 0.3, 0.0, noise=0.002)  # 100 points
+    crease, crease_n = _tilted_patch(rng, rot, _tilt(25.0), 0.3, 0.6, 0.0, 0.3, 0.0, noise=0.002)  # J2 meets it
+    near = _tilted_patch(rng, rot, _tilt(0.0), -0.18, -0.06, 0.0, 0.3, 0.0, spacing=0.06, noise=0.002)[0]
+    beyond = _tilted_patch(rng, rot, _tilt(0.0), -0.9, -0.72, 0.0, 0.3, 0.0, spacing=0.06, noise=0.002)[0]
+    ahead = _tilted_patch(rng, rot, _tilt(0.0), -0.18, -0.06, 0.0, 0.3, 0.05, spacing=0.06, noise=0.002)[0]
+    parts = [sheet, crease, near, beyond, ahead]
+    xyz = np.concatenate(parts)
+    start = np.cumsum([0] + [len(q) for q in parts])
+    normals = np.concatenate([nrm, crease_n, *[np.tile(nrm[0], (len(q), 1)) for q in parts[2:]]])
+    own = np.ones(len(xyz), dtype=bool)
+    own[start[1] : start[2]] = False  # the crease's points carry J2's label
+    loc = sheet @ rot.T
+    core = np.flatnonzero((np.abs(loc[:, 0] - 0.15) < 0.12) & (np.abs(loc[:, 1] - 0.15) < 0.12))
+    free = np.ones(len(xyz), dtype=bool)
+    other = (_tilt(25.0) @ rot)[None, :]
+
+    def count(neighbour: bool = False, **kw: object) -> int:
+        p = make_plane(sheet[core], nrm[core], core, rot, 0)
+        # a co-planar cluster of the set just beyond ``near``: those points lie nearer it than this plane's cluster
+        q_xyz, q_n = _tilted_patch(
+            np.random.default_rng(seed), rot, _tilt(0.0), -0.27, -0.21, 0.0, 0.3, 0.0, noise=0.002
+        )
+        q = make_plane(q_xyz, q_n, np.arange(len(xyz), len(xyz) + len(q_xyz)), rot, 0)
+        allx = np.concatenate([xyz, q_xyz]) if neighbour else xyz
+        kw2 = {
+            k: (
+                np.concatenate([v, np.ones(len(q_xyz), bool) if k == "own" else q_n])
+                if neighbour and k in ("own", "normals")
+                else v
+            )
+            for k, v in kw.items()
+        }
+        fr = np.concatenate([free, np.zeros(len(q_xyz), bool)]) if neighbour else free
+        exposure_points([p, q] if neighbour else [p], allx, fr, 0.06, 0.012, 1000, core_k=10.0, **kw2)  # type: ignore[arg-type]
+        assert np.array_equal(p.point_index, core)
+        assert max(p.extent_dip_m, p.extent_strike_m) < 0.5  # ``beyond`` lies 0.7 m or more from the core
+        return p.exposure
+
+    crease_d = np.abs((crease - sheet[core].mean(axis=0)) @ axis)
+    in_tol = int((crease_d[: len(crease)] <= 0.012).sum())
+    assert in_tol >= 5  # the crease's first column lies within the tolerance
+    old = count()
+    assert len(sheet) < old <= len(sheet) + in_tol
+    assert count(normals=normals, other_axes=other) == len(sheet)
+    assert count(normals=normals, other_axes=other, own=own) == len(sheet) + len(near)
+    # with the neighbour's cluster, a point of ``near`` counts only when this plane's cluster is the nearer
+    q_xyz = _tilted_patch(np.random.default_rng(seed), rot, _tilt(0.0), -0.27, -0.21, 0.0, 0.3, 0.0, noise=0.002)[0]
+    nearer = np.linalg.norm(near[:, None] - sheet[core][None], axis=2).min(axis=1) < np.linalg.norm(
+        near[:, None] - q_xyz[None], axis=2
+    ).min(axis=1)
+    assert 0 < nearer.sum() < len(near)
+    assert count(True, normals=normals, other_axes=other, own=own) == len(sheet) + int(nearer.sum())
+
+
 def _plane(normal, centroid, points: int = 500):
     """A bare :class:`Plane` of a set whose axis is z (only normal, centroid, points and d_m are read)."""
     n = np.asarray(normal, dtype=np.float64) / np.linalg.norm(normal)

@@ -140,7 +140,7 @@ def _id(c: tuple[int, int | None]) -> str:
     [
         (0, 0),
         (1, 0),
-        (3, 0),  # J4: its second plane's cluster holds 68 points, its exposure 118 (plane_exposure_k)
+        (3, 0),  # J4: its second plane's cluster holds 68 points, its exposure 120 (plane_exposure_k)
         (0, None),
         (1, None),
     ],
@@ -220,7 +220,7 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
             (0, 0),
             marks=_xfail(
                 "J4 +26 % (6 visible planes, 5 found: the one with 126 analysed points yields a 90-point cluster; its"
-                " exposure counts 149 points, but the cluster is fitted 11.8 deg off J4, past the scanline window of"
+                " exposure counts 127 points, but the cluster is fitted 11.8 deg off J4, past the scanline window of"
                 " 3 x J4's 3.4 deg spread; the true plane itself lies 13.3 deg off J4 and the fit 2.1 deg from it, so"
                 " a better fit does not help)"
             ),
@@ -230,6 +230,10 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
         (0, None),
         (1, None),
         (2, None),  # J1: four clusters on J3 planes (141-259 points, 12-19 deg off J1) left out; with them -61 %
+        (
+            8,
+            None,
+        ),  # J4: a 390-point plane's 81-point cluster is on the scanline by its exposure (263); without it -21 %
     ],
     ids=_id,
 )

@@ -666,7 +666,11 @@ def _support(books: _PlaneBooks, s: int, cfg: DiscontinuityConfig) -> SetSupport
 
 
 def _count_exposures(
-    books: _PlaneBooks, xyz: NDArray[np.floating[Any]], slope_mask: NDArray[np.bool_], cfg: DiscontinuityConfig
+    books: _PlaneBooks,
+    xyz: NDArray[np.floating[Any]],
+    slope_mask: NDArray[np.bool_],
+    cfg: DiscontinuityConfig,
+    normals: NDArray[np.floating[Any]] | None = None,
 ) -> None:
     """Points on the exposure of every plane under ``spacing_min_points`` (:func:`.planes.exposure_points`).
 
@@ -687,7 +691,18 @@ def _count_exposures(
         if not spl or not math.isfinite(eps):
             continue
         noise = float(np.median(rms)) if rms else 0.0
-        exposure_points(spl, xyz, free, eps, cfg.plane_exposure_k * noise, cfg.spacing_min_points)
+        others = np.delete(np.asarray(books.det.axes, np.float64).reshape(-1, 3), s, axis=0)
+        exposure_points(
+            spl,
+            xyz,
+            free,
+            eps,
+            cfg.plane_exposure_k * noise,
+            cfg.spacing_min_points,
+            normals=normals,
+            other_axes=others if normals is not None else None,
+            own=books.set_labels == s,
+        )
 
 
 def _own_rms(xyz: NDArray[np.floating[Any]]) -> float:
@@ -866,14 +881,14 @@ def planes_stage(cloud: PointCloudData, lp: LocalPlanes, sets: SetStage, cfg: Di
             books.eps_used[s] = eps
         books.planes.extend(pl)
     if validate:
-        _count_exposures(books, cloud.xyz, sets.slope_face_mask, cfg)
+        _count_exposures(books, cloud.xyz, sets.slope_face_mask, cfg, lp.normal)
     rejected = _validate_sets(books, cfg, len(cloud), sets.slope_face_mask, cloud.xyz) if validate else []
     if validate and refine:
         books.planes = []
         for s in range(len(books.det.axes)):
             books.planes.extend(_cluster_set(books, cloud, lp, cfg, s, own_planes=True)[0])
     if not validate or refine:  # the final planes' exposures (a set validated on them spaces them)
-        _count_exposures(books, cloud.xyz, sets.slope_face_mask, cfg)
+        _count_exposures(books, cloud.xyz, sets.slope_face_mask, cfg, lp.normal)
     if exp.absorb_iterations > 0 and books.planes:
         _absorb_borders(books, cloud, lp, sets.slope_face_mask, cfg)
     if cfg.set_axis_from_planes:
@@ -919,6 +934,13 @@ def joint_set_statistics(
     dip, dd = set_orientation(axis)
     spl = [p for p in planes.planes if p.set_index == s]
     big = [p for p in spl if p.points >= cfg.spacing_min_points]
+    if xyz is not None and math.isfinite(neighbourhood_m):  # small clusters of planes counted by their exposure
+        wide = cfg.spacing_strip_width_k * neighbourhood_m
+        big += [
+            p
+            for p in spl
+            if p.points < cfg.spacing_min_points <= p.exposure and plane_width_m(xyz[p.point_index]) >= wide
+        ]
     sp_mean, sp_med = spacing_full(big, cfg.spacing_coplanar_m)
     np_mean, _ = spacing_nonpersistent(big, cfg.spacing_coplanar_m)
     sl_mean, sl_med, sl_n, n_other, n_strips, n_narrow = _scanline_spacing(

@@ -477,6 +477,10 @@ def exposure_points(
     below: int,
     max_rings: int = 100,
     core_k: float = 2.0,
+    *,
+    normals: NDArray[np.floating[Any]] | None = None,
+    other_axes: NDArray[np.floating[Any]] | None = None,
+    own: NDArray[np.bool_] | None = None,
 ) -> None:
     """Count, for each plane under ``below`` points, the points on its exposure (``support_points``, in place).
 
@@ -490,6 +494,14 @@ def exposure_points(
     a plane's exposure; a crumb of edge points grows over far more free points than it holds), else its
     count stays its own.  Only counted: no point changes plane.  Planes of ``below`` points or more keep
     ``support_points`` 0 (their own count).
+
+    With the local ``normals`` (N, 3) and the ``other_axes`` (K, 3) of the other sets, a point whose normal
+    lies nearer one of those axes than the plane's fitted normal does not join the rings: it lies on another
+    set's plane where that plane meets this one, within the tolerance of both near their intersection line
+    (on the fracture-network sites such points were half to nine tenths of what the rings took, and a
+    66-76-point plane counted 106-138).  With ``own`` (N,), the points carrying the set's label, the free ones
+    within the tolerance of the fitted plane and within the cluster's largest extent of it join too, connected
+    or not: the plane's thinly sampled parts, which DBSCAN leaves as noise more than ``radius_m`` apart.
     """
     small = [p for p in planes if p.points < below]
     cand = np.flatnonzero(free)
@@ -497,26 +509,57 @@ def exposure_points(
         return
     pts = np.asarray(xyz, np.float64)
     tree = cKDTree(pts[cand])
+    nrm = None if normals is None else np.asarray(normals, np.float64)[cand]
+    oth = None if other_axes is None else np.asarray(other_axes, np.float64).reshape(-1, 3)
+    near_other = None
+    if nrm is not None and oth is not None and len(oth):
+        near_other = np.abs(nrm @ oth.T).max(axis=1)
+    own_c = None if own is None else np.asarray(own, bool)[cand]
+    nearest_plane = None
+    if own_c is not None and own_c.any():
+        # each of the set's free points belongs to the plane whose cluster lies nearest it
+        members = [np.asarray(q.point_index, np.int64) for q in planes]
+        tag = np.repeat(np.arange(len(planes)), [len(m) for m in members])
+        if len(tag):
+            near_pt = cKDTree(pts[np.concatenate(members)]).query(pts[cand[own_c]])[1]
+            nearest_plane = np.full(len(cand), -1, np.int64)
+            nearest_plane[own_c] = tag[near_pt]
+    index_of = {id(q): i for i, q in enumerate(planes)}
     for p in small:
-        own = pts[p.point_index]
+        own_pts = pts[p.point_index]
         n = np.asarray(p.normal, np.float64)
-        tol = max(tolerance_m, float(np.sqrt(np.mean(((own - p.centroid) @ n) ** 2))))
+        tol = max(tolerance_m, float(np.sqrt(np.mean(((own_pts - p.centroid) @ n) ** 2))))
         taken = np.isin(cand, p.point_index)  # the plane's own crumbs are not counted twice
         n_own_free = int(taken.sum())
-        front = own
+        blocked = taken.copy()
+        if near_other is not None and nrm is not None:
+            blocked |= near_other > np.abs(nrm @ n)  # another set's plane: never taken, never a ring
+        front = own_pts
         for _ in range(max_rings):
             hits = tree.query_ball_point(front, radius_m)
             near = np.unique(np.concatenate([np.asarray(h, np.int64) for h in hits]))
-            near = near[~taken[near]]
+            near = near[~blocked[near]]
             near = near[np.abs((pts[cand[near]] - p.centroid) @ n) <= tol]
             if not len(near):
                 break
             taken[near] = True
+            blocked[near] = True
             front = pts[cand[near]]
-        grown = p.points + int(taken.sum()) - n_own_free
-        # the cluster is the core of a plane's exposure, most of it; a crumb (edge points of other planes, a
-        # crease) that touches more free points than it holds is not counted
-        p.support_points = grown if grown <= core_k * p.points else p.points
+        if p.points + int(taken.sum()) - n_own_free > core_k * p.points:
+            # the cluster is the core of a plane's exposure, most of it; a crumb (edge points of other planes, a
+            # crease) that touches more free points than it holds is not counted
+            p.support_points = p.points
+            continue
+        if own_c is not None:
+            on = np.flatnonzero(own_c & ~taken)
+            if nearest_plane is not None:
+                on = on[nearest_plane[on] == index_of[id(p)]]
+            on = on[np.abs((pts[cand[on]] - p.centroid) @ n) <= tol]
+            if len(on):
+                reach = max(float(p.extent_dip_m), float(p.extent_strike_m))
+                d = cKDTree(own_pts).query(pts[cand[on]], distance_upper_bound=reach)[0]
+                taken[on[np.isfinite(d)]] = True
+        p.support_points = p.points + int(taken.sum()) - n_own_free
 
 
 def absorb_border_points(
