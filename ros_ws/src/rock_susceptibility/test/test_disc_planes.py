@@ -386,6 +386,24 @@ def test_scanline_spacing_leaves_out_pieces_tilted_far_past_the_set_spread() -> 
     assert spacing_scanline(tight, axis, window_k=3.0, window_min_deg=0.0)[2] == 3
 
 
+def test_scanline_window_takes_the_set_scatter_of_its_other_planes_each_one_sample() -> None:
+    """One big plane near the axis makes the point-weighted spread small (~1°), though the set's joints scatter
+    4-6°: a real joint 12° off stays on the line, by the rms of the *other* planes within the first window, each
+    one sample (4.6° x 3); a piece 16° off stays out (the 12° joint, past the first window, does not widen it)."""
+    axis = np.array([0.0, 0.0, 1.0])
+
+    def tilted(deg: float, z: float, points: int) -> Plane:
+        n = np.array([np.sin(np.radians(deg)), 0.0, np.cos(np.radians(deg))])
+        return _plane(n, [0.0, 0.0, z], points)
+
+    planes = [tilted(0.5, 0.0, 40_000)] + [tilted(d, float(k + 1), 300) for k, d in enumerate([4.0, -5.0, 5.5, -6.0])]
+    assert set_spread_deg(planes, axis) < 1.5
+    joint = tilted(12.0, 5.0, 300)
+    piece = tilted(-16.0, 2.5, 300)
+    mean, _, n = spacing_scanline([*planes, joint, piece], axis, window_k=3.0, window_min_deg=10.0)
+    assert n == 6 and mean == pytest.approx(1.0)
+
+
 def test_planes_nearer_another_set_are_flagged() -> None:
     """A set along z with a neighbour 25° away: a cluster tilted 20° towards the neighbour (5° from it) is the
     neighbour's plane; one tilted 20° the other way, or 10° towards it, stays the set's; no other set: none."""

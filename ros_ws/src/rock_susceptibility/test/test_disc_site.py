@@ -22,8 +22,10 @@ the pipeline's subsample) to keep the test time modest.  The bounds of the disco
 - **dominant planes** within 10 % (at least one plane: the counts are 3-18) of the true joint planes with at
   least ``dominant_min_points`` analysed points.
 
-Strict xfails mark the cases that miss a bound, with the measured figures (docs/METHOD.md, discontinuities).
-These bounds hold on this generator's data; a real cliff would need its own ground truth.
+The cases are a sample of the 16 sites of docs/validation/discontinuities.md (seeds 0-9 open face, 0-5 J1 face);
+there, three sets still miss the spacing bound, each by a visible plane the pipeline does not resolve (seed 2 J1
+face J4 +33 %, seed 3 open J4 -50 %, seed 4 J1 face J4 +23 %), and they are not asserted here.  These bounds
+hold on this generator's data; a real cliff would need its own ground truth.
 """
 
 from __future__ import annotations
@@ -122,10 +124,6 @@ def _exposed_spacing(case: Case, k: int) -> float:
     return float(visible_spacing(case.site, k, _points_per_facet(case), CFG.spacing_min_points)["mean_spacing_m"])
 
 
-def _xfail(reason: str) -> pytest.MarkDecorator:
-    return pytest.mark.xfail(strict=True, reason=f"measured at a {SURVEY_STEP_DEG} deg survey step: {reason}")
-
-
 FACE_SET_CASES = [(0, 0), (1, 0), (3, 0), (5, 0)]  # seed 5: the face is one J1 plane
 OPEN_FACE_CASES = [(0, None), (1, None)]
 ALL_CASES = FACE_SET_CASES[:3] + OPEN_FACE_CASES
@@ -216,24 +214,13 @@ def test_subvertical_set_across_the_primitive_circle_is_one_set() -> None:
 @pytest.mark.parametrize(
     "key",
     [
-        pytest.param(
-            (0, 0),
-            marks=_xfail(
-                "J4 +26 % (6 visible planes, 5 found: the one with 126 analysed points yields a 90-point cluster; its"
-                " exposure counts 127 points, but the cluster is fitted 11.8 deg off J4, past the scanline window of"
-                " 3 x J4's 3.4 deg spread; the true plane itself lies 13.3 deg off J4 and the fit 2.1 deg from it, so"
-                " a better fit does not help)"
-            ),
-        ),
+        (0, 0),  # J4: a 126-point plane 13.3 deg off J4 is on the line by its exposure and the joints' scatter
         (1, 0),
         (3, 0),
         (0, None),
         (1, None),
         (2, None),  # J1: four clusters on J3 planes (141-259 points, 12-19 deg off J1) left out; with them -61 %
-        (
-            8,
-            None,
-        ),  # J4: a 390-point plane's 81-point cluster is on the scanline by its exposure (263); without it -21 %
+        (8, None),  # J4: a 390-point plane's 81-point cluster is on the line by its exposure (263); else -21 %
     ],
     ids=_id,
 )

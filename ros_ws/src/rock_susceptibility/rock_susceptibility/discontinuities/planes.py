@@ -916,16 +916,20 @@ def scanline_positions(
     the centroids: a normal error of ``coplanar_deg`` grows with it); a group's position is the point-weighted
     mean of its members' positions.  Planes more than ``window_deg`` off the axis are left out (extended to the
     line, a steeply tilted piece lands anywhere); with ``window_k`` > 0 so are those more than ``window_k`` x the
-    set's own angular spread off it (the point-weighted rms angle of the planes within ``window_deg``), and more
-    than ``window_min_deg``: a piece tilted far beyond its set's scatter is an edge fragment or a misassigned
-    patch, not another joint (the floor keeps a real plane a few degrees off a set that happens to be tight).
+    set's own angular spread off it, and more than ``window_min_deg``: a piece tilted far beyond its set's scatter
+    is an edge fragment or a misassigned patch, not another joint (the floor keeps a real plane a few degrees off a
+    set that happens to be tight).  The spread is the larger of two: the point-weighted rms angle of the planes
+    within ``window_deg`` (the big planes' scatter), and the rms angle of the *other* pieces within that first
+    window, each piece one sample (the set's scatter as joints: one big plane near the axis makes the first one
+    small; a piece past the first window does not widen the second).
     ``narrow`` (P,) marks pieces that may join a surface but not link two (:func:`_surface_groups`).
     """
     a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
     dev = _deviation_deg(planes, a)
     keep = dev <= window_deg
     if window_k > 0 and keep.any():
-        keep &= dev <= max(window_k * set_spread_deg(planes, a, window_deg), window_min_deg)
+        own = max(window_k * set_spread_deg(planes, a, window_deg), window_min_deg)
+        keep &= dev <= np.maximum(own, window_k * _others_rms_deg(dev, keep & (dev <= own)))
     planes = [p for p, k in zip(planes, keep) if k]
     if not planes:
         return np.zeros(0)
@@ -960,6 +964,14 @@ def _surface_groups(
             if len(cand):
                 group[i] = group[cand[np.argmax(size[cand])]]
     return np.asarray(np.unique(group, return_inverse=True)[1], dtype=np.int64)
+
+
+def _others_rms_deg(dev: NDArray[np.float64], within: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """(P,) for each plane, the rms of the ``within`` planes' deviations ``dev`` [deg] but its own, each plane one
+    sample (0 when no other plane is within)."""
+    d2 = np.where(within, dev**2, 0.0)
+    n = int(within.sum()) - within.astype(np.int64)
+    return np.asarray(np.sqrt(np.where(n > 0, (d2.sum() - d2) / np.maximum(n, 1), 0.0)), dtype=np.float64)
 
 
 def _deviation_deg(planes: list[Plane], axis: NDArray[np.float64]) -> NDArray[np.float64]:
