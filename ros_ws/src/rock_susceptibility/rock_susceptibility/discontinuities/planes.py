@@ -490,8 +490,8 @@ def exposure_points(
     exposure is the cluster grown over the ``free`` points (on no plane of ``below`` points or more, of any
     set) that lie within ``tolerance_m`` of the cluster's fitted plane (or of its own rms when larger),
     ring by ring: a free point within ``radius_m`` of the cluster or of a point already taken joins, for at
-    most ``max_rings`` rings.  The cluster must hold at least 1 / ``core_k`` of what it grows to (the core of
-    a plane's exposure; a crumb of edge points grows over far more free points than it holds), else its
+    most ``max_rings`` rings.  The cluster must hold at least 1 / ``core_k`` of what the rings grow it to (the
+    core of a plane's exposure; a crumb of edge points grows over far more free points than it holds), else its
     count stays its own.  Only counted: no point changes plane.  Planes of ``below`` points or more keep
     ``support_points`` 0 (their own count).
 
@@ -501,7 +501,9 @@ def exposure_points(
     (on the fracture-network sites such points were half to nine tenths of what the rings took, and a
     66-76-point plane counted 106-138).  With ``own`` (N,), the points carrying the set's label, the free ones
     within the tolerance of the fitted plane and within the cluster's largest extent of it join too, connected
-    or not: the plane's thinly sampled parts, which DBSCAN leaves as noise more than ``radius_m`` apart.
+    or not, each for the plane (of ``planes``) whose cluster lies nearest it: the plane's thinly sampled parts,
+    which DBSCAN leaves as noise more than ``radius_m`` apart (a crumb beside a big plane would take the big
+    plane's noise otherwise).
     """
     small = [p for p in planes if p.points < below]
     cand = np.flatnonzero(free)
