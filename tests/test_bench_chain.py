@@ -64,6 +64,19 @@ def test_bench_writes_every_key(quick: dict[str, Any]) -> None:
         assert isinstance(out[key], float) and 0.0 <= out[key] <= 1.0, key
     for kind in ("CENTER", "ALL"):
         assert out["_control_truth_baselines"][kind]["recordings"] == 1, kind
+    assert out["_lowest_median_pose_error_kind_all_frames"] in (*bc.KINDS, None)
+    for kind in bc.KINDS:
+        assert "t_err_median_all_frames_pct" in out["_per_kind"][kind], kind
+
+
+def test_pose_error_counting_failures() -> None:
+    """A frame without a tracked pose counts as a failure, worse than any error: a kind that tracks half its frames
+    well does not beat one that tracks every frame a little worse."""
+    nan = float("nan")
+    assert bc.median_counting_failures([0.4, 0.5, 0.6]) == 0.5
+    assert bc.median_counting_failures([0.3, 0.3, 0.4, nan, nan]) == 0.4  # the tracked-only median: 0.3
+    assert bc.median_counting_failures([0.3, nan, nan]) == float("inf")
+    assert np.isnan(bc.median_counting_failures([]))
 
 
 def test_templates_only_reuses_the_kept_work_directory(quick: dict[str, Any], tmp_path: Path) -> None:

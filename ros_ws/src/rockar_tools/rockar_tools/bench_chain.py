@@ -240,6 +240,15 @@ def _check_args(args: argparse.Namespace) -> list[tuple[str, float]]:
     return [(s, float(LIGHT_LEVELS[s])) for s in names]
 
 
+def median_counting_failures(values: Sequence[float]) -> float:
+    """Median of per-frame errors where a NaN (no tracked pose on that frame) counts as a failure, worse than any
+    error: +inf when over half the frames fail, NaN when there are no frames."""
+    a = np.asarray(list(values), float)
+    if not a.size:
+        return float("nan")
+    return float(np.median(np.where(np.isnan(a), np.inf, a)))
+
+
 def _seed_run(
     sc: Scenario,
     lights: list[tuple[str, float]],
@@ -613,6 +622,8 @@ def run_templates_only(
         "_control_truth_template",
         "_control_truth_baselines",
         "_lowest_median_pose_error_kind",
+        "_lowest_median_pose_error_kind_all_frames",
+        "_pose_error_keys",
         "_default_kind",
         "_per_light",
         "_inlier_keys",
@@ -749,6 +760,8 @@ def summarise(
             ),
             "t_err_median_pct": _stat(np.median, cat(k, "t_pct")),
             "r_err_median_deg": _stat(np.median, cat(k, "r_err")),
+            "t_err_median_all_frames_pct": median_counting_failures(cat(k, "t_pct")),
+            "r_err_median_all_frames_deg": median_counting_failures(cat(k, "r_err")),
             "init_success_rate": _stat(np.mean, [float(r["init_success"]) for s in seeds_out for r in s["kinds"][k]]),
             "recordings": sum(len(s["kinds"][k]) for s in seeds_out),
         }
@@ -756,6 +769,8 @@ def summarise(
     }
     measured = [k for k in KINDS if math.isfinite(per_kind[k]["t_err_median_pct"])]
     best_kind = min(measured, key=lambda k: per_kind[k]["t_err_median_pct"]) if measured else None
+    counted = [k for k in KINDS if not math.isnan(per_kind[k]["t_err_median_all_frames_pct"])]
+    best_all = min(counted, key=lambda k: per_kind[k]["t_err_median_all_frames_pct"]) if counted else None
     vg = vgsi_summary(vgsi_out, args)
     # the sets of the DEFAULT chain (where it found none, that zero counts, not the fallback run's sets)
     eff = [s["default_chain_sets"] or s for s in sets_out]
@@ -830,6 +845,11 @@ def summarise(
         "inlier ratio (also while initialising, at the pose it holds), the same definition for the three kinds; "
         "inlier_tracking_mean: over the TRACKING frames only (null when a kind never initialised)",
         "_lowest_median_pose_error_kind": best_kind,
+        "_lowest_median_pose_error_kind_all_frames": best_all,
+        "_pose_error_keys": "_per_kind.*.t_err_median_pct / r_err_median_deg: over the frames the kind TRACKS (a kind "
+        "that initialises on fewer recordings is scored on fewer, easier frames); *_all_frames_*: over EVERY frame of "
+        "every recording, a frame without a tracked pose counting as a failure (null when over half the frames fail); "
+        "_lowest_median_pose_error_kind and *_all_frames: the kind with the lowest of each",
         "_default_kind": default,
         "_per_light": per_light,
         "_overlay_reg_err_px_median": float(np.median(reg)) if reg.size else float("nan"),
