@@ -526,8 +526,9 @@ def exposure_points(
             near_pt = cKDTree(pts[np.concatenate(members)]).query(pts[cand[own_c]])[1]
             nearest_plane = np.full(len(cand), -1, np.int64)
             nearest_plane[own_c] = tag[near_pt]
-    index_of = {id(q): i for i, q in enumerate(planes)}
-    for p in small:
+    for i, p in enumerate(planes):
+        if p.points >= below:
+            continue
         own_pts = pts[p.point_index]
         n = np.asarray(p.normal, np.float64)
         tol = max(tolerance_m, float(np.sqrt(np.mean(((own_pts - p.centroid) @ n) ** 2))))
@@ -555,7 +556,7 @@ def exposure_points(
         if own_c is not None:
             on = np.flatnonzero(own_c & ~taken)
             if nearest_plane is not None:
-                on = on[nearest_plane[on] == index_of[id(p)]]
+                on = on[nearest_plane[on] == i]
             on = on[np.abs((pts[cand[on]] - p.centroid) @ n) <= tol]
             if len(on):
                 reach = max(float(p.extent_dip_m), float(p.extent_strike_m))
