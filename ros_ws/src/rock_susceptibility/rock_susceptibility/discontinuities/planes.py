@@ -534,19 +534,17 @@ def exposure_points(
         tol = max(tolerance_m, float(np.sqrt(np.mean(((own_pts - p.centroid) @ n) ** 2))))
         taken = np.isin(cand, p.point_index)  # the plane's own crumbs are not counted twice
         n_own_free = int(taken.sum())
-        blocked = taken.copy()
-        if near_other is not None and nrm is not None:
-            blocked |= near_other > np.abs(nrm @ n)  # another set's plane: never taken, never a ring
         front = own_pts
         for _ in range(max_rings):
             hits = tree.query_ball_point(front, radius_m)
             near = np.unique(np.concatenate([np.asarray(h, np.int64) for h in hits]))
-            near = near[~blocked[near]]
+            near = near[~taken[near]]
             near = near[np.abs((pts[cand[near]] - p.centroid) @ n) <= tol]
+            if near_other is not None and nrm is not None:  # another set's plane: never taken, never a ring
+                near = near[near_other[near] <= np.abs(nrm[near] @ n)]
             if not len(near):
                 break
             taken[near] = True
-            blocked[near] = True
             front = pts[cand[near]]
         if p.points + int(taken.sum()) - n_own_free > core_k * p.points:
             # the cluster is the core of a plane's exposure, most of it; a crumb (edge points of other planes, a
